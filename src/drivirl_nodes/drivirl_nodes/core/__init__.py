@@ -1,0 +1,1 @@
+"""The ROS-free core of drivirl. Nothing in this package may import rclpy."""
