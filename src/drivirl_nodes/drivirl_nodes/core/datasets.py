@@ -1,0 +1,57 @@
+"""Where the real NGSIM-derived data lives, and unpacking of its archives to a local cache.
+
+The data directory comes from ``DRIVIRL_DATA`` (or an explicit path). Archives (``.tar.xz``)
+are unpacked once into ``ros2_ws/.cache/data/`` (git-ignored). Nothing here is committed.
+"""
+from __future__ import annotations
+
+import os
+import tarfile
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parents[4]
+CACHE_DIR = Path(os.environ.get("DRIVIRL_CACHE", PROJECT_ROOT / "ros2_ws" / ".cache"))
+
+I80_FILE = "i80_0400-0415_smoothed_2hz_first60s.csv.gz"
+COMMONROAD_ARCHIVE = "commonroad_USA_US101_T-1_scenarios.tar.xz"
+
+
+def data_dir(path: str | os.PathLike | None = None) -> Path | None:
+    """The data directory: ``path`` if given, else ``$DRIVIRL_DATA``, else None."""
+    p = path if path is not None else os.environ.get("DRIVIRL_DATA")
+    if not p:
+        return None
+    p = Path(p).expanduser().resolve()
+    return p if p.is_dir() else None
+
+
+def i80_file(root: Path) -> Path:
+    """The I-80 first-minute raw 18-column file (gzipped CSV, no header)."""
+    return root / I80_FILE
+
+
+def _unpack(archive: Path) -> Path:
+    out = CACHE_DIR / "data" / archive.name.split(".tar")[0]
+    stamp = out / ".unpacked"
+    if not stamp.exists():
+        out.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(archive) as tf:
+            tf.extractall(out, filter="data")
+        stamp.write_text(str(archive.stat().st_mtime))
+    return out
+
+
+def commonroad_files(root: Path, first_variant_only: bool = True) -> list[Path]:
+    """The CommonRoad US-101 T-1 scenario XML files, unpacked to the cache.
+
+    With ``first_variant_only`` one file per map id (variants repeat the same obstacles).
+    """
+    files = sorted(_unpack(root / COMMONROAD_ARCHIVE).rglob("*.xml"))
+    if not first_variant_only:
+        return files
+    seen: dict[str, Path] = {}
+    for f in files:  # USA_US101-<map>_<variant>_T-1.xml
+        stem = f.stem.split("_T-")[0]
+        map_id = stem.rsplit("_", 1)[0]
+        seen.setdefault(map_id, f)
+    return sorted(seen.values())
