@@ -1,0 +1,225 @@
+"""Traffic forecasting: IDM + MOBIL for all vehicles jointly, and constant velocity.
+
+The forecasting model of the paper's Table 3: the neighbours of a scene no longer replay their
+logs but are simulated from their step-0 states. Longitudinal motion is IDM toward the leader in
+the own lane (continuous-road search, bumper-to-bumper gaps); lane changes are MOBIL decisions
+taken every ``decision_period_s`` and executed as a smooth quintic lateral motion over
+``lane_change_s`` (about 3 s). The only Python loop is over time steps.
+
+Desired speed: by default each vehicle's v0 is its current (step-0) speed, so a free vehicle
+cruises and a blocked one has a MOBIL incentive to pass. The reference code implicitly used a
+fixed 15 m/s for its baseline ego (P4); pass ``v0=15.0`` to reproduce that.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .idm import BASELINE_IDM, IDMParams, MOBILParams, idm_acceleration, mobil_decide, \
+    neighbours_in_lanes
+from .road import Road
+from .types import DT_S, HORIZON_STEPS, Scene
+
+
+@dataclass
+class Forecast:
+    """Forecast states of N vehicles over ``steps`` steps: arrays (N, steps+1), index 0 = now."""
+
+    ids: np.ndarray               # (N,) int64
+    x: np.ndarray                 # m
+    y: np.ndarray                 # m (left positive)
+    vx: np.ndarray                # m/s
+    vy: np.ndarray | None = None  # m/s
+    dt_s: float = DT_S
+    model: str = "idm_mobil"
+    lane_changes: np.ndarray | None = None   # (N,) int, lane changes started per vehicle
+
+    @property
+    def steps(self) -> int:
+        return int(self.x.shape[1]) - 1
+
+
+@dataclass
+class FixedTraffic:
+    """Vehicles that are not simulated but take part as leaders/followers (e.g. logged traffic).
+
+    x, y, vx: (F, steps+1) [m, m, m/s]; present: (F, steps+1) bool; length: (F,) [m].
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    length: np.ndarray
+    present: np.ndarray | None = None
+
+
+def _smoothstep5(tau: np.ndarray) -> np.ndarray:
+    """Quintic 0->1 with zero end velocity and acceleration: 10t^3 - 15t^4 + 6t^5."""
+    t = np.clip(tau, 0.0, 1.0)
+    return t ** 3 * (10.0 - 15.0 * t + 6.0 * t * t)
+
+
+def _lane_centre_width(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre y and width of the nearest lane at (x, y); off the road: own y, median width."""
+    idx = road.lane_index(x, y)
+    ok = idx >= 0
+    ii = np.clip(idx, 0, None)
+    w_default = float(np.median(road.widths))
+    return np.where(ok, road.centres[ii], y), np.where(ok, road.widths[ii], w_default)
+
+
+def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
+                       length: np.ndarray, width: np.ndarray, road: Road,
+                       steps: int = HORIZON_STEPS, dt_s: float = DT_S,
+                       idm: IDMParams = BASELINE_IDM, mobil: MOBILParams = MOBILParams(),
+                       v0: float | np.ndarray | None = None, decision_period_s: float = 1.0,
+                       fixed: FixedTraffic | None = None, lane_change_s: float = 3.0,
+                       lane_changes: bool = True) -> Forecast:
+    """Simulate all given vehicles jointly with IDM + MOBIL from their current states.
+
+    ids, x, y [m], vx [m/s], length, width [m]: (N,) current states. v0: desired speed [m/s]
+    (scalar or (N,)); None = each vehicle's current speed. ``fixed``: optional non-reacting
+    vehicles (e.g. logged neighbours) that the simulated ones follow and must not cut off.
+    MOBIL runs at steps 0, P, 2P, ... (P = decision_period_s / dt_s) for vehicles not already
+    changing lane, toward drivable adjacent lanes only (``Road.adjacent_centres``). While a
+    vehicle changes lane it occupies both lanes and follows the closer of the two leaders.
+    """
+    ids = np.asarray(ids)
+    x0 = np.asarray(x, float).copy()
+    y0 = np.asarray(y, float).copy()
+    v = np.maximum(np.asarray(vx, float).copy(), 0.0)
+    lengths = np.asarray(length, float)
+    n = x0.shape[0]
+    v_des = v.copy() if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,)).copy()
+
+    n_fix = 0 if fixed is None else int(np.asarray(fixed.x).shape[0])
+    if n_fix:
+        fx = np.asarray(fixed.x, float)
+        fy = np.asarray(fixed.y, float)
+        fv = np.asarray(fixed.vx, float)
+        fp = (np.isfinite(fx) & np.isfinite(fy)) if fixed.present is None else \
+            np.asarray(fixed.present, bool) & np.isfinite(fx) & np.isfinite(fy)
+        if fx.shape[1] < steps + 1:
+            raise ValueError(f"fixed traffic has {fx.shape[1]} samples, need {steps + 1}")
+        pop_len = np.concatenate([lengths, np.asarray(fixed.length, float)])
+    else:
+        pop_len = lengths
+    sim_idx = np.arange(n)
+
+    X = np.empty((n, steps + 1)); Y = np.empty((n, steps + 1)); V = np.empty((n, steps + 1))
+    X[:, 0], Y[:, 0], V[:, 0] = x0, y0, v
+    xc, yc = x0.copy(), y0.copy()
+    changing = np.zeros(n, bool)
+    y_from = y0.copy(); y_to = np.full(n, np.nan); k_start = np.zeros(n, int)
+    n_lc = max(1, int(round(lane_change_s / dt_s)))
+    period = max(1, int(round(decision_period_s / dt_s)))
+    n_changes = np.zeros(n, int)
+
+    for k in range(steps):
+        if n_fix:
+            px = np.concatenate([xc, fx[:, k]]); py = np.concatenate([yc, fy[:, k]])
+            pv = np.concatenate([v, np.nan_to_num(fv[:, k])])
+            pv0 = np.concatenate([v_des, np.maximum(np.nan_to_num(fv[:, k]), 0.1)])
+            pres = np.concatenate([np.ones(n, bool), fp[:, k]])
+        else:
+            px, py, pv, pv0, pres = xc, yc, v, v_des, np.ones(n, bool)
+        also = np.concatenate([np.where(changing, y_to, np.nan), np.full(n_fix, np.nan)])
+        own_y, own_w = _lane_centre_width(road, xc, yc)
+
+        # --- longitudinal: IDM to the leader in the own lane (and the target lane when changing)
+        nb = neighbours_in_lanes(px, py, pop_len, own_y, own_w, query=sim_idx, present=pres,
+                                 also_in_lane_y=also)
+        lv = np.where(nb.leader_idx >= 0, pv[np.clip(nb.leader_idx, 0, None)], 0.0)
+        acc = idm_acceleration(v, v_des, nb.lead_gap, lv, idm)
+        if changing.any():
+            nb2 = neighbours_in_lanes(px, py, pop_len, np.where(changing, y_to, np.nan), own_w,
+                                      query=sim_idx, present=pres, also_in_lane_y=also)
+            lv2 = np.where(nb2.leader_idx >= 0, pv[np.clip(nb2.leader_idx, 0, None)], 0.0)
+            acc = np.minimum(acc, idm_acceleration(v, v_des, nb2.lead_gap, lv2, idm))
+
+        # --- lateral: MOBIL decisions every period for vehicles not changing lane
+        if lane_changes and k % period == 0:
+            left, right = road.adjacent_centres(xc, yc)
+            free = ~changing
+            dec = mobil_decide(px, py, pv, pv0, pop_len, sim_idx, own_y,
+                               np.where(free, left, np.nan), np.where(free, right, np.nan),
+                               own_w, idm, mobil, present=pres, also_in_lane_y=also)
+            start = dec.direction != 0
+            changing |= start
+            y_from = np.where(start, yc, y_from)
+            y_to = np.where(start, dec.target_y, y_to)
+            k_start = np.where(start, k, k_start)
+            n_changes += start
+
+        # --- integrate (ballistic, no reversing)
+        v_next = v + acc * dt_s
+        dx = np.where(v_next >= 0.0, v * dt_s + 0.5 * acc * dt_s ** 2,
+                      v ** 2 / (2.0 * np.maximum(-acc, 1e-9)))
+        xc = xc + dx
+        v = np.maximum(v_next, 0.0)
+        tau = (k + 1 - k_start) / n_lc
+        yc = np.where(changing, y_from + (y_to - y_from) * _smoothstep5(tau), yc)
+        done = changing & (tau >= 1.0)
+        yc = np.where(done, y_to, yc)
+        changing &= ~done
+        X[:, k + 1], Y[:, k + 1], V[:, k + 1] = xc, yc, v
+
+    vy = np.gradient(Y, dt_s, axis=1) if steps >= 1 else np.zeros_like(Y)
+    return Forecast(ids, X, Y, V, vy, dt_s, "idm_mobil", n_changes)
+
+
+def forecast_constant_velocity(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
+                               length: np.ndarray | None = None, width: np.ndarray | None = None,
+                               road: Road | None = None, steps: int = HORIZON_STEPS,
+                               dt_s: float = DT_S) -> Forecast:
+    """Constant velocity along the road: x = x0 + vx0 * t, y = y0 (length/width/road unused)."""
+    t = np.arange(steps + 1) * dt_s
+    x = np.asarray(x, float)[:, None]
+    vx = np.asarray(vx, float)[:, None]
+    X = x + vx * t[None, :]
+    Y = np.repeat(np.asarray(y, float)[:, None], steps + 1, axis=1)
+    V = np.repeat(vx, steps + 1, axis=1)
+    return Forecast(np.asarray(ids), X, Y, V, np.zeros_like(Y), dt_s, "constant_velocity",
+                    np.zeros(X.shape[0], int))
+
+
+def scene_with_forecast(scene: Scene, road: Road, model: str = "idm_mobil",
+                        ego: str = "constant_velocity", **kwargs) -> Scene:
+    """A copy of ``scene`` whose neighbours follow a forecast instead of their logs.
+
+    The neighbours present at step 0 are forecast from their step-0 states (x, y, vx) with
+    ``model`` ('idm_mobil' or 'constant_velocity'); the others are dropped. The result has all
+    kept neighbours present at every step. With model 'idm_mobil' and ``ego='constant_velocity'``
+    (default) the ego takes part as a non-reacting vehicle at its step-0 speed, so that its
+    followers do not drive through it; ``ego='ignore'`` leaves it out. The ego's own log (the
+    demonstration) is unchanged. kwargs go to :func:`forecast_idm_mobil`.
+    """
+    keep = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(scene.neighbour_x[:, 0])
+    ids = scene.neighbour_ids[keep]
+    x0, y0 = scene.neighbour_x[keep, 0], scene.neighbour_y[keep, 0]
+    vx0 = np.nan_to_num(scene.neighbour_vx[keep, 0])
+    L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
+    steps, dt = scene.steps, scene.dt_s
+    if model == "constant_velocity":
+        fc = forecast_constant_velocity(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt)
+    elif model == "idm_mobil":
+        fixed = None
+        if ego == "constant_velocity":
+            ego_fc = forecast_constant_velocity([scene.ego_id], [scene.ego_x[0]], [scene.ego_y[0]],
+                                                [scene.ego_vx[0]], steps=steps, dt_s=dt)
+            fixed = FixedTraffic(ego_fc.x, ego_fc.y, ego_fc.vx, np.array([scene.ego_length]))
+        elif ego != "ignore":
+            raise ValueError(f"ego must be 'constant_velocity' or 'ignore', not {ego!r}")
+        fc = forecast_idm_mobil(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt,
+                                fixed=fixed, **kwargs)
+    else:
+        raise ValueError(f"unknown forecast model {model!r} (idm_mobil | constant_velocity)")
+    idx = road.lane_index(fc.x, fc.y)
+    lane = np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0)
+    vy = fc.vy if fc.vy is not None else np.zeros_like(fc.y)
+    return replace(scene, scene_id=f"{scene.scene_id}+{model}", neighbour_ids=ids,
+                   neighbour_x=fc.x, neighbour_y=fc.y, neighbour_vx=fc.vx, neighbour_vy=vy,
+                   neighbour_present=np.ones(fc.x.shape, bool),
+                   neighbour_lane=lane.astype(scene.neighbour_lane.dtype, copy=False),
+                   neighbour_length=L, neighbour_width=W)

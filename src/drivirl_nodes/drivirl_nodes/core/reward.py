@@ -1,0 +1,199 @@
+"""Linear reward on normalized trajectory features, its Boltzmann policy, and the weights files.
+
+r_j = sum_k theta_k * f_jk / scale_k. Scales are the per-feature maxima over all training entries
+(candidates and human), guarded by eps, with the collision scale forced to 1 so that the fixed
+collision weight (-10) applies to the raw 0/1 flag (P5, P17). Probabilities are a log-sum-exp
+softmax. Weights files (``config/weights/<driver>.yaml``)::
+
+    driver_id: general            # or a vehicle id
+    feature_names: [speed, abs_ax, ...]
+    weights: [...]                # same length and order
+    feature_scales: [...]         # > 0
+    summary: {scenes: 27, log_likelihood: -2.1, ...}
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import yaml
+from scipy.special import logsumexp
+
+from .errors import ConfigError
+
+DEFAULT_FEATURE_NAMES = ('speed', 'abs_ax', 'abs_ay', 'abs_jerk_x', 'front_risk', 'rear_risk',
+                         'collision', 'interaction')
+COLLISION_NAME = 'collision'
+
+
+def known_feature_names() -> tuple[str, ...]:
+    """The feature registry (core/features.py FEATURE_NAMES when importable)."""
+    try:
+        from .features import FEATURE_NAMES  # noqa: PLC0415
+        return tuple(FEATURE_NAMES)
+    except Exception:  # features module absent or not importable: the paper's 8 features
+        return DEFAULT_FEATURE_NAMES
+
+
+@dataclass
+class RewardWeights:
+    """Learned linear reward: weights apply to features divided by feature_scales."""
+
+    driver_id: str
+    feature_names: tuple[str, ...]
+    weights: np.ndarray           # (K,)
+    feature_scales: np.ndarray    # (K,) > 0
+    summary: dict = field(default_factory=dict)
+
+    def index(self, name: str) -> int:
+        return self.feature_names.index(name)
+
+
+def feature_scales_from(features: np.ndarray | Iterable[np.ndarray], eps: float = 1e-6,
+                        feature_names: tuple[str, ...] | None = None) -> np.ndarray:
+    """(K,) per-feature max |f| over all entries of all scenes, at least eps; collision = 1.
+
+    features: an array (..., K) or a list of (M_s, K) arrays (one per scene, human included).
+    """
+    if isinstance(features, np.ndarray):
+        flat = features.reshape(-1, features.shape[-1])
+    else:
+        flat = np.concatenate([np.asarray(f, float).reshape(-1, np.shape(f)[-1]) for f in features])
+    flat = np.asarray(flat, float)
+    scales = np.max(np.abs(np.nan_to_num(flat, nan=0.0)), axis=0) if flat.size else \
+        np.zeros(flat.shape[-1])
+    scales = np.maximum(scales, eps)
+    names = known_feature_names() if feature_names is None else tuple(feature_names)
+    if len(names) == scales.shape[0] and COLLISION_NAME in names:
+        scales[names.index(COLLISION_NAME)] = 1.0
+    return scales
+
+
+def normalize(features: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """Features divided by their scales (broadcast over the last axis)."""
+    return np.asarray(features, float) / np.asarray(scales, float)
+
+
+def rewards(features: np.ndarray, weights: RewardWeights | np.ndarray) -> np.ndarray:
+    """(..., M) rewards. With RewardWeights the raw features are normalized by its scales;
+    with a plain (K,) array the features are taken as already normalized."""
+    if isinstance(weights, RewardWeights):
+        return normalize(features, weights.feature_scales) @ weights.weights
+    return np.asarray(features, float) @ np.asarray(weights, float)
+
+
+def probabilities(r: np.ndarray, temperature: float = 1.0, mask: np.ndarray | None = None,
+                  axis: int = -1) -> np.ndarray:
+    """Boltzmann probabilities exp(r/T) / sum exp(r/T) via log-sum-exp; masked-out entries get 0."""
+    z = np.asarray(r, float) / float(temperature)
+    if mask is not None:
+        z = np.where(mask, z, -np.inf)
+    return np.exp(z - logsumexp(z, axis=axis, keepdims=True))
+
+
+# ---- YAML I/O ------------------------------------------------------------------------------
+def _plain(obj):
+    """Summary values as YAML-safe Python types."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def save_weights(w: RewardWeights, path: str | Path) -> Path:
+    """Write a weights file (creates the directory); returns the path."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"driver_id": str(w.driver_id), "feature_names": list(w.feature_names),
+           "weights": [float(v) for v in np.asarray(w.weights, float)],
+           "feature_scales": [float(v) for v in np.asarray(w.feature_scales, float)],
+           "summary": _plain(w.summary or {})}
+    with open(p, "w") as fh:
+        yaml.safe_dump(doc, fh, sort_keys=False)
+    return p
+
+
+def _float_list(doc: dict, key: str, n: int, path: str) -> np.ndarray:
+    val = doc[key]
+    if not isinstance(val, (list, tuple)):
+        raise ConfigError(f"{key} must be a list of numbers", path=path, field=key)
+    if len(val) != n:
+        raise ConfigError(f"{key} has {len(val)} values but feature_names has {n}",
+                          path=path, field=key)
+    try:
+        arr = np.array([float(v) for v in val], dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} must hold numbers", path=path, field=key) from None
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ConfigError(f"non-finite value at index {int(bad[0])}", path=path,
+                          field=f"{key}[{int(bad[0])}]")
+    return arr
+
+
+def load_weights(path: str | Path, expected_names: tuple[str, ...] | None = None) -> RewardWeights:
+    """Read and validate a weights file; every problem is a ConfigError naming file and field.
+
+    Checks: YAML mapping with driver_id, feature_names, weights, feature_scales; feature names
+    known (registry), unique, and equal to ``expected_names`` when given (missing/extra named);
+    weights and scales finite with one value per feature; scales > 0.
+    """
+    p = str(path)
+    try:
+        with open(path) as fh:
+            doc = yaml.safe_load(fh)
+    except FileNotFoundError:
+        raise ConfigError("weights file not found", path=p) from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"invalid YAML: {exc}", path=p) from None
+    if not isinstance(doc, dict):
+        raise ConfigError("weights file must be a mapping", path=p)
+    for key in ("driver_id", "feature_names", "weights", "feature_scales"):
+        if key not in doc:
+            raise ConfigError("missing field", path=p, field=key)
+    names = doc["feature_names"]
+    if not isinstance(names, (list, tuple)) or not all(isinstance(s, str) for s in names):
+        raise ConfigError("feature_names must be a list of strings", path=p, field="feature_names")
+    known = known_feature_names()
+    unknown = [s for s in names if s not in known]
+    if unknown:
+        raise ConfigError(f"unknown feature name(s) {unknown} (known: {list(known)})",
+                          path=p, field="feature_names")
+    if len(set(names)) != len(names):
+        raise ConfigError("duplicate feature names", path=p, field="feature_names")
+    if expected_names is not None:
+        missing = [s for s in expected_names if s not in names]
+        extra = [s for s in names if s not in expected_names]
+        if missing or extra:
+            raise ConfigError(f"feature names differ from expected: missing {missing}, "
+                              f"extra {extra}", path=p, field="feature_names")
+    weights = _float_list(doc, "weights", len(names), p)
+    scales = _float_list(doc, "feature_scales", len(names), p)
+    if np.any(scales <= 0):
+        i = int(np.flatnonzero(scales <= 0)[0])
+        raise ConfigError("feature scales must be > 0", path=p, field=f"feature_scales[{i}]")
+    summary = doc.get("summary") or {}
+    if not isinstance(summary, dict):
+        raise ConfigError("summary must be a mapping", path=p, field="summary")
+    return RewardWeights(str(doc["driver_id"]), tuple(names), weights, scales, summary)
+
+
+def resolve_weights_path(weights_dir: str | Path, driver_id: str | int) -> Path:
+    """``<dir>/<driver>.yaml`` if it exists, else ``<dir>/general.yaml``, else ConfigError."""
+    d = Path(weights_dir)
+    for cand in (d / f"{driver_id}.yaml", d / "general.yaml"):
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"no weights for driver {driver_id!r} and no general.yaml", path=str(d))
+
+
+def resolve_weights(weights_dir: str | Path, driver_id: str | int) -> RewardWeights:
+    """Personalized weights of ``driver_id`` if present, else the general ones (validated)."""
+    return load_weights(resolve_weights_path(weights_dir, driver_id))

@@ -1,0 +1,250 @@
+"""Polynomial trajectory sampler (paper Sec. III-B, IV-A; reference §2).
+
+A candidate is a *reference* trajectory: a longitudinal quartic x(t) from the ego's initial
+state to a target speed, and a lateral quintic y(t) to a target lateral position, both over the
+horizon T. The environment model (``core.environment``) tracks it with the ego controller; the
+polynomial itself is never the executed trajectory.
+
+Road frame: x along travel, y to the LEFT (REP-103). Lateral decisions: -1 right lane, 0 keep,
++1 left lane. Candidate order: lateral-major (left, keep, right, as the reference), target
+speeds ascending within each lateral decision.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from .road import Road
+from .types import DT_S, Scene
+
+LATERAL_ORDER = (1, 0, -1)  # left, keep, right
+
+
+def _default_offsets() -> np.ndarray:
+    return np.arange(-5.0, 5.5, 1.0)  # the paper's [v-5, v+5] at 1 m/s: 11 speeds
+
+
+@dataclass
+class SamplingConfig:
+    """Sampling space of the planner.
+
+    speed_offsets_mps: target speeds are v0 + offsets, clipped at 0 (duplicates after clipping
+    are dropped when ``dedupe_speeds``). ``paper_code_speeds`` replaces that by the reference's
+    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, P22). Lateral targets: the current y (keep)
+    plus the left/right lane centres that exist (P19 clean); ``all_lateral=True`` always samples
+    three, a missing lane at own lane centre +/- own lane width (reference: off-road). Gaussian
+    noise of ``lateral_noise_std_m`` is added to every sampled lateral target (reference 0.2 m,
+    P11), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
+    """
+
+    horizon_s: float = 5.0
+    dt_s: float = DT_S
+    speed_offsets_mps: np.ndarray = field(default_factory=_default_offsets)
+    paper_code_speeds: bool = False
+    n_paper_speeds: int = 10
+    dedupe_speeds: bool = True
+    all_lateral: bool = False
+    lateral_noise_std_m: float = 0.0
+    seed: int = 0
+    axe_mps2: float = 0.0
+    vye_mps: float = 0.0
+    aye_mps2: float = 0.0
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.horizon_s / self.dt_s))
+
+    @classmethod
+    def clean(cls, **kw) -> "SamplingConfig":
+        """Our planner default: 11 speeds, only available lanes, no noise (up to 33 candidates)."""
+        return cls(**kw)
+
+    @classmethod
+    def paper_code(cls, **kw) -> "SamplingConfig":
+        """The reference code: 10 speeds, always 3 lateral targets, N(0, 0.2 m) noise (30)."""
+        base = dict(paper_code_speeds=True, all_lateral=True, lateral_noise_std_m=0.2)
+        base.update(kw)
+        return cls(**base)
+
+
+@dataclass
+class Candidates:
+    """M reference trajectories sampled at t (S+1,), coefficients in ascending powers of t."""
+
+    target_vx: np.ndarray   # (M,) m/s
+    target_y: np.ndarray    # (M,) m (noise included)
+    lateral: np.ndarray     # (M,) int8: -1 right, 0 keep, +1 left
+    t: np.ndarray           # (S+1,) s
+    x: np.ndarray           # (M, S+1) m
+    y: np.ndarray           # (M, S+1) m
+    vx: np.ndarray          # (M, S+1) m/s
+    vy: np.ndarray          # (M, S+1) m/s
+    ax: np.ndarray          # (M, S+1) m/s^2
+    ay: np.ndarray          # (M, S+1) m/s^2
+    coeff_x: np.ndarray     # (M, 5)
+    coeff_y: np.ndarray     # (M, 6)
+    is_human: np.ndarray | None = None  # (M,) bool; False for sampled candidates
+
+    def __post_init__(self) -> None:
+        if self.is_human is None:
+            self.is_human = np.zeros(self.target_vx.shape[0], dtype=bool)
+
+    def __len__(self) -> int:
+        return int(self.target_vx.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.t.shape[0]) - 1
+
+    def subset(self, idx: np.ndarray) -> "Candidates":
+        """The candidates at ``idx`` (index array or bool mask)."""
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = v if f.name == "t" else v[idx]
+        return Candidates(**kw)
+
+
+def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
+    """Stack two candidate sets sampled on the same time grid (e.g. sampled + human)."""
+    if a.t.shape != b.t.shape or not np.allclose(a.t, b.t):
+        raise ValueError("candidate sets have different time grids")
+    kw = {}
+    for f in fields(a):
+        kw[f.name] = a.t if f.name == "t" else np.concatenate([getattr(a, f.name), getattr(b, f.name)])
+    return Candidates(**kw)
+
+
+# ---- polynomials ---------------------------------------------------------------------------
+def _deriv_row(power: np.ndarray, order: int, T: np.ndarray) -> np.ndarray:
+    """d^order/dt^order of t^power at T: (M, len(power))."""
+    p = power.astype(float)
+    fac = np.ones_like(p)
+    for j in range(order):
+        fac = fac * np.maximum(p - j, 0.0)
+    expo = np.maximum(p - order, 0.0)
+    return fac[None, :] * T[:, None] ** expo[None, :]
+
+
+def _end_system(head: np.ndarray, orders: tuple[int, ...], targets: np.ndarray, T: np.ndarray,
+                n_coeff: int) -> np.ndarray:
+    """Coefficients (M, n_coeff): c_0..c_{h-1} = head, the rest solved so that the end
+    derivatives of the listed orders equal ``targets`` (M, len(orders)) at t = T."""
+    M, h = head.shape
+    free = np.arange(h, n_coeff)
+    fixed = np.arange(h)
+    A = np.stack([_deriv_row(free, o, T) for o in orders], axis=1)          # (M, r, r)
+    known = np.stack([(_deriv_row(fixed, o, T) * head).sum(-1) for o in orders], axis=1)
+    tail = np.linalg.solve(A, (targets - known)[..., None])[..., 0]
+    return np.concatenate([head, tail], axis=1)
+
+
+def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
+    """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
+
+    All arguments broadcast to (M,). End position is free (quartic, 2x2 systems).
+    """
+    x0, vx0, ax0, vxe, axe, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
+                                                      for a in (x0, vx0, ax0, vxe, axe, T)))
+    head = np.stack([x0, vx0, ax0 / 2.0], axis=1)
+    return _end_system(head, (1, 2), np.stack([vxe, axe], axis=1), T, 5)
+
+
+def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
+    """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T (3x3)."""
+    y0, vy0, ay0, ye, vye, aye, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
+                                                          for a in (y0, vy0, ay0, ye, vye, aye, T)))
+    head = np.stack([y0, vy0, ay0 / 2.0], axis=1)
+    return _end_system(head, (0, 1, 2), np.stack([ye, vye, aye], axis=1), T, 6)
+
+
+def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
+    """Evaluate the ``order``-th derivative of the polynomials (M, n) at times t (S,) -> (M, S)."""
+    n = coeff.shape[1]
+    powers = np.arange(n)
+    fac = np.ones(n)
+    for j in range(order):
+        fac = fac * np.maximum(powers - j, 0)
+    expo = np.maximum(powers - order, 0)
+    basis = fac[:, None] * np.asarray(t, float)[None, :] ** expo[:, None]   # (n, S)
+    return coeff @ basis
+
+
+def _build(coeff_x: np.ndarray, coeff_y: np.ndarray, target_vx, target_y, lateral,
+           config: SamplingConfig, is_human: bool) -> Candidates:
+    t = np.arange(config.steps + 1) * config.dt_s
+    M = coeff_x.shape[0]
+    return Candidates(
+        target_vx=np.asarray(target_vx, float), target_y=np.asarray(target_y, float),
+        lateral=np.asarray(lateral, dtype=np.int8), t=t,
+        x=poly_eval(coeff_x, t), y=poly_eval(coeff_y, t),
+        vx=poly_eval(coeff_x, t, 1), vy=poly_eval(coeff_y, t, 1),
+        ax=poly_eval(coeff_x, t, 2), ay=poly_eval(coeff_y, t, 2),
+        coeff_x=coeff_x, coeff_y=coeff_y, is_human=np.full(M, is_human))
+
+
+def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
+    """Target longitudinal speeds [m/s] for an initial speed v0, ascending, all >= 0."""
+    if config.paper_code_speeds:
+        return np.linspace(max(v0 - 5.0, 0.0), v0 + 5.0, config.n_paper_speeds)
+    v = np.maximum(v0 + np.asarray(config.speed_offsets_mps, float), 0.0)
+    return np.unique(v) if config.dedupe_speeds else np.sort(v)
+
+
+def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(targets y [m], decisions int8) in the order left, keep, right; unavailable lanes dropped
+    unless ``all_lateral`` (then own centre +/- own width, as the reference)."""
+    x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
+    left, right = (float(v) for v in road.adjacent_centres(np.array(x0), np.array(y0)))
+    if config.all_lateral:
+        idx = int(road.lane_index(np.array(x0), np.array(y0)))
+        c = road.centres[idx] if idx >= 0 else y0
+        w = road.widths[idx] if idx >= 0 else float(np.median(road.widths))
+        left = c + w if np.isnan(left) else left
+        right = c - w if np.isnan(right) else right
+    ys, decs = [], []
+    for dec, yy in zip(LATERAL_ORDER, (left, y0, right)):
+        if not np.isnan(yy):
+            ys.append(yy)
+            decs.append(dec)
+    return np.array(ys), np.array(decs, dtype=np.int8)
+
+
+def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = None,
+                      rng: np.random.Generator | None = None) -> Candidates:
+    """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0)."""
+    config = config or SamplingConfig()
+    if rng is None:
+        rng = np.random.default_rng(config.seed)
+    speeds = target_speeds(float(scene.ego_vx[0]), config)
+    ys, decs = lateral_targets(scene, road, config)
+    ty = np.repeat(ys, speeds.size)
+    lat = np.repeat(decs, speeds.size)
+    tv = np.tile(speeds, ys.size)
+    if config.lateral_noise_std_m > 0:
+        ty = ty + rng.normal(0.0, config.lateral_noise_std_m, size=ty.shape)
+    T = config.horizon_s
+    cx = quartic_longitudinal(scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], tv,
+                              config.axe_mps2, T)
+    cy = quintic_lateral(scene.ego_y[0], scene.ego_vy[0], scene.ego_ay[0], ty,
+                         config.vye_mps, config.aye_mps2, T)
+    return _build(cx, cy, tv, ty, lat, config, is_human=False)
+
+
+def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
+    """The demonstration re-expressed as a polynomial (M=1), from the same start state to the
+    logged end state at T: y_e = ego_y[S_T], v_xe = ego_vx[S_T] (smoothed derivative, P9),
+    end derivatives as the sampled candidates. No noise."""
+    config = config or SamplingConfig()
+    k = min(config.steps, scene.steps)
+    ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
+    y0 = float(scene.ego_y[0])
+    dec = 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
+    T = config.horizon_s
+    cx = quartic_longitudinal(scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], vxe,
+                              config.axe_mps2, T)
+    cy = quintic_lateral(scene.ego_y[0], scene.ego_vy[0], scene.ego_ay[0], ye,
+                         config.vye_mps, config.aye_mps2, T)
+    return _build(cx, cy, [vxe], [ye], [dec], config, is_human=True)
