@@ -69,6 +69,28 @@ def _lane_centre_width(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.nda
     return np.where(ok, road.centres[ii], y), np.where(ok, road.widths[ii], w_default)
 
 
+def adjacent_lane_centres(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) centre y [m] of the drivable lanes next to the nearest lane at (x, y), NaN
+    where none. A neighbour lane is one lane width (within 25 %) away and its x range holds x.
+
+    (Same rule as ``Road.adjacent_centres``, computed here with an inf-padded reduction.)
+    """
+    x = np.asarray(x, float)
+    idx = road.lane_index(x, y)
+    c, w = road.centres, road.widths
+    ii = np.clip(idx, 0, None)
+    own_c = np.where(idx >= 0, c[ii], np.nan)[..., None]
+    own_w = np.where(idx >= 0, w[ii], np.nan)[..., None]
+    xx = x[..., None]
+    ok = (xx >= road.x_starts) & (xx <= road.x_ends) & road.drivable
+    d = c - own_c
+    left_ok = ok & (np.abs(d - own_w) <= 0.25 * own_w)
+    right_ok = ok & (np.abs(d + own_w) <= 0.25 * own_w)
+    left = np.where(left_ok, c, -np.inf).max(axis=-1)
+    right = np.where(right_ok, c, np.inf).min(axis=-1)
+    return np.where(np.isfinite(left), left, np.nan), np.where(np.isfinite(right), right, np.nan)
+
+
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
                        length: np.ndarray, width: np.ndarray, road: Road,
                        steps: int = HORIZON_STEPS, dt_s: float = DT_S,
@@ -82,7 +104,7 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
     (scalar or (N,)); None = each vehicle's current speed. ``fixed``: optional non-reacting
     vehicles (e.g. logged neighbours) that the simulated ones follow and must not cut off.
     MOBIL runs at steps 0, P, 2P, ... (P = decision_period_s / dt_s) for vehicles not already
-    changing lane, toward drivable adjacent lanes only (``Road.adjacent_centres``). While a
+    changing lane, toward drivable adjacent lanes only (:func:`adjacent_lane_centres`). While a
     vehicle changes lane it occupies both lanes and follows the closer of the two leaders.
     """
     ids = np.asarray(ids)
@@ -140,7 +162,7 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
 
         # --- lateral: MOBIL decisions every period for vehicles not changing lane
         if lane_changes and k % period == 0:
-            left, right = road.adjacent_centres(xc, yc)
+            left, right = adjacent_lane_centres(road, xc, yc)
             free = ~changing
             dec = mobil_decide(px, py, pv, pv0, pop_len, sim_idx, own_y,
                                np.where(free, left, np.nan), np.where(free, right, np.nan),

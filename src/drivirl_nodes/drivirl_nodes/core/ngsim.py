@@ -295,8 +295,8 @@ def _check_chunk(chunk: pd.DataFrame, line_no: np.ndarray, spath: str, path: Pat
         if n_found < n_expected:
             col = list(chunk.columns)[n_found]
             if line == _count_lines(path):
-                msg = (f"truncated last line: {n_found} of {n_expected} fields, "
-                       f"cut before {col}")
+                msg = (f"truncated last line: only {n_found} of {n_expected} fields, "
+                       f"{col} onwards missing")
             else:
                 msg = f"wrong column count: expected {n_expected} fields, found {n_found}"
         else:

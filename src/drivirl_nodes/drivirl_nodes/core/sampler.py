@@ -11,6 +11,7 @@ speeds ascending within each lateral decision.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -192,12 +193,30 @@ def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
     return np.unique(v) if config.dedupe_speeds else np.sort(v)
 
 
+def adjacent_centres(road: Road, x: float, y: float) -> tuple[float, float]:
+    """(left, right) centre y [m] of the drivable lanes next to the nearest lane at (x, y), NaN
+    if none. Same rule as ``Road.adjacent_centres`` (centre one own-lane width away, within 25 %,
+    x range holds x); written here because that method's ``max`` over NaN-filled rows returns
+    NaN for every query (reported to the road owner)."""
+    idx = int(road.lane_index(np.array(float(x)), np.array(float(y))))
+    if idx < 0:
+        return math.nan, math.nan
+    c, w = road.centres, road.widths
+    ok = (road.x_starts <= x) & (x <= road.x_ends) & road.drivable
+    d = c - c[idx]
+    left_ok = ok & (np.abs(d - w[idx]) <= 0.25 * w[idx])
+    right_ok = ok & (np.abs(d + w[idx]) <= 0.25 * w[idx])
+    left = float(c[left_ok].max()) if left_ok.any() else math.nan
+    right = float(c[right_ok].min()) if right_ok.any() else math.nan
+    return left, right
+
+
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
                     ) -> tuple[np.ndarray, np.ndarray]:
     """(targets y [m], decisions int8) in the order left, keep, right; unavailable lanes dropped
     unless ``all_lateral`` (then own centre +/- own width, as the reference)."""
     x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
-    left, right = (float(v) for v in road.adjacent_centres(np.array(x0), np.array(y0)))
+    left, right = adjacent_centres(road, x0, y0)
     if config.all_lateral:
         idx = int(road.lane_index(np.array(x0), np.array(y0)))
         c = road.centres[idx] if idx >= 0 else y0

@@ -1,0 +1,85 @@
+#!/usr/bin/env python3
+"""Main job: replay traffic as ROS 2 topics and record it to a bag.
+
+    python3 ros2_ws/drivirl.py replay                       # embedded synthetic default (no data needed)
+    DRIVIRL_DATA=../shared/data/ngsim python3 ros2_ws/drivirl.py replay   # real NGSIM (I-80 file)
+    python3 ros2_ws/drivirl.py replay --source FILE.txt|FILE.xml --rate 20 --bag mybag
+
+Starts the recorder and the replay node as separate processes, waits for the replay to end
+(or Ctrl-C), stops the recorder cleanly and prints where the bag is and what it holds.
+Run through ros2_ws/drivirl.py, which provides the environment.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from drivirl_nodes import launch
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="drivirl.py replay", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA", ""),
+                    help="data directory or file (default $DRIVIRL_DATA; empty = synthetic default)")
+    ap.add_argument("--source", default="", help="a specific file (overrides --data)")
+    ap.add_argument("--location", default="", help="road description (us-101, i-80)")
+    ap.add_argument("--rate", type=float, default=10.0, help="x real time (default 10; 0 = as fast as acknowledged)")
+    ap.add_argument("--start", type=float, default=0.0, help="start offset [s]")
+    ap.add_argument("--duration", type=float, default=0.0, help="duration [s], 0 = all")
+    ap.add_argument("--vehicles", type=int, nargs="*", default=[], help="only these vehicle ids")
+    ap.add_argument("--loop", action="store_true")
+    ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>)")
+    ap.add_argument("--no-record", action="store_true", help="replay only")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str]) -> int:
+    a = parse(argv)
+    source = a.source or a.data
+    synthetic = not source
+    bag = a.bag or datetime.now().strftime("replay_%Y%m%d_%H%M%S")
+    label = "synthetic (drivirl generated, not NGSIM)" if synthetic else f"NGSIM-derived: {source}"
+    print(f"[drivirl] source: {label}", flush=True)
+    procs = []
+    rec = None
+    try:
+        if not a.no_record:
+            rec = launch.start("recorder", {"bag_name": bag, "metadata": [
+                f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
+            procs.append(rec)
+        rep = launch.start("replay", {
+            "source": str(source), "location": a.location, "rate": a.rate,
+            "start_offset_s": a.start, "duration_s": a.duration,
+            "vehicle_ids": a.vehicles or [0], "loop": a.loop,
+            "wait_for_subscribers": 0 if a.no_record else 1})
+        procs.append(rep)
+        rc = rep.wait()
+        if rc != 0:
+            print(f"[drivirl] replay exited with code {rc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        rc = 130
+        print("[drivirl] Ctrl-C: stopping", flush=True)
+    finally:
+        launch.stop(procs)
+    if rec is not None:
+        path = launch.ROOT / "bags" / bag
+        if (path / "metadata.yaml").exists():
+            from drivirl_nodes.bagio import open_reader
+            reader = open_reader(path)
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            reader.close()
+            print(f"[drivirl] bag {path}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())),
+                  flush=True)
+        else:
+            print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+            rc = rc or 1
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,284 @@
+"""Bag I/O: rosbag2 directories (metadata.yaml + MCAP) written with ``rosbags``, read back with
+``rosbags.highlevel.AnyReader``, recovered after a crash with the ``mcap`` stream reader.
+
+- Full ros2msg definitions (with dependencies) are embedded for every topic, so rosbags,
+  mcap_ros2 and Foxglove decode the bag without drivirl.
+- Payloads are trimmed to their CDR content (Fast CDR can append uninitialized padding when
+  float64 sequences are empty, which rosbags rejects; ROS2_FROM_PYPI.md).
+- Every closed chunk is flushed to the OS, so a ``kill -9`` loses at most the open chunk;
+  ``recover_bag`` rebuilds a complete bag from the chunks that made it to disk.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivirl_nodes.core.errors import DataError
+
+MSGS_DIR = Path(__file__).resolve().parents[2] / "drivirl_msgs" / "msg"
+TRAFFIC_TOPIC = "/traffic"
+SNAPSHOT_TYPE = "drivirl_msgs/msg/TrafficSnapshot"
+CHUNK_MAX_AGE_S = 1.0  # close (and flush) the open chunk at least this often
+
+
+def make_typestore():
+    """rosbags typestore: ROS 2 Jazzy standard types plus drivirl_msgs from their .msg files."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for f in sorted(MSGS_DIR.glob("*.msg")):
+        types.update(get_types_from_msg(f.read_text(), f"drivirl_msgs/msg/{f.stem}"))
+    store.register(types)
+    return store
+
+
+def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
+    """The CDR payload without trailing padding beyond 4-byte alignment."""
+    raw = bytes(raw)
+    msgdef = store.get_msgdef(typename)
+    func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+    _, pos = func(raw[4:], 0, msgdef.cls, store)
+    end = 4 + pos
+    end += (-end) % 4
+    if end >= len(raw):
+        return raw
+    return raw[:end]
+
+
+def qos_to_rosbags(profile):
+    """rclpy QoSProfile -> rosbags Qos (for the bag's offered_qos_profiles)."""
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                    QosTime)
+
+    def dur(d):
+        ns = getattr(d, "nanoseconds", 0)
+        if ns <= 0 or ns >= 2**63 - 1:
+            return QosTime(sec=2147483647, nsec=4294967295)
+        return QosTime(sec=ns // 10**9, nsec=ns % 10**9)
+    return Qos(history=QosHistory(int(profile.history)), depth=int(profile.depth),
+               reliability=QosReliability(int(profile.reliability)),
+               durability=QosDurability(int(profile.durability)),
+               deadline=dur(profile.deadline), lifespan=dur(profile.lifespan),
+               liveliness=QosLiveliness(int(profile.liveliness)),
+               liveliness_lease_duration=dur(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+class BagWriter:
+    """A rosbag2 (MCAP, version 9) bag directory being written. Context manager.
+
+    ``write`` takes serialized CDR bytes (e.g. from a raw rclpy subscription or
+    ``rclpy.serialization.serialize_message``).
+    """
+
+    def __init__(self, path: str | Path, custom_data: dict[str, str] | None = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.path = Path(path)
+        if self.path.exists():
+            raise FileExistsError(f"bag {self.path} exists already; choose another name")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.store = make_typestore()
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        for k, v in (custom_data or {}).items():
+            self._writer.set_custom_data(str(k), str(v))
+        self._writer.open()
+        self._connections: dict[str, tuple[object, str]] = {}
+        self._chunk_opened = time.monotonic()
+        self._chunks_flushed = 0
+        self.counts: dict[str, int] = {}
+        self.closed = False
+
+    def add_topic(self, topic: str, msgtype: str, qos_profiles=()) -> None:
+        """Register a topic; msgtype like 'drivirl_msgs/msg/TrafficSnapshot'. QoS: rclpy profiles."""
+        if topic in self._connections:
+            return
+        offered = [qos_to_rosbags(q) for q in qos_profiles]
+        conn = self._writer.add_connection(topic, msgtype, typestore=self.store,
+                                           offered_qos_profiles=offered)
+        self._connections[topic] = (conn, msgtype)
+        self.counts[topic] = 0
+
+    def has_topic(self, topic: str) -> bool:
+        return topic in self._connections
+
+    def write(self, topic: str, t_ns: int, raw: bytes | memoryview) -> None:
+        conn, msgtype = self._connections[topic]
+        self._writer.write(conn, int(t_ns), cdr_content(raw, msgtype, self.store))
+        self.counts[topic] += 1
+        self._flush_closed_chunks()
+
+    def _flush_closed_chunks(self, force: bool = False) -> None:
+        storage = getattr(self._writer, "storage", None)
+        chunks = getattr(storage, "chunks", None)
+        if storage is None or chunks is None:
+            return
+        if (force or time.monotonic() - self._chunk_opened > CHUNK_MAX_AGE_S) and \
+                storage.chunk.bio.tell():
+            storage.close_chunk()
+        if len(chunks) != self._chunks_flushed:
+            storage.bio.flush()
+            self._chunks_flushed = len(chunks)
+            self._chunk_opened = time.monotonic()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_messages(path: str | Path, items, custom_data=None) -> Path:
+    """Write (topic, msgtype, t_ns, rclpy_message) items to a new bag (tests, tools)."""
+    from rclpy.serialization import serialize_message
+    with BagWriter(path, custom_data) as bag:
+        for topic, msgtype, t_ns, msg in items:
+            bag.add_topic(topic, msgtype)
+            bag.write(topic, t_ns, serialize_message(msg))
+    return Path(path)
+
+
+# ---- reading ---------------------------------------------------------------------------------------
+def _mcap_files(path: Path) -> list[Path]:
+    return sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+
+
+def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
+    """Rebuild a complete bag from a bag directory whose writer died (no metadata.yaml).
+
+    Reads the MCAP stream record by record until the first incomplete record, and writes every
+    message found into ``out`` (default ``<path>.recovered``). The original is left untouched.
+    Returns the path of the readable bag.
+    """
+    from mcap.exceptions import McapError
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message, Schema
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    path = Path(path)
+    out = Path(out) if out else path.with_name(path.name + ".recovered")
+    if (out / "metadata.yaml").exists():
+        return out
+    files = _mcap_files(path)
+    if not files:
+        raise DataError("no .mcap file in the bag directory", path=str(path))
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[tuple[int, int, bytes]] = []
+    truncated = False
+    for f in files:
+        with open(f, "rb") as fh:
+            try:
+                for rec in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Message):
+                        messages.append((rec.channel_id, rec.log_time, bytes(rec.data)))
+            except (McapError, EOFError, ValueError, OSError, Exception):  # cut mid-record
+                truncated = True
+    if not channels:
+        raise DataError("bag holds no complete chunk (nothing recoverable)", path=str(path))
+    from rosbags.rosbag2.storage_mcap import get_qos
+    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_custom_data("drivirl.recovered_from", str(path))
+    writer.set_custom_data("drivirl.truncated", str(truncated).lower())
+    writer.open()
+    conns = {}
+    for cid, ch in channels.items():
+        sch = schemas[ch.schema_id]
+        qos = get_qos(ch.metadata.get("offered_qos_profiles", "").encode()) \
+            if ch.metadata.get("offered_qos_profiles") else ()
+        conns[cid] = writer.add_connection(ch.topic, sch.name, msgdef=sch.data.decode(),
+                                           rihs01=ch.metadata.get("topic_type_hash", "RIHS01_" + "0" * 64),
+                                           offered_qos_profiles=qos)
+    for cid, t, data in sorted(messages, key=lambda m: m[1]):
+        if cid in conns:
+            writer.write(conns[cid], t, data)
+    writer.close()
+    return out
+
+
+def readable_bag(path: str | Path) -> Path:
+    """The path of a readable bag for ``path``: itself, or its recovery when the writer died."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError("bag not found", path=str(path))
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        return recover_bag(path)
+    return path
+
+
+@dataclass
+class BagContents:
+    topics: dict[str, str]          # topic -> msgtype
+    counts: dict[str, int]
+    custom_data: dict[str, str]
+    path: Path
+
+
+def open_reader(path: str | Path):
+    """AnyReader over a (possibly recovered) bag, with drivirl types as the default typestore."""
+    from rosbags.highlevel import AnyReader
+    p = readable_bag(path)
+    try:
+        reader = AnyReader([p], default_typestore=make_typestore())
+        reader.open()
+    except Exception as exc:  # rosbags raises several types; name the bag
+        raise DataError(f"cannot open bag: {exc}", path=str(p)) from None
+    return reader
+
+
+def read_snapshots(path: str | Path, topic: str = TRAFFIC_TOPIC):
+    """Every TrafficSnapshot on ``topic`` in a bag, as conversions.Snapshot, in log-time order.
+
+    DataError when the bag has no such topic, or the topic carries another type.
+    """
+    from drivirl_nodes.conversions import snapshot_from_msg
+    reader = open_reader(path)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            have = sorted({c.topic for c in reader.connections}) or ["(no topics)"]
+            raise DataError(f"bag has no {topic} topic (topics: {', '.join(have)})", path=str(path))
+        bad = [c.msgtype for c in conns if c.msgtype != SNAPSHOT_TYPE]
+        if bad:
+            raise DataError(f"{topic} carries {bad[0]}, expected {SNAPSHOT_TYPE}", path=str(path))
+        out = []
+        for conn, _t, raw in reader.messages(connections=conns):
+            out.append(snapshot_from_msg(reader.deserialize(raw, conn.msgtype)))
+        return out
+    finally:
+        reader.close()
+
+
+def tracks_from_snapshots(snapshots, source: str = ""):
+    """Rebuild a core TrackSet from TrafficSnapshots alone (no access to the original files).
+
+    The snapshots carry smoothed states already, so no smoothing is applied again.
+    """
+    from drivirl_nodes.core.types import TrackSet
+    if not snapshots:
+        raise DataError("no traffic snapshots", path=source or None)
+    t0 = snapshots[0].t_s - snapshots[0].frame * 0.1
+    sizes = [len(s.id) for s in snapshots]
+    rep = lambda vals: np.repeat(np.asarray(vals), sizes)  # noqa: E731
+    cat = lambda name: np.concatenate([getattr(s, name) for s in snapshots]) if sum(sizes) else np.zeros(0)  # noqa: E731
+    frame = rep([s.frame for s in snapshots]).astype(np.int64)
+    vid = cat("id").astype(np.int64)
+    order = np.lexsort((frame, vid))
+    keep = np.ones(len(order), dtype=bool)   # drop duplicate (vehicle, frame) rows (looped replay)
+    keep[1:] = (vid[order][1:] != vid[order][:-1]) | (frame[order][1:] != frame[order][:-1])
+    order = order[keep]
+    cols = {n: cat(n)[order] for n in ("x", "y", "vx", "vy", "ax", "ay", "length", "width")}
+    return TrackSet(location=snapshots[0].location, t0_s=float(t0), frame=frame[order],
+                    vehicle_id=vid[order], original_id=vid[order] % 100000,
+                    lane=cat("lane")[order].astype(np.int16), source=source,
+                    synthetic=bool(snapshots[0].synthetic), **cols)

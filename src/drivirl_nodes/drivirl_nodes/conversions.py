@@ -1,0 +1,252 @@
+"""Conversions between core arrays and drivirl_msgs / standard messages (the shell's only glue).
+
+Arrays cross the boundary as ``array.array`` built from raw bytes (fast: no per-element Python
+checks) and come back as zero-copy ``numpy.frombuffer`` views.
+"""
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+
+from drivirl_msgs.msg import CandidateSet, RewardWeights, TrafficForecast, TrafficSnapshot, Trajectory
+
+ROAD_FRAME = "road"
+_TYPECODES = {np.float64: "d", np.int64: "q", np.int16: "h", np.int8: "b", np.uint32: "I"}
+
+
+def to_array(values: np.ndarray, dtype: type = np.float64) -> array.array:
+    """numpy -> array.array of the message field's type, without per-element checks."""
+    out = array.array(_TYPECODES[dtype])
+    out.frombytes(np.ascontiguousarray(values, dtype=dtype).tobytes())
+    return out
+
+
+def from_array(values, dtype: type = np.float64) -> np.ndarray:
+    """A message sequence field -> numpy array (a copy: safe after the message is gone)."""
+    if isinstance(values, array.array):
+        return np.frombuffer(values, dtype=dtype).copy()
+    return np.asarray(values, dtype=dtype)
+
+
+def stamp_from_seconds(t_s: float) -> Time:
+    """Seconds since the epoch -> builtin_interfaces/Time (nanosecond rounding)."""
+    ns = int(round(t_s * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def seconds_from_stamp(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+# ---- TrafficSnapshot ------------------------------------------------------------------------------
+@dataclass
+class Snapshot:
+    """One frame of traffic as arrays (core side of TrafficSnapshot)."""
+
+    t_s: float
+    frame: int
+    location: str
+    synthetic: bool
+    id: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    lane: np.ndarray
+
+
+SNAPSHOT_FLOAT_FIELDS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
+
+
+def snapshot_to_msg(s: Snapshot) -> TrafficSnapshot:
+    msg = TrafficSnapshot()
+    msg.header.stamp = stamp_from_seconds(s.t_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.frame = int(s.frame)
+    msg.location = s.location
+    msg.synthetic = bool(s.synthetic)
+    msg.id = to_array(s.id, np.int64)
+    for name in SNAPSHOT_FLOAT_FIELDS:
+        setattr(msg, name, to_array(getattr(s, name)))
+    msg.lane = to_array(s.lane, np.int16)
+    return msg
+
+
+def snapshot_from_msg(msg) -> Snapshot:
+    """TrafficSnapshot (rclpy or rosbags-decoded object) -> Snapshot; checks array lengths."""
+    n = len(msg.id)
+    fields = {name: from_array(getattr(msg, name)) for name in SNAPSHOT_FLOAT_FIELDS}
+    lane = from_array(msg.lane, np.int16)
+    for name, arr in [*fields.items(), ("lane", lane)]:
+        if arr.shape[0] != n:
+            raise ValueError(f"TrafficSnapshot field {name!r} has {arr.shape[0]} elements, id has {n}")
+    return Snapshot(seconds_from_stamp(msg.header.stamp), int(msg.frame), str(msg.location),
+                    bool(msg.synthetic), from_array(msg.id, np.int64), lane=lane, **fields)
+
+
+def snapshots_from_tracks(tracks) -> list[Snapshot]:
+    """Every frame of a core TrackSet as a Snapshot, in time order (frames with no vehicle included)."""
+    order, frames, starts = tracks.by_frame()
+    out = []
+    first = int(frames[0]) if len(frames) else 0
+    last = int(frames[-1]) if len(frames) else -1
+    pos = {int(f): i for i, f in enumerate(frames)}
+    empty = np.zeros(0)
+    for f in range(first, last + 1):
+        i = pos.get(f)
+        rows = order[starts[i]:starts[i + 1]] if i is not None else np.zeros(0, dtype=int)
+        pick = (lambda a: a[rows]) if len(rows) else (lambda a: empty.astype(a.dtype))
+        out.append(Snapshot(
+            t_s=tracks.t0_s + f * tracks.dt_s, frame=f, location=tracks.location,
+            synthetic=bool(tracks.synthetic), id=pick(tracks.vehicle_id), x=pick(tracks.x),
+            y=pick(tracks.y), vx=pick(tracks.vx), vy=pick(tracks.vy), ax=pick(tracks.ax),
+            ay=pick(tracks.ay), length=pick(tracks.length), width=pick(tracks.width),
+            lane=pick(tracks.lane).astype(np.int16)))
+    return out
+
+
+# ---- Trajectory -----------------------------------------------------------------------------------
+def trajectory_to_msg(vehicle_id: int, t0_s: float, dt_s: float, x, y, vx=None, vy=None, ax=None,
+                      ay=None) -> Trajectory:
+    msg = Trajectory()
+    msg.header.stamp = stamp_from_seconds(t0_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.vehicle_id = int(vehicle_id)
+    msg.dt = float(dt_s)
+    n = len(x)
+    for name, arr in (("x", x), ("y", y), ("vx", vx), ("vy", vy), ("ax", ax), ("ay", ay)):
+        setattr(msg, name, to_array(np.zeros(n) if arr is None else arr))
+    return msg
+
+
+# ---- TrafficForecast ------------------------------------------------------------------------------
+def forecast_to_msg(t0_s: float, ego_id: int, model: str, dt_s: float, ids, length, width,
+                    x: np.ndarray, y: np.ndarray, vx: np.ndarray) -> TrafficForecast:
+    """x, y, vx: (N, steps) arrays, flattened vehicle-major."""
+    msg = TrafficForecast()
+    msg.header.stamp = stamp_from_seconds(t0_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.ego_id = int(ego_id)
+    msg.model = model
+    msg.dt = float(dt_s)
+    msg.steps = int(x.shape[1]) if x.ndim == 2 else 0
+    msg.id = to_array(ids, np.int64)
+    msg.length = to_array(length)
+    msg.width = to_array(width)
+    msg.x, msg.y, msg.vx = (to_array(np.asarray(a).ravel()) for a in (x, y, vx))
+    return msg
+
+
+def forecast_from_msg(msg) -> dict:
+    """TrafficForecast -> dict of arrays with x, y, vx shaped (N, steps); checks sizes."""
+    ids = from_array(msg.id, np.int64)
+    n, steps = len(ids), int(msg.steps)
+    out = {"t0_s": seconds_from_stamp(msg.header.stamp), "ego_id": int(msg.ego_id),
+           "model": str(msg.model), "dt_s": float(msg.dt), "steps": steps, "id": ids,
+           "length": from_array(msg.length), "width": from_array(msg.width)}
+    for name in ("x", "y", "vx"):
+        arr = from_array(getattr(msg, name))
+        if arr.shape[0] != n * steps:
+            raise ValueError(f"TrafficForecast field {name!r} has {arr.shape[0]} elements, "
+                             f"expected {n} vehicles x {steps} steps")
+        out[name] = arr.reshape(n, steps)
+    for name in ("length", "width"):
+        if out[name].shape[0] != n:
+            raise ValueError(f"TrafficForecast field {name!r} has {out[name].shape[0]} elements, id has {n}")
+    return out
+
+
+# ---- RewardWeights --------------------------------------------------------------------------------
+def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
+    """core.reward.RewardWeights -> RewardWeights message."""
+    import yaml
+    msg = RewardWeights()
+    msg.header.stamp = stamp_from_seconds(t_s)
+    msg.driver_id = str(w.driver_id)
+    msg.feature_names = list(w.feature_names)
+    msg.weights = to_array(w.weights)
+    msg.feature_scales = to_array(w.feature_scales)
+    summary = dict(w.summary or {})
+    msg.training_scenes = int(summary.get("training_scenes", 0) or 0)
+    msg.training_log_likelihood = float(summary.get("training_log_likelihood", 0.0) or 0.0)
+    msg.summary_yaml = yaml.safe_dump(_plain(summary), sort_keys=True)
+    return msg
+
+
+def weights_from_msg(msg):
+    """RewardWeights message -> core.reward.RewardWeights (validated by the core)."""
+    import yaml
+
+    from drivirl_nodes.core.reward import RewardWeights as CoreWeights
+    names = tuple(str(n) for n in msg.feature_names)
+    w, s = from_array(msg.weights), from_array(msg.feature_scales)
+    if not (len(names) == len(w) == len(s)):
+        raise ValueError(f"RewardWeights: {len(names)} feature names, {len(w)} weights, {len(s)} scales")
+    summary = yaml.safe_load(msg.summary_yaml) if msg.summary_yaml else {}
+    return CoreWeights(driver_id=str(msg.driver_id), feature_names=names, weights=w,
+                       feature_scales=s, summary=summary or {})
+
+
+def _plain(obj):
+    """YAML-safe copy (numpy scalars/arrays -> Python)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# ---- CandidateSet ---------------------------------------------------------------------------------
+def candidates_to_msg(t0_s: float, ego_id: int, weights_driver_id: str, temperature: float,
+                      dt_s: float, feature_names, feature_scales, weights, features: np.ndarray,
+                      rewards, probabilities, target_vx, target_y, lateral, x: np.ndarray,
+                      y: np.ndarray) -> CandidateSet:
+    """features (M, K); x, y (M, steps) executed paths."""
+    msg = CandidateSet()
+    msg.header.stamp = stamp_from_seconds(t0_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.ego_id = int(ego_id)
+    msg.weights_driver_id = str(weights_driver_id)
+    msg.temperature = float(temperature)
+    msg.dt = float(dt_s)
+    msg.steps = int(x.shape[1])
+    msg.feature_names = list(feature_names)
+    msg.feature_scales = to_array(feature_scales)
+    msg.weights = to_array(weights)
+    msg.features = to_array(np.asarray(features).ravel())
+    msg.rewards = to_array(rewards)
+    msg.probabilities = to_array(probabilities)
+    msg.target_vx = to_array(target_vx)
+    msg.target_y = to_array(target_y)
+    msg.lateral = to_array(lateral, np.int8)
+    msg.x = to_array(np.asarray(x).ravel())
+    msg.y = to_array(np.asarray(y).ravel())
+    msg.chosen = int(np.argmax(probabilities)) if len(probabilities) else 0
+    return msg
+
+
+def candidates_from_msg(msg) -> dict:
+    m, k, steps = len(msg.probabilities), len(msg.feature_names), int(msg.steps)
+    return {"t0_s": seconds_from_stamp(msg.header.stamp), "ego_id": int(msg.ego_id),
+            "weights_driver_id": str(msg.weights_driver_id), "feature_names": list(msg.feature_names),
+            "features": from_array(msg.features).reshape(m, k),
+            "rewards": from_array(msg.rewards), "probabilities": from_array(msg.probabilities),
+            "target_vx": from_array(msg.target_vx), "target_y": from_array(msg.target_y),
+            "lateral": from_array(msg.lateral, np.int8),
+            "x": from_array(msg.x).reshape(m, steps), "y": from_array(msg.y).reshape(m, steps),
+            "chosen": int(msg.chosen)}

@@ -1,0 +1,602 @@
+"""Interactive environment model (paper Sec. III-C; reference §3), vectorized over candidates.
+
+Every candidate of a scene is rolled out at once: arrays are (M,) for the ego, (M, N) for the
+neighbours; the only Python loop is over the time steps.
+
+Ego: the reference trajectory of a candidate is tracked by a *cascaded proportional controller*
+on the time-indexed reference (the paper calls it "pure pursuit"; it has no look-ahead and no
+longitudinal position feedback, P21): lateral v_cmd = K_lat (y_ref,k - y) -> heading reference
+arcsin(v_cmd / v) clipped to +/- pi/4 -> heading rate K_h (h_ref - h) -> steering
+arctan(L hdot / v) clipped to +/- pi/3; longitudinal a = K_v (v_ref - v) with v_ref the speed of
+the reference positions. A kinematic bicycle without slip (explicit Euler: position, heading,
+then speed), wheelbase = ``wheelbase_factor`` x vehicle length (reference: the length itself).
+
+Neighbours (``neighbour_mode='reactive'``): replay their log (position from the log, speed =
+logged vx) until *overridden*. Step k (state k-1 -> k): the ego moves; overridden neighbours
+move by IDM with the acceleration computed at state k-1; the others take log row k. Then at
+state k every neighbour V finds its leader F: the nearest present vehicle ahead (centre x larger)
+whose centre lies in V's lane band (|y_F - c_V| <= w/2 + margin, c_V the centre of V's nearest
+lane, searched on the continuous road: P12). A replaying, logged-present V becomes overridden
+(latched) when F is the ego or an already-overridden neighbour (overridden before step k; a chain
+therefore advances by at least one step per link) and the bumper gap is below the IDM desired
+gap s*(V, F). Overridden vehicles keep their lateral position and their lane band
+(``overridden_lateral='hold'``) or follow the logged y, and stay present after their log ends.
+IDM desired speed v0: the logged speed at the current step where the log continues, else the
+speed at override (``idm_v0='log'``; the reference uses the speed at override: 'at_override').
+``neighbour_mode='log'``: pure replay, nobody reacts. A forecast is a Scene whose neighbour
+arrays hold the forecast, so 'reactive' works on forecasts too. Absent neighbours take no part.
+
+Events: collision = overlap of oriented boxes (``box_scale`` x L by ``box_scale`` x W; separating
+axis test) between the ego and a present neighbour; off-road = ego centre outside every lane band
+(x clamped to the road's x range, so reaching the road's end is not off-road). Only the ego is
+checked (neighbour-neighbour contacts are not events). From the first event (``stop_step``) on,
+the candidate is frozen: every state array keeps its stop-step value and accelerations are 0.
+Collision checks run after the time loop on the whole trajectory; this gives the same result as
+stopping inside the loop, because nothing before an event depends on it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .idm import ENV_IDM, IDMParams, idm_acceleration, idm_desired_gap
+from .road import Road
+from .sampler import Candidates
+from .types import DT_S, Scene
+
+NEIGHBOUR_MODES = ("reactive", "log")
+_STATS = []
+
+
+@dataclass
+class EnvironmentConfig:
+    """Environment-model parameters (SI). Defaults: our clean mode."""
+
+    dt_s: float = DT_S
+    n_steps: int | None = None          # simulated steps; None = all of the candidates' horizon
+    k_lateral_1ps: float = 5.0          # lateral position gain [1/s]
+    heading_ref_max_rad: float = math.pi / 4
+    k_heading_1ps: float = 10.0         # heading gain [1/s]
+    steer_max_rad: float = math.pi / 3
+    k_speed_1ps: float = 5.0            # speed gain [1/s]
+    ego_v_max_mps: float = 30.0
+    wheelbase_factor: float = 1.0       # wheelbase = factor x ego length (reference 1.0)
+    initial_heading: str = "velocity"   # 'velocity': atan2(vy0, vx0); 'zero': reference (P9)
+    idm: IDMParams = field(default_factory=lambda: ENV_IDM)
+    idm_v0: str = "log"                 # 'log' | 'at_override' (reference)
+    overridden_lateral: str = "hold"    # 'hold' | 'log'
+    box_scale: float = 0.9              # collision boxes 0.9 L x 0.9 W
+    lane_margin_m: float = 1.0          # lane-band membership margin
+    neighbour_mode: str = "reactive"    # 'reactive' | 'log'
+    min_speed_mps: float = 0.01         # speed floor in the controller's divisions
+
+    def __post_init__(self) -> None:
+        if self.neighbour_mode not in NEIGHBOUR_MODES:
+            raise ValueError(f"neighbour_mode must be one of {NEIGHBOUR_MODES}")
+        if self.idm_v0 not in ("log", "at_override"):
+            raise ValueError("idm_v0 must be 'log' or 'at_override'")
+        if self.overridden_lateral not in ("hold", "log"):
+            raise ValueError("overridden_lateral must be 'hold' or 'log'")
+        if self.initial_heading not in ("velocity", "zero"):
+            raise ValueError("initial_heading must be 'velocity' or 'zero'")
+
+    @classmethod
+    def paper(cls, **kw) -> "EnvironmentConfig":
+        """Closest to the published numbers (they came from the reference code): 49 steps
+        (4.9 s, P10), heading 0 at the start (P9), IDM tau 0.5 s as in the code (the paper's
+        text says 1 s, P13) and v0 = speed at override."""
+        base = dict(n_steps=49, initial_heading="zero", idm=replace(ENV_IDM, tau=0.5),
+                    idm_v0="at_override")
+        base.update(kw)
+        return cls(**base)
+
+
+@dataclass
+class Rollout:
+    """The executed trajectories of M candidates with N neighbours over S steps (S+1 samples).
+
+    Ego arrays (M, S+1); neighbour arrays (M, N, S+1), NaN where a neighbour is not present.
+    After ``stop_step`` every array holds its stop-step value (accelerations 0).
+    """
+
+    t: np.ndarray                 # (S+1,) s
+    x: np.ndarray                 # ego x [m]
+    y: np.ndarray                 # ego y [m]
+    vx: np.ndarray                # ego speed along its heading [m/s]
+    heading: np.ndarray           # ego heading [rad], from +x towards +y (left)
+    ax_long: np.ndarray           # ego commanded acceleration during step k-1 -> k [m/s^2]; [:, 0] = 0
+    steer: np.ndarray             # ego steering angle during step k-1 -> k [rad]
+    neighbour_x: np.ndarray       # (M, N, S+1) m
+    neighbour_y: np.ndarray
+    neighbour_v: np.ndarray       # m/s (logged vx while replaying)
+    neighbour_heading: np.ndarray  # rad
+    neighbour_present: np.ndarray  # (M, N, S+1) bool: logged present or overridden
+    overridden: np.ndarray        # (M, N, S+1) bool (latched)
+    neighbour_accel: np.ndarray   # (M, N, S+1) IDM accel of overridden vehicles during k-1 -> k
+    collided: np.ndarray          # (M,) bool: box overlap with a neighbour
+    offroad: np.ndarray           # (M,) bool
+    stop_step: np.ndarray         # (M,) int: first event step, or S
+    collision_with: np.ndarray    # (M,) int: neighbour index hit first, -1 none
+    ego_length: float
+    ego_width: float
+    neighbour_length: np.ndarray  # (N,)
+    neighbour_width: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return int(self.t.shape[0]) - 1
+
+    @property
+    def n_candidates(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def terminated(self) -> np.ndarray:
+        """(M,) bool: collision or off-road."""
+        return self.collided | self.offroad
+
+    @property
+    def executed(self) -> np.ndarray:
+        """(M, S+1) bool: steps 0..stop_step."""
+        return np.arange(self.steps + 1)[None, :] <= self.stop_step[:, None]
+
+    @property
+    def override_step(self) -> np.ndarray:
+        """(M, N) int: first step a neighbour is overridden, -1 if never."""
+        any_ = self.overridden.any(-1)
+        return np.where(any_, self.overridden.argmax(-1), -1)
+
+
+# ---- helpers shared by both implementations ---------------------------------------------------
+def _n_steps(scene: Scene, candidates: Candidates, config: EnvironmentConfig) -> int:
+    s = min(candidates.steps, scene.steps)
+    return s if config.n_steps is None else min(int(config.n_steps), s)
+
+
+def _log_arrays(scene: Scene, road: Road, S: int, config: EnvironmentConfig) -> dict:
+    """Neighbour log over steps 0..S with NaN -> 0 under a presence mask; lane bands of the log."""
+    p = np.asarray(scene.neighbour_present[:, :S + 1], bool)
+    lx = np.where(p, scene.neighbour_x[:, :S + 1], 0.0)
+    ly = np.where(p, scene.neighbour_y[:, :S + 1], 0.0)
+    lvx = np.where(p, scene.neighbour_vx[:, :S + 1], 0.0)
+    lvy = np.where(p, scene.neighbour_vy[:, :S + 1], 0.0)
+    idx = road.lane_index(lx, ly)
+    w_default = float(np.median(road.widths)) if len(road.lanes) else 3.66
+    c = np.where(idx >= 0, road.centres[np.clip(idx, 0, None)], ly) if len(road.lanes) else ly
+    w = np.where(idx >= 0, road.widths[np.clip(idx, 0, None)], w_default) if len(road.lanes) \
+        else np.full_like(ly, w_default)
+    return dict(p=p, x=lx, y=ly, vx=lvx, heading=np.arctan2(lvy, lvx),
+                band_c=c, band_hw=w / 2.0 + config.lane_margin_m)
+
+
+def _initial_ego(scene: Scene, config: EnvironmentConfig) -> tuple[float, float, float, float]:
+    vx0, vy0 = float(scene.ego_vx[0]), float(scene.ego_vy[0])
+    if config.initial_heading == "zero":
+        return float(scene.ego_x[0]), float(scene.ego_y[0]), 0.0, vx0
+    return float(scene.ego_x[0]), float(scene.ego_y[0]), math.atan2(vy0, vx0), math.hypot(vx0, vy0)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _clip_x_to_road(road: Road, x: np.ndarray) -> np.ndarray:
+    if not len(road.lanes):
+        return x
+    return np.clip(x, road.x_starts.min(), road.x_ends.max())
+
+
+def _boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> np.ndarray:
+    """Separating-axis test of two oriented rectangles (full lengths/widths), broadcast."""
+    dx, dy = x2 - x1, y2 - y1
+    c1, s1, c2, s2 = np.cos(h1), np.sin(h1), np.cos(h2), np.sin(h2)
+    a1, b1, a2, b2 = l1 / 2, w1 / 2, l2 / 2, w2 / 2
+    sep = np.zeros(np.broadcast(dx, h1, h2).shape, dtype=bool)
+    for ux, uy in ((c1, s1), (-s1, c1), (c2, s2), (-s2, c2)):
+        proj_d = np.abs(dx * ux + dy * uy)
+        r1 = a1 * np.abs(c1 * ux + s1 * uy) + b1 * np.abs(-s1 * ux + c1 * uy)
+        r2 = a2 * np.abs(c2 * ux + s2 * uy) + b2 * np.abs(-s2 * ux + c2 * uy)
+        sep |= proj_d > r1 + r2
+    return ~sep
+
+
+# ---- the vectorized rollout -------------------------------------------------------------------
+def _log_leaders(log: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest logged leader of every neighbour at every step, by log positions only:
+    (distance (S+1, N) [m], inf if none; index (S+1, N))."""
+    X, Y, P = log["x"].T, log["y"].T, log["p"].T                       # (S+1, N)
+    C, HW = log["band_c"].T, log["band_hw"].T
+    dx = X[:, None, :] - X[:, :, None]                                 # (S+1, follower, leader)
+    ok = P[:, None, :] & (dx > 0) & (np.abs(Y[:, None, :] - C[:, :, None]) <= HW[:, :, None])
+    dx = np.where(ok, dx, np.inf)
+    j = dx.argmin(-1) if dx.shape[-1] else np.zeros(dx.shape[:2], int)
+    d = dx.min(-1) if dx.shape[-1] else np.full(dx.shape[:2], np.inf)
+    return d, j
+
+
+def rollout(scene: Scene, candidates: Candidates, road: Road,
+            config: EnvironmentConfig | None = None) -> Rollout:
+    """Roll out all candidates in the environment model at once (loop over time steps only).
+
+    Speed-up, exact: at each step only the neighbours whose leader *can* be special (the ego or an
+    overridden vehicle) are searched in full: the overridden ones, those whose logged leader is
+    overridden in some candidate, and those with a special vehicle in band no farther than their
+    nearest logged leader. For every other neighbour the leader is a replaying vehicle in every
+    candidate, so it can neither be overridden nor needs an IDM step.
+    """
+    cfg = config or EnvironmentConfig()
+    S = _n_steps(scene, candidates, cfg)
+    M, N, dt = len(candidates), scene.n_neighbours, cfg.dt_s
+    log = _log_arrays(scene, road, S, cfg)
+    L_e, W_e = float(scene.ego_length), float(scene.ego_width)
+    Lw = cfg.wheelbase_factor * L_e
+    nl = np.asarray(scene.neighbour_length, float)
+    all_len = np.concatenate([[L_e], nl])                              # (N+1,)
+    reactive = cfg.neighbour_mode == "reactive" and N > 0
+    p_idm = cfg.idm
+    xr, yr = candidates.x[:, :S + 1], candidates.y[:, :S + 1]
+    vref = np.diff(xr, axis=1) / dt                                   # (M, S)
+    hmax, smax = cfg.heading_ref_max_rad, cfg.steer_max_rad
+    LX, LY, LV, LH, LP = (log[k].T for k in ("x", "y", "vx", "heading", "p"))   # (S+1, N)
+    LC, LHW = log["band_c"].T, log["band_hw"].T
+    if reactive:
+        dlog, jlog = _log_leaders(log)
+
+    # records, time-major during the loop
+    R = {k: np.zeros((S + 1, M)) for k in ("x", "y", "v", "h", "a", "d")}
+    x0, y0, h0, v0 = _initial_ego(scene, cfg)
+    ex, ey, eh, ev = (np.full(M, val) for val in (x0, y0, h0, v0))
+    R["x"][0], R["y"][0], R["h"][0], R["v"][0] = ex, ey, eh, ev
+    if reactive:
+        Q = {k: np.empty((S + 1, M, N)) for k in ("x", "y", "v", "h", "acc")}
+        QP = np.empty((S + 1, M, N), bool)
+        QO = np.zeros((S + 1, M, N), bool)
+        nx, ny, nv = (np.broadcast_to(A[0], (M, N)).copy() for A in (LX, LY, LV))
+        Q["x"][0], Q["y"][0], Q["v"][0], Q["h"][0], Q["acc"][0] = nx, ny, nv, LH[0], 0.0
+        QP[0] = LP[0]
+        ovr = np.zeros((M, N), bool)
+        v0_ovr, c_ovr, hw_ovr, acc = (np.zeros((M, N)) for _ in range(4))
+        rows_m = np.arange(M)[:, None]
+        any_ovr = False
+    for k in range(1, S + 1):
+        # -- ego: cascaded P controller + kinematic bicycle (state k-1 -> k)
+        vs = np.maximum(ev, cfg.min_speed_mps)
+        q = np.minimum(np.maximum(cfg.k_lateral_1ps * (yr[:, k] - ey) / vs, -1.0), 1.0)
+        h_ref = np.minimum(np.maximum(np.arcsin(q), -hmax), hmax)
+        hdot = cfg.k_heading_1ps * _wrap(h_ref - eh)
+        steer = np.minimum(np.maximum(np.arctan(Lw * hdot / vs), -smax), smax)
+        a_e = cfg.k_speed_1ps * (vref[:, k - 1] - ev)
+        a_e = np.where(ev > cfg.ego_v_max_mps, np.minimum(a_e, cfg.ego_v_max_mps - ev), a_e)
+        ex = ex + ev * np.cos(eh) * dt
+        ey = ey + ev * np.sin(eh) * dt
+        eh = eh + ev * np.tan(steer) / Lw * dt
+        ev = ev + a_e * dt
+        R["x"][k], R["y"][k], R["h"][k], R["v"][k], R["a"][k], R["d"][k] = ex, ey, eh, ev, a_e, steer
+        if not reactive:
+            continue
+
+        # -- neighbours: IDM for the overridden (accel from state k-1), log replay for the rest
+        lp = LP[k]
+        if any_ovr:
+            nv_new = np.maximum(nv + acc * dt, 0.0)
+            Q["acc"][k] = np.where(ovr, (nv_new - nv) / dt, 0.0)
+            nx = np.where(ovr, nx + nv * dt, LX[k])
+            nv = np.where(ovr, nv_new, LV[k])
+            if cfg.overridden_lateral == "log":
+                follow = ~ovr | lp
+                ny = np.where(follow, LY[k], ny)
+                nh = np.where(follow, LH[k], 0.0)
+                band_c = np.where(follow, LC[k], c_ovr)
+                band_hw = np.where(follow, LHW[k], hw_ovr)
+            else:
+                ny = np.where(ovr, ny, LY[k])
+                nh = np.where(ovr, 0.0, LH[k])
+                band_c = np.where(ovr, c_ovr, LC[k])
+                band_hw = np.where(ovr, hw_ovr, LHW[k])
+            pres = ovr | lp
+        else:
+            Q["acc"][k] = 0.0
+            nx, ny, nv = (np.broadcast_to(A[k], (M, N)) for A in (LX, LY, LV))
+            nh, band_c, band_hw = LH[k], LC[k], LHW[k]
+            pres = np.broadcast_to(lp, (M, N))
+        band_c = np.broadcast_to(band_c, (M, N))
+        band_hw = np.broadcast_to(band_hw, (M, N))
+
+        # -- which followers can have a special leader (ego or overridden vehicle)?
+        U = np.flatnonzero(ovr.any(0)) if any_ovr else np.zeros(0, int)
+        ego_in = (np.abs(ey[:, None] - band_c) <= band_hw)
+        d_ego = np.where(ego_in & (ex[:, None] > nx), ex[:, None] - nx, np.inf)    # (M, N)
+        cand_rows = (d_ego <= dlog[k]).any(0)
+        if U.size:
+            ux, uy = nx[:, U], ny[:, U]
+            d_u = ux[:, None, :] - nx[:, :, None]                                   # (M, N, U)
+            ok_u = ovr[:, U][:, None, :] & (d_u > 0) & \
+                (np.abs(uy[:, None, :] - band_c[:, :, None]) <= band_hw[:, :, None])
+            cand_rows |= (ok_u & (d_u <= dlog[k][None, :, None])).any((0, 2))
+            cand_rows |= np.isin(jlog[k], U) & np.isfinite(dlog[k])
+            cand_rows[U] = True
+        F = np.flatnonzero(cand_rows)
+        _STATS.append((k, F.size, U.size))
+        if F.size == 0:
+            Q["x"][k], Q["y"][k], Q["v"][k], Q["h"][k], QP[k], QO[k] = nx, ny, nv, nh, pres, ovr
+            continue
+
+        # -- full leader search for the followers F among {ego, present neighbours}
+        axx = np.concatenate([ex[:, None], nx], axis=1)                  # (M, N+1)
+        ayy = np.concatenate([ey[:, None], ny], axis=1)
+        avv = np.concatenate([(ev * np.cos(eh))[:, None], nv], axis=1)
+        app = np.concatenate([np.ones((M, 1), bool), pres], axis=1)
+        fx, fc, fhw = nx[:, F], band_c[:, F], band_hw[:, F]
+        dxx = axx[:, None, :] - fx[:, :, None]                            # (M, F, N+1)
+        ok = app[:, None, :] & (dxx > 0) & (np.abs(ayy[:, None, :] - fc[:, :, None]) <= fhw[:, :, None])
+        dxx = np.where(ok, dxx, np.inf)
+        j = dxx.argmin(-1)                                                # (M, F)
+        dmin = dxx.min(-1)
+        has = np.isfinite(dmin)
+        gap = np.where(has, dmin - (all_len[j] + nl[F]) / 2, np.inf)
+        v_lead = avv[rows_m, j]
+        special = (j == 0) | np.concatenate([np.zeros((M, 1), bool), ovr], 1)[rows_m, j]
+        # -- override check (latched; "special" uses the overrides as of step k-1)
+        fo, fv = ovr[:, F], nv[:, F]
+        new = ~fo & lp[F] & has & special & (gap < idm_desired_gap(fv, v_lead, p_idm))
+        if new.any():
+            if not any_ovr:  # materialize per-candidate arrays on the first override
+                nx, ny, nv = nx.copy(), ny.copy(), nv.copy()
+                nh = np.broadcast_to(nh, (M, N)).copy()
+                any_ovr = True
+            band_c, band_hw, pres = band_c.copy(), band_hw.copy(), pres.copy()
+            sub = np.zeros((M, N), bool)
+            sub[:, F] = new
+            v0_ovr = np.where(sub, nv, v0_ovr)
+            c_ovr = np.where(sub, band_c, c_ovr)
+            hw_ovr = np.where(sub, band_hw, hw_ovr)
+            ovr = ovr | sub
+            pres = pres | sub
+        if any_ovr:
+            fo = ovr[:, F]
+            des = np.where(lp[F], LV[k, F], v0_ovr[:, F]) if cfg.idm_v0 == "log" else v0_ovr[:, F]
+            acc = np.zeros((M, N))
+            acc[:, F] = np.where(fo, idm_acceleration(fv, des, gap, v_lead, p_idm), 0.0)
+        Q["x"][k], Q["y"][k], Q["v"][k], Q["h"][k], QP[k], QO[k] = nx, ny, nv, nh, pres, ovr
+
+    EX, EY, EH = R["x"].T, R["y"].T, R["h"].T                            # (M, S+1)
+    if reactive:
+        NX, NY, NH, NV, NA = (np.moveaxis(Q[k], 0, -1) for k in ("x", "y", "h", "v", "acc"))
+        NP, NO = np.moveaxis(QP, 0, -1), np.moveaxis(QO, 0, -1)
+    else:  # pure replay: the log itself, shared by all candidates
+        NX, NY, NH, NV = (np.broadcast_to(log[k], (M, N, S + 1))
+                          for k in ("x", "y", "heading", "vx"))
+        NP = np.broadcast_to(log["p"], (M, N, S + 1))
+        NO = np.zeros((M, N, S + 1), bool)
+        NA = np.zeros((M, N, S + 1))
+    # -- events, evaluated on the whole trajectory
+    bs = cfg.box_scale
+    nw = np.asarray(scene.neighbour_width, float)
+    reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2           # (N,)
+    dX, dY = NX - EX[:, None, :], NY - EY[:, None, :]
+    near = NP & (np.abs(dX) < reach[None, :, None]) & (np.abs(dY) < reach[None, :, None])
+    near[..., 0] = False
+    hit = np.zeros(near.shape, bool)
+    mi, ni, ki = np.nonzero(near)
+    if mi.size:
+        hit[mi, ni, ki] = _boxes_overlap(EX[mi, ki], EY[mi, ki], EH[mi, ki], bs * L_e, bs * W_e,
+                                         NX[mi, ni, ki], NY[mi, ni, ki], NH[mi, ni, ki],
+                                         bs * nl[ni], bs * nw[ni])
+    hit_k = hit.any(1)                                                    # (M, S+1)
+    off_k = ~road.on_road(_clip_x_to_road(road, EX), EY) if len(road.lanes) \
+        else np.zeros_like(hit_k)
+    off_k[:, 0] = False
+    return _finish(scene, cfg, S, dict(x=EX, y=EY, v=R["v"].T, h=EH, a=R["a"].T, d=R["d"].T),
+                   dict(x=NX, y=NY, v=NV, h=NH, acc=NA, p=NP, o=NO), hit, hit_k, off_k)
+
+
+def _finish(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
+    """Stop steps, freezing after the first event, and the Rollout.
+
+    E: ego arrays (M, S+1); Nb: neighbour arrays (M, N, S+1) (may be read-only views)."""
+    M = hit_k.shape[0]
+    ev_k = hit_k | off_k
+    any_ev = ev_k.any(1)
+    stop = np.where(any_ev, ev_k.argmax(1), S)
+    rows = np.arange(M)
+    collided = any_ev & hit_k[rows, stop]
+    offroad = any_ev & off_k[rows, stop] & ~collided
+    collision_with = np.where(collided, hit[rows, :, stop].argmax(-1) if hit.shape[1] else -1, -1)
+    E = {k: np.array(v) for k, v in E.items()}
+    Nb = {k: np.array(v) for k, v in Nb.items()}
+    st = np.flatnonzero(stop < S)
+    if st.size:  # freeze the stopped candidates only
+        tidx = np.minimum(np.arange(S + 1)[None, :], stop[st, None])      # (m', S+1)
+        live = np.arange(S + 1)[None, :] <= stop[st, None]
+        for k, a in E.items():
+            f = np.take_along_axis(a[st], tidx, 1)
+            a[st] = np.where(live, f, 0.0) if k in ("a", "d") else f
+        for k, a in Nb.items():
+            f = np.take_along_axis(a[st], np.broadcast_to(tidx[:, None, :], a[st].shape), 2)
+            a[st] = np.where(live[:, None, :], f, 0.0) if k == "acc" else f
+    pres = Nb["p"]
+    for k in ("x", "y", "v", "h"):
+        Nb[k][~pres] = np.nan
+    return Rollout(
+        t=np.arange(S + 1) * cfg.dt_s, x=E["x"], y=E["y"], vx=E["v"], heading=E["h"],
+        ax_long=E["a"], steer=E["d"], neighbour_x=Nb["x"], neighbour_y=Nb["y"],
+        neighbour_v=Nb["v"], neighbour_heading=Nb["h"], neighbour_present=pres,
+        overridden=Nb["o"], neighbour_accel=Nb["acc"],
+        collided=collided, offroad=offroad, stop_step=stop.astype(int),
+        collision_with=collision_with.astype(int),
+        ego_length=float(scene.ego_length), ego_width=float(scene.ego_width),
+        neighbour_length=np.asarray(scene.neighbour_length, float),
+        neighbour_width=np.asarray(scene.neighbour_width, float))
+
+
+# ---- the straightforward reference implementation ---------------------------------------------
+def rollout_loop(scene: Scene, candidates: Candidates, road: Road,
+                 config: EnvironmentConfig | None = None) -> Rollout:
+    """Same semantics as :func:`rollout`, written with plain Python loops over candidates,
+    steps and vehicles (events checked inside the loop). For the benchmark and one test only."""
+    cfg = config or EnvironmentConfig()
+    S = _n_steps(scene, candidates, cfg)
+    M, N, dt = len(candidates), scene.n_neighbours, cfg.dt_s
+    log = _log_arrays(scene, road, S, cfg)
+    L_e, W_e = float(scene.ego_length), float(scene.ego_width)
+    Lw = cfg.wheelbase_factor * L_e
+    nl = [float(v) for v in scene.neighbour_length]
+    nw = [float(v) for v in scene.neighbour_width]
+    bs = cfg.box_scale
+    reactive = cfg.neighbour_mode == "reactive"
+    lp_, lx_, ly_, lv_, lh_ = (log[k].tolist() for k in ("p", "x", "y", "vx", "heading"))
+    lc_, lhw_ = log["band_c"].tolist(), log["band_hw"].tolist()
+    x_lo = float(road.x_starts.min()) if len(road.lanes) else -math.inf
+    x_hi = float(road.x_ends.max()) if len(road.lanes) else math.inf
+
+    R = {k: np.zeros((S + 1, M)) for k in ("x", "y", "v", "h", "a", "d")}
+    Q = {k: np.zeros((S + 1, M, N)) for k in ("x", "y", "v", "h", "acc")}
+    QP = np.zeros((S + 1, M, N), bool)
+    QO = np.zeros((S + 1, M, N), bool)
+    hit = np.zeros((M, N, S + 1), bool)
+    hit_k = np.zeros((M, S + 1), bool)
+    off_k = np.zeros((M, S + 1), bool)
+
+    for m in range(M):
+        ex, ey, eh, ev = _initial_ego(scene, cfg)
+        xr = [float(v) for v in candidates.x[m, :S + 1]]
+        yr = [float(v) for v in candidates.y[m, :S + 1]]
+        nx = [lx_[i][0] for i in range(N)]
+        ny = [ly_[i][0] for i in range(N)]
+        nv = [lv_[i][0] for i in range(N)]
+        nh = [lh_[i][0] for i in range(N)]
+        pres = [lp_[i][0] for i in range(N)]
+        ovr = [False] * N
+        v0o, co, hwo, acc = [0.0] * N, [0.0] * N, [0.0] * N, [0.0] * N
+        rec_acc = [0.0] * N
+        a_e = steer = 0.0
+        stopped = False
+
+        def record(k):
+            R["x"][k, m], R["y"][k, m], R["v"][k, m], R["h"][k, m] = ex, ey, ev, eh
+            R["a"][k, m], R["d"][k, m] = a_e, steer
+            for i in range(N):
+                Q["x"][k, m, i], Q["y"][k, m, i], Q["v"][k, m, i] = nx[i], ny[i], nv[i]
+                Q["h"][k, m, i], Q["acc"][k, m, i] = nh[i], rec_acc[i]
+                QP[k, m, i], QO[k, m, i] = pres[i], ovr[i]
+
+        record(0)
+        for k in range(1, S + 1):
+            if stopped:  # frozen: repeat the stop state, no accelerations
+                a_e = steer = 0.0
+                rec_acc = [0.0] * N
+                record(k)
+                continue
+            vs = max(ev, cfg.min_speed_mps)
+            v_lat = cfg.k_lateral_1ps * (yr[k] - ey)
+            h_ref = min(max(math.asin(min(max(v_lat / vs, -1.0), 1.0)),
+                            -cfg.heading_ref_max_rad), cfg.heading_ref_max_rad)
+            hdot = cfg.k_heading_1ps * float(_wrap(h_ref - eh))
+            steer = min(max(math.atan(Lw * hdot / vs), -cfg.steer_max_rad), cfg.steer_max_rad)
+            a_e = cfg.k_speed_1ps * ((xr[k] - xr[k - 1]) / dt - ev)
+            if ev > cfg.ego_v_max_mps:
+                a_e = min(a_e, cfg.ego_v_max_mps - ev)
+            ex, ey, eh, ev = (ex + ev * math.cos(eh) * dt, ey + ev * math.sin(eh) * dt,
+                              eh + ev * math.tan(steer) / Lw * dt, ev + a_e * dt)
+            bc, bhw = [0.0] * N, [0.0] * N
+            for i in range(N):
+                lp = lp_[i][k]
+                if ovr[i]:
+                    v_new = max(nv[i] + acc[i] * dt, 0.0)
+                    rec_acc[i] = (v_new - nv[i]) / dt
+                    nx[i] = nx[i] + nv[i] * dt
+                    nv[i] = v_new
+                    if cfg.overridden_lateral == "log" and lp:
+                        ny[i], nh[i], bc[i], bhw[i] = ly_[i][k], lh_[i][k], lc_[i][k], lhw_[i][k]
+                    else:
+                        nh[i], bc[i], bhw[i] = 0.0, co[i], hwo[i]
+                else:
+                    rec_acc[i] = 0.0
+                    nx[i], ny[i], nv[i], nh[i] = lx_[i][k], ly_[i][k], lv_[i][k], lh_[i][k]
+                    bc[i], bhw[i] = lc_[i][k], lhw_[i][k]
+                pres[i] = ovr[i] or lp
+            if reactive:
+                ovr_prev = list(ovr)
+                leaders = []
+                for i in range(N):  # leader search: ego (index -1) or neighbour j
+                    best, bj = math.inf, None
+                    d = ex - nx[i]
+                    if d > 0 and abs(ey - bc[i]) <= bhw[i]:
+                        best, bj = d, -1
+                    for j in range(N):
+                        if not pres[j]:
+                            continue
+                        d = nx[j] - nx[i]
+                        if d > 0 and abs(ny[j] - bc[i]) <= bhw[i] and d < best:
+                            best, bj = d, j
+                    if bj is None:
+                        leaders.append((math.inf, 0.0, False))
+                    elif bj == -1:
+                        leaders.append((best - (L_e + nl[i]) / 2, ev * math.cos(eh), True))
+                    else:
+                        leaders.append((best - (nl[bj] + nl[i]) / 2, nv[bj], ovr_prev[bj]))
+                for i in range(N):
+                    gap, vl, special = leaders[i]
+                    if (not ovr[i]) and lp_[i][k] and special and math.isfinite(gap) and \
+                            gap < float(idm_desired_gap(nv[i], vl, cfg.idm)):
+                        ovr[i], pres[i] = True, True
+                        v0o[i], co[i], hwo[i] = nv[i], bc[i], bhw[i]
+                for i in range(N):
+                    if ovr[i]:
+                        gap, vl, _ = leaders[i]
+                        des = lv_[i][k] if (cfg.idm_v0 == "log" and lp_[i][k]) else v0o[i]
+                        acc[i] = float(idm_acceleration(nv[i], des, gap, vl, cfg.idm))
+                    else:
+                        acc[i] = 0.0
+            record(k)
+            # events at state k
+            for i in range(N):
+                if not pres[i]:
+                    continue
+                if bool(_boxes_overlap(ex, ey, eh, bs * L_e, bs * W_e,
+                                       nx[i], ny[i], nh[i], bs * nl[i], bs * nw[i])):
+                    hit[m, i, k] = True
+                    hit_k[m, k] = True
+            if len(road.lanes):
+                off_k[m, k] = not bool(road.on_road(min(max(ex, x_lo), x_hi), ey))
+            stopped = hit_k[m, k] or off_k[m, k]
+    return _finish(scene, cfg, S, {k: v.T for k, v in R.items()},
+                   dict(x=np.moveaxis(Q["x"], 0, -1), y=np.moveaxis(Q["y"], 0, -1),
+                        v=np.moveaxis(Q["v"], 0, -1), h=np.moveaxis(Q["h"], 0, -1),
+                        acc=np.moveaxis(Q["acc"], 0, -1), p=np.moveaxis(QP, 0, -1),
+                        o=np.moveaxis(QO, 0, -1)), hit, hit_k, off_k)
+
+
+# ---- synthetic scenes (tests, benchmark) -------------------------------------------------------
+def constant_velocity_scene(ego: tuple[float, float, float], neighbours=(), *,
+                            steps: int = 50, dt_s: float = DT_S, ego_size=(4.5, 1.8),
+                            size=(4.5, 1.8), scene_id: str = "synthetic") -> Scene:
+    """A Scene whose vehicles all drive straight at constant speed.
+
+    ego: (x0, y0, vx) [m, m, m/s]; neighbours: iterable of (x0, y0, vx) or
+    (x0, y0, vx, first_step, last_step) (present on steps first..last inclusive).
+    """
+    t = np.arange(steps + 1) * dt_s
+    ex0, ey0, evx = ego
+    rows = [tuple(n) + (0, steps)[len(n) - 3:] if len(n) == 3 else tuple(n) for n in neighbours]
+    N = len(rows)
+    nx = np.full((N, steps + 1), np.nan)
+    ny, nvx, nvy = nx.copy(), nx.copy(), nx.copy()
+    pres = np.zeros((N, steps + 1), bool)
+    for i, (x0, y0, vx, a, b) in enumerate(rows):
+        pres[i, int(a):int(b) + 1] = True
+        nx[i] = np.where(pres[i], x0 + vx * t, np.nan)
+        ny[i] = np.where(pres[i], y0, np.nan)
+        nvx[i] = np.where(pres[i], vx, np.nan)
+        nvy[i] = np.where(pres[i], 0.0, np.nan)
+    z = np.zeros(steps + 1)
+    return Scene(scene_id=scene_id, location="synthetic", ego_id=0, frame0=0, t0_s=0.0,
+                 ego_length=float(ego_size[0]), ego_width=float(ego_size[1]),
+                 ego_x=ex0 + evx * t, ego_y=ey0 + z, ego_vx=evx + z, ego_vy=z.copy(),
+                 ego_ax=z.copy(), ego_ay=z.copy(), ego_lane=np.zeros(steps + 1, int),
+                 neighbour_ids=np.arange(1, N + 1, dtype=np.int64), neighbour_x=nx,
+                 neighbour_y=ny, neighbour_vx=nvx, neighbour_vy=nvy, neighbour_present=pres,
+                 neighbour_lane=np.where(pres, 1, 0), neighbour_length=np.full(N, float(size[0])),
+                 neighbour_width=np.full(N, float(size[1])), dt_s=dt_s)

@@ -1,0 +1,253 @@
+"""Maximum-entropy IRL with Adam on a cached feature buffer (paper Sec. III-C, Eq. 3-5).
+
+For scene s with entries j (candidates, plus the human entry h_s when it is part of the partition),
+P_s(j) = exp(theta . f_sj) / sum_j' exp(theta . f_sj') on normalized features. The objective
+sum_s [theta . f_sh - logsumexp_j theta . f_sj] - l2 |theta|^2 is ascended with full-batch Adam;
+its gradient is sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
+scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
+and the optimizer state, so they stay exactly fixed (P17). Everything is vectorized over scenes
+and entries: one epoch is a few (S, M, K) array operations.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .metrics import human_likeness
+from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
+
+
+@dataclass
+class IRLConfig:
+    """Hyper-parameters of the max-ent fit (paper: lr 0.05, lambda 0.01, 200 epochs)."""
+
+    lr: float = 0.05
+    beta1: float = 0.9
+    beta2: float = 0.999
+    eps: float = 1e-8
+    l2: float = 0.01
+    epochs: int = 200
+    init_std: float = 0.05
+    seed: int = 0
+    fixed: dict = field(default_factory=lambda: {"collision": -10.0})
+    include_human_in_partition: bool = True   # reference: the human is one of the M = 31 entries
+    gradient: str = "sum"                     # 'sum' (reference, P18) or 'mean' over scenes
+    hl_k: int = 3                             # human likeness = min FDE over the top k
+
+
+@dataclass
+class FeatureBuffer:
+    """Trajectory features of S training/test scenes, padded to M entries per scene.
+
+    features: (S, M, K) raw (unnormalized) features; mask: (S, M) valid entries; human_index:
+    (S,) index of the human demonstration entry (-1: no human entry, e.g. a test buffer); fde:
+    (S, M) final displacement error [m] of each entry against the log.
+    """
+
+    features: np.ndarray
+    mask: np.ndarray
+    human_index: np.ndarray
+    fde: np.ndarray
+    feature_names: tuple[str, ...] = DEFAULT_FEATURE_NAMES
+    scene_ids: tuple[str, ...] = ()
+
+    @property
+    def n_scenes(self) -> int:
+        return int(self.features.shape[0])
+
+    @classmethod
+    def stack(cls, features: Sequence[np.ndarray], human_index: Sequence[int],
+              fde: Sequence[np.ndarray], feature_names: Sequence[str] = DEFAULT_FEATURE_NAMES,
+              scene_ids: Sequence[str] | None = None) -> "FeatureBuffer":
+        """Pad per-scene (M_s, K) features and (M_s,) FDE arrays to one buffer."""
+        S = len(features)
+        K = len(feature_names)
+        M = max((int(np.shape(f)[0]) for f in features), default=0)
+        F = np.zeros((S, M, K))
+        D = np.full((S, M), np.nan)
+        mask = np.zeros((S, M), bool)
+        for s, (f, d) in enumerate(zip(features, fde)):   # buffer assembly, once per scene set
+            f = np.asarray(f, float).reshape(-1, K)
+            F[s, :f.shape[0]] = f
+            D[s, :f.shape[0]] = np.asarray(d, float)
+            mask[s, :f.shape[0]] = True
+        ids = tuple(str(i) for i in scene_ids) if scene_ids is not None else \
+            tuple(str(i) for i in range(S))
+        return cls(F, mask, np.asarray(human_index, int).reshape(S), D, tuple(feature_names), ids)
+
+    @classmethod
+    def concatenate(cls, buffers: Sequence["FeatureBuffer"]) -> "FeatureBuffer":
+        """Pool buffers (same feature names) into one, re-padding to the largest M."""
+        names = buffers[0].feature_names
+        if any(b.feature_names != names for b in buffers):
+            raise ValueError("buffers have different feature names")
+        M = max(b.features.shape[1] for b in buffers)
+        pad = lambda a, val: np.pad(a, [(0, 0), (0, M - a.shape[1])] + [(0, 0)] * (a.ndim - 2),
+                                    constant_values=val)
+        return cls(np.concatenate([pad(b.features, 0.0) for b in buffers]),
+                   np.concatenate([pad(b.mask, False) for b in buffers]),
+                   np.concatenate([b.human_index for b in buffers]),
+                   np.concatenate([pad(b.fde, np.nan) for b in buffers]),
+                   names, tuple(i for b in buffers for i in b.scene_ids))
+
+    def select(self, scenes: np.ndarray) -> "FeatureBuffer":
+        """Subset of scenes (index array or boolean mask)."""
+        idx = np.arange(self.n_scenes)[scenes]
+        return FeatureBuffer(self.features[idx], self.mask[idx], self.human_index[idx],
+                             self.fde[idx], self.feature_names,
+                             tuple(self.scene_ids[i] for i in idx) if self.scene_ids else ())
+
+    def select_features(self, names: Sequence[str]) -> "FeatureBuffer":
+        """Keep only the named features (ablations, e.g. without 'interaction')."""
+        cols = [self.feature_names.index(n) for n in names]
+        return FeatureBuffer(self.features[..., cols], self.mask, self.human_index, self.fde,
+                             tuple(names), self.scene_ids)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the buffer cache (.npz)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(p, features=self.features, mask=self.mask,
+                            human_index=self.human_index, fde=self.fde,
+                            feature_names=np.array(self.feature_names),
+                            scene_ids=np.array(self.scene_ids, dtype=str))
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FeatureBuffer":
+        with np.load(path, allow_pickle=False) as z:
+            return cls(z["features"], z["mask"], z["human_index"], z["fde"],
+                       tuple(str(s) for s in z["feature_names"]),
+                       tuple(str(s) for s in z["scene_ids"]))
+
+
+def _partition_mask(buffer: FeatureBuffer, include_human: bool) -> np.ndarray:
+    pm = buffer.mask.copy()
+    if not include_human:
+        has_h = buffer.human_index >= 0
+        pm[np.flatnonzero(has_h), buffer.human_index[has_h]] = False
+    return pm
+
+
+def _scene_stats(Fn: np.ndarray, theta: np.ndarray, pm: np.ndarray, hidx: np.ndarray):
+    """Rewards, log partition, probabilities, expected features, human features and log P(h)."""
+    S = Fn.shape[0]
+    r = np.where(pm, Fn @ theta, -np.inf)                           # (S, M)
+    lse = logsumexp(r, axis=1)                                       # (S,)
+    P = np.exp(r - lse[:, None])
+    E = np.einsum("sm,smk->sk", P, Fn)
+    fh = Fn[np.arange(S), hidx]                                      # (S, K)
+    ll = fh @ theta - lse
+    return r, P, E, fh, ll
+
+
+def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
+               scales: np.ndarray | None = None,
+               driver_id: str = "general") -> tuple[RewardWeights, dict]:
+    """Fit linear reward weights to the human entries of ``buffer``; returns (weights, history).
+
+    history: arrays per epoch (before that epoch's update) 'log_likelihood' (mean log P(human)),
+    'feature_difference' (|mean f_h - mean E[f]|_2, normalized features), 'human_likeness'
+    (mean train HL over the partition entries), 'objective', 'theta' (E, K); plus 'final' with
+    the same quantities at the returned weights.
+    """
+    if np.any(buffer.human_index < 0):
+        raise ValueError("every training scene needs a human entry (human_index >= 0)")
+    names = tuple(buffer.feature_names)
+    K = len(names)
+    if scales is None:
+        scales = feature_scales_from(buffer.features[buffer.mask], feature_names=names)
+    scales = np.asarray(scales, float)
+    Fn = normalize(buffer.features, scales) * buffer.mask[..., None]
+    pm = _partition_mask(buffer, config.include_human_in_partition)
+    hidx = buffer.human_index
+    S = buffer.n_scenes
+    fde_part = np.where(pm, buffer.fde, np.nan)
+
+    rng = np.random.default_rng(config.seed)
+    theta = rng.normal(0.0, config.init_std, K)
+    free = np.ones(K, bool)
+    for name, val in (config.fixed or {}).items():
+        if name in names:
+            theta[names.index(name)] = float(val)
+            free[names.index(name)] = False
+    if config.gradient not in ("sum", "mean"):
+        raise ValueError(f"gradient must be 'sum' or 'mean', not {config.gradient!r}")
+    div = 1.0 if config.gradient == "sum" else float(S)
+
+    m = np.zeros(K)
+    v = np.zeros(K)
+    hist = {k: np.empty(config.epochs) for k in
+            ("log_likelihood", "feature_difference", "human_likeness", "objective")}
+    hist["theta"] = np.empty((config.epochs, K))
+
+    def record(theta_now):
+        r, P, E, fh, ll = _scene_stats(Fn, theta_now, pm, hidx)
+        hl = human_likeness(fde_part, P, k=config.hl_k, mask=pm)
+        return r, P, E, fh, ll, {
+            "log_likelihood": float(ll.mean()),
+            "feature_difference": float(np.linalg.norm(fh.mean(0) - E.mean(0))),
+            "human_likeness": float(np.nanmean(hl)),
+            "objective": float(ll.sum() / div - config.l2 * np.sum(theta_now[free] ** 2))}
+
+    for e in range(config.epochs):
+        _, _, E, fh, _, rec = record(theta)
+        for k_, val in rec.items():
+            hist[k_][e] = val
+        hist["theta"][e] = theta
+        g = (fh - E).sum(axis=0) / div - 2.0 * config.l2 * theta
+        g = np.where(free, g, 0.0)
+        m = np.where(free, config.beta1 * m + (1 - config.beta1) * g, 0.0)
+        v = np.where(free, config.beta2 * v + (1 - config.beta2) * g * g, 0.0)
+        m_hat = m / (1 - config.beta1 ** (e + 1))
+        v_hat = v / (1 - config.beta2 ** (e + 1))
+        theta = theta + np.where(free, config.lr * m_hat / (np.sqrt(v_hat) + config.eps), 0.0)
+
+    *_, final = record(theta)
+    hist["final"] = final
+    summary = {"scenes": S, "epochs": config.epochs, **final,
+               "include_human_in_partition": config.include_human_in_partition,
+               "gradient": config.gradient, "l2": config.l2, "lr": config.lr, "seed": config.seed,
+               "fixed": dict(config.fixed or {})}
+    return RewardWeights(str(driver_id), names, theta, scales, summary), hist
+
+
+def fit_personalized(buffers_by_driver: Mapping[str, FeatureBuffer],
+                     config: IRLConfig = IRLConfig()) -> dict[str, tuple[RewardWeights, dict]]:
+    """One reward per driver, each with feature scales from its own training buffer."""
+    return {str(d): fit_maxent(b, config, driver_id=str(d)) for d, b in buffers_by_driver.items()}
+
+
+def fit_general(buffers: Sequence[FeatureBuffer] | Mapping[str, FeatureBuffer],
+                config: IRLConfig = IRLConfig(),
+                driver_id: str = "general") -> tuple[RewardWeights, dict]:
+    """One reward for the pooled buffers of several drivers."""
+    bl = list(buffers.values()) if isinstance(buffers, Mapping) else list(buffers)
+    return fit_maxent(FeatureBuffer.concatenate(bl), config, driver_id=driver_id)
+
+
+def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
+                     include_human: bool = False) -> dict:
+    """Score a buffer with learned weights: per-scene HL (top-k), top-1 FDE, probabilities and,
+    where a human entry exists and is ranked, log P(human). Test protocol: human excluded."""
+    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
+    Fn = normalize(buffer.features[..., cols], weights.feature_scales)
+    pm = buffer.mask.copy() if include_human else _partition_mask(buffer, False)
+    r = np.where(pm, Fn @ weights.weights, -np.inf)
+    P = np.exp(r - logsumexp(r, axis=1, keepdims=True))
+    out = {"probabilities": P, "mask": pm,
+           "human_likeness": human_likeness(buffer.fde, P, k=k, mask=pm),
+           "top1_fde": human_likeness(buffer.fde, P, k=1, mask=pm)}
+    if include_human and np.all(buffer.human_index >= 0):
+        out["log_likelihood"] = np.log(np.maximum(
+            P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))
+    return out
+
+
+def config_dict(config: IRLConfig) -> dict:
+    """The config as a plain dict (for summaries and logs)."""
+    return asdict(config)

@@ -1,0 +1,239 @@
+"""Scene extraction: 5 s planning problems (ego log + neighbours) cut from a TrackSet.
+
+Two modes (DESIGN.md section 7):
+
+* ``paper``: the reference's 50 evenly spaced starts over the ego's pass,
+  ``linspace(10, len - 60, 50)`` (for 50 steps), so consecutive scenes overlap by ~80 % (P1);
+* ``clean``: back-to-back non-overlapping windows. A window holds ``steps + 1`` frames
+  (frame0 .. frame0 + steps), so the stride is ``steps + 1``: no two scenes share a frame.
+
+Neighbours of a scene are every other vehicle present at some frame of the window whose
+longitudinal distance |x - ego_x| at that frame is <= ``neighbour_range_m`` (any lane, ramps
+included; the paper says "within 50 metres"; the reference code used 50 ft, P2). The set is
+per scene, not per pass. Arrays are NaN where a neighbour is absent, with a presence mask.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DataError
+from .road import Road
+from .types import HORIZON_STEPS, Scene, TrackSet
+
+MODES = ("paper", "clean")
+PAPER_LEAD_IN = 10     # reference: first start at index 10 of the pass
+PAPER_TAIL = 10        # reference: last start at len - 60, i.e. 10 frames after the window
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in MODES:
+        raise ValueError(f"unknown scene mode {mode!r} (expected one of {MODES})")
+
+
+@dataclass
+class _FrameIndex:
+    """Rows of a TrackSet sorted by frame, for window slicing."""
+
+    order: np.ndarray
+    frames: np.ndarray   # frame of each sorted row
+
+    @classmethod
+    def of(cls, tracks: TrackSet) -> "_FrameIndex":
+        order = np.argsort(tracks.frame, kind="stable")
+        return cls(order, tracks.frame[order])
+
+    def rows(self, f0: int, f1: int) -> np.ndarray:
+        """Rows with f0 <= frame <= f1."""
+        lo = np.searchsorted(self.frames, f0, side="left")
+        hi = np.searchsorted(self.frames, f1, side="right")
+        return self.order[lo:hi]
+
+
+def _ego_rows(tracks: TrackSet, ego_id: int) -> np.ndarray:
+    rows = tracks.rows_of(int(ego_id))
+    if rows.shape[0] == 0:
+        raise DataError(f"ego vehicle {ego_id} is not in the tracks of {tracks.location!r}",
+                        path=tracks.source or None)
+    return rows
+
+
+def scene_starts(tracks: TrackSet, ego_id: int, mode: str = "paper", steps: int = HORIZON_STEPS,
+                 n_paper: int = 50) -> np.ndarray:
+    """Start frames of the ego's scenes (sorted, unique); every window is fully present."""
+    _check_mode(mode)
+    frames = tracks.frame[_ego_rows(tracks, ego_id)]
+    n = frames.shape[0]
+    if n < steps + 1:
+        return np.zeros(0, np.int64)
+    # index i is a valid start when rows i..i+steps are consecutive frames
+    valid = frames[steps:] - frames[: n - steps] == steps
+    if mode == "paper":
+        length = n - 1                      # the reference's "length" (rows - 1)
+        lo, hi = PAPER_LEAD_IN, length - (steps + PAPER_TAIL)
+        if hi < lo:                         # short pass: clip to what the pass allows
+            lo, hi = 0, n - 1 - steps
+        idx = np.unique(np.linspace(lo, hi, n_paper).astype(np.int64))
+        idx = idx[valid[idx]]
+        return frames[idx]
+    # clean: per contiguous run, back-to-back windows of steps + 1 frames
+    new_run = np.ones(n, bool)
+    new_run[1:] = frames[1:] != frames[:-1] + 1
+    run_start = np.flatnonzero(new_run)
+    run_len = np.diff(np.append(run_start, n))
+    per_run = run_len // (steps + 1)
+    base = np.repeat(run_start, per_run)
+    k = np.arange(base.shape[0]) - np.repeat(np.cumsum(per_run) - per_run, per_run)
+    return frames[base + k * (steps + 1)]
+
+
+def _check_finite(tracks: TrackSet, rows: np.ndarray) -> None:
+    vals = np.stack([tracks.x[rows], tracks.y[rows], tracks.vx[rows], tracks.vy[rows],
+                     tracks.ax[rows], tracks.ay[rows]])
+    bad = ~np.isfinite(vals).all(axis=0)
+    if bad.any():
+        vid = int(tracks.vehicle_id[rows[np.argmax(bad)]])
+        raise DataError(f"NaN in the track of vehicle {vid} at frame "
+                        f"{int(tracks.frame[rows[np.argmax(bad)]])}", path=tracks.source or None)
+
+
+def _build_scene(tracks: TrackSet, index: _FrameIndex, ego_rows: np.ndarray, ego_id: int,
+                 frame0: int, steps: int, neighbour_range_m: float) -> Scene:
+    f1 = frame0 + steps
+    ego_frames = tracks.frame[ego_rows]
+    i0 = np.searchsorted(ego_frames, frame0)
+    if i0 + steps >= ego_frames.shape[0] or ego_frames[i0] != frame0 \
+            or ego_frames[i0 + steps] != f1:
+        raise DataError(f"ego vehicle {ego_id} is not present at every frame "
+                        f"{frame0}..{f1} of {tracks.location!r}", path=tracks.source or None)
+    er = ego_rows[i0: i0 + steps + 1]
+    _check_finite(tracks, er)
+    ego_x = tracks.x[er]
+
+    rows = index.rows(frame0, f1)
+    rows = rows[tracks.vehicle_id[rows] != ego_id]
+    _check_finite(tracks, rows)
+    k = tracks.frame[rows] - frame0
+    near = np.abs(tracks.x[rows] - ego_x[k]) <= neighbour_range_m
+    ids = np.unique(tracks.vehicle_id[rows[near]])
+    rows = rows[np.isin(tracks.vehicle_id[rows], ids)]
+    k = tracks.frame[rows] - frame0
+    slot = np.searchsorted(ids, tracks.vehicle_id[rows])
+    shape = (ids.shape[0], steps + 1)
+
+    def grid(values: np.ndarray, fill, dtype) -> np.ndarray:
+        out = np.full(shape, fill, dtype=dtype)
+        out[slot, k] = values[rows]
+        return out
+
+    present = np.zeros(shape, bool)
+    present[slot, k] = True
+    length = np.full(ids.shape[0], np.nan)
+    width = np.full(ids.shape[0], np.nan)
+    length[slot] = tracks.length[rows]
+    width[slot] = tracks.width[rows]
+    return Scene(
+        scene_id=f"{tracks.location}:{ego_id}:{frame0}", location=tracks.location,
+        ego_id=int(ego_id), frame0=int(frame0), t0_s=tracks.t0_s + frame0 * tracks.dt_s,
+        ego_length=float(np.median(tracks.length[er])),
+        ego_width=float(np.median(tracks.width[er])),
+        ego_x=ego_x.copy(), ego_y=tracks.y[er].copy(), ego_vx=tracks.vx[er].copy(),
+        ego_vy=tracks.vy[er].copy(), ego_ax=tracks.ax[er].copy(), ego_ay=tracks.ay[er].copy(),
+        ego_lane=tracks.lane[er].astype(int),
+        neighbour_ids=ids.astype(np.int64),
+        neighbour_x=grid(tracks.x, np.nan, float), neighbour_y=grid(tracks.y, np.nan, float),
+        neighbour_vx=grid(tracks.vx, np.nan, float), neighbour_vy=grid(tracks.vy, np.nan, float),
+        neighbour_present=present, neighbour_lane=grid(tracks.lane, 0, int),
+        neighbour_length=length, neighbour_width=width, dt_s=tracks.dt_s,
+    )
+
+
+def scene_at(tracks: TrackSet, road: Road | None, ego_id: int, frame0: int,
+             steps: int = HORIZON_STEPS, neighbour_range_m: float = 50.0) -> Scene:
+    """The scene of ``ego_id`` starting at TrackSet frame ``frame0`` (ego present throughout).
+
+    ``road`` is accepted for symmetry with the rest of the core; the neighbour search is on the
+    continuous road and does not need it.
+    """
+    rows = _ego_rows(tracks, ego_id)
+    return _build_scene(tracks, _FrameIndex.of(tracks), rows, int(ego_id), int(frame0), steps,
+                        neighbour_range_m)
+
+
+def extract_scenes(tracks: TrackSet, road: Road | None, ego_id: int, *, mode: str = "paper",
+                   steps: int = HORIZON_STEPS, n_paper: int = 50,
+                   neighbour_range_m: float = 50.0, seed: int = 0) -> list[Scene]:
+    """All scenes of one ego pass, in time order (``paper`` or ``clean`` starts, see module).
+
+    ``seed`` is accepted for a stable signature; the starts are deterministic in both modes
+    (randomness enters in ``split_scenes``).
+    """
+    del seed
+    starts = scene_starts(tracks, ego_id, mode, steps, n_paper)
+    rows = _ego_rows(tracks, ego_id)
+    index = _FrameIndex.of(tracks)
+    return [_build_scene(tracks, index, rows, int(ego_id), int(f0), steps, neighbour_range_m)
+            for f0 in starts]
+
+
+def _window(s: Scene) -> tuple[int, int, int]:
+    return s.ego_id, s.frame0, s.frame0 + s.steps
+
+
+def scenes_overlap(a: Scene, b: Scene) -> bool:
+    """True when two scenes of the same ego share at least one frame."""
+    ea, a0, a1 = _window(a)
+    eb, b0, b1 = _window(b)
+    return ea == eb and a0 <= b1 and b0 <= a1
+
+
+def overlap_count(train: list[Scene], test: list[Scene]) -> int:
+    """Number of test scenes that share a frame with some training scene (same ego)."""
+    return sum(any(scenes_overlap(t, s) for s in train) for t in test)
+
+
+def split_scenes(scenes: list[Scene], mode: str = "paper", n_train: int = 35,
+                 seed: int = 0) -> tuple[list[Scene], list[Scene]]:
+    """(train, test) split of one ego's scenes (or a pooled list), seeded.
+
+    ``paper``: ``n_train`` scenes drawn at random without replacement, the rest for testing; with
+    paper-mode scenes, test windows overlap training windows (P1), see ``overlap_count``.
+    ``clean``: a blocked split in time: one contiguous block of the time-ordered scenes (seeded
+    position) is the test set, and any test scene that shares a frame with a training scene is
+    dropped, so test windows are disjoint from every training window.
+    With fewer than ``n_train + 1`` scenes, ``n_train`` becomes 70 % of them (at least 1 test).
+    """
+    _check_mode(mode)
+    n = len(scenes)
+    if n == 0:
+        return [], []
+    if n_train >= n:
+        n_train = max(0, min(n - 1, int(round(0.7 * n))))
+    rng = np.random.default_rng(seed)
+    ordered = sorted(scenes, key=lambda s: (s.ego_id, s.frame0))
+    if mode == "paper":
+        pick = rng.permutation(n)
+        train = sorted((ordered[i] for i in pick[:n_train]), key=lambda s: (s.ego_id, s.frame0))
+        test = sorted((ordered[i] for i in pick[n_train:]), key=lambda s: (s.ego_id, s.frame0))
+        return train, test
+    n_test = n - n_train
+    first = int(rng.integers(0, n - n_test + 1))
+    test = ordered[first: first + n_test]
+    train = ordered[:first] + ordered[first + n_test:]
+    test = [t for t in test if not any(scenes_overlap(t, s) for s in train)]
+    return train, test
+
+
+def drivers_with_scenes(tracks: TrackSet, road: Road | None, min_scenes: int,
+                        mode: str = "paper", steps: int = HORIZON_STEPS,
+                        n_paper: int = 50) -> list[int]:
+    """Vehicle ids (passes) with at least ``min_scenes`` scenes in ``mode``, ascending."""
+    _check_mode(mode)
+    vids, first = np.unique(tracks.vehicle_id, return_index=True)
+    counts = np.diff(np.append(first, len(tracks)))
+    out = []
+    for vid in vids[counts >= steps + 1]:   # only vehicles long enough for one window
+        if scene_starts(tracks, int(vid), mode, steps, n_paper).shape[0] >= min_scenes:
+            out.append(int(vid))
+    return out

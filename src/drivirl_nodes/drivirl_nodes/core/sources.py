@@ -1,0 +1,88 @@
+"""One entry point for every traffic source the replay, the trainer and the CLI accept.
+
+``load_source(path)`` takes an NGSIM trajectory file (18- or 25-column, .txt/.csv, optionally
+.gz), a CommonRoad scenario XML, a data directory (``$DRIVIRL_DATA``-style: the I-80 file is
+used) or nothing (the embedded synthetic default) and returns cleaned tracks and their road.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DataError
+from .road import Road, load_road
+from .types import TrackSet
+
+
+@dataclass
+class Source:
+    tracks: TrackSet
+    road: Road
+    label: str          # human-readable origin, says "synthetic" for the default
+    synthetic: bool
+
+
+def _location_for(path: Path, location: str | None) -> str | None:
+    if location:
+        return location.lower()
+    name = path.name.lower()
+    if "i80" in name or "i-80" in name:
+        return "i-80"
+    if "us101" in name or "us-101" in name or "0750am" in name or "0805am" in name or "0820am" in name:
+        return "us-101"
+    return None
+
+
+def load_source(path: str | Path | None = None, location: str | None = None, *,
+                seed: int = 0, synthetic_duration_s: float = 180.0) -> Source:
+    """Tracks + road for a source path (see module doc). DataError on bad input."""
+    if path is None or str(path) == "":
+        from . import synthetic
+        p = synthetic.default_source(seed=seed, duration_s=synthetic_duration_s)
+        from .ngsim import load_tracks
+        tracks = load_tracks(p, location="us-101")
+        tracks.synthetic = True
+        return Source(tracks, load_road("us-101"), f"{synthetic.SYNTHETIC_LABEL}, seed {seed}", True)
+    p = Path(path).expanduser()
+    if p.is_dir():
+        from .datasets import i80_file
+        if not i80_file(p).exists():
+            raise DataError("directory holds no known trajectory file", path=str(p))
+        p = i80_file(p)
+    if not p.exists():
+        raise DataError("file not found", path=str(p))
+    if p.suffix.lower() == ".xml":
+        from .commonroad import read_commonroad
+        tracks, road = read_commonroad(p)
+        return Source(tracks, road, f"CommonRoad {p.name}", False)
+    from .ngsim import load_tracks
+    loc = _location_for(p, location)
+    tracks = load_tracks(p, location=loc)
+    road_name = loc or tracks.location
+    return Source(tracks, load_road(road_name), f"NGSIM {road_name} {p.name}", False)
+
+
+def select(tracks: TrackSet, *, start_offset_s: float = 0.0, duration_s: float = 0.0,
+           vehicle_ids: list[int] | None = None) -> TrackSet:
+    """A time window (relative to the first frame) and/or a vehicle subset of a TrackSet.
+
+    DataError when nothing is left (empty window / unknown vehicles).
+    """
+    keep = np.ones(len(tracks), dtype=bool)
+    f0 = int(tracks.frame.min()) if len(tracks) else 0
+    lo = f0 + int(round(start_offset_s / tracks.dt_s))
+    keep &= tracks.frame >= lo
+    if duration_s and duration_s > 0:
+        keep &= tracks.frame < lo + int(round(duration_s / tracks.dt_s))
+    if vehicle_ids:
+        keep &= np.isin(tracks.vehicle_id, np.asarray(vehicle_ids, dtype=np.int64))
+    if not keep.any():
+        what = f"window start {start_offset_s} s, duration {duration_s or 'all'} s"
+        if vehicle_ids:
+            what += f", vehicles {list(vehicle_ids)[:5]}"
+        raise DataError(f"empty selection ({what}): no rows left", path=tracks.source or None)
+    fields = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == (len(tracks),) else v)
+              for k, v in vars(tracks).items()}
+    return TrackSet(**fields)

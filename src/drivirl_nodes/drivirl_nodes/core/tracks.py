@@ -1,0 +1,376 @@
+"""Cleaning of raw NGSIM records into a ``TrackSet`` on the one 0.1 s grid.
+
+Pipeline (``clean_tracks``):
+
+1. feet -> metres (0.3048 exactly, the only place it happens) and the road frame
+   x = Local_Y, y = -Local_X (REP-103: NGSIM Local_X grows to the right, our y to the left);
+2. de-duplication on (Vehicle_ID, Global_Time), keeping the first record in file order;
+3. reused ids split into passes wherever one id's consecutive records are more than 10 s
+   apart; the k-th pass (k >= 1) gets ``vehicle_id = id + 100000 * k``;
+4. resampling of every contiguous run (no gap > 1 s) onto multiples of 100 ms of Global_Time
+   with a PCHIP spline (exact at the samples; never across gaps);
+5. Savitzky-Golay smoothing of x and y per run (2 s = 21 samples, order 3), with vx, vy, ax, ay
+   from the filter's derivatives, so positions, velocities and accelerations are consistent.
+
+``tracks_from_arrays`` is step 5 alone, for callers whose data are already metric and on the
+grid (CommonRoad, synthetic traffic). The smoothing is vectorized over all runs at once
+(convolution for the interior, the filter's own edge fits as small matrices at the ends).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import PchipInterpolator
+from scipy.signal import savgol_coeffs, savgol_filter
+
+from .errors import DataError
+from .types import DT_S, TrackSet
+
+FT_TO_M = 0.3048            # exact international foot
+PASS_GAP_MS = 10_000        # a larger gap between records of one id starts a new pass
+RUN_GAP_MS = 1_000          # never interpolate across a larger gap
+GRID_MS = 100               # the 0.1 s grid, as multiples of 100 ms of Global_Time
+PASS_ID_OFFSET = 100_000    # vehicle_id = id + PASS_ID_OFFSET * k for the k-th reused pass
+MIN_RUN_SAMPLES = 5         # shorter runs are dropped (SG order 3 needs >= 5 samples)
+
+_NEEDED = ("Vehicle_ID", "Global_Time", "Local_X", "Local_Y", "v_Length", "v_Width", "Lane_ID")
+
+
+# ---- smoothing ------------------------------------------------------------------------------
+def smoothing_window_samples(window_s: float, dt_s: float = DT_S) -> int:
+    """Odd sample count of a window of ``window_s`` seconds: 2 s at 0.1 s -> 21 samples."""
+    n = int(round(window_s / dt_s)) + 1
+    return n if n % 2 == 1 else n + 1
+
+
+def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Concatenation of arange(s, e) for every (s, e), without a Python loop."""
+    lengths = ends - starts
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offs = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+    return np.arange(total, dtype=np.int64) + offs
+
+
+def _new_runs(vid: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """True where a row starts a run (new vehicle or a missing frame before it)."""
+    new_run = np.ones(vid.shape[0], bool)
+    if vid.shape[0] > 1:
+        new_run[1:] = (vid[1:] != vid[:-1]) | (frame[1:] != frame[:-1] + 1)
+    return new_run
+
+
+def _run_bounds(new_run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    starts = np.flatnonzero(new_run)
+    ends = np.append(starts[1:], new_run.shape[0])
+    return starts, ends
+
+
+def _savgol_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, window: int,
+                 order: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SG filter (mode 'interp') of every run of ``values`` (R, C): (smoothed, d/dt, d2/dt2).
+
+    Equal to ``savgol_filter`` applied to each run separately; runs shorter than ``window``
+    use the largest odd window <= their length (all runs must have >= order + 2 samples).
+    """
+    out = [np.empty_like(values) for _ in range(3)]
+    lengths = ends - starts
+    long_ = lengths >= window
+    half = window // 2
+    if long_.any():
+        ls, le = starts[long_], ends[long_]
+        idx_first = ls[:, None] + np.arange(window)             # (Rl, window)
+        idx_last = le[:, None] - window + np.arange(window)
+        for d in range(3):
+            conv = savgol_coeffs(window, order, deriv=d, delta=dt_s, use="conv")
+            edge = savgol_filter(np.eye(window), window, order, deriv=d, delta=dt_s, axis=0)
+            for c in range(values.shape[1]):
+                col = values[:, c]
+                full = np.convolve(col, conv, mode="same")
+                out[d][:, c] = full  # interior of long runs is right; the rest is overwritten
+                out[d][idx_first[:, :half], c] = col[idx_first] @ edge[:half].T
+                out[d][idx_last[:, -half:], c] = col[idx_last] @ edge[-half:].T
+    for n in np.unique(lengths[~long_]):
+        sel = (lengths == n) & ~long_
+        idx = starts[sel][:, None] + np.arange(n)               # (Rn, n)
+        w = n if n % 2 == 1 else n - 1
+        for d in range(3):
+            for c in range(values.shape[1]):
+                out[d][idx, c] = savgol_filter(values[idx, c], w, order, deriv=d, delta=dt_s,
+                                               axis=1)
+    return out[0], out[1], out[2]
+
+
+def _gradient_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                   dt_s: float) -> np.ndarray:
+    """Central differences inside each run (one-sided at run ends, 0 for 1-sample runs)."""
+    n = values.shape[0]
+    out = np.zeros_like(values)
+    if n < 2:
+        return out
+    first = np.zeros(n, bool)
+    first[starts] = True
+    last = np.zeros(n, bool)
+    last[ends - 1] = True
+    prev = np.where(first, np.arange(n), np.arange(n) - 1)
+    nxt = np.where(last, np.arange(n), np.arange(n) + 1)
+    span = (nxt - prev).astype(float)
+    ok = span > 0
+    out[ok] = (values[nxt[ok]] - values[prev[ok]]) / (span[ok, None] * dt_s)
+    return out
+
+
+# ---- TrackSet from metric, gridded arrays ---------------------------------------------------
+def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, length, width,
+                       lane=None, vx=None, vy=None, ax=None, ay=None, *, original_id=None,
+                       smooth: bool = True, smoothing_window_s: float = 2.0,
+                       smoothing_order: int = 3, min_run_samples: int = MIN_RUN_SAMPLES,
+                       source: str = "", synthetic: bool = False,
+                       meta: dict | None = None, dt_s: float = DT_S) -> TrackSet:
+    """Build a TrackSet from per-row arrays already in metres and on the ``dt_s`` grid.
+
+    Rows are sorted by (vehicle_id, frame); duplicate (vehicle_id, frame) rows keep the first.
+    A run is a stretch of consecutive frames of one vehicle. With ``smooth`` (default) x and y
+    are Savitzky-Golay filtered per run and vx, vy, ax, ay come from the filter's derivatives
+    (given vx..ay are then ignored); without it, x and y are kept and missing vx..ay are
+    central differences. Runs with fewer than ``min_run_samples`` samples are dropped.
+    ``lane`` defaults to 0 (unknown), ``original_id`` to ``vehicle_id``.
+    """
+    frame = np.asarray(frame, dtype=np.int64)
+    vid = np.asarray(vehicle_id, dtype=np.int64)
+    n = frame.shape[0]
+    cols = {"x": x, "y": y, "length": length, "width": width}
+    arr = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)) for k, v in cols.items()}
+    oid = vid if original_id is None else np.asarray(original_id, dtype=np.int64)
+    lane_a = np.zeros(n, np.int16) if lane is None else np.asarray(lane).astype(np.int16)
+    given = {k: (None if v is None else np.asarray(v, dtype=float))
+             for k, v in (("vx", vx), ("vy", vy), ("ax", ax), ("ay", ay))}
+    for k, a in list(arr.items()) + [(k, v) for k, v in given.items() if v is not None]:
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise DataError(f"non-finite {k} in the track of vehicle {int(vid[np.argmax(bad)])}",
+                            path=source or None, column=k)
+
+    order = np.lexsort((frame, vid))
+    dup = np.zeros(n, bool)
+    if n > 1:
+        fo, vo = frame[order], vid[order]
+        dup[1:] = (fo[1:] == fo[:-1]) & (vo[1:] == vo[:-1])
+    keep = order[~dup]
+    frame, vid, oid, lane_a = frame[keep], vid[keep], oid[keep], lane_a[keep]
+    arr = {k: a[keep] for k, a in arr.items()}
+    given = {k: (None if v is None else v[keep]) for k, v in given.items()}
+
+    starts, ends = _run_bounds(_new_runs(vid, frame))
+    lengths = ends - starts
+    min_n = max(min_run_samples, smoothing_order + 2 if smooth else 1)
+    short = lengths < min_n
+    if short.any():
+        run_of = np.repeat(np.arange(starts.shape[0]), lengths)
+        ok = ~short[run_of]
+        frame, vid, oid, lane_a = frame[ok], vid[ok], oid[ok], lane_a[ok]
+        arr = {k: a[ok] for k, a in arr.items()}
+        given = {k: (None if v is None else v[ok]) for k, v in given.items()}
+        starts, ends = _run_bounds(_new_runs(vid, frame))
+
+    xy = np.stack([arr["x"], arr["y"]], axis=1)
+    window = smoothing_window_samples(smoothing_window_s, dt_s)
+    if smooth and xy.shape[0]:
+        pos, vel, acc = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
+    else:
+        pos = xy
+        vel = np.stack([given["vx"], given["vy"]], 1) if given["vx"] is not None \
+            and given["vy"] is not None else _gradient_runs(xy, starts, ends, dt_s)
+        acc = np.stack([given["ax"], given["ay"]], 1) if given["ax"] is not None \
+            and given["ay"] is not None else _gradient_runs(vel, starts, ends, dt_s)
+
+    info = dict(meta or {})
+    info.update(rows=int(frame.shape[0]), runs=int(starts.shape[0]),
+                runs_dropped_short=int(short.sum()), duplicates_dropped_grid=int(dup.sum()),
+                smoothed=bool(smooth), smoothing_window_samples=window if smooth else 0,
+                smoothing_order=smoothing_order if smooth else 0)
+    return TrackSet(location=location, t0_s=float(t0_s), frame=frame, vehicle_id=vid,
+                    original_id=oid, x=pos[:, 0].copy(), y=pos[:, 1].copy(),
+                    vx=vel[:, 0].copy(), vy=vel[:, 1].copy(), ax=acc[:, 0].copy(),
+                    ay=acc[:, 1].copy(), lane=lane_a, length=arr["length"].copy(),
+                    width=arr["width"].copy(), dt_s=dt_s, source=source, synthetic=synthetic,
+                    meta=info)
+
+
+# ---- NGSIM records -> TrackSet --------------------------------------------------------------
+def _nan_check(raw: pd.DataFrame, source: str) -> None:
+    vals = raw[list(_NEEDED)]
+    bad = vals.isna().to_numpy()
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        lines = raw.attrs.get("lines")
+        line = int(lines[i]) if lines is not None and len(lines) == len(raw) else None
+        vid = raw["Vehicle_ID"].iloc[i]
+        raise DataError(f"NaN {_NEEDED[j]} in the record of vehicle {vid}", path=source or None,
+                        line=line, column=_NEEDED[j])
+
+
+def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
+                 smoothing_window_s: float = 2.0, smoothing_order: int = 3,
+                 synthetic: bool = False, smooth: bool = True) -> TrackSet:
+    """Clean raw NGSIM records (``read_ngsim`` output, NGSIM units) into a smoothed TrackSet.
+
+    See the module docstring for the steps. ``smooth=False`` stops after the PCHIP resampling
+    (velocities then from the spline's derivative), which reproduces the raw samples that lie
+    on the grid. ``meta`` counts raw rows, dropped duplicates, reused-id passes and runs.
+    """
+    source = source or str(raw.attrs.get("source", ""))
+    missing = [c for c in _NEEDED if c not in raw.columns]
+    if missing:
+        raise DataError(f"raw records lack column {missing[0]}", path=source or None,
+                        column=missing[0])
+    if len(raw) == 0:
+        raise DataError("no records to clean (empty window)", path=source or None)
+    _nan_check(raw, source)
+    vid_raw = raw["Vehicle_ID"].to_numpy(np.int64)
+    t_raw = raw["Global_Time"].to_numpy(np.int64)
+    order = np.lexsort((t_raw, vid_raw))   # stable: equal keys keep file order
+    vid, t = vid_raw[order], t_raw[order]
+    n = vid.shape[0]
+    dup = np.zeros(n, bool)
+    dup[1:] = (vid[1:] == vid[:-1]) & (t[1:] == t[:-1])
+    order = order[~dup]
+    vid, t = vid[~dup], t[~dup]
+    n = vid.shape[0]
+    x_m = raw["Local_Y"].to_numpy(float)[order] * FT_TO_M
+    y_m = -raw["Local_X"].to_numpy(float)[order] * FT_TO_M
+    length_m = raw["v_Length"].to_numpy(float)[order] * FT_TO_M
+    width_m = raw["v_Width"].to_numpy(float)[order] * FT_TO_M
+    lane_raw = raw["Lane_ID"].to_numpy(np.int64)[order]
+
+    new_vid = np.ones(n, bool)
+    new_vid[1:] = vid[1:] != vid[:-1]
+    gap = np.zeros(n, np.int64)
+    gap[1:] = t[1:] - t[:-1]
+    new_pass = new_vid | (gap > PASS_GAP_MS)
+    pass_count = np.cumsum(new_pass)
+    first_pass_count = pass_count[np.flatnonzero(new_vid)]
+    k = pass_count - np.repeat(first_pass_count, np.diff(np.append(np.flatnonzero(new_vid), n)))
+    pass_vid = vid + PASS_ID_OFFSET * k
+    new_run = new_pass | (gap > RUN_GAP_MS)
+    r_starts, r_ends = _run_bounds(new_run)
+
+    # grid of every run: multiples of GRID_MS inside [first, last] sample time
+    g_first = -(-t[r_starts] // GRID_MS) * GRID_MS
+    g_last = (t[r_ends - 1] // GRID_MS) * GRID_MS
+    g_count = np.maximum((g_last - g_first) // GRID_MS + 1, 0)
+    n_raw_run = r_ends - r_starts
+    usable = (g_count >= max(MIN_RUN_SAMPLES, smoothing_order + 2)) & (n_raw_run >= 2)
+    g_run = np.repeat(np.flatnonzero(usable), g_count[usable])
+    g_off = np.arange(g_run.shape[0]) - np.repeat(np.cumsum(g_count[usable]) - g_count[usable],
+                                                  g_count[usable])
+    g_t = g_first[g_run] + g_off * GRID_MS
+    g_starts = np.cumsum(g_count[usable]) - g_count[usable]
+    g_ends = g_starts + g_count[usable]
+
+    # PCHIP per run, except runs already on the grid at 100 ms spacing (copied as they are)
+    gx = np.empty(g_t.shape[0])
+    gy = np.empty(g_t.shape[0])
+    gvx = np.empty(g_t.shape[0])
+    gvy = np.empty(g_t.shape[0])
+    on_grid = t % GRID_MS == 0
+    step_ok = np.ones(n, bool)
+    step_ok[1:] = (gap[1:] == GRID_MS) | new_run[1:]
+    seg_bad = np.add.reduceat((~on_grid | ~step_ok).astype(np.int64), r_starts) > 0
+    run_ids = np.flatnonzero(usable)
+    direct = ~seg_bad[run_ids]
+    if direct.any():
+        gi = _ranges(g_starts[direct], g_ends[direct])
+        ri = _ranges(r_starts[run_ids[direct]], r_ends[run_ids[direct]])
+        gx[gi], gy[gi] = x_m[ri], y_m[ri]
+        if not smooth:
+            v = _gradient_runs(np.stack([x_m, y_m], 1), r_starts, r_ends, GRID_MS / 1000.0)
+            gvx[gi], gvy[gi] = v[ri, 0], v[ri, 1]
+    for j in np.flatnonzero(~direct):
+        r = run_ids[j]
+        a, b = r_starts[r], r_ends[r]
+        ts = (t[a:b] - t[a]) / 1000.0
+        spline = PchipInterpolator(ts, np.stack([x_m[a:b], y_m[a:b]], axis=1), axis=0)
+        tq = (g_t[g_starts[j]:g_ends[j]] - t[a]) / 1000.0
+        val = spline(tq)
+        gx[g_starts[j]:g_ends[j]], gy[g_starts[j]:g_ends[j]] = val[:, 0], val[:, 1]
+        if not smooth:
+            der = spline.derivative()(tq)
+            gvx[g_starts[j]:g_ends[j]], gvy[g_starts[j]:g_ends[j]] = der[:, 0], der[:, 1]
+
+    # lane: Lane_ID of the nearest raw sample of the same run
+    base = r_starts[g_run]
+    hi = r_ends[g_run] - 1
+    run_of_raw = np.repeat(np.arange(r_starts.shape[0]), n_raw_run)
+    key_r = run_of_raw.astype(np.int64) * (1 << 42) + (t - t[r_starts][run_of_raw])
+    key_g = g_run.astype(np.int64) * (1 << 42) + (g_t - t[r_starts][g_run])
+    right = np.clip(np.searchsorted(key_r, key_g, side="left"), base, hi)
+    left = np.clip(right - 1, base, hi)
+    nearer_left = np.abs(t[left] - g_t) <= np.abs(t[right] - g_t)
+    g_lane = lane_raw[np.where(nearer_left, left, right)]
+
+    # per-pass median length and width
+    pass_codes, pass_idx = np.unique(pass_vid, return_inverse=True)
+    med = pd.DataFrame({"p": pass_idx, "l": length_m, "w": width_m}).groupby("p").median()
+    g_pass = pass_idx[r_starts][g_run]
+    g_len = med["l"].to_numpy()[g_pass]
+    g_wid = med["w"].to_numpy()[g_pass]
+
+    if g_t.shape[0] == 0:
+        raise DataError("no track has enough samples for the 0.1 s grid (empty window)",
+                        path=source or None)
+    t0_ms = int(g_t.min())
+    frame = (g_t - t0_ms) // GRID_MS
+    n_passes = int(new_pass.sum())
+    meta = {
+        "rows_raw": int(len(raw)), "duplicates_dropped": int(dup.sum()),
+        "vehicles_raw": int(new_vid.sum()), "passes": n_passes,
+        "reused_id_passes": n_passes - int(new_vid.sum()),
+        "raw_runs": int(r_starts.shape[0]), "raw_runs_dropped_short": int((~usable).sum()),
+        "runs_interpolated": int((~direct).sum()), "t0_ms": t0_ms,
+    }
+    ts = tracks_from_arrays(location, t0_ms / 1000.0, frame, pass_vid[r_starts][g_run], gx, gy,
+                            g_len, g_wid, lane=g_lane,
+                            vx=None if smooth else gvx, vy=None if smooth else gvy,
+                            original_id=vid[r_starts][g_run], smooth=smooth,
+                            smoothing_window_s=smoothing_window_s,
+                            smoothing_order=smoothing_order, source=source,
+                            synthetic=synthetic, meta=meta)
+    return ts
+
+
+def _guess_location(path: Path) -> str | None:
+    name = path.name.lower()
+    if re.search(r"i[-_ ]?80", name):
+        return "i-80"
+    if re.search(r"us[-_ ]?101", name):
+        return "us-101"
+    return None
+
+
+def load_tracks(path: str | Path, location: str | None = None, **clean_kw) -> TrackSet:
+    """``read_ngsim`` + ``clean_tracks`` in one call.
+
+    The location is ``location`` if given, else the file's single ``Location`` value (export),
+    else a guess from the file name (``i80``/``us101``); otherwise DataError.
+    """
+    from .ngsim import normalize_location, read_ngsim
+
+    path = Path(path)
+    raw = read_ngsim(path, location)
+    if location is not None:
+        loc = normalize_location(location)
+    else:
+        locs = [v for v in pd.unique(raw["Location"]) if v]
+        if len(locs) > 1:
+            raise DataError(f"file holds several locations ({', '.join(sorted(locs))}): "
+                            "pass location=", path=str(path), column="Location")
+        loc = locs[0] if locs else _guess_location(path)
+        if loc is None:
+            raise DataError("cannot tell the location: pass location= ('us-101', 'i-80')",
+                            path=str(path))
+    return clean_tracks(raw, loc, source=str(path), **clean_kw)

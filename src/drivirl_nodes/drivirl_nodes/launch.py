@@ -1,0 +1,62 @@
+"""Process wiring for the startup scripts (our stand-in for ``ros2 launch``).
+
+Each node runs as its own OS process: ``python -m drivirl_nodes.nodes.<node> --ros-args
+--params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGINT, then SIGTERM,
+then SIGKILL, waiting between steps, so nodes close their files cleanly.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[3]
+CONFIG = ROOT / "config"
+
+
+def node_command(node: str, overrides: dict | None = None, node_name: str | None = None) -> list[str]:
+    """Command line of one node with its YAML config and parameter overrides."""
+    cmd = [sys.executable, "-m", f"drivirl_nodes.nodes.{node}", "--ros-args"]
+    cfg = CONFIG / f"{node}.yaml"
+    if cfg.exists():
+        cmd += ["--params-file", str(cfg)]
+    if overrides:
+        fd, path = tempfile.mkstemp(prefix=f"drivirl_{node}_", suffix=".yaml")
+        with os.fdopen(fd, "w") as fh:
+            yaml.safe_dump({"/**": {"ros__parameters": overrides}}, fh)
+        cmd += ["--params-file", path]
+    if node_name:
+        cmd += ["-r", f"__node:={node_name}"]
+    return cmd
+
+
+def start(node: str, overrides: dict | None = None, *, quiet: bool = False, **popen) -> subprocess.Popen:
+    """Start one node process (its own process group, so a terminal Ctrl-C reaches us first)."""
+    out = subprocess.DEVNULL if quiet else None
+    return subprocess.Popen(node_command(node, overrides), stdout=popen.pop("stdout", out),
+                            stderr=popen.pop("stderr", None), start_new_session=True, **popen)
+
+
+def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
+    """SIGINT every process, then escalate for those that do not exit in time."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [p for p in procs if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        t_end = time.monotonic() + timeout_s
+        for p in alive:
+            try:
+                p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass

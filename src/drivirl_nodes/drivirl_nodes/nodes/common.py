@@ -1,0 +1,61 @@
+"""What every drivirl node shares: QoS profiles, topic names, and a main() wrapper that turns
+drivirl errors into one clear line instead of a traceback."""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from drivirl_nodes.core.errors import DrivirlError
+
+TOPIC_CLOCK = "/clock"
+TOPIC_TRAFFIC = "/traffic"
+TOPIC_FORECAST = "/forecast"
+TOPIC_CANDIDATES = "/planner/candidates"
+TOPIC_PLAN = "/planner/plan"
+TOPIC_MARKERS = "/markers"
+TOPIC_WEIGHTS = "/reward_weights"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+
+
+def stream_qos(depth: int = 100) -> QoSProfile:
+    """Reliable, keep-last: /clock, /traffic, /forecast, /planner/*, /markers."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos() -> QoSProfile:
+    """Reliable + transient-local, depth 1: /reward_weights (a late subscriber gets the last)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
+    """init -> construct -> spin -> clean shutdown. DrivirlError: one line on stderr, exit 2."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if signal_handlers
+               else SignalHandlerOptions.NO)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        if hasattr(node, "run"):
+            node.run()
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            if hasattr(node, "close"):
+                node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
