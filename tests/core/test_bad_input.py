@@ -97,6 +97,14 @@ def test_non_numeric_field(tmp_path: Path, lines: list[str], name: str, sep: str
     _raises(p, 34 + header, col, "not a number", "12a.5")
 
 
+def test_non_integer_id(tmp_path: Path, lines: list[str]) -> None:
+    rows = list(lines)
+    f = rows[12].split(",")
+    f[STANDARD_COLUMNS.index("Lane_ID")] = "2.5"
+    rows[12] = ",".join(f)
+    _raises(_write(tmp_path / "i.csv", rows), 13, "Lane_ID", "not an integer", "2.5")
+
+
 def test_empty_field_in_csv(tmp_path: Path, lines: list[str]) -> None:
     rows = list(lines)
     f = rows[4].split(",")
@@ -140,6 +148,12 @@ def test_unknown_location(tmp_path: Path, lines: list[str]) -> None:
     assert "known:" in str(err)
 
 
+def test_unknown_location_for_per_period_file(tmp_path: Path, lines: list[str]) -> None:
+    p = _write(tmp_path / "per_period.csv", lines)
+    _raises(p, None, "Location", "unknown location", "us-101", location="Route 66")
+    assert (read_ngsim(p, "US 101")["Location"] == "us-101").all()
+
+
 def test_truncated_gzip_stream(tmp_path: Path, lines: list[str]) -> None:
     good = _write(tmp_path / "g.csv.gz", lines * 200)
     data = good.read_bytes()
@@ -157,11 +171,11 @@ def test_missing_file(tmp_path: Path) -> None:
 
 def test_clean_tracks_nan_names_vehicle_and_line(tmp_path: Path, lines: list[str]) -> None:
     raw = read_ngsim(_write(tmp_path / "ok.csv", lines), "i-80")
-    raw.loc[17, "Local_X"] = np.nan
+    raw.loc[18, "Local_X"] = np.nan               # index = file line
     with pytest.raises(DataError) as info:
         clean_tracks(raw, "i-80")
     msg = str(info.value)
-    assert f"vehicle {raw.loc[17, 'Vehicle_ID']}" in msg and "line 18" in msg
+    assert f"vehicle {raw.loc[18, 'Vehicle_ID']}" in msg and "line 18" in msg
     assert "Local_X" in msg and "\n" not in msg
 
 

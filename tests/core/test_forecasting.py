@@ -173,3 +173,37 @@ def test_forecast_is_fast_for_dense_traffic() -> None:
     elapsed = time.perf_counter() - t0
     assert np.all(np.isfinite(fc.x)) and elapsed < 2.0
     assert fc.lane_changes.sum() > 0                          # MOBIL is really active
+
+
+def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
+    from pathlib import Path
+
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.core.scenes import extract_scenes
+    from drivirl_nodes.core.tracks import load_tracks
+
+    tracks = load_tracks(i80_path)
+    road = load_road(Path(__file__).resolve().parents[2] / "config" / "roads" / "i-80.yaml")
+    counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()), reverse=True)
+    scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, road, v, mode="clean")]
+    changes = 0
+    t0 = time.perf_counter()
+    for sc in scenes:
+        out = scene_with_forecast(sc, road, model="idm_mobil")
+        kept = sc.neighbour_present[:, 0]
+        assert out.n_neighbours == int(kept.sum()) and out.neighbour_present.all()
+        assert np.all(np.isfinite(out.neighbour_x)) and np.all(np.diff(out.neighbour_x, axis=1) > -1e-9)
+        np.testing.assert_allclose(out.neighbour_x[:, 0], sc.neighbour_x[kept, 0])
+        np.testing.assert_allclose(out.neighbour_y[:, 0], sc.neighbour_y[kept, 0])
+        changes += int(np.sum(np.abs(out.neighbour_y[:, -1] - out.neighbour_y[:, 0]) > 2.0))
+        # forecast vehicles that start apart in one lane and stay in it never overlap
+        same = np.abs(out.neighbour_y[:, None, :] - out.neighbour_y[None, :, :]) < 0.5
+        dx = out.neighbour_x[None, :, :] - out.neighbour_x[:, None, :]
+        half = 0.5 * (out.neighbour_length[:, None] + out.neighbour_length[None, :])
+        start_apart = np.abs(dx[..., 0]) > half + 0.5
+        stay = same.all(-1) & start_apart
+        np.fill_diagonal(stay, False)
+        gap = np.abs(dx) - half[..., None]
+        assert np.all(gap[stay] > 0)
+    assert changes >= 1                    # MOBIL acts in the forecast of real traffic
+    assert (time.perf_counter() - t0) / len(scenes) < 0.2

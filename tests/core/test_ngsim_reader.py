@@ -62,8 +62,9 @@ def test_real_i80_file(i80_path: Path, i80_ref: pd.DataFrame) -> None:
     assert (i80_ref["Location"] == "i-80").all()
     assert i80_ref["Global_Time"].min() == 1113433136600
     assert set(i80_ref["Lane_ID"].unique()) == set(range(1, 8))
-    # attrs['lines'] maps rows to file lines (no header: row i is line i + 1)
-    assert np.array_equal(i80_ref.attrs["lines"], np.arange(1, 4260))
+    # the index is the file line of each row (no header: row i is line i + 1)
+    assert i80_ref.index.name == "line"
+    assert np.array_equal(i80_ref.index.to_numpy(), np.arange(1, 4260))
 
 
 @pytest.mark.parametrize("name,header,sep", [
@@ -82,10 +83,12 @@ def test_18_column_layouts_parse_identically(tmp_path: Path, i80_lines: list[str
     assert fmt.n_columns == 18 and fmt.header == header
     assert fmt.delimiter == ("," if sep == "," else "whitespace")
     df = read_ngsim(p, "I-80")
-    pd.testing.assert_frame_equal(df[list(STANDARD_COLUMNS)],
-                                  i80_ref[list(STANDARD_COLUMNS)].iloc[:N_ROWS])
+    want = i80_ref[list(STANDARD_COLUMNS)].iloc[:N_ROWS]
+    pd.testing.assert_frame_equal(df[list(STANDARD_COLUMNS)].reset_index(drop=True),
+                                  want.reset_index(drop=True))
+    assert np.array_equal(df.index.to_numpy(), want.index.to_numpy() + header)
     assert (df["Location"] == "i-80").all()
-    assert df.attrs["lines"][0] == (2 if header else 1)
+    assert df.index[0] == (2 if header else 1)
 
 
 def test_crlf_and_blank_lines_keep_line_numbers(tmp_path: Path, i80_lines: list[str]) -> None:
@@ -93,7 +96,7 @@ def test_crlf_and_blank_lines_keep_line_numbers(tmp_path: Path, i80_lines: list[
     p = _write(tmp_path / "crlf.csv", "\r\n".join(body) + "\r\n")
     df = read_ngsim(p)
     assert len(df) == 10
-    assert list(df.attrs["lines"]) == [1, 2, 3, 4, 5, 7, 8, 9, 10, 11]
+    assert list(df.index) == [1, 2, 3, 4, 5, 7, 8, 9, 10, 11]
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".csv.gz"])
@@ -115,7 +118,7 @@ def test_25_column_export_filtered_by_location(tmp_path: Path, i80_lines: list[s
         assert (df["Location"] == "i-80").all()
     us = read_ngsim(p, "US-101")
     assert len(us) == 50 and (us["Vehicle_ID"] >= 9000).all()
-    assert list(us.attrs["lines"]) == list(range(half + 2, half + 52))
+    assert list(us.index) == list(range(half + 2, half + 52))
     both = read_ngsim(p)
     assert len(both) == N_ROWS + 50
     assert set(both["Location"]) == {"i-80", "us-101"}

@@ -302,3 +302,69 @@ def test_fit_personalized_and_general(synthetic, tmp_path) -> None:
     e2 = evaluate_weights(bufs["a"], g2)
     np.testing.assert_allclose(e1["probabilities"], e2["probabilities"])
     assert e1["human_likeness"].shape == (300,)
+
+
+# ---- known-reward recovery on real-context candidates (I-80 scenes) -------------------------
+@pytest.fixture(scope="module")
+def i80_context(i80_path):
+    """Features of candidates rolled out in real I-80 scenes, and each rollout's end point."""
+    from pathlib import Path
+
+    from drivirl_nodes.core.environment import EnvironmentConfig, rollout
+    from drivirl_nodes.core.features import FEATURE_NAMES, compute_features
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+    from drivirl_nodes.core.scenes import extract_scenes
+    from drivirl_nodes.core.tracks import load_tracks
+
+    tracks = load_tracks(i80_path)
+    road = load_road(Path(__file__).resolve().parents[2] / "config" / "roads" / "i-80.yaml")
+    counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()),
+                    reverse=True)
+    drivers = [v for _, v in counts[:16]]
+    scenes = [s for v in drivers for s in extract_scenes(tracks, road, v, mode="paper", n_paper=8)]
+    env = EnvironmentConfig()
+    feats, ends = [], []
+    for s in scenes:                      # the buffer is built once per scene set
+        cands = sample_candidates(s, road, SamplingConfig())
+        ro = rollout(s, cands, road, env)
+        feats.append(compute_features(ro, s, road, env))
+        m = np.arange(len(cands))
+        ends.append(np.c_[ro.x[m, ro.stop_step], ro.y[m, ro.stop_step]])
+    return tuple(FEATURE_NAMES), scenes, feats, ends
+
+
+@pytest.mark.parametrize("include_human", [False, True])
+def test_known_reward_recovery_real_context(i80_context, include_human) -> None:
+    names, scenes, feats, ends = i80_context
+    assert names == NAMES and len(scenes) >= 60
+    assert all(np.all(np.isfinite(f)) for f in feats)
+    col = names.index("collision")
+    free = np.arange(len(names)) != col
+    scales_true = feature_scales_from(feats, feature_names=names)
+    theta = np.array([3.0, -1.0, -2.0, -1.0, -2.0, -1.5, -10.0, -1.0])
+    rng = np.random.default_rng(0)
+    human, fdes = [], []
+    for f, e in zip(feats, ends):        # the synthetic driver picks by the Boltzmann policy
+        j = int(rng.choice(f.shape[0], p=probabilities(normalize(f, scales_true) @ theta)))
+        human.append(j)
+        fdes.append(np.hypot(*(e - e[j]).T))   # FDE against the chosen rollout's end point
+    n_train = int(0.7 * len(scenes))           # scenes are in driver order: disjoint drivers
+    train = FeatureBuffer.stack([np.vstack([feats[i], feats[i][human[i]]]) for i in range(n_train)],
+                                [feats[i].shape[0] for i in range(n_train)],
+                                [np.append(fdes[i], 0.0) for i in range(n_train)], names)
+    test_ix = range(n_train, len(scenes))
+    test = FeatureBuffer.stack([feats[i] for i in test_ix], [-1] * len(test_ix),
+                               [fdes[i] for i in test_ix], names)
+    w, hist = fit_maxent(train, IRLConfig(include_human_in_partition=include_human))
+    assert w.weights[col] == -10.0
+    th = w.weights * scales_true / w.feature_scales           # on the generator's normalization
+    cos = cosine(th[free], theta[free])
+    assert cos >= 0.9, (cos, th)
+    hl = float(np.mean(evaluate_weights(test, w)["human_likeness"]))
+    hl_true = float(np.mean(evaluate_weights(test, RewardWeights("true", names, theta,
+                                                                  scales_true))["human_likeness"]))
+    hl_uniform = float(np.mean(human_likeness(test.fde, np.ones(test.fde.shape), mask=test.mask)))
+    assert hl <= 1.10 * hl_true, (hl, hl_true)
+    assert hl < 0.8 * hl_uniform
+    assert hist["log_likelihood"][-1] > hist["log_likelihood"][0]

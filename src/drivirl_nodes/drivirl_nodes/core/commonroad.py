@@ -192,8 +192,8 @@ def _road(name: str, lanelets: list, band_tol_m: float, n_main_lanes: int
     offsets = [float(np.median(ch.centre[:, 1] - np.interp(ch.centre[:, 0], rx, ry))) for ch in chains]
     chains = [chains[i] for i in np.argsort(offsets)[::-1]]
 
-    all_x = np.concatenate([np.r_[ch.left[:, 0], ch.right[:, 0]] for ch in chains])
-    x0 = float(all_x.min())
+    all_x = np.concatenate([ch.centre[:, 0] for ch in chains])
+    x0 = float(all_x.min())                     # upstream end of the mapped lane centre lines
     y0 = float(np.median(chains[0].left[:, 1]))
     frame = RoadFrame(theta, (x0, y0))
     span = float(all_x.max() - x0)

@@ -47,7 +47,6 @@ from .sampler import Candidates
 from .types import DT_S, Scene
 
 NEIGHBOUR_MODES = ("reactive", "log")
-_STATS = []
 
 
 @dataclass
@@ -315,10 +314,11 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
             ok_u = ovr[:, U][:, None, :] & (d_u > 0) & \
                 (np.abs(uy[:, None, :] - band_c[:, :, None]) <= band_hw[:, :, None])
             cand_rows |= (ok_u & (d_u <= dlog[k][None, :, None])).any((0, 2))
-            cand_rows |= np.isin(jlog[k], U) & np.isfinite(dlog[k])
+            is_u = np.zeros(N, bool)
+            is_u[U] = True
+            cand_rows |= is_u[jlog[k]] & np.isfinite(dlog[k])
             cand_rows[U] = True
         F = np.flatnonzero(cand_rows)
-        _STATS.append((k, F.size, U.size))
         if F.size == 0:
             Q["x"][k], Q["y"][k], Q["v"][k], Q["h"][k], QP[k], QO[k] = nx, ny, nv, nh, pres, ovr
             continue
@@ -333,7 +333,7 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         ok = app[:, None, :] & (dxx > 0) & (np.abs(ayy[:, None, :] - fc[:, :, None]) <= fhw[:, :, None])
         dxx = np.where(ok, dxx, np.inf)
         j = dxx.argmin(-1)                                                # (M, F)
-        dmin = dxx.min(-1)
+        dmin = dxx[rows_m, np.arange(F.size)[None, :], j]
         has = np.isfinite(dmin)
         gap = np.where(has, dmin - (all_len[j] + nl[F]) / 2, np.inf)
         v_lead = avv[rows_m, j]

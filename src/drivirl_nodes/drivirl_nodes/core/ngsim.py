@@ -165,9 +165,10 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
     """Read an NGSIM trajectory file into the 18 standard columns plus ``Location`` (NGSIM units).
 
     ``location`` filters the 25-column export (any common spelling: 'US-101', 'us101', 'I-80');
-    for the 18-column per-period files, which hold one location, it only labels the rows.
-    The frame carries ``attrs['source']``, ``attrs['format']`` and ``attrs['lines']`` (1-based
-    file line of each row, int64 array aligned with the rows).
+    for the 18-column per-period files, which hold one location, it labels the rows and must be
+    one of ``KNOWN_LOCATIONS``.
+    The index (named ``line``) is the 1-based file line of each row; ``attrs['source']`` and
+    ``attrs['format']`` name the file and its layout.
     """
     path = Path(path)
     spath = str(path)
@@ -178,6 +179,9 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
         raise DataError("18-column file with a Location column", path=spath)
     if fmt.n_columns == 25 and "Location" not in names:
         raise DataError("25-column export without a Location column", path=spath)
+    if fmt.n_columns == 18 and want_loc is not None and want_loc not in KNOWN_LOCATIONS:
+        raise DataError(f"unknown location {location!r} (known: {', '.join(KNOWN_LOCATIONS)})",
+                        path=spath, column="Location")
 
     kw: dict = dict(header=None, names=names, index_col=False, skiprows=0, skip_blank_lines=False,
                     compression="gzip" if fmt.compressed else None, engine="c",
@@ -196,7 +200,6 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
 
     parts: list[pd.DataFrame] = []
     lines: list[np.ndarray] = []
-    last_line = first_row_line - 1
     n_rows_total = 0
     locations_seen: set[str] = set()
     try:
@@ -211,17 +214,17 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
                 line_no = line_no[~blank]
             if len(chunk) == 0:
                 continue
-            last_line = int(line_no[-1])
             chunk = chunk.reset_index(drop=True)
             _check_chunk(chunk, line_no, spath, path)
             if "Location" in chunk:
-                loc = chunk["Location"].astype("string").str.strip().map(
-                    normalize_location, na_action="ignore")
+                loc_raw = chunk["Location"].astype("string")
+                canon = {v: normalize_location(v) for v in loc_raw.dropna().unique()}
+                loc = loc_raw.map(canon)      # normalize each distinct spelling once
                 locations_seen.update(loc.dropna().unique().tolist())
                 if want_loc is not None:
                     keep = (loc == want_loc).fillna(False).to_numpy(dtype=bool)
                     chunk, line_no, loc = chunk.loc[keep], line_no[keep], loc[keep]
-                chunk = chunk.assign(Location=loc.astype(str).to_numpy())
+                chunk = chunk.assign(Location=loc.fillna("").astype(str).to_numpy())
             else:
                 chunk = chunk.assign(Location=want_loc or "")
             parts.append(chunk[list(STANDARD_COLUMNS) + ["Location"]])
@@ -250,9 +253,9 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
     for c in STANDARD_COLUMNS:
         if c not in INT_COLUMNS:
             df[c] = df[c].astype(np.float64)
+    df.index = pd.Index(np.concatenate(lines) if lines else np.zeros(0, np.int64), name="line")
     df.attrs["source"] = spath
     df.attrs["format"] = fmt.kind
-    df.attrs["lines"] = np.concatenate(lines) if lines else np.zeros(0, np.int64)
     return df
 
 
@@ -279,6 +282,13 @@ def _check_chunk(chunk: pd.DataFrame, line_no: np.ndarray, spath: str, path: Pat
                 if first_bad is None or i < first_bad[0]:
                     first_bad = (i, c, f"not a number: {s.iloc[i]!r}")
             chunk[c] = num
+    for c in INT_COLUMNS:
+        v = chunk[c].to_numpy(dtype=float)
+        frac = np.isfinite(v) & (v != np.round(v))
+        if frac.any():
+            i = int(np.argmax(frac))
+            if first_bad is None or i < first_bad[0]:
+                first_bad = (i, c, f"not an integer: {chunk[c].iloc[i]!r}")
     if first_bad is not None:
         i, c, msg = first_bad
         raise DataError(msg, path=spath, line=int(line_no[i]), column=c)
@@ -302,3 +312,10 @@ def _check_chunk(chunk: pd.DataFrame, line_no: np.ndarray, spath: str, path: Pat
         else:
             msg = "empty field"
         raise DataError(msg, path=spath, line=line, column=col)
+
+
+def load_tracks(path: str | Path, location: str | None = None, **clean_kw):
+    """Read and clean in one call: ``core.tracks.load_tracks`` (re-exported for convenience)."""
+    from .tracks import load_tracks as _load_tracks
+
+    return _load_tracks(path, location, **clean_kw)

@@ -21,7 +21,7 @@ import yaml
 
 from .errors import ConfigError
 
-ROADS_DIR = Path(__file__).resolve().parents[3] / "config" / "roads"
+ROADS_DIR = Path(__file__).resolve().parents[4] / "config" / "roads"
 DRIVABLE_KINDS = ("main", "auxiliary")
 LANE_KINDS = ("main", "auxiliary", "on_ramp", "off_ramp")
 

@@ -41,7 +41,7 @@ def load_source(path: str | Path | None = None, location: str | None = None, *,
     if path is None or str(path) == "":
         from . import synthetic
         p = synthetic.default_source(seed=seed, duration_s=synthetic_duration_s)
-        from .ngsim import load_tracks
+        from .tracks import load_tracks
         tracks = load_tracks(p, location="us-101")
         tracks.synthetic = True
         return Source(tracks, load_road("us-101"), f"{synthetic.SYNTHETIC_LABEL}, seed {seed}", True)
@@ -57,7 +57,7 @@ def load_source(path: str | Path | None = None, location: str | None = None, *,
         from .commonroad import read_commonroad
         tracks, road = read_commonroad(p)
         return Source(tracks, road, f"CommonRoad {p.name}", False)
-    from .ngsim import load_tracks
+    from .tracks import load_tracks
     loc = _location_for(p, location)
     tracks = load_tracks(p, location=loc)
     road_name = loc or tracks.location

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .idm import IDMParams, idm_acceleration, mobil_incentive, neighbours_in_lanes, MOBILParams
+from .idm import IDMParams, MOBILParams, idm_acceleration, mobil_incentive, neighbours_in_lanes
 from .road import Road, load_road
 from .types import DT_S
 
@@ -224,13 +224,11 @@ def generate_traffic(seed: int = 0, duration_s: float = 180.0, road: Road | None
     # state over all drivers (N,); only ``alive`` ones are simulated
     x = np.zeros(n_all)
     v = np.zeros(n_all)
-    acc = np.zeros(n_all)
     y_from = np.zeros(n_all)
     y_to = np.zeros(n_all)
     lc_t0 = np.full(n_all, -np.inf)
     lc_end = np.full(n_all, -np.inf)
     alive = np.zeros(n_all, bool)
-    ever = np.zeros(n_all, bool)
     rec: list[tuple[np.ndarray, ...]] = []
     n_lc = 0
 
@@ -265,7 +263,6 @@ def generate_traffic(seed: int = 0, duration_s: float = 180.0, road: Road | None
             v[new] = v_in[go]
             y_from[new] = y_to[new] = entry_y[e]
             alive[new] = True
-            ever[new] = True
             ptr[e] += 1
 
         act = np.flatnonzero(alive)
@@ -322,14 +319,14 @@ def generate_traffic(seed: int = 0, duration_s: float = 180.0, road: Road | None
         v_new = np.maximum(va + a_cmd * DT_S, 0.0)
         x[act] = xa + 0.5 * (va + v_new) * DT_S
         v[act] = v_new
-        acc[act] = a_cmd
         done = t + DT_S >= lc_end[act]
         fin = act[done & np.isfinite(lc_end[act]) & (lc_t0[act] > -np.inf)]
         y_from[fin] = y_to[fin]
 
-        # -- 5. exits: past the end of the lane the vehicle is in (road end or off-ramp)
+        # -- 5. exits: front past the end of the lane it is in (road end or off-ramp)
         y_next = _lateral(y_from[act], y_to[act], lc_t0[act], drv.t_lc[act], t + DT_S)[0]
-        gone = ~_on_drivable(road, x[act], y_next) | (x[act] >= road.length_m)
+        front = x[act] + drv.length[act] / 2          # NGSIM Local_Y (= TrackSet x) is the front
+        gone = ~_on_drivable(road, front, y_next) | (front >= road.length_m)
         alive[act[gone]] = False
 
     return _to_ngsim(rec, drv, road, n_lc, seed)

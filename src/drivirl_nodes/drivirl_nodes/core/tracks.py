@@ -136,8 +136,8 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
     Rows are sorted by (vehicle_id, frame); duplicate (vehicle_id, frame) rows keep the first.
     A run is a stretch of consecutive frames of one vehicle. With ``smooth`` (default) x and y
     are Savitzky-Golay filtered per run and vx, vy, ax, ay come from the filter's derivatives
-    (given vx..ay are then ignored); without it, x and y are kept and missing vx..ay are
-    central differences. Runs with fewer than ``min_run_samples`` samples are dropped.
+    (given vx..ay are then ignored); without it, x and y are kept, and each of vx..ay not
+    given is a central difference inside the run (of x, y resp. of the velocities). Runs with fewer than ``min_run_samples`` samples are dropped.
     ``lane`` defaults to 0 (unknown), ``original_id`` to ``vehicle_id``.
     """
     frame = np.asarray(frame, dtype=np.int64)
@@ -155,7 +155,10 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
             raise DataError(f"non-finite {k} in the track of vehicle {int(vid[np.argmax(bad)])}",
                             path=source or None, column=k)
 
-    order = np.lexsort((frame, vid))
+    if n < 2 or np.all((vid[1:] > vid[:-1]) | ((vid[1:] == vid[:-1]) & (frame[1:] >= frame[:-1]))):
+        order = np.arange(n)                # already sorted (the clean_tracks case)
+    else:
+        order = np.lexsort((frame, vid))
     dup = np.zeros(n, bool)
     if n > 1:
         fo, vo = frame[order], vid[order]
@@ -183,10 +186,14 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
         pos, vel, acc = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
     else:
         pos = xy
-        vel = np.stack([given["vx"], given["vy"]], 1) if given["vx"] is not None \
-            and given["vy"] is not None else _gradient_runs(xy, starts, ends, dt_s)
-        acc = np.stack([given["ax"], given["ay"]], 1) if given["ax"] is not None \
-            and given["ay"] is not None else _gradient_runs(vel, starts, ends, dt_s)
+        vel = _gradient_runs(xy, starts, ends, dt_s)
+        for c, k in enumerate(("vx", "vy")):
+            if given[k] is not None:
+                vel[:, c] = given[k]
+        acc = _gradient_runs(vel, starts, ends, dt_s)
+        for c, k in enumerate(("ax", "ay")):
+            if given[k] is not None:
+                acc[:, c] = given[k]
 
     info = dict(meta or {})
     info.update(rows=int(frame.shape[0]), runs=int(starts.shape[0]),
@@ -201,14 +208,56 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
                     meta=info)
 
 
+def _pchip_runs(t: np.ndarray, x: np.ndarray, y: np.ndarray, r_starts: np.ndarray,
+                r_ends: np.ndarray, gap: np.ndarray, runs: np.ndarray, g_starts: np.ndarray,
+                g_ends: np.ndarray, g_t: np.ndarray, out_pos: tuple[np.ndarray, np.ndarray],
+                out_vel: tuple[np.ndarray, np.ndarray] | None) -> None:
+    """PCHIP of x, y of each run in ``runs`` at its grid times, written into ``out_*`` in place.
+
+    Runs with the same sampling pattern (sample count, constant step, phase to the grid) share
+    one ``PchipInterpolator`` over stacked columns, so regularly sampled data (e.g. 2 Hz) take a
+    handful of calls; irregular runs get one call each.
+    """
+    if runs.shape[0] == 0:
+        return
+    a, b = r_starts[runs], r_ends[runs]
+    n = b - a
+    inner = np.ones(gap.shape[0], bool)
+    inner[r_starts] = False                 # gap[i] is the step before sample i of the run
+    g_in = np.where(inner, gap, -1)
+    g_out = np.where(inner, gap, np.iinfo(np.int64).max)
+    step_max = np.maximum.reduceat(g_in, r_starts)[np.searchsorted(r_starts, a)]
+    step_min = np.minimum.reduceat(g_out, r_starts)[np.searchsorted(r_starts, a)]
+    regular = step_max == step_min
+    phase = g_t[g_starts] - t[a]            # first grid time after the first sample [ms]
+    key = np.where(regular[:, None], np.stack([n, step_max, phase], 1), -1)
+    key[~regular, 0] = -1 - np.arange(int((~regular).sum()))    # irregular: own group
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.ravel()
+    for gidx in np.unique(group):
+        sel = np.flatnonzero(group == gidx)
+        j0 = sel[0]
+        ts = (t[a[j0]:b[j0]] - t[a[j0]]) / 1000.0
+        idx = a[sel][None, :] + np.arange(n[j0])[:, None]           # (n, R)
+        spline = PchipInterpolator(ts, np.concatenate([x[idx], y[idx]], axis=1), axis=0)
+        m = g_ends[j0] - g_starts[j0]
+        tq = (phase[j0] + np.arange(m) * GRID_MS) / 1000.0
+        gi = g_starts[sel][None, :] + np.arange(m)[:, None]          # (m, R)
+        r = sel.shape[0]
+        val = spline(tq)
+        out_pos[0][gi], out_pos[1][gi] = val[:, :r], val[:, r:]
+        if out_vel is not None:
+            der = spline.derivative()(tq)
+            out_vel[0][gi], out_vel[1][gi] = der[:, :r], der[:, r:]
+
+
 # ---- NGSIM records -> TrackSet --------------------------------------------------------------
 def _nan_check(raw: pd.DataFrame, source: str) -> None:
     vals = raw[list(_NEEDED)]
     bad = vals.isna().to_numpy()
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        lines = raw.attrs.get("lines")
-        line = int(lines[i]) if lines is not None and len(lines) == len(raw) else None
+        line = int(raw.index[i]) if raw.index.name == "line" else None
         vid = raw["Vehicle_ID"].iloc[i]
         raise DataError(f"NaN {_NEEDED[j]} in the record of vehicle {vid}", path=source or None,
                         line=line, column=_NEEDED[j])
@@ -220,8 +269,10 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     """Clean raw NGSIM records (``read_ngsim`` output, NGSIM units) into a smoothed TrackSet.
 
     See the module docstring for the steps. ``smooth=False`` stops after the PCHIP resampling
-    (velocities then from the spline's derivative), which reproduces the raw samples that lie
-    on the grid. ``meta`` counts raw rows, dropped duplicates, reused-id passes and runs.
+    (velocities then from the spline's derivative; central differences for runs already on the
+    10 Hz grid), which reproduces the raw samples that lie on the grid. ``meta`` counts raw
+    rows, dropped duplicates, reused-id passes and runs. Vehicle ids must stay below
+    ``PASS_ID_OFFSET`` (NGSIM ids do) for the pass ids to be unique.
     """
     source = source or str(raw.attrs.get("source", ""))
     missing = [c for c in _NEEDED if c not in raw.columns]
@@ -290,17 +341,8 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
         if not smooth:
             v = _gradient_runs(np.stack([x_m, y_m], 1), r_starts, r_ends, GRID_MS / 1000.0)
             gvx[gi], gvy[gi] = v[ri, 0], v[ri, 1]
-    for j in np.flatnonzero(~direct):
-        r = run_ids[j]
-        a, b = r_starts[r], r_ends[r]
-        ts = (t[a:b] - t[a]) / 1000.0
-        spline = PchipInterpolator(ts, np.stack([x_m[a:b], y_m[a:b]], axis=1), axis=0)
-        tq = (g_t[g_starts[j]:g_ends[j]] - t[a]) / 1000.0
-        val = spline(tq)
-        gx[g_starts[j]:g_ends[j]], gy[g_starts[j]:g_ends[j]] = val[:, 0], val[:, 1]
-        if not smooth:
-            der = spline.derivative()(tq)
-            gvx[g_starts[j]:g_ends[j]], gvy[g_starts[j]:g_ends[j]] = der[:, 0], der[:, 1]
+    _pchip_runs(t, x_m, y_m, r_starts, r_ends, gap, run_ids[~direct], g_starts[~direct],
+                g_ends[~direct], g_t, (gx, gy), None if smooth else (gvx, gvy))
 
     # lane: Lane_ID of the nearest raw sample of the same run
     base = r_starts[g_run]

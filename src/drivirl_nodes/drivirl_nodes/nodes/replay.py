@@ -43,6 +43,7 @@ class ReplayNode(Node):
         self.seed = int(p("synthetic_seed", 0).value)
         self.progress_period_s = float(p("progress_period_s", 5.0).value)
         self.queue_depth = int(p("queue_depth", 1000).value)
+        self.ack_window = max(1, self.queue_depth // 2)
 
         src = sources.load_source(self.source_path or None, self.location or None, seed=self.seed)
         tracks = sources.select(src.tracks, start_offset_s=self.start_offset_s,
@@ -125,8 +126,10 @@ class ReplayNode(Node):
             self.pub_clock.publish(Clock(clock=stamp))
             self.pub_traffic.publish(msg)
             self.published += 1
-            if self.rate == 0:
-                self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+            if self.rate == 0 and (i + 1) % self.ack_window == 0:
+                # As fast as the subscribers take it: never more unacknowledged messages in
+                # flight than half the queue (DDS acks arrive with the writer's heartbeats).
+                self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
             now = time.monotonic()
             if self.markers_hz > 0 and now >= next_marker:
                 self.pub_markers.publish(self._markers(self.snapshots[i], stamp))

@@ -1,0 +1,144 @@
+"""Environment model: ego tracking, the IDM override chain, collisions, off-road, equivalence."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene, rollout,
+                                            rollout_loop)
+from drivirl_nodes.core.road import road_from_dict
+from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates, human_candidate,
+                                        sample_candidates)
+
+W = 3.6576
+
+
+def five_lanes():
+    return road_from_dict(dict(name="t5", length_m=1000.0, lanes=[
+        dict(id=i + 1, y_centre_m=-i * W, width_m=W, x_start_m=0.0, x_end_m=1000.0)
+        for i in range(5)]))
+
+
+def pick(c, lateral, vx):
+    return c.subset(np.flatnonzero((c.lateral == lateral) & np.isclose(c.target_vx, vx))[:1])
+
+
+def test_no_neighbours_keep_lane_tracks_reference():
+    road = five_lanes()
+    sc = constant_velocity_scene((100.0, -2 * W, 20.0))
+    c = sample_candidates(sc, road)
+    r = rollout(sc, c, road)
+    assert r.neighbour_x.shape == (33, 0, 51)
+    assert not r.terminated.any() and (r.stop_step == 50).all()
+    keep = pick(c, 0, 20.0)
+    rk = rollout(sc, keep, road)
+    np.testing.assert_allclose(rk.x[0], 100.0 + 20.0 * rk.t, atol=1e-9)
+    np.testing.assert_allclose(rk.y[0], -2 * W, atol=1e-12)
+    # a lane change ends near the target lane; a speed change lags but gets there
+    lc = rollout(sc, pick(c, 1, 25.0), road)
+    assert lc.y[0, -1] == pytest.approx(-W, abs=0.3)
+    assert 23.0 < lc.vx[0, -1] < 25.5
+
+
+def platoon_scene():
+    """Ego in lane 3 at 10 m/s; lane 4 (to its right) holds a platoon at 12 m/s behind it."""
+    followers = [(85.0, -3 * W, 12.0), (70.0, -3 * W, 12.0), (55.0, -3 * W, 12.0)]
+    far = [(300.0, 0.0, 12.0)]                               # unrelated vehicle in lane 1
+    return constant_velocity_scene((100.0, -2 * W, 10.0), followers + far)
+
+
+def test_cut_in_overrides_platoon_in_order_and_they_brake():
+    road = five_lanes()
+    sc = platoon_scene()
+    cand = pick(sample_candidates(sc, road), -1, 10.0)      # change right, keep speed
+    r = rollout(sc, cand, road)
+    steps = r.override_step[0]
+    assert (steps[:3] > 0).all() and steps[3] == -1
+    assert steps[0] < steps[1] < steps[2]
+    for i in range(3):
+        a = r.neighbour_accel[0, i]
+        assert a.min() < -0.5                                 # they brake
+        assert np.all(a[:steps[i] + 1] == 0)                  # not before being overridden
+        # replay until overridden: the log speed; afterwards slower than the log
+        assert r.neighbour_v[0, i, steps[i]] == pytest.approx(12.0)
+        assert r.neighbour_v[0, i, -1] < 12.0 - 0.5
+    assert not r.terminated[0]
+    # the keep-lane candidate leaves the platoon alone
+    rk = rollout(sc, pick(sample_candidates(sc, road), 0, 10.0), road)
+    assert not rk.overridden.any()
+    # pure replay: nobody reacts, whatever the ego does
+    rl = rollout(sc, cand, road, EnvironmentConfig(neighbour_mode="log"))
+    assert not rl.overridden.any() and not rl.neighbour_accel.any()
+    np.testing.assert_allclose(rl.neighbour_x[0, 0], 85.0 + 12.0 * rl.t)
+
+
+def test_collision_with_stopped_vehicle_and_freeze():
+    road = five_lanes()
+    sc = constant_velocity_scene((100.0, -2 * W, 15.0), [(140.0, -2 * W, 0.0), (400.0, -W, 5.0)])
+    cand = pick(sample_candidates(sc, road), 0, 15.0)
+    r = rollout(sc, cand, road)
+    assert r.collided[0] and not r.offroad[0] and r.collision_with[0] == 0
+    k = r.stop_step[0]
+    # contact when the 0.9-scaled boxes touch: centre gap <= 0.9 * 4.5
+    assert r.x[0, k] >= 140.0 - 0.9 * 4.5 - 1e-9 > r.x[0, k - 1]
+    assert np.all(r.x[0, k:] == r.x[0, k]) and np.all(r.ax_long[0, k + 1:] == 0)
+    # the same obstacle absent from the log takes no part (P7)
+    sc.neighbour_present[0] = False
+    sc.neighbour_x[0] = np.nan
+    r2 = rollout(sc, cand, road)
+    assert not r2.terminated[0] and r2.stop_step[0] == 50
+
+
+def test_offroad_left_of_leftmost_lane():
+    road = five_lanes()
+    sc = constant_velocity_scene((100.0, 0.0, 20.0))
+    c = sample_candidates(sc, road, SamplingConfig(all_lateral=True))
+    r = rollout(sc, c, road)
+    left = c.lateral == 1
+    assert r.offroad[left].all() and not r.collided.any()
+    assert not r.terminated[~left].any()
+    k = r.stop_step[left]
+    assert (k < 50).all()
+    assert np.all(r.y[left, k] > W / 2)                      # centre beyond the left lane edge
+
+
+def test_paper_preset_49_steps_and_validation():
+    road = five_lanes()
+    sc = platoon_scene()
+    r = rollout(sc, sample_candidates(sc, road), road, EnvironmentConfig.paper())
+    assert r.x.shape == (33, 50) and r.steps == 49
+    with pytest.raises(ValueError):
+        EnvironmentConfig(neighbour_mode="replay")
+
+
+def dense_scene(seed=1, n_lanes=5, per_lane=5):
+    rng = np.random.default_rng(seed)
+    nb = []
+    for lane in range(n_lanes):
+        for q in range(per_lane):
+            x0 = 90 + q * 22 + rng.uniform(-4, 4)
+            if abs(x0 - 160) < 8 and lane == 2:
+                continue
+            nb.append((x0, -lane * W + rng.uniform(-0.3, 0.3), 12 + rng.uniform(-2, 2),
+                       int(rng.integers(0, 5)), int(rng.integers(40, 51))))
+    return constant_velocity_scene((160.0, -2 * W, 12.0), nb)
+
+
+@pytest.mark.parametrize("cfg", [EnvironmentConfig(),
+                                 EnvironmentConfig.paper(overridden_lateral="log")])
+def test_vectorized_equals_loop(cfg):
+    road = five_lanes()
+    sc = dense_scene()
+    c = concat_candidates(sample_candidates(sc, road, SamplingConfig.paper_code(seed=2)),
+                          human_candidate(sc))
+    a, b = rollout(sc, c, road, cfg), rollout_loop(sc, c, road, cfg)
+    assert a.overridden.any() and a.terminated.any()          # the scene exercises both paths
+    for name in ("x", "y", "vx", "heading", "ax_long", "steer", "neighbour_x", "neighbour_y",
+                 "neighbour_v", "neighbour_heading", "neighbour_accel"):
+        u, v = getattr(a, name), getattr(b, name)
+        assert np.array_equal(np.isnan(u), np.isnan(v)), name
+        np.testing.assert_allclose(np.nan_to_num(u), np.nan_to_num(v), atol=1e-9, rtol=0,
+                                   err_msg=name)
+    for name in ("neighbour_present", "overridden", "collided", "offroad", "stop_step",
+                 "collision_with"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)

@@ -1,0 +1,123 @@
+"""The embedded synthetic default traffic: determinism, NGSIM format round trip, plausibility."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from drivirl_nodes.core import synthetic
+from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.tracks import clean_tracks, load_tracks
+
+FT = 0.3048
+
+
+@pytest.fixture(scope="module")
+def traffic() -> tuple[pd.DataFrame, float]:
+    """The default 180 s of seed 0, and how long generating it took [s]."""
+    t = time.perf_counter()
+    df = synthetic.generate_traffic(seed=0, duration_s=180.0)
+    return df, time.perf_counter() - t
+
+
+@pytest.fixture(scope="module")
+def written(traffic, tmp_path_factory):
+    path = tmp_path_factory.mktemp("syn") / "us101_synthetic_seed0.txt"
+    return synthetic.write_ngsim_txt(traffic[0], path)
+
+
+def test_label_says_synthetic():
+    assert "synthetic" in synthetic.SYNTHETIC_LABEL and "not NGSIM" in synthetic.SYNTHETIC_LABEL
+
+
+def test_generation_time_and_size(traffic):
+    df, seconds = traffic
+    print(f"generate_traffic(180 s): {seconds:.2f} s, {len(df)} rows, "
+          f"{df.Vehicle_ID.nunique()} vehicles, {df.attrs['lane_changes']} lane changes")
+    assert seconds < 30.0                           # ~5 s on one core; generous for CI
+    assert df.Frame_ID.min() == 1 and df.Frame_ID.max() == 1800
+    assert df.Vehicle_ID.nunique() > 300
+
+
+def test_deterministic_per_seed(tmp_path):
+    files = []
+    for i, seed in enumerate((3, 3, 4)):
+        df = synthetic.generate_traffic(seed=seed, duration_s=30.0)
+        files.append(synthetic.write_ngsim_txt(df, tmp_path / f"run{i}.txt").read_bytes())
+    assert files[0] == files[1]
+    assert files[0] != files[2]
+
+
+def test_default_source_is_cached(tmp_path):
+    p = synthetic.default_source(cache_dir=tmp_path, seed=5, duration_s=20.0)
+    assert p.exists() and p.parent == tmp_path and "seed5" in p.name
+    stamp = p.stat().st_mtime_ns
+    assert synthetic.default_source(cache_dir=tmp_path, seed=5, duration_s=20.0) == p
+    assert p.stat().st_mtime_ns == stamp             # not regenerated
+    assert synthetic.default_source(cache_dir=tmp_path, seed=6, duration_s=20.0) != p
+
+
+def test_reads_back_as_ngsim(traffic, written):
+    df, _ = traffic
+    raw = read_ngsim(written, location="us-101")
+    assert list(raw.columns[:18]) == list(STANDARD_COLUMNS) and len(raw.columns) == 19
+    assert len(raw) == len(df)
+    assert (raw.Global_Time.diff()[raw.Vehicle_ID.diff() == 0] == 100).all()
+    assert raw.Global_Time.min() == synthetic.EPOCH_MS
+    assert (raw.v_Class == 2).all()
+    ts = clean_tracks(raw, "us-101", source=str(written), synthetic=True)
+    assert ts.synthetic and ts.vehicle_ids().size >= 0.95 * df.Vehicle_ID.nunique()
+    road = load_road("us-101")
+    assert road.on_road(ts.x, ts.y).mean() > 0.999
+    assert 0.0 <= ts.vx.min() and ts.vx.max() < 35.0
+    assert np.quantile(np.abs(ts.vy), 0.999) < 2.5
+    assert load_tracks(written, location="us-101").vehicle_ids().size == ts.vehicle_ids().size
+
+
+def test_no_collisions_same_lane(traffic):
+    df, _ = traffic
+    d = df.sort_values(["Frame_ID", "Lane_ID", "Local_Y"])
+    f, lane = d.Frame_ID.to_numpy(), d.Lane_ID.to_numpy()
+    front, length = d.Local_Y.to_numpy() * FT, d.v_Length.to_numpy() * FT
+    same = (f[1:] == f[:-1]) & (lane[1:] == lane[:-1])
+    gap = (front[1:] - length[1:]) - front[:-1]         # leader's rear minus follower's front
+    assert same.sum() > 50_000
+    assert gap[same].min() > 0.0
+
+
+def test_neighbour_columns_consistent(traffic):
+    df, _ = traffic
+    key = df.set_index(["Frame_ID", "Vehicle_ID"])
+    rows = df[df.Preceding > 0].sample(2000, random_state=0)
+    lead = key.loc[list(zip(rows.Frame_ID, rows.Preceding))]
+    assert (lead.Lane_ID.to_numpy() == rows.Lane_ID.to_numpy()).all()
+    sh = lead.Local_Y.to_numpy() - rows.Local_Y.to_numpy()
+    assert (sh > 0).all() and np.allclose(sh, rows.Space_Headway.to_numpy(), atol=1e-6)
+    assert np.allclose(rows.Time_Headway, rows.Space_Headway / rows.v_Vel, rtol=1e-9)
+    fol = df[df.Following > 0].sample(2000, random_state=1)
+    back = key.loc[list(zip(fol.Frame_ID, fol.Following))]
+    assert (back.Preceding.to_numpy() == fol.Vehicle_ID.to_numpy()).all()
+    assert (df.loc[df.Preceding == 0, "Space_Headway"] == 0).all()
+
+
+def test_lane_changes_lanes_speeds(traffic):
+    df, _ = traffic
+    assert df.attrs["lane_changes"] >= 20
+    changes = (df.groupby("Vehicle_ID").Lane_ID.nunique() > 1).sum()
+    assert changes >= 20
+    assert set(df.Lane_ID.unique()) == {1, 2, 3, 4, 5, 6}
+    assert df.Lane_ID.value_counts().min() > 1000
+    aux = df[df.Lane_ID == 6].Local_Y * FT
+    assert aux.min() > 165.0 and aux.max() < 440.0       # the auxiliary lane exists there only
+    v = df.v_Vel * FT
+    assert v.min() >= 0.0 and v.max() < 35.0 and 10.0 < v.mean() < 30.0
+    # varied drivers: per-vehicle typical speeds spread out
+    assert (df.groupby("Vehicle_ID").v_Vel.median() * FT).std() > 1.0
+    # lane changes are gradual: lateral speed stays small, no lateral jumps
+    d = df.sort_values(["Vehicle_ID", "Frame_ID"])
+    same = d.Vehicle_ID.diff().to_numpy() == 0
+    lat = np.abs(d.Local_X.diff().to_numpy()[same]) * FT / 0.1
+    assert lat.max() < 2.5 and (lat > 0.3).sum() > 500

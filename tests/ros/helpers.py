@@ -1,0 +1,32 @@
+"""Helpers of the ROS integration tests: start real node processes, wait, read bags."""
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+from drivirl_nodes import launch
+
+
+def replay_and_record(tmp_path: Path, source: str, *, rate: float = 0.0, extra: dict | None = None,
+                      bag: str = "bag", timeout_s: float = 120.0) -> tuple[Path, subprocess.CompletedProcess]:
+    """Recorder + replay as two processes; returns the bag path and the replay's output."""
+    rec = launch.start("recorder", {"bag_name": bag, "bags_dir": str(tmp_path)},
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        params = {"source": source, "rate": rate, "wait_for_subscribers": 1, "markers_hz": 2.0}
+        params.update(extra or {})
+        rep = subprocess.run(launch.node_command("replay", params), capture_output=True, text=True,
+                             timeout=timeout_s)
+    finally:
+        launch.stop([rec])
+    return tmp_path / bag, rep
+
+
+def wait_for(pred, timeout_s: float, period_s: float = 0.05) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(period_s)
+    return pred()
