@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Trajectory.msg"
   "msg/CandidateSet.msg"
   "msg/RewardWeights.msg"
+  "msg/RoadDescription.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -5,7 +5,8 @@ import numpy as np
 
 from drivirl_nodes import conversions as cv
 
-TYPES = ["TrafficSnapshot", "TrafficForecast", "Trajectory", "CandidateSet", "RewardWeights"]
+TYPES = ["TrafficSnapshot", "TrafficForecast", "Trajectory", "CandidateSet", "RewardWeights",
+         "RoadDescription"]
 
 
 def sample(type_name: str, empty: bool = False, seed: int = 0):
@@ -51,6 +52,12 @@ def sample(type_name: str, empty: bool = False, seed: int = 0):
         m.weights, m.feature_scales = cv.to_array(f(kk)), cv.to_array(f(kk))
         m.training_scenes, m.training_log_likelihood = 35, -2.06
         m.summary_yaml = "" if empty else "mode: paper\nseed: 0\n"
+    elif type_name == "RoadDescription":
+        m.name, m.length = "us-101", 640.0
+        m.lane_id = cv.to_array(rng.integers(1, 9, n), np.int32)
+        for k in ("y_centre", "width", "x_start", "x_end"):
+            setattr(m, k, cv.to_array(f()))
+        m.kind = ["main"] * n
     return m
 
 

@@ -28,7 +28,9 @@ def test_every_type_crosses_processes_intact():
                      durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
     def cb(msg, t):
-        empty = len(getattr(msg, "x", getattr(msg, "weights", []))) == 0
+        seqs = [getattr(msg, f) for f, ft in msg.get_fields_and_field_types().items()
+                if ft.startswith("sequence")]
+        empty = all(len(v) == 0 for v in seqs)
         got[(t, empty)] = msg
     for t in TYPES:
         node.create_subscription(getattr(M, t), f"/probe/{t}", lambda m, t=t: cb(m, t), qos)

@@ -11,10 +11,12 @@ from dataclasses import dataclass
 import numpy as np
 from builtin_interfaces.msg import Time
 
-from drivirl_msgs.msg import CandidateSet, RewardWeights, TrafficForecast, TrafficSnapshot, Trajectory
+from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
+                              TrafficSnapshot, Trajectory)
 
 ROAD_FRAME = "road"
-_TYPECODES = {np.float64: "d", np.int64: "q", np.int16: "h", np.int8: "b", np.uint32: "I"}
+_TYPECODES = {np.float64: "d", np.int64: "q", np.int32: "i", np.int16: "h", np.int8: "b",
+              np.uint32: "I"}
 
 
 def to_array(values: np.ndarray, dtype: type = np.float64) -> array.array:
@@ -250,3 +252,33 @@ def candidates_from_msg(msg) -> dict:
             "lateral": from_array(msg.lateral, np.int8),
             "x": from_array(msg.x).reshape(m, steps), "y": from_array(msg.y).reshape(m, steps),
             "chosen": int(msg.chosen)}
+
+
+# ---- RoadDescription ------------------------------------------------------------------------------
+def road_to_msg(road, t_s: float = 0.0) -> RoadDescription:
+    """core.road.Road -> RoadDescription."""
+    msg = RoadDescription()
+    msg.header.stamp = stamp_from_seconds(t_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.name = road.name
+    msg.length = float(road.length_m)
+    msg.lane_id = to_array(road.lane_ids, np.int32)
+    msg.y_centre = to_array(road.centres)
+    msg.width = to_array(road.widths)
+    msg.x_start = to_array(road.x_starts)
+    msg.x_end = to_array(road.x_ends)
+    msg.kind = [ln.kind for ln in road.lanes]
+    return msg
+
+
+def road_from_msg(msg):
+    """RoadDescription (rclpy or rosbags object) -> core.road.Road."""
+    from drivirl_nodes.core.road import Lane, Road
+    ids = from_array(msg.lane_id, np.int32)
+    cols = [from_array(getattr(msg, k)) for k in ("y_centre", "width", "x_start", "x_end")]
+    kinds = list(msg.kind)
+    if any(len(c) != len(ids) for c in cols) or len(kinds) != len(ids):
+        raise ValueError("RoadDescription arrays differ in length")
+    lanes = tuple(Lane(int(i), float(c), float(w), float(a), float(b), str(k))
+                  for i, c, w, a, b, k in zip(ids, *cols, kinds))
+    return Road(str(msg.name), float(msg.length), lanes)

@@ -70,25 +70,8 @@ def _lane_centre_width(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.nda
 
 
 def adjacent_lane_centres(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) centre y [m] of the drivable lanes next to the nearest lane at (x, y), NaN
-    where none. A neighbour lane is one lane width (within 25 %) away and its x range holds x.
-
-    (Same rule as ``Road.adjacent_centres``, computed here with an inf-padded reduction.)
-    """
-    x = np.asarray(x, float)
-    idx = road.lane_index(x, y)
-    c, w = road.centres, road.widths
-    ii = np.clip(idx, 0, None)
-    own_c = np.where(idx >= 0, c[ii], np.nan)[..., None]
-    own_w = np.where(idx >= 0, w[ii], np.nan)[..., None]
-    xx = x[..., None]
-    ok = (xx >= road.x_starts) & (xx <= road.x_ends) & road.drivable
-    d = c - own_c
-    left_ok = ok & (np.abs(d - own_w) <= 0.25 * own_w)
-    right_ok = ok & (np.abs(d + own_w) <= 0.25 * own_w)
-    left = np.where(left_ok, c, -np.inf).max(axis=-1)
-    right = np.where(right_ok, c, np.inf).min(axis=-1)
-    return np.where(np.isfinite(left), left, np.nan), np.where(np.isfinite(right), right, np.nan)
+    """(left, right) centre y [m] of the adjacent drivable lanes, NaN where none (``Road`` rule)."""
+    return road.adjacent_centres(x, y)
 
 
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,

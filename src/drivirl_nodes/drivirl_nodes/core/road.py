@@ -94,25 +94,28 @@ class Road:
         return self._inside(x, y).any(axis=-1)
 
     def adjacent_centres(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(left, right) centre y of the drivable lanes next to the nearest lane at (x, y), NaN if none.
+        """(left, right) centre y of the drivable lanes next to the nearest drivable lane at (x, y).
 
-        Left is +y (REP-103). A neighbour lane counts when its centre is one lane width
-        (within 25 %) away and its x range holds x.
+        NaN where there is none. Left is +y (REP-103). A neighbour lane counts when its centre
+        is one own-lane width (within 25 %) away and its x range holds x. The one place this rule
+        lives: the sampler, MOBIL, the forecaster and the synthetic traffic all call it.
         """
-        x = np.asarray(x, dtype=float)
-        idx = self.lane_index(x, y)
-        c = self.centres
-        w = self.widths
-        own_c = np.where(idx >= 0, c[np.clip(idx, 0, None)], np.nan)[..., None]
-        own_w = np.where(idx >= 0, w[np.clip(idx, 0, None)], np.nan)[..., None]
-        xx = x[..., None]
-        ok = (xx >= self.x_starts) & (xx <= self.x_ends) & self.drivable
+        x = np.asarray(x, dtype=float)[..., None]
+        y = np.asarray(y, dtype=float)[..., None]
+        c, w = self.centres, self.widths
+        ok = (x >= self.x_starts) & (x <= self.x_ends) & self.drivable
+        d_own = np.where(ok, np.abs(y - c), np.inf)
+        own = np.argmin(d_own, axis=-1)[..., None]
+        has = np.isfinite(d_own.min(axis=-1))
+        own_c = np.take_along_axis(np.broadcast_to(c, ok.shape), own, axis=-1)
+        own_w = np.take_along_axis(np.broadcast_to(w, ok.shape), own, axis=-1)
         d = c - own_c
         left_ok = ok & (np.abs(d - own_w) <= 0.25 * own_w)
         right_ok = ok & (np.abs(d + own_w) <= 0.25 * own_w)
-        left = np.where(left_ok.any(-1), np.where(left_ok, c, np.nan).max(-1, initial=-np.inf), np.nan)
-        right = np.where(right_ok.any(-1), np.where(right_ok, c, np.nan).min(-1, initial=np.inf), np.nan)
-        return left, right
+        left = np.where(left_ok, c, -np.inf).max(axis=-1)
+        right = np.where(right_ok, c, np.inf).min(axis=-1)
+        return (np.where(has & np.isfinite(left), left, np.nan),
+                np.where(has & np.isfinite(right), right, np.nan))
 
 
 def road_from_dict(data: dict, source: str = "<dict>") -> Road:

@@ -194,21 +194,9 @@ def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
 
 
 def adjacent_centres(road: Road, x: float, y: float) -> tuple[float, float]:
-    """(left, right) centre y [m] of the drivable lanes next to the nearest lane at (x, y), NaN
-    if none. Same rule as ``Road.adjacent_centres`` (centre one own-lane width away, within 25 %,
-    x range holds x); written here because that method's ``max`` over NaN-filled rows returns
-    NaN for every query (reported to the road owner)."""
-    idx = int(road.lane_index(np.array(float(x)), np.array(float(y))))
-    if idx < 0:
-        return math.nan, math.nan
-    c, w = road.centres, road.widths
-    ok = (road.x_starts <= x) & (x <= road.x_ends) & road.drivable
-    d = c - c[idx]
-    left_ok = ok & (np.abs(d - w[idx]) <= 0.25 * w[idx])
-    right_ok = ok & (np.abs(d + w[idx]) <= 0.25 * w[idx])
-    left = float(c[left_ok].max()) if left_ok.any() else math.nan
-    right = float(c[right_ok].min()) if right_ok.any() else math.nan
-    return left, right
+    """(left, right) centre y [m] of the drivable lanes next to the ego, NaN if none (Road rule)."""
+    left, right = road.adjacent_centres(np.array(float(x)), np.array(float(y)))
+    return float(left), float(right)
 
 
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig

@@ -346,23 +346,8 @@ def _on_drivable(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _adjacent(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) centre y [m] of the drivable lanes next to the drivable lane at (x, y),
-    NaN where none (neighbour centre one width away within 25 %, x inside its range)."""
-    x = np.asarray(x, float)[:, None]
-    y = np.asarray(y, float)[:, None]
-    c, w = road.centres[None, :], road.widths[None, :]
-    ok = (x >= road.x_starts) & (x <= road.x_ends) & road.drivable
-    d_own = np.where(ok, np.abs(y - c), np.inf)
-    own = np.argmin(d_own, axis=1)
-    has = np.isfinite(d_own.min(axis=1))
-    oc, ow = c[0, own][:, None], w[0, own][:, None]
-    d = c - oc
-    left_ok = ok & (np.abs(d - ow) <= 0.25 * ow)
-    right_ok = ok & (np.abs(d + ow) <= 0.25 * ow)
-    left = np.where(left_ok, c, -np.inf).max(axis=1)
-    right = np.where(right_ok, c, np.inf).min(axis=1)
-    return (np.where(has & np.isfinite(left), left, np.nan),
-            np.where(has & np.isfinite(right), right, np.nan))
+    """(left, right) centre y [m] of the adjacent drivable lanes, NaN where none (``Road`` rule)."""
+    return road.adjacent_centres(x, y)
 
 
 def _route_bonus(own_y, left, right, aux_y, exits, lane_w, bias):

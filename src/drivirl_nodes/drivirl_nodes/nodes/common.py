@@ -17,6 +17,7 @@ TOPIC_PLAN = "/planner/plan"
 TOPIC_MARKERS = "/markers"
 TOPIC_WEIGHTS = "/reward_weights"
 TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_ROAD = "/road"
 
 
 def stream_qos(depth: int = 100) -> QoSProfile:

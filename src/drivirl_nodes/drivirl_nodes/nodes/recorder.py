@@ -24,7 +24,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from drivirl_nodes import bagio
 from drivirl_nodes.nodes import common
 
-DEFAULT_TOPICS = [common.TOPIC_CLOCK, common.TOPIC_TRAFFIC, common.TOPIC_FORECAST,
+DEFAULT_TOPICS = [common.TOPIC_CLOCK, common.TOPIC_TRAFFIC, common.TOPIC_ROAD, common.TOPIC_FORECAST,
                   common.TOPIC_CANDIDATES, common.TOPIC_PLAN, common.TOPIC_MARKERS,
                   common.TOPIC_WEIGHTS, common.TOPIC_DIAGNOSTICS]
 BAGS_DIR = Path(__file__).resolve().parents[4] / "bags"

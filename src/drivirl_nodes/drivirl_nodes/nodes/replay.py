@@ -21,7 +21,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from drivirl_nodes import conversions as cv
 from drivirl_nodes.core import sources
 from drivirl_nodes.nodes import common
-from drivirl_msgs.msg import TrafficSnapshot
+from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
 
 
 class ReplayNode(Node):
@@ -57,6 +57,9 @@ class ReplayNode(Node):
         self.pub_traffic = self.create_publisher(TrafficSnapshot, common.TOPIC_TRAFFIC, qos)
         self.pub_clock = self.create_publisher(Clock, common.TOPIC_CLOCK, common.stream_qos(10))
         self.pub_markers = self.create_publisher(MarkerArray, common.TOPIC_MARKERS, common.stream_qos(10))
+        self.pub_road = self.create_publisher(RoadDescription, common.TOPIC_ROAD, common.latched_qos())
+        t0 = self.snapshots[0].t_s if self.snapshots else 0.0
+        self.pub_road.publish(cv.road_to_msg(self.road, t0))
         n_veh = len(np.unique(tracks.vehicle_id))
         tag = "SYNTHETIC traffic (not NGSIM)" if src.synthetic else "real traffic"
         self.get_logger().info(
