@@ -34,6 +34,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--vehicles", type=int, nargs="*", default=[], help="only these vehicle ids")
     ap.add_argument("--loop", action="store_true")
     ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>)")
+    ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true", help="replay only")
     return ap.parse_args(argv)
 
@@ -49,7 +50,7 @@ def main(argv: list[str]) -> int:
     rec = None
     try:
         if not a.no_record:
-            rec = launch.start("recorder", {"bag_name": bag, "metadata": [
+            rec = launch.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
                 f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
             procs.append(rec)
         rep = launch.start("replay", {
@@ -67,7 +68,7 @@ def main(argv: list[str]) -> int:
     finally:
         launch.stop(procs)
     if rec is not None:
-        path = launch.ROOT / "bags" / bag
+        path = Path(a.bags_dir or launch.ROOT / "bags") / bag
         if (path / "metadata.yaml").exists():
             from drivirl_nodes.bagio import open_reader
             reader = open_reader(path)

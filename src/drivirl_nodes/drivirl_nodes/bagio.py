@@ -186,7 +186,8 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
                 truncated = True
     if not channels:
         raise DataError("bag holds no complete chunk (nothing recoverable)", path=str(path))
-    from rosbags.rosbag2.storage_mcap import get_qos
+    from rosbags.rosbag2.metadata import parse_qos
+    store = make_typestore()
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.set_custom_data("drivirl.recovered_from", str(path))
     writer.set_custom_data("drivirl.truncated", str(truncated).lower())
@@ -194,16 +195,26 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     conns = {}
     for cid, ch in channels.items():
         sch = schemas[ch.schema_id]
-        qos = get_qos(ch.metadata.get("offered_qos_profiles", "").encode()) \
+        qos = parse_qos(ch.metadata["offered_qos_profiles"]) \
             if ch.metadata.get("offered_qos_profiles") else ()
+        rihs01 = ch.metadata.get("topic_type_hash") or _type_hash(store, sch.name, sch.data.decode())
         conns[cid] = writer.add_connection(ch.topic, sch.name, msgdef=sch.data.decode(),
-                                           rihs01=ch.metadata.get("topic_type_hash", "RIHS01_" + "0" * 64),
-                                           offered_qos_profiles=qos)
+                                           rihs01=rihs01, offered_qos_profiles=qos)
     for cid, t, data in sorted(messages, key=lambda m: m[1]):
         if cid in conns:
             writer.write(conns[cid], t, data)
     writer.close()
     return out
+
+
+def _type_hash(store, msgtype: str, msgdef: str) -> str:
+    """RIHS01 hash of a type: from the typestore, else from the bag's own definition text."""
+    from rosbags.typesys import get_types_from_msg
+    try:
+        return store.hash_rihs01(msgtype)
+    except Exception:  # unknown type: learn it from the embedded ros2msg text
+        store.register(get_types_from_msg(msgdef, msgtype))
+        return store.hash_rihs01(msgtype)
 
 
 def readable_bag(path: str | Path) -> Path:
