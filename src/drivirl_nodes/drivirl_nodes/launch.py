@@ -40,7 +40,7 @@ def start(node: str, overrides: dict | None = None, *, quiet: bool = False, **po
     """Start one node process (its own process group, so a terminal Ctrl-C reaches us first)."""
     out = subprocess.DEVNULL if quiet else None
     return subprocess.Popen(node_command(node, overrides), stdout=popen.pop("stdout", out),
-                            stderr=popen.pop("stderr", None), start_new_session=True, **popen)
+                            stderr=popen.pop("stderr", out), start_new_session=True, **popen)
 
 
 def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:

@@ -237,8 +237,7 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
     available cores); anything else -> the address of a running Dask scheduler
     (``tcp://host:8786``), to scale out.
     """
-    if scheduler in (None, "", "serial") or (scheduler == "local" and n_workers == 1
-                                             and False):
+    if scheduler in (None, "", "serial"):
         yield serial_map(progress, desc)
         return
     import logging
@@ -260,79 +259,167 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
         if cluster is not None:
             cluster.close()
 
-
 # ---- training ------------------------------------------------------------------------------------
-def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=None,
-          scheduler: str | None = "local", n_workers: int | None = None, progress: bool = True):
-    """``core.protocol.run_protocol`` with the drivers on Dask (see ``parallel_map``)."""
+@dataclass
+class TrainingRun:
+    """A protocol run plus what the report needs beyond the ProtocolResult."""
+
+    result: object                                  # core.protocol.ProtocolResult
+    histories: dict[str, dict[str, dict]]           # variant -> driver key | 'general' -> history
+    sources: list[tuple[TrackSet, Road]]
+    labels: list[str]
+    scheduler: str
+    n_workers: int
+    seconds: float
+
+
+def general_histories(jobs_out: list[dict], config, variants) -> dict[str, tuple]:
+    """(weights, per-epoch history) of each variant's general fit, refitted exactly as
+    run_protocol does (same pooled buffers in the same order, same IRL config)."""
+    from dataclasses import replace
+
     from drivirl_nodes.core import protocol
-    variants = tuple(variants or protocol.VARIANTS)
-    with parallel_map(scheduler, n_workers, progress) as fn_map:
-        return protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
-                                     map_fn=fn_map)
-
-
-def _variant_weights(result) -> dict[str, tuple[object, dict]]:
-    """{variant: (general RewardWeights, {driver: RewardWeights})} from a ProtocolResult."""
-    general = getattr(result, "general", None) or getattr(result, "general_weights", {}) or {}
-    personal = getattr(result, "personalized", None) or \
-        getattr(result, "personalized_weights", {}) or {}
+    from drivirl_nodes.core.irl import fit_maxent
     out = {}
-    for variant in set(general) | {v for per in personal.values() for v in
-                                    (per if isinstance(per, dict) else {})}:
-        out[variant] = (general.get(variant), {})
-    # personalized may be {driver: {variant: w}} or {variant: {driver: w}}
-    for k, per in personal.items():
-        if not isinstance(per, dict):
-            continue
-        for k2, w in per.items():
-            if k in out or k2 not in out and str(k) in out:
-                variant, driver = k, k2
-            else:
-                variant, driver = k2, k
-            out.setdefault(variant, (general.get(variant), {}))[1][str(driver)] = w
+    for v in variants:
+        bufs = [r["train"][v] for r in jobs_out if r["train"][v].n_scenes > 0]
+        if bufs:
+            pooled = protocol.ProtocolBuffer.concatenate(bufs)
+            out[v] = fit_maxent(pooled, replace(config.irl, hl_k=config.hl_k), driver_id="general")
     return out
 
 
+def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=None,
+          scheduler: str | None = "local", n_workers: int | None = None, progress: bool = True,
+          cache_dir: str | Path | None = None, labels: list[str] | None = None) -> TrainingRun:
+    """``core.protocol.run_protocol`` with the per-driver jobs on Dask (see ``parallel_map``).
+
+    drivers: None = every driver with at least ``config.min_scenes`` scenes (plus pool-only
+    drivers for the general fit); else vehicle ids or keys '<location>:<id>'.
+    """
+    import time
+
+    from drivirl_nodes.core import protocol
+    variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
+    jobs_out: list[dict] = []
+    t0 = time.perf_counter()
+    with parallel_map(scheduler, n_workers, progress) as fn_map:
+        def capturing(fn, jobs):
+            res = list(fn_map(fn, list(jobs)))
+            jobs_out.extend(res)
+            return res
+        result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
+                                       map_fn=capturing, cache_dir=cache_dir)
+    histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
+    for r in jobs_out:
+        for v, h in r.get("history", {}).items():
+            if h:
+                histories[v][r["key"]] = h
+    for v, (w, h) in general_histories(jobs_out, config, variants).items():
+        gw = result.general.get(v)
+        if gw is not None and np.array_equal(gw.weights, w.weights):
+            histories[v]["general"] = h
+    serial = scheduler in (None, "", "serial")
+    return TrainingRun(result, histories, list(sources), list(labels or []),
+                       "serial" if serial else str(scheduler),
+                       1 if serial else int(n_workers or available_cores()),
+                       time.perf_counter() - t0)
+
+
+def _driver_sort(key: str) -> tuple:
+    loc, _, vid = str(key).rpartition(":")
+    return (loc, int(vid)) if vid.lstrip("-").isdigit() else (loc, 0)
+
+
+def weight_file_names(result) -> dict[str, str]:
+    """Driver key -> file stem: the vehicle id when unique over the run, else '<location>_<id>'."""
+    keys = list(result.personalized)
+    ids = [k.rpartition(":")[2] for k in keys]
+    unique = len(set(ids)) == len(ids)
+    return {k: (i if unique else k.replace(":", "_").replace("/", "_")) for k, i in zip(keys, ids)}
+
+
 def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) -> list[Path]:
-    """Weights files of a protocol result: proposed in ``out_dir``, ablations in
-    ``out_dir/<variant>/``; ``run_summary`` is merged into every file's summary."""
+    """Weights files of a ProtocolResult: proposed in ``out_dir`` (``<driver>.yaml`` and
+    ``general.yaml``), each ablation in ``out_dir/<variant>/``; ``run_summary`` (sources, mode,
+    seed, ...) is merged into every file's summary. Returns the paths written."""
     from dataclasses import replace
 
     from drivirl_nodes.core.reward import save_weights
     out = Path(out_dir)
+    stems = weight_file_names(result)
+    rows = result.rows.set_index("driver") if len(result.rows) else None
     written = []
-    for variant, (general, per_driver) in sorted(_variant_weights(result).items()):
+    for variant in result.variants:
         d = out if variant == "proposed" else out / variant
-        items = [(str(k), w) for k, w in sorted(per_driver.items(), key=lambda kv: _driver_key(kv[0]))]
-        if general is not None:
-            items.append(("general", general))
-        for name, w in items:
-            summary = {**(w.summary or {}), "variant": variant, **(run_summary or {})}
+        items = []
+        for key in sorted(result.personalized, key=_driver_sort):
+            w = result.personalized[key].get(variant)
+            if w is None:
+                continue
+            extra = {"driver_key": key, "training_scenes": int(w.summary.get("scenes", 0)),
+                     "training_log_likelihood": float(w.summary.get("log_likelihood", np.nan))}
+            if rows is not None and key in rows.index:
+                r = rows.loc[key]
+                extra.update(test_scenes=int(r["n_test"]),
+                             test_human_likeness=float(r[f"personalized_{variant}_hl_test"]))
+            items.append((stems[key], w, extra))
+        g = result.general.get(variant)
+        if g is not None:
+            items.append(("general", g, {
+                "training_scenes": int(g.summary.get("scenes", 0)),
+                "training_log_likelihood": float(g.summary.get("log_likelihood", np.nan)),
+                "drivers_evaluated": int(len(result.rows))}))
+        for name, w, extra in items:
+            summary = {**(w.summary or {}), **extra, "variant": variant, **(run_summary or {})}
             written.append(save_weights(replace(w, summary=summary), d / f"{name}.yaml"))
     return written
 
 
-def _driver_key(d) -> tuple:
-    s = str(d)
-    return (0, int(s), s) if s.lstrip("-").isdigit() else (1, 0, s)
-
-
-def save_result(result, path: str | Path) -> Path:
-    """Pickle a ProtocolResult (the report reuses a training run's result)."""
+def save_run(run: TrainingRun, path: str | Path) -> Path:
+    """Pickle a TrainingRun (the report reuses a training run instead of recomputing it)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     with open(p, "wb") as fh:
-        pickle.dump(result, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.dump(run, fh, protocol=pickle.HIGHEST_PROTOCOL)
     return p
 
 
-def load_result(path: str | Path):
+def load_run(path: str | Path) -> TrainingRun:
     with open(path, "rb") as fh:
         return pickle.load(fh)
 
 
-def parse_drivers(values: Iterable) -> list[int] | None:
-    """Driver ids from CLI/parameter values; empty or [0] -> None (all with min_scenes)."""
-    ids = [int(v) for v in values if str(v).strip() not in ("", "0")]
-    return ids or None
+def parse_drivers(values: Iterable) -> list | None:
+    """Driver ids/keys from CLI/parameter values; empty or [0] -> None (all eligible drivers)."""
+    out = []
+    for v in values:
+        s = str(v).strip()
+        if s in ("", "0"):
+            continue
+        out.append(int(s) if s.lstrip("-").isdigit() else s)
+    return out or None
+
+
+def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = None,
+                n_train: int | None = None, epochs: int | None = None):
+    """ProtocolConfig preset ('paper' | 'clean') with the run's seed (split, noise, IRL init)."""
+    from dataclasses import replace
+
+    from drivirl_nodes.core.protocol import ProtocolConfig
+    if mode not in ("paper", "clean"):
+        raise ValueError(f"mode must be 'paper' or 'clean', not {mode!r}")
+    kw: dict = {"seed": int(seed)}
+    if min_scenes is not None and min_scenes > 0:
+        kw.update(min_scenes=int(min_scenes), min_scenes_short=int(min_scenes))
+    if n_train is not None and n_train > 0:
+        kw["n_train"] = int(n_train)
+    cfg = (ProtocolConfig.paper if mode == "paper" else ProtocolConfig.clean)(**kw)
+    irl = replace(cfg.irl, seed=int(seed), **({"epochs": int(epochs)} if epochs else {}))
+    return replace(cfg, irl=irl)
+
+
+def run_summary(run: TrainingRun, config) -> dict:
+    """What goes into every weights file's summary about the run."""
+    return {"mode": config.mode, "seed": int(config.seed), "sources": list(run.labels),
+            "scheduler": run.scheduler, "workers": int(run.n_workers)}

@@ -202,194 +202,285 @@ def _boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> np.ndarray:
 
 
 # ---- the vectorized rollout -------------------------------------------------------------------
-def _log_leaders(log: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest logged leader of every neighbour at every step, by log positions only:
-    (distance (S+1, N) [m], inf if none; index (S+1, N))."""
-    X, Y, P = log["x"].T, log["y"].T, log["p"].T                       # (S+1, N)
-    C, HW = log["band_c"].T, log["band_hw"].T
-    dx = X[:, None, :] - X[:, :, None]                                 # (S+1, follower, leader)
-    ok = P[:, None, :] & (dx > 0) & (np.abs(Y[:, None, :] - C[:, :, None]) <= HW[:, :, None])
-    dx = np.where(ok, dx, np.inf)
-    j = dx.argmin(-1) if dx.shape[-1] else np.zeros(dx.shape[:2], int)
-    d = dx.min(-1) if dx.shape[-1] else np.full(dx.shape[:2], np.inf)
-    return d, j
+def _ego_rollout(scene: Scene, candidates: Candidates, cfg: EnvironmentConfig, S: int) -> dict:
+    """Ego states of all candidates, time-major (S+1, M). The ego reacts to nobody, so it is
+    rolled out on its own, before the neighbours (loop over time steps only)."""
+    M, dt = len(candidates), cfg.dt_s
+    Lw = cfg.wheelbase_factor * float(scene.ego_length)
+    yr = np.ascontiguousarray(candidates.y[:, :S + 1].T)                          # (S+1, M)
+    vref = np.ascontiguousarray((np.diff(candidates.x[:, :S + 1], axis=1) / dt).T)  # (S, M)
+    R = {k: np.empty((S + 1, M)) for k in ("x", "y", "v", "h", "a", "d")}
+    x0, y0, h0, v0 = _initial_ego(scene, cfg)
+    for key, val in (("x", x0), ("y", y0), ("h", h0), ("v", v0), ("a", 0.0), ("d", 0.0)):
+        R[key][0] = val
+    X, Y, H, V, A, D = (R[k] for k in ("x", "y", "h", "v", "a", "d"))
+    klat, kh, kv, vmin, vmax = (cfg.k_lateral_1ps, cfg.k_heading_1ps, cfg.k_speed_1ps,
+                                cfg.min_speed_mps, cfg.ego_v_max_mps)
+    hmax, smax, two_pi = cfg.heading_ref_max_rad, cfg.steer_max_rad, 2 * np.pi
+    vs, q, t = np.empty(M), np.empty(M), np.empty(M)
+    for k in range(1, S + 1):
+        ex, ey, eh, ev = X[k - 1], Y[k - 1], H[k - 1], V[k - 1]
+        np.maximum(ev, vmin, out=vs)
+        np.subtract(yr[k], ey, out=q)
+        q *= klat
+        q /= vs
+        np.maximum(q, -1.0, out=q)
+        np.minimum(q, 1.0, out=q)
+        np.arcsin(q, out=q)
+        np.maximum(q, -hmax, out=q)
+        np.minimum(q, hmax, out=q)                  # heading reference
+        q -= eh                                     # wrap to [-pi, pi)
+        q += np.pi
+        np.remainder(q, two_pi, out=q)
+        q -= np.pi
+        q *= kh                                     # heading rate
+        st = D[k]
+        np.multiply(q, Lw, out=st)
+        st /= vs
+        np.arctan(st, out=st)
+        np.maximum(st, -smax, out=st)
+        np.minimum(st, smax, out=st)
+        a = A[k]
+        np.subtract(vref[k - 1], ev, out=a)
+        a *= kv
+        if ev.max() > vmax:
+            a[:] = np.where(ev > vmax, np.minimum(a, vmax - ev), a)
+        np.cos(eh, out=t)                           # explicit Euler: position, heading, speed
+        t *= ev
+        t *= dt
+        np.add(ex, t, out=X[k])
+        np.sin(eh, out=t)
+        t *= ev
+        t *= dt
+        np.add(ey, t, out=Y[k])
+        np.tan(st, out=t)
+        np.multiply(ev, t, out=t)
+        t /= Lw
+        t *= dt
+        np.add(eh, t, out=H[k])
+        np.multiply(a, dt, out=t)
+        np.add(ev, t, out=V[k])
+    return R
+
+
+def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfig, S: int,
+                         M: int) -> dict:
+    """Neighbour arrays (M, N, S+1) of the reactive model, given the ego rollout R.
+
+    Every array starts as the log (NaN where absent), which is exact for every (candidate,
+    neighbour) that is never overridden. Overridden vehicles are kept as a list of
+    (candidate, neighbour) pairs and written over the log at every step. At step k the leader
+    search runs only for the pairs and for the *candidate followers*: replaying, logged-present
+    neighbours with the ego or an overridden vehicle ahead in their band within the IDM desired
+    gap (a necessary condition of an override); any other neighbour cannot be overridden at k.
+    """
+    N, dt, p_idm = scene.n_neighbours, cfg.dt_s, cfg.idm
+    L_e = float(scene.ego_length)
+    nl = np.asarray(scene.neighbour_length, float)
+    nan_log = {k: np.where(log["p"], log[k], np.nan) for k in ("x", "y", "vx", "heading")}
+    Nb = {k: np.broadcast_to(nan_log[src], (M, N, S + 1)).copy()
+          for k, src in (("x", "x"), ("y", "y"), ("v", "vx"), ("h", "heading"))}
+    Nb["p"] = np.broadcast_to(log["p"], (M, N, S + 1)).copy()
+    Nb["o"] = np.zeros((M, N, S + 1), bool)
+    Nb["acc"] = np.zeros((M, N, S + 1))
+    NX, NY, NV, NH, NP, NO, NA = (Nb[k] for k in ("x", "y", "v", "h", "p", "o", "acc"))
+    LX, LY, LV, LH, LC, LHW = (np.ascontiguousarray(log[k].T) for k in
+                               ("x", "y", "vx", "heading", "band_c", "band_hw"))  # (S+1, N)
+    LP = np.ascontiguousarray(log["p"].T)
+    EX, EY = R["x"], R["y"]                                                        # (S+1, M)
+    EVX = R["v"] * np.cos(R["h"])                    # ego speed along x: its IDM leader speed
+
+    # ego gate over all steps: ego ahead of a logged-present replaying neighbour, in its band,
+    # bumper gap below s*(neighbour, ego); (S+1, M, N), step 0 excluded
+    de = EX[:, :, None] - LX[:, None, :]
+    gate = (de > 0.0) & LP[:, None, :] & \
+        (np.abs(EY[:, :, None] - LC[:, None, :]) <= LHW[:, None, :])
+    gate[0] = False
+    ks, ms, is_ = np.nonzero(gate)
+    if ks.size:
+        close = (de[ks, ms, is_] - (L_e + nl[is_]) / 2) < \
+            idm_desired_gap(LV[ks, is_], EVX[ks, ms], p_idm)
+        gate[:] = False
+        gate[ks[close], ms[close], is_[close]] = True
+    gate_any = gate.any((1, 2))
+    if not gate_any.any():
+        return Nb
+
+    lat_log = cfg.overridden_lateral == "log"
+    v0_log = cfg.idm_v0 == "log"
+    OVR = np.zeros((M, N), bool)                     # overridden as of the previous step
+    cap = M * N                                      # pairs, preallocated
+    pm, pi = np.zeros(cap, np.intp), np.zeros(cap, np.intp)
+    px, py, pv, pacc, pv0, pc, phw = (np.zeros(cap) for _ in range(7))
+    P = 0
+    for k in range(1, S + 1):
+        if P == 0 and not gate_any[k]:
+            continue
+        lpk, lxk, lck, lhwk, lvk = LP[k], LX[k], LC[k], LHW[k], LV[k]
+        if P:  # IDM step of the overridden vehicles (acceleration from state k-1)
+            m_, i_ = pm[:P], pi[:P]
+            v_old = pv[:P]
+            v_new = np.maximum(v_old + pacc[:P] * dt, 0.0)
+            NA[m_, i_, k] = (v_new - v_old) / dt
+            px[:P] += v_old * dt
+            pv[:P] = v_new
+            if lat_log:
+                f = lpk[i_]
+                py[:P] = np.where(f, LY[k, i_], py[:P])
+                NH[m_, i_, k] = np.where(f, LH[k, i_], 0.0)
+                fc = np.where(f, lck[i_], pc[:P])
+                fhw = np.where(f, lhwk[i_], phw[:P])
+            else:
+                NH[m_, i_, k] = 0.0
+                fc, fhw = pc[:P], phw[:P]
+            NX[m_, i_, k] = px[:P]
+            NY[m_, i_, k] = py[:P]
+            NV[m_, i_, k] = v_new
+            NP[m_, i_, k] = True
+            NO[m_, i_, k] = True
+        # candidate followers: ego gate, plus overridden vehicles ahead in band within s*
+        cand = gate[k].copy()
+        if P:
+            dq = px[:P, None] - lxk[None, :]                                     # (P, N)
+            ok = (dq > 0.0) & lpk[None, :] & \
+                (np.abs(py[:P, None] - lck[None, :]) <= lhwk[None, :])
+            qq, ii = np.nonzero(ok)
+            if qq.size:
+                close = (dq[qq, ii] - (nl[pi[qq]] + nl[ii]) / 2) < \
+                    idm_desired_gap(lvk[ii], pv[qq], p_idm)
+                cand[pm[qq[close]], ii[close]] = True
+            cand &= ~OVR
+        mc, ic = np.nonzero(cand)
+        C = mc.size
+        if P + C == 0:
+            continue
+        # full leader search for the followers (pairs first, then candidates) among the ego and
+        # every present neighbour of their candidate, at state k
+        if P:
+            mf, if_ = np.concatenate([pm[:P], mc]), np.concatenate([pi[:P], ic])
+            fx = np.concatenate([px[:P], lxk[ic]])
+            fc = np.concatenate([fc, lck[ic]])
+            fhw = np.concatenate([fhw, lhwk[ic]])
+            fv = np.concatenate([pv[:P], lvk[ic]])
+        else:
+            mf, if_, fx, fc, fhw, fv = mc, ic, lxk[ic], lck[ic], lhwk[ic], lvk[ic]
+        Xk, Yk = NX[:, :, k], NY[:, :, k]                      # NaN where absent: never a leader
+        dn = Xk[mf] - fx[:, None]                                                # (F, N)
+        okn = (dn > 0.0) & (np.abs(Yk[mf] - fc[:, None]) <= fhw[:, None])
+        dn = np.where(okn, dn, np.inf)
+        j = dn.argmin(1)
+        F = mf.size
+        dmin = dn[np.arange(F), j]
+        de_f = EX[k, mf] - fx
+        de_f = np.where((de_f > 0.0) & (np.abs(EY[k, mf] - fc) <= fhw), de_f, np.inf)
+        is_e = de_f <= dmin                                       # the ego wins ties (index 0)
+        d = np.where(is_e, de_f, dmin)
+        gap = d - (np.where(is_e, L_e, nl[j]) + nl[if_]) / 2                     # inf: no leader
+        v_lead = np.where(is_e, EVX[k, mf], NV[mf, j, k])
+        # new overrides among the candidates (special = ego or overridden before step k)
+        spec = is_e[P:] | OVR[mc, j[P:]]
+        new = spec & np.isfinite(d[P:]) & (gap[P:] < idm_desired_gap(fv[P:], v_lead[P:], p_idm))
+        nn = np.flatnonzero(new)
+        n_new = nn.size
+        if n_new:
+            mn, in_ = mc[nn], ic[nn]
+            sl = slice(P, P + n_new)
+            pm[sl], pi[sl] = mn, in_
+            px[sl], py[sl], pv[sl], pv0[sl] = lxk[in_], LY[k, in_], lvk[in_], lvk[in_]
+            pc[sl], phw[sl] = lck[in_], lhwk[in_]
+            OVR[mn, in_] = True
+            NO[mn, in_, k] = True
+            sel = np.concatenate([np.arange(P), P + nn])
+        else:
+            sel = slice(0, P)
+        P += n_new
+        if P:  # IDM accelerations of all overridden vehicles, applied during k -> k+1
+            des = np.where(lpk[pi[:P]], lvk[pi[:P]], pv0[:P]) if v0_log else pv0[:P]
+            pacc[:P] = idm_acceleration(pv[:P], des, gap[sel], v_lead[sel], p_idm)
+    return Nb
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
             config: EnvironmentConfig | None = None) -> Rollout:
     """Roll out all candidates in the environment model at once (loop over time steps only).
 
-    Speed-up, exact: at each step only the neighbours whose leader *can* be special (the ego or an
-    overridden vehicle) are searched in full: the overridden ones, those whose logged leader is
-    overridden in some candidate, and those with a special vehicle in band no farther than their
-    nearest logged leader. For every other neighbour the leader is a replaying vehicle in every
-    candidate, so it can neither be overridden nor needs an IDM step.
+    Exact speed-ups (same outputs as :func:`rollout_loop`): the ego is rolled out first (it
+    reacts to nobody); the neighbour arrays start as the log and only overridden
+    (candidate, neighbour) pairs are simulated; the leader search runs per step only for those
+    pairs and for the neighbours that could be overridden at that step (see
+    ``_reactive_neighbours``); steps before the first possible override are skipped.
     """
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
-    M, N, dt = len(candidates), scene.n_neighbours, cfg.dt_s
+    M, N = len(candidates), scene.n_neighbours
     log = _log_arrays(scene, road, S, cfg)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
-    Lw = cfg.wheelbase_factor * L_e
     nl = np.asarray(scene.neighbour_length, float)
-    all_len = np.concatenate([[L_e], nl])                              # (N+1,)
-    reactive = cfg.neighbour_mode == "reactive" and N > 0
-    p_idm = cfg.idm
-    xr, yr = candidates.x[:, :S + 1], candidates.y[:, :S + 1]
-    vref = np.diff(xr, axis=1) / dt                                   # (M, S)
-    hmax, smax = cfg.heading_ref_max_rad, cfg.steer_max_rad
-    LX, LY, LV, LH, LP = (log[k].T for k in ("x", "y", "vx", "heading", "p"))   # (S+1, N)
-    LC, LHW = log["band_c"].T, log["band_hw"].T
-    if reactive:
-        dlog, jlog = _log_leaders(log)
-
-    # records, time-major during the loop
-    R = {k: np.zeros((S + 1, M)) for k in ("x", "y", "v", "h", "a", "d")}
-    x0, y0, h0, v0 = _initial_ego(scene, cfg)
-    ex, ey, eh, ev = (np.full(M, val) for val in (x0, y0, h0, v0))
-    R["x"][0], R["y"][0], R["h"][0], R["v"][0] = ex, ey, eh, ev
-    if reactive:
-        Q = {k: np.empty((S + 1, M, N)) for k in ("x", "y", "v", "h", "acc")}
-        QP = np.empty((S + 1, M, N), bool)
-        QO = np.zeros((S + 1, M, N), bool)
-        nx, ny, nv = (np.broadcast_to(A[0], (M, N)).copy() for A in (LX, LY, LV))
-        Q["x"][0], Q["y"][0], Q["v"][0], Q["h"][0], Q["acc"][0] = nx, ny, nv, LH[0], 0.0
-        QP[0] = LP[0]
-        ovr = np.zeros((M, N), bool)
-        v0_ovr, c_ovr, hw_ovr, acc = (np.zeros((M, N)) for _ in range(4))
-        rows_m = np.arange(M)[:, None]
-        any_ovr = False
-    for k in range(1, S + 1):
-        # -- ego: cascaded P controller + kinematic bicycle (state k-1 -> k)
-        vs = np.maximum(ev, cfg.min_speed_mps)
-        q = np.minimum(np.maximum(cfg.k_lateral_1ps * (yr[:, k] - ey) / vs, -1.0), 1.0)
-        h_ref = np.minimum(np.maximum(np.arcsin(q), -hmax), hmax)
-        hdot = cfg.k_heading_1ps * _wrap(h_ref - eh)
-        steer = np.minimum(np.maximum(np.arctan(Lw * hdot / vs), -smax), smax)
-        a_e = cfg.k_speed_1ps * (vref[:, k - 1] - ev)
-        a_e = np.where(ev > cfg.ego_v_max_mps, np.minimum(a_e, cfg.ego_v_max_mps - ev), a_e)
-        ex = ex + ev * np.cos(eh) * dt
-        ey = ey + ev * np.sin(eh) * dt
-        eh = eh + ev * np.tan(steer) / Lw * dt
-        ev = ev + a_e * dt
-        R["x"][k], R["y"][k], R["h"][k], R["v"][k], R["a"][k], R["d"][k] = ex, ey, eh, ev, a_e, steer
-        if not reactive:
-            continue
-
-        # -- neighbours: IDM for the overridden (accel from state k-1), log replay for the rest
-        lp = LP[k]
-        if any_ovr:
-            nv_new = np.maximum(nv + acc * dt, 0.0)
-            Q["acc"][k] = np.where(ovr, (nv_new - nv) / dt, 0.0)
-            nx = np.where(ovr, nx + nv * dt, LX[k])
-            nv = np.where(ovr, nv_new, LV[k])
-            if cfg.overridden_lateral == "log":
-                follow = ~ovr | lp
-                ny = np.where(follow, LY[k], ny)
-                nh = np.where(follow, LH[k], 0.0)
-                band_c = np.where(follow, LC[k], c_ovr)
-                band_hw = np.where(follow, LHW[k], hw_ovr)
-            else:
-                ny = np.where(ovr, ny, LY[k])
-                nh = np.where(ovr, 0.0, LH[k])
-                band_c = np.where(ovr, c_ovr, LC[k])
-                band_hw = np.where(ovr, hw_ovr, LHW[k])
-            pres = ovr | lp
-        else:
-            Q["acc"][k] = 0.0
-            nx, ny, nv = (np.broadcast_to(A[k], (M, N)) for A in (LX, LY, LV))
-            nh, band_c, band_hw = LH[k], LC[k], LHW[k]
-            pres = np.broadcast_to(lp, (M, N))
-        band_c = np.broadcast_to(band_c, (M, N))
-        band_hw = np.broadcast_to(band_hw, (M, N))
-
-        # -- which followers can have a special leader (ego or overridden vehicle)?
-        U = np.flatnonzero(ovr.any(0)) if any_ovr else np.zeros(0, int)
-        ego_in = (np.abs(ey[:, None] - band_c) <= band_hw)
-        d_ego = np.where(ego_in & (ex[:, None] > nx), ex[:, None] - nx, np.inf)    # (M, N)
-        cand_rows = (d_ego <= dlog[k]).any(0)
-        if U.size:
-            ux, uy = nx[:, U], ny[:, U]
-            d_u = ux[:, None, :] - nx[:, :, None]                                   # (M, N, U)
-            ok_u = ovr[:, U][:, None, :] & (d_u > 0) & \
-                (np.abs(uy[:, None, :] - band_c[:, :, None]) <= band_hw[:, :, None])
-            cand_rows |= (ok_u & (d_u <= dlog[k][None, :, None])).any((0, 2))
-            is_u = np.zeros(N, bool)
-            is_u[U] = True
-            cand_rows |= is_u[jlog[k]] & np.isfinite(dlog[k])
-            cand_rows[U] = True
-        F = np.flatnonzero(cand_rows)
-        if F.size == 0:
-            Q["x"][k], Q["y"][k], Q["v"][k], Q["h"][k], QP[k], QO[k] = nx, ny, nv, nh, pres, ovr
-            continue
-
-        # -- full leader search for the followers F among {ego, present neighbours}
-        axx = np.concatenate([ex[:, None], nx], axis=1)                  # (M, N+1)
-        ayy = np.concatenate([ey[:, None], ny], axis=1)
-        avv = np.concatenate([(ev * np.cos(eh))[:, None], nv], axis=1)
-        app = np.concatenate([np.ones((M, 1), bool), pres], axis=1)
-        fx, fc, fhw = nx[:, F], band_c[:, F], band_hw[:, F]
-        dxx = axx[:, None, :] - fx[:, :, None]                            # (M, F, N+1)
-        ok = app[:, None, :] & (dxx > 0) & (np.abs(ayy[:, None, :] - fc[:, :, None]) <= fhw[:, :, None])
-        dxx = np.where(ok, dxx, np.inf)
-        j = dxx.argmin(-1)                                                # (M, F)
-        dmin = dxx[rows_m, np.arange(F.size)[None, :], j]
-        has = np.isfinite(dmin)
-        gap = np.where(has, dmin - (all_len[j] + nl[F]) / 2, np.inf)
-        v_lead = avv[rows_m, j]
-        special = (j == 0) | np.concatenate([np.zeros((M, 1), bool), ovr], 1)[rows_m, j]
-        # -- override check (latched; "special" uses the overrides as of step k-1)
-        fo, fv = ovr[:, F], nv[:, F]
-        new = ~fo & lp[F] & has & special & (gap < idm_desired_gap(fv, v_lead, p_idm))
-        if new.any():
-            if not any_ovr:  # materialize per-candidate arrays on the first override
-                nx, ny, nv = nx.copy(), ny.copy(), nv.copy()
-                nh = np.broadcast_to(nh, (M, N)).copy()
-                any_ovr = True
-            band_c, band_hw, pres = band_c.copy(), band_hw.copy(), pres.copy()
-            sub = np.zeros((M, N), bool)
-            sub[:, F] = new
-            v0_ovr = np.where(sub, nv, v0_ovr)
-            c_ovr = np.where(sub, band_c, c_ovr)
-            hw_ovr = np.where(sub, band_hw, hw_ovr)
-            ovr = ovr | sub
-            pres = pres | sub
-        if any_ovr:
-            fo = ovr[:, F]
-            des = np.where(lp[F], LV[k, F], v0_ovr[:, F]) if cfg.idm_v0 == "log" else v0_ovr[:, F]
-            acc = np.zeros((M, N))
-            acc[:, F] = np.where(fo, idm_acceleration(fv, des, gap, v_lead, p_idm), 0.0)
-        Q["x"][k], Q["y"][k], Q["v"][k], Q["h"][k], QP[k], QO[k] = nx, ny, nv, nh, pres, ovr
-
-    EX, EY, EH = R["x"].T, R["y"].T, R["h"].T                            # (M, S+1)
-    if reactive:
-        NX, NY, NH, NV, NA = (np.moveaxis(Q[k], 0, -1) for k in ("x", "y", "h", "v", "acc"))
-        NP, NO = np.moveaxis(QP, 0, -1), np.moveaxis(QO, 0, -1)
-    else:  # pure replay: the log itself, shared by all candidates
-        NX, NY, NH, NV = (np.broadcast_to(log[k], (M, N, S + 1))
-                          for k in ("x", "y", "heading", "vx"))
-        NP = np.broadcast_to(log["p"], (M, N, S + 1))
-        NO = np.zeros((M, N, S + 1), bool)
-        NA = np.zeros((M, N, S + 1))
-    # -- events, evaluated on the whole trajectory
-    bs = cfg.box_scale
     nw = np.asarray(scene.neighbour_width, float)
-    reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2           # (N,)
-    dX, dY = NX - EX[:, None, :], NY - EY[:, None, :]
-    near = NP & (np.abs(dX) < reach[None, :, None]) & (np.abs(dY) < reach[None, :, None])
+    R = _ego_rollout(scene, candidates, cfg, S)
+    if cfg.neighbour_mode == "reactive" and N > 0:
+        Nb = _reactive_neighbours(scene, log, R, cfg, S, M)
+    else:  # pure replay: the log itself, shared by all candidates
+        Nb = {k: np.broadcast_to(np.where(log["p"], log[src], np.nan), (M, N, S + 1))
+              for k, src in (("x", "x"), ("y", "y"), ("h", "heading"), ("v", "vx"))}
+        Nb["p"] = np.broadcast_to(log["p"], (M, N, S + 1))
+        Nb["o"] = np.zeros((M, N, S + 1), bool)
+        Nb["acc"] = np.zeros((M, N, S + 1))
+    EX, EY, EH = R["x"].T, R["y"].T, R["h"].T                                     # (M, S+1)
+    # -- events, evaluated on the whole trajectory (NaN positions of absent vehicles: no event)
+    bs = cfg.box_scale
+    NX, NY, NH = Nb["x"], Nb["y"], Nb["h"]
+    reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2                    # (N,)
+    near = (np.abs(NX - EX[:, None, :]) < reach[None, :, None]) & \
+        (np.abs(NY - EY[:, None, :]) < reach[None, :, None])
     near[..., 0] = False
-    hit = np.zeros(near.shape, bool)
     mi, ni, ki = np.nonzero(near)
+    hit = np.zeros(near.shape, bool)
     if mi.size:
         hit[mi, ni, ki] = _boxes_overlap(EX[mi, ki], EY[mi, ki], EH[mi, ki], bs * L_e, bs * W_e,
                                          NX[mi, ni, ki], NY[mi, ni, ki], NH[mi, ni, ki],
                                          bs * nl[ni], bs * nw[ni])
-    hit_k = hit.any(1)                                                    # (M, S+1)
+    hit_k = hit.any(1)                                                            # (M, S+1)
     off_k = ~road.on_road(_clip_x_to_road(road, EX), EY) if len(road.lanes) \
         else np.zeros_like(hit_k)
     off_k[:, 0] = False
-    return _finish(scene, cfg, S, dict(x=EX, y=EY, v=R["v"].T, h=EH, a=R["a"].T, d=R["d"].T),
-                   dict(x=NX, y=NY, v=NV, h=NH, acc=NA, p=NP, o=NO), hit, hit_k, off_k)
+    return _finish_fast(scene, cfg, S, {k: v.T for k, v in R.items()}, Nb, hit, hit_k, off_k)
+
+
+def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
+    """:func:`_finish` for :func:`rollout`: the same stop steps and freezing, on arrays that are
+    NaN where absent already (E: (M, S+1) views, Nb: (M, N, S+1), maybe read-only broadcasts)."""
+    M = hit_k.shape[0]
+    ev_k = hit_k | off_k
+    any_ev = ev_k.any(1)
+    stop = np.where(any_ev, ev_k.argmax(1), S)
+    rows = np.arange(M)
+    collided = any_ev & hit_k[rows, stop]
+    offroad = any_ev & off_k[rows, stop] & ~collided
+    collision_with = np.where(collided, hit[rows, :, stop].argmax(-1) if hit.shape[1] else -1, -1)
+    st = np.flatnonzero(stop < S)
+    E = {k: np.array(v) for k, v in E.items()}
+    if st.size:
+        Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
+        kk = stop[st]
+        after = np.arange(S + 1)[None, :] > kk[:, None]                           # (m', S+1)
+        for k, a in E.items():
+            a[st] = np.where(after, 0.0 if k in ("a", "d") else a[st, kk][:, None], a[st])
+        for k, a in Nb.items():
+            sub = a[st]
+            a[st] = np.where(after[:, None, :], 0 if k == "acc" else sub[np.arange(st.size), :, kk][..., None], sub)
+    else:
+        Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
+    return Rollout(
+        t=np.arange(S + 1) * cfg.dt_s, x=E["x"], y=E["y"], vx=E["v"], heading=E["h"],
+        ax_long=E["a"], steer=E["d"], neighbour_x=Nb["x"], neighbour_y=Nb["y"],
+        neighbour_v=Nb["v"], neighbour_heading=Nb["h"], neighbour_present=Nb["p"],
+        overridden=Nb["o"], neighbour_accel=Nb["acc"],
+        collided=collided, offroad=offroad, stop_step=stop.astype(int),
+        collision_with=collision_with.astype(int),
+        ego_length=float(scene.ego_length), ego_width=float(scene.ego_width),
+        neighbour_length=np.asarray(scene.neighbour_length, float),
+        neighbour_width=np.asarray(scene.neighbour_width, float))
 
 
 def _finish(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:

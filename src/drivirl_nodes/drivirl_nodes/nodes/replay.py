@@ -111,11 +111,13 @@ class ReplayNode(Node):
             self._play_once()
             if not self.loop:
                 break
+        self.get_logger().info(f"streaming ended: {self.published} snapshots published")
         self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
         self.get_logger().info(f"replay finished: {self.published} snapshots published")
 
     def _play_once(self) -> None:
         period = self.dt_s / self.rate if self.rate > 0 else 0.0
+        self.get_logger().info("streaming started")
         t_start = time.monotonic()
         next_marker = 0.0
         next_log = t_start + self.progress_period_s

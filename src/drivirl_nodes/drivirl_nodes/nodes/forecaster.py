@@ -1,0 +1,107 @@
+"""Forecaster node: /traffic -> /forecast (TrafficForecast) for the vehicles around each ego.
+
+At every planning cycle (snapshots whose frame is a multiple of the period) and for each ego of
+interest present in the snapshot, the neighbours within ``neighbour_range_m`` are forecast over
+the horizon with ``core.forecasting`` (``scene_with_forecast``: IDM + MOBIL with the paper's
+baseline parameters, the ego taking part at constant velocity; or constant velocity).
+Stale / out-of-order snapshots are ignored with a warning.
+
+Parameters (config/forecaster.yaml): ego_ids ([0] = none), model (idm_mobil |
+constant_velocity), period_s, horizon_s, neighbour_range_m, v0_mps (0 = each vehicle's own speed).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from rclpy.node import Node
+
+from drivirl_nodes import conversions as cv
+from drivirl_nodes import online
+from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.types import DT_S
+from drivirl_nodes.nodes import common
+from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
+
+MODELS = ("idm_mobil", "constant_velocity")
+
+
+class ForecasterNode(Node):
+    def __init__(self) -> None:
+        super().__init__("drivirl_forecaster")
+        p = self.declare_parameter
+        self.ego_ids = [int(v) for v in p("ego_ids", [0]).value if int(v) != 0]
+        self.model = str(p("model", "idm_mobil").value)
+        self.period_s = float(p("period_s", 1.0).value)
+        self.horizon_s = float(p("horizon_s", 5.0).value)
+        self.range_m = float(p("neighbour_range_m", 50.0).value)
+        self.v0_mps = float(p("v0_mps", 0.0).value)
+        location = str(p("location", "").value)
+        if self.model not in MODELS:
+            raise ConfigError(f"unknown forecast model {self.model!r} (one of {MODELS})",
+                              path="forecaster parameters", field="model")
+        if not self.ego_ids:
+            self.get_logger().warning("no ego_ids given: nothing to forecast")
+        self.steps = int(round(self.horizon_s / DT_S))
+        self.period = online.period_frames(self.period_s)
+        self.road = load_road(location) if location else None
+        self.latest_frame: int | None = None
+        self.latest_t: float | None = None
+        self.published = 0
+        self.times_ms: list[float] = []
+        self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST, common.stream_qos())
+        self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
+        self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
+                                 common.stream_qos(1000))
+        self.get_logger().info(f"forecasting {self.model} for egos {self.ego_ids} every "
+                               f"{self.period_s:g} s, horizon {self.horizon_s:g} s")
+
+    def on_road(self, msg: RoadDescription) -> None:
+        self.road = cv.road_from_msg(msg)
+        self.get_logger().info(f"road {self.road.name}: {len(self.road.lanes)} lane bands")
+
+    def on_traffic(self, msg: TrafficSnapshot) -> None:
+        t = cv.seconds_from_stamp(msg.header.stamp)
+        f = int(msg.frame)
+        if self.latest_frame is not None and (f <= self.latest_frame or t <= self.latest_t):
+            self.get_logger().warning(
+                f"ignored stale/out-of-order /traffic snapshot frame {f} (t={t:.1f} s); latest "
+                f"frame {self.latest_frame} (t={self.latest_t:.1f} s)")
+            return
+        self.latest_frame, self.latest_t = f, t
+        if not online.is_cycle_frame(f, self.period) or not self.ego_ids:
+            return
+        if self.road is None:
+            self.get_logger().warning("no /road yet (and no location parameter): cannot forecast",
+                                      throttle_duration_sec=5.0)
+            return
+        snap = cv.snapshot_from_msg(msg)
+        for ego in self.ego_ids:
+            if not online.ego_in_snapshot(snap, ego):
+                continue
+            t0 = time.perf_counter()
+            kw = {"v0": self.v0_mps} if (self.model == "idm_mobil" and self.v0_mps > 0) else {}
+            sc = online.forecast_neighbours(snap, ego, self.road, self.model, self.range_m,
+                                            self.steps, **kw)
+            out = cv.forecast_to_msg(snap.t_s, ego, self.model, DT_S, sc.neighbour_ids,
+                                     sc.neighbour_length, sc.neighbour_width, sc.neighbour_x,
+                                     sc.neighbour_y, sc.neighbour_vx)
+            out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
+            self.pub.publish(out)
+            self.published += 1
+            self.times_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def close(self) -> None:
+        if self.times_ms:
+            self.get_logger().info(f"{self.published} forecasts, median "
+                                   f"{np.median(self.times_ms):.1f} ms")
+
+
+def main(args=None) -> int:
+    return common.run(ForecasterNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,202 @@
+"""Evaluation report: ``reports/<name>/report.md`` with the paper's tables, plus PNG figures.
+
+Inputs are ProtocolResults (``core.protocol.run_protocol``), one per protocol mode ('paper',
+'clean'), and the sources they were computed from. Written files:
+
+- ``report.md``: Fig. 7(b) (HL of personalized, general, IDM+MOBIL, constant velocity: mean,
+  std, 95 % CI, paired t-test personalized vs general), Table 1/2 (training HL, training LL,
+  testing HL for proposed and the two ablations, personalized/general), Table 3 (forecasting
+  setting); the paper's published numbers beside ours and what differs in the data;
+- ``metrics.json``: every number of the tables (tests compare them with metrics recomputed
+  from the saved weights); ``drivers_<mode>.csv``: the per-driver rows;
+- ``training_curves_<mode>.png`` (like Fig. 5), ``hl_boxplot_<mode>.png`` (like Fig. 7),
+  ``candidates_<mode>_<driver>.png`` (like Fig. 6: candidates coloured by probability, the
+  human trajectory, the top-3 weighted features).
+
+matplotlib with the Agg backend; no ROS.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+PAPER = {
+    "fig7": {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
+             "constant_velocity": 4.986},
+    "table1": {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2.145, 2.199),
+               "no_reactive": (1.533, -2.016, 2.145)},
+    "table2": {"proposed": (2.231, -2.411, 2.681), "no_interaction": (2.473, -2.474, 3.410),
+               "no_reactive": (2.161, -2.381, 3.174)},
+    "table3": {"proposed_personalized": (None, None, 2.316), "proposed_general": (None, None, 2.722),
+               "forecast_personalized": (1.938, -2.181, 2.354),
+               "forecast_general": (2.266, -2.429, 3.158)},
+}
+VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
+                 "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
+FIG7_LABEL = {"personalized": "Personalized", "general": "General", "idm_mobil": "IDM+MOBIL",
+              "constant_velocity": "Constant velocity"}
+DATA_NOTE = (
+    "The paper used the NGSIM US-101 07:50-08:05 recording (100 drivers, 50 starts over passes of "
+    "about 60 s or more, 10 Hz raw positions). No raw US-101 file could be obtained for this "
+    "project (see data/ngsim/SOURCES.md): our real data are the first 60 s of the I-80 "
+    "04:00-04:15 pm file, resampled by its author to 2 Hz and smoothed, which we interpolate back "
+    "to the 0.1 s grid. Passes are therefore cut at 60 s, few drivers have enough scenes, the "
+    "traffic is a different (more congested) freeway, and the 2 Hz source blurs accelerations "
+    "and jerks; absolute numbers are not expected to match the paper, the ordering of the "
+    "methods is what to compare.")
+
+
+def _agg():
+    import matplotlib
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+# ---- formatting ----------------------------------------------------------------------------------
+def fmt(v, digits: int = 3) -> str:
+    """A table cell: number with ``digits`` decimals, '-' for missing/NaN."""
+    if v is None:
+        return "-"
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(f):
+        return "-"
+    return f"{f:.{digits}f}"
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
+    """A Markdown pipe table (cells formatted with ``fmt``)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        lines.append("| " + " | ".join(c if isinstance(c, str) else fmt(c) for c in r) + " |")
+    return "\n".join(lines)
+
+
+def parse_md_table(text: str, title: str) -> list[list[str]]:
+    """The body rows of the first pipe table after a line containing ``title`` (for tests)."""
+    lines = text.splitlines()
+    start = next(i for i, ln in enumerate(lines) if title in ln)
+    rows, seen = [], False
+    for ln in lines[start + 1:]:
+        if ln.startswith("|"):
+            seen = True
+            cells = [c.strip() for c in ln.strip().strip("|").split("|")]
+            rows.append(cells)
+        elif seen:
+            break
+    return rows[2:] if len(rows) >= 2 else []
+
+
+# ---- figures -----------------------------------------------------------------------------------
+def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path: str | Path,
+                         title: str = "") -> Path:
+    """Fig. 5-like: mean log-likelihood, feature difference and training HL per epoch.
+
+    histories: {label: history of ``irl.fit_maxent``}; 'general' is drawn bold, the drivers thin
+    with their mean dashed.
+    """
+    plt = _agg()
+    keys = (("log_likelihood", "log-likelihood of the demonstrations"),
+            ("feature_difference", "feature difference |f_h - E[f]|"),
+            ("human_likeness", "training human likeness [m]"))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    drivers = {k: h for k, h in histories.items() if k != "general"}
+    for ax, (key, label) in zip(axes, keys):
+        curves = [np.asarray(h[key], float) for h in drivers.values() if key in h]
+        for c in curves:
+            ax.plot(np.arange(1, len(c) + 1), c, color="tab:blue", alpha=0.25, lw=0.8)
+        if curves:
+            n = min(len(c) for c in curves)
+            ax.plot(np.arange(1, n + 1), np.nanmean([c[:n] for c in curves], axis=0),
+                    color="tab:blue", ls="--", lw=2, label=f"personalized, mean of {len(curves)}")
+        if "general" in histories and key in histories["general"]:
+            g = np.asarray(histories["general"][key], float)
+            ax.plot(np.arange(1, len(g) + 1), g, color="tab:red", lw=2, label="general")
+        ax.set_xlabel("epoch")
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
+    """Fig. 7-like box plot of per-driver test HL [m] per method."""
+    plt = _agg()
+    names = [k for k in FIG7_LABEL if k in values] + [k for k in values if k not in FIG7_LABEL]
+    data = [np.asarray(values[k], float)[np.isfinite(np.asarray(values[k], float))] for k in names]
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.boxplot(data, showmeans=True)
+    ax.set_xticks(range(1, len(names) + 1), [FIG7_LABEL.get(k, k) for k in names])
+    for i, k in enumerate(names, start=1):
+        if k in PAPER["fig7"]:
+            ax.plot([i - 0.3, i + 0.3], [PAPER["fig7"][k]] * 2, color="tab:gray", ls=":", lw=1.5)
+    ax.set_ylabel("test human likeness [m] (per driver)")
+    ax.set_title(title or "Human likeness on held-out scenes (dotted: paper means)", fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np.ndarray,
+                    human_y: np.ndarray, weights, road, path: str | Path, title: str = "",
+                    neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
+    """Fig. 6-like: executed candidate paths coloured by probability, the human (logged)
+    trajectory, lane bands, and the top-3 weighted features (|weight|, collision excluded)."""
+    plt = _agg()
+    from matplotlib import cm, colors
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    x0 = float(human_x[0])
+    lo, hi = float(min(np.nanmin(x), np.nanmin(human_x))) - 5, \
+        float(max(np.nanmax(x), np.nanmax(human_x))) + 5
+    for ln in road.lanes:
+        ax.axhspan(ln.y_centre_m - ln.width_m / 2, ln.y_centre_m + ln.width_m / 2,
+                   xmin=0, xmax=1, color="0.93" if ln.kind == "main" else "0.85", zorder=0)
+        for e in (ln.y_centre_m - ln.width_m / 2, ln.y_centre_m + ln.width_m / 2):
+            ax.axhline(e, color="0.7", lw=0.5, zorder=1)
+    norm = colors.Normalize(0.0, float(np.nanmax(probs)) if np.size(probs) else 1.0)
+    cmap = cm.viridis
+    for j in np.argsort(probs):        # most probable drawn last (on top)
+        ax.plot(x[j] - x0, y[j], color=cmap(norm(probs[j])), lw=1.0 + 2.5 * norm(probs[j]),
+                zorder=2)
+    if neighbours is not None:
+        nx, ny = neighbours
+        ok = np.isfinite(nx) & np.isfinite(ny)
+        ax.scatter(nx[ok] - x0, ny[ok], s=8, color="0.4", marker="s", zorder=2,
+                   label="neighbours at t0")
+    ax.plot(human_x - x0, human_y, color="tab:red", lw=2.2, ls="--", label="human (log)", zorder=3)
+    sm = cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, label="probability")
+    w = np.asarray(weights.weights, float)
+    names = list(weights.feature_names)
+    order = [i for i in np.argsort(-np.abs(w)) if names[i] != "collision"][:3]
+    txt = "top-3 weights: " + ", ".join(f"{names[i]} {w[i]:+.2f}" for i in order)
+    ax.text(0.01, 0.97, txt, transform=ax.transAxes, va="top", fontsize=8,
+            bbox=dict(facecolor="white", alpha=0.8, lw=0))
+    ax.set_xlim(lo - x0, hi - x0)
+    ys = np.concatenate([np.ravel(y), np.ravel(human_y)])
+    ax.set_ylim(float(np.nanmin(ys)) - 4, float(np.nanmax(ys)) + 4)
+    ax.set_xlabel("x - x0 [m] (direction of travel)")
+    ax.set_ylabel("y [m] (left)")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

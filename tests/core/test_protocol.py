@@ -1,0 +1,256 @@
+"""The paper's protocol end to end on a small real subset (I-80 + CommonRoad US-101)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from drivirl_nodes.core import protocol as P
+from drivirl_nodes.core.baselines import baseline_fde
+from drivirl_nodes.core.commonroad import read_commonroad
+from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.irl import IRLConfig
+from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
+from drivirl_nodes.core.reward import probabilities
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.tracks import load_tracks
+
+INTER = FEATURE_NAMES.index("interaction")
+COLL = FEATURE_NAMES.index("collision")
+
+
+def small(cfg: P.ProtocolConfig) -> P.ProtocolConfig:
+    """Fewer scenes and epochs: the same protocol, test-sized."""
+    return replace(cfg, n_paper_scenes=12, n_train=8, irl=IRLConfig(epochs=60))
+
+
+@pytest.fixture(scope="module")
+def sources(i80_path, commonroad_paths):
+    tracks = load_tracks(i80_path)
+    return [(tracks, load_road(tracks.location)), read_commonroad(commonroad_paths[0])]
+
+
+@pytest.fixture(scope="module")
+def paper_cfg():
+    return small(P.ProtocolConfig.paper())
+
+
+@pytest.fixture(scope="module")
+def drivers(sources, paper_cfg):
+    ev, _ = P.eligible_drivers(sources, paper_cfg)
+    i80 = [vid for si, vid in ev if si == 0]
+    cr = [vid for si, vid in ev if si == 1]
+    assert len(i80) >= 3 and len(cr) >= 1
+    return [P.driver_key(sources[0][0], v) for v in (i80[0], i80[len(i80) // 2])] + \
+        [P.driver_key(sources[1][0], cr[0])]
+
+
+@pytest.fixture(scope="module")
+def paper_run(sources, paper_cfg, drivers):
+    return P.run_protocol(sources, paper_cfg, drivers)
+
+
+def _finite(x) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(x, float))))
+
+
+def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
+    t = paper_run.tables
+    assert set(t) == {"fig7", "table1", "table2", "table3"}
+    assert list(t["fig7"]["method"]) == ["personalized", "general", "idm_mobil", "constant_velocity"]
+    assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
+    assert _finite(t["fig7"]["p_vs_general"].iloc[:1])
+    for name in ("table1", "table2"):
+        assert list(t[name]["method"]) == ["proposed", "no_interaction", "no_reactive"]
+        assert _finite(t[name][["hl_train", "hl_train_no_human", "ll_train", "hl_test"]])
+        assert (t[name]["ll_train"] < 0).all()
+        assert (t[name]["n_drivers"] == len(drivers)).all()
+    assert len(t["table3"]) == 4 and _finite(t["table3"]["hl_test"])
+    assert _finite(t["table3"]["ll_train"].iloc[2:])
+    assert sorted(paper_run.rows["driver"]) == sorted(drivers)
+    assert set(paper_run.general) == set(P.VARIANTS)
+    assert all(set(ws) == set(P.VARIANTS) for ws in paper_run.personalized.values())
+    text = P.format_tables(paper_run)
+    for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "I-80", "CommonRoad"):
+        assert needle in text
+
+
+def _hl(weights, buf, include_human: bool, k: int = 3):
+    """Independent recomputation: reward.probabilities + metrics.human_likeness."""
+    cols = [list(buf.feature_names).index(n) for n in weights.feature_names]
+    r = (buf.features[..., cols] / weights.feature_scales) @ weights.weights
+    mask = buf.mask.copy()
+    if not include_human:
+        mask[np.arange(buf.n_scenes), buf.human_index] = False
+    p = probabilities(r, mask=mask)
+    return human_likeness(buf.fde, p, k=k, mask=mask), p
+
+
+def test_table_values_equal_metrics_recomputed_from_weights_and_buffers(paper_run):
+    res = paper_run
+    per, gen, ll_tr, hl_tr = [], [], [], []
+    for d in res.rows["driver"]:
+        b = res.buffers[d]["proposed"]
+        hl_p, _ = _hl(res.personalized[d]["proposed"], b["test"], include_human=False)
+        hl_g, _ = _hl(res.general["proposed"], b["test"], include_human=False)
+        hl_t, p_t = _hl(res.personalized[d]["proposed"], b["train"], include_human=True)
+        per.append(np.mean(hl_p))
+        gen.append(np.mean(hl_g))
+        hl_tr.append(np.mean(hl_t))
+        ll_tr.append(np.mean(demo_log_likelihood(p_t, b["train"].human_index)))
+    f7 = res.tables["fig7"].set_index("method")
+    t1 = res.tables["table1"].set_index("method")
+    assert f7.loc["personalized", "mean"] == pytest.approx(np.mean(per), rel=1e-9)
+    assert f7.loc["general", "mean"] == pytest.approx(np.mean(gen), rel=1e-9)
+    assert f7.loc["personalized", "std"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
+    assert t1.loc["proposed", "hl_test"] == pytest.approx(np.mean(per), rel=1e-9)
+    assert t1.loc["proposed", "hl_train"] == pytest.approx(np.mean(hl_tr), rel=1e-9)
+    assert t1.loc["proposed", "ll_train"] == pytest.approx(np.mean(ll_tr), rel=1e-9)
+    # no_interaction weights do not use the interaction feature
+    w_ni = res.general["no_interaction"]
+    assert "interaction" not in w_ni.feature_names and len(w_ni.feature_names) == 7
+    hl_ni = [np.mean(_hl(w_ni, res.buffers[d]["no_interaction"]["test"], False)[0])
+             for d in res.rows["driver"]]
+    assert res.tables["table2"].set_index("method").loc["no_interaction", "hl_test"] == \
+        pytest.approx(np.mean(hl_ni), rel=1e-9)
+
+
+def test_baselines_and_split_recomputed_from_the_scenes(paper_run, sources, paper_cfg):
+    cv = []
+    for _, row in paper_run.rows.iterrows():
+        si = 0 if row["location"] == sources[0][0].location else 1
+        tracks, road = sources[si]
+        train, test = P.driver_split(tracks, road, int(row["ego_id"]), paper_cfg)
+        assert len(test) == row["n_test"] and len(train) == row["n_train_scenes"]
+        assert paper_run.buffers[row["driver"]]["proposed"]["test"].scene_ids == \
+            tuple(s.scene_id for s in test)
+        fde = [baseline_fde(s, road, "constant_velocity", step=49) for s in test]
+        assert np.allclose(paper_run.baselines[row["driver"]]["constant_velocity"], fde)
+        cv.append(np.mean(fde))
+    f7 = paper_run.tables["fig7"].set_index("method")
+    assert f7.loc["constant_velocity", "mean"] == pytest.approx(np.mean(cv), rel=1e-9)
+
+
+def test_validity_filter_and_drop_counts(paper_run, paper_cfg):
+    for _, row in paper_run.rows.iterrows():
+        for kind in ("proposed", "no_reactive", "forecast"):
+            tr = paper_run.buffers[row["driver"]][kind]["train"]
+            h = tr.human_index
+            assert np.all(tr.fde[np.arange(tr.n_scenes), h] <= paper_cfg.max_demo_fde_m)
+            assert np.all(tr.features[np.arange(tr.n_scenes), h, COLL] == 0)
+            assert row[f"n_train_{kind}"] == tr.n_scenes
+            assert row[f"n_train_{kind}"] + row[f"n_dropped_{kind}"] == row["n_train_scenes"]
+
+
+def test_no_reactive_variant_has_zero_interaction(paper_run):
+    prop = [paper_run.buffers[d]["proposed"][s].features[..., INTER]
+            for d in paper_run.buffers for s in ("train", "test")]
+    norx = [paper_run.buffers[d]["no_reactive"][s].features[..., INTER]
+            for d in paper_run.buffers for s in ("train", "test")]
+    assert max(float(a.max()) for a in prop) > 0.0     # the feature is alive in the reactive env
+    assert all(np.all(a == 0.0) for a in norx)
+    for ws in paper_run.personalized.values():
+        assert np.all(np.isfinite(ws["no_reactive"].weights))
+
+
+def test_paper_mode_buffers_hold_30_candidates_plus_human(paper_run):
+    for d, vb in paper_run.buffers.items():
+        te = vb["proposed"]["test"]
+        assert te.features.shape[1] == 31 and te.mask.all()
+        assert np.all(te.human_index == 30)
+
+
+def test_deterministic_and_map_fn_independent(paper_run, sources, paper_cfg, drivers):
+    def listcomp_map(fn, jobs):
+        return [fn(j) for j in reversed(list(jobs))][::-1]
+
+    again = P.run_protocol(sources, paper_cfg, drivers, map_fn=listcomp_map)
+    pd.testing.assert_frame_equal(paper_run.rows, again.rows, check_exact=True)
+    for v, w in paper_run.general.items():
+        assert np.array_equal(w.weights, again.general[v].weights)
+        assert np.array_equal(w.feature_scales, again.general[v].feature_scales)
+    for d, ws in paper_run.personalized.items():
+        for v, w in ws.items():
+            assert np.array_equal(w.weights, again.personalized[d][v].weights)
+    for name in paper_run.tables:
+        pd.testing.assert_frame_equal(paper_run.tables[name], again.tables[name], check_exact=True)
+
+
+def test_clean_mode_runs_with_disjoint_windows_and_pool(sources):
+    cfg = replace(P.ProtocolConfig.clean(), irl=IRLConfig(epochs=60))
+    ev, pool = P.eligible_drivers(sources, cfg)
+    assert pool, "CommonRoad drivers with few clean scenes join the general pool"
+    keys = [P.driver_key(sources[si][0], vid) for si, vid in ev[:2]]
+    res = P.run_protocol(sources, cfg, keys, variants=("proposed", "no_reactive"))
+    assert len(res.rows) == 2
+    assert (res.rows["test_overlapping_train"] == 0).all()
+    assert _finite(res.tables["fig7"]["mean"])
+    assert _finite(res.tables["table1"].set_index("method").loc[["proposed", "no_reactive"], "hl_test"])
+    # forecast not requested: its table rows are NaN, not errors
+    assert not np.isfinite(res.tables["table3"]["hl_test"]).any()
+    for d in res.buffers:
+        te = res.buffers[d]["proposed"]["test"]
+        assert te.features.shape[1] <= 34                  # 11 speeds x available lanes + human
+        tr_ids = set(res.buffers[d]["proposed"]["train"].scene_ids)
+        assert not tr_ids & set(te.scene_ids)
+
+
+def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
+    tracks, road = sources[0]
+    ego = int(drivers[0].rsplit(":", 1)[1])
+    train, _ = P.driver_split(tracks, road, ego, paper_cfg)
+    scenes = train[:3]
+    a = P.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
+    files = list(tmp_path.glob("*.npz"))
+    assert len(files) == 1
+    b = P.build_buffer(scenes, road, paper_cfg, "no_interaction", cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 1          # no_interaction reuses proposed
+    assert np.array_equal(a.features[..., [i for i in range(8) if i != INTER]], b.features)
+    c = P.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
+    assert np.array_equal(a.features, c.features) and np.array_equal(a.ade, c.ade)
+    P.build_buffer(scenes, road, paper_cfg, "no_reactive", cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 2
+    other = replace(paper_cfg, seed=1)                      # different noise -> different key
+    assert P.buffer_key(scenes, other, "proposed") != P.buffer_key(scenes, paper_cfg, "proposed")
+    fresh = P.build_buffer(scenes, road, paper_cfg, "proposed")
+    assert np.array_equal(a.features, fresh.features)
+    nh = P.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)
+    assert np.all(nh.human_index == -1) and nh.features.shape[1] == 30
+
+
+def test_scene_entries_human_last_and_seeded_noise(sources, paper_cfg, drivers):
+    tracks, road = sources[0]
+    ego = int(drivers[0].rsplit(":", 1)[1])
+    scene = P.driver_scenes(tracks, road, ego, paper_cfg)[0]
+    e1 = P.scene_entries(scene, road, paper_cfg)
+    e2 = P.scene_entries(scene, road, paper_cfg)
+    assert e1["human_index"] == len(e1["candidates"]) - 1 == 30
+    assert e1["candidates"].is_human[-1] and not e1["candidates"].is_human[:-1].any()
+    assert e1["features"].shape == (31, 8) and e1["fde"].shape == (31,)
+    assert np.array_equal(e1["features"], e2["features"])
+    e3 = P.scene_entries(scene, road, paper_cfg, rng=np.random.default_rng(99))
+    assert not np.allclose(e1["candidates"].target_y[:-1], e3["candidates"].target_y[:-1])
+    f = P.scene_entries(scene, road, paper_cfg, "forecast")
+    assert f["scene"].neighbour_present.all()
+
+
+def test_fit_driver_matches_protocol_row(paper_run, sources, paper_cfg, drivers):
+    tracks, road = sources[0]
+    key = drivers[0]
+    r = P.fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
+    row = paper_run.rows.set_index("driver").loc[key]
+    assert r.driver_id == key and r.n_train == row["n_train_proposed"]
+    assert r.n_dropped == row["n_dropped_proposed"] and r.n_test == row["n_test"]
+    assert np.array_equal(r.weights.weights, paper_run.personalized[key]["proposed"].weights)
+    assert r.test_metrics["hl_mean"] == pytest.approx(row["personalized_proposed_hl_test"])
+    assert r.train_metrics["log_likelihood_mean"] == pytest.approx(row["personalized_proposed_ll_train"])
+
+
+def test_cli_prints_tables(ngsim_dir, capsys):
+    rc = P.main(["--data", str(ngsim_dir), "--source", "i80", "--mode", "clean",
+                 "--max-drivers", "1", "--variants", "proposed"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "Fig. 7" in out and "| personalized | 1 |" in out
