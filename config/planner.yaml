@@ -18,4 +18,5 @@
     skip_late_cycles: false      # true: when behind, plan only the newest ready cycle per ego
     status_period_s: 1.0         # wall-clock period of the status on /diagnostics
     markers_hz: 2.0              # wall-clock cap of the planner markers on /markers (0 = none)
+    section_x_max_m: 0.0         # end of the road section [m]; an ego beyond it has left (0 = road length)
     location: ""                 # road description if no /road is published ("" = from /road)

@@ -74,3 +74,38 @@ def test_every_type_roundtrips_through_a_bag(tmp_path, empty):
     assert len(seen) == len(TYPES)
     for topic, _mt, _t, msg in items:
         assert fields_equal(msg, seen[topic]) == [], topic
+
+
+def test_recorder_node_records_every_type_full_and_empty(tmp_path):
+    """Real recorder process, real DDS: every type (full and all-arrays-empty) decodes from the
+    recorder's bag with both rosbags and mcap_ros2 and equals what was published."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from drivirl_nodes import bagio, launch
+    topics = [f"/probe/{t}" for t in TYPES]
+    rec = launch.start("recorder", {"bag_name": "probe", "bags_dir": str(tmp_path), "topics": topics},
+                       quiet=True)
+    pub = subprocess.Popen([sys.executable, str(HERE / "pub_samples.py"), "6"])
+    try:
+        pub.wait(timeout=60)
+    finally:
+        launch.stop([rec, pub])
+    bag = tmp_path / "probe"
+    reader = bagio.open_reader(bag)
+    seen = set()
+    for c, _t, raw in reader.messages():
+        msg = reader.deserialize(raw, c.msgtype)
+        t = c.topic.split("/")[-1]
+        seqs = [v for k, v in vars(msg).items() if hasattr(v, "__len__") and not isinstance(v, str)
+                and k != "header"]
+        empty = all(len(v) == 0 for v in seqs)
+        assert fields_equal(sample(t, empty=empty), msg) == [], (t, empty)
+        seen.add((t, empty))
+    reader.close()
+    assert seen == {(t, e) for t in TYPES for e in (False, True)}
+    n = 0
+    with open(next(bag.glob("*.mcap")), "rb") as fh:
+        for _s, ch, _m, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            n += 1
+    assert n == sum(c.msgcount for c in bagio.open_reader(bag).connections)

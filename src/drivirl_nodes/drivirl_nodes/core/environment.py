@@ -268,30 +268,29 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     """Neighbour arrays (M, N, S+1) of the reactive model, given the ego rollout R.
 
     Every array starts as the log (NaN where absent), which is exact for every (candidate,
-    neighbour) that is never overridden. Overridden vehicles are kept as a list of
-    (candidate, neighbour) pairs and written over the log at every step. At step k the leader
-    search runs only for the pairs and for the *candidate followers*: replaying, logged-present
-    neighbours with the ego or an overridden vehicle ahead in their band within the IDM desired
-    gap (a necessary condition of an override); any other neighbour cannot be overridden at k.
+    neighbour) pair that is never overridden. Overridden pairs are kept in a list and their
+    states are written over the log after the loop. At step k the leader search runs only for
+    the overridden pairs and for the *candidate followers*: replaying, logged-present
+    neighbours with the ego or an overridden vehicle ahead in their band and close enough to
+    possibly be within the IDM desired gap (a necessary condition of an override); no other
+    neighbour can be overridden at step k. Steps before the first possible override are skipped.
     """
     N, dt, p_idm = scene.n_neighbours, cfg.dt_s, cfg.idm
     L_e = float(scene.ego_length)
     nl = np.asarray(scene.neighbour_length, float)
-    nan_log = {k: np.where(log["p"], log[k], np.nan) for k in ("x", "y", "vx", "heading")}
-    Nb = {k: np.broadcast_to(nan_log[src], (M, N, S + 1)).copy()
+    Nb = {k: np.broadcast_to(np.where(log["p"], log[src], np.nan), (M, N, S + 1)).copy()
           for k, src in (("x", "x"), ("y", "y"), ("v", "vx"), ("h", "heading"))}
     Nb["p"] = np.broadcast_to(log["p"], (M, N, S + 1)).copy()
     Nb["o"] = np.zeros((M, N, S + 1), bool)
     Nb["acc"] = np.zeros((M, N, S + 1))
-    NX, NY, NV, NH, NP, NO, NA = (Nb[k] for k in ("x", "y", "v", "h", "p", "o", "acc"))
     LX, LY, LV, LH, LC, LHW = (np.ascontiguousarray(log[k].T) for k in
                                ("x", "y", "vx", "heading", "band_c", "band_hw"))  # (S+1, N)
     LP = np.ascontiguousarray(log["p"].T)
     EX, EY = R["x"], R["y"]                                                        # (S+1, M)
     EVX = R["v"] * np.cos(R["h"])                    # ego speed along x: its IDM leader speed
 
-    # ego gate over all steps: ego ahead of a logged-present replaying neighbour, in its band,
-    # bumper gap below s*(neighbour, ego); (S+1, M, N), step 0 excluded
+    # ego gate, all steps at once: the ego ahead of a logged-present neighbour, in its band,
+    # bumper gap below s*(neighbour, ego): (S+1, M, N), step 0 excluded
     de = EX[:, :, None] - LX[:, None, :]
     gate = (de > 0.0) & LP[:, None, :] & \
         (np.abs(EY[:, :, None] - LC[:, None, :]) <= LHW[:, None, :])
@@ -300,103 +299,113 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     if ks.size:
         close = (de[ks, ms, is_] - (L_e + nl[is_]) / 2) < \
             idm_desired_gap(LV[ks, is_], EVX[ks, ms], p_idm)
-        gate[:] = False
-        gate[ks[close], ms[close], is_[close]] = True
+        gate[ks[~close], ms[~close], is_[~close]] = False
     gate_any = gate.any((1, 2))
     if not gate_any.any():
         return Nb
+    # bound of s*(v, v_lead) over every v_lead >= 0 (overridden speeds are >= 0), plus the
+    # largest half-length sum: a neighbour farther behind an overridden vehicle cannot be
+    # overridden by it (used as a cheap necessary condition, the exact test follows)
+    sqab2 = 2.0 * math.sqrt(p_idm.a_max * p_idm.b)
+    reach_u = p_idm.s0 + np.maximum(LV * p_idm.tau + LV * np.maximum(LV, 0.0) / sqab2, 0.0) \
+        + (nl[None, :] + nl.max()) / 2                                            # (S+1, N)
+    reach_u[LV < 0.0] = np.inf                       # (the bound needs v >= 0)
 
     lat_log = cfg.overridden_lateral == "log"
     v0_log = cfg.idm_v0 == "log"
     OVR = np.zeros((M, N), bool)                     # overridden as of the previous step
-    cap = M * N                                      # pairs, preallocated
-    pm, pi = np.zeros(cap, np.intp), np.zeros(cap, np.intp)
-    px, py, pv, pacc, pv0, pc, phw = (np.zeros(cap) for _ in range(7))
+    cap = M * N                                      # pair slots, preallocated
+    pm, pi, kov = (np.zeros(cap, np.intp) for _ in range(3))
+    px, py, pv, pacc, pv0, pc, phw, plen = (np.zeros(cap) for _ in range(8))
+    hx, hy, hv, hh, ha = (np.zeros((S + 1, cap)) for _ in range(5))   # pair states per step
+    Xc, Yc, Vc = np.empty((M, N)), np.empty((M, N)), np.empty((M, N))   # state at step k
     P = 0
     for k in range(1, S + 1):
         if P == 0 and not gate_any[k]:
             continue
         lpk, lxk, lck, lhwk, lvk = LP[k], LX[k], LC[k], LHW[k], LV[k]
-        if P:  # IDM step of the overridden vehicles (acceleration from state k-1)
+        Xc[:] = lxk
+        Yc[:] = LY[k]
+        Vc[:] = lvk
+        cand = gate[k].copy()
+        if P:  # IDM step of the overridden pairs (acceleration from state k-1)
             m_, i_ = pm[:P], pi[:P]
             v_old = pv[:P]
             v_new = np.maximum(v_old + pacc[:P] * dt, 0.0)
-            NA[m_, i_, k] = (v_new - v_old) / dt
+            ha[k, :P] = (v_new - v_old) / dt
             px[:P] += v_old * dt
             pv[:P] = v_new
             if lat_log:
                 f = lpk[i_]
                 py[:P] = np.where(f, LY[k, i_], py[:P])
-                NH[m_, i_, k] = np.where(f, LH[k, i_], 0.0)
+                hh[k, :P] = np.where(f, LH[k, i_], 0.0)
                 fc = np.where(f, lck[i_], pc[:P])
                 fhw = np.where(f, lhwk[i_], phw[:P])
             else:
-                NH[m_, i_, k] = 0.0
                 fc, fhw = pc[:P], phw[:P]
-            NX[m_, i_, k] = px[:P]
-            NY[m_, i_, k] = py[:P]
-            NV[m_, i_, k] = v_new
-            NP[m_, i_, k] = True
-            NO[m_, i_, k] = True
-        # candidate followers: ego gate, plus overridden vehicles ahead in band within s*
-        cand = gate[k].copy()
-        if P:
+            hx[k, :P], hy[k, :P], hv[k, :P] = px[:P], py[:P], v_new
+            Xc[m_, i_], Yc[m_, i_], Vc[m_, i_] = px[:P], py[:P], v_new
+            # replaying neighbours behind an overridden vehicle, in band, within reach
             dq = px[:P, None] - lxk[None, :]                                     # (P, N)
-            ok = (dq > 0.0) & lpk[None, :] & \
+            ok = (dq > 0.0) & (dq < reach_u[k]) & lpk[None, :] & \
                 (np.abs(py[:P, None] - lck[None, :]) <= lhwk[None, :])
             qq, ii = np.nonzero(ok)
-            if qq.size:
-                close = (dq[qq, ii] - (nl[pi[qq]] + nl[ii]) / 2) < \
-                    idm_desired_gap(lvk[ii], pv[qq], p_idm)
-                cand[pm[qq[close]], ii[close]] = True
+            cand[m_[qq], ii] = True
             cand &= ~OVR
         mc, ic = np.nonzero(cand)
-        C = mc.size
-        if P + C == 0:
+        if P + mc.size == 0:
             continue
         # full leader search for the followers (pairs first, then candidates) among the ego and
-        # every present neighbour of their candidate, at state k
+        # every present neighbour of their candidate, at state k (absent vehicles are NaN)
         if P:
-            mf, if_ = np.concatenate([pm[:P], mc]), np.concatenate([pi[:P], ic])
+            mf, if_ = np.concatenate([m_, mc]), np.concatenate([i_, ic])
             fx = np.concatenate([px[:P], lxk[ic]])
             fc = np.concatenate([fc, lck[ic]])
             fhw = np.concatenate([fhw, lhwk[ic]])
-            fv = np.concatenate([pv[:P], lvk[ic]])
+            fv = np.concatenate([v_new, lvk[ic]])
         else:
             mf, if_, fx, fc, fhw, fv = mc, ic, lxk[ic], lck[ic], lhwk[ic], lvk[ic]
-        Xk, Yk = NX[:, :, k], NY[:, :, k]                      # NaN where absent: never a leader
-        dn = Xk[mf] - fx[:, None]                                                # (F, N)
-        okn = (dn > 0.0) & (np.abs(Yk[mf] - fc[:, None]) <= fhw[:, None])
-        dn = np.where(okn, dn, np.inf)
+        dn = Xc[mf] - fx[:, None]                                                # (F, N)
+        dn[~((dn > 0.0) & (np.abs(Yc[mf] - fc[:, None]) <= fhw[:, None]))] = np.inf
         j = dn.argmin(1)
-        F = mf.size
-        dmin = dn[np.arange(F), j]
+        rows = np.arange(mf.size)
+        dmin = dn[rows, j]
         de_f = EX[k, mf] - fx
-        de_f = np.where((de_f > 0.0) & (np.abs(EY[k, mf] - fc) <= fhw), de_f, np.inf)
-        is_e = de_f <= dmin                                       # the ego wins ties (index 0)
+        is_e = (de_f > 0.0) & (np.abs(EY[k, mf] - fc) <= fhw) & (de_f <= dmin)  # ego wins ties
         d = np.where(is_e, de_f, dmin)
         gap = d - (np.where(is_e, L_e, nl[j]) + nl[if_]) / 2                     # inf: no leader
-        v_lead = np.where(is_e, EVX[k, mf], NV[mf, j, k])
+        v_lead = np.where(is_e, EVX[k, mf], Vc[mf, j])
         # new overrides among the candidates (special = ego or overridden before step k)
-        spec = is_e[P:] | OVR[mc, j[P:]]
-        new = spec & np.isfinite(d[P:]) & (gap[P:] < idm_desired_gap(fv[P:], v_lead[P:], p_idm))
+        c = slice(P, None)
+        new = (is_e[c] | OVR[mc, j[c]]) & (gap[c] < idm_desired_gap(fv[c], v_lead[c], p_idm))
         nn = np.flatnonzero(new)
         n_new = nn.size
         if n_new:
             mn, in_ = mc[nn], ic[nn]
             sl = slice(P, P + n_new)
-            pm[sl], pi[sl] = mn, in_
+            pm[sl], pi[sl], kov[sl] = mn, in_, k
             px[sl], py[sl], pv[sl], pv0[sl] = lxk[in_], LY[k, in_], lvk[in_], lvk[in_]
             pc[sl], phw[sl] = lck[in_], lhwk[in_]
             OVR[mn, in_] = True
-            NO[mn, in_, k] = True
-            sel = np.concatenate([np.arange(P), P + nn])
+            sel = np.concatenate([rows[:P], P + nn])
+            P += n_new
+            g, vl = gap[sel], v_lead[sel]
         else:
-            sel = slice(0, P)
-        P += n_new
-        if P:  # IDM accelerations of all overridden vehicles, applied during k -> k+1
-            des = np.where(lpk[pi[:P]], lvk[pi[:P]], pv0[:P]) if v0_log else pv0[:P]
-            pacc[:P] = idm_acceleration(pv[:P], des, gap[sel], v_lead[sel], p_idm)
+            g, vl = gap[:P], v_lead[:P]
+        # IDM accelerations of all overridden pairs, applied during k -> k+1
+        des = np.where(lpk[pi[:P]], lvk[pi[:P]], pv0[:P]) if v0_log else pv0[:P]
+        pacc[:P] = idm_acceleration(pv[:P], des, g, vl, p_idm)
+    if P == 0:
+        return Nb
+    # write the overridden pairs over the log: overridden (and present) from kov on, simulated
+    # states after kov (at kov they are the logged state)
+    m_, i_, t = pm[:P], pi[:P], np.arange(S + 1)
+    on = t[None, :] >= kov[:P, None]                                             # (P, S+1)
+    sim = t[None, :] > kov[:P, None]
+    Nb["o"][m_, i_] = on
+    Nb["p"][m_, i_] |= on
+    for key, h in (("x", hx), ("y", hy), ("v", hv), ("h", hh), ("acc", ha)):
+        Nb[key][m_, i_] = np.where(sim, h[:, :P].T, Nb[key][m_, i_])
     return Nb
 
 

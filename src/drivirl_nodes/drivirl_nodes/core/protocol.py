@@ -99,6 +99,7 @@ class ProtocolConfig:
     max_demo_fde_m: float = 2.5             # training validity filter (reference §2.3, P6)
     hl_k: int = 3
     n_paper_scenes: int = 50
+    short_start_spacing_s: float | None = 1.0   # paper mode, CommonRoad: starts >= 1 s apart
     fde_at: str = "horizon"                 # 'horizon' (clean, P10) | 'stop' (reference)
     forecast_model: str = "idm_mobil"
     scene_steps: int = HORIZON_STEPS
@@ -393,10 +394,27 @@ def valid_demos(buffer: FeatureBuffer, config: ProtocolConfig) -> np.ndarray:
 
 
 # ---- split, fit, evaluate -------------------------------------------------------------------
+def n_paper_starts(tracks: TrackSet, ego_id: int, config: ProtocolConfig) -> int:
+    """Number of paper-mode starts for a driver: ``n_paper_scenes``, except on short sources
+    (CommonRoad) where the reference's linspace would put starts ~1 frame apart; there the count
+    is capped so that starts are at least ``short_start_spacing_s`` apart (the paper's ~1 s)."""
+    n = config.n_paper_scenes
+    if config.short_start_spacing_s is None or not is_short_source(tracks):
+        return n
+    rows = int(tracks.rows_of(int(ego_id)).shape[0])
+    lo, hi = 10, rows - 1 - (config.scene_steps + 10)     # scenes.scene_starts' paper range
+    if hi < lo:
+        lo, hi = 0, rows - 1 - config.scene_steps
+    if hi < lo:
+        return n
+    step = max(1, int(round(config.short_start_spacing_s / tracks.dt_s)))
+    return int(min(n, (hi - lo) // step + 1))
+
+
 def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig) -> list[Scene]:
     """All scenes of one driver in the config's mode."""
     return extract_scenes(tracks, road, int(ego_id), mode=config.mode, steps=config.scene_steps,
-                          n_paper=config.n_paper_scenes,
+                          n_paper=n_paper_starts(tracks, ego_id, config),
                           neighbour_range_m=config.neighbour_range_m)
 
 
@@ -584,7 +602,7 @@ def eligible_drivers(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolC
         counts = np.diff(np.append(first, len(tracks)))
         for vid in vids[counts >= config.scene_steps + 1]:
             n = scene_starts(tracks, int(vid), config.mode, config.scene_steps,
-                             config.n_paper_scenes).shape[0]
+                             n_paper_starts(tracks, int(vid), config)).shape[0]
             if n >= max(need, 2):
                 ev.append((si, int(vid)))
             elif config.general_min_scenes is not None and n >= max(config.general_min_scenes, 1):

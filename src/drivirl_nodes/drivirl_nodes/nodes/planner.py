@@ -104,6 +104,7 @@ class PlannerNode(Node):
         self.skip_late = bool(p("skip_late_cycles", False).value)
         self.status_period_s = float(p("status_period_s", 1.0).value)
         location = str(p("location", "").value)
+        self.section_x_max_m = float(p("section_x_max_m", 0.0).value)
         self.markers_hz = float(p("markers_hz", 2.0).value)
         self.next_marker = 0.0
 
@@ -291,9 +292,10 @@ class PlannerNode(Node):
             if st.done:
                 continue
             present = online.ego_in_snapshot(snap, st.ego)
-            if present and self.road is not None:
+            x_max = self.section_x_max_m or (self.road.length_m if self.road is not None else np.inf)
+            if present:
                 i = int(np.flatnonzero(snap.id == st.ego)[0])
-                if snap.x[i] > self.road.length_m:
+                if snap.x[i] > x_max:   # beyond the end of the road section
                     present = False
             if present:
                 st.seen = True

@@ -1,0 +1,219 @@
+#!/usr/bin/env python3
+"""Run the personalized planner online, open loop, on a replayed real source.
+
+    python3 ros2_ws/drivirl.py online --data ../shared/data/ngsim --ego 54
+    python3 ros2_ws/drivirl.py online --ego 54 --mode log-replay --rate 1 --bag myrun
+    python3 ros2_ws/drivirl.py online --ego 54 --fit-weights       # no trained weights yet
+
+Starts replay, forecaster, planner and recorder as separate processes, prints a live one-line
+status (sim time, plans, median latency, latest human likeness) from the planner's
+/diagnostics, and stops everything cleanly on Ctrl-C or when the replay ends (the bag is closed
+and readable). Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
+to get them, or with --fit-weights fits quick personalized weights in-process (core.irl on the
+ego's training scenes from the source), written to ros2_ws/.cache/online_weights/.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from drivirl_nodes import launch
+
+CACHE = Path(__file__).resolve().parent / ".cache" / "online_weights"
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="drivirl.py online", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA", ""),
+                    help="data directory or file (default $DRIVIRL_DATA)")
+    ap.add_argument("--source", default="", help="a specific file (overrides --data)")
+    ap.add_argument("--ego", type=int, nargs="+", required=True, help="ego vehicle id(s)")
+    ap.add_argument("--mode", choices=("forecast", "log-replay"), default="forecast")
+    ap.add_argument("--model", choices=("idm_mobil", "constant_velocity"), default="idm_mobil",
+                    help="forecast model (forecast mode)")
+    ap.add_argument("--rate", type=float, default=1.0, help="replay rate (x real time)")
+    ap.add_argument("--period", type=float, default=1.0, help="planning period [s sim time]")
+    ap.add_argument("--temperature", type=float, default=1.0)
+    ap.add_argument("--weights-dir", default=str(launch.CONFIG / "weights"))
+    ap.add_argument("--fit-weights", action="store_true",
+                    help="no weights for an ego: fit quick ones in-process from the source")
+    ap.add_argument("--start", type=float, default=0.0, help="replay start offset [s]")
+    ap.add_argument("--duration", type=float, default=0.0, help="replay duration [s], 0 = all")
+    ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
+    ap.add_argument("--no-record", action="store_true")
+    return ap.parse_args(argv)
+
+
+def resolve_or_fit(a, source: str) -> str:
+    """The weights directory to use; fits quick weights for egos without any (--fit-weights)."""
+    from drivirl_nodes.core.errors import ConfigError
+    from drivirl_nodes.core.reward import resolve_weights_path, save_weights
+    missing = []
+    for ego in a.ego:
+        try:
+            path = resolve_weights_path(a.weights_dir, ego)
+            print(f"[drivirl] ego {ego}: weights {path}", flush=True)
+        except ConfigError:
+            missing.append(ego)
+    if not missing:
+        return a.weights_dir
+    if not a.fit_weights:
+        from drivirl_nodes.nodes.planner import HOW_TO_GET_WEIGHTS
+        sys.exit(f"[drivirl] no weights for ego(s) {missing} in {a.weights_dir} (neither <id>.yaml "
+                 f"nor general.yaml): {HOW_TO_GET_WEIGHTS}")
+    import shutil
+    from drivirl_nodes import online
+    from drivirl_nodes.core import sources
+    out = CACHE / datetime.now().strftime("%Y%m%d_%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    for ego in a.ego:                      # keep the found ones, fit the missing ones
+        if ego not in missing:
+            shutil.copy(resolve_weights_path(a.weights_dir, ego), out / f"{ego}.yaml")
+    src = sources.load_source(source or None)
+    for ego in missing:
+        print(f"[drivirl] QUICK START: fitting weights for ego {ego} in-process (max-ent IRL on "
+              f"its training scenes of {src.label}); not the trainer's weights", flush=True)
+        w = online.fit_quick_weights(src.tracks, src.road, ego)
+        p = save_weights(w, out / f"{ego}.yaml")
+        print(f"[drivirl] ego {ego}: quick weights {p} (train log-likelihood "
+              f"{w.summary.get('log_likelihood', float('nan')):.3f})", flush=True)
+    return str(out)
+
+
+class Status:
+    """Listens to /diagnostics and prints one live status line."""
+
+    def __init__(self, egos: list[int]) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from drivirl_nodes.nodes import common
+        rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("drivirl_online_status")
+        self.values: dict[int, dict] = {}
+        self.node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, self.on_diag,
+                                      common.stream_qos())
+        self.ex = rclpy.executors.SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        self.tty = sys.stdout.isatty()
+        self.last_print = 0.0
+
+    def _spin(self) -> None:
+        try:
+            self.ex.spin()
+        except Exception:  # noqa: BLE001 - shutdown
+            pass
+
+    def on_diag(self, msg) -> None:
+        for s in msg.status:
+            if s.name.startswith("drivirl_planner: status ego"):
+                kv = {k.key: k.value for k in s.values}
+                self.values[int(kv["ego_id"])] = kv
+
+    def line(self) -> str:
+        if not self.values:
+            return "waiting for the planner..."
+        parts = []
+        sim = max(float(v["sim_time_s"]) for v in self.values.values())
+        for ego, v in sorted(self.values.items()):
+            hl = v["human_likeness_last_m"]
+            hl = f"{float(hl):.2f} m" if hl != "nan" else "-"
+            parts.append(f"ego {ego}: {v['plans']} plans, median {v['latency_median_ms']} ms, "
+                         f"{v['deadline_misses']} late, HL {hl} [{v['state']}]")
+        return f"sim t={time.strftime('%H:%M:%S', time.gmtime(sim))}.{int(sim * 10) % 10} | " + " | ".join(parts)
+
+    def show(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if self.tty:
+            print("\r" + self.line()[:200].ljust(200), end="", flush=True)
+        elif force or now - self.last_print > 5.0:
+            print("[drivirl] " + self.line(), flush=True)
+            self.last_print = now
+
+    def close(self) -> None:
+        import rclpy
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: list[str]) -> int:
+    a = parse(argv)
+    source = a.source or a.data
+    if not source:
+        print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
+    weights_dir = resolve_or_fit(a, source)
+    bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
+    mode = a.mode.replace("-", "_")
+    procs = []
+    rec = None
+    status = Status(a.ego)
+    rc = 0
+    try:
+        if not a.no_record:
+            rec = launch.start("recorder", {"bag_name": bag, "metadata": [
+                f"drivirl.source={source or 'synthetic'}", f"drivirl.online_egos={a.ego}",
+                f"drivirl.online_mode={mode}"]})
+            procs.append(rec)
+        procs.append(launch.start("planner", {
+            "ego_ids": a.ego, "period_s": a.period, "environment_mode": mode,
+            "weights_dir": weights_dir, "temperature": a.temperature}))
+        n_sub = 1
+        if mode == "forecast":
+            procs.append(launch.start("forecaster", {"ego_ids": a.ego, "model": a.model,
+                                                     "period_s": a.period}))
+            n_sub = 2
+        time.sleep(2.0)   # let the nodes load and match before the first frame
+        rep = launch.start("replay", {
+            "source": str(source), "rate": a.rate, "start_offset_s": a.start,
+            "duration_s": a.duration, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
+        procs.append(rep)
+        while rep.poll() is None:
+            status.show()
+            time.sleep(0.2)
+            dead = [p for p in procs if p.poll() not in (None, 0)]
+            if dead:
+                print(f"\n[drivirl] a node exited with code {dead[0].returncode}; stopping",
+                      file=sys.stderr, flush=True)
+                rc = dead[0].returncode
+                break
+        t_end = time.monotonic() + 3.0     # last plans and human likeness
+        while time.monotonic() < t_end:
+            status.show()
+            time.sleep(0.2)
+        if rep.returncode not in (None, 0):
+            rc = rc or rep.returncode
+    except KeyboardInterrupt:
+        rc = 130
+        print("\n[drivirl] Ctrl-C: stopping", flush=True)
+    finally:
+        print("", flush=True)
+        status.show(force=True)
+        print("", flush=True)
+        launch.stop(procs)
+        status.close()
+    if rec is not None:
+        path = launch.ROOT / "bags" / bag
+        if (path / "metadata.yaml").exists():
+            from drivirl_nodes.bagio import open_reader
+            reader = open_reader(path)
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            reader.close()
+            print(f"[drivirl] bag {path}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())),
+                  flush=True)
+        else:
+            print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+            rc = rc or 1
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
