@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 
 from drivirl_nodes.core import protocol as P
 from drivirl_nodes.core.baselines import baseline_fde
@@ -23,13 +24,17 @@ COLL = FEATURE_NAMES.index("collision")
 
 def small(cfg: P.ProtocolConfig) -> P.ProtocolConfig:
     """Fewer scenes and epochs: the same protocol, test-sized."""
-    return replace(cfg, n_paper_scenes=12, n_train=8, irl=IRLConfig(epochs=60))
+    return replace(cfg, n_paper_scenes=12, n_train=8, min_scenes_short=3, irl=IRLConfig(epochs=60))
 
 
 @pytest.fixture(scope="module")
 def sources(i80_path, commonroad_paths):
     tracks = load_tracks(i80_path)
-    return [(tracks, load_road(tracks.location)), read_commonroad(commonroad_paths[0])]
+    for path in commonroad_paths:            # the first scenario long enough for >= 3 scenes
+        cr = read_commonroad(path)
+        if cr[0].n_frames >= 110:
+            break
+    return [(tracks, load_road(tracks.location)), cr]
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +66,10 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert set(t) == {"fig7", "table1", "table2", "table3"}
     assert list(t["fig7"]["method"]) == ["personalized", "general", "idm_mobil", "constant_velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
-    assert _finite(t["fig7"]["p_vs_general"].iloc[:1])
+    a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
+    b = paper_run.rows["general_proposed_hl_test"].to_numpy()
+    ref = stats.ttest_rel(a, b)            # NaN when the two models tie on every driver
+    np.testing.assert_equal(t["fig7"]["p_vs_general"].iloc[0], ref.pvalue)
     for name in ("table1", "table2"):
         assert list(t[name]["method"]) == ["proposed", "no_interaction", "no_reactive"]
         assert _finite(t[name][["hl_train", "hl_train_no_human", "ll_train", "hl_test"]])

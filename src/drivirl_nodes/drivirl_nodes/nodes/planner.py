@@ -44,7 +44,6 @@ from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import load_weights, resolve_weights_path
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import SamplingConfig
-from drivirl_nodes.core.types import DT_S
 from drivirl_nodes.nodes import common
 from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
                               TrafficSnapshot, Trajectory)

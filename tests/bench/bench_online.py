@@ -1,0 +1,108 @@
+"""Online planning benchmark (a script): python3 ros2_ws/drivirl.py bench online [--mode ...]
+
+Replay (real I-80 data from $DRIVIRL_DATA) -> forecaster -> planner as real processes over DDS,
+at 1x and 10x replay rate. Reads the planner's per-cycle /diagnostics and prints the
+end-to-end planning latency in the running node (snapshot of the cycle received -> plan
+published; forecast mode includes the forecaster), its compute part, median / p95, and the
+deadline misses (a plan published after the sim time of the next cycle had arrived).
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+
+from drivirl_nodes import launch, online  # noqa: E402
+from drivirl_nodes.core import datasets, sources  # noqa: E402
+from drivirl_nodes.core.reward import save_weights  # noqa: E402
+from drivirl_nodes.nodes import common  # noqa: E402
+
+
+def run_once(src_path: str, ego: int, weights_dir: str, rate: float, duration_s: float,
+             mode: str, node) -> list[dict]:
+    rows: list[dict] = []
+
+    def on_diag(msg):
+        for s in msg.status:
+            if s.name == f"drivirl_planner: cycle ego {ego}":
+                rows.append({k.key: k.value for k in s.values})
+    sub = node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, on_diag, common.stream_qos())
+    procs = [launch.start("planner", {"ego_ids": [ego], "environment_mode": mode,
+                                      "weights_dir": weights_dir}, quiet=True,
+                          stderr=subprocess.DEVNULL)]
+    if mode == "forecast":
+        procs.append(launch.start("forecaster", {"ego_ids": [ego]}, quiet=True, stderr=subprocess.DEVNULL))
+    try:
+        time.sleep(3.0)
+        rep = launch.start("replay", {"source": src_path, "rate": rate, "duration_s": duration_s,
+                                      "wait_for_subscribers": len(procs), "markers_hz": 2.0},
+                           quiet=True, stderr=subprocess.DEVNULL)
+        rep.wait(timeout=duration_s / rate + 120)
+        time.sleep(2.0)
+    finally:
+        launch.stop(procs)
+        node.destroy_subscription(sub)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mode", choices=("forecast", "log_replay"), default="forecast")
+    ap.add_argument("--ego", type=int, default=54)
+    ap.add_argument("--duration-1x", type=float, default=20.0, help="replayed seconds at 1x")
+    ap.add_argument("--rates", type=float, nargs="+", default=[1.0, 10.0])
+    args = ap.parse_args()
+    root = datasets.data_dir()
+    if root is None:
+        sys.exit("set DRIVIRL_DATA to the shared NGSIM directory")
+    src_path = str(datasets.i80_file(root))
+    src = sources.load_source(src_path)
+    wdir = tempfile.mkdtemp(prefix="drivirl_bench_online_")
+    save_weights(online.fit_quick_weights(src.tracks, src.road, args.ego, max_scenes=10), Path(wdir) / f"{args.ego}.yaml")
+    rclpy.init()
+    node = rclpy.create_node("drivirl_bench_online")
+    ex = rclpy.executors.SingleThreadedExecutor()
+    ex.add_node(node)
+    def spin() -> None:
+        try:
+            ex.spin()
+        except Exception:  # noqa: BLE001 - shutdown
+            pass
+    th = threading.Thread(target=spin, daemon=True)
+    th.start()
+    print(f"I-80 ego {args.ego}, mode {args.mode}, planning period 1 s")
+    try:
+        for rate in args.rates:
+            dur = args.duration_1x if rate <= 1.0 else 0.0
+            rows = run_once(src_path, args.ego, wdir, rate, dur, args.mode, node)
+            if not rows:
+                print(f"rate {rate:g}x: no cycles received")
+                continue
+            lat = np.array([float(r["latency_ms"]) for r in rows])
+            comp = np.array([float(r["compute_ms"]) for r in rows])
+            miss = sum(r["deadline_missed"] == "true" for r in rows)
+            print(f"rate {rate:4g}x: {len(rows)} cycles; end-to-end latency median {np.median(lat):.1f} ms, "
+                  f"p95 {np.percentile(lat, 95):.1f} ms; compute median {np.median(comp):.1f} ms, "
+                  f"p95 {np.percentile(comp, 95):.1f} ms; deadline misses {miss} "
+                  f"(budget {1000.0 / rate:.0f} ms wall) -> "
+                  f"{'keeps up' if miss == 0 else 'does NOT keep up'}")
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        th.join(timeout=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
