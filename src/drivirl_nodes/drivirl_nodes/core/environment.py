@@ -263,49 +263,106 @@ def _ego_rollout(scene: Scene, candidates: Candidates, cfg: EnvironmentConfig, S
     return R
 
 
-def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfig, S: int,
-                         M: int) -> dict:
-    """Neighbour arrays (M, N, S+1) of the reactive model, given the ego rollout R.
+def _ego_hits(EX, EY, EH, NX, NY, NH, L_e, W_e, nl, nw, bs) -> np.ndarray:
+    """Box overlaps (M, N, S+1) of the ego with the neighbour states NX/NY/NH (NaN: absent);
+    only the pairs whose centres are within reach get the separating-axis test; step 0 never."""
+    reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2                    # (N,)
+    d = np.abs(NX - EX[:, None, :])
+    near = d < reach[None, :, None]
+    np.abs(np.subtract(NY, EY[:, None, :], out=d), out=d)
+    near &= d < reach[None, :, None]
+    near[..., 0] = False
+    mi, ni, ki = np.nonzero(near)
+    near[mi, ni, ki] = _boxes_overlap(EX[mi, ki], EY[mi, ki], EH[mi, ki], bs * L_e, bs * W_e,
+                                      NX[mi, ni, ki], NY[mi, ni, ki], NH[mi, ni, ki],
+                                      bs * nl[ni], bs * nw[ni])
+    return near
 
-    Every array starts as the log (NaN where absent), which is exact for every (candidate,
-    neighbour) pair that is never overridden. Overridden pairs are kept in a list and their
-    states are written over the log after the loop. At step k the leader search runs only for
-    the overridden pairs and for the *candidate followers*: replaying, logged-present
-    neighbours with the ego or an overridden vehicle ahead in their band and close enough to
-    possibly be within the IDM desired gap (a necessary condition of an override); no other
-    neighbour can be overridden at step k. Steps before the first possible override are skipped.
+
+def _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm) -> np.ndarray:
+    """(S+1, M, N) bool: the ego is ahead of a logged-present neighbour in its lane band with a
+    bumper gap below s*(neighbour, ego) (a necessary condition of an override by the ego).
+    Step 0 excluded. A cheap (step, neighbour) prefilter on the candidates' envelope first."""
+    S1, M = EX.shape
+    N = LX.shape[1]
+    sqab2 = 2.0 * math.sqrt(p_idm.a_max * p_idm.b)
+    vl_lo, vl_hi = float(EVX.min()), float(EVX.max())
+    dyn = np.maximum(LV * (LV - vl_lo), LV * (LV - vl_hi)) / sqab2             # max over v_lead
+    reach = p_idm.s0 + np.maximum(LV * p_idm.tau + dyn, 0.0) + (L_e + nl[None, :]) / 2 + 1e-6
+    eps = 1e-6
+    rel = LP & (LC - LHW - eps <= EY.max(1)[:, None]) & (LC + LHW + eps >= EY.min(1)[:, None]) \
+        & (LX < EX.max(1)[:, None]) & (LX + reach > EX.min(1)[:, None])
+    rel[0] = False
+    gate = np.zeros((S1, M, N), bool)
+    kr, ir = np.nonzero(rel)
+    if kr.size == 0:
+        return gate
+    de = EX[kr] - LX[kr, ir][:, None]                                            # (K, M)
+    ok = (de > 0.0) & (np.abs(EY[kr] - LC[kr, ir][:, None]) <= LHW[kr, ir][:, None])
+    a, m = np.nonzero(ok)
+    k, i = kr[a], ir[a]
+    close = (de[a, m] - (L_e + nl[i]) / 2) < idm_desired_gap(LV[k, i], EVX[k, m], p_idm)
+    gate[k[close], m[close], i[close]] = True
+    return gate
+
+
+class _Pairs:
+    """Overridden (candidate, neighbour) pairs: growable flat arrays plus per-step histories."""
+
+    FLAT = ("x", "y", "v", "acc", "v0", "c", "hw")
+    HIST = ("x", "y", "v", "h", "acc")
+
+    def __init__(self, cap: int, S: int):
+        self.n, self.S = 0, S
+        self.m, self.i, self.kov = (np.zeros(cap, np.intp) for _ in range(3))
+        self.f = {k: np.zeros(cap) for k in self.FLAT}
+        self.h = {k: np.zeros((S + 1, cap)) for k in self.HIST}
+
+    def reserve(self, n: int) -> None:
+        cap = self.m.size
+        if n <= cap:
+            return
+        new = max(2 * cap, n)
+        grow = lambda a, ax=0: np.concatenate(
+            [a, np.zeros(a.shape[:ax] + (new - cap,) + a.shape[ax + 1:], a.dtype)], axis=ax)
+        self.m, self.i, self.kov = grow(self.m), grow(self.i), grow(self.kov)
+        self.f = {k: grow(v) for k, v in self.f.items()}
+        self.h = {k: grow(v, 1) for k, v in self.h.items()}
+
+
+def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfig, S: int,
+                         Nb: dict, hit: np.ndarray, off_k: np.ndarray) -> int:
+    """The reactive model, in place: Nb (M, N, S+1) arrays hold the log on entry (NaN where
+    absent) and hit the ego's box overlaps with the log; overridden pairs are written over both.
+
+    Every (candidate, neighbour) pair that is never overridden replays its log, so only the
+    overridden pairs are simulated (flat arrays). At step k the leader search runs only for the
+    overridden pairs and for the *candidate followers*: replaying, logged-present neighbours
+    with the ego or an overridden vehicle ahead in their band and close enough to be possibly
+    within the IDM desired gap (a necessary condition of an override); no other neighbour can
+    be overridden at step k. Steps before the first possible override are skipped, and the loop
+    ends once every candidate has certainly had its first event (off-road, or a collision with a
+    vehicle that was still replaying then): nothing after it is kept. Returns the last step run.
     """
-    N, dt, p_idm = scene.n_neighbours, cfg.dt_s, cfg.idm
+    M, N, _ = Nb["x"].shape
+    dt, p_idm = cfg.dt_s, cfg.idm
     L_e = float(scene.ego_length)
     nl = np.asarray(scene.neighbour_length, float)
-    Nb = {k: np.broadcast_to(np.where(log["p"], log[src], np.nan), (M, N, S + 1)).copy()
-          for k, src in (("x", "x"), ("y", "y"), ("v", "vx"), ("h", "heading"))}
-    Nb["p"] = np.broadcast_to(log["p"], (M, N, S + 1)).copy()
-    Nb["o"] = np.zeros((M, N, S + 1), bool)
-    Nb["acc"] = np.zeros((M, N, S + 1))
     LX, LY, LV, LH, LC, LHW = (np.ascontiguousarray(log[k].T) for k in
                                ("x", "y", "vx", "heading", "band_c", "band_hw"))  # (S+1, N)
     LP = np.ascontiguousarray(log["p"].T)
     EX, EY = R["x"], R["y"]                                                        # (S+1, M)
     EVX = R["v"] * np.cos(R["h"])                    # ego speed along x: its IDM leader speed
-
-    # ego gate, all steps at once: the ego ahead of a logged-present neighbour, in its band,
-    # bumper gap below s*(neighbour, ego): (S+1, M, N), step 0 excluded
-    de = EX[:, :, None] - LX[:, None, :]
-    gate = (de > 0.0) & LP[:, None, :] & \
-        (np.abs(EY[:, :, None] - LC[:, None, :]) <= LHW[:, None, :])
-    gate[0] = False
-    ks, ms, is_ = np.nonzero(gate)
-    if ks.size:
-        close = (de[ks, ms, is_] - (L_e + nl[is_]) / 2) < \
-            idm_desired_gap(LV[ks, is_], EVX[ks, ms], p_idm)
-        gate[ks[~close], ms[~close], is_[~close]] = False
+    gate = _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm)
     gate_any = gate.any((1, 2))
     if not gate_any.any():
-        return Nb
-    # bound of s*(v, v_lead) over every v_lead >= 0 (overridden speeds are >= 0), plus the
-    # largest half-length sum: a neighbour farther behind an overridden vehicle cannot be
-    # overridden by it (used as a cheap necessary condition, the exact test follows)
+        return S
+    # first event of each candidate with every neighbour replaying (S+1: none)
+    ev = off_k | hit.any(1)
+    k_ev = np.where(ev.any(1), ev.argmax(1), S + 1)
+    k_check = int(k_ev.max()) + 1                    # all events are before this step
+    # bound of s*(v, v_lead) over v_lead >= 0 (overridden speeds are >= 0) plus the largest
+    # half-length sum: farther behind an overridden vehicle, a neighbour cannot be overridden
     sqab2 = 2.0 * math.sqrt(p_idm.a_max * p_idm.b)
     reach_u = p_idm.s0 + np.maximum(LV * p_idm.tau + LV * np.maximum(LV, 0.0) / sqab2, 0.0) \
         + (nl[None, :] + nl.max()) / 2                                            # (S+1, N)
@@ -314,44 +371,51 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     lat_log = cfg.overridden_lateral == "log"
     v0_log = cfg.idm_v0 == "log"
     OVR = np.zeros((M, N), bool)                     # overridden as of the previous step
-    cap = M * N                                      # pair slots, preallocated
-    pm, pi, kov = (np.zeros(cap, np.intp) for _ in range(3))
-    px, py, pv, pacc, pv0, pc, phw, plen = (np.zeros(cap) for _ in range(8))
-    hx, hy, hv, hh, ha = (np.zeros((S + 1, cap)) for _ in range(5))   # pair states per step
-    Xc, Yc, Vc = np.empty((M, N)), np.empty((M, N)), np.empty((M, N))   # state at step k
+    pr = _Pairs(min(M * N, 4 * M + 16), S)
+    Xc, Yc, Vc = np.empty((M, N)), np.empty((M, N)), np.empty((M, N))   # states at step k
     P = 0
+    k_last = S
     for k in range(1, S + 1):
+        if k == k_check:  # every candidate stopped before k if its event was with a replayer
+            trusted = ~OVR.copy()
+            trusted[pr.m[:P], pr.i[:P]] = pr.kov[:P] >= k_ev[pr.m[:P]]
+            rows = np.arange(M)
+            ke = np.minimum(k_ev, S)
+            if np.all(off_k[rows, ke] | (hit[rows, :, ke] & trusted).any(1)):
+                k_last = k - 1
+                break
         if P == 0 and not gate_any[k]:
             continue
         lpk, lxk, lck, lhwk, lvk = LP[k], LX[k], LC[k], LHW[k], LV[k]
-        Xc[:] = lxk
-        Yc[:] = LY[k]
-        Vc[:] = lvk
         cand = gate[k].copy()
         if P:  # IDM step of the overridden pairs (acceleration from state k-1)
-            m_, i_ = pm[:P], pi[:P]
-            v_old = pv[:P]
-            v_new = np.maximum(v_old + pacc[:P] * dt, 0.0)
-            ha[k, :P] = (v_new - v_old) / dt
-            px[:P] += v_old * dt
-            pv[:P] = v_new
+            f, h = pr.f, pr.h
+            m_, i_ = pr.m[:P], pr.i[:P]
+            px, py, pv = f["x"][:P], f["y"][:P], f["v"][:P]
+            v_old = pv.copy()
+            np.maximum(v_old + f["acc"][:P] * dt, 0.0, out=pv)
+            h["acc"][k, :P] = (pv - v_old) / dt
+            px += v_old * dt
             if lat_log:
-                f = lpk[i_]
-                py[:P] = np.where(f, LY[k, i_], py[:P])
-                hh[k, :P] = np.where(f, LH[k, i_], 0.0)
-                fc = np.where(f, lck[i_], pc[:P])
-                fhw = np.where(f, lhwk[i_], phw[:P])
+                lp_p = lpk[i_]
+                py[:] = np.where(lp_p, LY[k, i_], py)
+                h["h"][k, :P] = np.where(lp_p, LH[k, i_], 0.0)
+                fc = np.where(lp_p, lck[i_], f["c"][:P])
+                fhw = np.where(lp_p, lhwk[i_], f["hw"][:P])
             else:
-                fc, fhw = pc[:P], phw[:P]
-            hx[k, :P], hy[k, :P], hv[k, :P] = px[:P], py[:P], v_new
-            Xc[m_, i_], Yc[m_, i_], Vc[m_, i_] = px[:P], py[:P], v_new
+                fc, fhw = f["c"][:P], f["hw"][:P]
+            h["x"][k, :P], h["y"][k, :P], h["v"][k, :P] = px, py, pv
+            Xc[:], Yc[:], Vc[:] = NXk, NYk, NVk = Nb["x"][:, :, k], Nb["y"][:, :, k], Nb["v"][:, :, k]
+            Xc[m_, i_], Yc[m_, i_], Vc[m_, i_] = px, py, pv
             # replaying neighbours behind an overridden vehicle, in band, within reach
-            dq = px[:P, None] - lxk[None, :]                                     # (P, N)
+            dq = px[:, None] - lxk[None, :]                                      # (P, N)
             ok = (dq > 0.0) & (dq < reach_u[k]) & lpk[None, :] & \
-                (np.abs(py[:P, None] - lck[None, :]) <= lhwk[None, :])
+                (np.abs(py[:, None] - lck[None, :]) <= lhwk[None, :])
             qq, ii = np.nonzero(ok)
             cand[m_[qq], ii] = True
             cand &= ~OVR
+        else:
+            Xc[:], Yc[:], Vc[:] = Nb["x"][:, :, k], Nb["y"][:, :, k], Nb["v"][:, :, k]
         mc, ic = np.nonzero(cand)
         if P + mc.size == 0:
             continue
@@ -359,14 +423,14 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         # every present neighbour of their candidate, at state k (absent vehicles are NaN)
         if P:
             mf, if_ = np.concatenate([m_, mc]), np.concatenate([i_, ic])
-            fx = np.concatenate([px[:P], lxk[ic]])
+            fx = np.concatenate([px, lxk[ic]])
             fc = np.concatenate([fc, lck[ic]])
             fhw = np.concatenate([fhw, lhwk[ic]])
-            fv = np.concatenate([v_new, lvk[ic]])
+            fv = np.concatenate([pv, lvk[ic]])
         else:
             mf, if_, fx, fc, fhw, fv = mc, ic, lxk[ic], lck[ic], lhwk[ic], lvk[ic]
         dn = Xc[mf] - fx[:, None]                                                # (F, N)
-        dn[~((dn > 0.0) & (np.abs(Yc[mf] - fc[:, None]) <= fhw[:, None]))] = np.inf
+        dn = np.where((dn > 0.0) & (np.abs(Yc[mf] - fc[:, None]) <= fhw[:, None]), dn, np.inf)
         j = dn.argmin(1)
         rows = np.arange(mf.size)
         dmin = dn[rows, j]
@@ -376,16 +440,22 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         gap = d - (np.where(is_e, L_e, nl[j]) + nl[if_]) / 2                     # inf: no leader
         v_lead = np.where(is_e, EVX[k, mf], Vc[mf, j])
         # new overrides among the candidates (special = ego or overridden before step k)
-        c = slice(P, None)
-        new = (is_e[c] | OVR[mc, j[c]]) & (gap[c] < idm_desired_gap(fv[c], v_lead[c], p_idm))
-        nn = np.flatnonzero(new)
-        n_new = nn.size
+        jc = j[P:]
+        spec = np.flatnonzero(is_e[P:] | OVR[mc, jc])
+        n_new = 0
+        if spec.size:
+            sP = spec + P
+            nn = spec[gap[sP] < idm_desired_gap(fv[sP], v_lead[sP], p_idm)]
+            n_new = nn.size
         if n_new:
             mn, in_ = mc[nn], ic[nn]
+            pr.reserve(P + n_new)
+            f = pr.f
             sl = slice(P, P + n_new)
-            pm[sl], pi[sl], kov[sl] = mn, in_, k
-            px[sl], py[sl], pv[sl], pv0[sl] = lxk[in_], LY[k, in_], lvk[in_], lvk[in_]
-            pc[sl], phw[sl] = lck[in_], lhwk[in_]
+            pr.m[sl], pr.i[sl], pr.kov[sl] = mn, in_, k
+            f["x"][sl], f["y"][sl], f["v"][sl], f["v0"][sl] = lxk[in_], LY[k, in_], lvk[in_], \
+                lvk[in_]
+            f["c"][sl], f["hw"][sl] = lck[in_], lhwk[in_]
             OVR[mn, in_] = True
             sel = np.concatenate([rows[:P], P + nn])
             P += n_new
@@ -393,20 +463,20 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         else:
             g, vl = gap[:P], v_lead[:P]
         # IDM accelerations of all overridden pairs, applied during k -> k+1
-        des = np.where(lpk[pi[:P]], lvk[pi[:P]], pv0[:P]) if v0_log else pv0[:P]
-        pacc[:P] = idm_acceleration(pv[:P], des, g, vl, p_idm)
+        f, i_ = pr.f, pr.i[:P]
+        des = np.where(lpk[i_], lvk[i_], f["v0"][:P]) if v0_log else f["v0"][:P]
+        f["acc"][:P] = idm_acceleration(f["v"][:P], des, g, vl, p_idm)
     if P == 0:
-        return Nb
-    # write the overridden pairs over the log: overridden (and present) from kov on, simulated
-    # states after kov (at kov they are the logged state)
-    m_, i_, t = pm[:P], pi[:P], np.arange(S + 1)
-    on = t[None, :] >= kov[:P, None]                                             # (P, S+1)
-    sim = t[None, :] > kov[:P, None]
+        return k_last
+    # overridden (and present) from kov on; simulated states after kov (at kov: the log)
+    m_, i_, t = pr.m[:P], pr.i[:P], np.arange(S + 1)
+    on = t[None, :] >= pr.kov[:P, None]                                          # (P, S+1)
+    sim = (t[None, :] > pr.kov[:P, None]) & (t[None, :] <= k_last)
     Nb["o"][m_, i_] = on
     Nb["p"][m_, i_] |= on
-    for key, h in (("x", hx), ("y", hy), ("v", hv), ("h", hh), ("acc", ha)):
+    for key, h in pr.h.items():
         Nb[key][m_, i_] = np.where(sim, h[:, :P].T, Nb[key][m_, i_])
-    return Nb
+    return k_last
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
@@ -414,10 +484,12 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     """Roll out all candidates in the environment model at once (loop over time steps only).
 
     Exact speed-ups (same outputs as :func:`rollout_loop`): the ego is rolled out first (it
-    reacts to nobody); the neighbour arrays start as the log and only overridden
-    (candidate, neighbour) pairs are simulated; the leader search runs per step only for those
-    pairs and for the neighbours that could be overridden at that step (see
-    ``_reactive_neighbours``); steps before the first possible override are skipped.
+    reacts to nobody); the neighbour arrays start as the log and only the overridden
+    (candidate, neighbour) pairs are simulated, with a leader search per step only for those
+    pairs and for the neighbours that could be overridden at that step; steps before the first
+    possible override are skipped and the loop stops once every candidate has had its first
+    event (see ``_reactive_neighbours``). Collisions with replaying vehicles are checked on the
+    log, those with overridden vehicles on their simulated states.
     """
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
@@ -427,33 +499,36 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     nl = np.asarray(scene.neighbour_length, float)
     nw = np.asarray(scene.neighbour_width, float)
     R = _ego_rollout(scene, candidates, cfg, S)
-    if cfg.neighbour_mode == "reactive" and N > 0:
-        Nb = _reactive_neighbours(scene, log, R, cfg, S, M)
-    else:  # pure replay: the log itself, shared by all candidates
-        Nb = {k: np.broadcast_to(np.where(log["p"], log[src], np.nan), (M, N, S + 1))
-              for k, src in (("x", "x"), ("y", "y"), ("h", "heading"), ("v", "vx"))}
-        Nb["p"] = np.broadcast_to(log["p"], (M, N, S + 1))
-        Nb["o"] = np.zeros((M, N, S + 1), bool)
-        Nb["acc"] = np.zeros((M, N, S + 1))
     EX, EY, EH = R["x"].T, R["y"].T, R["h"].T                                     # (M, S+1)
-    # -- events, evaluated on the whole trajectory (NaN positions of absent vehicles: no event)
-    bs = cfg.box_scale
-    NX, NY, NH = Nb["x"], Nb["y"], Nb["h"]
-    reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2                    # (N,)
-    near = (np.abs(NX - EX[:, None, :]) < reach[None, :, None]) & \
-        (np.abs(NY - EY[:, None, :]) < reach[None, :, None])
-    near[..., 0] = False
-    mi, ni, ki = np.nonzero(near)
-    hit = np.zeros(near.shape, bool)
-    if mi.size:
-        hit[mi, ni, ki] = _boxes_overlap(EX[mi, ki], EY[mi, ki], EH[mi, ki], bs * L_e, bs * W_e,
-                                         NX[mi, ni, ki], NY[mi, ni, ki], NH[mi, ni, ki],
-                                         bs * nl[ni], bs * nw[ni])
-    hit_k = hit.any(1)                                                            # (M, S+1)
     off_k = ~road.on_road(_clip_x_to_road(road, EX), EY) if len(road.lanes) \
-        else np.zeros_like(hit_k)
+        else np.zeros(EX.shape, bool)
     off_k[:, 0] = False
-    return _finish_fast(scene, cfg, S, {k: v.T for k, v in R.items()}, Nb, hit, hit_k, off_k)
+    reactive = cfg.neighbour_mode == "reactive" and N > 0
+    shape = (M, N, S + 1)
+    tpl = lambda a: np.broadcast_to(a, shape).copy() if reactive else np.broadcast_to(a, shape)
+    Nb = {k: tpl(np.where(log["p"], log[src], np.nan))
+          for k, src in (("x", "x"), ("y", "y"), ("v", "vx"), ("h", "heading"))}
+    Nb["p"] = tpl(log["p"])
+    Nb["o"] = np.zeros(shape, bool)
+    Nb["acc"] = np.zeros(shape)
+    bs = cfg.box_scale
+    hit = _ego_hits(EX, EY, EH, Nb["x"], Nb["y"], Nb["h"], L_e, W_e, nl, nw, bs)
+    if reactive:
+        k_last = _reactive_neighbours(scene, log, R, cfg, S, Nb, hit, off_k)
+        o = Nb["o"].copy()
+        o[..., k_last + 1:] = False
+        mi, ni = np.nonzero(o.any(2))              # re-check the overridden pairs' simulated states
+        if mi.size:
+            t = np.arange(S + 1)
+            kov = o[mi, ni].argmax(1)
+            sim = (t[None, :] > kov[:, None]) & (t[None, :] <= k_last)
+            pm, pk = np.nonzero(sim)
+            m2, n2 = mi[pm], ni[pm]
+            hit[m2, n2, pk] = _boxes_overlap(
+                EX[m2, pk], EY[m2, pk], EH[m2, pk], bs * L_e, bs * W_e, Nb["x"][m2, n2, pk],
+                Nb["y"][m2, n2, pk], Nb["h"][m2, n2, pk], bs * nl[n2], bs * nw[n2])
+    return _finish_fast(scene, cfg, S, {k: v.T for k, v in R.items()}, Nb, hit, hit.any(1),
+                        off_k)
 
 
 def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:

@@ -70,6 +70,9 @@ class RecorderNode(Node):
                 continue
             if topic.startswith("/rosout") or topic.startswith("/parameter_events"):
                 continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue  # only subscribers so far: wait for a publisher to learn its QoS
             msgtype = types[0]
             try:
                 cls = message_class(msgtype)
@@ -77,7 +80,6 @@ class RecorderNode(Node):
                 self.get_logger().warning(f"cannot record {topic}: unknown type {msgtype}")
                 self.subs[topic] = None
                 continue
-            infos = self.get_publishers_info_by_topic(topic)
             offered = [i.qos_profile for i in infos]
             latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                              for q in offered)
