@@ -142,3 +142,68 @@ def test_vectorized_equals_loop(cfg):
     for name in ("neighbour_present", "overridden", "collided", "offroad", "stop_step",
                  "collision_with"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def assert_same(a, b):
+    for name in ("x", "y", "vx", "heading", "ax_long", "steer", "neighbour_x", "neighbour_y",
+                 "neighbour_v", "neighbour_heading", "neighbour_accel"):
+        u, v = getattr(a, name), getattr(b, name)
+        assert u.shape == v.shape, name
+        assert np.array_equal(np.isnan(u), np.isnan(v)), name
+        np.testing.assert_allclose(np.nan_to_num(u), np.nan_to_num(v), atol=1e-9, rtol=0,
+                                   err_msg=name)
+    for name in ("neighbour_present", "overridden", "collided", "offroad", "stop_step",
+                 "collision_with"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_early_end_when_every_candidate_has_crashed_equals_loop():
+    """A wall of stopped vehicles across all lanes: every candidate crashes into it, after a
+    platoon behind the ego was overridden; the vectorized rollout ends its loop early."""
+    road = five_lanes()
+    wall = [(122.0, -lane * W, 0.0) for lane in range(5)]
+    platoon = [(91.0, -2 * W, 13.0), (78.0, -2 * W, 13.0), (88.0, -3 * W, 13.0)]
+    sc = constant_velocity_scene((100.0, -2 * W, 12.0), wall + platoon)
+    c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
+    a, b = rollout(sc, c, road), rollout_loop(sc, c, road)
+    assert a.collided.all() and a.stop_step.max() < 40 and a.overridden.any()
+    assert set(a.collision_with.tolist()) <= set(range(5))
+    assert_same(a, b)
+    # frozen after the stop step, overridden vehicles included
+    m = int(np.flatnonzero(a.overridden.any((1, 2)))[0])
+    k = int(a.stop_step[m])
+    assert np.all(a.neighbour_x[m, :, k:] == a.neighbour_x[m, :, k:k + 1])
+    assert np.all(a.neighbour_accel[m, :, k + 1:] == 0)
+
+
+def test_no_possible_override_is_pure_replay():
+    """Neighbours far from the ego: the reactive model equals the log replay."""
+    road = five_lanes()
+    sc = constant_velocity_scene((100.0, -2 * W, 12.0), [(400.0, -W, 12.0), (20.0, 0.0, 12.0)])
+    c = sample_candidates(sc, road)
+    a = rollout(sc, c, road)
+    b = rollout(sc, c, road, EnvironmentConfig(neighbour_mode="log"))
+    assert not a.overridden.any()
+    assert_same(a, b)
+    assert a.neighbour_x.flags.writeable and b.neighbour_x.flags.writeable
+
+
+def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
+    """Real I-80 scenes (the densest of two drivers, one with early crashes), both configs."""
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.core.scenes import extract_scenes
+    from drivirl_nodes.core.tracks import load_tracks
+    tracks = load_tracks(i80_path)
+    road = load_road("i-80")
+    ids, counts = np.unique(tracks.vehicle_id, return_counts=True)
+    checked = 0
+    for ego in ids[np.argsort(-counts)][:2]:
+        scenes = extract_scenes(tracks, road, int(ego), mode="paper", n_paper=10)
+        sc = max(scenes, key=lambda s: s.n_neighbours)
+        assert sc.n_neighbours >= 5
+        for cfg, scfg in ((EnvironmentConfig(), SamplingConfig()),
+                          (EnvironmentConfig.paper(), SamplingConfig.paper_code(seed=3))):
+            c = concat_candidates(sample_candidates(sc, road, scfg), human_candidate(sc, scfg))
+            assert_same(rollout(sc, c, road, cfg), rollout_loop(sc, c, road, cfg))
+            checked += 1
+    assert checked == 4

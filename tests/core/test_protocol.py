@@ -262,3 +262,15 @@ def test_cli_prints_tables(ngsim_dir, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert "Fig. 7" in out and "| personalized | 1 |" in out
+
+
+def test_paper_mode_starts_on_short_sources_are_a_second_apart(sources):
+    cfg = P.ProtocolConfig.paper()
+    tracks, road = sources[1]
+    ev, pool = P.eligible_drivers(sources, replace(cfg, min_scenes_short=3))
+    ego = next(vid for si, vid in ev if si == 1)
+    frames = [s.frame0 for s in P.driver_scenes(tracks, road, ego, cfg)]
+    assert len(frames) >= 3 and np.min(np.diff(frames)) >= 10
+    # the I-80 (60 s passes) keeps the reference's 50 starts
+    i80_ego = next(vid for si, vid in ev if si == 0)
+    assert len(P.driver_scenes(*sources[0], i80_ego, cfg)) == 50

@@ -24,32 +24,12 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-PAPER = {
-    "fig7": {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
-             "constant_velocity": 4.986},
-    "table1": {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2.145, 2.199),
-               "no_reactive": (1.533, -2.016, 2.145)},
-    "table2": {"proposed": (2.231, -2.411, 2.681), "no_interaction": (2.473, -2.474, 3.410),
-               "no_reactive": (2.161, -2.381, 3.174)},
-    "table3": {"proposed_personalized": (None, None, 2.316), "proposed_general": (None, None, 2.722),
-               "forecast_personalized": (1.938, -2.181, 2.354),
-               "forecast_general": (2.266, -2.429, 3.158)},
-}
+from drivirl_nodes.core.protocol import PAPER_FIG7
+
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
 FIG7_LABEL = {"personalized": "Personalized", "general": "General", "idm_mobil": "IDM+MOBIL",
               "constant_velocity": "Constant velocity"}
-DATA_NOTE = (
-    "The paper used the NGSIM US-101 07:50-08:05 recording (100 drivers, 50 starts over passes of "
-    "about 60 s or more, 10 Hz raw positions). No raw US-101 file could be obtained for this "
-    "project (see data/ngsim/SOURCES.md): our real data are the first 60 s of the I-80 "
-    "04:00-04:15 pm file, resampled by its author to 2 Hz and smoothed, which we interpolate back "
-    "to the 0.1 s grid. Passes are therefore cut at 60 s, few drivers have enough scenes, the "
-    "traffic is a different (more congested) freeway, and the 2 Hz source blurs accelerations "
-    "and jerks; absolute numbers are not expected to match the paper, the ordering of the "
-    "methods is what to compare.")
-
-
 def _agg():
     import matplotlib
     matplotlib.use("Agg", force=True)
@@ -141,8 +121,8 @@ def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str =
     ax.boxplot(data, showmeans=True)
     ax.set_xticks(range(1, len(names) + 1), [FIG7_LABEL.get(k, k) for k in names])
     for i, k in enumerate(names, start=1):
-        if k in PAPER["fig7"]:
-            ax.plot([i - 0.3, i + 0.3], [PAPER["fig7"][k]] * 2, color="tab:gray", ls=":", lw=1.5)
+        if k in PAPER_FIG7:
+            ax.plot([i - 0.3, i + 0.3], [PAPER_FIG7[k]] * 2, color="tab:gray", ls=":", lw=1.5)
     ax.set_ylabel("test human likeness [m] (per driver)")
     ax.set_title(title or "Human likeness on held-out scenes (dotted: paper means)", fontsize=10)
     ax.grid(alpha=0.3, axis="y")
@@ -200,3 +180,127 @@ def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+# ---- assembly ------------------------------------------------------------------------------------
+def _source_of(run, key: str):
+    loc, _, vid = key.rpartition(":")
+    for tracks, road in run.sources:
+        if tracks.location == loc and int(vid) in set(tracks.vehicle_ids().tolist()):
+            return tracks, road, int(vid)
+    return None
+
+
+def candidate_figure(run, key: str, path: Path, mode: str) -> dict | None:
+    """Fig. 6 for one driver: its first held-out scene, personalized proposed weights."""
+    from drivirl_nodes.core import protocol
+    from drivirl_nodes.core.reward import probabilities, rewards
+    res = run.result
+    w = res.personalized.get(key, {}).get("proposed")
+    found = _source_of(run, key)
+    if w is None or found is None:
+        return None
+    tracks, road, vid = found
+    _train, test = protocol.driver_split(tracks, road, vid, res.config)
+    if not test:
+        return None
+    scene = test[0]
+    e = protocol.scene_entries(scene, road, res.config, "proposed")
+    h = e["human_index"]
+    gen = np.arange(len(e["fde"])) != h
+    cols = [e["feature_names"].index(n) for n in w.feature_names]
+    p = probabilities(rewards(e["features"][gen][:, cols], w))
+    ro = e["rollout"]
+    sc = e["scene"]
+    nb = (sc.neighbour_x[:, 0], sc.neighbour_y[:, 0])
+    best = int(np.argmax(p))
+    lat = {1: "change left", 0: "keep lane", -1: "change right"}
+    lat_p = {name: float(p[e["candidates"].lateral[gen] == d].sum()) for d, name in lat.items()}
+    title = (f"{mode}: driver {key}, scene {scene.scene_id}\nmost probable candidate "
+             f"{p[best]:.0%} ({lat[int(e['candidates'].lateral[gen][best])]}); by decision: "
+             + ", ".join(f"{k} {v:.0%}" for k, v in lat_p.items() if v > 0))
+    plot_candidates(ro.x[gen], ro.y[gen], p, scene.ego_x[:ro.steps + 1],
+                    scene.ego_y[:ro.steps + 1], w, road, path, title, nb)
+    return {"driver": key, "scene": scene.scene_id, "p_best": float(p[best]),
+            "lateral_probability": lat_p, "file": path.name}
+
+
+def _demote(md: str) -> str:
+    return "\n".join(("#" + ln) if ln.startswith("#") else ln for ln in md.splitlines())
+
+
+def _records(df) -> list[dict]:
+    out = []
+    for rec in df.to_dict(orient="records"):
+        out.append({k: (None if isinstance(v, float) and not math.isfinite(v) else
+                        (v.item() if isinstance(v, np.generic) else v)) for k, v in rec.items()})
+    return out
+
+
+def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = "",
+                 command: str = "", n_candidate_drivers: int = 3) -> Path:
+    """Write report.md, metrics.json, drivers_<mode>.csv and the PNG figures for the
+    TrainingRuns of each protocol mode ({'clean': run, 'paper': run}); returns report.md."""
+    from drivirl_nodes.core import protocol
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics: dict = {"name": name, "modes": {}}
+    first = next(iter(runs.values()))
+    lines = [f"# drivirl evaluation report{': ' + name if name else ''}", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += ["Sources (tracks rebuilt from these, held-out scenes evaluated with the weights "
+              "trained in this run):", ""]
+    lines += [f"- {lab}" for lab in first.labels] + [""]
+    for mode, run in runs.items():
+        res = run.result
+        cfg = res.config
+        res.rows.to_csv(out / f"drivers_{mode}.csv", index=False)
+        figs = []
+        hist = run.histories.get("proposed", {})
+        if hist:
+            figs.append(plot_training_curves(hist, out / f"training_curves_{mode}.png",
+                                             f"{mode} mode: proposed variant, per-epoch training").name)
+        box = {}
+        for col, k in (("personalized_proposed_hl_test", "personalized"),
+                       ("general_proposed_hl_test", "general"),
+                       ("idm_mobil_hl_test", "idm_mobil"),
+                       ("constant_velocity_hl_test", "constant_velocity")):
+            if col in res.rows:
+                box[k] = res.rows[col].to_numpy(float)
+        if box:
+            figs.append(plot_hl_box(box, out / f"hl_boxplot_{mode}.png",
+                                    f"{mode} mode: test human likeness per driver "
+                                    "(dotted: paper means)").name)
+        cand = []
+        for key in list(res.rows["driver"])[:n_candidate_drivers] if len(res.rows) else []:
+            info = candidate_figure(run, key, out / f"candidates_{mode}_{key.replace(':', '_')}.png",
+                                    mode)
+            if info:
+                cand.append(info)
+        tm = res.timing
+        lines += [f"## Mode `{mode}`", "",
+                  f"{len(res.rows)} evaluated drivers, seed {cfg.seed}, {cfg.irl.epochs} epochs, "
+                  f"n_train {cfg.n_train}; trained in {run.seconds:.1f} s on {run.n_workers} "
+                  f"worker(s) ({run.scheduler}); per-driver job time summed "
+                  f"{tm.get('job_seconds_sum', float('nan')):.1f} s.", ""]
+        lines += [_demote(protocol.format_tables(res)), ""]
+        lines += ["### Figures", ""]
+        for f in figs:
+            lines.append(f"![{f}]({f})")
+        for c in cand:
+            lines.append(f"![{c['file']}]({c['file']})")
+            lines.append(f"Fig. 6-like, driver {c['driver']}, scene {c['scene']}: most probable "
+                         f"candidate {c['p_best']:.0%}; probability by lateral decision: "
+                         + ", ".join(f"{k} {v:.0%}" for k, v in c["lateral_probability"].items()))
+        lines.append("")
+        metrics["modes"][mode] = {
+            "config": protocol.config_dict(cfg),
+            "tables": {k: _records(v) for k, v in res.tables.items()},
+            "n_drivers": int(len(res.rows)), "drivers": list(res.rows["driver"]) if len(res.rows) else [],
+            "seconds": run.seconds, "workers": run.n_workers, "scheduler": run.scheduler,
+            "figures": figs + [c["file"] for c in cand], "candidates": cand}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=str))
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -53,7 +53,7 @@ class BagData:
         return self.tracks, self.road
 
 
-def _one_line(exc: Exception) -> str:
+def _one_line(exc: object) -> str:
     return " ".join(str(exc).split())
 
 
@@ -120,7 +120,7 @@ def load_bag(path: str | Path, location: str | None = None,
             what = ", ".join(f"{t} on {topic}" for topic, t in unknown)
             raise DataError(f"unknown message type(s) {what}: neither ROS 2 Jazzy nor drivirl_msgs, "
                             "and the bag's embedded definition cannot be used", path=str(p)) from None
-        raise DataError(_one_line(Exception(getattr(exc, "reason", str(exc)))), path=str(p)) from None
+        raise DataError(_one_line(getattr(exc, "reason", exc)), path=str(p)) from None
     try:
         counts = {c.topic: int(c.msgcount) for c in reader.connections}
         if not reader.connections or sum(counts.values()) == 0:

@@ -263,20 +263,30 @@ def _ego_rollout(scene: Scene, candidates: Candidates, cfg: EnvironmentConfig, S
     return R
 
 
-def _ego_hits(EX, EY, EH, NX, NY, NH, L_e, W_e, nl, nw, bs) -> np.ndarray:
-    """Box overlaps (M, N, S+1) of the ego with the neighbour states NX/NY/NH (NaN: absent);
-    only the pairs whose centres are within reach get the separating-axis test; step 0 never."""
+def _log_hits(EX, EY, EH, log_x, log_y, log_h, L_e, W_e, nl, nw, bs) -> np.ndarray:
+    """Box overlaps (M, N, S+1) of the ego with the *logged* neighbour states (N, S+1), NaN where
+    absent; step 0 never. Only (neighbour, step) pairs within reach of some candidate's ego
+    (envelope over the candidates) are compared, and only centres within reach get the
+    separating-axis test."""
+    M, S1 = EX.shape
+    N = log_x.shape[0]
+    hit = np.zeros((M, N, S1), bool)
     reach = bs * (math.hypot(L_e, W_e) + np.hypot(nl, nw)) / 2                    # (N,)
-    d = np.abs(NX - EX[:, None, :])
-    near = d < reach[None, :, None]
-    np.abs(np.subtract(NY, EY[:, None, :], out=d), out=d)
-    near &= d < reach[None, :, None]
-    near[..., 0] = False
-    mi, ni, ki = np.nonzero(near)
-    near[mi, ni, ki] = _boxes_overlap(EX[mi, ki], EY[mi, ki], EH[mi, ki], bs * L_e, bs * W_e,
-                                      NX[mi, ni, ki], NY[mi, ni, ki], NH[mi, ni, ki],
-                                      bs * nl[ni], bs * nw[ni])
-    return near
+    r = reach[:, None]
+    rel = (log_x > EX.min(0) - r) & (log_x < EX.max(0) + r) & \
+        (log_y > EY.min(0) - r) & (log_y < EY.max(0) + r)                         # (N, S+1)
+    rel[:, 0] = False
+    ir, kr = np.nonzero(rel)
+    if ir.size == 0:
+        return hit
+    lx, ly, rr = log_x[ir, kr], log_y[ir, kr], reach[ir]
+    near = (np.abs(lx - EX[:, kr]) < rr) & (np.abs(ly - EY[:, kr]) < rr)          # (M, K)
+    mi, q = np.nonzero(near)
+    if mi.size:
+        i, k = ir[q], kr[q]
+        hit[mi, i, k] = _boxes_overlap(EX[mi, k], EY[mi, k], EH[mi, k], bs * L_e, bs * W_e,
+                                       lx[q], ly[q], log_h[i, k], bs * nl[i], bs * nw[i])
+    return hit
 
 
 def _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm) -> np.ndarray:
@@ -307,33 +317,37 @@ def _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm) -> np.ndarray:
 
 
 class _Pairs:
-    """Overridden (candidate, neighbour) pairs: growable flat arrays plus per-step histories."""
+    """Overridden (candidate, neighbour) pairs: growable flat arrays plus per-step histories.
 
-    FLAT = ("x", "y", "v", "acc", "v0", "c", "hw")
-    HIST = ("x", "y", "v", "h", "acc")
+    f rows: band centre, band half-width (current), x, v, y; hold rows: band at override;
+    hist (S+1, 3, cap): x, v, y per step; hh, ha (S+1, cap): heading, acceleration."""
 
     def __init__(self, cap: int, S: int):
-        self.n, self.S = 0, S
         self.m, self.i, self.kov = (np.zeros(cap, np.intp) for _ in range(3))
-        self.f = {k: np.zeros(cap) for k in self.FLAT}
-        self.h = {k: np.zeros((S + 1, cap)) for k in self.HIST}
+        self.f, self.hold = np.zeros((5, cap)), np.zeros((2, cap))
+        self.acc, self.v0 = np.zeros(cap), np.zeros(cap)
+        self.hist, self.hh, self.ha = np.zeros((S + 1, 3, cap)), np.zeros((S + 1, cap)), \
+            np.zeros((S + 1, cap))
 
     def reserve(self, n: int) -> None:
         cap = self.m.size
         if n <= cap:
             return
         new = max(2 * cap, n)
-        grow = lambda a, ax=0: np.concatenate(
-            [a, np.zeros(a.shape[:ax] + (new - cap,) + a.shape[ax + 1:], a.dtype)], axis=ax)
-        self.m, self.i, self.kov = grow(self.m), grow(self.i), grow(self.kov)
-        self.f = {k: grow(v) for k, v in self.f.items()}
-        self.h = {k: grow(v, 1) for k, v in self.h.items()}
+
+        def grow(a):
+            out = np.zeros(a.shape[:-1] + (new,), a.dtype)
+            out[..., :cap] = a
+            return out
+        for name in ("m", "i", "kov", "f", "hold", "acc", "v0", "hist", "hh", "ha"):
+            setattr(self, name, grow(getattr(self, name)))
 
 
 def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfig, S: int,
-                         Nb: dict, hit: np.ndarray, off_k: np.ndarray) -> int:
-    """The reactive model, in place: Nb (M, N, S+1) arrays hold the log on entry (NaN where
-    absent) and hit the ego's box overlaps with the log; overridden pairs are written over both.
+                         XVY: np.ndarray, Nb: dict, hit: np.ndarray, off_k: np.ndarray) -> int:
+    """The reactive model, in place: XVY (3, M, N, S+1) (x, v, y) and the Nb arrays hold the log
+    on entry (NaN where absent), hit the ego's box overlaps with the log; the overridden pairs'
+    states are written over them (hits of those: by the caller). Returns the last step run.
 
     Every (candidate, neighbour) pair that is never overridden replays its log, so only the
     overridden pairs are simulated (flat arrays). At step k the leader search runs only for the
@@ -342,17 +356,19 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     within the IDM desired gap (a necessary condition of an override); no other neighbour can
     be overridden at step k. Steps before the first possible override are skipped, and the loop
     ends once every candidate has certainly had its first event (off-road, or a collision with a
-    vehicle that was still replaying then): nothing after it is kept. Returns the last step run.
+    vehicle that was still replaying then): nothing after it is kept.
     """
-    M, N, _ = Nb["x"].shape
+    _, M, N, _ = XVY.shape
     dt, p_idm = cfg.dt_s, cfg.idm
     L_e = float(scene.ego_length)
     nl = np.asarray(scene.neighbour_length, float)
     LX, LY, LV, LH, LC, LHW = (np.ascontiguousarray(log[k].T) for k in
                                ("x", "y", "vx", "heading", "band_c", "band_hw"))  # (S+1, N)
     LP = np.ascontiguousarray(log["p"].T)
+    LOG5 = np.stack([LC, LHW, LX, LV, LY], axis=1)                               # (S+1, 5, N)
     EX, EY = R["x"], R["y"]                                                        # (S+1, M)
     EVX = R["v"] * np.cos(R["h"])                    # ego speed along x: its IDM leader speed
+    E3 = np.stack([EX, EY, EVX], axis=1)                                          # (S+1, 3, M)
     gate = _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm)
     gate_any = gate.any((1, 2))
     if not gate_any.any():
@@ -360,7 +376,7 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     # first event of each candidate with every neighbour replaying (S+1: none)
     ev = off_k | hit.any(1)
     k_ev = np.where(ev.any(1), ev.argmax(1), S + 1)
-    k_check = int(k_ev.max()) + 1                    # all events are before this step
+    k_check = int(k_ev.max()) + 1                    # all those events are before this step
     # bound of s*(v, v_lead) over v_lead >= 0 (overridden speeds are >= 0) plus the largest
     # half-length sum: farther behind an overridden vehicle, a neighbour cannot be overridden
     sqab2 = 2.0 * math.sqrt(p_idm.a_max * p_idm.b)
@@ -372,12 +388,12 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     v0_log = cfg.idm_v0 == "log"
     OVR = np.zeros((M, N), bool)                     # overridden as of the previous step
     pr = _Pairs(min(M * N, 4 * M + 16), S)
-    Xc, Yc, Vc = np.empty((M, N)), np.empty((M, N)), np.empty((M, N))   # states at step k
+    ST = np.empty((3, M, N))                         # x, v, y of every vehicle at step k
     P = 0
     k_last = S
     for k in range(1, S + 1):
         if k == k_check:  # every candidate stopped before k if its event was with a replayer
-            trusted = ~OVR.copy()
+            trusted = np.ones((M, N), bool)
             trusted[pr.m[:P], pr.i[:P]] = pr.kov[:P] >= k_ev[pr.m[:P]]
             rows = np.arange(M)
             ke = np.minimum(k_ev, S)
@@ -386,36 +402,30 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
                 break
         if P == 0 and not gate_any[k]:
             continue
-        lpk, lxk, lck, lhwk, lvk = LP[k], LX[k], LC[k], LHW[k], LV[k]
+        lpk, L5 = LP[k], LOG5[k]
+        lxk, lvk = L5[2], L5[3]
         cand = gate[k].copy()
+        ST[:] = XVY[..., k]
         if P:  # IDM step of the overridden pairs (acceleration from state k-1)
-            f, h = pr.f, pr.h
-            m_, i_ = pr.m[:P], pr.i[:P]
-            px, py, pv = f["x"][:P], f["y"][:P], f["v"][:P]
-            v_old = pv.copy()
-            np.maximum(v_old + f["acc"][:P] * dt, 0.0, out=pv)
-            h["acc"][k, :P] = (pv - v_old) / dt
-            px += v_old * dt
+            m_, i_, pf = pr.m[:P], pr.i[:P], pr.f[:, :P]
+            v_old = pf[3].copy()
+            np.maximum(v_old + pr.acc[:P] * dt, 0.0, out=pf[3])
+            pr.ha[k, :P] = (pf[3] - v_old) / dt
+            pf[2] += v_old * dt
             if lat_log:
                 lp_p = lpk[i_]
-                py[:] = np.where(lp_p, LY[k, i_], py)
-                h["h"][k, :P] = np.where(lp_p, LH[k, i_], 0.0)
-                fc = np.where(lp_p, lck[i_], f["c"][:P])
-                fhw = np.where(lp_p, lhwk[i_], f["hw"][:P])
-            else:
-                fc, fhw = f["c"][:P], f["hw"][:P]
-            h["x"][k, :P], h["y"][k, :P], h["v"][k, :P] = px, py, pv
-            Xc[:], Yc[:], Vc[:] = NXk, NYk, NVk = Nb["x"][:, :, k], Nb["y"][:, :, k], Nb["v"][:, :, k]
-            Xc[m_, i_], Yc[m_, i_], Vc[m_, i_] = px, py, pv
+                pf[4] = np.where(lp_p, LY[k, i_], pf[4])
+                pr.hh[k, :P] = np.where(lp_p, LH[k, i_], 0.0)
+                pf[:2] = np.where(lp_p, L5[:2, i_], pr.hold[:, :P])
+            pr.hist[k, :, :P] = pf[2:]
+            ST[:, m_, i_] = pf[2:]
             # replaying neighbours behind an overridden vehicle, in band, within reach
-            dq = px[:, None] - lxk[None, :]                                      # (P, N)
+            dq = pf[2][:, None] - lxk[None, :]                                   # (P, N)
             ok = (dq > 0.0) & (dq < reach_u[k]) & lpk[None, :] & \
-                (np.abs(py[:, None] - lck[None, :]) <= lhwk[None, :])
+                (np.abs(pf[4][:, None] - L5[0][None, :]) <= L5[1][None, :])
             qq, ii = np.nonzero(ok)
             cand[m_[qq], ii] = True
             cand &= ~OVR
-        else:
-            Xc[:], Yc[:], Vc[:] = Nb["x"][:, :, k], Nb["y"][:, :, k], Nb["v"][:, :, k]
         mc, ic = np.nonzero(cand)
         if P + mc.size == 0:
             continue
@@ -423,25 +433,24 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         # every present neighbour of their candidate, at state k (absent vehicles are NaN)
         if P:
             mf, if_ = np.concatenate([m_, mc]), np.concatenate([i_, ic])
-            fx = np.concatenate([px, lxk[ic]])
-            fc = np.concatenate([fc, lck[ic]])
-            fhw = np.concatenate([fhw, lhwk[ic]])
-            fv = np.concatenate([pv, lvk[ic]])
+            fc, fhw, fx, fv = np.concatenate([pf[:4], L5[:4, ic]], axis=1)
         else:
-            mf, if_, fx, fc, fhw, fv = mc, ic, lxk[ic], lck[ic], lhwk[ic], lvk[ic]
-        dn = Xc[mf] - fx[:, None]                                                # (F, N)
-        dn = np.where((dn > 0.0) & (np.abs(Yc[mf] - fc[:, None]) <= fhw[:, None]), dn, np.inf)
+            mf, if_ = mc, ic
+            fc, fhw, fx, fv = L5[:4, ic]
+        G = ST[:, mf]                                                           # (3, F, N)
+        dn = G[0] - fx[:, None]
+        dn = np.where((dn > 0.0) & (np.abs(G[2] - fc[:, None]) <= fhw[:, None]), dn, np.inf)
         j = dn.argmin(1)
         rows = np.arange(mf.size)
         dmin = dn[rows, j]
-        de_f = EX[k, mf] - fx
-        is_e = (de_f > 0.0) & (np.abs(EY[k, mf] - fc) <= fhw) & (de_f <= dmin)  # ego wins ties
+        ex, ey, evx = E3[k][:, mf]
+        de_f = ex - fx
+        is_e = (de_f > 0.0) & (np.abs(ey - fc) <= fhw) & (de_f <= dmin)        # ego wins ties
         d = np.where(is_e, de_f, dmin)
         gap = d - (np.where(is_e, L_e, nl[j]) + nl[if_]) / 2                     # inf: no leader
-        v_lead = np.where(is_e, EVX[k, mf], Vc[mf, j])
+        v_lead = np.where(is_e, evx, G[1][rows, j])
         # new overrides among the candidates (special = ego or overridden before step k)
-        jc = j[P:]
-        spec = np.flatnonzero(is_e[P:] | OVR[mc, jc])
+        spec = np.flatnonzero(is_e[P:] | OVR[mc, j[P:]])
         n_new = 0
         if spec.size:
             sP = spec + P
@@ -450,12 +459,11 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         if n_new:
             mn, in_ = mc[nn], ic[nn]
             pr.reserve(P + n_new)
-            f = pr.f
             sl = slice(P, P + n_new)
             pr.m[sl], pr.i[sl], pr.kov[sl] = mn, in_, k
-            f["x"][sl], f["y"][sl], f["v"][sl], f["v0"][sl] = lxk[in_], LY[k, in_], lvk[in_], \
-                lvk[in_]
-            f["c"][sl], f["hw"][sl] = lck[in_], lhwk[in_]
+            pr.f[:, sl] = L5[:, in_]
+            pr.hold[:, sl] = L5[:2, in_]
+            pr.v0[sl] = lvk[in_]
             OVR[mn, in_] = True
             sel = np.concatenate([rows[:P], P + nn])
             P += n_new
@@ -463,9 +471,9 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
         else:
             g, vl = gap[:P], v_lead[:P]
         # IDM accelerations of all overridden pairs, applied during k -> k+1
-        f, i_ = pr.f, pr.i[:P]
-        des = np.where(lpk[i_], lvk[i_], f["v0"][:P]) if v0_log else f["v0"][:P]
-        f["acc"][:P] = idm_acceleration(f["v"][:P], des, g, vl, p_idm)
+        i_, v0 = pr.i[:P], pr.v0[:P]
+        des = np.where(lpk[i_], lvk[i_], v0) if v0_log else v0
+        pr.acc[:P] = idm_acceleration(pr.f[3, :P], des, g, vl, p_idm)
     if P == 0:
         return k_last
     # overridden (and present) from kov on; simulated states after kov (at kov: the log)
@@ -474,7 +482,8 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     sim = (t[None, :] > pr.kov[:P, None]) & (t[None, :] <= k_last)
     Nb["o"][m_, i_] = on
     Nb["p"][m_, i_] |= on
-    for key, h in pr.h.items():
+    XVY[:, m_, i_] = np.where(sim, np.moveaxis(pr.hist[:, :, :P], 0, -1), XVY[:, m_, i_])
+    for key, h in (("h", pr.hh), ("acc", pr.ha)):
         Nb[key][m_, i_] = np.where(sim, h[:, :P].T, Nb[key][m_, i_])
     return k_last
 
@@ -506,15 +515,23 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     reactive = cfg.neighbour_mode == "reactive" and N > 0
     shape = (M, N, S + 1)
     tpl = lambda a: np.broadcast_to(a, shape).copy() if reactive else np.broadcast_to(a, shape)
-    Nb = {k: tpl(np.where(log["p"], log[src], np.nan))
-          for k, src in (("x", "x"), ("y", "y"), ("v", "vx"), ("h", "heading"))}
+    nan_log = {k: np.where(log["p"], log[k], np.nan) for k in ("x", "y", "vx", "heading")}
+    if reactive:  # x, v, y in one block (the simulation reads them together)
+        XVY = np.empty((3,) + shape)
+        for row, src in enumerate(("x", "vx", "y")):
+            XVY[row] = nan_log[src]
+        Nb = {"x": XVY[0], "v": XVY[1], "y": XVY[2]}
+    else:
+        Nb = {k: tpl(nan_log[src]) for k, src in (("x", "x"), ("y", "y"), ("v", "vx"))}
+    Nb["h"] = tpl(nan_log["heading"])
     Nb["p"] = tpl(log["p"])
     Nb["o"] = np.zeros(shape, bool)
     Nb["acc"] = np.zeros(shape)
     bs = cfg.box_scale
-    hit = _ego_hits(EX, EY, EH, Nb["x"], Nb["y"], Nb["h"], L_e, W_e, nl, nw, bs)
+    hit = _log_hits(EX, EY, EH, nan_log["x"], nan_log["y"], nan_log["heading"], L_e, W_e, nl, nw,
+                    bs)
     if reactive:
-        k_last = _reactive_neighbours(scene, log, R, cfg, S, Nb, hit, off_k)
+        k_last = _reactive_neighbours(scene, log, R, cfg, S, XVY, Nb, hit, off_k)
         o = Nb["o"].copy()
         o[..., k_last + 1:] = False
         mi, ni = np.nonzero(o.any(2))              # re-check the overridden pairs' simulated states
@@ -532,8 +549,8 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
 
 
 def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
-    """:func:`_finish` for :func:`rollout`: the same stop steps and freezing, on arrays that are
-    NaN where absent already (E: (M, S+1) views, Nb: (M, N, S+1), maybe read-only broadcasts)."""
+    """:func:`_finish` for :func:`rollout`: the same stop steps and freezing, in place, on arrays
+    that are NaN where absent already (E: (M, S+1) views, Nb: (M, N, S+1), maybe read-only)."""
     M = hit_k.shape[0]
     ev_k = hit_k | off_k
     any_ev = ev_k.any(1)
@@ -542,19 +559,15 @@ def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
     collided = any_ev & hit_k[rows, stop]
     offroad = any_ev & off_k[rows, stop] & ~collided
     collision_with = np.where(collided, hit[rows, :, stop].argmax(-1) if hit.shape[1] else -1, -1)
-    st = np.flatnonzero(stop < S)
     E = {k: np.array(v) for k, v in E.items()}
-    if st.size:
-        Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
-        kk = stop[st]
-        after = np.arange(S + 1)[None, :] > kk[:, None]                           # (m', S+1)
+    Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
+    if (stop < S).any():  # freeze: after the stop step, the stop-step values (accelerations 0)
+        after = np.arange(S + 1)[None, :] > stop[:, None]                          # (M, S+1)
         for k, a in E.items():
-            a[st] = np.where(after, 0.0 if k in ("a", "d") else a[st, kk][:, None], a[st])
+            np.copyto(a, 0.0 if k in ("a", "d") else a[rows, stop][:, None], where=after)
+        after = after[:, None, :]
         for k, a in Nb.items():
-            sub = a[st]
-            a[st] = np.where(after[:, None, :], 0 if k == "acc" else sub[np.arange(st.size), :, kk][..., None], sub)
-    else:
-        Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
+            np.copyto(a, 0.0 if k == "acc" else a[rows, :, stop][:, :, None], where=after)
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E["x"], y=E["y"], vx=E["v"], heading=E["h"],
         ax_long=E["a"], steer=E["d"], neighbour_x=Nb["x"], neighbour_y=Nb["y"],

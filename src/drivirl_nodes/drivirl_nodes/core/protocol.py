@@ -25,7 +25,9 @@ horizon, so a crash is not rewarded by an early, small FDE, P10).
 
 Minimum scenes per driver (decided per source): the I-80 file is a 60 s window, so a pass holds
 at most 11 disjoint 5.1 s windows; CommonRoad US-101 snippets last 3-17 s (1-3 disjoint windows,
-paper-mode starts there are ~1 frame apart). ``min_scenes`` applies to NGSIM sources and
+the reference's paper-mode linspace would put starts ~1 frame apart there, so paper mode caps
+their count to starts >= ``short_start_spacing_s`` = 1 s apart, the paper's spacing on a 60 s
+pass). ``min_scenes`` applies to NGSIM sources and
 ``min_scenes_short`` to CommonRoad ones (paper 10/10, clean 5/3). Drivers with at least
 ``general_min_scenes`` but fewer than their minimum are *pool-only*: all their scenes (validity
 filtered) join the general training pool, they are not evaluated.
@@ -42,7 +44,7 @@ import json
 import sys
 import time
 import zlib
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -479,8 +481,9 @@ def _baseline_step(config: ProtocolConfig) -> int | None:
     return None if n is None else min(int(n), config.scene_steps)
 
 
-def _irl_for(config: ProtocolConfig, key: str) -> IRLConfig:
-    """IRL config with the config's hl_k (seed kept: deterministic, order-independent)."""
+def _irl_for(config: ProtocolConfig) -> IRLConfig:
+    """IRL config with the protocol's hl_k; its seed is kept (same init for every driver, so a
+    fit does not depend on the order drivers are processed in)."""
     return replace(config.irl, hl_k=config.hl_k)
 
 
@@ -505,7 +508,7 @@ def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
          ) -> tuple[RewardWeights | None, dict]:
     if buffer.n_scenes == 0:
         return None, {}
-    return fit_maxent(buffer, _irl_for(config, driver_id), driver_id=driver_id)
+    return fit_maxent(buffer, _irl_for(config), driver_id=driver_id)
 
 
 def fit_driver(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig,
@@ -532,7 +535,7 @@ def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolC
     if not bufs:
         raise ValueError("no training scenes to pool for the general fit")
     pooled = ProtocolBuffer.concatenate(bufs)
-    w, _ = fit_maxent(pooled, _irl_for(config, "general"), driver_id="general")
+    w, _ = fit_maxent(pooled, _irl_for(config), driver_id="general")
     return w
 
 
@@ -649,6 +652,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
     pool-only drivers; else driver keys '<location>:<id>' or bare vehicle ids (all sources), each
     evaluated if it has at least 2 scenes. ``map_fn(fn, jobs)`` runs the per-driver jobs (e.g. a
     process pool's map, or a Dask client's map; futures are gathered); results do not depend on it.
+    Jobs are tuples (driver key, role, tracks, road, ego id, config, variants, cache_dir) for the
+    module-level ``_driver_job``; with Dask pass ``pure=False`` or scatter the TrackSets first.
     """
     t_start = time.perf_counter()
     variants = tuple(dict.fromkeys(["proposed", *variants]))
@@ -806,7 +811,8 @@ DATA_NOTE = (
     "100 vehicles). Here: the I-80 04:00-04:15 file's first 60 s only, published smoothed at 2 Hz "
     "(interpolated to 0.1 s), so passes are cut at 60 s and hold at most 11 disjoint 5 s windows; and "
     "27 CommonRoad US-101 scenarios of 3-17 s each (metric, 10 Hz, rotated frame mapped to the road "
-    "frame), whose drivers have 1-3 disjoint windows (paper-mode starts there are ~1 frame apart). "
+    "frame), whose drivers have 1-3 disjoint windows (paper mode: starts 1 s apart there, as the paper's "
+    "~1 s spacing, instead of the reference linspace's ~1 frame). "
     "Numbers are therefore not directly comparable; paper columns are the published values "
     "(reference-method.md §7).")
 

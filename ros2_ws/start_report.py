@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""Evaluation report on held-out scenes: reports/<name>/report.md + PNG figures + metrics.json.
+
+    python3 ros2_ws/drivirl.py report --bag bags/mybag --name mybag
+    python3 ros2_ws/drivirl.py report --data ../shared/data/ngsim --name i80 --modes clean paper
+
+Sources: recorded bags (tracks from /traffic, road from /road) and/or source files read
+directly. For each protocol mode (clean, paper) the protocol is run (personalized, general and
+the ablations, drivers on Dask), and the report gives Fig. 7(b), Tables 1-3 beside the paper's
+numbers, training curves, the HL box plot and candidate plots for a few drivers.
+Run through ros2_ws/drivirl.py, which provides the environment.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import datetime
+
+from drivirl_nodes import launch, report, training
+from drivirl_nodes.core.errors import DrivirlError
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="drivirl.py report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", action="append", default=[], help="a recorded bag (repeatable)")
+    ap.add_argument("--data", action="append", default=[], help="a source file/dir read directly")
+    ap.add_argument("--name", default="", help="report name: reports/<name>/ (default report_<date>)")
+    ap.add_argument("--out", default="", help="report directory (overrides reports/<name>)")
+    ap.add_argument("--location", default="")
+    ap.add_argument("--modes", nargs="+", default=["clean", "paper"], choices=("clean", "paper"))
+    ap.add_argument("--drivers", nargs="*", default=[])
+    ap.add_argument("--min-scenes", type=int, default=0)
+    ap.add_argument("--variants", nargs="*", default=[])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-train", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=0)
+    ap.add_argument("--scheduler", default="local")
+    ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--cache-dir", default="")
+    ap.add_argument("--weights-out", default="", help="also write the weights here (<mode>/...)")
+    ap.add_argument("--candidate-drivers", type=int, default=3)
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str]) -> int:
+    a = parse(argv)
+    name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")
+    out = a.out or str(launch.ROOT / "reports" / name)
+    try:
+        sources, labels = training.load_sources(a.bag, a.data, a.location or None)
+        runs = {}
+        for mode in a.modes:
+            cfg = training.make_config(mode, a.seed, a.min_scenes or None, a.n_train or None,
+                                       a.epochs or None)
+            runs[mode] = training.train(sources, cfg, training.parse_drivers(a.drivers),
+                                        a.variants or None, a.scheduler, a.workers or None,
+                                        not a.no_progress, a.cache_dir or None, labels)
+            if a.weights_out:
+                training.write_weights(runs[mode].result, f"{a.weights_out}/{mode}",
+                                       training.run_summary(runs[mode], cfg))
+        path = report.write_report(runs, out, name, "drivirl.py report " + " ".join(argv),
+                                   a.candidate_drivers)
+        print(f"[drivirl] report: {path}", flush=True)
+        return 0
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

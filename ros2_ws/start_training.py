@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""Learn reward weights offline from recorded bags (and optionally record them first + report).
+
+    python3 ros2_ws/drivirl.py train --bag bags/mybag [--bag ...] [--mode clean|paper]
+    python3 ros2_ws/drivirl.py train --data ../shared/data/ngsim --name i80    # record + train + report
+    python3 ros2_ws/drivirl.py train --bag bags/mybag --publish                # as a node: latched /reward_weights
+
+Tracks and scenes are rebuilt from the bag's /traffic alone (road from its latched /road), the
+drivers are selected (--drivers ids, or all with at least --min-scenes scenes), and the
+personalized weights per driver, the general weights and the ablations are fitted, the drivers
+in parallel on Dask (--scheduler local = a LocalCluster on all cores; serial; or a scheduler
+address tcp://host:8786). Weights go to --out (default config/weights): <driver>.yaml,
+general.yaml, and <variant>/ for the ablations. With --data the source is first replayed and
+recorded into bags/<name> (real DDS, the recorder node), then trained from that bag, and the
+evaluation report is written to reports/<name>/ (--report-modes, default both).
+Run through ros2_ws/drivirl.py, which provides the environment.
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from drivirl_nodes import launch, training
+from drivirl_nodes.core.errors import DrivirlError
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="drivirl.py train", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", action="append", default=[], help="a recorded bag (repeatable)")
+    ap.add_argument("--data", action="append", default=[],
+                    help="record this source into a bag first, then train from the bag, then report")
+    ap.add_argument("--name", default="", help="bag/report name (default train_<date>)")
+    ap.add_argument("--location", default="", help="road override (default: the bag's /road)")
+    ap.add_argument("--mode", choices=("clean", "paper"), default="clean")
+    ap.add_argument("--drivers", nargs="*", default=[], help="vehicle ids (default: all with --min-scenes)")
+    ap.add_argument("--min-scenes", type=int, default=0, help="0 = the mode's default (clean 5, paper 10)")
+    ap.add_argument("--variants", nargs="*", default=[])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-train", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=0)
+    ap.add_argument("--out", default="", help="weights directory (default config/weights)")
+    ap.add_argument("--scheduler", default="local", help="local | serial | tcp://host:8786")
+    ap.add_argument("--workers", type=int, default=0, help="LocalCluster workers (0 = all cores)")
+    ap.add_argument("--cache-dir", default="")
+    ap.add_argument("--publish", action="store_true",
+                    help="run as the trainer node: publish latched /reward_weights until Ctrl-C")
+    ap.add_argument("--report-modes", nargs="*", default=["clean", "paper"],
+                    help="modes of the report written after --data (none: no report)")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+def record(source: str, bag: Path) -> Path:
+    """Replay ``source`` and record it into ``bag`` (two node processes over DDS)."""
+    rec = launch.start("recorder", {"bag_name": bag.name, "bags_dir": str(bag.parent)},
+                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    try:
+        rep = subprocess.run(launch.node_command("replay", {
+            "source": str(source), "rate": 0.0, "wait_for_subscribers": 1, "markers_hz": 2.0}),
+            capture_output=True, text=True, timeout=600)
+    finally:
+        launch.stop([rec])
+    if rep.returncode != 0:
+        raise DrivirlError(f"replay of {source} failed: {rep.stderr.strip().splitlines()[-1:]}")
+    print(f"[drivirl] recorded {source} -> {bag}", flush=True)
+    return bag
+
+
+def main(argv: list[str]) -> int:
+    a = parse(argv)
+    name = a.name or datetime.now().strftime("train_%Y%m%d_%H%M%S")
+    try:
+        bags = list(a.bag)
+        for i, src in enumerate(a.data):
+            bags.append(record(src, launch.ROOT / "bags" / (name if i == 0 else f"{name}_{i}")))
+        if not bags:
+            print("error: give --bag (recorded bags) or --data (record first)", file=sys.stderr)
+            return 2
+        out = a.out or str(launch.ROOT / "config" / "weights")
+        if a.publish:
+            proc = launch.start("trainer", {
+                "bags": [str(b) for b in bags], "location": a.location,
+                "drivers": [str(d) for d in a.drivers] or [""], "min_scenes": a.min_scenes,
+                "mode": a.mode, "variants": a.variants or [""], "seed": a.seed,
+                "n_train": a.n_train, "epochs": a.epochs, "out_dir": out,
+                "scheduler": a.scheduler, "n_workers": a.workers, "cache_dir": a.cache_dir,
+                "linger_s": -1.0, "progress": not a.no_progress})
+            try:
+                return proc.wait()
+            except KeyboardInterrupt:
+                launch.stop([proc])
+                return 130
+        sources, labels = training.load_sources(bags, (), a.location or None)
+        config = training.make_config(a.mode, a.seed, a.min_scenes or None, a.n_train or None,
+                                      a.epochs or None)
+        run = training.train(sources, config, training.parse_drivers(a.drivers),
+                             a.variants or None, a.scheduler, a.workers or None,
+                             not a.no_progress, a.cache_dir or None, labels)
+        paths = training.write_weights(run.result, out, training.run_summary(run, config))
+        print(f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
+              f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights files in {out}",
+              flush=True)
+        if a.data and a.report_modes:
+            from drivirl_nodes import report
+            runs = {}
+            for mode in a.report_modes:
+                if mode == a.mode:
+                    runs[mode] = run
+                else:
+                    cfg = training.make_config(mode, a.seed, a.min_scenes or None,
+                                               a.n_train or None, a.epochs or None)
+                    runs[mode] = training.train(sources, cfg, training.parse_drivers(a.drivers),
+                                                a.variants or None, a.scheduler,
+                                                a.workers or None, not a.no_progress,
+                                                a.cache_dir or None, labels)
+            path = report.write_report(runs, launch.ROOT / "reports" / name, name,
+                                       "drivirl.py train " + " ".join(argv))
+            print(f"[drivirl] report: {path}", flush=True)
+        return 0
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
