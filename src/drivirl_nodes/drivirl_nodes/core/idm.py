@@ -44,13 +44,18 @@ def idm_acceleration(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_lead: np.
     (np.inf where there is no leader); v_lead: leader speed [m/s] (ignored where gap is inf).
     """
     v = np.maximum(np.asarray(v, dtype=float), 0.0)
-    v0 = np.maximum(np.asarray(v0, dtype=float), 0.1)
+    ratio = v / np.maximum(v0, 0.1)
+    if p.delta == 4.0:          # the common case, without a general power
+        ratio *= ratio
+        ratio *= ratio
+    else:
+        ratio = ratio ** p.delta
     gap = np.asarray(gap, dtype=float)
-    free = p.a_max * (1.0 - (v / v0) ** p.delta)
     has_lead = np.isfinite(gap)
     s_star = idm_desired_gap(v, np.where(has_lead, v_lead, v), p)
-    interact = np.where(has_lead, (s_star / np.maximum(gap, 0.01)) ** 2, 0.0)
-    return np.clip(free - p.a_max * interact, -p.a_clip, p.a_clip)
+    q = np.where(has_lead, s_star / np.maximum(gap, 0.01), 0.0)
+    acc = p.a_max * (1.0 - ratio - q * q)
+    return np.minimum(np.maximum(acc, -p.a_clip), p.a_clip)
 
 
 # ---- MOBIL ---------------------------------------------------------------------------------
