@@ -920,7 +920,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--max-drivers", type=int, default=None,
                     help="evaluate at most N drivers (round-robin over sources, no pool-only)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
-    ap.add_argument("--workers", type=int, default=1, help="processes for the driver jobs")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="Dask LocalCluster worker processes for the driver jobs (1 = serial)")
+    ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")
     ap.add_argument("--cache-dir", default=None, help="feature buffer cache directory")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="write tables.md, rows.csv and weights here")
@@ -939,11 +941,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         ev, _ = eligible_drivers(sources, config)
         drivers = [driver_key(sources[si][0], vid) for si, vid in _round_robin(ev, a.max_drivers)]
 
-    if a.workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        with ProcessPoolExecutor(a.workers) as ex:
-            res = run_protocol(sources, config, drivers, a.variants,
-                               map_fn=lambda f, xs: ex.map(f, xs, chunksize=4),
+    if a.workers > 1 or a.scheduler:
+        # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
+        # imported here so the core itself stays free of the engine.
+        from drivirl_nodes.training import parallel_map
+        with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
+            res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
     else:
         res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
@@ -968,6 +971,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # run the package module (not __main__) so process-pool workers can unpickle its functions
+    # run the package module (not __main__) so Dask workers can unpickle its functions
     from drivirl_nodes.core import protocol as _protocol
     sys.exit(_protocol.main())

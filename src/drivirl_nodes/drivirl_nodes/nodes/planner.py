@@ -151,7 +151,9 @@ class PlannerNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, common.TOPIC_MARKERS, common.stream_qos(10))
         self.pub_diag = self.create_publisher(DiagnosticArray, common.TOPIC_DIAGNOSTICS, qos)
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
-        self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights, common.latched_qos())
+        # depth > 1: the trainer latches one message per driver plus the general set
+        self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights,
+                                 common.latched_qos(depth=100))
         if self.mode == "forecast":
             self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self.on_forecast,
                                      common.stream_qos(1000))
@@ -185,8 +187,11 @@ class PlannerNode(Node):
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
             return
+        # A driver id is the vehicle id, optionally qualified by its location ('i-80:54', as the
+        # trainer writes it when it pools several sources).
+        vid = w.driver_id.rpartition(":")[2]
         targets = [st for st in self.egos.values()
-                   if w.driver_id == str(st.ego) or (w.driver_id == "general" and not st.personalized)]
+                   if vid == str(st.ego) or (w.driver_id == "general" and not st.personalized)]
         if not targets:
             self.get_logger().info(f"weights for driver {w.driver_id!r}: not an ego here, ignored")
             return
