@@ -15,7 +15,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from drivirl_nodes import bagio, launch
 from drivirl_nodes.core import datasets, sources

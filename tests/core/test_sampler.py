@@ -13,7 +13,7 @@ from drivirl_nodes.core.sampler import (SamplingConfig, adjacent_centres, concat
 W = 3.6576
 
 
-def five_lanes() -> "Road":
+def five_lanes():
     """Five 12 ft lanes, lane 1 (leftmost) centred at y = 0, the others to the right (y < 0)."""
     return road_from_dict(dict(name="t5", length_m=1000.0, lanes=[
         dict(id=i + 1, y_centre_m=-i * W, width_m=W, x_start_m=0.0, x_end_m=1000.0)

@@ -173,6 +173,8 @@ def forecast_from_msg(msg) -> dict:
 def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
     """core.reward.RewardWeights -> RewardWeights message."""
     import yaml
+
+    from drivirl_nodes.core.reward import plain_data
     msg = RewardWeights()
     msg.header.stamp = stamp_from_seconds(t_s)
     msg.driver_id = str(w.driver_id)
@@ -182,7 +184,7 @@ def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
     summary = dict(w.summary or {})
     msg.training_scenes = int(summary.get("training_scenes", 0) or 0)
     msg.training_log_likelihood = float(summary.get("training_log_likelihood", 0.0) or 0.0)
-    msg.summary_yaml = yaml.safe_dump(_plain(summary), sort_keys=True)
+    msg.summary_yaml = yaml.safe_dump(plain_data(summary), sort_keys=True)
     return msg
 
 
@@ -198,19 +200,6 @@ def weights_from_msg(msg):
     summary = yaml.safe_load(msg.summary_yaml) if msg.summary_yaml else {}
     return CoreWeights(driver_id=str(msg.driver_id), feature_names=names, weights=w,
                        feature_scales=s, summary=summary or {})
-
-
-def _plain(obj):
-    """YAML-safe copy (numpy scalars/arrays -> Python)."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 # ---- CandidateSet ---------------------------------------------------------------------------------

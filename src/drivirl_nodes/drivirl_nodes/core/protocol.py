@@ -44,7 +44,7 @@ import json
 import sys
 import time
 import zlib
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -57,7 +57,7 @@ from .features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
 from .forecasting import scene_with_forecast
 from .irl import FeatureBuffer, IRLConfig, fit_maxent
 from .metrics import demo_log_likelihood, human_likeness, mean_std_ci, paired_t_test
-from .reward import RewardWeights, normalize, probabilities
+from .reward import RewardWeights, normalize, plain_data, probabilities
 from .road import Road
 from .sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
 from .scenes import extract_scenes, overlap_count, scene_starts, split_scenes
@@ -142,24 +142,9 @@ def is_short_source(tracks: TrackSet) -> bool:
     return str(tracks.location).startswith("commonroad")
 
 
-def _plain(obj: Any) -> Any:
-    """JSON-able form of configs (dataclasses, arrays) for hashing and summaries."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: _plain(getattr(obj, f.name)) for f in fields(obj)}
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def config_dict(config: ProtocolConfig) -> dict:
     """The config as plain JSON-able data."""
-    return _plain(config)
+    return plain_data(config)
 
 
 def _stable_int(*parts: Any) -> int:
@@ -294,7 +279,7 @@ def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) ->
     relevant = {"sampling": config.sampling, "environment": variant_environment(config, variant),
                 "seed": config.seed, "fde_at": config.fde_at, "kind": ROLLOUT_KIND[variant],
                 "forecast_model": config.forecast_model, "max_fde": config.max_demo_fde_m}
-    h.update(json.dumps(_plain(relevant), sort_keys=True, default=str).encode())
+    h.update(json.dumps(plain_data(relevant), sort_keys=True, default=str).encode())
     for s in scenes:
         _scene_digest(h, s)
     return h.hexdigest()

@@ -94,14 +94,18 @@ def probabilities(r: np.ndarray, temperature: float = 1.0, mask: np.ndarray | No
 
 
 # ---- YAML I/O ------------------------------------------------------------------------------
-def _plain(obj):
-    """Summary values as YAML-safe Python types."""
+def plain_data(obj):
+    """YAML/JSON-safe copy of summaries and configs: dataclasses, numpy arrays and scalars
+    become plain Python (the one helper for this; weights files, messages and config hashes)."""
+    from dataclasses import fields, is_dataclass
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: plain_data(getattr(obj, f.name)) for f in fields(obj)}
     if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
+        return {str(k): plain_data(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
+        return [plain_data(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
+        return plain_data(obj.tolist())
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
@@ -114,7 +118,7 @@ def save_weights(w: RewardWeights, path: str | Path) -> Path:
     doc = {"driver_id": str(w.driver_id), "feature_names": list(w.feature_names),
            "weights": [float(v) for v in np.asarray(w.weights, float)],
            "feature_scales": [float(v) for v in np.asarray(w.feature_scales, float)],
-           "summary": _plain(w.summary or {})}
+           "summary": plain_data(w.summary or {})}
     with open(p, "w") as fh:
         yaml.safe_dump(doc, fh, sort_keys=False)
     return p

@@ -11,7 +11,6 @@ speeds ascending within each lateral decision.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
