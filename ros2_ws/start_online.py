@@ -202,15 +202,7 @@ def main(argv: list[str]) -> int:
         status.close()
     if rec is not None:
         path = launch.ROOT / "bags" / bag
-        if (path / "metadata.yaml").exists():
-            from drivirl_nodes.bagio import open_reader
-            reader = open_reader(path)
-            counts = {c.topic: c.msgcount for c in reader.connections}
-            reader.close()
-            print(f"[drivirl] bag {path}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())),
-                  flush=True)
-        else:
-            print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+        if not launch.report_bag(path):
             rc = rc or 1
     return rc
 

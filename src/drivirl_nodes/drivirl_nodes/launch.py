@@ -60,3 +60,17 @@ def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
                 p.wait(timeout=max(0.1, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+
+
+def report_bag(path: Path) -> bool:
+    """Print what a recorded bag holds (one line); False when no complete bag is there."""
+    if not (Path(path) / "metadata.yaml").exists():
+        print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+        return False
+    from drivirl_nodes.bagio import open_reader
+    reader = open_reader(path)
+    counts = {c.topic: c.msgcount for c in reader.connections}
+    reader.close()
+    print(f"[drivirl] bag {path}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())),
+          flush=True)
+    return True

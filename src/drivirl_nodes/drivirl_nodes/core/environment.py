@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.signal import lfilter
 
 from .idm import ENV_IDM, IDMParams, idm_acceleration, idm_desired_gap
 from .road import Road
@@ -204,7 +205,68 @@ def _boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> np.ndarray:
 # ---- the vectorized rollout -------------------------------------------------------------------
 def _ego_rollout(scene: Scene, candidates: Candidates, cfg: EnvironmentConfig, S: int) -> dict:
     """Ego states of all candidates, time-major (S+1, M). The ego reacts to nobody, so it is
-    rolled out on its own, before the neighbours (loop over time steps only)."""
+    rolled out on its own, before the neighbours (loop over time steps only).
+
+    Fast form of :func:`_ego_rollout_general`: without the speed cap the speed is a linear
+    recurrence of the reference speeds alone (one filter call), x follows from the headings by a
+    cumulative sum, and tan(arctan(.)) cancels, so a step is ~15 operations on (M,) arrays.
+    Where the speed cap or the heading wrap could matter, the general form is used instead."""
+    M, dt = len(candidates), cfg.dt_s
+    Lw = cfg.wheelbase_factor * float(scene.ego_length)
+    x0, y0, h0, v0 = _initial_ego(scene, cfg)
+    kv, vmax = cfg.k_speed_1ps, cfg.ego_v_max_mps
+    vref = np.ascontiguousarray((np.diff(candidates.x[:, :S + 1], axis=1) / dt).T)  # (S, M)
+    R = {k: np.empty((S + 1, M)) for k in ("x", "y", "v", "h", "a", "d")}
+    V = R["v"]
+    V[0] = v0
+    if S:  # v_k = v_{k-1} + dt kv (vref_{k-1} - v_{k-1})
+        c = dt * kv
+        V[1:] = lfilter([c], [1.0, c - 1.0], vref, axis=0,
+                        zi=np.full((1, M), (1.0 - c) * v0))[0]
+    if S and float(V[:-1].max()) > vmax:
+        return _ego_rollout_general(scene, candidates, cfg, S)
+    A, D, X, Y, H = R["a"], R["d"], R["x"], R["y"], R["h"]
+    A[0], D[0], X[0], Y[0], H[0] = 0.0, 0.0, x0, y0, h0
+    np.subtract(vref, V[:-1], out=A[1:])
+    A[1:] *= kv
+    vs = np.maximum(V[:-1], cfg.min_speed_mps)                                    # (S, M)
+    g_lat = cfg.k_lateral_1ps / vs
+    g_h = cfg.k_heading_1ps / vs
+    evdt = V[:-1] * dt
+    yr = np.ascontiguousarray(candidates.y[:, :S + 1].T)                          # (S+1, M)
+    shm = math.sin(cfg.heading_ref_max_rad)   # clip before arcsin == clip of the reference
+    tsl = math.tan(cfg.steer_max_rad) / Lw    # tan(steer) / L clipped <=> steer clipped
+    U = D                                     # holds tan(steer) / L until the end
+    q, t = np.empty(M), np.empty(M)
+    mx, mn, sub, mul, add = np.maximum, np.minimum, np.subtract, np.multiply, np.add
+    for k in range(1, S + 1):
+        ey, eh, u = Y[k - 1], H[k - 1], U[k]
+        sub(yr[k], ey, out=q)
+        q *= g_lat[k - 1]
+        mx(q, -shm, out=q)
+        mn(q, shm, out=q)
+        np.arcsin(q, out=q)                   # heading reference
+        q -= eh
+        mul(q, g_h[k - 1], out=u)             # heading rate / speed
+        mx(u, -tsl, out=u)
+        mn(u, tsl, out=u)
+        mul(u, evdt[k - 1], out=t)
+        add(eh, t, out=H[k])
+        np.sin(eh, out=t)
+        t *= evdt[k - 1]
+        add(ey, t, out=Y[k])
+    if S and float(np.abs(H[:-1]).max()) + cfg.heading_ref_max_rad >= math.pi - 1e-6:
+        return _ego_rollout_general(scene, candidates, cfg, S)  # the wrap would have acted
+    X[1:] = np.cos(H[:-1]) * evdt
+    np.cumsum(X, axis=0, out=X)
+    U[1:] *= Lw
+    np.arctan(U[1:], out=U[1:])
+    return R
+
+
+def _ego_rollout_general(scene: Scene, candidates: Candidates, cfg: EnvironmentConfig,
+                         S: int) -> dict:
+    """The ego controller step by step, with the speed cap and the heading wrap."""
     M, dt = len(candidates), cfg.dt_s
     Lw = cfg.wheelbase_factor * float(scene.ego_length)
     yr = np.ascontiguousarray(candidates.y[:, :S + 1].T)                          # (S+1, M)
