@@ -3,8 +3,11 @@
 One cycle = sample 33 candidates + the human polynomial, reactive rollout (50 steps, IDM
 override chain) with >= 20 neighbours, features, linear reward and a log-sum-exp softmax.
 Prints per-stage and total median / p95 ms over the cycles, for a dense synthetic 5-lane scene
-(25 neighbours) and for the real I-80 scene with the most neighbours (when $DRIVIRL_DATA holds
-the data), the speed-up over the loop implementation, and the machine.
+(25 neighbours) and, when $DRIVIRL_DATA holds the data, for two real I-80 scenes: the one with
+the most neighbours (degenerate: every candidate, the human included, may crash at once) and a
+representative one, the scene with the most neighbours (>= 20) among those where the human
+candidate neither collides nor leaves the road; the speed-up over the loop implementation, and
+the machine.
 
   --synthetic   only the synthetic scene;   --real   only the real scene (data required)
   --buffer      also: build the feature buffer of one real I-80 driver (35 paper-mode scenes,
@@ -101,6 +104,19 @@ def densest(by_driver: dict[int, list]):
     return best
 
 
+def representative(by_driver: dict[int, list], road, min_neighbours: int = 20):
+    """The real scene with the most neighbours (>= min_neighbours) whose human candidate is not
+    terminated (no collision, not off-road) in the benchmark's environment; None if there is none."""
+    scfg, ecfg = SamplingConfig(), EnvironmentConfig()
+    order = sorted((s for ss in by_driver.values() for s in ss), key=lambda s: -s.n_neighbours)
+    for s in order:
+        if s.n_neighbours < min_neighbours:
+            return None
+        if not rollout(s, human_candidate(s, scfg), road, ecfg).terminated[0]:
+            return s
+    return None
+
+
 def stats(a: np.ndarray) -> str:
     return f"median {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f}"
 
@@ -130,7 +146,8 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int) -> dict:
     print(f"  overridden in >=1 candidate: {int(r.overridden.any((0, 2)).sum())} vehicles; "
           f"overridden (candidate, vehicle) pairs: {int(r.overridden[..., -1].sum())}; "
           f"candidates with an override: {int(r.overridden.any((1, 2)).sum())}; "
-          f"terminated: {int(r.terminated.sum())}; P(human)={p[-1]:.3f}")
+          f"terminated: {int(r.terminated.sum())} (human: {bool(r.terminated[-1])}, stop step "
+          f"{int(r.stop_step[-1])}); P(human)={p[-1]:.3f}")
     for _ in range(10):
         cycle()
     T = np.array([cycle()[1] for _ in range(cycles)]) * 1e3                  # (cycles, 5) ms
@@ -212,6 +229,13 @@ def main() -> None:
             print(f"(the densest real scene has only {sc.n_neighbours} neighbours)")
         bench_scene(sc, road, f"I-80 {sc.scene_id} (ego {sc.ego_id}, frame {sc.frame0}, the "
                     f"most neighbours)", args.cycles, args.loop_runs)
+        rep = representative(by_driver, road)
+        if rep is None:
+            print("\n(no real scene with >= 20 neighbours where the human candidate survives)")
+        else:
+            bench_scene(rep, road, f"I-80 {rep.scene_id} (ego {rep.ego_id}, frame {rep.frame0}, "
+                        f"representative: the most neighbours where the human does not crash)",
+                        args.cycles, args.loop_runs)
     if args.buffer:
         bench_buffer(trs, road, by_driver)
 

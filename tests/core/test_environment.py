@@ -207,3 +207,20 @@ def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
             assert_same(rollout(sc, c, road, cfg), rollout_loop(sc, c, road, cfg))
             checked += 1
     assert checked == 4
+
+
+def test_fast_ego_controller_equals_step_by_step_form():
+    """The fused ego controller (speed filter, cumulative x) equals the general step-by-step
+    form; above the speed cap the general form takes over and the cap binds."""
+    from drivirl_nodes.core.environment import _ego_rollout, _ego_rollout_general
+    road = five_lanes()
+    for v0, cfg in ((12.0, EnvironmentConfig()), (20.0, EnvironmentConfig.paper()),
+                    (29.0, EnvironmentConfig(ego_v_max_mps=30.0))):
+        sc = constant_velocity_scene((100.0, -2 * W, v0))
+        c = sample_candidates(sc, road)
+        S = c.steps
+        a, b = _ego_rollout(sc, c, cfg, S), _ego_rollout_general(sc, c, cfg, S)
+        for k in ("x", "y", "v", "h", "a", "d"):
+            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
+        assert np.abs(a["d"]).max() > 0.0 or v0 == 29.0
+    assert a["v"].max() < 30.0 + 5.0 * 0.1        # capped: at most one step of overshoot

@@ -162,11 +162,15 @@ def _log_arrays(scene: Scene, road: Road, S: int, config: EnvironmentConfig) -> 
     ly = np.where(p, scene.neighbour_y[:, :S + 1], 0.0)
     lvx = np.where(p, scene.neighbour_vx[:, :S + 1], 0.0)
     lvy = np.where(p, scene.neighbour_vy[:, :S + 1], 0.0)
-    idx = road.lane_index(lx, ly)
-    w_default = float(np.median(road.widths)) if len(road.lanes) else 3.66
-    c = np.where(idx >= 0, road.centres[np.clip(idx, 0, None)], ly) if len(road.lanes) else ly
-    w = np.where(idx >= 0, road.widths[np.clip(idx, 0, None)], w_default) if len(road.lanes) \
-        else np.full_like(ly, w_default)
+    if len(road.lanes):
+        idx = road.lane_index(lx, ly)
+        on = idx >= 0
+        ic = np.where(on, idx, 0)
+        widths = road.widths
+        c = np.where(on, road.centres[ic], ly)
+        w = widths[ic] if on.all() else np.where(on, widths[ic], float(np.median(widths)))
+    else:
+        c, w = ly, np.full_like(ly, 3.66)
     return dict(p=p, x=lx, y=ly, vx=lvx, heading=np.arctan2(lvy, lvx),
                 band_c=c, band_hw=w / 2.0 + config.lane_margin_m)
 
@@ -381,14 +385,17 @@ def _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm) -> np.ndarray:
 class _Pairs:
     """Overridden (candidate, neighbour) pairs: growable flat arrays plus per-step histories.
 
-    f rows: band centre, band half-width (current), x, v, y; hold rows: band at override;
-    hist (S+1, 3, cap): x, v, y per step; hh, ha (S+1, cap): heading, acceleration."""
+    f rows (the follower fields of a pair, current): band centre, band half-width, length,
+    desired speed, x, v, y; hold: band at override; des (S+1, cap): desired speed per step;
+    hist (S+1, 3, cap): x, v, y per step (from the override step on); hh (S+1, cap): heading."""
+
+    NAMES = ("m", "i", "kov", "f", "hold", "accdt", "des", "hist", "hh")
 
     def __init__(self, cap: int, S: int):
         self.m, self.i, self.kov = (np.zeros(cap, np.intp) for _ in range(3))
-        self.f, self.hold = np.zeros((5, cap)), np.zeros((2, cap))
-        self.acc, self.v0 = np.zeros(cap), np.zeros(cap)
-        self.hist, self.hh, self.ha = np.zeros((S + 1, 3, cap)), np.zeros((S + 1, cap)), \
+        self.f, self.hold = np.zeros((7, cap)), np.zeros((2, cap))
+        self.accdt = np.zeros(cap)
+        self.des, self.hist, self.hh = np.zeros((S + 1, cap)), np.zeros((S + 1, 3, cap)), \
             np.zeros((S + 1, cap))
 
     def reserve(self, n: int) -> None:
@@ -401,7 +408,7 @@ class _Pairs:
             out = np.zeros(a.shape[:-1] + (new,), a.dtype)
             out[..., :cap] = a
             return out
-        for name in ("m", "i", "kov", "f", "hold", "acc", "v0", "hist", "hh", "ha"):
+        for name in self.NAMES:
             setattr(self, name, grow(getattr(self, name)))
 
 
@@ -419,6 +426,10 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     be overridden at step k. Steps before the first possible override are skipped, and the loop
     ends once every candidate has certainly had its first event (off-road, or a collision with a
     vehicle that was still replaying then): nothing after it is kept.
+
+    The leader search of a step is one argmin over the followers' vehicles at state k, the ego
+    as column 0 (so it wins ties) and the neighbours as columns 1..N; the override test and the
+    IDM accelerations share one desired-gap evaluation.
     """
     _, M, N, _ = XVY.shape
     dt, p_idm = cfg.dt_s, cfg.idm
@@ -427,10 +438,11 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     LX, LY, LV, LH, LC, LHW = (np.ascontiguousarray(log[k].T) for k in
                                ("x", "y", "vx", "heading", "band_c", "band_hw"))  # (S+1, N)
     LP = np.ascontiguousarray(log["p"].T)
-    LOG5 = np.stack([LC, LHW, LX, LV, LY], axis=1)                               # (S+1, 5, N)
+    # per step, per neighbour: the follower fields (c, hw, length, desired speed, x, v, y)
+    LOG7 = np.stack([LC, LHW, np.broadcast_to(nl, LX.shape), LV, LX, LV, LY], axis=1)
+    LXn = np.where(LP, LX, np.nan)                                                # (S+1, N)
     EX, EY = R["x"], R["y"]                                                        # (S+1, M)
     EVX = R["v"] * np.cos(R["h"])                    # ego speed along x: its IDM leader speed
-    E3 = np.stack([EX, EY, EVX], axis=1)                                          # (S+1, 3, M)
     gate = _ego_gate(EX, EY, EVX, LX, LC, LHW, LV, LP, L_e, nl, p_idm)
     gate_any = gate.any((1, 2))
     if not gate_any.any():
@@ -445,14 +457,23 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     reach_u = p_idm.s0 + np.maximum(LV * p_idm.tau + LV * np.maximum(LV, 0.0) / sqab2, 0.0) \
         + (nl[None, :] + nl.max()) / 2                                            # (S+1, N)
     reach_u[LV < 0.0] = np.inf                       # (the bound needs v >= 0)
+    # the state at step k of every vehicle of every candidate: column 0 the ego, 1.. neighbours
+    ST = np.empty((3, M, N + 1))                     # x, v, y
+    E3 = np.stack([EX, EVX, EY], axis=1)                                          # (S+1, 3, M)
+    L3 = np.stack([LXn, np.where(LP, LV, np.nan), np.where(LP, LY, np.nan)], axis=1)
+    Lcol = np.concatenate([[L_e], nl])               # lengths of the columns
 
     lat_log = cfg.overridden_lateral == "log"
     v0_log = cfg.idm_v0 == "log"
-    OVR = np.zeros((M, N), bool)                     # overridden as of the previous step
+    tau, s0, a_max, a_clip, delta = p_idm.tau, p_idm.s0, p_idm.a_max, p_idm.a_clip, p_idm.delta
+    floor = p_idm.floor_dynamic_term
+    OVRx = np.zeros((M, N + 1), bool)                # overridden as of the previous step
+    OVRx[:, 0] = True                                # (the ego counts as a special leader)
+    NOVR = np.ones((M, N), bool)
     pr = _Pairs(min(M * N, 4 * M + 16), S)
-    ST = np.empty((3, M, N))                         # x, v, y of every vehicle at step k
     P = 0
     k_last = S
+    mx, mn, sub, mul, add = np.maximum, np.minimum, np.subtract, np.multiply, np.add
     for k in range(1, S + 1):
         if k == k_check:  # every candidate stopped before k if its event was with a replayer
             trusted = np.ones((M, N), bool)
@@ -464,78 +485,103 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
                 break
         if P == 0 and not gate_any[k]:
             continue
-        lpk, L5 = LP[k], LOG5[k]
-        lxk, lvk = L5[2], L5[3]
-        cand = gate[k].copy()
-        ST[:] = XVY[..., k]
+        L7 = LOG7[k]
+        ST[:, :, 0] = E3[k]
+        ST[:, :, 1:] = L3[k][:, None, :]
         if P:  # IDM step of the overridden pairs (acceleration from state k-1)
             m_, i_, pf = pr.m[:P], pr.i[:P], pr.f[:, :P]
-            v_old = pf[3].copy()
-            np.maximum(v_old + pr.acc[:P] * dt, 0.0, out=pf[3])
-            pr.ha[k, :P] = (pf[3] - v_old) / dt
-            pf[2] += v_old * dt
+            xvy = pf[4:]
+            t = pf[5] * dt
+            pf[4] += t
+            pf[5] += pr.accdt[:P]
+            mx(pf[5], 0.0, out=pf[5])
+            pf[3] = pr.des[k, :P]
             if lat_log:
-                lp_p = lpk[i_]
-                pf[4] = np.where(lp_p, LY[k, i_], pf[4])
+                lp_p = LP[k, i_]
+                pf[6] = np.where(lp_p, LY[k, i_], pf[6])
                 pr.hh[k, :P] = np.where(lp_p, LH[k, i_], 0.0)
-                pf[:2] = np.where(lp_p, L5[:2, i_], pr.hold[:, :P])
-            pr.hist[k, :, :P] = pf[2:]
-            ST[:, m_, i_] = pf[2:]
+                pf[:2] = np.where(lp_p, L7[:2, i_], pr.hold[:, :P])
+            pr.hist[k, :, :P] = xvy
+            ST[:, m_, i_ + 1] = xvy
             # replaying neighbours behind an overridden vehicle, in band, within reach
-            dq = pf[2][:, None] - lxk[None, :]                                   # (P, N)
-            ok = (dq > 0.0) & (dq < reach_u[k]) & lpk[None, :] & \
-                (np.abs(pf[4][:, None] - L5[0][None, :]) <= L5[1][None, :])
+            dq = pf[4][:, None] - LXn[k]                                          # (P, N)
+            ok = np.abs(pf[6][:, None] - L7[0]) <= L7[1]
+            ok &= dq > 0.0
+            ok &= dq < reach_u[k]
             qq, ii = np.nonzero(ok)
+            cand = gate[k].copy()
             cand[m_[qq], ii] = True
-            cand &= ~OVR
-        mc, ic = np.nonzero(cand)
-        if P + mc.size == 0:
-            continue
-        # full leader search for the followers (pairs first, then candidates) among the ego and
-        # every present neighbour of their candidate, at state k (absent vehicles are NaN)
-        if P:
-            mf, if_ = np.concatenate([m_, mc]), np.concatenate([i_, ic])
-            fc, fhw, fx, fv = np.concatenate([pf[:4], L5[:4, ic]], axis=1)
+            cand &= NOVR
+            mc, ic = np.nonzero(cand)
+            mf = np.concatenate([m_, mc])
+            FM = np.concatenate([pf[:6], L7[:6, ic]], axis=1)
         else:
-            mf, if_ = mc, ic
-            fc, fhw, fx, fv = L5[:4, ic]
-        G = ST[:, mf]                                                           # (3, F, N)
-        dn = G[0] - fx[:, None]
-        dn = np.where((dn > 0.0) & (np.abs(G[2] - fc[:, None]) <= fhw[:, None]), dn, np.inf)
+            mc, ic = np.nonzero(gate[k])
+            if mc.size == 0:
+                continue
+            mf = mc
+            FM = L7[:6, ic]
+        fc, fhw, fl, fdes, fx, fv = FM
+        # leader search at state k (absent vehicles are NaN; the follower itself has dn = 0)
+        G = ST[:, mf]                                                           # (3, F, N+1)
+        dn = sub(G[0], fx[:, None])
+        band = sub(G[2], fc[:, None])
+        np.abs(band, out=band)
+        okb = band <= fhw[:, None]
+        okb &= dn > 0.0
+        dn[~okb] = np.inf
         j = dn.argmin(1)
-        rows = np.arange(mf.size)
+        F = mf.size
+        rows = np.arange(F)
         dmin = dn[rows, j]
-        ex, ey, evx = E3[k][:, mf]
-        de_f = ex - fx
-        is_e = (de_f > 0.0) & (np.abs(ey - fc) <= fhw) & (de_f <= dmin)        # ego wins ties
-        d = np.where(is_e, de_f, dmin)
-        gap = d - (np.where(is_e, L_e, nl[j]) + nl[if_]) / 2                     # inf: no leader
-        v_lead = np.where(is_e, evx, G[1][rows, j])
+        gap = dmin - (Lcol[j] + fl) / 2                                          # inf: no leader
+        v_lead = G[1][rows, j]
+        # one desired gap for the override test and the IDM
+        dyn = fv * tau + fv * (fv - v_lead) / sqab2
+        if floor:
+            mx(dyn, 0.0, out=dyn)
+        sstar = dyn + s0
         # new overrides among the candidates (special = ego or overridden before step k)
-        spec = np.flatnonzero(is_e[P:] | OVR[mc, j[P:]])
-        n_new = 0
-        if spec.size:
-            sP = spec + P
-            nn = spec[gap[sP] < idm_desired_gap(fv[sP], v_lead[sP], p_idm)]
-            n_new = nn.size
+        nn = np.flatnonzero(OVRx[mc, j[P:]] & (gap[P:] < sstar[P:]))
+        n_new = nn.size
         if n_new:
-            mn, in_ = mc[nn], ic[nn]
+            mn_, in_ = mc[nn], ic[nn]
             pr.reserve(P + n_new)
             sl = slice(P, P + n_new)
-            pr.m[sl], pr.i[sl], pr.kov[sl] = mn, in_, k
-            pr.f[:, sl] = L5[:, in_]
-            pr.hold[:, sl] = L5[:2, in_]
-            pr.v0[sl] = lvk[in_]
-            OVR[mn, in_] = True
-            sel = np.concatenate([rows[:P], P + nn])
-            P += n_new
-            g, vl = gap[sel], v_lead[sel]
+            pr.m[sl], pr.i[sl], pr.kov[sl] = mn_, in_, k
+            pr.f[:, sl] = L7[:, in_]
+            pr.hold[:, sl] = L7[:2, in_]
+            v0 = L7[3, in_]
+            pr.des[:, sl] = np.where(LP[:, in_], LV[:, in_], v0) if v0_log else v0
+            pr.hist[k, :, sl] = L7[4:, in_]
+            OVRx[mn_, in_ + 1] = True
+            NOVR[mn_, in_] = False
+            if (v0 < 0.0).any():  # the IDM takes max(v, 0) (the override test does not)
+                vp = mx(fv, 0.0)
+                dyn = vp * tau + vp * (vp - v_lead) / sqab2
+                if floor:
+                    mx(dyn, 0.0, out=dyn)
+                sstar = dyn + s0
+                fv = vp
+        # IDM accelerations of the followers (kept for the overridden pairs), for k -> k+1
+        r = fv / mx(fdes, 0.1)
+        if delta == 4.0:
+            r *= r
+            r *= r
         else:
-            g, vl = gap[:P], v_lead[:P]
-        # IDM accelerations of all overridden pairs, applied during k -> k+1
-        i_, v0 = pr.i[:P], pr.v0[:P]
-        des = np.where(lpk[i_], lvk[i_], v0) if v0_log else v0
-        pr.acc[:P] = idm_acceleration(pr.f[3, :P], des, g, vl, p_idm)
+            r = r ** delta
+        qv = sstar / mx(gap, 0.01)
+        qv *= qv
+        acc = sub(1.0, r, out=r)
+        acc -= qv
+        acc *= a_max
+        mx(acc, -a_clip, out=acc)
+        mn(acc, a_clip, out=acc)
+        acc *= dt
+        pr.accdt[:P] = acc[:P]
+        if n_new:
+            pr.accdt[P:P + n_new] = acc[P + nn]
+            P += n_new
     if P == 0:
         return k_last
     # overridden (and present) from kov on; simulated states after kov (at kov: the log)
@@ -544,9 +590,15 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     sim = (t[None, :] > pr.kov[:P, None]) & (t[None, :] <= k_last)
     Nb["o"][m_, i_] = on
     Nb["p"][m_, i_] |= on
-    XVY[:, m_, i_] = np.where(sim, np.moveaxis(pr.hist[:, :, :P], 0, -1), XVY[:, m_, i_])
-    for key, h in (("h", pr.hh), ("acc", pr.ha)):
-        Nb[key][m_, i_] = np.where(sim, h[:, :P].T, Nb[key][m_, i_])
+    hist = np.moveaxis(pr.hist[:, :, :P], 0, -1)                                  # (3, P, S+1)
+    XVY[:, m_, i_] = np.where(sim, hist, XVY[:, m_, i_])
+    ha = np.zeros((P, S + 1))
+    ha[:, 1:] = np.diff(hist[1], axis=1) / dt
+    Nb["acc"][m_, i_] = np.where(sim, ha, Nb["acc"][m_, i_])
+    if lat_log:
+        Nb["h"][m_, i_] = np.where(sim, pr.hh[:, :P].T, Nb["h"][m_, i_])
+    else:
+        Nb["h"][m_, i_] = np.where(sim, 0.0, Nb["h"][m_, i_])
     return k_last
 
 

@@ -55,18 +55,29 @@ class _Ctx:
         ego's lane band (|dy| < ego width), centre-to-centre (P15)."""
         if "front" not in self._cache:
             r = self.r
+            if r.neighbour_x.shape[1] == 0:
+                z = np.zeros(r.x.shape)
+                self._cache["front"], self._cache["rear"] = z, z.copy()
+                return self._cache["front"], self._cache["rear"]
             pres = r.neighbour_present
-            dx = r.neighbour_x - r.x[:, None, :]
-            same = pres & (np.abs(r.neighbour_y - r.y[:, None, :]) < r.ego_width)
-            d_front = np.where(same & (dx > 0), dx, np.inf).min(1) if dx.shape[1] \
-                else np.full(r.x.shape, np.inf)
+            dx = r.neighbour_x - r.x[:, None, :]                                   # (M, N, S+1)
+            same = np.abs(r.neighbour_y - r.y[:, None, :])
+            same = np.less(same, r.ego_width, out=np.empty(dx.shape, bool))
+            same &= pres
+            ahead = dx > 0
+            ahead &= same
+            d_front = np.where(ahead, dx, np.inf).min(1)
             v_e = r.vx
             front = np.where(np.isfinite(d_front) & (v_e >= RISK_MIN_SPEED_MPS),
                              np.exp(-d_front / np.maximum(v_e, _EPS)), 0.0)
-            vj = np.where(pres, r.neighbour_v, 0.0)
-            thw_r = np.where(same & (dx < 0) & (vj >= RISK_MIN_SPEED_MPS),
-                             -dx / np.maximum(vj, _EPS), np.inf)
-            thw_r = thw_r.min(1) if dx.shape[1] else np.full(r.x.shape, np.inf)
+            # behind, faster than the minimum speed (absent vehicles are masked by ``same``)
+            vj = r.neighbour_v
+            behind = dx < 0
+            behind &= same
+            behind &= vj >= RISK_MIN_SPEED_MPS
+            np.negative(dx, out=dx)
+            thw_r = np.divide(dx, np.maximum(vj, _EPS), out=np.full(dx.shape, np.inf),
+                              where=behind).min(1)
             rear = np.where(np.isfinite(thw_r), np.exp(-thw_r), 0.0)
             self._cache["front"], self._cache["rear"] = front, rear
         return self._cache["front"], self._cache["rear"]

@@ -117,70 +117,68 @@ def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
 
 
 # ---- polynomials ---------------------------------------------------------------------------
-def _deriv_row(power: np.ndarray, order: int, T: np.ndarray) -> np.ndarray:
-    """d^order/dt^order of t^power at T: (M, len(power))."""
-    p = power.astype(float)
-    fac = np.ones_like(p)
-    for j in range(order):
-        fac = fac * np.maximum(p - j, 0.0)
-    expo = np.maximum(p - order, 0.0)
-    return fac[None, :] * T[:, None] ** expo[None, :]
-
-
-def _end_system(head: np.ndarray, orders: tuple[int, ...], targets: np.ndarray, T: np.ndarray,
-                n_coeff: int) -> np.ndarray:
-    """Coefficients (M, n_coeff): c_0..c_{h-1} = head, the rest solved so that the end
-    derivatives of the listed orders equal ``targets`` (M, len(orders)) at t = T."""
-    M, h = head.shape
-    free = np.arange(h, n_coeff)
-    fixed = np.arange(h)
-    A = np.stack([_deriv_row(free, o, T) for o in orders], axis=1)          # (M, r, r)
-    known = np.stack([(_deriv_row(fixed, o, T) * head).sum(-1) for o in orders], axis=1)
-    tail = np.linalg.solve(A, (targets - known)[..., None])[..., 0]
-    return np.concatenate([head, tail], axis=1)
-
-
 def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
 
-    All arguments broadcast to (M,). End position is free (quartic, 2x2 systems).
+    All arguments broadcast to (M,). End position is free (quartic; the 2x2 end system solved
+    in closed form: c3 = (3 dv - T da) / (3 T^2), c4 = (T da - 2 dv) / (4 T^3) with dv, da the
+    end speed/acceleration not reached by the head).
     """
     x0, vx0, ax0, vxe, axe, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
                                                       for a in (x0, vx0, ax0, vxe, axe, T)))
-    head = np.stack([x0, vx0, ax0 / 2.0], axis=1)
-    return _end_system(head, (1, 2), np.stack([vxe, axe], axis=1), T, 5)
+    dv = vxe - vx0 - ax0 * T
+    da = axe - ax0
+    out = np.empty(x0.shape + (5,))
+    out[:, 0], out[:, 1], out[:, 2] = x0, vx0, ax0 / 2.0
+    out[:, 3] = (3.0 * dv - T * da) / (3.0 * T * T)
+    out[:, 4] = (T * da - 2.0 * dv) / (4.0 * T ** 3)
+    return out
 
 
 def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
-    """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T (3x3)."""
+    """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T (the 3x3
+    end system in closed form)."""
     y0, vy0, ay0, ye, vye, aye, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
                                                           for a in (y0, vy0, ay0, ye, vye, aye, T)))
-    head = np.stack([y0, vy0, ay0 / 2.0], axis=1)
-    return _end_system(head, (0, 1, 2), np.stack([ye, vye, aye], axis=1), T, 6)
+    c2 = ay0 / 2.0
+    dp = ye - (y0 + vy0 * T + c2 * T * T)      # end residuals of the head
+    dv = (vye - (vy0 + 2.0 * c2 * T)) * T
+    da = (aye - 2.0 * c2) * T * T
+    out = np.empty(y0.shape + (6,))
+    out[:, 0], out[:, 1], out[:, 2] = y0, vy0, c2
+    out[:, 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / T ** 3
+    out[:, 4] = (-15.0 * dp + 7.0 * dv - da) / T ** 4
+    out[:, 5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / T ** 5
+    return out
 
 
-def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
-    """Evaluate the ``order``-th derivative of the polynomials (M, n) at times t (S,) -> (M, S)."""
-    n = coeff.shape[1]
+def _basis(t: np.ndarray, n: int, order: int) -> np.ndarray:
+    """(n, S) values of d^order/dt^order t^p at t, p = 0..n-1."""
     powers = np.arange(n)
     fac = np.ones(n)
     for j in range(order):
         fac = fac * np.maximum(powers - j, 0)
     expo = np.maximum(powers - order, 0)
-    basis = fac[:, None] * np.asarray(t, float)[None, :] ** expo[:, None]   # (n, S)
-    return coeff @ basis
+    return fac[:, None] * np.asarray(t, float)[None, :] ** expo[:, None]
+
+
+def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
+    """Evaluate the ``order``-th derivative of the polynomials (M, n) at times t (S,) -> (M, S)."""
+    return coeff @ _basis(t, coeff.shape[1], order)
 
 
 def _build(coeff_x: np.ndarray, coeff_y: np.ndarray, target_vx, target_y, lateral,
            config: SamplingConfig, is_human: bool) -> Candidates:
     t = np.arange(config.steps + 1) * config.dt_s
     M = coeff_x.shape[0]
+    nx, ny = coeff_x.shape[1], coeff_y.shape[1]
+    b = [_basis(t, max(nx, ny), o) for o in range(3)]   # one basis per order for x and y
     return Candidates(
         target_vx=np.asarray(target_vx, float), target_y=np.asarray(target_y, float),
         lateral=np.asarray(lateral, dtype=np.int8), t=t,
-        x=poly_eval(coeff_x, t), y=poly_eval(coeff_y, t),
-        vx=poly_eval(coeff_x, t, 1), vy=poly_eval(coeff_y, t, 1),
-        ax=poly_eval(coeff_x, t, 2), ay=poly_eval(coeff_y, t, 2),
+        x=coeff_x @ b[0][:nx], y=coeff_y @ b[0][:ny],
+        vx=coeff_x @ b[1][:nx], vy=coeff_y @ b[1][:ny],
+        ax=coeff_x @ b[2][:nx], ay=coeff_y @ b[2][:ny],
         coeff_x=coeff_x, coeff_y=coeff_y, is_human=np.full(M, is_human))
 
 
