@@ -52,7 +52,9 @@ def test_i80_replay_record_matches_reader(tmp_path, i80_path):
 
 
 def test_commonroad_replay_record_matches_reader(tmp_path, commonroad_paths):
-    for i, path in enumerate(commonroad_paths[:3]):
+    chosen = commonroad_paths[::3]                      # 9 of the 27 scenarios (process start-up bound)
+    assert len(chosen) >= 9
+    for i, path in enumerate(chosen):
         bag, rep = replay_and_record(tmp_path, str(path), bag=f"bag{i}")
         assert rep.returncode == 0, rep.stderr
         _check_bag_equals_tracks(bag, sources.load_source(path).tracks)
