@@ -6,21 +6,12 @@ import pytest
 
 from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene, rollout,
                                             rollout_loop)
-from drivirl_nodes.core.road import road_from_dict
+from tests.core.straight_roads import W, five_lanes, pick
 from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates, human_candidate,
                                         sample_candidates)
 
-W = 3.6576
 
 
-def five_lanes():
-    return road_from_dict(dict(name="t5", length_m=1000.0, lanes=[
-        dict(id=i + 1, y_centre_m=-i * W, width_m=W, x_start_m=0.0, x_end_m=1000.0)
-        for i in range(5)]))
-
-
-def pick(c, lateral, vx):
-    return c.subset(np.flatnonzero((c.lateral == lateral) & np.isclose(c.target_vx, vx))[:1])
 
 
 def test_no_neighbours_keep_lane_tracks_reference():

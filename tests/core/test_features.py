@@ -10,20 +10,11 @@ from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_
 from drivirl_nodes.core.features import (COLLISION, FEATURE_NAMES, FEATURES, INTERACTION,
                                          average_displacement_error, compute_features,
                                          final_displacement_error, step_features)
-from drivirl_nodes.core.road import road_from_dict
+from tests.core.straight_roads import W, five_lanes, pick
 from drivirl_nodes.core.sampler import human_candidate, sample_candidates
 
-W = 3.6576
 
 
-def five_lanes():
-    return road_from_dict(dict(name="t5", length_m=1000.0, lanes=[
-        dict(id=i + 1, y_centre_m=-i * W, width_m=W, x_start_m=0.0, x_end_m=1000.0)
-        for i in range(5)]))
-
-
-def pick(c, lateral, vx):
-    return c.subset(np.flatnonzero((c.lateral == lateral) & np.isclose(c.target_vx, vx))[:1])
 
 
 def test_registry_order():

@@ -5,19 +5,12 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.environment import constant_velocity_scene
-from drivirl_nodes.core.road import road_from_dict
+from tests.core.straight_roads import W, five_lanes
 from drivirl_nodes.core.sampler import (SamplingConfig, adjacent_centres, concat_candidates,
                                         human_candidate, poly_eval, quartic_longitudinal,
                                         quintic_lateral, sample_candidates)
 
-W = 3.6576
 
-
-def five_lanes():
-    """Five 12 ft lanes, lane 1 (leftmost) centred at y = 0, the others to the right (y < 0)."""
-    return road_from_dict(dict(name="t5", length_m=1000.0, lanes=[
-        dict(id=i + 1, y_centre_m=-i * W, width_m=W, x_start_m=0.0, x_end_m=1000.0)
-        for i in range(5)]))
 
 
 def test_quartic_boundary_conditions():

@@ -473,7 +473,7 @@ def _reactive_neighbours(scene: Scene, log: dict, R: dict, cfg: EnvironmentConfi
     pr = _Pairs(min(M * N, 4 * M + 16), S)
     P = 0
     k_last = S
-    mx, mn, sub, mul, add = np.maximum, np.minimum, np.subtract, np.multiply, np.add
+    mx, mn, sub = np.maximum, np.minimum, np.subtract
     for k in range(1, S + 1):
         if k == k_check:  # every candidate stopped before k if its event was with a replayer
             trusted = np.ones((M, N), bool)
@@ -662,26 +662,21 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
                         off_k)
 
 
-def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
-    """:func:`_finish` for :func:`rollout`: the same stop steps and freezing, in place, on arrays
-    that are NaN where absent already (E: (M, S+1) views, Nb: (M, N, S+1), maybe read-only)."""
-    M = hit_k.shape[0]
+def _events(hit, hit_k, off_k, S):
+    """First event per candidate: (stop (M,), rows, (collided, offroad, collision_with))."""
     ev_k = hit_k | off_k
     any_ev = ev_k.any(1)
     stop = np.where(any_ev, ev_k.argmax(1), S)
-    rows = np.arange(M)
+    rows = np.arange(hit_k.shape[0])
     collided = any_ev & hit_k[rows, stop]
     offroad = any_ev & off_k[rows, stop] & ~collided
     collision_with = np.where(collided, hit[rows, :, stop].argmax(-1) if hit.shape[1] else -1, -1)
-    E = {k: np.array(v) for k, v in E.items()}
-    Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
-    if (stop < S).any():  # freeze: after the stop step, the stop-step values (accelerations 0)
-        after = np.arange(S + 1)[None, :] > stop[:, None]                          # (M, S+1)
-        for k, a in E.items():
-            np.copyto(a, 0.0 if k in ("a", "d") else a[rows, stop][:, None], where=after)
-        after = after[:, None, :]
-        for k, a in Nb.items():
-            np.copyto(a, 0.0 if k == "acc" else a[rows, :, stop][:, :, None], where=after)
+    return stop, rows, (collided, offroad, collision_with)
+
+
+def _assemble(scene, cfg, S, E, Nb, stop, events) -> Rollout:
+    """The Rollout of ego arrays E (M, S+1) and neighbour arrays Nb (M, N, S+1)."""
+    collided, offroad, collision_with = events
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E["x"], y=E["y"], vx=E["v"], heading=E["h"],
         ax_long=E["a"], steer=E["d"], neighbour_x=Nb["x"], neighbour_y=Nb["y"],
@@ -694,18 +689,27 @@ def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
         neighbour_width=np.asarray(scene.neighbour_width, float))
 
 
+def _finish_fast(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
+    """:func:`_finish` for :func:`rollout`: the same stop steps and freezing, in place, on arrays
+    that are NaN where absent already (E: (M, S+1) views, Nb: (M, N, S+1), maybe read-only)."""
+    stop, rows, events = _events(hit, hit_k, off_k, S)
+    E = {k: np.array(v) for k, v in E.items()}
+    Nb = {k: (v if v.flags.writeable else v.copy()) for k, v in Nb.items()}
+    if (stop < S).any():  # freeze: after the stop step, the stop-step values (accelerations 0)
+        after = np.arange(S + 1)[None, :] > stop[:, None]                          # (M, S+1)
+        for k, a in E.items():
+            np.copyto(a, 0.0 if k in ("a", "d") else a[rows, stop][:, None], where=after)
+        after = after[:, None, :]
+        for k, a in Nb.items():
+            np.copyto(a, 0.0 if k == "acc" else a[rows, :, stop][:, :, None], where=after)
+    return _assemble(scene, cfg, S, E, Nb, stop, events)
+
+
 def _finish(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
     """Stop steps, freezing after the first event, and the Rollout.
 
     E: ego arrays (M, S+1); Nb: neighbour arrays (M, N, S+1) (may be read-only views)."""
-    M = hit_k.shape[0]
-    ev_k = hit_k | off_k
-    any_ev = ev_k.any(1)
-    stop = np.where(any_ev, ev_k.argmax(1), S)
-    rows = np.arange(M)
-    collided = any_ev & hit_k[rows, stop]
-    offroad = any_ev & off_k[rows, stop] & ~collided
-    collision_with = np.where(collided, hit[rows, :, stop].argmax(-1) if hit.shape[1] else -1, -1)
+    stop, _rows, events = _events(hit, hit_k, off_k, S)
     E = {k: np.array(v) for k, v in E.items()}
     Nb = {k: np.array(v) for k, v in Nb.items()}
     st = np.flatnonzero(stop < S)
@@ -721,16 +725,7 @@ def _finish(scene, cfg, S, E, Nb, hit, hit_k, off_k) -> Rollout:
     pres = Nb["p"]
     for k in ("x", "y", "v", "h"):
         Nb[k][~pres] = np.nan
-    return Rollout(
-        t=np.arange(S + 1) * cfg.dt_s, x=E["x"], y=E["y"], vx=E["v"], heading=E["h"],
-        ax_long=E["a"], steer=E["d"], neighbour_x=Nb["x"], neighbour_y=Nb["y"],
-        neighbour_v=Nb["v"], neighbour_heading=Nb["h"], neighbour_present=pres,
-        overridden=Nb["o"], neighbour_accel=Nb["acc"],
-        collided=collided, offroad=offroad, stop_step=stop.astype(int),
-        collision_with=collision_with.astype(int),
-        ego_length=float(scene.ego_length), ego_width=float(scene.ego_width),
-        neighbour_length=np.asarray(scene.neighbour_length, float),
-        neighbour_width=np.asarray(scene.neighbour_width, float))
+    return _assemble(scene, cfg, S, E, Nb, stop, events)
 
 
 # ---- the straightforward reference implementation ---------------------------------------------
