@@ -50,7 +50,35 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def resolve_or_fit(a, source: str) -> str:
+def fail(line: str) -> None:
+    """One line on stderr, exit code 2 (as the nodes and the other commands do on bad input)."""
+    print(line, file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
+def check_source(a, source: str):
+    """Load the source once and check every ego drives in the replayed window, so a wrong path
+    or a wrong --ego stops here with one line (not after starting four nodes / a silent run
+    with 0 plans). Returns the loaded source (reused by --fit-weights)."""
+    import numpy as np
+
+    from drivirl_nodes.core import sources
+    from drivirl_nodes.core.errors import DrivirlError
+    try:
+        src = sources.load_source(source or None)
+        window = sources.select(src.tracks, start_offset_s=a.start, duration_s=a.duration)
+    except DrivirlError as exc:
+        fail(f"error: {exc}")
+    ids = np.unique(window.vehicle_id)
+    missing = [e for e in a.ego if e not in set(ids.tolist())]
+    if missing:
+        sample = ", ".join(str(int(i)) for i in ids[:12]) + (", ..." if len(ids) > 12 else "")
+        fail(f"error: ego {' '.join(map(str, missing))} not in {src.label} (window start "
+             f"{a.start:g} s, duration {a.duration or 'all'} s); {len(ids)} vehicles there: {sample}")
+    return src
+
+
+def resolve_or_fit(a, source: str, src=None) -> str:
     """The weights directory to use; fits quick weights for egos without any (--fit-weights)."""
     from drivirl_nodes.core.errors import ConfigError
     from drivirl_nodes.core.reward import resolve_weights_path, save_weights
@@ -75,7 +103,7 @@ def resolve_or_fit(a, source: str) -> str:
     for ego in a.ego:                      # keep the found ones, fit the missing ones
         if ego not in missing:
             shutil.copy(resolve_weights_path(a.weights_dir, ego), out / f"{ego}.yaml")
-    src = sources.load_source(source or None)
+    src = src or sources.load_source(source or None)
     for ego in missing:
         print(f"[drivirl] QUICK START: fitting weights for ego {ego} in-process (max-ent IRL on "
               f"its training scenes of {src.label}); not the trainer's weights", flush=True)
@@ -150,7 +178,8 @@ def main(argv: list[str]) -> int:
     source = a.source or a.data
     if not source:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
-    weights_dir = resolve_or_fit(a, source)
+    src = check_source(a, source)
+    weights_dir = resolve_or_fit(a, source, src)
     bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
     mode = a.mode.replace("-", "_")
     procs = []

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -38,12 +39,29 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _empty_bag(path: Path) -> bool:
+    """True when the closed bag at ``path`` holds no message (an unclosed one is kept)."""
+    if not (path / "metadata.yaml").exists():
+        return not any(path.iterdir())
+    try:
+        from drivirl_nodes.bagio import open_reader
+        reader = open_reader(path)
+        n = sum(c.msgcount for c in reader.connections)
+        reader.close()
+        return n == 0
+    except Exception:  # noqa: BLE001 - unreadable = nothing worth keeping
+        return True
+
+
 def main(argv: list[str]) -> int:
     a = parse(argv)
     source = a.source or a.data
     synthetic = not source
     bag = a.bag or datetime.now().strftime("replay_%Y%m%d_%H%M%S")
     label = "synthetic (drivirl generated, not NGSIM)" if synthetic else f"NGSIM-derived: {source}"
+    if source and not Path(source).expanduser().exists():
+        print(f"error: {source}: file not found", file=sys.stderr, flush=True)
+        return 2
     print(f"[drivirl] source: {label}", flush=True)
     procs = []
     rec = None
@@ -59,7 +77,7 @@ def main(argv: list[str]) -> int:
             "wait_for_subscribers": 0 if a.no_record else 1})
         procs.append(rep)
         rc = rep.wait()
-        if rc != 0:
+        if rc not in (0, 2):  # 2: bad input, the node has printed its one "error:" line
             print(f"[drivirl] replay exited with code {rc}", file=sys.stderr)
     except KeyboardInterrupt:
         rc = 130
@@ -68,6 +86,10 @@ def main(argv: list[str]) -> int:
         launch.stop(procs)
     if rec is not None:
         path = Path(a.bags_dir or launch.ROOT / "bags") / bag
+        if rc == 2:  # bad input: nothing was replayed; drop the empty bag instead of reporting it
+            if path.is_dir() and _empty_bag(path):
+                shutil.rmtree(path, ignore_errors=True)
+            return rc
         if not launch.report_bag(path):
             rc = rc or 1
     return rc

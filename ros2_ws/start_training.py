@@ -65,7 +65,10 @@ def record(source: str, bag: Path) -> Path:
     finally:
         launch.stop([rec])
     if rep.returncode != 0:
-        raise DrivirlError(f"replay of {source} failed: {rep.stderr.strip().splitlines()[-1:]}")
+        import shutil
+        shutil.rmtree(bag, ignore_errors=True)   # nothing (useful) was recorded
+        last = (rep.stderr.strip().splitlines() or [f"exit code {rep.returncode}"])[-1]
+        raise DrivirlError(f"replay of {source} failed: {last.removeprefix('error: ')}")
     print(f"[drivirl] recorded {source} -> {bag}", flush=True)
     return bag
 

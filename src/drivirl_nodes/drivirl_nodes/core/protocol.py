@@ -53,6 +53,7 @@ import pandas as pd
 
 from .baselines import baseline_fde
 from .environment import EnvironmentConfig, Rollout, rollout
+from .errors import ConfigError, DataError, DrivirlError
 from .features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
 from .forecasting import scene_with_forecast
 from .irl import FeatureBuffer, IRLConfig, fit_maxent
@@ -613,7 +614,7 @@ def _resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
                 out.append((si, int(d)))
                 hit = True
         if not hit:
-            raise ValueError(f"driver {d!r} is in none of the sources")
+            raise ConfigError(f"driver {d!r} is in none of the sources", field="drivers")
     return out
 
 
@@ -863,7 +864,7 @@ def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, R
     from .datasets import commonroad_files, data_dir, i80_file
     root = data_dir(data)
     if root is None:
-        raise FileNotFoundError(f"data directory not found: {data}")
+        raise DataError("data directory not found", path=str(data))
     out: list[tuple[TrackSet, Road]] = []
     if which in ("i80", "all") and i80_file(root).exists():
         from .sources import load_source
@@ -874,7 +875,7 @@ def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, R
         for p in commonroad_files(root):
             out.append(read_commonroad(p))
     if not out:
-        raise FileNotFoundError(f"no {which} data in {root}")
+        raise DataError(f"no {which} data in the directory", path=str(root))
     return out
 
 
@@ -955,7 +956,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def cli(argv: list[str] | None = None) -> int:
+    """``main`` with bad input (wrong --data, unknown --drivers, unreadable data) as one line."""
+    try:
+        return main(argv)
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
 if __name__ == "__main__":
     # run the package module (not __main__) so Dask workers can unpickle its functions
     from drivirl_nodes.core import protocol as _protocol
-    sys.exit(_protocol.main())
+    sys.exit(_protocol.cli())

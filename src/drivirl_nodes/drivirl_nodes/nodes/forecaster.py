@@ -95,8 +95,9 @@ class ForecasterNode(Node):
 
     def close(self) -> None:
         if self.times_ms:
-            self.get_logger().info(f"{self.published} forecasts, median "
-                                   f"{np.median(self.times_ms):.1f} ms")
+            # print, not the ROS logger: after Ctrl-C the context (and /rosout) is already gone
+            print(f"[forecaster] {self.published} forecasts, median "
+                  f"{np.median(self.times_ms):.1f} ms", flush=True)
 
 
 def main(args=None) -> int:

@@ -45,6 +45,11 @@ def stamp_offset(cls) -> bool:
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("drivirl_recorder")
+        self.stopping = False
+        # Catch SIGINT/SIGTERM before the bag file exists: a stop during start-up then still
+        # closes a complete (empty) bag instead of leaving an unreadable stub.
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
         p = self.declare_parameter
         name = p("bag_name", "").value or datetime.now().strftime("drivirl_%Y%m%d_%H%M%S")
         bags_dir = Path(p("bags_dir", "").value or BAGS_DIR)
@@ -58,8 +63,8 @@ class RecorderNode(Node):
         self.bag = bagio.BagWriter(self.path, custom_data=meta)
         self.subs = {}
         self._has_stamp = {}
+        self.last_stamp_ns = None   # latest stamp of a stamped message (sim time during replay)
         self.last_rx = time.monotonic()
-        self.stopping = False
         self.discover()
         self.create_timer(0.2, self.discover)
         self.get_logger().info(f"recording to {self.path} ({'all topics' if self.all_topics else ', '.join(self.topics)})")
@@ -94,24 +99,28 @@ class RecorderNode(Node):
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def on_message(self, topic: str, raw: bytes) -> None:
-        """Log time = the message's own stamp (Header/Time first), else the node clock."""
+        """Log time = the message's own stamp (Header/Time first), else the latest such stamp
+        seen on any topic (so unstamped /markers stay on the replay's time line), else the
+        node clock."""
         if self.bag.closed:
             return
         if self._has_stamp[topic] and len(raw) >= 12:
             sec = int.from_bytes(raw[4:8], "little" if raw[1] else "big", signed=True)
             nsec = int.from_bytes(raw[8:12], "little" if raw[1] else "big")
             t_ns = sec * 1_000_000_000 + nsec
+            self.last_stamp_ns = t_ns
+        elif self.last_stamp_ns is not None:
+            t_ns = self.last_stamp_ns
         else:
             t_ns = self.get_clock().now().nanoseconds
         self.bag.write(topic, t_ns, raw)
         self.last_rx = time.monotonic()
 
+    def _on_signal(self, _sig, _frm) -> None:
+        self.stopping = True
+
     def run(self) -> None:
         """Spin until SIGINT/SIGTERM, then drain delivered messages and close the bag."""
-        def stop(_sig, _frm):
-            self.stopping = True
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
         while not self.stopping and rclpy.ok():
             rclpy.spin_once(self, timeout_sec=0.1)
         t_end = time.monotonic() + 10.0

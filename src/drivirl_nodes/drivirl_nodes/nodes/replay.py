@@ -20,6 +20,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from drivirl_nodes import conversions as cv
 from drivirl_nodes.core import sources
+from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
 
@@ -36,6 +37,8 @@ class ReplayNode(Node):
         self.duration_s = float(p("duration_s", 0.0).value)
         self.vehicle_ids = [int(v) for v in p("vehicle_ids", [0]).value if int(v) != 0]
         self.rate = float(p("rate", 1.0).value)
+        if not self.rate >= 0:  # also NaN; a negative rate would stream without flow control
+            raise ConfigError(f"rate must be >= 0 (0 = as fast as acknowledged), got {self.rate:g}")
         self.loop = bool(p("loop", False).value)
         self.wait_for_subscribers = int(p("wait_for_subscribers", 0).value)
         self.wait_timeout_s = float(p("wait_timeout_s", 30.0).value)
