@@ -52,11 +52,7 @@ def main(argv: list[str]) -> int:
         sources, labels = training.load_sources(a.bag, a.data, a.location or None)
         runs = {}
         for mode in a.modes:
-            cfg = training.make_config(mode, a.seed, a.min_scenes or None, a.n_train or None,
-                                       a.epochs or None)
-            runs[mode] = training.train(sources, cfg, training.parse_drivers(a.drivers),
-                                        a.variants or None, a.scheduler, a.workers or None,
-                                        not a.no_progress, a.cache_dir or None, labels)
+            runs[mode], cfg = training.train_cli(sources, labels, mode, a)
             if a.weights_out:
                 training.write_weights(runs[mode].result, f"{a.weights_out}/{mode}",
                                        training.run_summary(runs[mode], cfg))

@@ -98,11 +98,7 @@ def main(argv: list[str]) -> int:
                 launch.stop([proc])
                 return 130
         sources, labels = training.load_sources(bags, (), a.location or None)
-        config = training.make_config(a.mode, a.seed, a.min_scenes or None, a.n_train or None,
-                                      a.epochs or None)
-        run = training.train(sources, config, training.parse_drivers(a.drivers),
-                             a.variants or None, a.scheduler, a.workers or None,
-                             not a.no_progress, a.cache_dir or None, labels)
+        run, config = training.train_cli(sources, labels, a.mode, a)
         paths = training.write_weights(run.result, out, training.run_summary(run, config))
         print(f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
               f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights files in {out}",
@@ -111,15 +107,7 @@ def main(argv: list[str]) -> int:
             from drivirl_nodes import report
             runs = {}
             for mode in a.report_modes:
-                if mode == a.mode:
-                    runs[mode] = run
-                else:
-                    cfg = training.make_config(mode, a.seed, a.min_scenes or None,
-                                               a.n_train or None, a.epochs or None)
-                    runs[mode] = training.train(sources, cfg, training.parse_drivers(a.drivers),
-                                                a.variants or None, a.scheduler,
-                                                a.workers or None, not a.no_progress,
-                                                a.cache_dir or None, labels)
+                runs[mode] = run if mode == a.mode else training.train_cli(sources, labels, mode, a)[0]
             path = report.write_report(runs, launch.ROOT / "reports" / name, name,
                                        "drivirl.py train " + " ".join(argv))
             print(f"[drivirl] report: {path}", flush=True)

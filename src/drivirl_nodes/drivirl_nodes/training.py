@@ -419,6 +419,16 @@ def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = Non
     return replace(cfg, irl=irl)
 
 
+def train_cli(sources, labels, mode: str, a) -> tuple[TrainingRun, object]:
+    """One training run of the startup scripts from their shared command-line options ``a``
+    (seed, min_scenes, n_train, epochs, drivers, variants, scheduler, workers, no_progress,
+    cache_dir). Returns the run and its ProtocolConfig."""
+    cfg = make_config(mode, a.seed, a.min_scenes or None, a.n_train or None, a.epochs or None)
+    run = train(sources, cfg, parse_drivers(a.drivers), a.variants or None, a.scheduler,
+                a.workers or None, not a.no_progress, a.cache_dir or None, labels)
+    return run, cfg
+
+
 def run_summary(run: TrainingRun, config) -> dict:
     """What goes into every weights file's summary about the run."""
     return {"mode": config.mode, "seed": int(config.seed), "sources": list(run.labels),
