@@ -55,3 +55,21 @@ def test_kill9_leaves_every_complete_chunk_readable(tmp_path, i80_path):
     frames = np.array([s.frame for s in snaps])
     assert 20 <= len(frames) < 601
     assert np.array_equal(frames, np.arange(frames[0], frames[0] + len(frames))), "no hole"
+
+
+def test_loop_continues_time_and_frames(tmp_path, i80_path):
+    """--loop: the second pass continues the clock and the frame numbers (no jump back)."""
+    rec = launch.start("recorder", {"bag_name": "loop", "bags_dir": str(tmp_path)}, quiet=True)
+    rep = launch.start("replay", {"source": str(i80_path), "rate": 0.0, "wait_for_subscribers": 1,
+                                  "duration_s": 3.0, "loop": True, "markers_hz": 0.0}, quiet=True)
+    try:
+        time.sleep(8.0)
+    finally:
+        launch.stop([rep])
+        launch.stop([rec])
+    snaps = bagio.read_snapshots(tmp_path / "loop")
+    frames = np.array([s.frame for s in snaps])
+    stamps = np.array([s.t_s for s in snaps])
+    assert len(frames) > 60, "more than one pass of the 30-frame window"
+    assert np.all(np.diff(frames) == 1)
+    assert np.allclose(np.diff(stamps), 0.1, atol=1e-6)

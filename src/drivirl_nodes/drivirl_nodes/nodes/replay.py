@@ -110,16 +110,26 @@ class ReplayNode(Node):
 
     def run(self) -> None:
         self._wait_for_subscribers()
+        n_pass = 0
         while True:
-            self._play_once()
+            self._play_once(n_pass)
             if not self.loop:
                 break
+            n_pass += 1
         self.get_logger().info(f"streaming ended: {self.published} snapshots published")
         self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
         self.get_logger().info(f"replay finished: {self.published} snapshots published")
 
-    def _play_once(self) -> None:
+    def _play_once(self, n_pass: int = 0) -> None:
+        """One pass over the frames. Looped passes continue time and frame numbers (each pass
+        shifted by the window's length), so /clock never jumps back and consumers that reject
+        stale frames keep working."""
         period = self.dt_s / self.rate if self.rate > 0 else 0.0
+        if n_pass and self.messages:
+            span = self.snapshots[-1].frame - self.snapshots[0].frame + 1
+            for s, msg in zip(self.snapshots, self.messages):
+                msg.frame = s.frame + n_pass * span
+                msg.header.stamp = cv.stamp_from_seconds(s.t_s + n_pass * span * self.dt_s)
         self.get_logger().info("streaming started")
         t_start = time.monotonic()
         next_marker = 0.0
@@ -134,7 +144,7 @@ class ReplayNode(Node):
             self.pub_clock.publish(Clock(clock=stamp))
             self.pub_traffic.publish(msg)
             self.published += 1
-            if self.rate == 0 and (i + 1) % self.ack_window == 0:
+            if self.rate == 0 and self.published % self.ack_window == 0:
                 # As fast as the subscribers take it: never more unacknowledged messages in
                 # flight than half the queue (DDS acks arrive with the writer's heartbeats).
                 self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
