@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.core.textfiles import write_text
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.ngsim import EXPORT_COLUMNS, STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.scenes import extract_scenes, scene_at
@@ -25,13 +26,7 @@ def _write(path: Path, rows: list[str], sep: str = ",", header: bool = False) ->
     rows = [sep.join(r.split(",")) for r in rows]
     if header:
         rows = [sep.join(STANDARD_COLUMNS)] + rows
-    text = "\n".join(rows) + "\n"
-    if path.suffix == ".gz":
-        with gzip.open(path, "wt") as fh:
-            fh.write(text)
-    else:
-        path.write_text(text)
-    return path
+    return write_text(path, "\n".join(rows) + "\n")
 
 
 def _raises(path: Path, line: int | None, column: str | None, *words: str,

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.core.textfiles import write_text
 from drivirl_nodes.core.ngsim import (EXPORT_COLUMNS, STANDARD_COLUMNS, detect_format,
                                       normalize_location, read_ngsim)
 
@@ -27,12 +28,7 @@ def i80_ref(i80_path: Path) -> pd.DataFrame:
 
 
 def _write(path: Path, text: str) -> Path:
-    if path.suffix == ".gz":
-        with gzip.open(path, "wt") as fh:
-            fh.write(text)
-    else:
-        path.write_text(text)
-    return path
+    return write_text(path, text)
 
 
 def _export_rows(lines: list[str], location: str, id_offset: int = 0) -> list[str]:

@@ -75,6 +75,14 @@ def parse_md_table(text: str, title: str) -> list[list[str]]:
 
 
 # ---- figures -----------------------------------------------------------------------------------
+
+def _save(fig, path: str | Path) -> Path:
+    """Write a figure as PNG (110 dpi) and free it."""
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    _agg().close(fig)
+    return p
+
 def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path: str | Path,
                          title: str = "") -> Path:
     """Fig. 5-like: mean log-likelihood, feature difference and training HL per epoch.
@@ -106,10 +114,7 @@ def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
@@ -127,10 +132,7 @@ def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str =
     ax.set_title(title or "Human likeness on held-out scenes (dotted: paper means)", fontsize=10)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np.ndarray,
@@ -176,10 +178,7 @@ def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 # ---- assembly ------------------------------------------------------------------------------------
