@@ -36,7 +36,7 @@ COMMANDS = {
     "online": ("script", WS / "start_online.py"),
     "train": ("script", WS / "start_training.py"),
     "report": ("script", WS / "start_report.py"),
-    "protocol": ("module", "drivirl_nodes.core.protocol"),
+    "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
     "test": ("module", "pytest"),
 }
 BENCHES = {p.stem.replace("bench_", ""): p for p in sorted((ROOT / "tests" / "bench").glob("bench_*.py"))}

@@ -22,7 +22,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from drivirl_nodes import launch
+from drivirl_nodes.ros import launch
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "online_weights"
 
@@ -62,7 +62,7 @@ def check_source(a, source: str):
     with 0 plans). Returns the loaded source (reused by --fit-weights)."""
     import numpy as np
 
-    from drivirl_nodes.core import sources
+    from drivirl_nodes.pipeline import sources
     from drivirl_nodes.core.errors import DrivirlError
     try:
         src = sources.load_source(source or None)
@@ -92,12 +92,12 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     if not missing:
         return a.weights_dir
     if not a.fit_weights:
-        from drivirl_nodes.nodes.planner import HOW_TO_GET_WEIGHTS
+        from drivirl_nodes.ros.nodes.planner import HOW_TO_GET_WEIGHTS
         sys.exit(f"[drivirl] no weights for ego(s) {missing} in {a.weights_dir} (neither <id>.yaml "
                  f"nor general.yaml): {HOW_TO_GET_WEIGHTS}")
     import shutil
-    from drivirl_nodes import online
-    from drivirl_nodes.core import sources
+    from drivirl_nodes.pipeline import online
+    from drivirl_nodes.pipeline import sources
     out = CACHE / datetime.now().strftime("%Y%m%d_%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     for ego in a.ego:                      # keep the found ones, fit the missing ones
@@ -121,7 +121,7 @@ class Status:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from drivirl_nodes.nodes import common
+        from drivirl_nodes.ros.nodes import common
         rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("drivirl_online_status")
         self.values: dict[int, dict] = {}

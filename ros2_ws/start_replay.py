@@ -18,7 +18,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from drivirl_nodes import launch
+from drivirl_nodes.ros import launch
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -44,7 +44,7 @@ def _empty_bag(path: Path) -> bool:
     if not (path / "metadata.yaml").exists():
         return not any(path.iterdir())
     try:
-        from drivirl_nodes.bagio import open_reader
+        from drivirl_nodes.io.bagio import open_reader
         reader = open_reader(path)
         n = sum(c.msgcount for c in reader.connections)
         reader.close()

@@ -16,7 +16,8 @@ import argparse
 import sys
 from datetime import datetime
 
-from drivirl_nodes import launch, report, training
+from drivirl_nodes.ros import launch
+from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.core.errors import DrivirlError
 
 

@@ -23,7 +23,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from drivirl_nodes import launch, training
+from drivirl_nodes.ros import launch
+from drivirl_nodes.pipeline import training
 from drivirl_nodes.core.errors import DrivirlError
 
 
@@ -104,7 +105,7 @@ def main(argv: list[str]) -> int:
               f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights files in {out}",
               flush=True)
         if a.data and a.report_modes:
-            from drivirl_nodes import report
+            from drivirl_nodes.pipeline import report
             runs = {}
             for mode in a.report_modes:
                 runs[mode] = run if mode == a.mode else training.train_cli(sources, labels, mode, a)[0]

@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
 
-from drivirl_nodes.core import datasets  # noqa: E402
+from drivirl_nodes.pipeline import datasets  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -23,10 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_no
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 
-from drivirl_nodes import launch, online  # noqa: E402
-from drivirl_nodes.core import datasets, sources  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
+from drivirl_nodes.pipeline import online  # noqa: E402
+from drivirl_nodes.pipeline import datasets, sources  # noqa: E402
 from drivirl_nodes.core.reward import save_weights  # noqa: E402
-from drivirl_nodes.nodes import common  # noqa: E402
+from drivirl_nodes.ros.nodes import common  # noqa: E402
 
 
 def run_once(src_path: str, ego: int, weights_dir: str, rate: float, duration_s: float,

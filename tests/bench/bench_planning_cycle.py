@@ -74,7 +74,8 @@ def synthetic(seed: int = 1):
 
 def load_i80():
     """(tracks, road) of the I-80 file, or None when $DRIVIRL_DATA does not hold it."""
-    from drivirl_nodes.core import datasets, tracks
+    from drivirl_nodes.pipeline import datasets
+    from drivirl_nodes.core import tracks
     from drivirl_nodes.core.road import load_road
     root = datasets.data_dir()
     if root is None:

@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 
-from drivirl_nodes import bagio, launch
-from drivirl_nodes.core import datasets, sources
+from drivirl_nodes.io import bagio
+from drivirl_nodes.ros import launch
+from drivirl_nodes.pipeline import datasets, sources
 
 
 def run_once(source: str, rate: float, duration: float, tmp: Path, name: str) -> dict:

@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
 
-from drivirl_nodes import training  # noqa: E402
-from drivirl_nodes.core import datasets, protocol  # noqa: E402
-from drivirl_nodes.core.sources import load_source  # noqa: E402
+from drivirl_nodes.pipeline import training  # noqa: E402
+from drivirl_nodes.pipeline import datasets, protocol  # noqa: E402
+from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
 
 
 def weights_of(result) -> dict:

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from drivirl_nodes.core import protocol as P
+from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.features import FEATURE_NAMES

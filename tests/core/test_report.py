@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from drivirl_nodes import report, training
+from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.core.reward import load_weights
-from drivirl_nodes.core.sources import load_source
+from drivirl_nodes.pipeline.sources import load_source
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from drivirl_nodes import launch
+from drivirl_nodes.ros import launch
 
 
 def replay_and_record(tmp_path: Path, source: str, *, rate: float = 0.0, extra: dict | None = None,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivirl_nodes import conversions as cv
+from drivirl_nodes.io import conversions as cv
 
 TYPES = ["TrafficSnapshot", "TrafficForecast", "Trajectory", "CandidateSet", "RewardWeights",
          "RoadDescription"]

@@ -53,7 +53,7 @@ def test_every_type_roundtrips_through_a_bag(tmp_path, empty):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from drivirl_nodes import bagio
+    from drivirl_nodes.io import bagio
     items = [(f"/probe/{t}", f"drivirl_msgs/msg/{t}", 1_000_000_000 + i, sample(t, empty=empty))
              for i, t in enumerate(TYPES)]
     bag = bagio.write_messages(tmp_path / "bag", items)
@@ -82,7 +82,8 @@ def test_recorder_node_records_every_type_full_and_empty(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from drivirl_nodes import bagio, launch
+    from drivirl_nodes.io import bagio
+    from drivirl_nodes.ros import launch
     topics = [f"/probe/{t}" for t in TYPES]
     rec = launch.start("recorder", {"bag_name": "probe", "bags_dir": str(tmp_path), "topics": topics},
                        quiet=True)

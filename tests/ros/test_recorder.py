@@ -10,7 +10,8 @@ import yaml
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes import bagio, launch  # noqa: E402
+from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
 
 
 def _start_pair(tmp_path, source, rate, name):

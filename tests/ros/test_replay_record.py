@@ -6,8 +6,8 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes import bagio  # noqa: E402
-from drivirl_nodes.core import sources  # noqa: E402
+from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.pipeline import sources  # noqa: E402
 from tests.ros.helpers import replay_and_record  # noqa: E402
 
 

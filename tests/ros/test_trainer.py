@@ -21,11 +21,13 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes import bagio, launch, report, training  # noqa: E402
-from drivirl_nodes.core import protocol  # noqa: E402
+from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
+from drivirl_nodes.pipeline import report, training  # noqa: E402
+from drivirl_nodes.pipeline import protocol  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
-from drivirl_nodes.core.sources import load_source  # noqa: E402
+from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
 from tests.ros.helpers import replay_and_record  # noqa: E402
 
 DRIVERS = [1, 2, 4]          # I-80 vehicles with enough scenes in both modes
@@ -141,7 +143,7 @@ def test_trainer_node_publishes_latched_weights(i80_bag, tmp_path):
     from drivirl_msgs.msg import RewardWeights
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from drivirl_nodes.conversions import weights_from_msg
+    from drivirl_nodes.io.conversions import weights_from_msg
     out = tmp_path / "w"
     proc = launch.start("trainer", {"bags": [str(i80_bag)], "drivers": ["1", "2"], "mode": "clean",
                                     "variants": ["proposed"], "scheduler": "serial",
@@ -205,7 +207,7 @@ def _unknown_type_bag(path: Path) -> Path:
 
 
 def test_bad_bags_one_line_errors_and_truncated_trains(tmp_path, i80_path, i80_bag):
-    from drivirl_nodes import conversions as cv
+    from drivirl_nodes.io import conversions as cv
     from drivirl_nodes.core.road import load_road
     trunc = _truncated_bag(tmp_path, str(i80_path))
     bd = training.load_bag(trunc)

@@ -21,7 +21,7 @@ import yaml
 
 from .errors import ConfigError
 
-ROADS_DIR = Path(__file__).resolve().parents[4] / "config" / "roads"
+from drivirl_nodes.paths import ROADS_DIR  # noqa: E402
 DRIVABLE_KINDS = ("main", "auxiliary")
 LANE_KINDS = ("main", "auxiliary", "on_ramp", "off_ramp")
 

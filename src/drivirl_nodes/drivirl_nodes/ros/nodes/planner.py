@@ -36,15 +36,16 @@ from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from drivirl_nodes import conversions as cv
-from drivirl_nodes import launch, online
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.ros import launch
+from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import load_weights, resolve_weights_path
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import SamplingConfig
-from drivirl_nodes.nodes import common
+from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
                               TrafficSnapshot, Trajectory)
 

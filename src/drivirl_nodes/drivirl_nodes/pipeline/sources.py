@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataError
-from .road import Road, load_road
-from .types import TrackSet
+from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.road import Road, load_road
+from drivirl_nodes.core.types import TrackSet
 
 
 @dataclass
@@ -39,25 +39,25 @@ def load_source(path: str | Path | None = None, location: str | None = None, *,
                 seed: int = 0, synthetic_duration_s: float = 180.0) -> Source:
     """Tracks + road for a source path (see module doc). DataError on bad input."""
     if path is None or str(path) == "":
-        from . import synthetic
+        from drivirl_nodes.core import synthetic
         p = synthetic.default_source(seed=seed, duration_s=synthetic_duration_s)
-        from .tracks import load_tracks
+        from drivirl_nodes.core.tracks import load_tracks
         tracks = load_tracks(p, location="us-101")
         tracks.synthetic = True
         return Source(tracks, load_road("us-101"), f"{synthetic.SYNTHETIC_LABEL}, seed {seed}", True)
     p = Path(path).expanduser()
     if p.is_dir():
-        from .datasets import i80_file
+        from drivirl_nodes.pipeline.datasets import i80_file
         if not i80_file(p).exists():
             raise DataError("directory holds no known trajectory file", path=str(p))
         p = i80_file(p)
     if not p.exists():
         raise DataError("file not found", path=str(p))
     if p.suffix.lower() == ".xml":
-        from .commonroad import read_commonroad
+        from drivirl_nodes.core.commonroad import read_commonroad
         tracks, road = read_commonroad(p)
         return Source(tracks, road, f"CommonRoad {p.name}", False)
-    from .tracks import load_tracks
+    from drivirl_nodes.core.tracks import load_tracks
     loc = _location_for(p, location)
     tracks = load_tracks(p, location=loc)
     road_name = loc or tracks.location

@@ -24,7 +24,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from drivirl_nodes.core.protocol import PAPER_FIG7
+from drivirl_nodes.pipeline.protocol import PAPER_FIG7
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
@@ -192,7 +192,7 @@ def _source_of(run, key: str):
 
 def candidate_figure(run, key: str, path: Path, mode: str) -> dict | None:
     """Fig. 6 for one driver: its first held-out scene, personalized proposed weights."""
-    from drivirl_nodes.core import protocol
+    from drivirl_nodes.pipeline import protocol
     from drivirl_nodes.core.reward import probabilities, rewards
     res = run.result
     w = res.personalized.get(key, {}).get("proposed")
@@ -240,7 +240,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                  command: str = "", n_candidate_drivers: int = 3) -> Path:
     """Write report.md, metrics.json, drivers_<mode>.csv and the PNG figures for the
     TrainingRuns of each protocol mode ({'clean': run, 'paper': run}); returns report.md."""
-    from drivirl_nodes.core import protocol
+    from drivirl_nodes.pipeline import protocol
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"name": name, "modes": {}}

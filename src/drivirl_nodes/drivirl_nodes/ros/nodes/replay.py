@@ -18,10 +18,10 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
-from drivirl_nodes import conversions as cv
-from drivirl_nodes.core import sources
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.pipeline import sources
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.nodes import common
+from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
 
 

@@ -51,18 +51,18 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from .baselines import baseline_fde
-from .environment import EnvironmentConfig, Rollout, rollout
-from .errors import ConfigError, DataError, DrivirlError
-from .features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
-from .forecasting import scene_with_forecast
-from .irl import FeatureBuffer, IRLConfig, fit_maxent
-from .metrics import demo_log_likelihood, human_likeness, mean_std_ci, paired_t_test
-from .reward import RewardWeights, normalize, plain_data, probabilities
-from .road import Road
-from .sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
-from .scenes import extract_scenes, overlap_count, scene_starts, split_scenes
-from .types import HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.core.baselines import baseline_fde
+from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
+from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
+from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
+from drivirl_nodes.core.forecasting import scene_with_forecast
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
+from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness, mean_std_ci, paired_t_test
+from drivirl_nodes.core.reward import RewardWeights, normalize, plain_data, probabilities
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
+from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
+from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
@@ -861,17 +861,17 @@ def format_tables(result: ProtocolResult) -> str:
 # ---- CLI --------------------------------------------------------------------------------------
 def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, Road]]:
     """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory."""
-    from .datasets import commonroad_files, data_dir, i80_file
+    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
     root = data_dir(data)
     if root is None:
         raise DataError("data directory not found", path=str(data))
     out: list[tuple[TrackSet, Road]] = []
     if which in ("i80", "all") and i80_file(root).exists():
-        from .sources import load_source
+        from drivirl_nodes.pipeline.sources import load_source
         src = load_source(i80_file(root))
         out.append((src.tracks, src.road))
     if which in ("commonroad", "all"):
-        from .commonroad import read_commonroad
+        from drivirl_nodes.core.commonroad import read_commonroad
         for p in commonroad_files(root):
             out.append(read_commonroad(p))
     if not out:
@@ -893,8 +893,8 @@ def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """python -m drivirl_nodes.core.protocol --data DIR [--mode paper|clean] ... (prints tables)."""
-    ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.core.protocol",
+    """python -m drivirl_nodes.pipeline.protocol --data DIR [--mode paper|clean] ... (prints tables)."""
+    ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.protocol",
                                  description="Run the paper's IRL protocol on real data.")
     ap.add_argument("--data", required=True, help="data directory ($DRIVIRL_DATA layout)")
     ap.add_argument("--mode", choices=("paper", "clean"), default="clean")
@@ -930,7 +930,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.workers > 1 or a.scheduler:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
         # imported here so the core itself stays free of the engine.
-        from drivirl_nodes.training import parallel_map
+        from drivirl_nodes.pipeline.training import parallel_map
         with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
             res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
@@ -943,7 +943,7 @@ def main(argv: Sequence[str] | None = None) -> int:
              f"{a.workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
     print(text)
     if a.out:
-        from .reward import save_weights
+        from drivirl_nodes.core.reward import save_weights
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "tables.md").write_text(text)
@@ -967,5 +967,5 @@ def cli(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     # run the package module (not __main__) so Dask workers can unpickle its functions
-    from drivirl_nodes.core import protocol as _protocol
+    from drivirl_nodes.pipeline import protocol as _protocol
     sys.exit(_protocol.cli())

@@ -17,12 +17,12 @@ import time
 import numpy as np
 from rclpy.node import Node
 
-from drivirl_nodes import conversions as cv
-from drivirl_nodes import online
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
-from drivirl_nodes.nodes import common
+from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 
 MODELS = ("idm_mobil", "constant_velocity")

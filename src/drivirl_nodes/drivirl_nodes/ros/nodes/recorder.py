@@ -21,13 +21,13 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from drivirl_nodes import bagio
-from drivirl_nodes.nodes import common
+from drivirl_nodes.io import bagio
+from drivirl_nodes.ros.nodes import common
 
 DEFAULT_TOPICS = [common.TOPIC_CLOCK, common.TOPIC_TRAFFIC, common.TOPIC_ROAD, common.TOPIC_FORECAST,
                   common.TOPIC_CANDIDATES, common.TOPIC_PLAN, common.TOPIC_MARKERS,
                   common.TOPIC_WEIGHTS, common.TOPIC_DIAGNOSTICS]
-BAGS_DIR = Path(__file__).resolve().parents[4] / "bags"
+from drivirl_nodes.paths import BAGS_DIR  # noqa: E402
 
 
 def message_class(msgtype: str):

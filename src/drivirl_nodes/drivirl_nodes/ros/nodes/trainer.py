@@ -25,11 +25,11 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from drivirl_msgs.msg import RewardWeights
-from drivirl_nodes import conversions as cv
-from drivirl_nodes import training
-from drivirl_nodes.nodes import common
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.pipeline import training
+from drivirl_nodes.ros.nodes import common
 
-WEIGHTS_DIR = Path(__file__).resolve().parents[4] / "config" / "weights"
+from drivirl_nodes.paths import WEIGHTS_DIR  # noqa: E402
 
 
 class TrainerNode(Node):

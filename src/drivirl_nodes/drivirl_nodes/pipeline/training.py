@@ -32,7 +32,7 @@ from drivirl_nodes.core.types import TrackSet
 
 ROAD_TOPIC = "/road"
 TRAFFIC_TOPIC = "/traffic"
-PKG_PARENT = Path(__file__).resolve().parents[1]   # src/drivirl_nodes (for Dask workers' path)
+PKG_PARENT = Path(__file__).resolve().parents[2]   # src/drivirl_nodes (for Dask workers' path)
 
 
 # ---- bags ------------------------------------------------------------------------------------
@@ -59,7 +59,7 @@ def _one_line(exc: object) -> str:
 
 def _bag_road(reader, path: Path):
     """Last RoadDescription on /road, or None when the bag has no /road topic."""
-    from drivirl_nodes.conversions import road_from_msg
+    from drivirl_nodes.io.conversions import road_from_msg
     conns = [c for c in reader.connections if c.topic == ROAD_TOPIC]
     if not conns:
         return None
@@ -98,7 +98,7 @@ def load_bag(path: str | Path, location: str | None = None,
 
     ``location`` overrides the road: ``load_road(location)`` instead of the bag's ``/road``.
     """
-    from drivirl_nodes import bagio
+    from drivirl_nodes.io import bagio
     p = Path(path)
     if not p.exists():
         raise DataError("bag not found", path=str(p))
@@ -157,7 +157,7 @@ def load_bag(path: str | Path, location: str | None = None,
 def load_sources(bags: Sequence[str | Path] = (), data: Sequence[str | Path] = (),
                  location: str | None = None) -> tuple[list[tuple[TrackSet, Road]], list[str]]:
     """(sources, labels) from bags and/or source files (``core.sources.load_source``)."""
-    from drivirl_nodes.core import sources as core_sources
+    from drivirl_nodes.pipeline import sources as core_sources
     out, labels = [], []
     for b in bags:
         bd = load_bag(b, location)
@@ -278,7 +278,7 @@ def general_histories(jobs_out: list[dict], config, variants) -> dict[str, tuple
     run_protocol does (same pooled buffers in the same order, same IRL config)."""
     from dataclasses import replace
 
-    from drivirl_nodes.core import protocol
+    from drivirl_nodes.pipeline import protocol
     from drivirl_nodes.core.irl import fit_maxent
     out = {}
     for v in variants:
@@ -299,7 +299,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     """
     import time
 
-    from drivirl_nodes.core import protocol
+    from drivirl_nodes.pipeline import protocol
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
     jobs_out: list[dict] = []
     t0 = time.perf_counter()
@@ -406,7 +406,7 @@ def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = Non
     """ProtocolConfig preset ('paper' | 'clean') with the run's seed (split, noise, IRL init)."""
     from dataclasses import replace
 
-    from drivirl_nodes.core.protocol import ProtocolConfig
+    from drivirl_nodes.pipeline.protocol import ProtocolConfig
     if mode not in ("paper", "clean"):
         raise ValueError(f"mode must be 'paper' or 'clean', not {mode!r}")
     kw: dict = {"seed": int(seed)}

@@ -18,7 +18,7 @@ import numpy as np
 
 from drivirl_nodes.core.errors import DataError
 
-MSGS_DIR = Path(__file__).resolve().parents[2] / "drivirl_msgs" / "msg"
+from drivirl_nodes.paths import MSGS_DIR  # noqa: E402
 TRAFFIC_TOPIC = "/traffic"
 SNAPSHOT_TYPE = "drivirl_msgs/msg/TrafficSnapshot"
 CHUNK_MAX_AGE_S = 1.0  # close (and flush) the open chunk at least this often
@@ -252,7 +252,7 @@ def read_snapshots(path: str | Path, topic: str = TRAFFIC_TOPIC):
 
     DataError when the bag has no such topic, or the topic carries another type.
     """
-    from drivirl_nodes.conversions import snapshot_from_msg
+    from drivirl_nodes.io.conversions import snapshot_from_msg
     reader = open_reader(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]

@@ -1,6 +1,6 @@
 """Process wiring for the startup scripts (our stand-in for ``ros2 launch``).
 
-Each node runs as its own OS process: ``python -m drivirl_nodes.nodes.<node> --ros-args
+Each node runs as its own OS process: ``python -m drivirl_nodes.ros.nodes.<node> --ros-args
 --params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGINT, then SIGTERM,
 then SIGKILL, waiting between steps, so nodes close their files cleanly.
 """
@@ -16,13 +16,13 @@ from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[3]
-CONFIG = ROOT / "config"
+from drivirl_nodes.paths import CONFIG_DIR as CONFIG  # noqa: E402
+from drivirl_nodes.paths import PROJECT_ROOT as ROOT  # noqa: E402
 
 
 def node_command(node: str, overrides: dict | None = None, node_name: str | None = None) -> list[str]:
     """Command line of one node with its YAML config and parameter overrides."""
-    cmd = [sys.executable, "-m", f"drivirl_nodes.nodes.{node}", "--ros-args"]
+    cmd = [sys.executable, "-m", f"drivirl_nodes.ros.nodes.{node}", "--ros-args"]
     cfg = CONFIG / f"{node}.yaml"
     if cfg.exists():
         cmd += ["--params-file", str(cfg)]
@@ -67,7 +67,7 @@ def report_bag(path: Path) -> bool:
     if not (Path(path) / "metadata.yaml").exists():
         print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
         return False
-    from drivirl_nodes.bagio import open_reader
+    from drivirl_nodes.io.bagio import open_reader
     reader = open_reader(path)
     counts = {c.topic: c.msgcount for c in reader.connections}
     reader.close()

@@ -1,0 +1,1 @@
+"""The thin ROS 2 shell: nodes, QoS, parameters, markers, process supervision. Only this layer imports rclpy."""
