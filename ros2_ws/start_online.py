@@ -47,6 +47,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=0.0, help="replay duration [s], 0 = all")
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
     ap.add_argument("--no-record", action="store_true")
+    launch.add_foxglove_args(ap)
     return ap.parse_args(argv)
 
 
@@ -200,6 +201,10 @@ def main(argv: list[str]) -> int:
             procs.append(launch.start("forecaster", {"ego_ids": a.ego, "model": a.model,
                                                      "period_s": a.period}))
             n_sub = 2
+        bridge = launch.start_foxglove(a)
+        if bridge is not None:
+            procs.append(bridge)
+            n_sub += 1
         time.sleep(2.0)   # let the nodes load and match before the first frame
         rep = launch.start("replay", {
             "source": str(source), "rate": a.rate, "start_offset_s": a.start,

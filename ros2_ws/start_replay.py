@@ -36,6 +36,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>)")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true", help="replay only")
+    launch.add_foxglove_args(ap)
     return ap.parse_args(argv)
 
 
@@ -70,11 +71,15 @@ def main(argv: list[str]) -> int:
             rec = launch.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
                 f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
             procs.append(rec)
+        bridge = launch.start_foxglove(a)
+        if bridge is not None:
+            procs.append(bridge)
+        n_sub = (0 if a.no_record else 1) + (bridge is not None)
         rep = launch.start("replay", {
             "source": str(source), "location": a.location, "rate": a.rate,
             "start_offset_s": a.start, "duration_s": a.duration,
             "vehicle_ids": a.vehicles or [0], "loop": a.loop,
-            "wait_for_subscribers": 0 if a.no_record else 1})
+            "wait_for_subscribers": n_sub})
         procs.append(rep)
         rc = rep.wait()
         if rc not in (0, 2):  # 2: bad input, the node has printed its one "error:" line

@@ -35,6 +35,14 @@ def make_typestore():
     return store
 
 
+def message_definition(msgtype: str, store=None) -> tuple[str, str]:
+    """(encoding, text) of a type's full definition with its dependencies, exactly as rosbag2
+    embeds it ('ros2msg' or 'ros2idl'): the one place bags and the Foxglove bridge get it from."""
+    store = store or make_typestore()
+    text, _ = store.generate_msgdef(msgtype, ros_version=2)
+    return ("ros2idl" if text.startswith("=" * 80 + "\nIDL: ") else "ros2msg"), text
+
+
 def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
     """The CDR payload without trailing padding beyond 4-byte alignment."""
     raw = bytes(raw)
@@ -96,7 +104,9 @@ class BagWriter:
         if topic in self._connections:
             return
         offered = [qos_to_rosbags(q) for q in qos_profiles]
-        conn = self._writer.add_connection(topic, msgtype, typestore=self.store,
+        _, msgdef = message_definition(msgtype, self.store)
+        conn = self._writer.add_connection(topic, msgtype, msgdef=msgdef,
+                                           rihs01=self.store.hash_rihs01(msgtype),
                                            offered_qos_profiles=offered)
         self._connections[topic] = (conn, msgtype)
         self.counts[topic] = 0

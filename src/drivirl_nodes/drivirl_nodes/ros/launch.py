@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import subprocess
 import sys
 import tempfile
@@ -60,6 +61,51 @@ def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
                 p.wait(timeout=max(0.1, t_end - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+
+
+FOXGLOVE_PORT = 8765
+
+
+def _forward(stream) -> None:
+    for line in stream:
+        print(line, end="", flush=True)
+
+
+def add_foxglove_args(ap) -> None:
+    """--foxglove [PORT] and --foxglove-host of the startup scripts (replay, online)."""
+    ap.add_argument("--foxglove", type=int, nargs="?", const=FOXGLOVE_PORT, default=None,
+                    metavar="PORT", help=f"serve the live graph to Foxglove on ws://HOST:PORT "
+                    f"(default port {FOXGLOVE_PORT})")
+    ap.add_argument("--foxglove-host", default="127.0.0.1",
+                    help="bind address of the Foxglove server (default 127.0.0.1, loopback only)")
+
+
+def start_foxglove(args) -> subprocess.Popen | None:
+    """The bridge process when --foxglove was given, once its port accepts connections (it
+    subscribes to /traffic: one more subscriber for the replay to wait for). A bridge that
+    cannot start (port taken, bad address) has printed its one error line: exit 2."""
+    if args.foxglove is None:
+        return None
+    if not 1 <= args.foxglove <= 65535:
+        print(f"error: --foxglove: port must be in 1..65535, got {args.foxglove}",
+              file=sys.stderr, flush=True)
+        raise SystemExit(2)
+    proc = start("foxglove_bridge", {"port": int(args.foxglove), "host": args.foxglove_host},
+                 stdout=subprocess.PIPE, text=True)
+    serving = False
+    for line in proc.stdout:       # its "serving ws://..." line: the port accepts clients
+        print(line, end="", flush=True)
+        if line.startswith("[foxglove_bridge] serving"):
+            serving = True
+            break
+    if not serving:
+        proc.wait()
+        raise SystemExit(2)
+    threading.Thread(target=_forward, args=(proc.stdout,), daemon=True).start()
+    print(f"[drivirl] Foxglove: open ws://{args.foxglove_host}:{args.foxglove} in the app "
+          f"(layout {CONFIG / 'foxglove' / 'drivirl_layout.json'}); ros tools: "
+          f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')} drivirl.py topics", flush=True)
+    return proc
 
 
 def report_bag(path: Path) -> bool:

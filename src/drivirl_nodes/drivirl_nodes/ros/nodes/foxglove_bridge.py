@@ -1,0 +1,171 @@
+"""Foxglove bridge node: the live ROS graph on a Foxglove WebSocket server (``foxglove-sdk``).
+
+Every drivirl topic is advertised with its full ROS 2 message definition (``ros2msg`` schema,
+``cdr`` encoding, the text rosbag2 embeds: ``bagio.message_definition``) and the raw CDR bytes
+received on a raw rclpy subscription are forwarded unchanged, so the Foxglove app decodes them
+as it decodes a bag. Log time = the message's own stamp (Header/Time first), else the latest
+such stamp (sim time, as the recorder does). /clock also drives the server time.
+
+Clients cannot slow the graph: the bridge's subscriptions are best-effort keep-last (never
+acknowledged, so a reliable publisher waiting for acks never waits for the bridge; latched
+topics excepted, which publish once), and the SDK queues at most ``message_backlog`` messages
+per client, dropping the oldest for a slow client.
+
+Parameters (config/foxglove_bridge.yaml): host (127.0.0.1), port (8765; 0 = any free port),
+topics, all_topics, queue_depth, message_backlog, discovery_period_s.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.io import bagio
+from drivirl_nodes.ros.nodes import common
+from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS, message_class, stamp_offset
+
+
+def cdr_stamp_ns(raw: bytes) -> int:
+    """The stamp at the start of a CDR message (Header or Time first), in ns since the epoch."""
+    order = "little" if raw[1] else "big"
+    sec = int.from_bytes(raw[4:8], order, signed=True)
+    return sec * 1_000_000_000 + int.from_bytes(raw[8:12], order)
+
+
+class _Subscriptions:
+    """Server listener: notes the topics clients subscribe to (called on the server's thread),
+    so the node can send latched messages to a client that subscribes after them."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.new_topics: set[str] = set()
+
+    def on_subscribe(self, client, channel) -> None:
+        with self.lock:
+            self.new_topics.add(channel.topic)
+
+    def on_unsubscribe(self, client, channel) -> None:
+        return None
+
+    def take(self) -> set[str]:
+        with self.lock:
+            out, self.new_topics = self.new_topics, set()
+        return out
+
+
+class FoxgloveBridgeNode(Node):
+    """Advertises topics as their publishers appear; forwards raw CDR to WebSocket clients."""
+
+    def __init__(self) -> None:
+        super().__init__("drivirl_foxglove_bridge")
+        import foxglove
+        from foxglove.websocket import Capability
+        p = self.declare_parameter
+        host = str(p("host", "127.0.0.1").value)
+        port = int(p("port", 8765).value)
+        self.topics = list(p("topics", DEFAULT_TOPICS).value)
+        self.all_topics = bool(p("all_topics", False).value)
+        self.depth = int(p("queue_depth", 100).value)
+        backlog = int(p("message_backlog", 256).value)
+        period = float(p("discovery_period_s", 0.2).value)
+        if not 0 <= port <= 65535:
+            raise ConfigError(f"port must be in 0..65535, got {port}",
+                              path="foxglove_bridge parameters", field="port")
+        if backlog < 1 or self.depth < 1:
+            raise ConfigError("queue_depth and message_backlog must be >= 1",
+                              path="foxglove_bridge parameters", field="message_backlog")
+        self.store = bagio.make_typestore()
+        self.fx_context = foxglove.Context()
+        self.listener = _Subscriptions()
+        try:
+            self.server = foxglove.start_server(
+                name="drivirl", host=host, port=port, context=self.fx_context,
+                capabilities=[Capability.Time], supported_encodings=["cdr"],
+                message_backlog_size=backlog, server_listener=self.listener)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error type
+            raise ConfigError(f"cannot serve on {host}:{port}: {exc}",
+                              path="foxglove_bridge parameters", field="port") from None
+        self.channels: dict[str, object] = {}
+        self.subs: dict[str, object] = {}
+        self._has_stamp: dict[str, bool] = {}
+        self.last_stamp_ns: int | None = None
+        self.forwarded: dict[str, int] = {}
+        self.latched: dict[str, tuple[bytes, int]] = {}    # topic -> last (raw, log time)
+        self.discover()
+        self.create_timer(period, self.discover)
+        # the one line a user (and a test) reads to connect; port 0 resolves here
+        print(f"[foxglove_bridge] serving ws://{host}:{self.server.port} (Foxglove: Open "
+              f"connection -> Foxglove WebSocket)", flush=True)
+
+    def _qos(self, offered) -> QoSProfile:
+        latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                         for q in offered)
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+            reliability=ReliabilityPolicy.RELIABLE if latched else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+    def discover(self) -> None:
+        """New topics with publishers -> channels + subscriptions; latched messages again for
+        topics a client has just subscribed to (the SDK itself keeps no history)."""
+        from foxglove import Channel, Schema
+        for topic in self.listener.take() & set(self.latched):
+            raw, t_ns = self.latched[topic]
+            self.channels[topic].log(raw, log_time=t_ns)
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or not (self.all_topics or topic in self.topics):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            msgtype = types[0]
+            try:
+                cls = message_class(msgtype)
+                encoding, text = bagio.message_definition(msgtype, self.store)
+            except Exception as exc:  # noqa: BLE001 - unknown type: say so once, skip it
+                self.get_logger().warning(f"cannot bridge {topic}: {msgtype}: {exc}")
+                self.subs[topic] = None
+                continue
+            self.channels[topic] = Channel(
+                topic, message_encoding="cdr", context=self.fx_context,
+                schema=Schema(name=msgtype, encoding=encoding, data=text.encode()))
+            self._has_stamp[topic] = stamp_offset(cls)
+            self.forwarded[topic] = 0
+            qos = self._qos([i.qos_profile for i in infos])
+            latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            self.subs[topic] = self.create_subscription(
+                cls, topic, lambda raw, t=topic, k=latched: self.on_message(t, raw, k), qos,
+                raw=True)
+            self.get_logger().info(f"bridging {topic} [{msgtype}]")
+
+    def on_message(self, topic: str, raw: bytes, latched: bool = False) -> None:
+        if self._has_stamp[topic] and len(raw) >= 12:
+            t_ns = cdr_stamp_ns(raw)
+            self.last_stamp_ns = t_ns
+            if topic == common.TOPIC_CLOCK:
+                self.server.broadcast_time(t_ns)
+        elif self.last_stamp_ns is not None:
+            t_ns = self.last_stamp_ns
+        else:
+            t_ns = self.get_clock().now().nanoseconds
+        raw, t_ns = bytes(raw), max(t_ns, 0)
+        if latched:
+            self.latched[topic] = (raw, t_ns)
+        self.channels[topic].log(raw, log_time=t_ns)
+        self.forwarded[topic] += 1
+
+    def close(self) -> None:
+        self.server.stop()
+        counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.forwarded.items()))
+        print(f"[foxglove_bridge] stopped; forwarded {counts or 'nothing'}", flush=True)
+
+
+def main(args=None) -> int:
+    return common.run(FoxgloveBridgeNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
