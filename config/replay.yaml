@@ -10,7 +10,8 @@
     loop: false
     wait_for_subscribers: 0  # wait for this many /traffic subscribers before starting
     wait_timeout_s: 30.0
-    markers_hz: 10.0         # wall-clock cap of /markers
+    markers_hz: 10.0         # wall-clock cap of /markers (Foxglove draws this comfortably)
+    marker_ego_ids: [0]      # vehicles drawn as egos (orange); [0] = none
     synthetic_seed: 0
     progress_period_s: 5.0
     queue_depth: 1000

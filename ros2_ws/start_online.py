@@ -208,7 +208,7 @@ def main(argv: list[str]) -> int:
         time.sleep(2.0)   # let the nodes load and match before the first frame
         rep = launch.start("replay", {
             "source": str(source), "rate": a.rate, "start_offset_s": a.start,
-            "duration_s": a.duration, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
+            "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
         procs.append(rep)
         while rep.poll() is None:
             status.show()

@@ -234,3 +234,59 @@ def test_a_stalled_client_costs_the_recorder_nothing(tmp_path):
     assert n_slow < n_fast - 100, f"the stalled client was not stalled ({n_slow} of {n_fast})"
     print(f"reading client: {n_fast}/{published} frames; stalled client: {n_slow} "
           f"(the rest dropped for it); recorder: {len(recorded)}/{published}")
+
+
+def _bag_messages(bag: Path, topic: str) -> list:
+    reader = bagio.open_reader(bag)
+    try:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+    finally:
+        reader.close()
+
+
+def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
+    """online --foxglove: /planner/plan live equals the recorded plans; /markers carry the
+    traffic boxes and ids, the ego, and candidates coloured by probability."""
+    from drivirl_nodes.core.reward import save_weights
+    from drivirl_nodes.pipeline import online
+    src = sources.load_source(i80_path)
+    t = src.tracks
+    ego = max((int(v) for v in t.vehicle_ids() if t.frame[t.rows_of(int(v))][0] <= 20),
+              key=lambda v: len(t.rows_of(v)))
+    save_weights(online.fit_quick_weights(t, src.road, ego, max_scenes=8, epochs=100),
+                 tmp_path / f"{ego}.yaml")
+    port = free_port()
+    bag = f"online_fx_{port}"
+    proc = start_script("start_online.py", "--source", str(i80_path), "--ego", str(ego),
+                        "--mode", "log-replay", "--rate", "5", "--duration", "20",
+                        "--weights-dir", str(tmp_path), "--foxglove", str(port), "--bag", bag)
+    try:
+        rx, _, out = watch(proc, port, ["/planner/plan", "/markers", "/diagnostics"])
+        plans = rx.decoded("/planner/plan")
+        recorded = {(p.header.stamp.sec, p.header.stamp.nanosec): p
+                    for p in _bag_messages(launch.ROOT / "bags" / bag, "/planner/plan")}
+    finally:
+        import shutil
+        shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
+    assert len(plans) >= 3, out[-2000:]
+    for p in plans:
+        r = recorded[(p.header.stamp.sec, p.header.stamp.nanosec)]
+        assert p.vehicle_id == ego == r.vehicle_id and len(p.x) == len(r.x) > 0
+        for name in ("x", "y", "vx", "vy", "ax", "ay"):
+            np.testing.assert_allclose(getattr(p, name), getattr(r, name), rtol=0, atol=1e-9)
+    arrays = rx.decoded("/markers")
+    by_ns: dict[str, list] = {}
+    for a in arrays:
+        for m in a.markers:
+            by_ns.setdefault(m.ns, []).append(m)
+    assert {"vehicles", "vehicle_ids", "lanes", f"planner_{ego}"} <= set(by_ns), set(by_ns)
+    assert any(m.text == f"ego {ego}" for m in by_ns["vehicle_ids"])
+    cands = [m for m in by_ns[f"planner_{ego}"] if m.type == 4 and m.id < 900]  # LINE_STRIP
+    colours = {(round(m.color.r, 3), round(m.color.g, 3), round(m.color.b, 3)) for m in cands}
+    assert len(cands) > 10 and len(colours) > 3, "candidates coloured by probability"
+    assert any(m.id == 900 and m.scale.x >= 0.5 for m in by_ns[f"planner_{ego}"]), "the plan"
+    diags = rx.decoded("/diagnostics")
+    keys = {kv.key for d in diags for s in d.status for kv in s.values}
+    assert {"latency_median_ms", "human_likeness_last_m"} <= keys
+    print(f"online: {len(plans)} plans, {len(arrays)} marker arrays, {len(diags)} diagnostics")

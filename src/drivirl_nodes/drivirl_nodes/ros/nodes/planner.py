@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import ColorRGBA
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.io import markers
 from drivirl_nodes.ros import launch
 from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.environment import EnvironmentConfig
@@ -479,32 +478,11 @@ class PlannerNode(Node):
         self.pub_diag.publish(arr)
 
     def _markers(self, c: Cycle, res, plan: dict) -> MarkerArray:
-        r = res.rollout
-        p = res.probabilities
-        rel = p / max(float(p.max()), 1e-12)
-        out = [Marker(action=Marker.DELETEALL, ns=f"planner_{c.ego}")]
-        base = 0
-        for j in range(r.n_candidates):
-            m = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"planner_{c.ego}", id=base + j)
-            m.header.frame_id = cv.ROAD_FRAME
-            m.header.stamp = c.stamp
-            m.scale.x = 0.15
-            m.color = ColorRGBA(r=float(rel[j]), g=0.2, b=float(1.0 - rel[j]), a=0.3 + 0.7 * float(rel[j]))
-            m.points = [Point(x=float(a), y=float(b)) for a, b in zip(r.x[j], r.y[j])]
-            out.append(m)
-        pl = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"planner_{c.ego}", id=base + 900)
-        pl.header.frame_id, pl.header.stamp = cv.ROAD_FRAME, c.stamp
-        pl.scale.x = 0.5
-        pl.color = ColorRGBA(r=0.1, g=1.0, b=0.1, a=1.0)
-        pl.points = [Point(x=float(a), y=float(b)) for a, b in zip(plan["x"], plan["y"])]
-        ego = Marker(type=Marker.CUBE, action=Marker.ADD, ns=f"planner_{c.ego}", id=base + 901)
-        ego.header = pl.header
         sc = res.scene
-        ego.pose.position.x, ego.pose.position.y = float(sc.ego_x[0]), float(sc.ego_y[0])
-        ego.pose.orientation.w = 1.0
-        ego.scale.x, ego.scale.y, ego.scale.z = float(sc.ego_length), float(sc.ego_width), 1.5
-        ego.color = ColorRGBA(r=1.0, g=0.6, b=0.0, a=1.0)
-        return MarkerArray(markers=out + [pl, ego])
+        return markers.plan_markers(c.ego, c.stamp, res.rollout.x, res.rollout.y,
+                                    res.probabilities, plan["x"], plan["y"], float(sc.ego_x[0]),
+                                    float(sc.ego_y[0]), float(sc.ego_length),
+                                    float(sc.ego_width))
 
     def close(self) -> None:
         for st in self.egos.values():

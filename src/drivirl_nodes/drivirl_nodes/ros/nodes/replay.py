@@ -4,6 +4,7 @@ and /markers.
 Parameters (config/replay.yaml): source ('' = embedded synthetic default), location, start_offset_s,
 duration_s (0 = to the end), vehicle_ids ([] = all), rate (1.0 real time, >1 faster, 0 = as fast
 as the subscribers acknowledge), loop, wait_for_subscribers, markers_hz (wall-clock cap),
+marker_ego_ids (drawn as egos),
 synthetic_seed, progress_period_s.
 """
 from __future__ import annotations
@@ -13,12 +14,12 @@ import time
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import Point
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.io import markers
 from drivirl_nodes.pipeline import sources
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.ros.nodes import common
@@ -43,6 +44,7 @@ class ReplayNode(Node):
         self.wait_for_subscribers = int(p("wait_for_subscribers", 0).value)
         self.wait_timeout_s = float(p("wait_timeout_s", 30.0).value)
         self.markers_hz = float(p("markers_hz", 10.0).value)
+        self.marker_ego_ids = [int(v) for v in p("marker_ego_ids", [0]).value if int(v) != 0]
         self.seed = int(p("synthetic_seed", 0).value)
         self.progress_period_s = float(p("progress_period_s", 5.0).value)
         self.queue_depth = int(p("queue_depth", 1000).value)
@@ -69,30 +71,6 @@ class ReplayNode(Node):
             f"replaying {tag}: {self.label}; {len(self.messages)} frames, {n_veh} vehicles, "
             f"{len(self.messages) * self.dt_s:.1f} s at rate {self.rate:g}")
         self.published = 0
-
-    # ---- markers -----------------------------------------------------------------------------
-    def _markers(self, s: cv.Snapshot, stamp) -> MarkerArray:
-        boxes = Marker(type=Marker.LINE_LIST, action=Marker.ADD, ns="vehicles", id=0)
-        boxes.header.frame_id = cv.ROAD_FRAME
-        boxes.header.stamp = stamp
-        boxes.scale.x = 0.2
-        boxes.color.r, boxes.color.g, boxes.color.b, boxes.color.a = 0.2, 0.6, 1.0, 1.0
-        hl, hw = s.length / 2, s.width / 2
-        corners = np.stack([np.stack([s.x + sx * hl, s.y + sy * hw], -1)
-                            for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))], 1)  # (n, 4, 2)
-        seg = np.stack([corners, np.roll(corners, -1, axis=1)], 2).reshape(-1, 2)
-        boxes.points = [Point(x=float(a), y=float(b)) for a, b in seg]
-        lanes = Marker(type=Marker.LINE_LIST, action=Marker.ADD, ns="lanes", id=1)
-        lanes.header = boxes.header
-        lanes.scale.x = 0.1
-        lanes.color.r = lanes.color.g = lanes.color.b = 0.8
-        lanes.color.a = 1.0
-        pts = []
-        for ln in self.road.lanes:
-            for edge in (ln.y_centre_m - ln.width_m / 2, ln.y_centre_m + ln.width_m / 2):
-                pts += [Point(x=ln.x_start_m, y=edge), Point(x=ln.x_end_m, y=edge)]
-        lanes.points = pts
-        return MarkerArray(markers=[boxes, lanes])
 
     # ---- loop --------------------------------------------------------------------------------
     def _wait_for_subscribers(self) -> None:
@@ -150,7 +128,8 @@ class ReplayNode(Node):
                 self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
             now = time.monotonic()
             if self.markers_hz > 0 and now >= next_marker:
-                self.pub_markers.publish(self._markers(self.snapshots[i], stamp))
+                self.pub_markers.publish(markers.traffic_markers(
+                    self.snapshots[i], self.road, stamp, self.marker_ego_ids))
                 next_marker = now + 1.0 / self.markers_hz
             if now >= next_log:
                 el = now - t_start
