@@ -38,6 +38,11 @@ COMMANDS = {
     "report": ("script", WS / "start_report.py"),
     "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
     "test": ("module", "pytest"),
+    # inspection, like ros2 topic / ros2 bag: "subcommand" = python -m <module> <name> ...
+    "topics": ("subcommand", "drivirl_nodes.ros.inspect"),
+    "echo": ("subcommand", "drivirl_nodes.ros.inspect"),
+    "hz": ("subcommand", "drivirl_nodes.ros.inspect"),
+    "bag": ("subcommand", "drivirl_nodes.ros.inspect"),
 }
 BENCHES = {p.stem.replace("bench_", ""): p for p in sorted((ROOT / "tests" / "bench").glob("bench_*.py"))}
 
@@ -181,7 +186,8 @@ def main(argv: list[str]) -> int:
         rest = rest[1:]
     elif name in COMMANDS:
         kind, target = COMMANDS[name]
-        cmd_target = ["-m", target] if kind == "module" else ["", str(target)]
+        cmd_target = {"module": ["-m", target], "subcommand": ["-m", target, name]}.get(
+            kind, ["", str(target)])
     else:
         sys.exit(f"unknown command {name!r}; try: {', '.join(sorted(COMMANDS))}, bench")
     ensure_venv()

@@ -1,0 +1,156 @@
+"""``bag info`` and ``bag play``: a recorded bag described, and republished on the live graph
+(so a planner can run on a bag) with /clock, at a chosen rate, from a chosen offset."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from drivirl_nodes.io import bagio
+
+CLOCK = "/clock"
+ACK_WINDOW = 500     # rate 0: never more unacknowledged messages than this in flight
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    msgtype: str
+    count: int
+    qos: str
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    path: Path
+    start_ns: int
+    end_ns: int
+    topics: tuple[TopicInfo, ...]
+    drivirl: dict            # every drivirl.* custom-data key (source, location, loss counters)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) * 1e-9 if self.topics else 0.0
+
+    @property
+    def messages(self) -> int:
+        return sum(t.count for t in self.topics)
+
+
+def _qos(conn) -> str:
+    qs = getattr(conn.ext, "offered_qos_profiles", None) or []
+    if not qs:
+        return "-"
+    q = qs[0]
+    depth = f", depth {q.depth}" if q.depth else ""
+    return f"{q.reliability.name.lower()}, {q.durability.name.lower()}{depth}"
+
+
+def bag_info(path: Path) -> BagInfo:
+    """What a bag holds (a crashed bag is recovered first, as every reader does)."""
+    readable = bagio.readable_bag(path)
+    reader = bagio.open_reader(readable)
+    try:
+        topics = tuple(TopicInfo(c.topic, c.msgtype, c.msgcount, _qos(c))
+                       for c in sorted(reader.connections, key=lambda c: c.topic))
+        start, end = reader.start_time, reader.end_time
+    finally:
+        reader.close()
+    meta = yaml.safe_load((readable / "metadata.yaml").read_text()) if readable.is_dir() else {}
+    custom = (meta or {}).get("rosbag2_bagfile_information", {}).get("custom_data") or {}
+    return BagInfo(readable, int(start), int(end), topics,
+                   {k: v for k, v in sorted(custom.items()) if k.startswith("drivirl.")})
+
+
+def print_info(path: Path) -> int:
+    info = bag_info(path)
+    print(f"Files:     {info.path}")
+    print(f"Duration:  {info.duration_s:.3f} s")
+    print(f"Start:     {info.start_ns * 1e-9:.3f} s   End: {info.end_ns * 1e-9:.3f} s")
+    print(f"Messages:  {info.messages}")
+    print("Topics:")
+    for t in info.topics:
+        print(f"  {t.topic:<22} {t.msgtype:<36} {t.count:>7}  ({t.qos})")
+    print("drivirl metadata:" if info.drivirl else "drivirl metadata: (none)")
+    for k, v in info.drivirl.items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def _publishers(node, conns):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from drivirl_nodes.ros.nodes.recorder import message_class
+    pubs = {}
+    for c in conns:
+        qs = getattr(c.ext, "offered_qos_profiles", None) or []
+        latched = bool(qs) and all(q.durability.name == "TRANSIENT_LOCAL" for q in qs)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100 if latched else 1000,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                         else DurabilityPolicy.VOLATILE)
+        pubs[c.topic] = node.create_publisher(message_class(c.msgtype), c.topic, qos)
+    return pubs
+
+
+def _wait_for(node, pub, n: int, timeout_s: float = 30.0) -> None:
+    import rclpy
+    t_end = time.monotonic() + timeout_s
+    while pub.get_subscription_count() < n and time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(0.3)   # let reliable matching settle both ways
+
+
+def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
+         wait_for_subscribers: int = 0) -> int:
+    """Republish the bag's messages in log-time order with their recorded timing / ``rate``
+    (0 = no pauses, flow-controlled by acknowledgements). /clock: the bag's own, else one
+    Clock per message at its log time."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from drivirl_nodes.io.conversions import stamp_from_seconds
+    if not rate >= 0:
+        raise bagio.DataError(f"--rate must be >= 0, got {rate:g}", path=str(path))
+    reader = bagio.open_reader(path)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("drivirl_bag_play")
+    n = 0
+    try:
+        conns = [c for c in reader.connections if not topics or c.topic in topics]
+        if not conns:
+            raise bagio.DataError(f"no topic to play (bag has {len(reader.connections)})",
+                                  path=str(path))
+        pubs = _publishers(node, conns)
+        own_clock = CLOCK in pubs
+        clock = pubs[CLOCK] if own_clock else node.create_publisher(Clock, CLOCK, 10)
+        first = pubs.get("/traffic") or next(iter(pubs.values()))
+        if wait_for_subscribers:
+            _wait_for(node, first, wait_for_subscribers)
+        t0 = reader.start_time + int(start_s * 1e9)
+        wall0 = time.monotonic()
+        for conn, t_ns, raw in reader.messages(connections=conns, start=t0):
+            if rate > 0:
+                delay = wall0 + (t_ns - t0) * 1e-9 / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if not own_clock:
+                clock.publish(Clock(clock=stamp_from_seconds(t_ns * 1e-9)))
+            pubs[conn.topic].publish(bytes(raw))
+            n += 1
+            if rate == 0 and n % ACK_WINDOW == 0:
+                first.wait_for_all_acked(Duration(seconds=10.0))
+        for p in pubs.values():
+            p.wait_for_all_acked(Duration(seconds=10.0))
+        print(f"[bag play] {n} messages from {path} ({len(pubs)} topics)", flush=True)
+    except KeyboardInterrupt:
+        print(f"[bag play] stopped after {n} messages", flush=True)
+    finally:
+        reader.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

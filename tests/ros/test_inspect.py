@@ -1,0 +1,102 @@
+"""The inspection commands on a live replay and on recorded bags: topics, echo, hz, bag info,
+bag play (a played bag recorded again gives the same /traffic)."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
+
+from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
+from tests.ros.helpers import wait_for  # noqa: E402
+
+WS = Path(__file__).resolve().parents[2] / "ros2_ws"
+
+
+def inspect(*args, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "drivirl_nodes.ros.inspect", *args],
+                          capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory, i80_path):
+    """A replay at 2x real time (30 s of I-80: 15 s wall) recorded into a bag."""
+    tmp = tmp_path_factory.mktemp("inspect")
+    proc = subprocess.Popen([sys.executable, str(WS / "start_replay.py"), "--source",
+                             str(i80_path), "--rate", "2", "--duration", "30", "--bags-dir",
+                             str(tmp), "--bag", "live"], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    lines: list[str] = []
+    assert wait_for(lambda: inspect("echo", "/clock", "--once", "--timeout", "20").returncode
+                    == 0, 90), "the replay never published /clock"
+    yield proc, tmp / "live"
+    launch.stop([proc])
+
+
+def test_topics_echo_hz_on_a_live_replay(live):
+    proc, _ = live
+    res = inspect("topics")
+    assert res.returncode == 0, res.stderr
+    assert re.search(r"^/traffic \[drivirl_msgs/msg/TrafficSnapshot\]  publishers: 1, "
+                     r"subscribers: [1-9]", res.stdout, re.M), res.stdout
+    assert "pub /drivirl_replay: reliable, volatile" in res.stdout
+    assert "sub /drivirl_recorder: reliable, volatile" in res.stdout
+    assert re.search(r"^/road .*\n(    .*\n)*    pub /drivirl_replay: reliable, transient_local",
+                     res.stdout, re.M), res.stdout
+    res = inspect("echo", "/traffic", "--once", "--field", "frame", "--timeout", "20")
+    assert res.returncode == 0 and int(res.stdout.split("\n")[0]) >= 0, res.stderr
+    res = inspect("echo", "/road", "--once", "--field", "name", "--timeout", "20")
+    assert res.returncode == 0 and res.stdout.startswith("i-80"), (res.stdout, res.stderr)
+    res = inspect("echo", "/traffic", "--once", "--field", "nope", "--timeout", "20")
+    assert res.returncode == 2 and res.stderr.startswith("error: --field nope"), res.stderr
+    assert "Traceback" not in res.stderr
+    res = inspect("hz", "/clock", "--duration", "4")
+    assert res.returncode == 0, res.stderr
+    rates = [float(r) for r in re.findall(r"average rate: ([0-9.]+)", res.stdout)]
+    assert rates and 10.0 < np.median(rates) < 30.0, res.stdout   # 2x of 10 Hz frames
+    assert proc.poll() is None, "the replay must still be running while we look"
+
+
+def test_bag_info_and_play_into_a_recorder(live, tmp_path):
+    proc, bag = live
+    proc.communicate(timeout=180)
+    assert proc.returncode == 0
+    res = inspect("bag", "info", str(bag))
+    assert res.returncode == 0, res.stderr
+    frames = bagio.read_snapshots(bag)
+    assert len(frames) == 300
+    assert re.search(r"/traffic\s+drivirl_msgs/msg/TrafficSnapshot\s+300 ", res.stdout)
+    assert "Duration:  29.900 s" in res.stdout and "drivirl.synthetic: false" in res.stdout
+    assert "drivirl.source: NGSIM-derived" in res.stdout
+
+    rec = launch.start("recorder", {"bag_name": "again", "bags_dir": str(tmp_path)},
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        res = inspect("bag", "play", str(bag), "--rate", "0", "--wait-for-subscribers", "1")
+    finally:
+        launch.stop([rec])
+    assert res.returncode == 0, res.stderr
+    again = bagio.read_snapshots(tmp_path / "again")
+    assert [s.frame for s in again] == [s.frame for s in frames]
+    for a, b in zip(again, frames):
+        assert a.t_s == b.t_s and np.array_equal(a.id, b.id) and np.array_equal(a.lane, b.lane)
+        for name in ("x", "y", "vx", "vy", "ax", "ay", "length", "width"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    info = bagio.open_reader(tmp_path / "again")
+    counts = {c.topic: c.msgcount for c in info.connections}
+    info.close()
+    assert counts["/clock"] == 300 and counts["/road"] == 1
+
+
+def test_bag_commands_bad_input(tmp_path):
+    res = inspect("bag", "info", str(tmp_path / "missing"))
+    assert res.returncode == 2 and res.stderr.startswith("error: ") and "bag not found" in res.stderr
+    res = inspect("bag", "play", str(tmp_path / "missing"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
