@@ -11,7 +11,8 @@
     seed: 0                  # split, candidate noise, IRL init
     n_train: 0               # training scenes per driver; 0 = default (35)
     epochs: 0                # IRL epochs; 0 = default (200)
-    out_dir: ""              # "" = <project>/config/weights
+    out_dir: ""              # "" = runs/trainer_<date>/weights (never config/weights silently)
+    force: false             # replace weights files already in out_dir
     scheduler: "local"       # local (Dask LocalCluster on all cores) | serial | tcp://host:8786
     n_workers: 0             # 0 = all available cores
     cache_dir: ""            # feature buffer cache; "" = none

@@ -40,7 +40,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--rate", type=float, default=1.0, help="replay rate (x real time)")
     ap.add_argument("--period", type=float, default=1.0, help="planning period [s sim time]")
     ap.add_argument("--temperature", type=float, default=1.0)
-    ap.add_argument("--weights-dir", default=str(launch.CONFIG / "weights"))
+    ap.add_argument("--weights", "--weights-dir", dest="weights_dir",
+                    default=str(launch.CONFIG / "weights"),
+                    help="weights directory (default config/weights; a training run's "
+                    "runs/<name>/weights)")
     ap.add_argument("--fit-weights", action="store_true",
                     help="no weights for an ego: fit quick ones in-process from the source")
     ap.add_argument("--start", type=float, default=0.0, help="replay start offset [s]")

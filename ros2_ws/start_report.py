@@ -40,6 +40,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--cache-dir", default="")
     ap.add_argument("--weights-out", default="", help="also write the weights here (<mode>/...)")
+    ap.add_argument("--force", action="store_true",
+                    help="replace weights files already in --weights-out")
     ap.add_argument("--candidate-drivers", type=int, default=3)
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
@@ -55,11 +57,17 @@ def main(argv: list[str]) -> int:
         for mode in a.modes:
             runs[mode], cfg = training.train_cli(sources, labels, mode, a)
             if a.weights_out:
-                training.write_weights(runs[mode].result, f"{a.weights_out}/{mode}",
+                wdir = launch.weights_out_dir(f"{a.weights_out}/{mode}", name, a.force)
+                training.write_weights(runs[mode].result, wdir,
                                        training.run_summary(runs[mode], cfg))
         path = report.write_report(runs, out, name, "drivirl.py report " + " ".join(argv),
                                    a.candidate_drivers)
         print(f"[drivirl] report: {path}", flush=True)
+        for mode, run in runs.items():
+            f7 = run.result.tables.get("fig7") if run.result.tables else None
+            if f7 is not None and len(f7):
+                print(f"[drivirl] {mode}: human likeness on held-out scenes [m] (Fig. 7):\n"
+                      + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
         return 0
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)

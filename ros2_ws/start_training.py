@@ -9,8 +9,9 @@ Tracks and scenes are rebuilt from the bag's /traffic alone (road from its latch
 drivers are selected (--drivers ids, or all with at least --min-scenes scenes), and the
 personalized weights per driver, the general weights and the ablations are fitted, the drivers
 in parallel on Dask (--scheduler local = a LocalCluster on all cores; serial; or a scheduler
-address tcp://host:8786). Weights go to --out (default config/weights): <driver>.yaml,
-general.yaml, and <variant>/ for the ablations. With --data the source is first replayed and
+address tcp://host:8786). Weights go to --out (default runs/<name>/weights; a directory that
+holds weights already, e.g. config/weights, only with --force): <driver>.yaml, general.yaml,
+and <variant>/ for the ablations; the headline numbers are printed at the end. With --data the source is first replayed and
 recorded into bags/<name> (real DDS, the recorder node), then trained from that bag, and the
 evaluation report is written to reports/<name>/ (--report-modes, default both).
 Run through ros2_ws/drivirl.py, which provides the environment.
@@ -43,7 +44,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-train", type=int, default=0)
     ap.add_argument("--epochs", type=int, default=0)
-    ap.add_argument("--out", default="", help="weights directory (default config/weights)")
+    ap.add_argument("--out", default="", help="weights directory (default runs/<name>/weights; "
+                    "the planner reads it with `online --weights DIR`)")
+    ap.add_argument("--force", action="store_true",
+                    help="replace the weights files already in --out (e.g. config/weights)")
     ap.add_argument("--scheduler", default="local", help="local | serial | tcp://host:8786")
     ap.add_argument("--workers", type=int, default=0, help="LocalCluster workers (0 = all cores)")
     ap.add_argument("--cache-dir", default="")
@@ -74,6 +78,16 @@ def record(source: str, bag: Path) -> Path:
     return bag
 
 
+def headline(run, out: str) -> None:
+    """The numbers a user wants at the end: human likeness on the test scenes (Fig. 7)."""
+    f7 = run.result.tables.get("fig7") if run.result.tables else None
+    if f7 is not None and len(f7):
+        print("[drivirl] human likeness on held-out scenes [m] (Fig. 7):\n"
+              + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
+    print(f"[drivirl] plan with them: python3 ros2_ws/drivirl.py online --weights {out} "
+          f"--ego ID", flush=True)
+
+
 def main(argv: list[str]) -> int:
     a = parse(argv)
     name = a.name or datetime.now().strftime("train_%Y%m%d_%H%M%S")
@@ -84,7 +98,7 @@ def main(argv: list[str]) -> int:
         if not bags:
             print("error: give --bag (recorded bags) or --data (record first)", file=sys.stderr)
             return 2
-        out = a.out or str(launch.ROOT / "config" / "weights")
+        out = str(launch.weights_out_dir(a.out, name, a.force))
         if a.publish:
             proc = launch.start("trainer", {
                 "bags": [str(b) for b in bags], "location": a.location,
@@ -104,6 +118,7 @@ def main(argv: list[str]) -> int:
         print(f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
               f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights files in {out}",
               flush=True)
+        headline(run, out)
         if a.data and a.report_modes:
             from drivirl_nodes.pipeline import report
             runs = {}

@@ -33,7 +33,6 @@ def live(tmp_path_factory, i80_path):
                              str(i80_path), "--rate", "2", "--duration", "30", "--bags-dir",
                              str(tmp), "--bag", "live"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
-    lines: list[str] = []
     assert wait_for(lambda: inspect("echo", "/clock", "--once", "--timeout", "20").returncode
                     == 0, 90), "the replay never published /clock"
     yield proc, tmp / "live"
@@ -97,6 +96,7 @@ def test_bag_info_and_play_into_a_recorder(live, tmp_path):
 
 def test_bag_commands_bad_input(tmp_path):
     res = inspect("bag", "info", str(tmp_path / "missing"))
-    assert res.returncode == 2 and res.stderr.startswith("error: ") and "bag not found" in res.stderr
+    assert res.returncode == 2 and res.stderr.startswith("error: ")
+    assert "bag not found" in res.stderr
     res = inspect("bag", "play", str(tmp_path / "missing"))
     assert res.returncode == 2 and "Traceback" not in res.stderr

@@ -66,7 +66,8 @@ class Graph:
     def spin(self, seconds: float) -> None:
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
-            self.rclpy.spin_once(self.node, timeout_sec=min(0.05, max(0.0, t_end - time.monotonic())))
+            left = max(0.0, t_end - time.monotonic())
+            self.rclpy.spin_once(self.node, timeout_sec=min(0.05, left))
 
     def type_of(self, topic: str, wait_s: float) -> str:
         t_end = time.monotonic() + wait_s

@@ -63,6 +63,22 @@ def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
                 pass
 
 
+RUNS = ROOT / "runs"
+
+
+def weights_out_dir(out: str, name: str, force: bool) -> Path:
+    """Where a training run writes its weights: ``out``, else ``runs/<name>/weights``. A
+    directory that already holds weights files is only replaced with ``force`` (no silent
+    overwrite of config/weights or an earlier run): ConfigError otherwise."""
+    from drivirl_nodes.core.errors import ConfigError
+    path = Path(out) if out else RUNS / name / "weights"
+    existing = sorted(path.rglob("*.yaml")) if path.is_dir() else []
+    if existing and not force:
+        raise ConfigError(f"holds {len(existing)} weights files already; add --force to "
+                          f"replace them, or choose another --out", path=str(path))
+    return path
+
+
 FOXGLOVE_PORT = 8765
 
 

@@ -10,7 +10,8 @@ so a depth-1 subscriber gets the general weights) and keeps them latched until C
 
 Parameters (config/trainer.yaml): bags, data, location, drivers ([] = all with min_scenes),
 min_scenes (0 = the mode's default), mode ('clean' | 'paper'), variants, seed, n_train (0 =
-default), epochs (0 = default), out_dir ('' = <project>/config/weights), scheduler ('local' =
+default), epochs (0 = default), out_dir ('' = runs/trainer_<date>/weights;
+an out_dir holding weights already needs force: true), scheduler ('local' =
 LocalCluster on all cores, 'serial', or a Dask scheduler address), n_workers (0 = all cores),
 cache_dir, linger_s (< 0: until Ctrl-C).
 """
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
+from datetime import datetime
 
 import rclpy
 from rclpy.node import Node
@@ -27,9 +28,9 @@ from rclpy.qos import QoSProfile
 from drivirl_msgs.msg import RewardWeights
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import training
+from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
 
-from drivirl_nodes.paths import WEIGHTS_DIR  # noqa: E402
 
 
 class TrainerNode(Node):
@@ -46,7 +47,9 @@ class TrainerNode(Node):
         self.seed = int(p("seed", 0).value)
         self.n_train = int(p("n_train", 0).value)
         self.epochs = int(p("epochs", 0).value)
-        self.out_dir = Path(p("out_dir", "").value or WEIGHTS_DIR)
+        self.out_dir = launch.weights_out_dir(
+            p("out_dir", "").value, datetime.now().strftime("trainer_%Y%m%d_%H%M%S"),
+            bool(p("force", False).value))
         self.scheduler = p("scheduler", "local").value
         self.n_workers = int(p("n_workers", 0).value) or None
         self.cache_dir = p("cache_dir", "").value or None
