@@ -167,7 +167,7 @@ def watch(proc: subprocess.Popen, port: int, topics: list[str], stalled: list[st
         rx = await handshake(fast, topics)
         slow = None
         if stalled:
-            slow = await connect(port, sock=slow_socket(port), max_queue=1)
+            slow = await connect(port, sock=slow_socket(port), max_queue=1, ping_interval=None)
             await handshake(slow, stalled)
             slow.transport.pause_reading()     # from now on this client never reads
         await collect(fast, rx, topics, done=lambda: proc.poll() is not None)
