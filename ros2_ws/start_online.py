@@ -40,13 +40,17 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--rate", type=float, default=1.0, help="replay rate (x real time)")
     ap.add_argument("--period", type=float, default=1.0, help="planning period [s sim time]")
     ap.add_argument("--temperature", type=float, default=1.0)
-    ap.add_argument("--weights-dir", default=str(launch.CONFIG / "weights"))
+    ap.add_argument("--weights", "--weights-dir", dest="weights_dir",
+                    default=str(launch.CONFIG / "weights"),
+                    help="weights directory (default config/weights; a training run's "
+                    "runs/<name>/weights)")
     ap.add_argument("--fit-weights", action="store_true",
                     help="no weights for an ego: fit quick ones in-process from the source")
     ap.add_argument("--start", type=float, default=0.0, help="replay start offset [s]")
     ap.add_argument("--duration", type=float, default=0.0, help="replay duration [s], 0 = all")
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
     ap.add_argument("--no-record", action="store_true")
+    launch.add_foxglove_args(ap)
     return ap.parse_args(argv)
 
 
@@ -200,10 +204,14 @@ def main(argv: list[str]) -> int:
             procs.append(launch.start("forecaster", {"ego_ids": a.ego, "model": a.model,
                                                      "period_s": a.period}))
             n_sub = 2
+        bridge = launch.start_foxglove(a)
+        if bridge is not None:
+            procs.append(bridge)
+            n_sub += 1
         time.sleep(2.0)   # let the nodes load and match before the first frame
         rep = launch.start("replay", {
             "source": str(source), "rate": a.rate, "start_offset_s": a.start,
-            "duration_s": a.duration, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
+            "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
         procs.append(rep)
         while rep.poll() is None:
             status.show()
