@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.io import bagcheck
 
 from drivirl_nodes.paths import MSGS_DIR  # noqa: E402
 TRAFFIC_TOPIC = "/traffic"
@@ -35,17 +36,21 @@ def make_typestore():
     return store
 
 
-def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
-    """The CDR payload without trailing padding beyond 4-byte alignment."""
+def decode_cdr(raw: bytes | memoryview, typename: str, store) -> tuple[bytes, object]:
+    """(CDR payload without trailing padding beyond 4-byte alignment, decoded rosbags message).
+    The decode is needed to find the end anyway; the recorder reads /traffic frames from it."""
     raw = bytes(raw)
     msgdef = store.get_msgdef(typename)
     func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
-    _, pos = func(raw[4:], 0, msgdef.cls, store)
+    msg, pos = func(raw[4:], 0, msgdef.cls, store)
     end = 4 + pos
     end += (-end) % 4
-    if end >= len(raw):
-        return raw
-    return raw[:end]
+    return (raw if end >= len(raw) else raw[:end]), msg
+
+
+def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
+    """The CDR payload without trailing padding beyond 4-byte alignment."""
+    return decode_cdr(raw, typename, store)[0]
 
 
 def qos_to_rosbags(profile):
@@ -85,6 +90,8 @@ class BagWriter:
         for k, v in (custom_data or {}).items():
             self._writer.set_custom_data(str(k), str(v))
         self._writer.open()
+        if getattr(self._writer, "storage", None) is not None:
+            bagcheck.install_chunk_crcs(self._writer.storage)
         self._connections: dict[str, tuple[object, str]] = {}
         self._chunk_opened = time.monotonic()
         self._chunks_flushed = 0
@@ -104,11 +111,18 @@ class BagWriter:
     def has_topic(self, topic: str) -> bool:
         return topic in self._connections
 
-    def write(self, topic: str, t_ns: int, raw: bytes | memoryview) -> None:
+    def write(self, topic: str, t_ns: int, raw: bytes | memoryview):
+        """Write one message; returns it decoded (rosbags class)."""
         conn, msgtype = self._connections[topic]
-        self._writer.write(conn, int(t_ns), cdr_content(raw, msgtype, self.store))
+        data, msg = decode_cdr(raw, msgtype, self.store)
+        self._writer.write(conn, int(t_ns), data)
         self.counts[topic] += 1
         self._flush_closed_chunks()
+        return msg
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Custom data written into metadata.yaml at close (e.g. the recorder's frame counts)."""
+        self._writer.set_custom_data(str(key), str(value))
 
     def _flush_closed_chunks(self, force: bool = False) -> None:
         storage = getattr(self._writer, "storage", None)
@@ -175,7 +189,8 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     for f in files:
         with open(f, "rb") as fh:
             try:
-                for rec in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
+                for rec in StreamReader(fh, skip_magic=False, emit_chunks=False,
+                                        validate_crcs=True).records:
                     if isinstance(rec, Schema):
                         schemas[rec.id] = rec
                     elif isinstance(rec, Channel):
@@ -191,7 +206,11 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.set_custom_data("drivirl.recovered_from", str(path))
     writer.set_custom_data("drivirl.truncated", str(truncated).lower())
+    messages.sort(key=lambda m: m[1])
+    for k, v in _continuity(channels, messages, store).custom_data().items():
+        writer.set_custom_data(k, v)
     writer.open()
+    bagcheck.install_chunk_crcs(writer.storage)
     conns = {}
     for cid, ch in channels.items():
         sch = schemas[ch.schema_id]
@@ -200,11 +219,24 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
         rihs01 = ch.metadata.get("topic_type_hash") or _type_hash(store, sch.name, sch.data.decode())
         conns[cid] = writer.add_connection(ch.topic, sch.name, msgdef=sch.data.decode(),
                                            rihs01=rihs01, offered_qos_profiles=qos)
-    for cid, t, data in sorted(messages, key=lambda m: m[1]):
+    for cid, t, data in messages:
         if cid in conns:
             writer.write(conns[cid], t, data)
     writer.close()
     return out
+
+
+def _continuity(channels: dict, messages, store) -> bagcheck.FrameContinuity:
+    """Frame counts of the /traffic messages that survived (log order)."""
+    run = bagcheck.FrameContinuity()
+    ids = {cid for cid, ch in channels.items() if ch.topic == TRAFFIC_TOPIC}
+    for cid, _t, data in messages:
+        if cid in ids:
+            try:
+                run.add(decode_cdr(data, SNAPSHOT_TYPE, store)[1].frame)
+            except Exception:  # noqa: BLE001 - another type on /traffic: counted by readers
+                break
+    return run
 
 
 def _type_hash(store, msgtype: str, msgdef: str) -> str:
@@ -239,6 +271,7 @@ def open_reader(path: str | Path):
     """AnyReader over a (possibly recovered) bag, with drivirl types as the default typestore."""
     from rosbags.highlevel import AnyReader
     p = readable_bag(path)
+    bagcheck.verify_chunks(p)
     try:
         reader = AnyReader([p], default_typestore=make_typestore())
         reader.open()
@@ -293,3 +326,35 @@ def tracks_from_snapshots(snapshots, source: str = ""):
                     vehicle_id=vid[order], original_id=vid[order] % 100000,
                     lane=cat("lane")[order].astype(np.int16), source=source,
                     synthetic=bool(snapshots[0].synthetic), **cols)
+
+
+def custom_data(path: str | Path) -> dict[str, str]:
+    """The rosbag2 custom data of a closed bag directory ({} when it has none)."""
+    import yaml
+    meta = Path(path) / "metadata.yaml"
+    if not meta.exists():
+        return {}
+    with open(meta) as fh:
+        info = (yaml.safe_load(fh) or {}).get("rosbag2_bagfile_information", {})
+    return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
+@dataclass(frozen=True)
+class TrafficRead:
+    """The /traffic snapshots of a bag and their frame counts."""
+
+    snapshots: list
+    integrity: bagcheck.TrafficIntegrity
+    path: Path                  # the readable bag (itself or its recovery)
+
+
+def read_traffic(path: str | Path, topic: str = TRAFFIC_TOPIC) -> TrafficRead:
+    """Snapshots + frame counts of a bag (recovered first when its writer died). DataError (one
+    line) on damaged chunks or snapshots from several sources; gaps are the caller's call."""
+    p = readable_bag(path)
+    snaps = read_snapshots(p, topic)
+    bagcheck.check_single_source(snaps, path)
+    data = custom_data(p)
+    info = bagcheck.integrity([s.frame for s in snaps], data,
+                              truncated=data.get("drivirl.truncated") == "true")
+    return TrafficRead(snaps, info, p)

@@ -29,6 +29,7 @@ import numpy as np
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.road import Road, load_road
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.io import bagcheck
 
 ROAD_TOPIC = "/road"
 TRAFFIC_TOPIC = "/traffic"
@@ -47,6 +48,8 @@ class BagData:
     road_from: str                # '/road' (the bag's latched topic) or 'location:<name>'
     truncated: bool               # the writer died; only its complete chunks were read
     counts: dict[str, int] = field(default_factory=dict)   # messages per topic
+    integrity: object = None      # bagcheck.TrafficIntegrity of /traffic
+    source_key: tuple = ()        # bagcheck.source_key: location, time base, frame range
 
     @property
     def source(self) -> tuple[TrackSet, Road]:
@@ -93,8 +96,10 @@ def _unknown_types(listed: list[tuple[str, str]], store) -> list[tuple[str, str]
 
 
 def load_bag(path: str | Path, location: str | None = None,
-             traffic_topic: str = TRAFFIC_TOPIC) -> BagData:
-    """TrackSet + Road from one bag directory (rosbag2, MCAP). DataError (one line) on bad bags.
+             traffic_topic: str = TRAFFIC_TOPIC, allow_gaps: bool = False) -> BagData:
+    """TrackSet + Road from one bag directory (rosbag2, MCAP). DataError (one line) on bad bags:
+    damaged chunks, snapshots of several sources, and (unless ``allow_gaps``) lost or duplicated
+    /traffic frames. The frame counts are printed to stderr either way.
 
     ``location`` overrides the road: ``load_road(location)`` instead of the bag's ``/road``.
     """
@@ -133,13 +138,17 @@ def load_bag(path: str | Path, location: str | None = None,
     finally:
         reader.close()
     try:
-        snaps = bagio.read_snapshots(readable, traffic_topic)
+        traffic = bagio.read_traffic(readable, traffic_topic)
     except DataError as exc:
         raise DataError(getattr(exc, "reason", str(exc)), path=str(p)) from None
     except Exception as exc:
         raise DataError(f"cannot decode {traffic_topic}: {_one_line(exc)}", path=str(p)) from None
+    snaps = traffic.snapshots
     if not snaps:
         raise DataError(f"bag has no {traffic_topic} messages", path=str(p))
+    print(f"[drivirl] bag {p}: {traffic.integrity.summary()}", file=sys.stderr, flush=True)
+    if traffic.integrity.lossy and not allow_gaps:
+        raise bagcheck.gaps_error(p, traffic.integrity)
     tracks = bagio.tracks_from_snapshots(snaps, source=str(p))
     if road is not None:
         road_from = ROAD_TOPIC
@@ -151,16 +160,24 @@ def load_bag(path: str | Path, location: str | None = None,
             raise DataError(f"bag has no {ROAD_TOPIC} and no road description for location "
                             f"{name!r}: {_one_line(exc)}", path=str(p)) from None
         road_from = f"location:{name}"
-    return BagData(p, Path(readable), tracks, road, road_from, truncated, counts)
+    return BagData(p, Path(readable), tracks, road, road_from, truncated, counts,
+                   traffic.integrity, bagcheck.source_key(snaps))
 
 
 def load_sources(bags: Sequence[str | Path] = (), data: Sequence[str | Path] = (),
-                 location: str | None = None) -> tuple[list[tuple[TrackSet, Road]], list[str]]:
-    """(sources, labels) from bags and/or source files (``core.sources.load_source``)."""
+                 location: str | None = None, allow_gaps: bool = False,
+                 ) -> tuple[list[tuple[TrackSet, Road]], list[str]]:
+    """(sources, labels) from bags and/or source files (``core.sources.load_source``).
+
+    Bags holding the same recording (same location, time base and frames) are used once;
+    bags whose frames of one source overlap otherwise are refused (DataError, one line)."""
     from drivirl_nodes.pipeline import sources as core_sources
     out, labels = [], []
+    seen: dict[tuple, Path] = {}
     for b in bags:
-        bd = load_bag(b, location)
+        bd = load_bag(b, location, allow_gaps=allow_gaps)
+        if _duplicate_bag(bd, seen):
+            continue
         out.append(bd.source)
         labels.append(f"bag {bd.path}" + (" (truncated, recovered)" if bd.truncated else "")
                       + f"; road from {bd.road_from}")
@@ -171,6 +188,23 @@ def load_sources(bags: Sequence[str | Path] = (), data: Sequence[str | Path] = (
     if not out:
         raise DataError("no input: give at least one bag or data source")
     return out, labels
+
+
+def _duplicate_bag(bd: BagData, seen: dict[tuple, Path]) -> bool:
+    """True (and a note) when ``bd`` repeats a bag already loaded; DataError on a partial
+    overlap of the same source (its drivers would count twice)."""
+    loc, base, f0, f1 = bd.source_key
+    for (loc2, base2, g0, g1), other in seen.items():
+        if (loc, base) != (loc2, base2) or f1 < g0 or g1 < f0:
+            continue
+        if (f0, f1) == (g0, g1):
+            print(f"[drivirl] bag {bd.path} holds the same recording as {other} ({loc}, frames "
+                  f"{f0}-{f1}); used once", file=sys.stderr, flush=True)
+            return True
+        raise DataError(f"bag overlaps {other}: the same source ({loc}) in frames "
+                        f"{max(f0, g0)}-{min(f1, g1)}; give each recording once", path=str(bd.path))
+    seen[bd.source_key] = bd.path
+    return False
 
 
 # ---- parallel map ------------------------------------------------------------------------------

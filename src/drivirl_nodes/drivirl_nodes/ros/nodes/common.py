@@ -18,6 +18,10 @@ TOPIC_MARKERS = "/markers"
 TOPIC_WEIGHTS = "/reward_weights"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_ROAD = "/road"
+TOPIC_RECORDER_WRITTEN = "/recorder/written"   # std_msgs/Int64: last /traffic frame in the bag
+TOPIC_REPLAY_STATUS = "/replay/status"         # std_msgs/String, latched: "key=value ..."
+ACK_EVERY_FRAMES = 5      # the recorder acknowledges at least every this many written frames
+ACK_PERIOD_S = 0.05       # ... and on this timer (the tail of a stream)
 
 
 def stream_qos(depth: int = 100) -> QoSProfile:

@@ -5,6 +5,13 @@ Topics are discovered as their publishers appear. On Ctrl-C or SIGTERM the node 
 new work, drains what DDS has already delivered, and closes the bag (metadata.yaml written).
 After a kill -9 every closed chunk (at most ~1 s old) is on disk: ``bagio.recover_bag``.
 
+No loss by construction: reliable topics are subscribed KEEP_ALL (a reliable ack only means the
+sample reached our history; KEEP_LAST would let DDS evict what we have not taken yet), and once
+/traffic is recorded the node publishes ``/recorder/written`` (std_msgs/Int64: the last /traffic
+frame written to the bag), which the replay uses as its flow control. Loss stays visible: /traffic
+frame continuity (expected/written/missing/duplicated, and the replay's published count from its
+latched ``/replay/status``) goes into the bag's custom data (``drivirl.traffic.*``).
+
 Parameters (config/recorder.yaml): bag_name ('' = drivirl_<date>), bags_dir, topics,
 all_topics, queue_depth, metadata (list of "key=value" written as custom data), drain_s.
 """
@@ -20,8 +27,9 @@ from pathlib import Path
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int64, String
 
-from drivirl_nodes.io import bagio
+from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.ros.nodes import common
 
 DEFAULT_TOPICS = [common.TOPIC_CLOCK, common.TOPIC_TRAFFIC, common.TOPIC_ROAD, common.TOPIC_FORECAST,
@@ -65,6 +73,13 @@ class RecorderNode(Node):
         self._has_stamp = {}
         self.last_stamp_ns = None   # latest stamp of a stamped message (sim time during replay)
         self.last_rx = time.monotonic()
+        self.frames = bagcheck.FrameContinuity()
+        self.replay_status: dict[str, str] = {}
+        self.pub_written = None          # created with the /traffic subscription
+        self._acked = None
+        self.create_subscription(String, common.TOPIC_REPLAY_STATUS, self.on_replay_status,
+                                 common.latched_qos())
+        self.create_timer(common.ACK_PERIOD_S, lambda: self._ack(force=True))
         self.discover()
         self.create_timer(0.2, self.discover)
         self.get_logger().info(f"recording to {self.path} ({'all topics' if self.all_topics else ', '.join(self.topics)})")
@@ -89,14 +104,33 @@ class RecorderNode(Node):
             latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                              for q in offered)
             reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+            # reliable: KEEP_ALL, so nothing DDS has acknowledged can be evicted before we
+            # take it; best effort: KEEP_LAST (loss is the publisher's choice there)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST,
+                             depth=self.depth,
                              reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             self.bag.add_topic(topic, msgtype, offered)
             self._has_stamp[topic] = stamp_offset(cls)
             self.subs[topic] = self.create_subscription(
                 cls, topic, lambda raw, t=topic: self.on_message(t, raw), qos, raw=True)
+            if topic == common.TOPIC_TRAFFIC and self.pub_written is None:
+                self.pub_written = self.create_publisher(Int64, common.TOPIC_RECORDER_WRITTEN,
+                                                         common.stream_qos(10))
             self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def on_replay_status(self, msg: String) -> None:
+        """The replay's 'key=value ...' status (latched): its published frame count at the end."""
+        self.replay_status.update(kv.split("=", 1) for kv in msg.data.split() if "=" in kv)
+
+    def _ack(self, force: bool = False) -> None:
+        """Publish the last /traffic frame written (every ACK_EVERY frames, and on the timer)."""
+        last = self.frames.last
+        if self.pub_written is None or last is None or last == self._acked:
+            return
+        if force or self._acked is None or last - self._acked >= common.ACK_EVERY_FRAMES:
+            self.pub_written.publish(Int64(data=int(last)))
+            self._acked = last
 
     def on_message(self, topic: str, raw: bytes) -> None:
         """Log time = the message's own stamp (Header/Time first), else the latest such stamp
@@ -113,8 +147,11 @@ class RecorderNode(Node):
             t_ns = self.last_stamp_ns
         else:
             t_ns = self.get_clock().now().nanoseconds
-        self.bag.write(topic, t_ns, raw)
+        msg = self.bag.write(topic, t_ns, raw)
         self.last_rx = time.monotonic()
+        if topic == common.TOPIC_TRAFFIC and hasattr(msg, "frame"):
+            self.frames.add(msg.frame)
+            self._ack()
 
     def _on_signal(self, _sig, _frm) -> None:
         self.stopping = True
@@ -127,14 +164,23 @@ class RecorderNode(Node):
         self.last_rx = time.monotonic()
         while time.monotonic() - self.last_rx < self.drain_s and time.monotonic() < t_end:
             rclpy.spin_once(self, timeout_sec=0.05)
+        self._ack(force=True)
         self.close()
 
     def close(self) -> None:
         if not self.bag.closed:
+            for k, v in self.frames.custom_data().items():
+                self.bag.set_custom_data(k, v)
+            if "published" in self.replay_status:
+                self.bag.set_custom_data(bagcheck.PUBLISHED_KEY, self.replay_status["published"])
             self.bag.close()
             total = sum(self.bag.counts.values())
             counts = ", ".join(f"{t}: {n}" for t, n in self.bag.counts.items())
             print(f"[recorder] bag closed: {self.path} ({total} messages; {counts})", flush=True)
+            if self.frames.written:
+                info = bagcheck.integrity(None, bagio.custom_data(self.path))
+                lost = "LOST DATA: " if info.lossy else ""
+                print(f"[recorder] {lost}{info.summary()}", flush=True)
 
 
 def main(args=None) -> int:

@@ -4,7 +4,15 @@ and /markers.
 Parameters (config/replay.yaml): source ('' = embedded synthetic default), location, start_offset_s,
 duration_s (0 = to the end), vehicle_ids ([] = all), rate (1.0 real time, >1 faster, 0 = as fast
 as the subscribers acknowledge), loop, wait_for_subscribers, markers_hz (wall-clock cap),
-synthetic_seed, progress_period_s.
+synthetic_seed, progress_period_s, ack_window (frames), stall_timeout_s.
+
+Flow control, so nothing is lost at any rate: when a recorder is attached (``/recorder/written``
+has a publisher) the replay never runs more than ``ack_window`` frames ahead of the last frame
+the recorder has written to its bag; rate 0 means "as fast as the recorder writes". Without a
+recorder, rate 0 waits for the DDS acks of every subscriber each ``queue_depth / 2`` messages.
+A recorder that stops acknowledging for ``stall_timeout_s`` stops the replay loudly (exit 3,
+``RecorderLost``) instead of publishing into the void. The latched ``/replay/status`` tells the
+recorder how many frames were published, so the bag records it.
 """
 from __future__ import annotations
 
@@ -16,6 +24,7 @@ import rclpy
 from geometry_msgs.msg import Point
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Int64, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from drivirl_nodes.io import conversions as cv
@@ -23,6 +32,10 @@ from drivirl_nodes.pipeline import sources
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
+
+
+class RecorderLost(RuntimeError):
+    """The attached recorder stopped acknowledging: the replay stops rather than lose frames."""
 
 
 class ReplayNode(Node):
@@ -46,9 +59,19 @@ class ReplayNode(Node):
         self.seed = int(p("synthetic_seed", 0).value)
         self.progress_period_s = float(p("progress_period_s", 5.0).value)
         self.queue_depth = int(p("queue_depth", 1000).value)
-        self.ack_window = max(1, self.queue_depth // 2)
+        self.dds_ack_window = max(1, self.queue_depth // 2)
+        self.ack_window = int(p("ack_window", 100).value)
+        self.stall_timeout_s = float(p("stall_timeout_s", 10.0).value)
+        if not 1 <= self.ack_window < self.queue_depth:
+            raise ConfigError(f"ack_window must be in 1..queue_depth-1 ({self.queue_depth - 1}), "
+                              f"got {self.ack_window}")
 
-        src = sources.load_source(self.source_path or None, self.location or None, seed=self.seed)
+        road_file = self.location if self.location.endswith((".yaml", ".yml")) else ""
+        src = sources.load_source(self.source_path or None,
+                                  None if road_file else (self.location or None), seed=self.seed)
+        if road_file:   # a road description file (e.g. the tiled benchmark file's road)
+            from drivirl_nodes.core.road import load_road
+            src.road = load_road(road_file)
         tracks = sources.select(src.tracks, start_offset_s=self.start_offset_s,
                                 duration_s=self.duration_s, vehicle_ids=self.vehicle_ids or None)
         self.road = src.road
@@ -58,7 +81,13 @@ class ReplayNode(Node):
         self.dt_s = tracks.dt_s
         qos = common.stream_qos(self.queue_depth)
         self.pub_traffic = self.create_publisher(TrafficSnapshot, common.TOPIC_TRAFFIC, qos)
-        self.pub_clock = self.create_publisher(Clock, common.TOPIC_CLOCK, common.stream_qos(10))
+        self.pub_clock = self.create_publisher(Clock, common.TOPIC_CLOCK, qos)
+        self.pub_status = self.create_publisher(String, common.TOPIC_REPLAY_STATUS,
+                                                common.latched_qos())
+        self.written = None          # last frame the recorder wrote to its bag
+        self.recorder_attached = False
+        self.create_subscription(Int64, common.TOPIC_RECORDER_WRITTEN, self._on_written,
+                                 common.stream_qos(10))
         self.pub_markers = self.create_publisher(MarkerArray, common.TOPIC_MARKERS, common.stream_qos(10))
         self.pub_road = self.create_publisher(RoadDescription, common.TOPIC_ROAD, common.latched_qos())
         t0 = self.snapshots[0].t_s if self.snapshots else 0.0
@@ -108,8 +137,59 @@ class ReplayNode(Node):
             rclpy.spin_once(self, timeout_sec=0.05)
         time.sleep(0.3)  # let reliable matching settle both ways
 
+    def _on_written(self, msg: Int64) -> None:
+        self.written = int(msg.data)
+
+    def _written(self) -> int:
+        """Last frame the recorder wrote; before its first ack, the frame before the stream."""
+        if self.written is not None:
+            return self.written
+        return (self.messages[0].frame - 1) if self.messages else -1
+
+    def _check_recorder(self) -> None:
+        if not self.recorder_attached and self.count_publishers(common.TOPIC_RECORDER_WRITTEN):
+            self.recorder_attached = True
+            self.get_logger().info("recorder attached: pacing by the frames it has written "
+                                   f"(window {self.ack_window} frames)")
+
+    def _wait_written(self, frame: int, window: int) -> float:
+        """Block until the recorder has written ``frame - window``; returns the s waited.
+        RecorderLost when it makes no progress for ``stall_timeout_s``."""
+        rclpy.spin_once(self, timeout_sec=0.0)
+        if self._written() >= frame - window:
+            return 0.0
+        t0 = last_progress = time.monotonic()
+        seen = self.written
+        while self._written() < frame - window:
+            rclpy.spin_once(self, timeout_sec=0.02)
+            now = time.monotonic()
+            if self.written != seen:
+                seen, last_progress = self.written, now
+            elif now - last_progress > self.stall_timeout_s:
+                alive = self.count_publishers(common.TOPIC_RECORDER_WRITTEN) > 0
+                raise RecorderLost(
+                    f"the recorder {'stopped acknowledging' if alive else 'is gone'}: no frame "
+                    f"written for {self.stall_timeout_s:g} s (last written frame "
+                    f"{self.written}, {self.published} published); replay stopped, the bag is "
+                    "incomplete")
+        return time.monotonic() - t0
+
+    def _dds_acked(self) -> None:
+        """Rate 0 without a recorder: every subscriber's DDS ack, checked."""
+        if not self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0)):
+            self.get_logger().warning(
+                f"/traffic not acknowledged by every subscriber within 10 s after "
+                f"{self.published} frames: a subscriber is slow or gone; it may lose frames")
+
+    def _status(self, state: str) -> None:
+        last = self.messages[-1].frame if self.messages else -1
+        self.pub_status.publish(String(data=f"state={state} published={self.published} "
+                                            f"last_frame={last}"))
+
     def run(self) -> None:
         self._wait_for_subscribers()
+        self._check_recorder()
+        self._status("started")
         n_pass = 0
         while True:
             self._play_once(n_pass)
@@ -117,8 +197,25 @@ class ReplayNode(Node):
                 break
             n_pass += 1
         self.get_logger().info(f"streaming ended: {self.published} snapshots published")
+        self._status("finished")
+        if self.recorder_attached and self.messages:
+            self._wait_written(self.messages[-1].frame, 0)
+            self.get_logger().info(f"recorder wrote every frame (up to {self.written})")
         self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
+        self.pub_status.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
         self.get_logger().info(f"replay finished: {self.published} snapshots published")
+
+    def _pace(self, i: int, frame: int, t_start: float, period: float) -> float:
+        """Wait for the wall clock (fixed rate) and for the recorder (window); s held back."""
+        if period:
+            delay = t_start + i * period - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        if self.recorder_attached:
+            return self._wait_written(frame, self.ack_window)
+        if self.rate == 0 and self.published and self.published % self.dds_ack_window == 0:
+            self._dds_acked()
+        return 0.0
 
     def _play_once(self, n_pass: int = 0) -> None:
         """One pass over the frames. Looped passes continue time and frame numbers (each pass
@@ -134,34 +231,38 @@ class ReplayNode(Node):
         t_start = time.monotonic()
         next_marker = 0.0
         next_log = t_start + self.progress_period_s
+        next_check = t_start + 1.0
+        held = 0.0
         n = len(self.messages)
         for i, msg in enumerate(self.messages):
-            if period:
-                delay = t_start + i * period - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+            held += self._pace(i, msg.frame, t_start, period)
             stamp = msg.header.stamp
             self.pub_clock.publish(Clock(clock=stamp))
             self.pub_traffic.publish(msg)
             self.published += 1
-            if self.rate == 0 and self.published % self.ack_window == 0:
-                # As fast as the subscribers take it: never more unacknowledged messages in
-                # flight than half the queue (DDS acks arrive with the writer's heartbeats).
-                self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
             now = time.monotonic()
+            if now >= next_check:
+                self._check_recorder()
+                next_check = now + 1.0
             if self.markers_hz > 0 and now >= next_marker:
                 self.pub_markers.publish(self._markers(self.snapshots[i], stamp))
                 next_marker = now + 1.0 / self.markers_hz
             if now >= next_log:
                 el = now - t_start
+                slow = f"; held back {held:.1f} s by the recorder" if period and held > 0.5 else ""
                 self.get_logger().info(
                     f"frame {i + 1}/{n} sim t={(i + 1) * self.dt_s:.1f} s, "
-                    f"{(i + 1) / el:.0f} frames/s ({(i + 1) * self.dt_s / el:.1f}x real time)")
+                    f"{(i + 1) / el:.0f} frames/s ({(i + 1) * self.dt_s / el:.1f}x real time)"
+                    + slow)
                 next_log = now + self.progress_period_s
 
 
 def main(args=None) -> int:
-    return common.run(ReplayNode, args)
+    try:
+        return common.run(ReplayNode, args)
+    except RecorderLost as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 3
 
 
 if __name__ == "__main__":
