@@ -77,7 +77,10 @@ def main(argv: list[str]) -> int:
             "wait_for_subscribers": 0 if a.no_record else 1})
         procs.append(rep)
         rc = rep.wait()
-        if rc not in (0, 2):  # 2: bad input, the node has printed its one "error:" line
+        if rc == 3:  # the replay stopped: its recorder stopped acknowledging (error printed)
+            print("[drivirl] replay stopped because the recorder stopped writing",
+                  file=sys.stderr, flush=True)
+        elif rc not in (0, 2):  # 2: bad input, the node has printed its one "error:" line
             print(f"[drivirl] replay exited with code {rc}", file=sys.stderr)
     except KeyboardInterrupt:
         rc = 130

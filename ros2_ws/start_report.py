@@ -41,6 +41,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--cache-dir", default="")
     ap.add_argument("--weights-out", default="", help="also write the weights here (<mode>/...)")
     ap.add_argument("--candidate-drivers", type=int, default=3)
+    ap.add_argument("--allow-gaps", action="store_true",
+                    help="use bags that lost or duplicated /traffic frames")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -50,7 +52,8 @@ def main(argv: list[str]) -> int:
     name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")
     out = a.out or str(launch.ROOT / "reports" / name)
     try:
-        sources, labels = training.load_sources(a.bag, a.data, a.location or None)
+        sources, labels = training.load_sources(a.bag, a.data, a.location or None,
+                                                allow_gaps=a.allow_gaps)
         runs = {}
         for mode in a.modes:
             runs[mode], cfg = training.train_cli(sources, labels, mode, a)

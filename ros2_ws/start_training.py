@@ -51,6 +51,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
                     help="run as the trainer node: publish latched /reward_weights until Ctrl-C")
     ap.add_argument("--report-modes", nargs="*", default=["clean", "paper"],
                     help="modes of the report written after --data (none: no report)")
+    ap.add_argument("--allow-gaps", action="store_true",
+                    help="train on --bag bags that lost or duplicated /traffic frames")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -70,7 +72,13 @@ def record(source: str, bag: Path) -> Path:
         shutil.rmtree(bag, ignore_errors=True)   # nothing (useful) was recorded
         last = (rep.stderr.strip().splitlines() or [f"exit code {rep.returncode}"])[-1]
         raise DrivirlError(f"replay of {source} failed: {last.removeprefix('error: ')}")
-    print(f"[drivirl] recorded {source} -> {bag}", flush=True)
+    from drivirl_nodes.io import bagio
+    info = bagio.read_traffic(bag).integrity
+    print(f"[drivirl] recorded {source} -> {bag}: {info.summary()}", flush=True)
+    if info.lossy or not info.recorded or info.published is None:
+        what = info.summary() if info.lossy else "the recorder's counts are missing"
+        raise DrivirlError(f"recording of {source} into {bag} is not complete ({what}); "
+                           "not training on it")
     return bag
 
 
@@ -98,7 +106,8 @@ def main(argv: list[str]) -> int:
             except KeyboardInterrupt:
                 launch.stop([proc])
                 return 130
-        sources, labels = training.load_sources(bags, (), a.location or None)
+        sources, labels = training.load_sources(bags, (), a.location or None,
+                                                allow_gaps=a.allow_gaps)
         run, config = training.train_cli(sources, labels, a.mode, a)
         paths = training.write_weights(run.result, out, training.run_summary(run, config))
         print(f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "

@@ -152,10 +152,11 @@ def check_single_source(snapshots, path) -> None:
 
 
 def source_key(snapshots) -> tuple:
-    """What identifies a recorded source: location, time base (ms) and frame range."""
-    s0, s1 = snapshots[0], snapshots[-1]
+    """What identifies a recording: location, time base (ms), frame range, frames, rows."""
+    s0 = snapshots[0]
     return (s0.location, round((s0.t_s - s0.frame * FRAME_DT_S) * 1000),
-            min(s.frame for s in snapshots), max(s.frame for s in snapshots))
+            min(s.frame for s in snapshots), max(s.frame for s in snapshots), len(snapshots),
+            sum(len(s.id) for s in snapshots))
 
 
 # ---- MCAP chunk CRCs --------------------------------------------------------------------------

@@ -193,11 +193,12 @@ def load_sources(bags: Sequence[str | Path] = (), data: Sequence[str | Path] = (
 def _duplicate_bag(bd: BagData, seen: dict[tuple, Path]) -> bool:
     """True (and a note) when ``bd`` repeats a bag already loaded; DataError on a partial
     overlap of the same source (its drivers would count twice)."""
-    loc, base, f0, f1 = bd.source_key
-    for (loc2, base2, g0, g1), other in seen.items():
+    loc, base, f0, f1 = bd.source_key[:4]
+    for key, other in seen.items():
+        loc2, base2, g0, g1 = key[:4]
         if (loc, base) != (loc2, base2) or f1 < g0 or g1 < f0:
             continue
-        if (f0, f1) == (g0, g1):
+        if key == bd.source_key:
             print(f"[drivirl] bag {bd.path} holds the same recording as {other} ({loc}, frames "
                   f"{f0}-{f1}); used once", file=sys.stderr, flush=True)
             return True

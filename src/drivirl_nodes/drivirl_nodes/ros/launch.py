@@ -63,14 +63,44 @@ def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
 
 
 def report_bag(path: Path) -> bool:
-    """Print what a recorded bag holds (one line); False when no complete bag is there."""
-    if not (Path(path) / "metadata.yaml").exists():
-        print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+    """Print what a recorded bag holds and its /traffic frame counts; False when no complete,
+    loss-free bag is there. A bag whose recorder died (no metadata.yaml) is said to be
+    incomplete, its complete chunks are recovered next to it, and the recovery is reported."""
+    from drivirl_nodes.core.errors import DrivirlError
+    from drivirl_nodes.io import bagio
+    path = Path(path)
+    mcaps = sorted(path.glob("*.mcap")) if path.is_dir() else []
+    if not (path / "metadata.yaml").exists():
+        if not mcaps:
+            print(f"[drivirl] no bag was written at {path}", file=sys.stderr)
+            return False
+        size = sum(f.stat().st_size for f in mcaps) / 1e6
+        print(f"[drivirl] bag {path} is INCOMPLETE: the recorder stopped before closing it "
+              f"({size:.1f} MB of MCAP, no metadata.yaml). It is recoverable: train/report "
+              "read its complete chunks by themselves, or bagio.recover_bag(path) writes "
+              f"{path.name}.recovered", file=sys.stderr, flush=True)
+        try:
+            path = bagio.recover_bag(path)
+        except DrivirlError as exc:
+            print(f"[drivirl] recovery failed: {exc}", file=sys.stderr, flush=True)
+            return False
+        print(f"[drivirl] recovered the complete chunks into {path}", file=sys.stderr, flush=True)
+        ok = False
+    else:
+        ok = True
+    try:
+        reader = bagio.open_reader(path)
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        reader.close()
+        info = bagio.read_traffic(path).integrity if "/traffic" in counts else None
+    except DrivirlError as exc:
+        print(f"[drivirl] bag {path} cannot be read: {exc}", file=sys.stderr, flush=True)
         return False
-    from drivirl_nodes.io.bagio import open_reader
-    reader = open_reader(path)
-    counts = {c.topic: c.msgcount for c in reader.connections}
-    reader.close()
     print(f"[drivirl] bag {path}: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())),
           flush=True)
-    return True
+    if info is not None:
+        lost = info.lossy
+        print(f"[drivirl] {'LOST DATA: ' if lost else ''}{info.summary()}", flush=True,
+              file=sys.stderr if lost else sys.stdout)
+        ok = ok and not lost
+    return ok

@@ -3,7 +3,7 @@ and /markers.
 
 Parameters (config/replay.yaml): source ('' = embedded synthetic default), location, start_offset_s,
 duration_s (0 = to the end), vehicle_ids ([] = all), rate (1.0 real time, >1 faster, 0 = as fast
-as the subscribers acknowledge), loop, wait_for_subscribers, markers_hz (wall-clock cap),
+as the subscribers acknowledge), loop, passes (with loop; 0 = endless), wait_for_subscribers, markers_hz (wall-clock cap),
 synthetic_seed, progress_period_s, ack_window (frames), stall_timeout_s.
 
 Flow control, so nothing is lost at any rate: when a recorder is attached (``/recorder/written``
@@ -53,6 +53,7 @@ class ReplayNode(Node):
         if not self.rate >= 0:  # also NaN; a negative rate would stream without flow control
             raise ConfigError(f"rate must be >= 0 (0 = as fast as acknowledged), got {self.rate:g}")
         self.loop = bool(p("loop", False).value)
+        self.passes = int(p("passes", 0).value)    # with loop: stop after this many (0 = never)
         self.wait_for_subscribers = int(p("wait_for_subscribers", 0).value)
         self.wait_timeout_s = float(p("wait_timeout_s", 30.0).value)
         self.markers_hz = float(p("markers_hz", 10.0).value)
@@ -196,6 +197,8 @@ class ReplayNode(Node):
             if not self.loop:
                 break
             n_pass += 1
+            if self.passes and n_pass >= self.passes:
+                break
         self.get_logger().info(f"streaming ended: {self.published} snapshots published")
         self._status("finished")
         if self.recorder_attached and self.messages:
