@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Benchmark: replay throughput with the recorder attached, and the fraction of messages that
-reached the bag. Run: python3 ros2_ws/drivirl.py bench replay [--rates 1 20 0] [--duration 60]
+reached the bag (recorder counts: lost, duplicated). Run: python3 ros2_ws/drivirl.py bench replay [--rates 1 20 0] [--duration 60]
 
 Sources: the synthetic default (full multi-lane US-101 traffic) and, when $DRIVIRL_DATA is set,
-the real I-80 window. Rate 0 = as fast as the recorder acknowledges.
+the real I-80 window. Rate 0 = as fast as the recorder writes.
 """
 from __future__ import annotations
 
@@ -35,9 +35,11 @@ def run_once(source: str, rate: float, duration: float, tmp: Path, name: str) ->
     end = re.search(r"\[(\d+\.\d+)\] \[drivirl_replay\]: streaming ended", rep.stderr)
     frames, sim_s = int(m.group(1)), float(m.group(3))
     play_s = float(end.group(1)) - float(start.group(1)) if start and end else wall
-    snaps = bagio.read_snapshots(tmp / name)
+    traffic = bagio.read_traffic(tmp / name)
+    snaps = traffic.snapshots
     rows = sum(len(s.id) for s in snaps)
     return {"frames": frames, "published": int(fin.group(1)), "in_bag": len(snaps),
+            "lost": traffic.integrity.missing, "dup": traffic.integrity.duplicated,
             "fps": frames / play_s, "x_real": sim_s / play_s, "vehicles_per_frame": rows / max(len(snaps), 1)}
 
 
@@ -53,14 +55,16 @@ def main() -> None:
     sources.load_source(None)  # make sure the synthetic default is generated before timing
     print(f"machine: {os.cpu_count()} cores, "
           + next((ln.split(':', 1)[1].strip() for ln in open('/proc/cpuinfo') if 'model name' in ln), '?'))
-    print(f"{'source':18s} {'rate':>6s} {'frames':>7s} {'veh/frame':>9s} {'frames/s':>9s} {'x real':>7s} {'in bag':>8s}")
+    print(f"{'source':18s} {'rate':>6s} {'frames':>7s} {'veh/frame':>9s} {'frames/s':>9s} {'x real':>7s} {'in bag':>8s} "
+          f"{'lost':>5s} {'dup':>4s}")
     with tempfile.TemporaryDirectory() as d:
         for label, src in srcs:
             for i, rate in enumerate(a.rates):
                 r = run_once(src, rate, a.duration, Path(d), f"{len(label)}_{i}")
                 print(f"{label:18s} {('max' if rate == 0 else f'{rate:g}x'):>6s} {r['frames']:7d} "
                       f"{r['vehicles_per_frame']:9.1f} {r['fps']:9.1f} {r['x_real']:7.1f} "
-                      f"{r['in_bag'] / r['frames']:8.2%}", flush=True)
+                      f"{r['in_bag'] / r['frames']:8.2%} {r['lost']:5d} {r['dup']:4d}",
+                      flush=True)
 
 
 if __name__ == "__main__":
