@@ -27,7 +27,7 @@ from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tiled_ngsim import build_tiled_file  # noqa: E402
+from tiled_ngsim import build_tiled_file
 
 ROOT = Path(__file__).resolve().parents[2]
 

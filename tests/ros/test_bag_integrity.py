@@ -19,11 +19,12 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.core.errors import DataError  # noqa: E402
-from drivirl_nodes.io import bagcheck, bagio  # noqa: E402
-from drivirl_nodes.io import conversions as cv  # noqa: E402
-from drivirl_nodes.pipeline import sources, training  # noqa: E402
-from tests.ros.helpers import replay_and_record, wait_for  # noqa: E402
+from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.io import bagcheck, bagio
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.pipeline import sources, training
+
+from tests.ros.helpers import replay_and_record, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAP = bagio.SNAPSHOT_TYPE
@@ -42,9 +43,9 @@ def _copy(bag: Path, out: Path, keep=lambda frame: True) -> Path:
     try:
         with bagio.BagWriter(out) as w:
             for conn, t, raw in reader.messages():
-                if conn.topic == "/traffic":
-                    if not keep(reader.deserialize(raw, conn.msgtype).frame):
-                        continue
+                if conn.topic == "/traffic" and \
+                        not keep(reader.deserialize(raw, conn.msgtype).frame):
+                    continue
                 w.add_topic(conn.topic, conn.msgtype)
                 w.write(conn.topic, t, raw)
     finally:
@@ -70,7 +71,8 @@ def test_recorder_writes_frame_counts(i80_bag, i80_path):
     assert data["drivirl.traffic.written_frames"] == str(n)
     assert data["drivirl.traffic.expected_frames"] == str(n)
     assert data["drivirl.replay.published_frames"] == str(n)
-    assert data["drivirl.traffic.missing_frames"] == data["drivirl.traffic.duplicated_frames"] == "0"
+    assert data["drivirl.traffic.missing_frames"] == "0"
+    assert data["drivirl.traffic.duplicated_frames"] == "0"
     info = bagio.read_traffic(i80_bag).integrity
     assert not info.lossy and info.recorded and info.published == n
 
