@@ -218,3 +218,39 @@ def test_ego_not_present() -> None:
 def test_tracks_from_arrays_rejects_nan() -> None:
     with pytest.raises(DataError, match="vehicle 5"):
         tracks_from_arrays("t", 0.0, [0, 1, 2], [5, 5, 5], [0.0, np.nan, 2.0], [0, 0, 0], 4, 2)
+
+
+# ---- values a parser accepts but later steps cannot use: refused where they are -------------
+BAD_VALUES = [("Local_X", "inf", "non-finite value inf"),
+              ("Local_Y", "-inf", "non-finite value -inf"),
+              ("v_Vel", "nan", "non-finite value 'nan'"),
+              ("Global_Time", "1e308", "64-bit integer range"),
+              ("Global_Time", "-1113433135300", "plausible range"),
+              ("Vehicle_ID", "99999999999999999999", "64-bit integer range"),
+              ("Vehicle_ID", "250000", "plausible range")]
+
+
+@pytest.mark.parametrize("name,sep,header", LAYOUTS)
+@pytest.mark.parametrize("col,value,words", BAD_VALUES)
+def test_unusable_value(tmp_path: Path, lines: list[str], name: str, sep: str, header: bool,
+                        col: str, value: str, words: str) -> None:
+    rows = list(lines)
+    f = rows[40].split(",")
+    f[STANDARD_COLUMNS.index(col)] = value
+    rows[40] = ",".join(f)
+    p = _write(tmp_path / name, rows, sep, header)
+    _raises(p, 41 + header, col, words.lower())
+
+
+def test_unreadable_path(tmp_path: Path) -> None:
+    d = tmp_path / "traj.csv"        # a directory where a file is expected: open() fails
+    d.mkdir()
+    err = _raises(d, None, None, "cannot read file")
+    assert "directory" in str(err).lower()
+
+
+def test_one_location_guesser(tmp_path: Path) -> None:
+    from drivirl_nodes.core.tracks import guess_location
+    cases = {"i80_0400.csv": "i-80", "I-80-x.txt": "i-80", "us101.txt": "us-101",
+             "trajectories-0750am-0805am.txt": "us-101", "US_101.csv": "us-101", "x.csv": None}
+    assert {n: guess_location(tmp_path / n) for n in cases} == cases

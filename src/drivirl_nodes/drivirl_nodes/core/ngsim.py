@@ -44,6 +44,14 @@ INT_COLUMNS: tuple[str, ...] = (
     "Preceding", "Following",
 )
 KNOWN_LOCATIONS: tuple[str, ...] = ("us-101", "i-80", "lankershim", "peachtree")
+# Plausible ranges of the integer columns that later steps rely on (one place for the bounds):
+# ids below the pass-id offset of core.tracks (NGSIM ids are < 10^4), Global_Time in ms since
+# 1970 before 2100 (a negative or absurd time would break the grid and the bag's log times).
+INT_RANGES: dict[str, tuple[int, int]] = {
+    "Vehicle_ID": (0, 99_999),
+    "Global_Time": (0, 4_102_444_800_000),
+}
+_INT64_MAX = 2 ** 63 - 1
 _CHUNK_ROWS = 2_000_000
 
 
@@ -77,8 +85,11 @@ _CANON_TO_NAME = {_canon(c): c for c in EXPORT_COLUMNS}
 
 
 def _open_text(path: Path):
-    with open(path, "rb") as fh:
-        magic = fh.read(2)
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(2)
+    except OSError as exc:   # permission denied, a directory, an I/O error: one line
+        raise DataError(f"cannot read file ({exc.strerror or exc})", path=str(path)) from None
     compressed = magic == b"\x1f\x8b"
     if compressed:
         return gzip.open(path, "rt", encoding="utf-8", errors="replace", newline=""), True
@@ -268,50 +279,76 @@ def _header_line(path: Path) -> int:
     return 0
 
 
+def _first_bad(first: tuple[int, str, str] | None, mask: np.ndarray, col: str,
+               msg) -> tuple[int, str, str] | None:
+    """The earliest (row, column, message) of the problems found so far and ``mask``."""
+    if not mask.any():
+        return first
+    i = int(np.argmax(mask))
+    if first is None or i < first[0]:
+        return (i, col, msg(i))
+    return first
+
+
 def _check_chunk(chunk: pd.DataFrame, line_no: np.ndarray, spath: str, path: Path) -> None:
-    """Locate non-numeric fields and missing fields (short rows) in one chunk, in place."""
+    """Locate non-numeric, non-finite, out-of-range and missing fields in one chunk (numbers
+    converted in place); the earliest problem in file order is raised."""
     first_bad: tuple[int, str, str] | None = None  # (row, column, message)
     for c in STANDARD_COLUMNS:
         s = chunk[c]
         if not pd.api.types.is_numeric_dtype(s):
             txt = s.astype("string").str.strip().str.replace(",", "", regex=False)
             num = pd.to_numeric(txt, errors="coerce")
-            bad = num.isna() & txt.notna() & (txt != "")
-            if bad.any():
-                i = int(np.flatnonzero(bad.to_numpy())[0])
-                if first_bad is None or i < first_bad[0]:
-                    first_bad = (i, c, f"not a number: {s.iloc[i]!r}")
+            bad = (num.isna() & txt.notna() & (txt != "")).to_numpy()
+            first_bad = _first_bad(first_bad, bad, c, lambda i, s=s: f"not a number: {s.iloc[i]!r}")
             chunk[c] = num
+        v = chunk[c].to_numpy(dtype=float)
+        first_bad = _first_bad(first_bad, np.isinf(v), c,
+                               lambda i, v=v: f"non-finite value {float(v[i])!r}")
     for c in INT_COLUMNS:
         v = chunk[c].to_numpy(dtype=float)
-        frac = np.isfinite(v) & (v != np.round(v))
-        if frac.any():
-            i = int(np.argmax(frac))
-            if first_bad is None or i < first_bad[0]:
-                first_bad = (i, c, f"not an integer: {chunk[c].iloc[i]!r}")
+        fin = np.isfinite(v)
+        first_bad = _first_bad(first_bad, fin & (v != np.round(v)), c,
+                               lambda i, c=c: f"not an integer: {chunk[c].iloc[i]!r}")
+        first_bad = _first_bad(first_bad, fin & (np.abs(v) > _INT64_MAX), c,
+                               lambda i, v=v: f"{v[i]:g} is beyond the 64-bit integer range")
+        if c in INT_RANGES:
+            lo, hi = INT_RANGES[c]
+            first_bad = _first_bad(first_bad, fin & ((v < lo) | (v > hi)), c,
+                                   lambda i, v=v, lo=lo, hi=hi:
+                                   f"{v[i]:.15g} out of the plausible range {lo}..{hi}")
     if first_bad is not None:
         i, c, msg = first_bad
         raise DataError(msg, path=spath, line=int(line_no[i]), column=c)
     miss = chunk[list(STANDARD_COLUMNS)].isna().to_numpy()
     if miss.any():
-        rows = np.flatnonzero(miss.any(axis=1))
-        i = int(rows[0])
-        j = int(np.flatnonzero(miss[i])[0])
-        col = STANDARD_COLUMNS[j]
-        line = int(line_no[i])
-        n_expected = len(chunk.columns)
-        delimiter = "," if "," in _line_text(path, line) else "whitespace"
-        n_found = len(_split(_line_text(path, line), delimiter))
-        if n_found < n_expected:
-            col = list(chunk.columns)[n_found]
-            if line == _count_lines(path):
-                msg = (f"truncated last line: only {n_found} of {n_expected} fields, "
-                       f"{col} onwards missing")
-            else:
-                msg = f"wrong column count: expected {n_expected} fields, found {n_found}"
+        _raise_missing(chunk, miss, line_no, spath, path)
+
+
+def _raise_missing(chunk: pd.DataFrame, miss: np.ndarray, line_no: np.ndarray, spath: str,
+                   path: Path) -> None:
+    """Missing fields: a short row, a truncated last line, an empty field or a 'nan'."""
+    rows = np.flatnonzero(miss.any(axis=1))
+    i = int(rows[0])
+    j = int(np.flatnonzero(miss[i])[0])
+    col = STANDARD_COLUMNS[j]
+    line = int(line_no[i])
+    n_expected = len(chunk.columns)
+    text = _line_text(path, line)
+    delimiter = "," if "," in text else "whitespace"
+    tokens = _split(text, delimiter)
+    n_found = len(tokens)
+    if n_found < n_expected:
+        col = list(chunk.columns)[n_found]
+        if line == _count_lines(path):
+            msg = (f"truncated last line: only {n_found} of {n_expected} fields, "
+                   f"{col} onwards missing")
         else:
-            msg = "empty field"
-        raise DataError(msg, path=spath, line=line, column=col)
+            msg = f"wrong column count: expected {n_expected} fields, found {n_found}"
+    else:
+        tok = tokens[list(chunk.columns).index(col)].strip().strip('"')
+        msg = f"non-finite value {tok!r}" if tok else "empty field"
+    raise DataError(msg, path=spath, line=line, column=col)
 
 
 def load_tracks(path: str | Path, location: str | None = None, **clean_kw):

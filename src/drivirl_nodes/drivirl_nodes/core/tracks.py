@@ -385,12 +385,17 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     return ts
 
 
-def _guess_location(path: Path) -> str | None:
-    name = path.name.lower()
-    if re.search(r"i[-_ ]?80", name):
-        return "i-80"
-    if re.search(r"us[-_ ]?101", name):
-        return "us-101"
+# per-period US-101 files are named by their time window only (trajectories-0750am-0805am.txt)
+_LOCATION_PATTERNS = ((r"i[-_ ]?80", "i-80"), (r"us[-_ ]?101|0750am|0805am|0820am", "us-101"))
+
+
+def guess_location(path: str | Path) -> str | None:
+    """The location a file name tells (``i80``/``i-80``, ``us101``/``us-101`` or a US-101
+    period name), else None. The one guesser: readers and ``pipeline.sources`` use it."""
+    name = Path(path).name.lower()
+    for pattern, location in _LOCATION_PATTERNS:
+        if re.search(pattern, name):
+            return location
     return None
 
 
@@ -411,7 +416,7 @@ def load_tracks(path: str | Path, location: str | None = None, **clean_kw) -> Tr
         if len(locs) > 1:
             raise DataError(f"file holds several locations ({', '.join(sorted(locs))}): "
                             "pass location=", path=str(path), column="Location")
-        loc = locs[0] if locs else _guess_location(path)
+        loc = locs[0] if locs else guess_location(path)
         if loc is None:
             raise DataError("cannot tell the location: pass location= ('us-101', 'i-80')",
                             path=str(path))

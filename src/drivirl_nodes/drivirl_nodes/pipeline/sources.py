@@ -24,15 +24,14 @@ class Source:
     synthetic: bool
 
 
-def _location_for(path: Path, location: str | None) -> str | None:
-    if location:
-        return location.lower()
-    name = path.name.lower()
-    if "i80" in name or "i-80" in name:
-        return "i-80"
-    if "us101" in name or "us-101" in name or "0750am" in name or "0805am" in name or "0820am" in name:
-        return "us-101"
-    return None
+def _check_readable(p: Path) -> None:
+    """An unreadable path (permissions, a directory where a file is expected, I/O error) is a
+    one-line DataError, whatever the format."""
+    try:
+        with open(p, "rb") as fh:
+            fh.read(1)
+    except OSError as exc:
+        raise DataError(f"cannot read file ({exc.strerror or exc})", path=str(p)) from None
 
 
 def load_source(path: str | Path | None = None, location: str | None = None, *,
@@ -53,12 +52,14 @@ def load_source(path: str | Path | None = None, location: str | None = None, *,
         p = i80_file(p)
     if not p.exists():
         raise DataError("file not found", path=str(p))
+    _check_readable(p)
     if p.suffix.lower() == ".xml":
         from drivirl_nodes.core.commonroad import read_commonroad
         tracks, road = read_commonroad(p)
         return Source(tracks, road, f"CommonRoad {p.name}", False)
-    from drivirl_nodes.core.tracks import load_tracks
-    loc = _location_for(p, location)
+    from drivirl_nodes.core.ngsim import normalize_location
+    from drivirl_nodes.core.tracks import guess_location, load_tracks
+    loc = normalize_location(location) if location else guess_location(p)
     tracks = load_tracks(p, location=loc)
     road_name = loc or tracks.location
     return Source(tracks, load_road(road_name), f"NGSIM {road_name} {p.name}", False)
