@@ -12,12 +12,16 @@ run skips it and starts the command within seconds. Standard library only.
 """
 from __future__ import annotations
 
+import fcntl
 import glob
 import hashlib
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 WS = Path(__file__).resolve().parent
@@ -39,6 +43,10 @@ COMMANDS = {
     "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
     "test": ("module", "pytest"),
 }
+# DDS domains of the runs: 1..100 are Linux-safe (higher ones reach into the ephemeral ports).
+DOMAINS = range(1, 101)
+DOMAIN_LOCKS = Path(tempfile.gettempdir()) / "drivirl-ros-domains"
+DOMAIN_CLAIM_ENV = "DRIVIRL_DOMAIN_CLAIM"   # set for the children of the run holding the lock
 BENCHES = {p.stem.replace("bench_", ""): p for p in sorted((ROOT / "tests" / "bench").glob("bench_*.py"))}
 
 
@@ -138,8 +146,86 @@ def ensure_msgs() -> None:
     stamp.write_text(want)
 
 
-def runtime_env() -> dict[str, str]:
-    """Environment of every drivirl process: venv, built msgs, core package, DDS on loopback."""
+def _domain_has_participants(domain: int, participants: int = 10) -> bool:
+    """True when a DDS participant (of any program) already lives in ``domain`` on this
+    machine: Fast DDS binds the metatraffic unicast port 7400 + 250 d + 10 + 2 p."""
+    for p in range(participants):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", 7410 + 250 * domain + 2 * p))
+            except OSError:
+                return True
+    return False
+
+
+def _lock_domain(domain: int):
+    """The open, flock'd lock file of ``domain`` (held for the run's lifetime), or None when
+    another drivirl run holds it."""
+    DOMAIN_LOCKS.mkdir(parents=True, exist_ok=True)
+    try:
+        os.chmod(DOMAIN_LOCKS, 0o1777)      # shared by every user's runs
+    except OSError:
+        pass
+    fd = os.open(DOMAIN_LOCKS / f"domain-{domain}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        os.fchmod(fd, 0o666)
+    except OSError:
+        pass
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()}: drivirl.py {' '.join(sys.argv[1:2])}\n".encode())
+    return fd
+
+
+def _lock_owner(domain: int) -> str:
+    try:
+        return (DOMAIN_LOCKS / f"domain-{domain}.lock").read_text().strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def claim_domain(environ=os.environ, start: int | None = None) -> tuple[int, int | None]:
+    """(ROS_DOMAIN_ID, lock fd) of this run. An explicit ROS_DOMAIN_ID is respected but must
+    not be held by another drivirl run (exit 2 with one line); otherwise the first domain from
+    ``start`` (default pid-dependent) on that no drivirl run holds and where no DDS
+    participant lives."""
+    explicit = environ.get("ROS_DOMAIN_ID", "").strip()
+    if explicit:
+        if not explicit.isdigit() or not 0 <= int(explicit) <= 232:
+            print(f"error: ROS_DOMAIN_ID={explicit!r}: must be an integer 0..232", file=sys.stderr)
+            raise SystemExit(2)
+        domain = int(explicit)
+        if environ.get(DOMAIN_CLAIM_ENV) == str(domain):
+            return domain, None              # a child of the run that holds it (tests, train)
+        fd = _lock_domain(domain)
+        if fd is None:
+            print(f"error: ROS_DOMAIN_ID={domain} is in use by another drivirl run "
+                  f"({_lock_owner(domain)}); two runs in one domain would record each other's "
+                  "traffic: unset ROS_DOMAIN_ID to get a free domain", file=sys.stderr)
+            raise SystemExit(2)
+        return domain, fd
+    first = DOMAINS.index(start) if start in DOMAINS else os.getpid() % len(DOMAINS)
+    for k in range(len(DOMAINS)):
+        domain = DOMAINS[(first + k) % len(DOMAINS)]
+        fd = _lock_domain(domain)
+        if fd is None:
+            continue
+        if _domain_has_participants(domain):
+            os.close(fd)
+            continue
+        return domain, fd
+    print(f"error: no free ROS_DOMAIN_ID in {DOMAINS.start}..{DOMAINS.stop - 1} (every one "
+          "is held by a drivirl run or has DDS participants); set ROS_DOMAIN_ID", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def runtime_env(domain: int | None = None) -> dict[str, str]:
+    """Environment of every drivirl process: venv, built msgs, core package, DDS on loopback
+    in the run's own domain (``claim_domain``)."""
     env = dict(os.environ)
     pyver = subprocess.run([str(venv_python()), "-c",
                             "import sys; print(f'{sys.version_info[0]}.{sys.version_info[1]}')"],
@@ -157,11 +243,32 @@ def runtime_env() -> dict[str, str]:
     env["PATH"] = f"{VENV / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     env["VIRTUAL_ENV"] = str(VENV)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    # 1..100: Linux-safe domain ids (higher ones reach into the ephemeral port range)
-    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = env[DOMAIN_CLAIM_ENV] = str(domain)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+def run_child(cmd: list[str], env: dict[str, str], lock_fd: int | None, own_group: bool) -> int:
+    """Run the command; the domain lock is inherited so it lives as long as the run.
+
+    ``own_group``: the child gets its own process group and every SIGINT/SIGTERM/SIGHUP to
+    us (the pid the user sees, or our group) is forwarded once, so a Ctrl-C, a second Ctrl-C
+    or a SIGTERM reaches it exactly as sent. Otherwise (``test``: pytest stays in the
+    terminal's group) a terminal Ctrl-C reaches it directly and only SIGTERM/SIGHUP are
+    forwarded. The user's working directory is kept: relative paths mean what they typed.
+    """
+    proc = subprocess.Popen(cmd, env=env, pass_fds=() if lock_fd is None else (lock_fd,),
+                            process_group=0 if own_group else None)
+
+    def forward(sig, _frame) -> None:
+        if proc.poll() is None:
+            proc.send_signal(sig)
+    signal.signal(signal.SIGINT, forward if own_group else signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGHUP, forward)
+    return proc.wait()
 
 
 def main(argv: list[str]) -> int:
@@ -186,16 +293,15 @@ def main(argv: list[str]) -> int:
         sys.exit(f"unknown command {name!r}; try: {', '.join(sorted(COMMANDS))}, bench")
     ensure_venv()
     ensure_msgs()
-    env = runtime_env()
+    domain, lock_fd = claim_domain()
+    log(f"ROS_DOMAIN_ID={domain} (this run's own DDS domain; set "
+        f"ROS_DOMAIN_ID={domain} to inspect it)")
+    env = runtime_env(domain)
     if name == "test":
         rest = [str(ROOT / "tests"), *rest] if not any(not a.startswith("-") for a in rest) else rest
+        os.chdir(ROOT)   # pytest: the repository's rootdir and `tests` package
     cmd = [str(venv_python()), *[c for c in cmd_target if c], *rest]
-    # Forward Ctrl-C/SIGTERM: the child is in our process group and gets SIGINT itself.
-    proc = subprocess.Popen(cmd, env=env, cwd=str(ROOT))
-    try:
-        rc = proc.wait()
-    except KeyboardInterrupt:
-        rc = proc.wait()
+    rc = run_child(cmd, env, lock_fd, own_group=name != "test")
     if name == "test" and rc == 5:  # pytest: no tests collected
         log("pytest collected no tests (exit 5)")
         return 1

@@ -1,0 +1,149 @@
+"""Runs on one machine cannot see each other: the bootstrap gives every run its own DDS domain
+(flock'd claim + a probe for live participants) and refuses a second run in an explicitly
+forced domain that another run holds. Real bootstraps, real replays, real bags."""
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
+
+from drivirl_nodes.io import bagio  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+BOOTSTRAP = ROOT / "ros2_ws" / "drivirl.py"
+
+
+def _bootstrap_module():
+    spec = importlib.util.spec_from_file_location("drivirl_bootstrap", BOOTSTRAP)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _env(domain: int | None = None) -> dict[str, str]:
+    """The user's environment: no domain (default selection) unless one is forced."""
+    env = dict(os.environ)
+    for k in ("ROS_DOMAIN_ID", "DRIVIRL_DOMAIN_CLAIM", "DRIVIRL_DATA"):
+        env.pop(k, None)
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain)
+    return env
+
+
+def _replay(tmp_path: Path, bag: str, *args: str, domain: int | None = None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(BOOTSTRAP), "replay", "--bags-dir",
+                             str(tmp_path), "--bag", bag, *args], env=_env(domain),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(p: subprocess.Popen, timeout_s: float = 150.0) -> tuple[int, str, str]:
+    try:
+        out, err = p.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, err = p.communicate()
+        pytest.fail(f"run did not end in {timeout_s} s: {err[-2000:]}")
+    return p.returncode, out, err
+
+
+def _domain_of(stderr: str) -> int:
+    m = re.search(r"ROS_DOMAIN_ID=(\d+) \(this run's own DDS domain", stderr)
+    assert m, stderr[-2000:]
+    return int(m.group(1))
+
+
+def _locations(bag: Path) -> dict[tuple[str, bool], int]:
+    out: dict[tuple[str, bool], int] = {}
+    for s in bagio.read_snapshots(bag):
+        out[(s.location, s.synthetic)] = out.get((s.location, s.synthetic), 0) + 1
+    return out
+
+
+def test_two_default_runs_record_only_their_own_traffic(tmp_path, i80_path):
+    # 20 s of traffic at 2x real time: each streams for ~10 s, so the two runs overlap
+    syn = _replay(tmp_path, "syn", "--rate", "2", "--duration", "20")
+    real = _replay(tmp_path, "real", "--source", str(i80_path), "--rate", "2", "--duration", "20")
+    t_started = time.monotonic()
+    (rc_s, _, err_s), (rc_r, _, err_r) = _finish(syn), _finish(real)
+    assert time.monotonic() - t_started > 8.0          # they did run at the same time
+    assert rc_s == 0, err_s[-3000:]
+    assert rc_r == 0, err_r[-3000:]
+    d_syn, d_real = _domain_of(err_s), _domain_of(err_r)
+    assert d_syn != d_real and d_syn != int(os.environ.get("ROS_DOMAIN_ID", "-1"))
+    assert _locations(tmp_path / "syn") == {("us-101", True): 200}
+    assert _locations(tmp_path / "real") == {("i-80", False): 200}
+
+
+def _free_domain() -> int:
+    """A domain no drivirl run holds and with no participants (released again for the test)."""
+    boot = _bootstrap_module()
+    for d in range(100, 0, -1):
+        fd = boot._lock_domain(d)
+        if fd is None:
+            continue
+        busy = boot._domain_has_participants(d)
+        os.close(fd)
+        if not busy:
+            return d
+    pytest.fail("no free DDS domain on this machine")
+
+
+def test_second_run_in_a_forced_domain_refuses(tmp_path, i80_path):
+    domain = _free_domain()
+    first = _replay(tmp_path, "first", "--source", str(i80_path), "--rate", "1", domain=domain)
+    try:
+        lock = Path(_bootstrap_module().DOMAIN_LOCKS) / f"domain-{domain}.lock"
+        t_end = time.monotonic() + 60
+        while f"pid {first.pid}" not in (lock.read_text() if lock.exists() else ""):
+            assert first.poll() is None and time.monotonic() < t_end, "first run did not start"
+            time.sleep(0.1)
+        second = _replay(tmp_path, "second", "--rate", "0", "--duration", "10", domain=domain)
+        rc, out, err = _finish(second, 60)
+        assert rc == 2, (rc, err[-2000:])
+        lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+        assert len(lines) == 1 and "Traceback" not in err, err
+        assert f"ROS_DOMAIN_ID={domain} is in use by another drivirl run (pid {first.pid}" \
+            in lines[0]
+        assert not (tmp_path / "second").exists()
+        time.sleep(3.0)                                   # let the first one record a while
+    finally:
+        first.send_signal(signal.SIGINT)                  # Ctrl-C: stops and closes its bag
+        rc, _, err = _finish(first, 60)
+    assert rc in (0, 130), err[-2000:]
+    locs = _locations(tmp_path / "first")
+    assert list(locs) == [("i-80", False)] and locs[("i-80", False)] > 5
+
+
+def test_default_selection_skips_claimed_and_populated_domains():
+    """Domain d held by a run, d+1 with a live DDS participant (of no drivirl run): a default
+    run starting its search at d takes d+2."""
+    boot = _bootstrap_module()
+    d = next(d for d in range(97, 1, -1)
+             if all(not boot._domain_has_participants(k) for k in (d, d + 1, d + 2)))
+    held = boot._lock_domain(d)
+    assert held is not None
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=d + 1)
+    node = rclpy.create_node("foreign_participant", context=ctx)
+    got = None
+    try:
+        assert boot._domain_has_participants(d + 1)
+        got, fd = boot.claim_domain({}, start=d)
+        os.close(fd)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        os.close(held)
+    assert got == d + 2
+    forced, fd = boot.claim_domain({"ROS_DOMAIN_ID": str(d + 1)})
+    assert forced == d + 1      # explicit is respected (no drivirl run holds it)
+    os.close(fd)
