@@ -26,6 +26,10 @@ from .errors import ConfigError
 DEFAULT_FEATURE_NAMES = ('speed', 'abs_ax', 'abs_ay', 'abs_jerk_x', 'front_risk', 'rear_risk',
                          'collision', 'interaction')
 COLLISION_NAME = 'collision'
+# Usable ranges (the learned ones are far inside): |weight| <= MAX_ABS_WEIGHT and scales in
+# [MIN_SCALE, MAX_SCALE], so weight / scale * feature stays finite and the softmax stable.
+MAX_ABS_WEIGHT = 1e6
+MIN_SCALE, MAX_SCALE = 1e-9, 1e9
 
 
 def known_feature_names() -> tuple[str, ...]:
@@ -124,37 +128,73 @@ def save_weights(w: RewardWeights, path: str | Path) -> Path:
     return p
 
 
-def _float_list(doc: dict, key: str, n: int, path: str) -> np.ndarray:
+def _float_list(doc: dict, key: str, path: str) -> np.ndarray:
     val = doc[key]
     if not isinstance(val, (list, tuple)):
         raise ConfigError(f"{key} must be a list of numbers", path=path, field=key)
-    if len(val) != n:
-        raise ConfigError(f"{key} has {len(val)} values but feature_names has {n}",
-                          path=path, field=key)
     try:
-        arr = np.array([float(v) for v in val], dtype=float)
+        return np.array([float(v) for v in val], dtype=float)
     except (TypeError, ValueError):
         raise ConfigError(f"{key} must hold numbers", path=path, field=key) from None
+
+
+def _check_range(arr: np.ndarray, key: str, lo: float, hi: float, path: str) -> None:
     bad = np.flatnonzero(~np.isfinite(arr))
+    why = "non-finite value"
+    if not bad.size:
+        bad = np.flatnonzero((arr < lo) | (arr > hi))
+        why = f"value out of the usable range [{lo:g}, {hi:g}]"
     if bad.size:
-        raise ConfigError(f"non-finite value at index {int(bad[0])}", path=path,
-                          field=f"{key}[{int(bad[0])}]")
-    return arr
+        i = int(bad[0])
+        raise ConfigError(f"{why}: {float(arr[i])!r}", path=path, field=f"{key}[{i}]")
+
+
+def validate_weights(w: RewardWeights, source: str,
+                     expected_names: tuple[str, ...] | None = None) -> RewardWeights:
+    """The one validation of weights, from a file or a /reward_weights message: feature names
+    known (registry), unique, and exactly ``expected_names`` when given (missing/extra named);
+    one weight and one scale per feature, |weight| <= MAX_ABS_WEIGHT, scales in
+    [MIN_SCALE, MAX_SCALE]. ConfigError naming the source and the field."""
+    names = tuple(w.feature_names)
+    if not names or not all(isinstance(n, str) for n in names):
+        raise ConfigError("feature_names must be a non-empty list of strings", path=source,
+                          field="feature_names")
+    known = known_feature_names()
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ConfigError(f"unknown feature name(s) {unknown} (known: {list(known)})",
+                          path=source, field="feature_names")
+    if len(set(names)) != len(names):
+        raise ConfigError("duplicate feature names", path=source, field="feature_names")
+    if expected_names is not None:
+        missing = [n for n in expected_names if n not in names]
+        extra = [n for n in names if n not in expected_names]
+        if missing or extra:
+            raise ConfigError(f"feature names differ from the scored ones: missing {missing}, "
+                              f"extra {extra}", path=source, field="feature_names")
+    for key in ("weights", "feature_scales"):
+        arr = np.asarray(getattr(w, key), float)
+        if arr.shape != (len(names),):
+            raise ConfigError(f"{key} has {arr.size} values but feature_names has {len(names)}",
+                              path=source, field=key)
+    _check_range(np.asarray(w.weights, float), "weights", -MAX_ABS_WEIGHT, MAX_ABS_WEIGHT,
+                 source)
+    _check_range(np.asarray(w.feature_scales, float), "feature_scales", MIN_SCALE, MAX_SCALE,
+                 source)
+    return w
 
 
 def load_weights(path: str | Path, expected_names: tuple[str, ...] | None = None) -> RewardWeights:
-    """Read and validate a weights file; every problem is a ConfigError naming file and field.
-
-    Checks: YAML mapping with driver_id, feature_names, weights, feature_scales; feature names
-    known (registry), unique, and equal to ``expected_names`` when given (missing/extra named);
-    weights and scales finite with one value per feature; scales > 0.
-    """
+    """Read a weights file and validate it (``validate_weights``); every problem is a
+    ConfigError naming file and field."""
     p = str(path)
     try:
         with open(path) as fh:
             doc = yaml.safe_load(fh)
     except FileNotFoundError:
         raise ConfigError("weights file not found", path=p) from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read weights file ({exc.strerror or exc})", path=p) from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"invalid YAML: {exc}", path=p) from None
     if not isinstance(doc, dict):
@@ -165,28 +205,12 @@ def load_weights(path: str | Path, expected_names: tuple[str, ...] | None = None
     names = doc["feature_names"]
     if not isinstance(names, (list, tuple)) or not all(isinstance(s, str) for s in names):
         raise ConfigError("feature_names must be a list of strings", path=p, field="feature_names")
-    known = known_feature_names()
-    unknown = [s for s in names if s not in known]
-    if unknown:
-        raise ConfigError(f"unknown feature name(s) {unknown} (known: {list(known)})",
-                          path=p, field="feature_names")
-    if len(set(names)) != len(names):
-        raise ConfigError("duplicate feature names", path=p, field="feature_names")
-    if expected_names is not None:
-        missing = [s for s in expected_names if s not in names]
-        extra = [s for s in names if s not in expected_names]
-        if missing or extra:
-            raise ConfigError(f"feature names differ from expected: missing {missing}, "
-                              f"extra {extra}", path=p, field="feature_names")
-    weights = _float_list(doc, "weights", len(names), p)
-    scales = _float_list(doc, "feature_scales", len(names), p)
-    if np.any(scales <= 0):
-        i = int(np.flatnonzero(scales <= 0)[0])
-        raise ConfigError("feature scales must be > 0", path=p, field=f"feature_scales[{i}]")
     summary = doc.get("summary") or {}
     if not isinstance(summary, dict):
         raise ConfigError("summary must be a mapping", path=p, field="summary")
-    return RewardWeights(str(doc["driver_id"]), tuple(names), weights, scales, summary)
+    w = RewardWeights(str(doc["driver_id"]), tuple(names), _float_list(doc, "weights", p),
+                      _float_list(doc, "feature_scales", p), summary)
+    return validate_weights(w, p, expected_names)
 
 
 def resolve_weights_path(weights_dir: str | Path, driver_id: str | int) -> Path:

@@ -15,6 +15,50 @@ from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, Traf
                               TrafficSnapshot, Trajectory)
 
 ROAD_FRAME = "road"
+
+# Bounds of a usable received value (far beyond any real road; they keep every later product
+# finite). A message outside them is refused as a whole, never partly used.
+MAX_ABS_POSITION_M = 1e7
+MAX_ABS_SPEED_MPS = 1e3
+MAX_ABS_ACCEL_MPS2 = 1e4
+MAX_SIZE_M = 1e3
+_SNAPSHOT_BOUNDS = {"x": MAX_ABS_POSITION_M, "y": MAX_ABS_POSITION_M, "vx": MAX_ABS_SPEED_MPS,
+                    "vy": MAX_ABS_SPEED_MPS, "ax": MAX_ABS_ACCEL_MPS2, "ay": MAX_ABS_ACCEL_MPS2,
+                    "length": MAX_SIZE_M, "width": MAX_SIZE_M}
+
+
+class MessageError(ValueError):
+    """A received message that cannot be used; names the message type and the field."""
+
+    def __init__(self, msg_type: str, field: str, reason: str) -> None:
+        self.msg_type, self.field, self.reason = msg_type, field, reason
+        super().__init__(f"{msg_type} field {field!r}: {reason}")
+
+
+def check_values(msg_type: str, field: str, values: np.ndarray, bound: float | None = None,
+                 minimum: float | None = None) -> np.ndarray:
+    """The one check of received numbers: finite, |v| <= bound, v >= minimum (MessageError
+    naming the field and the first bad index)."""
+    v = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(v)
+    what = "non-finite"
+    if not bad.any() and bound is not None:
+        bad, what = np.abs(v) > bound, f"beyond +-{bound:g}"
+    if not bad.any() and minimum is not None:
+        bad, what = v < minimum, f"below {minimum:g}"
+    if bad.any():
+        i = int(np.flatnonzero(bad.ravel())[0])
+        raise MessageError(msg_type, field, f"{what} value {float(v.ravel()[i])!r} at index {i}")
+    return values
+
+
+def check_ids(msg_type: str, ids: np.ndarray) -> np.ndarray:
+    """Vehicle ids: unique (two rows of one vehicle would mix two states) and >= 0."""
+    if ids.size and (ids.min() < 0 or np.unique(ids).size != ids.size):
+        dup = ids[np.flatnonzero(np.diff(np.sort(ids)) == 0)]
+        why = f"duplicate id {int(dup[0])}" if dup.size else f"negative id {int(ids.min())}"
+        raise MessageError(msg_type, "id", why)
+    return ids
 _TYPECODES = {np.float64: "d", np.int64: "q", np.int32: "i", np.int16: "h", np.int8: "b",
               np.uint32: "I"}
 
@@ -86,15 +130,26 @@ def snapshot_to_msg(s: Snapshot) -> TrafficSnapshot:
 
 
 def snapshot_from_msg(msg) -> Snapshot:
-    """TrafficSnapshot (rclpy or rosbags-decoded object) -> Snapshot; checks array lengths."""
-    n = len(msg.id)
+    """TrafficSnapshot (rclpy or rosbags-decoded object) -> Snapshot, validated: equal array
+    lengths, unique ids, finite values within bounds, a frame >= 0 and a stamp >= 0
+    (MessageError naming the field otherwise)."""
+    kind = "TrafficSnapshot"
+    ids = check_ids(kind, from_array(msg.id, np.int64))
+    n = len(ids)
     fields = {name: from_array(getattr(msg, name)) for name in SNAPSHOT_FLOAT_FIELDS}
     lane = from_array(msg.lane, np.int16)
     for name, arr in [*fields.items(), ("lane", lane)]:
         if arr.shape[0] != n:
-            raise ValueError(f"TrafficSnapshot field {name!r} has {arr.shape[0]} elements, id has {n}")
+            raise MessageError(kind, name, f"{arr.shape[0]} elements, id has {n}")
+    for name, arr in fields.items():
+        check_values(kind, name, arr, _SNAPSHOT_BOUNDS[name],
+                     0.0 if name in ("length", "width") else None)
+    if int(msg.frame) < 0:
+        raise MessageError(kind, "frame", f"negative frame {int(msg.frame)}")
+    if int(msg.header.stamp.sec) < 0:
+        raise MessageError(kind, "header.stamp", f"negative time {int(msg.header.stamp.sec)} s")
     return Snapshot(seconds_from_stamp(msg.header.stamp), int(msg.frame), str(msg.location),
-                    bool(msg.synthetic), from_array(msg.id, np.int64), lane=lane, **fields)
+                    bool(msg.synthetic), ids, lane=lane, **fields)
 
 
 def snapshots_from_tracks(tracks) -> list[Snapshot]:
@@ -151,21 +206,28 @@ def forecast_to_msg(t0_s: float, ego_id: int, model: str, dt_s: float, ids, leng
 
 
 def forecast_from_msg(msg) -> dict:
-    """TrafficForecast -> dict of arrays with x, y, vx shaped (N, steps); checks sizes."""
-    ids = from_array(msg.id, np.int64)
+    """TrafficForecast -> dict of arrays with x, y, vx shaped (N, steps); validated like a
+    snapshot (sizes, unique ids, finite values within bounds, steps >= 1, dt > 0)."""
+    kind = "TrafficForecast"
+    ids = check_ids(kind, from_array(msg.id, np.int64))
     n, steps = len(ids), int(msg.steps)
+    if steps < 1:
+        raise MessageError(kind, "steps", f"{steps} steps")
+    check_values(kind, "dt", np.array([msg.dt]), 10.0, 1e-6)
     out = {"t0_s": seconds_from_stamp(msg.header.stamp), "ego_id": int(msg.ego_id),
            "model": str(msg.model), "dt_s": float(msg.dt), "steps": steps, "id": ids,
            "length": from_array(msg.length), "width": from_array(msg.width)}
+    bounds = {"x": MAX_ABS_POSITION_M, "y": MAX_ABS_POSITION_M, "vx": MAX_ABS_SPEED_MPS}
     for name in ("x", "y", "vx"):
         arr = from_array(getattr(msg, name))
         if arr.shape[0] != n * steps:
-            raise ValueError(f"TrafficForecast field {name!r} has {arr.shape[0]} elements, "
-                             f"expected {n} vehicles x {steps} steps")
-        out[name] = arr.reshape(n, steps)
+            raise MessageError(kind, name, f"{arr.shape[0]} elements, expected {n} vehicles "
+                               f"x {steps} steps")
+        out[name] = check_values(kind, name, arr, bounds[name]).reshape(n, steps)
     for name in ("length", "width"):
         if out[name].shape[0] != n:
-            raise ValueError(f"TrafficForecast field {name!r} has {out[name].shape[0]} elements, id has {n}")
+            raise MessageError(kind, name, f"{out[name].shape[0]} elements, id has {n}")
+        check_values(kind, name, out[name], MAX_SIZE_M, 0.0)
     return out
 
 
@@ -189,15 +251,23 @@ def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
 
 
 def weights_from_msg(msg):
-    """RewardWeights message -> core.reward.RewardWeights (validated by the core)."""
+    """RewardWeights message -> core.reward.RewardWeights (sizes checked here; values and
+    feature names by ``core.reward.validate_weights``)."""
     import yaml
 
     from drivirl_nodes.core.reward import RewardWeights as CoreWeights
     names = tuple(str(n) for n in msg.feature_names)
     w, s = from_array(msg.weights), from_array(msg.feature_scales)
     if not (len(names) == len(w) == len(s)):
-        raise ValueError(f"RewardWeights: {len(names)} feature names, {len(w)} weights, {len(s)} scales")
-    summary = yaml.safe_load(msg.summary_yaml) if msg.summary_yaml else {}
+        field = "weights" if len(w) != len(names) else "feature_scales"
+        raise MessageError("RewardWeights", field, f"{len(names)} feature names, {len(w)} "
+                           f"weights, {len(s)} scales")
+    try:
+        summary = yaml.safe_load(msg.summary_yaml) if msg.summary_yaml else {}
+    except yaml.YAMLError as exc:
+        raise MessageError("RewardWeights", "summary_yaml", f"invalid YAML ({exc})") from None
+    if not isinstance(summary, (dict, type(None))):
+        raise MessageError("RewardWeights", "summary_yaml", "not a mapping")
     return CoreWeights(driver_id=str(msg.driver_id), feature_names=names, weights=w,
                        feature_scales=s, summary=summary or {})
 
@@ -267,7 +337,10 @@ def road_from_msg(msg):
     cols = [from_array(getattr(msg, k)) for k in ("y_centre", "width", "x_start", "x_end")]
     kinds = list(msg.kind)
     if any(len(c) != len(ids) for c in cols) or len(kinds) != len(ids):
-        raise ValueError("RoadDescription arrays differ in length")
+        raise MessageError("RoadDescription", "lane_id", "arrays differ in length")
+    for name, c in zip(("y_centre", "width", "x_start", "x_end"), cols):
+        check_values("RoadDescription", name, c, MAX_ABS_POSITION_M)
+    check_values("RoadDescription", "length", np.array([msg.length]), MAX_ABS_POSITION_M, 0.0)
     lanes = tuple(Lane(int(i), float(c), float(w), float(a), float(b), str(k))
                   for i, c, w, a, b, k in zip(ids, *cols, kinds))
     return Road(str(msg.name), float(msg.length), lanes)

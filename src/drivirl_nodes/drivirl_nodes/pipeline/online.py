@@ -1,7 +1,9 @@
 """ROS-free helpers of the online nodes (forecaster, planner): no method logic, only assembly.
 
+* :class:`FrameFilter`: the one stale-frame filter of the online nodes: rejects stale,
+  duplicate and far-ahead frames, and resynchronizes when the stream really moved.
 * :class:`SnapshotBuffer`: a rolling window of received traffic snapshots (frame-keyed), which
-  rejects stale / out-of-order / duplicate frames and rebuilds a core ``TrackSet`` of a window,
+  keeps the frames the filter accepts and rebuilds a core ``TrackSet`` of a window,
   so that a log-replay scene is exactly ``core.scenes.scene_at`` on the received frames.
 * :func:`snapshot_scene`: a Scene holding only the step-0 states of one snapshot (the ego and
   its neighbours), the input of ``core.forecasting.scene_with_forecast``.
@@ -24,7 +26,7 @@ from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, \
     final_displacement_error
 from drivirl_nodes.core.forecasting import scene_with_forecast
-from drivirl_nodes.core.reward import RewardWeights, known_feature_names, probabilities, rewards
+from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, SamplingConfig, sample_candidates
 from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, Scene, TrackSet
@@ -43,29 +45,104 @@ def is_cycle_frame(frame: int, period: int) -> bool:
     return int(frame) % int(period) == 0
 
 
+# ---- frame filter ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrameVerdict:
+    """What the filter decided about one frame; ``reason`` says why (rejected or resynced)."""
+
+    accepted: bool
+    reason: str = ""
+    resynced: bool = False
+
+
+class FrameFilter:
+    """Accepts a frame when frame number and time both move forward by at most
+    ``max_jump_frames`` frames (``dt_s`` each). Stale, duplicate and far-ahead frames are
+    rejected, so one outlier (say frame +100000) cannot make every later real frame "stale".
+    When ``resync_after`` rejected frames in a row advance consistently among themselves (a
+    restarted or moved stream), the filter resynchronizes to them."""
+
+    def __init__(self, max_jump_frames: int = 600, resync_after: int = 20,
+                 dt_s: float = DT_S) -> None:
+        if max_jump_frames < 1 or resync_after < 1:
+            raise ConfigError("max_jump_frames and resync_after must be >= 1",
+                              field="max_jump_frames")
+        self.max_jump_frames, self.resync_after = int(max_jump_frames), int(resync_after)
+        self.max_jump_s = self.max_jump_frames * dt_s
+        self.latest_frame: int | None = None
+        self.latest_t_s: float | None = None
+        self.rejected = 0
+        self.resyncs = 0
+        self._run: tuple[int, float, int] | None = None   # (frame, t, length) of rejected run
+
+    def _follows(self, frame: int, t_s: float, prev_frame: int, prev_t: float) -> bool:
+        return (prev_frame < frame <= prev_frame + self.max_jump_frames
+                and prev_t < t_s <= prev_t + self.max_jump_s)
+
+    def check(self, frame: int, t_s: float) -> FrameVerdict:
+        f, t = int(frame), float(t_s)
+        if self.latest_frame is None or self._follows(f, t, self.latest_frame, self.latest_t_s):
+            self.latest_frame, self.latest_t_s, self._run = f, t, None
+            return FrameVerdict(True)
+        run = self._run
+        n = run[2] + 1 if run is not None and self._follows(f, t, run[0], run[1]) else 1
+        self._run = (f, t, n)
+        if n >= self.resync_after:
+            why = (f"resynchronized to frame {f} (t={t:.1f} s) after {n} consecutive frames "
+                   f"away from frame {self.latest_frame} (t={self.latest_t_s:.1f} s)")
+            self.latest_frame, self.latest_t_s, self._run = f, t, None
+            self.resyncs += 1
+            return FrameVerdict(True, why, True)
+        self.rejected += 1
+        if f == self.latest_frame:
+            kind = "duplicate"
+        elif f > self.latest_frame and t > self.latest_t_s:
+            kind = f"far-ahead (more than {self.max_jump_frames} frames)"
+        else:
+            kind = "stale/out-of-order"
+        return FrameVerdict(False, f"{kind} snapshot frame {f} (t={t:.1f} s) after frame "
+                            f"{self.latest_frame} (t={self.latest_t_s:.1f} s)")
+
+
 # ---- snapshot buffer ---------------------------------------------------------------------------
 class SnapshotBuffer:
     """Rolling, frame-keyed window of received snapshots (objects with the fields of
     ``conversions.Snapshot``: t_s, frame, location, synthetic, id, x, y, vx, vy, ax, ay,
-    length, width, lane). Keeps the last ``keep_frames`` frames."""
+    length, width, lane). Keeps the last ``keep_frames`` frames that ``FrameFilter`` accepts;
+    a resynchronization empties it (the old frames belong to another time line)."""
 
-    def __init__(self, keep_frames: int = 300) -> None:
+    def __init__(self, keep_frames: int = 300, frame_filter: FrameFilter | None = None) -> None:
         self.keep_frames = int(keep_frames)
+        self.filter = frame_filter or FrameFilter()
         self.frames: dict[int, object] = {}
-        self.latest_frame: int | None = None
-        self.latest_t_s: float | None = None
-        self.rejected = 0
+        self.last_resync = ""
+
+    @property
+    def latest_frame(self) -> int | None:
+        return self.filter.latest_frame
+
+    @property
+    def latest_t_s(self) -> float | None:
+        return self.filter.latest_t_s
+
+    @property
+    def rejected(self) -> int:
+        return self.filter.rejected
+
+    @property
+    def resyncs(self) -> int:
+        return self.filter.resyncs
 
     def add(self, snap) -> str | None:
-        """Insert a snapshot; returns None, or the reason it was ignored (stale/duplicate)."""
+        """Insert a snapshot; returns None, or the reason it was ignored."""
+        v = self.filter.check(int(snap.frame), float(snap.t_s))
+        if not v.accepted:
+            return v.reason
         f = int(snap.frame)
-        if self.latest_frame is not None and (f <= self.latest_frame or snap.t_s <= self.latest_t_s):
-            self.rejected += 1
-            kind = "duplicate" if f == self.latest_frame else "stale/out-of-order"
-            return (f"{kind} snapshot frame {f} (t={snap.t_s:.1f} s) after frame "
-                    f"{self.latest_frame} (t={self.latest_t_s:.1f} s)")
+        if v.resynced:
+            self.frames.clear()
+            self.last_resync = v.reason
         self.frames[f] = snap
-        self.latest_frame, self.latest_t_s = f, float(snap.t_s)
         for old in [k for k in self.frames if k < f - self.keep_frames]:
             del self.frames[old]
         return None
@@ -224,6 +301,20 @@ class PlanResult:
     def chosen(self) -> int:
         return int(np.argmax(self.probabilities))
 
+    def first_nonfinite(self) -> str | None:
+        """The first published field holding a non-finite value (None: all finite). The
+        planner never publishes such a cycle."""
+        plan = self.plan_arrays()
+        for name, arr in (("probabilities", self.probabilities), ("rewards", self.rewards),
+                          ("features", self.features), ("candidates.x", self.rollout.x),
+                          ("candidates.y", self.rollout.y),
+                          ("candidates.target_vx", self.candidates.target_vx),
+                          ("candidates.target_y", self.candidates.target_y),
+                          *((f"plan.{k}", v) for k, v in plan.items())):
+            if not np.all(np.isfinite(np.asarray(arr, float))):
+                return name
+        return None
+
     def plan_arrays(self) -> dict:
         """The executed path of the most probable candidate: x, y, vx, vy, ax, ay (S+1,)."""
         r, j = self.rollout, self.chosen
@@ -255,31 +346,6 @@ def plan_human_likeness(result: PlanResult, logged: Scene, k: int = 3) -> tuple[
     ego's logged future (``logged``: the plan's scene with the ego's log filled in)."""
     fde = final_displacement_error(result.rollout, logged)
     return float(metrics.human_likeness(fde, result.probabilities, k=k)), fde
-
-
-def check_weights(w: RewardWeights, source: str) -> RewardWeights:
-    """Validate weights that did not come from a file (e.g. /reward_weights): ConfigError names
-    the source and the field."""
-    names = tuple(w.feature_names)
-    known = known_feature_names()
-    unknown = [n for n in names if n not in known]
-    if not names:
-        raise ConfigError("no feature names", path=source, field="feature_names")
-    if unknown:
-        raise ConfigError(f"unknown feature name(s) {unknown} (known: {list(known)})",
-                          path=source, field="feature_names")
-    if len(set(names)) != len(names):
-        raise ConfigError("duplicate feature names", path=source, field="feature_names")
-    for key in ("weights", "feature_scales"):
-        arr = np.asarray(getattr(w, key), float)
-        if arr.shape != (len(names),):
-            raise ConfigError(f"{key} has {arr.size} values but feature_names has {len(names)}",
-                              path=source, field=key)
-        if not np.all(np.isfinite(arr)):
-            raise ConfigError("non-finite value", path=source, field=key)
-    if np.any(np.asarray(w.feature_scales) <= 0):
-        raise ConfigError("feature scales must be > 0", path=source, field="feature_scales")
-    return w
 
 
 # ---- quick-start weights -----------------------------------------------------------------------

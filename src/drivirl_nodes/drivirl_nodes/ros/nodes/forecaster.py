@@ -4,7 +4,9 @@ At every planning cycle (snapshots whose frame is a multiple of the period) and 
 interest present in the snapshot, the neighbours within ``neighbour_range_m`` are forecast over
 the horizon with ``core.forecasting`` (``scene_with_forecast``: IDM + MOBIL with the paper's
 baseline parameters, the ego taking part at constant velocity; or constant velocity).
-Stale / out-of-order snapshots are ignored with a warning.
+Every /traffic message is validated (``conversions.snapshot_from_msg``) and passed through the
+one stale-frame filter (``pipeline.online.FrameFilter``); refused ones are counted and warned
+about (throttled), and the node lives on.
 
 Parameters (config/forecaster.yaml): ego_ids ([0] = none), model (idm_mobil |
 constant_velocity), period_s, horizon_s, neighbour_range_m, v0_mps (0 = each vehicle's own speed).
@@ -19,7 +21,7 @@ from rclpy.node import Node
 
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online
-from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
 from drivirl_nodes.ros.nodes import common
@@ -47,8 +49,8 @@ class ForecasterNode(Node):
         self.steps = int(round(self.horizon_s / DT_S))
         self.period = online.period_frames(self.period_s)
         self.road = load_road(location) if location else None
-        self.latest_frame: int | None = None
-        self.latest_t: float | None = None
+        self.filter = online.FrameFilter()
+        self.malformed = 0
         self.published = 0
         self.times_ms: list[float] = []
         self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST, common.stream_qos())
@@ -58,40 +60,62 @@ class ForecasterNode(Node):
         self.get_logger().info(f"forecasting {self.model} for egos {self.ego_ids} every "
                                f"{self.period_s:g} s, horizon {self.horizon_s:g} s")
 
+    def _malformed(self, topic: str, exc: Exception) -> None:
+        self.malformed += 1
+        self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} so "
+                                  f"far): {exc}", throttle_duration_sec=1.0)
+
     def on_road(self, msg: RoadDescription) -> None:
-        self.road = cv.road_from_msg(msg)
+        try:
+            self.road = cv.road_from_msg(msg)
+        except ValueError as exc:
+            self._malformed(common.TOPIC_ROAD, exc)
+            return
         self.get_logger().info(f"road {self.road.name}: {len(self.road.lanes)} lane bands")
 
     def on_traffic(self, msg: TrafficSnapshot) -> None:
-        t = cv.seconds_from_stamp(msg.header.stamp)
-        f = int(msg.frame)
-        if self.latest_frame is not None and (f <= self.latest_frame or t <= self.latest_t):
-            self.get_logger().warning(
-                f"ignored stale/out-of-order /traffic snapshot frame {f} (t={t:.1f} s); latest "
-                f"frame {self.latest_frame} (t={self.latest_t:.1f} s)")
+        try:
+            snap = cv.snapshot_from_msg(msg)
+        except ValueError as exc:
+            self._malformed(common.TOPIC_TRAFFIC, exc)
             return
-        self.latest_frame, self.latest_t = f, t
-        if not online.is_cycle_frame(f, self.period) or not self.ego_ids:
+        v = self.filter.check(snap.frame, snap.t_s)
+        if not v.accepted:
+            self.get_logger().warning(f"ignored /traffic {v.reason}", throttle_duration_sec=1.0)
+            return
+        if v.resynced:
+            self.get_logger().warning(f"/traffic {v.reason}")
+        if not online.is_cycle_frame(snap.frame, self.period) or not self.ego_ids:
             return
         if self.road is None:
             self.get_logger().warning("no /road yet (and no location parameter): cannot forecast",
                                       throttle_duration_sec=5.0)
             return
-        snap = cv.snapshot_from_msg(msg)
         for ego in self.ego_ids:
-            if not online.ego_in_snapshot(snap, ego):
-                continue
-            t0 = time.perf_counter()
-            kw = {"v0": self.v0_mps} if (self.model == "idm_mobil" and self.v0_mps > 0) else {}
+            if online.ego_in_snapshot(snap, ego):
+                self._forecast(msg, snap, ego)
+
+    def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int) -> None:
+        t0 = time.perf_counter()
+        kw = {"v0": self.v0_mps} if (self.model == "idm_mobil" and self.v0_mps > 0) else {}
+        try:
             sc = online.forecast_neighbours(snap, ego, self.road, self.model, self.range_m,
                                             self.steps, **kw)
-            out = cv.forecast_to_msg(snap.t_s, ego, self.model, DT_S, sc.neighbour_ids,
-                                     sc.neighbour_length, sc.neighbour_width, sc.neighbour_x,
-                                     sc.neighbour_y, sc.neighbour_vx)
-            out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
-            self.pub.publish(out)
-            self.published += 1
-            self.times_ms.append((time.perf_counter() - t0) * 1e3)
+            bad = [k for k in ("neighbour_x", "neighbour_y", "neighbour_vx")
+                   if not np.all(np.isfinite(getattr(sc, k)))]
+            if bad:
+                raise ValueError(f"non-finite values in field {bad[0]!r}")
+        except (DataError, KeyError, ValueError, IndexError, ArithmeticError) as exc:
+            self.get_logger().warning(f"ego {ego}: no forecast for frame {snap.frame}: {exc}",
+                                      throttle_duration_sec=1.0)
+            return
+        out = cv.forecast_to_msg(snap.t_s, ego, self.model, DT_S, sc.neighbour_ids,
+                                 sc.neighbour_length, sc.neighbour_width, sc.neighbour_x,
+                                 sc.neighbour_y, sc.neighbour_vx)
+        out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
+        self.pub.publish(out)
+        self.published += 1
+        self.times_ms.append((time.perf_counter() - t0) * 1e3)
 
     def close(self) -> None:
         if self.times_ms:

@@ -42,7 +42,7 @@ from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.features import FEATURE_NAMES
-from drivirl_nodes.core.reward import load_weights, resolve_weights_path
+from drivirl_nodes.core.reward import load_weights, resolve_weights_path, validate_weights
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.ros.nodes import common
@@ -78,6 +78,7 @@ class EgoState:
     last_warn_t: float = -1e18
     plans: int = 0
     misses: int = 0
+    refused: int = 0           # cycles not published: non-finite outputs
     latencies_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
     compute_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
     last_hl: float = float("nan")
@@ -108,6 +109,9 @@ class PlannerNode(Node):
         self.markers_hz = float(p("markers_hz", 2.0).value)
         self.next_marker = 0.0
 
+        if not 1e-6 <= self.temperature <= 1e6:   # also NaN: the softmax must stay finite
+            raise ConfigError(f"temperature must be in [1e-6, 1e6], got {self.temperature!r}",
+                              path="planner parameters", field="temperature")
         if self.mode not in MODES:
             raise ConfigError(f"unknown environment_mode {self.mode!r} (forecast | log_replay)",
                               path="planner parameters", field="environment_mode")
@@ -144,6 +148,9 @@ class PlannerNode(Node):
         self.awaiting_hl: list = []             # (Cycle, PlanResult) waiting for the ego's future
         self.pending_weights: deque = deque()
         self.stale_warnings = 0
+        self.malformed = 0                      # received messages refused by validation
+        self.resyncs_seen = 0
+        self.resync_pending = False
         self.t_last_status = 0.0
 
         qos = common.stream_qos()
@@ -184,7 +191,7 @@ class PlannerNode(Node):
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
         try:
-            w = online.check_weights(cv.weights_from_msg(msg), src)
+            w = validate_weights(cv.weights_from_msg(msg), src, FEATURE_NAMES)
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
             return
@@ -202,8 +209,18 @@ class PlannerNode(Node):
             self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
+    def _malformed(self, topic: str, exc: Exception) -> None:
+        """A refused message: counted, one throttled warning naming the topic and field."""
+        self.malformed += 1
+        self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} so "
+                                  f"far): {exc}", throttle_duration_sec=1.0)
+
     def on_road(self, msg: RoadDescription) -> None:
-        road = cv.road_from_msg(msg)
+        try:
+            road = cv.road_from_msg(msg)
+        except ValueError as exc:
+            self._malformed(common.TOPIC_ROAD, exc)
+            return
         with self.lock:
             self.road = road
             self.lock.notify()
@@ -214,23 +231,28 @@ class PlannerNode(Node):
         try:
             snap = cv.snapshot_from_msg(msg)
         except ValueError as exc:
-            self.get_logger().warning(f"ignored malformed /traffic snapshot: {exc}")
+            self._malformed(common.TOPIC_TRAFFIC, exc)
             return
         with self.lock:
             why = self.buffer.add(snap)
             if why is None:
+                if self.buffer.resyncs != self.resyncs_seen:   # a new time line
+                    self.resyncs_seen = self.buffer.resyncs
+                    self.resync_pending = True
+                    self.new_frames.clear()
+                    self.rx_wall.clear()
                 self.new_frames.append((snap.frame, now))
                 self.rx_wall[snap.frame] = now
                 self.lock.notify()
         if why is not None:
             self.stale_warnings += 1
-            self.get_logger().warning(f"ignored {why}")
+            self.get_logger().warning(f"ignored {why}", throttle_duration_sec=1.0)
 
     def on_forecast(self, msg: TrafficForecast) -> None:
         try:
             fc = cv.forecast_from_msg(msg)
         except ValueError as exc:
-            self.get_logger().warning(f"ignored malformed /forecast: {exc}")
+            self._malformed(common.TOPIC_FORECAST, exc)
             return
         with self.lock:
             self.forecasts[(fc["ego_id"], cv.stamp_ns(msg.header.stamp))] = (fc, time.monotonic())
@@ -268,6 +290,14 @@ class PlannerNode(Node):
             frames = list(self.new_frames)
             self.new_frames.clear()
             road = self.road
+            resync, self.resync_pending = self.resync_pending, False
+            if resync:
+                self.forecasts.clear()
+        if resync:
+            self.get_logger().warning(f"/traffic {self.buffer.last_resync}: dropped "
+                                      f"{len(self.pending)} pending cycles and "
+                                      f"{len(self.awaiting_hl)} awaiting human likeness")
+            self.pending, self.awaiting_hl = [], []
         for frame, rx in frames:
             self._on_new_frame(frame, rx)
         if road is None:
@@ -365,12 +395,22 @@ class PlannerNode(Node):
                 scene = online.log_replay_scene(self.buffer, road, c.ego, c.frame0, self.steps,
                                                 self.range_m)
             else:
-                scene = online.forecast_scene(self.buffer.get(c.frame0), c.ego, c.forecast, road)
+                snap = self.buffer.get(c.frame0)
+                if snap is None:
+                    raise KeyError(f"snapshot frame {c.frame0} no longer buffered")
+                scene = online.forecast_scene(snap, c.ego, c.forecast, road)
             res = online.plan_scene(scene, road, st.weights, self.sampling, self.env, self.temperature)
-        except (DataError, KeyError, ValueError) as exc:
+        except (DataError, KeyError, ValueError, IndexError, ArithmeticError) as exc:
             self.get_logger().warning(f"ego {c.ego}: cannot plan t0={c.t0_s:.1f} s: {exc}")
             return
         compute_ms = (time.monotonic() - t_start) * 1e3
+        bad = res.first_nonfinite()
+        if bad is not None:      # never publish NaN/inf: the cycle is refused, loudly
+            st.refused += 1
+            self.get_logger().warning(f"ego {c.ego}: plan t0={c.t0_s:.1f} s not published: "
+                                      f"non-finite values in field {bad!r} (weights "
+                                      f"{st.weights_source})", throttle_duration_sec=1.0)
+            return
         r = res.rollout
         w = res.weights
         msg = cv.candidates_to_msg(c.t0_s, c.ego, w.driver_id, res.temperature, scene.dt_s,
@@ -471,6 +511,7 @@ class PlannerNode(Node):
                   "human_likeness_last_m": repr(st.last_hl),
                   "human_likeness_mean_m": repr(float(np.mean(st.hls))) if st.hls else "nan",
                   "stale_snapshots": str(self.stale_warnings),
+                  "malformed_messages": str(self.malformed), "refused_plans": str(st.refused),
                   "state": "done" if st.done else ("planning" if st.seen else "waiting")}
             arr.status.append(DiagnosticStatus(
                 level=DiagnosticStatus.OK if st.seen or st.done else DiagnosticStatus.WARN,
