@@ -45,6 +45,26 @@ def is_cycle_frame(frame: int, period: int) -> bool:
     return int(frame) % int(period) == 0
 
 
+# ---- warnings about refused input ---------------------------------------------------------------
+class WarningThrottle:
+    """At most one warning per key (e.g. topic and field) and ``period_s`` [s, wall clock];
+    the ones held back are counted and reported with the next, so none goes unnoticed."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = float(period_s)
+        self._last: dict[object, float] = {}
+        self._held: dict[object, int] = {}
+
+    def ready(self, key, now_s: float) -> int | None:
+        """None: hold this warning back; else the number held back since the last one."""
+        last = self._last.get(key)
+        if last is not None and now_s - last < self.period_s:
+            self._held[key] = self._held.get(key, 0) + 1
+            return None
+        self._last[key] = now_s
+        return self._held.pop(key, 0)
+
+
 # ---- frame filter ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class FrameVerdict:

@@ -51,6 +51,7 @@ class ForecasterNode(Node):
         self.road = load_road(location) if location else None
         self.filter = online.FrameFilter()
         self.malformed = 0
+        self.warn_throttle = online.WarningThrottle(1.0)
         self.published = 0
         self.times_ms: list[float] = []
         self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST, common.stream_qos())
@@ -61,9 +62,13 @@ class ForecasterNode(Node):
                                f"{self.period_s:g} s, horizon {self.horizon_s:g} s")
 
     def _malformed(self, topic: str, exc: Exception) -> None:
+        """A refused message: counted, one warning per topic and field and second."""
         self.malformed += 1
-        self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} so "
-                                  f"far): {exc}", throttle_duration_sec=1.0)
+        held = self.warn_throttle.ready((topic, getattr(exc, "field", "")), time.monotonic())
+        if held is not None:
+            more = f"; {held} more like it held back" if held else ""
+            self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} "
+                                      f"refused so far{more}): {exc}")
 
     def on_road(self, msg: RoadDescription) -> None:
         try:
@@ -81,7 +86,9 @@ class ForecasterNode(Node):
             return
         v = self.filter.check(snap.frame, snap.t_s)
         if not v.accepted:
-            self.get_logger().warning(f"ignored /traffic {v.reason}", throttle_duration_sec=1.0)
+            if self.warn_throttle.ready(v.reason.partition(" snapshot")[0],
+                                        time.monotonic()) is not None:
+                self.get_logger().warning(f"ignored /traffic {v.reason}")
             return
         if v.resynced:
             self.get_logger().warning(f"/traffic {v.reason}")

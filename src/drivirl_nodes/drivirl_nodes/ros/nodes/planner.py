@@ -149,6 +149,7 @@ class PlannerNode(Node):
         self.pending_weights: deque = deque()
         self.stale_warnings = 0
         self.malformed = 0                      # received messages refused by validation
+        self.warn_throttle = online.WarningThrottle(1.0)
         self.resyncs_seen = 0
         self.resync_pending = False
         self.t_last_status = 0.0
@@ -210,10 +211,13 @@ class PlannerNode(Node):
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def _malformed(self, topic: str, exc: Exception) -> None:
-        """A refused message: counted, one throttled warning naming the topic and field."""
+        """A refused message: counted, one warning per topic and field and second."""
         self.malformed += 1
-        self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} so "
-                                  f"far): {exc}", throttle_duration_sec=1.0)
+        held = self.warn_throttle.ready((topic, getattr(exc, "field", "")), time.monotonic())
+        if held is not None:
+            more = f"; {held} more like it held back" if held else ""
+            self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} "
+                                      f"refused so far{more}): {exc}")
 
     def on_road(self, msg: RoadDescription) -> None:
         try:
@@ -246,7 +250,8 @@ class PlannerNode(Node):
                 self.lock.notify()
         if why is not None:
             self.stale_warnings += 1
-            self.get_logger().warning(f"ignored {why}", throttle_duration_sec=1.0)
+            if self.warn_throttle.ready(why.partition(" snapshot")[0], now) is not None:
+                self.get_logger().warning(f"ignored {why}")
 
     def on_forecast(self, msg: TrafficForecast) -> None:
         try:
