@@ -8,7 +8,9 @@
 Starts replay, forecaster, planner and recorder as separate processes, prints a live one-line
 status (sim time, plans, median latency, latest human likeness) from the planner's
 /diagnostics, and stops everything cleanly on Ctrl-C or when the replay ends (the bag is closed
-and readable). Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
+and readable). A node that dies is reported (name, exit code) and stops the run with a
+non-zero exit; SIGTERM/SIGINT to this script or its process group stop every node and close
+the bag; a second Ctrl-C while stopping is acknowledged, not a traceback. Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
 to get them, or with --fit-weights fits quick personalized weights in-process (core.irl on the
 ego's training scenes from the source), written to ros2_ws/.cache/online_weights/.
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import threading
 import time
@@ -46,6 +49,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--start", type=float, default=0.0, help="replay start offset [s]")
     ap.add_argument("--duration", type=float, default=0.0, help="replay duration [s], 0 = all")
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
+    ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true")
     return ap.parse_args(argv)
 
@@ -173,65 +177,64 @@ class Status:
         rclpy.try_shutdown()
 
 
+def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str) -> int:
+    """Recorder, planner, forecaster (forecast mode); returns how many /traffic subscribers
+    the replay waits for."""
+    mode = a.mode.replace("-", "_")
+    if not a.no_record:
+        sup.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
+            f"drivirl.source={source or 'synthetic'}", f"drivirl.online_egos={a.ego}",
+            f"drivirl.online_mode={mode}"]})
+    sup.start("planner", {"ego_ids": a.ego, "period_s": a.period, "environment_mode": mode,
+                          "weights_dir": weights_dir, "temperature": a.temperature})
+    if mode == "forecast":
+        sup.start("forecaster", {"ego_ids": a.ego, "model": a.model, "period_s": a.period})
+    return len(sup.procs)
+
+
+def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str,
+               status: Status) -> int:
+    """Start the nodes, replay, watch: the exit code of the run (0 when the replay ended)."""
+    n_sub = _start_nodes(sup, a, source, weights_dir, bag)
+    out = sup.watch(seconds=2.0)      # let the nodes load and match before the first frame
+    if out is None:
+        sup.start("replay", {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
+                             "duration_s": a.duration, "wait_for_subscribers": n_sub})
+        out = sup.watch("replay", tick=status.show)
+        if out.reason == "finished" and out.code == 0:   # last plans and human likeness
+            out = sup.watch(seconds=3.0, tick=status.show, ended=("replay",)) or out
+    if out.reason == "finished" and out.code != 0:
+        print(f"\n[drivirl] replay ended with {out.code}; stopping", file=sys.stderr, flush=True)
+    return out.exit_code
+
+
 def main(argv: list[str]) -> int:
+    sup = launch.Supervisor()     # from here on SIGINT/SIGTERM stop the run cleanly
     a = parse(argv)
     source = a.source or a.data
+    if source:   # the user's path, resolved against the directory the command ran from
+        source = str(Path(source).expanduser().absolute())
     if not source:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
-    src = check_source(a, source)
-    weights_dir = resolve_or_fit(a, source, src)
-    bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
-    mode = a.mode.replace("-", "_")
-    procs = []
-    rec = None
-    status = Status(a.ego)
-    rc = 0
     try:
-        if not a.no_record:
-            rec = launch.start("recorder", {"bag_name": bag, "metadata": [
-                f"drivirl.source={source or 'synthetic'}", f"drivirl.online_egos={a.ego}",
-                f"drivirl.online_mode={mode}"]})
-            procs.append(rec)
-        procs.append(launch.start("planner", {
-            "ego_ids": a.ego, "period_s": a.period, "environment_mode": mode,
-            "weights_dir": weights_dir, "temperature": a.temperature}))
-        n_sub = 1
-        if mode == "forecast":
-            procs.append(launch.start("forecaster", {"ego_ids": a.ego, "model": a.model,
-                                                     "period_s": a.period}))
-            n_sub = 2
-        time.sleep(2.0)   # let the nodes load and match before the first frame
-        rep = launch.start("replay", {
-            "source": str(source), "rate": a.rate, "start_offset_s": a.start,
-            "duration_s": a.duration, "wait_for_subscribers": n_sub + (0 if a.no_record else 1)})
-        procs.append(rep)
-        while rep.poll() is None:
-            status.show()
-            time.sleep(0.2)
-            dead = [p for p in procs if p.poll() not in (None, 0)]
-            if dead:
-                print(f"\n[drivirl] a node exited with code {dead[0].returncode}; stopping",
-                      file=sys.stderr, flush=True)
-                rc = dead[0].returncode
-                break
-        t_end = time.monotonic() + 3.0     # last plans and human likeness
-        while time.monotonic() < t_end:
-            status.show()
-            time.sleep(0.2)
-        if rep.returncode not in (None, 0):
-            rc = rc or rep.returncode
+        src = check_source(a, source)
+        weights_dir = resolve_or_fit(a, source, src)
     except KeyboardInterrupt:
-        rc = 130
-        print("\n[drivirl] Ctrl-C: stopping", flush=True)
+        return 128 + (sup.stop_signal or signal.SIGINT)
+    bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
+    status = Status(a.ego)
+    try:
+        rc = run_online(sup, a, source, weights_dir, bag, status)
+    except KeyboardInterrupt:       # a signal before the first node was up
+        rc = 128 + (sup.stop_signal or signal.SIGINT)
     finally:
         print("", flush=True)
         status.show(force=True)
         print("", flush=True)
-        launch.stop(procs)
+        sup.stop()
         status.close()
-    if rec is not None:
-        path = launch.ROOT / "bags" / bag
-        if not launch.report_bag(path):
+    if not a.no_record:
+        if not launch.report_bag(Path(a.bags_dir or launch.ROOT / "bags") / bag):
             rc = rc or 1
     return rc
 

@@ -56,6 +56,8 @@ def _empty_bag(path: Path) -> bool:
 def main(argv: list[str]) -> int:
     a = parse(argv)
     source = a.source or a.data
+    if source:   # the user's path, resolved against the directory the command ran from
+        source = str(Path(source).expanduser().absolute())
     synthetic = not source
     bag = a.bag or datetime.now().strftime("replay_%Y%m%d_%H%M%S")
     label = "synthetic (drivirl generated, not NGSIM)" if synthetic else f"NGSIM-derived: {source}"
@@ -63,27 +65,25 @@ def main(argv: list[str]) -> int:
         print(f"error: {source}: file not found", file=sys.stderr, flush=True)
         return 2
     print(f"[drivirl] source: {label}", flush=True)
-    procs = []
+    sup = launch.Supervisor()   # SIGINT/SIGTERM: one clean stop; a dead recorder is reported
     rec = None
     try:
         if not a.no_record:
-            rec = launch.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
+            rec = sup.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
                 f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
-            procs.append(rec)
-        rep = launch.start("replay", {
+        sup.start("replay", {
             "source": str(source), "location": a.location, "rate": a.rate,
             "start_offset_s": a.start, "duration_s": a.duration,
             "vehicle_ids": a.vehicles or [0], "loop": a.loop,
             "wait_for_subscribers": 0 if a.no_record else 1})
-        procs.append(rep)
-        rc = rep.wait()
-        if rc not in (0, 2):  # 2: bad input, the node has printed its one "error:" line
+        out = sup.watch("replay")
+        rc = out.exit_code
+        if out.reason == "finished" and rc not in (0, 2):  # 2: bad input, one "error:" line
             print(f"[drivirl] replay exited with code {rc}", file=sys.stderr)
-    except KeyboardInterrupt:
-        rc = 130
-        print("[drivirl] Ctrl-C: stopping", flush=True)
+    except KeyboardInterrupt:   # a signal before the first node was up
+        rc = 128 + (sup.stop_signal or 2)
     finally:
-        launch.stop(procs)
+        sup.stop()
     if rec is not None:
         path = Path(a.bags_dir or launch.ROOT / "bags") / bag
         if rc == 2:  # bad input: nothing was replayed; drop the empty bag instead of reporting it

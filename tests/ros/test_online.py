@@ -6,10 +6,14 @@ checked against the core run offline on the same scenes with the same weights.
 """
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -324,3 +328,124 @@ def test_bad_weights_files_clear_errors(tmp_path, src):
     assert res.returncode == 2 and "invalid YAML" in res.stderr and "broken/1.yaml" in res.stderr
     res = _planner_error(tmp_path, tmp_path / "empty_dir_missing")
     assert res.returncode == 2 and "no weights for ego 1" in res.stderr and "drivirl.py train" in res.stderr
+
+
+# ---- supervision of the `online` command: dead nodes, SIGTERM, double Ctrl-C ------------------
+BOOTSTRAP = launch.ROOT / "ros2_ws" / "drivirl.py"
+NODE_MODULE = "drivirl_nodes.ros.nodes."
+
+
+def _children() -> dict[int, list[int]]:
+    tree: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        tree.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    return tree
+
+
+def _nodes_under(pid: int) -> dict[str, int]:
+    """{node name: pid} of the node processes below ``pid``."""
+    tree, out, todo = _children(), {}, [pid]
+    while todo:
+        for c in tree.get(todo.pop(), []):
+            todo.append(c)
+            try:
+                cmd = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            for part in cmd:
+                if part.startswith(NODE_MODULE.encode()):
+                    out[part.decode()[len(NODE_MODULE):]] = c
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def online_weights(tmp_path_factory, src):
+    d = tmp_path_factory.mktemp("online_weights")
+    save_weights(online.fit_quick_weights(src.tracks, src.road, 1, max_scenes=4, epochs=20),
+                 d / "1.yaml")
+    return d
+
+
+def _online(tmp_path, i80_path, weights_dir) -> tuple[subprocess.Popen, Path]:
+    """`drivirl.py online` as a user starts it (default domain selection)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("ROS_DOMAIN_ID", "DRIVIRL_DOMAIN_CLAIM")}
+    log = tmp_path / "online.log"
+    proc = subprocess.Popen([sys.executable, str(BOOTSTRAP), "online", "--data", str(i80_path),
+                             "--ego", "1", "--rate", "2", "--duration", "40", "--weights-dir",
+                             str(weights_dir), "--bags-dir", str(tmp_path), "--bag", "run"],
+                            env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    ok = wait_for(lambda: "streaming started" in log.read_text() or proc.poll() is not None, 90)
+    assert ok and proc.poll() is None, log.read_text()[-3000:]
+    return proc, log
+
+
+def _ended(proc, log, nodes: dict[str, int], timeout_s: float = 60.0) -> str:
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("online did not stop: " + log.read_text()[-3000:])
+    text = log.read_text()
+    assert wait_for(lambda: not any(_running(p) for p in nodes.values()), 10.0), \
+        ({n: _running(p) for n, p in nodes.items()}, text[-3000:])
+    assert "Traceback" not in text, text[-5000:]
+    return text
+
+
+def _bag_ok(bag: Path) -> None:
+    from drivirl_nodes.io import bagio
+    snaps = bagio.read_snapshots(bag)
+    assert len(snaps) > 10 and all(s.location == "i-80" for s in snaps)
+
+
+def test_online_reports_a_dead_node_and_stops(tmp_path, i80_path, online_weights):
+    proc, log = _online(tmp_path, i80_path, online_weights)
+    nodes = _nodes_under(proc.pid)
+    assert set(nodes) == {"recorder", "planner", "forecaster", "replay"}, nodes
+    time.sleep(2.0)
+    os.kill(nodes["planner"], signal.SIGKILL)
+    text = _ended(proc, log, nodes)
+    assert proc.returncode != 0
+    assert "node planner ended (killed by SIGKILL) while the run was going on" in text, text[-3000:]
+    _bag_ok(tmp_path / "run")
+
+
+@pytest.mark.parametrize("target", ["bootstrap pid", "script process group"])
+def test_sigterm_stops_every_node_and_closes_the_bag(tmp_path, i80_path, online_weights, target):
+    proc, log = _online(tmp_path, i80_path, online_weights)
+    nodes = _nodes_under(proc.pid)
+    assert len(nodes) == 4, nodes
+    time.sleep(2.0)
+    if target == "bootstrap pid":
+        os.kill(proc.pid, signal.SIGTERM)
+    else:   # the startup script is the bootstrap's only child, in a group of its own
+        script = _children()[proc.pid][0]
+        os.killpg(os.getpgid(script), signal.SIGTERM)
+    text = _ended(proc, log, nodes)
+    assert proc.returncode == 128 + signal.SIGTERM, text[-3000:]
+    assert "SIGTERM: stopping every node" in text and "bag closed" in text
+    _bag_ok(tmp_path / "run")
+
+
+def test_double_ctrl_c_ends_cleanly(tmp_path, i80_path, online_weights):
+    proc, log = _online(tmp_path, i80_path, online_weights)
+    nodes = _nodes_under(proc.pid)
+    time.sleep(2.0)
+    os.kill(proc.pid, signal.SIGINT)      # a terminal Ctrl-C reaches only the bootstrap
+    time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGINT)
+    text = _ended(proc, log, nodes)
+    assert proc.returncode == 128 + signal.SIGINT, text[-3000:]
+    assert "SIGINT again: already stopping" in text and "bag closed" in text
+    _bag_ok(tmp_path / "run")
