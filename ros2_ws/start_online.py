@@ -10,7 +10,8 @@ status (sim time, plans, median latency, latest human likeness) from the planner
 /diagnostics, and stops everything cleanly on Ctrl-C or when the replay ends (the bag is closed
 and readable). A node that dies is reported (name, exit code) and stops the run with a
 non-zero exit; SIGTERM/SIGINT to this script or its process group stop every node and close
-the bag; a second Ctrl-C while stopping is acknowledged, not a traceback. Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
+the bag; a second Ctrl-C while stopping is acknowledged, not a traceback.
+Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
 to get them, or with --fit-weights fits quick personalized weights in-process (core.irl on the
 ego's training scenes from the source), written to ros2_ws/.cache/online_weights/.
 """

@@ -379,7 +379,8 @@ def online_weights(tmp_path_factory, src):
 
 def _online(tmp_path, i80_path, weights_dir) -> tuple[subprocess.Popen, Path]:
     """`drivirl.py online` as a user starts it (default domain selection)."""
-    env = {k: v for k, v in os.environ.items() if k not in ("ROS_DOMAIN_ID", "DRIVIRL_DOMAIN_CLAIM")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ROS_DOMAIN_ID", "DRIVIRL_DOMAIN_CLAIM")}
     log = tmp_path / "online.log"
     proc = subprocess.Popen([sys.executable, str(BOOTSTRAP), "online", "--data", str(i80_path),
                              "--ego", "1", "--rate", "2", "--duration", "40", "--weights-dir",

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 import yaml
 
