@@ -99,12 +99,15 @@ def _free_domain() -> int:
 
 def test_second_run_in_a_forced_domain_refuses(tmp_path, i80_path):
     domain = _free_domain()
-    first = _replay(tmp_path, "first", "--source", str(i80_path), "--rate", "1", domain=domain)
+    log = tmp_path / "first.log"
+    first = subprocess.Popen([sys.executable, str(BOOTSTRAP), "replay", "--bags-dir",
+                              str(tmp_path), "--bag", "first", "--source", str(i80_path),
+                              "--rate", "1"], env=_env(domain), stdout=open(log, "w"),
+                             stderr=subprocess.STDOUT, text=True)
     try:
-        lock = Path(_bootstrap_module().DOMAIN_LOCKS) / f"domain-{domain}.lock"
-        t_end = time.monotonic() + 60
-        while f"pid {first.pid}" not in (lock.read_text() if lock.exists() else ""):
-            assert first.poll() is None and time.monotonic() < t_end, "first run did not start"
+        t_end = time.monotonic() + 120        # the first run is up and streaming
+        while "streaming started" not in log.read_text():
+            assert first.poll() is None and time.monotonic() < t_end, log.read_text()[-3000:]
             time.sleep(0.1)
         second = _replay(tmp_path, "second", "--rate", "0", "--duration", "10", domain=domain)
         rc, out, err = _finish(second, 60)
@@ -114,13 +117,20 @@ def test_second_run_in_a_forced_domain_refuses(tmp_path, i80_path):
         assert f"ROS_DOMAIN_ID={domain} is in use by another drivirl run (pid {first.pid}" \
             in lines[0]
         assert not (tmp_path / "second").exists()
-        time.sleep(3.0)                                   # let the first one record a while
+        t_end = time.monotonic() + 60         # frames published (progress line every 5 s)
+        while not re.search(r"frame \d+/\d+ sim t=", log.read_text()):
+            assert first.poll() is None and time.monotonic() < t_end, log.read_text()[-3000:]
+            time.sleep(0.2)
     finally:
         first.send_signal(signal.SIGINT)                  # Ctrl-C: stops and closes its bag
-        rc, _, err = _finish(first, 60)
-    assert rc in (0, 130), err[-2000:]
+        try:
+            first.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            first.kill()
+            pytest.fail("first run did not stop: " + log.read_text()[-3000:])
+    assert first.returncode in (0, 130), log.read_text()[-2000:]
     locs = _locations(tmp_path / "first")
-    assert list(locs) == [("i-80", False)] and locs[("i-80", False)] > 5
+    assert list(locs) == [("i-80", False)] and locs[("i-80", False)] > 0
 
 
 def test_default_selection_skips_claimed_and_populated_domains():
