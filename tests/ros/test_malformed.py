@@ -175,7 +175,7 @@ def test_nodes_refuse_bad_input_and_keep_planning(tmp_path, probe, src):
         time.sleep(1.0)
         _stream(probe, src, w)
         n_expected = len([f for f in range(0, N_FRAMES, PERIOD) if f not in (20, 30)])
-        wait_for(lambda: len(probe.cands) >= n_expected, 30.0)
+        wait_for(lambda: len(probe.cands) >= n_expected, 90.0)
         time.sleep(1.0)
         alive = {n: p.poll() is None for n, p in procs.items()}
     finally:

@@ -7,6 +7,7 @@ checked against the core run offline on the same scenes with the same weights.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -386,7 +387,9 @@ def _online(tmp_path, i80_path, weights_dir) -> tuple[subprocess.Popen, Path]:
                              "--ego", "1", "--rate", "2", "--duration", "40", "--weights-dir",
                              str(weights_dir), "--bags-dir", str(tmp_path), "--bag", "run"],
                             env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
-    ok = wait_for(lambda: "streaming started" in log.read_text() or proc.poll() is not None, 90)
+    # streaming for a while: the replay logs its progress every 5 s
+    ok = wait_for(lambda: re.search(r"frame \d+/\d+ sim t=", log.read_text())
+                  or proc.poll() is not None, 120)
     assert ok and proc.poll() is None, log.read_text()[-3000:]
     return proc, log
 
@@ -414,7 +417,6 @@ def test_online_reports_a_dead_node_and_stops(tmp_path, i80_path, online_weights
     proc, log = _online(tmp_path, i80_path, online_weights)
     nodes = _nodes_under(proc.pid)
     assert set(nodes) == {"recorder", "planner", "forecaster", "replay"}, nodes
-    time.sleep(2.0)
     os.kill(nodes["planner"], signal.SIGKILL)
     text = _ended(proc, log, nodes)
     assert proc.returncode != 0
@@ -427,7 +429,6 @@ def test_sigterm_stops_every_node_and_closes_the_bag(tmp_path, i80_path, online_
     proc, log = _online(tmp_path, i80_path, online_weights)
     nodes = _nodes_under(proc.pid)
     assert len(nodes) == 4, nodes
-    time.sleep(2.0)
     if target == "bootstrap pid":
         os.kill(proc.pid, signal.SIGTERM)
     else:   # the startup script is the bootstrap's only child, in a group of its own
@@ -442,7 +443,6 @@ def test_sigterm_stops_every_node_and_closes_the_bag(tmp_path, i80_path, online_
 def test_double_ctrl_c_ends_cleanly(tmp_path, i80_path, online_weights):
     proc, log = _online(tmp_path, i80_path, online_weights)
     nodes = _nodes_under(proc.pid)
-    time.sleep(2.0)
     os.kill(proc.pid, signal.SIGINT)      # a terminal Ctrl-C reaches only the bootstrap
     time.sleep(0.5)
     os.kill(proc.pid, signal.SIGINT)
