@@ -2,15 +2,11 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
-
-from drivirl_nodes.pipeline import datasets  # noqa: E402
+from drivirl_nodes.pipeline import datasets
 
 
 @pytest.fixture(scope="session")

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
 
 from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene,  # noqa: E402
                                             rollout, rollout_loop)

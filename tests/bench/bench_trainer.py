@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
 
 from drivirl_nodes.pipeline import training  # noqa: E402
 from drivirl_nodes.pipeline import datasets, protocol  # noqa: E402

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
 
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402

@@ -1,0 +1,1 @@
+/work/wt/h-package/src/drivirl_nodes/../../config/roads/i-80.yaml
