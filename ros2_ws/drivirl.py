@@ -100,7 +100,8 @@ def fix_wheel_cmake_paths() -> None:
     """Pitfall 1 of ROS2_FROM_PYPI.md: exported CMake files name the wheel builder's paths."""
     out = subprocess.run(
         [str(venv_python()), "-c",
-         "import sysconfig, numpy; print(sysconfig.get_paths()['include']); print(numpy.get_include())"],
+         "import sysconfig, numpy; "
+         "print(sysconfig.get_paths()['include']); print(numpy.get_include())"],
         capture_output=True, text=True, check=True).stdout.split()
     py_inc, np_inc = out[0], out[1]
     subs = {}

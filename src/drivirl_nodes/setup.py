@@ -20,7 +20,8 @@ HERE = Path(__file__).resolve().parent
 
 def config_files(sub: str = "") -> list[str]:
     """``config/<sub>/*.yaml``, relative (weights are learned per dataset and not installed)."""
-    return sorted(str(Path(p).relative_to(HERE)) for p in glob(str(HERE / "config" / sub / "*.yaml")))
+    files = glob(str(HERE / "config" / sub / "*.yaml"))
+    return sorted(str(Path(p).relative_to(HERE)) for p in files)
 
 
 setup(

@@ -5,11 +5,13 @@ import subprocess
 import time
 from pathlib import Path
 
+from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
 
 
 def replay_and_record(tmp_path: Path, source: str, *, rate: float = 0.0, extra: dict | None = None,
-                      bag: str = "bag", timeout_s: float = 120.0) -> tuple[Path, subprocess.CompletedProcess]:
+                      bag: str = "bag",
+                      timeout_s: float = 120.0) -> tuple[Path, subprocess.CompletedProcess]:
     """Recorder + replay as two processes; returns the bag path and the replay's output."""
     rec = launch.start("recorder", {"bag_name": bag, "bags_dir": str(tmp_path)},
                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -30,3 +32,14 @@ def wait_for(pred, timeout_s: float, period_s: float = 0.05) -> bool:
             return True
         time.sleep(period_s)
     return pred()
+
+
+def write_messages(path: str | Path, items, custom_data=None) -> Path:
+    """Write (topic, msgtype, t_ns, rclpy message) items to a new bag. Here, not in io/bagio:
+    serializing rclpy messages needs rclpy, which only ros/ (and tests) may import."""
+    from rclpy.serialization import serialize_message
+    with bagio.BagWriter(path, custom_data) as bag:
+        for topic, msgtype, t_ns, msg in items:
+            bag.add_topic(topic, msgtype)
+            bag.write(topic, t_ns, serialize_message(msg))
+    return Path(path)

@@ -12,6 +12,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from tests.ros.helpers import write_messages  # noqa: E402
 from tests.ros.samples import TYPES, fields_equal, sample  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -56,7 +57,7 @@ def test_every_type_roundtrips_through_a_bag(tmp_path, empty):
     from drivirl_nodes.io import bagio
     items = [(f"/probe/{t}", f"drivirl_msgs/msg/{t}", 1_000_000_000 + i, sample(t, empty=empty))
              for i, t in enumerate(TYPES)]
-    bag = bagio.write_messages(tmp_path / "bag", items)
+    bag = write_messages(tmp_path / "bag", items)
     assert (bag / "metadata.yaml").exists()
     reader = bagio.open_reader(bag)
     decoded = {c.topic: reader.deserialize(raw, c.msgtype)

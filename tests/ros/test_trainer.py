@@ -21,14 +21,13 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.pipeline import report, training  # noqa: E402
 from drivirl_nodes.pipeline import protocol  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
-from tests.ros.helpers import replay_and_record  # noqa: E402
+from tests.ros.helpers import replay_and_record, write_messages  # noqa: E402
 
 DRIVERS = [1, 2, 4]          # I-80 vehicles with enough scenes in both modes
 PAPER_DRIVERS = [1, 2]
@@ -225,9 +224,9 @@ def test_bad_bags_one_line_errors_and_truncated_trains(tmp_path, i80_path, i80_b
                          scheduler="serial", progress=False)
     assert run.result.personalized and "proposed" in run.result.general
 
-    bagio.write_messages(tmp_path / "notraffic", [
+    write_messages(tmp_path / "notraffic", [
         ("/road", "drivirl_msgs/msg/RoadDescription", 1, cv.road_to_msg(load_road("i-80")))])
-    bagio.write_messages(tmp_path / "empty", [])
+    write_messages(tmp_path / "empty", [])
     _unknown_type_bag(tmp_path / "unknown")
     expect = {"notraffic": "no /traffic topic", "empty": "bag is empty",
               "unknown": "unknown message type(s) acme_msgs/msg/Blob on /traffic"}

@@ -19,10 +19,7 @@ from .road import Road
 from .environment import EnvironmentConfig, Rollout
 from .types import Scene
 
-FEATURE_NAMES = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk",
-                 "collision", "interaction")
-COLLISION = "collision"
-INTERACTION = "interaction"
+from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
 RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
 _EPS = 1e-6
 

@@ -312,10 +312,3 @@ def _check_chunk(chunk: pd.DataFrame, line_no: np.ndarray, spath: str, path: Pat
         else:
             msg = "empty field"
         raise DataError(msg, path=spath, line=line, column=col)
-
-
-def load_tracks(path: str | Path, location: str | None = None, **clean_kw):
-    """Read and clean in one call: ``core.tracks.load_tracks`` (re-exported for convenience)."""
-    from .tracks import load_tracks as _load_tracks
-
-    return _load_tracks(path, location, **clean_kw)

@@ -23,18 +23,13 @@ from scipy.special import logsumexp
 
 from .errors import ConfigError
 
-DEFAULT_FEATURE_NAMES = ('speed', 'abs_ax', 'abs_ay', 'abs_jerk_x', 'front_risk', 'rear_risk',
-                         'collision', 'interaction')
-COLLISION_NAME = 'collision'
+from .feature_names import COLLISION as COLLISION_NAME
+from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES
 
 
 def known_feature_names() -> tuple[str, ...]:
-    """The feature registry (core/features.py FEATURE_NAMES when importable)."""
-    try:
-        from .features import FEATURE_NAMES  # noqa: PLC0415
-        return tuple(FEATURE_NAMES)
-    except Exception:  # features module absent or not importable: the paper's 8 features
-        return DEFAULT_FEATURE_NAMES
+    """The feature registry (``core/feature_names.py``)."""
+    return DEFAULT_FEATURE_NAMES
 
 
 @dataclass

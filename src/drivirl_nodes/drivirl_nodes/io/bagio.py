@@ -135,16 +135,6 @@ class BagWriter:
         self.close()
 
 
-def write_messages(path: str | Path, items, custom_data=None) -> Path:
-    """Write (topic, msgtype, t_ns, rclpy_message) items to a new bag (tests, tools)."""
-    from rclpy.serialization import serialize_message
-    with BagWriter(path, custom_data) as bag:
-        for topic, msgtype, t_ns, msg in items:
-            bag.add_topic(topic, msgtype)
-            bag.write(topic, t_ns, serialize_message(msg))
-    return Path(path)
-
-
 # ---- reading ---------------------------------------------------------------------------------------
 def _mcap_files(path: Path) -> list[Path]:
     return sorted(path.glob("*.mcap")) if path.is_dir() else [path]
@@ -225,14 +215,6 @@ def readable_bag(path: str | Path) -> Path:
     if path.is_dir() and not (path / "metadata.yaml").exists():
         return recover_bag(path)
     return path
-
-
-@dataclass
-class BagContents:
-    topics: dict[str, str]          # topic -> msgtype
-    counts: dict[str, int]
-    custom_data: dict[str, str]
-    path: Path
 
 
 def open_reader(path: str | Path):

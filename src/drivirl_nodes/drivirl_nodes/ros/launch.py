@@ -1,8 +1,8 @@
 """Process wiring for the startup scripts (our stand-in for ``ros2 launch``).
 
-Each node runs as its own OS process: ``python -m drivirl_nodes.ros.nodes.<node> --ros-args
---params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGINT, then SIGTERM,
-then SIGKILL, waiting between steps, so nodes close their files cleanly.
+Each node runs as its own OS process from the installed package: ``lib/drivirl_nodes/<node>
+--ros-args --params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGINT,
+then SIGTERM, then SIGKILL, waiting between steps, so nodes close their files cleanly.
 """
 from __future__ import annotations
 
@@ -16,13 +16,30 @@ from pathlib import Path
 
 import yaml
 
-from drivirl_nodes.paths import CONFIG_DIR as CONFIG  # noqa: E402
-from drivirl_nodes.paths import PROJECT_ROOT as ROOT  # noqa: E402
+from drivirl_nodes.paths import CONFIG_DIR as CONFIG
+from drivirl_nodes.paths import PROJECT_ROOT as ROOT  # noqa: F401  (start_*.py use launch.ROOT)
 
 
-def node_command(node: str, overrides: dict | None = None, node_name: str | None = None) -> list[str]:
+def node_executable(node: str) -> list[str]:
+    """How to run one node from the installed package: its entry point
+    ``<prefix>/lib/drivirl_nodes/<node>`` (what ``ros2 run drivirl_nodes <node>`` runs), or
+    ``python -m drivirl_nodes.ros.nodes.<node>`` where no install knows it (a node module not yet
+    in setup.py's ``NODES``)."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        exe = Path(get_package_prefix("drivirl_nodes")) / "lib" / "drivirl_nodes" / node
+    except (PackageNotFoundError, ValueError):
+        exe = None
+    if exe is not None and os.access(exe, os.X_OK):
+        return [str(exe)]
+    return [sys.executable, "-m", f"drivirl_nodes.ros.nodes.{node}"]
+
+
+def node_command(node: str, overrides: dict | None = None,
+                 node_name: str | None = None) -> list[str]:
     """Command line of one node with its YAML config and parameter overrides."""
-    cmd = [sys.executable, "-m", f"drivirl_nodes.ros.nodes.{node}", "--ros-args"]
+    cmd = [*node_executable(node), "--ros-args"]
     cfg = CONFIG / f"{node}.yaml"
     if cfg.exists():
         cmd += ["--params-file", str(cfg)]
