@@ -16,7 +16,9 @@ run time by /reward_weights messages (latched) whose driver_id is the ego (or ``
 egos without personalized weights).
 
 Receiving runs in an executor thread (callbacks only buffer); planning runs in the main thread,
-so the node always knows the newest sim time and can tell a late plan (deadline miss).
+so the node always knows the newest sim time and can tell a late plan (deadline miss). When to
+plan (cycle readiness, deadlines, the snapshot buffer both threads share) is
+``pipeline.scheduler``; this node converts messages, calls it and the core, and publishes.
 """
 from __future__ import annotations
 
@@ -39,43 +41,33 @@ from visualization_msgs.msg import Marker, MarkerArray
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.ros import launch
 from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline.scheduler import (Cycle, EnvironmentSource, Event, EventKind,
+                                              PlanningScheduler, SchedulerConfig)
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import load_weights, resolve_weights_path
 from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
                               TrafficSnapshot, Trajectory)
 
-MODES = ("forecast", "log_replay")
+MODES = tuple(m.value for m in EnvironmentSource)
 HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
                       "config/weights/<id>.yaml and general.yaml), or quick-start with "
                       "`python3 ros2_ws/drivirl.py online --ego ID --fit-weights`")
 
 
 @dataclass
-class Cycle:
-    ego: int
-    frame0: int
-    t0_s: float
-    stamp: object              # builtin_interfaces/Time of the ego state
-    rx_wall: float             # wall time the t0 snapshot arrived
-    trigger_wall: float = 0.0  # wall time the cycle became ready
-    trigger_t_s: float = 0.0   # sim time that made it ready
-    forecast: dict | None = None
-
-
-@dataclass
 class EgoState:
+    """Weights and statistics of one ego (when it is planned for: pipeline.scheduler)."""
+
     ego: int
     weights: object = None
     weights_source: str = ""
     personalized: bool = False
-    seen: bool = False
-    done: bool = False
-    last_warn_t: float = -1e18
     plans: int = 0
     misses: int = 0
     latencies_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
@@ -134,16 +126,12 @@ class PlannerNode(Node):
         for st in self.egos.values():
             self._load_file_weights(st)
 
-        self.road = load_road(location) if location else None
-        self.buffer = online.SnapshotBuffer(keep_frames=self.steps + 4 * self.period + 100)
-        self.lock = threading.Condition()
-        self.new_frames: deque = deque()        # (frame, rx_wall)
-        self.rx_wall: dict[int, float] = {}
-        self.forecasts: dict[tuple[int, int], tuple[dict, float]] = {}
-        self.pending: list[Cycle] = []          # waiting for their inputs
-        self.awaiting_hl: list = []             # (Cycle, PlanResult) waiting for the ego's future
+        self.sched = PlanningScheduler(
+            SchedulerConfig(EnvironmentSource(self.mode), self.period, self.steps, self.deadline_s,
+                            self.skip_late, self.section_x_max_m),
+            self.ego_ids, load_road(location) if location else None)
+        self.lock = threading.Condition()       # wakes the main loop; guards pending_weights
         self.pending_weights: deque = deque()
-        self.stale_warnings = 0
         self.t_last_status = 0.0
 
         qos = common.stream_qos()
@@ -204,8 +192,8 @@ class PlannerNode(Node):
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def on_road(self, msg: RoadDescription) -> None:
         road = cv.road_from_msg(msg)
+        self.sched.set_road(road)
         with self.lock:
-            self.road = road
             self.lock.notify()
         self.get_logger().info(f"road {road.name}: {len(road.lanes)} lane bands")
 
@@ -216,14 +204,11 @@ class PlannerNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f"ignored malformed /traffic snapshot: {exc}")
             return
-        with self.lock:
-            why = self.buffer.add(snap)
-            if why is None:
-                self.new_frames.append((snap.frame, now))
-                self.rx_wall[snap.frame] = now
+        why = self.sched.add_snapshot(snap, now)
+        if why is None:
+            with self.lock:
                 self.lock.notify()
-        if why is not None:
-            self.stale_warnings += 1
+        else:
             self.get_logger().warning(f"ignored {why}")
 
     def on_forecast(self, msg: TrafficForecast) -> None:
@@ -232,8 +217,8 @@ class PlannerNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f"ignored malformed /forecast: {exc}")
             return
+        self.sched.add_forecast(fc["ego_id"], cv.stamp_ns(msg.header.stamp), fc)
         with self.lock:
-            self.forecasts[(fc["ego_id"], cv.stamp_ns(msg.header.stamp))] = (fc, time.monotonic())
             self.lock.notify()
 
     # ---- main loop ---------------------------------------------------------------------------
@@ -263,109 +248,59 @@ class PlannerNode(Node):
             spin.join(timeout=2.0)
 
     def step(self) -> None:
-        """New frames -> new cycles; ready cycles -> plans; arrived futures -> human likeness."""
-        with self.lock:
-            frames = list(self.new_frames)
-            self.new_frames.clear()
-            road = self.road
-        for frame, rx in frames:
-            self._on_new_frame(frame, rx)
-        if road is None:
-            if self.pending:
-                self.get_logger().warning("no /road yet (and no location parameter): waiting",
-                                          throttle_duration_sec=5.0)
-            return
-        ready = self._ready_cycles()
-        if self.skip_late and len(ready) > 1:
-            latest = {}
-            for c in ready:
-                latest[c.ego] = c
-            for c in ready:
-                if latest[c.ego] is not c:
-                    self.egos[c.ego].misses += 1
-                    self.get_logger().warning(f"ego {c.ego}: skipped late cycle t0={c.t0_s:.1f} s")
-            ready = list(latest.values())
-        for c in ready:
-            self._plan(c, road)
-        self._human_likeness()
+        """Ready cycles -> plans; arrived futures -> human likeness (pipeline.scheduler)."""
+        step = self.sched.step(time.monotonic())
+        for ev in step.events:
+            self._report(ev)
+        for c in step.ready:
+            self._plan(c, step.road)
+        arrived, events = self.sched.arrived_futures()
+        for ev in events:
+            self._report(ev)
+        for c, res, logged in arrived:
+            self._report_hl(c, res, logged)
 
-    def _on_new_frame(self, frame: int, rx: float) -> None:
-        snap = self.buffer.get(frame)
-        if snap is None:
-            return
-        for st in self.egos.values():
-            if st.done:
-                continue
-            present = online.ego_in_snapshot(snap, st.ego)
-            x_max = self.section_x_max_m or (self.road.length_m if self.road is not None else np.inf)
-            if present:
-                i = int(np.flatnonzero(snap.id == st.ego)[0])
-                if snap.x[i] > x_max:   # beyond the end of the road section
-                    present = False
-            if present:
-                st.seen = True
-                if online.is_cycle_frame(frame, self.period):
-                    self.pending.append(Cycle(st.ego, frame, snap.t_s, cv.stamp_from_seconds(snap.t_s), rx))
-            elif st.seen:
-                st.done = True
-                self.get_logger().info(f"ego {st.ego} left the road section at t={snap.t_s:.1f} s "
-                                       f"(frame {frame}): stops planning for it after "
-                                       f"{st.plans} plans")
-            elif snap.t_s - st.last_warn_t >= 10.0:
-                st.last_warn_t = snap.t_s
-                self.get_logger().warning(f"ego {st.ego} is not in /traffic (frame {frame}, "
-                                          f"t={snap.t_s:.1f} s); waiting for it")
-
-    def _ready_cycles(self) -> list[Cycle]:
-        ready, keep = [], []
-        latest = self.buffer.latest_frame
-        for c in self.pending:
-            if self.mode == "log_replay":
-                f_end = c.frame0 + self.steps
-                if latest is None or latest < f_end:
-                    keep.append(c)
-                    continue
-                if not self.buffer.vehicle_present(c.ego, c.frame0, f_end):
-                    self.get_logger().info(f"ego {c.ego}: no complete 5 s log from t0={c.t0_s:.1f} s "
-                                           f"(left the road section); cycle dropped")
-                    continue
-                c.trigger_wall = self.rx_wall.get(f_end, time.monotonic())
-                c.trigger_t_s = self.buffer.get(f_end).t_s
-                ready.append(c)
-            else:
-                key = (c.ego, cv.stamp_ns(c.stamp))
-                with self.lock:
-                    got = self.forecasts.pop(key, None)
-                if got is None:
-                    if latest is not None and latest - c.frame0 > 2 * self.period + 50:
-                        self.egos[c.ego].misses += 1
-                        self.get_logger().warning(f"ego {c.ego}: no forecast for t0={c.t0_s:.1f} s; "
-                                                  f"cycle dropped (deadline missed)")
-                        continue
-                    keep.append(c)
-                    continue
-                c.forecast = got[0]
-                c.trigger_wall = c.rx_wall
-                c.trigger_t_s = c.t0_s
-                ready.append(c)
-        self.pending = keep
-        if latest is not None:   # forget forecasts nobody will use (older than 30 s)
-            horizon_ns = int(round((self.buffer.latest_t_s - 30.0) * 1e9))
-            with self.lock:
-                for k in [k for k in self.forecasts if k[1] < horizon_ns]:
-                    del self.forecasts[k]
-        return ready
+    def _report(self, ev: Event) -> None:
+        """One scheduler event as the log line (and deadline miss) it stands for."""
+        log = self.get_logger()
+        if ev.miss:
+            self.egos[ev.ego].misses += 1
+        k = ev.kind
+        if k is EventKind.NO_ROAD:
+            log.warning("no /road yet (and no location parameter): waiting",
+                        throttle_duration_sec=5.0)
+        elif k is EventKind.EGO_LEFT:
+            log.info(f"ego {ev.ego} left the road section at t={ev.t_s:.1f} s (frame {ev.frame}): "
+                     f"stops planning for it after {ev.plans} plans")
+        elif k is EventKind.EGO_WAITING:
+            log.warning(f"ego {ev.ego} is not in /traffic (frame {ev.frame}, t={ev.t_s:.1f} s); "
+                        "waiting for it")
+        elif k is EventKind.CYCLE_INCOMPLETE_LOG:
+            log.info(f"ego {ev.ego}: no complete 5 s log from t0={ev.t_s:.1f} s "
+                     "(left the road section); cycle dropped")
+        elif k is EventKind.CYCLE_NO_FORECAST:
+            log.warning(f"ego {ev.ego}: no forecast for t0={ev.t_s:.1f} s; "
+                        "cycle dropped (deadline missed)")
+        elif k is EventKind.CYCLE_SKIPPED_LATE:
+            log.warning(f"ego {ev.ego}: skipped late cycle t0={ev.t_s:.1f} s")
+        elif k is EventKind.CYCLE_EVICTED:
+            log.warning(f"ego {ev.ego}: cycle t0={ev.t_s:.1f} s dropped: planning fell behind "
+                        "the snapshot buffer (deadline missed)")
+        elif k is EventKind.NO_LOGGED_FUTURE:
+            log.info(f"ego {ev.ego}: no complete logged future from t0={ev.t_s:.1f} s; "
+                     "no human likeness")
 
     # ---- planning ----------------------------------------------------------------------------
     def _plan(self, c: Cycle, road) -> None:
         st = self.egos[c.ego]
         t_start = time.monotonic()
         try:
-            if self.mode == "log_replay":
-                scene = online.log_replay_scene(self.buffer, road, c.ego, c.frame0, self.steps,
-                                                self.range_m)
+            if c.tracks is not None:   # log_replay: exactly the offline scene
+                scene = scene_at(c.tracks, road, c.ego, c.frame0, self.steps, self.range_m)
             else:
-                scene = online.forecast_scene(self.buffer.get(c.frame0), c.ego, c.forecast, road)
+                if c.snapshot is None:
+                    raise KeyError(f"snapshot frame {c.frame0} no longer buffered")
+                scene = online.forecast_scene(c.snapshot, c.ego, c.forecast, road)
             res = online.plan_scene(scene, road, st.weights, self.sampling, self.env, self.temperature)
         except (DataError, KeyError, ValueError) as exc:
             self.get_logger().warning(f"ego {c.ego}: cannot plan t0={c.t0_s:.1f} s: {exc}")
@@ -377,46 +312,32 @@ class PlannerNode(Node):
                                    res.feature_names, w.feature_scales, w.weights, res.features,
                                    res.rewards, res.probabilities, res.candidates.target_vx,
                                    res.candidates.target_y, res.candidates.lateral, r.x, r.y)
-        msg.header.stamp = c.stamp
+        stamp = cv.stamp_from_seconds(c.t0_s)
+        msg.header.stamp = stamp
         plan = res.plan_arrays()
         traj = cv.trajectory_to_msg(c.ego, c.t0_s, scene.dt_s, **plan)
-        traj.header.stamp = c.stamp
+        traj.header.stamp = stamp
         self.pub_cands.publish(msg)
         self.pub_plan.publish(traj)
         now = time.monotonic()
         if self.markers_hz > 0 and now >= self.next_marker:   # wall-clock cap: markers are costly
             self.pub_markers.publish(self._markers(c, res, plan))
             self.next_marker = now + 1.0 / self.markers_hz
-        latency_ms = (now - c.trigger_wall) * 1e3
-        late = self.buffer.latest_t_s is not None and \
-            self.buffer.latest_t_s >= c.trigger_t_s + self.deadline_s - 1e-6
+        latency_ms = (now - c.trigger_wall_s) * 1e3
+        late, sim_now = self.sched.deadline_missed(c)
         st.plans += 1
         st.misses += int(late)
         st.latencies_ms.append(latency_ms)
         st.compute_ms.append(compute_ms)
         if late:
             self.get_logger().warning(f"ego {c.ego}: plan t0={c.t0_s:.1f} s missed its deadline "
-                                      f"(sim time already {self.buffer.latest_t_s:.1f} s)")
-        if self.mode == "log_replay":
+                                      f"(sim time already {sim_now:.1f} s)")
+        if c.tracks is not None:   # log_replay: the scene holds the logged future already
             self._report_hl(c, res, scene)
         else:
-            self.awaiting_hl.append((c, res))
-        self._publish_cycle_diag(c, st, latency_ms, compute_ms, late, len(res.probabilities))
-
-    def _human_likeness(self) -> None:
-        keep = []
-        latest = self.buffer.latest_frame
-        for c, res in self.awaiting_hl:
-            if latest is None or latest < c.frame0 + res.scene.steps:
-                keep.append((c, res))
-                continue
-            logged = online.with_logged_ego(res.scene, self.buffer)
-            if logged is None:
-                self.get_logger().info(f"ego {c.ego}: no complete logged future from "
-                                       f"t0={c.t0_s:.1f} s; no human likeness")
-                continue
-            self._report_hl(c, res, logged)
-        self.awaiting_hl = keep
+            self.sched.await_future(c, res, res.scene)
+        self._publish_cycle_diag(c, st, latency_ms, compute_ms, late, len(res.probabilities),
+                                 sim_now)
 
     def _report_hl(self, c: Cycle, res, logged) -> None:
         st = self.egos[c.ego]
@@ -426,10 +347,11 @@ class PlannerNode(Node):
         self.get_logger().info(f"ego {c.ego} t0={c.t0_s:.1f} s (frame {c.frame0}): human likeness "
                                f"{hl:.3f} m (top-{self.top_k} min FDE, {len(res.probabilities)} "
                                f"candidates, weights {res.weights.driver_id})")
-        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(cv.stamp_ns(c.stamp)),
+        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
               "human_likeness_m": repr(hl), "top_k": str(self.top_k),
               "weights_driver_id": str(res.weights.driver_id)}
-        self._publish_diag(f"drivirl_planner: human likeness ego {c.ego}", kv, c.stamp)
+        self._publish_diag(f"drivirl_planner: human likeness ego {c.ego}", kv,
+                           cv.stamp_from_seconds(c.t0_s))
 
     # ---- outputs -----------------------------------------------------------------------------
     def _publish_diag(self, name: str, values: dict, stamp, level=DiagnosticStatus.OK,
@@ -442,38 +364,41 @@ class PlannerNode(Node):
         self.pub_diag.publish(arr)
 
     def _publish_cycle_diag(self, c: Cycle, st: EgoState, latency_ms: float, compute_ms: float,
-                            late: bool, m: int) -> None:
+                            late: bool, m: int, sim_now_s: float) -> None:
         lat = np.asarray(st.latencies_ms)
-        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(cv.stamp_ns(c.stamp)),
-              "sim_time_s": f"{self.buffer.latest_t_s:.3f}", "mode": self.mode,
+        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
+              "sim_time_s": f"{sim_now_s:.3f}", "mode": self.mode,
               "plans": str(st.plans), "deadline_misses": str(st.misses),
               "latency_ms": f"{latency_ms:.3f}", "compute_ms": f"{compute_ms:.3f}",
               "latency_median_ms": f"{np.median(lat):.3f}",
               "latency_p95_ms": f"{np.percentile(lat, 95):.3f}",
               "deadline_missed": str(late).lower(), "candidates": str(m),
               "human_likeness_last_m": repr(st.last_hl), "weights_driver_id": str(st.weights.driver_id)}
-        self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv, c.stamp,
+        self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv,
+                           cv.stamp_from_seconds(c.t0_s),
                            DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
                            "deadline missed" if late else "ok")
 
     def publish_status(self) -> None:
         self.t_last_status = time.monotonic()
-        if self.buffer.latest_t_s is None:
+        sim_now = self.sched.latest_t_s
+        if sim_now is None:
             return
         arr = DiagnosticArray()
-        arr.header.stamp = cv.stamp_from_seconds(self.buffer.latest_t_s)
+        arr.header.stamp = cv.stamp_from_seconds(sim_now)
         for st in self.egos.values():
             lat = np.asarray(st.latencies_ms)
-            kv = {"ego_id": str(st.ego), "sim_time_s": f"{self.buffer.latest_t_s:.3f}",
+            prog = self.sched.egos[st.ego]
+            kv = {"ego_id": str(st.ego), "sim_time_s": f"{sim_now:.3f}",
                   "plans": str(st.plans), "deadline_misses": str(st.misses),
                   "latency_median_ms": f"{np.median(lat):.3f}" if lat.size else "nan",
                   "latency_p95_ms": f"{np.percentile(lat, 95):.3f}" if lat.size else "nan",
                   "human_likeness_last_m": repr(st.last_hl),
                   "human_likeness_mean_m": repr(float(np.mean(st.hls))) if st.hls else "nan",
-                  "stale_snapshots": str(self.stale_warnings),
-                  "state": "done" if st.done else ("planning" if st.seen else "waiting")}
+                  "stale_snapshots": str(self.sched.stale_snapshots),
+                  "state": "done" if prog.done else ("planning" if prog.seen else "waiting")}
             arr.status.append(DiagnosticStatus(
-                level=DiagnosticStatus.OK if st.seen or st.done else DiagnosticStatus.WARN,
+                level=DiagnosticStatus.OK if prog.seen or prog.done else DiagnosticStatus.WARN,
                 name=f"drivirl_planner: status ego {st.ego}", hardware_id="drivirl",
                 message=kv["state"], values=[KeyValue(key=k, value=v) for k, v in kv.items()]))
         self.pub_diag.publish(arr)
@@ -482,18 +407,19 @@ class PlannerNode(Node):
         r = res.rollout
         p = res.probabilities
         rel = p / max(float(p.max()), 1e-12)
+        stamp = cv.stamp_from_seconds(c.t0_s)
         out = [Marker(action=Marker.DELETEALL, ns=f"planner_{c.ego}")]
         base = 0
         for j in range(r.n_candidates):
             m = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"planner_{c.ego}", id=base + j)
             m.header.frame_id = cv.ROAD_FRAME
-            m.header.stamp = c.stamp
+            m.header.stamp = stamp
             m.scale.x = 0.15
             m.color = ColorRGBA(r=float(rel[j]), g=0.2, b=float(1.0 - rel[j]), a=0.3 + 0.7 * float(rel[j]))
             m.points = [Point(x=float(a), y=float(b)) for a, b in zip(r.x[j], r.y[j])]
             out.append(m)
         pl = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"planner_{c.ego}", id=base + 900)
-        pl.header.frame_id, pl.header.stamp = cv.ROAD_FRAME, c.stamp
+        pl.header.frame_id, pl.header.stamp = cv.ROAD_FRAME, stamp
         pl.scale.x = 0.5
         pl.color = ColorRGBA(r=0.1, g=1.0, b=0.1, a=1.0)
         pl.points = [Point(x=float(a), y=float(b)) for a, b in zip(plan["x"], plan["y"])]
