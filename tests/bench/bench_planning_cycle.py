@@ -20,7 +20,6 @@ import os
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -90,8 +89,8 @@ def load_i80():
 def paper_scenes(trs, road) -> dict[int, list]:
     """Paper-mode scenes of every I-80 driver that has at least one."""
     from drivirl_nodes.core import scenes
-    return {v: scenes.extract_scenes(trs, road, v, mode="paper")
-            for v in scenes.drivers_with_scenes(trs, road, 1, mode="paper")}
+    return {v: scenes.extract_scenes(trs, v, mode="paper")
+            for v in scenes.drivers_with_scenes(trs, 1, mode="paper")}
 
 
 def densest(by_driver: dict[int, list]):

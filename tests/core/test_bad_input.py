@@ -202,17 +202,17 @@ def _tiny_tracks(nan_vehicle: int | None = None):
 
 def test_scene_nan_names_vehicle() -> None:
     with pytest.raises(DataError, match="vehicle 2"):
-        extract_scenes(_tiny_tracks(nan_vehicle=2), None, 1, mode="clean")
+        extract_scenes(_tiny_tracks(nan_vehicle=2), 1, mode="clean")
     with pytest.raises(DataError, match="vehicle 1"):
-        scene_at(_tiny_tracks(nan_vehicle=1), None, 1, 0)
+        scene_at(_tiny_tracks(nan_vehicle=1), 1, 0)
 
 
 def test_ego_not_present() -> None:
     ts = _tiny_tracks()
     with pytest.raises(DataError, match="vehicle 7 is not in the tracks"):
-        extract_scenes(ts, None, 7)
+        extract_scenes(ts, 7)
     with pytest.raises(DataError, match="not present at every frame 20..70"):
-        scene_at(ts, None, 1, 20)
+        scene_at(ts, 1, 20)
 
 
 def test_tracks_from_arrays_rejects_nan() -> None:

@@ -95,7 +95,7 @@ def i80_scenes(i80_path):
     tracks = load_tracks(i80_path)
     road = load_road(ROADS / "i-80.yaml")
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()), reverse=True)
-    scenes = [s for _, v in counts[:5] for s in extract_scenes(tracks, road, v, mode="clean")]
+    scenes = [s for _, v in counts[:5] for s in extract_scenes(tracks, v, mode="clean")]
     return scenes, road
 
 

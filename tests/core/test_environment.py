@@ -189,7 +189,7 @@ def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
     ids, counts = np.unique(tracks.vehicle_id, return_counts=True)
     checked = 0
     for ego in ids[np.argsort(-counts)][:2]:
-        scenes = extract_scenes(tracks, road, int(ego), mode="paper", n_paper=10)
+        scenes = extract_scenes(tracks, int(ego), mode="paper", n_paper=10)
         sc = max(scenes, key=lambda s: s.n_neighbours)
         assert sc.n_neighbours >= 5
         for cfg, scfg in ((EnvironmentConfig(), SamplingConfig()),

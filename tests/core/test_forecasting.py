@@ -185,7 +185,7 @@ def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
     tracks = load_tracks(i80_path)
     road = load_road(Path(__file__).resolve().parents[2] / "config" / "roads" / "i-80.yaml")
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()), reverse=True)
-    scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, road, v, mode="clean")]
+    scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, v, mode="clean")]
     changes = 0
     t0 = time.perf_counter()
     for sc in scenes:

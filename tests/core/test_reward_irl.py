@@ -322,7 +322,7 @@ def i80_context(i80_path):
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()),
                     reverse=True)
     drivers = [v for _, v in counts[:16]]
-    scenes = [s for v in drivers for s in extract_scenes(tracks, road, v, mode="paper", n_paper=8)]
+    scenes = [s for v in drivers for s in extract_scenes(tracks, v, mode="paper", n_paper=8)]
     env = EnvironmentConfig()
     feats, ends = [], []
     for s in scenes:                      # the buffer is built once per scene set

@@ -7,11 +7,17 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.road import Road, load_road
-from drivirl_nodes.core.scenes import (drivers_with_scenes, extract_scenes, overlap_count,
-                                       scene_at, scene_starts, scenes_overlap, split_scenes)
+from drivirl_nodes.core.scenes import (
+    drivers_with_scenes,
+    extract_scenes,
+    overlap_count,
+    scene_at,
+    scene_starts,
+    scenes_overlap,
+    split_scenes,
+)
 from drivirl_nodes.core.tracks import load_tracks, tracks_from_arrays
 from drivirl_nodes.core.types import TrackSet
-
 
 
 def _road(name: str) -> Road:
@@ -31,7 +37,7 @@ def road() -> Road:
 @pytest.fixture(scope="module")
 def ego(tracks: TrackSet, road: Road) -> int:
     """The I-80 vehicle with the longest pass."""
-    ids = drivers_with_scenes(tracks, road, 5, mode="clean")
+    ids = drivers_with_scenes(tracks, 5, mode="clean")
     return max(ids, key=lambda v: len(tracks.rows_of(v)))
 
 
@@ -46,7 +52,7 @@ def test_paper_starts_follow_linspace(tracks: TrackSet, ego: int) -> None:
 
 
 def test_scene_shapes_and_masks(tracks: TrackSet, road: Road, ego: int) -> None:
-    scenes = extract_scenes(tracks, road, ego, mode="clean")
+    scenes = extract_scenes(tracks, ego, mode="clean")
     assert len(scenes) >= 5
     for s in scenes:
         assert s.steps == 50 and s.ego_x.shape == (51,) and s.ego_lane.shape == (51,)
@@ -71,7 +77,7 @@ def test_scene_shapes_and_masks(tracks: TrackSet, road: Road, ego: int) -> None:
 def test_neighbours_are_exactly_those_within_range(tracks: TrackSet, road: Road, ego: int) -> None:
     """Brute force over every vehicle: present at a window frame and |dx| <= range there."""
     for rng_m in (15.24, 50.0):
-        for s in extract_scenes(tracks, road, ego, mode="clean", neighbour_range_m=rng_m):
+        for s in extract_scenes(tracks, ego, mode="clean", neighbour_range_m=rng_m):
             want = []
             for vid in tracks.vehicle_ids():
                 if vid == ego:
@@ -93,16 +99,16 @@ def test_neighbours_are_exactly_those_within_range(tracks: TrackSet, road: Road,
 
 
 def test_more_range_more_neighbours(tracks: TrackSet, road: Road, ego: int) -> None:
-    near = extract_scenes(tracks, road, ego, mode="clean", neighbour_range_m=15.24)
-    far = extract_scenes(tracks, road, ego, mode="clean", neighbour_range_m=50.0)
+    near = extract_scenes(tracks, ego, mode="clean", neighbour_range_m=15.24)
+    far = extract_scenes(tracks, ego, mode="clean", neighbour_range_m=50.0)
     for a, b in zip(near, far):
         assert set(a.neighbour_ids) <= set(b.neighbour_ids)
     assert sum(s.n_neighbours for s in far) > sum(s.n_neighbours for s in near)
 
 
 def test_paper_overlaps_clean_does_not(tracks: TrackSet, road: Road, ego: int) -> None:
-    paper = extract_scenes(tracks, road, ego, mode="paper")
-    clean = extract_scenes(tracks, road, ego, mode="clean")
+    paper = extract_scenes(tracks, ego, mode="paper")
+    clean = extract_scenes(tracks, ego, mode="clean")
     assert any(scenes_overlap(a, b) for a, b in zip(paper, paper[1:]))
     frames = np.concatenate([np.arange(s.frame0, s.frame0 + 51) for s in clean])
     assert len(frames) == len(np.unique(frames))           # no frame shared by two scenes
@@ -113,7 +119,7 @@ def test_paper_overlaps_clean_does_not(tracks: TrackSet, road: Road, ego: int) -
 
 
 def test_split_paper_and_clean(tracks: TrackSet, road: Road, ego: int) -> None:
-    paper = extract_scenes(tracks, road, ego, mode="paper")
+    paper = extract_scenes(tracks, ego, mode="paper")
     tr, te = split_scenes(paper, "paper", n_train=35, seed=1)
     assert (len(tr), len(te)) == (35, 15)
     assert {s.scene_id for s in tr}.isdisjoint({s.scene_id for s in te})
@@ -125,14 +131,14 @@ def test_split_paper_and_clean(tracks: TrackSet, road: Road, ego: int) -> None:
     # the clean split of the same overlapping scenes keeps test disjoint from every train window
     ctr, cte = split_scenes(paper, "clean", n_train=35, seed=1)
     assert len(cte) > 0 and overlap_count(ctr, cte) == 0
-    clean = extract_scenes(tracks, road, ego, mode="clean")
+    clean = extract_scenes(tracks, ego, mode="clean")
     ctr, cte = split_scenes(clean, "clean", n_train=3, seed=0)
     assert len(ctr) == 3 and len(cte) == len(clean) - 3 and overlap_count(ctr, cte) == 0
 
 
 def test_scene_at_matches_extract(tracks: TrackSet, road: Road, ego: int) -> None:
-    s = extract_scenes(tracks, road, ego, mode="paper")[7]
-    t = scene_at(tracks, road, ego, s.frame0)
+    s = extract_scenes(tracks, ego, mode="paper")[7]
+    t = scene_at(tracks, ego, s.frame0)
     assert t.scene_id == s.scene_id
     assert np.array_equal(t.neighbour_ids, s.neighbour_ids)
     assert np.array_equal(t.neighbour_present, s.neighbour_present)
@@ -141,7 +147,7 @@ def test_scene_at_matches_extract(tracks: TrackSet, road: Road, ego: int) -> Non
 
 def test_drivers_with_scenes_counts(tracks: TrackSet, road: Road) -> None:
     for mode, k in (("clean", 3), ("paper", 20)):
-        ids = drivers_with_scenes(tracks, road, k, mode)
+        ids = drivers_with_scenes(tracks, k, mode)
         assert ids == sorted(ids) and len(ids) > 0
         for vid in tracks.vehicle_ids():
             n = len(scene_starts(tracks, int(vid), mode))
@@ -154,11 +160,11 @@ def test_scene_without_neighbours_is_valid() -> None:
                             np.repeat([1, 2], n),
                             np.concatenate([np.arange(n) * 2.0, 500 + np.arange(n) * 2.0]),
                             np.full(2 * n, -1.8), 4.5, 1.8)
-    s = scene_at(ts, None, 1, 10)
+    s = scene_at(ts, 1, 10)
     assert s.n_neighbours == 0
     assert s.neighbour_x.shape == (0, 51) and s.neighbour_present.shape == (0, 51)
     assert s.neighbour_length.shape == (0,)
-    assert scene_at(ts, None, 1, 10, neighbour_range_m=600.0).n_neighbours == 1
+    assert scene_at(ts, 1, 10, neighbour_range_m=600.0).n_neighbours == 1
 
 
 def test_short_pass_and_gaps() -> None:

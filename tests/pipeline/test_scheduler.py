@@ -75,8 +75,8 @@ def test_log_replay_cycle_ready_when_its_scene_has_arrived(src, snaps, ego):
     (c,) = sched.step(3.0).ready
     assert (c.ego, c.frame0, c.t0_s) == (ego, f0, snaps[0].t_s)
     assert c.trigger_t_s == snaps[STEPS].t_s and c.trigger_wall_s == 2.0
-    offline = scenes.scene_at(src.tracks, src.road, ego, f0, STEPS, 50.0)
-    online_scene = scenes.scene_at(c.tracks, src.road, ego, f0, STEPS, 50.0)
+    offline = scenes.scene_at(src.tracks, ego, f0, STEPS, 50.0)
+    online_scene = scenes.scene_at(c.tracks, ego, f0, STEPS, 50.0)
     assert np.array_equal(offline.ego_x, online_scene.ego_x)
     assert np.array_equal(offline.neighbour_ids, online_scene.neighbour_ids)
     assert sched.step(4.0).ready == []        # planned once
@@ -179,7 +179,7 @@ def test_arrived_futures_carry_the_logged_ego(src, snaps, ego):
     feed(sched, snaps, 1)
     sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)), {})
     (c,) = sched.step(0.0).ready
-    scene = scenes.scene_at(src.tracks, src.road, ego, c.frame0, STEPS, 50.0)
+    scene = scenes.scene_at(src.tracks, ego, c.frame0, STEPS, 50.0)
     sched.await_future(c, "plan", scene)
     feed(sched, snaps[1:], STEPS - 1)
     assert sched.arrived_futures() == ([], [])

@@ -154,7 +154,7 @@ def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=90.0):
 
 def _offline(src, ego, frame0, weights, scene=None):
     """The core, offline: candidates, rollout, features, probabilities, HL of one scene."""
-    sc = scene or scenes.scene_at(src.tracks, src.road, ego, frame0, STEPS, 50.0)
+    sc = scene or scenes.scene_at(src.tracks, ego, frame0, STEPS, 50.0)
     env = EnvironmentConfig()
     c = sample_candidates(sc, src.road, SamplingConfig())
     ro = rollout(sc, c, src.road, env)
@@ -234,7 +234,7 @@ def test_online_log_replay_equals_offline(tmp_path, listener, src, i80_path):
     for idx, (frame0, cs) in enumerate(by_ego[ego_a]):
         w = w_new if uses_new[idx] else w_old
         p, ro = _offline(src, ego_a, frame0, w)
-        sc = scenes.scene_at(tracks, src.road, ego_a, frame0, STEPS, 50.0)
+        sc = scenes.scene_at(tracks, ego_a, frame0, STEPS, 50.0)
         hl_off = metrics.human_likeness(final_displacement_error(ro, sc), p, k=3)
         assert np.max(np.abs(p - cs["probabilities"])) < 1e-9
         assert abs(float(hl[frame0]["human_likeness_m"]) - hl_off) <= 1e-6, frame0
@@ -285,7 +285,7 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
         p, ro = _offline(src, ego, f0, w, scene=psc)
         assert np.max(np.abs(p - listener.cands[f0s.index(f0)]["probabilities"])) < 1e-9
         if f0 in hl:
-            logged = scenes.scene_at(tracks, src.road, ego, f0, STEPS, 50.0)
+            logged = scenes.scene_at(tracks, ego, f0, STEPS, 50.0)
             hl_off = metrics.human_likeness(final_displacement_error(ro, logged), p, k=3)
             assert abs(hl[f0] - hl_off) <= 1e-6
     print(f"forecast mode: {len(f0s)} cycles, mean HL {np.mean(list(hl.values())):.3f} m")

@@ -45,7 +45,7 @@ from scipy.signal import lfilter
 from .idm import ENV_IDM, IDMParams, idm_acceleration, idm_desired_gap
 from .road import Road
 from .sampler import Candidates
-from .types import DT_S, Scene
+from .types import DT_S, LANE_WIDTH_M, Scene
 
 NEIGHBOUR_MODES = ("reactive", "log")
 
@@ -170,7 +170,7 @@ def _log_arrays(scene: Scene, road: Road, S: int, config: EnvironmentConfig) -> 
         c = np.where(on, road.centres[ic], ly)
         w = widths[ic] if on.all() else np.where(on, widths[ic], float(np.median(widths)))
     else:
-        c, w = ly, np.full_like(ly, 3.66)
+        c, w = ly, np.full_like(ly, LANE_WIDTH_M)
     return dict(p=p, x=lx, y=ly, vx=lvx, heading=np.arctan2(lvy, lvx),
                 band_c=c, band_hw=w / 2.0 + config.lane_margin_m)
 

@@ -10,7 +10,7 @@ and entries: one epoch is a few (S, M, K) array operations.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -246,8 +246,3 @@ def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
         out["log_likelihood"] = np.log(np.maximum(
             P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))
     return out
-
-
-def config_dict(config: IRLConfig) -> dict:
-    """The config as a plain dict (for summaries and logs)."""
-    return asdict(config)

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError
-from .road import Road
 from .types import HORIZON_STEPS, Scene, TrackSet
 
 MODES = ("paper", "clean")
@@ -40,7 +39,7 @@ class _FrameIndex:
     frames: np.ndarray   # frame of each sorted row
 
     @classmethod
-    def of(cls, tracks: TrackSet) -> "_FrameIndex":
+    def of(cls, tracks: TrackSet) -> _FrameIndex:
         order = np.argsort(tracks.frame, kind="stable")
         return cls(order, tracks.frame[order])
 
@@ -149,27 +148,24 @@ def _build_scene(tracks: TrackSet, index: _FrameIndex, ego_rows: np.ndarray, ego
     )
 
 
-def scene_at(tracks: TrackSet, road: Road | None, ego_id: int, frame0: int,
-             steps: int = HORIZON_STEPS, neighbour_range_m: float = 50.0) -> Scene:
+def scene_at(tracks: TrackSet, ego_id: int, frame0: int, steps: int = HORIZON_STEPS,
+             neighbour_range_m: float = 50.0) -> Scene:
     """The scene of ``ego_id`` starting at TrackSet frame ``frame0`` (ego present throughout).
 
-    ``road`` is accepted for symmetry with the rest of the core; the neighbour search is on the
-    continuous road and does not need it.
+    No road: the neighbour search is along the continuous road (longitudinal distance).
     """
     rows = _ego_rows(tracks, ego_id)
     return _build_scene(tracks, _FrameIndex.of(tracks), rows, int(ego_id), int(frame0), steps,
                         neighbour_range_m)
 
 
-def extract_scenes(tracks: TrackSet, road: Road | None, ego_id: int, *, mode: str = "paper",
+def extract_scenes(tracks: TrackSet, ego_id: int, *, mode: str = "paper",
                    steps: int = HORIZON_STEPS, n_paper: int = 50,
-                   neighbour_range_m: float = 50.0, seed: int = 0) -> list[Scene]:
+                   neighbour_range_m: float = 50.0) -> list[Scene]:
     """All scenes of one ego pass, in time order (``paper`` or ``clean`` starts, see module).
 
-    ``seed`` is accepted for a stable signature; the starts are deterministic in both modes
-    (randomness enters in ``split_scenes``).
+    Deterministic in both modes: randomness enters in ``split_scenes``.
     """
-    del seed
     starts = scene_starts(tracks, ego_id, mode, steps, n_paper)
     rows = _ego_rows(tracks, ego_id)
     index = _FrameIndex.of(tracks)
@@ -225,7 +221,7 @@ def split_scenes(scenes: list[Scene], mode: str = "paper", n_train: int = 35,
     return train, test
 
 
-def drivers_with_scenes(tracks: TrackSet, road: Road | None, min_scenes: int,
+def drivers_with_scenes(tracks: TrackSet, min_scenes: int,
                         mode: str = "paper", steps: int = HORIZON_STEPS,
                         n_paper: int = 50) -> list[int]:
     """Vehicle ids (passes) with at least ``min_scenes`` scenes in ``mode``, ascending."""

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -257,10 +256,11 @@ def tracks_from_snapshots(snapshots, source: str = ""):
 
     The snapshots carry smoothed states already, so no smoothing is applied again.
     """
-    from drivirl_nodes.core.types import TrackSet
+    from drivirl_nodes.core.tracks import PASS_ID_OFFSET
+    from drivirl_nodes.core.types import DT_S, TrackSet
     if not snapshots:
         raise DataError("no traffic snapshots", path=source or None)
-    t0 = snapshots[0].t_s - snapshots[0].frame * 0.1
+    t0 = snapshots[0].t_s - snapshots[0].frame * DT_S
     sizes = [len(s.id) for s in snapshots]
     rep = lambda vals: np.repeat(np.asarray(vals), sizes)  # noqa: E731
     cat = lambda name: np.concatenate([getattr(s, name) for s in snapshots]) if sum(sizes) else np.zeros(0)  # noqa: E731
@@ -272,6 +272,6 @@ def tracks_from_snapshots(snapshots, source: str = ""):
     order = order[keep]
     cols = {n: cat(n)[order] for n in ("x", "y", "vx", "vy", "ax", "ay", "length", "width")}
     return TrackSet(location=snapshots[0].location, t0_s=float(t0), frame=frame[order],
-                    vehicle_id=vid[order], original_id=vid[order] % 100000,
+                    vehicle_id=vid[order], original_id=vid[order] % PASS_ID_OFFSET,
                     lane=cat("lane")[order].astype(np.int16), source=source,
                     synthetic=bool(snapshots[0].synthetic), **cols)

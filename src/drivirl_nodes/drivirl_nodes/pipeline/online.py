@@ -27,6 +27,7 @@ from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.reward import RewardWeights, known_feature_names, probabilities, rewards
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, SamplingConfig, sample_candidates
+from drivirl_nodes.core.tracks import PASS_ID_OFFSET
 from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, Scene, TrackSet
 
 SNAPSHOT_FIELDS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
@@ -73,10 +74,6 @@ class SnapshotBuffer:
     def get(self, frame: int):
         return self.frames.get(int(frame))
 
-    def has_frames(self, f0: int, f1: int) -> bool:
-        """All frames f0..f1 received (and still kept)."""
-        return all(f in self.frames for f in range(int(f0), int(f1) + 1))
-
     def vehicle_present(self, vehicle_id: int, f0: int, f1: int) -> bool:
         """The vehicle is in every snapshot f0..f1 (all received)."""
         for f in range(int(f0), int(f1) + 1):
@@ -100,7 +97,8 @@ class SnapshotBuffer:
         dt = DT_S
         s0 = snaps[0]
         return TrackSet(location=str(s0.location), t0_s=float(s0.t_s) - int(s0.frame) * dt,
-                        frame=frame[order], vehicle_id=vid[order], original_id=vid[order] % 100000,
+                        frame=frame[order], vehicle_id=vid[order],
+                        original_id=vid[order] % PASS_ID_OFFSET,
                         lane=lane, dt_s=dt, synthetic=bool(s0.synthetic), **cols)
 
 
@@ -108,7 +106,7 @@ def log_replay_scene(buffer: SnapshotBuffer, road: Road | None, ego_id: int, fra
                      steps: int = HORIZON_STEPS, neighbour_range_m: float = 50.0) -> Scene:
     """The offline scene (``core.scenes.scene_at``) built from the received frames."""
     tracks = buffer.tracks(frame0, frame0 + steps)
-    return scenes.scene_at(tracks, road, ego_id, frame0, steps, neighbour_range_m)
+    return scenes.scene_at(tracks, ego_id, frame0, steps, neighbour_range_m)
 
 
 # ---- snapshot / forecast scenes ----------------------------------------------------------------
@@ -306,7 +304,7 @@ def fit_quick_weights(tracks: TrackSet, road: Road, ego_id: int, *, max_scenes: 
     """Personalized weights for one driver: max-ent IRL on (up to ``max_scenes``) of its
     training scenes (``core.scenes.split_scenes`` train part). Quick start only."""
     from drivirl_nodes.core.irl import IRLConfig, fit_maxent
-    sc = scenes.extract_scenes(tracks, road, ego_id, mode=mode,
+    sc = scenes.extract_scenes(tracks, ego_id, mode=mode,
                                neighbour_range_m=neighbour_range_m)
     if len(sc) < 2:
         raise ConfigError(f"vehicle {ego_id} has {len(sc)} scenes; too few to fit weights",

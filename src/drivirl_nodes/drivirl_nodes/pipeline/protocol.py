@@ -401,7 +401,7 @@ def n_paper_starts(tracks: TrackSet, ego_id: int, config: ProtocolConfig) -> int
 
 def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig) -> list[Scene]:
     """All scenes of one driver in the config's mode."""
-    return extract_scenes(tracks, road, int(ego_id), mode=config.mode, steps=config.scene_steps,
+    return extract_scenes(tracks, int(ego_id), mode=config.mode, steps=config.scene_steps,
                           n_paper=n_paper_starts(tracks, ego_id, config),
                           neighbour_range_m=config.neighbour_range_m)
 

@@ -296,7 +296,7 @@ class PlannerNode(Node):
         t_start = time.monotonic()
         try:
             if c.tracks is not None:   # log_replay: exactly the offline scene
-                scene = scene_at(c.tracks, road, c.ego, c.frame0, self.steps, self.range_m)
+                scene = scene_at(c.tracks, c.ego, c.frame0, self.steps, self.range_m)
             else:
                 if c.snapshot is None:
                     raise KeyError(f"snapshot frame {c.frame0} no longer buffered")
