@@ -39,7 +39,6 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.ros import launch
 from drivirl_nodes.pipeline import online
 from drivirl_nodes.pipeline.scheduler import (Cycle, EnvironmentSource, Event, EventKind,
                                               PlanningScheduler, SchedulerConfig)
@@ -50,6 +49,7 @@ from drivirl_nodes.core.reward import load_weights, resolve_weights_path
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.core.sampler import SamplingConfig
+from drivirl_nodes.paths import WEIGHTS_DIR
 from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
                               TrafficSnapshot, Trajectory)
@@ -84,7 +84,7 @@ class PlannerNode(Node):
         self.period_s = float(p("period_s", 1.0).value)
         self.mode = str(p("environment_mode", "forecast").value).replace("-", "_")
         wdir = str(p("weights_dir", "").value)
-        self.weights_dir = Path(wdir) if wdir else launch.CONFIG / "weights"
+        self.weights_dir = Path(wdir) if wdir else WEIGHTS_DIR
         self.temperature = float(p("temperature", 1.0).value)
         space = str(p("sampling", "clean").value)
         offsets = [float(v) for v in p("speed_offsets_mps", [0.0]).value]
