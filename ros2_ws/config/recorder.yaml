@@ -1,1 +1,0 @@
-/work/wt/h-package/src/drivirl_nodes/../../config/recorder.yaml
