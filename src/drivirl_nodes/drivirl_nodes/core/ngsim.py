@@ -350,9 +350,3 @@ def _raise_missing(chunk: pd.DataFrame, miss: np.ndarray, line_no: np.ndarray, s
         msg = f"non-finite value {tok!r}" if tok else "empty field"
     raise DataError(msg, path=spath, line=line, column=col)
 
-
-def load_tracks(path: str | Path, location: str | None = None, **clean_kw):
-    """Read and clean in one call: ``core.tracks.load_tracks`` (re-exported for convenience)."""
-    from .tracks import load_tracks as _load_tracks
-
-    return _load_tracks(path, location, **clean_kw)

@@ -22,10 +22,9 @@ import yaml
 from scipy.special import logsumexp
 
 from .errors import ConfigError
+from .feature_names import COLLISION as COLLISION_NAME
+from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES
 
-DEFAULT_FEATURE_NAMES = ('speed', 'abs_ax', 'abs_ay', 'abs_jerk_x', 'front_risk', 'rear_risk',
-                         'collision', 'interaction')
-COLLISION_NAME = 'collision'
 # Usable ranges (the learned ones are far inside): |weight| <= MAX_ABS_WEIGHT and scales in
 # [MIN_SCALE, MAX_SCALE], so weight / scale * feature stays finite and the softmax stable.
 MAX_ABS_WEIGHT = 1e6
@@ -33,12 +32,8 @@ MIN_SCALE, MAX_SCALE = 1e-9, 1e9
 
 
 def known_feature_names() -> tuple[str, ...]:
-    """The feature registry (core/features.py FEATURE_NAMES when importable)."""
-    try:
-        from .features import FEATURE_NAMES  # noqa: PLC0415
-        return tuple(FEATURE_NAMES)
-    except Exception:  # features module absent or not importable: the paper's 8 features
-        return DEFAULT_FEATURE_NAMES
+    """The feature registry (``core/feature_names.py``)."""
+    return DEFAULT_FEATURE_NAMES
 
 
 @dataclass

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -159,16 +158,6 @@ class BagWriter:
         self.close()
 
 
-def write_messages(path: str | Path, items, custom_data=None) -> Path:
-    """Write (topic, msgtype, t_ns, rclpy_message) items to a new bag (tests, tools)."""
-    from rclpy.serialization import serialize_message
-    with BagWriter(path, custom_data) as bag:
-        for topic, msgtype, t_ns, msg in items:
-            bag.add_topic(topic, msgtype)
-            bag.write(topic, t_ns, serialize_message(msg))
-    return Path(path)
-
-
 # ---- reading ---------------------------------------------------------------------------------------
 def _mcap_files(path: Path) -> list[Path]:
     return sorted(path.glob("*.mcap")) if path.is_dir() else [path]
@@ -269,14 +258,6 @@ def readable_bag(path: str | Path) -> Path:
     return path
 
 
-@dataclass
-class BagContents:
-    topics: dict[str, str]          # topic -> msgtype
-    counts: dict[str, int]
-    custom_data: dict[str, str]
-    path: Path
-
-
 def open_reader(path: str | Path):
     """AnyReader over a (possibly recovered) bag, with drivirl types as the default typestore."""
     from rosbags.highlevel import AnyReader
@@ -318,10 +299,11 @@ def tracks_from_snapshots(snapshots, source: str = ""):
 
     The snapshots carry smoothed states already, so no smoothing is applied again.
     """
-    from drivirl_nodes.core.types import TrackSet
+    from drivirl_nodes.core.tracks import PASS_ID_OFFSET
+    from drivirl_nodes.core.types import DT_S, TrackSet
     if not snapshots:
         raise DataError("no traffic snapshots", path=source or None)
-    t0 = snapshots[0].t_s - snapshots[0].frame * 0.1
+    t0 = snapshots[0].t_s - snapshots[0].frame * DT_S
     sizes = [len(s.id) for s in snapshots]
     rep = lambda vals: np.repeat(np.asarray(vals), sizes)  # noqa: E731
     cat = lambda name: np.concatenate([getattr(s, name) for s in snapshots]) if sum(sizes) else np.zeros(0)  # noqa: E731
@@ -333,7 +315,7 @@ def tracks_from_snapshots(snapshots, source: str = ""):
     order = order[keep]
     cols = {n: cat(n)[order] for n in ("x", "y", "vx", "vy", "ax", "ay", "length", "width")}
     return TrackSet(location=snapshots[0].location, t0_s=float(t0), frame=frame[order],
-                    vehicle_id=vid[order], original_id=vid[order] % 100000,
+                    vehicle_id=vid[order], original_id=vid[order] % PASS_ID_OFFSET,
                     lane=cat("lane")[order].astype(np.int16), source=source,
                     synthetic=bool(snapshots[0].synthetic), **cols)
 
