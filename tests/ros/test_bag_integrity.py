@@ -178,7 +178,9 @@ def _recorder_child(parent: int) -> int | None:
             cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
         except OSError:
             continue
-        if int(stat[1]) == parent and b"drivirl_nodes.ros.nodes.recorder" in cmd:
+        is_recorder = b"drivirl_nodes.ros.nodes.recorder" in cmd or \
+            b"lib/drivirl_nodes/recorder" in cmd            # module or installed entry point
+        if int(stat[1]) == parent and is_recorder:
             return int(pid)
     return None
 
@@ -201,7 +203,9 @@ def test_recorder_killed_mid_replay_reported_incomplete_recoverable(tmp_path, i8
             proc.wait()
     assert time.monotonic() - t_kill < 30.0, "the replay noticed within its stall timeout"
     assert proc.returncode != 0
-    assert "recorder stopped acknowledging" in err or "recorder is gone" in err, err
+    # whoever notices first says so: the replay (stalled acks) or the supervisor (dead node)
+    assert ("recorder stopped acknowledging" in err or "recorder is gone" in err
+            or "node recorder ended (killed by SIGKILL)" in err), err
     assert "INCOMPLETE" in err and "recoverable" in err and "no bag was written" not in err
     rec = tmp_path / "killed.recovered"
     assert (rec / "metadata.yaml").exists(), err
