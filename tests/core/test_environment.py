@@ -4,14 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene, rollout,
-                                            rollout_loop)
-from tests.core.straight_roads import W, five_lanes, pick
+from drivirl_nodes.core.environment import (EnvironmentConfig, NeighbourMode,
+                                            constant_velocity_scene,
+                                            rollout)
 from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates, human_candidate,
                                         sample_candidates)
-
-
-
+from tests.core.straight_roads import W, five_lanes, pick
+from tests.reference.environment_ref import rollout_loop
 
 
 def test_no_neighbours_keep_lane_tracks_reference():
@@ -200,18 +199,42 @@ def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
     assert checked == 4
 
 
-def test_fast_ego_controller_equals_step_by_step_form():
-    """The fused ego controller (speed filter, cumulative x) equals the general step-by-step
-    form; above the speed cap the general form takes over and the cap binds."""
-    from drivirl_nodes.core.environment import _ego_rollout, _ego_rollout_general
+def test_ego_speed_controller_and_cap_by_hand():
+    """Keep lane, target speed v0 + 5 (the quartic's reference speed is not constant): the
+    first step's acceleration is K_v (v_ref,1 - v0) with v_ref,1 from the reference's first
+    x step; above the 30 m/s cap the controller never accelerates (a <= v_max - v), so the
+    speed stays within one step's overshoot of the cap; a straight lane needs no steering."""
     road = five_lanes()
-    for v0, cfg in ((12.0, EnvironmentConfig()), (20.0, EnvironmentConfig.paper()),
-                    (29.0, EnvironmentConfig(ego_v_max_mps=30.0))):
+    for v0 in (12.0, 29.0):
         sc = constant_velocity_scene((100.0, -2 * W, v0))
-        c = sample_candidates(sc, road)
-        S = c.steps
-        a, b = _ego_rollout(sc, c, cfg, S), _ego_rollout_general(sc, c, cfg, S)
-        for k in ("x", "y", "v", "h", "a", "d"):
-            np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
-        assert np.abs(a["d"]).max() > 0.0 or v0 == 29.0
-    assert a["v"].max() < 30.0 + 5.0 * 0.1        # capped: at most one step of overshoot
+        c = pick(sample_candidates(sc, road), 0, v0 + 5.0)
+        r = rollout(sc, c, road, EnvironmentConfig())
+        v_ref1 = (c.x[0, 1] - c.x[0, 0]) / 0.1
+        assert r.ax_long[0, 1] == pytest.approx(5.0 * (v_ref1 - v0), abs=1e-12)
+        assert r.vx[0, 1] == pytest.approx(v0 + 0.1 * 5.0 * (v_ref1 - v0), abs=1e-12)
+        assert r.x[0, 1] == pytest.approx(100.0 + 0.1 * v0, abs=1e-12)
+        assert np.all(r.steer[0] == 0.0) and np.all(r.y[0] == -2 * W)
+    # 29 m/s with a 34 m/s target: capped at 30 m/s (plus at most one step of 5 m/s^2 x 0.1 s)
+    assert 29.9 < r.vx[0, -1] <= 30.0 + 0.5 and r.vx[0].max() <= 30.5
+    over = r.vx[0, :-1] > 30.0
+    assert over.any() and np.all(r.ax_long[0, 1:][over] <= 30.0 - r.vx[0, :-1][over] + 1e-12)
+
+
+def test_config_is_frozen_with_enums():
+    cfg = EnvironmentConfig(neighbour_mode="log")
+    assert cfg.neighbour_mode is NeighbourMode.LOG and cfg.neighbour_mode == "log"
+    assert hash(cfg) == hash(EnvironmentConfig(neighbour_mode=NeighbourMode.LOG))
+    with pytest.raises(Exception):
+        cfg.neighbour_mode = "reactive"
+    for bad in (dict(idm_v0="x"), dict(overridden_lateral="x"), dict(initial_heading="x"),
+                dict(n_steps=-1), dict(dt_s=0.0)):
+        with pytest.raises(ValueError):
+            EnvironmentConfig(**bad)
+
+
+def test_non_finite_present_neighbour_is_refused():
+    road = five_lanes()
+    sc = constant_velocity_scene((100.0, -2 * W, 12.0), [(120.0, -2 * W, 12.0)])
+    sc.neighbour_vx[0, 7] = np.nan
+    with pytest.raises(ValueError, match="non-finite neighbour_vx"):
+        rollout(sc, sample_candidates(sc, road), road)

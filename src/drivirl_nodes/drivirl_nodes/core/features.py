@@ -4,155 +4,89 @@ Each feature gives a per-step value (M, S+1) from a Rollout; the trajectory feat
 the per-step values over the executed steps 1..stop_step (no dt factor, as the reference). Steps
 where a finite difference needs samples before step 0 contribute 0 (second differences from
 step 2, the third difference from step 3), as the reference does for its first steps.
+All eight are computed together by one compiled loop (``kernels.step_features``); the former
+NumPy form is the reference in ``tests/reference/features_ref.py``.
 
 Order (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk, collision,
 interaction.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from .road import Road
-from .environment import EnvironmentConfig, Rollout
+from . import kernels
+from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
+from .road import Lane, Road
+from .sampler import concat_candidates, human_candidate, sample_candidates
 from .types import Scene
 
 FEATURE_NAMES = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk",
                  "collision", "interaction")
 COLLISION = "collision"
 INTERACTION = "interaction"
-RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
-_EPS = 1e-6
+RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (P15)
 
 
 @dataclass(frozen=True)
 class Feature:
-    """A named per-step feature: fn(ctx) -> (M, S+1) values, summed over executed steps 1..stop."""
+    """A named per-step feature: column ``index`` of the kernel's per-step values."""
 
     name: str
-    fn: Callable[["_Ctx"], np.ndarray]
+    index: int
     description: str = ""
 
 
-class _Ctx:
-    """What a feature function may read; derived arrays are computed once and cached."""
-
-    def __init__(self, rollout: Rollout, scene: Scene, road: Road, config: EnvironmentConfig):
-        self.r, self.scene, self.road, self.config = rollout, scene, road, config
-        self.dt = config.dt_s
-        self._cache: dict[str, np.ndarray] = {}
-
-    def diff(self, arr: np.ndarray, order: int) -> np.ndarray:
-        """order-th backward difference / dt^order, (M, S+1), 0 where undefined."""
-        out = np.zeros_like(arr)
-        out[:, order:] = np.diff(arr, n=order, axis=1) / self.dt ** order
-        return out
-
-    def risks(self) -> tuple[np.ndarray, np.ndarray]:
-        """(front, rear) exp(-THW) per step to the nearest present vehicle ahead/behind in the
-        ego's lane band (|dy| < ego width), centre-to-centre (P15)."""
-        if "front" not in self._cache:
-            r = self.r
-            if r.neighbour_x.shape[1] == 0:
-                z = np.zeros(r.x.shape)
-                self._cache["front"], self._cache["rear"] = z, z.copy()
-                return self._cache["front"], self._cache["rear"]
-            pres = r.neighbour_present
-            dx = r.neighbour_x - r.x[:, None, :]                                   # (M, N, S+1)
-            same = np.abs(r.neighbour_y - r.y[:, None, :])
-            same = np.less(same, r.ego_width, out=np.empty(dx.shape, bool))
-            same &= pres
-            ahead = dx > 0
-            ahead &= same
-            d_front = np.where(ahead, dx, np.inf).min(1)
-            v_e = r.vx
-            front = np.where(np.isfinite(d_front) & (v_e >= RISK_MIN_SPEED_MPS),
-                             np.exp(-d_front / np.maximum(v_e, _EPS)), 0.0)
-            # behind, faster than the minimum speed (absent vehicles are masked by ``same``)
-            vj = r.neighbour_v
-            behind = dx < 0
-            behind &= same
-            behind &= vj >= RISK_MIN_SPEED_MPS
-            np.negative(dx, out=dx)
-            thw_r = np.divide(dx, np.maximum(vj, _EPS), out=np.full(dx.shape, np.inf),
-                              where=behind).min(1)
-            rear = np.where(np.isfinite(thw_r), np.exp(-thw_r), 0.0)
-            self._cache["front"], self._cache["rear"] = front, rear
-        return self._cache["front"], self._cache["rear"]
+FEATURES: dict[str, Feature] = {f.name: f for f in (
+    Feature("speed", 0, "ego longitudinal speed |dx/dt| [m/s]"),
+    Feature("abs_ax", 1, "|longitudinal acceleration|, 2nd difference of x [m/s^2]"),
+    Feature("abs_ay", 2, "|lateral acceleration|, 2nd difference of y [m/s^2]"),
+    Feature("abs_jerk_x", 3, "|longitudinal jerk|, 3rd difference of x [m/s^3]"),
+    Feature("front_risk", 4, "exp(-THW) to the nearest vehicle ahead in the ego's band"),
+    Feature("rear_risk", 5, "exp(-THW) of the nearest vehicle behind in the ego's band"),
+    Feature("collision", 6, "1 if the ego collided or left the road"),
+    Feature("interaction", 7, "decelerations of overridden neighbours (their IDM braking; a "
+            "candidate stops at its first collision, so there is no crash braking, P16) "
+            "[m/s^2]"),
+)}
+assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
 
 
-def _speed(c: _Ctx) -> np.ndarray:
-    return np.abs(c.diff(c.r.x, 1))
-
-
-def _abs_ax(c: _Ctx) -> np.ndarray:
-    return np.abs(c.diff(c.r.x, 2))
-
-
-def _abs_ay(c: _Ctx) -> np.ndarray:
-    return np.abs(c.diff(c.r.y, 2))
-
-
-def _abs_jerk_x(c: _Ctx) -> np.ndarray:
-    return np.abs(c.diff(c.r.x, 3))
-
-
-def _front_risk(c: _Ctx) -> np.ndarray:
-    return c.risks()[0]
-
-
-def _rear_risk(c: _Ctx) -> np.ndarray:
-    return c.risks()[1]
-
-
-def _collision(c: _Ctx) -> np.ndarray:
-    r = c.r
-    out = np.zeros(r.x.shape)
-    out[np.arange(r.n_candidates), r.stop_step] = r.terminated.astype(float)
+def _all_step_features(rollout: Rollout, dt_s: float) -> np.ndarray:
+    """(M, S+1, 8) per-step values of every feature (the kernel)."""
+    r = rollout
+    c = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # noqa: E731
+    out = np.empty((r.n_candidates, r.steps + 1, kernels.N_FEATURES))
+    dt_pow = np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
+    kernels.step_features((c(r.x), c(r.y), c(r.vx)),
+                          (c(r.neighbour_x), c(r.neighbour_y), c(r.neighbour_v),
+                           c(r.neighbour_accel), c(r.neighbour_present, np.bool_)),
+                          c(r.stop_step, np.int64), c(r.terminated, np.bool_),
+                          float(r.ego_width), dt_pow, out)
     return out
 
 
-def _interaction(c: _Ctx) -> np.ndarray:
-    """Sum of the decelerations of overridden neighbours (their IDM braking; crash braking does
-    not exist in this model because a candidate stops at its first collision, P16)."""
-    r = c.r
-    if r.neighbour_accel.shape[1] == 0:
-        return np.zeros(r.x.shape)
-    return np.maximum(-r.neighbour_accel, 0.0).sum(1)
-
-
-FEATURES: dict[str, Feature] = {f.name: f for f in (
-    Feature("speed", _speed, "ego longitudinal speed |dx/dt| [m/s]"),
-    Feature("abs_ax", _abs_ax, "|longitudinal acceleration|, 2nd difference of x [m/s^2]"),
-    Feature("abs_ay", _abs_ay, "|lateral acceleration|, 2nd difference of y [m/s^2]"),
-    Feature("abs_jerk_x", _abs_jerk_x, "|longitudinal jerk|, 3rd difference of x [m/s^3]"),
-    Feature("front_risk", _front_risk, "exp(-THW) to the nearest vehicle ahead in the ego's band"),
-    Feature("rear_risk", _rear_risk, "exp(-THW) of the nearest vehicle behind in the ego's band"),
-    Feature("collision", _collision, "1 if the ego collided or left the road"),
-    Feature("interaction", _interaction, "decelerations of overridden neighbours [m/s^2]"),
-)}
+def _indices(names: tuple[str, ...]) -> list[int]:
+    unknown = [n for n in names if n not in FEATURES]
+    if unknown:
+        raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
+    return [FEATURES[n].index for n in names]
 
 
 def step_features(rollout: Rollout, scene: Scene, road: Road,
                   config: EnvironmentConfig | None = None,
                   names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
     """Per-step feature values (M, S+1, K), 0 outside the executed steps 1..stop_step."""
-    ctx = _Ctx(rollout, scene, road, config or EnvironmentConfig())
-    mask = rollout.executed.copy()
-    mask[:, 0] = False
-    vals = [np.where(mask, FEATURES[n].fn(ctx), 0.0) for n in names]
-    return np.stack(vals, axis=-1) if vals else np.zeros(mask.shape + (0,))
+    idx = _indices(names)
+    return _all_step_features(rollout, (config or EnvironmentConfig()).dt_s)[:, :, idx]
 
 
 def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
                      names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
     """Trajectory features (M, K): per-step values summed over the executed steps."""
-    unknown = [n for n in names if n not in FEATURES]
-    if unknown:
-        raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
     return step_features(rollout, scene, road, config, names).sum(axis=1)
 
 
@@ -174,3 +108,38 @@ def average_displacement_error(rollout: Rollout, scene: Scene) -> np.ndarray:
     mask[:, 0] = False
     n = np.maximum(mask.sum(1), 1)
     return np.where(mask, d, 0.0).sum(1) / n
+
+
+# ---- start-up --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class WarmUp:
+    """What :func:`warm_up` did: wall time [s] and how many kernel versions numba compiled
+    (cold cache) or loaded from its on-disk cache."""
+
+    seconds: float
+    compiled: int
+    loaded: int
+
+    def __str__(self) -> str:
+        return (f"planning kernels ready in {self.seconds * 1e3:.0f} ms "
+                f"({self.compiled} compiled, {self.loaded} loaded from numba's cache)")
+
+
+def warm_up() -> WarmUp:
+    """Compile (or load from the on-disk cache) every kernel of the planning cycle by running a
+    small cycle through the public API in both environment presets, so the first real plan is
+    as fast as the hundredth. Safe to call more than once."""
+    t0 = time.perf_counter()
+    road = Road("warm-up", 200.0, (Lane(1, 0.0, 3.6576, 0.0, 200.0), Lane(2, -3.6576, 3.6576,
+                                                                          0.0, 200.0)))
+    sc = constant_velocity_scene((50.0, 0.0, 10.0), [(62.0, 0.0, 9.0), (40.0, -3.6576, 12.0)],
+                                 steps=12)
+    for cfg in (EnvironmentConfig(), EnvironmentConfig.paper(),
+                EnvironmentConfig(neighbour_mode="log")):
+        c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
+        compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
+    compiled = loaded = 0
+    for f in (kernels.rollout_all, kernels.step_features, kernels.log_arrays):
+        compiled += sum(f.stats.cache_misses.values())
+        loaded += sum(f.stats.cache_hits.values())
+    return WarmUp(time.perf_counter() - t0, compiled, loaded)

@@ -5,9 +5,11 @@ baseline, the forecaster and the synthetic traffic generator all call these func
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, vectorize
 
 
 @dataclass(frozen=True)
@@ -27,35 +29,74 @@ ENV_IDM = IDMParams()                                                   # paper,
 BASELINE_IDM = IDMParams(a_max=1.3, b=0.7, tau=1.2, s0=1.5, a_clip=5.0)  # paper, IDM+MOBIL baseline
 
 
+# ---- IDM: one scalar definition, compiled; the array API is its ufunc -----------------------
+@njit(cache=True)
+def _nan_max(a: float, b: float) -> float:
+    """max like np.maximum: NaN in either gives NaN (no ordered compare of a NaN)."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a >= b else b
+
+
+@njit(cache=True)
+def _nan_min(a: float, b: float) -> float:
+    """min like np.minimum: NaN in either gives NaN (no ordered compare of a NaN)."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a <= b else b
+
+
+@njit(cache=True)
+def desired_gap(v: float, v_lead: float, a_max: float, b: float, tau: float, s0: float,
+                floor_dynamic_term: bool) -> float:
+    """IDM desired gap s* [m] = s0 + v*tau + v*(v - v_lead) / (2 sqrt(a b)), one vehicle."""
+    dyn = v * tau + v * (v - v_lead) / (2.0 * math.sqrt(a_max * b))
+    if floor_dynamic_term:
+        dyn = _nan_max(dyn, 0.0)
+    return s0 + dyn
+
+
+@njit(cache=True)
+def acceleration(v: float, v0: float, gap: float, v_lead: float, a_max: float, b: float,
+                 tau: float, s0: float, delta: float, a_clip: float,
+                 floor_dynamic_term: bool) -> float:
+    """IDM acceleration [m/s^2] of one vehicle; gap = inf (or NaN): no leader."""
+    v = _nan_max(v, 0.0)
+    ratio = v / _nan_max(v0, 0.1)
+    if delta == 4.0:          # the common case, without a general power
+        ratio *= ratio
+        ratio *= ratio
+    else:
+        ratio = ratio ** delta
+    q = 0.0
+    if math.isfinite(gap):
+        q = desired_gap(v, v_lead, a_max, b, tau, s0, floor_dynamic_term) / _nan_max(gap, 0.01)
+    acc = a_max * (1.0 - ratio - q * q)
+    return _nan_min(_nan_max(acc, -a_clip), a_clip)
+
+
+_desired_gap_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, b1)"], cache=True)(
+    desired_gap.py_func)
+_acceleration_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, b1)"], cache=True)(
+    acceleration.py_func)
+
+
 def idm_desired_gap(v: np.ndarray, v_lead: np.ndarray, p: IDMParams) -> np.ndarray:
-    """IDM desired gap s* [m] = s0 + v*tau + v*(v - v_lead) / (2 sqrt(a b))."""
-    v = np.asarray(v, dtype=float)
-    dyn = v * p.tau + v * (v - np.asarray(v_lead, dtype=float)) / (2.0 * np.sqrt(p.a_max * p.b))
-    if p.floor_dynamic_term:
-        dyn = np.maximum(dyn, 0.0)
-    return p.s0 + dyn
+    """IDM desired gap s* [m] (:func:`desired_gap`), elementwise over any shape."""
+    with np.errstate(invalid="ignore"):   # compiled compares of NaN set the flag; result as numpy
+        return _desired_gap_ufunc(v, v_lead, p.a_max, p.b, p.tau, p.s0, p.floor_dynamic_term)
 
 
 def idm_acceleration(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_lead: np.ndarray,
                      p: IDMParams = ENV_IDM) -> np.ndarray:
-    """IDM acceleration [m/s^2].
+    """IDM acceleration [m/s^2] (:func:`acceleration`), elementwise over any shape.
 
     v: own speed [m/s]; v0: desired speed [m/s]; gap: bumper-to-bumper gap to the leader [m]
     (np.inf where there is no leader); v_lead: leader speed [m/s] (ignored where gap is inf).
     """
-    v = np.maximum(np.asarray(v, dtype=float), 0.0)
-    ratio = v / np.maximum(v0, 0.1)
-    if p.delta == 4.0:          # the common case, without a general power
-        ratio *= ratio
-        ratio *= ratio
-    else:
-        ratio = ratio ** p.delta
-    gap = np.asarray(gap, dtype=float)
-    has_lead = np.isfinite(gap)
-    s_star = idm_desired_gap(v, np.where(has_lead, v_lead, v), p)
-    q = np.where(has_lead, s_star / np.maximum(gap, 0.01), 0.0)
-    acc = p.a_max * (1.0 - ratio - q * q)
-    return np.minimum(np.maximum(acc, -p.a_clip), p.a_clip)
+    with np.errstate(invalid="ignore"):   # compiled compares of NaN set the flag; result as numpy
+        return _acceleration_ufunc(v, v0, gap, v_lead, p.a_max, p.b, p.tau, p.s0, p.delta,
+                                   p.a_clip, p.floor_dynamic_term)
 
 
 # ---- MOBIL ---------------------------------------------------------------------------------
