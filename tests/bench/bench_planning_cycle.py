@@ -1,4 +1,4 @@
-"""Planning-cycle benchmark (a script, not a test): python tests/bench/bench_planning_cycle.py
+"""Planning-cycle benchmark (a script, not a test): python3 ros2_ws/drivirl.py bench planning_cycle
 
 One cycle = sample 33 candidates + the human polynomial, reactive rollout (50 steps, IDM
 override chain) with >= 20 neighbours, features, linear reward and a log-sum-exp softmax.
@@ -6,8 +6,13 @@ Prints per-stage and total median / p95 ms over the cycles, for a dense syntheti
 (25 neighbours) and, when $DRIVIRL_DATA holds the data, for two real I-80 scenes: the one with
 the most neighbours (degenerate: every candidate, the human included, may crash at once) and a
 representative one, the scene with the most neighbours (>= 20) among those where the human
-candidate neither collides nor leaves the road; the speed-up over the loop implementation, and
-the machine.
+candidate neither collides nor leaves the road; the machine.
+
+Beside the compiled cycle, in the same run: the former NumPy cycle (environment.py and
+features.py of commit NUMPY_COMMIT, loaded from git history into temporary modules; only
+here), and the Python loop reference (tests/reference). First-call times: the first cycle of
+this process (numba's on-disk cache loaded, or compiled when cold), and a cold compile of the
+kernels (``warm_up()``) in a subprocess with an empty NUMBA_CACHE_DIR.
 
   --synthetic   only the synthetic scene;   --real   only the real scene (data required)
   --buffer      also: build the feature buffer of one real I-80 driver (35 paper-mode scenes,
@@ -18,24 +23,68 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
+import types
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
+sys.path.insert(0, str(ROOT))
 
 from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene,  # noqa: E402
-                                            rollout, rollout_loop)
+                                            rollout)
 from drivirl_nodes.core.features import (FEATURE_NAMES, compute_features,  # noqa: E402
                                          final_displacement_error)
 from drivirl_nodes.core.road import road_from_dict  # noqa: E402
 from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates,  # noqa: E402
                                         human_candidate, sample_candidates)
 
+from tests.reference.environment_ref import rollout_loop  # noqa: E402
+
 W = 3.6576
 STAGES = ("sample", "rollout", "features", "scoring", "total")
+NUMPY_COMMIT = "c3a8ed6"     # the last commit with the NumPy rollout and features
+CORE = "src/drivirl_nodes/drivirl_nodes/core"
+
+
+def load_numpy_cycle():
+    """(rollout, compute_features, EnvironmentConfig) of the former NumPy implementation, from
+    git history into temporary modules; None when git or the commit is not available."""
+    mods = {}
+    for name in ("environment", "features"):
+        try:
+            src = subprocess.run(["git", "-C", str(ROOT), "show", f"{NUMPY_COMMIT}:{CORE}/{name}.py"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError) as exc:
+            print(f"(NumPy cycle of {NUMPY_COMMIT} unavailable: {exc})")
+            return None
+        full = f"drivirl_nodes.core._numpy_{name}"
+        mod = types.ModuleType(full)
+        mod.__package__ = "drivirl_nodes.core"
+        sys.modules[full] = mod
+        exec(compile(src.replace("from .environment import", "from ._numpy_environment import"),
+                     f"<{NUMPY_COMMIT}:{name}.py>", "exec"), mod.__dict__)
+        mods[name] = mod
+    return (mods["environment"].rollout, mods["features"].compute_features,
+            mods["environment"].EnvironmentConfig)
+
+
+def cold_compile_seconds() -> str:
+    """warm_up() in a fresh interpreter with an empty numba cache: the cold start-up cost."""
+    code = ("import sys, time; sys.path.insert(0, %r); t = time.perf_counter(); "
+            "from drivirl_nodes.core import features; t1 = time.perf_counter(); "
+            "w = features.warm_up(); print(f'import {t1 - t:.2f} s, {w}')"
+            % str(ROOT / "src" / "drivirl_nodes"))
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, timeout=600)
+    return (out.stdout.strip() or out.stderr.strip()[-300:])
 
 
 def machine() -> str:
@@ -122,8 +171,11 @@ def stats(a: np.ndarray) -> str:
     return f"median {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f}"
 
 
-def bench_scene(scene, road, what: str, cycles: int, loop_runs: int) -> dict:
-    scfg, ecfg = SamplingConfig(), EnvironmentConfig()
+def make_cycle(scene, road, impl):
+    """One planning cycle with the implementation (rollout, compute_features, config class):
+    returns ((candidates, rollout, P), per-stage seconds)."""
+    roll, feats, env_cls = impl
+    scfg, ecfg = SamplingConfig(), env_cls()
     weights = np.array([0.1, -0.2, -0.3, -0.05, -1.0, -1.0, -10.0, -0.5])[:len(FEATURE_NAMES)]
     weights = weights / np.array([800, 60, 30, 900, 40, 40, 1, 50])  # rough feature scales
 
@@ -131,16 +183,28 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int) -> dict:
         t0 = time.perf_counter()
         c = concat_candidates(sample_candidates(scene, road, scfg), human_candidate(scene, scfg))
         t1 = time.perf_counter()
-        r = rollout(scene, c, road, ecfg)
+        r = roll(scene, c, road, ecfg)
         t2 = time.perf_counter()
-        f = compute_features(r, scene, road, ecfg)
+        f = feats(r, scene, road, ecfg)
         t3 = time.perf_counter()
         z = f @ weights
         p = np.exp(z - (z.max() + np.log(np.exp(z - z.max()).sum())))
         t4 = time.perf_counter()
-        return (c, r, p), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+        return (c, r, p, f), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+    return cycle
 
-    (c, r, p), _ = cycle()
+
+def time_cycles(cycle, cycles: int) -> np.ndarray:
+    for _ in range(10):
+        cycle()
+    return np.array([cycle()[1] for _ in range(cycles)]) * 1e3                 # (cycles, 5) ms
+
+
+def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl) -> dict:
+    compiled = make_cycle(scene, road, (rollout, compute_features, EnvironmentConfig))
+    t0 = time.perf_counter()
+    (c, r, p, f), _ = compiled()
+    first_ms = (time.perf_counter() - t0) * 1e3
     present0 = int(scene.neighbour_present[:, 0].sum())
     print(f"\nscene: {what}; candidates M={len(c)} (sampled + human), neighbours "
           f"N={scene.n_neighbours} ({present0} present at t0), steps={r.steps}")
@@ -149,21 +213,32 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int) -> dict:
           f"candidates with an override: {int(r.overridden.any((1, 2)).sum())}; "
           f"terminated: {int(r.terminated.sum())} (human: {bool(r.terminated[-1])}, stop step "
           f"{int(r.stop_step[-1])}); P(human)={p[-1]:.3f}")
-    for _ in range(10):
-        cycle()
-    T = np.array([cycle()[1] for _ in range(cycles)]) * 1e3                  # (cycles, 5) ms
-    print(f"  planning cycle over {cycles} cycles [ms]:")
+    T = time_cycles(compiled, cycles)
+    print(f"  compiled cycle over {cycles} cycles [ms] (first cycle of this scene "
+          f"{first_ms:.2f} ms):")
     for i, name in enumerate(STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
-    tl = []
-    for _ in range(loop_runs):
-        t0 = time.perf_counter()
-        rollout_loop(scene, c, road, ecfg)
-        tl.append((time.perf_counter() - t0) * 1e3)
-    ratio = np.median(tl) / np.median(T[:, 1])
-    print(f"  rollout_loop (same candidates): median {np.median(tl):.1f} ms over {loop_runs} runs "
-          f"-> vectorized rollout / loop = 1/{ratio:.0f} ({ratio:.0f}x faster)")
-    return {"total_median_ms": float(np.median(T[:, 4])), "loop_ratio": float(ratio)}
+    out = {"total_median_ms": float(np.median(T[:, 4]))}
+    if numpy_impl is not None:
+        old = make_cycle(scene, road, numpy_impl)
+        (_, r_old, _, f_old), _ = old()
+        dev = float(np.abs(f_old - f).max())
+        Tn = time_cycles(old, max(cycles // 3, 50))
+        out["numpy_median_ms"] = float(np.median(Tn[:, 4]))
+        print(f"  NumPy cycle ({NUMPY_COMMIT}) over {len(Tn)} cycles [ms]: rollout "
+              f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}")
+        print(f"  -> compiled / NumPy total median: {out['total_median_ms']:.3f} / "
+              f"{out['numpy_median_ms']:.3f} ms = 1/{out['numpy_median_ms'] / out['total_median_ms']:.1f}"
+              f"; max |feature difference| {dev:.2e}")
+    if loop_runs:
+        tl = []
+        for _ in range(loop_runs):
+            t0 = time.perf_counter()
+            rollout_loop(scene, c, road, EnvironmentConfig())
+            tl.append((time.perf_counter() - t0) * 1e3)
+        print(f"  Python loop reference rollout (same candidates): median {np.median(tl):.1f} ms "
+              f"over {loop_runs} runs")
+    return out
 
 
 def bench_buffer(trs, road, by_driver: dict[int, list], n_scenes: int = 35) -> None:
@@ -200,7 +275,8 @@ def bench_buffer(trs, road, by_driver: dict[int, list], n_scenes: int = 35) -> N
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cycles", type=int, default=300)
-    ap.add_argument("--loop-runs", type=int, default=3)
+    ap.add_argument("--loop-runs", type=int, default=1, help="Python loop reference runs")
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold-compile subprocess")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--real", action="store_true", help="only the real I-80 scene")
     g.add_argument("--synthetic", action="store_true", help="only the synthetic scene")
@@ -209,8 +285,16 @@ def main() -> None:
     if args.cycles < 200:
         print("(note: fewer than 200 cycles)")
     print(machine())
+    sc0, road0, _ = synthetic()
+    t0 = time.perf_counter()
+    make_cycle(sc0, road0, (rollout, compute_features, EnvironmentConfig))()
+    print(f"first cycle of this process (kernels loaded from numba's on-disk cache, or compiled "
+          f"when cold): {(time.perf_counter() - t0) * 1e3:.1f} ms")
+    if not args.no_cold:
+        print(f"cold start (empty NUMBA_CACHE_DIR, fresh interpreter): {cold_compile_seconds()}")
+    numpy_impl = load_numpy_cycle()
     if not args.real:
-        bench_scene(*synthetic(), args.cycles, args.loop_runs)
+        bench_scene(*synthetic(), args.cycles, args.loop_runs, numpy_impl)
     if args.synthetic and not args.buffer:
         return
     t0 = time.perf_counter()
@@ -229,14 +313,14 @@ def main() -> None:
         if sc.n_neighbours < 20:
             print(f"(the densest real scene has only {sc.n_neighbours} neighbours)")
         bench_scene(sc, road, f"I-80 {sc.scene_id} (ego {sc.ego_id}, frame {sc.frame0}, the "
-                    f"most neighbours)", args.cycles, args.loop_runs)
+                    f"most neighbours)", args.cycles, args.loop_runs, numpy_impl)
         rep = representative(by_driver, road)
         if rep is None:
             print("\n(no real scene with >= 20 neighbours where the human candidate survives)")
         else:
             bench_scene(rep, road, f"I-80 {rep.scene_id} (ego {rep.ego_id}, frame {rep.frame0}, "
                         f"representative: the most neighbours where the human does not crash)",
-                        args.cycles, args.loop_runs)
+                        args.cycles, args.loop_runs, numpy_impl)
     if args.buffer:
         bench_buffer(trs, road, by_driver)
 

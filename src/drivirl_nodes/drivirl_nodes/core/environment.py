@@ -219,18 +219,19 @@ def kernel_params(cfg: EnvironmentConfig) -> kernels.KernelParams:
 
 
 @functools.lru_cache(maxsize=64)
-def lane_arrays(road: Road) -> tuple[kernels.LaneArrays, tuple[float, float]]:
-    """The road's lane bands as arrays and its x range (once per road)."""
+def lane_arrays(road: Road) -> tuple[np.ndarray, float, float, float]:
+    """The road's lane bands (4, L): centre, width, x start, x end; the width used outside every
+    lane (the median; 3.66 m without lanes) and the road's x range (once per road)."""
+    lanes = np.ascontiguousarray(np.stack([road.centres, road.widths, road.x_starts,
+                                           road.x_ends]).reshape(4, -1), dtype=np.float64)
     if not road.lanes:
-        empty = np.zeros(0)
-        return kernels.LaneArrays(empty, empty, empty, empty, 3.66), (-math.inf, math.inf)
-    f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    lanes = kernels.LaneArrays(f(road.centres), f(road.widths), f(road.x_starts),
-                               f(road.x_ends), float(np.median(road.widths)))
-    return lanes, (float(road.x_starts.min()), float(road.x_ends.max()))
+        return lanes, 3.66, -math.inf, math.inf
+    return lanes, float(np.median(road.widths)), float(road.x_starts.min()), \
+        float(road.x_ends.max())
 
 
-def _scene_log(scene: Scene, S: int, lanes: kernels.LaneArrays, margin_m: float) -> tuple:
+def _scene_log(scene: Scene, S: int, lanes: np.ndarray, default_width_m: float,
+               margin_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The neighbour log over steps 0..S for the kernel; refuses non-finite present values."""
     pres = np.ascontiguousarray(scene.neighbour_present[:, :S + 1], dtype=np.bool_)
     rows = [np.ascontiguousarray(a[:, :S + 1], dtype=np.float64) for a in
@@ -238,7 +239,7 @@ def _scene_log(scene: Scene, S: int, lanes: kernels.LaneArrays, margin_m: float)
     for name, a in zip(("x", "y", "vx", "vy"), rows):
         if not np.isfinite(a[pres]).all():
             raise ValueError(f"scene {scene.scene_id}: non-finite neighbour_{name} where present")
-    return kernels.log_arrays(pres, *rows, lanes, float(margin_m))
+    return kernels.log_arrays(pres, *rows, lanes, float(default_width_m), float(margin_m))
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
@@ -247,29 +248,31 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
     M, N = len(candidates), scene.n_neighbours
-    lanes, x_range = lane_arrays(road)
-    log = _scene_log(scene, S, lanes, cfg.lane_margin_m)
+    lanes, default_width, x_lo, x_hi = lane_arrays(road)
+    lp, log = _scene_log(scene, S, lanes, default_width, cfg.lane_margin_m)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
     ego0 = _initial_ego(scene, cfg) + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
     ref = tuple(np.ascontiguousarray(a[:, :S + 1], dtype=np.float64)
                 for a in (candidates.x, candidates.y))
     if not (np.isfinite(ref[0]).all() and np.isfinite(ref[1]).all() and np.isfinite(ego0).all()):
         raise ValueError(f"scene {scene.scene_id}: non-finite candidate or initial ego state")
-    nl = np.ascontiguousarray(scene.neighbour_length, dtype=np.float64)
-    nw = np.ascontiguousarray(scene.neighbour_width, dtype=np.float64)
+    nb_size = np.zeros((3, N))                  # lengths, widths, reach (filled by the kernel)
+    nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
     E = np.empty((6, M, S + 1))
-    NF = np.empty((5, M, N, S + 1))
-    NB = np.empty((2, M, N, S + 1), dtype=np.bool_)
+    NF = np.empty((5, M, S + 1, N))              # time-major; Rollout holds (M, N, S+1) views
+    NB = np.empty((2, M, S + 1, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
-    kernels.rollout_all(kernel_params(cfg), ego0, ref, log, (nl, nw), lanes, x_range,
-                        (E, NF, NB, ev))
+    kernels.rollout_all(kernel_params(cfg), ego0, ref[0], ref[1], lp, log, nb_size, lanes,
+                        x_lo, x_hi, E, NF, NB, ev)
+    NF, NB = np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3], ax_long=E[4],
         steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],
         neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
         stop_step=ev[0].astype(int), collision_with=ev[3].astype(int),
-        ego_length=L_e, ego_width=W_e, neighbour_length=nl, neighbour_width=nw)
+        ego_length=L_e, ego_width=W_e, neighbour_length=nb_size[0].copy(),
+        neighbour_width=nb_size[1].copy())
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

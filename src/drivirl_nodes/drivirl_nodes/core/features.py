@@ -58,13 +58,14 @@ def _all_step_features(rollout: Rollout, dt_s: float) -> np.ndarray:
     """(M, S+1, 8) per-step values of every feature (the kernel)."""
     r = rollout
     c = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # noqa: E731
+    tm = lambda a, t=np.float64: c(np.swapaxes(a, 1, 2), t)  # noqa: E731 - (M, S+1, N): no copy
+    #                                                           of the kernel's own arrays
     out = np.empty((r.n_candidates, r.steps + 1, kernels.N_FEATURES))
     dt_pow = np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
-    kernels.step_features((c(r.x), c(r.y), c(r.vx)),
-                          (c(r.neighbour_x), c(r.neighbour_y), c(r.neighbour_v),
-                           c(r.neighbour_accel), c(r.neighbour_present, np.bool_)),
-                          c(r.stop_step, np.int64), c(r.terminated, np.bool_),
-                          float(r.ego_width), dt_pow, out)
+    kernels.step_features(c(r.x), c(r.y), c(r.vx), tm(r.neighbour_x), tm(r.neighbour_y),
+                          tm(r.neighbour_v), tm(r.neighbour_accel),
+                          tm(r.neighbour_present, np.bool_), c(r.stop_step, np.int64),
+                          c(r.terminated, np.bool_), float(r.ego_width), dt_pow, out)
     return out
 
 
