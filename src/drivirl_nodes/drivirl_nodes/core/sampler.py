@@ -11,6 +11,7 @@ speeds ascending within each lateral decision.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -108,7 +109,7 @@ class Candidates:
 
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
     """Stack two candidate sets sampled on the same time grid (e.g. sampled + human)."""
-    if a.t.shape != b.t.shape or not np.allclose(a.t, b.t):
+    if a.t is not b.t and (a.t.shape != b.t.shape or not np.allclose(a.t, b.t)):
         raise ValueError("candidate sets have different time grids")
     kw = {}
     for f in fields(a):
@@ -117,6 +118,17 @@ def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
 
 
 # ---- polynomials ---------------------------------------------------------------------------
+def _as_floats(*args) -> tuple:
+    """Python floats stay floats (cheap scalar arithmetic); anything else becomes a float array."""
+    return tuple(a if isinstance(a, float) else np.asarray(a, float) for a in args)
+
+
+def _shape(*args) -> tuple[int]:
+    """The common (M,) shape of the arguments (scalars broadcast; all scalars: M = 1)."""
+    shape = np.broadcast_shapes(*(np.shape(a) for a in args))
+    return shape if shape else (1,)
+
+
 def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
 
@@ -124,11 +136,10 @@ def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     in closed form: c3 = (3 dv - T da) / (3 T^2), c4 = (T da - 2 dv) / (4 T^3) with dv, da the
     end speed/acceleration not reached by the head).
     """
-    x0, vx0, ax0, vxe, axe, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
-                                                      for a in (x0, vx0, ax0, vxe, axe, T)))
+    x0, vx0, ax0, vxe, axe, T = _as_floats(x0, vx0, ax0, vxe, axe, T)
     dv = vxe - vx0 - ax0 * T
     da = axe - ax0
-    out = np.empty(x0.shape + (5,))
+    out = np.empty(_shape(x0, vx0, ax0, vxe, axe, T) + (5,))
     out[:, 0], out[:, 1], out[:, 2] = x0, vx0, ax0 / 2.0
     out[:, 3] = (3.0 * dv - T * da) / (3.0 * T * T)
     out[:, 4] = (T * da - 2.0 * dv) / (4.0 * T ** 3)
@@ -138,13 +149,12 @@ def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
 def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
     """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T (the 3x3
     end system in closed form)."""
-    y0, vy0, ay0, ye, vye, aye, T = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float))
-                                                          for a in (y0, vy0, ay0, ye, vye, aye, T)))
+    y0, vy0, ay0, ye, vye, aye, T = _as_floats(y0, vy0, ay0, ye, vye, aye, T)
     c2 = ay0 / 2.0
     dp = ye - (y0 + vy0 * T + c2 * T * T)      # end residuals of the head
     dv = (vye - (vy0 + 2.0 * c2 * T)) * T
     da = (aye - 2.0 * c2) * T * T
-    out = np.empty(y0.shape + (6,))
+    out = np.empty(_shape(y0, vy0, ay0, ye, vye, aye, T) + (6,))
     out[:, 0], out[:, 1], out[:, 2] = y0, vy0, c2
     out[:, 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / T ** 3
     out[:, 4] = (-15.0 * dp + 7.0 * dv - da) / T ** 4
@@ -167,12 +177,22 @@ def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
     return coeff @ _basis(t, coeff.shape[1], order)
 
 
+@functools.lru_cache(maxsize=16)
+def _time_grid(steps: int, dt_s: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """The sample times (S+1,) and the bases of orders 0..2 for up to quintics (once per grid;
+    read-only, shared by every candidate set on that grid)."""
+    t = np.arange(steps + 1) * dt_s
+    bases = tuple(_basis(t, 6, o) for o in range(3))
+    for a in (t,) + bases:
+        a.flags.writeable = False
+    return t, bases
+
+
 def _build(coeff_x: np.ndarray, coeff_y: np.ndarray, target_vx, target_y, lateral,
            config: SamplingConfig, is_human: bool) -> Candidates:
-    t = np.arange(config.steps + 1) * config.dt_s
+    t, b = _time_grid(config.steps, float(config.dt_s))
     M = coeff_x.shape[0]
     nx, ny = coeff_x.shape[1], coeff_y.shape[1]
-    b = [_basis(t, max(nx, ny), o) for o in range(3)]   # one basis per order for x and y
     return Candidates(
         target_vx=np.asarray(target_vx, float), target_y=np.asarray(target_y, float),
         lateral=np.asarray(lateral, dtype=np.int8), t=t,
@@ -220,7 +240,7 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
                       rng: np.random.Generator | None = None) -> Candidates:
     """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0)."""
     config = config or SamplingConfig()
-    if rng is None:
+    if rng is None and config.lateral_noise_std_m > 0:
         rng = np.random.default_rng(config.seed)
     speeds = target_speeds(float(scene.ego_vx[0]), config)
     ys, decs = lateral_targets(scene, road, config)

@@ -41,7 +41,7 @@ from drivirl_nodes.ros import launch
 from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError, DataError
-from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.features import FEATURE_NAMES, warm_up
 from drivirl_nodes.core.reward import load_weights, resolve_weights_path
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import SamplingConfig
@@ -124,6 +124,7 @@ class PlannerNode(Node):
             skw["lateral_noise_std_m"] = noise
         self.sampling = SamplingConfig.clean(**skw) if space == "clean" else SamplingConfig.paper_code(**skw)
         self.env = EnvironmentConfig() if env_mode == "clean" else EnvironmentConfig.paper()
+        self.get_logger().info(str(warm_up()))  # kernels compiled/loaded now, not at the 1st plan
         self.steps = self.sampling.steps
         self.period = online.period_frames(self.period_s)
         self.deadline_s = float(p("deadline_s", 0.0).value) or self.period_s
