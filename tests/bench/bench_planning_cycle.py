@@ -47,7 +47,7 @@ from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates,  # no
 from tests.reference.environment_ref import rollout_loop  # noqa: E402
 
 W = 3.6576
-STAGES = ("sample", "rollout", "features", "scoring", "total")
+STAGES = ("sample", "rollout", "features", "scoring", "total", "total CPU")  # CPU: thread time
 NUMPY_COMMIT = "c3a8ed6"     # the last commit with the NumPy rollout and features
 CORE = "src/drivirl_nodes/drivirl_nodes/core"
 
@@ -180,6 +180,7 @@ def make_cycle(scene, road, impl):
     weights = weights / np.array([800, 60, 30, 900, 40, 40, 1, 50])  # rough feature scales
 
     def cycle():
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         c = concat_candidates(sample_candidates(scene, road, scfg), human_candidate(scene, scfg))
         t1 = time.perf_counter()
@@ -190,14 +191,14 @@ def make_cycle(scene, road, impl):
         z = f @ weights
         p = np.exp(z - (z.max() + np.log(np.exp(z - z.max()).sum())))
         t4 = time.perf_counter()
-        return (c, r, p, f), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+        return (c, r, p, f), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0, time.thread_time() - c0)
     return cycle
 
 
 def time_cycles(cycle, cycles: int) -> np.ndarray:
     for _ in range(10):
         cycle()
-    return np.array([cycle()[1] for _ in range(cycles)]) * 1e3                 # (cycles, 5) ms
+    return np.array([cycle()[1] for _ in range(cycles)]) * 1e3                 # (cycles, 6) ms
 
 
 def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl) -> dict:
@@ -219,6 +220,8 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl)
     for i, name in enumerate(STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
     out = {"total_median_ms": float(np.median(T[:, 4]))}
+    print("    (CPU: this thread's CPU time; wall minus CPU is time the shared machine gave to "
+          "other processes)")
     if numpy_impl is not None:
         old = make_cycle(scene, road, numpy_impl)
         (_, r_old, _, f_old), _ = old()
@@ -226,7 +229,8 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl)
         Tn = time_cycles(old, max(cycles // 3, 50))
         out["numpy_median_ms"] = float(np.median(Tn[:, 4]))
         print(f"  NumPy cycle ({NUMPY_COMMIT}) over {len(Tn)} cycles [ms]: rollout "
-              f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}")
+              f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}, "
+              f"total CPU {stats(Tn[:, 5])}")
         print(f"  -> compiled / NumPy total median: {out['total_median_ms']:.3f} / "
               f"{out['numpy_median_ms']:.3f} ms = 1/{out['numpy_median_ms'] / out['total_median_ms']:.1f}"
               f"; max |feature difference| {dev:.2e}")
