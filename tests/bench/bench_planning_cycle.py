@@ -58,8 +58,9 @@ def load_numpy_cycle():
     mods = {}
     for name in ("environment", "features"):
         try:
-            src = subprocess.run(["git", "-C", str(ROOT), "show", f"{NUMPY_COMMIT}:{CORE}/{name}.py"],
-                                 capture_output=True, text=True, check=True).stdout
+            src = subprocess.run(
+                ["git", "-C", str(ROOT), "show", f"{NUMPY_COMMIT}:{CORE}/{name}.py"],
+                capture_output=True, text=True, check=True).stdout
         except (OSError, subprocess.CalledProcessError) as exc:
             print(f"(NumPy cycle of {NUMPY_COMMIT} unavailable: {exc})")
             return None
@@ -231,9 +232,10 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl)
         print(f"  NumPy cycle ({NUMPY_COMMIT}) over {len(Tn)} cycles [ms]: rollout "
               f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}, "
               f"total CPU {stats(Tn[:, 5])}")
+        ratio = out["numpy_median_ms"] / out["total_median_ms"]
         print(f"  -> compiled / NumPy total median: {out['total_median_ms']:.3f} / "
-              f"{out['numpy_median_ms']:.3f} ms = 1/{out['numpy_median_ms'] / out['total_median_ms']:.1f}"
-              f"; max |feature difference| {dev:.2e}")
+              f"{out['numpy_median_ms']:.3f} ms = 1/{ratio:.1f}; max |feature difference| "
+              f"{dev:.2e}")
     if loop_runs:
         tl = []
         for _ in range(loop_runs):

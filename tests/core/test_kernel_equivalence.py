@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.features import compute_features
