@@ -291,11 +291,14 @@ def main() -> None:
     if args.cycles < 200:
         print("(note: fewer than 200 cycles)")
     print(machine())
+    from drivirl_nodes.core.features import warm_up
+    print(f"warm_up() at start (as the planner node does): {warm_up()}")
     sc0, road0, _ = synthetic()
+    first = make_cycle(sc0, road0, (rollout, compute_features, EnvironmentConfig))
     t0 = time.perf_counter()
-    make_cycle(sc0, road0, (rollout, compute_features, EnvironmentConfig))()
-    print(f"first cycle of this process (kernels loaded from numba's on-disk cache, or compiled "
-          f"when cold): {(time.perf_counter() - t0) * 1e3:.1f} ms")
+    first()
+    print(f"first cycle after warm_up(): {(time.perf_counter() - t0) * 1e3:.2f} ms "
+          f"(compare with the synthetic scene's median below)")
     if not args.no_cold:
         print(f"cold start (empty NUMBA_CACHE_DIR, fresh interpreter): {cold_compile_seconds()}")
     numpy_impl = load_numpy_cycle()
