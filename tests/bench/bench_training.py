@@ -94,30 +94,31 @@ def main(argv=None) -> int:
 def full_period(a) -> None:
     """All drivers of a full-period-size file on Dask, 1 vs 2 workers (or a measured part)."""
     sys.path.insert(0, str(ROOT))
-    from drivirl_nodes.pipeline import sources as S
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.core.tracks import load_tracks
     from drivirl_nodes.pipeline import training
     from tests.bench.tiled_ngsim import build_tiled_file
     t0 = time.perf_counter()
     info = build_tiled_file()
-    src = S.load_source(info.path, location=str(info.road_path))
+    tracks, road = load_tracks(info.path, location="i-80"), load_road(info.road_path)
     t_load = time.perf_counter() - t0
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
-    ev, pool = P.eligible_drivers([(src.tracks, src.road)], config)
+    ev, pool = P.eligible_drivers([(tracks, road)], config)
     n_all = len(ev) + len(pool)
     print(f"\nfull-period file: {info.rows} rows, {info.vehicles} vehicles, "
           f"{info.vehicles_per_frame:.0f} vehicles/frame (built/loaded in {t_load:.1f} s); "
           f"mode {a.mode}: {len(ev)} evaluated + {len(pool)} pool-only drivers = {n_all}")
-    subset = None if a.fp_drivers <= 0 else [P.driver_key(src.tracks, v) for _, v in
+    subset = None if a.fp_drivers <= 0 else [P.driver_key(tracks, v) for _, v in
                                              ev[:a.fp_drivers]]
     n_run = n_all if subset is None else len(subset)
     for w in a.fp_workers:
         t1 = time.perf_counter()
-        run = training.train([(src.tracks, src.road)], config, drivers=subset, n_workers=w,
+        run = training.train([(tracks, road)], config, drivers=subset, n_workers=w,
                              progress=False)
         dt = time.perf_counter() - t1
-        ok = len(run.result.drivers) if hasattr(run.result, "drivers") else "?"
+        ok = len(run.result.rows)            # evaluated drivers with a result row
         line = (f"  {w} worker(s): {n_run} drivers in {dt:.1f} s ({dt / n_run:.3f} s/driver, "
-                f"{ok} results)")
+                f"{ok} evaluated-driver rows)")
         if subset is not None:
             line += (f"; EXTRAPOLATED to all {n_all} drivers: {dt / n_run * n_all / 60:.1f} min "
                      f"(measured part: {n_run} drivers)")
