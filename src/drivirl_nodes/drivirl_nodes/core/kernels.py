@@ -1,0 +1,412 @@
+"""Compiled kernels of the planning cycle: the reactive environment rollout and the features.
+
+Plain loops over candidates, steps and vehicles, the model as ``core/environment.py`` and
+``core/features.py`` document it, compiled by numba (``cache=True``: compiled once per machine,
+then loaded from the on-disk cache). The IDM is the one definition in ``core/idm.py``.
+
+The leader search keeps, per candidate, the ego and the neighbours sorted along x (an insertion
+sort of last step's order, linear when the order barely changes) and walks forward from the
+follower to the first present vehicle in its lane band: about (vehicles per lane) steps instead
+of a scan over every vehicle.
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from numba import config as numba_config
+from numba import njit
+
+from drivirl_nodes.paths import CACHE_DIR
+
+from .idm import acceleration as idm_acceleration
+from .idm import desired_gap as idm_desired_gap
+
+if not numba_config.CACHE_DIR and not os.access(Path(__file__).parent, os.W_OK):
+    numba_config.CACHE_DIR = str(CACHE_DIR / "numba")  # the package dir is read-only here
+
+N_FEATURES = 8
+RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
+RISK_EPS = 1e-6
+
+
+class KernelParams(NamedTuple):
+    """The environment configuration as the kernel reads it (SI; see EnvironmentConfig)."""
+
+    dt: float
+    k_lateral: float
+    heading_ref_max: float
+    k_heading: float
+    steer_max: float
+    k_speed: float
+    v_max: float
+    v_min: float
+    box_scale: float
+    lane_margin: float
+    reactive: bool
+    v0_from_log: bool
+    lateral_from_log: bool
+    idm_a_max: float
+    idm_b: float
+    idm_tau: float
+    idm_s0: float
+    idm_delta: float
+    idm_a_clip: float
+    idm_floor: bool
+
+
+# Row indices of the packed arrays. Arrays (not tuples of arrays) cross the helpers' calls:
+# numba passes a tuple of arrays with a reference-count update per member, per call.
+C, W, X_START, X_END = 0, 1, 2, 3                       # lanes (4, L)
+LX, LY, LV, LH, LC, LHW = 0, 1, 2, 3, 4, 5              # neighbour log (6, S+1, N)
+X, Y, V, H, ACC, REC_ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW = range(11)  # state (11, N)
+PRESENT, OVERRIDDEN = 0, 1                              # flags (2, N) and NB (2, M, N, S+1)
+GAP, V_LEAD = 0, 1                                      # leaders (2, N)
+LENGTH, WIDTH, REACH = 0, 1, 2                          # neighbour sizes (3, N)
+EGO_ROWS = 6                                            # E (6, M, S+1): x, y, v, h, a, steer
+
+
+# ---- geometry ---------------------------------------------------------------------------------
+@njit(cache=True)
+def boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> bool:
+    """Separating-axis test of two oriented rectangles (full lengths/widths); touching overlaps."""
+    dx, dy = x2 - x1, y2 - y1
+    c1, s1, c2, s2 = math.cos(h1), math.sin(h1), math.cos(h2), math.sin(h2)
+    a1, b1, a2, b2 = l1 / 2, w1 / 2, l2 / 2, w2 / 2
+    for ux, uy in ((c1, s1), (-s1, c1), (c2, s2), (-s2, c2)):
+        proj_d = abs(dx * ux + dy * uy)
+        r1 = a1 * abs(c1 * ux + s1 * uy) + b1 * abs(-s1 * ux + c1 * uy)
+        r2 = a2 * abs(c2 * ux + s2 * uy) + b2 * abs(-s2 * ux + c2 * uy)
+        if proj_d > r1 + r2:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def on_road(x, y, lanes) -> bool:
+    """The point lies inside some lane band (x range and |y - centre| <= width / 2)."""
+    for q in range(lanes.shape[1]):
+        if lanes[X_START, q] <= x <= lanes[X_END, q] and \
+                abs(y - lanes[C, q]) <= lanes[W, q] / 2:
+            return True
+    return False
+
+
+@njit(cache=True)
+def lane_band(x, y, lanes, default_width, margin):
+    """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
+    lane: centred on y with the default width. Half-width = width / 2 + margin."""
+    best, q_best = math.inf, -1
+    for q in range(lanes.shape[1]):
+        if lanes[X_START, q] <= x <= lanes[X_END, q]:
+            d = abs(y - lanes[C, q])
+            if d < best:
+                best, q_best = d, q
+    if q_best < 0:
+        return y, default_width / 2.0 + margin
+    return lanes[C, q_best], lanes[W, q_best] / 2.0 + margin
+
+
+# ---- ego: cascaded P controller on a kinematic bicycle ----------------------------------------
+@njit(cache=True, inline="always")
+def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
+    """One explicit-Euler step: lateral v_cmd -> heading reference (clipped) -> heading rate ->
+    steering (clipped); a = K_v (v_ref - v), v_ref the reference's speed. Returns the new
+    (x, y, heading, speed) and the (acceleration, steering) applied."""
+    vs = max(v, p.v_min)
+    v_lat = p.k_lateral * (y_ref - y)
+    h_ref = min(max(math.asin(min(max(v_lat / vs, -1.0), 1.0)), -p.heading_ref_max),
+                p.heading_ref_max)
+    h_err = (h_ref - h + math.pi) % (2 * math.pi) - math.pi
+    heading_rate = p.k_heading * h_err
+    steer = min(max(math.atan(wheelbase * heading_rate / vs), -p.steer_max), p.steer_max)
+    a = p.k_speed * ((x_ref - x_ref_prev) / p.dt - v)
+    if v > p.v_max:
+        a = min(a, p.v_max - v)
+    return (x + v * math.cos(h) * p.dt, y + v * math.sin(h) * p.dt,
+            h + v * math.tan(steer) / wheelbase * p.dt, v + a * p.dt, a, steer)
+
+
+# ---- neighbours: log replay, IDM once overridden ----------------------------------------------
+@njit(cache=True)
+def log_arrays(present, x, y, vx, vy, lanes, default_width, margin):
+    """The neighbour log, time-major (a step reads one row), 0 where absent: flags (S+1, N) and
+    (6, S+1, N) x, y, vx, heading, lane band centre and half-width (the band of the nearest lane,
+    on the continuous road: P12). Inputs (N, S+1) as the Scene holds them."""
+    n, s1 = present.shape
+    lp = np.zeros((s1, n), np.bool_)
+    log = np.zeros((6, s1, n))
+    for i in range(n):
+        for k in range(s1):
+            if present[i, k]:
+                lp[k, i] = True
+                log[LX, k, i], log[LY, k, i], log[LV, k, i] = x[i, k], y[i, k], vx[i, k]
+                log[LH, k, i] = math.atan2(vy[i, k], vx[i, k])
+            log[LC, k, i], log[LHW, k, i] = lane_band(log[LX, k, i], log[LY, k, i], lanes,
+                                                      default_width, margin)
+    return lp, log
+
+
+@njit(cache=True, inline="always")
+def advance_neighbours(k, p, lp, log, s, f):
+    """Step k-1 -> k: overridden vehicles move by IDM (acceleration from state k-1; lateral:
+    held with their band, or the log's), the others take log row k."""
+    for i in range(s.shape[1]):
+        if f[OVERRIDDEN, i]:
+            v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
+            s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
+            s[X, i] = s[X, i] + s[V, i] * p.dt
+            s[V, i] = v_new
+            if p.lateral_from_log and lp[k, i]:
+                s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
+                s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
+            else:
+                s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+        else:
+            s[REC_ACC, i] = 0.0
+            s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i], \
+                log[LH, k, i]
+            s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
+        f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
+
+
+@njit(cache=True, inline="always")
+def sort_along_x(order, xs):
+    """Insertion sort of the columns by (x, column): last step's order is nearly sorted."""
+    for a in range(1, order.size):
+        c = order[a]
+        b = a - 1
+        while b >= 0 and (xs[order[b]] > xs[c] or (xs[order[b]] == xs[c] and order[b] > c)):
+            order[b + 1] = order[b]
+            b -= 1
+        order[b + 1] = c
+
+
+@njit(cache=True, inline="always")
+def special_ahead(i, ex, ey, s, overridden, n_overridden) -> bool:
+    """Some special vehicle (the ego, or one of the n_overridden overridden before this step)
+    lies ahead of neighbour i in its band: only then can i's leader be special."""
+    c, hw, xi = s[BAND_C, i], s[BAND_HW, i], s[X, i]
+    if ex > xi and abs(ey - c) <= hw:
+        return True
+    for a in range(n_overridden):
+        j = overridden[a]
+        if s[X, j] > xi and abs(s[Y, j] - c) <= hw:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, xy, lead,
+                 special):
+    """Leader of the present neighbours at this state: the nearest present vehicle ahead
+    (centre x larger) whose centre lies in the follower's band; column 0 is the ego (it wins
+    ties), column j+1 neighbour j. Searched for overridden vehicles (their IDM needs it) and for
+    replaying ones with a special vehicle ahead in band (others cannot be overridden now).
+    lead: bumper gap (inf: none) and leader speed along x; special: the leader is the ego or
+    was overridden before this step."""
+    n = s.shape[1]
+    xy[0, 0], xy[1, 0] = ex, ey
+    n_overridden = 0
+    for i in range(n):
+        xy[0, i + 1], xy[1, i + 1] = s[X, i], s[Y, i]
+        if f[OVERRIDDEN, i]:
+            overridden[n_overridden] = i
+            n_overridden += 1
+    sorted_ = False
+    for i in range(n):
+        lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
+        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or
+                                     special_ahead(i, ex, ey, s, overridden, n_overridden)):
+            continue
+        if not sorted_:
+            sort_along_x(order, xy[0])
+            for a in range(n + 1):
+                pos[order[a]] = a
+            sorted_ = True
+        for a in range(pos[i + 1] + 1, n + 1):
+            c = order[a]
+            if c > 0 and not f[PRESENT, c - 1]:
+                continue
+            d = xy[0, c] - s[X, i]
+            if d > 0.0 and abs(xy[1, c] - s[BAND_C, i]) <= s[BAND_HW, i]:
+                if c == 0:
+                    lead[GAP, i] = d - (ego_length + nb_size[LENGTH, i]) / 2
+                    lead[V_LEAD, i], special[i] = evx, True
+                else:
+                    lead[GAP, i] = d - (nb_size[LENGTH, c - 1] + nb_size[LENGTH, i]) / 2
+                    lead[V_LEAD, i], special[i] = s[V, c - 1], f[OVERRIDDEN, c - 1]
+                break
+
+
+@njit(cache=True, inline="always")
+def override_and_idm(k, p, lp, log, s, f, lead, special):
+    """A replaying, logged-present vehicle is overridden (latched) when its leader is special
+    and the gap is below the IDM desired gap; overridden vehicles get their IDM acceleration
+    (desired speed: the logged speed where the log goes on, else the speed at override)."""
+    for i in range(s.shape[1]):
+        gap, v_lead = lead[GAP, i], lead[V_LEAD, i]
+        if not f[OVERRIDDEN, i] and lp[k, i] and special[i] and math.isfinite(gap) and \
+                gap < idm_desired_gap(s[V, i], v_lead, p.idm_a_max, p.idm_b, p.idm_tau,
+                                      p.idm_s0, p.idm_floor):
+            f[OVERRIDDEN, i], f[PRESENT, i] = True, True
+            s[V0, i], s[HOLD_C, i], s[HOLD_HW, i] = s[V, i], s[BAND_C, i], s[BAND_HW, i]
+        s[ACC, i] = 0.0
+        if f[OVERRIDDEN, i]:
+            v0 = log[LV, k, i] if (p.v0_from_log and lp[k, i]) else s[V0, i]
+            s[ACC, i] = idm_acceleration(s[V, i], v0, gap, v_lead, p.idm_a_max, p.idm_b,
+                                         p.idm_tau, p.idm_s0, p.idm_delta, p.idm_a_clip,
+                                         p.idm_floor)
+
+
+# ---- events, recording, the rollout -----------------------------------------------------------
+@njit(cache=True, inline="always")
+def first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, box_scale) -> int:
+    """Index of the first present neighbour whose box overlaps the ego's at this state, or -1."""
+    for i in range(s.shape[1]):
+        reach = nb_size[REACH, i]
+        if not f[PRESENT, i] or abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
+            continue                      # (farther apart than the circumscribed circles)
+        if boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
+                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
+                         box_scale * nb_size[WIDTH, i]):
+            return i
+    return -1
+
+
+@njit(cache=True, inline="always")
+def off_road(x, y, lanes, x_lo, x_hi) -> bool:
+    """The ego centre lies outside every lane band (x clamped to the road's x range, so
+    reaching the road's end is not off-road); a road without lanes has no off-road."""
+    if lanes.shape[1] == 0:
+        return False
+    return not on_road(min(max(x, x_lo), x_hi), y, lanes)
+
+
+@njit(cache=True, inline="always")
+def record(m, k, ego_state, s, f, E, NF, NB):
+    """Write state k of candidate m: ego (x, y, v, heading, accel, steer); neighbours (x, y, v,
+    heading NaN where absent; accel; present; overridden), time-major (one row per step)."""
+    E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = ego_state
+    for i in range(s.shape[1]):
+        if f[PRESENT, i]:
+            NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
+                s[X, i], s[Y, i], s[V, i], s[H, i]
+        else:
+            NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
+        NF[4, m, k, i] = s[REC_ACC, i]
+        NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
+
+
+@njit(cache=True, inline="always")
+def freeze(m, stop, E, NF, NB):
+    """After the stop step every state keeps its stop-step value; accelerations are 0."""
+    for k in range(stop + 1, E.shape[2]):
+        for r in range(EGO_ROWS):
+            E[r, m, k] = E[r, m, stop] if r < 4 else 0.0
+        for i in range(NF.shape[3]):
+            for r in range(5):
+                NF[r, m, k, i] = NF[r, m, stop, i] if r < 4 else 0.0
+            NB[0, m, k, i], NB[1, m, k, i] = NB[0, m, stop, i], NB[1, m, stop, i]
+
+
+@njit(cache=True)
+def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, nb_size, lanes, x_lo, x_hi,
+                      E, NF, NB, events):
+    """Candidate m through the environment model, step by step until its first event."""
+    ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
+    n, n_steps = lp.shape[1], x_ref.shape[1] - 1
+    s, f = np.zeros((11, n)), np.zeros((2, n), np.bool_)
+    for i in range(n):             # state 0: the log
+        s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, 0, i], log[LY, 0, i], log[LV, 0, i], \
+            log[LH, 0, i]
+        s[BAND_C, i], s[BAND_HW, i], f[PRESENT, i] = log[LC, 0, i], log[LHW, 0, i], lp[0, i]
+    order, pos, xy = np.arange(n + 1), np.zeros(n + 1, np.int64), np.zeros((2, n + 1))
+    overridden = np.zeros(n, np.int64)
+    lead, special = np.zeros((2, n)), np.zeros(n, np.bool_)
+    record(m, 0, (ex, ey, ev, eh, 0.0, 0.0), s, f, E, NF, NB)
+    stop, hit, offroad = n_steps, -1, False
+    for k in range(1, n_steps + 1):
+        ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
+                                            y_ref[m, k], wheelbase, p)
+        advance_neighbours(k, p, lp, log, s, f)
+        if p.reactive:
+            find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order, pos,
+                         overridden, xy, lead, special)
+            override_and_idm(k, p, lp, log, s, f, lead, special)
+        record(m, k, (ex, ey, ev, eh, a, steer), s, f, E, NF, NB)
+        hit = first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, p.box_scale)
+        offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
+        if hit >= 0 or offroad:
+            stop = k
+            break
+    freeze(m, stop, E, NF, NB)
+    events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
+
+
+@njit(cache=True)
+def rollout_all(p, ego0, x_ref, y_ref, lp, log, nb_size, lanes, x_lo, x_hi, E, NF, NB, events):
+    """Every candidate (rows of x_ref, y_ref) in the same scene. nb_size (3, N): lengths,
+    widths and (filled here) the reach of the box test; out: ego E (6, M, S+1), neighbour
+    floats NF (5, M, S+1, N) (x, y, v, heading, accel), neighbour flags NB (2, M, S+1, N)
+    (present, overridden), events (4, M): stop, collided, off-road, collision partner.
+    Neighbour arrays are time-major: a step writes one contiguous row per candidate."""
+    ego_radius = math.hypot(ego0[4], ego0[5])
+    for i in range(nb_size.shape[1]):   # sum of the circumscribed radii (+ slack)
+        nb_radius = math.hypot(nb_size[LENGTH, i], nb_size[WIDTH, i])
+        nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1 + 1e-9) + 1e-9
+    for m in range(x_ref.shape[0]):
+        rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, nb_size, lanes, x_lo, x_hi,
+                          E, NF, NB, events)
+
+
+# ---- features --------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def risks(m, k, x, y, v, ego_width, nx, ny, nv, pres):
+    """(front, rear) exp(-THW) at step k of candidate m: to the nearest present vehicle ahead /
+    of the nearest present vehicle behind (faster than the minimum speed) in the ego's band
+    (|dy| < ego width), centre to centre (P15); 0 where none or the THW's speed is below the
+    minimum."""
+    d_front, thw_rear = math.inf, math.inf
+    for j in range(nx.shape[2]):
+        if not pres[m, k, j] or not abs(ny[m, k, j] - y[m, k]) < ego_width:
+            continue
+        dx = nx[m, k, j] - x[m, k]
+        if dx > 0.0:
+            d_front = min(d_front, dx)
+        elif dx < 0.0 and nv[m, k, j] >= RISK_MIN_SPEED_MPS:
+            thw_rear = min(thw_rear, -dx / max(nv[m, k, j], RISK_EPS))
+    front = 0.0
+    if math.isfinite(d_front) and v[m, k] >= RISK_MIN_SPEED_MPS:
+        front = math.exp(-d_front / max(v[m, k], RISK_EPS))
+    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
+    return front, rear
+
+
+@njit(cache=True)
+def step_features(x, y, v, nx, ny, nv, nacc, npres, stop, terminated, ego_width, dt_pow, out):
+    """Per-step features (M, S+1, 8) into out, 0 outside the executed steps 1..stop: |dx/dt|,
+    |d2x/dt2|, |d2y/dt2|, |d3x/dt3| (0 where a difference needs samples before step 0), front
+    and rear risk, collision (1 at the stop step of a terminated candidate), interaction (the
+    decelerations of the neighbours). Ego (M, S+1): x, y, v; neighbours time-major (M, S+1, N)."""
+    out[:] = 0.0
+    for m in range(x.shape[0]):
+        for k in range(1, stop[m] + 1):
+            out[m, k, 0] = abs((x[m, k] - x[m, k - 1]) / dt_pow[1])
+            if k >= 2:
+                d2x = (x[m, k] - x[m, k - 1]) - (x[m, k - 1] - x[m, k - 2])
+                d2y = (y[m, k] - y[m, k - 1]) - (y[m, k - 1] - y[m, k - 2])
+                out[m, k, 1] = abs(d2x / dt_pow[2])
+                out[m, k, 2] = abs(d2y / dt_pow[2])
+            if k >= 3:
+                d2x_prev = (x[m, k - 1] - x[m, k - 2]) - (x[m, k - 2] - x[m, k - 3])
+                out[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
+            out[m, k, 4], out[m, k, 5] = risks(m, k, x, y, v, ego_width, nx, ny, nv, npres)
+            out[m, k, 6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
+            interaction = 0.0
+            for j in range(nacc.shape[2]):
+                interaction += max(-nacc[m, k, j], 0.0)
+            out[m, k, 7] = interaction
