@@ -77,6 +77,35 @@ def test_reads_back_as_ngsim(traffic, written):
     assert load_tracks(written, location="us-101").vehicle_ids().size == ts.vehicle_ids().size
 
 
+def test_centres_round_trip_through_the_file(traffic, written):
+    """The generator writes front centres; the reader's centres give back its bumper gaps:
+    gap = Space_Headway - L_lead for every same-lane pair (off by (L_lead - L_ego)/2 if the
+    reader kept the front as the centre)."""
+    from drivirl_nodes.core.idm import neighbours_in_lanes
+
+    df, _ = traffic
+    ts = clean_tracks(read_ngsim(written, location="us-101"), "us-101", smooth=False)
+    frame0 = int(round((ts.t0_s * 1000 - synthetic.EPOCH_MS) / 100)) + 1
+    got = pd.DataFrame({"Vehicle_ID": ts.vehicle_id, "Frame_ID": ts.frame + frame0,
+                        "xc": ts.x, "yc": ts.y, "L": ts.length})
+    both = df.merge(got, on=["Vehicle_ID", "Frame_ID"])
+    assert len(both) > 0.95 * len(df)
+    errs, checked = [], 0
+    for f in both.Frame_ID.unique()[::60]:
+        fr = both[both.Frame_ID == f].reset_index(drop=True)
+        nb = neighbours_in_lanes(fr.xc.to_numpy(), fr.yc.to_numpy(), fr.L.to_numpy(),
+                                 fr.yc.to_numpy(), 0.5)        # narrow band: same lane, settled
+        has = nb.leader_idx >= 0
+        lead_id = fr.Vehicle_ID.to_numpy()[nb.leader_idx[has]]
+        ok = fr.Preceding.to_numpy()[has] == lead_id
+        true_gap = (fr.Space_Headway.to_numpy() * FT - fr.L.to_numpy()[nb.leader_idx])[has]
+        errs.append(np.abs(nb.lead_gap[has] - true_gap)[ok])
+        checked += int(ok.sum())
+    err = np.concatenate(errs)
+    assert checked > 1000
+    assert np.quantile(err, 0.99) < 0.02 and err.max() < 0.1          # m
+
+
 def test_no_collisions_same_lane(traffic):
     df, _ = traffic
     d = df.sort_values(["Frame_ID", "Lane_ID", "Local_Y"])

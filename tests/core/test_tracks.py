@@ -9,8 +9,8 @@ import pytest
 from scipy.signal import savgol_filter
 
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
-from drivirl_nodes.core.tracks import (FT_TO_M, PASS_ID_OFFSET, _savgol_runs, clean_tracks,
-                                       load_tracks, tracks_from_arrays)
+from drivirl_nodes.core.tracks import (FT_TO_M, HEADING_MAX_RAD, PASS_ID_OFFSET, _savgol_runs,
+                                       clean_tracks, load_tracks, tracks_from_arrays)
 from drivirl_nodes.core.types import TrackSet
 
 
@@ -27,6 +27,9 @@ def tracks(i80_path: Path) -> TrackSet:
 @pytest.fixture(scope="module")
 def unsmoothed(raw: pd.DataFrame) -> TrackSet:
     return clean_tracks(raw, "i-80", smooth=False)
+
+
+HALF_M = 7.5 * FT_TO_M      # half the default record length: front centre -> centre along x
 
 
 def _records(vid: int, t_ms: np.ndarray, local_y_ft: np.ndarray, local_x_ft: np.ndarray,
@@ -75,8 +78,14 @@ def test_resampling_reproduces_samples(unsmoothed: TrackSet, raw: pd.DataFrame) 
                         "x": unsmoothed.x, "y": unsmoothed.y, "lane": unsmoothed.lane})
     both = raw.merge(got, on=["Vehicle_ID", "Global_Time"])
     assert len(both) == len(raw)  # every raw 2 Hz sample time is on the grid
-    assert np.abs(both["x"] - both["Local_Y"] * FT_TO_M).max() < 1e-6
-    assert np.abs(both["y"] + both["Local_X"] * FT_TO_M).max() < 1e-6
+    # NGSIM gives the front centre; the TrackSet holds the centre, L/2 back along the heading
+    half = both["Vehicle_ID"].map(pd.Series(unsmoothed.length, unsmoothed.vehicle_id)
+                                  .groupby(level=0).first()) / 2
+    dx = both["Local_Y"] * FT_TO_M - both["x"]
+    dy = -both["Local_X"] * FT_TO_M - both["y"]
+    assert np.allclose(np.hypot(dx, dy), half, atol=1e-6)        # exactly L/2 away
+    assert (dx >= half * np.cos(HEADING_MAX_RAD) - 1e-9).all()    # and behind it
+    assert np.median(np.abs(dy)) < 0.05                           # headings are small on I-80
     assert (both["lane"] == both["Lane_ID"]).all()
     # 2 Hz -> 10 Hz: about five grid samples per raw sample
     assert 4.5 < len(unsmoothed) / len(raw) < 5.0
@@ -134,7 +143,8 @@ def test_smoothing_preserves_cubic_motion() -> None:
     t = np.arange(0, 8.0001, 0.1)
     xs = 10 + 12 * t + 0.4 * t**2 - 0.02 * t**3                        # metres
     ys = -5.0 + 0.05 * t**2
-    raw = _records(3, 1_000_000 + np.round(t * 1000), xs / FT_TO_M, -ys / FT_TO_M)
+    # a point vehicle (length 0): front centre = centre, so only the smoothing is tested
+    raw = _records(3, 1_000_000 + np.round(t * 1000), xs / FT_TO_M, -ys / FT_TO_M, length_ft=0.0)
     ts = clean_tracks(raw, "test")
     assert ts.meta["runs_interpolated"] == 0       # on-grid 10 Hz data are copied, not splined
     assert np.allclose(ts.x, xs, atol=1e-9) and np.allclose(ts.y, ys, atol=1e-9)
@@ -153,7 +163,7 @@ def test_dedupe_keeps_first() -> None:
     ts = clean_tracks(pd.concat([a, dup], ignore_index=True), "test", smooth=False)
     assert ts.meta["duplicates_dropped"] == 3
     assert len(ts) == 30
-    assert np.allclose(ts.x, np.arange(30) * 3.0 * FT_TO_M)
+    assert np.allclose(ts.x, np.arange(30) * 3.0 * FT_TO_M - HALF_M)
 
 
 def test_reused_id_split_into_passes() -> None:
@@ -187,7 +197,7 @@ def test_gap_under_1s_is_interpolated_with_pchip() -> None:
     assert np.array_equal(ts.frame, np.arange(34))
     assert ts.meta["runs_interpolated"] == 1
     # PCHIP passes through the samples and is monotone between them
-    assert np.allclose(ts.x[[0, 5, 10, 18, 23, 28, 33]], y_ft * FT_TO_M, atol=1e-9)
+    assert np.allclose(ts.x[[0, 5, 10, 18, 23, 28, 33]], y_ft * FT_TO_M - HALF_M, atol=1e-9)
     assert np.all(np.diff(ts.x) > 0)
 
 
@@ -202,7 +212,8 @@ def test_per_vehicle_phase_on_one_grid() -> None:
     assert ts.frame[ts.rows_of(3)][0] == 3         # 250 ms -> first grid time 300 ms
     assert np.all(_time_ms(ts) % 100 == 0)
     r = ts.rows_of(3)
-    assert ts.x[r][0] == pytest.approx(20.0 * 50 / 500 * FT_TO_M, rel=0.05)  # 50 ms in, ~linear
+    x_front = ts.x[r][0] + HALF_M
+    assert x_front == pytest.approx(20.0 * 50 / 500 * FT_TO_M, rel=0.05)  # 50 ms in, ~linear
 
 
 def test_short_runs_dropped_and_small_windows() -> None:
@@ -271,8 +282,11 @@ def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, raw: pd.DataFr
         ts = (rec["Global_Time"].to_numpy() - rec["Global_Time"].iloc[0]) / 1000.0
         tq = (_time_ms(unsmoothed)[r] - rec["Global_Time"].iloc[0]) / 1000.0
         sp = PchipInterpolator(ts, rec["Local_Y"].to_numpy() * FT_TO_M)
-        assert np.allclose(unsmoothed.x[r], sp(tq), atol=1e-9)
-        assert np.allclose(unsmoothed.vx[r], sp.derivative()(tq), atol=1e-9)
+        sp_y = PchipInterpolator(ts, -rec["Local_X"].to_numpy() * FT_TO_M)
+        # the splined front centre is exactly L/2 ahead of the centre, within the heading clip
+        d = np.hypot(sp(tq) - unsmoothed.x[r], sp_y(tq) - unsmoothed.y[r])
+        assert np.allclose(d, unsmoothed.length[r] / 2, atol=1e-9)
+        assert (sp(tq) - unsmoothed.x[r] >= d * np.cos(HEADING_MAX_RAD) - 1e-9).all()
     # an irregularly sampled run next to regular ones
     t_irr = 6_000_000 + np.array([0, 300, 700, 1200, 1300, 2000, 2900])
     y_irr = np.array([0, 9, 22, 40, 44, 70, 101], float)
@@ -281,6 +295,30 @@ def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, raw: pd.DataFr
     ts = clean_tracks(pd.concat(regular + [_records(9, t_irr, y_irr, 6.0)]), "t", smooth=False)
     r = ts.rows_of(9)
     sp = PchipInterpolator((t_irr - t_irr[0]) / 1000.0, y_irr * FT_TO_M)
-    assert np.allclose(ts.x[r], sp((_time_ms(ts)[r] - t_irr[0]) / 1000.0), atol=1e-9)
+    assert np.allclose(ts.x[r], sp((_time_ms(ts)[r] - t_irr[0]) / 1000.0) - HALF_M, atol=1e-9)
     for v in (1, 2, 3):
-        assert np.allclose(ts.x[ts.rows_of(v)], (np.arange(36) * 3.6 + v) * FT_TO_M, atol=1e-9)
+        assert np.allclose(ts.x[ts.rows_of(v)], (np.arange(36) * 3.6 + v) * FT_TO_M - HALF_M,
+                           atol=1e-9)
+
+
+def test_centre_reference_gives_bumper_gaps_for_unequal_lengths() -> None:
+    """A 60 ft truck behind a 15 ft car (and a car behind the truck), straight in one lane:
+    the IDM gap from the TrackSet centres is Local_Y_lead - L_lead - Local_Y_ego, by hand."""
+    from drivirl_nodes.core.idm import neighbours_in_lanes
+
+    t = 8_000_000 + np.arange(30) * 100
+    car = _records(1, t, 300.0 + np.arange(30) * 4.0, np.full(30, 6.0), length_ft=15.0)
+    truck = _records(2, t, 200.0 + np.arange(30) * 4.0, np.full(30, 6.0), length_ft=60.0)
+    car2 = _records(3, t, 100.0 + np.arange(30) * 4.0, np.full(30, 6.0), length_ft=15.0)
+    ts = clean_tracks(pd.concat([car, truck, car2], ignore_index=True), "test")
+    r = [ts.rows_of(v)[10] for v in (1, 2, 3)]
+    x, y, length = ts.x[r], ts.y[r], ts.length[r]
+    assert np.allclose(length, np.array([15.0, 60.0, 15.0]) * FT_TO_M)
+    nb = neighbours_in_lanes(x, y, length, np.full(3, y[0]), 3.7)
+    # truck behind car: (340 - 15) - 240 = 85 ft; car behind truck: (240 - 60) - 140 = 40 ft
+    assert list(nb.leader_idx) == [-1, 0, 1]
+    assert nb.lead_gap[1] == pytest.approx((340.0 - 15.0 - 240.0) * FT_TO_M, abs=1e-6)
+    assert nb.lead_gap[2] == pytest.approx((240.0 - 60.0 - 140.0) * FT_TO_M, abs=1e-6)
+    # the centre is the front minus L/2 (straight motion: along x only)
+    assert x[1] == pytest.approx((240.0 - 30.0) * FT_TO_M, abs=1e-6)
+    assert y[1] == pytest.approx(-6.0 * FT_TO_M, abs=1e-9)

@@ -17,8 +17,10 @@ Model (10 Hz, one Python loop over time steps, array operations over vehicles):
   leaves the auxiliary lane, exiting traffic moves into it); a change runs over 3-4 s with a
   quintic (minimum-jerk) lateral profile; simultaneous changes into one gap are resolved.
 
-Frame: road frame (x along travel, y left, m). Output columns follow NGSIM: Local_Y is the
-front-centre position along the road, Local_X = -y (lateral from the left edge, ft), v_Vel the
+Frame: road frame (x along travel, y left, m); the simulated x, y are vehicle centres. Output
+columns follow NGSIM: (Local_X, Local_Y) is the **front centre**, L/2 ahead of the centre along
+the heading (``core.tracks.reference_heading``, the reader's own rule, so reading the file back
+gives the centres again), Local_X = -y (lateral from the left edge, ft), v_Vel the
 speed, v_Acc the longitudinal acceleration, Lane_ID the lane the centre is in, Preceding /
 Following the next vehicle ahead/behind with the same Lane_ID, Space_Headway front to front
 (ft), Time_Headway = Space_Headway / v_Vel (s; 0 without a leader).
@@ -33,6 +35,7 @@ import pandas as pd
 
 from .idm import IDMParams, MOBILParams, idm_acceleration, mobil_incentive, neighbours_in_lanes
 from .road import Road, load_road
+from .tracks import reference_heading
 from .types import DT_S
 
 SYNTHETIC_LABEL = "synthetic (drivirl generated, not NGSIM)"
@@ -376,7 +379,9 @@ def _to_ngsim(rec, drv: _Drivers, road: Road, n_lc: int, seed: int) -> pd.DataFr
     length, width = drv.length[gid], drv.width[gid]
     idx = road.lane_index(x, y)
     lane = np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0)
-    front = x + length / 2
+    psi = reference_heading(vx, vy)
+    front = x + 0.5 * length * np.cos(psi)
+    front_y = y + 0.5 * length * np.sin(psi)
 
     # Preceding/Following: neighbours in (frame, lane) order of the front position
     o = np.lexsort((front, lane, step))
@@ -395,8 +400,8 @@ def _to_ngsim(rec, drv: _Drivers, road: Road, n_lc: int, seed: int) -> pd.DataFr
     df = pd.DataFrame({
         "Vehicle_ID": vid, "Frame_ID": step + 1, "Total_Frames": counts[inv].astype(np.int64),
         "Global_Time": EPOCH_MS + step * int(round(DT_S * 1000)),
-        "Local_X": -y / FT, "Local_Y": front / FT,
-        "Global_X": GLOBAL_X0_FT - y / FT, "Global_Y": GLOBAL_Y0_FT + front / FT,
+        "Local_X": -front_y / FT, "Local_Y": front / FT,
+        "Global_X": GLOBAL_X0_FT - front_y / FT, "Global_Y": GLOBAL_Y0_FT + front / FT,
         "v_Length": length / FT, "v_Width": width / FT, "v_Class": np.full(vid.size, 2, np.int64),
         "v_Vel": speed / FT, "v_Acc": a / FT, "Lane_ID": lane.astype(np.int64),
         "Preceding": pre, "Following": fol, "Space_Headway": sp / FT, "Time_Headway": th,

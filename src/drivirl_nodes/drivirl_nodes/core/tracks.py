@@ -4,15 +4,18 @@ Pipeline (``clean_tracks``):
 
 1. feet -> metres (0.3048 exactly, the only place it happens) and the road frame
    x = Local_Y, y = -Local_X (REP-103: NGSIM Local_X grows to the right, our y to the left);
+   NGSIM's (Local_X, Local_Y) is the **front centre** of the vehicle;
 2. de-duplication on (Vehicle_ID, Global_Time), keeping the first record in file order;
 3. reused ids split into passes wherever one id's consecutive records are more than 10 s
    apart; the k-th pass (k >= 1) gets ``vehicle_id = id + 100000 * k``;
 4. resampling of every contiguous run (no gap > 1 s) onto multiples of 100 ms of Global_Time
    with a PCHIP spline (exact at the samples; never across gaps);
-5. Savitzky-Golay smoothing of x and y per run (2 s = 21 samples, order 3), with vx, vy, ax, ay
+5. front centre -> vehicle centre, half a length back along the heading (the TrackSet and
+   TrafficSnapshot contract: x, y are the centre; CommonRoad positions already are);
+6. Savitzky-Golay smoothing of x and y per run (2 s = 21 samples, order 3), with vx, vy, ax, ay
    from the filter's derivatives, so positions, velocities and accelerations are consistent.
 
-``tracks_from_arrays`` is step 5 alone, for callers whose data are already metric and on the
+``tracks_from_arrays`` is step 6 alone, for callers whose data are already metric and on the
 grid (CommonRoad, synthetic traffic). The smoothing is vectorized over all runs at once
 (convolution for the interior, the filter's own edge fits as small matrices at the ends).
 """
@@ -35,6 +38,8 @@ RUN_GAP_MS = 1_000          # never interpolate across a larger gap
 GRID_MS = 100               # the 0.1 s grid, as multiples of 100 ms of Global_Time
 PASS_ID_OFFSET = 100_000    # vehicle_id = id + PASS_ID_OFFSET * k for the k-th reused pass
 MIN_RUN_SAMPLES = 5         # shorter runs are dropped (SG order 3 needs >= 5 samples)
+HEADING_FULL_SPEED = 2.0    # m/s; below it the heading fades to the road direction (noise)
+HEADING_MAX_RAD = 0.3       # clip of the heading used for the front -> centre shift
 
 _NEEDED = ("Vehicle_ID", "Global_Time", "Local_X", "Local_Y", "v_Length", "v_Width", "Lane_ID")
 
@@ -251,6 +256,36 @@ def _pchip_runs(t: np.ndarray, x: np.ndarray, y: np.ndarray, r_starts: np.ndarra
             out_vel[0][gi], out_vel[1][gi] = der[:, :r], der[:, r:]
 
 
+def reference_heading(vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+    """Heading [rad] along which front centre and centre are L/2 apart (one rule for the
+    reader and the synthetic writer): atan2(vy, vx), faded to 0 below HEADING_FULL_SPEED."""
+    vx, vy = np.asarray(vx, float), np.asarray(vy, float)
+    fade = np.clip(np.hypot(vx, vy) / HEADING_FULL_SPEED, 0.0, 1.0)
+    return np.clip(fade * np.arctan2(vy, np.maximum(vx, 1e-9)), -HEADING_MAX_RAD,
+                   HEADING_MAX_RAD)
+
+
+def front_to_centre(x: np.ndarray, y: np.ndarray, length: np.ndarray, starts: np.ndarray,
+                    ends: np.ndarray, smoothing_window_s: float = 2.0,
+                    smoothing_order: int = 3, dt_s: float = DT_S
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """NGSIM front centre (x, y) [m] on the grid -> vehicle centre, plus d/dt of the shift.
+
+    centre = front - L/2 (cos psi, sin psi), psi the heading of the SG-smoothed front velocity
+    of the run, faded to 0 (the road direction) below ``HEADING_FULL_SPEED`` and clipped to
+    +-``HEADING_MAX_RAD`` so a stopped car's noise does not swing its centre. Returns
+    (x_c, y_c, dshift_x/dt, dshift_y/dt); the last two correct given (unsmoothed) velocities.
+    """
+    window = smoothing_window_samples(smoothing_window_s, dt_s)
+    _, vel, _ = _savgol_runs(np.stack([x, y], axis=1), starts, ends, window, smoothing_order,
+                             dt_s)
+    psi = reference_heading(vel[:, 0], vel[:, 1])
+    half = 0.5 * np.asarray(length, float)
+    shift = np.stack([half * np.cos(psi), half * np.sin(psi)], axis=1)
+    dshift = _gradient_runs(shift, starts, ends, dt_s)
+    return x - shift[:, 0], y - shift[:, 1], dshift[:, 0], dshift[:, 1]
+
+
 # ---- NGSIM records -> TrackSet --------------------------------------------------------------
 def _nan_check(raw: pd.DataFrame, source: str) -> None:
     vals = raw[list(_NEEDED)]
@@ -365,6 +400,10 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     if g_t.shape[0] == 0:
         raise DataError("no track has enough samples for the 0.1 s grid (empty window)",
                         path=source or None)
+    gx, gy, dsx, dsy = front_to_centre(gx, gy, g_len, g_starts, g_ends, smoothing_window_s,
+                                       smoothing_order, GRID_MS / 1000.0)
+    if not smooth:
+        gvx, gvy = gvx - dsx, gvy - dsy
     t0_ms = int(g_t.min())
     frame = (g_t - t0_ms) // GRID_MS
     n_passes = int(new_pass.sum())
@@ -374,6 +413,7 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
         "reused_id_passes": n_passes - int(new_vid.sum()),
         "raw_runs": int(r_starts.shape[0]), "raw_runs_dropped_short": int((~usable).sum()),
         "runs_interpolated": int((~direct).sum()), "t0_ms": t0_ms,
+        "reference_point": "centre (NGSIM front centre moved L/2 back along the heading)",
     }
     ts = tracks_from_arrays(location, t0_ms / 1000.0, frame, pass_vid[r_starts][g_run], gx, gy,
                             g_len, g_wid, lane=g_lane,
