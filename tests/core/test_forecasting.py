@@ -2,7 +2,6 @@
 and the Scene with forecast neighbours."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -64,8 +63,13 @@ def test_platoon_behind_braking_leader_slows_without_collision() -> None:
     np.testing.assert_allclose(fc.vx[:, 1], 20.0, atol=0.02)
     assert fc.x.shape == (n, steps + 1) and fc.vx.shape == (n, steps + 1)
     assert np.all(fc.vx[:, -1] < 17.0) and fc.vx[0, -1] < 5.0  # everyone slowed down
-    assert np.all(np.diff(fc.x, axis=1) >= -1e-9)            # never reverses
-    assert np.all(fc.vx >= 0)
+    # the integration is ballistic: each step moves by the mean of its end speeds, as long as
+    # the vehicle does not stop inside the step (then it moves v^2 / 2|a|, less)
+    moving = fc.vx[:, 1:] > 0
+    step_dx = np.diff(fc.x, axis=1)
+    mean_v_dx = 0.5 * (fc.vx[:, :-1] + fc.vx[:, 1:]) * dt
+    np.testing.assert_allclose(step_dx[moving], mean_v_dx[moving], atol=1e-9)
+    assert moving.sum() > 0.9 * moving.size
     gaps_lead = lead.x[0][None, :] - fc.x[0] - 4.5
     gaps = fc.x[:-1] - fc.x[1:] - 4.5
     assert gaps_lead.min() > 0 and gaps.min() > 0            # no collision, order kept
@@ -160,18 +164,16 @@ def test_scene_with_forecast_idm_mobil_followers_respect_ego() -> None:
     assert ign.neighbour_x[1, -1] > out.neighbour_x[1, -1]   # without the ego it drives on
 
 
-def test_forecast_is_fast_for_dense_traffic() -> None:
+def test_forecast_of_dense_traffic_is_finite_and_changes_lanes() -> None:
     road = make_road(5, 3000.0)
     rng = np.random.default_rng(1)
     n = 120
     lane = rng.integers(0, 5, n)
     x = np.sort(rng.uniform(0, 2000, n))
     v = rng.uniform(8, 28, n)
-    t0 = time.perf_counter()
     fc = forecast_idm_mobil(np.arange(n), x, -lane * W, v, np.full(n, 4.5), np.full(n, 1.8),
                             road, v0=np.full(n, 28.0), mobil=MOBILParams())
-    elapsed = time.perf_counter() - t0
-    assert np.all(np.isfinite(fc.x)) and elapsed < 2.0
+    assert np.all(np.isfinite(fc.x))           # its run time: tests/bench/bench_forecasting.py
     assert fc.lane_changes.sum() > 0                          # MOBIL is really active
 
 
@@ -187,7 +189,6 @@ def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()), reverse=True)
     scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, road, v, mode="clean")]
     changes = 0
-    t0 = time.perf_counter()
     for sc in scenes:
         out = scene_with_forecast(sc, road, model="idm_mobil")
         kept = sc.neighbour_present[:, 0]
@@ -206,4 +207,3 @@ def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
         gap = np.abs(dx) - half[..., None]
         assert np.all(gap[stay] > 0)
     assert changes >= 1                    # MOBIL acts in the forecast of real traffic
-    assert (time.perf_counter() - t0) / len(scenes) < 0.2

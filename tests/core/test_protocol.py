@@ -64,7 +64,8 @@ def _finite(x) -> bool:
 def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     t = paper_run.tables
     assert set(t) == {"fig7", "table1", "table2", "table3"}
-    assert list(t["fig7"]["method"]) == ["personalized", "general", "idm_mobil", "constant_velocity"]
+    assert list(t["fig7"]["method"]) == ["personalized", "general", "idm", "idm_mobil",
+                                          "idm_mobil_calibrated", "constant_velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
     a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
     b = paper_run.rows["general_proposed_hl_test"].to_numpy()

@@ -1,8 +1,6 @@
 """The embedded synthetic default traffic: determinism, NGSIM format round trip, plausibility."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -16,11 +14,9 @@ FT = 0.3048
 
 
 @pytest.fixture(scope="module")
-def traffic() -> tuple[pd.DataFrame, float]:
-    """The default 180 s of seed 0, and how long generating it took [s]."""
-    t = time.perf_counter()
-    df = synthetic.generate_traffic(seed=0, duration_s=180.0)
-    return df, time.perf_counter() - t
+def traffic() -> tuple[pd.DataFrame, None]:
+    """The default 180 s of seed 0 (its generation time: tests/bench/bench_forecasting.py)."""
+    return synthetic.generate_traffic(seed=0, duration_s=180.0), None
 
 
 @pytest.fixture(scope="module")
@@ -33,11 +29,8 @@ def test_label_says_synthetic():
     assert "synthetic" in synthetic.SYNTHETIC_LABEL and "not NGSIM" in synthetic.SYNTHETIC_LABEL
 
 
-def test_generation_time_and_size(traffic):
-    df, seconds = traffic
-    print(f"generate_traffic(180 s): {seconds:.2f} s, {len(df)} rows, "
-          f"{df.Vehicle_ID.nunique()} vehicles, {df.attrs['lane_changes']} lane changes")
-    assert seconds < 30.0                           # ~5 s on one core; generous for CI
+def test_generation_size(traffic):
+    df, _ = traffic
     assert df.Frame_ID.min() == 1 and df.Frame_ID.max() == 1800
     assert df.Vehicle_ID.nunique() > 300
 

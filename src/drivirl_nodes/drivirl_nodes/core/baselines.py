@@ -1,21 +1,50 @@
-"""The paper's two baselines: constant velocity and IDM+MOBIL, each one deterministic trajectory.
+"""The paper's baselines, each one deterministic ego trajectory among the logged neighbours.
 
-IDM+MOBIL (clean, P4): the ego is driven by IDM with the paper's baseline parameters
-(a_max 1.3, b 0.7, tau 1.2, s0 1.5) and MOBIL (p 0.01, a_th 0.2, b_safe 2, every 1 s) truly
-active, among its neighbours, which replay their logs and do not react. v0 defaults to the ego's
-step-0 speed (the reference implicitly used 15 m/s). The human likeness of a baseline is the
-FDE of its one trajectory.
+* ``constant_velocity``: x0 + vx0 t, y0;
+* ``idm``: IDM alone in the own lane (the paper's baseline IDM a_max 1.3, b 0.7, tau 1.2, s0 1.5);
+* ``idm_mobil``: IDM + MOBIL with the paper's parameters (p 0.01, a_th 0.2, b_safe 2, every 1 s);
+* ``idm_mobil_calibrated``: IDM + the ``calibrated`` MOBIL of ``config/mobil.yaml`` (lane
+  rules, keep-lane bias fitted on training windows only).
+
+The neighbours replay their logs and do not react; v0 defaults to the ego's step-0 speed (the
+reference implicitly used 15 m/s, P4). The human likeness of a baseline is the FDE of its one
+trajectory. A window "has a lane change" when the lane at its last step differs from the lane
+at step 0, for the baseline and for the human alike.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from .forecasting import FixedTraffic, forecast_idm_mobil
-from .idm import BASELINE_IDM, IDMParams, MOBILParams
+from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams, load_mobil
 from .road import Road
 from .types import Scene
 
-BASELINE_NAMES = ("constant_velocity", "idm_mobil")
+BASELINE_NAMES = ("constant_velocity", "idm", "idm_mobil", "idm_mobil_calibrated")
+
+
+@lru_cache(maxsize=1)
+def calibrated_mobil() -> MOBILParams:
+    """The ``calibrated`` setting of ``config/mobil.yaml`` (read once)."""
+    return load_mobil("calibrated")
+
+
+@dataclass(frozen=True)
+class BaselineOutcome:
+    """One baseline on one scene: FDE [m], whether its window ends in another lane, and the
+    kinds of the start and end lanes ("none" off the road)."""
+
+    fde_m: float
+    lane_change: bool
+    start_kind: str = "none"
+    end_kind: str = "none"
+
+    @property
+    def entered_hov(self) -> bool:
+        return self.end_kind == "hov" and self.start_kind != "hov"
 
 
 def constant_velocity_prediction(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
@@ -25,9 +54,9 @@ def constant_velocity_prediction(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 
 def idm_mobil_prediction(scene: Scene, road: Road, idm: IDMParams = BASELINE_IDM,
-                         mobil: MOBILParams = MOBILParams(), v0: float | None = None,
-                         decision_period_s: float = 1.0,
-                         lane_change_s: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                         mobil: MOBILParams = PAPER_MOBIL, v0: float | None = None,
+                         decision_period_s: float = 1.0, lane_change_s: float = 3.0,
+                         lane_changes: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Ego (x, y) [m], (steps+1,): IDM + MOBIL among the logged (replayed) neighbours."""
     fixed = FixedTraffic(scene.neighbour_x, scene.neighbour_y, scene.neighbour_vx,
                          scene.neighbour_length, scene.neighbour_present)
@@ -35,24 +64,63 @@ def idm_mobil_prediction(scene: Scene, road: Road, idm: IDMParams = BASELINE_IDM
                             [max(float(scene.ego_vx[0]), 0.0)], [scene.ego_length],
                             [scene.ego_width], road, steps=scene.steps, dt_s=scene.dt_s,
                             idm=idm, mobil=mobil, v0=v0, decision_period_s=decision_period_s,
-                            fixed=fixed, lane_change_s=lane_change_s)
+                            fixed=fixed, lane_change_s=lane_change_s, lane_changes=lane_changes)
     return fc.x[0], fc.y[0]
 
 
-def baseline_prediction(scene: Scene, road: Road, name: str, **kwargs) -> tuple[np.ndarray, np.ndarray]:
-    """Dispatch by baseline name ('constant_velocity' | 'idm_mobil')."""
+def baseline_prediction(scene: Scene, road: Road, name: str,
+                        **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """Dispatch by baseline name (``BASELINE_NAMES``)."""
     if name == "constant_velocity":
         return constant_velocity_prediction(scene)
+    if name == "idm":
+        return idm_mobil_prediction(scene, road, lane_changes=False, **kwargs)
     if name == "idm_mobil":
+        return idm_mobil_prediction(scene, road, **kwargs)
+    if name == "idm_mobil_calibrated":
+        kwargs.setdefault("mobil", calibrated_mobil())
         return idm_mobil_prediction(scene, road, **kwargs)
     raise ValueError(f"unknown baseline {name!r} (known: {', '.join(BASELINE_NAMES)})")
 
 
-def baseline_fde(scene: Scene, road: Road, name: str, step: int | None = None, **kwargs) -> float:
-    """Final displacement error [m] of a baseline against the ego log at ``step`` (default last)."""
+def _start_end_lanes(road: Road, x: np.ndarray, y: np.ndarray, step: int | None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    k = len(x) - 1 if step is None else int(step)
+    idx = road.lane_index(np.array([x[0], x[k]]), np.array([y[0], y[k]]))
+    ids = np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0)
+    return ids, np.append(road.kinds, "none")[idx]
+
+
+def changes_lane(road: Road, x: np.ndarray, y: np.ndarray, step: int | None = None) -> bool:
+    """True when the lane at ``step`` (default the last) differs from the lane at step 0."""
+    ids, _ = _start_end_lanes(road, x, y, step)
+    return bool(ids[0] != ids[1])
+
+
+def human_changes_lane(scene: Scene, road: Road, step: int | None = None) -> bool:
+    """The lane-change rule of :func:`changes_lane` on the ego's log."""
+    return changes_lane(road, scene.ego_x, scene.ego_y, step)
+
+
+def human_outcome(scene: Scene, road: Road, step: int | None = None) -> BaselineOutcome:
+    """The ego's log as an outcome (FDE 0): lane change and start/end lane kinds."""
+    ids, kinds = _start_end_lanes(road, scene.ego_x, scene.ego_y, step)
+    return BaselineOutcome(0.0, bool(ids[0] != ids[1]), str(kinds[0]), str(kinds[1]))
+
+
+def baseline_outcome(scene: Scene, road: Road, name: str, step: int | None = None,
+                     **kwargs) -> BaselineOutcome:
+    """FDE [m] at ``step`` (default last) and the lane-change flag of one baseline run."""
     x, y = baseline_prediction(scene, road, name, **kwargs)
     k = scene.steps if step is None else int(step)
-    return float(np.hypot(x[k] - scene.ego_x[k], y[k] - scene.ego_y[k]))
+    fde = float(np.hypot(x[k] - scene.ego_x[k], y[k] - scene.ego_y[k]))
+    ids, kinds = _start_end_lanes(road, x, y, k)
+    return BaselineOutcome(fde, bool(ids[0] != ids[1]), str(kinds[0]), str(kinds[1]))
+
+
+def baseline_fde(scene: Scene, road: Road, name: str, step: int | None = None, **kwargs) -> float:
+    """Final displacement error [m] of a baseline against the ego log at ``step`` (default last)."""
+    return baseline_outcome(scene, road, name, step, **kwargs).fde_m
 
 
 def baseline_ade(scene: Scene, road: Road, name: str, **kwargs) -> float:

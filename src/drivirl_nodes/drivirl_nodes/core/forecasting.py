@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .idm import BASELINE_IDM, IDMParams, MOBILParams, idm_acceleration, mobil_decide, \
-    neighbours_in_lanes
+from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams, idm_acceleration, \
+    mobil_decide, neighbours_in_lanes
 from .road import Road
 from .types import DT_S, HORIZON_STEPS, Scene
 
@@ -69,26 +69,52 @@ def _lane_centre_width(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.nda
     return np.where(ok, road.centres[ii], y), np.where(ok, road.widths[ii], w_default)
 
 
-def adjacent_lane_centres(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) centre y [m] of the adjacent drivable lanes, NaN where none (``Road`` rule)."""
-    return road.adjacent_centres(x, y)
+def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
+                  hov_allowed: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(left y, right y, side bias (Q, 2) [m/s^2]) of MOBIL's targets: the lane rules by kind.
+
+    Always: ramps are never entered (on-ramps only left, off-ramps not modelled: routes are
+    unknown). With ``mobil.lane_rules``: an HOV lane only for drivers in ``hov_allowed``
+    (default: none), an auxiliary lane costs ``auxiliary_bias``, leaving an on-ramp earns
+    ``ramp_exit_bonus``. Forbidden sides get NaN (no lane). The one place of these rules: the
+    forecaster, the IDM+MOBIL baseline and the synthetic traffic all call it.
+    """
+    own, left, right = road.lane_neighbours(x, y)
+    kinds = np.append(road.kinds, "none")            # index -1 -> "none"
+    k_own = kinds[own]
+    allowed = np.zeros(np.shape(own), bool) if hov_allowed is None else \
+        np.broadcast_to(np.asarray(hov_allowed, bool), np.shape(own))
+    sides, bias = [], np.zeros(np.shape(own) + (2,))
+    for j, idx in enumerate((left, right)):
+        k = kinds[idx]
+        ok = (idx >= 0) & (k != "on_ramp") & (k != "off_ramp") & (k != "none")
+        if mobil.lane_rules:
+            ok &= (k != "hov") | allowed | (k_own == "hov")
+            bias[..., j] -= np.where(k == "auxiliary", mobil.auxiliary_bias, 0.0)
+            bias[..., j] += np.where(k_own == "on_ramp", mobil.ramp_exit_bonus, 0.0)
+        sides.append(np.where(ok, road.centres[np.clip(idx, 0, None)], np.nan))
+    return sides[0], sides[1], bias
 
 
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
                        length: np.ndarray, width: np.ndarray, road: Road,
                        steps: int = HORIZON_STEPS, dt_s: float = DT_S,
-                       idm: IDMParams = BASELINE_IDM, mobil: MOBILParams = MOBILParams(),
+                       idm: IDMParams = BASELINE_IDM, mobil: MOBILParams = PAPER_MOBIL,
                        v0: float | np.ndarray | None = None, decision_period_s: float = 1.0,
                        fixed: FixedTraffic | None = None, lane_change_s: float = 3.0,
-                       lane_changes: bool = True) -> Forecast:
+                       lane_changes: bool = True,
+                       hov_allowed: np.ndarray | None = None) -> Forecast:
     """Simulate all given vehicles jointly with IDM + MOBIL from their current states.
 
     ids, x, y [m], vx [m/s], length, width [m]: (N,) current states. v0: desired speed [m/s]
     (scalar or (N,)); None = each vehicle's current speed. ``fixed``: optional non-reacting
     vehicles (e.g. logged neighbours) that the simulated ones follow and must not cut off.
     MOBIL runs at steps 0, P, 2P, ... (P = decision_period_s / dt_s) for vehicles not already
-    changing lane, toward drivable adjacent lanes only (:func:`adjacent_lane_centres`). While a
-    vehicle changes lane it occupies both lanes and follows the closer of the two leaders.
+    changing lane, toward the lanes :func:`mobil_targets` admits (``hov_allowed`` (N,): may enter
+    an HOV lane; default: those in one at step 0). While a vehicle changes lane it occupies both
+    lanes for the others, and follows one leader itself: the one in the target lane (following
+    the tighter of two leaders brakes twice for one change).
     """
     ids = np.asarray(ids)
     x0 = np.asarray(x, float).copy()
@@ -120,6 +146,9 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
     n_lc = max(1, int(round(lane_change_s / dt_s)))
     period = max(1, int(round(decision_period_s / dt_s)))
     n_changes = np.zeros(n, int)
+    if hov_allowed is None:
+        own0 = road.lane_index(x0, y0)
+        hov_allowed = (own0 >= 0) & (np.append(road.kinds, "none")[own0] == "hov")
 
     for k in range(steps):
         if n_fix:
@@ -132,24 +161,21 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
         also = np.concatenate([np.where(changing, y_to, np.nan), np.full(n_fix, np.nan)])
         own_y, own_w = _lane_centre_width(road, xc, yc)
 
-        # --- longitudinal: IDM to the leader in the own lane (and the target lane when changing)
-        nb = neighbours_in_lanes(px, py, pop_len, own_y, own_w, query=sim_idx, present=pres,
+        # --- longitudinal: IDM to the one leader in the own lane, the target lane when changing
+        follow_y = np.where(changing, y_to, own_y)
+        nb = neighbours_in_lanes(px, py, pop_len, follow_y, own_w, query=sim_idx, present=pres,
                                  also_in_lane_y=also)
         lv = np.where(nb.leader_idx >= 0, pv[np.clip(nb.leader_idx, 0, None)], 0.0)
         acc = idm_acceleration(v, v_des, nb.lead_gap, lv, idm)
-        if changing.any():
-            nb2 = neighbours_in_lanes(px, py, pop_len, np.where(changing, y_to, np.nan), own_w,
-                                      query=sim_idx, present=pres, also_in_lane_y=also)
-            lv2 = np.where(nb2.leader_idx >= 0, pv[np.clip(nb2.leader_idx, 0, None)], 0.0)
-            acc = np.minimum(acc, idm_acceleration(v, v_des, nb2.lead_gap, lv2, idm))
 
         # --- lateral: MOBIL decisions every period for vehicles not changing lane
         if lane_changes and k % period == 0:
-            left, right = adjacent_lane_centres(road, xc, yc)
+            left, right, bias = mobil_targets(road, xc, yc, mobil, hov_allowed)
             free = ~changing
             dec = mobil_decide(px, py, pv, pv0, pop_len, sim_idx, own_y,
                                np.where(free, left, np.nan), np.where(free, right, np.nan),
-                               own_w, idm, mobil, present=pres, also_in_lane_y=also)
+                               own_w, idm, mobil, present=pres, also_in_lane_y=also,
+                               side_bias=bias)
             start = dec.direction != 0
             changing |= start
             y_from = np.where(start, yc, y_from)

@@ -61,23 +61,68 @@ def idm_acceleration(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_lead: np.
 # ---- MOBIL ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MOBILParams:
-    """MOBIL lane-change parameters (SI). Defaults: the paper's IDM+MOBIL baseline (Sec. V)."""
+    """MOBIL lane-change parameters (SI); Kesting, Treiber & Helbing (2007), "General
+    lane-changing model MOBIL for car-following models", Transp. Res. Rec. 1999.
+
+    Defaults: the paper's IDM+MOBIL baseline (Sec. V: p 0.01, a_th 0.2, b_safe 2), no bias, no
+    lane-type rules, incentive at the motion's desired speed. Fields may be arrays over the
+    deciding vehicles (per-driver parameters of the synthetic traffic).
+    """
 
     politeness: float = 0.01      # p, weight of the followers' acceleration change [-]
-    a_threshold: float = 0.2      # minimum total advantage to change lane [m/s^2]
+    a_threshold: float = 0.2      # Delta a_th, minimum total advantage to change lane [m/s^2]
     b_safe: float = 2.0           # maximum braking imposed on the new follower [m/s^2]
+    keep_lane_bias: float = 0.0   # added to a_th on both sides (inertia of the lane) [m/s^2]
+    keep_right_bias: float = 0.0  # Delta a_bias of the asymmetric variant: + left, - right
+    desired_speed_mps: float | None = None   # incentive at max(v0, this) [m/s]; None = v0
+    lane_rules: bool = False      # apply the per-kind rules below (False: every lane ordinary)
+    auxiliary_bias: float = 0.0   # lower incentive into an auxiliary lane [m/s^2]
+    ramp_exit_bonus: float = 0.0  # higher incentive out of an on-ramp [m/s^2]
+
+    def __post_init__(self) -> None:
+        for name in ("a_threshold", "b_safe", "keep_lane_bias", "auxiliary_bias",
+                     "ramp_exit_bonus"):
+            if np.any(np.asarray(getattr(self, name), float) < 0):
+                raise ValueError(f"MOBILParams.{name} must be >= 0")
+        if np.any(np.asarray(self.politeness, float) < 0):
+            raise ValueError("MOBILParams.politeness must be >= 0")
+
+
+PAPER_MOBIL = MOBILParams()
+MOBIL_SETTINGS = ("paper", "calibrated")
+
+
+def load_mobil(setting: str = "paper", path: str | None = None) -> MOBILParams:
+    """MOBILParams of a named setting of ``config/mobil.yaml`` (sources in that file)."""
+    import yaml
+
+    from drivirl_nodes.paths import CONFIG_DIR
+    from .errors import ConfigError
+
+    src = str(path or CONFIG_DIR / "mobil.yaml")
+    if setting not in MOBIL_SETTINGS:
+        raise ConfigError(f"unknown MOBIL setting {setting!r} (known: "
+                          f"{', '.join(MOBIL_SETTINGS)})", path=src, field="mobil")
+    with open(src) as fh:
+        data = yaml.safe_load(fh) or {}
+    if setting not in data:
+        raise ConfigError("missing setting", path=src, field=setting)
+    try:
+        return MOBILParams(**data[setting])
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc).splitlines()[0], path=src, field=setting) from None
 
 
 def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
                     a_newF: np.ndarray, a_newF_pred: np.ndarray,
                     a_oldF: np.ndarray, a_oldF_pred: np.ndarray,
-                    p: MOBILParams = MOBILParams()) -> tuple[np.ndarray, np.ndarray]:
+                    p: MOBILParams = PAPER_MOBIL) -> tuple[np.ndarray, np.ndarray]:
     """MOBIL incentive [m/s^2] and safety flag, elementwise over any shape.
 
     incentive = (a_self_new - a_self_old) + p * ((a_newF_pred - a_newF) + (a_oldF_pred - a_oldF));
     safe = a_newF_pred >= -b_safe. A missing follower contributes 0 to the politeness term
     (pass equal old/pred values, e.g. 0 and 0) and is always safe (pass +inf or 0).
-    The lane change is taken where ``safe & (incentive >= a_threshold)``.
+    The lane change is taken where ``safe & (incentive >= threshold)`` (see ``mobil_decide``).
     """
     a_self_old, a_self_new = np.asarray(a_self_old, float), np.asarray(a_self_new, float)
     a_newF, a_newF_pred = np.asarray(a_newF, float), np.asarray(a_newF_pred, float)
@@ -86,6 +131,13 @@ def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
                                                             + (a_oldF_pred - a_oldF))
     safe = a_newF_pred >= -p.b_safe
     return incentive, safe
+
+
+def side_thresholds(p: MOBILParams) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) incentive thresholds [m/s^2]: a_th + keep-lane bias +- keep-right bias."""
+    base = np.asarray(p.a_threshold, float) + np.asarray(p.keep_lane_bias, float)
+    kr = np.asarray(p.keep_right_bias, float)
+    return base + kr, base - kr
 
 
 @dataclass
@@ -165,75 +217,92 @@ def _gap_between(x: np.ndarray, lengths: np.ndarray, rear: np.ndarray, front: np
 @dataclass
 class MOBILDecision:
     """MOBIL outcome per query vehicle: direction (+1 left, -1 right, 0 keep; left is +y),
-    target lane centre y [m] (own lane centre when keeping) and the (Q, 2) incentives/safety
-    for [left, right] (NaN incentive where the lane does not exist)."""
+    target lane centre y [m] (own lane centre when keeping) and, (Q, 2) for [left, right], the
+    biased incentive [m/s^2] (NaN: no lane), its margin over the side's threshold and the
+    safety flag (the side exists, the new follower's braking and the gaps are acceptable)."""
 
     direction: np.ndarray
     target_y: np.ndarray
     incentive: np.ndarray
+    margin: np.ndarray
     safe: np.ndarray
+
+
+def idm_take(p: IDMParams, i: np.ndarray) -> IDMParams:
+    """IDMParams of the vehicles ``i`` when the fields are per-vehicle arrays (else ``p``)."""
+    ii = np.clip(np.asarray(i, int), 0, None)
+    vals = {k: (np.asarray(v)[ii] if np.ndim(v) else v) for k, v in vars(p).items()}
+    return p if all(np.ndim(v) == 0 for v in vars(p).values()) else IDMParams(**vals)
 
 
 def mobil_decide(x: np.ndarray, y: np.ndarray, v: np.ndarray, v0: np.ndarray,
                  lengths: np.ndarray, query: np.ndarray, own_lane_y: np.ndarray,
                  left_lane_y: np.ndarray, right_lane_y: np.ndarray,
-                 lane_width: float | np.ndarray, idm: IDMParams, mobil: MOBILParams = MOBILParams(),
+                 lane_width: float | np.ndarray, idm: IDMParams, mobil: MOBILParams = PAPER_MOBIL,
                  present: np.ndarray | None = None,
-                 also_in_lane_y: np.ndarray | None = None) -> MOBILDecision:
+                 also_in_lane_y: np.ndarray | None = None,
+                 side_bias: np.ndarray | None = None,
+                 min_gaps: tuple[np.ndarray, np.ndarray] | None = None) -> MOBILDecision:
     """MOBIL lane-change decision for the query vehicles among a population, vectorized.
 
-    Population arrays (P,): x, y [m], v, v0 [m/s], lengths [m], present, also_in_lane_y.
-    Query arrays (Q,): own/left/right lane centres [m] (NaN = no such lane). For each side it
-    finds the leaders/followers of the query vehicle in its own and in the target lane
+    Population arrays (P,): x, y [m], v, v0 [m/s], lengths [m], present, also_in_lane_y; ``idm``
+    fields may be (P,) arrays (each vehicle its own IDM). Query arrays (Q,): own/left/right lane
+    centres [m] (NaN = no such lane); ``mobil`` fields may be (Q,). For each side it finds the
+    leaders/followers of the query vehicle in its own and in the target lane
     (:func:`neighbours_in_lanes`), evaluates IDM for the vehicle and both followers before and
-    after the change, applies :func:`mobil_incentive`, and requires positive gaps to the new
-    leader and follower. Of two admissible sides the larger incentive wins.
+    after the change (the deciding vehicle at max(v0, desired_speed_mps)), applies
+    :func:`mobil_incentive` plus ``side_bias`` (Q, 2) [m/s^2] for [left, right] (lane kinds,
+    routes; -inf forbids), and requires positive gaps to the new leader and follower (or the
+    (lead, follow) ``min_gaps`` (Q,) [m]). The change is taken where the biased incentive
+    reaches :func:`side_thresholds`; of two admissible sides the larger margin wins.
     """
     x, v, v0 = np.asarray(x, float), np.asarray(v, float), np.asarray(v0, float)
     lengths = np.asarray(lengths, float)
     q = np.asarray(query, dtype=int)
     kw = dict(query=q, present=present, also_in_lane_y=also_in_lane_y)
     own = neighbours_in_lanes(x, y, lengths, own_lane_y, lane_width, **kw)
+    v0_self = v0[q] if mobil.desired_speed_mps is None else \
+        np.maximum(v0[q], mobil.desired_speed_mps)
+    p_self = idm_take(idm, q)
 
     def v_of(i: np.ndarray) -> np.ndarray:
         return np.where(i >= 0, v[np.clip(i, 0, None)], 0.0)
 
-    def v0_of(i: np.ndarray) -> np.ndarray:
-        return np.where(i >= 0, v0[np.clip(i, 0, None)], 1.0)
+    def idm_of(i: np.ndarray, gap: np.ndarray, v_lead: np.ndarray) -> np.ndarray:
+        ii = np.clip(i, 0, None)
+        a = idm_acceleration(v[ii], v0[ii], gap, v_lead, idm_take(idm, ii))
+        return np.where(i >= 0, a, 0.0)
 
-    a_self_old = idm_acceleration(v[q], v0[q], own.lead_gap, v_of(own.leader_idx), idm)
+    a_self_old = idm_acceleration(v[q], v0_self, own.lead_gap, v_of(own.leader_idx), p_self)
     of = own.follower_idx
-    has_of = of >= 0
-    a_oldF = np.where(has_of, idm_acceleration(v_of(of), v0_of(of), own.follow_gap, v[q], idm), 0.0)
-    gap_of_pred = _gap_between(x, lengths, of, own.leader_idx)
-    a_oldF_pred = np.where(has_of, idm_acceleration(v_of(of), v0_of(of), gap_of_pred,
-                                                    v_of(own.leader_idx), idm), 0.0)
-
-    incentives, safes = [], []
-    for side_y in (left_lane_y, right_lane_y):        # two sides, not a loop over vehicles
+    a_oldF = idm_of(of, own.follow_gap, v[q])
+    a_oldF_pred = idm_of(of, _gap_between(x, lengths, of, own.leader_idx), v_of(own.leader_idx))
+    bias = np.zeros((q.shape[0], 2)) if side_bias is None else np.asarray(side_bias, float)
+    incentives, margins, safes = [], [], []
+    for k, (side_y, th) in enumerate(zip((left_lane_y, right_lane_y), side_thresholds(mobil))):
         side_y = np.asarray(side_y, float)
         new = neighbours_in_lanes(x, y, lengths, side_y, lane_width, **kw)
         nf = new.follower_idx
-        has_nf = nf >= 0
-        a_self_new = idm_acceleration(v[q], v0[q], new.lead_gap, v_of(new.leader_idx), idm)
-        gap_nf_old = _gap_between(x, lengths, nf, new.leader_idx)
-        a_newF = np.where(has_nf, idm_acceleration(v_of(nf), v0_of(nf), gap_nf_old,
-                                                   v_of(new.leader_idx), idm), 0.0)
-        a_newF_pred = np.where(has_nf, idm_acceleration(v_of(nf), v0_of(nf), new.follow_gap,
-                                                        v[q], idm), 0.0)
+        a_self_new = idm_acceleration(v[q], v0_self, new.lead_gap, v_of(new.leader_idx), p_self)
+        a_newF = idm_of(nf, _gap_between(x, lengths, nf, new.leader_idx), v_of(new.leader_idx))
+        a_newF_pred = idm_of(nf, new.follow_gap, v[q])
         inc, safe = mobil_incentive(a_self_old, a_self_new, a_newF, a_newF_pred,
                                     a_oldF, a_oldF_pred, mobil)
+        lead_min, fol_min = (0.0, 0.0) if min_gaps is None else min_gaps
         exists = np.isfinite(side_y)
-        safe = safe & exists & (new.lead_gap > 0) & (new.follow_gap > 0)
-        incentives.append(np.where(exists, inc, np.nan))
+        safe = safe & exists & (new.lead_gap > lead_min) & (new.follow_gap > fol_min)
+        with np.errstate(invalid="ignore"):
+            biased = np.where(exists, inc + bias[:, k], np.nan)
+        incentives.append(biased)
+        margins.append(biased - th)
         safes.append(safe)
-    incentive = np.stack(incentives, axis=1)
+    incentive, margin = np.stack(incentives, axis=1), np.stack(margins, axis=1)
     safe = np.stack(safes, axis=1)
-    ok = safe & (np.nan_to_num(incentive, nan=-np.inf) >= mobil.a_threshold)
-    score = np.where(ok, incentive, -np.inf)
-    best = np.argmax(score, axis=1)
+    ok = safe & (np.nan_to_num(margin, nan=-np.inf) >= 0.0)
+    best = np.argmax(np.where(ok, margin, -np.inf), axis=1)
     any_ok = ok.any(axis=1)
     direction = np.where(any_ok, np.where(best == 0, 1, -1), 0)
     target_y = np.where(direction == 1, left_lane_y, np.where(direction == -1, right_lane_y,
                                                                 own_lane_y))
-    return MOBILDecision(direction.astype(int), np.asarray(target_y, float), incentive, safe)
+    return MOBILDecision(direction.astype(int), np.asarray(target_y, float), incentive, margin,
+                         safe)

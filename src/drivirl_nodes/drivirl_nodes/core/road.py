@@ -9,7 +9,11 @@ YAML schema::
     length_m: 640.0
     lanes:                      # one entry per lane band
       - {id: 1, y_centre_m: -1.8288, width_m: 3.6576, x_start_m: 0.0, x_end_m: 640.0, kind: main}
-      ...                       # kind: main | auxiliary | on_ramp | off_ramp
+      ...                       # kind: main | hov | auxiliary | on_ramp | off_ramp
+
+The kind travels in ``RoadDescription.kind`` (a string per band), so a bag carries it too.
+MOBIL's per-kind rules (``core.forecasting.mobil_targets``): HOV only for drivers already in
+it, on-ramps only to leave them, auxiliary lanes discouraged, off-ramps never.
 """
 from __future__ import annotations
 
@@ -22,8 +26,8 @@ import yaml
 from .errors import ConfigError
 
 from drivirl_nodes.paths import ROADS_DIR  # noqa: E402
-DRIVABLE_KINDS = ("main", "auxiliary")
-LANE_KINDS = ("main", "auxiliary", "on_ramp", "off_ramp")
+DRIVABLE_KINDS = ("main", "hov", "auxiliary")
+LANE_KINDS = ("main", "hov", "auxiliary", "on_ramp", "off_ramp")
 
 
 @dataclass(frozen=True)
@@ -68,8 +72,13 @@ class Road:
         return np.array([ln.lane_id for ln in self.lanes], dtype=int)
 
     @property
+    def kinds(self) -> np.ndarray:
+        """(L,) str: the lane kinds (``LANE_KINDS``)."""
+        return np.array([ln.kind for ln in self.lanes], dtype=object)
+
+    @property
     def drivable(self) -> np.ndarray:
-        """(L,) bool: lanes a planner may target (main and auxiliary, not ramps)."""
+        """(L,) bool: lanes a planner may target (main, HOV and auxiliary, not ramps)."""
         return np.array([ln.kind in DRIVABLE_KINDS for ln in self.lanes])
 
     # ---- queries, vectorized over any shape of x, y ----------------------------------------
@@ -116,6 +125,30 @@ class Road:
         right = np.where(right_ok, c, np.inf).min(axis=-1)
         return (np.where(has & np.isfinite(left), left, np.nan),
                 np.where(has & np.isfinite(right), right, np.nan))
+
+
+    def lane_neighbours(self, x: np.ndarray, y: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(own, left, right) lane indices at (x, y), -1 where none, over lanes of every kind.
+
+        own is the nearest lane whose x range holds x (``lane_index``); a neighbour is a lane
+        whose x range holds x and whose centre is one own-lane width (within 25 %) to the left
+        (+y) or right. MOBIL applies its per-kind rules on top (a vehicle on an on-ramp sees
+        the lane next to it, not the one beyond).
+        """
+        own = self.lane_index(x, y)
+        x = np.asarray(x, dtype=float)[..., None]
+        c, w = self.centres, self.widths
+        in_x = (x >= self.x_starts) & (x <= self.x_ends)
+        oi = np.clip(own, 0, None)
+        d = c - c[oi][..., None]
+        tol = 0.25 * w[oi][..., None]
+        out = []
+        for sign in (1.0, -1.0):
+            ok = in_x & (np.abs(d - sign * w[oi][..., None]) <= tol) & (own >= 0)[..., None]
+            dist = np.where(ok, np.abs(d - sign * w[oi][..., None]), np.inf)
+            out.append(np.where(ok.any(axis=-1), np.argmin(dist, axis=-1), -1))
+        return own, out[0], out[1]
 
 
 def road_from_dict(data: dict, source: str = "<dict>") -> Road:

@@ -12,8 +12,9 @@ Model (10 Hz, one Python loop over time steps, array operations over vehicles):
 * car following by the IDM (``core.idm.idm_acceleration``) with per-driver parameters (desired
   speed, a, b, time gap, s0) drawn from a seeded RNG; a vehicle changing lanes follows the
   tighter of its leaders in the old and the new lane;
-* lane changes by MOBIL (incentive and safety from ``core.idm.mobil_incentive``, neighbours from
-  ``core.idm.neighbours_in_lanes``) with per-driver politeness and a route bias (through traffic
+* lane changes by MOBIL (``core.idm.mobil_decide``, the one MOBIL of the forecaster and the
+  baseline, targets from ``core.forecasting.mobil_targets``) with per-driver parameters and a
+  route bias (through traffic
   leaves the auxiliary lane, exiting traffic moves into it); a change runs over 3-4 s with a
   quintic (minimum-jerk) lateral profile; simultaneous changes into one gap are resolved.
 
@@ -33,7 +34,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .idm import IDMParams, MOBILParams, idm_acceleration, mobil_incentive, neighbours_in_lanes
+from .forecasting import mobil_targets
+from .idm import PAPER_MOBIL, IDMParams, MOBILParams, idm_acceleration, mobil_decide, \
+    neighbours_in_lanes
 from .road import Road, load_road
 from .tracks import reference_heading
 from .types import DT_S
@@ -129,55 +132,23 @@ def _quintic(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s ** 3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
 
 
-# ---- MOBIL (private helper on the shared primitives) -----------------------------------------
+# ---- MOBIL: core.idm.mobil_decide with per-driver parameters --------------------------------
 def _mobil(x, y, v, length, lc_y, cand, own_y, sides, lane_w, drv, gid, route_bonus, cfg):
-    """Best lane change of each candidate: (direction +1/-1/0, target y, score).
+    """Best lane change of each candidate: (direction +1/-1/0, target y, margin).
 
     Population arrays are over active vehicles (P,); ``cand`` indexes the deciding ones;
-    ``sides`` = (left_y, right_y) for them (NaN = no lane); ``route_bonus`` (Q, 2) is added to
-    the incentive. Followers' accelerations use the followers' own IDM parameters.
+    ``sides`` = (left_y, right_y) for them (NaN = no lane); ``route_bonus`` (Q, 2) is the side
+    bias. Every vehicle (followers too) uses its own IDM; each decider its own politeness,
+    threshold and b_safe, and a minimum gap of s0 + 0.3 s * v ahead and 2 m + 0.3 s * v behind.
     """
-    def idm_of(i, gap, v_lead):
-        ok = i >= 0
-        ii = np.clip(i, 0, None)
-        return np.where(ok, idm_acceleration(v[ii], drv.v0[gid[ii]], gap, v_lead,
-                                             drv.idm(gid[ii], cfg.a_emergency)), 0.0)
-
-    def v_at(i):
-        return np.where(i >= 0, v[np.clip(i, 0, None)], 0.0)
-
-    def gap_between(rear, front):
-        ok = (rear >= 0) & (front >= 0)
-        r, f = np.clip(rear, 0, None), np.clip(front, 0, None)
-        return np.where(ok, x[f] - x[r] - 0.5 * (length[f] + length[r]), np.inf)
-
-    kw = dict(query=cand, also_in_lane_y=lc_y)
-    own = neighbours_in_lanes(x, y, length, own_y, lane_w, **kw)
-    a_old = idm_of(cand, own.lead_gap, v_at(own.leader_idx))
-    of = own.follower_idx
-    a_of = idm_of(of, own.follow_gap, v[cand])
-    a_of_pred = idm_of(of, gap_between(of, own.leader_idx), v_at(own.leader_idx))
-    scores = []
-    for k, side_y in enumerate(sides):                  # two sides, not a loop over vehicles
-        new = neighbours_in_lanes(x, y, length, side_y, lane_w, **kw)
-        nf = new.follower_idx
-        a_new = idm_of(cand, new.lead_gap, v_at(new.leader_idx))
-        a_nf = idm_of(nf, gap_between(nf, new.leader_idx), v_at(new.leader_idx))
-        a_nf_pred = idm_of(nf, new.follow_gap, v[cand])
-        inc, safe = mobil_incentive(a_old, a_new, a_nf, a_nf_pred, a_of, a_of_pred,
-                                    MOBILParams(politeness=drv.polite[gid[cand]], a_threshold=0.0,
-                                                b_safe=drv.b[gid[cand]]))
-        ok = (np.isfinite(side_y) & safe & (a_new > -drv.b[gid[cand]])
-              & (new.lead_gap > drv.s0[gid[cand]] + 0.3 * v[cand])
-              & (new.follow_gap > 2.0 + 0.3 * v_at(nf)))
-        inc = inc + route_bonus[:, k]
-        scores.append(np.where(ok & (inc > drv.thresh[gid[cand]]), inc, -np.inf))
-    score = np.stack(scores, axis=1)
-    best = np.argmax(score, axis=1)
-    go = np.isfinite(score.max(axis=1))
-    direction = np.where(go, np.where(best == 0, 1, -1), 0)
-    target = np.where(direction == 1, sides[0], np.where(direction == -1, sides[1], own_y))
-    return direction, target, score.max(axis=1)
+    g = gid[cand]
+    mobil = MOBILParams(politeness=drv.polite[g], a_threshold=drv.thresh[g], b_safe=drv.b[g])
+    min_gaps = (drv.s0[g] + 0.3 * v[cand], 2.0 + 0.3 * v[cand])
+    d = mobil_decide(x, y, v, drv.v0[gid], length, cand, own_y, sides[0], sides[1], lane_w,
+                     drv.idm(gid, cfg.a_emergency), mobil, also_in_lane_y=lc_y,
+                     side_bias=route_bonus, min_gaps=min_gaps)
+    score = np.where(d.safe, np.nan_to_num(d.margin, nan=-np.inf), -np.inf).max(axis=1)
+    return d.direction, d.target_y, score
 
 
 def _resolve_conflicts(x, from_y, to_y, score, lane_w, dx_m=40.0):
@@ -295,8 +266,8 @@ def generate_traffic(seed: int = 0, duration_s: float = 180.0, road: Road | None
         if cand.size:
             xc = xa[cand]
             horizon = xc + va[cand] * drv.t_lc[act][cand] + 20.0
-            left0, right0 = _adjacent(road, xc, ya[cand])
-            left1, right1 = _adjacent(road, horizon, ya[cand])
+            left0, right0, _ = mobil_targets(road, xc, ya[cand], PAPER_MOBIL)
+            left1, right1, _ = mobil_targets(road, horizon, ya[cand], PAPER_MOBIL)
             left = np.where(np.abs(left0 - left1) < 0.25 * lane_w, left0, np.nan)
             right = np.where(np.abs(right0 - right1) < 0.25 * lane_w, right0, np.nan)
             own_y = y_to[act][cand]
@@ -346,11 +317,6 @@ def _lateral(y_from, y_to, t0, t_lc, t):
 def _on_drivable(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """True where (x, y) lies in a drivable (main/auxiliary) lane band."""
     return (road._inside(x, y) & road.drivable).any(axis=-1)
-
-
-def _adjacent(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(left, right) centre y [m] of the adjacent drivable lanes, NaN where none (``Road`` rule)."""
-    return road.adjacent_centres(x, y)
 
 
 def _route_bonus(own_y, left, right, aux_y, exits, lane_w, bias):

@@ -51,7 +51,9 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.core.baselines import baseline_fde
+from drivirl_nodes.core.baselines import BASELINE_NAMES
+from drivirl_nodes.pipeline.baseline_eval import (baseline_row, baseline_tables,
+                                                  evaluate_baselines, format_baseline_table)
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
@@ -68,7 +70,7 @@ VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
                 "no_reactive": "no_reactive", "forecast": "forecast"}
-BASELINES = ("idm_mobil", "constant_velocity")
+BASELINES = BASELINE_NAMES
 CACHE_VERSION = "protocol-buffer-v1"
 
 # the paper's published numbers (reference-method.md §7)
@@ -454,14 +456,6 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
     return out
 
 
-def evaluate_baselines(scenes: Sequence[Scene], road: Road, step: int | None = None
-                       ) -> dict[str, np.ndarray]:
-    """FDE [m] per scene of each baseline ('idm_mobil', 'constant_velocity'); their HL is the
-    FDE of their one trajectory. ``step``: the step the FDE is taken at (default the last)."""
-    return {name: np.array([baseline_fde(s, road, name, step=step) for s in scenes], float)
-            for name in BASELINES}
-
-
 def _baseline_step(config: ProtocolConfig) -> int | None:
     n = config.environment.n_steps
     return None if n is None else min(int(n), config.scene_steps)
@@ -577,6 +571,8 @@ def _driver_job(job: tuple) -> dict:
             out["history"][v] = hist
     if role == "eval":
         out["baselines"] = evaluate_baselines(test, road, _baseline_step(config))
+        out["baselines_train"] = evaluate_baselines(train, road, _baseline_step(config),
+                                                    names=())      # the humans' rate only
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -676,7 +672,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
             row[f"n_dropped_{kind}"] = int((~ok).sum())
         personalized[key] = {v: w for v, w in r["personalized"].items() if w is not None}
         buffers[key] = {v: {"train": r["train"][v], "test": r["test"][v]} for v in variants}
-        baselines[key] = r["baselines"]
+        baselines[key] = r["baselines"].fde_m
         for v in variants:
             tv = r["test_valid"][ROLLOUT_KIND[v]]
             for model, w in (("personalized", r["personalized"].get(v)),
@@ -698,8 +694,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                              ("general", general.get("proposed"))):
                 te_m = evaluate(w, r["test"]["forecast"], k) if w is not None else None
                 row[f"{model}_proposed_hl_test_forecast"] = te_m["hl_mean"] if te_m else np.nan
-        for name, fde in r["baselines"].items():
-            row[f"{name}_hl_test"] = _nanmean(fde)
+        row.update(baseline_row(r["baselines"]))
+        row["human_lc_train"] = int(r["baselines_train"].lane_change["human"].sum())
         rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):
@@ -736,7 +732,9 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
     f7 = pd.DataFrame([
         _stat_row("personalized", _col(df, "personalized_proposed_hl_test"), PAPER_FIG7["personalized"]),
         _stat_row("general", _col(df, "general_proposed_hl_test"), PAPER_FIG7["general"]),
+        _stat_row("idm", _col(df, "idm_hl_test"), None),
         _stat_row("idm_mobil", _col(df, "idm_mobil_hl_test"), PAPER_FIG7["idm_mobil"]),
+        _stat_row("idm_mobil_calibrated", _col(df, "idm_mobil_calibrated_hl_test"), None),
         _stat_row("constant_velocity", _col(df, "constant_velocity_hl_test"),
                   PAPER_FIG7["constant_velocity"])])
     a, b = _col(df, "personalized_proposed_hl_test"), _col(df, "general_proposed_hl_test")
@@ -781,7 +779,8 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
                    "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
-            "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3)}
+            "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3),
+            "baselines": baseline_tables(df) if "n_test" in df else pd.DataFrame()}
 
 
 def _f(v: Any, nd: int = 3) -> str:
@@ -848,6 +847,8 @@ def format_tables(result: ProtocolResult) -> str:
         lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
                      f"{_f(r['ll_train'])} | {_f(r['hl_test'])} | {r['n_drivers']} | "
                      f"{_f(r['paper_hl_train'])} | {_f(r['paper_ll_train'])} | {_f(r['paper_hl_test'])} |")
+    if len(t.get("baselines", ())):
+        lines += format_baseline_table(t["baselines"])
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
               "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
@@ -912,6 +913,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cache-dir", default=None, help="feature buffer cache directory")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="write tables.md, rows.csv and weights here")
+    ap.add_argument("--calibrate-mobil", action="store_true",
+                    help="only print the MOBIL calibration grid on the clean training windows")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--calibrate-mobil" in argv:
+        from drivirl_nodes.pipeline import baseline_eval
+        argv.remove("--calibrate-mobil")
+        return baseline_eval.main(argv)
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()

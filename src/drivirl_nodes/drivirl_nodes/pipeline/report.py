@@ -28,7 +28,8 @@ from drivirl_nodes.pipeline.protocol import PAPER_FIG7
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
-FIG7_LABEL = {"personalized": "Personalized", "general": "General", "idm_mobil": "IDM+MOBIL",
+FIG7_LABEL = {"personalized": "Personalized", "general": "General", "idm": "IDM",
+              "idm_mobil": "IDM+MOBIL", "idm_mobil_calibrated": "IDM+MOBIL (cal.)",
               "constant_velocity": "Constant velocity"}
 def _agg():
     import matplotlib
@@ -263,7 +264,8 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
         box = {}
         for col, k in (("personalized_proposed_hl_test", "personalized"),
                        ("general_proposed_hl_test", "general"),
-                       ("idm_mobil_hl_test", "idm_mobil"),
+                       ("idm_hl_test", "idm"), ("idm_mobil_hl_test", "idm_mobil"),
+                       ("idm_mobil_calibrated_hl_test", "idm_mobil_calibrated"),
                        ("constant_velocity_hl_test", "constant_velocity")):
             if col in res.rows:
                 box[k] = res.rows[col].to_numpy(float)
