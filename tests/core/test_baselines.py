@@ -6,7 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.baselines import (baseline_ade, baseline_fde, constant_velocity_prediction,
+from dataclasses import replace
+
+from drivirl_nodes.core.baselines import (baseline_ade, baseline_fde, baseline_outcome,
+                                          constant_velocity_prediction, human_outcome,
                                           idm_mobil_prediction)
 from drivirl_nodes.core.road import Lane, Road, load_road
 from drivirl_nodes.core.types import Scene
@@ -122,3 +125,99 @@ def test_baselines_on_real_i80_scenes(i80_scenes) -> None:
         assert gaps.min() > -0.5
     assert lane_changes >= 1                                 # MOBIL is active on real traffic
     assert np.any(np.abs(cv - im) > 0.1)                     # and the two baselines differ
+
+
+# ---- the calibrated MOBIL: bias, lane kinds, one leader -------------------------------------
+def kinds_road(kinds: tuple[str, ...], length: float = 2000.0) -> Road:
+    """Lane k+1 at y = -k W with the given kinds (lane 1 leftmost)."""
+    return Road("kinds", length, tuple(Lane(k + 1, -k * W, W, 0.0, length, kind)
+                                       for k, kind in enumerate(kinds)))
+
+
+def test_keep_lane_bias_raises_the_bar() -> None:
+    """A slow leader 25 m ahead, free lane to the right: the paper's MOBIL changes at once; a
+    keep-lane bias larger than the incentive keeps the lane, a smaller one does not."""
+    from drivirl_nodes.core.idm import MOBILParams
+    road = make_road(2)
+    sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
+    assert idm_mobil_prediction(sc, road, v0=25.0)[1][-1] == pytest.approx(-W)
+    y_big = idm_mobil_prediction(sc, road, v0=25.0, mobil=MOBILParams(keep_lane_bias=50.0))[1]
+    assert np.all(y_big == 0.0)
+    y_small = idm_mobil_prediction(sc, road, v0=25.0, mobil=MOBILParams(keep_lane_bias=0.1))[1]
+    assert y_small[-1] == pytest.approx(-W)
+
+
+def test_keep_right_bias_picks_the_right_side_of_equal_gaps() -> None:
+    """Free lanes on both sides (equal incentive): the symmetric rule takes the left (first)
+    side; the asymmetric keep-right variant goes right."""
+    from drivirl_nodes.core.idm import MOBILParams
+    road = make_road(3)
+    sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(-W,), nb_v=(12.0,))
+    sc = replace(sc, ego_y=sc.ego_y - W)                   # ego in the middle lane
+    y_sym = idm_mobil_prediction(sc, road, v0=25.0)[1]
+    y_kr = idm_mobil_prediction(sc, road, v0=25.0, mobil=MOBILParams(keep_right_bias=0.1))[1]
+    assert y_sym[-1] == pytest.approx(0.0) and y_kr[-1] == pytest.approx(-2 * W)
+
+
+def test_hov_lane_closed_unless_in_it_and_aux_discouraged() -> None:
+    from drivirl_nodes.core.idm import MOBILParams, load_mobil
+    road = kinds_road(("hov", "main"))
+    sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(-W,), nb_v=(12.0,))
+    sc = replace(sc, ego_y=sc.ego_y - W)                   # ego behind the leader in lane 2
+    paper = baseline_outcome(sc, road, "idm_mobil", v0=25.0)
+    assert paper.lane_change and paper.entered_hov         # the paper's MOBIL takes the HOV lane
+    cal = baseline_outcome(sc, road, "idm_mobil_calibrated", v0=25.0)
+    assert not cal.lane_change and not cal.entered_hov
+    # a driver already in the HOV lane may leave it
+    sc_hov = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
+    out = baseline_outcome(sc_hov, road, "idm_mobil_calibrated", v0=25.0)
+    assert out.lane_change and out.start_kind == "hov" and out.end_kind == "main"
+    # an auxiliary lane costs its bias: a bias above the incentive keeps the ego out of it
+    aux = kinds_road(("main", "auxiliary"))
+    sc_aux = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
+    rules = replace(load_mobil("calibrated"), keep_lane_bias=0.0)
+    assert baseline_outcome(sc_aux, aux, "idm_mobil", v0=25.0, mobil=rules).lane_change
+    assert not baseline_outcome(sc_aux, aux, "idm_mobil", v0=25.0,
+                                mobil=replace(rules, auxiliary_bias=50.0)).lane_change
+    with pytest.raises(ValueError):
+        MOBILParams(keep_lane_bias=-1.0)
+
+
+def test_on_ramp_is_left_never_entered() -> None:
+    from drivirl_nodes.core.idm import load_mobil
+    road = kinds_road(("main", "on_ramp"))
+    # nothing ahead: no incentive, only the ramp-exit bonus moves the ego onto the main lane
+    sc = replace(make_scene(ego_v=20.0), ego_y=make_scene().ego_y - W)
+    rules = replace(load_mobil("calibrated"), keep_lane_bias=0.0)
+    assert baseline_outcome(sc, road, "idm_mobil", v0=25.0, mobil=rules).end_kind == "main"
+    assert not baseline_outcome(sc, road, "idm_mobil", v0=25.0).lane_change   # paper: no bonus
+    # slow leader in the main lane, free ramp lane beside: never into the ramp, either setting
+    sc_main = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
+    for name in ("idm_mobil", "idm_mobil_calibrated"):
+        assert not baseline_outcome(sc_main, road, name, v0=25.0).lane_change
+
+
+def test_one_leader_during_a_change() -> None:
+    """Once the change starts the ego follows the target lane's (free) leader only: it does not
+    brake for the slow leader it leaves (the old rule took the tighter of the two leaders)."""
+    road = make_road(2)
+    sc = make_scene(ego_v=20.0, nb_x0=(130.0,), nb_y=(0.0,), nb_v=(15.0,))
+    x, y = idm_mobil_prediction(sc, road, v0=20.0)
+    assert y[-1] == pytest.approx(-W)
+    v = np.diff(x) / sc.dt_s
+    # step 0 brakes for the old leader (the decision follows the IDM step); from then on the
+    # ego only accelerates back towards v0 = 20 m/s
+    assert np.all(np.diff(v[1:]) >= -1e-9) and v[1:].min() > 19.4
+    x_idm, y_idm = idm_mobil_prediction(sc, road, v0=20.0, lane_changes=False)
+    assert np.all(y_idm == 0.0) and np.diff(x_idm).min() / sc.dt_s < 19.0   # IDM alone brakes
+
+
+def test_lane_change_flag_and_idm_only() -> None:
+    road = make_road(2)
+    sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
+    assert baseline_outcome(sc, road, "idm_mobil", v0=25.0).lane_change
+    assert not baseline_outcome(sc, road, "idm", v0=25.0).lane_change
+    assert not baseline_outcome(sc, road, "constant_velocity").lane_change
+    assert not human_outcome(sc, road).lane_change             # the log stays in lane 1
+    moved = replace(sc, ego_y=np.linspace(0.0, -W, sc.steps + 1))
+    assert human_outcome(moved, road).lane_change

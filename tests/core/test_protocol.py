@@ -63,7 +63,16 @@ def _finite(x) -> bool:
 
 def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     t = paper_run.tables
-    assert set(t) == {"fig7", "table1", "table2", "table3"}
+    assert set(t) == {"fig7", "table1", "table2", "table3", "baselines"}
+    bt = t["baselines"]                     # per source and all: rates of baselines and humans
+    allr = bt[bt["source"] == "all"].set_index("method")
+    assert set(allr.index) >= {"constant_velocity", "idm", "idm_mobil", "idm_mobil_calibrated",
+                               "human"}
+    rows = paper_run.rows
+    assert allr.loc["human", "lane_change_rate"] == pytest.approx(
+        rows["human_lc_test"].sum() / rows["n_test"].sum())
+    assert allr.loc["constant_velocity", "lane_change_rate"] == 0.0
+    assert allr.loc["idm", "lane_change_rate"] == 0.0
     assert list(t["fig7"]["method"]) == ["personalized", "general", "idm", "idm_mobil",
                                           "idm_mobil_calibrated", "constant_velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])

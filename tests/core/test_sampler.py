@@ -6,7 +6,7 @@ import pytest
 
 from drivirl_nodes.core.environment import constant_velocity_scene
 from tests.core.straight_roads import W, five_lanes
-from drivirl_nodes.core.sampler import (SamplingConfig, adjacent_centres, concat_candidates,
+from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates,
                                         human_candidate, poly_eval, quartic_longitudinal,
                                         quintic_lateral, sample_candidates)
 
@@ -63,7 +63,7 @@ def test_33_candidates_in_a_middle_lane_and_their_targets():
 def test_road_edge_drops_unavailable_lane_unless_all_lateral():
     road = five_lanes()
     sc = constant_velocity_scene((100.0, 0.0, 20.0))          # leftmost lane: no left lane
-    assert np.isnan(adjacent_centres(road, 100.0, 0.0)[0])
+    assert np.isnan(road.adjacent_centres(np.array(100.0), np.array(0.0))[0])
     c = sample_candidates(sc, road)
     assert len(c) == 22 and 1 not in c.lateral
     c_all = sample_candidates(sc, road, SamplingConfig(all_lateral=True))

@@ -105,49 +105,39 @@ class Road:
     def adjacent_centres(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) centre y of the drivable lanes next to the nearest drivable lane at (x, y).
 
-        NaN where there is none. Left is +y (REP-103). A neighbour lane counts when its centre
-        is one own-lane width (within 25 %) away and its x range holds x. The one place this rule
-        lives: the sampler, MOBIL, the forecaster and the synthetic traffic all call it.
+        NaN where there is none. Left is +y (REP-103). The sampler's rule: ``lane_neighbours``
+        among the drivable lanes (MOBIL uses all kinds, with its per-kind rules).
+        """
+        _, left, right = self.lane_neighbours(x, y, among=self.drivable)
+        c = self.centres
+        return (np.where(left >= 0, c[np.clip(left, 0, None)], np.nan),
+                np.where(right >= 0, c[np.clip(right, 0, None)], np.nan))
+
+    def lane_neighbours(self, x: np.ndarray, y: np.ndarray, among: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(own, left, right) lane indices at (x, y), -1 where none; the one adjacency rule.
+
+        Only lanes in ``among`` ((L,) bool, default all kinds) whose x range holds x count. own
+        is the nearest of them; a neighbour is one whose centre is one own-lane width (within
+        25 %) to the left (+y) or right.
         """
         x = np.asarray(x, dtype=float)[..., None]
         y = np.asarray(y, dtype=float)[..., None]
         c, w = self.centres, self.widths
-        ok = (x >= self.x_starts) & (x <= self.x_ends) & self.drivable
+        ok = (x >= self.x_starts) & (x <= self.x_ends)
+        if among is not None:
+            ok = ok & np.asarray(among, bool)
         d_own = np.where(ok, np.abs(y - c), np.inf)
-        own = np.argmin(d_own, axis=-1)[..., None]
-        has = np.isfinite(d_own.min(axis=-1))
-        own_c = np.take_along_axis(np.broadcast_to(c, ok.shape), own, axis=-1)
-        own_w = np.take_along_axis(np.broadcast_to(w, ok.shape), own, axis=-1)
-        d = c - own_c
-        left_ok = ok & (np.abs(d - own_w) <= 0.25 * own_w)
-        right_ok = ok & (np.abs(d + own_w) <= 0.25 * own_w)
-        left = np.where(left_ok, c, -np.inf).max(axis=-1)
-        right = np.where(right_ok, c, np.inf).min(axis=-1)
-        return (np.where(has & np.isfinite(left), left, np.nan),
-                np.where(has & np.isfinite(right), right, np.nan))
-
-
-    def lane_neighbours(self, x: np.ndarray, y: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(own, left, right) lane indices at (x, y), -1 where none, over lanes of every kind.
-
-        own is the nearest lane whose x range holds x (``lane_index``); a neighbour is a lane
-        whose x range holds x and whose centre is one own-lane width (within 25 %) to the left
-        (+y) or right. MOBIL applies its per-kind rules on top (a vehicle on an on-ramp sees
-        the lane next to it, not the one beyond).
-        """
-        own = self.lane_index(x, y)
-        x = np.asarray(x, dtype=float)[..., None]
-        c, w = self.centres, self.widths
-        in_x = (x >= self.x_starts) & (x <= self.x_ends)
+        own = np.where(np.isfinite(d_own.min(axis=-1)), np.argmin(d_own, axis=-1), -1)
         oi = np.clip(own, 0, None)
         d = c - c[oi][..., None]
-        tol = 0.25 * w[oi][..., None]
+        w_own = w[oi][..., None]
         out = []
         for sign in (1.0, -1.0):
-            ok = in_x & (np.abs(d - sign * w[oi][..., None]) <= tol) & (own >= 0)[..., None]
-            dist = np.where(ok, np.abs(d - sign * w[oi][..., None]), np.inf)
-            out.append(np.where(ok.any(axis=-1), np.argmin(dist, axis=-1), -1))
+            off = np.abs(d - sign * w_own)
+            hit = ok & (off <= 0.25 * w_own) & (own >= 0)[..., None]
+            out.append(np.where(hit.any(axis=-1), np.argmin(np.where(hit, off, np.inf), axis=-1),
+                                -1))
         return own, out[0], out[1]
 
 

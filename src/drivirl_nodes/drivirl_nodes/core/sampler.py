@@ -190,18 +190,12 @@ def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
     return np.unique(v) if config.dedupe_speeds else np.sort(v)
 
 
-def adjacent_centres(road: Road, x: float, y: float) -> tuple[float, float]:
-    """(left, right) centre y [m] of the drivable lanes next to the ego, NaN if none (Road rule)."""
-    left, right = road.adjacent_centres(np.array(float(x)), np.array(float(y)))
-    return float(left), float(right)
-
-
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
                     ) -> tuple[np.ndarray, np.ndarray]:
     """(targets y [m], decisions int8) in the order left, keep, right; unavailable lanes dropped
     unless ``all_lateral`` (then own centre +/- own width, as the reference)."""
     x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
-    left, right = adjacent_centres(road, x0, y0)
+    left, right = (float(c) for c in road.adjacent_centres(np.array(x0), np.array(y0)))
     if config.all_lateral:
         idx = int(road.lane_index(np.array(x0), np.array(y0)))
         c = road.centres[idx] if idx >= 0 else y0

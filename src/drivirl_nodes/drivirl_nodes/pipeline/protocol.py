@@ -741,8 +741,14 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
     ok = np.isfinite(a) & np.isfinite(b)
     tt = paired_t_test(a, b) if ok.sum() >= 2 else {"t": np.nan, "p": np.nan, "n": int(ok.sum()),
                                                      "mean_diff": np.nan}
-    f7["t_vs_general"] = [tt["t"], np.nan, np.nan, np.nan]
-    f7["p_vs_general"] = [tt["p"], np.nan, np.nan, np.nan]
+    pad = [np.nan] * (len(f7) - 1)
+    f7["t_vs_general"] = [tt["t"], *pad]
+    f7["p_vs_general"] = [tt["p"], *pad]
+    cv = _col(df, "constant_velocity_hl_test")
+    with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
+        f7["p_vs_cv"] = [paired_t_test(_col(df, f"{m}_hl_test"), cv)["p"]
+                         if m.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
+                         for m in f7["method"]]
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
@@ -822,10 +828,12 @@ def format_tables(result: ProtocolResult) -> str:
                      + f"; test scenes sharing a frame with a training scene: "
                      f"{int(rows['test_overlapping_train'].sum())} of {int(rows['n_test'].sum())}.")
     lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver means)",
-              "", "| method | drivers | mean | std | 95% CI | paper mean |", "|---|---|---|---|---|---|"]
+              "", "| method | drivers | mean | std | 95% CI | p vs CV (paired) | paper mean |",
+              "|---|---|---|---|---|---|---|"]
     for _, r in t["fig7"].iterrows():
         lines.append(f"| {r['method']} | {r['n_drivers']} | {_f(r['mean'])} | {_f(r['std'])} | "
-                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {_f(r['paper'])} |")
+                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {_f(r.get('p_vs_cv'), 4)} | "
+                     f"{_f(r['paper'])} |")
     f0 = t["fig7"].iloc[0]
     lines.append(f"\nPaired t-test personalized vs general: t = {_f(f0['t_vs_general'], 2)}, "
                  f"p = {_f(f0['p_vs_general'], 4)} (paper: p < 0.001).")
