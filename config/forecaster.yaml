@@ -8,4 +8,5 @@
     horizon_s: 5.0           # forecast horizon; dt is the 0.1 s grid
     neighbour_range_m: 50.0  # forecast the vehicles within this longitudinal distance of the ego
     v0_mps: 0.0              # IDM desired speed; 0 = each vehicle's current speed
+    mobil: paper             # config/mobil.yaml setting: paper | calibrated (lane rules, bias)
     location: ""             # road description if no /road is published ("" = from /road)

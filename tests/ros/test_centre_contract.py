@@ -31,3 +31,22 @@ def test_replayed_i80_positions_are_centres(tmp_path, i80_path):
     b, a = np.polyfit(length, d, 1)
     assert abs(b - 0.5) < 0.01 and abs(a) < 0.05
     assert np.median(np.abs(d - length / 2)) < 0.05
+
+
+def test_lane_kinds_travel_in_road_description():
+    """RoadDescription.kind carries 'hov' (a string per band, no .msg change): the reading side
+    (forecaster) applies the HOV rule to the road it receives."""
+    from drivirl_nodes.core.forecasting import mobil_targets
+    from drivirl_nodes.core.idm import load_mobil
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.io import conversions as cv
+
+    road = load_road("i-80")
+    back = cv.road_from_msg(cv.road_to_msg(road))
+    assert list(back.kinds) == list(road.kinds) and back.kinds[0] == "hov"
+    y2 = road.centres[1]                                    # a driver in lane 2
+    left, right, _ = mobil_targets(back, np.array([100.0]), np.array([y2]),
+                                   load_mobil("calibrated"))
+    assert np.isnan(left[0]) and right[0] == pytest.approx(road.centres[2])
+    left_p, _, _ = mobil_targets(back, np.array([100.0]), np.array([y2]), load_mobil("paper"))
+    assert left_p[0] == pytest.approx(road.centres[0])      # the paper's MOBIL: lane 1 open

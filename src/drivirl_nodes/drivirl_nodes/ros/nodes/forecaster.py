@@ -7,7 +7,8 @@ baseline parameters, the ego taking part at constant velocity; or constant veloc
 Stale / out-of-order snapshots are ignored with a warning.
 
 Parameters (config/forecaster.yaml): ego_ids ([0] = none), model (idm_mobil |
-constant_velocity), period_s, horizon_s, neighbour_range_m, v0_mps (0 = each vehicle's own speed).
+constant_velocity), period_s, horizon_s, neighbour_range_m, v0_mps (0 = each vehicle's own speed),
+mobil (paper | calibrated: the setting of config/mobil.yaml).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from rclpy.node import Node
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
 from drivirl_nodes.ros.nodes import common
@@ -38,6 +40,7 @@ class ForecasterNode(Node):
         self.horizon_s = float(p("horizon_s", 5.0).value)
         self.range_m = float(p("neighbour_range_m", 50.0).value)
         self.v0_mps = float(p("v0_mps", 0.0).value)
+        self.mobil = load_mobil(str(p("mobil", "paper").value))    # config/mobil.yaml setting
         location = str(p("location", "").value)
         if self.model not in MODELS:
             raise ConfigError(f"unknown forecast model {self.model!r} (one of {MODELS})",
@@ -82,7 +85,9 @@ class ForecasterNode(Node):
             if not online.ego_in_snapshot(snap, ego):
                 continue
             t0 = time.perf_counter()
-            kw = {"v0": self.v0_mps} if (self.model == "idm_mobil" and self.v0_mps > 0) else {}
+            kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
+            if self.model == "idm_mobil" and self.v0_mps > 0:
+                kw["v0"] = self.v0_mps
             sc = online.forecast_neighbours(snap, ego, self.road, self.model, self.range_m,
                                             self.steps, **kw)
             out = cv.forecast_to_msg(snap.t_s, ego, self.model, DT_S, sc.neighbour_ids,
