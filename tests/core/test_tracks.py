@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 from scipy.signal import savgol_filter
 
+from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.tracks import (FT_TO_M, HEADING_MAX_RAD, PASS_ID_OFFSET, _savgol_runs,
                                        clean_tracks, load_tracks, tracks_from_arrays)
@@ -27,6 +28,12 @@ def tracks(i80_path: Path) -> TrackSet:
 @pytest.fixture(scope="module")
 def unsmoothed(raw: pd.DataFrame) -> TrackSet:
     return clean_tracks(raw, "i-80", smooth=False)
+
+
+@pytest.fixture(scope="module")
+def unsmoothed_front(raw: pd.DataFrame) -> TrackSet:
+    """The I-80 minute read as raw NGSIM (Local_Y = front centre), whatever the check says."""
+    return clean_tracks(raw, "i-80", smooth=False, reference_point="front")
 
 
 HALF_M = 7.5 * FT_TO_M      # half the default record length: front centre -> centre along x
@@ -78,17 +85,48 @@ def test_resampling_reproduces_samples(unsmoothed: TrackSet, raw: pd.DataFrame) 
                         "x": unsmoothed.x, "y": unsmoothed.y, "lane": unsmoothed.lane})
     both = raw.merge(got, on=["Vehicle_ID", "Global_Time"])
     assert len(both) == len(raw)  # every raw 2 Hz sample time is on the grid
-    # NGSIM gives the front centre; the TrackSet holds the centre, L/2 back along the heading
-    half = both["Vehicle_ID"].map(pd.Series(unsmoothed.length, unsmoothed.vehicle_id)
-                                  .groupby(level=0).first()) / 2
+    # this re-processed file's Local_Y is the centre (see test_i80_reference_point_is_centre)
+    assert unsmoothed.meta["reference_point"] == "centre"
+    assert np.abs(both["x"] - both["Local_Y"] * FT_TO_M).max() < 1e-6
+    assert np.abs(both["y"] + both["Local_X"] * FT_TO_M).max() < 1e-6
+    assert (both["lane"] == both["Lane_ID"]).all()
+    # 2 Hz -> 10 Hz: about five grid samples per raw sample
+    assert 4.5 < len(unsmoothed) / len(raw) < 5.0
+
+
+def test_i80_reference_point_is_centre(unsmoothed: TrackSet, raw: pd.DataFrame) -> None:
+    """Read as front bumpers, trucks of this smoothed I-80 file overlap their leaders by up to
+    3 m (23 of 1087 same-lane pairs); read as centres no pair overlaps: 'auto' keeps centres."""
+    m = unsmoothed.meta
+    assert m["reference_asked"] == "auto" and m["leader_pairs"] > 1000
+    assert m["overlaps_if_front"] > 0.01 * m["leader_pairs"] and m["overlaps_if_centre"] == 0
+    # by hand: the worst pair under the front reading
+    ego = raw[raw["Preceding"] > 0]
+    lead = raw[["Vehicle_ID", "Global_Time", "Local_Y", "v_Length", "Lane_ID"]].rename(
+        columns={"Vehicle_ID": "Preceding"})
+    pm = ego.merge(lead, on=["Preceding", "Global_Time"], suffixes=("", "_l"))
+    pm = pm[pm["Lane_ID"] == pm["Lane_ID_l"]]
+    gap_front_ft = pm["Local_Y_l"] - pm["v_Length_l"] - pm["Local_Y"]
+    assert gap_front_ft.min() < -9.0
+    assert (pm["Local_Y_l"] - (pm["v_Length_l"] + pm["v_Length"]) / 2 - pm["Local_Y"]).min() > 4.0
+    with pytest.raises(DataError, match="reference_point"):
+        clean_tracks(raw, "i-80", reference_point="rear")
+
+
+def test_front_reading_moves_half_a_length_back(unsmoothed_front: TrackSet,
+                                                 raw: pd.DataFrame) -> None:
+    """reference_point='front' (raw NGSIM): the centre is L/2 behind Local_Y along the heading."""
+    ts = unsmoothed_front
+    assert ts.meta["reference_point"] == "front"
+    got = pd.DataFrame({"Vehicle_ID": ts.vehicle_id, "Global_Time": _time_ms(ts),
+                        "x": ts.x, "y": ts.y, "L": ts.length})
+    both = raw.merge(got, on=["Vehicle_ID", "Global_Time"])
+    half = both["L"] / 2
     dx = both["Local_Y"] * FT_TO_M - both["x"]
     dy = -both["Local_X"] * FT_TO_M - both["y"]
     assert np.allclose(np.hypot(dx, dy), half, atol=1e-6)        # exactly L/2 away
     assert (dx >= half * np.cos(HEADING_MAX_RAD) - 1e-9).all()    # and behind it
     assert np.median(np.abs(dy)) < 0.05                           # headings are small on I-80
-    assert (both["lane"] == both["Lane_ID"]).all()
-    # 2 Hz -> 10 Hz: about five grid samples per raw sample
-    assert 4.5 < len(unsmoothed) / len(raw) < 5.0
 
 
 def test_units_and_frame(unsmoothed: TrackSet, raw: pd.DataFrame) -> None:
@@ -272,7 +310,8 @@ def test_savgol_runs_equals_scipy_for_many_lengths() -> None:
             assert np.allclose(out[s:s + n], ref, atol=1e-9)
 
 
-def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, raw: pd.DataFrame) -> None:
+def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, unsmoothed_front: TrackSet,
+                                            raw: pd.DataFrame) -> None:
     """Runs sharing a sampling pattern are splined together; the result is scipy's per run."""
     from scipy.interpolate import PchipInterpolator
 
@@ -282,11 +321,13 @@ def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, raw: pd.DataFr
         ts = (rec["Global_Time"].to_numpy() - rec["Global_Time"].iloc[0]) / 1000.0
         tq = (_time_ms(unsmoothed)[r] - rec["Global_Time"].iloc[0]) / 1000.0
         sp = PchipInterpolator(ts, rec["Local_Y"].to_numpy() * FT_TO_M)
+        assert np.allclose(unsmoothed.x[r], sp(tq), atol=1e-9)
+        assert np.allclose(unsmoothed.vx[r], sp.derivative()(tq), atol=1e-9)
+        # read as front centres: the spline is exactly L/2 ahead of the centre
+        fr = unsmoothed_front
         sp_y = PchipInterpolator(ts, -rec["Local_X"].to_numpy() * FT_TO_M)
-        # the splined front centre is exactly L/2 ahead of the centre, within the heading clip
-        d = np.hypot(sp(tq) - unsmoothed.x[r], sp_y(tq) - unsmoothed.y[r])
-        assert np.allclose(d, unsmoothed.length[r] / 2, atol=1e-9)
-        assert (sp(tq) - unsmoothed.x[r] >= d * np.cos(HEADING_MAX_RAD) - 1e-9).all()
+        d = np.hypot(sp(tq) - fr.x[r], sp_y(tq) - fr.y[r])
+        assert np.allclose(d, fr.length[r] / 2, atol=1e-9)
     # an irregularly sampled run next to regular ones
     t_irr = 6_000_000 + np.array([0, 300, 700, 1200, 1300, 2000, 2900])
     y_irr = np.array([0, 9, 22, 40, 44, 70, 101], float)

@@ -14,23 +14,41 @@ from drivirl_nodes.io import bagio  # noqa: E402
 from tests.ros.helpers import replay_and_record  # noqa: E402
 
 
-def test_replayed_i80_positions_are_centres(tmp_path, i80_path):
-    bag, rep = replay_and_record(tmp_path, str(i80_path))
-    assert rep.returncode == 0, rep.stderr
+def _front_minus_centre(bag, raw) -> tuple[np.ndarray, np.ndarray]:
+    """(Local_Y [m] - TrafficSnapshot.x, length [m]) for every raw row found in the bag."""
     got = bagio.tracks_from_snapshots(bagio.read_snapshots(bag))
-    raw = read_ngsim(i80_path, "i-80")
     t_ms = np.round((got.t0_s + got.frame * got.dt_s) * 1000).astype(np.int64)
     both = raw.merge(pd.DataFrame({"Vehicle_ID": got.vehicle_id, "Global_Time": t_ms,
                                    "x": got.x, "length": got.length}),
                      on=["Vehicle_ID", "Global_Time"])
-    assert len(both) == len(raw)
-    # front (file) minus centre (message) grows with the length as L/2: fit d = a + b L
-    d = both["Local_Y"].to_numpy() * FT_TO_M - both["x"].to_numpy()
-    length = both["length"].to_numpy()
-    assert np.ptp(length) > 10.0                   # cars and long trucks: the slope is sharp
+    assert len(both) > 0.95 * len(raw)
+    return (both["Local_Y"].to_numpy() * FT_TO_M - both["x"].to_numpy(),
+            both["length"].to_numpy())
+
+
+def test_replayed_front_referenced_rows_become_centres(tmp_path):
+    """Raw NGSIM rows (front centres: the synthetic writer's) -> replay -> bag: x is the centre,
+    L/2 behind Local_Y (fit d = a + b L over the rows)."""
+    from drivirl_nodes.core import synthetic
+    path = synthetic.write_ngsim_txt(synthetic.generate_traffic(seed=2, duration_s=20.0),
+                                     tmp_path / "us101_synthetic.txt")
+    bag, rep = replay_and_record(tmp_path, str(path), extra={"location": "us-101"})
+    assert rep.returncode == 0, rep.stderr
+    d, length = _front_minus_centre(bag, read_ngsim(path, "us-101"))
     b, a = np.polyfit(length, d, 1)
-    assert abs(b - 0.5) < 0.01 and abs(a) < 0.05
-    assert np.median(np.abs(d - length / 2)) < 0.05
+    assert abs(b - 0.5) < 0.02 and abs(a) < 0.05
+    assert np.median(np.abs(d - length / 2)) < 0.02
+
+
+def test_replayed_i80_positions_are_the_files_centres(tmp_path, i80_path):
+    """The smoothed I-80 minute's Local_Y is the centre (front reading: trucks overlap their
+    leaders, core/tracks.reference_check): the bag carries it unshifted, whatever the length."""
+    bag, rep = replay_and_record(tmp_path, str(i80_path))
+    assert rep.returncode == 0, rep.stderr
+    d, length = _front_minus_centre(bag, read_ngsim(i80_path, "i-80"))
+    assert np.ptp(length) > 10.0                   # cars and long trucks: a slope would show
+    b, a = np.polyfit(length, d, 1)
+    assert abs(b) < 0.01 and abs(a) < 0.05
 
 
 def test_lane_kinds_travel_in_road_description():

@@ -11,7 +11,11 @@ Pipeline (``clean_tracks``):
 4. resampling of every contiguous run (no gap > 1 s) onto multiples of 100 ms of Global_Time
    with a PCHIP spline (exact at the samples; never across gaps);
 5. front centre -> vehicle centre, half a length back along the heading (the TrackSet and
-   TrafficSnapshot contract: x, y are the centre; CommonRoad positions already are);
+   TrafficSnapshot contract: x, y are the centre; CommonRoad positions already are). Raw NGSIM
+   gives the front centre; re-processed files may not: ``reference_point='auto'`` (default)
+   checks the file's own same-lane leader pairs (Preceding, same Global_Time) and keeps the
+   positions as centres when the front reading makes boxes overlap and the centre reading does
+   not (``reference_check``); the decision and both overlap counts go to ``meta``;
 6. Savitzky-Golay smoothing of x and y per run (2 s = 21 samples, order 3), with vx, vy, ax, ay
    from the filter's derivatives, so positions, velocities and accelerations are consistent.
 
@@ -40,6 +44,9 @@ PASS_ID_OFFSET = 100_000    # vehicle_id = id + PASS_ID_OFFSET * k for the k-th 
 MIN_RUN_SAMPLES = 5         # shorter runs are dropped (SG order 3 needs >= 5 samples)
 HEADING_FULL_SPEED = 2.0    # m/s; below it the heading fades to the road direction (noise)
 HEADING_MAX_RAD = 0.3       # clip of the heading used for the front -> centre shift
+REFERENCE_POINTS = ("auto", "front", "centre")
+OVERLAP_TOL_M = 0.3         # a same-lane leader pair overlaps when its gap is below -this
+OVERLAP_SHARE = 0.005       # 'auto': the front reading is refuted above this share of pairs
 
 _NEEDED = ("Vehicle_ID", "Global_Time", "Local_X", "Local_Y", "v_Length", "v_Width", "Lane_ID")
 
@@ -265,6 +272,39 @@ def reference_heading(vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
                    HEADING_MAX_RAD)
 
 
+def reference_check(raw: pd.DataFrame) -> dict:
+    """Same-lane leader pairs of the file (Preceding at the same Global_Time) and how many of
+    them overlap by more than OVERLAP_TOL_M when Local_Y is read as the front centre
+    (gap = dY - L_lead) or as the centre (gap = dY - (L_lead + L_ego) / 2)."""
+    cols = ["Vehicle_ID", "Global_Time", "Local_Y", "v_Length", "Lane_ID"]
+    if "Preceding" not in raw.columns:
+        return {"pairs": 0, "overlaps_front": 0, "overlaps_centre": 0}
+    ego = raw.loc[raw["Preceding"] > 0, cols + ["Preceding"]]
+    lead = raw[cols].rename(columns={"Vehicle_ID": "Preceding"})
+    m = ego.merge(lead, on=["Preceding", "Global_Time"], suffixes=("", "_lead"))
+    m = m[m["Lane_ID"] == m["Lane_ID_lead"]]
+    dy = (m["Local_Y_lead"] - m["Local_Y"]).to_numpy(float) * FT_TO_M
+    l_lead = m["v_Length_lead"].to_numpy(float) * FT_TO_M
+    l_ego = m["v_Length"].to_numpy(float) * FT_TO_M
+    return {"pairs": int(len(m)),
+            "overlaps_front": int(np.sum(dy - l_lead < -OVERLAP_TOL_M)),
+            "overlaps_centre": int(np.sum(dy - 0.5 * (l_lead + l_ego) < -OVERLAP_TOL_M))}
+
+
+def choose_reference(check: dict, reference_point: str) -> str:
+    """'front' or 'centre': as asked, or for 'auto' front (the NGSIM definition) unless the
+    file's own leader pairs refute it (overlaps above OVERLAP_SHARE, the centre reading none)."""
+    if reference_point not in REFERENCE_POINTS:
+        raise DataError(f"reference_point must be one of {', '.join(REFERENCE_POINTS)}, "
+                        f"not {reference_point!r}", column="reference_point")
+    if reference_point != "auto":
+        return reference_point
+    n = check["pairs"]
+    refuted = n > 0 and check["overlaps_front"] > OVERLAP_SHARE * n \
+        and check["overlaps_centre"] == 0
+    return "centre" if refuted else "front"
+
+
 def front_to_centre(x: np.ndarray, y: np.ndarray, length: np.ndarray, starts: np.ndarray,
                     ends: np.ndarray, smoothing_window_s: float = 2.0,
                     smoothing_order: int = 3, dt_s: float = DT_S
@@ -300,13 +340,15 @@ def _nan_check(raw: pd.DataFrame, source: str) -> None:
 
 def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
                  smoothing_window_s: float = 2.0, smoothing_order: int = 3,
-                 synthetic: bool = False, smooth: bool = True) -> TrackSet:
+                 synthetic: bool = False, smooth: bool = True,
+                 reference_point: str = "auto") -> TrackSet:
     """Clean raw NGSIM records (``read_ngsim`` output, NGSIM units) into a smoothed TrackSet.
 
     See the module docstring for the steps. ``smooth=False`` stops after the PCHIP resampling
     (velocities then from the spline's derivative; central differences for runs already on the
     10 Hz grid), which reproduces the raw samples that lie on the grid. ``meta`` counts raw
-    rows, dropped duplicates, reused-id passes and runs. Vehicle ids must stay below
+    rows, dropped duplicates, reused-id passes and runs, and the reference point of Local_Y
+    (``reference_point``: 'front', 'centre' or 'auto', see the module doc). Ids must stay below
     ``PASS_ID_OFFSET`` (NGSIM ids do) for the pass ids to be unique.
     """
     source = source or str(raw.attrs.get("source", ""))
@@ -400,10 +442,13 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     if g_t.shape[0] == 0:
         raise DataError("no track has enough samples for the 0.1 s grid (empty window)",
                         path=source or None)
-    gx, gy, dsx, dsy = front_to_centre(gx, gy, g_len, g_starts, g_ends, smoothing_window_s,
-                                       smoothing_order, GRID_MS / 1000.0)
-    if not smooth:
-        gvx, gvy = gvx - dsx, gvy - dsy
+    check = reference_check(raw)
+    reference = choose_reference(check, reference_point)
+    if reference == "front":
+        gx, gy, dsx, dsy = front_to_centre(gx, gy, g_len, g_starts, g_ends, smoothing_window_s,
+                                           smoothing_order, GRID_MS / 1000.0)
+        if not smooth:
+            gvx, gvy = gvx - dsx, gvy - dsy
     t0_ms = int(g_t.min())
     frame = (g_t - t0_ms) // GRID_MS
     n_passes = int(new_pass.sum())
@@ -413,7 +458,9 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
         "reused_id_passes": n_passes - int(new_vid.sum()),
         "raw_runs": int(r_starts.shape[0]), "raw_runs_dropped_short": int((~usable).sum()),
         "runs_interpolated": int((~direct).sum()), "t0_ms": t0_ms,
-        "reference_point": "centre (NGSIM front centre moved L/2 back along the heading)",
+        "reference_point": reference, "reference_asked": reference_point,
+        "leader_pairs": check["pairs"], "overlaps_if_front": check["overlaps_front"],
+        "overlaps_if_centre": check["overlaps_centre"],
     }
     ts = tracks_from_arrays(location, t0_ms / 1000.0, frame, pass_vid[r_starts][g_run], gx, gy,
                             g_len, g_wid, lane=g_lane,

@@ -71,6 +71,7 @@ VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
                 "no_reactive": "no_reactive", "forecast": "forecast"}
 BASELINES = BASELINE_NAMES
+REFERENCE_META = ("reference_point", "leader_pairs", "overlaps_if_front", "overlaps_if_centre")
 CACHE_VERSION = "protocol-buffer-v1"
 
 # the paper's published numbers (reference-method.md §7)
@@ -704,7 +705,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         rows=df, general=general, personalized=personalized, tables={}, buffers=buffers,
         baselines=baselines, config=config, variants=variants,
         sources=[{"location": t.location, "source": t.source, "n_vehicles": int(len(t.vehicle_ids())),
-                  "synthetic": bool(t.synthetic)} for t, _ in sources],
+                  "synthetic": bool(t.synthetic),
+                  **{k: t.meta[k] for k in REFERENCE_META if k in t.meta}} for t, _ in sources],
         pool=pool_n)
     result.tables = make_tables(df, variants)
     n_pool = sum(1 for r in results if r["role"] == "pool")
@@ -827,6 +829,12 @@ def format_tables(result: ProtocolResult) -> str:
                      + ", ".join(f"{k} {v}" for k, v in drop.items())
                      + f"; test scenes sharing a frame with a training scene: "
                      f"{int(rows['test_overlapping_train'].sum())} of {int(rows['n_test'].sum())}.")
+    for src in result.sources:
+        if "reference_point" in src:
+            lines.append(f"Positions of {Path(src['source']).name}: Local_Y read as the "
+                         f"{src['reference_point']} (same-lane leader pairs overlapping if read "
+                         f"as front: {src['overlaps_if_front']} of {src['leader_pairs']}, as "
+                         f"centre: {src['overlaps_if_centre']}); TrafficSnapshot x = centre.")
     lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver means)",
               "", "| method | drivers | mean | std | 95% CI | p vs CV (paired) | paper mean |",
               "|---|---|---|---|---|---|---|"]
