@@ -12,10 +12,12 @@
 #   NGSIM freeways); keep_lane_bias and keep_right_bias fitted so that the baseline's rate of
 #   5 s windows with a lane change matches the humans' on the clean protocol's TRAINING windows
 #   of I-80 and CommonRoad (never test): `python3 ros2_ws/drivirl.py protocol --calibrate-mobil`
-#   prints the grid; the numbers below are its choice. Run of 2026-12-15 (after the centre fix):
-#   242 training windows (I-80 216, CommonRoad 26), humans change lane in 4.1 %; bias 0 -> 12.4 %,
-#   0.6 -> 7.0 %, 1.0 -> 5.8 %, 1.5 -> 4.1 % (chosen), 2.0 -> 3.3 %; keep-right 0.3 moved the
-#   rate by < 0.5 points (not needed: US freeways allow passing on both sides).
+#   prints the grid; the numbers below are its choice. Run of 2026-12-15 (positions as centres,
+#   I-80 file read as centres, see README): 242 training windows (I-80 216, CommonRoad 26),
+#   humans change lane in 4.1 % of them; keep-lane bias 0 -> 11.6 %, 0.6 -> 6.2 %,
+#   1.0 -> 5.0 %, 1.5 -> 3.3 %, 1.5 with keep-right 0.3 -> 3.7 % (chosen, closest; 0.3 is also
+#   Kesting et al.'s Delta a_bias), 2.0 -> 2.9 %. Per source with the choice: I-80 3.2 % vs
+#   humans 3.2 %, CommonRoad 7.7 % vs 11.5 %.
 # Note: with IDM the free-road term 1 - (v/v0)^4 appears in a_old and a_new alike, so the
 #   desired speed cancels in the incentive except where IDM's output clip binds.
 paper:
@@ -33,7 +35,7 @@ calibrated:
   a_threshold: 0.2
   b_safe: 2.0
   keep_lane_bias: 1.5
-  keep_right_bias: 0.0
+  keep_right_bias: 0.3
   desired_speed_mps: 29.06
   lane_rules: true
   auxiliary_bias: 0.5
