@@ -96,7 +96,7 @@ def test_resampling_reproduces_samples(unsmoothed: TrackSet, raw: pd.DataFrame) 
 
 def test_i80_reference_point_is_centre(unsmoothed: TrackSet, raw: pd.DataFrame) -> None:
     """Read as front bumpers, trucks of this smoothed I-80 file overlap their leaders by up to
-    3 m (23 of 1087 same-lane pairs); read as centres no pair overlaps: 'auto' keeps centres."""
+    3 m (22 of 1087 same-lane pairs by > 0.3 m); read as centres none: 'auto' keeps centres."""
     m = unsmoothed.meta
     assert m["reference_asked"] == "auto" and m["leader_pairs"] > 1000
     assert m["overlaps_if_front"] > 0.01 * m["leader_pairs"] and m["overlaps_if_centre"] == 0
