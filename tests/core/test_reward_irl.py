@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -218,10 +217,7 @@ def test_known_reward_recovery_synthetic(synthetic, include_human) -> None:
     (F, _, Fh, fde), test = synthetic
     buf = buffer_with_human(F, Fh, fde)
     cfg = IRLConfig(include_human_in_partition=include_human)
-    t0 = time.perf_counter()
-    w, hist = fit_maxent(buf, cfg, driver_id="synthetic")
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 1.0                                        # the fit takes milliseconds
+    w, hist = fit_maxent(buf, cfg, driver_id="synthetic")   # its time: bench_irl_fit
     # recovered direction of the reward (collision is fixed, compare the free weights)
     theta_raw = w.weights / w.feature_scales * RAW_SCALE      # back on the generator's scale
     cos = cosine(theta_raw[FREE], THETA_TRUE[FREE])

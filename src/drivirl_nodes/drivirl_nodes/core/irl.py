@@ -1,16 +1,19 @@
-"""Maximum-entropy IRL with Adam on a cached feature buffer (paper Sec. III-C, Eq. 3-5).
+"""Maximum-entropy IRL on a cached feature buffer (paper Sec. III-C, Eq. 3-5).
 
 For scene s with entries j (candidates, plus the human entry h_s when it is part of the partition),
 P_s(j) = exp(theta . f_sj) / sum_j' exp(theta . f_sj') on normalized features. The objective
-sum_s [theta . f_sh - logsumexp_j theta . f_sj] - l2 |theta|^2 is ascended with full-batch Adam;
-its gradient is sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
+sum_s [theta . f_sh - logsumexp_j theta . f_sj] - l2 |theta|^2 is concave (a conditional logit
+with a ridge): the paper ascends it with 200 full-batch Adam epochs, the exact fit maximizes it
+with L-BFGS-B to a gradient tolerance; an optional Gaussian prior (shrinkage towards the
+general weights) adds -strength |theta - prior|^2. Its gradient is sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
 scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
 and the optimizer state, so they stay exactly fixed (P17). Everything is vectorized over scenes
 and entries: one epoch is a few (S, M, K) array operations.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -21,9 +24,27 @@ from .metrics import human_likeness
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
 
-@dataclass
+class Optimizer(str, Enum):
+    """How the (convex) objective is maximized."""
+
+    ADAM = "adam"        # the paper's fixed schedule: full-batch Adam, ``epochs`` steps
+    LBFGS = "lbfgs"      # the exact fit: L-BFGS-B with the analytic gradient, to ``tol``
+
+
+class GradientScale(str, Enum):
+    """Log-likelihood summed over scenes (the reference, P18) or averaged."""
+
+    SUM = "sum"
+    MEAN = "mean"
+
+
+@dataclass(frozen=True)
 class IRLConfig:
-    """Hyper-parameters of the max-ent fit (paper: lr 0.05, lambda 0.01, 200 epochs)."""
+    """Hyper-parameters of the max-ent fit (paper: Adam, lr 0.05, lambda 0.01, 200 epochs).
+
+    fixed: (feature name, weight) pairs held exactly (collision = -10, P17); a dict is accepted
+    and stored as sorted pairs. tol / max_iter apply to the L-BFGS fit only.
+    """
 
     lr: float = 0.05
     beta1: float = 0.9
@@ -33,10 +54,29 @@ class IRLConfig:
     epochs: int = 200
     init_std: float = 0.05
     seed: int = 0
-    fixed: dict = field(default_factory=lambda: {"collision": -10.0})
+    fixed: tuple[tuple[str, float], ...] = (("collision", -10.0),)
     include_human_in_partition: bool = True   # reference: the human is one of the M = 31 entries
-    gradient: str = "sum"                     # 'sum' (reference, P18) or 'mean' over scenes
+    gradient: GradientScale = GradientScale.SUM
     hl_k: int = 3                             # human likeness = min FDE over the top k
+    optimizer: Optimizer = Optimizer.ADAM
+    tol: float = 1e-8                         # L-BFGS: projected-gradient tolerance
+    max_iter: int = 5000
+
+    def __post_init__(self) -> None:
+        fixed = self.fixed.items() if isinstance(self.fixed, Mapping) else (self.fixed or ())
+        object.__setattr__(self, "fixed", tuple(sorted((str(k), float(v)) for k, v in fixed)))
+        for name, enum in (("gradient", GradientScale), ("optimizer", Optimizer)):
+            try:
+                object.__setattr__(self, name, enum(getattr(self, name)))
+            except ValueError:
+                raise ValueError(f"{name} must be one of {[e.value for e in enum]}, "
+                                 f"not {getattr(self, name)!r}") from None
+        if self.l2 < 0 or self.epochs < 0 or self.tol <= 0 or self.max_iter < 1:
+            raise ValueError("l2 >= 0, epochs >= 0, tol > 0 and max_iter >= 1 are required")
+
+    @property
+    def fixed_weights(self) -> dict[str, float]:
+        return dict(self.fixed)
 
 
 @dataclass
@@ -145,74 +185,160 @@ def _scene_stats(Fn: np.ndarray, theta: np.ndarray, pm: np.ndarray, hidx: np.nda
     return r, P, E, fh, ll
 
 
-def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
-               scales: np.ndarray | None = None,
-               driver_id: str = "general") -> tuple[RewardWeights, dict]:
-    """Fit linear reward weights to the human entries of ``buffer``; returns (weights, history).
+@dataclass(frozen=True)
+class Prior:
+    """Gaussian prior N(weights, 1 / (2 strength)) on the free weights (shrinkage IRL): the
+    objective gains -strength |theta - weights|^2; strength 0 is no prior."""
 
-    history: arrays per epoch (before that epoch's update) 'log_likelihood' (mean log P(human)),
-    'feature_difference' (|mean f_h - mean E[f]|_2, normalized features), 'human_likeness'
-    (mean train HL over the partition entries), 'objective', 'theta' (E, K); plus 'final' with
-    the same quantities at the returned weights.
-    """
-    if np.any(buffer.human_index < 0):
-        raise ValueError("every training scene needs a human entry (human_index >= 0)")
+    weights: np.ndarray
+    strength: float
+
+
+@dataclass
+class _Problem:
+    """The normalized buffer and everything the objective needs, built once per fit."""
+
+    Fn: np.ndarray
+    pm: np.ndarray
+    hidx: np.ndarray
+    fde_part: np.ndarray
+    free: np.ndarray
+    theta0: np.ndarray          # fixed coordinates set, free ones at the initial point
+    div: float
+    l2: float
+    prior: Prior | None
+
+    def objective(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
+        """(J, dJ/dtheta): mean or summed log P(human) minus the penalties (free coords)."""
+        _, _, E, fh, ll = _scene_stats(self.Fn, theta, self.pm, self.hidx)
+        f = self.free
+        J = ll.sum() / self.div - self.l2 * np.sum(theta[f] ** 2)
+        g = (fh - E).sum(axis=0) / self.div - 2.0 * self.l2 * theta
+        if self.prior is not None and self.prior.strength > 0:
+            d = theta - self.prior.weights
+            J -= self.prior.strength * np.sum(d[f] ** 2)
+            g = g - 2.0 * self.prior.strength * d
+        return float(J), np.where(f, g, 0.0)
+
+
+def _problem(buffer: FeatureBuffer, config: IRLConfig, scales: np.ndarray,
+             prior: Prior | None) -> _Problem:
     names = tuple(buffer.feature_names)
     K = len(names)
-    if scales is None:
-        scales = feature_scales_from(buffer.features[buffer.mask], feature_names=names)
-    scales = np.asarray(scales, float)
     Fn = normalize(buffer.features, scales) * buffer.mask[..., None]
     pm = _partition_mask(buffer, config.include_human_in_partition)
-    hidx = buffer.human_index
-    S = buffer.n_scenes
-    fde_part = np.where(pm, buffer.fde, np.nan)
-
     rng = np.random.default_rng(config.seed)
     theta = rng.normal(0.0, config.init_std, K)
+    if prior is not None:
+        theta = np.asarray(prior.weights, float).copy()
     free = np.ones(K, bool)
-    for name, val in (config.fixed or {}).items():
+    for name, val in config.fixed:
         if name in names:
             theta[names.index(name)] = float(val)
             free[names.index(name)] = False
-    if config.gradient not in ("sum", "mean"):
-        raise ValueError(f"gradient must be 'sum' or 'mean', not {config.gradient!r}")
-    div = 1.0 if config.gradient == "sum" else float(S)
+    div = 1.0 if config.gradient is GradientScale.SUM else float(buffer.n_scenes)
+    return _Problem(Fn, pm, buffer.human_index, np.where(pm, buffer.fde, np.nan), free, theta,
+                    div, config.l2, prior)
 
-    m = np.zeros(K)
-    v = np.zeros(K)
-    hist = {k: np.empty(config.epochs) for k in
-            ("log_likelihood", "feature_difference", "human_likeness", "objective")}
-    hist["theta"] = np.empty((config.epochs, K))
 
-    def record(theta_now):
-        r, P, E, fh, ll = _scene_stats(Fn, theta_now, pm, hidx)
-        hl = human_likeness(fde_part, P, k=config.hl_k, mask=pm)
-        return r, P, E, fh, ll, {
-            "log_likelihood": float(ll.mean()),
+def _record(prob: _Problem, theta: np.ndarray, k: int) -> dict:
+    _, P, E, fh, ll = _scene_stats(prob.Fn, theta, prob.pm, prob.hidx)
+    hl = human_likeness(prob.fde_part, P, k=k, mask=prob.pm)
+    return {"log_likelihood": float(ll.mean()),
             "feature_difference": float(np.linalg.norm(fh.mean(0) - E.mean(0))),
             "human_likeness": float(np.nanmean(hl)),
-            "objective": float(ll.sum() / div - config.l2 * np.sum(theta_now[free] ** 2))}
+            "objective": prob.objective(theta)[0]}
 
+
+def _history(records: list[dict], thetas: list[np.ndarray], K: int) -> dict:
+    hist = {k: np.array([r[k] for r in records], float) for k in
+            ("log_likelihood", "feature_difference", "human_likeness", "objective")}
+    hist["theta"] = np.array(thetas, float).reshape(len(thetas), K)
+    return hist
+
+
+def _adam(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
+    """The paper's schedule: ``epochs`` full-batch Adam steps on the free coordinates."""
+    theta = prob.theta0.copy()
+    free = prob.free
+    m = np.zeros_like(theta)
+    v = np.zeros_like(theta)
+    records, thetas = [], []
     for e in range(config.epochs):
-        _, _, E, fh, _, rec = record(theta)
-        for k_, val in rec.items():
-            hist[k_][e] = val
-        hist["theta"][e] = theta
-        g = (fh - E).sum(axis=0) / div - 2.0 * config.l2 * theta
-        g = np.where(free, g, 0.0)
+        records.append(_record(prob, theta, config.hl_k))
+        thetas.append(theta.copy())
+        _, g = prob.objective(theta)
         m = np.where(free, config.beta1 * m + (1 - config.beta1) * g, 0.0)
         v = np.where(free, config.beta2 * v + (1 - config.beta2) * g * g, 0.0)
         m_hat = m / (1 - config.beta1 ** (e + 1))
         v_hat = v / (1 - config.beta2 ** (e + 1))
         theta = theta + np.where(free, config.lr * m_hat / (np.sqrt(v_hat) + config.eps), 0.0)
+    return theta, _history(records, thetas, theta.size), {"iterations": config.epochs,
+                                                         "converged": False}
 
-    *_, final = record(theta)
+
+def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
+    """The exact fit: the objective is concave in the free weights (a conditional logit with
+    a ridge), so L-BFGS-B with the analytic gradient reaches its maximum to ``tol``."""
+    from scipy.optimize import minimize
+    free = prob.free
+    base = prob.theta0.copy()
+
+    def full(x: np.ndarray) -> np.ndarray:
+        t = base.copy()
+        t[free] = x
+        return t
+
+    def neg(x: np.ndarray) -> tuple[float, np.ndarray]:
+        J, g = prob.objective(full(x))
+        return -J, -g[free]
+
+    records, thetas = [_record(prob, base, config.hl_k)], [base.copy()]
+
+    def step(x: np.ndarray) -> None:
+        records.append(_record(prob, full(x), config.hl_k))
+        thetas.append(full(x))
+
+    res = minimize(neg, base[free], jac=True, method="L-BFGS-B", callback=step,
+                   options={"maxiter": config.max_iter, "gtol": config.tol, "ftol": 1e-15,
+                            "maxcor": 20})
+    theta = full(res.x)
+    grad = prob.objective(theta)[1]
+    info = {"iterations": int(res.nit), "converged": bool(res.success),
+            "gradient_norm": float(np.abs(grad).max()), "message": str(res.message)}
+    return theta, _history(records, thetas, theta.size), info
+
+
+def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
+               scales: np.ndarray | None = None, driver_id: str = "general",
+               prior: Prior | None = None) -> tuple[RewardWeights, dict]:
+    """Fit linear reward weights to the human entries of ``buffer``; returns (weights, history).
+
+    ``prior`` (with ``scales`` of the prior's weights) makes it the MAP fit under a Gaussian
+    prior (shrinkage towards e.g. the general weights). history: arrays per epoch / L-BFGS
+    iterate (before that update) 'log_likelihood' (mean log P(human)), 'feature_difference'
+    (|mean f_h - mean E[f]|_2, normalized features), 'human_likeness' (mean train HL over the
+    partition entries), 'objective', 'theta'; plus 'final' at the returned weights.
+    """
+    if np.any(buffer.human_index < 0):
+        raise ValueError("every training scene needs a human entry (human_index >= 0)")
+    names = tuple(buffer.feature_names)
+    if scales is None:
+        scales = feature_scales_from(buffer.features[buffer.mask], feature_names=names)
+    scales = np.asarray(scales, float)
+    prob = _problem(buffer, config, scales, prior)
+    run = _lbfgs if config.optimizer is Optimizer.LBFGS else _adam
+    theta, hist, info = run(prob, config)
+    if not np.all(np.isfinite(theta)):
+        raise FloatingPointError(f"non-finite weights fitted for {driver_id}")
+    final = _record(prob, theta, config.hl_k)
     hist["final"] = final
-    summary = {"scenes": S, "epochs": config.epochs, **final,
+    summary = {"scenes": buffer.n_scenes, "epochs": config.epochs, **final, **info,
+               "optimizer": config.optimizer.value,
                "include_human_in_partition": config.include_human_in_partition,
-               "gradient": config.gradient, "l2": config.l2, "lr": config.lr, "seed": config.seed,
-               "fixed": dict(config.fixed or {})}
+               "gradient": config.gradient.value, "l2": config.l2, "lr": config.lr,
+               "seed": config.seed, "fixed": config.fixed_weights,
+               "prior_strength": 0.0 if prior is None else float(prior.strength)}
     return RewardWeights(str(driver_id), names, theta, scales, summary), hist
 
 
@@ -250,4 +376,5 @@ def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
 
 def config_dict(config: IRLConfig) -> dict:
     """The config as a plain dict (for summaries and logs)."""
-    return asdict(config)
+    from .reward import plain_data
+    return plain_data(config)

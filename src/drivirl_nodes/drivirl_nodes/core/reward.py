@@ -98,8 +98,11 @@ def plain_data(obj):
     """YAML/JSON-safe copy of summaries and configs: dataclasses, numpy arrays and scalars
     become plain Python (the one helper for this; weights files, messages and config hashes)."""
     from dataclasses import fields, is_dataclass
+    from enum import Enum
     if is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: plain_data(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, Enum):
+        return plain_data(obj.value)
     if isinstance(obj, dict):
         return {str(k): plain_data(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
