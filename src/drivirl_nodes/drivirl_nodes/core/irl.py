@@ -13,7 +13,7 @@ and entries: one epoch is a few (S, M, K) array operations.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -24,14 +24,14 @@ from .metrics import human_likeness
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
 
-class Optimizer(str, Enum):
+class Optimizer(StrEnum):
     """How the (convex) objective is maximized."""
 
     ADAM = "adam"        # the paper's fixed schedule: full-batch Adam, ``epochs`` steps
     LBFGS = "lbfgs"      # the exact fit: L-BFGS-B with the analytic gradient, to ``tol``
 
 
-class GradientScale(str, Enum):
+class GradientScale(StrEnum):
     """Log-likelihood summed over scenes (the reference, P18) or averaged."""
 
     SUM = "sum"

@@ -45,6 +45,7 @@ import sys
 import time
 import zlib
 from dataclasses import dataclass, field, fields, replace
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -56,13 +57,15 @@ from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
 from drivirl_nodes.core.forecasting import scene_with_forecast
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, fit_maxent
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness, mean_std_ci, paired_t_test
 from drivirl_nodes.core.reward import RewardWeights, normalize, plain_data, probabilities
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.pipeline.personalization import ShrinkageConfig, StrengthChoice, \
+    choose_strength, cv_priors, shrunk_fit
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
@@ -85,14 +88,29 @@ PAPER_TABLE3 = {"proposed_personalized": (None, None, 2.316),
 
 
 # ---- configuration ----------------------------------------------------------------------------
-@dataclass
+class ProtocolMode(StrEnum):
+    """Scene starts and split: the paper's overlapping starts or disjoint windows (DESIGN §7)."""
+
+    PAPER = "paper"
+    CLEAN = "clean"
+
+
+class ErrorAt(StrEnum):
+    """Where an entry's FDE is taken: the horizon (clean, P10) or the last executed step."""
+
+    HORIZON = "horizon"
+    STOP = "stop"
+
+
+@dataclass(frozen=True)
 class ProtocolConfig:
     """Everything that defines one protocol run (see module doc for the two presets)."""
 
-    mode: str = "clean"                     # 'clean' | 'paper' (scene starts and split)
+    mode: ProtocolMode = ProtocolMode.CLEAN
     sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
     irl: IRLConfig = field(default_factory=IRLConfig)
+    shrinkage: ShrinkageConfig = field(default_factory=ShrinkageConfig)
     n_train: int = 35
     min_scenes: int = 10                    # NGSIM sources
     min_scenes_short: int = 3               # CommonRoad snippets (3-17 s)
@@ -103,15 +121,17 @@ class ProtocolConfig:
     hl_k: int = 3
     n_paper_scenes: int = 50
     short_start_spacing_s: float | None = 1.0   # paper mode, CommonRoad: starts >= 1 s apart
-    fde_at: str = "horizon"                 # 'horizon' (clean, P10) | 'stop' (reference)
+    fde_at: ErrorAt = ErrorAt.HORIZON       # 'horizon' (clean, P10) | 'stop' (reference)
     forecast_model: str = "idm_mobil"
     scene_steps: int = HORIZON_STEPS
 
     def __post_init__(self) -> None:
-        if self.mode not in ("paper", "clean"):
-            raise ValueError(f"mode must be 'paper' or 'clean', not {self.mode!r}")
-        if self.fde_at not in ("horizon", "stop"):
-            raise ValueError(f"fde_at must be 'horizon' or 'stop', not {self.fde_at!r}")
+        for name, enum in (("mode", ProtocolMode), ("fde_at", ErrorAt)):
+            try:
+                object.__setattr__(self, name, enum(getattr(self, name)))
+            except ValueError:
+                raise ValueError(f"{name} must be one of {[e.value for e in enum]}, "
+                                 f"not {getattr(self, name)!r}") from None
 
     @classmethod
     def paper(cls, **kw) -> "ProtocolConfig":
@@ -119,17 +139,17 @@ class ProtocolConfig:
         seeded per scene), EnvironmentConfig.paper(), 50 overlapping starts, random split."""
         base = dict(mode="paper", sampling=SamplingConfig.paper_code(),
                     environment=EnvironmentConfig.paper(), min_scenes=10, min_scenes_short=10,
-                    fde_at="stop")
+                    fde_at=ErrorAt.STOP)
         base.update(kw)
         return cls(**base)
 
     @classmethod
     def clean(cls, **kw) -> "ProtocolConfig":
         """The fixes: up to 33 candidates into available lanes only, no noise, disjoint
-        windows with a blocked split, FDE at the horizon."""
+        windows with a blocked split, FDE at the horizon, the exact (L-BFGS) fit."""
         base = dict(mode="clean", sampling=SamplingConfig.clean(),
                     environment=EnvironmentConfig(), min_scenes=5, min_scenes_short=3,
-                    fde_at="horizon")
+                    fde_at=ErrorAt.HORIZON, irl=IRLConfig(optimizer=Optimizer.LBFGS))
         base.update(kw)
         return cls(**base)
 
@@ -533,6 +553,8 @@ class ProtocolResult:
     rows: pd.DataFrame
     general: dict[str, RewardWeights]
     personalized: dict[str, dict[str, RewardWeights]]
+    shrunk: dict[str, dict[str, RewardWeights]]               # driver -> variant -> MAP weights
+    strengths: dict[str, StrengthChoice]                      # variant -> CV-chosen prior
     tables: dict[str, pd.DataFrame]
     buffers: dict[str, dict[str, dict[str, FeatureBuffer]]]   # driver -> variant -> train/test
     baselines: dict[str, dict[str, np.ndarray]]               # driver -> baseline -> FDE (test)
@@ -618,6 +640,35 @@ def _resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
     return out
 
 
+def source_summary(tracks: TrackSet) -> dict:
+    """What the data note says about one source: file, road, vehicles, time span, sampling."""
+    t = tracks.t0_s + tracks.frame * tracks.dt_s
+    return {"location": tracks.location, "source": tracks.source,
+            "n_vehicles": int(len(tracks.vehicle_ids())), "synthetic": bool(tracks.synthetic),
+            "t_start_s": float(t.min()) if len(t) else float("nan"),
+            "t_end_s": float(t.max()) if len(t) else float("nan"), "dt_s": float(tracks.dt_s)}
+
+
+def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
+            config: ProtocolConfig
+            ) -> tuple[dict[str, dict[str, RewardWeights]], dict[str, StrengthChoice]]:
+    """Shrunk personalized weights of every evaluated driver and variant, with the prior
+    strength chosen by cross-validation over the drivers' training scenes only (the CV priors
+    are general fits without the held-out driver's group)."""
+    shrunk: dict[str, dict[str, RewardWeights]] = {r["key"]: {} for r in evals}
+    strengths: dict[str, StrengthChoice] = {}
+    irl = _irl_for(config)
+    for v, g in general.items():
+        trains = {r["key"]: r["train"][v] for r in evals}
+        priors = cv_priors(trains, [r["train"][v] for r in results],
+                           [r["key"] for r in results], lambda b: fit_general(b, config),
+                           config.shrinkage.prior_groups)
+        strengths[v] = choose_strength(trains, priors, irl, config.shrinkage)
+        for key, buf in trains.items():
+            shrunk[key][v] = shrunk_fit(buf, g, strengths[v].strength, irl, key)[0]
+    return shrunk, strengths
+
+
 def _nanmean(v) -> float:
     v = np.asarray(v, float)
     return float(np.nanmean(v)) if v.size and np.isfinite(v).any() else float("nan")
@@ -664,6 +715,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         if bufs:
             general[v] = fit_general(bufs, config)
 
+    shrunk, strengths = _shrink(evals, results, general, config)
     k = config.hl_k
     rows, personalized, buffers, baselines = [], {}, {}, {}
     for r in evals:
@@ -680,7 +732,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         for v in variants:
             tv = r["test_valid"][ROLLOUT_KIND[v]]
             for model, w in (("personalized", r["personalized"].get(v)),
-                             ("general", general.get(v))):
+                             ("shrunk", shrunk[key].get(v)), ("general", general.get(v))):
                 p = f"{model}_{v}"
                 tr_m = evaluate(w, r["train"][v], k) if w is not None else None
                 te_m = evaluate(w, r["test"][v], k) if w is not None else None
@@ -698,6 +750,9 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                              ("general", general.get("proposed"))):
                 te_m = evaluate(w, r["test"]["forecast"], k) if w is not None else None
                 row[f"{model}_proposed_hl_test_forecast"] = te_m["hl_mean"] if te_m else np.nan
+        for v in variants:
+            w = shrunk[key].get(v)
+            row[f"shrunk_{v}_strength"] = w.summary.get("prior_strength", np.nan) if w else np.nan
         for name, fde in r["baselines"].items():
             row[f"{name}_hl_test"] = _nanmean(fde)
         rows.append(row)
@@ -705,10 +760,10 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
     if len(df):
         df = df.sort_values("driver", kind="stable").reset_index(drop=True)
     result = ProtocolResult(
-        rows=df, general=general, personalized=personalized, tables={}, buffers=buffers,
+        rows=df, general=general, personalized=personalized, shrunk=shrunk, strengths=strengths,
+        tables={}, buffers=buffers,
         baselines=baselines, config=config, variants=variants,
-        sources=[{"location": t.location, "source": t.source, "n_vehicles": int(len(t.vehicle_ids())),
-                  "synthetic": bool(t.synthetic)} for t, _ in sources],
+        sources=[source_summary(t) for t, _ in sources],
         pool=pool_n)
     result.tables = make_tables(df, variants)
     n_pool = sum(1 for r in results if r["role"] == "pool")
@@ -730,21 +785,70 @@ def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
             "paper": np.nan if paper is None else paper}
 
 
+# headline methods: (label, row column, paper value); all compared on the same drivers
+HEADLINE = (("personalized (plain)", "personalized_proposed_hl_test", PAPER_FIG7["personalized"]),
+            ("personalized (shrunk)", "shrunk_proposed_hl_test", None),
+            ("general", "general_proposed_hl_test", PAPER_FIG7["general"]),
+            ("idm_mobil", "idm_mobil_hl_test", PAPER_FIG7["idm_mobil"]),
+            ("constant_velocity", "constant_velocity_hl_test", PAPER_FIG7["constant_velocity"]))
+
+
+def common_drivers(df: pd.DataFrame) -> np.ndarray:
+    """(n,) bool: drivers with a finite test HL for every headline method (one driver set)."""
+    ok = np.ones(len(df), bool)
+    for _, col, _ in HEADLINE:
+        ok &= np.isfinite(_col(df, col))
+    return ok
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """A paired t-test of method a against method b over the same drivers, with its direction."""
+
+    a: str
+    b: str
+    n: int
+    mean_diff_m: float           # mean over drivers of HL(a) - HL(b) [m]
+    t: float
+    p: float
+
+    @property
+    def statement(self) -> str:
+        if not np.isfinite(self.p):
+            if self.n >= 2 and self.mean_diff_m == 0.0:
+                return (f"{self.a} identical to {self.b} on all {self.n} drivers (the "
+                        "cross-validated prior strength keeps the general weights)")
+            return f"{self.a} vs {self.b}: not testable ({self.n} drivers)"
+        word = "worse" if self.mean_diff_m > 0 else "better"
+        sig = "significant at 0.05" if self.p < 0.05 else "not significant at 0.05"
+        return (f"{self.a} {word} than {self.b} by {abs(self.mean_diff_m):.3f} m "
+                f"(paired t-test over {self.n} drivers: t = {self.t:.2f}, p = {self.p:.2g}, {sig})")
+
+
+def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
+    """Paired comparison of two headline methods (by label) on the common drivers."""
+    cols = {label: col for label, col, _ in HEADLINE}
+    ok = common_drivers(df)
+    x, y = _col(df, cols[a])[ok], _col(df, cols[b])[ok]
+    if ok.sum() < 2 or np.allclose(x, y):
+        d = float(np.mean(x - y)) if ok.any() else float("nan")
+        return PairedComparison(a, b, int(ok.sum()), d, float("nan"), float("nan"))
+    tt = paired_t_test(x, y)
+    return PairedComparison(a, b, tt["n"], tt["mean_diff"], tt["t"], tt["p"])
+
+
 def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[str, pd.DataFrame]:
-    """The paper's Fig. 7 and Tables 1-3 from the per-driver rows (mean over drivers)."""
+    """The paper's Fig. 7 (plain and shrunk personalized, general, baselines, on the same
+    drivers) and Tables 1-3 from the per-driver rows (mean over drivers)."""
     df = rows
-    f7 = pd.DataFrame([
-        _stat_row("personalized", _col(df, "personalized_proposed_hl_test"), PAPER_FIG7["personalized"]),
-        _stat_row("general", _col(df, "general_proposed_hl_test"), PAPER_FIG7["general"]),
-        _stat_row("idm_mobil", _col(df, "idm_mobil_hl_test"), PAPER_FIG7["idm_mobil"]),
-        _stat_row("constant_velocity", _col(df, "constant_velocity_hl_test"),
-                  PAPER_FIG7["constant_velocity"])])
-    a, b = _col(df, "personalized_proposed_hl_test"), _col(df, "general_proposed_hl_test")
-    ok = np.isfinite(a) & np.isfinite(b)
-    tt = paired_t_test(a, b) if ok.sum() >= 2 else {"t": np.nan, "p": np.nan, "n": int(ok.sum()),
-                                                     "mean_diff": np.nan}
-    f7["t_vs_general"] = [tt["t"], np.nan, np.nan, np.nan]
-    f7["p_vs_general"] = [tt["p"], np.nan, np.nan, np.nan]
+    ok = common_drivers(df)
+    f7 = pd.DataFrame([_stat_row(label, _col(df, col)[ok], paper)
+                       for label, col, paper in HEADLINE])
+    tests = [compare(df, a, "general") for a in ("personalized (plain)", "personalized (shrunk)")]
+    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, np.nan, np.nan]
+    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, np.nan, np.nan]
+    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, np.nan, np.nan]
+    df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
@@ -781,6 +885,7 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
                    "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
+            "table1_shrunk": table("shrunk", PAPER_TABLE1),
             "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3)}
 
 
@@ -792,15 +897,54 @@ def _f(v: Any, nd: int = 3) -> str:
     return "–" if not np.isfinite(x) else f"{x:.{nd}f}"
 
 
-DATA_NOTE = (
-    "Data differ from the paper's: the paper used full US-101 07:50-08:05 passes (50-70 s at 10 Hz, "
-    "100 vehicles). Here: the I-80 04:00-04:15 file's first 60 s only, published smoothed at 2 Hz "
-    "(interpolated to 0.1 s), so passes are cut at 60 s and hold at most 11 disjoint 5 s windows; and "
-    "27 CommonRoad US-101 scenarios of 3-17 s each (metric, 10 Hz, rotated frame mapped to the road "
-    "frame), whose drivers have 1-3 disjoint windows (paper mode: starts 1 s apart there, as the paper's "
-    "~1 s spacing, instead of the reference linspace's ~1 frame). "
-    "Numbers are therefore not directly comparable; paper columns are the published values "
-    "(reference-method.md §7).")
+def data_note(result: "ProtocolResult") -> str:
+    """The data actually used, generated from the run's sources (not a fixed text)."""
+    parts = []
+    by_loc: dict[str, list[dict]] = {}
+    for src in result.sources:
+        loc = "commonroad" if str(src["location"]).startswith("commonroad") else src["location"]
+        by_loc.setdefault(loc, []).append(src)
+    for loc, srcs in by_loc.items():
+        span = sum(s_["t_end_s"] - s_["t_start_s"] for s_ in srcs)
+        names = sorted({Path(str(s_["source"]).split(";")[0]).name or "?" for s_ in srcs})
+        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        syn = " (synthetic)" if any(s_["synthetic"] for s_ in srcs) else ""
+        parts.append(f"{loc}{syn}: {len(srcs)} source(s) ({shown}), "
+                     f"{sum(s_['n_vehicles'] for s_ in srcs)} vehicles, "
+                     f"{span:.1f} s of data in total (t = {min(s_['t_start_s'] for s_ in srcs):.1f}"
+                     f" .. {max(s_['t_end_s'] for s_ in srcs):.1f} s), "
+                     f"grid {srcs[0]['dt_s']:.2f} s")
+    return ("Data used: " + "; ".join(parts) + ". The paper used 100 full US-101 07:50-08:05 "
+            "passes (50-70 s at 10 Hz); where the data differ, the paper columns are the published "
+            "values (reference-method.md §7) and not directly comparable.")
+
+
+def uniform_log_likelihood(result: "ProtocolResult") -> float:
+    """Mean log P(human) of a uniform policy over the actual training partitions (-log M)."""
+    vals = [-np.log(b["train"].mask[s].sum()) for d in result.buffers.values()
+            for b in (d.get("proposed", {}),) if "train" in b
+            for s in range(b["train"].n_scenes)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def warnings_for(result: "ProtocolResult") -> list[str]:
+    """What a user must be told about this run (printed on the console and in the report)."""
+    out = []
+    rows = result.rows
+    if not len(rows):
+        return ["no driver could be evaluated (too few scenes per driver)"]
+    n_all, n_ok = len(rows), int(common_drivers(rows).sum())
+    if n_ok < n_all:
+        out.append(f"{n_all - n_ok} of {n_all} evaluated drivers lack a method's test HL (e.g. no "
+                   "valid training demo for the plain personalized fit) and are left out of the "
+                   "comparison, for every method")
+    med = float(np.median(rows["n_train_proposed"])) if "n_train_proposed" in rows else np.nan
+    for c in (compare(rows, "personalized (plain)", "general"),
+              compare(rows, "personalized (shrunk)", "general")):
+        if np.isfinite(c.p) and c.mean_diff_m > 0 and c.p < 0.05:
+            out.append(f"{c.a} worse than general (p = {c.p:.2g}): too few scenes per driver "
+                       f"(median {med:.0f} valid training scenes); use the shrunk or general model")
+    return out
 
 
 def format_tables(result: ProtocolResult) -> str:
@@ -822,18 +966,36 @@ def format_tables(result: ProtocolResult) -> str:
                      + ", ".join(f"{k} {v}" for k, v in drop.items())
                      + f"; test scenes sharing a frame with a training scene: "
                      f"{int(rows['test_overlapping_train'].sum())} of {int(rows['n_test'].sum())}.")
-    lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver means)",
-              "", "| method | drivers | mean | std | 95% CI | paper mean |", "|---|---|---|---|---|---|"]
+    ok = common_drivers(rows) if n_eval else np.zeros(0, bool)
+    lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver "
+              f"means; the same {int(ok.sum())} drivers for every method)", "",
+              "| method | drivers | mean | std | 95% CI | vs general | paper mean |",
+              "|---|---|---|---|---|---|---|"]
     for _, r in t["fig7"].iterrows():
+        d = r["diff_vs_general"]
+        vs = "–" if not np.isfinite(d) or r["method"] == "general" else \
+            f"{d:+.3f} m (p = {_f(r['p_vs_general'], 4)})"
         lines.append(f"| {r['method']} | {r['n_drivers']} | {_f(r['mean'])} | {_f(r['std'])} | "
-                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {_f(r['paper'])} |")
-    f0 = t["fig7"].iloc[0]
-    lines.append(f"\nPaired t-test personalized vs general: t = {_f(f0['t_vs_general'], 2)}, "
-                 f"p = {_f(f0['p_vs_general'], 4)} (paper: p < 0.001).")
+                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r['paper'])} |")
+    if n_eval:
+        for a_ in ("personalized (plain)", "personalized (shrunk)"):
+            lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
+                         "better, p < 0.001).")
+        for v, ch in result.strengths.items():
+            lines.append(f"\nShrinkage prior strength ({v}): {ch.strength:g}, chosen by blocked "
+                         f"{result.config.shrinkage.max_folds}-fold CV over {ch.n_drivers} drivers' "
+                         f"training scenes ({ch.n_folds} folds); held-out HL per strength: "
+                         + ", ".join(f"{g:g}: {_f(h)}" for g, h in
+                                     zip(ch.strengths, ch.cv_human_likeness_m)) + " m.")
+    warn = warnings_for(result)
+    if warn:
+        lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
     head = ("| method | HL train (with human, P8) | HL train (no human) | LL train | HL test | "
             "HL test (valid demos) | drivers | paper HL train | paper LL train | paper HL test |")
     sep = "|---|---|---|---|---|---|---|---|---|---|"
-    for name, title in (("table1", "Table 1: personalized"), ("table2", "Table 2: general")):
+    for name, title in (("table1", "Table 1: personalized (plain)"),
+                        ("table1_shrunk", "Table 1b: personalized (shrunk to the general prior)"),
+                        ("table2", "Table 2: general")):
         lines += ["", f"## {title}", "", head, sep]
         for _, r in t[name].iterrows():
             lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
@@ -851,10 +1013,10 @@ def format_tables(result: ProtocolResult) -> str:
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
               "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
-              f"(uniform over 31: -3.43). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
+              f"(uniform over this run's partitions: {_f(uniform_log_likelihood(result), 2)}). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
               "General weights are fitted on the pooled training scenes (incl. pool-only drivers) and "
               "evaluated on each driver's personalized test scenes (P3 fix); its train columns are "
-              "averaged over the evaluated drivers' own training scenes.", "", DATA_NOTE, ""]
+              "averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
     return "\n".join(lines)
 
 
@@ -879,6 +1041,31 @@ def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, R
     return out
 
 
+def _is_bag(path: Path) -> bool:
+    return (path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))) \
+        or path.suffix == ".mcap"
+
+
+def cli_sources(data: str | None, which: Sequence[str], location: str | None
+                ) -> list[tuple[TrackSet, Road]]:
+    """Sources of the CLI: shared-data selections (i80 | commonroad | all, from ``data``) and
+    any files / directories / bags, each loaded by the replay's loaders."""
+    from drivirl_nodes.pipeline import training
+    out: list[tuple[TrackSet, Road]] = []
+    for item in which:
+        if item in ("i80", "commonroad", "all"):
+            if data is None:
+                raise ConfigError(f"--source {item} needs --data", field="data")
+            out += load_sources(data, item)
+            continue
+        p = Path(item).expanduser()
+        if not p.exists():
+            raise DataError("source not found", path=str(p))
+        bags, files = ([p], []) if _is_bag(p) else ([], [p])
+        out += training.load_sources(bags, files, location)[0]
+    return out
+
+
 def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
     by_src: dict[int, list[int]] = {}
     for si, vid in ev:
@@ -896,9 +1083,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     """python -m drivirl_nodes.pipeline.protocol --data DIR [--mode paper|clean] ... (prints tables)."""
     ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.protocol",
                                  description="Run the paper's IRL protocol on real data.")
-    ap.add_argument("--data", required=True, help="data directory ($DRIVIRL_DATA layout)")
+    ap.add_argument("--data", default=None, help="data directory ($DRIVIRL_DATA layout)")
     ap.add_argument("--mode", choices=("paper", "clean"), default="clean")
-    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="all")
+    ap.add_argument("--source", nargs="+", default=["all"],
+                    help="i80 | commonroad | all (from --data), or any files, directories and "
+                         "bags the replay accepts, several at once")
+    ap.add_argument("--location", default=None,
+                    help="road of --source files whose name does not say it (us-101, i-80)")
     ap.add_argument("--drivers", nargs="*", default=None,
                     help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
     ap.add_argument("--min-scenes", type=int, default=None,
@@ -915,7 +1106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    sources = load_sources(a.data, a.source)
+    sources = cli_sources(a.data, a.source, a.location)
     t_load = time.perf_counter() - t0
     kw: dict[str, Any] = {"seed": a.seed}
     if a.min_scenes is not None:
