@@ -63,8 +63,9 @@ def _finite(x) -> bool:
 
 def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     t = paper_run.tables
-    assert set(t) == {"fig7", "table1", "table2", "table3"}
-    assert list(t["fig7"]["method"]) == ["personalized", "general", "idm_mobil", "constant_velocity"]
+    assert set(t) == {"fig7", "table1", "table1_shrunk", "table2", "table3"}
+    assert list(t["fig7"]["method"]) == ["personalized (plain)", "personalized (shrunk)",
+                                         "general", "idm_mobil", "constant_velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
     a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
     b = paper_run.rows["general_proposed_hl_test"].to_numpy()
@@ -81,8 +82,10 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert set(paper_run.general) == set(P.VARIANTS)
     assert all(set(ws) == set(P.VARIANTS) for ws in paper_run.personalized.values())
     text = P.format_tables(paper_run)
-    for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "I-80", "CommonRoad"):
+    for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "i-80",
+                   "commonroad", "i80_0400-0415"):
         assert needle in text
+    assert "-3.43" not in text                  # the uniform LL comes from the run's partitions
 
 
 def _hl(weights, buf, include_human: bool, k: int = 3):
@@ -110,9 +113,9 @@ def test_table_values_equal_metrics_recomputed_from_weights_and_buffers(paper_ru
         ll_tr.append(np.mean(demo_log_likelihood(p_t, b["train"].human_index)))
     f7 = res.tables["fig7"].set_index("method")
     t1 = res.tables["table1"].set_index("method")
-    assert f7.loc["personalized", "mean"] == pytest.approx(np.mean(per), rel=1e-9)
+    assert f7.loc["personalized (plain)", "mean"] == pytest.approx(np.mean(per), rel=1e-9)
     assert f7.loc["general", "mean"] == pytest.approx(np.mean(gen), rel=1e-9)
-    assert f7.loc["personalized", "std"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
+    assert f7.loc["personalized (plain)", "std"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
     assert t1.loc["proposed", "hl_test"] == pytest.approx(np.mean(per), rel=1e-9)
     assert t1.loc["proposed", "hl_train"] == pytest.approx(np.mean(hl_tr), rel=1e-9)
     assert t1.loc["proposed", "ll_train"] == pytest.approx(np.mean(ll_tr), rel=1e-9)

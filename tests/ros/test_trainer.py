@@ -123,7 +123,7 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())["modes"]["clean"]["tables"]
     fig7 = {r["method"]: r for r in metrics["fig7"]}
     t1 = {r["method"]: r for r in metrics["table1"]}
-    assert fig7["personalized"]["mean"] == pytest.approx(np.mean(pers_test), abs=1e-9)
+    assert fig7["personalized (plain)"]["mean"] == pytest.approx(np.mean(pers_test), abs=1e-9)
     assert fig7["general"]["mean"] == pytest.approx(np.mean(gen_test), abs=1e-9)
     assert t1["proposed"]["hl_train"] == pytest.approx(np.mean(pers_train_hl), abs=1e-9)
     assert t1["proposed"]["ll_train"] == pytest.approx(np.mean(pers_train_ll), abs=1e-9)
@@ -131,7 +131,7 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     text = md.read_text()
     clean_part = text.split("## Mode `paper`")[0]
     rows = {r[0]: r for r in report.parse_md_table(clean_part, "Fig. 7")}
-    assert rows["personalized"][2] == report.fmt(np.mean(pers_test))
+    assert rows["personalized (plain)"][2] == report.fmt(np.mean(pers_test))
     assert rows["general"][2] == report.fmt(np.mean(gen_test))
     t1_rows = {r[0]: r for r in report.parse_md_table(clean_part, "Table 1")}
     assert t1_rows["proposed"][1] == report.fmt(np.mean(pers_train_hl))

@@ -1127,7 +1127,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                cache_dir=a.cache_dir)
     else:
         res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
-    text = format_tables(res)
+    from drivirl_nodes.pipeline import learning_curve as lc
+    curve = lc.learning_curve(res)
+    text = format_tables(res) + "\n" + lc.format_curve(curve, f"{config.mode} mode")
     tm = res.timing
     text += (f"\nTiming: load {t_load:.1f} s, protocol {tm['total_s']:.1f} s "
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
@@ -1138,6 +1140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "tables.md").write_text(text)
+        if curve:
+            lc.plot_curve(curve, out / "learning_curve.png", f"{config.mode} mode")
         res.rows.to_csv(out / "rows.csv", index=False)
         for v, w in res.general.items():
             save_weights(w, out / "weights" / v / "general.yaml")

@@ -28,7 +28,8 @@ from drivirl_nodes.pipeline.protocol import PAPER_FIG7
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
-FIG7_LABEL = {"personalized": "Personalized", "general": "General", "idm_mobil": "IDM+MOBIL",
+FIG7_LABEL = {"personalized": "Personalized\n(plain)", "shrunk": "Personalized\n(shrunk)",
+              "general": "General", "idm_mobil": "IDM+MOBIL",
               "constant_velocity": "Constant velocity"}
 def _agg():
     import matplotlib
@@ -240,7 +241,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                  command: str = "", n_candidate_drivers: int = 3) -> Path:
     """Write report.md, metrics.json, drivers_<mode>.csv and the PNG figures for the
     TrainingRuns of each protocol mode ({'clean': run, 'paper': run}); returns report.md."""
-    from drivirl_nodes.pipeline import protocol
+    from drivirl_nodes.pipeline import learning_curve, protocol
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"name": name, "modes": {}}
@@ -262,6 +263,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                                              f"{mode} mode: proposed variant, per-epoch training").name)
         box = {}
         for col, k in (("personalized_proposed_hl_test", "personalized"),
+                       ("shrunk_proposed_hl_test", "shrunk"),
                        ("general_proposed_hl_test", "general"),
                        ("idm_mobil_hl_test", "idm_mobil"),
                        ("constant_velocity_hl_test", "constant_velocity")):
@@ -284,6 +286,11 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                   f"worker(s) ({run.scheduler}); per-driver job time summed "
                   f"{tm.get('job_seconds_sum', float('nan')):.1f} s.", ""]
         lines += [_demote(protocol.format_tables(res)), ""]
+        curve = learning_curve.learning_curve(res)
+        lines += [_demote(learning_curve.format_curve(curve, f"{mode} mode")), ""]
+        if curve:
+            figs.append(learning_curve.plot_curve(curve, out / f"learning_curve_{mode}.png",
+                                                  f"{mode} mode").name)
         lines += ["### Figures", ""]
         for f in figs:
             lines.append(f"![{f}]({f})")
@@ -296,6 +303,8 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
         metrics["modes"][mode] = {
             "config": protocol.config_dict(cfg),
             "tables": {k: _records(v) for k, v in res.tables.items()},
+            "learning_curve": [vars(p) for p in curve],
+            "prior_strengths": {v: c.strength for v, c in res.strengths.items()},
             "n_drivers": int(len(res.rows)), "drivers": list(res.rows["driver"]) if len(res.rows) else [],
             "seconds": run.seconds, "workers": run.n_workers, "scheduler": run.scheduler,
             "figures": figs + [c["file"] for c in cand], "candidates": cand}
