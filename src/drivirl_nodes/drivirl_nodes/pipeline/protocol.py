@@ -52,7 +52,9 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.core.baselines import baseline_fde
+from drivirl_nodes.core.baselines import BASELINE_NAMES
+from drivirl_nodes.pipeline.baseline_eval import (baseline_row, baseline_tables,
+                                                  evaluate_baselines, format_baseline_table)
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
@@ -71,7 +73,7 @@ VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
                 "no_reactive": "no_reactive", "forecast": "forecast"}
-BASELINES = ("idm_mobil", "constant_velocity")
+BASELINES = BASELINE_NAMES
 CACHE_VERSION = "protocol-buffer-v1"
 
 # the paper's published numbers (reference-method.md §7)
@@ -474,14 +476,6 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
     return out
 
 
-def evaluate_baselines(scenes: Sequence[Scene], road: Road, step: int | None = None
-                       ) -> dict[str, np.ndarray]:
-    """FDE [m] per scene of each baseline ('idm_mobil', 'constant_velocity'); their HL is the
-    FDE of their one trajectory. ``step``: the step the FDE is taken at (default the last)."""
-    return {name: np.array([baseline_fde(s, road, name, step=step) for s in scenes], float)
-            for name in BASELINES}
-
-
 def _baseline_step(config: ProtocolConfig) -> int | None:
     n = config.environment.n_steps
     return None if n is None else min(int(n), config.scene_steps)
@@ -599,6 +593,8 @@ def _driver_job(job: tuple) -> dict:
             out["history"][v] = hist
     if role == "eval":
         out["baselines"] = evaluate_baselines(test, road, _baseline_step(config))
+        out["baselines_train"] = evaluate_baselines(train, road, _baseline_step(config),
+                                                    names=())      # the humans' rate only
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -728,7 +724,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
             row[f"n_dropped_{kind}"] = int((~ok).sum())
         personalized[key] = {v: w for v, w in r["personalized"].items() if w is not None}
         buffers[key] = {v: {"train": r["train"][v], "test": r["test"][v]} for v in variants}
-        baselines[key] = r["baselines"]
+        baselines[key] = r["baselines"].fde_m
         for v in variants:
             tv = r["test_valid"][ROLLOUT_KIND[v]]
             for model, w in (("personalized", r["personalized"].get(v)),
@@ -753,8 +749,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         for v in variants:
             w = shrunk[key].get(v)
             row[f"shrunk_{v}_strength"] = w.summary.get("prior_strength", np.nan) if w else np.nan
-        for name, fde in r["baselines"].items():
-            row[f"{name}_hl_test"] = _nanmean(fde)
+        row.update(baseline_row(r["baselines"]))
+        row["human_lc_train"] = int(r["baselines_train"].lane_change["human"].sum())
         rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):
@@ -789,7 +785,9 @@ def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
 HEADLINE = (("personalized (plain)", "personalized_proposed_hl_test", PAPER_FIG7["personalized"]),
             ("personalized (shrunk)", "shrunk_proposed_hl_test", None),
             ("general", "general_proposed_hl_test", PAPER_FIG7["general"]),
+            ("idm", "idm_hl_test", None),
             ("idm_mobil", "idm_mobil_hl_test", PAPER_FIG7["idm_mobil"]),
+            ("idm_mobil_calibrated", "idm_mobil_calibrated_hl_test", None),
             ("constant_velocity", "constant_velocity_hl_test", PAPER_FIG7["constant_velocity"]))
 
 
@@ -845,10 +843,16 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
     f7 = pd.DataFrame([_stat_row(label, _col(df, col)[ok], paper)
                        for label, col, paper in HEADLINE])
     tests = [compare(df, a, "general") for a in ("personalized (plain)", "personalized (shrunk)")]
-    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, np.nan, np.nan]
-    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, np.nan, np.nan]
-    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, np.nan, np.nan]
+    pad = [np.nan] * (len(HEADLINE) - 3)
+    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, *pad]
+    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, *pad]
+    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, *pad]
     df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
+    cv = _col(rows, "constant_velocity_hl_test")[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
+        f7["p_vs_cv"] = [paired_t_test(_col(rows, col)[ok], cv)["p"]
+                         if label.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
+                         for label, col, _ in HEADLINE]
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
@@ -886,7 +890,8 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
             "table1_shrunk": table("shrunk", PAPER_TABLE1),
-            "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3)}
+            "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3),
+            "baselines": baseline_tables(df) if "n_test" in df else pd.DataFrame()}
 
 
 def _f(v: Any, nd: int = 3) -> str:
@@ -969,14 +974,16 @@ def format_tables(result: ProtocolResult) -> str:
     ok = common_drivers(rows) if n_eval else np.zeros(0, bool)
     lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver "
               f"means; the same {int(ok.sum())} drivers for every method)", "",
-              "| method | drivers | mean | std | 95% CI | vs general | paper mean |",
-              "|---|---|---|---|---|---|---|"]
+              "| method | drivers | mean | std | 95% CI | vs general | p vs CV (paired) | "
+              "paper mean |",
+              "|---|---|---|---|---|---|---|---|"]
     for _, r in t["fig7"].iterrows():
         d = r["diff_vs_general"]
         vs = "–" if not np.isfinite(d) or r["method"] == "general" else \
             f"{d:+.3f} m (p = {_f(r['p_vs_general'], 4)})"
         lines.append(f"| {r['method']} | {r['n_drivers']} | {_f(r['mean'])} | {_f(r['std'])} | "
-                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r['paper'])} |")
+                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r.get('p_vs_cv'), 4)} | "
+                     f"{_f(r['paper'])} |")
     if n_eval:
         for a_ in ("personalized (plain)", "personalized (shrunk)"):
             lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
@@ -1010,6 +1017,8 @@ def format_tables(result: ProtocolResult) -> str:
         lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
                      f"{_f(r['ll_train'])} | {_f(r['hl_test'])} | {r['n_drivers']} | "
                      f"{_f(r['paper_hl_train'])} | {_f(r['paper_ll_train'])} | {_f(r['paper_hl_test'])} |")
+    if len(t.get("baselines", ())):
+        lines += format_baseline_table(t["baselines"])
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
               "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
@@ -1103,6 +1112,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cache-dir", default=None, help="feature buffer cache directory")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="write tables.md, rows.csv and weights here")
+    ap.add_argument("--calibrate-mobil", action="store_true",
+                    help="only print the MOBIL calibration grid on the clean training windows")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--calibrate-mobil" in argv:
+        from drivirl_nodes.pipeline import baseline_eval
+        argv.remove("--calibrate-mobil")
+        return baseline_eval.main(argv)
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()

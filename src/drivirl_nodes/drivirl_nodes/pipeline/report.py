@@ -29,7 +29,8 @@ from drivirl_nodes.pipeline.protocol import PAPER_FIG7
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
 FIG7_LABEL = {"personalized": "Personalized\n(plain)", "shrunk": "Personalized\n(shrunk)",
-              "general": "General", "idm_mobil": "IDM+MOBIL",
+              "general": "General", "idm": "IDM",
+              "idm_mobil": "IDM+MOBIL", "idm_mobil_calibrated": "IDM+MOBIL (cal.)",
               "constant_velocity": "Constant velocity"}
 def _agg():
     import matplotlib
@@ -265,7 +266,8 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
         for col, k in (("personalized_proposed_hl_test", "personalized"),
                        ("shrunk_proposed_hl_test", "shrunk"),
                        ("general_proposed_hl_test", "general"),
-                       ("idm_mobil_hl_test", "idm_mobil"),
+                       ("idm_hl_test", "idm"), ("idm_mobil_hl_test", "idm_mobil"),
+                       ("idm_mobil_calibrated_hl_test", "idm_mobil_calibrated"),
                        ("constant_velocity_hl_test", "constant_velocity")):
             if col in res.rows:
                 box[k] = res.rows[col].to_numpy(float)
