@@ -30,6 +30,7 @@ from scipy.interpolate import PchipInterpolator
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from .errors import DataError
+from .smoothing import Smoothing, causal_savgol_runs
 from .types import DT_S, TrackSet
 
 FT_TO_M = 0.3048            # exact international foot
@@ -132,7 +133,7 @@ def _gradient_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray,
 # ---- TrackSet from metric, gridded arrays ---------------------------------------------------
 def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, length, width,
                        lane=None, vx=None, vy=None, ax=None, ay=None, *, original_id=None,
-                       smooth: bool = True, smoothing_window_s: float = 2.0,
+                       smooth: bool | str = True, smoothing_window_s: float = 2.0,
                        smoothing_order: int = 3, min_run_samples: int = MIN_RUN_SAMPLES,
                        source: str = "", synthetic: bool = False,
                        meta: dict | None = None, dt_s: float = DT_S) -> TrackSet:
@@ -188,7 +189,8 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
     xy = np.stack([arr["x"], arr["y"]], axis=1)
     window = smoothing_window_samples(smoothing_window_s, dt_s)
     if smooth and xy.shape[0]:
-        pos, vel, acc = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
+        filt = causal_savgol_runs if smooth == Smoothing.CAUSAL else _savgol_runs
+        pos, vel, acc = filt(xy, starts, ends, window, smoothing_order, dt_s)
     else:
         pos = xy
         vel = _gradient_runs(xy, starts, ends, dt_s)
@@ -204,6 +206,8 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
     info.update(rows=int(frame.shape[0]), runs=int(starts.shape[0]),
                 runs_dropped_short=int(short.sum()), duplicates_dropped_grid=int(dup.sum()),
                 smoothed=bool(smooth), smoothing_window_samples=window if smooth else 0,
+                smoothing=str(Smoothing(smooth)) if isinstance(smooth, str) else
+                ("centred" if smooth else "none"),
                 smoothing_order=smoothing_order if smooth else 0)
     return TrackSet(location=location, t0_s=float(t0_s), frame=frame, vehicle_id=vid,
                     original_id=oid, x=pos[:, 0].copy(), y=pos[:, 1].copy(),

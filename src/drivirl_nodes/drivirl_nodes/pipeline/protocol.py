@@ -64,6 +64,7 @@ from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness, mean
 from drivirl_nodes.core.reward import RewardWeights, normalize, plain_data, probabilities
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
+from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig, StrengthChoice, \
@@ -642,7 +643,8 @@ def source_summary(tracks: TrackSet) -> dict:
     return {"location": tracks.location, "source": tracks.source,
             "n_vehicles": int(len(tracks.vehicle_ids())), "synthetic": bool(tracks.synthetic),
             "t_start_s": float(t.min()) if len(t) else float("nan"),
-            "t_end_s": float(t.max()) if len(t) else float("nan"), "dt_s": float(tracks.dt_s)}
+            "t_end_s": float(t.max()) if len(t) else float("nan"), "dt_s": float(tracks.dt_s),
+            "smoothing": str(tracks.meta.get("smoothing", "centred"))}
 
 
 def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
@@ -918,7 +920,8 @@ def data_note(result: "ProtocolResult") -> str:
                      f"{sum(s_['n_vehicles'] for s_ in srcs)} vehicles, "
                      f"{span:.1f} s of data in total (t = {min(s_['t_start_s'] for s_ in srcs):.1f}"
                      f" .. {max(s_['t_end_s'] for s_ in srcs):.1f} s), "
-                     f"grid {srcs[0]['dt_s']:.2f} s")
+                     f"grid {srcs[0]['dt_s']:.2f} s, "
+                     f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
     return ("Data used: " + "; ".join(parts) + ". The paper used 100 full US-101 07:50-08:05 "
             "passes (50-70 s at 10 Hz); where the data differ, the paper columns are the published "
             "values (reference-method.md §7) and not directly comparable.")
@@ -1030,24 +1033,40 @@ def format_tables(result: ProtocolResult) -> str:
 
 
 # ---- CLI --------------------------------------------------------------------------------------
-def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, Road]]:
-    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory."""
+def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred"
+                 ) -> list[tuple[TrackSet, Road]]:
+    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory,
+    states from the ``smoothing`` filter ('centred' | 'causal', core.smoothing)."""
     from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
     root = data_dir(data)
     if root is None:
         raise DataError("data directory not found", path=str(data))
     out: list[tuple[TrackSet, Road]] = []
     if which in ("i80", "all") and i80_file(root).exists():
-        from drivirl_nodes.pipeline.sources import load_source
-        src = load_source(i80_file(root))
-        out.append((src.tracks, src.road))
+        out.append(_load_file(i80_file(root), None, smoothing))
     if which in ("commonroad", "all"):
-        from drivirl_nodes.core.commonroad import read_commonroad
         for p in commonroad_files(root):
-            out.append(read_commonroad(p))
+            out.append(_load_file(p, None, smoothing))
     if not out:
         raise DataError(f"no {which} data in the directory", path=str(root))
     return out
+
+
+def _load_file(path: Path, location: str | None, smoothing: str) -> tuple[TrackSet, Road]:
+    """One trajectory file through the replay's loader, or with the causal filter."""
+    if Smoothing(smoothing) is Smoothing.CENTRED:
+        from drivirl_nodes.pipeline.sources import load_source
+        src = load_source(path, location)
+        return src.tracks, src.road
+    if path.suffix.lower() == ".xml":
+        from drivirl_nodes.core.commonroad import read_commonroad
+        return read_commonroad(path, smooth=str(smoothing))
+    from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.core.tracks import load_tracks
+    from drivirl_nodes.pipeline.sources import _location_for
+    loc = _location_for(path, location)
+    tracks = load_tracks(path, location=loc, smooth=str(smoothing))
+    return tracks, load_road(loc or tracks.location)
 
 
 def _is_bag(path: Path) -> bool:
@@ -1055,23 +1074,27 @@ def _is_bag(path: Path) -> bool:
         or path.suffix == ".mcap"
 
 
-def cli_sources(data: str | None, which: Sequence[str], location: str | None
-                ) -> list[tuple[TrackSet, Road]]:
+def cli_sources(data: str | None, which: Sequence[str], location: str | None,
+                smoothing: str = "centred") -> list[tuple[TrackSet, Road]]:
     """Sources of the CLI: shared-data selections (i80 | commonroad | all, from ``data``) and
-    any files / directories / bags, each loaded by the replay's loaders."""
+    any files / directories / bags, each loaded by the replay's loaders (bags keep the states
+    their replay published)."""
     from drivirl_nodes.pipeline import training
     out: list[tuple[TrackSet, Road]] = []
     for item in which:
         if item in ("i80", "commonroad", "all"):
             if data is None:
                 raise ConfigError(f"--source {item} needs --data", field="data")
-            out += load_sources(data, item)
+            out += load_sources(data, item, smoothing)
             continue
         p = Path(item).expanduser()
         if not p.exists():
             raise DataError("source not found", path=str(p))
-        bags, files = ([p], []) if _is_bag(p) else ([], [p])
-        out += training.load_sources(bags, files, location)[0]
+        if _is_bag(p) or p.is_dir():
+            out += training.load_sources([p] if _is_bag(p) else [], [] if _is_bag(p) else [p],
+                                         location)[0]
+        else:
+            out.append(_load_file(p, location, smoothing))
     return out
 
 
@@ -1097,6 +1120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--source", nargs="+", default=["all"],
                     help="i80 | commonroad | all (from --data), or any files, directories and "
                          "bags the replay accepts, several at once")
+    ap.add_argument("--smoothing", choices=[m.value for m in Smoothing], default=None,
+                    help="state filter: causal (default in clean mode: nothing at t0 from the "
+                         "future) or centred (the reference's, default in paper mode)")
     ap.add_argument("--location", default=None,
                     help="road of --source files whose name does not say it (us-101, i-80)")
     ap.add_argument("--drivers", nargs="*", default=None,
@@ -1122,7 +1148,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    sources = cli_sources(a.data, a.source, a.location)
+    smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
+    sources = cli_sources(a.data, a.source, a.location, smoothing)
     t_load = time.perf_counter() - t0
     kw: dict[str, Any] = {"seed": a.seed}
     if a.min_scenes is not None:
