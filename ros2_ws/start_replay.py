@@ -36,6 +36,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>)")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true", help="replay only")
+    ap.add_argument("--smoothing", choices=("centred", "causal"), default="centred",
+                    help="state filter: centred 2 s Savitzky-Golay (reference) or causal "
+                         "(past 2 s only; use it for clean-mode online planning)")
     return ap.parse_args(argv)
 
 
@@ -68,12 +71,13 @@ def main(argv: list[str]) -> int:
     try:
         if not a.no_record:
             rec = launch.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
-                f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
+                f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}",
+                f"drivirl.smoothing={a.smoothing}"]})
             procs.append(rec)
         rep = launch.start("replay", {
             "source": str(source), "location": a.location, "rate": a.rate,
             "start_offset_s": a.start, "duration_s": a.duration,
-            "vehicle_ids": a.vehicles or [0], "loop": a.loop,
+            "vehicle_ids": a.vehicles or [0], "loop": a.loop, "smoothing": a.smoothing,
             "wait_for_subscribers": 0 if a.no_record else 1})
         procs.append(rep)
         rc = rep.wait()

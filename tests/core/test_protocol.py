@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from tests.core.reference_protocol import fit_driver
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
@@ -260,7 +261,7 @@ def test_scene_entries_human_last_and_seeded_noise(sources, paper_cfg, drivers):
 def test_fit_driver_matches_protocol_row(paper_run, sources, paper_cfg, drivers):
     tracks, road = sources[0]
     key = drivers[0]
-    r = P.fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
+    r = fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
     row = paper_run.rows.set_index("driver").loc[key]
     assert r.driver_id == key and r.n_train == row["n_train_proposed"]
     assert r.n_dropped == row["n_dropped_proposed"] and r.n_test == row["n_test"]

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from tests.md_tables import parse_md_table
 from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.core.reward import load_weights
 from drivirl_nodes.pipeline.sources import load_source
@@ -24,7 +25,7 @@ def test_fmt_and_table_roundtrip():
     assert report.fmt(1.23456) == "1.235" and report.fmt(float("nan")) == "-"
     assert report.fmt(None) == "-"
     md = "## T\n\n" + report.md_table(["a", "b"], [["x", 1.0], ["y", np.nan]]) + "\n\nafter"
-    assert report.parse_md_table(md, "## T") == [["x", "1.000"], ["y", "-"]]
+    assert parse_md_table(md, "## T") == [["x", "1.000"], ["y", "-"]]
 
 
 def test_report_tables_match_result(run, tmp_path):
@@ -32,7 +33,7 @@ def test_report_tables_match_result(run, tmp_path):
     text = md.read_text()
     res = run.result
     f7 = res.tables["fig7"].set_index("method")
-    rows = {r[0]: r for r in report.parse_md_table(text, "Fig. 7")}
+    rows = {r[0]: r for r in parse_md_table(text, "Fig. 7")}
     for m in ("personalized (plain)", "personalized (shrunk)", "general", "idm_mobil",
               "constant_velocity"):
         assert rows[m][2] == report.fmt(f7.loc[m, "mean"]), m
@@ -42,7 +43,7 @@ def test_report_tables_match_result(run, tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     got = {r["method"]: r["mean"] for r in metrics["modes"]["clean"]["tables"]["fig7"]}
     assert got["general"] == pytest.approx(f7.loc["general", "mean"], abs=1e-12)
-    t1 = {r[0]: r for r in report.parse_md_table(text, "Table 1")}
+    t1 = {r[0]: r for r in parse_md_table(text, "Table 1")}
     assert set(t1) == {"proposed", "no_interaction", "no_reactive"}
     assert "2.066" in text and "i-80" in text.lower()
 

@@ -21,6 +21,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from tests.md_tables import parse_md_table
 from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.pipeline import report, training  # noqa: E402
@@ -130,10 +131,10 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     # ... and report.md shows these very numbers
     text = md.read_text()
     clean_part = text.split("## Mode `paper`")[0]
-    rows = {r[0]: r for r in report.parse_md_table(clean_part, "Fig. 7")}
+    rows = {r[0]: r for r in parse_md_table(clean_part, "Fig. 7")}
     assert rows["personalized (plain)"][2] == report.fmt(np.mean(pers_test))
     assert rows["general"][2] == report.fmt(np.mean(gen_test))
-    t1_rows = {r[0]: r for r in report.parse_md_table(clean_part, "Table 1")}
+    t1_rows = {r[0]: r for r in parse_md_table(clean_part, "Table 1")}
     assert t1_rows["proposed"][1] == report.fmt(np.mean(pers_train_hl))
     assert t1_rows["proposed"][3] == report.fmt(np.mean(pers_train_ll))
     assert "2.066" in text and "paired t-test" in text.lower()

@@ -5,7 +5,8 @@ P_s(j) = exp(theta . f_sj) / sum_j' exp(theta . f_sj') on normalized features. T
 sum_s [theta . f_sh - logsumexp_j theta . f_sj] - l2 |theta|^2 is concave (a conditional logit
 with a ridge): the paper ascends it with 200 full-batch Adam epochs, the exact fit maximizes it
 with L-BFGS-B to a gradient tolerance; an optional Gaussian prior (shrinkage towards the
-general weights) adds -strength |theta - prior|^2. Its gradient is sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
+general weights) adds -strength |theta - prior|^2. Its gradient is
+sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
 scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
 and the optimizer state, so they stay exactly fixed (P17). Everything is vectorized over scenes
 and entries: one epoch is a few (S, M, K) array operations.
@@ -61,6 +62,7 @@ class IRLConfig:
     optimizer: Optimizer = Optimizer.ADAM
     tol: float = 1e-8                         # L-BFGS: projected-gradient tolerance
     max_iter: int = 5000
+    record_history: bool = True               # L-BFGS: per-iterate metrics (off in the CV)
 
     def __post_init__(self) -> None:
         fixed = self.fixed.items() if isinstance(self.fixed, Mapping) else (self.fixed or ())
@@ -299,7 +301,8 @@ def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
         records.append(_record(prob, full(x), config.hl_k))
         thetas.append(full(x))
 
-    res = minimize(neg, base[free], jac=True, method="L-BFGS-B", callback=step,
+    res = minimize(neg, base[free], jac=True, method="L-BFGS-B",
+                   callback=step if config.record_history else None,
                    options={"maxiter": config.max_iter, "gtol": config.tol, "ftol": 1e-15,
                             "maxcor": 20})
     theta = full(res.x)

@@ -7,8 +7,9 @@ validation scenes (the last third, at least one). For each candidate ``Environme
 under which a neighbour stops replaying its log -, the desired speed v0 of an overridden
 neighbour, and log replay without any reactive response) the buffers are rolled out in that
 environment, the general reward is fitted on the pooled fit scenes (validity filter as in the
-protocol), and its human likeness is measured on the validation scenes. The setting with the
-lowest validation HL is the calibrated one; the whole table is the sensitivity study.
+protocol), and its human likeness is measured on the validation scenes. The calibrated setting
+is the base one unless another beats it on validation by more than two paired standard errors
+(``choose``); the whole table is the sensitivity study.
 
 Run: ``python -m drivirl_nodes.pipeline.env_calibration --data DIR [--source i80] [--out DIR]``.
 """
@@ -46,6 +47,7 @@ class EnvScore:
     n_validation_scenes: int
     n_dropped: int
     seconds: float
+    hl_per_scene_m: tuple[float, ...] = ()     # validation scenes, in a fixed order
 
 
 def default_settings(base: EnvironmentConfig) -> list[EnvSetting]:
@@ -87,9 +89,23 @@ def score_setting(drivers: list, setting: EnvSetting, config, cache_dir=None) ->
     general = P.fit_general(fits, cfg)
     hl_val = [P.evaluate(general, v, cfg.hl_k)["hl"] for v in vals if v.n_scenes]
     hl_fit = [P.evaluate(general, f, cfg.hl_k)["hl"] for f in fits if f.n_scenes]
-    return EnvScore(setting.label, float(np.mean(np.concatenate(hl_val))),
+    per = np.concatenate(hl_val)
+    return EnvScore(setting.label, float(np.mean(per)),
                     float(np.mean(np.concatenate(hl_fit))), sum(f.n_scenes for f in fits),
-                    sum(v.n_scenes for v in vals), dropped, time.perf_counter() - t0)
+                    sum(v.n_scenes for v in vals), dropped, time.perf_counter() - t0,
+                    tuple(map(float, per)))
+
+
+def choose(scores: Sequence[EnvScore]) -> EnvScore:
+    """The base setting unless another is better on validation by more than 2 paired
+    standard errors (per-scene differences): a 59-scene validation set cannot tell 0.05 m."""
+    base = scores[0]
+    best = min(scores, key=lambda s: s.hl_validation_m)
+    d = np.subtract(best.hl_per_scene_m, base.hl_per_scene_m)
+    if best is base or d.size < 2:
+        return base
+    se = float(np.std(d, ddof=1) / np.sqrt(d.size))
+    return best if -float(np.mean(d)) > 2.0 * se else base
 
 
 def calibrate(sources, config, settings: Sequence[EnvSetting] | None = None,
@@ -109,14 +125,18 @@ def calibrate(sources, config, settings: Sequence[EnvSetting] | None = None,
 
 
 def format_scores(scores: Sequence[EnvScore], title: str = "") -> str:
-    best = min(scores, key=lambda s: s.hl_validation_m)
+    best = choose(scores)
+    base = np.asarray(scores[0].hl_per_scene_m)
     lines = [f"## Environment model sensitivity{': ' + title if title else ''} (general reward; "
              "validation scenes carved from training drivers' training scenes)", "",
-             "| setting | HL validation [m] | HL fit [m] | fit scenes | validation scenes | "
-             "fit demos dropped |", "|---|---|---|---|---|---|"]
+             "| setting | HL validation [m] | vs base (paired SE) [m] | HL fit [m] | fit scenes | "
+             "validation scenes | fit demos dropped |", "|---|---|---|---|---|---|---|"]
     for s in scores:
         mark = " **(chosen)**" if s is best else ""
-        lines.append(f"| {s.label}{mark} | {s.hl_validation_m:.3f} | {s.hl_fit_m:.3f} | "
+        d = np.asarray(s.hl_per_scene_m) - base
+        vs = "–" if s is scores[0] or d.size < 2 else \
+            f"{d.mean():+.3f} ({d.std(ddof=1) / np.sqrt(d.size):.3f})"
+        lines.append(f"| {s.label}{mark} | {s.hl_validation_m:.3f} | {vs} | {s.hl_fit_m:.3f} | "
                      f"{s.n_fit_scenes} | {s.n_validation_scenes} | {s.n_dropped} |")
     lines += ["", "The override threshold is the IDM desired gap s*(s0, tau) (no separate "
               "field); the leader choice of an overridden neighbour is not an EnvironmentConfig "

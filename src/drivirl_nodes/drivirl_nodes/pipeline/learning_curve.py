@@ -71,7 +71,8 @@ def format_curve(points: Sequence[CurvePoint], title: str = "") -> str:
     """Markdown table of the curve."""
     lines = [f"## Learning curve{': ' + title if title else ''}: test human likeness [m] vs "
              "training scenes per driver", "",
-             "| training scenes | drivers | personalized (plain) | personalized (shrunk) | general |",
+             "| training scenes | drivers | personalized (plain) | personalized (shrunk) "
+             "| general |",
              "|---|---|---|---|---|"]
     for p in points:
         lines.append(f"| {p.n_scenes} | {p.n_drivers} | {p.hl_plain_m:.3f} | "

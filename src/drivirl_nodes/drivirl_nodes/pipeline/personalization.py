@@ -90,6 +90,7 @@ def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
     without that driver's scenes (see ``cv_priors``), so the held-out folds are unseen.
     """
     grid = config.strengths
+    quiet = replace(irl, record_history=False)
     per_driver_hl, per_driver_ll, n_folds = [], [], 0
     for key in sorted(train_buffers):
         buf = train_buffers[key]
@@ -102,7 +103,7 @@ def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
             fit_idx = np.setdiff1d(np.arange(buf.n_scenes), held)
             tr, te = buf.select(fit_idx), buf.select(held)
             for i, s in enumerate(grid):
-                w, _ = shrunk_fit(tr, priors[key], s, irl, key)
+                w, _ = shrunk_fit(tr, priors[key], s, quiet, key)
                 ev = evaluate_weights(te, w, k=irl.hl_k)
                 evh = evaluate_weights(te, w, k=irl.hl_k, include_human=True)
                 hl[i] += float(np.sum(ev["human_likeness"]))

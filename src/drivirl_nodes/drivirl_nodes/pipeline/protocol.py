@@ -67,6 +67,7 @@ from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig, StrengthChoice, \
     choose_strength, cv_priors, shrunk_fit
 
@@ -488,23 +489,6 @@ def _irl_for(config: ProtocolConfig) -> IRLConfig:
     return replace(config.irl, hl_k=config.hl_k)
 
 
-@dataclass
-class DriverResult:
-    """One driver's personalized fit for one variant."""
-
-    driver_id: str
-    weights: RewardWeights | None
-    history: dict
-    train_metrics: dict
-    test_metrics: dict
-    n_train: int
-    n_test: int
-    n_dropped: int
-    variant: str = "proposed"
-    train_buffer: FeatureBuffer | None = None   # after the validity filter
-    test_buffer: FeatureBuffer | None = None
-
-
 def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
          ) -> tuple[RewardWeights | None, dict]:
     if buffer.n_scenes == 0:
@@ -512,32 +496,21 @@ def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
     return fit_maxent(buffer, _irl_for(config), driver_id=driver_id)
 
 
-def fit_driver(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig,
-               variant: str = "proposed", cache_dir: str | Path | None = None) -> DriverResult:
-    """Split, build buffers, filter the training demos, fit and evaluate one driver."""
-    key = driver_key(tracks, ego_id)
-    train, test = driver_split(tracks, road, ego_id, config)
-    tr = build_buffer(train, road, config, variant, cache_dir=cache_dir)
-    te = build_buffer(test, road, config, variant, cache_dir=cache_dir)
-    ok = valid_demos(tr, config)
-    tr_kept = tr.select(ok)
-    w, hist = _fit(tr_kept, config, key)
-    empty = {"n_scenes": 0}
-    return DriverResult(key, w, hist,
-                        evaluate(w, tr_kept, config.hl_k) if w is not None else empty,
-                        evaluate(w, te, config.hl_k) if w is not None else empty,
-                        int(ok.sum()), len(test), int((~ok).sum()), variant, tr_kept, te)
-
-
-def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
-                ) -> RewardWeights:
-    """One reward fitted on the pooled (already filtered) training buffers of many drivers."""
+def fit_general_with_history(driver_train_buffers: Sequence[FeatureBuffer],
+                             config: ProtocolConfig) -> tuple[RewardWeights, dict]:
+    """One reward fitted on the pooled (already filtered) training buffers of many drivers,
+    with its training history."""
     bufs = [b for b in driver_train_buffers if b.n_scenes > 0]
     if not bufs:
         raise ValueError("no training scenes to pool for the general fit")
     pooled = ProtocolBuffer.concatenate(bufs)
-    w, _ = fit_maxent(pooled, _irl_for(config), driver_id="general")
-    return w
+    return fit_maxent(pooled, _irl_for(config), driver_id="general")
+
+
+def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
+                ) -> RewardWeights:
+    """The general weights alone (see ``fit_general_with_history``)."""
+    return fit_general_with_history(driver_train_buffers, config)[0]
 
 
 # ---- the whole protocol -----------------------------------------------------------------------
@@ -547,6 +520,7 @@ class ProtocolResult:
 
     rows: pd.DataFrame
     general: dict[str, RewardWeights]
+    general_history: dict[str, dict]                          # variant -> training history
     personalized: dict[str, dict[str, RewardWeights]]
     shrunk: dict[str, dict[str, RewardWeights]]               # driver -> variant -> MAP weights
     strengths: dict[str, StrengthChoice]                      # variant -> CV-chosen prior
@@ -560,7 +534,7 @@ class ProtocolResult:
     timing: dict[str, float] = field(default_factory=dict)    # not part of the results proper
 
 
-def _driver_job(job: tuple) -> dict:
+def _driver_job(job: tuple) -> DriverJobResult:
     """One driver's work (module level, picklable for process pools and Dask)."""
     key, role, tracks, road, ego_id, config, variants, cache_dir = job
     t0 = time.perf_counter()
@@ -569,34 +543,31 @@ def _driver_job(job: tuple) -> dict:
         train, test = driver_split(tracks, road, ego_id, config)
     else:                                   # pool-only: every scene trains the general model
         train, test = driver_scenes(tracks, road, ego_id, config), []
-    out = {"key": key, "role": role, "location": tracks.location, "ego_id": int(ego_id),
-           "n_scenes": len(train) + len(test), "n_train_scenes": len(train),
-           "n_test": len(test), "overlap": overlap_count(train, test),
-           "train": {}, "test": {}, "valid": {}, "test_valid": {}, "personalized": {},
-           "history": {}}
+    out = DriverJobResult(key, role, tracks.location, int(ego_id), len(train) + len(test),
+                          len(train), len(test), overlap_count(train, test))
     for kind in kinds:
         tr = build_buffer(train, road, config, kind, cache_dir=cache_dir)
         ok = valid_demos(tr, config)
-        out["valid"][kind] = ok
-        out["train"][kind] = tr.select(ok)
+        out.valid[kind] = ok
+        out.train[kind] = tr.select(ok)
         if role == "eval":
             te = build_buffer(test, road, config, kind, cache_dir=cache_dir)
-            out["test"][kind] = te
-            out["test_valid"][kind] = valid_demos(te, config)
+            out.test[kind] = te
+            out.test_valid[kind] = valid_demos(te, config)
     for v in variants:
         kind = ROLLOUT_KIND[v]
         names = _variant_names(v)
-        out["train"].setdefault(v, out["train"][kind].select_features(names))
+        out.train.setdefault(v, out.train[kind].select_features(names))
         if role == "eval":
-            out["test"].setdefault(v, out["test"][kind].select_features(names))
-            w, hist = _fit(out["train"][v], config, key)
-            out["personalized"][v] = w
-            out["history"][v] = hist
+            out.test.setdefault(v, out.test[kind].select_features(names))
+            w, hist = _fit(out.train[v], config, key)
+            out.personalized[v] = w
+            out.history[v] = hist
     if role == "eval":
-        out["baselines"] = evaluate_baselines(test, road, _baseline_step(config))
-        out["baselines_train"] = evaluate_baselines(train, road, _baseline_step(config),
-                                                    names=())      # the humans' rate only
-    out["seconds"] = time.perf_counter() - t0
+        out.baselines = evaluate_baselines(test, road, _baseline_step(config))
+        out.baselines_train = evaluate_baselines(train, road, _baseline_step(config),
+                                                 names=())      # the humans' rate only
+    out.seconds = time.perf_counter() - t0
     return out
 
 
@@ -653,13 +624,13 @@ def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
     """Shrunk personalized weights of every evaluated driver and variant, with the prior
     strength chosen by cross-validation over the drivers' training scenes only (the CV priors
     are general fits without the held-out driver's group)."""
-    shrunk: dict[str, dict[str, RewardWeights]] = {r["key"]: {} for r in evals}
+    shrunk: dict[str, dict[str, RewardWeights]] = {r.key: {} for r in evals}
     strengths: dict[str, StrengthChoice] = {}
     irl = _irl_for(config)
     for v, g in general.items():
-        trains = {r["key"]: r["train"][v] for r in evals}
-        priors = cv_priors(trains, [r["train"][v] for r in results],
-                           [r["key"] for r in results], lambda b: fit_general(b, config),
+        trains = {r.key: r.train[v] for r in evals}
+        priors = cv_priors(trains, [r.train[v] for r in results],
+                           [r.key for r in results], lambda b: fit_general(b, config),
                            config.shrinkage.prior_groups)
         strengths[v] = choose_strength(trains, priors, irl, config.shrinkage)
         for key, buf in trains.items():
@@ -702,38 +673,38 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
              variants, cache_dir) for role, lst in (("eval", ev), ("pool", pool)) for si, vid in lst]
     results = _gather(map_fn(_driver_job, jobs))
     t_jobs = time.perf_counter() - t_start
-    evals = [r for r in results if r["role"] == "eval" and r["n_train_scenes"] > 0
-             and r["n_test"] > 0]
+    evals = [r for r in results if r.evaluated]
 
     general: dict[str, RewardWeights] = {}
+    general_history: dict[str, dict] = {}
     pool_n: dict[str, int] = {}
     for v in variants:
-        bufs = [r["train"][v] for r in results if r["train"][v].n_scenes > 0]
+        bufs = [r.train[v] for r in results if r.train[v].n_scenes > 0]
         pool_n[v] = int(sum(b.n_scenes for b in bufs))
         if bufs:
-            general[v] = fit_general(bufs, config)
+            general[v], general_history[v] = fit_general_with_history(bufs, config)
 
     shrunk, strengths = _shrink(evals, results, general, config)
     k = config.hl_k
     rows, personalized, buffers, baselines = [], {}, {}, {}
     for r in evals:
-        key = r["key"]
-        row: dict[str, Any] = {"driver": key, "location": r["location"], "ego_id": r["ego_id"],
-                               "n_scenes": r["n_scenes"], "n_train_scenes": r["n_train_scenes"],
-                               "n_test": r["n_test"], "test_overlapping_train": r["overlap"]}
-        for kind, ok in r["valid"].items():
+        key = r.key
+        row: dict[str, Any] = {"driver": key, "location": r.location, "ego_id": r.ego_id,
+                               "n_scenes": r.n_scenes, "n_train_scenes": r.n_train_scenes,
+                               "n_test": r.n_test, "test_overlapping_train": r.overlap}
+        for kind, ok in r.valid.items():
             row[f"n_train_{kind}"] = int(ok.sum())
             row[f"n_dropped_{kind}"] = int((~ok).sum())
-        personalized[key] = {v: w for v, w in r["personalized"].items() if w is not None}
-        buffers[key] = {v: {"train": r["train"][v], "test": r["test"][v]} for v in variants}
-        baselines[key] = r["baselines"].fde_m
+        personalized[key] = {v: w for v, w in r.personalized.items() if w is not None}
+        buffers[key] = {v: {"train": r.train[v], "test": r.test[v]} for v in variants}
+        baselines[key] = r.baselines.fde_m
         for v in variants:
-            tv = r["test_valid"][ROLLOUT_KIND[v]]
-            for model, w in (("personalized", r["personalized"].get(v)),
+            tv = r.test_valid[ROLLOUT_KIND[v]]
+            for model, w in (("personalized", r.personalized.get(v)),
                              ("shrunk", shrunk[key].get(v)), ("general", general.get(v))):
                 p = f"{model}_{v}"
-                tr_m = evaluate(w, r["train"][v], k) if w is not None else None
-                te_m = evaluate(w, r["test"][v], k) if w is not None else None
+                tr_m = evaluate(w, r.train[v], k) if w is not None else None
+                te_m = evaluate(w, r.test[v], k) if w is not None else None
                 row[f"{p}_hl_train"] = tr_m["hl_with_human_mean"] if tr_m else np.nan
                 row[f"{p}_hl_train_no_human"] = tr_m["hl_mean"] if tr_m else np.nan
                 row[f"{p}_ll_train"] = tr_m["log_likelihood_mean"] if tr_m else np.nan
@@ -744,30 +715,31 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                 row[f"{p}_top1_ade_test"] = te_m["top1_ade_mean"] if te_m else np.nan
                 row[f"{p}_ll_test"] = te_m["log_likelihood_mean"] if te_m else np.nan
         if "forecast" in variants:           # Table 3: proposed weights tested with forecasting
-            for model, w in (("personalized", r["personalized"].get("proposed")),
+            for model, w in (("personalized", r.personalized.get("proposed")),
                              ("general", general.get("proposed"))):
-                te_m = evaluate(w, r["test"]["forecast"], k) if w is not None else None
+                te_m = evaluate(w, r.test["forecast"], k) if w is not None else None
                 row[f"{model}_proposed_hl_test_forecast"] = te_m["hl_mean"] if te_m else np.nan
         for v in variants:
             w = shrunk[key].get(v)
             row[f"shrunk_{v}_strength"] = w.summary.get("prior_strength", np.nan) if w else np.nan
-        row.update(baseline_row(r["baselines"]))
-        row["human_lc_train"] = int(r["baselines_train"].lane_change["human"].sum())
+        row.update(baseline_row(r.baselines))
+        row["human_lc_train"] = int(r.baselines_train.lane_change["human"].sum())
         rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):
         df = df.sort_values("driver", kind="stable").reset_index(drop=True)
     result = ProtocolResult(
-        rows=df, general=general, personalized=personalized, shrunk=shrunk, strengths=strengths,
+        rows=df, general=general, general_history=general_history,
+        personalized=personalized, shrunk=shrunk, strengths=strengths,
         tables={}, buffers=buffers,
         baselines=baselines, config=config, variants=variants,
         sources=[source_summary(t) for t, _ in sources],
         pool=pool_n)
     result.tables = make_tables(df, variants)
-    n_pool = sum(1 for r in results if r["role"] == "pool")
+    n_pool = sum(1 for r in results if r.role == "pool")
     result.timing = {"jobs_s": t_jobs, "total_s": time.perf_counter() - t_start,
                      "n_jobs": len(jobs), "n_eval_drivers": len(evals), "n_pool_drivers": n_pool,
-                     "job_seconds_sum": float(sum(r["seconds"] for r in results))}
+                     "job_seconds_sum": float(sum(r.seconds for r in results))}
     return result
 
 
@@ -1053,20 +1025,10 @@ def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred
 
 
 def _load_file(path: Path, location: str | None, smoothing: str) -> tuple[TrackSet, Road]:
-    """One trajectory file through the replay's loader, or with the causal filter."""
-    if Smoothing(smoothing) is Smoothing.CENTRED:
-        from drivirl_nodes.pipeline.sources import load_source
-        src = load_source(path, location)
-        return src.tracks, src.road
-    if path.suffix.lower() == ".xml":
-        from drivirl_nodes.core.commonroad import read_commonroad
-        return read_commonroad(path, smooth=str(smoothing))
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline.sources import _location_for
-    loc = _location_for(path, location)
-    tracks = load_tracks(path, location=loc, smooth=str(smoothing))
-    return tracks, load_road(loc or tracks.location)
+    """One trajectory file through the replay's loader, states from ``smoothing``."""
+    from drivirl_nodes.pipeline.smoothed_sources import load
+    src = load(path, location, smoothing=smoothing)
+    return src.tracks, src.road
 
 
 def _is_bag(path: Path) -> bool:

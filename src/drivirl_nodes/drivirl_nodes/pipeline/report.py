@@ -61,21 +61,6 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
     return "\n".join(lines)
 
 
-def parse_md_table(text: str, title: str) -> list[list[str]]:
-    """The body rows of the first pipe table after a line containing ``title`` (for tests)."""
-    lines = text.splitlines()
-    start = next(i for i, ln in enumerate(lines) if title in ln)
-    rows, seen = [], False
-    for ln in lines[start + 1:]:
-        if ln.startswith("|"):
-            seen = True
-            cells = [c.strip() for c in ln.strip().strip("|").split("|")]
-            rows.append(cells)
-        elif seen:
-            break
-    return rows[2:] if len(rows) >= 2 else []
-
-
 # ---- figures -----------------------------------------------------------------------------------
 
 def _save(fig, path: str | Path) -> Path:

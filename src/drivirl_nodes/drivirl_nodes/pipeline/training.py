@@ -273,22 +273,6 @@ class TrainingRun:
     seconds: float
 
 
-def general_histories(jobs_out: list[dict], config, variants) -> dict[str, tuple]:
-    """(weights, per-epoch history) of each variant's general fit, refitted exactly as
-    run_protocol does (same pooled buffers in the same order, same IRL config)."""
-    from dataclasses import replace
-
-    from drivirl_nodes.pipeline import protocol
-    from drivirl_nodes.core.irl import fit_maxent
-    out = {}
-    for v in variants:
-        bufs = [r["train"][v] for r in jobs_out if r["train"][v].n_scenes > 0]
-        if bufs:
-            pooled = protocol.ProtocolBuffer.concatenate(bufs)
-            out[v] = fit_maxent(pooled, replace(config.irl, hl_k=config.hl_k), driver_id="general")
-    return out
-
-
 def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=None,
           scheduler: str | None = "local", n_workers: int | None = None, progress: bool = True,
           cache_dir: str | Path | None = None, labels: list[str] | None = None) -> TrainingRun:
@@ -301,7 +285,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
 
     from drivirl_nodes.pipeline import protocol
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
-    jobs_out: list[dict] = []
+    jobs_out: list = []                   # protocol.DriverJobResult
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
         def capturing(fn, jobs):
@@ -311,14 +295,12 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
                                        map_fn=capturing, cache_dir=cache_dir)
     histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
-    for r in jobs_out:
-        for v, h in r.get("history", {}).items():
+    for r in jobs_out:                       # protocol.DriverJobResult: typed fields
+        for v, h in r.history.items():
             if h:
-                histories[v][r["key"]] = h
-    for v, (w, h) in general_histories(jobs_out, config, variants).items():
-        gw = result.general.get(v)
-        if gw is not None and np.array_equal(gw.weights, w.weights):
-            histories[v]["general"] = h
+                histories[v][r.key] = h
+    for v, h in result.general_history.items():
+        histories.setdefault(v, {})["general"] = h
     serial = scheduler in (None, "", "serial")
     return TrainingRun(result, histories, list(sources), list(labels or []),
                        "serial" if serial else str(scheduler),

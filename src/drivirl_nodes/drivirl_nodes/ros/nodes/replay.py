@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
 
 from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.pipeline import sources
+from drivirl_nodes.pipeline import smoothed_sources, sources
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
@@ -48,7 +48,9 @@ class ReplayNode(Node):
         self.queue_depth = int(p("queue_depth", 1000).value)
         self.ack_window = max(1, self.queue_depth // 2)
 
-        src = sources.load_source(self.source_path or None, self.location or None, seed=self.seed)
+        self.smoothing = smoothed_sources.parse_smoothing(p("smoothing", "centred").value)
+        src = smoothed_sources.load(self.source_path or None, self.location or None,
+                                    seed=self.seed, smoothing=self.smoothing)
         tracks = sources.select(src.tracks, start_offset_s=self.start_offset_s,
                                 duration_s=self.duration_s, vehicle_ids=self.vehicle_ids or None)
         self.road = src.road
