@@ -285,19 +285,12 @@ def check_weights(w: RewardWeights, source: str) -> RewardWeights:
 # ---- quick-start weights -----------------------------------------------------------------------
 def training_buffer(scene_list: list[Scene], road: Road, sampling: SamplingConfig | None = None,
                     env: EnvironmentConfig | None = None, names: tuple[str, ...] = FEATURE_NAMES):
-    """FeatureBuffer of scenes: sampled candidates + the human polynomial (last entry)."""
-    from drivirl_nodes.core.irl import FeatureBuffer
-    from drivirl_nodes.core.sampler import concat_candidates, human_candidate
-    sampling = sampling or SamplingConfig()
-    env = env or EnvironmentConfig()
-    feats, fdes, hidx = [], [], []
-    for sc in scene_list:    # buffer assembly, once per scene set
-        c = concat_candidates(sample_candidates(sc, road, sampling), human_candidate(sc, sampling))
-        ro = rollout(sc, c, road, env)
-        feats.append(compute_features(ro, sc, road, env, names))
-        fdes.append(final_displacement_error(ro, sc))
-        hidx.append(len(c) - 1)
-    return FeatureBuffer.stack(feats, hidx, fdes, names, [s.scene_id for s in scene_list])
+    """FeatureBuffer of scenes: sampled candidates + the human polynomial (last entry); the
+    protocol's buffer builder (one implementation)."""
+    from drivirl_nodes.pipeline.protocol import ProtocolConfig, build_buffer
+    cfg = ProtocolConfig(sampling=sampling or SamplingConfig(),
+                         environment=env or EnvironmentConfig())
+    return build_buffer(scene_list, road, cfg, "proposed").select_features(names)
 
 
 def fit_quick_weights(tracks: TrackSet, road: Road, ego_id: int, *, max_scenes: int = 20,
