@@ -96,7 +96,9 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "i-80",
                    "commonroad", "i80_0400-0415"):
         assert needle in text
-    assert "-3.43" not in text                  # the uniform LL comes from the run's partitions
+    # the uniform LL line comes from the run's own partitions (31 entries in paper mode)
+    m = [paper_run.buffers[d]["proposed"]["train"].mask.sum(1) for d in paper_run.rows["driver"]]
+    assert f"partitions: {np.mean(-np.log(np.concatenate(m))):.2f})" in text
 
 
 def _hl(weights, buf, include_human: bool, k: int = 3):
@@ -275,7 +277,8 @@ def test_cli_prints_tables(ngsim_dir, capsys):
                  "--max-drivers", "1", "--variants", "proposed"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "Fig. 7" in out and "| personalized | 1 |" in out
+    assert "Fig. 7" in out and "| personalized (plain) | 1 |" in out
+    assert "personalized (shrunk)" in out and "causal smoothing" in out
 
 
 def test_paper_mode_starts_on_short_sources_are_a_second_apart(sources):

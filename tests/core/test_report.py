@@ -57,10 +57,16 @@ def test_figures_are_pngs(run, tmp_path):
     for n in names:
         img = mpimg.imread(tmp_path / n)
         assert img.ndim == 3 and img.shape[0] > 200 and img.std() > 0.01, n
-    # the general training history is the refit of run_protocol's general weights
+    # the general training history is the one of run_protocol's general fit (no refit)
     assert "general" in run.histories["proposed"]
     h = run.histories["proposed"]["general"]
-    assert len(h["log_likelihood"]) == run.result.config.irl.epochs
+    g = run.result.general["proposed"]
+    irl = run.result.config.irl
+    n_points = irl.epochs if irl.optimizer == "adam" else g.summary["iterations"] + 1
+    assert len(h["log_likelihood"]) == n_points
+    np.testing.assert_array_equal(h["theta"][-1] if irl.optimizer == "lbfgs" else g.weights,
+                                  g.weights)
+    assert "learning_curve_clean.png" in names
 
 
 def test_write_weights_roundtrip(run, tmp_path):

@@ -94,7 +94,7 @@ def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
     per_driver_hl, per_driver_ll, n_folds = [], [], 0
     for key in sorted(train_buffers):
         buf = train_buffers[key]
-        if buf.n_scenes < config.min_train_scenes:
+        if buf.n_scenes < config.min_train_scenes or key not in priors:
             continue
         hl = np.zeros(len(grid))
         ll = np.zeros(len(grid))
@@ -140,6 +140,7 @@ def cv_priors(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuff
     for group in driver_groups(list(train_buffers), n_groups):
         held = set(group)
         rest = [b for b, k in zip(pool, pool_keys) if k not in held and b.n_scenes > 0]
-        g = fit_general(rest)
-        out.update({k: g for k in group})
+        if rest:                  # else these drivers have no unseen prior: left out of the CV
+            g = fit_general(rest)
+            out.update({k: g for k in group})
     return out
