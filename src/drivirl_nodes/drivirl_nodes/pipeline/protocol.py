@@ -423,11 +423,25 @@ def n_paper_starts(tracks: TrackSet, ego_id: int, config: ProtocolConfig) -> int
     return int(min(n, (hi - lo) // step + 1))
 
 
+def ego_history_samples(tracks: TrackSet, ego_id: int, frame0: int) -> int:
+    """Samples of the ego's contiguous run up to and including ``frame0``."""
+    frames = tracks.frame[tracks.rows_of(int(ego_id))]
+    i = int(np.searchsorted(frames, frame0))
+    gaps = np.flatnonzero(np.diff(frames[:i + 1]) != 1)
+    return i + 1 - (int(gaps[-1]) + 1 if gaps.size else 0)
+
+
 def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig) -> list[Scene]:
-    """All scenes of one driver in the config's mode."""
-    return extract_scenes(tracks, road, int(ego_id), mode=config.mode, steps=config.scene_steps,
-                          n_paper=n_paper_starts(tracks, ego_id, config),
-                          neighbour_range_m=config.neighbour_range_m)
+    """All scenes of one driver in the config's mode. With causal smoothing a scene needs the
+    filter's full window of ego history before t0 (else its initial state is a guess)."""
+    scenes = extract_scenes(tracks, road, int(ego_id), mode=config.mode,
+                            steps=config.scene_steps,
+                            n_paper=n_paper_starts(tracks, ego_id, config),
+                            neighbour_range_m=config.neighbour_range_m)
+    if tracks.meta.get("smoothing") == Smoothing.CAUSAL:
+        need = int(tracks.meta.get("smoothing_window_samples", 21))
+        scenes = [s for s in scenes if ego_history_samples(tracks, ego_id, s.frame0) >= need]
+    return scenes
 
 
 def driver_split(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig
@@ -894,9 +908,12 @@ def data_note(result: "ProtocolResult") -> str:
                      f" .. {max(s_['t_end_s'] for s_ in srcs):.1f} s), "
                      f"grid {srcs[0]['dt_s']:.2f} s, "
                      f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
-    return ("Data used: " + "; ".join(parts) + ". The paper used 100 full US-101 07:50-08:05 "
-            "passes (50-70 s at 10 Hz); where the data differ, the paper columns are the published "
-            "values (reference-method.md §7) and not directly comparable.")
+    causal = any(s_.get("smoothing") == "causal" for s_ in result.sources)
+    note = (" Causal smoothing: every state at t0 comes from the past 2 s only; scenes whose "
+            "ego has less than 2 s of track before t0 are not used." if causal else "")
+    return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
+            "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
+            "the published values (reference-method.md §7) and not directly comparable.")
 
 
 def uniform_log_likelihood(result: "ProtocolResult") -> float:
