@@ -146,8 +146,9 @@ class FeatureBuffer:
     def select_features(self, names: Sequence[str]) -> "FeatureBuffer":
         """Keep only the named features (ablations, e.g. without 'interaction')."""
         cols = [self.feature_names.index(n) for n in names]
-        return FeatureBuffer(self.features[..., cols], self.mask, self.human_index, self.fde,
-                             tuple(names), self.scene_ids)
+        # C order: a pickled copy (Dask) has the same layout, hence bit-identical sums
+        return FeatureBuffer(np.ascontiguousarray(self.features[..., cols]), self.mask,
+                             self.human_index, self.fde, tuple(names), self.scene_ids)
 
     def save(self, path: str | Path) -> Path:
         """Write the buffer cache (.npz)."""
