@@ -802,8 +802,8 @@ class PairedComparison:
     def statement(self) -> str:
         if not np.isfinite(self.p):
             if self.n >= 2 and self.mean_diff_m == 0.0:
-                return (f"{self.a} identical to {self.b} on all {self.n} drivers (the "
-                        "cross-validated prior strength keeps the general weights)")
+                return (f"{self.a}: the same test HL as {self.b} on all {self.n} drivers "
+                        "(the shrunk weights rank the same top-3 candidates)")
             return f"{self.a} vs {self.b}: not testable ({self.n} drivers)"
         word = "worse" if self.mean_diff_m > 0 else "better"
         sig = "significant at 0.05" if self.p < 0.05 else "not significant at 0.05"
