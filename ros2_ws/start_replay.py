@@ -37,6 +37,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true", help="replay only")
     launch.add_foxglove_args(ap)
+    ap.add_argument("--smoothing", choices=("centred", "causal"), default="centred",
+                    help="state filter: centred 2 s Savitzky-Golay (reference) or causal "
+                         "(past 2 s only; use it for clean-mode online planning)")
     return ap.parse_args(argv)
 
 
@@ -71,12 +74,13 @@ def main(argv: list[str]) -> int:
     try:
         if not a.no_record:
             rec = sup.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
-                f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}"]})
+                f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}",
+                f"drivirl.smoothing={a.smoothing}"]})
         bridge = sup.adopt("foxglove_bridge", launch.start_foxglove(a))
         sup.start("replay", {
             "source": str(source), "location": a.location, "rate": a.rate,
             "start_offset_s": a.start, "duration_s": a.duration,
-            "vehicle_ids": a.vehicles or [0], "loop": a.loop,
+            "vehicle_ids": a.vehicles or [0], "loop": a.loop, "smoothing": a.smoothing,
             "wait_for_subscribers": (0 if a.no_record else 1) + (bridge is not None)})
         out = sup.watch("replay")
         rc = out.exit_code

@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from tests.core.reference_protocol import fit_driver
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
@@ -63,7 +64,7 @@ def _finite(x) -> bool:
 
 def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     t = paper_run.tables
-    assert set(t) == {"fig7", "table1", "table2", "table3", "baselines"}
+    assert set(t) == {"fig7", "table1", "table1_shrunk", "table2", "table3", "baselines"}
     bt = t["baselines"]                     # per source and all: rates of baselines and humans
     allr = bt[bt["source"] == "all"].set_index("method")
     assert set(allr.index) >= {"constant_velocity", "idm", "idm_mobil", "idm_mobil_calibrated",
@@ -73,8 +74,9 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
         rows["human_lc_test"].sum() / rows["n_test"].sum())
     assert allr.loc["constant_velocity", "lane_change_rate"] == 0.0
     assert allr.loc["idm", "lane_change_rate"] == 0.0
-    assert list(t["fig7"]["method"]) == ["personalized", "general", "idm", "idm_mobil",
-                                          "idm_mobil_calibrated", "constant_velocity"]
+    assert list(t["fig7"]["method"]) == ["personalized (plain)", "personalized (shrunk)",
+                                         "general", "idm", "idm_mobil",
+                                         "idm_mobil_calibrated", "constant_velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
     a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
     b = paper_run.rows["general_proposed_hl_test"].to_numpy()
@@ -91,8 +93,12 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert set(paper_run.general) == set(P.VARIANTS)
     assert all(set(ws) == set(P.VARIANTS) for ws in paper_run.personalized.values())
     text = P.format_tables(paper_run)
-    for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "I-80", "CommonRoad"):
+    for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "i-80",
+                   "commonroad", "i80_0400-0415"):
         assert needle in text
+    # the uniform LL line comes from the run's own partitions (31 entries in paper mode)
+    m = [paper_run.buffers[d]["proposed"]["train"].mask.sum(1) for d in paper_run.rows["driver"]]
+    assert f"partitions: {np.mean(-np.log(np.concatenate(m))):.2f})" in text
 
 
 def _hl(weights, buf, include_human: bool, k: int = 3):
@@ -120,9 +126,9 @@ def test_table_values_equal_metrics_recomputed_from_weights_and_buffers(paper_ru
         ll_tr.append(np.mean(demo_log_likelihood(p_t, b["train"].human_index)))
     f7 = res.tables["fig7"].set_index("method")
     t1 = res.tables["table1"].set_index("method")
-    assert f7.loc["personalized", "mean"] == pytest.approx(np.mean(per), rel=1e-9)
+    assert f7.loc["personalized (plain)", "mean"] == pytest.approx(np.mean(per), rel=1e-9)
     assert f7.loc["general", "mean"] == pytest.approx(np.mean(gen), rel=1e-9)
-    assert f7.loc["personalized", "std"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
+    assert f7.loc["personalized (plain)", "std"] == pytest.approx(np.std(per, ddof=1), rel=1e-9)
     assert t1.loc["proposed", "hl_test"] == pytest.approx(np.mean(per), rel=1e-9)
     assert t1.loc["proposed", "hl_train"] == pytest.approx(np.mean(hl_tr), rel=1e-9)
     assert t1.loc["proposed", "ll_train"] == pytest.approx(np.mean(ll_tr), rel=1e-9)
@@ -257,7 +263,7 @@ def test_scene_entries_human_last_and_seeded_noise(sources, paper_cfg, drivers):
 def test_fit_driver_matches_protocol_row(paper_run, sources, paper_cfg, drivers):
     tracks, road = sources[0]
     key = drivers[0]
-    r = P.fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
+    r = fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
     row = paper_run.rows.set_index("driver").loc[key]
     assert r.driver_id == key and r.n_train == row["n_train_proposed"]
     assert r.n_dropped == row["n_dropped_proposed"] and r.n_test == row["n_test"]
@@ -271,7 +277,8 @@ def test_cli_prints_tables(ngsim_dir, capsys):
                  "--max-drivers", "1", "--variants", "proposed"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "Fig. 7" in out and "| personalized | 1 |" in out
+    assert "Fig. 7" in out and "| personalized (plain) | 1 |" in out
+    assert "personalized (shrunk)" in out and "causal smoothing" in out
 
 
 def test_paper_mode_starts_on_short_sources_are_a_second_apart(sources):

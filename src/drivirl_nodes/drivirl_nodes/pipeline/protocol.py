@@ -45,6 +45,7 @@ import sys
 import time
 import zlib
 from dataclasses import dataclass, field, fields, replace
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -58,13 +59,17 @@ from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
 from drivirl_nodes.core.forecasting import scene_with_forecast
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, fit_maxent
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness, mean_std_ci, paired_t_test
 from drivirl_nodes.core.reward import RewardWeights, normalize, plain_data, probabilities
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_candidate, sample_candidates
+from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.pipeline.results import DriverJobResult
+from drivirl_nodes.pipeline.personalization import ShrinkageConfig, StrengthChoice, \
+    choose_strength, cv_priors, shrunk_fit
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
@@ -88,14 +93,29 @@ PAPER_TABLE3 = {"proposed_personalized": (None, None, 2.316),
 
 
 # ---- configuration ----------------------------------------------------------------------------
-@dataclass
+class ProtocolMode(StrEnum):
+    """Scene starts and split: the paper's overlapping starts or disjoint windows (DESIGN §7)."""
+
+    PAPER = "paper"
+    CLEAN = "clean"
+
+
+class ErrorAt(StrEnum):
+    """Where an entry's FDE is taken: the horizon (clean, P10) or the last executed step."""
+
+    HORIZON = "horizon"
+    STOP = "stop"
+
+
+@dataclass(frozen=True)
 class ProtocolConfig:
     """Everything that defines one protocol run (see module doc for the two presets)."""
 
-    mode: str = "clean"                     # 'clean' | 'paper' (scene starts and split)
+    mode: ProtocolMode = ProtocolMode.CLEAN
     sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
     irl: IRLConfig = field(default_factory=IRLConfig)
+    shrinkage: ShrinkageConfig = field(default_factory=ShrinkageConfig)
     n_train: int = 35
     min_scenes: int = 10                    # NGSIM sources
     min_scenes_short: int = 3               # CommonRoad snippets (3-17 s)
@@ -106,15 +126,17 @@ class ProtocolConfig:
     hl_k: int = 3
     n_paper_scenes: int = 50
     short_start_spacing_s: float | None = 1.0   # paper mode, CommonRoad: starts >= 1 s apart
-    fde_at: str = "horizon"                 # 'horizon' (clean, P10) | 'stop' (reference)
+    fde_at: ErrorAt = ErrorAt.HORIZON       # 'horizon' (clean, P10) | 'stop' (reference)
     forecast_model: str = "idm_mobil"
     scene_steps: int = HORIZON_STEPS
 
     def __post_init__(self) -> None:
-        if self.mode not in ("paper", "clean"):
-            raise ValueError(f"mode must be 'paper' or 'clean', not {self.mode!r}")
-        if self.fde_at not in ("horizon", "stop"):
-            raise ValueError(f"fde_at must be 'horizon' or 'stop', not {self.fde_at!r}")
+        for name, enum in (("mode", ProtocolMode), ("fde_at", ErrorAt)):
+            try:
+                object.__setattr__(self, name, enum(getattr(self, name)))
+            except ValueError:
+                raise ValueError(f"{name} must be one of {[e.value for e in enum]}, "
+                                 f"not {getattr(self, name)!r}") from None
 
     @classmethod
     def paper(cls, **kw) -> "ProtocolConfig":
@@ -122,17 +144,17 @@ class ProtocolConfig:
         seeded per scene), EnvironmentConfig.paper(), 50 overlapping starts, random split."""
         base = dict(mode="paper", sampling=SamplingConfig.paper_code(),
                     environment=EnvironmentConfig.paper(), min_scenes=10, min_scenes_short=10,
-                    fde_at="stop")
+                    fde_at=ErrorAt.STOP)
         base.update(kw)
         return cls(**base)
 
     @classmethod
     def clean(cls, **kw) -> "ProtocolConfig":
         """The fixes: up to 33 candidates into available lanes only, no noise, disjoint
-        windows with a blocked split, FDE at the horizon."""
+        windows with a blocked split, FDE at the horizon, the exact (L-BFGS) fit."""
         base = dict(mode="clean", sampling=SamplingConfig.clean(),
                     environment=EnvironmentConfig(), min_scenes=5, min_scenes_short=3,
-                    fde_at="horizon")
+                    fde_at=ErrorAt.HORIZON, irl=IRLConfig(optimizer=Optimizer.LBFGS))
         base.update(kw)
         return cls(**base)
 
@@ -402,11 +424,25 @@ def n_paper_starts(tracks: TrackSet, ego_id: int, config: ProtocolConfig) -> int
     return int(min(n, (hi - lo) // step + 1))
 
 
+def ego_history_samples(tracks: TrackSet, ego_id: int, frame0: int) -> int:
+    """Samples of the ego's contiguous run up to and including ``frame0``."""
+    frames = tracks.frame[tracks.rows_of(int(ego_id))]
+    i = int(np.searchsorted(frames, frame0))
+    gaps = np.flatnonzero(np.diff(frames[:i + 1]) != 1)
+    return i + 1 - (int(gaps[-1]) + 1 if gaps.size else 0)
+
+
 def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig) -> list[Scene]:
-    """All scenes of one driver in the config's mode."""
-    return extract_scenes(tracks, int(ego_id), mode=config.mode, steps=config.scene_steps,
-                          n_paper=n_paper_starts(tracks, ego_id, config),
-                          neighbour_range_m=config.neighbour_range_m)
+    """All scenes of one driver in the config's mode. With causal smoothing a scene needs the
+    filter's full window of ego history before t0 (else its initial state is a guess)."""
+    scenes = extract_scenes(tracks, int(ego_id), mode=config.mode,
+                            steps=config.scene_steps,
+                            n_paper=n_paper_starts(tracks, ego_id, config),
+                            neighbour_range_m=config.neighbour_range_m)
+    if tracks.meta.get("smoothing") == Smoothing.CAUSAL:
+        need = int(tracks.meta.get("smoothing_window_samples", 21))
+        scenes = [s for s in scenes if ego_history_samples(tracks, ego_id, s.frame0) >= need]
+    return scenes
 
 
 def driver_split(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig
@@ -468,23 +504,6 @@ def _irl_for(config: ProtocolConfig) -> IRLConfig:
     return replace(config.irl, hl_k=config.hl_k)
 
 
-@dataclass
-class DriverResult:
-    """One driver's personalized fit for one variant."""
-
-    driver_id: str
-    weights: RewardWeights | None
-    history: dict
-    train_metrics: dict
-    test_metrics: dict
-    n_train: int
-    n_test: int
-    n_dropped: int
-    variant: str = "proposed"
-    train_buffer: FeatureBuffer | None = None   # after the validity filter
-    test_buffer: FeatureBuffer | None = None
-
-
 def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
          ) -> tuple[RewardWeights | None, dict]:
     if buffer.n_scenes == 0:
@@ -492,32 +511,21 @@ def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
     return fit_maxent(buffer, _irl_for(config), driver_id=driver_id)
 
 
-def fit_driver(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig,
-               variant: str = "proposed", cache_dir: str | Path | None = None) -> DriverResult:
-    """Split, build buffers, filter the training demos, fit and evaluate one driver."""
-    key = driver_key(tracks, ego_id)
-    train, test = driver_split(tracks, road, ego_id, config)
-    tr = build_buffer(train, road, config, variant, cache_dir=cache_dir)
-    te = build_buffer(test, road, config, variant, cache_dir=cache_dir)
-    ok = valid_demos(tr, config)
-    tr_kept = tr.select(ok)
-    w, hist = _fit(tr_kept, config, key)
-    empty = {"n_scenes": 0}
-    return DriverResult(key, w, hist,
-                        evaluate(w, tr_kept, config.hl_k) if w is not None else empty,
-                        evaluate(w, te, config.hl_k) if w is not None else empty,
-                        int(ok.sum()), len(test), int((~ok).sum()), variant, tr_kept, te)
-
-
-def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
-                ) -> RewardWeights:
-    """One reward fitted on the pooled (already filtered) training buffers of many drivers."""
+def fit_general_with_history(driver_train_buffers: Sequence[FeatureBuffer],
+                             config: ProtocolConfig) -> tuple[RewardWeights, dict]:
+    """One reward fitted on the pooled (already filtered) training buffers of many drivers,
+    with its training history."""
     bufs = [b for b in driver_train_buffers if b.n_scenes > 0]
     if not bufs:
         raise ValueError("no training scenes to pool for the general fit")
     pooled = ProtocolBuffer.concatenate(bufs)
-    w, _ = fit_maxent(pooled, _irl_for(config), driver_id="general")
-    return w
+    return fit_maxent(pooled, _irl_for(config), driver_id="general")
+
+
+def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
+                ) -> RewardWeights:
+    """The general weights alone (see ``fit_general_with_history``)."""
+    return fit_general_with_history(driver_train_buffers, config)[0]
 
 
 # ---- the whole protocol -----------------------------------------------------------------------
@@ -527,7 +535,10 @@ class ProtocolResult:
 
     rows: pd.DataFrame
     general: dict[str, RewardWeights]
+    general_history: dict[str, dict]                          # variant -> training history
     personalized: dict[str, dict[str, RewardWeights]]
+    shrunk: dict[str, dict[str, RewardWeights]]               # driver -> variant -> MAP weights
+    strengths: dict[str, StrengthChoice]                      # variant -> CV-chosen prior
     tables: dict[str, pd.DataFrame]
     buffers: dict[str, dict[str, dict[str, FeatureBuffer]]]   # driver -> variant -> train/test
     baselines: dict[str, dict[str, np.ndarray]]               # driver -> baseline -> FDE (test)
@@ -538,7 +549,7 @@ class ProtocolResult:
     timing: dict[str, float] = field(default_factory=dict)    # not part of the results proper
 
 
-def _driver_job(job: tuple) -> dict:
+def _driver_job(job: tuple) -> DriverJobResult:
     """One driver's work (module level, picklable for process pools and Dask)."""
     key, role, tracks, road, ego_id, config, variants, cache_dir = job
     t0 = time.perf_counter()
@@ -547,34 +558,31 @@ def _driver_job(job: tuple) -> dict:
         train, test = driver_split(tracks, road, ego_id, config)
     else:                                   # pool-only: every scene trains the general model
         train, test = driver_scenes(tracks, road, ego_id, config), []
-    out = {"key": key, "role": role, "location": tracks.location, "ego_id": int(ego_id),
-           "n_scenes": len(train) + len(test), "n_train_scenes": len(train),
-           "n_test": len(test), "overlap": overlap_count(train, test),
-           "train": {}, "test": {}, "valid": {}, "test_valid": {}, "personalized": {},
-           "history": {}}
+    out = DriverJobResult(key, role, tracks.location, int(ego_id), len(train) + len(test),
+                          len(train), len(test), overlap_count(train, test))
     for kind in kinds:
         tr = build_buffer(train, road, config, kind, cache_dir=cache_dir)
         ok = valid_demos(tr, config)
-        out["valid"][kind] = ok
-        out["train"][kind] = tr.select(ok)
+        out.valid[kind] = ok
+        out.train[kind] = tr.select(ok)
         if role == "eval":
             te = build_buffer(test, road, config, kind, cache_dir=cache_dir)
-            out["test"][kind] = te
-            out["test_valid"][kind] = valid_demos(te, config)
+            out.test[kind] = te
+            out.test_valid[kind] = valid_demos(te, config)
     for v in variants:
         kind = ROLLOUT_KIND[v]
         names = _variant_names(v)
-        out["train"].setdefault(v, out["train"][kind].select_features(names))
+        out.train.setdefault(v, out.train[kind].select_features(names))
         if role == "eval":
-            out["test"].setdefault(v, out["test"][kind].select_features(names))
-            w, hist = _fit(out["train"][v], config, key)
-            out["personalized"][v] = w
-            out["history"][v] = hist
+            out.test.setdefault(v, out.test[kind].select_features(names))
+            w, hist = _fit(out.train[v], config, key)
+            out.personalized[v] = w
+            out.history[v] = hist
     if role == "eval":
-        out["baselines"] = evaluate_baselines(test, road, _baseline_step(config))
-        out["baselines_train"] = evaluate_baselines(train, road, _baseline_step(config),
-                                                    names=())      # the humans' rate only
-    out["seconds"] = time.perf_counter() - t0
+        out.baselines = evaluate_baselines(test, road, _baseline_step(config))
+        out.baselines_train = evaluate_baselines(train, road, _baseline_step(config),
+                                                 names=())      # the humans' rate only
+    out.seconds = time.perf_counter() - t0
     return out
 
 
@@ -615,6 +623,36 @@ def _resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
     return out
 
 
+def source_summary(tracks: TrackSet) -> dict:
+    """What the data note says about one source: file, road, vehicles, time span, sampling."""
+    t = tracks.t0_s + tracks.frame * tracks.dt_s
+    return {"location": tracks.location, "source": tracks.source,
+            "n_vehicles": int(len(tracks.vehicle_ids())), "synthetic": bool(tracks.synthetic),
+            "t_start_s": float(t.min()) if len(t) else float("nan"),
+            "t_end_s": float(t.max()) if len(t) else float("nan"), "dt_s": float(tracks.dt_s),
+            "smoothing": str(tracks.meta.get("smoothing", "centred"))}
+
+
+def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
+            config: ProtocolConfig
+            ) -> tuple[dict[str, dict[str, RewardWeights]], dict[str, StrengthChoice]]:
+    """Shrunk personalized weights of every evaluated driver and variant, with the prior
+    strength chosen by cross-validation over the drivers' training scenes only (the CV priors
+    are general fits without the held-out driver's group)."""
+    shrunk: dict[str, dict[str, RewardWeights]] = {r.key: {} for r in evals}
+    strengths: dict[str, StrengthChoice] = {}
+    irl = _irl_for(config)
+    for v, g in general.items():
+        trains = {r.key: r.train[v] for r in evals}
+        priors = cv_priors(trains, [r.train[v] for r in results],
+                           [r.key for r in results], lambda b: fit_general(b, config),
+                           config.shrinkage.prior_groups)
+        strengths[v] = choose_strength(trains, priors, irl, config.shrinkage)
+        for key, buf in trains.items():
+            shrunk[key][v] = shrunk_fit(buf, g, strengths[v].strength, irl, key)[0]
+    return shrunk, strengths
+
+
 def _nanmean(v) -> float:
     v = np.asarray(v, float)
     return float(np.nanmean(v)) if v.size and np.isfinite(v).any() else float("nan")
@@ -650,37 +688,38 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
              variants, cache_dir) for role, lst in (("eval", ev), ("pool", pool)) for si, vid in lst]
     results = _gather(map_fn(_driver_job, jobs))
     t_jobs = time.perf_counter() - t_start
-    evals = [r for r in results if r["role"] == "eval" and r["n_train_scenes"] > 0
-             and r["n_test"] > 0]
+    evals = [r for r in results if r.evaluated]
 
     general: dict[str, RewardWeights] = {}
+    general_history: dict[str, dict] = {}
     pool_n: dict[str, int] = {}
     for v in variants:
-        bufs = [r["train"][v] for r in results if r["train"][v].n_scenes > 0]
+        bufs = [r.train[v] for r in results if r.train[v].n_scenes > 0]
         pool_n[v] = int(sum(b.n_scenes for b in bufs))
         if bufs:
-            general[v] = fit_general(bufs, config)
+            general[v], general_history[v] = fit_general_with_history(bufs, config)
 
+    shrunk, strengths = _shrink(evals, results, general, config)
     k = config.hl_k
     rows, personalized, buffers, baselines = [], {}, {}, {}
     for r in evals:
-        key = r["key"]
-        row: dict[str, Any] = {"driver": key, "location": r["location"], "ego_id": r["ego_id"],
-                               "n_scenes": r["n_scenes"], "n_train_scenes": r["n_train_scenes"],
-                               "n_test": r["n_test"], "test_overlapping_train": r["overlap"]}
-        for kind, ok in r["valid"].items():
+        key = r.key
+        row: dict[str, Any] = {"driver": key, "location": r.location, "ego_id": r.ego_id,
+                               "n_scenes": r.n_scenes, "n_train_scenes": r.n_train_scenes,
+                               "n_test": r.n_test, "test_overlapping_train": r.overlap}
+        for kind, ok in r.valid.items():
             row[f"n_train_{kind}"] = int(ok.sum())
             row[f"n_dropped_{kind}"] = int((~ok).sum())
-        personalized[key] = {v: w for v, w in r["personalized"].items() if w is not None}
-        buffers[key] = {v: {"train": r["train"][v], "test": r["test"][v]} for v in variants}
-        baselines[key] = r["baselines"].fde_m
+        personalized[key] = {v: w for v, w in r.personalized.items() if w is not None}
+        buffers[key] = {v: {"train": r.train[v], "test": r.test[v]} for v in variants}
+        baselines[key] = r.baselines.fde_m
         for v in variants:
-            tv = r["test_valid"][ROLLOUT_KIND[v]]
-            for model, w in (("personalized", r["personalized"].get(v)),
-                             ("general", general.get(v))):
+            tv = r.test_valid[ROLLOUT_KIND[v]]
+            for model, w in (("personalized", r.personalized.get(v)),
+                             ("shrunk", shrunk[key].get(v)), ("general", general.get(v))):
                 p = f"{model}_{v}"
-                tr_m = evaluate(w, r["train"][v], k) if w is not None else None
-                te_m = evaluate(w, r["test"][v], k) if w is not None else None
+                tr_m = evaluate(w, r.train[v], k) if w is not None else None
+                te_m = evaluate(w, r.test[v], k) if w is not None else None
                 row[f"{p}_hl_train"] = tr_m["hl_with_human_mean"] if tr_m else np.nan
                 row[f"{p}_hl_train_no_human"] = tr_m["hl_mean"] if tr_m else np.nan
                 row[f"{p}_ll_train"] = tr_m["log_likelihood_mean"] if tr_m else np.nan
@@ -691,28 +730,32 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                 row[f"{p}_top1_ade_test"] = te_m["top1_ade_mean"] if te_m else np.nan
                 row[f"{p}_ll_test"] = te_m["log_likelihood_mean"] if te_m else np.nan
         if "forecast" in variants:           # Table 3: proposed weights tested with forecasting
-            for model, w in (("personalized", r["personalized"].get("proposed")),
+            for model, w in (("personalized", r.personalized.get("proposed")),
                              ("general", general.get("proposed"))):
-                te_m = evaluate(w, r["test"]["forecast"], k) if w is not None else None
+                te_m = evaluate(w, r.test["forecast"], k) if w is not None else None
                 row[f"{model}_proposed_hl_test_forecast"] = te_m["hl_mean"] if te_m else np.nan
-        row.update(baseline_row(r["baselines"]))
-        row["human_lc_train"] = int(r["baselines_train"].lane_change["human"].sum())
+        for v in variants:
+            w = shrunk[key].get(v)
+            row[f"shrunk_{v}_strength"] = w.summary.get("prior_strength", np.nan) if w else np.nan
+        row.update(baseline_row(r.baselines))
+        row["human_lc_train"] = int(r.baselines_train.lane_change["human"].sum())
         rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):
         df = df.sort_values("driver", kind="stable").reset_index(drop=True)
     result = ProtocolResult(
-        rows=df, general=general, personalized=personalized, tables={}, buffers=buffers,
+        rows=df, general=general, general_history=general_history,
+        personalized=personalized, shrunk=shrunk, strengths=strengths,
+        tables={}, buffers=buffers,
         baselines=baselines, config=config, variants=variants,
-        sources=[{"location": t.location, "source": t.source, "n_vehicles": int(len(t.vehicle_ids())),
-                  "synthetic": bool(t.synthetic),
-                  **{k: t.meta[k] for k in REFERENCE_META if k in t.meta}} for t, _ in sources],
+        sources=[{**source_summary(t), **{k: t.meta[k] for k in REFERENCE_META if k in t.meta}}
+                 for t, _ in sources],
         pool=pool_n)
     result.tables = make_tables(df, variants)
-    n_pool = sum(1 for r in results if r["role"] == "pool")
+    n_pool = sum(1 for r in results if r.role == "pool")
     result.timing = {"jobs_s": t_jobs, "total_s": time.perf_counter() - t_start,
                      "n_jobs": len(jobs), "n_eval_drivers": len(evals), "n_pool_drivers": n_pool,
-                     "job_seconds_sum": float(sum(r["seconds"] for r in results))}
+                     "job_seconds_sum": float(sum(r.seconds for r in results))}
     return result
 
 
@@ -728,29 +771,78 @@ def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
             "paper": np.nan if paper is None else paper}
 
 
+# headline methods: (label, row column, paper value); all compared on the same drivers
+HEADLINE = (("personalized (plain)", "personalized_proposed_hl_test", PAPER_FIG7["personalized"]),
+            ("personalized (shrunk)", "shrunk_proposed_hl_test", None),
+            ("general", "general_proposed_hl_test", PAPER_FIG7["general"]),
+            ("idm", "idm_hl_test", None),
+            ("idm_mobil", "idm_mobil_hl_test", PAPER_FIG7["idm_mobil"]),
+            ("idm_mobil_calibrated", "idm_mobil_calibrated_hl_test", None),
+            ("constant_velocity", "constant_velocity_hl_test", PAPER_FIG7["constant_velocity"]))
+
+
+def common_drivers(df: pd.DataFrame) -> np.ndarray:
+    """(n,) bool: drivers with a finite test HL for every headline method (one driver set)."""
+    ok = np.ones(len(df), bool)
+    for _, col, _ in HEADLINE:
+        ok &= np.isfinite(_col(df, col))
+    return ok
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """A paired t-test of method a against method b over the same drivers, with its direction."""
+
+    a: str
+    b: str
+    n: int
+    mean_diff_m: float           # mean over drivers of HL(a) - HL(b) [m]
+    t: float
+    p: float
+
+    @property
+    def statement(self) -> str:
+        if not np.isfinite(self.p):
+            if self.n >= 2 and self.mean_diff_m == 0.0:
+                return (f"{self.a}: the same test HL as {self.b} on all {self.n} drivers "
+                        "(the shrunk weights rank the same top-3 candidates)")
+            return f"{self.a} vs {self.b}: not testable ({self.n} drivers)"
+        word = "worse" if self.mean_diff_m > 0 else "better"
+        sig = "significant at 0.05" if self.p < 0.05 else "not significant at 0.05"
+        return (f"{self.a} {word} than {self.b} by {abs(self.mean_diff_m):.3f} m "
+                f"(paired t-test over {self.n} drivers: t = {self.t:.2f}, p = {self.p:.2g}, {sig})")
+
+
+def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
+    """Paired comparison of two headline methods (by label) on the common drivers."""
+    cols = {label: col for label, col, _ in HEADLINE}
+    ok = common_drivers(df)
+    x, y = _col(df, cols[a])[ok], _col(df, cols[b])[ok]
+    if ok.sum() < 2 or np.allclose(x, y):
+        d = float(np.mean(x - y)) if ok.any() else float("nan")
+        return PairedComparison(a, b, int(ok.sum()), d, float("nan"), float("nan"))
+    tt = paired_t_test(x, y)
+    return PairedComparison(a, b, tt["n"], tt["mean_diff"], tt["t"], tt["p"])
+
+
 def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[str, pd.DataFrame]:
-    """The paper's Fig. 7 and Tables 1-3 from the per-driver rows (mean over drivers)."""
+    """The paper's Fig. 7 (plain and shrunk personalized, general, baselines, on the same
+    drivers) and Tables 1-3 from the per-driver rows (mean over drivers)."""
     df = rows
-    f7 = pd.DataFrame([
-        _stat_row("personalized", _col(df, "personalized_proposed_hl_test"), PAPER_FIG7["personalized"]),
-        _stat_row("general", _col(df, "general_proposed_hl_test"), PAPER_FIG7["general"]),
-        _stat_row("idm", _col(df, "idm_hl_test"), None),
-        _stat_row("idm_mobil", _col(df, "idm_mobil_hl_test"), PAPER_FIG7["idm_mobil"]),
-        _stat_row("idm_mobil_calibrated", _col(df, "idm_mobil_calibrated_hl_test"), None),
-        _stat_row("constant_velocity", _col(df, "constant_velocity_hl_test"),
-                  PAPER_FIG7["constant_velocity"])])
-    a, b = _col(df, "personalized_proposed_hl_test"), _col(df, "general_proposed_hl_test")
-    ok = np.isfinite(a) & np.isfinite(b)
-    tt = paired_t_test(a, b) if ok.sum() >= 2 else {"t": np.nan, "p": np.nan, "n": int(ok.sum()),
-                                                     "mean_diff": np.nan}
-    pad = [np.nan] * (len(f7) - 1)
-    f7["t_vs_general"] = [tt["t"], *pad]
-    f7["p_vs_general"] = [tt["p"], *pad]
-    cv = _col(df, "constant_velocity_hl_test")
+    ok = common_drivers(df)
+    f7 = pd.DataFrame([_stat_row(label, _col(df, col)[ok], paper)
+                       for label, col, paper in HEADLINE])
+    tests = [compare(df, a, "general") for a in ("personalized (plain)", "personalized (shrunk)")]
+    pad = [np.nan] * (len(HEADLINE) - 3)
+    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, *pad]
+    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, *pad]
+    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, *pad]
+    df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
+    cv = _col(rows, "constant_velocity_hl_test")[ok]
     with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
-        f7["p_vs_cv"] = [paired_t_test(_col(df, f"{m}_hl_test"), cv)["p"]
-                         if m.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
-                         for m in f7["method"]]
+        f7["p_vs_cv"] = [paired_t_test(_col(rows, col)[ok], cv)["p"]
+                         if label.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
+                         for label, col, _ in HEADLINE]
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
@@ -787,6 +879,7 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str] = VARIANTS) -> dict[
                    "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
+            "table1_shrunk": table("shrunk", PAPER_TABLE1),
             "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3),
             "baselines": baseline_tables(df) if "n_test" in df else pd.DataFrame()}
 
@@ -799,15 +892,58 @@ def _f(v: Any, nd: int = 3) -> str:
     return "–" if not np.isfinite(x) else f"{x:.{nd}f}"
 
 
-DATA_NOTE = (
-    "Data differ from the paper's: the paper used full US-101 07:50-08:05 passes (50-70 s at 10 Hz, "
-    "100 vehicles). Here: the I-80 04:00-04:15 file's first 60 s only, published smoothed at 2 Hz "
-    "(interpolated to 0.1 s), so passes are cut at 60 s and hold at most 11 disjoint 5 s windows; and "
-    "27 CommonRoad US-101 scenarios of 3-17 s each (metric, 10 Hz, rotated frame mapped to the road "
-    "frame), whose drivers have 1-3 disjoint windows (paper mode: starts 1 s apart there, as the paper's "
-    "~1 s spacing, instead of the reference linspace's ~1 frame). "
-    "Numbers are therefore not directly comparable; paper columns are the published values "
-    "(reference-method.md §7).")
+def data_note(result: "ProtocolResult") -> str:
+    """The data actually used, generated from the run's sources (not a fixed text)."""
+    parts = []
+    by_loc: dict[str, list[dict]] = {}
+    for src in result.sources:
+        loc = "commonroad" if str(src["location"]).startswith("commonroad") else src["location"]
+        by_loc.setdefault(loc, []).append(src)
+    for loc, srcs in by_loc.items():
+        span = sum(s_["t_end_s"] - s_["t_start_s"] for s_ in srcs)
+        names = sorted({Path(str(s_["source"]).split(";")[0]).name or "?" for s_ in srcs})
+        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        syn = " (synthetic)" if any(s_["synthetic"] for s_ in srcs) else ""
+        parts.append(f"{loc}{syn}: {len(srcs)} source(s) ({shown}), "
+                     f"{sum(s_['n_vehicles'] for s_ in srcs)} vehicles, "
+                     f"{span:.1f} s of data in total (t = {min(s_['t_start_s'] for s_ in srcs):.1f}"
+                     f" .. {max(s_['t_end_s'] for s_ in srcs):.1f} s), "
+                     f"grid {srcs[0]['dt_s']:.2f} s, "
+                     f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
+    causal = any(s_.get("smoothing") == "causal" for s_ in result.sources)
+    note = (" Causal smoothing: every state at t0 comes from the past 2 s only; scenes whose "
+            "ego has less than 2 s of track before t0 are not used." if causal else "")
+    return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
+            "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
+            "the published values (reference-method.md §7) and not directly comparable.")
+
+
+def uniform_log_likelihood(result: "ProtocolResult") -> float:
+    """Mean log P(human) of a uniform policy over the actual training partitions (-log M)."""
+    vals = [-np.log(b["train"].mask[s].sum()) for d in result.buffers.values()
+            for b in (d.get("proposed", {}),) if "train" in b
+            for s in range(b["train"].n_scenes)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def warnings_for(result: "ProtocolResult") -> list[str]:
+    """What a user must be told about this run (printed on the console and in the report)."""
+    out = []
+    rows = result.rows
+    if not len(rows):
+        return ["no driver could be evaluated (too few scenes per driver)"]
+    n_all, n_ok = len(rows), int(common_drivers(rows).sum())
+    if n_ok < n_all:
+        out.append(f"{n_all - n_ok} of {n_all} evaluated drivers lack a method's test HL (e.g. no "
+                   "valid training demo for the plain personalized fit) and are left out of the "
+                   "comparison, for every method")
+    med = float(np.median(rows["n_train_proposed"])) if "n_train_proposed" in rows else np.nan
+    for c in (compare(rows, "personalized (plain)", "general"),
+              compare(rows, "personalized (shrunk)", "general")):
+        if np.isfinite(c.p) and c.mean_diff_m > 0 and c.p < 0.05:
+            out.append(f"{c.a} worse than general (p = {c.p:.2g}): too few scenes per driver "
+                       f"(median {med:.0f} valid training scenes); use the shrunk or general model")
+    return out
 
 
 def format_tables(result: ProtocolResult) -> str:
@@ -835,20 +971,38 @@ def format_tables(result: ProtocolResult) -> str:
                          f"{src['reference_point']} (same-lane leader pairs overlapping if read "
                          f"as front: {src['overlaps_if_front']} of {src['leader_pairs']}, as "
                          f"centre: {src['overlaps_if_centre']}); TrafficSnapshot x = centre.")
-    lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver means)",
-              "", "| method | drivers | mean | std | 95% CI | p vs CV (paired) | paper mean |",
-              "|---|---|---|---|---|---|---|"]
+    ok = common_drivers(rows) if n_eval else np.zeros(0, bool)
+    lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver "
+              f"means; the same {int(ok.sum())} drivers for every method)", "",
+              "| method | drivers | mean | std | 95% CI | vs general | p vs CV (paired) | "
+              "paper mean |",
+              "|---|---|---|---|---|---|---|---|"]
     for _, r in t["fig7"].iterrows():
+        d = r["diff_vs_general"]
+        vs = "–" if not np.isfinite(d) or r["method"] == "general" else \
+            f"{d:+.3f} m (p = {_f(r['p_vs_general'], 4)})"
         lines.append(f"| {r['method']} | {r['n_drivers']} | {_f(r['mean'])} | {_f(r['std'])} | "
-                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {_f(r.get('p_vs_cv'), 4)} | "
+                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r.get('p_vs_cv'), 4)} | "
                      f"{_f(r['paper'])} |")
-    f0 = t["fig7"].iloc[0]
-    lines.append(f"\nPaired t-test personalized vs general: t = {_f(f0['t_vs_general'], 2)}, "
-                 f"p = {_f(f0['p_vs_general'], 4)} (paper: p < 0.001).")
+    if n_eval:
+        for a_ in ("personalized (plain)", "personalized (shrunk)"):
+            lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
+                         "better, p < 0.001).")
+        for v, ch in result.strengths.items():
+            lines.append(f"\nShrinkage prior strength ({v}): {ch.strength:g}, chosen by blocked "
+                         f"{result.config.shrinkage.max_folds}-fold CV over {ch.n_drivers} drivers' "
+                         f"training scenes ({ch.n_folds} folds); held-out HL per strength: "
+                         + ", ".join(f"{g:g}: {_f(h)}" for g, h in
+                                     zip(ch.strengths, ch.cv_human_likeness_m)) + " m.")
+    warn = warnings_for(result)
+    if warn:
+        lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
     head = ("| method | HL train (with human, P8) | HL train (no human) | LL train | HL test | "
             "HL test (valid demos) | drivers | paper HL train | paper LL train | paper HL test |")
     sep = "|---|---|---|---|---|---|---|---|---|---|"
-    for name, title in (("table1", "Table 1: personalized"), ("table2", "Table 2: general")):
+    for name, title in (("table1", "Table 1: personalized (plain)"),
+                        ("table1_shrunk", "Table 1b: personalized (shrunk to the general prior)"),
+                        ("table2", "Table 2: general")):
         lines += ["", f"## {title}", "", head, sep]
         for _, r in t[name].iterrows():
             lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
@@ -868,31 +1022,66 @@ def format_tables(result: ProtocolResult) -> str:
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
               "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
-              f"(uniform over 31: -3.43). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
+              f"(uniform over this run's partitions: {_f(uniform_log_likelihood(result), 2)}). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
               "General weights are fitted on the pooled training scenes (incl. pool-only drivers) and "
               "evaluated on each driver's personalized test scenes (P3 fix); its train columns are "
-              "averaged over the evaluated drivers' own training scenes.", "", DATA_NOTE, ""]
+              "averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
     return "\n".join(lines)
 
 
 # ---- CLI --------------------------------------------------------------------------------------
-def load_sources(data: str | Path, which: str = "all") -> list[tuple[TrackSet, Road]]:
-    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory."""
+def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred"
+                 ) -> list[tuple[TrackSet, Road]]:
+    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory,
+    states from the ``smoothing`` filter ('centred' | 'causal', core.smoothing)."""
     from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
     root = data_dir(data)
     if root is None:
         raise DataError("data directory not found", path=str(data))
     out: list[tuple[TrackSet, Road]] = []
     if which in ("i80", "all") and i80_file(root).exists():
-        from drivirl_nodes.pipeline.sources import load_source
-        src = load_source(i80_file(root))
-        out.append((src.tracks, src.road))
+        out.append(_load_file(i80_file(root), None, smoothing))
     if which in ("commonroad", "all"):
-        from drivirl_nodes.core.commonroad import read_commonroad
         for p in commonroad_files(root):
-            out.append(read_commonroad(p))
+            out.append(_load_file(p, None, smoothing))
     if not out:
         raise DataError(f"no {which} data in the directory", path=str(root))
+    return out
+
+
+def _load_file(path: Path, location: str | None, smoothing: str) -> tuple[TrackSet, Road]:
+    """One trajectory file through the replay's loader, states from ``smoothing``."""
+    from drivirl_nodes.pipeline.smoothed_sources import load
+    src = load(path, location, smoothing=smoothing)
+    return src.tracks, src.road
+
+
+def _is_bag(path: Path) -> bool:
+    return (path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))) \
+        or path.suffix == ".mcap"
+
+
+def cli_sources(data: str | None, which: Sequence[str], location: str | None,
+                smoothing: str = "centred") -> list[tuple[TrackSet, Road]]:
+    """Sources of the CLI: shared-data selections (i80 | commonroad | all, from ``data``) and
+    any files / directories / bags, each loaded by the replay's loaders (bags keep the states
+    their replay published)."""
+    from drivirl_nodes.pipeline import training
+    out: list[tuple[TrackSet, Road]] = []
+    for item in which:
+        if item in ("i80", "commonroad", "all"):
+            if data is None:
+                raise ConfigError(f"--source {item} needs --data", field="data")
+            out += load_sources(data, item, smoothing)
+            continue
+        p = Path(item).expanduser()
+        if not p.exists():
+            raise DataError("source not found", path=str(p))
+        if _is_bag(p) or p.is_dir():
+            out += training.load_sources([p] if _is_bag(p) else [], [] if _is_bag(p) else [p],
+                                         location)[0]
+        else:
+            out.append(_load_file(p, location, smoothing))
     return out
 
 
@@ -913,9 +1102,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """python -m drivirl_nodes.pipeline.protocol --data DIR [--mode paper|clean] ... (prints tables)."""
     ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.protocol",
                                  description="Run the paper's IRL protocol on real data.")
-    ap.add_argument("--data", required=True, help="data directory ($DRIVIRL_DATA layout)")
+    ap.add_argument("--data", default=None, help="data directory ($DRIVIRL_DATA layout)")
     ap.add_argument("--mode", choices=("paper", "clean"), default="clean")
-    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="all")
+    ap.add_argument("--source", nargs="+", default=["all"],
+                    help="i80 | commonroad | all (from --data), or any files, directories and "
+                         "bags the replay accepts, several at once")
+    ap.add_argument("--smoothing", choices=[m.value for m in Smoothing], default=None,
+                    help="state filter: causal (default in clean mode: nothing at t0 from the "
+                         "future) or centred (the reference's, default in paper mode)")
+    ap.add_argument("--location", default=None,
+                    help="road of --source files whose name does not say it (us-101, i-80)")
     ap.add_argument("--drivers", nargs="*", default=None,
                     help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
     ap.add_argument("--min-scenes", type=int, default=None,
@@ -939,7 +1135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     t0 = time.perf_counter()
-    sources = load_sources(a.data, a.source)
+    smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
+    sources = cli_sources(a.data, a.source, a.location, smoothing)
     t_load = time.perf_counter() - t0
     kw: dict[str, Any] = {"seed": a.seed}
     if a.min_scenes is not None:
@@ -960,7 +1157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                cache_dir=a.cache_dir)
     else:
         res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
-    text = format_tables(res)
+    from drivirl_nodes.pipeline import learning_curve as lc
+    curve = lc.learning_curve(res)
+    text = format_tables(res) + "\n" + lc.format_curve(curve, f"{config.mode} mode")
     tm = res.timing
     text += (f"\nTiming: load {t_load:.1f} s, protocol {tm['total_s']:.1f} s "
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
@@ -971,6 +1170,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "tables.md").write_text(text)
+        if curve:
+            lc.plot_curve(curve, out / "learning_curve.png", f"{config.mode} mode")
         res.rows.to_csv(out / "rows.csv", index=False)
         for v, w in res.general.items():
             save_weights(w, out / "weights" / v / "general.yaml")

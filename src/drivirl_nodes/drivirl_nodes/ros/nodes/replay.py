@@ -29,7 +29,7 @@ from visualization_msgs.msg import MarkerArray
 
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io import markers
-from drivirl_nodes.pipeline import sources
+from drivirl_nodes.pipeline import smoothed_sources, sources
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.ros.nodes import common
 from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
@@ -69,9 +69,11 @@ class ReplayNode(Node):
             raise ConfigError(f"ack_window must be in 1..queue_depth-1 ({self.queue_depth - 1}), "
                               f"got {self.ack_window}")
 
+        self.smoothing = smoothed_sources.parse_smoothing(p("smoothing", "centred").value)
         road_file = self.location if self.location.endswith((".yaml", ".yml")) else ""
-        src = sources.load_source(self.source_path or None,
-                                  None if road_file else (self.location or None), seed=self.seed)
+        src = smoothed_sources.load(self.source_path or None,
+                                    None if road_file else (self.location or None),
+                                    seed=self.seed, smoothing=self.smoothing)
         if road_file:   # a road description file (e.g. the tiled benchmark file's road)
             from drivirl_nodes.core.road import load_road
             src.road = load_road(road_file)
