@@ -54,7 +54,7 @@ def real_scenes(repeat: int) -> tuple[int, float] | None:
     road = load_road("i-80")
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()),
                     reverse=True)
-    scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, road, v, mode="clean")]
+    scenes = [s for _, v in counts[:6] for s in extract_scenes(tracks, v, mode="clean")]
     t = _best(lambda: [scene_with_forecast(s, road, model="idm_mobil") for s in scenes], repeat)
     return len(scenes), t / len(scenes)
 

@@ -96,7 +96,7 @@ def i80_400(i80_path):
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()),
                     reverse=True)
     scenes = [s for _, v in counts[:25]
-              for s in extract_scenes(tracks, road, v, mode="paper", n_paper=16)]
+              for s in extract_scenes(tracks, v, mode="paper", n_paper=16)]
     env = EnvironmentConfig()
     feats = []
     for s in scenes[:400]:                 # the buffer is built once per scene set

@@ -78,8 +78,8 @@ def without_neighbours(sc):
 def sweep_scenes(i80_path, commonroad_paths):
     for path in [i80_path] + list(commonroad_paths)[::3]:
         src = sources.load_source(path)
-        for vid in drivers_with_scenes(src.tracks, src.road, 1, mode="clean"):
-            for sc in extract_scenes(src.tracks, src.road, vid, mode="clean"):
+        for vid in drivers_with_scenes(src.tracks, 1, mode="clean"):
+            for sc in extract_scenes(src.tracks, vid, mode="clean"):
                 yield sc, src.road
 
 

@@ -118,7 +118,7 @@ def test_output_guard_names_the_non_finite_field(i80_path):
     src = sources.load_source(i80_path)
     ego = int(src.tracks.vehicle_ids()[0])
     f0 = int(src.tracks.frame[src.tracks.rows_of(ego)][0])
-    sc = scenes.scene_at(src.tracks, src.road, ego, f0, 50, 50.0)
+    sc = scenes.scene_at(src.tracks, ego, f0, 50, 50.0)
     res = online.plan_scene(sc, src.road, _weights())
     assert res.first_nonfinite() is None and np.isclose(res.probabilities.sum(), 1.0)
     p = res.probabilities.copy()
