@@ -71,7 +71,7 @@ def test_buffer_uses_the_filter_and_forgets_the_old_time_line_on_resync():
     for f in range(0, 50):
         assert buf.add(_snap(f)) is None
     assert "far-ahead" in buf.add(_snap(100_000)) and buf.latest_frame == 49
-    assert buf.add(_snap(50)) is None and buf.has_frames(0, 50)
+    assert buf.add(_snap(50)) is None and all(buf.get(f) is not None for f in range(51))
     reasons = [buf.add(_snap(f)) for f in range(0, 5)]
     assert all(r and "stale" in r for r in reasons[:4]) and reasons[4] is None
     assert buf.resyncs == 1 and "resynchronized to frame 4" in buf.last_resync

@@ -26,7 +26,8 @@ def load(path: str | Path | None, location: str | None = None, seed: int = 0,
         return sources.load_source(path, location, seed=seed)
     from drivirl_nodes.core.commonroad import read_commonroad
     from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.tracks import load_tracks
+    from drivirl_nodes.core.ngsim import normalize_location
+    from drivirl_nodes.core.tracks import guess_location, load_tracks
     synthetic = path is None or str(path) == ""
     if synthetic:
         from drivirl_nodes.core import synthetic as syn
@@ -42,7 +43,7 @@ def load(path: str | Path | None, location: str | None = None, seed: int = 0,
     if p.suffix.lower() == ".xml":
         tracks, road = read_commonroad(p, smooth=kind.value)
         return sources.Source(tracks, road, f"CommonRoad {p.name}, causal smoothing", False)
-    loc = sources._location_for(p, location)
+    loc = normalize_location(location) if location else guess_location(p)
     tracks = load_tracks(p, location=loc, smooth=kind.value)
     name = loc or tracks.location
     return sources.Source(tracks, load_road(name), f"NGSIM {name} {p.name}, causal smoothing",
