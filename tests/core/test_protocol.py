@@ -171,8 +171,8 @@ def test_paper_mode_buffers_hold_30_candidates_plus_human(paper_run):
 
 
 def test_deterministic_and_map_fn_independent(paper_run, sources, paper_cfg, drivers):
-    def listcomp_map(fn, jobs):
-        return [fn(j) for j in reversed(list(jobs))][::-1]
+    def listcomp_map(fn, *iterables):
+        return [fn(*args) for args in reversed(list(zip(*iterables)))][::-1]
 
     again = P.run_protocol(sources, paper_cfg, drivers, map_fn=listcomp_map)
     pd.testing.assert_frame_equal(paper_run.rows, again.rows, check_exact=True)

@@ -543,9 +543,25 @@ class ProtocolResult:
     timing: dict[str, float] = field(default_factory=dict)    # not part of the results proper
 
 
-def _driver_job(job: tuple) -> dict:
+@dataclass(frozen=True)
+class DriverJob:
+    """One driver's job, without its data: the source (TrackSet, Road) is passed beside it, so a
+    cluster mapper can send each source to a worker once instead of with every job."""
+
+    key: str                      # driver key '<location>:<id>'
+    role: str                     # 'eval' (split, fitted, evaluated) | 'pool' (general pool only)
+    source: int                   # index of the source in run_protocol's ``sources``
+    ego_id: int
+    config: ProtocolConfig
+    variants: tuple[str, ...]
+    cache_dir: str | Path | None = None
+
+
+def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> dict:
     """One driver's work (module level, picklable for process pools and Dask)."""
-    key, role, tracks, road, ego_id, config, variants, cache_dir = job
+    key, role, ego_id, config, variants, cache_dir = (job.key, job.role, job.ego_id, job.config,
+                                                      job.variants, job.cache_dir)
+    tracks, road = source
     t0 = time.perf_counter()
     kinds = sorted({ROLLOUT_KIND[v] for v in variants}, key=list(ROLLOUT_KIND.values()).index)
     if role == "eval":
@@ -636,10 +652,11 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
 
     drivers: None = every driver with enough scenes (per source, see ProtocolConfig) plus the
     pool-only drivers; else driver keys '<location>:<id>' or bare vehicle ids (all sources), each
-    evaluated if it has at least 2 scenes. ``map_fn(fn, jobs)`` runs the per-driver jobs (e.g. a
-    process pool's map, or a Dask client's map; futures are gathered); results do not depend on it.
-    Jobs are tuples (driver key, role, tracks, road, ego id, config, variants, cache_dir) for the
-    module-level ``_driver_job``; with Dask pass ``pure=False`` or scatter the TrackSets first.
+    evaluated if it has at least 2 scenes. ``map_fn(fn, jobs, job_sources)`` runs the per-driver
+    jobs like the builtin ``map`` (e.g. a process pool's map, or ``pipeline.cluster.DaskMap``;
+    futures are gathered); results do not depend on it. ``jobs`` are ``DriverJob``s and
+    ``job_sources`` repeats each job's (TrackSet, Road) object, for the module-level
+    ``_driver_job``; a cluster mapper sends each distinct source once.
     """
     t_start = time.perf_counter()
     variants = tuple(dict.fromkeys(["proposed", *variants]))
@@ -649,9 +666,9 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         ev, pool = eligible_drivers(sources, config)
     else:
         ev, pool = _resolve_drivers(sources, drivers), []
-    jobs = [(driver_key(sources[si][0], vid), role, sources[si][0], sources[si][1], vid, config,
-             variants, cache_dir) for role, lst in (("eval", ev), ("pool", pool)) for si, vid in lst]
-    results = _gather(map_fn(_driver_job, jobs))
+    jobs = [DriverJob(driver_key(sources[si][0], vid), role, si, int(vid), config, variants,
+                      cache_dir) for role, lst in (("eval", ev), ("pool", pool)) for si, vid in lst]
+    results = _gather(map_fn(_driver_job, jobs, [sources[j.source] for j in jobs]))
     t_jobs = time.perf_counter() - t_start
     evals = [r for r in results if r["role"] == "eval" and r["n_train_scenes"] > 0
              and r["n_test"] > 0]
@@ -934,13 +951,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
             res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
+            n_workers = map_fn.n_workers
     else:
         res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
+        n_workers = 1
     text = format_tables(res)
     tm = res.timing
     text += (f"\nTiming: load {t_load:.1f} s, protocol {tm['total_s']:.1f} s "
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
-             f"{a.workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
+             f"{n_workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
     print(text)
     if a.out:
         from drivirl_nodes.core.reward import save_weights

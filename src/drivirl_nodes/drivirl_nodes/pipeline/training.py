@@ -6,33 +6,30 @@ weights files. Used by the trainer node, ``ros2_ws/start_training.py`` and the r
   latched ``/road`` (``conversions.road_from_msg``) or ``core.road.load_road(location)``. A bag
   whose writer was killed is recovered first (``bagio.recover_bag``: complete chunks only).
   Every problem is one ``DataError`` line.
-- ``train(sources, config, ...)``: ``core.protocol.run_protocol`` with the drivers mapped over a
-  Dask distributed cluster (a ``LocalCluster`` on the available cores by default, an existing
-  scheduler by address, or ``'serial'``), with a tqdm progress bar over drivers. Each driver's
-  fit is a pure function of (tracks, road, driver, config), so the parallel result equals the
-  serial one.
+- ``train(sources, config, ...)``: ``pipeline.protocol.run_protocol`` with the drivers mapped
+  by ``pipeline.cluster.parallel_map`` (a ``LocalCluster`` on the available cores by default, a
+  running scheduler by address, or ``'serial'``), with a tqdm progress bar over drivers. Each
+  driver's fit is a pure function of (tracks, road, driver, config), so the parallel result
+  equals the serial one.
 - ``write_weights(result, out_dir)``: ``<out>/<driver>.yaml`` + ``<out>/general.yaml`` (proposed
   variant) and ``<out>/<variant>/...`` for the ablations (``core.reward.save_weights``).
 """
 from __future__ import annotations
 
-import contextlib
-import os
 import pickle
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.road import Road, load_road
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
 
 ROAD_TOPIC = "/road"
 TRAFFIC_TOPIC = "/traffic"
-PKG_PARENT = Path(__file__).resolve().parents[2]   # src/drivirl_nodes (for Dask workers' path)
 
 
 # ---- bags ------------------------------------------------------------------------------------
@@ -173,92 +170,6 @@ def load_sources(bags: Sequence[str | Path] = (), data: Sequence[str | Path] = (
     return out, labels
 
 
-# ---- parallel map ------------------------------------------------------------------------------
-def _progress(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="driver", disable=not enabled, file=sys.stderr,
-                dynamic_ncols=True, leave=True)
-
-
-def serial_map(progress: bool = True, desc: str = "drivers") -> Callable:
-    """A ``map``-like function (fn, *iterables) -> list, with a tqdm bar."""
-    def fn_map(fn, *iterables):
-        items = list(zip(*iterables))
-        out = []
-        with _progress(len(items), desc, progress) as bar:
-            for args in items:
-                out.append(fn(*args))
-                bar.update(1)
-        return out
-    return fn_map
-
-
-def dask_map(client, progress: bool = True, desc: str = "drivers") -> Callable:
-    """A ``map``-like function over a distributed Client: one task per item, results in input
-    order, a tqdm bar advancing as tasks complete; a task's exception is re-raised."""
-    from distributed import as_completed
-
-    def fn_map(fn, *iterables):
-        cols = [list(it) for it in iterables]
-        if not cols or not cols[0]:
-            return []
-        futures = client.map(fn, *cols, pure=False)
-        with _progress(len(futures), desc, progress) as bar:
-            for _ in as_completed(futures):
-                bar.update(1)
-        return client.gather(futures)
-    return fn_map
-
-
-def _worker_env() -> None:
-    """Workers import drivirl_nodes by module path: make sure they can (spawned processes)."""
-    parts = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-    if str(PKG_PARENT) not in parts:
-        os.environ["PYTHONPATH"] = os.pathsep.join([str(PKG_PARENT), *parts])
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    os.environ.setdefault("MKL_NUM_THREADS", "1")
-
-
-def available_cores() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
-
-
-@contextlib.contextmanager
-def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
-                 progress: bool = True, desc: str = "drivers") -> Iterator[Callable]:
-    """The map function of a training run.
-
-    scheduler: 'serial' (or None/'' with n_workers == 1) -> in this process; 'local' (default)
-    -> a Dask ``LocalCluster`` with ``n_workers`` single-threaded worker processes (default: the
-    available cores); anything else -> the address of a running Dask scheduler
-    (``tcp://host:8786``), to scale out.
-    """
-    if scheduler in (None, "", "serial"):
-        yield serial_map(progress, desc)
-        return
-    import logging
-
-    from distributed import Client, LocalCluster
-    _worker_env()
-    if scheduler == "local":
-        n = int(n_workers or available_cores())
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
-        client = Client(cluster)
-    else:
-        cluster = None
-        client = Client(scheduler)
-    try:
-        yield dask_map(client, progress, desc)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
 # ---- training ------------------------------------------------------------------------------------
 @dataclass
 class TrainingRun:
@@ -304,8 +215,8 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     jobs_out: list[dict] = []
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
-        def capturing(fn, jobs):
-            res = list(fn_map(fn, list(jobs)))
+        def capturing(fn, *iterables):
+            res = list(fn_map(fn, *iterables))
             jobs_out.extend(res)
             return res
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
@@ -321,8 +232,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
             histories[v]["general"] = h
     serial = scheduler in (None, "", "serial")
     return TrainingRun(result, histories, list(sources), list(labels or []),
-                       "serial" if serial else str(scheduler),
-                       1 if serial else int(n_workers or available_cores()),
+                       "serial" if serial else str(scheduler), fn_map.n_workers,
                        time.perf_counter() - t0)
 
 

@@ -1,0 +1,313 @@
+"""The per-driver jobs on Dask: in this process, on a ``LocalCluster``, or on a running scheduler
+whose workers run anywhere ``drivirl_nodes`` is installed (README, "Running on a cluster").
+
+- Workers are checked on connect: each must import the same ``drivirl_nodes.__version__`` and
+  the same code (SHA-256 of the package's ``.py`` files) as this client, else one
+  ``ClusterError`` line names the worker and both versions (the commands exit 2). A job run on
+  other code would give other weights without a word.
+- Data moved once: an argument that repeats one object over the jobs (the source, a TrackSet
+  and its Road, ~2 MB per I-80 minute) is scattered once, broadcast to every worker; each task
+  then carries only a reference to it.
+- Results stream back as they finish (``as_completed``) under a tqdm bar over drivers. A task
+  whose worker dies is rerun on another worker by the scheduler
+  (``distributed.scheduler.allowed-failures``); one that raises is retried ``retries`` times.
+  Jobs are deterministic (seeded, order-free), so the result is the serial one.
+- ``LocalProcesses``: a ``dask scheduler`` and N ``dask worker`` processes (the venv's CLIs) on
+  127.0.0.1, for a try-out (``drivirl.py cluster``) and for the tests.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from drivirl_nodes.core.errors import DrivirlError
+
+PACKAGE = "drivirl_nodes"
+LOOPBACK = "127.0.0.1"
+
+
+class ClusterError(DrivirlError):
+    """The cluster cannot run drivirl jobs: unreachable scheduler, no or mismatched workers."""
+
+
+# ---- the workers' package --------------------------------------------------------------------
+@dataclass(frozen=True)
+class PackageIdentity:
+    """Which drivirl code a process runs: the release and a fingerprint of the source files."""
+
+    version: str
+    fingerprint: str     # first 16 hex digits of SHA-256 over (relative path, bytes) of each .py
+
+    def __str__(self) -> str:
+        return f"{self.version} (code {self.fingerprint})"
+
+
+@functools.cache
+def package_identity() -> PackageIdentity:
+    """This process's drivirl_nodes (cached: the code a process imported does not change)."""
+    import drivirl_nodes
+    root = Path(drivirl_nodes.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
+    return PackageIdentity(str(drivirl_nodes.__version__), h.hexdigest()[:16])
+
+
+def worker_identity() -> PackageIdentity:
+    """Run on each worker by ``client.run``: unpickling it already needs the worker's package."""
+    return package_identity()
+
+
+def check_workers(client, timeout_s: float = 30.0) -> dict[str, PackageIdentity]:
+    """Every connected worker's identity; ClusterError (one line) on the first mismatch."""
+    try:
+        client.wait_for_workers(1, timeout=timeout_s)
+    except TimeoutError:
+        raise ClusterError(f"no worker connected to the scheduler {client.scheduler.address} "
+                           f"within {timeout_s:.0f} s") from None
+    mine = package_identity()
+    got = client.run(worker_identity, on_error="return")
+    for addr in sorted(got):
+        theirs = got[addr]
+        if isinstance(theirs, BaseException):
+            why = " ".join(f"{type(theirs).__name__}: {theirs}".split())
+            raise ClusterError(f"worker {addr} cannot run drivirl jobs ({why}); this client has "
+                               f"{PACKAGE} {mine}: install the same {PACKAGE} on every worker")
+        if theirs != mine:
+            raise ClusterError(f"worker {addr} has {PACKAGE} {theirs}, this client has "
+                               f"{PACKAGE} {mine}: install the same version on every worker")
+    return got
+
+
+# ---- map functions -----------------------------------------------------------------------------
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="driver", disable=not enabled, file=sys.stderr,
+                dynamic_ncols=True, leave=True)
+
+
+@dataclass
+class SerialMap:
+    """``map(fn, *iterables) -> list`` in this process, with a tqdm bar."""
+
+    progress: bool = True
+    desc: str = "drivers"
+    n_workers: int = 1
+
+    def __call__(self, fn: Callable, *iterables) -> list:
+        items = list(zip(*iterables))
+        out = []
+        with _progress(len(items), self.desc, self.progress) as bar:
+            for args in items:
+                out.append(fn(*args))
+                bar.update(1)
+        return out
+
+
+def _scatter_repeats(client, column: list) -> list:
+    """A column whose items repeat objects (one source for many drivers) -> one future per
+    distinct object, scattered once and broadcast (kept on every worker: a lost worker does not
+    lose it). A column of distinct items is returned as is."""
+    distinct = {id(x): x for x in column}
+    if len(distinct) == len(column):
+        return column
+    futures = client.scatter(list(distinct.values()), broadcast=True, hash=False)
+    by_id = dict(zip(distinct, futures))
+    return [by_id[id(x)] for x in column]
+
+
+@dataclass
+class DaskMap:
+    """``map(fn, *iterables) -> list`` over a distributed Client: one task per item, results in
+    input order, streamed back as they finish; a task's exception is re-raised."""
+
+    client: Any
+    n_workers: int
+    progress: bool = True
+    desc: str = "drivers"
+    retries: int = 2
+    scatter: bool = True          # False: ship every argument with every task (the benchmark)
+    n_tasks: int = field(default=0, init=False)
+
+    def __call__(self, fn: Callable, *iterables) -> list:
+        from distributed import as_completed
+        cols = [list(it) for it in iterables]
+        if not cols or not cols[0]:
+            return []
+        if self.scatter:
+            cols = [_scatter_repeats(self.client, c) for c in cols]
+        futures = [self.client.submit(fn, *args, pure=False, retries=self.retries)
+                   for args in zip(*cols)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        self.n_tasks += len(futures)
+        out: list = [None] * len(futures)
+        done = as_completed(futures, with_results=True)
+        del futures                 # a finished result is released once it is here
+        with _progress(len(index), self.desc, self.progress) as bar:
+            for fut, res in done:
+                out[index[fut.key]] = res
+                fut.release()
+                bar.update(1)
+        return out
+
+
+def available_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def _connect(address: str, timeout_s: float):
+    from distributed import Client
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError, ValueError) as exc:
+        why = " ".join(str(exc).split()) or type(exc).__name__
+        raise ClusterError(f"cannot connect to the Dask scheduler {address}: {why}") from None
+
+
+@contextlib.contextmanager
+def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
+                 progress: bool = True, desc: str = "drivers", retries: int = 2,
+                 scatter: bool = True, timeout_s: float = 30.0) -> Iterator[SerialMap | DaskMap]:
+    """The map function of a training run.
+
+    scheduler: 'serial' (or None/'') -> in this process; 'local' (default) -> a Dask
+    ``LocalCluster`` with ``n_workers`` single-threaded worker processes (default: the available
+    cores; they get this process's ``sys.path`` through multiprocessing's spawn); anything else
+    -> the address of a running Dask scheduler (``tcp://host:8786``), whose workers are checked
+    (``check_workers``). ``timeout_s``: connecting, and waiting for the first worker.
+    """
+    if scheduler in (None, "", "serial"):
+        yield SerialMap(progress, desc)
+        return
+    import logging
+
+    from distributed import Client, LocalCluster
+    cluster = None
+    if scheduler == "local":
+        n = int(n_workers or available_cores())
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        client = _connect(str(scheduler), timeout_s)
+    try:
+        workers = check_workers(client, timeout_s)
+        yield DaskMap(client, len(workers), progress, desc, retries, scatter)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# ---- a local scheduler + workers (processes) -------------------------------------------------
+def dask_cli() -> str:
+    """The ``dask`` command of this interpreter's environment (the pinned distributed)."""
+    exe = Path(sys.executable).parent / "dask"
+    if not exe.exists():
+        raise ClusterError(f"no dask command next to {sys.executable}: is distributed installed?")
+    return str(exe)
+
+
+@dataclass
+class LocalProcesses:
+    """A ``dask scheduler`` and its ``dask worker`` processes on 127.0.0.1 (start with
+    ``start``; ``stop`` ends them all: SIGTERM, then SIGKILL after ``grace_s``)."""
+
+    address: str
+    scheduler: subprocess.Popen
+    workers: list[subprocess.Popen] = field(default_factory=list)
+    workdir: Path = Path(".")
+    grace_s: float = 10.0
+
+    @classmethod
+    def start(cls, n_workers: int = 2, port: int = 0, idle_timeout_s: float | None = None,
+              timeout_s: float = 60.0, quiet: bool = True) -> "LocalProcesses":
+        """Scheduler on 127.0.0.1:``port`` (0: a free one) plus ``n_workers`` workers; returns
+        once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself."""
+        workdir = Path(tempfile.mkdtemp(prefix="drivirl-cluster-"))
+        sfile = workdir / "scheduler.json"
+        cmd = [dask_cli(), "scheduler", "--host", LOOPBACK, "--port", str(int(port)),
+               "--no-dashboard", "--scheduler-file", str(sfile)]
+        if idle_timeout_s:
+            cmd += ["--idle-timeout", f"{idle_timeout_s:.0f}s"]
+        out = subprocess.DEVNULL if quiet else None
+        proc = subprocess.Popen(cmd, stdout=out, stderr=out, cwd=str(workdir))
+        self = cls("", proc, [], workdir)
+        try:
+            self.address = self._wait_address(sfile, timeout_s)
+            for _ in range(n_workers):
+                self.add_worker(quiet=quiet)
+            if n_workers:
+                self.wait_workers(n_workers, timeout_s)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _wait_address(self, sfile: Path, timeout_s: float) -> str:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if self.scheduler.poll() is not None:
+                raise ClusterError(f"dask scheduler exited with code {self.scheduler.returncode}"
+                                   " (port in use?)")
+            with contextlib.suppress(OSError, ValueError, KeyError):
+                return str(json.loads(sfile.read_text())["address"])
+            time.sleep(0.1)
+        raise ClusterError(f"dask scheduler did not start within {timeout_s:.0f} s")
+
+    def add_worker(self, env: dict[str, str] | None = None, nanny: bool = True,
+                   quiet: bool = True, name: str | None = None) -> subprocess.Popen:
+        """One single-threaded worker process (``env``: its environment, default ours)."""
+        name = name or f"drivirl-{len(self.workers)}"
+        cmd = [dask_cli(), "worker", self.address, "--host", LOOPBACK, "--nthreads", "1",
+               "--nworkers", "1", "--name", name, "--no-dashboard", "--death-timeout", "60",
+               "--local-directory", str(self.workdir), "--nanny" if nanny else "--no-nanny"]
+        out = subprocess.DEVNULL if quiet else None
+        proc = subprocess.Popen(cmd, stdout=out, stderr=out, env=env, cwd=str(self.workdir))
+        self.workers.append(proc)
+        return proc
+
+    def wait_workers(self, n: int, timeout_s: float = 60.0) -> None:
+        from distributed import Client
+        with Client(self.address, timeout=timeout_s) as client:
+            try:
+                client.wait_for_workers(n, timeout=timeout_s)
+            except TimeoutError:
+                raise ClusterError(f"{n} dask workers did not connect within {timeout_s:.0f} s"
+                                   ) from None
+
+    def stop(self) -> None:
+        procs = [*self.workers, self.scheduler]
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        t_end = time.monotonic() + self.grace_s
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=self.grace_s)
+        import shutil
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+    def __enter__(self) -> "LocalProcesses":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

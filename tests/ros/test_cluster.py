@@ -1,0 +1,179 @@
+"""Training on a real Dask cluster: ``dask scheduler`` and ``dask worker`` processes on loopback.
+
+- ``train --scheduler tcp://127.0.0.1:PORT`` with two workers writes weights bit-identical to
+  the serial run of the same bag;
+- a worker SIGKILLed mid-run (a driver job on it, another already finished): the scheduler
+  reruns its job elsewhere and the weights are still bit-identical;
+- a worker importing another drivirl_nodes version, or other code under the same version, is
+  refused with one line (exit 2) naming the worker and both versions.
+Every process is bounded (timeouts, the scheduler's idle timeout) and stopped at the end.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
+
+import drivirl_nodes  # noqa: E402
+from drivirl_nodes.core.reward import load_weights  # noqa: E402
+from drivirl_nodes.pipeline import cluster, training  # noqa: E402
+from tests.ros.helpers import replay_and_record, wait_for  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+PKG = Path(drivirl_nodes.__file__).resolve().parent
+DRIVERS = [1, 2, 4, 5, 7, 11]      # I-80 vehicles with enough clean-mode scenes
+SEED = 3
+IDLE_S = 600                       # a scheduler left behind by a killed test ends by itself
+TRAIN_TIMEOUT_S = 600
+
+
+@pytest.fixture(scope="module")
+def i80_bag(tmp_path_factory, i80_path):
+    bag, rep = replay_and_record(tmp_path_factory.mktemp("bags"), str(i80_path))
+    assert rep.returncode == 0, rep.stderr
+    return bag
+
+
+@pytest.fixture(scope="module")
+def serial_dir(i80_bag, tmp_path_factory) -> Path:
+    """Weights files of the serial run (in this process) on the bag."""
+    sources, labels = training.load_sources([i80_bag])
+    cfg = training.make_config("clean", seed=SEED)
+    run = training.train(sources, cfg, DRIVERS, scheduler="serial", progress=False, labels=labels)
+    out = tmp_path_factory.mktemp("serial")
+    training.write_weights(run.result, out)
+    return out
+
+
+def _weights(out: Path) -> dict[str, np.ndarray]:
+    """Relative weights file path -> weights and feature scales (the summary aside)."""
+    found = {}
+    for f in sorted(out.rglob("*.yaml")):
+        w = load_weights(f)
+        found[f.relative_to(out).as_posix()] = np.concatenate([w.weights, w.feature_scales])
+    return found
+
+
+def _assert_same_weights(out: Path, serial: Path) -> None:
+    a, b = _weights(out), _weights(serial)
+    assert len(b) == len(DRIVERS) * 4 + 4 and set(a) == set(b)
+    for name in b:
+        assert np.array_equal(a[name], b[name]), name
+
+
+def _train_cmd(bag: Path, address: str, out: Path, progress: bool = False) -> list[str]:
+    return [sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag", str(bag),
+            "--scheduler", address, "--drivers", *map(str, DRIVERS), "--seed", str(SEED),
+            "--out", str(out), *([] if progress else ["--no-progress"])]
+
+
+def test_train_on_external_scheduler_equals_serial(i80_bag, serial_dir, tmp_path):
+    with cluster.LocalProcesses.start(2, idle_timeout_s=IDLE_S) as lp:
+        assert lp.address.startswith("tcp://127.0.0.1:")
+        res = subprocess.run(_train_cmd(i80_bag, lp.address, tmp_path / "w"), cwd=str(ROOT),
+                             capture_output=True, text=True, timeout=TRAIN_TIMEOUT_S)
+        assert all(p.poll() is None for p in lp.workers)
+    assert res.returncode == 0, res.stderr
+    assert f"{len(DRIVERS)} drivers, clean mode" in res.stdout and "on 2 worker(s)" in res.stdout
+    _assert_same_weights(tmp_path / "w", serial_dir)
+    assert all(p.poll() is not None for p in [lp.scheduler, *lp.workers])
+
+
+def _driver_jobs_done(records: list[dict]) -> int:
+    return sum(1 for r in records if str(r.get("key", "")).startswith("_driver_job"))
+
+
+def test_worker_killed_mid_run_same_weights(i80_bag, serial_dir, tmp_path):
+    from distributed import Client
+    with cluster.LocalProcesses.start(1, idle_timeout_s=IDLE_S) as lp:
+        victim = lp.add_worker(nanny=False, name="victim")   # no nanny: it stays dead
+        lp.wait_workers(2)
+        with Client(lp.address, timeout=30) as mon:
+            mon.get_task_stream()                  # installs the scheduler's task-stream record
+            addr = next(a for a, w in mon.scheduler_info()["workers"].items()
+                        if w["name"] == "victim")
+            train = subprocess.Popen(_train_cmd(i80_bag, lp.address, tmp_path / "w"),
+                                     cwd=str(ROOT), stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+            lost: list[str] = []
+            try:
+                def mid_run() -> bool:     # one job done somewhere, one on the victim now
+                    if _driver_jobs_done(mon.get_task_stream()) < 1:
+                        return False
+                    lost[:] = [str(k) for k in mon.processing().get(addr, ())
+                               if str(k).startswith("_driver_job")]
+                    return bool(lost)
+                assert wait_for(mid_run, TRAIN_TIMEOUT_S, period_s=0.05), "never mid-run"
+                victim.send_signal(signal.SIGKILL)
+                assert victim.wait(timeout=10) == -signal.SIGKILL
+                out, err = train.communicate(timeout=TRAIN_TIMEOUT_S)
+            finally:
+                if train.poll() is None:
+                    train.kill()
+                    train.wait(timeout=10)
+            assert addr not in mon.scheduler_info()["workers"]
+            ran = [(str(r["key"]), r["worker"]) for r in mon.get_task_stream()
+                   if str(r["key"]) in lost]
+            assert {k for k, _ in ran} == set(lost)
+            assert any(w != addr for _, w in ran)     # the victim's job(s) ran again elsewhere
+    assert train.returncode == 0, err
+    _assert_same_weights(tmp_path / "w", serial_dir)
+
+
+def _package_copy(tmp: Path, version: str | None = None, edit: str | None = None) -> Path:
+    """A copy of drivirl_nodes with another ``__version__`` or one edited module (its parent
+    directory goes first on a worker's PYTHONPATH)."""
+    dst = tmp / "pkg" / "drivirl_nodes"
+    shutil.copytree(PKG, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    if version is not None:
+        init = dst / "__init__.py"
+        text = init.read_text()
+        assert f'__version__ = "{drivirl_nodes.__version__}"' in text
+        init.write_text(text.replace(f'"{drivirl_nodes.__version__}"', f'"{version}"'))
+    if edit is not None:
+        with open(dst / edit, "a") as fh:
+            fh.write("\n# edited on this worker only\n")
+    return dst.parent
+
+
+def _worker_env(pkg_parent: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    keep = [p for p in env.get("PYTHONPATH", "").split(os.pathsep)
+            if p and Path(p).resolve() != PKG.parent]
+    env["PYTHONPATH"] = os.pathsep.join([str(pkg_parent), *keep])
+    return env
+
+
+@pytest.mark.parametrize("version,edit", [("0.0.1+other", None), (None, "core/irl.py")],
+                         ids=["other-version", "other-code"])
+def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edit):
+    pkg_parent = _package_copy(tmp_path, version, edit)
+    with cluster.LocalProcesses.start(0, idle_timeout_s=IDLE_S) as lp:
+        lp.add_worker(env=_worker_env(pkg_parent))
+        lp.wait_workers(1)
+        t0 = time.monotonic()
+        res = subprocess.run(_train_cmd(i80_bag, lp.address, tmp_path / "w"), cwd=str(ROOT),
+                             capture_output=True, text=True, timeout=TRAIN_TIMEOUT_S)
+    assert res.returncode == 2, res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    mine = cluster.package_identity()
+    line = lines[0]
+    assert line.startswith("error: worker tcp://127.0.0.1:") and f"this client has drivirl_nodes "\
+        f"{mine}" in line
+    if version:
+        assert f"has drivirl_nodes {version} (code " in line
+    else:
+        theirs = line.split("has drivirl_nodes ", 1)[1].split(",", 1)[0]
+        assert theirs.startswith(f"{mine.version} (code ") and mine.fingerprint not in theirs
+    assert not (tmp_path / "w").exists()              # refused before any job ran
+    assert time.monotonic() - t0 < TRAIN_TIMEOUT_S
