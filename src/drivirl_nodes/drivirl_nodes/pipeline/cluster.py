@@ -6,8 +6,9 @@ whose workers run anywhere ``drivirl_nodes`` is installed (README, "Running on a
   ``ClusterError`` line names the worker and both versions (the commands exit 2). A job run on
   other code would give other weights without a word.
 - Data moved once: an argument that repeats one object over the jobs (the source, a TrackSet
-  and its Road, ~2 MB per I-80 minute) is scattered once, broadcast to every worker; each task
-  then carries only a reference to it.
+  and its Road, ~2 MB per I-80 minute, ~113 MB per 15-minute period) is scattered once and
+  fetched once by each worker; each task carries only a reference to it. If every worker
+  holding a source dies the run stops with an error (scattered data cannot be recomputed).
 - Results stream back as they finish (``as_completed``) under a tqdm bar over drivers. A task
   whose worker dies is rerun on another worker by the scheduler
   (``distributed.scheduler.allowed-failures``); one that raises is retried ``retries`` times.
@@ -118,12 +119,14 @@ class SerialMap:
 
 def _scatter_repeats(client, column: list) -> list:
     """A column whose items repeat objects (one source for many drivers) -> one future per
-    distinct object, scattered once and broadcast (kept on every worker: a lost worker does not
-    lose it). A column of distinct items is returned as is."""
+    distinct object, scattered once; each worker fetches it from a peer on its first job and
+    keeps it while jobs wait for it. Not broadcast: the scheduler's active memory manager drops
+    replicas nothing waits for, so a broadcast copy was dropped and fetched again (measured).
+    A column of distinct items is returned as is."""
     distinct = {id(x): x for x in column}
     if len(distinct) == len(column):
         return column
-    futures = client.scatter(list(distinct.values()), broadcast=True, hash=False)
+    futures = client.scatter(list(distinct.values()), hash=False)
     by_id = dict(zip(distinct, futures))
     return [by_id[id(x)] for x in column]
 
