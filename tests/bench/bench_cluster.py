@@ -62,16 +62,23 @@ def bytes_received(pids: list[int]) -> int:
 
 
 def timed_run(sources, cfg, drivers, scheduler, n_workers=None, scatter=True):
+    """(ProtocolResult, wall s incl. cluster start, each job's own seconds)."""
+    job_s: list[float] = []
     t0 = time.perf_counter()
     with cluster.parallel_map(scheduler, n_workers, progress=False, scatter=scatter) as fn_map:
-        res = protocol.run_protocol(sources, cfg, drivers, map_fn=fn_map)
-    return res, time.perf_counter() - t0
+        def timing_map(fn, *iterables):
+            out = fn_map(fn, *iterables)
+            job_s.extend(r["seconds"] for r in out)
+            return out
+        res = protocol.run_protocol(sources, cfg, drivers, map_fn=timing_map)
+    return res, time.perf_counter() - t0, job_s
 
 
-def line(label: str, res, wall: float) -> None:
+def line(label: str, res, wall: float, job_s: list[float]) -> None:
     tm = res.timing
     print(f"  {label:34s} wall {wall:7.1f} s | {tm['n_jobs']} jobs, {wall / tm['n_jobs']:.2f} s/"
-          f"driver | job time summed {tm['job_seconds_sum']:.1f} s", flush=True)
+          f"driver | job time summed {tm['job_seconds_sum']:.1f} s, per job median "
+          f"{np.median(job_s):.1f} s, max {max(job_s):.1f} s", flush=True)
 
 
 def pickled_bytes(sources, cfg, drivers) -> tuple[int, int]:
@@ -92,18 +99,18 @@ def external(sources, cfg, drivers, before_drivers, serial_res) -> None:
             pids = sorted(c.run(os.getpid).values())
             c.run(exec, "import drivirl_nodes.pipeline.protocol")   # imports read before
         r0 = bytes_received(pids)
-        res, wall = timed_run(sources, cfg, drivers, lp.address)
+        res, wall, job_s = timed_run(sources, cfg, drivers, lp.address)
         after = (bytes_received(pids) - r0) / len(drivers)
-        line("external scheduler, 2 workers", res, wall)
+        line("external scheduler, 2 workers", res, wall, job_s)
         print(f"  identical weights (serial vs external): {same_weights(serial_res, res)}")
         sub = drivers[:before_drivers]
         r0 = bytes_received(pids)
-        res_b, wall_b = timed_run(sources, cfg, sub, lp.address, scatter=False)
+        res_b, wall_b, job_b = timed_run(sources, cfg, sub, lp.address, scatter=False)
         before = (bytes_received(pids) - r0) / len(sub)
-        line(f"external, source in every task ({len(sub)})", res_b, wall_b)
-    print(f"  bytes received by the 2 worker processes per driver job: before (source in every task,"
-          f" {len(sub)} drivers) {before / 1e6:.2f} MB, after (scattered once, {len(drivers)} "
-          f"drivers) {after / 1e6:.3f} MB ({before / max(after, 1):.0f}x less)")
+        line(f"external, source in every task ({len(sub)})", res_b, wall_b, job_b)
+    print(f"  bytes received by the 2 worker processes per driver job: before (source in every "
+          f"task, {len(sub)} drivers) {before / 1e6:.2f} MB, after (scattered once, "
+          f"{len(drivers)} drivers) {after / 1e6:.3f} MB (ratio {before / max(after, 1):.1f})")
 
 
 def main() -> None:
@@ -122,7 +129,8 @@ def main() -> None:
           f"({cluster.available_cores()} available), load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} (shared with other users); "
           f"tiled file {info.path.name}: {info.rows} rows, {len(src.tracks)} track rows, "
-          f"{len(src.tracks.vehicle_ids())} vehicles (built+loaded {time.perf_counter() - t0:.0f} s)")
+          f"{len(src.tracks.vehicle_ids())} vehicles "
+          f"(built+loaded {time.perf_counter() - t0:.0f} s)")
     cfg = training.make_config("clean")
     ev, pool = protocol.eligible_drivers(sources, cfg)
     drivers = [vid for _, vid in ev] if a.drivers == 0 else [vid for _, vid in ev[:a.drivers]]
@@ -133,10 +141,10 @@ def main() -> None:
     print(f"pickled task arguments per driver job: source in every task {with_src / 1e6:.2f} MB,"
           f" scattered reference {ref / 1e3:.1f} kB (the source is sent once per worker: "
           f"{(with_src - ref) / 1e6:.2f} MB)")
-    serial_res, wall = timed_run(sources, cfg, drivers, "serial")
-    line("serial (1 process)", serial_res, wall)
-    res, wall = timed_run(sources, cfg, drivers, "local", 2)
-    line("LocalCluster(2)", res, wall)
+    serial_res, wall, job_s = timed_run(sources, cfg, drivers, "serial")
+    line("serial (1 process)", serial_res, wall, job_s)
+    res, wall, job_s = timed_run(sources, cfg, drivers, "local", 2)
+    line("LocalCluster(2)", res, wall, job_s)
     print(f"  identical weights (serial vs LocalCluster): {same_weights(serial_res, res)}")
     external(sources, cfg, drivers, a.before_drivers, serial_res)
 

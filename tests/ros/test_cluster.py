@@ -145,18 +145,23 @@ def _package_copy(tmp: Path, version: str | None = None, edit: str | None = None
     return dst.parent
 
 
-def _worker_env(pkg_parent: Path) -> dict[str, str]:
+def _worker_env(pkg_parent: Path | None) -> dict[str, str]:
+    """Our environment with the package copy first on PYTHONPATH; None: no PYTHONPATH at all
+    (the venv's distributed without drivirl_nodes, which comes from the bootstrap's path)."""
     env = dict(os.environ)
-    keep = [p for p in env.get("PYTHONPATH", "").split(os.pathsep)
+    keep = [p for p in env.pop("PYTHONPATH", "").split(os.pathsep)
             if p and Path(p).resolve() != PKG.parent]
-    env["PYTHONPATH"] = os.pathsep.join([str(pkg_parent), *keep])
+    if pkg_parent is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(pkg_parent), *keep])
     return env
 
 
-@pytest.mark.parametrize("version,edit", [("0.0.1+other", None), (None, "core/irl.py")],
-                         ids=["other-version", "other-code"])
+@pytest.mark.parametrize("version,edit", [("0.0.1+other", None), (None, "core/irl.py"),
+                                          (None, None)],
+                         ids=["other-version", "other-code", "missing"])
 def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edit):
-    pkg_parent = _package_copy(tmp_path, version, edit)
+    missing = version is None and edit is None
+    pkg_parent = None if missing else _package_copy(tmp_path, version, edit)
     with cluster.LocalProcesses.start(0, idle_timeout_s=IDLE_S) as lp:
         lp.add_worker(env=_worker_env(pkg_parent))
         lp.wait_workers(1)
@@ -170,7 +175,9 @@ def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edi
     line = lines[0]
     assert line.startswith("error: worker tcp://127.0.0.1:") and f"this client has drivirl_nodes "\
         f"{mine}" in line
-    if version:
+    if missing:
+        assert "cannot run drivirl jobs (" in line and "No module named 'drivirl_nodes'" in line
+    elif version:
         assert f"has drivirl_nodes {version} (code " in line
     else:
         theirs = line.split("has drivirl_nodes ", 1)[1].split(",", 1)[0]

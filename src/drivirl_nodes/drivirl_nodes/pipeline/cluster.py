@@ -83,7 +83,8 @@ def check_workers(client, timeout_s: float = 30.0) -> dict[str, PackageIdentity]
     for addr in sorted(got):
         theirs = got[addr]
         if isinstance(theirs, BaseException):
-            why = " ".join(f"{type(theirs).__name__}: {theirs}".split())
+            why = str(theirs) if type(theirs) is Exception else f"{type(theirs).__name__}: {theirs}"
+            why = " ".join(why.split())
             raise ClusterError(f"worker {addr} cannot run drivirl jobs ({why}); this client has "
                                f"{PACKAGE} {mine}: install the same {PACKAGE} on every worker")
         if theirs != mine:
@@ -142,7 +143,6 @@ class DaskMap:
     desc: str = "drivers"
     retries: int = 2
     scatter: bool = True          # False: ship every argument with every task (the benchmark)
-    n_tasks: int = field(default=0, init=False)
 
     def __call__(self, fn: Callable, *iterables) -> list:
         from distributed import as_completed
@@ -154,7 +154,6 @@ class DaskMap:
         futures = [self.client.submit(fn, *args, pure=False, retries=self.retries)
                    for args in zip(*cols)]
         index = {f.key: i for i, f in enumerate(futures)}
-        self.n_tasks += len(futures)
         out: list = [None] * len(futures)
         done = as_completed(futures, with_results=True)
         del futures                 # a finished result is released once it is here
