@@ -7,6 +7,7 @@ LocalCluster on all cores. Checks that both give identical weights.
 
   --mode clean|paper|both (default both)   --workers N (default: all cores)
   --max-drivers N   only the first N evaluated drivers (no pool-only ones; quick look)
+  --scheduler tcp://host:port   the parallel run on a running Dask scheduler instead
 """
 from __future__ import annotations
 
@@ -32,14 +33,16 @@ def weights_of(result) -> dict:
     return out
 
 
-def bench(mode: str, sources, workers: int, max_drivers: int | None) -> None:
+def bench(mode: str, sources, workers: int, max_drivers: int | None,
+          scheduler: str = "local") -> None:
     cfg = training.make_config(mode)
     drivers = None
     if max_drivers:
         ev, _ = protocol.eligible_drivers(sources, cfg)
         drivers = [vid for _, vid in ev[:max_drivers]]
     res = {}
-    for label, sched, n in (("1 process", "serial", 1), (f"Dask {workers} workers", "local", workers)):
+    par = f"Dask {workers} workers" if scheduler == "local" else f"Dask {scheduler}"
+    for label, sched, n in (("1 process", "serial", 1), (par, scheduler, workers)):
         t0 = time.perf_counter()
         run = training.train(sources, cfg, drivers, scheduler=sched, n_workers=n, progress=False)
         wall = time.perf_counter() - t0
@@ -59,6 +62,8 @@ def main() -> None:
     ap.add_argument("--mode", choices=("clean", "paper", "both"), default="both")
     ap.add_argument("--workers", type=int, default=training.available_cores())
     ap.add_argument("--max-drivers", type=int, default=None)
+    ap.add_argument("--scheduler", default="local",
+                    help="local (a LocalCluster of --workers) or a scheduler tcp://host:port")
     a = ap.parse_args()
     root = datasets.data_dir()
     if root is None:
@@ -69,7 +74,7 @@ def main() -> None:
           f"{len(src.tracks.vehicle_ids())} vehicles")
     for mode in (("clean", "paper") if a.mode == "both" else (a.mode,)):
         print(f"\nmode {mode}:")
-        bench(mode, [(src.tracks, src.road)], a.workers, a.max_drivers)
+        bench(mode, [(src.tracks, src.road)], a.workers, a.max_drivers, a.scheduler)
 
 
 if __name__ == "__main__":

@@ -107,12 +107,15 @@ def test_worker_killed_mid_run_same_weights(i80_bag, serial_dir, tmp_path):
             lost: list[str] = []
             try:
                 def mid_run() -> bool:     # one job done somewhere, one on the victim now
+                    if train.poll() is not None:
+                        return True         # ended (too early): fails just below
                     if _driver_jobs_done(mon.get_task_stream()) < 1:
                         return False
                     lost[:] = [str(k) for k in mon.processing().get(addr, ())
                                if str(k).startswith("_driver_job")]
                     return bool(lost)
-                assert wait_for(mid_run, TRAIN_TIMEOUT_S, period_s=0.05), "never mid-run"
+                assert wait_for(mid_run, TRAIN_TIMEOUT_S, period_s=0.05) and lost, \
+                    f"never mid-run (train exit {train.poll()})"
                 victim.send_signal(signal.SIGKILL)
                 assert victim.wait(timeout=10) == -signal.SIGKILL
                 out, err = train.communicate(timeout=TRAIN_TIMEOUT_S)
