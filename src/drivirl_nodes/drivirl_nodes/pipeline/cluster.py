@@ -202,8 +202,11 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
     cluster = None
     if scheduler == "local":
         n = int(n_workers or available_cores())
+        # all on loopback; the scheduler's HTTP routes on a free port (not a taken :8787)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               host=LOOPBACK, dashboard_address=None,
+                               scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
+                               silence_logs=logging.ERROR)
         client = Client(cluster)
     else:
         client = _connect(str(scheduler), timeout_s)
@@ -243,8 +246,10 @@ class LocalProcesses:
         once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself."""
         workdir = Path(tempfile.mkdtemp(prefix="drivirl-cluster-"))
         sfile = workdir / "scheduler.json"
+        # --no-dashboard alone still serves HTTP routes on 0.0.0.0:8787: keep them on loopback
         cmd = [dask_cli(), "scheduler", "--host", LOOPBACK, "--port", str(int(port)),
-               "--no-dashboard", "--scheduler-file", str(sfile)]
+               "--no-dashboard", "--dashboard-address", f"{LOOPBACK}:0",
+               "--scheduler-file", str(sfile)]
         if idle_timeout_s:
             cmd += ["--idle-timeout", f"{idle_timeout_s:.0f}s"]
         out = subprocess.DEVNULL if quiet else None
@@ -277,7 +282,8 @@ class LocalProcesses:
         """One single-threaded worker process (``env``: its environment, default ours)."""
         name = name or f"drivirl-{len(self.workers)}"
         cmd = [dask_cli(), "worker", self.address, "--host", LOOPBACK, "--nthreads", "1",
-               "--nworkers", "1", "--name", name, "--no-dashboard", "--death-timeout", "60",
+               "--nworkers", "1", "--name", name, "--no-dashboard",
+               "--dashboard-address", f"{LOOPBACK}:0", "--death-timeout", "60",
                "--local-directory", str(self.workdir), "--nanny" if nanny else "--no-nanny"]
         out = subprocess.DEVNULL if quiet else None
         proc = subprocess.Popen(cmd, stdout=out, stderr=out, env=env, cwd=str(self.workdir))
