@@ -5,8 +5,8 @@ On the ~1.2 M-row tiled I-80 file (``tests/bench/tiled_ngsim.py``: 15 minutes x 
 four variants) serial vs a Dask ``LocalCluster(2)`` vs an external ``dask scheduler`` with two
 ``dask worker`` processes on loopback (``pipeline.cluster.LocalProcesses``), checking that the
 three give identical weights; then the bytes sent to the workers per driver job with the source
-shipped in every task (before) and scattered once (after, the default): the pickled task
-arguments, and what the external workers' open TCP sockets received during the run (the
+shipped in every task (before) and sent once (after, the default: one holding task): the
+pickled task arguments, and what the external workers' open TCP sockets received during the run (the
 kernel's per-socket ``bytes_received``, read with ``ss -tinp``).
 
   --drivers N        the first N evaluated drivers (default 16; 0 = all, several thousand jobs:
@@ -61,11 +61,11 @@ def bytes_received(pids: list[int]) -> int:
     return total
 
 
-def timed_run(sources, cfg, drivers, scheduler, n_workers=None, scatter=True):
+def timed_run(sources, cfg, drivers, scheduler, n_workers=None, send_once=True):
     """(ProtocolResult, wall s incl. cluster start, each job's own seconds)."""
     job_s: list[float] = []
     t0 = time.perf_counter()
-    with cluster.parallel_map(scheduler, n_workers, progress=False, scatter=scatter) as fn_map:
+    with cluster.parallel_map(scheduler, n_workers, progress=False, send_once=send_once) as fn_map:
         def timing_map(fn, *iterables):
             out = fn_map(fn, *iterables)
             job_s.extend(r["seconds"] for r in out)
@@ -82,11 +82,11 @@ def line(label: str, res, wall: float, job_s: list[float]) -> None:
 
 
 def pickled_bytes(sources, cfg, drivers) -> tuple[int, int]:
-    """(per task with the source, per task with a scattered reference) of the task arguments."""
+    """(per task with the source, per task with a reference to it) of the task arguments."""
     job = protocol.DriverJob(protocol.driver_key(sources[0][0], drivers[0]), "eval", 0,
                              int(drivers[0]), cfg, protocol.VARIANTS)
     with_source = len(pickle.dumps((job, sources[0]), protocol=5))
-    ref = len(pickle.dumps((job, "('scatter-0', 'ffffffffffffffffffffffffffffffff')"),
+    ref = len(pickle.dumps((job, "_held-ffffffff-ffff-ffff-ffff-ffffffffffff"),
                            protocol=5))
     return with_source, ref
 
@@ -105,11 +105,11 @@ def external(sources, cfg, drivers, before_drivers, serial_res) -> None:
         print(f"  identical weights (serial vs external): {same_weights(serial_res, res)}")
         sub = drivers[:before_drivers]
         r0 = bytes_received(pids)
-        res_b, wall_b, job_b = timed_run(sources, cfg, sub, lp.address, scatter=False)
+        res_b, wall_b, job_b = timed_run(sources, cfg, sub, lp.address, send_once=False)
         before = (bytes_received(pids) - r0) / len(sub)
         line(f"external, source in every task ({len(sub)})", res_b, wall_b, job_b)
     print(f"  bytes received by the 2 worker processes per driver job: before (source in every "
-          f"task, {len(sub)} drivers) {before / 1e6:.2f} MB, after (scattered once, "
+          f"task, {len(sub)} drivers) {before / 1e6:.2f} MB, after (sent once, "
           f"{len(drivers)} drivers) {after / 1e6:.3f} MB (ratio {before / max(after, 1):.1f})")
 
 
@@ -139,7 +139,7 @@ def main() -> None:
           f"evaluated drivers (clean mode, 4 variants)", flush=True)
     with_src, ref = pickled_bytes(sources, cfg, drivers)
     print(f"pickled task arguments per driver job: source in every task {with_src / 1e6:.2f} MB,"
-          f" scattered reference {ref / 1e3:.1f} kB (the source is sent once per worker: "
+          f" a reference {ref / 1e3:.1f} kB (the source is sent once per worker: "
           f"{(with_src - ref) / 1e6:.2f} MB)")
     serial_res, wall, job_s = timed_run(sources, cfg, drivers, "serial")
     line("serial (1 process)", serial_res, wall, job_s)

@@ -6,9 +6,10 @@ whose workers run anywhere ``drivirl_nodes`` is installed (README, "Running on a
   ``ClusterError`` line names the worker and both versions (the commands exit 2). A job run on
   other code would give other weights without a word.
 - Data moved once: an argument that repeats one object over the jobs (the source, a TrackSet
-  and its Road, ~2 MB per I-80 minute, ~113 MB per 15-minute period) is scattered once and
-  fetched once by each worker; each task carries only a reference to it. If every worker
-  holding a source dies the run stops with an error (scattered data cannot be recomputed).
+  and its Road, ~2 MB per I-80 minute, ~113 MB per 15-minute period) is sent to the cluster
+  once, as the result of one holding task, and fetched once by each worker; each driver task
+  carries only a reference to it. Should every worker holding it die, the scheduler recomputes
+  it from the task (scattered data would be lost for good).
 - Results stream back as they finish (``as_completed``) under a tqdm bar over drivers. A task
   whose worker dies is rerun on another worker by the scheduler
   (``distributed.scheduler.allowed-failures``); one that raises is retried ``retries`` times.
@@ -118,16 +119,23 @@ class SerialMap:
         return out
 
 
-def _scatter_repeats(client, column: list) -> list:
+def _held(value: Any) -> Any:
+    """The task that holds a source on the cluster: it returns the value its spec carries."""
+    return value
+
+
+def _hold_repeats(client, column: list) -> list:
     """A column whose items repeat objects (one source for many drivers) -> one future per
-    distinct object, scattered once; each worker fetches it from a peer on its first job and
-    keeps it while jobs wait for it. Not broadcast: the scheduler's active memory manager drops
-    replicas nothing waits for, so a broadcast copy was dropped and fetched again (measured).
-    A column of distinct items is returned as is."""
+    distinct object, sent once: the result of a task that holds it. Each worker fetches it from
+    a peer on its first job. A task, not ``client.scatter``: scattered data whose every holder
+    dies is lost for good (the run fails), a task result is recomputed from its spec (kept on
+    the scheduler). A column of distinct items is returned as is."""
+    import dask
     distinct = {id(x): x for x in column}
     if len(distinct) == len(column):
         return column
-    futures = client.scatter(list(distinct.values()), hash=False)
+    with dask.config.set({"distributed.admin.large-graph-warning-threshold": "2GB"}):
+        futures = [client.submit(_held, x, pure=False) for x in distinct.values()]
     by_id = dict(zip(distinct, futures))
     return [by_id[id(x)] for x in column]
 
@@ -142,15 +150,16 @@ class DaskMap:
     progress: bool = True
     desc: str = "drivers"
     retries: int = 2
-    scatter: bool = True          # False: ship every argument with every task (the benchmark)
+    send_once: bool = True        # False: ship every argument with every task (the benchmark)
+    # (True: a repeated argument is sent once, see ``_hold_repeats``)
 
     def __call__(self, fn: Callable, *iterables) -> list:
         from distributed import as_completed
         cols = [list(it) for it in iterables]
         if not cols or not cols[0]:
             return []
-        if self.scatter:
-            cols = [_scatter_repeats(self.client, c) for c in cols]
+        if self.send_once:
+            cols = [_hold_repeats(self.client, c) for c in cols]
         futures = [self.client.submit(fn, *args, pure=False, retries=self.retries)
                    for args in zip(*cols)]
         index = {f.key: i for i, f in enumerate(futures)}
@@ -184,7 +193,8 @@ def _connect(address: str, timeout_s: float):
 @contextlib.contextmanager
 def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
                  progress: bool = True, desc: str = "drivers", retries: int = 2,
-                 scatter: bool = True, timeout_s: float = 30.0) -> Iterator[SerialMap | DaskMap]:
+                 send_once: bool = True, timeout_s: float = 30.0
+                 ) -> Iterator[SerialMap | DaskMap]:
     """The map function of a training run.
 
     scheduler: 'serial' (or None/'') -> in this process; 'local' (default) -> a Dask
@@ -212,7 +222,7 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
         client = _connect(str(scheduler), timeout_s)
     try:
         workers = check_workers(client, timeout_s)
-        yield DaskMap(client, len(workers), progress, desc, retries, scatter)
+        yield DaskMap(client, len(workers), progress, desc, retries, send_once)
     finally:
         client.close()
         if cluster is not None:
