@@ -44,6 +44,7 @@ COMMANDS = {
     "train": ("script", WS / "start_training.py"),
     "report": ("script", WS / "start_report.py"),
     "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
+    "cluster": ("script", WS / "start_cluster.py"),
     "test": ("module", "pytest"),
     # inspection, like ros2 topic / ros2 bag: "subcommand" = python -m <module> <name> ...
     "topics": ("subcommand", "drivirl_nodes.ros.inspect"),
