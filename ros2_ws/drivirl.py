@@ -43,7 +43,7 @@ COMMANDS = {
     "online": ("script", WS / "start_online.py"),
     "train": ("script", WS / "start_training.py"),
     "report": ("script", WS / "start_report.py"),
-    "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
+    "protocol": ("module", "drivirl_nodes.pipeline.protocol_cli"),
     "cluster": ("script", WS / "start_cluster.py"),
     "test": ("module", "pytest"),
     # inspection, like ros2 topic / ros2 bag: "subcommand" = python -m <module> <name> ...

@@ -42,7 +42,8 @@ def main(argv=None) -> int:
     if a.full_period:
         full_period(a)
 
-    sources = P.load_sources(a.data, a.source)
+    from drivirl_nodes.pipeline.protocol_cli import load_sources
+    sources = load_sources(a.data, a.source)
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
     ev, _ = P.eligible_drivers(sources, config)
     ev = ev[:a.drivers]

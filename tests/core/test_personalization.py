@@ -89,12 +89,12 @@ def test_protocol_cli_on_a_raw_ngsim_file(tmp_path, capsys) -> None:
     runs end to end; the data note names that file, its vehicles and its time span."""
     from drivirl_nodes.core import synthetic
     from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_cli
 
     raw = tmp_path / "my_trajectories.txt"
     shutil.copy(synthetic.default_source(tmp_path / "gen", seed=3, duration_s=40.0), raw)
     tracks = load_tracks(raw, location="us-101")
-    rc = P.cli(["--source", str(raw), "--location", "us-101", "--mode", "clean",
+    rc = protocol_cli.cli(["--source", str(raw), "--location", "us-101", "--mode", "clean",
                 "--max-drivers", "4", "--variants", "proposed", "--out", str(tmp_path / "o")])
     out = capsys.readouterr().out
     assert rc == 0
@@ -104,6 +104,6 @@ def test_protocol_cli_on_a_raw_ngsim_file(tmp_path, capsys) -> None:
     assert "personalized (shrunk)" in out and "Learning curve" in out
     assert "I-80" not in out and "CommonRoad" not in out     # no fixed text about other data
     assert (tmp_path / "o" / "tables.md").exists()
-    rc = P.cli(["--source", str(tmp_path / "missing.txt"), "--location", "us-101"])
+    rc = protocol_cli.cli(["--source", str(tmp_path / "missing.txt"), "--location", "us-101"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1

@@ -10,6 +10,7 @@ from scipy import stats
 
 from tests.core.reference_protocol import fit_driver
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_cli
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.features import FEATURE_NAMES
@@ -273,7 +274,7 @@ def test_fit_driver_matches_protocol_row(paper_run, sources, paper_cfg, drivers)
 
 
 def test_cli_prints_tables(ngsim_dir, capsys):
-    rc = P.main(["--data", str(ngsim_dir), "--source", "i80", "--mode", "clean",
+    rc = protocol_cli.main(["--data", str(ngsim_dir), "--source", "i80", "--mode", "clean",
                  "--max-drivers", "1", "--variants", "proposed"])
     assert rc == 0
     out = capsys.readouterr().out

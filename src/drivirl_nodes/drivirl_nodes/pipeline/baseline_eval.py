@@ -6,16 +6,13 @@ each baseline and for the humans (the same rule, ``core.baselines.changes_lane``
 """
 from __future__ import annotations
 
-import argparse
-import sys
 from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.core.baselines import (BASELINE_NAMES, baseline_outcome, calibrated_mobil,
-                                          human_changes_lane, human_outcome)
+from drivirl_nodes.core.baselines import (BASELINE_NAMES, baseline_outcome, human_changes_lane, human_outcome)
 from drivirl_nodes.core.idm import MOBILParams
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.core.road import Road
@@ -92,23 +89,6 @@ def baseline_tables(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def format_baseline_table(t: pd.DataFrame) -> list[str]:
-    """Markdown lines of :func:`baseline_tables`."""
-    from drivirl_nodes.pipeline.protocol import _f
-    lines = ["", "## Baselines by source: human likeness [m] and lane changes (test windows)", "",
-             "| source | method | drivers | windows | HL mean | p vs CV (paired) | "
-             "lane-change rate | HOV entries |", "|---|---|---|---|---|---|---|---|"]
-    for _, r in t.iterrows():
-        label = BASELINE_LABEL.get(r["method"], "humans (log)")
-        lines.append(f"| {r['source']} | {label} | {r['drivers']} | {r['windows']} | "
-                     f"{_f(r['hl_mean'])} | {_f(r['p_vs_cv'], 4)} | "
-                     f"{_f(100 * r['lane_change_rate'], 1)} % | {r['hov_entries']} |")
-    lines.append("\nLane-change rate: share of windows whose last step is in another lane than "
-                 "step 0 (the same rule for the baselines and the logs). Calibrated MOBIL: "
-                 "config/mobil.yaml, fitted on training windows only.")
-    return lines
-
-
 # ---- calibration on training windows ----------------------------------------------------
 def calibration_grid(base: MOBILParams, biases: Sequence[float],
                      right_biases: Sequence[float]) -> list[MOBILParams]:
@@ -131,44 +111,3 @@ def calibrate(train: Sequence[tuple[Scene, Road]], grid: Sequence[MOBILParams],
     df = pd.DataFrame(out)
     df["rate_error"] = (df["rate"] - df["human_rate"]).abs()
     return df.sort_values(["rate_error", "fde_mean"], kind="stable").reset_index(drop=True)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Print the calibration grid on the clean protocol's training windows (never test)."""
-    from drivirl_nodes.pipeline import protocol as P
-    ap = argparse.ArgumentParser(description="Calibrate MOBIL's keep-lane bias on training "
-                                 "windows (clean protocol split) of I-80 and CommonRoad.")
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--biases", type=float, nargs="+",
-                    default=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0])
-    ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
-    a = ap.parse_args(argv)
-    sources = P.load_sources(a.data)
-    config = P.ProtocolConfig.clean()
-    ev, _ = P.eligible_drivers(sources, config)
-    train = [(s, sources[si][1]) for si, vid in ev
-             for s in P.driver_split(sources[si][0], sources[si][1], vid, config)[0]]
-    base = replace(calibrated_mobil(), keep_lane_bias=0.0, keep_right_bias=0.0)
-    grid = calibration_grid(base, a.biases, a.right_biases)
-    step = P._baseline_step(config)
-    by_src: dict[str, list] = {}
-    for s, r in train:
-        by_src.setdefault(source_of(s.location), []).append((s, r))
-    print(f"training windows: {len(train)} "
-          + ", ".join(f"{k} {len(v)}" for k, v in sorted(by_src.items())))
-    df = calibrate(train, grid, step)
-    print(df.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    best = df.iloc[0]
-    for k, v in sorted(by_src.items()):
-        m = replace(base, keep_lane_bias=best.keep_lane_bias,
-                    keep_right_bias=best.keep_right_bias)
-        one = calibrate(v, [m], step).iloc[0]
-        print(f"{k}: chosen setting rate {one.rate:.3f} vs human {one.human_rate:.3f}, "
-              f"train FDE {one.fde_mean:.3f} m")
-    print(f"chosen: keep_lane_bias {best.keep_lane_bias}, keep_right_bias "
-          f"{best.keep_right_bias} (rate {best.rate:.3f} vs human {best.human_rate:.3f})")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

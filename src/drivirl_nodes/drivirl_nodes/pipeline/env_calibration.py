@@ -155,7 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
-    sources = P.load_sources(a.data, a.source, smoothing)
+    from drivirl_nodes.pipeline.protocol_cli import load_sources
+    sources = load_sources(a.data, a.source, smoothing)
     config = (P.ProtocolConfig.paper if a.mode == "paper" else P.ProtocolConfig.clean)()
     text = format_scores(calibrate(sources, config, cache_dir=a.cache_dir),
                          f"{a.source}, {a.mode} mode, {smoothing} smoothing")

@@ -88,8 +88,8 @@ def format_curve(points: Sequence[CurvePoint], title: str = "") -> str:
 
 def plot_curve(points: Sequence[CurvePoint], path: str | Path, title: str = "") -> Path:
     """The curve as a PNG (log2 x axis)."""
-    from drivirl_nodes.pipeline.report import _agg, _save
-    plt = _agg()
+    from drivirl_nodes.pipeline.figures import agg, save
+    plt = agg()
     fig, ax = plt.subplots(figsize=(6.5, 4))
     n = [p.n_scenes for p in points]
     for label, attr, style in (("personalized (plain)", "hl_plain_m", "o-"),
@@ -106,4 +106,4 @@ def plot_curve(points: Sequence[CurvePoint], path: str | Path, title: str = "") 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save(fig, path)

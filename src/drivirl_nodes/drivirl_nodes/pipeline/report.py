@@ -24,7 +24,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from drivirl_nodes.pipeline.protocol import PAPER_FIG7
+from drivirl_nodes.pipeline import figures
+from drivirl_nodes.pipeline.tables import PAPER_FIG7
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
@@ -32,11 +33,7 @@ FIG7_LABEL = {"personalized": "Personalized\n(plain)", "shrunk": "Personalized\n
               "general": "General", "idm": "IDM",
               "idm_mobil": "IDM+MOBIL", "idm_mobil_calibrated": "IDM+MOBIL (cal.)",
               "constant_velocity": "Constant velocity"}
-def _agg():
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-    return plt
+_agg = figures.agg
 
 
 # ---- formatting ----------------------------------------------------------------------------------
@@ -63,12 +60,7 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
 
 # ---- figures -----------------------------------------------------------------------------------
 
-def _save(fig, path: str | Path) -> Path:
-    """Write a figure as PNG (110 dpi) and free it."""
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    _agg().close(fig)
-    return p
+_save = figures.save
 
 def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path: str | Path,
                          title: str = "") -> Path:

@@ -1,0 +1,230 @@
+"""``drivirl.py protocol``: the paper's protocol from source files or bags, tables printed.
+
+    python3 ros2_ws/drivirl.py protocol --data DIR [--mode paper|clean] [--workers N]
+    python3 ros2_ws/drivirl.py protocol --source FILE --location us-101
+    python3 ros2_ws/drivirl.py protocol --calibrate-mobil --data DIR
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Sequence
+
+from drivirl_nodes.core.baselines import calibrated_mobil
+from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
+from drivirl_nodes.core.smoothing import Smoothing
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid, source_of
+from drivirl_nodes.pipeline.protocol import (VARIANTS, ProtocolConfig, driver_key,
+                                             eligible_drivers, run_protocol)
+from drivirl_nodes.pipeline.tables import format_tables
+
+
+def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred"
+                 ) -> list[tuple[TrackSet, Road]]:
+    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory,
+    states from the ``smoothing`` filter ('centred' | 'causal', core.smoothing)."""
+    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
+    root = data_dir(data)
+    if root is None:
+        raise DataError("data directory not found", path=str(data))
+    out: list[tuple[TrackSet, Road]] = []
+    if which in ("i80", "all") and i80_file(root).exists():
+        out.append(_load_file(i80_file(root), None, smoothing))
+    if which in ("commonroad", "all"):
+        for p in commonroad_files(root):
+            out.append(_load_file(p, None, smoothing))
+    if not out:
+        raise DataError(f"no {which} data in the directory", path=str(root))
+    return out
+
+
+def _load_file(path: Path, location: str | None, smoothing: str) -> tuple[TrackSet, Road]:
+    """One trajectory file through the replay's loader, states from ``smoothing``."""
+    from drivirl_nodes.pipeline.smoothed_sources import load
+    src = load(path, location, smoothing=smoothing)
+    return src.tracks, src.road
+
+
+def _is_bag(path: Path) -> bool:
+    return (path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))) \
+        or path.suffix == ".mcap"
+
+
+def cli_sources(data: str | None, which: Sequence[str], location: str | None,
+                smoothing: str = "centred") -> list[tuple[TrackSet, Road]]:
+    """Sources of the CLI: shared-data selections (i80 | commonroad | all, from ``data``) and
+    any files / directories / bags, each loaded by the replay's loaders (bags keep the states
+    their replay published)."""
+    from drivirl_nodes.pipeline import training
+    out: list[tuple[TrackSet, Road]] = []
+    for item in which:
+        if item in ("i80", "commonroad", "all"):
+            if data is None:
+                raise ConfigError(f"--source {item} needs --data", field="data")
+            out += load_sources(data, item, smoothing)
+            continue
+        p = Path(item).expanduser()
+        if not p.exists():
+            raise DataError("source not found", path=str(p))
+        if _is_bag(p) or p.is_dir():
+            out += training.load_sources([p] if _is_bag(p) else [], [] if _is_bag(p) else [p],
+                                         location)[0]
+        else:
+            out.append(_load_file(p, location, smoothing))
+    return out
+
+
+def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
+    by_src: dict[int, list[int]] = {}
+    for si, vid in ev:
+        by_src.setdefault(si, []).append(vid)
+    out, i = [], 0
+    while len(out) < n and any(i < len(v) for v in by_src.values()):
+        for si in sorted(by_src):
+            if i < len(by_src[si]) and len(out) < n:
+                out.append((si, by_src[si][i]))
+        i += 1
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """python -m drivirl_nodes.pipeline.protocol --data DIR [--mode paper|clean] ... (prints tables)."""
+    ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.protocol",
+                                 description="Run the paper's IRL protocol on real data.")
+    ap.add_argument("--data", default=None, help="data directory ($DRIVIRL_DATA layout)")
+    ap.add_argument("--mode", choices=("paper", "clean"), default="clean")
+    ap.add_argument("--source", nargs="+", default=["all"],
+                    help="i80 | commonroad | all (from --data), or any files, directories and "
+                         "bags the replay accepts, several at once")
+    ap.add_argument("--smoothing", choices=[m.value for m in Smoothing], default=None,
+                    help="state filter: causal (default in clean mode: nothing at t0 from the "
+                         "future) or centred (the reference's, default in paper mode)")
+    ap.add_argument("--location", default=None,
+                    help="road of --source files whose name does not say it (us-101, i-80)")
+    ap.add_argument("--drivers", nargs="*", default=None,
+                    help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
+    ap.add_argument("--min-scenes", type=int, default=None,
+                    help="minimum scenes per evaluated driver, all sources (default: per source)")
+    ap.add_argument("--max-drivers", type=int, default=None,
+                    help="evaluate at most N drivers (round-robin over sources, no pool-only)")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--workers", type=int, default=1,
+                    help="Dask LocalCluster worker processes for the driver jobs (1 = serial)")
+    ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")
+    ap.add_argument("--cache-dir", default=None, help="feature buffer cache directory")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None, help="write tables.md, rows.csv and weights here")
+    ap.add_argument("--calibrate-mobil", action="store_true",
+                    help="only print the MOBIL calibration grid on the clean training windows")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--calibrate-mobil" in argv:
+        argv.remove("--calibrate-mobil")
+        return calibrate_mobil_main(argv)
+    a = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
+    sources = cli_sources(a.data, a.source, a.location, smoothing)
+    t_load = time.perf_counter() - t0
+    kw: dict[str, Any] = {"seed": a.seed}
+    if a.min_scenes is not None:
+        kw.update(min_scenes=a.min_scenes, min_scenes_short=a.min_scenes)
+    config = (ProtocolConfig.paper if a.mode == "paper" else ProtocolConfig.clean)(**kw)
+    config = replace(config, irl=replace(config.irl, seed=a.seed))
+    drivers = a.drivers
+    if drivers is None and a.max_drivers is not None:
+        ev, _ = eligible_drivers(sources, config)
+        drivers = [driver_key(sources[si][0], vid) for si, vid in _round_robin(ev, a.max_drivers)]
+
+    if a.workers > 1 or a.scheduler:
+        # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
+        # imported here so the core itself stays free of the engine.
+        from drivirl_nodes.pipeline.cluster import parallel_map
+        with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
+            res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
+                               cache_dir=a.cache_dir)
+            n_workers = map_fn.n_workers
+    else:
+        res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
+        n_workers = 1
+    from drivirl_nodes.pipeline import learning_curve as lc
+    curve = lc.learning_curve(res)
+    text = format_tables(res) + "\n" + lc.format_curve(curve, f"{config.mode} mode")
+    tm = res.timing
+    text += (f"\nTiming: load {t_load:.1f} s, protocol {tm['total_s']:.1f} s "
+             f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
+             f"{n_workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
+    print(text)
+    if a.out:
+        from drivirl_nodes.core.reward import save_weights
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "tables.md").write_text(text)
+        if curve:
+            lc.plot_curve(curve, out / "learning_curve.png", f"{config.mode} mode")
+        res.rows.to_csv(out / "rows.csv", index=False)
+        for v, w in res.general.items():
+            save_weights(w, out / "weights" / v / "general.yaml")
+        for d, ws in res.personalized.items():
+            for v, w in ws.items():
+                save_weights(w, out / "weights" / v / f"{d.replace(':', '_')}.yaml")
+    return 0
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``main`` with bad input (wrong --data, unknown --drivers, unreadable data) as one line."""
+    try:
+        return main(argv)
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
+    """Print the calibration grid on the clean protocol's training windows (never test)."""
+    from drivirl_nodes.pipeline import protocol as P
+    ap = argparse.ArgumentParser(description="Calibrate MOBIL's keep-lane bias on training "
+                                 "windows (clean protocol split) of I-80 and CommonRoad.")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--biases", type=float, nargs="+",
+                    default=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0])
+    ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
+    a = ap.parse_args(argv)
+    sources = P.load_sources(a.data)
+    config = P.ProtocolConfig.clean()
+    ev, _ = P.eligible_drivers(sources, config)
+    train = [(s, sources[si][1]) for si, vid in ev
+             for s in P.driver_split(sources[si][0], sources[si][1], vid, config)[0]]
+    base = replace(calibrated_mobil(), keep_lane_bias=0.0, keep_right_bias=0.0)
+    grid = calibration_grid(base, a.biases, a.right_biases)
+    step = P._baseline_step(config)
+    by_src: dict[str, list] = {}
+    for s, r in train:
+        by_src.setdefault(source_of(s.location), []).append((s, r))
+    print(f"training windows: {len(train)} "
+          + ", ".join(f"{k} {len(v)}" for k, v in sorted(by_src.items())))
+    df = calibrate(train, grid, step)
+    print(df.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    best = df.iloc[0]
+    for k, v in sorted(by_src.items()):
+        m = replace(base, keep_lane_bias=best.keep_lane_bias,
+                    keep_right_bias=best.keep_right_bias)
+        one = calibrate(v, [m], step).iloc[0]
+        print(f"{k}: chosen setting rate {one.rate:.3f} vs human {one.human_rate:.3f}, "
+              f"train FDE {one.fde_mean:.3f} m")
+    print(f"chosen: keep_lane_bias {best.keep_lane_bias}, keep_right_bias "
+          f"{best.keep_right_bias} (rate {best.rate:.3f} vs human {best.human_rate:.3f})")
+    return 0
+
+
+
+
+if __name__ == "__main__":
+    # run the package module (not __main__) so Dask workers can unpickle its functions
+    from drivirl_nodes.pipeline import protocol_cli as _cli
+    sys.exit(_cli.cli())

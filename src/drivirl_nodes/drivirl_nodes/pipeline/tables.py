@@ -1,0 +1,322 @@
+"""The protocol's tables in the paper's form (Fig. 7, Tables 1-3, baselines), the paired
+comparisons and the run's data note: everything that turns a ProtocolResult into numbers and text.
+
+It reads results, it never runs the protocol (``pipeline.protocol`` computes, this formats).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import pandas as pd
+
+from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
+from drivirl_nodes.pipeline.baseline_eval import BASELINE_LABEL, baseline_tables
+
+# the paper's published numbers (reference-method.md §7)
+PAPER_FIG7 = {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
+              "constant_velocity": 4.986}
+PAPER_TABLE1 = {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2.145, 2.199),
+                "no_reactive": (1.533, -2.016, 2.145)}
+PAPER_TABLE2 = {"proposed": (2.231, -2.411, 2.681), "no_interaction": (2.473, -2.474, 3.410),
+                "no_reactive": (2.161, -2.381, 3.174)}
+PAPER_TABLE3 = {"proposed_personalized": (None, None, 2.316),
+                "proposed_general": (None, None, 2.722),
+                "forecast_personalized": (1.938, -2.181, 2.354),
+                "forecast_general": (2.266, -2.429, 3.158)}
+
+
+
+def _nanmean(v) -> float:
+    v = np.asarray(v, float)
+    return float(np.nanmean(v)) if v.size and np.isfinite(v).any() else float("nan")
+
+
+def _col(df: pd.DataFrame, name: str) -> np.ndarray:
+    return df[name].to_numpy(float) if name in df else np.full(len(df), np.nan)
+
+
+def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
+    s = mean_std_ci(values)
+    return {"method": label, "n_drivers": s["n"], "mean": s["mean"], "std": s["std"],
+            "ci_low": s["ci_low"], "ci_high": s["ci_high"],
+            "paper": np.nan if paper is None else paper}
+
+
+# headline methods: (label, row column, paper value); all compared on the same drivers
+HEADLINE = (("personalized (plain)", "personalized_proposed_hl_test", PAPER_FIG7["personalized"]),
+            ("personalized (shrunk)", "shrunk_proposed_hl_test", None),
+            ("general", "general_proposed_hl_test", PAPER_FIG7["general"]),
+            ("idm", "idm_hl_test", None),
+            ("idm_mobil", "idm_mobil_hl_test", PAPER_FIG7["idm_mobil"]),
+            ("idm_mobil_calibrated", "idm_mobil_calibrated_hl_test", None),
+            ("constant_velocity", "constant_velocity_hl_test", PAPER_FIG7["constant_velocity"]))
+
+
+def common_drivers(df: pd.DataFrame) -> np.ndarray:
+    """(n,) bool: drivers with a finite test HL for every headline method (one driver set)."""
+    ok = np.ones(len(df), bool)
+    for _, col, _ in HEADLINE:
+        ok &= np.isfinite(_col(df, col))
+    return ok
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """A paired t-test of method a against method b over the same drivers, with its direction."""
+
+    a: str
+    b: str
+    n: int
+    mean_diff_m: float           # mean over drivers of HL(a) - HL(b) [m]
+    t: float
+    p: float
+
+    @property
+    def statement(self) -> str:
+        if not np.isfinite(self.p):
+            if self.n >= 2 and self.mean_diff_m == 0.0:
+                return (f"{self.a}: the same test HL as {self.b} on all {self.n} drivers "
+                        "(the shrunk weights rank the same top-3 candidates)")
+            return f"{self.a} vs {self.b}: not testable ({self.n} drivers)"
+        word = "worse" if self.mean_diff_m > 0 else "better"
+        sig = "significant at 0.05" if self.p < 0.05 else "not significant at 0.05"
+        return (f"{self.a} {word} than {self.b} by {abs(self.mean_diff_m):.3f} m "
+                f"(paired t-test over {self.n} drivers: t = {self.t:.2f}, p = {self.p:.2g}, {sig})")
+
+
+def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
+    """Paired comparison of two headline methods (by label) on the common drivers."""
+    cols = {label: col for label, col, _ in HEADLINE}
+    ok = common_drivers(df)
+    x, y = _col(df, cols[a])[ok], _col(df, cols[b])[ok]
+    if ok.sum() < 2 or np.allclose(x, y):
+        d = float(np.mean(x - y)) if ok.any() else float("nan")
+        return PairedComparison(a, b, int(ok.sum()), d, float("nan"), float("nan"))
+    tt = paired_t_test(x, y)
+    return PairedComparison(a, b, tt["n"], tt["mean_diff"], tt["t"], tt["p"])
+
+
+def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.DataFrame]:
+    """The paper's Fig. 7 (plain and shrunk personalized, general, baselines, on the same
+    drivers) and Tables 1-3 from the per-driver rows (mean over drivers)."""
+    df = rows
+    ok = common_drivers(df)
+    f7 = pd.DataFrame([_stat_row(label, _col(df, col)[ok], paper)
+                       for label, col, paper in HEADLINE])
+    tests = [compare(df, a, "general") for a in ("personalized (plain)", "personalized (shrunk)")]
+    pad = [np.nan] * (len(HEADLINE) - 3)
+    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, *pad]
+    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, *pad]
+    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, *pad]
+    df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
+    cv = _col(rows, "constant_velocity_hl_test")[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
+        f7["p_vs_cv"] = [paired_t_test(_col(rows, col)[ok], cv)["p"]
+                         if label.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
+                         for label, col, _ in HEADLINE]
+
+    def table(model: str, paper: dict) -> pd.DataFrame:
+        out = []
+        for v in ("proposed", "no_interaction", "no_reactive"):
+            p = f"{model}_{v}"
+            pub = paper[v]
+            out.append({"method": v,
+                        "hl_train": _nanmean(_col(df, f"{p}_hl_train")),
+                        "hl_train_no_human": _nanmean(_col(df, f"{p}_hl_train_no_human")),
+                        "ll_train": _nanmean(_col(df, f"{p}_ll_train")),
+                        "hl_test": _nanmean(_col(df, f"{p}_hl_test")),
+                        "hl_test_valid_demos": _nanmean(_col(df, f"{p}_hl_test_valid")),
+                        "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
+                        "paper_hl_train": pub[0], "paper_ll_train": pub[1],
+                        "paper_hl_test": pub[2]})
+        return pd.DataFrame(out)
+
+    t3 = []
+    for model in ("personalized", "general"):
+        c = _col(df, f"{model}_proposed_hl_test_forecast")
+        pub = PAPER_TABLE3[f"proposed_{model}"]
+        t3.append({"method": f"proposed ({model}), learned on log replay, tested with forecasting",
+                   "hl_train": np.nan, "hl_train_no_human": np.nan, "ll_train": np.nan,
+                   "hl_test": _nanmean(c), "n_drivers": int(np.isfinite(c).sum()),
+                   "paper_hl_train": np.nan, "paper_ll_train": np.nan, "paper_hl_test": pub[2]})
+    for model in ("personalized", "general"):
+        p = f"{model}_forecast"
+        pub = PAPER_TABLE3[f"forecast_{model}"]
+        t3.append({"method": f"w/ forecasting model ({model}), learned and tested with forecasting",
+                   "hl_train": _nanmean(_col(df, f"{p}_hl_train")),
+                   "hl_train_no_human": _nanmean(_col(df, f"{p}_hl_train_no_human")),
+                   "ll_train": _nanmean(_col(df, f"{p}_ll_train")),
+                   "hl_test": _nanmean(_col(df, f"{p}_hl_test")),
+                   "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
+                   "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
+    return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
+            "table1_shrunk": table("shrunk", PAPER_TABLE1),
+            "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3),
+            "baselines": baseline_tables(df) if "n_test" in df else pd.DataFrame()}
+
+
+def _f(v: Any, nd: int = 3) -> str:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return "–" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def data_note(result: Any) -> str:
+    """The data actually used, generated from the run's sources (not a fixed text)."""
+    parts = []
+    by_loc: dict[str, list[dict]] = {}
+    for src in result.sources:
+        loc = "commonroad" if str(src["location"]).startswith("commonroad") else src["location"]
+        by_loc.setdefault(loc, []).append(src)
+    for loc, srcs in by_loc.items():
+        span = sum(s_["t_end_s"] - s_["t_start_s"] for s_ in srcs)
+        names = sorted({Path(str(s_["source"]).split(";")[0]).name or "?" for s_ in srcs})
+        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        syn = " (synthetic)" if any(s_["synthetic"] for s_ in srcs) else ""
+        parts.append(f"{loc}{syn}: {len(srcs)} source(s) ({shown}), "
+                     f"{sum(s_['n_vehicles'] for s_ in srcs)} vehicles, "
+                     f"{span:.1f} s of data in total (t = {min(s_['t_start_s'] for s_ in srcs):.1f}"
+                     f" .. {max(s_['t_end_s'] for s_ in srcs):.1f} s), "
+                     f"grid {srcs[0]['dt_s']:.2f} s, "
+                     f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
+    causal = any(s_.get("smoothing") == "causal" for s_ in result.sources)
+    note = (" Causal smoothing: every state at t0 comes from the past 2 s only; scenes whose "
+            "ego has less than 2 s of track before t0 are not used." if causal else "")
+    return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
+            "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
+            "the published values (reference-method.md §7) and not directly comparable.")
+
+
+def uniform_log_likelihood(result: Any) -> float:
+    """Mean log P(human) of a uniform policy over the actual training partitions (-log M)."""
+    vals = [-np.log(b["train"].mask[s].sum()) for d in result.buffers.values()
+            for b in (d.get("proposed", {}),) if "train" in b
+            for s in range(b["train"].n_scenes)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def warnings_for(result: Any) -> list[str]:
+    """What a user must be told about this run (printed on the console and in the report)."""
+    out = []
+    rows = result.rows
+    if not len(rows):
+        return ["no driver could be evaluated (too few scenes per driver)"]
+    n_all, n_ok = len(rows), int(common_drivers(rows).sum())
+    if n_ok < n_all:
+        out.append(f"{n_all - n_ok} of {n_all} evaluated drivers lack a method's test HL (e.g. no "
+                   "valid training demo for the plain personalized fit) and are left out of the "
+                   "comparison, for every method")
+    med = float(np.median(rows["n_train_proposed"])) if "n_train_proposed" in rows else np.nan
+    for c in (compare(rows, "personalized (plain)", "general"),
+              compare(rows, "personalized (shrunk)", "general")):
+        if np.isfinite(c.p) and c.mean_diff_m > 0 and c.p < 0.05:
+            out.append(f"{c.a} worse than general (p = {c.p:.2g}): too few scenes per driver "
+                       f"(median {med:.0f} valid training scenes); use the shrunk or general model")
+    return out
+
+
+def format_tables(result: Any) -> str:
+    """Markdown tables in the paper's form, with the paper's published numbers beside ours."""
+    t = result.tables
+    cfg = result.config
+    rows = result.rows
+    lines = [f"# drivirl protocol: mode `{cfg.mode}`", ""]
+    n_eval = len(rows)
+    locs = rows["location"].map(lambda s: "commonroad" if str(s).startswith("commonroad") else s) \
+        if n_eval else pd.Series([], dtype=str)
+    lines.append(f"Evaluated drivers: {n_eval} ({', '.join(f'{k}: {v}' for k, v in locs.value_counts().sort_index().items())}); "
+                 f"general pool (training scenes after the validity filter): "
+                 + ", ".join(f"{v} {n}" for v, n in result.pool.items()) + ".")
+    if n_eval:
+        drop = {c[len('n_dropped_'):]: int(rows[c].sum()) for c in rows if c.startswith("n_dropped_")}
+        lines.append(f"Training demos dropped by the validity filter (crash or FDE > "
+                     f"{cfg.max_demo_fde_m} m, evaluated drivers): "
+                     + ", ".join(f"{k} {v}" for k, v in drop.items())
+                     + f"; test scenes sharing a frame with a training scene: "
+                     f"{int(rows['test_overlapping_train'].sum())} of {int(rows['n_test'].sum())}.")
+    for src in result.sources:
+        if "reference_point" in src:
+            lines.append(f"Positions of {Path(src['source']).name}: Local_Y read as the "
+                         f"{src['reference_point']} (same-lane leader pairs overlapping if read "
+                         f"as front: {src['overlaps_if_front']} of {src['leader_pairs']}, as "
+                         f"centre: {src['overlaps_if_centre']}); TrafficSnapshot x = centre.")
+    ok = common_drivers(rows) if n_eval else np.zeros(0, bool)
+    lines += ["", "## Fig. 7: human likeness on test scenes [m] (mean over drivers of per-driver "
+              f"means; the same {int(ok.sum())} drivers for every method)", "",
+              "| method | drivers | mean | std | 95% CI | vs general | p vs CV (paired) | "
+              "paper mean |",
+              "|---|---|---|---|---|---|---|---|"]
+    for _, r in t["fig7"].iterrows():
+        d = r["diff_vs_general"]
+        vs = "–" if not np.isfinite(d) or r["method"] == "general" else \
+            f"{d:+.3f} m (p = {_f(r['p_vs_general'], 4)})"
+        lines.append(f"| {r['method']} | {r['n_drivers']} | {_f(r['mean'])} | {_f(r['std'])} | "
+                     f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r.get('p_vs_cv'), 4)} | "
+                     f"{_f(r['paper'])} |")
+    if n_eval:
+        for a_ in ("personalized (plain)", "personalized (shrunk)"):
+            lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
+                         "better, p < 0.001).")
+        for v, ch in result.strengths.items():
+            lines.append(f"\nShrinkage prior strength ({v}): {ch.strength:g}, chosen by blocked "
+                         f"{result.config.shrinkage.max_folds}-fold CV over {ch.n_drivers} drivers' "
+                         f"training scenes ({ch.n_folds} folds); held-out HL per strength: "
+                         + ", ".join(f"{g:g}: {_f(h)}" for g, h in
+                                     zip(ch.strengths, ch.cv_human_likeness_m)) + " m.")
+    warn = warnings_for(result)
+    if warn:
+        lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
+    head = ("| method | HL train (with human, P8) | HL train (no human) | LL train | HL test | "
+            "HL test (valid demos) | drivers | paper HL train | paper LL train | paper HL test |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|"
+    for name, title in (("table1", "Table 1: personalized (plain)"),
+                        ("table1_shrunk", "Table 1b: personalized (shrunk to the general prior)"),
+                        ("table2", "Table 2: general")):
+        lines += ["", f"## {title}", "", head, sep]
+        for _, r in t[name].iterrows():
+            lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
+                         f"{_f(r['ll_train'])} | {_f(r['hl_test'])} | {_f(r['hl_test_valid_demos'])} | "
+                         f"{r['n_drivers']} | {_f(r['paper_hl_train'])} | {_f(r['paper_ll_train'])} | "
+                         f"{_f(r['paper_hl_test'])} |")
+    lines += ["", "## Table 3: with the IDM+MOBIL forecasting model instead of log replay", "",
+              "| method | HL train (with human) | HL train (no human) | LL train | HL test | drivers | "
+              "paper HL train | paper LL train | paper HL test |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for _, r in t["table3"].iterrows():
+        lines.append(f"| {r['method']} | {_f(r['hl_train'])} | {_f(r['hl_train_no_human'])} | "
+                     f"{_f(r['ll_train'])} | {_f(r['hl_test'])} | {r['n_drivers']} | "
+                     f"{_f(r['paper_hl_train'])} | {_f(r['paper_ll_train'])} | {_f(r['paper_hl_test'])} |")
+    if len(t.get("baselines", ())):
+        lines += format_baseline_table(t["baselines"])
+    lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
+              "candidates only; training HL is given with the human rollout among the ranked entries "
+              "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
+              f"(uniform over this run's partitions: {_f(uniform_log_likelihood(result), 2)}). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
+              "General weights are fitted on the pooled training scenes (incl. pool-only drivers) and "
+              "evaluated on each driver's personalized test scenes (P3 fix); its train columns are "
+              "averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
+    return "\n".join(lines)
+
+
+# ---- CLI --------------------------------------------------------------------------------------
+
+
+def format_baseline_table(t: pd.DataFrame) -> list[str]:
+    """Markdown lines of :func:`baseline_tables`."""
+    lines = ["", "## Baselines by source: human likeness [m] and lane changes (test windows)", "",
+             "| source | method | drivers | windows | HL mean | p vs CV (paired) | "
+             "lane-change rate | HOV entries |", "|---|---|---|---|---|---|---|---|"]
+    for _, r in t.iterrows():
+        label = BASELINE_LABEL.get(r["method"], "humans (log)")
+        lines.append(f"| {r['source']} | {label} | {r['drivers']} | {r['windows']} | "
+                     f"{_f(r['hl_mean'])} | {_f(r['p_vs_cv'], 4)} | "
+                     f"{_f(100 * r['lane_change_rate'], 1)} % | {r['hov_entries']} |")
+    lines.append("\nLane-change rate: share of windows whose last step is in another lane than "
+                 "step 0 (the same rule for the baselines and the logs). Calibrated MOBIL: "
+                 "config/mobil.yaml, fitted on training windows only.")
+    return lines
