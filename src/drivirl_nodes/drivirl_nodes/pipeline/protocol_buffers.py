@@ -1,0 +1,242 @@
+"""Feature buffers of the protocol: every scene's candidates and the human, rolled out in the
+variant's environment, featurized, cached on disk by a content hash, and the validity filter."""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
+from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
+from drivirl_nodes.core.forecasting import scene_with_forecast
+from drivirl_nodes.core.irl import FeatureBuffer
+from drivirl_nodes.core.reward import plain_data
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.sampler import concat_candidates, human_candidate, sample_candidates
+from drivirl_nodes.core.types import Scene
+
+from drivirl_nodes.pipeline.protocol_config import (CACHE_VERSION, ROLLOUT_KIND, VARIANTS,
+                                                    ProtocolConfig, _stable_int, scene_rng)
+
+
+# ---- buffers ----------------------------------------------------------------------------------
+@dataclass
+class ProtocolBuffer(FeatureBuffer):
+    """A FeatureBuffer that also carries each entry's ADE [m] (S, M) for top-1 ADE."""
+
+    ade: np.ndarray | None = None
+
+    def _with(self, base: FeatureBuffer, ade: np.ndarray | None) -> "ProtocolBuffer":
+        return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
+                              base.feature_names, base.scene_ids, ade)
+
+    def select(self, scenes: np.ndarray) -> "ProtocolBuffer":
+        idx = np.arange(self.n_scenes)[scenes]
+        return self._with(FeatureBuffer.select(self, idx),
+                          None if self.ade is None else self.ade[idx])
+
+    def select_features(self, names: Sequence[str]) -> "ProtocolBuffer":
+        return self._with(FeatureBuffer.select_features(self, names), self.ade)
+
+    @classmethod
+    def concatenate(cls, buffers: Sequence[FeatureBuffer]) -> "ProtocolBuffer":
+        base = FeatureBuffer.concatenate(list(buffers))
+        M = base.features.shape[1]
+        ades = [getattr(b, "ade", None) for b in buffers]
+        ade = None
+        if all(a is not None for a in ades):
+            ade = np.concatenate([np.pad(a, [(0, 0), (0, M - a.shape[1])], constant_values=np.nan)
+                                  for a in ades])
+        return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
+                              base.feature_names, base.scene_ids, ade)
+
+    @classmethod
+    def empty(cls, feature_names: Sequence[str]) -> "ProtocolBuffer":
+        K = len(feature_names)
+        return cls(np.zeros((0, 1, K)), np.zeros((0, 1), bool), np.zeros(0, int),
+                   np.zeros((0, 1)), tuple(feature_names), (), np.zeros((0, 1)))
+
+
+def _variant_names(variant: str) -> tuple[str, ...]:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (expected one of {VARIANTS})")
+    if variant == "no_interaction":
+        return tuple(n for n in FEATURE_NAMES if n != INTERACTION)
+    return tuple(FEATURE_NAMES)
+
+
+def variant_environment(config: ProtocolConfig, variant: str) -> EnvironmentConfig:
+    """The environment model of a variant (no_reactive: pure log replay)."""
+    if ROLLOUT_KIND[variant] == "no_reactive":
+        return replace(config.environment, neighbour_mode="log")
+    return config.environment
+
+
+def variant_scene(scene: Scene, road: Road, config: ProtocolConfig, variant: str) -> Scene:
+    """The scene a variant rolls out in (forecast: neighbours replaced by the forecast)."""
+    if ROLLOUT_KIND[variant] == "forecast":
+        return scene_with_forecast(scene, road, config.forecast_model)
+    return scene
+
+
+def _errors(ro: Rollout, scene: Scene, config: ProtocolConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(FDE, ADE) [m] per entry: at the last executed step ('stop') or at the horizon."""
+    S = ro.steps
+    d = np.hypot(ro.x - scene.ego_x[None, :S + 1], ro.y - scene.ego_y[None, :S + 1])  # (M, S+1)
+    M = ro.n_candidates
+    if config.fde_at == "stop":
+        fde = d[np.arange(M), ro.stop_step]
+        mask = ro.executed.copy()
+    else:
+        fde = d[:, S]
+        mask = np.ones_like(d, bool)
+    mask[:, 0] = False
+    ade = np.where(mask, d, 0.0).sum(1) / np.maximum(mask.sum(1), 1)
+    return fde, ade
+
+
+def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str = "proposed",
+                  rng: np.random.Generator | None = None) -> dict:
+    """The entries of one scene: sampled candidates plus the human polynomial (last), all rolled
+    out in the variant's environment.
+
+    Returns features (M+1, K) raw, fde and ade (M+1,) [m], human_index (= M), candidates,
+    rollout, scene (the one rolled out in), feature_names, valid_demo (the human rollout did not
+    crash/leave the road and its FDE <= max_demo_fde_m).
+    """
+    names = _variant_names(variant)
+    if rng is None:
+        rng = scene_rng(config, scene)
+    env = variant_environment(config, variant)
+    sc = variant_scene(scene, road, config, variant)
+    cands = concat_candidates(sample_candidates(sc, road, config.sampling, rng),
+                              human_candidate(sc, config.sampling))
+    ro = rollout(sc, cands, road, env)
+    feats = compute_features(ro, sc, road, env, names)
+    fde, ade = _errors(ro, sc, config)
+    h = len(cands) - 1
+    valid = bool(~ro.terminated[h] and np.isfinite(fde[h]) and fde[h] <= config.max_demo_fde_m)
+    return {"features": feats, "fde": fde, "ade": ade, "human_index": h, "candidates": cands,
+            "rollout": ro, "scene": sc, "feature_names": names, "valid_demo": valid}
+
+
+def _scene_digest(h: "hashlib._Hash", scene: Scene) -> None:
+    h.update(scene.scene_id.encode())
+    for f in fields(scene):
+        v = getattr(scene, f.name)
+        if isinstance(v, np.ndarray):
+            h.update(np.ascontiguousarray(v).tobytes())
+        else:
+            h.update(repr(v).encode())
+
+
+def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) -> str:
+    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind)."""
+    h = hashlib.sha1(CACHE_VERSION.encode())
+    relevant = {"sampling": config.sampling, "environment": variant_environment(config, variant),
+                "seed": config.seed, "fde_at": config.fde_at, "kind": ROLLOUT_KIND[variant],
+                "forecast_model": config.forecast_model, "max_fde": config.max_demo_fde_m}
+    h.update(json.dumps(plain_data(relevant), sort_keys=True, default=str).encode())
+    for s in scenes:
+        _scene_digest(h, s)
+    return h.hexdigest()
+
+
+def _build_full(scenes: Sequence[Scene], road: Road, config: ProtocolConfig, kind: str
+                ) -> ProtocolBuffer:
+    """Buffer of all 8 features, human included, for one rollout kind."""
+    feats, fdes, ades, hidx = [], [], [], []
+    for s in scenes:                     # scenes are independent; rollouts vectorized inside
+        e = scene_entries(s, road, config, kind)
+        feats.append(e["features"])
+        fdes.append(e["fde"])
+        ades.append(e["ade"])
+        hidx.append(e["human_index"])
+    if not scenes:
+        return ProtocolBuffer.empty(FEATURE_NAMES)
+    base = FeatureBuffer.stack(feats, hidx, fdes, FEATURE_NAMES, [s.scene_id for s in scenes])
+    M = base.features.shape[1]
+    ade = np.stack([np.pad(np.asarray(a, float), (0, M - len(a)), constant_values=np.nan)
+                    for a in ades])
+    return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
+                          base.feature_names, base.scene_ids, ade)
+
+
+def _load_cached(path: Path) -> ProtocolBuffer | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return ProtocolBuffer(z["features"], z["mask"], z["human_index"], z["fde"],
+                                  tuple(str(s) for s in z["feature_names"]),
+                                  tuple(str(s) for s in z["scene_ids"]), z["ade"])
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _save_cached(buf: ProtocolBuffer, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + f".tmp{_stable_int(time.time_ns())}.npz")
+    np.savez_compressed(tmp, features=buf.features, mask=buf.mask, human_index=buf.human_index,
+                        fde=buf.fde, feature_names=np.array(buf.feature_names),
+                        scene_ids=np.array(buf.scene_ids, dtype=str), ade=buf.ade)
+    tmp.replace(path)                    # atomic: parallel workers never read a partial file
+
+
+def _strip_human(buf: ProtocolBuffer) -> ProtocolBuffer:
+    """The same buffer without the human entries (human_index -1)."""
+    keep = buf.mask.copy()
+    has = buf.human_index >= 0
+    keep[np.flatnonzero(has), buf.human_index[has]] = False
+    feats = [buf.features[s][keep[s]] for s in range(buf.n_scenes)]
+    fde = [buf.fde[s][keep[s]] for s in range(buf.n_scenes)]
+    ade = [buf.ade[s][keep[s]] for s in range(buf.n_scenes)] if buf.ade is not None else None
+    if buf.n_scenes == 0:
+        return buf
+    base = FeatureBuffer.stack(feats, [-1] * buf.n_scenes, fde, buf.feature_names, buf.scene_ids)
+    M = base.features.shape[1]
+    A = None if ade is None else np.stack(
+        [np.pad(a, (0, M - len(a)), constant_values=np.nan) for a in ade])
+    return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
+                          base.feature_names, base.scene_ids, A)
+
+
+def build_buffer(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
+                 variant: str = "proposed", include_human: bool = True,
+                 cache_dir: str | Path | None = None) -> ProtocolBuffer:
+    """Feature buffer of ``scenes`` for ``variant`` (features of that variant only).
+
+    Cached on disk (``<cache_dir>/<hash>.npz``) by :func:`buffer_key` when ``cache_dir`` is given;
+    no_interaction shares the proposed cache entry.
+    """
+    names = _variant_names(variant)
+    kind = ROLLOUT_KIND[variant]
+    full = None
+    path = None
+    if cache_dir is not None and scenes:
+        path = Path(cache_dir) / f"{buffer_key(scenes, config, kind)}.npz"
+        if path.exists():
+            full = _load_cached(path)
+    if full is None:
+        full = _build_full(scenes, road, config, kind)
+        if path is not None:
+            _save_cached(full, path)
+    buf = full if names == full.feature_names else full.select_features(names)
+    return buf if include_human else _strip_human(buf)
+
+
+def valid_demos(buffer: FeatureBuffer, config: ProtocolConfig) -> np.ndarray:
+    """(S,) bool: the human entry did not crash/leave the road and its FDE <= max_demo_fde_m."""
+    S = buffer.n_scenes
+    if S == 0:
+        return np.zeros(0, bool)
+    h = buffer.human_index
+    if np.any(h < 0):
+        raise ValueError("valid_demos needs a human entry in every scene")
+    ci = buffer.feature_names.index(COLLISION)
+    crashed = buffer.features[np.arange(S), h, ci] > 0
+    fde = buffer.fde[np.arange(S), h]
+    return ~crashed & np.isfinite(fde) & (fde <= config.max_demo_fde_m)
