@@ -24,7 +24,7 @@ from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import sources, training
 
-from tests.ros.helpers import replay_and_record, wait_for
+from tests.ros.helpers import replay_and_record, wait_for, write_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAP = bagio.SNAPSHOT_TYPE
@@ -107,7 +107,7 @@ def test_mixed_sources_refused(tmp_path, i80_path):
             t = s.t_s + (shift_s if i >= len(snaps) // 2 else 0.0)
             m.header.stamp = cv.stamp_from_seconds(t)
             items.append(("/traffic", SNAP, int(t * 1e9), m))
-        return bagio.write_messages(tmp_path / name, items)
+        return write_messages(tmp_path / name, items)
     two_locations = bag("locations", i80[:25] + syn[25:])
     two_bases = bag("bases", i80, shift_s=3600.0)
     for path, phrase in ((two_locations, "locations i-80 (25 frames), us-101 (25 frames)"),
