@@ -9,7 +9,11 @@ YAML schema::
     length_m: 640.0
     lanes:                      # one entry per lane band
       - {id: 1, y_centre_m: -1.8288, width_m: 3.6576, x_start_m: 0.0, x_end_m: 640.0, kind: main}
-      ...                       # kind: main | auxiliary | on_ramp | off_ramp
+      ...                       # kind: main | hov | auxiliary | on_ramp | off_ramp
+
+The kind travels in ``RoadDescription.kind`` (a string per band), so a bag carries it too.
+MOBIL's per-kind rules (``core.forecasting.mobil_targets``): HOV only for drivers already in
+it, on-ramps only to leave them, auxiliary lanes discouraged, off-ramps never.
 """
 from __future__ import annotations
 
@@ -22,8 +26,8 @@ import yaml
 from .errors import ConfigError
 
 from drivirl_nodes.paths import ROADS_DIR  # noqa: E402
-DRIVABLE_KINDS = ("main", "auxiliary")
-LANE_KINDS = ("main", "auxiliary", "on_ramp", "off_ramp")
+DRIVABLE_KINDS = ("main", "hov", "auxiliary")
+LANE_KINDS = ("main", "hov", "auxiliary", "on_ramp", "off_ramp")
 
 
 @dataclass(frozen=True)
@@ -68,8 +72,13 @@ class Road:
         return np.array([ln.lane_id for ln in self.lanes], dtype=int)
 
     @property
+    def kinds(self) -> np.ndarray:
+        """(L,) str: the lane kinds (``LANE_KINDS``)."""
+        return np.array([ln.kind for ln in self.lanes], dtype=object)
+
+    @property
     def drivable(self) -> np.ndarray:
-        """(L,) bool: lanes a planner may target (main and auxiliary, not ramps)."""
+        """(L,) bool: lanes a planner may target (main, HOV and auxiliary, not ramps)."""
         return np.array([ln.kind in DRIVABLE_KINDS for ln in self.lanes])
 
     # ---- queries, vectorized over any shape of x, y ----------------------------------------
@@ -96,26 +105,40 @@ class Road:
     def adjacent_centres(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) centre y of the drivable lanes next to the nearest drivable lane at (x, y).
 
-        NaN where there is none. Left is +y (REP-103). A neighbour lane counts when its centre
-        is one own-lane width (within 25 %) away and its x range holds x. The one place this rule
-        lives: the sampler, MOBIL, the forecaster and the synthetic traffic all call it.
+        NaN where there is none. Left is +y (REP-103). The sampler's rule: ``lane_neighbours``
+        among the drivable lanes (MOBIL uses all kinds, with its per-kind rules).
+        """
+        _, left, right = self.lane_neighbours(x, y, among=self.drivable)
+        c = self.centres
+        return (np.where(left >= 0, c[np.clip(left, 0, None)], np.nan),
+                np.where(right >= 0, c[np.clip(right, 0, None)], np.nan))
+
+    def lane_neighbours(self, x: np.ndarray, y: np.ndarray, among: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(own, left, right) lane indices at (x, y), -1 where none; the one adjacency rule.
+
+        Only lanes in ``among`` ((L,) bool, default all kinds) whose x range holds x count. own
+        is the nearest of them; a neighbour is one whose centre is one own-lane width (within
+        25 %) to the left (+y) or right.
         """
         x = np.asarray(x, dtype=float)[..., None]
         y = np.asarray(y, dtype=float)[..., None]
         c, w = self.centres, self.widths
-        ok = (x >= self.x_starts) & (x <= self.x_ends) & self.drivable
+        ok = (x >= self.x_starts) & (x <= self.x_ends)
+        if among is not None:
+            ok = ok & np.asarray(among, bool)
         d_own = np.where(ok, np.abs(y - c), np.inf)
-        own = np.argmin(d_own, axis=-1)[..., None]
-        has = np.isfinite(d_own.min(axis=-1))
-        own_c = np.take_along_axis(np.broadcast_to(c, ok.shape), own, axis=-1)
-        own_w = np.take_along_axis(np.broadcast_to(w, ok.shape), own, axis=-1)
-        d = c - own_c
-        left_ok = ok & (np.abs(d - own_w) <= 0.25 * own_w)
-        right_ok = ok & (np.abs(d + own_w) <= 0.25 * own_w)
-        left = np.where(left_ok, c, -np.inf).max(axis=-1)
-        right = np.where(right_ok, c, np.inf).min(axis=-1)
-        return (np.where(has & np.isfinite(left), left, np.nan),
-                np.where(has & np.isfinite(right), right, np.nan))
+        own = np.where(np.isfinite(d_own.min(axis=-1)), np.argmin(d_own, axis=-1), -1)
+        oi = np.clip(own, 0, None)
+        d = c - c[oi][..., None]
+        w_own = w[oi][..., None]
+        out = []
+        for sign in (1.0, -1.0):
+            off = np.abs(d - sign * w_own)
+            hit = ok & (off <= 0.25 * w_own) & (own >= 0)[..., None]
+            out.append(np.where(hit.any(axis=-1), np.argmin(np.where(hit, off, np.inf), axis=-1),
+                                -1))
+        return own, out[0], out[1]
 
 
 def road_from_dict(data: dict, source: str = "<dict>") -> Road:
