@@ -185,3 +185,41 @@ def compute(trace: ClosedLoopTrace, names: tuple[str, ...] = METRIC_NAMES) -> di
     if unknown:
         raise KeyError(f"unknown closed-loop metric(s) {unknown}; known: {list(REGISTRY)}")
     return {n: REGISTRY[n].fn(trace) for n in names}
+
+
+# ---- what the trace builder measures in a simulated period -----------------------------------
+def leader_gap(ego_x, ego_y, ego_vx, ego_length: float, road, nb_x, nb_y, nb_v, nb_present,
+               nb_length) -> tuple[np.ndarray, np.ndarray]:
+    """Per step (S,): bumper gap [m] to the leader in the ego's lane (the nearest present
+    neighbour ahead, centre x larger, whose centre lies in the ego's lane band; inf: none)
+    and the closing speed [m/s] ego vx - leader v (NaN: no leader). Off every lane the band is
+    centred on the ego with the road's median width. Neighbour arrays (N, S)."""
+    ego_x, ego_y, ego_vx = (np.asarray(a, float) for a in (ego_x, ego_y, ego_vx))
+    if np.shape(nb_x)[0] == 0:
+        return np.full(ego_x.size, np.inf), np.full(ego_x.size, np.nan)
+    idx = np.asarray(road.lane_index(ego_x, ego_y))
+    w_med = float(np.median(road.widths)) if road.lanes else 3.66
+    centre = np.where(idx >= 0, road.centres[np.clip(idx, 0, None)] if road.lanes else 0, ego_y)
+    half = np.where(idx >= 0, road.widths[np.clip(idx, 0, None)] / 2 if road.lanes else 0,
+                    w_med / 2)
+    with np.errstate(invalid="ignore"):
+        dx = nb_x - ego_x[None, :]
+        ahead = nb_present & (dx > 0) & (np.abs(nb_y - centre[None, :]) <= half[None, :])
+    d = np.where(ahead, dx, np.inf)
+    j = np.argmin(d, axis=0)
+    cols = np.arange(ego_x.size)
+    has = np.isfinite(d[j, cols])
+    gap = np.where(has, d[j, cols] - (ego_length + np.asarray(nb_length)[j]) / 2, np.inf)
+    closing = np.where(has, ego_vx - np.where(has, nb_v[j, cols], 0.0), np.nan)
+    return gap, closing
+
+
+def extra_braking(overridden_before, sim_accel, log_vx, log_present, dt_s: float) -> np.ndarray:
+    """Per step (S,): the sum over neighbours overridden during the step of how much harder
+    than their log they braked, max(0, a_log - a_sim) [m/s^2]; a_log is the logged speed's
+    difference over the step (0 where the log has no two samples). Arrays (N, S)."""
+    lv = np.where(log_present, log_vx, np.nan)
+    a_log = np.zeros_like(sim_accel)
+    a_log[:, 1:] = np.diff(lv, axis=1) / dt_s
+    a_log = np.where(np.isfinite(a_log), a_log, 0.0)
+    return np.where(overridden_before, np.maximum(a_log - sim_accel, 0.0), 0.0).sum(axis=0)

@@ -160,6 +160,9 @@ class Rollout:
     ego_width: float
     neighbour_length: np.ndarray  # (N,)
     neighbour_width: np.ndarray
+    # (6, M, N) state at the last executed step that a next rollout starts from: IDM accel,
+    # v0 at override, band at override (centre, half-width), band (centre, half-width)
+    carry: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -241,16 +244,75 @@ def _scene_log(scene: Scene, S: int, lanes: kernels.LaneArrays, margin_m: float)
     return kernels.log_arrays(pres, *rows, lanes, float(margin_m))
 
 
+@dataclass(frozen=True)
+class WorldStart:
+    """A rollout's step 0 taken from a running world instead of the log (the closed loop's
+    carry-over): the ego pose and speed, and the neighbours overridden so far with their
+    simulated state. Arrays are (N,) in the scene's neighbour order; only entries with
+    ``overridden`` True are read. ``accel`` is the IDM acceleration computed at this state
+    (applied during the first step), ``v0_mps`` the speed at override, ``hold_*`` the lane band
+    held since the override and ``band_*`` the current one (centre [m], half-width incl. the
+    margin [m]; equal unless ``overridden_lateral='log'``)."""
+
+    ego_x_m: float
+    ego_y_m: float
+    ego_heading_rad: float
+    ego_speed_mps: float
+    overridden: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    v_mps: np.ndarray
+    heading_rad: np.ndarray
+    accel_mps2: np.ndarray
+    v0_mps: np.ndarray
+    hold_centre_m: np.ndarray
+    hold_half_width_m: np.ndarray
+    band_centre_m: np.ndarray
+    band_half_width_m: np.ndarray
+
+
+def _initial_neighbours(log: tuple, start: WorldStart | None) -> tuple:
+    """The kernel's neighbour state at step 0: the log's, with a world's overridden vehicles."""
+    pres, lx, ly, lv, lh, lc, lhw = log
+    n = pres.shape[0]
+    init = [lx[:, 0].copy(), ly[:, 0].copy(), lv[:, 0].copy(), lh[:, 0].copy(), np.zeros(n),
+            np.zeros(n), np.zeros(n), np.zeros(n), lc[:, 0].copy(), lhw[:, 0].copy(),
+            pres[:, 0].copy(), np.zeros(n, np.bool_)]
+    if start is None:
+        return tuple(init)
+    o = np.asarray(start.overridden, np.bool_)
+    if o.shape != (n,):
+        raise ValueError(f"WorldStart has {o.shape} overridden flags for {n} neighbours")
+    vals = (start.x_m, start.y_m, start.v_mps, start.heading_rad, start.accel_mps2,
+            start.v0_mps, start.hold_centre_m, start.hold_half_width_m, start.band_centre_m,
+            start.band_half_width_m)
+    for slot, a in enumerate(vals):
+        a = np.asarray(a, np.float64)
+        if not np.isfinite(a[o]).all():
+            raise ValueError("WorldStart: non-finite state of an overridden neighbour")
+        init[slot][o] = a[o]
+    init[10][o] = True
+    init[11][o] = True
+    return tuple(np.ascontiguousarray(a) for a in init)
+
+
 def rollout(scene: Scene, candidates: Candidates, road: Road,
-            config: EnvironmentConfig | None = None) -> Rollout:
-    """Roll out every candidate of the scene in the environment model (compiled kernel)."""
+            config: EnvironmentConfig | None = None, start: WorldStart | None = None) -> Rollout:
+    """Roll out every candidate of the scene in the environment model (compiled kernel).
+
+    ``start`` (closed loop): begin from a running world's ego and overridden neighbours instead
+    of the scene's step 0; None (open loop) is the log's step 0, bit-identical to before."""
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
     M, N = len(candidates), scene.n_neighbours
     lanes, x_range = lane_arrays(road)
     log = _scene_log(scene, S, lanes, cfg.lane_margin_m)
+    init = _initial_neighbours(log, start)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
-    ego0 = _initial_ego(scene, cfg) + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
+    pose = _initial_ego(scene, cfg) if start is None else (
+        float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
+        float(start.ego_speed_mps))
+    ego0 = pose + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
     ref = tuple(np.ascontiguousarray(a[:, :S + 1], dtype=np.float64)
                 for a in (candidates.x, candidates.y))
     if not (np.isfinite(ref[0]).all() and np.isfinite(ref[1]).all() and np.isfinite(ego0).all()):
@@ -261,15 +323,17 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     NF = np.empty((5, M, N, S + 1))
     NB = np.empty((2, M, N, S + 1), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
-    kernels.rollout_all(kernel_params(cfg), ego0, ref, log, (nl, nw), lanes, x_range,
-                        (E, NF, NB, ev))
+    carry = np.empty((6, M, N))
+    kernels.rollout_all(kernel_params(cfg), ego0, ref, log, init, (nl, nw), lanes, x_range,
+                        (E, NF, NB, ev, carry))
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3], ax_long=E[4],
         steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],
         neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
         stop_step=ev[0].astype(int), collision_with=ev[3].astype(int),
-        ego_length=L_e, ego_width=W_e, neighbour_length=nl, neighbour_width=nw)
+        ego_length=L_e, ego_width=W_e, neighbour_length=nl, neighbour_width=nw,
+        carry=carry)
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

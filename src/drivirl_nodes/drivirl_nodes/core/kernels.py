@@ -297,14 +297,18 @@ def freeze(m, stop, out):
 
 
 @njit(cache=True)
-def rollout_candidate(m, p, ego0, ref, log, nb_size, lanes, x_range, out):
-    """Candidate m through the environment model, step by step until its first event."""
+def rollout_candidate(m, p, ego0, ref, log, init, nb_size, lanes, x_range, out):
+    """Candidate m through the environment model, step by step until its first event.
+
+    init: the neighbour state at step 0 (x, y, v, heading, IDM accel, v0 at override, band at
+    override (centre, half-width), band, present, overridden), (N,) each: the log's step 0 and
+    nobody overridden, or a closed loop's carried-over world."""
     x_ref, y_ref = ref
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
     n, n_steps = log[1].shape[0], x_ref.shape[1] - 1
-    st = (log[1][:, 0].copy(), log[2][:, 0].copy(), log[3][:, 0].copy(), log[4][:, 0].copy(),
-          np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
-          log[5][:, 0].copy(), log[6][:, 0].copy(), log[0][:, 0].copy(), np.zeros(n, np.bool_))
+    st = (init[0].copy(), init[1].copy(), init[2].copy(), init[3].copy(), init[4].copy(),
+          np.zeros(n), init[5].copy(), init[6].copy(), init[7].copy(), init[8].copy(),
+          init[9].copy(), init[10].copy(), init[11].copy())
     srt = (np.arange(n + 1), np.zeros(n + 1, np.int64), np.zeros(n + 1), np.zeros(n + 1))
     lead = (np.zeros(n), np.zeros(n), np.zeros(n, np.bool_))
     record(m, 0, (ex, ey, ev, eh, 0.0, 0.0), st, out)
@@ -325,15 +329,20 @@ def rollout_candidate(m, p, ego0, ref, log, nb_size, lanes, x_range, out):
     freeze(m, stop, out)
     events = out[3]
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
+    carry = out[4]               # the state a next rollout starts from (closed loop)
+    for i in range(n):
+        carry[0, m, i], carry[1, m, i], carry[2, m, i] = st[4][i], st[6][i], st[7][i]
+        carry[3, m, i], carry[4, m, i], carry[5, m, i] = st[8][i], st[9][i], st[10][i]
 
 
 @njit(cache=True)
-def rollout_all(p, ego0, ref, log, nb_size, lanes, x_range, out):
+def rollout_all(p, ego0, ref, log, init, nb_size, lanes, x_range, out):
     """Every candidate (rows of ref) in the same scene; out: ego (6, M, S+1), neighbour floats
     (5, M, N, S+1), neighbour flags (2, M, N, S+1), events (4, M): stop, collided, off-road,
-    collision partner."""
+    collision partner; carry (6, M, N): IDM accel, v0 at override, band at override (centre,
+    half-width), band (centre, half-width) at the last executed step."""
     for m in range(ref[0].shape[0]):
-        rollout_candidate(m, p, ego0, ref, log, nb_size, lanes, x_range, out)
+        rollout_candidate(m, p, ego0, ref, log, init, nb_size, lanes, x_range, out)
 
 
 # ---- features --------------------------------------------------------------------------------

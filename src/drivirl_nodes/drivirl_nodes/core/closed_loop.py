@@ -1,0 +1,476 @@
+"""Closed loop: a driver model drives the ego for a whole pass while the neighbours react.
+
+Open-loop human likeness asks whether the human's 5 s trajectory is among the top candidates.
+Here the model drives: every planning period (1 s) the driver sees the *simulated* ego state
+and the world now (never the human's future: the ego arrays of the planning scene hold the
+simulated state at index 0 and NaN after it), produces a reference trajectory for the horizon,
+and the environment model's tracking controller and kinematic bicycle execute it for one period
+(``environment.rollout`` with M = 1, the same compiled kernel the planner scores candidates
+with). Neighbours replay their log until the IDM override chain latches them; the world carries
+over between periods (``environment.WorldStart``): a neighbour overridden in one period stays
+overridden, from its simulated state, in the next.
+
+Drivers (one protocol, ``reference(view, rng) -> Reference``):
+
+Drivers are in ``core/closed_loop_drivers.py``:
+
+* :class:`RewardDriver` - the paper's planner: sample candidates, roll them out, features,
+  rewards, Boltzmann probabilities; the most probable, or a seeded draw, becomes the reference;
+* :class:`IdmMobilDriver` - IDM+MOBIL from the ego's simulated state among the neighbours (the
+  log, overridden ones at constant velocity from their simulated state), v0 = the ego's logged
+  speed at the start of the run;
+* :class:`ConstantVelocityDriver` - x0 + vx0 t, y0.
+
+A run ends at the ego's last logged frame (so the human is there to compare with), after
+``max_duration_s``, or at the first collision / off-road (the trace is cut there; the event
+metrics record it). Overridden vehicles farther than ``retire_behind_m`` behind the ego stop
+being simulated (counted in ``ClosedLoopRun.retired``). SI units, road frame (REP-103).
+"""
+from __future__ import annotations
+
+import enum
+import math
+import zlib
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+
+from .closed_loop_metrics import ClosedLoopTrace, extra_braking, leader_gap
+from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
+from .errors import DataError
+from .road import Road
+from .sampler import Candidates, SamplingConfig
+from .types import Scene, TrackSet
+
+
+class Selection(str, enum.Enum):
+    """Which candidate a reward driver executes: the most probable, or a seeded draw."""
+
+    MOST_PROBABLE = "most_probable"
+    SAMPLED = "sampled"
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """One closed-loop run's settings (SI). Enums accept their string values (converted once)."""
+
+    period_s: float = 1.0               # re-planning period
+    max_duration_s: float = 70.0        # longest simulated pass
+    selection: Selection = Selection.MOST_PROBABLE
+    temperature: float = 1.0
+    seed: int = 0
+    neighbour_range_m: float = 50.0     # neighbours of a planning scene (x distance)
+    retire_behind_m: float = 150.0      # overridden vehicles this far behind stop
+    record_neighbours: bool = False     # keep every step's neighbours (figures, tests)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
+    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "selection", Selection(self.selection))
+        except ValueError:
+            raise ValueError(f"selection must be one of {[s.value for s in Selection]}, "
+                             f"not {self.selection!r}") from None
+        if not (self.period_s > 0 and self.max_duration_s > 0 and self.temperature > 0):
+            raise ValueError("period_s, max_duration_s and temperature must be > 0")
+
+    @property
+    def period_steps(self) -> int:
+        return max(1, round(self.period_s / self.environment.dt_s))
+
+
+@dataclass(frozen=True)
+class PlanningView:
+    """What a driver sees at a re-plan: the scene (simulated ego at index 0 only, neighbours'
+    log window), the running world's overridden neighbours, the road and the settings."""
+
+    scene: Scene
+    start: WorldStart
+    road: Road
+    config: ClosedLoopConfig
+    v_start_mps: float                 # the ego's speed when the run began
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A driver's reference trajectory for the horizon (S+1,) [m]; ``chosen``: the candidate
+    index of a reward driver (-1 otherwise), ``probability`` its probability (NaN)."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    chosen: int = -1
+    probability: float = float("nan")
+
+
+class Driver(Protocol):
+    name: str
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference: ...
+
+
+# ---- results -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class NeighbourFrames:
+    """Every simulated step's neighbours (``record_neighbours``): per step k, ids and states."""
+
+    ids: tuple[np.ndarray, ...]
+    x_m: tuple[np.ndarray, ...]
+    y_m: tuple[np.ndarray, ...]
+    v_mps: tuple[np.ndarray, ...]
+    overridden: tuple[np.ndarray, ...]
+    length_m: tuple[np.ndarray, ...]
+    width_m: tuple[np.ndarray, ...]
+
+
+@dataclass(frozen=True)
+class ClosedLoopRun:
+    """One simulated pass on the DT grid: T+1 samples from the start frame (step 0 = start).
+
+    The ego's simulated centre, speed along its heading, heading, commanded acceleration and
+    steering; the human's log over the same frames; per step the bumper gap and closing speed
+    to the leader in the ego's lane and the neighbours' extra braking; events and re-plans."""
+
+    driver: str
+    location: str
+    ego_id: int
+    frame0: int
+    dt_s: float
+    x_m: np.ndarray
+    y_m: np.ndarray
+    speed_mps: np.ndarray
+    heading_rad: np.ndarray
+    accel_mps2: np.ndarray
+    steer_rad: np.ndarray
+    human_x_m: np.ndarray
+    human_y_m: np.ndarray
+    human_vx_mps: np.ndarray
+    gap_front_m: np.ndarray
+    closing_speed_mps: np.ndarray
+    neighbour_brake_mps2: np.ndarray
+    collision_step: int
+    offroad_step: int
+    collision_with: int                 # vehicle id, -1 none
+    chosen: np.ndarray                  # (n_periods,) candidate index per re-plan (-1: none)
+    overridden_ids: tuple[int, ...]     # every neighbour overridden during the run
+    retired: int
+    ego_length_m: float
+    ego_width_m: float
+    neighbours: NeighbourFrames | None = None
+
+    @property
+    def steps(self) -> int:
+        return int(self.x_m.shape[0]) - 1
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return np.arange(self.steps + 1) * self.dt_s
+
+    @property
+    def sim_vx_mps(self) -> np.ndarray:
+        return self.speed_mps * np.cos(self.heading_rad)
+
+
+# ---- the world -------------------------------------------------------------------------------
+@dataclass
+class _Overridden:
+    """A neighbour overridden so far: its simulated state (see WorldStart)."""
+
+    x: float
+    y: float
+    v: float
+    heading: float
+    accel: float
+    v0: float
+    hold_centre: float
+    hold_half_width: float
+    band_centre: float
+    band_half_width: float
+    length: float
+    width: float
+
+
+_STATE = ("x", "y", "v", "heading", "accel", "v0", "hold_centre", "hold_half_width",
+          "band_centre", "band_half_width")
+_START = ("x_m", "y_m", "v_mps", "heading_rad", "accel_mps2", "v0_mps", "hold_centre_m",
+          "hold_half_width_m", "band_centre_m", "band_half_width_m")
+
+
+class PassWorld:
+    """The log of one source indexed by frame, and one ego's logged pass in it."""
+
+    def __init__(self, tracks: TrackSet, road: Road, ego_id: int) -> None:
+        self.tracks, self.road, self.ego_id = tracks, road, int(ego_id)
+        self.order = np.argsort(tracks.frame, kind="stable")
+        self.frames = tracks.frame[self.order]
+        rows = tracks.rows_of(self.ego_id)
+        if rows.size < 2:
+            raise DataError(f"ego vehicle {ego_id} has {rows.size} rows in {tracks.location!r}; "
+                            "a closed-loop pass needs at least 2", path=tracks.source or None)
+        self.ego_rows = rows
+        self.ego_frames = tracks.frame[rows]
+        self.ego_length = float(np.median(tracks.length[rows]))
+        self.ego_width = float(np.median(tracks.width[rows]))
+
+    def pass_end(self, frame0: int) -> int:
+        """Last frame of the contiguous run of the ego's log that holds frame0."""
+        i = int(np.searchsorted(self.ego_frames, frame0))
+        if i >= self.ego_frames.size or self.ego_frames[i] != frame0:
+            raise DataError(f"ego vehicle {self.ego_id} is not logged at frame {frame0}",
+                            path=self.tracks.source or None)
+        gaps = np.flatnonzero(np.diff(self.ego_frames[i:]) != 1)
+        return int(self.ego_frames[i + gaps[0]]) if gaps.size else int(self.ego_frames[-1])
+
+    def human(self, frame0: int, frame1: int) -> dict[str, np.ndarray]:
+        """The ego's logged x, y, vx, vy, ax, ay over frames frame0..frame1."""
+        i = int(np.searchsorted(self.ego_frames, frame0))
+        r = self.ego_rows[i:i + frame1 - frame0 + 1]
+        t = self.tracks
+        return {"x": t.x[r], "y": t.y[r], "vx": t.vx[r], "vy": t.vy[r], "ax": t.ax[r],
+                "ay": t.ay[r]}
+
+    def window_rows(self, f0: int, f1: int) -> np.ndarray:
+        lo = np.searchsorted(self.frames, f0, side="left")
+        hi = np.searchsorted(self.frames, f1, side="right")
+        r = self.order[lo:hi]
+        return r[self.tracks.vehicle_id[r] != self.ego_id]
+
+
+# ---- one period: the causal planning scene, the executor ---------------------------------------
+EgoState = tuple[float, float, float, float, float, float]   # x, y, heading, speed, ax, ay
+
+
+def planning_scene(world: PassWorld, frame: int, ego: EgoState,
+                   overridden: dict[int, _Overridden], config: ClosedLoopConfig
+                   ) -> tuple[Scene, WorldStart]:
+    """The scene at ``frame``: the simulated ego at index 0 (NaN after: nothing of the human's
+    future), the neighbours' log over the horizon (vehicles within ``neighbour_range_m`` of the
+    ego's constant-velocity path, plus every overridden one) and the world's overridden state."""
+    S, t, dt = config.sampling.steps, world.tracks, world.tracks.dt_s
+    ex, ey, eh, ev, eax, eay = ego
+    rows = world.window_rows(frame, frame + S)
+    k = t.frame[rows] - frame
+    near = np.abs(t.x[rows] - (ex + ev * math.cos(eh) * k * dt)) <= config.neighbour_range_m
+    ids = np.union1d(np.unique(t.vehicle_id[rows[near]]),
+                     np.fromiter(overridden, np.int64, len(overridden)))
+    rows = rows[np.isin(t.vehicle_id[rows], ids)]
+    k = t.frame[rows] - frame
+    slot = np.searchsorted(ids, t.vehicle_id[rows])
+    shape = (ids.size, S + 1)
+
+    def grid(values: np.ndarray, fill, dtype=float) -> np.ndarray:
+        out = np.full(shape, fill, dtype=dtype)
+        out[slot, k] = values[rows]
+        return out
+
+    present = np.zeros(shape, bool)
+    present[slot, k] = True
+    length, width = np.full(ids.size, np.nan), np.full(ids.size, np.nan)
+    length[slot], width[slot] = t.length[rows], t.width[rows]
+    cols = {n: np.zeros(ids.size) for n in _START}
+    flag = np.zeros(ids.size, bool)
+    for i, vid in enumerate(ids):
+        o = overridden.get(int(vid))
+        if o is not None:
+            flag[i] = True
+            length[i], width[i] = o.length, o.width
+            for name, attr in zip(_START, _STATE):
+                cols[name][i] = getattr(o, attr)
+    ego_arr = lambda v0: np.concatenate([[v0], np.full(S, np.nan)])
+    scene = Scene(
+        scene_id=f"{t.location}:{world.ego_id}:{frame}:closed-loop", location=t.location,
+        ego_id=world.ego_id, frame0=int(frame), t0_s=t.t0_s + frame * dt,
+        ego_length=world.ego_length, ego_width=world.ego_width, ego_x=ego_arr(ex),
+        ego_y=ego_arr(ey), ego_vx=ego_arr(ev * math.cos(eh)), ego_vy=ego_arr(ev * math.sin(eh)),
+        ego_ax=ego_arr(eax), ego_ay=ego_arr(eay), ego_lane=np.zeros(S + 1, int),
+        neighbour_ids=ids.astype(np.int64), neighbour_x=grid(t.x, np.nan),
+        neighbour_y=grid(t.y, np.nan), neighbour_vx=grid(t.vx, np.nan),
+        neighbour_vy=grid(t.vy, np.nan), neighbour_present=present,
+        neighbour_lane=grid(t.lane, 0, int), neighbour_length=length, neighbour_width=width,
+        dt_s=dt)
+    start = WorldStart(ex, ey, eh, ev, flag, **cols)
+    return scene, start
+
+
+def reference_candidates(ref: Reference, dt_s: float) -> Candidates:
+    """A driver's reference as the one candidate the tracking controller executes."""
+    x, y = np.asarray(ref.x_m, float)[None, :], np.asarray(ref.y_m, float)[None, :]
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ValueError("a driver produced a non-finite reference trajectory")
+    vx, vy = np.gradient(x, dt_s, axis=1), np.gradient(y, dt_s, axis=1)
+    return Candidates(
+        target_vx=vx[:, -1].copy(), target_y=y[:, -1].copy(), lateral=np.zeros(1, np.int8),
+        t=np.arange(x.shape[1]) * dt_s, x=x, y=y, vx=vx, vy=vy,
+        ax=np.gradient(vx, dt_s, axis=1), ay=np.gradient(vy, dt_s, axis=1),
+        coeff_x=np.zeros((1, 5)), coeff_y=np.zeros((1, 6)))
+
+
+def execute(view: PlanningView, ref: Reference, n_steps: int) -> Rollout:
+    """The reference tracked for ``n_steps`` in the world (controller, bicycle, reacting
+    neighbours): the environment model's rollout of one candidate, from the world's state."""
+    env = replace(view.config.environment, n_steps=int(n_steps))
+    return rollout(view.scene, reference_candidates(ref, view.scene.dt_s), view.road, env,
+                   view.start)
+
+
+# ---- the loop ------------------------------------------------------------------------------------
+def run_rng(config: ClosedLoopConfig, location: str, ego_id: int, driver: str
+            ) -> np.random.Generator:
+    """The run's generator from the seed and stable ids (CRC32), not from the order of work."""
+    return np.random.default_rng([int(config.seed), zlib.crc32(
+        f"{location}:{int(ego_id)}:{driver}".encode())])
+
+
+class _Recorder:
+    """The run's per-step arrays, filled period by period."""
+
+    def __init__(self, n: int, record_neighbours: bool) -> None:
+        self.ego = np.full((6, n), np.nan)        # x, y, speed, heading, accel, steer
+        self.gap, self.closing = np.full(n, np.inf), np.full(n, np.nan)
+        self.brake = np.zeros(n)
+        self.nb: dict[str, list] | None = \
+            {f: [] for f in NeighbourFrames.__dataclass_fields__} if record_neighbours else None
+
+    def period(self, k0: int, ro: Rollout, scene: Scene, road: Road, upto: int) -> None:
+        """Steps 0..upto of a period's rollout at global steps k0..k0+upto (step 0 only at the
+        run's start: later it repeats the previous period's last step)."""
+        a = 0 if k0 == 0 else 1
+        sl, g = slice(a, upto + 1), slice(k0 + a, k0 + upto + 1)
+        for f, arr in enumerate((ro.x, ro.y, ro.vx, ro.heading, ro.ax_long, ro.steer)):
+            self.ego[f, g] = arr[0, sl]
+        vx = ro.vx[0] * np.cos(ro.heading[0])
+        gap, closing = leader_gap(ro.x[0], ro.y[0], vx, ro.ego_length, road,
+                                  ro.neighbour_x[0], ro.neighbour_y[0], ro.neighbour_v[0],
+                                  ro.neighbour_present[0], ro.neighbour_length)
+        self.gap[g], self.closing[g] = gap[sl], closing[sl]
+        before = np.zeros_like(ro.overridden[0])
+        before[:, 1:] = ro.overridden[0][:, :-1]
+        brake = extra_braking(before, ro.neighbour_accel[0], scene.neighbour_vx[:, :ro.steps + 1],
+                              scene.neighbour_present[:, :ro.steps + 1], scene.dt_s)
+        self.brake[g] = brake[sl]
+        if self.nb is not None:
+            for k in range(a, upto + 1):
+                p = ro.neighbour_present[0, :, k]
+                for f, arr in (("x_m", ro.neighbour_x), ("y_m", ro.neighbour_y),
+                               ("v_mps", ro.neighbour_v), ("overridden", ro.overridden)):
+                    self.nb[f].append(arr[0, p, k].copy())
+                self.nb["ids"].append(scene.neighbour_ids[p].copy())
+                self.nb["length_m"].append(scene.neighbour_length[p].copy())
+                self.nb["width_m"].append(scene.neighbour_width[p].copy())
+
+
+def _carry(ro: Rollout, scene: Scene, n: int, ego_x: float, retire_behind_m: float
+           ) -> tuple[dict[int, _Overridden], int]:
+    """The overridden neighbours after a period (state at step n), and how many retired."""
+    out, retired = {}, 0
+    for i in np.flatnonzero(ro.overridden[0, :, n]):
+        c = ro.carry[:, 0, i]
+        o = _Overridden(float(ro.neighbour_x[0, i, n]), float(ro.neighbour_y[0, i, n]),
+                        float(ro.neighbour_v[0, i, n]), float(ro.neighbour_heading[0, i, n]),
+                        *(float(v) for v in c), float(scene.neighbour_length[i]),
+                        float(scene.neighbour_width[i]))
+        if o.x < ego_x - retire_behind_m:
+            retired += 1
+            continue
+        out[int(scene.neighbour_ids[i])] = o
+    return out, retired
+
+
+def _next_ego(ro: Rollout, n: int, dt_s: float) -> EgoState:
+    """The ego state after a period; ax, ay from the last step's velocity change."""
+    v, h = ro.vx[0], ro.heading[0]
+    vx, vy = v * np.cos(h), v * np.sin(h)
+    ax, ay = (vx[n] - vx[n - 1]) / dt_s, (vy[n] - vy[n - 1]) / dt_s
+    return (float(ro.x[0, n]), float(ro.y[0, n]), float(h[n]), float(v[n]), float(ax),
+            float(ay))
+
+
+def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,
+             config: ClosedLoopConfig | None = None, frame0: int | None = None) -> ClosedLoopRun:
+    """Let ``driver`` drive ego ``ego_id`` from ``frame0`` (default: its first logged frame) to
+    the end of its logged pass (or ``max_duration_s``, or the first event)."""
+    cfg = config or ClosedLoopConfig()
+    world = PassWorld(tracks, road, ego_id)
+    f0 = int(world.ego_frames[0]) if frame0 is None else int(frame0)
+    dt = tracks.dt_s
+    f_end = min(world.pass_end(f0), f0 + round(cfg.max_duration_s / dt))
+    T = f_end - f0
+    if T < 1:
+        raise DataError(f"ego vehicle {ego_id} has no logged frame after {f0}",
+                        path=tracks.source or None)
+    human = world.human(f0, f_end)
+    ego: EgoState = (float(human["x"][0]), float(human["y"][0]),
+                     math.atan2(human["vy"][0], human["vx"][0]),
+                     math.hypot(human["vx"][0], human["vy"][0]), float(human["ax"][0]),
+                     float(human["ay"][0]))
+    rng = run_rng(cfg, tracks.location, ego_id, driver.name)
+    rec = _Recorder(T + 1, cfg.record_neighbours)
+    overridden: dict[int, _Overridden] = {}
+    ever: set[int] = set()
+    chosen, retired, k, P = [], 0, 0, cfg.period_steps
+    event = (-1, -1, -1)                 # collision step, off-road step, collision partner id
+    while k < T:
+        scene, start = planning_scene(world, f0 + k, ego, overridden, cfg)
+        view = PlanningView(scene, start, road, cfg, float(math.hypot(human["vx"][0],
+                                                                      human["vy"][0])))
+        ref = driver.reference(view, rng)
+        chosen.append(ref.chosen)
+        n = min(P, T - k)
+        ro = execute(view, ref, n)
+        stop = int(ro.stop_step[0])
+        rec.period(k, ro, scene, road, min(stop, n))
+        ever.update(int(scene.neighbour_ids[i]) for i in np.flatnonzero(ro.overridden[0, :, stop]))
+        if ro.terminated[0]:
+            hit = int(ro.collision_with[0])
+            event = (k + stop if ro.collided[0] else -1, k + stop if ro.offroad[0] else -1,
+                     int(scene.neighbour_ids[hit]) if hit >= 0 else -1)
+            k += stop
+            break
+        ego = _next_ego(ro, n, dt)
+        overridden, r = _carry(ro, scene, n, ego[0], cfg.retire_behind_m)
+        retired += r
+        k += n
+    return _run_result(driver.name, tracks, world, f0, k, human, rec, event, chosen, ever,
+                       retired)
+
+
+def _run_result(name, tracks, world, f0, k, human, rec, event, chosen, ever, retired
+                ) -> ClosedLoopRun:
+    """The run cut at its last simulated step k."""
+    n = k + 1
+    nb = None
+    if rec.nb is not None:
+        nb = NeighbourFrames(**{f: tuple(v[:n]) for f, v in rec.nb.items()})
+    e = rec.ego[:, :n]
+    return ClosedLoopRun(
+        driver=name, location=tracks.location, ego_id=world.ego_id, frame0=int(f0),
+        dt_s=tracks.dt_s, x_m=e[0], y_m=e[1], speed_mps=e[2], heading_rad=e[3],
+        accel_mps2=e[4], steer_rad=e[5], human_x_m=human["x"][:n], human_y_m=human["y"][:n],
+        human_vx_mps=human["vx"][:n], gap_front_m=rec.gap[:n], closing_speed_mps=rec.closing[:n],
+        neighbour_brake_mps2=rec.brake[:n], collision_step=event[0], offroad_step=event[1],
+        collision_with=event[2], chosen=np.asarray(chosen, int),
+        overridden_ids=tuple(sorted(ever)), retired=retired, ego_length_m=world.ego_length,
+        ego_width_m=world.ego_width, neighbours=nb)
+
+
+def road_lane_ids(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Lane id of each position (0 off the lanes)."""
+    if not road.lanes:
+        return np.zeros(np.shape(x), int)
+    idx = np.asarray(road.lane_index(np.asarray(x), np.asarray(y)))
+    return np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0).astype(int)
+
+
+def trace_of(run: ClosedLoopRun, road: Road) -> ClosedLoopTrace:
+    """The run as the metrics registry reads it. Both accelerations are the finite difference
+    of the speed along x (one definition for the model and the human); lanes from the road."""
+    sim_vx = run.sim_vx_mps
+    grad = lambda v: np.gradient(v, run.dt_s) if v.size > 1 else np.zeros_like(v)
+    return ClosedLoopTrace(
+        sim_x=run.x_m, sim_y=run.y_m, sim_vx=sim_vx, sim_ax=grad(sim_vx),
+        sim_lane=road_lane_ids(road, run.x_m, run.y_m), human_x=run.human_x_m,
+        human_y=run.human_y_m, human_vx=run.human_vx_mps, human_ax=grad(run.human_vx_mps),
+        human_lane=road_lane_ids(road, run.human_x_m, run.human_y_m),
+        collision_step=run.collision_step, offroad_step=run.offroad_step,
+        gap_front_m=run.gap_front_m, closing_speed_mps=run.closing_speed_mps,
+        neighbour_brake_mps2=run.neighbour_brake_mps2, dt_s=run.dt_s)

@@ -1,0 +1,79 @@
+"""The driver models of the closed loop: each turns a PlanningView into a reference trajectory
+for the horizon, which the same tracking controller then executes (``core.closed_loop``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .baselines import idm_mobil_prediction
+from .closed_loop import PlanningView, Reference, Selection
+from .environment import WorldStart, rollout
+from .features import compute_features
+from .reward import RewardWeights, probabilities, rewards
+from .sampler import sample_candidates
+from .types import Scene
+
+
+@dataclass(frozen=True)
+class RewardDriver:
+    """The learned planner: the candidate the reward makes most probable (or a seeded draw)."""
+
+    name: str
+    weights: RewardWeights
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+        cfg = view.config
+        cand = sample_candidates(view.scene, view.road, cfg.sampling, rng)
+        ro = rollout(view.scene, cand, view.road, cfg.environment, view.start)
+        f = compute_features(ro, view.scene, view.road, cfg.environment,
+                             tuple(self.weights.feature_names))
+        p = probabilities(rewards(f, self.weights), cfg.temperature)
+        if cfg.selection == Selection.SAMPLED:
+            j = int(rng.choice(p.size, p=p))
+        else:
+            j = int(np.argmax(p))
+        return Reference(cand.x[j], cand.y[j], j, float(p[j]))
+
+
+@dataclass(frozen=True)
+class ConstantVelocityDriver:
+    """x0 + vx0 t, y0: the paper's constant-velocity baseline as a driver."""
+
+    name: str = "cv"
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+        s = view.scene
+        t = np.arange(s.steps + 1) * s.dt_s
+        return Reference(s.ego_x[0] + s.ego_vx[0] * t, np.full(t.size, s.ego_y[0]))
+
+
+@dataclass(frozen=True)
+class IdmMobilDriver:
+    """IDM+MOBIL (the paper's baseline parameters) from the simulated state; v0 = the ego's
+    speed when the run began (re-planning from the current speed would never speed up)."""
+
+    name: str = "idm_mobil"
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+        x, y = idm_mobil_prediction(_overridden_at_cv(view.scene, view.start), view.road,
+                                    v0=max(view.v_start_mps, 0.1))
+        return Reference(np.asarray(x, float), np.asarray(y, float))
+
+
+def _overridden_at_cv(scene: Scene, start: WorldStart) -> Scene:
+    """The scene with the overridden neighbours' log replaced by constant velocity from their
+    simulated state (what a forecasting driver can know of them)."""
+    o = np.asarray(start.overridden, bool)
+    if not o.any():
+        return scene
+    t = np.arange(scene.steps + 1) * scene.dt_s
+    vx = start.v_mps * np.cos(start.heading_rad)
+    arr = {n: getattr(scene, n).copy() for n in
+           ("neighbour_x", "neighbour_y", "neighbour_vx", "neighbour_vy", "neighbour_present")}
+    arr["neighbour_x"][o] = start.x_m[o, None] + vx[o, None] * t[None, :]
+    arr["neighbour_y"][o] = start.y_m[o, None]
+    arr["neighbour_vx"][o] = vx[o, None]
+    arr["neighbour_vy"][o] = 0.0
+    arr["neighbour_present"][o] = True
+    return replace(scene, **arr)
