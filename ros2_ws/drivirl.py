@@ -37,6 +37,7 @@ COMMANDS = {
     "train": ("script", WS / "start_training.py"),
     "report": ("script", WS / "start_report.py"),
     "protocol": ("module", "drivirl_nodes.pipeline.protocol"),
+    "closedloop": ("module", "drivirl_nodes.pipeline.closed_loop_cli"),
     "test": ("module", "pytest"),
 }
 BENCHES = {p.stem.replace("bench_", ""): p for p in sorted((ROOT / "tests" / "bench").glob("bench_*.py"))}

@@ -183,3 +183,46 @@ def test_world_start_refuses_non_finite_overridden_state():
     bad = WorldStart(100.0, 0.0, 0.0, 15.0, np.array([True]), nan, *([np.zeros(1)] * 9))
     with pytest.raises(ValueError, match="non-finite"):
         rollout(sc, c, road, None, bad)
+
+
+# ---- real I-80 passes: causality and determinism ------------------------------------------------
+@pytest.fixture(scope="module")
+def i80(i80_path):
+    from drivirl_nodes.pipeline.sources import load_source
+    src = load_source(i80_path)
+    t = src.tracks
+    vids, first = np.unique(t.vehicle_id, return_index=True)
+    counts = np.diff(np.append(first, len(t)))
+    ego = int(vids[np.argmax(counts)])               # the longest logged pass
+    return t, src.road, ego
+
+
+def _same(a, b) -> None:
+    for name in ("x_m", "y_m", "speed_mps", "heading_rad", "accel_mps2", "gap_front_m",
+                 "neighbour_brake_mps2", "chosen"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.overridden_ids == b.overridden_ids and a.collision_step == b.collision_step
+
+
+def test_planner_never_sees_the_humans_future(i80):
+    tracks, road, ego = i80
+    driver = RewardDriver("hand", weights())
+    run = simulate(tracks, road, ego, driver)
+    assert run.steps >= 300                          # a long pass (>= 30 s)
+    moved = replace(tracks, x=tracks.x.copy(), y=tracks.y.copy())
+    later = (tracks.vehicle_id == ego) & (tracks.frame > run.frame0)
+    moved.x[later] += 7.0                            # a different human future
+    moved.y[later] -= 1.0
+    other = simulate(moved, road, ego, driver)
+    _same(run, other)                                # the simulated ego did not notice
+    assert not np.array_equal(run.human_x_m, other.human_x_m)
+
+
+def test_same_seed_bit_identical_sampled_runs_and_a_seed_matters(i80):
+    tracks, road, ego = i80
+    driver = RewardDriver("hand", weights())
+    cfg = ClosedLoopConfig(selection="sampled", seed=3, max_duration_s=20.0)
+    a, b = simulate(tracks, road, ego, driver, cfg), simulate(tracks, road, ego, driver, cfg)
+    _same(a, b)
+    c = simulate(tracks, road, ego, driver, replace(cfg, seed=4))
+    assert not np.array_equal(a.chosen, c.chosen)

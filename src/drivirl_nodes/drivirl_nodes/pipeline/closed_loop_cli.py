@@ -1,0 +1,286 @@
+"""``drivirl.py closedloop``: fit the drivers, let each drive its ego's pass, report the metrics.
+
+Per ego (a driver of the protocol with enough scenes): personalized (plain), personalized
+(shrunk to the general prior) and general weights are fitted by ``pipeline.protocol`` on the
+driver's *training* scenes (clean mode, proposed variant; the general fit pools the selected
+egos' training scenes); IDM+MOBIL and constant velocity need no fit. Each of the five drivers
+then drives the ego in closed loop (``core.closed_loop.simulate``) from the start of the ego's
+logged pass (``--start pass``, default) or from its first test scene (``--start test``) to the
+end of the pass. Runs of all egos go to Dask through ``pipeline.training.parallel_map`` (one
+task per ego, all five drivers; each worker loads a source file once). Results do not depend on
+the mapper: every run's randomness comes from its seed and stable ids.
+"""
+from __future__ import annotations
+
+import argparse
+import enum
+import functools
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from drivirl_nodes.core.closed_loop import (
+    ClosedLoopConfig,
+    ClosedLoopRun,
+    Selection,
+    simulate,
+    trace_of,
+)
+from drivirl_nodes.core.closed_loop_drivers import (
+    ConstantVelocityDriver,
+    IdmMobilDriver,
+    RewardDriver,
+)
+from drivirl_nodes.core.closed_loop_metrics import compute
+from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.types import TrackSet
+
+DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv")
+REWARD_DRIVERS = ("personalized", "shrunk", "general")
+
+
+class StartAt(str, enum.Enum):
+    """Where a closed-loop run starts: the ego's first logged frame, or its first test scene."""
+
+    PASS = "pass"
+    TEST = "test"
+
+
+@dataclass(frozen=True)
+class EgoJob:
+    """One ego's closed-loop runs: its source file, start frame and the drivers to run."""
+
+    key: str
+    source_path: str
+    ego_id: int
+    frame0: int
+    drivers: tuple[tuple[str, RewardWeights | None], ...]
+    config: ClosedLoopConfig
+
+
+@dataclass(frozen=True)
+class EgoResult:
+    """The runs of one ego (one per driver, in the job's order) and their metrics."""
+
+    key: str
+    location: str
+    ego_id: int
+    frame0: int
+    runs: tuple[ClosedLoopRun, ...]
+    metrics: tuple[dict[str, float], ...]     # the registry's values, one per run
+    seconds: float
+
+
+# ---- sources (loaded once per process) ---------------------------------------------------------
+def source_files(data: str | Path, which: str) -> list[Path]:
+    """The I-80 file and/or the CommonRoad scenarios of a data directory."""
+    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
+    root = data_dir(data)
+    if root is None:
+        raise DataError("data directory not found", path=str(data))
+    out = []
+    if which in ("i80", "all") and i80_file(root).exists():
+        out.append(i80_file(root))
+    if which in ("commonroad", "all"):
+        out.extend(commonroad_files(root))
+    if not out:
+        raise DataError(f"no {which} data in the directory", path=str(root))
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def load_file(path: str) -> tuple[TrackSet, Road]:
+    """(TrackSet, Road) of one source file (CommonRoad XML or an NGSIM file), cached."""
+    if path.endswith(".xml"):
+        from drivirl_nodes.core.commonroad import read_commonroad
+        return read_commonroad(path)
+    from drivirl_nodes.pipeline.sources import load_source
+    src = load_source(path)
+    return src.tracks, src.road
+
+
+# ---- the runs ----------------------------------------------------------------------------------
+def make_driver(name: str, weights: RewardWeights | None):
+    """The driver model of a name (reward drivers need weights)."""
+    if name in REWARD_DRIVERS:
+        if weights is None:
+            raise ConfigError(f"no {name} weights", field="drivers")
+        return RewardDriver(name, weights)
+    if name == "idm_mobil":
+        return IdmMobilDriver()
+    if name == "cv":
+        return ConstantVelocityDriver()
+    raise ConfigError(f"unknown driver {name!r} (known: {', '.join(DRIVER_NAMES)})",
+                      field="drivers")
+
+
+def run_ego(job: EgoJob) -> EgoResult:
+    """Every driver of the job drives the ego once (module level: Dask pickles it)."""
+    t0 = time.perf_counter()
+    tracks, road = load_file(job.source_path)
+    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w), job.config, job.frame0)
+                 for n, w in job.drivers)
+    metrics = tuple(compute(trace_of(r, road)) for r in runs)
+    return EgoResult(job.key, tracks.location, job.ego_id, job.frame0, runs, metrics,
+                     time.perf_counter() - t0)
+
+
+def run_jobs(jobs: Sequence[EgoJob], map_fn: Callable = map) -> list[EgoResult]:
+    """All jobs through a mapper (serial ``map`` or ``training.parallel_map``'s)."""
+    from drivirl_nodes.pipeline.protocol import _gather
+    return list(_gather(map_fn(run_ego, list(jobs))))
+
+
+# ---- fitting the reward drivers --------------------------------------------------------------
+@dataclass(frozen=True)
+class FittedEgo:
+    """An ego with its source file, start frame and fitted weights."""
+
+    key: str
+    source_path: str
+    ego_id: int
+    frame0: int
+    weights: dict
+
+
+def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list | None,
+             max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map
+             ) -> list[FittedEgo]:
+    """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
+    their training scenes), and each ego's start frame."""
+    from drivirl_nodes.pipeline import protocol as P
+    config = P.ProtocolConfig.clean(seed=seed)
+    config = replace(config, irl=replace(config.irl, seed=seed))
+    if egos:
+        chosen = P._resolve_drivers(sources, egos)
+    else:
+        ev, _ = P.eligible_drivers(sources, config)
+        chosen = P._round_robin(ev, max_egos) if max_egos else ev
+    if not chosen:
+        raise DataError("no ego with enough scenes for a fit in the selected data")
+    keys = [P.driver_key(sources[si][0], vid) for si, vid in chosen]
+    res = P.run_protocol(sources, config, keys, ("proposed",), map_fn=map_fn)
+    out = []
+    for (si, vid), key in zip(chosen, keys):
+        tracks, road = sources[si]
+        if key not in res.personalized:
+            continue                        # no train or no test scenes: not evaluated
+        frame0 = int(tracks.frame[tracks.rows_of(vid)][0])
+        if start == StartAt.TEST:
+            _train, test = P.driver_split(tracks, road, vid, config)
+            frame0 = int(test[0].frame0)
+        w = {"personalized": res.personalized[key].get("proposed"),
+             "shrunk": res.shrunk.get(key, {}).get("proposed"),
+             "general": res.general.get("proposed")}
+        out.append(FittedEgo(key, str(paths[si]), int(vid), frame0, w))
+    return out
+
+
+def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
+             ) -> list[EgoJob]:
+    return [EgoJob(f.key, f.source_path, f.ego_id, f.frame0,
+                   tuple((d, f.weights.get(d)) for d in drivers), config) for f in fitted]
+
+
+def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
+                  config: ClosedLoopConfig) -> ClosedLoopRun | None:
+    """The run with the most reacting neighbours (a reward driver's if any), simulated again
+    with every step's neighbours recorded: runs are deterministic, so it is the same run."""
+    best = None
+    for r in results:
+        for run in r.runs:
+            score = (run.driver in REWARD_DRIVERS, len(run.overridden_ids))
+            if best is None or score > best[0]:
+                best = (score, r, run.driver)
+    if best is None:
+        return None
+    _score, r, name = best
+    f = next(f for f in fitted if f.key == r.key)
+    tracks, road = load_file(f.source_path)
+    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name)),
+                    replace(config, record_neighbours=True), r.frame0)
+
+
+# ---- CLI ---------------------------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    """argparse with bad input as one line and exit 2 (no usage dump)."""
+
+    def error(self, message: str):
+        print(f"error: {message}", file=sys.stderr, flush=True)
+        raise SystemExit(2)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = _Parser(prog="drivirl.py closedloop",
+                 description="Closed-loop evaluation: learned and baseline drivers drive the "
+                             "ego's pass among reacting neighbours.")
+    ap.add_argument("--data", required=True, help="data directory ($DRIVIRL_DATA layout)")
+    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="all")
+    ap.add_argument("--egos", nargs="*", default=None,
+                    help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
+    ap.add_argument("--max-egos", type=int, default=None, help="at most N egos (round-robin)")
+    ap.add_argument("--drivers", nargs="+", default=list(DRIVER_NAMES), choices=DRIVER_NAMES)
+    ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
+    ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
+    ap.add_argument("--start", choices=[s.value for s in StartAt], default="pass")
+    ap.add_argument("--selection", choices=[s.value for s in Selection],
+                    default="most_probable")
+    ap.add_argument("--period-s", type=float, default=1.0)
+    ap.add_argument("--max-duration-s", type=float, default=70.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2,
+                    help="Dask LocalCluster workers (1 = serial)")
+    ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")
+    a = ap.parse_args(argv)
+    if a.max_egos is not None and a.max_egos < 1:
+        ap.error("--max-egos must be >= 1")
+    if not (a.period_s > 0 and a.max_duration_s > 0):
+        ap.error("--period-s and --max-duration-s must be > 0")
+    if a.workers < 1:
+        ap.error("--workers must be >= 1")
+    return a
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from drivirl_nodes.paths import REPORTS_DIR
+    from drivirl_nodes.pipeline.closed_loop_report import write_report
+    from drivirl_nodes.pipeline.training import parallel_map
+    a = parse_args(argv)
+    t0 = time.perf_counter()
+    paths = source_files(a.data, a.source)
+    sources = [load_file(str(p)) for p in paths]
+    t_load = time.perf_counter() - t0
+    cfg = ClosedLoopConfig(period_s=a.period_s, max_duration_s=a.max_duration_s,
+                           selection=a.selection, seed=a.seed)
+    sched = a.scheduler or ("local" if a.workers > 1 else "serial")
+    with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
+        t1 = time.perf_counter()
+        fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn)
+        t_fit = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        results = run_jobs(jobs_for(fitted, a.drivers, cfg), map_fn)
+        t_run = time.perf_counter() - t2
+    out = Path(a.out) if a.out else REPORTS_DIR / a.name
+    timing = {"load_s": t_load, "fit_s": t_fit, "closed_loop_s": t_run, "workers": a.workers}
+    path = write_report(results, out, cfg, tuple(a.drivers), vars(a), timing,
+                        timelapse_run(results, fitted, cfg))
+    print(f"closed-loop report: {path}")
+    return 0
+
+
+def cli(argv: Sequence[str] | None = None) -> int:
+    """``main`` with bad input (wrong --data, unknown --egos, unreadable data) as one line."""
+    try:
+        return main(argv)
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    from drivirl_nodes.pipeline import closed_loop_cli as _cl
+    sys.exit(_cl.cli())
