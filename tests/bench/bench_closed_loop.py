@@ -1,0 +1,139 @@
+"""Closed-loop benchmark (a script): python tests/bench/bench_closed_loop.py [--workers 2]
+
+1. One ego (the longest pass of the I-80 minute) driven by each driver model: simulated seconds
+   per wall second (goal >= 100x real time with the compiled cycle), median of ``--repeats``
+   runs after a warm-up, and where a reward driver's period goes (planning scene, planning:
+   sample + roll out + features + rewards, execution).
+2. Every ego of the I-80 minute (every vehicle with >= 2 s logged) driven by a reward driver on
+   a Dask LocalCluster of ``--workers`` processes: throughput, and whether the Dask results are
+   bit-identical to the serial ones (``--no-serial`` skips the serial pass).
+Hand weights (general-like signs) drive the reward model: the cost does not depend on them.
+Needs the real data ($DRIVIRL_DATA, default ../shared/data/ngsim).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
+
+from drivirl_nodes.core import closed_loop as CL  # noqa: E402
+from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
+from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
+from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
+from drivirl_nodes.pipeline import closed_loop_cli as CLI  # noqa: E402
+
+HAND = RewardWeights("hand", FEATURE_NAMES, np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0,
+                                                      -1.0]), np.array([300.0, 50.0, 10.0,
+                                                                        200.0, 20.0, 20.0, 1.0,
+                                                                        20.0]))
+
+
+def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dict[str, float]:
+    """Wall seconds per part of a reward driver's periods over one pass (instrumented loop)."""
+    world = CL.PassWorld(tracks, road, ego)
+    f0 = int(world.ego_frames[0])
+    T = min(world.pass_end(f0), f0 + 700) - f0
+    h = world.human(f0, f0 + T)
+    ego_state = (float(h["x"][0]), float(h["y"][0]), float(np.arctan2(h["vy"][0], h["vx"][0])),
+                 float(np.hypot(h["vx"][0], h["vy"][0])), float(h["ax"][0]), float(h["ay"][0]))
+    drv, rng = RewardDriver("general", HAND), np.random.default_rng(0)
+    parts = {"scene": 0.0, "plan": 0.0, "execute": 0.0}
+    k, ovr = 0, {}
+    while k < T:
+        t0 = time.perf_counter()
+        scene, start = CL.planning_scene(world, f0 + k, ego_state, ovr, cfg)
+        view = CL.PlanningView(scene, start, road, cfg, ego_state[3])
+        t1 = time.perf_counter()
+        ref = drv.reference(view, rng)
+        t2 = time.perf_counter()
+        n = min(cfg.period_steps, T - k)
+        ro = CL.execute(view, ref, n)
+        parts["execute"] += time.perf_counter() - t2
+        parts["scene"] += t1 - t0
+        parts["plan"] += t2 - t1
+        if ro.terminated[0]:
+            break
+        ego_state = CL._next_ego(ro, n, tracks.dt_s)
+        ovr, _ = CL._carry(ro, scene, n, ego_state[0], cfg.retire_behind_m)
+        k += n
+    parts["periods"] = k / cfg.period_steps
+    return parts
+
+
+def one_ego(tracks, road, ego: int, repeats: int) -> None:
+    cfg = CL.ClosedLoopConfig()
+    print(f"one ego: {tracks.location}:{ego}")
+    print(f"{'driver':<12} {'sim s':>7} {'wall s':>8} {'x real time':>12}")
+    for name in ("general", "idm_mobil", "cv"):
+        drv = CLI.make_driver(name, HAND)
+        CL.simulate(tracks, road, ego, drv, cfg)                 # warm-up (compile / cache)
+        walls = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run = CL.simulate(tracks, road, ego, drv, cfg)
+            walls.append(time.perf_counter() - t0)
+        sim = run.steps * run.dt_s
+        w = float(np.median(walls))
+        print(f"{name:<12} {sim:>7.1f} {w:>8.3f} {sim / w:>12.0f}")
+    p = _timed_period_parts(tracks, road, ego, cfg)
+    n = max(p.pop("periods"), 1)
+    print("reward driver per period [ms]: " + ", ".join(f"{k} {v / n * 1e3:.2f}"
+                                                          for k, v in p.items()))
+
+
+def all_egos(path: str, tracks, workers: int, serial: bool) -> None:
+    from drivirl_nodes.pipeline.training import parallel_map
+    vids, first = np.unique(tracks.vehicle_id, return_index=True)
+    counts = np.diff(np.append(first, len(tracks)))
+    egos = [int(v) for v in vids[counts >= 21]]
+    cfg = CL.ClosedLoopConfig()
+    jobs = [CLI.EgoJob(f"{tracks.location}:{v}", path, v, int(tracks.frame[tracks.rows_of(v)][0]),
+                       (("general", HAND),), cfg) for v in egos]
+    with parallel_map("local", workers, progress=False) as map_fn:
+        map_fn(CLI.run_ego, jobs[:workers])                     # workers load + compile
+        t0 = time.perf_counter()
+        dask = CLI.run_jobs(jobs, map_fn)
+        wall = time.perf_counter() - t0
+    sim = sum(r.runs[0].steps * r.runs[0].dt_s for r in dask)
+    print(f"all egos of {tracks.location}: {len(jobs)} egos, {sim:.0f} simulated s in "
+          f"{wall:.1f} s wall on {workers} Dask workers: {sim / wall:.0f}x real time "
+          f"(job seconds summed {sum(r.seconds for r in dask):.1f})")
+    if serial:
+        t0 = time.perf_counter()
+        ser = CLI.run_jobs(jobs)
+        wall_s = time.perf_counter() - t0
+        same = all(np.array_equal(a.runs[0].x_m, b.runs[0].x_m) and
+                   np.array_equal(a.runs[0].y_m, b.runs[0].y_m) and
+                   np.array_equal(a.runs[0].chosen, b.runs[0].chosen) for a, b in zip(dask, ser))
+        print(f"serial: {wall_s:.1f} s wall ({sim / wall_s:.0f}x); Dask == serial bit for bit: "
+              f"{same}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA",
+                                                     str(ROOT.parent / "shared" / "data" / "ngsim")))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-serial", action="store_true")
+    ap.add_argument("--skip-all", action="store_true", help="only the one-ego part")
+    a = ap.parse_args(argv)
+    path = str(CLI.source_files(a.data, "i80")[0])
+    tracks, road = CLI.load_file(path)
+    vids, first = np.unique(tracks.vehicle_id, return_index=True)
+    ego = int(vids[np.argmax(np.diff(np.append(first, len(tracks))))])
+    one_ego(tracks, road, ego, a.repeats)
+    if not a.skip_all:
+        all_egos(path, tracks, a.workers, not a.no_serial)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
