@@ -180,10 +180,19 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list
     return out
 
 
+def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:
+    """Egos lacking the weights of a requested reward driver (e.g. no valid training
+    demonstration for the personalized fit): they are not run, and the report says so."""
+    return [f.key for f in fitted
+            if any(d in REWARD_DRIVERS and f.weights.get(d) is None for d in drivers)]
+
+
 def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
              ) -> list[EgoJob]:
+    skip = set(without_weights(fitted, drivers))
     return [EgoJob(f.key, f.source_path, f.ego_id, f.frame0,
-                   tuple((d, f.weights.get(d)) for d in drivers), config) for f in fitted]
+                   tuple((d, f.weights.get(d)) for d in drivers), config)
+            for f in fitted if f.key not in skip]
 
 
 def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
@@ -265,7 +274,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         results = run_jobs(jobs_for(fitted, a.drivers, cfg), map_fn)
         t_run = time.perf_counter() - t2
     out = Path(a.out) if a.out else REPORTS_DIR / a.name
-    timing = {"load_s": t_load, "fit_s": t_fit, "closed_loop_s": t_run, "workers": a.workers}
+    timing = {"load_s": t_load, "fit_s": t_fit, "closed_loop_s": t_run, "workers": a.workers,
+              "skipped_without_weights": without_weights(fitted, a.drivers)}
+    if not results:
+        raise DataError("no ego has the weights of every requested reward driver")
     path = write_report(results, out, cfg, tuple(a.drivers), vars(a), timing,
                         timelapse_run(results, fitted, cfg))
     print(f"closed-loop report: {path}")

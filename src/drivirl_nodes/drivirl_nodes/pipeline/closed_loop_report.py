@@ -174,6 +174,14 @@ def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path
 
 
 # ---- the report ----------------------------------------------------------------------------
+def _skipped_line(keys: Sequence[str]) -> str:
+    if not keys:
+        return "Every selected ego had all requested weights."
+    return (f"{len(keys)} selected egos lack a requested reward driver's weights (no valid "
+            f"training demonstration for the fit) and were not run: {', '.join(keys[:10])}"
+            f"{', ...' if len(keys) > 10 else ''}.")
+
+
 def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
                  drivers: Sequence[str], args: Mapping, timing: Mapping,
                  timelapse: ClosedLoopRun | None = None) -> Path:
@@ -193,6 +201,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         "# Closed-loop evaluation", "",
         f"{len(results)} egos from {len(locs)} locations ({', '.join(locs[:4])}"
         f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(LABEL[d] for d in drivers)}.",
+        _skipped_line(timing.get("skipped_without_weights", [])),
         f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame; the reward "
         "weights were fitted on the driver's clean-mode training scenes, so a pass start "
         "includes the windows the fit saw, driven from simulated states). Re-planning every "
