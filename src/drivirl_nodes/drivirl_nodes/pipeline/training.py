@@ -92,6 +92,24 @@ def _unknown_types(listed: list[tuple[str, str]], store) -> list[tuple[str, str]
     return [(topic, t) for topic, t in listed if t not in known]
 
 
+CLOSED_LOOP_BAG_KEY = "drivirl.closed_loop_ego"   # bag custom data: the simulated ego's id
+
+
+def closed_loop_ego(bag_dir: Path) -> str | None:
+    """The simulated ego of a closed-loop recording (its metadata's custom data), else None."""
+    meta = Path(bag_dir) / "metadata.yaml"
+    if not meta.is_file():
+        return None
+    import yaml
+    try:
+        doc = yaml.safe_load(meta.read_text()) or {}
+    except yaml.YAMLError:
+        return None                       # the reader reports a broken metadata file
+    custom = (doc.get("rosbag2_bagfile_information") or {}).get("custom_data") or {}
+    value = custom.get(CLOSED_LOOP_BAG_KEY)
+    return None if value is None else str(value)
+
+
 def load_bag(path: str | Path, location: str | None = None,
              traffic_topic: str = TRAFFIC_TOPIC) -> BagData:
     """TrackSet + Road from one bag directory (rosbag2, MCAP). DataError (one line) on bad bags.
@@ -111,6 +129,11 @@ def load_bag(path: str | Path, location: str | None = None,
     except Exception as exc:  # the mcap/rosbags stack raises many types on broken files
         raise DataError(f"cannot recover bag: {_one_line(exc)}", path=str(p)) from None
     truncated = Path(readable) != p
+    sim_ego = closed_loop_ego(Path(readable))
+    if sim_ego is not None:
+        raise DataError(f"closed-loop recording (ego {sim_ego} was simulated, not driven by its "
+                        "human): not training data; record an open-loop replay instead",
+                        path=str(p))
     listed = _listed_connections(Path(readable))
     unknown = _unknown_types(listed, bagio.make_typestore())
     try:
