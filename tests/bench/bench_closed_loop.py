@@ -118,8 +118,8 @@ def all_egos(path: str, tracks, workers: int, serial: bool) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA",
-                                                     str(ROOT.parent / "shared" / "data" / "ngsim")))
+    default_data = str(ROOT.parent / "shared" / "data" / "ngsim")
+    ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA", default_data))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-serial", action="store_true")

@@ -80,7 +80,8 @@ def _findings(values, drivers, wins, n_egos) -> list[str]:
     s = mean[safest]
     lines.append(f"- Most safely (fewest collisions + off-road, then the largest mean min TTC): "
                  f"**{LABEL[safest]}**: collision rate {fmt(s['collision']['mean'])}, off-road "
-                 f"rate {fmt(s['offroad']['mean'])}, min TTC {fmt(s['min_time_to_collision_s']['mean'])} s"
+                 f"rate {fmt(s['offroad']['mean'])}, min TTC "
+                 f"{fmt(s['min_time_to_collision_s']['mean'])} s"
                  f" (n={s['min_time_to_collision_s']['n']}), neighbours' extra braking "
                  f"{fmt(s['neighbour_brake_mps2s']['mean'])} m/s.")
     for d in drivers:
