@@ -151,6 +151,7 @@ class ClosedLoopRun:
     collision_step: int
     offroad_step: int
     collision_with: int                 # vehicle id, -1 none
+    collision_dx_m: float               # partner centre x - ego centre x at the hit (NaN none)
     chosen: np.ndarray                  # (n_periods,) candidate index per re-plan (-1: none)
     overridden_ids: tuple[int, ...]     # every neighbour overridden during the run
     retired: int
@@ -408,7 +409,7 @@ def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,
     overridden: dict[int, _Overridden] = {}
     ever: set[int] = set()
     chosen, retired, k, P = [], 0, 0, cfg.period_steps
-    event = (-1, -1, -1)                 # collision step, off-road step, collision partner id
+    event = (-1, -1, -1, math.nan)       # collision step, off-road step, partner id, its dx
     while k < T:
         scene, start = planning_scene(world, f0 + k, ego, overridden, cfg)
         view = PlanningView(scene, start, road, cfg, float(math.hypot(human["vx"][0],
@@ -423,7 +424,9 @@ def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,
         if ro.terminated[0]:
             hit = int(ro.collision_with[0])
             event = (k + stop if ro.collided[0] else -1, k + stop if ro.offroad[0] else -1,
-                     int(scene.neighbour_ids[hit]) if hit >= 0 else -1)
+                     int(scene.neighbour_ids[hit]) if hit >= 0 else -1,
+                     float(ro.neighbour_x[0, hit, stop] - ro.x[0, stop]) if hit >= 0
+                     else math.nan)
             k += stop
             break
         ego = _next_ego(ro, n, dt)
@@ -448,7 +451,7 @@ def _run_result(name, tracks, world, f0, k, human, rec, event, chosen, ever, ret
         accel_mps2=e[4], steer_rad=e[5], human_x_m=human["x"][:n], human_y_m=human["y"][:n],
         human_vx_mps=human["vx"][:n], gap_front_m=rec.gap[:n], closing_speed_mps=rec.closing[:n],
         neighbour_brake_mps2=rec.brake[:n], collision_step=event[0], offroad_step=event[1],
-        collision_with=event[2], chosen=np.asarray(chosen, int),
+        collision_with=event[2], collision_dx_m=event[3], chosen=np.asarray(chosen, int),
         overridden_ids=tuple(sorted(ever)), retired=retired, ego_length_m=world.ego_length,
         ego_width_m=world.ego_width, neighbours=nb)
 

@@ -148,12 +148,14 @@ class FittedEgo:
 
 
 def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list | None,
-             max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map
-             ) -> list[FittedEgo]:
+             max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map,
+             min_scenes: int | None = None) -> list[FittedEgo]:
     """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
-    their training scenes), and each ego's start frame."""
+    their training scenes), and each ego's start frame. ``min_scenes``: scenes an ego needs
+    (every source; default the protocol's per-source minimum)."""
     from drivirl_nodes.pipeline import protocol as P
-    config = P.ProtocolConfig.clean(seed=seed)
+    kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
+    config = P.ProtocolConfig.clean(seed=seed, **kw)
     config = replace(config, irl=replace(config.irl, seed=seed))
     if egos:
         chosen = P._resolve_drivers(sources, egos)
@@ -232,6 +234,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--egos", nargs="*", default=None,
                     help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
     ap.add_argument("--max-egos", type=int, default=None, help="at most N egos (round-robin)")
+    ap.add_argument("--min-scenes", type=int, default=None,
+                    help="scenes an ego needs for the fits, every source (default: the "
+                         "protocol's clean minimum, 5 for NGSIM and 3 for CommonRoad)")
     ap.add_argument("--drivers", nargs="+", default=list(DRIVER_NAMES), choices=DRIVER_NAMES)
     ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
     ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
@@ -251,6 +256,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         ap.error("--period-s and --max-duration-s must be > 0")
     if a.workers < 1:
         ap.error("--workers must be >= 1")
+    if a.min_scenes is not None and a.min_scenes < 2:
+        ap.error("--min-scenes must be >= 2 (one training and one test scene)")
     return a
 
 
@@ -268,7 +275,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
     with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
         t1 = time.perf_counter()
-        fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn)
+        fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn,
+                          a.min_scenes)
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
         results = run_jobs(jobs_for(fitted, a.drivers, cfg), map_fn)

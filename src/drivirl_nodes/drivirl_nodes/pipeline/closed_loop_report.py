@@ -63,7 +63,15 @@ def closest_per_ego(results: Sequence, metric: str = "ade_m") -> tuple[list[list
     return rows, wins
 
 
-def _findings(values, drivers, wins, n_egos) -> list[str]:
+def collision_sides(results: Sequence, driver: str) -> tuple[int, int]:
+    """(collisions with the partner's centre ahead of the ego's, the others) of a driver."""
+    dx = [run.collision_dx_m for r in results for run in r.runs
+          if run.driver == driver and run.collision_step >= 0]
+    ahead = sum(1 for v in dx if v > 0)
+    return ahead, len(dx) - ahead
+
+
+def _findings(results, values, drivers, wins, n_egos) -> list[str]:
     """The report's answers in words, with their numbers."""
     mean = {d: {m: mean_std_ci(values[d][m]) for m in METRIC_NAMES} for d in drivers}
     closest = min(drivers, key=lambda d: mean[d]["ade_m"]["mean"])
@@ -84,6 +92,14 @@ def _findings(values, drivers, wins, n_egos) -> list[str]:
                  f"{fmt(s['min_time_to_collision_s']['mean'])} s"
                  f" (n={s['min_time_to_collision_s']['n']}), neighbours' extra braking "
                  f"{fmt(s['neighbour_brake_mps2s']['mean'])} m/s.")
+    lines.append("- Who hit whom (partner's centre ahead of the ego's: the ego ran into it; "
+                 "behind or beside: a replaying neighbour that does not react, as a leader or "
+                 "in a lane change, drove into the ego - a limit of log replay):")
+    for d in drivers:
+        ahead, other = collision_sides(results, d)
+        lines.append(f"  - {LABEL[d]}: {ahead} into a vehicle ahead, {other} hit from behind "
+                     "or the side")
+    lines.append("- Per driver model:")
     for d in drivers:
         lines.append(f"  - {LABEL[d]}: collision {fmt(mean[d]['collision']['mean'])}, off-road "
                      f"{fmt(mean[d]['offroad']['mean'])}, progress "
@@ -209,7 +225,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         f"{config.period_s} s, selection {config.selection.value}, seed {config.seed}; "
         "neighbours replay their log and react through the IDM override chain; a run ends at "
         "the end of the ego's logged pass or its first collision / off-road.", "",
-        "## Findings", "", *_findings(values, drivers, wins, len(results)), "",
+        "## Findings", "", *_findings(results, values, drivers, wins, len(results)), "",
         "## Metrics per driver model (mean [95 % CI] (n egos))", "",
         "All egos. min THW / min TTC are infinite without a leader (or without closing in): "
         "their n counts the runs that had one.", "",
