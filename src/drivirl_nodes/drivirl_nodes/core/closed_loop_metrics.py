@@ -191,7 +191,8 @@ def compute(trace: ClosedLoopTrace, names: tuple[str, ...] = METRIC_NAMES) -> di
 def leader_gap(ego_x, ego_y, ego_vx, ego_length: float, road, nb_x, nb_y, nb_v, nb_present,
                nb_length) -> tuple[np.ndarray, np.ndarray]:
     """Per step (S,): bumper gap [m] to the leader in the ego's lane (the nearest present
-    neighbour ahead, centre x larger, whose centre lies in the ego's lane band; inf: none)
+    neighbour ahead, centre x larger, whose centre lies in the ego's lane band; inf: none; 0
+    where the two overlap along x, e.g. a neighbour cutting in alongside)
     and the closing speed [m/s] ego vx - leader v (NaN: no leader). Off every lane the band is
     centred on the ego with the road's median width. Neighbour arrays (N, S)."""
     ego_x, ego_y, ego_vx = (np.asarray(a, float) for a in (ego_x, ego_y, ego_vx))
@@ -209,7 +210,8 @@ def leader_gap(ego_x, ego_y, ego_vx, ego_length: float, road, nb_x, nb_y, nb_v, 
     j = np.argmin(d, axis=0)
     cols = np.arange(ego_x.size)
     has = np.isfinite(d[j, cols])
-    gap = np.where(has, d[j, cols] - (ego_length + np.asarray(nb_length)[j]) / 2, np.inf)
+    gap = np.where(has, np.maximum(d[j, cols] - (ego_length + np.asarray(nb_length)[j]) / 2,
+                                   0.0), np.inf)
     closing = np.where(has, ego_vx - np.where(has, nb_v[j, cols], 0.0), np.nan)
     return gap, closing
 

@@ -19,8 +19,9 @@ LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk
          "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity"}
 BOX_METRICS = ("ade_m", "fde_m", "progress_ratio", "speed_wasserstein_mps", "jerk_rms_mps3",
                "min_time_headway_s", "min_time_to_collision_s", "neighbour_brake_mps2s")
-SAFETY = ("collision", "offroad", "min_time_to_collision_s", "min_time_headway_s",
-          "neighbour_brake_mps2s")
+SHORT = {"personalized": "plain", "shrunk": "shrunk", "general": "general",
+         "idm_mobil": "IDM+MOBIL", "cv": "CV"}
+CRITICAL_TTC_S = 1.5      # a run whose min TTC falls below this counts as critical
 
 
 def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -81,17 +82,19 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
              + ", ".join(f"{LABEL.get(d, d)} {k}/{n_egos}" for d, k in
                          sorted(wins.items(), key=lambda kv: -kv[1])) + "."]
 
+    critical = {d: float(np.mean(values[d]["min_time_to_collision_s"] < CRITICAL_TTC_S))
+                for d in drivers}
+
     def safety_key(d):
-        c = mean[d]["collision"]["mean"] + mean[d]["offroad"]["mean"]
-        return (c, -np.nan_to_num(mean[d]["min_time_to_collision_s"]["mean"], nan=np.inf))
+        return (mean[d]["collision"]["mean"] + mean[d]["offroad"]["mean"], critical[d])
     safest = min(drivers, key=safety_key)
     s = mean[safest]
-    lines.append(f"- Most safely (fewest collisions + off-road, then the largest mean min TTC): "
-                 f"**{LABEL[safest]}**: collision rate {fmt(s['collision']['mean'])}, off-road "
-                 f"rate {fmt(s['offroad']['mean'])}, min TTC "
-                 f"{fmt(s['min_time_to_collision_s']['mean'])} s"
-                 f" (n={s['min_time_to_collision_s']['n']}), neighbours' extra braking "
-                 f"{fmt(s['neighbour_brake_mps2s']['mean'])} m/s.")
+    lines.append(f"- Most safely (fewest collisions + off-road, then the fewest runs with a "
+                 f"min TTC below {CRITICAL_TTC_S} s): **{LABEL[safest]}**: collision rate "
+                 f"{fmt(s['collision']['mean'])}, off-road rate {fmt(s['offroad']['mean'])}, "
+                 f"runs with min TTC < {CRITICAL_TTC_S} s {fmt(critical[safest])}, neighbours' "
+                 f"extra braking {fmt(s['neighbour_brake_mps2s']['mean'])} m/s (means of "
+                 "min TTC are dominated by a few near-parallel runs; see the box plot).")
     lines.append("- Who hit whom (partner's centre ahead of the ego's: the ego ran into it; "
                  "behind or beside: a replaying neighbour that does not react, as a leader or "
                  "in a lane change, drove into the ego - a limit of log replay):")
@@ -102,7 +105,8 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
     lines.append("- Per driver model:")
     for d in drivers:
         lines.append(f"  - {LABEL[d]}: collision {fmt(mean[d]['collision']['mean'])}, off-road "
-                     f"{fmt(mean[d]['offroad']['mean'])}, progress "
+                     f"{fmt(mean[d]['offroad']['mean'])}, min TTC < {CRITICAL_TTC_S} s "
+                     f"{fmt(critical[d])}, progress "
                      f"{fmt(mean[d]['progress_ratio']['mean'])}, ADE "
                      f"{fmt(mean[d]['ade_m']['mean'])} m")
     return lines
@@ -150,8 +154,8 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
         ax.boxplot([v if v.size else [np.nan] for v in data])
-        ax.set_xticks(range(1, len(drivers) + 1), [LABEL.get(d, d).replace(" (", "\n(")
-                                                   for d in drivers], fontsize=7)
+        ax.set_xticks(range(1, len(drivers) + 1), [SHORT.get(d, d) for d in drivers],
+                      fontsize=8)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
