@@ -45,6 +45,7 @@ COMMANDS = {
     "report": ("script", WS / "start_report.py"),
     "protocol": ("module", "drivirl_nodes.pipeline.protocol_cli"),
     "cluster": ("script", WS / "start_cluster.py"),
+    "closedloop": ("module", "drivirl_nodes.pipeline.closed_loop_cli"),
     "test": ("module", "pytest"),
     # inspection, like ros2 topic / ros2 bag: "subcommand" = python -m <module> <name> ...
     "topics": ("subcommand", "drivirl_nodes.ros.inspect"),
