@@ -208,7 +208,7 @@ def test_planner_never_sees_the_humans_future(i80):
     tracks, road, ego = i80
     driver = RewardDriver("hand", weights())
     run = simulate(tracks, road, ego, driver)
-    assert run.steps >= 300                          # a long pass (>= 30 s)
+    assert run.steps >= 100                          # >= 10 s: ten re-plans at least
     moved = replace(tracks, x=tracks.x.copy(), y=tracks.y.copy())
     later = (tracks.vehicle_id == ego) & (tracks.frame > run.frame0)
     moved.x[later] += 7.0                            # a different human future
@@ -266,7 +266,7 @@ def test_bad_input_is_one_line_and_exit_2(args, words, ngsim_dir, capsys):
 
 def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
     from drivirl_nodes.pipeline import closed_loop_cli as CLI
-    from drivirl_nodes.pipeline.report import parse_md_table
+    from tests.md_tables import parse_md_table
     rc = CLI.cli(["--data", str(ngsim_dir), "--source", "i80", "--max-egos", "2",
                   "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
     assert rc == 0

@@ -437,3 +437,16 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
 
 
 # ---- tables -----------------------------------------------------------------------------------
+
+
+def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
+    by_src: dict[int, list[int]] = {}
+    for si, vid in ev:
+        by_src.setdefault(si, []).append(vid)
+    out, i = [], 0
+    while len(out) < n and any(i < len(v) for v in by_src.values()):
+        for si in sorted(by_src):
+            if i < len(by_src[si]) and len(out) < n:
+                out.append((si, by_src[si][i]))
+        i += 1
+    return out

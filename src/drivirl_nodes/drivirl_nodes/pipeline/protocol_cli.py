@@ -19,7 +19,7 @@ from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid, source_of
-from drivirl_nodes.pipeline.protocol import (VARIANTS, ProtocolConfig, driver_key,
+from drivirl_nodes.pipeline.protocol import (VARIANTS, _round_robin, ProtocolConfig, driver_key,
                                              eligible_drivers, run_protocol)
 from drivirl_nodes.pipeline.tables import format_tables
 
@@ -76,19 +76,6 @@ def cli_sources(data: str | None, which: Sequence[str], location: str | None,
                                          location)[0]
         else:
             out.append(_load_file(p, location, smoothing))
-    return out
-
-
-def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
-    by_src: dict[int, list[int]] = {}
-    for si, vid in ev:
-        by_src.setdefault(si, []).append(vid)
-    out, i = [], 0
-    while len(out) < n and any(i < len(v) for v in by_src.values()):
-        for si in sorted(by_src):
-            if i < len(by_src[si]) and len(out) < n:
-                out.append((si, by_src[si][i]))
-        i += 1
     return out
 
 
