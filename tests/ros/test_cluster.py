@@ -172,7 +172,8 @@ def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edi
         res = subprocess.run(_train_cmd(i80_bag, lp.address, tmp_path / "w"), cwd=str(ROOT),
                              capture_output=True, text=True, timeout=TRAIN_TIMEOUT_S)
     assert res.returncode == 2, res.stderr
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    # the bag's own frame-count line ([drivirl] ...) comes first; the refusal is one error line
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("[drivirl]")]
     assert len(lines) == 1, res.stderr
     mine = cluster.package_identity()
     line = lines[0]
