@@ -357,7 +357,10 @@ def fit_general(buffers: Sequence[FeatureBuffer] | Mapping[str, FeatureBuffer],
                 driver_id: str = "general") -> tuple[RewardWeights, dict]:
     """One reward for the pooled buffers of several drivers."""
     bl = list(buffers.values()) if isinstance(buffers, Mapping) else list(buffers)
-    return fit_maxent(FeatureBuffer.concatenate(bl), config, driver_id=driver_id)
+    if not bl or not any(b.n_scenes for b in bl):
+        raise ValueError("no training scenes to pool for the general fit")
+    bl = [b for b in bl if b.n_scenes > 0]
+    return fit_maxent(type(bl[0]).concatenate(bl), config, driver_id=driver_id)
 
 
 def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,

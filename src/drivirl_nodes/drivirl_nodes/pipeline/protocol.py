@@ -49,6 +49,7 @@ import pandas as pd
 from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
+from drivirl_nodes.core.irl import fit_general as irl_fit_general
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
 from drivirl_nodes.core.reward import RewardWeights, normalize, probabilities
 from drivirl_nodes.core.road import Road
@@ -180,11 +181,7 @@ def fit_general_with_history(driver_train_buffers: Sequence[FeatureBuffer],
                              config: ProtocolConfig) -> tuple[RewardWeights, dict]:
     """One reward fitted on the pooled (already filtered) training buffers of many drivers,
     with its training history."""
-    bufs = [b for b in driver_train_buffers if b.n_scenes > 0]
-    if not bufs:
-        raise ValueError("no training scenes to pool for the general fit")
-    pooled = ProtocolBuffer.concatenate(bufs)
-    return fit_maxent(pooled, _irl_for(config), driver_id="general")
+    return irl_fit_general(list(driver_train_buffers), _irl_for(config), driver_id="general")
 
 
 def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
