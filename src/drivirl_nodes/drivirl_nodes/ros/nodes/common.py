@@ -2,6 +2,7 @@
 drivirl errors into one clear line instead of a traceback."""
 from __future__ import annotations
 
+import time
 import sys
 from typing import Callable
 
@@ -64,3 +65,14 @@ def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def warn_malformed(logger, throttle, count: int, topic: str, exc: Exception) -> int:
+    """A refused message: counted (the new count is returned), one warning per topic and field
+    and second (``throttle``: ``pipeline.online.WarningThrottle``), with how many it held back."""
+    count += 1
+    held = throttle.ready((topic, getattr(exc, "field", "")), time.monotonic())
+    if held is not None:
+        more = f"; {held} more like it held back" if held else ""
+        logger.warning(f"ignored malformed {topic} message ({count} refused so far{more}): {exc}")
+    return count

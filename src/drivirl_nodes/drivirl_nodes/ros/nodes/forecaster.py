@@ -66,12 +66,8 @@ class ForecasterNode(Node):
 
     def _malformed(self, topic: str, exc: Exception) -> None:
         """A refused message: counted, one warning per topic and field and second."""
-        self.malformed += 1
-        held = self.warn_throttle.ready((topic, getattr(exc, "field", "")), time.monotonic())
-        if held is not None:
-            more = f"; {held} more like it held back" if held else ""
-            self.get_logger().warning(f"ignored malformed {topic} message ({self.malformed} "
-                                      f"refused so far{more}): {exc}")
+        self.malformed = common.warn_malformed(self.get_logger(), self.warn_throttle,
+                                               self.malformed, topic, exc)
 
     def on_road(self, msg: RoadDescription) -> None:
         try:
