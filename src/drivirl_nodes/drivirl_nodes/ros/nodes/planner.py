@@ -430,10 +430,10 @@ class PlannerNode(Node):
 
     def _markers(self, c: Cycle, res, plan: dict) -> MarkerArray:
         sc = res.scene
-        return markers.plan_markers(c.ego, c.stamp, res.rollout.x, res.rollout.y,
-                                    res.probabilities, plan["x"], plan["y"], float(sc.ego_x[0]),
-                                    float(sc.ego_y[0]), float(sc.ego_length),
-                                    float(sc.ego_width))
+        return markers.plan_markers(c.ego, cv.stamp_from_seconds(c.t0_s), res.rollout.x,
+                                    res.rollout.y, res.probabilities, plan["x"], plan["y"],
+                                    float(sc.ego_x[0]), float(sc.ego_y[0]),
+                                    float(sc.ego_length), float(sc.ego_width))
 
     def close(self) -> None:
         for st in self.egos.values():
