@@ -13,10 +13,10 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
 from drivirl_nodes.core.errors import DataError  # noqa: E402
-from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import training  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source, select  # noqa: E402
+from tests.ros.helpers import write_messages  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,7 +28,7 @@ def _bag(path: Path, i80_path: Path, custom: dict | None) -> Path:
     for i, s in enumerate(cv.snapshots_from_tracks(tracks)):
         items.append(("/traffic", "drivirl_msgs/msg/TrafficSnapshot", 2 + i,
                       cv.snapshot_to_msg(s)))
-    return bagio.write_messages(path, items, custom_data=custom)
+    return write_messages(path, items, custom_data=custom)
 
 
 def test_train_and_report_refuse_closed_loop_bags(tmp_path, i80_path):
