@@ -11,7 +11,7 @@ from setuptools import find_packages, setup
 PACKAGE = "drivirl_nodes"
 # One entry per node: ``<executable> = drivirl_nodes.ros.nodes.<module>:main``. Adding a node is
 # adding its module name here.
-NODES = ("replay", "recorder", "forecaster", "planner", "trainer")
+NODES = ("replay", "recorder", "forecaster", "planner", "trainer", "foxglove_bridge")
 
 HERE = Path(__file__).resolve().parent
 # ``config`` here is a symlink to the checkout's config/ (node parameters, roads): setuptools and
