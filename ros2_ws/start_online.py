@@ -71,8 +71,8 @@ def check_source(a, source: str):
     with 0 plans). Returns the loaded source (reused by --fit-weights)."""
     import numpy as np
 
-    from drivirl_nodes.pipeline import sources
     from drivirl_nodes.core.errors import DrivirlError
+    from drivirl_nodes.pipeline import sources
     try:
         src = sources.load_source(source or None)
         window = sources.select(src.tracks, start_offset_s=a.start, duration_s=a.duration)
@@ -105,8 +105,8 @@ def resolve_or_fit(a, source: str, src=None) -> str:
         sys.exit(f"[drivirl] no weights for ego(s) {missing} in {a.weights_dir} (neither <id>.yaml "
                  f"nor general.yaml): {HOW_TO_GET_WEIGHTS}")
     import shutil
-    from drivirl_nodes.pipeline import online
-    from drivirl_nodes.pipeline import sources
+
+    from drivirl_nodes.pipeline import online, sources
     out = CACHE / datetime.now().strftime("%Y%m%d_%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     for ego in a.ego:                      # keep the found ones, fit the missing ones
@@ -146,7 +146,7 @@ class Status:
     def _spin(self) -> None:
         try:
             self.ex.spin()
-        except Exception:  # noqa: BLE001 - shutdown
+        except Exception:
             pass
 
     def on_diag(self, msg) -> None:

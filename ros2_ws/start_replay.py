@@ -53,7 +53,7 @@ def _empty_bag(path: Path) -> bool:
         n = sum(c.msgcount for c in reader.connections)
         reader.close()
         return n == 0
-    except Exception:  # noqa: BLE001 - unreadable = nothing worth keeping
+    except Exception:
         return True
 
 

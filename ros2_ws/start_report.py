@@ -16,9 +16,9 @@ import argparse
 import sys
 from datetime import datetime
 
-from drivirl_nodes.ros import launch
-from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.ros import launch
 
 
 def parse(argv: list[str]) -> argparse.Namespace:

@@ -24,9 +24,9 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from drivirl_nodes.ros import launch
-from drivirl_nodes.pipeline import training
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.pipeline import training
+from drivirl_nodes.ros import launch
 
 
 def parse(argv: list[str]) -> argparse.Namespace:

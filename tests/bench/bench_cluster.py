@@ -20,8 +20,8 @@ from __future__ import annotations
 import argparse
 import os
 import pickle
-import subprocess
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,11 +31,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tiled_ngsim import build_tiled_file  # noqa: E402
+from tiled_ngsim import build_tiled_file
 
-from drivirl_nodes.pipeline import cluster, protocol, training  # noqa: E402
-from drivirl_nodes.core.road import load_road  # noqa: E402
-from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.pipeline import cluster, protocol, training
+from drivirl_nodes.pipeline.sources import load_source
 
 
 def weights_of(result) -> dict:

@@ -17,16 +17,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 
-
-import rclpy  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-
-from drivirl_nodes.ros import launch  # noqa: E402
-from drivirl_nodes.pipeline import online  # noqa: E402
-from drivirl_nodes.pipeline import datasets, sources  # noqa: E402
-from drivirl_nodes.core.reward import save_weights  # noqa: E402
-from drivirl_nodes.ros.nodes import common  # noqa: E402
+from drivirl_nodes.core.reward import save_weights
+from drivirl_nodes.pipeline import (
+    datasets,
+    online,
+    sources,
+)
+from drivirl_nodes.ros import launch
+from drivirl_nodes.ros.nodes import common
 
 
 def run_once(src_path: str, ego: int, weights_dir: str, rate: float, duration_s: float,
@@ -77,7 +78,7 @@ def main() -> None:
     def spin() -> None:
         try:
             ex.spin()
-        except Exception:  # noqa: BLE001 - shutdown
+        except Exception:
             pass
     th = threading.Thread(target=spin, daemon=True)
     th.start()

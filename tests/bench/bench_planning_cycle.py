@@ -35,14 +35,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from drivirl_nodes.core.environment import (EnvironmentConfig, constant_velocity_scene,  # noqa: E402
-                                            rollout)
-from drivirl_nodes.core.features import (FEATURE_NAMES, compute_features,  # noqa: E402
-                                         final_displacement_error)
+from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout  # noqa: E402
+from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_displacement_error  # noqa: E402
 from drivirl_nodes.core.road import road_from_dict  # noqa: E402
-from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates,  # noqa: E402
-                                        human_candidate, sample_candidates)
-
+from drivirl_nodes.core.sampler import (  # noqa: E402
+    SamplingConfig,
+    concat_candidates,
+    human_candidate,
+    sample_candidates,
+)
 from tests.reference.environment_ref import rollout_loop  # noqa: E402
 
 W = 3.6576
@@ -123,15 +124,15 @@ def synthetic(seed: int = 1):
 
 def load_i80():
     """(tracks, road) of the I-80 file, or None when $DRIVIRL_DATA does not hold it."""
-    from drivirl_nodes.pipeline import datasets
     from drivirl_nodes.core import tracks
     from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.pipeline import datasets
     root = datasets.data_dir()
     if root is None:
         return None
     try:
         path = datasets.i80_file(root)
-    except Exception as exc:  # noqa: BLE001 - report and go on with the synthetic scene
+    except Exception as exc:
         print(f"(I-80 data unavailable: {type(exc).__name__}: {exc})")
         return None
     return tracks.load_tracks(path), load_road("i-80")

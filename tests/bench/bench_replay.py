@@ -15,10 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-
 from drivirl_nodes.io import bagio
-from drivirl_nodes.ros import launch
 from drivirl_nodes.pipeline import datasets, sources
+from drivirl_nodes.ros import launch
 
 
 def run_once(source: str, rate: float, duration: float, tmp: Path, name: str) -> dict:

@@ -19,10 +19,12 @@ import time
 
 import numpy as np
 
-
-from drivirl_nodes.pipeline import training  # noqa: E402
-from drivirl_nodes.pipeline import datasets, protocol  # noqa: E402
-from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
+from drivirl_nodes.pipeline import (
+    datasets,
+    protocol,
+    training,
+)
+from drivirl_nodes.pipeline.sources import load_source
 
 
 def weights_of(result) -> dict:

@@ -24,8 +24,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 
-from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
+from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 
 
 def main(argv=None) -> int:

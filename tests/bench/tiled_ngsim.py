@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import yaml
+
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS
 from drivirl_nodes.core.tracks import PASS_ID_OFFSET
 from drivirl_nodes.paths import CACHE_DIR, CONFIG_DIR

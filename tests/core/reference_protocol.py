@@ -9,9 +9,15 @@ from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
-from drivirl_nodes.pipeline.protocol import (ProtocolConfig, _fit, build_buffer, driver_key,
-                                             driver_split,
-                                             evaluate, valid_demos)
+from drivirl_nodes.pipeline.protocol import (
+    ProtocolConfig,
+    _fit,
+    build_buffer,
+    driver_key,
+    driver_split,
+    evaluate,
+    valid_demos,
+)
 
 
 @dataclass

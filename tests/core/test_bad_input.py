@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.core.textfiles import write_text
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.ngsim import EXPORT_COLUMNS, STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.scenes import extract_scenes, scene_at
 from drivirl_nodes.core.tracks import clean_tracks, load_tracks, tracks_from_arrays
+from tests.core.textfiles import write_text
 
 N = 60
 

@@ -1,16 +1,20 @@
 """Baselines: constant velocity (exact) and IDM+MOBIL with MOBIL really active; real I-80 scenes."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from dataclasses import replace
-
-from drivirl_nodes.core.baselines import (baseline_ade, baseline_fde, baseline_outcome,
-                                          constant_velocity_prediction, human_outcome,
-                                          idm_mobil_prediction)
+from drivirl_nodes.core.baselines import (
+    baseline_ade,
+    baseline_fde,
+    baseline_outcome,
+    constant_velocity_prediction,
+    human_outcome,
+    idm_mobil_prediction,
+)
 from drivirl_nodes.core.road import Lane, Road, load_road
 from drivirl_nodes.core.types import Scene
 

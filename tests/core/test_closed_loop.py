@@ -7,10 +7,19 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core import closed_loop_metrics as clm
-from drivirl_nodes.core.closed_loop import (ClosedLoopConfig, PlanningView, Reference,
-                                            WorldStart, simulate, trace_of)
-from drivirl_nodes.core.closed_loop_drivers import (ConstantVelocityDriver, IdmMobilDriver,
-                                                    RewardDriver)
+from drivirl_nodes.core.closed_loop import (
+    ClosedLoopConfig,
+    PlanningView,
+    Reference,
+    WorldStart,
+    simulate,
+    trace_of,
+)
+from drivirl_nodes.core.closed_loop_drivers import (
+    ConstantVelocityDriver,
+    IdmMobilDriver,
+    RewardDriver,
+)
 from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import RewardWeights
@@ -134,7 +143,7 @@ def test_neighbour_behind_brakes_only_after_the_ego_cuts_in():
     band = W / 2 + EnvironmentConfig().lane_margin_m
     k_cut = int(np.argmax(np.abs(run.y_m + W) <= band))   # ego centre enters its lane band
     k_ovr = int(np.argmax(ovr))
-    assert run.collision_step < 0 and 20 < k_cut
+    assert run.collision_step < 0 and k_cut > 20
     assert k_cut <= k_ovr <= k_cut + 1                    # reacts to the cut-in, not before
     assert ovr[k_ovr:].all()                              # latched across every period
     np.testing.assert_allclose(v[:k_ovr + 1], 15.0, atol=1e-9)   # its log until then

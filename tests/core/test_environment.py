@@ -4,11 +4,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.environment import (EnvironmentConfig, NeighbourMode,
-                                            constant_velocity_scene,
-                                            rollout)
-from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates, human_candidate,
-                                        sample_candidates)
+from drivirl_nodes.core.environment import (
+    EnvironmentConfig,
+    NeighbourMode,
+    constant_velocity_scene,
+    rollout,
+)
+from drivirl_nodes.core.sampler import (
+    SamplingConfig,
+    concat_candidates,
+    human_candidate,
+    sample_candidates,
+)
 from tests.core.straight_roads import W, five_lanes, pick
 from tests.reference.environment_ref import rollout_loop
 

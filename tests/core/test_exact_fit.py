@@ -6,12 +6,19 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
-from drivirl_nodes.core.irl import (FeatureBuffer, IRLConfig, Optimizer, Prior, _problem,
-                                    fit_maxent)
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, Prior, _problem, fit_maxent
 from drivirl_nodes.core.reward import feature_scales_from, normalize, probabilities
 
-from .test_reward_irl import (COL, FREE, NAMES, RAW_SCALE, THETA_TRUE, buffer_with_human,
-                              cosine, synthetic_scenes)
+from .test_reward_irl import (
+    COL,
+    FREE,
+    NAMES,
+    RAW_SCALE,
+    THETA_TRUE,
+    buffer_with_human,
+    cosine,
+    synthetic_scenes,
+)
 
 EXACT = IRLConfig(optimizer=Optimizer.LBFGS)
 

@@ -7,14 +7,18 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
-from drivirl_nodes.core.features import (COLLISION, FEATURE_NAMES, FEATURES, INTERACTION,
-                                         average_displacement_error, compute_features,
-                                         final_displacement_error, step_features)
-from tests.core.straight_roads import W, five_lanes, pick
+from drivirl_nodes.core.features import (
+    COLLISION,
+    FEATURE_NAMES,
+    FEATURES,
+    INTERACTION,
+    average_displacement_error,
+    compute_features,
+    final_displacement_error,
+    step_features,
+)
 from drivirl_nodes.core.sampler import human_candidate, sample_candidates
-
-
-
+from tests.core.straight_roads import W, five_lanes, pick
 
 
 def test_registry_order():

@@ -2,12 +2,15 @@
 and the Scene with forecast neighbours."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.forecasting import (FixedTraffic, forecast_constant_velocity,
-                                            forecast_idm_mobil, scene_with_forecast)
+from drivirl_nodes.core.forecasting import (
+    FixedTraffic,
+    forecast_constant_velocity,
+    forecast_idm_mobil,
+    scene_with_forecast,
+)
 from drivirl_nodes.core.idm import BASELINE_IDM, MOBILParams
 from drivirl_nodes.core.road import Lane, Road
 from drivirl_nodes.core.types import Scene

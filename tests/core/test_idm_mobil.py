@@ -4,9 +4,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.idm import (BASELINE_IDM, ENV_IDM, IDMParams, MOBILParams,
-                                    idm_acceleration, idm_desired_gap, mobil_decide,
-                                    mobil_incentive, neighbours_in_lanes)
+from drivirl_nodes.core.idm import (
+    BASELINE_IDM,
+    ENV_IDM,
+    IDMParams,
+    MOBILParams,
+    idm_acceleration,
+    idm_desired_gap,
+    mobil_decide,
+    mobil_incentive,
+    neighbours_in_lanes,
+)
 
 W = 3.6576  # lane width [m]
 

@@ -16,8 +16,12 @@ import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.features import compute_features
-from drivirl_nodes.core.sampler import SamplingConfig, concat_candidates, human_candidate, \
-    sample_candidates
+from drivirl_nodes.core.sampler import (
+    SamplingConfig,
+    concat_candidates,
+    human_candidate,
+    sample_candidates,
+)
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.pipeline import sources
 from tests.reference import features_ref

@@ -10,8 +10,8 @@ import yaml
 
 pytest.importorskip("foxglove", reason="foxglove-sdk is in the venv (`drivirl.py test`)")
 
-from drivirl_nodes.paths import CONFIG_DIR  # noqa: E402
-from drivirl_nodes.ros import foxglove_layout  # noqa: E402
+from drivirl_nodes.paths import CONFIG_DIR
+from drivirl_nodes.ros import foxglove_layout
 
 CONTAINERS = {"split": "items", "tabs": "tabs", "stack": "items"}
 

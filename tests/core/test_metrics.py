@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from drivirl_nodes.core.metrics import (demo_log_likelihood, human_likeness, mean_std_ci,
-                                        paired_t_test, top1_ade, top1_fde)
+from drivirl_nodes.core.metrics import (
+    demo_log_likelihood,
+    human_likeness,
+    mean_std_ci,
+    paired_t_test,
+    top1_ade,
+    top1_fde,
+)
 
 
 def test_human_likeness_is_min_fde_over_top_k() -> None:

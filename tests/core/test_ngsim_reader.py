@@ -8,9 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from drivirl_nodes.core.ngsim import (
+    EXPORT_COLUMNS,
+    STANDARD_COLUMNS,
+    detect_format,
+    normalize_location,
+    read_ngsim,
+)
 from tests.core.textfiles import write_text
-from drivirl_nodes.core.ngsim import (EXPORT_COLUMNS, STANDARD_COLUMNS, detect_format,
-                                      normalize_location, read_ngsim)
 
 N_ROWS = 400  # real rows used for the synthetic-format files
 

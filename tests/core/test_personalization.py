@@ -57,10 +57,10 @@ def test_shrinkage_fades_with_the_number_of_scenes(population) -> None:
 def test_cv_strength_large_for_population_drivers_small_for_distinct_ones(population) -> None:
     cfg = PZ.ShrinkageConfig(max_folds=3)
     alike = _drivers(6, 4, THETA_TRUE, 100)       # few scenes, the population's reward
-    choice = PZ.choose_strength(alike, {k: population for k in alike}, EXACT, cfg)
+    choice = PZ.choose_strength(alike, dict.fromkeys(alike, population), EXACT, cfg)
     assert choice.strength >= 1.0, choice
     distinct = _drivers(4, 60, THETA_OTHER, 200)  # many scenes, a different reward
-    choice2 = PZ.choose_strength(distinct, {k: population for k in distinct}, EXACT, cfg)
+    choice2 = PZ.choose_strength(distinct, dict.fromkeys(distinct, population), EXACT, cfg)
     assert choice2.strength <= 0.3, choice2
     assert choice2.n_drivers == 4 and choice2.n_folds == 12
     assert len(choice2.cv_human_likeness_m) == len(cfg.strengths)

@@ -8,9 +8,6 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from tests.core.reference_protocol import fit_driver
-from drivirl_nodes.pipeline import protocol as P
-from drivirl_nodes.pipeline import protocol_cli
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.features import FEATURE_NAMES
@@ -19,6 +16,9 @@ from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
 from drivirl_nodes.core.reward import probabilities
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.tracks import load_tracks
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_cli
+from tests.core.reference_protocol import fit_driver
 
 INTER = FEATURE_NAMES.index("interaction")
 COLL = FEATURE_NAMES.index("collision")

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from tests.md_tables import parse_md_table
-from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.core.reward import load_weights
+from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.pipeline.sources import load_source
+from tests.md_tables import parse_md_table
 
 
 @pytest.fixture(scope="module")

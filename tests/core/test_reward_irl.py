@@ -8,12 +8,26 @@ import pytest
 import yaml
 
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, evaluate_weights, fit_general, \
-    fit_maxent, fit_personalized
+from drivirl_nodes.core.irl import (
+    FeatureBuffer,
+    IRLConfig,
+    evaluate_weights,
+    fit_general,
+    fit_maxent,
+    fit_personalized,
+)
 from drivirl_nodes.core.metrics import human_likeness
-from drivirl_nodes.core.reward import (DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from,
-                                       load_weights, normalize, probabilities, resolve_weights,
-                                       rewards, save_weights)
+from drivirl_nodes.core.reward import (
+    DEFAULT_FEATURE_NAMES,
+    RewardWeights,
+    feature_scales_from,
+    load_weights,
+    normalize,
+    probabilities,
+    resolve_weights,
+    rewards,
+    save_weights,
+)
 
 NAMES = DEFAULT_FEATURE_NAMES
 K = len(NAMES)

@@ -5,12 +5,16 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.environment import constant_velocity_scene
+from drivirl_nodes.core.sampler import (
+    SamplingConfig,
+    concat_candidates,
+    human_candidate,
+    poly_eval,
+    quartic_longitudinal,
+    quintic_lateral,
+    sample_candidates,
+)
 from tests.core.straight_roads import W, five_lanes
-from drivirl_nodes.core.sampler import (SamplingConfig, concat_candidates,
-                                        human_candidate, poly_eval, quartic_longitudinal,
-                                        quintic_lateral, sample_candidates)
-
-
 
 
 def test_quartic_boundary_conditions():

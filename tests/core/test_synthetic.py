@@ -65,7 +65,7 @@ def test_reads_back_as_ngsim(traffic, written):
     assert ts.synthetic and ts.vehicle_ids().size >= 0.95 * df.Vehicle_ID.nunique()
     road = load_road("us-101")
     assert road.on_road(ts.x, ts.y).mean() > 0.999
-    assert 0.0 <= ts.vx.min() and ts.vx.max() < 35.0
+    assert ts.vx.min() >= 0.0 and ts.vx.max() < 35.0
     assert np.quantile(np.abs(ts.vy), 0.999) < 2.5
     assert load_tracks(written, location="us-101").vehicle_ids().size == ts.vehicle_ids().size
 

@@ -10,8 +10,15 @@ from scipy.signal import savgol_filter
 
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
-from drivirl_nodes.core.tracks import (FT_TO_M, HEADING_MAX_RAD, PASS_ID_OFFSET, _savgol_runs,
-                                       clean_tracks, load_tracks, tracks_from_arrays)
+from drivirl_nodes.core.tracks import (
+    FT_TO_M,
+    HEADING_MAX_RAD,
+    PASS_ID_OFFSET,
+    _savgol_runs,
+    clean_tracks,
+    load_tracks,
+    tracks_from_arrays,
+)
 from drivirl_nodes.core.types import TrackSet
 
 

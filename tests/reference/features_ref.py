@@ -12,8 +12,8 @@ interaction.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -34,7 +34,7 @@ class Feature:
     """A named per-step feature: fn(ctx) -> (M, S+1) values, summed over executed steps 1..stop."""
 
     name: str
-    fn: Callable[["_Ctx"], np.ndarray]
+    fn: Callable[[_Ctx], np.ndarray]
     description: str = ""
 
 

@@ -3,10 +3,10 @@ import sys
 import time
 
 import rclpy
-from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from samples import TYPES, sample  # noqa: E402
+from samples import TYPES, sample
 
 rclpy.init()
 node = rclpy.create_node("probe_publisher")

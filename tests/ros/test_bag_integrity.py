@@ -23,7 +23,6 @@ from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import sources, training
-
 from tests.ros.helpers import replay_and_record, wait_for, write_messages
 
 ROOT = Path(__file__).resolve().parents[2]

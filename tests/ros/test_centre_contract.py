@@ -8,10 +8,10 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.core.ngsim import read_ngsim  # noqa: E402
-from drivirl_nodes.core.tracks import FT_TO_M  # noqa: E402
-from drivirl_nodes.io import bagio  # noqa: E402
-from tests.ros.helpers import replay_and_record  # noqa: E402
+from drivirl_nodes.core.ngsim import read_ngsim
+from drivirl_nodes.core.tracks import FT_TO_M
+from drivirl_nodes.io import bagio
+from tests.ros.helpers import replay_and_record
 
 
 def _front_minus_centre(bag, raw) -> tuple[np.ndarray, np.ndarray]:

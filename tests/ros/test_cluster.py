@@ -23,10 +23,10 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-import drivirl_nodes  # noqa: E402
-from drivirl_nodes.core.reward import load_weights  # noqa: E402
-from drivirl_nodes.pipeline import cluster, training  # noqa: E402
-from tests.ros.helpers import replay_and_record, wait_for  # noqa: E402
+import drivirl_nodes
+from drivirl_nodes.core.reward import load_weights
+from drivirl_nodes.pipeline import cluster, training
+from tests.ros.helpers import replay_and_record, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 PKG = Path(drivirl_nodes.__file__).resolve().parent

@@ -106,7 +106,7 @@ async def collect(ws, rx: Received, topics: list[str], done, idle_s: float = 3.0
     while True:
         try:
             msg = await asyncio.wait_for(ws.recv(), 0.5)
-        except (asyncio.TimeoutError, websockets.ConnectionClosed):
+        except (TimeoutError, websockets.ConnectionClosed):
             if done():
                 t_idle = t_idle or time.monotonic()
                 if time.monotonic() - t_idle > idle_s:
@@ -150,7 +150,7 @@ async def _drain(ws) -> int:
         while True:
             msg = await asyncio.wait_for(ws.recv(), 2.0)
             n += isinstance(msg, bytes) and msg[0] == MESSAGE_DATA
-    except asyncio.TimeoutError:
+    except TimeoutError:
         return n
     except websockets.ConnectionClosed as exc:   # the server may drop a hopeless client
         print(f"stalled client closed by the server: {exc}")

@@ -13,9 +13,9 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.io import bagio  # noqa: E402
-from drivirl_nodes.ros import launch  # noqa: E402
-from tests.ros.helpers import wait_for  # noqa: E402
+from drivirl_nodes.io import bagio
+from drivirl_nodes.ros import launch
+from tests.ros.helpers import wait_for
 
 WS = Path(__file__).resolve().parents[2] / "ros2_ws"
 

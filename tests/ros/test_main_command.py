@@ -12,7 +12,7 @@ import yaml
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.io import bagio
 
 SCRIPT = Path(__file__).resolve().parents[2] / "ros2_ws" / "start_replay.py"
 

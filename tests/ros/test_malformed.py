@@ -13,10 +13,16 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from drivirl_msgs.msg import (  # noqa: E402
+    CandidateSet,
+    RewardWeights,
+    RoadDescription,
+    TrafficForecast,
+    TrafficSnapshot,
+    Trajectory,
+)
 from rclpy.node import Node  # noqa: E402
 
-from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription,  # noqa: E402
-                              TrafficForecast, TrafficSnapshot, Trajectory)
 from drivirl_nodes.core.reward import save_weights  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import online, sources  # noqa: E402

@@ -16,7 +16,6 @@ import pytest
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
 from drivirl_nodes.io import bagio
-
 from tests.ros.helpers import replay_and_record
 
 BUSY = "import time\nt = time.monotonic() + 150\nwhile time.monotonic() < t:\n    pass\n"

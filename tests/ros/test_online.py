@@ -22,18 +22,26 @@ import pytest
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from drivirl_msgs.msg import (  # noqa: E402
+    CandidateSet,
+    RewardWeights,
+    TrafficForecast,
+    TrafficSnapshot,
+    Trajectory,
+)
 from rclpy.node import Node  # noqa: E402
 
-from drivirl_msgs.msg import CandidateSet, RewardWeights, TrafficForecast, TrafficSnapshot, Trajectory  # noqa: E402
-from drivirl_nodes.io import conversions as cv  # noqa: E402
-from drivirl_nodes.ros import launch  # noqa: E402
-from drivirl_nodes.pipeline import online  # noqa: E402
 from drivirl_nodes.core import metrics, scenes  # noqa: E402
-from drivirl_nodes.pipeline import sources  # noqa: E402
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout  # noqa: E402
 from drivirl_nodes.core.features import compute_features, final_displacement_error  # noqa: E402
 from drivirl_nodes.core.reward import probabilities, rewards, save_weights  # noqa: E402
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates  # noqa: E402
+from drivirl_nodes.io import conversions as cv  # noqa: E402
+from drivirl_nodes.pipeline import (
+    online,
+    sources,
+)
+from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.ros.nodes import common  # noqa: E402
 from tests.ros.helpers import wait_for  # noqa: E402
 

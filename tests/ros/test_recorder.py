@@ -10,8 +10,8 @@ import yaml
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.io import bagio  # noqa: E402
-from drivirl_nodes.ros import launch  # noqa: E402
+from drivirl_nodes.io import bagio
+from drivirl_nodes.ros import launch
 
 
 def _start_pair(tmp_path, source, rate, name):

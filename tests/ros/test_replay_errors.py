@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.ros import launch  # noqa: E402
+from drivirl_nodes.ros import launch
 
 
 def _replay(params: dict) -> subprocess.CompletedProcess:

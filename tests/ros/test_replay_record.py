@@ -6,9 +6,9 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.io import bagio  # noqa: E402
-from drivirl_nodes.pipeline import sources  # noqa: E402
-from tests.ros.helpers import replay_and_record  # noqa: E402
+from drivirl_nodes.io import bagio
+from drivirl_nodes.pipeline import sources
+from tests.ros.helpers import replay_and_record
 
 
 def _mcap_positions(bag):

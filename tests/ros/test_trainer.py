@@ -21,13 +21,16 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from tests.md_tables import parse_md_table
-from drivirl_nodes.ros import launch  # noqa: E402
-from drivirl_nodes.pipeline import report, training  # noqa: E402
-from drivirl_nodes.pipeline import protocol  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
+from drivirl_nodes.pipeline import (  # noqa: E402
+    protocol,
+    report,
+    training,
+)
 from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
+from tests.md_tables import parse_md_table
 from tests.ros.helpers import replay_and_record, write_messages  # noqa: E402
 
 DRIVERS = [1, 2, 4]          # I-80 vehicles with enough scenes in both modes
@@ -207,8 +210,8 @@ def _unknown_type_bag(path: Path) -> Path:
 
 
 def test_bad_bags_one_line_errors_and_truncated_trains(tmp_path, i80_path, i80_bag):
-    from drivirl_nodes.io import conversions as cv
     from drivirl_nodes.core.road import load_road
+    from drivirl_nodes.io import conversions as cv
     trunc = _truncated_bag(tmp_path, str(i80_path))
     bd = training.load_bag(trunc)
     full = training.load_bag(i80_bag)

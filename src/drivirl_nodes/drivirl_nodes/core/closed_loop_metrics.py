@@ -9,8 +9,8 @@ collision/off-road/progress metrics), and add the neighbours' braking caused by 
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from scipy.stats import wasserstein_distance

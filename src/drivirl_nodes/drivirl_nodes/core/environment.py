@@ -120,7 +120,7 @@ class EnvironmentConfig:
             raise ValueError("dt_s, wheelbase_factor and box_scale must be > 0")
 
     @classmethod
-    def paper(cls, **kw) -> "EnvironmentConfig":
+    def paper(cls, **kw) -> EnvironmentConfig:
         """Closest to the published numbers (they came from the reference code): 49 steps
         (4.9 s, P10), heading 0 at the start (P9), IDM tau 0.5 s as in the code (the paper's
         text says 1 s, P13) and v0 = speed at override."""

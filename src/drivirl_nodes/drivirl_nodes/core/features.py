@@ -19,11 +19,10 @@ import numpy as np
 
 from . import kernels
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
+from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
 from .road import Lane, Road
 from .sampler import concat_candidates, human_candidate, sample_candidates
 from .types import Scene
-
-from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
 
 RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (P15)
 

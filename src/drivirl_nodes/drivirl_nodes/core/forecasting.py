@@ -16,8 +16,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams, idm_acceleration, \
-    mobil_decide, neighbours_in_lanes
+from .idm import (
+    BASELINE_IDM,
+    PAPER_MOBIL,
+    IDMParams,
+    MOBILParams,
+    idm_acceleration,
+    mobil_decide,
+    neighbours_in_lanes,
+)
 from .road import Road
 from .types import DT_S, HORIZON_STEPS, Scene
 

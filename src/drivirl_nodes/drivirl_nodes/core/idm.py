@@ -138,6 +138,7 @@ def load_mobil(setting: str = "paper", path: str | None = None) -> MOBILParams:
     import yaml
 
     from drivirl_nodes.paths import CONFIG_DIR
+
     from .errors import ConfigError
 
     src = str(path or CONFIG_DIR / "mobil.yaml")

@@ -13,10 +13,10 @@ and entries: one epoch is a few (S, M, K) array operations.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 from scipy.special import logsumexp
@@ -104,7 +104,7 @@ class FeatureBuffer:
     @classmethod
     def stack(cls, features: Sequence[np.ndarray], human_index: Sequence[int],
               fde: Sequence[np.ndarray], feature_names: Sequence[str] = DEFAULT_FEATURE_NAMES,
-              scene_ids: Sequence[str] | None = None) -> "FeatureBuffer":
+              scene_ids: Sequence[str] | None = None) -> FeatureBuffer:
         """Pad per-scene (M_s, K) features and (M_s,) FDE arrays to one buffer."""
         S = len(features)
         K = len(feature_names)
@@ -122,7 +122,7 @@ class FeatureBuffer:
         return cls(F, mask, np.asarray(human_index, int).reshape(S), D, tuple(feature_names), ids)
 
     @classmethod
-    def concatenate(cls, buffers: Sequence["FeatureBuffer"]) -> "FeatureBuffer":
+    def concatenate(cls, buffers: Sequence[FeatureBuffer]) -> FeatureBuffer:
         """Pool buffers (same feature names) into one, re-padding to the largest M."""
         names = buffers[0].feature_names
         if any(b.feature_names != names for b in buffers):
@@ -136,14 +136,14 @@ class FeatureBuffer:
                    np.concatenate([pad(b.fde, np.nan) for b in buffers]),
                    names, tuple(i for b in buffers for i in b.scene_ids))
 
-    def select(self, scenes: np.ndarray) -> "FeatureBuffer":
+    def select(self, scenes: np.ndarray) -> FeatureBuffer:
         """Subset of scenes (index array or boolean mask)."""
         idx = np.arange(self.n_scenes)[scenes]
         return FeatureBuffer(self.features[idx], self.mask[idx], self.human_index[idx],
                              self.fde[idx], self.feature_names,
                              tuple(self.scene_ids[i] for i in idx) if self.scene_ids else ())
 
-    def select_features(self, names: Sequence[str]) -> "FeatureBuffer":
+    def select_features(self, names: Sequence[str]) -> FeatureBuffer:
         """Keep only the named features (ablations, e.g. without 'interaction')."""
         cols = [self.feature_names.index(n) for n in names]
         # C order: a pickled copy (Dask) has the same layout, hence bit-identical sums
@@ -161,7 +161,7 @@ class FeatureBuffer:
         return p
 
     @classmethod
-    def load(cls, path: str | Path) -> "FeatureBuffer":
+    def load(cls, path: str | Path) -> FeatureBuffer:
         with np.load(path, allow_pickle=False) as z:
             return cls(z["features"], z["mask"], z["human_index"], z["fde"],
                        tuple(str(s) for s in z["feature_names"]),

@@ -93,7 +93,7 @@ def _open_text(path: Path):
     compressed = magic == b"\x1f\x8b"
     if compressed:
         return gzip.open(path, "rt", encoding="utf-8", errors="replace", newline=""), True
-    return open(path, "r", encoding="utf-8", errors="replace", newline=""), False
+    return open(path, encoding="utf-8", errors="replace", newline=""), False
 
 
 def _is_number(tok: str) -> bool:
@@ -203,7 +203,7 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
         kw.update(sep=r"\s+")
     str_cols = [c for c in ("Location", "Direction", "Movement", "O_Zone", "D_Zone",
                             "Int_ID", "Section_ID") if c in names]
-    kw["dtype"] = {c: str for c in str_cols}
+    kw["dtype"] = dict.fromkeys(str_cols, str)
     if fmt.header:
         # the header is the first non-blank line; skip it and any blank lines before it
         kw["skiprows"] = _header_line(path)

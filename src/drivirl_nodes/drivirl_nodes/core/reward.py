@@ -13,9 +13,9 @@ softmax. Weights files (``config/weights/<driver>.yaml``)::
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import yaml

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drivirl_nodes.paths import ROADS_DIR
+
 from .errors import ConfigError
 
-from drivirl_nodes.paths import ROADS_DIR  # noqa: E402
 DRIVABLE_KINDS = ("main", "hov", "auxiliary")
 LANE_KINDS = ("main", "hov", "auxiliary", "on_ramp", "off_ramp")
 

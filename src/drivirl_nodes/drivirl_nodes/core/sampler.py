@@ -57,12 +57,12 @@ class SamplingConfig:
         return int(round(self.horizon_s / self.dt_s))
 
     @classmethod
-    def clean(cls, **kw) -> "SamplingConfig":
+    def clean(cls, **kw) -> SamplingConfig:
         """Our planner default: 11 speeds, only available lanes, no noise (up to 33 candidates)."""
         return cls(**kw)
 
     @classmethod
-    def paper_code(cls, **kw) -> "SamplingConfig":
+    def paper_code(cls, **kw) -> SamplingConfig:
         """The reference code: 10 speeds, always 3 lateral targets, N(0, 0.2 m) noise (30)."""
         base = dict(paper_code_speeds=True, all_lateral=True, lateral_noise_std_m=0.2)
         base.update(kw)
@@ -98,7 +98,7 @@ class Candidates:
     def steps(self) -> int:
         return int(self.t.shape[0]) - 1
 
-    def subset(self, idx: np.ndarray) -> "Candidates":
+    def subset(self, idx: np.ndarray) -> Candidates:
         """The candidates at ``idx`` (index array or bool mask)."""
         kw = {}
         for f in fields(self):

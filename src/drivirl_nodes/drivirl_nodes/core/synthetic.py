@@ -35,8 +35,14 @@ import numpy as np
 import pandas as pd
 
 from .forecasting import mobil_targets
-from .idm import PAPER_MOBIL, IDMParams, MOBILParams, idm_acceleration, mobil_decide, \
-    neighbours_in_lanes
+from .idm import (
+    PAPER_MOBIL,
+    IDMParams,
+    MOBILParams,
+    idm_acceleration,
+    mobil_decide,
+    neighbours_in_lanes,
+)
 from .road import Road, load_road
 from .tracks import reference_heading
 from .types import DT_S

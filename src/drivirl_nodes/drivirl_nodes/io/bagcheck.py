@@ -217,7 +217,7 @@ def _verify_file(name: str, _size: int, _mtime: int) -> int:
                 last_ok = f"chunk {n} ({span})"
         except DataError:
             raise
-        except Exception as exc:  # noqa: BLE001 - the mcap parser raises many types
+        except Exception as exc:
             raise DataError(f"damaged MCAP record after {last_ok} (chunk {n + 1}): "
                             f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
                             path=name) from None

@@ -18,8 +18,8 @@ import numpy as np
 
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import bagcheck
+from drivirl_nodes.paths import MSGS_DIR
 
-from drivirl_nodes.paths import MSGS_DIR  # noqa: E402
 TRAFFIC_TOPIC = "/traffic"
 SNAPSHOT_TYPE = "drivirl_msgs/msg/TrafficSnapshot"
 CHUNK_MAX_AGE_S = 1.0  # close (and flush) the open chunk at least this often
@@ -63,8 +63,14 @@ def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
 
 def qos_to_rosbags(profile):
     """rclpy QoSProfile -> rosbags Qos (for the bag's offered_qos_profiles)."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                    QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     def dur(d):
         ns = getattr(d, "nanoseconds", 0)
@@ -152,7 +158,7 @@ class BagWriter:
             self.closed = True
             self._writer.close()
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -172,8 +178,8 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     Returns the path of the readable bag.
     """
     from mcap.exceptions import McapError
-    from mcap.stream_reader import StreamReader
     from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
     from rosbags.rosbag2 import StoragePlugin, Writer
     path = Path(path)
     out = Path(out) if out else path.with_name(path.name + ".recovered")
@@ -234,7 +240,7 @@ def _continuity(channels: dict, messages, store) -> bagcheck.FrameContinuity:
         if cid in ids:
             try:
                 run.add(decode_cdr(data, SNAPSHOT_TYPE, store)[1].frame)
-            except Exception:  # noqa: BLE001 - another type on /traffic: counted by readers
+            except Exception:
                 break
     return run
 

@@ -10,9 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
-
-from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
-                              TrafficSnapshot, Trajectory)
+from drivirl_msgs.msg import (
+    CandidateSet,
+    RewardWeights,
+    RoadDescription,
+    TrafficForecast,
+    TrafficSnapshot,
+    Trajectory,
+)
 
 ROAD_FRAME = "road"
 

@@ -9,7 +9,7 @@ No rclpy at import (message classes only).
 """
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 from geometry_msgs.msg import Point

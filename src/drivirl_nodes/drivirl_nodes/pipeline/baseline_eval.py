@@ -6,13 +6,18 @@ each baseline and for the humans (the same rule, ``core.baselines.changes_lane``
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.core.baselines import (BASELINE_NAMES, baseline_outcome, human_changes_lane, human_outcome)
+from drivirl_nodes.core.baselines import (
+    BASELINE_NAMES,
+    baseline_outcome,
+    human_changes_lane,
+    human_outcome,
+)
 from drivirl_nodes.core.idm import MOBILParams
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.core.road import Road

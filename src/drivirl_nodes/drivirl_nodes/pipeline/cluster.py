@@ -29,9 +29,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from drivirl_nodes.core.errors import DrivirlError
 
@@ -251,7 +252,7 @@ class LocalProcesses:
 
     @classmethod
     def start(cls, n_workers: int = 2, port: int = 0, idle_timeout_s: float | None = None,
-              timeout_s: float = 60.0, quiet: bool = True) -> "LocalProcesses":
+              timeout_s: float = 60.0, quiet: bool = True) -> LocalProcesses:
         """Scheduler on 127.0.0.1:``port`` (0: a free one) plus ``n_workers`` workers; returns
         once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself."""
         workdir = Path(tempfile.mkdtemp(prefix="drivirl-cluster-"))
@@ -324,7 +325,7 @@ class LocalProcesses:
         import shutil
         shutil.rmtree(self.workdir, ignore_errors=True)
 
-    def __enter__(self) -> "LocalProcesses":
+    def __enter__(self) -> LocalProcesses:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -9,7 +9,7 @@ import os
 import tarfile
 from pathlib import Path
 
-from drivirl_nodes.paths import CACHE_DIR, PROJECT_ROOT  # noqa: E402,F401
+from drivirl_nodes.paths import CACHE_DIR, PROJECT_ROOT  # noqa: F401
 
 I80_FILE = "i80_0400-0415_smoothed_2hz_first60s.csv.gz"
 COMMONROAD_ARCHIVE = "commonroad_USA_US101_T-1_scenarios.tar.xz"

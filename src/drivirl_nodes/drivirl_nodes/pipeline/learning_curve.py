@@ -14,9 +14,9 @@ All three are evaluated on each driver's full test scenes and averaged over the 
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

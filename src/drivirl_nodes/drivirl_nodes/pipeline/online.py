@@ -23,8 +23,7 @@ import numpy as np
 from drivirl_nodes.core import metrics, scenes
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, \
-    final_displacement_error
+from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_displacement_error
 from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards
 from drivirl_nodes.core.road import Road

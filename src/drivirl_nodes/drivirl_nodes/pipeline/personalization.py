@@ -14,13 +14,19 @@ held-out scene has been seen by the prior either.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Mapping
 
 import numpy as np
 
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, Prior, evaluate_weights, \
-    fit_maxent
+from drivirl_nodes.core.irl import (
+    FeatureBuffer,
+    IRLConfig,
+    Optimizer,
+    Prior,
+    evaluate_weights,
+    fit_maxent,
+)
 from drivirl_nodes.core.reward import RewardWeights
 
 STRENGTH_GRID = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 1e4)
@@ -142,5 +148,5 @@ def cv_priors(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuff
         rest = [b for b, k in zip(pool, pool_keys) if k not in held and b.n_scenes > 0]
         if rest:                  # else these drivers have no unseen prior: left out of the CV
             g = fit_general(rest)
-            out.update({k: g for k in group})
+            out.update(dict.fromkeys(group, g))
     return out

@@ -39,37 +39,65 @@ the order of work, so ``run_protocol(map_fn=...)`` gives identical results for a
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
 from drivirl_nodes.core.irl import fit_general as irl_fit_general
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
 from drivirl_nodes.core.reward import RewardWeights, normalize, probabilities
 from drivirl_nodes.core.road import Road
-from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
+from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import Scene, TrackSet
+from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
+from drivirl_nodes.pipeline.personalization import (
+    StrengthChoice,
+    choose_strength,
+    cv_priors,
+    shrunk_fit,
+)
+from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
+    ProtocolBuffer,
+    _variant_names,
+    buffer_key,
+    build_buffer,
+    scene_entries,
+    valid_demos,
+    variant_environment,
+    variant_scene,
+)
+from drivirl_nodes.pipeline.protocol_config import (  # noqa: F401
+    BASELINES,
+    CACHE_VERSION,
+    REFERENCE_META,
+    ROLLOUT_KIND,
+    VARIANTS,
+    ErrorAt,
+    ProtocolConfig,
+    ProtocolMode,
+    _stable_int,
+    config_dict,
+    driver_key,
+    is_short_source,
+    scene_rng,
+)
 from drivirl_nodes.pipeline.results import DriverJobResult
-from drivirl_nodes.pipeline.personalization import StrengthChoice, \
-    choose_strength, cv_priors, shrunk_fit
-from drivirl_nodes.pipeline.protocol_buffers import (ProtocolBuffer, _variant_names,  # noqa: F401
-                                                     build_buffer, buffer_key, scene_entries,
-                                                     valid_demos, variant_environment,
-                                                     variant_scene)
-from drivirl_nodes.pipeline.protocol_config import (BASELINES, CACHE_VERSION,  # noqa: F401
-                                                    REFERENCE_META, ROLLOUT_KIND, VARIANTS,
-                                                    ErrorAt, ProtocolConfig, ProtocolMode,
-                                                    config_dict, driver_key, is_short_source,
-                                                    scene_rng, _stable_int)
-from drivirl_nodes.pipeline.tables import (PAPER_FIG7, PAPER_TABLE1, PAPER_TABLE2,  # noqa: F401
-                                          PAPER_TABLE3, _nanmean, format_tables, make_tables)
+from drivirl_nodes.pipeline.tables import (  # noqa: F401
+    PAPER_FIG7,
+    PAPER_TABLE1,
+    PAPER_TABLE2,
+    PAPER_TABLE3,
+    _nanmean,
+    format_tables,
+    make_tables,
+)
 
 
 # ---- split, fit, evaluate -------------------------------------------------------------------

@@ -5,9 +5,9 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -19,9 +19,14 @@ from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import concat_candidates, human_candidate, sample_candidates
 from drivirl_nodes.core.types import Scene
-
-from drivirl_nodes.pipeline.protocol_config import (CACHE_VERSION, ROLLOUT_KIND, VARIANTS,
-                                                    ProtocolConfig, _stable_int, scene_rng)
+from drivirl_nodes.pipeline.protocol_config import (
+    CACHE_VERSION,
+    ROLLOUT_KIND,
+    VARIANTS,
+    ProtocolConfig,
+    _stable_int,
+    scene_rng,
+)
 
 
 # ---- buffers ----------------------------------------------------------------------------------
@@ -31,20 +36,20 @@ class ProtocolBuffer(FeatureBuffer):
 
     ade: np.ndarray | None = None
 
-    def _with(self, base: FeatureBuffer, ade: np.ndarray | None) -> "ProtocolBuffer":
+    def _with(self, base: FeatureBuffer, ade: np.ndarray | None) -> ProtocolBuffer:
         return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
                               base.feature_names, base.scene_ids, ade)
 
-    def select(self, scenes: np.ndarray) -> "ProtocolBuffer":
+    def select(self, scenes: np.ndarray) -> ProtocolBuffer:
         idx = np.arange(self.n_scenes)[scenes]
         return self._with(FeatureBuffer.select(self, idx),
                           None if self.ade is None else self.ade[idx])
 
-    def select_features(self, names: Sequence[str]) -> "ProtocolBuffer":
+    def select_features(self, names: Sequence[str]) -> ProtocolBuffer:
         return self._with(FeatureBuffer.select_features(self, names), self.ade)
 
     @classmethod
-    def concatenate(cls, buffers: Sequence[FeatureBuffer]) -> "ProtocolBuffer":
+    def concatenate(cls, buffers: Sequence[FeatureBuffer]) -> ProtocolBuffer:
         base = FeatureBuffer.concatenate(list(buffers))
         M = base.features.shape[1]
         ades = [getattr(b, "ade", None) for b in buffers]
@@ -56,7 +61,7 @@ class ProtocolBuffer(FeatureBuffer):
                               base.feature_names, base.scene_ids, ade)
 
     @classmethod
-    def empty(cls, feature_names: Sequence[str]) -> "ProtocolBuffer":
+    def empty(cls, feature_names: Sequence[str]) -> ProtocolBuffer:
         K = len(feature_names)
         return cls(np.zeros((0, 1, K)), np.zeros((0, 1), bool), np.zeros(0, int),
                    np.zeros((0, 1)), tuple(feature_names), (), np.zeros((0, 1)))
@@ -125,7 +130,7 @@ def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str
             "rollout": ro, "scene": sc, "feature_names": names, "valid_demo": valid}
 
 
-def _scene_digest(h: "hashlib._Hash", scene: Scene) -> None:
+def _scene_digest(h: hashlib._Hash, scene: Scene) -> None:
     h.update(scene.scene_id.encode())
     for f in fields(scene):
         v = getattr(scene, f.name)

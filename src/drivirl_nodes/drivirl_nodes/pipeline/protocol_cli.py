@@ -9,18 +9,25 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from drivirl_nodes.core.baselines import calibrated_mobil
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
-from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid, source_of
-from drivirl_nodes.pipeline.protocol import (VARIANTS, _round_robin, ProtocolConfig, driver_key,
-                                             eligible_drivers, run_protocol)
+from drivirl_nodes.pipeline.protocol import (
+    VARIANTS,
+    ProtocolConfig,
+    _round_robin,
+    driver_key,
+    eligible_drivers,
+    run_protocol,
+)
 from drivirl_nodes.pipeline.tables import format_tables
 
 

@@ -17,7 +17,6 @@ from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig
 
-
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
@@ -74,7 +73,7 @@ class ProtocolConfig:
                                  f"not {getattr(self, name)!r}") from None
 
     @classmethod
-    def paper(cls, **kw) -> "ProtocolConfig":
+    def paper(cls, **kw) -> ProtocolConfig:
         """Closest to the published protocol: reference sampling (30 candidates, 0.2 m noise,
         seeded per scene), EnvironmentConfig.paper(), 50 overlapping starts, random split."""
         base = dict(mode="paper", sampling=SamplingConfig.paper_code(),
@@ -84,7 +83,7 @@ class ProtocolConfig:
         return cls(**base)
 
     @classmethod
-    def clean(cls, **kw) -> "ProtocolConfig":
+    def clean(cls, **kw) -> ProtocolConfig:
         """The fixes: up to 33 candidates into available lanes only, no noise, disjoint
         windows with a blocked split, FDE at the horizon, the exact (L-BFGS) fit."""
         base = dict(mode="clean", sampling=SamplingConfig.clean(),

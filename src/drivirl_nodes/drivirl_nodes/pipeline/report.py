@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -171,8 +171,8 @@ def _source_of(run, key: str):
 
 def candidate_figure(run, key: str, path: Path, mode: str) -> dict | None:
     """Fig. 6 for one driver: its first held-out scene, personalized proposed weights."""
-    from drivirl_nodes.pipeline import protocol
     from drivirl_nodes.core.reward import probabilities, rewards
+    from drivirl_nodes.pipeline import protocol
     res = run.result
     w = res.personalized.get(key, {}).get("proposed")
     found = _source_of(run, key)

@@ -25,8 +25,8 @@ def load(path: str | Path | None, location: str | None = None, seed: int = 0,
     if kind is Smoothing.CENTRED:
         return sources.load_source(path, location, seed=seed)
     from drivirl_nodes.core.commonroad import read_commonroad
-    from drivirl_nodes.core.road import load_road
     from drivirl_nodes.core.ngsim import normalize_location
+    from drivirl_nodes.core.road import load_road
     from drivirl_nodes.core.tracks import guess_location, load_tracks
     synthetic = path is None or str(path) == ""
     if synthetic:

@@ -5,9 +5,10 @@ It reads results, it never runs the protocol (``pipeline.protocol`` computes, th
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import pickle
 import sys
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 

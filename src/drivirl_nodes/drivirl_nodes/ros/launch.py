@@ -11,20 +11,19 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from pathlib import Path
-
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import yaml
 
 from drivirl_nodes.paths import CONFIG_DIR as CONFIG
-from drivirl_nodes.paths import PROJECT_ROOT as ROOT  # noqa: F401  (start_*.py use launch.ROOT)
+from drivirl_nodes.paths import PROJECT_ROOT as ROOT
 
 
 def node_executable(node: str) -> list[str]:

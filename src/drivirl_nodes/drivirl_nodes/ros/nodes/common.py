@@ -2,9 +2,9 @@
 drivirl errors into one clear line instead of a traceback."""
 from __future__ import annotations
 
-import time
 import sys
-from typing import Callable
+import time
+from collections.abc import Callable
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

@@ -18,16 +18,16 @@ import sys
 import time
 
 import numpy as np
+from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 from rclpy.node import Node
 
-from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.pipeline import online
 from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.pipeline import online
 from drivirl_nodes.ros.nodes import common
-from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 
 MODELS = ("idm_mobil", "constant_velocity")
 

@@ -85,7 +85,7 @@ class FoxgloveBridgeNode(Node):
                 name="drivirl", host=host, port=port, context=self.fx_context,
                 capabilities=[Capability.Time], supported_encodings=["cdr"],
                 message_backlog_size=backlog, server_listener=self.listener)
-        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error type
+        except Exception as exc:
             raise ConfigError(f"cannot serve on {host}:{port}: {exc}",
                               path="foxglove_bridge parameters", field="port") from None
         self.channels: dict[str, object] = {}
@@ -125,7 +125,7 @@ class FoxgloveBridgeNode(Node):
             try:
                 cls = message_class(msgtype)
                 encoding, text = bagio.message_definition(msgtype, self.store)
-            except Exception as exc:  # noqa: BLE001 - unknown type: say so once, skip it
+            except Exception as exc:
                 self.get_logger().warning(f"cannot bridge {topic}: {msgtype}: {exc}")
                 self.subs[topic] = None
                 continue

@@ -32,26 +32,38 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from drivirl_msgs.msg import (
+    CandidateSet,
+    RewardWeights,
+    RoadDescription,
+    TrafficForecast,
+    TrafficSnapshot,
+    Trajectory,
+)
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
 
-from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.io import markers
-from drivirl_nodes.pipeline import online
-from drivirl_nodes.pipeline.scheduler import (Cycle, EnvironmentSource, Event, EventKind,
-                                              PlanningScheduler, SchedulerConfig)
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.features import FEATURE_NAMES, warm_up
 from drivirl_nodes.core.reward import load_weights, resolve_weights_path, validate_weights
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.core.sampler import SamplingConfig
+from drivirl_nodes.core.scenes import scene_at
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.io import markers
 from drivirl_nodes.paths import WEIGHTS_DIR
+from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline.scheduler import (
+    Cycle,
+    EnvironmentSource,
+    Event,
+    EventKind,
+    PlanningScheduler,
+    SchedulerConfig,
+)
 from drivirl_nodes.ros.nodes import common
-from drivirl_msgs.msg import (CandidateSet, RewardWeights, RoadDescription, TrafficForecast,
-                              TrafficSnapshot, Trajectory)
 
 MODES = tuple(m.value for m in EnvironmentSource)
 HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
@@ -243,7 +255,7 @@ class PlannerNode(Node):
         def spin_quietly() -> None:
             try:
                 ex.spin()
-            except Exception:  # noqa: BLE001 - shutdown (Ctrl-C) ends the executor
+            except Exception:
                 pass
         spin = threading.Thread(target=spin_quietly, daemon=True)
         spin.start()

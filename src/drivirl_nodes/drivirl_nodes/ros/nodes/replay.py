@@ -22,17 +22,17 @@ import time
 
 import numpy as np
 import rclpy
+from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64, String
 from visualization_msgs.msg import MarkerArray
 
+from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io import markers
 from drivirl_nodes.pipeline import smoothed_sources, sources
-from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.ros.nodes import common
-from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
 
 
 class RecorderLost(RuntimeError):

@@ -22,15 +22,14 @@ import time
 from datetime import datetime
 
 import rclpy
+from drivirl_msgs.msg import RewardWeights
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from drivirl_msgs.msg import RewardWeights
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import training
 from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
-
 
 
 class TrainerNode(Node):
