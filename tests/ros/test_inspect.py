@@ -27,10 +27,11 @@ def inspect(*args, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory, i80_path):
-    """A replay at 2x real time (30 s of I-80: 15 s wall) recorded into a bag."""
+    """A replay at real time (30 s of I-80: 30 s wall, long enough for several inspection
+    processes to discover the graph) recorded into a bag."""
     tmp = tmp_path_factory.mktemp("inspect")
     proc = subprocess.Popen([sys.executable, str(WS / "start_replay.py"), "--source",
-                             str(i80_path), "--rate", "2", "--duration", "30", "--bags-dir",
+                             str(i80_path), "--rate", "1", "--duration", "30", "--bags-dir",
                              str(tmp), "--bag", "live"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
     assert wait_for(lambda: inspect("echo", "/clock", "--once", "--timeout", "20").returncode
@@ -59,7 +60,7 @@ def test_topics_echo_hz_on_a_live_replay(live):
     res = inspect("hz", "/clock", "--duration", "4")
     assert res.returncode == 0, res.stderr
     rates = [float(r) for r in re.findall(r"average rate: ([0-9.]+)", res.stdout)]
-    assert rates and 10.0 < np.median(rates) < 30.0, res.stdout   # 2x of 10 Hz frames
+    assert rates and 5.0 < np.median(rates) < 15.0, res.stdout    # 10 Hz frames at 1x
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
