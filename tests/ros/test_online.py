@@ -365,9 +365,11 @@ def _nodes_under(pid: int) -> dict[str, int]:
                 cmd = Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            for part in cmd:
+            for part in cmd:   # `-m drivirl_nodes.ros.nodes.<node>` or the installed entry point
                 if part.startswith(NODE_MODULE.encode()):
                     out[part.decode()[len(NODE_MODULE):]] = c
+                elif b"/lib/drivirl_nodes/" in part:
+                    out[part.decode().rsplit("/", 1)[1]] = c
     return out
 
 
