@@ -247,7 +247,8 @@ def _bag_messages(bag: Path, topic: str) -> list:
 
 def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
     """online --foxglove: /planner/plan live equals the recorded plans; /markers carry the
-    traffic boxes and ids, the ego, and candidates coloured by probability."""
+    traffic boxes and ids, the ego, and candidates coloured by probability. 15 s of streaming at
+    2x: the client subscribes while plans are still coming (it may miss the first ones)."""
     from drivirl_nodes.core.reward import save_weights
     from drivirl_nodes.pipeline import online
     src = sources.load_source(i80_path)
@@ -259,7 +260,7 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
     port = free_port()
     bag = f"online_fx_{port}"
     proc = start_script("start_online.py", "--source", str(i80_path), "--ego", str(ego),
-                        "--mode", "log-replay", "--rate", "5", "--duration", "20",
+                        "--mode", "log-replay", "--rate", "2", "--duration", "30",
                         "--weights-dir", str(tmp_path), "--foxglove", str(port), "--bag", bag)
     try:
         rx, _, out = watch(proc, port, ["/planner/plan", "/markers", "/diagnostics"])
