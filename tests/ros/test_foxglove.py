@@ -270,7 +270,8 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
     finally:
         import shutil
         shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
-    assert len(plans) >= 3, ({k: len(v) for k, v in rx.messages.items()}, rx.channels.get("/planner/plan"), out[-600:])
+    got = {k: len(v) for k, v in rx.messages.items()}
+    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), out[-600:])
     for p in plans:
         r = recorded[(p.header.stamp.sec, p.header.stamp.nanosec)]
         assert p.vehicle_id == ego == r.vehicle_id and len(p.x) == len(r.x) > 0

@@ -48,10 +48,10 @@ import numpy as np
 import pandas as pd
 
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, fit_maxent
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, evaluate_weights, fit_maxent
 from drivirl_nodes.core.irl import fit_general as irl_fit_general
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
-from drivirl_nodes.core.reward import RewardWeights, normalize, probabilities
+from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.smoothing import Smoothing
@@ -163,23 +163,19 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
             out[n] = np.zeros(0)
             out[n + "_mean"] = float("nan")
         return out
-    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
-    r = normalize(buffer.features[..., cols], weights.feature_scales) @ weights.weights
-    m_all = buffer.mask
-    has_h = buffer.human_index >= 0
-    m_gen = m_all.copy()
-    m_gen[np.flatnonzero(has_h), buffer.human_index[has_h]] = False
-    p_all = probabilities(r, mask=m_all)
-    p_gen = probabilities(r, mask=m_gen)
-    out["hl"] = np.asarray(human_likeness(buffer.fde, p_gen, k=k, mask=m_gen), float)
-    out["hl_with_human"] = np.asarray(human_likeness(buffer.fde, p_all, k=k, mask=m_all), float)
-    out["top1_fde"] = np.asarray(human_likeness(buffer.fde, p_gen, k=1, mask=m_gen), float)
+    gen = evaluate_weights(buffer, weights, k=k, include_human=False)   # the one softmax/HL
+    every = evaluate_weights(buffer, weights, k=k, include_human=True)
+    out["hl"] = np.asarray(gen["human_likeness"], float)
+    out["hl_with_human"] = np.asarray(every["human_likeness"], float)
+    out["top1_fde"] = np.asarray(gen["top1_fde"], float)
     ade = getattr(buffer, "ade", None)
-    out["top1_ade"] = (np.asarray(human_likeness(ade, p_gen, k=1, mask=m_gen), float)
+    out["top1_ade"] = (np.asarray(human_likeness(ade, gen["probabilities"], k=1,
+                                                 mask=gen["mask"]), float)
                        if ade is not None else np.full(S, np.nan))
+    has_h = buffer.human_index >= 0
     ll = np.full(S, np.nan)
     if has_h.any():
-        ll[has_h] = demo_log_likelihood(p_all[has_h], buffer.human_index[has_h])
+        ll[has_h] = demo_log_likelihood(every["probabilities"][has_h], buffer.human_index[has_h])
     out["log_likelihood"] = ll
     for n in ("hl", "hl_with_human", "top1_fde", "top1_ade", "log_likelihood"):
         v = out[n]
