@@ -14,8 +14,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.features import compute_features
+from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import (
     SamplingConfig,
     concat_candidates,
@@ -23,7 +25,7 @@ from drivirl_nodes.core.sampler import (
     sample_candidates,
 )
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
-from drivirl_nodes.pipeline import sources
+from drivirl_nodes.core.tracks import load_tracks
 from tests.reference import features_ref
 from tests.reference.environment_ref import rollout_loop
 
@@ -81,10 +83,14 @@ def without_neighbours(sc):
 
 def sweep_scenes(i80_path, commonroad_paths):
     for path in [i80_path] + list(commonroad_paths)[::3]:
-        src = sources.load_source(path)
-        for vid in drivers_with_scenes(src.tracks, 1, mode="clean"):
-            for sc in extract_scenes(src.tracks, vid, mode="clean"):
-                yield sc, src.road
+        if str(path).endswith(".xml"):          # the core readers, as the sources use them
+            tracks, road = read_commonroad(path)
+        else:
+            tracks = load_tracks(path)
+            road = load_road(tracks.location)
+        for vid in drivers_with_scenes(tracks, 1, mode="clean"):
+            for sc in extract_scenes(tracks, vid, mode="clean"):
+                yield sc, road
 
 
 def test_compiled_rollout_and_features_equal_reference_on_real_sweep(i80_path,

@@ -74,13 +74,3 @@ def test_real_i80_causal_states_differ_from_centred_by_the_look_ahead(i80_path) 
     assert np.all(np.isfinite(cau.vx)) and np.all(np.isfinite(cau.ax))
     dv = np.abs(cau.vx - cen.vx)
     assert 0.0 < np.median(dv) < 1.0                           # same signal, other window
-
-
-def test_smoothed_sources_for_the_replay(i80_path) -> None:
-    from drivirl_nodes.core.errors import ConfigError
-    from drivirl_nodes.pipeline import smoothed_sources
-    src = smoothed_sources.load(i80_path, smoothing="causal")
-    assert src.tracks.meta["smoothing"] == "causal" and "causal" in src.label
-    assert smoothed_sources.load(i80_path).tracks.meta["smoothing"] == "centred"
-    with pytest.raises(ConfigError):
-        smoothed_sources.parse_smoothing("future")

@@ -9,8 +9,7 @@ import pytest
 
 from drivirl_nodes.core.irl import IRLConfig, Optimizer, fit_maxent
 from drivirl_nodes.pipeline import personalization as PZ
-
-from .test_reward_irl import THETA_TRUE, buffer_with_human, synthetic_scenes
+from tests.core.test_reward_irl import THETA_TRUE, buffer_with_human, synthetic_scenes
 
 EXACT = IRLConfig(optimizer=Optimizer.LBFGS)
 # a driver unlike the population: loves speed, ignores accelerations and risk

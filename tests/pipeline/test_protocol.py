@@ -18,7 +18,7 @@ from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_cli
-from tests.core.reference_protocol import fit_driver
+from tests.pipeline.reference_protocol import fit_driver
 
 INTER = FEATURE_NAMES.index("interaction")
 COLL = FEATURE_NAMES.index("collision")

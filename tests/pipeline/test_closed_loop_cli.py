@@ -1,0 +1,57 @@
+"""The closedloop command: Dask equals serial, bad input in one line, a small real report."""
+from __future__ import annotations
+
+import pytest
+
+from drivirl_nodes.core import closed_loop_metrics as clm
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig
+from drivirl_nodes.pipeline import closed_loop_cli as CLI
+from drivirl_nodes.pipeline.training import parallel_map
+from tests.core.test_closed_loop import _same, weights
+from tests.md_tables import parse_md_table
+
+
+# ---- the command: Dask = serial, bad input, a small real report ---------------------------------
+def test_dask_and_serial_runs_are_identical(i80_path):
+    tracks, _road = CLI.load_file(str(i80_path))
+    cfg = ClosedLoopConfig(selection="sampled", max_duration_s=8.0)
+    egos = [int(v) for v in tracks.vehicle_ids()[:4]]
+    jobs = [CLI.EgoJob(f"i-80:{v}", str(i80_path), v, int(tracks.frame[tracks.rows_of(v)][0]),
+                       (("general", weights()), ("cv", None)), cfg) for v in egos]
+    serial = CLI.run_jobs(jobs)
+    with parallel_map("local", 2, progress=False) as map_fn:
+        dask = CLI.run_jobs(jobs, map_fn)
+    assert [r.key for r in dask] == [r.key for r in serial]
+    for a, b in zip(dask, serial):
+        for ra, rb in zip(a.runs, b.runs):
+            _same(ra, rb)
+        assert a.metrics == b.metrics
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--data", "/nonexistent/dir"], "data directory not found"),
+    (["--data", "{data}", "--drivers", "nobody"], "invalid choice"),
+    (["--data", "{data}", "--egos", "i-80:999999999"], "in none of the sources"),
+    (["--data", "{data}", "--max-egos", "0"], "--max-egos"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, words, ngsim_dir, capsys):
+    args = [a.format(data=ngsim_dir) for a in args]
+    try:
+        rc = CLI.cli([*args, "--source", "i80", "--workers", "1"])
+    except SystemExit as exc:
+        rc = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith("error: ") and words in err[0]
+
+
+def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
+    rc = CLI.cli(["--data", str(ngsim_dir), "--source", "i80", "--max-egos", "2",
+                  "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
+    assert rc == 0
+    md = (tmp_path / "closed_loop.md").read_text()
+    rows = parse_md_table(md, "Metrics per driver model")
+    assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == 6 for r in rows)
+    assert all("[" in c and "(n=2)" in c for c in rows[0][1:])      # ADE: mean [CI] (n=2)
+    for png in ("closed_loop_paths.png", "closed_loop_boxes.png", "closed_loop_timelapse.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
+    assert "Closest to the human" in md and "Most safely" in md
