@@ -379,9 +379,3 @@ def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
         out["log_likelihood"] = np.log(np.maximum(
             P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))
     return out
-
-
-def config_dict(config: IRLConfig) -> dict:
-    """The config as a plain dict (for summaries and logs)."""
-    from .reward import plain_data
-    return plain_data(config)

@@ -56,11 +56,6 @@ def decode_cdr(raw: bytes | memoryview, typename: str, store) -> tuple[bytes, ob
     return (raw if end >= len(raw) else raw[:end]), msg
 
 
-def cdr_content(raw: bytes | memoryview, typename: str, store) -> bytes:
-    """The CDR payload without trailing padding beyond 4-byte alignment."""
-    return decode_cdr(raw, typename, store)[0]
-
-
 def qos_to_rosbags(profile):
     """rclpy QoSProfile -> rosbags Qos (for the bag's offered_qos_profiles)."""
     from rosbags.interfaces import (
