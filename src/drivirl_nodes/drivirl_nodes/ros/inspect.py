@@ -69,6 +69,23 @@ class Graph:
             left = max(0.0, t_end - time.monotonic())
             self.rclpy.spin_once(self.node, timeout_sec=min(0.05, left))
 
+    def settle(self, min_s: float, max_s: float = 10.0, quiet_s: float = 1.0) -> None:
+        """Spin until discovery has settled: at least ``min_s``, then until the graph (topics and
+        their publisher/subscriber counts) has not changed for ``quiet_s``, at most ``max_s``.
+        A fixed wait could list a graph whose late participants were not discovered yet."""
+        def snapshot():
+            n = self.node
+            return tuple((t, n.count_publishers(t), n.count_subscribers(t))
+                         for t, _ in sorted(n.get_topic_names_and_types()))
+        t0 = time.monotonic()
+        self.spin(min_s)
+        last, t_same = snapshot(), time.monotonic()
+        while time.monotonic() - t0 < max(max_s, min_s) and time.monotonic() - t_same < quiet_s:
+            self.spin(0.1)
+            now = snapshot()
+            if now != last:
+                last, t_same = now, time.monotonic()
+
     def type_of(self, topic: str, wait_s: float) -> str:
         t_end = time.monotonic() + wait_s
         while True:
@@ -109,7 +126,7 @@ def _qos_text(q) -> str:
 def cmd_topics(a) -> int:
     g = Graph("drivirl_inspect_topics")
     try:
-        g.spin(a.wait)
+        g.settle(a.wait)
         for topic, types in sorted(g.node.get_topic_names_and_types()):
             if not a.all and topic in ("/rosout", "/parameter_events"):
                 continue
@@ -189,7 +206,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="command", required=True)
     t = sub.add_parser("topics", help="topics, types, publishers/subscribers, QoS")
-    t.add_argument("--wait", type=float, default=2.0, help="discovery time [s]")
+    t.add_argument("--wait", type=float, default=2.0,
+                   help="minimum discovery time [s]; then until the graph is stable (<= 10 s)")
     t.add_argument("--all", action="store_true", help="also /rosout, /parameter_events")
     e = sub.add_parser("echo", help="print messages of a topic as YAML")
     e.add_argument("topic")
