@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from drivirl_nodes.io import bagio
@@ -43,3 +45,24 @@ def write_messages(path: str | Path, items, custom_data=None) -> Path:
             bag.add_topic(topic, msgtype)
             bag.write(topic, t_ns, serialize_message(msg))
     return Path(path)
+
+
+@contextmanager
+def spinning(node_factory):
+    """rclpy up, the node built by ``node_factory`` spun on a background executor; all torn
+    down on exit (the test process owns one context per test)."""
+    import rclpy
+    import rclpy.executors
+    rclpy.init()
+    node = node_factory()
+    ex = rclpy.executors.SingleThreadedExecutor()
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        yield node
+    finally:
+        ex.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        th.join(timeout=2.0)

@@ -28,7 +28,7 @@ from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import online, sources  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.ros.nodes import common  # noqa: E402
-from tests.ros.helpers import wait_for  # noqa: E402
+from tests.ros.helpers import spinning, wait_for  # noqa: E402
 
 EGO = 1
 PERIOD = 10          # frames (1 s)
@@ -106,17 +106,8 @@ class Probe(Node):
 
 @pytest.fixture
 def probe():
-    rclpy.init()
-    node = Probe()
-    ex = rclpy.executors.SingleThreadedExecutor()
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
-    yield node
-    ex.shutdown(timeout_sec=2.0)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    th.join(timeout=2.0)
+    with spinning(Probe) as node:
+        yield node
 
 
 def _finite(values) -> bool:

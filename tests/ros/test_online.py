@@ -43,7 +43,7 @@ from drivirl_nodes.pipeline import (
 )
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.ros.nodes import common  # noqa: E402
-from tests.ros.helpers import wait_for  # noqa: E402
+from tests.ros.helpers import spinning, wait_for  # noqa: E402
 
 PERIOD = 10          # frames (1 s)
 STEPS = 50
@@ -125,17 +125,8 @@ class Listener(Node):
 
 @pytest.fixture
 def listener():
-    rclpy.init()
-    node = Listener()
-    ex = rclpy.executors.SingleThreadedExecutor()
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
-    yield node
-    ex.shutdown(timeout_sec=2.0)
-    node.destroy_node()
-    rclpy.try_shutdown()
-    th.join(timeout=2.0)
+    with spinning(Listener) as node:
+        yield node
 
 
 def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=90.0):

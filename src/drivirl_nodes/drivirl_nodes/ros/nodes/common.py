@@ -31,6 +31,13 @@ def stream_qos(depth: int = 100) -> QoSProfile:
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+def forecast_qos(depth: int = 100) -> QoSProfile:
+    """Reliable + transient-local, keep-last ``depth``: /forecast. A planner whose subscription
+    DDS matches after the forecaster's first forecasts (discovery under load takes seconds) still
+    gets them, instead of waiting forever for those cycles."""
+    return latched_qos(depth)
+
+
 def latched_qos(depth: int = 1) -> QoSProfile:
     """Reliable + transient-local: /road, /reward_weights (a late subscriber gets the last ones)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
 import numpy as np
 from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
@@ -30,6 +31,7 @@ from drivirl_nodes.pipeline import online
 from drivirl_nodes.ros.nodes import common
 
 MODELS = ("idm_mobil", "constant_velocity")
+ROAD_WAIT_CYCLES = 100    # cycle frames kept while /road has not arrived (oldest dropped, counted)
 
 
 class ForecasterNode(Node):
@@ -52,13 +54,17 @@ class ForecasterNode(Node):
         self.steps = int(round(self.horizon_s / DT_S))
         self.period = online.period_frames(self.period_s)
         self.road = load_road(location) if location else None
+        # cycle frames that came before the (latched) /road: DDS may match /traffic first
+        self.before_road: deque = deque(maxlen=ROAD_WAIT_CYCLES)
         self.filter = online.FrameFilter()
         self.malformed = 0
         self.warn_throttle = online.WarningThrottle(1.0)
         self.published = 0
         self.times_ms: list[float] = []
-        self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST, common.stream_qos())
-        self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
+        self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST,
+                                         common.forecast_qos())
+        self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road,
+                                 common.latched_qos())
         self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                  common.stream_qos(1000))
         self.get_logger().info(f"forecasting {self.model} for egos {self.ego_ids} every "
@@ -76,6 +82,11 @@ class ForecasterNode(Node):
             self._malformed(common.TOPIC_ROAD, exc)
             return
         self.get_logger().info(f"road {self.road.name}: {len(self.road.lanes)} lane bands")
+        if self.before_road:
+            self.get_logger().info(f"forecasting {len(self.before_road)} cycle frames that "
+                                   "arrived before /road")
+        while self.before_road:
+            self._forecast_egos(*self.before_road.popleft())
 
     def on_traffic(self, msg: TrafficSnapshot) -> None:
         try:
@@ -94,9 +105,17 @@ class ForecasterNode(Node):
         if not online.is_cycle_frame(snap.frame, self.period) or not self.ego_ids:
             return
         if self.road is None:
-            self.get_logger().warning("no /road yet (and no location parameter): cannot forecast",
-                                      throttle_duration_sec=5.0)
+            if len(self.before_road) == self.before_road.maxlen:
+                self.get_logger().warning(
+                    f"no /road yet (and no location parameter): frame "
+                    f"{self.before_road[0][1].frame} dropped unforecast (keeping the last "
+                    f"{ROAD_WAIT_CYCLES} cycle frames)",
+                    throttle_duration_sec=5.0)
+            self.before_road.append((msg, snap))
             return
+        self._forecast_egos(msg, snap)
+
+    def _forecast_egos(self, msg: TrafficSnapshot, snap: cv.Snapshot) -> None:
         for ego in self.ego_ids:
             if online.ego_in_snapshot(snap, ego):
                 self._forecast(msg, snap, ego)

@@ -163,7 +163,7 @@ class PlannerNode(Node):
                                  common.latched_qos(depth=100))
         if self.mode == "forecast":
             self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self.on_forecast,
-                                     common.stream_qos(1000))
+                                     common.forecast_qos(1000))
         self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                  common.stream_qos(1000))
         self.get_logger().info(
