@@ -222,26 +222,15 @@ def kernel_params(cfg: EnvironmentConfig) -> kernels.KernelParams:
 
 
 @functools.lru_cache(maxsize=64)
-def lane_arrays(road: Road) -> tuple[kernels.LaneArrays, tuple[float, float]]:
-    """The road's lane bands as arrays and its x range (once per road)."""
+def lane_arrays(road: Road) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """The road's lane bands (4, L): centre, width, x start, x end; and (the width used outside
+    every lane: the median, LANE_WIDTH_M without lanes; the road's x range) (once per road)."""
+    lanes = np.ascontiguousarray(np.stack([road.centres, road.widths, road.x_starts,
+                                           road.x_ends]).reshape(4, -1), dtype=np.float64)
     if not road.lanes:
-        empty = np.zeros(0)
-        return kernels.LaneArrays(empty, empty, empty, empty, LANE_WIDTH_M), (-math.inf, math.inf)
-    f = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    lanes = kernels.LaneArrays(f(road.centres), f(road.widths), f(road.x_starts),
-                               f(road.x_ends), float(np.median(road.widths)))
-    return lanes, (float(road.x_starts.min()), float(road.x_ends.max()))
-
-
-def _scene_log(scene: Scene, S: int, lanes: kernels.LaneArrays, margin_m: float) -> tuple:
-    """The neighbour log over steps 0..S for the kernel; refuses non-finite present values."""
-    pres = np.ascontiguousarray(scene.neighbour_present[:, :S + 1], dtype=np.bool_)
-    rows = [np.ascontiguousarray(a[:, :S + 1], dtype=np.float64) for a in
-            (scene.neighbour_x, scene.neighbour_y, scene.neighbour_vx, scene.neighbour_vy)]
-    for name, a in zip(("x", "y", "vx", "vy"), rows):
-        if not np.isfinite(a[pres]).all():
-            raise ValueError(f"scene {scene.scene_id}: non-finite neighbour_{name} where present")
-    return kernels.log_arrays(pres, *rows, lanes, float(margin_m))
+        return lanes, (LANE_WIDTH_M, -math.inf, math.inf)
+    return lanes, (float(np.median(road.widths)), float(road.x_starts.min()),
+                   float(road.x_ends.max()))
 
 
 @dataclass(frozen=True)
@@ -271,69 +260,68 @@ class WorldStart:
     band_half_width_m: np.ndarray
 
 
-def _initial_neighbours(log: tuple, start: WorldStart | None) -> tuple:
-    """The kernel's neighbour state at step 0: the log's, with a world's overridden vehicles."""
-    pres, lx, ly, lv, lh, lc, lhw = log
-    n = pres.shape[0]
-    init = [lx[:, 0].copy(), ly[:, 0].copy(), lv[:, 0].copy(), lh[:, 0].copy(), np.zeros(n),
-            np.zeros(n), np.zeros(n), np.zeros(n), lc[:, 0].copy(), lhw[:, 0].copy(),
-            pres[:, 0].copy(), np.zeros(n, np.bool_)]
+_NEIGHBOUR_FIELDS = ("x", "y", "vx", "vy")   # the kernel's BAD_X.. BAD_VY, in order
+
+
+def _start_arrays(start: WorldStart | None, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(overridden (N,), state (10, N) in kernels.START_ROWS order) of a closed loop's world;
+    nobody overridden for the open loop."""
     if start is None:
-        return tuple(init)
-    o = np.asarray(start.overridden, np.bool_)
+        return np.zeros(n, np.bool_), np.zeros((len(kernels.START_ROWS), n))
+    o = np.ascontiguousarray(start.overridden, np.bool_)
     if o.shape != (n,):
         raise ValueError(f"WorldStart has {o.shape} overridden flags for {n} neighbours")
-    vals = (start.x_m, start.y_m, start.v_mps, start.heading_rad, start.accel_mps2,
-            start.v0_mps, start.hold_centre_m, start.hold_half_width_m, start.band_centre_m,
-            start.band_half_width_m)
-    for slot, a in enumerate(vals):
-        a = np.asarray(a, np.float64)
-        if not np.isfinite(a[o]).all():
-            raise ValueError("WorldStart: non-finite state of an overridden neighbour")
-        init[slot][o] = a[o]
-    init[10][o] = True
-    init[11][o] = True
-    return tuple(np.ascontiguousarray(a) for a in init)
+    return o, np.ascontiguousarray(np.stack([
+        start.x_m, start.y_m, start.v_mps, start.heading_rad, start.accel_mps2, start.v0_mps,
+        start.hold_centre_m, start.hold_half_width_m, start.band_centre_m,
+        start.band_half_width_m]).reshape(len(kernels.START_ROWS), n), dtype=np.float64)
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
             config: EnvironmentConfig | None = None, start: WorldStart | None = None) -> Rollout:
-    """Roll out every candidate of the scene in the environment model (compiled kernel).
+    """Roll out every candidate of the scene in the environment model (one compiled call).
 
     ``start`` (closed loop): begin from a running world's ego and overridden neighbours instead
-    of the scene's step 0; None (open loop) is the log's step 0, bit-identical to before."""
+    of the scene's step 0; None (open loop) is the log's step 0, bit-identical to before.
+    Refuses non-finite inputs (present neighbour values, candidates, the initial ego, a
+    carried-over vehicle) with a ValueError naming them."""
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
     M, N = len(candidates), scene.n_neighbours
-    lanes, x_range = lane_arrays(road)
-    log = _scene_log(scene, S, lanes, cfg.lane_margin_m)
-    init = _initial_neighbours(log, start)
+    lanes, road_shape = lane_arrays(road)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
     pose = _initial_ego(scene, cfg) if start is None else (
         float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
         float(start.ego_speed_mps))
     ego0 = pose + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
-    ref = tuple(np.ascontiguousarray(a[:, :S + 1], dtype=np.float64)
-                for a in (candidates.x, candidates.y))
-    if not (np.isfinite(ref[0]).all() and np.isfinite(ref[1]).all() and np.isfinite(ego0).all()):
-        raise ValueError(f"scene {scene.scene_id}: non-finite candidate or initial ego state")
-    nl = np.ascontiguousarray(scene.neighbour_length, dtype=np.float64)
-    nw = np.ascontiguousarray(scene.neighbour_width, dtype=np.float64)
-    E = np.empty((6, M, S + 1))
-    NF = np.empty((5, M, N, S + 1))
-    NB = np.empty((2, M, N, S + 1), dtype=np.bool_)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
+    nb_size = np.empty((3, N))                  # lengths, widths, reach (filled by the kernel)
+    nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
+    E = np.empty((kernels.EGO_ROWS, M, S + 1))
+    NF = np.empty((5, M, S + 1, N))              # time-major; Rollout holds (M, N, S+1) views
+    NB = np.empty((2, M, S + 1, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
-    carry = np.empty((6, M, N))
-    kernels.rollout_all(kernel_params(cfg), ego0, ref, log, init, (nl, nw), lanes, x_range,
-                        (E, NF, NB, ev, carry))
+    carry = np.empty((len(kernels.CARRY_ROWS), M, N))
+    status = kernels.rollout_all(
+        kernel_params(cfg), ego0, f64(candidates.x), f64(candidates.y),
+        np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
+        f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
+        lanes, road_shape, *_start_arrays(start, N), E, NF, NB, ev, carry)
+    if status == kernels.BAD_START:
+        raise ValueError("WorldStart: non-finite state of an overridden neighbour")
+    if status == kernels.BAD_EGO:
+        raise ValueError(f"scene {scene.scene_id}: non-finite candidate or initial ego state")
+    if status != kernels.OK:
+        raise ValueError(f"scene {scene.scene_id}: non-finite "
+                         f"neighbour_{_NEIGHBOUR_FIELDS[status - kernels.BAD_X]} where present")
+    NF, NB = np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3], ax_long=E[4],
         steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],
         neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
-        stop_step=ev[0].astype(int), collision_with=ev[3].astype(int),
-        ego_length=L_e, ego_width=W_e, neighbour_length=nl, neighbour_width=nw,
-        carry=carry)
+        stop_step=ev[0], collision_with=ev[3], ego_length=L_e, ego_width=W_e,
+        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry)
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

@@ -12,6 +12,7 @@ interaction.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -52,17 +53,23 @@ assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
 
 
 def _all_step_features(rollout: Rollout, dt_s: float) -> np.ndarray:
-    """(M, S+1, 8) per-step values of every feature (the kernel)."""
+    """(M, S+1, 8) per-step values of every feature (the kernel). The neighbour arrays go in
+    time-major (M, S+1, N): the compiled rollout's own memory, no copy."""
     r = rollout
     c = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # noqa: E731
+    tm = lambda a, t=np.float64: c(np.swapaxes(a, 1, 2), t)  # noqa: E731
     out = np.empty((r.n_candidates, r.steps + 1, kernels.N_FEATURES))
-    dt_pow = np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
-    kernels.step_features((c(r.x), c(r.y), c(r.vx)),
-                          (c(r.neighbour_x), c(r.neighbour_y), c(r.neighbour_v),
-                           c(r.neighbour_accel), c(r.neighbour_present, np.bool_)),
-                          c(r.stop_step, np.int64), c(r.terminated, np.bool_),
-                          float(r.ego_width), dt_pow, out)
+    kernels.step_features(c(r.x), c(r.y), c(r.vx), tm(r.neighbour_x), tm(r.neighbour_y),
+                          tm(r.neighbour_v), tm(r.neighbour_accel),
+                          tm(r.neighbour_present, np.bool_), c(r.stop_step, np.int64),
+                          c(r.terminated, np.bool_), float(r.ego_width), _dt_powers(dt_s), out)
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _dt_powers(dt_s: float) -> np.ndarray:
+    """[1, dt, dt^2, dt^3] (once per time step)."""
+    return np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
 
 
 def _indices(names: tuple[str, ...]) -> list[int]:
@@ -136,7 +143,7 @@ def warm_up() -> WarmUp:
         c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
         compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
     compiled = loaded = 0
-    for f in (kernels.rollout_all, kernels.step_features, kernels.log_arrays):
+    for f in (kernels.rollout_all, kernels.step_features):
         compiled += sum(f.stats.cache_misses.values())
         loaded += sum(f.stats.cache_hits.values())
     return WarmUp(time.perf_counter() - t0, compiled, loaded)

@@ -2,12 +2,18 @@
 
 Plain loops over candidates, steps and vehicles, the model as ``core/environment.py`` and
 ``core/features.py`` document it, compiled by numba (``cache=True``: compiled once per machine,
-then loaded from the on-disk cache). The IDM is the one definition in ``core/idm.py``.
+then loaded from the on-disk cache; ``fastmath`` off: the results equal the reference's bits).
+The IDM is the one definition in ``core/idm.py``.
 
-The leader search keeps, per candidate, the ego and the neighbours sorted along x (an insertion
-sort of last step's order, linear when the order barely changes) and walks forward from the
-follower to the first present vehicle in its lane band: about (vehicles per lane) steps instead
-of a scan over every vehicle.
+Why it is fast: one compiled call per rollout (log, step-0 state, checks and every candidate);
+the state crosses the helpers as a few packed 2-D arrays (numba updates a reference count per
+array per call, so tuples of many arrays cost more than the arithmetic) and the helpers are
+inlined; per-step arrays are time-major (a step reads and writes contiguous rows). Leaders are
+searched only where they matter: an overridden vehicle needs its leader for the IDM, a
+replaying one only when the ego or an overridden vehicle is ahead in its band (else it cannot
+be overridden now and replays its log). The search keeps the ego and the neighbours sorted
+along x (an insertion sort of the last order, linear when the order barely changes) and walks
+forward from the follower to the first present vehicle in its band.
 """
 from __future__ import annotations
 
@@ -58,18 +64,23 @@ class KernelParams(NamedTuple):
     idm_floor: bool
 
 
-class LaneArrays(NamedTuple):
-    """Lane bands (L,) of the road, and the width used for positions outside every lane."""
-
-    centre: np.ndarray
-    width: np.ndarray
-    x_start: np.ndarray
-    x_end: np.ndarray
-    default_width: float
+# Row indices of the packed arrays.
+C, W, X_START, X_END = 0, 1, 2, 3                       # lanes (4, L)
+LX, LY, LV, LH, LC, LHW = 0, 1, 2, 3, 4, 5              # neighbour log (6, S+1, N)
+X, Y, V, H, ACC, REC_ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW = range(11)  # state (11, N)
+PRESENT, OVERRIDDEN = 0, 1                              # flags (2, N) and NB (2, M, S+1, N)
+GAP, V_LEAD = 0, 1                                      # leaders (2, N)
+LENGTH, WIDTH, REACH = 0, 1, 2                          # neighbour sizes (3, N)
+EGO_ROWS = 6                                            # E (6, M, S+1): x, y, v, h, a, steer
+# WorldStart rows (10, N), the state rows they start: x, y, v, heading, accel, v0, hold, band
+START_ROWS = (X, Y, V, H, ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW)
+CARRY_ROWS = (ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW)   # carry (6, M, N)
+# rollout_all's status: 0 ok, else what is non-finite (environment.rollout names it)
+OK, BAD_X, BAD_Y, BAD_VX, BAD_VY, BAD_EGO, BAD_START = range(7)
 
 
 # ---- geometry ---------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> bool:
     """Separating-axis test of two oriented rectangles (full lengths/widths); touching overlaps."""
     dx, dy = x2 - x1, y2 - y1
@@ -84,33 +95,33 @@ def boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_road(x, y, lanes) -> bool:
     """The point lies inside some lane band (x range and |y - centre| <= width / 2)."""
-    for q in range(lanes.centre.size):
-        if lanes.x_start[q] <= x <= lanes.x_end[q] and \
-                abs(y - lanes.centre[q]) <= lanes.width[q] / 2:
+    for q in range(lanes.shape[1]):
+        if lanes[X_START, q] <= x <= lanes[X_END, q] and \
+                abs(y - lanes[C, q]) <= lanes[W, q] / 2:
             return True
     return False
 
 
-@njit(cache=True)
-def lane_band(x, y, lanes, margin):
+@njit(cache=True, inline="always")
+def lane_band(x, y, lanes, default_width, margin):
     """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
     lane: centred on y with the default width. Half-width = width / 2 + margin."""
     best, q_best = math.inf, -1
-    for q in range(lanes.centre.size):
-        if lanes.x_start[q] <= x <= lanes.x_end[q]:
-            d = abs(y - lanes.centre[q])
+    for q in range(lanes.shape[1]):
+        if lanes[X_START, q] <= x <= lanes[X_END, q]:
+            d = abs(y - lanes[C, q])
             if d < best:
                 best, q_best = d, q
     if q_best < 0:
-        return y, lanes.default_width / 2.0 + margin
-    return lanes.centre[q_best], lanes.width[q_best] / 2.0 + margin
+        return y, default_width / 2.0 + margin
+    return lanes[C, q_best], lanes[W, q_best] / 2.0 + margin
 
 
 # ---- ego: cascaded P controller on a kinematic bicycle ----------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
     """One explicit-Euler step: lateral v_cmd -> heading reference (clipped) -> heading rate ->
     steering (clipped); a = K_v (v_ref - v), v_ref the reference's speed. Returns the new
@@ -129,47 +140,74 @@ def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
             h + v * math.tan(steer) / wheelbase * p.dt, v + a * p.dt, a, steer)
 
 
-# ---- neighbours: log replay, IDM once overridden ----------------------------------------------
-@njit(cache=True)
-def log_arrays(present, x, y, vx, vy, lanes, margin):
-    """The neighbour log (N, S+1) with 0 where absent: x, y, vx, heading, lane band centre and
-    half-width (the band of the nearest lane, on the continuous road: P12)."""
-    n, s1 = present.shape
-    lx, ly, lv = np.zeros((n, s1)), np.zeros((n, s1)), np.zeros((n, s1))
-    lh, lc, lhw = np.zeros((n, s1)), np.zeros((n, s1)), np.zeros((n, s1))
-    for i in range(n):
-        for k in range(s1):
+# ---- the scene: neighbour log and the state at step 0 -----------------------------------------
+@njit(cache=True, inline="always")
+def log_arrays(S, present, x, y, vx, vy, lanes, default_width, margin, lp, log) -> int:
+    """The neighbour log over steps 0..S, time-major (a step reads one row), 0 where absent,
+    into lp (S+1, N) and log (6, S+1, N): x, y, vx, heading, lane band centre and half-width
+    (the band of the nearest lane, on the continuous road: P12). Inputs (N, >= S+1) as the
+    Scene holds them. Returns OK, or which logged value is non-finite where present."""
+    for i in range(present.shape[0]):
+        for k in range(S + 1):
+            lp[k, i] = present[i, k]
             if present[i, k]:
-                lx[i, k], ly[i, k], lv[i, k] = x[i, k], y[i, k], vx[i, k]
-                lh[i, k] = math.atan2(vy[i, k], vx[i, k])
-            lc[i, k], lhw[i, k] = lane_band(lx[i, k], ly[i, k], lanes, margin)
-    return present, lx, ly, lv, lh, lc, lhw
+                for bad, a in ((BAD_X, x), (BAD_Y, y), (BAD_VX, vx), (BAD_VY, vy)):
+                    if not math.isfinite(a[i, k]):
+                        return bad
+                log[LX, k, i], log[LY, k, i], log[LV, k, i] = x[i, k], y[i, k], vx[i, k]
+                log[LH, k, i] = math.atan2(vy[i, k], vx[i, k])
+            else:
+                log[LX, k, i] = log[LY, k, i] = log[LV, k, i] = log[LH, k, i] = 0.0
+            log[LC, k, i], log[LHW, k, i] = lane_band(log[LX, k, i], log[LY, k, i], lanes,
+                                                      default_width, margin)
+    return OK
 
 
-@njit(cache=True)
-def advance_neighbours(k, p, log, st):
+@njit(cache=True, inline="always")
+def initial_state(lp, log, start_overridden, start, s0, f0) -> int:
+    """The neighbour state at step 0 into s0 (11, N), f0 (2, N): the log's step 0, nobody
+    overridden; a closed loop's carried-over vehicles (start_overridden, start (10, N) in
+    START_ROWS order) replace theirs. Returns OK or BAD_START (non-finite carried state)."""
+    for i in range(s0.shape[1]):
+        s0[:, i] = 0.0
+        s0[X, i], s0[Y, i], s0[V, i], s0[H, i] = log[LX, 0, i], log[LY, 0, i], log[LV, 0, i], \
+            log[LH, 0, i]
+        s0[BAND_C, i], s0[BAND_HW, i] = log[LC, 0, i], log[LHW, 0, i]
+        f0[PRESENT, i], f0[OVERRIDDEN, i] = lp[0, i], False
+        if start_overridden[i]:
+            for r in range(len(START_ROWS)):
+                if not math.isfinite(start[r, i]):
+                    return BAD_START
+                s0[START_ROWS[r], i] = start[r, i]
+            f0[PRESENT, i], f0[OVERRIDDEN, i] = True, True
+    return OK
+
+
+# ---- neighbours: log replay, IDM once overridden ----------------------------------------------
+@njit(cache=True, inline="always")
+def advance_neighbours(k, p, lp, log, s, f):
     """Step k-1 -> k: overridden vehicles move by IDM (acceleration from state k-1; lateral:
     held with their band, or the log's), the others take log row k."""
-    lp, lx, ly, lv, lh, lc, lhw = log
-    nx, ny, nv, nh, acc, rec_acc, v0o, co, hwo, bc, bhw, pres, ovr = st
-    for i in range(nx.size):
-        if ovr[i]:
-            v_new = max(nv[i] + acc[i] * p.dt, 0.0)
-            rec_acc[i] = (v_new - nv[i]) / p.dt
-            nx[i] = nx[i] + nv[i] * p.dt
-            nv[i] = v_new
-            if p.lateral_from_log and lp[i, k]:
-                ny[i], nh[i], bc[i], bhw[i] = ly[i, k], lh[i, k], lc[i, k], lhw[i, k]
+    for i in range(s.shape[1]):
+        if f[OVERRIDDEN, i]:
+            v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
+            s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
+            s[X, i] = s[X, i] + s[V, i] * p.dt
+            s[V, i] = v_new
+            if p.lateral_from_log and lp[k, i]:
+                s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
+                s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
             else:
-                nh[i], bc[i], bhw[i] = 0.0, co[i], hwo[i]
+                s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
         else:
-            rec_acc[i] = 0.0
-            nx[i], ny[i], nv[i], nh[i] = lx[i, k], ly[i, k], lv[i, k], lh[i, k]
-            bc[i], bhw[i] = lc[i, k], lhw[i, k]
-        pres[i] = ovr[i] or lp[i, k]
+            s[REC_ACC, i] = 0.0
+            s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i], \
+                log[LH, k, i]
+            s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
+        f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sort_along_x(order, xs):
     """Insertion sort of the columns by (x, column): last step's order is nearly sorted."""
     for a in range(1, order.size):
@@ -181,215 +219,257 @@ def sort_along_x(order, xs):
         order[b + 1] = c
 
 
-@njit(cache=True)
-def find_leaders(ego, nl, st, srt, lead):
-    """Leader of every present neighbour at this state: the nearest present vehicle ahead
+@njit(cache=True, inline="always")
+def special_ahead(i, ex, ey, s, overridden, n_overridden) -> bool:
+    """Some special vehicle (the ego, or one of the n_overridden overridden before this step)
+    lies ahead of neighbour i in its band: only then can i's leader be special."""
+    c, hw, xi = s[BAND_C, i], s[BAND_HW, i], s[X, i]
+    if ex > xi and abs(ey - c) <= hw:
+        return True
+    for a in range(n_overridden):
+        j = overridden[a]
+        if s[X, j] > xi and abs(s[Y, j] - c) <= hw:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, xy, lead,
+                 special):
+    """Leader of the present neighbours at this state: the nearest present vehicle ahead
     (centre x larger) whose centre lies in the follower's band; column 0 is the ego (it wins
-    ties), column j+1 neighbour j. lead: bumper gap (inf: none), leader speed along x, and
-    whether the leader is special (the ego, or overridden before this step)."""
-    ex, ey, evx, ego_length = ego
-    nx, ny, nv, _nh, _a, _ra, _v0, _co, _hw, bc, bhw, pres, ovr = st
-    order, pos, xs, ys = srt
-    gap, v_lead, special = lead
-    n = nx.size
-    xs[0], ys[0] = ex, ey
-    xs[1:] = nx
-    ys[1:] = ny
-    sort_along_x(order, xs)
-    for a in range(n + 1):
-        pos[order[a]] = a
+    ties), column j+1 neighbour j. Searched for overridden vehicles (their IDM needs it) and for
+    replaying ones with a special vehicle ahead in band (the others cannot be overridden now).
+    lead: bumper gap (inf: none) and leader speed along x; special: the leader is the ego or
+    was overridden before this step."""
+    n = s.shape[1]
+    xy[0, 0], xy[1, 0] = ex, ey
+    n_overridden = 0
     for i in range(n):
-        gap[i], v_lead[i], special[i] = math.inf, 0.0, False
-        if not pres[i]:
+        xy[0, i + 1], xy[1, i + 1] = s[X, i], s[Y, i]
+        if f[OVERRIDDEN, i]:
+            overridden[n_overridden] = i
+            n_overridden += 1
+    sorted_ = False
+    for i in range(n):
+        lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
+        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or
+                                     special_ahead(i, ex, ey, s, overridden, n_overridden)):
             continue
+        if not sorted_:
+            sort_along_x(order, xy[0])
+            for a in range(n + 1):
+                pos[order[a]] = a
+            sorted_ = True
         for a in range(pos[i + 1] + 1, n + 1):
             c = order[a]
-            if c > 0 and not pres[c - 1]:
+            if c > 0 and not f[PRESENT, c - 1]:
                 continue
-            d = xs[c] - nx[i]
-            if d > 0.0 and abs(ys[c] - bc[i]) <= bhw[i]:
+            d = xy[0, c] - s[X, i]
+            if d > 0.0 and abs(xy[1, c] - s[BAND_C, i]) <= s[BAND_HW, i]:
                 if c == 0:
-                    gap[i], v_lead[i], special[i] = d - (ego_length + nl[i]) / 2, evx, True
+                    lead[GAP, i] = d - (ego_length + nb_size[LENGTH, i]) / 2
+                    lead[V_LEAD, i], special[i] = evx, True
                 else:
-                    gap[i], v_lead[i] = d - (nl[c - 1] + nl[i]) / 2, nv[c - 1]
-                    special[i] = ovr[c - 1]
+                    lead[GAP, i] = d - (nb_size[LENGTH, c - 1] + nb_size[LENGTH, i]) / 2
+                    lead[V_LEAD, i], special[i] = s[V, c - 1], f[OVERRIDDEN, c - 1]
                 break
 
 
-@njit(cache=True)
-def override_and_idm(k, p, log, st, lead):
+@njit(cache=True, inline="always")
+def override_and_idm(k, p, lp, log, s, f, lead, special):
     """A replaying, logged-present vehicle is overridden (latched) when its leader is special
     and the gap is below the IDM desired gap; overridden vehicles get their IDM acceleration
     (desired speed: the logged speed where the log goes on, else the speed at override)."""
-    lp, lv = log[0], log[3]
-    nx, _ny, nv, _nh, acc, _ra, v0o, co, hwo, bc, bhw, pres, ovr = st
-    gap, v_lead, special = lead
-    for i in range(nx.size):
-        if not ovr[i] and lp[i, k] and special[i] and math.isfinite(gap[i]) and \
-                gap[i] < idm_desired_gap(nv[i], v_lead[i], p.idm_a_max, p.idm_b, p.idm_tau,
-                                         p.idm_s0, p.idm_floor):
-            ovr[i], pres[i] = True, True
-            v0o[i], co[i], hwo[i] = nv[i], bc[i], bhw[i]
-        acc[i] = 0.0
-        if ovr[i]:
-            v0 = lv[i, k] if (p.v0_from_log and lp[i, k]) else v0o[i]
-            acc[i] = idm_acceleration(nv[i], v0, gap[i], v_lead[i], p.idm_a_max, p.idm_b,
-                                      p.idm_tau, p.idm_s0, p.idm_delta, p.idm_a_clip,
-                                      p.idm_floor)
+    for i in range(s.shape[1]):
+        gap, v_lead = lead[GAP, i], lead[V_LEAD, i]
+        if not f[OVERRIDDEN, i] and lp[k, i] and special[i] and math.isfinite(gap) and \
+                gap < idm_desired_gap(s[V, i], v_lead, p.idm_a_max, p.idm_b, p.idm_tau,
+                                      p.idm_s0, p.idm_floor):
+            f[OVERRIDDEN, i], f[PRESENT, i] = True, True
+            s[V0, i], s[HOLD_C, i], s[HOLD_HW, i] = s[V, i], s[BAND_C, i], s[BAND_HW, i]
+        s[ACC, i] = 0.0
+        if f[OVERRIDDEN, i]:
+            v0 = log[LV, k, i] if (p.v0_from_log and lp[k, i]) else s[V0, i]
+            s[ACC, i] = idm_acceleration(s[V, i], v0, gap, v_lead, p.idm_a_max, p.idm_b,
+                                         p.idm_tau, p.idm_s0, p.idm_delta, p.idm_a_clip,
+                                         p.idm_floor)
 
 
 # ---- events, recording, the rollout -----------------------------------------------------------
-@njit(cache=True)
-def ego_event(ego_pose, ego_size, nb_size, st, p, lanes, x_range):
-    """Events at this state: (index of the first present neighbour whose box overlaps the ego's,
-    -1 none; off-road: the ego centre outside every lane band, x clamped to the road)."""
-    ex, ey, eh = ego_pose
-    bs, ego_length, ego_width = p.box_scale, ego_size[0], ego_size[1]
-    nl, nw = nb_size
-    nx, ny, _nv, nh = st[0], st[1], st[2], st[3]
-    pres = st[11]
-    r_ego = math.hypot(ego_length, ego_width)
-    for i in range(nx.size):
-        if not pres[i]:
-            continue
-        reach = bs * (r_ego + math.hypot(nl[i], nw[i])) / 2 * (1.0 + 1e-9) + 1e-9
-        if abs(nx[i] - ex) > reach or abs(ny[i] - ey) > reach:
-            continue                      # farther apart than the circumscribed circles
-        if boxes_overlap(ex, ey, eh, bs * ego_length, bs * ego_width,
-                         nx[i], ny[i], nh[i], bs * nl[i], bs * nw[i]):
-            return i, False
-    if lanes.centre.size == 0:
-        return -1, False
-    return -1, not on_road(min(max(ex, x_range[0]), x_range[1]), ey, lanes)
+@njit(cache=True, inline="always")
+def first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, box_scale) -> int:
+    """Index of the first present neighbour whose box overlaps the ego's at this state, or -1."""
+    for i in range(s.shape[1]):
+        reach = nb_size[REACH, i]
+        if not f[PRESENT, i] or abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
+            continue                      # (farther apart than the circumscribed circles)
+        if boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
+                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
+                         box_scale * nb_size[WIDTH, i]):
+            return i
+    return -1
 
 
-@njit(cache=True)
-def record(m, k, ego_state, st, out):
+@njit(cache=True, inline="always")
+def off_road(x, y, lanes, x_lo, x_hi) -> bool:
+    """The ego centre lies outside every lane band (x clamped to the road's x range, so
+    reaching the road's end is not off-road); a road without lanes has no off-road."""
+    if lanes.shape[1] == 0:
+        return False
+    return not on_road(min(max(x, x_lo), x_hi), y, lanes)
+
+
+@njit(cache=True, inline="always")
+def record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB):
     """Write state k of candidate m: ego (x, y, v, heading, accel, steer); neighbours (x, y, v,
-    heading NaN where absent; accel; present; overridden)."""
-    E, NF, NB = out[0], out[1], out[2]
-    for f in range(6):
-        E[f, m, k] = ego_state[f]
-    nx, ny, nv, nh, _a, rec_acc = st[0], st[1], st[2], st[3], st[4], st[5]
-    pres, ovr = st[11], st[12]
-    for i in range(nx.size):
-        if pres[i]:
-            NF[0, m, i, k], NF[1, m, i, k], NF[2, m, i, k], NF[3, m, i, k] = \
-                nx[i], ny[i], nv[i], nh[i]
+    heading NaN where absent; accel; present; overridden), time-major (one row per step)."""
+    E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
+        ex, ey, ev, eh, a, steer
+    for i in range(s.shape[1]):
+        if f[PRESENT, i]:
+            NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
+                s[X, i], s[Y, i], s[V, i], s[H, i]
         else:
-            for f in range(4):
-                NF[f, m, i, k] = math.nan
-        NF[4, m, i, k] = rec_acc[i]
-        NB[0, m, i, k], NB[1, m, i, k] = pres[i], ovr[i]
+            NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
+        NF[4, m, k, i] = s[REC_ACC, i]
+        NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
 
 
-@njit(cache=True)
-def freeze(m, stop, out):
+@njit(cache=True, inline="always")
+def freeze(m, stop, E, NF, NB):
     """After the stop step every state keeps its stop-step value; accelerations are 0."""
-    E, NF, NB = out[0], out[1], out[2]
     for k in range(stop + 1, E.shape[2]):
-        for f in range(6):
-            E[f, m, k] = E[f, m, stop] if f < 4 else 0.0
-        for i in range(NF.shape[2]):
-            for f in range(5):
-                NF[f, m, i, k] = NF[f, m, i, stop] if f < 4 else 0.0
-            NB[0, m, i, k], NB[1, m, i, k] = NB[0, m, i, stop], NB[1, m, i, stop]
+        for r in range(EGO_ROWS):
+            E[r, m, k] = E[r, m, stop] if r < 4 else 0.0
+        for i in range(NF.shape[3]):
+            for r in range(5):
+                NF[r, m, k, i] = NF[r, m, stop, i] if r < 4 else 0.0
+            NB[0, m, k, i], NB[1, m, k, i] = NB[0, m, stop, i], NB[1, m, stop, i]
 
 
-@njit(cache=True)
-def rollout_candidate(m, p, ego0, ref, log, init, nb_size, lanes, x_range, out):
-    """Candidate m through the environment model, step by step until its first event.
-
-    init: the neighbour state at step 0 (x, y, v, heading, IDM accel, v0 at override, band at
-    override (centre, half-width), band, present, overridden), (N,) each: the log's step 0 and
-    nobody overridden, or a closed loop's carried-over world."""
-    x_ref, y_ref = ref
+@njit(cache=True, inline="always")
+def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
+                      scratch, E, NF, NB, events, carry):
+    """Candidate m through the environment model from the state (s0, f0), step by step until
+    its first event; carry: the state a next rollout starts from (closed loop)."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    n, n_steps = log[1].shape[0], x_ref.shape[1] - 1
-    st = (init[0].copy(), init[1].copy(), init[2].copy(), init[3].copy(), init[4].copy(),
-          np.zeros(n), init[5].copy(), init[6].copy(), init[7].copy(), init[8].copy(),
-          init[9].copy(), init[10].copy(), init[11].copy())
-    srt = (np.arange(n + 1), np.zeros(n + 1, np.int64), np.zeros(n + 1), np.zeros(n + 1))
-    lead = (np.zeros(n), np.zeros(n), np.zeros(n, np.bool_))
-    record(m, 0, (ex, ey, ev, eh, 0.0, 0.0), st, out)
+    s, f, order, pos, overridden, xy, lead, special = scratch
+    n, n_steps = s.shape[1], E.shape[2] - 1
+    s[:] = s0
+    f[:] = f0
+    for a in range(n + 1):
+        order[a] = a
+    record(m, 0, ex, ey, ev, eh, 0.0, 0.0, s, f, E, NF, NB)
     stop, hit, offroad = n_steps, -1, False
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
                                             y_ref[m, k], wheelbase, p)
-        advance_neighbours(k, p, log, st)
+        advance_neighbours(k, p, lp, log, s, f)
         if p.reactive:
-            find_leaders((ex, ey, ev * math.cos(eh), ego_length), nb_size[0], st, srt, lead)
-            override_and_idm(k, p, log, st, lead)
-        record(m, k, (ex, ey, ev, eh, a, steer), st, out)
-        hit, offroad = ego_event((ex, ey, eh), (ego_length, ego_width), nb_size, st, p,
-                                 lanes, x_range)
+            find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order, pos,
+                         overridden, xy, lead, special)
+            override_and_idm(k, p, lp, log, s, f, lead, special)
+        record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB)
+        hit = first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, p.box_scale)
+        offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
         if hit >= 0 or offroad:
             stop = k
             break
-    freeze(m, stop, out)
-    events = out[3]
+    freeze(m, stop, E, NF, NB)
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
-    carry = out[4]               # the state a next rollout starts from (closed loop)
-    for i in range(n):
-        carry[0, m, i], carry[1, m, i], carry[2, m, i] = st[4][i], st[6][i], st[7][i]
-        carry[3, m, i], carry[4, m, i], carry[5, m, i] = st[8][i], st[9][i], st[10][i]
+    for r in range(len(CARRY_ROWS)):
+        for i in range(n):
+            carry[r, m, i] = s[CARRY_ROWS[r], i]
 
 
 @njit(cache=True)
-def rollout_all(p, ego0, ref, log, init, nb_size, lanes, x_range, out):
-    """Every candidate (rows of ref) in the same scene; out: ego (6, M, S+1), neighbour floats
-    (5, M, N, S+1), neighbour flags (2, M, N, S+1), events (4, M): stop, collided, off-road,
-    collision partner; carry (6, M, N): IDM accel, v0 at override, band at override (centre,
-    half-width), band (centre, half-width) at the last executed step."""
-    for m in range(ref[0].shape[0]):
-        rollout_candidate(m, p, ego0, ref, log, init, nb_size, lanes, x_range, out)
+def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
+                road_shape, start_overridden, start, E, NF, NB, events, carry) -> int:
+    """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
+    E.shape[2]). Scene: the neighbour log (N, >= S+1) present, x, y, vx, vy; nb_size (3, N)
+    lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
+    road_shape (default lane width, x start, x end). Step 0: the log's, or the carried-over
+    vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
+    Out: ego E (6, M, S+1); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
+    flags NB (2, M, S+1, N) (present, overridden), time-major; events (4, M): stop step,
+    collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step.
+    Returns OK, or what is non-finite (nothing is rolled out then)."""
+    S, n = E.shape[2] - 1, nb_size.shape[1]
+    for v in ego0:
+        if not math.isfinite(v):
+            return BAD_EGO
+    for m in range(x_ref.shape[0]):
+        for k in range(S + 1):
+            if not (math.isfinite(x_ref[m, k]) and math.isfinite(y_ref[m, k])):
+                return BAD_EGO
+    default_width, x_lo, x_hi = road_shape
+    lp, log = np.empty((S + 1, n), np.bool_), np.empty((6, S + 1, n))
+    status = log_arrays(S, present, nx, ny, nvx, nvy, lanes, default_width, p.lane_margin,
+                        lp, log)
+    if status != OK:
+        return status
+    s0, f0 = np.empty((11, n)), np.empty((2, n), np.bool_)
+    status = initial_state(lp, log, start_overridden, start, s0, f0)
+    if status != OK:
+        return status
+    ego_radius = math.hypot(ego0[4], ego0[5])
+    for i in range(n):             # sum of the circumscribed radii (+ slack)
+        nb_radius = math.hypot(nb_size[LENGTH, i], nb_size[WIDTH, i])
+        nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1.0 + 1e-9) + 1e-9
+    scratch = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
+               np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
+               np.empty((2, n)), np.empty(n, np.bool_))
+    for m in range(x_ref.shape[0]):
+        rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
+                          x_hi, scratch, E, NF, NB, events, carry)
+    return OK
 
 
 # ---- features --------------------------------------------------------------------------------
-@njit(cache=True)
-def risks(x, y, v, ego_width, nx, ny, nv, pres):
-    """(front, rear) exp(-THW) at one step: to the nearest present vehicle ahead / of the nearest
-    present vehicle behind (faster than the minimum speed) in the ego's band (|dy| < ego
-    width), centre to centre (P15); 0 where none or the THW's speed is below the minimum."""
+@njit(cache=True, inline="always")
+def risks(m, k, x, y, v, ego_width, nx, ny, nv, pres):
+    """(front, rear) exp(-THW) at step k of candidate m: to the nearest present vehicle ahead /
+    of the nearest present vehicle behind (faster than the minimum speed) in the ego's band
+    (|dy| < ego width), centre to centre (P15); 0 where none or the THW's speed is below the
+    minimum."""
     d_front, thw_rear = math.inf, math.inf
-    for j in range(nx.size):
-        if not pres[j] or not abs(ny[j] - y) < ego_width:
+    for j in range(nx.shape[2]):
+        if not pres[m, k, j] or not abs(ny[m, k, j] - y[m, k]) < ego_width:
             continue
-        dx = nx[j] - x
+        dx = nx[m, k, j] - x[m, k]
         if dx > 0.0:
             d_front = min(d_front, dx)
-        elif dx < 0.0 and nv[j] >= RISK_MIN_SPEED_MPS:
-            thw_rear = min(thw_rear, -dx / max(nv[j], RISK_EPS))
+        elif dx < 0.0 and nv[m, k, j] >= RISK_MIN_SPEED_MPS:
+            thw_rear = min(thw_rear, -dx / max(nv[m, k, j], RISK_EPS))
     front = 0.0
-    if math.isfinite(d_front) and v >= RISK_MIN_SPEED_MPS:
-        front = math.exp(-d_front / max(v, RISK_EPS))
+    if math.isfinite(d_front) and v[m, k] >= RISK_MIN_SPEED_MPS:
+        front = math.exp(-d_front / max(v[m, k], RISK_EPS))
     rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
     return front, rear
 
 
 @njit(cache=True)
-def step_features(ego, nb, stop, terminated, ego_width, dt_pow, out):
+def step_features(x, y, v, nx, ny, nv, nacc, npres, stop, terminated, ego_width, dt_pow, out):
     """Per-step features (M, S+1, 8) into out, 0 outside the executed steps 1..stop: |dx/dt|,
     |d2x/dt2|, |d2y/dt2|, |d3x/dt3| (0 where a difference needs samples before step 0), front
     and rear risk, collision (1 at the stop step of a terminated candidate), interaction (the
-    decelerations of the neighbours). ego: (x, y, v) (M, S+1); nb: (x, y, v, accel, present)."""
-    x, y, v = ego
-    nx, ny, nv, nacc, npres = nb
+    decelerations of the neighbours). Ego (M, S+1): x, y, v; neighbours time-major (M, S+1, N)."""
     out[:] = 0.0
     for m in range(x.shape[0]):
         for k in range(1, stop[m] + 1):
-            f = out[m, k]
-            f[0] = abs((x[m, k] - x[m, k - 1]) / dt_pow[1])
+            out[m, k, 0] = abs((x[m, k] - x[m, k - 1]) / dt_pow[1])
             if k >= 2:
                 d2x = (x[m, k] - x[m, k - 1]) - (x[m, k - 1] - x[m, k - 2])
                 d2y = (y[m, k] - y[m, k - 1]) - (y[m, k - 1] - y[m, k - 2])
-                f[1] = abs(d2x / dt_pow[2])
-                f[2] = abs(d2y / dt_pow[2])
+                out[m, k, 1] = abs(d2x / dt_pow[2])
+                out[m, k, 2] = abs(d2y / dt_pow[2])
             if k >= 3:
                 d2x_prev = (x[m, k - 1] - x[m, k - 2]) - (x[m, k - 2] - x[m, k - 3])
-                f[3] = abs((d2x - d2x_prev) / dt_pow[3])
-            f[4], f[5] = risks(x[m, k], y[m, k], v[m, k], ego_width, nx[m, :, k], ny[m, :, k],
-                               nv[m, :, k], npres[m, :, k])
-            f[6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
-            for j in range(nacc.shape[1]):
-                f[7] += max(-nacc[m, j, k], 0.0)
+                out[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
+            out[m, k, 4], out[m, k, 5] = risks(m, k, x, y, v, ego_width, nx, ny, nv, npres)
+            out[m, k, 6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
+            interaction = 0.0
+            for j in range(nacc.shape[2]):
+                interaction += max(-nacc[m, k, j], 0.0)
+            out[m, k, 7] = interaction
