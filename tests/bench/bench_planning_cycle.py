@@ -88,6 +88,21 @@ def cold_compile_seconds() -> str:
     return (out.stdout.strip() or out.stderr.strip()[-300:])
 
 
+def load_average() -> str:
+    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def summary(results: list[dict]) -> None:
+    """One line per scene: compiled vs NumPy total median (wall and CPU) of this run."""
+    print(f"\nsummary (median ms per cycle, this run; load average {load_average()}):")
+    for r in results:
+        old = (f"; NumPy {r['numpy_median_ms']:.3f} (CPU {r['numpy_cpu_median_ms']:.3f}) = "
+               f"{r['numpy_median_ms'] / r['total_median_ms']:.1f}x" if "numpy_median_ms" in r
+               else "")
+        print(f"  {r['label']:16s} compiled {r['total_median_ms']:.3f} (CPU "
+              f"{r['cpu_median_ms']:.3f}){old}")
+
+
 def machine() -> str:
     model = platform.processor() or "?"
     try:
@@ -102,7 +117,7 @@ def machine() -> str:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    load = load_average()
     return (f"machine: nproc {usable} (os.cpu_count {os.cpu_count()}), CPU {model}; "
             f"load average {load}; numpy {np.__version__}, Python {platform.python_version()}")
 
@@ -202,7 +217,8 @@ def time_cycles(cycle, cycles: int) -> np.ndarray:
     return np.array([cycle()[1] for _ in range(cycles)]) * 1e3                 # (cycles, 6) ms
 
 
-def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl) -> dict:
+def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
+                label: str = "synthetic") -> dict:
     compiled = make_cycle(scene, road, (rollout, compute_features, EnvironmentConfig))
     t0 = time.perf_counter()
     (c, r, p, f), _ = compiled()
@@ -217,10 +233,11 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl)
           f"{int(r.stop_step[-1])}); P(human)={p[-1]:.3f}")
     T = time_cycles(compiled, cycles)
     print(f"  compiled cycle over {cycles} cycles [ms] (first cycle of this scene "
-          f"{first_ms:.2f} ms):")
+          f"{first_ms:.2f} ms; load average {load_average()}):")
     for i, name in enumerate(STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
-    out = {"total_median_ms": float(np.median(T[:, 4]))}
+    out = {"label": label, "total_median_ms": float(np.median(T[:, 4])),
+           "cpu_median_ms": float(np.median(T[:, 5]))}
     print("    (CPU: this thread's CPU time; wall minus CPU is time the shared machine gave to "
           "other processes)")
     if numpy_impl is not None:
@@ -229,6 +246,7 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl)
         dev = float(np.abs(f_old - f).max())
         Tn = time_cycles(old, max(cycles // 3, 50))
         out["numpy_median_ms"] = float(np.median(Tn[:, 4]))
+        out["numpy_cpu_median_ms"] = float(np.median(Tn[:, 5]))
         print(f"  NumPy cycle ({NUMPY_COMMIT}) over {len(Tn)} cycles [ms]: rollout "
               f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}, "
               f"total CPU {stats(Tn[:, 5])}")
@@ -302,9 +320,11 @@ def main() -> None:
     if not args.no_cold:
         print(f"cold start (empty NUMBA_CACHE_DIR, fresh interpreter): {cold_compile_seconds()}")
     numpy_impl = load_numpy_cycle()
+    results = []
     if not args.real:
-        bench_scene(*synthetic(), args.cycles, args.loop_runs, numpy_impl)
+        results.append(bench_scene(*synthetic(), args.cycles, args.loop_runs, numpy_impl))
     if args.synthetic and not args.buffer:
+        summary(results)
         return
     t0 = time.perf_counter()
     data = load_i80()
@@ -321,15 +341,18 @@ def main() -> None:
         sc = densest(by_driver)
         if sc.n_neighbours < 20:
             print(f"(the densest real scene has only {sc.n_neighbours} neighbours)")
-        bench_scene(sc, road, f"I-80 {sc.scene_id} (ego {sc.ego_id}, frame {sc.frame0}, the "
-                    f"most neighbours)", args.cycles, args.loop_runs, numpy_impl)
+        results.append(bench_scene(sc, road, f"I-80 {sc.scene_id} (ego {sc.ego_id}, frame "
+                                   f"{sc.frame0}, the most neighbours)", args.cycles,
+                                   args.loop_runs, numpy_impl, "densest"))
         rep = representative(by_driver, road)
         if rep is None:
             print("\n(no real scene with >= 20 neighbours where the human candidate survives)")
         else:
-            bench_scene(rep, road, f"I-80 {rep.scene_id} (ego {rep.ego_id}, frame {rep.frame0}, "
-                        f"representative: the most neighbours where the human does not crash)",
-                        args.cycles, args.loop_runs, numpy_impl)
+            results.append(bench_scene(
+                rep, road, f"I-80 {rep.scene_id} (ego {rep.ego_id}, frame {rep.frame0}, "
+                f"representative: the most neighbours where the human does not crash)",
+                args.cycles, args.loop_runs, numpy_impl, "representative"))
+    summary(results)
     if args.buffer:
         bench_buffer(trs, road, by_driver)
 

@@ -10,10 +10,11 @@ the state crosses the helpers as a few packed 2-D arrays (numba updates a refere
 array per call, so tuples of many arrays cost more than the arithmetic) and the helpers are
 inlined; per-step arrays are time-major (a step reads and writes contiguous rows). Leaders are
 searched only where they matter: an overridden vehicle needs its leader for the IDM, a
-replaying one only when the ego or an overridden vehicle is ahead in its band (else it cannot
-be overridden now and replays its log). The search keeps the ego and the neighbours sorted
-along x (an insertion sort of the last order, linear when the order barely changes) and walks
-forward from the follower to the first present vehicle in its band.
+replaying one only when the ego or an overridden vehicle is ahead in its band closer than the
+IDM desired gap (else it cannot be overridden now and replays its log). The search keeps the
+ego and the neighbours sorted along x (an insertion sort of the last order, linear when the
+order barely changes) and walks forward from the follower to the first present vehicle in its
+band.
 """
 from __future__ import annotations
 
@@ -220,26 +221,34 @@ def sort_along_x(order, xs):
 
 
 @njit(cache=True, inline="always")
-def special_ahead(i, ex, ey, s, overridden, n_overridden) -> bool:
+def may_be_overridden(i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p):
     """Some special vehicle (the ego, or one of the n_overridden overridden before this step)
-    lies ahead of neighbour i in its band: only then can i's leader be special."""
-    c, hw, xi = s[BAND_C, i], s[BAND_HW, i], s[X, i]
-    if ex > xi and abs(ey - c) <= hw:
+    lies ahead of replaying neighbour i in its band closer than the IDM desired gap: only then
+    can i be overridden now (its leader is that vehicle, or a closer one that is not special).
+    The gap and desired gap are the very expressions of find_leaders and override_and_idm."""
+    c, hw, xi, vi = s[BAND_C, i], s[BAND_HW, i], s[X, i], s[V, i]
+    d = ex - xi
+    if d > 0.0 and abs(ey - c) <= hw and \
+            d - (ego_length + nb_size[LENGTH, i]) / 2 < idm_desired_gap(
+                vi, evx, p.idm_a_max, p.idm_b, p.idm_tau, p.idm_s0, p.idm_floor):
         return True
     for a in range(n_overridden):
         j = overridden[a]
-        if s[X, j] > xi and abs(s[Y, j] - c) <= hw:
+        d = s[X, j] - xi
+        if d > 0.0 and abs(s[Y, j] - c) <= hw and \
+                d - (nb_size[LENGTH, j] + nb_size[LENGTH, i]) / 2 < idm_desired_gap(
+                    vi, s[V, j], p.idm_a_max, p.idm_b, p.idm_tau, p.idm_s0, p.idm_floor):
             return True
     return False
 
 
 @njit(cache=True, inline="always")
 def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, xy, lead,
-                 special):
+                 special, p):
     """Leader of the present neighbours at this state: the nearest present vehicle ahead
     (centre x larger) whose centre lies in the follower's band; column 0 is the ego (it wins
     ties), column j+1 neighbour j. Searched for overridden vehicles (their IDM needs it) and for
-    replaying ones with a special vehicle ahead in band (the others cannot be overridden now).
+    replaying ones that may be overridden now (may_be_overridden; the others replay their log).
     lead: bumper gap (inf: none) and leader speed along x; special: the leader is the ego or
     was overridden before this step."""
     n = s.shape[1]
@@ -253,8 +262,8 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden,
     sorted_ = False
     for i in range(n):
         lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
-        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or
-                                     special_ahead(i, ex, ey, s, overridden, n_overridden)):
+        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or may_be_overridden(
+                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
             continue
         if not sorted_:
             sort_along_x(order, xy[0])
@@ -368,7 +377,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         advance_neighbours(k, p, lp, log, s, f)
         if p.reactive:
             find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order, pos,
-                         overridden, xy, lead, special)
+                         overridden, xy, lead, special, p)
             override_and_idm(k, p, lp, log, s, f, lead, special)
         record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB)
         hit = first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, p.box_scale)
@@ -428,13 +437,15 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
 
 # ---- features --------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def risks(m, k, x, y, v, ego_width, nx, ny, nv, pres):
-    """(front, rear) exp(-THW) at step k of candidate m: to the nearest present vehicle ahead /
-    of the nearest present vehicle behind (faster than the minimum speed) in the ego's band
-    (|dy| < ego width), centre to centre (P15); 0 where none or the THW's speed is below the
-    minimum."""
-    d_front, thw_rear = math.inf, math.inf
+def risks_and_interaction(m, k, x, y, v, ego_width, nx, ny, nv, nacc, pres):
+    """At step k of candidate m, in one pass over the neighbours: (front, rear) exp(-THW) to
+    the nearest present vehicle ahead / of the nearest present vehicle behind (faster than the
+    minimum speed) in the ego's band (|dy| < ego width), centre to centre (P15), 0 where none
+    or the THW's speed is below the minimum; and the interaction, the sum of the neighbours'
+    decelerations."""
+    d_front, thw_rear, interaction = math.inf, math.inf, 0.0
     for j in range(nx.shape[2]):
+        interaction += max(-nacc[m, k, j], 0.0)
         if not pres[m, k, j] or not abs(ny[m, k, j] - y[m, k]) < ego_width:
             continue
         dx = nx[m, k, j] - x[m, k]
@@ -446,7 +457,7 @@ def risks(m, k, x, y, v, ego_width, nx, ny, nv, pres):
     if math.isfinite(d_front) and v[m, k] >= RISK_MIN_SPEED_MPS:
         front = math.exp(-d_front / max(v[m, k], RISK_EPS))
     rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
-    return front, rear
+    return front, rear, interaction
 
 
 @njit(cache=True)
@@ -467,9 +478,6 @@ def step_features(x, y, v, nx, ny, nv, nacc, npres, stop, terminated, ego_width,
             if k >= 3:
                 d2x_prev = (x[m, k - 1] - x[m, k - 2]) - (x[m, k - 2] - x[m, k - 3])
                 out[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
-            out[m, k, 4], out[m, k, 5] = risks(m, k, x, y, v, ego_width, nx, ny, nv, npres)
+            out[m, k, 4], out[m, k, 5], out[m, k, 7] = risks_and_interaction(
+                m, k, x, y, v, ego_width, nx, ny, nv, nacc, npres)
             out[m, k, 6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
-            interaction = 0.0
-            for j in range(nacc.shape[2]):
-                interaction += max(-nacc[m, k, j], 0.0)
-            out[m, k, 7] = interaction

@@ -12,6 +12,7 @@ speeds ascending within each lateral decision.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -107,14 +108,15 @@ class Candidates:
         return Candidates(**kw)
 
 
+_STACKED = tuple(f.name for f in fields(Candidates) if f.name != "t")   # (M, ...) fields
+
+
 def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
     """Stack two candidate sets sampled on the same time grid (e.g. sampled + human)."""
     if a.t is not b.t and (a.t.shape != b.t.shape or not np.allclose(a.t, b.t)):
         raise ValueError("candidate sets have different time grids")
-    kw = {}
-    for f in fields(a):
-        kw[f.name] = a.t if f.name == "t" else np.concatenate([getattr(a, f.name), getattr(b, f.name)])
-    return Candidates(**kw)
+    return Candidates(t=a.t, **{n: np.concatenate((getattr(a, n), getattr(b, n)))
+                                for n in _STACKED})
 
 
 # ---- polynomials ---------------------------------------------------------------------------
@@ -125,7 +127,8 @@ def _as_floats(*args) -> tuple:
 
 def _shape(*args) -> tuple[int]:
     """The common (M,) shape of the arguments (scalars broadcast; all scalars: M = 1)."""
-    shape = np.broadcast_shapes(*(np.shape(a) for a in args))
+    shapes = {a.shape for a in args if not isinstance(a, float) and a.shape}
+    shape = shapes.pop() if len(shapes) == 1 else np.broadcast_shapes(*(np.shape(a) for a in args))
     return shape if shape else (1,)
 
 
@@ -207,7 +210,7 @@ def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
     if config.paper_code_speeds:
         return np.linspace(max(v0 - 5.0, 0.0), v0 + 5.0, config.n_paper_speeds)
     v = np.maximum(v0 + np.asarray(config.speed_offsets_mps, float), 0.0)
-    return np.unique(v) if config.dedupe_speeds else np.sort(v)
+    return np.array(sorted(set(v.tolist()))) if config.dedupe_speeds else np.sort(v)
 
 
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
@@ -220,11 +223,11 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
         idx = int(road.lane_index(np.array(x0), np.array(y0)))
         c = road.centres[idx] if idx >= 0 else y0
         w = road.widths[idx] if idx >= 0 else float(np.median(road.widths))
-        left = c + w if np.isnan(left) else left
-        right = c - w if np.isnan(right) else right
+        left = c + w if math.isnan(left) else left
+        right = c - w if math.isnan(right) else right
     ys, decs = [], []
     for dec, yy in zip(LATERAL_ORDER, (left, y0, right)):
-        if not np.isnan(yy):
+        if not math.isnan(yy):
             ys.append(yy)
             decs.append(dec)
     return np.array(ys), np.array(decs, dtype=np.int8)
@@ -240,7 +243,7 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
     ys, decs = lateral_targets(scene, road, config)
     ty = np.repeat(ys, speeds.size)
     lat = np.repeat(decs, speeds.size)
-    tv = np.tile(speeds, ys.size)
+    tv = np.concatenate((speeds,) * ys.size)
     if config.lateral_noise_std_m > 0:
         ty = ty + rng.normal(0.0, config.lateral_noise_std_m, size=ty.shape)
     T = config.horizon_s
