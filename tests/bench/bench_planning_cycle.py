@@ -3,8 +3,9 @@
 One cycle = sample 33 candidates + the human polynomial, reactive rollout (50 steps, IDM
 override chain) with >= 20 neighbours, features, linear reward and a log-sum-exp softmax.
 Prints per-stage and total median / p95 ms over the cycles, for a dense synthetic 5-lane scene
-(25 neighbours) and, when $DRIVIRL_DATA holds the data, for two real I-80 scenes: the one with
-the most neighbours (degenerate: every candidate, the human included, may crash at once) and a
+(25 neighbours) and, when $DRIVIRL_DATA holds the data, for two real I-80 scenes: the densest,
+the one with the most neighbours among those with >= 33 sampled candidates (three lateral
+targets), and a
 representative one, the scene with the most neighbours (>= 20) among those where the human
 candidate neither collides nor leaves the road; the machine.
 
@@ -160,14 +161,20 @@ def paper_scenes(trs, road) -> dict[int, list]:
             for v in scenes.drivers_with_scenes(trs, 1, mode="paper")}
 
 
-def densest(by_driver: dict[int, list]):
-    """The real scene with the most neighbours (ties: the earliest driver / start)."""
-    best = None
-    for v, ss in by_driver.items():
+def densest(by_driver: dict[int, list], road, min_candidates: int = 33):
+    """The real scene with the most neighbours among those with at least min_candidates sampled
+    candidates (three lateral targets; ties: the earliest driver / start); without such a scene,
+    the one with the most neighbours."""
+    best = best_any = None
+    scfg = SamplingConfig()
+    for ss in by_driver.values():
         for s in ss:
-            if best is None or s.n_neighbours > best.n_neighbours:
+            if best_any is None or s.n_neighbours > best_any.n_neighbours:
+                best_any = s
+            if (best is None or s.n_neighbours > best.n_neighbours) and \
+                    len(sample_candidates(s, road, scfg)) >= min_candidates:
                 best = s
-    return best
+    return best or best_any
 
 
 def representative(by_driver: dict[int, list], road, min_neighbours: int = 20):
@@ -338,11 +345,12 @@ def main() -> None:
     print(f"\n(I-80: {len(trs)} rows, {len(by_driver)} drivers with paper-mode scenes; loading "
           f"and extracting took {time.perf_counter() - t0:.1f} s)")
     if not args.synthetic:
-        sc = densest(by_driver)
+        sc = densest(by_driver, road)
         if sc.n_neighbours < 20:
             print(f"(the densest real scene has only {sc.n_neighbours} neighbours)")
         results.append(bench_scene(sc, road, f"I-80 {sc.scene_id} (ego {sc.ego_id}, frame "
-                                   f"{sc.frame0}, the most neighbours)", args.cycles,
+                                   f"{sc.frame0}, the most neighbours with >= 33 sampled "
+                                   f"candidates)", args.cycles,
                                    args.loop_runs, numpy_impl, "densest"))
         rep = representative(by_driver, road)
         if rep is None:
