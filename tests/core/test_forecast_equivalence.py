@@ -68,6 +68,7 @@ def test_compiled_forecast_equals_reference_on_real_sweep(i80_path, commonroad_p
             if setting == 0 and not alone:    # the package's scene path is the same forecast
                 out = scene_with_forecast(sc, road)
                 np.testing.assert_array_equal(out.neighbour_x, a.x, err_msg=what)
+            np.testing.assert_array_equal(a.lane_index, road.lane_index(a.x, a.y), err_msg=what)
             idx = road.lane_index(a.x[:, 0], a.y[:, 0])
             kinds = road.kinds[idx[idx >= 0]]
             for k in ("hov", "auxiliary", "on_ramp"):

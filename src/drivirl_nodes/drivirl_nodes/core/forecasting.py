@@ -65,6 +65,7 @@ class Forecast:
     dt_s: float = DT_S
     model: str = "idm_mobil"
     lane_changes: np.ndarray | None = None   # (N,) int, lane changes started per vehicle
+    lane_index: np.ndarray | None = None     # (N, steps+1) int, Road.lane_index of (x, y)
 
     @property
     def steps(self) -> int:
@@ -368,9 +369,10 @@ def _finite_or_max(v):
 @njit(cache=True)
 def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx, fy, fv, fp,
                     flen, lanes, ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v,
-                    out_vy, n_changes):
+                    out_vy, out_lane, n_changes):
     """The joint IDM + MOBIL simulation of :func:`forecast_idm_mobil`: fills out_x/out_y/out_v
-    (N, steps+1), out_vy (np.gradient of y) and n_changes (N,). Population = the N simulated
+    (N, steps+1), out_vy (np.gradient of y), out_lane (the lane index of each state, -1: none)
+    and n_changes (N,). Population = the N simulated
     vehicles, then the F fixed ones (their states at each step given). ``hov_default``: the
     vehicles in an HOV lane at step 0 may use one (``hov_allowed`` is filled)."""
     n, n_fix = x0.size, fx.shape[0]
@@ -408,6 +410,7 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
             also[j] = math.nan
         for i in range(n):
             q = own_lane(xc[i], yc[i], lanes)
+            out_lane[i, k] = q
             own_y[i] = lanes.centre[q] if q >= 0 else yc[i]
             half_w[i] = (lanes.width[q] if q >= 0 else lanes.default_width) / 2.0
 
@@ -450,6 +453,7 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
             out_x[i, k + 1], out_y[i, k + 1], out_v[i, k + 1] = xc[i], yc[i], v[i]
     # -- lateral speed: np.gradient along time (central inside, one-sided at the ends)
     for i in range(n):
+        out_lane[i, steps] = own_lane(xc[i], yc[i], lanes)
         if steps < 1:
             out_vy[i, 0] = 0.0
             continue
@@ -505,14 +509,14 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
     hov = np.zeros(n, bool) if hov_allowed is None else \
         np.ascontiguousarray(np.broadcast_to(np.asarray(hov_allowed, bool), (n,)))
     X, Y, V, VY = (np.empty((n, steps + 1)) for _ in range(4))
-    n_changes = np.zeros(n, np.int64)
+    lane, n_changes = np.empty((n, steps + 1), np.int64), np.zeros(n, np.int64)
     forecast_kernel(x0, y0, v, v_des, lengths, hov, hov_allowed is None, fx, fy, fv,
                     np.ascontiguousarray(fp), flen, lanes, _params(idm_args, idm),
                     _params(mobil_args, mobil), float(dt_s),
                     max(1, int(round(lane_change_s / dt_s))),
                     max(1, int(round(decision_period_s / dt_s))), bool(lane_changes),
-                    X, Y, V, VY, n_changes)
-    return Forecast(ids, X, Y, V, VY, dt_s, "idm_mobil", n_changes)
+                    X, Y, V, VY, lane, n_changes)
+    return Forecast(ids, X, Y, V, VY, dt_s, "idm_mobil", n_changes, lane)
 
 
 # ---- start-up --------------------------------------------------------------------------------
@@ -596,7 +600,7 @@ def scene_with_forecast(scene: Scene, road: Road, model: str = "idm_mobil",
                                 fixed=fixed, **kwargs)
     else:
         raise ValueError(f"unknown forecast model {model!r} (idm_mobil | constant_velocity)")
-    idx = road.lane_index(fc.x, fc.y)
+    idx = road.lane_index(fc.x, fc.y) if fc.lane_index is None else fc.lane_index
     lane = np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0)
     vy = fc.vy if fc.vy is not None else np.zeros_like(fc.y)
     return replace(scene, scene_id=f"{scene.scene_id}+{model}", neighbour_ids=ids,
