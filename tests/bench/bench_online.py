@@ -115,7 +115,8 @@ def main() -> None:
             if fc_rows:
                 print(f"  forecaster: {len(fc_rows)} forecasts of "
                       f"{np.median([int(r['vehicles']) for r in fc_rows]):.0f} vehicles (median); "
-                      f"compute {_stats([float(r['compute_ms']) for r in fc_rows])}; in-node "
+                      f"compute {_stats([float(r['compute_ms']) for r in fc_rows])} (CPU "
+                      f"{_stats([float(r['compute_cpu_ms']) for r in fc_rows])}); in-node "
                       f"latency {_stats([float(r['latency_ms']) for r in fc_rows])}")
             print(f"  deadline misses {miss} (budget {1000.0 / rate:.0f} ms wall) -> "
                   f"{'keeps up' if miss == 0 else 'does NOT keep up'}")

@@ -110,8 +110,9 @@ class ForecasterNode(Node):
 
     def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int, rx: float) -> None:
         """Forecast, publish, and report the time: compute_ms (the forecast), latency_ms
-        (/traffic callback entered -> /forecast published)."""
-        t0 = time.perf_counter()
+        (/traffic callback entered -> /forecast published), compute_cpu_ms (this thread's CPU
+        time of the forecast: what the wall figures are on an unloaded machine)."""
+        t0, c0 = time.perf_counter(), time.thread_time()
         kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
         if self.model == "idm_mobil" and self.v0_mps > 0:
             kw["v0"] = self.v0_mps
@@ -131,14 +132,14 @@ class ForecasterNode(Node):
                                  sc.neighbour_y, sc.neighbour_vx)
         out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
         self.pub.publish(out)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         self.published += 1
         self.times_ms.append((t1 - t0) * 1e3)
         arr = DiagnosticArray()
         arr.header.stamp = msg.header.stamp
         kv = {"ego_id": str(ego), "frame0": str(snap.frame), "model": self.model,
               "vehicles": str(len(sc.neighbour_ids)), "compute_ms": f"{(t1 - t0) * 1e3:.3f}",
-              "latency_ms": f"{(t1 - rx) * 1e3:.3f}"}
+              "latency_ms": f"{(t1 - rx) * 1e3:.3f}", "compute_cpu_ms": f"{(c1 - c0) * 1e3:.3f}"}
         arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name=f"drivirl_forecaster: "
                                        f"forecast ego {ego}", hardware_id="drivirl",
                                        values=[KeyValue(key=k, value=v) for k, v in kv.items()])]
