@@ -210,3 +210,29 @@ def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
         gap = np.abs(dx) - half[..., None]
         assert np.all(gap[stay] > 0)
     assert changes >= 1                    # MOBIL acts in the forecast of real traffic
+
+
+def test_forecast_refuses_non_finite_states_and_per_vehicle_parameters() -> None:
+    """Never silently wrong: a NaN state or an array-valued IDM/MOBIL parameter (the compiled
+    forecaster has one model for all) is refused with the field named."""
+    road = make_road(2)
+    ok = ([1, 2], [0.0, 30.0], [0.0, -W], [20.0, 15.0], [4.5, 4.5], [1.8, 1.8], road)
+    assert forecast_idm_mobil(*ok).x.shape == (2, 51)
+    for i, name in ((1, "x"), (2, "y"), (3, "vx"), (4, "length")):
+        bad = list(ok)
+        bad[i] = [np.nan, bad[i][1]]
+        with pytest.raises(ValueError, match=f" {name} must be"):
+            forecast_idm_mobil(*bad)
+    with pytest.raises(ValueError, match="v0 must be"):
+        forecast_idm_mobil(*ok, v0=np.inf)
+    with pytest.raises(ValueError, match="politeness"):
+        forecast_idm_mobil(*ok, mobil=MOBILParams(politeness=np.array([0.1, 0.2])))
+
+
+def test_warm_up_compiles_or_loads_the_kernels_and_forecasts_after_it() -> None:
+    from drivirl_nodes.core.forecasting import warm_up
+    w = warm_up()
+    assert w.compiled + w.loaded >= 2 and w.seconds > 0
+    assert "forecaster kernels ready" in str(w)
+    fc = forecast_idm_mobil([1], [0.0], [0.0], [22.0], [4.5], [1.8], make_road(1))
+    assert np.all(np.isfinite(fc.x)) and fc.lane_index.shape == fc.x.shape
