@@ -19,10 +19,12 @@ import time
 from collections import deque
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 from rclpy.node import Node
 
 from drivirl_nodes.core.errors import ConfigError, DataError
+from drivirl_nodes.core.forecasting import warm_up
 from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
@@ -51,6 +53,8 @@ class ForecasterNode(Node):
                               path="forecaster parameters", field="model")
         if not self.ego_ids:
             self.get_logger().warning("no ego_ids given: nothing to forecast")
+        if self.model == "idm_mobil":   # kernels compiled/loaded now, not at the 1st forecast
+            self.get_logger().info(str(warm_up()))
         self.steps = int(round(self.horizon_s / DT_S))
         self.period = online.period_frames(self.period_s)
         self.road = load_road(location) if location else None
@@ -63,6 +67,8 @@ class ForecasterNode(Node):
         self.times_ms: list[float] = []
         self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST,
                                          common.forecast_qos())
+        self.pub_diag = self.create_publisher(DiagnosticArray, common.TOPIC_DIAGNOSTICS,
+                                              common.stream_qos())
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road,
                                  common.latched_qos())
         self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
@@ -89,6 +95,7 @@ class ForecasterNode(Node):
             self._forecast_egos(*self.before_road.popleft())
 
     def on_traffic(self, msg: TrafficSnapshot) -> None:
+        rx = time.perf_counter()
         try:
             snap = cv.snapshot_from_msg(msg)
         except ValueError as exc:
@@ -111,17 +118,20 @@ class ForecasterNode(Node):
                     f"{self.before_road[0][1].frame} dropped unforecast (keeping the last "
                     f"{ROAD_WAIT_CYCLES} cycle frames)",
                     throttle_duration_sec=5.0)
-            self.before_road.append((msg, snap))
+            self.before_road.append((msg, snap, rx))
             return
-        self._forecast_egos(msg, snap)
+        self._forecast_egos(msg, snap, rx)
 
-    def _forecast_egos(self, msg: TrafficSnapshot, snap: cv.Snapshot) -> None:
+    def _forecast_egos(self, msg: TrafficSnapshot, snap: cv.Snapshot, rx: float) -> None:
         for ego in self.ego_ids:
             if online.ego_in_snapshot(snap, ego):
-                self._forecast(msg, snap, ego)
+                self._forecast(msg, snap, ego, rx)
 
-    def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int) -> None:
-        t0 = time.perf_counter()
+    def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int, rx: float) -> None:
+        """Forecast, publish, and report the time: compute_ms (the forecast), latency_ms
+        (/traffic callback entered -> /forecast published), compute_cpu_ms (this thread's CPU
+        time of the forecast: what the wall figures are on an unloaded machine)."""
+        t0, c0 = time.perf_counter(), time.thread_time()
         kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
         if self.model == "idm_mobil" and self.v0_mps > 0:
             kw["v0"] = self.v0_mps
@@ -141,8 +151,18 @@ class ForecasterNode(Node):
                                  sc.neighbour_y, sc.neighbour_vx)
         out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
         self.pub.publish(out)
+        t1, c1 = time.perf_counter(), time.thread_time()
         self.published += 1
-        self.times_ms.append((time.perf_counter() - t0) * 1e3)
+        self.times_ms.append((t1 - t0) * 1e3)
+        arr = DiagnosticArray()
+        arr.header.stamp = msg.header.stamp
+        kv = {"ego_id": str(ego), "frame0": str(snap.frame), "model": self.model,
+              "vehicles": str(len(sc.neighbour_ids)), "compute_ms": f"{(t1 - t0) * 1e3:.3f}",
+              "latency_ms": f"{(t1 - rx) * 1e3:.3f}", "compute_cpu_ms": f"{(c1 - c0) * 1e3:.3f}"}
+        arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name=f"drivirl_forecaster: "
+                                       f"forecast ego {ego}", hardware_id="drivirl",
+                                       values=[KeyValue(key=k, value=v) for k, v in kv.items()])]
+        self.pub_diag.publish(arr)
 
     def close(self) -> None:
         if self.times_ms:
