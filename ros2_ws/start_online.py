@@ -4,6 +4,7 @@
     python3 ros2_ws/drivirl.py online --data ../shared/data/ngsim --ego 54
     python3 ros2_ws/drivirl.py online --ego 54 --mode log-replay --rate 1 --bag myrun
     python3 ros2_ws/drivirl.py online --ego 54 --fit-weights       # no trained weights yet
+    python3 ros2_ws/drivirl.py online --ego 54 --closed-loop       # the planner drives ego 54
 
 Starts replay, forecaster, planner and recorder as separate processes, prints a live one-line
 status (sim time, plans, median latency, latest human likeness) from the planner's
@@ -14,6 +15,11 @@ the bag; a second Ctrl-C while stopping is acknowledged, not a traceback.
 Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
 to get them, or with --fit-weights fits quick personalized weights in-process (core.irl on the
 ego's training scenes from the source), written to ros2_ws/.cache/online_weights/.
+
+--closed-loop: the planner drives the (one) ego: the replay runs ``core.closed_loop`` in lockstep
+with the planner (world start -> reference -> executed period), publishes the simulated ego and
+the reacting neighbours on /traffic, and the bag is marked as a closed-loop recording
+(``drivirl.closed_loop_ego``), which train and report refuse. No forecaster.
 """
 from __future__ import annotations
 
@@ -55,8 +61,22 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true")
+    cl = ap.add_argument_group("closed loop")
+    cl.add_argument("--closed-loop", action="store_true",
+                    help="the planner drives the ego (one --ego); neighbours react")
+    cl.add_argument("--max-duration", type=float, default=70.0,
+                    help="longest simulated pass [s] (closed loop)")
+    cl.add_argument("--selection", choices=("most_probable", "sampled"), default="most_probable")
+    cl.add_argument("--seed", type=int, default=0, help="closed-loop seed (sampled selection)")
+    cl.add_argument("--reference-timeout", type=float, default=60.0,
+                    help="s the replay waits for the planner's reference before stopping (exit 3)")
     launch.add_foxglove_args(ap)
-    return ap.parse_args(argv)
+    a = ap.parse_args(argv)
+    if a.closed_loop and len(a.ego) != 1:
+        fail(f"error: --closed-loop drives one ego, got --ego {' '.join(map(str, a.ego))}")
+    if a.closed_loop and not (a.max_duration > 0 and a.reference_timeout > 0):
+        fail("error: --max-duration and --reference-timeout must be > 0")
+    return a
 
 
 def fail(line: str) -> None:
@@ -185,17 +205,31 @@ class Status:
 def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str) -> int:
     """Recorder, planner, forecaster (forecast mode); returns how many /traffic subscribers
     the replay waits for."""
-    mode = a.mode.replace("-", "_")
+    mode = "closed_loop" if a.closed_loop else a.mode.replace("-", "_")
     if not a.no_record:
-        sup.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
+        rec = {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
             f"drivirl.source={source or 'synthetic'}", f"drivirl.online_egos={a.ego}",
-            f"drivirl.online_mode={mode}"]})
-    sup.start("planner", {"ego_ids": a.ego, "period_s": a.period, "environment_mode": mode,
-                          "weights_dir": weights_dir, "temperature": a.temperature})
+            f"drivirl.online_mode={mode}"]}
+        if a.closed_loop:   # a simulated ego is no human demonstration: train/report refuse it
+            from drivirl_nodes.pipeline.training import CLOSED_LOOP_BAG_KEY
+            from drivirl_nodes.ros.nodes import common
+            from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS
+            rec["metadata"].append(f"{CLOSED_LOOP_BAG_KEY}={a.ego[0]}")
+            rec["topics"] = [*DEFAULT_TOPICS, common.TOPIC_WORLD_START, common.TOPIC_REFERENCE]
+        sup.start("recorder", rec)
+    planner = {"ego_ids": a.ego, "period_s": a.period, "weights_dir": weights_dir,
+               "temperature": a.temperature}
+    if a.closed_loop:
+        planner.update(closed_loop=True, closed_loop_selection=a.selection,
+                       closed_loop_seed=a.seed)
+    else:
+        planner["environment_mode"] = mode
+    sup.start("planner", planner)
     if mode == "forecast":
         sup.start("forecaster", {"ego_ids": a.ego, "model": a.model, "period_s": a.period})
     sup.adopt("foxglove_bridge", launch.start_foxglove(a))
-    return len(sup.procs)   # every one of them subscribes to /traffic
+    # every one of them subscribes to /traffic, but the closed-loop planner
+    return len(sup.procs) - int(a.closed_loop)
 
 
 def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str,
@@ -204,9 +238,15 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
     n_sub = _start_nodes(sup, a, source, weights_dir, bag)
     out = sup.watch(seconds=2.0)      # let the nodes load and match before the first frame
     if out is None:
-        sup.start("replay", {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
-                             "duration_s": a.duration, "marker_ego_ids": a.ego,
-                             "wait_for_subscribers": n_sub})
+        replay = {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
+                  "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub}
+        if a.closed_loop:
+            replay.update(closed_loop_ego=a.ego[0], closed_loop_period_s=a.period,
+                          closed_loop_max_duration_s=a.max_duration,
+                          closed_loop_temperature=a.temperature, closed_loop_selection=a.selection,
+                          closed_loop_seed=a.seed,
+                          closed_loop_reference_timeout_s=a.reference_timeout)
+        sup.start("replay", replay)
         out = sup.watch("replay", tick=status.show)
         if out.reason == "finished" and out.code == 0:   # last plans and human likeness
             out = sup.watch(seconds=3.0, tick=status.show, ended=("replay",)) or out

@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/CandidateSet.msg"
   "msg/RewardWeights.msg"
   "msg/RoadDescription.msg"
+  "msg/WorldStart.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -36,34 +36,21 @@ HAND = RewardWeights("hand", FEATURE_NAMES, np.array([0.2, -1.0, -2.0, -0.5, -3.
 
 
 def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dict[str, float]:
-    """Wall seconds per part of a reward driver's periods over one pass (instrumented loop)."""
-    world = CL.PassWorld(tracks, road, ego)
-    f0 = int(world.ego_frames[0])
-    T = min(world.pass_end(f0), f0 + 700) - f0
-    h = world.human(f0, f0 + T)
-    ego_state = (float(h["x"][0]), float(h["y"][0]), float(np.arctan2(h["vy"][0], h["vx"][0])),
-                 float(np.hypot(h["vx"][0], h["vy"][0])), float(h["ax"][0]), float(h["ay"][0]))
+    """Wall seconds per part of a reward driver's periods over one pass (the stepper, timed)."""
+    sim = CL.ClosedLoopSim(tracks, road, ego, cfg, driver="general")
     drv, rng = RewardDriver("general", HAND), np.random.default_rng(0)
     parts = {"scene": 0.0, "plan": 0.0, "execute": 0.0}
-    k, ovr = 0, {}
-    while k < T:
+    while not sim.done:
         t0 = time.perf_counter()
-        scene, start = CL.planning_scene(world, f0 + k, ego_state, ovr, cfg)
-        view = CL.PlanningView(scene, start, road, cfg, ego_state[3])
+        view = sim.view()
         t1 = time.perf_counter()
         ref = drv.reference(view, rng)
         t2 = time.perf_counter()
-        n = min(cfg.period_steps, T - k)
-        ro = CL.execute(view, ref, n)
+        sim.advance(ref)
         parts["execute"] += time.perf_counter() - t2
         parts["scene"] += t1 - t0
         parts["plan"] += t2 - t1
-        if ro.terminated[0]:
-            break
-        ego_state = CL._next_ego(ro, n, tracks.dt_s)
-        ovr, _ = CL._carry(ro, scene, n, ego_state[0], cfg.retire_behind_m)
-        k += n
-    parts["periods"] = k / cfg.period_steps
+    parts["periods"] = sim.k / cfg.period_steps
     return parts
 
 

@@ -173,9 +173,9 @@ class ClosedLoopRun:
 
 
 # ---- the world -------------------------------------------------------------------------------
-@dataclass
-class _Overridden:
-    """A neighbour overridden so far: its simulated state (see WorldStart)."""
+@dataclass(frozen=True)
+class Overridden:
+    """A neighbour overridden so far: its simulated state (see WorldStart) and its size [m]."""
 
     x: float
     y: float
@@ -191,10 +191,28 @@ class _Overridden:
     width: float
 
 
-_STATE = ("x", "y", "v", "heading", "accel", "v0", "hold_centre", "hold_half_width",
-          "band_centre", "band_half_width")
+OVERRIDDEN_FIELDS = tuple(Overridden.__dataclass_fields__)
+_STATE = OVERRIDDEN_FIELDS[:10]
 _START = ("x_m", "y_m", "v_mps", "heading_rad", "accel_mps2", "v0_mps", "hold_centre_m",
           "hold_half_width_m", "band_centre_m", "band_half_width_m")
+EgoState = tuple[float, float, float, float, float, float]   # x, y, heading, speed, ax, ay
+
+
+@dataclass(frozen=True)
+class PeriodStart:
+    """What a re-plan starts from besides the road and the neighbours' log: the simulated ego,
+    the neighbours overridden so far. All a remote planner needs with the log window (the ROS
+    closed loop sends it as ``drivirl_msgs/WorldStart``)."""
+
+    period: int                         # re-plan index (0 = the run's start)
+    frame: int                          # source frame of the period's first step
+    location: str
+    ego_id: int
+    ego: EgoState                       # m, m, rad, m/s, m/s^2, m/s^2
+    ego_length_m: float
+    ego_width_m: float
+    v_start_mps: float                  # the ego's speed when the run began
+    overridden: dict[int, Overridden]
 
 
 class PassWorld:
@@ -231,6 +249,7 @@ class PassWorld:
                 "ay": t.ay[r]}
 
     def window_rows(self, f0: int, f1: int) -> np.ndarray:
+        """Rows of the neighbours (not the ego) logged in frames f0..f1, in frame order."""
         lo = np.searchsorted(self.frames, f0, side="left")
         hi = np.searchsorted(self.frames, f1, side="right")
         r = self.order[lo:hi]
@@ -238,18 +257,18 @@ class PassWorld:
 
 
 # ---- one period: the causal planning scene, the executor ---------------------------------------
-EgoState = tuple[float, float, float, float, float, float]   # x, y, heading, speed, ax, ay
-
-
-def planning_scene(world: PassWorld, frame: int, ego: EgoState,
-                   overridden: dict[int, _Overridden], config: ClosedLoopConfig
+def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: ClosedLoopConfig
                    ) -> tuple[Scene, WorldStart]:
-    """The scene at ``frame``: the simulated ego at index 0 (NaN after: nothing of the human's
-    future), the neighbours' log over the horizon (vehicles within ``neighbour_range_m`` of the
-    ego's constant-velocity path, plus every overridden one) and the world's overridden state."""
-    S, t, dt = config.sampling.steps, world.tracks, world.tracks.dt_s
-    ex, ey, eh, ev, eax, eay = ego
-    rows = world.window_rows(frame, frame + S)
+    """The scene at ``start.frame``: the simulated ego at index 0 (NaN after: nothing of the
+    human's future), the neighbours' log over the horizon (``log`` rows ``rows``, in frame order:
+    vehicles within ``neighbour_range_m`` of the ego's constant-velocity path, plus every
+    overridden one) and the world's overridden state. The offline loop and the ROS planner call
+    this with the same rows, so they plan on the same scene."""
+    S, t, dt, frame = config.sampling.steps, log, log.dt_s, int(start.frame)
+    ex, ey, eh, ev, eax, eay = start.ego
+    overridden = start.overridden
+    rows = rows[(t.vehicle_id[rows] != start.ego_id) & (t.frame[rows] >= frame)
+                & (t.frame[rows] <= frame + S)]
     k = t.frame[rows] - frame
     near = np.abs(t.x[rows] - (ex + ev * math.cos(eh) * k * dt)) <= config.neighbour_range_m
     ids = np.union1d(np.unique(t.vehicle_id[rows[near]]),
@@ -279,9 +298,9 @@ def planning_scene(world: PassWorld, frame: int, ego: EgoState,
                 cols[name][i] = getattr(o, attr)
     ego_arr = lambda v0: np.concatenate([[v0], np.full(S, np.nan)])
     scene = Scene(
-        scene_id=f"{t.location}:{world.ego_id}:{frame}:closed-loop", location=t.location,
-        ego_id=world.ego_id, frame0=int(frame), t0_s=t.t0_s + frame * dt,
-        ego_length=world.ego_length, ego_width=world.ego_width, ego_x=ego_arr(ex),
+        scene_id=f"{start.location}:{start.ego_id}:{frame}:closed-loop", location=start.location,
+        ego_id=int(start.ego_id), frame0=frame, t0_s=t.t0_s + frame * dt,
+        ego_length=start.ego_length_m, ego_width=start.ego_width_m, ego_x=ego_arr(ex),
         ego_y=ego_arr(ey), ego_vx=ego_arr(ev * math.cos(eh)), ego_vy=ego_arr(ev * math.sin(eh)),
         ego_ax=ego_arr(eax), ego_ay=ego_arr(eay), ego_lane=np.zeros(S + 1, int),
         neighbour_ids=ids.astype(np.int64), neighbour_x=grid(t.x, np.nan),
@@ -289,8 +308,23 @@ def planning_scene(world: PassWorld, frame: int, ego: EgoState,
         neighbour_vy=grid(t.vy, np.nan), neighbour_present=present,
         neighbour_lane=grid(t.lane, 0, int), neighbour_length=length, neighbour_width=width,
         dt_s=dt)
-    start = WorldStart(ex, ey, eh, ev, flag, **cols)
-    return scene, start
+    return scene, WorldStart(ex, ey, eh, ev, flag, **cols)
+
+
+def planning_view(log: TrackSet, rows: np.ndarray, start: PeriodStart, road: Road,
+                  config: ClosedLoopConfig) -> PlanningView:
+    """The driver's view of a period (``planning_scene``)."""
+    scene, world = planning_scene(log, rows, start, config)
+    return PlanningView(scene, world, road, config, start.v_start_mps)
+
+
+def planner_digest(config: ClosedLoopConfig) -> str:
+    """A fingerprint of the settings a remote planner must share with the loop (sampling,
+    environment, temperature, selection, seed, neighbour range): a mismatch is refused."""
+    parts = (config.sampling, config.environment, config.temperature, config.selection.value,
+             config.seed, config.neighbour_range_m)
+    with np.printoptions(precision=17, threshold=10**6):
+        return f"{zlib.crc32(repr(parts).encode()):08x}"
 
 
 def reference_candidates(ref: Reference, dt_s: float) -> Candidates:
@@ -361,15 +395,15 @@ class _Recorder:
 
 
 def _carry(ro: Rollout, scene: Scene, n: int, ego_x: float, retire_behind_m: float
-           ) -> tuple[dict[int, _Overridden], int]:
+           ) -> tuple[dict[int, Overridden], int]:
     """The overridden neighbours after a period (state at step n), and how many retired."""
     out, retired = {}, 0
     for i in np.flatnonzero(ro.overridden[0, :, n]):
         c = ro.carry[:, 0, i]
-        o = _Overridden(float(ro.neighbour_x[0, i, n]), float(ro.neighbour_y[0, i, n]),
-                        float(ro.neighbour_v[0, i, n]), float(ro.neighbour_heading[0, i, n]),
-                        *(float(v) for v in c), float(scene.neighbour_length[i]),
-                        float(scene.neighbour_width[i]))
+        o = Overridden(float(ro.neighbour_x[0, i, n]), float(ro.neighbour_y[0, i, n]),
+                       float(ro.neighbour_v[0, i, n]), float(ro.neighbour_heading[0, i, n]),
+                       *(float(v) for v in c), float(scene.neighbour_length[i]),
+                       float(scene.neighbour_width[i]))
         if o.x < ego_x - retire_behind_m:
             retired += 1
             continue
@@ -386,74 +420,162 @@ def _next_ego(ro: Rollout, n: int, dt_s: float) -> EgoState:
             float(ay))
 
 
+@dataclass(frozen=True)
+class PeriodSteps:
+    """The simulated world over one executed period, per new step (what the live loop
+    publishes frame by frame): the ego, and the scene's neighbours (NaN where absent)."""
+
+    frames: np.ndarray                  # (n,) source frames
+    ego_x_m: np.ndarray                 # (n,)
+    ego_y_m: np.ndarray
+    ego_vx_mps: np.ndarray
+    ego_vy_mps: np.ndarray
+    ego_ax_mps2: np.ndarray             # finite difference of the velocity
+    ego_ay_mps2: np.ndarray
+    neighbour_ids: np.ndarray           # (N,)
+    neighbour_x_m: np.ndarray           # (N, n)
+    neighbour_y_m: np.ndarray
+    neighbour_vx_mps: np.ndarray
+    neighbour_vy_mps: np.ndarray
+    neighbour_accel_mps2: np.ndarray    # (N, n) IDM acceleration of overridden ones (0 else)
+    overridden: np.ndarray              # (N, n) bool
+    neighbour_length_m: np.ndarray      # (N,)
+    neighbour_width_m: np.ndarray
+
+
+class ClosedLoopSim:
+    """The closed loop as a stepper: ``view()`` -> a driver's reference -> ``advance(ref)``,
+    until ``done``; then ``result()``. ``simulate`` is this loop; the ROS replay node runs the
+    same stepper in lockstep with a planner node on the other side of DDS."""
+
+    def __init__(self, tracks: TrackSet, road: Road, ego_id: int,
+                 config: ClosedLoopConfig | None = None, frame0: int | None = None,
+                 driver: str = "") -> None:
+        self.cfg = cfg = config or ClosedLoopConfig()
+        self.tracks, self.road, self.driver = tracks, road, driver
+        self.world = world = PassWorld(tracks, road, ego_id)
+        self.f0 = f0 = int(world.ego_frames[0]) if frame0 is None else int(frame0)
+        self.dt = tracks.dt_s
+        f_end = min(world.pass_end(f0), f0 + round(cfg.max_duration_s / self.dt))
+        self.T = f_end - f0
+        if self.T < 1:
+            raise DataError(f"ego vehicle {ego_id} has no logged frame after {f0}",
+                            path=tracks.source or None)
+        h = self.human = world.human(f0, f_end)
+        self.ego: EgoState = (float(h["x"][0]), float(h["y"][0]),
+                              math.atan2(h["vy"][0], h["vx"][0]),
+                              math.hypot(h["vx"][0], h["vy"][0]), float(h["ax"][0]),
+                              float(h["ay"][0]))
+        self.v_start = float(math.hypot(h["vx"][0], h["vy"][0]))
+        self.rec = _Recorder(self.T + 1, cfg.record_neighbours)
+        self.overridden: dict[int, Overridden] = {}
+        self.ever: set[int] = set()
+        self.chosen: list[int] = []
+        self.retired = self.k = 0
+        self.ended = False
+        self.event = (-1, -1, -1, math.nan)   # collision step, off-road step, partner, its dx
+        self._view: PlanningView | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.ended or self.k >= self.T
+
+    def period_start(self) -> PeriodStart:
+        return PeriodStart(len(self.chosen), self.f0 + self.k, self.tracks.location,
+                           self.world.ego_id, self.ego, self.world.ego_length,
+                           self.world.ego_width, self.v_start, dict(self.overridden))
+
+    def window_rows(self) -> np.ndarray:
+        """The log rows (of ``tracks``) that the current period's planning scene reads."""
+        f = self.f0 + self.k
+        return self.world.window_rows(f, f + self.cfg.sampling.steps)
+
+    def view(self) -> PlanningView:
+        if self._view is None:
+            self._view = planning_view(self.tracks, self.window_rows(), self.period_start(),
+                                       self.road, self.cfg)
+        return self._view
+
+    def advance(self, ref: Reference) -> PeriodSteps:
+        """Execute ``ref`` for one period (or up to the run's end / first event)."""
+        if self.done:
+            raise RuntimeError("the closed-loop run has ended")
+        view, k = self.view(), self.k
+        scene = view.scene
+        self.chosen.append(ref.chosen)
+        n = min(self.cfg.period_steps, self.T - k)
+        ro = execute(view, ref, n)
+        stop = int(ro.stop_step[0])
+        upto = min(stop, n)
+        self.rec.period(k, ro, scene, self.road, upto)
+        self.ever.update(int(scene.neighbour_ids[i])
+                         for i in np.flatnonzero(ro.overridden[0, :, stop]))
+        steps = self._steps(ro, scene, k, upto)
+        self._view = None
+        if ro.terminated[0]:
+            hit = int(ro.collision_with[0])
+            self.event = (k + stop if ro.collided[0] else -1, k + stop if ro.offroad[0] else -1,
+                          int(scene.neighbour_ids[hit]) if hit >= 0 else -1,
+                          float(ro.neighbour_x[0, hit, stop] - ro.x[0, stop]) if hit >= 0
+                          else math.nan)
+            self.k, self.ended = k + stop, True
+            return steps
+        self.ego = _next_ego(ro, n, self.dt)
+        self.overridden, r = _carry(ro, scene, n, self.ego[0], self.cfg.retire_behind_m)
+        self.retired += r
+        self.k = k + n
+        return steps
+
+    def _steps(self, ro: Rollout, scene: Scene, k0: int, upto: int) -> PeriodSteps:
+        a = 0 if k0 == 0 else 1
+        j = np.arange(a, upto + 1)
+        v, h = ro.vx[0], ro.heading[0]
+        vx, vy = v * np.cos(h), v * np.sin(h)
+        prev = np.maximum(j - 1, 0)
+        ax, ay = (vx[j] - vx[prev]) / self.dt, (vy[j] - vy[prev]) / self.dt
+        if a == 0:                             # the run's first frame: the logged state
+            ax[0], ay[0] = self.human["ax"][0], self.human["ay"][0]
+        nv, nh = ro.neighbour_v[0][:, j], ro.neighbour_heading[0][:, j]
+        return PeriodSteps(
+            frames=self.f0 + k0 + j, ego_x_m=ro.x[0, j], ego_y_m=ro.y[0, j], ego_vx_mps=vx[j],
+            ego_vy_mps=vy[j], ego_ax_mps2=ax, ego_ay_mps2=ay,
+            neighbour_ids=scene.neighbour_ids.copy(), neighbour_x_m=ro.neighbour_x[0][:, j],
+            neighbour_y_m=ro.neighbour_y[0][:, j], neighbour_vx_mps=nv * np.cos(nh),
+            neighbour_vy_mps=nv * np.sin(nh),
+            neighbour_accel_mps2=np.nan_to_num(ro.neighbour_accel[0][:, j]),
+            overridden=ro.overridden[0][:, j], neighbour_length_m=scene.neighbour_length.copy(),
+            neighbour_width_m=scene.neighbour_width.copy())
+
+    def result(self) -> ClosedLoopRun:
+        """The run cut at its last simulated step."""
+        n = self.k + 1
+        rec, h, w = self.rec, self.human, self.world
+        nb = None
+        if rec.nb is not None:
+            nb = NeighbourFrames(**{f: tuple(v[:n]) for f, v in rec.nb.items()})
+        e = rec.ego[:, :n]
+        return ClosedLoopRun(
+            driver=self.driver, location=self.tracks.location, ego_id=w.ego_id,
+            frame0=self.f0, dt_s=self.dt, x_m=e[0], y_m=e[1], speed_mps=e[2],
+            heading_rad=e[3], accel_mps2=e[4], steer_rad=e[5], human_x_m=h["x"][:n],
+            human_y_m=h["y"][:n], human_vx_mps=h["vx"][:n], gap_front_m=rec.gap[:n],
+            closing_speed_mps=rec.closing[:n], neighbour_brake_mps2=rec.brake[:n],
+            collision_step=self.event[0], offroad_step=self.event[1],
+            collision_with=self.event[2], collision_dx_m=self.event[3],
+            chosen=np.asarray(self.chosen, int), overridden_ids=tuple(sorted(self.ever)),
+            retired=self.retired, ego_length_m=w.ego_length, ego_width_m=w.ego_width,
+            neighbours=nb)
+
+
 def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,
              config: ClosedLoopConfig | None = None, frame0: int | None = None) -> ClosedLoopRun:
     """Let ``driver`` drive ego ``ego_id`` from ``frame0`` (default: its first logged frame) to
     the end of its logged pass (or ``max_duration_s``, or the first event)."""
-    cfg = config or ClosedLoopConfig()
-    world = PassWorld(tracks, road, ego_id)
-    f0 = int(world.ego_frames[0]) if frame0 is None else int(frame0)
-    dt = tracks.dt_s
-    f_end = min(world.pass_end(f0), f0 + round(cfg.max_duration_s / dt))
-    T = f_end - f0
-    if T < 1:
-        raise DataError(f"ego vehicle {ego_id} has no logged frame after {f0}",
-                        path=tracks.source or None)
-    human = world.human(f0, f_end)
-    ego: EgoState = (float(human["x"][0]), float(human["y"][0]),
-                     math.atan2(human["vy"][0], human["vx"][0]),
-                     math.hypot(human["vx"][0], human["vy"][0]), float(human["ax"][0]),
-                     float(human["ay"][0]))
-    rng = run_rng(cfg, tracks.location, ego_id, driver.name)
-    rec = _Recorder(T + 1, cfg.record_neighbours)
-    overridden: dict[int, _Overridden] = {}
-    ever: set[int] = set()
-    chosen, retired, k, P = [], 0, 0, cfg.period_steps
-    event = (-1, -1, -1, math.nan)       # collision step, off-road step, partner id, its dx
-    while k < T:
-        scene, start = planning_scene(world, f0 + k, ego, overridden, cfg)
-        view = PlanningView(scene, start, road, cfg, float(math.hypot(human["vx"][0],
-                                                                      human["vy"][0])))
-        ref = driver.reference(view, rng)
-        chosen.append(ref.chosen)
-        n = min(P, T - k)
-        ro = execute(view, ref, n)
-        stop = int(ro.stop_step[0])
-        rec.period(k, ro, scene, road, min(stop, n))
-        ever.update(int(scene.neighbour_ids[i]) for i in np.flatnonzero(ro.overridden[0, :, stop]))
-        if ro.terminated[0]:
-            hit = int(ro.collision_with[0])
-            event = (k + stop if ro.collided[0] else -1, k + stop if ro.offroad[0] else -1,
-                     int(scene.neighbour_ids[hit]) if hit >= 0 else -1,
-                     float(ro.neighbour_x[0, hit, stop] - ro.x[0, stop]) if hit >= 0
-                     else math.nan)
-            k += stop
-            break
-        ego = _next_ego(ro, n, dt)
-        overridden, r = _carry(ro, scene, n, ego[0], cfg.retire_behind_m)
-        retired += r
-        k += n
-    return _run_result(driver.name, tracks, world, f0, k, human, rec, event, chosen, ever,
-                       retired)
-
-
-def _run_result(name, tracks, world, f0, k, human, rec, event, chosen, ever, retired
-                ) -> ClosedLoopRun:
-    """The run cut at its last simulated step k."""
-    n = k + 1
-    nb = None
-    if rec.nb is not None:
-        nb = NeighbourFrames(**{f: tuple(v[:n]) for f, v in rec.nb.items()})
-    e = rec.ego[:, :n]
-    return ClosedLoopRun(
-        driver=name, location=tracks.location, ego_id=world.ego_id, frame0=int(f0),
-        dt_s=tracks.dt_s, x_m=e[0], y_m=e[1], speed_mps=e[2], heading_rad=e[3],
-        accel_mps2=e[4], steer_rad=e[5], human_x_m=human["x"][:n], human_y_m=human["y"][:n],
-        human_vx_mps=human["vx"][:n], gap_front_m=rec.gap[:n], closing_speed_mps=rec.closing[:n],
-        neighbour_brake_mps2=rec.brake[:n], collision_step=event[0], offroad_step=event[1],
-        collision_with=event[2], collision_dx_m=event[3], chosen=np.asarray(chosen, int),
-        overridden_ids=tuple(sorted(ever)), retired=retired, ego_length_m=world.ego_length,
-        ego_width_m=world.ego_width, neighbours=nb)
+    sim = ClosedLoopSim(tracks, road, ego_id, config, frame0, driver.name)
+    rng = run_rng(sim.cfg, tracks.location, ego_id, driver.name)
+    while not sim.done:
+        sim.advance(driver.reference(sim.view(), rng))
+    return sim.result()
 
 
 def road_lane_ids(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:

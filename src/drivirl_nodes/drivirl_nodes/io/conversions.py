@@ -17,6 +17,7 @@ from drivirl_msgs.msg import (
     TrafficForecast,
     TrafficSnapshot,
     Trajectory,
+    WorldStart,
 )
 
 ROAD_FRAME = "road"
@@ -349,3 +350,137 @@ def road_from_msg(msg):
     lanes = tuple(Lane(int(i), float(c), float(w), float(a), float(b), str(k))
                   for i, c, w, a, b, k in zip(ids, *cols, kinds))
     return Road(str(msg.name), float(msg.length), lanes)
+
+
+# ---- WorldStart (closed loop: replay -> planner) ------------------------------------------------
+_OVERRIDDEN_BOUNDS = {"x": MAX_ABS_POSITION_M, "y": MAX_ABS_POSITION_M, "v": MAX_ABS_SPEED_MPS,
+                      "heading": 10.0, "accel": MAX_ABS_ACCEL_MPS2, "v0": MAX_ABS_SPEED_MPS,
+                      "hold_centre": MAX_ABS_POSITION_M, "hold_half_width": MAX_SIZE_M,
+                      "band_centre": MAX_ABS_POSITION_M, "band_half_width": MAX_SIZE_M,
+                      "length": MAX_SIZE_M, "width": MAX_SIZE_M}
+_EGO_BOUNDS = {"ego_x": MAX_ABS_POSITION_M, "ego_y": MAX_ABS_POSITION_M, "ego_heading": 10.0,
+               "ego_speed": MAX_ABS_SPEED_MPS, "ego_ax": MAX_ABS_ACCEL_MPS2,
+               "ego_ay": MAX_ABS_ACCEL_MPS2, "ego_length": MAX_SIZE_M, "ego_width": MAX_SIZE_M,
+               "ego_start_speed": MAX_ABS_SPEED_MPS}
+
+
+def world_start_to_msg(start, log, rows: np.ndarray, digest: str) -> WorldStart:
+    """core.closed_loop.PeriodStart and the log rows ``rows`` of TrackSet ``log`` (the
+    neighbours' window the planning scene reads) -> WorldStart; stamp = the period's frame."""
+    from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS
+    msg = WorldStart()
+    msg.header.stamp = stamp_from_seconds(log.t0_s + start.frame * log.dt_s)
+    msg.header.frame_id = ROAD_FRAME
+    msg.period, msg.frame = int(start.period), int(start.frame)
+    msg.location, msg.config_digest, msg.ego_id = str(start.location), digest, int(start.ego_id)
+    for name, v in zip(("ego_x", "ego_y", "ego_heading", "ego_speed", "ego_ax", "ego_ay"),
+                       start.ego):
+        setattr(msg, name, float(v))
+    msg.ego_length, msg.ego_width = float(start.ego_length_m), float(start.ego_width_m)
+    msg.ego_start_speed = float(start.v_start_mps)
+    ids = sorted(start.overridden)
+    msg.id = to_array(np.array(ids, np.int64), np.int64)
+    for f in OVERRIDDEN_FIELDS:
+        setattr(msg, f, to_array(np.array([getattr(start.overridden[i], f) for i in ids], float)))
+    rows = np.asarray(rows, np.int64)
+    msg.log_frame = to_array(log.frame[rows], np.uint32)
+    msg.log_id = to_array(log.vehicle_id[rows], np.int64)
+    for name in SNAPSHOT_FLOAT_FIELDS:
+        setattr(msg, f"log_{name}", to_array(getattr(log, name)[rows]))
+    msg.log_lane = to_array(log.lane[rows], np.int16)
+    return msg
+
+
+def world_start_from_msg(msg, dt_s: float = 0.1):
+    """WorldStart -> (core.closed_loop.PeriodStart, the log window as a core TrackSet),
+    validated: equal array lengths, unique overridden ids >= 0, finite values within bounds,
+    sizes > 0 (MessageError naming the field otherwise). Rows keep their order."""
+    from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS, Overridden, PeriodStart
+    from drivirl_nodes.core.types import TrackSet
+    kind = "WorldStart"
+    ego = {}
+    for name, bound in _EGO_BOUNDS.items():
+        v = np.array([getattr(msg, name)], float)
+        check_values(kind, name, v, bound, 1e-3 if name in ("ego_length", "ego_width") else None)
+        ego[name] = float(v[0])
+    ids = check_ids(kind, from_array(msg.id, np.int64))
+    cols = {}
+    for f in OVERRIDDEN_FIELDS:
+        arr = from_array(getattr(msg, f))
+        if arr.shape[0] != ids.size:
+            raise MessageError(kind, f, f"{arr.shape[0]} elements, id has {ids.size}")
+        cols[f] = check_values(kind, f, arr, _OVERRIDDEN_BOUNDS[f],
+                               1e-3 if f in ("length", "width") else None)
+    overridden = {int(i): Overridden(**{f: float(cols[f][j]) for f in OVERRIDDEN_FIELDS})
+                  for j, i in enumerate(ids)}
+    frame = from_array(msg.log_frame, np.uint32).astype(np.int64)
+    vid = from_array(msg.log_id, np.int64)
+    n = frame.size
+    log = {name: from_array(getattr(msg, f"log_{name}")) for name in SNAPSHOT_FLOAT_FIELDS}
+    lane = from_array(msg.log_lane, np.int16)
+    for name, arr in [("log_id", vid), *((f"log_{k}", v) for k, v in log.items()),
+                      ("log_lane", lane)]:
+        if arr.shape[0] != n:
+            raise MessageError(kind, name, f"{arr.shape[0]} elements, log_frame has {n}")
+    for name, arr in log.items():
+        check_values(kind, f"log_{name}", arr, _SNAPSHOT_BOUNDS[name],
+                     0.0 if name in ("length", "width") else None)
+    if n and (vid.min() < 0 or np.unique(np.stack([vid, frame]), axis=1).shape[1] != n):
+        raise MessageError(kind, "log_id", "negative id or two rows of one vehicle in a frame")
+    t_s = seconds_from_stamp(msg.header.stamp)
+    check_values(kind, "header.stamp", np.array([t_s]), None, 0.0)
+    start = PeriodStart(int(msg.period), int(msg.frame), str(msg.location), int(msg.ego_id),
+                        tuple(ego[k] for k in ("ego_x", "ego_y", "ego_heading", "ego_speed",
+                                               "ego_ax", "ego_ay")),
+                        ego["ego_length"], ego["ego_width"], ego["ego_start_speed"], overridden)
+    tracks = TrackSet(location=str(msg.location), t0_s=t_s - int(msg.frame) * dt_s, frame=frame,
+                      vehicle_id=vid, original_id=vid.copy(), lane=lane, dt_s=dt_s, **log)
+    return start, tracks
+
+
+def reference_from_msg(msg, steps: int) -> dict:
+    """A closed-loop reference (Trajectory on /planner/reference) -> dict(t_ns, vehicle_id, x, y),
+    validated: ``steps + 1`` finite samples within bounds."""
+    kind = "Trajectory"
+    x, y = from_array(msg.x), from_array(msg.y)
+    for name, arr in (("x", x), ("y", y)):
+        if arr.shape[0] != steps + 1:
+            raise MessageError(kind, name, f"{arr.shape[0]} samples, the horizon has {steps + 1}")
+        check_values(kind, name, arr, MAX_ABS_POSITION_M)
+    return {"t_ns": stamp_ns(msg.header.stamp), "vehicle_id": int(msg.vehicle_id), "x": x,
+            "y": y}
+
+
+def simulated_snapshot(log: Snapshot, ego_id: int, ego_length_m: float, ego_width_m: float,
+                       steps, j: int) -> Snapshot:
+    """The closed loop's world at step ``j`` of a ``core.closed_loop.PeriodSteps``: the log
+    frame with the simulated ego and the overridden neighbours' simulated states (those no
+    longer logged are appended), everyone else as logged."""
+    cols = {n: np.array(getattr(log, n), float) for n in SNAPSHOT_FLOAT_FIELDS}
+    ids, lane = np.array(log.id, np.int64), np.array(log.lane, np.int16)
+    o = np.flatnonzero(steps.overridden[:, j])
+    add = [int(i) for i in steps.neighbour_ids[o] if i not in set(ids.tolist())]
+    add += [] if ego_id in set(ids.tolist()) else [int(ego_id)]
+    if add:
+        ids = np.concatenate([ids, np.array(add, np.int64)])
+        lane = np.concatenate([lane, np.zeros(len(add), np.int16)])
+        cols = {n: np.concatenate([c, np.zeros(len(add))]) for n, c in cols.items()}
+    pos = {int(v): i for i, v in enumerate(ids)}
+    for i in o:
+        r = pos[int(steps.neighbour_ids[i])]
+        a, h = steps.neighbour_accel_mps2[i, j], np.arctan2(steps.neighbour_vy_mps[i, j],
+                                                           steps.neighbour_vx_mps[i, j])
+        for n, v in (("x", steps.neighbour_x_m[i, j]), ("y", steps.neighbour_y_m[i, j]),
+                     ("vx", steps.neighbour_vx_mps[i, j]), ("vy", steps.neighbour_vy_mps[i, j]),
+                     ("ax", a * np.cos(h)), ("ay", a * np.sin(h)),
+                     ("length", steps.neighbour_length_m[i]),
+                     ("width", steps.neighbour_width_m[i])):
+            cols[n][r] = v
+    r = pos[int(ego_id)]
+    for n, v in (("x", steps.ego_x_m[j]), ("y", steps.ego_y_m[j]), ("vx", steps.ego_vx_mps[j]),
+                 ("vy", steps.ego_vy_mps[j]), ("ax", steps.ego_ax_mps2[j]),
+                 ("ay", steps.ego_ay_mps2[j]), ("length", ego_length_m),
+                 ("width", ego_width_m)):
+        cols[n][r] = v
+    return Snapshot(t_s=log.t_s, frame=log.frame, location=log.location, synthetic=log.synthetic,
+                    id=ids, lane=lane, **cols)

@@ -103,6 +103,22 @@ def load_file(path: str) -> tuple[TrackSet, Road]:
     return src.tracks, src.road
 
 
+def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> ClosedLoopConfig:
+    """The loop's settings from the node parameters' names (the ROS replay in closed-loop mode):
+    sampling clean | paper_code, environment clean | paper, the rest as ClosedLoopConfig."""
+    from drivirl_nodes.core.environment import EnvironmentConfig
+    from drivirl_nodes.core.sampler import SamplingConfig
+    spaces = {"clean": SamplingConfig.clean, "paper_code": SamplingConfig.paper_code}
+    envs = {"clean": EnvironmentConfig, "paper": EnvironmentConfig.paper}
+    if sampling not in spaces or environment not in envs:
+        raise ConfigError(f"unknown sampling {sampling!r} or environment {environment!r} "
+                          "(clean | paper_code; clean | paper)", field="closed_loop_sampling")
+    try:
+        return ClosedLoopConfig(sampling=spaces[sampling](), environment=envs[environment](), **kw)
+    except ValueError as exc:
+        raise ConfigError(str(exc), field="closed_loop") from None
+
+
 # ---- the runs ----------------------------------------------------------------------------------
 def make_driver(name: str, weights: RewardWeights | None):
     """The driver model of a name (reward drivers need weights)."""

@@ -19,6 +19,8 @@ TOPIC_MARKERS = "/markers"
 TOPIC_WEIGHTS = "/reward_weights"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_ROAD = "/road"
+TOPIC_WORLD_START = "/closed_loop/world_start"  # replay -> planner, closed loop (latched)
+TOPIC_REFERENCE = "/planner/reference"         # planner -> replay, closed loop (latched)
 TOPIC_RECORDER_WRITTEN = "/recorder/written"   # std_msgs/Int64: last /traffic frame in the bag
 TOPIC_REPLAY_STATUS = "/replay/status"         # std_msgs/String, latched: "key=value ..."
 ACK_EVERY_FRAMES = 5      # the recorder acknowledges at least every this many written frames

@@ -19,6 +19,13 @@ Receiving runs in an executor thread (callbacks only buffer); planning runs in t
 so the node always knows the newest sim time and can tell a late plan (deadline miss). When to
 plan (cycle readiness, deadlines, the snapshot buffer both threads share) is
 ``pipeline.scheduler``; this node converts messages, calls it and the core, and publishes.
+
+Closed loop (``closed_loop: true``, one ego; ``drivirl.py online --closed-loop``): no /traffic
+or /forecast; per ``/closed_loop/world_start`` from the replay (the simulated ego, the
+overridden neighbours' carried state, the neighbours' log window) the planner builds the
+planning view with ``core.closed_loop.planning_view`` and the reference with the offline loop's
+``RewardDriver``, and answers on ``/planner/reference`` (Trajectory, the world start's stamp).
+Settings that differ from the replay's (``planner_digest``) stop the node (exit 2).
 """
 from __future__ import annotations
 
@@ -39,6 +46,7 @@ from drivirl_msgs.msg import (
     TrafficForecast,
     TrafficSnapshot,
     Trajectory,
+    WorldStart,
 )
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -111,6 +119,9 @@ class PlannerNode(Node):
         self.section_x_max_m = float(p("section_x_max_m", 0.0).value)
         self.markers_hz = float(p("markers_hz", 2.0).value)
         self.next_marker = 0.0
+        self.closed_loop = bool(p("closed_loop", False).value)
+        cl_selection = str(p("closed_loop_selection", "most_probable").value)
+        cl_seed = int(p("closed_loop_seed", 0).value)
 
         if not 1e-6 <= self.temperature <= 1e6:   # also NaN: the softmax must stay finite
             raise ConfigError(f"temperature must be in [1e-6, 1e6], got {self.temperature!r}",
@@ -161,15 +172,115 @@ class PlannerNode(Node):
         # depth > 1: the trainer latches one message per driver plus the general set
         self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights,
                                  common.latched_qos(depth=100))
-        if self.mode == "forecast":
+        if self.closed_loop:
+            self._init_closed_loop(cl_selection, cl_seed)
+        elif self.mode == "forecast":
             self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self.on_forecast,
                                      common.stream_qos(1000))
-        self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
-                                 common.stream_qos(1000))
+        if not self.closed_loop:
+            self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
+                                     common.stream_qos(1000))
         self.get_logger().info(
             f"planning egos {self.ego_ids} every {self.period_s:g} s ({self.mode}, {space} sampling, "
             f"{env_mode} environment, T={self.temperature:g}); weights: " +
             ", ".join(f"{e}: {s.weights_source}" for e, s in self.egos.items()))
+
+    # ---- closed loop -------------------------------------------------------------------------
+    def _init_closed_loop(self, selection: str, seed: int) -> None:
+        from drivirl_nodes.core.closed_loop import ClosedLoopConfig, planner_digest
+        if len(self.ego_ids) != 1:
+            raise ConfigError(f"closed loop drives one ego, got {self.ego_ids}",
+                              path="planner parameters", field="ego_ids")
+        try:
+            self.cl_config = ClosedLoopConfig(
+                period_s=self.period_s, temperature=self.temperature, selection=selection,
+                seed=seed, neighbour_range_m=self.range_m, sampling=self.sampling,
+                environment=self.env)
+        except ValueError as exc:
+            raise ConfigError(str(exc), path="planner parameters",
+                              field="closed_loop_selection") from None
+        self.cl_digest = planner_digest(self.cl_config)
+        self.cl_pending: deque = deque()
+        self.cl_rng = None
+        self.cl_last: tuple[int, int] | None = None       # (stamp ns, period) answered last
+        self.pub_reference = self.create_publisher(Trajectory, common.TOPIC_REFERENCE,
+                                                   common.latched_qos(depth=10))
+        self.create_subscription(WorldStart, common.TOPIC_WORLD_START, self.on_world_start,
+                                 common.latched_qos())
+
+    def on_world_start(self, msg: WorldStart) -> None:
+        with self.lock:
+            self.cl_pending.append(msg)
+            self.lock.notify()
+
+    def _closed_loop_step(self) -> None:
+        """Each pending world start -> the reference of that period on /planner/reference."""
+        from drivirl_nodes.core.closed_loop import planning_view, run_rng
+        from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+        road = self.sched.road
+        if road is None:
+            return
+        with self.lock:
+            pending = list(self.cl_pending)
+            self.cl_pending.clear()
+        for msg in pending:
+            t0 = time.monotonic()
+            key = cv.stamp_ns(msg.header.stamp)
+            if self.cl_last is not None and key == self.cl_last[0]:
+                continue                              # the latched sample again
+            try:
+                start, log = cv.world_start_from_msg(msg)
+            except ValueError as exc:
+                self._malformed(common.TOPIC_WORLD_START, exc)
+                continue
+            if msg.config_digest != self.cl_digest:
+                raise ConfigError(f"closed-loop settings differ between replay "
+                                  f"({msg.config_digest}) and planner ({self.cl_digest}): "
+                                  "sampling, environment, temperature, selection, seed and "
+                                  "neighbour_range_m must match", path="planner parameters")
+            if start.ego_id not in self.egos:
+                self.get_logger().warning(f"world start for ego {start.ego_id}, not ours; ignored")
+                continue
+            st = self.egos[start.ego_id]
+            driver = RewardDriver("personalized" if st.personalized else "general", st.weights)
+            if start.period == 0 or self.cl_rng is None:
+                self.cl_rng = run_rng(self.cl_config, start.location, start.ego_id, driver.name)
+            elif self.cl_last is not None and start.period != self.cl_last[1] + 1:
+                self.get_logger().error(f"closed loop: period {start.period} after "
+                                        f"{self.cl_last[1]}: a sampled selection will differ "
+                                        "from the offline run")
+            try:
+                view = planning_view(log, np.arange(len(log)), start, road, self.cl_config)
+                ref = driver.reference(view, self.cl_rng)
+            except (DataError, ValueError, IndexError, ArithmeticError) as exc:
+                self.get_logger().error(f"ego {start.ego_id}: cannot plan closed-loop period "
+                                        f"{start.period}: {exc}")
+                continue
+            x, y = np.asarray(ref.x_m, float), np.asarray(ref.y_m, float)
+            if not (np.isfinite(x).all() and np.isfinite(y).all()):
+                st.refused += 1      # never publish NaN: the replay stops loudly on its timeout
+                self.get_logger().error(f"ego {start.ego_id}: closed-loop period {start.period}:"
+                                        " non-finite reference not published")
+                continue
+            dt = view.scene.dt_s
+            traj = cv.trajectory_to_msg(start.ego_id, 0.0, dt, x, y, np.gradient(x, dt),
+                                        np.gradient(y, dt))
+            traj.header.stamp = msg.header.stamp
+            self.pub_reference.publish(traj)
+            self.cl_last = (key, start.period)
+            st.plans += 1
+            st.latencies_ms.append((time.monotonic() - t0) * 1e3)
+            self._closed_loop_status(st, cv.seconds_from_stamp(msg.header.stamp), start.period)
+
+    def _closed_loop_status(self, st: EgoState, t_s: float, period: int) -> None:
+        lat = np.asarray(st.latencies_ms)
+        kv = {"ego_id": str(st.ego), "sim_time_s": f"{t_s:.3f}", "mode": "closed_loop",
+              "period": str(period), "plans": str(st.plans), "deadline_misses": "0",
+              "latency_median_ms": f"{np.median(lat):.3f}", "human_likeness_last_m": "nan",
+              "refused_plans": str(st.refused), "malformed_messages": str(self.malformed),
+              "weights_driver_id": str(st.weights.driver_id), "state": "closed loop"}
+        self._publish_diag(f"drivirl_planner: status ego {st.ego}", kv,
+                           cv.stamp_from_seconds(t_s))
 
     # ---- weights -----------------------------------------------------------------------------
     def _load_file_weights(self, st: EgoState) -> None:
@@ -276,6 +387,9 @@ class PlannerNode(Node):
 
     def step(self) -> None:
         """Ready cycles -> plans; arrived futures -> human likeness (pipeline.scheduler)."""
+        if self.closed_loop:
+            self._closed_loop_step()
+            return
         step = self.sched.step(time.monotonic())
         for ev in step.events:
             self._report(ev)

@@ -14,6 +14,17 @@ recorder, rate 0 waits for the DDS acks of every subscriber each ``queue_depth /
 A recorder that stops acknowledging for ``stall_timeout_s`` stops the replay loudly (exit 3,
 ``RecorderLost``) instead of publishing into the void. The latched ``/replay/status`` tells the
 recorder how many frames were published, so the bag records it.
+
+Closed loop (``closed_loop_ego`` != 0, ``drivirl.py online --closed-loop``): the replay owns a
+``core.closed_loop.ClosedLoopSim`` of that ego and runs it in lockstep with the planner: per
+period it publishes ``/closed_loop/world_start`` (the simulated ego, the overridden neighbours'
+carried state, the neighbours' log window), waits for the planner's reference on
+``/planner/reference`` (same stamp; ``closed_loop_reference_timeout_s`` without one, or a
+malformed one: exit 3, never a silent fall-back to the log), executes it and publishes the
+period's frames on /traffic and /clock with the *simulated* ego and reacting neighbours. The
+logged ego is never published. Parameters ``closed_loop_*`` (period_s, max_duration_s,
+temperature, selection, seed, sampling, environment, neighbour_range_m) must match the
+planner's (checked through ``planner_digest``).
 """
 from __future__ import annotations
 
@@ -22,7 +33,7 @@ import time
 
 import numpy as np
 import rclpy
-from drivirl_msgs.msg import RoadDescription, TrafficSnapshot
+from drivirl_msgs.msg import RoadDescription, TrafficSnapshot, Trajectory, WorldStart
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64, String
@@ -37,6 +48,11 @@ from drivirl_nodes.ros.nodes import common
 
 class RecorderLost(RuntimeError):
     """The attached recorder stopped acknowledging: the replay stops rather than lose frames."""
+
+
+class PlannerLost(RuntimeError):
+    """Closed loop: no (valid) reference from the planner in time; the run stops rather than
+    continue on the log."""
 
 
 class ReplayNode(Node):
@@ -103,6 +119,43 @@ class ReplayNode(Node):
             f"replaying {tag}: {self.label}; {len(self.messages)} frames, {n_veh} vehicles, "
             f"{len(self.messages) * self.dt_s:.1f} s at rate {self.rate:g}")
         self.published = 0
+        self.tracks = tracks
+        self.sim = None
+        ego = int(p("closed_loop_ego", 0).value)
+        if ego:
+            self._init_closed_loop(ego)
+
+    def _init_closed_loop(self, ego: int) -> None:
+        from drivirl_nodes.core.closed_loop import ClosedLoopSim, planner_digest
+        from drivirl_nodes.pipeline.closed_loop_cli import live_config
+        p = self.declare_parameter
+        cfg = live_config(
+            str(p("closed_loop_sampling", "clean").value),
+            str(p("closed_loop_environment", "clean").value),
+            period_s=float(p("closed_loop_period_s", 1.0).value),
+            max_duration_s=float(p("closed_loop_max_duration_s", 70.0).value),
+            temperature=float(p("closed_loop_temperature", 1.0).value),
+            selection=str(p("closed_loop_selection", "most_probable").value),
+            seed=int(p("closed_loop_seed", 0).value),
+            neighbour_range_m=float(p("closed_loop_neighbour_range_m", 50.0).value))
+        self.reference_timeout_s = float(p("closed_loop_reference_timeout_s", 60.0).value)
+        if ego not in set(np.unique(self.tracks.vehicle_id).tolist()):
+            raise ConfigError(f"closed-loop ego {ego} is not in the replayed window of "
+                              f"{self.label}", field="closed_loop_ego")
+        self.sim = ClosedLoopSim(self.tracks, self.road, ego, cfg, driver="ros")
+        self.digest = planner_digest(cfg)
+        self.references: dict[int, Trajectory] = {}
+        self.pub_world = self.create_publisher(WorldStart, common.TOPIC_WORLD_START,
+                                               common.latched_qos())
+        self.create_subscription(Trajectory, common.TOPIC_REFERENCE, self._on_reference,
+                                 common.latched_qos(depth=10))
+        self.get_logger().info(
+            f"CLOSED LOOP: ego {ego} is driven by the planner from frame {self.sim.f0} for "
+            f"{self.sim.T * self.dt_s:.1f} s (period {cfg.period_s:g} s, settings "
+            f"{self.digest}); its logged states are not published")
+
+    def _on_reference(self, msg: Trajectory) -> None:
+        self.references[cv.stamp_ns(msg.header.stamp)] = msg
 
     # ---- loop --------------------------------------------------------------------------------
     def _wait_for_subscribers(self) -> None:
@@ -125,6 +178,8 @@ class ReplayNode(Node):
         """Last frame the recorder wrote; before its first ack, the frame before the stream."""
         if self.written is not None:
             return self.written
+        if self.sim is not None:                   # closed loop: the stream starts at the run's
+            return self.sim.f0 - 1
         return (self.messages[0].frame - 1) if self.messages else -1
 
     def _check_recorder(self) -> None:
@@ -171,6 +226,10 @@ class ReplayNode(Node):
         self._wait_for_subscribers()
         self._check_recorder()
         self._status("started")
+        if self.sim is not None:
+            self._run_closed_loop()
+            self._finish(self.sim.f0 + self.sim.k)
+            return
         n_pass = 0
         while True:
             self._play_once(n_pass)
@@ -180,9 +239,13 @@ class ReplayNode(Node):
             if self.passes and n_pass >= self.passes:
                 break
         self.get_logger().info(f"streaming ended: {self.published} snapshots published")
+        self._finish(self.messages[-1].frame if self.messages else None)
+
+    def _finish(self, last_frame: int | None) -> None:
+        """Status 'finished', then wait until the recorder has written ``last_frame``."""
         self._status("finished")
-        if self.recorder_attached and self.messages:
-            self._wait_written(self.messages[-1].frame, 0)
+        if self.recorder_attached and last_frame is not None:
+            self._wait_written(last_frame, 0)
             self.get_logger().info(f"recorder wrote every frame (up to {self.written})")
         self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
         self.pub_status.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
@@ -240,10 +303,94 @@ class ReplayNode(Node):
                     + slow)
                 next_log = now + self.progress_period_s
 
+    # ---- closed loop -------------------------------------------------------------------------
+    def _wait_for_planner(self) -> None:
+        """The planner's world-start subscription and reference publisher must be matched."""
+        t_end = time.monotonic() + self.wait_timeout_s
+        while not (self.pub_world.get_subscription_count() >= 1
+                   and self.count_publishers(common.TOPIC_REFERENCE) >= 1):
+            if time.monotonic() > t_end:
+                raise PlannerLost(f"no planner in closed-loop mode after {self.wait_timeout_s:g} s "
+                                  f"(no subscriber of {common.TOPIC_WORLD_START} or publisher of "
+                                  f"{common.TOPIC_REFERENCE}); nothing published")
+            rclpy.spin_once(self, timeout_sec=0.05)
+
+    def _await_reference(self, stamp_ns: int, what: str) -> dict:
+        """The planner's reference for the period stamped ``stamp_ns`` (validated)."""
+        t_end = time.monotonic() + self.reference_timeout_s
+        while stamp_ns not in self.references:
+            if time.monotonic() > t_end:
+                alive = self.count_publishers(common.TOPIC_REFERENCE) > 0
+                raise PlannerLost(f"no /planner/reference for {what} within "
+                                  f"{self.reference_timeout_s:g} s (planner "
+                                  f"{'alive but silent' if alive else 'gone'}); closed loop "
+                                  f"stopped after {self.published} frames, not continued on "
+                                  "the log")
+            rclpy.spin_once(self, timeout_sec=0.02)
+        msg = self.references.pop(stamp_ns)
+        try:
+            ref = cv.reference_from_msg(msg, self.sim.cfg.sampling.steps)
+        except ValueError as exc:
+            raise PlannerLost(f"malformed /planner/reference for {what}: {exc}") from None
+        if ref["vehicle_id"] != self.sim.world.ego_id:
+            raise PlannerLost(f"/planner/reference for {what} is for vehicle "
+                              f"{ref['vehicle_id']}, not ego {self.sim.world.ego_id}")
+        return ref
+
+    def _run_closed_loop(self) -> None:
+        from drivirl_nodes.core.closed_loop import Reference
+        sim, t = self.sim, self.tracks
+        first = self.snapshots[0].frame
+        self._wait_for_planner()
+        self.get_logger().info("closed loop started")
+        t_start = time.monotonic()
+        next_log, next_marker = t_start + self.progress_period_s, 0.0
+        frame_period = self.dt_s / self.rate if self.rate > 0 else 0.0
+        while not sim.done:
+            view, start = sim.view(), sim.period_start()
+            rows = sim.window_rows()
+            rows = rows[np.isin(t.vehicle_id[rows], view.scene.neighbour_ids)]
+            msg = cv.world_start_to_msg(start, t, rows, self.digest)
+            self.pub_world.publish(msg)
+            what = f"period {start.period} (frame {start.frame})"
+            ref = self._await_reference(cv.stamp_ns(msg.header.stamp), what)
+            steps = sim.advance(Reference(ref["x"], ref["y"]))
+            t_period = time.monotonic()
+            for j, frame in enumerate(steps.frames):
+                self._pace(j, int(frame), t_period, frame_period)
+                snap = cv.simulated_snapshot(self.snapshots[int(frame) - first], sim.world.ego_id,
+                                             sim.world.ego_length, sim.world.ego_width, steps, j)
+                out = cv.snapshot_to_msg(snap)
+                self.pub_clock.publish(Clock(clock=out.header.stamp))
+                self.pub_traffic.publish(out)
+                self.published += 1
+                if self.markers_hz > 0 and time.monotonic() >= next_marker:
+                    self.pub_markers.publish(markers.traffic_markers(
+                        snap, self.road, out.header.stamp, self.marker_ego_ids))
+                    next_marker = time.monotonic() + 1.0 / self.markers_hz
+            self._check_recorder()
+            now = time.monotonic()
+            if now >= next_log:
+                self.get_logger().info(f"closed loop: frame {sim.k}/{sim.T} sim t="
+                                       f"{sim.k * self.dt_s:.1f} s, "
+                                       f"{sim.k * self.dt_s / (now - t_start):.1f}x real time")
+                next_log = now + self.progress_period_s
+        run = sim.result()
+        dev = np.hypot(run.x_m - run.human_x_m, run.y_m - run.human_y_m)
+        event = (f"collision with vehicle {run.collision_with}" if run.collision_step >= 0
+                 else "off road" if run.offroad_step >= 0 else "no event")
+        self.get_logger().info(
+            f"closed loop ended: {run.steps * self.dt_s:.1f} s simulated in {len(run.chosen)} "
+            f"periods ({event}); ADE to the human {dev.mean():.2f} m, FDE {dev[-1]:.2f} m; "
+            f"{len(run.overridden_ids)} neighbours reacted")
+
 
 def main(args=None) -> int:
     try:
         return common.run(ReplayNode, args)
+    except PlannerLost as exc:
+        print(f"error: closed loop: {exc}", file=sys.stderr, flush=True)
+        return 3
     except RecorderLost as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 3
