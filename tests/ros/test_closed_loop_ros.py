@@ -27,6 +27,7 @@ from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import training  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source, select  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
+from drivirl_nodes.ros.nodes import common  # noqa: E402
 from tests.ros.helpers import write_messages  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,19 +41,21 @@ HAND = RewardWeights("hand", FEATURE_NAMES,
 @pytest.fixture(scope="module")
 def case(i80_path):
     """(source, tracks, ego): the first vehicle (id order) with an 8 s pass whose offline 6 s
-    run makes at least two neighbours react, without an event (the loop's carry-over is then
-    exercised, live and offline)."""
+    run makes a neighbour react before the last re-plan, without an event (so the world's
+    carry-over between periods is exercised, live and offline)."""
     src = load_source(i80_path)
     tracks = select(src.tracks)
-    cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S)
+    cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S, record_neighbours=True)
+    last_replan = round(MAX_DURATION_S / tracks.dt_s) - cfg.period_steps
     for vid in tracks.vehicle_ids():
         f = tracks.frame[tracks.rows_of(int(vid))]
         if f.size < 80 or np.any(np.diff(f[:80]) != 1):
             continue
         run = simulate(tracks, src.road, int(vid), RewardDriver("personalized", HAND), cfg)
-        if len(run.overridden_ids) >= 2 and run.collision_step < 0 and run.offroad_step < 0:
+        if (run.collision_step < 0 and run.offroad_step < 0
+                and run.neighbours.overridden[last_replan].any()):
             return src, tracks, int(vid)
-    pytest.fail("no I-80 ego makes two neighbours react in 6 s")
+    pytest.fail("no I-80 ego makes a neighbour react before its last re-plan in 6 s")
 
 
 def _bag(path: Path, i80_path: Path, custom: dict | None) -> Path:
@@ -125,6 +128,23 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
             reacted += int(o)
     print(f"{reacted} overridden neighbour states checked")
     assert reacted > 0
+    # the bag holds the loop's exchange: one world start per re-plan (the carried-over world in
+    # it) and one reference answering each
+    reader = bagio.open_reader(tmp_path / "run")
+    try:
+        got = {}
+        for conn, _t, raw in reader.messages(connections=[
+                c for c in reader.connections if c.topic in (common.TOPIC_WORLD_START,
+                                                             common.TOPIC_REFERENCE)]):
+            got.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    finally:
+        reader.close()
+    starts = [cv.world_start_from_msg(m)[0] for m in got[common.TOPIC_WORLD_START]]
+    assert [s.period for s in starts] == list(range(len(off.chosen)))
+    assert sum(len(s.overridden) for s in starts) > 0          # carried over live, too
+    assert sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_REFERENCE]) == \
+        sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_WORLD_START])
+    assert bagio.custom_data(tmp_path / "run")[training.CLOSED_LOOP_BAG_KEY] == str(ego)
 
     # the bag is marked as a closed-loop recording: train refuses it, one line, exit 2
     with pytest.raises(DataError, match=f"closed-loop recording \\(ego {ego}"):
