@@ -181,7 +181,8 @@ class PlannerNode(Node):
             self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                      common.stream_qos(1000))
         self.get_logger().info(
-            f"planning egos {self.ego_ids} every {self.period_s:g} s ({self.mode}, {space} sampling, "
+            f"planning egos {self.ego_ids} every {self.period_s:g} s "
+            f"({'closed loop' if self.closed_loop else self.mode}, {space} sampling, "
             f"{env_mode} environment, T={self.temperature:g}); weights: " +
             ", ".join(f"{e}: {s.weights_source}" for e, s in self.egos.items()))
 
