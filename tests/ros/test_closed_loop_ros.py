@@ -17,7 +17,17 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
-from drivirl_nodes.core.closed_loop import ClosedLoopConfig, simulate  # noqa: E402
+from drivirl_msgs.msg import WorldStart  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from drivirl_nodes.core.closed_loop import (  # noqa: E402
+    ClosedLoopConfig,
+    ClosedLoopSim,
+    Reference,
+    planner_digest,
+    planning_view,
+    simulate,
+)
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
@@ -194,9 +204,6 @@ def test_mismatched_planner_stops_both_never_continues_on_the_log(tmp_path, i80_
 def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
     """What the planner rebuilds from a WorldStart is the loop's own planning view, bit for bit,
     also with overridden neighbours carried over; a non-finite field is refused by name."""
-    from drivirl_nodes.core.closed_loop import ClosedLoopSim, Reference, planning_view, planner_digest
-    from rclpy.serialization import deserialize_message, serialize_message
-    from drivirl_msgs.msg import WorldStart
     src, tracks, ego = case
     cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S)
     sim = ClosedLoopSim(tracks, src.road, ego, cfg)

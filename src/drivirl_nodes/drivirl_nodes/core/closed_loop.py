@@ -10,6 +10,13 @@ with). Neighbours replay their log until the IDM override chain latches them; th
 over between periods (``environment.WorldStart``): a neighbour overridden in one period stays
 overridden, from its simulated state, in the next.
 
+The loop is a stepper, :class:`ClosedLoopSim` (``view()`` -> a driver's reference ->
+``advance(ref)`` until ``done``, then ``result()``); :func:`simulate` is that loop in one
+process. The ROS replay node runs the same stepper live, with the planner node on the other
+side of DDS: it sends each period's :class:`PeriodStart` and the log rows the scene reads, the
+planner rebuilds the view with :func:`planning_view` (the function the stepper calls) and
+answers with its driver's reference, so online and offline runs are the same to the bit.
+
 Drivers (one protocol, ``reference(view, rng) -> Reference``):
 
 Drivers are in ``core/closed_loop_drivers.py``:

@@ -204,8 +204,10 @@ class PlannerNode(Node):
         self.cl_pending: deque = deque()
         self.cl_rng = None
         self.cl_last: tuple[int, int] | None = None       # (stamp ns, period) answered last
+        # latched, depth 1: a replay matched late still gets the answer; a replay of a later
+        # run never gets more than the last one (its stamps are the periods' frames)
         self.pub_reference = self.create_publisher(Trajectory, common.TOPIC_REFERENCE,
-                                                   common.latched_qos(depth=10))
+                                                   common.latched_qos())
         self.create_subscription(WorldStart, common.TOPIC_WORLD_START, self.on_world_start,
                                  common.latched_qos())
 
