@@ -176,7 +176,7 @@ class PlannerNode(Node):
             self._init_closed_loop(cl_selection, cl_seed)
         elif self.mode == "forecast":
             self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self.on_forecast,
-                                     common.stream_qos(1000))
+                                     common.forecast_qos(1000))
         if not self.closed_loop:
             self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                      common.stream_qos(1000))
