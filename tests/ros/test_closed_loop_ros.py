@@ -150,7 +150,7 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
     finally:
         reader.close()
     starts = [cv.world_start_from_msg(m)[0] for m in got[common.TOPIC_WORLD_START]]
-    assert [s.period for s in starts] == list(range(len(off.chosen)))
+    assert [s.period for s in starts] == list(range(len(off.chosen))), out[-3000:]
     assert sum(len(s.overridden) for s in starts) > 0          # carried over live, too
     assert sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_REFERENCE]) == \
         sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_WORLD_START])

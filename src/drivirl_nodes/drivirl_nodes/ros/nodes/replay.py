@@ -50,9 +50,9 @@ class RecorderLost(RuntimeError):
     """The attached recorder stopped acknowledging: the replay stops rather than lose frames."""
 
 
-class PlannerLost(RuntimeError):
-    """Closed loop: no (valid) reference from the planner in time; the run stops rather than
-    continue on the log."""
+class ClosedLoopStopped(RuntimeError):
+    """Closed loop: no (valid) reference from the planner in time, or a non-finite simulated
+    state; the run stops rather than continue on the log or publish NaN."""
 
 
 class ReplayNode(Node):
@@ -305,14 +305,21 @@ class ReplayNode(Node):
 
     # ---- closed loop -------------------------------------------------------------------------
     def _wait_for_planner(self) -> None:
-        """The planner's world-start subscription and reference publisher must be matched."""
+        """The planner's world-start subscription and reference publisher must be matched, and
+        an attached recorder's subscriptions of both topics too, so that the bag holds every
+        world start and reference (both are latched with depth 1: a late reader gets only the
+        last one)."""
         t_end = time.monotonic() + self.wait_timeout_s
-        while not (self.pub_world.get_subscription_count() >= 1
-                   and self.count_publishers(common.TOPIC_REFERENCE) >= 1):
+        self._check_recorder()
+        rec = int(self.recorder_attached)
+        while not (self.pub_world.get_subscription_count() >= 1 + rec
+                   and self.count_publishers(common.TOPIC_REFERENCE) >= 1
+                   and self.count_subscribers(common.TOPIC_REFERENCE) >= 1 + rec):
             if time.monotonic() > t_end:
-                raise PlannerLost(f"no planner in closed-loop mode after {self.wait_timeout_s:g} s "
-                                  f"(no subscriber of {common.TOPIC_WORLD_START} or publisher of "
-                                  f"{common.TOPIC_REFERENCE}); nothing published")
+                raise ClosedLoopStopped(
+                    f"no planner in closed-loop mode after {self.wait_timeout_s:g} s (no "
+                    f"subscriber of {common.TOPIC_WORLD_START} or publisher of "
+                    f"{common.TOPIC_REFERENCE}); nothing published")
             rclpy.spin_once(self, timeout_sec=0.05)
 
     def _await_reference(self, stamp_ns: int, what: str) -> dict:
@@ -321,20 +328,19 @@ class ReplayNode(Node):
         while stamp_ns not in self.references:
             if time.monotonic() > t_end:
                 alive = self.count_publishers(common.TOPIC_REFERENCE) > 0
-                raise PlannerLost(f"no /planner/reference for {what} within "
-                                  f"{self.reference_timeout_s:g} s (planner "
-                                  f"{'alive but silent' if alive else 'gone'}); closed loop "
-                                  f"stopped after {self.published} frames, not continued on "
-                                  "the log")
+                raise ClosedLoopStopped(
+                    f"no /planner/reference for {what} within {self.reference_timeout_s:g} s "
+                    f"(planner {'alive but silent' if alive else 'gone'}); closed loop stopped "
+                    f"after {self.published} frames, not continued on the log")
             rclpy.spin_once(self, timeout_sec=0.02)
         msg = self.references.pop(stamp_ns)
         try:
             ref = cv.reference_from_msg(msg, self.sim.cfg.sampling.steps)
         except ValueError as exc:
-            raise PlannerLost(f"malformed /planner/reference for {what}: {exc}") from None
+            raise ClosedLoopStopped(f"malformed /planner/reference for {what}: {exc}") from None
         if ref["vehicle_id"] != self.sim.world.ego_id:
-            raise PlannerLost(f"/planner/reference for {what} is for vehicle "
-                              f"{ref['vehicle_id']}, not ego {self.sim.world.ego_id}")
+            raise ClosedLoopStopped(f"/planner/reference for {what} is for vehicle "
+                                    f"{ref['vehicle_id']}, not ego {self.sim.world.ego_id}")
         return ref
 
     def _run_closed_loop(self) -> None:
@@ -360,6 +366,11 @@ class ReplayNode(Node):
                 self._pace(j, int(frame), t_period, frame_period)
                 snap = cv.simulated_snapshot(self.snapshots[int(frame) - first], sim.world.ego_id,
                                              sim.world.ego_length, sim.world.ego_width, steps, j)
+                for name in cv.SNAPSHOT_FLOAT_FIELDS:      # never publish NaN
+                    try:
+                        cv.check_values("simulated TrafficSnapshot", name, getattr(snap, name))
+                    except ValueError as exc:
+                        raise ClosedLoopStopped(f"frame {int(frame)}: {exc}; stopped") from None
                 out = cv.snapshot_to_msg(snap)
                 self.pub_clock.publish(Clock(clock=out.header.stamp))
                 self.pub_traffic.publish(out)
@@ -388,7 +399,7 @@ class ReplayNode(Node):
 def main(args=None) -> int:
     try:
         return common.run(ReplayNode, args)
-    except PlannerLost as exc:
+    except ClosedLoopStopped as exc:
         print(f"error: closed loop: {exc}", file=sys.stderr, flush=True)
         return 3
     except RecorderLost as exc:
