@@ -16,11 +16,14 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
+import math
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy.special import logsumexp
 
+from . import kernels  # noqa: F401  (sets numba's cache directory where needed)
 from .metrics import human_likeness
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
@@ -176,16 +179,130 @@ def _partition_mask(buffer: FeatureBuffer, include_human: bool) -> np.ndarray:
     return pm
 
 
-def _scene_stats(Fn: np.ndarray, theta: np.ndarray, pm: np.ndarray, hidx: np.ndarray):
-    """Rewards, log partition, probabilities, expected features, human features and log P(h)."""
-    S = Fn.shape[0]
-    r = np.where(pm, Fn @ theta, -np.inf)                           # (S, M)
-    lse = logsumexp(r, axis=1)                                       # (S,)
-    P = np.exp(r - lse[:, None])
-    E = np.einsum("sm,smk->sk", P, Fn)
-    fh = Fn[np.arange(S), hidx]                                      # (S, K)
-    ll = fh @ theta - lse
-    return r, P, E, fh, ll
+# ---- the compiled objective: one pass over the buffer per evaluation --------------------------
+@njit(cache=True)
+def _log_partition(r, ok):
+    """log sum_j exp(r_j) over the entries ``ok``, as scipy's logsumexp computes it (the max
+    terms separated out: log1p(rest / n_max) + log(n_max) + max)."""
+    mx = -math.inf
+    for j in range(r.size):
+        if ok[j] and r[j] > mx:
+            mx = r[j]
+    n_max, rest = 0, 0.0
+    for j in range(r.size):
+        if ok[j]:
+            if r[j] == mx:
+                n_max += 1
+            else:
+                rest += math.exp(r[j] - mx)
+    if n_max == 0:
+        return math.nan
+    if rest != 0.0:
+        rest = rest / n_max
+    return math.log1p(rest) + math.log(n_max) + mx
+
+
+@njit(cache=True)
+def _top_k_min(p, ok, fde, k):
+    """Human likeness of one scene: min FDE over the k most probable valid entries (ties to the
+    lower index, as a stable sort); NaN when an FDE taken is NaN or no entry is valid."""
+    taken = np.zeros(p.size, np.bool_)
+    hl, n = math.inf, 0
+    for _ in range(k):
+        best, jb = -math.inf, -1
+        for j in range(p.size):
+            if ok[j] and not taken[j] and (jb < 0 or p[j] > best):
+                best, jb = p[j], j
+        if jb < 0:
+            break
+        taken[jb] = True
+        n += 1
+        if math.isnan(fde[jb]) or math.isnan(hl):
+            hl = math.nan
+        elif fde[jb] < hl:
+            hl = fde[jb]
+    return hl if n > 0 and not math.isinf(hl) else math.nan
+
+
+@njit(cache=True)
+def _evaluate(Fn, pm, hidx, fde_part, free, theta, div, l2, prior_w, prior_s, k, stats, g):
+    """The objective at theta in one pass over the buffer: g (K,) its gradient on the free
+    coordinates (0 elsewhere); stats (4,) = objective, mean log P(human), |mean f_h - mean
+    E[f]|_2 and (k > 0) the mean human likeness over the scenes where it is defined."""
+    S, M, K = Fn.shape
+    r, p = np.empty(M), np.empty(M)
+    fh_sum, e_sum = np.zeros(K), np.zeros(K)
+    ll_sum, hl_sum, hl_n = 0.0, 0.0, 0
+    for s in range(S):
+        for j in range(M):
+            if pm[s, j]:
+                acc = 0.0
+                for q in range(K):
+                    acc += Fn[s, j, q] * theta[q]
+                r[j] = acc
+            else:
+                r[j] = -math.inf
+        lse = _log_partition(r, pm[s])
+        h = hidx[s]
+        rh = 0.0
+        for q in range(K):
+            rh += Fn[s, h, q] * theta[q]
+            fh_sum[q] += Fn[s, h, q]
+        ll_sum += rh - lse
+        for j in range(M):
+            p[j] = math.exp(r[j] - lse)
+            if p[j] != 0.0:
+                for q in range(K):
+                    e_sum[q] += p[j] * Fn[s, j, q]
+        if k > 0:
+            hl = _top_k_min(p, pm[s], fde_part[s], k)
+            if not math.isnan(hl):
+                hl_sum += hl
+                hl_n += 1
+    J = ll_sum / div
+    pen, pen_prior = 0.0, 0.0
+    fd = 0.0
+    for q in range(K):
+        dq = fh_sum[q] / S - e_sum[q] / S
+        fd += dq * dq
+        g[q] = (fh_sum[q] - e_sum[q]) / div - 2.0 * l2 * theta[q]
+        if prior_s > 0.0:
+            g[q] = g[q] - 2.0 * prior_s * (theta[q] - prior_w[q])
+        if free[q]:
+            pen += theta[q] ** 2
+            pen_prior += (theta[q] - prior_w[q]) ** 2
+        else:
+            g[q] = 0.0
+    J = J - l2 * pen
+    if prior_s > 0.0:
+        J = J - prior_s * pen_prior
+    stats[0], stats[1], stats[2] = J, ll_sum / S, math.sqrt(fd)
+    stats[3] = hl_sum / hl_n if hl_n > 0 else math.nan
+
+
+@njit(cache=True)
+def _adam_kernel(Fn, pm, hidx, fde_part, free, theta0, div, l2, prior_w, prior_s, k,
+                 lr, beta1, beta2, eps, records, thetas):
+    """``records.shape[0]`` full-batch Adam steps on the free coordinates; records (epochs, 4)
+    and thetas (epochs, K) get each epoch's metrics and weights before its update."""
+    K = theta0.size
+    theta, m, v, g, st = theta0.copy(), np.zeros(K), np.zeros(K), np.empty(K), np.empty(4)
+    for e in range(records.shape[0]):
+        _evaluate(Fn, pm, hidx, fde_part, free, theta, div, l2, prior_w, prior_s, k, st, g)
+        records[e, :] = st
+        thetas[e, :] = theta
+        c1, c2 = 1 - beta1 ** (e + 1), 1 - beta2 ** (e + 1)
+        for q in range(K):
+            if free[q]:
+                m[q] = beta1 * m[q] + (1 - beta1) * g[q]
+                v[q] = beta2 * v[q] + (1 - beta2) * g[q] * g[q]
+                theta[q] = theta[q] + lr * (m[q] / c1) / (math.sqrt(v[q] / c2) + eps)
+            else:
+                m[q], v[q] = 0.0, 0.0
+    return theta
+
+
+_RECORD_KEYS = ("objective", "log_likelihood", "feature_difference", "human_likeness")
 
 
 @dataclass(frozen=True)
@@ -211,17 +328,25 @@ class _Problem:
     l2: float
     prior: Prior | None
 
+    def _prior_args(self) -> tuple[np.ndarray, float]:
+        if self.prior is None or self.prior.strength <= 0:
+            return np.zeros(self.free.size), 0.0
+        return np.ascontiguousarray(self.prior.weights, dtype=np.float64), float(self.prior.strength)
+
+    def evaluate(self, theta: np.ndarray, k: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(stats (4,): objective, mean log P(human), feature difference, mean HL (k > 0),
+        gradient (K,)) at theta: the compiled pass."""
+        stats, g = np.empty(4), np.empty(self.free.size)
+        pw, ps = self._prior_args()
+        _evaluate(self.Fn, self.pm, self.hidx, self.fde_part, self.free,
+                  np.ascontiguousarray(theta, dtype=np.float64), self.div, self.l2, pw, ps,
+                  int(k), stats, g)
+        return stats, g
+
     def objective(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
         """(J, dJ/dtheta): mean or summed log P(human) minus the penalties (free coords)."""
-        _, _, E, fh, ll = _scene_stats(self.Fn, theta, self.pm, self.hidx)
-        f = self.free
-        J = ll.sum() / self.div - self.l2 * np.sum(theta[f] ** 2)
-        g = (fh - E).sum(axis=0) / self.div - 2.0 * self.l2 * theta
-        if self.prior is not None and self.prior.strength > 0:
-            d = theta - self.prior.weights
-            J -= self.prior.strength * np.sum(d[f] ** 2)
-            g = g - 2.0 * self.prior.strength * d
-        return float(J), np.where(f, g, 0.0)
+        stats, g = self.evaluate(theta)
+        return float(stats[0]), g
 
 
 def _problem(buffer: FeatureBuffer, config: IRLConfig, scales: np.ndarray,
@@ -240,44 +365,39 @@ def _problem(buffer: FeatureBuffer, config: IRLConfig, scales: np.ndarray,
             theta[names.index(name)] = float(val)
             free[names.index(name)] = False
     div = 1.0 if config.gradient is GradientScale.SUM else float(buffer.n_scenes)
-    return _Problem(Fn, pm, buffer.human_index, np.where(pm, buffer.fde, np.nan), free, theta,
-                    div, config.l2, prior)
+    c = np.ascontiguousarray
+    return _Problem(c(Fn, dtype=np.float64), c(pm, dtype=np.bool_),
+                    c(buffer.human_index, dtype=np.int64),
+                    c(np.where(pm, buffer.fde, np.nan), dtype=np.float64), free, theta,
+                    div, float(config.l2), prior)
 
 
 def _record(prob: _Problem, theta: np.ndarray, k: int) -> dict:
-    _, P, E, fh, ll = _scene_stats(prob.Fn, theta, prob.pm, prob.hidx)
-    hl = human_likeness(prob.fde_part, P, k=k, mask=prob.pm)
-    return {"log_likelihood": float(ll.mean()),
-            "feature_difference": float(np.linalg.norm(fh.mean(0) - E.mean(0))),
-            "human_likeness": float(np.nanmean(hl)),
-            "objective": prob.objective(theta)[0]}
+    stats, _ = prob.evaluate(theta, max(int(k), 1))
+    return dict(zip(_RECORD_KEYS, map(float, stats)))
 
 
-def _history(records: list[dict], thetas: list[np.ndarray], K: int) -> dict:
-    hist = {k: np.array([r[k] for r in records], float) for k in
+def _history(records: np.ndarray, thetas: np.ndarray) -> dict:
+    """Per-iterate arrays from records (n, 4) in ``_RECORD_KEYS`` order and thetas (n, K)."""
+    col = {key: i for i, key in enumerate(_RECORD_KEYS)}
+    hist = {key: np.array(records[:, col[key]], float) for key in
             ("log_likelihood", "feature_difference", "human_likeness", "objective")}
-    hist["theta"] = np.array(thetas, float).reshape(len(thetas), K)
+    hist["theta"] = np.array(thetas, float)
     return hist
 
 
 def _adam(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
-    """The paper's schedule: ``epochs`` full-batch Adam steps on the free coordinates."""
-    theta = prob.theta0.copy()
-    free = prob.free
-    m = np.zeros_like(theta)
-    v = np.zeros_like(theta)
-    records, thetas = [], []
-    for e in range(config.epochs):
-        records.append(_record(prob, theta, config.hl_k))
-        thetas.append(theta.copy())
-        _, g = prob.objective(theta)
-        m = np.where(free, config.beta1 * m + (1 - config.beta1) * g, 0.0)
-        v = np.where(free, config.beta2 * v + (1 - config.beta2) * g * g, 0.0)
-        m_hat = m / (1 - config.beta1 ** (e + 1))
-        v_hat = v / (1 - config.beta2 ** (e + 1))
-        theta = theta + np.where(free, config.lr * m_hat / (np.sqrt(v_hat) + config.eps), 0.0)
-    return theta, _history(records, thetas, theta.size), {"iterations": config.epochs,
-                                                         "converged": False}
+    """The paper's schedule: ``epochs`` full-batch Adam steps on the free coordinates, the
+    whole loop compiled (``_adam_kernel``)."""
+    K = prob.theta0.size
+    records, thetas = np.empty((config.epochs, 4)), np.empty((config.epochs, K))
+    pw, ps = prob._prior_args()
+    theta = _adam_kernel(prob.Fn, prob.pm, prob.hidx, prob.fde_part, prob.free,
+                         np.ascontiguousarray(prob.theta0, dtype=np.float64), prob.div, prob.l2,
+                         pw, ps, max(int(config.hl_k), 1), float(config.lr),
+                         float(config.beta1), float(config.beta2), float(config.eps),
+                         records, thetas)
+    return theta, _history(records, thetas), {"iterations": config.epochs, "converged": False}
 
 
 def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
@@ -296,10 +416,11 @@ def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
         J, g = prob.objective(full(x))
         return -J, -g[free]
 
-    records, thetas = [_record(prob, base, config.hl_k)], [base.copy()]
+    k = max(int(config.hl_k), 1)
+    records, thetas = [prob.evaluate(base, k)[0]], [base.copy()]
 
     def step(x: np.ndarray) -> None:
-        records.append(_record(prob, full(x), config.hl_k))
+        records.append(prob.evaluate(full(x), k)[0])
         thetas.append(full(x))
 
     res = minimize(neg, base[free], jac=True, method="L-BFGS-B",
@@ -310,7 +431,8 @@ def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
     grad = prob.objective(theta)[1]
     info = {"iterations": int(res.nit), "converged": bool(res.success),
             "gradient_norm": float(np.abs(grad).max()), "message": str(res.message)}
-    return theta, _history(records, thetas, theta.size), info
+    return theta, _history(np.array(records).reshape(-1, 4),
+                           np.array(thetas).reshape(-1, theta.size)), info
 
 
 def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
