@@ -15,7 +15,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.irl import FeatureBuffer, GradientScale, IRLConfig, Prior, _problem, fit_maxent
+from drivirl_nodes.core.irl import (
+    FeatureBuffer,
+    GradientScale,
+    IRLConfig,
+    Prior,
+    _problem,
+    fit_maxent,
+)
 from drivirl_nodes.core.reward import feature_scales_from
 from tests.reference import irl_ref
 
@@ -96,7 +103,7 @@ def test_compiled_objective_equals_numpy_reference() -> None:
             theta = np.random.default_rng(seed).normal(0, 2, len(NAMES))
             J, g = prob.objective(theta)
             J_ref, g_ref = irl_ref.objective(prob, theta)
-            assert J == pytest.approx(J_ref, rel=1e-12)
+            assert pytest.approx(J_ref, rel=1e-12) == J
             np.testing.assert_allclose(g, g_ref, rtol=1e-10, atol=1e-10)
             assert np.all(g[~prob.free] == 0.0)
 

@@ -43,7 +43,7 @@ def record(prob, theta: np.ndarray, k: int) -> dict:
             "objective": objective(prob, theta)[0]}
 
 
-def adam_fit(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
+def adam_fit(buffer: FeatureBuffer, config: IRLConfig,
              scales: np.ndarray | None = None, prior: Prior | None = None
              ) -> tuple[np.ndarray, dict]:
     """(weights, history) of the paper's Adam schedule, one NumPy epoch at a time."""

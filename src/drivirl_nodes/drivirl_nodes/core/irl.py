@@ -9,14 +9,14 @@ general weights) adds -strength |theta - prior|^2. Its gradient is
 sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
 scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
 and the optimizer state, so they stay exactly fixed (P17). Everything is vectorized over scenes
-and entries: one epoch is a few (S, M, K) array operations.
+and entries: one epoch is one compiled pass over the (S, M, K) buffer (numba).
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-import math
 from pathlib import Path
 
 import numpy as np
@@ -331,7 +331,8 @@ class _Problem:
     def _prior_args(self) -> tuple[np.ndarray, float]:
         if self.prior is None or self.prior.strength <= 0:
             return np.zeros(self.free.size), 0.0
-        return np.ascontiguousarray(self.prior.weights, dtype=np.float64), float(self.prior.strength)
+        w = np.ascontiguousarray(self.prior.weights, dtype=np.float64)
+        return w, float(self.prior.strength)
 
     def evaluate(self, theta: np.ndarray, k: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(stats (4,): objective, mean log P(human), feature difference, mean HL (k > 0),
