@@ -1,10 +1,16 @@
-"""Traffic forecasting: IDM + MOBIL for all vehicles jointly, and constant velocity.
+"""Traffic forecasting: IDM + MOBIL for all vehicles jointly (compiled), and constant velocity.
 
 The forecasting model of the paper's Table 3: the neighbours of a scene no longer replay their
 logs but are simulated from their step-0 states. Longitudinal motion is IDM toward the leader in
 the own lane (continuous-road search, bumper-to-bumper gaps); lane changes are MOBIL decisions
 taken every ``decision_period_s`` and executed as a smooth quintic lateral motion over
-``lane_change_s`` (about 3 s). The only Python loop is over time steps.
+``lane_change_s`` (about 3 s).
+
+The simulation is one numba kernel (``cache=True``), written as the plain loop over time steps
+and vehicles: for each vehicle its lane, its leader (a scan of the population: tens of
+vehicles), IDM (the one definition, ``core.idm.acceleration``) and, every decision period, MOBIL
+(``core.idm.incentive``) toward the lanes :func:`side_targets` admits. The former NumPy version
+is the reference in ``tests/reference/forecasting_ref.py``; the two agree to 1e-9.
 
 Desired speed: by default each vehicle's v0 is its current (step-0) speed, so a free vehicle
 cruises and a blocked one has a MOBIL incentive to pass. The reference code implicitly used a
@@ -12,21 +18,38 @@ fixed 15 m/s for its baseline ego (P4); pass ``v0=15.0`` to reproduce that.
 """
 from __future__ import annotations
 
+import math
+import os
+import time
 from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+from numba import config as numba_config
+from numba import njit
+
+from drivirl_nodes.paths import CACHE_DIR
 
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
     IDMParams,
     MOBILParams,
-    idm_acceleration,
-    mobil_decide,
-    neighbours_in_lanes,
+    side_thresholds,
 )
-from .road import Road
+from .idm import acceleration as idm_acceleration
+from .idm import incentive as mobil_gain
+from .road import LANE_KINDS, Lane, Road
 from .types import DT_S, HORIZON_STEPS, Scene
+
+if not numba_config.CACHE_DIR and not os.access(Path(__file__).parent, os.W_OK):
+    numba_config.CACHE_DIR = str(CACHE_DIR / "numba")  # the package dir is read-only here
+
+NO_LANE = -1                                            # kind code of "no lane"
+HOV, AUXILIARY, ON_RAMP, OFF_RAMP = (LANE_KINDS.index(k) for k in
+                                     ("hov", "auxiliary", "on_ramp", "off_ramp"))
+MIN_V0_FIXED_MPS = 0.1    # desired speed of a fixed (non-reacting) vehicle as a follower, floor
 
 
 @dataclass
@@ -61,47 +84,351 @@ class FixedTraffic:
     present: np.ndarray | None = None
 
 
-def _smoothstep5(tau: np.ndarray) -> np.ndarray:
-    """Quintic 0->1 with zero end velocity and acceleration: 10t^3 - 15t^4 + 6t^5."""
-    t = np.clip(tau, 0.0, 1.0)
-    return t ** 3 * (10.0 - 15.0 * t + 6.0 * t * t)
+# ---- the road and the parameters as the kernel reads them ---------------------------------------
+class ForecastLanes(NamedTuple):
+    """Lane bands (L,) of the road: centre y, width [m], x range [m], kind (index into
+    ``LANE_KINDS``); ``default_width`` [m]: the band width of a vehicle outside every lane."""
+
+    centre: np.ndarray
+    width: np.ndarray
+    x_start: np.ndarray
+    x_end: np.ndarray
+    kind: np.ndarray
+    default_width: float
 
 
-def _lane_centre_width(road: Road, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centre y and width of the nearest lane at (x, y); off the road: own y, median width."""
-    idx = road.lane_index(x, y)
-    ok = idx >= 0
-    ii = np.clip(idx, 0, None)
-    w_default = float(np.median(road.widths))
-    return np.where(ok, road.centres[ii], y), np.where(ok, road.widths[ii], w_default)
+class IDMArgs(NamedTuple):
+    """``IDMParams`` as scalars (SI), in the argument order of ``core.idm.acceleration``."""
+
+    a_max: float
+    b: float
+    tau: float
+    s0: float
+    delta: float
+    a_clip: float
+    floor_dynamic_term: bool
+
+
+class MOBILArgs(NamedTuple):
+    """``MOBILParams`` as scalars: thresholds per side (``side_thresholds``) [m/s^2], the
+    incentive's desired-speed floor [m/s] (-inf: none) and the lane-kind rules."""
+
+    politeness: float
+    b_safe: float
+    threshold_left: float
+    threshold_right: float
+    desired_speed_min: float
+    lane_rules: bool
+    auxiliary_bias: float
+    ramp_exit_bonus: float
+
+
+def forecast_lanes(road: Road) -> ForecastLanes:
+    """The kernel's view of ``road`` (default width: the median lane width)."""
+    def f(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=np.float64)
+    widths = f(road.widths)
+    kinds = np.array([LANE_KINDS.index(ln.kind) for ln in road.lanes], dtype=np.int64)
+    return ForecastLanes(f(road.centres), widths, f(road.x_starts), f(road.x_ends), kinds,
+                         float(np.median(widths)) if widths.size else math.nan)
+
+
+def _scalar(name: str, value) -> float:
+    if np.ndim(value) != 0:
+        raise ValueError(f"the forecaster takes one value of {name}, not an array")
+    return float(value)
+
+
+def idm_args(p: IDMParams) -> IDMArgs:
+    return IDMArgs(*(_scalar(f"IDMParams.{k}", getattr(p, k)) for k in IDMArgs._fields[:-1]),
+                   bool(p.floor_dynamic_term))
+
+
+def mobil_args(p: MOBILParams) -> MOBILArgs:
+    th_left, th_right = side_thresholds(p)
+    v_min = -math.inf if p.desired_speed_mps is None else p.desired_speed_mps
+    return MOBILArgs(_scalar("politeness", p.politeness), _scalar("b_safe", p.b_safe),
+                     _scalar("a_threshold", th_left), _scalar("a_threshold", th_right),
+                     _scalar("desired_speed_mps", v_min), bool(p.lane_rules),
+                     _scalar("auxiliary_bias", p.auxiliary_bias),
+                     _scalar("ramp_exit_bonus", p.ramp_exit_bonus))
+
+
+# ---- lanes --------------------------------------------------------------------------------------
+@njit(cache=True)
+def own_lane(x, y, lanes) -> int:
+    """Index of the nearest lane (|y - centre|) whose x range holds x; -1: none
+    (``Road.lane_index``; ties: the first lane)."""
+    best, q_best = math.inf, -1
+    for q in range(lanes.centre.size):
+        if lanes.x_start[q] <= x <= lanes.x_end[q]:
+            d = abs(y - lanes.centre[q])
+            if d < best:
+                best, q_best = d, q
+    return q_best
+
+
+@njit(cache=True)
+def side_lane(x, q_own, sign, lanes) -> int:
+    """The lane next to ``q_own`` on side ``sign`` (+1 left, -1 right) at x: one own-lane width
+    away (within 25 %), x range holding x, the closest such; -1: none (``Road.lane_neighbours``)."""
+    if q_own < 0:
+        return -1
+    c_own, w_own = lanes.centre[q_own], lanes.width[q_own]
+    best, q_best = math.inf, -1
+    for q in range(lanes.centre.size):
+        if lanes.x_start[q] <= x <= lanes.x_end[q]:
+            off = abs(lanes.centre[q] - c_own - sign * w_own)
+            if off <= 0.25 * w_own and off < best:
+                best, q_best = off, q
+    return q_best
+
+
+@njit(cache=True)
+def side_targets(x, y, hov_allowed, lanes, mp):
+    """(left y, right y, left bias, right bias) of MOBIL's targets at (x, y) [m, m/s^2]; a
+    forbidden or missing side has y NaN. The lane rules by kind: see :func:`mobil_targets`."""
+    q_own = own_lane(x, y, lanes)
+    k_own = lanes.kind[q_own] if q_own >= 0 else NO_LANE
+    target_l = target_r = math.nan
+    bias_l = bias_r = 0.0
+    for side in range(2):
+        q = side_lane(x, q_own, 1.0 if side == 0 else -1.0, lanes)
+        k = lanes.kind[q] if q >= 0 else NO_LANE
+        ok = q >= 0 and k != ON_RAMP and k != OFF_RAMP
+        bias = 0.0
+        if mp.lane_rules:
+            ok = ok and (k != HOV or hov_allowed or k_own == HOV)
+            if k == AUXILIARY:
+                bias -= mp.auxiliary_bias
+            if k_own == ON_RAMP:
+                bias += mp.ramp_exit_bonus
+        target = lanes.centre[q] if ok else math.nan
+        if side == 0:
+            target_l, bias_l = target, bias
+        else:
+            target_r, bias_r = target, bias
+    return target_l, target_r, bias_l, bias_r
+
+
+@njit(cache=True)
+def _side_targets_all(x, y, hov_allowed, lanes, mp, left, right, bias):
+    for i in range(x.size):
+        left[i], right[i], bias[i, 0], bias[i, 1] = side_targets(x[i], y[i], hov_allowed[i],
+                                                                 lanes, mp)
 
 
 def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
                   hov_allowed: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(left y, right y, side bias (Q, 2) [m/s^2]) of MOBIL's targets: the lane rules by kind.
+    """(left y, right y, side bias (..., 2) [m/s^2]) of MOBIL's targets: the lane rules by kind.
 
     Always: ramps are never entered (on-ramps only left, off-ramps not modelled: routes are
     unknown). With ``mobil.lane_rules``: an HOV lane only for drivers in ``hov_allowed``
     (default: none), an auxiliary lane costs ``auxiliary_bias``, leaving an on-ramp earns
-    ``ramp_exit_bonus``. Forbidden sides get NaN (no lane). The one place of these rules: the
-    forecaster, the IDM+MOBIL baseline and the synthetic traffic all call it.
+    ``ramp_exit_bonus``. Forbidden sides get NaN (no lane). The one place of these rules
+    (:func:`side_targets`): the forecaster, the IDM+MOBIL baseline and the synthetic traffic.
     """
-    own, left, right = road.lane_neighbours(x, y)
-    kinds = np.append(road.kinds, "none")            # index -1 -> "none"
-    k_own = kinds[own]
-    allowed = np.zeros(np.shape(own), bool) if hov_allowed is None else \
-        np.broadcast_to(np.asarray(hov_allowed, bool), np.shape(own))
-    sides, bias = [], np.zeros(np.shape(own) + (2,))
-    for j, idx in enumerate((left, right)):
-        k = kinds[idx]
-        ok = (idx >= 0) & (k != "on_ramp") & (k != "off_ramp") & (k != "none")
-        if mobil.lane_rules:
-            ok &= (k != "hov") | allowed | (k_own == "hov")
-            bias[..., j] -= np.where(k == "auxiliary", mobil.auxiliary_bias, 0.0)
-            bias[..., j] += np.where(k_own == "on_ramp", mobil.ramp_exit_bonus, 0.0)
-        sides.append(np.where(ok, road.centres[np.clip(idx, 0, None)], np.nan))
-    return sides[0], sides[1], bias
+    xb, yb = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    allowed = np.zeros(xb.shape, bool) if hov_allowed is None else \
+        np.broadcast_to(np.asarray(hov_allowed, bool), xb.shape)
+    n = xb.size
+    left, right, bias = np.empty(n), np.empty(n), np.empty((n, 2))
+    _side_targets_all(np.ascontiguousarray(xb).ravel(), np.ascontiguousarray(yb).ravel(),
+                      np.ascontiguousarray(allowed).ravel(), forecast_lanes(road),
+                      mobil_args(mobil), left, right, bias)
+    return left.reshape(xb.shape), right.reshape(xb.shape), bias.reshape(xb.shape + (2,))
+
+
+# ---- neighbours, IDM, MOBIL of one vehicle --------------------------------------------------
+@njit(cache=True)
+def leader_follower(i, c, half_w, px, py, plen, pres, also):
+    """(leader, follower, lead gap, follow gap) of vehicle i in the lane band centred on c.
+
+    Vehicle j is in the band when |y_j - c| <= half_w or its second lane ``also[j]`` (NaN: none)
+    is within half_w of c; absent vehicles and i itself never count. The leader is the closest
+    one with x_j > x_i (equal x: the higher index leads), the follower the closest behind
+    (``core.idm.neighbours_in_lanes``). Gaps are bumper to bumper [m], inf where none; -1: none.
+    """
+    lead = fol = -1
+    d_lead = d_fol = math.inf
+    if math.isfinite(c):
+        for j in range(px.size):
+            if j == i or not pres[j]:
+                continue
+            if not (abs(py[j] - c) <= half_w or abs(also[j] - c) <= half_w):
+                continue
+            dx = px[j] - px[i]
+            if dx > 0.0 or (dx == 0.0 and j > i):
+                if dx < d_lead:
+                    d_lead, lead = dx, j
+            elif -dx < d_fol:
+                d_fol, fol = -dx, j
+    lead_gap = d_lead - 0.5 * plen[i] - 0.5 * plen[lead] if lead >= 0 else math.inf
+    fol_gap = d_fol - 0.5 * plen[i] - 0.5 * plen[fol] if fol >= 0 else math.inf
+    return lead, fol, lead_gap, fol_gap
+
+
+@njit(cache=True)
+def gap_between(rear, front, px, plen):
+    """Bumper-to-bumper gap [m] from vehicle ``rear`` to vehicle ``front``; inf if either is -1."""
+    if rear < 0 or front < 0:
+        return math.inf
+    return px[front] - px[rear] - 0.5 * (plen[front] + plen[rear])
+
+
+@njit(cache=True)
+def speed_of(j, pv):
+    """Speed [m/s] of vehicle j, 0 for none (-1)."""
+    return pv[j] if j >= 0 else 0.0
+
+
+@njit(cache=True)
+def idm_of(j, gap, v_lead, pv, pv0, ip):
+    """IDM acceleration [m/s^2] of population vehicle j behind a leader at ``gap`` [m] driving
+    ``v_lead`` [m/s]; 0 for none (-1)."""
+    if j < 0:
+        return 0.0
+    return idm_acceleration(pv[j], pv0[j], gap, v_lead, ip.a_max, ip.b, ip.tau, ip.s0,
+                            ip.delta, ip.a_clip, ip.floor_dynamic_term)
+
+
+@njit(cache=True)
+def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, pv, pv0, plen,
+                    pres, also, ip, mp):
+    """MOBIL decision of vehicle i: +1 left, -1 right, 0 keep (``core.idm.mobil_decide``).
+
+    The incentive (own gain at max(v0, desired_speed_min) + politeness times the followers'
+    gains) plus the side's bias must reach the side's threshold; the new follower brakes at most
+    b_safe and both new gaps are positive. Of two admissible sides the larger margin wins
+    (ties: left)."""
+    lead, fol, lead_gap, fol_gap = leader_follower(i, own_y, half_w, px, py, plen, pres, also)
+    v_self = pv[i]
+    v0_self = max(pv0[i], mp.desired_speed_min)
+    a_self_old = idm_acceleration(v_self, v0_self, lead_gap, speed_of(lead, pv), ip.a_max, ip.b,
+                                  ip.tau, ip.s0, ip.delta, ip.a_clip, ip.floor_dynamic_term)
+    a_old_f = idm_of(fol, fol_gap, v_self, pv, pv0, ip)
+    a_old_f_pred = idm_of(fol, gap_between(fol, lead, px, plen), speed_of(lead, pv), pv, pv0, ip)
+    direction, best = 0, -math.inf
+    for side in range(2):
+        side_y = left_y if side == 0 else right_y
+        if not math.isfinite(side_y):
+            continue
+        new_l, new_f, new_l_gap, new_f_gap = leader_follower(i, side_y, half_w, px, py, plen,
+                                                             pres, also)
+        a_self_new = idm_acceleration(v_self, v0_self, new_l_gap, speed_of(new_l, pv), ip.a_max,
+                                      ip.b, ip.tau, ip.s0, ip.delta, ip.a_clip,
+                                      ip.floor_dynamic_term)
+        a_new_f = idm_of(new_f, gap_between(new_f, new_l, px, plen), speed_of(new_l, pv), pv,
+                         pv0, ip)
+        a_new_f_pred = idm_of(new_f, new_f_gap, v_self, pv, pv0, ip)
+        gain = mobil_gain(a_self_old, a_self_new, a_new_f, a_new_f_pred, a_old_f, a_old_f_pred,
+                          mp.politeness)
+        if side == 0:
+            margin = (gain + bias_l) - mp.threshold_left
+        else:
+            margin = (gain + bias_r) - mp.threshold_right
+        safe = a_new_f_pred >= -mp.b_safe and new_l_gap > 0.0 and new_f_gap > 0.0
+        if safe and margin >= 0.0 and margin > best:
+            direction, best = (1 if side == 0 else -1), margin
+    return direction
+
+
+@njit(cache=True)
+def smoothstep5(tau):
+    """Quintic 0->1 with zero end velocity and acceleration: 10t^3 - 15t^4 + 6t^5."""
+    t = min(max(tau, 0.0), 1.0)
+    return t ** 3 * (10.0 - 15.0 * t + 6.0 * t * t)
+
+
+@njit(cache=True)
+def _finite_or_max(v):
+    """np.nan_to_num of one value: NaN -> 0, +-inf -> +-largest float."""
+    if math.isnan(v):
+        return 0.0
+    if math.isinf(v):
+        return 1.7976931348623157e308 if v > 0 else -1.7976931348623157e308
+    return v
+
+
+# ---- the forecast ---------------------------------------------------------------------------
+@njit(cache=True)
+def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, fx, fy, fv, fp, flen, lanes,
+                    ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v, n_changes):
+    """The joint IDM + MOBIL simulation of :func:`forecast_idm_mobil`: fills out_x/out_y/out_v
+    (N, steps+1) and n_changes (N,). Population = the N simulated vehicles, then the F fixed
+    ones (their states at each step given)."""
+    n, n_fix = x0.size, fx.shape[0]
+    steps = out_x.shape[1] - 1
+    n_pop = n + n_fix
+    px, py, pv, pv0 = np.empty(n_pop), np.empty(n_pop), np.empty(n_pop), np.empty(n_pop)
+    plen, also = np.empty(n_pop), np.empty(n_pop)
+    pres = np.empty(n_pop, np.bool_)
+    plen[:n] = length
+    plen[n:] = flen
+    xc, yc, v = x0.copy(), y0.copy(), v_init.copy()
+    changing = np.zeros(n, np.bool_)
+    y_from, y_to = y0.copy(), np.full(n, math.nan)
+    k_start = np.zeros(n, np.int64)
+    own_y, half_w, acc = np.empty(n), np.empty(n), np.empty(n)
+    out_x[:, 0], out_y[:, 0], out_v[:, 0] = xc, yc, v
+    n_changes[:] = 0
+    dt2 = dt ** 2
+    for k in range(steps):
+        # -- the population now: simulated vehicles (a changing one also in its target lane)
+        for i in range(n):
+            px[i], py[i], pv[i], pv0[i] = xc[i], yc[i], v[i], v_des[i]
+            pres[i] = math.isfinite(xc[i]) and math.isfinite(yc[i])
+            also[i] = y_to[i] if changing[i] else math.nan
+        for f in range(n_fix):
+            j = n + f
+            px[j], py[j] = fx[f, k], fy[f, k]
+            pv[j] = _finite_or_max(fv[f, k])
+            pv0[j] = max(pv[j], MIN_V0_FIXED_MPS)
+            pres[j] = fp[f, k]
+            also[j] = math.nan
+        for i in range(n):
+            q = own_lane(xc[i], yc[i], lanes)
+            own_y[i] = lanes.centre[q] if q >= 0 else yc[i]
+            half_w[i] = (lanes.width[q] if q >= 0 else lanes.default_width) / 2.0
+
+        # -- longitudinal: IDM to the one leader in the own lane (the target lane when changing)
+        for i in range(n):
+            band = y_to[i] if changing[i] else own_y[i]
+            lead, _, gap, _ = leader_follower(i, band, half_w[i], px, py, plen, pres, also)
+            acc[i] = idm_of(i, gap, speed_of(lead, pv), pv, pv0, ip)
+
+        # -- lateral: MOBIL decisions every period for vehicles not changing lane
+        if lane_changes and k % period == 0:
+            for i in range(n):
+                if changing[i]:
+                    continue
+                left, right, bias_l, bias_r = side_targets(xc[i], yc[i], hov_allowed[i], lanes,
+                                                           mp)
+                d = mobil_direction(i, own_y[i], half_w[i], left, right, bias_l, bias_r, px, py,
+                                    pv, pv0, plen, pres, also, ip, mp)
+                if d != 0:
+                    changing[i] = True
+                    y_from[i], y_to[i] = yc[i], (left if d > 0 else right)
+                    k_start[i] = k
+                    n_changes[i] += 1
+
+        # -- integrate (ballistic, no reversing); lane changes along the quintic
+        for i in range(n):
+            a, vi = acc[i], v[i]
+            v_next = vi + a * dt
+            if v_next >= 0.0:
+                xc[i] += vi * dt + 0.5 * a * dt2
+            else:
+                xc[i] += vi * vi / (2.0 * max(-a, 1e-9))
+            v[i] = max(v_next, 0.0)
+            if changing[i]:
+                tau = (k + 1 - k_start[i]) / n_lc
+                yc[i] = y_from[i] + (y_to[i] - y_from[i]) * smoothstep5(tau)
+                if tau >= 1.0:
+                    yc[i] = y_to[i]
+                    changing[i] = False
+            out_x[i, k + 1], out_y[i, k + 1], out_v[i, k + 1] = xc[i], yc[i], v[i]
 
 
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
@@ -114,97 +441,87 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
                        hov_allowed: np.ndarray | None = None) -> Forecast:
     """Simulate all given vehicles jointly with IDM + MOBIL from their current states.
 
-    ids, x, y [m], vx [m/s], length, width [m]: (N,) current states. v0: desired speed [m/s]
-    (scalar or (N,)); None = each vehicle's current speed. ``fixed``: optional non-reacting
-    vehicles (e.g. logged neighbours) that the simulated ones follow and must not cut off.
-    MOBIL runs at steps 0, P, 2P, ... (P = decision_period_s / dt_s) for vehicles not already
-    changing lane, toward the lanes :func:`mobil_targets` admits (``hov_allowed`` (N,): may enter
-    an HOV lane; default: those in one at step 0). While a vehicle changes lane it occupies both
-    lanes for the others, and follows one leader itself: the one in the target lane (following
-    the tighter of two leaders brakes twice for one change).
+    ids, x, y [m], vx [m/s], length, width [m]: (N,) current states (finite; else ValueError).
+    v0: desired speed [m/s] (scalar or (N,)); None = each vehicle's current speed. ``fixed``:
+    optional non-reacting vehicles (e.g. logged neighbours) that the simulated ones follow and
+    must not cut off. MOBIL runs at steps 0, P, 2P, ... (P = decision_period_s / dt_s) for
+    vehicles not already changing lane, toward the lanes :func:`mobil_targets` admits
+    (``hov_allowed`` (N,): may enter an HOV lane; default: those in one at step 0). While a
+    vehicle changes lane it occupies both lanes for the others, and follows one leader itself:
+    the one in the target lane (following the tighter of two leaders brakes twice for one
+    change). IDM and MOBIL parameters are scalars here (one model for every vehicle).
     """
-    ids = np.asarray(ids)
-    x0 = np.asarray(x, float).copy()
-    y0 = np.asarray(y, float).copy()
-    v = np.maximum(np.asarray(vx, float).copy(), 0.0)
-    lengths = np.asarray(length, float)
-    n = x0.shape[0]
-    v_des = v.copy() if v0 is None else np.broadcast_to(np.asarray(v0, float), (n,)).copy()
+    def f64(a) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=np.float64)
 
-    n_fix = 0 if fixed is None else int(np.asarray(fixed.x).shape[0])
-    if n_fix:
-        fx = np.asarray(fixed.x, float)
-        fy = np.asarray(fixed.y, float)
-        fv = np.asarray(fixed.vx, float)
-        fp = (np.isfinite(fx) & np.isfinite(fy)) if fixed.present is None else \
-            np.asarray(fixed.present, bool) & np.isfinite(fx) & np.isfinite(fy)
+    ids = np.asarray(ids)
+    x0, y0, lengths = f64(x).reshape(-1), f64(y).reshape(-1), f64(length).reshape(-1)
+    v = np.maximum(f64(vx).reshape(-1), 0.0)
+    n = x0.shape[0]
+    v_des = v.copy() if v0 is None else f64(np.broadcast_to(np.asarray(v0, float), (n,)))
+    for name, a in (("x", x0), ("y", y0), ("vx", v), ("length", lengths), ("v0", v_des)):
+        if a.shape != (n,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"forecast_idm_mobil: {name} must be {n} finite values")
+    lanes = forecast_lanes(road)
+    if fixed is not None and np.asarray(fixed.x).shape[0]:
+        fx, fy, fv = f64(fixed.x), f64(fixed.y), f64(fixed.vx)
+        fp = np.isfinite(fx) & np.isfinite(fy)
+        if fixed.present is not None:
+            fp &= np.asarray(fixed.present, bool)
         if fx.shape[1] < steps + 1:
             raise ValueError(f"fixed traffic has {fx.shape[1]} samples, need {steps + 1}")
-        pop_len = np.concatenate([lengths, np.asarray(fixed.length, float)])
+        flen = f64(fixed.length).reshape(-1)
     else:
-        pop_len = lengths
-    sim_idx = np.arange(n)
-
-    X = np.empty((n, steps + 1)); Y = np.empty((n, steps + 1)); V = np.empty((n, steps + 1))
-    X[:, 0], Y[:, 0], V[:, 0] = x0, y0, v
-    xc, yc = x0.copy(), y0.copy()
-    changing = np.zeros(n, bool)
-    y_from = y0.copy(); y_to = np.full(n, np.nan); k_start = np.zeros(n, int)
-    n_lc = max(1, int(round(lane_change_s / dt_s)))
-    period = max(1, int(round(decision_period_s / dt_s)))
-    n_changes = np.zeros(n, int)
+        fx = fy = fv = np.empty((0, steps + 1))
+        fp, flen = np.empty((0, steps + 1), bool), np.empty(0)
     if hov_allowed is None:
         own0 = road.lane_index(x0, y0)
-        hov_allowed = (own0 >= 0) & (np.append(road.kinds, "none")[own0] == "hov")
-
-    for k in range(steps):
-        if n_fix:
-            px = np.concatenate([xc, fx[:, k]]); py = np.concatenate([yc, fy[:, k]])
-            pv = np.concatenate([v, np.nan_to_num(fv[:, k])])
-            pv0 = np.concatenate([v_des, np.maximum(np.nan_to_num(fv[:, k]), 0.1)])
-            pres = np.concatenate([np.ones(n, bool), fp[:, k]])
-        else:
-            px, py, pv, pv0, pres = xc, yc, v, v_des, np.ones(n, bool)
-        also = np.concatenate([np.where(changing, y_to, np.nan), np.full(n_fix, np.nan)])
-        own_y, own_w = _lane_centre_width(road, xc, yc)
-
-        # --- longitudinal: IDM to the one leader in the own lane, the target lane when changing
-        follow_y = np.where(changing, y_to, own_y)
-        nb = neighbours_in_lanes(px, py, pop_len, follow_y, own_w, query=sim_idx, present=pres,
-                                 also_in_lane_y=also)
-        lv = np.where(nb.leader_idx >= 0, pv[np.clip(nb.leader_idx, 0, None)], 0.0)
-        acc = idm_acceleration(v, v_des, nb.lead_gap, lv, idm)
-
-        # --- lateral: MOBIL decisions every period for vehicles not changing lane
-        if lane_changes and k % period == 0:
-            left, right, bias = mobil_targets(road, xc, yc, mobil, hov_allowed)
-            free = ~changing
-            dec = mobil_decide(px, py, pv, pv0, pop_len, sim_idx, own_y,
-                               np.where(free, left, np.nan), np.where(free, right, np.nan),
-                               own_w, idm, mobil, present=pres, also_in_lane_y=also,
-                               side_bias=bias)
-            start = dec.direction != 0
-            changing |= start
-            y_from = np.where(start, yc, y_from)
-            y_to = np.where(start, dec.target_y, y_to)
-            k_start = np.where(start, k, k_start)
-            n_changes += start
-
-        # --- integrate (ballistic, no reversing)
-        v_next = v + acc * dt_s
-        dx = np.where(v_next >= 0.0, v * dt_s + 0.5 * acc * dt_s ** 2,
-                      v ** 2 / (2.0 * np.maximum(-acc, 1e-9)))
-        xc = xc + dx
-        v = np.maximum(v_next, 0.0)
-        tau = (k + 1 - k_start) / n_lc
-        yc = np.where(changing, y_from + (y_to - y_from) * _smoothstep5(tau), yc)
-        done = changing & (tau >= 1.0)
-        yc = np.where(done, y_to, yc)
-        changing &= ~done
-        X[:, k + 1], Y[:, k + 1], V[:, k + 1] = xc, yc, v
-
+        hov_allowed = (own0 >= 0) & (lanes.kind[np.clip(own0, 0, None)] == HOV)
+    hov = np.ascontiguousarray(np.broadcast_to(np.asarray(hov_allowed, bool), (n,)))
+    X, Y, V = np.empty((n, steps + 1)), np.empty((n, steps + 1)), np.empty((n, steps + 1))
+    n_changes = np.zeros(n, np.int64)
+    forecast_kernel(x0, y0, v, v_des, lengths, hov, fx, fy, fv, np.ascontiguousarray(fp), flen,
+                    lanes, idm_args(idm), mobil_args(mobil), float(dt_s),
+                    max(1, int(round(lane_change_s / dt_s))),
+                    max(1, int(round(decision_period_s / dt_s))), bool(lane_changes),
+                    X, Y, V, n_changes)
     vy = np.gradient(Y, dt_s, axis=1) if steps >= 1 else np.zeros_like(Y)
     return Forecast(ids, X, Y, V, vy, dt_s, "idm_mobil", n_changes)
+
+
+# ---- start-up --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ForecastWarmUp:
+    """What :func:`warm_up` did: wall time [s] and how many kernel versions numba compiled
+    (cold cache) or loaded from its on-disk cache."""
+
+    seconds: float
+    compiled: int
+    loaded: int
+
+    def __str__(self) -> str:
+        return (f"forecaster kernels ready in {self.seconds * 1e3:.0f} ms "
+                f"({self.compiled} compiled, {self.loaded} loaded from numba's cache)")
+
+
+def warm_up() -> ForecastWarmUp:
+    """Compile (or load from the on-disk cache) the forecaster's kernels by forecasting a small
+    two-lane scene (a fixed vehicle, a lane change, the lane rules), so that the first real
+    forecast is as fast as the hundredth. Safe to call more than once."""
+    t0 = time.perf_counter()
+    w = 3.6576
+    road = Road("warm-up", 300.0, (Lane(1, 0.0, w, 0.0, 300.0, "hov"),
+                                   Lane(2, -w, w, 0.0, 300.0, "main")))
+    ego = FixedTraffic(np.linspace(60.0, 70.0, 13)[None], np.full((1, 13), -w),
+                       np.full((1, 13), 10.0), np.array([4.5]))
+    forecast_idm_mobil([1, 2], [40.0, 80.0], [-w, -w], [15.0, 5.0], [4.5, 4.5], [1.8, 1.8], road,
+                       steps=12, fixed=ego, mobil=MOBILParams(lane_rules=True))
+    mobil_targets(road, np.array([50.0]), np.array([-w]), PAPER_MOBIL)
+    compiled = loaded = 0
+    for fn in (forecast_kernel, _side_targets_all):
+        compiled += sum(fn.stats.cache_misses.values())
+        loaded += sum(fn.stats.cache_hits.values())
+    return ForecastWarmUp(time.perf_counter() - t0, compiled, loaded)
 
 
 def forecast_constant_velocity(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,

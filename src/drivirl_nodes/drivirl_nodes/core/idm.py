@@ -155,6 +155,18 @@ def load_mobil(setting: str = "paper", path: str | None = None) -> MOBILParams:
         raise ConfigError(str(exc).splitlines()[0], path=src, field=setting) from None
 
 
+@njit(cache=True)
+def incentive(a_self_old: float, a_self_new: float, a_newF: float, a_newF_pred: float,
+              a_oldF: float, a_oldF_pred: float, politeness: float) -> float:
+    """MOBIL incentive [m/s^2] of one lane change: the own gain plus p times the gains of the new
+    and the old follower (the one definition; :func:`mobil_incentive` is its ufunc)."""
+    return (a_self_new - a_self_old) + politeness * ((a_newF_pred - a_newF)
+                                                     + (a_oldF_pred - a_oldF))
+
+
+_incentive_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, f8)"], cache=True)(incentive.py_func)
+
+
 def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
                     a_newF: np.ndarray, a_newF_pred: np.ndarray,
                     a_oldF: np.ndarray, a_oldF_pred: np.ndarray,
@@ -166,13 +178,11 @@ def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
     (pass equal old/pred values, e.g. 0 and 0) and is always safe (pass +inf or 0).
     The lane change is taken where ``safe & (incentive >= threshold)`` (see ``mobil_decide``).
     """
-    a_self_old, a_self_new = np.asarray(a_self_old, float), np.asarray(a_self_new, float)
-    a_newF, a_newF_pred = np.asarray(a_newF, float), np.asarray(a_newF_pred, float)
-    a_oldF, a_oldF_pred = np.asarray(a_oldF, float), np.asarray(a_oldF_pred, float)
-    incentive = (a_self_new - a_self_old) + p.politeness * ((a_newF_pred - a_newF)
-                                                            + (a_oldF_pred - a_oldF))
+    a_newF_pred = np.asarray(a_newF_pred, float)
+    gain = _incentive_ufunc(a_self_old, a_self_new, a_newF, a_newF_pred, a_oldF, a_oldF_pred,
+                            p.politeness)
     safe = a_newF_pred >= -p.b_safe
-    return incentive, safe
+    return gain, safe
 
 
 def side_thresholds(p: MOBILParams) -> tuple[np.ndarray, np.ndarray]:
