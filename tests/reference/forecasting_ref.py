@@ -16,11 +16,15 @@ from drivirl_nodes.core.idm import (
     IDMParams,
     MOBILParams,
     idm_acceleration,
+    load_mobil,
     mobil_decide,
     neighbours_in_lanes,
 )
 from drivirl_nodes.core.road import Road
-from drivirl_nodes.core.types import DT_S, HORIZON_STEPS
+from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, Scene
+
+SETTINGS = ("neighbours, ego CV, paper", "neighbours, ego CV, calibrated",
+            "neighbours alone, v0 15", "ego among logged neighbours")
 
 
 def _smoothstep5(tau: np.ndarray) -> np.ndarray:
@@ -172,3 +176,31 @@ def forecast_idm_mobil_ref(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np
 
     vy = np.gradient(Y, dt_s, axis=1) if steps >= 1 else np.zeros_like(Y)
     return Forecast(ids, X, Y, V, vy, dt_s, "idm_mobil", n_changes)
+
+
+def forecast_inputs(sc: Scene, setting: int, alone: bool = False) -> tuple[tuple, dict]:
+    """(args, kwargs) of forecast_idm_mobil in one of ``SETTINGS``, as the package's callers
+    build them (``scene_with_forecast``, ``baselines.idm_mobil_prediction``); ``alone``: without
+    the scene's neighbours."""
+    steps, dt = sc.steps, sc.dt_s
+    if setting == 3:      # core.baselines.idm_mobil_prediction
+        n = 0 if alone else sc.n_neighbours
+        fixed = FixedTraffic(sc.neighbour_x[:n], sc.neighbour_y[:n], sc.neighbour_vx[:n],
+                             sc.neighbour_length[:n], sc.neighbour_present[:n])
+        args = ([sc.ego_id], [sc.ego_x[0]], [sc.ego_y[0]], [max(float(sc.ego_vx[0]), 0.0)],
+                [sc.ego_length], [sc.ego_width])
+        return args, {"fixed": fixed, "steps": steps, "dt_s": dt}
+    keep = sc.neighbour_present[:, 0] & np.isfinite(sc.neighbour_x[:, 0]) & (not alone)
+    args = (sc.neighbour_ids[keep], sc.neighbour_x[keep, 0], sc.neighbour_y[keep, 0],
+            np.nan_to_num(sc.neighbour_vx[keep, 0]), sc.neighbour_length[keep],
+            sc.neighbour_width[keep])
+    kw = {"steps": steps, "dt_s": dt}
+    if setting == 2:
+        kw["v0"] = 15.0
+        return args, kw
+    t = np.arange(steps + 1) * dt
+    kw["fixed"] = FixedTraffic((sc.ego_x[0] + sc.ego_vx[0] * t)[None],
+                               np.full((1, steps + 1), sc.ego_y[0]),
+                               np.full((1, steps + 1), sc.ego_vx[0]), np.array([sc.ego_length]))
+    kw["mobil"] = PAPER_MOBIL if setting == 0 else load_mobil("calibrated")
+    return args, kw

@@ -22,6 +22,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
 
@@ -123,8 +124,10 @@ class MOBILArgs(NamedTuple):
     ramp_exit_bonus: float
 
 
+@lru_cache(maxsize=32)
 def forecast_lanes(road: Road) -> ForecastLanes:
-    """The kernel's view of ``road`` (default width: the median lane width)."""
+    """The kernel's view of ``road`` (default width: the median lane width); cached per road
+    (frozen), the online forecaster asks for the same road every cycle."""
     def f(a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(a, dtype=np.float64)
     widths = f(road.widths)
@@ -133,17 +136,27 @@ def forecast_lanes(road: Road) -> ForecastLanes:
                          float(np.median(widths)) if widths.size else math.nan)
 
 
+def _params(convert, p):
+    """convert(p), cached for hashable (scalar) parameters."""
+    try:
+        return convert(p)
+    except TypeError:           # array fields: unhashable; _scalar refuses them
+        return convert.__wrapped__(p)
+
+
 def _scalar(name: str, value) -> float:
     if np.ndim(value) != 0:
         raise ValueError(f"the forecaster takes one value of {name}, not an array")
     return float(value)
 
 
+@lru_cache(maxsize=32)
 def idm_args(p: IDMParams) -> IDMArgs:
     return IDMArgs(*(_scalar(f"IDMParams.{k}", getattr(p, k)) for k in IDMArgs._fields[:-1]),
                    bool(p.floor_dynamic_term))
 
 
+@lru_cache(maxsize=32)
 def mobil_args(p: MOBILParams) -> MOBILArgs:
     th_left, th_right = side_thresholds(p)
     v_min = -math.inf if p.desired_speed_mps is None else p.desired_speed_mps
@@ -236,7 +249,7 @@ def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
     left, right, bias = np.empty(n), np.empty(n), np.empty((n, 2))
     _side_targets_all(np.ascontiguousarray(xb).ravel(), np.ascontiguousarray(yb).ravel(),
                       np.ascontiguousarray(allowed).ravel(), forecast_lanes(road),
-                      mobil_args(mobil), left, right, bias)
+                      _params(mobil_args, mobil), left, right, bias)
     return left.reshape(xb.shape), right.reshape(xb.shape), bias.reshape(xb.shape + (2,))
 
 
@@ -353,11 +366,13 @@ def _finite_or_max(v):
 
 # ---- the forecast ---------------------------------------------------------------------------
 @njit(cache=True)
-def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, fx, fy, fv, fp, flen, lanes,
-                    ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v, n_changes):
+def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx, fy, fv, fp,
+                    flen, lanes, ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v,
+                    out_vy, n_changes):
     """The joint IDM + MOBIL simulation of :func:`forecast_idm_mobil`: fills out_x/out_y/out_v
-    (N, steps+1) and n_changes (N,). Population = the N simulated vehicles, then the F fixed
-    ones (their states at each step given)."""
+    (N, steps+1), out_vy (np.gradient of y) and n_changes (N,). Population = the N simulated
+    vehicles, then the F fixed ones (their states at each step given). ``hov_default``: the
+    vehicles in an HOV lane at step 0 may use one (``hov_allowed`` is filled)."""
     n, n_fix = x0.size, fx.shape[0]
     steps = out_x.shape[1] - 1
     n_pop = n + n_fix
@@ -373,6 +388,10 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, fx, fy, fv, fp, 
     own_y, half_w, acc = np.empty(n), np.empty(n), np.empty(n)
     out_x[:, 0], out_y[:, 0], out_v[:, 0] = xc, yc, v
     n_changes[:] = 0
+    if hov_default:
+        for i in range(n):
+            q = own_lane(x0[i], y0[i], lanes)
+            hov_allowed[i] = q >= 0 and lanes.kind[q] == HOV
     dt2 = dt ** 2
     for k in range(steps):
         # -- the population now: simulated vehicles (a changing one also in its target lane)
@@ -429,6 +448,15 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, fx, fy, fv, fp, 
                     yc[i] = y_to[i]
                     changing[i] = False
             out_x[i, k + 1], out_y[i, k + 1], out_v[i, k + 1] = xc[i], yc[i], v[i]
+    # -- lateral speed: np.gradient along time (central inside, one-sided at the ends)
+    for i in range(n):
+        if steps < 1:
+            out_vy[i, 0] = 0.0
+            continue
+        out_vy[i, 0] = (out_y[i, 1] - out_y[i, 0]) / dt
+        out_vy[i, steps] = (out_y[i, steps] - out_y[i, steps - 1]) / dt
+        for k in range(1, steps):
+            out_vy[i, k] = (out_y[i, k + 1] - out_y[i, k - 1]) / (2.0 * dt)
 
 
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,
@@ -474,19 +502,17 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
     else:
         fx = fy = fv = np.empty((0, steps + 1))
         fp, flen = np.empty((0, steps + 1), bool), np.empty(0)
-    if hov_allowed is None:
-        own0 = road.lane_index(x0, y0)
-        hov_allowed = (own0 >= 0) & (lanes.kind[np.clip(own0, 0, None)] == HOV)
-    hov = np.ascontiguousarray(np.broadcast_to(np.asarray(hov_allowed, bool), (n,)))
-    X, Y, V = np.empty((n, steps + 1)), np.empty((n, steps + 1)), np.empty((n, steps + 1))
+    hov = np.zeros(n, bool) if hov_allowed is None else \
+        np.ascontiguousarray(np.broadcast_to(np.asarray(hov_allowed, bool), (n,)))
+    X, Y, V, VY = (np.empty((n, steps + 1)) for _ in range(4))
     n_changes = np.zeros(n, np.int64)
-    forecast_kernel(x0, y0, v, v_des, lengths, hov, fx, fy, fv, np.ascontiguousarray(fp), flen,
-                    lanes, idm_args(idm), mobil_args(mobil), float(dt_s),
+    forecast_kernel(x0, y0, v, v_des, lengths, hov, hov_allowed is None, fx, fy, fv,
+                    np.ascontiguousarray(fp), flen, lanes, _params(idm_args, idm),
+                    _params(mobil_args, mobil), float(dt_s),
                     max(1, int(round(lane_change_s / dt_s))),
                     max(1, int(round(decision_period_s / dt_s))), bool(lane_changes),
-                    X, Y, V, n_changes)
-    vy = np.gradient(Y, dt_s, axis=1) if steps >= 1 else np.zeros_like(Y)
-    return Forecast(ids, X, Y, V, vy, dt_s, "idm_mobil", n_changes)
+                    X, Y, V, VY, n_changes)
+    return Forecast(ids, X, Y, V, VY, dt_s, "idm_mobil", n_changes)
 
 
 # ---- start-up --------------------------------------------------------------------------------
