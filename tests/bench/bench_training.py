@@ -1,10 +1,14 @@
 """Training benchmark (a script, not a test): python3 ros2_ws/drivirl.py bench training
 
-Per driver: buffer build (sample + roll out the candidates and the human polynomial for every
-train/test scene, in each rollout kind: proposed, no_reactive (both the compiled environment
-model) and forecast (the IDM/MOBIL forecaster, not compiled yet, + the environment model)) and
-the max-ent fits (4 variants); then the general fit on the pooled buffers. Prints seconds per
-driver, split by rollout kind, and the total. Needs the real data ($DRIVIRL_DATA).
+Per driver, split by stage: scenes (extraction + split), sampling (the candidates and the human
+polynomial, once per scene, shared by the three rollout kinds), forecast (the compiled IDM/MOBIL
+forecaster, once per scene), rollouts + features of each kind (proposed, no_reactive: the
+compiled environment model on the log; forecast: the model on the forecast), buffer assembly
+and the four max-ent fits (the compiled Adam schedule). These are the pieces
+``protocol_buffers.build_buffers`` runs, timed one by one; the first driver's buffers are
+checked bit-equal to ``build_buffers``. Kernels are compiled (or loaded from numba's cache)
+before timing; that cold start is printed separately. Then the general fit on the pooled
+buffers. Needs the real data ($DRIVIRL_DATA). Prints the load average beside the figures.
 
 --full-period: a full-period-size file (tests/bench/tiled_ngsim.py: the I-80 minute at 10 Hz,
 tiled to 15 min x 4 lane copies, ~1.2 M rows) trained with ``pipeline.training.train`` on a
@@ -26,6 +30,47 @@ ROOT = Path(__file__).resolve().parents[2]
 
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
+from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
+
+KINDS = ("proposed", "no_reactive", "forecast")
+STAGES = ("scenes", "sampling", "forecast", *(f"roll_{k}" for k in KINDS), "assembly", "fits")
+
+
+def load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def cold_start(config) -> float:
+    """Compile (or load) every kernel the training uses; returns the seconds it took."""
+    from drivirl_nodes.core import features, forecasting
+    from drivirl_nodes.core.irl import fit_maxent
+    t0 = time.perf_counter()
+    features.warm_up()
+    forecasting.warm_up()
+    F = np.random.default_rng(0).uniform(0, 1, (3, 4, 8))
+    buf = PB.FeatureBuffer.stack(list(F), [3, 3, 3], list(np.ones((3, 4))))
+    fit_maxent(buf, P._irl_for(config))
+    return time.perf_counter() - t0
+
+
+def staged_buffers(scenes, road, config, t: dict) -> dict:
+    """``build_buffers(scenes, road, config, KINDS)``, its pieces timed into ``t``."""
+    entries = {k: [] for k in KINDS}
+    for s in scenes:
+        t0 = time.perf_counter()
+        cands = PB.scene_candidates(s, road, config)
+        t["sampling"] += time.perf_counter() - t0
+        for kind in KINDS:
+            t0 = time.perf_counter()
+            sc = PB.variant_scene(s, road, config, kind)
+            t1 = time.perf_counter()
+            entries[kind].append(PB.rolled_entries(sc, cands, road, config, kind))
+            t["forecast"] += t1 - t0
+            t[f"roll_{kind}"] += time.perf_counter() - t1
+    t0 = time.perf_counter()
+    out = {k: PB._stack(scenes, entries[k]) for k in KINDS}
+    t["assembly"] += time.perf_counter() - t0
+    return out
 
 
 def main(argv=None) -> int:
@@ -34,7 +79,7 @@ def main(argv=None) -> int:
                                                      str(ROOT.parent / "shared" / "data" / "ngsim")))
     ap.add_argument("--mode", choices=("paper", "clean"), default="paper")
     ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="i80")
-    ap.add_argument("--drivers", type=int, default=5, help="number of drivers to time")
+    ap.add_argument("--drivers", type=int, default=8, help="number of drivers to time")
     ap.add_argument("--full-period", action="store_true", help="also the tiled full-period file")
     ap.add_argument("--fp-drivers", type=int, default=40, help="drivers per full-period run")
     ap.add_argument("--fp-workers", type=int, nargs="+", default=[1, 2])
@@ -45,49 +90,50 @@ def main(argv=None) -> int:
     from drivirl_nodes.pipeline.protocol_cli import load_sources
     sources = load_sources(a.data, a.source)
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
+    print(f"cold start (compile or load every kernel): {cold_start(config):.2f} s; {load()}")
     ev, _ = P.eligible_drivers(sources, config)
     ev = ev[:a.drivers]
-    print(f"mode {a.mode}, source {a.source}: timing {len(ev)} drivers")
-    print(f"{'driver':<28} {'scenes':>6} {'buffers s':>10} {'fits s':>8} {'s/scene':>8}   "
-          f"buffers by kind: proposed / no_reactive / forecast [s]")
+    print(f"mode {a.mode}, source {a.source}: timing {len(ev)} drivers; {load()}")
+    print(f"{'driver':<14} {'scenes':>6} {'total s':>8}  " + " ".join(f"{s:>14}" for s in STAGES))
     t_all = time.perf_counter()
     pooled = {v: [] for v in P.VARIANTS}
-    per_driver, kinds_all = [], []
-    for si, vid in ev:
+    rows = []
+    for n_d, (si, vid) in enumerate(ev):
         tracks, road = sources[si]
+        t = dict.fromkeys(STAGES, 0.0)
         t0 = time.perf_counter()
         train, test = P.driver_split(tracks, road, vid, config)
-        bufs, t_kind = {}, {}
-        for kind in ("proposed", "no_reactive", "forecast"):
-            tk = time.perf_counter()
-            tr = P.build_buffer(train, road, config, kind)
-            bufs[kind] = (tr.select(P.valid_demos(tr, config)),
-                          P.build_buffer(test, road, config, kind))
-            t_kind[kind] = time.perf_counter() - tk
-        t1 = time.perf_counter()
+        t["scenes"] = time.perf_counter() - t0
+        tr_full = staged_buffers(train, road, config, t)
+        te_full = staged_buffers(test, road, config, t)
+        if n_d == 0:                      # the pieces are the real build
+            ref = PB.build_buffers(train, road, config, KINDS)
+            for k in KINDS:
+                assert np.array_equal(ref[k].features, tr_full[k].features, equal_nan=True)
+                assert np.array_equal(ref[k].fde, tr_full[k].fde, equal_nan=True)
+        t0 = time.perf_counter()
         for v in P.VARIANTS:
-            tr = bufs[P.ROLLOUT_KIND[v]][0].select_features(P._variant_names(v))
+            tr = PB.variant_buffer(tr_full[P.ROLLOUT_KIND[v]], v)
+            tr = tr.select(P.valid_demos(tr, config))
             pooled[v].append(tr)
             if tr.n_scenes:
-                w, _ = P.fit_maxent(tr, config.irl, driver_id=P.driver_key(tracks, vid))
+                w, _ = P.fit_maxent(tr, P._irl_for(config), driver_id=P.driver_key(tracks, vid))
                 assert isinstance(w, RewardWeights)
-        t2 = time.perf_counter()
-        n = len(train) + len(test)
-        per_driver.append(t2 - t0)
-        print(f"{P.driver_key(tracks, vid):<28} {n:>6} {t1 - t0:>10.2f} {t2 - t1:>8.3f} "
-              f"{(t1 - t0) / max(n, 1):>8.3f}   " + " / ".join(f"{t_kind[k]:.3f}" for k in t_kind))
-        kinds_all.append([t_kind[k] for k in t_kind] + [t2 - t1])
+        t["fits"] = time.perf_counter() - t0
+        total = sum(t.values())
+        rows.append([total] + [t[s] for s in STAGES])
+        print(f"{P.driver_key(tracks, vid):<14} {len(train) + len(test):>6} {total:>8.3f}  "
+              + " ".join(f"{t[s]:>14.4f}" for s in STAGES), flush=True)
     t3 = time.perf_counter()
     for v in P.VARIANTS:
         P.fit_general(pooled[v], config)
     t_gen = time.perf_counter() - t3
-    total = time.perf_counter() - t_all
-    print(f"per driver (buffers + fits): mean {np.mean(per_driver):.2f} s, "
-          f"median {np.median(per_driver):.2f} s; general fits {t_gen:.2f} s; total {total:.1f} s")
-    med = np.median(np.array(kinds_all), axis=0)
-    print(f"per driver, median: proposed {med[0]:.3f} s + no_reactive {med[1]:.3f} s "
-          f"(the compiled environment model) + forecast {med[2]:.3f} s (forecaster + model) "
-          f"+ fits {med[3]:.3f} s")
+    med = np.median(np.array(rows), axis=0)
+    print(f"per driver, median: {med[0]:.3f} s = " + " + ".join(
+        f"{s} {m:.4f}" for s, m in zip(STAGES, med[1:])))
+    print(f"per driver, mean {np.mean([r[0] for r in rows]):.3f} s; general fits (4 variants, "
+          f"{sum(b.n_scenes for b in pooled['proposed'])} pooled scenes) {t_gen:.3f} s; "
+          f"total {time.perf_counter() - t_all:.1f} s; {load()}")
     return 0
 
 

@@ -68,8 +68,11 @@ from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     _variant_names,
     buffer_key,
     build_buffer,
+    build_buffers,
+    scene_candidates,
     scene_entries,
     valid_demos,
+    variant_buffer,
     variant_environment,
     variant_scene,
 )
@@ -262,13 +265,15 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
         train, test = driver_scenes(tracks, road, ego_id, config), []
     out = DriverJobResult(key, role, tracks.location, int(ego_id), len(train) + len(test),
                           len(train), len(test), overlap_count(train, test))
+    train_full = build_buffers(train, road, config, kinds, cache_dir)
+    test_full = build_buffers(test, road, config, kinds, cache_dir) if role == "eval" else {}
     for kind in kinds:
-        tr = build_buffer(train, road, config, kind, cache_dir=cache_dir)
+        tr = variant_buffer(train_full[kind], kind)
         ok = valid_demos(tr, config)
         out.valid[kind] = ok
         out.train[kind] = tr.select(ok)
         if role == "eval":
-            te = build_buffer(test, road, config, kind, cache_dir=cache_dir)
+            te = variant_buffer(test_full[kind], kind)
             out.test[kind] = te
             out.test_valid[kind] = valid_demos(te, config)
     for v in variants:

@@ -17,7 +17,12 @@ from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.road import Road
-from drivirl_nodes.core.sampler import concat_candidates, human_candidate, sample_candidates
+from drivirl_nodes.core.sampler import (
+    Candidates,
+    concat_candidates,
+    human_candidate,
+    sample_candidates,
+)
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
     CACHE_VERSION,
@@ -105,22 +110,39 @@ def _errors(ro: Rollout, scene: Scene, config: ProtocolConfig) -> tuple[np.ndarr
     return fde, ade
 
 
+def scene_candidates(scene: Scene, road: Road, config: ProtocolConfig,
+                     rng: np.random.Generator | None = None) -> Candidates:
+    """The sampled candidates plus the human polynomial (last) of one scene. They depend on the
+    ego's logged state, the road and the scene's seeded rng only, not on the neighbours, so one
+    set serves every rollout kind (a forecast scene keeps the ego's log)."""
+    if rng is None:
+        rng = scene_rng(config, scene)
+    return concat_candidates(sample_candidates(scene, road, config.sampling, rng),
+                             human_candidate(scene, config.sampling))
+
+
 def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str = "proposed",
-                  rng: np.random.Generator | None = None) -> dict:
+                  rng: np.random.Generator | None = None,
+                  candidates: Candidates | None = None) -> dict:
     """The entries of one scene: sampled candidates plus the human polynomial (last), all rolled
     out in the variant's environment.
 
+    ``candidates``: the scene's ``scene_candidates`` when already sampled (shared by the rollout
+    kinds of one buffer build); else sampled here with ``rng`` (default: the scene's seed).
     Returns features (M+1, K) raw, fde and ade (M+1,) [m], human_index (= M), candidates,
     rollout, scene (the one rolled out in), feature_names, valid_demo (the human rollout did not
     crash/leave the road and its FDE <= max_demo_fde_m).
     """
+    cands = scene_candidates(scene, road, config, rng) if candidates is None else candidates
+    return rolled_entries(variant_scene(scene, road, config, variant), cands, road, config,
+                          variant)
+
+
+def rolled_entries(sc: Scene, cands: Candidates, road: Road, config: ProtocolConfig,
+                   variant: str) -> dict:
+    """``scene_entries`` of candidates in the scene the variant rolls out in (``variant_scene``)."""
     names = _variant_names(variant)
-    if rng is None:
-        rng = scene_rng(config, scene)
     env = variant_environment(config, variant)
-    sc = variant_scene(scene, road, config, variant)
-    cands = concat_candidates(sample_candidates(sc, road, config.sampling, rng),
-                              human_candidate(sc, config.sampling))
     ro = rollout(sc, cands, road, env)
     feats = compute_features(ro, sc, road, env, names)
     fde, ade = _errors(ro, sc, config)
@@ -152,24 +174,32 @@ def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) ->
     return h.hexdigest()
 
 
-def _build_full(scenes: Sequence[Scene], road: Road, config: ProtocolConfig, kind: str
-                ) -> ProtocolBuffer:
-    """Buffer of all 8 features, human included, for one rollout kind."""
-    feats, fdes, ades, hidx = [], [], [], []
-    for s in scenes:                     # scenes are independent; rollouts vectorized inside
-        e = scene_entries(s, road, config, kind)
-        feats.append(e["features"])
-        fdes.append(e["fde"])
-        ades.append(e["ade"])
-        hidx.append(e["human_index"])
+def _stack(scenes: Sequence[Scene], entries: list[dict]) -> ProtocolBuffer:
+    """One buffer (all 8 features, human included) from each scene's entries."""
     if not scenes:
         return ProtocolBuffer.empty(FEATURE_NAMES)
-    base = FeatureBuffer.stack(feats, hidx, fdes, FEATURE_NAMES, [s.scene_id for s in scenes])
+    base = FeatureBuffer.stack([e["features"] for e in entries],
+                               [e["human_index"] for e in entries],
+                               [e["fde"] for e in entries], FEATURE_NAMES,
+                               [s.scene_id for s in scenes])
     M = base.features.shape[1]
-    ade = np.stack([np.pad(np.asarray(a, float), (0, M - len(a)), constant_values=np.nan)
-                    for a in ades])
+    ade = np.stack([np.pad(np.asarray(e["ade"], float), (0, M - len(e["ade"])),
+                           constant_values=np.nan) for e in entries])
     return ProtocolBuffer(base.features, base.mask, base.human_index, base.fde,
                           base.feature_names, base.scene_ids, ade)
+
+
+def _build_kinds(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
+                 kinds: Sequence[str]) -> dict[str, ProtocolBuffer]:
+    """Buffers of all 8 features, human included, for several rollout kinds at once: each
+    scene's candidates are sampled once and rolled out in every kind."""
+    entries: dict[str, list[dict]] = {k: [] for k in kinds}
+    for s in scenes:                     # scenes are independent; rollouts vectorized inside
+        cands = scene_candidates(s, road, config)
+        for kind in kinds:
+            sc = variant_scene(s, road, config, kind)
+            entries[kind].append(rolled_entries(sc, cands, road, config, kind))
+    return {kind: _stack(scenes, entries[kind]) for kind in kinds}
 
 
 def _load_cached(path: Path) -> ProtocolBuffer | None:
@@ -209,28 +239,49 @@ def _strip_human(buf: ProtocolBuffer) -> ProtocolBuffer:
                           base.feature_names, base.scene_ids, A)
 
 
+def build_buffers(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
+                  kinds: Sequence[str], cache_dir: str | Path | None = None
+                  ) -> dict[str, ProtocolBuffer]:
+    """Rollout kind -> full buffer (all 8 features, human included) of ``scenes``; the kinds
+    not cached yet are built together (``_build_kinds``). Cached on disk
+    (``<cache_dir>/<hash>.npz``) by :func:`buffer_key` when ``cache_dir`` is given."""
+    out: dict[str, ProtocolBuffer] = {}
+    paths: dict[str, Path] = {}
+    for kind in kinds:
+        if cache_dir is not None and scenes:
+            paths[kind] = Path(cache_dir) / f"{buffer_key(scenes, config, kind)}.npz"
+            if paths[kind].exists():
+                cached = _load_cached(paths[kind])
+                if cached is not None:
+                    out[kind] = cached
+    missing = [k for k in kinds if k not in out]
+    if missing:
+        for kind, buf in _build_kinds(scenes, road, config, missing).items():
+            if kind in paths:
+                _save_cached(buf, paths[kind])
+            out[kind] = buf
+    return {k: out[k] for k in kinds}
+
+
+def variant_buffer(full: ProtocolBuffer, variant: str, include_human: bool = True
+                   ) -> ProtocolBuffer:
+    """A kind's full buffer reduced to ``variant``'s features (and without the human)."""
+    names = _variant_names(variant)
+    buf = full if names == full.feature_names else full.select_features(names)
+    return buf if include_human else _strip_human(buf)
+
+
 def build_buffer(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
                  variant: str = "proposed", include_human: bool = True,
                  cache_dir: str | Path | None = None) -> ProtocolBuffer:
     """Feature buffer of ``scenes`` for ``variant`` (features of that variant only).
 
-    Cached on disk (``<cache_dir>/<hash>.npz``) by :func:`buffer_key` when ``cache_dir`` is given;
+    Cached on disk by rollout kind when ``cache_dir`` is given (see ``build_buffers``);
     no_interaction shares the proposed cache entry.
     """
-    names = _variant_names(variant)
     kind = ROLLOUT_KIND[variant]
-    full = None
-    path = None
-    if cache_dir is not None and scenes:
-        path = Path(cache_dir) / f"{buffer_key(scenes, config, kind)}.npz"
-        if path.exists():
-            full = _load_cached(path)
-    if full is None:
-        full = _build_full(scenes, road, config, kind)
-        if path is not None:
-            _save_cached(full, path)
-    buf = full if names == full.feature_names else full.select_features(names)
-    return buf if include_human else _strip_human(buf)
+    full = build_buffers(scenes, road, config, [kind], cache_dir)[kind]
+    return variant_buffer(full, variant, include_human)
 
 
 def valid_demos(buffer: FeatureBuffer, config: ProtocolConfig) -> np.ndarray:
