@@ -105,7 +105,7 @@ def main(argv=None) -> int:
         train, test = P.driver_split(tracks, road, vid, config)
         t["scenes"] = time.perf_counter() - t0
         tr_full = staged_buffers(train, road, config, t)
-        te_full = staged_buffers(test, road, config, t)
+        staged_buffers(test, road, config, t)           # the test buffers: timed alike
         if n_d == 0:                      # the pieces are the real build
             ref = PB.build_buffers(train, road, config, KINDS)
             for k in KINDS:
