@@ -297,6 +297,10 @@ def runtime_env(domain: int | None = None) -> dict[str, str]:
         env["ROS_DOMAIN_ID"] = env[DOMAIN_CLAIM_ENV] = str(domain)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
+    # one BLAS thread: our arrays are tiny and the 2 cores are shared, so OpenBLAS's second
+    # thread only spins (an L-BFGS-B fit of 7 weights took 165 ms instead of 4 ms under load);
+    # Dask's nannies set the same for their workers
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     return env
 
 

@@ -14,8 +14,11 @@ show behaviour at that density build this file:
   never overlap physically. ``config/roads/i-80.yaml`` only has lanes 1-7, so a road description
   with the ``copies`` x 7 shifted lanes is written next to the file (``TiledInfo.road_path``);
   replay and train take it as ``location``;
-- Vehicle_IDs are unique per (tile, copy): id + (j * copies + k) * 4000 (I-80 ids are < 4000),
-  all below ``core.tracks.PASS_ID_OFFSET``.
+- Vehicle_IDs are unique per (tile, copy): the minute's ids are renumbered densely (1..U in
+  id order, U = its vehicle count, a few hundred; ``Preceding``/``Following`` alike, 0 when the
+  vehicle is not in the minute) and block (j, k) adds (j * copies + k) * (U + 1), so every id
+  stays within the NGSIM reader's plausible range (< 100,000 = ``core.tracks.PASS_ID_OFFSET``);
+  the raw I-80 ids (up to 3,355) times 60 blocks would not.
 
 Output: 18 NGSIM columns in NGSIM order, feet, Global_Time in ms, comma separated, no header,
 to a cache path (``ros2_ws/.cache/bench/``), never committed. Rebuilt only when missing.
@@ -39,7 +42,6 @@ from drivirl_nodes.pipeline import datasets
 TILE_S = 60.0            # s of time shift per tile (the I-80 minute spans 59.5 s)
 COPY_SHIFT_FT = 96.0     # lateral shift per spatial copy, ft
 LANES_PER_COPY = 7       # I-80 lanes 1-7
-ID_SPAN = 4000           # Vehicle_ID block per (tile, copy); I-80 ids are 1..3355
 FT_TO_M = 0.3048
 _LINEAR = ("Local_X", "Local_Y", "Global_X", "Global_Y", "v_Vel", "v_Acc", "Space_Headway",
            "Time_Headway")
@@ -99,14 +101,19 @@ def build_tiled_file(out_path: str | Path | None = None, *, minutes: int = 15, c
     if root is None or not datasets.i80_file(root).exists():
         raise FileNotFoundError("set DRIVIRL_DATA to the directory holding "
                                 f"{datasets.I80_FILE}")
-    if minutes * copies * ID_SPAN > PASS_ID_OFFSET * 10:
-        raise ValueError("too many tiles for unique Vehicle_IDs")
     out = Path(out_path) if out_path else (
-        CACHE_DIR / "bench" / f"i80_tiled_{minutes}min_{copies}x_seed{seed}.csv")
+        CACHE_DIR / "bench" / f"i80_tiled_v2_{minutes}min_{copies}x_seed{seed}.csv")
     road_path = out.with_name(out.stem + ".road.yaml")
     raw = pd.read_csv(datasets.i80_file(root), header=None, names=list(STANDARD_COLUMNS))
     t0 = int(raw["Global_Time"].min())
     f0 = int(raw["Frame_ID"].min())
+    ids = np.unique(raw["Vehicle_ID"].to_numpy(np.int64))
+    span = int(ids.size) + 1                      # Vehicle_ID block per (tile, copy)
+    if minutes * copies * span >= PASS_ID_OFFSET:
+        raise ValueError("too many tiles for unique Vehicle_IDs below PASS_ID_OFFSET")
+    dense = {int(v): i + 1 for i, v in enumerate(ids)}
+    for col in ("Vehicle_ID", "Preceding", "Following"):
+        raw[col] = [dense.get(int(v), 0) for v in raw[col]]
     ten = _resample_10hz(raw)
     ten = ten[ten["Global_Time"] < t0 + int(TILE_S * 1000)]  # the next tile starts there
     phases = np.random.default_rng(seed).integers(0, 10, size=copies) * 500 if seed else \
@@ -120,9 +127,9 @@ def build_tiled_file(out_path: str | Path | None = None, *, minutes: int = 15, c
                     d = ten.copy()
                     d["Global_Time"] = d["Global_Time"] + j * int(TILE_S * 1000) + int(phases[c])
                     d["Frame_ID"] = f0 + (d["Global_Time"] - t0) // 100
-                    d["Vehicle_ID"] = d["Vehicle_ID"] + (j * copies + c) * ID_SPAN
+                    d["Vehicle_ID"] = d["Vehicle_ID"] + (j * copies + c) * span
                     for col in ("Preceding", "Following"):
-                        d[col] = np.where(d[col] > 0, d[col] + (j * copies + c) * ID_SPAN, 0)
+                        d[col] = np.where(d[col] > 0, d[col] + (j * copies + c) * span, 0)
                     d["Local_X"] = d["Local_X"] + c * COPY_SHIFT_FT
                     d["Global_X"] = d["Global_X"] + c * COPY_SHIFT_FT
                     d["Lane_ID"] = d["Lane_ID"] + c * LANES_PER_COPY
