@@ -21,6 +21,7 @@ from drivirl_nodes.core.irl import (
     IRLConfig,
     Prior,
     _problem,
+    evaluate_weights,
     fit_maxent,
 )
 from drivirl_nodes.core.reward import feature_scales_from
@@ -29,6 +30,15 @@ from tests.reference import irl_ref
 from .test_reward_irl import NAMES, buffer_with_human, synthetic_scenes
 
 KEYS = ("log_likelihood", "feature_difference", "human_likeness", "objective")
+
+
+def _assert_same_scores(buf: FeatureBuffer, w) -> None:
+    for include_human in (False, True):
+        got = evaluate_weights(buf, w, k=3, include_human=include_human)
+        ref = irl_ref.evaluate_weights(buf, w, k=3, include_human=include_human)
+        assert set(got) == set(ref)
+        for key in ref:
+            np.testing.assert_allclose(got[key], ref[key], rtol=1e-11, atol=1e-12, err_msg=key)
 
 
 def _assert_same(buf: FeatureBuffer, config: IRLConfig, prior: Prior | None = None) -> None:
@@ -41,6 +51,7 @@ def _assert_same(buf: FeatureBuffer, config: IRLConfig, prior: Prior | None = No
         np.testing.assert_allclose(hist[k], hist_ref[k], rtol=1e-11, atol=1e-9, err_msg=k)
         assert hist["final"][k] == pytest.approx(hist_ref["final"][k], rel=1e-11, abs=1e-9)
     assert np.all(w.weights[[buf.feature_names.index("collision")]] == -10.0)
+    _assert_same_scores(buf, w)
 
 
 def _untied(n: int, seed: int):
@@ -122,3 +133,5 @@ def test_compiled_adam_equals_reference_on_real_i80_buffers(i80_path) -> None:
             buf = P.build_buffer(train[:20], road, config, kind)
             buf = buf.select(P.valid_demos(buf, config))
             _assert_same(buf, P._irl_for(config))
+            w, _ = P.fit_maxent(buf, P._irl_for(config))
+            _assert_same_scores(P.build_buffer(_test, road, config, kind), w)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Prior, _problem
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Prior, _partition_mask, _problem
 from drivirl_nodes.core.metrics import human_likeness
-from drivirl_nodes.core.reward import feature_scales_from
+from drivirl_nodes.core.reward import RewardWeights, feature_scales_from, normalize
 
 
 def scene_stats(Fn: np.ndarray, theta: np.ndarray, pm: np.ndarray, hidx: np.ndarray):
@@ -70,3 +70,20 @@ def adam_fit(buffer: FeatureBuffer, config: IRLConfig,
     hist["theta"] = np.array(thetas, float).reshape(len(thetas), theta.size)
     hist["final"] = record(prob, theta, config.hl_k)
     return theta, hist
+
+
+def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
+                     include_human: bool = False) -> dict:
+    """The former NumPy scoring of a buffer (probabilities, HL top-k, top-1 FDE, log P(h))."""
+    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
+    Fn = normalize(buffer.features[..., cols], weights.feature_scales)
+    pm = buffer.mask.copy() if include_human else _partition_mask(buffer, False)
+    r = np.where(pm, Fn @ weights.weights, -np.inf)
+    P = np.exp(r - logsumexp(r, axis=1, keepdims=True))
+    out = {"probabilities": P, "mask": pm,
+           "human_likeness": human_likeness(buffer.fde, P, k=k, mask=pm),
+           "top1_fde": human_likeness(buffer.fde, P, k=1, mask=pm)}
+    if include_human and np.all(buffer.human_index >= 0):
+        out["log_likelihood"] = np.log(np.maximum(
+            P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))
+    return out

@@ -21,10 +21,8 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
-from scipy.special import logsumexp
 
 from . import kernels  # noqa: F401  (sets numba's cache directory where needed)
-from .metrics import human_likeness
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
 
@@ -486,18 +484,43 @@ def fit_general(buffers: Sequence[FeatureBuffer] | Mapping[str, FeatureBuffer],
     return fit_maxent(type(bl[0]).concatenate(bl), config, driver_id=driver_id)
 
 
+@njit(cache=True)
+def _score_kernel(F, cols, scales, w, pm, fde, k, P, hl, top1):
+    """Softmax over the entries ``pm`` of each scene with weights w on F[..., cols] / scales,
+    and the top-k / top-1 human likeness from it, in one pass (P, hl, top1 written)."""
+    S, M = pm.shape
+    r = np.empty(M)
+    for s in range(S):
+        for j in range(M):
+            if pm[s, j]:
+                acc = 0.0
+                for q in range(cols.size):
+                    acc += F[s, j, cols[q]] / scales[q] * w[q]
+                r[j] = acc
+            else:
+                r[j] = -math.inf
+        lse = _log_partition(r, pm[s])
+        for j in range(M):
+            P[s, j] = math.exp(r[j] - lse)
+        hl[s] = _top_k_min(P[s], pm[s], fde[s], k)
+        top1[s] = _top_k_min(P[s], pm[s], fde[s], 1)
+
+
 def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
                      include_human: bool = False) -> dict:
     """Score a buffer with learned weights: per-scene HL (top-k), top-1 FDE, probabilities and,
-    where a human entry exists and is ranked, log P(human). Test protocol: human excluded."""
-    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
-    Fn = normalize(buffer.features[..., cols], weights.feature_scales)
+    where a human entry exists and is ranked, log P(human). Test protocol: human excluded.
+    One compiled pass (``_score_kernel``; ties in probability rank the lower index first)."""
+    cols = np.array([buffer.feature_names.index(n) for n in weights.feature_names], np.int64)
     pm = buffer.mask.copy() if include_human else _partition_mask(buffer, False)
-    r = np.where(pm, Fn @ weights.weights, -np.inf)
-    P = np.exp(r - logsumexp(r, axis=1, keepdims=True))
-    out = {"probabilities": P, "mask": pm,
-           "human_likeness": human_likeness(buffer.fde, P, k=k, mask=pm),
-           "top1_fde": human_likeness(buffer.fde, P, k=1, mask=pm)}
+    S, M = pm.shape
+    P, hl, top1 = np.empty((S, M)), np.empty(S), np.empty(S)
+    c = np.ascontiguousarray
+    _score_kernel(c(buffer.features, dtype=np.float64), cols,
+                  c(weights.feature_scales, dtype=np.float64), c(weights.weights, dtype=np.float64),
+                  c(pm, dtype=np.bool_), c(buffer.fde, dtype=np.float64), max(int(k), 1),
+                  P, hl, top1)
+    out = {"probabilities": P, "mask": pm, "human_likeness": hl, "top1_fde": top1}
     if include_human and np.all(buffer.human_index >= 0):
         out["log_likelihood"] = np.log(np.maximum(
             P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))

@@ -10,6 +10,8 @@ whose workers run anywhere ``drivirl_nodes`` is installed (README, "Running on a
   once, as the result of one holding task, and fetched once by each worker; each driver task
   carries only a reference to it. Should every worker holding it die, the scheduler recomputes
   it from the task (scattered data would be lost for good).
+- Drivers go in batches (``batch_size``: ~8 tasks per worker, at most 16 drivers each), so the
+  scheduler's per-task cost is paid per batch, not per driver.
 - Results stream back as they finish (``as_completed``) under a tqdm bar over drivers. A task
   whose worker dies is rerun on another worker by the scheduler
   (``distributed.scheduler.allowed-failures``); one that raises is retried ``retries`` times.
@@ -141,10 +143,23 @@ def _hold_repeats(client, column: list) -> list:
     return [by_id[id(x)] for x in column]
 
 
+def _run_batch(fn: Callable, *columns: list) -> list:
+    """One task: ``fn`` over a batch of items, its arguments given column by column."""
+    return [fn(*args) for args in zip(*columns)]
+
+
+def batch_size(n_items: int, n_workers: int, per_worker: int = 8, largest: int = 16) -> int:
+    """Items per task: about ``per_worker`` tasks per worker (so a slow task does not leave
+    the others idle at the end), at most ``largest`` items (results stream back in batches)."""
+    return max(1, min(largest, -(-n_items // max(1, n_workers * per_worker))))
+
+
 @dataclass
 class DaskMap:
-    """``map(fn, *iterables) -> list`` over a distributed Client: one task per item, results in
-    input order, streamed back as they finish; a task's exception is re-raised."""
+    """``map(fn, *iterables) -> list`` over a distributed Client: the items in batches of
+    ``batch_size`` per task (thousands of one-second drivers would otherwise pay the scheduler's
+    per-task overhead thousands of times), results in input order, streamed back as batches
+    finish; a task's exception is re-raised."""
 
     client: Any
     n_workers: int
@@ -161,17 +176,21 @@ class DaskMap:
             return []
         if self.send_once:
             cols = [_hold_repeats(self.client, c) for c in cols]
-        futures = [self.client.submit(fn, *args, pure=False, retries=self.retries)
-                   for args in zip(*cols)]
-        index = {f.key: i for i, f in enumerate(futures)}
-        out: list = [None] * len(futures)
+        n = len(cols[0])
+        size = batch_size(n, self.n_workers)
+        starts = list(range(0, n, size))
+        futures = [self.client.submit(_run_batch, fn, *(c[a:a + size] for c in cols),
+                                      pure=False, retries=self.retries) for a in starts]
+        index = {f.key: a for f, a in zip(futures, starts)}
+        out: list = [None] * n
         done = as_completed(futures, with_results=True)
         del futures                 # a finished result is released once it is here
-        with _progress(len(index), self.desc, self.progress) as bar:
+        with _progress(n, self.desc, self.progress) as bar:
             for fut, res in done:
-                out[index[fut.key]] = res
+                a = index[fut.key]
+                out[a:a + len(res)] = res
                 fut.release()
-                bar.update(1)
+                bar.update(len(res))
         return out
 
 
