@@ -3,12 +3,17 @@
 Replay (real I-80 data from $DRIVIRL_DATA) -> forecaster -> planner as real processes over DDS,
 at 1x and 10x replay rate. Reads the planner's per-cycle /diagnostics and prints the
 end-to-end planning latency in the running node (snapshot of the cycle received -> plan
-published; forecast mode includes the forecaster), its compute part, median / p95, and the
-deadline misses (a plan published after the sim time of the next cycle had arrived).
+published; forecast mode includes the forecaster), its parts (forecast wait: snapshot received
+-> its forecast received; compute: scene + plan), median / p95, and the deadline misses (a plan
+published after the sim time of the next cycle had arrived). Forecast mode also reads the
+forecaster's per-forecast /diagnostics: compute (the IDM + MOBIL forecast, scene to message)
+and its in-node latency (/traffic callback -> /forecast published). The load average is
+printed beside the figures: on a shared machine they are only comparable at similar load.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -31,13 +36,16 @@ from drivirl_nodes.ros.nodes import common
 
 
 def run_once(src_path: str, ego: int, weights_dir: str, rate: float, duration_s: float,
-             mode: str, node) -> list[dict]:
+             mode: str, node) -> tuple[list[dict], list[dict]]:
     rows: list[dict] = []
+    fc_rows: list[dict] = []
 
     def on_diag(msg):
         for s in msg.status:
             if s.name == f"drivirl_planner: cycle ego {ego}":
                 rows.append({k.key: k.value for k in s.values})
+            elif s.name == f"drivirl_forecaster: forecast ego {ego}":
+                fc_rows.append({k.key: k.value for k in s.values})
     sub = node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, on_diag, common.stream_qos())
     procs = [launch.start("planner", {"ego_ids": [ego], "environment_mode": mode,
                                       "weights_dir": weights_dir}, quiet=True,
@@ -54,7 +62,12 @@ def run_once(src_path: str, ego: int, weights_dir: str, rate: float, duration_s:
     finally:
         launch.stop(procs)
         node.destroy_subscription(sub)
-    return rows
+    return rows, fc_rows
+
+
+def _stats(values: list[float]) -> str:
+    v = np.asarray(values, float)
+    return f"median {np.median(v):.1f} ms, p95 {np.percentile(v, 95):.1f} ms"
 
 
 def main() -> None:
@@ -86,17 +99,25 @@ def main() -> None:
     try:
         for rate in args.rates:
             dur = args.duration_1x if rate <= 1.0 else 0.0
-            rows = run_once(src_path, args.ego, wdir, rate, dur, args.mode, node)
+            load0 = os.getloadavg()[0]
+            rows, fc_rows = run_once(src_path, args.ego, wdir, rate, dur, args.mode, node)
+            load = f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f} (1 min, 2 cores)"
             if not rows:
-                print(f"rate {rate:g}x: no cycles received")
+                print(f"rate {rate:g}x: no cycles received ({load})")
                 continue
-            lat = np.array([float(r["latency_ms"]) for r in rows])
-            comp = np.array([float(r["compute_ms"]) for r in rows])
             miss = sum(r["deadline_missed"] == "true" for r in rows)
-            print(f"rate {rate:4g}x: {len(rows)} cycles; end-to-end latency median {np.median(lat):.1f} ms, "
-                  f"p95 {np.percentile(lat, 95):.1f} ms; compute median {np.median(comp):.1f} ms, "
-                  f"p95 {np.percentile(comp, 95):.1f} ms; deadline misses {miss} "
-                  f"(budget {1000.0 / rate:.0f} ms wall) -> "
+            print(f"rate {rate:4g}x: {len(rows)} cycles ({load})\n"
+                  f"  end-to-end latency {_stats([float(r['latency_ms']) for r in rows])}\n"
+                  f"  planner compute    {_stats([float(r['compute_ms']) for r in rows])}")
+            waits = [float(r.get("forecast_wait_ms", "nan")) for r in rows]
+            if np.isfinite(waits).any():
+                print(f"  forecast wait      {_stats(np.asarray(waits)[np.isfinite(waits)])}")
+            if fc_rows:
+                print(f"  forecaster: {len(fc_rows)} forecasts of "
+                      f"{np.median([int(r['vehicles']) for r in fc_rows]):.0f} vehicles (median); "
+                      f"compute {_stats([float(r['compute_ms']) for r in fc_rows])}; in-node "
+                      f"latency {_stats([float(r['latency_ms']) for r in fc_rows])}")
+            print(f"  deadline misses {miss} (budget {1000.0 / rate:.0f} ms wall) -> "
                   f"{'keeps up' if miss == 0 else 'does NOT keep up'}")
     finally:
         ex.shutdown(timeout_sec=1.0)

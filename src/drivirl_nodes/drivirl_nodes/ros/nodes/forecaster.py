@@ -18,10 +18,12 @@ import sys
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 from rclpy.node import Node
 
 from drivirl_nodes.core.errors import ConfigError, DataError
+from drivirl_nodes.core.forecasting import warm_up
 from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.types import DT_S
@@ -49,6 +51,8 @@ class ForecasterNode(Node):
                               path="forecaster parameters", field="model")
         if not self.ego_ids:
             self.get_logger().warning("no ego_ids given: nothing to forecast")
+        if self.model == "idm_mobil":   # kernels compiled/loaded now, not at the 1st forecast
+            self.get_logger().info(str(warm_up()))
         self.steps = int(round(self.horizon_s / DT_S))
         self.period = online.period_frames(self.period_s)
         self.road = load_road(location) if location else None
@@ -58,6 +62,8 @@ class ForecasterNode(Node):
         self.published = 0
         self.times_ms: list[float] = []
         self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST, common.stream_qos())
+        self.pub_diag = self.create_publisher(DiagnosticArray, common.TOPIC_DIAGNOSTICS,
+                                              common.stream_qos())
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
         self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                  common.stream_qos(1000))
@@ -78,6 +84,7 @@ class ForecasterNode(Node):
         self.get_logger().info(f"road {self.road.name}: {len(self.road.lanes)} lane bands")
 
     def on_traffic(self, msg: TrafficSnapshot) -> None:
+        rx = time.perf_counter()
         try:
             snap = cv.snapshot_from_msg(msg)
         except ValueError as exc:
@@ -99,9 +106,11 @@ class ForecasterNode(Node):
             return
         for ego in self.ego_ids:
             if online.ego_in_snapshot(snap, ego):
-                self._forecast(msg, snap, ego)
+                self._forecast(msg, snap, ego, rx)
 
-    def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int) -> None:
+    def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int, rx: float) -> None:
+        """Forecast, publish, and report the time: compute_ms (the forecast), latency_ms
+        (/traffic callback entered -> /forecast published)."""
         t0 = time.perf_counter()
         kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
         if self.model == "idm_mobil" and self.v0_mps > 0:
@@ -122,8 +131,18 @@ class ForecasterNode(Node):
                                  sc.neighbour_y, sc.neighbour_vx)
         out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
         self.pub.publish(out)
+        t1 = time.perf_counter()
         self.published += 1
-        self.times_ms.append((time.perf_counter() - t0) * 1e3)
+        self.times_ms.append((t1 - t0) * 1e3)
+        arr = DiagnosticArray()
+        arr.header.stamp = msg.header.stamp
+        kv = {"ego_id": str(ego), "frame0": str(snap.frame), "model": self.model,
+              "vehicles": str(len(sc.neighbour_ids)), "compute_ms": f"{(t1 - t0) * 1e3:.3f}",
+              "latency_ms": f"{(t1 - rx) * 1e3:.3f}"}
+        arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name=f"drivirl_forecaster: "
+                                       f"forecast ego {ego}", hardware_id="drivirl",
+                                       values=[KeyValue(key=k, value=v) for k, v in kv.items()])]
+        self.pub_diag.publish(arr)
 
     def close(self) -> None:
         if self.times_ms:

@@ -244,6 +244,7 @@ class PlannerNode(Node):
         except ValueError as exc:
             self._malformed(common.TOPIC_FORECAST, exc)
             return
+        fc["rx_wall_s"] = time.monotonic()   # for the cycle's forecast_wait_ms diagnostic
         self.sched.add_forecast(fc["ego_id"], cv.stamp_ns(msg.header.stamp), fc)
         with self.lock:
             self.lock.notify()
@@ -353,14 +354,14 @@ class PlannerNode(Node):
         plan = res.plan_arrays()
         traj = cv.trajectory_to_msg(c.ego, c.t0_s, scene.dt_s, **plan)
         traj.header.stamp = stamp
-        self.pub_cands.publish(msg)
         self.pub_plan.publish(traj)
-        now = time.monotonic()
+        now = time.monotonic()       # the plan is out: the end of the cycle's latency
+        self.pub_cands.publish(msg)
+        latency_ms = (now - c.trigger_wall_s) * 1e3
+        late, sim_now = self.sched.deadline_missed(c)
         if self.markers_hz > 0 and now >= self.next_marker:   # wall-clock cap: markers are costly
             self.pub_markers.publish(self._markers(c, res, plan))
             self.next_marker = now + 1.0 / self.markers_hz
-        latency_ms = (now - c.trigger_wall_s) * 1e3
-        late, sim_now = self.sched.deadline_missed(c)
         st.plans += 1
         st.misses += int(late)
         st.latencies_ms.append(latency_ms)
@@ -409,6 +410,8 @@ class PlannerNode(Node):
               "latency_median_ms": f"{np.median(lat):.3f}",
               "latency_p95_ms": f"{np.percentile(lat, 95):.3f}",
               "deadline_missed": str(late).lower(), "candidates": str(m),
+              "forecast_wait_ms": f"{(c.forecast['rx_wall_s'] - c.trigger_wall_s) * 1e3:.3f}"
+              if c.forecast is not None else "nan",
               "human_likeness_last_m": repr(st.last_hl), "weights_driver_id": str(st.weights.driver_id)}
         self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv,
                            cv.stamp_from_seconds(c.t0_s),
