@@ -73,6 +73,18 @@ def staged_buffers(scenes, road, config, t: dict) -> dict:
     return out
 
 
+def reference_fits(pooled: dict, config) -> float:
+    """Seconds of the former NumPy Adam fits (tests/reference/irl_ref.py) on the first driver's
+    four variant buffers."""
+    sys.path.insert(0, str(ROOT))
+    from tests.reference import irl_ref
+    t0 = time.perf_counter()
+    for v in P.VARIANTS:
+        if pooled[v] and pooled[v][0].n_scenes:
+            irl_ref.adam_fit(pooled[v][0], P._irl_for(config))
+    return time.perf_counter() - t0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA",
@@ -120,6 +132,8 @@ def main(argv=None) -> int:
                 w, _ = P.fit_maxent(tr, P._irl_for(config), driver_id=P.driver_key(tracks, vid))
                 assert isinstance(w, RewardWeights)
         t["fits"] = time.perf_counter() - t0
+        if n_d == 0:                      # the former NumPy fits on the same buffers, same run
+            fit_ratio = (t["fits"], reference_fits(pooled, config))
         total = sum(t.values())
         rows.append([total] + [t[s] for s in STAGES])
         print(f"{P.driver_key(tracks, vid):<14} {len(train) + len(test):>6} {total:>8.3f}  "
@@ -129,6 +143,10 @@ def main(argv=None) -> int:
         P.fit_general(pooled[v], config)
     t_gen = time.perf_counter() - t3
     med = np.median(np.array(rows), axis=0)
+    if ev:
+        print(f"fits of {P.driver_key(sources[ev[0][0]][0], ev[0][1])}, same run: compiled "
+              f"{fit_ratio[0]:.4f} s, former NumPy {fit_ratio[1]:.3f} s "
+              f"({fit_ratio[1] / max(fit_ratio[0], 1e-9):.0f}x)")
     print(f"per driver, median: {med[0]:.3f} s = " + " + ".join(
         f"{s} {m:.4f}" for s, m in zip(STAGES, med[1:])))
     print(f"per driver, mean {np.mean([r[0] for r in rows]):.3f} s; general fits (4 variants, "
