@@ -181,8 +181,11 @@ def full_period(a) -> None:
                              progress=False)
         dt = time.perf_counter() - t1
         ok = len(run.result.rows)            # evaluated drivers with a result row
+        tm = run.result.timing
         line = (f"  {w} worker(s): {n_run} drivers in {dt:.1f} s ({dt / n_run:.3f} s/driver, "
-                f"{ok} evaluated-driver rows)")
+                f"{ok} evaluated-driver rows; driver jobs {tm['jobs_s']:.1f} s on the workers, "
+                f"then general fits + shrinkage CV + rows {tm['total_s'] - tm['jobs_s']:.1f} s "
+                f"in this process; {load()})")
         if subset is not None:
             line += (f"; EXTRAPOLATED to all {n_all} drivers: {dt / n_run * n_all / 60:.1f} min "
                      f"(measured part: {n_run} drivers)")
