@@ -167,6 +167,8 @@ def full_period(a) -> None:
     tracks, road = load_tracks(info.path, location="i-80"), load_road(info.road_path)
     t_load = time.perf_counter() - t0
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
+    print(f"cold start (compile or load every kernel, so the workers load them from numba's "
+          f"cache): {cold_start(config):.2f} s; {load()}")
     ev, pool = P.eligible_drivers([(tracks, road)], config)
     n_all = len(ev) + len(pool)
     print(f"\nfull-period file: {info.rows} rows, {info.vehicles} vehicles, "
