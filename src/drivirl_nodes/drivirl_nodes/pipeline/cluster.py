@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,8 +180,10 @@ class DaskMap:
         n = len(cols[0])
         size = batch_size(n, self.n_workers)
         starts = list(range(0, n, size))
+        name = getattr(fn, "__name__", "task")   # a batch task is named after its function
         futures = [self.client.submit(_run_batch, fn, *(c[a:a + size] for c in cols),
-                                      pure=False, retries=self.retries) for a in starts]
+                                      key=f"{name}-{uuid.uuid4().hex}", retries=self.retries)
+                   for a in starts]
         index = {f.key: a for f, a in zip(futures, starts)}
         out: list = [None] * n
         done = as_completed(futures, with_results=True)
