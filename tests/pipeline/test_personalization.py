@@ -73,8 +73,9 @@ def test_cv_priors_leave_the_drivers_group_out(population) -> None:
         seen.append(sum(b.n_scenes for b in bufs))
         return population
 
-    pri = PZ.cv_priors(drivers, list(drivers.values()), list(drivers), fit, n_groups=2)
+    pri, prec = PZ.cv_priors(drivers, list(drivers.values()), list(drivers), fit, n_groups=2)
     assert set(pri) == set(drivers) and seen == [10, 10]     # each prior without 2 drivers
+    assert prec == {}                                        # isotropic: no precisions
 
 
 def test_config_validated() -> None:
@@ -106,3 +107,65 @@ def test_protocol_cli_on_a_raw_ngsim_file(tmp_path, capsys) -> None:
     rc = protocol_cli.cli(["--source", str(tmp_path / "missing.txt"), "--location", "us-101"])
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("error: ") and len(err.strip().splitlines()) == 1
+
+
+# ---- hierarchical prior: per-feature population variances by empirical Bayes -------------
+SPEED = 0
+
+
+def _spread_drivers(n_drivers: int, n_scenes: int, sd_speed: float, seed: int) -> dict:
+    """Drivers who differ from THETA_TRUE along the speed weight only (sd ``sd_speed``)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for d in range(n_drivers):
+        theta = THETA_TRUE.copy()
+        theta[SPEED] += rng.normal(0.0, sd_speed)
+        F, _, Fh, fde = synthetic_scenes(n_scenes, 30, seed=seed + 17 * d, theta=theta)
+        out[f"d{d:02d}"] = buffer_with_human(F, Fh, fde)
+    return out
+
+
+def test_population_variance_finds_the_feature_drivers_differ_along(population) -> None:
+    """Drivers spread along the speed weight (sd 3 on normalized features), nowhere else: the
+    EB spread of speed is large, the others are at or near 0 (within their noise)."""
+    drivers = _spread_drivers(16, 40, 3.0, 500)
+    tau2 = PZ.spread_of(drivers, sorted(drivers), population, EXACT)
+    col = list(population.feature_names).index("collision")
+    assert np.isnan(tau2[col])                                  # fixed weight: not estimated
+    others = np.delete(np.sqrt(tau2), [SPEED, col])
+    assert np.sqrt(tau2[SPEED]) > 1.5, tau2
+    assert np.all(others < 0.5 * np.sqrt(tau2[SPEED])), tau2
+
+
+def test_population_variance_zero_when_drivers_are_alike(population) -> None:
+    """Drivers with the population's reward: no spread beyond the sampling noise (method of
+    moments clipped at 0 for most features, and small for all)."""
+    drivers = _spread_drivers(12, 40, 0.0, 600)
+    sd = np.sqrt(PZ.spread_of(drivers, sorted(drivers), population, EXACT))
+    sd = sd[np.isfinite(sd)]
+    assert np.sum(sd == 0.0) >= len(sd) // 2 and np.all(sd < 1.0), sd
+
+
+def test_hierarchical_shrinkage_moves_along_the_spread_feature_only(population) -> None:
+    """With the EB precisions a driver keeps their own speed weight (large spread) and stays
+    near the general weights where drivers do not differ."""
+    drivers = _spread_drivers(16, 40, 3.0, 700)
+    cfg = PZ.ShrinkageConfig(max_folds=3, strengths=(1.0,))
+    fits, choice = PZ.shrink_drivers(drivers, list(drivers.values()), list(drivers), population,
+                                     lambda b: population, EXACT, cfg)
+    prec = np.asarray(choice.precision)
+    assert prec[SPEED] < 0.2 * np.median(np.delete(prec, [SPEED, 6])), prec
+    g = population.weights
+    for key, buf in drivers.items():
+        own, _ = PZ.own_estimate(buf, population, EXACT)
+        w = fits[key].weights
+        # speed: most of the way to the driver's own weight; elsewhere pulled towards general
+        assert abs(w[SPEED] - own[SPEED]) < 0.5 * abs(own[SPEED] - g[SPEED]) + 0.3, (key, w, own)
+        rest = [k for k in range(len(g)) if k not in (SPEED, 6)]
+        assert np.linalg.norm(w[rest] - g[rest]) < np.linalg.norm(own[rest] - g[rest]), key
+
+
+def test_precision_caps_and_fixed_weights() -> None:
+    tau2 = np.array([0.0, 1.0, np.nan, 4.0])
+    p = PZ.hierarchical_precision(tau2, EXACT)
+    np.testing.assert_allclose(p, [PZ.MAX_FEATURE_STRENGTH, 0.5, 0.0, 0.125])

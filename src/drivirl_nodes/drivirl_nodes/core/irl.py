@@ -191,10 +191,21 @@ def _scene_stats(Fn: np.ndarray, theta: np.ndarray, pm: np.ndarray, hidx: np.nda
 @dataclass(frozen=True)
 class Prior:
     """Gaussian prior N(weights, 1 / (2 strength)) on the free weights (shrinkage IRL): the
-    objective gains -strength |theta - weights|^2; strength 0 is no prior."""
+    objective gains -sum_k strength_k (theta_k - weights_k)^2; strength 0 is no prior. A scalar
+    strength is isotropic; a (K,) array is one precision per feature (hierarchical prior with
+    per-feature population variances, ``pipeline.personalization``)."""
 
     weights: np.ndarray
-    strength: float
+    strength: float | np.ndarray
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(np.asarray(self.strength, float) > 0))
+
+    @property
+    def mean_strength(self) -> float:
+        """The strength as one number (the mean over features) for summaries."""
+        return float(np.mean(self.strength))
 
 
 @dataclass
@@ -217,10 +228,11 @@ class _Problem:
         f = self.free
         J = ll.sum() / self.div - self.l2 * np.sum(theta[f] ** 2)
         g = (fh - E).sum(axis=0) / self.div - 2.0 * self.l2 * theta
-        if self.prior is not None and self.prior.strength > 0:
+        if self.prior is not None and self.prior.active:
             d = theta - self.prior.weights
-            J -= self.prior.strength * np.sum(d[f] ** 2)
-            g = g - 2.0 * self.prior.strength * d
+            lam = np.broadcast_to(np.asarray(self.prior.strength, float), d.shape)
+            J -= float(np.sum(lam[f] * d[f] ** 2))
+            g = g - 2.0 * lam * d
         return float(J), np.where(f, g, 0.0)
 
 
@@ -342,7 +354,7 @@ def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
                "include_human_in_partition": config.include_human_in_partition,
                "gradient": config.gradient.value, "l2": config.l2, "lr": config.lr,
                "seed": config.seed, "fixed": config.fixed_weights,
-               "prior_strength": 0.0 if prior is None else float(prior.strength)}
+               "prior_strength": 0.0 if prior is None else prior.mean_strength}
     return RewardWeights(str(driver_id), names, theta, scales, summary), hist
 
 

@@ -60,7 +60,7 @@ def learning_curve(result, variant: str = "proposed", grid: Sequence[int] = N_GR
         for d in keys:
             te = bufs[d]["test"]
             plain, _ = fit_maxent(trains[d], irl, driver_id=d)
-            shrunk, _ = shrunk_fit(trains[d], general, choice.strength, irl, d)
+            shrunk, _ = shrunk_fit(trains[d], general, choice.prior_strength, irl, d)
             for m, w in zip(METHODS, (plain, shrunk, general)):
                 hl[m].append(protocol.evaluate(w, te, cfg.hl_k)["hl_mean"])
         points.append(CurvePoint(n, len(keys), *(float(np.nanmean(hl[m])) for m in METHODS)))

@@ -6,16 +6,28 @@ on the general model's feature scales (so both live in one parameter space). The
 sum over the driver's scenes while the prior is not, so one strength shrinks a driver with 3
 scenes almost to the general weights and lets one with 35 scenes keep their own.
 
-The strength is chosen on training data only: blocked K-fold cross-validation over each
-driver's (validity-filtered) training scenes, pooled over drivers (an empirical-Bayes choice of
-one population-level strength), minimizing the mean held-out human likeness. In the CV a
-driver's prior is a general fit without that driver's group of drivers (``cv_priors``), so no
-held-out scene has been seen by the prior either.
+Hierarchical prior (default): drivers do not differ equally along every feature, so the prior
+has one variance per feature, tau_k^2, the population spread of weight k estimated by empirical
+Bayes across drivers: each driver's own (prior-free) exact fit on the general scales gives
+theta_dk with sampling variance v_dk (inverse Fisher information), and the method of moments
+with the general weights as the known centre gives tau_k^2 = max(0, (Q_k - n) / sum_d w_dk),
+Q_k = sum_d w_dk (theta_dk - theta_gk)^2, w = 1 / v (DerSimonian-Laird). The precision
+1 / (2 tau_k^2) is the prior strength of feature k; one multiplier c on it is cross-validated
+(c = 1 is the EB prior itself). A feature along which drivers do not differ beyond their noise
+(tau_k = 0) stays at the general weight; one with a real spread moves with the driver's data.
+``isotropic`` keeps one strength for all features (the earlier model).
+
+The multiplier (or strength) is chosen on training data only: blocked K-fold cross-validation
+over each driver's (validity-filtered) training scenes, pooled over drivers, minimizing the
+mean held-out human likeness. In the CV a driver's prior (the general weights and, for the
+hierarchical prior, the per-feature variances) comes from drivers outside that driver's group
+(``cv_priors``), so no held-out scene has been seen by the prior either.
 """
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import numpy as np
 
@@ -27,25 +39,44 @@ from drivirl_nodes.core.irl import (
     evaluate_weights,
     fit_maxent,
 )
-from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.core.reward import RewardWeights, normalize
 
 STRENGTH_GRID = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 1e4)
 
 
+# the largest per-feature strength: a feature whose population spread is 0 is held at the
+# general weight (1e4 per squared normalized weight is already "equal" to 1e-4)
+MAX_FEATURE_STRENGTH = 1e4
+
+
+class PriorKind(StrEnum):
+    """Shape of the prior's covariance."""
+
+    ISOTROPIC = "isotropic"          # one strength for every feature
+    HIERARCHICAL = "hierarchical"    # per-feature population variances, empirical Bayes
+
+
 @dataclass(frozen=True)
 class ShrinkageConfig:
-    """Grid of prior strengths (per squared normalized weight) and the CV folds."""
+    """Grid of prior strengths (isotropic: per squared normalized weight; hierarchical: the
+    multiplier on the empirical-Bayes precisions) and the CV folds."""
 
     strengths: tuple[float, ...] = STRENGTH_GRID
     max_folds: int = 5
     min_train_scenes: int = 2      # a driver takes part in the CV with at least 2 scenes
     prior_groups: int = 5          # CV priors: general fits without one group of drivers each
+    prior: PriorKind = PriorKind.HIERARCHICAL
 
     def __post_init__(self) -> None:
         if not self.strengths or min(self.strengths) < 0 or self.max_folds < 2 \
                 or self.prior_groups < 2:
             raise ValueError("strengths must be >= 0 (non-empty), max_folds, prior_groups >= 2")
         object.__setattr__(self, "strengths", tuple(sorted(float(s) for s in self.strengths)))
+        try:
+            object.__setattr__(self, "prior", PriorKind(self.prior))
+        except ValueError:
+            raise ValueError(f"prior must be one of {[k.value for k in PriorKind]}, "
+                             f"not {self.prior!r}") from None
 
 
 @dataclass(frozen=True)
@@ -58,6 +89,17 @@ class StrengthChoice:
     cv_log_likelihood: tuple[float, ...]       # mean held-out log P(human) per strength
     n_drivers: int
     n_folds: int
+    # hierarchical prior: (K,) per-feature precision 1 / (2 tau_k^2) from all drivers (the
+    # final fits' prior is strength * precision), and the population sd tau_k; () isotropic
+    precision: tuple[float, ...] = ()
+    population_sd: tuple[float, ...] = ()
+    feature_names: tuple[str, ...] = field(default=())
+
+    @property
+    def prior_strength(self) -> float | np.ndarray:
+        """The prior strength the final shrunk fits use (scalar or per feature)."""
+        return self.strength * np.asarray(self.precision, float) if self.precision \
+            else self.strength
 
 
 def exact_config(irl: IRLConfig) -> IRLConfig:
@@ -65,21 +107,93 @@ def exact_config(irl: IRLConfig) -> IRLConfig:
     return replace(irl, optimizer=Optimizer.LBFGS)
 
 
-def shrunk_fit(buffer: FeatureBuffer, general: RewardWeights, strength: float, irl: IRLConfig,
-               driver_id: str) -> tuple[RewardWeights, dict]:
-    """MAP weights of one driver under the prior N(general, 1 / (2 strength)).
+def _on_general(buffer: FeatureBuffer, general: RewardWeights) -> FeatureBuffer:
+    return buffer.select_features(general.feature_names) \
+        if tuple(buffer.feature_names) != tuple(general.feature_names) else buffer
+
+
+def shrunk_fit(buffer: FeatureBuffer, general: RewardWeights, strength: float | np.ndarray,
+               irl: IRLConfig, driver_id: str) -> tuple[RewardWeights, dict]:
+    """MAP weights of one driver under the prior N(general, 1 / (2 strength)); ``strength``
+    is one number or one per feature (hierarchical prior).
 
     A driver without training scenes gets the general weights themselves (the prior's mode).
     """
-    buf = buffer.select_features(general.feature_names) \
-        if tuple(buffer.feature_names) != tuple(general.feature_names) else buffer
+    buf = _on_general(buffer, general)
+    prior = Prior(general.weights, np.asarray(strength, float) if np.ndim(strength)
+                  else float(strength))
     if buf.n_scenes == 0:
-        summary = {**(general.summary or {}), "scenes": 0, "prior_strength": float(strength),
-                   "shrunk_to_general": True}
+        summary = {**(general.summary or {}), "scenes": 0,
+                   "prior_strength": prior.mean_strength, "shrunk_to_general": True}
         return replace(general, driver_id=str(driver_id), summary=summary), {}
     w, hist = fit_maxent(buf, exact_config(irl), scales=general.feature_scales,
-                         driver_id=str(driver_id), prior=Prior(general.weights, float(strength)))
+                         driver_id=str(driver_id), prior=prior)
     return w, hist
+
+
+def _free(irl: IRLConfig, names: tuple[str, ...]) -> np.ndarray:
+    fixed = set(irl.fixed_weights)
+    return np.array([n not in fixed for n in names], bool)
+
+
+def own_estimate(buffer: FeatureBuffer, general: RewardWeights, irl: IRLConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_d, v_d): a driver's own exact fit on the general model's feature scales (the
+    prior's parameter space, the config's ridge only) and the sampling variance of each weight,
+    the diagonal of the inverse of (Fisher information + ridge curvature); NaN for fixed
+    weights."""
+    buf = _on_general(buffer, general)
+    quiet = replace(exact_config(irl), record_history=False)
+    w, _ = fit_maxent(buf, quiet, scales=general.feature_scales, driver_id="own")
+    ev = evaluate_weights(buf, w, k=irl.hl_k, include_human=irl.include_human_in_partition)
+    P = np.where(ev["mask"], ev["probabilities"], 0.0)
+    Fn = normalize(buf.features, general.feature_scales) * buf.mask[..., None]
+    E = np.einsum("sm,smk->sk", P, Fn)
+    fisher = np.einsum("sm,smk,sml->kl", P, Fn, Fn) - E.T @ E   # sum of per-scene covariances
+    free = _free(irl, buf.feature_names)
+    div = 1.0 if irl.gradient.value == "sum" else float(buf.n_scenes)
+    H = fisher[np.ix_(free, free)] + 2.0 * irl.l2 * div * np.eye(int(free.sum()))
+    var = np.full(free.shape, np.nan)
+    var[free] = np.diag(np.linalg.pinv(H))
+    return np.asarray(w.weights, float), var
+
+
+def population_variance(estimates: list[tuple[np.ndarray, np.ndarray]], centre: np.ndarray
+                        ) -> np.ndarray:
+    """(K,) tau_k^2: the spread of the drivers' weights around ``centre`` beyond their
+    sampling noise (method of moments with a known centre, inverse-variance weights); 0 when
+    the drivers' estimates are no more spread than their noise, NaN for fixed weights."""
+    th = np.array([e[0] for e in estimates], float).reshape(len(estimates), -1)
+    v = np.array([e[1] for e in estimates], float).reshape(th.shape)
+    tau2 = np.full(th.shape[1], np.nan)
+    for k in range(th.shape[1]):
+        ok = np.isfinite(v[:, k]) & (v[:, k] > 0) & np.isfinite(th[:, k])
+        if not ok.any():
+            continue
+        w = 1.0 / v[ok, k]
+        Q = float(np.sum(w * (th[ok, k] - centre[k]) ** 2))
+        tau2[k] = max(0.0, (Q - ok.sum()) / float(w.sum()))
+    return tau2
+
+
+def hierarchical_precision(tau2: np.ndarray, irl: IRLConfig, n_scenes: int = 1) -> np.ndarray:
+    """(K,) prior strength 1 / (2 tau_k^2) per feature (in the objective's units: times the
+    number of scenes for the 'mean' gradient scale), capped at ``MAX_FEATURE_STRENGTH``; 0 for
+    fixed weights (they are not fitted)."""
+    div = 1.0 if irl.gradient.value == "sum" else float(max(n_scenes, 1))
+    with np.errstate(divide="ignore"):
+        prec = np.where(np.isfinite(tau2), 1.0 / (2.0 * np.maximum(tau2, 0.0) * div), 0.0)
+    return np.minimum(prec, MAX_FEATURE_STRENGTH)
+
+
+def spread_of(train_buffers: Mapping[str, FeatureBuffer], keys: list[str],
+              general: RewardWeights, irl: IRLConfig, min_scenes: int = 2) -> np.ndarray:
+    """tau^2 (K,) of the drivers ``keys`` around ``general`` (drivers with >= min_scenes)."""
+    est = [own_estimate(train_buffers[k], general, irl) for k in keys
+           if train_buffers[k].n_scenes >= min_scenes]
+    if not est:
+        return np.full(len(general.feature_names), np.nan)
+    return population_variance(est, np.asarray(general.weights, float))
 
 
 def _folds(n: int, max_folds: int) -> list[np.ndarray]:
@@ -89,18 +203,23 @@ def _folds(n: int, max_folds: int) -> list[np.ndarray]:
 
 def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
                     priors: Mapping[str, RewardWeights], irl: IRLConfig,
-                    config: ShrinkageConfig = ShrinkageConfig()) -> StrengthChoice:
-    """One prior strength for all drivers, by blocked K-fold CV over their training scenes.
+                    config: ShrinkageConfig = ShrinkageConfig(),
+                    precisions: Mapping[str, np.ndarray] | None = None) -> StrengthChoice:
+    """One prior strength (or multiplier) for all drivers, by blocked K-fold CV over their
+    training scenes.
 
     priors: driver key -> the general weights to shrink towards in that driver's CV, fitted
     without that driver's scenes (see ``cv_priors``), so the held-out folds are unseen.
+    precisions: driver key -> (K,) per-feature precision of the hierarchical prior (from
+    drivers outside that driver's group); the fit's strength is then grid value * precision.
     """
     grid = config.strengths
     quiet = replace(irl, record_history=False)
     per_driver_hl, per_driver_ll, n_folds = [], [], 0
     for key in sorted(train_buffers):
         buf = train_buffers[key]
-        if buf.n_scenes < config.min_train_scenes or key not in priors:
+        if buf.n_scenes < config.min_train_scenes or key not in priors \
+                or (precisions is not None and key not in precisions):
             continue
         hl = np.zeros(len(grid))
         ll = np.zeros(len(grid))
@@ -109,7 +228,8 @@ def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
             fit_idx = np.setdiff1d(np.arange(buf.n_scenes), held)
             tr, te = buf.select(fit_idx), buf.select(held)
             for i, s in enumerate(grid):
-                w, _ = shrunk_fit(tr, priors[key], s, quiet, key)
+                lam = s if precisions is None else s * np.asarray(precisions[key], float)
+                w, _ = shrunk_fit(tr, priors[key], lam, quiet, key)
                 ev = evaluate_weights(te, w, k=irl.hl_k)
                 evh = evaluate_weights(te, w, k=irl.hl_k, include_human=True)
                 hl[i] += float(np.sum(ev["human_likeness"]))
@@ -136,17 +256,53 @@ def driver_groups(keys: list[str], n_groups: int) -> list[list[str]]:
 
 
 def cv_priors(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuffer],
-              pool_keys: list[str], fit_general, n_groups: int = 5) -> dict[str, RewardWeights]:
-    """Driver key -> general weights fitted on ``pool`` without that driver's group.
+              pool_keys: list[str], fit_general, n_groups: int = 5,
+              irl: IRLConfig | None = None, min_scenes: int = 2
+              ) -> tuple[dict[str, RewardWeights], dict[str, np.ndarray]]:
+    """(driver key -> general weights fitted on ``pool`` without that driver's group,
+    driver key -> hierarchical precision (K,) from the other groups' evaluated drivers).
 
     pool / pool_keys: every pooled training buffer and its driver key (pool-only drivers
-    included); fit_general(buffers) -> RewardWeights is the protocol's general fit.
+    included); fit_general(buffers) -> RewardWeights is the protocol's general fit. Without
+    ``irl`` no precisions are estimated (isotropic prior): the second dict is empty.
     """
     out: dict[str, RewardWeights] = {}
+    prec: dict[str, np.ndarray] = {}
     for group in driver_groups(list(train_buffers), n_groups):
         held = set(group)
         rest = [b for b, k in zip(pool, pool_keys) if k not in held and b.n_scenes > 0]
         if rest:                  # else these drivers have no unseen prior: left out of the CV
             g = fit_general(rest)
             out.update(dict.fromkeys(group, g))
-    return out
+            others = [k for k in sorted(train_buffers) if k not in held]
+            if irl is not None and others:
+                p = hierarchical_precision(spread_of(train_buffers, others, g, irl, min_scenes),
+                                           irl)
+                prec.update(dict.fromkeys(group, p))
+    return out, prec
+
+
+def shrink_drivers(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuffer],
+                   pool_keys: list[str], general: RewardWeights, fit_general, irl: IRLConfig,
+                   config: ShrinkageConfig = ShrinkageConfig()
+                   ) -> tuple[dict[str, RewardWeights], StrengthChoice]:
+    """Shrunk weights of every driver in ``train_buffers`` and the CV choice they used.
+
+    The strength (isotropic) or multiplier (hierarchical) is cross-validated with
+    leave-group-out priors (``cv_priors``); the final fits shrink towards ``general`` with,
+    for the hierarchical prior, the precisions estimated from all drivers' training scenes.
+    """
+    hier = config.prior is PriorKind.HIERARCHICAL
+    priors, prec = cv_priors(train_buffers, pool, pool_keys, fit_general, config.prior_groups,
+                             irl if hier else None, config.min_train_scenes)
+    choice = choose_strength(train_buffers, priors, irl, config, prec if hier else None)
+    if hier:
+        tau2 = spread_of(train_buffers, sorted(train_buffers), general, irl,
+                         config.min_train_scenes)
+        choice = replace(choice, precision=tuple(map(float, hierarchical_precision(tau2, irl))),
+                         population_sd=tuple(float(np.sqrt(t)) if np.isfinite(t) else float("nan")
+                                             for t in tau2),
+                         feature_names=tuple(general.feature_names))
+    lam = choice.prior_strength
+    return ({k: shrunk_fit(b, general, lam, irl, k)[0] for k, b in train_buffers.items()},
+            choice)

@@ -57,12 +57,7 @@ from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_start
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import Scene, TrackSet
 from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
-from drivirl_nodes.pipeline.personalization import (
-    StrengthChoice,
-    choose_strength,
-    cv_priors,
-    shrunk_fit,
-)
+from drivirl_nodes.pipeline.personalization import StrengthChoice, shrink_drivers
 from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     ProtocolBuffer,
     _variant_names,
@@ -346,12 +341,12 @@ def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
     irl = _irl_for(config)
     for v, g in general.items():
         trains = {r.key: r.train[v] for r in evals}
-        priors = cv_priors(trains, [r.train[v] for r in results],
-                           [r.key for r in results], lambda b: fit_general(b, config),
-                           config.shrinkage.prior_groups)
-        strengths[v] = choose_strength(trains, priors, irl, config.shrinkage)
-        for key, buf in trains.items():
-            shrunk[key][v] = shrunk_fit(buf, g, strengths[v].strength, irl, key)[0]
+        fits, strengths[v] = shrink_drivers(trains, [r.train[v] for r in results],
+                                            [r.key for r in results], g,
+                                            lambda b: fit_general(b, config), irl,
+                                            config.shrinkage)
+        for key, w in fits.items():
+            shrunk[key][v] = w
     return shrunk, strengths
 
 

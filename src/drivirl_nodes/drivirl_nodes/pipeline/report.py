@@ -284,6 +284,8 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
             "tables": {k: _records(v) for k, v in res.tables.items()},
             "learning_curve": [vars(p) for p in curve],
             "prior_strengths": {v: c.strength for v, c in res.strengths.items()},
+            "prior_population_sd": {v: dict(zip(c.feature_names, c.population_sd))
+                                    for v, c in res.strengths.items() if c.precision},
             "n_drivers": int(len(res.rows)), "drivers": list(res.rows["driver"]) if len(res.rows) else [],
             "seconds": run.seconds, "workers": run.n_workers, "scheduler": run.scheduler,
             "figures": figs + [c["file"] for c in cand], "candidates": cand}

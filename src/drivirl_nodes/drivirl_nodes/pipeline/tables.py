@@ -193,6 +193,20 @@ def data_note(result: Any) -> str:
             "the published values (reference-method.md §7) and not directly comparable.")
 
 
+def shrinkage_note(variant: str, ch: Any, max_folds: int) -> str:
+    """One sentence on the shrinkage prior of a variant: its shape, the CV curve, the choice."""
+    cv = ", ".join(f"{g:g}: {_f(h)}" for g, h in zip(ch.strengths, ch.cv_human_likeness_m))
+    how = (f"chosen by blocked {max_folds}-fold CV over {ch.n_drivers} drivers' training scenes "
+           f"({ch.n_folds} folds); held-out HL per value: {cv} m")
+    if not ch.precision:
+        return f"Shrinkage prior ({variant}, isotropic): strength {ch.strength:g}, {how}."
+    sd = ", ".join(f"{n} {_f(t, 2)}" for n, t, p in
+                   zip(ch.feature_names, ch.population_sd, ch.precision) if np.isfinite(t))
+    return (f"Shrinkage prior ({variant}, hierarchical): per-feature population sd of the "
+            f"normalized weights (empirical Bayes over drivers, 0 = drivers do not differ beyond "
+            f"their noise): {sd}; multiplier {ch.strength:g} on the precisions 1/(2 sd^2), {how}.")
+
+
 def uniform_log_likelihood(result: Any) -> float:
     """Mean log P(human) of a uniform policy over the actual training partitions (-log M)."""
     vals = [-np.log(b["train"].mask[s].sum()) for d in result.buffers.values()
@@ -264,11 +278,7 @@ def format_tables(result: Any) -> str:
             lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
                          "better, p < 0.001).")
         for v, ch in result.strengths.items():
-            lines.append(f"\nShrinkage prior strength ({v}): {ch.strength:g}, chosen by blocked "
-                         f"{result.config.shrinkage.max_folds}-fold CV over {ch.n_drivers} drivers' "
-                         f"training scenes ({ch.n_folds} folds); held-out HL per strength: "
-                         + ", ".join(f"{g:g}: {_f(h)}" for g, h in
-                                     zip(ch.strengths, ch.cv_human_likeness_m)) + " m.")
+            lines.append(f"\n{shrinkage_note(v, ch, result.config.shrinkage.max_folds)}")
     warn = warnings_for(result)
     if warn:
         lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
