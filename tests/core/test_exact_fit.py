@@ -119,35 +119,82 @@ def _boltzmann_buffer(feats, theta, scales, seed=0) -> FeatureBuffer:
     return FeatureBuffer.stack(feats, human, [np.zeros(f.shape[0]) for f in feats], NAMES)
 
 
-# weights of our choosing; abs_jerk_x (within-scene std 0.05 of its scale, correlation 0.68 with
-# abs_ax) is the least identified: its standard error at 400 scenes is ~3, which is why the
-# direction test uses the fit's ridge (l2 = 0.1): over 12 Boltzmann draws cosine mean 0.97,
-# min 0.94 (the unregularized MLE: mean 0.95, min 0.83)
-THETA_400 = np.array([6.0, -2.0, -6.0, -1.0, -6.0, -4.0, -10.0, -1.0])
+# Weights of our choosing, and why 400 scenes identify some and not others. On these 400 real
+# I-80 contexts the Fisher information of the summed log-likelihood (core.irl.fisher_information)
+# has one weak direction, almost pure abs_jerk_x (eigenvector 0.98 on it, eigenvalue 0.09 against
+# 0.5-11 for the others at THETA_400/2): the candidates of a scene share their initial state, so
+# their summed |jerk_x| varies little within a scene (sd 0.04 of its scale, against 0.09-0.18 for
+# speed and the accelerations) and is 0.64 correlated with |a_x|; its standard error at 400 scenes
+# is ~3. The expected cosine of the maximum-likelihood weights is then about
+# 1 - (tr(I^-1) - t'I^-1 t / |t|^2) / (2 |t|^2) ("predicted" below): 0.94 for the earlier
+# THETA_400/2 = (6, -2, -6, -1, -6, -4, -10, -1), where 12 draws gave min 0.78 (MLE) / 0.94
+# (ridge 0.1), hence the earlier flaky test. Weights whose likelihood carries more information
+# (decisive drivers, |t|^2 large against tr(I^-1)) are recovered robustly: the two below have
+# predicted 0.974, and over 12 Boltzmann draws each the ridge-0.1 fit gave min cosine 0.968 / 0.973
+# (MLE: 0.88 / 0.93, its heavy tail along the jerk direction is what the ridge removes). The
+# test checks the precondition first, so weights too weakly identified for 400 scenes fail with
+# that reason rather than as a recovery failure.
+THETA_400 = np.array([12.0, -4.0, -12.0, -2.0, -12.0, -8.0, -10.0, -2.0])
+THETA_400_B = np.array([14.0, -3.0, -10.0, -4.0, -8.0, -10.0, -10.0, -6.0])
+RIDGE = 0.1                    # a N(0, 2.2^2) prior per normalized weight (sum scale)
 
 
-def test_known_reward_recovery_400_real_scenes_exact(i80_400) -> None:
+def predicted_cosine(feats, theta, scales) -> float:
+    """Expected cosine of the maximum-likelihood weights from the Fisher information at theta."""
+    from drivirl_nodes.core.irl import fisher_information
+    from drivirl_nodes.core.reward import RewardWeights
+    buf = FeatureBuffer.stack(feats, [0] * len(feats), [np.zeros(f.shape[0]) for f in feats], NAMES)
+    info = fisher_information(buf, RewardWeights("true", NAMES, theta, scales))[np.ix_(FREE, FREE)]
+    inv, t = np.linalg.inv(info), theta[FREE]
+    return float(1 - (np.trace(inv) - t @ inv @ t / (t @ t)) / (2 * t @ t))
+
+
+@pytest.mark.parametrize("theta", [THETA_400, THETA_400_B], ids=["A", "B"])
+def test_known_reward_recovery_400_real_scenes_exact(i80_400, theta) -> None:
+    """cosine >= 0.95 for several Boltzmann draws of each set of weights (exact fit, ridge)."""
     feats = i80_400
     assert len(feats) == 400 and all(np.all(np.isfinite(f)) for f in feats)
     scales = feature_scales_from(feats, feature_names=NAMES)
-    buf = _boltzmann_buffer(feats, THETA_400, scales)
-    w, _ = fit_maxent(buf, IRLConfig(optimizer=Optimizer.LBFGS, l2=0.1), scales=scales)
-    assert w.summary["converged"], w.summary["message"]
-    cos = cosine(w.weights[FREE], THETA_400[FREE])
-    assert cos >= 0.95, (cos, w.weights)
+    pred = predicted_cosine(feats, theta, scales)
+    assert pred >= 0.96, f"weights not identifiable from 400 scenes: predicted cosine {pred:.3f}"
+    for seed in range(3):
+        buf = _boltzmann_buffer(feats, theta, scales, seed)
+        w, _ = fit_maxent(buf, IRLConfig(optimizer=Optimizer.LBFGS, l2=RIDGE, tol=1e-10),
+                          scales=scales)
+        assert w.summary["converged"], w.summary["message"]
+        cos = cosine(w.weights[FREE], theta[FREE])
+        assert cos >= 0.95, (seed, cos, w.weights)
 
 
 def test_fitted_likelihood_never_below_the_true_weights(i80_400) -> None:
     """The maximum-likelihood weights (no ridge) are at least as likely as the true ones, for
-    every draw; 200 Adam epochs are not (can fail if the optimizer stops early)."""
+    every draw of several weights; 200 Adam epochs are not (can fail if the optimizer stops
+    early)."""
     scales = feature_scales_from(i80_400, feature_names=NAMES)
-    for seed in range(3):
-        buf = _boltzmann_buffer(i80_400, THETA_400, scales, seed)
-        w, _ = fit_maxent(buf, IRLConfig(optimizer=Optimizer.LBFGS, l2=0.0), scales=scales)
-        ll_fit, ll_true = _log_lik(buf, w.weights, scales), _log_lik(buf, THETA_400, scales)
-        assert ll_fit >= ll_true - 1e-9, (seed, ll_fit, ll_true)
-        w_adam, _ = fit_maxent(buf, IRLConfig(l2=0.0), scales=scales)
-        assert _log_lik(buf, w_adam.weights, scales) <= ll_fit + 1e-9
+    weak = np.where(FREE, THETA_400 / 2, THETA_400)      # weakly identified, collision -10
+    for theta in (THETA_400, THETA_400_B, weak):
+        for seed in range(2):
+            buf = _boltzmann_buffer(i80_400, theta, scales, 10 + seed)
+            w, _ = fit_maxent(buf, IRLConfig(optimizer=Optimizer.LBFGS, l2=0.0, tol=1e-10),
+                              scales=scales)
+            ll_fit, ll_true = _log_lik(buf, w.weights, scales), _log_lik(buf, theta, scales)
+            assert ll_fit >= ll_true - 1e-9, (seed, ll_fit, ll_true)
+            w_adam, _ = fit_maxent(buf, IRLConfig(l2=0.0), scales=scales)
+            assert _log_lik(buf, w_adam.weights, scales) <= ll_fit + 1e-9
+
+
+def test_weakly_identified_direction_is_jerk(i80_400) -> None:
+    """The explanation above, checked: the weakest Fisher direction is abs_jerk_x."""
+    from drivirl_nodes.core.irl import fisher_information
+    from drivirl_nodes.core.reward import RewardWeights
+    scales = feature_scales_from(i80_400, feature_names=NAMES)
+    buf = FeatureBuffer.stack(i80_400, [0] * 400, [np.zeros(f.shape[0]) for f in i80_400], NAMES)
+    info = fisher_information(buf, RewardWeights("t", NAMES, np.where(FREE, THETA_400 / 2,
+                                                                      THETA_400), scales))
+    vals, vecs = np.linalg.eigh(info[np.ix_(FREE, FREE)])
+    free_names = [n for n, f in zip(NAMES, FREE) if f]
+    assert free_names[int(np.argmax(np.abs(vecs[:, 0])))] == "abs_jerk_x"
+    assert vals[0] < 0.25 * vals[1], vals
 
 
 def test_synthetic_recovery_exact(small_buffer) -> None:

@@ -375,6 +375,21 @@ def fit_general(buffers: Sequence[FeatureBuffer] | Mapping[str, FeatureBuffer],
     return fit_maxent(type(bl[0]).concatenate(bl), config, driver_id=driver_id)
 
 
+def fisher_information(buffer: FeatureBuffer, weights: RewardWeights,
+                       include_human: bool = True) -> np.ndarray:
+    """(K, K) Fisher information of the summed log-likelihood at ``weights``: the sum over
+    scenes of the covariance of the normalized features under P_s (the negative Hessian of
+    sum_s log P(h_s)). Its inverse is the sampling covariance of the maximum-likelihood
+    weights; directions with small eigenvalues are poorly identified by the data."""
+    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
+    pm = buffer.mask.copy() if include_human else _partition_mask(buffer, False)
+    Fn = normalize(buffer.features[..., cols], weights.feature_scales) * pm[..., None]
+    r = np.where(pm, Fn @ weights.weights, -np.inf)
+    P = np.exp(r - logsumexp(r, axis=1, keepdims=True))
+    E = np.einsum("sm,smk->sk", P, Fn)
+    return np.einsum("sm,smk,sml->kl", P, Fn, Fn) - E.T @ E
+
+
 def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
                      include_human: bool = False) -> dict:
     """Score a buffer with learned weights: per-scene HL (top-k), top-1 FDE, probabilities and,

@@ -34,7 +34,7 @@ from scipy.interpolate import PchipInterpolator
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from .errors import DataError
-from .smoothing import Smoothing, causal_savgol_runs
+from .smoothing import Smoothing, causal_kalman_runs
 from .types import DT_S, TrackSet
 
 FT_TO_M = 0.3048            # exact international foot
@@ -196,8 +196,10 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
     xy = np.stack([arr["x"], arr["y"]], axis=1)
     window = smoothing_window_samples(smoothing_window_s, dt_s)
     if smooth and xy.shape[0]:
-        filt = causal_savgol_runs if smooth == Smoothing.CAUSAL else _savgol_runs
-        pos, vel, acc = filt(xy, starts, ends, window, smoothing_order, dt_s)
+        if smooth == Smoothing.CAUSAL:
+            pos, vel, acc = causal_kalman_runs(xy, starts, ends, dt_s)
+        else:
+            pos, vel, acc = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
     else:
         pos = xy
         vel = _gradient_runs(xy, starts, ends, dt_s)
@@ -311,7 +313,7 @@ def choose_reference(check: dict, reference_point: str) -> str:
 
 def front_to_centre(x: np.ndarray, y: np.ndarray, length: np.ndarray, starts: np.ndarray,
                     ends: np.ndarray, smoothing_window_s: float = 2.0,
-                    smoothing_order: int = 3, dt_s: float = DT_S
+                    smoothing_order: int = 3, dt_s: float = DT_S, causal: bool = False
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """NGSIM front centre (x, y) [m] on the grid -> vehicle centre, plus d/dt of the shift.
 
@@ -321,8 +323,11 @@ def front_to_centre(x: np.ndarray, y: np.ndarray, length: np.ndarray, starts: np
     (x_c, y_c, dshift_x/dt, dshift_y/dt); the last two correct given (unsmoothed) velocities.
     """
     window = smoothing_window_samples(smoothing_window_s, dt_s)
-    _, vel, _ = _savgol_runs(np.stack([x, y], axis=1), starts, ends, window, smoothing_order,
-                             dt_s)
+    xy = np.stack([x, y], axis=1)
+    if causal:          # the heading from data up to each sample (no look-ahead in the centre)
+        _, vel, _ = causal_kalman_runs(xy, starts, ends, dt_s)
+    else:
+        _, vel, _ = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
     psi = reference_heading(vel[:, 0], vel[:, 1])
     half = 0.5 * np.asarray(length, float)
     shift = np.stack([half * np.cos(psi), half * np.sin(psi)], axis=1)
@@ -450,7 +455,8 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     reference = choose_reference(check, reference_point)
     if reference == "front":
         gx, gy, dsx, dsy = front_to_centre(gx, gy, g_len, g_starts, g_ends, smoothing_window_s,
-                                           smoothing_order, GRID_MS / 1000.0)
+                                           smoothing_order, GRID_MS / 1000.0,
+                                           causal=smooth == Smoothing.CAUSAL)
         if not smooth:
             gvx, gvy = gvx - dsx, gvy - dsy
     t0_ms = int(g_t.min())

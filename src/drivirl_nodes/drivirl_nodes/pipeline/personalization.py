@@ -37,9 +37,10 @@ from drivirl_nodes.core.irl import (
     Optimizer,
     Prior,
     evaluate_weights,
+    fisher_information,
     fit_maxent,
 )
-from drivirl_nodes.core.reward import RewardWeights, normalize
+from drivirl_nodes.core.reward import RewardWeights
 
 STRENGTH_GRID = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 1e4)
 
@@ -145,11 +146,7 @@ def own_estimate(buffer: FeatureBuffer, general: RewardWeights, irl: IRLConfig
     buf = _on_general(buffer, general)
     quiet = replace(exact_config(irl), record_history=False)
     w, _ = fit_maxent(buf, quiet, scales=general.feature_scales, driver_id="own")
-    ev = evaluate_weights(buf, w, k=irl.hl_k, include_human=irl.include_human_in_partition)
-    P = np.where(ev["mask"], ev["probabilities"], 0.0)
-    Fn = normalize(buf.features, general.feature_scales) * buf.mask[..., None]
-    E = np.einsum("sm,smk->sk", P, Fn)
-    fisher = np.einsum("sm,smk,sml->kl", P, Fn, Fn) - E.T @ E   # sum of per-scene covariances
+    fisher = fisher_information(buf, w, irl.include_human_in_partition)
     free = _free(irl, buf.feature_names)
     div = 1.0 if irl.gradient.value == "sum" else float(buf.n_scenes)
     H = fisher[np.ix_(free, free)] + 2.0 * irl.l2 * div * np.eye(int(free.sum()))
