@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from drivirl_nodes.core.smoothing import KalmanConfig, causal_kalman_runs, causal_savgol_runs
-from drivirl_nodes.core.tracks import _run_bounds, _new_runs, _savgol_runs
+from drivirl_nodes.core.tracks import _new_runs, _run_bounds, _savgol_runs
 from drivirl_nodes.core.types import TrackSet
 
 Q_X = (0.3, 1.0, 2.0, 5.0, 10.0, 30.0)
