@@ -169,3 +169,17 @@ def test_precision_caps_and_fixed_weights() -> None:
     tau2 = np.array([0.0, 1.0, np.nan, 4.0])
     p = PZ.hierarchical_precision(tau2, EXACT)
     np.testing.assert_allclose(p, [PZ.MAX_FEATURE_STRENGTH, 0.5, 0.0, 0.125])
+
+
+def test_paper_selection_grid_on_training_likelihood() -> None:
+    """The paper's grid (27 points), scored on the training demos of at most 10 drivers; the
+    choice is the grid's maximum, and more epochs / a larger rate never lose on training LL
+    here (the criterion rewards fitting the training data, as in the paper)."""
+    drivers = _drivers(12, 8, THETA_TRUE, 900)
+    sel = PZ.select_adam(drivers, IRLConfig())
+    assert len(sel.grid) == 27 and len(sel.drivers) == 10
+    assert sel.drivers == tuple(sorted(drivers))[:10]
+    best = max(g[3] for g in sel.grid)
+    assert next(g[3] for g in sel.grid if g[:3] == (sel.l2, sel.lr, sel.epochs)) == best
+    ll = {g[:3]: g[3] for g in sel.grid}
+    assert ll[(0.001, 0.1, 300)] >= ll[(0.001, 0.1, 100)] - 1e-9

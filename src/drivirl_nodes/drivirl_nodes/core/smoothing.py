@@ -44,12 +44,14 @@ class KalmanConfig:
 
     q_*: white-jerk spectral density [m^2/s^5]; r_m: position measurement sd [m]; the initial
     sd of velocity [m/s] and acceleration [m/s^2] at a run's first sample. Defaults: chosen on
-    the validation data of ``pipeline.state_filter_study``.
+    the CommonRoad validation data by ``pipeline.state_filter_study`` (RMS a_x error against the
+    centred estimate 1.11 m/s^2 vs 1.93 for the one-sided SG; on I-80, never used in the choice,
+    0.80 vs 1.33). The criterion is flat along q / r^2, the ratio that sets the filter's gains.
     """
 
-    q_x: float = 2.0
-    q_y: float = 0.5
-    r_m: float = 0.1
+    q_x: float = 0.03
+    q_y: float = 0.01
+    r_m: float = 0.01
     v0_sd: float = 20.0
     a0_sd: float = 3.0
 

@@ -303,3 +303,40 @@ def shrink_drivers(train_buffers: Mapping[str, FeatureBuffer], pool: list[Featur
     lam = choice.prior_strength
     return ({k: shrunk_fit(b, general, lam, irl, k)[0] for k, b in train_buffers.items()},
             choice)
+
+
+# ---- the paper's hyper-parameter selection (Sec. IV-C) --------------------------------------
+PAPER_L2 = (0.1, 0.01, 0.001)
+PAPER_LR = (0.1, 0.05, 0.01)
+PAPER_EPOCHS = (100, 200, 300)
+PAPER_SELECTION_DRIVERS = 10
+
+
+@dataclass(frozen=True)
+class AdamSelection:
+    """The paper's grid search: (l2, lr, epochs) maximizing the mean training log P(human)
+    over ``drivers`` (the paper: 10 drivers; it reports l2 0.01, lr 0.05, 200 epochs)."""
+
+    l2: float
+    lr: float
+    epochs: int
+    drivers: tuple[str, ...]
+    grid: tuple[tuple[float, float, int, float], ...]    # (l2, lr, epochs, mean LL)
+
+
+def select_adam(train_buffers: Mapping[str, FeatureBuffer], irl: IRLConfig,
+                n_drivers: int = PAPER_SELECTION_DRIVERS) -> AdamSelection:
+    """Run the paper's selection procedure on training demonstrations only: for every grid
+    point, fit each of the first ``n_drivers`` drivers (sorted keys, with at least 2 training
+    scenes) with Adam and score the mean log-likelihood of their training demonstrations."""
+    keys = [k for k in sorted(train_buffers) if train_buffers[k].n_scenes >= 2][:n_drivers]
+    grid = []
+    for l2 in PAPER_L2:
+        for lr in PAPER_LR:
+            for ep in PAPER_EPOCHS:
+                cfg = replace(irl, l2=l2, lr=lr, epochs=ep, optimizer=Optimizer.ADAM)
+                ll = [fit_maxent(train_buffers[k], cfg, driver_id=k)[0].summary["log_likelihood"]
+                      for k in keys]
+                grid.append((l2, lr, ep, float(np.mean(ll)) if ll else float("nan")))
+    best = max(grid, key=lambda g: (g[3], -g[2]))           # ties: fewer epochs
+    return AdamSelection(best[0], best[1], best[2], tuple(keys), tuple(grid))

@@ -57,7 +57,12 @@ from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_start
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import Scene, TrackSet
 from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
-from drivirl_nodes.pipeline.personalization import StrengthChoice, shrink_drivers
+from drivirl_nodes.pipeline.personalization import (
+    AdamSelection,
+    StrengthChoice,
+    select_adam,
+    shrink_drivers,
+)
 from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     ProtocolBuffer,
     _variant_names,
@@ -228,6 +233,7 @@ class ProtocolResult:
     sources: list[dict]
     pool: dict[str, int]                                      # variant -> pooled train scenes
     timing: dict[str, float] = field(default_factory=dict)    # not part of the results proper
+    adam_selection: AdamSelection | None = None               # paper mode: the paper's grid
 
 
 @dataclass(frozen=True)
@@ -382,6 +388,14 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
     results = _gather(map_fn(_driver_job, jobs, [sources[j.source] for j in jobs]))
     t_jobs = time.perf_counter() - t_start
     evals = [r for r in results if r.evaluated]
+    selection = None
+    if config.select_hyperparameters and config.mode is ProtocolMode.PAPER and evals:
+        selection = select_adam({r.key: r.train["proposed"] for r in evals}, _irl_for(config))
+        config = replace(config, irl=replace(config.irl, l2=selection.l2, lr=selection.lr,
+                                             epochs=selection.epochs))
+        for r in evals:                      # the personalized fits with the selected schedule
+            for v in variants:
+                r.personalized[v], r.history[v] = _fit(r.train[v], config, r.key)
 
     general: dict[str, RewardWeights] = {}
     general_history: dict[str, dict] = {}
@@ -443,7 +457,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         baselines=baselines, config=config, variants=variants,
         sources=[{**source_summary(t), **{k: t.meta[k] for k in REFERENCE_META if k in t.meta}}
                  for t, _ in sources],
-        pool=pool_n)
+        pool=pool_n, adam_selection=selection)
     result.tables = make_tables(df, variants)
     n_pool = sum(1 for r in results if r.role == "pool")
     result.timing = {"jobs_s": t_jobs, "total_s": time.perf_counter() - t_start,

@@ -63,6 +63,9 @@ class ProtocolConfig:
     fde_at: ErrorAt = ErrorAt.HORIZON       # 'horizon' (clean, P10) | 'stop' (reference)
     forecast_model: str = "idm_mobil"
     scene_steps: int = HORIZON_STEPS
+    # the paper's own selection of (l2, lr, epochs) by training log-likelihood of 10 drivers
+    # (Sec. IV-C; personalization.select_adam), run before the fits; paper mode only
+    select_hyperparameters: bool = False
 
     def __post_init__(self) -> None:
         for name, enum in (("mode", ProtocolMode), ("fde_at", ErrorAt)):
@@ -78,7 +81,7 @@ class ProtocolConfig:
         seeded per scene), EnvironmentConfig.paper(), 50 overlapping starts, random split."""
         base = dict(mode="paper", sampling=SamplingConfig.paper_code(),
                     environment=EnvironmentConfig.paper(), min_scenes=10, min_scenes_short=10,
-                    fde_at=ErrorAt.STOP)
+                    fde_at=ErrorAt.STOP, select_hyperparameters=True)
         base.update(kw)
         return cls(**base)
 

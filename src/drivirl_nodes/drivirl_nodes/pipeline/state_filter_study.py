@@ -23,9 +23,9 @@ from drivirl_nodes.core.smoothing import KalmanConfig, causal_kalman_runs, causa
 from drivirl_nodes.core.tracks import _new_runs, _run_bounds, _savgol_runs
 from drivirl_nodes.core.types import TrackSet
 
-Q_X = (0.3, 1.0, 2.0, 5.0, 10.0, 30.0)
-Q_Y = (0.03, 0.1, 0.3, 1.0, 3.0)
-R_M = (0.03, 0.1, 0.3)
+Q_X = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+Q_Y = (0.01, 0.03, 0.1, 0.3, 1.0)
+R_M = (0.01, 0.03, 0.1, 0.3)
 WINDOW, ORDER, FUTURE = 21, 3, 10
 
 

@@ -186,8 +186,11 @@ def data_note(result: Any) -> str:
                      f"grid {srcs[0]['dt_s']:.2f} s, "
                      f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
     causal = any(s_.get("smoothing") == "causal" for s_ in result.sources)
-    note = (" Causal smoothing: every state at t0 comes from the past 2 s only; scenes whose "
-            "ego has less than 2 s of track before t0 are not used." if causal else "")
+    note = (" Causal smoothing: every state at t0 comes from the track up to t0 only (a forward "
+            "constant-acceleration Kalman filter, core.smoothing); scenes whose ego has less than "
+            "2 s of track before t0 are not used. Residual look-ahead not removed: a 2 Hz source "
+            "is resampled to 0.1 s by PCHIP over its own samples, so grid points between two "
+            "samples use the later samples (PCHIP slopes: up to 1 s ahead)." if causal else "")
     return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
             "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
             "the published values (reference-method.md §7) and not directly comparable.")
@@ -279,6 +282,15 @@ def format_tables(result: Any) -> str:
                          "better, p < 0.001).")
         for v, ch in result.strengths.items():
             lines.append(f"\n{shrinkage_note(v, ch, result.config.shrinkage.max_folds)}")
+    sel = getattr(result, "adam_selection", None)
+    if sel is not None:
+        lines.append(f"\nAdam schedule by the paper's own selection (Sec. IV-C: grid l2 x lr x "
+                     f"epochs, mean training log P(human) of {len(sel.drivers)} drivers, training "
+                     f"scenes only): l2 {sel.l2:g}, lr {sel.lr:g}, {sel.epochs} epochs (paper's "
+                     "choice on its data: 0.01, 0.05, 200); best grid LL "
+                     f"{max(g[3] for g in sel.grid):.3f}, at the paper's values "
+                     + _f(next((g[3] for g in sel.grid if g[:3] == (0.01, 0.05, 200)), np.nan))
+                     + ".")
     warn = warnings_for(result)
     if warn:
         lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
