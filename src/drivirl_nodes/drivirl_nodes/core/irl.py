@@ -62,7 +62,7 @@ class IRLConfig:
     optimizer: Optimizer = Optimizer.ADAM
     tol: float = 1e-8                         # L-BFGS: projected-gradient tolerance
     max_iter: int = 5000
-    record_history: bool = True               # L-BFGS: per-iterate metrics (off in the CV)
+    record_history: bool = True               # per-epoch / per-iterate metrics (off in the CV)
 
     def __post_init__(self) -> None:
         fixed = self.fixed.items() if isinstance(self.fixed, Mapping) else (self.fixed or ())
@@ -280,8 +280,9 @@ def _adam(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
     v = np.zeros_like(theta)
     records, thetas = [], []
     for e in range(config.epochs):
-        records.append(_record(prob, theta, config.hl_k))
-        thetas.append(theta.copy())
+        if config.record_history:
+            records.append(_record(prob, theta, config.hl_k))
+            thetas.append(theta.copy())
         _, g = prob.objective(theta)
         m = np.where(free, config.beta1 * m + (1 - config.beta1) * g, 0.0)
         v = np.where(free, config.beta2 * v + (1 - config.beta2) * g * g, 0.0)

@@ -334,7 +334,8 @@ def select_adam(train_buffers: Mapping[str, FeatureBuffer], irl: IRLConfig,
     for l2 in PAPER_L2:
         for lr in PAPER_LR:
             for ep in PAPER_EPOCHS:
-                cfg = replace(irl, l2=l2, lr=lr, epochs=ep, optimizer=Optimizer.ADAM)
+                cfg = replace(irl, l2=l2, lr=lr, epochs=ep, optimizer=Optimizer.ADAM,
+                              record_history=False)
                 ll = [fit_maxent(train_buffers[k], cfg, driver_id=k)[0].summary["log_likelihood"]
                       for k in keys]
                 grid.append((l2, lr, ep, float(np.mean(ll)) if ll else float("nan")))
