@@ -121,8 +121,9 @@ def shrunk_fit(buffer: FeatureBuffer, general: RewardWeights, strength: float | 
     A driver without training scenes gets the general weights themselves (the prior's mode).
     """
     buf = _on_general(buffer, general)
-    prior = Prior(general.weights, np.asarray(strength, float) if np.ndim(strength)
-                  else float(strength))
+    lam = np.minimum(strength, MAX_FEATURE_STRENGTH)    # beyond it: the general weight, and
+    prior = Prior(general.weights, np.asarray(lam, float) if np.ndim(lam) else float(lam))
+    # a bounded condition number for L-BFGS
     if buf.n_scenes == 0:
         summary = {**(general.summary or {}), "scenes": 0,
                    "prior_strength": prior.mean_strength, "shrunk_to_general": True}
