@@ -11,7 +11,7 @@ from scipy import stats
 from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.features import FEATURE_NAMES
-from drivirl_nodes.core.irl import IRLConfig
+from drivirl_nodes.core.irl import IRLConfig, fit_maxent
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness
 from drivirl_nodes.core.reward import probabilities
 from drivirl_nodes.core.road import load_road
@@ -25,8 +25,10 @@ COLL = FEATURE_NAMES.index("collision")
 
 
 def small(cfg: P.ProtocolConfig) -> P.ProtocolConfig:
-    """Fewer scenes and epochs: the same protocol, test-sized."""
-    return replace(cfg, n_paper_scenes=12, n_train=8, min_scenes_short=3, irl=IRLConfig(epochs=60))
+    """Fewer scenes and epochs: the same protocol, test-sized (the paper's schedule selection
+    is off: its 27-point grid would replace the 60 epochs; it has its own test below)."""
+    return replace(cfg, n_paper_scenes=12, n_train=8, min_scenes_short=3, irl=IRLConfig(epochs=60),
+                   select_hyperparameters=False)
 
 
 @pytest.fixture(scope="module")
@@ -292,3 +294,19 @@ def test_paper_mode_starts_on_short_sources_are_a_second_apart(sources):
     # the I-80 (60 s passes) keeps the reference's 50 starts
     i80_ego = next(vid for si, vid in ev if si == 0)
     assert len(P.driver_scenes(*sources[0], i80_ego, cfg)) == 50
+
+
+def test_paper_schedule_selection_refits_the_personalized_weights(sources, paper_cfg, drivers):
+    """With the paper's selection on, the chosen (l2, lr, epochs) is recorded in the result's
+    config and the personalized weights are the fits with it."""
+    cfg = replace(paper_cfg, select_hyperparameters=True)
+    res = P.run_protocol(sources, cfg, drivers[:3], variants=("proposed",))
+    sel = res.adam_selection
+    assert sel is not None and len(sel.grid) == 27
+    assert (res.config.irl.l2, res.config.irl.lr, res.config.irl.epochs) == \
+        (sel.l2, sel.lr, sel.epochs)
+    key = res.rows["driver"].iloc[0]
+    w, _ = fit_maxent(res.buffers[key]["proposed"]["train"], replace(res.config.irl,
+                                                                     hl_k=cfg.hl_k))
+    np.testing.assert_array_equal(w.weights, res.personalized[key]["proposed"].weights)
+    assert "paper's own selection" in P.format_tables(res)
