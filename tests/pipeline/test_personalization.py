@@ -150,7 +150,7 @@ def test_hierarchical_shrinkage_moves_along_the_spread_feature_only(population) 
     """With the EB precisions a driver keeps their own speed weight (large spread) and stays
     near the general weights where drivers do not differ."""
     drivers = _spread_drivers(16, 40, 3.0, 700)
-    cfg = PZ.ShrinkageConfig(max_folds=3, strengths=(1.0,))
+    cfg = PZ.ShrinkageConfig(max_folds=3, strengths=(1.0,), prior="hierarchical")
     fits, choice = PZ.shrink_drivers(drivers, list(drivers.values()), list(drivers), population,
                                      lambda b: population, EXACT, cfg)
     prec = np.asarray(choice.precision)
