@@ -6,7 +6,8 @@ on the general model's feature scales (so both live in one parameter space). The
 sum over the driver's scenes while the prior is not, so one strength shrinks a driver with 3
 scenes almost to the general weights and lets one with 35 scenes keep their own.
 
-Hierarchical prior (``prior='hierarchical'``): drivers do not differ equally along every feature, so the prior
+Hierarchical prior (``prior='hierarchical'``): drivers do not differ equally along every
+feature, so the prior
 has one variance per feature, tau_k^2, the population spread of weight k estimated by empirical
 Bayes across drivers: each driver's own (prior-free) exact fit on the general scales gives
 theta_dk with sampling variance v_dk (inverse Fisher information), and the method of moments
