@@ -27,10 +27,11 @@ def objective(prob, theta: np.ndarray) -> tuple[float, np.ndarray]:
     f = prob.free
     J = ll.sum() / prob.div - prob.l2 * np.sum(theta[f] ** 2)
     g = (fh - E).sum(axis=0) / prob.div - 2.0 * prob.l2 * theta
-    if prob.prior is not None and prob.prior.strength > 0:
+    if prob.prior is not None and prob.prior.active:
         d = theta - prob.prior.weights
-        J -= prob.prior.strength * np.sum(d[f] ** 2)
-        g = g - 2.0 * prob.prior.strength * d
+        lam = np.broadcast_to(np.asarray(prob.prior.strength, float), d.shape)
+        J -= float(np.sum(lam[f] * d[f] ** 2))
+        g = g - 2.0 * lam * d
     return float(J), np.where(f, g, 0.0)
 
 

@@ -63,7 +63,7 @@ class IRLConfig:
     optimizer: Optimizer = Optimizer.ADAM
     tol: float = 1e-8                         # L-BFGS: projected-gradient tolerance
     max_iter: int = 5000
-    record_history: bool = True               # L-BFGS: per-iterate metrics (off in the CV)
+    record_history: bool = True               # per-epoch / per-iterate metrics (off in the CV)
 
     def __post_init__(self) -> None:
         fixed = self.fixed.items() if isinstance(self.fixed, Mapping) else (self.fixed or ())
@@ -264,16 +264,15 @@ def _evaluate(Fn, pm, hidx, fde_part, free, theta, div, l2, prior_w, prior_s, k,
         dq = fh_sum[q] / S - e_sum[q] / S
         fd += dq * dq
         g[q] = (fh_sum[q] - e_sum[q]) / div - 2.0 * l2 * theta[q]
-        if prior_s > 0.0:
-            g[q] = g[q] - 2.0 * prior_s * (theta[q] - prior_w[q])
+        if prior_s[q] > 0.0:
+            g[q] = g[q] - 2.0 * prior_s[q] * (theta[q] - prior_w[q])
         if free[q]:
             pen += theta[q] ** 2
-            pen_prior += (theta[q] - prior_w[q]) ** 2
+            if prior_s[q] > 0.0:
+                pen_prior += prior_s[q] * (theta[q] - prior_w[q]) ** 2
         else:
             g[q] = 0.0
-    J = J - l2 * pen
-    if prior_s > 0.0:
-        J = J - prior_s * pen_prior
+    J = J - l2 * pen - pen_prior
     stats[0], stats[1], stats[2] = J, ll_sum / S, math.sqrt(fd)
     stats[3] = hl_sum / hl_n if hl_n > 0 else math.nan
 
@@ -306,10 +305,21 @@ _RECORD_KEYS = ("objective", "log_likelihood", "feature_difference", "human_like
 @dataclass(frozen=True)
 class Prior:
     """Gaussian prior N(weights, 1 / (2 strength)) on the free weights (shrinkage IRL): the
-    objective gains -strength |theta - weights|^2; strength 0 is no prior."""
+    objective gains -sum_k strength_k (theta_k - weights_k)^2; strength 0 is no prior. A scalar
+    strength is isotropic; a (K,) array is one precision per feature (hierarchical prior with
+    per-feature population variances, ``pipeline.personalization``)."""
 
     weights: np.ndarray
-    strength: float
+    strength: float | np.ndarray
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(np.asarray(self.strength, float) > 0))
+
+    @property
+    def mean_strength(self) -> float:
+        """The strength as one number (the mean over features) for summaries."""
+        return float(np.mean(self.strength))
 
 
 @dataclass
@@ -326,11 +336,14 @@ class _Problem:
     l2: float
     prior: Prior | None
 
-    def _prior_args(self) -> tuple[np.ndarray, float]:
-        if self.prior is None or self.prior.strength <= 0:
-            return np.zeros(self.free.size), 0.0
+    def _prior_args(self) -> tuple[np.ndarray, np.ndarray]:
+        """(prior weights (K,), strength per feature (K,)): zeros without an active prior."""
+        K = self.free.size
+        if self.prior is None or not self.prior.active:
+            return np.zeros(K), np.zeros(K)
         w = np.ascontiguousarray(self.prior.weights, dtype=np.float64)
-        return w, float(self.prior.strength)
+        lam = np.broadcast_to(np.asarray(self.prior.strength, np.float64), (K,))
+        return w, np.ascontiguousarray(lam)
 
     def evaluate(self, theta: np.ndarray, k: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(stats (4,): objective, mean log P(human), feature difference, mean HL (k > 0),
@@ -463,7 +476,7 @@ def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
                "include_human_in_partition": config.include_human_in_partition,
                "gradient": config.gradient.value, "l2": config.l2, "lr": config.lr,
                "seed": config.seed, "fixed": config.fixed_weights,
-               "prior_strength": 0.0 if prior is None else float(prior.strength)}
+               "prior_strength": 0.0 if prior is None else prior.mean_strength}
     return RewardWeights(str(driver_id), names, theta, scales, summary), hist
 
 
@@ -504,6 +517,21 @@ def _score_kernel(F, cols, scales, w, pm, fde, k, P, hl, top1):
             P[s, j] = math.exp(r[j] - lse)
         hl[s] = _top_k_min(P[s], pm[s], fde[s], k)
         top1[s] = _top_k_min(P[s], pm[s], fde[s], 1)
+
+
+def fisher_information(buffer: FeatureBuffer, weights: RewardWeights,
+                       include_human: bool = True) -> np.ndarray:
+    """(K, K) Fisher information of the summed log-likelihood at ``weights``: the sum over
+    scenes of the covariance of the normalized features under P_s (the negative Hessian of
+    sum_s log P(h_s)). Its inverse is the sampling covariance of the maximum-likelihood
+    weights; directions with small eigenvalues are poorly identified by the data."""
+    cols = [buffer.feature_names.index(n) for n in weights.feature_names]
+    pm = buffer.mask.copy() if include_human else _partition_mask(buffer, False)
+    Fn = normalize(buffer.features[..., cols], weights.feature_scales) * pm[..., None]
+    r = np.where(pm, Fn @ weights.weights, -np.inf)
+    P = np.exp(r - logsumexp(r, axis=1, keepdims=True))
+    E = np.einsum("sm,smk->sk", P, Fn)
+    return np.einsum("sm,smk,sml->kl", P, Fn, Fn) - E.T @ E
 
 
 def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,

@@ -186,11 +186,28 @@ def data_note(result: Any) -> str:
                      f"grid {srcs[0]['dt_s']:.2f} s, "
                      f"{'/'.join(sorted({str(s_.get('smoothing')) for s_ in srcs}))} smoothing")
     causal = any(s_.get("smoothing") == "causal" for s_ in result.sources)
-    note = (" Causal smoothing: every state at t0 comes from the past 2 s only; scenes whose "
-            "ego has less than 2 s of track before t0 are not used." if causal else "")
+    note = (" Causal smoothing: every state at t0 comes from the track up to t0 only (a forward "
+            "constant-acceleration Kalman filter, core.smoothing); scenes whose ego has less than "
+            "2 s of track before t0 are not used. Residual look-ahead not removed: a 2 Hz source "
+            "is resampled to 0.1 s by PCHIP over its own samples, so grid points between two "
+            "samples use the later samples (PCHIP slopes: up to 1 s ahead)." if causal else "")
     return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
             "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
             "the published values (reference-method.md §7) and not directly comparable.")
+
+
+def shrinkage_note(variant: str, ch: Any, max_folds: int) -> str:
+    """One sentence on the shrinkage prior of a variant: its shape, the CV curve, the choice."""
+    cv = ", ".join(f"{g:g}: {_f(h)}" for g, h in zip(ch.strengths, ch.cv_human_likeness_m))
+    how = (f"chosen by blocked {max_folds}-fold CV over {ch.n_drivers} drivers' training scenes "
+           f"({ch.n_folds} folds); held-out HL per value: {cv} m")
+    if not ch.precision:
+        return f"Shrinkage prior ({variant}, isotropic): strength {ch.strength:g}, {how}."
+    sd = ", ".join(f"{n} {_f(t, 2)}" for n, t, p in
+                   zip(ch.feature_names, ch.population_sd, ch.precision) if np.isfinite(t))
+    return (f"Shrinkage prior ({variant}, hierarchical): per-feature population sd of the "
+            f"normalized weights (empirical Bayes over drivers, 0 = drivers do not differ beyond "
+            f"their noise): {sd}; multiplier {ch.strength:g} on the precisions 1/(2 sd^2), {how}.")
 
 
 def uniform_log_likelihood(result: Any) -> float:
@@ -264,11 +281,16 @@ def format_tables(result: Any) -> str:
             lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
                          "better, p < 0.001).")
         for v, ch in result.strengths.items():
-            lines.append(f"\nShrinkage prior strength ({v}): {ch.strength:g}, chosen by blocked "
-                         f"{result.config.shrinkage.max_folds}-fold CV over {ch.n_drivers} drivers' "
-                         f"training scenes ({ch.n_folds} folds); held-out HL per strength: "
-                         + ", ".join(f"{g:g}: {_f(h)}" for g, h in
-                                     zip(ch.strengths, ch.cv_human_likeness_m)) + " m.")
+            lines.append(f"\n{shrinkage_note(v, ch, result.config.shrinkage.max_folds)}")
+    sel = getattr(result, "adam_selection", None)
+    if sel is not None:
+        lines.append(f"\nAdam schedule by the paper's own selection (Sec. IV-C: grid l2 x lr x "
+                     f"epochs, mean training log P(human) of {len(sel.drivers)} drivers, training "
+                     f"scenes only): l2 {sel.l2:g}, lr {sel.lr:g}, {sel.epochs} epochs (paper's "
+                     "choice on its data: 0.01, 0.05, 200); best grid LL "
+                     f"{max(g[3] for g in sel.grid):.3f}, at the paper's values "
+                     + _f(next((g[3] for g in sel.grid if g[:3] == (0.01, 0.05, 200)), np.nan))
+                     + ".")
     warn = warnings_for(result)
     if warn:
         lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
