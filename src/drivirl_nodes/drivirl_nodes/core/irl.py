@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
+from scipy.special import logsumexp
 
 from . import kernels  # noqa: F401  (sets numba's cache directory where needed)
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
@@ -440,9 +441,13 @@ def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
                    options={"maxiter": config.max_iter, "gtol": config.tol, "ftol": 1e-15,
                             "maxcor": 20})
     theta = full(res.x)
-    grad = prob.objective(theta)[1]
-    info = {"iterations": int(res.nit), "converged": bool(res.success),
-            "gradient_norm": float(np.abs(grad).max()), "message": str(res.message)}
+    J, grad = prob.objective(theta)
+    gnorm = float(np.abs(grad).max())
+    # a line search that cannot improve f any more (ABNORMAL) at a gradient that is zero to the
+    # objective's rounding (sqrt(eps) relative) is at the optimum; any larger gradient is not
+    stationary = gnorm <= max(config.tol, np.sqrt(np.finfo(float).eps) * max(1.0, abs(J)))
+    info = {"iterations": int(res.nit), "converged": bool(res.success or stationary),
+            "gradient_norm": gnorm, "message": str(res.message)}
     return theta, _history(np.array(records).reshape(-1, 4),
                            np.array(thetas).reshape(-1, theta.size)), info
 
