@@ -53,6 +53,9 @@ def field_of(msg, path: str):
 
 
 # ---- the live graph -----------------------------------------------------------------------------
+ANNOUNCEMENT_PERIOD_S = 3.0   # Fast DDS default participant announcement period
+
+
 class Graph:
     """One short-lived rclpy node for looking at the graph."""
 
@@ -69,10 +72,13 @@ class Graph:
             left = max(0.0, t_end - time.monotonic())
             self.rclpy.spin_once(self.node, timeout_sec=min(0.05, left))
 
-    def settle(self, min_s: float, max_s: float = 10.0, quiet_s: float = 1.0) -> None:
+    def settle(self, min_s: float, max_s: float = 12.0,
+               quiet_s: float = ANNOUNCEMENT_PERIOD_S + 0.5) -> None:
         """Spin until discovery has settled: at least ``min_s``, then until the graph (topics and
         their publisher/subscriber counts) has not changed for ``quiet_s``, at most ``max_s``.
-        A fixed wait could list a graph whose late participants were not discovered yet."""
+        A fixed wait could list a graph whose late participants were not discovered yet; a
+        participant whose first announcements were lost shows up at its next periodic one, so
+        the quiet time spans one announcement period."""
         def snapshot():
             n = self.node
             return tuple((t, n.count_publishers(t), n.count_subscribers(t))
@@ -207,7 +213,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     sub = ap.add_subparsers(dest="command", required=True)
     t = sub.add_parser("topics", help="topics, types, publishers/subscribers, QoS")
     t.add_argument("--wait", type=float, default=2.0,
-                   help="minimum discovery time [s]; then until the graph is stable (<= 10 s)")
+                   help="minimum discovery time [s]; then until the graph has been stable for "
+                        "one DDS announcement period (<= 12 s)")
     t.add_argument("--all", action="store_true", help="also /rosout, /parameter_events")
     e = sub.add_parser("echo", help="print messages of a topic as YAML")
     e.add_argument("topic")
