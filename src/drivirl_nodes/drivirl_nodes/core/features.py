@@ -115,21 +115,7 @@ def average_displacement_error(rollout: Rollout, scene: Scene) -> np.ndarray:
 
 
 # ---- start-up --------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class WarmUp:
-    """What :func:`warm_up` did: wall time [s] and how many kernel versions numba compiled
-    (cold cache) or loaded from its on-disk cache."""
-
-    seconds: float
-    compiled: int
-    loaded: int
-
-    def __str__(self) -> str:
-        return (f"planning kernels ready in {self.seconds * 1e3:.0f} ms "
-                f"({self.compiled} compiled, {self.loaded} loaded from numba's cache)")
-
-
-def warm_up() -> WarmUp:
+def warm_up() -> kernels.WarmUp:
     """Compile (or load from the on-disk cache) every kernel of the planning cycle by running a
     small cycle through the public API in both environment presets, so the first real plan is
     as fast as the hundredth. Safe to call more than once."""
@@ -142,8 +128,5 @@ def warm_up() -> WarmUp:
                 EnvironmentConfig(neighbour_mode="log")):
         c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
         compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
-    compiled = loaded = 0
-    for f in (kernels.rollout_all, kernels.step_features):
-        compiled += sum(f.stats.cache_misses.values())
-        loaded += sum(f.stats.cache_hits.values())
-    return WarmUp(time.perf_counter() - t0, compiled, loaded)
+    return kernels.warm_up_result("planning", time.perf_counter() - t0,
+                                  (kernels.rollout_all, kernels.step_features))

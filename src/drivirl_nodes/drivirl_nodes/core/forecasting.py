@@ -19,19 +19,15 @@ fixed 15 m/s for its baseline ego (P4); pass ``v0=15.0`` to reproduce that.
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from numba import config as numba_config
 from numba import njit
 
-from drivirl_nodes.paths import CACHE_DIR
-
+from . import kernels  # sets numba's cache directory where needed
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
@@ -43,9 +39,6 @@ from .idm import acceleration as idm_acceleration
 from .idm import incentive as mobil_gain
 from .road import LANE_KINDS, Lane, Road
 from .types import DT_S, HORIZON_STEPS, Scene
-
-if not numba_config.CACHE_DIR and not os.access(Path(__file__).parent, os.W_OK):
-    numba_config.CACHE_DIR = str(CACHE_DIR / "numba")  # the package dir is read-only here
 
 NO_LANE = -1                                            # kind code of "no lane"
 HOV, AUXILIARY, ON_RAMP, OFF_RAMP = (LANE_KINDS.index(k) for k in
@@ -520,21 +513,7 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
 
 
 # ---- start-up --------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ForecastWarmUp:
-    """What :func:`warm_up` did: wall time [s] and how many kernel versions numba compiled
-    (cold cache) or loaded from its on-disk cache."""
-
-    seconds: float
-    compiled: int
-    loaded: int
-
-    def __str__(self) -> str:
-        return (f"forecaster kernels ready in {self.seconds * 1e3:.0f} ms "
-                f"({self.compiled} compiled, {self.loaded} loaded from numba's cache)")
-
-
-def warm_up() -> ForecastWarmUp:
+def warm_up() -> kernels.WarmUp:
     """Compile (or load from the on-disk cache) the forecaster's kernels by forecasting a small
     two-lane scene (a fixed vehicle, a lane change, the lane rules), so that the first real
     forecast is as fast as the hundredth. Safe to call more than once."""
@@ -547,11 +526,8 @@ def warm_up() -> ForecastWarmUp:
     forecast_idm_mobil([1, 2], [40.0, 80.0], [-w, -w], [15.0, 5.0], [4.5, 4.5], [1.8, 1.8], road,
                        steps=12, fixed=ego, mobil=MOBILParams(lane_rules=True))
     mobil_targets(road, np.array([50.0]), np.array([-w]), PAPER_MOBIL)
-    compiled = loaded = 0
-    for fn in (forecast_kernel, _side_targets_all):
-        compiled += sum(fn.stats.cache_misses.values())
-        loaded += sum(fn.stats.cache_hits.values())
-    return ForecastWarmUp(time.perf_counter() - t0, compiled, loaded)
+    return kernels.warm_up_result("forecaster", time.perf_counter() - t0,
+                                  (forecast_kernel, _side_targets_all))
 
 
 def forecast_constant_velocity(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,

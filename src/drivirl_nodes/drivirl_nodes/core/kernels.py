@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -38,6 +39,28 @@ if not numba_config.CACHE_DIR and not os.access(Path(__file__).parent, os.W_OK):
 N_FEATURES = 8
 RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
 RISK_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    """What a start-up warm-up did: which kernels, wall time [s] and how many kernel versions
+    numba compiled (cold cache) or loaded from its on-disk cache."""
+
+    what: str
+    seconds: float
+    compiled: int
+    loaded: int
+
+    def __str__(self) -> str:
+        return (f"{self.what} kernels ready in {self.seconds * 1e3:.0f} ms "
+                f"({self.compiled} compiled, {self.loaded} loaded from numba's cache)")
+
+
+def warm_up_result(what: str, seconds: float, functions) -> WarmUp:
+    """The WarmUp of ``functions`` (numba dispatchers) after they have run once."""
+    return WarmUp(what, seconds,
+                  sum(sum(f.stats.cache_misses.values()) for f in functions),
+                  sum(sum(f.stats.cache_hits.values()) for f in functions))
 
 
 class KernelParams(NamedTuple):
