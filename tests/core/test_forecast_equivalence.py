@@ -21,8 +21,8 @@ from drivirl_nodes.core.forecasting import (
 )
 from drivirl_nodes.core.idm import PAPER_MOBIL, load_mobil
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
+from tests.core.test_kernel_equivalence import sweep_scenes
 from tests.reference.forecasting_ref import (
     SETTINGS,
     forecast_idm_mobil_ref,
@@ -31,18 +31,6 @@ from tests.reference.forecasting_ref import (
 )
 
 CALIBRATED = load_mobil("calibrated")
-
-
-def sweep_scenes(i80_path, commonroad_paths):
-    for path in [i80_path] + list(commonroad_paths)[::3]:
-        if str(path).endswith(".xml"):
-            tracks, road = read_commonroad(path)
-        else:
-            tracks = load_tracks(path)
-            road = load_road(tracks.location)
-        for vid in drivers_with_scenes(tracks, 1, mode="clean"):
-            for sc in extract_scenes(tracks, vid, mode="clean"):
-                yield sc, road
 
 
 def test_compiled_forecast_equals_reference_on_real_sweep(i80_path, commonroad_paths):
