@@ -271,7 +271,10 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
         import shutil
         shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
     got = {k: len(v) for k, v in rx.messages.items()}
-    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), out[-600:])
+    summary = [ln for ln in out.splitlines()   # who published, forwarded and recorded what
+               if "[planner]" in ln or "[foxglove_bridge] stopped" in ln or "WARN" in ln
+               or "subscribing again" in ln or "/planner/plan" in ln]
+    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), summary)
     for p in plans:
         r = recorded[(p.header.stamp.sec, p.header.stamp.nanosec)]
         assert p.vehicle_id == ego == r.vehicle_id and len(p.x) == len(r.x) > 0

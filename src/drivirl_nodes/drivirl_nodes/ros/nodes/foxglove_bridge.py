@@ -12,12 +12,18 @@ topics excepted, which publish once), and the SDK queues at most ``message_backl
 per client, dropping the oldest for a slow client.
 
 Parameters (config/foxglove_bridge.yaml): host (127.0.0.1), port (8765; 0 = any free port),
-topics, all_topics, queue_depth, message_backlog, discovery_period_s.
+topics, all_topics, queue_depth, message_backlog, discovery_period_s, rematch_after_s.
+
+A subscription that has matched none of the publishers the graph shows for ``rematch_after_s``
+is created again, with a warning: a client must never see a channel that silently stays empty
+because one DDS endpoint match was lost (CI once saw /planner/plan forward nothing while the
+planner's /diagnostics, created with it, arrived).
 """
 from __future__ import annotations
 
 import sys
 import threading
+import time
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -71,6 +77,7 @@ class FoxgloveBridgeNode(Node):
         self.depth = int(p("queue_depth", 100).value)
         backlog = int(p("message_backlog", 256).value)
         period = float(p("discovery_period_s", 0.2).value)
+        self.rematch_after_s = float(p("rematch_after_s", 5.0).value)
         if not 0 <= port <= 65535:
             raise ConfigError(f"port must be in 0..65535, got {port}",
                               path="foxglove_bridge parameters", field="port")
@@ -90,7 +97,10 @@ class FoxgloveBridgeNode(Node):
                               path="foxglove_bridge parameters", field="port") from None
         self.channels: dict[str, object] = {}
         self.subs: dict[str, object] = {}
+        self._unmatched_since: dict[str, float] = {}     # topic -> monotonic s
+        self.rematches: dict[str, int] = {}
         self._has_stamp: dict[str, bool] = {}
+        self._classes: dict[str, type] = {}
         self.last_stamp_ns: int | None = None
         self.forwarded: dict[str, int] = {}
         self.latched: dict[str, tuple[bytes, int]] = {}    # topic -> last (raw, log time)
@@ -101,45 +111,80 @@ class FoxgloveBridgeNode(Node):
               f"connection -> Foxglove WebSocket)", flush=True)
 
     def _qos(self, offered) -> QoSProfile:
+        """Best-effort volatile, except for latched topics (every publisher transient-local):
+        then transient-local, and reliable only if every publisher is (a reliable reader never
+        matches a best-effort writer)."""
         latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                          for q in offered)
+        reliable = latched and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=self.depth,
-            reliability=ReliabilityPolicy.RELIABLE if latched else ReliabilityPolicy.BEST_EFFORT,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
     def discover(self) -> None:
         """New topics with publishers -> channels + subscriptions; latched messages again for
         topics a client has just subscribed to (the SDK itself keeps no history)."""
-        from foxglove import Channel, Schema
         for topic in self.listener.take() & set(self.latched):
             raw, t_ns = self.latched[topic]
             self.channels[topic].log(raw, log_time=t_ns)
+        self._rematch()
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or not (self.all_topics or topic in self.topics):
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
-            msgtype = types[0]
-            try:
-                cls = message_class(msgtype)
-                encoding, text = bagio.message_definition(msgtype, self.store)
-            except Exception as exc:
-                self.get_logger().warning(f"cannot bridge {topic}: {msgtype}: {exc}")
-                self.subs[topic] = None
+            self._subscribe(topic, types[0], infos)
+
+    def _rematch(self) -> None:
+        """Subscriptions with publishers on the graph but none matched for rematch_after_s:
+        destroyed and created again (new reader, new discovery), loudly."""
+        now = time.monotonic()
+        for topic, sub in list(self.subs.items()):
+            if sub is None or sub.get_publisher_count() > 0:
+                self._unmatched_since.pop(topic, None)
                 continue
-            self.channels[topic] = Channel(
-                topic, message_encoding="cdr", context=self.fx_context,
-                schema=Schema(name=msgtype, encoding=encoding, data=text.encode()))
-            self._has_stamp[topic] = stamp_offset(cls)
-            self.forwarded[topic] = 0
-            qos = self._qos([i.qos_profile for i in infos])
-            latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
-            self.subs[topic] = self.create_subscription(
-                cls, topic, lambda raw, t=topic, k=latched: self.on_message(t, raw, k), qos,
-                raw=True)
-            self.get_logger().info(f"bridging {topic} [{msgtype}]")
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                self._unmatched_since.pop(topic, None)
+                continue
+            since = self._unmatched_since.setdefault(topic, now)
+            if now - since < self.rematch_after_s:
+                continue
+            self.rematches[topic] = self.rematches.get(topic, 0) + 1
+            self.get_logger().warning(
+                f"{topic}: {len(infos)} publisher(s) on the graph but none matched for "
+                f"{now - since:.1f} s; subscribing again")
+            self.destroy_subscription(sub)
+            self._unmatched_since.pop(topic, None)
+            self._make_subscription(topic, infos)
+
+    def _subscribe(self, topic: str, msgtype: str, infos) -> None:
+        """A channel with the topic's full schema and a raw subscription forwarding to it."""
+        from foxglove import Channel, Schema
+        try:
+            cls = message_class(msgtype)
+            encoding, text = bagio.message_definition(msgtype, self.store)
+        except Exception as exc:
+            self.get_logger().warning(f"cannot bridge {topic}: {msgtype}: {exc}")
+            self.subs[topic] = None
+            return
+        self.channels[topic] = Channel(
+            topic, message_encoding="cdr", context=self.fx_context,
+            schema=Schema(name=msgtype, encoding=encoding, data=text.encode()))
+        self._has_stamp[topic] = stamp_offset(cls)
+        self._classes[topic] = cls
+        self.forwarded[topic] = 0
+        self._make_subscription(topic, infos)
+        self.get_logger().info(f"bridging {topic} [{msgtype}]")
+
+    def _make_subscription(self, topic: str, infos) -> None:
+        qos = self._qos([i.qos_profile for i in infos])
+        latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        self.subs[topic] = self.create_subscription(
+            self._classes[topic], topic,
+            lambda raw, t=topic, k=latched: self.on_message(t, raw, k), qos, raw=True)
 
     def on_message(self, topic: str, raw: bytes, latched: bool = False) -> None:
         if self._has_stamp[topic] and len(raw) >= 12:
@@ -160,7 +205,9 @@ class FoxgloveBridgeNode(Node):
     def close(self) -> None:
         self.server.stop()
         counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.forwarded.items()))
-        print(f"[foxglove_bridge] stopped; forwarded {counts or 'nothing'}", flush=True)
+        again = ", ".join(f"{t}: {n}" for t, n in sorted(self.rematches.items()))
+        print(f"[foxglove_bridge] stopped; forwarded {counts or 'nothing'}"
+              + (f"; subscribed again {again}" if again else ""), flush=True)
 
 
 def main(args=None) -> int:
