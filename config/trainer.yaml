@@ -18,3 +18,4 @@
     cache_dir: ""            # feature buffer cache; "" = none
     linger_s: -1.0           # keep the latched weights up this long after training; < 0 = until Ctrl-C
     progress: true           # tqdm bar over drivers
+    allow_gaps: false        # true: train on a bag that lost /traffic frames (counted, logged)

@@ -23,6 +23,7 @@ from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import sources, training
+from drivirl_nodes.ros import launch
 from tests.ros.helpers import replay_and_record, wait_for, write_messages
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -92,6 +93,20 @@ def test_gaps_refused_by_train_and_report_unless_allowed(i80_bag, tmp_path):
               "--out", str(tmp_path / "weights"))
     assert ok.returncode == 0, ok.stderr[-2000:]
     assert "50 missing" in ok.stderr and (tmp_path / "weights" / "general.yaml").exists()
+    # the trainer node: the same one line unless its allow_gaps parameter is set
+    params = {"bags": [str(gap)], "scheduler": "serial", "drivers": ["1"],
+              "variants": ["proposed"], "min_scenes": 2, "progress": False, "linger_s": 0.0}
+    node = subprocess.run(launch.node_command("trainer", {**params,
+                                                          "out_dir": str(tmp_path / "n")}),
+                          capture_output=True, text=True, timeout=120)
+    last = node.stderr.strip().splitlines()[-1]
+    assert node.returncode == 2 and last.startswith("error: ") and "50 missing" in last, \
+        node.stderr[-2000:]
+    node = subprocess.run(launch.node_command("trainer", {**params, "allow_gaps": True,
+                                                          "out_dir": str(tmp_path / "n2")}),
+                          capture_output=True, text=True, timeout=120)
+    assert node.returncode == 0 and (tmp_path / "n2" / "general.yaml").exists(), \
+        node.stderr[-2000:]
 
 
 def test_mixed_sources_refused(tmp_path, i80_path):

@@ -13,7 +13,8 @@ min_scenes (0 = the mode's default), mode ('clean' | 'paper'), variants, seed, n
 default), epochs (0 = default), out_dir ('' = runs/trainer_<date>/weights;
 an out_dir holding weights already needs force: true), scheduler ('local' =
 LocalCluster on all cores, 'serial', or a Dask scheduler address), n_workers (0 = all cores),
-cache_dir, linger_s (< 0: until Ctrl-C).
+cache_dir, linger_s (< 0: until Ctrl-C), allow_gaps (false: a bag that lost /traffic frames is
+refused with one line, as ``drivirl.py train`` refuses it without --allow-gaps).
 """
 from __future__ import annotations
 
@@ -54,11 +55,13 @@ class TrainerNode(Node):
         self.cache_dir = p("cache_dir", "").value or None
         self.linger_s = float(p("linger_s", -1.0).value)
         self.progress = bool(p("progress", True).value)
+        self.allow_gaps = bool(p("allow_gaps", False).value)
         self.pub = None
 
     def run(self) -> None:
         log = self.get_logger()
-        sources, labels = training.load_sources(self.bags, self.data, self.location)
+        sources, labels = training.load_sources(self.bags, self.data, self.location,
+                                                self.allow_gaps)
         for lab in labels:
             log.info(f"source: {lab}")
         config = training.make_config(self.mode, self.seed, self.min_scenes or None,
