@@ -70,6 +70,13 @@ def _stats(values: list[float]) -> str:
     return f"median {np.median(v):.1f} ms, p95 {np.percentile(v, 95):.1f} ms"
 
 
+def _print_part(label: str, values: list[str]) -> None:
+    """One latency part, from the cycles that report it (none: not printed)."""
+    v = np.asarray([float(x) for x in values])
+    if np.isfinite(v).any():
+        print(f"  {label:<18} {_stats(v[np.isfinite(v)])}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mode", choices=("forecast", "log_replay"), default="forecast")
@@ -109,15 +116,19 @@ def main() -> None:
             print(f"rate {rate:4g}x: {len(rows)} cycles ({load})\n"
                   f"  end-to-end latency {_stats([float(r['latency_ms']) for r in rows])}\n"
                   f"  planner compute    {_stats([float(r['compute_ms']) for r in rows])}")
-            waits = [float(r.get("forecast_wait_ms", "nan")) for r in rows]
-            if np.isfinite(waits).any():
-                print(f"  forecast wait      {_stats(np.asarray(waits)[np.isfinite(waits)])}")
+            for key, label in (("latency_from_sent_ms", "from replay publish"),
+                               ("forecast_wait_ms", "forecast wait"), ("wake_ms", "wake"),
+                               ("compute_cpu_ms", "compute (CPU)"),
+                               ("publish_ms", "publish")):
+                _print_part(label, [r.get(key, "nan") for r in rows])
             if fc_rows:
                 print(f"  forecaster: {len(fc_rows)} forecasts of "
                       f"{np.median([int(r['vehicles']) for r in fc_rows]):.0f} vehicles (median); "
                       f"compute {_stats([float(r['compute_ms']) for r in fc_rows])} (CPU "
                       f"{_stats([float(r['compute_cpu_ms']) for r in fc_rows])}); in-node "
                       f"latency {_stats([float(r['latency_ms']) for r in fc_rows])}")
+                _print_part("forecaster /traffic delivery",
+                            [r.get("rx_delay_ms", "nan") for r in fc_rows])
             print(f"  deadline misses {miss} (budget {1000.0 / rate:.0f} ms wall) -> "
                   f"{'keeps up' if miss == 0 else 'does NOT keep up'}")
     finally:

@@ -220,3 +220,25 @@ def test_concurrent_receive_and_step(src, snaps, ego):
             and int(s.frame) + STEPS <= latest]
     assert sorted(ready + evicted) == want and len(set(ready)) == len(ready)
     print(f"{len(ready)} cycles ready, {len(evicted)} evicted (planning behind)")
+
+
+def test_has_ready_and_the_publish_time_of_the_trigger(src, snaps, ego):
+    """has_ready() says what step() is about to return (the planner defers its markers then);
+    a cycle carries when its trigger snapshot was published (the end-to-end latency's start)."""
+    sched = make(FC, [ego], src.road)
+    assert sched.add_snapshot(snaps[0], 5.0, 1.7e9) is None
+    assert not sched.has_ready()
+    sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)), {"id": [7]})
+    assert sched.has_ready()
+    (c,) = sched.step(6.0).ready
+    assert not sched.has_ready()
+    times = (c.rx_wall_s, c.sent_unix_s, c.trigger_wall_s, c.trigger_sent_unix_s)
+    assert times == (5.0, 1.7e9, 5.0, 1.7e9)
+    log = make(LOG, [ego], src.road)
+    for k, s in enumerate(snaps[:STEPS]):
+        assert log.add_snapshot(s, float(k), 1.7e9 + k) is None
+    assert not log.has_ready()
+    assert log.add_snapshot(snaps[STEPS], 99.0, 2.0e9) is None   # completes the first scene
+    assert log.has_ready()
+    (c,) = log.step(100.0).ready
+    assert (c.trigger_wall_s, c.trigger_sent_unix_s) == (99.0, 2.0e9) and not log.has_ready()

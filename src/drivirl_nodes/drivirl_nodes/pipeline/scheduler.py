@@ -80,7 +80,11 @@ class Cycle:
     frame0: int
     t0_s: float
     rx_wall_s: float                    # when the t0 snapshot arrived
+    sent_unix_s: float = float("nan")   # when the t0 snapshot was published (DDS source
+                                        # timestamp, system clock; nan: unknown)
     trigger_wall_s: float = 0.0         # when the cycle became ready
+    trigger_sent_unix_s: float = float("nan")   # when the snapshot that made it ready was
+                                                # published (system clock)
     trigger_t_s: float = 0.0            # the sim time that made it ready
     forecast: dict | None = None        # forecast mode: the neighbours' futures
     snapshot: object = None             # forecast mode: the t0 snapshot
@@ -149,17 +153,19 @@ class PlanningScheduler:
         self._buffer = online.SnapshotBuffer(keep_frames=config.keep_frames)
         self._lock = threading.Lock()
         self._events: list[Event] = []        # found while receiving, reported by step()
-        self._rx_wall: dict[int, float] = {}
+        self._rx_wall: dict[int, tuple[float, float]] = {}   # frame -> (rx wall, sent unix)
         self._forecasts: dict[tuple[int, int], dict] = {}
         self._pending: list[Cycle] = []
         self._awaiting: list[tuple[Cycle, object, Scene]] = []
         self._resyncs_seen = 0
 
     # ---- receiving side (any thread) ---------------------------------------------------------
-    def add_snapshot(self, snap, rx_wall_s: float) -> str | None:
+    def add_snapshot(self, snap, rx_wall_s: float,
+                     sent_unix_s: float = float("nan")) -> str | None:
         """Buffer one /traffic snapshot and open the cycles starting at it; None, or why it was
         ignored (stale, duplicate). Cycles open here, not in step(), so a planning thread that
-        falls behind the buffer still accounts for every cycle (CYCLE_EVICTED)."""
+        falls behind the buffer still accounts for every cycle (CYCLE_EVICTED). ``sent_unix_s``:
+        when the publisher sent it (system clock), the start of the end-to-end latency."""
         with self._lock:
             why = self._buffer.add(snap)
             if why is not None:
@@ -174,8 +180,8 @@ class PlanningScheduler:
                 self._rx_wall.clear()
                 self._events.append(Event(EventKind.RESYNC, 0, int(snap.frame),
                                           float(snap.t_s), detail=detail))
-            self._cycles_of_frame(snap, rx_wall_s, self._events)
-            self._rx_wall[int(snap.frame)] = rx_wall_s
+            self._cycles_of_frame(snap, rx_wall_s, sent_unix_s, self._events)
+            self._rx_wall[int(snap.frame)] = (rx_wall_s, sent_unix_s)
             for f in [f for f in self._rx_wall if f < snap.frame - self.config.keep_frames]:
                 del self._rx_wall[f]
             return None
@@ -212,6 +218,19 @@ class PlanningScheduler:
             ready = list(latest.values())
         return Step(ready, events, road)
 
+    def has_ready(self) -> bool:
+        """Whether a pending cycle has its inputs now (step() would return it): the planner
+        then defers work that can wait, such as markers."""
+        with self._lock:
+            latest = self._buffer.latest_frame
+            for c in self._pending:
+                if self.config.mode is EnvironmentSource.LOG_REPLAY:
+                    if latest is not None and latest >= c.frame0 + self.config.steps:
+                        return True
+                elif (c.ego, c.t0_ns) in self._forecasts:
+                    return True
+            return False
+
     def deadline_missed(self, cycle: Cycle) -> tuple[bool, float | None]:
         """Whether sim time reached the cycle's deadline before its plan was out, and the sim
         time now. Counts the plan for the ego."""
@@ -244,7 +263,7 @@ class PlanningScheduler:
         return done, events
 
     # ---- internals (under the lock) ----------------------------------------------------------
-    def _cycles_of_frame(self, snap, rx: float, events: list[Event]) -> None:
+    def _cycles_of_frame(self, snap, rx: float, sent: float, events: list[Event]) -> None:
         frame = int(snap.frame)
         x_max = self.config.section_x_max_m or (
             self.road.length_m if self.road is not None else np.inf)
@@ -256,7 +275,7 @@ class PlanningScheduler:
             if present:
                 st.seen = True
                 if online.is_cycle_frame(frame, self.config.period_frames):
-                    self._pending.append(Cycle(ego, frame, float(snap.t_s), rx))
+                    self._pending.append(Cycle(ego, frame, float(snap.t_s), rx, sent))
             elif st.seen:
                 st.done = True
                 events.append(Event(EventKind.EGO_LEFT, ego, frame, float(snap.t_s), st.plans))
@@ -278,7 +297,8 @@ class PlanningScheduler:
                 elif not self._buffer.vehicle_present(c.ego, c.frame0, f_end):
                     events.append(Event(EventKind.CYCLE_INCOMPLETE_LOG, c.ego, c.frame0, c.t0_s))
                 else:
-                    c.trigger_wall_s = self._rx_wall.get(f_end, now_wall_s)
+                    c.trigger_wall_s, c.trigger_sent_unix_s = self._rx_wall.get(
+                        f_end, (now_wall_s, float("nan")))
                     c.trigger_t_s = float(self._buffer.get(f_end).t_s)
                     c.tracks = self._buffer.tracks(c.frame0, f_end)
                     ready.append(c)
@@ -292,6 +312,7 @@ class PlanningScheduler:
                 continue
             c.forecast, c.snapshot = got, self._buffer.get(c.frame0)
             c.trigger_wall_s, c.trigger_t_s = c.rx_wall_s, c.t0_s
+            c.trigger_sent_unix_s = c.sent_unix_s
             ready.append(c)
         self._pending = keep
         if latest is not None:   # forget forecasts nobody will use

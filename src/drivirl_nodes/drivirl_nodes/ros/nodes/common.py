@@ -47,6 +47,12 @@ def latched_qos(depth: int = 1) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def sent_unix_s(info) -> float:
+    """When a received message was published [s, system clock]: its DDS source timestamp
+    (``info``: the message info of a two-argument subscription callback)."""
+    return int(info["source_timestamp"]) * 1e-9
+
+
 def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     """init -> construct -> spin -> clean shutdown. DrivirlError: one line on stderr, exit 2."""
     import rclpy

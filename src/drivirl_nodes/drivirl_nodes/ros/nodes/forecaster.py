@@ -64,6 +64,7 @@ class ForecasterNode(Node):
         self.malformed = 0
         self.warn_throttle = online.WarningThrottle(1.0)
         self.published = 0
+        self.rx_delay_ms = float("nan")   # the last /traffic: published -> received [ms]
         self.times_ms: list[float] = []
         self.pub = self.create_publisher(TrafficForecast, common.TOPIC_FORECAST,
                                          common.forecast_qos())
@@ -91,11 +92,13 @@ class ForecasterNode(Node):
         if self.before_road:
             self.get_logger().info(f"forecasting {len(self.before_road)} cycle frames that "
                                    "arrived before /road")
+        self.rx_delay_ms = float("nan")   # not measured for frames held back
         while self.before_road:
             self._forecast_egos(*self.before_road.popleft())
 
-    def on_traffic(self, msg: TrafficSnapshot) -> None:
+    def on_traffic(self, msg: TrafficSnapshot, info) -> None:
         rx = time.perf_counter()
+        self.rx_delay_ms = (time.time() - common.sent_unix_s(info)) * 1e3
         try:
             snap = cv.snapshot_from_msg(msg)
         except ValueError as exc:
@@ -130,7 +133,8 @@ class ForecasterNode(Node):
     def _forecast(self, msg: TrafficSnapshot, snap: cv.Snapshot, ego: int, rx: float) -> None:
         """Forecast, publish, and report the time: compute_ms (the forecast), latency_ms
         (/traffic callback entered -> /forecast published), compute_cpu_ms (this thread's CPU
-        time of the forecast: what the wall figures are on an unloaded machine)."""
+        time of the forecast: what the wall figures are on an unloaded machine), rx_delay_ms
+        (the snapshot published by the replay -> its callback entered here)."""
         t0, c0 = time.perf_counter(), time.thread_time()
         kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
         if self.model == "idm_mobil" and self.v0_mps > 0:
@@ -158,7 +162,8 @@ class ForecasterNode(Node):
         arr.header.stamp = msg.header.stamp
         kv = {"ego_id": str(ego), "frame0": str(snap.frame), "model": self.model,
               "vehicles": str(len(sc.neighbour_ids)), "compute_ms": f"{(t1 - t0) * 1e3:.3f}",
-              "latency_ms": f"{(t1 - rx) * 1e3:.3f}", "compute_cpu_ms": f"{(c1 - c0) * 1e3:.3f}"}
+              "latency_ms": f"{(t1 - rx) * 1e3:.3f}", "compute_cpu_ms": f"{(c1 - c0) * 1e3:.3f}",
+              "rx_delay_ms": f"{self.rx_delay_ms:.3f}"}
         arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name=f"drivirl_forecaster: "
                                        f"forecast ego {ego}", hardware_id="drivirl",
                                        values=[KeyValue(key=k, value=v) for k, v in kv.items()])]

@@ -74,6 +74,9 @@ from drivirl_nodes.pipeline.scheduler import (
 from drivirl_nodes.ros.nodes import common
 
 MODES = tuple(m.value for m in EnvironmentSource)
+# Python's GIL hand-over period [s] in the planner (default 5 ms): the main loop, woken by the
+# forecast, gets the interpreter within this while the executor thread still runs Python.
+GIL_SWITCH_INTERVAL_S = 0.5e-3
 HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
                       "config/weights/<id>.yaml and general.yaml), or quick-start with "
                       "`python3 ros2_ws/drivirl.py online --ego ID --fit-weights`")
@@ -119,6 +122,7 @@ class PlannerNode(Node):
         self.section_x_max_m = float(p("section_x_max_m", 0.0).value)
         self.markers_hz = float(p("markers_hz", 2.0).value)
         self.next_marker = 0.0
+        self.markers_due: tuple | None = None   # (cycle, result, plan) to draw on /markers
         self.closed_loop = bool(p("closed_loop", False).value)
         cl_selection = str(p("closed_loop_selection", "most_probable").value)
         cl_seed = int(p("closed_loop_seed", 0).value)
@@ -158,6 +162,9 @@ class PlannerNode(Node):
                             self.skip_late, self.section_x_max_m),
             self.ego_ids, load_road(location) if location else None)
         self.lock = threading.Condition()       # wakes the main loop; guards pending_weights
+        # set (with the lock) by the callbacks that may make work: a wake-up that comes while
+        # the main loop is busy is kept, not lost (it used to wait out the 0.1 s timeout)
+        self.woken = False
         self.pending_weights: deque = deque()
         self.malformed = 0                      # received messages refused by validation
         self.warn_throttle = online.WarningThrottle(1.0)
@@ -214,7 +221,7 @@ class PlannerNode(Node):
     def on_world_start(self, msg: WorldStart) -> None:
         with self.lock:
             self.cl_pending.append(msg)
-            self.lock.notify()
+            self._wake()
 
     def _closed_loop_step(self) -> None:
         """Each pending world start -> the reference of that period on /planner/reference."""
@@ -299,7 +306,7 @@ class PlannerNode(Node):
     def on_weights(self, msg: RewardWeights) -> None:
         with self.lock:
             self.pending_weights.append(msg)
-            self.lock.notify()
+            self._wake()
 
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
@@ -335,20 +342,26 @@ class PlannerNode(Node):
             return
         self.sched.set_road(road)
         with self.lock:
-            self.lock.notify()
+            self._wake()
         self.get_logger().info(f"road {road.name}: {len(road.lanes)} lane bands")
 
-    def on_traffic(self, msg: TrafficSnapshot) -> None:
+    def _wake(self) -> None:
+        """Wake the main loop (call with the lock held)."""
+        self.woken = True
+        self.lock.notify()
+
+    def on_traffic(self, msg: TrafficSnapshot, info) -> None:
         now = time.monotonic()
         try:
             snap = cv.snapshot_from_msg(msg)
         except ValueError as exc:
             self._malformed(common.TOPIC_TRAFFIC, exc)
             return
-        why = self.sched.add_snapshot(snap, now)
+        why = self.sched.add_snapshot(snap, now, common.sent_unix_s(info))
         if why is None:
-            with self.lock:
-                self.lock.notify()
+            if self.mode == EnvironmentSource.LOG_REPLAY.value:   # a snapshot completes a
+                with self.lock:                                   # log-replay scene; forecast
+                    self._wake()                                  # cycles wait for /forecast
         elif self.warn_throttle.ready(why.partition(" snapshot")[0], now) is not None:
             self.get_logger().warning(f"ignored {why}")
 
@@ -361,10 +374,11 @@ class PlannerNode(Node):
         fc["rx_wall_s"] = time.monotonic()   # for the cycle's forecast_wait_ms diagnostic
         self.sched.add_forecast(fc["ego_id"], cv.stamp_ns(msg.header.stamp), fc)
         with self.lock:
-            self.lock.notify()
+            self._wake()
 
     # ---- main loop ---------------------------------------------------------------------------
     def run(self) -> None:
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         ex = SingleThreadedExecutor()
         ex.add_node(self)
         def spin_quietly() -> None:
@@ -377,12 +391,14 @@ class PlannerNode(Node):
         try:
             while rclpy.ok():
                 with self.lock:
-                    self.lock.wait(timeout=0.1)
+                    self.lock.wait_for(lambda: self.woken, timeout=0.1)
+                    self.woken = False
                     weights = list(self.pending_weights)
                     self.pending_weights.clear()
                 for msg in weights:
                     self._apply_weights(msg)
                 self.step()
+                self._publish_markers()
                 if time.monotonic() - self.t_last_status > self.status_period_s:
                     self.publish_status()
         finally:
@@ -440,7 +456,7 @@ class PlannerNode(Node):
     # ---- planning ----------------------------------------------------------------------------
     def _plan(self, c: Cycle, road) -> None:
         st = self.egos[c.ego]
-        t_start = time.monotonic()
+        t_start, cpu_start = time.monotonic(), time.thread_time()
         try:
             if c.tracks is not None:   # log_replay: exactly the offline scene
                 scene = scene_at(c.tracks, c.ego, c.frame0, self.steps, self.range_m)
@@ -453,6 +469,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"ego {c.ego}: cannot plan t0={c.t0_s:.1f} s: {exc}")
             return
         compute_ms = (time.monotonic() - t_start) * 1e3
+        compute_cpu_ms = (time.thread_time() - cpu_start) * 1e3
         bad = res.first_nonfinite()
         if bad is not None:      # never publish NaN/inf: the cycle is refused, loudly
             st.refused += 1
@@ -460,24 +477,28 @@ class PlannerNode(Node):
                                       f"non-finite values in field {bad!r} (weights "
                                       f"{st.weights_source})", throttle_duration_sec=1.0)
             return
+        stamp = cv.stamp_from_seconds(c.t0_s)
+        plan = res.plan_arrays()
+        traj = cv.trajectory_to_msg(c.ego, c.t0_s, scene.dt_s, **plan)
+        traj.header.stamp = stamp
+        self.pub_plan.publish(traj)    # first: everything else of the cycle comes after it
+        now, now_unix = time.monotonic(), time.time()   # the plan is out: the end of the latency
         r = res.rollout
         w = res.weights
         msg = cv.candidates_to_msg(c.t0_s, c.ego, w.driver_id, res.temperature, scene.dt_s,
                                    res.feature_names, w.feature_scales, w.weights, res.features,
                                    res.rewards, res.probabilities, res.candidates.target_vx,
                                    res.candidates.target_y, res.candidates.lateral, r.x, r.y)
-        stamp = cv.stamp_from_seconds(c.t0_s)
         msg.header.stamp = stamp
-        plan = res.plan_arrays()
-        traj = cv.trajectory_to_msg(c.ego, c.t0_s, scene.dt_s, **plan)
-        traj.header.stamp = stamp
-        self.pub_plan.publish(traj)
-        now = time.monotonic()       # the plan is out: the end of the cycle's latency
         self.pub_cands.publish(msg)
         latency_ms = (now - c.trigger_wall_s) * 1e3
+        timing = {"wake_ms": (t_start - self._ready_wall(c)) * 1e3,
+                  "publish_ms": (now - t_start) * 1e3 - compute_ms,
+                  "compute_cpu_ms": compute_cpu_ms,
+                  "latency_from_sent_ms": (now_unix - c.trigger_sent_unix_s) * 1e3}
         late, sim_now = self.sched.deadline_missed(c)
         if self.markers_hz > 0 and now >= self.next_marker:   # wall-clock cap: markers are costly
-            self.pub_markers.publish(self._markers(c, res, plan))
+            self.markers_due = (c, res, plan)                  # built when no cycle is ready
             self.next_marker = now + 1.0 / self.markers_hz
         st.plans += 1
         st.misses += int(late)
@@ -491,7 +512,13 @@ class PlannerNode(Node):
         else:
             self.sched.await_future(c, res, res.scene)
         self._publish_cycle_diag(c, st, latency_ms, compute_ms, late, len(res.probabilities),
-                                 sim_now)
+                                 sim_now, timing)
+
+    @staticmethod
+    def _ready_wall(c: Cycle) -> float:
+        """When the cycle's last input arrived [monotonic s]: its forecast (forecast mode) or
+        the snapshot that completed its scene (log_replay)."""
+        return c.forecast["rx_wall_s"] if c.forecast is not None else c.trigger_wall_s
 
     def _report_hl(self, c: Cycle, res, logged) -> None:
         st = self.egos[c.ego]
@@ -518,7 +545,13 @@ class PlannerNode(Node):
         self.pub_diag.publish(arr)
 
     def _publish_cycle_diag(self, c: Cycle, st: EgoState, latency_ms: float, compute_ms: float,
-                            late: bool, m: int, sim_now_s: float) -> None:
+                            late: bool, m: int, sim_now_s: float, timing: dict) -> None:
+        """The cycle's figures. Latency: the cycle's snapshot received -> plan published;
+        latency_from_sent_ms: the same from when the replay published that snapshot (DDS source
+        timestamp; includes its delivery); its parts: forecast_wait_ms (snapshot -> forecast
+        received), wake_ms (last input received -> planning started in the main thread),
+        compute_ms (scene + plan; compute_cpu_ms: its CPU time, what it is on an idle machine),
+        publish_ms (checks + plan message + publish)."""
         lat = np.asarray(st.latencies_ms)
         kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
               "sim_time_s": f"{sim_now_s:.3f}", "mode": self.mode,
@@ -529,6 +562,7 @@ class PlannerNode(Node):
               "deadline_missed": str(late).lower(), "candidates": str(m),
               "forecast_wait_ms": f"{(c.forecast['rx_wall_s'] - c.trigger_wall_s) * 1e3:.3f}"
               if c.forecast is not None else "nan",
+              **{k: f"{v:.3f}" for k, v in timing.items()},
               "human_likeness_last_m": repr(st.last_hl), "weights_driver_id": str(st.weights.driver_id)}
         self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv,
                            cv.stamp_from_seconds(c.t0_s),
@@ -559,6 +593,15 @@ class PlannerNode(Node):
                 name=f"drivirl_planner: status ego {st.ego}", hardware_id="drivirl",
                 message=kv["state"], values=[KeyValue(key=k, value=v) for k, v in kv.items()]))
         self.pub_diag.publish(arr)
+
+    def _publish_markers(self) -> None:
+        """The last drawn cycle on /markers, unless a cycle is ready: building the markers takes
+        longer than a plan (thousands of message objects), so it never delays one."""
+        if self.markers_due is None or self.sched.has_ready():
+            return
+        c, res, plan = self.markers_due
+        self.markers_due = None
+        self.pub_markers.publish(self._markers(c, res, plan))
 
     def _markers(self, c: Cycle, res, plan: dict) -> MarkerArray:
         sc = res.scene
