@@ -3,12 +3,16 @@
 Replay (real I-80 data from $DRIVIRL_DATA) -> forecaster -> planner as real processes over DDS,
 at 1x and 10x replay rate. Reads the planner's per-cycle /diagnostics and prints the
 end-to-end planning latency in the running node (snapshot of the cycle received -> plan
-published; forecast mode includes the forecaster), its parts (forecast wait: snapshot received
--> its forecast received; compute: scene + plan), median / p95, and the deadline misses (a plan
-published after the sim time of the next cycle had arrived). Forecast mode also reads the
-forecaster's per-forecast /diagnostics: compute (the IDM + MOBIL forecast, scene to message)
-and its in-node latency (/traffic callback -> /forecast published). The load average is
-printed beside the figures: on a shared machine they are only comparable at similar load.
+published; forecast mode includes the forecaster), the same from the replay's publish of that
+snapshot (its DDS source timestamp: includes the delivery to the planner), its parts (forecast
+wait: snapshot received -> its forecast received; wake: last input received -> planning started
+in the planner's main thread; compute: scene + plan, wall and CPU time; publish: checks + plan
+message), median / p95, and the deadline misses (a plan published after the sim time of the
+next cycle had arrived). Forecast mode also reads the forecaster's per-forecast /diagnostics:
+compute (the IDM + MOBIL forecast, scene to message), its in-node latency (/traffic callback ->
+/forecast published) and the /traffic delivery (replay publish -> callback). The load average
+is printed beside the figures: on a shared machine they are only comparable at similar load;
+CPU times are what the wall times are on an idle machine.
 """
 from __future__ import annotations
 

@@ -74,9 +74,6 @@ from drivirl_nodes.pipeline.scheduler import (
 from drivirl_nodes.ros.nodes import common
 
 MODES = tuple(m.value for m in EnvironmentSource)
-# Python's GIL hand-over period [s] in the planner (default 5 ms): the main loop, woken by the
-# forecast, gets the interpreter within this while the executor thread still runs Python.
-GIL_SWITCH_INTERVAL_S = 0.5e-3
 HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
                       "config/weights/<id>.yaml and general.yaml), or quick-start with "
                       "`python3 ros2_ws/drivirl.py online --ego ID --fit-weights`")
@@ -358,10 +355,12 @@ class PlannerNode(Node):
             self._malformed(common.TOPIC_TRAFFIC, exc)
             return
         why = self.sched.add_snapshot(snap, now, common.sent_unix_s(info))
+        # wake the main loop only when there is a cycle to plan (a log-replay scene complete, or
+        # a forecast that came before its snapshot): not 10 times a (sim) second for nothing
         if why is None:
-            if self.mode == EnvironmentSource.LOG_REPLAY.value:   # a snapshot completes a
-                with self.lock:                                   # log-replay scene; forecast
-                    self._wake()                                  # cycles wait for /forecast
+            if self.sched.has_ready():
+                with self.lock:
+                    self._wake()
         elif self.warn_throttle.ready(why.partition(" snapshot")[0], now) is not None:
             self.get_logger().warning(f"ignored {why}")
 
@@ -378,7 +377,6 @@ class PlannerNode(Node):
 
     # ---- main loop ---------------------------------------------------------------------------
     def run(self) -> None:
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         ex = SingleThreadedExecutor()
         ex.add_node(self)
         def spin_quietly() -> None:
@@ -518,7 +516,9 @@ class PlannerNode(Node):
     def _ready_wall(c: Cycle) -> float:
         """When the cycle's last input arrived [monotonic s]: its forecast (forecast mode) or
         the snapshot that completed its scene (log_replay)."""
-        return c.forecast["rx_wall_s"] if c.forecast is not None else c.trigger_wall_s
+        if c.forecast is None:
+            return c.trigger_wall_s
+        return max(c.forecast["rx_wall_s"], c.rx_wall_s)   # a forecast may beat its snapshot
 
     def _report_hl(self, c: Cycle, res, logged) -> None:
         st = self.egos[c.ego]
