@@ -3,12 +3,16 @@
 Replay (real I-80 data from $DRIVIRL_DATA) -> forecaster -> planner as real processes over DDS,
 at 1x and 10x replay rate. Reads the planner's per-cycle /diagnostics and prints the
 end-to-end planning latency in the running node (snapshot of the cycle received -> plan
-published; forecast mode includes the forecaster), its parts (forecast wait: snapshot received
--> its forecast received; compute: scene + plan), median / p95, and the deadline misses (a plan
-published after the sim time of the next cycle had arrived). Forecast mode also reads the
-forecaster's per-forecast /diagnostics: compute (the IDM + MOBIL forecast, scene to message)
-and its in-node latency (/traffic callback -> /forecast published). The load average is
-printed beside the figures: on a shared machine they are only comparable at similar load.
+published; forecast mode includes the forecaster), the same from the replay's publish of that
+snapshot (its DDS source timestamp: includes the delivery to the planner), its parts (forecast
+wait: snapshot received -> its forecast received; wake: last input received -> planning started
+in the planner's main thread; compute: scene + plan, wall and CPU time; publish: checks + plan
+message), median / p95, and the deadline misses (a plan published after the sim time of the
+next cycle had arrived). Forecast mode also reads the forecaster's per-forecast /diagnostics:
+compute (the IDM + MOBIL forecast, scene to message), its in-node latency (/traffic callback ->
+/forecast published) and the /traffic delivery (replay publish -> callback). The load average
+is printed beside the figures: on a shared machine they are only comparable at similar load;
+CPU times are what the wall times are on an idle machine.
 """
 from __future__ import annotations
 
@@ -70,6 +74,13 @@ def _stats(values: list[float]) -> str:
     return f"median {np.median(v):.1f} ms, p95 {np.percentile(v, 95):.1f} ms"
 
 
+def _print_part(label: str, values: list[str]) -> None:
+    """One latency part, from the cycles that report it (none: not printed)."""
+    v = np.asarray([float(x) for x in values])
+    if np.isfinite(v).any():
+        print(f"  {label:<18} {_stats(v[np.isfinite(v)])}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--mode", choices=("forecast", "log_replay"), default="forecast")
@@ -109,15 +120,19 @@ def main() -> None:
             print(f"rate {rate:4g}x: {len(rows)} cycles ({load})\n"
                   f"  end-to-end latency {_stats([float(r['latency_ms']) for r in rows])}\n"
                   f"  planner compute    {_stats([float(r['compute_ms']) for r in rows])}")
-            waits = [float(r.get("forecast_wait_ms", "nan")) for r in rows]
-            if np.isfinite(waits).any():
-                print(f"  forecast wait      {_stats(np.asarray(waits)[np.isfinite(waits)])}")
+            for key, label in (("latency_from_sent_ms", "from replay publish"),
+                               ("forecast_wait_ms", "forecast wait"), ("wake_ms", "wake"),
+                               ("compute_cpu_ms", "compute (CPU)"),
+                               ("publish_ms", "publish")):
+                _print_part(label, [r.get(key, "nan") for r in rows])
             if fc_rows:
                 print(f"  forecaster: {len(fc_rows)} forecasts of "
                       f"{np.median([int(r['vehicles']) for r in fc_rows]):.0f} vehicles (median); "
                       f"compute {_stats([float(r['compute_ms']) for r in fc_rows])} (CPU "
                       f"{_stats([float(r['compute_cpu_ms']) for r in fc_rows])}); in-node "
                       f"latency {_stats([float(r['latency_ms']) for r in fc_rows])}")
+                _print_part("forecaster /traffic delivery",
+                            [r.get("rx_delay_ms", "nan") for r in fc_rows])
             print(f"  deadline misses {miss} (budget {1000.0 / rate:.0f} ms wall) -> "
                   f"{'keeps up' if miss == 0 else 'does NOT keep up'}")
     finally:
