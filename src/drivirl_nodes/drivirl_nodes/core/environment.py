@@ -46,7 +46,7 @@ from . import kernels
 from .idm import ENV_IDM, IDMParams
 from .road import Road
 from .sampler import Candidates
-from .types import DT_S, LANE_WIDTH_M, Scene
+from .types import DT_S, Scene
 
 
 class NeighbourMode(str, enum.Enum):
@@ -221,18 +221,6 @@ def kernel_params(cfg: EnvironmentConfig) -> kernels.KernelParams:
         idm_floor=bool(p.floor_dynamic_term))
 
 
-@functools.lru_cache(maxsize=64)
-def lane_arrays(road: Road) -> tuple[np.ndarray, tuple[float, float, float]]:
-    """The road's lane bands (4, L): centre, width, x start, x end; and (the width used outside
-    every lane: the median, LANE_WIDTH_M without lanes; the road's x range) (once per road)."""
-    lanes = np.ascontiguousarray(np.stack([road.centres, road.widths, road.x_starts,
-                                           road.x_ends]).reshape(4, -1), dtype=np.float64)
-    if not road.lanes:
-        return lanes, (LANE_WIDTH_M, -math.inf, math.inf)
-    return lanes, (float(np.median(road.widths)), float(road.x_starts.min()),
-                   float(road.x_ends.max()))
-
-
 @dataclass(frozen=True)
 class WorldStart:
     """A rollout's step 0 taken from a running world instead of the log (the closed loop's
@@ -288,7 +276,6 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
     M, N = len(candidates), scene.n_neighbours
-    lanes, road_shape = lane_arrays(road)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
     pose = _initial_ego(scene, cfg) if start is None else (
         float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
@@ -306,7 +293,7 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         kernel_params(cfg), ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
-        lanes, road_shape, *_start_arrays(start, N), E, NF, NB, ev, carry)
+        road.lane_table, road.kernel_shape, *_start_arrays(start, N), E, NF, NB, ev, carry)
     if status == kernels.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
     if status == kernels.BAD_EGO:

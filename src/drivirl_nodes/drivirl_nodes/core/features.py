@@ -129,4 +129,5 @@ def warm_up() -> kernels.WarmUp:
         c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
         compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
     return kernels.warm_up_result("planning", time.perf_counter() - t0,
-                                  (kernels.rollout_all, kernels.step_features))
+                                  (kernels.candidate_polynomials, kernels.lane_neighbours_all,
+                                   kernels.rollout_all, kernels.step_features))

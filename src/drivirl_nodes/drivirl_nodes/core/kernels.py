@@ -130,18 +130,124 @@ def on_road(x, y, lanes) -> bool:
 
 
 @njit(cache=True, inline="always")
-def lane_band(x, y, lanes, default_width, margin):
-    """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
-    lane: centred on y with the default width. Half-width = width / 2 + margin."""
+def nearest_lane(x, y, lanes, among) -> int:
+    """Index of the nearest lane (|y - centre|; ties: the first) among those in ``among``
+    ((L,) bool, None: all) whose x range holds x; -1: none."""
     best, q_best = math.inf, -1
     for q in range(lanes.shape[1]):
-        if lanes[X_START, q] <= x <= lanes[X_END, q]:
+        if (among is None or among[q]) and lanes[X_START, q] <= x <= lanes[X_END, q]:
             d = abs(y - lanes[C, q])
             if d < best:
                 best, q_best = d, q
-    if q_best < 0:
+    return q_best
+
+
+@njit(cache=True, inline="always")
+def side_lane(x, own, sign, lanes, among) -> int:
+    """The lane next to lane ``own`` on side ``sign`` (+1 left, -1 right) at x among
+    ``among``: the closest whose centre is one own-lane width away (within 25 %) and whose x
+    range holds x; -1: none."""
+    if own < 0:
+        return -1
+    c_own, w_own = lanes[C, own], lanes[W, own]
+    best, q_best = math.inf, -1
+    for q in range(lanes.shape[1]):
+        if among[q] and lanes[X_START, q] <= x <= lanes[X_END, q]:
+            off = abs(lanes[C, q] - c_own - sign * w_own)
+            if off <= 0.25 * w_own and off < best:
+                best, q_best = off, q
+    return q_best
+
+
+@njit(cache=True)
+def lane_neighbours_all(x, y, lanes, among, out):
+    """(own, left, right) lane indices of the points (x, y) (n,) into out (3, n): the one
+    adjacency rule of ``Road.lane_neighbours``."""
+    for i in range(x.size):
+        own = nearest_lane(x[i], y[i], lanes, among)
+        out[0, i] = own
+        out[1, i] = side_lane(x[i], own, 1.0, lanes, among)
+        out[2, i] = side_lane(x[i], own, -1.0, lanes, among)
+
+
+@njit(cache=True, inline="always")
+def lane_band(x, y, lanes, default_width, margin):
+    """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
+    lane: centred on y with the default width. Half-width = width / 2 + margin."""
+    q = nearest_lane(x, y, lanes, None)
+    if q < 0:
         return y, default_width / 2.0 + margin
-    return lanes[C, q_best], lanes[W, q_best] / 2.0 + margin
+    return lanes[C, q], lanes[W, q] / 2.0 + margin
+
+
+# ---- candidates: the sampler's polynomials ----------------------------------------------------
+@njit(cache=True, inline="always")
+def quartic(x0, vx0, ax0, vxe, axe, T, out):
+    """Coefficients (5,) into out of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe,
+    x''(T)=axe (free end position; the 2x2 end system in closed form, dv and da the end speed
+    and acceleration the head does not reach)."""
+    dv = vxe - vx0 - ax0 * T
+    da = axe - ax0
+    out[0], out[1], out[2] = x0, vx0, ax0 / 2.0
+    out[3] = (3.0 * dv - T * da) / (3.0 * T * T)
+    out[4] = (T * da - 2.0 * dv) / (4.0 * T * T * T)
+
+
+@njit(cache=True, inline="always")
+def quintic(y0, vy0, ay0, ye, vye, aye, T, out):
+    """Coefficients (6,) into out of y(t) matching position, velocity and acceleration at 0
+    and T (the 3x3 end system in closed form on the end residuals of the head)."""
+    c2 = ay0 / 2.0
+    dp = ye - (y0 + vy0 * T + c2 * T * T)
+    dv = (vye - (vy0 + 2.0 * c2 * T)) * T
+    da = (aye - 2.0 * c2) * T * T
+    T3 = T * T * T
+    out[0], out[1], out[2] = y0, vy0, c2
+    out[3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / T3
+    out[4] = (-15.0 * dp + 7.0 * dv - da) / (T3 * T)
+    out[5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (T3 * T * T)
+
+
+@njit(cache=True)
+def quartics(x0, vx0, ax0, vxe, axe, T, out):
+    """quartic of every row: arguments (M,), out (M, 5)."""
+    for m in range(out.shape[0]):
+        quartic(x0[m], vx0[m], ax0[m], vxe[m], axe[m], T[m], out[m])
+
+
+@njit(cache=True)
+def quintics(y0, vy0, ay0, ye, vye, aye, T, out):
+    """quintic of every row: arguments (M,), out (M, 6)."""
+    for m in range(out.shape[0]):
+        quintic(y0[m], vy0[m], ay0[m], ye[m], vye[m], aye[m], T[m], out[m])
+
+
+@njit(cache=True, inline="always")
+def horner(c, t, out, m):
+    """Value, first and second derivative of the polynomial c (ascending powers) at the times
+    t into out[0, m], out[1, m], out[2, m] (S+1,)."""
+    n = c.shape[0]
+    for k in range(t.shape[0]):
+        tk = t[k]
+        p, dp, ddp = c[n - 1], 0.0, 0.0
+        for j in range(n - 2, -1, -1):
+            ddp = ddp * tk + 2.0 * dp
+            dp = dp * tk + p
+            p = p * tk + c[j]
+        out[0, m, k], out[1, m, k], out[2, m, k] = p, dp, ddp
+
+
+@njit(cache=True)
+def candidate_polynomials(start, ends, T, target_vx, target_y, t, cx, cy, px, py):
+    """Every candidate's reference from the ego's start (6,) x, vx, ax, y, vy, ay and the end
+    derivatives ends (3,) a_xe, v_ye, a_ye to its target speed and lateral target (M,) at the
+    horizon T: coefficients cx (M, 5), cy (M, 6) and the samples at t (S+1,) of x, vx, ax into
+    px (3, M, S+1) and y, vy, ay into py."""
+    for m in range(target_vx.shape[0]):
+        quartic(start[0], start[1], start[2], target_vx[m], ends[0], T, cx[m])
+        quintic(start[3], start[4], start[5], target_y[m], ends[1], ends[2], T, cy[m])
+        horner(cx[m], t, px, m)
+        horner(cy[m], t, py, m)
 
 
 # ---- ego: cascaded P controller on a kinematic bicycle ----------------------------------------

@@ -17,6 +17,8 @@ it, on-ramps only to leave them, auxiliary lanes discouraged, off-ramps never.
 """
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +27,9 @@ import yaml
 
 from drivirl_nodes.paths import ROADS_DIR
 
+from . import kernels
 from .errors import ConfigError
+from .types import LANE_WIDTH_M
 
 DRIVABLE_KINDS = ("main", "hov", "auxiliary")
 LANE_KINDS = ("main", "hov", "auxiliary", "on_ramp", "off_ramp")
@@ -51,36 +55,73 @@ class Road:
     length_m: float
     lanes: tuple[Lane, ...]
 
-    # ---- arrays over lanes (L,) -------------------------------------------------------------
-    @property
+    # ---- arrays over lanes (L,), built once per road (read-only: shared by every caller) ----
+    def _lane_array(self, name: str, dtype=float) -> np.ndarray:
+        a = np.array([getattr(ln, name) for ln in self.lanes], dtype=dtype)
+        a.flags.writeable = False
+        return a
+
+    @functools.cached_property
     def centres(self) -> np.ndarray:
-        return np.array([ln.y_centre_m for ln in self.lanes], dtype=float)
+        return self._lane_array("y_centre_m")
 
-    @property
+    @functools.cached_property
     def widths(self) -> np.ndarray:
-        return np.array([ln.width_m for ln in self.lanes], dtype=float)
+        return self._lane_array("width_m")
 
-    @property
+    @functools.cached_property
     def x_starts(self) -> np.ndarray:
-        return np.array([ln.x_start_m for ln in self.lanes], dtype=float)
+        return self._lane_array("x_start_m")
 
-    @property
+    @functools.cached_property
     def x_ends(self) -> np.ndarray:
-        return np.array([ln.x_end_m for ln in self.lanes], dtype=float)
+        return self._lane_array("x_end_m")
 
-    @property
+    @functools.cached_property
     def lane_ids(self) -> np.ndarray:
-        return np.array([ln.lane_id for ln in self.lanes], dtype=int)
+        return self._lane_array("lane_id", int)
 
-    @property
+    @functools.cached_property
     def kinds(self) -> np.ndarray:
         """(L,) str: the lane kinds (``LANE_KINDS``)."""
-        return np.array([ln.kind for ln in self.lanes], dtype=object)
+        return self._lane_array("kind", object)
 
-    @property
+    @functools.cached_property
     def drivable(self) -> np.ndarray:
         """(L,) bool: lanes a planner may target (main, HOV and auxiliary, not ramps)."""
-        return np.array([ln.kind in DRIVABLE_KINDS for ln in self.lanes])
+        a = np.array([ln.kind in DRIVABLE_KINDS for ln in self.lanes], dtype=bool)
+        a.flags.writeable = False
+        return a
+
+    @functools.cached_property
+    def lane_table(self) -> np.ndarray:
+        """(4, L) float64 rows centre, width, x start, x end: the lanes as the kernels read them
+        (``kernels.C, W, X_START, X_END``)."""
+        a = np.ascontiguousarray(np.stack([self.centres, self.widths, self.x_starts,
+                                           self.x_ends]).reshape(4, -1), dtype=np.float64)
+        a.flags.writeable = False
+        return a
+
+    @functools.cached_property
+    def kernel_shape(self) -> tuple[float, float, float]:
+        """(the width [m] used outside every lane: the median lane width, LANE_WIDTH_M without
+        lanes; the road's x range [m]) as the rollout kernel reads them."""
+        if not self.lanes:
+            return LANE_WIDTH_M, -math.inf, math.inf
+        return (float(np.median(self.widths)), float(self.x_starts.min()),
+                float(self.x_ends.max()))
+
+    @functools.cached_property
+    def _centres_or_nan(self) -> np.ndarray:
+        a = np.append(self.centres, np.nan)
+        a.flags.writeable = False
+        return a
+
+    @functools.cached_property
+    def _all_lanes(self) -> np.ndarray:
+        a = np.ones(len(self.lanes), dtype=np.bool_)
+        a.flags.writeable = False
+        return a
 
     # ---- queries, vectorized over any shape of x, y ----------------------------------------
     def _inside(self, x: np.ndarray, y: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
@@ -92,12 +133,7 @@ class Road:
 
     def lane_index(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index into ``lanes`` of the nearest lane whose x range holds x, or -1 (no lane at x)."""
-        x = np.asarray(x, dtype=float)[..., None]
-        y = np.asarray(y, dtype=float)[..., None]
-        in_x = (x >= self.x_starts) & (x <= self.x_ends)
-        dist = np.where(in_x, np.abs(y - self.centres), np.inf)
-        idx = np.argmin(dist, axis=-1)
-        return np.where(np.isfinite(np.min(dist, axis=-1)), idx, -1)
+        return self.lane_neighbours(x, y)[0]
 
     def on_road(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True where the point (centre of a vehicle) lies inside any lane band, ramps included."""
@@ -110,36 +146,25 @@ class Road:
         among the drivable lanes (MOBIL uses all kinds, with its per-kind rules).
         """
         _, left, right = self.lane_neighbours(x, y, among=self.drivable)
-        c = self.centres
-        return (np.where(left >= 0, c[np.clip(left, 0, None)], np.nan),
-                np.where(right >= 0, c[np.clip(right, 0, None)], np.nan))
+        return self._centres_or_nan[left], self._centres_or_nan[right]   # index -1: NaN
 
     def lane_neighbours(self, x: np.ndarray, y: np.ndarray, among: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(own, left, right) lane indices at (x, y), -1 where none; the one adjacency rule.
+        """(own, left, right) lane indices at (x, y), -1 where none; the one adjacency rule
+        (``kernels.nearest_lane``, ``kernels.side_lane``), any shape of x, y.
 
         Only lanes in ``among`` ((L,) bool, default all kinds) whose x range holds x count. own
         is the nearest of them; a neighbour is one whose centre is one own-lane width (within
         25 %) to the left (+y) or right.
         """
-        x = np.asarray(x, dtype=float)[..., None]
-        y = np.asarray(y, dtype=float)[..., None]
-        c, w = self.centres, self.widths
-        ok = (x >= self.x_starts) & (x <= self.x_ends)
-        if among is not None:
-            ok = ok & np.asarray(among, bool)
-        d_own = np.where(ok, np.abs(y - c), np.inf)
-        own = np.where(np.isfinite(d_own.min(axis=-1)), np.argmin(d_own, axis=-1), -1)
-        oi = np.clip(own, 0, None)
-        d = c - c[oi][..., None]
-        w_own = w[oi][..., None]
-        out = []
-        for sign in (1.0, -1.0):
-            off = np.abs(d - sign * w_own)
-            hit = ok & (off <= 0.25 * w_own) & (own >= 0)[..., None]
-            out.append(np.where(hit.any(axis=-1), np.argmin(np.where(hit, off, np.inf), axis=-1),
-                                -1))
-        return own, out[0], out[1]
+        xb, yb = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if xb.shape != yb.shape:
+            xb, yb = np.broadcast_arrays(xb, yb)
+        out = np.empty((3, xb.size), dtype=np.int64)
+        among = self._all_lanes if among is None else np.ascontiguousarray(among, np.bool_)
+        kernels.lane_neighbours_all(np.ravel(xb), np.ravel(yb), self.lane_table, among, out)
+        own, left, right = out.reshape((3,) + xb.shape)
+        return own, left, right
 
 
 def road_from_dict(data: dict, source: str = "<dict>") -> Road:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from . import kernels
 from .road import Road
 from .types import DT_S, Scene
 
@@ -120,48 +121,29 @@ def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
 
 
 # ---- polynomials ---------------------------------------------------------------------------
-def _as_floats(*args) -> tuple:
-    """Python floats stay floats (cheap scalar arithmetic); anything else becomes a float array."""
-    return tuple(a if isinstance(a, float) else np.asarray(a, float) for a in args)
-
-
-def _shape(*args) -> tuple[int]:
-    """The common (M,) shape of the arguments (scalars broadcast; all scalars: M = 1)."""
-    shapes = {a.shape for a in args if not isinstance(a, float) and a.shape}
-    shape = shapes.pop() if len(shapes) == 1 else np.broadcast_shapes(*(np.shape(a) for a in args))
-    return shape if shape else (1,)
+def _rows(*args) -> list[np.ndarray]:
+    """The arguments broadcast to (M,) contiguous float arrays (all scalars: M = 1)."""
+    return [np.ascontiguousarray(a, dtype=np.float64).ravel()
+            for a in np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, float)) for a in args))]
 
 
 def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
 
-    All arguments broadcast to (M,). End position is free (quartic; the 2x2 end system solved
-    in closed form: c3 = (3 dv - T da) / (3 T^2), c4 = (T da - 2 dv) / (4 T^3) with dv, da the
-    end speed/acceleration not reached by the head).
-    """
-    x0, vx0, ax0, vxe, axe, T = _as_floats(x0, vx0, ax0, vxe, axe, T)
-    dv = vxe - vx0 - ax0 * T
-    da = axe - ax0
-    out = np.empty(_shape(x0, vx0, ax0, vxe, axe, T) + (5,))
-    out[:, 0], out[:, 1], out[:, 2] = x0, vx0, ax0 / 2.0
-    out[:, 3] = (3.0 * dv - T * da) / (3.0 * T * T)
-    out[:, 4] = (T * da - 2.0 * dv) / (4.0 * T ** 3)
+    All arguments broadcast to (M,). End position is free (``kernels.quartic``, the one
+    closed form)."""
+    rows = _rows(x0, vx0, ax0, vxe, axe, T)
+    out = np.empty((rows[0].size, 5))
+    kernels.quartics(*rows, out)
     return out
 
 
 def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
-    """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T (the 3x3
-    end system in closed form)."""
-    y0, vy0, ay0, ye, vye, aye, T = _as_floats(y0, vy0, ay0, ye, vye, aye, T)
-    c2 = ay0 / 2.0
-    dp = ye - (y0 + vy0 * T + c2 * T * T)      # end residuals of the head
-    dv = (vye - (vy0 + 2.0 * c2 * T)) * T
-    da = (aye - 2.0 * c2) * T * T
-    out = np.empty(_shape(y0, vy0, ay0, ye, vye, aye, T) + (6,))
-    out[:, 0], out[:, 1], out[:, 2] = y0, vy0, c2
-    out[:, 3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / T ** 3
-    out[:, 4] = (-15.0 * dp + 7.0 * dv - da) / T ** 4
-    out[:, 5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / T ** 5
+    """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T
+    (``kernels.quintic``); arguments broadcast to (M,)."""
+    rows = _rows(y0, vy0, ay0, ye, vye, aye, T)
+    out = np.empty((rows[0].size, 6))
+    kernels.quintics(*rows, out)
     return out
 
 
@@ -181,28 +163,30 @@ def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def _time_grid(steps: int, dt_s: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-    """The sample times (S+1,) and the bases of orders 0..2 for up to quintics (once per grid;
-    read-only, shared by every candidate set on that grid)."""
+def _time_grid(steps: int, dt_s: float) -> np.ndarray:
+    """The sample times (S+1,) s (once per grid; read-only, shared by every candidate set)."""
     t = np.arange(steps + 1) * dt_s
-    bases = tuple(_basis(t, 6, o) for o in range(3))
-    for a in (t,) + bases:
-        a.flags.writeable = False
-    return t, bases
+    t.flags.writeable = False
+    return t
 
 
-def _build(coeff_x: np.ndarray, coeff_y: np.ndarray, target_vx, target_y, lateral,
+def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral,
            config: SamplingConfig, is_human: bool) -> Candidates:
-    t, b = _time_grid(config.steps, float(config.dt_s))
-    M = coeff_x.shape[0]
-    nx, ny = coeff_x.shape[1], coeff_y.shape[1]
+    """The candidates from the ego's initial state (index 0) to the targets (M,): coefficients
+    and samples in one compiled call (each sampled quantity a contiguous (M, S+1) block)."""
+    t = _time_grid(config.steps, float(config.dt_s))
+    M = target_vx.shape[0]
+    start = np.array([scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], scene.ego_y[0],
+                      scene.ego_vy[0], scene.ego_ay[0]], dtype=np.float64)
+    ends = np.array([config.axe_mps2, config.vye_mps, config.aye_mps2], dtype=np.float64)
+    cx, cy = np.empty((M, 5)), np.empty((M, 6))
+    px, py = np.empty((3, M, t.shape[0])), np.empty((3, M, t.shape[0]))
+    kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx, target_y,
+                                  t, cx, cy, px, py)
     return Candidates(
-        target_vx=np.asarray(target_vx, float), target_y=np.asarray(target_y, float),
-        lateral=np.asarray(lateral, dtype=np.int8), t=t,
-        x=coeff_x @ b[0][:nx], y=coeff_y @ b[0][:ny],
-        vx=coeff_x @ b[1][:nx], vy=coeff_y @ b[1][:ny],
-        ax=coeff_x @ b[2][:nx], ay=coeff_y @ b[2][:ny],
-        coeff_x=coeff_x, coeff_y=coeff_y, is_human=np.full(M, is_human))
+        target_vx=target_vx, target_y=target_y, lateral=np.asarray(lateral, dtype=np.int8),
+        t=t, x=px[0], y=py[0], vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx,
+        coeff_y=cy, is_human=np.full(M, is_human))
 
 
 def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
@@ -246,12 +230,7 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
     tv = np.concatenate((speeds,) * ys.size)
     if config.lateral_noise_std_m > 0:
         ty = ty + rng.normal(0.0, config.lateral_noise_std_m, size=ty.shape)
-    T = config.horizon_s
-    cx = quartic_longitudinal(scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], tv,
-                              config.axe_mps2, T)
-    cy = quintic_lateral(scene.ego_y[0], scene.ego_vy[0], scene.ego_ay[0], ty,
-                         config.vye_mps, config.aye_mps2, T)
-    return _build(cx, cy, tv, ty, lat, config, is_human=False)
+    return _build(scene, tv, ty, lat, config, is_human=False)
 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
@@ -263,9 +242,4 @@ def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candi
     ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
     y0 = float(scene.ego_y[0])
     dec = 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
-    T = config.horizon_s
-    cx = quartic_longitudinal(scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], vxe,
-                              config.axe_mps2, T)
-    cy = quintic_lateral(scene.ego_y[0], scene.ego_vy[0], scene.ego_ay[0], ye,
-                         config.vye_mps, config.aye_mps2, T)
-    return _build(cx, cy, [vxe], [ye], [dec], config, is_human=True)
+    return _build(scene, np.array([vxe]), np.array([ye]), [dec], config, is_human=True)
