@@ -315,9 +315,27 @@ def initial_state(lp, log, start_overridden, start, s0, f0) -> int:
 
 # ---- neighbours: log replay, IDM once overridden ----------------------------------------------
 @njit(cache=True, inline="always")
-def advance_neighbours(k, p, lp, log, s, f):
-    """Step k-1 -> k: overridden vehicles move by IDM (acceleration from state k-1; lateral:
-    held with their band, or the log's), the others take log row k."""
+def record_neighbour(m, k, i, s, f, NF, NB):
+    """Write neighbour i's state k of candidate m: x, y, v, heading (NaN where absent), accel,
+    present, overridden (time-major: one row per step)."""
+    if f[PRESENT, i]:
+        NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
+            s[X, i], s[Y, i], s[V, i], s[H, i]
+    else:
+        NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
+    NF[4, m, k, i] = s[REC_ACC, i]
+    NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
+
+
+@njit(cache=True, inline="always")
+def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ego_length, ego_width, nb_size,
+                       NF, NB) -> int:
+    """Step k-1 -> k in one pass over the neighbours: overridden vehicles move by IDM
+    (acceleration from state k-1; lateral: held with their band, or the log's), the others take
+    log row k; each is recorded (the override check after it only latches new overrides, which
+    it records itself) and box-tested against the ego's state k. Returns the first present
+    neighbour whose box overlaps the ego's, or -1."""
+    hit = -1
     for i in range(s.shape[1]):
         if f[OVERRIDDEN, i]:
             v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
@@ -335,6 +353,23 @@ def advance_neighbours(k, p, lp, log, s, f):
                 log[LH, k, i]
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
+        record_neighbour(m, k, i, s, f, NF, NB)
+        if hit < 0 and f[PRESENT, i] and hits_ego(i, ex, ey, eh, ego_length, ego_width,
+                                                  nb_size, s, p.box_scale):
+            hit = i
+    return hit
+
+
+@njit(cache=True, inline="always")
+def hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, box_scale) -> bool:
+    """Neighbour i's box overlaps the ego's (a cheap bound first: farther apart than the sum of
+    the circumscribed radii is no overlap)."""
+    reach = nb_size[REACH, i]
+    if abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
+        return False
+    return boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
+                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
+                         box_scale * nb_size[WIDTH, i])
 
 
 @njit(cache=True, inline="always")
@@ -372,33 +407,32 @@ def may_be_overridden(i, ex, ey, evx, ego_length, nb_size, s, overridden, n_over
 
 
 @njit(cache=True, inline="always")
-def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, xy, lead,
-                 special, p):
-    """Leader of the present neighbours at this state: the nearest present vehicle ahead
-    (centre x larger) whose centre lies in the follower's band; column 0 is the ego (it wins
-    ties), column j+1 neighbour j. Searched for overridden vehicles (their IDM needs it) and for
-    replaying ones that may be overridden now (may_be_overridden; the others replay their log).
-    lead: bumper gap (inf: none) and leader speed along x; special: the leader is the ego or
-    was overridden before this step."""
-    n = s.shape[1]
+def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, n_overridden,
+                 xy, lead, special, need, p) -> int:
+    """Leader of the present neighbours that need one at this state, listed in need (returns
+    how many): the overridden vehicles (their IDM) and the replaying ones that may be
+    overridden now (may_be_overridden; the others replay their log). The leader is the nearest
+    present vehicle ahead (centre x larger) whose centre lies in the follower's band; column 0
+    is the ego (it wins ties), column j+1 neighbour j. lead: bumper gap (inf: none) and leader
+    speed along x; special: the leader is the ego or was overridden before this step
+    (overridden[:n_overridden])."""
+    n, n_need = s.shape[1], 0
+    for i in range(n):
+        if f[PRESENT, i] and (f[OVERRIDDEN, i] or may_be_overridden(
+                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
+            need[n_need] = i
+            n_need += 1
+    if n_need == 0:
+        return 0
     xy[0, 0], xy[1, 0] = ex, ey
-    n_overridden = 0
     for i in range(n):
         xy[0, i + 1], xy[1, i + 1] = s[X, i], s[Y, i]
-        if f[OVERRIDDEN, i]:
-            overridden[n_overridden] = i
-            n_overridden += 1
-    sorted_ = False
-    for i in range(n):
+    sort_along_x(order, xy[0])
+    for a in range(n + 1):
+        pos[order[a]] = a
+    for b in range(n_need):
+        i = need[b]
         lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
-        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or may_be_overridden(
-                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
-            continue
-        if not sorted_:
-            sort_along_x(order, xy[0])
-            for a in range(n + 1):
-                pos[order[a]] = a
-            sorted_ = True
         for a in range(pos[i + 1] + 1, n + 1):
             c = order[a]
             if c > 0 and not f[PRESENT, c - 1]:
@@ -412,43 +446,37 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden,
                     lead[GAP, i] = d - (nb_size[LENGTH, c - 1] + nb_size[LENGTH, i]) / 2
                     lead[V_LEAD, i], special[i] = s[V, c - 1], f[OVERRIDDEN, c - 1]
                 break
+    return n_need
 
 
 @njit(cache=True, inline="always")
-def override_and_idm(k, p, lp, log, s, f, lead, special):
-    """A replaying, logged-present vehicle is overridden (latched) when its leader is special
-    and the gap is below the IDM desired gap; overridden vehicles get their IDM acceleration
-    (desired speed: the logged speed where the log goes on, else the speed at override)."""
-    for i in range(s.shape[1]):
+def override_and_idm(m, k, p, lp, log, s, f, lead, special, need, n_need, overridden,
+                     n_overridden, NB) -> int:
+    """Of the vehicles in need[:n_need]: a replaying, logged-present one is overridden
+    (latched, appended to overridden, recorded) when its leader is special and the gap is below
+    the IDM desired gap; overridden vehicles get their IDM acceleration (desired speed: the
+    logged speed where the log goes on, else the speed at override). The others keep
+    acceleration 0. Returns the new number of overridden vehicles."""
+    for b in range(n_need):
+        i = need[b]
         gap, v_lead = lead[GAP, i], lead[V_LEAD, i]
         if not f[OVERRIDDEN, i] and lp[k, i] and special[i] and math.isfinite(gap) and \
                 gap < idm_desired_gap(s[V, i], v_lead, p.idm_a_max, p.idm_b, p.idm_tau,
                                       p.idm_s0, p.idm_floor):
             f[OVERRIDDEN, i], f[PRESENT, i] = True, True
+            NB[OVERRIDDEN, m, k, i] = True
             s[V0, i], s[HOLD_C, i], s[HOLD_HW, i] = s[V, i], s[BAND_C, i], s[BAND_HW, i]
-        s[ACC, i] = 0.0
+            overridden[n_overridden] = i
+            n_overridden += 1
         if f[OVERRIDDEN, i]:
             v0 = log[LV, k, i] if (p.v0_from_log and lp[k, i]) else s[V0, i]
             s[ACC, i] = idm_acceleration(s[V, i], v0, gap, v_lead, p.idm_a_max, p.idm_b,
                                          p.idm_tau, p.idm_s0, p.idm_delta, p.idm_a_clip,
                                          p.idm_floor)
+    return n_overridden
 
 
-# ---- events, recording, the rollout -----------------------------------------------------------
-@njit(cache=True, inline="always")
-def first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, box_scale) -> int:
-    """Index of the first present neighbour whose box overlaps the ego's at this state, or -1."""
-    for i in range(s.shape[1]):
-        reach = nb_size[REACH, i]
-        if not f[PRESENT, i] or abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
-            continue                      # (farther apart than the circumscribed circles)
-        if boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
-                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
-                         box_scale * nb_size[WIDTH, i]):
-            return i
-    return -1
-
-
+# ---- events, the rollout ----------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def off_road(x, y, lanes, x_lo, x_hi) -> bool:
     """The ego centre lies outside every lane band (x clamped to the road's x range, so
@@ -456,22 +484,6 @@ def off_road(x, y, lanes, x_lo, x_hi) -> bool:
     if lanes.shape[1] == 0:
         return False
     return not on_road(min(max(x, x_lo), x_hi), y, lanes)
-
-
-@njit(cache=True, inline="always")
-def record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB):
-    """Write state k of candidate m: ego (x, y, v, heading, accel, steer); neighbours (x, y, v,
-    heading NaN where absent; accel; present; overridden), time-major (one row per step)."""
-    E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
-        ex, ey, ev, eh, a, steer
-    for i in range(s.shape[1]):
-        if f[PRESENT, i]:
-            NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
-                s[X, i], s[Y, i], s[V, i], s[H, i]
-        else:
-            NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
-        NF[4, m, k, i] = s[REC_ACC, i]
-        NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
 
 
 @njit(cache=True, inline="always")
@@ -492,24 +504,34 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     """Candidate m through the environment model from the state (s0, f0), step by step until
     its first event; carry: the state a next rollout starts from (closed loop)."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    s, f, order, pos, overridden, xy, lead, special = scratch
+    s, f, order, pos, overridden, xy, lead, special, need = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
     s[:] = s0
     f[:] = f0
+    n_overridden = 0
+    for i in range(n):
+        if f[OVERRIDDEN, i]:
+            overridden[n_overridden] = i
+            n_overridden += 1
     for a in range(n + 1):
         order[a] = a
-    record(m, 0, ex, ey, ev, eh, 0.0, 0.0, s, f, E, NF, NB)
+    E[0, m, 0], E[1, m, 0], E[2, m, 0], E[3, m, 0], E[4, m, 0], E[5, m, 0] = \
+        ex, ey, ev, eh, 0.0, 0.0
+    for i in range(n):
+        record_neighbour(m, 0, i, s, f, NF, NB)
     stop, hit, offroad = n_steps, -1, False
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
                                             y_ref[m, k], wheelbase, p)
-        advance_neighbours(k, p, lp, log, s, f)
+        E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
+            ex, ey, ev, eh, a, steer
+        hit = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ego_length, ego_width,
+                                 nb_size, NF, NB)
         if p.reactive:
-            find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order, pos,
-                         overridden, xy, lead, special, p)
-            override_and_idm(k, p, lp, log, s, f, lead, special)
-        record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB)
-        hit = first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, p.box_scale)
+            n_need = find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order,
+                                  pos, overridden, n_overridden, xy, lead, special, need, p)
+            n_overridden = override_and_idm(m, k, p, lp, log, s, f, lead, special, need,
+                                            n_need, overridden, n_overridden, NB)
         offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
         if hit >= 0 or offroad:
             stop = k
@@ -557,7 +579,7 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
         nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1.0 + 1e-9) + 1e-9
     scratch = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
                np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
-               np.empty((2, n)), np.empty(n, np.bool_))
+               np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
                           x_hi, scratch, E, NF, NB, events, carry)
