@@ -163,6 +163,10 @@ class Rollout:
     # (6, M, N) state at the last executed step that a next rollout starts from: IDM accel,
     # v0 at override, band at override (centre, half-width), band (centre, half-width)
     carry: np.ndarray | None = None
+    # (M, S+1, 8) per-step values of the features (core.features), computed by the compiled
+    # rollout while it runs (0 outside the executed steps 1..stop_step); dt_s: their time step
+    step_features: np.ndarray | None = None
+    dt_s: float | None = None
 
     @property
     def steps(self) -> int:
@@ -201,6 +205,12 @@ def _initial_ego(scene: Scene, config: EnvironmentConfig) -> tuple[float, float,
     if config.initial_heading == InitialHeading.ZERO:
         return float(scene.ego_x[0]), float(scene.ego_y[0]), 0.0, vx0
     return float(scene.ego_x[0]), float(scene.ego_y[0]), math.atan2(vy0, vx0), math.hypot(vx0, vy0)
+
+
+@functools.lru_cache(maxsize=8)
+def _dt_powers(dt_s: float) -> np.ndarray:
+    """[1, dt, dt^2, dt^3] of the features' finite differences (once per time step)."""
+    return np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
 
 
 @functools.lru_cache(maxsize=64)
@@ -289,11 +299,13 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     NB = np.empty((2, M, S + 1, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
     carry = np.empty((len(kernels.CARRY_ROWS), M, N))
+    F = np.empty((M, S + 1, kernels.N_FEATURES))
     status = kernels.rollout_all(
         kernel_params(cfg), ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
-        road.lane_table, road.kernel_shape, *_start_arrays(start, N), E, NF, NB, ev, carry)
+        road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s), E,
+        NF, NB, F, ev, carry)
     if status == kernels.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
     if status == kernels.BAD_EGO:
@@ -308,7 +320,8 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
         stop_step=ev[0], collision_with=ev[3], ego_length=L_e, ego_width=W_e,
-        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry)
+        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry,
+        step_features=F, dt_s=float(cfg.dt_s))
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

@@ -4,15 +4,15 @@ Each feature gives a per-step value (M, S+1) from a Rollout; the trajectory feat
 the per-step values over the executed steps 1..stop_step (no dt factor, as the reference). Steps
 where a finite difference needs samples before step 0 contribute 0 (second differences from
 step 2, the third difference from step 3), as the reference does for its first steps.
-All eight are computed together by one compiled loop (``kernels.step_features``); the former
-NumPy form is the reference in ``tests/reference/features_ref.py``.
+All eight are computed inside the compiled rollout, step by step while its state is at hand
+(``kernels.ego_features``, ``kernels.risk_features``); the former NumPy form is the reference in
+``tests/reference/features_ref.py``.
 
 Order (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk, collision,
 interaction.
 """
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass
 
@@ -53,23 +53,15 @@ assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
 
 
 def _all_step_features(rollout: Rollout, dt_s: float) -> np.ndarray:
-    """(M, S+1, 8) per-step values of every feature (the kernel). The neighbour arrays go in
-    time-major (M, S+1, N): the compiled rollout's own memory, no copy."""
-    r = rollout
-    c = lambda a, t=np.float64: np.ascontiguousarray(a, dtype=t)  # noqa: E731
-    tm = lambda a, t=np.float64: c(np.swapaxes(a, 1, 2), t)  # noqa: E731
-    out = np.empty((r.n_candidates, r.steps + 1, kernels.N_FEATURES))
-    kernels.step_features(c(r.x), c(r.y), c(r.vx), tm(r.neighbour_x), tm(r.neighbour_y),
-                          tm(r.neighbour_v), tm(r.neighbour_accel),
-                          tm(r.neighbour_present, np.bool_), c(r.stop_step, np.int64),
-                          c(r.terminated, np.bool_), float(r.ego_width), _dt_powers(dt_s), out)
-    return out
-
-
-@functools.lru_cache(maxsize=8)
-def _dt_powers(dt_s: float) -> np.ndarray:
-    """[1, dt, dt^2, dt^3] (once per time step)."""
-    return np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
+    """(M, S+1, 8) per-step values of every feature: the compiled rollout computes them as it
+    runs (``kernels.advance_neighbours``, ``kernels.ego_features``). A rollout without them, or
+    with another time step, is refused."""
+    if rollout.step_features is None:
+        raise ValueError("this Rollout carries no features (they come from "
+                         "core.environment.rollout)")
+    if rollout.dt_s != float(dt_s):
+        raise ValueError(f"features at dt {dt_s} s of a rollout at dt {rollout.dt_s} s")
+    return rollout.step_features
 
 
 def _indices(names: tuple[str, ...]) -> list[int]:
@@ -91,7 +83,8 @@ def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
                      names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
     """Trajectory features (M, K): per-step values summed over the executed steps."""
-    return step_features(rollout, scene, road, config, names).sum(axis=1)
+    idx = _indices(names)
+    return _all_step_features(rollout, (config or EnvironmentConfig()).dt_s).sum(axis=1)[:, idx]
 
 
 def _displacements(rollout: Rollout, scene: Scene) -> np.ndarray:
@@ -130,4 +123,4 @@ def warm_up() -> kernels.WarmUp:
         compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
     return kernels.warm_up_result("planning", time.perf_counter() - t0,
                                   (kernels.candidate_polynomials, kernels.lane_neighbours_all,
-                                   kernels.rollout_all, kernels.step_features))
+                                   kernels.rollout_all))

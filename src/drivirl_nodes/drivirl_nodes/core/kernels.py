@@ -328,14 +328,16 @@ def record_neighbour(m, k, i, s, f, NF, NB):
 
 
 @njit(cache=True, inline="always")
-def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ego_length, ego_width, nb_size,
-                       NF, NB) -> int:
+def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, ego_length, ego_width, nb_size,
+                       NF, NB, F):
     """Step k-1 -> k in one pass over the neighbours: overridden vehicles move by IDM
     (acceleration from state k-1; lateral: held with their band, or the log's), the others take
     log row k; each is recorded (the override check after it only latches new overrides, which
-    it records itself) and box-tested against the ego's state k. Returns the first present
-    neighbour whose box overlaps the ego's, or -1."""
+    it records itself), box-tested against the ego's state k and enters the step's
+    neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
+    inputs). Returns the first present neighbour whose box overlaps the ego's, or -1."""
     hit = -1
+    d_front, thw_rear, interaction = math.inf, math.inf, 0.0
     for i in range(s.shape[1]):
         if f[OVERRIDDEN, i]:
             v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
@@ -357,7 +359,45 @@ def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ego_length, ego_width
         if hit < 0 and f[PRESENT, i] and hits_ego(i, ex, ey, eh, ego_length, ego_width,
                                                   nb_size, s, p.box_scale):
             hit = i
+        interaction += max(-s[REC_ACC, i], 0.0)
+        if f[PRESENT, i] and abs(s[Y, i] - ey) < ego_width:
+            dx = s[X, i] - ex
+            if dx > 0.0:
+                d_front = min(d_front, dx)
+            elif dx < 0.0 and s[V, i] >= RISK_MIN_SPEED_MPS:
+                thw_rear = min(thw_rear, -dx / max(s[V, i], RISK_EPS))
+    F[m, k, 4], F[m, k, 5] = risk_features(d_front, thw_rear, ev)
+    F[m, k, 7] = interaction
     return hit
+
+
+@njit(cache=True, inline="always")
+def risk_features(d_front, thw_rear, v):
+    """(front, rear) risk: exp(-THW) to the nearest present vehicle ahead (distance d_front,
+    the ego's speed v) / of the nearest present vehicle behind (its THW thw_rear; only vehicles
+    at >= the minimum speed count) in the ego's band (|dy| < ego width), centre to centre
+    (P15); 0 where none or the ego is below the minimum speed."""
+    front = 0.0
+    if math.isfinite(d_front) and v >= RISK_MIN_SPEED_MPS:
+        front = math.exp(-d_front / max(v, RISK_EPS))
+    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
+    return front, rear
+
+
+@njit(cache=True, inline="always")
+def ego_features(m, k, E, dt_pow, F):
+    """The ego's features of step k: |dx/dt|, |d2x/dt2|, |d2y/dt2|, |d3x/dt3| as finite
+    differences of the executed positions (0 where a difference needs samples before step 0)."""
+    x, y = E[0, m], E[1, m]
+    F[m, k, 0] = abs((x[k] - x[k - 1]) / dt_pow[1])
+    if k >= 2:
+        d2x = (x[k] - x[k - 1]) - (x[k - 1] - x[k - 2])
+        d2y = (y[k] - y[k - 1]) - (y[k - 1] - y[k - 2])
+        F[m, k, 1] = abs(d2x / dt_pow[2])
+        F[m, k, 2] = abs(d2y / dt_pow[2])
+        if k >= 3:
+            d2x_prev = (x[k - 1] - x[k - 2]) - (x[k - 2] - x[k - 3])
+            F[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
 
 
 @njit(cache=True, inline="always")
@@ -500,9 +540,10 @@ def freeze(m, stop, E, NF, NB):
 
 @njit(cache=True, inline="always")
 def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
-                      scratch, E, NF, NB, events, carry):
+                      dt_pow, scratch, E, NF, NB, F, events, carry):
     """Candidate m through the environment model from the state (s0, f0), step by step until
-    its first event; carry: the state a next rollout starts from (closed loop)."""
+    its first event, with the features of each executed step (F[m], 0 elsewhere); carry: the
+    state a next rollout starts from (closed loop)."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
     s, f, order, pos, overridden, xy, lead, special, need = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
@@ -519,14 +560,16 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         ex, ey, ev, eh, 0.0, 0.0
     for i in range(n):
         record_neighbour(m, 0, i, s, f, NF, NB)
+    F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
                                             y_ref[m, k], wheelbase, p)
         E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
             ex, ey, ev, eh, a, steer
-        hit = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ego_length, ego_width,
-                                 nb_size, NF, NB)
+        ego_features(m, k, E, dt_pow, F)
+        hit = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, ego_length,
+                                 ego_width, nb_size, NF, NB, F)
         if p.reactive:
             n_need = find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order,
                                   pos, overridden, n_overridden, xy, lead, special, need, p)
@@ -537,6 +580,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             stop = k
             break
     freeze(m, stop, E, NF, NB)
+    F[m, stop, 6] = 1.0 if (hit >= 0 or offroad) else 0.0
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
     for r in range(len(CARRY_ROWS)):
         for i in range(n):
@@ -545,7 +589,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
 
 @njit(cache=True)
 def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                road_shape, start_overridden, start, E, NF, NB, events, carry) -> int:
+                road_shape, start_overridden, start, dt_pow, E, NF, NB, F, events, carry) -> int:
     """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
     E.shape[2]). Scene: the neighbour log (N, >= S+1) present, x, y, vx, vy; nb_size (3, N)
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
@@ -553,8 +597,9 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
     Out: ego E (6, M, S+1); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
     flags NB (2, M, S+1, N) (present, overridden), time-major; events (4, M): stop step,
-    collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step.
-    Returns OK, or what is non-finite (nothing is rolled out then)."""
+    collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
+    per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
+    dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite (nothing is rolled out then)."""
     S, n = E.shape[2] - 1, nb_size.shape[1]
     for v in ego0:
         if not math.isfinite(v):
@@ -582,53 +627,5 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
                np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
-                          x_hi, scratch, E, NF, NB, events, carry)
+                          x_hi, dt_pow, scratch, E, NF, NB, F, events, carry)
     return OK
-
-
-# ---- features --------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def risks_and_interaction(m, k, x, y, v, ego_width, nx, ny, nv, nacc, pres):
-    """At step k of candidate m, in one pass over the neighbours: (front, rear) exp(-THW) to
-    the nearest present vehicle ahead / of the nearest present vehicle behind (faster than the
-    minimum speed) in the ego's band (|dy| < ego width), centre to centre (P15), 0 where none
-    or the THW's speed is below the minimum; and the interaction, the sum of the neighbours'
-    decelerations."""
-    d_front, thw_rear, interaction = math.inf, math.inf, 0.0
-    for j in range(nx.shape[2]):
-        interaction += max(-nacc[m, k, j], 0.0)
-        if not pres[m, k, j] or not abs(ny[m, k, j] - y[m, k]) < ego_width:
-            continue
-        dx = nx[m, k, j] - x[m, k]
-        if dx > 0.0:
-            d_front = min(d_front, dx)
-        elif dx < 0.0 and nv[m, k, j] >= RISK_MIN_SPEED_MPS:
-            thw_rear = min(thw_rear, -dx / max(nv[m, k, j], RISK_EPS))
-    front = 0.0
-    if math.isfinite(d_front) and v[m, k] >= RISK_MIN_SPEED_MPS:
-        front = math.exp(-d_front / max(v[m, k], RISK_EPS))
-    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
-    return front, rear, interaction
-
-
-@njit(cache=True)
-def step_features(x, y, v, nx, ny, nv, nacc, npres, stop, terminated, ego_width, dt_pow, out):
-    """Per-step features (M, S+1, 8) into out, 0 outside the executed steps 1..stop: |dx/dt|,
-    |d2x/dt2|, |d2y/dt2|, |d3x/dt3| (0 where a difference needs samples before step 0), front
-    and rear risk, collision (1 at the stop step of a terminated candidate), interaction (the
-    decelerations of the neighbours). Ego (M, S+1): x, y, v; neighbours time-major (M, S+1, N)."""
-    out[:] = 0.0
-    for m in range(x.shape[0]):
-        for k in range(1, stop[m] + 1):
-            out[m, k, 0] = abs((x[m, k] - x[m, k - 1]) / dt_pow[1])
-            if k >= 2:
-                d2x = (x[m, k] - x[m, k - 1]) - (x[m, k - 1] - x[m, k - 2])
-                d2y = (y[m, k] - y[m, k - 1]) - (y[m, k - 1] - y[m, k - 2])
-                out[m, k, 1] = abs(d2x / dt_pow[2])
-                out[m, k, 2] = abs(d2y / dt_pow[2])
-            if k >= 3:
-                d2x_prev = (x[m, k - 1] - x[m, k - 2]) - (x[m, k - 2] - x[m, k - 3])
-                out[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
-            out[m, k, 4], out[m, k, 5], out[m, k, 7] = risks_and_interaction(
-                m, k, x, y, v, ego_width, nx, ny, nv, nacc, npres)
-            out[m, k, 6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
