@@ -119,6 +119,24 @@ class EnvironmentConfig:
         if not (self.dt_s > 0 and self.wheelbase_factor > 0 and self.box_scale > 0):
             raise ValueError("dt_s, wheelbase_factor and box_scale must be > 0")
 
+    @functools.cached_property
+    def kernel_params(self) -> kernels.KernelParams:
+        """The configuration as the kernels read it (built once per configuration object, kept
+        in its __dict__: the frozen fields, its equality and hash, are untouched)."""
+        p = self.idm
+        return kernels.KernelParams(
+            dt=float(self.dt_s), k_lateral=float(self.k_lateral_1ps),
+            heading_ref_max=float(self.heading_ref_max_rad), k_heading=float(self.k_heading_1ps),
+            steer_max=float(self.steer_max_rad), k_speed=float(self.k_speed_1ps),
+            v_max=float(self.ego_v_max_mps), v_min=float(self.min_speed_mps),
+            box_scale=float(self.box_scale), lane_margin=float(self.lane_margin_m),
+            reactive=self.neighbour_mode == NeighbourMode.REACTIVE,
+            v0_from_log=self.idm_v0 == IdmV0.LOG,
+            lateral_from_log=self.overridden_lateral == OverriddenLateral.LOG,
+            idm_a_max=float(p.a_max), idm_b=float(p.b), idm_tau=float(p.tau),
+            idm_s0=float(p.s0), idm_delta=float(p.delta), idm_a_clip=float(p.a_clip),
+            idm_floor=bool(p.floor_dynamic_term))
+
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:
         """Closest to the published numbers (they came from the reference code): 49 steps
@@ -213,24 +231,6 @@ def _dt_powers(dt_s: float) -> np.ndarray:
     return np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
 
 
-@functools.lru_cache(maxsize=64)
-def kernel_params(cfg: EnvironmentConfig) -> kernels.KernelParams:
-    """The configuration as the kernels read it (once per configuration)."""
-    p = cfg.idm
-    return kernels.KernelParams(
-        dt=float(cfg.dt_s), k_lateral=float(cfg.k_lateral_1ps),
-        heading_ref_max=float(cfg.heading_ref_max_rad), k_heading=float(cfg.k_heading_1ps),
-        steer_max=float(cfg.steer_max_rad), k_speed=float(cfg.k_speed_1ps),
-        v_max=float(cfg.ego_v_max_mps), v_min=float(cfg.min_speed_mps),
-        box_scale=float(cfg.box_scale), lane_margin=float(cfg.lane_margin_m),
-        reactive=cfg.neighbour_mode == NeighbourMode.REACTIVE,
-        v0_from_log=cfg.idm_v0 == IdmV0.LOG,
-        lateral_from_log=cfg.overridden_lateral == OverriddenLateral.LOG,
-        idm_a_max=float(p.a_max), idm_b=float(p.b), idm_tau=float(p.tau), idm_s0=float(p.s0),
-        idm_delta=float(p.delta), idm_a_clip=float(p.a_clip),
-        idm_floor=bool(p.floor_dynamic_term))
-
-
 @dataclass(frozen=True)
 class WorldStart:
     """A rollout's step 0 taken from a running world instead of the log (the closed loop's
@@ -301,7 +301,7 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     carry = np.empty((len(kernels.CARRY_ROWS), M, N))
     F = np.empty((M, S + 1, kernels.N_FEATURES))
     status = kernels.rollout_all(
-        kernel_params(cfg), ego0, f64(candidates.x), f64(candidates.y),
+        cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
         road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s), E,

@@ -328,47 +328,55 @@ def record_neighbour(m, k, i, s, f, NF, NB):
 
 
 @njit(cache=True, inline="always")
-def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, ego_length, ego_width, nb_size,
-                       NF, NB, F):
-    """Step k-1 -> k in one pass over the neighbours: overridden vehicles move by IDM
-    (acceleration from state k-1; lateral: held with their band, or the log's), the others take
-    log row k; each is recorded (the override check after it only latches new overrides, which
-    it records itself), box-tested against the ego's state k and enters the step's
+def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx, ego_length, ego_width,
+                       nb_size, overridden, n_overridden, need, NF, NB, F):
+    """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
+    lateral: held with their band, or the log's); then one pass over the neighbours: the others
+    take log row k; each is recorded (the override check after it only latches new overrides,
+    which it records itself), box-tested against the ego's state k, enters the step's
     neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
-    inputs). Returns the first present neighbour whose box overlaps the ego's, or -1."""
-    hit = -1
+    inputs) and, when present and overridden or possibly overridden now (may_be_overridden,
+    reactive mode), is listed in need for the leader search. Returns (the first present
+    neighbour whose box overlaps the ego's or -1, the number listed in need)."""
+    for a in range(n_overridden):
+        i = overridden[a]
+        v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
+        s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
+        s[X, i] = s[X, i] + s[V, i] * p.dt
+        s[V, i] = v_new
+        if p.lateral_from_log and lp[k, i]:
+            s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
+            s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
+        else:
+            s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+    hit, n_need = -1, 0
     d_front, thw_rear, interaction = math.inf, math.inf, 0.0
     for i in range(s.shape[1]):
-        if f[OVERRIDDEN, i]:
-            v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
-            s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
-            s[X, i] = s[X, i] + s[V, i] * p.dt
-            s[V, i] = v_new
-            if p.lateral_from_log and lp[k, i]:
-                s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
-                s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
-            else:
-                s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
-        else:
+        if not f[OVERRIDDEN, i]:
             s[REC_ACC, i] = 0.0
             s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i], \
                 log[LH, k, i]
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
         record_neighbour(m, k, i, s, f, NF, NB)
-        if hit < 0 and f[PRESENT, i] and hits_ego(i, ex, ey, eh, ego_length, ego_width,
-                                                  nb_size, s, p.box_scale):
+        if not f[PRESENT, i]:
+            continue
+        if hit < 0 and hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, p.box_scale):
             hit = i
         interaction += max(-s[REC_ACC, i], 0.0)
-        if f[PRESENT, i] and abs(s[Y, i] - ey) < ego_width:
+        if abs(s[Y, i] - ey) < ego_width:
             dx = s[X, i] - ex
             if dx > 0.0:
                 d_front = min(d_front, dx)
             elif dx < 0.0 and s[V, i] >= RISK_MIN_SPEED_MPS:
                 thw_rear = min(thw_rear, -dx / max(s[V, i], RISK_EPS))
+        if p.reactive and (f[OVERRIDDEN, i] or may_be_overridden(
+                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
+            need[n_need] = i
+            n_need += 1
     F[m, k, 4], F[m, k, 5] = risk_features(d_front, thw_rear, ev)
     F[m, k, 7] = interaction
-    return hit
+    return hit, n_need
 
 
 @njit(cache=True, inline="always")
@@ -447,23 +455,17 @@ def may_be_overridden(i, ex, ey, evx, ego_length, nb_size, s, overridden, n_over
 
 
 @njit(cache=True, inline="always")
-def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, n_overridden,
-                 xy, lead, special, need, p) -> int:
-    """Leader of the present neighbours that need one at this state, listed in need (returns
-    how many): the overridden vehicles (their IDM) and the replaying ones that may be
-    overridden now (may_be_overridden; the others replay their log). The leader is the nearest
-    present vehicle ahead (centre x larger) whose centre lies in the follower's band; column 0
-    is the ego (it wins ties), column j+1 neighbour j. lead: bumper gap (inf: none) and leader
-    speed along x; special: the leader is the ego or was overridden before this step
-    (overridden[:n_overridden])."""
-    n, n_need = s.shape[1], 0
-    for i in range(n):
-        if f[PRESENT, i] and (f[OVERRIDDEN, i] or may_be_overridden(
-                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
-            need[n_need] = i
-            n_need += 1
+def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special, need,
+                 n_need):
+    """Leader of the neighbours listed in need[:n_need] at this state (advance_neighbours lists
+    the overridden vehicles, for their IDM, and the replaying ones that may be overridden now;
+    the others replay their log): the nearest present vehicle ahead (centre x larger) whose
+    centre lies in the follower's band; column 0 is the ego (it wins ties), column j+1
+    neighbour j. lead: bumper gap (inf: none) and leader speed along x; special: the leader is
+    the ego or was overridden before this step."""
+    n = s.shape[1]
     if n_need == 0:
-        return 0
+        return
     xy[0, 0], xy[1, 0] = ex, ey
     for i in range(n):
         xy[0, i + 1], xy[1, i + 1] = s[X, i], s[Y, i]
@@ -486,7 +488,6 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden,
                     lead[GAP, i] = d - (nb_size[LENGTH, c - 1] + nb_size[LENGTH, i]) / 2
                     lead[V_LEAD, i], special[i] = s[V, c - 1], f[OVERRIDDEN, c - 1]
                 break
-    return n_need
 
 
 @njit(cache=True, inline="always")
@@ -568,11 +569,13 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
             ex, ey, ev, eh, a, steer
         ego_features(m, k, E, dt_pow, F)
-        hit = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, ego_length,
-                                 ego_width, nb_size, NF, NB, F)
+        evx = ev * math.cos(eh)
+        hit, n_need = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx,
+                                         ego_length, ego_width, nb_size, overridden,
+                                         n_overridden, need, NF, NB, F)
         if p.reactive:
-            n_need = find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order,
-                                  pos, overridden, n_overridden, xy, lead, special, need, p)
+            find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special,
+                         need, n_need)
             n_overridden = override_and_idm(m, k, p, lp, log, s, f, lead, special, need,
                                             n_need, overridden, n_overridden, NB)
         offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
