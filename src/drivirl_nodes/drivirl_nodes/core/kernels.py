@@ -1,4 +1,5 @@
-"""Compiled kernels of the planning cycle: the reactive environment rollout and the features.
+"""Compiled kernels of the planning cycle: the candidates' polynomials, the lane rule, and the
+reactive environment rollout with the features.
 
 Plain loops over candidates, steps and vehicles, the model as ``core/environment.py`` and
 ``core/features.py`` document it, compiled by numba (``cache=True``: compiled once per machine,
@@ -8,13 +9,16 @@ The IDM is the one definition in ``core/idm.py``.
 Why it is fast: one compiled call per rollout (log, step-0 state, checks and every candidate);
 the state crosses the helpers as a few packed 2-D arrays (numba updates a reference count per
 array per call, so tuples of many arrays cost more than the arithmetic) and the helpers are
-inlined; per-step arrays are time-major (a step reads and writes contiguous rows). Leaders are
-searched only where they matter: an overridden vehicle needs its leader for the IDM, a
-replaying one only when the ego or an overridden vehicle is ahead in its band closer than the
-IDM desired gap (else it cannot be overridden now and replays its log). The search keeps the
-ego and the neighbours sorted along x (an insertion sort of the last order, linear when the
-order barely changes) and walks forward from the follower to the first present vehicle in its
-band.
+inlined; per-step arrays are time-major (a step reads and writes contiguous rows). A step is
+one pass over the neighbours after the overridden ones have moved: replay, record, box test,
+the step's features (computed here, while the state is at hand, not re-read from the recorded
+arrays) and the list of who needs a leader. Leaders are searched only where they matter: an
+overridden vehicle needs its leader for the IDM, a replaying one only when the ego or an
+overridden vehicle is ahead in its band closer than the IDM desired gap (else it cannot be
+overridden now and replays its log); the override check visits only those. The search keeps
+the ego and the neighbours sorted along x (an insertion sort of the last order, linear when
+the order barely changes) and walks forward from the follower to the first present vehicle in
+its band.
 """
 from __future__ import annotations
 
@@ -602,7 +606,8 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     flags NB (2, M, S+1, N) (present, overridden), time-major; events (4, M): stop step,
     collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
     per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
-    dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite (nothing is rolled out then)."""
+    dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite
+    (nothing is rolled out then)."""
     S, n = E.shape[2] - 1, nb_size.shape[1]
     for v in ego0:
         if not math.isfinite(v):
