@@ -94,14 +94,16 @@ def load_average() -> str:
 
 
 def summary(results: list[dict]) -> None:
-    """One line per scene: compiled vs NumPy total median (wall and CPU) of this run."""
+    """One line per scene: compiled vs NumPy total median (wall and CPU) of this run, and the
+    fastest cycle of each (on a loaded shared machine the least disturbed figure)."""
     print(f"\nsummary (median ms per cycle, this run; load average {load_average()}):")
     for r in results:
-        old = (f"; NumPy {r['numpy_median_ms']:.3f} (CPU {r['numpy_cpu_median_ms']:.3f}) = "
+        old = (f"; NumPy {r['numpy_median_ms']:.3f} (CPU {r['numpy_cpu_median_ms']:.3f}, "
+               f"fastest {r['numpy_min_ms']:.3f}) = "
                f"{r['numpy_median_ms'] / r['total_median_ms']:.1f}x" if "numpy_median_ms" in r
                else "")
         print(f"  {r['label']:16s} compiled {r['total_median_ms']:.3f} (CPU "
-              f"{r['cpu_median_ms']:.3f}){old}")
+              f"{r['cpu_median_ms']:.3f}, fastest {r['total_min_ms']:.3f}){old}")
 
 
 def machine() -> str:
@@ -244,7 +246,7 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
     for i, name in enumerate(STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
     out = {"label": label, "total_median_ms": float(np.median(T[:, 4])),
-           "cpu_median_ms": float(np.median(T[:, 5]))}
+           "cpu_median_ms": float(np.median(T[:, 5])), "total_min_ms": float(T[:, 4].min())}
     print("    (CPU: this thread's CPU time; wall minus CPU is time the shared machine gave to "
           "other processes)")
     if numpy_impl is not None:
@@ -254,6 +256,7 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
         Tn = time_cycles(old, max(cycles // 3, 50))
         out["numpy_median_ms"] = float(np.median(Tn[:, 4]))
         out["numpy_cpu_median_ms"] = float(np.median(Tn[:, 5]))
+        out["numpy_min_ms"] = float(Tn[:, 4].min())
         print(f"  NumPy cycle ({NUMPY_COMMIT}) over {len(Tn)} cycles [ms]: rollout "
               f"{stats(Tn[:, 1])}, features {stats(Tn[:, 2])}, total {stats(Tn[:, 4])}, "
               f"total CPU {stats(Tn[:, 5])}")
