@@ -46,7 +46,7 @@ from . import kernels
 from .idm import ENV_IDM, IDMParams
 from .road import Road
 from .sampler import Candidates
-from .types import DT_S, LANE_WIDTH_M, Scene
+from .types import DT_S, Scene
 
 
 class NeighbourMode(str, enum.Enum):
@@ -119,6 +119,24 @@ class EnvironmentConfig:
         if not (self.dt_s > 0 and self.wheelbase_factor > 0 and self.box_scale > 0):
             raise ValueError("dt_s, wheelbase_factor and box_scale must be > 0")
 
+    @functools.cached_property
+    def kernel_params(self) -> kernels.KernelParams:
+        """The configuration as the kernels read it (built once per configuration object, kept
+        in its __dict__: the frozen fields, its equality and hash, are untouched)."""
+        p = self.idm
+        return kernels.KernelParams(
+            dt=float(self.dt_s), k_lateral=float(self.k_lateral_1ps),
+            heading_ref_max=float(self.heading_ref_max_rad), k_heading=float(self.k_heading_1ps),
+            steer_max=float(self.steer_max_rad), k_speed=float(self.k_speed_1ps),
+            v_max=float(self.ego_v_max_mps), v_min=float(self.min_speed_mps),
+            box_scale=float(self.box_scale), lane_margin=float(self.lane_margin_m),
+            reactive=self.neighbour_mode == NeighbourMode.REACTIVE,
+            v0_from_log=self.idm_v0 == IdmV0.LOG,
+            lateral_from_log=self.overridden_lateral == OverriddenLateral.LOG,
+            idm_a_max=float(p.a_max), idm_b=float(p.b), idm_tau=float(p.tau),
+            idm_s0=float(p.s0), idm_delta=float(p.delta), idm_a_clip=float(p.a_clip),
+            idm_floor=bool(p.floor_dynamic_term))
+
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:
         """Closest to the published numbers (they came from the reference code): 49 steps
@@ -163,6 +181,10 @@ class Rollout:
     # (6, M, N) state at the last executed step that a next rollout starts from: IDM accel,
     # v0 at override, band at override (centre, half-width), band (centre, half-width)
     carry: np.ndarray | None = None
+    # (M, S+1, 8) per-step values of the features (core.features), computed by the compiled
+    # rollout while it runs (0 outside the executed steps 1..stop_step); dt_s: their time step
+    step_features: np.ndarray | None = None
+    dt_s: float | None = None
 
     @property
     def steps(self) -> int:
@@ -203,34 +225,10 @@ def _initial_ego(scene: Scene, config: EnvironmentConfig) -> tuple[float, float,
     return float(scene.ego_x[0]), float(scene.ego_y[0]), math.atan2(vy0, vx0), math.hypot(vx0, vy0)
 
 
-@functools.lru_cache(maxsize=64)
-def kernel_params(cfg: EnvironmentConfig) -> kernels.KernelParams:
-    """The configuration as the kernels read it (once per configuration)."""
-    p = cfg.idm
-    return kernels.KernelParams(
-        dt=float(cfg.dt_s), k_lateral=float(cfg.k_lateral_1ps),
-        heading_ref_max=float(cfg.heading_ref_max_rad), k_heading=float(cfg.k_heading_1ps),
-        steer_max=float(cfg.steer_max_rad), k_speed=float(cfg.k_speed_1ps),
-        v_max=float(cfg.ego_v_max_mps), v_min=float(cfg.min_speed_mps),
-        box_scale=float(cfg.box_scale), lane_margin=float(cfg.lane_margin_m),
-        reactive=cfg.neighbour_mode == NeighbourMode.REACTIVE,
-        v0_from_log=cfg.idm_v0 == IdmV0.LOG,
-        lateral_from_log=cfg.overridden_lateral == OverriddenLateral.LOG,
-        idm_a_max=float(p.a_max), idm_b=float(p.b), idm_tau=float(p.tau), idm_s0=float(p.s0),
-        idm_delta=float(p.delta), idm_a_clip=float(p.a_clip),
-        idm_floor=bool(p.floor_dynamic_term))
-
-
-@functools.lru_cache(maxsize=64)
-def lane_arrays(road: Road) -> tuple[np.ndarray, tuple[float, float, float]]:
-    """The road's lane bands (4, L): centre, width, x start, x end; and (the width used outside
-    every lane: the median, LANE_WIDTH_M without lanes; the road's x range) (once per road)."""
-    lanes = np.ascontiguousarray(np.stack([road.centres, road.widths, road.x_starts,
-                                           road.x_ends]).reshape(4, -1), dtype=np.float64)
-    if not road.lanes:
-        return lanes, (LANE_WIDTH_M, -math.inf, math.inf)
-    return lanes, (float(np.median(road.widths)), float(road.x_starts.min()),
-                   float(road.x_ends.max()))
+@functools.lru_cache(maxsize=8)
+def _dt_powers(dt_s: float) -> np.ndarray:
+    """[1, dt, dt^2, dt^3] of the features' finite differences (once per time step)."""
+    return np.array([1.0, dt_s ** 1, dt_s ** 2, dt_s ** 3])
 
 
 @dataclass(frozen=True)
@@ -288,7 +286,6 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     cfg = config or EnvironmentConfig()
     S = _n_steps(scene, candidates, cfg)
     M, N = len(candidates), scene.n_neighbours
-    lanes, road_shape = lane_arrays(road)
     L_e, W_e = float(scene.ego_length), float(scene.ego_width)
     pose = _initial_ego(scene, cfg) if start is None else (
         float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
@@ -302,11 +299,13 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     NB = np.empty((2, M, S + 1, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
     carry = np.empty((len(kernels.CARRY_ROWS), M, N))
+    F = np.empty((M, S + 1, kernels.N_FEATURES))
     status = kernels.rollout_all(
-        kernel_params(cfg), ego0, f64(candidates.x), f64(candidates.y),
+        cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
-        lanes, road_shape, *_start_arrays(start, N), E, NF, NB, ev, carry)
+        road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s), E,
+        NF, NB, F, ev, carry)
     if status == kernels.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
     if status == kernels.BAD_EGO:
@@ -321,7 +320,8 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
         stop_step=ev[0], collision_with=ev[3], ego_length=L_e, ego_width=W_e,
-        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry)
+        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry,
+        step_features=F, dt_s=float(cfg.dt_s))
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Compiled kernels of the planning cycle: the reactive environment rollout and the features.
+"""Compiled kernels of the planning cycle: the candidates' polynomials, the lane rule, and the
+reactive environment rollout with the features.
 
 Plain loops over candidates, steps and vehicles, the model as ``core/environment.py`` and
 ``core/features.py`` document it, compiled by numba (``cache=True``: compiled once per machine,
@@ -8,13 +9,16 @@ The IDM is the one definition in ``core/idm.py``.
 Why it is fast: one compiled call per rollout (log, step-0 state, checks and every candidate);
 the state crosses the helpers as a few packed 2-D arrays (numba updates a reference count per
 array per call, so tuples of many arrays cost more than the arithmetic) and the helpers are
-inlined; per-step arrays are time-major (a step reads and writes contiguous rows). Leaders are
-searched only where they matter: an overridden vehicle needs its leader for the IDM, a
-replaying one only when the ego or an overridden vehicle is ahead in its band closer than the
-IDM desired gap (else it cannot be overridden now and replays its log). The search keeps the
-ego and the neighbours sorted along x (an insertion sort of the last order, linear when the
-order barely changes) and walks forward from the follower to the first present vehicle in its
-band.
+inlined; per-step arrays are time-major (a step reads and writes contiguous rows). A step is
+one pass over the neighbours after the overridden ones have moved: replay, record, box test,
+the step's features (computed here, while the state is at hand, not re-read from the recorded
+arrays) and the list of who needs a leader. Leaders are searched only where they matter: an
+overridden vehicle needs its leader for the IDM, a replaying one only when the ego or an
+overridden vehicle is ahead in its band closer than the IDM desired gap (else it cannot be
+overridden now and replays its log); the override check visits only those. The search keeps
+the ego and the neighbours sorted along x (an insertion sort of the last order, linear when
+the order barely changes) and walks forward from the follower to the first present vehicle in
+its band.
 """
 from __future__ import annotations
 
@@ -130,18 +134,124 @@ def on_road(x, y, lanes) -> bool:
 
 
 @njit(cache=True, inline="always")
-def lane_band(x, y, lanes, default_width, margin):
-    """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
-    lane: centred on y with the default width. Half-width = width / 2 + margin."""
+def nearest_lane(x, y, lanes, among) -> int:
+    """Index of the nearest lane (|y - centre|; ties: the first) among those in ``among``
+    ((L,) bool, None: all) whose x range holds x; -1: none."""
     best, q_best = math.inf, -1
     for q in range(lanes.shape[1]):
-        if lanes[X_START, q] <= x <= lanes[X_END, q]:
+        if (among is None or among[q]) and lanes[X_START, q] <= x <= lanes[X_END, q]:
             d = abs(y - lanes[C, q])
             if d < best:
                 best, q_best = d, q
-    if q_best < 0:
+    return q_best
+
+
+@njit(cache=True, inline="always")
+def side_lane(x, own, sign, lanes, among) -> int:
+    """The lane next to lane ``own`` on side ``sign`` (+1 left, -1 right) at x among
+    ``among``: the closest whose centre is one own-lane width away (within 25 %) and whose x
+    range holds x; -1: none."""
+    if own < 0:
+        return -1
+    c_own, w_own = lanes[C, own], lanes[W, own]
+    best, q_best = math.inf, -1
+    for q in range(lanes.shape[1]):
+        if among[q] and lanes[X_START, q] <= x <= lanes[X_END, q]:
+            off = abs(lanes[C, q] - c_own - sign * w_own)
+            if off <= 0.25 * w_own and off < best:
+                best, q_best = off, q
+    return q_best
+
+
+@njit(cache=True)
+def lane_neighbours_all(x, y, lanes, among, out):
+    """(own, left, right) lane indices of the points (x, y) (n,) into out (3, n): the one
+    adjacency rule of ``Road.lane_neighbours``."""
+    for i in range(x.size):
+        own = nearest_lane(x[i], y[i], lanes, among)
+        out[0, i] = own
+        out[1, i] = side_lane(x[i], own, 1.0, lanes, among)
+        out[2, i] = side_lane(x[i], own, -1.0, lanes, among)
+
+
+@njit(cache=True, inline="always")
+def lane_band(x, y, lanes, default_width, margin):
+    """(centre, half-width) of the band of the nearest lane whose x range holds x; outside every
+    lane: centred on y with the default width. Half-width = width / 2 + margin."""
+    q = nearest_lane(x, y, lanes, None)
+    if q < 0:
         return y, default_width / 2.0 + margin
-    return lanes[C, q_best], lanes[W, q_best] / 2.0 + margin
+    return lanes[C, q], lanes[W, q] / 2.0 + margin
+
+
+# ---- candidates: the sampler's polynomials ----------------------------------------------------
+@njit(cache=True, inline="always")
+def quartic(x0, vx0, ax0, vxe, axe, T, out):
+    """Coefficients (5,) into out of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe,
+    x''(T)=axe (free end position; the 2x2 end system in closed form, dv and da the end speed
+    and acceleration the head does not reach)."""
+    dv = vxe - vx0 - ax0 * T
+    da = axe - ax0
+    out[0], out[1], out[2] = x0, vx0, ax0 / 2.0
+    out[3] = (3.0 * dv - T * da) / (3.0 * T * T)
+    out[4] = (T * da - 2.0 * dv) / (4.0 * T * T * T)
+
+
+@njit(cache=True, inline="always")
+def quintic(y0, vy0, ay0, ye, vye, aye, T, out):
+    """Coefficients (6,) into out of y(t) matching position, velocity and acceleration at 0
+    and T (the 3x3 end system in closed form on the end residuals of the head)."""
+    c2 = ay0 / 2.0
+    dp = ye - (y0 + vy0 * T + c2 * T * T)
+    dv = (vye - (vy0 + 2.0 * c2 * T)) * T
+    da = (aye - 2.0 * c2) * T * T
+    T3 = T * T * T
+    out[0], out[1], out[2] = y0, vy0, c2
+    out[3] = (10.0 * dp - 4.0 * dv + 0.5 * da) / T3
+    out[4] = (-15.0 * dp + 7.0 * dv - da) / (T3 * T)
+    out[5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (T3 * T * T)
+
+
+@njit(cache=True)
+def quartics(x0, vx0, ax0, vxe, axe, T, out):
+    """quartic of every row: arguments (M,), out (M, 5)."""
+    for m in range(out.shape[0]):
+        quartic(x0[m], vx0[m], ax0[m], vxe[m], axe[m], T[m], out[m])
+
+
+@njit(cache=True)
+def quintics(y0, vy0, ay0, ye, vye, aye, T, out):
+    """quintic of every row: arguments (M,), out (M, 6)."""
+    for m in range(out.shape[0]):
+        quintic(y0[m], vy0[m], ay0[m], ye[m], vye[m], aye[m], T[m], out[m])
+
+
+@njit(cache=True, inline="always")
+def horner(c, t, out, m):
+    """Value, first and second derivative of the polynomial c (ascending powers) at the times
+    t into out[0, m], out[1, m], out[2, m] (S+1,)."""
+    n = c.shape[0]
+    for k in range(t.shape[0]):
+        tk = t[k]
+        p, dp, ddp = c[n - 1], 0.0, 0.0
+        for j in range(n - 2, -1, -1):
+            ddp = ddp * tk + 2.0 * dp
+            dp = dp * tk + p
+            p = p * tk + c[j]
+        out[0, m, k], out[1, m, k], out[2, m, k] = p, dp, ddp
+
+
+@njit(cache=True)
+def candidate_polynomials(start, ends, T, target_vx, target_y, t, cx, cy, px, py):
+    """Every candidate's reference from the ego's start (6,) x, vx, ax, y, vy, ay and the end
+    derivatives ends (3,) a_xe, v_ye, a_ye to its target speed and lateral target (M,) at the
+    horizon T: coefficients cx (M, 5), cy (M, 6) and the samples at t (S+1,) of x, vx, ax into
+    px (3, M, S+1) and y, vy, ay into py."""
+    for m in range(target_vx.shape[0]):
+        quartic(start[0], start[1], start[2], target_vx[m], ends[0], T, cx[m])
+        quintic(start[3], start[4], start[5], target_y[m], ends[1], ends[2], T, cy[m])
+        horner(cx[m], t, px, m)
+        horner(cy[m], t, py, m)
 
 
 # ---- ego: cascaded P controller on a kinematic bicycle ----------------------------------------
@@ -209,26 +319,109 @@ def initial_state(lp, log, start_overridden, start, s0, f0) -> int:
 
 # ---- neighbours: log replay, IDM once overridden ----------------------------------------------
 @njit(cache=True, inline="always")
-def advance_neighbours(k, p, lp, log, s, f):
-    """Step k-1 -> k: overridden vehicles move by IDM (acceleration from state k-1; lateral:
-    held with their band, or the log's), the others take log row k."""
-    for i in range(s.shape[1]):
-        if f[OVERRIDDEN, i]:
-            v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
-            s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
-            s[X, i] = s[X, i] + s[V, i] * p.dt
-            s[V, i] = v_new
-            if p.lateral_from_log and lp[k, i]:
-                s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
-                s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
-            else:
-                s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+def record_neighbour(m, k, i, s, f, NF, NB):
+    """Write neighbour i's state k of candidate m: x, y, v, heading (NaN where absent), accel,
+    present, overridden (time-major: one row per step)."""
+    if f[PRESENT, i]:
+        NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
+            s[X, i], s[Y, i], s[V, i], s[H, i]
+    else:
+        NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
+    NF[4, m, k, i] = s[REC_ACC, i]
+    NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
+
+
+@njit(cache=True, inline="always")
+def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx, ego_length, ego_width,
+                       nb_size, overridden, n_overridden, need, NF, NB, F):
+    """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
+    lateral: held with their band, or the log's); then one pass over the neighbours: the others
+    take log row k; each is recorded (the override check after it only latches new overrides,
+    which it records itself), box-tested against the ego's state k, enters the step's
+    neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
+    inputs) and, when present and overridden or possibly overridden now (may_be_overridden,
+    reactive mode), is listed in need for the leader search. Returns (the first present
+    neighbour whose box overlaps the ego's or -1, the number listed in need)."""
+    for a in range(n_overridden):
+        i = overridden[a]
+        v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
+        s[REC_ACC, i] = (v_new - s[V, i]) / p.dt
+        s[X, i] = s[X, i] + s[V, i] * p.dt
+        s[V, i] = v_new
+        if p.lateral_from_log and lp[k, i]:
+            s[Y, i], s[H, i] = log[LY, k, i], log[LH, k, i]
+            s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         else:
+            s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+    hit, n_need = -1, 0
+    d_front, thw_rear, interaction = math.inf, math.inf, 0.0
+    for i in range(s.shape[1]):
+        if not f[OVERRIDDEN, i]:
             s[REC_ACC, i] = 0.0
             s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i], \
                 log[LH, k, i]
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
+        record_neighbour(m, k, i, s, f, NF, NB)
+        if not f[PRESENT, i]:
+            continue
+        if hit < 0 and hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, p.box_scale):
+            hit = i
+        interaction += max(-s[REC_ACC, i], 0.0)
+        if abs(s[Y, i] - ey) < ego_width:
+            dx = s[X, i] - ex
+            if dx > 0.0:
+                d_front = min(d_front, dx)
+            elif dx < 0.0 and s[V, i] >= RISK_MIN_SPEED_MPS:
+                thw_rear = min(thw_rear, -dx / max(s[V, i], RISK_EPS))
+        if p.reactive and (f[OVERRIDDEN, i] or may_be_overridden(
+                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
+            need[n_need] = i
+            n_need += 1
+    F[m, k, 4], F[m, k, 5] = risk_features(d_front, thw_rear, ev)
+    F[m, k, 7] = interaction
+    return hit, n_need
+
+
+@njit(cache=True, inline="always")
+def risk_features(d_front, thw_rear, v):
+    """(front, rear) risk: exp(-THW) to the nearest present vehicle ahead (distance d_front,
+    the ego's speed v) / of the nearest present vehicle behind (its THW thw_rear; only vehicles
+    at >= the minimum speed count) in the ego's band (|dy| < ego width), centre to centre
+    (P15); 0 where none or the ego is below the minimum speed."""
+    front = 0.0
+    if math.isfinite(d_front) and v >= RISK_MIN_SPEED_MPS:
+        front = math.exp(-d_front / max(v, RISK_EPS))
+    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
+    return front, rear
+
+
+@njit(cache=True, inline="always")
+def ego_features(m, k, E, dt_pow, F):
+    """The ego's features of step k: |dx/dt|, |d2x/dt2|, |d2y/dt2|, |d3x/dt3| as finite
+    differences of the executed positions (0 where a difference needs samples before step 0)."""
+    x, y = E[0, m], E[1, m]
+    F[m, k, 0] = abs((x[k] - x[k - 1]) / dt_pow[1])
+    if k >= 2:
+        d2x = (x[k] - x[k - 1]) - (x[k - 1] - x[k - 2])
+        d2y = (y[k] - y[k - 1]) - (y[k - 1] - y[k - 2])
+        F[m, k, 1] = abs(d2x / dt_pow[2])
+        F[m, k, 2] = abs(d2y / dt_pow[2])
+        if k >= 3:
+            d2x_prev = (x[k - 1] - x[k - 2]) - (x[k - 2] - x[k - 3])
+            F[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
+
+
+@njit(cache=True, inline="always")
+def hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, box_scale) -> bool:
+    """Neighbour i's box overlaps the ego's (a cheap bound first: farther apart than the sum of
+    the circumscribed radii is no overlap)."""
+    reach = nb_size[REACH, i]
+    if abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
+        return False
+    return boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
+                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
+                         box_scale * nb_size[WIDTH, i])
 
 
 @njit(cache=True, inline="always")
@@ -266,33 +459,26 @@ def may_be_overridden(i, ex, ey, evx, ego_length, nb_size, s, overridden, n_over
 
 
 @njit(cache=True, inline="always")
-def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden, xy, lead,
-                 special, p):
-    """Leader of the present neighbours at this state: the nearest present vehicle ahead
-    (centre x larger) whose centre lies in the follower's band; column 0 is the ego (it wins
-    ties), column j+1 neighbour j. Searched for overridden vehicles (their IDM needs it) and for
-    replaying ones that may be overridden now (may_be_overridden; the others replay their log).
-    lead: bumper gap (inf: none) and leader speed along x; special: the leader is the ego or
-    was overridden before this step."""
+def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special, need,
+                 n_need):
+    """Leader of the neighbours listed in need[:n_need] at this state (advance_neighbours lists
+    the overridden vehicles, for their IDM, and the replaying ones that may be overridden now;
+    the others replay their log): the nearest present vehicle ahead (centre x larger) whose
+    centre lies in the follower's band; column 0 is the ego (it wins ties), column j+1
+    neighbour j. lead: bumper gap (inf: none) and leader speed along x; special: the leader is
+    the ego or was overridden before this step."""
     n = s.shape[1]
+    if n_need == 0:
+        return
     xy[0, 0], xy[1, 0] = ex, ey
-    n_overridden = 0
     for i in range(n):
         xy[0, i + 1], xy[1, i + 1] = s[X, i], s[Y, i]
-        if f[OVERRIDDEN, i]:
-            overridden[n_overridden] = i
-            n_overridden += 1
-    sorted_ = False
-    for i in range(n):
+    sort_along_x(order, xy[0])
+    for a in range(n + 1):
+        pos[order[a]] = a
+    for b in range(n_need):
+        i = need[b]
         lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
-        if not f[PRESENT, i] or not (f[OVERRIDDEN, i] or may_be_overridden(
-                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
-            continue
-        if not sorted_:
-            sort_along_x(order, xy[0])
-            for a in range(n + 1):
-                pos[order[a]] = a
-            sorted_ = True
         for a in range(pos[i + 1] + 1, n + 1):
             c = order[a]
             if c > 0 and not f[PRESENT, c - 1]:
@@ -309,40 +495,33 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, overridden,
 
 
 @njit(cache=True, inline="always")
-def override_and_idm(k, p, lp, log, s, f, lead, special):
-    """A replaying, logged-present vehicle is overridden (latched) when its leader is special
-    and the gap is below the IDM desired gap; overridden vehicles get their IDM acceleration
-    (desired speed: the logged speed where the log goes on, else the speed at override)."""
-    for i in range(s.shape[1]):
+def override_and_idm(m, k, p, lp, log, s, f, lead, special, need, n_need, overridden,
+                     n_overridden, NB) -> int:
+    """Of the vehicles in need[:n_need]: a replaying, logged-present one is overridden
+    (latched, appended to overridden, recorded) when its leader is special and the gap is below
+    the IDM desired gap; overridden vehicles get their IDM acceleration (desired speed: the
+    logged speed where the log goes on, else the speed at override). The others keep
+    acceleration 0. Returns the new number of overridden vehicles."""
+    for b in range(n_need):
+        i = need[b]
         gap, v_lead = lead[GAP, i], lead[V_LEAD, i]
         if not f[OVERRIDDEN, i] and lp[k, i] and special[i] and math.isfinite(gap) and \
                 gap < idm_desired_gap(s[V, i], v_lead, p.idm_a_max, p.idm_b, p.idm_tau,
                                       p.idm_s0, p.idm_floor):
             f[OVERRIDDEN, i], f[PRESENT, i] = True, True
+            NB[OVERRIDDEN, m, k, i] = True
             s[V0, i], s[HOLD_C, i], s[HOLD_HW, i] = s[V, i], s[BAND_C, i], s[BAND_HW, i]
-        s[ACC, i] = 0.0
+            overridden[n_overridden] = i
+            n_overridden += 1
         if f[OVERRIDDEN, i]:
             v0 = log[LV, k, i] if (p.v0_from_log and lp[k, i]) else s[V0, i]
             s[ACC, i] = idm_acceleration(s[V, i], v0, gap, v_lead, p.idm_a_max, p.idm_b,
                                          p.idm_tau, p.idm_s0, p.idm_delta, p.idm_a_clip,
                                          p.idm_floor)
+    return n_overridden
 
 
-# ---- events, recording, the rollout -----------------------------------------------------------
-@njit(cache=True, inline="always")
-def first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, box_scale) -> int:
-    """Index of the first present neighbour whose box overlaps the ego's at this state, or -1."""
-    for i in range(s.shape[1]):
-        reach = nb_size[REACH, i]
-        if not f[PRESENT, i] or abs(s[X, i] - ex) > reach or abs(s[Y, i] - ey) > reach:
-            continue                      # (farther apart than the circumscribed circles)
-        if boxes_overlap(ex, ey, eh, box_scale * ego_length, box_scale * ego_width,
-                         s[X, i], s[Y, i], s[H, i], box_scale * nb_size[LENGTH, i],
-                         box_scale * nb_size[WIDTH, i]):
-            return i
-    return -1
-
-
+# ---- events, the rollout ----------------------------------------------------------------------
 @njit(cache=True, inline="always")
 def off_road(x, y, lanes, x_lo, x_hi) -> bool:
     """The ego centre lies outside every lane band (x clamped to the road's x range, so
@@ -350,22 +529,6 @@ def off_road(x, y, lanes, x_lo, x_hi) -> bool:
     if lanes.shape[1] == 0:
         return False
     return not on_road(min(max(x, x_lo), x_hi), y, lanes)
-
-
-@njit(cache=True, inline="always")
-def record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB):
-    """Write state k of candidate m: ego (x, y, v, heading, accel, steer); neighbours (x, y, v,
-    heading NaN where absent; accel; present; overridden), time-major (one row per step)."""
-    E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
-        ex, ey, ev, eh, a, steer
-    for i in range(s.shape[1]):
-        if f[PRESENT, i]:
-            NF[0, m, k, i], NF[1, m, k, i], NF[2, m, k, i], NF[3, m, k, i] = \
-                s[X, i], s[Y, i], s[V, i], s[H, i]
-        else:
-            NF[0, m, k, i] = NF[1, m, k, i] = NF[2, m, k, i] = NF[3, m, k, i] = math.nan
-        NF[4, m, k, i] = s[REC_ACC, i]
-        NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
 
 
 @njit(cache=True, inline="always")
@@ -382,33 +545,49 @@ def freeze(m, stop, E, NF, NB):
 
 @njit(cache=True, inline="always")
 def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
-                      scratch, E, NF, NB, events, carry):
+                      dt_pow, scratch, E, NF, NB, F, events, carry):
     """Candidate m through the environment model from the state (s0, f0), step by step until
-    its first event; carry: the state a next rollout starts from (closed loop)."""
+    its first event, with the features of each executed step (F[m], 0 elsewhere); carry: the
+    state a next rollout starts from (closed loop)."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    s, f, order, pos, overridden, xy, lead, special = scratch
+    s, f, order, pos, overridden, xy, lead, special, need = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
     s[:] = s0
     f[:] = f0
+    n_overridden = 0
+    for i in range(n):
+        if f[OVERRIDDEN, i]:
+            overridden[n_overridden] = i
+            n_overridden += 1
     for a in range(n + 1):
         order[a] = a
-    record(m, 0, ex, ey, ev, eh, 0.0, 0.0, s, f, E, NF, NB)
+    E[0, m, 0], E[1, m, 0], E[2, m, 0], E[3, m, 0], E[4, m, 0], E[5, m, 0] = \
+        ex, ey, ev, eh, 0.0, 0.0
+    for i in range(n):
+        record_neighbour(m, 0, i, s, f, NF, NB)
+    F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
                                             y_ref[m, k], wheelbase, p)
-        advance_neighbours(k, p, lp, log, s, f)
+        E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
+            ex, ey, ev, eh, a, steer
+        ego_features(m, k, E, dt_pow, F)
+        evx = ev * math.cos(eh)
+        hit, n_need = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx,
+                                         ego_length, ego_width, nb_size, overridden,
+                                         n_overridden, need, NF, NB, F)
         if p.reactive:
-            find_leaders(ex, ey, ev * math.cos(eh), ego_length, nb_size, s, f, order, pos,
-                         overridden, xy, lead, special, p)
-            override_and_idm(k, p, lp, log, s, f, lead, special)
-        record(m, k, ex, ey, ev, eh, a, steer, s, f, E, NF, NB)
-        hit = first_hit(ex, ey, eh, ego_length, ego_width, nb_size, s, f, p.box_scale)
+            find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special,
+                         need, n_need)
+            n_overridden = override_and_idm(m, k, p, lp, log, s, f, lead, special, need,
+                                            n_need, overridden, n_overridden, NB)
         offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
         if hit >= 0 or offroad:
             stop = k
             break
     freeze(m, stop, E, NF, NB)
+    F[m, stop, 6] = 1.0 if (hit >= 0 or offroad) else 0.0
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
     for r in range(len(CARRY_ROWS)):
         for i in range(n):
@@ -417,7 +596,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
 
 @njit(cache=True)
 def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                road_shape, start_overridden, start, E, NF, NB, events, carry) -> int:
+                road_shape, start_overridden, start, dt_pow, E, NF, NB, F, events, carry) -> int:
     """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
     E.shape[2]). Scene: the neighbour log (N, >= S+1) present, x, y, vx, vy; nb_size (3, N)
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
@@ -425,8 +604,10 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
     Out: ego E (6, M, S+1); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
     flags NB (2, M, S+1, N) (present, overridden), time-major; events (4, M): stop step,
-    collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step.
-    Returns OK, or what is non-finite (nothing is rolled out then)."""
+    collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
+    per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
+    dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite
+    (nothing is rolled out then)."""
     S, n = E.shape[2] - 1, nb_size.shape[1]
     for v in ego0:
         if not math.isfinite(v):
@@ -451,56 +632,8 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
         nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1.0 + 1e-9) + 1e-9
     scratch = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
                np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
-               np.empty((2, n)), np.empty(n, np.bool_))
+               np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
-                          x_hi, scratch, E, NF, NB, events, carry)
+                          x_hi, dt_pow, scratch, E, NF, NB, F, events, carry)
     return OK
-
-
-# ---- features --------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def risks_and_interaction(m, k, x, y, v, ego_width, nx, ny, nv, nacc, pres):
-    """At step k of candidate m, in one pass over the neighbours: (front, rear) exp(-THW) to
-    the nearest present vehicle ahead / of the nearest present vehicle behind (faster than the
-    minimum speed) in the ego's band (|dy| < ego width), centre to centre (P15), 0 where none
-    or the THW's speed is below the minimum; and the interaction, the sum of the neighbours'
-    decelerations."""
-    d_front, thw_rear, interaction = math.inf, math.inf, 0.0
-    for j in range(nx.shape[2]):
-        interaction += max(-nacc[m, k, j], 0.0)
-        if not pres[m, k, j] or not abs(ny[m, k, j] - y[m, k]) < ego_width:
-            continue
-        dx = nx[m, k, j] - x[m, k]
-        if dx > 0.0:
-            d_front = min(d_front, dx)
-        elif dx < 0.0 and nv[m, k, j] >= RISK_MIN_SPEED_MPS:
-            thw_rear = min(thw_rear, -dx / max(nv[m, k, j], RISK_EPS))
-    front = 0.0
-    if math.isfinite(d_front) and v[m, k] >= RISK_MIN_SPEED_MPS:
-        front = math.exp(-d_front / max(v[m, k], RISK_EPS))
-    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
-    return front, rear, interaction
-
-
-@njit(cache=True)
-def step_features(x, y, v, nx, ny, nv, nacc, npres, stop, terminated, ego_width, dt_pow, out):
-    """Per-step features (M, S+1, 8) into out, 0 outside the executed steps 1..stop: |dx/dt|,
-    |d2x/dt2|, |d2y/dt2|, |d3x/dt3| (0 where a difference needs samples before step 0), front
-    and rear risk, collision (1 at the stop step of a terminated candidate), interaction (the
-    decelerations of the neighbours). Ego (M, S+1): x, y, v; neighbours time-major (M, S+1, N)."""
-    out[:] = 0.0
-    for m in range(x.shape[0]):
-        for k in range(1, stop[m] + 1):
-            out[m, k, 0] = abs((x[m, k] - x[m, k - 1]) / dt_pow[1])
-            if k >= 2:
-                d2x = (x[m, k] - x[m, k - 1]) - (x[m, k - 1] - x[m, k - 2])
-                d2y = (y[m, k] - y[m, k - 1]) - (y[m, k - 1] - y[m, k - 2])
-                out[m, k, 1] = abs(d2x / dt_pow[2])
-                out[m, k, 2] = abs(d2y / dt_pow[2])
-            if k >= 3:
-                d2x_prev = (x[m, k - 1] - x[m, k - 2]) - (x[m, k - 2] - x[m, k - 3])
-                out[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
-            out[m, k, 4], out[m, k, 5], out[m, k, 7] = risks_and_interaction(
-                m, k, x, y, v, ego_width, nx, ny, nv, nacc, npres)
-            out[m, k, 6] = 1.0 if (k == stop[m] and terminated[m]) else 0.0
