@@ -162,7 +162,7 @@ def mobil_args(p: MOBILParams) -> MOBILArgs:
 
 
 # ---- lanes --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def own_lane(x, y, lanes) -> int:
     """Index of the nearest lane (|y - centre|) whose x range holds x; -1: none
     (``Road.lane_index``; ties: the first lane)."""
@@ -175,7 +175,7 @@ def own_lane(x, y, lanes) -> int:
     return q_best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def side_lane(x, q_own, sign, lanes) -> int:
     """The lane next to ``q_own`` on side ``sign`` (+1 left, -1 right) at x: one own-lane width
     away (within 25 %), x range holding x, the closest such; -1: none (``Road.lane_neighbours``)."""
@@ -191,7 +191,7 @@ def side_lane(x, q_own, sign, lanes) -> int:
     return q_best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def side_targets(x, y, hov_allowed, lanes, mp):
     """(left y, right y, left bias, right bias) of MOBIL's targets at (x, y) [m, m/s^2]; a
     forbidden or missing side has y NaN. The lane rules by kind: see :func:`mobil_targets`."""
@@ -218,7 +218,7 @@ def side_targets(x, y, hov_allowed, lanes, mp):
     return target_l, target_r, bias_l, bias_r
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _side_targets_all(x, y, hov_allowed, lanes, mp, left, right, bias):
     for i in range(x.size):
         left[i], right[i], bias[i, 0], bias[i, 1] = side_targets(x[i], y[i], hov_allowed[i],
@@ -248,7 +248,7 @@ def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
 
 
 # ---- neighbours, IDM, MOBIL of one vehicle --------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def leader_follower(i, c, half_w, px, py, plen, pres, also):
     """(leader, follower, lead gap, follow gap) of vehicle i in the lane band centred on c.
 
@@ -276,7 +276,7 @@ def leader_follower(i, c, half_w, px, py, plen, pres, also):
     return lead, fol, lead_gap, fol_gap
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gap_between(rear, front, px, plen):
     """Bumper-to-bumper gap [m] from vehicle ``rear`` to vehicle ``front``; inf if either is -1."""
     if rear < 0 or front < 0:
@@ -284,13 +284,13 @@ def gap_between(rear, front, px, plen):
     return px[front] - px[rear] - 0.5 * (plen[front] + plen[rear])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def speed_of(j, pv):
     """Speed [m/s] of vehicle j, 0 for none (-1)."""
     return pv[j] if j >= 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def idm_of(j, gap, v_lead, pv, pv0, ip):
     """IDM acceleration [m/s^2] of population vehicle j behind a leader at ``gap`` [m] driving
     ``v_lead`` [m/s]; 0 for none (-1)."""
@@ -300,7 +300,7 @@ def idm_of(j, gap, v_lead, pv, pv0, ip):
                             ip.delta, ip.a_clip, ip.floor_dynamic_term)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, pv, pv0, plen,
                     pres, also, ip, mp):
     """MOBIL decision of vehicle i: +1 left, -1 right, 0 keep (``core.idm.mobil_decide``).
@@ -341,14 +341,14 @@ def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, p
     return direction
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def smoothstep5(tau):
     """Quintic 0->1 with zero end velocity and acceleration: 10t^3 - 15t^4 + 6t^5."""
     t = min(max(tau, 0.0), 1.0)
     return t ** 3 * (10.0 - 15.0 * t + 6.0 * t * t)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finite_or_max(v):
     """np.nan_to_num of one value: NaN -> 0, +-inf -> +-largest float."""
     if math.isnan(v):
@@ -359,7 +359,7 @@ def _finite_or_max(v):
 
 
 # ---- the forecast ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx, fy, fv, fp,
                     flen, lanes, ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v,
                     out_vy, out_lane, n_changes):

@@ -3,7 +3,8 @@ reactive environment rollout with the features.
 
 Plain loops over candidates, steps and vehicles, the model as ``core/environment.py`` and
 ``core/features.py`` document it, compiled by numba (``cache=True``: compiled once per machine,
-then loaded from the on-disk cache; ``fastmath`` off: the results equal the reference's bits).
+then loaded from the on-disk cache; ``fastmath`` off: the results equal the reference's bits;
+``nogil`` on the entry kernels: a node's DDS thread keeps receiving while its main thread plans).
 The IDM is the one definition in ``core/idm.py``.
 
 Why it is fast: one compiled call per rollout (log, step-0 state, checks and every candidate);
@@ -163,7 +164,7 @@ def side_lane(x, own, sign, lanes, among) -> int:
     return q_best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lane_neighbours_all(x, y, lanes, among, out):
     """(own, left, right) lane indices of the points (x, y) (n,) into out (3, n): the one
     adjacency rule of ``Road.lane_neighbours``."""
@@ -212,14 +213,14 @@ def quintic(y0, vy0, ay0, ye, vye, aye, T, out):
     out[5] = (6.0 * dp - 3.0 * dv + 0.5 * da) / (T3 * T * T)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def quartics(x0, vx0, ax0, vxe, axe, T, out):
     """quartic of every row: arguments (M,), out (M, 5)."""
     for m in range(out.shape[0]):
         quartic(x0[m], vx0[m], ax0[m], vxe[m], axe[m], T[m], out[m])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def quintics(y0, vy0, ay0, ye, vye, aye, T, out):
     """quintic of every row: arguments (M,), out (M, 6)."""
     for m in range(out.shape[0]):
@@ -241,7 +242,7 @@ def horner(c, t, out, m):
         out[0, m, k], out[1, m, k], out[2, m, k] = p, dp, ddp
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def candidate_polynomials(start, ends, T, target_vx, target_y, t, cx, cy, px, py):
     """Every candidate's reference from the ego's start (6,) x, vx, ax, y, vy, ay and the end
     derivatives ends (3,) a_xe, v_ye, a_ye to its target speed and lateral target (M,) at the
@@ -594,7 +595,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             carry[r, m, i] = s[CARRY_ROWS[r], i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
                 road_shape, start_overridden, start, dt_pow, E, NF, NB, F, events, carry) -> int:
     """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
