@@ -35,6 +35,7 @@ from tiled_ngsim import build_tiled_file
 
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.pipeline import cluster, protocol, training
+from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.sources import load_source
 
 
@@ -68,7 +69,7 @@ def timed_run(sources, cfg, drivers, scheduler, n_workers=None, send_once=True):
     with cluster.parallel_map(scheduler, n_workers, progress=False, send_once=send_once) as fn_map:
         def timing_map(fn, *iterables):
             out = fn_map(fn, *iterables)
-            job_s.extend(r["seconds"] for r in out)
+            job_s.extend(r.seconds for r in out if isinstance(r, DriverJobResult))
             return out
         res = protocol.run_protocol(sources, cfg, drivers, map_fn=timing_map)
     return res, time.perf_counter() - t0, job_s

@@ -14,6 +14,7 @@ per scene, not per pass. Arrays are NaN where a neighbour is absent, with a pres
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,10 @@ def _check_mode(mode: str) -> None:
         raise ValueError(f"unknown scene mode {mode!r} (expected one of {MODES})")
 
 
+# id(TrackSet) -> (weak reference to it, its frame array, its _FrameIndex)
+_INDEX_CACHE: dict[int, tuple[weakref.ref, np.ndarray, _FrameIndex]] = {}
+
+
 @dataclass
 class _FrameIndex:
     """Rows of a TrackSet sorted by frame, for window slicing."""
@@ -40,8 +45,18 @@ class _FrameIndex:
 
     @classmethod
     def of(cls, tracks: TrackSet) -> _FrameIndex:
+        """The index of ``tracks``, sorted once per TrackSet object: a full-period file has
+        ~1.2 M rows, and re-sorting them for every driver cost more than the driver's scenes.
+        Kept while the TrackSet lives and its ``frame`` array is the one indexed."""
+        hit = _INDEX_CACHE.get(id(tracks))
+        if hit is not None and hit[0]() is tracks and hit[1] is tracks.frame:
+            return hit[2]
         order = np.argsort(tracks.frame, kind="stable")
-        return cls(order, tracks.frame[order])
+        index = cls(order, tracks.frame[order])
+        key = id(tracks)
+        _INDEX_CACHE[key] = (weakref.ref(tracks, lambda _r: _INDEX_CACHE.pop(key, None)),
+                             tracks.frame, index)
+        return index
 
     def rows(self, f0: int, f1: int) -> np.ndarray:
         """Rows with f0 <= frame <= f1."""

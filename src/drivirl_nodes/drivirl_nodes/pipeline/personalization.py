@@ -203,53 +203,61 @@ def _folds(n: int, max_folds: int) -> list[np.ndarray]:
     return [f for f in np.array_split(np.arange(n), min(n, max_folds)) if f.size]
 
 
-def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
-                    priors: Mapping[str, RewardWeights], irl: IRLConfig,
-                    config: ShrinkageConfig = ShrinkageConfig(),
-                    precisions: Mapping[str, np.ndarray] | None = None) -> StrengthChoice:
-    """One prior strength (or multiplier) for all drivers, by blocked K-fold CV over their
-    training scenes.
+@dataclass(frozen=True)
+class CVCurve:
+    """One driver's cross-validation curve: held-out sums over the driver's scenes divided by
+    its scene count, one value per grid strength (so drivers weigh equally in the choice)."""
 
-    priors: driver key -> the general weights to shrink towards in that driver's CV, fitted
-    without that driver's scenes (see ``cv_priors``), so the held-out folds are unseen.
-    precisions: driver key -> (K,) per-feature precision of the hierarchical prior (from
-    drivers outside that driver's group); the fit's strength is then grid value * precision.
-    """
+    key: str
+    human_likeness_m: tuple[float, ...]       # mean held-out HL [m] per grid strength
+    log_likelihood: tuple[float, ...]         # mean held-out log P(human) per grid strength
+    n_folds: int
+
+
+def cv_curve(key: str, buf: FeatureBuffer, prior: RewardWeights, irl: IRLConfig,
+             config: ShrinkageConfig = ShrinkageConfig(),
+             precision: np.ndarray | None = None) -> CVCurve | None:
+    """The CV curve of one driver (blocked folds over its training scenes, the fits shrunk
+    towards ``prior``, fitted without this driver); None when it has fewer than
+    ``min_train_scenes`` scenes. One driver's curve depends on nothing else, so the curves of
+    many drivers run in parallel (the protocol maps them onto its workers)."""
+    if buf.n_scenes < config.min_train_scenes:
+        return None
     grid = config.strengths
     quiet = replace(irl, record_history=False)
-    per_driver_hl, per_driver_ll, n_folds = [], [], 0
-    for key in sorted(train_buffers):
-        buf = train_buffers[key]
-        if buf.n_scenes < config.min_train_scenes or key not in priors \
-                or (precisions is not None and key not in precisions):
-            continue
-        hl = np.zeros(len(grid))
-        ll = np.zeros(len(grid))
-        folds = _folds(buf.n_scenes, config.max_folds)
-        for held in folds:
-            fit_idx = np.setdiff1d(np.arange(buf.n_scenes), held)
-            tr, te = buf.select(fit_idx), buf.select(held)
-            for i, s in enumerate(grid):
-                lam = s if precisions is None else s * np.asarray(precisions[key], float)
-                w, _ = shrunk_fit(tr, priors[key], lam, quiet, key)
-                ev = evaluate_weights(te, w, k=irl.hl_k)
-                evh = evaluate_weights(te, w, k=irl.hl_k, include_human=True)
-                hl[i] += float(np.sum(ev["human_likeness"]))
-                ll[i] += float(np.sum(evh["log_likelihood"]))
-        n_folds += len(folds)
-        per_driver_hl.append(hl / buf.n_scenes)
-        per_driver_ll.append(ll / buf.n_scenes)
-    if not per_driver_hl:          # nobody to cross-validate: trust the population
+    hl = np.zeros(len(grid))
+    ll = np.zeros(len(grid))
+    folds = _folds(buf.n_scenes, config.max_folds)
+    for held in folds:
+        fit_idx = np.setdiff1d(np.arange(buf.n_scenes), held)
+        tr, te = buf.select(fit_idx), buf.select(held)
+        for i, s in enumerate(grid):
+            lam = s if precision is None else s * np.asarray(precision, float)
+            w, _ = shrunk_fit(tr, prior, lam, quiet, key)
+            ev = evaluate_weights(te, w, k=irl.hl_k)
+            evh = evaluate_weights(te, w, k=irl.hl_k, include_human=True)
+            hl[i] += float(np.sum(ev["human_likeness"]))
+            ll[i] += float(np.sum(evh["log_likelihood"]))
+    return CVCurve(key, tuple(map(float, hl / buf.n_scenes)),
+                   tuple(map(float, ll / buf.n_scenes)), len(folds))
+
+
+def strength_from_curves(curves: list[CVCurve], config: ShrinkageConfig = ShrinkageConfig()
+                         ) -> StrengthChoice:
+    """One prior strength (or multiplier) for all drivers from their CV curves (in sorted
+    driver order, as ``choose_strength`` gives them)."""
+    grid = config.strengths
+    if not curves:                 # nobody to cross-validate: trust the population
         nan = tuple(float("nan") for _ in grid)
         return StrengthChoice(float(grid[-1]), grid, nan, nan, 0, 0)
-    cv_hl = np.mean(per_driver_hl, axis=0)
-    cv_ll = np.mean(per_driver_ll, axis=0)
+    hl_d = np.array([c.human_likeness_m for c in curves], float)
+    cv_hl = np.mean(hl_d, axis=0)
+    cv_ll = np.mean(np.array([c.log_likelihood for c in curves], float), axis=0)
     # one-standard-error rule: the strongest shrinkage whose held-out HL is within one standard
     # error (over drivers, of the paired difference) of the best. The CV folds are neighbouring
     # windows of the same drivers, so the CV is optimistic about personal weights (on I-80
     # clean the minimum (multiplier 3) was 0.07 m better than general in the CV and 0.23 m worse
     # on the test windows); ties (within 1 mm) also go to the strongest shrinkage.
-    hl_d = np.asarray(per_driver_hl, float)
     i_best = int(np.argmin(cv_hl))
     diff = hl_d - hl_d[:, [i_best]]
     se = diff.std(axis=0, ddof=1) / np.sqrt(diff.shape[0]) if diff.shape[0] > 1 \
@@ -257,7 +265,32 @@ def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
     pick = max(i for i in range(len(grid))
                if cv_hl[i] - cv_hl[i_best] <= max(se[i], 1e-3))
     return StrengthChoice(float(grid[pick]), grid, tuple(map(float, cv_hl)),
-                          tuple(map(float, cv_ll)), len(per_driver_hl), n_folds)
+                          tuple(map(float, cv_ll)), len(curves), sum(c.n_folds for c in curves))
+
+
+def cv_drivers(train_buffers: Mapping[str, FeatureBuffer], priors: Mapping[str, RewardWeights],
+               precisions: Mapping[str, np.ndarray] | None = None) -> list[str]:
+    """Drivers (sorted keys) that have a CV prior (and precision, hierarchical)."""
+    return [k for k in sorted(train_buffers) if k in priors
+            and (precisions is None or k in precisions)]
+
+
+def choose_strength(train_buffers: Mapping[str, FeatureBuffer],
+                    priors: Mapping[str, RewardWeights], irl: IRLConfig,
+                    config: ShrinkageConfig = ShrinkageConfig(),
+                    precisions: Mapping[str, np.ndarray] | None = None) -> StrengthChoice:
+    """One prior strength (or multiplier) for all drivers, by blocked K-fold CV over their
+    training scenes (``cv_curve`` per driver, then ``strength_from_curves``).
+
+    priors: driver key -> the general weights to shrink towards in that driver's CV, fitted
+    without that driver's scenes (see ``cv_priors``), so the held-out folds are unseen.
+    precisions: driver key -> (K,) per-feature precision of the hierarchical prior (from
+    drivers outside that driver's group); the fit's strength is then grid value * precision.
+    """
+    curves = [cv_curve(k, train_buffers[k], priors[k], irl, config,
+                       None if precisions is None else precisions[k])
+              for k in cv_drivers(train_buffers, priors, precisions)]
+    return strength_from_curves([c for c in curves if c is not None], config)
 
 
 def driver_groups(keys: list[str], n_groups: int) -> list[list[str]]:
@@ -293,6 +326,20 @@ def cv_priors(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuff
     return out, prec
 
 
+def final_choice(choice: StrengthChoice, train_buffers: Mapping[str, FeatureBuffer],
+                 general: RewardWeights, irl: IRLConfig,
+                 config: ShrinkageConfig = ShrinkageConfig()) -> StrengthChoice:
+    """The CV choice as the final fits use it: for the hierarchical prior, with the
+    per-feature precisions estimated from all drivers' training scenes; isotropic as is."""
+    if config.prior is not PriorKind.HIERARCHICAL:
+        return choice
+    tau2 = spread_of(train_buffers, sorted(train_buffers), general, irl, config.min_train_scenes)
+    return replace(choice, precision=tuple(map(float, hierarchical_precision(tau2, irl))),
+                   population_sd=tuple(float(np.sqrt(t)) if np.isfinite(t) else float("nan")
+                                       for t in tau2),
+                   feature_names=tuple(general.feature_names))
+
+
 def shrink_drivers(train_buffers: Mapping[str, FeatureBuffer], pool: list[FeatureBuffer],
                    pool_keys: list[str], general: RewardWeights, fit_general, irl: IRLConfig,
                    config: ShrinkageConfig = ShrinkageConfig()
@@ -302,18 +349,13 @@ def shrink_drivers(train_buffers: Mapping[str, FeatureBuffer], pool: list[Featur
     The strength (isotropic) or multiplier (hierarchical) is cross-validated with
     leave-group-out priors (``cv_priors``); the final fits shrink towards ``general`` with,
     for the hierarchical prior, the precisions estimated from all drivers' training scenes.
+    (The protocol runs the same pieces with the per-driver curves and fits on its workers.)
     """
     hier = config.prior is PriorKind.HIERARCHICAL
     priors, prec = cv_priors(train_buffers, pool, pool_keys, fit_general, config.prior_groups,
                              irl if hier else None, config.min_train_scenes)
     choice = choose_strength(train_buffers, priors, irl, config, prec if hier else None)
-    if hier:
-        tau2 = spread_of(train_buffers, sorted(train_buffers), general, irl,
-                         config.min_train_scenes)
-        choice = replace(choice, precision=tuple(map(float, hierarchical_precision(tau2, irl))),
-                         population_sd=tuple(float(np.sqrt(t)) if np.isfinite(t) else float("nan")
-                                             for t in tau2),
-                         feature_names=tuple(general.feature_names))
+    choice = final_choice(choice, train_buffers, general, irl, config)
     lam = choice.prior_strength
     return ({k: shrunk_fit(b, general, lam, irl, k)[0] for k, b in train_buffers.items()},
             choice)

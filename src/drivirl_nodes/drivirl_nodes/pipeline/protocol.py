@@ -59,9 +59,15 @@ from drivirl_nodes.core.types import Scene, TrackSet
 from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
 from drivirl_nodes.pipeline.personalization import (
     AdamSelection,
+    CVCurve,
+    PriorKind,
     StrengthChoice,
+    cv_curve,
+    cv_priors,
+    final_choice,
     select_adam,
-    shrink_drivers,
+    shrunk_fit,
+    strength_from_curves,
 )
 from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     ProtocolBuffer,
@@ -314,16 +320,16 @@ def eligible_drivers(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolC
 
 def _resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
     out = []
+    ids = [set(tracks.vehicle_ids().tolist()) for tracks, _road in sources]   # once per source
     for d in drivers:
         hit = False
         for si, (tracks, _road) in enumerate(sources):
-            ids = tracks.vehicle_ids()
             if isinstance(d, str) and ":" in d:
                 loc, _, vid = d.rpartition(":")
-                if loc == tracks.location and int(vid) in ids:
+                if loc == tracks.location and int(vid) in ids[si]:
                     out.append((si, int(vid)))
                     hit = True
-            elif int(d) in ids:
+            elif int(d) in ids[si]:
                 out.append((si, int(d)))
                 hit = True
         if not hit:
@@ -341,23 +347,105 @@ def source_summary(tracks: TrackSet) -> dict:
             "smoothing": str(tracks.meta.get("smoothing", "centred"))}
 
 
+@dataclass(frozen=True)
+class DriverTrain:
+    """One evaluated driver's (validity-filtered) training buffers per variant: the data of its
+    second and third jobs (CV curves, shrunk fits)."""
+
+    key: str
+    train: dict[str, FeatureBuffer]
+
+
+@dataclass(frozen=True)
+class RefineShared:
+    """What every driver's second job needs, the same for all drivers (a cluster mapper sends
+    it to each worker once): the (selected) config, whether the personalized fits are redone
+    with it (paper mode's selected Adam schedule), and each variant's CV priors."""
+
+    config: ProtocolConfig
+    refit: bool
+    variants: tuple[str, ...]
+    priors: dict[str, dict[str, RewardWeights]]         # variant -> driver key -> CV prior
+    precisions: dict[str, dict[str, np.ndarray]] | None  # hierarchical prior only
+
+
+@dataclass
+class DriverRefined:
+    """A driver's second job: personalized refits (paper mode) and its CV curve per variant."""
+
+    key: str
+    personalized: dict[str, RewardWeights | None] = field(default_factory=dict)
+    history: dict[str, dict] = field(default_factory=dict)
+    curves: dict[str, CVCurve | None] = field(default_factory=dict)
+
+
+def _driver_refine(job: DriverTrain, shared: RefineShared) -> DriverRefined:
+    """The per-driver work between the general fits and the strength choice (picklable)."""
+    out = DriverRefined(job.key)
+    config = shared.config
+    if shared.refit:                         # the personalized fits with the selected schedule
+        for v in shared.variants:
+            out.personalized[v], out.history[v] = _fit(job.train[v], config, job.key)
+    irl = _irl_for(config)
+    for v, priors in shared.priors.items():
+        prec = None if shared.precisions is None else shared.precisions[v]
+        if job.key in priors and (prec is None or job.key in prec):
+            out.curves[v] = cv_curve(job.key, job.train[v], priors[job.key], irl,
+                                     config.shrinkage, None if prec is None else prec[job.key])
+    return out
+
+
+@dataclass(frozen=True)
+class ShrunkShared:
+    """What every driver's shrunk fits need: each variant's general weights and chosen prior
+    strength, and the IRL settings."""
+
+    general: dict[str, RewardWeights]
+    strength: dict[str, float | np.ndarray]
+    irl: IRLConfig
+
+
+def _driver_shrunk(job: DriverTrain, shared: ShrunkShared) -> dict[str, RewardWeights]:
+    """A driver's shrunk (MAP) weights per variant (picklable)."""
+    return {v: shrunk_fit(job.train[v], g, shared.strength[v], shared.irl, job.key)[0]
+            for v, g in shared.general.items()}
+
+
 def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
-            config: ProtocolConfig
+            config: ProtocolConfig, refit: bool, variants: tuple[str, ...], map_fn: Callable
             ) -> tuple[dict[str, dict[str, RewardWeights]], dict[str, StrengthChoice]]:
     """Shrunk personalized weights of every evaluated driver and variant, with the prior
     strength chosen by cross-validation over the drivers' training scenes only (the CV priors
-    are general fits without the held-out driver's group)."""
+    are general fits without the held-out driver's group). The per-driver work (paper mode's
+    personalized refits, the CV curves, the shrunk fits) runs through ``map_fn``; the priors
+    and the choice here. ``refit``: redo the personalized fits with ``config`` (into evals)."""
     shrunk: dict[str, dict[str, RewardWeights]] = {r.key: {} for r in evals}
     strengths: dict[str, StrengthChoice] = {}
     irl = _irl_for(config)
-    for v, g in general.items():
+    sh = config.shrinkage
+    hier = sh.prior is PriorKind.HIERARCHICAL
+    priors, precisions = {}, {} if hier else None
+    for v in general:
         trains = {r.key: r.train[v] for r in evals}
-        fits, strengths[v] = shrink_drivers(trains, [r.train[v] for r in results],
-                                            [r.key for r in results], g,
-                                            lambda b: fit_general(b, config), irl,
-                                            config.shrinkage)
-        for key, w in fits.items():
-            shrunk[key][v] = w
+        priors[v], prec = cv_priors(trains, [r.train[v] for r in results],
+                                    [r.key for r in results], lambda b: fit_general(b, config),
+                                    sh.prior_groups, irl if hier else None, sh.min_train_scenes)
+        if hier:
+            precisions[v] = prec
+    jobs = [DriverTrain(r.key, {v: r.train[v] for v in variants}) for r in evals]
+    shared = RefineShared(config, refit, variants, priors, precisions)
+    refined = {d.key: d for d in _gather(map_fn(_driver_refine, jobs, [shared] * len(jobs)))}
+    for r in evals:
+        if refit:
+            r.personalized.update(refined[r.key].personalized)
+            r.history.update(refined[r.key].history)
+    for v, g in general.items():
+        curves = [refined[k].curves.get(v) for k in sorted(refined)]
+        choice = strength_from_curves([c for c in curves if c is not None], sh)
+        strengths[v] = final_choice(choice, {r.key: r.train[v] for r in evals}, g, irl, sh)
+    fin = ShrunkShared(general, {v: c.prior_strength for v, c in strengths.items()}, irl)
+    for job, fits in zip(jobs, _gather(map_fn(_driver_shrunk, jobs, [fin] * len(jobs)))):
+        shrunk[job.key].update(fits)
     return shrunk, strengths
 
 
@@ -398,9 +486,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         selection = select_adam({r.key: r.train["proposed"] for r in evals}, _irl_for(config))
         config = replace(config, irl=replace(config.irl, l2=selection.l2, lr=selection.lr,
                                              epochs=selection.epochs))
-        for r in evals:                      # the personalized fits with the selected schedule
-            for v in variants:
-                r.personalized[v], r.history[v] = _fit(r.train[v], config, r.key)
+        # the personalized fits with the selected schedule: redone in _shrink's driver jobs
 
     general: dict[str, RewardWeights] = {}
     general_history: dict[str, dict] = {}
@@ -411,7 +497,10 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         if bufs:
             general[v], general_history[v] = fit_general_with_history(bufs, config)
 
-    shrunk, strengths = _shrink(evals, results, general, config)
+    t_shrink = time.perf_counter()
+    shrunk, strengths = _shrink(evals, results, general, config, selection is not None,
+                                variants, map_fn)
+    t_shrink = time.perf_counter() - t_shrink
     k = config.hl_k
     rows, personalized, buffers, baselines = [], {}, {}, {}
     for r in evals:
@@ -465,7 +554,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         pool=pool_n, adam_selection=selection)
     result.tables = make_tables(df, variants)
     n_pool = sum(1 for r in results if r.role == "pool")
-    result.timing = {"jobs_s": t_jobs, "total_s": time.perf_counter() - t_start,
+    result.timing = {"jobs_s": t_jobs, "shrink_s": t_shrink,
+                     "total_s": time.perf_counter() - t_start,
                      "n_jobs": len(jobs), "n_eval_drivers": len(evals), "n_pool_drivers": n_pool,
                      "job_seconds_sum": float(sum(r.seconds for r in results))}
     return result

@@ -254,13 +254,14 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     import time
 
     from drivirl_nodes.pipeline import protocol
+    from drivirl_nodes.pipeline.results import DriverJobResult
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
-    jobs_out: list = []                   # protocol.DriverJobResult
+    jobs_out: list = []                   # protocol.DriverJobResult (the first of its maps)
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
         def capturing(fn, *iterables):
             res = list(fn_map(fn, *iterables))
-            jobs_out.extend(res)
+            jobs_out.extend(r for r in res if isinstance(r, DriverJobResult))
             return res
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
                                        map_fn=capturing, cache_dir=cache_dir)
