@@ -11,10 +11,14 @@ before timing; that cold start is printed separately. Then the general fit on th
 buffers. Needs the real data ($DRIVIRL_DATA). Prints the load average beside the figures.
 
 --full-period: a full-period-size file (tests/bench/tiled_ngsim.py: the I-80 minute at 10 Hz,
-tiled to 15 min x 4 lane copies, ~1.2 M rows) trained with ``pipeline.training.train`` on a
-Dask LocalCluster with 1 and with 2 workers: ``--fp-drivers`` evaluated drivers (0 = all, with
-the pool-only drivers) per run; with a subset, the time for all drivers is extrapolated
-(labelled as such).
+tiled to 15 min x 4 lane copies, ~1.2 M rows) trained as ``drivirl.py train`` trains it
+(``pipeline.training.train``; by default its clean mode and the proposed variant: the
+personalized + general weights a user gets) on a Dask LocalCluster with each of
+``--fp-workers``: ``--fp-drivers`` evaluated drivers (0 = all, with the pool-only drivers) per
+run; with a subset, the time for all drivers is extrapolated (labelled as such). The wall time
+counts everything from the cluster's start (workers spawn, import, load the compiled kernels,
+fetch the TrackSet) to the last shrunk fit, split into the driver jobs, the shrinkage phase
+(CV priors here, CV curves and shrunk fits on the workers) and the rest in this process.
 """
 from __future__ import annotations
 
@@ -95,9 +99,17 @@ def main(argv=None) -> int:
     ap.add_argument("--full-period", action="store_true", help="also the tiled full-period file")
     ap.add_argument("--fp-drivers", type=int, default=40, help="drivers per full-period run")
     ap.add_argument("--fp-workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--fp-mode", choices=("paper", "clean"), default="clean",
+                    help="mode of the full-period run (drivirl.py train's default: clean)")
+    ap.add_argument("--fp-variants", nargs="+", default=["proposed"],
+                    help="variants of the full-period run (default: the proposed weights)")
+    ap.add_argument("--no-per-driver", action="store_true",
+                    help="only the full-period run, not the per-driver figures")
     a = ap.parse_args(argv)
     if a.full_period:
         full_period(a)
+    if a.no_per_driver:
+        return 0
 
     from drivirl_nodes.pipeline.protocol_cli import load_sources
     sources = load_sources(a.data, a.source)
@@ -166,31 +178,36 @@ def full_period(a) -> None:
     info = build_tiled_file()
     tracks, road = load_tracks(info.path, location="i-80"), load_road(info.road_path)
     t_load = time.perf_counter() - t0
-    config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
+    config = P.ProtocolConfig.paper() if a.fp_mode == "paper" else P.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel, so the workers load them from numba's "
           f"cache): {cold_start(config):.2f} s; {load()}")
     ev, pool = P.eligible_drivers([(tracks, road)], config)
     n_all = len(ev) + len(pool)
     print(f"\nfull-period file: {info.rows} rows, {info.vehicles} vehicles, "
           f"{info.vehicles_per_frame:.0f} vehicles/frame (built/loaded in {t_load:.1f} s); "
-          f"mode {a.mode}: {len(ev)} evaluated + {len(pool)} pool-only drivers = {n_all}")
+          f"mode {a.fp_mode}, variants {' '.join(a.fp_variants)}: {len(ev)} evaluated + "
+          f"{len(pool)} pool-only drivers = {n_all}")
     subset = None if a.fp_drivers <= 0 else [P.driver_key(tracks, v) for _, v in
                                              ev[:a.fp_drivers]]
     n_run = n_all if subset is None else len(subset)
     for w in a.fp_workers:
         t1 = time.perf_counter()
-        run = training.train([(tracks, road)], config, drivers=subset, n_workers=w,
-                             progress=False)
+        run = training.train([(tracks, road)], config, drivers=subset,
+                             variants=tuple(a.fp_variants), n_workers=w, progress=False)
         dt = time.perf_counter() - t1
         ok = len(run.result.rows)            # evaluated drivers with a result row
         tm = run.result.timing
+        rest = tm["total_s"] - tm["jobs_s"] - tm["shrink_s"]
         line = (f"  {w} worker(s): {n_run} drivers in {dt:.1f} s ({dt / n_run:.3f} s/driver, "
-                f"{ok} evaluated-driver rows; driver jobs {tm['jobs_s']:.1f} s on the workers, "
-                f"then general fits + shrinkage CV + rows {tm['total_s'] - tm['jobs_s']:.1f} s "
-                f"in this process; {load()})")
-        if subset is not None:
-            line += (f"; EXTRAPOLATED to all {n_all} drivers: {dt / n_run * n_all / 60:.1f} min "
-                     f"(measured part: {n_run} drivers)")
+                f"{ok} evaluated-driver rows, {len(run.result.personalized)} personalized "
+                f"weights); cluster start {dt - tm['total_s']:.1f} s, driver jobs "
+                f"{tm['jobs_s']:.1f} s, shrinkage (CV + shrunk fits on the workers) "
+                f"{tm['shrink_s']:.1f} s, general fits + rows here {rest:.1f} s; {load()}")
+        if subset is not None:           # the pool-only drivers at an evaluated driver's job
+            est = (dt - tm["total_s"] + tm["jobs_s"] / n_run * n_all   # cost: an upper bound
+                   + tm["shrink_s"] / n_run * len(ev) + rest)
+            line += (f"; EXTRAPOLATED to all {n_all} drivers ({len(ev)} evaluated): "
+                     f"{est / 60:.1f} min (measured part: {n_run} evaluated drivers)")
         print(line, flush=True)
 
 

@@ -13,6 +13,7 @@ and entries: one epoch is one compiled pass over the (S, M, K) buffer (numba).
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -337,8 +338,10 @@ class _Problem:
     l2: float
     prior: Prior | None
 
+    @functools.cached_property
     def _prior_args(self) -> tuple[np.ndarray, np.ndarray]:
-        """(prior weights (K,), strength per feature (K,)): zeros without an active prior."""
+        """(prior weights (K,), strength per feature (K,)): zeros without an active prior.
+        Once per problem: an L-BFGS fit evaluates the objective ~10 times."""
         K = self.free.size
         if self.prior is None or not self.prior.active:
             return np.zeros(K), np.zeros(K)
@@ -350,7 +353,7 @@ class _Problem:
         """(stats (4,): objective, mean log P(human), feature difference, mean HL (k > 0),
         gradient (K,)) at theta: the compiled pass."""
         stats, g = np.empty(4), np.empty(self.free.size)
-        pw, ps = self._prior_args()
+        pw, ps = self._prior_args
         _evaluate(self.Fn, self.pm, self.hidx, self.fde_part, self.free,
                   np.ascontiguousarray(theta, dtype=np.float64), self.div, self.l2, pw, ps,
                   int(k), stats, g)
@@ -404,7 +407,7 @@ def _adam(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
     whole loop compiled (``_adam_kernel``)."""
     K = prob.theta0.size
     records, thetas = np.empty((config.epochs, 4)), np.empty((config.epochs, K))
-    pw, ps = prob._prior_args()
+    pw, ps = prob._prior_args
     theta = _adam_kernel(prob.Fn, prob.pm, prob.hidx, prob.fde_part, prob.free,
                          np.ascontiguousarray(prob.theta0, dtype=np.float64), prob.div, prob.l2,
                          pw, ps, max(int(config.hl_k), 1), float(config.lr),
