@@ -102,17 +102,51 @@ def scene_starts(tracks: TrackSet, ego_id: int, mode: str = "paper", steps: int 
     return frames[base + k * (steps + 1)]
 
 
+_STATE = ("x", "y", "vx", "vy", "ax", "ay")                 # checked finite in every window
+_COLUMNS = (*_STATE, "lane", "length", "width")
+
+
+def _nonfinite_at(cols: dict[str, np.ndarray], sel) -> int:
+    """Position (in ``sel``) of the first row with a non-finite state value, else -1."""
+    bad = ~np.isfinite(np.stack([cols[n][sel] for n in _STATE])).all(axis=0)
+    return int(np.argmax(bad)) if bad.any() else -1
+
+
 def _check_finite(tracks: TrackSet, rows: np.ndarray) -> None:
-    vals = np.stack([tracks.x[rows], tracks.y[rows], tracks.vx[rows], tracks.vy[rows],
-                     tracks.ax[rows], tracks.ay[rows]])
-    bad = ~np.isfinite(vals).all(axis=0)
-    if bad.any():
-        vid = int(tracks.vehicle_id[rows[np.argmax(bad)]])
-        raise DataError(f"NaN in the track of vehicle {vid} at frame "
-                        f"{int(tracks.frame[rows[np.argmax(bad)]])}", path=tracks.source or None)
+    i = _nonfinite_at({n: getattr(tracks, n) for n in _STATE}, rows)
+    if i >= 0:
+        _nan_error(tracks, int(tracks.vehicle_id[rows[i]]), int(tracks.frame[rows[i]]))
 
 
-def _build_scene(tracks: TrackSet, index: _FrameIndex, ego_rows: np.ndarray, ego_id: int,
+def _nan_error(tracks: TrackSet, vid: int, frame: int) -> None:
+    raise DataError(f"NaN in the track of vehicle {vid} at frame {frame}",
+                    path=tracks.source or None)
+
+
+@dataclass
+class _Span:
+    """The rows of frames f0..f1 in frame order with their columns, gathered from the TrackSet
+    once for all the windows of one ego pass: the windows are then contiguous slices (on a
+    full-period file a window's ~7,000 rows were otherwise gathered column by column from
+    1.2 M-row arrays for every scene)."""
+
+    frame: np.ndarray
+    vehicle_id: np.ndarray
+    cols: dict[str, np.ndarray]
+
+    @classmethod
+    def of(cls, tracks: TrackSet, index: _FrameIndex, f0: int, f1: int) -> _Span:
+        rows = index.rows(f0, f1)
+        return cls(tracks.frame[rows], tracks.vehicle_id[rows],
+                   {n: getattr(tracks, n)[rows] for n in _COLUMNS})
+
+    def window(self, f0: int, f1: int) -> slice:
+        """The span's rows with f0 <= frame <= f1."""
+        return slice(int(np.searchsorted(self.frame, f0, side="left")),
+                     int(np.searchsorted(self.frame, f1, side="right")))
+
+
+def _build_scene(tracks: TrackSet, span: _Span, ego_rows: np.ndarray, ego_id: int,
                  frame0: int, steps: int, neighbour_range_m: float) -> Scene:
     f1 = frame0 + steps
     ego_frames = tracks.frame[ego_rows]
@@ -125,28 +159,31 @@ def _build_scene(tracks: TrackSet, index: _FrameIndex, ego_rows: np.ndarray, ego
     _check_finite(tracks, er)
     ego_x = tracks.x[er]
 
-    rows = index.rows(frame0, f1)
-    rows = rows[tracks.vehicle_id[rows] != ego_id]
-    _check_finite(tracks, rows)
-    k = tracks.frame[rows] - frame0
-    near = np.abs(tracks.x[rows] - ego_x[k]) <= neighbour_range_m
-    ids = np.unique(tracks.vehicle_id[rows[near]])
-    rows = rows[np.isin(tracks.vehicle_id[rows], ids)]
-    k = tracks.frame[rows] - frame0
-    slot = np.searchsorted(ids, tracks.vehicle_id[rows])
+    w = span.window(frame0, f1)
+    sel = np.flatnonzero(span.vehicle_id[w] != ego_id) + w.start    # the others, frame order
+    bad = _nonfinite_at(span.cols, sel)
+    if bad >= 0:
+        _nan_error(tracks, int(span.vehicle_id[sel[bad]]), int(span.frame[sel[bad]]))
+    vid = span.vehicle_id[sel]
+    k = span.frame[sel] - frame0
+    near = np.abs(span.cols["x"][sel] - ego_x[k]) <= neighbour_range_m
+    ids = np.unique(vid[near])
+    keep = np.isin(vid, ids)
+    sel, k = sel[keep], k[keep]
+    slot = np.searchsorted(ids, vid[keep])
     shape = (ids.shape[0], steps + 1)
 
-    def grid(values: np.ndarray, fill, dtype) -> np.ndarray:
+    def grid(name: str, fill, dtype) -> np.ndarray:
         out = np.full(shape, fill, dtype=dtype)
-        out[slot, k] = values[rows]
+        out[slot, k] = span.cols[name][sel]
         return out
 
     present = np.zeros(shape, bool)
     present[slot, k] = True
     length = np.full(ids.shape[0], np.nan)
     width = np.full(ids.shape[0], np.nan)
-    length[slot] = tracks.length[rows]
-    width[slot] = tracks.width[rows]
+    length[slot] = span.cols["length"][sel]
+    width[slot] = span.cols["width"][sel]
     return Scene(
         scene_id=f"{tracks.location}:{ego_id}:{frame0}", location=tracks.location,
         ego_id=int(ego_id), frame0=int(frame0), t0_s=tracks.t0_s + frame0 * tracks.dt_s,
@@ -156,9 +193,9 @@ def _build_scene(tracks: TrackSet, index: _FrameIndex, ego_rows: np.ndarray, ego
         ego_vy=tracks.vy[er].copy(), ego_ax=tracks.ax[er].copy(), ego_ay=tracks.ay[er].copy(),
         ego_lane=tracks.lane[er].astype(int),
         neighbour_ids=ids.astype(np.int64),
-        neighbour_x=grid(tracks.x, np.nan, float), neighbour_y=grid(tracks.y, np.nan, float),
-        neighbour_vx=grid(tracks.vx, np.nan, float), neighbour_vy=grid(tracks.vy, np.nan, float),
-        neighbour_present=present, neighbour_lane=grid(tracks.lane, 0, int),
+        neighbour_x=grid("x", np.nan, float), neighbour_y=grid("y", np.nan, float),
+        neighbour_vx=grid("vx", np.nan, float), neighbour_vy=grid("vy", np.nan, float),
+        neighbour_present=present, neighbour_lane=grid("lane", 0, int),
         neighbour_length=length, neighbour_width=width, dt_s=tracks.dt_s,
     )
 
@@ -170,8 +207,8 @@ def scene_at(tracks: TrackSet, ego_id: int, frame0: int, steps: int = HORIZON_ST
     No road: the neighbour search is along the continuous road (longitudinal distance).
     """
     rows = _ego_rows(tracks, ego_id)
-    return _build_scene(tracks, _FrameIndex.of(tracks), rows, int(ego_id), int(frame0), steps,
-                        neighbour_range_m)
+    span = _Span.of(tracks, _FrameIndex.of(tracks), int(frame0), int(frame0) + steps)
+    return _build_scene(tracks, span, rows, int(ego_id), int(frame0), steps, neighbour_range_m)
 
 
 def extract_scenes(tracks: TrackSet, ego_id: int, *, mode: str = "paper",
@@ -183,8 +220,10 @@ def extract_scenes(tracks: TrackSet, ego_id: int, *, mode: str = "paper",
     """
     starts = scene_starts(tracks, ego_id, mode, steps, n_paper)
     rows = _ego_rows(tracks, ego_id)
-    index = _FrameIndex.of(tracks)
-    return [_build_scene(tracks, index, rows, int(ego_id), int(f0), steps, neighbour_range_m)
+    if starts.shape[0] == 0:
+        return []
+    span = _Span.of(tracks, _FrameIndex.of(tracks), int(starts[0]), int(starts[-1]) + steps)
+    return [_build_scene(tracks, span, rows, int(ego_id), int(f0), steps, neighbour_range_m)
             for f0 in starts]
 
 
