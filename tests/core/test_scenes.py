@@ -209,3 +209,34 @@ def test_i80_road_matches_the_data(tracks: TrackSet) -> None:
     assert np.all(hi[1:] >= lo[:-1])
     ok = (tracks.lane >= 1) & (tracks.lane <= 6)
     assert road.on_road(tracks.x[ok], tracks.y[ok]).mean() > 0.99
+
+
+def test_frame_index_sorted_once_per_trackset_and_dropped_with_it(tracks: TrackSet,
+                                                                  ego: int) -> None:
+    """The frame index is built once per TrackSet object (a full period re-sorted per driver
+    cost more than the driver's scenes), rebuilt when the frame array is replaced, and dropped
+    when the TrackSet dies; scenes from a cached index equal those from a fresh copy."""
+    import copy
+    import gc
+
+    from drivirl_nodes.core import scenes as S
+    idx = S._FrameIndex.of(tracks)
+    assert S._FrameIndex.of(tracks) is idx
+    other = copy.deepcopy(tracks)
+    before = S._FrameIndex.of(other)
+    assert before is not idx
+    other.frame = other.frame.copy()          # a replaced frame array: indexed again
+    again = S._FrameIndex.of(other)
+    assert again is not before and S._FrameIndex.of(other) is again
+    assert np.array_equal(again.order, idx.order)
+    a, b = extract_scenes(tracks, ego, mode="paper"), extract_scenes(other, ego, mode="paper")
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b):
+        assert np.array_equal(x.neighbour_ids, y.neighbour_ids)
+        assert np.array_equal(x.neighbour_x, y.neighbour_x, equal_nan=True)
+        assert np.array_equal(x.neighbour_present, y.neighbour_present)
+    key = id(other)
+    assert key in S._INDEX_CACHE
+    del other, b
+    gc.collect()
+    assert key not in S._INDEX_CACHE

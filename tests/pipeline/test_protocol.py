@@ -310,3 +310,34 @@ def test_paper_schedule_selection_refits_the_personalized_weights(sources, paper
                                                                      hl_k=cfg.hl_k))
     np.testing.assert_array_equal(w.weights, res.personalized[key]["proposed"].weights)
     assert "paper's own selection" in P.format_tables(res)
+
+
+def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, paper_cfg,
+                                                                     drivers):
+    """The per-driver shrinkage work (CV curves, shrunk fits) goes through ``map_fn`` (onto the
+    workers), one item per evaluated driver, and gives exactly what
+    ``personalization.shrink_drivers`` gives in one process."""
+    from drivirl_nodes.pipeline.personalization import shrink_drivers
+    seen = []
+
+    def recording_map(fn, *iterables):
+        items = list(zip(*iterables))
+        seen.append((fn.__name__, len(items)))
+        return [fn(*args) for args in items]
+
+    res = P.run_protocol(sources, paper_cfg, drivers, map_fn=recording_map)
+    n = len(res.rows)
+    assert n == len(drivers)                 # all evaluated: the pool is their training buffers
+    assert seen == [("_driver_job", n), ("_driver_refine", n), ("_driver_shrunk", n)]
+    irl = P._irl_for(paper_cfg)
+    for v, g in res.general.items():
+        trains = {d: res.buffers[d][v]["train"] for d in res.personalized}
+        fits, choice = shrink_drivers(trains, list(trains.values()), list(trains), g,
+                                      lambda b: P.fit_general(b, paper_cfg), irl,
+                                      paper_cfg.shrinkage)
+        got = res.strengths[v]
+        assert choice.strength == got.strength and choice.n_folds == got.n_folds > 0
+        assert np.array_equal(choice.cv_human_likeness_m, got.cv_human_likeness_m,
+                              equal_nan=True)
+        for d, w in fits.items():
+            assert np.array_equal(w.weights, res.shrunk[d][v].weights)
