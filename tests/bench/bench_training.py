@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -38,6 +39,12 @@ from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
 
 KINDS = ("proposed", "no_reactive", "forecast")
 STAGES = ("scenes", "sampling", "forecast", *(f"roll_{k}" for k in KINDS), "assembly", "fits")
+
+
+def cpu_s(who: int) -> float:
+    """User + system CPU seconds of this process or of its waited-for children."""
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
 
 
 def load() -> str:
@@ -192,9 +199,12 @@ def full_period(a) -> None:
     n_run = n_all if subset is None else len(subset)
     for w in a.fp_workers:
         t1 = time.perf_counter()
+        c0, k0 = cpu_s(resource.RUSAGE_SELF), cpu_s(resource.RUSAGE_CHILDREN)
         run = training.train([(tracks, road)], config, drivers=subset,
                              variants=tuple(a.fp_variants), n_workers=w, progress=False)
         dt = time.perf_counter() - t1
+        # the workers are this process's children, waited for when the cluster closes
+        here, workers = cpu_s(resource.RUSAGE_SELF) - c0, cpu_s(resource.RUSAGE_CHILDREN) - k0
         ok = len(run.result.rows)            # evaluated drivers with a result row
         tm = run.result.timing
         rest = tm["total_s"] - tm["jobs_s"] - tm["shrink_s"]
@@ -202,7 +212,9 @@ def full_period(a) -> None:
                 f"{ok} evaluated-driver rows, {len(run.result.personalized)} personalized "
                 f"weights); cluster start {dt - tm['total_s']:.1f} s, driver jobs "
                 f"{tm['jobs_s']:.1f} s, shrinkage (CV + shrunk fits on the workers) "
-                f"{tm['shrink_s']:.1f} s, general fits + rows here {rest:.1f} s; {load()}")
+                f"{tm['shrink_s']:.1f} s, general fits + rows here {rest:.1f} s; CPU: workers "
+                f"{workers:.1f} s, this process {here:.1f} s (on {w} idle core(s): about "
+                f"workers / {w} + this process = {(workers / w + here) / 60:.1f} min); {load()}")
         if subset is not None:           # the pool-only drivers at an evaluated driver's job
             est = (dt - tm["total_s"] + tm["jobs_s"] / n_run * n_all   # cost: an upper bound
                    + tm["shrink_s"] / n_run * len(ev) + rest)
