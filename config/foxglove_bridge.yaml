@@ -8,3 +8,4 @@
     queue_depth: 100         # best-effort keep-last subscriptions: never back-pressure publishers
     message_backlog: 256     # per client; the oldest message is dropped for a slow client
     discovery_period_s: 0.2
+    rematch_after_s: 3.0     # a subscription matching none of the graph's publishers this long is made again

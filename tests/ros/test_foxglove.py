@@ -188,9 +188,18 @@ def watch(proc: subprocess.Popen, port: int, topics: list[str], stalled: list[st
     return rx, n_slow, out
 
 
+def _summary(out: str) -> list[str]:
+    """The lines of a run that say who published, forwarded and recorded what."""
+    return [ln for ln in out.splitlines()
+            if "[planner]" in ln or "[foxglove_bridge] stopped" in ln or "WARN" in ln
+            or "subscribing again" in ln or "published" in ln or "/traffic frames" in ln]
+
+
 def test_replay_foxglove_live_traffic_decodes_from_the_schema(tmp_path, i80_path):
     port = free_port()
-    proc = start_script("start_replay.py", "--source", str(i80_path), "--rate", "20",
+    # rate 5: 12 s of streaming, so a client that subscribes a few seconds late (load) still
+    # sees most of it; at rate 20 the whole minute was over in 3 s
+    proc = start_script("start_replay.py", "--source", str(i80_path), "--rate", "5",
                         "--foxglove", str(port), "--bags-dir", str(tmp_path), "--bag", "fx")
     rx, _, out = watch(proc, port, ["/traffic", "/road", "/clock", "/markers"])
     assert rx.server_info["name"] == "drivirl"
@@ -203,7 +212,8 @@ def test_replay_foxglove_live_traffic_decodes_from_the_schema(tmp_path, i80_path
     src = sources.load_source(i80_path)
     published = {s.frame: s for s in cv.snapshots_from_tracks(src.tracks)}
     live = rx.decoded("/traffic")
-    assert len(live) >= 10, f"only {len(live)} of {len(published)} frames reached the client"
+    assert len(live) >= 10, (f"only {len(live)} of {len(published)} frames reached the client",
+                             {k: len(v) for k, v in rx.messages.items()}, _summary(out))
     for msg in live:
         assert_snapshot_equal(msg, published[int(msg.frame)])
     stamps = [t for t, _ in rx.messages["/traffic"]]
@@ -271,10 +281,7 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
         import shutil
         shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
     got = {k: len(v) for k, v in rx.messages.items()}
-    summary = [ln for ln in out.splitlines()   # who published, forwarded and recorded what
-               if "[planner]" in ln or "[foxglove_bridge] stopped" in ln or "WARN" in ln
-               or "subscribing again" in ln or "/planner/plan" in ln]
-    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), summary)
+    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), _summary(out))
     for p in plans:
         r = recorded[(p.header.stamp.sec, p.header.stamp.nanosec)]
         assert p.vehicle_id == ego == r.vehicle_id and len(p.x) == len(r.x) > 0

@@ -77,7 +77,7 @@ class FoxgloveBridgeNode(Node):
         self.depth = int(p("queue_depth", 100).value)
         backlog = int(p("message_backlog", 256).value)
         period = float(p("discovery_period_s", 0.2).value)
-        self.rematch_after_s = float(p("rematch_after_s", 5.0).value)
+        self.rematch_after_s = float(p("rematch_after_s", 3.0).value)
         if not 0 <= port <= 65535:
             raise ConfigError(f"port must be in 0..65535, got {port}",
                               path="foxglove_bridge parameters", field="port")
