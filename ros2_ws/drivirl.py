@@ -325,6 +325,47 @@ def run_child(cmd: list[str], env: dict[str, str], lock_fd: int | None, own_grou
     return proc.wait()
 
 
+# The default test run: two phases. Most tests wait (process start-up, DDS discovery, replays at
+# a rate), so they run on TEST_WORKERS pytest-xdist workers, each in its own DDS domain
+# (tests/conftest.py claims one per worker); the tests marked ``serial`` load both cores or time
+# themselves, so they run afterwards, alone. Given -n/--numprocesses, -m, --dist or -p no:xdist:
+# one run with exactly the arguments given (``-n 0``: everything in one process, as before).
+TEST_WORKERS = 3
+SERIAL_MARK = "serial"
+
+
+def _option_given(args: list[str], short: str, long: str) -> bool:
+    """``-n 3``, ``-n3``, ``--numprocesses 3`` or ``--numprocesses=3`` among ``args``."""
+    return any(a in (short, long) or a.startswith(long + "=")
+               or (a.startswith(short) and not a.startswith("--")) for a in args)
+
+
+def test_phases(args: list[str]) -> list[list[str]]:
+    """The pytest argument lists of ``drivirl.py test ARGS`` (see TEST_WORKERS)."""
+    no_xdist = any(a.endswith("no:xdist") for a in args)
+    if no_xdist or any(_option_given(args, s, lg) for s, lg in (("-n", "--numprocesses"),
+                                                                 ("-m", "--dist"))):
+        return [args]
+    workers = os.environ.get("DRIVIRL_TEST_WORKERS", str(TEST_WORKERS))
+    return [[*args, "-n", workers, "--dist", "loadgroup", "-m", f"not {SERIAL_MARK}"],
+            [*args, "-p", "no:xdist", "-m", SERIAL_MARK]]
+
+
+def run_tests(cmd: list[str], phases: list[list[str]], env: dict[str, str],
+              lock_fd: int | None) -> int:
+    """Run the phases in order; exit status: the first failure's, 5 only when no phase ran a
+    test. A later phase still runs after failures (the full picture), not after an interrupt."""
+    codes = []
+    for i, args in enumerate(phases):
+        if len(phases) > 1:
+            log(f"test phase {i + 1}/{len(phases)}: pytest {' '.join(args)}")
+        codes.append(run_child([*cmd, *args], env, lock_fd, own_group=False))
+        if codes[-1] in (2, 3, 4) or (codes[-1] != 0 and "-x" in args):  # interrupted, usage
+            break
+    failed = [c for c in codes if c not in (0, 5)]
+    return failed[0] if failed else (5 if all(c == 5 for c in codes) else 0)
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
@@ -353,10 +394,12 @@ def main(argv: list[str]) -> int:
         f"ROS_DOMAIN_ID={domain} to inspect it)")
     env = runtime_env(domain)
     if name == "test":
-        rest = [str(ROOT / "tests"), *rest] if not any(not a.startswith("-") for a in rest) else rest
-        os.chdir(ROOT)   # pytest: the repository's rootdir and `tests` package
-    cmd = [str(venv_python()), *[c for c in cmd_target if c], *rest]
-    rc = run_child(cmd, env, lock_fd, own_group=name != "test")
+        os.chdir(ROOT)   # pytest: the repository's rootdir, `tests` package and testpaths
+    cmd = [str(venv_python()), *[c for c in cmd_target if c]]
+    if name == "test":
+        rc = run_tests(cmd, test_phases(rest), env, lock_fd)
+    else:
+        rc = run_child([*cmd, *rest], env, lock_fd, own_group=True)
     if name == "test" and rc == 5:  # pytest: no tests collected
         log("pytest collected no tests (exit 5)")
         return 1

@@ -23,17 +23,10 @@ from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import sources, training
-from tests.ros.helpers import replay_and_record, wait_for, write_messages
+from tests.ros.helpers import wait_for, write_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 SNAP = bagio.SNAPSHOT_TYPE
-
-
-@pytest.fixture(scope="module")
-def i80_bag(tmp_path_factory, i80_path):
-    bag, rep = replay_and_record(tmp_path_factory.mktemp("integrity"), str(i80_path))
-    assert rep.returncode == 0, rep.stderr
-    return bag
 
 
 def _copy(bag: Path, out: Path, keep=lambda frame: True) -> Path:

@@ -26,7 +26,7 @@ pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py te
 import drivirl_nodes
 from drivirl_nodes.core.reward import load_weights
 from drivirl_nodes.pipeline import cluster, training
-from tests.ros.helpers import replay_and_record, wait_for
+from tests.ros.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 PKG = Path(drivirl_nodes.__file__).resolve().parent
@@ -34,13 +34,6 @@ DRIVERS = [1, 2, 4, 5, 7, 11]      # I-80 vehicles with enough clean-mode scenes
 SEED = 3
 IDLE_S = 600                       # a scheduler left behind by a killed test ends by itself
 TRAIN_TIMEOUT_S = 600
-
-
-@pytest.fixture(scope="module")
-def i80_bag(tmp_path_factory, i80_path):
-    bag, rep = replay_and_record(tmp_path_factory.mktemp("bags"), str(i80_path))
-    assert rep.returncode == 0, rep.stderr
-    return bag
 
 
 @pytest.fixture(scope="module")

@@ -40,6 +40,11 @@ def live(tmp_path_factory, i80_path):
     launch.stop([proc])
 
 
+# the two tests of the one live replay (looked at while it runs, then its bag): one worker
+LIVE = pytest.mark.xdist_group("inspect_live")
+
+
+@LIVE
 def test_topics_echo_hz_on_a_live_replay(live):
     proc, _ = live
     res = inspect("topics")
@@ -64,6 +69,7 @@ def test_topics_echo_hz_on_a_live_replay(live):
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
+@LIVE
 def test_bag_info_and_play_into_a_recorder(live, tmp_path):
     proc, bag = live
     proc.communicate(timeout=180)

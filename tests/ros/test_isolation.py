@@ -137,8 +137,15 @@ def test_default_selection_skips_claimed_and_populated_domains():
     """Domain d held by a run, d+1 with a live DDS participant (of no drivirl run): a default
     run starting its search at d takes d+2."""
     boot = _bootstrap_module()
+
+    def unclaimed(k: int) -> bool:       # no other run (another test worker) holds domain k
+        fd = boot._lock_domain(k)
+        if fd is not None:
+            os.close(fd)
+        return fd is not None
     d = next(d for d in range(97, 1, -1)
-             if all(not boot._domain_has_participants(k) for k in (d, d + 1, d + 2)))
+             if all(unclaimed(k) and not boot._domain_has_participants(k)
+                    for k in (d, d + 1, d + 2)))
     held = boot._lock_domain(d)
     assert held is not None
     ctx = rclpy.Context()

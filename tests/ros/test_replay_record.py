@@ -44,17 +44,20 @@ def _check_bag_equals_tracks(bag, tracks):
         assert np.max(np.abs(x - tracks.x[rows])) <= 1e-6 and np.max(np.abs(y - tracks.y[rows])) <= 1e-6
 
 
-def test_i80_replay_record_matches_reader(tmp_path, i80_path):
-    bag, rep = replay_and_record(tmp_path, str(i80_path))
+def test_i80_replay_record_matches_reader(i80_bag, i80_path):
+    """The run's shared I-80 bag (tests/conftest.py: replay -> recorder at rate 0, the bag the
+    training and integrity tests use) holds exactly the reader's tracks."""
+    _check_bag_equals_tracks(i80_bag, sources.load_source(i80_path).tracks)
+
+
+COMMONROAD_CHOSEN = 9     # every third of the 27 scenarios (each test is process start-up bound)
+
+
+@pytest.mark.parametrize("k", range(COMMONROAD_CHOSEN))
+def test_commonroad_replay_record_matches_reader(tmp_path, commonroad_paths, k):
+    """One scenario per test, so the parallel test run spreads the nine over its workers."""
+    chosen = commonroad_paths[::3]
+    assert len(chosen) == COMMONROAD_CHOSEN, [p.name for p in commonroad_paths]
+    bag, rep = replay_and_record(tmp_path, str(chosen[k]))
     assert rep.returncode == 0, rep.stderr
-    tracks = sources.load_source(i80_path).tracks
-    _check_bag_equals_tracks(bag, tracks)
-
-
-def test_commonroad_replay_record_matches_reader(tmp_path, commonroad_paths):
-    chosen = commonroad_paths[::3]                      # 9 of the 27 scenarios (process start-up bound)
-    assert len(chosen) >= 9
-    for i, path in enumerate(chosen):
-        bag, rep = replay_and_record(tmp_path, str(path), bag=f"bag{i}")
-        assert rep.returncode == 0, rep.stderr
-        _check_bag_equals_tracks(bag, sources.load_source(path).tracks)
+    _check_bag_equals_tracks(bag, sources.load_source(chosen[k]).tracks)

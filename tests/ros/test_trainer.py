@@ -31,19 +31,11 @@ from drivirl_nodes.pipeline import (  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from tests.md_tables import parse_md_table
-from tests.ros.helpers import replay_and_record, write_messages  # noqa: E402
+from tests.ros.helpers import write_messages  # noqa: E402
 
 DRIVERS = [1, 2, 4]          # I-80 vehicles with enough scenes in both modes
 PAPER_DRIVERS = [1, 2]
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def i80_bag(tmp_path_factory, i80_path):
-    tmp = tmp_path_factory.mktemp("bags")
-    bag, rep = replay_and_record(tmp, str(i80_path))
-    assert rep.returncode == 0, rep.stderr
-    return bag
 
 
 @pytest.fixture(scope="module")

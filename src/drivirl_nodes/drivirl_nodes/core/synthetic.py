@@ -28,6 +28,7 @@ Following the next vehicle ahead/behind with the same Lane_ID, Space_Headway fro
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -387,7 +388,9 @@ def write_ngsim_txt(df: pd.DataFrame, path: str | Path) -> Path:
     """Write records as a whitespace-separated NGSIM per-period .txt (no header, 18 columns)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    # this process's own temporary file: concurrent writers (parallel tests, two runs on a
+    # fresh cache) never write into one file, and a reader sees the old file or the whole new one
+    tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")
     np.savetxt(tmp, df[list(NGSIM_COLUMNS)].to_numpy(dtype=float), fmt=_FMT, delimiter=" ")
     tmp.replace(path)
     return path

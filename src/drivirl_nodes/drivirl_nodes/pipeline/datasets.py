@@ -5,6 +5,7 @@ are unpacked once into ``ros2_ws/.cache/data/`` (git-ignored). Nothing here is c
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import tarfile
 from pathlib import Path
@@ -30,13 +31,19 @@ def i80_file(root: Path) -> Path:
 
 
 def _unpack(archive: Path) -> Path:
+    """The unpacked archive; one process unpacks under an flock, concurrent ones (parallel
+    tests, two runs on a fresh cache) wait for it instead of reading half-written files."""
     out = CACHE_DIR / "data" / archive.name.split(".tar")[0]
     stamp = out / ".unpacked"
-    if not stamp.exists():
-        out.mkdir(parents=True, exist_ok=True)
-        with tarfile.open(archive) as tf:
-            tf.extractall(out, filter="data")
-        stamp.write_text(str(archive.stat().st_mtime))
+    if stamp.exists():
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / f"{out.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not stamp.exists():
+            with tarfile.open(archive) as tf:
+                tf.extractall(out, filter="data")
+            stamp.write_text(str(archive.stat().st_mtime))
     return out
 
 
