@@ -27,6 +27,22 @@ SERIAL_TESTS = {
         "its two busy loops take both cores: every test beside it would starve",
 }
 
+# Modules whose tests the xdist workers take one by one; every other module runs on one worker
+# (an xdist_group of its own), so its module fixtures (the 27 CommonRoad files read, a protocol
+# run, a training on the recorded bag) are built once, not once per worker. These ones are
+# long tests of separate node processes with cheap fixtures.
+SPREAD_MODULES = (
+    "tests/ros/test_replay_record.py",
+    "tests/ros/test_online.py",
+    "tests/ros/test_foxglove.py",
+    "tests/ros/test_isolation.py",
+    "tests/ros/test_inspect.py",
+    "tests/ros/test_replay_errors.py",
+    "tests/ros/test_malformed.py",
+    "tests/ros/test_main_command.py",
+    "tests/ros/test_entry_points.py",
+)
+
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
 
 
@@ -39,16 +55,30 @@ def bootstrap_module():
 
 
 def pytest_configure(config) -> None:
-    """An xdist worker claims its own DDS domain before any test (rclpy reads ROS_DOMAIN_ID at
-    init; node processes inherit it): the run's domain belongs to the controller process."""
+    """The xdist controller fills numba's on-disk cache before the workers start; a worker
+    claims its own DDS domain before any test (rclpy reads ROS_DOMAIN_ID at init; node
+    processes inherit it): the run's domain belongs to the controller."""
     global _worker_domain_lock
-    if not os.environ.get("PYTEST_XDIST_WORKER") or _worker_domain_lock is not None:
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        if getattr(config.option, "numprocesses", None):
+            _warm_numba_cache()
+        return
+    if _worker_domain_lock is not None:
         return
     boot = bootstrap_module()
     env = {k: v for k, v in os.environ.items()
            if k not in ("ROS_DOMAIN_ID", boot.DOMAIN_CLAIM_ENV)}
     domain, _worker_domain_lock = boot.claim_domain(env)
     os.environ["ROS_DOMAIN_ID"] = os.environ[boot.DOMAIN_CLAIM_ENV] = str(domain)
+
+
+def _warm_numba_cache() -> None:
+    """Compile the planning and forecaster kernels once: on a cold cache (a fresh clone) every
+    worker, and every node process started before the cache is written, would compile them at
+    the same time (~25 s of CPU each on the 2 shared cores). Warm, this only loads them."""
+    from drivirl_nodes.core import features, forecasting
+    features.warm_up()
+    forecasting.warm_up()
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -58,10 +88,14 @@ def pytest_collection_modifyitems(config, items) -> None:
     modules = {}
     for item in items:
         base = item.nodeid.split("@", 1)[0].split("[", 1)[0]   # no @xdist_group, [params]
+        path = base.split("::", 1)[0]
         if base in SERIAL_TESTS:
             item.add_marker(pytest.mark.serial)
+        if path not in SPREAD_MODULES and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(path))
         if getattr(item, "module", None) is not None:
-            modules[item.nodeid.split("::", 1)[0]] = item.module
+            modules[path] = item.module
+    _interleave(items)
     for nodeid in SERIAL_TESTS:
         path, *names = nodeid.split("::")
         obj = modules.get(path)
@@ -69,6 +103,23 @@ def pytest_collection_modifyitems(config, items) -> None:
             obj = getattr(obj, name, None)
         if path in modules and obj is None:
             raise pytest.UsageError(f"tests/conftest.py SERIAL_TESTS: no test {nodeid}")
+
+
+def _interleave(items) -> None:
+    """Order the modules round-robin over tests/core, tests/pipeline, tests/ros, ... (each
+    module's tests stay together, in file order): the workers then mix CPU-bound method tests
+    with ROS tests that mostly wait for processes, instead of all computing, then all waiting."""
+    by_dir: dict[str, dict[str, list]] = {}
+    for item in items:
+        path = item.nodeid.split("::", 1)[0]
+        by_dir.setdefault(str(Path(path).parent), {}).setdefault(path, []).append(item)
+    queues = [list(mods.values()) for mods in by_dir.values()]
+    ordered = []
+    while any(queues):
+        for q in queues:
+            if q:
+                ordered.extend(q.pop(0))
+    items[:] = ordered
 
 
 @pytest.fixture(scope="session")

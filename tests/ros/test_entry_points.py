@@ -78,8 +78,9 @@ def test_entry_points_start_and_stop(tmp_path, i80_path):
     try:
         want = {f"drivirl_{n}" for n in NODES}
 
-        def all_seen() -> bool:
-            return want <= set(probe.get_node_names()) or any(
+        def all_seen() -> bool:   # on the graph, and the trainer done training (it then lingers)
+            return (want <= set(probe.get_node_names())
+                    and "[trainer] done" in (tmp_path / "trainer.log").read_text()) or any(
                 p.poll() is not None for p in procs.values())
 
         wait_for(all_seen, GRAPH_TIMEOUT_S, period_s=0.2)

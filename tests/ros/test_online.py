@@ -48,12 +48,12 @@ from tests.ros.helpers import spinning, wait_for  # noqa: E402
 PERIOD = 10          # frames (1 s)
 STEPS = 50
 ABSENT_EGO = 424242
-RATE = 10.0
-# Forecast mode plans a cycle only once the forecaster's forecast for it has come, within the
-# planner's grace (2 periods + 50 frames of sim time: 0.7 s wall at 10x). Forecaster and
-# planner must keep up with every cycle: at 10x on a loaded 2-core machine (load 13-15, a
-# parallel test run) they fell behind and cycles were dropped; at 2x the grace is 3.5 s wall.
-FORECAST_RATE = 2.0
+# The planner must keep up with every cycle: in forecast mode a cycle whose forecast has not
+# come within 2 periods + 50 frames of sim time is dropped, in log-replay mode one whose frames
+# left the snapshot buffer (190 frames). At 10x that is 0.7 s / 1.9 s of wall time, and on a
+# loaded 2-core machine (load 11-15: a parallel test run beside other work) forecaster and
+# planner fell behind and cycles were dropped; at 2x it is 3.5 s / 9.5 s.
+RATE = 2.0
 X_MAX = 200.0        # end of the road section [m] for the planner
 
 
@@ -134,7 +134,7 @@ def listener():
         yield node
 
 
-def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=90.0, rate=RATE):
+def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=150.0):
     """Start the node processes, then the replay; call during(t) while it runs; stop all."""
     procs, logs = {}, {}
     try:
@@ -146,7 +146,7 @@ def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=90.0, rate=
                         and (("forecaster" not in nodes) or listener.count_subscribers(common.TOPIC_FORECAST) >= 2),
                         40.0), "nodes did not come up: " + "".join(p.read_text() for p in logs.values())
         time.sleep(0.5)
-        rep = launch.start("replay", {"source": src_path, "rate": rate, "wait_for_subscribers": len(nodes),
+        rep = launch.start("replay", {"source": src_path, "rate": RATE, "wait_for_subscribers": len(nodes),
                                       "markers_hz": 1.0}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         t_end = time.monotonic() + timeout_s
         while rep.poll() is None and time.monotonic() < t_end:
@@ -266,7 +266,7 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
 
     logs, alive = _run(tmp_path, listener, str(i80_path), {
         "planner": {"ego_ids": [ego], "environment_mode": "forecast", "weights_dir": str(tmp_path)},
-        "forecaster": {"ego_ids": [ego], "model": "idm_mobil"}}, during, rate=FORECAST_RATE)
+        "forecaster": {"ego_ids": [ego], "model": "idm_mobil"}}, during)
     assert all(alive.values()), logs
     for name in ("planner", "forecaster"):
         assert "stale/out-of-order /traffic snapshot frame 3" in logs[name] or \

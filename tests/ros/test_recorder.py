@@ -1,8 +1,9 @@
 """Recorder: no loss at 20x real time, clean close on SIGTERM, complete chunks survive kill -9."""
 from __future__ import annotations
 
+import re
 import signal
-import time
+import subprocess
 
 import numpy as np
 import pytest
@@ -12,13 +13,28 @@ pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py te
 
 from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
+from tests.ros.helpers import wait_for
 
 
-def _start_pair(tmp_path, source, rate, name):
+def _start_pair(tmp_path, source, rate, name, **extra):
+    """Recorder and replay; the replay's log (progress every 0.5 s) in ``<name>.replay.log``."""
     rec = launch.start("recorder", {"bag_name": name, "bags_dir": str(tmp_path)}, quiet=True)
+    log = open(tmp_path / f"{name}.replay.log", "w")  # noqa: SIM115 (the child holds it)
     rep = launch.start("replay", {"source": str(source), "rate": rate, "wait_for_subscribers": 1,
-                                  "markers_hz": 5.0}, quiet=True)
+                                  "markers_hz": 5.0, "progress_period_s": 0.5, **extra},
+                       stdout=log, stderr=subprocess.STDOUT)
+    log.close()
     return rec, rep
+
+
+def _replay_log(tmp_path, name) -> str:
+    return (tmp_path / f"{name}.replay.log").read_text()
+
+
+def _published(tmp_path, name) -> int:
+    """Frames the replay has published by its last progress line (0 before the first)."""
+    got = re.findall(r"frame (\d+)/\d+ sim t=", _replay_log(tmp_path, name))
+    return int(got[-1]) if got else 0
 
 
 def test_sigterm_closes_bag_and_20x_loses_nothing(tmp_path, i80_path):
@@ -43,7 +59,11 @@ def test_sigterm_closes_bag_and_20x_loses_nothing(tmp_path, i80_path):
 def test_kill9_leaves_every_complete_chunk_readable(tmp_path, i80_path):
     rec, rep = _start_pair(tmp_path, i80_path, 4.0, "k")
     try:
-        time.sleep(8.0)                                # ~ (8 s - startup) x 4 of sim time recorded
+        # 20 s of sim time published (the recorder written within 100 frames of it), however
+        # long the two processes took to start: not a fixed sleep
+        assert wait_for(lambda: _published(tmp_path, "k") >= 200 or rep.poll() is not None,
+                        120.0), _replay_log(tmp_path, "k")[-2000:]
+        assert rep.poll() is None, _replay_log(tmp_path, "k")[-2000:]
         rec.send_signal(signal.SIGKILL)
         rec.wait(timeout=10)
     finally:
@@ -60,11 +80,11 @@ def test_kill9_leaves_every_complete_chunk_readable(tmp_path, i80_path):
 
 def test_loop_continues_time_and_frames(tmp_path, i80_path):
     """--loop: the second pass continues the clock and the frame numbers (no jump back)."""
-    rec = launch.start("recorder", {"bag_name": "loop", "bags_dir": str(tmp_path)}, quiet=True)
-    rep = launch.start("replay", {"source": str(i80_path), "rate": 0.0, "wait_for_subscribers": 1,
-                                  "duration_s": 3.0, "loop": True, "markers_hz": 0.0}, quiet=True)
-    try:
-        time.sleep(8.0)
+    rec, rep = _start_pair(tmp_path, i80_path, 0.0, "loop", duration_s=3.0, loop=True,
+                           markers_hz=0.0)
+    try:    # four passes of the 30-frame window streamed, however long start-up took
+        assert wait_for(lambda: _replay_log(tmp_path, "loop").count("streaming started") >= 4
+                        or rep.poll() is not None, 120.0), _replay_log(tmp_path, "loop")[-2000:]
     finally:
         launch.stop([rep])
         launch.stop([rec])
