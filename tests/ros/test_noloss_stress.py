@@ -1,9 +1,10 @@
 """No frame lost or duplicated at rate 0 while both cores are busy.
 
-Two busy-loop processes occupy the machine's 2 cores (each stops by itself after 150 s, and is
-killed by its pid at the end). Looped and plain rate-0 replays of the synthetic default and of
-the real I-80 minute are recorded by the recorder node over real DDS; the bag must hold every
-published frame exactly once, by the recorder's counts and by recounting the bag.
+Two busy-loop processes occupy the machine's 2 cores (each stops by itself after 480 s, the
+longest the four runs may take on a loaded machine, and is killed by its pid at the end).
+Looped and plain rate-0 replays of the synthetic default and of the real I-80 minute are
+recorded by the recorder node over real DDS; the bag must hold every published frame exactly
+once, by the recorder's counts and by recounting the bag.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py te
 from drivirl_nodes.io import bagio
 from tests.ros.helpers import replay_and_record
 
-BUSY = "import time\nt = time.monotonic() + 150\nwhile time.monotonic() < t:\n    pass\n"
+BUSY = "import time\nt = time.monotonic() + 480\nwhile time.monotonic() < t:\n    pass\n"
 
 
 @pytest.fixture
