@@ -4,6 +4,7 @@ from __future__ import annotations
 import re
 import signal
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -82,9 +83,11 @@ def test_loop_continues_time_and_frames(tmp_path, i80_path):
     """--loop: the second pass continues the clock and the frame numbers (no jump back)."""
     rec, rep = _start_pair(tmp_path, i80_path, 0.0, "loop", duration_s=3.0, loop=True,
                            markers_hz=0.0)
-    try:    # four passes of the 30-frame window streamed, however long start-up took
-        assert wait_for(lambda: _replay_log(tmp_path, "loop").count("streaming started") >= 4
+    try:    # six passes of the 30-frame window streamed, however long start-up took, then 3 s
+        # for the recorder to write what it has received (it may run up to 100 frames behind)
+        assert wait_for(lambda: _replay_log(tmp_path, "loop").count("streaming started") >= 6
                         or rep.poll() is not None, 120.0), _replay_log(tmp_path, "loop")[-2000:]
+        time.sleep(3.0)
     finally:
         launch.stop([rep])
         launch.stop([rec])
