@@ -1,12 +1,125 @@
-"""Shared pytest fixtures. Real NGSIM data comes from $DRIVIRL_DATA (CI sets it)."""
+"""Shared pytest fixtures. Real NGSIM data comes from $DRIVIRL_DATA (CI sets it).
+
+The default run (``drivirl.py test``) runs most tests on pytest-xdist workers, then the
+``serial`` ones alone (ros2_ws/drivirl.py ``test_phases``). Each worker joins its own DDS domain,
+claimed like a run's (flock'd, no live participants), so the node processes of two tests on two
+workers never see each other's topics.
+"""
 from __future__ import annotations
 
+import fcntl
+import importlib.util
 import os
+import shutil
 from pathlib import Path
 
 import pytest
 
 from drivirl_nodes.pipeline import datasets
+
+ROOT = Path(__file__).resolve().parents[1]
+BOOTSTRAP = ROOT / "ros2_ws" / "drivirl.py"
+
+# Tests that must not run beside others (the ``serial`` mark, set here so files owned by other
+# work need no edit): node id -> why.
+SERIAL_TESTS = {
+    "tests/ros/test_noloss_stress.py::test_rate0_loses_nothing_with_both_cores_busy":
+        "its two busy loops take both cores: every test beside it would starve",
+}
+
+# Modules whose tests the xdist workers take one by one; every other module runs on one worker
+# (an xdist_group of its own), so its module fixtures (the 27 CommonRoad files read, a protocol
+# run, a training on the recorded bag) are built once, not once per worker. These ones are
+# long tests of separate node processes with cheap fixtures.
+SPREAD_MODULES = (
+    "tests/ros/test_replay_record.py",
+    "tests/ros/test_online.py",
+    "tests/ros/test_foxglove.py",
+    "tests/ros/test_isolation.py",
+    "tests/ros/test_inspect.py",
+    "tests/ros/test_replay_errors.py",
+    "tests/ros/test_malformed.py",
+    "tests/ros/test_main_command.py",
+    "tests/ros/test_entry_points.py",
+)
+
+_worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
+
+
+def bootstrap_module():
+    """ros2_ws/drivirl.py as a module (its domain claim; standard library only)."""
+    spec = importlib.util.spec_from_file_location("drivirl_bootstrap", BOOTSTRAP)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def pytest_configure(config) -> None:
+    """The xdist controller fills numba's on-disk cache before the workers start; a worker
+    claims its own DDS domain before any test (rclpy reads ROS_DOMAIN_ID at init; node
+    processes inherit it): the run's domain belongs to the controller."""
+    global _worker_domain_lock
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        if getattr(config.option, "numprocesses", None):
+            _warm_numba_cache()
+        return
+    if _worker_domain_lock is not None:
+        return
+    boot = bootstrap_module()
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("ROS_DOMAIN_ID", boot.DOMAIN_CLAIM_ENV)}
+    domain, _worker_domain_lock = boot.claim_domain(env)
+    os.environ["ROS_DOMAIN_ID"] = os.environ[boot.DOMAIN_CLAIM_ENV] = str(domain)
+
+
+def _warm_numba_cache() -> None:
+    """Compile the planning and forecaster kernels once: on a cold cache (a fresh clone) every
+    worker, and every node process started before the cache is written, would compile them at
+    the same time (~25 s of CPU each on the 2 shared cores). Warm, this only loads them."""
+    from drivirl_nodes.core import features, forecasting
+    features.warm_up()
+    forecasting.warm_up()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items) -> None:
+    """Mark SERIAL_TESTS ``serial`` (before -m selects); an entry naming no test of its
+    (collected) module is an error, not a test that silently runs beside others."""
+    modules = {}
+    for item in items:
+        base = item.nodeid.split("@", 1)[0].split("[", 1)[0]   # no @xdist_group, [params]
+        path = base.split("::", 1)[0]
+        if base in SERIAL_TESTS:
+            item.add_marker(pytest.mark.serial)
+        if path not in SPREAD_MODULES and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(path))
+        if getattr(item, "module", None) is not None:
+            modules[path] = item.module
+    _interleave(items)
+    for nodeid in SERIAL_TESTS:
+        path, *names = nodeid.split("::")
+        obj = modules.get(path)
+        for name in names if obj is not None else ():
+            obj = getattr(obj, name, None)
+        if path in modules and obj is None:
+            raise pytest.UsageError(f"tests/conftest.py SERIAL_TESTS: no test {nodeid}")
+
+
+def _interleave(items) -> None:
+    """Order the modules round-robin over tests/core, tests/pipeline, tests/ros, ... (each
+    module's tests stay together, in file order): the workers then mix CPU-bound method tests
+    with ROS tests that mostly wait for processes, instead of all computing, then all waiting."""
+    by_dir: dict[str, dict[str, list]] = {}
+    for item in items:
+        path = item.nodeid.split("::", 1)[0]
+        by_dir.setdefault(str(Path(path).parent), {}).setdefault(path, []).append(item)
+    queues = [list(mods.values()) for mods in by_dir.values()]
+    ordered = []
+    while any(queues):
+        for q in queues:
+            if q:
+                ordered.extend(q.pop(0))
+    items[:] = ordered
 
 
 @pytest.fixture(scope="session")
@@ -29,3 +142,25 @@ def i80_path(ngsim_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def commonroad_paths(ngsim_dir: Path) -> list[Path]:
     return datasets.commonroad_files(ngsim_dir)
+
+
+@pytest.fixture(scope="session")
+def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
+    """The I-80 minute replayed at rate 0 and recorded (real replay and recorder processes over
+    DDS), once per test run for every test that trains or checks on it; read-only for them (copy
+    it to change it). tests/ros/test_replay_record.py checks that it equals the reader's tracks.
+    Under xdist the workers share it: the first records it under an flock, the others wait."""
+    from tests.ros.helpers import replay_and_record
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent              # the run's directory, above the workers' own
+    out, done = root / "i80_bag", root / "i80_bag.ok"
+    with open(root / "i80_bag.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)       # an earlier worker's failed attempt
+            out.mkdir()
+            bag, rep = replay_and_record(out, str(i80_path), bag="i80")
+            assert rep.returncode == 0, rep.stderr
+            done.write_text(str(bag))
+    return Path(done.read_text())

@@ -48,7 +48,12 @@ from tests.ros.helpers import spinning, wait_for  # noqa: E402
 PERIOD = 10          # frames (1 s)
 STEPS = 50
 ABSENT_EGO = 424242
-RATE = 10.0
+# The planner must keep up with every cycle: in forecast mode a cycle whose forecast has not
+# come within 2 periods + 50 frames of sim time is dropped, in log-replay mode one whose frames
+# left the snapshot buffer (190 frames). At 10x that is 0.7 s / 1.9 s of wall time, and on a
+# loaded 2-core machine (load 11-15: a parallel test run beside other work) forecaster and
+# planner fell behind and cycles were dropped; at 2x it is 3.5 s / 9.5 s.
+RATE = 2.0
 X_MAX = 200.0        # end of the road section [m] for the planner
 
 
@@ -129,7 +134,7 @@ def listener():
         yield node
 
 
-def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=90.0):
+def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=150.0):
     """Start the node processes, then the replay; call during(t) while it runs; stop all."""
     procs, logs = {}, {}
     try:
