@@ -36,6 +36,7 @@ WS = Path(__file__).resolve().parents[2] / "ros2_ws"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01   # binary opcodes of the server: message data, server time
 TIME = 0x02
+SUBSCRIBE_AFTER_S = 1.0   # from the last advertisement a client waits for to its subscription
 
 
 def free_port() -> int:
@@ -52,6 +53,7 @@ class Received:
     channels: dict[str, dict]
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
     times_ns: list[int] = field(default_factory=list)
+    texts: list[dict] = field(default_factory=list)     # JSON ops after the subscription
 
     def decoded(self, topic: str) -> list:
         ch = self.channels[topic]
@@ -84,6 +86,11 @@ async def handshake(ws, topics: list[str], timeout_s: float = 60.0) -> Received:
         msg = await asyncio.wait_for(ws.recv(), max(0.1, t_end - time.monotonic()))
         if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
             channels.update({c["topic"]: c for c in json.loads(msg)["channels"]})
+    # not at once: foxglove-sdk registers a new channel's client sinks asynchronously, and a
+    # subscription that races the registration can stay empty (seen in CI: 0 of 601 /traffic
+    # frames while the bridge forwarded all 601; cf. foxglove-sdk PR #533). A real app
+    # subscribes when a panel asks for a topic, well after the advertisement.
+    await asyncio.sleep(SUBSCRIBE_AFTER_S)
     subs = [{"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics)]
     await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
     return Received(info, channels)
@@ -114,6 +121,8 @@ async def collect(ws, rx: Received, topics: list[str], done, idle_s: float = 3.0
             continue
         if isinstance(msg, bytes):
             take_binary(rx, topics, msg)
+        else:
+            rx.texts.append(json.loads(msg))
 
 
 def slow_socket(port: int) -> socket.socket:
@@ -192,7 +201,8 @@ def _summary(out: str) -> list[str]:
     """The lines of a run that say who published, forwarded and recorded what."""
     return [ln for ln in out.splitlines()
             if "[planner]" in ln or "[foxglove_bridge] stopped" in ln or "WARN" in ln
-            or "subscribing again" in ln or "published" in ln or "/traffic frames" in ln]
+            or "subscribing again" in ln or "published" in ln or "/traffic frames" in ln
+            or "bridging" in ln]
 
 
 def test_replay_foxglove_live_traffic_decodes_from_the_schema(tmp_path, i80_path):
@@ -202,6 +212,7 @@ def test_replay_foxglove_live_traffic_decodes_from_the_schema(tmp_path, i80_path
     proc = start_script("start_replay.py", "--source", str(i80_path), "--rate", "5",
                         "--foxglove", str(port), "--bags-dir", str(tmp_path), "--bag", "fx")
     rx, _, out = watch(proc, port, ["/traffic", "/road", "/clock", "/markers"])
+    print("\n".join(_summary(out)))
     assert rx.server_info["name"] == "drivirl"
     ch = rx.channels["/traffic"]
     assert ch["schemaName"] == "drivirl_msgs/msg/TrafficSnapshot"
@@ -213,7 +224,8 @@ def test_replay_foxglove_live_traffic_decodes_from_the_schema(tmp_path, i80_path
     published = {s.frame: s for s in cv.snapshots_from_tracks(src.tracks)}
     live = rx.decoded("/traffic")
     assert len(live) >= 10, (f"only {len(live)} of {len(published)} frames reached the client",
-                             {k: len(v) for k, v in rx.messages.items()}, _summary(out))
+                             {k: len(v) for k, v in rx.messages.items()}, rx.texts[:5],
+                             {t: c["id"] for t, c in rx.channels.items()})
     for msg in live:
         assert_snapshot_equal(msg, published[int(msg.frame)])
     stamps = [t for t, _ in rx.messages["/traffic"]]
@@ -236,6 +248,7 @@ def test_a_stalled_client_costs_the_recorder_nothing(tmp_path):
     proc = start_script("start_replay.py", "--rate", "40", "--foxglove", str(port),
                         "--bags-dir", str(tmp_path), "--bag", "stall", data=False)
     rx, n_slow, out = watch(proc, port, ["/traffic"], stalled=["/traffic"])
+    print("\n".join(_summary(out)))
     published = int(out.split(" snapshots published")[0].rsplit(" ", 1)[1])
     recorded = bagio.read_snapshots(tmp_path / "stall")
     assert published == 1800 and [s.frame for s in recorded] == list(range(1800)), \
@@ -281,7 +294,8 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
         import shutil
         shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
     got = {k: len(v) for k, v in rx.messages.items()}
-    assert len(plans) >= 3, (got, rx.channels.get("/planner/plan"), _summary(out))
+    print("\n".join(_summary(out)))
+    assert len(plans) >= 3, (got, {t: c["id"] for t, c in rx.channels.items()}, rx.texts[:5])
     for p in plans:
         r = recorded[(p.header.stamp.sec, p.header.stamp.nanosec)]
         assert p.vehicle_id == ego == r.vehicle_id and len(p.x) == len(r.x) > 0

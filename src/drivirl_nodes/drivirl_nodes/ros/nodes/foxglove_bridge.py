@@ -33,6 +33,8 @@ from drivirl_nodes.io import bagio
 from drivirl_nodes.ros.nodes import common
 from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS, message_class, stamp_offset
 
+RELATCH_DELAY_S = 0.5   # a new subscriber's latched message goes out this long after it subscribed
+
 
 def cdr_stamp_ns(raw: bytes) -> int:
     """The stamp at the start of a CDR message (Header or Time first), in ns since the epoch."""
@@ -99,6 +101,7 @@ class FoxgloveBridgeNode(Node):
         self.subs: dict[str, object] = {}
         self._unmatched_since: dict[str, float] = {}     # topic -> monotonic s
         self.rematches: dict[str, int] = {}
+        self._relatch_at: dict[str, float] = {}         # topic -> when to log its latched msg
         self._has_stamp: dict[str, bool] = {}
         self._classes: dict[str, type] = {}
         self.last_stamp_ns: int | None = None
@@ -125,9 +128,15 @@ class FoxgloveBridgeNode(Node):
     def discover(self) -> None:
         """New topics with publishers -> channels + subscriptions; latched messages again for
         topics a client has just subscribed to (the SDK itself keeps no history)."""
-        for topic in self.listener.take() & set(self.latched):
-            raw, t_ns = self.latched[topic]
-            self.channels[topic].log(raw, log_time=t_ns)
+        now = time.monotonic()
+        for topic in self.listener.take():   # foxglove-sdk calls on_subscribe before the new
+            self._relatch_at[topic] = now + RELATCH_DELAY_S   # client's sink is registered
+        for topic, due in list(self._relatch_at.items()):
+            if due <= now:
+                del self._relatch_at[topic]
+                if topic in self.latched:
+                    raw, t_ns = self.latched[topic]
+                    self.channels[topic].log(raw, log_time=t_ns)
         self._rematch()
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subs or not (self.all_topics or topic in self.topics):
