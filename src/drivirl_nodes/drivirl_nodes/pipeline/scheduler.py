@@ -223,13 +223,7 @@ class PlanningScheduler:
         then defers work that can wait, such as markers."""
         with self._lock:
             latest = self._buffer.latest_frame
-            for c in self._pending:
-                if self.config.mode is EnvironmentSource.LOG_REPLAY:
-                    if latest is not None and latest >= c.frame0 + self.config.steps:
-                        return True
-                elif (c.ego, c.t0_ns) in self._forecasts:
-                    return True
-            return False
+            return any(self._has_inputs(c, latest) for c in self._pending)
 
     def deadline_missed(self, cycle: Cycle) -> tuple[bool, float | None]:
         """Whether sim time reached the cycle's deadline before its plan was out, and the sim
@@ -283,6 +277,13 @@ class PlanningScheduler:
                 st.last_warn_t_s = float(snap.t_s)
                 events.append(Event(EventKind.EGO_WAITING, ego, frame, float(snap.t_s)))
 
+    def _has_inputs(self, c: Cycle, latest: int | None) -> bool:
+        """The cycle's inputs have arrived: its whole log window (log_replay) or its forecast;
+        the one readiness rule of step() and has_ready()."""
+        if self.config.mode is EnvironmentSource.LOG_REPLAY:
+            return latest is not None and latest >= c.frame0 + self.config.steps
+        return (c.ego, c.t0_ns) in self._forecasts
+
     def _ready_cycles(self, now_wall_s: float, events: list[Event]) -> list[Cycle]:
         ready, keep = [], []
         latest = self._buffer.latest_frame
@@ -292,7 +293,7 @@ class PlanningScheduler:
                 continue
             if self.config.mode is EnvironmentSource.LOG_REPLAY:
                 f_end = c.frame0 + self.config.steps
-                if latest is None or latest < f_end:
+                if not self._has_inputs(c, latest):
                     keep.append(c)
                 elif not self._buffer.vehicle_present(c.ego, c.frame0, f_end):
                     events.append(Event(EventKind.CYCLE_INCOMPLETE_LOG, c.ego, c.frame0, c.t0_s))
@@ -303,14 +304,14 @@ class PlanningScheduler:
                     c.tracks = self._buffer.tracks(c.frame0, f_end)
                     ready.append(c)
                 continue
-            got = self._forecasts.pop((c.ego, c.t0_ns), None)
-            if got is None:
+            if not self._has_inputs(c, latest):
                 if latest is not None and latest - c.frame0 > self.config.forecast_grace_frames:
                     events.append(Event(EventKind.CYCLE_NO_FORECAST, c.ego, c.frame0, c.t0_s))
                 else:
                     keep.append(c)
                 continue
-            c.forecast, c.snapshot = got, self._buffer.get(c.frame0)
+            c.forecast = self._forecasts.pop((c.ego, c.t0_ns))
+            c.snapshot = self._buffer.get(c.frame0)
             c.trigger_wall_s, c.trigger_t_s = c.rx_wall_s, c.t0_s
             c.trigger_sent_unix_s = c.sent_unix_s
             ready.append(c)

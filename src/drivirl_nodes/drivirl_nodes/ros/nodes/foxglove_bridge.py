@@ -15,9 +15,10 @@ Parameters (config/foxglove_bridge.yaml): host (127.0.0.1), port (8765; 0 = any 
 topics, all_topics, queue_depth, message_backlog, discovery_period_s, rematch_after_s.
 
 A subscription that has matched none of the publishers the graph shows for ``rematch_after_s``
-is created again, with a warning: a client must never see a channel that silently stays empty
-because one DDS endpoint match was lost (CI once saw /planner/plan forward nothing while the
-planner's /diagnostics, created with it, arrived).
+is created again, with a warning, so a lost DDS endpoint match cannot leave a channel silently
+empty. (The empty channels CI saw came from foxglove-sdk instead: a client subscription racing
+the SDK's asynchronous registration of its sink. Hence a latched message goes to a new
+subscriber ``RELATCH_DELAY_S`` after it subscribed, not at once.)
 """
 from __future__ import annotations
 
