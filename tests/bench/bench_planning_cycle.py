@@ -196,6 +196,11 @@ def stats(a: np.ndarray) -> str:
     return f"median {np.median(a):7.3f}  p95 {np.percentile(a, 95):7.3f}"
 
 
+def planner_rollout(scene, candidates, road, config):
+    """The rollout as the planner and the training buffers call it (no neighbour records)."""
+    return rollout(scene, candidates, road, config, neighbours=False)
+
+
 def make_cycle(scene, road, impl):
     """One planning cycle with the implementation (rollout, compute_features, config class):
     returns ((candidates, rollout, P), per-stage seconds)."""
@@ -228,16 +233,17 @@ def time_cycles(cycle, cycles: int) -> np.ndarray:
 
 def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
                 label: str = "synthetic") -> dict:
-    compiled = make_cycle(scene, road, (rollout, compute_features, EnvironmentConfig))
+    compiled = make_cycle(scene, road, (planner_rollout, compute_features, EnvironmentConfig))
     t0 = time.perf_counter()
     (c, r, p, f), _ = compiled()
     first_ms = (time.perf_counter() - t0) * 1e3
     present0 = int(scene.neighbour_present[:, 0].sum())
+    rn = rollout(scene, c, road, EnvironmentConfig())       # with the neighbours, to describe
     print(f"\nscene: {what}; candidates M={len(c)} (sampled + human), neighbours "
           f"N={scene.n_neighbours} ({present0} present at t0), steps={r.steps}")
-    print(f"  overridden in >=1 candidate: {int(r.overridden.any((0, 2)).sum())} vehicles; "
-          f"overridden (candidate, vehicle) pairs: {int(r.overridden[..., -1].sum())}; "
-          f"candidates with an override: {int(r.overridden.any((1, 2)).sum())}; "
+    print(f"  overridden in >=1 candidate: {int(rn.overridden.any((0, 2)).sum())} vehicles; "
+          f"overridden (candidate, vehicle) pairs: {int(rn.overridden[..., -1].sum())}; "
+          f"candidates with an override: {int(rn.overridden.any((1, 2)).sum())}; "
           f"terminated: {int(r.terminated.sum())} (human: {bool(r.terminated[-1])}, stop step "
           f"{int(r.stop_step[-1])}); P(human)={p[-1]:.3f}")
     T = time_cycles(compiled, cycles)
@@ -322,7 +328,7 @@ def main() -> None:
     from drivirl_nodes.core.features import warm_up
     print(f"warm_up() at start (as the planner node does): {warm_up()}")
     sc0, road0, _ = synthetic()
-    first = make_cycle(sc0, road0, (rollout, compute_features, EnvironmentConfig))
+    first = make_cycle(sc0, road0, (planner_rollout, compute_features, EnvironmentConfig))
     t0 = time.perf_counter()
     first()
     print(f"first cycle after warm_up(): {(time.perf_counter() - t0) * 1e3:.2f} ms "

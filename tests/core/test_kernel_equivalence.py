@@ -51,6 +51,15 @@ def assert_equal_rollouts(a, b, what: str) -> None:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{what}: {name}")
 
 
+def assert_same_without_neighbours(full, lean, what: str) -> None:
+    """The planner's rollout (no neighbour records) has the very bits of the full one."""
+    for name in ("x", "y", "vx", "heading", "ax_long", "steer", "collided", "offroad",
+                 "stop_step", "collision_with", "carry", "step_features"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(full, name),
+                                      err_msg=f"{what}: {name} without neighbour records")
+    assert lean.neighbour_x is None and lean.overridden is None, what
+
+
 def chain_count(r) -> np.ndarray:
     """(M,) overridden vehicles overridden after the first override of the candidate (a chain:
     the ego overrides one vehicle, which then overrides another)."""
@@ -104,6 +113,8 @@ def test_compiled_rollout_and_features_equal_reference_on_real_sweep(i80_path,
             c = concat_candidates(sample_candidates(sc, road, scfg, np.random.default_rng(n)),
                                   human_candidate(sc, scfg))
             full = rollout(sc, c, road, cfg)
+            assert_same_without_neighbours(full, rollout(sc, c, road, cfg, neighbours=False),
+                                           f"{sc.scene_id} config {n % len(CONFIGS)}")
             idx, label = pick_candidates(full, rng)
             seen["alone" if sc.n_neighbours == 0 else label] += 1
             sub = c.subset(idx)

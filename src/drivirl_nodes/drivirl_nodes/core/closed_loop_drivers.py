@@ -25,7 +25,8 @@ class RewardDriver:
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
         cfg = view.config
         cand = sample_candidates(view.scene, view.road, cfg.sampling, rng)
-        ro = rollout(view.scene, cand, view.road, cfg.environment, view.start)
+        ro = rollout(view.scene, cand, view.road, cfg.environment, view.start,
+                     neighbours=False)
         f = compute_features(ro, view.scene, view.road, cfg.environment,
                              tuple(self.weights.feature_names))
         p = probabilities(rewards(f, self.weights), cfg.temperature)

@@ -152,7 +152,8 @@ class EnvironmentConfig:
 class Rollout:
     """The executed trajectories of M candidates with N neighbours over S steps (S+1 samples).
 
-    Ego arrays (M, S+1); neighbour arrays (M, N, S+1), NaN where a neighbour is not present.
+    Ego arrays (M, S+1); neighbour arrays (M, N, S+1), NaN where a neighbour is not present,
+    or None when the rollout did not record them (``rollout(..., neighbours=False)``).
     After ``stop_step`` every array holds its stop-step value (accelerations 0).
     """
 
@@ -163,13 +164,13 @@ class Rollout:
     heading: np.ndarray           # ego heading [rad], from +x towards +y (left)
     ax_long: np.ndarray           # ego commanded acceleration during step k-1 -> k [m/s^2]; [:, 0] = 0
     steer: np.ndarray             # ego steering angle during step k-1 -> k [rad]
-    neighbour_x: np.ndarray       # (M, N, S+1) m
-    neighbour_y: np.ndarray
-    neighbour_v: np.ndarray       # m/s (logged vx while replaying)
-    neighbour_heading: np.ndarray  # rad
-    neighbour_present: np.ndarray  # (M, N, S+1) bool: logged present or overridden
-    overridden: np.ndarray        # (M, N, S+1) bool (latched)
-    neighbour_accel: np.ndarray   # (M, N, S+1) IDM accel of overridden vehicles during k-1 -> k
+    neighbour_x: np.ndarray | None       # (M, N, S+1) m
+    neighbour_y: np.ndarray | None
+    neighbour_v: np.ndarray | None       # m/s (logged vx while replaying)
+    neighbour_heading: np.ndarray | None  # rad
+    neighbour_present: np.ndarray | None  # (M, N, S+1) bool: logged present or overridden
+    overridden: np.ndarray | None        # (M, N, S+1) bool (latched)
+    neighbour_accel: np.ndarray | None   # (M, N, S+1) IDM accel of overridden vehicles during k-1 -> k
     collided: np.ndarray          # (M,) bool: box overlap with a neighbour
     offroad: np.ndarray           # (M,) bool
     stop_step: np.ndarray         # (M,) int: first event step, or S
@@ -207,6 +208,9 @@ class Rollout:
     @property
     def override_step(self) -> np.ndarray:
         """(M, N) int: first step a neighbour is overridden, -1 if never."""
+        if self.overridden is None:
+            raise ValueError("this Rollout did not record its neighbours "
+                             "(rollout(..., neighbours=False))")
         any_ = self.overridden.any(-1)
         return np.where(any_, self.overridden.argmax(-1), -1)
 
@@ -276,8 +280,14 @@ def _start_arrays(start: WorldStart | None, n: int) -> tuple[np.ndarray, np.ndar
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
-            config: EnvironmentConfig | None = None, start: WorldStart | None = None) -> Rollout:
+            config: EnvironmentConfig | None = None, start: WorldStart | None = None, *,
+            neighbours: bool = True) -> Rollout:
     """Roll out every candidate of the scene in the environment model (one compiled call).
+
+    ``neighbours`` False: the neighbours' per-candidate states (M x N x S+1, most of the
+    rollout's memory traffic) are not recorded and their Rollout fields are None; the ego,
+    events, carry and features are the same bits. Scoring candidates (planner, training
+    buffers) needs none of them.
 
     ``start`` (closed loop): begin from a running world's ego and overridden neighbours instead
     of the scene's step 0; None (open loop) is the log's step 0, bit-identical to before.
@@ -295,8 +305,9 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     nb_size = np.empty((3, N))                  # lengths, widths, reach (filled by the kernel)
     nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
     E = np.empty((kernels.EGO_ROWS, M, S + 1))
-    NF = np.empty((5, M, S + 1, N))              # time-major; Rollout holds (M, N, S+1) views
-    NB = np.empty((2, M, S + 1, N), dtype=np.bool_)
+    kept = (M, S + 1) if neighbours else (0, 0)
+    NF = np.empty((5, *kept, N))                 # time-major; Rollout holds (M, N, S+1) views
+    NB = np.empty((2, *kept, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
     carry = np.empty((len(kernels.CARRY_ROWS), M, N))
     F = np.empty((M, S + 1, kernels.N_FEATURES))
@@ -304,8 +315,8 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
-        road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s), E,
-        NF, NB, F, ev, carry)
+        road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s),
+        bool(neighbours), E, NF, NB, F, ev, carry)
     if status == kernels.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
     if status == kernels.BAD_EGO:
@@ -313,7 +324,8 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     if status != kernels.OK:
         raise ValueError(f"scene {scene.scene_id}: non-finite "
                          f"neighbour_{_NEIGHBOUR_FIELDS[status - kernels.BAD_X]} where present")
-    NF, NB = np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)
+    NF, NB = (np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)) if neighbours else \
+        ((None,) * 5, (None,) * 2)
     return Rollout(
         t=np.arange(S + 1) * cfg.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3], ax_long=E[4],
         steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],

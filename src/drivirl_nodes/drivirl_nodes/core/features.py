@@ -120,7 +120,8 @@ def warm_up() -> kernels.WarmUp:
     for cfg in (EnvironmentConfig(), EnvironmentConfig.paper(),
                 EnvironmentConfig(neighbour_mode="log")):
         c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
-        compute_features(rollout(sc, c, road, cfg), sc, road, cfg)
+        compute_features(rollout(sc, c, road, cfg, neighbours=False), sc, road, cfg)
+        rollout(sc, c, road, cfg)
     return kernels.warm_up_result("planning", time.perf_counter() - t0,
                                   (kernels.candidate_polynomials, kernels.lane_neighbours_all,
                                    kernels.rollout_all))

@@ -333,11 +333,11 @@ def record_neighbour(m, k, i, s, f, NF, NB):
 
 
 @njit(cache=True, inline="always")
-def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx, ego_length, ego_width,
-                       nb_size, overridden, n_overridden, need, NF, NB, F):
+def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_length,
+                       ego_width, nb_size, overridden, n_overridden, need, NF, NB, F):
     """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
     lateral: held with their band, or the log's); then one pass over the neighbours: the others
-    take log row k; each is recorded (the override check after it only latches new overrides,
+    take log row k; each is recorded when ``record`` (the override check after it only latches new overrides,
     which it records itself), box-tested against the ego's state k, enters the step's
     neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
     inputs) and, when present and overridden or possibly overridden now (may_be_overridden,
@@ -363,7 +363,8 @@ def advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx, ego_length, 
                 log[LH, k, i]
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
-        record_neighbour(m, k, i, s, f, NF, NB)
+        if record:
+            record_neighbour(m, k, i, s, f, NF, NB)
         if not f[PRESENT, i]:
             continue
         if hit < 0 and hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, p.box_scale):
@@ -496,7 +497,7 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, s
 
 
 @njit(cache=True, inline="always")
-def override_and_idm(m, k, p, lp, log, s, f, lead, special, need, n_need, overridden,
+def override_and_idm(m, k, p, record, lp, log, s, f, lead, special, need, n_need, overridden,
                      n_overridden, NB) -> int:
     """Of the vehicles in need[:n_need]: a replaying, logged-present one is overridden
     (latched, appended to overridden, recorded) when its leader is special and the gap is below
@@ -510,7 +511,8 @@ def override_and_idm(m, k, p, lp, log, s, f, lead, special, need, n_need, overri
                 gap < idm_desired_gap(s[V, i], v_lead, p.idm_a_max, p.idm_b, p.idm_tau,
                                       p.idm_s0, p.idm_floor):
             f[OVERRIDDEN, i], f[PRESENT, i] = True, True
-            NB[OVERRIDDEN, m, k, i] = True
+            if record:
+                NB[OVERRIDDEN, m, k, i] = True
             s[V0, i], s[HOLD_C, i], s[HOLD_HW, i] = s[V, i], s[BAND_C, i], s[BAND_HW, i]
             overridden[n_overridden] = i
             n_overridden += 1
@@ -533,11 +535,13 @@ def off_road(x, y, lanes, x_lo, x_hi) -> bool:
 
 
 @njit(cache=True, inline="always")
-def freeze(m, stop, E, NF, NB):
+def freeze(m, stop, record, E, NF, NB):
     """After the stop step every state keeps its stop-step value; accelerations are 0."""
     for k in range(stop + 1, E.shape[2]):
         for r in range(EGO_ROWS):
             E[r, m, k] = E[r, m, stop] if r < 4 else 0.0
+        if not record:
+            continue
         for i in range(NF.shape[3]):
             for r in range(5):
                 NF[r, m, k, i] = NF[r, m, stop, i] if r < 4 else 0.0
@@ -546,10 +550,11 @@ def freeze(m, stop, E, NF, NB):
 
 @njit(cache=True, inline="always")
 def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
-                      dt_pow, scratch, E, NF, NB, F, events, carry):
+                      dt_pow, scratch, record, E, NF, NB, F, events, carry):
     """Candidate m through the environment model from the state (s0, f0), step by step until
     its first event, with the features of each executed step (F[m], 0 elsewhere); carry: the
-    state a next rollout starts from (closed loop)."""
+    state a next rollout starts from (closed loop). The neighbours' states go to NF, NB only
+    when ``record``."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
     s, f, order, pos, overridden, xy, lead, special, need = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
@@ -564,8 +569,9 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         order[a] = a
     E[0, m, 0], E[1, m, 0], E[2, m, 0], E[3, m, 0], E[4, m, 0], E[5, m, 0] = \
         ex, ey, ev, eh, 0.0, 0.0
-    for i in range(n):
-        record_neighbour(m, 0, i, s, f, NF, NB)
+    if record:
+        for i in range(n):
+            record_neighbour(m, 0, i, s, f, NF, NB)
     F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
     for k in range(1, n_steps + 1):
@@ -575,19 +581,19 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             ex, ey, ev, eh, a, steer
         ego_features(m, k, E, dt_pow, F)
         evx = ev * math.cos(eh)
-        hit, n_need = advance_neighbours(m, k, p, lp, log, s, f, ex, ey, eh, ev, evx,
+        hit, n_need = advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx,
                                          ego_length, ego_width, nb_size, overridden,
                                          n_overridden, need, NF, NB, F)
         if p.reactive:
             find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special,
                          need, n_need)
-            n_overridden = override_and_idm(m, k, p, lp, log, s, f, lead, special, need,
-                                            n_need, overridden, n_overridden, NB)
+            n_overridden = override_and_idm(m, k, p, record, lp, log, s, f, lead, special,
+                                            need, n_need, overridden, n_overridden, NB)
         offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
         if hit >= 0 or offroad:
             stop = k
             break
-    freeze(m, stop, E, NF, NB)
+    freeze(m, stop, record, E, NF, NB)
     F[m, stop, 6] = 1.0 if (hit >= 0 or offroad) else 0.0
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
     for r in range(len(CARRY_ROWS)):
@@ -597,14 +603,17 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
 
 @njit(cache=True, nogil=True)
 def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                road_shape, start_overridden, start, dt_pow, E, NF, NB, F, events, carry) -> int:
+                road_shape, start_overridden, start, dt_pow, record, E, NF, NB, F, events,
+                carry) -> int:
     """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
     E.shape[2]). Scene: the neighbour log (N, >= S+1) present, x, y, vx, vy; nb_size (3, N)
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
     road_shape (default lane width, x start, x end). Step 0: the log's, or the carried-over
     vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
     Out: ego E (6, M, S+1); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
-    flags NB (2, M, S+1, N) (present, overridden), time-major; events (4, M): stop step,
+    flags NB (2, M, S+1, N) (present, overridden), time-major, written only when ``record``
+    (else they may be empty: the planner and the training buffers read none of them, and
+    writing them was most of a rollout's memory traffic); events (4, M): stop step,
     collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
     per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
     dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite
@@ -636,5 +645,5 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
                np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
-                          x_hi, dt_pow, scratch, E, NF, NB, F, events, carry)
+                          x_hi, dt_pow, scratch, record, E, NF, NB, F, events, carry)
     return OK

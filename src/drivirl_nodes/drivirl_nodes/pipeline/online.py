@@ -350,7 +350,7 @@ def plan_scene(scene: Scene, road: Road, weights: RewardWeights,
     sampling = sampling or SamplingConfig()
     env = env or EnvironmentConfig()
     cand = sample_candidates(scene, road, sampling)
-    ro = rollout(scene, cand, road, env)
+    ro = rollout(scene, cand, road, env, neighbours=False)
     names = tuple(weights.feature_names)
     f = compute_features(ro, scene, road, env, names)
     r = rewards(f, weights)

@@ -143,7 +143,7 @@ def rolled_entries(sc: Scene, cands: Candidates, road: Road, config: ProtocolCon
     """``scene_entries`` of candidates in the scene the variant rolls out in (``variant_scene``)."""
     names = _variant_names(variant)
     env = variant_environment(config, variant)
-    ro = rollout(sc, cands, road, env)
+    ro = rollout(sc, cands, road, env, neighbours=False)
     feats = compute_features(ro, sc, road, env, names)
     fde, ade = _errors(ro, sc, config)
     h = len(cands) - 1
