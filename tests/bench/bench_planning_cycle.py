@@ -41,7 +41,6 @@ from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_d
 from drivirl_nodes.core.road import road_from_dict  # noqa: E402
 from drivirl_nodes.core.sampler import (  # noqa: E402
     SamplingConfig,
-    concat_candidates,
     human_candidate,
     sample_candidates,
 )
@@ -212,7 +211,7 @@ def make_cycle(scene, road, impl):
     def cycle():
         c0 = time.thread_time()
         t0 = time.perf_counter()
-        c = concat_candidates(sample_candidates(scene, road, scfg), human_candidate(scene, scfg))
+        c = sample_candidates(scene, road, scfg, human=True)
         t1 = time.perf_counter()
         r = roll(scene, c, road, ecfg)
         t2 = time.perf_counter()
@@ -294,8 +293,7 @@ def bench_buffer(trs, road, by_driver: dict[int, list], n_scenes: int = 35) -> N
     t0 = time.perf_counter()
     feats, fdes, hidx = [], [], []
     for i, s in enumerate(train):                 # scenes are independent; rollouts vectorized
-        c = concat_candidates(sample_candidates(s, road, scfg, np.random.default_rng(i)),
-                              human_candidate(s, scfg))
+        c = sample_candidates(s, road, scfg, np.random.default_rng(i), human=True)
         r = rollout(s, c, road, ecfg)
         feats.append(compute_features(r, s, road, ecfg))
         fdes.append(final_displacement_error(r, s))

@@ -10,12 +10,7 @@ from drivirl_nodes.core.environment import (
     constant_velocity_scene,
     rollout,
 )
-from drivirl_nodes.core.sampler import (
-    SamplingConfig,
-    concat_candidates,
-    human_candidate,
-    sample_candidates,
-)
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from tests.core.straight_roads import W, five_lanes, pick
 from tests.reference.environment_ref import rollout_loop
 
@@ -126,8 +121,7 @@ def dense_scene(seed=1, n_lanes=5, per_lane=5):
 def test_vectorized_equals_loop(cfg):
     road = five_lanes()
     sc = dense_scene()
-    c = concat_candidates(sample_candidates(sc, road, SamplingConfig.paper_code(seed=2)),
-                          human_candidate(sc))
+    c = sample_candidates(sc, road, SamplingConfig.paper_code(seed=2), human=True)
     a, b = rollout(sc, c, road, cfg), rollout_loop(sc, c, road, cfg)
     assert a.overridden.any() and a.terminated.any()          # the scene exercises both paths
     for name in ("x", "y", "vx", "heading", "ax_long", "steer", "neighbour_x", "neighbour_y",
@@ -161,7 +155,7 @@ def test_early_end_when_every_candidate_has_crashed_equals_loop():
     wall = [(122.0, -lane * W, 0.0) for lane in range(5)]
     platoon = [(91.0, -2 * W, 13.0), (78.0, -2 * W, 13.0), (88.0, -3 * W, 13.0)]
     sc = constant_velocity_scene((100.0, -2 * W, 12.0), wall + platoon)
-    c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
+    c = sample_candidates(sc, road, human=True)
     a, b = rollout(sc, c, road), rollout_loop(sc, c, road)
     assert a.collided.all() and a.stop_step.max() < 40 and a.overridden.any()
     assert set(a.collision_with.tolist()) <= set(range(5))
@@ -200,7 +194,7 @@ def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
         assert sc.n_neighbours >= 5
         for cfg, scfg in ((EnvironmentConfig(), SamplingConfig()),
                           (EnvironmentConfig.paper(), SamplingConfig.paper_code(seed=3))):
-            c = concat_candidates(sample_candidates(sc, road, scfg), human_candidate(sc, scfg))
+            c = sample_candidates(sc, road, scfg, human=True)
             assert_same(rollout(sc, c, road, cfg), rollout_loop(sc, c, road, cfg))
             checked += 1
     assert checked == 4

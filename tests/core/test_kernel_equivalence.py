@@ -18,12 +18,7 @@ from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.features import compute_features
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.sampler import (
-    SamplingConfig,
-    concat_candidates,
-    human_candidate,
-    sample_candidates,
-)
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
 from tests.reference import features_ref
@@ -110,8 +105,7 @@ def test_compiled_rollout_and_features_equal_reference_on_real_sweep(i80_path,
     for n, (scene, road) in enumerate(sweep_scenes(i80_path, commonroad_paths)):
         cfg, scfg = CONFIGS[n % len(CONFIGS)]
         for sc in (scene, without_neighbours(scene)) if n % 10 == 0 else (scene,):
-            c = concat_candidates(sample_candidates(sc, road, scfg, np.random.default_rng(n)),
-                                  human_candidate(sc, scfg))
+            c = sample_candidates(sc, road, scfg, np.random.default_rng(n), human=True)
             full = rollout(sc, c, road, cfg)
             assert_same_without_neighbours(full, rollout(sc, c, road, cfg, neighbours=False),
                                            f"{sc.scene_id} config {n % len(CONFIGS)}")

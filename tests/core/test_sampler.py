@@ -1,20 +1,27 @@
 """Polynomial sampler: boundary conditions, candidate sets, the human polynomial."""
 from __future__ import annotations
 
+from dataclasses import fields
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from drivirl_nodes.core.environment import constant_velocity_scene
+from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import (
+    Candidates,
     SamplingConfig,
-    concat_candidates,
     human_candidate,
     poly_eval,
     quartic_longitudinal,
     quintic_lateral,
     sample_candidates,
 )
+from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 from tests.core.straight_roads import W, five_lanes
+from tests.reference import sampler_ref
 
 
 def test_quartic_boundary_conditions():
@@ -67,7 +74,7 @@ def test_33_candidates_in_a_middle_lane_and_their_targets():
 def test_road_edge_drops_unavailable_lane_unless_all_lateral():
     road = five_lanes()
     sc = constant_velocity_scene((100.0, 0.0, 20.0))          # leftmost lane: no left lane
-    assert np.isnan(road.adjacent_centres(np.array(100.0), np.array(0.0))[0])
+    assert np.isnan(road.adjacent_centres(100.0, 0.0)[0])
     c = sample_candidates(sc, road)
     assert len(c) == 22 and 1 not in c.lateral
     c_all = sample_candidates(sc, road, SamplingConfig(all_lateral=True))
@@ -112,6 +119,47 @@ def test_human_candidate_reaches_logged_end_state():
     assert h.vx[0, -1] == pytest.approx(sc.ego_vx[-1], abs=1e-9)
     assert h.vy[0, 0] == pytest.approx(sc.ego_vy[0], abs=1e-9)
     assert h.lateral[0] == -1
-    both = concat_candidates(sample_candidates(sc, five_lanes()), h)
+    both = sample_candidates(sc, five_lanes(), human=True)
     assert len(both) == 34 and both.is_human.sum() == 1 and both.is_human[-1]
     assert both.subset(both.is_human).target_y[0] == pytest.approx(sc.ego_y[-1])
+    assert_same_candidates(both.subset(np.arange(33)), sample_candidates(sc, five_lanes()), "")
+    assert_same_candidates(both.subset([33]), h, "")
+
+
+def assert_same_candidates(a: Candidates, b: Candidates, what: str) -> None:
+    """Every field bit for bit equal, dtypes and shapes included."""
+    for f in fields(Candidates):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        assert x.dtype == y.dtype and x.shape == y.shape, f"{what}: {f.name}"
+        np.testing.assert_array_equal(x, y, err_msg=f"{what}: {f.name}", strict=True)
+
+
+def test_candidates_equal_reference_on_every_real_scene(i80_path: Path):
+    """The sampler's assembly (one compiled call for sampled + human, targets as lists) gives
+    the reference's candidates bit for bit on every paper- and clean-mode I-80 scene, in the
+    clean and the paper-code configuration (seeded noise: an rng passed, and config.seed)."""
+    tracks = load_tracks(i80_path)
+    road = load_road(tracks.location)
+    seen = {"scenes": 0, "three lateral": 0, "a lane missing": 0, "clipped speeds": 0,
+            "human changes lane": 0}
+    for mode in ("paper", "clean"):
+        for vid in drivers_with_scenes(tracks, 1, mode=mode):
+            for sc in extract_scenes(tracks, vid, mode=mode):
+                n = seen["scenes"]
+                for cfg in (SamplingConfig(), SamplingConfig.paper_code(seed=n)):
+                    what = f"{sc.scene_id} {mode} paper_code={cfg.paper_code_speeds}"
+                    ref = sampler_ref.scene_candidates(sc, road, cfg, np.random.default_rng(n))
+                    got = sample_candidates(sc, road, cfg, np.random.default_rng(n), human=True)
+                    assert_same_candidates(got, ref, what)
+                    assert_same_candidates(sample_candidates(sc, road, cfg),
+                                           sampler_ref.sample_candidates(sc, road, cfg), what)
+                    assert_same_candidates(human_candidate(sc, cfg),
+                                           sampler_ref.human_candidate(sc, cfg), what)
+                ys, _ = sampler_ref.lateral_targets(sc, road, SamplingConfig())
+                seen["scenes"] += 1
+                seen["three lateral"] += len(ys) == 3
+                seen["a lane missing"] += len(ys) < 3
+                seen["clipped speeds"] += float(sc.ego_vx[0]) < 5.0
+                seen["human changes lane"] += int(ref.lateral[-1]) != 0
+    print(f"candidates equal the reference: {seen}")
+    assert all(v > 0 for v in seen.values()), seen

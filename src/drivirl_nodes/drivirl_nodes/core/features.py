@@ -22,7 +22,7 @@ from . import kernels
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
 from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
 from .road import Lane, Road
-from .sampler import concat_candidates, human_candidate, sample_candidates
+from .sampler import sample_candidates
 from .types import Scene
 
 RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (P15)
@@ -119,7 +119,7 @@ def warm_up() -> kernels.WarmUp:
                                  steps=12)
     for cfg in (EnvironmentConfig(), EnvironmentConfig.paper(),
                 EnvironmentConfig(neighbour_mode="log")):
-        c = concat_candidates(sample_candidates(sc, road), human_candidate(sc))
+        c = sample_candidates(sc, road, human=True)
         compute_features(rollout(sc, c, road, cfg, neighbours=False), sc, road, cfg)
         rollout(sc, c, road, cfg)
     return kernels.warm_up_result("planning", time.perf_counter() - t0,

@@ -1,7 +1,8 @@
 """Road descriptions: straight lane bands in the road frame (x along travel, y to the left).
 
 A road is data, not code: ``config/roads/<name>.yaml`` (US-101, I-80) or a description derived
-from CommonRoad lanelets. All functions are vectorized over positions.
+from CommonRoad lanelets. The queries are vectorized over positions (``adjacent_centres``:
+one point, the sampler's per-scene lookup).
 
 YAML schema::
 
@@ -112,10 +113,9 @@ class Road:
                 float(self.x_ends.max()))
 
     @functools.cached_property
-    def _centres_or_nan(self) -> np.ndarray:
-        a = np.append(self.centres, np.nan)
-        a.flags.writeable = False
-        return a
+    def _centres_or_nan(self) -> tuple[float, ...]:
+        """The lane centres [m] as Python floats and a NaN last (index -1: no lane)."""
+        return (*self.centres.tolist(), math.nan)
 
     @functools.cached_property
     def _all_lanes(self) -> np.ndarray:
@@ -139,14 +139,19 @@ class Road:
         """True where the point (centre of a vehicle) lies inside any lane band, ramps included."""
         return self._inside(x, y).any(axis=-1)
 
-    def adjacent_centres(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(left, right) centre y of the drivable lanes next to the nearest drivable lane at (x, y).
+    def adjacent_centres(self, x: float, y: float) -> tuple[float, float]:
+        """(left, right) centre y [m] of the drivable lanes next to the nearest drivable lane at
+        the point (x, y); NaN where there is none. Left is +y (REP-103).
 
-        NaN where there is none. Left is +y (REP-103). The sampler's rule: ``lane_neighbours``
-        among the drivable lanes (MOBIL uses all kinds, with its per-kind rules).
+        The sampler's rule: ``lane_neighbours`` among the drivable lanes (MOBIL uses all kinds,
+        with its per-kind rules). One point, floats in and out: the sampler asks once per scene,
+        and the vectorized form's array wrapping would cost more than the lookup.
         """
-        _, left, right = self.lane_neighbours(x, y, among=self.drivable)
-        return self._centres_or_nan[left], self._centres_or_nan[right]   # index -1: NaN
+        out = np.empty((3, 1), dtype=np.int64)
+        kernels.lane_neighbours_all(np.array((float(x),)), np.array((float(y),)),
+                                    self.lane_table, self.drivable, out)
+        _, left, right = out[:, 0].tolist()
+        return self._centres_or_nan[left], self._centres_or_nan[right]
 
     def lane_neighbours(self, x: np.ndarray, y: np.ndarray, among: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

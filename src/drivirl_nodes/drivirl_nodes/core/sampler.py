@@ -109,17 +109,6 @@ class Candidates:
         return Candidates(**kw)
 
 
-_STACKED = tuple(f.name for f in fields(Candidates) if f.name != "t")   # (M, ...) fields
-
-
-def concat_candidates(a: Candidates, b: Candidates) -> Candidates:
-    """Stack two candidate sets sampled on the same time grid (e.g. sampled + human)."""
-    if a.t is not b.t and (a.t.shape != b.t.shape or not np.allclose(a.t, b.t)):
-        raise ValueError("candidate sets have different time grids")
-    return Candidates(t=a.t, **{n: np.concatenate((getattr(a, n), getattr(b, n)))
-                                for n in _STACKED})
-
-
 # ---- polynomials ---------------------------------------------------------------------------
 def _rows(*args) -> list[np.ndarray]:
     """The arguments broadcast to (M,) contiguous float arrays (all scalars: M = 1)."""
@@ -170,43 +159,44 @@ def _time_grid(steps: int, dt_s: float) -> np.ndarray:
     return t
 
 
-def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral,
-           config: SamplingConfig, is_human: bool) -> Candidates:
+def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral: np.ndarray,
+           is_human: np.ndarray, config: SamplingConfig) -> Candidates:
     """The candidates from the ego's initial state (index 0) to the targets (M,): coefficients
-    and samples in one compiled call (each sampled quantity a contiguous (M, S+1) block)."""
+    and samples in one compiled call (each sampled quantity a contiguous (M, S+1) block). The
+    target arrays become the Candidates' fields as they are (no copies)."""
     t = _time_grid(config.steps, float(config.dt_s))
     M = target_vx.shape[0]
-    start = np.array([scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], scene.ego_y[0],
-                      scene.ego_vy[0], scene.ego_ay[0]], dtype=np.float64)
-    ends = np.array([config.axe_mps2, config.vye_mps, config.aye_mps2], dtype=np.float64)
+    start = np.array((scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], scene.ego_y[0],
+                      scene.ego_vy[0], scene.ego_ay[0]), dtype=np.float64)
+    ends = np.array((config.axe_mps2, config.vye_mps, config.aye_mps2), dtype=np.float64)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.shape[0])), np.empty((3, M, t.shape[0]))
     kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx, target_y,
                                   t, cx, cy, px, py)
     return Candidates(
-        target_vx=target_vx, target_y=target_y, lateral=np.asarray(lateral, dtype=np.int8),
-        t=t, x=px[0], y=py[0], vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx,
-        coeff_y=cy, is_human=np.full(M, is_human))
+        target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=px[0], y=py[0],
+        vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx, coeff_y=cy, is_human=is_human)
 
 
-def target_speeds(v0: float, config: SamplingConfig) -> np.ndarray:
-    """Target longitudinal speeds [m/s] for an initial speed v0, ascending, all >= 0."""
+def target_speeds(v0: float, config: SamplingConfig) -> list[float]:
+    """Target longitudinal speeds [m/s] for an initial speed v0, ascending, all >= 0 (Python
+    floats: a handful per scene, cheaper as a list than as NumPy calls)."""
     if config.paper_code_speeds:
-        return np.linspace(max(v0 - 5.0, 0.0), v0 + 5.0, config.n_paper_speeds)
-    v = np.maximum(v0 + np.asarray(config.speed_offsets_mps, float), 0.0)
-    return np.array(sorted(set(v.tolist()))) if config.dedupe_speeds else np.sort(v)
+        return np.linspace(max(v0 - 5.0, 0.0), v0 + 5.0, config.n_paper_speeds).tolist()
+    v = [max(v0 + o, 0.0) for o in np.asarray(config.speed_offsets_mps, float).tolist()]
+    return sorted(set(v)) if config.dedupe_speeds else sorted(v)
 
 
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(targets y [m], decisions int8) in the order left, keep, right; unavailable lanes dropped
-    unless ``all_lateral`` (then own centre +/- own width, as the reference)."""
+                    ) -> tuple[list[float], list[int]]:
+    """(targets y [m], decisions -1/0/+1) in the order left, keep, right; unavailable lanes
+    dropped unless ``all_lateral`` (then own centre +/- own width, as the reference)."""
     x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
-    left, right = (float(c) for c in road.adjacent_centres(np.array(x0), np.array(y0)))
-    if config.all_lateral:
-        idx = int(road.lane_index(np.array(x0), np.array(y0)))
-        c = road.centres[idx] if idx >= 0 else y0
-        w = road.widths[idx] if idx >= 0 else float(np.median(road.widths))
+    left, right = road.adjacent_centres(x0, y0)
+    if config.all_lateral and (math.isnan(left) or math.isnan(right)):
+        idx = int(road.lane_index(x0, y0))
+        c = float(road.centres[idx]) if idx >= 0 else y0
+        w = float(road.widths[idx]) if idx >= 0 else float(np.median(road.widths))
         left = c + w if math.isnan(left) else left
         right = c - w if math.isnan(right) else right
     ys, decs = [], []
@@ -214,23 +204,44 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
         if not math.isnan(yy):
             ys.append(yy)
             decs.append(dec)
-    return np.array(ys), np.array(decs, dtype=np.int8)
+    return ys, decs
+
+
+def _human_target(scene: Scene, config: SamplingConfig) -> tuple[float, float, int]:
+    """(v_xe [m/s], y_e [m], lateral decision) of the demonstration: the logged end state at
+    min(T, scene end) (smoothed derivative, P9); a decision once |y_e - y_0| >= 1 m."""
+    k = min(config.steps, scene.steps)
+    ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
+    y0 = float(scene.ego_y[0])
+    return vxe, ye, 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
 
 
 def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = None,
-                      rng: np.random.Generator | None = None) -> Candidates:
-    """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0)."""
+                      rng: np.random.Generator | None = None, human: bool = False
+                      ) -> Candidates:
+    """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0);
+    ``human``: the human polynomial (``human_candidate``) appended last, in the same compiled
+    call (the training buffers' and the benchmark's candidate set)."""
     config = config or SamplingConfig()
     if rng is None and config.lateral_noise_std_m > 0:
         rng = np.random.default_rng(config.seed)
     speeds = target_speeds(float(scene.ego_vx[0]), config)
     ys, decs = lateral_targets(scene, road, config)
-    ty = np.repeat(ys, speeds.size)
-    lat = np.repeat(decs, speeds.size)
-    tv = np.concatenate((speeds,) * ys.size)
+    n = len(speeds) * len(ys)
+    tv = speeds * len(ys)                               # lateral-major, speeds ascending
+    ty = [yy for yy in ys for _ in speeds]
+    lat = [d for d in decs for _ in speeds]
+    if human:
+        vxe, ye, dec = _human_target(scene, config)
+        tv.append(vxe)
+        ty.append(ye)
+        lat.append(dec)
+    targets = np.array((tv, ty), dtype=np.float64)      # (2, M): rows target_vx, target_y
     if config.lateral_noise_std_m > 0:
-        ty = ty + rng.normal(0.0, config.lateral_noise_std_m, size=ty.shape)
-    return _build(scene, tv, ty, lat, config, is_human=False)
+        targets[1, :n] += rng.normal(0.0, config.lateral_noise_std_m, size=n)
+    is_human = np.zeros(len(tv), dtype=bool)
+    is_human[n:] = True
+    return _build(scene, targets[0], targets[1], np.array(lat, dtype=np.int8), is_human, config)
 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
@@ -238,8 +249,6 @@ def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candi
     logged end state at T: y_e = ego_y[S_T], v_xe = ego_vx[S_T] (smoothed derivative, P9),
     end derivatives as the sampled candidates. No noise."""
     config = config or SamplingConfig()
-    k = min(config.steps, scene.steps)
-    ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
-    y0 = float(scene.ego_y[0])
-    dec = 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
-    return _build(scene, np.array([vxe]), np.array([ye]), [dec], config, is_human=True)
+    vxe, ye, dec = _human_target(scene, config)
+    return _build(scene, np.array((vxe,)), np.array((ye,)), np.array((dec,), dtype=np.int8),
+                  np.ones(1, dtype=bool), config)

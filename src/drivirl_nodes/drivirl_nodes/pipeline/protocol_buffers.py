@@ -17,12 +17,7 @@ from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.road import Road
-from drivirl_nodes.core.sampler import (
-    Candidates,
-    concat_candidates,
-    human_candidate,
-    sample_candidates,
-)
+from drivirl_nodes.core.sampler import Candidates, sample_candidates
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
     CACHE_VERSION,
@@ -117,8 +112,7 @@ def scene_candidates(scene: Scene, road: Road, config: ProtocolConfig,
     set serves every rollout kind (a forecast scene keeps the ego's log)."""
     if rng is None:
         rng = scene_rng(config, scene)
-    return concat_candidates(sample_candidates(scene, road, config.sampling, rng),
-                             human_candidate(scene, config.sampling))
+    return sample_candidates(scene, road, config.sampling, rng, human=True)
 
 
 def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str = "proposed",
