@@ -131,7 +131,8 @@ def assert_same_candidates(a: Candidates, b: Candidates, what: str) -> None:
     for f in fields(Candidates):
         x, y = getattr(a, f.name), getattr(b, f.name)
         assert x.dtype == y.dtype and x.shape == y.shape, f"{what}: {f.name}"
-        np.testing.assert_array_equal(x, y, err_msg=f"{what}: {f.name}", strict=True)
+        if not np.array_equal(x, y):                    # the quick check; the report on failure
+            np.testing.assert_array_equal(x, y, err_msg=f"{what}: {f.name}", strict=True)
 
 
 def test_candidates_equal_reference_on_every_real_scene(i80_path: Path):
