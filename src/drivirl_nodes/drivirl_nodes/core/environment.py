@@ -170,7 +170,8 @@ class Rollout:
     neighbour_heading: np.ndarray | None  # rad
     neighbour_present: np.ndarray | None  # (M, N, S+1) bool: logged present or overridden
     overridden: np.ndarray | None        # (M, N, S+1) bool (latched)
-    neighbour_accel: np.ndarray | None   # (M, N, S+1) IDM accel of overridden vehicles during k-1 -> k
+    # (M, N, S+1) IDM accel of overridden vehicles during k-1 -> k [m/s^2]
+    neighbour_accel: np.ndarray | None
     collided: np.ndarray          # (M,) bool: box overlap with a neighbour
     offroad: np.ndarray           # (M,) bool
     stop_step: np.ndarray         # (M,) int: first event step, or S

@@ -337,8 +337,8 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
                        ego_width, nb_size, overridden, n_overridden, need, NF, NB, F):
     """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
     lateral: held with their band, or the log's); then one pass over the neighbours: the others
-    take log row k; each is recorded when ``record`` (the override check after it only latches new overrides,
-    which it records itself), box-tested against the ego's state k, enters the step's
+    take log row k; each is recorded when ``record`` (the override check after it only latches
+    new overrides, which it records itself), box-tested against the ego's state k, enters the step's
     neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
     inputs) and, when present and overridden or possibly overridden now (may_be_overridden,
     reactive mode), is listed in need for the leader search. Returns (the first present
