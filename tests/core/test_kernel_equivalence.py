@@ -49,10 +49,12 @@ def assert_equal_rollouts(a, b, what: str) -> None:
 def assert_same_without_neighbours(full, lean, what: str) -> None:
     """The planner's rollout (no neighbour records) has the very bits of the full one."""
     for name in ("x", "y", "vx", "heading", "ax_long", "steer", "collided", "offroad",
-                 "stop_step", "collision_with", "carry", "step_features"):
+                 "stop_step", "collision_with", "carry", "step_features", "features"):
         np.testing.assert_array_equal(getattr(lean, name), getattr(full, name),
                                       err_msg=f"{what}: {name} without neighbour records")
     assert lean.neighbour_x is None and lean.overridden is None, what
+    np.testing.assert_array_equal(full.features, full.step_features.sum(axis=1),
+                                  err_msg=f"{what}: the kernel's feature sums")
 
 
 def chain_count(r) -> np.ndarray:

@@ -186,6 +186,8 @@ class Rollout:
     # (M, S+1, 8) per-step values of the features (core.features), computed by the compiled
     # rollout while it runs (0 outside the executed steps 1..stop_step); dt_s: their time step
     step_features: np.ndarray | None = None
+    # (M, 8) the trajectory features: step_features summed over the steps, in the kernel
+    features: np.ndarray | None = None
     dt_s: float | None = None
 
     @property
@@ -312,12 +314,13 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     ev = np.empty((4, M), dtype=np.int64)
     carry = np.empty((len(kernels.CARRY_ROWS), M, N))
     F = np.empty((M, S + 1, kernels.N_FEATURES))
+    FS = np.empty((M, kernels.N_FEATURES))
     status = kernels.rollout_all(
         cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
         road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s),
-        bool(neighbours), E, NF, NB, F, ev, carry)
+        bool(neighbours), E, NF, NB, F, FS, ev, carry)
     if status == kernels.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
     if status == kernels.BAD_EGO:
@@ -334,7 +337,7 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
         overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
         stop_step=ev[0], collision_with=ev[3], ego_length=L_e, ego_width=W_e,
         neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry,
-        step_features=F, dt_s=float(cfg.dt_s))
+        step_features=F, features=FS, dt_s=float(cfg.dt_s))
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

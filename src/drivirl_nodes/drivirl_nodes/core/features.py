@@ -13,6 +13,7 @@ interaction.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 
@@ -52,39 +53,45 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
 
 
-def _all_step_features(rollout: Rollout, dt_s: float) -> np.ndarray:
-    """(M, S+1, 8) per-step values of every feature: the compiled rollout computes them as it
-    runs (``kernels.advance_neighbours``, ``kernels.ego_features``). A rollout without them, or
-    with another time step, is refused."""
-    if rollout.step_features is None:
+def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
+    """(M, S+1, 8) per-step values of every feature, or (M, 8) their sums: the compiled
+    rollout computes both as it runs (``kernels.advance_neighbours``, ``kernels.ego_features``,
+    summed in step order at the candidate's end). A rollout without them, or with another time
+    step, is refused."""
+    values = rollout.step_features if per_step else rollout.features
+    if values is None:
         raise ValueError("this Rollout carries no features (they come from "
                          "core.environment.rollout)")
     if rollout.dt_s != float(dt_s):
         raise ValueError(f"features at dt {dt_s} s of a rollout at dt {rollout.dt_s} s")
-    return rollout.step_features
+    return values
 
 
-def _indices(names: tuple[str, ...]) -> list[int]:
+@functools.lru_cache(maxsize=64)
+def _indices(names: tuple[str, ...]) -> np.ndarray:
+    """The feature columns of names (read-only; once per tuple of names)."""
     unknown = [n for n in names if n not in FEATURES]
     if unknown:
         raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
-    return [FEATURES[n].index for n in names]
+    idx = np.array([FEATURES[n].index for n in names], dtype=np.intp)
+    idx.flags.writeable = False
+    return idx
 
 
 def step_features(rollout: Rollout, scene: Scene, road: Road,
                   config: EnvironmentConfig | None = None,
                   names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
     """Per-step feature values (M, S+1, K), 0 outside the executed steps 1..stop_step."""
-    idx = _indices(names)
-    return _all_step_features(rollout, (config or EnvironmentConfig()).dt_s)[:, :, idx]
+    idx = _indices(tuple(names))
+    return _checked(rollout, (config or EnvironmentConfig()).dt_s, True)[:, :, idx]
 
 
 def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
                      names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
     """Trajectory features (M, K): per-step values summed over the executed steps."""
-    idx = _indices(names)
-    return _all_step_features(rollout, (config or EnvironmentConfig()).dt_s).sum(axis=1)[:, idx]
+    idx = _indices(tuple(names))
+    return _checked(rollout, (config or EnvironmentConfig()).dt_s, False)[:, idx]
 
 
 def _displacements(rollout: Rollout, scene: Scene) -> np.ndarray:

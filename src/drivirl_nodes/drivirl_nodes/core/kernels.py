@@ -550,9 +550,10 @@ def freeze(m, stop, record, E, NF, NB):
 
 @njit(cache=True, inline="always")
 def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
-                      dt_pow, scratch, record, E, NF, NB, F, events, carry):
+                      dt_pow, scratch, record, E, NF, NB, F, FS, events, carry):
     """Candidate m through the environment model from the state (s0, f0), step by step until
-    its first event, with the features of each executed step (F[m], 0 elsewhere); carry: the
+    its first event, with the features of each executed step (F[m], 0 elsewhere) and their sums
+    over the steps (FS[m], in step order: the bits of NumPy's sum over that axis); carry: the
     state a next rollout starts from (closed loop). The neighbours' states go to NF, NB only
     when ``record``."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
@@ -595,6 +596,11 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             break
     freeze(m, stop, record, E, NF, NB)
     F[m, stop, 6] = 1.0 if (hit >= 0 or offroad) else 0.0
+    for j in range(F.shape[2]):
+        total = 0.0
+        for k in range(F.shape[1]):
+            total += F[m, k, j]
+        FS[m, j] = total
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
     for r in range(len(CARRY_ROWS)):
         for i in range(n):
@@ -603,8 +609,8 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
 
 @njit(cache=True, nogil=True)
 def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                road_shape, start_overridden, start, dt_pow, record, E, NF, NB, F, events,
-                carry) -> int:
+                road_shape, start_overridden, start, dt_pow, record, E, NF, NB, F, FS,
+                events, carry) -> int:
     """Every candidate (rows of x_ref, y_ref (M, >= S+1)) in one scene over S steps (S+1 =
     E.shape[2]). Scene: the neighbour log (N, >= S+1) present, x, y, vx, vy; nb_size (3, N)
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
@@ -616,7 +622,8 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     writing them was most of a rollout's memory traffic); events (4, M): stop step,
     collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
     per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
-    dt^2, dt^3] of the finite differences), 0 elsewhere. Returns OK, or what is non-finite
+    dt^2, dt^3] of the finite differences), 0 elsewhere, and their sums FS (M, N_FEATURES) (the
+    trajectory features). Returns OK, or what is non-finite
     (nothing is rolled out then)."""
     S, n = E.shape[2] - 1, nb_size.shape[1]
     for v in ego0:
@@ -645,5 +652,5 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
                np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
-                          x_hi, dt_pow, scratch, record, E, NF, NB, F, events, carry)
+                          x_hi, dt_pow, scratch, record, E, NF, NB, F, FS, events, carry)
     return OK
