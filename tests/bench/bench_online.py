@@ -135,6 +135,15 @@ def main() -> None:
                             [r.get("rx_delay_ms", "nan") for r in fc_rows])
             print(f"  deadline misses {miss} (budget {1000.0 / rate:.0f} ms wall) -> "
                   f"{'keeps up' if miss == 0 else 'does NOT keep up'}")
+            for r in rows:                       # what each missed cycle spent its time on
+                if r["deadline_missed"] == "true":
+                    print("    missed: frame0 {frame0}, sim time at publish {sim_time_s} s, "
+                          "latency {latency_ms} ms (forecast wait {fw}, wake {wake}, compute "
+                          "{compute_ms}, CPU {cpu}, publish {pub}; from replay publish "
+                          "{sent})".format(fw=r.get("forecast_wait_ms"), wake=r.get("wake_ms"),
+                                           cpu=r.get("compute_cpu_ms"),
+                                           pub=r.get("publish_ms"),
+                                           sent=r.get("latency_from_sent_ms"), **r))
     finally:
         ex.shutdown(timeout_sec=1.0)
         th.join(timeout=2.0)

@@ -1,9 +1,12 @@
 """Environment model: ego tracking, the IDM override chain, collisions, off-road, equivalence."""
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
+from drivirl_nodes.core import kernels
 from drivirl_nodes.core.environment import (
     EnvironmentConfig,
     NeighbourMode,
@@ -239,3 +242,20 @@ def test_non_finite_present_neighbour_is_refused():
     sc.neighbour_vx[0, 7] = np.nan
     with pytest.raises(ValueError, match="non-finite neighbour_vx"):
         rollout(sc, sample_candidates(sc, road), road)
+
+
+def test_unpickled_road_needs_no_second_kernel_specialization():
+    """A road sent to a Dask worker (pickled) gives the kernels the same argument types as the
+    original: its cached lane arrays are rebuilt read-only, not shipped writable (numba would
+    compile every kernel again for writable arrays, ~20 s per worker on a cold cache)."""
+    road = five_lanes()
+    sc = constant_velocity_scene((50.0, 0.0, 10.0), [(70.0, 0.0, 8.0)], steps=10)
+    cands = sample_candidates(sc, road, human=True)
+    before = rollout(sc, cands, road, neighbours=False)
+    known = set(kernels.rollout_all.signatures)
+    shipped = pickle.loads(pickle.dumps(road))
+    assert "lane_table" not in shipped.__dict__ and shipped == road
+    assert not shipped.lane_table.flags.writeable
+    after = rollout(sc, cands, shipped, neighbours=False)
+    assert set(kernels.rollout_all.signatures) == known
+    np.testing.assert_array_equal(after.features, before.features)

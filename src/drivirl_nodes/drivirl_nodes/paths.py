@@ -32,7 +32,7 @@ def _install_share(package: str) -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory(package))
-    except (ImportError, LookupError, ValueError):
+    except (ImportError, LookupError, ValueError, OSError):   # OSError: AMENT_PREFIX_PATH unset
         return _HERE.parents[4] / "share" / package
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +55,12 @@ class Road:
     name: str
     length_m: float
     lanes: tuple[Lane, ...]
+
+    def __getstate__(self) -> dict:
+        """The fields only: the cached arrays are rebuilt (read-only) where the road is
+        unpickled. Pickled, they arrived writable, a different array type to numba, so every
+        Dask worker compiled a second specialization of each kernel (about 20 s each)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     # ---- arrays over lanes (L,), built once per road (read-only: shared by every caller) ----
     def _lane_array(self, name: str, dtype=float) -> np.ndarray:
