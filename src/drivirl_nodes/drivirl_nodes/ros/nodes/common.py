@@ -2,6 +2,7 @@
 drivirl errors into one clear line instead of a traceback."""
 from __future__ import annotations
 
+import gc
 import sys
 import time
 from collections.abc import Callable
@@ -53,6 +54,19 @@ def sent_unix_s(info) -> float:
     return int(info["source_timestamp"]) * 1e-9
 
 
+def freeze_start_up_heap(logger) -> None:
+    """Collect once, then move everything alive after start-up (imports, numba's dispatchers,
+    a replay's thousands of messages) out of the garbage collector's reach: a full collection
+    over that heap stalls a node for ~90 ms (the replay, measured), which at 10x is a whole
+    planning period's worth of snapshots published late in one burst. Logged with its size."""
+    t0 = time.perf_counter()
+    gc.collect()
+    full_ms = (time.perf_counter() - t0) * 1e3
+    gc.freeze()
+    logger.info(f"start-up heap frozen: {gc.get_freeze_count()} objects out of the garbage "
+                f"collector's passes (a full pass over them took {full_ms:.0f} ms)")
+
+
 def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     """init -> construct -> spin -> clean shutdown. DrivirlError: one line on stderr, exit 2."""
     import rclpy
@@ -64,6 +78,7 @@ def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     code = 0
     try:
         node = make_node()
+        freeze_start_up_heap(node.get_logger())
         if hasattr(node, "run"):
             node.run()
         else:
