@@ -120,6 +120,11 @@ def main() -> None:
             print(f"rate {rate:4g}x: {len(rows)} cycles ({load})\n"
                   f"  end-to-end latency {_stats([float(r['latency_ms']) for r in rows])}\n"
                   f"  planner compute    {_stats([float(r['compute_ms']) for r in rows])}")
+            first = rows[0]
+            print(f"  first cycle        latency {float(first['latency_ms']):.1f} ms, compute "
+                  f"{float(first['compute_ms']):.1f} ms (CPU "
+                  f"{float(first.get('compute_cpu_ms', 'nan')):.1f} ms): the planner's first "
+                  "plan against the medians")
             for key, label in (("latency_from_sent_ms", "from replay publish"),
                                ("forecast_wait_ms", "forecast wait"), ("wake_ms", "wake"),
                                ("compute_cpu_ms", "compute (CPU)"),
