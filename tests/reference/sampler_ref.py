@@ -55,19 +55,18 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
     x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
     own = nearest_lane(road, x0, y0, drivable_only=True)
     left, right = side_centre(road, x0, own, 1.0), side_centre(road, x0, own, -1.0)
-    if config.all_lateral:
+    if config.all_lateral:        # a missing side: own centre +/- own width (reference: off-road)
         idx = nearest_lane(road, x0, y0, drivable_only=False)
-        c = road.lanes[idx].y_centre_m if idx >= 0 else y0
-        w = (road.lanes[idx].width_m if idx >= 0
-             else float(np.median([ln.width_m for ln in road.lanes])))
-        left = c + w if math.isnan(left) else left
-        right = c - w if math.isnan(right) else right
-    ys, decs = [], []
-    for dec, yy in zip(LATERAL_ORDER, (left, y0, right)):
-        if not math.isnan(yy):
-            ys.append(yy)
-            decs.append(dec)
-    return ys, decs
+        if idx >= 0:
+            centre, width = road.lanes[idx].y_centre_m, road.lanes[idx].width_m
+        else:
+            centre, width = y0, float(np.median([ln.width_m for ln in road.lanes]))
+        if math.isnan(left):
+            left = centre + width
+        if math.isnan(right):
+            right = centre - width
+    kept = [(d, yy) for d, yy in zip(LATERAL_ORDER, (left, y0, right)) if not math.isnan(yy)]
+    return [yy for _, yy in kept], [d for d, _ in kept]
 
 
 def build(scene: Scene, target_vx: list, target_y: list, lateral: list, config: SamplingConfig,
