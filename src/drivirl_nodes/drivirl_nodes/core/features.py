@@ -128,7 +128,6 @@ def warm_up() -> kernels.WarmUp:
                 EnvironmentConfig(neighbour_mode="log")):
         c = sample_candidates(sc, road, human=True)
         compute_features(rollout(sc, c, road, cfg, neighbours=False), sc, road, cfg)
-        rollout(sc, c, road, cfg)
     return kernels.warm_up_result("planning", time.perf_counter() - t0,
                                   (kernels.candidate_polynomials, kernels.lane_neighbours_all,
                                    kernels.rollout_all))
