@@ -623,8 +623,7 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     collided, off-road, collision partner; carry (6, M, N), CARRY_ROWS at the stop step; the
     per-step features F (M, S+1, N_FEATURES) of the executed steps 1..stop (dt_pow: [1, dt,
     dt^2, dt^3] of the finite differences), 0 elsewhere, and their sums FS (M, N_FEATURES) (the
-    trajectory features). Returns OK, or what is non-finite
-    (nothing is rolled out then)."""
+    trajectory features). Returns OK, or what is non-finite (nothing is rolled out then)."""
     S, n = E.shape[2] - 1, nb_size.shape[1]
     for v in ego0:
         if not math.isfinite(v):
