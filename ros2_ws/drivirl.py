@@ -6,7 +6,7 @@
     python3 ros2_ws/drivirl.py online | train | report | protocol | bench <name> [...]
 
 On first use it creates ``ros2_ws/.venv``, installs the pinned requirements (real ROS 2 Jazzy
-from PyPI wheels, numpy, scipy, ...), fixes the two wheel problems of ROS2_FROM_PYPI.md and
+from PyPI wheels, numpy, scipy, ...), fixes the wheel problems of docs/architecture.md §7 and
 ``colcon build``s both packages (``drivirl_nodes`` as a symlink install, so source edits take
 effect without a rebuild). Every command then runs in the environment of
 ``source ros2_ws/install/setup.bash``. Every step is stamped with a hash of its inputs, so a
@@ -112,7 +112,7 @@ def ensure_venv() -> None:
 
 
 def fix_wheel_cmake_paths() -> None:
-    """Pitfall 1 of ROS2_FROM_PYPI.md: exported CMake files name the wheel builder's paths."""
+    """docs/architecture.md §7.1: exported CMake files name the wheel builder's paths."""
     out = subprocess.run(
         [str(venv_python()), "-c",
          "import sysconfig, numpy; "

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Run the personalized planner online, open loop, on a replayed real source.
 
-    python3 ros2_ws/drivirl.py online --data ../shared/data/ngsim --ego 54
+    python3 ros2_ws/drivirl.py online --data $DRIVIRL_DATA --ego 54
     python3 ros2_ws/drivirl.py online --ego 54 --mode log-replay --rate 1 --bag myrun
     python3 ros2_ws/drivirl.py online --ego 54 --fit-weights       # no trained weights yet
     python3 ros2_ws/drivirl.py online --ego 54 --closed-loop       # the planner drives ego 54

@@ -2,7 +2,7 @@
 """Main job: replay traffic as ROS 2 topics and record it to a bag.
 
     python3 ros2_ws/drivirl.py replay                       # embedded synthetic default (no data needed)
-    DRIVIRL_DATA=../shared/data/ngsim python3 ros2_ws/drivirl.py replay   # real NGSIM (I-80 file)
+    DRIVIRL_DATA=/path/to/ngsim python3 ros2_ws/drivirl.py replay   # real NGSIM (I-80 file)
     python3 ros2_ws/drivirl.py replay --source FILE.txt|FILE.xml --rate 20 --bag mybag
 
 Starts the recorder and the replay node as separate processes, waits for the replay to end

@@ -2,7 +2,7 @@
 """Evaluation report on held-out scenes: reports/<name>/report.md + PNG figures + metrics.json.
 
     python3 ros2_ws/drivirl.py report --bag bags/mybag --name mybag
-    python3 ros2_ws/drivirl.py report --data ../shared/data/ngsim --name i80 --modes clean paper
+    python3 ros2_ws/drivirl.py report --data $DRIVIRL_DATA --name i80 --modes clean paper
 
 Sources: recorded bags (tracks from /traffic, road from /road) and/or source files read
 directly. For each protocol mode (clean, paper) the protocol is run (personalized, general and

@@ -2,7 +2,7 @@
 """Learn reward weights offline from recorded bags (and optionally record them first + report).
 
     python3 ros2_ws/drivirl.py train --bag bags/mybag [--bag ...] [--mode clean|paper]
-    python3 ros2_ws/drivirl.py train --data ../shared/data/ngsim --name i80    # record + train + report
+    python3 ros2_ws/drivirl.py train --data $DRIVIRL_DATA --name i80    # record + train + report
     python3 ros2_ws/drivirl.py train --bag bags/mybag --publish                # as a node: latched /reward_weights
 
 Tracks and scenes are rebuilt from the bag's /traffic alone (road from its latched /road), the

@@ -127,7 +127,7 @@ def ngsim_dir() -> Path:
     """The shared data directory; skips visibly when absent, fails when DRIVIRL_REQUIRE_DATA=1."""
     root = datasets.data_dir()
     if root is None:
-        msg = "real NGSIM data not available: set DRIVIRL_DATA to ../shared/data/ngsim"
+        msg = "real NGSIM data not available: set DRIVIRL_DATA to the NGSIM data directory"
         if os.environ.get("DRIVIRL_REQUIRE_DATA") == "1":
             pytest.fail(msg + " (DRIVIRL_REQUIRE_DATA=1: CI must not skip)")
         pytest.skip(msg)

@@ -6,7 +6,7 @@
 # Length: the paper gives 640 m (2100 ft); the reference code uses 2150 ft = 655.29 m. We pick
 # the paper's 640 m. The US-101 tracks we have reach Local_Y ~ 2075 ft = 632.5 m, so both values
 # hold every recorded position; only an ego simulated past 640 m would end its rollout earlier
-# than in the code (reference-method.md section 1.3, P23).
+# than in the code (docs/method.md §3.2).
 #
 # Lane 6 is the auxiliary lane between the on-ramp and the off-ramp (code: x 560-1426 ft).
 # Ramps (not drivable: the planner may not target them, but they count as road):

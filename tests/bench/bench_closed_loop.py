@@ -8,7 +8,7 @@
    a Dask LocalCluster of ``--workers`` processes: throughput, and whether the Dask results are
    bit-identical to the serial ones (``--no-serial`` skips the serial pass).
 Hand weights (general-like signs) drive the reward model: the cost does not depend on them.
-Needs the real data ($DRIVIRL_DATA, default ../shared/data/ngsim).
+Needs the real data ($DRIVIRL_DATA; default: the directory .ci/run uses).
 """
 from __future__ import annotations
 

@@ -77,7 +77,7 @@ def test_collision_with_stopped_vehicle_and_freeze():
     # contact when the 0.9-scaled boxes touch: centre gap <= 0.9 * 4.5
     assert r.x[0, k] >= 140.0 - 0.9 * 4.5 - 1e-9 > r.x[0, k - 1]
     assert np.all(r.x[0, k:] == r.x[0, k]) and np.all(r.ax_long[0, k + 1:] == 0)
-    # the same obstacle absent from the log takes no part (P7)
+    # the same obstacle absent from the log takes no part (method §8.1)
     sc.neighbour_present[0] = False
     sc.neighbour_x[0] = np.nan
     r2 = rollout(sc, cand, road)

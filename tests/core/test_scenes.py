@@ -127,7 +127,7 @@ def test_split_paper_and_clean(tracks: TrackSet, road: Road, ego: int) -> None:
     assert [s.scene_id for s in tr2] == [s.scene_id for s in tr]
     tr3, _ = split_scenes(paper, "paper", n_train=35, seed=2)
     assert [s.scene_id for s in tr3] != [s.scene_id for s in tr]
-    assert overlap_count(tr, te) > 0                       # P1: paper test windows overlap
+    assert overlap_count(tr, te) > 0                       # method §4.2: paper test windows overlap
     # the clean split of the same overlapping scenes keeps test disjoint from every train window
     ctr, cte = split_scenes(paper, "clean", n_train=35, seed=1)
     assert len(cte) > 0 and overlap_count(ctr, cte) == 0

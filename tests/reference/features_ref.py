@@ -25,7 +25,7 @@ FEATURE_NAMES = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_
                  "collision", "interaction")
 COLLISION = "collision"
 INTERACTION = "interaction"
-RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
+RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (docs/method.md §10.2)
 _EPS = 1e-6
 
 
@@ -54,7 +54,7 @@ class _Ctx:
 
     def risks(self) -> tuple[np.ndarray, np.ndarray]:
         """(front, rear) exp(-THW) per step to the nearest present vehicle ahead/behind in the
-        ego's lane band (|dy| < ego width), centre-to-centre (P15)."""
+        ego's lane band (|dy| < ego width), centre-to-centre (method §10.2)."""
         if "front" not in self._cache:
             r = self.r
             if r.neighbour_x.shape[1] == 0:
@@ -118,7 +118,7 @@ def _collision(c: _Ctx) -> np.ndarray:
 
 def _interaction(c: _Ctx) -> np.ndarray:
     """Sum of the decelerations of overridden neighbours (their IDM braking; crash braking does
-    not exist in this model because a candidate stops at its first collision, P16)."""
+    not exist in this model because a candidate stops at its first collision, method §10.3)."""
     r = c.r
     if r.neighbour_accel.shape[1] == 0:
         return np.zeros(r.x.shape)

@@ -1,4 +1,4 @@
-"""Interactive environment model (paper Sec. III-C; reference §3), compiled.
+"""Interactive environment model (paper Sec. III-C; docs/method.md §7-§9), compiled.
 
 The rollout is the plain loop over candidates, steps and vehicles in ``core/kernels.py``
 (numba); this module holds its configuration, its result and the array plumbing. The simple
@@ -6,7 +6,7 @@ Python reference it must equal lives in ``tests/reference/environment_ref.py``.
 
 Ego: the reference trajectory of a candidate is tracked by a *cascaded proportional controller*
 on the time-indexed reference (the paper calls it "pure pursuit"; it has no look-ahead and no
-longitudinal position feedback, P21): lateral v_cmd = K_lat (y_ref,k - y) -> heading reference
+longitudinal position feedback, method §7.2): lateral v_cmd = K_lat (y_ref,k - y) -> heading reference
 arcsin(v_cmd / v) clipped to +/- pi/4 -> heading rate K_h (h_ref - h) -> steering
 arctan(L hdot / v) clipped to +/- pi/3; longitudinal a = K_v (v_ref - v) with v_ref the speed of
 the reference positions. A kinematic bicycle without slip (explicit Euler: position, heading,
@@ -17,7 +17,7 @@ logged vx) until *overridden*. Step k (state k-1 -> k): the ego moves; overridde
 move by IDM with the acceleration computed at state k-1; the others take log row k. Then at
 state k every neighbour V finds its leader F: the nearest present vehicle ahead (centre x larger)
 whose centre lies in V's lane band (|y_F - c_V| <= w/2 + margin, c_V the centre of V's nearest
-lane, searched on the continuous road: P12). A replaying, logged-present V becomes overridden
+lane, searched on the continuous road: method §3.3). A replaying, logged-present V becomes overridden
 (latched) when F is the ego or an already-overridden neighbour (overridden before step k; a chain
 therefore advances by at least one step per link) and the bumper gap is below the IDM desired
 gap s*(V, F). Overridden vehicles keep their lateral position and their lane band
@@ -72,7 +72,7 @@ class OverriddenLateral(str, enum.Enum):
 
 
 class InitialHeading(str, enum.Enum):
-    """Ego heading at step 0: atan2(vy0, vx0), or 0 as the reference (P9)."""
+    """Ego heading at step 0: atan2(vy0, vx0), or 0 as the reference (method §2.5)."""
 
     VELOCITY = "velocity"
     ZERO = "zero"
@@ -140,8 +140,8 @@ class EnvironmentConfig:
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:
         """Closest to the published numbers (they came from the reference code): 49 steps
-        (4.9 s, P10), heading 0 at the start (P9), IDM tau 0.5 s as in the code (the paper's
-        text says 1 s, P13) and v0 = speed at override."""
+        (4.9 s, method §7.1), heading 0 at the start (method §2.5), IDM tau 0.5 s as in the code (the paper's
+        text says 1 s, method §8.3) and v0 = speed at override."""
         base = dict(n_steps=49, initial_heading=InitialHeading.ZERO,
                     idm=replace(ENV_IDM, tau=0.5), idm_v0=IdmV0.AT_OVERRIDE)
         base.update(kw)

@@ -1,4 +1,4 @@
-"""Trajectory features of the reward (paper Sec. III-D; reference §4), a named registry.
+"""Trajectory features of the reward (paper Sec. III-D; docs/method.md §10), a named registry.
 
 Each feature gives a per-step value (M, S+1) from a Rollout; the trajectory feature is the sum of
 the per-step values over the executed steps 1..stop_step (no dt factor, as the reference). Steps
@@ -26,7 +26,7 @@ from .road import Lane, Road
 from .sampler import sample_candidates
 from .types import Scene
 
-RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (P15)
+RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (method §10.2)
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
     Feature("rear_risk", 5, "exp(-THW) of the nearest vehicle behind in the ego's band"),
     Feature("collision", 6, "1 if the ego collided or left the road"),
     Feature("interaction", 7, "decelerations of overridden neighbours (their IDM braking; a "
-            "candidate stops at its first collision, so there is no crash braking, P16) "
+            "candidate stops at its first collision, so there is no crash braking, method §10.3) "
             "[m/s^2]"),
 )}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES

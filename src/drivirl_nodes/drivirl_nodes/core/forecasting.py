@@ -14,7 +14,7 @@ is the reference in ``tests/reference/forecasting_ref.py``; the two agree to 1e-
 
 Desired speed: by default each vehicle's v0 is its current (step-0) speed, so a free vehicle
 cruises and a blocked one has a MOBIL incentive to pass. The reference code implicitly used a
-fixed 15 m/s for its baseline ego (P4); pass ``v0=15.0`` to reproduce that.
+fixed 15 m/s for its baseline ego (docs/method.md §14.1); pass ``v0=15.0`` to reproduce that.
 """
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ class IDMParams:
     s0: float = 1.0           # minimum bumper-to-bumper gap [m]
     delta: float = 4.0        # free-road exponent
     a_clip: float = 5.0       # |output| is clipped to this [m/s^2]
-    floor_dynamic_term: bool = True  # clamp s* >= s0 (the reference code does not: P13)
+    floor_dynamic_term: bool = True  # clamp s* >= s0 (the reference does not: method §8.3)
 
 
 ENV_IDM = IDMParams()                                                   # paper, environment model

@@ -6,9 +6,9 @@ sum_s [theta . f_sh - logsumexp_j theta . f_sj] - l2 |theta|^2 is concave (a con
 with a ridge): the paper ascends it with 200 full-batch Adam epochs, the exact fit maximizes it
 with L-BFGS-B to a gradient tolerance; an optional Gaussian prior (shrinkage towards the
 general weights) adds -strength |theta - prior|^2. Its gradient is
-sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, P18) or the mean over
+sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, method §12.2) or the mean over
 scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
-and the optimizer state, so they stay exactly fixed (P17). Everything is vectorized over scenes
+and the optimizer state, so they stay exactly fixed (docs/method.md §11.3). Everything is vectorized over scenes
 and entries: one epoch is one compiled pass over the (S, M, K) buffer (numba).
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ class Optimizer(StrEnum):
 
 
 class GradientScale(StrEnum):
-    """Log-likelihood summed over scenes (the reference, P18) or averaged."""
+    """Log-likelihood summed over scenes (the reference, method §12.2) or averaged."""
 
     SUM = "sum"
     MEAN = "mean"
@@ -46,7 +46,7 @@ class GradientScale(StrEnum):
 class IRLConfig:
     """Hyper-parameters of the max-ent fit (paper: Adam, lr 0.05, lambda 0.01, 200 epochs).
 
-    fixed: (feature name, weight) pairs held exactly (collision = -10, P17); a dict is accepted
+    fixed: (feature name, weight) pairs held exactly (collision = -10, method §11.3); a dict is accepted
     and stored as sorted pairs. tol / max_iter apply to the L-BFGS fit only.
     """
 

@@ -42,7 +42,7 @@ if not numba_config.CACHE_DIR and not os.access(Path(__file__).parent, os.W_OK):
     numba_config.CACHE_DIR = str(CACHE_DIR / "numba")  # the package dir is read-only here
 
 N_FEATURES = 8
-RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (reference, P15)
+RISK_MIN_SPEED_MPS = 1.0   # risks are 0 below this speed (method §10.2)
 RISK_EPS = 1e-6
 
 
@@ -280,7 +280,7 @@ def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
 def log_arrays(S, present, x, y, vx, vy, lanes, default_width, margin, lp, log) -> int:
     """The neighbour log over steps 0..S, time-major (a step reads one row), 0 where absent,
     into lp (S+1, N) and log (6, S+1, N): x, y, vx, heading, lane band centre and half-width
-    (the band of the nearest lane, on the continuous road: P12). Inputs (N, >= S+1) as the
+    (the band of the nearest lane, on the continuous road: method §3.3). Inputs (N, >= S+1) as the
     Scene holds them. Returns OK, or which logged value is non-finite where present."""
     for i in range(present.shape[0]):
         for k in range(S + 1):
@@ -390,7 +390,7 @@ def risk_features(d_front, thw_rear, v):
     """(front, rear) risk: exp(-THW) to the nearest present vehicle ahead (distance d_front,
     the ego's speed v) / of the nearest present vehicle behind (its THW thw_rear; only vehicles
     at >= the minimum speed count) in the ego's band (|dy| < ego width), centre to centre
-    (P15); 0 where none or the ego is below the minimum speed."""
+    (method §10.2); 0 where none or the ego is below the minimum speed."""
     front = 0.0
     if math.isfinite(d_front) and v >= RISK_MIN_SPEED_MPS:
         front = math.exp(-d_front / max(v, RISK_EPS))

@@ -1,4 +1,4 @@
-"""Polynomial trajectory sampler (paper Sec. III-B, IV-A; reference §2).
+"""Polynomial trajectory sampler (paper Sec. III-B, IV-A; docs/method.md §5).
 
 A candidate is a *reference* trajectory: a longitudinal quartic x(t) from the ego's initial
 state to a target speed, and a lateral quintic y(t) to a target lateral position, both over the
@@ -34,11 +34,11 @@ class SamplingConfig:
 
     speed_offsets_mps: target speeds are v0 + offsets, clipped at 0 (duplicates after clipping
     are dropped when ``dedupe_speeds``). ``paper_code_speeds`` replaces that by the reference's
-    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, P22). Lateral targets: the current y (keep)
-    plus the left/right lane centres that exist (P19 clean); ``all_lateral=True`` always samples
+    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, method §5.1). Lateral targets: the current y (keep)
+    plus the left/right lane centres that exist (clean, method §5.2); ``all_lateral=True`` always samples
     three, a missing lane at own lane centre +/- own lane width (reference: off-road). Gaussian
     noise of ``lateral_noise_std_m`` is added to every sampled lateral target (reference 0.2 m,
-    P11), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
+    method §5.3), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
     """
 
     horizon_s: float = 5.0
@@ -209,7 +209,7 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
 
 def _human_target(scene: Scene, config: SamplingConfig) -> tuple[float, float, int]:
     """(v_xe [m/s], y_e [m], lateral decision) of the demonstration: the logged end state at
-    min(T, scene end) (smoothed derivative, P9); a decision once |y_e - y_0| >= 1 m."""
+    min(T, scene end) (smoothed derivative, method §2.5); a decision once |y_e - y_0| >= 1 m."""
     k = min(config.steps, scene.steps)
     ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
     y0 = float(scene.ego_y[0])
@@ -246,7 +246,7 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
     """The demonstration re-expressed as a polynomial (M=1), from the same start state to the
-    logged end state at T: y_e = ego_y[S_T], v_xe = ego_vx[S_T] (smoothed derivative, P9),
+    logged end state at T: y_e = ego_y[S_T], v_xe = ego_vx[S_T] (smoothed derivative, method §2.5),
     end derivatives as the sampled candidates. No noise."""
     config = config or SamplingConfig()
     vxe, ye, dec = _human_target(scene, config)

@@ -1,15 +1,15 @@
 """Scene extraction: 5 s planning problems (ego log + neighbours) cut from a TrackSet.
 
-Two modes (DESIGN.md section 7):
+Two modes (docs/method.md §4.2, §15):
 
 * ``paper``: the reference's 50 evenly spaced starts over the ego's pass,
-  ``linspace(10, len - 60, 50)`` (for 50 steps), so consecutive scenes overlap by ~80 % (P1);
+  ``linspace(10, len - 60, 50)`` (for 50 steps), so consecutive scenes overlap by ~80 % (method §4.2);
 * ``clean``: back-to-back non-overlapping windows. A window holds ``steps + 1`` frames
   (frame0 .. frame0 + steps), so the stride is ``steps + 1``: no two scenes share a frame.
 
 Neighbours of a scene are every other vehicle present at some frame of the window whose
 longitudinal distance |x - ego_x| at that frame is <= ``neighbour_range_m`` (any lane, ramps
-included; the paper says "within 50 metres"; the reference code used 50 ft, P2). The set is
+included; the paper says "within 50 metres"; the reference code used 50 ft, method §4.4). The set is
 per scene, not per pass. Arrays are NaN where a neighbour is absent, with a presence mask.
 """
 from __future__ import annotations
@@ -248,7 +248,7 @@ def split_scenes(scenes: list[Scene], mode: str = "paper", n_train: int = 35,
     """(train, test) split of one ego's scenes (or a pooled list), seeded.
 
     ``paper``: ``n_train`` scenes drawn at random without replacement, the rest for testing; with
-    paper-mode scenes, test windows overlap training windows (P1), see ``overlap_count``.
+    paper-mode scenes, test windows overlap training windows (method §4.2), see ``overlap_count``.
     ``clean``: a blocked split in time: one contiguous block of the time-ordered scenes (seeded
     position) is the test set, and any test scene that shares a frame with a training scene is
     dropped, so test windows are disjoint from every training window.

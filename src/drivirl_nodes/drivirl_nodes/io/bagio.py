@@ -4,7 +4,7 @@
 - Full ros2msg definitions (with dependencies) are embedded for every topic, so rosbags,
   mcap_ros2 and Foxglove decode the bag without drivirl.
 - Payloads are trimmed to their CDR content (Fast CDR can append uninitialized padding when
-  float64 sequences are empty, which rosbags rejects; ROS2_FROM_PYPI.md).
+  float64 sequences are empty, which rosbags rejects; docs/architecture.md §7).
 - Every closed chunk is flushed to the OS, so a ``kill -9`` loses at most the open chunk;
   ``recover_bag`` rebuilds a complete bag from the chunks that made it to disk.
 """

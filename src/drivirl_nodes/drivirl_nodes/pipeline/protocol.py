@@ -1,10 +1,10 @@
-"""The paper's evaluation protocol (Sec. IV-V; reference-method §1.7, §5) as one function call.
+"""The paper's evaluation protocol (Sec. IV-V; docs/method.md §4, §12, §13) as one function call.
 
 Per driver (one ego pass of one data source): scenes -> train/test split -> feature buffers from
 the rolled-out candidates plus the human polynomial rolled out in the same environment ->
 validity filter on the training demonstrations (crash or FDE > ``max_demo_fde_m``; drop counts
-reported, P6) -> personalized max-ent fit. The general reward is fitted on the pooled training
-buffers of all drivers and evaluated on exactly each driver's personalized test scenes (P3 fix).
+reported, method §6.2) -> personalized max-ent fit. The general reward is fitted on the pooled training
+buffers of all drivers and evaluated on exactly each driver's personalized test scenes (method §4.5).
 Metrics are averaged per driver, then over drivers.
 
 Variants (paper Tables 1-3):
@@ -12,16 +12,16 @@ Variants (paper Tables 1-3):
 * ``proposed``: reactive environment (log replay + IDM override);
 * ``no_interaction``: the proposed buffers without the 'interaction' feature;
 * ``no_reactive``: neighbours always replay their logs (``neighbour_mode='log'``), so the
-  interaction feature is identically 0 (its scale is guarded by epsilon, P5);
+  interaction feature is identically 0 (its scale is guarded by epsilon, method §11.1);
 * ``forecast``: neighbours replaced by an IDM+MOBIL forecast from their initial states
   (``scene_with_forecast``), reactive environment on top. Table 3 also tests the ``proposed``
   weights (learned with log replay) in this forecast environment.
 
-Two modes (DESIGN.md §7): ``paper`` (reference sampling: 30 candidates, N(0, 0.2 m) lateral
+Two modes (docs/method.md §15): ``paper`` (reference sampling: 30 candidates, N(0, 0.2 m) lateral
 noise from a per-scene seeded rng; EnvironmentConfig.paper(): 49 steps; 50 overlapping starts
 and a random 35/15 split; FDE at the last executed step) and ``clean`` (up to 33 candidates into
 available lanes only, no noise; 50 steps; disjoint windows with a blocked split; FDE at the
-horizon, so a crash is not rewarded by an early, small FDE, P10).
+horizon, so a crash is not rewarded by an early, small FDE, method §7.1).
 
 Minimum scenes per driver (decided per source): the I-80 file is a 60 s window, so a pass holds
 at most 11 disjoint 5.1 s windows; CommonRoad US-101 snippets last 3-17 s (1-3 disjoint windows,
@@ -161,7 +161,7 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
     """Per-scene metrics of ``weights`` on ``buffer`` (arrays (S,)) and their means.
 
     hl: min FDE of the top-k among the generated candidates (human excluded, the test protocol);
-    hl_with_human: the same ranking all entries incl. the human (training HL as the paper, P8);
+    hl_with_human: the same ranking all entries incl. the human (training HL as the paper, method §13.2);
     top1_fde / top1_ade (human excluded); log_likelihood: log P(human) with the human in the
     partition (NaN without a human entry). ``<name>_mean``: nan-mean over scenes.
     """

@@ -28,14 +28,14 @@ CACHE_VERSION = "protocol-buffer-v1"
 
 # ---- configuration ----------------------------------------------------------------------------
 class ProtocolMode(StrEnum):
-    """Scene starts and split: the paper's overlapping starts or disjoint windows (DESIGN §7)."""
+    """Scene starts and split: the paper's overlapping starts or disjoint windows (docs/method.md §4.2)."""
 
     PAPER = "paper"
     CLEAN = "clean"
 
 
 class ErrorAt(StrEnum):
-    """Where an entry's FDE is taken: the horizon (clean, P10) or the last executed step."""
+    """Where an entry's FDE is taken: the horizon (clean, method §7.1) or the last executed step."""
 
     HORIZON = "horizon"
     STOP = "stop"
@@ -56,11 +56,11 @@ class ProtocolConfig:
     general_min_scenes: int | None = 1      # pool-only drivers for the general fit; None = off
     neighbour_range_m: float = 50.0
     seed: int = 0
-    max_demo_fde_m: float = 2.5             # training validity filter (reference §2.3, P6)
+    max_demo_fde_m: float = 2.5             # training validity filter (method §6.2)
     hl_k: int = 3
     n_paper_scenes: int = 50
     short_start_spacing_s: float | None = 1.0   # paper mode, CommonRoad: starts >= 1 s apart
-    fde_at: ErrorAt = ErrorAt.HORIZON       # 'horizon' (clean, P10) | 'stop' (reference)
+    fde_at: ErrorAt = ErrorAt.HORIZON       # 'horizon' (clean, method §7.1) | 'stop' (reference)
     forecast_model: str = "idm_mobil"
     scene_steps: int = HORIZON_STEPS
     # the paper's own selection of (l2, lr, epochs) by training log-likelihood of 10 drivers

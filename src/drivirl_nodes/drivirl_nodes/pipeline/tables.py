@@ -16,7 +16,7 @@ import pandas as pd
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.pipeline.baseline_eval import BASELINE_LABEL, baseline_tables
 
-# the paper's published numbers (reference-method.md §7)
+# the paper's published numbers (docs/method.md §18)
 PAPER_FIG7 = {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
               "constant_velocity": 4.986}
 PAPER_TABLE1 = {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2.145, 2.199),
@@ -193,7 +193,7 @@ def data_note(result: Any) -> str:
             "samples use the later samples (PCHIP slopes: up to 1 s ahead)." if causal else "")
     return ("Data used: " + "; ".join(parts) + "." + note + " The paper used 100 full US-101 "
             "07:50-08:05 passes (50-70 s at 10 Hz); where the data differ, the paper columns are "
-            "the published values (reference-method.md §7) and not directly comparable.")
+            "the published values (docs/method.md §18) and not directly comparable.")
 
 
 def shrinkage_note(variant: str, ch: Any, max_folds: int) -> str:
@@ -294,7 +294,7 @@ def format_tables(result: Any) -> str:
     warn = warnings_for(result)
     if warn:
         lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
-    head = ("| method | HL train (with human, P8) | HL train (no human) | LL train | HL test | "
+    head = ("| method | HL train (with human, method §13.2) | HL train (no human) | LL train | HL test | "
             "HL test (valid demos) | drivers | paper HL train | paper LL train | paper HL test |")
     sep = "|---|---|---|---|---|---|---|---|---|---|"
     for name, title in (("table1", "Table 1: personalized (plain)"),
@@ -318,10 +318,10 @@ def format_tables(result: Any) -> str:
         lines += format_baseline_table(t["baselines"])
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
-              "(paper parity, P8) and without it. LL = mean log P(human) with the human in the partition "
+              "(paper parity, docs/method.md §13.2) and without it. LL = mean log P(human) with the human in the partition "
               f"(uniform over this run's partitions: {_f(uniform_log_likelihood(result), 2)}). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
               "General weights are fitted on the pooled training scenes (incl. pool-only drivers) and "
-              "evaluated on each driver's personalized test scenes (P3 fix); its train columns are "
+              "evaluated on each driver's personalized test scenes (method §4.5); its train columns are "
               "averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
     return "\n".join(lines)
 
