@@ -280,7 +280,7 @@ def test_fit_seeded_deterministic_and_mean_gradient(synthetic) -> None:
 def test_fit_with_all_zero_feature_is_finite(synthetic) -> None:
     (F, _, Fh, fde), _ = synthetic
     F0, Fh0 = F[:60].copy(), Fh[:60].copy()
-    F0[..., NAMES.index("interaction")] = 0.0                  # w/o reactive response (method §11.1)
+    F0[..., NAMES.index("interaction")] = 0.0             # w/o reactive response (method §11.1)
     Fh0[..., NAMES.index("interaction")] = 0.0
     w, hist = fit_maxent(buffer_with_human(F0, Fh0, fde[:60]), IRLConfig())
     assert np.all(np.isfinite(w.weights)) and np.all(np.isfinite(hist["log_likelihood"]))

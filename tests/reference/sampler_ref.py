@@ -3,8 +3,9 @@
 ``sample_candidates(..., human=True)`` of the compiled-cycle sampler must give every Candidates
 field bit for bit equal to ``concat(sample(...), human(...))`` here. The lane rules are written
 out as Python loops over ``road.lanes`` (not ``Road.lane_neighbours``), the targets with plain
-lists; the polynomial closed form is the one compiled kernel (``kernels.candidate_polynomials``,
-candidates independent of each other), called once per candidate set as the former sampler did.
+lists; the polynomial closed form is the one compiled kernel
+(``polynomial_kernels.candidate_polynomials``, candidates independent of each other), called once
+per candidate set as the former sampler did.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import math
 
 import numpy as np
 
-from drivirl_nodes.core import kernels
+from drivirl_nodes.core import polynomial_kernels
 from drivirl_nodes.core.road import DRIVABLE_KINDS, Road
 from drivirl_nodes.core.sampler import LATERAL_ORDER, Candidates, SamplingConfig
 from drivirl_nodes.core.types import Scene
@@ -79,8 +80,8 @@ def build(scene: Scene, target_vx: list, target_y: list, lateral: list, config: 
     ends = np.array([config.axe_mps2, config.vye_mps, config.aye_mps2], dtype=np.float64)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.size)), np.empty((3, M, t.size))
-    kernels.candidate_polynomials(start, ends, float(config.horizon_s), tv, ty, t, cx, cy,
-                                  px, py)
+    polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), tv, ty, t, cx,
+                                             cy, px, py)
     return Candidates(target_vx=tv, target_y=ty, lateral=np.array(lateral, dtype=np.int8), t=t,
                       x=px[0], y=py[0], vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx,
                       coeff_y=cy, is_human=np.full(M, is_human))

@@ -7,9 +7,9 @@
   rules, keep-lane bias fitted on training windows only).
 
 The neighbours replay their logs and do not react; v0 defaults to the ego's step-0 speed (the
-reference implicitly used 15 m/s, docs/method.md §14.1). The human likeness of a baseline is the FDE of its one
-trajectory. A window "has a lane change" when the lane at its last step differs from the lane
-at step 0, for the baseline and for the human alike.
+reference implicitly used 15 m/s, docs/method.md §14.1). The human likeness of a baseline is the
+FDE of its one trajectory. A window "has a lane change" when the lane at its last step differs
+from the lane at step 0, for the baseline and for the human alike.
 """
 from __future__ import annotations
 

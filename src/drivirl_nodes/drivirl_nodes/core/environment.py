@@ -6,8 +6,8 @@ Python reference it must equal lives in ``tests/reference/environment_ref.py``.
 
 Ego: the reference trajectory of a candidate is tracked by a *cascaded proportional controller*
 on the time-indexed reference (the paper calls it "pure pursuit"; it has no look-ahead and no
-longitudinal position feedback, method §7.2): lateral v_cmd = K_lat (y_ref,k - y) -> heading reference
-arcsin(v_cmd / v) clipped to +/- pi/4 -> heading rate K_h (h_ref - h) -> steering
+longitudinal position feedback, method §7.2): lateral v_cmd = K_lat (y_ref,k - y) -> heading
+reference arcsin(v_cmd / v) clipped to +/- pi/4 -> heading rate K_h (h_ref - h) -> steering
 arctan(L hdot / v) clipped to +/- pi/3; longitudinal a = K_v (v_ref - v) with v_ref the speed of
 the reference positions. A kinematic bicycle without slip (explicit Euler: position, heading,
 then speed), wheelbase = ``wheelbase_factor`` x vehicle length (reference: the length itself).
@@ -17,10 +17,10 @@ logged vx) until *overridden*. Step k (state k-1 -> k): the ego moves; overridde
 move by IDM with the acceleration computed at state k-1; the others take log row k. Then at
 state k every neighbour V finds its leader F: the nearest present vehicle ahead (centre x larger)
 whose centre lies in V's lane band (|y_F - c_V| <= w/2 + margin, c_V the centre of V's nearest
-lane, searched on the continuous road: method §3.3). A replaying, logged-present V becomes overridden
-(latched) when F is the ego or an already-overridden neighbour (overridden before step k; a chain
-therefore advances by at least one step per link) and the bumper gap is below the IDM desired
-gap s*(V, F). Overridden vehicles keep their lateral position and their lane band
+lane, searched on the continuous road: method §3.3). A replaying, logged-present V becomes
+overridden (latched) when F is the ego or an already-overridden neighbour (overridden before step k;
+a chain therefore advances by at least one step per link) and the bumper gap is below the IDM
+desired gap s*(V, F). Overridden vehicles keep their lateral position and their lane band
 (``overridden_lateral='hold'``) or follow the logged y, and stay present after their log ends.
 IDM desired speed v0: the logged speed at the current step where the log continues, else the
 speed at override (``idm_v0='log'``; the reference uses the speed at override: 'at_override').
@@ -42,8 +42,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import kernels
+from . import kernel_layout, kernels
 from .idm import ENV_IDM, IDMParams
+from .kernel_layout import BAD_X, START_ROWS
 from .road import Road
 from .sampler import Candidates
 from .types import DT_S, Scene
@@ -120,11 +121,11 @@ class EnvironmentConfig:
             raise ValueError("dt_s, wheelbase_factor and box_scale must be > 0")
 
     @functools.cached_property
-    def kernel_params(self) -> kernels.KernelParams:
+    def kernel_params(self) -> kernel_layout.KernelParams:
         """The configuration as the kernels read it (built once per configuration object, kept
         in its __dict__: the frozen fields, its equality and hash, are untouched)."""
         p = self.idm
-        return kernels.KernelParams(
+        return kernel_layout.KernelParams(
             dt=float(self.dt_s), k_lateral=float(self.k_lateral_1ps),
             heading_ref_max=float(self.heading_ref_max_rad), k_heading=float(self.k_heading_1ps),
             steer_max=float(self.steer_max_rad), k_speed=float(self.k_speed_1ps),
@@ -140,8 +141,8 @@ class EnvironmentConfig:
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:
         """Closest to the published numbers (they came from the reference code): 49 steps
-        (4.9 s, method §7.1), heading 0 at the start (method §2.5), IDM tau 0.5 s as in the code (the paper's
-        text says 1 s, method §8.3) and v0 = speed at override."""
+        (4.9 s, method §7.1), heading 0 at the start (method §2.5), IDM tau 0.5 s as in the
+        code (the paper's text says 1 s, method §8.3) and v0 = speed at override."""
         base = dict(n_steps=49, initial_heading=InitialHeading.ZERO,
                     idm=replace(ENV_IDM, tau=0.5), idm_v0=IdmV0.AT_OVERRIDE)
         base.update(kw)
@@ -269,17 +270,17 @@ _NEIGHBOUR_FIELDS = ("x", "y", "vx", "vy")   # the kernel's BAD_X.. BAD_VY, in o
 
 
 def _start_arrays(start: WorldStart | None, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(overridden (N,), state (10, N) in kernels.START_ROWS order) of a closed loop's world;
+    """(overridden (N,), state (10, N) in START_ROWS order) of a closed loop's world;
     nobody overridden for the open loop."""
     if start is None:
-        return np.zeros(n, np.bool_), np.zeros((len(kernels.START_ROWS), n))
+        return np.zeros(n, np.bool_), np.zeros((len(START_ROWS), n))
     o = np.ascontiguousarray(start.overridden, np.bool_)
     if o.shape != (n,):
         raise ValueError(f"WorldStart has {o.shape} overridden flags for {n} neighbours")
     return o, np.ascontiguousarray(np.stack([
         start.x_m, start.y_m, start.v_mps, start.heading_rad, start.accel_mps2, start.v0_mps,
         start.hold_centre_m, start.hold_half_width_m, start.band_centre_m,
-        start.band_half_width_m]).reshape(len(kernels.START_ROWS), n), dtype=np.float64)
+        start.band_half_width_m]).reshape(len(START_ROWS), n), dtype=np.float64)
 
 
 def rollout(scene: Scene, candidates: Candidates, road: Road,
@@ -307,27 +308,27 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
     nb_size = np.empty((3, N))                  # lengths, widths, reach (filled by the kernel)
     nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
-    E = np.empty((kernels.EGO_ROWS, M, S + 1))
+    E = np.empty((kernel_layout.EGO_ROWS, M, S + 1))
     kept = (M, S + 1) if neighbours else (0, 0)
     NF = np.empty((5, *kept, N))                 # time-major; Rollout holds (M, N, S+1) views
     NB = np.empty((2, *kept, N), dtype=np.bool_)
     ev = np.empty((4, M), dtype=np.int64)
-    carry = np.empty((len(kernels.CARRY_ROWS), M, N))
-    F = np.empty((M, S + 1, kernels.N_FEATURES))
-    FS = np.empty((M, kernels.N_FEATURES))
+    carry = np.empty((len(kernel_layout.CARRY_ROWS), M, N))
+    F = np.empty((M, S + 1, kernel_layout.N_FEATURES))
+    FS = np.empty((M, kernel_layout.N_FEATURES))
     status = kernels.rollout_all(
         cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
         np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
         f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
         road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s),
         bool(neighbours), E, NF, NB, F, FS, ev, carry)
-    if status == kernels.BAD_START:
+    if status == kernel_layout.BAD_START:
         raise ValueError("WorldStart: non-finite state of an overridden neighbour")
-    if status == kernels.BAD_EGO:
+    if status == kernel_layout.BAD_EGO:
         raise ValueError(f"scene {scene.scene_id}: non-finite candidate or initial ego state")
-    if status != kernels.OK:
+    if status != kernel_layout.OK:
         raise ValueError(f"scene {scene.scene_id}: non-finite "
-                         f"neighbour_{_NEIGHBOUR_FIELDS[status - kernels.BAD_X]} where present")
+                         f"neighbour_{_NEIGHBOUR_FIELDS[status - BAD_X]} where present")
     NF, NB = (np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)) if neighbours else \
         ((None,) * 5, (None,) * 2)
     return Rollout(

@@ -5,8 +5,8 @@ the per-step values over the executed steps 1..stop_step (no dt factor, as the r
 where a finite difference needs samples before step 0 contribute 0 (second differences from
 step 2, the third difference from step 3), as the reference does for its first steps.
 All eight are computed inside the compiled rollout, step by step while its state is at hand
-(``kernels.ego_features``, ``kernels.risk_features``); the former NumPy form is the reference in
-``tests/reference/features_ref.py``.
+(``feature_kernels.ego_features``, ``feature_kernels.risk_features``); the former NumPy form
+is the reference in ``tests/reference/features_ref.py``.
 
 Order (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk, collision,
 interaction.
@@ -19,14 +19,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from . import kernel_layout, kernels, numba_cache
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
 from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
+from .lane_kernels import lane_neighbours_all
+from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
 from .types import Scene
 
-RISK_MIN_SPEED_MPS = kernels.RISK_MIN_SPEED_MPS   # risks are 0 below this speed (method §10.2)
+RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
 
 
 @dataclass(frozen=True)
@@ -50,14 +52,14 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
             "candidate stops at its first collision, so there is no crash braking, method §10.3) "
             "[m/s^2]"),
 )}
-assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
+assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
 
 
 def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     """(M, S+1, 8) per-step values of every feature, or (M, 8) their sums: the compiled
-    rollout computes both as it runs (``kernels.advance_neighbours``, ``kernels.ego_features``,
-    summed in step order at the candidate's end). A rollout without them, or with another time
-    step, is refused."""
+    rollout computes both as it runs (``neighbour_kernels.advance_neighbours``,
+    ``feature_kernels.ego_features``, summed in step order at the candidate's end). A rollout
+    without them, or with another time step, is refused."""
     values = rollout.step_features if per_step else rollout.features
     if values is None:
         raise ValueError("this Rollout carries no features (they come from "
@@ -115,7 +117,7 @@ def average_displacement_error(rollout: Rollout, scene: Scene) -> np.ndarray:
 
 
 # ---- start-up --------------------------------------------------------------------------------
-def warm_up() -> kernels.WarmUp:
+def warm_up() -> numba_cache.WarmUp:
     """Compile (or load from the on-disk cache) every kernel of the planning cycle by running a
     small cycle through the public API in both environment presets, so the first real plan is
     as fast as the hundredth. Safe to call more than once."""
@@ -128,6 +130,6 @@ def warm_up() -> kernels.WarmUp:
                 EnvironmentConfig(neighbour_mode="log")):
         c = sample_candidates(sc, road, human=True)
         compute_features(rollout(sc, c, road, cfg, neighbours=False), sc, road, cfg)
-    return kernels.warm_up_result("planning", time.perf_counter() - t0,
-                                  (kernels.candidate_polynomials, kernels.lane_neighbours_all,
-                                   kernels.rollout_all))
+    return numba_cache.warm_up_result("planning", time.perf_counter() - t0,
+                                      (candidate_polynomials, lane_neighbours_all,
+                                       kernels.rollout_all))

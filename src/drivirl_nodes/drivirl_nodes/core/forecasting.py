@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from . import kernels  # sets numba's cache directory where needed
+from . import numba_cache  # first: where the compiled kernels are cached
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
@@ -513,7 +513,7 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
 
 
 # ---- start-up --------------------------------------------------------------------------------
-def warm_up() -> kernels.WarmUp:
+def warm_up() -> numba_cache.WarmUp:
     """Compile (or load from the on-disk cache) the forecaster's kernels by forecasting a small
     two-lane scene (a fixed vehicle, a lane change, the lane rules), so that the first real
     forecast is as fast as the hundredth. Safe to call more than once."""
@@ -526,7 +526,7 @@ def warm_up() -> kernels.WarmUp:
     forecast_idm_mobil([1, 2], [40.0, 80.0], [-w, -w], [15.0, 5.0], [4.5, 4.5], [1.8, 1.8], road,
                        steps=12, fixed=ego, mobil=MOBILParams(lane_rules=True))
     mobil_targets(road, np.array([50.0]), np.array([-w]), PAPER_MOBIL)
-    return kernels.warm_up_result("forecaster", time.perf_counter() - t0,
+    return numba_cache.warm_up_result("forecaster", time.perf_counter() - t0,
                                   (forecast_kernel, _side_targets_all))
 
 

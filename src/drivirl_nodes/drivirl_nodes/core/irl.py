@@ -8,8 +8,9 @@ with L-BFGS-B to a gradient tolerance; an optional Gaussian prior (shrinkage tow
 general weights) adds -strength |theta - prior|^2. Its gradient is
 sum_s (f_sh - E_Ps[f]) - 2 l2 theta ('sum', the reference, method §12.2) or the mean over
 scenes ('mean'). Fixed coordinates (collision = -10) are set once and masked out of the gradient
-and the optimizer state, so they stay exactly fixed (docs/method.md §11.3). Everything is vectorized over scenes
-and entries: one epoch is one compiled pass over the (S, M, K) buffer (numba).
+and the optimizer state, so they stay exactly fixed (docs/method.md §11.3). Everything is
+vectorized over scenes and entries: one epoch is one compiled pass over the (S, M, K) buffer
+(numba).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numpy as np
 from numba import njit
 from scipy.special import logsumexp
 
-from . import kernels  # noqa: F401  (sets numba's cache directory where needed)
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
 
@@ -46,8 +47,8 @@ class GradientScale(StrEnum):
 class IRLConfig:
     """Hyper-parameters of the max-ent fit (paper: Adam, lr 0.05, lambda 0.01, 200 epochs).
 
-    fixed: (feature name, weight) pairs held exactly (collision = -10, method §11.3); a dict is accepted
-    and stored as sorted pairs. tol / max_iter apply to the L-BFGS fit only.
+    fixed: (feature name, weight) pairs held exactly (collision = -10, method §11.3); a dict is
+    accepted and stored as sorted pairs. tol / max_iter apply to the L-BFGS fit only.
     """
 
     lr: float = 0.05

@@ -2,8 +2,8 @@
 
 r_j = sum_k theta_k * f_jk / scale_k. Scales are the per-feature maxima over all training entries
 (candidates and human), guarded by eps, with the collision scale forced to 1 so that the fixed
-collision weight (-10) applies to the raw 0/1 flag (docs/method.md §11.1, §11.3). Probabilities are a log-sum-exp
-softmax. Weights files (``config/weights/<driver>.yaml``)::
+collision weight (-10) applies to the raw 0/1 flag (docs/method.md §11.1, §11.3).
+Probabilities are a log-sum-exp softmax. Weights files (``config/weights/<driver>.yaml``)::
 
     driver_id: general            # or a vehicle id
     feature_names: [speed, abs_ax, ...]

@@ -28,8 +28,8 @@ import yaml
 
 from drivirl_nodes.paths import ROADS_DIR
 
-from . import kernels
 from .errors import ConfigError
+from .lane_kernels import lane_neighbours_all
 from .types import LANE_WIDTH_M
 
 DRIVABLE_KINDS = ("main", "hov", "auxiliary")
@@ -103,7 +103,7 @@ class Road:
     @functools.cached_property
     def lane_table(self) -> np.ndarray:
         """(4, L) float64 rows centre, width, x start, x end: the lanes as the kernels read them
-        (``kernels.C, W, X_START, X_END``)."""
+        (``kernel_layout.C, W, X_START, X_END``)."""
         a = np.ascontiguousarray(np.stack([self.centres, self.widths, self.x_starts,
                                            self.x_ends]).reshape(4, -1), dtype=np.float64)
         a.flags.writeable = False
@@ -154,7 +154,7 @@ class Road:
         and the vectorized form's array wrapping would cost more than the lookup.
         """
         out = np.empty((3, 1), dtype=np.int64)
-        kernels.lane_neighbours_all(np.array((float(x),)), np.array((float(y),)),
+        lane_neighbours_all(np.array((float(x),)), np.array((float(y),)),
                                     self.lane_table, self.drivable, out)
         _, left, right = out[:, 0].tolist()
         return self._centres_or_nan[left], self._centres_or_nan[right]
@@ -162,7 +162,7 @@ class Road:
     def lane_neighbours(self, x: np.ndarray, y: np.ndarray, among: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(own, left, right) lane indices at (x, y), -1 where none; the one adjacency rule
-        (``kernels.nearest_lane``, ``kernels.side_lane``), any shape of x, y.
+        (``lane_kernels.nearest_lane``, ``lane_kernels.side_lane``), any shape of x, y.
 
         Only lanes in ``among`` ((L,) bool, default all kinds) whose x range holds x count. own
         is the nearest of them; a neighbour is one whose centre is one own-lane width (within
@@ -173,7 +173,7 @@ class Road:
             xb, yb = np.broadcast_arrays(xb, yb)
         out = np.empty((3, xb.size), dtype=np.int64)
         among = self._all_lanes if among is None else np.ascontiguousarray(among, np.bool_)
-        kernels.lane_neighbours_all(np.ravel(xb), np.ravel(yb), self.lane_table, among, out)
+        lane_neighbours_all(np.ravel(xb), np.ravel(yb), self.lane_table, among, out)
         own, left, right = out.reshape((3,) + xb.shape)
         return own, left, right
 

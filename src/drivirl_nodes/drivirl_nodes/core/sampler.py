@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from . import kernels
+from . import polynomial_kernels
 from .road import Road
 from .types import DT_S, Scene
 
@@ -34,11 +34,12 @@ class SamplingConfig:
 
     speed_offsets_mps: target speeds are v0 + offsets, clipped at 0 (duplicates after clipping
     are dropped when ``dedupe_speeds``). ``paper_code_speeds`` replaces that by the reference's
-    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, method §5.1). Lateral targets: the current y (keep)
-    plus the left/right lane centres that exist (clean, method §5.2); ``all_lateral=True`` always samples
-    three, a missing lane at own lane centre +/- own lane width (reference: off-road). Gaussian
-    noise of ``lateral_noise_std_m`` is added to every sampled lateral target (reference 0.2 m,
-    method §5.3), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
+    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, method §5.1). Lateral targets: the current
+    y (keep) plus the left/right lane centres that exist (clean, method §5.2);
+    ``all_lateral=True`` always samples three, a missing lane at own lane centre +/- own lane width
+    (reference: off-road). Gaussian noise of ``lateral_noise_std_m`` is added to every sampled
+    lateral target (reference 0.2 m, method §5.3), from a seeded rng. End derivatives a_xe = v_ye =
+    a_ye = 0.
     """
 
     horizon_s: float = 5.0
@@ -119,20 +120,20 @@ def _rows(*args) -> list[np.ndarray]:
 def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
 
-    All arguments broadcast to (M,). End position is free (``kernels.quartic``, the one
-    closed form)."""
+    All arguments broadcast to (M,). End position is free (``polynomial_kernels.quartic``,
+    the one closed form)."""
     rows = _rows(x0, vx0, ax0, vxe, axe, T)
     out = np.empty((rows[0].size, 5))
-    kernels.quartics(*rows, out)
+    polynomial_kernels.quartics(*rows, out)
     return out
 
 
 def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
     """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T
-    (``kernels.quintic``); arguments broadcast to (M,)."""
+    (``polynomial_kernels.quintic``); arguments broadcast to (M,)."""
     rows = _rows(y0, vy0, ay0, ye, vye, aye, T)
     out = np.empty((rows[0].size, 6))
-    kernels.quintics(*rows, out)
+    polynomial_kernels.quintics(*rows, out)
     return out
 
 
@@ -171,8 +172,8 @@ def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral: n
     ends = np.array((config.axe_mps2, config.vye_mps, config.aye_mps2), dtype=np.float64)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.shape[0])), np.empty((3, M, t.shape[0]))
-    kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx, target_y,
-                                  t, cx, cy, px, py)
+    polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx,
+                                             target_y, t, cx, cy, px, py)
     return Candidates(
         target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=px[0], y=py[0],
         vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx, coeff_y=cy, is_human=is_human)

@@ -3,7 +3,8 @@
 Two modes (docs/method.md §4.2, §15):
 
 * ``paper``: the reference's 50 evenly spaced starts over the ego's pass,
-  ``linspace(10, len - 60, 50)`` (for 50 steps), so consecutive scenes overlap by ~80 % (method §4.2);
+  ``linspace(10, len - 60, 50)`` (for 50 steps), so consecutive scenes overlap by ~80 %
+  (method §4.2);
 * ``clean``: back-to-back non-overlapping windows. A window holds ``steps + 1`` frames
   (frame0 .. frame0 + steps), so the stride is ``steps + 1``: no two scenes share a frame.
 

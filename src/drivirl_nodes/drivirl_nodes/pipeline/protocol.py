@@ -3,8 +3,9 @@
 Per driver (one ego pass of one data source): scenes -> train/test split -> feature buffers from
 the rolled-out candidates plus the human polynomial rolled out in the same environment ->
 validity filter on the training demonstrations (crash or FDE > ``max_demo_fde_m``; drop counts
-reported, method §6.2) -> personalized max-ent fit. The general reward is fitted on the pooled training
-buffers of all drivers and evaluated on exactly each driver's personalized test scenes (method §4.5).
+reported, method §6.2) -> personalized max-ent fit. The general reward is fitted on the pooled
+training buffers of all drivers and evaluated on exactly each driver's personalized test scenes
+(method §4.5).
 Metrics are averaged per driver, then over drivers.
 
 Variants (paper Tables 1-3):
@@ -161,7 +162,8 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
     """Per-scene metrics of ``weights`` on ``buffer`` (arrays (S,)) and their means.
 
     hl: min FDE of the top-k among the generated candidates (human excluded, the test protocol);
-    hl_with_human: the same ranking all entries incl. the human (training HL as the paper, method §13.2);
+    hl_with_human: the same ranking all entries incl. the human (training HL as the paper,
+    method §13.2);
     top1_fde / top1_ade (human excluded); log_likelihood: log P(human) with the human in the
     partition (NaN without a human entry). ``<name>_mean``: nan-mean over scenes.
     """

@@ -28,7 +28,7 @@ CACHE_VERSION = "protocol-buffer-v1"
 
 # ---- configuration ----------------------------------------------------------------------------
 class ProtocolMode(StrEnum):
-    """Scene starts and split: the paper's overlapping starts or disjoint windows (docs/method.md §4.2)."""
+    """Scene starts and split: the paper's overlapping starts or disjoint windows (method §4.2)."""
 
     PAPER = "paper"
     CLEAN = "clean"

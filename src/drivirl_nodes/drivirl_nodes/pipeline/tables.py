@@ -294,8 +294,9 @@ def format_tables(result: Any) -> str:
     warn = warnings_for(result)
     if warn:
         lines += ["", "**Warnings:**", ""] + [f"- {w}" for w in warn]
-    head = ("| method | HL train (with human, method §13.2) | HL train (no human) | LL train | HL test | "
-            "HL test (valid demos) | drivers | paper HL train | paper LL train | paper HL test |")
+    head = ("| method | HL train (with human, method §13.2) | HL train (no human) | LL train | "
+            "HL test | HL test (valid demos) | drivers | paper HL train | paper LL train | "
+            "paper HL test |")
     sep = "|---|---|---|---|---|---|---|---|---|---|"
     for name, title in (("table1", "Table 1: personalized (plain)"),
                         ("table1_shrunk", "Table 1b: personalized (shrunk to the general prior)"),
@@ -318,11 +319,12 @@ def format_tables(result: Any) -> str:
         lines += format_baseline_table(t["baselines"])
     lines += ["", "Notes: HL = min FDE [m] over the top-3 candidates; the test HL ranks the generated "
               "candidates only; training HL is given with the human rollout among the ranked entries "
-              "(paper parity, docs/method.md §13.2) and without it. LL = mean log P(human) with the human in the partition "
+              "(paper parity, method §13.2) and without it. LL = mean log P(human) with the human "
+              "in the partition "
               f"(uniform over this run's partitions: {_f(uniform_log_likelihood(result), 2)}). FDE taken at the {'last executed step' if cfg.fde_at == 'stop' else 'horizon'}. "
               "General weights are fitted on the pooled training scenes (incl. pool-only drivers) and "
-              "evaluated on each driver's personalized test scenes (method §4.5); its train columns are "
-              "averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
+              "evaluated on each driver's personalized test scenes (method §4.5); its train "
+              "columns are averaged over the evaluated drivers' own training scenes.", "", data_note(result), ""]
     return "\n".join(lines)
 
 

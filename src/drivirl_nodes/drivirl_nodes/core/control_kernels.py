@@ -1,0 +1,28 @@
+"""Compiled ego motion (docs/method.md §7.2, §7.3): the cascaded proportional controller on the
+time-indexed reference and the kinematic bicycle it drives, one explicit-Euler step."""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+
+
+@njit(cache=True, inline="always")
+def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
+    """One explicit-Euler step: lateral v_cmd -> heading reference (clipped) -> heading rate ->
+    steering (clipped); a = K_v (v_ref - v), v_ref the reference's speed. Returns the new
+    (x, y, heading, speed) and the (acceleration, steering) applied."""
+    vs = max(v, p.v_min)
+    v_lat = p.k_lateral * (y_ref - y)
+    h_ref = min(max(math.asin(min(max(v_lat / vs, -1.0), 1.0)), -p.heading_ref_max),
+                p.heading_ref_max)
+    h_err = (h_ref - h + math.pi) % (2 * math.pi) - math.pi
+    heading_rate = p.k_heading * h_err
+    steer = min(max(math.atan(wheelbase * heading_rate / vs), -p.steer_max), p.steer_max)
+    a = p.k_speed * ((x_ref - x_ref_prev) / p.dt - v)
+    if v > p.v_max:
+        a = min(a, p.v_max - v)
+    return (x + v * math.cos(h) * p.dt, y + v * math.sin(h) * p.dt,
+            h + v * math.tan(steer) / wheelbase * p.dt, v + a * p.dt, a, steer)

@@ -1,0 +1,40 @@
+"""Compiled per-step features of the reward (docs/method.md §10): the ego's kinematic terms from
+its executed positions and the front/rear risks; the neighbour pass supplies the risks'
+inputs and the interaction term (``neighbour_kernels.advance_neighbours``)."""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from .kernel_layout import RISK_EPS, RISK_MIN_SPEED_MPS
+
+
+@njit(cache=True, inline="always")
+def risk_features(d_front, thw_rear, v):
+    """(front, rear) risk: exp(-THW) to the nearest present vehicle ahead (distance d_front,
+    the ego's speed v) / of the nearest present vehicle behind (its THW thw_rear; only vehicles
+    at >= the minimum speed count) in the ego's band (|dy| < ego width), centre to centre
+    (method §10.2); 0 where none or the ego is below the minimum speed."""
+    front = 0.0
+    if math.isfinite(d_front) and v >= RISK_MIN_SPEED_MPS:
+        front = math.exp(-d_front / max(v, RISK_EPS))
+    rear = math.exp(-thw_rear) if math.isfinite(thw_rear) else 0.0
+    return front, rear
+
+
+@njit(cache=True, inline="always")
+def ego_features(m, k, E, dt_pow, F):
+    """The ego's features of step k: |dx/dt|, |d2x/dt2|, |d2y/dt2|, |d3x/dt3| as finite
+    differences of the executed positions (0 where a difference needs samples before step 0)."""
+    x, y = E[0, m], E[1, m]
+    F[m, k, 0] = abs((x[k] - x[k - 1]) / dt_pow[1])
+    if k >= 2:
+        d2x = (x[k] - x[k - 1]) - (x[k - 1] - x[k - 2])
+        d2y = (y[k] - y[k - 1]) - (y[k - 1] - y[k - 2])
+        F[m, k, 1] = abs(d2x / dt_pow[2])
+        F[m, k, 2] = abs(d2y / dt_pow[2])
+        if k >= 3:
+            d2x_prev = (x[k - 1] - x[k - 2]) - (x[k - 2] - x[k - 3])
+            F[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
