@@ -379,7 +379,7 @@ def main(argv: list[str]) -> int:
     if name == "bench":
         if not rest or rest[0] not in BENCHES:
             sys.exit(f"usage: drivirl.py bench {{{','.join(BENCHES)}}}")
-        cmd_target = ["", str(BENCHES[rest[0]])]
+        cmd_target = ["-m", f"tests.bench.{BENCHES[rest[0]].stem}"]
         rest = rest[1:]
     elif name in COMMANDS:
         kind, target = COMMANDS[name]
@@ -393,6 +393,11 @@ def main(argv: list[str]) -> int:
     log(f"ROS_DOMAIN_ID={domain} (this run's own DDS domain; set "
         f"ROS_DOMAIN_ID={domain} to inspect it)")
     env = runtime_env(domain)
+    if name in ("test", "bench"):
+        # the one place the import path is set: ``tests`` is a package of the repository, so a
+        # bench runs as a module (from any working directory) and what a test starts in another
+        # process (tests/ros/pub_samples.py) imports ``tests.*`` like pytest's own process
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
     if name == "test":
         os.chdir(ROOT)   # pytest: the repository's rootdir, `tests` package and testpaths
     cmd = [str(venv_python()), *[c for c in cmd_target if c]]

@@ -1,4 +1,4 @@
-"""Closed-loop benchmark (a script): python tests/bench/bench_closed_loop.py [--workers 2]
+"""Closed-loop benchmark: python3 ros2_ws/drivirl.py bench closed_loop [--workers 2]
 
 1. One ego (the longest pass of the I-80 minute) driven by each driver model: simulated seconds
    per wall second (goal >= 100x real time with the compiled cycle), median of ``--repeats``
@@ -20,14 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
+from drivirl_nodes.core import closed_loop as CL
+from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.pipeline import closed_loop_cli as CLI
 
-from drivirl_nodes.core import closed_loop as CL  # noqa: E402
-from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
-from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
-from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
-from drivirl_nodes.pipeline import closed_loop_cli as CLI  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 HAND = RewardWeights("hand", FEATURE_NAMES, np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0,
                                                       -1.0]), np.array([300.0, 50.0, 10.0,

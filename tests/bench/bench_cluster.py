@@ -22,21 +22,15 @@ import os
 import pickle
 import platform
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from tiled_ngsim import build_tiled_file
 
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.pipeline import cluster, protocol, training
 from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.sources import load_source
+from tests.bench.tiled_ngsim import build_tiled_file
 
 
 def weights_of(result) -> dict:

@@ -16,19 +16,15 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-from drivirl_nodes.core import synthetic  # noqa: E402
-from drivirl_nodes.core.forecasting import forecast_idm_mobil, warm_up  # noqa: E402
-from drivirl_nodes.core.idm import load_mobil  # noqa: E402
-from drivirl_nodes.core.road import Lane, Road, load_road  # noqa: E402
-from drivirl_nodes.pipeline import datasets  # noqa: E402
-from tests.reference.forecasting_ref import forecast_idm_mobil_ref, forecast_inputs  # noqa: E402
+from drivirl_nodes.core import synthetic
+from drivirl_nodes.core.forecasting import forecast_idm_mobil, warm_up
+from drivirl_nodes.core.idm import load_mobil
+from drivirl_nodes.core.road import Lane, Road, load_road
+from drivirl_nodes.pipeline import datasets
+from tests.reference.forecasting_ref import forecast_idm_mobil_ref, forecast_inputs
 
 W = 3.6576
 IMPLS = (("compiled", forecast_idm_mobil), ("NumPy reference", forecast_idm_mobil_ref))
@@ -45,8 +41,7 @@ def _best(fn, repeat: int) -> float:
 
 def cold_start() -> str:
     """warm_up() in a fresh interpreter: the node start-up cost (numba cache load or compile)."""
-    code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); from drivirl_nodes.core.forecasting "
-            "import warm_up; print(warm_up())")
+    code = "from drivirl_nodes.core.forecasting import warm_up; print(warm_up())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=600, env=dict(os.environ))
     return (out.stdout.strip() or out.stderr.strip().splitlines()[-1])

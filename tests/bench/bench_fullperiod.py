@@ -25,9 +25,7 @@ from pathlib import Path
 
 from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tiled_ngsim import build_tiled_file
+from tests.bench.tiled_ngsim import build_tiled_file
 
 ROOT = Path(__file__).resolve().parents[2]
 

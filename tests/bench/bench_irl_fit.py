@@ -8,14 +8,9 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
-sys.path.insert(0, str(ROOT))
-
-from drivirl_nodes.core.irl import IRLConfig, Optimizer, Prior, fit_maxent  # noqa: E402
-from tests.core.test_reward_irl import buffer_with_human, synthetic_scenes  # noqa: E402
+from drivirl_nodes.core.irl import IRLConfig, Optimizer, Prior, fit_maxent
+from tests.core.test_reward_irl import buffer_with_human, synthetic_scenes
 
 
 def _best_of(fn, n: int = 5) -> float:

@@ -33,18 +33,17 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT))
-
-from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout  # noqa: E402
-from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_displacement_error  # noqa: E402
-from drivirl_nodes.core.road import road_from_dict  # noqa: E402
-from drivirl_nodes.core.sampler import (  # noqa: E402
+from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
+from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_displacement_error
+from drivirl_nodes.core.road import road_from_dict
+from drivirl_nodes.core.sampler import (
     SamplingConfig,
     human_candidate,
     sample_candidates,
 )
-from tests.reference.environment_ref import rollout_loop  # noqa: E402
+from tests.reference.environment_ref import rollout_loop
+
+ROOT = Path(__file__).resolve().parents[2]
 
 W = 3.6576
 STAGES = ("sample", "rollout", "features", "scoring", "total", "total CPU")  # CPU: thread time
@@ -77,10 +76,9 @@ def load_numpy_cycle():
 
 def cold_compile_seconds() -> str:
     """warm_up() in a fresh interpreter with an empty numba cache: the cold start-up cost."""
-    code = ("import sys, time; sys.path.insert(0, %r); t = time.perf_counter(); "
+    code = ("import time; t = time.perf_counter(); "
             "from drivirl_nodes.core import features; t1 = time.perf_counter(); "
-            "w = features.warm_up(); print(f'import {t1 - t:.2f} s, {w}')"
-            % str(ROOT / "src" / "drivirl_nodes"))
+            "w = features.warm_up(); print(f'import {t1 - t:.2f} s, {w}')")
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, NUMBA_CACHE_DIR=d)
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,

@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
 
-from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
-from drivirl_nodes.pipeline import protocol as P  # noqa: E402
-from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 KINDS = ("proposed", "no_reactive", "forecast")
 STAGES = ("scenes", "sampling", "forecast", *(f"roll_{k}" for k in KINDS), "assembly", "fits")
@@ -87,7 +87,6 @@ def staged_buffers(scenes, road, config, t: dict) -> dict:
 def reference_fits(pooled: dict, config) -> float:
     """Seconds of the former NumPy Adam fits (tests/reference/irl_ref.py) on the first driver's
     four variant buffers."""
-    sys.path.insert(0, str(ROOT))
     from tests.reference import irl_ref
     t0 = time.perf_counter()
     for v in P.VARIANTS:
@@ -176,7 +175,6 @@ def main(argv=None) -> int:
 
 def full_period(a) -> None:
     """All drivers of a full-period-size file on Dask, 1 vs 2 workers (or a measured part)."""
-    sys.path.insert(0, str(ROOT))
     from drivirl_nodes.core.road import load_road
     from drivirl_nodes.core.tracks import load_tracks
     from drivirl_nodes.pipeline import training

@@ -1,12 +1,12 @@
-"""Subprocess: publish one sample of every type (full and empty) on /probe/<Type>, repeatedly."""
+"""Subprocess (``python -m tests.ros.pub_samples N``): publish one sample of every type (full and
+empty) on /probe/<Type>, repeatedly."""
 import sys
 import time
 
 import rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from samples import TYPES, sample
+from tests.ros.samples import TYPES, sample
 
 rclpy.init()
 node = rclpy.create_node("probe_publisher")

@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 
 def test_every_type_crosses_processes_intact():
     from drivirl_msgs import msg as M
-    pub = subprocess.Popen([sys.executable, str(HERE / "pub_samples.py"), "30"])
+    pub = subprocess.Popen([sys.executable, "-m", "tests.ros.pub_samples", "30"])
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("probe_subscriber", context=ctx)
@@ -88,7 +88,7 @@ def test_recorder_node_records_every_type_full_and_empty(tmp_path):
     topics = [f"/probe/{t}" for t in TYPES]
     rec = launch.start("recorder", {"bag_name": "probe", "bags_dir": str(tmp_path), "topics": topics},
                        quiet=True)
-    pub = subprocess.Popen([sys.executable, str(HERE / "pub_samples.py"), "6"])
+    pub = subprocess.Popen([sys.executable, "-m", "tests.ros.pub_samples", "6"])
     try:
         pub.wait(timeout=60)
     finally:
