@@ -44,6 +44,9 @@ def test_contracts_kept():
     ("io/conversions.py", "from drivirl_nodes.ros import launch", "Layers"),
     ("core/reward.py", "from drivirl_nodes.core import features", "learning side"),
     ("core/types.py", "from drivirl_nodes.core import scenes", "No import cycles"),
+    ("ros/nodes/forecaster.py", "from drivirl_nodes.core import road", "only through the pipeline"),
+    ("ros/nodes/recorder.py", "from drivirl_nodes.core.scenes import extract_scenes",
+     "only through the pipeline"),
 ])
 def test_violation_is_caught(tmp_path, module, line, contract):
     """One added import in a copy of the package breaks the named contract."""

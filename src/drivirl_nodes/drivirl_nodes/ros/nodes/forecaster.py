@@ -23,16 +23,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from drivirl_msgs.msg import RoadDescription, TrafficForecast, TrafficSnapshot
 from rclpy.node import Node
 
-from drivirl_nodes.core.errors import ConfigError, DataError
-from drivirl_nodes.core.forecasting import warm_up
-from drivirl_nodes.core.idm import load_mobil
-from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.types import DT_S
+from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline.forecast_service import ForecastService
 from drivirl_nodes.ros.nodes import common
 
-MODELS = ("idm_mobil", "constant_velocity")
 ROAD_WAIT_CYCLES = 100    # cycle frames kept while /road has not arrived (oldest dropped, counted)
 
 
@@ -44,20 +40,17 @@ class ForecasterNode(Node):
         self.model = str(p("model", "idm_mobil").value)
         self.period_s = float(p("period_s", 1.0).value)
         self.horizon_s = float(p("horizon_s", 5.0).value)
-        self.range_m = float(p("neighbour_range_m", 50.0).value)
-        self.v0_mps = float(p("v0_mps", 0.0).value)
-        self.mobil = load_mobil(str(p("mobil", "paper").value))    # config/mobil.yaml setting
-        location = str(p("location", "").value)
-        if self.model not in MODELS:
-            raise ConfigError(f"unknown forecast model {self.model!r} (one of {MODELS})",
-                              path="forecaster parameters", field="model")
+        self.service = ForecastService(
+            self.model, str(p("mobil", "paper").value),    # config/mobil.yaml setting
+            self.horizon_s, float(p("neighbour_range_m", 50.0).value),
+            float(p("v0_mps", 0.0).value), str(p("location", "").value))
         if not self.ego_ids:
             self.get_logger().warning("no ego_ids given: nothing to forecast")
-        if self.model == "idm_mobil":   # kernels compiled/loaded now, not at the 1st forecast
-            self.get_logger().info(str(warm_up()))
-        self.steps = int(round(self.horizon_s / DT_S))
+        ready = self.service.warm_up()
+        if ready:
+            self.get_logger().info(ready)
         self.period = online.period_frames(self.period_s)
-        self.road = load_road(location) if location else None
+        self.road = self.service.road
         # cycle frames that came before the (latched) /road: DDS may match /traffic first
         self.before_road: deque = deque(maxlen=ROAD_WAIT_CYCLES)
         self.filter = online.FrameFilter()
@@ -136,21 +129,13 @@ class ForecasterNode(Node):
         time of the forecast: what the wall figures are on an unloaded machine), rx_delay_ms
         (the snapshot published by the replay -> its callback entered here)."""
         t0, c0 = time.perf_counter(), time.thread_time()
-        kw = {"mobil": self.mobil} if self.model == "idm_mobil" else {}
-        if self.model == "idm_mobil" and self.v0_mps > 0:
-            kw["v0"] = self.v0_mps
         try:
-            sc = online.forecast_neighbours(snap, ego, self.road, self.model, self.range_m,
-                                            self.steps, **kw)
-            bad = [k for k in ("neighbour_x", "neighbour_y", "neighbour_vx")
-                   if not np.all(np.isfinite(getattr(sc, k)))]
-            if bad:
-                raise ValueError(f"non-finite values in field {bad[0]!r}")
+            sc = self.service.forecast(snap, ego, self.road)
         except (DataError, KeyError, ValueError, IndexError, ArithmeticError) as exc:
             self.get_logger().warning(f"ego {ego}: no forecast for frame {snap.frame}: {exc}",
                                       throttle_duration_sec=1.0)
             return
-        out = cv.forecast_to_msg(snap.t_s, ego, self.model, DT_S, sc.neighbour_ids,
+        out = cv.forecast_to_msg(snap.t_s, ego, self.model, self.service.dt_s, sc.neighbour_ids,
                                  sc.neighbour_length, sc.neighbour_width, sc.neighbour_x,
                                  sc.neighbour_y, sc.neighbour_vx)
         out.header.stamp = msg.header.stamp   # exactly the snapshot's stamp
