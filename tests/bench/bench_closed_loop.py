@@ -25,6 +25,7 @@ from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
+from drivirl_nodes.pipeline.training import parallel_map
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -75,7 +76,6 @@ def one_ego(tracks, road, ego: int, repeats: int) -> None:
 
 
 def all_egos(path: str, tracks, workers: int, serial: bool) -> None:
-    from drivirl_nodes.pipeline.training import parallel_map
     vids, first = np.unique(tracks.vehicle_id, return_index=True)
     counts = np.diff(np.append(first, len(tracks)))
     egos = [int(v) for v in vids[counts >= 21]]

@@ -25,6 +25,7 @@ import subprocess
 import time
 
 import numpy as np
+from distributed import Client
 
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.pipeline import cluster, protocol, training
@@ -88,7 +89,6 @@ def pickled_bytes(sources, cfg, drivers) -> tuple[int, int]:
 
 def external(sources, cfg, drivers, before_drivers, serial_res) -> None:
     """The same jobs on an external scheduler + 2 worker processes; bytes read by the workers."""
-    from distributed import Client
     with cluster.LocalProcesses.start(2, idle_timeout_s=3600) as lp:
         with Client(lp.address, timeout=30) as c:
             pids = sorted(c.run(os.getpid).values())

@@ -23,6 +23,8 @@ from drivirl_nodes.core import synthetic
 from drivirl_nodes.core.forecasting import forecast_idm_mobil, warm_up
 from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.road import Lane, Road, load_road
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import datasets
 from tests.reference.forecasting_ref import forecast_idm_mobil_ref, forecast_inputs
 
@@ -65,8 +67,6 @@ def real_windows():
     root = datasets.data_dir()
     if root is None:
         return None
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
     tracks = load_tracks(datasets.i80_file(root))
     road = load_road("i-80")
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()),

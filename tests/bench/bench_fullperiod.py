@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -89,7 +90,6 @@ def train_end_to_end(path: Path, road: Path, drivers: list[str], tmp: Path) -> N
     print(f"train --data (record at rate 0 + train {len(drivers)} drivers, clean mode): "
           f"rc {res.returncode}, {wall:.0f} s wall", flush=True)
     if bag.exists():
-        import shutil
         shutil.rmtree(bag, ignore_errors=True)
 
 

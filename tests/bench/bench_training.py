@@ -31,9 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
+from drivirl_nodes.core import features, forecasting
+from drivirl_nodes.core.irl import fit_maxent
 from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import training
+from drivirl_nodes.pipeline.protocol_cli import load_sources
+from tests.bench.tiled_ngsim import build_tiled_file
+from tests.reference import irl_ref
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,8 +61,6 @@ def load() -> str:
 
 def cold_start(config) -> float:
     """Compile (or load) every kernel the training uses; returns the seconds it took."""
-    from drivirl_nodes.core import features, forecasting
-    from drivirl_nodes.core.irl import fit_maxent
     t0 = time.perf_counter()
     features.warm_up()
     forecasting.warm_up()
@@ -87,7 +93,6 @@ def staged_buffers(scenes, road, config, t: dict) -> dict:
 def reference_fits(pooled: dict, config) -> float:
     """Seconds of the former NumPy Adam fits (tests/reference/irl_ref.py) on the first driver's
     four variant buffers."""
-    from tests.reference import irl_ref
     t0 = time.perf_counter()
     for v in P.VARIANTS:
         if pooled[v] and pooled[v][0].n_scenes:
@@ -117,7 +122,6 @@ def main(argv=None) -> int:
     if a.no_per_driver:
         return 0
 
-    from drivirl_nodes.pipeline.protocol_cli import load_sources
     sources = load_sources(a.data, a.source)
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel): {cold_start(config):.2f} s; {load()}")
@@ -175,10 +179,6 @@ def main(argv=None) -> int:
 
 def full_period(a) -> None:
     """All drivers of a full-period-size file on Dask, 1 vs 2 workers (or a measured part)."""
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline import training
-    from tests.bench.tiled_ngsim import build_tiled_file
     t0 = time.perf_counter()
     info = build_tiled_file()
     tracks, road = load_tracks(info.path, location="i-80"), load_road(info.road_path)

@@ -5,12 +5,13 @@ import gzip
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.ngsim import EXPORT_COLUMNS, STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.scenes import extract_scenes, scene_at
-from drivirl_nodes.core.tracks import clean_tracks, load_tracks, tracks_from_arrays
+from drivirl_nodes.core.tracks import clean_tracks, guess_location, load_tracks, tracks_from_arrays
 from tests.core.textfiles import write_text
 
 N = 60
@@ -175,7 +176,6 @@ def test_clean_tracks_nan_names_vehicle_and_line(tmp_path: Path, lines: list[str
 
 
 def test_clean_tracks_empty_window() -> None:
-    import pandas as pd
     raw = pd.DataFrame({c: [] for c in STANDARD_COLUMNS})
     with pytest.raises(DataError, match="empty window"):
         clean_tracks(raw, "i-80", source="x.csv")
@@ -250,7 +250,6 @@ def test_unreadable_path(tmp_path: Path) -> None:
 
 
 def test_one_location_guesser(tmp_path: Path) -> None:
-    from drivirl_nodes.core.tracks import guess_location
     cases = {"i80_0400.csv": "i-80", "I-80-x.txt": "i-80", "us101.txt": "us-101",
              "trajectories-0750am-0805am.txt": "us-101", "US_101.csv": "us-101", "x.csv": None}
     assert {n: guess_location(tmp_path / n) for n in cases} == cases

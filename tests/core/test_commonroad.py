@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commonroad.common.file_reader import CommonRoadFileReader
 
 from drivirl_nodes.core.commonroad import RoadFrame, read_commonroad, read_commonroad_many
 from drivirl_nodes.core.errors import DataError
@@ -18,7 +19,6 @@ def scenarios(commonroad_paths):
 
 def _raw_states(path: Path) -> dict[tuple[int, int], tuple[float, float, float]]:
     """(obstacle id, time step) -> (x, y, orientation) straight from commonroad-io."""
-    from commonroad.common.file_reader import CommonRoadFileReader
 
     sc, _ = CommonRoadFileReader(str(path)).open()
     out = {}

@@ -6,8 +6,22 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
-from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, Prior, _problem, fit_maxent
-from drivirl_nodes.core.reward import feature_scales_from, normalize, probabilities
+from drivirl_nodes.core.environment import EnvironmentConfig, rollout
+from drivirl_nodes.core.features import compute_features
+from drivirl_nodes.core.irl import (
+    FeatureBuffer,
+    IRLConfig,
+    Optimizer,
+    Prior,
+    _problem,
+    fisher_information,
+    fit_maxent,
+)
+from drivirl_nodes.core.reward import RewardWeights, feature_scales_from, normalize, probabilities
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 
 from .test_reward_irl import (
     COL,
@@ -91,12 +105,6 @@ def test_config_is_frozen_and_validated_once() -> None:
 @pytest.fixture(scope="module")
 def i80_400(i80_path):
     """Candidate features of 400 real I-80 scenes (25 drivers x 16 starts, clean sampling)."""
-    from drivirl_nodes.core.environment import EnvironmentConfig, rollout
-    from drivirl_nodes.core.features import compute_features
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
 
     tracks = load_tracks(i80_path)
     road = load_road(tracks.location)
@@ -141,8 +149,6 @@ RIDGE = 0.1                    # a N(0, 2.2^2) prior per normalized weight (sum 
 
 def predicted_cosine(feats, theta, scales) -> float:
     """Expected cosine of the maximum-likelihood weights from the Fisher information at theta."""
-    from drivirl_nodes.core.irl import fisher_information
-    from drivirl_nodes.core.reward import RewardWeights
     buf = FeatureBuffer.stack(feats, [0] * len(feats), [np.zeros(f.shape[0]) for f in feats], NAMES)
     info = fisher_information(buf, RewardWeights("true", NAMES, theta, scales))[np.ix_(FREE, FREE)]
     inv, t = np.linalg.inv(info), theta[FREE]
@@ -185,8 +191,6 @@ def test_fitted_likelihood_never_below_the_true_weights(i80_400) -> None:
 
 def test_weakly_identified_direction_is_jerk(i80_400) -> None:
     """The explanation above, checked: the weakest Fisher direction is abs_jerk_x."""
-    from drivirl_nodes.core.irl import fisher_information
-    from drivirl_nodes.core.reward import RewardWeights
     scales = feature_scales_from(i80_400, feature_names=NAMES)
     buf = FeatureBuffer.stack(i80_400, [0] * 400, [np.zeros(f.shape[0]) for f in i80_400], NAMES)
     info = fisher_information(buf, RewardWeights("t", NAMES, np.where(FREE, THETA_400 / 2,

@@ -2,6 +2,8 @@
 and the Scene with forecast neighbours."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,9 +12,12 @@ from drivirl_nodes.core.forecasting import (
     forecast_constant_velocity,
     forecast_idm_mobil,
     scene_with_forecast,
+    warm_up,
 )
 from drivirl_nodes.core.idm import BASELINE_IDM, MOBILParams
-from drivirl_nodes.core.road import Lane, Road
+from drivirl_nodes.core.road import Lane, Road, load_road
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.core.types import Scene
 
 W = 3.6576
@@ -181,11 +186,7 @@ def test_forecast_of_dense_traffic_is_finite_and_changes_lanes() -> None:
 
 
 def test_scene_with_forecast_on_real_i80_scenes(i80_path) -> None:
-    from pathlib import Path
 
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
 
     tracks = load_tracks(i80_path)
     road = load_road(Path(__file__).resolve().parents[2] / "config" / "roads" / "i-80.yaml")
@@ -230,7 +231,6 @@ def test_forecast_refuses_non_finite_states_and_per_vehicle_parameters() -> None
 
 
 def test_warm_up_compiles_or_loads_the_kernels_and_forecasts_after_it() -> None:
-    from drivirl_nodes.core.forecasting import warm_up
     w = warm_up()
     assert w.compiled + w.loaded >= 2 and w.seconds > 0
     assert "forecaster kernels ready" in str(w)

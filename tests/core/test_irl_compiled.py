@@ -21,9 +21,11 @@ from drivirl_nodes.core.irl import (
     IRLConfig,
     Prior,
     _problem,
+    _top_k_min,
     evaluate_weights,
     fit_maxent,
 )
+from drivirl_nodes.core.metrics import human_likeness
 from drivirl_nodes.core.reward import feature_scales_from
 from tests.reference import irl_ref
 
@@ -90,8 +92,6 @@ def test_compiled_adam_equals_numpy_reference(variant) -> None:
 
 
 def test_top_k_ranks_exact_ties_by_index_as_the_stable_sort() -> None:
-    from drivirl_nodes.core.irl import _top_k_min
-    from drivirl_nodes.core.metrics import human_likeness
     rng = np.random.default_rng(2)
     for _ in range(200):
         p = rng.choice([0.1, 0.2, 0.3], size=9)           # many exact ties

@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.features import FEATURE_NAMES, compute_features
 from drivirl_nodes.core.irl import (
     FeatureBuffer,
     IRLConfig,
@@ -28,6 +31,10 @@ from drivirl_nodes.core.reward import (
     rewards,
     save_weights,
 )
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 
 NAMES = DEFAULT_FEATURE_NAMES
 K = len(NAMES)
@@ -318,14 +325,7 @@ def test_fit_personalized_and_general(synthetic, tmp_path) -> None:
 @pytest.fixture(scope="module")
 def i80_context(i80_path):
     """Features of candidates rolled out in real I-80 scenes, and each rollout's end point."""
-    from pathlib import Path
 
-    from drivirl_nodes.core.environment import EnvironmentConfig, rollout
-    from drivirl_nodes.core.features import FEATURE_NAMES, compute_features
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
 
     tracks = load_tracks(i80_path)
     road = load_road(Path(__file__).resolve().parents[2] / "config" / "roads" / "i-80.yaml")

@@ -1,11 +1,14 @@
 """Scene extraction on the real I-80 minute: shapes, masks, neighbours, paper vs clean overlap."""
 from __future__ import annotations
 
+import copy
+import gc
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from drivirl_nodes.core import scenes as S
 from drivirl_nodes.core.road import Road, load_road
 from drivirl_nodes.core.scenes import (
     drivers_with_scenes,
@@ -216,10 +219,7 @@ def test_frame_index_sorted_once_per_trackset_and_dropped_with_it(tracks: TrackS
     """The frame index is built once per TrackSet object (a full period re-sorted per driver
     cost more than the driver's scenes), rebuilt when the frame array is replaced, and dropped
     when the TrackSet dies; scenes from a cached index equal those from a fresh copy."""
-    import copy
-    import gc
 
-    from drivirl_nodes.core import scenes as S
     idx = S._FrameIndex.of(tracks)
     assert S._FrameIndex.of(tracks) is idx
     other = copy.deepcopy(tracks)

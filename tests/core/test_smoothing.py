@@ -13,7 +13,7 @@ from drivirl_nodes.core.smoothing import (
     causal_savgol_runs,
     history_samples,
 )
-from drivirl_nodes.core.tracks import tracks_from_arrays
+from drivirl_nodes.core.tracks import load_tracks, tracks_from_arrays
 
 DT = 0.1
 
@@ -129,7 +129,6 @@ def test_tracks_from_arrays_causal_hook() -> None:
 
 
 def test_real_i80_causal_states_differ_from_centred_by_the_look_ahead(i80_path) -> None:
-    from drivirl_nodes.core.tracks import load_tracks
     cen = load_tracks(i80_path)
     cau = load_tracks(i80_path, smooth="causal")
     assert cau.meta["smoothing"] == "causal" and len(cau) == len(cen)

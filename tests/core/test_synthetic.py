@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from drivirl_nodes.core import synthetic
+from drivirl_nodes.core.idm import neighbours_in_lanes
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.tracks import clean_tracks, load_tracks
@@ -74,7 +75,6 @@ def test_centres_round_trip_through_the_file(traffic, written):
     """The generator writes front centres; the reader's centres give back its bumper gaps:
     gap = Space_Headway - L_lead for every same-lane pair (off by (L_lead - L_ego)/2 if the
     reader kept the front as the centre)."""
-    from drivirl_nodes.core.idm import neighbours_in_lanes
 
     df, _ = traffic
     ts = clean_tracks(read_ngsim(written, location="us-101"), "us-101", smooth=False)

@@ -6,9 +6,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.interpolate import PchipInterpolator
 from scipy.signal import savgol_filter
 
 from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.idm import neighbours_in_lanes
 from drivirl_nodes.core.ngsim import STANDARD_COLUMNS, read_ngsim
 from drivirl_nodes.core.tracks import (
     FT_TO_M,
@@ -320,7 +322,6 @@ def test_savgol_runs_equals_scipy_for_many_lengths() -> None:
 def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, unsmoothed_front: TrackSet,
                                             raw: pd.DataFrame) -> None:
     """Runs sharing a sampling pattern are splined together; the result is scipy's per run."""
-    from scipy.interpolate import PchipInterpolator
 
     for vid in unsmoothed.vehicle_ids()[::5]:
         r = unsmoothed.rows_of(vid)
@@ -352,7 +353,6 @@ def test_grouped_pchip_equals_per_run_pchip(unsmoothed: TrackSet, unsmoothed_fro
 def test_centre_reference_gives_bumper_gaps_for_unequal_lengths() -> None:
     """A 60 ft truck behind a 15 ft car (and a car behind the truck), straight in one lane:
     the IDM gap from the TrackSet centres is Local_Y_lead - L_lead - Local_Y_ego, by hand."""
-    from drivirl_nodes.core.idm import neighbours_in_lanes
 
     t = 8_000_000 + np.arange(30) * 100
     car = _records(1, t, 300.0 + np.arange(30) * 4.0, np.full(30, 6.0), length_ft=15.0)

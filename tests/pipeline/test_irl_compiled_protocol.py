@@ -2,13 +2,13 @@
 of real I-80 drivers (the buffers come from the pipeline, hence this test lives here)."""
 from __future__ import annotations
 
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.tracks import load_tracks
+from drivirl_nodes.pipeline import protocol as P
 from tests.core.test_irl_compiled import _assert_same, _assert_same_scores
 
 
 def test_compiled_adam_equals_reference_on_real_i80_buffers(i80_path) -> None:
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline import protocol as P
     tracks = load_tracks(i80_path)
     road = load_road(tracks.location)
     config = P.ProtocolConfig.paper()

@@ -8,10 +8,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from drivirl_nodes.core import scenes
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.reward import RewardWeights, validate_weights
-from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline import online, sources
 
 DT = 0.1
 T0 = 1113433136.6     # an NGSIM-like epoch time [s]
@@ -113,8 +114,6 @@ def test_subset_of_features_is_fine_without_an_expected_set():
 
 
 def test_output_guard_names_the_non_finite_field(i80_path):
-    from drivirl_nodes.core import scenes
-    from drivirl_nodes.pipeline import sources
     src = sources.load_source(i80_path)
     ego = int(src.tracks.vehicle_ids()[0])
     f0 = int(src.tracks.frame[src.tracks.rows_of(ego)][0])

@@ -7,6 +7,9 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import rclpy.executors
+from rclpy.serialization import serialize_message
+
 from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
 
@@ -39,7 +42,6 @@ def wait_for(pred, timeout_s: float, period_s: float = 0.05) -> bool:
 def write_messages(path: str | Path, items, custom_data=None) -> Path:
     """Write (topic, msgtype, t_ns, rclpy message) items to a new bag. Here, not in io/bagio:
     serializing rclpy messages needs rclpy, which only ros/ (and tests) may import."""
-    from rclpy.serialization import serialize_message
     with bagio.BagWriter(path, custom_data) as bag:
         for topic, msgtype, t_ns, msg in items:
             bag.add_topic(topic, msgtype)
@@ -51,8 +53,6 @@ def write_messages(path: str | Path, items, custom_data=None) -> Path:
 def spinning(node_factory):
     """rclpy up, the node built by ``node_factory`` spun on a background executor; all torn
     down on exit (the test process owns one context per test)."""
-    import rclpy
-    import rclpy.executors
     rclpy.init()
     node = node_factory()
     ex = rclpy.executors.SingleThreadedExecutor()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from drivirl_msgs import msg as M
 
 from drivirl_nodes.io import conversions as cv
 
@@ -11,7 +12,6 @@ TYPES = ["TrafficSnapshot", "TrafficForecast", "Trajectory", "CandidateSet", "Re
 
 def sample(type_name: str, empty: bool = False, seed: int = 0):
     """A message of ``type_name`` with pseudo-random contents (``empty``: every array empty)."""
-    from drivirl_msgs import msg as M
     rng = np.random.default_rng(seed)
     n = 0 if empty else 7
     f = lambda k=n: rng.normal(size=k) * 100  # noqa: E731

@@ -19,6 +19,9 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader
+
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.io import conversions as cv
@@ -143,14 +146,11 @@ def test_duplicate_bags_used_once_overlaps_refused(i80_bag, tmp_path, capsys):
 
 
 def _chunks(mcap: Path):
-    from mcap.reader import make_reader
     with open(mcap, "rb") as fh:
         return make_reader(fh).get_summary().chunk_indexes
 
 
 def test_bit_flip_in_a_chunk_is_detected_and_named(i80_bag, tmp_path):
-    from mcap.reader import make_reader
-    from rosbags.rosbag2 import Reader
     mcap = next(i80_bag.glob("*.mcap"))
     chunks = _chunks(mcap)
     assert len(chunks) >= 3

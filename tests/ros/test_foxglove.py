@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import shutil
 import socket
 import struct
 import subprocess
@@ -27,9 +28,10 @@ websockets = pytest.importorskip("websockets")
 from mcap.records import Schema  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 
+from drivirl_nodes.core.reward import save_weights  # noqa: E402
 from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
-from drivirl_nodes.pipeline import sources  # noqa: E402
+from drivirl_nodes.pipeline import online, sources  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 
 WS = Path(__file__).resolve().parents[2] / "ros2_ws"
@@ -272,8 +274,6 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
     """online --foxglove: /planner/plan live equals the recorded plans; /markers carry the
     traffic boxes and ids, the ego, and candidates coloured by probability. 15 s of streaming at
     2x: the client subscribes while plans are still coming (it may miss the first ones)."""
-    from drivirl_nodes.core.reward import save_weights
-    from drivirl_nodes.pipeline import online
     src = sources.load_source(i80_path)
     t = src.tracks
     ego = max((int(v) for v in t.vehicle_ids() if t.frame[t.rows_of(int(v))][0] <= 20),
@@ -291,7 +291,6 @@ def test_online_foxglove_markers_and_plan(tmp_path, i80_path):
         recorded = {(p.header.stamp.sec, p.header.stamp.nanosec): p
                     for p in _bag_messages(launch.ROOT / "bags" / bag, "/planner/plan")}
     finally:
-        import shutil
         shutil.rmtree(launch.ROOT / "bags" / bag, ignore_errors=True)
     got = {k: len(v) for k, v in rx.messages.items()}
     print("\n".join(_summary(out)))

@@ -10,8 +10,13 @@ from pathlib import Path
 import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
+from drivirl_msgs import msg as M  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from drivirl_nodes.io import bagio  # noqa: E402
+from drivirl_nodes.ros import launch  # noqa: E402
 from tests.ros.helpers import write_messages  # noqa: E402
 from tests.ros.samples import TYPES, fields_equal, sample  # noqa: E402
 
@@ -19,7 +24,6 @@ HERE = Path(__file__).resolve().parent
 
 
 def test_every_type_crosses_processes_intact():
-    from drivirl_msgs import msg as M
     pub = subprocess.Popen([sys.executable, "-m", "tests.ros.pub_samples", "30"])
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
@@ -51,10 +55,7 @@ def test_every_type_crosses_processes_intact():
 
 @pytest.mark.parametrize("empty", [False, True], ids=["full", "empty"])
 def test_every_type_roundtrips_through_a_bag(tmp_path, empty):
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
 
-    from drivirl_nodes.io import bagio
     items = [(f"/probe/{t}", f"drivirl_msgs/msg/{t}", 1_000_000_000 + i, sample(t, empty=empty))
              for i, t in enumerate(TYPES)]
     bag = write_messages(tmp_path / "bag", items)
@@ -80,11 +81,7 @@ def test_every_type_roundtrips_through_a_bag(tmp_path, empty):
 def test_recorder_node_records_every_type_full_and_empty(tmp_path):
     """Real recorder process, real DDS: every type (full and all-arrays-empty) decodes from the
     recorder's bag with both rosbags and mcap_ros2 and equals what was published."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
 
-    from drivirl_nodes.io import bagio
-    from drivirl_nodes.ros import launch
     topics = [f"/probe/{t}" for t in TYPES]
     rec = launch.start("recorder", {"bag_name": "probe", "bags_dir": str(tmp_path), "topics": topics},
                        quiet=True)

@@ -11,6 +11,7 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from drivirl_nodes.core.ngsim import STANDARD_COLUMNS
 from drivirl_nodes.ros import launch
 
 
@@ -92,7 +93,6 @@ NO_DAC = ["setpriv", "--bounding-set=-dac_override,-dac_read_search",
 
 def _bad_file(tmp_path, lines, command: str, case: str, col, value) -> str:
     """The bad file, named relative to ``tmp_path`` (protocol reads a data directory)."""
-    from drivirl_nodes.core.ngsim import STANDARD_COLUMNS
     rows = list(lines)
     if col is not None:
         f = rows[100].split(",")

@@ -6,14 +6,15 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
 from drivirl_nodes.io import bagio
 from drivirl_nodes.pipeline import sources
 from tests.ros.helpers import replay_and_record
 
 
 def _mcap_positions(bag):
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
     out = {}
     with open(next(bag.glob("*.mcap")), "rb") as fh:
         for _s, ch, _m, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(

@@ -28,7 +28,7 @@ def _checkout_root() -> Path | None:
 def _install_share(package: str) -> Path:
     """``<prefix>/share/<package>``: the ament index when it knows the package, else the prefix of
     this install (``<prefix>/lib/pythonX.Y/site-packages/drivirl_nodes/paths.py``)."""
-    try:
+    try:   # deferred on purpose: only a ROS install has the ament index (a checkout needs none)
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory(package))

@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import DataError
 from .road import Lane, Road
+from .tracks import tracks_from_arrays
 from .types import DT_S, TrackSet
 
 RAMP_HEADING_RAD = 0.25      # a lanelet turning further than this from the road (and alone) is a ramp
@@ -71,6 +72,8 @@ class _Chain:
 # ---- file access -------------------------------------------------------------------------------
 def _open(path: Path):
     """Scenario of a CommonRoad XML file; DataError naming the file on any failure."""
+    # deferred on purpose: commonroad-io takes ~1 s to import (shapely, its own parsers) and is
+    # needed only when a CommonRoad file is read, not by the NGSIM paths that import this module
     from commonroad.common.file_reader import CommonRoadFileReader
 
     if not path.is_file():
@@ -251,8 +254,6 @@ def read_commonroad(path: str | Path, smooth: bool = True, band_tol_m: float = 0
     width on curved maps; lanes beyond ``n_main_lanes`` from the left are auxiliary.
     ``meta`` holds the RoadFrame (``road_frame``), the scenario id and obstacle types.
     """
-    from .tracks import tracks_from_arrays
-
     path = Path(path)
     scenario = _open(path)
     sid = str(scenario.scenario_id)

@@ -35,6 +35,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from drivirl_nodes.paths import CACHE_DIR
+
 from .forecasting import mobil_targets
 from .idm import (
     PAPER_MOBIL,
@@ -403,7 +405,6 @@ def default_source(cache_dir: str | Path | None = None, seed: int = 0,
     Written to ``<cache_dir>/us101_synthetic_seed<seed>.txt`` (default cache dir
     ``ros2_ws/.cache/synthetic``; a non-default duration adds ``_<duration>s`` to the name).
     """
-    from drivirl_nodes.paths import CACHE_DIR
 
     cache = Path(cache_dir) if cache_dir is not None else CACHE_DIR / "synthetic"
     suffix = "" if duration_s == 180.0 else f"_{duration_s:g}s"

@@ -9,6 +9,7 @@ import array
 from dataclasses import dataclass
 
 import numpy as np
+import yaml
 from builtin_interfaces.msg import Time
 from drivirl_msgs.msg import (
     CandidateSet,
@@ -19,6 +20,11 @@ from drivirl_msgs.msg import (
     Trajectory,
     WorldStart,
 )
+
+from drivirl_nodes.core.reward import RewardWeights as CoreWeights
+from drivirl_nodes.core.reward import plain_data
+from drivirl_nodes.core.road import Lane, Road
+from drivirl_nodes.core.types import TrackSet
 
 ROAD_FRAME = "road"
 
@@ -240,9 +246,6 @@ def forecast_from_msg(msg) -> dict:
 # ---- RewardWeights --------------------------------------------------------------------------------
 def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
     """core.reward.RewardWeights -> RewardWeights message."""
-    import yaml
-
-    from drivirl_nodes.core.reward import plain_data
     msg = RewardWeights()
     msg.header.stamp = stamp_from_seconds(t_s)
     msg.driver_id = str(w.driver_id)
@@ -259,9 +262,6 @@ def weights_to_msg(w, t_s: float = 0.0) -> RewardWeights:
 def weights_from_msg(msg):
     """RewardWeights message -> core.reward.RewardWeights (sizes checked here; values and
     feature names by ``core.reward.validate_weights``)."""
-    import yaml
-
-    from drivirl_nodes.core.reward import RewardWeights as CoreWeights
     names = tuple(str(n) for n in msg.feature_names)
     w, s = from_array(msg.weights), from_array(msg.feature_scales)
     if not (len(names) == len(w) == len(s)):
@@ -338,7 +338,6 @@ def road_to_msg(road, t_s: float = 0.0) -> RoadDescription:
 
 def road_from_msg(msg):
     """RoadDescription (rclpy or rosbags object) -> core.road.Road."""
-    from drivirl_nodes.core.road import Lane, Road
     ids = from_array(msg.lane_id, np.int32)
     cols = [from_array(getattr(msg, k)) for k in ("y_centre", "width", "x_start", "x_end")]
     kinds = list(msg.kind)
@@ -367,7 +366,9 @@ _EGO_BOUNDS = {"ego_x": MAX_ABS_POSITION_M, "ego_y": MAX_ABS_POSITION_M, "ego_he
 def world_start_to_msg(start, log, rows: np.ndarray, digest: str) -> WorldStart:
     """core.closed_loop.PeriodStart and the log rows ``rows`` of TrackSet ``log`` (the
     neighbours' window the planning scene reads) -> WorldStart; stamp = the period's frame."""
-    from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS
+    from drivirl_nodes.core.closed_loop import (
+        OVERRIDDEN_FIELDS,  # deferred: see world_start_from_msg
+    )
     msg = WorldStart()
     msg.header.stamp = stamp_from_seconds(log.t0_s + start.frame * log.dt_s)
     msg.header.frame_id = ROAD_FRAME
@@ -395,8 +396,9 @@ def world_start_from_msg(msg, dt_s: float = 0.1):
     """WorldStart -> (core.closed_loop.PeriodStart, the log window as a core TrackSet),
     validated: equal array lengths, unique overridden ids >= 0, finite values within bounds,
     sizes > 0 (MessageError naming the field otherwise). Rows keep their order."""
+    # deferred on purpose (also above): core.closed_loop pulls in the environment model and
+    # scipy.stats; only the closed-loop messages need it, not every node that converts messages
     from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS, Overridden, PeriodStart
-    from drivirl_nodes.core.types import TrackSet
     kind = "WorldStart"
     ego = {}
     for name, bound in _EGO_BOUNDS.items():

@@ -26,6 +26,8 @@ import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline.protocol_cli import load_sources
 
 
 @dataclass(frozen=True)
@@ -76,7 +78,6 @@ def validation_split(train_scenes: Sequence) -> tuple[list, list]:
 
 def score_setting(drivers: list, setting: EnvSetting, config, cache_dir=None) -> EnvScore:
     """Fit the general reward on the fit scenes in this environment, score validation."""
-    from drivirl_nodes.pipeline import protocol as P
     t0 = time.perf_counter()
     cfg = replace(config, environment=setting.environment)
     fits, vals, dropped = [], [], 0
@@ -111,7 +112,6 @@ def choose(scores: Sequence[EnvScore]) -> EnvScore:
 def calibrate(sources, config, settings: Sequence[EnvSetting] | None = None,
               cache_dir=None) -> list[EnvScore]:
     """Scores of every setting on the evaluated drivers' validation scenes."""
-    from drivirl_nodes.pipeline import protocol as P
     ev, _ = P.eligible_drivers(sources, config)
     drivers = []
     for si, vid in ev:
@@ -145,7 +145,6 @@ def format_scores(scores: Sequence[EnvScore], title: str = "") -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from drivirl_nodes.pipeline import protocol as P
     ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.env_calibration")
     ap.add_argument("--data", required=True)
     ap.add_argument("--source", default="i80", choices=("i80", "commonroad", "all"))
@@ -155,7 +154,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
-    from drivirl_nodes.pipeline.protocol_cli import load_sources
     sources = load_sources(a.data, a.source, smoothing)
     config = (P.ProtocolConfig.paper if a.mode == "paper" else P.ProtocolConfig.clean)()
     text = format_scores(calibrate(sources, config, cache_dir=a.cache_dir),

@@ -7,6 +7,8 @@ from pathlib import Path
 
 def agg():
     """pyplot on the Agg backend (no display needed, CI-safe)."""
+    # deferred on purpose: the backend must be chosen before pyplot is imported, and matplotlib
+    # (~1 s) is only needed when a report draws figures
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt

@@ -19,9 +19,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.smoothing import KalmanConfig, causal_kalman_runs, causal_savgol_runs
-from drivirl_nodes.core.tracks import _new_runs, _run_bounds, _savgol_runs
+from drivirl_nodes.core.tracks import _new_runs, _run_bounds, _savgol_runs, load_tracks
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
 
 Q_X = (0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
 Q_Y = (0.01, 0.03, 0.1, 0.3, 1.0)
@@ -99,9 +101,6 @@ def choose(validation: Sequence[TrackSet]) -> tuple[KalmanConfig, list[FilterSco
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from drivirl_nodes.core.commonroad import read_commonroad
-    from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
     a = ap.parse_args(argv)

@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
+import foxglove.layouts as fl
+
 from drivirl_nodes.paths import CONFIG_DIR
 
 LAYOUT_PATH = CONFIG_DIR / "foxglove" / "drivirl_layout.json"
@@ -19,7 +21,6 @@ _DIAG = '/diagnostics.status[:].values[:]{{key=="{key}"}}.value'
 
 
 def _plot(title: str, series: list[tuple[str, str]]):
-    import foxglove.layouts as fl
     return fl.PlotPanel(title=title, config=fl.PlotConfig(
         paths=[fl.PlotSeries(value=_DIAG.format(key=k), label=label) for k, label in series],
         show_legend=True))
@@ -27,7 +28,6 @@ def _plot(title: str, series: list[tuple[str, str]]):
 
 def layout():
     """The drivirl layout as a ``foxglove.layouts.Layout``."""
-    import foxglove.layouts as fl
     three_d = fl.ThreeDeePanel(title="road: traffic, candidates, plan", config=fl.ThreeDeeConfig(
         fixed_frame="road", follow_tf="road",
         topics={"/markers": fl.BaseRendererRosMarkerTopicSettings(visible=True)}))

@@ -7,7 +7,10 @@ import sys
 import time
 from collections.abc import Callable
 
+import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from drivirl_nodes.core.errors import DrivirlError
 
@@ -69,9 +72,6 @@ def freeze_start_up_heap(logger) -> None:
 
 def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     """init -> construct -> spin -> clean shutdown. DrivirlError: one line on stderr, exit 2."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if signal_handlers
                else SignalHandlerOptions.NO)
     node = None

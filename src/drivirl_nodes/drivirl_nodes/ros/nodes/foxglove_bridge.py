@@ -26,6 +26,9 @@ import sys
 import threading
 import time
 
+import foxglove
+from foxglove import Channel, Schema
+from foxglove.websocket import Capability
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -70,8 +73,6 @@ class FoxgloveBridgeNode(Node):
 
     def __init__(self) -> None:
         super().__init__("drivirl_foxglove_bridge")
-        import foxglove
-        from foxglove.websocket import Capability
         p = self.declare_parameter
         host = str(p("host", "127.0.0.1").value)
         port = int(p("port", 8765).value)
@@ -172,7 +173,6 @@ class FoxgloveBridgeNode(Node):
 
     def _subscribe(self, topic: str, msgtype: str, infos) -> None:
         """A channel with the topic's full schema and a raw subscription forwarding to it."""
-        from foxglove import Channel, Schema
         try:
             cls = message_class(msgtype)
             encoding, text = bagio.message_definition(msgtype, self.store)
