@@ -197,7 +197,8 @@ def _lock_domain(domain: int):
         os.close(fd)
         return None
     os.ftruncate(fd, 0)
-    os.write(fd, f"pid {os.getpid()}: drivirl.py {' '.join(sys.argv[1:2])}\n".encode())
+    what = " ".join(sys.argv[1:3] if sys.argv[1:2] == ["bag"] else sys.argv[1:2])
+    os.write(fd, f"pid {os.getpid()}: drivirl.py {what}\n".encode())
     return fd
 
 
@@ -366,16 +367,125 @@ def run_tests(cmd: list[str], phases: list[list[str]], env: dict[str, str],
     return failed[0] if failed else (5 if all(c == 5 for c in codes) else 0)
 
 
+# Commands that only look at the graph: they join a run's domain without claiming it (a
+# recording/publishing run holds its domain's lock; any number of inspectors may look).
+INSPECTORS = ("topics", "echo", "hz")
+# Commands that start no DDS participant: no domain is claimed or printed for them.
+OFFLINE = ("protocol", "closedloop", "report", "cluster")
+# The runs an inspector finds by itself (``drivirl.py runs`` lists every one, tests included).
+LOOKABLE = ("replay", "online", "train", "bag play")
+
+
+def live_runs() -> list[tuple[int, str]]:
+    """(domain, owner line) of every domain a drivirl run holds right now, lowest first."""
+    out = []
+    for f in sorted(DOMAIN_LOCKS.glob("domain-*.lock")) if DOMAIN_LOCKS.is_dir() else ():
+        try:
+            domain = int(f.stem.removeprefix("domain-"))
+            fd = os.open(f, os.O_RDONLY)
+        except (ValueError, OSError):
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:                  # held: a live run
+            out.append((domain, _lock_owner(domain)))
+        else:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+    return sorted(out)
+
+
+def _pop_option(rest: list[str], name: str) -> tuple[str | None, list[str]]:
+    """``--name V`` / ``--name=V`` taken out of ``rest`` (before a ``--ros-args``)."""
+    end = rest.index("--ros-args") if "--ros-args" in rest else len(rest)
+    for i, arg in enumerate(rest[:end]):
+        if arg == name:
+            if i + 1 >= end:
+                print(f"error: {name} needs a value", file=sys.stderr)
+                raise SystemExit(2)
+            return rest[i + 1], rest[:i] + rest[i + 2:]
+        if arg.startswith(name + "="):
+            return arg.split("=", 1)[1], rest[:i] + rest[i + 1:]
+    return None, rest
+
+
+def inspect_domain(rest: list[str], environ=os.environ) -> tuple[int, list[str]]:
+    """The domain an inspector looks at: ``--domain N``, ``--run PID``, ROS_DOMAIN_ID, else the
+    one live drivirl run (several: one line listing them, exit 2). Never claimed."""
+    domain, rest = _pop_option(rest, "--domain")
+    pid, rest = _pop_option(rest, "--run")
+    runs = live_runs()
+    if pid is not None:
+        hits = [d for d, owner in runs if owner.startswith(f"pid {pid}:")]
+        if not hits:
+            print(f"error: --run {pid}: no live drivirl run with that pid ("
+                  f"{_runs_text(runs)})", file=sys.stderr)
+            raise SystemExit(2)
+        return hits[0], rest
+    explicit = domain if domain is not None else environ.get("ROS_DOMAIN_ID", "").strip()
+    if explicit:
+        if not explicit.isdigit() or not 0 <= int(explicit) <= 232:
+            what = "--domain" if domain is not None else "ROS_DOMAIN_ID"
+            print(f"error: {what}={explicit!r}: must be an integer 0..232", file=sys.stderr)
+            raise SystemExit(2)
+        return int(explicit), rest
+    runs = [(d, o) for d, o in runs if o.split(": ", 1)[-1].removeprefix("drivirl.py ")
+            in LOOKABLE]             # test runs hold domains too: not what a user looks at
+    if len(runs) == 1:
+        log(f"looking at the live run in ROS_DOMAIN_ID={runs[0][0]} ({runs[0][1]})")
+        return runs[0][0], rest
+    if not runs:
+        print("error: no live drivirl run on this machine to look at; start one (e.g. "
+              "drivirl.py replay), or give --domain N / ROS_DOMAIN_ID=N", file=sys.stderr)
+    else:
+        print(f"error: {len(runs)} live drivirl runs ({_runs_text(runs)}): pick one with "
+              "--domain N or --run PID", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _runs_text(runs: list[tuple[int, str]]) -> str:
+    return "; ".join(f"domain {d}: {o}" for d, o in runs) or "none is live"
+
+
+def print_runs() -> int:
+    """``drivirl.py runs``: the live runs, their domains and commands."""
+    runs = live_runs()
+    if not runs:
+        print("no live drivirl run")
+    for domain, owner in runs:
+        print(f"ROS_DOMAIN_ID={domain}  {owner}")
+    return 0
+
+
+def wants_help(rest: list[str]) -> bool:
+    end = rest.index("--ros-args") if "--ros-args" in rest else len(rest)
+    return any(a in ("-h", "--help") for a in rest[:end])
+
+
+def is_offline(name: str, rest: list[str]) -> bool:
+    """True for a command that starts no ROS node (no domain claimed, none printed)."""
+    if name in OFFLINE or (name == "bag" and rest[:1] == ["info"]):
+        return True
+    if name == "train":
+        return not any(a == "--publish" or a == "--data" or a.startswith("--data=")
+                       for a in rest)
+    return False
+
+
 def main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
-        print("commands:", ", ".join(sorted(COMMANDS)), "| bench:", ", ".join(BENCHES) or "-")
+        print("commands:", ", ".join(sorted([*COMMANDS, "runs"])), "| bench:",
+              ", ".join(BENCHES) or "-")
         return 0
     name, rest = argv[0], argv[1:]
     if name == "setup":
         ensure_venv()
         ensure_build()
         return 0
+    if name == "runs":
+        return print_runs()
     if name == "bench":
         if not rest or rest[0] not in BENCHES:
             sys.exit(f"usage: drivirl.py bench {{{','.join(BENCHES)}}}")
@@ -386,12 +496,18 @@ def main(argv: list[str]) -> int:
         cmd_target = {"module": ["-m", target], "subcommand": ["-m", target, name]}.get(
             kind, ["", str(target)])
     else:
-        sys.exit(f"unknown command {name!r}; try: {', '.join(sorted(COMMANDS))}, bench")
+        sys.exit(f"unknown command {name!r}; try: {', '.join(sorted(COMMANDS))}, runs, bench")
     ensure_venv()
     ensure_build()
-    domain, lock_fd = claim_domain()
-    log(f"ROS_DOMAIN_ID={domain} (this run's own DDS domain; set "
-        f"ROS_DOMAIN_ID={domain} to inspect it)")
+    if name in INSPECTORS and not wants_help(rest):
+        domain, rest = inspect_domain(rest)
+        lock_fd = None       # looking is read-only: the run keeps its domain's lock
+    elif wants_help(rest) or is_offline(name, rest):
+        domain, lock_fd = None, None
+    else:
+        domain, lock_fd = claim_domain()
+        log(f"ROS_DOMAIN_ID={domain} (this run's own DDS domain; look at it from another "
+            f"terminal with: python3 ros2_ws/drivirl.py topics --domain {domain})")
     env = runtime_env(domain)
     if name == "test":
         os.chdir(ROOT)   # pytest: the repository's rootdir, `tests` package and testpaths

@@ -61,6 +61,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing --bag, once the new recording has succeeded")
     cl = ap.add_argument_group("closed loop")
     cl.add_argument("--closed-loop", action="store_true",
                     help="the planner drives the ego (one --ego); neighbours react")
@@ -121,9 +123,7 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     if not missing:
         return a.weights_dir
     if not a.fit_weights:
-        from drivirl_nodes.ros.nodes.planner import HOW_TO_GET_WEIGHTS
-        sys.exit(f"[drivirl] no weights for ego(s) {missing} in {a.weights_dir} (neither <id>.yaml "
-                 f"nor general.yaml): {HOW_TO_GET_WEIGHTS}")
+        fail(f"error: {missing_weights_line(a.weights_dir, missing)}")
     import shutil
 
     from drivirl_nodes.pipeline import online, sources
@@ -143,6 +143,23 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     return str(out)
 
 
+def missing_weights_line(weights_dir: str, missing: list[int]) -> str:
+    """Where weights come from (``train`` writes ``runs/<name>/weights``), and which training
+    runs already hold some for these egos."""
+    ids = " ".join(map(str, missing))
+    found = sorted({str(d.parent.relative_to(launch.ROOT)) if d.is_relative_to(launch.ROOT)
+                    else str(d.parent)
+                    for e in missing for d in launch.RUNS.glob(f"*/weights/{e}.yaml")}
+                   | {str(d.parent.relative_to(launch.ROOT)) for d in
+                      launch.RUNS.glob("*/weights/general.yaml")})
+    hint = (f"weights of a training run are in {', '.join(found)}: add --weights "
+            f"{found[0]}" if found else
+            "train them first (python3 ros2_ws/drivirl.py train --data FILE --name NAME writes "
+            "runs/NAME/weights, then --weights runs/NAME/weights)")
+    return (f"no weights for ego {ids} in {weights_dir} (neither {missing[0]}.yaml nor "
+            f"general.yaml): {hint}, or add --fit-weights for quick in-process ones")
+
+
 class Status:
     """Listens to /diagnostics and prints one live status line."""
 
@@ -156,6 +173,10 @@ class Status:
         self.values: dict[int, dict] = {}
         self.node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, self.on_diag,
                                       common.stream_qos())
+        self.closed_loop = ""        # how the closed-loop drive went (the replay's status)
+        from std_msgs.msg import String
+        self.node.create_subscription(String, common.TOPIC_REPLAY_STATUS, self.on_status,
+                                      common.latched_qos())
         self.ex = rclpy.executors.SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -174,6 +195,15 @@ class Status:
             if s.name.startswith("drivirl_planner: status ego"):
                 kv = {k.key: k.value for k in s.values}
                 self.values[int(kv["ego_id"])] = kv
+
+    def on_status(self, msg) -> None:
+        kv = dict(x.split("=", 1) for x in msg.data.split() if "=" in x)
+        if "driven_s" in kv:
+            event = kv.get("event", "?").replace("_", " ")
+            self.closed_loop = (
+                f"{kv['driven_s']} s driven in {kv.get('periods', '?')} planning periods "
+                f"({event}); ADE to the human {kv.get('ade_m', '?')} m, FDE "
+                f"{kv.get('fde_m', '?')} m; {kv.get('reacted', '?')} neighbours reacted")
 
     def line(self) -> str:
         if not self.values:
@@ -257,7 +287,7 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
 
 def main(argv: list[str]) -> int:
     sup = launch.Supervisor()     # from here on SIGINT/SIGTERM stop the run cleanly
-    a = parse(argv)
+    a = parse(launch.split_ros_args(argv))
     source = a.source or a.data
     if source:   # the user's path, resolved against the directory the command ran from
         source = str(Path(source).expanduser().absolute())
@@ -268,7 +298,14 @@ def main(argv: list[str]) -> int:
         weights_dir = resolve_or_fit(a, source, src)
     except KeyboardInterrupt:
         return 128 + (sup.stop_signal or signal.SIGINT)
-    bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
+    from drivirl_nodes.core.errors import DrivirlError
+    try:
+        final, path = launch.bag_target(a.bags_dir, a.bag or datetime.now().strftime(
+            "online_%Y%m%d_%H%M%S"), a.force)
+    except DrivirlError as exc:
+        fail(f"error: {exc}")
+    bag = path.name
+    a.bags_dir = str(path.parent)
     status = Status(a.ego)
     try:
         rc = run_online(sup, a, source, weights_dir, bag, status)
@@ -280,8 +317,17 @@ def main(argv: list[str]) -> int:
         print("", flush=True)
         sup.stop()
         status.close()
+    if a.closed_loop and status.closed_loop:
+        print(f"[drivirl] closed loop, ego {a.ego[0]}: {status.closed_loop}", flush=True)
     if not a.no_record:
-        if not launch.report_bag(Path(a.bags_dir or launch.ROOT / "bags") / bag):
+        if path != final:
+            if rc != 0:
+                launch.drop_bag(path, final)
+                print(f"[drivirl] the new recording did not complete (exit {rc}): {final} "
+                      "was left as it was", file=sys.stderr, flush=True)
+                return rc
+            launch.finish_bag(path, final)
+        if not launch.report_bag(final):
             rc = rc or 1
     return rc
 

@@ -33,7 +33,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=0.0, help="duration [s], 0 = all")
     ap.add_argument("--vehicles", type=int, nargs="*", default=[], help="only these vehicle ids")
     ap.add_argument("--loop", action="store_true")
-    ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>)")
+    ap.add_argument("--bag", default="", help="bag name under bags/ (default replay_<date>); "
+                    "an existing bag is refused unless --force")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing --bag, once the new recording has succeeded")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true", help="replay only")
     launch.add_foxglove_args(ap)
@@ -44,36 +47,45 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def _empty_bag(path: Path) -> bool:
-    """True when the closed bag at ``path`` holds no message (an unclosed one is kept)."""
+    """True when the closed bag at ``path`` holds no /traffic frame (a stop before the first
+    one: such a bag only breaks the next reader); an unclosed one with data is kept."""
+    from drivirl_nodes.io.bagio import TRAFFIC_TOPIC, open_reader
     if not (path / "metadata.yaml").exists():
-        return not any(path.iterdir())
+        return not any(f.suffix == ".mcap" and f.stat().st_size > 0 for f in path.iterdir())
     try:
-        from drivirl_nodes.io.bagio import open_reader
         reader = open_reader(path)
-        n = sum(c.msgcount for c in reader.connections)
+        n = sum(c.msgcount for c in reader.connections if c.topic == TRAFFIC_TOPIC)
         reader.close()
         return n == 0
     except Exception:
-        return True
+        return False
 
 
 def main(argv: list[str]) -> int:
+    from drivirl_nodes.core.errors import DrivirlError
+    argv = launch.split_ros_args(argv)
     a = parse(argv)
     source = a.source or a.data
     if source:   # the user's path, resolved against the directory the command ran from
         source = str(Path(source).expanduser().absolute())
     synthetic = not source
-    bag = a.bag or datetime.now().strftime("replay_%Y%m%d_%H%M%S")
     label = "synthetic (drivirl generated, not NGSIM)" if synthetic else f"NGSIM-derived: {source}"
     if source and not Path(source).expanduser().exists():
         print(f"error: {source}: file not found", file=sys.stderr, flush=True)
+        return 2
+    bag_name = a.bag or datetime.now().strftime("replay_%Y%m%d_%H%M%S")
+    try:
+        final, path = launch.bag_target(a.bags_dir, bag_name, a.force)
+    except DrivirlError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
     print(f"[drivirl] source: {label}", flush=True)
     sup = launch.Supervisor()   # SIGINT/SIGTERM: one clean stop; a dead recorder is reported
     rec = None
     try:
         if not a.no_record:
-            rec = sup.start("recorder", {"bag_name": bag, "bags_dir": a.bags_dir, "metadata": [
+            rec = sup.start("recorder", {"bag_name": path.name, "bags_dir": str(path.parent),
+                                         "metadata": [
                 f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}",
                 f"drivirl.smoothing={a.smoothing}"]})
         bridge = sup.adopt("foxglove_bridge", launch.start_foxglove(a))
@@ -93,14 +105,39 @@ def main(argv: list[str]) -> int:
         rc = 128 + (sup.stop_signal or 2)
     finally:
         sup.stop()
-    if rec is not None:
-        path = Path(a.bags_dir or launch.ROOT / "bags") / bag
-        if rc == 2:  # bad input: nothing was replayed; drop the empty bag instead of reporting it
-            if path.is_dir() and _empty_bag(path):
-                shutil.rmtree(path, ignore_errors=True)
+    if rec is None:
+        return rc
+    return finish(path, final, rc, rec.returncode)
+
+
+def finish(path: Path, final: Path, rc: int, rec_rc: int | None) -> int:
+    """The recording's fate: a bag that holds nothing is removed (bad input, a Ctrl-C before
+    the first frame: no empty bag left to break the next run); a recording under a temporary
+    name (--force) replaces the old bag only when the run succeeded, else is discarded; what
+    remains is reported."""
+    if not path.is_dir():
+        if rc == 0:
+            print(f"[drivirl] no bag was written at {final}", file=sys.stderr)
+            return 1
+        return rc
+    if rec_rc == 2:       # the recorder refused (one error line of its own): nothing recorded
+        shutil.rmtree(path, ignore_errors=True)
+        return rc or 2
+    if rc == 2 or _empty_bag(path):
+        shutil.rmtree(path, ignore_errors=True)
+        if rc != 2:
+            print(f"[drivirl] nothing was recorded; no bag left at {final}", file=sys.stderr,
+                  flush=True)
+        return rc or 1
+    if path != final:
+        if rc != 0:
+            launch.drop_bag(path, final)
+            print(f"[drivirl] the new recording did not complete (exit {rc}): {final} was "
+                  "left as it was", file=sys.stderr, flush=True)
             return rc
-        if not launch.report_bag(path):
-            rc = rc or 1
+        launch.finish_bag(path, final)
+    if not launch.report_bag(final):
+        rc = rc or 1
     return rc
 
 

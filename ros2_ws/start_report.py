@@ -50,31 +50,49 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str]) -> int:
+    import signal
+    from pathlib import Path
+
+    from drivirl_nodes.pipeline.outputs import atomic_dir
     a = parse(argv)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")
-    out = a.out or str(launch.ROOT / "reports" / name)
+    out = Path(a.out or launch.ROOT / "reports" / name)
+    stage = "loading the sources"
     try:
+        wdirs = {mode: launch.weights_out_dir(f"{a.weights_out}/{mode}", name, a.force)
+                 for mode in a.modes} if a.weights_out else {}
         sources, labels = training.load_sources(a.bag, a.data, a.location or None,
                                                 allow_gaps=a.allow_gaps)
         runs = {}
         for mode in a.modes:
+            stage = f"training ({mode} mode)"
             runs[mode], cfg = training.train_cli(sources, labels, mode, a)
-            if a.weights_out:
-                wdir = launch.weights_out_dir(f"{a.weights_out}/{mode}", name, a.force)
-                training.write_weights(runs[mode].result, wdir,
-                                       training.run_summary(runs[mode], cfg))
-        path = report.write_report(runs, out, name, "drivirl.py report " + " ".join(argv),
-                                   a.candidate_drivers)
-        print(f"[drivirl] report: {path}", flush=True)
+            if mode in wdirs:
+                with atomic_dir(wdirs[mode], keep_existing=True) as tmp:
+                    training.write_weights(runs[mode].result, tmp,
+                                           training.run_summary(runs[mode], cfg))
+        stage = "writing the report"
+        with atomic_dir(out) as tmp:             # the report appears whole or not at all
+            path = report.write_report(runs, tmp, name, "drivirl.py report " + " ".join(argv),
+                                       a.candidate_drivers)
+        path = out / Path(path).name
         for mode, run in runs.items():
             f7 = run.result.tables.get("fig7") if run.result.tables else None
             if f7 is not None and len(f7):
                 print(f"[drivirl] {mode}: human likeness on held-out scenes [m] (Fig. 7):\n"
                       + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
+        n = {m: len(r.result.personalized) for m, r in runs.items()}
+        print(f"[drivirl] report of {len(sources)} source(s) ({'; '.join(labels)}), "
+              f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}", flush=True)
         return 0
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
+    except KeyboardInterrupt:
+        print(f"\n[drivirl] interrupted (SIGINT) while {stage}: stopped; no report or weights "
+              "written", file=sys.stderr, flush=True)
+        return 130
 
 
 if __name__ == "__main__":

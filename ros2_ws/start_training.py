@@ -47,7 +47,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--out", default="", help="weights directory (default runs/<name>/weights; "
                     "the planner reads it with `online --weights DIR`)")
     ap.add_argument("--force", action="store_true",
-                    help="replace the weights files already in --out (e.g. config/weights)")
+                    help="replace the weights files already in --out (e.g. config/weights) and, "
+                         "with --data, an existing bags/<name> (once the new one is recorded)")
     ap.add_argument("--scheduler", default="local", help="local | serial | tcp://host:8786")
     ap.add_argument("--workers", type=int, default=0, help="LocalCluster workers (0 = all cores)")
     ap.add_argument("--cache-dir", default="")
@@ -61,29 +62,35 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def record(source: str, bag: Path) -> Path:
-    """Replay ``source`` and record it into ``bag`` (two node processes over DDS)."""
-    rec = launch.start("recorder", {"bag_name": bag.name, "bags_dir": str(bag.parent)},
-                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    try:
-        rep = subprocess.run(launch.node_command("replay", {
-            "source": str(source), "rate": 0.0, "wait_for_subscribers": 1, "markers_hz": 2.0}),
-            capture_output=True, text=True, timeout=600)
-    finally:
-        launch.stop([rec])
-    if rep.returncode != 0:
-        import shutil
-        shutil.rmtree(bag, ignore_errors=True)   # nothing (useful) was recorded
-        last = (rep.stderr.strip().splitlines() or [f"exit code {rep.returncode}"])[-1]
-        raise DrivirlError(f"replay of {source} failed: {last.removeprefix('error: ')}")
+def record(source: str, final: Path, tmp: Path) -> Path:
+    """Replay ``source`` and record it (two node processes over DDS) under the temporary name
+    ``tmp``; only a complete recording becomes ``final`` (an old bag of that name is replaced
+    only then). A failed or interrupted one is removed: no empty or partial bag stays behind."""
     from drivirl_nodes.io import bagio
-    info = bagio.read_traffic(bag).integrity
-    print(f"[drivirl] recorded {source} -> {bag}: {info.summary()}", flush=True)
-    if info.lossy or not info.recorded or info.published is None:
-        what = info.summary() if info.lossy else "the recorder's counts are missing"
-        raise DrivirlError(f"recording of {source} into {bag} is not complete ({what}); "
-                           "not training on it")
-    return bag
+    try:
+        rec = launch.start("recorder", {"bag_name": tmp.name, "bags_dir": str(tmp.parent),
+                                        "metadata": [f"drivirl.source={source}"]},
+                           stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        try:
+            rep = subprocess.run(launch.node_command("replay", {
+                "source": str(source), "rate": 0.0, "wait_for_subscribers": 1,
+                "markers_hz": 2.0}), capture_output=True, text=True, timeout=600,
+                start_new_session=True)
+        finally:
+            launch.stop([rec])
+        if rep.returncode != 0:
+            last = (rep.stderr.strip().splitlines() or [f"exit code {rep.returncode}"])[-1]
+            raise DrivirlError(f"replay of {source} failed: {last.removeprefix('error: ')}")
+        info = bagio.read_traffic(tmp).integrity
+        print(f"[drivirl] recorded {source} -> {final}: {info.summary()}", flush=True)
+        if info.lossy or not info.recorded or info.published is None:
+            what = info.summary() if info.lossy else "the recorder's counts are missing"
+            raise DrivirlError(f"recording of {source} is not complete ({what}); not training "
+                               f"on it{'' if not final.exists() else f', {final} left as it was'}")
+    except BaseException:
+        launch.drop_bag(tmp, final)
+        raise
+    return launch.finish_bag(tmp, final)
 
 
 def headline(run, out: str) -> None:
@@ -97,16 +104,25 @@ def headline(run, out: str) -> None:
 
 
 def main(argv: list[str]) -> int:
+    import signal
+
+    from drivirl_nodes.pipeline.outputs import atomic_dir
+    argv = launch.split_ros_args(argv)
     a = parse(argv)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     name = a.name or datetime.now().strftime("train_%Y%m%d_%H%M%S")
+    stage = "starting"
     try:
+        targets = [launch.bag_target("", name if i == 0 else f"{name}_{i}", a.force,
+                                     always_temp=True) for i in range(len(a.data))]
+        out = str(launch.weights_out_dir(a.out, name, a.force))
         bags = list(a.bag)
-        for i, src in enumerate(a.data):
-            bags.append(record(src, launch.ROOT / "bags" / (name if i == 0 else f"{name}_{i}")))
+        for src, (final, tmp) in zip(a.data, targets):
+            stage = f"recording {src}"
+            bags.append(record(src, final, tmp))
         if not bags:
             print("error: give --bag (recorded bags) or --data (record first)", file=sys.stderr)
             return 2
-        out = str(launch.weights_out_dir(a.out, name, a.force))
         if a.publish:
             proc = launch.start("trainer", {
                 "bags": [str(b) for b in bags], "location": a.location,
@@ -119,27 +135,43 @@ def main(argv: list[str]) -> int:
                 return proc.wait()
             except KeyboardInterrupt:
                 launch.stop([proc])
+                print("[drivirl] interrupted (SIGINT): trainer stopped", file=sys.stderr,
+                      flush=True)
                 return 130
+        stage = "loading the bags"
         sources, labels = training.load_sources(bags, (), a.location or None,
                                                 allow_gaps=a.allow_gaps)
+        stage = f"training ({a.mode} mode)"
         run, config = training.train_cli(sources, labels, a.mode, a)
-        paths = training.write_weights(run.result, out, training.run_summary(run, config))
-        print(f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
-              f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights files in {out}",
-              flush=True)
+        stage = f"writing the weights to {out}"
+        with atomic_dir(out, keep_existing=True) as tmp:     # appears whole or not at all
+            paths = training.write_weights(run.result, tmp, training.run_summary(run, config))
+        summary = (f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
+                   f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights "
+                   f"files (personalized, general, ablations) in {out}, trained from "
+                   f"{', '.join(str(b) for b in bags)}")
         headline(run, out)
         if a.data and a.report_modes:
             from drivirl_nodes.pipeline import report
             runs = {}
             for mode in a.report_modes:
+                stage = f"training for the report ({mode} mode)"
                 runs[mode] = run if mode == a.mode else training.train_cli(sources, labels, mode, a)[0]
-            path = report.write_report(runs, launch.ROOT / "reports" / name, name,
-                                       "drivirl.py train " + " ".join(argv))
-            print(f"[drivirl] report: {path}", flush=True)
+            stage = "writing the report"
+            final = launch.ROOT / "reports" / name
+            with atomic_dir(final) as tmp:
+                path = report.write_report(runs, tmp, name, "drivirl.py train " + " ".join(argv))
+            path = final / Path(path).name
+            summary += f"; report {path}"
+        print(summary, flush=True)
         return 0
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
+    except KeyboardInterrupt:
+        print(f"\n[drivirl] interrupted (SIGINT) while {stage}: stopped; nothing half-written "
+              "left (no new bag, weights or report)", file=sys.stderr, flush=True)
+        return 130
 
 
 if __name__ == "__main__":

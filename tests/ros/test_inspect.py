@@ -78,8 +78,13 @@ def test_bag_info_and_play_into_a_recorder(live, tmp_path):
     assert res.returncode == 0, res.stderr
     frames = bagio.read_snapshots(bag)
     assert len(frames) == 300
-    assert re.search(r"/traffic\s+drivirl_msgs/msg/TrafficSnapshot\s+300 ", res.stdout)
-    assert "Duration:  29.900 s" in res.stdout and "drivirl.synthetic: false" in res.stdout
+    assert "Topic: /traffic | Type: drivirl_msgs/msg/TrafficSnapshot | Count: 300 |" in res.stdout
+    assert re.search(r"^Start: +\w{3} \d\d \d{4} \d\d:\d\d:\d\d\.\d{9} UTC", res.stdout,
+                     re.M)
+    assert re.search(r"^Bag size: +[0-9.]+ (KiB|MiB)$", res.stdout, re.M)
+    assert re.search(r"^Storage id: +mcap$", res.stdout, re.M)
+    assert "Duration:          29.900000000s" in res.stdout
+    assert "drivirl.synthetic: false" in res.stdout
     assert "drivirl.source: NGSIM-derived" in res.stdout
 
     rec = launch.start("recorder", {"bag_name": "again", "bags_dir": str(tmp_path)},

@@ -23,6 +23,9 @@ from drivirl_nodes.paths import MSGS_DIR
 TRAFFIC_TOPIC = "/traffic"
 SNAPSHOT_TYPE = "drivirl_msgs/msg/TrafficSnapshot"
 CHUNK_MAX_AGE_S = 1.0  # close (and flush) the open chunk at least this often
+# While a bag is written, its custom data (source, smoothing, the replay's published count...)
+# also lives in this file of the bag directory, so a recovery after kill -9 keeps it.
+CUSTOM_SIDECAR = "drivirl_custom_data.yaml"
 
 
 def make_typestore():
@@ -92,13 +95,16 @@ class BagWriter:
         from rosbags.rosbag2 import StoragePlugin, Writer
         self.path = Path(path)
         if self.path.exists():
-            raise FileExistsError(f"bag {self.path} exists already; choose another name")
+            raise DataError("bag exists already; choose another name", path=str(self.path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.store = make_typestore()
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.custom: dict[str, str] = {}
         for k, v in (custom_data or {}).items():
             self._writer.set_custom_data(str(k), str(v))
+            self.custom[str(k)] = str(v)
         self._writer.open()
+        self._save_custom()
         if getattr(self._writer, "storage", None) is not None:
             bagcheck.install_chunk_crcs(self._writer.storage)
         self._connections: dict[str, tuple[object, str]] = {}
@@ -131,9 +137,23 @@ class BagWriter:
         self._flush_closed_chunks()
         return msg
 
-    def set_custom_data(self, key: str, value: str) -> None:
-        """Custom data written into metadata.yaml at close (e.g. the recorder's frame counts)."""
+    def set_custom_data(self, key: str, value: str, save: bool = False) -> None:
+        """Custom data written into metadata.yaml at close (e.g. the recorder's frame counts);
+        ``save``: also now into the side file a recovery reads (``CUSTOM_SIDECAR``)."""
         self._writer.set_custom_data(str(key), str(value))
+        self.custom[str(key)] = str(value)
+        if save:
+            self._save_custom()
+
+    def _save_custom(self) -> None:
+        """The custom data so far, in ``CUSTOM_SIDECAR`` (written to a temporary name and
+        renamed: a kill -9 leaves the previous version or this one, never half of one)."""
+        import os
+
+        import yaml
+        tmp = self.path / f".{CUSTOM_SIDECAR}.tmp"
+        tmp.write_text(yaml.safe_dump(self.custom, sort_keys=True))
+        os.replace(tmp, self.path / CUSTOM_SIDECAR)
 
     def _flush_closed_chunks(self, force: bool = False) -> None:
         storage = getattr(self._writer, "storage", None)
@@ -152,6 +172,7 @@ class BagWriter:
         if not self.closed:
             self.closed = True
             self._writer.close()
+            (self.path / CUSTOM_SIDECAR).unlink(missing_ok=True)   # now in metadata.yaml
 
     def __enter__(self) -> BagWriter:
         return self
@@ -205,6 +226,8 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     from rosbags.rosbag2.metadata import parse_qos
     store = make_typestore()
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+    for k, v in _sidecar(path).items():          # what the recorder knew (source, counts)
+        writer.set_custom_data(k, v)
     writer.set_custom_data("drivirl.recovered_from", str(path))
     writer.set_custom_data("drivirl.truncated", str(truncated).lower())
     messages.sort(key=lambda m: m[1])
@@ -225,6 +248,16 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
             writer.write(conns[cid], t, data)
     writer.close()
     return out
+
+
+def _sidecar(path: Path) -> dict[str, str]:
+    """The custom data a dead writer saved (``CUSTOM_SIDECAR``), {} when none is readable."""
+    import yaml
+    try:
+        data = yaml.safe_load((Path(path) / CUSTOM_SIDECAR).read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
 
 
 def _continuity(channels: dict, messages, store) -> bagcheck.FrameContinuity:

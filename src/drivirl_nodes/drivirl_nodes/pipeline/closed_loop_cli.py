@@ -289,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = ClosedLoopConfig(period_s=a.period_s, max_duration_s=a.max_duration_s,
                            selection=a.selection, seed=a.seed)
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
-    with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
+    with parallel_map(sched, a.workers, progress=True) as map_fn:
         t1 = time.perf_counter()
         fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn,
                           a.min_scenes)
@@ -302,8 +302,11 @@ def main(argv: Sequence[str] | None = None) -> int:
               "skipped_without_weights": without_weights(fitted, a.drivers)}
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
-    path = write_report(results, out, cfg, tuple(a.drivers), vars(a), timing,
-                        timelapse_run(results, fitted, cfg))
+    from drivirl_nodes.pipeline.outputs import atomic_dir
+    with atomic_dir(out) as tmp:          # the report appears whole or not at all
+        path = write_report(results, tmp, cfg, tuple(a.drivers), vars(a), timing,
+                            timelapse_run(results, fitted, cfg))
+    path = out / Path(path).name
     print(f"closed-loop report: {path}")
     return 0
 
@@ -315,6 +318,10 @@ def cli(argv: Sequence[str] | None = None) -> int:
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
+    except KeyboardInterrupt:     # Ctrl-C: one line; the report directory appears only whole
+        print("\n[drivirl] interrupted (SIGINT): closed loop stopped, no report written",
+              file=sys.stderr, flush=True)
+        return 130
 
 
 if __name__ == "__main__":

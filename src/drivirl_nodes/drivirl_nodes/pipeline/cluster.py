@@ -12,7 +12,14 @@ whose workers run anywhere ``drivirl_nodes`` is installed (README, "Running on a
   it from the task (scattered data would be lost for good).
 - Drivers go in batches (``batch_size``: ~8 tasks per worker, at most 16 drivers each), so the
   scheduler's per-task cost is paid per batch, not per driver.
-- Results stream back as they finish (``as_completed``) under a tqdm bar over drivers. A task
+- Nothing of drivirl reaches the scheduler: it unpickles every task spec it is given, so a
+  spec naming a drivirl function or class would need drivirl where the scheduler runs. Each
+  task is ``operator.call(runner, blob, *dependencies)``: the standard library, bytes (our
+  pickled function and arguments) and futures (the runner itself is the result of a
+  ``pickle.loads`` task, unpickled on a worker). A scheduler started from any Python with the
+  pinned ``distributed`` runs the jobs.
+- Results stream back as they finish (``as_completed``) under a tqdm bar named after the stage
+  (``STAGES``: scene split and fits, refits, shrunk fits, closed-loop egos). A task
   whose worker dies is rerun on another worker by the scheduler
   (``distributed.scheduler.allowed-failures``); one that raises is retried ``retries`` times.
   Jobs are deterministic (seeded, order-free), so the result is the serial one.
@@ -25,7 +32,9 @@ import contextlib
 import functools
 import hashlib
 import json
+import operator
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -99,9 +108,25 @@ def check_workers(client, timeout_s: float = 30.0) -> dict[str, PackageIdentity]
 
 
 # ---- map functions -----------------------------------------------------------------------------
-def _progress(total: int, desc: str, enabled: bool):
+# The stage each mapped function is (the progress bar's label); others show their own name.
+STAGES = {
+    "_driver_job": ("scenes + fits", "driver"),
+    "_driver_refine": ("refits (shared scales)", "driver"),
+    "_driver_shrunk": ("shrunk fits", "driver"),
+    "run_ego": ("closed-loop egos", "ego"),
+}
+
+
+def stage_of(fn: Callable, desc: str = "") -> tuple[str, str]:
+    """(label, unit) of the progress bar of one map over ``fn``."""
+    name = getattr(fn, "__name__", "task")
+    label, unit = STAGES.get(name, (name.strip("_").replace("_", " "), "job"))
+    return (f"{desc}: {label}" if desc else label), unit
+
+
+def _progress(total: int, desc: str, enabled: bool, unit: str = "driver"):
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="driver", disable=not enabled, file=sys.stderr,
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
                 dynamic_ncols=True, leave=True)
 
 
@@ -110,22 +135,37 @@ class SerialMap:
     """``map(fn, *iterables) -> list`` in this process, with a tqdm bar."""
 
     progress: bool = True
-    desc: str = "drivers"
+    desc: str = ""
     n_workers: int = 1
 
     def __call__(self, fn: Callable, *iterables) -> list:
         items = list(zip(*iterables))
         out = []
-        with _progress(len(items), self.desc, self.progress) as bar:
+        label, unit = stage_of(fn, self.desc)
+        with _progress(len(items), label, self.progress, unit) as bar:
             for args in items:
                 out.append(fn(*args))
                 bar.update(1)
         return out
 
 
-def _held(value: Any) -> Any:
-    """The task that holds a source on the cluster: it returns the value its spec carries."""
-    return value
+class _Dep:
+    """Placeholder in a task's pickled arguments for its i-th dependency (a held source)."""
+
+    __slots__ = ("i",)
+
+    def __init__(self, i: int) -> None:
+        self.i = i
+
+
+def _dumps(obj: Any) -> bytes:
+    return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _opaque(client, obj: Any):
+    """A future of ``obj`` whose spec is ``pickle.loads(bytes)``: the scheduler sees bytes, the
+    worker that runs it unpickles ``obj`` (and imports drivirl there)."""
+    return client.submit(pickle.loads, _dumps(obj), pure=False)
 
 
 def _hold_repeats(client, column: list) -> list:
@@ -139,7 +179,7 @@ def _hold_repeats(client, column: list) -> list:
     if len(distinct) == len(column):
         return column
     with dask.config.set({"distributed.admin.large-graph-warning-threshold": "2GB"}):
-        futures = [client.submit(_held, x, pure=False) for x in distinct.values()]
+        futures = [_opaque(client, x) for x in distinct.values()]
     by_id = dict(zip(distinct, futures))
     return [by_id[id(x)] for x in column]
 
@@ -147,6 +187,30 @@ def _hold_repeats(client, column: list) -> list:
 def _run_batch(fn: Callable, *columns: list) -> list:
     """One task: ``fn`` over a batch of items, its arguments given column by column."""
     return [fn(*args) for args in zip(*columns)]
+
+
+def _run_blob(blob: bytes, *deps: Any) -> list:
+    """Runs on a worker: the batch pickled in ``blob`` with its placeholders replaced by the
+    dependencies' values."""
+    fn, columns = pickle.loads(blob)
+    columns = [[deps[x.i] if isinstance(x, _Dep) else x for x in col] for col in columns]
+    return _run_batch(fn, *columns)
+
+
+def _batch_task(columns: list[list], is_future: Callable[[Any], bool]) -> tuple[list, list]:
+    """(columns with futures replaced by ``_Dep`` placeholders, the distinct futures)."""
+    deps: dict[str, Any] = {}
+    out = []
+    for col in columns:
+        new = []
+        for x in col:
+            if is_future(x):
+                deps.setdefault(x.key, x)
+                new.append(_Dep(list(deps).index(x.key)))
+            else:
+                new.append(x)
+        out.append(new)
+    return out, list(deps.values())
 
 
 def batch_size(n_items: int, n_workers: int, per_worker: int = 8, largest: int = 16) -> int:
@@ -165,7 +229,7 @@ class DaskMap:
     client: Any
     n_workers: int
     progress: bool = True
-    desc: str = "drivers"
+    desc: str = ""
     retries: int = 2
     send_once: bool = True        # False: ship every argument with every task (the benchmark)
     # (True: a repeated argument is sent once, see ``_hold_repeats``)
@@ -180,15 +244,22 @@ class DaskMap:
         n = len(cols[0])
         size = batch_size(n, self.n_workers)
         starts = list(range(0, n, size))
+        from distributed import Future
         name = getattr(fn, "__name__", "task")   # a batch task is named after its function
-        futures = [self.client.submit(_run_batch, fn, *(c[a:a + size] for c in cols),
-                                      key=f"{name}-{uuid.uuid4().hex}", retries=self.retries)
-                   for a in starts]
+        runner = _opaque(self.client, _run_blob)
+        futures = []
+        for a in starts:
+            batch, deps = _batch_task([c[a:a + size] for c in cols],
+                                      lambda x: isinstance(x, Future))
+            futures.append(self.client.submit(operator.call, runner, _dumps((fn, batch)), *deps,
+                                              key=f"{name}-{uuid.uuid4().hex}",
+                                              retries=self.retries))
         index = {f.key: a for f, a in zip(futures, starts)}
         out: list = [None] * n
         done = as_completed(futures, with_results=True)
         del futures                 # a finished result is released once it is here
-        with _progress(n, self.desc, self.progress) as bar:
+        label, unit = stage_of(fn, self.desc)
+        with _progress(n, label, self.progress, unit) as bar:
             for fut, res in done:
                 a = index[fut.key]
                 out[a:a + len(res)] = res
@@ -215,7 +286,7 @@ def _connect(address: str, timeout_s: float):
 
 @contextlib.contextmanager
 def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
-                 progress: bool = True, desc: str = "drivers", retries: int = 2,
+                 progress: bool = True, desc: str = "", retries: int = 2,
                  send_once: bool = True, timeout_s: float = 30.0
                  ) -> Iterator[SerialMap | DaskMap]:
     """The map function of a training run.
@@ -274,9 +345,11 @@ class LocalProcesses:
 
     @classmethod
     def start(cls, n_workers: int = 2, port: int = 0, idle_timeout_s: float | None = None,
-              timeout_s: float = 60.0, quiet: bool = True) -> LocalProcesses:
+              timeout_s: float = 60.0, quiet: bool = True,
+              scheduler_env: dict[str, str] | None = None) -> LocalProcesses:
         """Scheduler on 127.0.0.1:``port`` (0: a free one) plus ``n_workers`` workers; returns
-        once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself."""
+        once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself;
+        ``scheduler_env``: the scheduler's environment (e.g. one without drivirl)."""
         workdir = Path(tempfile.mkdtemp(prefix="drivirl-cluster-"))
         sfile = workdir / "scheduler.json"
         # --no-dashboard alone still serves HTTP routes on 0.0.0.0:8787: keep them on loopback
@@ -286,7 +359,7 @@ class LocalProcesses:
         if idle_timeout_s:
             cmd += ["--idle-timeout", f"{idle_timeout_s:.0f}s"]
         out = subprocess.DEVNULL if quiet else None
-        proc = subprocess.Popen(cmd, stdout=out, stderr=out, cwd=str(workdir))
+        proc = subprocess.Popen(cmd, stdout=out, stderr=out, cwd=str(workdir), env=scheduler_env)
         self = cls("", proc, [], workdir)
         try:
             self.address = self._wait_address(sfile, timeout_s)

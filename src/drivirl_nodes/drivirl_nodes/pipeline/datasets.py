@@ -6,6 +6,7 @@ are unpacked once into ``ros2_ws/.cache/data/`` (git-ignored). Nothing here is c
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import os
 import tarfile
 from pathlib import Path
@@ -33,7 +34,8 @@ def i80_file(root: Path) -> Path:
 def _unpack(archive: Path) -> Path:
     """The unpacked archive; one process unpacks under an flock, concurrent ones (parallel
     tests, two runs on a fresh cache) wait for it instead of reading half-written files."""
-    out = CACHE_DIR / "data" / archive.name.split(".tar")[0]
+    tag = hashlib.sha256(str(archive.resolve()).encode()).hexdigest()[:8]   # one per archive
+    out = CACHE_DIR / "data" / f"{archive.name.split('.tar')[0]}-{tag}"
     stamp = out / ".unpacked"
     if stamp.exists():
         return out
@@ -52,7 +54,10 @@ def commonroad_files(root: Path, first_variant_only: bool = True) -> list[Path]:
 
     With ``first_variant_only`` one file per map id (variants repeat the same obstacles).
     """
-    files = sorted(_unpack(root / COMMONROAD_ARCHIVE).rglob("*.xml"))
+    archive = root / COMMONROAD_ARCHIVE
+    if not archive.is_file():   # never the cache of another directory's archive
+        return []
+    files = sorted(_unpack(archive).rglob("*.xml"))
     if not first_variant_only:
         return files
     seen: dict[str, Path] = {}

@@ -46,7 +46,8 @@ def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred
         for p in commonroad_files(root):
             out.append(_load_file(p, None, smoothing))
     if not out:
-        raise DataError(f"no {which} data in the directory", path=str(root))
+        raise DataError(f"no {which} data in the directory (neither {i80_file(root).name} nor "
+                        "the CommonRoad archive)", path=str(root))
     return out
 
 
@@ -139,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
         # imported here so the core itself stays free of the engine.
         from drivirl_nodes.pipeline.cluster import parallel_map
-        with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
+        with parallel_map(a.scheduler or "local", a.workers, progress=True) as map_fn:
             res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
             n_workers = map_fn.n_workers
@@ -177,6 +178,10 @@ def cli(argv: list[str] | None = None) -> int:
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
+    except KeyboardInterrupt:          # Ctrl-C: one line; --out is written only at the end
+        print("\n[drivirl] interrupted (SIGINT): protocol stopped, nothing written",
+              file=sys.stderr, flush=True)
+        return 130
 
 
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
@@ -189,7 +194,7 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
                     default=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0])
     ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
     a = ap.parse_args(argv)
-    sources = P.load_sources(a.data)
+    sources = load_sources(a.data)
     config = P.ProtocolConfig.clean()
     ev, _ = P.eligible_drivers(sources, config)
     train = [(s, sources[si][1]) for si, vid in ev

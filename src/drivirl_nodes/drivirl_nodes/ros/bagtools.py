@@ -29,10 +29,14 @@ class BagInfo:
     end_ns: int
     topics: tuple[TopicInfo, ...]
     drivirl: dict            # every drivirl.* custom-data key (source, location, loss counters)
+    size_bytes: int = 0
+    storage_id: str = "mcap"
+    ros_distro: str = ""
+    files: tuple[str, ...] = ()
 
     @property
     def duration_s(self) -> float:
-        return (self.end_ns - self.start_ns) * 1e-9 if self.topics else 0.0
+        return (self.end_ns - self.start_ns) * 1e-9 if self.messages else 0.0
 
     @property
     def messages(self) -> int:
@@ -59,20 +63,60 @@ def bag_info(path: Path) -> BagInfo:
     finally:
         reader.close()
     meta = yaml.safe_load((readable / "metadata.yaml").read_text()) if readable.is_dir() else {}
-    custom = (meta or {}).get("rosbag2_bagfile_information", {}).get("custom_data") or {}
-    return BagInfo(readable, int(start), int(end), topics,
-                   {k: v for k, v in sorted(custom.items()) if k.startswith("drivirl.")})
+    info = (meta or {}).get("rosbag2_bagfile_information", {}) or {}
+    custom = info.get("custom_data") or {}
+    files = tuple(str(f) for f in info.get("relative_file_paths") or ()) or (readable.name,)
+    size = sum(f.stat().st_size for f in (readable.rglob("*") if readable.is_dir()
+                                           else [readable]) if f.is_file())
+    empty = not any(t.count for t in topics)
+    return BagInfo(readable, 0 if empty else int(start), 0 if empty else int(end), topics,
+                   {k: v for k, v in sorted(custom.items()) if k.startswith("drivirl.")},
+                   size, str(info.get("storage_identifier") or "mcap"),
+                   str(info.get("ros_distro") or ""), files)
+
+
+def _size_text(n: int) -> str:
+    """Bytes as ros2 bag info prints them (B, KiB, MiB, GiB)."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
+def _time_text(t_ns: int) -> str:
+    """'Jan 23 2024 14:33:27.123456789 (1706016807.123456789)', UTC, as ros2 bag info."""
+    from datetime import UTC, datetime
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    when = datetime.fromtimestamp(sec, tz=UTC).strftime("%b %d %Y %H:%M:%S")
+    return f"{when}.{nsec:09d} UTC ({sec}.{nsec:09d})"
 
 
 def print_info(path: Path) -> int:
+    """``ros2 bag info``'s layout (files, size, storage id, duration, start/end as dates,
+    messages, topics), then the QoS and drivirl's custom data."""
     info = bag_info(path)
-    print(f"Files:     {info.path}")
-    print(f"Duration:  {info.duration_s:.3f} s")
-    print(f"Start:     {info.start_ns * 1e-9:.3f} s   End: {info.end_ns * 1e-9:.3f} s")
-    print(f"Messages:  {info.messages}")
-    print("Topics:")
-    for t in info.topics:
-        print(f"  {t.topic:<22} {t.msgtype:<36} {t.count:>7}  ({t.qos})")
+    pad = "{:<19}"
+    print(pad.format("Files:") + "\n".ljust(20).join(info.files))
+    print(pad.format("Bag path:") + str(info.path))
+    print(pad.format("Bag size:") + _size_text(info.size_bytes))
+    print(pad.format("Storage id:") + info.storage_id)
+    if info.ros_distro:
+        print(pad.format("ROS Distro:") + info.ros_distro)
+    print(pad.format("Duration:") + f"{info.duration_s:.9f}s")
+    if info.messages:
+        print(pad.format("Start:") + _time_text(info.start_ns))
+        print(pad.format("End:") + _time_text(info.end_ns))
+    else:
+        print(pad.format("Start:") + "- (no messages)")
+        print(pad.format("End:") + "- (no messages)")
+    print(pad.format("Messages:") + str(info.messages))
+    print(pad.format("Topic information:"), end="")
+    for i, t in enumerate(info.topics):
+        print(("" if i == 0 else " " * 19) + f"Topic: {t.topic} | Type: {t.msgtype} | "
+              f"Count: {t.count} | Serialization Format: cdr | QoS: {t.qos}")
+    if not info.topics:
+        print("(none)")
     print("drivirl metadata:" if info.drivirl else "drivirl metadata: (none)")
     for k, v in info.drivirl.items():
         print(f"  {k}: {v}")
@@ -116,10 +160,18 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
     from drivirl_nodes.io.conversions import stamp_from_seconds
     if not rate >= 0:
         raise bagio.DataError(f"--rate must be >= 0, got {rate:g}", path=str(path))
+    import signal
+    import sys
+
+    from tqdm import tqdm
     reader = bagio.open_reader(path)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     node = rclpy.create_node("drivirl_bag_play")
     n = 0
+    bar = None
+    t_wall = time.monotonic()
+    code = 0
     try:
         conns = [c for c in reader.connections if not topics or c.topic in topics]
         if not conns:
@@ -132,6 +184,9 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
         if wait_for_subscribers:
             _wait_for(node, first, wait_for_subscribers)
         t0 = reader.start_time + int(start_s * 1e9)
+        total = sum(c.msgcount for c in conns) if not start_s else None
+        bar = tqdm(total=total, desc=f"bag play {Path(path).name}", unit="msg",
+                   file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
         wall0 = time.monotonic()
         for conn, t_ns, raw in reader.messages(connections=conns, start=t0):
             if rate > 0:
@@ -142,15 +197,25 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
                 clock.publish(Clock(clock=stamp_from_seconds(t_ns * 1e-9)))
             pubs[conn.topic].publish(bytes(raw))
             n += 1
+            bar.update(1)
             if rate == 0 and n % ACK_WINDOW == 0:
                 first.wait_for_all_acked(Duration(seconds=10.0))
         for p in pubs.values():
             p.wait_for_all_acked(Duration(seconds=10.0))
-        print(f"[bag play] {n} messages from {path} ({len(pubs)} topics)", flush=True)
+        bar.close()
+        span = (reader.end_time - t0) * 1e-9
+        print(f"[bag play] {n} messages of {len(pubs)} topics from {path} "
+              f"({span:.1f} s of recording in {time.monotonic() - t_wall:.1f} s wall, rate "
+              f"{rate:g}, /clock {'from the bag' if own_clock else 'one per message'})",
+              flush=True)
     except KeyboardInterrupt:
-        print(f"[bag play] stopped after {n} messages", flush=True)
+        if bar is not None:
+            bar.close()
+        print(f"\n[drivirl] interrupted (SIGINT): bag play stopped after {n} messages",
+              file=sys.stderr, flush=True)
+        code = 130
     finally:
         reader.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code

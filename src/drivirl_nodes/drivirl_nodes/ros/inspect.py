@@ -2,12 +2,13 @@
 (none of which exists as a PyPI wheel), on the live graph and on recorded bags:
 
     drivirl.py topics                          # names, types, publishers/subscribers, QoS
-    drivirl.py echo /traffic [--once] [--field x] [--count N]
+    drivirl.py echo /traffic [--once] [--field x] [--count N] [--no-arr] [-l 16]
     drivirl.py hz /traffic [--window 100] [--duration S]
     drivirl.py bag info BAG                    # duration, per-topic counts/types, drivirl.* keys
     drivirl.py bag play BAG [--rate R] [--start S] [--topics ...]   # republish with /clock
 
-They join the DDS domain of the environment: run them with the ROS_DOMAIN_ID the run printed.
+They look at a live run without claiming its DDS domain (``drivirl.py`` picks the one live run,
+or ``--domain N`` / ``--run PID`` / ROS_DOMAIN_ID when there are several).
 Subscriptions are best-effort (latched topics: transient local), so looking never slows the
 graph. Bad input: exit 2 and one ``error:`` line.
 """
@@ -29,16 +30,24 @@ def fail(line: str) -> None:
 
 
 # ---- messages as plain data ---------------------------------------------------------------------
-def plain(msg):
-    """An rclpy message -> dicts/lists/scalars (arrays as lists), for YAML output."""
+def plain(msg, no_arr: bool = False, truncate: int = 0):
+    """An rclpy message -> dicts/lists/scalars (arrays as lists), for YAML output. As ``ros2
+    topic echo``: ``no_arr`` shows each array as its type and length, ``truncate`` > 0 cuts
+    arrays and strings after that many items ('...' marks the cut)."""
     if hasattr(msg, "get_fields_and_field_types"):
-        return {k: plain(getattr(msg, k)) for k in msg.get_fields_and_field_types()}
-    if hasattr(msg, "tolist"):
-        return msg.tolist()
-    if isinstance(msg, (list, tuple)):
-        return [plain(v) for v in msg]
-    if isinstance(msg, bytes):
-        return list(msg)
+        return {k: plain(getattr(msg, k), no_arr, truncate)
+                for k in msg.get_fields_and_field_types()}
+    if hasattr(msg, "tolist") or isinstance(msg, (list, tuple, bytes)):
+        if no_arr:
+            kind = getattr(getattr(msg, "dtype", None), "name", None) or (
+                "uint8" if isinstance(msg, bytes) else
+                type(msg[0]).__name__ if len(msg) else "?")
+            return f"<sequence type: {kind}, length: {len(msg)}>"
+        items = msg.tolist() if hasattr(msg, "tolist") else list(msg)
+        items = [plain(v, no_arr, truncate) for v in items]
+        return items[:truncate] + ["..."] if truncate and len(items) > truncate else items
+    if isinstance(msg, str) and truncate and len(msg) > truncate:
+        return msg[:truncate] + "..."
     return msg
 
 
@@ -156,7 +165,8 @@ def cmd_echo(a) -> int:
 
     def on_msg(msg) -> None:
         value = field_of(msg, a.field) if a.field else msg
-        print(yaml.safe_dump(plain(value), sort_keys=False, width=100).rstrip(), flush=True)
+        print(yaml.safe_dump(plain(value, a.no_arr, a.truncate_length), sort_keys=False,
+                             width=100).rstrip(), flush=True)
         print("---", flush=True)
         seen.append(1)
     try:
@@ -221,6 +231,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
     e.add_argument("--once", action="store_true")
     e.add_argument("--count", type=int, default=0, help="stop after N messages (0 = Ctrl-C)")
     e.add_argument("--field", default="", help="only this field, e.g. header.stamp or x")
+    e.add_argument("--no-arr", action="store_true",
+                   help="show arrays as their type and length only (as ros2 topic echo)")
+    e.add_argument("--truncate-length", "-l", type=int, default=128,
+                   help="cut arrays and strings after N items (0 = never; default 128)")
     e.add_argument("--timeout", type=float, default=0.0, help="give up after S seconds")
     e.add_argument("--wait", type=float, default=10.0, help="wait for a publisher [s]")
     h = sub.add_parser("hz", help="receive rate of a topic")
@@ -255,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
                              wait_for_subscribers=a.wait_for_subscribers)
     except DrivirlError as exc:
         fail(str(exc))
+    except KeyboardInterrupt:
+        print(f"\n[drivirl] interrupted (SIGINT): {a.command} stopped", file=sys.stderr,
+              flush=True)
+        return 130
     return 0
 
 

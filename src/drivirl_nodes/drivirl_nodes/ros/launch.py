@@ -1,8 +1,8 @@
 """Process wiring for the startup scripts (our stand-in for ``ros2 launch``).
 
 Each node runs as its own OS process from the installed package: ``lib/drivirl_nodes/<node>
---ros-args --params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGINT,
-then SIGTERM, then SIGKILL, waiting between steps, so nodes close their files cleanly.
+--ros-args --params-file config/<node>.yaml --params-file <overrides>``. ``stop`` sends SIGTERM,
+then SIGKILL, waiting between steps, so nodes close their files cleanly.
 ``Supervisor`` is a run's set of nodes: it notices a node that dies (which one, its exit code),
 turns SIGINT/SIGTERM/SIGHUP into one clean stop, and a second Ctrl-C into a note, not a
 traceback.
@@ -42,9 +42,61 @@ def node_executable(node: str) -> list[str]:
     return [sys.executable, "-m", f"drivirl_nodes.ros.nodes.{node}"]
 
 
+# The user's ``--ros-args -p [NODE:]name:=value`` / ``--params-file F`` of a startup command:
+# (node or None for every node, tokens), appended after our own overrides, so they win.
+USER_ROS_ARGS: list[tuple[str | None, list[str]]] = []
+
+
+def split_ros_args(argv: list[str]) -> list[str]:
+    """``argv`` without its ``--ros-args ...`` tail, which goes to every node this command
+    starts (``-p NODE:name:=value``: only to NODE, e.g. ``replay:rate:=2``), as ``ros2 run``
+    takes it. An unknown form is one line, exit 2."""
+    if "--ros-args" not in argv:
+        return argv
+    i = argv.index("--ros-args")
+    rest, tail = argv[:i], argv[i + 1:]
+    k = 0
+    while k < len(tail):
+        flag = tail[k]
+        if flag == "--ros-args":
+            k += 1
+            continue
+        if flag in ("-p", "--param", "--params-file") and k + 1 < len(tail):
+            value = tail[k + 1]
+            if flag == "--params-file":
+                if not Path(value).is_file():
+                    _usage(f"--ros-args --params-file {value}: file not found")
+                USER_ROS_ARGS.append((None, [flag, str(Path(value).absolute())]))
+            else:
+                name, sep, _ = value.partition(":=")
+                if not sep or not name:
+                    _usage(f"--ros-args {flag} {value}: expected name:=value")
+                node, _, param = name.rpartition(":")
+                target = node or None
+                if target is not None and not (CONFIG / f"{target}.yaml").exists() \
+                        and target not in NODES:
+                    _usage(f"--ros-args {flag} {value}: no node {target!r} (nodes: "
+                           f"{', '.join(NODES)})")
+                USER_ROS_ARGS.append((target, ["-p", f"{param}:={value.partition(':=')[2]}"]))
+            k += 2
+            continue
+        _usage(f"--ros-args: {flag!r} is not supported here (use -p [NODE:]name:=value or "
+               "--params-file FILE)")
+    return rest
+
+
+NODES = ("replay", "recorder", "forecaster", "planner", "trainer", "foxglove_bridge")
+
+
+def _usage(line: str) -> None:
+    print(f"error: {line}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
 def node_command(node: str, overrides: dict | None = None,
                  node_name: str | None = None) -> list[str]:
-    """Command line of one node with its YAML config and parameter overrides."""
+    """Command line of one node with its YAML config, parameter overrides and the user's
+    ``--ros-args`` (``split_ros_args``)."""
     cmd = [*node_executable(node), "--ros-args"]
     cfg = CONFIG / f"{node}.yaml"
     if cfg.exists():
@@ -54,6 +106,9 @@ def node_command(node: str, overrides: dict | None = None,
         with os.fdopen(fd, "w") as fh:
             yaml.safe_dump({"/**": {"ros__parameters": overrides}}, fh)
         cmd += ["--params-file", path]
+    for target, tokens in USER_ROS_ARGS:
+        if target in (None, node):
+            cmd += tokens
     if node_name:
         cmd += ["-r", f"__node:={node_name}"]
     return cmd
@@ -67,8 +122,10 @@ def start(node: str, overrides: dict | None = None, *, quiet: bool = False, **po
 
 
 def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
-    """SIGINT every process, then escalate for those that do not exit in time."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+    """SIGTERM every process, then SIGKILL those that do not exit in time. SIGTERM, not
+    SIGINT: every node stops on it as cleanly as on Ctrl-C (bag closed), and a node still
+    importing its modules ends silently instead of printing a KeyboardInterrupt traceback."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
         alive = [p for p in procs if p.poll() is None]
         if not alive:
             return
@@ -86,6 +143,40 @@ def stop(procs: list[subprocess.Popen], timeout_s: float = 15.0) -> None:
 
 
 RUNS = ROOT / "runs"
+
+
+def bag_target(bags_dir: str | Path, name: str, force: bool, always_temp: bool = False
+               ) -> tuple[Path, Path]:
+    """(the bag's path, where to record it), like ``ros2 bag record -o``: an existing bag is
+    refused (ConfigError, one line) unless ``force``; then, and with ``always_temp``, the
+    recording goes to a temporary sibling and replaces the bag only once it succeeded
+    (``finish_bag``)."""
+    from drivirl_nodes.core.errors import ConfigError
+    from drivirl_nodes.pipeline.outputs import partial_path
+    final = Path(bags_dir or ROOT / "bags") / name
+    if not name or "/" in name or name.startswith("."):
+        raise ConfigError(f"bag name {name!r}: a plain directory name (no '/', not hidden)")
+    if final.exists() and not force:
+        raise ConfigError(f"bag {final} exists already (ros2 bag record refuses too): choose "
+                          "another name, or add --force to replace it once the new recording "
+                          "has succeeded")
+    return final, (partial_path(final) if (final.exists() or always_temp) else final)
+
+
+def finish_bag(recorded: Path, final: Path) -> Path:
+    """The finished recording under its name (replacing an old bag only now)."""
+    from drivirl_nodes.pipeline.outputs import replace_dir
+    if Path(recorded) != Path(final):
+        replace_dir(recorded, final)
+    return final
+
+
+def drop_bag(recorded: Path, final: Path) -> None:
+    """Remove a failed/interrupted recording made under a temporary name (never ``final``)."""
+    import shutil
+    if Path(recorded) != Path(final):
+        shutil.rmtree(recorded, ignore_errors=True)
+        shutil.rmtree(Path(str(recorded) + ".recovered"), ignore_errors=True)
 
 
 def weights_out_dir(out: str, name: str, force: bool) -> Path:
@@ -297,6 +388,9 @@ class Supervisor:
             time.sleep(period_s)
 
     def stop(self, timeout_s: float = 15.0) -> None:
-        """Stop every node (SIGINT, then escalate); signals meanwhile are only acknowledged."""
+        """Stop every node (SIGTERM, then SIGKILL); signals meanwhile are only acknowledged.
+        The recorder last: it then still records what the others send while they stop (the
+        replay's final published count on its latched status)."""
         self.stopping = True
-        stop(list(self.procs.values()), timeout_s)
+        stop([p for n, p in self.procs.items() if n != "recorder"], timeout_s)
+        stop([p for n, p in self.procs.items() if n == "recorder"], timeout_s)

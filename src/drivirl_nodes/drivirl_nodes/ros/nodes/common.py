@@ -58,22 +58,50 @@ def freeze_start_up_heap(logger) -> None:
     """Collect once, then move everything alive after start-up (imports, numba's dispatchers,
     a replay's thousands of messages) out of the garbage collector's reach: a full collection
     over that heap stalls a node for ~90 ms (the replay, measured), which at 10x is a whole
-    planning period's worth of snapshots published late in one burst. Logged with its size."""
+    planning period's worth of snapshots published late in one burst. Logged with its size, at
+    DEBUG (``--ros-args --log-level debug``): a detail, not news for every run."""
     t0 = time.perf_counter()
     gc.collect()
     full_ms = (time.perf_counter() - t0) * 1e3
     gc.freeze()
-    logger.info(f"start-up heap frozen: {gc.get_freeze_count()} objects out of the garbage "
+    logger.debug(f"start-up heap frozen: {gc.get_freeze_count()} objects out of the garbage "
                 f"collector's passes (a full pass over them took {full_ms:.0f} ms)")
 
 
+def parameter_error(exc: Exception) -> str | None:
+    """One line for rclpy's parameter exceptions (a ``-p rate:=fast`` of the wrong type, a
+    value out of range), None for any other exception."""
+    from rclpy.exceptions import (
+        InvalidParameterTypeException,
+        InvalidParameterValueException,
+        ParameterException,
+    )
+    if isinstance(exc, InvalidParameterTypeException):
+        p = exc.args[0] if exc.args else None
+        name = getattr(p, "name", "?")
+        got = getattr(getattr(p, "type_", None), "name", "?")
+        text = str(exc)
+        want = text.split("expected type ")[-1] if "expected type" in text else "another type"
+        return f"parameter {name!r}: got a value of type {got}, expected {want}"
+    if isinstance(exc, (InvalidParameterValueException, ParameterException)):
+        return f"parameter: {' '.join(str(exc).split())}"
+    return None
+
+
 def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
-    """init -> construct -> spin -> clean shutdown. DrivirlError: one line on stderr, exit 2."""
+    """init -> construct -> spin -> clean shutdown. DrivirlError or a wrongly typed parameter:
+    one line on stderr, exit 2. ``signal_handlers=False``: rclpy keeps its hands off SIGINT
+    and SIGTERM (both raise KeyboardInterrupt here unless the node installs its own), so the
+    node's ``close`` can still publish on the way out."""
+    import signal
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if signal_handlers
                else SignalHandlerOptions.NO)
+    if not signal_handlers:
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = None
     code = 0
     try:
@@ -87,6 +115,12 @@ def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
         pass
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    except Exception as exc:
+        line = parameter_error(exc)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr, flush=True)
         code = 2
     finally:
         if node is not None:

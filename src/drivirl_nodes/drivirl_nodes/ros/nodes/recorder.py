@@ -68,7 +68,7 @@ class RecorderNode(Node):
         meta = dict(kv.split("=", 1) for kv in p("metadata", [""]).value if "=" in kv)
         meta.setdefault("drivirl.recorder", "drivirl_recorder")
         self.path = bags_dir / name
-        self.bag = bagio.BagWriter(self.path, custom_data=meta)
+        self.bag = bagio.BagWriter(self.path, custom_data=meta)   # DataError if it exists
         self.subs = {}
         self._has_stamp = {}
         self.last_stamp_ns = None   # latest stamp of a stamped message (sim time during replay)
@@ -120,8 +120,12 @@ class RecorderNode(Node):
             self.get_logger().info(f"recording {topic} [{msgtype}]")
 
     def on_replay_status(self, msg: String) -> None:
-        """The replay's 'key=value ...' status (latched): its published frame count at the end."""
+        """The replay's 'key=value ...' status (latched): its published frame count at the end
+        (saved at once, so a recovery after a kill -9 still knows it)."""
         self.replay_status.update(kv.split("=", 1) for kv in msg.data.split() if "=" in kv)
+        if "published" in self.replay_status and not self.bag.closed:
+            self.bag.set_custom_data(bagcheck.PUBLISHED_KEY, self.replay_status["published"],
+                                     save=True)
 
     def _ack(self, force: bool = False) -> None:
         """Publish the last /traffic frame written (every ACK_EVERY frames, and on the timer)."""

@@ -219,8 +219,9 @@ class ReplayNode(Node):
 
     def _status(self, state: str) -> None:
         last = self.messages[-1].frame if self.messages else -1
+        extra = getattr(self, "closed_loop_summary", "")
         self.pub_status.publish(String(data=f"state={state} published={self.published} "
-                                            f"last_frame={last}"))
+                                            f"last_frame={last}" + (f" {extra}" if extra else "")))
 
     def run(self) -> None:
         self._wait_for_subscribers()
@@ -241,6 +242,14 @@ class ReplayNode(Node):
         self.get_logger().info(f"streaming ended: {self.published} snapshots published")
         self._finish(self.messages[-1].frame if self.messages else None)
 
+    def close(self) -> None:
+        """On the way out (Ctrl-C or SIGTERM included): the final published count on the
+        latched status, so the recorder's bag says how many frames were sent."""
+        if getattr(self, "_finished", False) or not hasattr(self, "pub_status"):
+            return
+        self._status("stopped")
+        self.pub_status.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))
+
     def _finish(self, last_frame: int | None) -> None:
         """Status 'finished', then wait until the recorder has written ``last_frame``."""
         self._status("finished")
@@ -249,14 +258,26 @@ class ReplayNode(Node):
             self.get_logger().info(f"recorder wrote every frame (up to {self.written})")
         self.pub_traffic.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
         self.pub_status.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+        self._finished = True
         self.get_logger().info(f"replay finished: {self.published} snapshots published")
 
+    def _sleep_spinning(self, until: float) -> None:
+        """Wait until the monotonic time ``until`` while serving the node's callbacks (its
+        parameter services answer while it streams)."""
+        while True:
+            left = until - time.monotonic()
+            if left <= 0:
+                return
+            rclpy.spin_once(self, timeout_sec=left)
+
     def _pace(self, i: int, frame: int, t_start: float, period: float) -> float:
-        """Wait for the wall clock (fixed rate) and for the recorder (window); s held back."""
+        """Wait for the wall clock (fixed rate) and for the recorder (window); s held back.
+        The node's callbacks (parameter services) are served meanwhile, or every 50 frames
+        when it does not wait at all."""
         if period:
-            delay = t_start + i * period - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            self._sleep_spinning(t_start + i * period)
+        elif i % 50 == 0:
+            rclpy.spin_once(self, timeout_sec=0.0)
         if self.recorder_attached:
             return self._wait_written(frame, self.ack_window)
         if self.rate == 0 and self.published and self.published % self.dds_ack_window == 0:
@@ -390,6 +411,11 @@ class ReplayNode(Node):
         dev = np.hypot(run.x_m - run.human_x_m, run.y_m - run.human_y_m)
         event = (f"collision with vehicle {run.collision_with}" if run.collision_step >= 0
                  else "off road" if run.offroad_step >= 0 else "no event")
+        kind = ("collision" if run.collision_step >= 0 else "off_road" if run.offroad_step >= 0
+                else "no_event")
+        self.closed_loop_summary = (
+            f"driven_s={run.steps * self.dt_s:.1f} periods={len(run.chosen)} event={kind} "
+            f"ade_m={dev.mean():.2f} fde_m={dev[-1]:.2f} reacted={len(run.overridden_ids)}")
         self.get_logger().info(
             f"closed loop ended: {run.steps * self.dt_s:.1f} s simulated in {len(run.chosen)} "
             f"periods ({event}); ADE to the human {dev.mean():.2f} m, FDE {dev[-1]:.2f} m; "
@@ -398,7 +424,8 @@ class ReplayNode(Node):
 
 def main(args=None) -> int:
     try:
-        return common.run(ReplayNode, args)
+        # no rclpy signal handlers: on Ctrl-C/SIGTERM the context stays up for ``close``
+        return common.run(ReplayNode, args, signal_handlers=False)
     except ClosedLoopStopped as exc:
         print(f"error: closed loop: {exc}", file=sys.stderr, flush=True)
         return 3

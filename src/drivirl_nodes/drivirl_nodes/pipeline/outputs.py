@@ -1,0 +1,56 @@
+"""Output directories that appear whole or not at all: a command writes its weights, report or
+bag under a temporary sibling name and renames it into place only when it succeeded, so a
+Ctrl-C, an error or a full disk never leaves a half-written directory under the real name (and
+``--force`` replaces an old one only after the new one is complete)."""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+PARTIAL = ".partial-"      # <parent>/.<name>.partial-<pid>: a directory being written
+
+
+def partial_path(final: str | Path) -> Path:
+    """The temporary sibling of ``final`` this process writes into."""
+    final = Path(final)
+    return final.with_name(f".{final.name}{PARTIAL}{os.getpid()}")
+
+
+def replace_dir(tmp: str | Path, final: str | Path) -> Path:
+    """Move the finished ``tmp`` to ``final``; an existing ``final`` is moved aside first and
+    deleted only once ``tmp`` is in place (a crash in between leaves both, never neither)."""
+    tmp, final = Path(tmp), Path(final)
+    old = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.old-{os.getpid()}")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(final, old)
+    os.replace(tmp, final)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+@contextlib.contextmanager
+def atomic_dir(final: str | Path, keep_existing: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary directory next to ``final``; on success it becomes ``final``
+    (``keep_existing``: the non-YAML files of an existing ``final`` are carried over, so a
+    ``--force`` over config/weights keeps its README but no stale weights), on any exception
+    (KeyboardInterrupt included) it is removed and ``final`` is left as it was."""
+    final = Path(final)
+    tmp = partial_path(final)
+    shutil.rmtree(tmp, ignore_errors=True)
+    if keep_existing and final.is_dir():
+        shutil.copytree(final, tmp, ignore=shutil.ignore_patterns("*.yaml", "*.yml"),
+                        symlinks=True)
+    else:
+        tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    replace_dir(tmp, final)
