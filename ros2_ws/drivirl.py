@@ -422,6 +422,7 @@ def inspect_domain(rest: list[str], environ=os.environ) -> tuple[int, list[str]]
             print(f"error: --run {pid}: no live drivirl run with that pid ("
                   f"{_runs_text(runs)})", file=sys.stderr)
             raise SystemExit(2)
+        log(f"looking at the live run in ROS_DOMAIN_ID={hits[0]} (pid {pid})")
         return hits[0], rest
     explicit = domain if domain is not None else environ.get("ROS_DOMAIN_ID", "").strip()
     if explicit:

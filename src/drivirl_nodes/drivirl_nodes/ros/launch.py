@@ -77,7 +77,9 @@ def split_ros_args(argv: list[str]) -> list[str]:
                         and target not in NODES:
                     _usage(f"--ros-args {flag} {value}: no node {target!r} (nodes: "
                            f"{', '.join(NODES)})")
-                USER_ROS_ARGS.append((target, ["-p", f"{param}:={value.partition(':=')[2]}"]))
+                raw = value.partition(":=")[2]
+                _check_type(target, param, raw, f"--ros-args {flag} {value}")
+                USER_ROS_ARGS.append((target, ["-p", f"{param}:={raw}"]))
             k += 2
             continue
         _usage(f"--ros-args: {flag!r} is not supported here (use -p [NODE:]name:=value or "
@@ -86,6 +88,26 @@ def split_ros_args(argv: list[str]) -> list[str]:
 
 
 NODES = ("replay", "recorder", "forecaster", "planner", "trainer", "foxglove_bridge")
+_TYPES = {bool: "bool", int: "integer", float: "double", str: "string", list: "array"}
+
+
+def _check_type(target: str | None, param: str, raw: str, what: str) -> None:
+    """A value whose type differs from the parameter's in config/<node>.yaml is one line:
+    rcl would otherwise keep the file's value without a word (it merges a mistyped value
+    away). ROS's rule: YAML typing, an integer is not a double."""
+    value = yaml.safe_load(raw) if raw.strip() else ""
+    for node in ([target] if target else NODES):
+        cfg = CONFIG / f"{node}.yaml"
+        if not cfg.exists():
+            continue
+        params = {}
+        for section in (yaml.safe_load(cfg.read_text()) or {}).values():
+            params.update((section or {}).get("ros__parameters") or {})
+        if param in params and type(params[param]) is not type(value):
+            want = _TYPES.get(type(params[param]), type(params[param]).__name__)
+            got = _TYPES.get(type(value), type(value).__name__)
+            _usage(f"{what}: {node} parameter {param!r} is a {want} ({cfg.name}: "
+                   f"{params[param]!r}), got a {got} {raw!r}")
 
 
 def _usage(line: str) -> None:
@@ -106,9 +128,19 @@ def node_command(node: str, overrides: dict | None = None,
         with os.fdopen(fd, "w") as fh:
             yaml.safe_dump({"/**": {"ros__parameters": overrides}}, fh)
         cmd += ["--params-file", path]
-    for target, tokens in USER_ROS_ARGS:
-        if target in (None, node):
+    mine = [tokens for target, tokens in USER_ROS_ARGS if target in (None, node)]
+    params = {}
+    for tokens in mine:
+        if tokens[0] == "-p":      # as a params file after ours: a later file wins, -p not
+            name, _, value = tokens[1].partition(":=")
+            params[name] = yaml.safe_load(value) if value.strip() else ""
+        else:
             cmd += tokens
+    if params:
+        fd, path = tempfile.mkstemp(prefix=f"drivirl_{node}_user_", suffix=".yaml")
+        with os.fdopen(fd, "w") as fh:
+            yaml.safe_dump({"/**": {"ros__parameters": params}}, fh)
+        cmd += ["--params-file", path]
     if node_name:
         cmd += ["-r", f"__node:={node_name}"]
     return cmd

@@ -71,20 +71,10 @@ def freeze_start_up_heap(logger) -> None:
 def parameter_error(exc: Exception) -> str | None:
     """One line for rclpy's parameter exceptions (a ``-p rate:=fast`` of the wrong type, a
     value out of range), None for any other exception."""
-    from rclpy.exceptions import (
-        InvalidParameterTypeException,
-        InvalidParameterValueException,
-        ParameterException,
-    )
-    if isinstance(exc, InvalidParameterTypeException):
-        p = exc.args[0] if exc.args else None
-        name = getattr(p, "name", "?")
-        got = getattr(getattr(p, "type_", None), "name", "?")
-        text = str(exc)
-        want = text.split("expected type ")[-1] if "expected type" in text else "another type"
-        return f"parameter {name!r}: got a value of type {got}, expected {want}"
-    if isinstance(exc, (InvalidParameterValueException, ParameterException)):
-        return f"parameter: {' '.join(str(exc).split())}"
+    from rclpy.exceptions import ParameterException
+    if isinstance(exc, ParameterException):
+        text = " ".join(str(exc.args[0] if exc.args else exc).split())
+        return f"parameter: {text.replace('Trying to set', 'cannot set')}"
     return None
 
 
