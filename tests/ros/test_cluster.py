@@ -181,3 +181,23 @@ def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edi
         assert theirs.startswith(f"{mine.version} (code ") and mine.fingerprint not in theirs
     assert not (tmp_path / "w").exists()              # refused before any job ran
     assert time.monotonic() - t0 < TRAIN_TIMEOUT_S
+
+
+def test_readme_multi_machine_recipe_scheduler_without_drivirl(i80_bag, serial_dir, tmp_path):
+    """README "Several machines": the scheduler is started from an environment without drivirl
+    (the venv's ``dask scheduler``, no PYTHONPATH into this checkout, started elsewhere), the
+    workers have drivirl_nodes, ``train --scheduler`` submits from here: the scheduler never
+    has to unpickle anything of drivirl, and the weights equal the serial run's."""
+    bare = _worker_env(None)
+    probe = subprocess.run([sys.executable, "-c", "import drivirl_nodes"], env=bare,
+                           cwd=str(tmp_path), capture_output=True, text=True, timeout=60)
+    assert probe.returncode != 0 and "No module named 'drivirl_nodes'" in probe.stderr
+    with cluster.LocalProcesses.start(2, idle_timeout_s=IDLE_S, scheduler_env=bare) as lp:
+        res = subprocess.run(_train_cmd(i80_bag, lp.address, tmp_path / "w", progress=True),
+                             cwd=str(ROOT), capture_output=True, text=True,
+                             timeout=TRAIN_TIMEOUT_S)
+        assert lp.scheduler.poll() is None
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Traceback" not in res.stderr and "ModuleNotFoundError" not in res.stderr
+    assert "scenes + fits" in res.stderr             # the stage's progress bar
+    _assert_same_weights(tmp_path / "w", serial_dir)
