@@ -184,20 +184,48 @@ def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edi
 
 
 def test_readme_multi_machine_recipe_scheduler_without_drivirl(i80_bag, serial_dir, tmp_path):
-    """README "Several machines": the scheduler is started from an environment without drivirl
-    (the venv's ``dask scheduler``, no PYTHONPATH into this checkout, started elsewhere), the
-    workers have drivirl_nodes, ``train --scheduler`` submits from here: the scheduler never
-    has to unpickle anything of drivirl, and the weights equal the serial run's."""
+    """README "Several machines", on loopback: the scheduler started the README's way
+    (``ros2_ws/.venv/bin/dask scheduler ... --no-dashboard``) from an environment where
+    drivirl_nodes cannot be imported, two workers that have it, ``train --scheduler`` from
+    here: the scheduler never unpickles anything of drivirl; the weights equal the serial run's."""
+    from distributed import Client
     bare = _worker_env(None)
     probe = subprocess.run([sys.executable, "-c", "import drivirl_nodes"], env=bare,
                            cwd=str(tmp_path), capture_output=True, text=True, timeout=60)
     assert probe.returncode != 0 and "No module named 'drivirl_nodes'" in probe.stderr
-    with cluster.LocalProcesses.start(2, idle_timeout_s=IDLE_S, scheduler_env=bare) as lp:
-        res = subprocess.run(_train_cmd(i80_bag, lp.address, tmp_path / "w", progress=True),
+    sfile = tmp_path / "scheduler.json"
+    with open(tmp_path / "scheduler.log", "w") as slog:
+        procs = [subprocess.Popen([cluster.dask_cli(), "scheduler", "--host", "127.0.0.1",
+                                   "--port", "0", "--no-dashboard", "--dashboard-address",
+                                   "127.0.0.1:0", "--scheduler-file", str(sfile),
+                                   "--idle-timeout", f"{IDLE_S}s"], env=bare, cwd=str(tmp_path),
+                                  stdout=subprocess.DEVNULL, stderr=slog)]
+    try:
+        assert wait_for(lambda: sfile.exists() and sfile.stat().st_size > 0, 60)
+        address = __import__("json").loads(sfile.read_text())["address"]
+        for i in range(2):
+            procs.append(subprocess.Popen(
+                [cluster.dask_cli(), "worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--name", f"host-{i}", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                 "--death-timeout", "60", "--local-directory", str(tmp_path)],
+                cwd=str(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with Client(address, timeout=60) as c:
+            c.wait_for_workers(2, timeout=60)
+        res = subprocess.run(_train_cmd(i80_bag, address, tmp_path / "w", progress=True),
                              cwd=str(ROOT), capture_output=True, text=True,
                              timeout=TRAIN_TIMEOUT_S)
-        assert lp.scheduler.poll() is None
+        assert procs[0].poll() is None
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Traceback" not in res.stderr and "ModuleNotFoundError" not in res.stderr
     assert "scenes + fits" in res.stderr             # the stage's progress bar
+    assert "drivirl" not in (tmp_path / "scheduler.log").read_text().replace(
+        str(tmp_path), "")                           # nothing of drivirl reached the scheduler
     _assert_same_weights(tmp_path / "w", serial_dir)

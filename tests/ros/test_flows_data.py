@@ -27,6 +27,10 @@ from tests.ros.flows_helpers import (
 )
 
 
+def _first_bar(text: str) -> bool:     # the first progress bar (old name: drivers)
+    return bool(re.search(r"(scenes \+ fits|drivers): ", text))
+
+
 def _custom(bag: Path) -> dict[str, str]:
     return bagio.custom_data(bag)
 
@@ -114,7 +118,7 @@ def test_ctrl_c_during_training_writes_no_weights_and_exits_130(tmp_path, i80_ba
     env = sandbox(tmp_path)
     res = interrupt_when(script("training", "--bag", i80_bag, "--name", "t", "--scheduler",
                                 "serial", "--drivers", "1", "2", "4", "5"), env,
-                         lambda text: "scenes + fits" in text, tmp_path)
+                         _first_bar, tmp_path)
     assert res.code == 130, res.err[-3000:]
     assert "Traceback" not in res.err
     assert len(res.lines("[drivirl] interrupted")) == 1, res.err[-3000:]
@@ -126,7 +130,7 @@ def test_ctrl_c_during_report_writes_no_report_and_exits_130(tmp_path, i80_bag):
     env = sandbox(tmp_path)
     res = interrupt_when(script("report", "--bag", i80_bag, "--name", "r", "--modes", "clean",
                                 "--workers", "1", "--drivers", "1", "2", "4", "5"), env,
-                         lambda text: "scenes + fits" in text, tmp_path)
+                         _first_bar, tmp_path)
     assert res.code == 130, res.err[-3000:]
     assert "Traceback" not in res.err
     assert len(res.lines("[drivirl] interrupted")) == 1, res.err[-3000:]

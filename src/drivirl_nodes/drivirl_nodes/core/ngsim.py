@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from drivirl_nodes.paths import ROADS_DIR
+
 from .errors import DataError
 
 STANDARD_COLUMNS: tuple[str, ...] = (
@@ -44,6 +46,13 @@ INT_COLUMNS: tuple[str, ...] = (
     "Preceding", "Following",
 )
 KNOWN_LOCATIONS: tuple[str, ...] = ("us-101", "i-80", "lankershim", "peachtree")
+
+
+def usable_locations() -> tuple[str, ...]:
+    """The KNOWN_LOCATIONS drivirl can replay: those with a road description
+    (``config/roads/<name>.yaml``). Every "unknown location" message names this one list, the
+    road loader's included, so they never disagree."""
+    return tuple(sorted(loc for loc in KNOWN_LOCATIONS if (ROADS_DIR / f"{loc}.yaml").exists()))
 # Plausible ranges of the integer columns that later steps rely on (one place for the bounds):
 # ids below the pass-id offset of core.tracks (NGSIM ids are < 10^4), Global_Time in ms since
 # 1970 before 2100 (a negative or absurd time would break the grid and the bag's log times).
@@ -190,8 +199,8 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
         raise DataError("18-column file with a Location column", path=spath)
     if fmt.n_columns == 25 and "Location" not in names:
         raise DataError("25-column export without a Location column", path=spath)
-    if fmt.n_columns == 18 and want_loc is not None and want_loc not in KNOWN_LOCATIONS:
-        raise DataError(f"unknown location {location!r} (known: {', '.join(KNOWN_LOCATIONS)})",
+    if fmt.n_columns == 18 and want_loc is not None and want_loc not in usable_locations():
+        raise DataError(f"unknown location {location!r} (known: {', '.join(usable_locations())})",
                         path=spath, column="Location")
 
     kw: dict = dict(header=None, names=names, index_col=False, skiprows=0, skip_blank_lines=False,
@@ -254,7 +263,8 @@ def read_ngsim(path: str | Path, location: str | None = None) -> pd.DataFrame:
     if len(df) == 0:
         if want_loc is not None and "Location" in names:
             found = ", ".join(sorted(locations_seen)) or "none"
-            known = "" if want_loc in KNOWN_LOCATIONS else f" (known: {', '.join(KNOWN_LOCATIONS)})"
+            usable = usable_locations()
+            known = "" if want_loc in usable else f" (known: {', '.join(usable)})"
             raise DataError(f"unknown location {location!r}: no rows with Location == "
                             f"{want_loc!r}{known}; the file holds: {found}", path=spath,
                             column="Location")

@@ -199,8 +199,9 @@ def load_road(name_or_path: str | Path) -> Road:
     if not p.suffix:
         p = ROADS_DIR / f"{str(name_or_path).lower()}.yaml"
     if not p.exists():
-        known = sorted(q.stem for q in ROADS_DIR.glob("*.yaml"))
-        raise ConfigError(f"unknown location {name_or_path!r} (known: {', '.join(known)})",
-                          path=str(p))
+        # deferred: the one list of known locations; the reader is not needed to load a road
+        from .ngsim import usable_locations
+        raise ConfigError(f"unknown location {name_or_path!r} (known: "
+                          f"{', '.join(usable_locations())})", path=str(p))
     with open(p) as fh:
         return road_from_dict(yaml.safe_load(fh), source=str(p))

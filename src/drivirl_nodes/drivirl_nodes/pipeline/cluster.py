@@ -345,11 +345,9 @@ class LocalProcesses:
 
     @classmethod
     def start(cls, n_workers: int = 2, port: int = 0, idle_timeout_s: float | None = None,
-              timeout_s: float = 60.0, quiet: bool = True,
-              scheduler_env: dict[str, str] | None = None) -> LocalProcesses:
+              timeout_s: float = 60.0, quiet: bool = True) -> LocalProcesses:
         """Scheduler on 127.0.0.1:``port`` (0: a free one) plus ``n_workers`` workers; returns
-        once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself;
-        ``scheduler_env``: the scheduler's environment (e.g. one without drivirl)."""
+        once they are all connected. ``idle_timeout_s`` ends an idle scheduler by itself."""
         workdir = Path(tempfile.mkdtemp(prefix="drivirl-cluster-"))
         sfile = workdir / "scheduler.json"
         # --no-dashboard alone still serves HTTP routes on 0.0.0.0:8787: keep them on loopback
@@ -359,7 +357,7 @@ class LocalProcesses:
         if idle_timeout_s:
             cmd += ["--idle-timeout", f"{idle_timeout_s:.0f}s"]
         out = subprocess.DEVNULL if quiet else None
-        proc = subprocess.Popen(cmd, stdout=out, stderr=out, cwd=str(workdir), env=scheduler_env)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=out, cwd=str(workdir))
         self = cls("", proc, [], workdir)
         try:
             self.address = self._wait_address(sfile, timeout_s)

@@ -101,9 +101,11 @@ def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str =
     plt = _agg()
     names = [k for k in FIG7_LABEL if k in values] + [k for k in values if k not in FIG7_LABEL]
     data = [np.asarray(values[k], float)[np.isfinite(np.asarray(values[k], float))] for k in names]
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    # ~1.1 in per method and labels at 30 degrees: seven method names side by side overlapped
+    fig, ax = plt.subplots(figsize=(max(6.5, 1.1 * len(names) + 1.0), 4.6))
     ax.boxplot(data, showmeans=True)
-    ax.set_xticks(range(1, len(names) + 1), [FIG7_LABEL.get(k, k) for k in names])
+    ax.set_xticks(range(1, len(names) + 1), [FIG7_LABEL.get(k, k) for k in names],
+                  rotation=30, ha="right", rotation_mode="anchor")
     for i, k in enumerate(names, start=1):
         if k in PAPER_FIG7:
             ax.plot([i - 0.3, i + 0.3], [PAPER_FIG7[k]] * 2, color="tab:gray", ls=":", lw=1.5)
