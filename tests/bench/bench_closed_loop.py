@@ -28,6 +28,7 @@ from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import closed_loop_cli as CLI  # noqa: E402
+from drivirl_nodes.pipeline.sources import data_sources  # noqa: E402
 
 HAND = RewardWeights("hand", FEATURE_NAMES, np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0,
                                                       -1.0]), np.array([300.0, 50.0, 10.0,
@@ -75,13 +76,13 @@ def one_ego(tracks, road, ego: int, repeats: int) -> None:
                                                           for k, v in p.items()))
 
 
-def all_egos(path: str, tracks, workers: int, serial: bool) -> None:
+def all_egos(spec, tracks, workers: int, serial: bool) -> None:
     from drivirl_nodes.pipeline.training import parallel_map
     vids, first = np.unique(tracks.vehicle_id, return_index=True)
     counts = np.diff(np.append(first, len(tracks)))
     egos = [int(v) for v in vids[counts >= 21]]
     cfg = CL.ClosedLoopConfig()
-    jobs = [CLI.EgoJob(f"{tracks.location}:{v}", path, v, int(tracks.frame[tracks.rows_of(v)][0]),
+    jobs = [CLI.EgoJob(f"{tracks.location}:{v}", spec, v, int(tracks.frame[tracks.rows_of(v)][0]),
                        (("general", HAND),), cfg) for v in egos]
     with parallel_map("local", workers, progress=False) as map_fn:
         map_fn(CLI.run_ego, jobs[:workers])                     # workers load + compile
@@ -112,13 +113,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-serial", action="store_true")
     ap.add_argument("--skip-all", action="store_true", help="only the one-ego part")
     a = ap.parse_args(argv)
-    path = str(CLI.source_files(a.data, "i80")[0])
-    tracks, road = CLI.load_file(path)
+    src = data_sources(a.data, "i80")[0]
+    tracks, road = src.pair
     vids, first = np.unique(tracks.vehicle_id, return_index=True)
     ego = int(vids[np.argmax(np.diff(np.append(first, len(tracks))))])
     one_ego(tracks, road, ego, a.repeats)
     if not a.skip_all:
-        all_egos(path, tracks, a.workers, not a.no_serial)
+        all_egos(src.spec, tracks, a.workers, not a.no_serial)
     return 0
 
 

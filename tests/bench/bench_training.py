@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[2]
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
+from drivirl_nodes.pipeline.sources import data_names, data_sources  # noqa: E402
 
 KINDS = ("proposed", "no_reactive", "forecast")
 STAGES = ("scenes", "sampling", "forecast", *(f"roll_{k}" for k in KINDS), "assembly", "fits")
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA",
                                                      str(ROOT.parent / "shared" / "data" / "ngsim")))
     ap.add_argument("--mode", choices=("paper", "clean"), default="paper")
-    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="i80")
+    ap.add_argument("--source", choices=data_names(), default="i80")
     ap.add_argument("--drivers", type=int, default=8, help="number of drivers to time")
     ap.add_argument("--full-period", action="store_true", help="also the tiled full-period file")
     ap.add_argument("--fp-drivers", type=int, default=40, help="drivers per full-period run")
@@ -118,8 +119,7 @@ def main(argv=None) -> int:
     if a.no_per_driver:
         return 0
 
-    from drivirl_nodes.pipeline.protocol_cli import load_sources
-    sources = load_sources(a.data, a.source)
+    sources = [s.pair for s in data_sources(a.data, a.source)]
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel): {cold_start(config):.2f} s; {load()}")
     ev, _ = P.eligible_drivers(sources, config)

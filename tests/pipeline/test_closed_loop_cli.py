@@ -6,6 +6,7 @@ import pytest
 from drivirl_nodes.core import closed_loop_metrics as clm
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
+from drivirl_nodes.pipeline.sources import SourceSpec, load_spec
 from drivirl_nodes.pipeline.training import parallel_map
 from tests.core.test_closed_loop import _same, weights
 from tests.md_tables import parse_md_table
@@ -13,10 +14,11 @@ from tests.md_tables import parse_md_table
 
 # ---- the command: Dask = serial, bad input, a small real report ---------------------------------
 def test_dask_and_serial_runs_are_identical(i80_path):
-    tracks, _road = CLI.load_file(str(i80_path))
+    spec = SourceSpec(str(i80_path))
+    tracks, _road = load_spec(spec).pair
     cfg = ClosedLoopConfig(selection="sampled", max_duration_s=8.0)
     egos = [int(v) for v in tracks.vehicle_ids()[:4]]
-    jobs = [CLI.EgoJob(f"i-80:{v}", str(i80_path), v, int(tracks.frame[tracks.rows_of(v)][0]),
+    jobs = [CLI.EgoJob(f"i-80:{v}", spec, v, int(tracks.frame[tracks.rows_of(v)][0]),
                        (("general", weights()), ("cv", None)), cfg) for v in egos]
     serial = CLI.run_jobs(jobs)
     with parallel_map("local", 2, progress=False) as map_fn:

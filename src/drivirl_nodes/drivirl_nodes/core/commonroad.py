@@ -30,6 +30,10 @@ from .errors import DataError
 from .road import Lane, Road
 from .types import DT_S, TrackSet
 
+# every scenario's TrackSet.location is this prefix + its scenario id (the source registry's
+# location rule for CommonRoad)
+LOCATION_PREFIX = "commonroad:"
+
 RAMP_HEADING_RAD = 0.25      # a lanelet turning further than this from the road (and alone) is a ramp
 JOIN_TOL_M = 1.0             # successor lanelets join when the centre lines meet within this
 
@@ -261,7 +265,7 @@ def read_commonroad(path: str | Path, smooth: bool = True, band_tol_m: float = 0
     lanelets = [ll for ll in scenario.lanelet_network.lanelets if len(ll.center_vertices) >= 2]
     if not lanelets:
         raise DataError("scenario has no lanelets, cannot derive the road", path=str(path))
-    location = f"commonroad:{sid}"
+    location = f"{LOCATION_PREFIX}{sid}"
     try:
         road, frame = _road(location, lanelets, band_tol_m, n_main_lanes)
     except (ValueError, IndexError) as exc:

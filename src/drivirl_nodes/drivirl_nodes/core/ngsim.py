@@ -43,7 +43,35 @@ INT_COLUMNS: tuple[str, ...] = (
     "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class", "Lane_ID",
     "Preceding", "Following",
 )
-KNOWN_LOCATIONS: tuple[str, ...] = ("us-101", "i-80", "lankershim", "peachtree")
+
+
+@dataclass(frozen=True)
+class NgsimLocation:
+    """One NGSIM study area: its name (the road YAML's, ``config/roads/<name>.yaml``) and the
+    pattern a lower-case file name matches when it tells this location."""
+
+    name: str
+    file_pattern: str
+
+
+# The one list of NGSIM locations (readers, the name guesser and the source registry use it);
+# per-period US-101 files are named by their time window only (trajectories-0750am-0805am.txt).
+NGSIM_LOCATIONS: tuple[NgsimLocation, ...] = (
+    NgsimLocation("us-101", r"us[-_ ]?101|0750am|0805am|0820am"),
+    NgsimLocation("i-80", r"i[-_ ]?80"),
+    NgsimLocation("lankershim", r"lankershim"),
+    NgsimLocation("peachtree", r"peachtree"),
+)
+KNOWN_LOCATIONS: tuple[str, ...] = tuple(loc.name for loc in NGSIM_LOCATIONS)
+
+
+def guess_location(path: str | Path) -> str | None:
+    """The location a file name tells (``i80``/``i-80``, ``us101``/``us-101``, a US-101 period
+    name, ``lankershim``, ``peachtree``), else None. When several match, the first in the name."""
+    name = Path(path).name.lower()
+    found = [(m.start(), loc.name) for loc in NGSIM_LOCATIONS
+             if (m := re.search(loc.file_pattern, name))]
+    return min(found)[1] if found else None
 # Plausible ranges of the integer columns that later steps rely on (one place for the bounds):
 # ids below the pass-id offset of core.tracks (NGSIM ids are < 10^4), Global_Time in ms since
 # 1970 before 2100 (a negative or absurd time would break the grid and the bag's log times).

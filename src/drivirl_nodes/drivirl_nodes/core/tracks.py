@@ -25,7 +25,6 @@ grid (CommonRoad, synthetic traffic). The smoothing is vectorized over all runs 
 """
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from scipy.interpolate import PchipInterpolator
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from .errors import DataError
+from .ngsim import guess_location, normalize_location, read_ngsim
 from .smoothing import Smoothing, causal_kalman_runs
 from .types import DT_S, TrackSet
 
@@ -482,28 +482,12 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     return ts
 
 
-# per-period US-101 files are named by their time window only (trajectories-0750am-0805am.txt)
-_LOCATION_PATTERNS = ((r"i[-_ ]?80", "i-80"), (r"us[-_ ]?101|0750am|0805am|0820am", "us-101"))
-
-
-def guess_location(path: str | Path) -> str | None:
-    """The location a file name tells (``i80``/``i-80``, ``us101``/``us-101`` or a US-101
-    period name), else None. The one guesser: readers and ``pipeline.sources`` use it."""
-    name = Path(path).name.lower()
-    for pattern, location in _LOCATION_PATTERNS:
-        if re.search(pattern, name):
-            return location
-    return None
-
-
 def load_tracks(path: str | Path, location: str | None = None, **clean_kw) -> TrackSet:
     """``read_ngsim`` + ``clean_tracks`` in one call.
 
     The location is ``location`` if given, else the file's single ``Location`` value (export),
     else a guess from the file name (``i80``/``us101``); otherwise DataError.
     """
-    from .ngsim import normalize_location, read_ngsim
-
     path = Path(path)
     raw = read_ngsim(path, location)
     if location is not None:

@@ -22,6 +22,7 @@ from drivirl_nodes.core.idm import MOBILParams
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import Scene
+from drivirl_nodes.pipeline.sources import source_group
 
 BASELINE_LABEL = {"constant_velocity": "constant velocity", "idm": "IDM only",
                   "idm_mobil": "IDM+MOBIL (paper parameters)",
@@ -63,17 +64,13 @@ def baseline_row(w: BaselineWindows) -> dict:
     return row
 
 
-def source_of(location: str) -> str:
-    return "commonroad" if str(location).startswith("commonroad") else str(location)
-
-
 def baseline_tables(rows: pd.DataFrame) -> pd.DataFrame:
     """Per source (and all): each baseline's HL (mean of per-driver means), p vs CV (paired),
     lane-change rate over windows, HOV entries; the humans' rate beside them."""
     out = []
     if not len(rows):
         return pd.DataFrame(out)
-    src = rows["location"].map(source_of)
+    src = rows["location"].map(source_group)
     for s in [*sorted(src.unique()), "all"]:
         d = rows if s == "all" else rows[src == s]
         n_win = int(d["n_test"].sum())

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import enum
-import functools
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -38,6 +37,7 @@ from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
 
 DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv")
 REWARD_DRIVERS = ("personalized", "shrunk", "general")
@@ -55,7 +55,7 @@ class EgoJob:
     """One ego's closed-loop runs: its source file, start frame and the drivers to run."""
 
     key: str
-    source_path: str
+    source: SourceSpec
     ego_id: int
     frame0: int
     drivers: tuple[tuple[str, RewardWeights | None], ...]
@@ -73,34 +73,6 @@ class EgoResult:
     runs: tuple[ClosedLoopRun, ...]
     metrics: tuple[dict[str, float], ...]     # the registry's values, one per run
     seconds: float
-
-
-# ---- sources (loaded once per process) ---------------------------------------------------------
-def source_files(data: str | Path, which: str) -> list[Path]:
-    """The I-80 file and/or the CommonRoad scenarios of a data directory."""
-    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
-    root = data_dir(data)
-    if root is None:
-        raise DataError("data directory not found", path=str(data))
-    out = []
-    if which in ("i80", "all") and i80_file(root).exists():
-        out.append(i80_file(root))
-    if which in ("commonroad", "all"):
-        out.extend(commonroad_files(root))
-    if not out:
-        raise DataError(f"no {which} data in the directory", path=str(root))
-    return out
-
-
-@functools.lru_cache(maxsize=64)
-def load_file(path: str) -> tuple[TrackSet, Road]:
-    """(TrackSet, Road) of one source file (CommonRoad XML or an NGSIM file), cached."""
-    if path.endswith(".xml"):
-        from drivirl_nodes.core.commonroad import read_commonroad
-        return read_commonroad(path)
-    from drivirl_nodes.pipeline.sources import load_source
-    src = load_source(path)
-    return src.tracks, src.road
 
 
 def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> ClosedLoopConfig:
@@ -137,7 +109,7 @@ def make_driver(name: str, weights: RewardWeights | None):
 def run_ego(job: EgoJob) -> EgoResult:
     """Every driver of the job drives the ego once (module level: Dask pickles it)."""
     t0 = time.perf_counter()
-    tracks, road = load_file(job.source_path)
+    tracks, road = load_spec(job.source).pair
     runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w), job.config, job.frame0)
                  for n, w in job.drivers)
     metrics = tuple(compute(trace_of(r, road)) for r in runs)
@@ -157,13 +129,13 @@ class FittedEgo:
     """An ego with its source file, start frame and fitted weights."""
 
     key: str
-    source_path: str
+    source: SourceSpec
     ego_id: int
     frame0: int
     weights: dict
 
 
-def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list | None,
+def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos: list | None,
              max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map,
              min_scenes: int | None = None) -> list[FittedEgo]:
     """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
@@ -194,7 +166,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list
         w = {"personalized": res.personalized[key].get("proposed"),
              "shrunk": res.shrunk.get(key, {}).get("proposed"),
              "general": res.general.get("proposed")}
-        out.append(FittedEgo(key, str(paths[si]), int(vid), frame0, w))
+        out.append(FittedEgo(key, specs[si], int(vid), frame0, w))
     return out
 
 
@@ -208,7 +180,7 @@ def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list
 def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
              ) -> list[EgoJob]:
     skip = set(without_weights(fitted, drivers))
-    return [EgoJob(f.key, f.source_path, f.ego_id, f.frame0,
+    return [EgoJob(f.key, f.source, f.ego_id, f.frame0,
                    tuple((d, f.weights.get(d)) for d in drivers), config)
             for f in fitted if f.key not in skip]
 
@@ -227,7 +199,7 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
         return None
     _score, r, name = best
     f = next(f for f in fitted if f.key == r.key)
-    tracks, road = load_file(f.source_path)
+    tracks, road = load_spec(f.source).pair
     return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name)),
                     replace(config, record_neighbours=True), r.frame0)
 
@@ -245,8 +217,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = _Parser(prog="drivirl.py closedloop",
                  description="Closed-loop evaluation: learned and baseline drivers drive the "
                              "ego's pass among reacting neighbours.")
-    ap.add_argument("--data", required=True, help="data directory ($DRIVIRL_DATA layout)")
-    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="all")
+    ap.add_argument("--data", default=None, help="data directory ($DRIVIRL_DATA layout)")
+    ap.add_argument("--source", nargs="+", default=[ALL],
+                    help=f"{' | '.join(data_names())} (from --data), or any files, directories "
+                         "and bags of a registered source kind, several at once")
+    ap.add_argument("--location", default=None,
+                    help="road of --source files whose name does not say it (us-101, i-80)")
     ap.add_argument("--egos", nargs="*", default=None,
                     help="driver keys '<location>:<id>' or vehicle ids (default: all eligible)")
     ap.add_argument("--max-egos", type=int, default=None, help="at most N egos (round-robin)")
@@ -283,16 +259,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     from drivirl_nodes.pipeline.training import parallel_map
     a = parse_args(argv)
     t0 = time.perf_counter()
-    paths = source_files(a.data, a.source)
-    sources = [load_file(str(p)) for p in paths]
+    resolved = resolve_sources(a.source, a.data, a.location)
+    sources = [s.pair for s in resolved]
     t_load = time.perf_counter() - t0
     cfg = ClosedLoopConfig(period_s=a.period_s, max_duration_s=a.max_duration_s,
                            selection=a.selection, seed=a.seed)
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
     with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
         t1 = time.perf_counter()
-        fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn,
-                          a.min_scenes)
+        fitted = fit_egos(sources, [s.spec for s in resolved], a.egos, a.max_egos,
+                          StartAt(a.start), a.seed, map_fn, a.min_scenes)
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
         results = run_jobs(jobs_for(fitted, a.drivers, cfg), map_fn)

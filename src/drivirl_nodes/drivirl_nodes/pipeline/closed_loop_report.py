@@ -14,6 +14,7 @@ from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
 from drivirl_nodes.core.metrics import mean_std_ci
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
+from drivirl_nodes.pipeline.sources import group_label, source_group
 
 LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk)",
          "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity"}
@@ -113,15 +114,15 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
 
 
 def group_tables(results: Sequence, drivers: Sequence[str]) -> list[str]:
-    """The table again for the I-80 minute and for the CommonRoad scenes (when both ran)."""
-    groups = {"I-80 minute": [r for r in results if not r.location.startswith("commonroad")],
-              "CommonRoad US-101 scenes": [r for r in results
-                                           if r.location.startswith("commonroad")]}
-    if not all(groups.values()):
+    """The table again per source group (an NGSIM location, CommonRoad), when several ran."""
+    groups: dict[str, list] = {}
+    for r in results:
+        groups.setdefault(source_group(r.location), []).append(r)
+    if len(groups) < 2:
         return []
     out = []
-    for title, rs in groups.items():
-        out += [f"### {title} ({len(rs)} egos)", "",
+    for group, rs in groups.items():
+        out += [f"### {group_label(group)} ({len(rs)} egos)", "",
                 summary_table(metric_values(rs, drivers), drivers), ""]
     return out
 

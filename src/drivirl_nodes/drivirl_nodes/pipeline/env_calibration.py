@@ -26,6 +26,7 @@ import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.pipeline.sources import data_names, data_sources
 
 
 @dataclass(frozen=True)
@@ -148,15 +149,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from drivirl_nodes.pipeline import protocol as P
     ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.env_calibration")
     ap.add_argument("--data", required=True)
-    ap.add_argument("--source", default="i80", choices=("i80", "commonroad", "all"))
+    ap.add_argument("--source", default="i80", choices=data_names())
     ap.add_argument("--mode", default="clean", choices=("clean", "paper"))
     ap.add_argument("--smoothing", default=None, choices=("causal", "centred"))
     ap.add_argument("--cache-dir", default=None)
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
-    from drivirl_nodes.pipeline.protocol_cli import load_sources
-    sources = load_sources(a.data, a.source, smoothing)
+    sources = [s.pair for s in data_sources(a.data, a.source, smoothing)]
     config = (P.ProtocolConfig.paper if a.mode == "paper" else P.ProtocolConfig.clean)()
     text = format_scores(calibrate(sources, config, cache_dir=a.cache_dir),
                          f"{a.source}, {a.mode} mode, {smoothing} smoothing")

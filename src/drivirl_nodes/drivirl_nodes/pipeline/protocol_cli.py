@@ -15,11 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from drivirl_nodes.core.baselines import calibrated_mobil
-from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
-from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.core.smoothing import Smoothing
-from drivirl_nodes.core.types import TrackSet
-from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid, source_of
+from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
 from drivirl_nodes.pipeline.protocol import (
     VARIANTS,
     ProtocolConfig,
@@ -28,62 +26,14 @@ from drivirl_nodes.pipeline.protocol import (
     eligible_drivers,
     run_protocol,
 )
+from drivirl_nodes.pipeline.sources import (
+    ALL,
+    data_names,
+    data_sources,
+    resolve_sources,
+    source_group,
+)
 from drivirl_nodes.pipeline.tables import format_tables
-
-
-def load_sources(data: str | Path, which: str = "all", smoothing: str = "centred"
-                 ) -> list[tuple[TrackSet, Road]]:
-    """(TrackSet, Road) of the I-80 file and/or each CommonRoad scenario of a data directory,
-    states from the ``smoothing`` filter ('centred' | 'causal', core.smoothing)."""
-    from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
-    root = data_dir(data)
-    if root is None:
-        raise DataError("data directory not found", path=str(data))
-    out: list[tuple[TrackSet, Road]] = []
-    if which in ("i80", "all") and i80_file(root).exists():
-        out.append(_load_file(i80_file(root), None, smoothing))
-    if which in ("commonroad", "all"):
-        for p in commonroad_files(root):
-            out.append(_load_file(p, None, smoothing))
-    if not out:
-        raise DataError(f"no {which} data in the directory", path=str(root))
-    return out
-
-
-def _load_file(path: Path, location: str | None, smoothing: str) -> tuple[TrackSet, Road]:
-    """One trajectory file through the replay's loader, states from ``smoothing``."""
-    from drivirl_nodes.pipeline.smoothed_sources import load
-    src = load(path, location, smoothing=smoothing)
-    return src.tracks, src.road
-
-
-def _is_bag(path: Path) -> bool:
-    return (path.is_dir() and ((path / "metadata.yaml").exists() or any(path.glob("*.mcap")))) \
-        or path.suffix == ".mcap"
-
-
-def cli_sources(data: str | None, which: Sequence[str], location: str | None,
-                smoothing: str = "centred") -> list[tuple[TrackSet, Road]]:
-    """Sources of the CLI: shared-data selections (i80 | commonroad | all, from ``data``) and
-    any files / directories / bags, each loaded by the replay's loaders (bags keep the states
-    their replay published)."""
-    from drivirl_nodes.pipeline import training
-    out: list[tuple[TrackSet, Road]] = []
-    for item in which:
-        if item in ("i80", "commonroad", "all"):
-            if data is None:
-                raise ConfigError(f"--source {item} needs --data", field="data")
-            out += load_sources(data, item, smoothing)
-            continue
-        p = Path(item).expanduser()
-        if not p.exists():
-            raise DataError("source not found", path=str(p))
-        if _is_bag(p) or p.is_dir():
-            out += training.load_sources([p] if _is_bag(p) else [], [] if _is_bag(p) else [p],
-                                         location)[0]
-        else:
-            out.append(_load_file(p, location, smoothing))
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -92,9 +42,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  description="Run the paper's IRL protocol on real data.")
     ap.add_argument("--data", default=None, help="data directory ($DRIVIRL_DATA layout)")
     ap.add_argument("--mode", choices=("paper", "clean"), default="clean")
-    ap.add_argument("--source", nargs="+", default=["all"],
-                    help="i80 | commonroad | all (from --data), or any files, directories and "
-                         "bags the replay accepts, several at once")
+    ap.add_argument("--source", nargs="+", default=[ALL],
+                    help=f"{' | '.join(data_names())} (from --data), or any files, directories "
+                         "and bags of a registered source kind, several at once")
     ap.add_argument("--smoothing", choices=[m.value for m in Smoothing], default=None,
                     help="state filter: causal (default in clean mode: nothing at t0 from the "
                          "future) or centred (the reference's, default in paper mode)")
@@ -123,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
-    sources = cli_sources(a.data, a.source, a.location, smoothing)
+    sources = [s.pair for s in resolve_sources(a.source, a.data, a.location, smoothing)]
     t_load = time.perf_counter() - t0
     kw: dict[str, Any] = {"seed": a.seed}
     if a.min_scenes is not None:
@@ -189,7 +139,7 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
                     default=[0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0])
     ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
     a = ap.parse_args(argv)
-    sources = P.load_sources(a.data)
+    sources = [s.pair for s in data_sources(a.data)]
     config = P.ProtocolConfig.clean()
     ev, _ = P.eligible_drivers(sources, config)
     train = [(s, sources[si][1]) for si, vid in ev
@@ -199,7 +149,7 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     step = P._baseline_step(config)
     by_src: dict[str, list] = {}
     for s, r in train:
-        by_src.setdefault(source_of(s.location), []).append((s, r))
+        by_src.setdefault(source_group(s.location), []).append((s, r))
     print(f"training windows: {len(train)} "
           + ", ".join(f"{k} {len(v)}" for k, v in sorted(by_src.items())))
     df = calibrate(train, grid, step)

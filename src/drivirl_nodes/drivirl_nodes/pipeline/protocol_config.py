@@ -16,6 +16,7 @@ from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig
+from drivirl_nodes.pipeline.sources import short_scenes
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
@@ -101,8 +102,8 @@ class ProtocolConfig:
 
 
 def is_short_source(tracks: TrackSet) -> bool:
-    """True for CommonRoad snippet sources (few scenes per driver)."""
-    return str(tracks.location).startswith("commonroad")
+    """True when the tracks' source kind has few scenes per driver (CommonRoad snippets)."""
+    return short_scenes(tracks)
 
 
 def config_dict(config: ProtocolConfig) -> dict:

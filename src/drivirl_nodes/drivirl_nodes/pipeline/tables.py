@@ -15,6 +15,7 @@ import pandas as pd
 
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.pipeline.baseline_eval import BASELINE_LABEL, baseline_tables
+from drivirl_nodes.pipeline.sources import source_group
 
 # the paper's published numbers (reference-method.md §7)
 PAPER_FIG7 = {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
@@ -172,7 +173,7 @@ def data_note(result: Any) -> str:
     parts = []
     by_loc: dict[str, list[dict]] = {}
     for src in result.sources:
-        loc = "commonroad" if str(src["location"]).startswith("commonroad") else src["location"]
+        loc = source_group(src["location"])
         by_loc.setdefault(loc, []).append(src)
     for loc, srcs in by_loc.items():
         span = sum(s_["t_end_s"] - s_["t_start_s"] for s_ in srcs)
@@ -245,8 +246,7 @@ def format_tables(result: Any) -> str:
     rows = result.rows
     lines = [f"# drivirl protocol: mode `{cfg.mode}`", ""]
     n_eval = len(rows)
-    locs = rows["location"].map(lambda s: "commonroad" if str(s).startswith("commonroad") else s) \
-        if n_eval else pd.Series([], dtype=str)
+    locs = rows["location"].map(source_group) if n_eval else pd.Series([], dtype=str)
     lines.append(f"Evaluated drivers: {n_eval} ({', '.join(f'{k}: {v}' for k, v in locs.value_counts().sort_index().items())}); "
                  f"general pool (training scenes after the validity filter): "
                  + ", ".join(f"{v} {n}" for v, n in result.pool.items()) + ".")

@@ -28,6 +28,7 @@ planner's (checked through ``planner_digest``).
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -42,7 +43,7 @@ from visualization_msgs.msg import MarkerArray
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io import markers
-from drivirl_nodes.pipeline import smoothed_sources, sources
+from drivirl_nodes.pipeline import sources
 from drivirl_nodes.ros.nodes import common
 
 
@@ -85,14 +86,14 @@ class ReplayNode(Node):
             raise ConfigError(f"ack_window must be in 1..queue_depth-1 ({self.queue_depth - 1}), "
                               f"got {self.ack_window}")
 
-        self.smoothing = smoothed_sources.parse_smoothing(p("smoothing", "centred").value)
+        self.smoothing = sources.parse_smoothing(p("smoothing", "centred").value)
         road_file = self.location if self.location.endswith((".yaml", ".yml")) else ""
-        src = smoothed_sources.load(self.source_path or None,
-                                    None if road_file else (self.location or None),
-                                    seed=self.seed, smoothing=self.smoothing)
+        src = sources.load_source(self.source_path or None,
+                                  None if road_file else (self.location or None),
+                                  seed=self.seed, smoothing=self.smoothing)
         if road_file:   # a road description file (e.g. the tiled benchmark file's road)
             from drivirl_nodes.core.road import load_road
-            src.road = load_road(road_file)
+            src = dataclasses.replace(src, road=load_road(road_file))
         tracks = sources.select(src.tracks, start_offset_s=self.start_offset_s,
                                 duration_s=self.duration_s, vehicle_ids=self.vehicle_ids or None)
         self.road = src.road
