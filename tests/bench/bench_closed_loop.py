@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT / "src" / "drivirl_nodes"))
 
 from drivirl_nodes.core import closed_loop as CL  # noqa: E402
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
+from drivirl_nodes.core.drivers import make_driver  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import closed_loop_cli as CLI  # noqa: E402
@@ -59,8 +60,8 @@ def one_ego(tracks, road, ego: int, repeats: int) -> None:
     cfg = CL.ClosedLoopConfig()
     print(f"one ego: {tracks.location}:{ego}")
     print(f"{'driver':<12} {'sim s':>7} {'wall s':>8} {'x real time':>12}")
-    for name in ("general", "idm_mobil", "cv"):
-        drv = CLI.make_driver(name, HAND)
+    for name in ("general", "idm_mobil", "constant_velocity"):
+        drv = make_driver(name, HAND)
         CL.simulate(tracks, road, ego, drv, cfg)                 # warm-up (compile / cache)
         walls = []
         for _ in range(repeats):

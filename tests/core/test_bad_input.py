@@ -250,7 +250,7 @@ def test_unreadable_path(tmp_path: Path) -> None:
 
 
 def test_one_location_guesser(tmp_path: Path) -> None:
-    from drivirl_nodes.core.tracks import guess_location
+    from drivirl_nodes.core.ngsim import guess_location
     cases = {"i80_0400.csv": "i-80", "I-80-x.txt": "i-80", "us101.txt": "us-101",
              "trajectories-0750am-0805am.txt": "us-101", "US_101.csv": "us-101", "x.csv": None}
     assert {n: guess_location(tmp_path / n) for n in cases} == cases

@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.baselines import (
-    baseline_ade,
-    baseline_fde,
-    baseline_outcome,
     constant_velocity_prediction,
     human_outcome,
     idm_mobil_prediction,
 )
+from drivirl_nodes.core.drivers import baseline_ade, baseline_fde, baseline_outcome
+from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.road import Lane, Road, load_road
 from drivirl_nodes.core.types import Scene
 
@@ -91,8 +90,10 @@ def test_idm_mobil_blocked_by_logged_follower() -> None:
 
 
 def test_unknown_baseline_raises() -> None:
-    with pytest.raises(ValueError):
-        baseline_fde(make_scene(), make_road(1), "oracle")
+    with pytest.raises(ConfigError, match="unknown driver model"):
+        baseline_fde(make_scene(), make_road(1), "no_such_model")
+    with pytest.raises(ConfigError, match="no open-loop prediction"):
+        baseline_fde(make_scene(), make_road(1), "general")
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ def test_dask_and_serial_runs_are_identical(i80_path):
     cfg = ClosedLoopConfig(selection="sampled", max_duration_s=8.0)
     egos = [int(v) for v in tracks.vehicle_ids()[:4]]
     jobs = [CLI.EgoJob(f"i-80:{v}", spec, v, int(tracks.frame[tracks.rows_of(v)][0]),
-                       (("general", weights()), ("cv", None)), cfg) for v in egos]
+                       (("general", weights()), ("constant_velocity", None)), cfg) for v in egos]
     serial = CLI.run_jobs(jobs)
     with parallel_map("local", 2, progress=False) as map_fn:
         dask = CLI.run_jobs(jobs, map_fn)

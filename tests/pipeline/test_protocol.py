@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from drivirl_nodes.core.baselines import baseline_fde
 from drivirl_nodes.core.commonroad import read_commonroad
+from drivirl_nodes.core.drivers import baseline_fde
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.irl import IRLConfig, fit_maxent
 from drivirl_nodes.core.metrics import demo_log_likelihood, human_likeness

@@ -1,4 +1,5 @@
-"""The paper's baselines, each one deterministic ego trajectory among the logged neighbours.
+"""The paper's baselines, each one deterministic ego trajectory among the logged neighbours
+(registered under these names by ``core.drivers``):
 
 * ``constant_velocity``: x0 + vx0 t, y0;
 * ``idm``: IDM alone in the own lane (the paper's baseline IDM a_max 1.3, b 0.7, tau 1.2, s0 1.5);
@@ -22,8 +23,6 @@ from .forecasting import FixedTraffic, forecast_idm_mobil
 from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams, load_mobil
 from .road import Road
 from .types import Scene
-
-BASELINE_NAMES = ("constant_velocity", "idm", "idm_mobil", "idm_mobil_calibrated")
 
 
 @lru_cache(maxsize=1)
@@ -68,21 +67,6 @@ def idm_mobil_prediction(scene: Scene, road: Road, idm: IDMParams = BASELINE_IDM
     return fc.x[0], fc.y[0]
 
 
-def baseline_prediction(scene: Scene, road: Road, name: str,
-                        **kwargs) -> tuple[np.ndarray, np.ndarray]:
-    """Dispatch by baseline name (``BASELINE_NAMES``)."""
-    if name == "constant_velocity":
-        return constant_velocity_prediction(scene)
-    if name == "idm":
-        return idm_mobil_prediction(scene, road, lane_changes=False, **kwargs)
-    if name == "idm_mobil":
-        return idm_mobil_prediction(scene, road, **kwargs)
-    if name == "idm_mobil_calibrated":
-        kwargs.setdefault("mobil", calibrated_mobil())
-        return idm_mobil_prediction(scene, road, **kwargs)
-    raise ValueError(f"unknown baseline {name!r} (known: {', '.join(BASELINE_NAMES)})")
-
-
 def _start_end_lanes(road: Road, x: np.ndarray, y: np.ndarray, step: int | None
                      ) -> tuple[np.ndarray, np.ndarray]:
     k = len(x) - 1 if step is None else int(step)
@@ -108,22 +92,16 @@ def human_outcome(scene: Scene, road: Road, step: int | None = None) -> Baseline
     return BaselineOutcome(0.0, bool(ids[0] != ids[1]), str(kinds[0]), str(kinds[1]))
 
 
-def baseline_outcome(scene: Scene, road: Road, name: str, step: int | None = None,
-                     **kwargs) -> BaselineOutcome:
-    """FDE [m] at ``step`` (default last) and the lane-change flag of one baseline run."""
-    x, y = baseline_prediction(scene, road, name, **kwargs)
+def outcome_of(scene: Scene, road: Road, x: np.ndarray, y: np.ndarray,
+               step: int | None = None) -> BaselineOutcome:
+    """FDE [m] at ``step`` (default last) of one predicted ego trajectory (x, y) and its
+    lane-change flag (``core.drivers.baseline_outcome`` predicts by model name)."""
     k = scene.steps if step is None else int(step)
     fde = float(np.hypot(x[k] - scene.ego_x[k], y[k] - scene.ego_y[k]))
     ids, kinds = _start_end_lanes(road, x, y, k)
     return BaselineOutcome(fde, bool(ids[0] != ids[1]), str(kinds[0]), str(kinds[1]))
 
 
-def baseline_fde(scene: Scene, road: Road, name: str, step: int | None = None, **kwargs) -> float:
-    """Final displacement error [m] of a baseline against the ego log at ``step`` (default last)."""
-    return baseline_outcome(scene, road, name, step, **kwargs).fde_m
-
-
-def baseline_ade(scene: Scene, road: Road, name: str, **kwargs) -> float:
-    """Average displacement error [m] over steps 1..S."""
-    x, y = baseline_prediction(scene, road, name, **kwargs)
+def ade_of(scene: Scene, x: np.ndarray, y: np.ndarray) -> float:
+    """Average displacement error [m] over steps 1..S of one predicted ego trajectory."""
     return float(np.mean(np.hypot(x[1:] - scene.ego_x[1:], y[1:] - scene.ego_y[1:])))

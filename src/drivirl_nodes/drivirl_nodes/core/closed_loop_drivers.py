@@ -41,7 +41,7 @@ class RewardDriver:
 class ConstantVelocityDriver:
     """x0 + vx0 t, y0: the paper's constant-velocity baseline as a driver."""
 
-    name: str = "cv"
+    name: str = "constant_velocity"
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
         s = view.scene

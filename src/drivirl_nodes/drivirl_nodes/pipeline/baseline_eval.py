@@ -12,21 +12,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
-from drivirl_nodes.core.baselines import (
-    BASELINE_NAMES,
-    baseline_outcome,
-    human_changes_lane,
-    human_outcome,
-)
+from drivirl_nodes.core.baselines import human_changes_lane, human_outcome
+from drivirl_nodes.core.drivers import baseline_names, baseline_outcome
 from drivirl_nodes.core.idm import MOBILParams
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import Scene
+from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import source_group
 
-BASELINE_LABEL = {"constant_velocity": "constant velocity", "idm": "IDM only",
-                  "idm_mobil": "IDM+MOBIL (paper parameters)",
-                  "idm_mobil_calibrated": "IDM+MOBIL (calibrated)"}
+# the baseline the others are compared with (paired t-test over drivers)
+REFERENCE_BASELINE = "constant_velocity"
 
 
 @dataclass(frozen=True)
@@ -39,10 +35,11 @@ class BaselineWindows:
 
 
 def evaluate_baselines(scenes: Sequence[Scene], road: Road, step: int | None = None,
-                       names: Sequence[str] = BASELINE_NAMES, **kwargs) -> BaselineWindows:
-    """FDE [m], lane-change and HOV-entry flags per scene of each baseline, and the humans'."""
+                       names: Sequence[str] | None = None, **kwargs) -> BaselineWindows:
+    """FDE [m], lane-change and HOV-entry flags per scene of each baseline (default: every
+    registered one, ``core.drivers``), and the humans'."""
     fde, lc, hov = {}, {}, {}
-    for name in names:
+    for name in baseline_names() if names is None else names:
         out = [baseline_outcome(s, road, name, step, **kwargs) for s in scenes]
         fde[name] = np.array([o.fde_m for o in out], float)
         lc[name] = np.array([o.lane_change for o in out], bool)
@@ -57,32 +54,36 @@ def baseline_row(w: BaselineWindows) -> dict:
     """Per-driver row fields: mean FDE and lane-change share of each baseline and the human."""
     row = {}
     for name, v in w.fde_m.items():
-        row[f"{name}_hl_test"] = float(np.mean(v)) if v.size else np.nan
+        row[col(name, "hl")] = float(np.mean(v)) if v.size else np.nan
     for name, v in w.lane_change.items():
-        row[f"{name}_lc_test"] = int(v.sum())
-        row[f"{name}_hov_entries_test"] = int(w.hov_entries[name].sum())
+        row[col(name, "lc")] = int(v.sum())
+        row[col(name, "hov_entries")] = int(w.hov_entries[name].sum())
     return row
 
 
 def baseline_tables(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per source (and all): each baseline's HL (mean of per-driver means), p vs CV (paired),
+    """Per source (and all): each baseline's HL (mean of per-driver means), p vs the reference
+    (constant velocity, paired),
     lane-change rate over windows, HOV entries; the humans' rate beside them."""
     out = []
     if not len(rows):
         return pd.DataFrame(out)
     src = rows["location"].map(source_group)
+    # the reference first, then the others in registry order (the columns the rows hold)
+    names = [REFERENCE_BASELINE, *(n for n in baseline_names()
+                                   if n != REFERENCE_BASELINE and col(n, "hl") in rows)]
     for s in [*sorted(src.unique()), "all"]:
         d = rows if s == "all" else rows[src == s]
         n_win = int(d["n_test"].sum())
-        cv = d["constant_velocity_hl_test"].to_numpy(float)
-        for name in [*BASELINE_NAMES, "human"]:
-            hl = d[f"{name}_hl_test"].to_numpy(float) if name != "human" else np.full(len(d),
-                                                                                     np.nan)
+        ref = d[col(REFERENCE_BASELINE, "hl")].to_numpy(float)
+        for name in [*names, "human"]:
+            hl = d[col(name, "hl")].to_numpy(float) if name != "human" else np.full(len(d),
+                                                                                   np.nan)
             st = mean_std_ci(hl) if name != "human" else {"mean": np.nan}
-            p = paired_t_test(hl, cv)["p"] if name not in ("human", "constant_velocity") \
+            p = paired_t_test(hl, ref)["p"] if name not in ("human", REFERENCE_BASELINE) \
                 else np.nan
-            lc = int(d[f"{name}_lc_test"].sum()) if f"{name}_lc_test" in d else 0
-            hov = int(d[f"{name}_hov_entries_test"].sum()) if f"{name}_hov_entries_test" in d \
+            lc = int(d[col(name, "lc")].sum()) if col(name, "lc") in d else 0
+            hov = int(d[col(name, "hov_entries")].sum()) if col(name, "hov_entries") in d \
                 else 0
             out.append({"source": s, "method": name, "drivers": len(d), "windows": n_win,
                         "hl_mean": st["mean"], "p_vs_cv": p,

@@ -27,20 +27,13 @@ from drivirl_nodes.core.closed_loop import (
     simulate,
     trace_of,
 )
-from drivirl_nodes.core.closed_loop_drivers import (
-    ConstantVelocityDriver,
-    IdmMobilDriver,
-    RewardDriver,
-)
 from drivirl_nodes.core.closed_loop_metrics import compute
+from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
-
-DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv")
-REWARD_DRIVERS = ("personalized", "shrunk", "general")
 
 
 class StartAt(str, enum.Enum):
@@ -92,20 +85,6 @@ def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> Cl
 
 
 # ---- the runs ----------------------------------------------------------------------------------
-def make_driver(name: str, weights: RewardWeights | None):
-    """The driver model of a name (reward drivers need weights)."""
-    if name in REWARD_DRIVERS:
-        if weights is None:
-            raise ConfigError(f"no {name} weights", field="drivers")
-        return RewardDriver(name, weights)
-    if name == "idm_mobil":
-        return IdmMobilDriver()
-    if name == "cv":
-        return ConstantVelocityDriver()
-    raise ConfigError(f"unknown driver {name!r} (known: {', '.join(DRIVER_NAMES)})",
-                      field="drivers")
-
-
 def run_ego(job: EgoJob) -> EgoResult:
     """Every driver of the job drives the ego once (module level: Dask pickles it)."""
     t0 = time.perf_counter()
@@ -174,7 +153,8 @@ def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list
     """Egos lacking the weights of a requested reward driver (e.g. no valid training
     demonstration for the personalized fit): they are not run, and the report says so."""
     return [f.key for f in fitted
-            if any(d in REWARD_DRIVERS and f.weights.get(d) is None for d in drivers)]
+            if any(driver_model(d).needs_weights and f.weights.get(d) is None
+                   for d in drivers)]
 
 
 def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
@@ -192,7 +172,7 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
     best = None
     for r in results:
         for run in r.runs:
-            score = (run.driver in REWARD_DRIVERS, len(run.overridden_ids))
+            score = (driver_model(run.driver).needs_weights, len(run.overridden_ids))
             if best is None or score > best[0]:
                 best = (score, r, run.driver)
     if best is None:
@@ -229,7 +209,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--min-scenes", type=int, default=None,
                     help="scenes an ego needs for the fits, every source (default: the "
                          "protocol's clean minimum, 5 for NGSIM and 3 for CommonRoad)")
-    ap.add_argument("--drivers", nargs="+", default=list(DRIVER_NAMES), choices=DRIVER_NAMES)
+    names = closed_loop_names()
+    ap.add_argument("--drivers", nargs="+", default=list(names), choices=names,
+                    help="closed-loop driver models (core.drivers registry)")
     ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
     ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
     ap.add_argument("--start", choices=[s.value for s in StartAt], default="pass")

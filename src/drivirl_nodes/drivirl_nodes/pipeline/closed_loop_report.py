@@ -11,17 +11,14 @@ import numpy as np
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopRun
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
+from drivirl_nodes.core.drivers import label, short_label
 from drivirl_nodes.core.metrics import mean_std_ci
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
 from drivirl_nodes.pipeline.sources import group_label, source_group
 
-LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk)",
-         "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity"}
 BOX_METRICS = ("ade_m", "fde_m", "progress_ratio", "speed_wasserstein_mps", "jerk_rms_mps3",
                "min_time_headway_s", "min_time_to_collision_s", "neighbour_brake_mps2s")
-SHORT = {"personalized": "plain", "shrunk": "shrunk", "general": "general",
-         "idm_mobil": "IDM+MOBIL", "cv": "CV"}
 CRITICAL_TTC_S = 1.5      # a run whose min TTC falls below this counts as critical
 
 
@@ -38,7 +35,7 @@ def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[s
 def summary_table(values: Mapping[str, Mapping[str, np.ndarray]], drivers: Sequence[str]) -> str:
     """Rows: metrics; columns: drivers; cells 'mean [lo, hi] (n)' over the egos' finite values
     (min THW / TTC are inf without a leader: n counts the runs that had one)."""
-    header = ["metric", *(LABEL.get(d, d) for d in drivers)]
+    header = ["metric", *(label(d) for d in drivers)]
     rows = []
     for m in METRIC_NAMES:
         better = "1 = human" if m == "progress_ratio" else \
@@ -61,7 +58,7 @@ def closest_per_ego(results: Sequence, metric: str = "ade_m") -> tuple[list[list
         finite = {d: v for d, v in vals.items() if np.isfinite(v)}
         best = min(finite, key=finite.get) if finite else "-"
         wins[best] = wins.get(best, 0) + 1
-        rows.append([r.key, LABEL.get(best, best), *(vals.get(d, np.nan) for d in vals)])
+        rows.append([r.key, label(best), *(vals.get(d, np.nan) for d in vals)])
     return rows, wins
 
 
@@ -77,10 +74,10 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
     """The report's answers in words, with their numbers."""
     mean = {d: {m: mean_std_ci(values[d][m]) for m in METRIC_NAMES} for d in drivers}
     closest = min(drivers, key=lambda d: mean[d]["ade_m"]["mean"])
-    lines = [f"- Closest to the human over the pass (mean ADE): **{LABEL[closest]}**, "
+    lines = [f"- Closest to the human over the pass (mean ADE): **{label(closest)}**, "
              f"{fmt(mean[closest]['ade_m']['mean'])} m [{fmt(mean[closest]['ade_m']['ci_low'])}, "
              f"{fmt(mean[closest]['ade_m']['ci_high'])}]; per ego it is closest for "
-             + ", ".join(f"{LABEL.get(d, d)} {k}/{n_egos}" for d, k in
+             + ", ".join(f"{label(d)} {k}/{n_egos}" for d, k in
                          sorted(wins.items(), key=lambda kv: -kv[1])) + "."]
 
     critical = {d: float(np.mean(values[d]["min_time_to_collision_s"] < CRITICAL_TTC_S))
@@ -91,7 +88,7 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
     safest = min(drivers, key=safety_key)
     s = mean[safest]
     lines.append(f"- Most safely (fewest collisions + off-road, then the fewest runs with a "
-                 f"min TTC below {CRITICAL_TTC_S} s): **{LABEL[safest]}**: collision rate "
+                 f"min TTC below {CRITICAL_TTC_S} s): **{label(safest)}**: collision rate "
                  f"{fmt(s['collision']['mean'])}, off-road rate {fmt(s['offroad']['mean'])}, "
                  f"runs with min TTC < {CRITICAL_TTC_S} s {fmt(critical[safest])}, neighbours' "
                  f"extra braking {fmt(s['neighbour_brake_mps2s']['mean'])} m/s (means of "
@@ -101,11 +98,11 @@ def _findings(results, values, drivers, wins, n_egos) -> list[str]:
                  "in a lane change, drove into the ego - a limit of log replay):")
     for d in drivers:
         ahead, other = collision_sides(results, d)
-        lines.append(f"  - {LABEL[d]}: {ahead} into a vehicle ahead, {other} hit from behind "
+        lines.append(f"  - {label(d)}: {ahead} into a vehicle ahead, {other} hit from behind "
                      "or the side")
     lines.append("- Per driver model:")
     for d in drivers:
-        lines.append(f"  - {LABEL[d]}: collision {fmt(mean[d]['collision']['mean'])}, off-road "
+        lines.append(f"  - {label(d)}: collision {fmt(mean[d]['collision']['mean'])}, off-road "
                      f"{fmt(mean[d]['offroad']['mean'])}, min TTC < {CRITICAL_TTC_S} s "
                      f"{fmt(critical[d])}, progress "
                      f"{fmt(mean[d]['progress_ratio']['mean'])}, ADE "
@@ -137,7 +134,7 @@ def plot_paths(results: Sequence, path: Path, n: int = 4) -> Path:
         run0 = r.runs[0]
         ax.plot(run0.human_x_m, run0.human_y_m, "k-", lw=2.5, label="human")
         for run in r.runs:
-            ax.plot(run.x_m, run.y_m, lw=1.2, label=LABEL.get(run.driver, run.driver))
+            ax.plot(run.x_m, run.y_m, lw=1.2, label=label(run.driver))
             if run.collision_step >= 0:
                 ax.plot(run.x_m[-1], run.y_m[-1], "rx", ms=9)
         ax.set_title(f"{r.key} (x marks a collision)", fontsize=9)
@@ -155,7 +152,7 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
         ax.boxplot([v if v.size else [np.nan] for v in data])
-        ax.set_xticks(range(1, len(drivers) + 1), [SHORT.get(d, d) for d in drivers],
+        ax.set_xticks(range(1, len(drivers) + 1), [short_label(d) for d in drivers],
                       fontsize=8)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
@@ -187,7 +184,7 @@ def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path
         ax.set_ylim(run.y_m[k] - 9, run.y_m[k] + 9)
         ax.set_ylabel(f"{k * run.dt_s:.0f} s", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0, 0].set_title(f"{run.location}:{run.ego_id}, {LABEL.get(run.driver, run.driver)}: "
+    axes[0, 0].set_title(f"{run.location}:{run.ego_id}, {label(run.driver)}: "
                          "ego blue, human dashed, neighbours grey (log) / red (reacting)",
                          fontsize=9)
     axes[-1, 0].set_xlabel("x relative to the simulated ego [m]")
@@ -222,7 +219,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
     lines = [
         "# Closed-loop evaluation", "",
         f"{len(results)} egos from {len(locs)} locations ({', '.join(locs[:4])}"
-        f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(LABEL[d] for d in drivers)}.",
+        f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(label(d) for d in drivers)}.",
         _skipped_line(timing.get("skipped_without_weights", [])),
         f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame; the reward "
         "weights were fitted on the driver's clean-mode training scenes, so a pass start "
@@ -236,7 +233,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         "their n counts the runs that had one.", "",
         summary_table(values, drivers), "", *group_tables(results, drivers),
         "## Closest driver per ego (ADE over the pass [m])", "",
-        md_table(["ego", "closest", *(LABEL[d] for d in drivers)], rows), "",
+        md_table(["ego", "closest", *(label(d) for d in drivers)], rows), "",
         "## Figures", "", *(f"![{k}]({p.name})" for k, p in figs.items()), "",
         f"Simulated {sim_s:.0f} s of driving in {timing.get('closed_loop_s', float('nan')):.1f} s "
         f"wall ({timing.get('workers')} worker(s)); fits {timing.get('fit_s', float('nan')):.1f}"

@@ -83,7 +83,6 @@ from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     variant_scene,
 )
 from drivirl_nodes.pipeline.protocol_config import (  # noqa: F401
-    BASELINES,
     CACHE_VERSION,
     REFERENCE_META,
     ROLLOUT_KIND,
@@ -97,9 +96,8 @@ from drivirl_nodes.pipeline.protocol_config import (  # noqa: F401
     is_short_source,
     scene_rng,
 )
-from drivirl_nodes.pipeline.results import DriverJobResult
+from drivirl_nodes.pipeline.results import DriverJobResult, col
 from drivirl_nodes.pipeline.tables import (  # noqa: F401
-    PAPER_FIG7,
     PAPER_TABLE1,
     PAPER_TABLE2,
     PAPER_TABLE3,
@@ -518,28 +516,34 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
             tv = r.test_valid[ROLLOUT_KIND[v]]
             for model, w in (("personalized", r.personalized.get(v)),
                              ("shrunk", shrunk[key].get(v)), ("general", general.get(v))):
-                p = f"{model}_{v}"
                 tr_m = evaluate(w, r.train[v], k) if w is not None else None
                 te_m = evaluate(w, r.test[v], k) if w is not None else None
-                row[f"{p}_hl_train"] = tr_m["hl_with_human_mean"] if tr_m else np.nan
-                row[f"{p}_hl_train_no_human"] = tr_m["hl_mean"] if tr_m else np.nan
-                row[f"{p}_ll_train"] = tr_m["log_likelihood_mean"] if tr_m else np.nan
-                row[f"{p}_hl_test"] = te_m["hl_mean"] if te_m else np.nan
-                row[f"{p}_hl_test_valid"] = (_nanmean(te_m["hl"][tv]) if te_m and tv.any()
-                                             else np.nan)
-                row[f"{p}_top1_fde_test"] = te_m["top1_fde_mean"] if te_m else np.nan
-                row[f"{p}_top1_ade_test"] = te_m["top1_ade_mean"] if te_m else np.nan
-                row[f"{p}_ll_test"] = te_m["log_likelihood_mean"] if te_m else np.nan
+                row[col(model, "hl", "train", v)] = tr_m["hl_with_human_mean"] if tr_m else np.nan
+                row[col(model, "hl", "train", v, "no_human")] = tr_m["hl_mean"] if tr_m \
+                    else np.nan
+                row[col(model, "ll", "train", v)] = tr_m["log_likelihood_mean"] if tr_m \
+                    else np.nan
+                row[col(model, "hl", "test", v)] = te_m["hl_mean"] if te_m else np.nan
+                row[col(model, "hl", "test", v, "valid")] = (
+                    _nanmean(te_m["hl"][tv]) if te_m and tv.any() else np.nan)
+                row[col(model, "top1_fde", "test", v)] = te_m["top1_fde_mean"] if te_m \
+                    else np.nan
+                row[col(model, "top1_ade", "test", v)] = te_m["top1_ade_mean"] if te_m \
+                    else np.nan
+                row[col(model, "ll", "test", v)] = te_m["log_likelihood_mean"] if te_m \
+                    else np.nan
         if "forecast" in variants:           # Table 3: proposed weights tested with forecasting
             for model, w in (("personalized", r.personalized.get("proposed")),
                              ("general", general.get("proposed"))):
                 te_m = evaluate(w, r.test["forecast"], k) if w is not None else None
-                row[f"{model}_proposed_hl_test_forecast"] = te_m["hl_mean"] if te_m else np.nan
+                row[col(model, "hl", "test", "proposed", "forecast")] = te_m["hl_mean"] if te_m \
+                    else np.nan
         for v in variants:
             w = shrunk[key].get(v)
-            row[f"shrunk_{v}_strength"] = w.summary.get("prior_strength", np.nan) if w else np.nan
+            row[col("shrunk", "strength", "", v)] = w.summary.get("prior_strength", np.nan) \
+                if w else np.nan
         row.update(baseline_row(r.baselines))
-        row["human_lc_train"] = int(r.baselines_train.lane_change["human"].sum())
+        row[col("human", "lc", "train")] = int(r.baselines_train.lane_change["human"].sum())
         rows.append(row)
     df = pd.DataFrame(rows)
     if len(df):

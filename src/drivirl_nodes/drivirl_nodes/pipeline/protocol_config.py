@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from drivirl_nodes.core.baselines import BASELINE_NAMES
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.irl import IRLConfig, Optimizer
 from drivirl_nodes.core.reward import plain_data
@@ -22,7 +21,6 @@ VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
                 "no_reactive": "no_reactive", "forecast": "forecast"}
-BASELINES = BASELINE_NAMES
 REFERENCE_META = ("reference_point", "leader_pairs", "overlaps_if_front", "overlaps_if_centre")
 CACHE_VERSION = "protocol-buffer-v1"
 

@@ -24,15 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from drivirl_nodes.core.drivers import driver_models
 from drivirl_nodes.pipeline import figures
-from drivirl_nodes.pipeline.tables import PAPER_FIG7
+from drivirl_nodes.pipeline.tables import headline
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
-FIG7_LABEL = {"personalized": "Personalized\n(plain)", "shrunk": "Personalized\n(shrunk)",
-              "general": "General", "idm": "IDM",
-              "idm_mobil": "IDM+MOBIL", "idm_mobil_calibrated": "IDM+MOBIL (cal.)",
-              "constant_velocity": "Constant velocity"}
 _agg = figures.agg
 
 
@@ -99,14 +96,17 @@ def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path
 def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
     """Fig. 7-like box plot of per-driver test HL [m] per method."""
     plt = _agg()
-    names = [k for k in FIG7_LABEL if k in values] + [k for k in values if k not in FIG7_LABEL]
+    models = {m.name: m for m in driver_models()}
+    names = [k for k in models if k in values] + [k for k in values if k not in models]
     data = [np.asarray(values[k], float)[np.isfinite(np.asarray(values[k], float))] for k in names]
     fig, ax = plt.subplots(figsize=(6.5, 4))
     ax.boxplot(data, showmeans=True)
-    ax.set_xticks(range(1, len(names) + 1), [FIG7_LABEL.get(k, k) for k in names])
+    ax.set_xticks(range(1, len(names) + 1),
+                  [models[k].short_label if k in models else k for k in names])
     for i, k in enumerate(names, start=1):
-        if k in PAPER_FIG7:
-            ax.plot([i - 0.3, i + 0.3], [PAPER_FIG7[k]] * 2, color="tab:gray", ls=":", lw=1.5)
+        paper = models[k].paper_hl_m if k in models else None
+        if paper is not None:
+            ax.plot([i - 0.3, i + 0.3], [paper] * 2, color="tab:gray", ls=":", lw=1.5)
     ax.set_ylabel("test human likeness [m] (per driver)")
     ax.set_title(title or "Human likeness on held-out scenes (dotted: paper means)", fontsize=10)
     ax.grid(alpha=0.3, axis="y")
@@ -239,15 +239,8 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
         if hist:
             figs.append(plot_training_curves(hist, out / f"training_curves_{mode}.png",
                                              f"{mode} mode: proposed variant, per-epoch training").name)
-        box = {}
-        for col, k in (("personalized_proposed_hl_test", "personalized"),
-                       ("shrunk_proposed_hl_test", "shrunk"),
-                       ("general_proposed_hl_test", "general"),
-                       ("idm_hl_test", "idm"), ("idm_mobil_hl_test", "idm_mobil"),
-                       ("idm_mobil_calibrated_hl_test", "idm_mobil_calibrated"),
-                       ("constant_velocity_hl_test", "constant_velocity")):
-            if col in res.rows:
-                box[k] = res.rows[col].to_numpy(float)
+        box = {h.name: res.rows[h.column].to_numpy(float) for h in headline(res.rows)
+               if h.column in res.rows}
         if box:
             figs.append(plot_hl_box(box, out / f"hl_boxplot_{mode}.png",
                                     f"{mode} mode: test human likeness per driver "

@@ -37,3 +37,27 @@ class DriverJobResult:
     def evaluated(self) -> bool:
         """An evaluated driver with training and test scenes."""
         return self.role == "eval" and self.n_train_scenes > 0 and self.n_test > 0
+
+
+@dataclass(frozen=True)
+class RowKey:
+    """One column of the protocol's per-driver rows, built in one place: ``<model>[_<variant>]
+    _<metric>[_<split>][_<qualifier>]`` (``personalized_proposed_hl_test``,
+    ``constant_velocity_hl_test``, ``human_lc_train``). Writers and readers of the rows
+    (protocol, tables, report, training) name columns with it, never with format strings."""
+
+    model: str                     # a driver model's name, or 'human'
+    metric: str                    # 'hl', 'll', 'lc', 'hov_entries', 'top1_fde', 'strength', ...
+    split: str = "test"            # 'train' | 'test' | '' (a per-driver setting)
+    variant: str = ""              # the protocol variant of a learned model ('' for baselines)
+    qualifier: str = ""            # 'no_human' | 'valid' | 'forecast' | ''
+
+    def __str__(self) -> str:
+        return "_".join(p for p in (self.model, self.variant, self.metric, self.split,
+                                    self.qualifier) if p)
+
+
+def col(model: str, metric: str, split: str = "test", variant: str = "",
+        qualifier: str = "") -> str:
+    """The column name of a :class:`RowKey`."""
+    return str(RowKey(model, metric, split, variant, qualifier))

@@ -13,13 +13,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from drivirl_nodes.core.drivers import driver_models
+from drivirl_nodes.core.drivers import label as model_label
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
-from drivirl_nodes.pipeline.baseline_eval import BASELINE_LABEL, baseline_tables
+from drivirl_nodes.pipeline.baseline_eval import REFERENCE_BASELINE, baseline_tables
+from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import source_group
 
 # the paper's published numbers (reference-method.md §7)
-PAPER_FIG7 = {"personalized": 2.066, "general": 2.681, "idm_mobil": 4.504,
-              "constant_velocity": 4.986}
 PAPER_TABLE1 = {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2.145, 2.199),
                 "no_reactive": (1.533, -2.016, 2.145)}
 PAPER_TABLE2 = {"proposed": (2.231, -2.411, 2.681), "no_interaction": (2.473, -2.474, 3.410),
@@ -47,21 +48,33 @@ def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
             "paper": np.nan if paper is None else paper}
 
 
-# headline methods: (label, row column, paper value); all compared on the same drivers
-HEADLINE = (("personalized (plain)", "personalized_proposed_hl_test", PAPER_FIG7["personalized"]),
-            ("personalized (shrunk)", "shrunk_proposed_hl_test", None),
-            ("general", "general_proposed_hl_test", PAPER_FIG7["general"]),
-            ("idm", "idm_hl_test", None),
-            ("idm_mobil", "idm_mobil_hl_test", PAPER_FIG7["idm_mobil"]),
-            ("idm_mobil_calibrated", "idm_mobil_calibrated_hl_test", None),
-            ("constant_velocity", "constant_velocity_hl_test", PAPER_FIG7["constant_velocity"]))
+@dataclass(frozen=True)
+class Headline:
+    """One Fig. 7 method: a registered driver model and the row column of its test HL."""
+
+    name: str
+    label: str
+    column: str
+    paper_hl_m: float | None
+    learned: bool
+
+
+def headline(df: pd.DataFrame | None = None) -> tuple[Headline, ...]:
+    """The Fig. 7 methods from the driver registry (learned models on the proposed variant,
+    baselines), in registry order; with ``df``, those whose column the rows hold."""
+    out = tuple(Headline(m.name, m.label, col(m.name, "hl", variant="proposed") if
+                         m.needs_weights else col(m.name, "hl"), m.paper_hl_m, m.needs_weights)
+                for m in driver_models() if m.needs_weights or m.predict is not None)
+    if df is None or not len(df.columns):
+        return out
+    return tuple(h for h in out if h.column in df)
 
 
 def common_drivers(df: pd.DataFrame) -> np.ndarray:
     """(n,) bool: drivers with a finite test HL for every headline method (one driver set)."""
     ok = np.ones(len(df), bool)
-    for _, col, _ in HEADLINE:
-        ok &= np.isfinite(_col(df, col))
+    for h in headline(df):
+        ok &= np.isfinite(_col(df, h.column))
     return ok
 
 
@@ -91,7 +104,7 @@ class PairedComparison:
 
 def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
     """Paired comparison of two headline methods (by label) on the common drivers."""
-    cols = {label: col for label, col, _ in HEADLINE}
+    cols = {h.label: h.column for h in headline(df)}
     ok = common_drivers(df)
     x, y = _col(df, cols[a])[ok], _col(df, cols[b])[ok]
     if ok.sum() < 2 or np.allclose(x, y):
@@ -106,53 +119,58 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
     drivers) and Tables 1-3 from the per-driver rows (mean over drivers)."""
     df = rows
     ok = common_drivers(df)
-    f7 = pd.DataFrame([_stat_row(label, _col(df, col)[ok], paper)
-                       for label, col, paper in HEADLINE])
-    tests = [compare(df, a, "general") for a in ("personalized (plain)", "personalized (shrunk)")]
-    pad = [np.nan] * (len(HEADLINE) - 3)
-    f7["t_vs_general"] = [tests[0].t, tests[1].t, np.nan, *pad]
-    f7["p_vs_general"] = [tests[0].p, tests[1].p, np.nan, *pad]
-    f7["diff_vs_general"] = [tests[0].mean_diff_m, tests[1].mean_diff_m, 0.0, *pad]
+    heads = headline(df)
+    f7 = pd.DataFrame([_stat_row(h.label, _col(df, h.column)[ok], h.paper_hl_m) for h in heads])
+    general = model_label("general")
+    tests = [compare(df, h.label, general) if h.learned and h.name != "general" else None
+             for h in heads]
+    f7["t_vs_general"] = [t.t if t else np.nan for t in tests]
+    f7["p_vs_general"] = [t.p if t else np.nan for t in tests]
+    f7["diff_vs_general"] = [t.mean_diff_m if t else (0.0 if h.name == "general" else np.nan)
+                             for t, h in zip(tests, heads)]
     df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
-    cv = _col(rows, "constant_velocity_hl_test")[ok]
+    ref = _col(rows, col(REFERENCE_BASELINE, "hl"))[ok]
     with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
-        f7["p_vs_cv"] = [paired_t_test(_col(rows, col)[ok], cv)["p"]
-                         if label.startswith("idm") and np.isfinite(cv).sum() >= 2 else np.nan
-                         for label, col, _ in HEADLINE]
+        f7["p_vs_cv"] = [paired_t_test(_col(rows, h.column)[ok], ref)["p"]
+                         if not h.learned and h.name != REFERENCE_BASELINE
+                         and np.isfinite(ref).sum() >= 2 else np.nan for h in heads]
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
         for v in ("proposed", "no_interaction", "no_reactive"):
-            p = f"{model}_{v}"
             pub = paper[v]
+            hl_test = _col(df, col(model, "hl", variant=v))
             out.append({"method": v,
-                        "hl_train": _nanmean(_col(df, f"{p}_hl_train")),
-                        "hl_train_no_human": _nanmean(_col(df, f"{p}_hl_train_no_human")),
-                        "ll_train": _nanmean(_col(df, f"{p}_ll_train")),
-                        "hl_test": _nanmean(_col(df, f"{p}_hl_test")),
-                        "hl_test_valid_demos": _nanmean(_col(df, f"{p}_hl_test_valid")),
-                        "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
+                        "hl_train": _nanmean(_col(df, col(model, "hl", "train", v))),
+                        "hl_train_no_human": _nanmean(_col(df, col(model, "hl", "train", v,
+                                                                   "no_human"))),
+                        "ll_train": _nanmean(_col(df, col(model, "ll", "train", v))),
+                        "hl_test": _nanmean(hl_test),
+                        "hl_test_valid_demos": _nanmean(_col(df, col(model, "hl", "test", v,
+                                                                     "valid"))),
+                        "n_drivers": int(np.isfinite(hl_test).sum()),
                         "paper_hl_train": pub[0], "paper_ll_train": pub[1],
                         "paper_hl_test": pub[2]})
         return pd.DataFrame(out)
 
     t3 = []
     for model in ("personalized", "general"):
-        c = _col(df, f"{model}_proposed_hl_test_forecast")
+        c = _col(df, col(model, "hl", "test", "proposed", "forecast"))
         pub = PAPER_TABLE3[f"proposed_{model}"]
         t3.append({"method": f"proposed ({model}), learned on log replay, tested with forecasting",
                    "hl_train": np.nan, "hl_train_no_human": np.nan, "ll_train": np.nan,
                    "hl_test": _nanmean(c), "n_drivers": int(np.isfinite(c).sum()),
                    "paper_hl_train": np.nan, "paper_ll_train": np.nan, "paper_hl_test": pub[2]})
     for model in ("personalized", "general"):
-        p = f"{model}_forecast"
         pub = PAPER_TABLE3[f"forecast_{model}"]
+        hl_test = _col(df, col(model, "hl", variant="forecast"))
         t3.append({"method": f"w/ forecasting model ({model}), learned and tested with forecasting",
-                   "hl_train": _nanmean(_col(df, f"{p}_hl_train")),
-                   "hl_train_no_human": _nanmean(_col(df, f"{p}_hl_train_no_human")),
-                   "ll_train": _nanmean(_col(df, f"{p}_ll_train")),
-                   "hl_test": _nanmean(_col(df, f"{p}_hl_test")),
-                   "n_drivers": int(np.isfinite(_col(df, f"{p}_hl_test")).sum()),
+                   "hl_train": _nanmean(_col(df, col(model, "hl", "train", "forecast"))),
+                   "hl_train_no_human": _nanmean(_col(df, col(model, "hl", "train", "forecast",
+                                                              "no_human"))),
+                   "ll_train": _nanmean(_col(df, col(model, "ll", "train", "forecast"))),
+                   "hl_test": _nanmean(hl_test),
+                   "n_drivers": int(np.isfinite(hl_test).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
             "table1_shrunk": table("shrunk", PAPER_TABLE1),
@@ -231,8 +249,8 @@ def warnings_for(result: Any) -> list[str]:
                    "valid training demo for the plain personalized fit) and are left out of the "
                    "comparison, for every method")
     med = float(np.median(rows["n_train_proposed"])) if "n_train_proposed" in rows else np.nan
-    for c in (compare(rows, "personalized (plain)", "general"),
-              compare(rows, "personalized (shrunk)", "general")):
+    for c in (compare(rows, model_label("personalized"), model_label("general")),
+              compare(rows, model_label("shrunk"), model_label("general"))):
         if np.isfinite(c.p) and c.mean_diff_m > 0 and c.p < 0.05:
             out.append(f"{c.a} worse than general (p = {c.p:.2g}): too few scenes per driver "
                        f"(median {med:.0f} valid training scenes); use the shrunk or general model")
@@ -277,7 +295,7 @@ def format_tables(result: Any) -> str:
                      f"[{_f(r['ci_low'])}, {_f(r['ci_high'])}] | {vs} | {_f(r.get('p_vs_cv'), 4)} | "
                      f"{_f(r['paper'])} |")
     if n_eval:
-        for a_ in ("personalized (plain)", "personalized (shrunk)"):
+        for a_ in (model_label("personalized"), model_label("shrunk")):
             lines.append(f"\n{compare(rows, a_, 'general').statement} (paper: personalized "
                          "better, p < 0.001).")
         for v, ch in result.strengths.items():
@@ -335,7 +353,7 @@ def format_baseline_table(t: pd.DataFrame) -> list[str]:
              "| source | method | drivers | windows | HL mean | p vs CV (paired) | "
              "lane-change rate | HOV entries |", "|---|---|---|---|---|---|---|---|"]
     for _, r in t.iterrows():
-        label = BASELINE_LABEL.get(r["method"], "humans (log)")
+        label = "humans (log)" if r["method"] == "human" else model_label(r["method"])
         lines.append(f"| {r['source']} | {label} | {r['drivers']} | {r['windows']} | "
                      f"{_f(r['hl_mean'])} | {_f(r['p_vs_cv'], 4)} | "
                      f"{_f(100 * r['lane_change_rate'], 1)} % | {r['hov_entries']} |")

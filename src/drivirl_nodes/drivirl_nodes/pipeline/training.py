@@ -26,6 +26,7 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
+from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import load_source
 
 
@@ -158,7 +159,8 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
             if rows is not None and key in rows.index:
                 r = rows.loc[key]
                 extra.update(test_scenes=int(r["n_test"]),
-                             test_human_likeness=float(r[f"personalized_{variant}_hl_test"]))
+                             test_human_likeness=float(r[col("personalized", "hl",
+                                                                 variant=variant)]))
             items.append((stems[key], w, extra))
         g = result.general.get(variant)
         if g is not None:

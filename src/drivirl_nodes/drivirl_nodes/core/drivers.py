@@ -1,0 +1,194 @@
+"""The driver registry: one ``DriverModel`` per model of driving behaviour, under one name
+everywhere (protocol rows and tables, reports, the closedloop CLI, the live planner).
+
+A model can predict open loop (a baseline: one deterministic ego trajectory per scene, scored by
+its FDE), drive closed loop (a factory of a ``core.closed_loop.Driver``), or both; a learned
+model needs reward weights and is evaluated open loop by the protocol's candidate ranking
+instead of a prediction. Adding a model is one :func:`register_driver` call from any module;
+the paper's models are registered at the end of this module, in the order of its Fig. 7.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .baselines import (
+    BaselineOutcome,
+    ade_of,
+    calibrated_mobil,
+    constant_velocity_prediction,
+    idm_mobil_prediction,
+    outcome_of,
+)
+from .closed_loop import Driver
+from .closed_loop_drivers import ConstantVelocityDriver, IdmMobilDriver, RewardDriver
+from .errors import ConfigError
+from .reward import RewardWeights
+from .road import Road
+from .types import Scene
+
+Prediction = Callable[..., tuple[np.ndarray, np.ndarray]]
+"""(scene, road, **settings) -> ego (x, y) [m], (steps+1,) each."""
+DriverFactory = Callable[[str, "RewardWeights | None"], Driver]
+"""(model name, weights or None) -> a closed-loop driver."""
+
+
+@dataclass(frozen=True)
+class DriverModel:
+    """One driver model: its name, labels, and what it can do."""
+
+    name: str                                 # the one name: rows, CLIs, reports, parameters
+    label: str                                # tables and reports
+    short_label: str                          # figure ticks and legends
+    predict: Prediction | None = None         # open-loop baseline prediction
+    closed_loop: DriverFactory | None = None  # closed-loop driver
+    needs_weights: bool = False               # a learned model (reward weights)
+    paper_hl_m: float | None = None           # the paper's test human likeness (Fig. 7) [m]
+
+    def driver(self, weights: RewardWeights | None = None) -> Driver:
+        """The closed-loop driver of this model; ConfigError when it has none or lacks
+        weights."""
+        if self.closed_loop is None:
+            raise ConfigError(f"driver model {self.name!r} does not drive closed loop "
+                              f"(closed-loop models: {', '.join(closed_loop_names())})",
+                              field="drivers")
+        if self.needs_weights and weights is None:
+            raise ConfigError(f"no {self.name} weights", field="drivers")
+        return self.closed_loop(self.name, weights)
+
+
+_MODELS: dict[str, DriverModel] = {}
+
+
+def register_driver(model: DriverModel, *, replace: bool = False) -> DriverModel:
+    """Add a model (from any module); a second model of the same name is a ConfigError unless
+    ``replace``. Returns the model."""
+    if model.name in _MODELS and not replace:
+        raise ConfigError(f"driver model {model.name!r} is registered already", field="drivers")
+    if model.predict is None and model.closed_loop is None and not model.needs_weights:
+        raise ConfigError(f"driver model {model.name!r} neither predicts nor drives",
+                          field="drivers")
+    _MODELS[model.name] = model
+    return model
+
+
+def unregister_driver(name: str) -> None:
+    """Remove a model (tests that register a toy model clean up with it)."""
+    _MODELS.pop(name, None)
+
+
+def driver_models() -> tuple[DriverModel, ...]:
+    """Every registered model, in registration order."""
+    return tuple(_MODELS.values())
+
+
+def driver_model(name: str) -> DriverModel:
+    try:
+        return _MODELS[name]
+    except KeyError:
+        raise ConfigError(f"unknown driver model {name!r} (known: {', '.join(_MODELS)})",
+                          field="drivers") from None
+
+
+def label(name: str) -> str:
+    """A model's label; a name no model has is its own label."""
+    m = _MODELS.get(name)
+    return m.label if m else name
+
+
+def short_label(name: str) -> str:
+    m = _MODELS.get(name)
+    return m.short_label if m else name
+
+
+def baseline_names() -> tuple[str, ...]:
+    """Models with an open-loop prediction (the protocol's baselines)."""
+    return tuple(m.name for m in _MODELS.values() if m.predict is not None)
+
+
+def learned_names() -> tuple[str, ...]:
+    """Models that need reward weights."""
+    return tuple(m.name for m in _MODELS.values() if m.needs_weights)
+
+
+def closed_loop_names() -> tuple[str, ...]:
+    """Models that drive closed loop."""
+    return tuple(m.name for m in _MODELS.values() if m.closed_loop is not None)
+
+
+def predict(name: str, scene: Scene, road: Road, **settings) -> tuple[np.ndarray, np.ndarray]:
+    """The open-loop prediction of a baseline model (ConfigError for a model without one)."""
+    m = driver_model(name)
+    if m.predict is None:
+        raise ConfigError(f"driver model {name!r} has no open-loop prediction "
+                          f"(baselines: {', '.join(baseline_names())})", field="drivers")
+    return m.predict(scene, road, **settings)
+
+
+def baseline_outcome(scene: Scene, road: Road, name: str, step: int | None = None,
+                     **settings) -> BaselineOutcome:
+    """FDE [m] at ``step`` (default last) and the lane-change flag of one baseline's run."""
+    x, y = predict(name, scene, road, **settings)
+    return outcome_of(scene, road, x, y, step)
+
+
+def baseline_fde(scene: Scene, road: Road, name: str, step: int | None = None,
+                 **settings) -> float:
+    """Final displacement error [m] of a baseline against the ego log at ``step``."""
+    return baseline_outcome(scene, road, name, step, **settings).fde_m
+
+
+def baseline_ade(scene: Scene, road: Road, name: str, **settings) -> float:
+    """Average displacement error [m] of a baseline over steps 1..S."""
+    return ade_of(scene, *predict(name, scene, road, **settings))
+
+
+def make_driver(name: str, weights: RewardWeights | None = None) -> Driver:
+    """The closed-loop driver of a model name."""
+    return driver_model(name).driver(weights)
+
+
+# ---- the paper's models -----------------------------------------------------------------------
+def _reward_driver(name: str, weights: RewardWeights | None) -> Driver:
+    return RewardDriver(name, weights)
+
+
+def _idm_mobil_driver(name: str, weights: RewardWeights | None) -> Driver:
+    return IdmMobilDriver(name)
+
+
+def _cv_driver(name: str, weights: RewardWeights | None) -> Driver:
+    return ConstantVelocityDriver(name)
+
+
+def _predict_cv(scene: Scene, road: Road, **settings) -> tuple[np.ndarray, np.ndarray]:
+    return constant_velocity_prediction(scene)
+
+
+def _predict_idm(scene: Scene, road: Road, **settings) -> tuple[np.ndarray, np.ndarray]:
+    return idm_mobil_prediction(scene, road, lane_changes=False, **settings)
+
+
+def _predict_idm_mobil_calibrated(scene: Scene, road: Road, **settings
+                                  ) -> tuple[np.ndarray, np.ndarray]:
+    settings.setdefault("mobil", calibrated_mobil())
+    return idm_mobil_prediction(scene, road, **settings)
+
+
+for _name, _label, _short, _paper in (
+        ("personalized", "personalized (plain)", "plain", 2.066),
+        ("shrunk", "personalized (shrunk)", "shrunk", None),
+        ("general", "general", "general", 2.681)):
+    register_driver(DriverModel(_name, _label, _short, closed_loop=_reward_driver,
+                                needs_weights=True, paper_hl_m=_paper))
+register_driver(DriverModel("idm", "IDM only", "IDM", predict=_predict_idm))
+register_driver(DriverModel("idm_mobil", "IDM+MOBIL (paper parameters)", "IDM+MOBIL",
+                            predict=idm_mobil_prediction, closed_loop=_idm_mobil_driver,
+                            paper_hl_m=4.504))
+register_driver(DriverModel("idm_mobil_calibrated", "IDM+MOBIL (calibrated)", "IDM+MOBIL (cal.)",
+                            predict=_predict_idm_mobil_calibrated))
+register_driver(DriverModel("constant_velocity", "constant velocity", "CV", predict=_predict_cv,
+                            closed_loop=_cv_driver,
+                            paper_hl_m=4.986))
