@@ -45,7 +45,7 @@ class DriverModel:
     predict: Prediction | None = None         # open-loop baseline prediction
     closed_loop: DriverFactory | None = None  # closed-loop driver
     needs_weights: bool = False               # a learned model (reward weights)
-    paper_hl_m: float | None = None           # the paper's test human likeness (Fig. 7) [m]
+    paper_hl_m: float | None = None           # the paper's Fig. 7 test HL [m] (docs/method.md §18)
 
     def driver(self, weights: RewardWeights | None = None) -> Driver:
         """The closed-loop driver of this model; ConfigError when it has none or lacks
