@@ -78,8 +78,8 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert allr.loc["constant_velocity", "lane_change_rate"] == 0.0
     assert allr.loc["idm", "lane_change_rate"] == 0.0
     assert list(t["fig7"]["method"]) == ["personalized (plain)", "personalized (shrunk)",
-                                         "general", "idm", "idm_mobil",
-                                         "idm_mobil_calibrated", "constant_velocity"]
+                                         "general", "IDM only", "IDM+MOBIL (paper parameters)",
+                                         "IDM+MOBIL (calibrated)", "constant velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
     a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
     b = paper_run.rows["general_proposed_hl_test"].to_numpy()
@@ -157,7 +157,7 @@ def test_baselines_and_split_recomputed_from_the_scenes(paper_run, sources, pape
         assert np.allclose(paper_run.baselines[row["driver"]]["constant_velocity"], fde)
         cv.append(np.mean(fde))
     f7 = paper_run.tables["fig7"].set_index("method")
-    assert f7.loc["constant_velocity", "mean"] == pytest.approx(np.mean(cv), rel=1e-9)
+    assert f7.loc["constant velocity", "mean"] == pytest.approx(np.mean(cv), rel=1e-9)
 
 
 def test_validity_filter_and_drop_counts(paper_run, paper_cfg):

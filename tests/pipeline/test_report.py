@@ -34,8 +34,8 @@ def test_report_tables_match_result(run, tmp_path):
     res = run.result
     f7 = res.tables["fig7"].set_index("method")
     rows = {r[0]: r for r in parse_md_table(text, "Fig. 7")}
-    for m in ("personalized (plain)", "personalized (shrunk)", "general", "idm_mobil",
-              "constant_velocity"):
+    for m in ("personalized (plain)", "personalized (shrunk)", "general",
+              "IDM+MOBIL (paper parameters)", "constant velocity"):
         assert rows[m][2] == report.fmt(f7.loc[m, "mean"]), m
     # per-driver means -> the table's mean (mean over drivers)
     assert f7.loc["personalized (plain)", "mean"] == pytest.approx(
