@@ -108,22 +108,37 @@ def test_paper_code_preset_noise_is_seeded():
 
 
 def test_human_candidate_reaches_logged_end_state():
+    """Clean: the demonstration's quartic ends on the logged end position (its target speed is
+    the one that gets there from the initial state); paper code: on the logged end speed."""
     sc = constant_velocity_scene((50.0, -W, 15.0))
     t = np.arange(51) * 0.1
     sc.ego_y = -W - 1.5 * (t / 5.0) ** 2                       # a drift to the right
     sc.ego_vx = 15.0 + 0.4 * t
+    sc.ego_x = 50.0 + 15.0 * t + 0.2 * t ** 2
+    sc.ego_ax = np.full(51, 1.3)                               # a wrong initial acceleration
     sc.ego_vy = np.gradient(sc.ego_y, 0.1)
     h = human_candidate(sc)
     assert len(h) == 1 and h.is_human.all()
     assert h.y[0, -1] == pytest.approx(sc.ego_y[-1], abs=1e-9)
-    assert h.vx[0, -1] == pytest.approx(sc.ego_vx[-1], abs=1e-9)
+    assert h.x[0, -1] == pytest.approx(sc.ego_x[-1], abs=1e-9)
+    assert h.vx[0, 0] == pytest.approx(15.0) and h.ax[0, 0] == pytest.approx(1.3)
     assert h.vy[0, 0] == pytest.approx(sc.ego_vy[0], abs=1e-9)
     assert h.lateral[0] == -1
+    ref = human_candidate(sc, SamplingConfig.paper_code())
+    assert ref.vx[0, -1] == pytest.approx(sc.ego_vx[-1], abs=1e-9)
+    # the reference's quartic travels v0 T + a0 T^2 / 12 + (v_e - v0) T / 2, not the logged 80 m
+    assert ref.x[0, -1] - sc.ego_x[-1] == pytest.approx(1.3 * 25 / 12 + 2.0 * 2.5 - 5.0,
+                                                         abs=1e-9)
+    short = constant_velocity_scene((50.0, -W, 15.0), steps=30)    # scene ends before T
+    short.ego_x = short.ego_x + 0.05 * (np.arange(31) * 0.1) ** 3
+    assert human_candidate(short).x[0, 30] == pytest.approx(short.ego_x[30], abs=1e-9)
     both = sample_candidates(sc, five_lanes(), human=True)
     assert len(both) == 34 and both.is_human.sum() == 1 and both.is_human[-1]
     assert both.subset(both.is_human).target_y[0] == pytest.approx(sc.ego_y[-1])
     assert_same_candidates(both.subset(np.arange(33)), sample_candidates(sc, five_lanes()), "")
     assert_same_candidates(both.subset([33]), h, "")
+    with pytest.raises(ValueError, match="human_end"):
+        SamplingConfig(human_end="end")
 
 
 def assert_same_candidates(a: Candidates, b: Candidates, what: str) -> None:

@@ -102,9 +102,19 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig,
 
 
 def human_candidate(scene: Scene, config: SamplingConfig) -> Candidates:
-    """The demonstration's polynomial to the logged end state at min(T, scene) (M = 1)."""
+    """The demonstration's polynomial to the logged end at min(T, scene) (M = 1): the logged
+    end speed (paper code), or the target speed that puts the quartic on the logged end x."""
     k = min(config.steps, scene.steps)
-    ye, vxe, y0 = float(scene.ego_y[k]), float(scene.ego_vx[k]), float(scene.ego_y[0])
+    ye, y0 = float(scene.ego_y[k]), float(scene.ego_y[0])
+    if config.human_end == "speed" or k == 0:
+        vxe = float(scene.ego_vx[k])
+    else:   # x(t) = x0 + v0 t + a0 t^2/2 + dv B(t) + da C(t), solved for dv
+        T, t = float(config.horizon_s), k * float(config.dt_s)
+        x0, v0, a0 = float(scene.ego_x[0]), float(scene.ego_vx[0]), float(scene.ego_ax[0])
+        da = float(config.axe_mps2) - a0
+        B = t ** 3 / (T * T) - t ** 4 / (2 * T ** 3)
+        C = t ** 4 / (4 * T * T) - t ** 3 / (3 * T)
+        vxe = v0 + a0 * T + (float(scene.ego_x[k]) - x0 - v0 * t - a0 * t * t / 2 - da * C) / B
     dec = 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
     return build(scene, [vxe], [ye], [dec], config, is_human=True)
 

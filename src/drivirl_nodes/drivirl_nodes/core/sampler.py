@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field, fields
+from enum import StrEnum
 
 import numpy as np
 
@@ -22,6 +23,14 @@ from .road import Road
 from .types import DT_S, Scene
 
 LATERAL_ORDER = (1, 0, -1)  # left, keep, right
+
+
+class HumanEnd(StrEnum):
+    """Which logged end quantity the demonstration's quartic matches (its one free
+    longitudinal parameter is the target speed; the end position is free otherwise)."""
+
+    SPEED = "speed"          # the reference: target speed = the logged end speed
+    POSITION = "position"    # the target speed whose quartic reaches the logged end position
 
 
 def _default_offsets() -> np.ndarray:
@@ -39,6 +48,13 @@ class SamplingConfig:
     three, a missing lane at own lane centre +/- own lane width (reference: off-road). Gaussian
     noise of ``lateral_noise_std_m`` is added to every sampled lateral target (reference 0.2 m,
     P11), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
+
+    ``human_end``: how the demonstration is expressed as a candidate (``_human_target``). With
+    the logged end speed (the reference) the quartic's end position is off by
+    (a0 error) T^2 / 12 for an error in the initial acceleration (2.1 m per m/s^2 at T = 5 s):
+    from causal states (a0 error ~1.3 m/s^2 RMS) 46 % of the I-80 training demonstrations
+    missed the log by more than the 2.5 m validity filter, 30 % from centred states. Matching
+    the end position instead puts the demonstration's reference where the human got to.
     """
 
     horizon_s: float = 5.0
@@ -53,6 +69,14 @@ class SamplingConfig:
     axe_mps2: float = 0.0
     vye_mps: float = 0.0
     aye_mps2: float = 0.0
+    human_end: HumanEnd = HumanEnd.POSITION
+
+    def __post_init__(self) -> None:
+        try:
+            self.human_end = HumanEnd(self.human_end)
+        except ValueError:
+            raise ValueError(f"human_end must be one of {[e.value for e in HumanEnd]}, "
+                             f"not {self.human_end!r}") from None
 
     @property
     def steps(self) -> int:
@@ -65,8 +89,10 @@ class SamplingConfig:
 
     @classmethod
     def paper_code(cls, **kw) -> SamplingConfig:
-        """The reference code: 10 speeds, always 3 lateral targets, N(0, 0.2 m) noise (30)."""
-        base = dict(paper_code_speeds=True, all_lateral=True, lateral_noise_std_m=0.2)
+        """The reference code: 10 speeds, always 3 lateral targets, N(0, 0.2 m) noise (30),
+        the demonstration to the logged end speed."""
+        base = dict(paper_code_speeds=True, all_lateral=True, lateral_noise_std_m=0.2,
+                    human_end=HumanEnd.SPEED)
         base.update(kw)
         return cls(**base)
 
@@ -207,11 +233,28 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
     return ys, decs
 
 
+def _speed_reaching(scene: Scene, k: int, config: SamplingConfig) -> float:
+    """The target speed [m/s] whose quartic (the ego's initial state, end acceleration
+    ``axe_mps2`` at T) passes the logged x at step k. x(t) is linear in the target speed:
+    x(t) = x0 + v0 t + a0 t^2 / 2 + dv (t^3 / T^2 - t^4 / (2 T^3))
+    + da (t^4 / (4 T^2) - t^3 / (3 T)), dv = v_e - v0 - a0 T, da = a_e - a0."""
+    T, t = float(config.horizon_s), k * float(config.dt_s)
+    x0, v0, a0 = float(scene.ego_x[0]), float(scene.ego_vx[0]), float(scene.ego_ax[0])
+    da = float(config.axe_mps2) - a0
+    rest = float(scene.ego_x[k]) - x0 - v0 * t - a0 * t * t / 2 \
+        - da * (t ** 4 / (4 * T * T) - t ** 3 / (3 * T))
+    return v0 + a0 * T + rest / (t ** 3 / (T * T) - t ** 4 / (2 * T ** 3))
+
+
 def _human_target(scene: Scene, config: SamplingConfig) -> tuple[float, float, int]:
-    """(v_xe [m/s], y_e [m], lateral decision) of the demonstration: the logged end state at
-    min(T, scene end) (smoothed derivative, P9); a decision once |y_e - y_0| >= 1 m."""
+    """(v_xe [m/s], y_e [m], lateral decision) of the demonstration at min(T, scene end): y_e
+    the logged y there; v_xe the logged (smoothed) speed there (``HumanEnd.SPEED``, P9) or the
+    speed whose quartic reaches the logged x there (``HumanEnd.POSITION``); a lateral
+    decision once |y_e - y_0| >= 1 m."""
     k = min(config.steps, scene.steps)
-    ye, vxe = float(scene.ego_y[k]), float(scene.ego_vx[k])
+    ye = float(scene.ego_y[k])
+    vxe = float(scene.ego_vx[k]) if config.human_end is HumanEnd.SPEED or k == 0 \
+        else _speed_reaching(scene, k, config)
     y0 = float(scene.ego_y[0])
     return vxe, ye, 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
 
@@ -246,8 +289,9 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
     """The demonstration re-expressed as a polynomial (M=1), from the same start state to the
-    logged end state at T: y_e = ego_y[S_T], v_xe = ego_vx[S_T] (smoothed derivative, P9),
-    end derivatives as the sampled candidates. No noise."""
+    logged end at T: y_e = ego_y[S_T], and v_xe the logged end speed or the speed that reaches
+    the logged end position (``SamplingConfig.human_end``); end derivatives as the sampled
+    candidates. No noise."""
     config = config or SamplingConfig()
     vxe, ye, dec = _human_target(scene, config)
     return _build(scene, np.array((vxe,)), np.array((ye,)), np.array((dec,), dtype=np.int8),
