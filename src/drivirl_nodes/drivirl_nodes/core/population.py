@@ -222,7 +222,7 @@ def fit_types(drivers: Sequence[Windows], n_types: int, theta0: np.ndarray, free
     D = len(drivers)
     rng = np.random.default_rng(seed)
     best = None
-    for i in range(1 if n_types == 1 else n_init):
+    for _ in range(1 if n_types == 1 else n_init):
         resp0 = np.ones((D, 1)) if n_types == 1 else rng.dirichlet(np.full(n_types, 0.5), D)
         th, lp, total = _em_once(drivers, n_types, np.asarray(theta0, float), free, l2, resp0,
                                  max_iter, tol)

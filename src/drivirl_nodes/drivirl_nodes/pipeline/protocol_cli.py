@@ -113,6 +113,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--cache-dir", default=None, help="feature buffer cache directory")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="write tables.md, rows.csv and weights here")
+    ap.add_argument("--types", action="store_true",
+                    help="also the population model: driver types, each driver's posterior "
+                         "with forgetting, against general per source")
+    ap.add_argument("--online", action="store_true",
+                    help="--types and the online evaluation: HL of window k+1 with the "
+                         "weights from windows 1..k, against general")
     ap.add_argument("--calibrate-mobil", action="store_true",
                     help="only print the MOBIL calibration grid on the clean training windows")
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -153,6 +159,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     text += (f"\nTiming: load {t_load:.1f} s, protocol {tm['total_s']:.1f} s "
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
              f"{n_workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
+    if a.types or a.online:
+        from drivirl_nodes.pipeline.population_eval import population_report
+        text += "\n" + population_report(res, sources, online=a.online, cache_dir=a.cache_dir)
     print(text)
     if a.out:
         from drivirl_nodes.core.reward import save_weights

@@ -1,0 +1,335 @@
+"""Driver types on the protocol's split: the choices on training windows, each driver's
+posterior weights, the test comparison with general, and the online evaluation.
+
+Offline (``personalize``): the number of types is chosen by held-out likelihood over the
+evaluated drivers' (validity-filtered) training windows, the forgetting factor by the
+prequential likelihood of those windows in time order, each driver predicted with types fitted
+without its group of drivers; the final types are fitted on every training window, and a
+driver's weights are its posterior given its own training windows, a window weighted by
+lambda^(its rank in distance to the driver's test block). No test window enters any choice.
+
+Online (``online_curve``): every driver's windows in time order; the HL of window k+1 with the
+weights from windows 1..k (the valid demonstrations among them, forgetting by age), against the
+general model, both fitted without the driver's group (general = one type on the same
+windows). k = 0 is the population's prior.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivirl_nodes.core.irl import FeatureBuffer
+from drivirl_nodes.core.metrics import paired_t_test
+from drivirl_nodes.core.population import (
+    Choice,
+    DriverTypes,
+    choose_forgetting,
+    choose_n_types,
+    fit_types,
+    windows_of,
+)
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline.personalization import driver_groups
+
+SOURCE_NAMES = ("i-80", "commonroad")
+
+
+def source_of(key: str) -> str:
+    """'i-80' or 'commonroad' (any other location as itself) of a driver key."""
+    loc = key.rpartition(":")[0]
+    return "commonroad" if loc.startswith("commonroad") else loc
+
+
+def _frame0(scene_id: str) -> int:
+    return int(str(scene_id).rsplit(":", 1)[1])
+
+
+def _free(general: RewardWeights, fixed: Mapping[str, float]) -> np.ndarray:
+    return np.array([n not in fixed for n in general.feature_names], bool)
+
+
+@dataclass(frozen=True)
+class Population:
+    """The space the types live in: the general model's names, scales and fixed weights."""
+
+    general: RewardWeights
+    free: np.ndarray
+    l2: float
+    seed: int = 0
+
+    def windows(self, buf: FeatureBuffer):
+        return windows_of(buf, self.general.feature_names, self.general.feature_scales)
+
+    def fit(self, bufs: Sequence[FeatureBuffer], n_types: int) -> DriverTypes:
+        return fit_types([self.windows(b) for b in bufs if b.n_scenes], int(n_types),
+                         np.asarray(self.general.weights, float), self.free,
+                         self.general.feature_names, self.general.feature_scales, self.l2,
+                         seed=self.seed)
+
+
+def population_of(general: RewardWeights, fixed: Mapping[str, float], l2: float,
+                  seed: int = 0) -> Population:
+    return Population(general, _free(general, fixed), float(l2), seed)
+
+
+def recency_to(train: FeatureBuffer, test: FeatureBuffer) -> np.ndarray:
+    """(S_train,) age of each training window: its rank by frame distance to the nearest test
+    window (0 = the nearest)."""
+    tr = np.array([_frame0(s) for s in train.scene_ids], float)
+    te = np.array([_frame0(s) for s in test.scene_ids], float)
+    if tr.size == 0 or te.size == 0:
+        return np.zeros(tr.size)
+    d = np.min(np.abs(tr[:, None] - te[None, :]), axis=1)
+    return np.argsort(np.argsort(d, kind="stable"), kind="stable").astype(float)
+
+
+@dataclass
+class Personalized:
+    """The choices and every driver's posterior weights."""
+
+    n_types: Choice
+    forgetting: Choice
+    model: DriverTypes
+    weights: dict[str, RewardWeights]
+    responsibilities: dict[str, np.ndarray]
+
+
+def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
+                pop: Population, n_groups: int = 5, type_grid: Sequence[int] = (1, 2, 3, 4),
+                log: Callable[[str], None] = lambda _m: None) -> Personalized:
+    """The types model and each driver's posterior (see module doc)."""
+    keys = sorted(k for k in train if train[k].n_scenes)
+    wins = {k: pop.windows(train[k]) for k in keys}
+    nt = choose_n_types([wins[k] for k in keys], np.asarray(pop.general.weights, float),
+                        pop.free, pop.general.feature_names, pop.general.feature_scales,
+                        pop.l2, grid=type_grid, seed=pop.seed)
+    log(f"types: held-out log P(human) per window {dict(zip(nt.grid, nt.score))} -> "
+        f"{int(nt.value)}")
+    models, drivers = [], []
+    for group in driver_groups(keys, n_groups):
+        m = pop.fit([train[k] for k in keys if k not in group], int(nt.value))
+        for k in group:
+            models.append(m)
+            drivers.append(wins[k])
+    lam = choose_forgetting(models, drivers)
+    log(f"forgetting: prequential log P(human) per window {dict(zip(lam.grid, lam.score))} -> "
+        f"{lam.value}")
+    model = pop.fit([train[k] for k in keys], int(nt.value))
+    weights, resp = {}, {}
+    for k in train:
+        w = wins.get(k)
+        age = recency_to(train[k], test[k]) if k in test else np.zeros(train[k].n_scenes)
+        if w is None or w.n == 0:
+            r = np.exp(model.log_pi)
+        else:
+            r = model.responsibilities(w, lam.value ** age)
+        resp[k] = r
+        weights[k] = model.reward(k, r @ model.theta, {
+            "n_types": model.n_types, "forgetting": lam.value, "windows": int(train[k].n_scenes),
+            "responsibilities": [float(x) for x in r]})
+    return Personalized(nt, lam, model, weights, resp)
+
+
+# ---- comparisons --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SourceComparison:
+    """Test HL [m] (per-driver means, then the mean over drivers) of the driver-types weights
+    against general, with the paired t-test, on one source."""
+
+    source: str
+    n_drivers: int
+    hl_types_m: float
+    hl_general_m: float
+    hl_plain_m: float
+    hl_shrunk_m: float
+    diff_m: float
+    t: float
+    p: float
+
+
+def compare_by_source(hl: Mapping[str, Mapping[str, float]]) -> list[SourceComparison]:
+    """hl: driver -> {'types', 'general', 'plain', 'shrunk'} test HL; one row per source and
+    one over all."""
+    out = []
+    srcs = sorted({source_of(k) for k in hl})
+    for src in [*srcs, "all"]:
+        ks = [k for k in sorted(hl) if src == "all" or source_of(k) == src]
+        ks = [k for k in ks if all(np.isfinite(hl[k].get(m, np.nan)) for m in ("types", "general"))]
+        if not ks:
+            continue
+        a = np.array([hl[k]["types"] for k in ks])
+        b = np.array([hl[k]["general"] for k in ks])
+        tt = paired_t_test(a, b) if len(ks) > 1 and not np.allclose(a, b) else \
+            {"t": float("nan"), "p": float("nan"), "mean_diff": float(np.mean(a - b))}
+        mean = {m: float(np.nanmean([hl[k].get(m, np.nan) for k in ks]))
+                for m in ("types", "general", "plain", "shrunk")}
+        out.append(SourceComparison(src, len(ks), mean["types"], mean["general"], mean["plain"],
+                                    mean["shrunk"], float(tt["mean_diff"]), float(tt["t"]),
+                                    float(tt["p"])))
+    return out
+
+
+def format_comparison(rows: Sequence[SourceComparison], per: Personalized) -> str:
+    lines = ["## Driver types (population model) vs general: test human likeness [m]", "",
+             f"Types chosen by held-out likelihood on training windows: {int(per.n_types.value)} "
+             f"(grid {[int(g) for g in per.n_types.grid]}, held-out log P per window "
+             f"{', '.join(f'{s:.4f}' for s in per.n_types.score)}); forgetting factor by "
+             f"prequential likelihood: {per.forgetting.value} (grid {list(per.forgetting.grid)},"
+             f" {', '.join(f'{s:.4f}' for s in per.forgetting.score)}). Type shares "
+             f"{', '.join(f'{np.exp(v):.2f}' for v in per.model.log_pi)}.", "",
+             "| source | drivers | types (posterior) | general | plain | shrunk | types - general "
+             "| p (paired t) |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.source} | {r.n_drivers} | {r.hl_types_m:.3f} | {r.hl_general_m:.3f} "
+                     f"| {r.hl_plain_m:.3f} | {r.hl_shrunk_m:.3f} | {r.diff_m:+.3f} | "
+                     f"{r.p:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---- online evaluation ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class OnlinePoint:
+    """HL of window k+1 [m] after k windows seen (k * window_s seconds), over the drivers that
+    have a window k+1: types posterior vs general, the paired difference and its 95 % CI."""
+
+    k: int
+    seconds: float
+    n_drivers: int
+    hl_online_m: float
+    hl_general_m: float
+    diff_m: float
+    ci_low_m: float
+    ci_high_m: float
+
+
+@dataclass
+class OnlineDriver:
+    """One driver's online trace: per window k (0-based) the HL of window k with weights from
+    windows < k, and the weights used (one version per window)."""
+
+    key: str
+    hl_online: np.ndarray
+    hl_general: np.ndarray
+    valid: np.ndarray
+    weights: list[np.ndarray]
+
+
+def online_driver(key: str, full: FeatureBuffer, valid: np.ndarray, model: DriverTypes,
+                  general: DriverTypes, pop: Population, lam: float, hl_k: int,
+                  evaluate: Callable) -> OnlineDriver:
+    """The online trace of one driver (``full``: every window in time order, human included;
+    ``valid``: the validity filter of each window's demonstration)."""
+    win = pop.windows(full)
+    g = general.reward("general", general.theta[0])
+    hl_o, hl_g, ws = [], [], []
+    for k in range(full.n_scenes):
+        seen = [i for i in range(k) if valid[i]]
+        age = np.array([k - 1 - i for i in seen], float)
+        r = model.responsibilities(win.take(seen), lam ** age) if seen else \
+            np.exp(model.log_pi)
+        theta = r @ model.theta
+        ws.append(theta)
+        w = model.reward(key, theta)
+        one = full.select([k])
+        hl_o.append(float(evaluate(w, one, hl_k)["hl_mean"]))
+        hl_g.append(float(evaluate(g, one, hl_k)["hl_mean"]))
+    return OnlineDriver(key, np.array(hl_o), np.array(hl_g), np.asarray(valid, bool), ws)
+
+
+def online_points(traces: Sequence[OnlineDriver], window_s: float, min_drivers: int = 3
+                  ) -> list[OnlinePoint]:
+    """The curve: per k, the mean over drivers with a window k+1 (k >= 0)."""
+    out = []
+    kmax = max((t.hl_online.size for t in traces), default=0)
+    for k in range(kmax):
+        a = np.array([t.hl_online[k] for t in traces if t.hl_online.size > k])
+        b = np.array([t.hl_general[k] for t in traces if t.hl_general.size > k])
+        if a.size < min_drivers:
+            break
+        d = a - b
+        se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
+        out.append(OnlinePoint(k, k * window_s, int(a.size), float(a.mean()), float(b.mean()),
+                               float(d.mean()), float(d.mean() - 1.96 * se),
+                               float(d.mean() + 1.96 * se)))
+    return out
+
+
+def format_online(points: Sequence[OnlinePoint], title: str) -> str:
+    lines = [f"## Online: HL of the next window vs windows seen ({title})", "",
+             "| windows seen | seconds observed | drivers | online types | general | diff "
+             "| 95 % CI |", "|---|---|---|---|---|---|---|"]
+    for p in points:
+        lines.append(f"| {p.k} | {p.seconds:.1f} | {p.n_drivers} | {p.hl_online_m:.3f} | "
+                     f"{p.hl_general_m:.3f} | {p.diff_m:+.3f} | [{p.ci_low_m:+.3f}, "
+                     f"{p.ci_high_m:+.3f}] |")
+    return "\n".join(lines) + "\n"
+
+
+# ---- on a protocol result ---------------------------------------------------------------------
+def demos_kept(rows) -> dict[str, tuple[int, int]]:
+    """source -> (kept, total) training demonstrations of the evaluated drivers."""
+    out: dict[str, tuple[int, int]] = {}
+    if not len(rows) or "n_train_proposed" not in rows:
+        return out
+    for src in sorted({source_of(k) for k in rows["driver"]}):
+        r = rows[[source_of(k) == src for k in rows["driver"]]]
+        kept = int(r["n_train_proposed"].sum())
+        out[src] = (kept, kept + int(r["n_dropped_proposed"].sum()))
+    return out
+
+
+def population_report(result, sources, online: bool = False, cache_dir=None,
+                      variant: str = "proposed", log: Callable[[str], None] = print) -> str:
+    """The driver-types section of a protocol run (and the online curve with ``online``)."""
+    cfg = result.config
+    irl = P._irl_for(cfg)
+    general = result.general[variant]
+    pop = population_of(general, irl.fixed_weights, irl.l2, irl.seed)
+    train = {k: b[variant]["train"] for k, b in result.buffers.items()}
+    test = {k: b[variant]["test"] for k, b in result.buffers.items()}
+    per = personalize(train, test, pop, log=log)
+    hl = {}
+    for k in sorted(train):
+        row = result.rows[result.rows["driver"] == k].iloc[0]
+        hl[k] = {"types": P.evaluate(per.weights[k], test[k], cfg.hl_k)["hl_mean"],
+                 "general": row[f"general_{variant}_hl_test"],
+                 "plain": row[f"personalized_{variant}_hl_test"],
+                 "shrunk": row[f"shrunk_{variant}_hl_test"]}
+    text = ["## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
+            ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})"
+                   for s, (k, n) in demos_kept(result.rows).items()] + [""]
+    text.append(format_comparison(compare_by_source(hl), per))
+    if online:
+        traces = online_traces(result, sources, per, pop, cache_dir, variant)
+        window_s = (cfg.scene_steps + 1) * float(sources[0][0].dt_s)
+        for src in [*sorted({source_of(t.key) for t in traces}), "all"]:
+            pts = online_points([t for t in traces if src == "all" or source_of(t.key) == src],
+                                window_s)
+            text.append(format_online(pts, src))
+    return "\n".join(text)
+
+
+def online_traces(result, sources, per: Personalized, pop: Population, cache_dir=None,
+                  variant: str = "proposed") -> list[OnlineDriver]:
+    """Every evaluated driver's online trace, the types and general fitted without its group."""
+    cfg = result.config
+    train = {k: b[variant]["train"] for k, b in result.buffers.items()}
+    keys = sorted(train)
+    by_key = {P.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
+              for v in t.vehicle_ids().tolist()}
+    out = []
+    for group in driver_groups(keys, 5):
+        rest = [train[k] for k in keys if k not in group]
+        model = pop.fit(rest, int(per.n_types.value))
+        general = pop.fit(rest, 1)
+        for k in group:
+            tracks, road, vid = by_key[k]
+            scenes = P.driver_scenes(tracks, road, vid, cfg)
+            full = P.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
+            valid = P.valid_demos(full, cfg)
+            out.append(online_driver(k, full, valid, model, general, pop, per.forgetting.value,
+                                     cfg.hl_k, P.evaluate))
+    return out
