@@ -213,17 +213,21 @@ def fit_types(drivers: Sequence[Windows], n_types: int, theta0: np.ndarray, free
     """EM for ``n_types`` reward types over drivers' windows (one window list per driver).
 
     theta0: the start of every type (fixed coordinates at their values); the restarts draw the
-    drivers' initial responsibilities (seeded, the best penalized log-likelihood kept); one
-    restart starts from a split by the drivers' own evidence under theta0 perturbed along
-    random directions."""
+    drivers' initial responsibilities (seeded; hard random splits and soft Dirichlet shares in
+    turn), the best penalized log-likelihood is kept."""
     drivers = [d for d in drivers if d.n > 0]
     if not drivers:
         raise ValueError("no windows to fit driver types on")
     D = len(drivers)
     rng = np.random.default_rng(seed)
     best = None
-    for _ in range(1 if n_types == 1 else n_init):
-        resp0 = np.ones((D, 1)) if n_types == 1 else rng.dirichlet(np.full(n_types, 0.5), D)
+    for i in range(1 if n_types == 1 else n_init):
+        if n_types == 1:
+            resp0 = np.ones((D, 1))
+        elif i % 2:                  # soft random shares
+            resp0 = rng.dirichlet(np.full(n_types, 0.5), D)
+        else:                        # a hard random split of the drivers
+            resp0 = np.eye(n_types)[rng.integers(0, n_types, D)]
         th, lp, total = _em_once(drivers, n_types, np.asarray(theta0, float), free, l2, resp0,
                                  max_iter, tol)
         if best is None or total > best[2] + 1e-9:

@@ -107,3 +107,42 @@ def plot_curve(points: Sequence[CurvePoint], path: str | Path, title: str = "") 
     ax.legend(fontsize=8)
     fig.tight_layout()
     return save(fig, path)
+
+
+@dataclass(frozen=True)
+class GapFit:
+    """The gap personalized (plain) - general [m] of a learning curve fitted as a + b / n
+    (least squares, each point weighted by its number of drivers): the gap a per-driver fit
+    pays for having only n windows shrinks like 1 / n; a < 0 would mean the plain fit beats
+    general from n_cross = -b / a windows on (inf when a >= 0: never, on this fit)."""
+
+    a_m: float
+    b_m: float
+    n_cross: float
+    n_points: int
+
+
+def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
+    """``GapFit`` of the curve's points with finite plain and general HL (None below 2)."""
+    pts = [p for p in points if np.isfinite(p.hl_plain_m) and np.isfinite(p.hl_general_m)]
+    if len(pts) < 2:
+        return None
+    n = np.array([p.n_scenes for p in pts], float)
+    gap = np.array([p.hl_plain_m - p.hl_general_m for p in pts])
+    w = np.sqrt(np.array([p.n_drivers for p in pts], float))
+    A = np.stack([np.ones_like(n), 1.0 / n], axis=1) * w[:, None]
+    (a, b), *_ = np.linalg.lstsq(A, gap * w, rcond=None)
+    cross = float(-b / a) if a < 0 and b > 0 else float("inf")
+    return GapFit(float(a), float(b), cross, len(pts))
+
+
+def format_gap(fit: GapFit | None, title: str = "") -> str:
+    """One paragraph on the fitted gap."""
+    if fit is None:
+        return f"Learning-curve fit{' (' + title + ')' if title else ''}: too few points.\n"
+    when = (f"the per-driver fit would match general from about {fit.n_cross:.0f} valid "
+            "windows per driver" if np.isfinite(fit.n_cross) else
+            f"the gap does not close on this fit (asymptote {fit.a_m:+.3f} m)")
+    return (f"Learning-curve fit{' (' + title + ')' if title else ''}: plain personalized - "
+            f"general = {fit.a_m:+.3f} + {fit.b_m:.3f} / n m over {fit.n_points} points; "
+            f"{when}.\n")

@@ -32,6 +32,7 @@ from drivirl_nodes.core.population import (
 )
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
 from drivirl_nodes.pipeline.personalization import driver_groups
 
 SOURCE_NAMES = ("i-80", "commonroad")
@@ -98,11 +99,15 @@ class Personalized:
 
 
 def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
-                pop: Population, n_groups: int = 5, type_grid: Sequence[int] = (1, 2, 3, 4),
+                pop: Population, pool: Mapping[str, FeatureBuffer] | None = None,
+                n_groups: int = 5, type_grid: Sequence[int] = (1, 2, 3, 4),
                 log: Callable[[str], None] = lambda _m: None) -> Personalized:
-    """The types model and each driver's posterior (see module doc)."""
-    keys = sorted(k for k in train if train[k].n_scenes)
-    wins = {k: pop.windows(train[k]) for k in keys}
+    """The types model and each evaluated driver's posterior (see module doc). ``pool``: the
+    pool-only drivers' training windows, part of every population fit and choice (as of the
+    general model's)."""
+    every = {**dict(pool or {}), **dict(train)}
+    keys = sorted(k for k in every if every[k].n_scenes)
+    wins = {k: pop.windows(every[k]) for k in keys}
     nt = choose_n_types([wins[k] for k in keys], np.asarray(pop.general.weights, float),
                         pop.free, pop.general.feature_names, pop.general.feature_scales,
                         pop.l2, grid=type_grid, seed=pop.seed)
@@ -110,14 +115,15 @@ def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBu
         f"{int(nt.value)}")
     models, drivers = [], []
     for group in driver_groups(keys, n_groups):
-        m = pop.fit([train[k] for k in keys if k not in group], int(nt.value))
+        m = pop.fit([every[k] for k in keys if k not in group], int(nt.value))
         for k in group:
-            models.append(m)
-            drivers.append(wins[k])
+            if wins[k].n >= 2:
+                models.append(m)
+                drivers.append(wins[k])
     lam = choose_forgetting(models, drivers)
     log(f"forgetting: prequential log P(human) per window {dict(zip(lam.grid, lam.score))} -> "
         f"{lam.value}")
-    model = pop.fit([train[k] for k in keys], int(nt.value))
+    model = pop.fit([every[k] for k in keys], int(nt.value))
     weights, resp = {}, {}
     for k in train:
         w = wins.get(k)
@@ -290,7 +296,8 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
     pop = population_of(general, irl.fixed_weights, irl.l2, irl.seed)
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
     test = {k: b[variant]["test"] for k, b in result.buffers.items()}
-    per = personalize(train, test, pop, log=log)
+    pool = {k: b[variant] for k, b in result.pool_train.items() if variant in b}
+    per = personalize(train, test, pop, pool, log=log)
     hl = {}
     for k in sorted(train):
         row = result.rows[result.rows["driver"] == k].iloc[0]
@@ -302,6 +309,7 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
             ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})"
                    for s, (k, n) in demos_kept(result.rows).items()] + [""]
     text.append(format_comparison(compare_by_source(hl), per))
+    text.append(format_gap(fit_gap(learning_curve(result, variant)), f"{cfg.mode} mode"))
     if online:
         traces = online_traces(result, sources, per, pop, cache_dir, variant)
         window_s = (cfg.scene_steps + 1) * float(sources[0][0].dt_s)
@@ -314,15 +322,17 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
 
 def online_traces(result, sources, per: Personalized, pop: Population, cache_dir=None,
                   variant: str = "proposed") -> list[OnlineDriver]:
-    """Every evaluated driver's online trace, the types and general fitted without its group."""
+    """Every evaluated driver's online trace, the types and general fitted without its group
+    (the pool-only drivers' windows always in)."""
     cfg = result.config
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
+    pool = [b[variant] for b in result.pool_train.values() if variant in b]
     keys = sorted(train)
     by_key = {P.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
               for v in t.vehicle_ids().tolist()}
     out = []
     for group in driver_groups(keys, 5):
-        rest = [train[k] for k in keys if k not in group]
+        rest = [train[k] for k in keys if k not in group] + pool
         model = pop.fit(rest, int(per.n_types.value))
         general = pop.fit(rest, 1)
         for k in group:

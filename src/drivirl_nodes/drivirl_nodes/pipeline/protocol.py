@@ -243,6 +243,9 @@ class ProtocolResult:
     pool: dict[str, int]                                      # variant -> pooled train scenes
     timing: dict[str, float] = field(default_factory=dict)    # not part of the results proper
     adam_selection: AdamSelection | None = None               # paper mode: the paper's grid
+    # pool-only drivers' (validity-filtered) training buffers: driver -> variant -> buffer
+    # (the population models are fitted on the general model's pool)
+    pool_train: dict[str, dict[str, FeatureBuffer]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -551,7 +554,8 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
         baselines=baselines, config=config, variants=variants,
         sources=[{**source_summary(t), **{k: t.meta[k] for k in REFERENCE_META if k in t.meta}}
                  for t, _ in sources],
-        pool=pool_n, adam_selection=selection)
+        pool=pool_n, adam_selection=selection,
+        pool_train={r.key: dict(r.train) for r in results if r.role == "pool"})
     result.tables = make_tables(df, variants)
     n_pool = sum(1 for r in results if r.role == "pool")
     result.timing = {"jobs_s": t_jobs, "shrink_s": t_shrink,
