@@ -1,4 +1,4 @@
-"""Polynomial trajectory sampler (paper Sec. III-B, IV-A; reference §2).
+"""Polynomial trajectory sampler (paper Sec. III-B, IV-A; docs/method.md §5).
 
 A candidate is a *reference* trajectory: a longitudinal quartic x(t) from the ego's initial
 state to a target speed, and a lateral quintic y(t) to a target lateral position, both over the
@@ -18,7 +18,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from . import kernels
+from . import polynomial_kernels
 from .road import Road
 from .types import DT_S, Scene
 
@@ -43,11 +43,12 @@ class SamplingConfig:
 
     speed_offsets_mps: target speeds are v0 + offsets, clipped at 0 (duplicates after clipping
     are dropped when ``dedupe_speeds``). ``paper_code_speeds`` replaces that by the reference's
-    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, P22). Lateral targets: the current y (keep)
-    plus the left/right lane centres that exist (P19 clean); ``all_lateral=True`` always samples
-    three, a missing lane at own lane centre +/- own lane width (reference: off-road). Gaussian
-    noise of ``lateral_noise_std_m`` is added to every sampled lateral target (reference 0.2 m,
-    P11), from a seeded rng. End derivatives a_xe = v_ye = a_ye = 0.
+    ``linspace(max(v0-5, 0), v0+5, 10)`` (10 speeds, method §5.1). Lateral targets: the current
+    y (keep) plus the left/right lane centres that exist (clean, method §5.2);
+    ``all_lateral=True`` always samples three, a missing lane at own lane centre +/- own lane width
+    (reference: off-road). Gaussian noise of ``lateral_noise_std_m`` is added to every sampled
+    lateral target (reference 0.2 m, method §5.3), from a seeded rng. End derivatives a_xe = v_ye =
+    a_ye = 0.
 
     ``human_end``: how the demonstration is expressed as a candidate (``_human_target``). With
     the logged end speed (the reference) the quartic's end position is off by
@@ -145,20 +146,20 @@ def _rows(*args) -> list[np.ndarray]:
 def quartic_longitudinal(x0, vx0, ax0, vxe, axe, T) -> np.ndarray:
     """(M, 5) coefficients of x(t) with x(0)=x0, x'(0)=vx0, x''(0)=ax0, x'(T)=vxe, x''(T)=axe.
 
-    All arguments broadcast to (M,). End position is free (``kernels.quartic``, the one
-    closed form)."""
+    All arguments broadcast to (M,). End position is free (``polynomial_kernels.quartic``,
+    the one closed form)."""
     rows = _rows(x0, vx0, ax0, vxe, axe, T)
     out = np.empty((rows[0].size, 5))
-    kernels.quartics(*rows, out)
+    polynomial_kernels.quartics(*rows, out)
     return out
 
 
 def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
     """(M, 6) coefficients of y(t) matching position/velocity/acceleration at 0 and T
-    (``kernels.quintic``); arguments broadcast to (M,)."""
+    (``polynomial_kernels.quintic``); arguments broadcast to (M,)."""
     rows = _rows(y0, vy0, ay0, ye, vye, aye, T)
     out = np.empty((rows[0].size, 6))
-    kernels.quintics(*rows, out)
+    polynomial_kernels.quintics(*rows, out)
     return out
 
 
@@ -197,8 +198,8 @@ def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral: n
     ends = np.array((config.axe_mps2, config.vye_mps, config.aye_mps2), dtype=np.float64)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.shape[0])), np.empty((3, M, t.shape[0]))
-    kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx, target_y,
-                                  t, cx, cy, px, py)
+    polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx,
+                                             target_y, t, cx, cy, px, py)
     return Candidates(
         target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=px[0], y=py[0],
         vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx, coeff_y=cy, is_human=is_human)
@@ -248,9 +249,9 @@ def _speed_reaching(scene: Scene, k: int, config: SamplingConfig) -> float:
 
 def _human_target(scene: Scene, config: SamplingConfig) -> tuple[float, float, int]:
     """(v_xe [m/s], y_e [m], lateral decision) of the demonstration at min(T, scene end): y_e
-    the logged y there; v_xe the logged (smoothed) speed there (``HumanEnd.SPEED``, P9) or the
-    speed whose quartic reaches the logged x there (``HumanEnd.POSITION``); a lateral
-    decision once |y_e - y_0| >= 1 m."""
+    the logged y there; v_xe the logged (smoothed) speed there (``HumanEnd.SPEED``, method
+    §2.5) or the speed whose quartic reaches the logged x there (``HumanEnd.POSITION``); a
+    lateral decision once |y_e - y_0| >= 1 m."""
     k = min(config.steps, scene.steps)
     ye = float(scene.ego_y[k])
     vxe = float(scene.ego_vx[k]) if config.human_end is HumanEnd.SPEED or k == 0 \
