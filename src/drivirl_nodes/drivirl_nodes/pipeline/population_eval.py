@@ -275,21 +275,33 @@ def format_online(points: Sequence[OnlinePoint], title: str) -> str:
 
 
 # ---- on a protocol result ---------------------------------------------------------------------
-def demos_kept(rows) -> dict[str, tuple[int, int]]:
-    """source -> (kept, total) training demonstrations of the evaluated drivers."""
+def demos_kept(rows, kind: str = "proposed") -> dict[str, tuple[int, int]]:
+    """source -> (kept, total) training demonstrations of the evaluated drivers (rollout
+    ``kind``)."""
     out: dict[str, tuple[int, int]] = {}
-    if not len(rows) or "n_train_proposed" not in rows:
+    if not len(rows) or f"n_train_{kind}" not in rows:
         return out
     for src in sorted({source_of(k) for k in rows["driver"]}):
         r = rows[[source_of(k) == src for k in rows["driver"]]]
-        kept = int(r["n_train_proposed"].sum())
-        out[src] = (kept, kept + int(r["n_dropped_proposed"].sum()))
+        kept = int(r[f"n_train_{kind}"].sum())
+        out[src] = (kept, kept + int(r[f"n_dropped_{kind}"].sum()))
     return out
 
 
+POPULATION_VARIANTS = ("proposed", "extended")     # the feature sets the model is run on
+
+
 def population_report(result, sources, online: bool = False, cache_dir=None,
-                      variant: str = "proposed", log: Callable[[str], None] = print) -> str:
-    """The driver-types section of a protocol run (and the online curve with ``online``)."""
+                      log: Callable[[str], None] = print) -> str:
+    """The driver-types sections of a protocol run, one per feature set it fitted (the paper's
+    eight, and the extended set where the run has it), with the online curve (``online``)."""
+    return "\n".join(variant_report(result, sources, v, online, cache_dir, log)
+                     for v in POPULATION_VARIANTS if v in result.general)
+
+
+def variant_report(result, sources, variant: str, online: bool = False, cache_dir=None,
+                   log: Callable[[str], None] = print) -> str:
+    """The driver-types section of one variant (feature set) of a protocol run."""
     cfg = result.config
     irl = P._irl_for(cfg)
     general = result.general[variant]
@@ -305,9 +317,11 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
                  "general": row[f"general_{variant}_hl_test"],
                  "plain": row[f"personalized_{variant}_hl_test"],
                  "shrunk": row[f"shrunk_{variant}_hl_test"]}
-    text = ["## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
-            ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})"
-                   for s, (k, n) in demos_kept(result.rows).items()] + [""]
+    kept = demos_kept(result.rows, P.ROLLOUT_KIND.get(variant, variant))
+    text = [f"# Population model, variant `{variant}` (features: "
+            f"{', '.join(general.feature_names)})", "",
+            "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
+            ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})" for s, (k, n) in kept.items()] + [""]
     text.append(format_comparison(compare_by_source(hl), per))
     text.append(format_gap(fit_gap(learning_curve(result, variant)), f"{cfg.mode} mode"))
     if online:
