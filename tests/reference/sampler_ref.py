@@ -3,8 +3,9 @@
 ``sample_candidates(..., human=True)`` of the compiled-cycle sampler must give every Candidates
 field bit for bit equal to ``concat(sample(...), human(...))`` here. The lane rules are written
 out as Python loops over ``road.lanes`` (not ``Road.lane_neighbours``), the targets with plain
-lists; the polynomial closed form is the one compiled kernel (``kernels.candidate_polynomials``,
-candidates independent of each other), called once per candidate set as the former sampler did.
+lists; the polynomial closed form is the one compiled kernel
+(``polynomial_kernels.candidate_polynomials``, candidates independent of each other), called once
+per candidate set as the former sampler did.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import math
 
 import numpy as np
 
-from drivirl_nodes.core import kernels
+from drivirl_nodes.core import polynomial_kernels
 from drivirl_nodes.core.road import DRIVABLE_KINDS, Road
 from drivirl_nodes.core.sampler import LATERAL_ORDER, Candidates, SamplingConfig
 from drivirl_nodes.core.types import Scene
@@ -79,8 +80,8 @@ def build(scene: Scene, target_vx: list, target_y: list, lateral: list, config: 
     ends = np.array([config.axe_mps2, config.vye_mps, config.aye_mps2], dtype=np.float64)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.size)), np.empty((3, M, t.size))
-    kernels.candidate_polynomials(start, ends, float(config.horizon_s), tv, ty, t, cx, cy,
-                                  px, py)
+    polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), tv, ty, t, cx,
+                                             cy, px, py)
     return Candidates(target_vx=tv, target_y=ty, lateral=np.array(lateral, dtype=np.int8), t=t,
                       x=px[0], y=py[0], vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx,
                       coeff_y=cy, is_human=np.full(M, is_human))
@@ -102,9 +103,19 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig,
 
 
 def human_candidate(scene: Scene, config: SamplingConfig) -> Candidates:
-    """The demonstration's polynomial to the logged end state at min(T, scene) (M = 1)."""
+    """The demonstration's polynomial to the logged end at min(T, scene) (M = 1): the logged
+    end speed (paper code), or the target speed that puts the quartic on the logged end x."""
     k = min(config.steps, scene.steps)
-    ye, vxe, y0 = float(scene.ego_y[k]), float(scene.ego_vx[k]), float(scene.ego_y[0])
+    ye, y0 = float(scene.ego_y[k]), float(scene.ego_y[0])
+    if config.human_end == "speed" or k == 0:
+        vxe = float(scene.ego_vx[k])
+    else:   # x(t) = x0 + v0 t + a0 t^2/2 + dv B(t) + da C(t), solved for dv
+        T, t = float(config.horizon_s), k * float(config.dt_s)
+        x0, v0, a0 = float(scene.ego_x[0]), float(scene.ego_vx[0]), float(scene.ego_ax[0])
+        da = float(config.axe_mps2) - a0
+        B = t ** 3 / (T * T) - t ** 4 / (2 * T ** 3)
+        C = t ** 4 / (4 * T * T) - t ** 3 / (3 * T)
+        vxe = v0 + a0 * T + (float(scene.ego_x[k]) - x0 - v0 * t - a0 * t * t / 2 - da * C) / B
     dec = 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
     return build(scene, [vxe], [ye], [dec], config, is_human=True)
 
