@@ -29,9 +29,14 @@ Drivers are in ``core/closed_loop_drivers.py``:
 * :class:`ConstantVelocityDriver` - x0 + vx0 t, y0.
 
 A run ends at the ego's last logged frame (so the human is there to compare with), after
-``max_duration_s``, or at the first collision / off-road (the trace is cut there; the event
-metrics record it). Overridden vehicles farther than ``retire_behind_m`` behind the ego stop
-being simulated (counted in ``ClosedLoopRun.retired``). SI units, road frame (REP-103).
+``max_duration_s``, at the first collision the ego caused, or when it leaves the road (the
+trace is cut there; the event metrics record it). Every collision is attributed
+(``core.closed_loop_fault``); after one that is not the ego's fault (a log-replayed vehicle
+entering the section inside the gap, cutting in, hitting the ego from behind) the partner
+leaves the world and the run goes on, re-planning from the contact step. Overridden vehicles
+farther than ``retire_behind_m`` behind the ego stop being simulated (counted in
+``ClosedLoopRun.retired``). Results and the recorder are in ``core.closed_loop_results``. SI
+units, road frame (REP-103).
 """
 from __future__ import annotations
 
@@ -43,7 +48,15 @@ from typing import Protocol
 
 import numpy as np
 
-from .closed_loop_metrics import ClosedLoopTrace, extra_braking, leader_gap
+from .closed_loop_fault import Contact, ContactState, FaultConfig, attribute
+from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's results live there
+    ClosedLoopRun,
+    NeighbourFrames,
+    PeriodSteps,
+    Recorder,
+    road_lane_ids,
+    trace_of,
+)
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from .errors import DataError
 from .road import Road
@@ -70,6 +83,7 @@ class ClosedLoopConfig:
     neighbour_range_m: float = 50.0     # neighbours of a planning scene (x distance)
     retire_behind_m: float = 150.0      # overridden vehicles this far behind stop
     record_neighbours: bool = False     # keep every step's neighbours (figures, tests)
+    fault: FaultConfig = field(default_factory=FaultConfig)   # the at-fault rule's numbers
     sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
 
@@ -114,69 +128,6 @@ class Driver(Protocol):
     name: str
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference: ...
-
-
-# ---- results -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class NeighbourFrames:
-    """Every simulated step's neighbours (``record_neighbours``): per step k, ids and states."""
-
-    ids: tuple[np.ndarray, ...]
-    x_m: tuple[np.ndarray, ...]
-    y_m: tuple[np.ndarray, ...]
-    v_mps: tuple[np.ndarray, ...]
-    overridden: tuple[np.ndarray, ...]
-    length_m: tuple[np.ndarray, ...]
-    width_m: tuple[np.ndarray, ...]
-
-
-@dataclass(frozen=True)
-class ClosedLoopRun:
-    """One simulated pass on the DT grid: T+1 samples from the start frame (step 0 = start).
-
-    The ego's simulated centre, speed along its heading, heading, commanded acceleration and
-    steering; the human's log over the same frames; per step the bumper gap and closing speed
-    to the leader in the ego's lane and the neighbours' extra braking; events and re-plans."""
-
-    driver: str
-    location: str
-    ego_id: int
-    frame0: int
-    dt_s: float
-    x_m: np.ndarray
-    y_m: np.ndarray
-    speed_mps: np.ndarray
-    heading_rad: np.ndarray
-    accel_mps2: np.ndarray
-    steer_rad: np.ndarray
-    human_x_m: np.ndarray
-    human_y_m: np.ndarray
-    human_vx_mps: np.ndarray
-    gap_front_m: np.ndarray
-    closing_speed_mps: np.ndarray
-    neighbour_brake_mps2: np.ndarray
-    collision_step: int
-    offroad_step: int
-    collision_with: int                 # vehicle id, -1 none
-    collision_dx_m: float               # partner centre x - ego centre x at the hit (NaN none)
-    chosen: np.ndarray                  # (n_periods,) candidate index per re-plan (-1: none)
-    overridden_ids: tuple[int, ...]     # every neighbour overridden during the run
-    retired: int
-    ego_length_m: float
-    ego_width_m: float
-    neighbours: NeighbourFrames | None = None
-
-    @property
-    def steps(self) -> int:
-        return int(self.x_m.shape[0]) - 1
-
-    @property
-    def t_s(self) -> np.ndarray:
-        return np.arange(self.steps + 1) * self.dt_s
-
-    @property
-    def sim_vx_mps(self) -> np.ndarray:
-        return self.speed_mps * np.cos(self.heading_rad)
 
 
 # ---- the world -------------------------------------------------------------------------------
@@ -363,49 +314,15 @@ def run_rng(config: ClosedLoopConfig, location: str, ego_id: int, driver: str
         f"{location}:{int(ego_id)}:{driver}".encode())])
 
 
-class _Recorder:
-    """The run's per-step arrays, filled period by period."""
 
-    def __init__(self, n: int, record_neighbours: bool) -> None:
-        self.ego = np.full((6, n), np.nan)        # x, y, speed, heading, accel, steer
-        self.gap, self.closing = np.full(n, np.inf), np.full(n, np.nan)
-        self.brake = np.zeros(n)
-        self.nb: dict[str, list] | None = \
-            {f: [] for f in NeighbourFrames.__dataclass_fields__} if record_neighbours else None
-
-    def period(self, k0: int, ro: Rollout, scene: Scene, road: Road, upto: int) -> None:
-        """Steps 0..upto of a period's rollout at global steps k0..k0+upto (step 0 only at the
-        run's start: later it repeats the previous period's last step)."""
-        a = 0 if k0 == 0 else 1
-        sl, g = slice(a, upto + 1), slice(k0 + a, k0 + upto + 1)
-        for f, arr in enumerate((ro.x, ro.y, ro.vx, ro.heading, ro.ax_long, ro.steer)):
-            self.ego[f, g] = arr[0, sl]
-        vx = ro.vx[0] * np.cos(ro.heading[0])
-        gap, closing = leader_gap(ro.x[0], ro.y[0], vx, ro.ego_length, road,
-                                  ro.neighbour_x[0], ro.neighbour_y[0], ro.neighbour_v[0],
-                                  ro.neighbour_present[0], ro.neighbour_length)
-        self.gap[g], self.closing[g] = gap[sl], closing[sl]
-        before = np.zeros_like(ro.overridden[0])
-        before[:, 1:] = ro.overridden[0][:, :-1]
-        brake = extra_braking(before, ro.neighbour_accel[0], scene.neighbour_vx[:, :ro.steps + 1],
-                              scene.neighbour_present[:, :ro.steps + 1], scene.dt_s)
-        self.brake[g] = brake[sl]
-        if self.nb is not None:
-            for k in range(a, upto + 1):
-                p = ro.neighbour_present[0, :, k]
-                for f, arr in (("x_m", ro.neighbour_x), ("y_m", ro.neighbour_y),
-                               ("v_mps", ro.neighbour_v), ("overridden", ro.overridden)):
-                    self.nb[f].append(arr[0, p, k].copy())
-                self.nb["ids"].append(scene.neighbour_ids[p].copy())
-                self.nb["length_m"].append(scene.neighbour_length[p].copy())
-                self.nb["width_m"].append(scene.neighbour_width[p].copy())
-
-
-def _carry(ro: Rollout, scene: Scene, n: int, ego_x: float, retire_behind_m: float
-           ) -> tuple[dict[int, Overridden], int]:
-    """The overridden neighbours after a period (state at step n), and how many retired."""
+def _carry(ro: Rollout, scene: Scene, n: int, ego_x: float, retire_behind_m: float,
+           gone: set[int]) -> tuple[dict[int, Overridden], int]:
+    """The overridden neighbours after a period (state at step n; not those in ``gone``),
+    and how many retired."""
     out, retired = {}, 0
     for i in np.flatnonzero(ro.overridden[0, :, n]):
+        if int(scene.neighbour_ids[i]) in gone:
+            continue
         c = ro.carry[:, 0, i]
         o = Overridden(float(ro.neighbour_x[0, i, n]), float(ro.neighbour_y[0, i, n]),
                        float(ro.neighbour_v[0, i, n]), float(ro.neighbour_heading[0, i, n]),
@@ -425,29 +342,6 @@ def _next_ego(ro: Rollout, n: int, dt_s: float) -> EgoState:
     ax, ay = (vx[n] - vx[n - 1]) / dt_s, (vy[n] - vy[n - 1]) / dt_s
     return (float(ro.x[0, n]), float(ro.y[0, n]), float(h[n]), float(v[n]), float(ax),
             float(ay))
-
-
-@dataclass(frozen=True)
-class PeriodSteps:
-    """The simulated world over one executed period, per new step (what the live loop
-    publishes frame by frame): the ego, and the scene's neighbours (NaN where absent)."""
-
-    frames: np.ndarray                  # (n,) source frames
-    ego_x_m: np.ndarray                 # (n,)
-    ego_y_m: np.ndarray
-    ego_vx_mps: np.ndarray
-    ego_vy_mps: np.ndarray
-    ego_ax_mps2: np.ndarray             # finite difference of the velocity
-    ego_ay_mps2: np.ndarray
-    neighbour_ids: np.ndarray           # (N,)
-    neighbour_x_m: np.ndarray           # (N, n)
-    neighbour_y_m: np.ndarray
-    neighbour_vx_mps: np.ndarray
-    neighbour_vy_mps: np.ndarray
-    neighbour_accel_mps2: np.ndarray    # (N, n) IDM acceleration of overridden ones (0 else)
-    overridden: np.ndarray              # (N, n) bool
-    neighbour_length_m: np.ndarray      # (N,)
-    neighbour_width_m: np.ndarray
 
 
 class ClosedLoopSim:
@@ -474,13 +368,15 @@ class ClosedLoopSim:
                               math.hypot(h["vx"][0], h["vy"][0]), float(h["ax"][0]),
                               float(h["ay"][0]))
         self.v_start = float(math.hypot(h["vx"][0], h["vy"][0]))
-        self.rec = _Recorder(self.T + 1, cfg.record_neighbours)
+        self.rec = Recorder(self.T + 1, cfg.record_neighbours)
         self.overridden: dict[int, Overridden] = {}
         self.ever: set[int] = set()
         self.chosen: list[int] = []
         self.retired = self.k = 0
         self.ended = False
         self.event = (-1, -1, -1, math.nan)   # collision step, off-road step, partner, its dx
+        self.contacts: list[Contact] = []
+        self.gone: set[int] = set()           # partners of contacts the ego did not cause
         self._view: PlanningView | None = None
 
     @property
@@ -495,7 +391,10 @@ class ClosedLoopSim:
     def window_rows(self) -> np.ndarray:
         """The log rows (of ``tracks``) that the current period's planning scene reads."""
         f = self.f0 + self.k
-        return self.world.window_rows(f, f + self.cfg.sampling.steps)
+        rows = self.world.window_rows(f, f + self.cfg.sampling.steps)
+        if self.gone:
+            rows = rows[~np.isin(self.tracks.vehicle_id[rows], list(self.gone))]
+        return rows
 
     def view(self) -> PlanningView:
         if self._view is None:
@@ -504,7 +403,8 @@ class ClosedLoopSim:
         return self._view
 
     def advance(self, ref: Reference) -> PeriodSteps:
-        """Execute ``ref`` for one period (or up to the run's end / first event)."""
+        """Execute ``ref`` for one period (or up to the run's end, or a contact: one the ego
+        did not cause ends the period there, its partner leaves the world, the run goes on)."""
         if self.done:
             raise RuntimeError("the closed-loop run has ended")
         view, k = self.view(), self.k
@@ -515,10 +415,18 @@ class ClosedLoopSim:
         stop = int(ro.stop_step[0])
         upto = min(stop, n)
         self.rec.period(k, ro, scene, self.road, upto)
+        self.rec.remember(k, scene.neighbour_ids, ro, upto)
         self.ever.update(int(scene.neighbour_ids[i])
                          for i in np.flatnonzero(ro.overridden[0, :, stop]))
         steps = self._steps(ro, scene, k, upto)
         self._view = None
+        if ro.collided[0]:
+            contact = self._attribute(ro, scene, k, stop)
+            self.contacts.append(contact)
+            if not contact.at_fault:
+                self.gone.add(contact.partner)
+                self._carry_on(ro, scene, k, stop)
+                return steps
         if ro.terminated[0]:
             hit = int(ro.collision_with[0])
             self.event = (k + stop if ro.collided[0] else -1, k + stop if ro.offroad[0] else -1,
@@ -527,11 +435,34 @@ class ClosedLoopSim:
                           else math.nan)
             self.k, self.ended = k + stop, True
             return steps
+        self._carry_on(ro, scene, k, n)
+        return steps
+
+    def _carry_on(self, ro: Rollout, scene: Scene, k: int, n: int) -> None:
+        """The world after step n of the period that began at step k."""
         self.ego = _next_ego(ro, n, self.dt)
-        self.overridden, r = _carry(ro, scene, n, self.ego[0], self.cfg.retire_behind_m)
+        self.overridden, r = _carry(ro, scene, n, self.ego[0], self.cfg.retire_behind_m,
+                                    self.gone)
         self.retired += r
         self.k = k + n
-        return steps
+
+    def _attribute(self, ro: Rollout, scene: Scene, k: int, stop: int) -> Contact:
+        """The contact at step ``stop`` of the period that began at step k, attributed."""
+        hit, c = int(ro.collision_with[0]), k + stop
+        pid = int(scene.neighbour_ids[hit])
+        before = max(0, c - round(self.cfg.fault.reaction_s / self.dt))
+        px0, py0 = self.rec.neighbour_at(pid, before)
+        first = int(self.tracks.frame[self.tracks.rows_of(pid)].min())
+        state = ContactState(
+            ego_x_m=float(ro.x[0, stop]), ego_y_m=float(ro.y[0, stop]),
+            ego_heading_rad=float(ro.heading[0, stop]), ego_speed_mps=float(ro.vx[0, stop]),
+            ego_x_before_m=float(self.rec.ego[0, before]),
+            ego_y_before_m=float(self.rec.ego[1, before]),
+            partner_x_m=float(ro.neighbour_x[0, hit, stop]),
+            partner_y_m=float(ro.neighbour_y[0, hit, stop]), partner_x_before_m=px0,
+            partner_y_before_m=py0, partner_age_s=(self.f0 + c - first) * self.dt,
+            ego_length_m=self.world.ego_length, ego_width_m=self.world.ego_width)
+        return Contact(c, pid, attribute(state, self.road, self.cfg.fault))
 
     def _steps(self, ro: Rollout, scene: Scene, k0: int, upto: int) -> PeriodSteps:
         a = 0 if k0 == 0 else 1
@@ -571,38 +502,17 @@ class ClosedLoopSim:
             collision_with=self.event[2], collision_dx_m=self.event[3],
             chosen=np.asarray(self.chosen, int), overridden_ids=tuple(sorted(self.ever)),
             retired=self.retired, ego_length_m=w.ego_length, ego_width_m=w.ego_width,
-            neighbours=nb)
+            neighbours=nb, contacts=tuple(self.contacts), pass_human_x_m=h["x"],
+            pass_human_y_m=h["y"], pass_human_vx_mps=h["vx"])
 
 
 def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,
              config: ClosedLoopConfig | None = None, frame0: int | None = None) -> ClosedLoopRun:
     """Let ``driver`` drive ego ``ego_id`` from ``frame0`` (default: its first logged frame) to
-    the end of its logged pass (or ``max_duration_s``, or the first event)."""
+    the end of its logged pass (or ``max_duration_s``, or the first event that ends a run)."""
     sim = ClosedLoopSim(tracks, road, ego_id, config, frame0, driver.name)
     rng = run_rng(sim.cfg, tracks.location, ego_id, driver.name)
     while not sim.done:
         sim.advance(driver.reference(sim.view(), rng))
     return sim.result()
 
-
-def road_lane_ids(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Lane id of each position (0 off the lanes)."""
-    if not road.lanes:
-        return np.zeros(np.shape(x), int)
-    idx = np.asarray(road.lane_index(np.asarray(x), np.asarray(y)))
-    return np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0).astype(int)
-
-
-def trace_of(run: ClosedLoopRun, road: Road) -> ClosedLoopTrace:
-    """The run as the metrics registry reads it. Both accelerations are the finite difference
-    of the speed along x (one definition for the model and the human); lanes from the road."""
-    sim_vx = run.sim_vx_mps
-    grad = lambda v: np.gradient(v, run.dt_s) if v.size > 1 else np.zeros_like(v)
-    return ClosedLoopTrace(
-        sim_x=run.x_m, sim_y=run.y_m, sim_vx=sim_vx, sim_ax=grad(sim_vx),
-        sim_lane=road_lane_ids(road, run.x_m, run.y_m), human_x=run.human_x_m,
-        human_y=run.human_y_m, human_vx=run.human_vx_mps, human_ax=grad(run.human_vx_mps),
-        human_lane=road_lane_ids(road, run.human_x_m, run.human_y_m),
-        collision_step=run.collision_step, offroad_step=run.offroad_step,
-        gap_front_m=run.gap_front_m, closing_speed_mps=run.closing_speed_mps,
-        neighbour_brake_mps2=run.neighbour_brake_mps2, dt_s=run.dt_s)

@@ -12,7 +12,7 @@ from .environment import WorldStart, rollout
 from .features import compute_features
 from .reward import RewardWeights, probabilities, rewards
 from .sampler import sample_candidates
-from .types import Scene
+from .types import Scene, TrackSet
 
 
 @dataclass(frozen=True)
@@ -78,3 +78,26 @@ def _overridden_at_cv(scene: Scene, start: WorldStart) -> Scene:
     arr["neighbour_vy"][o] = 0.0
     arr["neighbour_present"][o] = True
     return replace(scene, **arr)
+
+
+@dataclass(frozen=True, eq=False)
+class HumanLogDriver:
+    """The human's own logged path as the reference (from the current frame over the horizon;
+    past the log's end at its last velocity): the same tracking controller following what the
+    human did. Not a planner (it reads the ego's logged future): the simulator's floor, what
+    controller, bicycle and reacting neighbours cost a driver that knew every move."""
+
+    log: TrackSet
+    name: str = "human_log"
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+        s, t = view.scene, self.log
+        rows = t.rows_of(s.ego_id)
+        f = t.frame[rows].astype(float)
+        want = s.frame0 + np.arange(s.steps + 1, dtype=float)
+        x, y = np.interp(want, f, t.x[rows]), np.interp(want, f, t.y[rows])
+        after = want > f[-1]
+        dt_after = (want[after] - f[-1]) * t.dt_s
+        x[after] = t.x[rows[-1]] + t.vx[rows[-1]] * dt_after
+        y[after] = t.y[rows[-1]] + t.vy[rows[-1]] * dt_after
+        return Reference(x, y)

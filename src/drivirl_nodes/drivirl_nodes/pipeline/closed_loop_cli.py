@@ -30,6 +30,7 @@ from drivirl_nodes.core.closed_loop import (
 )
 from drivirl_nodes.core.closed_loop_drivers import (
     ConstantVelocityDriver,
+    HumanLogDriver,
     IdmMobilDriver,
     RewardDriver,
 )
@@ -39,8 +40,10 @@ from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 
-DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv")
-REWARD_DRIVERS = ("personalized", "shrunk", "general")
+DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv", "human_log", "oracle")
+REWARD_DRIVERS = ("personalized", "shrunk", "general", "oracle")
+# the oracle: the general weights' planner that sees the neighbours' logged future (an upper
+# bound, not a deployable driver); human_log: the controller tracking the human's own log
 
 
 class StartAt(str, enum.Enum):
@@ -120,8 +123,8 @@ def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> Cl
 
 
 # ---- the runs ----------------------------------------------------------------------------------
-def make_driver(name: str, weights: RewardWeights | None):
-    """The driver model of a name (reward drivers need weights)."""
+def make_driver(name: str, weights: RewardWeights | None, log: TrackSet | None = None):
+    """The driver model of a name (reward drivers need weights, human_log the log)."""
     if name in REWARD_DRIVERS:
         if weights is None:
             raise ConfigError(f"no {name} weights", field="drivers")
@@ -130,6 +133,10 @@ def make_driver(name: str, weights: RewardWeights | None):
         return IdmMobilDriver()
     if name == "cv":
         return ConstantVelocityDriver()
+    if name == "human_log":
+        if log is None:
+            raise ConfigError("human_log needs the source's log", field="drivers")
+        return HumanLogDriver(log)
     raise ConfigError(f"unknown driver {name!r} (known: {', '.join(DRIVER_NAMES)})",
                       field="drivers")
 
@@ -138,8 +145,8 @@ def run_ego(job: EgoJob) -> EgoResult:
     """Every driver of the job drives the ego once (module level: Dask pickles it)."""
     t0 = time.perf_counter()
     tracks, road = load_file(job.source_path)
-    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w), job.config, job.frame0)
-                 for n, w in job.drivers)
+    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w, tracks), job.config,
+                          job.frame0) for n, w in job.drivers)
     metrics = tuple(compute(trace_of(r, road)) for r in runs)
     return EgoResult(job.key, tracks.location, job.ego_id, job.frame0, runs, metrics,
                      time.perf_counter() - t0)
@@ -193,7 +200,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list
             frame0 = int(test[0].frame0)
         w = {"personalized": res.personalized[key].get("proposed"),
              "shrunk": res.shrunk.get(key, {}).get("proposed"),
-             "general": res.general.get("proposed")}
+             "general": res.general.get("proposed"), "oracle": res.general.get("proposed")}
         out.append(FittedEgo(key, str(paths[si]), int(vid), frame0, w))
     return out
 
@@ -220,7 +227,8 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
     best = None
     for r in results:
         for run in r.runs:
-            score = (run.driver in REWARD_DRIVERS, len(run.overridden_ids))
+            score = (run.driver in REWARD_DRIVERS and run.driver != "oracle",
+                     len(run.overridden_ids))
             if best is None or score > best[0]:
                 best = (score, r, run.driver)
     if best is None:
@@ -228,7 +236,7 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
     _score, r, name = best
     f = next(f for f in fitted if f.key == r.key)
     tracks, road = load_file(f.source_path)
-    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name)),
+    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name), tracks),
                     replace(config, record_neighbours=True), r.frame0)
 
 
