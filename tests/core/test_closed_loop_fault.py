@@ -28,9 +28,10 @@ DT = 0.1
 def state(**kw) -> ContactState:
     """Ego at (100, 0) heading +x at 10 m/s, partner 4 m ahead in the same lane; both were
     there (10 m further back) a reaction time ago; the partner has been logged for 20 s."""
-    base = dict(ego_x_m=100.0, ego_y_m=0.0, ego_heading_rad=0.0, ego_speed_mps=10.0,
-                ego_x_before_m=90.0, ego_y_before_m=0.0, partner_x_m=104.0, partner_y_m=0.0,
-                partner_x_before_m=95.0, partner_y_before_m=0.0, partner_age_s=20.0)
+    base = {"ego_x_m": 100.0, "ego_y_m": 0.0, "ego_heading_rad": 0.0, "ego_speed_mps": 10.0,
+            "ego_x_before_m": 90.0, "ego_y_before_m": 0.0, "partner_x_m": 104.0,
+            "partner_y_m": 0.0, "partner_x_before_m": 95.0, "partner_y_before_m": 0.0,
+            "partner_age_s": 20.0}
     base.update(kw)
     return ContactState(**base)
 
@@ -56,8 +57,8 @@ def test_the_rule_by_hand():
         ContactKind.EGO_LANE_CHANGE
     # side by side across the lane line, nobody moved: the ego's fault only if its footprint
     # leaves its lane (here: turned by 0.5 rad, corners out of lane 1)
-    side = dict(partner_x_m=100.0, partner_x_before_m=90.0, partner_y_m=-W + 0.2,
-                partner_y_before_m=-W + 0.2, ego_y_m=-0.2, ego_y_before_m=-0.2)
+    side = {"partner_x_m": 100.0, "partner_x_before_m": 90.0, "partner_y_m": -W + 0.2,
+                "partner_y_before_m": -W + 0.2, "ego_y_m": -0.2, "ego_y_before_m": -0.2}
     assert kind(**side) == ContactKind.CUT_IN
     assert kind(**side, ego_heading_rad=-0.5) == ContactKind.EGO_LANE_CHANGE
     # the reaction time is a setting: 0.3 s is enough to call an entering vehicle seen

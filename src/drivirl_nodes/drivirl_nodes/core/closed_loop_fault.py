@@ -15,8 +15,8 @@ caused it is decided from the two vehicles at the contact and one reaction time 
    whoever moved more towards the other over the window caused it: ``ego_lane_change`` (the ego
    changed lanes or swerved into the partner, **at fault**) or ``cut_in`` (the partner cut in or
    drifted into the ego - not the ego's fault; a log-replayed vehicle does not react to the ego).
-   A tie (neither moved ``tie_m`` more) is the ego's fault when its footprint leaves its lane band at the
-   contact (nuPlan's lateral rule: not fully in one lane), else the partner's.
+   A tie (neither moved ``tie_m`` more) is the ego's fault when its footprint leaves its lane
+   band at the contact (nuPlan's lateral rule: not fully in one lane), else the partner's.
 
 Lanes are the road's lane bands by centre position (``Road.lane_index``). A run continues after
 a contact that is not the ego's fault (the partner leaves the world); an at-fault contact or
@@ -33,7 +33,7 @@ import numpy as np
 from .road import Road
 
 
-class ContactKind(str, enum.Enum):
+class ContactKind(enum.StrEnum):
     """How a contact came about (see the module docstring for the rule)."""
 
     ENTERED = "entered"

@@ -13,6 +13,7 @@ from .environment import Rollout
 from .road import Road
 from .types import Scene
 
+
 @dataclass(frozen=True)
 class NeighbourFrames:
     """Every simulated step's neighbours (``record_neighbours``): per step k, ids and states."""
