@@ -49,9 +49,15 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
                   "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
     assert rc == 0
     md = (tmp_path / "closed_loop.md").read_text()
-    rows = parse_md_table(md, "Metrics per driver model")
-    assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == 6 for r in rows)
+    n_drivers = len(CLI.DRIVER_NAMES)
+    rows = parse_md_table(md, "Every metric per driver model")
+    assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == n_drivers + 1 for r in rows)
     assert all("[" in c and "(n=2)" in c for c in rows[0][1:])      # ADE: mean [CI] (n=2)
+    head = parse_md_table(md, "## All sources")
+    assert [r[0] for r in head][-2:] == ["human log (floor)", "oracle (upper bound)"]
+    assert all(r[-1] == "2" for r in head)                           # two egos each
+    paired = parse_md_table(md, "Paired on each ego's ADE")
+    assert "personalized (plain) vs constant velocity" in [r[0] for r in paired]
     for png in ("closed_loop_paths.png", "closed_loop_boxes.png", "closed_loop_timelapse.png"):
         assert (tmp_path / png).stat().st_size > 10_000
-    assert "Closest to the human" in md and "Most safely" in md
+    assert "Closest to the human" in md and "The floor" in md and "Contacts by kind" in md

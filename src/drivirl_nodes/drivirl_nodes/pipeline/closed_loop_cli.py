@@ -310,8 +310,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               "skipped_without_weights": without_weights(fitted, a.drivers)}
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
+    source_of = {f.key: f.source_path for f in fitted}
     path = write_report(results, out, cfg, tuple(a.drivers), vars(a), timing,
-                        timelapse_run(results, fitted, cfg))
+                        timelapse_run(results, fitted, cfg),
+                        road_of=lambda r: load_file(source_of[r.key])[1])
     print(f"closed-loop report: {path}")
     return 0
 

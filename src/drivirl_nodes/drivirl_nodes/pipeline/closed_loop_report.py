@@ -1,6 +1,10 @@
-"""The closed-loop report: per driver model the mean and 95 % CI of every registry metric, who
-stays closest to each human and who drives most safely, and figures (paths, box plots, a
-time-lapse of one run with the reacting neighbours). Matplotlib (Agg), no ROS."""
+"""The closed-loop report (method §16.6): per driver model every registry metric with its 95 %
+interval over egos, the at-fault collision rate with its exact interval, paired tests of the
+learned drivers against the baselines and of personalized against general weights on each
+driver's own human, the same per source, the contacts by kind, and figures (paths, box plots, a
+time-lapse of one run with the reacting neighbours). ``human_log`` (the controller tracking the
+human's own log) is the simulator's floor; ``oracle`` (the planner seeing the neighbours'
+logged future) an upper bound, not a deployable driver. Matplotlib (Agg), no ROS."""
 from __future__ import annotations
 
 import json
@@ -10,18 +14,32 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopRun
+from drivirl_nodes.core.closed_loop_fault import ContactKind
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
-from drivirl_nodes.core.metrics import mean_std_ci
 from drivirl_nodes.core.reward import plain_data
+from drivirl_nodes.pipeline.closed_loop_stats import (
+    binomial_rate,
+    bootstrap_mean,
+    paired_wilcoxon,
+)
 from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
 
 LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk)",
-         "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity"}
-BOX_METRICS = ("ade_m", "fde_m", "progress_ratio", "speed_wasserstein_mps", "jerk_rms_mps3",
-               "min_time_headway_s", "min_time_to_collision_s", "neighbour_brake_mps2s")
+         "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity",
+         "human_log": "human log (floor)", "oracle": "oracle (upper bound)"}
 SHORT = {"personalized": "plain", "shrunk": "shrunk", "general": "general",
-         "idm_mobil": "IDM+MOBIL", "cv": "CV"}
-CRITICAL_TTC_S = 1.5      # a run whose min TTC falls below this counts as critical
+         "idm_mobil": "IDM+MOBIL", "cv": "CV", "human_log": "human log", "oracle": "oracle"}
+LEARNED = ("personalized", "shrunk", "general")
+BASELINES = ("cv", "idm_mobil")
+RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
+         "making_progress", "ttc_within_bound", "comfortable", "kinematic_infeasible")
+BOX_METRICS = ("ade_m", "progress_ratio", "driving_score", "min_time_to_collision_s",
+               "max_abs_lon_jerk_mps3", "max_abs_yaw_rate_radps", "drivable_area_violation_m",
+               "neighbour_brake_mps2s")
+
+
+def label(d: str) -> str:
+    return LABEL.get(d, d)
 
 
 def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -30,119 +48,172 @@ def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[s
     for i, r in enumerate(results):
         for run, vals in zip(r.runs, r.metrics):
             for m, v in vals.items():
-                out[run.driver][m][i] = v
+                if run.driver in out and m in out[run.driver]:
+                    out[run.driver][m][i] = v
     return out
 
 
+def _cell(iv, digits: int = 3) -> str:
+    return "-" if iv.n == 0 else \
+        f"{fmt(iv.mean, digits)} [{fmt(iv.low, digits)}, {fmt(iv.high, digits)}] (n={iv.n})"
+
+
 def summary_table(values: Mapping[str, Mapping[str, np.ndarray]], drivers: Sequence[str]) -> str:
-    """Rows: metrics; columns: drivers; cells 'mean [lo, hi] (n)' over the egos' finite values
-    (min THW / TTC are inf without a leader: n counts the runs that had one)."""
-    header = ["metric", *(LABEL.get(d, d) for d in drivers)]
+    """Rows: metrics; columns: drivers; cells 'mean [bootstrap 95 % CI] (n)' over the egos'
+    finite values (min TTC is infinite without a closing leader: n counts the runs with one)."""
+    header = ["metric", *(label(d) for d in drivers)]
     rows = []
     for m in METRIC_NAMES:
         better = "1 = human" if m == "progress_ratio" else \
             ("higher" if REGISTRY[m].higher_is_better else "lower") + " better"
-        cells = [f"{m} ({better})"]
-        for d in drivers:
-            s = mean_std_ci(values[d][m])
-            cells.append("-" if s["n"] == 0 else
-                         f"{fmt(s['mean'])} [{fmt(s['ci_low'])}, {fmt(s['ci_high'])}] "
-                         f"(n={s['n']})")
-        rows.append(cells)
+        rows.append([f"{m} ({better})", *(_cell(bootstrap_mean(values[d][m])) for d in drivers)])
     return md_table(header, rows)
 
 
-def closest_per_ego(results: Sequence, metric: str = "ade_m") -> tuple[list[list], dict]:
-    """Per ego the driver with the lowest ``metric`` (rows) and how often each wins."""
+def headline_table(values, drivers: Sequence[str]) -> str:
+    """Rows: drivers; the numbers a planning engineer asks first."""
+    header = ["driver", "at-fault collision rate [exact 95 % CI]", "any contact",
+              "off-road", "ADE over the pass [m]", "ADE driven [m]", "progress ratio median",
+              "driving score", "n"]
+    rows = []
+    for d in drivers:
+        v = values[d]
+        af, anyc, off = (binomial_rate(v[m]) for m in ("at_fault_collision", "collision",
+                                                       "offroad"))
+        ade, drv, score = (bootstrap_mean(v[m]) for m in ("ade_m", "ade_driven_m",
+                                                         "driving_score"))
+        pr = bootstrap_mean(v["progress_ratio"])
+        rows.append([label(d), f"{fmt(af.mean)} [{fmt(af.low)}, {fmt(af.high)}]",
+                     fmt(anyc.mean), fmt(off.mean),
+                     f"{fmt(ade.mean, 1)} [{fmt(ade.low, 1)}, {fmt(ade.high, 1)}]",
+                     fmt(drv.mean, 1), fmt(pr.median, 2),
+                     f"{fmt(score.mean)} [{fmt(score.low)}, {fmt(score.high)}]", str(ade.n)])
+    return md_table(header, rows)
+
+
+def paired_rows(values, drivers: Sequence[str], metric: str = "ade_m") -> list[list]:
+    """Learned drivers vs each baseline, personalized vs general, oracle vs general, on the
+    per-ego ``metric`` (each ego against its own human)."""
+    pairs = [(a, b) for a in LEARNED for b in BASELINES if a in drivers and b in drivers]
+    pairs += [(a, "general") for a in ("personalized", "shrunk", "oracle")
+              if a in drivers and "general" in drivers]
+    rows = []
+    for a, b in pairs:
+        t = paired_wilcoxon(values[a][metric], values[b][metric])
+        rows.append([f"{label(a)} vs {label(b)}", str(t.n), fmt(t.median_diff, 2),
+                     fmt(t.mean_diff, 2), f"{t.a_lower}/{t.n}",
+                     "-" if not np.isfinite(t.p) else f"{t.p:.3g}"])
+    return rows
+
+
+def paired_table(values, drivers: Sequence[str], metric: str = "ade_m") -> str:
+    header = ["a vs b", "egos", f"median a - b ({metric})", "mean a - b", "a closer (a < b)",
+              "Wilcoxon p"]
+    rows = paired_rows(values, drivers, metric)
+    return md_table(header, rows) if rows else "(no pair of these drivers ran)"
+
+
+def contact_table(results: Sequence, drivers: Sequence[str]) -> str:
+    """Per driver, contacts by kind (at fault marked), summed over egos."""
+    kinds = list(ContactKind)
+    header = ["driver", *(f"{k.value}{' (at fault)' if k.at_fault else ''}" for k in kinds)]
+    counts = {d: dict.fromkeys(kinds, 0) for d in drivers}
+    for r in results:
+        for run in r.runs:
+            for c in run.contacts:
+                if run.driver in counts:
+                    counts[run.driver][c.kind] += 1
+    return md_table(header, [[label(d), *(str(counts[d][k]) for k in kinds)] for d in drivers])
+
+
+def closest_per_ego(results: Sequence, drivers: Sequence[str], metric: str = "ade_m"
+                    ) -> tuple[list[list], dict]:
+    """Per ego the driver (not the floor, not the oracle) with the lowest ``metric``."""
     rows, wins = [], {}
     for r in results:
         vals = {run.driver: v[metric] for run, v in zip(r.runs, r.metrics)}
-        finite = {d: v for d, v in vals.items() if np.isfinite(v)}
+        finite = {d: v for d, v in vals.items() if np.isfinite(v)
+                  and d not in ("human_log", "oracle")}
         best = min(finite, key=finite.get) if finite else "-"
         wins[best] = wins.get(best, 0) + 1
-        rows.append([r.key, LABEL.get(best, best), *(vals.get(d, np.nan) for d in vals)])
+        rows.append([r.key, label(best), *(vals.get(d, np.nan) for d in drivers)])
     return rows, wins
 
 
-def collision_sides(results: Sequence, driver: str) -> tuple[int, int]:
-    """(collisions with the partner's centre ahead of the ego's, the others) of a driver."""
-    dx = [run.collision_dx_m for r in results for run in r.runs
-          if run.driver == driver and run.collision_step >= 0]
-    ahead = sum(1 for v in dx if v > 0)
-    return ahead, len(dx) - ahead
-
-
-def _findings(results, values, drivers, wins, n_egos) -> list[str]:
+def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> list[str]:
     """The report's answers in words, with their numbers."""
-    mean = {d: {m: mean_std_ci(values[d][m]) for m in METRIC_NAMES} for d in drivers}
-    closest = min(drivers, key=lambda d: mean[d]["ade_m"]["mean"])
-    lines = [f"- Closest to the human over the pass (mean ADE): **{LABEL[closest]}**, "
-             f"{fmt(mean[closest]['ade_m']['mean'])} m [{fmt(mean[closest]['ade_m']['ci_low'])}, "
-             f"{fmt(mean[closest]['ade_m']['ci_high'])}]; per ego it is closest for "
-             + ", ".join(f"{LABEL.get(d, d)} {k}/{n_egos}" for d, k in
-                         sorted(wins.items(), key=lambda kv: -kv[1])) + "."]
-
-    critical = {d: float(np.mean(values[d]["min_time_to_collision_s"] < CRITICAL_TTC_S))
-                for d in drivers}
-
-    def safety_key(d):
-        return (mean[d]["collision"]["mean"] + mean[d]["offroad"]["mean"], critical[d])
-    safest = min(drivers, key=safety_key)
-    s = mean[safest]
-    lines.append(f"- Most safely (fewest collisions + off-road, then the fewest runs with a "
-                 f"min TTC below {CRITICAL_TTC_S} s): **{LABEL[safest]}**: collision rate "
-                 f"{fmt(s['collision']['mean'])}, off-road rate {fmt(s['offroad']['mean'])}, "
-                 f"runs with min TTC < {CRITICAL_TTC_S} s {fmt(critical[safest])}, neighbours' "
-                 f"extra braking {fmt(s['neighbour_brake_mps2s']['mean'])} m/s (means of "
-                 "min TTC are dominated by a few near-parallel runs; see the box plot).")
-    lines.append("- Who hit whom (partner's centre ahead of the ego's: the ego ran into it; "
-                 "behind or beside: a replaying neighbour that does not react, as a leader or "
-                 "in a lane change, drove into the ego - a limit of log replay):")
+    lines = []
     for d in drivers:
-        ahead, other = collision_sides(results, d)
-        lines.append(f"  - {LABEL[d]}: {ahead} into a vehicle ahead, {other} hit from behind "
-                     "or the side")
-    lines.append("- Per driver model:")
-    for d in drivers:
-        lines.append(f"  - {LABEL[d]}: collision {fmt(mean[d]['collision']['mean'])}, off-road "
-                     f"{fmt(mean[d]['offroad']['mean'])}, min TTC < {CRITICAL_TTC_S} s "
-                     f"{fmt(critical[d])}, progress "
-                     f"{fmt(mean[d]['progress_ratio']['mean'])}, ADE "
-                     f"{fmt(mean[d]['ade_m']['mean'])} m")
+        af = binomial_rate(values[d]["at_fault_collision"])
+        ade, pr = bootstrap_mean(values[d]["ade_m"]), bootstrap_mean(values[d]["progress_ratio"])
+        sc = bootstrap_mean(values[d]["driving_score"])
+        lines.append(f"- {label(d)}: at fault in {round(af.mean * af.n)}/{af.n} passes "
+                     f"({fmt(af.mean)}, exact 95 % CI [{fmt(af.low)}, {fmt(af.high)}]); ADE over "
+                     f"the pass {fmt(ade.mean, 1)} m [{fmt(ade.low, 1)}, {fmt(ade.high, 1)}]; "
+                     f"median progress ratio {fmt(pr.median, 2)}; driving score "
+                     f"{fmt(sc.mean)}.")
+    drivable = [d for d in drivers if d not in ("human_log", "oracle")]
+    if drivable:
+        closest = min(drivable, key=lambda d: bootstrap_mean(values[d]["ade_m"]).mean)
+        lines.append(f"- Closest to the human over the pass (mean ADE, floor and oracle "
+                     f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
+                         f"{label(d)} {k}/{n_egos}"
+                         for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
+    if "human_log" in drivers:
+        f = values["human_log"]
+        lines.append(f"- The floor: tracking the human's own log gives ADE "
+                     f"{fmt(bootstrap_mean(f['ade_m']).mean, 2)} m and touches a vehicle in "
+                     f"{fmt(binomial_rate(f['collision']).mean)} of passes (at fault "
+                     f"{fmt(binomial_rate(f['at_fault_collision']).mean)}): what controller, "
+                     "bicycle and log-replayed neighbours cost a driver that knew every move.")
     return lines
 
 
-def group_tables(results: Sequence, drivers: Sequence[str]) -> list[str]:
-    """The table again for the I-80 minute and for the CommonRoad scenes (when both ran)."""
-    groups = {"I-80 minute": [r for r in results if not r.location.startswith("commonroad")],
-              "CommonRoad US-101 scenes": [r for r in results
-                                           if r.location.startswith("commonroad")]}
-    if not all(groups.values()):
-        return []
-    out = []
-    for title, rs in groups.items():
-        out += [f"### {title} ({len(rs)} egos)", "",
-                summary_table(metric_values(rs, drivers), drivers), ""]
+def source_groups(results: Sequence) -> dict[str, list]:
+    """Results per source: the I-80 minute, the CommonRoad scenes, any other location."""
+    out: dict[str, list] = {}
+    for r in results:
+        loc = r.location
+        title = "CommonRoad US-101 scenes" if loc.startswith("commonroad") else \
+            ("I-80 minute" if loc.startswith("i-80") else loc)
+        out.setdefault(title, []).append(r)
     return out
 
 
 # ---- figures -----------------------------------------------------------------------------------
-def plot_paths(results: Sequence, path: Path, n: int = 4) -> Path:
-    """Simulated vs human path (x, y) over the pass for the first n egos."""
+def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
+    """Simulated vs human path (x, y) over the pass for the first n egos: the lateral axis spans
+    the paths with a lane of margin (at least two lane widths), lane lines dashed; x marks an
+    at-fault contact, o one the ego did not cause."""
     plt = _agg()
     k = min(n, len(results))
-    fig, axes = plt.subplots(k, 1, figsize=(10, 2.4 * k), squeeze=False)
+    fig, axes = plt.subplots(k, 1, figsize=(11, 2.8 * k), squeeze=False)
     for ax, r in zip(axes[:, 0], results[:k]):
         run0 = r.runs[0]
-        ax.plot(run0.human_x_m, run0.human_y_m, "k-", lw=2.5, label="human")
+        hx, hy = run0.pass_human_x_m, run0.pass_human_y_m
+        ax.plot(hx, hy, "k-", lw=3, alpha=0.5, label="human")
+        ys = [hy]
         for run in r.runs:
-            ax.plot(run.x_m, run.y_m, lw=1.2, label=LABEL.get(run.driver, run.driver))
-            if run.collision_step >= 0:
-                ax.plot(run.x_m[-1], run.y_m[-1], "rx", ms=9)
-        ax.set_title(f"{r.key} (x marks a collision)", fontsize=9)
+            line, = ax.plot(run.x_m, run.y_m, lw=1.2, label=label(run.driver))
+            ys.append(run.y_m)
+            for c in run.contacts:
+                ax.plot(run.x_m[c.step], run.y_m[c.step], "x" if c.at_fault else "o",
+                        color=line.get_color(), ms=9, mfc="none")
+        lo, hi = float(min(np.min(y) for y in ys)), float(max(np.max(y) for y in ys))
+        road = road_of(r) if road_of else None
+        width = float(np.median(road.widths)) if road is not None and road.lanes else 3.66
+        mid, half = (lo + hi) / 2, max((hi - lo) / 2 + width / 2, width)
+        if road is not None:
+            for c, w in zip(road.centres, road.widths):
+                for edge in (c - w / 2, c + w / 2):
+                    if mid - half <= edge <= mid + half:
+                        ax.axhline(edge, color="0.7", ls="--", lw=0.6)
+        ax.set_ylim(mid - half, mid + half)
+        ax.set_title(f"{r.key} (x: at-fault contact, o: contact the ego did not cause)",
+                     fontsize=9)
         ax.set_ylabel("y [m]")
     axes[-1, 0].set_xlabel("x [m]")
-    axes[0, 0].legend(fontsize=7, ncol=3)
+    axes[0, 0].legend(fontsize=7, ncol=4)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -150,12 +221,12 @@ def plot_paths(results: Sequence, path: Path, n: int = 4) -> Path:
 def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     """One box plot per metric, a box per driver model (finite values)."""
     plt = _agg()
-    fig, axes = plt.subplots(2, 4, figsize=(14, 6))
+    fig, axes = plt.subplots(2, 4, figsize=(15, 6.5))
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
         ax.boxplot([v if v.size else [np.nan] for v in data])
         ax.set_xticks(range(1, len(drivers) + 1), [SHORT.get(d, d) for d in drivers],
-                      fontsize=8)
+                      fontsize=7, rotation=30)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
@@ -164,7 +235,7 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
 def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path:
     """Snapshots of one run: ego (blue), human (dashed), neighbours (grey replaying, red
     overridden), one row per snapshot, x relative to the ego."""
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Rectangle  # deferred: matplotlib loads with the figures only
     plt = _agg()
     nb = run.neighbours
     ks = list(range(0, run.steps + 1, max(1, round(every_s / run.dt_s))))[:10]
@@ -186,7 +257,7 @@ def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path
         ax.set_ylim(run.y_m[k] - 9, run.y_m[k] + 9)
         ax.set_ylabel(f"{k * run.dt_s:.0f} s", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0, 0].set_title(f"{run.location}:{run.ego_id}, {LABEL.get(run.driver, run.driver)}: "
+    axes[0, 0].set_title(f"{run.location}:{run.ego_id}, {label(run.driver)}: "
                          "ego blue, human dashed, neighbours grey (log) / red (reacting)",
                          fontsize=9)
     axes[-1, 0].set_xlabel("x relative to the simulated ego [m]")
@@ -203,48 +274,83 @@ def _skipped_line(keys: Sequence[str]) -> str:
             f"{', ...' if len(keys) > 10 else ''}.")
 
 
+def _section(title: str, results: Sequence, drivers: Sequence[str]) -> list[str]:
+    values = metric_values(results, drivers)
+    return [f"## {title} ({len(results)} egos)", "", headline_table(values, drivers), "",
+            "Paired on each ego's ADE over the pass (Wilcoxon signed-rank):", "",
+            paired_table(values, drivers), ""]
+
+
 def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
                  drivers: Sequence[str], args: Mapping, timing: Mapping,
-                 timelapse: ClosedLoopRun | None = None) -> Path:
-    """reports/<name>/closed_loop.md (+ closed_loop_metrics.json and PNG figures)."""
+                 timelapse: ClosedLoopRun | None = None, road_of=None) -> Path:
+    """reports/<name>/closed_loop.md (+ closed_loop_metrics.json and PNG figures).
+    ``road_of(result) -> Road`` draws the lanes in the paths figure."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = sorted(results, key=lambda r: r.key)
     values = metric_values(results, drivers)
-    rows, wins = closest_per_ego(results)
-    figs = {"paths": plot_paths(results, out / "closed_loop_paths.png"),
+    rows, wins = closest_per_ego(results, drivers)
+    figs = {"paths": plot_paths(results, out / "closed_loop_paths.png", road_of),
             "boxes": plot_boxes(values, drivers, out / "closed_loop_boxes.png")}
     if timelapse is not None:
         figs["timelapse"] = plot_timelapse(timelapse, out / "closed_loop_timelapse.png")
     sim_s = sum(run.steps * run.dt_s for r in results for run in r.runs)
     locs = sorted({r.location for r in results})
+    groups = source_groups(results)
     lines = [
         "# Closed-loop evaluation", "",
         f"{len(results)} egos from {len(locs)} locations ({', '.join(locs[:4])}"
-        f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(LABEL[d] for d in drivers)}.",
+        f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(label(d) for d in drivers)}.",
         _skipped_line(timing.get("skipped_without_weights", [])),
         f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame; the reward "
         "weights were fitted on the driver's clean-mode training scenes, so a pass start "
         "includes the windows the fit saw, driven from simulated states). Re-planning every "
         f"{config.period_s} s, selection {config.selection.value}, seed {config.seed}; "
-        "neighbours replay their log and react through the IDM override chain; a run ends at "
-        "the end of the ego's logged pass or its first collision / off-road.", "",
-        "## Findings", "", *_findings(results, values, drivers, wins, len(results)), "",
-        "## Metrics per driver model (mean [95 % CI] (n egos))", "",
-        "All egos. min THW / min TTC are infinite without a leader (or without closing in): "
-        "their n counts the runs that had one.", "",
-        summary_table(values, drivers), "", *group_tables(results, drivers),
+        "neighbours replay their log and react through the IDM override chain. Every contact "
+        "is attributed (at fault: the ego ran into a vehicle ahead in its lane, or changed "
+        "lanes / swerved into one; not: a vehicle entered the section inside the gap, cut in, "
+        "hit the ego from behind, or the ego stood, with a reaction time of "
+        f"{config.fault.reaction_s} s). A run ends at the end of the ego's logged pass, at its "
+        "first at-fault collision or when it leaves the road; after a contact the ego did not "
+        "cause the partner leaves the world and the run goes on. ADE and progress are over the "
+        "whole logged pass (a crashed ego stays where it stopped; `ade_driven_m` averages the "
+        "simulated steps only). Intervals: bootstrap over egos (2000 resamples, seed 0); rates "
+        "of events: exact binomial. Human log = the same controller tracking the human's own "
+        "log (the simulator's floor, not a planner); oracle = the general weights' planner "
+        "seeing the neighbours' logged future (an upper bound, not deployable).", "",
+        "## Findings", "", *_findings(values, drivers, wins, len(results)), "",
+        *_section("All sources", results, drivers),
+        "Personalized vs general compares each ego's own fitted weights with the pooled ones "
+        "on that ego's own human (a negative difference: the personal weights drive closer "
+        "to it).", ""]
+    if len(groups) > 1:
+        for title, rs in groups.items():
+            lines += _section(title, rs, drivers)
+    lines += [
+        "## Contacts by kind (all passes)", "", contact_table(results, drivers), "",
+        "## Every metric per driver model (mean [95 % bootstrap CI] (n egos))", "",
+        "min TTC is infinite without a closing leader: its n counts the runs that had one. "
+        "Comfort signals are Savitzky-Golay smoothed; bounds are nuPlan's.", "",
+        summary_table(values, drivers), ""]
+    if len(groups) > 1:
+        for title, rs in groups.items():
+            lines += [f"### {title} ({len(rs)} egos)", "",
+                      summary_table(metric_values(rs, drivers), drivers), ""]
+    lines += [
         "## Closest driver per ego (ADE over the pass [m])", "",
-        md_table(["ego", "closest", *(LABEL[d] for d in drivers)], rows), "",
+        md_table(["ego", "closest", *(label(d) for d in drivers)], rows), "",
         "## Figures", "", *(f"![{k}]({p.name})" for k, p in figs.items()), "",
         f"Simulated {sim_s:.0f} s of driving in {timing.get('closed_loop_s', float('nan')):.1f} s "
         f"wall ({timing.get('workers')} worker(s)); fits {timing.get('fit_s', float('nan')):.1f}"
         f" s; loading {timing.get('load_s', float('nan')):.1f} s.", ""]
     path = out / "closed_loop.md"
     path.write_text("\n".join(lines))
+    contacts = {r.key: {run.driver: [(c.step, c.partner, c.kind.value) for c in run.contacts]
+                        for run in r.runs} for r in results}
     (out / "closed_loop_metrics.json").write_text(json.dumps(plain_data(
         {"drivers": list(drivers), "egos": [r.key for r in results],
          "values": {d: {m: values[d][m] for m in METRIC_NAMES} for d in drivers},
-         "args": {k: v for k, v in args.items()}, "timing": dict(timing)}), indent=1,
-        default=str))
+         "contacts": contacts, "args": dict(args.items()), "timing": dict(timing)}),
+        indent=1, default=str))
     return path
