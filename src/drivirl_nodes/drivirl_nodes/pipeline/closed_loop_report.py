@@ -29,6 +29,7 @@ LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk
          "human_log": "human log (floor)", "oracle": "oracle (upper bound)"}
 SHORT = {"personalized": "plain", "shrunk": "shrunk", "general": "general",
          "idm_mobil": "IDM+MOBIL", "cv": "CV", "human_log": "human log", "oracle": "oracle"}
+STYLE = {"human_log": "--", "oracle": ":"}
 LEARNED = ("personalized", "shrunk", "general")
 BASELINES = ("cv", "idm_mobil")
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
@@ -194,7 +195,8 @@ def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
         ax.plot(hx, hy, "k-", lw=3, alpha=0.5, label="human")
         ys = [hy]
         for run in r.runs:
-            line, = ax.plot(run.x_m, run.y_m, lw=1.2, label=label(run.driver))
+            line, = ax.plot(run.x_m, run.y_m, lw=1.2, label=label(run.driver),
+                            ls=STYLE.get(run.driver, "-"))
             ys.append(run.y_m)
             for c in run.contacts:
                 ax.plot(run.x_m[c.step], run.y_m[c.step], "x" if c.at_fault else "o",
@@ -203,11 +205,12 @@ def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
         road = road_of(r) if road_of else None
         width = float(np.median(road.widths)) if road is not None and road.lanes else 3.66
         mid, half = (lo + hi) / 2, max((hi - lo) / 2 + width / 2, width)
-        if road is not None:
-            for c, w in zip(road.centres, road.widths):
+        if road is not None:                  # lane edges over their own x ranges
+            for c, w, x0, x1 in zip(road.centres, road.widths, road.x_starts, road.x_ends):
                 for edge in (c - w / 2, c + w / 2):
                     if mid - half <= edge <= mid + half:
-                        ax.axhline(edge, color="0.7", ls="--", lw=0.6)
+                        ax.hlines(edge, max(x0, hx.min() - 20), min(x1, hx.max() + 20),
+                                  color="0.75", ls="--", lw=0.6)
         ax.set_ylim(mid - half, mid + half)
         ax.set_title(f"{r.key} (x: at-fault contact, o: contact the ego did not cause)",
                      fontsize=9)
