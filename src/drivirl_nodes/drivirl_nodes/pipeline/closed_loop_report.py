@@ -108,7 +108,7 @@ def paired_rows(values, drivers: Sequence[str], metric: str = "ade_m") -> list[l
 
 
 def paired_table(values, drivers: Sequence[str], metric: str = "ade_m") -> str:
-    header = ["a vs b", "egos", f"median a - b ({metric})", "mean a - b", "a closer (a < b)",
+    header = ["a vs b", "egos", f"median a - b ({metric})", "mean a - b", "egos with a < b",
               "Wilcoxon p"]
     rows = paired_rows(values, drivers, metric)
     return md_table(header, rows) if rows else "(no pair of these drivers ran)"
@@ -280,8 +280,10 @@ def _skipped_line(keys: Sequence[str]) -> str:
 def _section(title: str, results: Sequence, drivers: Sequence[str]) -> list[str]:
     values = metric_values(results, drivers)
     return [f"## {title} ({len(results)} egos)", "", headline_table(values, drivers), "",
-            "Paired on each ego's ADE over the pass (Wilcoxon signed-rank):", "",
-            paired_table(values, drivers), ""]
+            "Paired on each ego's ADE over the pass (Wilcoxon signed-rank; a < b: a drove "
+            "closer to that ego's human):", "", paired_table(values, drivers), "",
+            "Paired on each ego's driving score (higher is better):", "",
+            paired_table(values, drivers, "driving_score"), ""]
 
 
 def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
