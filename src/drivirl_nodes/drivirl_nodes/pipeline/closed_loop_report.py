@@ -16,6 +16,7 @@ import numpy as np
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopRun
 from drivirl_nodes.core.closed_loop_fault import ContactKind
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
+from drivirl_nodes.core.drivers import label, short_label
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.pipeline.closed_loop_stats import (
     binomial_rate,
@@ -23,24 +24,16 @@ from drivirl_nodes.pipeline.closed_loop_stats import (
     paired_wilcoxon,
 )
 from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
+from drivirl_nodes.pipeline.sources import group_label, source_group
 
-LABEL = {"personalized": "personalized (plain)", "shrunk": "personalized (shrunk)",
-         "general": "general", "idm_mobil": "IDM+MOBIL", "cv": "constant velocity",
-         "human_log": "human log (floor)", "oracle": "oracle (upper bound)"}
-SHORT = {"personalized": "plain", "shrunk": "shrunk", "general": "general",
-         "idm_mobil": "IDM+MOBIL", "cv": "CV", "human_log": "human log", "oracle": "oracle"}
 STYLE = {"human_log": "--", "oracle": ":"}
 LEARNED = ("personalized", "shrunk", "general")
-BASELINES = ("cv", "idm_mobil")
+BASELINES = ("constant_velocity", "idm_mobil")
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
          "making_progress", "ttc_within_bound", "comfortable", "kinematic_infeasible")
 BOX_METRICS = ("ade_m", "progress_ratio", "driving_score", "min_time_to_collision_s",
                "max_abs_lon_jerk_mps3", "max_abs_yaw_rate_radps", "drivable_area_violation_m",
                "neighbour_brake_mps2s")
-
-
-def label(d: str) -> str:
-    return LABEL.get(d, d)
 
 
 def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -171,13 +164,11 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
 
 
 def source_groups(results: Sequence) -> dict[str, list]:
-    """Results per source: the I-80 minute, the CommonRoad scenes, any other location."""
+    """Results per source group (an NGSIM location, CommonRoad's scenes: the source registry's
+    grouping), titled by the group's label."""
     out: dict[str, list] = {}
     for r in results:
-        loc = r.location
-        title = "CommonRoad US-101 scenes" if loc.startswith("commonroad") else \
-            ("I-80 minute" if loc.startswith("i-80") else loc)
-        out.setdefault(title, []).append(r)
+        out.setdefault(group_label(source_group(r.location)), []).append(r)
     return out
 
 
@@ -228,7 +219,7 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
         ax.boxplot([v if v.size else [np.nan] for v in data])
-        ax.set_xticks(range(1, len(drivers) + 1), [SHORT.get(d, d) for d in drivers],
+        ax.set_xticks(range(1, len(drivers) + 1), [short_label(d) for d in drivers],
                       fontsize=7, rotation=30)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
