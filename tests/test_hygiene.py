@@ -15,7 +15,6 @@ MAX_LINES = 600
 # Being split by their owners this session; listed with today's length, which may only go down
 # (delete the line when the module is under the limit).
 KNOWN_LONG = {
-    "src/drivirl_nodes/drivirl_nodes/core/closed_loop.py": 608,      # issue 21, metrics side
     "src/drivirl_nodes/drivirl_nodes/ros/nodes/planner.py": 627,     # issue 20, planner split
 }
 

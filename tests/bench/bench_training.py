@@ -39,7 +39,7 @@ from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import training
-from drivirl_nodes.pipeline.protocol_cli import load_sources
+from drivirl_nodes.pipeline.sources import data_names, data_sources
 from tests.bench.tiled_ngsim import build_tiled_file
 from tests.reference import irl_ref
 
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=os.environ.get("DRIVIRL_DATA",
                                                      str(ROOT.parent / "shared" / "data" / "ngsim")))
     ap.add_argument("--mode", choices=("paper", "clean"), default="paper")
-    ap.add_argument("--source", choices=("i80", "commonroad", "all"), default="i80")
+    ap.add_argument("--source", choices=data_names(), default="i80")
     ap.add_argument("--drivers", type=int, default=8, help="number of drivers to time")
     ap.add_argument("--full-period", action="store_true", help="also the tiled full-period file")
     ap.add_argument("--fp-drivers", type=int, default=40, help="drivers per full-period run")
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     if a.no_per_driver:
         return 0
 
-    sources = load_sources(a.data, a.source)
+    sources = [s.pair for s in data_sources(a.data, a.source)]
     config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel): {cold_start(config):.2f} s; {load()}")
     ev, _ = P.eligible_drivers(sources, config)
