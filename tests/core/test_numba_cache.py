@@ -28,6 +28,16 @@ def test_every_compiled_module_and_its_constants_count():
     assert "ngsim.py" not in got and "numba_cache.py" not in got
 
 
+def test_every_compiled_module_sets_the_cache_first():
+    """numba reads the cache directory when a kernel is decorated: a compiled module that does
+    not import numba_cache itself caches beside its source when it happens to be imported first
+    (idm.py did, whatever the digest)."""
+    missing = [p.name for p in numba_cache.KERNEL_MODULES
+               if "from numba import" in p.read_text()
+               and "from . import numba_cache" not in p.read_text()]
+    assert not missing, missing
+
+
 def test_cache_directory_is_the_digest_of_this_tree():
     assert numba_cache.kernel_digest(numba_cache.kernel_modules()) == numba_cache.DIGEST
     assert numba_cache.DIGEST in numba_config.CACHE_DIR

@@ -5,11 +5,18 @@ baseline, the forecaster and the synthetic traffic generator all call these func
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+import yaml
 from numba import njit, vectorize
+
+from drivirl_nodes.paths import CONFIG_DIR
+
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from .errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -75,16 +82,21 @@ def acceleration(v: float, v0: float, gap: float, v_lead: float, a_max: float, b
     return _nan_min(_nan_max(acc, -a_clip), a_clip)
 
 
-_desired_gap_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, b1)"], cache=True)(
-    desired_gap.py_func)
-_acceleration_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, b1)"], cache=True)(
-    acceleration.py_func)
+@functools.cache
+def _ufuncs() -> tuple:
+    """(desired gap, acceleration, MOBIL incentive) as NumPy ufuncs of the scalar definitions,
+    built on first use: a ufunc is built eagerly (loaded from numba's cache: ~0.15 s each, 0.4 s
+    on a loaded machine), and the nodes, which start often, never call these array forms."""
+    return (vectorize(["f8(f8, f8, f8, f8, f8, f8, b1)"], cache=True)(desired_gap.py_func),
+            vectorize(["f8(f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, b1)"], cache=True)(
+                acceleration.py_func),
+            vectorize(["f8(f8, f8, f8, f8, f8, f8, f8)"], cache=True)(incentive.py_func))
 
 
 def idm_desired_gap(v: np.ndarray, v_lead: np.ndarray, p: IDMParams) -> np.ndarray:
     """IDM desired gap s* [m] (:func:`desired_gap`), elementwise over any shape."""
     with np.errstate(invalid="ignore"):   # compiled compares of NaN set the flag; result as numpy
-        return _desired_gap_ufunc(v, v_lead, p.a_max, p.b, p.tau, p.s0, p.floor_dynamic_term)
+        return _ufuncs()[0](v, v_lead, p.a_max, p.b, p.tau, p.s0, p.floor_dynamic_term)
 
 
 def idm_acceleration(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_lead: np.ndarray,
@@ -95,7 +107,7 @@ def idm_acceleration(v: np.ndarray, v0: np.ndarray, gap: np.ndarray, v_lead: np.
     (np.inf where there is no leader); v_lead: leader speed [m/s] (ignored where gap is inf).
     """
     with np.errstate(invalid="ignore"):   # compiled compares of NaN set the flag; result as numpy
-        return _acceleration_ufunc(v, v0, gap, v_lead, p.a_max, p.b, p.tau, p.s0, p.delta,
+        return _ufuncs()[1](v, v0, gap, v_lead, p.a_max, p.b, p.tau, p.s0, p.delta,
                                    p.a_clip, p.floor_dynamic_term)
 
 
@@ -135,12 +147,6 @@ MOBIL_SETTINGS = ("paper", "calibrated")
 
 def load_mobil(setting: str = "paper", path: str | None = None) -> MOBILParams:
     """MOBILParams of a named setting of ``config/mobil.yaml`` (sources in that file)."""
-    import yaml
-
-    from drivirl_nodes.paths import CONFIG_DIR
-
-    from .errors import ConfigError
-
     src = str(path or CONFIG_DIR / "mobil.yaml")
     if setting not in MOBIL_SETTINGS:
         raise ConfigError(f"unknown MOBIL setting {setting!r} (known: "
@@ -164,7 +170,6 @@ def incentive(a_self_old: float, a_self_new: float, a_newF: float, a_newF_pred: 
                                                      + (a_oldF_pred - a_oldF))
 
 
-_incentive_ufunc = vectorize(["f8(f8, f8, f8, f8, f8, f8, f8)"], cache=True)(incentive.py_func)
 
 
 def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
@@ -179,7 +184,7 @@ def mobil_incentive(a_self_old: np.ndarray, a_self_new: np.ndarray,
     The lane change is taken where ``safe & (incentive >= threshold)`` (see ``mobil_decide``).
     """
     a_newF_pred = np.asarray(a_newF_pred, float)
-    gain = _incentive_ufunc(a_self_old, a_self_new, a_newF, a_newF_pred, a_oldF, a_oldF_pred,
+    gain = _ufuncs()[2](a_self_old, a_self_new, a_newF, a_newF_pred, a_oldF, a_oldF_pred,
                             p.politeness)
     safe = a_newF_pred >= -p.b_safe
     return gain, safe

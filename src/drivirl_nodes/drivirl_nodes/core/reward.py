@@ -14,7 +14,8 @@ Probabilities are a log-sum-exp softmax. Weights files (``config/weights/<driver
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -96,8 +97,6 @@ def probabilities(r: np.ndarray, temperature: float = 1.0, mask: np.ndarray | No
 def plain_data(obj):
     """YAML/JSON-safe copy of summaries and configs: dataclasses, numpy arrays and scalars
     become plain Python (the one helper for this; weights files, messages and config hashes)."""
-    from dataclasses import fields, is_dataclass
-    from enum import Enum
     if is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: plain_data(getattr(obj, f.name)) for f in fields(obj)}
     if isinstance(obj, Enum):
