@@ -61,6 +61,7 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
     assert all(r[-1] == "2" for r in head)                           # two egos each
     paired = parse_md_table(md, "Paired on each ego's ADE")
     assert "personalized (plain) vs constant velocity" in [r[0] for r in paired]
-    for png in ("closed_loop_paths.png", "closed_loop_boxes.png", "closed_loop_timelapse.png"):
+    for png in ("closed_loop_summary.png", "closed_loop_paths.png", "closed_loop_boxes.png",
+                "closed_loop_timelapse.png"):
         assert (tmp_path / png).stat().st_size > 10_000
     assert "Closest to the human" in md and "The floor" in md and "Contacts by kind" in md

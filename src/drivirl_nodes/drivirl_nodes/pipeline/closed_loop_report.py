@@ -173,6 +173,16 @@ def source_groups(results: Sequence) -> dict[str, list]:
 
 
 # ---- figures -----------------------------------------------------------------------------------
+def path_egos(results: Sequence, per_group: int = 2) -> list:
+    """The egos the paths figure shows: per source group the first and the one with the most
+    contacts (the runs worth looking at)."""
+    out = []
+    for rs in source_groups(results).values():
+        most = max(rs, key=lambda r: sum(len(run.contacts) for run in r.runs))
+        out += ([rs[0]] if most is rs[0] else [rs[0], most])[:per_group]
+    return out
+
+
 def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
     """Simulated vs human path (x, y) over the pass for the first n egos: the lateral axis spans
     the paths with a lane of margin (at least two lane widths), lane lines dashed; x marks an
@@ -199,15 +209,41 @@ def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
         if road is not None:                  # lane edges over their own x ranges
             for c, w, x0, x1 in zip(road.centres, road.widths, road.x_starts, road.x_ends):
                 for edge in (c - w / 2, c + w / 2):
-                    if mid - half <= edge <= mid + half:
-                        ax.hlines(edge, max(x0, hx.min() - 20), min(x1, hx.max() + 20),
-                                  color="0.75", ls="--", lw=0.6)
+                    a, b = max(x0, hx.min() - 20), min(x1, hx.max() + 20)
+                    if mid - half <= edge <= mid + half and a < b:
+                        ax.hlines(edge, a, b, color="0.75", ls="--", lw=0.6)
         ax.set_ylim(mid - half, mid + half)
         ax.set_title(f"{r.key} (x: at-fault contact, o: contact the ego did not cause)",
                      fontsize=9)
         ax.set_ylabel("y [m]")
     axes[-1, 0].set_xlabel("x [m]")
     axes[0, 0].legend(fontsize=7, ncol=4)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_summary(values, drivers: Sequence[str], path: Path) -> Path:
+    """Per driver: the at-fault collision rate (exact 95 % CI), the ADE over the pass and the
+    driving score (bootstrap 95 % CI), and the progress ratios (box; 1 = the human's)."""
+    plt = _agg()
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
+    x = np.arange(len(drivers))
+    for ax, (m, rate, title) in zip(axes[:3], (
+            ("at_fault_collision", True, "at-fault collision rate"),
+            ("ade_m", False, "ADE over the pass [m]"),
+            ("driving_score", False, "driving score"))):
+        ivs = [(binomial_rate if rate else bootstrap_mean)(values[d][m]) for d in drivers]
+        mean = np.array([iv.mean for iv in ivs])
+        err = np.array([[iv.mean - iv.low for iv in ivs], [iv.high - iv.mean for iv in ivs]])
+        ax.bar(x, mean, yerr=err, capsize=3, color="tab:blue", alpha=0.7)
+        ax.set_title(title, fontsize=10)
+    data = [values[d]["progress_ratio"][np.isfinite(values[d]["progress_ratio"])]
+            for d in drivers]
+    axes[3].boxplot([v if v.size else [np.nan] for v in data], positions=x)
+    axes[3].axhline(1.0, color="k", lw=0.8, ls="--")
+    axes[3].set_title("progress ratio (1 = the human)", fontsize=10)
+    for ax in axes:
+        ax.set_xticks(x, [short_label(d) for d in drivers], fontsize=7, rotation=30)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -287,7 +323,8 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
     results = sorted(results, key=lambda r: r.key)
     values = metric_values(results, drivers)
     rows, wins = closest_per_ego(results, drivers)
-    figs = {"paths": plot_paths(results, out / "closed_loop_paths.png", road_of),
+    figs = {"summary": plot_summary(values, drivers, out / "closed_loop_summary.png"),
+            "paths": plot_paths(path_egos(results), out / "closed_loop_paths.png", road_of),
             "boxes": plot_boxes(values, drivers, out / "closed_loop_boxes.png")}
     if timelapse is not None:
         figs["timelapse"] = plot_timelapse(timelapse, out / "closed_loop_timelapse.png")
