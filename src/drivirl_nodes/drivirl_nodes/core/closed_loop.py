@@ -415,7 +415,8 @@ class ClosedLoopSim:
         stop = int(ro.stop_step[0])
         upto = min(stop, n)
         self.rec.period(k, ro, scene, self.road, upto)
-        self.rec.remember(k, scene.neighbour_ids, ro, upto)
+        self.rec.remember(k, scene.neighbour_ids, ro, upto,
+                          round(self.cfg.fault.reaction_s / self.dt) + 1)
         self.ever.update(int(scene.neighbour_ids[i])
                          for i in np.flatnonzero(ro.overridden[0, :, stop]))
         steps = self._steps(ro, scene, k, upto)

@@ -147,12 +147,13 @@ class Recorder:
                 self.nb["length_m"].append(scene.neighbour_length[p].copy())
                 self.nb["width_m"].append(scene.neighbour_width[p].copy())
 
-    def remember(self, k0: int, ids: np.ndarray, ro: Rollout, upto: int, keep: int = 3
+    def remember(self, k0: int, ids: np.ndarray, ro: Rollout, upto: int, back_steps: int
                  ) -> None:
-        """The neighbours' positions over steps k0..k0+upto of a period (the last ``keep``
-        periods are kept)."""
+        """The neighbours' positions over steps k0..k0+upto of a period; periods that end
+        more than ``back_steps`` before this one's end are dropped."""
         self.recent.append((k0, k0 + upto, ids, ro.neighbour_x[0], ro.neighbour_y[0]))
-        del self.recent[:-keep]
+        while self.recent[0][1] < k0 + upto - back_steps:
+            del self.recent[0]
 
     def neighbour_at(self, vehicle_id: int, step: int) -> tuple[float, float]:
         """(x, y) [m] of a neighbour at a global step of a remembered period; NaN where it was
