@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
         # imported here so the core itself stays free of the engine.
         from drivirl_nodes.pipeline.cluster import parallel_map
-        with parallel_map(a.scheduler or "local", a.workers, progress=False) as map_fn:
+        with parallel_map(a.scheduler or "local", a.workers, progress=True) as map_fn:
             res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
             n_workers = map_fn.n_workers
@@ -136,6 +136,10 @@ def cli(argv: list[str] | None = None) -> int:
     except DrivirlError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
+    except KeyboardInterrupt:          # Ctrl-C: one line; --out is written only at the end
+        print("\n[drivirl] interrupted (SIGINT): protocol stopped, nothing written",
+              file=sys.stderr, flush=True)
+        return 130
 
 
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
