@@ -5,6 +5,7 @@
     python3 ros2_ws/drivirl.py online --ego 54 --mode log-replay --rate 1 --bag myrun
     python3 ros2_ws/drivirl.py online --ego 54 --fit-weights       # no trained weights yet
     python3 ros2_ws/drivirl.py online --ego 54 --closed-loop       # the planner drives ego 54
+    python3 ros2_ws/drivirl.py online --ego 54 --adapt --population runs/p/population_proposed.yaml
 
 Starts replay, forecaster, planner and recorder as separate processes, prints a live one-line
 status (sim time, plans, median latency, latest human likeness) from the planner's
@@ -20,6 +21,12 @@ ego's training scenes from the source), written to ros2_ws/.cache/online_weights
 with the planner (world start -> reference -> executed period), publishes the simulated ego and
 the reacting neighbours on /traffic, and the bag is marked as a closed-loop recording
 (``drivirl.closed_loop_ego``), which train and report refuse. No forecaster.
+
+--adapt: learn the (one) ego while it drives: the trainer node in online mode updates the ego's
+posterior over the population's driver types (``--population``, written by ``protocol --types
+--out DIR``) as each of its windows completes and publishes every version on /reward_weights
+(latched, recorded); the planner swaps to each version between cycles. The replay publishes
+causal states (``smoothing: causal``), so nothing a window's fit uses comes from the future.
 """
 from __future__ import annotations
 
@@ -70,8 +77,17 @@ def parse(argv: list[str]) -> argparse.Namespace:
     cl.add_argument("--seed", type=int, default=0, help="closed-loop seed (sampled selection)")
     cl.add_argument("--reference-timeout", type=float, default=60.0,
                     help="s the replay waits for the planner's reference before stopping (exit 3)")
+    ad = ap.add_argument_group("online adaptation")
+    ad.add_argument("--adapt", action="store_true",
+                    help="the trainer learns the (one) ego's weights from /traffic as it drives")
+    ad.add_argument("--population", default="",
+                    help="population file of driver types (protocol --types --out DIR)")
     launch.add_foxglove_args(ap)
     a = ap.parse_args(argv)
+    if a.adapt and (len(a.ego) != 1 or a.closed_loop or not a.population):
+        fail("error: --adapt learns one --ego, open loop, and needs --population FILE")
+    if a.adapt and not Path(a.population).expanduser().is_file():
+        fail(f"error: --population {a.population}: no such file")
     if a.closed_loop and len(a.ego) != 1:
         fail(f"error: --closed-loop drives one ego, got --ego {' '.join(map(str, a.ego))}")
     if a.closed_loop and not (a.max_duration > 0 and a.reference_timeout > 0):
@@ -140,6 +156,26 @@ def resolve_or_fit(a, source: str, src=None) -> str:
         p = save_weights(w, out / f"{ego}.yaml")
         print(f"[drivirl] ego {ego}: quick weights {p} (train log-likelihood "
               f"{w.summary.get('log_likelihood', float('nan')):.3f})", flush=True)
+    return str(out)
+
+
+def adapt_prior(a) -> str:
+    """--adapt: the planner starts with the population's prior (version 0, as the trainer
+    publishes it), written to the cache as the ego's weights file."""
+    import numpy as np
+
+    from drivirl_nodes.core.errors import DrivirlError
+    from drivirl_nodes.core.reward import save_weights
+    from drivirl_nodes.pipeline import online_adapt
+    try:
+        model, lam = online_adapt.load_population(Path(a.population).expanduser())
+    except DrivirlError as exc:
+        fail(f"error: {exc}")
+    out = CACHE / datetime.now().strftime("adapt_%Y%m%d_%H%M%S_%f")
+    prior = online_adapt.version_weights(model, a.ego[0], 0, np.exp(model.log_pi),
+                                         np.exp(model.log_pi) @ model.theta, 0, lam, -1)
+    p = save_weights(prior.weights, out / f"{a.ego[0]}.yaml")
+    print(f"[drivirl] ego {a.ego[0]}: adapting online from the population prior {p}", flush=True)
     return str(out)
 
 
@@ -225,6 +261,9 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
     else:
         planner["environment_mode"] = mode
     sup.start("planner", planner)
+    if a.adapt:
+        sup.start("trainer", {"online_ego": a.ego[0], "mode": "clean",
+                              "population": str(Path(a.population).expanduser().absolute())})
     if mode == "forecast":
         sup.start("forecaster", {"ego_ids": a.ego, "model": a.model, "period_s": a.period})
     sup.adopt("foxglove_bridge", launch.start_foxglove(a))
@@ -240,6 +279,8 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
     if out is None:
         replay = {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
                   "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub}
+        if a.adapt:
+            replay["smoothing"] = "causal"
         if a.closed_loop:
             replay.update(closed_loop_ego=a.ego[0], closed_loop_period_s=a.period,
                           closed_loop_max_duration_s=a.max_duration,
@@ -265,7 +306,7 @@ def main(argv: list[str]) -> int:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
     try:
         src = check_source(a, source)
-        weights_dir = resolve_or_fit(a, source, src)
+        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
     except KeyboardInterrupt:
         return 128 + (sup.stop_signal or signal.SIGINT)
     bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -33,6 +34,7 @@ from drivirl_nodes.core.population import (
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
+from drivirl_nodes.pipeline.online_adapt import save_population
 from drivirl_nodes.pipeline.personalization import driver_groups
 
 SOURCE_NAMES = ("i-80", "commonroad")
@@ -292,15 +294,17 @@ POPULATION_VARIANTS = ("proposed", "extended")     # the feature sets the model 
 
 
 def population_report(result, sources, online: bool = False, cache_dir=None,
-                      log: Callable[[str], None] = print) -> str:
+                      log: Callable[[str], None] = print, out_dir=None) -> str:
     """The driver-types sections of a protocol run, one per feature set it fitted (the paper's
-    eight, and the extended set where the run has it), with the online curve (``online``)."""
-    return "\n".join(variant_report(result, sources, v, online, cache_dir, log)
+    eight, and the extended set where the run has it), with the online curve (``online``);
+    with ``out_dir`` each population is written to ``population_<variant>.yaml`` there (the
+    trainer's online mode reads it)."""
+    return "\n".join(variant_report(result, sources, v, online, cache_dir, log, out_dir)
                      for v in POPULATION_VARIANTS if v in result.general)
 
 
 def variant_report(result, sources, variant: str, online: bool = False, cache_dir=None,
-                   log: Callable[[str], None] = print) -> str:
+                   log: Callable[[str], None] = print, out_dir=None) -> str:
     """The driver-types section of one variant (feature set) of a protocol run."""
     cfg = result.config
     irl = P._irl_for(cfg)
@@ -310,6 +314,11 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
     test = {k: b[variant]["test"] for k, b in result.buffers.items()}
     pool = {k: b[variant] for k, b in result.pool_train.items() if variant in b}
     per = personalize(train, test, pop, pool, log=log)
+    if out_dir is not None:
+        save_population(per.model, per.forgetting.value,
+                        Path(out_dir) / f"population_{variant}.yaml",
+                        {"n_types": per.n_types.value, "mode": str(cfg.mode),
+                         "drivers": len(train) + len(pool)})
     hl = {}
     for k in sorted(train):
         row = result.rows[result.rows["driver"] == k].iloc[0]

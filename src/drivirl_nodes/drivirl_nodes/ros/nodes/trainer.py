@@ -15,6 +15,15 @@ an out_dir holding weights already needs force: true), scheduler ('local' =
 LocalCluster on all cores, 'serial', or a Dask scheduler address), n_workers (0 = all cores),
 cache_dir, linger_s (< 0: until Ctrl-C), allow_gaps (false: a bag that lost /traffic frames is
 refused with one line, as ``drivirl.py train`` refuses it without --allow-gaps).
+
+Online mode (``online_ego`` > 0, ``population`` a population file of ``protocol --types
+--out``): no bags; it subscribes /road and /traffic, turns every completed window of that ego
+into a training scene (``pipeline.online_adapt``: only frames up to the window's end), updates
+the ego's posterior over the population's driver types and publishes each version on
+/reward_weights (latched; summary_yaml: version, windows, valid_windows, responsibilities;
+training_scenes: the valid windows behind it). Version 0, the population's prior, at start. A
+gap in the /traffic frames is counted and logged: the versions after it are not the offline
+ones.
 """
 from __future__ import annotations
 
@@ -23,12 +32,13 @@ import time
 from datetime import datetime
 
 import rclpy
-from drivirl_msgs.msg import RewardWeights
+from drivirl_msgs.msg import RewardWeights, RoadDescription, TrafficSnapshot
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.pipeline import training
+from drivirl_nodes.pipeline import online_adapt, training
 from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
 
@@ -56,9 +66,14 @@ class TrainerNode(Node):
         self.linger_s = float(p("linger_s", -1.0).value)
         self.progress = bool(p("progress", True).value)
         self.allow_gaps = bool(p("allow_gaps", False).value)
+        self.online_ego = int(p("online_ego", 0).value)
+        self.population = p("population", "").value
         self.pub = None
 
     def run(self) -> None:
+        if self.online_ego > 0:
+            self.run_online()
+            return
         log = self.get_logger()
         sources, labels = training.load_sources(self.bags, self.data, self.location,
                                                 self.allow_gaps)
@@ -88,6 +103,67 @@ class TrainerNode(Node):
         t_end = time.monotonic() + self.linger_s if self.linger_s >= 0 else float("inf")
         while rclpy.ok() and time.monotonic() < t_end:
             rclpy.spin_once(self, timeout_sec=0.1)
+
+
+    # ---- online: learn the ego while it drives ------------------------------------------------
+    def run_online(self) -> None:
+        log = self.get_logger()
+        if not self.population:
+            raise ConfigError("online mode needs a population file (parameter population; "
+                              "written by protocol --types --out DIR)", field="population")
+        model, lam = online_adapt.load_population(self.population)
+        config = training.make_config(self.mode, self.seed, self.min_scenes or None,
+                                      self.n_train or None, self.epochs or None)
+        self.adapter = online_adapt.OnlineAdapter(self.online_ego, model, lam, config)
+        self.last_stream_frame: int | None = None
+        self.stream_gaps = 0
+        base = common.latched_qos()
+        self.pub = self.create_publisher(RewardWeights, common.TOPIC_WEIGHTS, QoSProfile(
+            history=base.history, depth=100, reliability=base.reliability,
+            durability=base.durability))
+        self._publish(self.adapter.prior())
+        self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road,
+                                 common.latched_qos())
+        # keep-all reliable, as the recorder: every frame, or the versions are not the offline ones
+        self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
+                                 QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                            reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.VOLATILE))
+        log.info(f"online: ego {self.online_ego}, {model.n_types} driver types from "
+                 f"{self.population}, forgetting {lam}; version 0 (the prior) published")
+        while rclpy.ok():
+            rclpy.spin_once(self, timeout_sec=0.1)
+
+    def on_road(self, msg: RoadDescription) -> None:
+        try:
+            self.adapter.road = cv.road_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"ignored malformed /road message: {exc}")
+
+    def on_traffic(self, msg: TrafficSnapshot) -> None:
+        try:
+            snap = cv.snapshot_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"ignored malformed /traffic message: {exc}")
+            return
+        if self.last_stream_frame is not None and snap.frame != self.last_stream_frame + 1:
+            self.stream_gaps += 1
+            self.get_logger().error(f"/traffic frame {snap.frame} after "
+                                    f"{self.last_stream_frame}: {self.stream_gaps} gap(s)")
+        self.last_stream_frame = int(snap.frame)
+        if self.adapter.road is None:
+            self.get_logger().error("/traffic before /road: snapshot kept, no window yet")
+            self.adapter.snapshots.append(snap)
+            return
+        v = self.adapter.add(snap)
+        if v is not None:
+            self._publish(v)
+
+    def _publish(self, v: online_adapt.WeightsVersion) -> None:
+        self.pub.publish(cv.weights_to_msg(v.weights))
+        self.get_logger().info(f"ego {self.online_ego}: weights version {v.version} "
+                               f"({v.windows} windows, {v.valid} valid) published")
+        print(f"[trainer] version {v.version}: {v.windows} windows, {v.valid} valid", flush=True)
 
 
 def main(args=None) -> int:
