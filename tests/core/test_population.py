@@ -115,3 +115,30 @@ def test_one_type_is_the_pooled_fit():
     np.testing.assert_allclose(model.theta[0], ref.weights, atol=1e-5)
     assert model.posterior_weights(windows_of(bufs[0], NAMES, SCALES)) == pytest.approx(
         model.theta[0])
+
+
+def test_low_rank_spread_recovered_and_a_driver_found_on_its_side_from_five_windows():
+    """Drivers spread along one direction u around a mean (z_d ~ N(0, 1.5^2)): the leading
+    direction of the drivers' own fits is u; a driver at z = +2 is found on that side of the
+    mean from 5 windows, and the prior with scale 0 is the mean itself."""
+    from drivirl_nodes.core.low_rank import low_rank_prior, spread
+    rng = np.random.default_rng(6)
+    mean = np.array([1.0, -1.0, 0.5, 0.0, 0.5])
+    u = np.array([1.0, 1.0, 0.0, -1.0, 0.0]) / np.sqrt(3.0)
+    drivers = [windows_of(windows(mean + 1.5 * rng.normal() * u, 8, rng), NAMES, SCALES)
+               for _ in range(60)]
+    sp = spread(drivers, mean, FREE, 0.01)
+    c = abs(cosine(sp.vectors[:, 0], u))
+    print(f"leading direction: cosine {c:.3f}, eigenvalues {np.round(sp.values, 3)}")
+    assert c >= 0.95 and sp.values[0] > 3 * sp.values[1]
+    prior = low_rank_prior(sp, 1, 1.0, FREE, NAMES, SCALES)
+    sign = np.sign(sp.vectors[:, 0] @ u)
+    for seed in range(5):
+        w = windows_of(windows(mean + 2.0 * u, 5, np.random.default_rng(200 + seed)), NAMES,
+                       SCALES)
+        z = float(prior.z_map(w)[0]) * sign
+        d = prior.posterior_weights(w) - mean
+        print(f"driver {seed}: z {z:+.2f}, cosine to u {cosine(d, u):.3f}")
+        assert z > 0.5 and cosine(d, u) >= 0.95
+    flat = low_rank_prior(sp, 1, 0.0, FREE, NAMES, SCALES)
+    assert np.array_equal(flat.posterior_weights(drivers[0]), mean)

@@ -96,21 +96,24 @@ def _derivatives(theta: np.ndarray, w: Windows, weight: np.ndarray
 
 
 def weighted_fit(w: Windows, weight: np.ndarray, theta0: np.ndarray, free: np.ndarray,
-                 l2: float, max_iter: int = 100, tol: float = 1e-9) -> np.ndarray:
-    """argmax_theta sum_s weight_s log P_s(theta) - l2 |theta_free|^2 over the free
-    coordinates (Newton with backtracking: the objective is concave, K is small)."""
+                 l2: float, max_iter: int = 100, tol: float = 1e-9,
+                 center: np.ndarray | None = None) -> np.ndarray:
+    """argmax_theta sum_s weight_s log P_s(theta) - l2 |theta_free - center_free|^2 over the
+    free coordinates (center 0 by default; Newton with backtracking: the objective is concave,
+    K is small)."""
     theta = np.asarray(theta0, float).copy()
     weight = np.asarray(weight, float)
+    c = np.zeros_like(theta) if center is None else np.asarray(center, float)
     if w.n == 0 or not free.any() or weight.sum() <= 0:
         return theta
 
     def objective(t: np.ndarray) -> float:
-        return float(weight @ window_loglik(t, w)) - l2 * float(np.sum(t[free] ** 2))
+        return float(weight @ window_loglik(t, w)) - l2 * float(np.sum((t - c)[free] ** 2))
 
     J = objective(theta)
     for _ in range(max_iter):
         _, g, H = _derivatives(theta, w, weight)
-        g = g[free] - 2 * l2 * theta[free]
+        g = g[free] - 2 * l2 * (theta - c)[free]
         H = H[np.ix_(free, free)] - 2 * l2 * np.eye(int(free.sum()))
         if np.max(np.abs(g)) < tol:
             break

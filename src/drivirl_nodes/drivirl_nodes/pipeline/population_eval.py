@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -32,9 +31,6 @@ from drivirl_nodes.core.population import (
     windows_of,
 )
 from drivirl_nodes.core.reward import RewardWeights
-from drivirl_nodes.pipeline import protocol as P
-from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
-from drivirl_nodes.pipeline.online_adapt import save_population
 from drivirl_nodes.pipeline.personalization import driver_groups
 
 SOURCE_NAMES = ("i-80", "commonroad")
@@ -180,15 +176,19 @@ def compare_by_source(hl: Mapping[str, Mapping[str, float]]) -> list[SourceCompa
     return out
 
 
-def format_comparison(rows: Sequence[SourceComparison], per: Personalized) -> str:
-    lines = ["## Driver types (population model) vs general: test human likeness [m]", "",
-             f"Types chosen by held-out likelihood on training windows: {int(per.n_types.value)} "
-             f"(grid {[int(g) for g in per.n_types.grid]}, held-out log P per window "
-             f"{', '.join(f'{s:.4f}' for s in per.n_types.score)}); forgetting factor by "
-             f"prequential likelihood: {per.forgetting.value} (grid {list(per.forgetting.grid)},"
-             f" {', '.join(f'{s:.4f}' for s in per.forgetting.score)}). Type shares "
-             f"{', '.join(f'{np.exp(v):.2f}' for v in per.model.log_pi)}.", "",
-             "| source | drivers | types (posterior) | general | plain | shrunk | types - general "
+def types_note(per: Personalized) -> str:
+    """How the types and the forgetting factor were chosen (one paragraph)."""
+    return (f"Types chosen by held-out likelihood on training windows: {int(per.n_types.value)} "
+            f"(grid {[int(g) for g in per.n_types.grid]}, held-out log P per window "
+            f"{', '.join(f'{s:.4f}' for s in per.n_types.score)}); forgetting factor by "
+            f"prequential likelihood: {per.forgetting.value} (grid {list(per.forgetting.grid)},"
+            f" {', '.join(f'{s:.4f}' for s in per.forgetting.score)}). Type shares "
+            f"{', '.join(f'{np.exp(v):.2f}' for v in per.model.log_pi)}.")
+
+
+def format_comparison(rows: Sequence[SourceComparison], title: str, note: str) -> str:
+    lines = [f"## {title} vs general: test human likeness [m]", "", note, "",
+             "| source | drivers | new (posterior) | general | plain | shrunk | new - general "
              "| p (paired t) |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r.source} | {r.n_drivers} | {r.hl_types_m:.3f} | {r.hl_general_m:.3f} "
@@ -225,20 +225,19 @@ class OnlineDriver:
     weights: list[np.ndarray]
 
 
-def online_driver(key: str, full: FeatureBuffer, valid: np.ndarray, model: DriverTypes,
+def online_driver(key: str, full: FeatureBuffer, valid: np.ndarray, model,
                   general: DriverTypes, pop: Population, lam: float, hl_k: int,
                   evaluate: Callable) -> OnlineDriver:
     """The online trace of one driver (``full``: every window in time order, human included;
-    ``valid``: the validity filter of each window's demonstration)."""
+    ``valid``: the validity filter of each window's demonstration); ``model``: driver types or
+    a low-rank prior (``posterior_weights`` of the windows seen, forgetting weights)."""
     win = pop.windows(full)
     g = general.reward("general", general.theta[0])
     hl_o, hl_g, ws = [], [], []
     for k in range(full.n_scenes):
         seen = [i for i in range(k) if valid[i]]
         age = np.array([k - 1 - i for i in seen], float)
-        r = model.responsibilities(win.take(seen), lam ** age) if seen else \
-            np.exp(model.log_pi)
-        theta = r @ model.theta
+        theta = model.posterior_weights(win.take(seen), lam ** age)
         ws.append(theta)
         w = model.reward(key, theta)
         one = full.select([k])
@@ -274,95 +273,3 @@ def format_online(points: Sequence[OnlinePoint], title: str) -> str:
                      f"{p.hl_general_m:.3f} | {p.diff_m:+.3f} | [{p.ci_low_m:+.3f}, "
                      f"{p.ci_high_m:+.3f}] |")
     return "\n".join(lines) + "\n"
-
-
-# ---- on a protocol result ---------------------------------------------------------------------
-def demos_kept(rows, kind: str = "proposed") -> dict[str, tuple[int, int]]:
-    """source -> (kept, total) training demonstrations of the evaluated drivers (rollout
-    ``kind``)."""
-    out: dict[str, tuple[int, int]] = {}
-    if not len(rows) or f"n_train_{kind}" not in rows:
-        return out
-    for src in sorted({source_of(k) for k in rows["driver"]}):
-        r = rows[[source_of(k) == src for k in rows["driver"]]]
-        kept = int(r[f"n_train_{kind}"].sum())
-        out[src] = (kept, kept + int(r[f"n_dropped_{kind}"].sum()))
-    return out
-
-
-POPULATION_VARIANTS = ("proposed", "extended")     # the feature sets the model is run on
-
-
-def population_report(result, sources, online: bool = False, cache_dir=None,
-                      log: Callable[[str], None] = print, out_dir=None) -> str:
-    """The driver-types sections of a protocol run, one per feature set it fitted (the paper's
-    eight, and the extended set where the run has it), with the online curve (``online``);
-    with ``out_dir`` each population is written to ``population_<variant>.yaml`` there (the
-    trainer's online mode reads it)."""
-    return "\n".join(variant_report(result, sources, v, online, cache_dir, log, out_dir)
-                     for v in POPULATION_VARIANTS if v in result.general)
-
-
-def variant_report(result, sources, variant: str, online: bool = False, cache_dir=None,
-                   log: Callable[[str], None] = print, out_dir=None) -> str:
-    """The driver-types section of one variant (feature set) of a protocol run."""
-    cfg = result.config
-    irl = P._irl_for(cfg)
-    general = result.general[variant]
-    pop = population_of(general, irl.fixed_weights, irl.l2, irl.seed)
-    train = {k: b[variant]["train"] for k, b in result.buffers.items()}
-    test = {k: b[variant]["test"] for k, b in result.buffers.items()}
-    pool = {k: b[variant] for k, b in result.pool_train.items() if variant in b}
-    per = personalize(train, test, pop, pool, log=log)
-    if out_dir is not None:
-        save_population(per.model, per.forgetting.value,
-                        Path(out_dir) / f"population_{variant}.yaml",
-                        {"n_types": per.n_types.value, "mode": str(cfg.mode),
-                         "drivers": len(train) + len(pool)})
-    hl = {}
-    for k in sorted(train):
-        row = result.rows[result.rows["driver"] == k].iloc[0]
-        hl[k] = {"types": P.evaluate(per.weights[k], test[k], cfg.hl_k)["hl_mean"],
-                 "general": row[f"general_{variant}_hl_test"],
-                 "plain": row[f"personalized_{variant}_hl_test"],
-                 "shrunk": row[f"shrunk_{variant}_hl_test"]}
-    kept = demos_kept(result.rows, P.ROLLOUT_KIND.get(variant, variant))
-    text = [f"# Population model, variant `{variant}` (features: "
-            f"{', '.join(general.feature_names)})", "",
-            "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
-            ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})" for s, (k, n) in kept.items()] + [""]
-    text.append(format_comparison(compare_by_source(hl), per))
-    text.append(format_gap(fit_gap(learning_curve(result, variant)), f"{cfg.mode} mode"))
-    if online:
-        traces = online_traces(result, sources, per, pop, cache_dir, variant)
-        window_s = (cfg.scene_steps + 1) * float(sources[0][0].dt_s)
-        for src in [*sorted({source_of(t.key) for t in traces}), "all"]:
-            pts = online_points([t for t in traces if src == "all" or source_of(t.key) == src],
-                                window_s)
-            text.append(format_online(pts, src))
-    return "\n".join(text)
-
-
-def online_traces(result, sources, per: Personalized, pop: Population, cache_dir=None,
-                  variant: str = "proposed") -> list[OnlineDriver]:
-    """Every evaluated driver's online trace, the types and general fitted without its group
-    (the pool-only drivers' windows always in)."""
-    cfg = result.config
-    train = {k: b[variant]["train"] for k, b in result.buffers.items()}
-    pool = [b[variant] for b in result.pool_train.values() if variant in b]
-    keys = sorted(train)
-    by_key = {P.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
-              for v in t.vehicle_ids().tolist()}
-    out = []
-    for group in driver_groups(keys, 5):
-        rest = [train[k] for k in keys if k not in group] + pool
-        model = pop.fit(rest, int(per.n_types.value))
-        general = pop.fit(rest, 1)
-        for k in group:
-            tracks, road, vid = by_key[k]
-            scenes = P.driver_scenes(tracks, road, vid, cfg)
-            full = P.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
-            valid = P.valid_demos(full, cfg)
-            out.append(online_driver(k, full, valid, model, general, pop, per.forgetting.value,
-                                     cfg.hl_k, P.evaluate))
-    return out

@@ -1,0 +1,111 @@
+"""The low-rank personal part (``core.low_rank``) on the protocol's split: rank, scale and
+forgetting chosen together by the prequential likelihood of the training windows (each driver
+predicted with directions estimated without its group of drivers), the posterior weights of
+each evaluated driver, and its online trace."""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivirl_nodes.core.irl import FeatureBuffer
+from drivirl_nodes.core.low_rank import LowRankPrior, Spread, low_rank_prior, spread
+from drivirl_nodes.core.population import FORGETTING_GRID, choose_forgetting
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.pipeline.personalization import driver_groups
+from drivirl_nodes.pipeline.population_eval import Population, recency_to
+
+RANKS = (1, 2)
+SCALES = (0.25, 0.5, 1.0, 2.0)
+
+
+@dataclass
+class LowRankChoice:
+    """The chosen (rank, scale, forgetting) and the prequential score of every setting
+    (mean log P(human) per predicted window; scale 0 = general)."""
+
+    rank: int
+    scale: float
+    forgetting: float
+    scores: dict[tuple[int, float, float], float]
+    general_score: float
+    n_windows: int
+
+
+@dataclass
+class LowRankPersonalized:
+    choice: LowRankChoice
+    prior: LowRankPrior
+    spread: Spread
+    weights: dict[str, RewardWeights]
+
+
+def _prior(pop: Population, sp: Spread, rank: int, scale: float) -> LowRankPrior:
+    g = pop.general
+    return low_rank_prior(sp, rank, scale, pop.free, g.feature_names, g.feature_scales)
+
+
+def _spread(pop: Population, bufs: Sequence[FeatureBuffer]) -> Spread:
+    return spread([pop.windows(b) for b in bufs if b.n_scenes],
+                  np.asarray(pop.general.weights, float), pop.free, pop.l2)
+
+
+def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 5,
+           ranks: Sequence[int] = RANKS, scales: Sequence[float] = SCALES,
+           grid: Sequence[float] = FORGETTING_GRID) -> LowRankChoice:
+    """(rank, scale, forgetting) by prequential likelihood; a setting must beat the general
+    model by more than 1 / sqrt(n) nats per window (else scale 0: the general model)."""
+    keys = sorted(k for k in every if every[k].n_scenes)
+    spreads = {}
+    for group in driver_groups(keys, n_groups):
+        sp = _spread(pop, [every[k] for k in keys if k not in group])
+        spreads.update(dict.fromkeys(group, sp))
+    drivers = [k for k in keys if every[k].n_scenes >= 2]
+    wins = [pop.windows(every[k]) for k in drivers]
+    general = choose_forgetting([_prior(pop, spreads[k], 1, 0.0) for k in drivers], wins, (1.0,))
+    scores = {}
+    for r in ranks:
+        for c in scales:
+            ch = choose_forgetting([_prior(pop, spreads[k], r, c) for k in drivers], wins, grid)
+            for lam, sc in zip(ch.grid, ch.score):
+                scores[(int(r), float(c), float(lam))] = float(sc)
+    n = general.n_windows
+    best = max(scores, key=lambda key: (scores[key], -key[1], key[2]))
+    if scores[best] <= general.score[0] + 1.0 / np.sqrt(max(n, 1)):
+        return LowRankChoice(0, 0.0, 1.0, scores, general.score[0], n)
+    return LowRankChoice(*best, scores, general.score[0], n)
+
+
+def personalize_low_rank(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
+                         pop: Population, pool: Mapping[str, FeatureBuffer] | None = None,
+                         log: Callable[[str], None] = lambda _m: None) -> LowRankPersonalized:
+    """The choice, the final prior (directions from every driver's training windows) and each
+    evaluated driver's posterior weights (windows weighted by nearness to its test block)."""
+    every = {**dict(pool or {}), **dict(train)}
+    ch = choose(every, pop)
+    best = max(ch.scores, key=ch.scores.get)
+    log(f"low rank: general {ch.general_score:.4f}, best setting {best} "
+        f"{ch.scores[best]:.4f} per window over {ch.n_windows} windows -> rank {ch.rank}, "
+        f"scale {ch.scale}, forgetting {ch.forgetting}")
+    sp = _spread(pop, list(every.values()))
+    prior = _prior(pop, sp, max(ch.rank, 1), ch.scale)
+    weights = {}
+    for k, b in train.items():
+        age = recency_to(b, test[k]) if k in test else np.zeros(b.n_scenes)
+        theta = prior.posterior_weights(pop.windows(b), ch.forgetting ** age) if b.n_scenes \
+            else prior.mean
+        weights[k] = prior.reward(k, theta, {"rank": ch.rank, "scale": ch.scale,
+                                             "forgetting": ch.forgetting})
+    return LowRankPersonalized(ch, prior, sp, weights)
+
+
+def format_choice(ch: LowRankChoice, sp: Spread) -> str:
+    top = sorted(ch.scores.items(), key=lambda kv: -kv[1])[:3]
+    share = sp.values / max(float(sp.values.sum()), 1e-300)
+    return (f"Low-rank personal part: rank {ch.rank}, scale {ch.scale}, forgetting "
+            f"{ch.forgetting} (prequential log P per window over {ch.n_windows} training "
+            f"windows: general {ch.general_score:.4f}; best settings "
+            + ", ".join(f"r{r} c{c} lambda {lam}: {v:.4f}" for (r, c, lam), v in top)
+            + f"). Spread of the drivers' own fits: the first two directions carry "
+              f"{share[0]:.0%} and {share[1]:.0%} of it.\n")
