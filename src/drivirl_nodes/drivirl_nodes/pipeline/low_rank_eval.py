@@ -46,20 +46,23 @@ def _prior(pop: Population, sp: Spread, rank: int, scale: float) -> LowRankPrior
     return low_rank_prior(sp, rank, scale, pop.free, g.feature_names, g.feature_scales)
 
 
-def _spread(pop: Population, bufs: Sequence[FeatureBuffer]) -> Spread:
-    return spread([pop.windows(b) for b in bufs if b.n_scenes],
-                  np.asarray(pop.general.weights, float), pop.free, pop.l2)
+def _spread(pop: Population, bufs: Sequence[FeatureBuffer], refit: bool = False) -> Spread:
+    """The spread of ``bufs``' drivers around the general weights, or (``refit``) around the
+    general model fitted on ``bufs`` alone (the CV's: nothing of the held-out group)."""
+    mean = pop.fit(bufs, 1).theta[0] if refit else np.asarray(pop.general.weights, float)
+    return spread([pop.windows(b) for b in bufs if b.n_scenes], mean, pop.free, pop.l2)
 
 
 def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 5,
            ranks: Sequence[int] = RANKS, scales: Sequence[float] = SCALES,
            grid: Sequence[float] = FORGETTING_GRID) -> LowRankChoice:
-    """(rank, scale, forgetting) by prequential likelihood; a setting must beat the general
-    model by more than 1 / sqrt(n) nats per window (else scale 0: the general model)."""
+    """(rank, scale, forgetting) by prequential likelihood, each driver predicted around the
+    general model and along the directions of the other groups' drivers; a setting must beat
+    that general model by more than 1 / sqrt(n) nats per window (else scale 0: general)."""
     keys = sorted(k for k in every if every[k].n_scenes)
     spreads = {}
     for group in driver_groups(keys, n_groups):
-        sp = _spread(pop, [every[k] for k in keys if k not in group])
+        sp = _spread(pop, [every[k] for k in keys if k not in group], refit=True)
         spreads.update(dict.fromkeys(group, sp))
     drivers = [k for k in keys if every[k].n_scenes >= 2]
     wins = [pop.windows(every[k]) for k in drivers]

@@ -7,8 +7,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from drivirl_nodes.core.low_rank import low_rank_prior, spread
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
@@ -126,9 +124,10 @@ def online_traces(result, sources, per, pop: Population, cache_dir=None,
             model, lam = pop.fit(rest, int(per.n_types.value)), per.forgetting.value
         else:
             ch = per.choice
+            # around the general model of the same windows (never this driver's own)
             model = low_rank_prior(spread([pop.windows(b) for b in rest if b.n_scenes],
-                                          np.asarray(pop.general.weights, float), pop.free,
-                                          pop.l2), max(ch.rank, 1), ch.scale, pop.free,
+                                          general.theta[0], pop.free, pop.l2),
+                                   max(ch.rank, 1), ch.scale, pop.free,
                                    pop.general.feature_names, pop.general.feature_scales)
             lam = ch.forgetting
         for k in group:
