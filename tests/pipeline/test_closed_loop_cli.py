@@ -5,7 +5,9 @@ import pytest
 
 from drivirl_nodes.core import closed_loop_metrics as clm
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig
+from drivirl_nodes.core.drivers import closed_loop_names
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
+from drivirl_nodes.pipeline.sources import SourceSpec, load_spec
 from drivirl_nodes.pipeline.training import parallel_map
 from tests.core.test_closed_loop import _same, weights
 from tests.md_tables import parse_md_table
@@ -13,11 +15,12 @@ from tests.md_tables import parse_md_table
 
 # ---- the command: Dask = serial, bad input, a small real report ---------------------------------
 def test_dask_and_serial_runs_are_identical(i80_path):
-    tracks, _road = CLI.load_file(str(i80_path))
+    spec = SourceSpec(str(i80_path))
+    tracks, _road = load_spec(spec).pair
     cfg = ClosedLoopConfig(selection="sampled", max_duration_s=8.0)
     egos = [int(v) for v in tracks.vehicle_ids()[:4]]
-    jobs = [CLI.EgoJob(f"i-80:{v}", str(i80_path), v, int(tracks.frame[tracks.rows_of(v)][0]),
-                       (("general", weights()), ("cv", None)), cfg) for v in egos]
+    jobs = [CLI.EgoJob(f"i-80:{v}", spec, v, int(tracks.frame[tracks.rows_of(v)][0]),
+                       (("general", weights()), ("constant_velocity", None)), cfg) for v in egos]
     serial = CLI.run_jobs(jobs)
     with parallel_map("local", 2, progress=False) as map_fn:
         dask = CLI.run_jobs(jobs, map_fn)
@@ -49,9 +52,15 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
                   "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
     assert rc == 0
     md = (tmp_path / "closed_loop.md").read_text()
-    rows = parse_md_table(md, "Metrics per driver model")
-    assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == 6 for r in rows)
+    n_drivers = len(closed_loop_names())
+    rows = parse_md_table(md, "Every metric per driver model")
+    assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == n_drivers + 1 for r in rows)
     assert all("[" in c and "(n=2)" in c for c in rows[0][1:])      # ADE: mean [CI] (n=2)
+    head = parse_md_table(md, "## All sources")
+    assert [r[0] for r in head][-2:] == ["human log (floor)", "oracle (upper bound)"]
+    assert all(r[-1] == "2" for r in head)                           # two egos each
+    paired = parse_md_table(md, "Paired on each ego's ADE")
+    assert "personalized (plain) vs constant velocity" in [r[0] for r in paired]
     for png in ("closed_loop_paths.png", "closed_loop_boxes.png", "closed_loop_timelapse.png"):
         assert (tmp_path / png).stat().st_size > 10_000
-    assert "Closest to the human" in md and "Most safely" in md
+    assert "Closest to the human" in md and "The floor" in md and "Contacts by kind" in md
