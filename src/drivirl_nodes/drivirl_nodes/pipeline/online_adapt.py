@@ -112,8 +112,9 @@ def offline_versions(tracks, road: Road, ego: int, model: DriverTypes, lam: floa
 
 @dataclass
 class OnlineAdapter:
-    """The live side: feed snapshots in stream order; ``add`` returns a new version when the
-    snapshot completed one of the ego's windows."""
+    """The live side: feed snapshots in stream order; ``add`` returns the new versions when the
+    snapshot completed one of the ego's windows (version k: after k windows; its frame is the
+    window's last)."""
 
     ego: int
     model: DriverTypes
@@ -127,6 +128,7 @@ class OnlineAdapter:
     versions: list[WeightsVersion] = field(default_factory=list)
     buffers: list[FeatureBuffer] = field(default_factory=list)
     valid: list[bool] = field(default_factory=list)
+    pending: bool = False                # a window completed, not processed yet (no road)
 
     def prior(self) -> WeightsVersion:
         v = version_weights(self.model, self.ego, 0, np.exp(self.model.log_pi),
@@ -145,26 +147,26 @@ class OnlineAdapter:
         self.last_frame = f
         return (f - self.run_start + 1) % (self.config.scene_steps + 1) == 0
 
-    def add(self, snap) -> WeightsVersion | None:
-        """Take one snapshot (``io.conversions.Snapshot``); a new version or None."""
-        if self.road is None:
-            raise RuntimeError("the road is needed before the first window")
+    def add(self, snap) -> list[WeightsVersion]:
+        """Take one snapshot (``io.conversions.Snapshot``); the new versions (one per window it
+        completed; windows completed before the road arrived are caught up then)."""
         self.snapshots.append(snap)
-        if not self._window_done(snap):
-            return None
+        self.pending = self._window_done(snap) or self.pending
+        if not self.pending or self.road is None:
+            return []
+        self.pending = False
         tracks = tracks_from_snapshots(self.snapshots)
         scenes = P.driver_scenes(tracks, self.road, self.ego, self.config)
-        new = scenes[len(self.buffers):]
-        for s in new:
+        out = []
+        for s in scenes[len(self.buffers):]:
             b = P.build_buffer([s], self.road, self.config, self.variant)
             self.buffers.append(b)
             self.valid.append(bool(P.valid_demos(b, self.config)[0]))
-        if not new:
-            return None
-        buf = P.ProtocolBuffer.concatenate(self.buffers)
-        k = len(self.buffers)
-        r, th = posterior_after(self.model, buf, np.array(self.valid), k, self.lam)
-        v = version_weights(self.model, self.ego, k, r, th, int(sum(self.valid)), self.lam,
-                            int(snap.frame))
-        self.versions.append(v)
-        return v
+            buf = P.ProtocolBuffer.concatenate(self.buffers)
+            k = len(self.buffers)
+            r, th = posterior_after(self.model, buf, np.array(self.valid), k, self.lam)
+            v = version_weights(self.model, self.ego, k, r, th, int(sum(self.valid)), self.lam,
+                                s.frame0 + s.steps)
+            self.versions.append(v)
+            out.append(v)
+        return out

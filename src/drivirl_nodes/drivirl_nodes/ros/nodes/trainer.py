@@ -37,6 +37,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.features import warm_up
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online_adapt, training
 from drivirl_nodes.ros import launch
@@ -115,6 +116,10 @@ class TrainerNode(Node):
         config = training.make_config(self.mode, self.seed, self.min_scenes or None,
                                       self.n_train or None, self.epochs or None)
         self.adapter = online_adapt.OnlineAdapter(self.online_ego, model, lam, config)
+        self.warned_road = False
+        # kernels compiled/loaded now, not at the first window (the replay starts once every
+        # /traffic subscriber is up; a first window compiling for a minute would fall behind)
+        log.info(str(warm_up()))
         self.last_stream_frame: int | None = None
         self.stream_gaps = 0
         base = common.latched_qos()
@@ -151,12 +156,10 @@ class TrainerNode(Node):
             self.get_logger().error(f"/traffic frame {snap.frame} after "
                                     f"{self.last_stream_frame}: {self.stream_gaps} gap(s)")
         self.last_stream_frame = int(snap.frame)
-        if self.adapter.road is None:
-            self.get_logger().error("/traffic before /road: snapshot kept, no window yet")
-            self.adapter.snapshots.append(snap)
-            return
-        v = self.adapter.add(snap)
-        if v is not None:
+        if self.adapter.road is None and not self.warned_road:
+            self.warned_road = True
+            self.get_logger().warning("/traffic before /road: snapshots kept, windows wait")
+        for v in self.adapter.add(snap):
             self._publish(v)
 
     def _publish(self, v: online_adapt.WeightsVersion) -> None:
