@@ -1,4 +1,4 @@
-"""Who caused a contact: the closed loop's at-fault rule (in the spirit of nuPlan's).
+"""Who caused a contact: the closed loop's at-fault rule (in the spirit of nuPlan's; method §16.6).
 
 A contact is the first step at which the ego's box overlaps a neighbour's. Whether the ego
 caused it is decided from the two vehicles at the contact and one reaction time before it

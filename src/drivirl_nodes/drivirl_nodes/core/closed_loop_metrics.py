@@ -1,4 +1,4 @@
-"""Closed-loop metrics: how human, how safe and how considerate one simulated pass is.
+"""Closed-loop metrics (method §16.6): how human, how safe and how considerate a pass is.
 
 A named registry in the style of the features: every metric is a function of one
 ``ClosedLoopTrace`` (the simulated ego and the human over the same pass, plus what the neighbours
