@@ -153,6 +153,12 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
                          f"{label(d)} {k}/{n_egos}"
                          for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
+    if "oracle" in drivers and "general" in drivers and all(
+            np.array_equal(values["oracle"][m], values["general"][m], equal_nan=True)
+            for m in ("ade_m", "at_fault_collision", "progress_ratio")):
+        lines.append("- The oracle and general rows are identical on every ego: the general "
+                     "driver's planner reads the neighbours' logged future too (no honest "
+                     "prediction in this build), so every learned row is an upper bound.")
     if "human_log" in drivers:
         f = values["human_log"]
         lines.append(f"- The floor: tracking the human's own log gives ADE "
