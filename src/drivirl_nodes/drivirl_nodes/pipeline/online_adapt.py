@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.features import warm_up as _warm_kernels
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.population import DriverTypes, windows_of
 from drivirl_nodes.core.reward import RewardWeights, plain_data
@@ -170,3 +171,10 @@ class OnlineAdapter:
             self.versions.append(v)
             out.append(v)
         return out
+
+
+def warm_up() -> str:
+    """Compile or load the rollout and feature kernels before the first window completes (a cold
+    numba cache would otherwise compile inside the first update)."""
+    return str(_warm_kernels())
+

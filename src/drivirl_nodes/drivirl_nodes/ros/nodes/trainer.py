@@ -37,7 +37,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.core.features import warm_up
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online_adapt, training
 from drivirl_nodes.ros import launch
@@ -119,7 +118,7 @@ class TrainerNode(Node):
         self.warned_road = False
         # kernels compiled/loaded now, not at the first window (the replay starts once every
         # /traffic subscriber is up; a first window compiling for a minute would fall behind)
-        log.info(str(warm_up()))
+        log.info(online_adapt.warm_up())
         self.last_stream_frame: int | None = None
         self.stream_gaps = 0
         base = common.latched_qos()
