@@ -68,6 +68,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
                     help="longest simulated pass [s] (closed loop)")
     cl.add_argument("--selection", choices=("most_probable", "sampled"), default="most_probable")
     cl.add_argument("--seed", type=int, default=0, help="closed-loop seed (sampled selection)")
+    cl.add_argument("--driver", default="",
+                    help="closed-loop driver model (core.drivers registry: personalized, shrunk, "
+                         "general, idm_mobil, constant_velocity, ...; default: the reward driver "
+                         "of the ego's weights)")
     cl.add_argument("--reference-timeout", type=float, default=60.0,
                     help="s the replay waits for the planner's reference before stopping (exit 3)")
     launch.add_foxglove_args(ap)
@@ -221,7 +225,7 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
                "temperature": a.temperature}
     if a.closed_loop:
         planner.update(closed_loop=True, closed_loop_selection=a.selection,
-                       closed_loop_seed=a.seed)
+                       closed_loop_seed=a.seed, closed_loop_driver=a.driver)
     else:
         planner["environment_mode"] = mode
     sup.start("planner", planner)

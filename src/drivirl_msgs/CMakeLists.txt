@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RewardWeights.msg"
   "msg/RoadDescription.msg"
   "msg/WorldStart.msg"
+  "msg/ClosedLoopReference.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -29,6 +29,7 @@ from drivirl_nodes.core.closed_loop import (  # noqa: E402
     simulate,
 )
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
+from drivirl_nodes.core.drivers import make_driver  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights, load_weights, save_weights  # noqa: E402
@@ -154,6 +155,10 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
     assert sum(len(s.overridden) for s in starts) > 0          # carried over live, too
     assert sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_REFERENCE]) == \
         sorted(cv.stamp_ns(m.header.stamp) for m in got[common.TOPIC_WORLD_START])
+    # each reference says which candidate the reward driver chose: the offline run's choices
+    refs = sorted(got[common.TOPIC_REFERENCE], key=lambda m: cv.stamp_ns(m.header.stamp))
+    assert [int(m.chosen) for m in refs] == off.chosen.tolist() and min(off.chosen) >= 0
+    assert "chosen candidate" in out
     assert bagio.custom_data(tmp_path / "run")[training.CLOSED_LOOP_BAG_KEY] == str(ego)
 
     # the bag is marked as a closed-loop recording: train refuses it, one line, exit 2
@@ -234,3 +239,27 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
     bad.ego_speed = float("nan")
     with pytest.raises(cv.MessageError, match="'ego_speed'"):
         cv.world_start_from_msg(bad)
+
+
+@pytest.mark.parametrize("driver", ["idm_mobil", "constant_velocity"])
+def test_online_closed_loop_with_a_baseline_driver(tmp_path, i80_path, case, driver):
+    """Any closed-loop model of the driver registry drives live (``--driver``), equal to its
+    offline run; its references carry no candidate (chosen -1)."""
+    src, tracks, ego = case
+    save_weights(HAND, tmp_path / f"{ego}.yaml")
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "ros2_ws" / "start_online.py"), "--source", str(i80_path),
+         "--ego", str(ego), "--closed-loop", "--driver", driver, "--max-duration",
+         str(MAX_DURATION_S), "--rate", "0", "--weights-dir", str(tmp_path), "--bags-dir",
+         str(tmp_path), "--bag", "run", "--reference-timeout", "90"],
+        capture_output=True, text=True, timeout=400)
+    out = res.stdout + res.stderr
+    assert res.returncode == 0, out[-4000:]
+    off = simulate(tracks, src.road, ego, make_driver(driver),
+                   ClosedLoopConfig(max_duration_s=MAX_DURATION_S))
+    by_frame = {s.frame: s for s in bagio.read_snapshots(tmp_path / "run")}
+    frames = off.frame0 + np.arange(off.steps + 1)
+    xy = np.array([[by_frame[f].x[list(by_frame[f].id).index(ego)],
+                    by_frame[f].y[list(by_frame[f].id).index(ego)]] for f in frames])
+    assert np.hypot(xy[:, 0] - off.x_m, xy[:, 1] - off.y_m).max() <= 1e-6
+    assert f"driver {driver}" in out and off.chosen.tolist() == [-1] * len(off.chosen)

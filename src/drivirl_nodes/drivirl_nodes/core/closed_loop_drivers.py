@@ -11,8 +11,21 @@ from .closed_loop import PlanningView, Reference, Selection
 from .environment import WorldStart, rollout
 from .features import compute_features
 from .reward import RewardWeights, probabilities, rewards
-from .sampler import sample_candidates
+from .sampler import Candidates, sample_candidates
 from .types import Scene
+
+
+@dataclass(frozen=True)
+class CandidatePlan:
+    """A reward driver's decision: the reference (S+1,) [m], the chosen candidate's index and
+    probability, and every candidate with its probability."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    chosen: int
+    probability: float
+    candidates: Candidates
+    probabilities: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -22,7 +35,8 @@ class RewardDriver:
     name: str
     weights: RewardWeights
 
-    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+    def plan(self, view: PlanningView, rng: np.random.Generator) -> CandidatePlan:
+        """The reference with the candidates it was chosen from (the live planner shows them)."""
         cfg = view.config
         cand = sample_candidates(view.scene, view.road, cfg.sampling, rng)
         ro = rollout(view.scene, cand, view.road, cfg.environment, view.start,
@@ -34,7 +48,11 @@ class RewardDriver:
             j = int(rng.choice(p.size, p=p))
         else:
             j = int(np.argmax(p))
-        return Reference(cand.x[j], cand.y[j], j, float(p[j]))
+        return CandidatePlan(cand.x[j], cand.y[j], j, float(p[j]), cand, p)
+
+    def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
+        p = self.plan(view, rng)
+        return Reference(p.x_m, p.y_m, p.chosen, p.probability)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from drivirl_msgs.msg import (
     CandidateSet,
+    ClosedLoopReference,
     RewardWeights,
     RoadDescription,
     TrafficForecast,
@@ -438,17 +439,33 @@ def world_start_from_msg(msg, dt_s: float = 0.1):
     return start, tracks
 
 
+def reference_to_msg(stamp, ego_id: int, dt_s: float, x, y, chosen: int = -1,
+                     probability: float = float("nan")) -> ClosedLoopReference:
+    """A closed-loop driver's reference for the period stamped ``stamp`` (/planner/reference)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    traj = trajectory_to_msg(ego_id, 0.0, dt_s, x, y, np.gradient(x, dt_s), np.gradient(y, dt_s))
+    traj.header.stamp = stamp
+    msg = ClosedLoopReference(trajectory=traj, chosen=int(chosen), probability=float(probability))
+    msg.header.stamp = stamp
+    msg.header.frame_id = ROAD_FRAME
+    return msg
+
+
 def reference_from_msg(msg, steps: int) -> dict:
-    """A closed-loop reference (Trajectory on /planner/reference) -> dict(t_ns, vehicle_id, x, y),
-    validated: ``steps + 1`` finite samples within bounds."""
-    kind = "Trajectory"
-    x, y = from_array(msg.x), from_array(msg.y)
+    """A closed-loop reference (ClosedLoopReference on /planner/reference) -> dict(t_ns,
+    vehicle_id, x, y, chosen, probability), validated: ``steps + 1`` finite samples within
+    bounds, a candidate index >= -1."""
+    kind = "ClosedLoopReference"
+    traj = msg.trajectory
+    x, y = from_array(traj.x), from_array(traj.y)
     for name, arr in (("x", x), ("y", y)):
         if arr.shape[0] != steps + 1:
             raise MessageError(kind, name, f"{arr.shape[0]} samples, the horizon has {steps + 1}")
         check_values(kind, name, arr, MAX_ABS_POSITION_M)
-    return {"t_ns": stamp_ns(msg.header.stamp), "vehicle_id": int(msg.vehicle_id), "x": x,
-            "y": y}
+    if int(msg.chosen) < -1:
+        raise MessageError(kind, "chosen", f"candidate index {int(msg.chosen)}")
+    return {"t_ns": stamp_ns(msg.header.stamp), "vehicle_id": int(traj.vehicle_id), "x": x,
+            "y": y, "chosen": int(msg.chosen), "probability": float(msg.probability)}
 
 
 def simulated_snapshot(log: Snapshot, ego_id: int, ego_length_m: float, ego_width_m: float,

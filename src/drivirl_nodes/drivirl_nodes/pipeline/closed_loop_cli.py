@@ -29,7 +29,7 @@ from drivirl_nodes.core.closed_loop import (
 )
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
-from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
+from drivirl_nodes.core.errors import DataError, DrivirlError
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
@@ -66,22 +66,6 @@ class EgoResult:
     runs: tuple[ClosedLoopRun, ...]
     metrics: tuple[dict[str, float], ...]     # the registry's values, one per run
     seconds: float
-
-
-def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> ClosedLoopConfig:
-    """The loop's settings from the node parameters' names (the ROS replay in closed-loop mode):
-    sampling clean | paper_code, environment clean | paper, the rest as ClosedLoopConfig."""
-    from drivirl_nodes.core.environment import EnvironmentConfig
-    from drivirl_nodes.core.sampler import SamplingConfig
-    spaces = {"clean": SamplingConfig.clean, "paper_code": SamplingConfig.paper_code}
-    envs = {"clean": EnvironmentConfig, "paper": EnvironmentConfig.paper}
-    if sampling not in spaces or environment not in envs:
-        raise ConfigError(f"unknown sampling {sampling!r} or environment {environment!r} "
-                          "(clean | paper_code; clean | paper)", field="closed_loop_sampling")
-    try:
-        return ClosedLoopConfig(sampling=spaces[sampling](), environment=envs[environment](), **kw)
-    except ValueError as exc:
-        raise ConfigError(str(exc), field="closed_loop") from None
 
 
 # ---- the runs ----------------------------------------------------------------------------------

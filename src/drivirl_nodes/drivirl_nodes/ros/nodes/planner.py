@@ -22,25 +22,28 @@ plan (cycle readiness, deadlines, the snapshot buffer both threads share) is
 
 Closed loop (``closed_loop: true``, one ego; ``drivirl.py online --closed-loop``): no /traffic
 or /forecast; per ``/closed_loop/world_start`` from the replay (the simulated ego, the
-overridden neighbours' carried state, the neighbours' log window) the planner builds the
-planning view with ``core.closed_loop.planning_view`` and the reference with the offline loop's
-``RewardDriver``, and answers on ``/planner/reference`` (Trajectory, the world start's stamp).
-Settings that differ from the replay's (``planner_digest``) stop the node (exit 2).
+overridden neighbours' carried state, the neighbours' log window) the planner asks the driver
+model ``closed_loop_driver`` (any closed-loop model of ``core.drivers``; empty: the reward driver
+of the loaded weights) for the period's reference, and answers on ``/planner/reference``
+(ClosedLoopReference: the world start's stamp, the chosen candidate's index and probability),
+with the candidates on /markers. Settings that differ from the replay's (``planner_digest``)
+stop the node (exit 2).
+
+The modes are ``pipeline.planning`` strategies; parameters become configs through
+``pipeline.planner_settings``; /diagnostics content is ``io.diagnostics``.
 """
 from __future__ import annotations
 
 import sys
 import threading
 import time
-from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from drivirl_msgs.msg import (
     CandidateSet,
+    ClosedLoopReference,
     RewardWeights,
     RoadDescription,
     TrafficForecast,
@@ -52,17 +55,27 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
 
-from drivirl_nodes.core.environment import EnvironmentConfig
+from drivirl_nodes.core.closed_loop import planner_digest
 from drivirl_nodes.core.errors import ConfigError, DataError
-from drivirl_nodes.core.features import FEATURE_NAMES, warm_up
-from drivirl_nodes.core.reward import load_weights, resolve_weights_path, validate_weights
+from drivirl_nodes.core.features import warm_up
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.sampler import SamplingConfig
-from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.io import diagnostics as diag
 from drivirl_nodes.io import markers
 from drivirl_nodes.paths import WEIGHTS_DIR
 from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline.planner_settings import PlannerSettings
+from drivirl_nodes.pipeline.planning import (
+    AUTO_DRIVER,
+    ClosedLoopStrategy,
+    EgoState,
+    OpenLoopStrategy,
+    PlanOutput,
+    WorldStartRequest,
+    checked_weights,
+    swap_weights,
+    weights_targets,
+)
 from drivirl_nodes.pipeline.scheduler import (
     Cycle,
     EnvironmentSource,
@@ -74,26 +87,6 @@ from drivirl_nodes.pipeline.scheduler import (
 from drivirl_nodes.ros.nodes import common
 
 MODES = tuple(m.value for m in EnvironmentSource)
-HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
-                      "config/weights/<id>.yaml and general.yaml), or quick-start with "
-                      "`python3 ros2_ws/drivirl.py online --ego ID --fit-weights`")
-
-
-@dataclass
-class EgoState:
-    """Weights and statistics of one ego (when it is planned for: pipeline.scheduler)."""
-
-    ego: int
-    weights: object = None
-    weights_source: str = ""
-    personalized: bool = False
-    plans: int = 0
-    misses: int = 0
-    refused: int = 0           # cycles not published: non-finite outputs
-    latencies_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
-    compute_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
-    last_hl: float = float("nan")
-    hls: list = field(default_factory=list)
 
 
 class PlannerNode(Node):
@@ -105,13 +98,13 @@ class PlannerNode(Node):
         self.mode = str(p("environment_mode", "forecast").value).replace("-", "_")
         wdir = str(p("weights_dir", "").value)
         self.weights_dir = Path(wdir) if wdir else WEIGHTS_DIR
-        self.temperature = float(p("temperature", 1.0).value)
-        space = str(p("sampling", "clean").value)
-        offsets = [float(v) for v in p("speed_offsets_mps", [0.0]).value]
-        noise = float(p("lateral_noise_std_m", -1.0).value)
-        env_mode = str(p("environment", "clean").value)
-        self.range_m = float(p("neighbour_range_m", 50.0).value)
-        self.horizon_s = float(p("horizon_s", 5.0).value)
+        self.settings = PlannerSettings(
+            str(p("sampling", "clean").value), str(p("environment", "clean").value),
+            temperature=float(p("temperature", 1.0).value),
+            horizon_s=float(p("horizon_s", 5.0).value),
+            speed_offsets_mps=tuple(float(v) for v in p("speed_offsets_mps", [0.0]).value),
+            lateral_noise_std_m=float(p("lateral_noise_std_m", -1.0).value),
+            neighbour_range_m=float(p("neighbour_range_m", 50.0).value))
         self.top_k = int(p("hl_top_k", 3).value)
         self.skip_late = bool(p("skip_late_cycles", False).value)
         self.status_period_s = float(p("status_period_s", 1.0).value)
@@ -119,30 +112,17 @@ class PlannerNode(Node):
         self.section_x_max_m = float(p("section_x_max_m", 0.0).value)
         self.markers_hz = float(p("markers_hz", 2.0).value)
         self.next_marker = 0.0
-        self.markers_due: tuple | None = None   # (cycle, result, plan) to draw on /markers
+        self.markers_due: PlanOutput | None = None   # the output to draw on /markers
         self.closed_loop = bool(p("closed_loop", False).value)
         cl_selection = str(p("closed_loop_selection", "most_probable").value)
         cl_seed = int(p("closed_loop_seed", 0).value)
+        cl_driver = str(p("closed_loop_driver", AUTO_DRIVER).value)
 
-        if not 1e-6 <= self.temperature <= 1e6:   # also NaN: the softmax must stay finite
-            raise ConfigError(f"temperature must be in [1e-6, 1e6], got {self.temperature!r}",
-                              path="planner parameters", field="temperature")
         if self.mode not in MODES:
             raise ConfigError(f"unknown environment_mode {self.mode!r} (forecast | log_replay)",
                               path="planner parameters", field="environment_mode")
-        if space not in ("clean", "paper_code"):
-            raise ConfigError(f"unknown sampling {space!r} (clean | paper_code)",
-                              path="planner parameters", field="sampling")
-        if env_mode not in ("clean", "paper"):
-            raise ConfigError(f"unknown environment {env_mode!r} (clean | paper)",
-                              path="planner parameters", field="environment")
-        skw = {"horizon_s": self.horizon_s}
-        if len(offsets) > 1:
-            skw["speed_offsets_mps"] = np.asarray(offsets)
-        if noise >= 0:
-            skw["lateral_noise_std_m"] = noise
-        self.sampling = SamplingConfig.clean(**skw) if space == "clean" else SamplingConfig.paper_code(**skw)
-        self.env = EnvironmentConfig() if env_mode == "clean" else EnvironmentConfig.paper()
+        self.sampling = self.settings.sampling_config()
+        self.env = self.settings.environment_config()
         self.get_logger().info(str(warm_up()))  # kernels compiled/loaded now, not at the 1st plan
         self.steps = self.sampling.steps
         self.period = online.period_frames(self.period_s)
@@ -152,17 +132,20 @@ class PlannerNode(Node):
             raise ConfigError("no ego vehicle ids", path="planner parameters", field="ego_ids")
         self.egos = {e: EgoState(e) for e in self.ego_ids}
         for st in self.egos.values():
-            self._load_file_weights(st)
+            st.load_file_weights(self.weights_dir)
 
+        road = load_road(location) if location else None
         self.sched = PlanningScheduler(
             SchedulerConfig(EnvironmentSource(self.mode), self.period, self.steps, self.deadline_s,
                             self.skip_late, self.section_x_max_m),
-            self.ego_ids, load_road(location) if location else None)
+            self.ego_ids, road)
+        self.open_loop = OpenLoopStrategy(self.sampling, self.env, self.settings.temperature,
+                                          self.settings.neighbour_range_m, road)
         self.lock = threading.Condition()       # wakes the main loop; guards pending_weights
         # set (with the lock) by the callbacks that may make work: a wake-up that comes while
         # the main loop is busy is kept, not lost (it used to wait out the 0.1 s timeout)
         self.woken = False
-        self.pending_weights: deque = deque()
+        self.pending_weights: list = []
         self.malformed = 0                      # received messages refused by validation
         self.warn_throttle = online.WarningThrottle(1.0)
         self.t_last_status = 0.0
@@ -171,46 +154,40 @@ class PlannerNode(Node):
         self.pub_cands = self.create_publisher(CandidateSet, common.TOPIC_CANDIDATES, qos)
         self.pub_plan = self.create_publisher(Trajectory, common.TOPIC_PLAN, qos)
         self.pub_markers = self.create_publisher(MarkerArray, common.TOPIC_MARKERS, common.stream_qos(10))
-        self.pub_diag = self.create_publisher(DiagnosticArray, common.TOPIC_DIAGNOSTICS, qos)
+        self.pub_diag = self.create_publisher(diag.DiagnosticArray, common.TOPIC_DIAGNOSTICS, qos)
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
         # depth > 1: the trainer latches one message per driver plus the general set
         self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights,
                                  common.latched_qos(depth=100))
         if self.closed_loop:
-            self._init_closed_loop(cl_selection, cl_seed)
+            self._init_closed_loop(cl_selection, cl_seed, cl_driver, road)
         elif self.mode == "forecast":
             self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self.on_forecast,
                                      common.forecast_qos(1000))
         if not self.closed_loop:
             self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                      common.stream_qos(1000))
+        s = self.settings
         self.get_logger().info(
             f"planning egos {self.ego_ids} every {self.period_s:g} s "
-            f"({'closed loop' if self.closed_loop else self.mode}, {space} sampling, "
-            f"{env_mode} environment, T={self.temperature:g}); weights: " +
-            ", ".join(f"{e}: {s.weights_source}" for e, s in self.egos.items()))
+            f"({'closed loop, driver ' + (cl_driver or 'reward') if self.closed_loop else self.mode}"
+            f", {s.sampling} sampling, {s.environment} environment, T={s.temperature:g}); "
+            "weights: " + ", ".join(f"{e}: {st.weights_source}" for e, st in self.egos.items()))
 
     # ---- closed loop -------------------------------------------------------------------------
-    def _init_closed_loop(self, selection: str, seed: int) -> None:
-        from drivirl_nodes.core.closed_loop import ClosedLoopConfig, planner_digest
+    def _init_closed_loop(self, selection: str, seed: int, driver: str, road) -> None:
         if len(self.ego_ids) != 1:
             raise ConfigError(f"closed loop drives one ego, got {self.ego_ids}",
                               path="planner parameters", field="ego_ids")
-        try:
-            self.cl_config = ClosedLoopConfig(
-                period_s=self.period_s, temperature=self.temperature, selection=selection,
-                seed=seed, neighbour_range_m=self.range_m, sampling=self.sampling,
-                environment=self.env)
-        except ValueError as exc:
-            raise ConfigError(str(exc), path="planner parameters",
-                              field="closed_loop_selection") from None
-        self.cl_digest = planner_digest(self.cl_config)
-        self.cl_pending: deque = deque()
-        self.cl_rng = None
-        self.cl_last: tuple[int, int] | None = None       # (stamp ns, period) answered last
+        cfg = self.settings.closed_loop_config(period_s=self.period_s, selection=selection,
+                                               seed=seed)
+        self.cl = ClosedLoopStrategy(cfg, driver, road)
+        self.cl_digest = planner_digest(cfg)
+        self.cl_pending: list = []
+        self.cl_last_stamp: int | None = None       # the stamp answered last
         # latched, depth 1: a replay matched late still gets the answer; a replay of a later
         # run never gets more than the last one (its stamps are the periods' frames)
-        self.pub_reference = self.create_publisher(Trajectory, common.TOPIC_REFERENCE,
+        self.pub_reference = self.create_publisher(ClosedLoopReference, common.TOPIC_REFERENCE,
                                                    common.latched_qos())
         self.create_subscription(WorldStart, common.TOPIC_WORLD_START, self.on_world_start,
                                  common.latched_qos())
@@ -222,18 +199,15 @@ class PlannerNode(Node):
 
     def _closed_loop_step(self) -> None:
         """Each pending world start -> the reference of that period on /planner/reference."""
-        from drivirl_nodes.core.closed_loop import planning_view, run_rng
-        from drivirl_nodes.core.closed_loop_drivers import RewardDriver
-        road = self.sched.road
-        if road is None:
+        if self.sched.road is None:
             return
+        self.cl.road = self.sched.road
         with self.lock:
-            pending = list(self.cl_pending)
-            self.cl_pending.clear()
+            pending, self.cl_pending = self.cl_pending, []
         for msg in pending:
             t0 = time.monotonic()
             key = cv.stamp_ns(msg.header.stamp)
-            if self.cl_last is not None and key == self.cl_last[0]:
+            if key == self.cl_last_stamp:
                 continue                              # the latched sample again
             try:
                 start, log = cv.world_start_from_msg(msg)
@@ -249,57 +223,37 @@ class PlannerNode(Node):
                 self.get_logger().warning(f"world start for ego {start.ego_id}, not ours; ignored")
                 continue
             st = self.egos[start.ego_id]
-            driver = RewardDriver("personalized" if st.personalized else "general", st.weights)
-            if start.period == 0 or self.cl_rng is None:
-                self.cl_rng = run_rng(self.cl_config, start.location, start.ego_id, driver.name)
-            elif self.cl_last is not None and start.period != self.cl_last[1] + 1:
+            if self.cl.gap(start.period):
                 self.get_logger().error(f"closed loop: period {start.period} after "
-                                        f"{self.cl_last[1]}: a sampled selection will differ "
-                                        "from the offline run")
+                                        f"{self.cl.last_period}: a sampled selection will "
+                                        "differ from the offline run")
             try:
-                view = planning_view(log, np.arange(len(log)), start, road, self.cl_config)
-                ref = driver.reference(view, self.cl_rng)
+                out = self.cl.plan(WorldStartRequest(start, log), st.weights, st.personalized)
             except (DataError, ValueError, IndexError, ArithmeticError) as exc:
                 self.get_logger().error(f"ego {start.ego_id}: cannot plan closed-loop period "
                                         f"{start.period}: {exc}")
                 continue
-            x, y = np.asarray(ref.x_m, float), np.asarray(ref.y_m, float)
-            if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            bad = out.first_nonfinite()
+            if bad is not None:
                 st.refused += 1      # never publish NaN: the replay stops loudly on its timeout
                 self.get_logger().error(f"ego {start.ego_id}: closed-loop period {start.period}:"
-                                        " non-finite reference not published")
+                                        f" non-finite {bad} not published")
                 continue
-            dt = view.scene.dt_s
-            traj = cv.trajectory_to_msg(start.ego_id, 0.0, dt, x, y, np.gradient(x, dt),
-                                        np.gradient(y, dt))
-            traj.header.stamp = msg.header.stamp
-            self.pub_reference.publish(traj)
-            self.cl_last = (key, start.period)
+            self.pub_reference.publish(cv.reference_to_msg(msg.header.stamp, start.ego_id,
+                                                           out.dt_s, out.x, out.y, out.chosen,
+                                                           out.probability))
+            self.cl_last_stamp = key
             st.plans += 1
             st.latencies_ms.append((time.monotonic() - t0) * 1e3)
-            self._closed_loop_status(st, cv.seconds_from_stamp(msg.header.stamp), start.period)
-
-    def _closed_loop_status(self, st: EgoState, t_s: float, period: int) -> None:
-        lat = np.asarray(st.latencies_ms)
-        kv = {"ego_id": str(st.ego), "sim_time_s": f"{t_s:.3f}", "mode": "closed_loop",
-              "period": str(period), "plans": str(st.plans), "deadline_misses": "0",
-              "latency_median_ms": f"{np.median(lat):.3f}", "human_likeness_last_m": "nan",
-              "refused_plans": str(st.refused), "malformed_messages": str(self.malformed),
-              "weights_driver_id": str(st.weights.driver_id), "state": "closed loop"}
-        self._publish_diag(f"drivirl_planner: status ego {st.ego}", kv,
-                           cv.stamp_from_seconds(t_s))
+            t_s = cv.seconds_from_stamp(msg.header.stamp)
+            self._due_markers(out, t_s)
+            kv = diag.closed_loop_values(st.ego, t_s, start.period, st.plans, st.latencies_ms,
+                                         st.refused, self.malformed, st.weights.driver_id,
+                                         out.driver, out.chosen, out.probability)
+            self._publish_diag(f"drivirl_planner: status ego {st.ego}", kv,
+                               cv.stamp_from_seconds(t_s))
 
     # ---- weights -----------------------------------------------------------------------------
-    def _load_file_weights(self, st: EgoState) -> None:
-        try:
-            path = resolve_weights_path(self.weights_dir, st.ego)
-        except ConfigError:
-            raise ConfigError(f"no weights for ego {st.ego}: neither {st.ego}.yaml nor general.yaml; "
-                              f"{HOW_TO_GET_WEIGHTS}", path=str(self.weights_dir)) from None
-        st.weights = load_weights(path, expected_names=FEATURE_NAMES)
-        st.personalized = path.stem != "general"
-        st.weights_source = str(path)
-
     def on_weights(self, msg: RewardWeights) -> None:
         with self.lock:
             self.pending_weights.append(msg)
@@ -308,21 +262,16 @@ class PlannerNode(Node):
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
         try:
-            w = validate_weights(cv.weights_from_msg(msg), src, FEATURE_NAMES)
+            w = checked_weights(cv.weights_from_msg(msg), src)
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
             return
-        # A driver id is the vehicle id, optionally qualified by its location ('i-80:54', as the
-        # trainer writes it when it pools several sources).
-        vid = w.driver_id.rpartition(":")[2]
-        targets = [st for st in self.egos.values()
-                   if vid == str(st.ego) or (w.driver_id == "general" and not st.personalized)]
+        targets = weights_targets(self.egos, w)
         if not targets:
             self.get_logger().info(f"weights for driver {w.driver_id!r}: not an ego here, ignored")
             return
+        swap_weights(targets, w, src)
         for st in targets:
-            st.weights, st.weights_source = w, src
-            st.personalized = w.driver_id != "general"
             self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
@@ -455,20 +404,16 @@ class PlannerNode(Node):
     def _plan(self, c: Cycle, road) -> None:
         st = self.egos[c.ego]
         t_start, cpu_start = time.monotonic(), time.thread_time()
+        self.open_loop.road = road
         try:
-            if c.tracks is not None:   # log_replay: exactly the offline scene
-                scene = scene_at(c.tracks, c.ego, c.frame0, self.steps, self.range_m)
-            else:
-                if c.snapshot is None:
-                    raise KeyError(f"snapshot frame {c.frame0} no longer buffered")
-                scene = online.forecast_scene(c.snapshot, c.ego, c.forecast, road)
-            res = online.plan_scene(scene, road, st.weights, self.sampling, self.env, self.temperature)
+            out = self.open_loop.plan(c, st.weights, st.personalized)
         except (DataError, KeyError, ValueError, IndexError, ArithmeticError) as exc:
             self.get_logger().warning(f"ego {c.ego}: cannot plan t0={c.t0_s:.1f} s: {exc}")
             return
+        res = out.result
         compute_ms = (time.monotonic() - t_start) * 1e3
         compute_cpu_ms = (time.thread_time() - cpu_start) * 1e3
-        bad = res.first_nonfinite()
+        bad = out.first_nonfinite()
         if bad is not None:      # never publish NaN/inf: the cycle is refused, loudly
             st.refused += 1
             self.get_logger().warning(f"ego {c.ego}: plan t0={c.t0_s:.1f} s not published: "
@@ -476,14 +421,12 @@ class PlannerNode(Node):
                                       f"{st.weights_source})", throttle_duration_sec=1.0)
             return
         stamp = cv.stamp_from_seconds(c.t0_s)
-        plan = res.plan_arrays()
-        traj = cv.trajectory_to_msg(c.ego, c.t0_s, scene.dt_s, **plan)
+        traj = cv.trajectory_to_msg(c.ego, c.t0_s, out.dt_s, **res.plan_arrays())
         traj.header.stamp = stamp
         self.pub_plan.publish(traj)    # first: everything else of the cycle comes after it
         now, now_unix = time.monotonic(), time.time()   # the plan is out: the end of the latency
-        r = res.rollout
-        w = res.weights
-        msg = cv.candidates_to_msg(c.t0_s, c.ego, w.driver_id, res.temperature, scene.dt_s,
+        r, w = res.rollout, res.weights
+        msg = cv.candidates_to_msg(c.t0_s, c.ego, w.driver_id, res.temperature, out.dt_s,
                                    res.feature_names, w.feature_scales, w.weights, res.features,
                                    res.rewards, res.probabilities, res.candidates.target_vx,
                                    res.candidates.target_y, res.candidates.lateral, r.x, r.y)
@@ -495,9 +438,7 @@ class PlannerNode(Node):
                   "compute_cpu_ms": compute_cpu_ms,
                   "latency_from_sent_ms": (now_unix - c.trigger_sent_unix_s) * 1e3}
         late, sim_now = self.sched.deadline_missed(c)
-        if self.markers_hz > 0 and now >= self.next_marker:   # wall-clock cap: markers are costly
-            self.markers_due = (c, res, plan)                  # built when no cycle is ready
-            self.next_marker = now + 1.0 / self.markers_hz
+        self._due_markers(out, c.t0_s)
         st.plans += 1
         st.misses += int(late)
         st.latencies_ms.append(latency_ms)
@@ -506,11 +447,17 @@ class PlannerNode(Node):
             self.get_logger().warning(f"ego {c.ego}: plan t0={c.t0_s:.1f} s missed its deadline "
                                       f"(sim time already {sim_now:.1f} s)")
         if c.tracks is not None:   # log_replay: the scene holds the logged future already
-            self._report_hl(c, res, scene)
+            self._report_hl(c, res, out.scene)
         else:
             self.sched.await_future(c, res, res.scene)
-        self._publish_cycle_diag(c, st, latency_ms, compute_ms, late, len(res.probabilities),
-                                 sim_now, timing)
+        wait = (c.forecast["rx_wall_s"] - c.trigger_wall_s) * 1e3 if c.forecast is not None \
+            else float("nan")
+        kv = diag.cycle_values(c.ego, c.frame0, c.t0_ns, sim_now, self.mode, st.plans, st.misses,
+                               latency_ms, compute_ms, st.latencies_ms, late,
+                               len(res.probabilities), wait, timing, st.last_hl,
+                               st.weights.driver_id)
+        self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv, stamp,
+                           diag.WARN if late else diag.OK, "deadline missed" if late else "ok")
 
     @staticmethod
     def _ready_wall(c: Cycle) -> float:
@@ -528,87 +475,51 @@ class PlannerNode(Node):
         self.get_logger().info(f"ego {c.ego} t0={c.t0_s:.1f} s (frame {c.frame0}): human likeness "
                                f"{hl:.3f} m (top-{self.top_k} min FDE, {len(res.probabilities)} "
                                f"candidates, weights {res.weights.driver_id})")
-        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
-              "human_likeness_m": repr(hl), "top_k": str(self.top_k),
-              "weights_driver_id": str(res.weights.driver_id)}
+        kv = diag.human_likeness_values(c.ego, c.frame0, c.t0_ns, hl, self.top_k,
+                                        res.weights.driver_id)
         self._publish_diag(f"drivirl_planner: human likeness ego {c.ego}", kv,
                            cv.stamp_from_seconds(c.t0_s))
 
     # ---- outputs -----------------------------------------------------------------------------
-    def _publish_diag(self, name: str, values: dict, stamp, level=DiagnosticStatus.OK,
+    def _publish_diag(self, name: str, values: dict, stamp, level=diag.OK,
                       message: str = "") -> None:
-        arr = DiagnosticArray()
-        arr.header.stamp = stamp
-        arr.status = [DiagnosticStatus(level=level, name=name, message=message,
-                                       hardware_id="drivirl",
-                                       values=[KeyValue(key=k, value=v) for k, v in values.items()])]
-        self.pub_diag.publish(arr)
-
-    def _publish_cycle_diag(self, c: Cycle, st: EgoState, latency_ms: float, compute_ms: float,
-                            late: bool, m: int, sim_now_s: float, timing: dict) -> None:
-        """The cycle's figures. Latency: the cycle's snapshot received -> plan published;
-        latency_from_sent_ms: the same from when the replay published that snapshot (DDS source
-        timestamp; includes its delivery); its parts: forecast_wait_ms (snapshot -> forecast
-        received), wake_ms (last input received -> planning started in the main thread),
-        compute_ms (scene + plan; compute_cpu_ms: its CPU time, what it is on an idle machine),
-        publish_ms (checks + plan message + publish)."""
-        lat = np.asarray(st.latencies_ms)
-        kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
-              "sim_time_s": f"{sim_now_s:.3f}", "mode": self.mode,
-              "plans": str(st.plans), "deadline_misses": str(st.misses),
-              "latency_ms": f"{latency_ms:.3f}", "compute_ms": f"{compute_ms:.3f}",
-              "latency_median_ms": f"{np.median(lat):.3f}",
-              "latency_p95_ms": f"{np.percentile(lat, 95):.3f}",
-              "deadline_missed": str(late).lower(), "candidates": str(m),
-              "forecast_wait_ms": f"{(c.forecast['rx_wall_s'] - c.trigger_wall_s) * 1e3:.3f}"
-              if c.forecast is not None else "nan",
-              **{k: f"{v:.3f}" for k, v in timing.items()},
-              "human_likeness_last_m": repr(st.last_hl), "weights_driver_id": str(st.weights.driver_id)}
-        self._publish_diag(f"drivirl_planner: cycle ego {c.ego}", kv,
-                           cv.stamp_from_seconds(c.t0_s),
-                           DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
-                           "deadline missed" if late else "ok")
+        self.pub_diag.publish(diag.array(stamp, [diag.status(name, values, level, message)]))
 
     def publish_status(self) -> None:
         self.t_last_status = time.monotonic()
         sim_now = self.sched.latest_t_s
         if sim_now is None:
             return
-        arr = DiagnosticArray()
-        arr.header.stamp = cv.stamp_from_seconds(sim_now)
+        statuses = []
         for st in self.egos.values():
-            lat = np.asarray(st.latencies_ms)
             prog = self.sched.egos[st.ego]
-            kv = {"ego_id": str(st.ego), "sim_time_s": f"{sim_now:.3f}",
-                  "plans": str(st.plans), "deadline_misses": str(st.misses),
-                  "latency_median_ms": f"{np.median(lat):.3f}" if lat.size else "nan",
-                  "latency_p95_ms": f"{np.percentile(lat, 95):.3f}" if lat.size else "nan",
-                  "human_likeness_last_m": repr(st.last_hl),
-                  "human_likeness_mean_m": repr(float(np.mean(st.hls))) if st.hls else "nan",
-                  "stale_snapshots": str(self.sched.stale_snapshots),
-                  "malformed_messages": str(self.malformed), "refused_plans": str(st.refused),
-                  "state": "done" if prog.done else ("planning" if prog.seen else "waiting")}
-            arr.status.append(DiagnosticStatus(
-                level=DiagnosticStatus.OK if prog.seen or prog.done else DiagnosticStatus.WARN,
-                name=f"drivirl_planner: status ego {st.ego}", hardware_id="drivirl",
-                message=kv["state"], values=[KeyValue(key=k, value=v) for k, v in kv.items()]))
-        self.pub_diag.publish(arr)
+            state = "done" if prog.done else ("planning" if prog.seen else "waiting")
+            kv = diag.status_values(st.ego, sim_now, st.plans, st.misses, st.latencies_ms,
+                                    st.last_hl, st.hls, self.sched.stale_snapshots,
+                                    self.malformed, st.refused, state)
+            statuses.append(diag.status(f"drivirl_planner: status ego {st.ego}", kv,
+                                        diag.OK if prog.seen or prog.done else diag.WARN, state))
+        self.pub_diag.publish(diag.array(cv.stamp_from_seconds(sim_now), statuses))
+
+    def _due_markers(self, out: PlanOutput, t0_s: float) -> None:
+        """Keep ``out`` for /markers, at most ``markers_hz`` (wall clock: markers are costly)."""
+        now = time.monotonic()
+        if self.markers_hz > 0 and now >= self.next_marker:
+            self.markers_due = out
+            self.next_marker = now + 1.0 / self.markers_hz
+        self.markers_t0_s = t0_s
 
     def _publish_markers(self) -> None:
         """The last drawn cycle on /markers, unless a cycle is ready: building the markers takes
         longer than a plan (thousands of message objects), so it never delays one."""
-        if self.markers_due is None or self.sched.has_ready():
+        if self.markers_due is None or (not self.closed_loop and self.sched.has_ready()):
             return
-        c, res, plan = self.markers_due
-        self.markers_due = None
-        self.pub_markers.publish(self._markers(c, res, plan))
-
-    def _markers(self, c: Cycle, res, plan: dict) -> MarkerArray:
-        sc = res.scene
-        return markers.plan_markers(c.ego, cv.stamp_from_seconds(c.t0_s), res.rollout.x,
-                                    res.rollout.y, res.probabilities, plan["x"], plan["y"],
-                                    float(sc.ego_x[0]), float(sc.ego_y[0]),
-                                    float(sc.ego_length), float(sc.ego_width))
+        out, self.markers_due = self.markers_due, None
+        sc = out.scene
+        self.pub_markers.publish(markers.plan_markers(
+            out.ego_id, cv.stamp_from_seconds(self.markers_t0_s), out.candidates_x,
+            out.candidates_y, out.probabilities, out.x, out.y, float(sc.ego_x[0]),
+            float(sc.ego_y[0]), float(sc.ego_length), float(sc.ego_width)))
 
     def close(self) -> None:
         for st in self.egos.values():

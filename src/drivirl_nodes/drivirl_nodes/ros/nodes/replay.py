@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 import rclpy
-from drivirl_msgs.msg import RoadDescription, TrafficSnapshot, Trajectory, WorldStart
+from drivirl_msgs.msg import ClosedLoopReference, RoadDescription, TrafficSnapshot, WorldStart
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64, String
@@ -128,34 +128,35 @@ class ReplayNode(Node):
 
     def _init_closed_loop(self, ego: int) -> None:
         from drivirl_nodes.core.closed_loop import ClosedLoopSim, planner_digest
-        from drivirl_nodes.pipeline.closed_loop_cli import live_config
+        from drivirl_nodes.pipeline.planner_settings import PlannerSettings
         p = self.declare_parameter
-        cfg = live_config(
+        settings = PlannerSettings(
             str(p("closed_loop_sampling", "clean").value),
             str(p("closed_loop_environment", "clean").value),
+            temperature=float(p("closed_loop_temperature", 1.0).value),
+            neighbour_range_m=float(p("closed_loop_neighbour_range_m", 50.0).value))
+        cfg = settings.closed_loop_config(
             period_s=float(p("closed_loop_period_s", 1.0).value),
             max_duration_s=float(p("closed_loop_max_duration_s", 70.0).value),
-            temperature=float(p("closed_loop_temperature", 1.0).value),
             selection=str(p("closed_loop_selection", "most_probable").value),
-            seed=int(p("closed_loop_seed", 0).value),
-            neighbour_range_m=float(p("closed_loop_neighbour_range_m", 50.0).value))
+            seed=int(p("closed_loop_seed", 0).value))
         self.reference_timeout_s = float(p("closed_loop_reference_timeout_s", 60.0).value)
         if ego not in set(np.unique(self.tracks.vehicle_id).tolist()):
             raise ConfigError(f"closed-loop ego {ego} is not in the replayed window of "
                               f"{self.label}", field="closed_loop_ego")
         self.sim = ClosedLoopSim(self.tracks, self.road, ego, cfg, driver="ros")
         self.digest = planner_digest(cfg)
-        self.references: dict[int, Trajectory] = {}
+        self.references: dict[int, ClosedLoopReference] = {}
         self.pub_world = self.create_publisher(WorldStart, common.TOPIC_WORLD_START,
                                                common.latched_qos())
-        self.create_subscription(Trajectory, common.TOPIC_REFERENCE, self._on_reference,
+        self.create_subscription(ClosedLoopReference, common.TOPIC_REFERENCE, self._on_reference,
                                  common.latched_qos(depth=10))
         self.get_logger().info(
             f"CLOSED LOOP: ego {ego} is driven by the planner from frame {self.sim.f0} for "
             f"{self.sim.T * self.dt_s:.1f} s (period {cfg.period_s:g} s, settings "
             f"{self.digest}); its logged states are not published")
 
-    def _on_reference(self, msg: Trajectory) -> None:
+    def _on_reference(self, msg: ClosedLoopReference) -> None:
         self.references[cv.stamp_ns(msg.header.stamp)] = msg
 
     # ---- loop --------------------------------------------------------------------------------
@@ -361,7 +362,7 @@ class ReplayNode(Node):
             self.pub_world.publish(msg)
             what = f"period {start.period} (frame {start.frame})"
             ref = self._await_reference(cv.stamp_ns(msg.header.stamp), what)
-            steps = sim.advance(Reference(ref["x"], ref["y"]))
+            steps = sim.advance(Reference(ref["x"], ref["y"], ref["chosen"], ref["probability"]))
             t_period = time.monotonic()
             for j, frame in enumerate(steps.frames):
                 self._pace(j, int(frame), t_period, frame_period)
@@ -394,7 +395,8 @@ class ReplayNode(Node):
         self.get_logger().info(
             f"closed loop ended: {run.steps * self.dt_s:.1f} s simulated in {len(run.chosen)} "
             f"periods ({event}); ADE to the human {dev.mean():.2f} m, FDE {dev[-1]:.2f} m; "
-            f"{len(run.overridden_ids)} neighbours reacted")
+            f"{len(run.overridden_ids)} neighbours reacted; chosen candidate per period "
+            f"{run.chosen.tolist()} (-1: a driver without candidates)")
 
 
 def main(args=None) -> int:

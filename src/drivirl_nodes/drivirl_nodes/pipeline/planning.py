@@ -1,0 +1,227 @@
+"""The planner's two modes as strategies behind one interface (``plan(request, weights) ->
+PlanOutput``), ROS-free: the planner node converts messages into requests, calls its strategy and
+publishes the output (plan or reference, candidates, markers, diagnostics).
+
+* :class:`OpenLoopStrategy`: a scheduler ``Cycle`` (forecast or logged neighbours) -> the
+  reward's candidates, scored; the plan is the most probable one's rollout.
+* :class:`ClosedLoopStrategy`: a replay's world start -> the reference of a driver model of the
+  registry (``core.drivers``: the reward drivers, IDM+MOBIL, constant velocity, any registered
+  one) for that period, with the candidate it chose when the driver plans over candidates.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PeriodStart, planning_view, run_rng
+from drivirl_nodes.core.drivers import driver_model
+from drivirl_nodes.core.environment import EnvironmentConfig
+from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.reward import (
+    RewardWeights,
+    load_weights,
+    resolve_weights_path,
+    validate_weights,
+)
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.sampler import SamplingConfig
+from drivirl_nodes.core.scenes import scene_at
+from drivirl_nodes.core.types import Scene, TrackSet
+from drivirl_nodes.pipeline import online
+from drivirl_nodes.pipeline.scheduler import Cycle
+
+HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (writes "
+                      "config/weights/<id>.yaml and general.yaml), or quick-start with "
+                      "`python3 ros2_ws/drivirl.py online --ego ID --fit-weights`")
+AUTO_DRIVER = ""
+"""The closed-loop driver parameter's default: the reward driver of the loaded weights
+(``personalized`` for an ego's own weights, ``general`` otherwise)."""
+
+
+@dataclass(frozen=True)
+class PlanOutput:
+    """One answer of a strategy: the plan (S+1,) [m, m/s, m/s^2], the candidates it was chosen
+    from (M, S+1; M = 0 for a driver without candidates), their probabilities and the chosen
+    index (-1: none) with its probability (NaN: none)."""
+
+    ego_id: int
+    t0_s: float
+    dt_s: float
+    x: np.ndarray
+    y: np.ndarray
+    candidates_x: np.ndarray
+    candidates_y: np.ndarray
+    probabilities: np.ndarray
+    chosen: int
+    probability: float
+    driver: str
+    scene: Scene
+    result: online.PlanResult | None = None     # open loop: what /planner/candidates carries
+
+    def velocities(self) -> dict[str, np.ndarray]:
+        """x, y and their finite-difference velocities and accelerations (S+1,)."""
+        vx, vy = (np.gradient(a, self.dt_s) if a.size > 1 else np.zeros_like(a)
+                  for a in (self.x, self.y))
+        ax, ay = (np.gradient(a, self.dt_s) if a.size > 1 else np.zeros_like(a)
+                  for a in (vx, vy))
+        return {"x": self.x, "y": self.y, "vx": vx, "vy": vy, "ax": ax, "ay": ay}
+
+    def first_nonfinite(self) -> str | None:
+        """The first output field with a non-finite value (None: all finite)."""
+        if self.result is not None:
+            return self.result.first_nonfinite()
+        for name, arr in (("x", self.x), ("y", self.y), ("candidates.x", self.candidates_x),
+                          ("candidates.y", self.candidates_y),
+                          ("probabilities", self.probabilities)):
+            if not np.all(np.isfinite(np.asarray(arr, float))):
+                return name
+        return None
+
+
+@dataclass(frozen=True)
+class WorldStartRequest:
+    """A decoded ``/closed_loop/world_start``: the period's start and the neighbours' log."""
+
+    start: PeriodStart
+    log: TrackSet
+
+
+class PlanningStrategy(Protocol):
+    def plan(self, request, weights: RewardWeights, personalized: bool) -> PlanOutput: ...
+
+
+@dataclass
+class OpenLoopStrategy:
+    """Open loop on replayed traffic: score the reward's candidates on the cycle's scene."""
+
+    sampling: SamplingConfig
+    environment: EnvironmentConfig
+    temperature: float
+    neighbour_range_m: float
+    road: Road | None = None
+
+    def plan(self, request: Cycle, weights: RewardWeights, personalized: bool) -> PlanOutput:
+        c = request
+        if c.tracks is not None:   # log_replay: exactly the offline scene
+            scene = scene_at(c.tracks, c.ego, c.frame0, self.sampling.steps,
+                             self.neighbour_range_m)
+        else:
+            if c.snapshot is None:
+                raise KeyError(f"snapshot frame {c.frame0} no longer buffered")
+            scene = online.forecast_scene(c.snapshot, c.ego, c.forecast, self.road)
+        res = online.plan_scene(scene, self.road, weights, self.sampling, self.environment,
+                                self.temperature)
+        plan = res.plan_arrays()
+        j = res.chosen
+        return PlanOutput(c.ego, c.t0_s, scene.dt_s, plan["x"], plan["y"], res.rollout.x,
+                          res.rollout.y, res.probabilities, j, float(res.probabilities[j]),
+                          weights.driver_id, scene, res)
+
+
+@dataclass
+class ClosedLoopStrategy:
+    """Closed loop with the replay: the period's planning view -> a registered driver's
+    reference. ``driver``: a closed-loop model of ``core.drivers`` (``AUTO_DRIVER``: the reward
+    driver of the weights). The run's generator restarts at period 0, as ``simulate`` does."""
+
+    config: ClosedLoopConfig
+    driver: str = AUTO_DRIVER
+    road: Road | None = None
+
+    def __post_init__(self) -> None:
+        if self.driver != AUTO_DRIVER and driver_model(self.driver).closed_loop is None:
+            raise ConfigError(f"driver model {self.driver!r} does not drive closed loop",
+                              path="planner parameters", field="closed_loop_driver")
+        self._rng: np.random.Generator | None = None
+        self.last_period: int | None = None
+
+    def driver_name(self, personalized: bool) -> str:
+        if self.driver != AUTO_DRIVER:
+            return self.driver
+        return "personalized" if personalized else "general"
+
+    def gap(self, period: int) -> bool:
+        """True when ``period`` does not follow the last one answered (a sampled selection
+        will then differ from the offline run)."""
+        return period != 0 and self.last_period is not None and period != self.last_period + 1
+
+    def plan(self, request: WorldStartRequest, weights: RewardWeights,
+             personalized: bool) -> PlanOutput:
+        start, log = request.start, request.log
+        name = self.driver_name(personalized)
+        model = driver_model(name)
+        driver = model.driver(weights if model.needs_weights else None)
+        if start.period == 0 or self._rng is None:
+            self._rng = run_rng(self.config, start.location, start.ego_id, name)
+        view = planning_view(log, np.arange(len(log)), start, self.road, self.config)
+        cx = cy = np.zeros((0, view.scene.steps + 1))
+        probs = np.zeros(0)
+        plan_fn = getattr(driver, "plan", None)
+        if callable(plan_fn):      # a driver planning over candidates: they are shown too
+            p = plan_fn(view, self._rng)
+            x, y, chosen, prob = p.x_m, p.y_m, int(p.chosen), float(p.probability)
+            cx, cy, probs = p.candidates.x, p.candidates.y, np.asarray(p.probabilities, float)
+        else:
+            ref = driver.reference(view, self._rng)
+            x, y, chosen, prob = ref.x_m, ref.y_m, int(ref.chosen), float(ref.probability)
+        self.last_period = start.period
+        return PlanOutput(start.ego_id, view.scene.t0_s, view.scene.dt_s, np.asarray(x, float),
+                          np.asarray(y, float),
+                          np.asarray(cx, float), np.asarray(cy, float), probs, chosen, prob,
+                          name, view.scene)
+
+
+# ---- per-ego state and weights -------------------------------------------------------------
+@dataclass
+class EgoState:
+    """Weights and running statistics of one planned ego."""
+
+    ego: int
+    weights: RewardWeights | None = None
+    weights_source: str = ""
+    personalized: bool = False
+    plans: int = 0
+    misses: int = 0
+    refused: int = 0           # cycles not published: non-finite outputs
+    latencies_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
+    compute_ms: deque = field(default_factory=lambda: deque(maxlen=1000))
+    last_hl: float = float("nan")
+    hls: list = field(default_factory=list)
+
+    def load_file_weights(self, weights_dir: Path) -> None:
+        """``<weights_dir>/<ego>.yaml``, else ``general.yaml``; ConfigError saying how to get
+        some otherwise."""
+        try:
+            path = resolve_weights_path(weights_dir, self.ego)
+        except ConfigError:
+            raise ConfigError(f"no weights for ego {self.ego}: neither {self.ego}.yaml nor "
+                              f"general.yaml; {HOW_TO_GET_WEIGHTS}", path=str(weights_dir)
+                              ) from None
+        self.weights = load_weights(path, expected_names=FEATURE_NAMES)
+        self.personalized = path.stem != "general"
+        self.weights_source = str(path)
+
+
+def weights_targets(egos: dict[int, EgoState], weights: RewardWeights) -> list[EgoState]:
+    """The egos a received weights set is for: its driver id is the vehicle id, optionally
+    qualified by its location ('i-80:54', as the trainer writes it when it pools sources), or
+    'general' for egos without personalized weights."""
+    vid = weights.driver_id.rpartition(":")[2]
+    return [st for st in egos.values()
+            if vid == str(st.ego) or (weights.driver_id == "general" and not st.personalized)]
+
+
+def swap_weights(targets: list[EgoState], weights: RewardWeights, source: str) -> None:
+    for st in targets:
+        st.weights, st.weights_source = weights, source
+        st.personalized = weights.driver_id != "general"
+
+
+def checked_weights(weights: RewardWeights, source: str) -> RewardWeights:
+    """Received weights validated against the planner's features (ConfigError / ValueError)."""
+    return validate_weights(weights, source, FEATURE_NAMES)
