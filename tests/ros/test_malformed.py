@@ -67,7 +67,7 @@ def test_snapshot_validation_names_the_field(src, field, mutate, words):
 def test_forecast_and_weights_validation(src):
     fc = cv.forecast_to_msg(1.0, EGO, "idm_mobil", 0.1, [2, 3], [4.0, 4.0], [2.0, 2.0],
                             np.zeros((2, 51)), np.zeros((2, 51)), np.ones((2, 51)))
-    assert cv.forecast_from_msg(fc)["x"].shape == (2, 51)
+    assert cv.forecast_from_msg(fc).x.shape == (2, 51)
     fc.vx[7] = float("nan")
     with pytest.raises(cv.MessageError, match="'vx'"):
         cv.forecast_from_msg(fc)

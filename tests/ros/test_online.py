@@ -275,7 +275,7 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
     expect = [int(f) for f in frames if f % PERIOD == 0]
     f0s = [int(round((c["t0_s"] - tracks.t0_s) / tracks.dt_s)) for c in listener.cands]
     assert f0s == expect
-    fcs = {int(round((f["t0_s"] - tracks.t0_s) / tracks.dt_s)): f for f in listener.forecasts}
+    fcs = {int(round((f.t0_s - tracks.t0_s) / tracks.dt_s)): f for f in listener.forecasts}
     assert sorted(fcs) == expect
     assert all(f["model"] == "idm_mobil" and f["steps"] == STEPS + 1 for f in fcs.values())
     hl = {int(e["frame0"]): float(e["human_likeness_m"]) for e in listener.hl_entries(ego)}
@@ -288,8 +288,8 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
     for f0 in expect[::10]:   # the forecast is the core's; the plan and its HL are the core's on it
         sc = online.forecast_neighbours(snaps[f0], ego, src.road, "idm_mobil", 50.0, STEPS)
         fc = fcs[f0]
-        assert np.array_equal(fc["id"], sc.neighbour_ids)
-        assert np.max(np.abs(fc["x"] - sc.neighbour_x), initial=0) < 1e-9
+        assert np.array_equal(fc.id, sc.neighbour_ids)
+        assert np.max(np.abs(fc.x - sc.neighbour_x), initial=0) < 1e-9
         psc = online.forecast_scene(snaps[f0], ego, fc, src.road)
         p, ro = _offline(src, ego, f0, w, scene=psc)
         assert np.max(np.abs(p - listener.cands[f0s.index(f0)]["probabilities"])) < 1e-9

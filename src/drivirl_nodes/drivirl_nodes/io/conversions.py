@@ -6,7 +6,7 @@ checks) and come back as zero-copy ``numpy.frombuffer`` views.
 from __future__ import annotations
 
 import array
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -212,8 +212,30 @@ def forecast_to_msg(t0_s: float, ego_id: int, model: str, dt_s: float, ids, leng
     return msg
 
 
-def forecast_from_msg(msg) -> dict:
-    """TrafficForecast -> dict of arrays with x, y, vx shaped (N, steps); validated like a
+@dataclass(frozen=True)
+class Forecast:
+    """A decoded TrafficForecast: N vehicles' futures (N, steps) [m, m/s] from ``t0_s``, by
+    ``model``; ``rx_wall_s``: when the planner received it (monotonic s; NaN: not set)."""
+
+    t0_s: float
+    ego_id: int
+    model: str
+    dt_s: float
+    steps: int
+    id: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    rx_wall_s: float = float("nan")
+
+    def received(self, wall_s: float) -> Forecast:
+        return replace(self, rx_wall_s=float(wall_s))
+
+
+def forecast_from_msg(msg) -> Forecast:
+    """TrafficForecast -> Forecast with x, y, vx shaped (N, steps); validated like a
     snapshot (sizes, unique ids, finite values within bounds, steps >= 1, dt > 0)."""
     kind = "TrafficForecast"
     ids = check_ids(kind, from_array(msg.id, np.int64))
@@ -235,7 +257,7 @@ def forecast_from_msg(msg) -> dict:
         if out[name].shape[0] != n:
             raise MessageError(kind, name, f"{out[name].shape[0]} elements, id has {n}")
         check_values(kind, name, out[name], MAX_SIZE_M, 0.0)
-    return out
+    return Forecast(**out)
 
 
 # ---- RewardWeights --------------------------------------------------------------------------------

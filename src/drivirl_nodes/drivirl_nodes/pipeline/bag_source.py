@@ -32,7 +32,7 @@ class BagData:
     road_from: str                # '/road' (the bag's latched topic) or 'location:<name>'
     truncated: bool               # the writer died; only its complete chunks were read
     counts: dict[str, int] = field(default_factory=dict)   # messages per topic
-    integrity: object = None      # bagcheck.TrafficIntegrity of /traffic
+    integrity: bagcheck.TrafficIntegrity | None = None   # of /traffic
     source_key: tuple = ()        # bagcheck.source_key: location, time base, frame range
 
     @property
@@ -40,7 +40,7 @@ class BagData:
         return self.tracks, self.road
 
 
-def _one_line(exc: object) -> str:
+def _one_line(exc: BaseException | str) -> str:
     return " ".join(str(exc).split())
 
 

@@ -16,6 +16,7 @@ Everything is in the road frame (REP-103), SI units.
 """
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,6 +31,7 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, SamplingConfig, sample_candidates
 from drivirl_nodes.core.tracks import PASS_ID_OFFSET
 from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.io.conversions import Forecast
 
 SNAPSHOT_FIELDS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
 
@@ -52,8 +54,8 @@ class WarningThrottle:
 
     def __init__(self, period_s: float = 1.0) -> None:
         self.period_s = float(period_s)
-        self._last: dict[object, float] = {}
-        self._held: dict[object, int] = {}
+        self._last: dict[Hashable, float] = {}
+        self._held: dict[Hashable, int] = {}
 
     def ready(self, key, now_s: float) -> int | None:
         """None: hold this warning back; else the number held back since the last one."""
@@ -266,23 +268,23 @@ def forecast_neighbours(snap, ego_id: int, road: Road, model: str = "idm_mobil",
                                model=model, **kwargs)
 
 
-def forecast_scene(snap, ego_id: int, forecast: dict, road: Road) -> Scene:
+def forecast_scene(snap, ego_id: int, forecast: Forecast, road: Road) -> Scene:
     """Planner scene in forecast mode: ego state from the snapshot, neighbours' futures from a
-    decoded TrafficForecast (dict of ``conversions.forecast_from_msg``: x, y, vx (N, steps))."""
-    steps = int(forecast["steps"]) - 1
-    base = snapshot_scene(snap, ego_id, 0.0, steps, float(forecast["dt_s"]) or DT_S)
-    keep = np.asarray(forecast["id"]) != ego_id
-    X, Y, V = (np.asarray(forecast[k], float)[keep] for k in ("x", "y", "vx"))
-    dt = float(forecast["dt_s"]) or DT_S
+    decoded TrafficForecast (``conversions.Forecast``: x, y, vx (N, steps))."""
+    steps = int(forecast.steps) - 1
+    base = snapshot_scene(snap, ego_id, 0.0, steps, float(forecast.dt_s) or DT_S)
+    keep = np.asarray(forecast.id) != ego_id
+    X, Y, V = (np.asarray(a, float)[keep] for a in (forecast.x, forecast.y, forecast.vx))
+    dt = float(forecast.dt_s) or DT_S
     VY = np.gradient(Y, dt, axis=1) if Y.shape[1] > 1 else np.zeros_like(Y)
     idx = road.lane_index(X, Y)
     lane = np.where(idx >= 0, road.lane_ids[np.clip(idx, 0, None)], 0).astype(int)
-    return replace(base, scene_id=f"{base.scene_id}+{forecast['model']}",
-                   neighbour_ids=np.asarray(forecast["id"], np.int64)[keep],
+    return replace(base, scene_id=f"{base.scene_id}+{forecast.model}",
+                   neighbour_ids=np.asarray(forecast.id, np.int64)[keep],
                    neighbour_x=X, neighbour_y=Y, neighbour_vx=V, neighbour_vy=VY,
                    neighbour_present=np.ones(X.shape, bool), neighbour_lane=lane,
-                   neighbour_length=np.asarray(forecast["length"], float)[keep],
-                   neighbour_width=np.asarray(forecast["width"], float)[keep])
+                   neighbour_length=np.asarray(forecast.length, float)[keep],
+                   neighbour_width=np.asarray(forecast.width, float)[keep])
 
 
 def with_logged_ego(scene: Scene, buffer: SnapshotBuffer) -> Scene | None:

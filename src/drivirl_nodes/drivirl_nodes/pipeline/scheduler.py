@@ -24,6 +24,7 @@ import numpy as np
 
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import Scene, TrackSet
+from drivirl_nodes.io.conversions import Forecast, Snapshot
 from drivirl_nodes.pipeline import online
 
 FORECAST_KEEP_S = 30.0        # forecasts older than this (sim time) are forgotten
@@ -86,8 +87,8 @@ class Cycle:
     trigger_sent_unix_s: float = float("nan")   # when the snapshot that made it ready was
                                                 # published (system clock)
     trigger_t_s: float = 0.0            # the sim time that made it ready
-    forecast: dict | None = None        # forecast mode: the neighbours' futures
-    snapshot: object = None             # forecast mode: the t0 snapshot
+    forecast: Forecast | None = None    # forecast mode: the neighbours' futures
+    snapshot: Snapshot | None = None    # forecast mode: the t0 snapshot
     tracks: TrackSet | None = None      # log_replay mode: the received frames of the scene
 
     @property
@@ -154,7 +155,7 @@ class PlanningScheduler:
         self._lock = threading.Lock()
         self._events: list[Event] = []        # found while receiving, reported by step()
         self._rx_wall: dict[int, tuple[float, float]] = {}   # frame -> (rx wall, sent unix)
-        self._forecasts: dict[tuple[int, int], dict] = {}
+        self._forecasts: dict[tuple[int, int], Forecast] = {}
         self._pending: list[Cycle] = []
         self._awaiting: list[tuple[Cycle, object, Scene]] = []
         self._resyncs_seen = 0
@@ -186,7 +187,7 @@ class PlanningScheduler:
                 del self._rx_wall[f]
             return None
 
-    def add_forecast(self, ego: int, stamp_ns: int, forecast: dict) -> None:
+    def add_forecast(self, ego: int, stamp_ns: int, forecast: Forecast) -> None:
         with self._lock:
             self._forecasts[(int(ego), int(stamp_ns))] = forecast
 
@@ -234,7 +235,7 @@ class PlanningScheduler:
         late = latest is not None and latest >= cycle.trigger_t_s + self.config.deadline_s - 1e-6
         return late, latest
 
-    def await_future(self, cycle: Cycle, plan: object, scene: Scene) -> None:
+    def await_future(self, cycle: Cycle, plan: online.PlanResult, scene: Scene) -> None:
         """Keep a plan until the ego's logged future over ``scene`` has arrived."""
         with self._lock:
             self._awaiting.append((cycle, plan, scene))

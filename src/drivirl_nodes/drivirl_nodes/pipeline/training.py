@@ -26,6 +26,7 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
+from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import load_source
 
@@ -79,7 +80,7 @@ def _duplicate_bag(bd: BagData, seen: dict[tuple, Path]) -> bool:
 class TrainingRun:
     """A protocol run plus what the report needs beyond the ProtocolResult."""
 
-    result: object                                  # core.protocol.ProtocolResult
+    result: ProtocolResult
     histories: dict[str, dict[str, dict]]           # variant -> driver key | 'general' -> history
     sources: list[tuple[TrackSet, Road]]
     labels: list[str]

@@ -319,8 +319,8 @@ class PlannerNode(Node):
         except ValueError as exc:
             self._malformed(common.TOPIC_FORECAST, exc)
             return
-        fc["rx_wall_s"] = time.monotonic()   # for the cycle's forecast_wait_ms diagnostic
-        self.sched.add_forecast(fc["ego_id"], cv.stamp_ns(msg.header.stamp), fc)
+        fc = fc.received(time.monotonic())   # for the cycle's forecast_wait_ms diagnostic
+        self.sched.add_forecast(fc.ego_id, cv.stamp_ns(msg.header.stamp), fc)
         with self.lock:
             self._wake()
 
@@ -450,7 +450,7 @@ class PlannerNode(Node):
             self._report_hl(c, res, out.scene)
         else:
             self.sched.await_future(c, res, res.scene)
-        wait = (c.forecast["rx_wall_s"] - c.trigger_wall_s) * 1e3 if c.forecast is not None \
+        wait = (c.forecast.rx_wall_s - c.trigger_wall_s) * 1e3 if c.forecast is not None \
             else float("nan")
         kv = diag.cycle_values(c.ego, c.frame0, c.t0_ns, sim_now, self.mode, st.plans, st.misses,
                                latency_ms, compute_ms, st.latencies_ms, late,
@@ -465,7 +465,7 @@ class PlannerNode(Node):
         the snapshot that completed its scene (log_replay)."""
         if c.forecast is None:
             return c.trigger_wall_s
-        return max(c.forecast["rx_wall_s"], c.rx_wall_s)   # a forecast may beat its snapshot
+        return max(c.forecast.rx_wall_s, c.rx_wall_s)   # a forecast may beat its snapshot
 
     def _report_hl(self, c: Cycle, res, logged) -> None:
         st = self.egos[c.ego]
