@@ -61,7 +61,7 @@ def cold_start(config) -> float:
     forecasting.warm_up()
     F = np.random.default_rng(0).uniform(0, 1, (3, 4, 8))
     buf = PB.FeatureBuffer.stack(list(F), [3, 3, 3], list(np.ones((3, 4))))
-    fit_maxent(buf, P._irl_for(config))
+    fit_maxent(buf, P.irl_for(config))
     return time.perf_counter() - t0
 
 
@@ -93,7 +93,7 @@ def reference_fits(pooled: dict, config) -> float:
     t0 = time.perf_counter()
     for v in P.VARIANTS:
         if pooled[v] and pooled[v][0].n_scenes:
-            irl_ref.adam_fit(pooled[v][0], P._irl_for(config))
+            irl_ref.adam_fit(pooled[v][0], P.irl_for(config))
     return time.perf_counter() - t0
 
 
@@ -148,7 +148,7 @@ def main(argv=None) -> int:
             tr = tr.select(P.valid_demos(tr, config))
             pooled[v].append(tr)
             if tr.n_scenes:
-                w, _ = P.fit_maxent(tr, P._irl_for(config), driver_id=P.driver_key(tracks, vid))
+                w, _ = P.fit_maxent(tr, P.irl_for(config), driver_id=P.driver_key(tracks, vid))
                 assert isinstance(w, RewardWeights)
         t["fits"] = time.perf_counter() - t0
         if n_d == 0:                      # the former NumPy fits on the same buffers, same run

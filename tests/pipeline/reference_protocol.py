@@ -9,15 +9,9 @@ from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
-from drivirl_nodes.pipeline.protocol import (
-    ProtocolConfig,
-    _fit,
-    build_buffer,
-    driver_key,
-    driver_split,
-    evaluate,
-    valid_demos,
-)
+from drivirl_nodes.pipeline.protocol import _fit, driver_split, evaluate
+from drivirl_nodes.pipeline.protocol_buffers import build_buffer, valid_demos
+from drivirl_nodes.pipeline.protocol_config import ProtocolConfig, driver_key
 
 
 @dataclass

@@ -17,7 +17,9 @@ from drivirl_nodes.core.reward import probabilities
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_cli
+from drivirl_nodes.pipeline.tables import format_tables
 from tests.pipeline.reference_protocol import fit_driver
 
 INTER = FEATURE_NAMES.index("interaction")
@@ -95,7 +97,7 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert sorted(paper_run.rows["driver"]) == sorted(drivers)
     assert set(paper_run.general) == set(P.VARIANTS)
     assert all(set(ws) == set(P.VARIANTS) for ws in paper_run.personalized.values())
-    text = P.format_tables(paper_run)
+    text = format_tables(paper_run)
     for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "i-80",
                    "commonroad", "i80_0400-0415"):
         assert needle in text
@@ -229,21 +231,21 @@ def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
     ego = int(drivers[0].rsplit(":", 1)[1])
     train, _ = P.driver_split(tracks, road, ego, paper_cfg)
     scenes = train[:3]
-    a = P.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
+    a = PB.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
     files = list(tmp_path.glob("*.npz"))
     assert len(files) == 1
-    b = P.build_buffer(scenes, road, paper_cfg, "no_interaction", cache_dir=tmp_path)
+    b = PB.build_buffer(scenes, road, paper_cfg, "no_interaction", cache_dir=tmp_path)
     assert len(list(tmp_path.glob("*.npz"))) == 1          # no_interaction reuses proposed
     assert np.array_equal(a.features[..., [i for i in range(8) if i != INTER]], b.features)
-    c = P.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
+    c = PB.build_buffer(scenes, road, paper_cfg, "proposed", cache_dir=tmp_path)
     assert np.array_equal(a.features, c.features) and np.array_equal(a.ade, c.ade)
-    P.build_buffer(scenes, road, paper_cfg, "no_reactive", cache_dir=tmp_path)
+    PB.build_buffer(scenes, road, paper_cfg, "no_reactive", cache_dir=tmp_path)
     assert len(list(tmp_path.glob("*.npz"))) == 2
     other = replace(paper_cfg, seed=1)                      # different noise -> different key
-    assert P.buffer_key(scenes, other, "proposed") != P.buffer_key(scenes, paper_cfg, "proposed")
-    fresh = P.build_buffer(scenes, road, paper_cfg, "proposed")
+    assert PB.buffer_key(scenes, other, "proposed") != PB.buffer_key(scenes, paper_cfg, "proposed")
+    fresh = PB.build_buffer(scenes, road, paper_cfg, "proposed")
     assert np.array_equal(a.features, fresh.features)
-    nh = P.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)
+    nh = PB.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)
     assert np.all(nh.human_index == -1) and nh.features.shape[1] == 30
 
 
@@ -251,15 +253,15 @@ def test_scene_entries_human_last_and_seeded_noise(sources, paper_cfg, drivers):
     tracks, road = sources[0]
     ego = int(drivers[0].rsplit(":", 1)[1])
     scene = P.driver_scenes(tracks, road, ego, paper_cfg)[0]
-    e1 = P.scene_entries(scene, road, paper_cfg)
-    e2 = P.scene_entries(scene, road, paper_cfg)
+    e1 = PB.scene_entries(scene, road, paper_cfg)
+    e2 = PB.scene_entries(scene, road, paper_cfg)
     assert e1["human_index"] == len(e1["candidates"]) - 1 == 30
     assert e1["candidates"].is_human[-1] and not e1["candidates"].is_human[:-1].any()
     assert e1["features"].shape == (31, 8) and e1["fde"].shape == (31,)
     assert np.array_equal(e1["features"], e2["features"])
-    e3 = P.scene_entries(scene, road, paper_cfg, rng=np.random.default_rng(99))
+    e3 = PB.scene_entries(scene, road, paper_cfg, rng=np.random.default_rng(99))
     assert not np.allclose(e1["candidates"].target_y[:-1], e3["candidates"].target_y[:-1])
-    f = P.scene_entries(scene, road, paper_cfg, "forecast")
+    f = PB.scene_entries(scene, road, paper_cfg, "forecast")
     assert f["scene"].neighbour_present.all()
 
 
@@ -309,7 +311,7 @@ def test_paper_schedule_selection_refits_the_personalized_weights(sources, paper
     w, _ = fit_maxent(res.buffers[key]["proposed"]["train"], replace(res.config.irl,
                                                                      hl_k=cfg.hl_k))
     np.testing.assert_array_equal(w.weights, res.personalized[key]["proposed"].weights)
-    assert "paper's own selection" in P.format_tables(res)
+    assert "paper's own selection" in format_tables(res)
 
 
 def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, paper_cfg,
@@ -329,7 +331,7 @@ def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, pa
     n = len(res.rows)
     assert n == len(drivers)                 # all evaluated: the pool is their training buffers
     assert seen == [("_driver_job", n), ("_driver_refine", n), ("_driver_shrunk", n)]
-    irl = P._irl_for(paper_cfg)
+    irl = P.irl_for(paper_cfg)
     for v, g in res.general.items():
         trains = {d: res.buffers[d][v]["train"] for d in res.personalized}
         fits, choice = shrink_drivers(trains, list(trains.values()), list(trains), g,

@@ -25,6 +25,7 @@ from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
 from drivirl_nodes.pipeline import (  # noqa: E402
     protocol,
+    protocol_buffers,
     report,
     training,
 )
@@ -107,8 +108,8 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     for d in DRIVERS:
         w = load_weights(wdir / f"{d}.yaml")
         train, test = protocol.driver_split(tracks, road, d, cfg)
-        te = protocol.build_buffer(test, road, cfg, "proposed")
-        tr = protocol.build_buffer(train, road, cfg, "proposed")
+        te = protocol_buffers.build_buffer(test, road, cfg, "proposed")
+        tr = protocol_buffers.build_buffer(train, road, cfg, "proposed")
         tr = tr.select(protocol.valid_demos(tr, cfg))
         pers_test.append(protocol.evaluate(w, te, cfg.hl_k)["hl_mean"])
         gen_test.append(protocol.evaluate(g, te, cfg.hl_k)["hl_mean"])

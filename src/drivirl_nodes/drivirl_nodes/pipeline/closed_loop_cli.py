@@ -82,8 +82,8 @@ def run_ego(job: EgoJob) -> EgoResult:
 
 def run_jobs(jobs: Sequence[EgoJob], map_fn: Callable = map) -> list[EgoResult]:
     """All jobs through a mapper (serial ``map`` or ``training.parallel_map``'s)."""
-    from drivirl_nodes.pipeline.protocol import _gather
-    return list(_gather(map_fn(run_ego, list(jobs))))
+    from drivirl_nodes.pipeline.protocol import gather
+    return list(gather(map_fn(run_ego, list(jobs))))
 
 
 # ---- fitting the reward drivers --------------------------------------------------------------
@@ -109,10 +109,10 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     config = P.ProtocolConfig.clean(seed=seed, **kw)
     config = replace(config, irl=replace(config.irl, seed=seed))
     if egos:
-        chosen = P._resolve_drivers(sources, egos)
+        chosen = P.resolve_drivers(sources, egos)
     else:
         ev, _ = P.eligible_drivers(sources, config)
-        chosen = P._round_robin(ev, max_egos) if max_egos else ev
+        chosen = P.round_robin(ev, max_egos) if max_egos else ev
     if not chosen:
         raise DataError("no ego with enough scenes for a fit in the selected data")
     keys = [P.driver_key(sources[si][0], vid) for si, vid in chosen]

@@ -14,7 +14,8 @@ from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
 from drivirl_nodes.core.drivers import label, short_label
 from drivirl_nodes.core.metrics import mean_std_ci
 from drivirl_nodes.core.reward import plain_data
-from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
+from drivirl_nodes.pipeline import figures
+from drivirl_nodes.pipeline.report import fmt, md_table
 from drivirl_nodes.pipeline.sources import group_label, source_group
 
 BOX_METRICS = ("ade_m", "fde_m", "progress_ratio", "speed_wasserstein_mps", "jerk_rms_mps3",
@@ -127,7 +128,7 @@ def group_tables(results: Sequence, drivers: Sequence[str]) -> list[str]:
 # ---- figures -----------------------------------------------------------------------------------
 def plot_paths(results: Sequence, path: Path, n: int = 4) -> Path:
     """Simulated vs human path (x, y) over the pass for the first n egos."""
-    plt = _agg()
+    plt = figures.agg()
     k = min(n, len(results))
     fig, axes = plt.subplots(k, 1, figsize=(10, 2.4 * k), squeeze=False)
     for ax, r in zip(axes[:, 0], results[:k]):
@@ -142,12 +143,12 @@ def plot_paths(results: Sequence, path: Path, n: int = 4) -> Path:
     axes[-1, 0].set_xlabel("x [m]")
     axes[0, 0].legend(fontsize=7, ncol=3)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     """One box plot per metric, a box per driver model (finite values)."""
-    plt = _agg()
+    plt = figures.agg()
     fig, axes = plt.subplots(2, 4, figsize=(14, 6))
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
@@ -156,14 +157,14 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
                       fontsize=8)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path:
     """Snapshots of one run: ego (blue), human (dashed), neighbours (grey replaying, red
     overridden), one row per snapshot, x relative to the ego."""
     from matplotlib.patches import Rectangle
-    plt = _agg()
+    plt = figures.agg()
     nb = run.neighbours
     ks = list(range(0, run.steps + 1, max(1, round(every_s / run.dt_s))))[:10]
     fig, axes = plt.subplots(len(ks), 1, figsize=(10, 1.1 * len(ks) + 0.6), squeeze=False,
@@ -189,7 +190,7 @@ def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path
                          fontsize=9)
     axes[-1, 0].set_xlabel("x relative to the simulated ego [m]")
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 # ---- the report ----------------------------------------------------------------------------

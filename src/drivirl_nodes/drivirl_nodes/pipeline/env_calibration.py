@@ -78,15 +78,16 @@ def validation_split(train_scenes: Sequence) -> tuple[list, list]:
 def score_setting(drivers: list, setting: EnvSetting, config, cache_dir=None) -> EnvScore:
     """Fit the general reward on the fit scenes in this environment, score validation."""
     from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_buffers as PB
     t0 = time.perf_counter()
     cfg = replace(config, environment=setting.environment)
     fits, vals, dropped = [], [], 0
     for road, fit, val in drivers:
-        tr = P.build_buffer(fit, road, cfg, "proposed", cache_dir=cache_dir)
+        tr = PB.build_buffer(fit, road, cfg, "proposed", cache_dir=cache_dir)
         ok = P.valid_demos(tr, cfg)
         dropped += int((~ok).sum())
         fits.append(tr.select(ok))
-        vals.append(P.build_buffer(val, road, cfg, "proposed", cache_dir=cache_dir))
+        vals.append(PB.build_buffer(val, road, cfg, "proposed", cache_dir=cache_dir))
     general = P.fit_general(fits, cfg)
     hl_val = [P.evaluate(general, v, cfg.hl_k)["hl"] for v in vals if v.n_scenes]
     hl_fit = [P.evaluate(general, f, cfg.hl_k)["hl"] for f in fits if f.n_scenes]

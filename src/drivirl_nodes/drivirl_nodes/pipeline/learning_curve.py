@@ -43,7 +43,7 @@ def learning_curve(result, variant: str = "proposed", grid: Sequence[int] = N_GR
     """The curve of one ProtocolResult (its buffers, config and chosen prior strength)."""
     from drivirl_nodes.pipeline import protocol
     cfg = result.config
-    irl = protocol._irl_for(cfg)
+    irl = protocol.irl_for(cfg)
     choice = result.strengths.get(variant)
     if choice is None:
         return []

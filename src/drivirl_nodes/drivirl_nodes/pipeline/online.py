@@ -372,7 +372,8 @@ def training_buffer(scene_list: list[Scene], road: Road, sampling: SamplingConfi
                     env: EnvironmentConfig | None = None, names: tuple[str, ...] = FEATURE_NAMES):
     """FeatureBuffer of scenes: sampled candidates + the human polynomial (last entry); the
     protocol's buffer builder (one implementation)."""
-    from drivirl_nodes.pipeline.protocol import ProtocolConfig, build_buffer
+    from drivirl_nodes.pipeline.protocol_buffers import build_buffer
+    from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
     cfg = ProtocolConfig(sampling=sampling or SamplingConfig(),
                          environment=env or EnvironmentConfig())
     return build_buffer(scene_list, road, cfg, "proposed").select_features(names)

@@ -70,42 +70,24 @@ from drivirl_nodes.pipeline.personalization import (
     shrunk_fit,
     strength_from_curves,
 )
-from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
-    ProtocolBuffer,
-    _variant_names,
-    buffer_key,
-    build_buffer,
+from drivirl_nodes.pipeline.protocol_buffers import (
     build_buffers,
-    scene_candidates,
-    scene_entries,
     valid_demos,
     variant_buffer,
-    variant_environment,
-    variant_scene,
+    variant_names,
 )
-from drivirl_nodes.pipeline.protocol_config import (  # noqa: F401
-    CACHE_VERSION,
+from drivirl_nodes.pipeline.protocol_config import (
     REFERENCE_META,
     ROLLOUT_KIND,
     VARIANTS,
-    ErrorAt,
     ProtocolConfig,
     ProtocolMode,
-    _stable_int,
-    config_dict,
     driver_key,
     is_short_source,
-    scene_rng,
+    stable_int,
 )
 from drivirl_nodes.pipeline.results import DriverJobResult, col
-from drivirl_nodes.pipeline.tables import (  # noqa: F401
-    PAPER_TABLE1,
-    PAPER_TABLE2,
-    PAPER_TABLE3,
-    _nanmean,
-    format_tables,
-    make_tables,
-)
+from drivirl_nodes.pipeline.tables import make_tables, nanmean
 
 
 # ---- split, fit, evaluate -------------------------------------------------------------------
@@ -152,7 +134,7 @@ def driver_split(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConf
     """(train, test) scenes of one driver; the split seed is derived from the config seed and
     the driver key (independent of the order drivers are processed in)."""
     scenes = driver_scenes(tracks, road, ego_id, config)
-    seed = _stable_int(config.seed, driver_key(tracks, ego_id))
+    seed = stable_int(config.seed, driver_key(tracks, ego_id))
     return split_scenes(scenes, config.mode, config.n_train, seed=seed)
 
 
@@ -192,12 +174,12 @@ def evaluate(weights: RewardWeights, buffer: FeatureBuffer, k: int = 3) -> dict:
     return out
 
 
-def _baseline_step(config: ProtocolConfig) -> int | None:
+def baseline_step(config: ProtocolConfig) -> int | None:
     n = config.environment.n_steps
     return None if n is None else min(int(n), config.scene_steps)
 
 
-def _irl_for(config: ProtocolConfig) -> IRLConfig:
+def irl_for(config: ProtocolConfig) -> IRLConfig:
     """IRL config with the protocol's hl_k; its seed is kept (same init for every driver, so a
     fit does not depend on the order drivers are processed in)."""
     return replace(config.irl, hl_k=config.hl_k)
@@ -207,14 +189,14 @@ def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
          ) -> tuple[RewardWeights | None, dict]:
     if buffer.n_scenes == 0:
         return None, {}
-    return fit_maxent(buffer, _irl_for(config), driver_id=driver_id)
+    return fit_maxent(buffer, irl_for(config), driver_id=driver_id)
 
 
 def fit_general_with_history(driver_train_buffers: Sequence[FeatureBuffer],
                              config: ProtocolConfig) -> tuple[RewardWeights, dict]:
     """One reward fitted on the pooled (already filtered) training buffers of many drivers,
     with its training history."""
-    return irl_fit_general(list(driver_train_buffers), _irl_for(config), driver_id="general")
+    return irl_fit_general(list(driver_train_buffers), irl_for(config), driver_id="general")
 
 
 def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolConfig
@@ -285,7 +267,7 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
             out.test_valid[kind] = valid_demos(te, config)
     for v in variants:
         kind = ROLLOUT_KIND[v]
-        names = _variant_names(v)
+        names = variant_names(v)
         out.train.setdefault(v, out.train[kind].select_features(names))
         if role == "eval":
             out.test.setdefault(v, out.test[kind].select_features(names))
@@ -293,8 +275,8 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
             out.personalized[v] = w
             out.history[v] = hist
     if role == "eval":
-        out.baselines = evaluate_baselines(test, road, _baseline_step(config))
-        out.baselines_train = evaluate_baselines(train, road, _baseline_step(config),
+        out.baselines = evaluate_baselines(test, road, baseline_step(config))
+        out.baselines_train = evaluate_baselines(train, road, baseline_step(config),
                                                  names=())      # the humans' rate only
     out.seconds = time.perf_counter() - t0
     return out
@@ -318,7 +300,7 @@ def eligible_drivers(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolC
     return ev, pool
 
 
-def _resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
+def resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
     out = []
     ids = [set(tracks.vehicle_ids().tolist()) for tracks, _road in sources]   # once per source
     for d in drivers:
@@ -386,7 +368,7 @@ def _driver_refine(job: DriverTrain, shared: RefineShared) -> DriverRefined:
     if shared.refit:                         # the personalized fits with the selected schedule
         for v in shared.variants:
             out.personalized[v], out.history[v] = _fit(job.train[v], config, job.key)
-    irl = _irl_for(config)
+    irl = irl_for(config)
     for v, priors in shared.priors.items():
         prec = None if shared.precisions is None else shared.precisions[v]
         if job.key in priors and (prec is None or job.key in prec):
@@ -421,7 +403,7 @@ def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
     and the choice here. ``refit``: redo the personalized fits with ``config`` (into evals)."""
     shrunk: dict[str, dict[str, RewardWeights]] = {r.key: {} for r in evals}
     strengths: dict[str, StrengthChoice] = {}
-    irl = _irl_for(config)
+    irl = irl_for(config)
     sh = config.shrinkage
     hier = sh.prior is PriorKind.HIERARCHICAL
     priors, precisions = {}, {} if hier else None
@@ -434,7 +416,7 @@ def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
             precisions[v] = prec
     jobs = [DriverTrain(r.key, {v: r.train[v] for v in variants}) for r in evals]
     shared = RefineShared(config, refit, variants, priors, precisions)
-    refined = {d.key: d for d in _gather(map_fn(_driver_refine, jobs, [shared] * len(jobs)))}
+    refined = {d.key: d for d in gather(map_fn(_driver_refine, jobs, [shared] * len(jobs)))}
     for r in evals:
         if refit:
             r.personalized.update(refined[r.key].personalized)
@@ -444,12 +426,12 @@ def _shrink(evals: list, results: list, general: dict[str, RewardWeights],
         choice = strength_from_curves([c for c in curves if c is not None], sh)
         strengths[v] = final_choice(choice, {r.key: r.train[v] for r in evals}, g, irl, sh)
     fin = ShrunkShared(general, {v: c.prior_strength for v, c in strengths.items()}, irl)
-    for job, fits in zip(jobs, _gather(map_fn(_driver_shrunk, jobs, [fin] * len(jobs)))):
+    for job, fits in zip(jobs, gather(map_fn(_driver_shrunk, jobs, [fin] * len(jobs)))):
         shrunk[job.key].update(fits)
     return shrunk, strengths
 
 
-def _gather(results: Iterable) -> list:
+def gather(results: Iterable) -> list:
     """Results of a mapper; Dask-style futures are resolved."""
     return [r.result() if callable(getattr(r, "result", None)) else r for r in results]
 
@@ -471,19 +453,19 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
     t_start = time.perf_counter()
     variants = tuple(dict.fromkeys(["proposed", *variants]))
     for v in variants:
-        _variant_names(v)
+        variant_names(v)
     if drivers is None:
         ev, pool = eligible_drivers(sources, config)
     else:
-        ev, pool = _resolve_drivers(sources, drivers), []
+        ev, pool = resolve_drivers(sources, drivers), []
     jobs = [DriverJob(driver_key(sources[si][0], vid), role, si, int(vid), config, variants,
                       cache_dir) for role, lst in (("eval", ev), ("pool", pool)) for si, vid in lst]
-    results = _gather(map_fn(_driver_job, jobs, [sources[j.source] for j in jobs]))
+    results = gather(map_fn(_driver_job, jobs, [sources[j.source] for j in jobs]))
     t_jobs = time.perf_counter() - t_start
     evals = [r for r in results if r.evaluated]
     selection = None
     if config.select_hyperparameters and config.mode is ProtocolMode.PAPER and evals:
-        selection = select_adam({r.key: r.train["proposed"] for r in evals}, _irl_for(config))
+        selection = select_adam({r.key: r.train["proposed"] for r in evals}, irl_for(config))
         config = replace(config, irl=replace(config.irl, l2=selection.l2, lr=selection.lr,
                                              epochs=selection.epochs))
         # the personalized fits with the selected schedule: redone in _shrink's driver jobs
@@ -527,7 +509,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                     else np.nan
                 row[col(model, "hl", "test", v)] = te_m["hl_mean"] if te_m else np.nan
                 row[col(model, "hl", "test", v, "valid")] = (
-                    _nanmean(te_m["hl"][tv]) if te_m and tv.any() else np.nan)
+                    nanmean(te_m["hl"][tv]) if te_m and tv.any() else np.nan)
                 row[col(model, "top1_fde", "test", v)] = te_m["top1_fde_mean"] if te_m \
                     else np.nan
                 row[col(model, "top1_ade", "test", v)] = te_m["top1_ade_mean"] if te_m \
@@ -570,7 +552,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
 # ---- tables -----------------------------------------------------------------------------------
 
 
-def _round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
+def round_robin(ev: list[tuple[int, int]], n: int) -> list[tuple[int, int]]:
     by_src: dict[int, list[int]] = {}
     for si, vid in ev:
         by_src.setdefault(si, []).append(vid)

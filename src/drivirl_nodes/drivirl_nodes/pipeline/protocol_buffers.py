@@ -24,8 +24,8 @@ from drivirl_nodes.pipeline.protocol_config import (
     ROLLOUT_KIND,
     VARIANTS,
     ProtocolConfig,
-    _stable_int,
     scene_rng,
+    stable_int,
 )
 
 
@@ -67,7 +67,7 @@ class ProtocolBuffer(FeatureBuffer):
                    np.zeros((0, 1)), tuple(feature_names), (), np.zeros((0, 1)))
 
 
-def _variant_names(variant: str) -> tuple[str, ...]:
+def variant_names(variant: str) -> tuple[str, ...]:
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r} (expected one of {VARIANTS})")
     if variant == "no_interaction":
@@ -135,7 +135,7 @@ def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str
 def rolled_entries(sc: Scene, cands: Candidates, road: Road, config: ProtocolConfig,
                    variant: str) -> dict:
     """``scene_entries`` of candidates in the scene the variant rolls out in (``variant_scene``)."""
-    names = _variant_names(variant)
+    names = variant_names(variant)
     env = variant_environment(config, variant)
     ro = rollout(sc, cands, road, env, neighbours=False)
     feats = compute_features(ro, sc, road, env, names)
@@ -208,7 +208,7 @@ def _load_cached(path: Path) -> ProtocolBuffer | None:
 
 def _save_cached(buf: ProtocolBuffer, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + f".tmp{_stable_int(time.time_ns())}.npz")
+    tmp = path.with_name(path.stem + f".tmp{stable_int(time.time_ns())}.npz")
     np.savez_compressed(tmp, features=buf.features, mask=buf.mask, human_index=buf.human_index,
                         fde=buf.fde, feature_names=np.array(buf.feature_names),
                         scene_ids=np.array(buf.scene_ids, dtype=str), ade=buf.ade)
@@ -260,7 +260,7 @@ def build_buffers(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
 def variant_buffer(full: ProtocolBuffer, variant: str, include_human: bool = True
                    ) -> ProtocolBuffer:
     """A kind's full buffer reduced to ``variant``'s features (and without the human)."""
-    names = _variant_names(variant)
+    names = variant_names(variant)
     buf = full if names == full.feature_names else full.select_features(names)
     return buf if include_human else _strip_human(buf)
 

@@ -21,9 +21,9 @@ from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
 from drivirl_nodes.pipeline.protocol import (
     VARIANTS,
     ProtocolConfig,
-    _round_robin,
     driver_key,
     eligible_drivers,
+    round_robin,
     run_protocol,
 )
 from drivirl_nodes.pipeline.sources import (
@@ -83,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     drivers = a.drivers
     if drivers is None and a.max_drivers is not None:
         ev, _ = eligible_drivers(sources, config)
-        drivers = [driver_key(sources[si][0], vid) for si, vid in _round_robin(ev, a.max_drivers)]
+        drivers = [driver_key(sources[si][0], vid) for si, vid in round_robin(ev, a.max_drivers)]
 
     if a.workers > 1 or a.scheduler:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
@@ -146,7 +146,7 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
              for s in P.driver_split(sources[si][0], sources[si][1], vid, config)[0]]
     base = replace(calibrated_mobil(), keep_lane_bias=0.0, keep_right_bias=0.0)
     grid = calibration_grid(base, a.biases, a.right_biases)
-    step = P._baseline_step(config)
+    step = P.baseline_step(config)
     by_src: dict[str, list] = {}
     for s, r in train:
         by_src.setdefault(source_group(s.location), []).append((s, r))

@@ -109,7 +109,7 @@ def config_dict(config: ProtocolConfig) -> dict:
     return plain_data(config)
 
 
-def _stable_int(*parts: Any) -> int:
+def stable_int(*parts: Any) -> int:
     """A stable (process-independent) 32-bit integer of strings/ints."""
     return zlib.crc32("|".join(str(p) for p in parts).encode())
 
@@ -121,4 +121,4 @@ def driver_key(tracks: TrackSet, ego_id: int) -> str:
 
 def scene_rng(config: ProtocolConfig, scene: Scene) -> np.random.Generator:
     """The seeded rng of one scene (candidate noise), from the config seed and the scene id."""
-    return np.random.default_rng([int(config.seed), _stable_int(scene.scene_id)])
+    return np.random.default_rng([int(config.seed), stable_int(scene.scene_id)])

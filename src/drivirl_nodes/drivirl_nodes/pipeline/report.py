@@ -25,12 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.drivers import driver_models
-from drivirl_nodes.pipeline import figures
+from drivirl_nodes.pipeline import figures, protocol_buffers, protocol_config, tables
 from drivirl_nodes.pipeline.tables import headline
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
                  "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
-_agg = figures.agg
 
 
 # ---- formatting ----------------------------------------------------------------------------------
@@ -57,7 +56,6 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
 
 # ---- figures -----------------------------------------------------------------------------------
 
-_save = figures.save
 
 def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path: str | Path,
                          title: str = "") -> Path:
@@ -66,7 +64,7 @@ def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path
     histories: {label: history of ``irl.fit_maxent``}; 'general' is drawn bold, the drivers thin
     with their mean dashed.
     """
-    plt = _agg()
+    plt = figures.agg()
     keys = (("log_likelihood", "log-likelihood of the demonstrations"),
             ("feature_difference", "feature difference |f_h - E[f]|"),
             ("human_likeness", "training human likeness [m]"))
@@ -90,12 +88,12 @@ def plot_training_curves(histories: Mapping[str, Mapping[str, np.ndarray]], path
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str = "") -> Path:
     """Fig. 7-like box plot of per-driver test HL [m] per method."""
-    plt = _agg()
+    plt = figures.agg()
     models = {m.name: m for m in driver_models()}
     names = [k for k in models if k in values] + [k for k in values if k not in models]
     data = [np.asarray(values[k], float)[np.isfinite(np.asarray(values[k], float))] for k in names]
@@ -111,7 +109,7 @@ def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str =
     ax.set_title(title or "Human likeness on held-out scenes (dotted: paper means)", fontsize=10)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np.ndarray,
@@ -119,7 +117,7 @@ def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np
                     neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
     """Fig. 6-like: executed candidate paths coloured by probability, the human (logged)
     trajectory, lane bands, and the top-3 weighted features (|weight|, collision excluded)."""
-    plt = _agg()
+    plt = figures.agg()
     from matplotlib import cm, colors
     fig, ax = plt.subplots(figsize=(10, 3.6))
     x0 = float(human_x[0])
@@ -157,7 +155,7 @@ def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 # ---- assembly ------------------------------------------------------------------------------------
@@ -183,7 +181,7 @@ def candidate_figure(run, key: str, path: Path, mode: str) -> dict | None:
     if not test:
         return None
     scene = test[0]
-    e = protocol.scene_entries(scene, road, res.config, "proposed")
+    e = protocol_buffers.scene_entries(scene, road, res.config, "proposed")
     h = e["human_index"]
     gen = np.arange(len(e["fde"])) != h
     cols = [e["feature_names"].index(n) for n in w.feature_names]
@@ -219,7 +217,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                  command: str = "", n_candidate_drivers: int = 3) -> Path:
     """Write report.md, metrics.json, drivers_<mode>.csv and the PNG figures for the
     TrainingRuns of each protocol mode ({'clean': run, 'paper': run}); returns report.md."""
-    from drivirl_nodes.pipeline import learning_curve, protocol
+    from drivirl_nodes.pipeline import learning_curve
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"name": name, "modes": {}}
@@ -257,7 +255,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                   f"n_train {cfg.n_train}; trained in {run.seconds:.1f} s on {run.n_workers} "
                   f"worker(s) ({run.scheduler}); per-driver job time summed "
                   f"{tm.get('job_seconds_sum', float('nan')):.1f} s.", ""]
-        lines += [_demote(protocol.format_tables(res)), ""]
+        lines += [_demote(tables.format_tables(res)), ""]
         curve = learning_curve.learning_curve(res)
         lines += [_demote(learning_curve.format_curve(curve, f"{mode} mode")), ""]
         if curve:
@@ -273,7 +271,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                          + ", ".join(f"{k} {v:.0%}" for k, v in c["lateral_probability"].items()))
         lines.append("")
         metrics["modes"][mode] = {
-            "config": protocol.config_dict(cfg),
+            "config": protocol_config.config_dict(cfg),
             "tables": {k: _records(v) for k, v in res.tables.items()},
             "learning_curve": [vars(p) for p in curve],
             "prior_strengths": {v: c.strength for v, c in res.strengths.items()},

@@ -32,7 +32,7 @@ PAPER_TABLE3 = {"proposed_personalized": (None, None, 2.316),
 
 
 
-def _nanmean(v) -> float:
+def nanmean(v) -> float:
     v = np.asarray(v, float)
     return float(np.nanmean(v)) if v.size and np.isfinite(v).any() else float("nan")
 
@@ -141,12 +141,12 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
             pub = paper[v]
             hl_test = _col(df, col(model, "hl", variant=v))
             out.append({"method": v,
-                        "hl_train": _nanmean(_col(df, col(model, "hl", "train", v))),
-                        "hl_train_no_human": _nanmean(_col(df, col(model, "hl", "train", v,
+                        "hl_train": nanmean(_col(df, col(model, "hl", "train", v))),
+                        "hl_train_no_human": nanmean(_col(df, col(model, "hl", "train", v,
                                                                    "no_human"))),
-                        "ll_train": _nanmean(_col(df, col(model, "ll", "train", v))),
-                        "hl_test": _nanmean(hl_test),
-                        "hl_test_valid_demos": _nanmean(_col(df, col(model, "hl", "test", v,
+                        "ll_train": nanmean(_col(df, col(model, "ll", "train", v))),
+                        "hl_test": nanmean(hl_test),
+                        "hl_test_valid_demos": nanmean(_col(df, col(model, "hl", "test", v,
                                                                      "valid"))),
                         "n_drivers": int(np.isfinite(hl_test).sum()),
                         "paper_hl_train": pub[0], "paper_ll_train": pub[1],
@@ -159,17 +159,17 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
         pub = PAPER_TABLE3[f"proposed_{model}"]
         t3.append({"method": f"proposed ({model}), learned on log replay, tested with forecasting",
                    "hl_train": np.nan, "hl_train_no_human": np.nan, "ll_train": np.nan,
-                   "hl_test": _nanmean(c), "n_drivers": int(np.isfinite(c).sum()),
+                   "hl_test": nanmean(c), "n_drivers": int(np.isfinite(c).sum()),
                    "paper_hl_train": np.nan, "paper_ll_train": np.nan, "paper_hl_test": pub[2]})
     for model in ("personalized", "general"):
         pub = PAPER_TABLE3[f"forecast_{model}"]
         hl_test = _col(df, col(model, "hl", variant="forecast"))
         t3.append({"method": f"w/ forecasting model ({model}), learned and tested with forecasting",
-                   "hl_train": _nanmean(_col(df, col(model, "hl", "train", "forecast"))),
-                   "hl_train_no_human": _nanmean(_col(df, col(model, "hl", "train", "forecast",
+                   "hl_train": nanmean(_col(df, col(model, "hl", "train", "forecast"))),
+                   "hl_train_no_human": nanmean(_col(df, col(model, "hl", "train", "forecast",
                                                               "no_human"))),
-                   "ll_train": _nanmean(_col(df, col(model, "ll", "train", "forecast"))),
-                   "hl_test": _nanmean(hl_test),
+                   "ll_train": nanmean(_col(df, col(model, "ll", "train", "forecast"))),
+                   "hl_test": nanmean(hl_test),
                    "n_drivers": int(np.isfinite(hl_test).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
