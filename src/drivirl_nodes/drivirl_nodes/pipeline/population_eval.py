@@ -32,16 +32,18 @@ from drivirl_nodes.core.population import (
 )
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
 from drivirl_nodes.pipeline.personalization import driver_groups
+from drivirl_nodes.pipeline.sources import source_group
 
 SOURCE_NAMES = ("i-80", "commonroad")
 
 
 def source_of(key: str) -> str:
-    """'i-80' or 'commonroad' (any other location as itself) of a driver key."""
-    loc = key.rpartition(":")[0]
-    return "commonroad" if loc.startswith("commonroad") else loc
+    """The source group of a driver key ('<location>:<id>'): 'i-80', 'commonroad', ...
+    (``pipeline.sources.source_group``)."""
+    return source_group(key.rpartition(":")[0])
 
 
 def _frame0(scene_id: str) -> int:
@@ -303,7 +305,7 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
                    log: Callable[[str], None] = print) -> str:
     """The driver-types section of one variant (feature set) of a protocol run."""
     cfg = result.config
-    irl = P._irl_for(cfg)
+    irl = P.irl_for(cfg)
     general = result.general[variant]
     pop = population_of(general, irl.fixed_weights, irl.l2, irl.seed)
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
@@ -352,7 +354,7 @@ def online_traces(result, sources, per: Personalized, pop: Population, cache_dir
         for k in group:
             tracks, road, vid = by_key[k]
             scenes = P.driver_scenes(tracks, road, vid, cfg)
-            full = P.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
+            full = PB.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
             valid = P.valid_demos(full, cfg)
             out.append(online_driver(k, full, valid, model, general, pop, per.forgetting.value,
                                      cfg.hl_k, P.evaluate))
