@@ -277,7 +277,7 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
     assert f0s == expect
     fcs = {int(round((f.t0_s - tracks.t0_s) / tracks.dt_s)): f for f in listener.forecasts}
     assert sorted(fcs) == expect
-    assert all(f["model"] == "idm_mobil" and f["steps"] == STEPS + 1 for f in fcs.values())
+    assert all(f.model == "idm_mobil" and f.steps == STEPS + 1 for f in fcs.values())
     hl = {int(e["frame0"]): float(e["human_likeness_m"]) for e in listener.hl_entries(ego)}
     assert sorted(hl) == [f for f in expect if f + STEPS <= frames[-1]]
     for f0, cs in zip(f0s, listener.cands):
