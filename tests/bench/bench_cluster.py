@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tiled_ngsim import build_tiled_file
 
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.pipeline import cluster, protocol, training
+from drivirl_nodes.pipeline import cluster, protocol, protocol_config, training
 from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.sources import load_source
 
@@ -84,8 +84,8 @@ def line(label: str, res, wall: float, job_s: list[float]) -> None:
 
 def pickled_bytes(sources, cfg, drivers) -> tuple[int, int]:
     """(per task with the source, per task with a reference to it) of the task arguments."""
-    job = protocol.DriverJob(protocol.driver_key(sources[0][0], drivers[0]), "eval", 0,
-                             int(drivers[0]), cfg, protocol.VARIANTS)
+    job = protocol.DriverJob(protocol_config.driver_key(sources[0][0], drivers[0]), "eval", 0,
+                             int(drivers[0]), cfg, protocol_config.VARIANTS)
     with_source = len(pickle.dumps((job, sources[0]), protocol=5))
     ref = len(pickle.dumps((job, "_held-ffffffff-ffff-ffff-ffff-ffffffffffff"),
                            protocol=5))

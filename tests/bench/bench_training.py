@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[2]
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
+from drivirl_nodes.pipeline import protocol_config as PC  # noqa: E402
 from drivirl_nodes.pipeline.sources import data_names, data_sources  # noqa: E402
 
 KINDS = ("proposed", "no_reactive", "forecast")
@@ -91,7 +92,7 @@ def reference_fits(pooled: dict, config) -> float:
     sys.path.insert(0, str(ROOT))
     from tests.reference import irl_ref
     t0 = time.perf_counter()
-    for v in P.VARIANTS:
+    for v in PC.VARIANTS:
         if pooled[v] and pooled[v][0].n_scenes:
             irl_ref.adam_fit(pooled[v][0], P.irl_for(config))
     return time.perf_counter() - t0
@@ -120,14 +121,14 @@ def main(argv=None) -> int:
         return 0
 
     sources = [s.pair for s in data_sources(a.data, a.source)]
-    config = P.ProtocolConfig.paper() if a.mode == "paper" else P.ProtocolConfig.clean()
+    config = PC.ProtocolConfig.paper() if a.mode == "paper" else PC.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel): {cold_start(config):.2f} s; {load()}")
     ev, _ = P.eligible_drivers(sources, config)
     ev = ev[:a.drivers]
     print(f"mode {a.mode}, source {a.source}: timing {len(ev)} drivers; {load()}")
     print(f"{'driver':<14} {'scenes':>6} {'total s':>8}  " + " ".join(f"{s:>14}" for s in STAGES))
     t_all = time.perf_counter()
-    pooled = {v: [] for v in P.VARIANTS}
+    pooled = {v: [] for v in PC.VARIANTS}
     rows = []
     for n_d, (si, vid) in enumerate(ev):
         tracks, road = sources[si]
@@ -143,27 +144,27 @@ def main(argv=None) -> int:
                 assert np.array_equal(ref[k].features, tr_full[k].features, equal_nan=True)
                 assert np.array_equal(ref[k].fde, tr_full[k].fde, equal_nan=True)
         t0 = time.perf_counter()
-        for v in P.VARIANTS:
-            tr = PB.variant_buffer(tr_full[P.ROLLOUT_KIND[v]], v)
-            tr = tr.select(P.valid_demos(tr, config))
+        for v in PC.VARIANTS:
+            tr = PB.variant_buffer(tr_full[PC.ROLLOUT_KIND[v]], v)
+            tr = tr.select(PB.valid_demos(tr, config))
             pooled[v].append(tr)
             if tr.n_scenes:
-                w, _ = P.fit_maxent(tr, P.irl_for(config), driver_id=P.driver_key(tracks, vid))
+                w, _ = P.fit_maxent(tr, P.irl_for(config), driver_id=PC.driver_key(tracks, vid))
                 assert isinstance(w, RewardWeights)
         t["fits"] = time.perf_counter() - t0
         if n_d == 0:                      # the former NumPy fits on the same buffers, same run
             fit_ratio = (t["fits"], reference_fits(pooled, config))
         total = sum(t.values())
         rows.append([total] + [t[s] for s in STAGES])
-        print(f"{P.driver_key(tracks, vid):<14} {len(train) + len(test):>6} {total:>8.3f}  "
+        print(f"{PC.driver_key(tracks, vid):<14} {len(train) + len(test):>6} {total:>8.3f}  "
               + " ".join(f"{t[s]:>14.4f}" for s in STAGES), flush=True)
     t3 = time.perf_counter()
-    for v in P.VARIANTS:
+    for v in PC.VARIANTS:
         P.fit_general(pooled[v], config)
     t_gen = time.perf_counter() - t3
     med = np.median(np.array(rows), axis=0)
     if ev:
-        print(f"fits of {P.driver_key(sources[ev[0][0]][0], ev[0][1])}, same run: compiled "
+        print(f"fits of {PC.driver_key(sources[ev[0][0]][0], ev[0][1])}, same run: compiled "
               f"{fit_ratio[0]:.4f} s, former NumPy {fit_ratio[1]:.3f} s "
               f"({fit_ratio[1] / max(fit_ratio[0], 1e-9):.0f}x)")
     print(f"per driver, median: {med[0]:.3f} s = " + " + ".join(
@@ -185,7 +186,7 @@ def full_period(a) -> None:
     info = build_tiled_file()
     tracks, road = load_tracks(info.path, location="i-80"), load_road(info.road_path)
     t_load = time.perf_counter() - t0
-    config = P.ProtocolConfig.paper() if a.fp_mode == "paper" else P.ProtocolConfig.clean()
+    config = PC.ProtocolConfig.paper() if a.fp_mode == "paper" else PC.ProtocolConfig.clean()
     print(f"cold start (compile or load every kernel, so the workers load them from numba's "
           f"cache): {cold_start(config):.2f} s; {load()}")
     ev, pool = P.eligible_drivers([(tracks, road)], config)
@@ -194,7 +195,7 @@ def full_period(a) -> None:
           f"{info.vehicles_per_frame:.0f} vehicles/frame (built/loaded in {t_load:.1f} s); "
           f"mode {a.fp_mode}, variants {' '.join(a.fp_variants)}: {len(ev)} evaluated + "
           f"{len(pool)} pool-only drivers = {n_all}")
-    subset = None if a.fp_drivers <= 0 else [P.driver_key(tracks, v) for _, v in
+    subset = None if a.fp_drivers <= 0 else [PC.driver_key(tracks, v) for _, v in
                                              ev[:a.fp_drivers]]
     n_run = n_all if subset is None else len(subset)
     for w in a.fp_workers:

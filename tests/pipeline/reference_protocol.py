@@ -9,7 +9,7 @@ from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
-from drivirl_nodes.pipeline.protocol import _fit, driver_split, evaluate
+from drivirl_nodes.pipeline.protocol import driver_split, evaluate, fit_personalized
 from drivirl_nodes.pipeline.protocol_buffers import build_buffer, valid_demos
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig, driver_key
 
@@ -40,7 +40,7 @@ def fit_driver(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig
     te = build_buffer(test, road, config, variant, cache_dir=cache_dir)
     ok = valid_demos(tr, config)
     tr_kept = tr.select(ok)
-    w, hist = _fit(tr_kept, config, key)
+    w, hist = fit_personalized(tr_kept, config, key)
     empty = {"n_scenes": 0}
     return DriverResult(key, w, hist,
                         evaluate(w, tr_kept, config.hl_k) if w is not None else empty,

@@ -19,6 +19,7 @@ from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_cli
+from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.tables import format_tables
 from tests.pipeline.reference_protocol import fit_driver
 
@@ -26,7 +27,7 @@ INTER = FEATURE_NAMES.index("interaction")
 COLL = FEATURE_NAMES.index("collision")
 
 
-def small(cfg: P.ProtocolConfig) -> P.ProtocolConfig:
+def small(cfg: PC.ProtocolConfig) -> PC.ProtocolConfig:
     """Fewer scenes and epochs: the same protocol, test-sized (the paper's schedule selection
     is off: its 27-point grid would replace the 60 epochs; it has its own test below)."""
     return replace(cfg, n_paper_scenes=12, n_train=8, min_scenes_short=3, irl=IRLConfig(epochs=60),
@@ -45,7 +46,7 @@ def sources(i80_path, commonroad_paths):
 
 @pytest.fixture(scope="module")
 def paper_cfg():
-    return small(P.ProtocolConfig.paper())
+    return small(PC.ProtocolConfig.paper())
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +55,8 @@ def drivers(sources, paper_cfg):
     i80 = [vid for si, vid in ev if si == 0]
     cr = [vid for si, vid in ev if si == 1]
     assert len(i80) >= 3 and len(cr) >= 1
-    return [P.driver_key(sources[0][0], v) for v in (i80[0], i80[len(i80) // 2])] + \
-        [P.driver_key(sources[1][0], cr[0])]
+    return [PC.driver_key(sources[0][0], v) for v in (i80[0], i80[len(i80) // 2])] + \
+        [PC.driver_key(sources[1][0], cr[0])]
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +96,8 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
     assert len(t["table3"]) == 4 and _finite(t["table3"]["hl_test"])
     assert _finite(t["table3"]["ll_train"].iloc[2:])
     assert sorted(paper_run.rows["driver"]) == sorted(drivers)
-    assert set(paper_run.general) == set(P.VARIANTS)
-    assert all(set(ws) == set(P.VARIANTS) for ws in paper_run.personalized.values())
+    assert set(paper_run.general) == set(PC.VARIANTS)
+    assert all(set(ws) == set(PC.VARIANTS) for ws in paper_run.personalized.values())
     text = format_tables(paper_run)
     for needle in ("Fig. 7", "Table 1", "Table 2", "Table 3", "2.066", "3.158", "i-80",
                    "commonroad", "i80_0400-0415"):
@@ -208,10 +209,10 @@ def test_deterministic_and_map_fn_independent(paper_run, sources, paper_cfg, dri
 
 
 def test_clean_mode_runs_with_disjoint_windows_and_pool(sources):
-    cfg = replace(P.ProtocolConfig.clean(), irl=IRLConfig(epochs=60))
+    cfg = replace(PC.ProtocolConfig.clean(), irl=IRLConfig(epochs=60))
     ev, pool = P.eligible_drivers(sources, cfg)
     assert pool, "CommonRoad drivers with few clean scenes join the general pool"
-    keys = [P.driver_key(sources[si][0], vid) for si, vid in ev[:2]]
+    keys = [PC.driver_key(sources[si][0], vid) for si, vid in ev[:2]]
     res = P.run_protocol(sources, cfg, keys, variants=("proposed", "no_reactive"))
     assert len(res.rows) == 2
     assert (res.rows["test_overlapping_train"] == 0).all()
@@ -287,7 +288,7 @@ def test_cli_prints_tables(ngsim_dir, capsys):
 
 
 def test_paper_mode_starts_on_short_sources_are_a_second_apart(sources):
-    cfg = P.ProtocolConfig.paper()
+    cfg = PC.ProtocolConfig.paper()
     tracks, road = sources[1]
     ev, pool = P.eligible_drivers(sources, replace(cfg, min_scenes_short=3))
     ego = next(vid for si, vid in ev if si == 1)

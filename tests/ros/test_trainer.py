@@ -110,7 +110,7 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
         train, test = protocol.driver_split(tracks, road, d, cfg)
         te = protocol_buffers.build_buffer(test, road, cfg, "proposed")
         tr = protocol_buffers.build_buffer(train, road, cfg, "proposed")
-        tr = tr.select(protocol.valid_demos(tr, cfg))
+        tr = tr.select(protocol_buffers.valid_demos(tr, cfg))
         pers_test.append(protocol.evaluate(w, te, cfg.hl_k)["hl_mean"])
         gen_test.append(protocol.evaluate(g, te, cfg.hl_k)["hl_mean"])
         m = protocol.evaluate(w, tr, cfg.hl_k)

@@ -105,8 +105,9 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     their training scenes), and each ego's start frame. ``min_scenes``: scenes an ego needs
     (every source; default the protocol's per-source minimum)."""
     from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_config as PC
     kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
-    config = P.ProtocolConfig.clean(seed=seed, **kw)
+    config = PC.ProtocolConfig.clean(seed=seed, **kw)
     config = replace(config, irl=replace(config.irl, seed=seed))
     if egos:
         chosen = P.resolve_drivers(sources, egos)
@@ -115,7 +116,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
         chosen = P.round_robin(ev, max_egos) if max_egos else ev
     if not chosen:
         raise DataError("no ego with enough scenes for a fit in the selected data")
-    keys = [P.driver_key(sources[si][0], vid) for si, vid in chosen]
+    keys = [PC.driver_key(sources[si][0], vid) for si, vid in chosen]
     res = P.run_protocol(sources, config, keys, ("proposed",), map_fn=map_fn)
     out = []
     for (si, vid), key in zip(chosen, keys):

@@ -84,7 +84,7 @@ def score_setting(drivers: list, setting: EnvSetting, config, cache_dir=None) ->
     fits, vals, dropped = [], [], 0
     for road, fit, val in drivers:
         tr = PB.build_buffer(fit, road, cfg, "proposed", cache_dir=cache_dir)
-        ok = P.valid_demos(tr, cfg)
+        ok = PB.valid_demos(tr, cfg)
         dropped += int((~ok).sum())
         fits.append(tr.select(ok))
         vals.append(PB.build_buffer(val, road, cfg, "proposed", cache_dir=cache_dir))
@@ -147,7 +147,7 @@ def format_scores(scores: Sequence[EnvScore], title: str = "") -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_config as PC
     ap = argparse.ArgumentParser(prog="python -m drivirl_nodes.pipeline.env_calibration")
     ap.add_argument("--data", required=True)
     ap.add_argument("--source", default="i80", choices=data_names())
@@ -158,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
     sources = [s.pair for s in data_sources(a.data, a.source, smoothing)]
-    config = (P.ProtocolConfig.paper if a.mode == "paper" else P.ProtocolConfig.clean)()
+    config = (PC.ProtocolConfig.paper if a.mode == "paper" else PC.ProtocolConfig.clean)()
     text = format_scores(calibrate(sources, config, cache_dir=a.cache_dir),
                          f"{a.source}, {a.mode} mode, {smoothing} smoothing")
     print(text)

@@ -33,6 +33,7 @@ from drivirl_nodes.core.population import (
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
 from drivirl_nodes.pipeline.personalization import driver_groups
 from drivirl_nodes.pipeline.sources import source_group
@@ -319,7 +320,7 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
                  "general": row[f"general_{variant}_hl_test"],
                  "plain": row[f"personalized_{variant}_hl_test"],
                  "shrunk": row[f"shrunk_{variant}_hl_test"]}
-    kept = demos_kept(result.rows, P.ROLLOUT_KIND.get(variant, variant))
+    kept = demos_kept(result.rows, PC.ROLLOUT_KIND.get(variant, variant))
     text = [f"# Population model, variant `{variant}` (features: "
             f"{', '.join(general.feature_names)})", "",
             "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
@@ -344,7 +345,7 @@ def online_traces(result, sources, per: Personalized, pop: Population, cache_dir
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
     pool = [b[variant] for b in result.pool_train.values() if variant in b]
     keys = sorted(train)
-    by_key = {P.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
+    by_key = {PC.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
               for v in t.vehicle_ids().tolist()}
     out = []
     for group in driver_groups(keys, 5):
@@ -355,7 +356,7 @@ def online_traces(result, sources, per: Personalized, pop: Population, cache_dir
             tracks, road, vid = by_key[k]
             scenes = P.driver_scenes(tracks, road, vid, cfg)
             full = PB.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
-            valid = P.valid_demos(full, cfg)
+            valid = PB.valid_demos(full, cfg)
             out.append(online_driver(k, full, valid, model, general, pop, per.forgetting.value,
                                      cfg.hl_k, P.evaluate))
     return out

@@ -185,8 +185,10 @@ def irl_for(config: ProtocolConfig) -> IRLConfig:
     return replace(config.irl, hl_k=config.hl_k)
 
 
-def _fit(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
-         ) -> tuple[RewardWeights | None, dict]:
+def fit_personalized(buffer: FeatureBuffer, config: ProtocolConfig, driver_id: str
+                     ) -> tuple[RewardWeights | None, dict]:
+    """A driver's plain personalized fit on its training buffer, with its history (None, {}
+    without training scenes)."""
     if buffer.n_scenes == 0:
         return None, {}
     return fit_maxent(buffer, irl_for(config), driver_id=driver_id)
@@ -274,7 +276,7 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
         out.train.setdefault(v, out.train[kind].select_features(names))
         if role == "eval":
             out.test.setdefault(v, out.test[kind].select_features(names))
-            w, hist = _fit(out.train[v], config, key)
+            w, hist = fit_personalized(out.train[v], config, key)
             out.personalized[v] = w
             out.history[v] = hist
     if role == "eval":
@@ -370,7 +372,7 @@ def _driver_refine(job: DriverTrain, shared: RefineShared) -> DriverRefined:
     config = shared.config
     if shared.refit:                         # the personalized fits with the selected schedule
         for v in shared.variants:
-            out.personalized[v], out.history[v] = _fit(job.train[v], config, job.key)
+            out.personalized[v], out.history[v] = fit_personalized(job.train[v], config, job.key)
     irl = irl_for(config)
     for v, priors in shared.priors.items():
         prec = None if shared.precisions is None else shared.precisions[v]

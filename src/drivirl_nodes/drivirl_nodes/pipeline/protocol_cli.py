@@ -18,14 +18,8 @@ from drivirl_nodes.core.baselines import calibrated_mobil
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
-from drivirl_nodes.pipeline.protocol import (
-    VARIANTS,
-    ProtocolConfig,
-    driver_key,
-    eligible_drivers,
-    round_robin,
-    run_protocol,
-)
+from drivirl_nodes.pipeline.protocol import eligible_drivers, round_robin, run_protocol
+from drivirl_nodes.pipeline.protocol_config import VARIANTS, ProtocolConfig, driver_key
 from drivirl_nodes.pipeline.sources import (
     ALL,
     data_names,
@@ -141,6 +135,7 @@ def cli(argv: list[str] | None = None) -> int:
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     """Print the calibration grid on the clean protocol's training windows (never test)."""
     from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_config as PC
     ap = argparse.ArgumentParser(description="Calibrate MOBIL's keep-lane bias on training "
                                  "windows (clean protocol split) of I-80 and CommonRoad.")
     ap.add_argument("--data", required=True)
@@ -149,7 +144,7 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
     a = ap.parse_args(argv)
     sources = [s.pair for s in data_sources(a.data)]
-    config = P.ProtocolConfig.clean()
+    config = PC.ProtocolConfig.clean()
     ev, _ = P.eligible_drivers(sources, config)
     train = [(s, sources[si][1]) for si, vid in ev
              for s in P.driver_split(sources[si][0], sources[si][1], vid, config)[0]]

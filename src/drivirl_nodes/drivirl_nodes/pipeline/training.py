@@ -99,9 +99,9 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     """
     import time
 
-    from drivirl_nodes.pipeline import protocol
+    from drivirl_nodes.pipeline import protocol, protocol_config
     from drivirl_nodes.pipeline.results import DriverJobResult
-    variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
+    variants = tuple(dict.fromkeys(["proposed", *(variants or protocol_config.VARIANTS)]))
     jobs_out: list = []                   # protocol.DriverJobResult (the first of its maps)
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
@@ -205,7 +205,7 @@ def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = Non
     """ProtocolConfig preset ('paper' | 'clean') with the run's seed (split, noise, IRL init)."""
     from dataclasses import replace
 
-    from drivirl_nodes.pipeline.protocol import ProtocolConfig
+    from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
     if mode not in ("paper", "clean"):
         raise ValueError(f"mode must be 'paper' or 'clean', not {mode!r}")
     kw: dict = {"seed": int(seed)}
