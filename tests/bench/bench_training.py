@@ -33,6 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 
+from drivirl_nodes.core.irl import fit_maxent  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights  # noqa: E402
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
 from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
             tr = tr.select(PB.valid_demos(tr, config))
             pooled[v].append(tr)
             if tr.n_scenes:
-                w, _ = P.fit_maxent(tr, P.irl_for(config), driver_id=PC.driver_key(tracks, vid))
+                w, _ = fit_maxent(tr, P.irl_for(config), driver_id=PC.driver_key(tracks, vid))
                 assert isinstance(w, RewardWeights)
         t["fits"] = time.perf_counter() - t0
         if n_d == 0:                      # the former NumPy fits on the same buffers, same run

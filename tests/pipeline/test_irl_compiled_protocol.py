@@ -6,6 +6,7 @@ from tests.core.test_irl_compiled import _assert_same, _assert_same_scores
 
 
 def test_compiled_adam_equals_reference_on_real_i80_buffers(i80_path) -> None:
+    from drivirl_nodes.core.irl import fit_maxent
     from drivirl_nodes.core.road import load_road
     from drivirl_nodes.core.tracks import load_tracks
     from drivirl_nodes.pipeline import protocol as P
@@ -21,5 +22,5 @@ def test_compiled_adam_equals_reference_on_real_i80_buffers(i80_path) -> None:
             buf = PB.build_buffer(train[:20], road, config, kind)
             buf = buf.select(PB.valid_demos(buf, config))
             _assert_same(buf, P.irl_for(config))
-            w, _ = P.fit_maxent(buf, P.irl_for(config))
+            w, _ = fit_maxent(buf, P.irl_for(config))
             _assert_same_scores(PB.build_buffer(_test, road, config, kind), w)

@@ -102,7 +102,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     from drivirl_nodes.pipeline import protocol, protocol_config
     from drivirl_nodes.pipeline.results import DriverJobResult
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol_config.VARIANTS)]))
-    jobs_out: list = []                   # protocol.DriverJobResult (the first of its maps)
+    jobs_out: list = []                   # results.DriverJobResult (the first of its maps)
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
         def capturing(fn, *iterables):
@@ -112,7 +112,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
                                        map_fn=capturing, cache_dir=cache_dir)
     histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
-    for r in jobs_out:                       # protocol.DriverJobResult: typed fields
+    for r in jobs_out:                       # results.DriverJobResult: typed fields
         for v, h in r.history.items():
             if h:
                 histories[v][r.key] = h
