@@ -33,6 +33,7 @@ from drivirl_nodes.core.errors import DataError, DrivirlError
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
 
 
@@ -229,8 +230,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     resolved = resolve_sources(a.source, a.data, a.location)
     sources = [s.pair for s in resolved]
     t_load = time.perf_counter() - t0
-    cfg = ClosedLoopConfig(period_s=a.period_s, max_duration_s=a.max_duration_s,
-                           selection=a.selection, seed=a.seed)
+    # the planner node's and the closed-loop replay's defaults, through the same helper
+    cfg = PlannerSettings().closed_loop_config(period_s=a.period_s,
+                                               max_duration_s=a.max_duration_s,
+                                               selection=a.selection, seed=a.seed)
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
     with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
         t1 = time.perf_counter()
