@@ -5,6 +5,7 @@
     python3 ros2_ws/drivirl.py online --ego 54 --mode log-replay --rate 1 --bag myrun
     python3 ros2_ws/drivirl.py online --ego 54 --fit-weights       # no trained weights yet
     python3 ros2_ws/drivirl.py online --ego 54 --closed-loop       # the planner drives ego 54
+    python3 ros2_ws/drivirl.py online --ego 54 --adapt --population runs/p/population_proposed.yaml
 
 Starts replay, forecaster, planner and recorder as separate processes, prints a live one-line
 status (sim time, plans, median latency, latest human likeness) from the planner's
@@ -20,6 +21,12 @@ ego's training scenes from the source), written to ros2_ws/.cache/online_weights
 with the planner (world start -> reference -> executed period), publishes the simulated ego and
 the reacting neighbours on /traffic, and the bag is marked as a closed-loop recording
 (``drivirl.closed_loop_ego``), which train and report refuse. No forecaster.
+
+--adapt: learn the (one) ego while it drives: the trainer node in online mode updates the ego's
+posterior over the population's driver types (``--population``, written by ``protocol --types
+--out DIR``) as each of its windows completes and publishes every version on /reward_weights
+(latched, recorded); the planner swaps to each version between cycles. The replay publishes
+causal states (``smoothing: causal``), so nothing a window's fit uses comes from the future.
 """
 from __future__ import annotations
 
@@ -61,6 +68,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--bag", default="", help="bag name under bags/ (default online_<date>)")
     ap.add_argument("--bags-dir", default="", help="where bags go (default <project>/bags)")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing --bag, once the new recording has succeeded")
     cl = ap.add_argument_group("closed loop")
     cl.add_argument("--closed-loop", action="store_true",
                     help="the planner drives the ego (one --ego); neighbours react")
@@ -74,8 +83,17 @@ def parse(argv: list[str]) -> argparse.Namespace:
                          "of the ego's weights)")
     cl.add_argument("--reference-timeout", type=float, default=60.0,
                     help="s the replay waits for the planner's reference before stopping (exit 3)")
+    ad = ap.add_argument_group("online adaptation")
+    ad.add_argument("--adapt", action="store_true",
+                    help="the trainer learns the (one) ego's weights from /traffic as it drives")
+    ad.add_argument("--population", default="",
+                    help="population file of driver types (protocol --types --out DIR)")
     launch.add_foxglove_args(ap)
     a = ap.parse_args(argv)
+    if a.adapt and (len(a.ego) != 1 or a.closed_loop or not a.population):
+        fail("error: --adapt learns one --ego, open loop, and needs --population FILE")
+    if a.adapt and not Path(a.population).expanduser().is_file():
+        fail(f"error: --population {a.population}: no such file")
     if a.closed_loop and len(a.ego) != 1:
         fail(f"error: --closed-loop drives one ego, got --ego {' '.join(map(str, a.ego))}")
     if a.closed_loop and not (a.max_duration > 0 and a.reference_timeout > 0):
@@ -125,9 +143,7 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     if not missing:
         return a.weights_dir
     if not a.fit_weights:
-        from drivirl_nodes.ros.nodes.planner import HOW_TO_GET_WEIGHTS
-        sys.exit(f"[drivirl] no weights for ego(s) {missing} in {a.weights_dir} (neither <id>.yaml "
-                 f"nor general.yaml): {HOW_TO_GET_WEIGHTS}")
+        fail(f"error: {missing_weights_line(a.weights_dir, missing)}")
     import shutil
 
     from drivirl_nodes.pipeline import online, sources
@@ -147,6 +163,43 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     return str(out)
 
 
+def adapt_prior(a) -> str:
+    """--adapt: the planner starts with the population's prior (version 0, as the trainer
+    publishes it), written to the cache as the ego's weights file."""
+    import numpy as np
+
+    from drivirl_nodes.core.errors import DrivirlError
+    from drivirl_nodes.core.reward import save_weights
+    from drivirl_nodes.pipeline import online_adapt
+    try:
+        model, lam = online_adapt.load_population(Path(a.population).expanduser())
+    except DrivirlError as exc:
+        fail(f"error: {exc}")
+    out = CACHE / datetime.now().strftime("adapt_%Y%m%d_%H%M%S_%f")
+    prior = online_adapt.version_weights(model, a.ego[0], 0, np.exp(model.log_pi),
+                                         np.exp(model.log_pi) @ model.theta, 0, lam, -1)
+    p = save_weights(prior.weights, out / f"{a.ego[0]}.yaml")
+    print(f"[drivirl] ego {a.ego[0]}: adapting online from the population prior {p}", flush=True)
+    return str(out)
+
+
+def missing_weights_line(weights_dir: str, missing: list[int]) -> str:
+    """Where weights come from (``train`` writes ``runs/<name>/weights``), and which training
+    runs already hold some for these egos."""
+    ids = " ".join(map(str, missing))
+    found = sorted({str(d.parent.relative_to(launch.ROOT)) if d.is_relative_to(launch.ROOT)
+                    else str(d.parent)
+                    for e in missing for d in launch.RUNS.glob(f"*/weights/{e}.yaml")}
+                   | {str(d.parent.relative_to(launch.ROOT)) for d in
+                      launch.RUNS.glob("*/weights/general.yaml")})
+    hint = (f"weights of a training run are in {', '.join(found)}: add --weights "
+            f"{found[0]}" if found else
+            "train them first (python3 ros2_ws/drivirl.py train --data FILE --name NAME writes "
+            "runs/NAME/weights, then --weights runs/NAME/weights)")
+    return (f"no weights for ego {ids} in {weights_dir} (neither {missing[0]}.yaml nor "
+            f"general.yaml): {hint}, or add --fit-weights for quick in-process ones")
+
+
 class Status:
     """Listens to /diagnostics and prints one live status line."""
 
@@ -160,6 +213,10 @@ class Status:
         self.values: dict[int, dict] = {}
         self.node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, self.on_diag,
                                       common.stream_qos())
+        self.closed_loop = ""        # how the closed-loop drive went (the replay's status)
+        from std_msgs.msg import String
+        self.node.create_subscription(String, common.TOPIC_REPLAY_STATUS, self.on_status,
+                                      common.latched_qos())
         self.ex = rclpy.executors.SingleThreadedExecutor()
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -178,6 +235,15 @@ class Status:
             if s.name.startswith("drivirl_planner: status ego"):
                 kv = {k.key: k.value for k in s.values}
                 self.values[int(kv["ego_id"])] = kv
+
+    def on_status(self, msg) -> None:
+        kv = dict(x.split("=", 1) for x in msg.data.split() if "=" in x)
+        if "driven_s" in kv:
+            event = kv.get("event", "?").replace("_", " ")
+            self.closed_loop = (
+                f"{kv['driven_s']} s driven in {kv.get('periods', '?')} planning periods "
+                f"({event}); ADE to the human {kv.get('ade_m', '?')} m, FDE "
+                f"{kv.get('fde_m', '?')} m; {kv.get('reacted', '?')} neighbours reacted")
 
     def line(self) -> str:
         if not self.values:
@@ -229,6 +295,9 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
     else:
         planner["environment_mode"] = mode
     sup.start("planner", planner)
+    if a.adapt:
+        sup.start("trainer", {"online_ego": a.ego[0], "mode": "clean",
+                              "population": str(Path(a.population).expanduser().absolute())})
     if mode == "forecast":
         sup.start("forecaster", {"ego_ids": a.ego, "model": a.model, "period_s": a.period})
     sup.adopt("foxglove_bridge", launch.start_foxglove(a))
@@ -244,6 +313,8 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
     if out is None:
         replay = {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
                   "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub}
+        if a.adapt:
+            replay["smoothing"] = "causal"
         if a.closed_loop:
             replay.update(closed_loop_ego=a.ego[0], closed_loop_period_s=a.period,
                           closed_loop_max_duration_s=a.max_duration,
@@ -261,7 +332,7 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
 
 def main(argv: list[str]) -> int:
     sup = launch.Supervisor()     # from here on SIGINT/SIGTERM stop the run cleanly
-    a = parse(argv)
+    a = parse(launch.split_ros_args(argv))
     source = a.source or a.data
     if source:   # the user's path, resolved against the directory the command ran from
         source = str(Path(source).expanduser().absolute())
@@ -269,10 +340,17 @@ def main(argv: list[str]) -> int:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
     try:
         src = check_source(a, source)
-        weights_dir = resolve_or_fit(a, source, src)
+        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
     except KeyboardInterrupt:
         return 128 + (sup.stop_signal or signal.SIGINT)
-    bag = a.bag or datetime.now().strftime("online_%Y%m%d_%H%M%S")
+    from drivirl_nodes.core.errors import DrivirlError
+    try:
+        final, path = launch.bag_target(a.bags_dir, a.bag or datetime.now().strftime(
+            "online_%Y%m%d_%H%M%S"), a.force)
+    except DrivirlError as exc:
+        fail(f"error: {exc}")
+    bag = path.name
+    a.bags_dir = str(path.parent)
     status = Status(a.ego)
     try:
         rc = run_online(sup, a, source, weights_dir, bag, status)
@@ -284,8 +362,17 @@ def main(argv: list[str]) -> int:
         print("", flush=True)
         sup.stop()
         status.close()
+    if a.closed_loop and status.closed_loop:
+        print(f"[drivirl] closed loop, ego {a.ego[0]}: {status.closed_loop}", flush=True)
     if not a.no_record:
-        if not launch.report_bag(Path(a.bags_dir or launch.ROOT / "bags") / bag):
+        if path != final:
+            if rc != 0:
+                launch.drop_bag(path, final)
+                print(f"[drivirl] the new recording did not complete (exit {rc}): {final} "
+                      "was left as it was", file=sys.stderr, flush=True)
+                return rc
+            launch.finish_bag(path, final)
+        if not launch.report_bag(final):
             rc = rc or 1
     return rc
 

@@ -134,9 +134,15 @@ class ClosedLoopStrategy:
     road: Road | None = None
 
     def __post_init__(self) -> None:
-        if self.driver != AUTO_DRIVER and driver_model(self.driver).closed_loop is None:
-            raise ConfigError(f"driver model {self.driver!r} does not drive closed loop",
-                              path="planner parameters", field="closed_loop_driver")
+        if self.driver != AUTO_DRIVER:
+            model = driver_model(self.driver)
+            if model.closed_loop is None:
+                raise ConfigError(f"driver model {self.driver!r} does not drive closed loop",
+                                  path="planner parameters", field="closed_loop_driver")
+            if model.needs_log:     # the live planner gets the neighbours' window, not the log
+                raise ConfigError(f"driver model {self.driver!r} reads the ego's logged "
+                                  "future: it runs offline only (closedloop)",
+                                  path="planner parameters", field="closed_loop_driver")
         self._rng: np.random.Generator | None = None
         self.last_period: int | None = None
 
@@ -155,7 +161,7 @@ class ClosedLoopStrategy:
         start, log = request.start, request.log
         name = self.driver_name(personalized)
         model = driver_model(name)
-        driver = model.driver(weights if model.needs_weights else None)
+        driver = model.driver(weights if model.weights_key is not None else None)
         if start.period == 0 or self._rng is None:
             self._rng = run_rng(self.config, start.location, start.ego_id, name)
         view = planning_view(log, np.arange(len(log)), start, self.road, self.config)

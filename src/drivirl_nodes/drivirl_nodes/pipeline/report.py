@@ -97,10 +97,12 @@ def plot_hl_box(values: Mapping[str, np.ndarray], path: str | Path, title: str =
     models = {m.name: m for m in driver_models()}
     names = [k for k in models if k in values] + [k for k in values if k not in models]
     data = [np.asarray(values[k], float)[np.isfinite(np.asarray(values[k], float))] for k in names]
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    # ~1.1 in per method and labels at 30 degrees: seven method names side by side overlapped
+    fig, ax = plt.subplots(figsize=(max(6.5, 1.1 * len(names) + 1.0), 4.6))
     ax.boxplot(data, showmeans=True)
     ax.set_xticks(range(1, len(names) + 1),
-                  [models[k].short_label if k in models else k for k in names])
+                  [models[k].short_label if k in models else k for k in names],
+                  rotation=30, ha="right", rotation_mode="anchor")
     for i, k in enumerate(names, start=1):
         paper = models[k].paper_hl_m if k in models else None
         if paper is not None:

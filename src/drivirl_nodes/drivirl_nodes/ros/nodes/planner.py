@@ -475,8 +475,7 @@ class PlannerNode(Node):
         self.get_logger().info(f"ego {c.ego} t0={c.t0_s:.1f} s (frame {c.frame0}): human likeness "
                                f"{hl:.3f} m (top-{self.top_k} min FDE, {len(res.probabilities)} "
                                f"candidates, weights {res.weights.driver_id})")
-        kv = diag.human_likeness_values(c.ego, c.frame0, c.t0_ns, hl, self.top_k,
-                                        res.weights.driver_id)
+        kv = diag.human_likeness_values(c.ego, c.frame0, c.t0_ns, hl, self.top_k, res.weights)
         self._publish_diag(f"drivirl_planner: human likeness ego {c.ego}", kv,
                            cv.stamp_from_seconds(c.t0_s))
 
