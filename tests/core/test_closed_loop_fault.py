@@ -17,7 +17,9 @@ from drivirl_nodes.core.closed_loop_fault import (
     FaultConfig,
     attribute,
 )
+from drivirl_nodes.core.drivers import driver_model, make_driver
 from drivirl_nodes.core.environment import EnvironmentConfig
+from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.types import TrackSet
 from tests.core.straight_roads import W
 from tests.core.test_closed_loop import lanes
@@ -159,3 +161,15 @@ def test_human_log_driver_tracks_the_humans_path_and_is_the_floor():
     late = simulate(tr, road, 1, HumanLogDriver(tr), replace(ClosedLoopConfig()), frame0=100)
     assert late.steps == FRAMES - 101
     assert float(np.abs(late.x_m - x[100:]).max()) < 0.5
+
+
+def test_the_floor_and_the_upper_bound_are_registered_closed_loop_only():
+    m = driver_model("oracle")
+    assert m.weights_key == "general" and m.predict is None and not m.needs_weights
+    assert driver_model("human_log").predict is None            # no open-loop rows
+    with pytest.raises(ConfigError, match="weights"):
+        make_driver("oracle")
+    with pytest.raises(ConfigError, match="log"):
+        make_driver("human_log")
+    tr = track_set({1: EGO})
+    assert isinstance(make_driver("human_log", None, tr), HumanLogDriver)
