@@ -3,11 +3,15 @@ drivirl errors into one clear line instead of a traceback."""
 from __future__ import annotations
 
 import gc
+import signal
 import sys
 import time
 from collections.abc import Callable
 
+import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from drivirl_nodes.core.errors import DrivirlError
 
@@ -83,11 +87,6 @@ def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     one line on stderr, exit 2. ``signal_handlers=False``: rclpy keeps its hands off SIGINT
     and SIGTERM (both raise KeyboardInterrupt here unless the node installs its own), so the
     node's ``close`` can still publish on the way out."""
-    import signal
-
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL if signal_handlers
                else SignalHandlerOptions.NO)
     if not signal_handlers:
