@@ -17,7 +17,14 @@ from typing import Protocol
 
 import numpy as np
 
-from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PeriodStart, planning_view, run_rng
+from drivirl_nodes.core import features
+from drivirl_nodes.core.closed_loop import (
+    ClosedLoopConfig,
+    PeriodStart,
+    planner_digest,
+    planning_view,
+    run_rng,
+)
 from drivirl_nodes.core.drivers import driver_model
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError
@@ -28,7 +35,7 @@ from drivirl_nodes.core.reward import (
     resolve_weights_path,
     validate_weights,
 )
-from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.road import Road, load_road
 from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.core.types import Scene, TrackSet
@@ -41,6 +48,16 @@ HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (write
 AUTO_DRIVER = ""
 """The closed-loop driver parameter's default: the reward driver of the loaded weights
 (``personalized`` for an ego's own weights, ``general`` otherwise)."""
+
+
+def warm_up() -> str:
+    """Compile or load the planner's kernels now, not at the first plan (what was done)."""
+    return str(features.warm_up())
+
+
+def road_named(name: str) -> Road:
+    """The road description of a location (``config/roads/<name>.yaml``)."""
+    return load_road(name)
 
 
 @dataclass(frozen=True)
@@ -145,6 +162,11 @@ class ClosedLoopStrategy:
                                   path="planner parameters", field="closed_loop_driver")
         self._rng: np.random.Generator | None = None
         self.last_period: int | None = None
+
+    @property
+    def digest(self) -> str:
+        """The settings' fingerprint a replay must share (``core.closed_loop.planner_digest``)."""
+        return planner_digest(self.config)
 
     def driver_name(self, personalized: bool) -> str:
         if self.driver != AUTO_DRIVER:

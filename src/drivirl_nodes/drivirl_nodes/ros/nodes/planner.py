@@ -55,10 +55,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
 
-from drivirl_nodes.core.closed_loop import planner_digest
 from drivirl_nodes.core.errors import ConfigError, DataError
-from drivirl_nodes.core.features import warm_up
-from drivirl_nodes.core.road import load_road
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io import diagnostics as diag
 from drivirl_nodes.io import markers
@@ -73,7 +70,9 @@ from drivirl_nodes.pipeline.planning import (
     PlanOutput,
     WorldStartRequest,
     checked_weights,
+    road_named,
     swap_weights,
+    warm_up,
     weights_targets,
 )
 from drivirl_nodes.pipeline.scheduler import (
@@ -123,7 +122,7 @@ class PlannerNode(Node):
                               path="planner parameters", field="environment_mode")
         self.sampling = self.settings.sampling_config()
         self.env = self.settings.environment_config()
-        self.get_logger().info(str(warm_up()))  # kernels compiled/loaded now, not at the 1st plan
+        self.get_logger().info(warm_up())  # kernels compiled/loaded now, not at the 1st plan
         self.steps = self.sampling.steps
         self.period = online.period_frames(self.period_s)
         self.deadline_s = float(p("deadline_s", 0.0).value) or self.period_s
@@ -134,7 +133,7 @@ class PlannerNode(Node):
         for st in self.egos.values():
             st.load_file_weights(self.weights_dir)
 
-        road = load_road(location) if location else None
+        road = road_named(location) if location else None
         self.sched = PlanningScheduler(
             SchedulerConfig(EnvironmentSource(self.mode), self.period, self.steps, self.deadline_s,
                             self.skip_late, self.section_x_max_m),
@@ -182,7 +181,7 @@ class PlannerNode(Node):
         cfg = self.settings.closed_loop_config(period_s=self.period_s, selection=selection,
                                                seed=seed)
         self.cl = ClosedLoopStrategy(cfg, driver, road)
-        self.cl_digest = planner_digest(cfg)
+        self.cl_digest = self.cl.digest
         self.cl_pending: list = []
         self.cl_last_stamp: int | None = None       # the stamp answered last
         # latched, depth 1: a replay matched late still gets the answer; a replay of a later
