@@ -22,6 +22,7 @@ from drivirl_nodes.core.closed_loop_drivers import (
 )
 from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
 from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import road_from_dict
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
@@ -118,8 +119,12 @@ def test_stopped_leader_makes_the_risk_averse_ego_stop_without_collision():
     gap = 215.0 - run.x_m[-1] - 4.5
     assert 0.0 < gap < 100.0                            # ... behind the leader
     assert np.min(run.speed_mps) > -0.1                 # no reversing to speak of
-    narrow = simulate(tr, road, 1, RewardDriver("risk", weights(front_risk=-20.0, abs_ax=-0.1)))
-    assert narrow.collision_step > 0                    # the paper's sampling space: too late
+    narrow = simulate(tr, road, 1, RewardDriver("risk", weights(front_risk=-20.0, abs_ax=-0.1),
+                                                DrivingConfig.paper()))
+    assert narrow.collision_step > 0                    # the paper's planner: too late
+    # the driving planner (stop profiles, safety layer, honest prediction) in the same space
+    driving = simulate(tr, road, 1, RewardDriver("risk", weights(front_risk=-20.0, abs_ax=-0.1)))
+    assert driving.collision_step < 0 and abs(driving.speed_mps[-1]) < 0.5
     # the contrast that makes the test able to fail: constant velocity drives into it
     cv = simulate(tr, road, 1, ConstantVelocityDriver())
     assert cv.collision_step > 0 and cv.collision_with == 2

@@ -2,39 +2,37 @@
 for the horizon, which the same tracking controller then executes (``core.closed_loop``)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .baselines import idm_mobil_prediction
 from .closed_loop import PlanningView, Reference, Selection
-from .environment import WorldStart, rollout
-from .features import compute_features
-from .reward import RewardWeights, probabilities, rewards
-from .sampler import sample_candidates
+from .environment import WorldStart
+from .planner import DrivingConfig, Plan, plan
+from .reward import RewardWeights
 from .types import Scene
 
 
 @dataclass(frozen=True)
 class RewardDriver:
-    """The learned planner: the candidate the reward makes most probable (or a seeded draw)."""
+    """The learned planner (``core.planner``): propose -> predict -> safety layer -> the
+    reward's most probable allowed candidate (or a seeded draw). ``driving``: its stages;
+    ``DrivingConfig.paper()`` is the paper's planner on the log window (an oracle)."""
 
     name: str
     weights: RewardWeights
+    driving: DrivingConfig = field(default_factory=DrivingConfig)
+
+    def plan(self, view: PlanningView, rng: np.random.Generator) -> Plan:
+        cfg = view.config
+        return plan(view.scene, view.start, view.road, self.weights, cfg.sampling,
+                    cfg.environment, self.driving, rng, view.v_start_mps, cfg.temperature,
+                    cfg.selection == Selection.SAMPLED)
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
-        cfg = view.config
-        cand = sample_candidates(view.scene, view.road, cfg.sampling, rng)
-        ro = rollout(view.scene, cand, view.road, cfg.environment, view.start,
-                     neighbours=False)
-        f = compute_features(ro, view.scene, view.road, cfg.environment,
-                             tuple(self.weights.feature_names))
-        p = probabilities(rewards(f, self.weights), cfg.temperature)
-        if cfg.selection == Selection.SAMPLED:
-            j = int(rng.choice(p.size, p=p))
-        else:
-            j = int(np.argmax(p))
-        return Reference(cand.x[j], cand.y[j], j, float(p[j]))
+        p = self.plan(view, rng)
+        return Reference(p.x_m, p.y_m, p.chosen, p.probability)
 
 
 @dataclass(frozen=True)

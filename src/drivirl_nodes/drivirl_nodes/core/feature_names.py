@@ -9,5 +9,9 @@ from __future__ import annotations
 
 FEATURE_NAMES = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk",
                  "collision", "interaction")
+# The driving set's traffic-relative features beside the eight (per-driver parameters in a
+# ``features.FeatureContext``); paper mode never uses them.
+EXTENDED_FEATURE_NAMES = ("desired_speed_deviation", "flow_speed_deviation", "headway_shortfall")
+DRIVING_FEATURE_NAMES = FEATURE_NAMES + EXTENDED_FEATURE_NAMES
 COLLISION = "collision"
 INTERACTION = "interaction"

@@ -14,6 +14,7 @@ interaction.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass
 
@@ -21,7 +22,13 @@ import numpy as np
 
 from . import kernels
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
-from .feature_names import COLLISION, FEATURE_NAMES, INTERACTION  # noqa: F401
+from .feature_names import (  # noqa: F401
+    COLLISION,
+    DRIVING_FEATURE_NAMES,
+    EXTENDED_FEATURE_NAMES,
+    FEATURE_NAMES,
+    INTERACTION,
+)
 from .road import Lane, Road
 from .sampler import sample_candidates
 from .types import Scene
@@ -52,6 +59,76 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
 )}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernels.N_FEATURES
 
+# The driving set's traffic-relative features: per-step values derived from the kernel's
+# speed and front-risk columns and the driver's parameters (``FeatureContext``), summed over
+# the executed steps like the eight.
+EXTENDED: dict[str, Feature] = {f.name: f for f in (
+    Feature("desired_speed_deviation", -1, "|speed - the driver's desired speed| [m/s]"),
+    Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
+            "(0 where no vehicle is observed ahead in the lane)"),
+    Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
+            "ahead in the ego's band (THW centre to centre, as front_risk) [s]"),
+)}
+assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
+PREFERRED_HEADWAY_S = 1.5      # a driver's preferred THW when its past shows no following
+FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
+
+
+@dataclass(frozen=True)
+class FeatureContext:
+    """The per-driver parameters of the extended features, estimated from what is known at
+    t0 only: desired speed [m/s], flow speed of the ego's lane [m/s] (NaN: nobody observed
+    ahead), preferred time headway [s]."""
+
+    desired_speed_mps: float
+    flow_speed_mps: float
+    headway_s: float = PREFERRED_HEADWAY_S
+
+
+def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float | None = None,
+                    *, road_flow: bool = False) -> float:
+    """Median speed [m/s] of the vehicles observed at step 0 ahead of (x, y) (default the
+    ego's step 0) in its lane within FLOW_AHEAD_M; ``road_flow``: of every vehicle within
+    FLOW_AHEAD_M of it in any lane. NaN when none."""
+    x = float(scene.ego_x[0]) if x is None else float(x)
+    y = float(scene.ego_y[0]) if y is None else float(y)
+    idx = int(road.lane_index(x, y)) if road.lanes else -1
+    c, hw = (float(road.centres[idx]), float(road.widths[idx]) / 2) if idx >= 0 else (y, 1.8)
+    nx, ny, nv = scene.neighbour_x[:, 0], scene.neighbour_y[:, 0], scene.neighbour_vx[:, 0]
+    with np.errstate(invalid="ignore"):
+        ok = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(nv)
+        ok &= (np.abs(nx - x) <= FLOW_AHEAD_M) if road_flow else \
+            (np.abs(ny - c) <= hw) & (nx > x) & (nx - x <= FLOW_AHEAD_M)
+    return float(np.median(nv[ok])) if ok.any() else math.nan
+
+
+def scene_context(scene: Scene, road: Road) -> FeatureContext:
+    """The open-loop context of a scene: desired speed = the ego's own speed at t0 (what its
+    past shows), the lane's flow at t0, the default preferred headway."""
+    return FeatureContext(float(scene.ego_vx[0]), lane_flow_speed(scene, road))
+
+
+def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,
+                          names: tuple[str, ...]) -> np.ndarray:
+    """(M, S+1, K) per-step values of the extended features ``names`` from the kernel's
+    per-step columns (speed, front risk), 0 outside the executed steps 1..stop_step."""
+    speed, front = values[:, :, 0], values[:, :, 4]
+    live = executed.copy()
+    live[:, 0] = False
+    out = np.zeros(speed.shape + (len(names),))
+    for j, n in enumerate(names):
+        if n == "desired_speed_deviation":
+            v = np.abs(speed - context.desired_speed_mps)
+        elif n == "flow_speed_deviation":
+            v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
+                context.flow_speed_mps) else np.zeros_like(speed)
+        else:
+            with np.errstate(divide="ignore"):
+                thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
+            v = np.maximum(context.headway_s - thw, 0.0)
+        out[:, :, j] = np.where(live, v, 0.0)
+    return out
+
 
 def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     """(M, S+1, 8) per-step values of every feature, or (M, 8) their sums: the compiled
@@ -70,28 +147,65 @@ def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
 @functools.lru_cache(maxsize=64)
 def _indices(names: tuple[str, ...]) -> np.ndarray:
     """The feature columns of names (read-only; once per tuple of names)."""
-    unknown = [n for n in names if n not in FEATURES]
+    unknown = [n for n in names if n not in FEATURES and n not in EXTENDED]
     if unknown:
         raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
-    idx = np.array([FEATURES[n].index for n in names], dtype=np.intp)
+    idx = np.array([FEATURES[n].index if n in FEATURES else -1 for n in names], dtype=np.intp)
     idx.flags.writeable = False
     return idx
 
 
+def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
+                   names: tuple[str, ...], context: FeatureContext | None, per_step: bool
+                   ) -> np.ndarray:
+    """The features ``names`` of which some are extended: the kernel's columns and the
+    derived ones (``context``, default ``scene_context``)."""
+    idx = _indices(names)
+    ctx = scene_context(scene, road) if context is None else context
+    base = _checked(rollout, dt_s, True)
+    ext_names = tuple(n for n in names if n in EXTENDED)
+    ext = _extended_step_values(base, rollout.executed, ctx, ext_names)
+    out = np.empty(base.shape[:2] + (len(names),))
+    e = 0
+    for j, n in enumerate(names):
+        if idx[j] >= 0:
+            out[:, :, j] = base[:, :, idx[j]]
+        else:
+            out[:, :, j] = ext[:, :, e]
+            e += 1
+    if per_step:
+        return out
+    summed = _checked(rollout, dt_s, False)
+    res = out.sum(1)
+    for j in range(len(names)):
+        if idx[j] >= 0:
+            res[:, j] = summed[:, idx[j]]     # the kernel's sums: the same bits as before
+    return res
+
+
 def step_features(rollout: Rollout, scene: Scene, road: Road,
                   config: EnvironmentConfig | None = None,
-                  names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
+                  names: tuple[str, ...] = FEATURE_NAMES,
+                  context: FeatureContext | None = None) -> np.ndarray:
     """Per-step feature values (M, S+1, K), 0 outside the executed steps 1..stop_step."""
     idx = _indices(tuple(names))
-    return _checked(rollout, (config or EnvironmentConfig()).dt_s, True)[:, :, idx]
+    dt = (config or EnvironmentConfig()).dt_s
+    if (idx < 0).any():
+        return _with_extended(rollout, scene, road, dt, tuple(names), context, True)
+    return _checked(rollout, dt, True)[:, :, idx]
 
 
 def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
-                     names: tuple[str, ...] = FEATURE_NAMES) -> np.ndarray:
-    """Trajectory features (M, K): per-step values summed over the executed steps."""
+                     names: tuple[str, ...] = FEATURE_NAMES,
+                     context: FeatureContext | None = None) -> np.ndarray:
+    """Trajectory features (M, K): per-step values summed over the executed steps. Extended
+    features (``EXTENDED``) use ``context`` (default: ``scene_context`` of the scene)."""
     idx = _indices(tuple(names))
-    return _checked(rollout, (config or EnvironmentConfig()).dt_s, False)[:, idx]
+    dt = (config or EnvironmentConfig()).dt_s
+    if (idx < 0).any():
+        return _with_extended(rollout, scene, road, dt, tuple(names), context, False)
+    return _checked(rollout, dt, False)[:, idx]
 
 
 def _displacements(rollout: Rollout, scene: Scene) -> np.ndarray:

@@ -23,6 +23,7 @@ from scipy.special import logsumexp
 
 from .errors import ConfigError
 from .feature_names import COLLISION as COLLISION_NAME
+from .feature_names import DRIVING_FEATURE_NAMES
 from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES
 
 # Usable ranges (the learned ones are far inside): |weight| <= MAX_ABS_WEIGHT and scales in
@@ -32,8 +33,9 @@ MIN_SCALE, MAX_SCALE = 1e-9, 1e9
 
 
 def known_feature_names() -> tuple[str, ...]:
-    """The feature registry (``core/feature_names.py``)."""
-    return DEFAULT_FEATURE_NAMES
+    """The feature registry (``core/feature_names.py``): the paper's eight, then the driving
+    set's extended ones."""
+    return DRIVING_FEATURE_NAMES
 
 
 @dataclass
@@ -64,7 +66,8 @@ def feature_scales_from(features: np.ndarray | Iterable[np.ndarray], eps: float 
     scales = np.max(np.abs(np.nan_to_num(flat, nan=0.0)), axis=0) if flat.size else \
         np.zeros(flat.shape[-1])
     scales = np.maximum(scales, eps)
-    names = known_feature_names() if feature_names is None else tuple(feature_names)
+    names = known_feature_names()[:scales.shape[0]] if feature_names is None else \
+        tuple(feature_names)
     if len(names) == scales.shape[0] and COLLISION_NAME in names:
         scales[names.index(COLLISION_NAME)] = 1.0
     return scales

@@ -104,6 +104,9 @@ class Scene:
     neighbour_length: np.ndarray  # (N,) m
     neighbour_width: np.ndarray   # (N,) m
     dt_s: float = DT_S
+    # (N,) m/s^2: each neighbour's estimated longitudinal acceleration at step 0 (the closed
+    # loop's planning scene fills it, for a planner predicting from the state now); None: unknown
+    neighbour_ax0: np.ndarray | None = None
 
     @property
     def steps(self) -> int:

@@ -1,0 +1,128 @@
+"""A planner you could let drive: propose -> predict -> score (safety layer, then the reward).
+
+One planning cycle of the learned driver in closed loop (the PDM-Closed shape):
+
+1. predict: the neighbours observed now, forecast over the horizon (``core.prediction``:
+   IDM+MOBIL by default, CV selectable, the logged future only as the labelled ``oracle``);
+2. propose: the paper's polynomial candidates (``core.sampler``) plus the driving candidates
+   (stop profiles, IDM following, the IDM+MOBIL reference: ``core.driving_candidates``);
+3. roll every candidate out among the predicted neighbours (``core.environment``), apply the
+   safety layer (``core.safety``: at-fault collision, footprint off the drivable area,
+   headway/TTC), and let the learned reward rank what remains (Boltzmann, most probable or a
+   seeded draw); nothing left: the emergency fallback (strongest braking in the lane).
+
+The reward reads the paper's eight features and, when its weights name them, the extended
+ones (``core.features.EXTENDED``) with the driver's context: desired speed = its speed when
+the run began (its own past), or the flow of the road around it when it began nearly
+stopped; the flow of its lane now; the default preferred headway.
+
+``DrivingConfig.paper()`` is the paper's planner (oracle log window, its candidates only, no
+safety layer): the behaviour of the closed loop before this module.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .driving_candidates import (
+    DrivingCandidatesConfig,
+    concat_candidates,
+    driving_candidates,
+    fallback_candidate,
+)
+from .environment import EnvironmentConfig, WorldStart, rollout
+from .features import FeatureContext, compute_features, lane_flow_speed
+from .prediction import Prediction, predicted_scene
+from .reward import RewardWeights, probabilities, rewards
+from .road import Road
+from .safety import SafetyConfig, SafetyMode, assess, select
+from .sampler import Candidates, SamplingConfig, sample_candidates
+from .types import Scene
+
+MIN_DESIRED_SPEED_MPS = 3.0    # below this a start speed says nothing of the desired speed
+
+
+@dataclass(frozen=True)
+class DrivingConfig:
+    """The planner's stages (enums accept their string values). Defaults: driving."""
+
+    prediction: Prediction = Prediction.IDM_MOBIL
+    prediction_range_m: float = 100.0
+    candidates: DrivingCandidatesConfig | None = field(default_factory=DrivingCandidatesConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "prediction", Prediction(self.prediction))
+        except ValueError:
+            raise ValueError(f"prediction must be one of {[p.value for p in Prediction]}, "
+                             f"not {self.prediction!r}") from None
+
+    @classmethod
+    def paper(cls) -> DrivingConfig:
+        """The paper's planner: the log window (oracle), its candidates, no safety layer."""
+        return cls(prediction=Prediction.ORACLE, candidates=None,
+                   safety=SafetyConfig(mode=SafetyMode.OFF))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One cycle's outcome: the reference (S+1,), the executed candidate's index among
+    ``candidates`` (``n_candidates``: the fallback), its probability, the safety tier
+    (0 safe, 1 best headway only, 2 fallback), and what was scored."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    chosen: int
+    probability: float
+    tier: int
+    candidates: Candidates
+    probabilities: np.ndarray
+    allowed: np.ndarray
+    desired_speed_mps: float
+
+
+def desired_speed(v_start_mps: float, scene: Scene, road: Road) -> float:
+    """The driver's desired speed [m/s] from its own past: its speed when the run began; when
+    that is below MIN_DESIRED_SPEED_MPS, the flow of the road around it now (or that
+    minimum)."""
+    if v_start_mps >= MIN_DESIRED_SPEED_MPS:
+        return float(v_start_mps)
+    flow = lane_flow_speed(scene, road, road_flow=True)
+    return max(flow if math.isfinite(flow) else MIN_DESIRED_SPEED_MPS, MIN_DESIRED_SPEED_MPS)
+
+
+def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
+         sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
+         rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
+         sampled: bool = False) -> Plan:
+    """One planning cycle (see the module docstring). ``sampled``: a seeded draw from the
+    allowed candidates' probabilities instead of the most probable."""
+    pred, pred_start = predicted_scene(scene, start, road, config.prediction,
+                                       config.prediction_range_m)
+    cand = sample_candidates(scene, road, sampling, rng)
+    v_des = desired_speed(v_start_mps, scene, road)
+    if config.candidates is not None:
+        cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
+                                                          config.candidates))
+    safety_on = config.safety.mode != SafetyMode.OFF
+    ro = rollout(pred, cand, road, environment, pred_start, neighbours=safety_on)
+    ctx = FeatureContext(v_des, lane_flow_speed(pred, road))
+    f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
+    r = rewards(f, weights)
+    if safety_on:
+        sa = assess(ro, road, config.safety)
+    else:
+        z = np.zeros(len(cand), bool)
+        sa = select(z, z, np.zeros(len(cand)), config.safety)
+    if sa.tier == 2:
+        fb = fallback_candidate(scene, road, cand.t, config.candidates or
+                                DrivingCandidatesConfig())
+        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
+                    np.zeros(len(cand)), sa.allowed, v_des)
+    p = np.zeros(len(cand))
+    p[sa.allowed] = probabilities(r[sa.allowed], temperature)
+    j = int(rng.choice(p.size, p=p)) if sampled else int(np.argmax(p))
+    return Plan(cand.x[j], cand.y[j], j, float(p[j]), sa.tier, cand, p, sa.allowed, v_des)

@@ -1,0 +1,159 @@
+"""Honest prediction of the neighbours for a closed-loop planner (the "predict" stage).
+
+A planner that drives must not read the neighbours' logged future. From a planning scene
+(the neighbours' log over the horizon, the running world's overridden vehicles) this module
+keeps only what is observable *now*: the vehicles present at step 0 (or overridden, their
+simulated state) within ``range_m`` of the ego, with their state at step 0; vehicles not yet
+seen are unknown. Their future comes from the forecaster (``core.forecasting``): IDM + MOBIL
+jointly (default; the ego takes part as a constant-velocity vehicle, so its followers do not
+drive through it) or constant velocity. ``oracle`` returns the scene as it is (the logged
+future): an upper bound, labelled as such, never a default for driving.
+
+A vehicle observed braking (its estimated acceleration now, ``Scene.neighbour_ax0``, below
+``-BRAKING_MPS2``) is not trusted to stop braking: its predicted position is at most that of
+braking on at the same rate to standstill (a leader braking hard is then foreseen, not
+discovered a second later).
+
+The predicted scene has every kept neighbour present at every step, so the environment
+model rolls the candidates out among the predicted vehicles (they still react to the ego
+through the IDM override chain, as any forecast scene does).
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from .environment import WorldStart
+from .forecasting import FixedTraffic, forecast_constant_velocity, forecast_idm_mobil
+from .road import Road
+from .types import Scene
+
+
+BRAKING_MPS2 = 0.5     # an observed deceleration beyond this is extrapolated
+
+
+class Prediction(str, enum.Enum):
+    """How a planner predicts the neighbours: IDM+MOBIL or constant velocity from their state
+    now, or the logged future (``oracle``: an upper bound, not a deployable planner)."""
+
+    IDM_MOBIL = "idm_mobil"
+    CV = "cv"
+    ORACLE = "oracle"
+
+
+def observed_now(scene: Scene, start: WorldStart | None, range_m: float) -> np.ndarray:
+    """(N,) bool: neighbours observable at step 0 (logged present there, or overridden in the
+    running world) whose centre is within ``range_m`` [m] of the ego along x."""
+    present = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(scene.neighbour_x[:, 0])
+    x0 = np.where(present, scene.neighbour_x[:, 0], np.nan)
+    if start is not None:
+        o = np.asarray(start.overridden, bool)
+        present = present | o
+        x0 = np.where(o, start.x_m, x0)
+    ex = float(scene.ego_x[0]) if start is None else float(start.ego_x_m)
+    with np.errstate(invalid="ignore"):
+        return present & (np.abs(x0 - ex) <= range_m)
+
+
+def _state_now(scene: Scene, start: WorldStart | None, keep: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, vx) [m, m, m/s] of the kept neighbours at step 0: the log's state, or the running
+    world's simulated state of an overridden vehicle."""
+    x = np.nan_to_num(scene.neighbour_x[keep, 0]).astype(float)
+    y = np.nan_to_num(scene.neighbour_y[keep, 0]).astype(float)
+    vx = np.nan_to_num(scene.neighbour_vx[keep, 0]).astype(float)
+    if start is not None:
+        o = np.asarray(start.overridden, bool)[keep]
+        x[o] = np.asarray(start.x_m)[keep][o]
+        y[o] = np.asarray(start.y_m)[keep][o]
+        vx[o] = (np.asarray(start.v_mps) * np.cos(start.heading_rad))[keep][o]
+    return x, y, vx
+
+
+def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, ...]
+                  ) -> WorldStart:
+    """The world start restricted to the kept neighbours (no overridden ones in open loop)."""
+    n = int(keep.sum())
+    if start is None:
+        z = np.zeros(n)
+        return WorldStart(*ego, np.zeros(n, bool), *(z.copy() for _ in range(10)))
+    pick = lambda a: np.asarray(a)[keep].copy()  # noqa: E731
+    return WorldStart(
+        start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps,
+        pick(start.overridden), pick(start.x_m), pick(start.y_m), pick(start.v_mps),
+        pick(start.heading_rad), pick(start.accel_mps2), pick(start.v0_mps),
+        pick(start.hold_centre_m), pick(start.hold_half_width_m), pick(start.band_centre_m),
+        pick(start.band_half_width_m))
+
+
+def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
+                    prediction: Prediction | str = Prediction.IDM_MOBIL,
+                    range_m: float = 100.0) -> tuple[Scene, WorldStart | None]:
+    """(scene, world start) the planner rolls its candidates out in: the neighbours observed
+    now, predicted over the horizon by ``prediction`` (see the module docstring). ``oracle``
+    returns the inputs unchanged."""
+    prediction = Prediction(prediction)
+    if prediction == Prediction.ORACLE:
+        return scene, start
+    keep = observed_now(scene, start, range_m)
+    ids = scene.neighbour_ids[keep]
+    x0, y0, vx0 = _state_now(scene, start, keep)
+    L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
+    steps, dt = scene.steps, scene.dt_s
+    if start is None:
+        ego = (float(scene.ego_x[0]), float(scene.ego_y[0]),
+               math.atan2(scene.ego_vy[0], scene.ego_vx[0]), float(np.hypot(scene.ego_vx[0],
+                                                                          scene.ego_vy[0])))
+    else:
+        ego = (start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps)
+    ego_vx = ego[3] * math.cos(ego[2])
+    if prediction == Prediction.CV or ids.size == 0:
+        fc = forecast_constant_velocity(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt)
+    else:
+        t = np.arange(steps + 1) * dt
+        fixed = FixedTraffic((ego[0] + ego_vx * t)[None], np.full((1, steps + 1), ego[1]),
+                             np.full((1, steps + 1), ego_vx), np.array([scene.ego_length]))
+        fc = forecast_idm_mobil(ids, x0, y0, np.maximum(vx0, 0.0), L, W, road, steps=steps,
+                                dt_s=dt, fixed=fixed)
+    fx, fvx = _braking_bound(fc.x, fc.vx, x0, vx0, _ax_now(scene, start, keep), dt)
+    vy = fc.vy if fc.vy is not None else np.zeros_like(fc.y)
+    out = replace(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
+                  neighbour_ids=ids, neighbour_x=fx, neighbour_y=fc.y, neighbour_vx=fvx,
+                  neighbour_vy=vy, neighbour_present=np.ones(fc.x.shape, bool),
+                  neighbour_lane=np.zeros(fc.x.shape, scene.neighbour_lane.dtype),
+                  neighbour_length=L.copy(), neighbour_width=W.copy(),
+                  neighbour_ax0=_ax_now(scene, start, keep))
+    return out, _subset_start(start, keep, ego)
+
+
+def _ax_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndarray:
+    """(K,) acceleration now [m/s^2] of the kept neighbours (0 where unknown)."""
+    a = np.zeros(int(keep.sum())) if scene.neighbour_ax0 is None else \
+        np.nan_to_num(np.asarray(scene.neighbour_ax0, float)[keep])
+    if start is not None:
+        o = np.asarray(start.overridden, bool)[keep]
+        a[o] = np.asarray(start.accel_mps2)[keep][o]
+    return a
+
+
+def _braking_bound(x: np.ndarray, vx: np.ndarray, x0: np.ndarray, v0: np.ndarray,
+                   a0: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(x, vx) (K, S+1): the forecast, capped by braking on at the observed rate to a stop
+    for the vehicles observed braking harder than BRAKING_MPS2."""
+    brake = a0 < -BRAKING_MPS2
+    if not brake.any():
+        return x, vx
+    t = np.arange(x.shape[1]) * dt
+    b = -a0[brake, None]
+    v = np.maximum(v0[brake, None], 0.0)
+    tt = np.minimum(t[None, :], v / b)
+    xb = x0[brake, None] + v * tt - 0.5 * b * tt * tt
+    vb = np.maximum(v - b * t[None, :], 0.0)
+    x, vx = x.copy(), vx.copy()
+    cap = xb < x[brake]
+    x[brake] = np.where(cap, xb, x[brake])
+    vx[brake] = np.where(cap, vb, vx[brake])
+    return x, vx

@@ -1,0 +1,188 @@
+"""The safety layer of a driving planner (the hard multipliers before the learned reward).
+
+On the planner's own rollout among the *predicted* neighbours (``core.prediction``), every
+candidate is checked over its executed steps (compiled, one pass):
+
+* at-fault collision: the rollout's first box overlap, unless the partner is behind the ego
+  (centre behind along the ego's heading) while the ego kept its lane over the last
+  ``lane_keep_s`` or stood still (being hit from behind, or while stopped, is not the ego's
+  fault);
+* drivable area on the footprint: a corner of the ego's full box outside every lane band
+  (x clamped to the road's x range, as the centre test of the environment model);
+* headway: the bumper gap to the nearest vehicle ahead overlapping the ego laterally must be
+  at least ``d0_m + time_gap_s * v`` and at least ``ttc_min_s`` times the closing speed
+  (TTC); the worst shortfall over the steps is the candidate's ``deficit_m``.
+
+Selection (``select``): the candidates without an at-fault collision, off-road corner or
+deficit are allowed; if none, those without an at-fault collision or off-road corner whose
+deficit is within ``deficit_tolerance_m`` of the smallest; if none, the fallback (the
+strongest braking in the lane, ``core.driving_candidates``). The learned reward ranks the
+allowed ones. ``mode='off'``: everything allowed (the paper's planner).
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from . import kernels  # noqa: F401 - sets numba's cache directory where needed
+from .environment import Rollout
+from .road import Road
+
+
+class SafetyMode(str, enum.Enum):
+    """Whether the safety layer filters candidates before the reward ranks them."""
+
+    EXCLUDE = "exclude"
+    OFF = "off"
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Thresholds of the safety layer (SI). Enums accept their string values."""
+
+    mode: SafetyMode = SafetyMode.EXCLUDE
+    d0_m: float = 1.0                  # standstill gap
+    time_gap_s: float = 0.5            # gap per m/s of the ego's speed
+    ttc_min_s: float = 1.0
+    deficit_tolerance_m: float = 0.5
+    lane_keep_s: float = 2.0
+    standstill_mps: float = 0.2
+    lateral_margin_m: float = 0.2      # a vehicle ahead counts when boxes overlap laterally + this
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "mode", SafetyMode(self.mode))
+        except ValueError:
+            raise ValueError(f"safety mode must be one of {[m.value for m in SafetyMode]}, "
+                             f"not {self.mode!r}") from None
+        if min(self.d0_m, self.time_gap_s, self.ttc_min_s, self.deficit_tolerance_m) < 0:
+            raise ValueError("safety thresholds must be >= 0")
+
+
+@dataclass(frozen=True)
+class SafetyAssessment:
+    """Per candidate (M,): at-fault collision, footprint off the drivable area, headway
+    deficit [m] (0: none), and the allowed mask chosen by ``select``; ``tier`` 0 all checks
+    passed, 1 best deficit only, 2 nothing allowed (the fallback drives)."""
+
+    at_fault: np.ndarray
+    offroad: np.ndarray
+    deficit_m: np.ndarray
+    allowed: np.ndarray
+    tier: int
+
+
+@njit(cache=True, inline="always")
+def _lane_of(x, y, lanes):
+    best, q_best = math.inf, -1
+    for q in range(lanes.shape[1]):
+        if lanes[2, q] <= x <= lanes[3, q]:
+            d = abs(y - lanes[0, q])
+            if d < best:
+                best, q_best = d, q
+    return q_best
+
+
+@njit(cache=True, inline="always")
+def _inside(x, y, lanes, x_lo, x_hi):
+    xc = min(max(x, x_lo), x_hi)
+    for q in range(lanes.shape[1]):
+        if lanes[2, q] <= xc <= lanes[3, q] and abs(y - lanes[0, q]) <= lanes[1, q] / 2:
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
+                  nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
+                  lat_margin, at_fault, offroad, deficit):
+    """The three checks of every candidate (ego (M, S+1), neighbours (M, N, S+1)) into
+    at_fault, offroad, deficit (M,)."""
+    M, S1 = ex.shape
+    N = nx.shape[1]
+    has_lanes = lanes.shape[1] > 0
+    for m in range(M):
+        k_end = stop[m]
+        at_fault[m] = False
+        if collided[m]:
+            j, k = partner[m], k_end
+            c, s = math.cos(eh[m, k]), math.sin(eh[m, k])
+            along = (nx[m, j, k] - ex[m, k]) * c + (ny[m, j, k] - ey[m, k]) * s
+            kb = max(0, k - keep_steps)
+            kept = (not has_lanes) or _lane_of(ex[m, k], ey[m, k], lanes) == \
+                _lane_of(ex[m, kb], ey[m, kb], lanes)
+            at_fault[m] = not ((along < 0.0 and kept) or ev[m, k] <= v_still)
+        off = False
+        worst = 0.0
+        for k in range(1, k_end + 1):
+            x, y, h, v = ex[m, k], ey[m, k], eh[m, k], ev[m, k]
+            c, s = math.cos(h), math.sin(h)
+            if has_lanes and not off:
+                for a in (-0.5, 0.5):
+                    for b in (-0.5, 0.5):
+                        cx = x + a * L_e * c - b * W_e * s
+                        cy = y + a * L_e * s + b * W_e * c
+                        if not _inside(cx, cy, lanes, x_lo, x_hi):
+                            off = True
+            for i in range(N):
+                if not present[m, i, k]:
+                    continue
+                dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
+                along = dx * c + dy * s
+                if along <= 0.0:
+                    continue
+                lat = abs(-dx * s + dy * c)
+                if lat > (W_e + nwid[i]) / 2 + lat_margin:
+                    continue
+                gap = along - (L_e + nlen[i]) / 2
+                closing = v - nv[m, i, k] * math.cos(nh[m, i, k] - h)
+                need = max(d0 + tgap * v, ttc_min * closing)
+                worst = max(worst, need - gap)
+        offroad[m] = off
+        deficit[m] = worst
+
+
+def assess(ro: Rollout, road: Road, config: SafetyConfig) -> SafetyAssessment:
+    """The checks of every candidate of a rollout that recorded its neighbours, and the
+    allowed set (see the module docstring)."""
+    if ro.neighbour_x is None:
+        raise ValueError("the safety layer needs a rollout with its neighbours recorded")
+    M = ro.n_candidates
+    at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
+    deficit = np.empty(M)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _w, x_lo, x_hi = road.kernel_shape
+    dt = float(ro.dt_s) if ro.dt_s else 0.1
+    assess_kernel(f64(ro.x), f64(ro.y), f64(ro.vx), f64(ro.heading),
+                  np.ascontiguousarray(ro.stop_step, np.int64),
+                  np.ascontiguousarray(ro.collided, np.bool_),
+                  np.ascontiguousarray(ro.collision_with, np.int64),
+                  f64(np.nan_to_num(ro.neighbour_x)), f64(np.nan_to_num(ro.neighbour_y)),
+                  f64(np.nan_to_num(ro.neighbour_v)), f64(np.nan_to_num(ro.neighbour_heading)),
+                  np.ascontiguousarray(ro.neighbour_present, np.bool_), float(ro.ego_length),
+                  float(ro.ego_width), f64(ro.neighbour_length), f64(ro.neighbour_width),
+                  road.lane_table, float(x_lo), float(x_hi), float(config.d0_m),
+                  float(config.time_gap_s), float(config.ttc_min_s),
+                  int(round(config.lane_keep_s / dt)), float(config.standstill_mps),
+                  float(config.lateral_margin_m), at_fault, offroad, deficit)
+    return select(at_fault, offroad, deficit, config)
+
+
+def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
+           config: SafetyConfig) -> SafetyAssessment:
+    """The allowed candidates by tier (see the module docstring)."""
+    if config.mode == SafetyMode.OFF:
+        return SafetyAssessment(at_fault, offroad, deficit, np.ones(at_fault.size, bool), 0)
+    hard = ~at_fault & ~offroad
+    safe = hard & (deficit <= 0.0)
+    if safe.any():
+        return SafetyAssessment(at_fault, offroad, deficit, safe, 0)
+    if hard.any():
+        best = float(deficit[hard].min())
+        return SafetyAssessment(at_fault, offroad, deficit,
+                                hard & (deficit <= best + config.deficit_tolerance_m), 1)
+    return SafetyAssessment(at_fault, offroad, deficit, np.zeros(at_fault.size, bool), 2)

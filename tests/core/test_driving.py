@@ -1,0 +1,142 @@
+"""The driving planner by hand: a braking leader, free road, drive-off, the fallback, and
+honest prediction (the planner never reads a neighbour's logged future)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PlanningView, simulate
+from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
+from drivirl_nodes.core.planner import DrivingConfig, plan
+from drivirl_nodes.core.prediction import Prediction
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.core.sampler import SamplingConfig
+from tests.core.test_closed_loop import DT, lanes, tracks_of
+
+# Scales of the order of the fitted ones on I-80 (sum over 50 steps); a speed-loving reward as
+# the fits learn it (positive speed weight), the comfort terms negative.
+SCALES = dict(speed=1000.0, abs_ax=100.0, abs_ay=30.0, abs_jerk_x=1000.0, front_risk=30.0,
+              rear_risk=30.0, collision=1.0, interaction=30.0, desired_speed_deviation=250.0,
+              flow_speed_deviation=250.0, headway_shortfall=30.0)
+BASE = dict(speed=7.0, abs_ax=-2.0, abs_ay=-2.0, abs_jerk_x=-1.0, front_risk=-1.0,
+            rear_risk=-0.5, collision=-10.0, interaction=-1.0, desired_speed_deviation=-20.0,
+            flow_speed_deviation=0.0, headway_shortfall=-2.0)
+
+
+def weights(names=DRIVING_FEATURE_NAMES, **w) -> RewardWeights:
+    b = dict(BASE, **w)
+    return RewardWeights("hand", tuple(names), np.array([b[n] for n in names]),
+                         np.array([SCALES[n] for n in names]))
+
+
+@dataclass(frozen=True)
+class WithDesired:
+    """A reward driver whose run 'began' at ``v_start_mps`` (its desired speed)."""
+
+    inner: RewardDriver
+    v_start_mps: float
+    name: str = "with_desired"
+
+    def reference(self, view: PlanningView, rng):
+        return self.inner.reference(replace(view, v_start_mps=self.v_start_mps), rng)
+
+
+def _speed_profile(v0: float, frames: int, brake_at_s: float | None = None,
+                   decel: float = 0.0, x0: float = 0.0) -> np.ndarray:
+    t = np.arange(frames) * DT
+    v = np.full(frames, v0)
+    if brake_at_s is not None:
+        v = np.maximum(v0 - decel * np.clip(t - brake_at_s, 0.0, None), 0.0)
+    return x0 + np.concatenate([[0.0], np.cumsum(v[:-1] * DT)])
+
+
+def test_leader_braking_at_6_mps2_is_avoided():
+    frames = 301
+    ego = _speed_profile(20.0, frames, x0=100.0)
+    leader = _speed_profile(20.0, frames, brake_at_s=3.0, decel=6.0, x0=135.0)
+    tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0)}, frames)
+    road = lanes(1)
+    run = simulate(tracks, road, 1, RewardDriver("learned", weights()),
+                   ClosedLoopConfig(max_duration_s=25.0))
+    assert run.collision_step == -1 and run.offroad_step == -1
+    assert run.speed_mps[-1] < 0.5                     # stopped behind the stopped leader
+    gap = leader[run.steps] - run.x_m[-1] - 4.5
+    assert 0.5 < gap < 15.0, gap
+
+
+def test_the_paper_planner_on_the_same_leader_collides():
+    """The case above is not easy: the paper's planner (its candidates, no safety layer,
+    even with the logged future) hits the leader."""
+    frames = 301
+    ego = _speed_profile(20.0, frames, x0=100.0)
+    leader = _speed_profile(20.0, frames, brake_at_s=3.0, decel=6.0, x0=135.0)
+    tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0)}, frames)
+    driver = RewardDriver("paper", weights(FEATURE_NAMES), DrivingConfig.paper())
+    run = simulate(tracks, lanes(1), 1, driver, ClosedLoopConfig(max_duration_s=25.0))
+    assert run.collision_step >= 0
+
+
+def test_free_road_converges_to_the_desired_speed():
+    frames = 601
+    tracks = tracks_of({1: (_speed_profile(12.0, frames, x0=50.0), 0.0)}, frames)
+    road = lanes(2, 3000.0)
+    cfg = ClosedLoopConfig(max_duration_s=40.0)
+    run = simulate(tracks, road, 1, WithDesired(RewardDriver("learned", weights()), 20.0), cfg)
+    v_end = run.speed_mps[-100:]
+    assert np.all(np.abs(v_end - 20.0) < 1.0), v_end.min()
+    assert run.speed_mps.max() < 21.5
+    # the paper's eight features alone (the same weights) know no set-point: the comfort
+    # terms hold the start speed, a stronger speed weight runs away
+    for w_speed, ok in ((7.0, lambda v: v < 13.0), (30.0, lambda v: v > 25.0)):
+        run8 = simulate(tracks, road, 1, WithDesired(RewardDriver(
+            "eight", weights(FEATURE_NAMES, speed=w_speed)), 20.0), cfg)
+        assert ok(run8.speed_mps[-1]), (w_speed, run8.speed_mps[-1])
+
+
+def test_a_stopped_ego_with_a_free_lane_ahead_drives_off():
+    frames = 301
+    ego = np.full(frames, 100.0)                       # the human stood still
+    other = _speed_profile(12.0, frames, x0=60.0)      # traffic flows in the next lane
+    tracks = tracks_of({1: (ego, 0.0), 2: (other, -3.6576)}, frames)
+    run = simulate(tracks, lanes(2), 1, RewardDriver("learned", weights()),
+                   ClosedLoopConfig(max_duration_s=20.0))
+    assert run.collision_step == -1
+    assert run.x_m[-1] - run.x_m[0] > 60.0
+    assert run.speed_mps[-1] > 5.0
+
+
+def test_fallback_when_every_candidate_is_unsafe():
+    road = lanes(1)
+    # a stopped vehicle 3 m ahead (bumper gap) of an ego at 20 m/s: every candidate hits it
+    sc = constant_velocity_scene((100.0, 0.0, 20.0), [(107.5, 0.0, 0.0)], steps=50)
+    rng = np.random.default_rng(0)
+    p = plan(sc, None, road, weights(), SamplingConfig.clean(), EnvironmentConfig(),
+             DrivingConfig(), rng, v_start_mps=20.0)
+    assert p.tier == 2 and p.chosen == len(p.candidates) and not p.allowed.any()
+    v_ref = np.diff(p.x_m) / sc.dt_s
+    assert np.isclose(v_ref[0], 20.0 - 8.0 * sc.dt_s / 2, atol=0.05)   # 8 m/s^2 braking
+    assert v_ref[-1] == 0.0
+
+
+def test_the_planner_never_reads_a_neighbours_logged_future():
+    """Two worlds equal up to now and different after (the leader brakes hard in one): the
+    honest planners plan the same; the oracle does not."""
+    road = lanes(2)
+    a = constant_velocity_scene((100.0, 0.0, 15.0), [(130.0, 0.0, 15.0), (90.0, -3.6576, 18.0)],
+                                steps=50)
+    nx = a.neighbour_x.copy()
+    t = np.arange(51) * DT
+    nx[0, 1:] = 130.0 + np.cumsum(np.maximum(15.0 - 6.0 * t, 0.0))[:-1] * DT
+    nvx = np.gradient(nx, DT, axis=1)
+    nvx[:, 0] = a.neighbour_vx[:, 0]                   # the same state now
+    b = replace(a, neighbour_x=nx, neighbour_vx=nvx)
+    for pred in (Prediction.IDM_MOBIL, Prediction.CV, Prediction.ORACLE):
+        cfg = DrivingConfig(prediction=pred)
+        pa, pb = (plan(s, None, road, weights(), SamplingConfig.clean(), EnvironmentConfig(),
+                       cfg, np.random.default_rng(0), 15.0) for s in (a, b))
+        same = np.array_equal(pa.x_m, pb.x_m) and np.array_equal(pa.probabilities,
+                                                                  pb.probabilities)
+        assert same == (pred != Prediction.ORACLE), pred
