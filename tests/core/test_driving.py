@@ -140,3 +140,21 @@ def test_the_planner_never_reads_a_neighbours_logged_future():
         same = np.array_equal(pa.x_m, pb.x_m) and np.array_equal(pa.probabilities,
                                                                   pb.probabilities)
         assert same == (pred != Prediction.ORACLE), pred
+
+
+def test_low_speed_lateral_control_keeps_the_heading_small():
+    """At 2 m/s toward a lane centre 1 m to the side: the paper's law swings the heading to its
+    45 deg clip (side-swipes); the driving controller's minimum look-ahead keeps it small."""
+    from drivirl_nodes.core.closed_loop import reference_candidates
+    from drivirl_nodes.core.closed_loop import Reference
+    from drivirl_nodes.core.environment import rollout
+    road = lanes(2)
+    sc = constant_velocity_scene((100.0, -1.0, 2.0), [], steps=50)
+    t = np.arange(51) * DT
+    ref = reference_candidates(Reference(100.0 + 2.0 * t, np.zeros(51)), DT)
+    swing = {}
+    for name, env in (("paper", EnvironmentConfig()), ("driving", EnvironmentConfig.driving())):
+        ro = rollout(sc, ref, road, env)
+        swing[name] = float(np.degrees(np.abs(ro.heading[0]).max()))
+        assert abs(ro.y[0, -1]) < 0.3, (name, ro.y[0, -1])     # both reach the centre
+    assert swing["paper"] > 30.0 and swing["driving"] < 15.0, swing

@@ -71,7 +71,8 @@ class ClosedLoopConfig:
     retire_behind_m: float = 150.0      # overridden vehicles this far behind stop
     record_neighbours: bool = False     # keep every step's neighbours (figures, tests)
     sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
-    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
+    # the clean environment with the low-speed lateral fix (the executing controller drives)
+    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig.driving)
 
     def __post_init__(self) -> None:
         try:

@@ -105,6 +105,9 @@ class EnvironmentConfig:
     lane_margin_m: float = 1.0          # lane-band membership margin
     neighbour_mode: NeighbourMode = NeighbourMode.REACTIVE
     min_speed_mps: float = 0.01         # speed floor in the controller's divisions
+    # > 0: heading reference atan(e_y / max(v / K_lat, this)) [m] instead of arcsin(K_lat e_y /
+    # v), so the heading stays small at low speed (driving; 0: the paper's law)
+    lateral_lookahead_min_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name, kind in _ENUM_FIELDS:
@@ -135,7 +138,16 @@ class EnvironmentConfig:
             lateral_from_log=self.overridden_lateral == OverriddenLateral.LOG,
             idm_a_max=float(p.a_max), idm_b=float(p.b), idm_tau=float(p.tau),
             idm_s0=float(p.s0), idm_delta=float(p.delta), idm_a_clip=float(p.a_clip),
-            idm_floor=bool(p.floor_dynamic_term))
+            idm_floor=bool(p.floor_dynamic_term),
+            lookahead_min=float(self.lateral_lookahead_min_m))
+
+    @classmethod
+    def driving(cls, **kw) -> EnvironmentConfig:
+        """Our clean mode with the low-speed lateral fix (a 5 m minimum look-ahead): what a
+        driving planner's controller executes in closed loop."""
+        base = dict(lateral_lookahead_min_m=5.0)
+        base.update(kw)
+        return cls(**base)
 
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:

@@ -102,10 +102,27 @@ def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float |
     return float(np.median(nv[ok])) if ok.any() else math.nan
 
 
+MIN_DESIRED_SPEED_MPS = 3.0    # a past below this says nothing of the desired speed
+
+
+def desired_speed_estimate(past_speed_mps: float, v_now_mps: float, road_flow_mps: float
+                           ) -> float:
+    """A driver's desired speed [m/s] from what is known at t0: its own past (a high
+    percentile of its speeds before t0); without one, its speed now; when that is below
+    MIN_DESIRED_SPEED_MPS too, the flow of the road around it (at least that minimum)."""
+    for v in (past_speed_mps, v_now_mps):
+        if math.isfinite(v) and v >= MIN_DESIRED_SPEED_MPS:
+            return float(v)
+    flow = road_flow_mps if math.isfinite(road_flow_mps) else MIN_DESIRED_SPEED_MPS
+    return max(float(flow), MIN_DESIRED_SPEED_MPS)
+
+
 def scene_context(scene: Scene, road: Road) -> FeatureContext:
-    """The open-loop context of a scene: desired speed = the ego's own speed at t0 (what its
-    past shows), the lane's flow at t0, the default preferred headway."""
-    return FeatureContext(float(scene.ego_vx[0]), lane_flow_speed(scene, road))
+    """The open-loop context of a scene: the desired speed from the ego's own past
+    (``desired_speed_estimate``), the lane's flow at t0, the default preferred headway."""
+    v_des = desired_speed_estimate(float(scene.ego_past_speed_mps), float(scene.ego_vx[0]),
+                                   lane_flow_speed(scene, road, road_flow=True))
+    return FeatureContext(v_des, lane_flow_speed(scene, road))
 
 
 def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,

@@ -91,6 +91,7 @@ class KernelParams(NamedTuple):
     idm_delta: float
     idm_a_clip: float
     idm_floor: bool
+    lookahead_min: float = 0.0    # > 0: lateral law atan(e_y / look-ahead), look-ahead >= this
 
 
 # Row indices of the packed arrays.
@@ -259,12 +260,16 @@ def candidate_polynomials(start, ends, T, target_vx, target_y, t, cx, cy, px, py
 @njit(cache=True, inline="always")
 def ego_step(x, y, h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
     """One explicit-Euler step: lateral v_cmd -> heading reference (clipped) -> heading rate ->
-    steering (clipped); a = K_v (v_ref - v), v_ref the reference's speed. Returns the new
+    steering (clipped) (with ``p.lookahead_min`` > 0 the heading reference looks at the lateral
+    error from a look-ahead distance of at least that, so it stays small at low speed); a = K_v (v_ref - v), v_ref the reference's speed. Returns the new
     (x, y, heading, speed) and the (acceleration, steering) applied."""
     vs = max(v, p.v_min)
-    v_lat = p.k_lateral * (y_ref - y)
-    h_ref = min(max(math.asin(min(max(v_lat / vs, -1.0), 1.0)), -p.heading_ref_max),
-                p.heading_ref_max)
+    if p.lookahead_min > 0.0:        # pursuit of a point max(v / K_lat, minimum) ahead
+        h_ref = math.atan((y_ref - y) / max(vs / p.k_lateral, p.lookahead_min))
+    else:
+        v_lat = p.k_lateral * (y_ref - y)
+        h_ref = math.asin(min(max(v_lat / vs, -1.0), 1.0))
+    h_ref = min(max(h_ref, -p.heading_ref_max), p.heading_ref_max)
     h_err = (h_ref - h + math.pi) % (2 * math.pi) - math.pi
     heading_rate = p.k_heading * h_err
     steer = min(max(math.atan(wheelbase * heading_rate / vs), -p.steer_max), p.steer_max)

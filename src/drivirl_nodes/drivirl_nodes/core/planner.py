@@ -33,7 +33,12 @@ from .driving_candidates import (
     fallback_candidate,
 )
 from .environment import EnvironmentConfig, WorldStart, rollout
-from .features import FeatureContext, compute_features, lane_flow_speed
+from .features import (
+    FeatureContext,
+    compute_features,
+    desired_speed_estimate,
+    lane_flow_speed,
+)
 from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights, probabilities, rewards
 from .road import Road
@@ -41,7 +46,6 @@ from .safety import SafetyConfig, SafetyMode, assess, select
 from .sampler import Candidates, SamplingConfig, sample_candidates
 from .types import Scene
 
-MIN_DESIRED_SPEED_MPS = 3.0    # below this a start speed says nothing of the desired speed
 
 
 @dataclass(frozen=True)
@@ -85,13 +89,10 @@ class Plan:
 
 
 def desired_speed(v_start_mps: float, scene: Scene, road: Road) -> float:
-    """The driver's desired speed [m/s] from its own past: its speed when the run began; when
-    that is below MIN_DESIRED_SPEED_MPS, the flow of the road around it now (or that
-    minimum)."""
-    if v_start_mps >= MIN_DESIRED_SPEED_MPS:
-        return float(v_start_mps)
-    flow = lane_flow_speed(scene, road, road_flow=True)
-    return max(flow if math.isfinite(flow) else MIN_DESIRED_SPEED_MPS, MIN_DESIRED_SPEED_MPS)
+    """The driver's desired speed [m/s] (``features.desired_speed_estimate``): its speed when
+    the run began is its own past; the road's flow now when that was nearly standstill."""
+    return desired_speed_estimate(math.nan, v_start_mps,
+                                  lane_flow_speed(scene, road, road_flow=True))
 
 
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,

@@ -107,6 +107,9 @@ class Scene:
     # (N,) m/s^2: each neighbour's estimated longitudinal acceleration at step 0 (the closed
     # loop's planning scene fills it, for a planner predicting from the state now); None: unknown
     neighbour_ax0: np.ndarray | None = None
+    # m/s: the 85th percentile of the ego's logged speed over the 10 s before the scene start
+    # (its own past: the driver's desired speed); NaN with less than 1 s of past
+    ego_past_speed_mps: float = float("nan")
 
     @property
     def steps(self) -> int:

@@ -35,6 +35,9 @@ from drivirl_nodes.core.closed_loop_drivers import (
 )
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
+from drivirl_nodes.core.planner import DrivingConfig
+from drivirl_nodes.core.prediction import Prediction
+from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
@@ -60,6 +63,7 @@ class EgoJob:
     frame0: int
     drivers: tuple[tuple[str, RewardWeights | None], ...]
     config: ClosedLoopConfig
+    driving: DrivingConfig = DrivingConfig()
 
 
 @dataclass(frozen=True)
@@ -109,7 +113,8 @@ def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> Cl
     from drivirl_nodes.core.environment import EnvironmentConfig
     from drivirl_nodes.core.sampler import SamplingConfig
     spaces = {"clean": SamplingConfig.clean, "paper_code": SamplingConfig.paper_code}
-    envs = {"clean": EnvironmentConfig, "paper": EnvironmentConfig.paper}
+    # clean: the clean environment with the driving controller's low-speed lateral fix
+    envs = {"clean": EnvironmentConfig.driving, "paper": EnvironmentConfig.paper}
     if sampling not in spaces or environment not in envs:
         raise ConfigError(f"unknown sampling {sampling!r} or environment {environment!r} "
                           "(clean | paper_code; clean | paper)", field="closed_loop_sampling")
@@ -120,12 +125,14 @@ def live_config(sampling: str = "clean", environment: str = "clean", **kw) -> Cl
 
 
 # ---- the runs ----------------------------------------------------------------------------------
-def make_driver(name: str, weights: RewardWeights | None):
-    """The driver model of a name (reward drivers need weights)."""
+def make_driver(name: str, weights: RewardWeights | None,
+                driving: DrivingConfig | None = None):
+    """The driver model of a name (reward drivers need weights; ``driving``: their planner
+    stages, default the driving planner)."""
     if name in REWARD_DRIVERS:
         if weights is None:
             raise ConfigError(f"no {name} weights", field="drivers")
-        return RewardDriver(name, weights)
+        return RewardDriver(name, weights, driving or DrivingConfig())
     if name == "idm_mobil":
         return IdmMobilDriver()
     if name == "cv":
@@ -138,7 +145,8 @@ def run_ego(job: EgoJob) -> EgoResult:
     """Every driver of the job drives the ego once (module level: Dask pickles it)."""
     t0 = time.perf_counter()
     tracks, road = load_file(job.source_path)
-    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w), job.config, job.frame0)
+    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w, job.driving), job.config,
+                          job.frame0)
                  for n, w in job.drivers)
     metrics = tuple(compute(trace_of(r, road)) for r in runs)
     return EgoResult(job.key, tracks.location, job.ego_id, job.frame0, runs, metrics,
@@ -165,7 +173,7 @@ class FittedEgo:
 
 def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list | None,
              max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map,
-             min_scenes: int | None = None) -> list[FittedEgo]:
+             min_scenes: int | None = None, variant: str = "extended") -> list[FittedEgo]:
     """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
     their training scenes), and each ego's start frame. ``min_scenes``: scenes an ego needs
     (every source; default the protocol's per-source minimum)."""
@@ -181,7 +189,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list
     if not chosen:
         raise DataError("no ego with enough scenes for a fit in the selected data")
     keys = [P.driver_key(sources[si][0], vid) for si, vid in chosen]
-    res = P.run_protocol(sources, config, keys, ("proposed",), map_fn=map_fn)
+    res = P.run_protocol(sources, config, keys, (variant,), map_fn=map_fn)
     out = []
     for (si, vid), key in zip(chosen, keys):
         tracks, road = sources[si]
@@ -191,9 +199,9 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], paths: list[Path], egos: list
         if start == StartAt.TEST:
             _train, test = P.driver_split(tracks, road, vid, config)
             frame0 = int(test[0].frame0)
-        w = {"personalized": res.personalized[key].get("proposed"),
-             "shrunk": res.shrunk.get(key, {}).get("proposed"),
-             "general": res.general.get("proposed")}
+        w = {"personalized": res.personalized[key].get(variant),
+             "shrunk": res.shrunk.get(key, {}).get(variant),
+             "general": res.general.get(variant)}
         out.append(FittedEgo(key, str(paths[si]), int(vid), frame0, w))
     return out
 
@@ -205,16 +213,18 @@ def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list
             if any(d in REWARD_DRIVERS and f.weights.get(d) is None for d in drivers)]
 
 
-def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
-             ) -> list[EgoJob]:
+def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig,
+             driving: DrivingConfig | None = None) -> list[EgoJob]:
     skip = set(without_weights(fitted, drivers))
     return [EgoJob(f.key, f.source_path, f.ego_id, f.frame0,
-                   tuple((d, f.weights.get(d)) for d in drivers), config)
+                   tuple((d, f.weights.get(d)) for d in drivers), config,
+                   driving or DrivingConfig())
             for f in fitted if f.key not in skip]
 
 
 def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
-                  config: ClosedLoopConfig) -> ClosedLoopRun | None:
+                  config: ClosedLoopConfig, driving: DrivingConfig | None = None
+                  ) -> ClosedLoopRun | None:
     """The run with the most reacting neighbours (a reward driver's if any), simulated again
     with every step's neighbours recorded: runs are deterministic, so it is the same run."""
     best = None
@@ -228,7 +238,7 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
     _score, r, name = best
     f = next(f for f in fitted if f.key == r.key)
     tracks, road = load_file(f.source_path)
-    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name)),
+    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name), driving),
                     replace(config, record_neighbours=True), r.frame0)
 
 
@@ -262,6 +272,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--period-s", type=float, default=1.0)
     ap.add_argument("--max-duration-s", type=float, default=70.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--features", choices=("extended", "paper"), default="extended",
+                    help="reward features of the learned drivers: the paper's eight plus the "
+                         "desired-speed / flow / headway ones (default), or the eight")
+    ap.add_argument("--prediction", choices=[p.value for p in Prediction], default="idm_mobil",
+                    help="how the learned planner predicts the neighbours (oracle: their "
+                         "logged future, an upper bound only)")
+    ap.add_argument("--safety", choices=[m.value for m in SafetyMode], default="exclude",
+                    help="the planner's safety layer before the reward")
+    ap.add_argument("--paper-planner", action="store_true",
+                    help="the paper's planner: oracle log window, its candidates only, no "
+                         "safety layer (overrides --prediction/--safety)")
     ap.add_argument("--workers", type=int, default=2,
                     help="Dask LocalCluster workers (1 = serial)")
     ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")
@@ -288,14 +309,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_load = time.perf_counter() - t0
     cfg = ClosedLoopConfig(period_s=a.period_s, max_duration_s=a.max_duration_s,
                            selection=a.selection, seed=a.seed)
+    driving = DrivingConfig.paper() if a.paper_planner else DrivingConfig(
+        prediction=a.prediction, safety=SafetyConfig(mode=a.safety))
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
     with parallel_map(sched, a.workers, progress=False, desc="egos") as map_fn:
         t1 = time.perf_counter()
         fitted = fit_egos(sources, paths, a.egos, a.max_egos, StartAt(a.start), a.seed, map_fn,
-                          a.min_scenes)
+                          a.min_scenes, "extended" if a.features == "extended" else "proposed")
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
-        results = run_jobs(jobs_for(fitted, a.drivers, cfg), map_fn)
+        results = run_jobs(jobs_for(fitted, a.drivers, cfg, driving), map_fn)
         t_run = time.perf_counter() - t2
     out = Path(a.out) if a.out else REPORTS_DIR / a.name
     timing = {"load_s": t_load, "fit_s": t_fit, "closed_loop_s": t_run, "workers": a.workers,
@@ -303,7 +326,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
     path = write_report(results, out, cfg, tuple(a.drivers), vars(a), timing,
-                        timelapse_run(results, fitted, cfg))
+                        timelapse_run(results, fitted, cfg, driving))
     print(f"closed-loop report: {path}")
     return 0
 

@@ -83,6 +83,7 @@ from drivirl_nodes.pipeline.protocol_buffers import (  # noqa: F401
     variant_scene,
 )
 from drivirl_nodes.pipeline.protocol_config import (  # noqa: F401
+    ALL_VARIANTS,
     BASELINES,
     CACHE_VERSION,
     REFERENCE_META,

@@ -12,7 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
-from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
+from drivirl_nodes.core.features import (
+    COLLISION,
+    DRIVING_FEATURE_NAMES,
+    FEATURE_NAMES,
+    INTERACTION,
+    compute_features,
+)
 from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import plain_data
@@ -21,8 +27,9 @@ from drivirl_nodes.core.sampler import Candidates, sample_candidates
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
     CACHE_VERSION,
+    ALL_VARIANTS,
+    EXTENDED_VARIANT,
     ROLLOUT_KIND,
-    VARIANTS,
     ProtocolConfig,
     _stable_int,
     scene_rng,
@@ -68,8 +75,10 @@ class ProtocolBuffer(FeatureBuffer):
 
 
 def _variant_names(variant: str) -> tuple[str, ...]:
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r} (expected one of {VARIANTS})")
+    if variant not in ALL_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (expected one of {ALL_VARIANTS})")
+    if variant == EXTENDED_VARIANT:
+        return tuple(DRIVING_FEATURE_NAMES)
     if variant == "no_interaction":
         return tuple(n for n in FEATURE_NAMES if n != INTERACTION)
     return tuple(FEATURE_NAMES)
@@ -168,13 +177,14 @@ def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) ->
     return h.hexdigest()
 
 
-def _stack(scenes: Sequence[Scene], entries: list[dict]) -> ProtocolBuffer:
-    """One buffer (all 8 features, human included) from each scene's entries."""
+def _stack(scenes: Sequence[Scene], entries: list[dict],
+           names: tuple[str, ...] = FEATURE_NAMES) -> ProtocolBuffer:
+    """One buffer (all the kind's features, human included) from each scene's entries."""
     if not scenes:
-        return ProtocolBuffer.empty(FEATURE_NAMES)
+        return ProtocolBuffer.empty(names)
     base = FeatureBuffer.stack([e["features"] for e in entries],
                                [e["human_index"] for e in entries],
-                               [e["fde"] for e in entries], FEATURE_NAMES,
+                               [e["fde"] for e in entries], names,
                                [s.scene_id for s in scenes])
     M = base.features.shape[1]
     ade = np.stack([np.pad(np.asarray(e["ade"], float), (0, M - len(e["ade"])),
@@ -193,7 +203,7 @@ def _build_kinds(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
         for kind in kinds:
             sc = variant_scene(s, road, config, kind)
             entries[kind].append(rolled_entries(sc, cands, road, config, kind))
-    return {kind: _stack(scenes, entries[kind]) for kind in kinds}
+    return {kind: _stack(scenes, entries[kind], _variant_names(kind)) for kind in kinds}
 
 
 def _load_cached(path: Path) -> ProtocolBuffer | None:

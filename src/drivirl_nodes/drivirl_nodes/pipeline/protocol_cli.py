@@ -21,6 +21,7 @@ from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid, source_of
 from drivirl_nodes.pipeline.protocol import (
+    ALL_VARIANTS,
     VARIANTS,
     ProtocolConfig,
     _round_robin,
@@ -106,7 +107,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="minimum scenes per evaluated driver, all sources (default: per source)")
     ap.add_argument("--max-drivers", type=int, default=None,
                     help="evaluate at most N drivers (round-robin over sources, no pool-only)")
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=ALL_VARIANTS,
+                    help="default: the paper's four; 'extended' adds the driving feature set")
     ap.add_argument("--workers", type=int, default=1,
                     help="Dask LocalCluster worker processes for the driver jobs (1 = serial)")
     ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")

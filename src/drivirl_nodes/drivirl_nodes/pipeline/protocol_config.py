@@ -18,9 +18,14 @@ from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
+# the driving set: the proposed rollouts with the extended features (desired speed, lane flow,
+# headway) beside the eight; only when asked for (the paper's tables never include it)
+EXTENDED_VARIANT = "extended"
+ALL_VARIANTS = VARIANTS + (EXTENDED_VARIANT,)
 # which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
-                "no_reactive": "no_reactive", "forecast": "forecast"}
+                "no_reactive": "no_reactive", "forecast": "forecast",
+                EXTENDED_VARIANT: EXTENDED_VARIANT}
 BASELINES = BASELINE_NAMES
 REFERENCE_META = ("reference_point", "leader_pairs", "overlaps_if_front", "overlaps_if_centre")
 CACHE_VERSION = "protocol-buffer-v1"

@@ -28,7 +28,8 @@ from drivirl_nodes.pipeline import figures
 from drivirl_nodes.pipeline.tables import PAPER_FIG7
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
-                 "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
+                 "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model",
+                 "extended": "Extended features (desired speed, flow, headway)"}
 FIG7_LABEL = {"personalized": "Personalized\n(plain)", "shrunk": "Personalized\n(shrunk)",
               "general": "General", "idm": "IDM",
               "idm_mobil": "IDM+MOBIL", "idm_mobil_calibrated": "IDM+MOBIL (cal.)",
