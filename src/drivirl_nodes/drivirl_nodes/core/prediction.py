@@ -9,6 +9,8 @@ jointly (default; the ego takes part as a constant-velocity vehicle, so its foll
 drive through it) or constant velocity. ``oracle`` returns the scene as it is (the logged
 future): an upper bound, labelled as such, never a default for driving.
 
+IDM's desired speed of a vehicle is its speed now, plus what its observed acceleration adds
+over the horizon when it accelerates (traffic leaving a jam is not predicted to stay in it).
 A vehicle observed braking (its estimated acceleration now, ``Scene.neighbour_ax0``, below
 ``-BRAKING_MPS2``) is not trusted to stop braking: its predicted position is at most that of
 braking on at the same rate to standstill (a leader braking hard is then foreseen, not
@@ -116,8 +118,10 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
         t = np.arange(steps + 1) * dt
         fixed = FixedTraffic((ego[0] + ego_vx * t)[None], np.full((1, steps + 1), ego[1]),
                              np.full((1, steps + 1), ego_vx), np.array([scene.ego_length]))
-        fc = forecast_idm_mobil(ids, x0, y0, np.maximum(vx0, 0.0), L, W, road, steps=steps,
-                                dt_s=dt, fixed=fixed)
+        v = np.maximum(vx0, 0.0)
+        v0 = v + np.clip(_ax_now(scene, start, keep), 0.0, None) * steps * dt
+        fc = forecast_idm_mobil(ids, x0, y0, v, L, W, road, steps=steps, dt_s=dt, fixed=fixed,
+                                v0=v0)
     fx, fvx = _braking_bound(fc.x, fc.vx, x0, vx0, _ax_now(scene, start, keep), dt)
     vy = fc.vy if fc.vy is not None else np.zeros_like(fc.y)
     out = replace(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
