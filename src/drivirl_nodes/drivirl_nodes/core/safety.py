@@ -24,13 +24,16 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
-from . import kernels  # noqa: F401 - sets numba's cache directory where needed
-from .environment import Rollout
-from .road import Road
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+
+if TYPE_CHECKING:      # types only: the kernel cache's digest follows compiled modules' imports
+    from .environment import Rollout
+    from .road import Road
 
 
 class SafetyMode(str, enum.Enum):
