@@ -18,12 +18,13 @@ from tests.core.test_closed_loop import DT, lanes, tracks_of
 
 # Scales of the order of the fitted ones on I-80 (sum over 50 steps); a speed-loving reward as
 # the fits learn it (positive speed weight), the comfort terms negative.
-SCALES = dict(speed=1000.0, abs_ax=100.0, abs_ay=30.0, abs_jerk_x=1000.0, front_risk=30.0,
-              rear_risk=30.0, collision=1.0, interaction=30.0, desired_speed_deviation=250.0,
-              flow_speed_deviation=250.0, headway_shortfall=30.0)
-BASE = dict(speed=7.0, abs_ax=-2.0, abs_ay=-2.0, abs_jerk_x=-1.0, front_risk=-1.0,
-            rear_risk=-0.5, collision=-10.0, interaction=-1.0, desired_speed_deviation=-20.0,
-            flow_speed_deviation=0.0, headway_shortfall=-2.0)
+SCALES = {"speed": 1000.0, "abs_ax": 100.0, "abs_ay": 30.0, "abs_jerk_x": 1000.0,
+          "front_risk": 30.0, "rear_risk": 30.0, "collision": 1.0, "interaction": 30.0,
+          "desired_speed_deviation": 250.0, "flow_speed_deviation": 250.0,
+          "headway_shortfall": 30.0}
+BASE = {"speed": 7.0, "abs_ax": -2.0, "abs_ay": -2.0, "abs_jerk_x": -1.0, "front_risk": -1.0,
+        "rear_risk": -0.5, "collision": -10.0, "interaction": -1.0,
+        "desired_speed_deviation": -20.0, "flow_speed_deviation": 0.0, "headway_shortfall": -2.0}
 
 
 def weights(names=DRIVING_FEATURE_NAMES, **w) -> RewardWeights:
@@ -145,8 +146,7 @@ def test_the_planner_never_reads_a_neighbours_logged_future():
 def test_low_speed_lateral_control_keeps_the_heading_small():
     """At 2 m/s toward a lane centre 1 m to the side: the paper's law swings the heading to its
     45 deg clip (side-swipes); the driving controller's minimum look-ahead keeps it small."""
-    from drivirl_nodes.core.closed_loop import reference_candidates
-    from drivirl_nodes.core.closed_loop import Reference
+    from drivirl_nodes.core.closed_loop import Reference, reference_candidates
     from drivirl_nodes.core.environment import rollout
     road = lanes(2)
     sc = constant_velocity_scene((100.0, -1.0, 2.0), [], steps=50)

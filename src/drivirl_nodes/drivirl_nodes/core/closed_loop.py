@@ -46,6 +46,7 @@ import numpy as np
 from .closed_loop_metrics import ClosedLoopTrace, extra_braking, leader_gap
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from .errors import DataError
+from .prediction import observed_accel
 from .road import Road
 from .sampler import Candidates, SamplingConfig
 from .types import Scene, TrackSet
@@ -315,20 +316,9 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
         neighbour_y=grid(t.y, np.nan), neighbour_vx=grid(t.vx, np.nan),
         neighbour_vy=grid(t.vy, np.nan), neighbour_present=present,
         neighbour_lane=grid(t.lane, 0, int), neighbour_length=length, neighbour_width=width,
-        dt_s=dt, neighbour_ax0=_ax_now(t, rows, k, slot, ids.size, flag, cols["accel_mps2"]))
+        dt_s=dt, neighbour_ax0=observed_accel(t.ax[rows], k, slot, ids.size, flag,
+                                              cols["accel_mps2"]))
     return scene, WorldStart(ex, ey, eh, ev, flag, **cols)
-
-
-def _ax_now(t: TrackSet, rows: np.ndarray, k: np.ndarray, slot: np.ndarray, n: int,
-            overridden: np.ndarray, accel: np.ndarray) -> np.ndarray:
-    """(n,) acceleration [m/s^2] of each neighbour at the scene's step 0: the log's (the
-    source's state filter) where logged now, an overridden vehicle's simulated IDM
-    acceleration, NaN for the others (not observed now)."""
-    out = np.full(n, np.nan)
-    now = k == 0
-    out[slot[now]] = t.ax[rows[now]]
-    out[overridden] = accel[overridden]
-    return out
 
 
 def planning_view(log: TrackSet, rows: np.ndarray, start: PeriodStart, road: Road,

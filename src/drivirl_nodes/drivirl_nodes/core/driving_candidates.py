@@ -29,7 +29,8 @@ from .road import Road
 from .sampler import Candidates, poly_eval, quintic_lateral
 from .types import Scene
 
-DRIVING_IDM = IDMParams(a_max=1.5, b=2.0, tau=1.2, s0=2.0, delta=4.0, a_clip=8.0)  # Treiber's highway set
+# Treiber's highway parameters; braking up to the stop profiles' strongest
+DRIVING_IDM = IDMParams(a_max=1.5, b=2.0, tau=1.2, s0=2.0, delta=4.0, a_clip=8.0)
 
 
 @dataclass(frozen=True)

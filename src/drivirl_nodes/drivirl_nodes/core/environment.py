@@ -146,9 +146,7 @@ class EnvironmentConfig:
     def driving(cls, **kw) -> EnvironmentConfig:
         """Our clean mode with the low-speed lateral fix (a 5 m minimum look-ahead): what a
         driving planner's controller executes in closed loop."""
-        base = dict(lateral_lookahead_min_m=5.0)
-        base.update(kw)
-        return cls(**base)
+        return cls(**{"lateral_lookahead_min_m": 5.0, **kw})
 
     @classmethod
     def paper(cls, **kw) -> EnvironmentConfig:

@@ -186,7 +186,7 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     ext = _extended_step_values(base, rollout.executed, ctx, ext_names)
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
-    for j, n in enumerate(names):
+    for j in range(len(names)):
         if idx[j] >= 0:
             out[:, :, j] = base[:, :, idx[j]]
         else:

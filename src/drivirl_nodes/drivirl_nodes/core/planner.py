@@ -47,7 +47,6 @@ from .sampler import Candidates, SamplingConfig, sample_candidates
 from .types import Scene
 
 
-
 @dataclass(frozen=True)
 class DrivingConfig:
     """The planner's stages (enums accept their string values). Defaults: driving."""

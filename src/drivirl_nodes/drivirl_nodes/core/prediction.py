@@ -33,17 +33,29 @@ from .forecasting import FixedTraffic, forecast_constant_velocity, forecast_idm_
 from .road import Road
 from .types import Scene
 
-
 BRAKING_MPS2 = 0.5     # an observed deceleration beyond this is extrapolated
 
 
-class Prediction(str, enum.Enum):
+class Prediction(enum.StrEnum):
     """How a planner predicts the neighbours: IDM+MOBIL or constant velocity from their state
     now, or the logged future (``oracle``: an upper bound, not a deployable planner)."""
 
     IDM_MOBIL = "idm_mobil"
     CV = "cv"
     ORACLE = "oracle"
+
+
+def observed_accel(ax_rows: np.ndarray, k: np.ndarray, slot: np.ndarray, n: int,
+                   overridden: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """(n,) acceleration now [m/s^2] of a planning scene's neighbours (``Scene.neighbour_ax0``):
+    the log's (the source's state filter) for the rows logged at step 0 (``ax_rows`` at grid
+    steps ``k``, neighbour slots ``slot``), an overridden vehicle's simulated IDM acceleration,
+    NaN for the others (not observed now)."""
+    out = np.full(n, np.nan)
+    now = k == 0
+    out[slot[now]] = ax_rows[now]
+    out[overridden] = accel[overridden]
+    return out
 
 
 def observed_now(scene: Scene, start: WorldStart | None, range_m: float) -> np.ndarray:

@@ -24,7 +24,7 @@ from scipy.special import logsumexp
 from .errors import ConfigError
 from .feature_names import COLLISION as COLLISION_NAME
 from .feature_names import DRIVING_FEATURE_NAMES
-from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES
+from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES  # noqa: F401 - irl
 
 # Usable ranges (the learned ones are far inside): |weight| <= MAX_ABS_WEIGHT and scales in
 # [MIN_SCALE, MAX_SCALE], so weight / scale * feature stays finite and the softmax stable.

@@ -36,7 +36,7 @@ if TYPE_CHECKING:      # types only: the kernel cache's digest follows compiled 
     from .road import Road
 
 
-class SafetyMode(str, enum.Enum):
+class SafetyMode(enum.StrEnum):
     """Whether the safety layer filters candidates before the reward ranks them."""
 
     EXCLUDE = "exclude"

@@ -37,9 +37,9 @@ from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.errors import ConfigError, DataError, DrivirlError
 from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
-from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
 from drivirl_nodes.core.types import TrackSet
 
 DRIVER_NAMES = ("personalized", "shrunk", "general", "idm_mobil", "cv")

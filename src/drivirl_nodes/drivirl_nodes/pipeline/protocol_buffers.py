@@ -26,8 +26,8 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, sample_candidates
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
-    CACHE_VERSION,
     ALL_VARIANTS,
+    CACHE_VERSION,
     EXTENDED_VARIANT,
     ROLLOUT_KIND,
     ProtocolConfig,
