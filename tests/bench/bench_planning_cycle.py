@@ -36,9 +36,25 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from drivirl_nodes.core.driving_candidates import (  # noqa: E402
+    DrivingCandidatesConfig,
+    concat_candidates,
+    driving_candidates,
+)
 from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout  # noqa: E402
-from drivirl_nodes.core.features import FEATURE_NAMES, compute_features, final_displacement_error  # noqa: E402
+from drivirl_nodes.core.features import (  # noqa: E402  # noqa: E402
+    DRIVING_FEATURE_NAMES,
+    FEATURE_NAMES,
+    FeatureContext,
+    compute_features,
+    final_displacement_error,
+    lane_flow_speed,
+)
+from drivirl_nodes.core.planner import DrivingConfig, desired_speed, plan  # noqa: E402
+from drivirl_nodes.core.prediction import predicted_scene  # noqa: E402
+from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards  # noqa: E402
 from drivirl_nodes.core.road import road_from_dict  # noqa: E402
+from drivirl_nodes.core.safety import SafetyConfig, assess  # noqa: E402
 from drivirl_nodes.core.sampler import (  # noqa: E402
     SamplingConfig,
     human_candidate,
@@ -269,6 +285,7 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
         print(f"  -> compiled / NumPy total median: {out['total_median_ms']:.3f} / "
               f"{out['numpy_median_ms']:.3f} ms = 1/{ratio:.1f}; max |feature difference| "
               f"{dev:.2e}")
+    out.update(bench_driving(scene, road, cycles, out.get("numpy_median_ms")))
     if loop_runs:
         tl = []
         for _ in range(loop_runs):
@@ -278,6 +295,66 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
         print(f"  Python loop reference rollout (same candidates): median {np.median(tl):.1f} ms "
               f"over {loop_runs} runs")
     return out
+
+
+DRIVING_STAGES = ("predict", "propose", "rollout", "safety", "score", "total", "total CPU")
+
+
+def bench_driving(scene, road, cycles: int, numpy_ms: float | None) -> dict:
+    """The driving planner's cycle (core.planner.plan: honest IDM+MOBIL prediction, the
+    paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout with its neighbours
+    recorded, the safety layer, the 11-feature reward), per stage and as plan() runs it."""
+    names = DRIVING_FEATURE_NAMES
+    w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
+                                                -2.2, -2.4, -8.1]),
+                      np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+    scfg, ecfg, dcfg = SamplingConfig(), EnvironmentConfig.driving(), DrivingConfig()
+    v0 = float(scene.ego_vx[0])
+
+    def staged():
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        pred, start = predicted_scene(scene, None, road)
+        t1 = time.perf_counter()
+        c = sample_candidates(scene, road, scfg)
+        v_des = desired_speed(v0, scene, road)
+        c = concat_candidates(c, driving_candidates(scene, pred, road, c.t, v_des,
+                                                    DrivingCandidatesConfig()))
+        t2 = time.perf_counter()
+        r = rollout(pred, c, road, ecfg, start)
+        t3 = time.perf_counter()
+        sa = assess(r, road, SafetyConfig())
+        t4 = time.perf_counter()
+        f = compute_features(r, pred, road, ecfg, names,
+                             FeatureContext(v_des, lane_flow_speed(pred, road)))
+        z = rewards(f, w)
+        p = probabilities(z[sa.allowed], 1.0) if sa.allowed.any() else z
+        t5 = time.perf_counter()
+        return (len(c), sa, p), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0,
+                                 time.thread_time() - c0)
+
+    (m, sa, _), _ = staged()
+    for _ in range(10):
+        staged()
+    T = np.array([staged()[1] for _ in range(cycles)]) * 1e3
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        plan(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
+    tp = []
+    for _ in range(cycles):
+        t0 = time.perf_counter()
+        plan(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
+        tp.append((time.perf_counter() - t0) * 1e3)
+    print(f"  driving cycle (M={m} candidates, safety tier {sa.tier}, {int(sa.allowed.sum())} "
+          f"allowed) over {cycles} cycles [ms] (load average {load_average()}):")
+    for i, name in enumerate(DRIVING_STAGES):
+        print(f"    {name:9s} {stats(T[:, i])}")
+    med = float(np.median(tp))
+    print(f"    plan()    {stats(np.array(tp))}")
+    if numpy_ms is not None:
+        print(f"  -> driving plan() / the former NumPy paper cycle median: {med:.3f} / "
+              f"{numpy_ms:.3f} ms = 1/{numpy_ms / med:.1f}")
+    return {"driving_median_ms": med, "driving_cpu_median_ms": float(np.median(T[:, 6]))}
 
 
 def bench_buffer(trs, road, by_driver: dict[int, list], n_scenes: int = 35) -> None:
