@@ -21,7 +21,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .baselines import idm_mobil_prediction
 from .idm import IDMParams
 from .idm import acceleration as idm_acceleration
@@ -80,37 +82,50 @@ def braking_profile(x0: float, v0: float, decel: float, t: np.ndarray
     return x, vx, ax
 
 
-def _leader(scene: Scene, road: Road, k: int, x: float, y: float) -> tuple[float, float]:
-    """(bumper gap [m], speed [m/s]) of the nearest predicted vehicle ahead in the lane band
-    of (x, y) at step k; (inf, 0) when none."""
-    idx = int(road.lane_index(x, y))
-    c, hw = (float(road.centres[idx]), float(road.widths[idx]) / 2) if idx >= 0 else (y, 1.8)
-    ny, nx = scene.neighbour_y[:, k], scene.neighbour_x[:, k]
-    ok = scene.neighbour_present[:, k] & (np.abs(ny - c) <= hw) & (nx > x)
-    if not ok.any():
-        return math.inf, 0.0
-    j = np.flatnonzero(ok)[np.argmin(nx[ok])]
-    gap = float(nx[j] - x - (scene.neighbour_length[j] + scene.ego_length) / 2)
-    return gap, float(scene.neighbour_vx[j, k])
+@njit(cache=True, nogil=True)
+def idm_following_kernel(x0, v0, y, c, hw, nx, ny, nv, present, nlen, ego_length, dt,
+                         v_desired, a_max, b, tau, s0, delta, a_clip, floor_dyn, xs, vs, acc):
+    """IDM of the ego in the lane band (centre c, half-width hw) toward the nearest predicted
+    vehicle ahead in it (neighbours (N, S+1)); explicit Euler, speed floored at 0. Into xs,
+    vs, acc (S+1,)."""
+    x, v = x0, max(v0, 0.0)
+    xs[0], vs[0], acc[0] = x, v, 0.0
+    for k in range(1, xs.shape[0]):
+        gap, v_lead = math.inf, 0.0
+        for i in range(nx.shape[0]):
+            if present[i, k - 1] and abs(ny[i, k - 1] - c) <= hw and nx[i, k - 1] > x:
+                g = nx[i, k - 1] - x - (nlen[i] + ego_length) / 2
+                if g < gap:
+                    gap, v_lead = g, nv[i, k - 1]
+        a = idm_acceleration(v, max(v_desired, 0.1), gap, v_lead, a_max, b, tau, s0, delta,
+                             a_clip, floor_dyn)
+        a = max(a, -v / dt)
+        x, v = x + v * dt + 0.5 * a * dt * dt, v + a * dt
+        xs[k], vs[k], acc[k] = x, v, a
+
+
+def _lane_band(road: Road, x: float, y: float) -> tuple[float, float]:
+    """(centre, half-width) [m] of the lane of (x, y); off every lane: y and 1.8 m."""
+    idx = int(road.lane_index(x, y)) if road.lanes else -1
+    return (float(road.centres[idx]), float(road.widths[idx]) / 2) if idx >= 0 else (y, 1.8)
 
 
 def idm_following(scene: Scene, road: Road, t: np.ndarray, v_desired: float,
                   params: IDMParams = DRIVING_IDM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, vx, ax) of IDM in the ego's lane toward the predicted leader (explicit Euler on
     the scene's grid; speed floored at 0)."""
-    x0, v, _, y0, _, _ = _ego_now(scene)
+    x0, v0, _, y0, _, _ = _ego_now(scene)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.1
-    xs, vs, acc = np.empty(t.size), np.empty(t.size), np.zeros(t.size)
-    x, v = x0, max(v, 0.0)
-    xs[0], vs[0] = x, v
-    for k in range(1, t.size):
-        gap, v_lead = _leader(scene, road, k - 1, x, y0)
-        a = idm_acceleration(v, max(v_desired, 0.1), gap, v_lead, params.a_max, params.b,
-                             params.tau, params.s0, params.delta, params.a_clip,
-                             params.floor_dynamic_term)
-        a = max(a, -v / dt)
-        x, v = x + v * dt + 0.5 * a * dt * dt, v + a * dt
-        xs[k], vs[k], acc[k] = x, v, a
+    c, hw = _lane_band(road, x0, y0)
+    xs, vs, acc = np.empty(t.size), np.empty(t.size), np.empty(t.size)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    idm_following_kernel(x0, v0, y0, c, hw, f64(scene.neighbour_x), f64(scene.neighbour_y),
+                         f64(scene.neighbour_vx),
+                         np.ascontiguousarray(scene.neighbour_present, np.bool_),
+                         f64(scene.neighbour_length), float(scene.ego_length), dt,
+                         float(v_desired), params.a_max, params.b, params.tau, params.s0,
+                         params.delta, params.a_clip, bool(params.floor_dynamic_term), xs, vs,
+                         acc)
     return xs, vs, acc
 
 

@@ -52,7 +52,7 @@ class DrivingConfig:
     """The planner's stages (enums accept their string values). Defaults: driving."""
 
     prediction: Prediction = Prediction.IDM_MOBIL
-    prediction_range_m: float = 100.0
+    prediction_range_m: float | None = None    # None: prediction.interaction_range
     candidates: DrivingCandidatesConfig | None = field(default_factory=DrivingCandidatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
@@ -108,12 +108,12 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     safety_on = config.safety.mode != SafetyMode.OFF
-    ro = rollout(pred, cand, road, environment, pred_start, neighbours=safety_on)
+    ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
     ctx = FeatureContext(v_des, lane_flow_speed(pred, road))
     f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
     r = rewards(f, weights)
     if safety_on:
-        sa = assess(ro, road, config.safety)
+        sa = assess(ro, road, config.safety, pred)
     else:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)

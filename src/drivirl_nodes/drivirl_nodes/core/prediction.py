@@ -9,7 +9,8 @@ jointly (default; the ego takes part as a constant-velocity vehicle, so its foll
 drive through it) or constant velocity. ``oracle`` returns the scene as it is (the logged
 future): an upper bound, labelled as such, never a default for driving.
 
-IDM's desired speed of a vehicle is its speed now, plus what its observed acceleration adds
+A vehicle observed drifting sideways (lateral speed beyond ``DRIFT_MPS``) whose forecast keeps
+its lateral position drifts on for ``DRIFT_S``. IDM's desired speed of a vehicle is its speed now, plus what its observed acceleration adds
 over the horizon when it accelerates (traffic leaving a jam is not predicted to stay in it).
 A vehicle observed braking (its estimated acceleration now, ``Scene.neighbour_ax0``, below
 ``-BRAKING_MPS2``) is not trusted to stop braking: its predicted position is at most that of
@@ -34,6 +35,7 @@ from .road import Road
 from .types import Scene
 
 BRAKING_MPS2 = 0.5     # an observed deceleration beyond this is extrapolated
+DRIFT_MPS, DRIFT_S = 0.3, 2.0   # an observed lateral speed beyond this goes on this long
 
 
 class Prediction(enum.StrEnum):
@@ -58,9 +60,11 @@ def observed_accel(ax_rows: np.ndarray, k: np.ndarray, slot: np.ndarray, n: int,
     return out
 
 
-def observed_now(scene: Scene, start: WorldStart | None, range_m: float) -> np.ndarray:
+def observed_now(scene: Scene, start: WorldStart | None, range_m: float,
+                 behind_m: float | None = None) -> np.ndarray:
     """(N,) bool: neighbours observable at step 0 (logged present there, or overridden in the
-    running world) whose centre is within ``range_m`` [m] of the ego along x."""
+    running world) whose centre is at most ``range_m`` [m] ahead of the ego along x and at most
+    ``behind_m`` (default ``range_m``) behind it."""
     present = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(scene.neighbour_x[:, 0])
     x0 = np.where(present, scene.neighbour_x[:, 0], np.nan)
     if start is not None:
@@ -68,8 +72,9 @@ def observed_now(scene: Scene, start: WorldStart | None, range_m: float) -> np.n
         present = present | o
         x0 = np.where(o, start.x_m, x0)
     ex = float(scene.ego_x[0]) if start is None else float(start.ego_x_m)
+    behind = range_m if behind_m is None else behind_m
     with np.errstate(invalid="ignore"):
-        return present & (np.abs(x0 - ex) <= range_m)
+        return present & (x0 - ex <= range_m) & (ex - x0 <= behind)
 
 
 def _state_now(scene: Scene, start: WorldStart | None, keep: np.ndarray
@@ -103,16 +108,28 @@ def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, 
         pick(start.band_half_width_m))
 
 
+def interaction_range(v_ego_mps: float, horizon_s: float) -> tuple[float, float]:
+    """(ahead, behind) [m] within which a vehicle observed now can interact with the ego over
+    the horizon: ahead 20 m + 0.8 horizon x the ego's speed (what it covers while braking to a
+    stop at the strongest stop profile takes less), behind 40 m (a vehicle 8 m/s faster
+    closes that in 5 s)."""
+    return 20.0 + 0.8 * horizon_s * max(v_ego_mps, 0.0), 40.0
+
+
 def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
                     prediction: Prediction | str = Prediction.IDM_MOBIL,
-                    range_m: float = 100.0) -> tuple[Scene, WorldStart | None]:
+                    range_m: float | None = None) -> tuple[Scene, WorldStart | None]:
     """(scene, world start) the planner rolls its candidates out in: the neighbours observed
-    now, predicted over the horizon by ``prediction`` (see the module docstring). ``oracle``
-    returns the inputs unchanged."""
+    now within ``range_m`` [m] (default ``interaction_range``), predicted over the horizon by
+    ``prediction`` (see the module docstring). ``oracle`` returns the inputs unchanged."""
     prediction = Prediction(prediction)
     if prediction == Prediction.ORACLE:
         return scene, start
-    keep = observed_now(scene, start, range_m)
+    v_ego = float(np.hypot(scene.ego_vx[0], scene.ego_vy[0])) if start is None else \
+        float(start.ego_speed_mps)
+    ahead, behind = interaction_range(v_ego, scene.steps * scene.dt_s) if range_m is None \
+        else (range_m, range_m)
+    keep = observed_now(scene, start, ahead, behind)
     ids = scene.neighbour_ids[keep]
     x0, y0, vx0 = _state_now(scene, start, keep)
     L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
@@ -135,9 +152,10 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
         fc = forecast_idm_mobil(ids, x0, y0, v, L, W, road, steps=steps, dt_s=dt, fixed=fixed,
                                 v0=v0)
     fx, fvx = _braking_bound(fc.x, fc.vx, x0, vx0, _ax_now(scene, start, keep), dt)
-    vy = fc.vy if fc.vy is not None else np.zeros_like(fc.y)
+    fy, vy = _lateral_drift(fc.y, fc.vy if fc.vy is not None else np.zeros_like(fc.y),
+                            _vy_now(scene, start, keep), dt)
     out = replace(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
-                  neighbour_ids=ids, neighbour_x=fx, neighbour_y=fc.y, neighbour_vx=fvx,
+                  neighbour_ids=ids, neighbour_x=fx, neighbour_y=fy, neighbour_vx=fvx,
                   neighbour_vy=vy, neighbour_present=np.ones(fc.x.shape, bool),
                   neighbour_lane=np.zeros(fc.x.shape, scene.neighbour_lane.dtype),
                   neighbour_length=L.copy(), neighbour_width=W.copy(),
@@ -153,6 +171,29 @@ def _ax_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndar
         o = np.asarray(start.overridden, bool)[keep]
         a[o] = np.asarray(start.accel_mps2)[keep][o]
     return a
+
+
+def _vy_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndarray:
+    """(K,) lateral speed now [m/s] of the kept neighbours (an overridden one holds its lane)."""
+    vy = np.nan_to_num(np.asarray(scene.neighbour_vy[keep, 0], float))
+    if start is not None:
+        vy[np.asarray(start.overridden, bool)[keep]] = 0.0
+    return vy
+
+
+def _lateral_drift(y: np.ndarray, vy: np.ndarray, vy0: np.ndarray, dt: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(y, vy) (K, S+1): a vehicle observed drifting sideways (|vy now| > DRIFT_MPS) whose
+    forecast keeps its lateral position goes on drifting for DRIFT_S (a vehicle edging into
+    the ego's lane is foreseen); a forecast lane change is kept as it is."""
+    drift = (np.abs(vy0) > DRIFT_MPS) & (np.abs(y[:, -1] - y[:, 0]) < 0.1)
+    if not drift.any():
+        return y, vy
+    t = np.arange(y.shape[1]) * dt
+    y, vy = y.copy(), vy.copy()
+    y[drift] = y[drift, :1] + vy0[drift, None] * np.minimum(t, DRIFT_S)[None, :]
+    vy[drift] = np.where(t[None, :] < DRIFT_S, vy0[drift, None], 0.0)
+    return y, vy
 
 
 def _braking_bound(x: np.ndarray, vx: np.ndarray, x0: np.ndarray, v0: np.ndarray,

@@ -34,6 +34,7 @@ from . import numba_cache  # noqa: F401  (first: where the compiled kernels are 
 if TYPE_CHECKING:      # types only: the kernel cache's digest follows compiled modules' imports
     from .environment import Rollout
     from .road import Road
+    from .types import Scene
 
 
 class SafetyMode(enum.StrEnum):
@@ -103,8 +104,8 @@ def _inside(x, y, lanes, x_lo, x_hi):
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, at_fault, offroad, deficit):
-    """The three checks of every candidate (ego (M, S+1), neighbours (M, N, S+1)) into
-    at_fault, offroad, deficit (M,)."""
+    """The three checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
+    where present: the rollout's own views, no copies) into at_fault, offroad, deficit (M,)."""
     M, S1 = ex.shape
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
@@ -149,12 +150,27 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         deficit[m] = worst
 
 
-def assess(ro: Rollout, road: Road, config: SafetyConfig) -> SafetyAssessment:
-    """The checks of every candidate of a rollout that recorded its neighbours, and the
-    allowed set (see the module docstring)."""
-    if ro.neighbour_x is None:
-        raise ValueError("the safety layer needs a rollout with its neighbours recorded")
+def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = None
+           ) -> SafetyAssessment:
+    """The checks of every candidate of a rollout, and the allowed set (see the module
+    docstring). The neighbours are the rollout's own when it recorded them; else those of
+    ``scene`` (the predicted scene it ran in, shared by every candidate: the vehicles ahead do
+    not react to the ego, and a reacting follower only brakes, so its predicted position is the
+    conservative one for the at-fault test)."""
     M = ro.n_candidates
+    if ro.neighbour_x is not None:
+        nx, ny, nv, nh, pres = (ro.neighbour_x, ro.neighbour_y, ro.neighbour_v,
+                                ro.neighbour_heading, ro.neighbour_present)
+    elif scene is not None:
+        S1 = ro.steps + 1
+        shape = (M, scene.n_neighbours, S1)
+        view = lambda a: np.broadcast_to(a[None, :, :S1], shape)  # noqa: E731
+        vx, vy = scene.neighbour_vx[:, :S1], scene.neighbour_vy[:, :S1]
+        nx, ny = view(scene.neighbour_x), view(scene.neighbour_y)
+        nv, nh = view(np.hypot(vx, vy)), view(np.arctan2(vy, vx))
+        pres = view(np.asarray(scene.neighbour_present, np.bool_))
+    else:
+        raise ValueError("the safety layer needs the rollout's neighbours or its scene")
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
     deficit = np.empty(M)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
@@ -163,13 +179,10 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig) -> SafetyAssessment:
     assess_kernel(f64(ro.x), f64(ro.y), f64(ro.vx), f64(ro.heading),
                   np.ascontiguousarray(ro.stop_step, np.int64),
                   np.ascontiguousarray(ro.collided, np.bool_),
-                  np.ascontiguousarray(ro.collision_with, np.int64),
-                  f64(np.nan_to_num(ro.neighbour_x)), f64(np.nan_to_num(ro.neighbour_y)),
-                  f64(np.nan_to_num(ro.neighbour_v)), f64(np.nan_to_num(ro.neighbour_heading)),
-                  np.ascontiguousarray(ro.neighbour_present, np.bool_), float(ro.ego_length),
-                  float(ro.ego_width), f64(ro.neighbour_length), f64(ro.neighbour_width),
-                  road.lane_table, float(x_lo), float(x_hi), float(config.d0_m),
-                  float(config.time_gap_s), float(config.ttc_min_s),
+                  np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
+                  float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
+                  f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
+                  float(config.d0_m), float(config.time_gap_s), float(config.ttc_min_s),
                   int(round(config.lane_keep_s / dt)), float(config.standstill_mps),
                   float(config.lateral_margin_m), at_fault, offroad, deficit)
     return select(at_fault, offroad, deficit, config)
