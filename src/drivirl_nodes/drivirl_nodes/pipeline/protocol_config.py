@@ -9,13 +9,13 @@ from typing import Any
 
 import numpy as np
 
-from drivirl_nodes.core.baselines import BASELINE_NAMES
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.irl import IRLConfig, Optimizer
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig
+from drivirl_nodes.pipeline.sources import short_scenes
 
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
 # the driving set: the proposed rollouts with the extended features (desired speed, lane flow,
@@ -26,7 +26,6 @@ ALL_VARIANTS = VARIANTS + (EXTENDED_VARIANT,)
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
                 "no_reactive": "no_reactive", "forecast": "forecast",
                 EXTENDED_VARIANT: EXTENDED_VARIANT}
-BASELINES = BASELINE_NAMES
 REFERENCE_META = ("reference_point", "leader_pairs", "overlaps_if_front", "overlaps_if_centre")
 CACHE_VERSION = "protocol-buffer-v1"
 
@@ -106,8 +105,8 @@ class ProtocolConfig:
 
 
 def is_short_source(tracks: TrackSet) -> bool:
-    """True for CommonRoad snippet sources (few scenes per driver)."""
-    return str(tracks.location).startswith("commonroad")
+    """True when the tracks' source kind has few scenes per driver (CommonRoad snippets)."""
+    return short_scenes(tracks)
 
 
 def config_dict(config: ProtocolConfig) -> dict:
