@@ -10,8 +10,9 @@ drive through it) or constant velocity. ``oracle`` returns the scene as it is (t
 future): an upper bound, labelled as such, never a default for driving.
 
 A vehicle observed drifting sideways (lateral speed beyond ``DRIFT_MPS``) whose forecast keeps
-its lateral position drifts on for ``DRIFT_S``. IDM's desired speed of a vehicle is its speed now, plus what its observed acceleration adds
-over the horizon when it accelerates (traffic leaving a jam is not predicted to stay in it).
+its lateral position drifts on for ``DRIFT_S``. IDM's desired speed of a vehicle is its speed
+now, plus what its observed acceleration adds over the horizon when it accelerates (traffic
+leaving a jam is not predicted to stay in it).
 A vehicle observed braking (its estimated acceleration now, ``Scene.neighbour_ax0``, below
 ``-BRAKING_MPS2``) is not trusted to stop braking: its predicted position is at most that of
 braking on at the same rate to standstill (a leader braking hard is then foreseen, not
