@@ -158,3 +158,23 @@ def test_low_speed_lateral_control_keeps_the_heading_small():
         swing[name] = float(np.degrees(np.abs(ro.heading[0]).max()))
         assert abs(ro.y[0, -1]) < 0.3, (name, ro.y[0, -1])     # both reach the centre
     assert swing["paper"] > 30.0 and swing["driving"] < 15.0, swing
+
+
+def test_safety_layer_faults_the_ego_for_a_vehicle_ahead_not_for_one_from_behind():
+    from drivirl_nodes.core.environment import rollout
+    from drivirl_nodes.core.safety import SafetyConfig, assess
+    from drivirl_nodes.core.sampler import sample_candidates
+    road = lanes(1)
+    cfg = EnvironmentConfig(neighbour_mode="log")     # nobody reacts: the contacts happen
+    ahead = constant_velocity_scene((100.0, 0.0, 15.0), [(125.0, 0.0, 0.0)], steps=50)
+    behind = constant_velocity_scene((100.0, 0.0, 10.0), [(80.0, 0.0, 25.0)], steps=50)
+    for sc, fault in ((ahead, True), (behind, False)):
+        c = sample_candidates(sc, road, SamplingConfig.clean())
+        ro = rollout(sc, c, road, cfg, neighbours=False)
+        sa = assess(ro, road, SafetyConfig(), sc)
+        hit = ro.collided
+        assert hit.any(), fault
+        assert np.array_equal(sa.at_fault[hit], np.full(int(hit.sum()), fault)), fault
+        assert not sa.offroad.any()
+        assert (sa.deficit_m[~hit] >= 0).all()
+    assert sa.deficit_m.max() == 0.0          # behind: nothing ahead, no headway shortfall
