@@ -52,7 +52,7 @@ class SafetyConfig:
     d0_m: float = 1.0                  # standstill gap
     time_gap_s: float = 0.5            # gap per m/s of the ego's speed
     ttc_min_s: float = 1.0
-    deficit_tolerance_m: float = 0.5
+    deficit_tolerance_m: float = 0.0
     lane_keep_s: float = 2.0
     standstill_mps: float = 0.2
     lateral_margin_m: float = 0.2      # a vehicle ahead counts when boxes overlap laterally + this

@@ -137,8 +137,9 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
-        for v in ("proposed", "no_interaction", "no_reactive"):
-            pub = paper[v]
+        extra = ("extended",) if "extended" in variants else ()     # the driving feature set
+        for v in ("proposed", "no_interaction", "no_reactive") + extra:
+            pub = paper.get(v, (np.nan, np.nan, np.nan))
             hl_test = _col(df, col(model, "hl", variant=v))
             out.append({"method": v,
                         "hl_train": _nanmean(_col(df, col(model, "hl", "train", v))),
