@@ -200,7 +200,10 @@ class PlannerNode(Node):
             self.cl_config = ClosedLoopConfig(
                 period_s=self.period_s, temperature=self.temperature, selection=selection,
                 seed=seed, neighbour_range_m=self.range_m, sampling=self.sampling,
-                environment=self.env)
+                # clean: the closed loop's controller has the low-speed lateral fix (as
+                # closed_loop_cli.live_config on the replay's side)
+                environment=EnvironmentConfig.driving() if self.env == EnvironmentConfig()
+                else self.env)
         except ValueError as exc:
             raise ConfigError(str(exc), path="planner parameters",
                               field="closed_loop_selection") from None
