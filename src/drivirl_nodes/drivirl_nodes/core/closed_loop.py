@@ -59,6 +59,7 @@ from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's resul
 )
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from .errors import DataError
+from .prediction import observed_accel
 from .road import Road
 from .sampler import Candidates, SamplingConfig
 from .types import Scene, TrackSet
@@ -85,7 +86,8 @@ class ClosedLoopConfig:
     record_neighbours: bool = False     # keep every step's neighbours (figures, tests)
     fault: FaultConfig = field(default_factory=FaultConfig)   # the at-fault rule's numbers
     sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
-    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig)
+    # the clean environment with the low-speed lateral fix (the executing controller drives)
+    environment: EnvironmentConfig = field(default_factory=EnvironmentConfig.driving)
 
     def __post_init__(self) -> None:
         try:
@@ -265,7 +267,8 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
         neighbour_y=grid(t.y, np.nan), neighbour_vx=grid(t.vx, np.nan),
         neighbour_vy=grid(t.vy, np.nan), neighbour_present=present,
         neighbour_lane=grid(t.lane, 0, int), neighbour_length=length, neighbour_width=width,
-        dt_s=dt)
+        dt_s=dt, neighbour_ax0=observed_accel(t.ax[rows], k, slot, ids.size, flag,
+                                              cols["accel_mps2"]))
     return scene, WorldStart(ex, ey, eh, ev, flag, **cols)
 
 

@@ -78,9 +78,11 @@ class PlannerSettings:
     def closed_loop_config(self, **kw) -> ClosedLoopConfig:
         """The loop's settings with these sampling / environment / temperature / range;
         ``kw``: the rest of ClosedLoopConfig (period_s, selection, seed, max_duration_s)."""
+        # clean in closed loop: the driving controller's low-speed lateral fix
+        env = EnvironmentConfig.driving() if self.environment is EnvironmentPreset.CLEAN \
+            else self.environment_config()
         try:
-            return ClosedLoopConfig(sampling=self.sampling_config(),
-                                    environment=self.environment_config(),
+            return ClosedLoopConfig(sampling=self.sampling_config(), environment=env,
                                     temperature=self.temperature,
                                     neighbour_range_m=self.neighbour_range_m, **kw)
         except ValueError as exc:
