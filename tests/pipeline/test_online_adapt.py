@@ -1,0 +1,57 @@
+"""The online adapter, without ROS: snapshots fed one by one (the road arriving late) give the
+versions the offline computation over the whole record gives; a population file round-trips and
+a bad one is refused with one line."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.population import DriverTypes
+from drivirl_nodes.io import conversions as cv
+from drivirl_nodes.io.bagio import tracks_from_snapshots
+from drivirl_nodes.pipeline import online_adapt
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline.sources import load_source, select
+
+SCALES = np.array([300.0, 50.0, 10.0, 200.0, 20.0, 20.0, 1.0, 20.0])
+TYPES = np.array([[0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0, -1.0],
+                  [2.0, -0.2, -1.0, -2.0, -0.5, -0.2, -10.0, -0.3]])
+
+
+def test_population_file_round_trip_and_refusal(tmp_path):
+    model = DriverTypes(TYPES, np.log([0.3, 0.7]), FEATURE_NAMES, SCALES)
+    p = online_adapt.save_population(model, 0.5, tmp_path / "p.yaml")
+    back, lam = online_adapt.load_population(p)
+    assert lam == 0.5 and back.feature_names == FEATURE_NAMES
+    np.testing.assert_array_equal(back.theta, TYPES)
+    np.testing.assert_array_equal(back.log_pi, model.log_pi)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(p.read_text().replace("forgetting: 0.5", "forgetting: 1.5"))
+    with pytest.raises(ConfigError, match="forgetting"):
+        online_adapt.load_population(bad)
+    with pytest.raises(ConfigError, match="not a population file"):
+        online_adapt.load_population(tmp_path / "missing.yaml")
+
+
+def test_streamed_versions_equal_offline(i80_path):
+    src = load_source(i80_path)
+    tracks = select(src.tracks, duration_s=20.0)
+    snaps = cv.snapshots_from_tracks(tracks)
+    record = tracks_from_snapshots(snaps)
+    ego = next(int(v) for v in record.vehicle_ids()
+               if P.scene_starts(record, int(v), "clean").shape[0] >= 2)
+    model = DriverTypes(TYPES, np.log([0.5, 0.5]), FEATURE_NAMES, SCALES)
+    cfg = P.ProtocolConfig.clean()
+    ad = online_adapt.OnlineAdapter(ego, model, 0.7, cfg)
+    live = [ad.prior()]
+    for i, s in enumerate(snaps):
+        if i == 60:
+            ad.road = src.road                 # the road arrives 6 s late: windows wait
+        live += ad.add(s)
+    off = online_adapt.offline_versions(record, src.road, ego, model, 0.7, cfg)
+    assert len(off) >= 3 and [v.version for v in live] == [v.version for v in off]
+    for a, b in zip(live, off):
+        np.testing.assert_allclose(a.weights.weights, b.weights.weights, rtol=0, atol=1e-12)
+        assert (a.windows, a.valid, a.frame) == (b.windows, b.valid, b.frame)
