@@ -266,7 +266,7 @@ def online_points(traces: Sequence[OnlineDriver], window_s: float, min_drivers: 
 
 def format_online(points: Sequence[OnlinePoint], title: str) -> str:
     lines = [f"## Online: HL of the next window vs windows seen ({title})", "",
-             "| windows seen | seconds observed | drivers | online types | general | diff "
+             "| windows seen | seconds observed | drivers | online personalized | general | diff "
              "| 95 % CI |", "|---|---|---|---|---|---|---|"]
     for p in points:
         lines.append(f"| {p.k} | {p.seconds:.1f} | {p.n_drivers} | {p.hl_online_m:.3f} | "
