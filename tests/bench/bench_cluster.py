@@ -22,21 +22,16 @@ import os
 import pickle
 import platform
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "src" / "drivirl_nodes"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from tiled_ngsim import build_tiled_file
+from distributed import Client
 
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.pipeline import cluster, protocol, training
 from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.sources import load_source
+from tests.bench.tiled_ngsim import build_tiled_file
 
 
 def weights_of(result) -> dict:
@@ -94,7 +89,6 @@ def pickled_bytes(sources, cfg, drivers) -> tuple[int, int]:
 
 def external(sources, cfg, drivers, before_drivers, serial_res) -> None:
     """The same jobs on an external scheduler + 2 worker processes; bytes read by the workers."""
-    from distributed import Client
     with cluster.LocalProcesses.start(2, idle_timeout_s=3600) as lp:
         with Client(lp.address, timeout=30) as c:
             pids = sorted(c.run(os.getpid).values())
