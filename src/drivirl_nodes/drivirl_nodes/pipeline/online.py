@@ -358,6 +358,13 @@ def plan_scene(scene: Scene, road: Road, weights: RewardWeights,
     return PlanResult(scene, cand, ro, names, f, r, p, float(temperature), weights)
 
 
+def weights_diag(weights) -> dict[str, str]:
+    """Which version of online-adapted weights planned (the trainer's summary) and the weights
+    themselves, for the plan's diagnostics: a plan uses one whole version, never a mix."""
+    return {"weights_version": str((weights.summary or {}).get("version", "")),
+            "weights": ",".join(repr(float(v)) for v in weights.weights)}
+
+
 def plan_human_likeness(result: PlanResult, logged: Scene, k: int = 3) -> tuple[float, np.ndarray]:
     """(HL [m], FDE per candidate [m]): min FDE over the k most probable candidates against the
     ego's logged future (``logged``: the plan's scene with the ego's log filled in)."""

@@ -530,11 +530,7 @@ class PlannerNode(Node):
                                f"candidates, weights {res.weights.driver_id})")
         kv = {"ego_id": str(c.ego), "frame0": str(c.frame0), "t0_ns": str(c.t0_ns),
               "human_likeness_m": repr(hl), "top_k": str(self.top_k),
-              "weights_driver_id": str(res.weights.driver_id),
-              # which version of online-adapted weights planned (the trainer's summary), and
-              # the weights themselves: a plan uses one whole version, never a mix
-              "weights_version": str((res.weights.summary or {}).get("version", "")),
-              "weights": ",".join(repr(float(v)) for v in res.weights.weights)}
+              "weights_driver_id": str(res.weights.driver_id), **online.weights_diag(res.weights)}
         self._publish_diag(f"drivirl_planner: human likeness ego {c.ego}", kv,
                            cv.stamp_from_seconds(c.t0_s))
 
