@@ -309,8 +309,9 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
     if out is None:
         replay = {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
                   "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub}
-        if a.adapt:
-            replay["smoothing"] = "causal"
+        if a.adapt:   # causal states; and a trainer that misses the first frames would cut
+            # other windows than the recording's: wait for it longer than the default 30 s
+            replay.update(smoothing="causal", wait_timeout_s=120.0)
         if a.closed_loop:
             replay.update(closed_loop_ego=a.ego[0], closed_loop_period_s=a.period,
                           closed_loop_max_duration_s=a.max_duration,

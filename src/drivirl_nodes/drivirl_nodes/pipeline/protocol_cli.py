@@ -18,6 +18,7 @@ from drivirl_nodes.core.baselines import calibrated_mobil
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
+from drivirl_nodes.pipeline.population_report import population_report
 from drivirl_nodes.pipeline.protocol import (
     VARIANTS,
     ProtocolConfig,
@@ -110,7 +111,6 @@ def main(argv: Sequence[str] | None = None) -> int:
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
              f"{n_workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
     if a.types or a.online:
-        from drivirl_nodes.pipeline.population_report import population_report
         text += "\n" + population_report(res, sources, online=a.online, cache_dir=a.cache_dir,
                                           out_dir=a.out)
     print(text)

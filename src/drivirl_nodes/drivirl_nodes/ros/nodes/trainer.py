@@ -116,23 +116,24 @@ class TrainerNode(Node):
                                       self.n_train or None, self.epochs or None)
         self.adapter = online_adapt.OnlineAdapter(self.online_ego, model, lam, config)
         self.warned_road = False
-        # kernels compiled/loaded now, not at the first window (the replay starts once every
-        # /traffic subscriber is up; a first window compiling for a minute would fall behind)
-        log.info(online_adapt.warm_up())
         self.last_stream_frame: int | None = None
         self.stream_gaps = 0
         base = common.latched_qos()
         self.pub = self.create_publisher(RewardWeights, common.TOPIC_WEIGHTS, QoSProfile(
             history=base.history, depth=100, reliability=base.reliability,
             durability=base.durability))
-        self._publish(self.adapter.prior())
+        # subscribed before the kernels are warmed up: the replay starts once every /traffic
+        # subscriber is up (or after its 30 s timeout: a cold compile under load takes longer),
+        # and keep-all reliable, as the recorder, holds every frame until the node spins
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road,
                                  common.latched_qos())
-        # keep-all reliable, as the recorder: every frame, or the versions are not the offline ones
         self.create_subscription(TrafficSnapshot, common.TOPIC_TRAFFIC, self.on_traffic,
                                  QoSProfile(history=HistoryPolicy.KEEP_ALL,
                                             reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.VOLATILE))
+        # kernels compiled/loaded now, not in the first window's callback
+        log.info(online_adapt.warm_up())
+        self._publish(self.adapter.prior())
         log.info(f"online: ego {self.online_ego}, {model.n_types} driver types from "
                  f"{self.population}, forgetting {lam}; version 0 (the prior) published")
         while rclpy.ok():
