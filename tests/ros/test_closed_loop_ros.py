@@ -7,6 +7,7 @@ Real node processes started by the real ``drivirl.py online --closed-loop`` comm
 real MCAP bag, real I-80 rows; every process is bounded by a timeout."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -125,6 +126,14 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
           f"max |d| = {dev.max():.3e} m, {len(off.overridden_ids)} neighbours reacted; "
           f"{wall:.0f} s wall")
     assert dev.max() <= 1e-6
+    # online --closed-loop ends saying how the drive went (issue 22): the same run's numbers
+    said = re.search(rf"^\[drivirl\] closed loop, ego {ego}: ([0-9.]+) s driven in "
+                     rf"{len(off.chosen)} planning periods \(no event\); ADE to the human "
+                     rf"([0-9.]+) m", res.stdout, re.M)
+    assert said, res.stdout[-3000:]
+    offline_dev = np.hypot(off.x_m - off.human_x_m, off.y_m - off.human_y_m)
+    assert float(said.group(1)) == pytest.approx(off.steps * tracks.dt_s, abs=0.05)
+    assert float(said.group(2)) == pytest.approx(offline_dev.mean(), abs=0.006)
     # and it is the *simulated* ego, not the log: it has left the human's path
     human = np.hypot(xy[:, 0] - off.human_x_m, xy[:, 1] - off.human_y_m)
     assert human[-1] > 1e-3 and human[0] == 0.0

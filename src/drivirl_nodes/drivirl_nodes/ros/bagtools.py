@@ -103,7 +103,8 @@ def print_info(path: Path) -> int:
     print(pad.format("Storage id:") + info.storage_id)
     if info.ros_distro:
         print(pad.format("ROS Distro:") + info.ros_distro)
-    print(pad.format("Duration:") + f"{info.duration_s:.9f}s")
+    span = max(0, info.end_ns - info.start_ns) if info.messages else 0    # integer ns
+    print(pad.format("Duration:") + f"{span // 1_000_000_000}.{span % 1_000_000_000:09d}s")
     if info.messages:
         print(pad.format("Start:") + _time_text(info.start_ns))
         print(pad.format("End:") + _time_text(info.end_ns))
