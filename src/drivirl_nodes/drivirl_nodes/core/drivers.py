@@ -23,7 +23,12 @@ from .baselines import (
     outcome_of,
 )
 from .closed_loop import Driver
-from .closed_loop_drivers import ConstantVelocityDriver, IdmMobilDriver, RewardDriver
+from .closed_loop_drivers import (
+    ConstantVelocityDriver,
+    HumanLogDriver,
+    IdmMobilDriver,
+    RewardDriver,
+)
 from .errors import ConfigError
 from .reward import RewardWeights
 from .road import Road
@@ -31,8 +36,9 @@ from .types import Scene
 
 Prediction = Callable[..., tuple[np.ndarray, np.ndarray]]
 """(scene, road, **settings) -> ego (x, y) [m], (steps+1,) each."""
-DriverFactory = Callable[[str, "RewardWeights | None"], Driver]
-"""(model name, weights or None) -> a closed-loop driver."""
+DriverFactory = Callable[..., Driver]
+"""(model name, weights or None[, the source's log when ``needs_log``]) -> a closed-loop
+driver."""
 
 
 @dataclass(frozen=True)
@@ -46,16 +52,28 @@ class DriverModel:
     closed_loop: DriverFactory | None = None  # closed-loop driver
     needs_weights: bool = False               # a learned model (reward weights)
     paper_hl_m: float | None = None           # the paper's Fig. 7 test HL [m] (docs/method.md §18)
+    weights_from: str | None = None           # drives with another model's fitted weights
+    needs_log: bool = False                   # reads the source's log (not a planner)
 
-    def driver(self, weights: RewardWeights | None = None) -> Driver:
+    @property
+    def weights_key(self) -> str | None:
+        """Whose fitted weights this model drives with (None: it needs none)."""
+        return self.weights_from or (self.name if self.needs_weights else None)
+
+    def driver(self, weights: RewardWeights | None = None, log=None) -> Driver:
         """The closed-loop driver of this model; ConfigError when it has none or lacks
-        weights."""
+        weights (or the log it reads)."""
         if self.closed_loop is None:
             raise ConfigError(f"driver model {self.name!r} does not drive closed loop "
                               f"(closed-loop models: {', '.join(closed_loop_names())})",
                               field="drivers")
-        if self.needs_weights and weights is None:
+        if self.weights_key is not None and weights is None:
             raise ConfigError(f"no {self.name} weights", field="drivers")
+        if self.needs_log:
+            if log is None:
+                raise ConfigError(f"driver model {self.name!r} needs the source's log",
+                                  field="drivers")
+            return self.closed_loop(self.name, weights, log)
         return self.closed_loop(self.name, weights)
 
 
@@ -145,9 +163,10 @@ def baseline_ade(scene: Scene, road: Road, name: str, **settings) -> float:
     return ade_of(scene, *predict(name, scene, road, **settings))
 
 
-def make_driver(name: str, weights: RewardWeights | None = None) -> Driver:
-    """The closed-loop driver of a model name."""
-    return driver_model(name).driver(weights)
+def make_driver(name: str, weights: RewardWeights | None = None, log=None) -> Driver:
+    """The closed-loop driver of a model name (``log``: the source's TrackSet, for a model
+    that reads it)."""
+    return driver_model(name).driver(weights, log)
 
 
 # ---- the paper's models -----------------------------------------------------------------------
@@ -192,3 +211,14 @@ register_driver(DriverModel("idm_mobil_calibrated", "IDM+MOBIL (calibrated)", "I
 register_driver(DriverModel("constant_velocity", "constant velocity", "CV", predict=_predict_cv,
                             closed_loop=_cv_driver,
                             paper_hl_m=4.986))
+
+
+# ---- the closed loop's references: a floor and an upper bound (not planners, no open loop) ------
+def _human_log_driver(name: str, weights: RewardWeights | None, log) -> Driver:
+    return HumanLogDriver(log, name)
+
+
+register_driver(DriverModel("human_log", "human log (floor)", "human log",
+                            closed_loop=_human_log_driver, needs_log=True))
+register_driver(DriverModel("oracle", "oracle (upper bound)", "oracle",
+                            closed_loop=_reward_driver, weights_from="general"))

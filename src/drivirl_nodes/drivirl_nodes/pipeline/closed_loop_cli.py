@@ -89,8 +89,8 @@ def run_ego(job: EgoJob) -> EgoResult:
     """Every driver of the job drives the ego once (module level: Dask pickles it)."""
     t0 = time.perf_counter()
     tracks, road = load_spec(job.source).pair
-    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w), job.config, job.frame0)
-                 for n, w in job.drivers)
+    runs = tuple(simulate(tracks, road, job.ego_id, make_driver(n, w, tracks), job.config,
+                          job.frame0) for n, w in job.drivers)
     metrics = tuple(compute(trace_of(r, road)) for r in runs)
     return EgoResult(job.key, tracks.location, job.ego_id, job.frame0, runs, metrics,
                      time.perf_counter() - t0)
@@ -153,15 +153,16 @@ def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list
     """Egos lacking the weights of a requested reward driver (e.g. no valid training
     demonstration for the personalized fit): they are not run, and the report says so."""
     return [f.key for f in fitted
-            if any(driver_model(d).needs_weights and f.weights.get(d) is None
-                   for d in drivers)]
+            if any(driver_model(d).weights_key is not None
+                   and f.weights.get(driver_model(d).weights_key) is None for d in drivers)]
 
 
 def jobs_for(fitted: list[FittedEgo], drivers: Sequence[str], config: ClosedLoopConfig
              ) -> list[EgoJob]:
     skip = set(without_weights(fitted, drivers))
     return [EgoJob(f.key, f.source, f.ego_id, f.frame0,
-                   tuple((d, f.weights.get(d)) for d in drivers), config)
+                   tuple((d, f.weights.get(driver_model(d).weights_key)) for d in drivers),
+                   config)
             for f in fitted if f.key not in skip]
 
 
@@ -180,7 +181,8 @@ def timelapse_run(results: Sequence[EgoResult], fitted: Sequence[FittedEgo],
     _score, r, name = best
     f = next(f for f in fitted if f.key == r.key)
     tracks, road = load_spec(f.source).pair
-    return simulate(tracks, road, r.ego_id, make_driver(name, f.weights.get(name)),
+    return simulate(tracks, road, r.ego_id,
+                    make_driver(name, f.weights.get(driver_model(name).weights_key), tracks),
                     replace(config, record_neighbours=True), r.frame0)
 
 
@@ -261,9 +263,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
     from drivirl_nodes.pipeline.outputs import atomic_dir
+    source_of = {f.key: f.source for f in fitted}
     with atomic_dir(out) as tmp:          # the report appears whole or not at all
         path = write_report(results, tmp, cfg, tuple(a.drivers), vars(a), timing,
-                            timelapse_run(results, fitted, cfg))
+                            timelapse_run(results, fitted, cfg),
+                            road_of=lambda r: load_spec(source_of[r.key]).pair[1])
     path = out / Path(path).name
     print(f"closed-loop report: {path}")
     return 0
