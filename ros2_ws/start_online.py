@@ -334,19 +334,19 @@ def main(argv: list[str]) -> int:
         source = str(Path(source).expanduser().absolute())
     if not source:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
-    try:
-        src = check_source(a, source)
-        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
-    except KeyboardInterrupt:
-        return 128 + (sup.stop_signal or signal.SIGINT)
     from drivirl_nodes.core.errors import DrivirlError
-    try:
+    try:                 # an existing --bag is refused first, before anything is loaded
         final, path = launch.bag_target(a.bags_dir, a.bag or datetime.now().strftime(
             "online_%Y%m%d_%H%M%S"), a.force)
     except DrivirlError as exc:
         fail(f"error: {exc}")
     bag = path.name
     a.bags_dir = str(path.parent)
+    try:
+        src = check_source(a, source)
+        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
+    except KeyboardInterrupt:
+        return 128 + (sup.stop_signal or signal.SIGINT)
     status = Status(a.ego)
     try:
         rc = run_online(sup, a, source, weights_dir, bag, status)

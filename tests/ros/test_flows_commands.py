@@ -81,3 +81,12 @@ def test_location_lists_agree(tmp_path, i80_path):
         msgs.append(str(err.value))
     lists = [re.search(r"known: ([^)]*)\)", m).group(1) for m in msgs]
     assert lists[0] == lists[1] == "i-80, us-101", msgs
+
+
+def test_online_existing_bag_name_is_refused_first(tmp_path, i80_path):
+    env = sandbox(tmp_path)
+    (tmp_path / "bags" / "old").mkdir(parents=True)
+    res = run(script("online", "--source", i80_path, "--ego", "54", "--bag", "old"), env, 120)
+    assert res.code == 2
+    line = _one_error(res)
+    assert "bags/old exists already" in line and "--force" in line, line
