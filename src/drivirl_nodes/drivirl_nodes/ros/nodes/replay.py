@@ -29,6 +29,7 @@ planner's (checked through ``planner_digest``).
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
 import time
 
@@ -164,6 +165,7 @@ class ReplayNode(Node):
             return
         t_end = time.monotonic() + self.wait_timeout_s
         while self.pub_traffic.get_subscription_count() < self.wait_for_subscribers:
+            self._check_stop()
             if time.monotonic() > t_end:
                 self.get_logger().warning(
                     f"only {self.pub_traffic.get_subscription_count()} of "
@@ -198,6 +200,7 @@ class ReplayNode(Node):
         t0 = last_progress = time.monotonic()
         seen = self.written
         while self._written() < frame - window:
+            self._check_stop()
             rclpy.spin_once(self, timeout_sec=0.02)
             now = time.monotonic()
             if self.written != seen:
@@ -224,7 +227,19 @@ class ReplayNode(Node):
         self.pub_status.publish(String(data=f"state={state} published={self.published} "
                                             f"last_frame={last}" + (f" {extra}" if extra else "")))
 
+    def _on_signal(self, _sig, _frame) -> None:
+        self.stop_requested = True
+
+    def _check_stop(self) -> None:
+        """SIGINT/SIGTERM while streaming: a flag, turned into KeyboardInterrupt here, in our
+        own loop (raised from the handler it could land in a finalizer, which swallows it)."""
+        if self.stop_requested:
+            raise KeyboardInterrupt
+
     def run(self) -> None:
+        self.stop_requested = False
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
         self._wait_for_subscribers()
         self._check_recorder()
         self._status("started")
@@ -266,15 +281,17 @@ class ReplayNode(Node):
         """Wait until the monotonic time ``until`` while serving the node's callbacks (its
         parameter services answer while it streams)."""
         while True:
+            self._check_stop()
             left = until - time.monotonic()
             if left <= 0:
                 return
-            rclpy.spin_once(self, timeout_sec=left)
+            rclpy.spin_once(self, timeout_sec=min(left, 0.1))
 
     def _pace(self, i: int, frame: int, t_start: float, period: float) -> float:
         """Wait for the wall clock (fixed rate) and for the recorder (window); s held back.
         The node's callbacks (parameter services) are served meanwhile, or every 50 frames
         when it does not wait at all."""
+        self._check_stop()
         if period:
             self._sleep_spinning(t_start + i * period)
         elif i % 50 == 0:
@@ -337,6 +354,7 @@ class ReplayNode(Node):
         while not (self.pub_world.get_subscription_count() >= 1 + rec
                    and self.count_publishers(common.TOPIC_REFERENCE) >= 1
                    and self.count_subscribers(common.TOPIC_REFERENCE) >= 1 + rec):
+            self._check_stop()
             if time.monotonic() > t_end:
                 raise ClosedLoopStopped(
                     f"no planner in closed-loop mode after {self.wait_timeout_s:g} s (no "
@@ -348,6 +366,7 @@ class ReplayNode(Node):
         """The planner's reference for the period stamped ``stamp_ns`` (validated)."""
         t_end = time.monotonic() + self.reference_timeout_s
         while stamp_ns not in self.references:
+            self._check_stop()
             if time.monotonic() > t_end:
                 alive = self.count_publishers(common.TOPIC_REFERENCE) > 0
                 raise ClosedLoopStopped(
