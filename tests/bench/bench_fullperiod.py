@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -25,9 +26,7 @@ from pathlib import Path
 
 from drivirl_nodes.io import bagio
 from drivirl_nodes.ros import launch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tiled_ngsim import build_tiled_file
+from tests.bench.tiled_ngsim import build_tiled_file
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -91,7 +90,6 @@ def train_end_to_end(path: Path, road: Path, drivers: list[str], tmp: Path) -> N
     print(f"train --data (record at rate 0 + train {len(drivers)} drivers, clean mode): "
           f"rc {res.returncode}, {wall:.0f} s wall", flush=True)
     if bag.exists():
-        import shutil
         shutil.rmtree(bag, ignore_errors=True)
 
 
