@@ -30,6 +30,8 @@ from .closed_loop_drivers import (
     RewardDriver,
 )
 from .errors import ConfigError
+from .planner import DrivingConfig
+from .prediction import Prediction as NeighbourPrediction
 from .reward import RewardWeights
 from .road import Road
 from .types import Scene
@@ -220,5 +222,10 @@ def _human_log_driver(name: str, weights: RewardWeights | None, log) -> Driver:
 
 register_driver(DriverModel("human_log", "human log (floor)", "human log",
                             closed_loop=_human_log_driver, needs_log=True))
+def _oracle_driver(name: str, weights: RewardWeights | None) -> Driver:
+    """The general weights' driving planner predicting the neighbours by their logged future."""
+    return RewardDriver(name, weights, DrivingConfig(prediction=NeighbourPrediction.ORACLE))
+
+
 register_driver(DriverModel("oracle", "oracle (upper bound)", "oracle",
-                            closed_loop=_reward_driver, weights_from="general"))
+                            closed_loop=_oracle_driver, weights_from="general"))

@@ -37,6 +37,7 @@ class KernelParams(NamedTuple):
     idm_delta: float
     idm_a_clip: float
     idm_floor: bool
+    lookahead_min: float = 0.0    # > 0: lateral law atan(e_y / look-ahead), look-ahead >= this
 
 
 # Row indices of the packed arrays.
