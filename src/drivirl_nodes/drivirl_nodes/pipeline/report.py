@@ -29,7 +29,8 @@ from drivirl_nodes.pipeline import figures
 from drivirl_nodes.pipeline.tables import headline
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
-                 "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model"}
+                 "no_reactive": "W/o reactive response", "forecast": "W/ forecasting model",
+                 "extended": "Extended features (desired speed, flow, headway)"}
 _agg = figures.agg
 
 
