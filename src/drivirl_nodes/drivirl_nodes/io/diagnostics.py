@@ -8,8 +8,6 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from drivirl_nodes.core.reward import RewardWeights
-
 OK, WARN = DiagnosticStatus.OK, DiagnosticStatus.WARN
 
 
@@ -89,12 +87,7 @@ def closed_loop_values(ego: int, sim_now_s: float, period: int, plans: int, late
 
 
 def human_likeness_values(ego: int, frame0: int, t0_ns: int, hl_m: float, top_k: int,
-                          weights: RewardWeights) -> dict[str, str]:
-    """A plan's human likeness, with the weights that planned it: which version of
-    online-adapted weights (the trainer's summary) and the weights themselves (a plan uses one
-    whole version, never a mix)."""
+                          weights_driver_id: str) -> dict[str, str]:
     return {"ego_id": str(ego), "frame0": str(frame0), "t0_ns": str(t0_ns),
             "human_likeness_m": repr(hl_m), "top_k": str(top_k),
-            "weights_driver_id": str(weights.driver_id),
-            "weights_version": str((weights.summary or {}).get("version", "")),
-            "weights": ",".join(repr(float(v)) for v in weights.weights)}
+            "weights_driver_id": str(weights_driver_id)}
