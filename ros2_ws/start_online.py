@@ -77,6 +77,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
                     help="longest simulated pass [s] (closed loop)")
     cl.add_argument("--selection", choices=("most_probable", "sampled"), default="most_probable")
     cl.add_argument("--seed", type=int, default=0, help="closed-loop seed (sampled selection)")
+    cl.add_argument("--driver", default="",
+                    help="closed-loop driver model (core.drivers registry: personalized, shrunk, "
+                         "general, idm_mobil, constant_velocity, ...; default: the reward driver "
+                         "of the ego's weights)")
     cl.add_argument("--reference-timeout", type=float, default=60.0,
                     help="s the replay waits for the planner's reference before stopping (exit 3)")
     ad = ap.add_argument_group("online adaptation")
@@ -287,7 +291,7 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
                "temperature": a.temperature}
     if a.closed_loop:
         planner.update(closed_loop=True, closed_loop_selection=a.selection,
-                       closed_loop_seed=a.seed)
+                       closed_loop_seed=a.seed, closed_loop_driver=a.driver)
     else:
         planner["environment_mode"] = mode
     sup.start("planner", planner)
@@ -309,8 +313,9 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
     if out is None:
         replay = {"source": str(source), "rate": a.rate, "start_offset_s": a.start,
                   "duration_s": a.duration, "marker_ego_ids": a.ego, "wait_for_subscribers": n_sub}
-        if a.adapt:
-            replay["smoothing"] = "causal"
+        if a.adapt:   # causal states; and a trainer that misses the first frames would cut
+            # other windows than the recording's: wait for it longer than the default 30 s
+            replay.update(smoothing="causal", wait_timeout_s=120.0)
         if a.closed_loop:
             replay.update(closed_loop_ego=a.ego[0], closed_loop_period_s=a.period,
                           closed_loop_max_duration_s=a.max_duration,
@@ -334,19 +339,19 @@ def main(argv: list[str]) -> int:
         source = str(Path(source).expanduser().absolute())
     if not source:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
-    try:
-        src = check_source(a, source)
-        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
-    except KeyboardInterrupt:
-        return 128 + (sup.stop_signal or signal.SIGINT)
     from drivirl_nodes.core.errors import DrivirlError
-    try:
+    try:                 # an existing --bag is refused first, before anything is loaded
         final, path = launch.bag_target(a.bags_dir, a.bag or datetime.now().strftime(
             "online_%Y%m%d_%H%M%S"), a.force)
     except DrivirlError as exc:
         fail(f"error: {exc}")
     bag = path.name
     a.bags_dir = str(path.parent)
+    try:
+        src = check_source(a, source)
+        weights_dir = adapt_prior(a) if a.adapt else resolve_or_fit(a, source, src)
+    except KeyboardInterrupt:
+        return 128 + (sup.stop_signal or signal.SIGINT)
     status = Status(a.ego)
     try:
         rc = run_online(sup, a, source, weights_dir, bag, status)

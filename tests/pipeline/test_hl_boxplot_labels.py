@@ -6,19 +6,19 @@ from pathlib import Path
 
 import numpy as np
 
-from drivirl_nodes.pipeline import report
+from drivirl_nodes.pipeline import figures, report
 
 
 def test_hl_boxplot_x_labels_do_not_overlap(tmp_path, monkeypatch):
     figs = []
-    real_save = report._save
+    real_save = figures.save
 
     def keep(fig, path):
         fig.canvas.draw()
         figs.append([t.get_window_extent() for t in fig.axes[0].get_xticklabels()
                      if t.get_text()])
         return real_save(fig, path)
-    monkeypatch.setattr(report, "_save", keep)
+    monkeypatch.setattr(figures, "save", keep)
     rng = np.random.default_rng(0)
     names = ("personalized", "shrunk", "general", "idm", "idm_mobil", "idm_mobil_calibrated",
              "constant_velocity")

@@ -25,6 +25,7 @@ from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import online_adapt, training  # noqa: E402
 from drivirl_nodes.pipeline import protocol as P  # noqa: E402
+from drivirl_nodes.pipeline import protocol_buffers as PB  # noqa: E402
 from drivirl_nodes.pipeline.population_eval import online_driver, population_of  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source, select  # noqa: E402
 
@@ -92,10 +93,10 @@ def test_online_adapt_versions_equal_offline_and_plans_swap_whole_versions(tmp_p
     assert len({tuple(np.round(o.weights.weights, 12)) for o in off}) >= 2   # it moved
     # and they are the online protocol's trace (protocol --online): weights before window k
     cfg = training.make_config("clean")
-    full = P.build_buffer(P.driver_scenes(bd.tracks, bd.road, ego, cfg), bd.road, cfg)
+    full = PB.build_buffer(P.driver_scenes(bd.tracks, bd.road, ego, cfg), bd.road, cfg)
     pop_space = population_of(RewardWeights("general", FEATURE_NAMES, TYPES[0], SCALES),
                               cfg.irl.fixed_weights, cfg.irl.l2)
-    trace = online_driver(f"i-80:{ego}", full, P.valid_demos(full, cfg), model, model, pop_space,
+    trace = online_driver(f"i-80:{ego}", full, PB.valid_demos(full, cfg), model, model, pop_space,
                           0.7, cfg.hl_k, P.evaluate)
     dev_p = max(float(np.max(np.abs(w.weights - t))) for w, t in zip(mine, trace.weights))
     print(f"max |live - online protocol| over {len(trace.weights)} versions: {dev_p:.3e}")

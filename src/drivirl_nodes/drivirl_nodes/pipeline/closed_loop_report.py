@@ -18,12 +18,13 @@ from drivirl_nodes.core.closed_loop_fault import ContactKind
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
 from drivirl_nodes.core.drivers import label, short_label
 from drivirl_nodes.core.reward import plain_data
+from drivirl_nodes.pipeline import figures
 from drivirl_nodes.pipeline.closed_loop_stats import (
     binomial_rate,
     bootstrap_mean,
     paired_wilcoxon,
 )
-from drivirl_nodes.pipeline.report import _agg, _save, fmt, md_table
+from drivirl_nodes.pipeline.report import fmt, md_table
 from drivirl_nodes.pipeline.sources import group_label, source_group
 
 STYLE = {"human_log": "--", "oracle": ":"}
@@ -193,7 +194,7 @@ def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
     """Simulated vs human path (x, y) over the pass for the first n egos: the lateral axis spans
     the paths with a lane of margin (at least two lane widths), lane lines dashed; x marks an
     at-fault contact, o one the ego did not cause."""
-    plt = _agg()
+    plt = figures.agg()
     k = min(n, len(results))
     fig, axes = plt.subplots(k, 1, figsize=(11, 2.8 * k), squeeze=False)
     for ax, r in zip(axes[:, 0], results[:k]):
@@ -225,13 +226,13 @@ def plot_paths(results: Sequence, path: Path, road_of=None, n: int = 4) -> Path:
     axes[-1, 0].set_xlabel("x [m]")
     axes[0, 0].legend(fontsize=7, ncol=4)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_summary(values, drivers: Sequence[str], path: Path) -> Path:
     """Per driver: the at-fault collision rate (exact 95 % CI), the ADE over the pass and the
     driving score (bootstrap 95 % CI), and the progress ratios (box; 1 = the human's)."""
-    plt = _agg()
+    plt = figures.agg()
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
     x = np.arange(len(drivers))
     for ax, (m, rate, title) in zip(axes[:3], (
@@ -251,12 +252,12 @@ def plot_summary(values, drivers: Sequence[str], path: Path) -> Path:
     for ax in axes:
         ax.set_xticks(x, [short_label(d) for d in drivers], fontsize=7, rotation=30)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
     """One box plot per metric, a box per driver model (finite values)."""
-    plt = _agg()
+    plt = figures.agg()
     fig, axes = plt.subplots(2, 4, figsize=(15, 6.5))
     for ax, m in zip(axes.ravel(), BOX_METRICS):
         data = [values[d][m][np.isfinite(values[d][m])] for d in drivers]
@@ -265,14 +266,14 @@ def plot_boxes(values, drivers: Sequence[str], path: Path) -> Path:
                       fontsize=7, rotation=30)
         ax.set_title(m, fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path:
     """Snapshots of one run: ego (blue), human (dashed), neighbours (grey replaying, red
     overridden), one row per snapshot, x relative to the ego."""
     from matplotlib.patches import Rectangle  # deferred: matplotlib loads with the figures only
-    plt = _agg()
+    plt = figures.agg()
     nb = run.neighbours
     ks = list(range(0, run.steps + 1, max(1, round(every_s / run.dt_s))))[:10]
     fig, axes = plt.subplots(len(ks), 1, figsize=(10, 1.1 * len(ks) + 0.6), squeeze=False,
@@ -298,7 +299,7 @@ def plot_timelapse(run: ClosedLoopRun, path: Path, every_s: float = 2.0) -> Path
                          fontsize=9)
     axes[-1, 0].set_xlabel("x relative to the simulated ego [m]")
     fig.tight_layout()
-    return _save(fig, path)
+    return figures.save(fig, path)
 
 
 # ---- the report ----------------------------------------------------------------------------

@@ -27,6 +27,8 @@ import numpy as np
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.sources import data_names, data_sources
 
 
@@ -82,11 +84,11 @@ def score_setting(drivers: list, setting: EnvSetting, config, cache_dir=None) ->
     cfg = replace(config, environment=setting.environment)
     fits, vals, dropped = [], [], 0
     for road, fit, val in drivers:
-        tr = P.build_buffer(fit, road, cfg, "proposed", cache_dir=cache_dir)
-        ok = P.valid_demos(tr, cfg)
+        tr = PB.build_buffer(fit, road, cfg, "proposed", cache_dir=cache_dir)
+        ok = PB.valid_demos(tr, cfg)
         dropped += int((~ok).sum())
         fits.append(tr.select(ok))
-        vals.append(P.build_buffer(val, road, cfg, "proposed", cache_dir=cache_dir))
+        vals.append(PB.build_buffer(val, road, cfg, "proposed", cache_dir=cache_dir))
     general = P.fit_general(fits, cfg)
     hl_val = [P.evaluate(general, v, cfg.hl_k)["hl"] for v in vals if v.n_scenes]
     hl_fit = [P.evaluate(general, f, cfg.hl_k)["hl"] for f in fits if f.n_scenes]
@@ -155,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     smoothing = a.smoothing or ("centred" if a.mode == "paper" else "causal")
     sources = [s.pair for s in data_sources(a.data, a.source, smoothing)]
-    config = (P.ProtocolConfig.paper if a.mode == "paper" else P.ProtocolConfig.clean)()
+    config = (PC.ProtocolConfig.paper if a.mode == "paper" else PC.ProtocolConfig.clean)()
     text = format_scores(calibrate(sources, config, cache_dir=a.cache_dir),
                          f"{a.source}, {a.mode} mode, {smoothing} smoothing")
     print(text)

@@ -26,6 +26,8 @@ from drivirl_nodes.core.reward import RewardWeights, plain_data
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.io.bagio import tracks_from_snapshots
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import protocol_config as PC
 
 
 # ---- the population file ----------------------------------------------------------------------
@@ -96,12 +98,12 @@ def version_weights(model: DriverTypes, ego: int, k: int, r: np.ndarray, theta: 
 
 
 def offline_versions(tracks, road: Road, ego: int, model: DriverTypes, lam: float,
-                     config: P.ProtocolConfig, variant: str = "proposed"
+                     config: PC.ProtocolConfig, variant: str = "proposed"
                      ) -> list[WeightsVersion]:
     """Every version an online run over ``tracks`` publishes, computed from the whole record."""
     scenes = P.driver_scenes(tracks, road, int(ego), config)
-    buf = P.build_buffer(scenes, road, config, variant) if scenes else None
-    valid = P.valid_demos(buf, config) if scenes else np.zeros(0, bool)
+    buf = PB.build_buffer(scenes, road, config, variant) if scenes else None
+    valid = PB.valid_demos(buf, config) if scenes else np.zeros(0, bool)
     out = [version_weights(model, ego, 0, np.exp(model.log_pi), np.exp(model.log_pi)
                            @ model.theta, 0, lam, -1)]
     for k in range(1, len(scenes) + 1):
@@ -120,7 +122,7 @@ class OnlineAdapter:
     ego: int
     model: DriverTypes
     lam: float
-    config: P.ProtocolConfig
+    config: PC.ProtocolConfig
     variant: str = "proposed"
     road: Road | None = None
     snapshots: list = field(default_factory=list)
@@ -160,10 +162,10 @@ class OnlineAdapter:
         scenes = P.driver_scenes(tracks, self.road, self.ego, self.config)
         out = []
         for s in scenes[len(self.buffers):]:
-            b = P.build_buffer([s], self.road, self.config, self.variant)
+            b = PB.build_buffer([s], self.road, self.config, self.variant)
             self.buffers.append(b)
-            self.valid.append(bool(P.valid_demos(b, self.config)[0]))
-            buf = P.ProtocolBuffer.concatenate(self.buffers)
+            self.valid.append(bool(PB.valid_demos(b, self.config)[0]))
+            buf = PB.ProtocolBuffer.concatenate(self.buffers)
             k = len(self.buffers)
             r, th = posterior_after(self.model, buf, np.array(self.valid), k, self.lam)
             v = version_weights(self.model, self.ego, k, r, th, int(sum(self.valid)), self.lam,

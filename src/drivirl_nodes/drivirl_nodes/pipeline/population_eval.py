@@ -32,14 +32,15 @@ from drivirl_nodes.core.population import (
 )
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline.personalization import driver_groups
+from drivirl_nodes.pipeline.sources import source_group
 
 SOURCE_NAMES = ("i-80", "commonroad")
 
 
 def source_of(key: str) -> str:
-    """'i-80' or 'commonroad' (any other location as itself) of a driver key."""
-    loc = key.rpartition(":")[0]
-    return "commonroad" if loc.startswith("commonroad") else loc
+    """The source group of a driver key ('<location>:<id>'): 'i-80', 'commonroad', ...
+    (``pipeline.sources.source_group``)."""
+    return source_group(key.rpartition(":")[0])
 
 
 def _frame0(scene_id: str) -> int:
@@ -266,7 +267,7 @@ def online_points(traces: Sequence[OnlineDriver], window_s: float, min_drivers: 
 
 def format_online(points: Sequence[OnlinePoint], title: str) -> str:
     lines = [f"## Online: HL of the next window vs windows seen ({title})", "",
-             "| windows seen | seconds observed | drivers | online types | general | diff "
+             "| windows seen | seconds observed | drivers | online personalized | general | diff "
              "| 95 % CI |", "|---|---|---|---|---|---|---|"]
     for p in points:
         lines.append(f"| {p.k} | {p.seconds:.1f} | {p.n_drivers} | {p.hl_online_m:.3f} | "

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from drivirl_nodes.core.low_rank import low_rank_prior, spread
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
 from drivirl_nodes.pipeline.low_rank_eval import format_choice, personalize_low_rank
 from drivirl_nodes.pipeline.online_adapt import save_population
@@ -60,7 +62,7 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
                    log: Callable[[str], None] = print, out_dir=None) -> str:
     """The driver-types section of one variant (feature set) of a protocol run."""
     cfg = result.config
-    irl = P._irl_for(cfg)
+    irl = P.irl_for(cfg)
     general = result.general[variant]
     pop = population_of(general, irl.fixed_weights, irl.l2, irl.seed)
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
@@ -79,7 +81,7 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
                  "general": row[f"general_{variant}_hl_test"],
                  "plain": row[f"personalized_{variant}_hl_test"],
                  "shrunk": row[f"shrunk_{variant}_hl_test"]}
-    kept = demos_kept(result.rows, P.ROLLOUT_KIND.get(variant, variant))
+    kept = demos_kept(result.rows, PC.ROLLOUT_KIND.get(variant, variant))
     text = [f"# Population model, variant `{variant}` (features: "
             f"{', '.join(general.feature_names)})", "",
             "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
@@ -114,7 +116,7 @@ def online_traces(result, sources, per, pop: Population, cache_dir=None,
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
     pool = [b[variant] for b in result.pool_train.values() if variant in b]
     keys = sorted(train)
-    by_key = {P.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
+    by_key = {PC.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
               for v in t.vehicle_ids().tolist()}
     out = []
     for group in driver_groups(keys, 5):
@@ -133,8 +135,8 @@ def online_traces(result, sources, per, pop: Population, cache_dir=None,
         for k in group:
             tracks, road, vid = by_key[k]
             scenes = P.driver_scenes(tracks, road, vid, cfg)
-            full = P.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
-            valid = P.valid_demos(full, cfg)
+            full = PB.build_buffer(scenes, road, cfg, variant, cache_dir=cache_dir)
+            valid = PB.valid_demos(full, cfg)
             out.append(online_driver(k, full, valid, model, general, pop, lam, cfg.hl_k,
                                      P.evaluate))
     return out

@@ -12,7 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
-from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, INTERACTION, compute_features
+from drivirl_nodes.core.features import (
+    COLLISION,
+    DRIVING_FEATURE_NAMES,
+    FEATURE_NAMES,
+    INTERACTION,
+    compute_features,
+)
 from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import plain_data
@@ -20,12 +26,13 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, sample_candidates
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
+    ALL_VARIANTS,
     CACHE_VERSION,
+    EXTENDED_VARIANT,
     ROLLOUT_KIND,
-    VARIANTS,
     ProtocolConfig,
-    _stable_int,
     scene_rng,
+    stable_int,
 )
 
 
@@ -67,9 +74,11 @@ class ProtocolBuffer(FeatureBuffer):
                    np.zeros((0, 1)), tuple(feature_names), (), np.zeros((0, 1)))
 
 
-def _variant_names(variant: str) -> tuple[str, ...]:
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r} (expected one of {VARIANTS})")
+def variant_names(variant: str) -> tuple[str, ...]:
+    if variant not in ALL_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (expected one of {ALL_VARIANTS})")
+    if variant == EXTENDED_VARIANT:
+        return tuple(DRIVING_FEATURE_NAMES)
     if variant == "no_interaction":
         return tuple(n for n in FEATURE_NAMES if n != INTERACTION)
     return tuple(FEATURE_NAMES)
@@ -135,7 +144,7 @@ def scene_entries(scene: Scene, road: Road, config: ProtocolConfig, variant: str
 def rolled_entries(sc: Scene, cands: Candidates, road: Road, config: ProtocolConfig,
                    variant: str) -> dict:
     """``scene_entries`` of candidates in the scene the variant rolls out in (``variant_scene``)."""
-    names = _variant_names(variant)
+    names = variant_names(variant)
     env = variant_environment(config, variant)
     ro = rollout(sc, cands, road, env, neighbours=False)
     feats = compute_features(ro, sc, road, env, names)
@@ -168,13 +177,14 @@ def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) ->
     return h.hexdigest()
 
 
-def _stack(scenes: Sequence[Scene], entries: list[dict]) -> ProtocolBuffer:
-    """One buffer (all 8 features, human included) from each scene's entries."""
+def _stack(scenes: Sequence[Scene], entries: list[dict],
+           names: tuple[str, ...] = FEATURE_NAMES) -> ProtocolBuffer:
+    """One buffer (all the kind's features, human included) from each scene's entries."""
     if not scenes:
-        return ProtocolBuffer.empty(FEATURE_NAMES)
+        return ProtocolBuffer.empty(names)
     base = FeatureBuffer.stack([e["features"] for e in entries],
                                [e["human_index"] for e in entries],
-                               [e["fde"] for e in entries], FEATURE_NAMES,
+                               [e["fde"] for e in entries], names,
                                [s.scene_id for s in scenes])
     M = base.features.shape[1]
     ade = np.stack([np.pad(np.asarray(e["ade"], float), (0, M - len(e["ade"])),
@@ -193,7 +203,7 @@ def _build_kinds(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
         for kind in kinds:
             sc = variant_scene(s, road, config, kind)
             entries[kind].append(rolled_entries(sc, cands, road, config, kind))
-    return {kind: _stack(scenes, entries[kind]) for kind in kinds}
+    return {kind: _stack(scenes, entries[kind], variant_names(kind)) for kind in kinds}
 
 
 def _load_cached(path: Path) -> ProtocolBuffer | None:
@@ -208,7 +218,7 @@ def _load_cached(path: Path) -> ProtocolBuffer | None:
 
 def _save_cached(buf: ProtocolBuffer, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + f".tmp{_stable_int(time.time_ns())}.npz")
+    tmp = path.with_name(path.stem + f".tmp{stable_int(time.time_ns())}.npz")
     np.savez_compressed(tmp, features=buf.features, mask=buf.mask, human_index=buf.human_index,
                         fde=buf.fde, feature_names=np.array(buf.feature_names),
                         scene_ids=np.array(buf.scene_ids, dtype=str), ade=buf.ade)
@@ -260,7 +270,7 @@ def build_buffers(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
 def variant_buffer(full: ProtocolBuffer, variant: str, include_human: bool = True
                    ) -> ProtocolBuffer:
     """A kind's full buffer reduced to ``variant``'s features (and without the human)."""
-    names = _variant_names(variant)
+    names = variant_names(variant)
     buf = full if names == full.feature_names else full.select_features(names)
     return buf if include_human else _strip_human(buf)
 

@@ -18,13 +18,13 @@ from drivirl_nodes.core.baselines import calibrated_mobil
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
-from drivirl_nodes.pipeline.protocol import (
+from drivirl_nodes.pipeline.population_report import population_report
+from drivirl_nodes.pipeline.protocol import eligible_drivers, round_robin, run_protocol
+from drivirl_nodes.pipeline.protocol_config import (
+    ALL_VARIANTS,
     VARIANTS,
     ProtocolConfig,
-    _round_robin,
     driver_key,
-    eligible_drivers,
-    run_protocol,
 )
 from drivirl_nodes.pipeline.sources import (
     ALL,
@@ -56,7 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="minimum scenes per evaluated driver, all sources (default: per source)")
     ap.add_argument("--max-drivers", type=int, default=None,
                     help="evaluate at most N drivers (round-robin over sources, no pool-only)")
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=ALL_VARIANTS,
+                    help="default: the paper's four; 'extended' adds the driving feature set")
     ap.add_argument("--workers", type=int, default=1,
                     help="Dask LocalCluster worker processes for the driver jobs (1 = serial)")
     ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")
@@ -89,7 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     drivers = a.drivers
     if drivers is None and a.max_drivers is not None:
         ev, _ = eligible_drivers(sources, config)
-        drivers = [driver_key(sources[si][0], vid) for si, vid in _round_robin(ev, a.max_drivers)]
+        drivers = [driver_key(sources[si][0], vid) for si, vid in round_robin(ev, a.max_drivers)]
 
     if a.workers > 1 or a.scheduler:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
@@ -110,7 +111,6 @@ def main(argv: Sequence[str] | None = None) -> int:
              f"({tm['n_eval_drivers']} evaluated + {tm['n_pool_drivers']} pool-only drivers, "
              f"{n_workers} worker(s), per-driver job time summed {tm['job_seconds_sum']:.1f} s).\n")
     if a.types or a.online:
-        from drivirl_nodes.pipeline.population_report import population_report
         text += "\n" + population_report(res, sources, online=a.online, cache_dir=a.cache_dir,
                                           out_dir=a.out)
     print(text)
@@ -146,6 +146,7 @@ def cli(argv: list[str] | None = None) -> int:
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     """Print the calibration grid on the clean protocol's training windows (never test)."""
     from drivirl_nodes.pipeline import protocol as P
+    from drivirl_nodes.pipeline import protocol_config as PC
     ap = argparse.ArgumentParser(description="Calibrate MOBIL's keep-lane bias on training "
                                  "windows (clean protocol split) of I-80 and CommonRoad.")
     ap.add_argument("--data", required=True)
@@ -154,13 +155,13 @@ def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--right-biases", type=float, nargs="+", default=[0.0, 0.3])
     a = ap.parse_args(argv)
     sources = [s.pair for s in data_sources(a.data)]
-    config = P.ProtocolConfig.clean()
+    config = PC.ProtocolConfig.clean()
     ev, _ = P.eligible_drivers(sources, config)
     train = [(s, sources[si][1]) for si, vid in ev
              for s in P.driver_split(sources[si][0], sources[si][1], vid, config)[0]]
     base = replace(calibrated_mobil(), keep_lane_bias=0.0, keep_right_bias=0.0)
     grid = calibration_grid(base, a.biases, a.right_biases)
-    step = P._baseline_step(config)
+    step = P.baseline_step(config)
     by_src: dict[str, list] = {}
     for s, r in train:
         by_src.setdefault(source_group(s.location), []).append((s, r))

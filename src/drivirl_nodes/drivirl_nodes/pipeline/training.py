@@ -26,6 +26,7 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
+from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import load_source
 
@@ -79,7 +80,7 @@ def _duplicate_bag(bd: BagData, seen: dict[tuple, Path]) -> bool:
 class TrainingRun:
     """A protocol run plus what the report needs beyond the ProtocolResult."""
 
-    result: object                                  # core.protocol.ProtocolResult
+    result: ProtocolResult
     histories: dict[str, dict[str, dict]]           # variant -> driver key | 'general' -> history
     sources: list[tuple[TrackSet, Road]]
     labels: list[str]
@@ -98,10 +99,10 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     """
     import time
 
-    from drivirl_nodes.pipeline import protocol
+    from drivirl_nodes.pipeline import protocol, protocol_config
     from drivirl_nodes.pipeline.results import DriverJobResult
-    variants = tuple(dict.fromkeys(["proposed", *(variants or protocol.VARIANTS)]))
-    jobs_out: list = []                   # protocol.DriverJobResult (the first of its maps)
+    variants = tuple(dict.fromkeys(["proposed", *(variants or protocol_config.VARIANTS)]))
+    jobs_out: list = []                   # results.DriverJobResult (the first of its maps)
     t0 = time.perf_counter()
     with parallel_map(scheduler, n_workers, progress) as fn_map:
         def capturing(fn, *iterables):
@@ -111,7 +112,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
                                        map_fn=capturing, cache_dir=cache_dir)
     histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
-    for r in jobs_out:                       # protocol.DriverJobResult: typed fields
+    for r in jobs_out:                       # results.DriverJobResult: typed fields
         for v, h in r.history.items():
             if h:
                 histories[v][r.key] = h
@@ -204,7 +205,7 @@ def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = Non
     """ProtocolConfig preset ('paper' | 'clean') with the run's seed (split, noise, IRL init)."""
     from dataclasses import replace
 
-    from drivirl_nodes.pipeline.protocol import ProtocolConfig
+    from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
     if mode not in ("paper", "clean"):
         raise ValueError(f"mode must be 'paper' or 'clean', not {mode!r}")
     kw: dict = {"seed": int(seed)}
