@@ -14,9 +14,7 @@ BOOTSTRAP = ROOT / "ros2_ws" / "drivirl.py"
 MAX_LINES = 600
 # Being split by their owners this session; listed with today's length, which may only go down
 # (delete the line when the module is under the limit).
-KNOWN_LONG = {
-    "src/drivirl_nodes/drivirl_nodes/ros/nodes/planner.py": 631,     # issue 20, planner split
-}
+KNOWN_LONG: dict[str, int] = {}
 
 
 def python_files() -> list[Path]:
