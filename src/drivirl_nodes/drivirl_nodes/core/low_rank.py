@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .population import Windows, _derivatives, weighted_fit, window_loglik
+from .population import Windows, backtracking, derivatives, weighted_fit, window_loglik
 from .reward import RewardWeights
 
 
@@ -71,22 +71,17 @@ class LowRankPrior:
 
         J = objective(z)
         for _ in range(max_iter):
-            _, g, H = _derivatives(self.mean + self.U @ z, w, weight)
+            _, g, H = derivatives(self.mean + self.U @ z, w, weight)
             gz = self.U.T @ g - z
             if np.max(np.abs(gz)) < tol:
                 break
             Hz = self.U.T @ H @ self.U - np.eye(r)
             step = -np.linalg.solve(Hz, gz)
-            a = 1.0
-            while a > 1e-10:
-                cand = z + a * step
-                Jc = objective(cand)
-                if Jc >= J - 1e-12:
-                    break
-                a *= 0.5
-            if a <= 1e-10:
+            accepted = backtracking(objective, lambda a, z=z, step=step: z + a * step, J)
+            if accepted is None:
                 break
-            z, J_old, J = cand, J, Jc
+            J_old = J
+            z, J = accepted
             if abs(J - J_old) < tol * max(1.0, abs(J)):
                 break
         return z

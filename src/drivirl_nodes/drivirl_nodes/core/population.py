@@ -78,7 +78,7 @@ def window_loglik(theta: np.ndarray, w: Windows) -> np.ndarray:
     return r[np.arange(w.n), w.hidx] - logsumexp(r, axis=1)
 
 
-def _derivatives(theta: np.ndarray, w: Windows, weight: np.ndarray
+def derivatives(theta: np.ndarray, w: Windows, weight: np.ndarray
                  ) -> tuple[float, np.ndarray, np.ndarray]:
     """(sum_s weight_s log P_s, its gradient (K,), its Hessian (K, K))."""
     r = np.where(w.pm, w.Fn @ theta, -np.inf)
@@ -93,6 +93,19 @@ def _derivatives(theta: np.ndarray, w: Windows, weight: np.ndarray
     second = (flat * (weight[:, None] * P).reshape(-1, 1)).T @ flat
     cov = second - (E * weight[:, None]).T @ E
     return ll, g, -cov
+
+
+def backtracking(objective, move, J: float, floor: float = 1e-10):
+    """The Newton step halved (``move(a)``, a = 1, 1/2, ...) until the concave objective does
+    not drop below ``J``: (candidate, its objective), or None once ``a`` reaches ``floor``."""
+    a = 1.0
+    while a > floor:
+        cand = move(a)
+        Jc = objective(cand)
+        if Jc >= J - 1e-12:
+            return cand, Jc
+        a *= 0.5
+    return None
 
 
 def weighted_fit(w: Windows, weight: np.ndarray, theta0: np.ndarray, free: np.ndarray,
@@ -112,7 +125,7 @@ def weighted_fit(w: Windows, weight: np.ndarray, theta0: np.ndarray, free: np.nd
 
     J = objective(theta)
     for _ in range(max_iter):
-        _, g, H = _derivatives(theta, w, weight)
+        _, g, H = derivatives(theta, w, weight)
         g = g[free] - 2 * l2 * (theta - c)[free]
         H = H[np.ix_(free, free)] - 2 * l2 * np.eye(int(free.sum()))
         if np.max(np.abs(g)) < tol:
@@ -121,17 +134,16 @@ def weighted_fit(w: Windows, weight: np.ndarray, theta0: np.ndarray, free: np.nd
             step = -np.linalg.solve(H - 1e-12 * np.eye(H.shape[0]), g)
         except np.linalg.LinAlgError:
             step = g
-        a = 1.0
-        while a > 1e-10:
+        def move(a: float, theta=theta, step=step) -> np.ndarray:
             cand = theta.copy()
             cand[free] += a * step
-            Jc = objective(cand)
-            if Jc >= J - 1e-12:
-                break
-            a *= 0.5
-        if a <= 1e-10:
+            return cand
+
+        accepted = backtracking(objective, move, J)
+        if accepted is None:
             break
-        theta, J_old, J = cand, J, Jc
+        J_old = J
+        theta, J = accepted
         if abs(J - J_old) < tol * max(1.0, abs(J)):
             break
     return theta
