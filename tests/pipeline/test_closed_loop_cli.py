@@ -65,3 +65,8 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
                 "closed_loop_timelapse.png"):
         assert (tmp_path / png).stat().st_size > 10_000
     assert "Closest to the human" in md and "The floor" in md and "Contacts by kind" in md
+    out = capsys.readouterr().out
+    summary = [ln for ln in out.splitlines() if ln.startswith("[drivirl] closed loop: ")]
+    assert len(summary) == 1, out                  # the run ends with one paragraph
+    assert f"2 egos x {n_drivers} drivers" in summary[0]
+    assert all(f"{lbl}: at fault " in summary[0] for lbl in ("general", "human log (floor)"))

@@ -253,7 +253,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from drivirl_nodes.paths import REPORTS_DIR
-    from drivirl_nodes.pipeline.closed_loop_report import write_report
+    from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
     from drivirl_nodes.pipeline.training import parallel_map
     a = parse_args(argv)
     t0 = time.perf_counter()
@@ -288,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             timelapse_run(results, fitted, cfg, driving),
                             road_of=lambda r: load_spec(source_of[r.key]).pair[1])
     path = out / Path(path).name
+    print(summary_paragraph(results, tuple(a.drivers), time.perf_counter() - t0))
     print(f"closed-loop report: {path}")
     return 0
 

@@ -86,6 +86,22 @@ def headline_table(values, drivers: Sequence[str]) -> str:
     return md_table(header, rows)
 
 
+def summary_paragraph(results: Sequence, drivers: Sequence[str], seconds: float) -> str:
+    """The closing paragraph of ``closedloop``: what ran and, per driver, the headline numbers
+    (at-fault contacts over runs, mean whole-pass ADE, median progress ratio)."""
+    values = metric_values(sorted(results, key=lambda r: r.key), drivers)
+    sim_s = sum(run.steps * run.dt_s for r in results for run in r.runs)
+    parts = []
+    for d in drivers:
+        v = values[d]
+        af = np.asarray(v["at_fault_collision"], float)
+        ade, pr = np.asarray(v["ade_m"], float), np.asarray(v["progress_ratio"], float)
+        parts.append(f"{label(d)}: at fault {int(np.nansum(af))}/{int(np.isfinite(af).sum())}, "
+                     f"ADE {np.nanmean(ade):.1f} m, progress {np.nanmedian(pr):.2f}")
+    return (f"[drivirl] closed loop: {len(results)} egos x {len(drivers)} drivers, "
+            f"{sim_s:.0f} s simulated in {seconds:.0f} s. " + "; ".join(parts) + ".")
+
+
 def paired_rows(values, drivers: Sequence[str], metric: str = "ade_m") -> list[list]:
     """Learned drivers vs each baseline, personalized vs general, oracle vs general, on the
     per-ego ``metric`` (each ego against its own human)."""
