@@ -82,6 +82,13 @@ def parameter_error(exc: Exception) -> str | None:
     return None
 
 
+def stopped_mid_call(exc: Exception) -> bool:
+    """True for rcl's 'context is invalid' error once SIGTERM/SIGINT has shut the context down
+    while the node was between ``rclpy.ok()`` and a publish: that is the node stopping, not a
+    failure (a traceback there would read as a crash in every clean shutdown)."""
+    return type(exc).__name__ == "RCLError" and not rclpy.ok()
+
+
 def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
     """init -> construct -> spin -> clean shutdown. DrivirlError or a wrongly typed parameter:
     one line on stderr, exit 2. ``signal_handlers=False``: rclpy keeps its hands off SIGINT
@@ -106,11 +113,14 @@ def run(make_node: Callable, args=None, *, signal_handlers: bool = True) -> int:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         code = 2
     except Exception as exc:
-        line = parameter_error(exc)
-        if line is None:
-            raise
-        print(f"error: {line}", file=sys.stderr, flush=True)
-        code = 2
+        if stopped_mid_call(exc):
+            pass
+        else:
+            line = parameter_error(exc)
+            if line is None:
+                raise
+            print(f"error: {line}", file=sys.stderr, flush=True)
+            code = 2
     finally:
         if node is not None:
             if hasattr(node, "close"):
