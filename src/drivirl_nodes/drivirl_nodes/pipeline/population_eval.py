@@ -32,6 +32,7 @@ from drivirl_nodes.core.population import (
 )
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline.personalization import driver_groups
+from drivirl_nodes.pipeline.report import md_table
 from drivirl_nodes.pipeline.sources import source_group
 
 SOURCE_NAMES = ("i-80", "commonroad")
@@ -188,14 +189,13 @@ def types_note(per: Personalized) -> str:
 
 
 def format_comparison(rows: Sequence[SourceComparison], title: str, note: str) -> str:
-    lines = [f"## {title} vs general: test human likeness [m]", "", note, "",
-             "| source | drivers | new (posterior) | general | plain | shrunk | new - general "
-             "| p (paired t) |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r.source} | {r.n_drivers} | {r.hl_types_m:.3f} | {r.hl_general_m:.3f} "
-                     f"| {r.hl_plain_m:.3f} | {r.hl_shrunk_m:.3f} | {r.diff_m:+.3f} | "
-                     f"{r.p:.3g} |")
-    return "\n".join(lines) + "\n"
+    table = md_table(
+        ["source", "drivers", "new (posterior)", "general", "plain", "shrunk", "new - general",
+         "p (paired t)"],
+        [[r.source, str(r.n_drivers), f"{r.hl_types_m:.3f}", f"{r.hl_general_m:.3f}",
+          f"{r.hl_plain_m:.3f}", f"{r.hl_shrunk_m:.3f}", f"{r.diff_m:+.3f}", f"{r.p:.3g}"]
+         for r in rows])
+    return f"## {title} vs general: test human likeness [m]\n\n{note}\n\n{table}\n"
 
 
 # ---- online evaluation ----------------------------------------------------------------------
@@ -266,11 +266,10 @@ def online_points(traces: Sequence[OnlineDriver], window_s: float, min_drivers: 
 
 
 def format_online(points: Sequence[OnlinePoint], title: str) -> str:
-    lines = [f"## Online: HL of the next window vs windows seen ({title})", "",
-             "| windows seen | seconds observed | drivers | online personalized | general | diff "
-             "| 95 % CI |", "|---|---|---|---|---|---|---|"]
-    for p in points:
-        lines.append(f"| {p.k} | {p.seconds:.1f} | {p.n_drivers} | {p.hl_online_m:.3f} | "
-                     f"{p.hl_general_m:.3f} | {p.diff_m:+.3f} | [{p.ci_low_m:+.3f}, "
-                     f"{p.ci_high_m:+.3f}] |")
-    return "\n".join(lines) + "\n"
+    table = md_table(
+        ["windows seen", "seconds observed", "drivers", "online personalized", "general",
+         "diff", "95 % CI"],
+        [[str(p.k), f"{p.seconds:.1f}", str(p.n_drivers), f"{p.hl_online_m:.3f}",
+          f"{p.hl_general_m:.3f}", f"{p.diff_m:+.3f}", f"[{p.ci_low_m:+.3f}, {p.ci_high_m:+.3f}]"]
+         for p in points])
+    return f"## Online: HL of the next window vs windows seen ({title})\n\n{table}\n"
