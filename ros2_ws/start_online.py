@@ -366,15 +366,7 @@ def main(argv: list[str]) -> int:
     if a.closed_loop and status.closed_loop:
         print(f"[drivirl] closed loop, ego {a.ego[0]}: {status.closed_loop}", flush=True)
     if not a.no_record:
-        if path != final:
-            if rc != 0:
-                launch.drop_bag(path, final)
-                print(f"[drivirl] the new recording did not complete (exit {rc}): {final} "
-                      "was left as it was", file=sys.stderr, flush=True)
-                return rc
-            launch.finish_bag(path, final)
-        if not launch.report_bag(final):
-            rc = rc or 1
+        rc = launch.settle_bag(path, final, rc)
     return rc
 
 

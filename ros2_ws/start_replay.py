@@ -129,16 +129,7 @@ def finish(path: Path, final: Path, rc: int, rec_rc: int | None) -> int:
             print(f"[drivirl] nothing was recorded; no bag left at {final}", file=sys.stderr,
                   flush=True)
         return rc or 1
-    if path != final:
-        if rc != 0:
-            launch.drop_bag(path, final)
-            print(f"[drivirl] the new recording did not complete (exit {rc}): {final} was "
-                  "left as it was", file=sys.stderr, flush=True)
-            return rc
-        launch.finish_bag(path, final)
-    if not launch.report_bag(final):
-        rc = rc or 1
-    return rc
+    return launch.settle_bag(path, final, rc)
 
 
 if __name__ == "__main__":

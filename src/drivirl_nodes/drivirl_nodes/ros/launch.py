@@ -269,6 +269,22 @@ def start_foxglove(args) -> subprocess.Popen | None:
     return proc
 
 
+def settle_bag(recorded: Path, final: Path, rc: int) -> int:
+    """The end of a recording run: a ``--force`` recording (``recorded`` != ``final``) replaces
+    the old bag only if the run succeeded (else it is dropped and the old bag stays), then the
+    bag's summary. Returns the run's exit code (1 if the bag is incomplete or lossy)."""
+    if recorded != final:
+        if rc != 0:
+            drop_bag(recorded, final)
+            print(f"[drivirl] the new recording did not complete (exit {rc}): {final} was "
+                  "left as it was", file=sys.stderr, flush=True)
+            return rc
+        finish_bag(recorded, final)
+    if not report_bag(final):
+        rc = rc or 1
+    return rc
+
+
 def report_bag(path: Path) -> bool:
     """Print what a recorded bag holds and its /traffic frame counts; False when no complete,
     loss-free bag is there. A bag whose recorder died (no metadata.yaml) is said to be
