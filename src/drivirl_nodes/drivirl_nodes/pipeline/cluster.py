@@ -306,11 +306,15 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
     cluster = None
     if scheduler == "local":
         n = int(n_workers or available_cores())
-        # all on loopback; the scheduler's HTTP routes on a free port (not a taken :8787)
+        # all on loopback; the scheduler's HTTP routes on a free port (not a taken :8787).
+        # Worker logs at CRITICAL only: every task error and lost worker reaches this process
+        # through its future (raised here with the remote traceback), while a Ctrl-C that
+        # closes the client mid-transfer made a worker log a 'failed during get data'
+        # traceback on stderr in one run of four.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host=LOOPBACK, dashboard_address=None,
                                scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.CRITICAL)
         client = Client(cluster)
     else:
         client = _connect(str(scheduler), timeout_s)
