@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -39,7 +40,18 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import String
+
+from drivirl_nodes.core.errors import ConfigError, DrivirlError
+from drivirl_nodes.core.reward import resolve_weights_path, save_weights
+from drivirl_nodes.pipeline import online, online_adapt, sources
+from drivirl_nodes.pipeline.training import CLOSED_LOOP_BAG_KEY
 from drivirl_nodes.ros import launch
+from drivirl_nodes.ros.nodes import common
+from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS
 
 CACHE = Path(__file__).resolve().parent / ".cache" / "online_weights"
 
@@ -111,10 +123,6 @@ def check_source(a, source: str):
     """Load the source once and check every ego drives in the replayed window, so a wrong path
     or a wrong --ego stops here with one line (not after starting four nodes / a silent run
     with 0 plans). Returns the loaded source (reused by --fit-weights)."""
-    import numpy as np
-
-    from drivirl_nodes.core.errors import DrivirlError
-    from drivirl_nodes.pipeline import sources
     try:
         src = sources.load_source(source or None)
         window = sources.select(src.tracks, start_offset_s=a.start, duration_s=a.duration)
@@ -131,8 +139,6 @@ def check_source(a, source: str):
 
 def resolve_or_fit(a, source: str, src=None) -> str:
     """The weights directory to use; fits quick weights for egos without any (--fit-weights)."""
-    from drivirl_nodes.core.errors import ConfigError
-    from drivirl_nodes.core.reward import resolve_weights_path, save_weights
     missing = []
     for ego in a.ego:
         try:
@@ -144,9 +150,7 @@ def resolve_or_fit(a, source: str, src=None) -> str:
         return a.weights_dir
     if not a.fit_weights:
         fail(f"error: {missing_weights_line(a.weights_dir, missing)}")
-    import shutil
 
-    from drivirl_nodes.pipeline import online, sources
     out = CACHE / datetime.now().strftime("%Y%m%d_%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     for ego in a.ego:                      # keep the found ones, fit the missing ones
@@ -166,11 +170,6 @@ def resolve_or_fit(a, source: str, src=None) -> str:
 def adapt_prior(a) -> str:
     """--adapt: the planner starts with the population's prior (version 0, as the trainer
     publishes it), written to the cache as the ego's weights file."""
-    import numpy as np
-
-    from drivirl_nodes.core.errors import DrivirlError
-    from drivirl_nodes.core.reward import save_weights
-    from drivirl_nodes.pipeline import online_adapt
     try:
         model, lam = online_adapt.load_population(Path(a.population).expanduser())
     except DrivirlError as exc:
@@ -204,17 +203,12 @@ class Status:
     """Listens to /diagnostics and prints one live status line."""
 
     def __init__(self, egos: list[int]) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        from drivirl_nodes.ros.nodes import common
         rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("drivirl_online_status")
         self.values: dict[int, dict] = {}
         self.node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, self.on_diag,
                                       common.stream_qos())
         self.closed_loop = ""        # how the closed-loop drive went (the replay's status)
-        from std_msgs.msg import String
         self.node.create_subscription(String, common.TOPIC_REPLAY_STATUS, self.on_status,
                                       common.latched_qos())
         self.ex = rclpy.executors.SingleThreadedExecutor()
@@ -266,7 +260,6 @@ class Status:
             self.last_print = now
 
     def close(self) -> None:
-        import rclpy
         self.ex.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown()
@@ -281,9 +274,6 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
             f"drivirl.source={source or 'synthetic'}", f"drivirl.online_egos={a.ego}",
             f"drivirl.online_mode={mode}"]}
         if a.closed_loop:   # a simulated ego is no human demonstration: train/report refuse it
-            from drivirl_nodes.pipeline.training import CLOSED_LOOP_BAG_KEY
-            from drivirl_nodes.ros.nodes import common
-            from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS
             rec["metadata"].append(f"{CLOSED_LOOP_BAG_KEY}={a.ego[0]}")
             rec["topics"] = [*DEFAULT_TOPICS, common.TOPIC_WORLD_START, common.TOPIC_REFERENCE]
         sup.start("recorder", rec)
@@ -339,7 +329,6 @@ def main(argv: list[str]) -> int:
         source = str(Path(source).expanduser().absolute())
     if not source:
         print("[drivirl] no --data/--source: using the SYNTHETIC default traffic (not NGSIM)", flush=True)
-    from drivirl_nodes.core.errors import DrivirlError
     try:                 # an existing --bag is refused first, before anything is loaded
         final, path = launch.bag_target(a.bags_dir, a.bag or datetime.now().strftime(
             "online_%Y%m%d_%H%M%S"), a.force)

@@ -18,6 +18,8 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
+from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.io.bagio import TRAFFIC_TOPIC, open_reader
 from drivirl_nodes.ros import launch
 
 
@@ -49,7 +51,6 @@ def parse(argv: list[str]) -> argparse.Namespace:
 def _empty_bag(path: Path) -> bool:
     """True when the closed bag at ``path`` holds no /traffic frame (a stop before the first
     one: such a bag only breaks the next reader); an unclosed one with data is kept."""
-    from drivirl_nodes.io.bagio import TRAFFIC_TOPIC, open_reader
     if not (path / "metadata.yaml").exists():
         return not any(f.suffix == ".mcap" and f.stat().st_size > 0 for f in path.iterdir())
     try:
@@ -62,7 +63,6 @@ def _empty_bag(path: Path) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    from drivirl_nodes.core.errors import DrivirlError
     argv = launch.split_ros_args(argv)
     a = parse(argv)
     source = a.source or a.data

@@ -13,11 +13,14 @@ Run through ros2_ws/drivirl.py, which provides the environment.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from datetime import datetime
+from pathlib import Path
 
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.ros import launch
 
 
@@ -50,10 +53,6 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str]) -> int:
-    import signal
-    from pathlib import Path
-
-    from drivirl_nodes.pipeline.outputs import atomic_dir
     a = parse(argv)
     signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")

@@ -19,13 +19,16 @@ Run through ros2_ws/drivirl.py, which provides the environment.
 from __future__ import annotations
 
 import argparse
+import signal
 import subprocess
 import sys
 from datetime import datetime
 from pathlib import Path
 
 from drivirl_nodes.core.errors import DrivirlError
-from drivirl_nodes.pipeline import training
+from drivirl_nodes.io import bagio
+from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.ros import launch
 
 
@@ -66,7 +69,6 @@ def record(source: str, final: Path, tmp: Path) -> Path:
     """Replay ``source`` and record it (two node processes over DDS) under the temporary name
     ``tmp``; only a complete recording becomes ``final`` (an old bag of that name is replaced
     only then). A failed or interrupted one is removed: no empty or partial bag stays behind."""
-    from drivirl_nodes.io import bagio
     try:
         rec = launch.start("recorder", {"bag_name": tmp.name, "bags_dir": str(tmp.parent),
                                         "metadata": [f"drivirl.source={source}"]},
@@ -104,9 +106,6 @@ def headline(run, out: str) -> None:
 
 
 def main(argv: list[str]) -> int:
-    import signal
-
-    from drivirl_nodes.pipeline.outputs import atomic_dir
     argv = launch.split_ros_args(argv)
     a = parse(argv)
     signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
@@ -152,7 +151,6 @@ def main(argv: list[str]) -> int:
                    f"{', '.join(str(b) for b in bags)}")
         headline(run, out)
         if a.data and a.report_modes:
-            from drivirl_nodes.pipeline import report
             runs = {}
             for mode in a.report_modes:
                 stage = f"training for the report ({mode} mode)"

@@ -43,6 +43,25 @@ SPREAD_MODULES = (
     "tests/ros/test_entry_points.py",
 )
 
+# Modules whose work units the xdist workers take first, the longest first (from the durations
+# every run prints; a group's unit is its whole module, a SPREAD_MODULES test is a unit of its
+# own): a long unit taken last runs alone at the end of the parallel phase while the other
+# workers idle. Every other module follows in ``_interleave``'s order. A stale entry costs only
+# balance, never a test. ros2_ws/drivirl.py passes --no-loadscope-reorder so xdist keeps this order.
+LONG_FIRST = (
+    "tests/ros/test_cluster.py",
+    "tests/ros/test_closed_loop_ros.py",
+    "tests/ros/test_online.py",
+    "tests/core/test_kernel_equivalence.py",
+    "tests/ros/test_foxglove.py",
+    "tests/core/test_commonroad.py",
+    "tests/ros/test_flows_data.py",
+    "tests/ros/test_online_adapt.py",
+    "tests/ros/test_flows_inspect.py",
+    "tests/ros/test_inspect.py",
+    "tests/ros/test_isolation.py",
+)
+
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
 
 
@@ -73,12 +92,17 @@ def pytest_configure(config) -> None:
 
 
 def _warm_numba_cache() -> None:
-    """Compile the planning and forecaster kernels once: on a cold cache (a fresh clone) every
-    worker, and every node process started before the cache is written, would compile them at
-    the same time (~25 s of CPU each on the 2 shared cores). Warm, this only loads them."""
-    from drivirl_nodes.core import features, forecasting
+    """Compile the planning, forecaster and fitting kernels once: on a cold cache (a fresh
+    clone) every worker, and every node, training or Dask worker process started before the
+    cache is written, would compile them at the same time (~25 s of CPU for the planning and
+    forecasting kernels, ~7 s for the fitting ones, each, on the 2 shared cores). Warm, this
+    only loads them."""
+    # deferred on purpose: only the xdist controller warms the cache; a worker imports these
+    # with its tests
+    from drivirl_nodes.core import features, forecasting, irl
     features.warm_up()
     forecasting.warm_up()
+    irl.warm_up()
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -106,15 +130,20 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 
 def _interleave(items) -> None:
-    """Order the modules round-robin over tests/core, tests/pipeline, tests/ros, ... (each
-    module's tests stay together, in file order): the workers then mix CPU-bound method tests
-    with ROS tests that mostly wait for processes, instead of all computing, then all waiting."""
+    """LONG_FIRST first, then the other modules round-robin over tests/core, tests/pipeline,
+    tests/ros, ... (each module's tests stay together, in file order): the workers then mix
+    CPU-bound method tests with ROS tests that mostly wait for processes, instead of all
+    computing, then all waiting."""
     by_dir: dict[str, dict[str, list]] = {}
+    first: dict[str, list] = {path: [] for path in LONG_FIRST}
     for item in items:
         path = item.nodeid.split("::", 1)[0]
-        by_dir.setdefault(str(Path(path).parent), {}).setdefault(path, []).append(item)
+        if path in first:
+            first[path].append(item)
+        else:
+            by_dir.setdefault(str(Path(path).parent), {}).setdefault(path, []).append(item)
     queues = [list(mods.values()) for mods in by_dir.values()]
-    ordered = []
+    ordered = [item for module in first.values() for item in module]
     while any(queues):
         for q in queues:
             if q:
@@ -150,7 +179,7 @@ def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
     DDS), once per test run for every test that trains or checks on it; read-only for them (copy
     it to change it). tests/ros/test_replay_record.py checks that it equals the reader's tracks.
     Under xdist the workers share it: the first records it under an flock, the others wait."""
-    from tests.ros.helpers import replay_and_record
+    from tests.ros.helpers import replay_and_record  # deferred on purpose: it imports rclpy
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent              # the run's directory, above the workers' own

@@ -1,6 +1,8 @@
 """Repository hygiene the code review would otherwise have to re-check by hand: no module over
 600 lines, no ``sys.path`` edits outside the bootstrap (``ros2_ws/drivirl.py`` sets the import
-path once, for tests and benches), and every benchmark importable as a module of ``tests``."""
+path once, for tests and benches), imports at module top in the shipped code (src/, ros2_ws/)
+unless deferred on purpose with a comment saying why, and every benchmark importable as a
+module of ``tests``."""
 from __future__ import annotations
 
 import ast
@@ -44,7 +46,31 @@ def sys_path_edits(source: str) -> list[int]:
     return lines
 
 
+def undeclared_local_imports(source: str) -> list[int]:
+    """Lines of imports inside a function that do not say why they are deferred: the word
+    ``deferred`` in a comment on the statement or on one of the 4 lines above it (a group of
+    deferred imports shares one comment)."""
+    lines = source.splitlines()
+    bad = []
+
+    def walk(node, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            inside = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
+            if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+                context = lines[max(0, child.lineno - 5):child.end_lineno]
+                if not any("#" in ln and "deferred" in ln.split("#", 1)[1] for ln in context):
+                    bad.append(child.lineno)
+            walk(child, inside)
+    walk(ast.parse(source), False)
+    return bad
+
+
 def test_the_checks_can_fail():
+    assert undeclared_local_imports("import os\ndef f():\n    import sys\n") == [3]
+    assert undeclared_local_imports("def f():\n    # deferred: heavy\n    import sys\n") == []
+    assert undeclared_local_imports("def f():\n    import sys  # deferred: heavy\n") == []
+    assert undeclared_local_imports("def f():\n    import sys  # deferred is a word\n"
+                                    "\n\n\n\n\n    import os\n") == [8]
     assert sys_path_edits("import sys\nsys.path.insert(0, 'x')\n") == [2]
     assert sys_path_edits("import sys\nsys.path += ['x']\n") == [2]
     assert sys_path_edits("code = 'import sys; sys.path.append(1)'\n") == [1]
@@ -56,6 +82,15 @@ def test_no_sys_path_edits_outside_the_bootstrap():
     bad = [f"{p.relative_to(ROOT)}:{n}" for p in python_files() if p not in (BOOTSTRAP, here)
            for n in sys_path_edits(p.read_text())]
     assert not bad, bad
+
+
+def test_shipped_code_imports_at_module_top_or_says_why():
+    """A function-local import hides who uses whom from a reader and from import-linter; the
+    ones kept (start-up time of the node processes, optional or heavy dependencies, pyplot's
+    backend) carry a ``# deferred ...`` comment saying why."""
+    bad = [f"{p.relative_to(ROOT)}:{n}" for p in python_files()
+           if not p.is_relative_to(ROOT / "tests") for n in undeclared_local_imports(p.read_text())]
+    assert not bad, f"move to module top, or say why deferred: {bad}"
 
 
 def test_no_module_over_600_lines():

@@ -86,7 +86,7 @@ def staged_buffers(scenes, road, config, t: dict) -> dict:
             t["forecast"] += t1 - t0
             t[f"roll_{kind}"] += time.perf_counter() - t1
     t0 = time.perf_counter()
-    out = {k: PB._stack(scenes, entries[k]) for k in KINDS}
+    out = {k: PB.stack_entries(scenes, entries[k]) for k in KINDS}
     t["assembly"] += time.perf_counter() - t0
     return out
 

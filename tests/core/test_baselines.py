@@ -14,7 +14,10 @@ from drivirl_nodes.core.baselines import (
 )
 from drivirl_nodes.core.drivers import baseline_ade, baseline_fde, baseline_outcome
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.idm import MOBILParams, load_mobil
 from drivirl_nodes.core.road import Lane, Road, load_road
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.core.types import Scene
 
 W = 3.6576
@@ -70,7 +73,6 @@ def test_idm_mobil_changes_lane_around_slow_leader() -> None:
     gaps = sc.neighbour_x[0] - x - 4.5
     assert np.all((gaps > 0) | (y < -W / 2))                 # never ran into the leader in its lane
     # MOBIL off (huge threshold): stays behind the leader and brakes
-    from drivirl_nodes.core.idm import MOBILParams
     x2, y2 = idm_mobil_prediction(sc, road, v0=25.0, mobil=MOBILParams(a_threshold=1e9))
     assert np.all(y2 == 0.0) and np.all(sc.neighbour_x[0] - x2 - 4.5 > 0)
     assert x2[-1] < x[-1]
@@ -98,8 +100,6 @@ def test_unknown_baseline_raises() -> None:
 
 @pytest.fixture(scope="module")
 def i80_scenes(i80_path):
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
     tracks = load_tracks(i80_path)
     road = load_road(ROADS / "i-80.yaml")
     counts = sorted(((len(tracks.rows_of(v)), int(v)) for v in tracks.vehicle_ids()), reverse=True)
@@ -142,7 +142,6 @@ def kinds_road(kinds: tuple[str, ...], length: float = 2000.0) -> Road:
 def test_keep_lane_bias_raises_the_bar() -> None:
     """A slow leader 25 m ahead, free lane to the right: the paper's MOBIL changes at once; a
     keep-lane bias larger than the incentive keeps the lane, a smaller one does not."""
-    from drivirl_nodes.core.idm import MOBILParams
     road = make_road(2)
     sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(0.0,), nb_v=(12.0,))
     assert idm_mobil_prediction(sc, road, v0=25.0)[1][-1] == pytest.approx(-W)
@@ -155,7 +154,6 @@ def test_keep_lane_bias_raises_the_bar() -> None:
 def test_keep_right_bias_picks_the_right_side_of_equal_gaps() -> None:
     """Free lanes on both sides (equal incentive): the symmetric rule takes the left (first)
     side; the asymmetric keep-right variant goes right."""
-    from drivirl_nodes.core.idm import MOBILParams
     road = make_road(3)
     sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(-W,), nb_v=(12.0,))
     sc = replace(sc, ego_y=sc.ego_y - W)                   # ego in the middle lane
@@ -165,7 +163,6 @@ def test_keep_right_bias_picks_the_right_side_of_equal_gaps() -> None:
 
 
 def test_hov_lane_closed_unless_in_it_and_aux_discouraged() -> None:
-    from drivirl_nodes.core.idm import MOBILParams, load_mobil
     road = kinds_road(("hov", "main"))
     sc = make_scene(ego_v=20.0, nb_x0=(125.0,), nb_y=(-W,), nb_v=(12.0,))
     sc = replace(sc, ego_y=sc.ego_y - W)                   # ego behind the leader in lane 2
@@ -189,7 +186,6 @@ def test_hov_lane_closed_unless_in_it_and_aux_discouraged() -> None:
 
 
 def test_on_ramp_is_left_never_entered() -> None:
-    from drivirl_nodes.core.idm import load_mobil
     road = kinds_road(("main", "on_ramp"))
     # nothing ahead: no incentive, only the ramp-exit bonus moves the ego onto the main lane
     sc = replace(make_scene(ego_v=20.0), ego_y=make_scene().ego_y - W)

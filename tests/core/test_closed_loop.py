@@ -24,8 +24,9 @@ from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.reward import RewardWeights
-from drivirl_nodes.core.road import road_from_dict
+from drivirl_nodes.core.road import load_road, road_from_dict
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.core.types import TrackSet
 from tests.core.straight_roads import W, pick
 
@@ -202,8 +203,6 @@ def test_world_start_refuses_non_finite_overridden_state():
 # ---- real I-80 passes: causality and determinism ------------------------------------------------
 @pytest.fixture(scope="module")
 def i80(i80_path):
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.tracks import load_tracks
     t = load_tracks(i80_path)
     vids, first = np.unique(t.vehicle_id, return_index=True)
     counts = np.diff(np.append(first, len(t)))

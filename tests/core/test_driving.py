@@ -6,14 +6,21 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PlanningView, simulate
+from drivirl_nodes.core.closed_loop import (
+    ClosedLoopConfig,
+    PlanningView,
+    Reference,
+    reference_candidates,
+    simulate,
+)
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
-from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene
+from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
-from drivirl_nodes.core.sampler import SamplingConfig
+from drivirl_nodes.core.safety import SafetyConfig, assess
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from tests.core.test_closed_loop import DT, lanes, tracks_of
 
 # Scales of the order of the fitted ones on I-80 (sum over 50 steps); a speed-loving reward as
@@ -146,8 +153,6 @@ def test_the_planner_never_reads_a_neighbours_logged_future():
 def test_low_speed_lateral_control_keeps_the_heading_small():
     """At 2 m/s toward a lane centre 1 m to the side: the paper's law swings the heading to its
     45 deg clip (side-swipes); the driving controller's minimum look-ahead keeps it small."""
-    from drivirl_nodes.core.closed_loop import Reference, reference_candidates
-    from drivirl_nodes.core.environment import rollout
     road = lanes(2)
     sc = constant_velocity_scene((100.0, -1.0, 2.0), [], steps=50)
     t = np.arange(51) * DT
@@ -161,9 +166,6 @@ def test_low_speed_lateral_control_keeps_the_heading_small():
 
 
 def test_safety_layer_faults_the_ego_for_a_vehicle_ahead_not_for_one_from_behind():
-    from drivirl_nodes.core.environment import rollout
-    from drivirl_nodes.core.safety import SafetyConfig, assess
-    from drivirl_nodes.core.sampler import sample_candidates
     road = lanes(1)
     cfg = EnvironmentConfig(neighbour_mode="log")     # nobody reacts: the contacts happen
     ahead = constant_velocity_scene((100.0, 0.0, 15.0), [(125.0, 0.0, 0.0)], steps=50)

@@ -13,7 +13,10 @@ from drivirl_nodes.core.environment import (
     constant_velocity_scene,
     rollout,
 )
+from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+from drivirl_nodes.core.scenes import extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
 from tests.core.straight_roads import W, five_lanes, pick
 from tests.reference.environment_ref import rollout_loop
 
@@ -184,9 +187,6 @@ def test_no_possible_override_is_pure_replay():
 
 def test_vectorized_equals_loop_on_real_i80_scenes(i80_path):
     """Real I-80 scenes (the densest of two drivers, one with early crashes), both configs."""
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.core.scenes import extract_scenes
-    from drivirl_nodes.core.tracks import load_tracks
     tracks = load_tracks(i80_path)
     road = load_road("i-80")
     ids, counts = np.unique(tracks.vehicle_id, return_counts=True)

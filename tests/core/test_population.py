@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.irl import FeatureBuffer
+from drivirl_nodes.core.irl import FeatureBuffer, IRLConfig, Optimizer, fit_maxent
+from drivirl_nodes.core.low_rank import low_rank_prior, spread
 from drivirl_nodes.core.population import (
     choose_forgetting,
     choose_n_types,
@@ -105,7 +106,6 @@ def test_forgetting_posterior_follows_a_switch_within_a_few_windows():
 def test_one_type_is_the_pooled_fit():
     """T = 1 maximizes the pooled likelihood: its weights are the pooled fit's, and every
     driver's posterior is that vector."""
-    from drivirl_nodes.core.irl import IRLConfig, Optimizer, fit_maxent
     rng = np.random.default_rng(5)
     bufs = [windows(TYPE_A, 6, rng) for _ in range(6)]
     model = fit_types([windows_of(b, NAMES, SCALES) for b in bufs], 1, np.zeros(5), FREE, NAMES,
@@ -121,7 +121,6 @@ def test_low_rank_spread_recovered_and_a_driver_found_on_its_side_from_five_wind
     """Drivers spread along one direction u around a mean (z_d ~ N(0, 1.5^2)): the leading
     direction of the drivers' own fits is u; a driver at z = +2 is found on that side of the
     mean from 5 windows, and the prior with scale 0 is the mean itself."""
-    from drivirl_nodes.core.low_rank import low_rank_prior, spread
     rng = np.random.default_rng(6)
     mean = np.array([1.0, -1.0, 0.5, 0.0, 0.5])
     u = np.array([1.0, 1.0, 0.0, -1.0, 0.0]) / np.sqrt(3.0)

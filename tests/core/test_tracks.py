@@ -16,9 +16,9 @@ from drivirl_nodes.core.tracks import (
     FT_TO_M,
     HEADING_MAX_RAD,
     PASS_ID_OFFSET,
-    _savgol_runs,
     clean_tracks,
     load_tracks,
+    savgol_runs,
     tracks_from_arrays,
 )
 from drivirl_nodes.core.types import TrackSet
@@ -311,7 +311,7 @@ def test_savgol_runs_equals_scipy_for_many_lengths() -> None:
     lengths = np.array([5, 6, 7, 12, 20, 21, 22, 40, 97])
     values = rng.normal(size=(lengths.sum(), 2)).cumsum(axis=0)
     starts = np.cumsum(lengths) - lengths
-    pos, vel, acc = _savgol_runs(values, starts, starts + lengths, 21, 3, 0.1)
+    pos, vel, acc = savgol_runs(values, starts, starts + lengths, 21, 3, 0.1)
     for s, n in zip(starts, lengths):
         w = min(21, n if n % 2 else n - 1)
         for out, d in ((pos, 0), (vel, 1), (acc, 2)):

@@ -7,8 +7,11 @@ import shutil
 import numpy as np
 import pytest
 
+from drivirl_nodes.core import synthetic
 from drivirl_nodes.core.irl import IRLConfig, Optimizer, fit_maxent
+from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.pipeline import personalization as PZ
+from drivirl_nodes.pipeline import protocol_cli
 from tests.core.test_reward_irl import THETA_TRUE, buffer_with_human, synthetic_scenes
 
 EXACT = IRLConfig(optimizer=Optimizer.LBFGS)
@@ -87,10 +90,6 @@ def test_config_validated() -> None:
 def test_protocol_cli_on_a_raw_ngsim_file(tmp_path, capsys) -> None:
     """A raw-format file (written by the synthetic generator, neutral name) with --location:
     runs end to end; the data note names that file, its vehicles and its time span."""
-    from drivirl_nodes.core import synthetic
-    from drivirl_nodes.core.tracks import load_tracks
-    from drivirl_nodes.pipeline import protocol_cli
-
     raw = tmp_path / "my_trajectories.txt"
     shutil.copy(synthetic.default_source(tmp_path / "gen", seed=3, duration_s=40.0), raw)
     tracks = load_tracks(raw, location="us-101")

@@ -20,6 +20,7 @@ from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_cli
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.personalization import shrink_drivers
 from drivirl_nodes.pipeline.tables import format_tables
 from tests.pipeline.reference_protocol import fit_driver
 
@@ -320,7 +321,6 @@ def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, pa
     """The per-driver shrinkage work (CV curves, shrunk fits) goes through ``map_fn`` (onto the
     workers), one item per evaluated driver, and gives exactly what
     ``personalization.shrink_drivers`` gives in one process."""
-    from drivirl_nodes.pipeline.personalization import shrink_drivers
     seen = []
 
     def recording_map(fn, *iterables):

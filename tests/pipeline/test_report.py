@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
@@ -49,7 +50,6 @@ def test_report_tables_match_result(run, tmp_path):
 
 
 def test_figures_are_pngs(run, tmp_path):
-    import matplotlib.image as mpimg
     report.write_report({"clean": run}, tmp_path, "unit", n_candidate_drivers=2)
     names = json.loads((tmp_path / "metrics.json").read_text())["modes"]["clean"]["figures"]
     assert "training_curves_clean.png" in names and "hl_boxplot_clean.png" in names

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from drivirl_nodes.paths import CACHE_DIR
+
 ROOT = Path(__file__).resolve().parents[2]
 WS = ROOT / "ros2_ws"
 
@@ -20,7 +22,6 @@ WS = ROOT / "ros2_ws"
 def sandbox(tmp: Path) -> dict[str, str]:
     """An environment whose project root is ``tmp`` (config/ and src/ linked to the checkout's,
     bags/, runs/, reports/ its own; the data cache shared)."""
-    from drivirl_nodes.paths import CACHE_DIR
     tmp.mkdir(parents=True, exist_ok=True)
     for name in ("config", "src"):
         if not (tmp / name).exists():

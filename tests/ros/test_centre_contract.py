@@ -8,9 +8,14 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from drivirl_nodes.core import synthetic
+from drivirl_nodes.core.forecasting import mobil_targets
+from drivirl_nodes.core.idm import load_mobil
 from drivirl_nodes.core.ngsim import read_ngsim
+from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.tracks import FT_TO_M
 from drivirl_nodes.io import bagio
+from drivirl_nodes.io import conversions as cv
 from tests.ros.helpers import replay_and_record
 
 
@@ -29,7 +34,6 @@ def _front_minus_centre(bag, raw) -> tuple[np.ndarray, np.ndarray]:
 def test_replayed_front_referenced_rows_become_centres(tmp_path):
     """Raw NGSIM rows (front centres: the synthetic writer's) -> replay -> bag: x is the centre,
     L/2 behind Local_Y (fit d = a + b L over the rows)."""
-    from drivirl_nodes.core import synthetic
     path = synthetic.write_ngsim_txt(synthetic.generate_traffic(seed=2, duration_s=20.0),
                                      tmp_path / "us101_synthetic.txt")
     bag, rep = replay_and_record(tmp_path, str(path), extra={"location": "us-101"})
@@ -40,12 +44,12 @@ def test_replayed_front_referenced_rows_become_centres(tmp_path):
     assert np.median(np.abs(d - length / 2)) < 0.02
 
 
-def test_replayed_i80_positions_are_the_files_centres(tmp_path, i80_path):
+def test_replayed_i80_positions_are_the_files_centres(i80_bag, i80_path):
     """The smoothed I-80 minute's Local_Y is the centre (front reading: trucks overlap their
-    leaders, core/tracks.reference_check): the bag carries it unshifted, whatever the length."""
-    bag, rep = replay_and_record(tmp_path, str(i80_path))
-    assert rep.returncode == 0, rep.stderr
-    d, length = _front_minus_centre(bag, read_ngsim(i80_path, "i-80"))
+    leaders, core/tracks.reference_check): the bag carries it unshifted, whatever the length.
+    The bag: the run's shared I-80 recording (tests/conftest.py ``i80_bag``: the same replay
+    at rate 0 into a recorder, checked to succeed there)."""
+    d, length = _front_minus_centre(i80_bag, read_ngsim(i80_path, "i-80"))
     assert np.ptp(length) > 10.0                   # cars and long trucks: a slope would show
     b, a = np.polyfit(length, d, 1)
     assert abs(b) < 0.01 and abs(a) < 0.05
@@ -54,11 +58,6 @@ def test_replayed_i80_positions_are_the_files_centres(tmp_path, i80_path):
 def test_lane_kinds_travel_in_road_description():
     """RoadDescription.kind carries 'hov' (a string per band, no .msg change): the reading side
     (forecaster) applies the HOV rule to the road it receives."""
-    from drivirl_nodes.core.forecasting import mobil_targets
-    from drivirl_nodes.core.idm import load_mobil
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.io import conversions as cv
-
     road = load_road("i-80")
     back = cv.road_from_msg(cv.road_to_msg(road))
     assert list(back.kinds) == list(road.kinds) and back.kinds[0] == "hov"

@@ -23,6 +23,8 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from distributed import Client
+
 import drivirl_nodes
 from drivirl_nodes.core.reward import load_weights
 from drivirl_nodes.pipeline import cluster, training
@@ -86,7 +88,6 @@ def _driver_jobs_done(records: list[dict]) -> int:
 
 
 def test_worker_killed_mid_run_same_weights(i80_bag, serial_dir, tmp_path):
-    from distributed import Client
     with cluster.LocalProcesses.start(1, idle_timeout_s=IDLE_S) as lp:
         victim = lp.add_worker(nanny=False, name="victim")   # no nanny: it stays dead
         lp.wait_workers(2)
@@ -188,7 +189,6 @@ def test_readme_multi_machine_recipe_scheduler_without_drivirl(i80_bag, serial_d
     (``ros2_ws/.venv/bin/dask scheduler ... --no-dashboard``) from an environment where
     drivirl_nodes cannot be imported, two workers that have it, ``train --scheduler`` from
     here: the scheduler never unpickles anything of drivirl; the weights equal the serial run's."""
-    from distributed import Client
     bare = _worker_env(None)
     probe = subprocess.run([sys.executable, "-c", "import drivirl_nodes"], env=bare,
                            cwd=str(tmp_path), capture_output=True, text=True, timeout=60)

@@ -4,11 +4,15 @@ cache of another directory), ``online --ego`` without weights (one line naming w
 puts them), the ``--location`` lists (one list of known roads)."""
 from __future__ import annotations
 
+import re
 import shutil
 import sys
 
 import pytest
 
+from drivirl_nodes.core import ngsim
+from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.core.road import load_road
 from tests.ros.flows_helpers import run, sandbox, script
 
 
@@ -68,11 +72,6 @@ def test_location_lists_agree(tmp_path, i80_path):
     """The reader's and the road loader's "unknown location" messages name one list (the NGSIM
     sites with a road description), not "us-101, i-80, lankershim, peachtree" in one place and
     "i-80, us-101" in the other."""
-    import re
-
-    from drivirl_nodes.core import ngsim
-    from drivirl_nodes.core.errors import DrivirlError
-    from drivirl_nodes.core.road import load_road
     msgs = []
     for call in (lambda: ngsim.read_ngsim(i80_path, "lankershim"),
                  lambda: load_road("lankershim")):

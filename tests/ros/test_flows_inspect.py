@@ -18,6 +18,10 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+import rclpy
+from rcl_interfaces.srv import GetParameters
+
+from drivirl_nodes.ros import launch
 from tests.ros.flows_helpers import ROOT, interrupt_when, sandbox
 
 BOOTSTRAP = ROOT / "ros2_ws" / "drivirl.py"
@@ -113,8 +117,6 @@ def test_inspector_finds_the_run_without_the_variable(live):
 
 @FLOW
 def test_replay_answers_parameter_services_while_streaming_and_takes_ros_args(live):
-    import rclpy
-    from rcl_interfaces.srv import GetParameters
     _tmp, proc, domain = live
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -204,7 +206,6 @@ def test_ctrl_c_closedloop_is_one_line_exit_130_and_writes_no_report(tmp_path, n
 def test_wrongly_typed_parameter_of_a_node_run_directly_is_one_line(tmp_path):
     """``ros2 run``'s way (the node executable, no config file): rclpy's type error is one
     line, exit 2, not a traceback."""
-    from drivirl_nodes.ros import launch
     res = subprocess.run([*launch.node_executable("replay"), "--ros-args", "-p", "rate:=fast"],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2, res.stderr[-2000:]

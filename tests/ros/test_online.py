@@ -21,6 +21,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+import yaml  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from drivirl_msgs.msg import (  # noqa: E402
     CandidateSet,
@@ -36,6 +37,7 @@ from drivirl_nodes.core.environment import EnvironmentConfig, rollout  # noqa: E
 from drivirl_nodes.core.features import compute_features, final_displacement_error  # noqa: E402
 from drivirl_nodes.core.reward import probabilities, rewards, save_weights  # noqa: E402
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates  # noqa: E402
+from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import (
     online,
@@ -306,7 +308,6 @@ def _planner_error(tmp_path, weights_dir, ego=1) -> subprocess.CompletedProcess:
 
 
 def test_bad_weights_files_clear_errors(tmp_path, src):
-    import yaml
     w = online.fit_quick_weights(src.tracks, src.road, 1, max_scenes=4, epochs=20)
     good = tmp_path / "good"
     save_weights(w, good / "1.yaml")
@@ -414,7 +415,6 @@ def _ended(proc, log, nodes: dict[str, int], timeout_s: float = 60.0) -> str:
 
 
 def _bag_ok(bag: Path) -> None:
-    from drivirl_nodes.io import bagio
     snaps = bagio.read_snapshots(bag)
     assert len(snaps) > 10 and all(s.location == "i-80" for s in snaps)
 

@@ -21,8 +21,15 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from drivirl_msgs.msg import RewardWeights  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
+
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
+from drivirl_nodes.core.road import load_road  # noqa: E402
+from drivirl_nodes.io import conversions as cv  # noqa: E402
+from drivirl_nodes.io.conversions import weights_from_msg  # noqa: E402
 from drivirl_nodes.pipeline import (  # noqa: E402
     protocol,
     protocol_buffers,
@@ -136,10 +143,6 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
 
 
 def test_trainer_node_publishes_latched_weights(i80_bag, tmp_path):
-    from drivirl_msgs.msg import RewardWeights
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    from drivirl_nodes.io.conversions import weights_from_msg
     out = tmp_path / "w"
     proc = launch.start("trainer", {"bags": [str(i80_bag)], "drivers": ["1", "2"], "mode": "clean",
                                     "variants": ["proposed"], "scheduler": "serial",
@@ -192,7 +195,6 @@ def _truncated_bag(tmp: Path, source: str) -> Path:
 
 
 def _unknown_type_bag(path: Path) -> Path:
-    from rosbags.rosbag2 import StoragePlugin, Writer
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     w.open()
     c = w.add_connection("/traffic", "acme_msgs/msg/Blob", msgdef="uint8[] data",
@@ -203,8 +205,6 @@ def _unknown_type_bag(path: Path) -> Path:
 
 
 def test_bad_bags_one_line_errors_and_truncated_trains(tmp_path, i80_path, i80_bag):
-    from drivirl_nodes.core.road import load_road
-    from drivirl_nodes.io import conversions as cv
     trunc = _truncated_bag(tmp_path, str(i80_path))
     bd = training.load_bag(trunc)
     full = training.load_bag(i80_bag)

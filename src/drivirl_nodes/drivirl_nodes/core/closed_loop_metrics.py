@@ -28,8 +28,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
-from scipy.stats import wasserstein_distance
 
 from .closed_loop_fault import Contact, footprint_corners
 from .road import Road
@@ -262,6 +260,13 @@ def _max_backward_m(trace: ClosedLoopTrace) -> float:
     return float(max(0.0, back.max()))
 
 
+def _wasserstein(a: np.ndarray, b: np.ndarray) -> float:
+    """Wasserstein-1 distance between two samples' distributions."""
+    from scipy.stats import wasserstein_distance  # deferred on purpose: see _savgol
+
+    return float(wasserstein_distance(a, b))
+
+
 def _direction_score(trace: ClosedLoopTrace) -> float:
     b = _max_backward_m(trace)
     return 1.0 if b <= DIRECTION_OK_M else (0.5 if b <= DIRECTION_HALF_M else 0.0)
@@ -273,6 +278,10 @@ def _savgol(v: np.ndarray, deriv: int, dt: float) -> np.ndarray:
     w = min(int(round(COMFORT_WINDOW_S / dt)) | 1, v.size if v.size % 2 else v.size - 1)
     if w < 3:
         return np.zeros(v.size)
+    # deferred on purpose: scipy.signal (which loads scipy.stats) costs ~1.5 s of CPU to import,
+    # and every planner node imports the closed-loop config through this module, never scoring
+    from scipy.signal import savgol_filter
+
     return savgol_filter(v, w, 2, deriv=deriv, delta=dt, mode="interp")
 
 
@@ -374,10 +383,10 @@ REGISTRY: dict[str, ClosedLoopMetric] = {m.name: m for m in (
                      lambda t: float(abs(_lane_changes(t.sim_lane) - _lane_changes(t.human_lane))),
                      "|simulated - human| number of lane changes"),
     ClosedLoopMetric("speed_wasserstein_mps",
-                     lambda t: float(wasserstein_distance(t.sim_vx, t.human_vx)),
+                     lambda t: _wasserstein(t.sim_vx, t.human_vx),
                      "Wasserstein-1 distance between simulated and human speed distributions"),
     ClosedLoopMetric("accel_wasserstein_mps2",
-                     lambda t: float(wasserstein_distance(t.sim_ax, t.human_ax)),
+                     lambda t: _wasserstein(t.sim_ax, t.human_ax),
                      "Wasserstein-1 distance between simulated and human acceleration"),
     ClosedLoopMetric("jerk_rms_mps3",
                      lambda t: float(np.sqrt(np.mean(_jerk(t.sim_ax, t.dt_s) ** 2))),

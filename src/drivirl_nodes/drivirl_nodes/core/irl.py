@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -23,9 +24,10 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit
+from scipy.optimize import minimize
 from scipy.special import logsumexp
 
-from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from . import numba_cache  # first: where the compiled kernels are cached
 from .reward import DEFAULT_FEATURE_NAMES, RewardWeights, feature_scales_from, normalize
 
 
@@ -420,7 +422,6 @@ def _adam(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
 def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
     """The exact fit: the objective is concave in the free weights (a conditional logit with
     a ridge), so L-BFGS-B with the analytic gradient reaches its maximum to ``tol``."""
-    from scipy.optimize import minimize
     free = prob.free
     base = prob.theta0.copy()
 
@@ -562,3 +563,20 @@ def evaluate_weights(buffer: FeatureBuffer, weights: RewardWeights, k: int = 3,
         out["log_likelihood"] = np.log(np.maximum(
             P[np.arange(buffer.n_scenes), buffer.human_index], 1e-300))
     return out
+
+
+def warm_up() -> numba_cache.WarmUp:
+    """Compile (or load from numba's on-disk cache) the fitting and scoring kernels on a tiny
+    buffer (Adam, L-BFGS, scoring), so that processes started after it (test workers, Dask
+    workers, training runs) load them instead of each compiling them (~7 s of CPU on a cold
+    cache). Safe to call more than once."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    k = len(DEFAULT_FEATURE_NAMES)
+    buf = FeatureBuffer.stack([rng.normal(size=(6, k)) for _ in range(4)], [5] * 4,
+                              [rng.random(6) for _ in range(4)])
+    weights, _ = fit_maxent(buf, IRLConfig(epochs=2))
+    fit_maxent(buf, IRLConfig(optimizer=Optimizer.LBFGS, epochs=2))
+    evaluate_weights(buf, weights)
+    return numba_cache.warm_up_result("fitting", time.perf_counter() - t0,
+                                      (_adam_kernel, _evaluate, _score_kernel))

@@ -6,7 +6,6 @@ marks the valid entries (padding False). HL = min FDE over the k most probable v
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
 
 def _masked(values: np.ndarray, probs: np.ndarray, mask: np.ndarray | None):
@@ -56,6 +55,10 @@ def mean_std_ci(values: np.ndarray, confidence: float = 0.95) -> dict:
     mean = float(v.mean()) if n else float("nan")
     std = float(v.std(ddof=1)) if n > 1 else float("nan")
     if n > 1:
+        # deferred on purpose: scipy.stats costs ~1 s of CPU to import and every planner and
+        # forecaster node imports this module for human likeness, never for these statistics
+        from scipy import stats
+
         half = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1) * std / np.sqrt(n))
     else:
         half = float("nan")
@@ -68,6 +71,8 @@ def paired_t_test(a: np.ndarray, b: np.ndarray) -> dict:
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     ok = np.isfinite(a) & np.isfinite(b)
+    from scipy import stats  # deferred on purpose: see mean_std_ci
+
     res = stats.ttest_rel(a[ok], b[ok])
     return {"t": float(res.statistic), "p": float(res.pvalue), "n": int(ok.sum()),
             "mean_diff": float(np.mean(a[ok] - b[ok])) if ok.any() else float("nan")}

@@ -130,7 +130,7 @@ class Road:
         return a
 
     # ---- queries, vectorized over any shape of x, y ----------------------------------------
-    def _inside(self, x: np.ndarray, y: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+    def inside(self, x: np.ndarray, y: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
         """(..., L) bool: position inside each lane band (x range and |dy| <= w/2 + margin)."""
         x = np.asarray(x, dtype=float)[..., None]
         y = np.asarray(y, dtype=float)[..., None]
@@ -143,7 +143,7 @@ class Road:
 
     def on_road(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True where the point (centre of a vehicle) lies inside any lane band, ramps included."""
-        return self._inside(x, y).any(axis=-1)
+        return self.inside(x, y).any(axis=-1)
 
     def adjacent_centres(self, x: float, y: float) -> tuple[float, float]:
         """(left, right) centre y [m] of the drivable lanes next to the nearest drivable lane at

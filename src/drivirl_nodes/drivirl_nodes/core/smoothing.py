@@ -134,7 +134,7 @@ def causal_savgol_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray,
                        order: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-sided SG filter of every run of ``values`` (R, C): (smoothed, d/dt, d2/dt2).
 
-    Same signature as ``tracks._savgol_runs``; row i of a run uses rows max(start, i - window
+    Same signature as ``tracks.savgol_runs``; row i of a run uses rows max(start, i - window
     + 1) .. i only.
     """
     R = values.shape[0]

@@ -325,7 +325,7 @@ def _lateral(y_from, y_to, t0, t_lc, t):
 
 def _on_drivable(road: Road, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """True where (x, y) lies in a drivable (main/auxiliary) lane band."""
-    return (road._inside(x, y) & road.drivable).any(axis=-1)
+    return (road.inside(x, y) & road.drivable).any(axis=-1)
 
 
 def _route_bonus(own_y, left, right, aux_y, exits, lane_w, bias):

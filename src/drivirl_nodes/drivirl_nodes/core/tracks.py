@@ -35,13 +35,12 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from .errors import DataError
 from .ngsim import guess_location, normalize_location, read_ngsim
 from .smoothing import Smoothing, causal_kalman_runs
-from .types import DT_S, TrackSet
+from .types import DT_S, PASS_ID_OFFSET, TrackSet
 
 FT_TO_M = 0.3048            # exact international foot
 PASS_GAP_MS = 10_000        # a larger gap between records of one id starts a new pass
 RUN_GAP_MS = 1_000          # never interpolate across a larger gap
 GRID_MS = 100               # the 0.1 s grid, as multiples of 100 ms of Global_Time
-PASS_ID_OFFSET = 100_000    # vehicle_id = id + PASS_ID_OFFSET * k for the k-th reused pass
 MIN_RUN_SAMPLES = 5         # shorter runs are dropped (SG order 3 needs >= 5 samples)
 HEADING_FULL_SPEED = 2.0    # m/s; below it the heading fades to the road direction (noise)
 HEADING_MAX_RAD = 0.3       # clip of the heading used for the front -> centre shift
@@ -69,7 +68,7 @@ def _ranges(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     return np.arange(total, dtype=np.int64) + offs
 
 
-def _new_runs(vid: np.ndarray, frame: np.ndarray) -> np.ndarray:
+def new_runs(vid: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """True where a row starts a run (new vehicle or a missing frame before it)."""
     new_run = np.ones(vid.shape[0], bool)
     if vid.shape[0] > 1:
@@ -77,14 +76,14 @@ def _new_runs(vid: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return new_run
 
 
-def _run_bounds(new_run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def run_bounds(new_run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     starts = np.flatnonzero(new_run)
     ends = np.append(starts[1:], new_run.shape[0])
     return starts, ends
 
 
-def _savgol_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, window: int,
-                 order: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def savgol_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, window: int,
+                order: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """SG filter (mode 'interp') of every run of ``values`` (R, C): (smoothed, d/dt, d2/dt2).
 
     Equal to ``savgol_filter`` applied to each run separately; runs shorter than ``window``
@@ -181,7 +180,7 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
     arr = {k: a[keep] for k, a in arr.items()}
     given = {k: (None if v is None else v[keep]) for k, v in given.items()}
 
-    starts, ends = _run_bounds(_new_runs(vid, frame))
+    starts, ends = run_bounds(new_runs(vid, frame))
     lengths = ends - starts
     min_n = max(min_run_samples, smoothing_order + 2 if smooth else 1)
     short = lengths < min_n
@@ -191,7 +190,7 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
         frame, vid, oid, lane_a = frame[ok], vid[ok], oid[ok], lane_a[ok]
         arr = {k: a[ok] for k, a in arr.items()}
         given = {k: (None if v is None else v[ok]) for k, v in given.items()}
-        starts, ends = _run_bounds(_new_runs(vid, frame))
+        starts, ends = run_bounds(new_runs(vid, frame))
 
     xy = np.stack([arr["x"], arr["y"]], axis=1)
     window = smoothing_window_samples(smoothing_window_s, dt_s)
@@ -199,7 +198,7 @@ def tracks_from_arrays(location: str, t0_s: float, frame, vehicle_id, x, y, leng
         if smooth == Smoothing.CAUSAL:
             pos, vel, acc = causal_kalman_runs(xy, starts, ends, dt_s)
         else:
-            pos, vel, acc = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
+            pos, vel, acc = savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
     else:
         pos = xy
         vel = _gradient_runs(xy, starts, ends, dt_s)
@@ -327,7 +326,7 @@ def front_to_centre(x: np.ndarray, y: np.ndarray, length: np.ndarray, starts: np
     if causal:          # the heading from data up to each sample (no look-ahead in the centre)
         _, vel, _ = causal_kalman_runs(xy, starts, ends, dt_s)
     else:
-        _, vel, _ = _savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
+        _, vel, _ = savgol_runs(xy, starts, ends, window, smoothing_order, dt_s)
     psi = reference_heading(vel[:, 0], vel[:, 1])
     half = 0.5 * np.asarray(length, float)
     shift = np.stack([half * np.cos(psi), half * np.sin(psi)], axis=1)
@@ -394,7 +393,7 @@ def clean_tracks(raw: pd.DataFrame, location: str, source: str = "", *,
     k = pass_count - np.repeat(first_pass_count, np.diff(np.append(np.flatnonzero(new_vid), n)))
     pass_vid = vid + PASS_ID_OFFSET * k
     new_run = new_pass | (gap > RUN_GAP_MS)
-    r_starts, r_ends = _run_bounds(new_run)
+    r_starts, r_ends = run_bounds(new_run)
 
     # grid of every run: multiples of GRID_MS inside [first, last] sample time
     g_first = -(-t[r_starts] // GRID_MS) * GRID_MS

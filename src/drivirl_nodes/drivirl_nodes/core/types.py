@@ -12,6 +12,7 @@ import numpy as np
 
 DT_S = 0.1          # the one time grid of drivirl [s]
 HORIZON_STEPS = 50  # 5 s planning horizon at DT_S
+PASS_ID_OFFSET = 100_000    # vehicle_id = id + PASS_ID_OFFSET * k for the k-th pass of one NGSIM id
 LANE_WIDTH_M = 3.6576  # 12 ft, the lane width of US-101 and I-80 (and of a road without lanes)
 
 

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+
 from drivirl_nodes.core.errors import DataError
 
 KEY = "drivirl.traffic."
@@ -196,8 +199,6 @@ def verify_chunks(path: str | Path) -> int:
 
 @lru_cache(maxsize=64)
 def _verify_file(name: str, _size: int, _mtime: int) -> int:
-    from mcap.records import Chunk
-    from mcap.stream_reader import StreamReader
     n = 0
     last_ok = "the file start"
     with open(name, "rb") as fh:

@@ -10,14 +10,34 @@
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.tracks import PASS_ID_OFFSET
+from drivirl_nodes.core.types import DT_S, TrackSet
 from drivirl_nodes.io import bagcheck
+from drivirl_nodes.io.conversions import snapshot_from_msg
 from drivirl_nodes.paths import MSGS_DIR
 
 TRAFFIC_TOPIC = "/traffic"
@@ -30,7 +50,6 @@ CUSTOM_SIDECAR = "drivirl_custom_data.yaml"
 
 def make_typestore():
     """rosbags typestore: ROS 2 Jazzy standard types plus drivirl_msgs from their .msg files."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
     types = {}
     for f in sorted(MSGS_DIR.glob("*.msg")):
@@ -61,15 +80,6 @@ def decode_cdr(raw: bytes | memoryview, typename: str, store) -> tuple[bytes, ob
 
 def qos_to_rosbags(profile):
     """rclpy QoSProfile -> rosbags Qos (for the bag's offered_qos_profiles)."""
-    from rosbags.interfaces import (
-        Qos,
-        QosDurability,
-        QosHistory,
-        QosLiveliness,
-        QosReliability,
-        QosTime,
-    )
-
     def dur(d):
         ns = getattr(d, "nanoseconds", 0)
         if ns <= 0 or ns >= 2**63 - 1:
@@ -92,7 +102,6 @@ class BagWriter:
     """
 
     def __init__(self, path: str | Path, custom_data: dict[str, str] | None = None) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
         self.path = Path(path)
         if self.path.exists():
             raise DataError("bag exists already; choose another name", path=str(self.path))
@@ -148,9 +157,6 @@ class BagWriter:
     def _save_custom(self) -> None:
         """The custom data so far, in ``CUSTOM_SIDECAR`` (written to a temporary name and
         renamed: a kill -9 leaves the previous version or this one, never half of one)."""
-        import os
-
-        import yaml
         tmp = self.path / f".{CUSTOM_SIDECAR}.tmp"
         tmp.write_text(yaml.safe_dump(self.custom, sort_keys=True))
         os.replace(tmp, self.path / CUSTOM_SIDECAR)
@@ -193,10 +199,6 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     message found into ``out`` (default ``<path>.recovered``). The original is left untouched.
     Returns the path of the readable bag.
     """
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
-    from rosbags.rosbag2 import StoragePlugin, Writer
     path = Path(path)
     out = Path(out) if out else path.with_name(path.name + ".recovered")
     if (out / "metadata.yaml").exists():
@@ -223,7 +225,6 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
                 truncated = True
     if not channels:
         raise DataError("bag holds no complete chunk (nothing recoverable)", path=str(path))
-    from rosbags.rosbag2.metadata import parse_qos
     store = make_typestore()
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
     for k, v in _sidecar(path).items():          # what the recorder knew (source, counts)
@@ -252,7 +253,6 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
 
 def _sidecar(path: Path) -> dict[str, str]:
     """The custom data a dead writer saved (``CUSTOM_SIDECAR``), {} when none is readable."""
-    import yaml
     try:
         data = yaml.safe_load((Path(path) / CUSTOM_SIDECAR).read_text()) or {}
     except (OSError, yaml.YAMLError):
@@ -275,7 +275,6 @@ def _continuity(channels: dict, messages, store) -> bagcheck.FrameContinuity:
 
 def _type_hash(store, msgtype: str, msgdef: str) -> str:
     """RIHS01 hash of a type: from the typestore, else from the bag's own definition text."""
-    from rosbags.typesys import get_types_from_msg
     try:
         return store.hash_rihs01(msgtype)
     except Exception:  # unknown type: learn it from the embedded ros2msg text
@@ -295,7 +294,6 @@ def readable_bag(path: str | Path) -> Path:
 
 def open_reader(path: str | Path):
     """AnyReader over a (possibly recovered) bag, with drivirl types as the default typestore."""
-    from rosbags.highlevel import AnyReader
     p = readable_bag(path)
     bagcheck.verify_chunks(p)
     try:
@@ -311,7 +309,6 @@ def read_snapshots(path: str | Path, topic: str = TRAFFIC_TOPIC):
 
     DataError when the bag has no such topic, or the topic carries another type.
     """
-    from drivirl_nodes.io.conversions import snapshot_from_msg
     reader = open_reader(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]
@@ -334,8 +331,6 @@ def tracks_from_snapshots(snapshots, source: str = ""):
 
     The snapshots carry smoothed states already, so no smoothing is applied again.
     """
-    from drivirl_nodes.core.tracks import PASS_ID_OFFSET
-    from drivirl_nodes.core.types import DT_S, TrackSet
     if not snapshots:
         raise DataError("no traffic snapshots", path=source or None)
     t0 = snapshots[0].t_s - snapshots[0].frame * DT_S
@@ -357,7 +352,6 @@ def tracks_from_snapshots(snapshots, source: str = ""):
 
 def custom_data(path: str | Path) -> dict[str, str]:
     """The rosbag2 custom data of a closed bag directory ({} when it has none)."""
-    import yaml
     meta = Path(path) / "metadata.yaml"
     if not meta.exists():
         return {}

@@ -22,6 +22,7 @@ from drivirl_msgs.msg import (
     WorldStart,
 )
 
+from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS, Overridden, PeriodStart
 from drivirl_nodes.core.reward import RewardWeights as CoreWeights
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.road import Lane, Road
@@ -389,9 +390,6 @@ _EGO_BOUNDS = {"ego_x": MAX_ABS_POSITION_M, "ego_y": MAX_ABS_POSITION_M, "ego_he
 def world_start_to_msg(start, log, rows: np.ndarray, digest: str) -> WorldStart:
     """core.closed_loop.PeriodStart and the log rows ``rows`` of TrackSet ``log`` (the
     neighbours' window the planning scene reads) -> WorldStart; stamp = the period's frame."""
-    from drivirl_nodes.core.closed_loop import (
-        OVERRIDDEN_FIELDS,  # deferred: see world_start_from_msg
-    )
     msg = WorldStart()
     msg.header.stamp = stamp_from_seconds(log.t0_s + start.frame * log.dt_s)
     msg.header.frame_id = ROAD_FRAME
@@ -419,9 +417,6 @@ def world_start_from_msg(msg, dt_s: float = 0.1):
     """WorldStart -> (core.closed_loop.PeriodStart, the log window as a core TrackSet),
     validated: equal array lengths, unique overridden ids >= 0, finite values within bounds,
     sizes > 0 (MessageError naming the field otherwise). Rows keep their order."""
-    # deferred on purpose (also above): core.closed_loop pulls in the environment model and
-    # scipy.stats; only the closed-loop messages need it, not every node that converts messages
-    from drivirl_nodes.core.closed_loop import OVERRIDDEN_FIELDS, Overridden, PeriodStart
     kind = "WorldStart"
     ego = {}
     for name, bound in _EGO_BOUNDS.items():

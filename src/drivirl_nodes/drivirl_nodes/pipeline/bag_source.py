@@ -11,10 +11,14 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+from rosbags.rosbag2 import Reader
+
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.road import Road, load_road
 from drivirl_nodes.core.types import TrackSet
-from drivirl_nodes.io import bagcheck
+from drivirl_nodes.io import bagcheck, bagio
+from drivirl_nodes.io.conversions import road_from_msg
 
 ROAD_TOPIC = "/road"
 TRAFFIC_TOPIC = "/traffic"
@@ -46,7 +50,6 @@ def _one_line(exc: BaseException | str) -> str:
 
 def _bag_road(reader, path: Path):
     """Last RoadDescription on /road, or None when the bag has no /road topic."""
-    from drivirl_nodes.io.conversions import road_from_msg
     conns = [c for c in reader.connections if c.topic == ROAD_TOPIC]
     if not conns:
         return None
@@ -66,7 +69,6 @@ def _bag_road(reader, path: Path):
 
 def _listed_connections(path: Path) -> list[tuple[str, str]]:
     """(topic, msgtype) of every connection the bag lists, without decoding anything."""
-    from rosbags.rosbag2 import Reader
     try:
         with Reader(path) as r:
             return [(c.topic, c.msgtype) for c in r.connections]
@@ -87,7 +89,6 @@ def closed_loop_ego(bag_dir: Path) -> str | None:
     meta = Path(bag_dir) / "metadata.yaml"
     if not meta.is_file():
         return None
-    import yaml
     try:
         doc = yaml.safe_load(meta.read_text()) or {}
     except yaml.YAMLError:
@@ -111,7 +112,6 @@ def load_bag(path: str | Path, location: str | None = None,
 
     ``location`` overrides the road: ``load_road(location)`` instead of the bag's ``/road``.
     """
-    from drivirl_nodes.io import bagio
     p = Path(path)
     if not p.exists():
         raise DataError("bag not found", path=str(p))

@@ -37,8 +37,15 @@ from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.paths import REPORTS_DIR
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
+from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
+from drivirl_nodes.pipeline.protocol import gather
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
+from drivirl_nodes.pipeline.training import parallel_map
 
 
 class StartAt(str, enum.Enum):
@@ -98,7 +105,6 @@ def run_ego(job: EgoJob) -> EgoResult:
 
 def run_jobs(jobs: Sequence[EgoJob], map_fn: Callable = map) -> list[EgoResult]:
     """All jobs through a mapper (serial ``map`` or ``training.parallel_map``'s)."""
-    from drivirl_nodes.pipeline.protocol import gather
     return list(gather(map_fn(run_ego, list(jobs))))
 
 
@@ -120,8 +126,6 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
     their training scenes), and each ego's start frame. ``min_scenes``: scenes an ego needs
     (every source; default the protocol's per-source minimum)."""
-    from drivirl_nodes.pipeline import protocol as P
-    from drivirl_nodes.pipeline import protocol_config as PC
     kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
     config = PC.ProtocolConfig.clean(seed=seed, **kw)
     config = replace(config, irl=replace(config.irl, seed=seed))
@@ -252,9 +256,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from drivirl_nodes.paths import REPORTS_DIR
-    from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
-    from drivirl_nodes.pipeline.training import parallel_map
     a = parse_args(argv)
     t0 = time.perf_counter()
     resolved = resolve_sources(a.source, a.data, a.location)
@@ -281,7 +282,6 @@ def main(argv: Sequence[str] | None = None) -> int:
               "skipped_without_weights": without_weights(fitted, a.drivers)}
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
-    from drivirl_nodes.pipeline.outputs import atomic_dir
     source_of = {f.key: f.source for f in fitted}
     with atomic_dir(out) as tmp:          # the report appears whole or not at all
         path = write_report(results, tmp, cfg, tuple(a.drivers), vars(a), timing,

@@ -32,9 +32,11 @@ import contextlib
 import functools
 import hashlib
 import json
+import logging
 import operator
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -46,6 +48,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+import drivirl_nodes
 from drivirl_nodes.core.errors import DrivirlError
 
 PACKAGE = "drivirl_nodes"
@@ -71,7 +76,6 @@ class PackageIdentity:
 @functools.cache
 def package_identity() -> PackageIdentity:
     """This process's drivirl_nodes (cached: the code a process imported does not change)."""
-    import drivirl_nodes
     root = Path(drivirl_nodes.__file__).resolve().parent
     h = hashlib.sha256()
     for f in sorted(root.rglob("*.py")):
@@ -125,7 +129,6 @@ def stage_of(fn: Callable, desc: str = "") -> tuple[str, str]:
 
 
 def _progress(total: int, desc: str, enabled: bool, unit: str = "driver"):
-    from tqdm import tqdm
     return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
                 dynamic_ncols=True, leave=True)
 
@@ -174,6 +177,8 @@ def _hold_repeats(client, column: list) -> list:
     a peer on its first job. A task, not ``client.scatter``: scattered data whose every holder
     dies is lost for good (the run fails), a task result is recomputed from its spec (kept on
     the scheduler). A column of distinct items is returned as is."""
+    # deferred on purpose (here and below): dask and distributed cost ~1 s of CPU to import;
+    # serial runs, the nodes and the CLIs' --help never start a cluster
     import dask
     distinct = {id(x): x for x in column}
     if len(distinct) == len(column):
@@ -235,7 +240,7 @@ class DaskMap:
     # (True: a repeated argument is sent once, see ``_hold_repeats``)
 
     def __call__(self, fn: Callable, *iterables) -> list:
-        from distributed import as_completed
+        from distributed import as_completed  # deferred: see _hold_repeats
         cols = [list(it) for it in iterables]
         if not cols or not cols[0]:
             return []
@@ -244,7 +249,7 @@ class DaskMap:
         n = len(cols[0])
         size = batch_size(n, self.n_workers)
         starts = list(range(0, n, size))
-        from distributed import Future
+        from distributed import Future  # deferred: see _hold_repeats
         name = getattr(fn, "__name__", "task")   # a batch task is named after its function
         runner = _opaque(self.client, _run_blob)
         futures = []
@@ -276,7 +281,7 @@ def available_cores() -> int:
 
 
 def _connect(address: str, timeout_s: float):
-    from distributed import Client
+    from distributed import Client  # deferred: see _hold_repeats
     try:
         return Client(address, timeout=timeout_s)
     except (OSError, TimeoutError, ValueError) as exc:
@@ -300,9 +305,7 @@ def parallel_map(scheduler: str | None = "local", n_workers: int | None = None,
     if scheduler in (None, "", "serial"):
         yield SerialMap(progress, desc)
         return
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # deferred: see _hold_repeats
     cluster = None
     if scheduler == "local":
         n = int(n_workers or available_cores())
@@ -399,7 +402,7 @@ class LocalProcesses:
         return proc
 
     def wait_workers(self, n: int, timeout_s: float = 60.0) -> None:
-        from distributed import Client
+        from distributed import Client  # deferred: see _hold_repeats
         with Client(self.address, timeout=timeout_s) as client:
             try:
                 client.wait_for_workers(n, timeout=timeout_s)
@@ -419,7 +422,6 @@ class LocalProcesses:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=self.grace_s)
-        import shutil
         shutil.rmtree(self.workdir, ignore_errors=True)
 
     def __enter__(self) -> LocalProcesses:

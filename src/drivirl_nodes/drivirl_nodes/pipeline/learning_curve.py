@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.irl import fit_maxent
+from drivirl_nodes.pipeline import protocol
+from drivirl_nodes.pipeline.figures import agg, save
 from drivirl_nodes.pipeline.personalization import shrunk_fit
 
 N_GRID = (1, 2, 4, 8, 16, 35)
@@ -41,7 +43,6 @@ class CurvePoint:
 def learning_curve(result, variant: str = "proposed", grid: Sequence[int] = N_GRID
                    ) -> list[CurvePoint]:
     """The curve of one ProtocolResult (its buffers, config and chosen prior strength)."""
-    from drivirl_nodes.pipeline import protocol
     cfg = result.config
     irl = protocol.irl_for(cfg)
     choice = result.strengths.get(variant)
@@ -88,7 +89,6 @@ def format_curve(points: Sequence[CurvePoint], title: str = "") -> str:
 
 def plot_curve(points: Sequence[CurvePoint], path: str | Path, title: str = "") -> Path:
     """The curve as a PNG (log2 x axis)."""
-    from drivirl_nodes.pipeline.figures import agg, save
     plt = agg()
     fig, ax = plt.subplots(figsize=(6.5, 4))
     n = [p.n_scenes for p in points]

@@ -29,8 +29,7 @@ from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, SamplingConfig, sample_candidates
-from drivirl_nodes.core.tracks import PASS_ID_OFFSET
-from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, Scene, TrackSet
+from drivirl_nodes.core.types import DT_S, HORIZON_STEPS, PASS_ID_OFFSET, Scene, TrackSet
 from drivirl_nodes.io.conversions import Forecast
 
 SNAPSHOT_FIELDS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
@@ -379,6 +378,8 @@ def training_buffer(scene_list: list[Scene], road: Road, sampling: SamplingConfi
                     env: EnvironmentConfig | None = None, names: tuple[str, ...] = FEATURE_NAMES):
     """FeatureBuffer of scenes: sampled candidates + the human polynomial (last entry); the
     protocol's buffer builder (one implementation)."""
+    # deferred on purpose: the protocol modules load the data readers (pandas, scipy.signal,
+    # ~1.5 s of CPU); the planner and forecaster nodes import this module and never train
     from drivirl_nodes.pipeline.protocol_buffers import build_buffer
     from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
     cfg = ProtocolConfig(sampling=sampling or SamplingConfig(),
@@ -391,7 +392,7 @@ def fit_quick_weights(tracks: TrackSet, road: Road, ego_id: int, *, max_scenes: 
                       neighbour_range_m: float = 50.0) -> RewardWeights:
     """Personalized weights for one driver: max-ent IRL on (up to ``max_scenes``) of its
     training scenes (``core.scenes.split_scenes`` train part). Quick start only."""
-    from drivirl_nodes.core.irl import IRLConfig, fit_maxent
+    from drivirl_nodes.core.irl import IRLConfig, fit_maxent  # deferred: see training_buffer
     sc = scenes.extract_scenes(tracks, ego_id, mode=mode,
                                neighbour_range_m=neighbour_range_m)
     if len(sc) < 2:

@@ -177,8 +177,8 @@ def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) ->
     return h.hexdigest()
 
 
-def _stack(scenes: Sequence[Scene], entries: list[dict],
-           names: tuple[str, ...] = FEATURE_NAMES) -> ProtocolBuffer:
+def stack_entries(scenes: Sequence[Scene], entries: list[dict],
+                  names: tuple[str, ...] = FEATURE_NAMES) -> ProtocolBuffer:
     """One buffer (all the kind's features, human included) from each scene's entries."""
     if not scenes:
         return ProtocolBuffer.empty(names)
@@ -203,7 +203,7 @@ def _build_kinds(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
         for kind in kinds:
             sc = variant_scene(s, road, config, kind)
             entries[kind].append(rolled_entries(sc, cands, road, config, kind))
-    return {kind: _stack(scenes, entries[kind], variant_names(kind)) for kind in kinds}
+    return {kind: stack_entries(scenes, entries[kind], variant_names(kind)) for kind in kinds}
 
 
 def _load_cached(path: Path) -> ProtocolBuffer | None:

@@ -16,8 +16,13 @@ from typing import Any
 
 from drivirl_nodes.core.baselines import calibrated_mobil
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.core.reward import save_weights
 from drivirl_nodes.core.smoothing import Smoothing
+from drivirl_nodes.pipeline import learning_curve as lc
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
+from drivirl_nodes.pipeline.cluster import parallel_map
 from drivirl_nodes.pipeline.population_report import population_report
 from drivirl_nodes.pipeline.protocol import eligible_drivers, round_robin, run_protocol
 from drivirl_nodes.pipeline.protocol_config import (
@@ -95,7 +100,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.workers > 1 or a.scheduler:
         # Parallel drivers on Dask distributed (a LocalCluster, or a running scheduler);
         # imported here so the core itself stays free of the engine.
-        from drivirl_nodes.pipeline.cluster import parallel_map
         with parallel_map(a.scheduler or "local", a.workers, progress=True) as map_fn:
             res = run_protocol(sources, config, drivers, a.variants, map_fn=map_fn,
                                cache_dir=a.cache_dir)
@@ -103,7 +107,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         res = run_protocol(sources, config, drivers, a.variants, cache_dir=a.cache_dir)
         n_workers = 1
-    from drivirl_nodes.pipeline import learning_curve as lc
     curve = lc.learning_curve(res)
     text = format_tables(res) + "\n" + lc.format_curve(curve, f"{config.mode} mode")
     tm = res.timing
@@ -115,7 +118,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                                           out_dir=a.out)
     print(text)
     if a.out:
-        from drivirl_nodes.core.reward import save_weights
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "tables.md").write_text(text)
@@ -145,8 +147,6 @@ def cli(argv: list[str] | None = None) -> int:
 
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:
     """Print the calibration grid on the clean protocol's training windows (never test)."""
-    from drivirl_nodes.pipeline import protocol as P
-    from drivirl_nodes.pipeline import protocol_config as PC
     ap = argparse.ArgumentParser(description="Calibrate MOBIL's keep-lane bias on training "
                                  "windows (clean protocol split) of I-80 and CommonRoad.")
     ap.add_argument("--data", required=True)

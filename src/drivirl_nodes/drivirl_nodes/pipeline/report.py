@@ -25,7 +25,15 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.drivers import driver_models
-from drivirl_nodes.pipeline import figures, protocol_buffers, protocol_config, tables
+from drivirl_nodes.core.reward import probabilities, rewards
+from drivirl_nodes.pipeline import (
+    figures,
+    learning_curve,
+    protocol,
+    protocol_buffers,
+    protocol_config,
+    tables,
+)
 from drivirl_nodes.pipeline.tables import headline
 
 VARIANT_LABEL = {"proposed": "Proposed", "no_interaction": "W/o interaction awareness",
@@ -121,7 +129,7 @@ def plot_candidates(x: np.ndarray, y: np.ndarray, probs: np.ndarray, human_x: np
     """Fig. 6-like: executed candidate paths coloured by probability, the human (logged)
     trajectory, lane bands, and the top-3 weighted features (|weight|, collision excluded)."""
     plt = figures.agg()
-    from matplotlib import cm, colors
+    from matplotlib import cm, colors  # deferred: after figures.agg chose the backend
     fig, ax = plt.subplots(figsize=(10, 3.6))
     x0 = float(human_x[0])
     lo, hi = float(min(np.nanmin(x), np.nanmin(human_x))) - 5, \
@@ -172,8 +180,6 @@ def _source_of(run, key: str):
 
 def candidate_figure(run, key: str, path: Path, mode: str) -> dict | None:
     """Fig. 6 for one driver: its first held-out scene, personalized proposed weights."""
-    from drivirl_nodes.core.reward import probabilities, rewards
-    from drivirl_nodes.pipeline import protocol
     res = run.result
     w = res.personalized.get(key, {}).get("proposed")
     found = _source_of(run, key)
@@ -220,7 +226,6 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
                  command: str = "", n_candidate_drivers: int = 3) -> Path:
     """Write report.md, metrics.json, drivers_<mode>.csv and the PNG figures for the
     TrainingRuns of each protocol mode ({'clean': run, 'paper': run}); returns report.md."""
-    from drivirl_nodes.pipeline import learning_curve
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"name": name, "modes": {}}

@@ -21,7 +21,7 @@ import numpy as np
 
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.smoothing import KalmanConfig, causal_kalman_runs, causal_savgol_runs
-from drivirl_nodes.core.tracks import _new_runs, _run_bounds, _savgol_runs, load_tracks
+from drivirl_nodes.core.tracks import load_tracks, new_runs, run_bounds, savgol_runs
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.datasets import commonroad_files, data_dir, i80_file
 
@@ -44,7 +44,7 @@ class FilterScore:
 
 
 def _runs(tracks: TrackSet) -> tuple[np.ndarray, np.ndarray]:
-    return _run_bounds(_new_runs(tracks.vehicle_id, tracks.frame))
+    return run_bounds(new_runs(tracks.vehicle_id, tracks.frame))
 
 
 def score(tracks_list: Sequence[TrackSet], label: str, filt) -> FilterScore:
@@ -56,7 +56,7 @@ def score(tracks_list: Sequence[TrackSet], label: str, filt) -> FilterScore:
         keep = (e - s) >= WINDOW + FUTURE
         if not keep.any():
             continue
-        _, vc, ac = _savgol_runs(xy, s, e, WINDOW, ORDER, t.dt_s)
+        _, vc, ac = savgol_runs(xy, s, e, WINDOW, ORDER, t.dt_s)
         _, v, a = filt(xy, s, e, t.dt_s)
         run_of = np.repeat(np.arange(s.shape[0]), e - s)
         pos = np.arange(xy.shape[0]) - s[run_of]

@@ -15,19 +15,23 @@ from __future__ import annotations
 
 import pickle
 import sys
+import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.reward import save_weights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline import protocol, protocol_config
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
 from drivirl_nodes.pipeline.protocol import ProtocolResult
-from drivirl_nodes.pipeline.results import col
+from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
+from drivirl_nodes.pipeline.results import DriverJobResult, col
 from drivirl_nodes.pipeline.sources import load_source
 
 
@@ -97,10 +101,6 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     drivers: None = every driver with at least ``config.min_scenes`` scenes (plus pool-only
     drivers for the general fit); else vehicle ids or keys '<location>:<id>'.
     """
-    import time
-
-    from drivirl_nodes.pipeline import protocol, protocol_config
-    from drivirl_nodes.pipeline.results import DriverJobResult
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol_config.VARIANTS)]))
     jobs_out: list = []                   # results.DriverJobResult (the first of its maps)
     t0 = time.perf_counter()
@@ -141,9 +141,6 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
     """Weights files of a ProtocolResult: proposed in ``out_dir`` (``<driver>.yaml`` and
     ``general.yaml``), each ablation in ``out_dir/<variant>/``; ``run_summary`` (sources, mode,
     seed, ...) is merged into every file's summary. Returns the paths written."""
-    from dataclasses import replace
-
-    from drivirl_nodes.core.reward import save_weights
     out = Path(out_dir)
     stems = weight_file_names(result)
     rows = result.rows.set_index("driver") if len(result.rows) else None
@@ -203,9 +200,6 @@ def parse_drivers(values: Iterable) -> list | None:
 def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = None,
                 n_train: int | None = None, epochs: int | None = None):
     """ProtocolConfig preset ('paper' | 'clean') with the run's seed (split, noise, IRL init)."""
-    from dataclasses import replace
-
-    from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
     if mode not in ("paper", "clean"):
         raise ValueError(f"mode must be 'paper' or 'clean', not {mode!r}")
     kw: dict = {"seed": int(seed)}

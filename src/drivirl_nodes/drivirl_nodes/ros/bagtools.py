@@ -2,13 +2,24 @@
 (so a planner can run on a bag) with /clock, at a chosen rate, from a chosen offset."""
 from __future__ import annotations
 
+import signal
+import sys
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
+import rclpy
 import yaml
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from tqdm import tqdm
 
 from drivirl_nodes.io import bagio
+from drivirl_nodes.io.conversions import stamp_from_seconds
+from drivirl_nodes.ros.nodes.recorder import message_class
 
 CLOCK = "/clock"
 ACK_WINDOW = 500     # rate 0: never more unacknowledged messages than this in flight
@@ -86,7 +97,6 @@ def _size_text(n: int) -> str:
 
 def _time_text(t_ns: int) -> str:
     """'Jan 23 2024 14:33:27.123456789 (1706016807.123456789)', UTC, as ros2 bag info."""
-    from datetime import UTC, datetime
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
     when = datetime.fromtimestamp(sec, tz=UTC).strftime("%b %d %Y %H:%M:%S")
     return f"{when}.{nsec:09d} UTC ({sec}.{nsec:09d})"
@@ -125,9 +135,6 @@ def print_info(path: Path) -> int:
 
 
 def _publishers(node, conns):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    from drivirl_nodes.ros.nodes.recorder import message_class
     pubs = {}
     for c in conns:
         qs = getattr(c.ext, "offered_qos_profiles", None) or []
@@ -141,7 +148,6 @@ def _publishers(node, conns):
 
 
 def _wait_for(node, pub, n: int, timeout_s: float = 30.0) -> None:
-    import rclpy
     t_end = time.monotonic() + timeout_s
     while pub.get_subscription_count() < n and time.monotonic() < t_end:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -153,18 +159,9 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
     """Republish the bag's messages in log-time order with their recorded timing / ``rate``
     (0 = no pauses, flow-controlled by acknowledgements). /clock: the bag's own, else one
     Clock per message at its log time."""
-    import rclpy
-    from rclpy.duration import Duration
-    from rclpy.signals import SignalHandlerOptions
-    from rosgraph_msgs.msg import Clock
-
-    from drivirl_nodes.io.conversions import stamp_from_seconds
     if not rate >= 0:
         raise bagio.DataError(f"--rate must be >= 0, got {rate:g}", path=str(path))
-    import signal
-    import sys
 
-    from tqdm import tqdm
     reader = bagio.open_reader(path)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C

@@ -21,7 +21,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import rclpy
+import yaml
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
 from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.ros import bagtools
+from drivirl_nodes.ros.nodes.recorder import message_class
 
 
 def fail(line: str) -> None:
@@ -69,8 +77,6 @@ class Graph:
     """One short-lived rclpy node for looking at the graph."""
 
     def __init__(self, name: str) -> None:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
         self.node = rclpy.create_node(name)
@@ -114,9 +120,6 @@ class Graph:
 
     def subscribe(self, topic: str, wait_s: float, callback, raw: bool = False):
         """Best-effort keep-last (transient local for latched topics) subscription."""
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-        from drivirl_nodes.ros.nodes.recorder import message_class
         msgtype = self.type_of(topic, wait_s)
         offered = [i.qos_profile for i in self.node.get_publishers_info_by_topic(topic)]
         latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
@@ -159,7 +162,6 @@ def cmd_topics(a) -> int:
 
 
 def cmd_echo(a) -> int:
-    import yaml
     g = Graph("drivirl_inspect_echo")
     seen = []
 
@@ -186,7 +188,6 @@ def cmd_echo(a) -> int:
 
 def rate_line(times: list[float]) -> str:
     """`ros2 topic hz` statistics of arrival times [s] (needs two or more)."""
-    import numpy as np
     d = np.diff(np.asarray(times))
     return (f"average rate: {1.0 / d.mean():.3f}\n\tmin: {d.min():.3f}s max: {d.max():.3f}s "
             f"std dev: {d.std():.5f}s window: {len(times)}")
@@ -258,7 +259,6 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     a = parse(sys.argv[1:] if argv is None else argv)
-    from drivirl_nodes.ros import bagtools
     run = {"topics": cmd_topics, "echo": cmd_echo, "hz": cmd_hz}.get(a.command)
     try:
         if run is not None:

@@ -10,6 +10,7 @@ traceback.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,9 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
+from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
+from drivirl_nodes.core.errors import ConfigError, DrivirlError
+from drivirl_nodes.io import bagio
 from drivirl_nodes.paths import CONFIG_DIR as CONFIG
 from drivirl_nodes.paths import PROJECT_ROOT as ROOT
+from drivirl_nodes.pipeline.outputs import partial_path, replace_dir
 
 
 def node_executable(node: str) -> list[str]:
@@ -31,8 +36,6 @@ def node_executable(node: str) -> list[str]:
     ``<prefix>/lib/drivirl_nodes/<node>`` (what ``ros2 run drivirl_nodes <node>`` runs), or
     ``python -m drivirl_nodes.ros.nodes.<node>`` where no install knows it (a node module not yet
     in setup.py's ``NODES``)."""
-    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-
     try:
         exe = Path(get_package_prefix("drivirl_nodes")) / "lib" / "drivirl_nodes" / node
     except (PackageNotFoundError, ValueError):
@@ -183,8 +186,6 @@ def bag_target(bags_dir: str | Path, name: str, force: bool, always_temp: bool =
     refused (ConfigError, one line) unless ``force``; then, and with ``always_temp``, the
     recording goes to a temporary sibling and replaces the bag only once it succeeded
     (``finish_bag``)."""
-    from drivirl_nodes.core.errors import ConfigError
-    from drivirl_nodes.pipeline.outputs import partial_path
     final = Path(bags_dir or ROOT / "bags") / name
     if not name or "/" in name or name.startswith("."):
         raise ConfigError(f"bag name {name!r}: a plain directory name (no '/', not hidden)")
@@ -197,7 +198,6 @@ def bag_target(bags_dir: str | Path, name: str, force: bool, always_temp: bool =
 
 def finish_bag(recorded: Path, final: Path) -> Path:
     """The finished recording under its name (replacing an old bag only now)."""
-    from drivirl_nodes.pipeline.outputs import replace_dir
     if Path(recorded) != Path(final):
         replace_dir(recorded, final)
     return final
@@ -205,7 +205,6 @@ def finish_bag(recorded: Path, final: Path) -> Path:
 
 def drop_bag(recorded: Path, final: Path) -> None:
     """Remove a failed/interrupted recording made under a temporary name (never ``final``)."""
-    import shutil
     if Path(recorded) != Path(final):
         shutil.rmtree(recorded, ignore_errors=True)
         shutil.rmtree(Path(str(recorded) + ".recovered"), ignore_errors=True)
@@ -215,7 +214,6 @@ def weights_out_dir(out: str, name: str, force: bool) -> Path:
     """Where a training run writes its weights: ``out``, else ``runs/<name>/weights``. A
     directory that already holds weights files is only replaced with ``force`` (no silent
     overwrite of config/weights or an earlier run): ConfigError otherwise."""
-    from drivirl_nodes.core.errors import ConfigError
     path = Path(out) if out else RUNS / name / "weights"
     existing = sorted(path.rglob("*.yaml")) if path.is_dir() else []
     if existing and not force:
@@ -289,8 +287,6 @@ def report_bag(path: Path) -> bool:
     """Print what a recorded bag holds and its /traffic frame counts; False when no complete,
     loss-free bag is there. A bag whose recorder died (no metadata.yaml) is said to be
     incomplete, its complete chunks are recovered next to it, and the recovery is reported."""
-    from drivirl_nodes.core.errors import DrivirlError
-    from drivirl_nodes.io import bagio
     path = Path(path)
     mcaps = sorted(path.glob("*.mcap")) if path.is_dir() else []
     if not (path / "metadata.yaml").exists():

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -75,7 +76,6 @@ def freeze_start_up_heap(logger) -> None:
 def parameter_error(exc: Exception) -> str | None:
     """One line for rclpy's parameter exceptions (a ``-p rate:=fast`` of the wrong type, a
     value out of range), None for any other exception."""
-    from rclpy.exceptions import ParameterException
     if isinstance(exc, ParameterException):
         text = " ".join(str(exc.args[0] if exc.args else exc).split())
         return f"parameter: {text.replace('Trying to set', 'cannot set')}"

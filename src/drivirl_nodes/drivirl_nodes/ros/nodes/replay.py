@@ -41,10 +41,13 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64, String
 from visualization_msgs.msg import MarkerArray
 
+from drivirl_nodes.core.closed_loop import ClosedLoopSim, Reference, planner_digest
 from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.road import load_road
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io import markers
 from drivirl_nodes.pipeline import sources
+from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.ros.nodes import common
 
 
@@ -93,7 +96,6 @@ class ReplayNode(Node):
                                   None if road_file else (self.location or None),
                                   seed=self.seed, smoothing=self.smoothing)
         if road_file:   # a road description file (e.g. the tiled benchmark file's road)
-            from drivirl_nodes.core.road import load_road
             src = dataclasses.replace(src, road=load_road(road_file))
         tracks = sources.select(src.tracks, start_offset_s=self.start_offset_s,
                                 duration_s=self.duration_s, vehicle_ids=self.vehicle_ids or None)
@@ -128,8 +130,6 @@ class ReplayNode(Node):
             self._init_closed_loop(ego)
 
     def _init_closed_loop(self, ego: int) -> None:
-        from drivirl_nodes.core.closed_loop import ClosedLoopSim, planner_digest
-        from drivirl_nodes.pipeline.planner_settings import PlannerSettings
         p = self.declare_parameter
         settings = PlannerSettings(
             str(p("closed_loop_sampling", "clean").value),
@@ -386,7 +386,6 @@ class ReplayNode(Node):
         return ref
 
     def _run_closed_loop(self) -> None:
-        from drivirl_nodes.core.closed_loop import Reference
         sim, t = self.sim, self.tracks
         first = self.snapshots[0].frame
         self._wait_for_planner()
