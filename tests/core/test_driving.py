@@ -134,7 +134,7 @@ def test_the_planner_never_reads_a_neighbours_logged_future():
     nvx = np.gradient(nx, DT, axis=1)
     nvx[:, 0] = a.neighbour_vx[:, 0]                   # the same state now
     b = replace(a, neighbour_x=nx, neighbour_vx=nvx)
-    for pred in (Prediction.IDM_MOBIL, Prediction.CV, Prediction.ORACLE):
+    for pred in (Prediction.IDM_MOBIL, Prediction.CONSTANT_VELOCITY, Prediction.ORACLE):
         cfg = DrivingConfig(prediction=pred)
         pa, pb = (plan(s, None, road, weights(), SamplingConfig.clean(), EnvironmentConfig(),
                        cfg, np.random.default_rng(0), 15.0) for s in (a, b))

@@ -41,10 +41,11 @@ DRIFT_MPS, DRIFT_S = 0.3, 2.0   # an observed lateral speed beyond this goes on 
 
 class Prediction(enum.StrEnum):
     """How a planner predicts the neighbours: IDM+MOBIL or constant velocity from their state
-    now, or the logged future (``oracle``: an upper bound, not a deployable planner)."""
+    now, or the logged future (``oracle``: an upper bound, not a deployable planner). The
+    values are the model names of the driver registry (``core.drivers``): one name per model."""
 
     IDM_MOBIL = "idm_mobil"
-    CV = "cv"
+    CONSTANT_VELOCITY = "constant_velocity"
     ORACLE = "oracle"
 
 
@@ -142,7 +143,7 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
     else:
         ego = (start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps)
     ego_vx = ego[3] * math.cos(ego[2])
-    if prediction == Prediction.CV or ids.size == 0:
+    if prediction == Prediction.CONSTANT_VELOCITY or ids.size == 0:
         fc = forecast_constant_velocity(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt)
     else:
         t = np.arange(steps + 1) * dt

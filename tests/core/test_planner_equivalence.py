@@ -1,0 +1,124 @@
+"""The optimised planning cycle (``core.planner.plan``) chooses exactly what the straightforward
+one (``tests/reference/planner_ref.py``) chooses: on real I-80 planning states (open-loop paper
+scenes from the log's step 0, and every re-plan of closed-loop passes, with their running
+worlds), for the driving planner and its variants, the same candidate index, safety tier and
+allowed set, the same trajectory to 1e-9 and the same probabilities."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pytest
+
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim, Reference
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
+from drivirl_nodes.core.planner import DrivingConfig, plan
+from drivirl_nodes.core.prediction import Prediction
+from drivirl_nodes.core.reward import RewardWeights
+from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.safety import SafetyConfig
+from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
+from drivirl_nodes.core.tracks import load_tracks
+from tests.reference import planner_ref
+
+# general-like signs and scales of the order of the fitted ones (the choice, not the weights,
+# is under test; a strong desired-speed term makes the extended features decide)
+EXT = RewardWeights("hand", DRIVING_FEATURE_NAMES,
+                    np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -2.2, -2.4, -8.1]),
+                    np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+PAPER = RewardWeights("hand8", FEATURE_NAMES, EXT.weights[:8].copy(),
+                      EXT.feature_scales[:8].copy())
+VARIANTS = {
+    "driving": (EXT, DrivingConfig()),
+    "constant_velocity": (EXT, DrivingConfig(prediction=Prediction.CONSTANT_VELOCITY)),
+    "safety_off": (EXT, DrivingConfig(safety=SafetyConfig(mode="off"))),
+    "range_30m": (EXT, DrivingConfig(prediction_range_m=30.0)),
+    "paper_features": (PAPER, DrivingConfig()),
+    "paper_planner": (PAPER, DrivingConfig.paper()),
+}
+
+
+@pytest.fixture(scope="module")
+def i80(i80_path):
+    t = load_tracks(i80_path)
+    return t, load_road(t.location)
+
+
+def _same(a, b, where: str) -> None:
+    assert (a.chosen, a.tier) == (b.chosen, b.tier), where
+    np.testing.assert_allclose(a.x_m, b.x_m, rtol=0, atol=1e-9, err_msg=where)
+    np.testing.assert_allclose(a.y_m, b.y_m, rtol=0, atol=1e-9, err_msg=where)
+    np.testing.assert_array_equal(a.allowed, b.allowed, err_msg=where)
+    np.testing.assert_allclose(a.probabilities, b.probabilities, rtol=0, atol=1e-12,
+                               err_msg=where)
+    assert a.desired_speed_mps == b.desired_speed_mps, where
+    assert len(a.candidates) == len(b.candidates), where
+    for n in ("x", "y", "vx", "vy", "ax", "ay", "target_vx", "target_y"):
+        np.testing.assert_allclose(getattr(a.candidates, n), getattr(b.candidates, n), rtol=0,
+                                   atol=1e-9, err_msg=f"{where}: candidates.{n}")
+
+
+def _both(args, kw, seed: int, where: str):
+    new = plan(*args, np.random.default_rng(seed), **kw)
+    ref = planner_ref.plan(*args, np.random.default_rng(seed), **kw)
+    _same(new, ref, where)
+    return new
+
+
+def test_open_loop_real_scenes(i80):
+    tracks, road = i80
+    drivers = drivers_with_scenes(tracks, 1, mode="paper")[:12]
+    scenes = [s for v in drivers for s in extract_scenes(tracks, v, mode="paper")[:3]]
+    assert len(scenes) >= 20
+    cfg = ClosedLoopConfig()
+    n = 0
+    for i, s in enumerate(scenes):
+        for name, (w, dcfg) in VARIANTS.items():
+            for sampled in (False, True):
+                _both((s, None, road, w, cfg.sampling, cfg.environment, dcfg),
+                      {"v_start_mps": float(s.ego_vx[0]), "sampled": sampled}, i,
+                      f"{s.scene_id} {name} sampled={sampled}")
+                n += 1
+    assert n == len(scenes) * len(VARIANTS) * 2
+
+
+@dataclass
+class Checked:
+    """A reward driver that plans with both implementations, asserts they agree, and drives
+    the optimised one's choice."""
+
+    weights: RewardWeights
+    driving: DrivingConfig
+    name: str = "checked"
+    tiers: list = field(default_factory=list)
+
+    def reference(self, view, rng) -> Reference:
+        cfg = view.config
+        args = (view.scene, view.start, view.road, self.weights, cfg.sampling,
+                cfg.environment, self.driving)
+        seed = int(rng.integers(2 ** 31))
+        kw = {"v_start_mps": view.v_start_mps, "temperature": cfg.temperature,
+              "sampled": cfg.selection == "sampled"}
+        p = _both(args, kw, seed, f"{view.scene.scene_id} t={len(self.tiers)}")
+        self.tiers.append(p.tier)
+        return Reference(p.x_m, p.y_m, p.chosen, p.probability)
+
+
+@pytest.mark.parametrize("variant", ["driving", "constant_velocity", "paper_planner"])
+def test_closed_loop_replans(i80, variant):
+    tracks, road = i80
+    vids, first = np.unique(tracks.vehicle_id, return_index=True)
+    counts = np.diff(np.append(first, len(tracks)))
+    egos = [int(v) for v in vids[np.argsort(-counts, kind="stable")][:3]]
+    w, dcfg = VARIANTS[variant]
+    cfg = ClosedLoopConfig(max_duration_s=30.0)
+    total = 0
+    for ego in egos:
+        for c in (cfg, replace(cfg, selection="sampled", seed=1)):
+            drv = Checked(w, dcfg)
+            sim = ClosedLoopSim(tracks, road, ego, c, driver=drv.name)
+            rng = np.random.default_rng(ego)
+            while not sim.done:
+                sim.advance(drv.reference(sim.view(), rng))
+            total += len(drv.tiers)
+    assert total >= 60
