@@ -17,6 +17,7 @@ arrays in a ``Candidates`` with ``lateral`` 0. Paper mode never calls this modul
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -24,11 +25,12 @@ import numpy as np
 from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
-from .baselines import idm_mobil_prediction
 from .idm import IDMParams
 from .idm import acceleration as idm_acceleration
+from .polynomial_kernels import quintic
+from .prediction import idm_mobil_forecast
 from .road import Road
-from .sampler import Candidates, poly_eval, quintic_lateral
+from .sampler import Candidates, poly_basis
 from .types import Scene
 
 # Treiber's highway parameters; braking up to the stop profiles' strongest
@@ -63,11 +65,24 @@ def lane_centre_path(scene: Scene, road: Road, t: np.ndarray, lane_change_s: flo
     idx = int(road.lane_index(float(scene.ego_x[0]), y0))
     yc = float(road.centres[idx]) if idx >= 0 else y0
     T = min(float(lane_change_s), float(t[-1]))
-    c = quintic_lateral(y0, vy0, ay0, yc, 0.0, 0.0, T)
-    tt = np.minimum(t, T)
-    y, vy, ay = (poly_eval(c, tt, k)[0] for k in range(3))
-    vy[t > T], ay[t > T] = 0.0, 0.0
+    c = np.empty((1, 6))
+    quintic(y0, vy0, ay0, yc, 0.0, 0.0, T, c[0])       # = sampler.quintic_lateral's row
+    b0, b1, b2, after = _held_basis(T, t.tobytes())
+    y, vy, ay = ((c @ b)[0] for b in (b0, b1, b2))
+    vy[after], ay[after] = 0.0, 0.0
     return y, vy, ay
+
+
+@functools.lru_cache(maxsize=16)
+def _held_basis(T: float, t_bytes: bytes) -> tuple[np.ndarray, ...]:
+    """The quintic's value/velocity/acceleration bases at min(t, T) (``sampler.poly_eval``'s,
+    read-only) and the mask t > T, once per grid and lane-change time."""
+    t = np.frombuffer(t_bytes)
+    tt = np.minimum(t, T)
+    out = tuple(poly_basis(tt, 6, k) for k in range(3)) + (t > T,)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def braking_profile(x0: float, v0: float, decel: float, t: np.ndarray
@@ -104,6 +119,31 @@ def idm_following_kernel(x0, v0, y, c, hw, nx, ny, nv, present, nlen, ego_length
         xs[k], vs[k], acc[k] = x, v, a
 
 
+@njit(cache=True, nogil=True)
+def stop_profiles_kernel(x0, v0, decels, t, xs, vs, acc):
+    """``braking_profile`` of each deceleration (rows of xs, vs, acc (D, S+1)), the same
+    expressions scalar by scalar."""
+    v0 = max(v0, 0.0)
+    for d in range(decels.shape[0]):
+        decel = decels[d]
+        t_stop = v0 / decel
+        for k in range(t.shape[0]):
+            tt = min(t[k], t_stop)
+            xs[d, k] = x0 + v0 * tt - 0.5 * decel * tt * tt
+            vs[d, k] = max(v0 - decel * t[k], 0.0)
+            acc[d, k] = -decel if t[k] < t_stop else 0.0
+
+
+@njit(cache=True, nogil=True)
+def gradient_kernel(f, dt, out):
+    """np.gradient(f, dt) of f (S+1 >= 2,): central differences inside, one-sided at the ends."""
+    n = f.shape[0]
+    out[0] = (f[1] - f[0]) / dt
+    out[n - 1] = (f[n - 1] - f[n - 2]) / dt
+    for k in range(1, n - 1):
+        out[k] = (f[k + 1] - f[k - 1]) / (2.0 * dt)
+
+
 def _lane_band(road: Road, x: float, y: float) -> tuple[float, float]:
     """(centre, half-width) [m] of the lane of (x, y); off every lane: y and 1.8 m."""
     idx = int(road.lane_index(x, y)) if road.lanes else -1
@@ -111,13 +151,15 @@ def _lane_band(road: Road, x: float, y: float) -> tuple[float, float]:
 
 
 def idm_following(scene: Scene, road: Road, t: np.ndarray, v_desired: float,
-                  params: IDMParams = DRIVING_IDM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  params: IDMParams = DRIVING_IDM, out: tuple[np.ndarray, ...] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, vx, ax) of IDM in the ego's lane toward the predicted leader (explicit Euler on
-    the scene's grid; speed floored at 0)."""
+    the scene's grid; speed floored at 0); into ``out`` (three (S+1,) rows) when given."""
     x0, v0, _, y0, _, _ = _ego_now(scene)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.1
     c, hw = _lane_band(road, x0, y0)
-    xs, vs, acc = np.empty(t.size), np.empty(t.size), np.empty(t.size)
+    xs, vs, acc = out if out is not None else (np.empty(t.size), np.empty(t.size),
+                                               np.empty(t.size))
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     idm_following_kernel(x0, v0, y0, c, hw, f64(scene.neighbour_x), f64(scene.neighbour_y),
                          f64(scene.neighbour_vx),
@@ -143,25 +185,46 @@ def _as_candidates(xs: list[np.ndarray], vxs: list[np.ndarray], axs: list[np.nda
 def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray,
                        v_desired: float, config: DrivingCandidatesConfig) -> Candidates:
     """The stop profiles, IDM following and (optionally) the IDM+MOBIL reference of the
-    ego's state at step 0 of ``scene``, among the ``predicted`` neighbours."""
+    ego's state at step 0 of ``scene``, among the ``predicted`` neighbours, in that order.
+
+    The reference is ``baselines.idm_mobil_prediction`` (the paper's IDM and MOBIL, desired
+    speed the driver's) among the predicted neighbours as non-reacting traffic: a simulation
+    of its own, not a row of the prediction (there the neighbours react to a constant-velocity
+    ego and are then bounded by their observed braking and drift)."""
     x0, v0 = float(scene.ego_x[0]), float(scene.ego_vx[0])
     y, vy, ay = lane_centre_path(scene, road, t, config.lane_change_s)
-    X, VX, AX, Y, VY, AY = [], [], [], [], [], []
-
-    def add(x, vx, ax, yy=y, vyy=vy, ayy=ay):
-        for lst, a in zip((X, VX, AX, Y, VY, AY), (x, vx, ax, yy, vyy, ayy)):
-            lst.append(np.asarray(a, float))
-
-    for d in config.stop_decels_mps2:
-        add(*braking_profile(x0, v0, d, t))
+    n_stop = len(config.stop_decels_mps2)
+    M = n_stop + bool(config.idm_following) + bool(config.idm_mobil_reference)
+    P = np.empty((6, M, t.size))                 # x, vx, ax, y, vy, ay
+    P[3], P[4], P[5] = y, vy, ay
+    stop_profiles_kernel(x0, v0, np.asarray(config.stop_decels_mps2, np.float64), t, P[0],
+                         P[1], P[2])
+    r = n_stop
     if config.idm_following:
-        add(*idm_following(predicted, road, t, v_desired))
+        idm_following(predicted, road, t, v_desired, out=(P[0, r], P[1, r], P[2, r]))
+        r += 1
     if config.idm_mobil_reference:
-        xm, ym = idm_mobil_prediction(predicted, road, v0=max(v_desired, 0.1))
+        xm, ym = _idm_mobil_reference(predicted, road, max(v_desired, 0.1))
         dt = float(t[1] - t[0])
-        vxm, vym = np.gradient(xm, dt), np.gradient(ym, dt)
-        add(xm, vxm, np.gradient(vxm, dt), ym, vym, np.gradient(vym, dt))
-    return _as_candidates(X, VX, AX, Y, VY, AY, t)
+        P[0, r], P[3, r] = xm, ym
+        for q in (0, 3):
+            gradient_kernel(P[q, r], dt, P[q + 1, r])
+            gradient_kernel(P[q + 1, r], dt, P[q + 2, r])
+    return Candidates(target_vx=P[1, :, -1].copy(), target_y=P[3, :, -1].copy(),
+                      lateral=np.zeros(M, np.int8), t=t, x=P[0], y=P[3], vx=P[1], vy=P[4],
+                      ax=P[2], ay=P[5], coeff_x=np.full((M, 5), np.nan),
+                      coeff_y=np.full((M, 6), np.nan))
+
+
+def _idm_mobil_reference(scene: Scene, road: Road, v0: float) -> tuple[np.ndarray, np.ndarray]:
+    """``baselines.idm_mobil_prediction(scene, road, v0=v0)``: the ego's (x, y) (S+1,)."""
+    X, Y, _, _ = idm_mobil_forecast(
+        np.array([float(scene.ego_x[0])]), np.array([float(scene.ego_y[0])]),
+        np.array([max(float(scene.ego_vx[0]), 0.0)]), np.array([float(v0)]),
+        np.array([float(scene.ego_length)]), scene.neighbour_x, scene.neighbour_y,
+        scene.neighbour_vx, scene.neighbour_present, scene.neighbour_length, road,
+        scene.steps, scene.dt_s)
+    return X[0], Y[0]
 
 
 def fallback_candidate(scene: Scene, road: Road, t: np.ndarray,

@@ -38,3 +38,44 @@ def ego_features(m, k, E, dt_pow, F):
         if k >= 3:
             d2x_prev = (x[k - 1] - x[k - 2]) - (x[k - 2] - x[k - 3])
             F[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
+
+
+# the extended features (core.features.EXTENDED) by code: |speed - desired|, |speed - flow|,
+# max(preferred headway - THW, 0)
+DESIRED_SPEED, FLOW_SPEED, HEADWAY = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def extended_features(F, FS, stop, thw, columns, codes, v_desired, v_flow, headway, out,
+                      per_step, out_steps):
+    """The features of one name tuple in one pass: column j is the rollout kernel's column
+    ``columns[j]`` (its sums FS (M, 8), per-step values F (M, S+1, 8)) or, where that is < 0,
+    the extended feature ``codes[j]`` from the per-step speed (F column 0) and THW to the
+    vehicle ahead (thw (M, S+1), inf: none), 0 outside the executed steps 1..stop, summed in
+    step order. Into out (M, J) and, when ``per_step``, out_steps (M, S+1, J)."""
+    M, S1 = F.shape[0], F.shape[1]
+    flow_known = math.isfinite(v_flow)
+    for m in range(M):
+        for j in range(columns.shape[0]):
+            c = columns[j]
+            if c >= 0:
+                out[m, j] = FS[m, c]
+                if per_step:
+                    for k in range(S1):
+                        out_steps[m, k, j] = F[m, k, c]
+                continue
+            code = codes[j]
+            total = 0.0
+            for k in range(S1):
+                v = 0.0
+                if 1 <= k <= stop[m]:
+                    if code == DESIRED_SPEED:
+                        v = abs(F[m, k, 0] - v_desired)
+                    elif code == FLOW_SPEED:
+                        v = abs(F[m, k, 0] - v_flow) if flow_known else 0.0
+                    else:
+                        v = max(headway - thw[m, k], 0.0)
+                total += v
+                if per_step:
+                    out_steps[m, k, j] = v
+            out[m, j] = total

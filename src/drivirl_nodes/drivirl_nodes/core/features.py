@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernel_layout, kernels, numba_cache
+from . import feature_kernels, kernel_layout, kernels, numba_cache
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
 from .feature_names import (  # noqa: F401
     COLLISION,
@@ -127,28 +127,6 @@ def scene_context(scene: Scene, road: Road) -> FeatureContext:
     return FeatureContext(v_des, lane_flow_speed(scene, road))
 
 
-def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,
-                          names: tuple[str, ...]) -> np.ndarray:
-    """(M, S+1, K) per-step values of the extended features ``names`` from the kernel's
-    per-step columns (speed, front risk), 0 outside the executed steps 1..stop_step."""
-    speed, front = values[:, :, 0], values[:, :, 4]
-    live = executed.copy()
-    live[:, 0] = False
-    out = np.zeros(speed.shape + (len(names),))
-    for j, n in enumerate(names):
-        if n == "desired_speed_deviation":
-            v = np.abs(speed - context.desired_speed_mps)
-        elif n == "flow_speed_deviation":
-            v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
-                context.flow_speed_mps) else np.zeros_like(speed)
-        else:
-            with np.errstate(divide="ignore"):
-                thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
-            v = np.maximum(context.headway_s - thw, 0.0)
-        out[:, :, j] = np.where(live, v, 0.0)
-    return out
-
-
 def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     """(M, S+1, 8) per-step values of every feature, or (M, 8) their sums: the compiled
     rollout computes both as it runs (``neighbour_kernels.advance_neighbours``,
@@ -174,32 +152,46 @@ def _indices(names: tuple[str, ...]) -> np.ndarray:
     return idx
 
 
+@functools.lru_cache(maxsize=64)
+def _extended_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(kernel column or -1, extended code) per name, and whether THW is needed."""
+    codes = np.array([_EXTENDED_CODES.get(n, -1) for n in names], dtype=np.int64)
+    return _indices(names).astype(np.int64), codes, bool((codes == feature_kernels.HEADWAY).any())
+
+
+_EXTENDED_CODES = {"desired_speed_deviation": feature_kernels.DESIRED_SPEED,
+                   "flow_speed_deviation": feature_kernels.FLOW_SPEED,
+                   "headway_shortfall": feature_kernels.HEADWAY}
+assert tuple(_EXTENDED_CODES) == EXTENDED_FEATURE_NAMES
+
+
 def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
                    names: tuple[str, ...], context: FeatureContext | None, per_step: bool
                    ) -> np.ndarray:
     """The features ``names`` of which some are extended: the kernel's columns and the
-    derived ones (``context``, default ``scene_context``)."""
-    idx = _indices(names)
+    derived ones (``context``, default ``scene_context``), in one compiled pass
+    (``feature_kernels.extended_features``; THW = -log(front risk), in NumPy)."""
+    columns, codes, need_thw = _extended_layout(names)
     ctx = scene_context(scene, road) if context is None else context
-    base = _checked(rollout, dt_s, True)
-    ext_names = tuple(n for n in names if n in EXTENDED)
-    ext = _extended_step_values(base, rollout.executed, ctx, ext_names)
-    out = np.empty(base.shape[:2] + (len(names),))
-    e = 0
-    for j in range(len(names)):
-        if idx[j] >= 0:
-            out[:, :, j] = base[:, :, idx[j]]
-        else:
-            out[:, :, j] = ext[:, :, e]
-            e += 1
-    if per_step:
-        return out
-    summed = _checked(rollout, dt_s, False)
-    res = out.sum(1)
-    for j in range(len(names)):
-        if idx[j] >= 0:
-            res[:, j] = summed[:, idx[j]]     # the kernel's sums: the same bits as before
-    return res
+    base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
+    M, S1 = base.shape[:2]
+    if need_thw:
+        front = base[:, :, 4]
+        with np.errstate(divide="ignore"):
+            thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
+    else:
+        thw = _NO_THW
+    out = np.empty((M, len(names)))
+    steps = np.empty((M, S1, len(names)) if per_step else (0, 0, 0))
+    feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
+                                                                         np.int64),
+                                      thw, columns, codes, float(ctx.desired_speed_mps),
+                                      float(ctx.flow_speed_mps), float(ctx.headway_s), out,
+                                      per_step, steps)
+    return steps if per_step else out
+
+
+_NO_THW = np.empty((0, 0))
 
 
 def step_features(rollout: Rollout, scene: Scene, road: Road,

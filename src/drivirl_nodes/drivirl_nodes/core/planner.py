@@ -40,7 +40,7 @@ from .features import (
     lane_flow_speed,
 )
 from .prediction import Prediction, predicted_scene
-from .reward import RewardWeights, probabilities, rewards
+from .reward import RewardWeights, rewards
 from .road import Road
 from .safety import SafetyConfig, SafetyMode, assess, select
 from .sampler import Candidates, SamplingConfig, sample_candidates
@@ -94,6 +94,23 @@ def desired_speed(v_start_mps: float, scene: Scene, road: Road) -> float:
                                   lane_flow_speed(scene, road, road_flow=True))
 
 
+def boltzmann(r: np.ndarray, temperature: float) -> np.ndarray:
+    """``reward.probabilities`` of one (M,) vector (M >= 1), the same bits without its
+    general-purpose overhead: scipy's log-sum-exp (the maxima separated out of the sum,
+    log1p of the rest) in the NumPy calls it makes."""
+    z = np.asarray(r, float) / float(temperature)
+    z_max = z.max(keepdims=True)
+    top = z == z_max
+    m = top.sum(keepdims=True, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        s = np.exp(np.where(top, -np.inf, z) - z_max).sum(keepdims=True)
+        s = np.where(s == 0, s, s / m)
+        lse = np.log1p(s) + np.log(m) + z_max
+        if not np.isfinite(lse[0]):
+            lse = np.log(np.exp(z).sum(keepdims=True))
+    return np.exp(z - lse)
+
+
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
          sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
          rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
@@ -123,6 +140,6 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
         return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
                     np.zeros(len(cand)), sa.allowed, v_des)
     p = np.zeros(len(cand))
-    p[sa.allowed] = probabilities(r[sa.allowed], temperature)
+    p[sa.allowed] = boltzmann(r[sa.allowed], temperature)
     j = int(rng.choice(p.size, p=p)) if sampled else int(np.argmax(p))
     return Plan(cand.x[j], cand.y[j], j, float(p[j]), sa.tier, cand, p, sa.allowed, v_des)

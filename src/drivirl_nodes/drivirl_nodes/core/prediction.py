@@ -25,13 +25,21 @@ through the IDM override chain, as any forecast scene does).
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import replace
 
 import numpy as np
 
 from .environment import WorldStart
-from .forecasting import FixedTraffic, forecast_constant_velocity, forecast_idm_mobil
+from .forecasting import (
+    forecast_constant_velocity,
+    forecast_kernel,
+    forecast_lanes,
+    idm_args,
+    mobil_args,
+)
+from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams
 from .road import Road
 from .types import Scene
 
@@ -80,18 +88,20 @@ def observed_now(scene: Scene, start: WorldStart | None, range_m: float,
 
 
 def _state_now(scene: Scene, start: WorldStart | None, keep: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, y, vx) [m, m, m/s] of the kept neighbours at step 0: the log's state, or the running
-    world's simulated state of an overridden vehicle."""
-    x = np.nan_to_num(scene.neighbour_x[keep, 0]).astype(float)
-    y = np.nan_to_num(scene.neighbour_y[keep, 0]).astype(float)
-    vx = np.nan_to_num(scene.neighbour_vx[keep, 0]).astype(float)
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, vx, vy) [m, m, m/s, m/s] of the kept neighbours at step 0 (non-finite values as
+    np.nan_to_num makes them): the log's state, or the running world's simulated state of an
+    overridden vehicle (holding its lane: vy 0)."""
+    now = np.array((scene.neighbour_x[:, 0], scene.neighbour_y[:, 0], scene.neighbour_vx[:, 0],
+                    scene.neighbour_vy[:, 0]), dtype=float)[:, keep]
+    x, y, vx, vy = np.nan_to_num(now, copy=False)
     if start is not None:
         o = np.asarray(start.overridden, bool)[keep]
         x[o] = np.asarray(start.x_m)[keep][o]
         y[o] = np.asarray(start.y_m)[keep][o]
         vx[o] = (np.asarray(start.v_mps) * np.cos(start.heading_rad))[keep][o]
-    return x, y, vx
+        vy[o] = 0.0
+    return x, y, vx, vy
 
 
 def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, ...]
@@ -133,7 +143,8 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
         else (range_m, range_m)
     keep = observed_now(scene, start, ahead, behind)
     ids = scene.neighbour_ids[keep]
-    x0, y0, vx0 = _state_now(scene, start, keep)
+    x0, y0, vx0, vy0 = _state_now(scene, start, keep)
+    ax0 = _ax_now(scene, start, keep)
     L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
     steps, dt = scene.steps, scene.dt_s
     if start is None:
@@ -145,24 +156,77 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
     ego_vx = ego[3] * math.cos(ego[2])
     if prediction == Prediction.CONSTANT_VELOCITY or ids.size == 0:
         fc = forecast_constant_velocity(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt)
+        fcx, fcy, fcvx, fcvy = fc.x, fc.y, fc.vx, fc.vy
     else:
-        t = np.arange(steps + 1) * dt
-        fixed = FixedTraffic((ego[0] + ego_vx * t)[None], np.full((1, steps + 1), ego[1]),
-                             np.full((1, steps + 1), ego_vx), np.array([scene.ego_length]))
+        t = _grid(steps, dt)
+        fixed = np.empty((3, 1, steps + 1))             # the ego at constant velocity
+        fixed[0, 0] = ego[0] + ego_vx * t
+        fixed[1, 0], fixed[2, 0] = ego[1], ego_vx
         v = np.maximum(vx0, 0.0)
-        v0 = v + np.clip(_ax_now(scene, start, keep), 0.0, None) * steps * dt
-        fc = forecast_idm_mobil(ids, x0, y0, v, L, W, road, steps=steps, dt_s=dt, fixed=fixed,
-                                v0=v0)
-    fx, fvx = _braking_bound(fc.x, fc.vx, x0, vx0, _ax_now(scene, start, keep), dt)
-    fy, vy = _lateral_drift(fc.y, fc.vy if fc.vy is not None else np.zeros_like(fc.y),
-                            _vy_now(scene, start, keep), dt)
+        v0 = v + np.clip(ax0, 0.0, None) * steps * dt
+        fcx, fcy, fcvx, fcvy = idm_mobil_forecast(
+            x0, y0, v, v0, L, fixed[0], fixed[1], fixed[2], None,
+            np.array([float(scene.ego_length)]), road, steps, dt)
+    fx, fvx = _braking_bound(fcx, fcvx, x0, vx0, ax0, dt)
+    fy, vy = _lateral_drift(fcy, fcvy, vy0, dt)
     out = replace(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
                   neighbour_ids=ids, neighbour_x=fx, neighbour_y=fy, neighbour_vx=fvx,
-                  neighbour_vy=vy, neighbour_present=np.ones(fc.x.shape, bool),
-                  neighbour_lane=np.zeros(fc.x.shape, scene.neighbour_lane.dtype),
+                  neighbour_vy=vy, neighbour_present=np.ones(fx.shape, bool),
+                  neighbour_lane=np.zeros(fx.shape, scene.neighbour_lane.dtype),
                   neighbour_length=L.copy(), neighbour_width=W.copy(),
-                  neighbour_ax0=_ax_now(scene, start, keep))
+                  neighbour_ax0=ax0.copy())
     return out, _subset_start(start, keep, ego)
+
+
+@functools.lru_cache(maxsize=8)
+def _grid(steps: int, dt: float) -> np.ndarray:
+    """The sample times (S+1,) [s] (read-only, once per grid)."""
+    t = np.arange(steps + 1) * dt
+    t.flags.writeable = False
+    return t
+
+
+def idm_mobil_forecast(x0: np.ndarray, y0: np.ndarray, v: np.ndarray, v_desired: np.ndarray,
+                       length: np.ndarray, fixed_x: np.ndarray, fixed_y: np.ndarray,
+                       fixed_vx: np.ndarray, fixed_present: np.ndarray | None,
+                       fixed_length: np.ndarray, road: Road, steps: int, dt_s: float,
+                       idm: IDMParams = BASELINE_IDM, mobil: MOBILParams = PAPER_MOBIL
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, vx, vy) (n, S+1) of ``forecasting.forecast_idm_mobil`` (lane changes over 3 s,
+    MOBIL every 1 s, the HOV rule of step 0) for inputs already in its form: (n,) float
+    states, (F, >= S+1) fixed traffic; the planning cycle's two forecasts without the general
+    entry's conversions. Non-finite vehicle states: ValueError, as there."""
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
+    x0, y0, length, v_desired = f64(x0), f64(y0), f64(length), f64(v_desired)
+    v = np.maximum(f64(v), 0.0)
+    n = x0.shape[0]
+    states = (("x", x0), ("y", y0), ("vx", v), ("length", length), ("v0", v_desired))
+    if any(a.shape != (n,) for _, a in states) or \
+            not np.isfinite(np.concatenate([a for _, a in states])).all():
+        bad = next(k for k, a in states if a.shape != (n,) or not np.all(np.isfinite(a)))
+        raise ValueError(f"forecast_idm_mobil: {bad} must be {n} finite values")
+    if fixed_x.shape[0]:
+        fx, fy, fv = f64(fixed_x), f64(fixed_y), f64(fixed_vx)
+        fp = np.isfinite(fx) & np.isfinite(fy)
+        if fixed_present is not None:
+            fp &= np.asarray(fixed_present, bool)
+        if fx.shape[1] < steps + 1:
+            raise ValueError(f"fixed traffic has {fx.shape[1]} samples, need {steps + 1}")
+        flen = f64(fixed_length).reshape(-1)
+    else:
+        fx = fy = fv = np.empty((0, steps + 1))
+        fp, flen = np.empty((0, steps + 1), bool), np.empty(0)
+    X, Y, V, VY = (np.empty((n, steps + 1)) for _ in range(4))
+    lane, n_changes = np.empty((n, steps + 1), np.int64), np.zeros(n, np.int64)
+    forecast_kernel(x0, y0, v, v_desired, length, np.zeros(n, bool), True, fx, fy, fv,
+                    np.ascontiguousarray(fp), flen, forecast_lanes(road), idm_args(idm),
+                    mobil_args(mobil), float(dt_s), max(1, int(round(LANE_CHANGE_S / dt_s))),
+                    max(1, int(round(DECISION_PERIOD_S / dt_s))), True, X, Y, V, VY, lane,
+                    n_changes)
+    return X, Y, V, VY
+
+
+LANE_CHANGE_S, DECISION_PERIOD_S = 3.0, 1.0    # the forecaster's defaults
 
 
 def _ax_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndarray:
@@ -173,14 +237,6 @@ def _ax_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndar
         o = np.asarray(start.overridden, bool)[keep]
         a[o] = np.asarray(start.accel_mps2)[keep][o]
     return a
-
-
-def _vy_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndarray:
-    """(K,) lateral speed now [m/s] of the kept neighbours (an overridden one holds its lane)."""
-    vy = np.nan_to_num(np.asarray(scene.neighbour_vy[keep, 0], float))
-    if start is not None:
-        vy[np.asarray(start.overridden, bool)[keep]] = 0.0
-    return vy
 
 
 def _lateral_drift(y: np.ndarray, vy: np.ndarray, vy0: np.ndarray, dt: float

@@ -105,25 +105,28 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, at_fault, offroad, deficit):
     """The three checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
-    where present: the rollout's own views, no copies) into at_fault, offroad, deficit (M,)."""
+    where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
+    for every candidate) into at_fault, offroad, deficit (M,)."""
     M, S1 = ex.shape
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
-    for m in range(M):
-        k_end = stop[m]
-        at_fault[m] = False
-        if collided[m]:
-            j, k = partner[m], k_end
-            c, s = math.cos(eh[m, k]), math.sin(eh[m, k])
-            along = (nx[m, j, k] - ex[m, k]) * c + (ny[m, j, k] - ey[m, k]) * s
+    shared = nx.shape[0] == 1
+    for m_e in range(M):
+        m = 0 if shared else m_e
+        k_end = stop[m_e]
+        at_fault[m_e] = False
+        if collided[m_e]:
+            j, k = partner[m_e], k_end
+            c, s = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+            along = (nx[m, j, k] - ex[m_e, k]) * c + (ny[m, j, k] - ey[m_e, k]) * s
             kb = max(0, k - keep_steps)
-            kept = (not has_lanes) or _lane_of(ex[m, k], ey[m, k], lanes) == \
-                _lane_of(ex[m, kb], ey[m, kb], lanes)
-            at_fault[m] = not ((along < 0.0 and kept) or ev[m, k] <= v_still)
+            kept = (not has_lanes) or _lane_of(ex[m_e, k], ey[m_e, k], lanes) == \
+                _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
+            at_fault[m_e] = not ((along < 0.0 and kept) or ev[m_e, k] <= v_still)
         off = False
         worst = 0.0
         for k in range(1, k_end + 1):
-            x, y, h, v = ex[m, k], ey[m, k], eh[m, k], ev[m, k]
+            x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
             c, s = math.cos(h), math.sin(h)
             if has_lanes and not off:
                 for a in (-0.5, 0.5):
@@ -146,8 +149,8 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 closing = v - nv[m, i, k] * math.cos(nh[m, i, k] - h)
                 need = max(d0 + tgap * v, ttc_min * closing)
                 worst = max(worst, need - gap)
-        offroad[m] = off
-        deficit[m] = worst
+        offroad[m_e] = off
+        deficit[m_e] = worst
 
 
 def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = None
@@ -161,14 +164,12 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
     if ro.neighbour_x is not None:
         nx, ny, nv, nh, pres = (ro.neighbour_x, ro.neighbour_y, ro.neighbour_v,
                                 ro.neighbour_heading, ro.neighbour_present)
-    elif scene is not None:
+    elif scene is not None:                  # (1, N, S+1): shared by every candidate
         S1 = ro.steps + 1
-        shape = (M, scene.n_neighbours, S1)
-        view = lambda a: np.broadcast_to(a[None, :, :S1], shape)  # noqa: E731
         vx, vy = scene.neighbour_vx[:, :S1], scene.neighbour_vy[:, :S1]
-        nx, ny = view(scene.neighbour_x), view(scene.neighbour_y)
-        nv, nh = view(np.hypot(vx, vy)), view(np.arctan2(vy, vx))
-        pres = view(np.asarray(scene.neighbour_present, np.bool_))
+        nx, ny = scene.neighbour_x[None, :, :S1], scene.neighbour_y[None, :, :S1]
+        nv, nh = np.hypot(vx, vy)[None], np.arctan2(vy, vx)[None]
+        pres = np.asarray(scene.neighbour_present, np.bool_)[None, :, :S1]
     else:
         raise ValueError("the safety layer needs the rollout's neighbours or its scene")
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)

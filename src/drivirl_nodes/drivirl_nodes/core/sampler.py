@@ -163,7 +163,7 @@ def quintic_lateral(y0, vy0, ay0, ye, vye, aye, T) -> np.ndarray:
     return out
 
 
-def _basis(t: np.ndarray, n: int, order: int) -> np.ndarray:
+def poly_basis(t: np.ndarray, n: int, order: int) -> np.ndarray:
     """(n, S) values of d^order/dt^order t^p at t, p = 0..n-1."""
     powers = np.arange(n)
     fac = np.ones(n)
@@ -175,7 +175,7 @@ def _basis(t: np.ndarray, n: int, order: int) -> np.ndarray:
 
 def poly_eval(coeff: np.ndarray, t: np.ndarray, order: int = 0) -> np.ndarray:
     """Evaluate the ``order``-th derivative of the polynomials (M, n) at times t (S,) -> (M, S)."""
-    return coeff @ _basis(t, coeff.shape[1], order)
+    return coeff @ poly_basis(t, coeff.shape[1], order)
 
 
 @functools.lru_cache(maxsize=16)
