@@ -143,6 +143,27 @@ def test_the_planner_never_reads_a_neighbours_logged_future():
         assert same == (pred != Prediction.ORACLE), pred
 
 
+def test_the_idm_mobil_baseline_never_reads_a_neighbours_logged_future():
+    """The closed-loop IDM+MOBIL driver in the same two worlds: it drives the same in both
+    (it plans among the neighbours predicted from now); planning on the log (the oracle
+    variant) it does not."""
+    from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver
+    from drivirl_nodes.core.environment import WorldStart
+    road = lanes(1)                              # no lane to escape to: it must brake
+    a = constant_velocity_scene((100.0, 0.0, 15.0), [(130.0, 0.0, 15.0)], steps=50)
+    nx = a.neighbour_x.copy()
+    t = np.arange(51) * DT
+    nx[0, 1:] = 130.0 + np.cumsum(np.maximum(15.0 - 6.0 * t, 0.0))[:-1] * DT
+    b = replace(a, neighbour_x=nx)
+    start = WorldStart(100.0, 0.0, 0.0, 15.0, np.zeros(1, bool), *([np.zeros(1)] * 10))
+    for pred in (Prediction.IDM_MOBIL, Prediction.CV, Prediction.ORACLE):
+        drv = IdmMobilDriver(prediction=pred)
+        ra, rb = (drv.reference(PlanningView(s, start, road, ClosedLoopConfig(), 15.0),
+                                np.random.default_rng(0)) for s in (a, b))
+        assert np.array_equal(ra.x_m, rb.x_m) == (pred != Prediction.ORACLE), pred
+    assert rb.x_m[-1] < ra.x_m[-1] - 5.0        # the oracle saw the braking coming
+
+
 def test_low_speed_lateral_control_keeps_the_heading_small():
     """At 2 m/s toward a lane centre 1 m to the side: the paper's law swings the heading to its
     45 deg clip (side-swipes); the driving controller's minimum look-ahead keeps it small."""

@@ -23,9 +23,9 @@ Drivers are in ``core/closed_loop_drivers.py``:
 
 * :class:`RewardDriver` - the paper's planner: sample candidates, roll them out, features,
   rewards, Boltzmann probabilities; the most probable, or a seeded draw, becomes the reference;
-* :class:`IdmMobilDriver` - IDM+MOBIL from the ego's simulated state among the neighbours (the
-  log, overridden ones at constant velocity from their simulated state), v0 = the ego's logged
-  speed at the start of the run;
+* :class:`IdmMobilDriver` - IDM+MOBIL from the ego's simulated state among the neighbours as
+  predicted from what is observed now (``core.prediction``, never their logged future),
+  v0 = the ego's logged speed at the start of the run;
 * :class:`ConstantVelocityDriver` - x0 + vx0 t, y0.
 
 A run ends at the ego's last logged frame (so the human is there to compare with), after
@@ -59,7 +59,7 @@ from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's resul
 )
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from .errors import DataError
-from .prediction import observed_accel
+from .prediction import observed_accel, observed_range_m
 from .road import Road
 from .sampler import Candidates, SamplingConfig
 from .types import Scene, TrackSet
@@ -231,7 +231,11 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
                 & (t.frame[rows] <= frame + S)]
     k = t.frame[rows] - frame
     near = np.abs(t.x[rows] - (ex + ev * math.cos(eh) * k * dt)) <= config.neighbour_range_m
-    ids = np.union1d(np.unique(t.vehicle_id[rows[near]]),
+    # every vehicle observed now within reach is in the scene whatever its logged future does,
+    # so what an honest planner predicts from (``prediction.observed_now``, the road's flow)
+    # never depends on which vehicles the log brings near later
+    now = (k == 0) & (np.abs(t.x[rows] - ex) <= observed_range_m(ev, S * dt))
+    ids = np.union1d(np.unique(t.vehicle_id[rows[near | now]]),
                      np.fromiter(overridden, np.int64, len(overridden)))
     rows = rows[np.isin(t.vehicle_id[rows], ids)]
     k = t.frame[rows] - frame

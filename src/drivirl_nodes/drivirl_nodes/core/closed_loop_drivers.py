@@ -10,6 +10,7 @@ from .baselines import idm_mobil_prediction
 from .closed_loop import PlanningView, Reference, Selection
 from .environment import WorldStart
 from .planner import DrivingConfig, Plan, plan
+from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights
 from .types import Scene, TrackSet
 
@@ -50,13 +51,18 @@ class ConstantVelocityDriver:
 @dataclass(frozen=True)
 class IdmMobilDriver:
     """IDM+MOBIL (the paper's baseline parameters) from the simulated state; v0 = the ego's
-    speed when the run began (re-planning from the current speed would never speed up)."""
+    speed when the run began (re-planning from the current speed would never speed up).
+    It plans among the neighbours as the learned planner predicts them (``prediction``,
+    from what is observed now: IDM+MOBIL by default), never their logged future."""
 
     name: str = "idm_mobil"
+    prediction: Prediction = Prediction.IDM_MOBIL
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
-        x, y = idm_mobil_prediction(_overridden_at_cv(view.scene, view.start), view.road,
-                                    v0=max(view.v_start_mps, 0.1))
+        scene, _ = predicted_scene(view.scene, view.start, view.road, self.prediction)
+        if self.prediction == Prediction.ORACLE:
+            scene = _overridden_at_cv(view.scene, view.start)
+        x, y = idm_mobil_prediction(scene, view.road, v0=max(view.v_start_mps, 0.1))
         return Reference(np.asarray(x, float), np.asarray(y, float))
 
 

@@ -31,6 +31,7 @@ from dataclasses import replace
 import numpy as np
 
 from .environment import WorldStart
+from .features import FLOW_AHEAD_M
 from .forecasting import FixedTraffic, forecast_constant_velocity, forecast_idm_mobil
 from .road import Road
 from .types import Scene
@@ -115,6 +116,13 @@ def interaction_range(v_ego_mps: float, horizon_s: float) -> tuple[float, float]
     stop at the strongest stop profile takes less), behind 40 m (a vehicle 8 m/s faster
     closes that in 5 s)."""
     return 20.0 + 0.8 * horizon_s * max(v_ego_mps, 0.0), 40.0
+
+
+def observed_range_m(v_ego_mps: float, horizon_s: float) -> float:
+    """|x| distance [m] from the ego within which a closed-loop planning scene holds every
+    vehicle observed now: the interaction range ahead, at least the road-flow reach
+    (``features.FLOW_AHEAD_M``, what the desired-speed fallback reads)."""
+    return max(interaction_range(v_ego_mps, horizon_s)[0], FLOW_AHEAD_M)
 
 
 def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
