@@ -308,6 +308,7 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
 def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str,
                status: Status) -> int:
     """Start the nodes, replay, watch: the exit code of the run (0 when the replay ended)."""
+    from drivirl_nodes.pipeline.planning import reads_neighbour_future  # deferred as the rest
     n_sub = _start_nodes(sup, a, source, weights_dir, bag)
     out = sup.watch(seconds=2.0)      # let the nodes load and match before the first frame
     if out is None:
@@ -321,7 +322,8 @@ def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: st
                           closed_loop_max_duration_s=a.max_duration,
                           closed_loop_temperature=a.temperature, closed_loop_selection=a.selection,
                           closed_loop_seed=a.seed,
-                          closed_loop_reference_timeout_s=a.reference_timeout)
+                          closed_loop_reference_timeout_s=a.reference_timeout,
+                          closed_loop_log_window=reads_neighbour_future(a.driver))
         sup.start("replay", replay)
         out = sup.watch("replay", tick=status.show)
         if out.reason == "finished" and out.code == 0:   # last plans and human likeness

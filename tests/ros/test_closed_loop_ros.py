@@ -29,7 +29,7 @@ from drivirl_nodes.core.closed_loop import (  # noqa: E402
     planning_view,
     simulate,
 )
-from drivirl_nodes.core.closed_loop_drivers import RewardDriver  # noqa: E402
+from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver, RewardDriver  # noqa: E402
 from drivirl_nodes.core.drivers import make_driver  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
@@ -240,6 +240,16 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
         for name in ("overridden", "x_m", "v_mps", "accel_mps2", "hold_centre_m"):
             assert np.array_equal(getattr(view.start, name), getattr(remote.start, name)), name
         carried += len(start.overridden)
+        # what an honest driver is sent (the rows logged now): the same plan as on the window
+        now = sim.window_rows(log_window=False)
+        now = now[np.isin(tracks.vehicle_id[now], view.scene.neighbour_ids)]
+        assert (tracks.frame[now] == start.frame).all() and len(now) < len(rows)
+        got, log = cv.world_start_from_msg(deserialize_message(serialize_message(
+            cv.world_start_to_msg(start, tracks, now, planner_digest(cfg))), WorldStart))
+        honest = planning_view(log, np.arange(len(log)), got, src.road, cfg)
+        for drv in (driver, IdmMobilDriver()):
+            a, b = (drv.reference(v, np.random.default_rng(start.period)) for v in (view, honest))
+            assert np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m), drv.name
         ref = driver.reference(view, rng)
         sim.advance(Reference(ref.x_m, ref.y_m))
     print(f"{carried} carried-over neighbour states crossed CDR")
@@ -248,6 +258,17 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
     bad.ego_speed = float("nan")
     with pytest.raises(cv.MessageError, match="'ego_speed'"):
         cv.world_start_from_msg(bad)
+
+
+def test_only_the_oracle_is_sent_the_logged_window():
+    """The replay's digest says whether it sends the neighbours' logged window: a planner whose
+    driver reads it (the oracle) and a replay that does not send it refuse each other."""
+    from drivirl_nodes.pipeline.planning import ClosedLoopStrategy, reads_neighbour_future
+    cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S)
+    assert [reads_neighbour_future(d) for d in ("", "general", "idm_mobil", "oracle")] == \
+        [False, False, False, True]
+    assert ClosedLoopStrategy(cfg, "oracle").digest == planner_digest(cfg, log_window=True)
+    assert ClosedLoopStrategy(cfg).digest == planner_digest(cfg) != planner_digest(cfg, True)
 
 
 @pytest.mark.parametrize("driver", ["idm_mobil", "constant_velocity"])

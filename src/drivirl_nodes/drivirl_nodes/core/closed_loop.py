@@ -283,11 +283,12 @@ def planning_view(log: TrackSet, rows: np.ndarray, start: PeriodStart, road: Roa
     return PlanningView(scene, world, road, config, start.v_start_mps)
 
 
-def planner_digest(config: ClosedLoopConfig) -> str:
+def planner_digest(config: ClosedLoopConfig, log_window: bool = False) -> str:
     """A fingerprint of the settings a remote planner must share with the loop (sampling,
-    environment, temperature, selection, seed, neighbour range): a mismatch is refused."""
+    environment, temperature, selection, seed, neighbour range, and whether the neighbours'
+    logged window is sent: only a driver that reads it gets it): a mismatch is refused."""
     parts = (config.sampling, config.environment, config.temperature, config.selection.value,
-             config.seed, config.neighbour_range_m)
+             config.seed, config.neighbour_range_m) + (("log-window",) if log_window else ())
     with np.printoptions(precision=17, threshold=10**6):
         return f"{zlib.crc32(repr(parts).encode()):08x}"
 
@@ -395,10 +396,12 @@ class ClosedLoopSim:
                            self.world.ego_id, self.ego, self.world.ego_length,
                            self.world.ego_width, self.v_start, dict(self.overridden))
 
-    def window_rows(self) -> np.ndarray:
-        """The log rows (of ``tracks``) that the current period's planning scene reads."""
+    def window_rows(self, log_window: bool = True) -> np.ndarray:
+        """The log rows (of ``tracks``) that the current period's planning scene reads;
+        without ``log_window`` only the rows logged now (all an honest driver's plan depends
+        on: what a remote planner is sent unless its driver reads the logged future)."""
         f = self.f0 + self.k
-        rows = self.world.window_rows(f, f + self.cfg.sampling.steps)
+        rows = self.world.window_rows(f, f + (self.cfg.sampling.steps if log_window else 0))
         if self.gone:
             rows = rows[~np.isin(self.tracks.vehicle_id[rows], list(self.gone))]
         return rows

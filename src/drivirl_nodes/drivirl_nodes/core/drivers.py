@@ -56,6 +56,7 @@ class DriverModel:
     paper_hl_m: float | None = None           # the paper's Fig. 7 test HL [m] (docs/method.md §18)
     weights_from: str | None = None           # drives with another model's fitted weights
     needs_log: bool = False                   # reads the source's log (not a planner)
+    reads_neighbour_future: bool = False      # plans on the neighbours' logged window (bound)
 
     @property
     def weights_key(self) -> str | None:
@@ -228,4 +229,5 @@ def _oracle_driver(name: str, weights: RewardWeights | None) -> Driver:
 
 
 register_driver(DriverModel("oracle", "oracle (upper bound)", "oracle",
-                            closed_loop=_oracle_driver, weights_from="general"))
+                            closed_loop=_oracle_driver, weights_from="general",
+                            reads_neighbour_future=True))

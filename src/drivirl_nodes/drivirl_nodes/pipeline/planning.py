@@ -140,6 +140,12 @@ class OpenLoopStrategy:
                           weights.driver_id, scene, res)
 
 
+def reads_neighbour_future(driver: str) -> bool:
+    """True when closed-loop driver ``driver`` (``AUTO_DRIVER``: the reward driver) plans on the
+    neighbours' logged window: the replay is then told to send it (``closed_loop_log_window``)."""
+    return driver != AUTO_DRIVER and driver_model(driver).reads_neighbour_future
+
+
 @dataclass
 class ClosedLoopStrategy:
     """Closed loop with the replay: the period's planning view -> a registered driver's
@@ -166,7 +172,13 @@ class ClosedLoopStrategy:
     @property
     def digest(self) -> str:
         """The settings' fingerprint a replay must share (``core.closed_loop.planner_digest``)."""
-        return planner_digest(self.config)
+        return planner_digest(self.config, self.reads_neighbour_future)
+
+    @property
+    def reads_neighbour_future(self) -> bool:
+        """True when the driver plans on the neighbours' logged window (the oracle): only then
+        does the replay send it (``closed_loop_log_window``)."""
+        return reads_neighbour_future(self.driver)
 
     def driver_name(self, personalized: bool) -> str:
         if self.driver != AUTO_DRIVER:

@@ -22,7 +22,8 @@ plan (cycle readiness, deadlines, the snapshot buffer both threads share) is
 
 Closed loop (``closed_loop: true``, one ego; ``drivirl.py online --closed-loop``): no /traffic
 or /forecast; per ``/closed_loop/world_start`` from the replay (the simulated ego, the
-overridden neighbours' carried state, the neighbours' log window) the planner asks the driver
+overridden neighbours' carried state, the neighbours observed now; their logged window only
+for the oracle) the planner asks the driver
 model ``closed_loop_driver`` (any closed-loop model of ``core.drivers``; empty: the reward driver
 of the loaded weights) for the period's reference, and answers on ``/planner/reference``
 (ClosedLoopReference: the world start's stamp, the chosen candidate's index and probability),

@@ -18,8 +18,9 @@ recorder how many frames were published, so the bag records it.
 Closed loop (``closed_loop_ego`` != 0, ``drivirl.py online --closed-loop``): the replay owns a
 ``core.closed_loop.ClosedLoopSim`` of that ego and runs it in lockstep with the planner: per
 period it publishes ``/closed_loop/world_start`` (the simulated ego, the overridden neighbours'
-carried state, the neighbours' log window), waits for the planner's reference on
-``/planner/reference`` (same stamp; ``closed_loop_reference_timeout_s`` without one, or a
+carried state, the neighbours observed now: their logged window only with
+``closed_loop_log_window``, for a driver that reads it, the oracle), waits for the planner's
+reference on ``/planner/reference`` (same stamp; ``closed_loop_reference_timeout_s`` without one, or a
 malformed one: exit 3, never a silent fall-back to the log), executes it and publishes the
 period's frames on /traffic and /clock with the *simulated* ego and reacting neighbours. The
 logged ego is never published. Parameters ``closed_loop_*`` (period_s, max_duration_s,
@@ -146,7 +147,9 @@ class ReplayNode(Node):
             raise ConfigError(f"closed-loop ego {ego} is not in the replayed window of "
                               f"{self.label}", field="closed_loop_ego")
         self.sim = ClosedLoopSim(self.tracks, self.road, ego, cfg, driver="ros")
-        self.digest = planner_digest(cfg)
+        # the neighbours' logged future goes out only to a driver that reads it (the oracle)
+        self.log_window = bool(p("closed_loop_log_window", False).value)
+        self.digest = planner_digest(cfg, self.log_window)
         self.references: dict[int, ClosedLoopReference] = {}
         self.pub_world = self.create_publisher(WorldStart, common.TOPIC_WORLD_START,
                                                common.latched_qos())
@@ -396,7 +399,7 @@ class ReplayNode(Node):
         frame_period = self.dt_s / self.rate if self.rate > 0 else 0.0
         while not sim.done:
             view, start = sim.view(), sim.period_start()
-            rows = sim.window_rows()
+            rows = sim.window_rows(self.log_window)
             rows = rows[np.isin(t.vehicle_id[rows], view.scene.neighbour_ids)]
             msg = cv.world_start_to_msg(start, t, rows, self.digest)
             self.pub_world.publish(msg)
