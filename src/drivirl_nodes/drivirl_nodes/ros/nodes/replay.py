@@ -20,8 +20,8 @@ Closed loop (``closed_loop_ego`` != 0, ``drivirl.py online --closed-loop``): the
 period it publishes ``/closed_loop/world_start`` (the simulated ego, the overridden neighbours'
 carried state, the neighbours observed now: their logged window only with
 ``closed_loop_log_window``, for a driver that reads it, the oracle), waits for the planner's
-reference on ``/planner/reference`` (same stamp; ``closed_loop_reference_timeout_s`` without one, or a
-malformed one: exit 3, never a silent fall-back to the log), executes it and publishes the
+reference on ``/planner/reference`` (same stamp; ``closed_loop_reference_timeout_s`` without
+one, or a malformed one: exit 3, never a silent fall-back to the log), executes it and publishes the
 period's frames on /traffic and /clock with the *simulated* ego and reacting neighbours. The
 logged ego is never published. Parameters ``closed_loop_*`` (period_s, max_duration_s,
 temperature, selection, seed, sampling, environment, neighbour_range_m) must match the
