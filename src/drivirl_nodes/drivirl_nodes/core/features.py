@@ -33,6 +33,7 @@ from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
+from .traits import POPULATION_HEADWAY_S, scene_past
 from .types import Scene
 
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
@@ -72,7 +73,7 @@ EXTENDED: dict[str, Feature] = {f.name: f for f in (
             "ahead in the ego's band (THW centre to centre, as front_risk) [s]"),
 )}
 assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
-PREFERRED_HEADWAY_S = 1.5      # a driver's preferred THW when its past shows no following
+PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
 FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
 
 
@@ -121,10 +122,12 @@ def desired_speed_estimate(past_speed_mps: float, v_now_mps: float, road_flow_mp
 
 def scene_context(scene: Scene, road: Road) -> FeatureContext:
     """The open-loop context of a scene: the desired speed from the ego's own past
-    (``desired_speed_estimate``), the lane's flow at t0, the default preferred headway."""
+    (``desired_speed_estimate``), the lane's flow at t0, the preferred headway from the ego's
+    own past following (``traits.PastTraits.preferred_headway_s``: shrunk to the population)."""
     v_des = desired_speed_estimate(float(scene.ego_past_speed_mps), float(scene.ego_vx[0]),
                                    lane_flow_speed(scene, road, road_flow=True))
-    return FeatureContext(v_des, lane_flow_speed(scene, road))
+    return FeatureContext(v_des, lane_flow_speed(scene, road),
+                          scene_past(scene).preferred_headway_s())
 
 
 def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError
+from .traits import past_traits
 from .types import HORIZON_STEPS, Scene, TrackSet
 
 MODES = ("paper", "clean")
@@ -148,7 +149,8 @@ class _Span:
 
 
 def _build_scene(tracks: TrackSet, span: _Span, ego_rows: np.ndarray, ego_id: int,
-                 frame0: int, steps: int, neighbour_range_m: float) -> Scene:
+                 frame0: int, steps: int, neighbour_range_m: float,
+                 index: _FrameIndex | None = None) -> Scene:
     f1 = frame0 + steps
     ego_frames = tracks.frame[ego_rows]
     i0 = np.searchsorted(ego_frames, frame0)
@@ -185,6 +187,7 @@ def _build_scene(tracks: TrackSet, span: _Span, ego_rows: np.ndarray, ego_id: in
     width = np.full(ids.shape[0], np.nan)
     length[slot] = span.cols["length"][sel]
     width[slot] = span.cols["width"][sel]
+    past = past_traits(tracks, ego_rows, int(i0), (index or _FrameIndex.of(tracks)).rows)
     return Scene(
         scene_id=f"{tracks.location}:{ego_id}:{frame0}", location=tracks.location,
         ego_id=int(ego_id), frame0=int(frame0), t0_s=tracks.t0_s + frame0 * tracks.dt_s,
@@ -199,6 +202,8 @@ def _build_scene(tracks: TrackSet, span: _Span, ego_rows: np.ndarray, ego_id: in
         neighbour_present=present, neighbour_lane=grid("lane", 0, int),
         neighbour_length=length, neighbour_width=width, dt_s=tracks.dt_s,
         ego_past_speed_mps=_past_speed(tracks, ego_rows, i0),
+        ego_past_headway_s=past.headway_s, ego_past_following_s=past.following_s,
+        ego_past_free_speed_mps=past.free_speed_mps, ego_past_free_s=past.free_s,
     )
 
 
@@ -230,8 +235,10 @@ def scene_at(tracks: TrackSet, ego_id: int, frame0: int, steps: int = HORIZON_ST
     No road: the neighbour search is along the continuous road (longitudinal distance).
     """
     rows = _ego_rows(tracks, ego_id)
-    span = _Span.of(tracks, _FrameIndex.of(tracks), int(frame0), int(frame0) + steps)
-    return _build_scene(tracks, span, rows, int(ego_id), int(frame0), steps, neighbour_range_m)
+    index = _FrameIndex.of(tracks)
+    span = _Span.of(tracks, index, int(frame0), int(frame0) + steps)
+    return _build_scene(tracks, span, rows, int(ego_id), int(frame0), steps, neighbour_range_m,
+                        index)
 
 
 def extract_scenes(tracks: TrackSet, ego_id: int, *, mode: str = "paper",
@@ -245,9 +252,10 @@ def extract_scenes(tracks: TrackSet, ego_id: int, *, mode: str = "paper",
     rows = _ego_rows(tracks, ego_id)
     if starts.shape[0] == 0:
         return []
-    span = _Span.of(tracks, _FrameIndex.of(tracks), int(starts[0]), int(starts[-1]) + steps)
-    return [_build_scene(tracks, span, rows, int(ego_id), int(f0), steps, neighbour_range_m)
-            for f0 in starts]
+    index = _FrameIndex.of(tracks)
+    span = _Span.of(tracks, index, int(starts[0]), int(starts[-1]) + steps)
+    return [_build_scene(tracks, span, rows, int(ego_id), int(f0), steps, neighbour_range_m,
+                         index) for f0 in starts]
 
 
 def _window(s: Scene) -> tuple[int, int, int]:

@@ -110,6 +110,13 @@ class Scene:
     # m/s: the 85th percentile of the ego's logged speed over the 10 s before the scene start
     # (its own past: the driver's desired speed); NaN with less than 1 s of past
     ego_past_speed_mps: float = float("nan")
+    # the ego's own past before the scene start (``core.traits.past_traits``): its median time
+    # headway [s] while following and for how long [s]; its speed while unconstrained [m/s]
+    # and for how long [s]. NaN / 0 without such a past
+    ego_past_headway_s: float = float("nan")
+    ego_past_following_s: float = 0.0
+    ego_past_free_speed_mps: float = float("nan")
+    ego_past_free_s: float = 0.0
 
     @property
     def steps(self) -> int:
