@@ -23,9 +23,9 @@ Drivers are in ``core/closed_loop_drivers.py``:
 
 * :class:`RewardDriver` - the paper's planner: sample candidates, roll them out, features,
   rewards, Boltzmann probabilities; the most probable, or a seeded draw, becomes the reference;
-* :class:`IdmMobilDriver` - IDM+MOBIL from the ego's simulated state among the neighbours (the
-  log, overridden ones at constant velocity from their simulated state), v0 = the ego's logged
-  speed at the start of the run;
+* :class:`IdmMobilDriver` - IDM+MOBIL from the ego's simulated state among the neighbours as
+  predicted from what is observed now (``core.prediction``, never their logged future),
+  v0 = the ego's logged speed at the start of the run;
 * :class:`ConstantVelocityDriver` - x0 + vx0 t, y0.
 
 A run ends at the ego's last logged frame (so the human is there to compare with), after
@@ -59,7 +59,7 @@ from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's resul
 )
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from .errors import DataError
-from .prediction import observed_accel
+from .prediction import observed_accel, observed_range_m
 from .road import Road
 from .sampler import Candidates, SamplingConfig
 from .types import Scene, TrackSet
@@ -231,7 +231,11 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
                 & (t.frame[rows] <= frame + S)]
     k = t.frame[rows] - frame
     near = np.abs(t.x[rows] - (ex + ev * math.cos(eh) * k * dt)) <= config.neighbour_range_m
-    ids = np.union1d(np.unique(t.vehicle_id[rows[near]]),
+    # every vehicle observed now within reach is in the scene whatever its logged future does,
+    # so what an honest planner predicts from (``prediction.observed_now``, the road's flow)
+    # never depends on which vehicles the log brings near later
+    now = (k == 0) & (np.abs(t.x[rows] - ex) <= observed_range_m(ev, S * dt))
+    ids = np.union1d(np.unique(t.vehicle_id[rows[near | now]]),
                      np.fromiter(overridden, np.int64, len(overridden)))
     rows = rows[np.isin(t.vehicle_id[rows], ids)]
     k = t.frame[rows] - frame
@@ -279,11 +283,12 @@ def planning_view(log: TrackSet, rows: np.ndarray, start: PeriodStart, road: Roa
     return PlanningView(scene, world, road, config, start.v_start_mps)
 
 
-def planner_digest(config: ClosedLoopConfig) -> str:
+def planner_digest(config: ClosedLoopConfig, log_window: bool = False) -> str:
     """A fingerprint of the settings a remote planner must share with the loop (sampling,
-    environment, temperature, selection, seed, neighbour range): a mismatch is refused."""
+    environment, temperature, selection, seed, neighbour range, and whether the neighbours'
+    logged window is sent: only a driver that reads it gets it): a mismatch is refused."""
     parts = (config.sampling, config.environment, config.temperature, config.selection.value,
-             config.seed, config.neighbour_range_m)
+             config.seed, config.neighbour_range_m) + (("log-window",) if log_window else ())
     with np.printoptions(precision=17, threshold=10**6):
         return f"{zlib.crc32(repr(parts).encode()):08x}"
 
@@ -391,10 +396,12 @@ class ClosedLoopSim:
                            self.world.ego_id, self.ego, self.world.ego_length,
                            self.world.ego_width, self.v_start, dict(self.overridden))
 
-    def window_rows(self) -> np.ndarray:
-        """The log rows (of ``tracks``) that the current period's planning scene reads."""
+    def window_rows(self, log_window: bool = True) -> np.ndarray:
+        """The log rows (of ``tracks``) that the current period's planning scene reads;
+        without ``log_window`` only the rows logged now (all an honest driver's plan depends
+        on: what a remote planner is sent unless its driver reads the logged future)."""
         f = self.f0 + self.k
-        rows = self.world.window_rows(f, f + self.cfg.sampling.steps)
+        rows = self.world.window_rows(f, f + (self.cfg.sampling.steps if log_window else 0))
         if self.gone:
             rows = rows[~np.isin(self.tracks.vehicle_id[rows], list(self.gone))]
         return rows
