@@ -156,7 +156,7 @@ def test_the_idm_mobil_baseline_never_reads_a_neighbours_logged_future():
     nx[0, 1:] = 130.0 + np.cumsum(np.maximum(15.0 - 6.0 * t, 0.0))[:-1] * DT
     b = replace(a, neighbour_x=nx)
     start = WorldStart(100.0, 0.0, 0.0, 15.0, np.zeros(1, bool), *([np.zeros(1)] * 10))
-    for pred in (Prediction.IDM_MOBIL, Prediction.CV, Prediction.ORACLE):
+    for pred in (Prediction.IDM_MOBIL, Prediction.CONSTANT_VELOCITY, Prediction.ORACLE):
         drv = IdmMobilDriver(prediction=pred)
         ra, rb = (drv.reference(PlanningView(s, start, road, ClosedLoopConfig(), 15.0),
                                 np.random.default_rng(0)) for s in (a, b))
