@@ -11,6 +11,8 @@ import fcntl
 import importlib.util
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -94,15 +96,19 @@ def pytest_configure(config) -> None:
 def _warm_numba_cache() -> None:
     """Compile the planning, forecaster and fitting kernels once: on a cold cache (a fresh
     clone) every worker, and every node, training or Dask worker process started before the
-    cache is written, would compile them at the same time (~25 s of CPU for the planning and
-    forecasting kernels, ~7 s for the fitting ones, each, on the 2 shared cores). Warm, this
-    only loads them."""
+    cache is written, would compile them at the same time (of CPU each: ~23 s planning, ~10 s
+    forecasting, ~8 s fitting, on the 2 shared cores). Cold, the forecasting and fitting ones
+    compile in a child process beside the planning ones here (both cores: ~23 s instead of
+    ~40 s before the workers start); warm, this only loads them."""
+    child = subprocess.Popen([sys.executable, "-c", "from drivirl_nodes.core import "
+                              "forecasting, irl; forecasting.warm_up(); irl.warm_up()"])
     # deferred on purpose: only the xdist controller warms the cache; a worker imports these
     # with its tests
-    from drivirl_nodes.core import features, forecasting, irl
+    from drivirl_nodes.core import features
     features.warm_up()
-    forecasting.warm_up()
-    irl.warm_up()
+    if child.wait() != 0:
+        raise pytest.UsageError("tests/conftest.py: the forecasting/fitting kernel warm-up failed "
+                                f"(exit {child.returncode}, its traceback above)")
 
 
 @pytest.hookimpl(tryfirst=True)

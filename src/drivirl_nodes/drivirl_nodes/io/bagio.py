@@ -34,10 +34,8 @@ from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from drivirl_nodes.core.errors import DataError
-from drivirl_nodes.core.tracks import PASS_ID_OFFSET
-from drivirl_nodes.core.types import DT_S, TrackSet
+from drivirl_nodes.core.types import DT_S, PASS_ID_OFFSET, TrackSet
 from drivirl_nodes.io import bagcheck
-from drivirl_nodes.io.conversions import snapshot_from_msg
 from drivirl_nodes.paths import MSGS_DIR
 
 TRAFFIC_TOPIC = "/traffic"
@@ -309,6 +307,10 @@ def read_snapshots(path: str | Path, topic: str = TRAFFIC_TOPIC):
 
     DataError when the bag has no such topic, or the topic carries another type.
     """
+    # deferred on purpose: io.conversions loads the method's core (numba, scipy, ~2 s of CPU);
+    # the recorder and the Foxglove bridge import this module to write bags, never to convert
+    from drivirl_nodes.io.conversions import snapshot_from_msg
+
     reader = open_reader(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]
