@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RoadDescription.msg"
   "msg/WorldStart.msg"
   "msg/ClosedLoopReference.msg"
+  "msg/OnlineCurvePoint.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -60,3 +60,47 @@ def test_online_weights_use_only_earlier_windows_and_follow_the_driver():
     pts = online_points([tr, tr2, tr], 5.1)
     assert [p.k for p in pts] == list(range(8)) and pts[3].seconds == 3 * 5.1
     assert all(p.ci_low_m <= p.diff_m <= p.ci_high_m for p in pts if np.isfinite(p.ci_low_m))
+
+
+HW_NAMES = ("f0", "f1", "front_risk", "f3", "headway_shortfall")
+
+
+def _headway_drivers(rng, spread_sd: float, n_drivers: int = 20, n_windows: int = 6):
+    """Drivers around one mean that differ only in the headway weight (sd ``spread_sd``)."""
+    mean = np.array([1.0, -1.0, -0.5, 0.5, -1.0])
+    bufs, thetas = {}, {}
+    for i in range(n_drivers):
+        th = mean.copy()
+        th[4] += spread_sd * rng.normal()
+        b = windows(th, n_windows, rng)
+        bufs[f"i-80:{i}"] = FeatureBuffer(b.features, b.mask, b.human_index, b.fde, HW_NAMES)
+        thetas[f"i-80:{i}"] = th
+    return mean, bufs, thetas
+
+
+def test_headway_axis_chosen_when_drivers_differ_there_and_general_when_not():
+    """The headway model's choice on training windows: drivers who differ only in the headway
+    weight get a personal part along headway_shortfall (sd > 0) and each driver's posterior
+    moves towards its own headway weight; a population without that spread stays general."""
+    from drivirl_nodes.pipeline.low_rank_eval import choose_axis, personalize_axis
+    rng = np.random.default_rng(7)
+    mean, bufs, thetas = _headway_drivers(rng, 2.0)
+    pop = population_of(RewardWeights("general", HW_NAMES, mean, np.ones(5)), {}, 0.01)
+    ch = choose_axis(bufs, pop, sds=(0.5, 2.0), grid=(1.0, 0.5))
+    print(f"spread 2: axes {ch.axes}, sd {ch.sd}, lambda {ch.forgetting}, general "
+          f"{ch.general_score:.4f}, best {max(ch.scores.values()):.4f}")
+    assert ch.axes and ch.axes[0] == "headway_shortfall" and ch.sd > 0
+    per = personalize_axis(bufs, {}, pop, sds=(0.5, 2.0), grid=(1.0, 0.5))
+    got = np.array([per.weights[k].weights[4] for k in sorted(bufs)]) - mean[4]
+    want = np.array([thetas[k][4] for k in sorted(bufs)]) - mean[4]
+    corr = float(np.corrcoef(got, want)[0, 1])
+    print(f"correlation of posterior and true headway weight: {corr:.3f}")
+    assert corr > 0.6
+    for k in bufs:                    # only the personal axes move
+        d = per.weights[k].weights - mean
+        assert np.allclose(np.delete(d, [HW_NAMES.index(a) for a in ch.axes]), 0.0)
+    _, flat, _ = _headway_drivers(np.random.default_rng(8), 0.0)
+    ch0 = choose_axis(flat, pop, sds=(0.5, 2.0), grid=(1.0, 0.5))
+    print(f"spread 0: axes {ch0.axes}, general {ch0.general_score:.4f}, best "
+          f"{max(ch0.scores.values()):.4f}")
+    assert ch0.axes == () and ch0.sd == 0.0

@@ -34,6 +34,7 @@ SCALES = np.array([300.0, 50.0, 10.0, 200.0, 20.0, 20.0, 1.0, 20.0])
 # two hand-set types (not fitted on anything): a calm one and a brisk one
 TYPES = np.array([[0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0, -1.0],
                   [2.0, -0.2, -1.0, -2.0, -0.5, -0.2, -10.0, -0.3]])
+GENERAL = np.array([1.0, -0.6, -1.5, -1.0, -1.5, -0.6, -10.0, -0.6])    # hand-set as well
 
 
 DURATION_S = 30.0       # the replayed part of the I-80 minute
@@ -54,21 +55,22 @@ def _ego(i80_path) -> int:
 def _bag_weights(bag: Path):
     reader = bagio.open_reader(bagio.readable_bag(bag))
     try:
-        conns = [c for c in reader.connections if c.topic == "/reward_weights"]
-        msgs = [reader.deserialize(raw, c.msgtype) for c, _t, raw in
-                reader.messages(connections=conns)]
-        dconns = [c for c in reader.connections if c.topic == "/diagnostics"]
-        diags = [reader.deserialize(raw, c.msgtype) for c, _t, raw in
-                 reader.messages(connections=dconns)]
+        def topic(name):
+            conns = [c for c in reader.connections if c.topic == name]
+            return [reader.deserialize(raw, c.msgtype) for c, _t, raw in
+                    reader.messages(connections=conns)]
+        msgs, diags, curve = topic("/reward_weights"), topic("/diagnostics"), \
+            topic("/online_curve")
     finally:
         reader.close()
-    return [cv.weights_from_msg(m) for m in msgs], diags
+    return [cv.weights_from_msg(m) for m in msgs], diags, curve
 
 
 def test_online_adapt_versions_equal_offline_and_plans_swap_whole_versions(tmp_path, i80_path):
     ego = _ego(i80_path)
     model = DriverTypes(TYPES, np.log([0.5, 0.5]), FEATURE_NAMES, SCALES)
-    pop = online_adapt.save_population(model, 0.7, tmp_path / "population.yaml")
+    pop = online_adapt.save_population(model, 0.7, tmp_path / "population.yaml",
+                                       general=GENERAL)
     res = subprocess.run(
         [sys.executable, str(ROOT / "ros2_ws" / "start_online.py"), "--source", str(i80_path),
          "--ego", str(ego), "--adapt", "--population", str(pop), "--mode", "log-replay",
@@ -78,7 +80,7 @@ def test_online_adapt_versions_equal_offline_and_plans_swap_whole_versions(tmp_p
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-4000:]
     assert "Traceback" not in out and "gap(s)" not in out, out[-4000:]
-    live, diags = _bag_weights(tmp_path / "run")
+    live, diags, curve = _bag_weights(tmp_path / "run")
     mine = [w for w in live if w.driver_id == str(ego)]
     bd = training.load_bag(tmp_path / "run")
     off = online_adapt.offline_versions(bd.tracks, bd.road, ego, model, 0.7,
@@ -96,11 +98,29 @@ def test_online_adapt_versions_equal_offline_and_plans_swap_whole_versions(tmp_p
     full = PB.build_buffer(P.driver_scenes(bd.tracks, bd.road, ego, cfg), bd.road, cfg)
     pop_space = population_of(RewardWeights("general", FEATURE_NAMES, TYPES[0], SCALES),
                               cfg.irl.fixed_weights, cfg.irl.l2)
-    trace = online_driver(f"i-80:{ego}", full, PB.valid_demos(full, cfg), model, model, pop_space,
-                          0.7, cfg.hl_k, P.evaluate)
+    general = DriverTypes(GENERAL[None], np.zeros(1), FEATURE_NAMES, SCALES)
+    trace = online_driver(f"i-80:{ego}", full, PB.valid_demos(full, cfg), model, general,
+                          pop_space, 0.7, cfg.hl_k, P.evaluate)
     dev_p = max(float(np.max(np.abs(w.weights - t))) for w, t in zip(mine, trace.weights))
     print(f"max |live - online protocol| over {len(trace.weights)} versions: {dev_p:.3e}")
     assert len(trace.weights) == len(mine) - 1 and dev_p <= 1e-9
+    # the online curve on /online_curve: one point per window, the offline numbers
+    pts = [m for m in curve if m.driver_id == str(ego)]
+    off_c = online_adapt.offline_curve(bd.tracks, bd.road, ego, model, 0.7,
+                                       online_adapt.load_general(pop), cfg)
+    print("online curve (windows seen, HL online, HL general): "
+          + ", ".join(f"({m.windows_seen}, {m.hl_online_m:.3f}, {m.hl_general_m:.3f})"
+                      for m in pts))
+    assert [m.windows_seen for m in pts] == list(range(len(off) - 1)) == \
+        [c.windows_seen for c in off_c]
+    assert [m.weights_version for m in pts] == [m.windows_seen for m in pts]
+    live_c = np.array([[m.hl_online_m, m.hl_general_m] for m in pts])
+    dev_c = max(float(np.max(np.abs(live_c - [[c.hl_online_m, c.hl_general_m] for c in off_c]))),
+                float(np.max(np.abs(live_c - np.c_[trace.hl_online, trace.hl_general]))))
+    print(f"max |live - offline| over {len(pts)} curve points: {dev_c:.3e}")
+    assert dev_c <= 1e-9 and np.all(np.isfinite(live_c))
+    assert [m.valid_demo for m in pts] == [c.valid_demo for c in off_c] == trace.valid.tolist()
+    assert not np.allclose(live_c[:, 0], live_c[:, 1])    # the two models differ somewhere
     # every plan used one whole version; versions in plan order never go back
     used = []
     for arr in diags:

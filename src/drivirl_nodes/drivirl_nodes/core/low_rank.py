@@ -108,3 +108,19 @@ def low_rank_prior(sp: Spread, rank: int, scale: float, free: np.ndarray,
     U = np.where(free[:, None], U, 0.0)
     return LowRankPrior(np.asarray(sp.mean, float), U, tuple(feature_names),
                         np.asarray(scales, float))
+
+
+def axis_prior(mean: np.ndarray, axes: Sequence[str], sd: float, free: np.ndarray,
+               feature_names: Sequence[str], scales: np.ndarray) -> LowRankPrior:
+    """The personal part along named features only: theta = mean + sd sum_j z_j e_(axes_j),
+    sd per normalized weight (sd 0: the general model). Drivers differ in how they keep their
+    headway and not in the rest, so only that direction (``headway_shortfall``) is personal."""
+    names = tuple(feature_names)
+    missing = [a for a in axes if a not in names]
+    if missing:
+        raise KeyError(f"personal axes {missing} are not among the features {list(names)}")
+    cols = [names.index(a) for a in axes] if sd > 0 else []
+    U = np.zeros((len(names), len(cols)))
+    for j, c in enumerate(cols):
+        U[c, j] = float(sd) if free[c] else 0.0
+    return LowRankPrior(np.asarray(mean, float), U, names, np.asarray(scales, float))

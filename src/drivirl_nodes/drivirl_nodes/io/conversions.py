@@ -14,6 +14,7 @@ from builtin_interfaces.msg import Time
 from drivirl_msgs.msg import (
     CandidateSet,
     ClosedLoopReference,
+    OnlineCurvePoint,
     RewardWeights,
     RoadDescription,
     TrafficForecast,
@@ -490,6 +491,22 @@ def reference_from_msg(msg, steps: int) -> dict:
         raise MessageError(kind, "chosen", f"candidate index {int(msg.chosen)}")
     return {"t_ns": stamp_ns(msg.header.stamp), "vehicle_id": int(traj.vehicle_id), "x": x,
             "y": y, "chosen": int(msg.chosen), "probability": float(msg.probability)}
+
+
+def curve_point_to_msg(stamp, driver_id: str, windows_seen: int, seconds_observed: float,
+                       weights_version: int, hl_online_m: float, hl_general_m: float,
+                       valid_demo: bool) -> OnlineCurvePoint:
+    """One point of the online curve (/online_curve); refuses non-finite values (a node never
+    publishes NaN)."""
+    vals = np.array([seconds_observed, hl_online_m, hl_general_m], float)
+    check_values("OnlineCurvePoint", "hl_online_m/hl_general_m/seconds_observed", vals, None, 0.0)
+    msg = OnlineCurvePoint(driver_id=str(driver_id), windows_seen=int(windows_seen),
+                           seconds_observed=float(seconds_observed),
+                           weights_version=int(weights_version), hl_online_m=float(hl_online_m),
+                           hl_general_m=float(hl_general_m), valid_demo=bool(valid_demo))
+    msg.header.stamp = stamp
+    msg.header.frame_id = ROAD_FRAME
+    return msg
 
 
 def simulated_snapshot(log: Snapshot, ego_id: int, ego_length_m: float, ego_width_m: float,

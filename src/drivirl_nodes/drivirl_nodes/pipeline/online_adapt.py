@@ -9,6 +9,11 @@ the published ones: with the replay's causal filter nothing of the future). Afte
 posterior uses the valid demonstrations among windows 1..k, window i weighted lambda^(k - i)
 (``population_eval.online_driver`` computes the same trace offline). Version 0 is the
 population's prior mean.
+
+The online curve live: when window k completes, its human likeness with version k - 1 (the
+weights from windows 1..k-1) and with the population file's general model
+(``NextWindowHL``); ``offline_curve`` computes the same points from the whole record, and they
+are ``population_eval.online_driver``'s trace (``protocol --online``) for the same model.
 """
 from __future__ import annotations
 
@@ -32,17 +37,36 @@ from drivirl_nodes.pipeline import protocol_config as PC
 
 # ---- the population file ----------------------------------------------------------------------
 def save_population(model: DriverTypes, forgetting: float, path: str | Path,
-                    about: dict | None = None) -> Path:
-    """A population (types, shares, scales, forgetting factor) as YAML."""
+                    about: dict | None = None, general: np.ndarray | None = None) -> Path:
+    """A population (types, shares, scales, forgetting factor, and the general model's weights
+    on the same scales, the online curve's reference) as YAML."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(yaml.safe_dump(plain_data({
-        "feature_names": list(model.feature_names),
-        "feature_scales": [float(s) for s in model.feature_scales],
-        "types": [[float(v) for v in t] for t in model.theta],
-        "log_shares": [float(v) for v in model.log_pi],
-        "forgetting": float(forgetting), "about": dict(about or {})}), sort_keys=False))
+    d = {"feature_names": list(model.feature_names),
+         "feature_scales": [float(s) for s in model.feature_scales],
+         "types": [[float(v) for v in t] for t in model.theta],
+         "log_shares": [float(v) for v in model.log_pi],
+         "forgetting": float(forgetting)}
+    if general is not None:
+        d["general"] = [float(v) for v in np.asarray(general, float)]
+    d["about"] = dict(about or {})
+    p.write_text(yaml.safe_dump(plain_data(d), sort_keys=False))
     return p
+
+
+def load_general(path: str | Path) -> RewardWeights | None:
+    """The general model of a population file (None when the file has none); ConfigError
+    (one line) when invalid."""
+    model, _ = load_population(path)
+    try:
+        g = yaml.safe_load(Path(path).read_text()).get("general")
+        w = None if g is None else np.asarray(g, float).reshape(len(model.feature_names))
+    except (OSError, yaml.YAMLError, TypeError, ValueError) as exc:
+        raise ConfigError(f"population file: general ({type(exc).__name__}: {exc})",
+                          path=str(path)) from None
+    if w is not None and not np.all(np.isfinite(w)):
+        raise ConfigError("population file: the general weights must be finite", path=str(path))
+    return None if w is None else model.reward("general", w)
 
 
 def load_population(path: str | Path) -> tuple[DriverTypes, float]:
@@ -63,6 +87,16 @@ def load_population(path: str | Path) -> tuple[DriverTypes, float]:
         raise ConfigError("population file: scales > 0, finite types and shares and "
                           "0 < forgetting <= 1 are required", path=str(p))
     return DriverTypes(theta, log_pi, names, scales), lam
+
+
+def population_variant(model: DriverTypes, path: str | Path = "") -> str:
+    """The protocol variant whose features a population has (its windows are built with
+    them): the paper's eight ('proposed') or the extended set; ConfigError otherwise."""
+    for v in ("proposed", PC.EXTENDED_VARIANT, "no_interaction"):
+        if tuple(model.feature_names) == PB.variant_names(v):
+            return v
+    raise ConfigError(f"population features {list(model.feature_names)} are no protocol "
+                      "variant's", path=str(path))
 
 
 # ---- the posterior after k windows --------------------------------------------------------------
@@ -113,6 +147,44 @@ def offline_versions(tracks, road: Road, ego: int, model: DriverTypes, lam: floa
     return out
 
 
+@dataclass(frozen=True)
+class NextWindowHL:
+    """One point of an ego's online curve: window ``windows_seen + 1`` scored with version
+    ``windows_seen`` (the weights from the windows before it) and with the general model."""
+
+    windows_seen: int
+    seconds_observed: float
+    hl_online_m: float
+    hl_general_m: float
+    valid_demo: bool
+    frame: int                       # the window's last frame
+
+
+def window_point(k: int, window: FeatureBuffer, valid: bool, before: RewardWeights,
+                 general: RewardWeights, config: PC.ProtocolConfig, dt_s: float,
+                 frame: int) -> NextWindowHL:
+    """The point of window k (1-based, ``window`` its buffer, human included)."""
+    return NextWindowHL(k - 1, (k - 1) * (config.scene_steps + 1) * float(dt_s),
+                        float(P.evaluate(before, window, config.hl_k)["hl_mean"]),
+                        float(P.evaluate(general, window, config.hl_k)["hl_mean"]),
+                        bool(valid), int(frame))
+
+
+def offline_curve(tracks, road: Road, ego: int, model: DriverTypes, lam: float,
+                  general: RewardWeights, config: PC.ProtocolConfig, variant: str = "proposed"
+                  ) -> list[NextWindowHL]:
+    """Every point an online run over ``tracks`` publishes, from the whole record."""
+    versions = offline_versions(tracks, road, ego, model, lam, config, variant)
+    scenes = P.driver_scenes(tracks, road, int(ego), config)
+    if not scenes:
+        return []
+    buf = PB.build_buffer(scenes, road, config, variant)
+    valid = PB.valid_demos(buf, config)
+    return [window_point(k, buf.select([k - 1]), bool(valid[k - 1]), versions[k - 1].weights,
+                         general, config, tracks.dt_s, versions[k].frame)
+            for k in range(1, len(scenes) + 1)]
+
+
 @dataclass
 class OnlineAdapter:
     """The live side: feed snapshots in stream order; ``add`` returns the new versions when the
@@ -132,6 +204,8 @@ class OnlineAdapter:
     buffers: list[FeatureBuffer] = field(default_factory=list)
     valid: list[bool] = field(default_factory=list)
     pending: bool = False                # a window completed, not processed yet (no road)
+    general: RewardWeights | None = None     # the online curve's reference (None: no curve)
+    points: list[NextWindowHL] = field(default_factory=list)
 
     def prior(self) -> WeightsVersion:
         v = version_weights(self.model, self.ego, 0, np.exp(self.model.log_pi),
@@ -170,6 +244,10 @@ class OnlineAdapter:
             r, th = posterior_after(self.model, buf, np.array(self.valid), k, self.lam)
             v = version_weights(self.model, self.ego, k, r, th, int(sum(self.valid)), self.lam,
                                 s.frame0 + s.steps)
+            if self.general is not None:
+                self.points.append(window_point(k, b, self.valid[-1], self.versions[-1].weights,
+                                                self.general, self.config, tracks.dt_s,
+                                                s.frame0 + s.steps))
             self.versions.append(v)
             out.append(v)
         return out

@@ -98,14 +98,12 @@ class Personalized:
     responsibilities: dict[str, np.ndarray]
 
 
-def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
-                pop: Population, pool: Mapping[str, FeatureBuffer] | None = None,
-                n_groups: int = 5, type_grid: Sequence[int] = (1, 2, 3, 4),
-                log: Callable[[str], None] = lambda _m: None) -> Personalized:
-    """The types model and each evaluated driver's posterior (see module doc). ``pool``: the
-    pool-only drivers' training windows, part of every population fit and choice (as of the
-    general model's)."""
-    every = {**dict(pool or {}), **dict(train)}
+def choose_types(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 5,
+                 type_grid: Sequence[int] = (1, 2, 3, 4),
+                 log: Callable[[str], None] = lambda _m: None) -> tuple[Choice, Choice]:
+    """(number of types, forgetting factor) chosen on the windows ``every`` only (see module
+    doc): the online curve calls it without the scored driver's group, so no window it scores
+    enters a choice for that driver."""
     keys = sorted(k for k in every if every[k].n_scenes)
     wins = {k: pop.windows(every[k]) for k in keys}
     nt = choose_n_types([wins[k] for k in keys], np.asarray(pop.general.weights, float),
@@ -123,6 +121,28 @@ def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBu
     lam = choose_forgetting(models, drivers)
     log(f"forgetting: prequential log P(human) per window {dict(zip(lam.grid, lam.score))} -> "
         f"{lam.value}")
+    return nt, lam
+
+
+def types_model(every: Mapping[str, FeatureBuffer], pop: Population,
+                log: Callable[[str], None] = lambda _m: None) -> tuple[DriverTypes, float]:
+    """The online model of drivers outside ``every``: types and forgetting chosen and fitted
+    on ``every``'s windows alone."""
+    nt, lam = choose_types(every, pop, log=log)
+    return pop.fit([b for b in every.values() if b.n_scenes], int(nt.value)), lam.value
+
+
+def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
+                pop: Population, pool: Mapping[str, FeatureBuffer] | None = None,
+                n_groups: int = 5, type_grid: Sequence[int] = (1, 2, 3, 4),
+                log: Callable[[str], None] = lambda _m: None) -> Personalized:
+    """The types model and each evaluated driver's posterior (see module doc). ``pool``: the
+    pool-only drivers' training windows, part of every population fit and choice (as of the
+    general model's)."""
+    every = {**dict(pool or {}), **dict(train)}
+    keys = sorted(k for k in every if every[k].n_scenes)
+    wins = {k: pop.windows(every[k]) for k in keys}
+    nt, lam = choose_types(every, pop, n_groups, type_grid, log)
     model = pop.fit([every[k] for k in keys], int(nt.value))
     weights, resp = {}, {}
     for k in train:
@@ -141,40 +161,54 @@ def personalize(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBu
 
 # ---- comparisons --------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SourceComparison:
-    """Test HL [m] (per-driver means, then the mean over drivers) of the driver-types weights
-    against general, with the paired t-test, on one source."""
+class VsGeneral:
+    """One new model's test HL [m] (mean over the source's drivers) against general: the
+    paired difference and the paired t-test over drivers."""
 
-    source: str
-    n_drivers: int
-    hl_types_m: float
-    hl_general_m: float
-    hl_plain_m: float
-    hl_shrunk_m: float
+    model: str
+    hl_m: float
     diff_m: float
     t: float
     p: float
 
 
-def compare_by_source(hl: Mapping[str, Mapping[str, float]]) -> list[SourceComparison]:
-    """hl: driver -> {'types', 'general', 'plain', 'shrunk'} test HL; one row per source and
-    one over all."""
+@dataclass(frozen=True)
+class SourceComparison:
+    """Test HL [m] (per-driver means, then the mean over drivers) on one source: the
+    protocol's plain, shrunk and general rows and every new model against general."""
+
+    source: str
+    n_drivers: int
+    hl_general_m: float
+    hl_plain_m: float
+    hl_shrunk_m: float
+    models: tuple[VsGeneral, ...]
+
+
+BASE_ROWS = ("general", "plain", "shrunk")
+
+
+def compare_by_source(hl: Mapping[str, Mapping[str, float]], models: Sequence[str]
+                      ) -> list[SourceComparison]:
+    """hl: driver -> {'general', 'plain', 'shrunk', *models} test HL; one row per source and
+    one over all (drivers with a finite HL for general and every model)."""
     out = []
-    srcs = sorted({source_of(k) for k in hl})
-    for src in [*srcs, "all"]:
-        ks = [k for k in sorted(hl) if src == "all" or source_of(k) == src]
-        ks = [k for k in ks if all(np.isfinite(hl[k].get(m, np.nan)) for m in ("types", "general"))]
+    for src in [*sorted({source_of(k) for k in hl}), "all"]:
+        ks = [k for k in sorted(hl) if (src == "all" or source_of(k) == src)
+              and all(np.isfinite(hl[k].get(m, np.nan)) for m in ("general", *models))]
         if not ks:
             continue
-        a = np.array([hl[k]["types"] for k in ks])
         b = np.array([hl[k]["general"] for k in ks])
-        tt = paired_t_test(a, b) if len(ks) > 1 and not np.allclose(a, b) else \
-            {"t": float("nan"), "p": float("nan"), "mean_diff": float(np.mean(a - b))}
-        mean = {m: float(np.nanmean([hl[k].get(m, np.nan) for k in ks]))
-                for m in ("types", "general", "plain", "shrunk")}
-        out.append(SourceComparison(src, len(ks), mean["types"], mean["general"], mean["plain"],
-                                    mean["shrunk"], float(tt["mean_diff"]), float(tt["t"]),
-                                    float(tt["p"])))
+        vs = []
+        for m in models:
+            a = np.array([hl[k][m] for k in ks])
+            tt = paired_t_test(a, b) if len(ks) > 1 and not np.allclose(a, b) else \
+                {"t": float("nan"), "p": float("nan"), "mean_diff": float(np.mean(a - b))}
+            vs.append(VsGeneral(m, float(a.mean()), float(tt["mean_diff"]), float(tt["t"]),
+                                float(tt["p"])))
+        mean = {m: float(np.nanmean([hl[k].get(m, np.nan) for k in ks])) for m in BASE_ROWS}
+        out.append(SourceComparison(src, len(ks), mean["general"], mean["plain"],
+                                    mean["shrunk"], tuple(vs)))
     return out
 
 
@@ -188,14 +222,18 @@ def types_note(per: Personalized) -> str:
             f"{', '.join(f'{np.exp(v):.2f}' for v in per.model.log_pi)}.")
 
 
-def format_comparison(rows: Sequence[SourceComparison], title: str, note: str) -> str:
+def format_comparison(rows: Sequence[SourceComparison], title: str, notes: Sequence[str]
+                      ) -> str:
+    """The per-source table: plain, shrunk, general and each new model (HL, difference to
+    general, p of the paired t-test)."""
+    models = [v.model for v in rows[0].models] if rows else []
     table = md_table(
-        ["source", "drivers", "new (posterior)", "general", "plain", "shrunk", "new - general",
-         "p (paired t)"],
-        [[r.source, str(r.n_drivers), f"{r.hl_types_m:.3f}", f"{r.hl_general_m:.3f}",
-          f"{r.hl_plain_m:.3f}", f"{r.hl_shrunk_m:.3f}", f"{r.diff_m:+.3f}", f"{r.p:.3g}"]
-         for r in rows])
-    return f"## {title} vs general: test human likeness [m]\n\n{note}\n\n{table}\n"
+        ["source", "drivers", "plain", "shrunk", "general",
+         *[f"{m} (new - general, p)" for m in models]],
+        [[r.source, str(r.n_drivers), f"{r.hl_plain_m:.3f}", f"{r.hl_shrunk_m:.3f}",
+          f"{r.hl_general_m:.3f}",
+          *[f"{v.hl_m:.3f} ({v.diff_m:+.3f}, p {v.p:.3g})" for v in r.models]] for r in rows])
+    return f"## {title}: test human likeness [m]\n\n" + "\n\n".join(notes) + f"\n\n{table}\n"
 
 
 # ---- online evaluation ----------------------------------------------------------------------

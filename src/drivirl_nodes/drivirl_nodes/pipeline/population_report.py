@@ -1,23 +1,32 @@
 """The population models' section of a protocol run (``protocol --types | --online``): demos
 kept per source, driver types and the low-rank personal part against general per source, the
 learning-curve fit, and the online curves; the population files the trainer's online mode
-reads."""
+reads.
+
+The online curves choose every hyper-parameter again without the scored driver's group
+(``online_traces``), so the windows a curve scores never entered a choice for that driver."""
 from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
 
-from drivirl_nodes.core.low_rank import low_rank_prior, spread
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.learning_curve import fit_gap, format_gap, learning_curve
-from drivirl_nodes.pipeline.low_rank_eval import format_choice, personalize_low_rank
+from drivirl_nodes.pipeline.low_rank_eval import (
+    axis_model,
+    format_axis_choice,
+    format_choice,
+    has_axes,
+    low_rank_model,
+    personalize_axis,
+    personalize_low_rank,
+)
 from drivirl_nodes.pipeline.online_adapt import save_population
 from drivirl_nodes.pipeline.personalization import driver_groups
 from drivirl_nodes.pipeline.population_eval import (
     OnlineDriver,
-    Personalized,
     Population,
     compare_by_source,
     format_comparison,
@@ -27,6 +36,7 @@ from drivirl_nodes.pipeline.population_eval import (
     personalize,
     population_of,
     source_of,
+    types_model,
     types_note,
 )
 
@@ -60,7 +70,9 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
 
 def variant_report(result, sources, variant: str, online: bool = False, cache_dir=None,
                    log: Callable[[str], None] = print, out_dir=None) -> str:
-    """The driver-types section of one variant (feature set) of a protocol run."""
+    """The population models' section of one variant (feature set) of a protocol run: driver
+    types, the low-rank part and (features with a headway axis) the headway part against the
+    protocol's plain, shrunk and general rows, per source; the online curves with ``online``."""
     cfg = result.config
     irl = P.irl_for(cfg)
     general = result.general[variant]
@@ -70,68 +82,74 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
     pool = {k: b[variant] for k, b in result.pool_train.items() if variant in b}
     per = personalize(train, test, pop, pool, log=log)
     if out_dir is not None:
+        every = [b for b in [*train.values(), *pool.values()] if b.n_scenes]
         save_population(per.model, per.forgetting.value,
                         Path(out_dir) / f"population_{variant}.yaml",
                         {"n_types": per.n_types.value, "mode": str(cfg.mode),
-                         "drivers": len(train) + len(pool)})
+                         "drivers": len(train) + len(pool)}, pop.fit(every, 1).theta[0])
+    low = personalize_low_rank(train, test, pop, pool, log=log)
+    fitted = {"types": per.weights, "low rank": low.weights}
+    notes = [types_note(per), format_choice(low.choice, low.spread)]
+    if has_axes(pop):
+        head = personalize_axis(train, test, pop, pool, log=log)
+        fitted["headway"] = head.weights
+        notes.append(format_axis_choice(head.choice))
     hl = {}
     for k in sorted(train):
         row = result.rows[result.rows["driver"] == k].iloc[0]
-        hl[k] = {"types": P.evaluate(per.weights[k], test[k], cfg.hl_k)["hl_mean"],
-                 "general": row[f"general_{variant}_hl_test"],
+        hl[k] = {"general": row[f"general_{variant}_hl_test"],
                  "plain": row[f"personalized_{variant}_hl_test"],
-                 "shrunk": row[f"shrunk_{variant}_hl_test"]}
+                 "shrunk": row[f"shrunk_{variant}_hl_test"],
+                 **{m: P.evaluate(w[k], test[k], cfg.hl_k)["hl_mean"]
+                    for m, w in fitted.items()}}
     kept = demos_kept(result.rows, PC.ROLLOUT_KIND.get(variant, variant))
-    text = [f"# Population model, variant `{variant}` (features: "
+    text = [f"# Population models, variant `{variant}` (features: "
             f"{', '.join(general.feature_names)})", "",
             "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",
             ""] + [f"- {s}: {k} of {n} ({k / max(n, 1):.1%})" for s, (k, n) in kept.items()] + [""]
-    text.append(format_comparison(compare_by_source(hl), "Driver types (population model)",
-                                  types_note(per)))
-    low = personalize_low_rank(train, test, pop, pool, log=log)
-    hl_low = {k: {**v, "types": P.evaluate(low.weights[k], test[k], cfg.hl_k)["hl_mean"]}
-              for k, v in hl.items()}
-    text.append(format_comparison(compare_by_source(hl_low), "Low-rank personal part",
-                                  format_choice(low.choice, low.spread)))
+    text.append(format_comparison(compare_by_source(hl, list(fitted)),
+                                  "Population models vs general", notes))
     text.append(format_gap(fit_gap(learning_curve(result, variant)), f"{cfg.mode} mode"))
     if online:
         window_s = (cfg.scene_steps + 1) * float(sources[0][0].dt_s)
-        for name, traces in (("driver types", online_traces(result, sources, per, pop,
-                                                             cache_dir, variant)),
-                             ("low rank", online_traces(result, sources, low, pop, cache_dir,
-                                                        variant))):
+        makers = {"driver types": types_model, "low rank": low_rank_model}
+        if has_axes(pop):
+            makers["headway"] = axis_model
+        for name, make in makers.items():
+            traces = online_traces(result, sources, make, pop, cache_dir, variant, log)
             for src in [*sorted({source_of(t.key) for t in traces}), "all"]:
                 pts = online_points([t for t in traces
                                      if src == "all" or source_of(t.key) == src], window_s)
                 text.append(format_online(pts, f"{name}, {src}"))
+        text.append(ONLINE_NOTE)
     return "\n".join(text)
 
 
-def online_traces(result, sources, per, pop: Population, cache_dir=None,
-                  variant: str = "proposed") -> list[OnlineDriver]:
-    """Every evaluated driver's online trace with ``per``'s model (driver types or low rank)
-    and the general model, both fitted without the driver's group (the pool-only drivers'
-    windows always in)."""
+ONLINE_NOTE = ("Online curves: a driver's windows are scored with a model whose "
+               "hyper-parameters (types and forgetting; rank, scale and forgetting; headway "
+               "axes, sd and forgetting) were chosen, and whose population and general model "
+               "were fitted, on the other groups' drivers only (nested: the choice runs again "
+               "for each of the 5 driver groups), so no window the curve scores entered a "
+               "choice for its driver.\n")
+
+
+def online_traces(result, sources, make: Callable, pop: Population, cache_dir=None,
+                  variant: str = "proposed", log: Callable[[str], None] = lambda _m: None
+                  ) -> list[OnlineDriver]:
+    """Every evaluated driver's online trace with the model ``make(windows, pop) -> (model,
+    forgetting)`` and the general model, both chosen and fitted without the driver's group of
+    drivers (the pool-only drivers' windows always in)."""
     cfg = result.config
     train = {k: b[variant]["train"] for k, b in result.buffers.items()}
-    pool = [b[variant] for b in result.pool_train.values() if variant in b]
+    pool = {k: b[variant] for k, b in result.pool_train.items() if variant in b}
     keys = sorted(train)
     by_key = {PC.driver_key(t, int(v)): (t, r, int(v)) for t, r in sources
               for v in t.vehicle_ids().tolist()}
     out = []
     for group in driver_groups(keys, 5):
-        rest = [train[k] for k in keys if k not in group] + pool
-        general = pop.fit(rest, 1)
-        if isinstance(per, Personalized):
-            model, lam = pop.fit(rest, int(per.n_types.value)), per.forgetting.value
-        else:
-            ch = per.choice
-            # around the general model of the same windows (never this driver's own)
-            model = low_rank_prior(spread([pop.windows(b) for b in rest if b.n_scenes],
-                                          general.theta[0], pop.free, pop.l2),
-                                   max(ch.rank, 1), ch.scale, pop.free,
-                                   pop.general.feature_names, pop.general.feature_scales)
-            lam = ch.forgetting
+        rest = {**pool, **{k: train[k] for k in keys if k not in group}}
+        general = pop.fit([b for b in rest.values() if b.n_scenes], 1)
+        model, lam = make(rest, pop, log=log)
         for k in group:
             tracks, road, vid = by_key[k]
             scenes = P.driver_scenes(tracks, road, vid, cfg)

@@ -5,7 +5,9 @@ layout types (``foxglove.layouts``) so it stays in Foxglove's format.
 
 3D view on frame ``road`` with /markers (traffic boxes + ids, lanes, candidates coloured by
 probability, the plan); plots of the planner's latency and human likeness from /diagnostics;
-raw /traffic, /planner/plan and the candidate probabilities.
+raw /traffic, /planner/plan and the candidate probabilities; the online curve of an ego learned
+while it drives (/online_curve from the trainer's online mode: human likeness of the next window
+[m] against the windows seen, personalized online and general).
 """
 from __future__ import annotations
 
@@ -26,6 +28,17 @@ def _plot(title: str, series: list[tuple[str, str]]):
         show_legend=True))
 
 
+def online_curve_plot():
+    """HL of the next window vs windows seen (x: the message's windows_seen), both models."""
+    return fl.PlotPanel(title="online curve: HL of the next window [m] vs windows seen",
+                        config=fl.PlotConfig(
+        paths=[fl.PlotSeries(value="/online_curve.hl_online_m", label="personalized online"),
+               fl.PlotSeries(value="/online_curve.hl_general_m", label="general")],
+        x_axis_val="custom", x_axis_path=fl.PlotXAxisPath(value="/online_curve.windows_seen"),
+        x_axis_label="windows seen", y_axis_label="HL of the next window [m]",
+        show_legend=True))
+
+
 def layout():
     """The drivirl layout as a ``foxglove.layouts.Layout``."""
     three_d = fl.ThreeDeePanel(title="road: traffic, candidates, plan", config=fl.ThreeDeeConfig(
@@ -43,6 +56,7 @@ def layout():
             ("latency_median_ms", "median"), ("latency_p95_ms", "p95")])),
         fl.SplitItem(content=_plot("human likeness [m] (top-3 min FDE)", [
             ("human_likeness_last_m", "last"), ("human_likeness_mean_m", "mean")])),
+        fl.SplitItem(content=online_curve_plot()),
         fl.SplitItem(content=raw)])
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=2, content=three_d), fl.SplitItem(proportion=1, content=plots)]))

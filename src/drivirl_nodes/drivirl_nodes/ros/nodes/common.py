@@ -24,6 +24,7 @@ TOPIC_MARKERS = "/markers"
 TOPIC_WEIGHTS = "/reward_weights"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_ROAD = "/road"
+TOPIC_ONLINE_CURVE = "/online_curve"           # trainer online mode: OnlineCurvePoint
 TOPIC_WORLD_START = "/closed_loop/world_start"  # replay -> planner, closed loop (latched)
 TOPIC_REFERENCE = "/planner/reference"         # planner -> replay, closed loop (latched)
 TOPIC_RECORDER_WRITTEN = "/recorder/written"   # std_msgs/Int64: last /traffic frame in the bag

@@ -34,7 +34,7 @@ from drivirl_nodes.ros.nodes import common
 
 DEFAULT_TOPICS = [common.TOPIC_CLOCK, common.TOPIC_TRAFFIC, common.TOPIC_ROAD, common.TOPIC_FORECAST,
                   common.TOPIC_CANDIDATES, common.TOPIC_PLAN, common.TOPIC_MARKERS,
-                  common.TOPIC_WEIGHTS, common.TOPIC_DIAGNOSTICS]
+                  common.TOPIC_WEIGHTS, common.TOPIC_DIAGNOSTICS, common.TOPIC_ONLINE_CURVE]
 from drivirl_nodes.paths import BAGS_DIR  # noqa: E402
 
 

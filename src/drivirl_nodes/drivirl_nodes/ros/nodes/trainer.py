@@ -23,7 +23,12 @@ the ego's posterior over the population's driver types and publishes each versio
 /reward_weights (latched; summary_yaml: version, windows, valid_windows, responsibilities;
 training_scenes: the valid windows behind it). Version 0, the population's prior, at start. A
 gap in the /traffic frames is counted and logged: the versions after it are not the offline
-ones.
+ones. The population's features say the variant its windows are built with (the paper's eight
+or the extended set). When the population file has the general model, each completed window
+k is also scored, on /online_curve (drivirl_msgs/OnlineCurvePoint, latched, keep 1000): its
+human likeness with version k-1 and with the general model, the points
+``online_adapt.offline_curve`` (and ``protocol --online``) compute offline; the Foxglove
+layout plots them against windows seen.
 """
 from __future__ import annotations
 
@@ -32,7 +37,7 @@ import time
 from datetime import datetime
 
 import rclpy
-from drivirl_msgs.msg import RewardWeights, RoadDescription, TrafficSnapshot
+from drivirl_msgs.msg import OnlineCurvePoint, RewardWeights, RoadDescription, TrafficSnapshot
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -114,11 +119,21 @@ class TrainerNode(Node):
         model, lam = online_adapt.load_population(self.population)
         config = training.make_config(self.mode, self.seed, self.min_scenes or None,
                                       self.n_train or None, self.epochs or None)
-        self.adapter = online_adapt.OnlineAdapter(self.online_ego, model, lam, config)
+        base = common.latched_qos()
+        variant = online_adapt.population_variant(model, self.population)
+        general = online_adapt.load_general(self.population)
+        self.adapter = online_adapt.OnlineAdapter(self.online_ego, model, lam, config, variant,
+                                                  general=general)
+        self.last_stamp = None
+        self.curve_pub = self.create_publisher(OnlineCurvePoint, common.TOPIC_ONLINE_CURVE,
+                                               QoSProfile(history=base.history, depth=1000,
+                                                          reliability=base.reliability,
+                                                          durability=base.durability))
+        if general is None:
+            log.warning(f"{self.population} has no general model: no /online_curve")
         self.warned_road = False
         self.last_stream_frame: int | None = None
         self.stream_gaps = 0
-        base = common.latched_qos()
         self.pub = self.create_publisher(RewardWeights, common.TOPIC_WEIGHTS, QoSProfile(
             history=base.history, depth=100, reliability=base.reliability,
             durability=base.durability))
@@ -134,8 +149,9 @@ class TrainerNode(Node):
         # kernels compiled/loaded now, not in the first window's callback
         log.info(online_adapt.warm_up())
         self._publish(self.adapter.prior())
-        log.info(f"online: ego {self.online_ego}, {model.n_types} driver types from "
-                 f"{self.population}, forgetting {lam}; version 0 (the prior) published")
+        log.info(f"online: ego {self.online_ego}, {model.n_types} driver types ({variant} "
+                 f"features) from {self.population}, forgetting {lam}; version 0 (the prior) "
+                 "published")
         while rclpy.ok():
             rclpy.spin_once(self, timeout_sec=0.1)
 
@@ -159,8 +175,23 @@ class TrainerNode(Node):
         if self.adapter.road is None and not self.warned_road:
             self.warned_road = True
             self.get_logger().warning("/traffic before /road: snapshots kept, windows wait")
+        n_points = len(self.adapter.points)
         for v in self.adapter.add(snap):
             self._publish(v)
+        for pt in self.adapter.points[n_points:]:
+            self._publish_point(pt, msg.header.stamp)
+
+    def _publish_point(self, pt: online_adapt.NextWindowHL, stamp) -> None:
+        try:
+            m = cv.curve_point_to_msg(stamp, str(self.online_ego), pt.windows_seen,
+                                      pt.seconds_observed, pt.windows_seen, pt.hl_online_m,
+                                      pt.hl_general_m, pt.valid_demo)
+        except cv.MessageError as exc:          # never NaN on a topic: counted in the log
+            self.get_logger().error(f"online curve point {pt.windows_seen} not published: {exc}")
+            return
+        self.curve_pub.publish(m)
+        print(f"[trainer] online curve: window {pt.windows_seen + 1} HL {pt.hl_online_m:.3f} m "
+              f"(general {pt.hl_general_m:.3f} m)", flush=True)
 
     def _publish(self, v: online_adapt.WeightsVersion) -> None:
         self.pub.publish(cv.weights_to_msg(v.weights))
