@@ -104,3 +104,21 @@ def test_headway_axis_chosen_when_drivers_differ_there_and_general_when_not():
     print(f"spread 0: axes {ch0.axes}, general {ch0.general_score:.4f}, best "
           f"{max(ch0.scores.values()):.4f}")
     assert ch0.axes == () and ch0.sd == 0.0
+
+
+def test_learning_curve_fit_says_from_which_n_the_gap_is_significant():
+    """gap(n) = a + b / n recovered from exact points; significance needs the fitted gap below
+    -t(0.975, D - 1) sd / sqrt(D) of the last point; a gap that never closes says inf."""
+    from scipy.stats import t as student_t
+
+    from drivirl_nodes.pipeline.learning_curve import CurvePoint, fit_gap, format_gap
+    a, b, sd, D = -0.25, 2.0, 0.4, 25
+    pts = [CurvePoint(n, D, 3.0 + a + b / n, 3.0, 3.0, sd) for n in (1, 2, 4, 8)]
+    fit = fit_gap(pts)
+    margin = student_t.ppf(0.975, D - 1) * sd / np.sqrt(D)
+    assert np.isclose(fit.a_m, a) and np.isclose(fit.b_m, b) and np.isclose(fit.n_cross, 8.0)
+    assert np.isclose(fit.n_significant, b / (-a - margin)) and fit.n_significant > fit.n_cross
+    assert "p < 0.05 from about" in format_gap(fit)
+    never = fit_gap([CurvePoint(n, D, 3.0 + 0.1 + b / n, 3.0, 3.0, sd) for n in (1, 2, 4)])
+    assert never.n_cross == np.inf and never.n_significant == np.inf
+    assert "no number of windows" in format_gap(never)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from drivirl_nodes.core.irl import fit_maxent
 from drivirl_nodes.pipeline.personalization import shrunk_fit
@@ -36,6 +37,7 @@ class CurvePoint:
     hl_plain_m: float
     hl_shrunk_m: float
     hl_general_m: float
+    sd_gap_m: float = float("nan")     # sd over drivers of plain - general [m]
 
 
 def learning_curve(result, variant: str = "proposed", grid: Sequence[int] = N_GRID
@@ -63,7 +65,10 @@ def learning_curve(result, variant: str = "proposed", grid: Sequence[int] = N_GR
             shrunk, _ = shrunk_fit(trains[d], general, choice.prior_strength, irl, d)
             for m, w in zip(METHODS, (plain, shrunk, general)):
                 hl[m].append(protocol.evaluate(w, te, cfg.hl_k)["hl_mean"])
-        points.append(CurvePoint(n, len(keys), *(float(np.nanmean(hl[m])) for m in METHODS)))
+        gap = np.array(hl[METHODS[0]]) - np.array(hl[METHODS[2]])
+        gap = gap[np.isfinite(gap)]
+        points.append(CurvePoint(n, len(keys), *(float(np.nanmean(hl[m])) for m in METHODS),
+                                 float(gap.std(ddof=1)) if gap.size > 1 else float("nan")))
     return points
 
 
@@ -120,6 +125,12 @@ class GapFit:
     b_m: float
     n_cross: float
     n_points: int
+    # the n from which the fitted gap is below -t(0.975, D - 1) sd / sqrt(D), the gap a paired
+    # t-test over D drivers (D and sd of the curve's last point) would call significant (inf:
+    # never on this fit)
+    n_significant: float = float("inf")
+    n_drivers_last: int = 0
+    sd_gap_last_m: float = float("nan")
 
 
 def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
@@ -133,7 +144,12 @@ def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
     A = np.stack([np.ones_like(n), 1.0 / n], axis=1) * w[:, None]
     (a, b), *_ = np.linalg.lstsq(A, gap * w, rcond=None)
     cross = float(-b / a) if a < 0 and b > 0 else float("inf")
-    return GapFit(float(a), float(b), cross, len(pts))
+    last = pts[-1]
+    margin = float(student_t.ppf(0.975, last.n_drivers - 1) * last.sd_gap_m
+                   / np.sqrt(last.n_drivers)) if last.n_drivers > 1 else float("nan")
+    sig = float(b / (-a - margin)) if np.isfinite(margin) and -a > margin and b > 0 \
+        else float("inf")
+    return GapFit(float(a), float(b), cross, len(pts), sig, last.n_drivers, last.sd_gap_m)
 
 
 def format_gap(fit: GapFit | None, title: str = "") -> str:
@@ -143,6 +159,12 @@ def format_gap(fit: GapFit | None, title: str = "") -> str:
     when = (f"the per-driver fit would match general from about {fit.n_cross:.0f} valid "
             "windows per driver" if np.isfinite(fit.n_cross) else
             f"the gap does not close on this fit (asymptote {fit.a_m:+.3f} m)")
+    sig = (f"with {fit.n_drivers_last} drivers and the last point's spread (sd "
+           f"{fit.sd_gap_last_m:.3f} m) a paired t-test would find it better with p < 0.05 from "
+           f"about {fit.n_significant:.0f} windows per driver" if np.isfinite(fit.n_significant)
+           else f"with {fit.n_drivers_last} drivers and the last point's spread (sd "
+                f"{fit.sd_gap_last_m:.3f} m) no number of windows makes it significantly better "
+                "on this fit")
     return (f"Learning-curve fit{' (' + title + ')' if title else ''}: plain personalized - "
             f"general = {fit.a_m:+.3f} + {fit.b_m:.3f} / n m over {fit.n_points} points; "
-            f"{when}.\n")
+            f"{when}; {sig}.\n")
