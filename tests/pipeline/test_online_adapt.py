@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.errors import ConfigError
-from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.population import DriverTypes
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.io.bagio import tracks_from_snapshots
@@ -34,6 +34,24 @@ def test_population_file_round_trip_and_refusal(tmp_path):
         online_adapt.load_population(bad)
     with pytest.raises(ConfigError, match="not a population file"):
         online_adapt.load_population(tmp_path / "missing.yaml")
+    # the general model (the online curve's reference) round-trips; old files have none
+    assert online_adapt.load_general(p) is None
+    g = online_adapt.save_population(model, 0.5, tmp_path / "g.yaml", general=TYPES[1])
+    np.testing.assert_array_equal(online_adapt.load_general(g).weights, TYPES[1])
+    nan = tmp_path / "nan.yaml"
+    head, _, tail = g.read_text().rpartition("- -0.3\n")       # the general's last weight
+    nan.write_text(head + "- .nan\n" + tail)
+    assert nan.read_text() != g.read_text()
+    with pytest.raises(ConfigError, match="general weights must be finite"):
+        online_adapt.load_general(nan)
+    # the population's features say the variant its windows are built with
+    assert online_adapt.population_variant(model) == "proposed"
+    ext = DriverTypes(np.zeros((1, len(DRIVING_FEATURE_NAMES))), np.zeros(1),
+                      DRIVING_FEATURE_NAMES, np.ones(len(DRIVING_FEATURE_NAMES)))
+    assert online_adapt.population_variant(ext) == "extended"
+    odd = DriverTypes(TYPES[:, :3], np.log([0.3, 0.7]), FEATURE_NAMES[:3], SCALES[:3])
+    with pytest.raises(ConfigError, match="no protocol variant"):
+        online_adapt.population_variant(odd)
 
 
 def test_streamed_versions_equal_offline(i80_path):
