@@ -267,6 +267,9 @@ class Choice:
     grid: tuple[float, ...]
     score: tuple[float, ...]
     n_windows: int
+    # (D, grid) each driver's summed score per grid value (prequential choices), for paired
+    # comparisons between settings; None where the choice does not keep it
+    driver_scores: np.ndarray | None = None
 
 
 def heldout_score(drivers: Sequence[Windows], n_types: int, theta0: np.ndarray,
@@ -329,4 +332,14 @@ def choose_forgetting(models: Sequence[DriverTypes], drivers: Sequence[Windows],
         if scores[i] > scores[best] + 1.0 / np.sqrt(max(n, 1)):
             best = int(i)
     return Choice(float(grid[best]), tuple(float(g) for g in grid), tuple(map(float, scores)),
-                  n)
+                  n, per)
+
+
+def beats(per_driver: np.ndarray, reference: np.ndarray, n_windows: int) -> tuple[float, float]:
+    """(gain, its standard error) in log P per window of a setting over a reference from the
+    drivers' summed scores (D,): drivers are independent, a driver's windows are not, so the
+    error is that of the sum of the paired per-driver differences."""
+    d = np.asarray(per_driver, float) - np.asarray(reference, float)
+    n = max(int(n_windows), 1)
+    se = float(np.sqrt(d.size) * d.std(ddof=1) / n) if d.size > 1 else float("inf")
+    return float(d.sum() / n), se

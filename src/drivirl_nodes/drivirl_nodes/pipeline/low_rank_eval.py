@@ -17,7 +17,7 @@ import numpy as np
 
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.low_rank import LowRankPrior, Spread, axis_prior, low_rank_prior, spread
-from drivirl_nodes.core.population import FORGETTING_GRID, choose_forgetting
+from drivirl_nodes.core.population import FORGETTING_GRID, beats, choose_forgetting
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline.personalization import driver_groups
 from drivirl_nodes.pipeline.population_eval import Population, recency_to
@@ -41,6 +41,8 @@ class LowRankChoice:
     scores: dict[tuple[int, float, float], float]
     general_score: float
     n_windows: int
+    gain: float = float("nan")        # the best setting's gain over general per window
+    gain_se: float = float("nan")     # and its standard error (paired over drivers)
 
 
 @dataclass
@@ -67,8 +69,9 @@ def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 
            ranks: Sequence[int] = RANKS, scales: Sequence[float] = SCALES,
            grid: Sequence[float] = FORGETTING_GRID) -> LowRankChoice:
     """(rank, scale, forgetting) by prequential likelihood, each driver predicted around the
-    general model and along the directions of the other groups' drivers; a setting must beat
-    that general model by more than 1 / sqrt(n) nats per window (else scale 0: general)."""
+    general model and along the directions of the other groups' drivers; the best setting
+    must beat that general model by more than the standard error of its gain (paired over
+    drivers, ``core.population.beats``; else scale 0: general)."""
     keys = sorted(k for k in every if every[k].n_scenes)
     spreads = {}
     for group in driver_groups(keys, n_groups):
@@ -77,17 +80,19 @@ def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 
     drivers = [k for k in keys if every[k].n_scenes >= 2]
     wins = [pop.windows(every[k]) for k in drivers]
     general = choose_forgetting([_prior(pop, spreads[k], 1, 0.0) for k in drivers], wins, (1.0,))
-    scores = {}
+    scores, per = {}, {}
     for r in ranks:
         for c in scales:
             ch = choose_forgetting([_prior(pop, spreads[k], r, c) for k in drivers], wins, grid)
-            for lam, sc in zip(ch.grid, ch.score):
+            for i, (lam, sc) in enumerate(zip(ch.grid, ch.score)):
                 scores[(int(r), float(c), float(lam))] = float(sc)
+                per[(int(r), float(c), float(lam))] = ch.driver_scores[:, i]
     n = general.n_windows
     best = max(scores, key=lambda key: (scores[key], -key[1], key[2]))
-    if scores[best] <= general.score[0] + 1.0 / np.sqrt(max(n, 1)):
-        return LowRankChoice(0, 0.0, 1.0, scores, general.score[0], n)
-    return LowRankChoice(*best, scores, general.score[0], n)
+    gain, se = beats(per[best], general.driver_scores[:, 0], n)
+    if gain <= se:
+        return LowRankChoice(0, 0.0, 1.0, scores, general.score[0], n, gain, se)
+    return LowRankChoice(*best, scores, general.score[0], n, gain, se)
 
 
 def personalize_low_rank(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
@@ -99,7 +104,8 @@ def personalize_low_rank(train: Mapping[str, FeatureBuffer], test: Mapping[str, 
     ch = choose(every, pop)
     best = max(ch.scores, key=ch.scores.get)
     log(f"low rank: general {ch.general_score:.4f}, best setting {best} "
-        f"{ch.scores[best]:.4f} per window over {ch.n_windows} windows -> rank {ch.rank}, "
+        f"{ch.scores[best]:.4f} per window over {ch.n_windows} windows (gain {ch.gain:+.4f} +- "
+        f"{ch.gain_se:.4f}) -> rank {ch.rank}, "
         f"scale {ch.scale}, forgetting {ch.forgetting}")
     sp = _spread(pop, list(every.values()))
     prior = _prior(pop, sp, max(ch.rank, 1), ch.scale)
@@ -120,7 +126,8 @@ def format_choice(ch: LowRankChoice, sp: Spread) -> str:
             f"{ch.forgetting} (prequential log P per window over {ch.n_windows} training "
             f"windows: general {ch.general_score:.4f}; best settings "
             + ", ".join(f"r{r} c{c} lambda {lam}: {v:.4f}" for (r, c, lam), v in top)
-            + f"). Spread of the drivers' own fits: the first two directions carry "
+            + f"; the best one's gain {ch.gain:+.4f} +- {ch.gain_se:.4f} (se, paired over "
+              "drivers): chosen only when the gain exceeds its se). Spread of the drivers' own fits: the first two directions carry "
               f"{share[0]:.0%} and {share[1]:.0%} of it.\n")
 
 
@@ -153,6 +160,8 @@ class AxisChoice:
     scores: dict[tuple[tuple[str, ...], float, float], float]
     general_score: float
     n_windows: int
+    gain: float = float("nan")        # the best setting's gain over general per window
+    gain_se: float = float("nan")     # and its standard error (paired over drivers)
 
 
 @dataclass
@@ -172,8 +181,8 @@ def choose_axis(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: i
                 sds: Sequence[float] = HEADWAY_SDS, grid: Sequence[float] = FORGETTING_GRID
                 ) -> AxisChoice:
     """(axes, sd, forgetting) by prequential likelihood, each driver predicted around the
-    general model fitted without its group; a setting must beat that general model by more
-    than 1 / sqrt(n) nats per window (else general)."""
+    general model fitted without its group; the best setting must beat that general model by
+    more than the standard error of its gain (paired over drivers; else general)."""
     keys = sorted(k for k in every if every[k].n_scenes)
     means = {}
     for group in driver_groups(keys, n_groups):
@@ -183,20 +192,22 @@ def choose_axis(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: i
     wins = [pop.windows(every[k]) for k in drivers]
     axes_grid = [tuple(a) for a in axes_grid if has_axes(pop, a)]
     general = choose_forgetting([_axis(pop, means[k], (), 0.0) for k in drivers], wins, (1.0,))
-    scores = {}
+    scores, per = {}, {}
     for axes in axes_grid:
         for sd in sds:
             ch = choose_forgetting([_axis(pop, means[k], axes, sd) for k in drivers], wins, grid)
-            for lam, sc in zip(ch.grid, ch.score):
+            for i, (lam, sc) in enumerate(zip(ch.grid, ch.score)):
                 scores[(axes, float(sd), float(lam))] = float(sc)
+                per[(axes, float(sd), float(lam))] = ch.driver_scores[:, i]
     n = general.n_windows
     if not scores:
         return AxisChoice((), 0.0, 1.0, scores, general.score[0], n)
     # ties: fewer axes, smaller sd, less forgetting
     best = max(scores, key=lambda key: (scores[key], -len(key[0]), -key[1], key[2]))
-    if scores[best] <= general.score[0] + 1.0 / np.sqrt(max(n, 1)):
-        return AxisChoice((), 0.0, 1.0, scores, general.score[0], n)
-    return AxisChoice(*best, scores, general.score[0], n)
+    gain, se = beats(per[best], general.driver_scores[:, 0], n)
+    if gain <= se:
+        return AxisChoice((), 0.0, 1.0, scores, general.score[0], n, gain, se)
+    return AxisChoice(*best, scores, general.score[0], n, gain, se)
 
 
 def personalize_axis(train: Mapping[str, FeatureBuffer], test: Mapping[str, FeatureBuffer],
@@ -206,8 +217,9 @@ def personalize_axis(train: Mapping[str, FeatureBuffer], test: Mapping[str, Feat
     weights around the general model (windows weighted by nearness to its test block)."""
     every = {**dict(pool or {}), **dict(train)}
     ch = choose_axis(every, pop, **grids)
-    log(f"headway: general {ch.general_score:.4f} per window over {ch.n_windows} windows -> "
-        f"axes {ch.axes or 'none'}, sd {ch.sd}, forgetting {ch.forgetting}")
+    log(f"headway: general {ch.general_score:.4f} per window over {ch.n_windows} windows, best "
+        f"gain {ch.gain:+.4f} +- {ch.gain_se:.4f} -> axes {ch.axes or 'none'}, sd {ch.sd}, "
+        f"forgetting {ch.forgetting}")
     prior = _axis(pop, np.asarray(pop.general.weights, float), ch.axes, ch.sd)
     weights = {}
     for k, b in train.items():
@@ -236,4 +248,6 @@ def format_axis_choice(ch: AxisChoice) -> str:
             f"{ch.sd}, forgetting {ch.forgetting} (prequential log P per window over "
             f"{ch.n_windows} training windows: general {ch.general_score:.4f}; best settings "
             + ", ".join(f"{'+'.join(a)} sd {sd} lambda {lam}: {v:.4f}"
-                        for (a, sd, lam), v in top) + ").\n")
+                        for (a, sd, lam), v in top)
+            + f"; the best one's gain {ch.gain:+.4f} +- {ch.gain_se:.4f} (se, paired over "
+              "drivers): chosen only when the gain exceeds its se).\n")
