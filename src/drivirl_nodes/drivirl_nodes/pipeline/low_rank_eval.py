@@ -127,7 +127,8 @@ def format_choice(ch: LowRankChoice, sp: Spread) -> str:
             f"windows: general {ch.general_score:.4f}; best settings "
             + ", ".join(f"r{r} c{c} lambda {lam}: {v:.4f}" for (r, c, lam), v in top)
             + f"; the best one's gain {ch.gain:+.4f} +- {ch.gain_se:.4f} (se, paired over "
-              "drivers): chosen only when the gain exceeds its se). Spread of the drivers' own fits: the first two directions carry "
+              "drivers): chosen only when the gain exceeds its se). Spread of the drivers' "
+              "own fits: the first two directions carry "
               f"{share[0]:.0%} and {share[1]:.0%} of it.\n")
 
 
