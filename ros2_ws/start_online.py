@@ -48,6 +48,7 @@ from std_msgs.msg import String
 from drivirl_nodes.core.errors import ConfigError, DrivirlError
 from drivirl_nodes.core.reward import resolve_weights_path, save_weights
 from drivirl_nodes.pipeline import online, online_adapt, sources
+from drivirl_nodes.pipeline.planning import reads_neighbour_future
 from drivirl_nodes.pipeline.training import CLOSED_LOOP_BAG_KEY
 from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
@@ -298,7 +299,6 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
 def run_online(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: str,
                status: Status) -> int:
     """Start the nodes, replay, watch: the exit code of the run (0 when the replay ended)."""
-    from drivirl_nodes.pipeline.planning import reads_neighbour_future  # deferred as the rest
     n_sub = _start_nodes(sup, a, source, weights_dir, bag)
     out = sup.watch(seconds=2.0)      # let the nodes load and match before the first frame
     if out is None:

@@ -13,8 +13,13 @@ from drivirl_nodes.core.closed_loop import (
     reference_candidates,
     simulate,
 )
-from drivirl_nodes.core.closed_loop_drivers import RewardDriver
-from drivirl_nodes.core.environment import EnvironmentConfig, constant_velocity_scene, rollout
+from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver, RewardDriver
+from drivirl_nodes.core.environment import (
+    EnvironmentConfig,
+    WorldStart,
+    constant_velocity_scene,
+    rollout,
+)
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction
@@ -154,8 +159,6 @@ def test_the_idm_mobil_baseline_never_reads_a_neighbours_logged_future():
     """The closed-loop IDM+MOBIL driver in the same two worlds: it drives the same in both
     (it plans among the neighbours predicted from now); planning on the log (the oracle
     variant) it does not."""
-    from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver
-    from drivirl_nodes.core.environment import WorldStart
     road = lanes(1)                              # no lane to escape to: it must brake
     a = constant_velocity_scene((100.0, 0.0, 15.0), [(130.0, 0.0, 15.0)], steps=50)
     nx = a.neighbour_x.copy()

@@ -3,10 +3,13 @@ most; on synthetic windows of two known types."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline.learning_curve import CurvePoint, fit_gap, format_gap
+from drivirl_nodes.pipeline.low_rank_eval import choose_axis, personalize_axis
 from drivirl_nodes.pipeline.population_eval import (
     online_driver,
     online_points,
@@ -82,7 +85,6 @@ def test_headway_axis_chosen_when_drivers_differ_there_and_general_when_not():
     """The headway model's choice on training windows: drivers who differ only in the headway
     weight get a personal part along headway_shortfall (sd > 0) and each driver's posterior
     moves towards its own headway weight; a population without that spread stays general."""
-    from drivirl_nodes.pipeline.low_rank_eval import choose_axis, personalize_axis
     rng = np.random.default_rng(7)
     mean, bufs, thetas = _headway_drivers(rng, 2.0)
     pop = population_of(RewardWeights("general", HW_NAMES, mean, np.ones(5)), {}, 0.01)
@@ -109,9 +111,6 @@ def test_headway_axis_chosen_when_drivers_differ_there_and_general_when_not():
 def test_learning_curve_fit_says_from_which_n_the_gap_is_significant():
     """gap(n) = a + b / n recovered from exact points; significance needs the fitted gap below
     -t(0.975, D - 1) sd / sqrt(D) of the last point; a gap that never closes says inf."""
-    from scipy.stats import t as student_t
-
-    from drivirl_nodes.pipeline.learning_curve import CurvePoint, fit_gap, format_gap
     a, b, sd, D = -0.25, 2.0, 0.4, 25
     pts = [CurvePoint(n, D, 3.0 + a + b / n, 3.0, 3.0, sd) for n in (1, 2, 4, 8)]
     fit = fit_gap(pts)

@@ -37,6 +37,7 @@ from drivirl_nodes.core.reward import RewardWeights, load_weights, save_weights 
 from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import training  # noqa: E402
+from drivirl_nodes.pipeline.planning import ClosedLoopStrategy, reads_neighbour_future  # noqa: E402
 from drivirl_nodes.pipeline.sources import load_source, select  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.ros.nodes import common  # noqa: E402
@@ -263,7 +264,6 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
 def test_only_the_oracle_is_sent_the_logged_window():
     """The replay's digest says whether it sends the neighbours' logged window: a planner whose
     driver reads it (the oracle) and a replay that does not send it refuse each other."""
-    from drivirl_nodes.pipeline.planning import ClosedLoopStrategy, reads_neighbour_future
     cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S)
     assert [reads_neighbour_future(d) for d in ("", "general", "idm_mobil", "oracle")] == \
         [False, False, False, True]
