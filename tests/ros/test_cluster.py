@@ -203,12 +203,14 @@ def test_readme_multi_machine_recipe_scheduler_without_drivirl(i80_bag, serial_d
     try:
         assert wait_for(lambda: sfile.exists() and sfile.stat().st_size > 0, 60)
         address = __import__("json").loads(sfile.read_text())["address"]
-        for i in range(2):
-            procs.append(subprocess.Popen(
-                [cluster.dask_cli(), "worker", address, "--nthreads", "1", "--nworkers", "1",
-                 "--name", f"host-{i}", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
-                 "--death-timeout", "60", "--local-directory", str(tmp_path)],
-                cwd=str(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        # one worker host as the README starts it: --nworkers 2 --nthreads 1 (two worker
+        # processes under one command, as on a real host; one process start less than two
+        # commands of one worker each)
+        procs.append(subprocess.Popen(
+            [cluster.dask_cli(), "worker", address, "--nthreads", "1", "--nworkers", "2",
+             "--name", "host", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+             "--death-timeout", "60", "--local-directory", str(tmp_path)],
+            cwd=str(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with Client(address, timeout=60) as c:
             c.wait_for_workers(2, timeout=60)
         res = subprocess.run(_train_cmd(i80_bag, address, tmp_path / "w", progress=True),
