@@ -16,15 +16,17 @@ from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.sampler import SamplingConfig
 from tests.core.test_closed_loop import DT, lanes, tracks_of
 
-# Scales of the order of the fitted ones on I-80 (sum over 50 steps); a speed-loving reward as
-# the fits learn it (positive speed weight), the comfort terms negative.
+# Scales of the order of the fitted ones on I-80 (sum over 50 steps); the signs the fits learn
+# on the extended set: the speed shortfall and comfort terms negative, speed itself slightly
+# negative (past the desired speed nothing pays for more; tests/core/test_fitted_driving.py
+# checks the same behaviour with weights fitted on real training windows).
 SCALES = {"speed": 1000.0, "abs_ax": 100.0, "abs_ay": 30.0, "abs_jerk_x": 1000.0,
           "front_risk": 30.0, "rear_risk": 30.0, "collision": 1.0, "interaction": 30.0,
-          "desired_speed_deviation": 250.0, "flow_speed_deviation": 250.0,
+          "speed_shortfall": 250.0, "flow_speed_deviation": 250.0,
           "headway_shortfall": 30.0}
-BASE = {"speed": 7.0, "abs_ax": -2.0, "abs_ay": -2.0, "abs_jerk_x": -1.0, "front_risk": -1.0,
+BASE = {"speed": -1.0, "abs_ax": -2.0, "abs_ay": -2.0, "abs_jerk_x": -1.0, "front_risk": -1.0,
         "rear_risk": -0.5, "collision": -10.0, "interaction": -1.0,
-        "desired_speed_deviation": -20.0, "flow_speed_deviation": 0.0, "headway_shortfall": -2.0}
+        "speed_shortfall": -20.0, "flow_speed_deviation": 0.0, "headway_shortfall": -2.0}
 
 
 def weights(names=DRIVING_FEATURE_NAMES, **w) -> RewardWeights:
@@ -35,14 +37,14 @@ def weights(names=DRIVING_FEATURE_NAMES, **w) -> RewardWeights:
 
 @dataclass(frozen=True)
 class WithDesired:
-    """A reward driver whose run 'began' at ``v_start_mps`` (its desired speed)."""
+    """A reward driver whose run began with the desired speed ``v_mps``."""
 
     inner: RewardDriver
-    v_start_mps: float
+    v_mps: float
     name: str = "with_desired"
 
     def reference(self, view: PlanningView, rng):
-        return self.inner.reference(replace(view, v_start_mps=self.v_start_mps), rng)
+        return self.inner.reference(replace(view, desired_speed_mps=self.v_mps), rng)
 
 
 def _speed_profile(v0: float, frames: int, brake_at_s: float | None = None,
@@ -75,7 +77,7 @@ def test_the_paper_planner_on_the_same_leader_collides():
     ego = _speed_profile(20.0, frames, x0=100.0)
     leader = _speed_profile(20.0, frames, brake_at_s=3.0, decel=6.0, x0=135.0)
     tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0)}, frames)
-    driver = RewardDriver("paper", weights(FEATURE_NAMES), DrivingConfig.paper())
+    driver = RewardDriver("paper", weights(FEATURE_NAMES, speed=7.0), DrivingConfig.paper())
     run = simulate(tracks, lanes(1), 1, driver, ClosedLoopConfig(max_duration_s=25.0))
     assert run.collision_step >= 0
 

@@ -232,6 +232,8 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
         got, log = cv.world_start_from_msg(deserialize_message(raw, WorldStart))
         assert got == start
         remote = planning_view(log, np.arange(len(log)), got, src.road, cfg)
+        assert (remote.desired_speed_mps, remote.headway_s) == \
+            (view.desired_speed_mps, view.headway_s)          # the run's traits cross too
         for name in ("neighbour_ids", "neighbour_x", "neighbour_y", "neighbour_vx",
                      "neighbour_vy", "neighbour_present", "neighbour_lane", "neighbour_length",
                      "neighbour_width", "ego_x", "ego_vx", "ego_vy"):

@@ -20,6 +20,8 @@ float64 ego_ay                  # m/s^2
 float64 ego_length              # m
 float64 ego_width               # m
 float64 ego_start_speed         # m/s, the ego's speed when the run began
+float64 ego_desired_speed       # m/s, the driver's desired speed, fixed when the run began
+float64 ego_headway             # s, the driver's preferred time headway, fixed then
 # overridden neighbours (element i of every array is vehicle i)
 int64[] id
 float64[] x                     # m

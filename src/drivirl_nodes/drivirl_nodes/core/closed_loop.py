@@ -58,6 +58,7 @@ from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's resul
     trace_of,
 )
 from .environment import EnvironmentConfig, Rollout, WorldStart, rollout
+from .traits import POPULATION_HEADWAY_S, run_traits
 from .errors import DataError
 from .prediction import observed_accel
 from .road import Road
@@ -113,6 +114,8 @@ class PlanningView:
     road: Road
     config: ClosedLoopConfig
     v_start_mps: float                 # the ego's speed when the run began
+    desired_speed_mps: float = math.nan   # the driver's desired speed, fixed at the run's start
+    headway_s: float = POPULATION_HEADWAY_S   # its preferred time headway [s]
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,10 @@ class PeriodStart:
     ego_width_m: float
     v_start_mps: float                  # the ego's speed when the run began
     overridden: dict[int, Overridden]
+    # the driver's parameters, fixed when the run began from what was known then
+    # (``core.traits.run_traits``): desired speed [m/s] (NaN: unknown), preferred THW [s]
+    desired_speed_mps: float = math.nan
+    headway_s: float = POPULATION_HEADWAY_S
 
 
 class PassWorld:
@@ -207,6 +214,12 @@ class PassWorld:
         t = self.tracks
         return {"x": t.x[r], "y": t.y[r], "vx": t.vx[r], "vy": t.vy[r], "ax": t.ax[r],
                 "ay": t.ay[r]}
+
+    def frame_rows(self, f0: int, f1: int) -> np.ndarray:
+        """Rows of every vehicle logged in frames f0..f1, in frame order."""
+        lo = np.searchsorted(self.frames, f0, side="left")
+        hi = np.searchsorted(self.frames, f1, side="right")
+        return self.order[lo:hi]
 
     def window_rows(self, f0: int, f1: int) -> np.ndarray:
         """Rows of the neighbours (not the ego) logged in frames f0..f1, in frame order."""
@@ -276,7 +289,8 @@ def planning_view(log: TrackSet, rows: np.ndarray, start: PeriodStart, road: Roa
                   config: ClosedLoopConfig) -> PlanningView:
     """The driver's view of a period (``planning_scene``)."""
     scene, world = planning_scene(log, rows, start, config)
-    return PlanningView(scene, world, road, config, start.v_start_mps)
+    return PlanningView(scene, world, road, config, start.v_start_mps, start.desired_speed_mps,
+                        start.headway_s)
 
 
 def planner_digest(config: ClosedLoopConfig) -> str:
@@ -371,6 +385,7 @@ class ClosedLoopSim:
                               math.hypot(h["vx"][0], h["vy"][0]), float(h["ax"][0]),
                               float(h["ay"][0]))
         self.v_start = float(math.hypot(h["vx"][0], h["vy"][0]))
+        self.traits = run_traits(tracks, ego_id, f0, self.v_start, world.frame_rows)
         self.rec = Recorder(self.T + 1, cfg.record_neighbours)
         self.overridden: dict[int, Overridden] = {}
         self.ever: set[int] = set()
@@ -389,7 +404,8 @@ class ClosedLoopSim:
     def period_start(self) -> PeriodStart:
         return PeriodStart(len(self.chosen), self.f0 + self.k, self.tracks.location,
                            self.world.ego_id, self.ego, self.world.ego_length,
-                           self.world.ego_width, self.v_start, dict(self.overridden))
+                           self.world.ego_width, self.v_start, dict(self.overridden),
+                           self.traits.desired_speed_mps, self.traits.headway_s)
 
     def window_rows(self) -> np.ndarray:
         """The log rows (of ``tracks``) that the current period's planning scene reads."""

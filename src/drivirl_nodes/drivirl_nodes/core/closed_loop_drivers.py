@@ -28,7 +28,7 @@ class RewardDriver:
         cfg = view.config
         return plan(view.scene, view.start, view.road, self.weights, cfg.sampling,
                     cfg.environment, self.driving, rng, view.v_start_mps, cfg.temperature,
-                    cfg.selection == Selection.SAMPLED)
+                    cfg.selection == Selection.SAMPLED, view.desired_speed_mps, view.headway_s)
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
         p = self.plan(view, rng)

@@ -33,7 +33,13 @@ from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
-from .traits import POPULATION_HEADWAY_S, scene_past
+from .traits import (  # noqa: F401 - desired_speed_estimate: the features' parameter, re-exported
+    FLOW_AHEAD_M,
+    POPULATION_HEADWAY_S,
+    desired_speed_estimate,
+    gap_limited_speed,
+    scene_past,
+)
 from .types import Scene
 
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
@@ -63,10 +69,12 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
 
 # The driving set's traffic-relative features: per-step values derived from the kernel's
-# speed and front-risk columns and the driver's parameters (``FeatureContext``), summed over
-# the executed steps like the eight.
+# speed and front-risk columns, the rolled-out positions among the scene's vehicles and the
+# driver's parameters (``FeatureContext``, ``core.traits``), summed over the executed steps.
 EXTENDED: dict[str, Feature] = {f.name: f for f in (
-    Feature("desired_speed_deviation", -1, "|speed - the driver's desired speed| [m/s]"),
+    Feature("speed_shortfall", -1, "max(min(the driver's desired speed, the speed its "
+            "preferred headway allows behind the vehicle ahead in its lane) - speed, 0) [m/s]: "
+            "one-sided, so in congestion (gap-limited) its sign stays identifiable"),
     Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
             "(0 where no vehicle is observed ahead in the lane)"),
     Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
@@ -74,7 +82,6 @@ EXTENDED: dict[str, Feature] = {f.name: f for f in (
 )}
 assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
 PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
-FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
 
 
 @dataclass(frozen=True)
@@ -105,33 +112,19 @@ def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float |
     return float(np.median(nv[ok])) if ok.any() else math.nan
 
 
-MIN_DESIRED_SPEED_MPS = 3.0    # a past below this says nothing of the desired speed
-
-
-def desired_speed_estimate(past_speed_mps: float, v_now_mps: float, road_flow_mps: float
-                           ) -> float:
-    """A driver's desired speed [m/s] from what is known at t0: its own past (a high
-    percentile of its speeds before t0); without one, its speed now; when that is below
-    MIN_DESIRED_SPEED_MPS too, the flow of the road around it (at least that minimum)."""
-    for v in (past_speed_mps, v_now_mps):
-        if math.isfinite(v) and v >= MIN_DESIRED_SPEED_MPS:
-            return float(v)
-    flow = road_flow_mps if math.isfinite(road_flow_mps) else MIN_DESIRED_SPEED_MPS
-    return max(float(flow), MIN_DESIRED_SPEED_MPS)
-
-
 def scene_context(scene: Scene, road: Road) -> FeatureContext:
     """The open-loop context of a scene: the desired speed from the ego's own past
     (``desired_speed_estimate``), the lane's flow at t0, the preferred headway from the ego's
     own past following (``traits.PastTraits.preferred_headway_s``: shrunk to the population)."""
+    past = scene_past(scene)
     v_des = desired_speed_estimate(float(scene.ego_past_speed_mps), float(scene.ego_vx[0]),
-                                   lane_flow_speed(scene, road, road_flow=True))
-    return FeatureContext(v_des, lane_flow_speed(scene, road),
-                          scene_past(scene).preferred_headway_s())
+                                   lane_flow_speed(scene, road, road_flow=True),
+                                   past.free_speed_mps)
+    return FeatureContext(v_des, lane_flow_speed(scene, road), past.preferred_headway_s())
 
 
 def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,
-                          names: tuple[str, ...]) -> np.ndarray:
+                          names: tuple[str, ...], v_gap=None) -> np.ndarray:
     """(M, S+1, K) per-step values of the extended features ``names`` from the kernel's
     per-step columns (speed, front risk), 0 outside the executed steps 1..stop_step."""
     speed, front = values[:, :, 0], values[:, :, 4]
@@ -139,8 +132,8 @@ def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: Fea
     live[:, 0] = False
     out = np.zeros(speed.shape + (len(names),))
     for j, n in enumerate(names):
-        if n == "desired_speed_deviation":
-            v = np.abs(speed - context.desired_speed_mps)
+        if n == "speed_shortfall":
+            v = np.maximum(np.minimum(context.desired_speed_mps, v_gap) - speed, 0.0)
         elif n == "flow_speed_deviation":
             v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
                 context.flow_speed_mps) else np.zeros_like(speed)
@@ -186,7 +179,9 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     ctx = scene_context(scene, road) if context is None else context
     base = _checked(rollout, dt_s, True)
     ext_names = tuple(n for n in names if n in EXTENDED)
-    ext = _extended_step_values(base, rollout.executed, ctx, ext_names)
+    v_gap = (gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s)
+             if "speed_shortfall" in ext_names else None)
+    ext = _extended_step_values(base, rollout.executed, ctx, ext_names, v_gap)
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
     for j in range(len(names)):

@@ -12,9 +12,10 @@ One planning cycle of the learned driver in closed loop (the PDM-Closed shape):
    seeded draw); nothing left: the emergency fallback (strongest braking in the lane).
 
 The reward reads the paper's eight features and, when its weights name them, the extended
-ones (``core.features.EXTENDED``) with the driver's context: desired speed = its speed when
-the run began (its own past), or the flow of the road around it when it began nearly
-stopped; the flow of its lane now; the default preferred headway.
+ones (``core.features.EXTENDED``) with the driver's context: the desired speed and preferred
+headway fixed when the run began from what was known then (``core.traits.run_traits``: the
+human's log before the run when there is one, else its speed then or the road's flow around
+it, and the population headway); the flow of its lane now.
 
 ``DrivingConfig.paper()`` is the paper's planner (oracle log window, its candidates only, no
 safety layer): the behaviour of the closed loop before this module.
@@ -34,6 +35,7 @@ from .driving_candidates import (
 )
 from .environment import EnvironmentConfig, WorldStart, rollout
 from .features import (
+    PREFERRED_HEADWAY_S,
     FeatureContext,
     compute_features,
     desired_speed_estimate,
@@ -97,19 +99,23 @@ def desired_speed(v_start_mps: float, scene: Scene, road: Road) -> float:
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
          sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
          rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
-         sampled: bool = False) -> Plan:
+         sampled: bool = False, desired_speed_mps: float = math.nan,
+         headway_s: float = PREFERRED_HEADWAY_S) -> Plan:
     """One planning cycle (see the module docstring). ``sampled``: a seeded draw from the
-    allowed candidates' probabilities instead of the most probable."""
+    allowed candidates' probabilities instead of the most probable. ``desired_speed_mps``
+    (NaN: ``desired_speed`` from ``v_start_mps`` and the road now), ``headway_s``: the
+    driver's parameters."""
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
     cand = sample_candidates(scene, road, sampling, rng)
-    v_des = desired_speed(v_start_mps, scene, road)
+    v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \
+        desired_speed(v_start_mps, scene, road)
     if config.candidates is not None:
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     safety_on = config.safety.mode != SafetyMode.OFF
     ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
-    ctx = FeatureContext(v_des, lane_flow_speed(pred, road))
+    ctx = FeatureContext(v_des, lane_flow_speed(pred, road), headway_s)
     f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
     r = rewards(f, weights)
     if safety_on:

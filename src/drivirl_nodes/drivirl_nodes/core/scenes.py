@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError
-from .traits import past_traits
+from .traits import past_speed_mps, past_traits
 from .types import HORIZON_STEPS, Scene, TrackSet
 
 MODES = ("paper", "clean")
@@ -201,31 +201,10 @@ def _build_scene(tracks: TrackSet, span: _Span, ego_rows: np.ndarray, ego_id: in
         neighbour_vx=grid("vx", np.nan, float), neighbour_vy=grid("vy", np.nan, float),
         neighbour_present=present, neighbour_lane=grid("lane", 0, int),
         neighbour_length=length, neighbour_width=width, dt_s=tracks.dt_s,
-        ego_past_speed_mps=_past_speed(tracks, ego_rows, i0),
+        ego_past_speed_mps=past_speed_mps(tracks, ego_rows, int(i0)),
         ego_past_headway_s=past.headway_s, ego_past_following_s=past.following_s,
         ego_past_free_speed_mps=past.free_speed_mps, ego_past_free_s=past.free_s,
     )
-
-
-PAST_S, PAST_MIN_S, PAST_PERCENTILE = 10.0, 1.0, 85.0
-
-
-def _past_speed(tracks: TrackSet, ego_rows: np.ndarray, i0: int) -> float:
-    """The PAST_PERCENTILE-th percentile of the ego's logged vx over the PAST_S before its row
-    i0 (contiguous frames only); NaN with less than PAST_MIN_S of past."""
-    n = int(round(PAST_S / tracks.dt_s))
-    rows = ego_rows[max(0, i0 - n):i0]
-    f = tracks.frame[rows]
-    f0 = int(tracks.frame[ego_rows[i0]])
-    # the contiguous run of frames that ends right before the scene start
-    ok = (f0 - f) == np.arange(rows.size, 0, -1)
-    first = rows.size - int(np.argmin(ok[::-1])) if not ok.all() else 0
-    rows = rows[first:]
-    if rows.size < round(PAST_MIN_S / tracks.dt_s):
-        return float("nan")
-    v = tracks.vx[rows]
-    v = v[np.isfinite(v)]
-    return float(np.percentile(v, PAST_PERCENTILE)) if v.size else float("nan")
 
 
 def scene_at(tracks: TrackSet, ego_id: int, frame0: int, steps: int = HORIZON_STEPS,

@@ -383,7 +383,8 @@ _OVERRIDDEN_BOUNDS = {"x": MAX_ABS_POSITION_M, "y": MAX_ABS_POSITION_M, "v": MAX
 _EGO_BOUNDS = {"ego_x": MAX_ABS_POSITION_M, "ego_y": MAX_ABS_POSITION_M, "ego_heading": 10.0,
                "ego_speed": MAX_ABS_SPEED_MPS, "ego_ax": MAX_ABS_ACCEL_MPS2,
                "ego_ay": MAX_ABS_ACCEL_MPS2, "ego_length": MAX_SIZE_M, "ego_width": MAX_SIZE_M,
-               "ego_start_speed": MAX_ABS_SPEED_MPS}
+               "ego_start_speed": MAX_ABS_SPEED_MPS, "ego_desired_speed": MAX_ABS_SPEED_MPS,
+               "ego_headway": 60.0}
 
 
 def world_start_to_msg(start, log, rows: np.ndarray, digest: str) -> WorldStart:
@@ -402,6 +403,8 @@ def world_start_to_msg(start, log, rows: np.ndarray, digest: str) -> WorldStart:
         setattr(msg, name, float(v))
     msg.ego_length, msg.ego_width = float(start.ego_length_m), float(start.ego_width_m)
     msg.ego_start_speed = float(start.v_start_mps)
+    msg.ego_desired_speed = float(start.desired_speed_mps)
+    msg.ego_headway = float(start.headway_s)
     ids = sorted(start.overridden)
     msg.id = to_array(np.array(ids, np.int64), np.int64)
     for f in OVERRIDDEN_FIELDS:
@@ -457,7 +460,8 @@ def world_start_from_msg(msg, dt_s: float = 0.1):
     start = PeriodStart(int(msg.period), int(msg.frame), str(msg.location), int(msg.ego_id),
                         tuple(ego[k] for k in ("ego_x", "ego_y", "ego_heading", "ego_speed",
                                                "ego_ax", "ego_ay")),
-                        ego["ego_length"], ego["ego_width"], ego["ego_start_speed"], overridden)
+                        ego["ego_length"], ego["ego_width"], ego["ego_start_speed"], overridden,
+                        ego["ego_desired_speed"], ego["ego_headway"])
     tracks = TrackSet(location=str(msg.location), t0_s=t_s - int(msg.frame) * dt_s, frame=frame,
                       vehicle_id=vid, original_id=vid.copy(), lane=lane, dt_s=dt_s, **log)
     return start, tracks

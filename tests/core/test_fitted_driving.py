@@ -1,0 +1,77 @@
+"""Driving with *fitted* weights, by hand: general weights of the extended feature set fitted in
+the test on real I-80 training windows (the clean protocol's split, valid demonstrations only,
+the protocol's general fit), then a stopped ego with a free lane ahead drives off and a free
+road converges to the desired speed. Hand weights can be made to do both; these check that
+what the data teach does."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PlanningView, simulate
+from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+from drivirl_nodes.core.features import EXTENDED_FEATURE_NAMES
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_buffers as PB
+from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.sources import load_source
+from tests.core.test_closed_loop import DT, lanes, tracks_of
+
+N_DRIVERS = 6          # round-robin over the eligible I-80 drivers: ~35 training scenes
+
+
+@pytest.fixture(scope="module")
+def fitted(i80_path):
+    """General weights of the 'extended' variant on N_DRIVERS drivers' training windows."""
+    tracks, road = load_source(i80_path).pair
+    cfg = PC.ProtocolConfig.clean(seed=0)
+    ev, _ = P.eligible_drivers([(tracks, road)], cfg)
+    bufs = []
+    for _si, vid in P.round_robin(ev, N_DRIVERS):
+        train, _test = P.driver_split(tracks, road, vid, cfg)
+        b = PB.build_buffer(train, road, cfg, "extended")
+        bufs.append(b.select(PB.valid_demos(b, cfg)))
+    assert sum(b.n_scenes for b in bufs) >= 20
+    return P.fit_general(bufs, cfg)
+
+
+@dataclass(frozen=True)
+class WithDesired:
+    """A reward driver whose run began with the desired speed ``v_mps``."""
+
+    inner: RewardDriver
+    v_mps: float
+    name: str = "with_desired"
+
+    def reference(self, view: PlanningView, rng):
+        return self.inner.reference(replace(view, desired_speed_mps=self.v_mps), rng)
+
+
+def test_the_fit_learns_to_mind_the_speed_shortfall(fitted):
+    assert set(EXTENDED_FEATURE_NAMES) <= set(fitted.feature_names)
+    assert fitted.weights[fitted.index("speed_shortfall")] < 0.0
+
+
+def test_fitted_weights_drive_off_from_standstill_with_a_free_lane_ahead(fitted):
+    frames = 301
+    ego = np.full(frames, 100.0)                               # the human stood still
+    other = 60.0 + 12.0 * np.arange(frames) * DT                # 12 m/s in the next lane
+    tracks = tracks_of({1: (ego, 0.0), 2: (other, -3.6576)}, frames)
+    run = simulate(tracks, lanes(2), 1, RewardDriver("general", fitted),
+                   ClosedLoopConfig(max_duration_s=20.0))
+    assert run.collision_step == -1 and run.offroad_step == -1
+    assert run.x_m[-1] - run.x_m[0] > 60.0, run.x_m[-1] - run.x_m[0]
+    assert run.speed_mps[-1] > 5.0, run.speed_mps[-1]
+
+
+def test_fitted_weights_converge_to_the_desired_speed_on_a_free_road(fitted):
+    frames = 601
+    tracks = tracks_of({1: (50.0 + 12.0 * np.arange(frames) * DT, 0.0)}, frames)
+    run = simulate(tracks, lanes(2, 3000.0), 1,
+                   WithDesired(RewardDriver("general", fitted), 20.0),
+                   ClosedLoopConfig(max_duration_s=40.0))
+    v_end = run.speed_mps[-100:]
+    assert np.all(np.abs(v_end - 20.0) < 1.5), (v_end.min(), v_end.max())
+    assert run.speed_mps.max() < 22.0
