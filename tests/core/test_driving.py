@@ -22,11 +22,12 @@ from tests.core.test_closed_loop import DT, lanes, tracks_of
 # checks the same behaviour with weights fitted on real training windows).
 SCALES = {"speed": 1000.0, "abs_ax": 100.0, "abs_ay": 30.0, "abs_jerk_x": 1000.0,
           "front_risk": 30.0, "rear_risk": 30.0, "collision": 1.0, "interaction": 30.0,
-          "speed_shortfall": 250.0, "flow_speed_deviation": 250.0,
+          "speed_shortfall": 250.0, "speed_shortfall_end": 10.0, "flow_speed_deviation": 250.0,
           "headway_shortfall": 30.0}
 BASE = {"speed": -1.0, "abs_ax": -2.0, "abs_ay": -2.0, "abs_jerk_x": -1.0, "front_risk": -1.0,
         "rear_risk": -0.5, "collision": -10.0, "interaction": -1.0,
-        "speed_shortfall": -20.0, "flow_speed_deviation": 0.0, "headway_shortfall": -2.0}
+        "speed_shortfall": -20.0, "speed_shortfall_end": -3.0, "flow_speed_deviation": 0.0,
+        "headway_shortfall": -2.0}
 
 
 def weights(names=DRIVING_FEATURE_NAMES, **w) -> RewardWeights:

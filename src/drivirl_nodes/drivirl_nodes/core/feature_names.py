@@ -11,7 +11,8 @@ FEATURE_NAMES = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_
                  "collision", "interaction")
 # The driving set's traffic-relative features beside the eight (per-driver parameters in a
 # ``features.FeatureContext``); paper mode never uses them.
-EXTENDED_FEATURE_NAMES = ("speed_shortfall", "flow_speed_deviation", "headway_shortfall")
+EXTENDED_FEATURE_NAMES = ("speed_shortfall", "speed_shortfall_end", "flow_speed_deviation",
+                          "headway_shortfall")
 DRIVING_FEATURE_NAMES = FEATURE_NAMES + EXTENDED_FEATURE_NAMES
 COLLISION = "collision"
 INTERACTION = "interaction"

@@ -75,6 +75,9 @@ EXTENDED: dict[str, Feature] = {f.name: f for f in (
     Feature("speed_shortfall", -1, "max(min(the driver's desired speed, the speed its "
             "preferred headway allows behind the vehicle ahead in its lane) - speed, 0) [m/s]: "
             "one-sided, so in congestion (gap-limited) its sign stays identifiable"),
+    Feature("speed_shortfall_end", -1, "speed_shortfall at the last executed step only [m/s]: "
+            "where the candidate leaves the driver, a stand-in for the value beyond the "
+            "horizon (from standstill, 5 s of shortfall alone do not pay for accelerating)"),
     Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
             "(0 where no vehicle is observed ahead in the lane)"),
     Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
@@ -132,8 +135,10 @@ def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: Fea
     live[:, 0] = False
     out = np.zeros(speed.shape + (len(names),))
     for j, n in enumerate(names):
-        if n == "speed_shortfall":
+        if n in ("speed_shortfall", "speed_shortfall_end"):
             v = np.maximum(np.minimum(context.desired_speed_mps, v_gap) - speed, 0.0)
+            if n == "speed_shortfall_end":          # only at the last executed step
+                v = np.where(live & ~np.pad(live[:, 1:], ((0, 0), (0, 1))), v, 0.0)
         elif n == "flow_speed_deviation":
             v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
                 context.flow_speed_mps) else np.zeros_like(speed)
@@ -180,7 +185,7 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     base = _checked(rollout, dt_s, True)
     ext_names = tuple(n for n in names if n in EXTENDED)
     v_gap = (gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s)
-             if "speed_shortfall" in ext_names else None)
+             if {"speed_shortfall", "speed_shortfall_end"} & set(ext_names) else None)
     ext = _extended_step_values(base, rollout.executed, ctx, ext_names, v_gap)
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
