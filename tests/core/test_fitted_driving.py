@@ -1,40 +1,30 @@
-"""Driving with *fitted* weights, by hand: general weights of the extended feature set fitted in
-the test on real I-80 training windows (the clean protocol's split, valid demonstrations only,
-the protocol's general fit), then a stopped ego with a free lane ahead drives off and a free
-road converges to the desired speed. Hand weights can be made to do both; these check that
-what the data teach does."""
+"""Driving with *fitted* weights, by hand: the general weights of the extended feature set as
+the real protocol fitted them on every training window of the shared data
+(``protocol --data DIR --mode clean --variants extended --out OUT``: OUT's extended general
+weights, copied to ``fitted_general_extended.yaml`` beside this file with the command in its
+header), then a stopped ego with a free lane ahead drives off and a free road converges to the
+desired speed. Hand weights can be made to do both; these check that what the data teach does.
+A feature set change makes the fixture's names differ: load_weights refuses it, regenerate it."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PlanningView, simulate
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
-from drivirl_nodes.core.features import EXTENDED_FEATURE_NAMES
-from drivirl_nodes.pipeline import protocol as P
-from drivirl_nodes.pipeline import protocol_buffers as PB
-from drivirl_nodes.pipeline import protocol_config as PC
-from drivirl_nodes.pipeline.sources import load_source
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES
+from drivirl_nodes.core.reward import load_weights
 from tests.core.test_closed_loop import DT, lanes, tracks_of
 
-N_DRIVERS = 6          # round-robin over the eligible I-80 drivers: ~35 training scenes
+FIXTURE = Path(__file__).with_name("fitted_general_extended.yaml")
 
 
 @pytest.fixture(scope="module")
-def fitted(i80_path):
-    """General weights of the 'extended' variant on N_DRIVERS drivers' training windows."""
-    tracks, road = load_source(i80_path).pair
-    cfg = PC.ProtocolConfig.clean(seed=0)
-    ev, _ = P.eligible_drivers([(tracks, road)], cfg)
-    bufs = []
-    for _si, vid in P.round_robin(ev, N_DRIVERS):
-        train, _test = P.driver_split(tracks, road, vid, cfg)
-        b = PB.build_buffer(train, road, cfg, "extended")
-        bufs.append(b.select(PB.valid_demos(b, cfg)))
-    assert sum(b.n_scenes for b in bufs) >= 20
-    return P.fit_general(bufs, cfg)
+def fitted():
+    return load_weights(FIXTURE, DRIVING_FEATURE_NAMES)
 
 
 @dataclass(frozen=True)
@@ -50,8 +40,8 @@ class WithDesired:
 
 
 def test_the_fit_learns_to_mind_the_speed_shortfall(fitted):
-    assert set(EXTENDED_FEATURE_NAMES) <= set(fitted.feature_names)
-    assert fitted.weights[fitted.index("speed_shortfall")] < 0.0
+    for name in ("speed_shortfall", "speed_shortfall_end"):
+        assert fitted.weights[fitted.index(name)] < 0.0, name
 
 
 def test_fitted_weights_drive_off_from_standstill_with_a_free_lane_ahead(fitted):

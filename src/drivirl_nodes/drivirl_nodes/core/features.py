@@ -33,7 +33,7 @@ from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
-from .traits import (  # noqa: F401 - desired_speed_estimate: the features' parameter, re-exported
+from .traits import (
     FLOW_AHEAD_M,
     POPULATION_HEADWAY_S,
     desired_speed_estimate,

@@ -23,7 +23,7 @@ safety layer): the behaviour of the closed loop before this module.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -57,6 +57,10 @@ class DrivingConfig:
     prediction_range_m: float | None = None    # None: prediction.interaction_range
     candidates: DrivingCandidatesConfig | None = field(default_factory=DrivingCandidatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # a learned weight that pays for discomfort (|a|, |jerk| > 0) is read as 0 when driving:
+    # the demonstrations' polynomial fits are jerkier than the sampled candidates, so a fit can
+    # come out paying for jerk, which the stop profiles (never in training) then exploit
+    comfort_never_rewarded: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -69,7 +73,21 @@ class DrivingConfig:
     def paper(cls) -> DrivingConfig:
         """The paper's planner: the log window (oracle), its candidates, no safety layer."""
         return cls(prediction=Prediction.ORACLE, candidates=None,
-                   safety=SafetyConfig(mode=SafetyMode.OFF))
+                   safety=SafetyConfig(mode=SafetyMode.OFF), comfort_never_rewarded=False)
+
+
+COMFORT_FEATURES = ("abs_ax", "abs_ay", "abs_jerk_x")
+
+
+def driving_weights(weights: RewardWeights) -> RewardWeights:
+    """``weights`` with the comfort features' weights clipped at 0 from above (see
+    ``DrivingConfig.comfort_never_rewarded``); the same object when none is positive."""
+    idx = [i for i, n in enumerate(weights.feature_names) if n in COMFORT_FEATURES]
+    if not idx or (np.asarray(weights.weights)[idx] <= 0).all():
+        return weights
+    w = np.array(weights.weights, float)
+    w[idx] = np.minimum(w[idx], 0.0)
+    return replace(weights, weights=w)
 
 
 @dataclass(frozen=True)
@@ -117,7 +135,7 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
     ctx = FeatureContext(v_des, lane_flow_speed(pred, road), headway_s)
     f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
-    r = rewards(f, weights)
+    r = rewards(f, driving_weights(weights) if config.comfort_never_rewarded else weights)
     if safety_on:
         sa = assess(ro, road, config.safety, pred)
     else:
