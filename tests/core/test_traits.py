@@ -71,3 +71,23 @@ def test_shrinkage_weights():
     assert shrunk(1.0, 10.0, 2.0, 10.0) == pytest.approx(1.5)
     assert shrunk(1.0, 90.0, 2.0, 10.0) == pytest.approx(1.1)
     assert shrunk(math.nan, 5.0, 2.0, 10.0) == 2.0
+
+
+def test_a_closed_loop_run_starts_with_the_humans_own_past_else_the_road():
+    from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim
+    tracks, _ = _following(12.0, 12.0, 100.0, 600)
+    cfg = ClosedLoopConfig(max_duration_s=5.0)
+    later = ClosedLoopSim(tracks, lanes(2), 1, cfg, frame0=400)     # 40 s of the human before
+    want = (40.0 * 1.2 + PRIOR_WEIGHT_S * POPULATION_HEADWAY_S) / (40.0 + PRIOR_WEIGHT_S)
+    assert later.traits.headway_s == pytest.approx(want, abs=0.02)
+    assert later.traits.desired_speed_mps == pytest.approx(V, abs=0.01)
+    assert later.period_start().headway_s == later.traits.headway_s
+    assert later.view().desired_speed_mps == later.traits.desired_speed_mps
+    first = ClosedLoopSim(tracks, lanes(2), 1, cfg)                  # the pass starts here
+    assert first.traits.headway_s == POPULATION_HEADWAY_S
+    assert first.traits.desired_speed_mps == pytest.approx(V, abs=0.01)   # its speed then
+    # a standing start: the road's flow around it (a vehicle passing at 12 m/s next lane)
+    t = np.arange(300) * DT
+    standing = tracks_of({1: (np.full(300, 100.0), 0.0), 2: (60.0 + 12.0 * t, -3.6576)}, 300)
+    stood = ClosedLoopSim(standing, lanes(2), 1, cfg)
+    assert stood.traits.desired_speed_mps == pytest.approx(12.0, abs=0.01)
