@@ -301,11 +301,11 @@ DRIVING_STAGES = ("predict", "propose", "rollout", "safety", "score", "total", "
 def bench_driving(scene, road, cycles: int, numpy_ms: float | None) -> dict:
     """The driving planner's cycle (core.planner.plan: honest IDM+MOBIL prediction, the
     paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout with its neighbours
-    recorded, the safety layer, the 11-feature reward), per stage and as plan() runs it."""
+    recorded, the safety layer, the 12-feature reward), per stage and as plan() runs it."""
     names = DRIVING_FEATURE_NAMES
     w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
-                                                -2.2, -2.4, -8.1]),
-                      np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+                                                -4.4, -1.6, -2.4, -8.1]),
+                      np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 11, 254, 21], float))
     scfg, ecfg, dcfg = SamplingConfig(), EnvironmentConfig.driving(), DrivingConfig()
     v0 = float(scene.ego_vx[0])
 
