@@ -119,6 +119,11 @@ def test_learning_curve_fit_says_from_which_n_the_gap_is_significant():
     assert np.isclose(fit.a_m, a) and np.isclose(fit.b_m, b) and np.isclose(fit.n_cross, 8.0)
     assert np.isclose(fit.n_significant, b / (-a - margin)) and fit.n_significant > fit.n_cross
     assert "p < 0.05 from about" in format_gap(fit)
+    assert student_t.ppf(0.975, fit.drivers_needed - 1) * sd / np.sqrt(fit.drivers_needed) < -a
+    assert student_t.ppf(0.975, fit.drivers_needed - 2) * sd / np.sqrt(fit.drivers_needed - 1) \
+        >= -a
+    few = fit_gap([CurvePoint(n, 5, 3.0 + a + b / n, 3.0, 3.0, 1.0) for n in (1, 2, 4)])
+    assert few.n_significant == np.inf and "about 64 drivers" in format_gap(few), format_gap(few)
     never = fit_gap([CurvePoint(n, D, 3.0 + 0.1 + b / n, 3.0, 3.0, sd) for n in (1, 2, 4)])
     assert never.n_cross == np.inf and never.n_significant == np.inf
     assert "no number of windows" in format_gap(never)

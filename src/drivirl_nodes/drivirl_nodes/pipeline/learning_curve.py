@@ -131,6 +131,9 @@ class GapFit:
     n_significant: float = float("inf")
     n_drivers_last: int = 0
     sd_gap_last_m: float = float("nan")
+    # the drivers a paired t-test would need to call the asymptotic gain a significant at that
+    # spread (the smallest D with t(0.975, D - 1) sd / sqrt(D) < -a; inf when a >= 0)
+    drivers_needed: float = float("inf")
 
 
 def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
@@ -149,7 +152,12 @@ def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
                    / np.sqrt(last.n_drivers)) if last.n_drivers > 1 else float("nan")
     sig = float(b / (-a - margin)) if np.isfinite(margin) and -a > margin and b > 0 \
         else float("inf")
-    return GapFit(float(a), float(b), cross, len(pts), sig, last.n_drivers, last.sd_gap_m)
+    need = float("inf")
+    if a < 0 and np.isfinite(last.sd_gap_m):
+        need = float(next((D for D in range(2, 100_000)
+                           if student_t.ppf(0.975, D - 1) * last.sd_gap_m / np.sqrt(D) < -a),
+                          float("inf")))
+    return GapFit(float(a), float(b), cross, len(pts), sig, last.n_drivers, last.sd_gap_m, need)
 
 
 def format_gap(fit: GapFit | None, title: str = "") -> str:
@@ -164,7 +172,9 @@ def format_gap(fit: GapFit | None, title: str = "") -> str:
            f"about {fit.n_significant:.0f} windows per driver" if np.isfinite(fit.n_significant)
            else f"with {fit.n_drivers_last} drivers and the last point's spread (sd "
                 f"{fit.sd_gap_last_m:.3f} m) no number of windows makes it significantly better "
-                "on this fit")
+                "on this fit" + (f" (at that spread it would take about {fit.drivers_needed:.0f} "
+                                 "drivers with many windows each)"
+                                 if np.isfinite(fit.drivers_needed) else ""))
     return (f"Learning-curve fit{' (' + title + ')' if title else ''}: plain personalized - "
             f"general = {fit.a_m:+.3f} + {fit.b_m:.3f} / n m over {fit.n_points} points; "
             f"{when}; {sig}.\n")
