@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim
 from drivirl_nodes.core.features import scene_context
 from drivirl_nodes.core.scenes import scene_at
 from drivirl_nodes.core.traits import (
@@ -74,7 +75,6 @@ def test_shrinkage_weights():
 
 
 def test_a_closed_loop_run_starts_with_the_humans_own_past_else_the_road():
-    from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim
     tracks, _ = _following(12.0, 12.0, 100.0, 600)
     cfg = ClosedLoopConfig(max_duration_s=5.0)
     later = ClosedLoopSim(tracks, lanes(2), 1, cfg, frame0=400)     # 40 s of the human before
