@@ -28,7 +28,6 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from drivirl_nodes.core.errors import DrivirlError
-from drivirl_nodes.ros import bagtools
 from drivirl_nodes.ros.nodes.recorder import message_class
 
 
@@ -263,6 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if run is not None:
             return run(a)
+        # deferred on purpose: the bag tools load io.conversions (numba, scipy: ~1.2 s of CPU);
+        # topics, echo and hz answer without them
+        from drivirl_nodes.ros import bagtools
+
         if a.bag_command == "info":
             return bagtools.print_info(Path(a.bag))
         return bagtools.play(Path(a.bag), rate=a.rate, start_s=a.start, topics=a.topics,
