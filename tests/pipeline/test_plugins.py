@@ -1,6 +1,6 @@
-"""The plug-in points from outside the package: a toy data format and a toy driver model,
-registered from this test module, run through ``protocol`` and ``closedloop`` like the built-in
-ones (one registration each, no other file touched)."""
+"""The plug-in points from outside the package: a toy data format, a toy driver model and a toy
+feature, registered from this test module, run through ``protocol`` and ``closedloop`` like the
+built-in ones (one registration each, no other file touched)."""
 from __future__ import annotations
 
 import json
@@ -9,13 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivirl_nodes.core import drivers
+from drivirl_nodes.core import drivers, feature_registry
 from drivirl_nodes.core.closed_loop import PlanningView, Reference
+from drivirl_nodes.core.environment import rollout
+from drivirl_nodes.core.features import compute_features, scene_context, step_features
+from drivirl_nodes.core.reward import load_weights
 from drivirl_nodes.core.road import Lane, Road
+from drivirl_nodes.core.sampler import sample_candidates
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.tracks import tracks_from_arrays
 from drivirl_nodes.core.types import Scene, TrackSet
 from drivirl_nodes.pipeline import closed_loop_cli, protocol_cli, sources
+from drivirl_nodes.pipeline.protocol import driver_scenes
+from drivirl_nodes.pipeline.protocol_buffers import variant_names
+from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
 from tests.md_tables import parse_md_table
 
 LANE_W_M = 3.66
@@ -62,6 +69,16 @@ class SlowDriver:
         return Reference(x, y)
 
 
+def lateral_travel(cols: feature_registry.StepColumns, context) -> np.ndarray:
+    """The toy feature: how far the ego is from its start's lateral position [m]."""
+    return np.abs(cols.y_m - cols.y_m[:, :1])
+
+
+TOY_FEATURE = feature_registry.FeatureSpec(
+    "lateral_travel", "|y - y at step 0| of the executed ego (>= 0)", "m",
+    step_values=lateral_travel, variants=frozenset({"toy_lateral"}))
+
+
 @pytest.fixture(scope="module")
 def plugins():
     kind = sources.register_source_kind(sources.SourceKind(
@@ -69,9 +86,11 @@ def plugins():
         group_by_location=False))
     model = drivers.register_driver(drivers.DriverModel(
         "toy_slow", "toy (90 % speed)", "toy", predict=predict_slow, closed_loop=SlowDriver))
-    yield kind, model
+    feature = feature_registry.register_feature(TOY_FEATURE)
+    yield kind, model, feature
     sources.unregister_source_kind("toy")
     drivers.unregister_driver("toy_slow")
+    feature_registry.unregister_feature("lateral_travel")
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +135,30 @@ def test_closedloop_drives_the_toy_source_with_the_toy_driver(plugins, toy_file,
     slow, cv = (np.array(m["values"][d]["progress_ratio"]) for d in ("toy_slow",
                                                                       "constant_velocity"))
     assert np.all(slow < cv)
+
+
+def test_a_registered_feature_is_scored_like_the_builtin_ones(plugins, toy_file) -> None:
+    names = variant_names("toy_lateral")
+    assert names == (*feature_registry.FEATURE_NAMES, "lateral_travel")
+    src = sources.load_source(toy_file)
+    sc = driver_scenes(src.tracks, src.road, 100, ProtocolConfig.clean())[0]
+    ro = rollout(sc, sample_candidates(sc, src.road, human=True), src.road)
+    f = compute_features(ro, sc, src.road, names=names)
+    live = ro.executed & (np.arange(ro.steps + 1) > 0)
+    expect = np.where(live, np.abs(ro.y - ro.y[:, :1]), 0.0).sum(1)
+    assert np.allclose(f[:, -1], expect, rtol=1e-12, atol=0) and expect.max() > 1.0  # lane changes
+    assert np.array_equal(f[:, :-1], compute_features(ro, sc, src.road))   # the eight unchanged
+    per_step = step_features(ro, sc, src.road, names=names, context=scene_context(sc, src.road))
+    assert np.array_equal(per_step.sum(1)[:, -1], f[:, -1])
+
+
+def test_protocol_fits_a_variant_with_the_toy_feature(plugins, toy_file, tmp_path) -> None:
+    rc = protocol_cli.cli(["--source", str(toy_file), "--mode", "clean", "--max-drivers", "2",
+                           "--variants", "proposed", "toy_lateral", "--workers", "1",
+                           "--out", str(tmp_path)])
+    assert rc == 0
+    text = (tmp_path / "tables.md").read_text()
+    t1 = {r[0]: r for r in parse_md_table(text, "## Table 1: personalized")}
+    assert float(t1["toy_lateral"][4]) > 0.0 and t1["toy_lateral"][6] == "2"  # HL test, drivers
+    g = load_weights(tmp_path / "weights" / "toy_lateral" / "general.yaml")
+    assert g.feature_names[-1] == "lateral_travel" and np.isfinite(g.weights).all()

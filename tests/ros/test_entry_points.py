@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.feature_names import FEATURE_NAMES
+from drivirl_nodes.core.feature_registry import FEATURE_NAMES
 from drivirl_nodes.core.reward import RewardWeights, save_weights
 from drivirl_nodes.ros import launch
 from tests.ros.helpers import wait_for

@@ -1,19 +1,20 @@
-"""Trajectory features of the reward (paper Sec. III-D; docs/method.md §10), a named registry.
+"""Trajectory features of the reward (paper Sec. III-D; docs/method.md §10): the values of the
+features registered in ``core.feature_registry``, from a Rollout.
 
-Each feature gives a per-step value (M, S+1) from a Rollout; the trajectory feature is the sum of
-the per-step values over the executed steps 1..stop_step (no dt factor, as the reference). Steps
-where a finite difference needs samples before step 0 contribute 0 (second differences from
-step 2, the third difference from step 3), as the reference does for its first steps.
-All eight are computed inside the compiled rollout, step by step while its state is at hand
-(``feature_kernels.ego_features``, ``feature_kernels.risk_features``); the former NumPy form
-is the reference in ``tests/reference/features_ref.py``.
+Each feature gives a per-step value (M, S+1); the trajectory feature is the sum of the per-step
+values over the executed steps 1..stop_step (no dt factor, as the reference). Steps where a
+finite difference needs samples before step 0 contribute 0 (second differences from step 2, the
+third difference from step 3), as the reference does for its first steps.
+The paper's eight are computed inside the compiled rollout, step by step while its state is at
+hand (``feature_kernels.ego_features``, ``feature_kernels.risk_features``; the former NumPy form
+is the reference in ``tests/reference/features_ref.py``); every other registered feature is its
+registration's ``step_values`` on those per-step columns and the driver's ``FeatureContext``.
 
-Order (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk, collision,
-interaction.
+Order of the eight (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk,
+collision, interaction.
 """
 from __future__ import annotations
 
-import functools
 import math
 import time
 from dataclasses import dataclass
@@ -22,12 +23,17 @@ import numpy as np
 
 from . import kernel_layout, kernels, numba_cache
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
-from .feature_names import (  # noqa: F401
+from .feature_registry import (  # noqa: F401  (re-exported: the names the package reads)
     COLLISION,
     DRIVING_FEATURE_NAMES,
     EXTENDED_FEATURE_NAMES,
     FEATURE_NAMES,
     INTERACTION,
+    FeatureSpec,
+    StepColumns,
+    feature,
+    feature_specs,
+    kernel_columns,
 )
 from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
@@ -38,40 +44,10 @@ from .types import Scene
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
 
 
-@dataclass(frozen=True)
-class Feature:
-    """A named per-step feature: column ``index`` of the kernel's per-step values."""
-
-    name: str
-    index: int
-    description: str = ""
-
-
-FEATURES: dict[str, Feature] = {f.name: f for f in (
-    Feature("speed", 0, "ego longitudinal speed |dx/dt| [m/s]"),
-    Feature("abs_ax", 1, "|longitudinal acceleration|, 2nd difference of x [m/s^2]"),
-    Feature("abs_ay", 2, "|lateral acceleration|, 2nd difference of y [m/s^2]"),
-    Feature("abs_jerk_x", 3, "|longitudinal jerk|, 3rd difference of x [m/s^3]"),
-    Feature("front_risk", 4, "exp(-THW) to the nearest vehicle ahead in the ego's band"),
-    Feature("rear_risk", 5, "exp(-THW) of the nearest vehicle behind in the ego's band"),
-    Feature("collision", 6, "1 if the ego collided or left the road"),
-    Feature("interaction", 7, "decelerations of overridden neighbours (their IDM braking; a "
-            "candidate stops at its first collision, so there is no crash braking, method §10.3) "
-            "[m/s^2]"),
-)}
+# the compiled rollout's eight by name (their column order is the weight layout)
+FEATURES: dict[str, FeatureSpec] = {f.name: f for f in feature_specs() if f.compiled}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
 
-# The driving set's traffic-relative features: per-step values derived from the kernel's
-# speed and front-risk columns and the driver's parameters (``FeatureContext``), summed over
-# the executed steps like the eight.
-EXTENDED: dict[str, Feature] = {f.name: f for f in (
-    Feature("desired_speed_deviation", -1, "|speed - the driver's desired speed| [m/s]"),
-    Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
-            "(0 where no vehicle is observed ahead in the lane)"),
-    Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
-            "ahead in the ego's band (THW centre to centre, as front_risk) [s]"),
-)}
-assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
 PREFERRED_HEADWAY_S = 1.5      # a driver's preferred THW when its past shows no following
 FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
 
@@ -127,25 +103,17 @@ def scene_context(scene: Scene, road: Road) -> FeatureContext:
     return FeatureContext(v_des, lane_flow_speed(scene, road))
 
 
-def _extended_step_values(values: np.ndarray, executed: np.ndarray, context: FeatureContext,
-                          names: tuple[str, ...]) -> np.ndarray:
-    """(M, S+1, K) per-step values of the extended features ``names`` from the kernel's
-    per-step columns (speed, front risk), 0 outside the executed steps 1..stop_step."""
-    speed, front = values[:, :, 0], values[:, :, 4]
-    live = executed.copy()
+def _derived_step_values(rollout: Rollout, values: np.ndarray, context: FeatureContext,
+                         names: tuple[str, ...]) -> np.ndarray:
+    """(M, S+1, K) per-step values of the derived features ``names`` (each registration's
+    ``step_values`` on the kernel's per-step columns), 0 outside the executed steps
+    1..stop_step."""
+    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s))
+    live = rollout.executed.copy()
     live[:, 0] = False
-    out = np.zeros(speed.shape + (len(names),))
+    out = np.zeros(values.shape[:2] + (len(names),))
     for j, n in enumerate(names):
-        if n == "desired_speed_deviation":
-            v = np.abs(speed - context.desired_speed_mps)
-        elif n == "flow_speed_deviation":
-            v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
-                context.flow_speed_mps) else np.zeros_like(speed)
-        else:
-            with np.errstate(divide="ignore"):
-                thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
-            v = np.maximum(context.headway_s - thw, 0.0)
-        out[:, :, j] = np.where(live, v, 0.0)
+        out[:, :, j] = np.where(live, feature(n).step_values(cols, context), 0.0)
     return out
 
 
@@ -163,27 +131,16 @@ def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     return values
 
 
-@functools.lru_cache(maxsize=64)
-def _indices(names: tuple[str, ...]) -> np.ndarray:
-    """The feature columns of names (read-only; once per tuple of names)."""
-    unknown = [n for n in names if n not in FEATURES and n not in EXTENDED]
-    if unknown:
-        raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
-    idx = np.array([FEATURES[n].index if n in FEATURES else -1 for n in names], dtype=np.intp)
-    idx.flags.writeable = False
-    return idx
-
-
-def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
-                   names: tuple[str, ...], context: FeatureContext | None, per_step: bool
-                   ) -> np.ndarray:
-    """The features ``names`` of which some are extended: the kernel's columns and the
-    derived ones (``context``, default ``scene_context``)."""
-    idx = _indices(names)
+def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
+                  names: tuple[str, ...], context: FeatureContext | None, per_step: bool
+                  ) -> np.ndarray:
+    """The features ``names`` of which some are derived: the kernel's columns and the
+    registered ``step_values`` (``context``, default ``scene_context``)."""
+    idx = kernel_columns(names)
     ctx = scene_context(scene, road) if context is None else context
     base = _checked(rollout, dt_s, True)
-    ext_names = tuple(n for n in names if n in EXTENDED)
-    ext = _extended_step_values(base, rollout.executed, ctx, ext_names)
+    ext_names = tuple(n for j, n in enumerate(names) if idx[j] < 0)
+    ext = _derived_step_values(rollout, base, ctx, ext_names)
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
     for j in range(len(names)):
@@ -207,10 +164,10 @@ def step_features(rollout: Rollout, scene: Scene, road: Road,
                   names: tuple[str, ...] = FEATURE_NAMES,
                   context: FeatureContext | None = None) -> np.ndarray:
     """Per-step feature values (M, S+1, K), 0 outside the executed steps 1..stop_step."""
-    idx = _indices(tuple(names))
+    idx = kernel_columns(tuple(names))
     dt = (config or EnvironmentConfig()).dt_s
     if (idx < 0).any():
-        return _with_extended(rollout, scene, road, dt, tuple(names), context, True)
+        return _with_derived(rollout, scene, road, dt, tuple(names), context, True)
     return _checked(rollout, dt, True)[:, :, idx]
 
 
@@ -218,12 +175,12 @@ def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
                      names: tuple[str, ...] = FEATURE_NAMES,
                      context: FeatureContext | None = None) -> np.ndarray:
-    """Trajectory features (M, K): per-step values summed over the executed steps. Extended
-    features (``EXTENDED``) use ``context`` (default: ``scene_context`` of the scene)."""
-    idx = _indices(tuple(names))
+    """Trajectory features (M, K): per-step values summed over the executed steps. Derived
+    features (registered with ``step_values``) use ``context`` (default: ``scene_context``)."""
+    idx = kernel_columns(tuple(names))
     dt = (config or EnvironmentConfig()).dt_s
     if (idx < 0).any():
-        return _with_extended(rollout, scene, road, dt, tuple(names), context, False)
+        return _with_derived(rollout, scene, road, dt, tuple(names), context, False)
     return _checked(rollout, dt, False)[:, idx]
 
 

@@ -23,9 +23,9 @@ import yaml
 from scipy.special import logsumexp
 
 from .errors import ConfigError
-from .feature_names import COLLISION as COLLISION_NAME
-from .feature_names import DRIVING_FEATURE_NAMES
-from .feature_names import FEATURE_NAMES as DEFAULT_FEATURE_NAMES  # noqa: F401 - irl
+from .feature_registry import COLLISION as COLLISION_NAME
+from .feature_registry import FEATURE_NAMES as DEFAULT_FEATURE_NAMES  # noqa: F401 - irl
+from .feature_registry import feature_names
 
 # Usable ranges (the learned ones are far inside): |weight| <= MAX_ABS_WEIGHT and scales in
 # [MIN_SCALE, MAX_SCALE], so weight / scale * feature stays finite and the softmax stable.
@@ -34,9 +34,9 @@ MIN_SCALE, MAX_SCALE = 1e-9, 1e9
 
 
 def known_feature_names() -> tuple[str, ...]:
-    """The feature registry (``core/feature_names.py``): the paper's eight, then the driving
-    set's extended ones."""
-    return DRIVING_FEATURE_NAMES
+    """Every feature of the registry (``core.feature_registry``): the paper's eight, the
+    driving set's extended ones, then any registered later."""
+    return feature_names()
 
 
 @dataclass

@@ -18,7 +18,12 @@ from drivirl_nodes.core.idm import MOBILParams
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import Scene
-from drivirl_nodes.pipeline.results import col
+from drivirl_nodes.pipeline.results import (
+    BaselineScores,
+    DriverRow,
+    LaneChanges,
+    per_driver,
+)
 from drivirl_nodes.pipeline.sources import source_group
 
 # the baseline the others are compared with (paired t-test over drivers)
@@ -50,41 +55,44 @@ def evaluate_baselines(scenes: Sequence[Scene], road: Road, step: int | None = N
     return BaselineWindows(fde, lc, hov)
 
 
-def baseline_row(w: BaselineWindows) -> dict:
-    """Per-driver row fields: mean FDE and lane-change share of each baseline and the human."""
-    row = {}
-    for name, v in w.fde_m.items():
-        row[col(name, "hl")] = float(np.mean(v)) if v.size else np.nan
-    for name, v in w.lane_change.items():
-        row[col(name, "lc")] = int(v.sum())
-        row[col(name, "hov_entries")] = int(w.hov_entries[name].sum())
-    return row
+def baseline_scores(w: BaselineWindows) -> tuple[dict[str, BaselineScores], LaneChanges]:
+    """A driver's scores of each baseline (mean FDE, lane changes, HOV entries over its
+    windows) and the humans' lane changes."""
+    def windows(name: str) -> LaneChanges:
+        return LaneChanges(int(w.lane_change[name].sum()), int(w.hov_entries[name].sum()))
+    scores = {name: BaselineScores(float(np.mean(v)) if v.size else np.nan, windows(name))
+              for name, v in w.fde_m.items()}
+    return scores, windows("human")
 
 
-def baseline_tables(rows: pd.DataFrame) -> pd.DataFrame:
+def baseline_tables(rows: Sequence[DriverRow]) -> pd.DataFrame:
     """Per source (and all): each baseline's HL (mean of per-driver means), p vs the reference
     (constant velocity, paired),
     lane-change rate over windows, HOV entries; the humans' rate beside them."""
     out = []
     if not len(rows):
         return pd.DataFrame(out)
-    src = rows["location"].map(source_group)
-    # the reference first, then the others in registry order (the columns the rows hold)
+    src = [source_group(r.location) for r in rows]
+    # the reference first, then the others in registry order (those the rows hold)
     names = [REFERENCE_BASELINE, *(n for n in baseline_names()
-                                   if n != REFERENCE_BASELINE and col(n, "hl") in rows)]
-    for s in [*sorted(src.unique()), "all"]:
-        d = rows if s == "all" else rows[src == s]
-        n_win = int(d["n_test"].sum())
-        ref = d[col(REFERENCE_BASELINE, "hl")].to_numpy(float)
+                                   if n != REFERENCE_BASELINE and any(n in r.baselines
+                                                                      for r in rows))]
+    nan = BaselineScores(np.nan, LaneChanges(0, 0))
+    for s in [*sorted(set(src)), "all"]:
+        d = list(rows) if s == "all" else [r for r, g in zip(rows, src) if g == s]
+        n_win = int(sum(r.n_test for r in d))
+        ref = per_driver(d, lambda r: r.baselines.get(REFERENCE_BASELINE, nan).hl_test_m)
         for name in [*names, "human"]:
-            hl = d[col(name, "hl")].to_numpy(float) if name != "human" else np.full(len(d),
-                                                                                   np.nan)
+            if name == "human":
+                hl, win = np.full(len(d), np.nan), [r.human for r in d]
+            else:
+                b = [r.baselines.get(name, nan) for r in d]
+                hl, win = np.array([x.hl_test_m for x in b], float), [x.windows for x in b]
             st = mean_std_ci(hl) if name != "human" else {"mean": np.nan}
             p = paired_t_test(hl, ref)["p"] if name not in ("human", REFERENCE_BASELINE) \
                 else np.nan
-            lc = int(d[col(name, "lc")].sum()) if col(name, "lc") in d else 0
-            hov = int(d[col(name, "hov_entries")].sum()) if col(name, "hov_entries") in d \
-                else 0
+            lc = int(sum(x.lane_changes for x in win))
+            hov = int(sum(x.hov_entries for x in win))
             out.append({"source": s, "method": name, "drivers": len(d), "windows": n_win,
                         "hl_mean": st["mean"], "p_vs_cv": p,
                         "lane_change_rate": lc / n_win if n_win else np.nan,

@@ -39,6 +39,7 @@ the order of work, so ``run_protocol(map_fn=...)`` gives identical results for a
 """
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -57,7 +58,7 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.scenes import extract_scenes, overlap_count, scene_starts, split_scenes
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import Scene, TrackSet
-from drivirl_nodes.pipeline.baseline_eval import baseline_row, evaluate_baselines
+from drivirl_nodes.pipeline.baseline_eval import baseline_scores, evaluate_baselines
 from drivirl_nodes.pipeline.personalization import (
     AdamSelection,
     CVCurve,
@@ -78,15 +79,22 @@ from drivirl_nodes.pipeline.protocol_buffers import (
 )
 from drivirl_nodes.pipeline.protocol_config import (
     REFERENCE_META,
-    ROLLOUT_KIND,
     VARIANTS,
     ProtocolConfig,
     ProtocolMode,
     driver_key,
     is_short_source,
+    rollout_kind,
+    rollout_kinds,
     stable_int,
 )
-from drivirl_nodes.pipeline.results import DriverJobResult, col
+from drivirl_nodes.pipeline.results import (
+    DemoCounts,
+    DriverJobResult,
+    DriverRow,
+    LearnedScores,
+    rows_frame,
+)
 from drivirl_nodes.pipeline.tables import make_tables, nanmean
 
 
@@ -210,9 +218,9 @@ def fit_general(driver_train_buffers: Sequence[FeatureBuffer], config: ProtocolC
 # ---- the whole protocol -----------------------------------------------------------------------
 @dataclass
 class ProtocolResult:
-    """Everything a report needs: rows per evaluated driver, weights, buffers and tables."""
+    """Everything a report needs: a typed row per evaluated driver, weights, buffers, tables."""
 
-    rows: pd.DataFrame
+    drivers: tuple[DriverRow, ...]                            # evaluated drivers, by key
     general: dict[str, RewardWeights]
     general_history: dict[str, dict]                          # variant -> training history
     personalized: dict[str, dict[str, RewardWeights]]
@@ -230,6 +238,11 @@ class ProtocolResult:
     # pool-only drivers' (validity-filtered) training buffers: driver -> variant -> buffer
     # (the population models are fitted on the general model's pool)
     pool_train: dict[str, dict[str, FeatureBuffer]] = field(default_factory=dict)
+
+    @functools.cached_property
+    def rows(self) -> pd.DataFrame:
+        """The rows as a DataFrame (``results.rows_frame``: rows.csv, pandas analysis)."""
+        return rows_frame(self.drivers)
 
 
 @dataclass(frozen=True)
@@ -252,7 +265,7 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
                                                       job.variants, job.cache_dir)
     tracks, road = source
     t0 = time.perf_counter()
-    kinds = sorted({ROLLOUT_KIND[v] for v in variants}, key=list(ROLLOUT_KIND.values()).index)
+    kinds = rollout_kinds(variants)
     if role == "eval":
         train, test = driver_split(tracks, road, ego_id, config)
     else:                                   # pool-only: every scene trains the general model
@@ -271,7 +284,7 @@ def _driver_job(job: DriverJob, source: tuple[TrackSet, Road]) -> DriverJobResul
             out.test[kind] = te
             out.test_valid[kind] = valid_demos(te, config)
     for v in variants:
-        kind = ROLLOUT_KIND[v]
+        kind = rollout_kind(v)
         names = variant_names(v)
         out.train.setdefault(v, out.train[kind].select_features(names))
         if role == "eval":
@@ -441,6 +454,43 @@ def gather(results: Iterable) -> list:
     return [r.result() if callable(getattr(r, "result", None)) else r for r in results]
 
 
+def learned_scores(w: RewardWeights | None, train: FeatureBuffer, test: FeatureBuffer,
+                   test_valid: np.ndarray, k: int) -> LearnedScores:
+    """A learned model's scores on one driver's buffers (all NaN without weights)."""
+    if w is None:
+        return LearnedScores.missing()
+    tr, te = evaluate(w, train, k), evaluate(w, test, k)
+    return LearnedScores(tr["hl_with_human_mean"], tr["hl_mean"], tr["log_likelihood_mean"],
+                         te["hl_mean"], nanmean(te["hl"][test_valid]) if test_valid.any()
+                         else np.nan, te["top1_fde_mean"], te["top1_ade_mean"],
+                         te["log_likelihood_mean"])
+
+
+def driver_row(r: DriverJobResult, variants: Sequence[str], shrunk: dict[str, RewardWeights],
+               general: dict[str, RewardWeights], k: int) -> DriverRow:
+    """One evaluated driver's row: its counts, every learned model on every variant, Table 3's
+    proposed weights in the forecast environment, the shrunk prior strengths, the baselines."""
+    learned = {(model, v): learned_scores(w, r.train[v], r.test[v],
+                                          r.test_valid[rollout_kind(v)], k)
+               for v in variants
+               for model, w in (("personalized", r.personalized.get(v)),
+                                ("shrunk", shrunk.get(v)), ("general", general.get(v)))}
+    forecast = {}
+    if "forecast" in variants:           # Table 3: proposed weights tested with forecasting
+        for model, w in (("personalized", r.personalized.get("proposed")),
+                         ("general", general.get("proposed"))):
+            forecast[model] = evaluate(w, r.test["forecast"], k)["hl_mean"] if w is not None \
+                else np.nan
+    strength = {v: shrunk[v].summary.get("prior_strength", np.nan) if shrunk.get(v) else np.nan
+                for v in variants}
+    scores, human = baseline_scores(r.baselines)
+    return DriverRow(r.key, r.location, r.ego_id, r.n_scenes, r.n_train_scenes, r.n_test,
+                     r.overlap, {kind: DemoCounts(int(ok.sum()), int((~ok).sum()))
+                                 for kind, ok in r.valid.items()},
+                     learned, forecast, strength, scores, human,
+                     int(r.baselines_train.lane_change["human"].sum()))
+
+
 def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig,
                  drivers: Sequence[int | str] | None = None,
                  variants: Sequence[str] = VARIANTS, map_fn: Callable = map,
@@ -488,57 +538,15 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
     shrunk, strengths = _shrink(evals, results, general, config, selection is not None,
                                 variants, map_fn)
     t_shrink = time.perf_counter() - t_shrink
-    k = config.hl_k
-    rows, personalized, buffers, baselines = [], {}, {}, {}
+    personalized, buffers, baselines = {}, {}, {}
     for r in evals:
-        key = r.key
-        row: dict[str, Any] = {"driver": key, "location": r.location, "ego_id": r.ego_id,
-                               "n_scenes": r.n_scenes, "n_train_scenes": r.n_train_scenes,
-                               "n_test": r.n_test, "test_overlapping_train": r.overlap}
-        for kind, ok in r.valid.items():
-            row[f"n_train_{kind}"] = int(ok.sum())
-            row[f"n_dropped_{kind}"] = int((~ok).sum())
-        personalized[key] = {v: w for v, w in r.personalized.items() if w is not None}
-        buffers[key] = {v: {"train": r.train[v], "test": r.test[v]} for v in variants}
-        baselines[key] = r.baselines.fde_m
-        for v in variants:
-            tv = r.test_valid[ROLLOUT_KIND[v]]
-            for model, w in (("personalized", r.personalized.get(v)),
-                             ("shrunk", shrunk[key].get(v)), ("general", general.get(v))):
-                tr_m = evaluate(w, r.train[v], k) if w is not None else None
-                te_m = evaluate(w, r.test[v], k) if w is not None else None
-                row[col(model, "hl", "train", v)] = tr_m["hl_with_human_mean"] if tr_m else np.nan
-                row[col(model, "hl", "train", v, "no_human")] = tr_m["hl_mean"] if tr_m \
-                    else np.nan
-                row[col(model, "ll", "train", v)] = tr_m["log_likelihood_mean"] if tr_m \
-                    else np.nan
-                row[col(model, "hl", "test", v)] = te_m["hl_mean"] if te_m else np.nan
-                row[col(model, "hl", "test", v, "valid")] = (
-                    nanmean(te_m["hl"][tv]) if te_m and tv.any() else np.nan)
-                row[col(model, "top1_fde", "test", v)] = te_m["top1_fde_mean"] if te_m \
-                    else np.nan
-                row[col(model, "top1_ade", "test", v)] = te_m["top1_ade_mean"] if te_m \
-                    else np.nan
-                row[col(model, "ll", "test", v)] = te_m["log_likelihood_mean"] if te_m \
-                    else np.nan
-        if "forecast" in variants:           # Table 3: proposed weights tested with forecasting
-            for model, w in (("personalized", r.personalized.get("proposed")),
-                             ("general", general.get("proposed"))):
-                te_m = evaluate(w, r.test["forecast"], k) if w is not None else None
-                row[col(model, "hl", "test", "proposed", "forecast")] = te_m["hl_mean"] if te_m \
-                    else np.nan
-        for v in variants:
-            w = shrunk[key].get(v)
-            row[col("shrunk", "strength", "", v)] = w.summary.get("prior_strength", np.nan) \
-                if w else np.nan
-        row.update(baseline_row(r.baselines))
-        row[col("human", "lc", "train")] = int(r.baselines_train.lane_change["human"].sum())
-        rows.append(row)
-    df = pd.DataFrame(rows)
-    if len(df):
-        df = df.sort_values("driver", kind="stable").reset_index(drop=True)
+        personalized[r.key] = {v: w for v, w in r.personalized.items() if w is not None}
+        buffers[r.key] = {v: {"train": r.train[v], "test": r.test[v]} for v in variants}
+        baselines[r.key] = r.baselines.fde_m
+    rows = sorted((driver_row(r, variants, shrunk[r.key], general, config.hl_k) for r in evals),
+                  key=lambda row: row.driver)
     result = ProtocolResult(
-        rows=df, general=general, general_history=general_history,
+        drivers=tuple(rows), general=general, general_history=general_history,
         personalized=personalized, shrunk=shrunk, strengths=strengths,
         tables={}, buffers=buffers,
         baselines=baselines, config=config, variants=variants,
@@ -546,7 +554,7 @@ def run_protocol(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfi
                  for t, _ in sources],
         pool=pool_n, adam_selection=selection,
         pool_train={r.key: dict(r.train) for r in results if r.role == "pool"})
-    result.tables = make_tables(df, variants)
+    result.tables = make_tables(result.drivers, variants)
     n_pool = sum(1 for r in results if r.role == "pool")
     result.timing = {"jobs_s": t_jobs, "shrink_s": t_shrink,
                      "total_s": time.perf_counter() - t_start,

@@ -12,13 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
-from drivirl_nodes.core.features import (
-    COLLISION,
-    DRIVING_FEATURE_NAMES,
-    FEATURE_NAMES,
-    INTERACTION,
-    compute_features,
-)
+from drivirl_nodes.core.feature_registry import variant_features
+from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, compute_features
 from drivirl_nodes.core.forecasting import scene_with_forecast
 from drivirl_nodes.core.irl import FeatureBuffer
 from drivirl_nodes.core.reward import plain_data
@@ -26,11 +21,10 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.sampler import Candidates, sample_candidates
 from drivirl_nodes.core.types import Scene
 from drivirl_nodes.pipeline.protocol_config import (
-    ALL_VARIANTS,
     CACHE_VERSION,
-    EXTENDED_VARIANT,
-    ROLLOUT_KIND,
     ProtocolConfig,
+    all_variants,
+    rollout_kind,
     scene_rng,
     stable_int,
 )
@@ -75,25 +69,30 @@ class ProtocolBuffer(FeatureBuffer):
 
 
 def variant_names(variant: str) -> tuple[str, ...]:
-    if variant not in ALL_VARIANTS:
-        raise ValueError(f"unknown variant {variant!r} (expected one of {ALL_VARIANTS})")
-    if variant == EXTENDED_VARIANT:
-        return tuple(DRIVING_FEATURE_NAMES)
-    if variant == "no_interaction":
-        return tuple(n for n in FEATURE_NAMES if n != INTERACTION)
-    return tuple(FEATURE_NAMES)
+    """The features a variant scores (the feature registry's ``variants``), in weight order;
+    a subset of its rollout kind's features, with the collision flag (the validity filter)."""
+    known = all_variants()
+    if variant not in known:
+        raise ValueError(f"unknown variant {variant!r} (expected one of {known})")
+    names = variant_features(variant)
+    kind = rollout_kind(variant)
+    outside = [n for n in names if n not in variant_features(kind)] if kind != variant else []
+    if outside or COLLISION not in names:
+        raise ValueError(f"variant {variant!r}: features {outside or names} are not a subset of "
+                         f"its {kind!r} rollouts' features with {COLLISION!r}")
+    return names
 
 
 def variant_environment(config: ProtocolConfig, variant: str) -> EnvironmentConfig:
     """The environment model of a variant (no_reactive: pure log replay)."""
-    if ROLLOUT_KIND[variant] == "no_reactive":
+    if rollout_kind(variant) == "no_reactive":
         return replace(config.environment, neighbour_mode="log")
     return config.environment
 
 
 def variant_scene(scene: Scene, road: Road, config: ProtocolConfig, variant: str) -> Scene:
     """The scene a variant rolls out in (forecast: neighbours replaced by the forecast)."""
-    if ROLLOUT_KIND[variant] == "forecast":
+    if rollout_kind(variant) == "forecast":
         return scene_with_forecast(scene, road, config.forecast_model)
     return scene
 
@@ -166,10 +165,11 @@ def _scene_digest(h: hashlib._Hash, scene: Scene) -> None:
 
 
 def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) -> str:
-    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind)."""
+    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind and its features)."""
     h = hashlib.sha1(CACHE_VERSION.encode())
     relevant = {"sampling": config.sampling, "environment": variant_environment(config, variant),
-                "seed": config.seed, "fde_at": config.fde_at, "kind": ROLLOUT_KIND[variant],
+                "seed": config.seed, "fde_at": config.fde_at, "kind": rollout_kind(variant),
+                "features": variant_names(rollout_kind(variant)),
                 "forecast_model": config.forecast_model, "max_fde": config.max_demo_fde_m}
     h.update(json.dumps(plain_data(relevant), sort_keys=True, default=str).encode())
     for s in scenes:
@@ -283,7 +283,7 @@ def build_buffer(scenes: Sequence[Scene], road: Road, config: ProtocolConfig,
     Cached on disk by rollout kind when ``cache_dir`` is given (see ``build_buffers``);
     no_interaction shares the proposed cache entry.
     """
-    kind = ROLLOUT_KIND[variant]
+    kind = rollout_kind(variant)
     full = build_buffers(scenes, road, config, [kind], cache_dir)[kind]
     return variant_buffer(full, variant, include_human)
 

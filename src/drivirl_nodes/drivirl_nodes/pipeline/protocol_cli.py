@@ -21,9 +21,9 @@ from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
 from drivirl_nodes.pipeline.population_report import population_report
 from drivirl_nodes.pipeline.protocol import eligible_drivers, round_robin, run_protocol
 from drivirl_nodes.pipeline.protocol_config import (
-    ALL_VARIANTS,
     VARIANTS,
     ProtocolConfig,
+    all_variants,
     driver_key,
 )
 from drivirl_nodes.pipeline.sources import (
@@ -56,8 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="minimum scenes per evaluated driver, all sources (default: per source)")
     ap.add_argument("--max-drivers", type=int, default=None,
                     help="evaluate at most N drivers (round-robin over sources, no pool-only)")
-    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=ALL_VARIANTS,
-                    help="default: the paper's four; 'extended' adds the driving feature set")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=all_variants(),
+                    help="default: the paper's four; 'extended' adds the driving feature set "
+                         "(and any variant a registered feature names)")
     ap.add_argument("--workers", type=int, default=1,
                     help="Dask LocalCluster worker processes for the driver jobs (1 = serial)")
     ap.add_argument("--scheduler", default="", help="address of a running Dask scheduler")

@@ -3,6 +3,7 @@ its seeds derive from (one place; ``pipeline.protocol`` re-exports them)."""
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -10,6 +11,10 @@ from typing import Any
 import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig
+from drivirl_nodes.core.feature_registry import (
+    EXTENDED_VARIANT,  # noqa: F401  (re-exported)
+    named_variants,
+)
 from drivirl_nodes.core.irl import IRLConfig, Optimizer
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.core.sampler import SamplingConfig
@@ -17,15 +22,31 @@ from drivirl_nodes.core.types import HORIZON_STEPS, Scene, TrackSet
 from drivirl_nodes.pipeline.personalization import ShrinkageConfig
 from drivirl_nodes.pipeline.sources import short_scenes
 
+# the paper's four variants (Tables 1-3): each a rollout environment (no_interaction reuses the
+# proposed rollouts without the interaction feature); the default of every command
 VARIANTS = ("proposed", "no_interaction", "no_reactive", "forecast")
-# the driving set: the proposed rollouts with the extended features (desired speed, lane flow,
-# headway) beside the eight; only when asked for (the paper's tables never include it)
-EXTENDED_VARIANT = "extended"
-ALL_VARIANTS = VARIANTS + (EXTENDED_VARIANT,)
-# which rollouts a variant's buffer comes from (no_interaction reuses the proposed rollouts)
+# which rollouts a paper variant's buffer comes from; any other variant is a feature set named
+# by the feature registry (the driving set ``extended``, or a registered one), rolled out as
+# ``proposed`` into its own buffer (``rollout_kind``); the paper's tables never include them
 ROLLOUT_KIND = {"proposed": "proposed", "no_interaction": "proposed",
-                "no_reactive": "no_reactive", "forecast": "forecast",
-                EXTENDED_VARIANT: EXTENDED_VARIANT}
+                "no_reactive": "no_reactive", "forecast": "forecast"}
+
+
+def all_variants() -> tuple[str, ...]:
+    """The paper's four, then every variant the registered features name (``extended``, ...)."""
+    return VARIANTS + tuple(v for v in named_variants() if v not in VARIANTS)
+
+
+def rollout_kind(variant: str) -> str:
+    """The buffer (rollout environment and feature set) a variant's features come from."""
+    return ROLLOUT_KIND.get(variant, variant)
+
+
+def rollout_kinds(variants: Sequence[str]) -> tuple[str, ...]:
+    """The distinct rollout kinds of ``variants``, in ``all_variants`` order."""
+    return tuple(dict.fromkeys(rollout_kind(v) for v in all_variants() if v in variants))
+
+
 REFERENCE_META = ("reference_point", "leader_pairs", "overlaps_if_front", "overlaps_if_centre")
 CACHE_VERSION = "protocol-buffer-v1"
 

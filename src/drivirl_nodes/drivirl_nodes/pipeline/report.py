@@ -240,21 +240,21 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
         if hist:
             figs.append(plot_training_curves(hist, out / f"training_curves_{mode}.png",
                                              f"{mode} mode: proposed variant, per-epoch training").name)
-        box = {h.name: res.rows[h.column].to_numpy(float) for h in headline(res.rows)
-               if h.column in res.rows}
+        box = {h.name: h.values(res.drivers) for h in headline(res.drivers)
+               if h.held_by(res.drivers)}
         if box:
             figs.append(plot_hl_box(box, out / f"hl_boxplot_{mode}.png",
                                     f"{mode} mode: test human likeness per driver "
                                     "(dotted: paper means)").name)
         cand = []
-        for key in list(res.rows["driver"])[:n_candidate_drivers] if len(res.rows) else []:
+        for key in [r.driver for r in res.drivers][:n_candidate_drivers]:
             info = candidate_figure(run, key, out / f"candidates_{mode}_{key.replace(':', '_')}.png",
                                     mode)
             if info:
                 cand.append(info)
         tm = res.timing
         lines += [f"## Mode `{mode}`", "",
-                  f"{len(res.rows)} evaluated drivers, seed {cfg.seed}, {cfg.irl.epochs} epochs, "
+                  f"{len(res.drivers)} evaluated drivers, seed {cfg.seed}, {cfg.irl.epochs} epochs, "
                   f"n_train {cfg.n_train}; trained in {run.seconds:.1f} s on {run.n_workers} "
                   f"worker(s) ({run.scheduler}); per-driver job time summed "
                   f"{tm.get('job_seconds_sum', float('nan')):.1f} s.", ""]
@@ -280,7 +280,7 @@ def write_report(runs: Mapping[str, object], out_dir: str | Path, name: str = ""
             "prior_strengths": {v: c.strength for v, c in res.strengths.items()},
             "prior_population_sd": {v: dict(zip(c.feature_names, c.population_sd))
                                     for v, c in res.strengths.items() if c.precision},
-            "n_drivers": int(len(res.rows)), "drivers": list(res.rows["driver"]) if len(res.rows) else [],
+            "n_drivers": len(res.drivers), "drivers": [r.driver for r in res.drivers],
             "seconds": run.seconds, "workers": run.n_workers, "scheduler": run.scheduler,
             "figures": figs + [c["file"] for c in cand], "candidates": cand}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=str))

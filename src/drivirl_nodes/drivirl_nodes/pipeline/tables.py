@@ -5,7 +5,7 @@ It reads results, it never runs the protocol (``pipeline.protocol`` computes, th
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +17,8 @@ from drivirl_nodes.core.drivers import driver_models
 from drivirl_nodes.core.drivers import label as model_label
 from drivirl_nodes.core.metrics import mean_std_ci, paired_t_test
 from drivirl_nodes.pipeline.baseline_eval import REFERENCE_BASELINE, baseline_tables
-from drivirl_nodes.pipeline.results import col
+from drivirl_nodes.pipeline.protocol_config import VARIANTS, all_variants
+from drivirl_nodes.pipeline.results import DriverRow, LearnedScores, per_driver
 from drivirl_nodes.pipeline.sources import source_group
 
 # the paper's published numbers (docs/method.md §18)
@@ -37,8 +38,10 @@ def nanmean(v) -> float:
     return float(np.nanmean(v)) if v.size and np.isfinite(v).any() else float("nan")
 
 
-def _col(df: pd.DataFrame, name: str) -> np.ndarray:
-    return df[name].to_numpy(float) if name in df else np.full(len(df), np.nan)
+def _learned(rows: Sequence[DriverRow], model: str, variant: str,
+             value: Callable[[LearnedScores], float]) -> np.ndarray:
+    """(n,) a learned model's ``value`` on a variant, per driver."""
+    return per_driver(rows, lambda r: value(r.scores(model, variant)))
 
 
 def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
@@ -50,31 +53,45 @@ def _stat_row(label: str, values: np.ndarray, paper: float | None) -> dict:
 
 @dataclass(frozen=True)
 class Headline:
-    """One Fig. 7 method: a registered driver model and the row column of its test HL."""
+    """One Fig. 7 method: a registered driver model and where its test HL is in a row."""
 
     name: str
     label: str
-    column: str
     paper_hl_m: float | None
     learned: bool
 
+    def hl_test(self, row: DriverRow) -> float:
+        """The driver's test HL [m] of this method (learned: the proposed variant's)."""
+        if self.learned:
+            return row.scores(self.name, "proposed").hl_test_m
+        b = row.baselines.get(self.name)
+        return np.nan if b is None else b.hl_test_m
 
-def headline(df: pd.DataFrame | None = None) -> tuple[Headline, ...]:
+    def values(self, rows: Sequence[DriverRow]) -> np.ndarray:
+        """(n,) the test HL [m] of every driver."""
+        return per_driver(rows, self.hl_test)
+
+    def held_by(self, rows: Sequence[DriverRow]) -> bool:
+        """Some row holds this method (a learned model's scores, or the baseline's)."""
+        return any((self.name, "proposed") in r.learned if self.learned
+                   else self.name in r.baselines for r in rows)
+
+
+def headline(rows: Sequence[DriverRow] | None = None) -> tuple[Headline, ...]:
     """The Fig. 7 methods from the driver registry (learned models on the proposed variant,
-    baselines), in registry order; with ``df``, those whose column the rows hold."""
-    out = tuple(Headline(m.name, m.label, col(m.name, "hl", variant="proposed") if
-                         m.needs_weights else col(m.name, "hl"), m.paper_hl_m, m.needs_weights)
+    baselines), in registry order; with ``rows``, those the rows hold."""
+    out = tuple(Headline(m.name, m.label, m.paper_hl_m, m.needs_weights)
                 for m in driver_models() if m.needs_weights or m.predict is not None)
-    if df is None or not len(df.columns):
+    if not rows:
         return out
-    return tuple(h for h in out if h.column in df)
+    return tuple(h for h in out if h.held_by(rows))
 
 
-def common_drivers(df: pd.DataFrame) -> np.ndarray:
+def common_drivers(rows: Sequence[DriverRow]) -> np.ndarray:
     """(n,) bool: drivers with a finite test HL for every headline method (one driver set)."""
-    ok = np.ones(len(df), bool)
-    for h in headline(df):
-        ok &= np.isfinite(_col(df, h.column))
+    ok = np.ones(len(rows), bool)
+    for h in headline(rows):
+        ok &= np.isfinite(h.values(rows))
     return ok
 
 
@@ -102,11 +119,11 @@ class PairedComparison:
                 f"(paired t-test over {self.n} drivers: t = {self.t:.2f}, p = {self.p:.2g}, {sig})")
 
 
-def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
+def compare(rows: Sequence[DriverRow], a: str, b: str) -> PairedComparison:
     """Paired comparison of two headline methods (by label) on the common drivers."""
-    cols = {h.label: h.column for h in headline(df)}
-    ok = common_drivers(df)
-    x, y = _col(df, cols[a])[ok], _col(df, cols[b])[ok]
+    heads = {h.label: h for h in headline(rows)}
+    ok = common_drivers(rows)
+    x, y = heads[a].values(rows)[ok], heads[b].values(rows)[ok]
     if ok.sum() < 2 or np.allclose(x, y):
         d = float(np.mean(x - y)) if ok.any() else float("nan")
         return PairedComparison(a, b, int(ok.sum()), d, float("nan"), float("nan"))
@@ -114,41 +131,45 @@ def compare(df: pd.DataFrame, a: str, b: str) -> PairedComparison:
     return PairedComparison(a, b, tt["n"], tt["mean_diff"], tt["t"], tt["p"])
 
 
-def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.DataFrame]:
+def extra_variants(variants: Sequence[str]) -> tuple[str, ...]:
+    """The run's variants beyond the paper's four (feature sets: ``extended``, registered)."""
+    return tuple(v for v in all_variants() if v in variants and v not in VARIANTS)
+
+
+def make_tables(rows: Sequence[DriverRow], variants: Sequence[str]) -> dict[str, pd.DataFrame]:
     """The paper's Fig. 7 (plain and shrunk personalized, general, baselines, on the same
     drivers) and Tables 1-3 from the per-driver rows (mean over drivers)."""
-    df = rows
-    ok = common_drivers(df)
-    heads = headline(df)
-    f7 = pd.DataFrame([_stat_row(h.label, _col(df, h.column)[ok], h.paper_hl_m) for h in heads])
+    ok = common_drivers(rows)
+    heads = headline(rows)
+    f7 = pd.DataFrame([_stat_row(h.label, h.values(rows)[ok], h.paper_hl_m) for h in heads])
     general = model_label("general")
-    tests = [compare(df, h.label, general) if h.learned and h.name != "general" else None
+    tests = [compare(rows, h.label, general) if h.learned and h.name != "general" else None
              for h in heads]
     f7["t_vs_general"] = [t.t if t else np.nan for t in tests]
     f7["p_vs_general"] = [t.p if t else np.nan for t in tests]
     f7["diff_vs_general"] = [t.mean_diff_m if t else (0.0 if h.name == "general" else np.nan)
                              for t, h in zip(tests, heads)]
-    df = df[ok].reset_index(drop=True)        # Tables 1-3 on the same drivers as Fig. 7
-    ref = _col(rows, col(REFERENCE_BASELINE, "hl"))[ok]
+    reference = next((h for h in headline() if h.name == REFERENCE_BASELINE), None)
+    ref = (reference.values(rows) if reference else np.full(len(rows), np.nan))[ok]
     with np.errstate(divide="ignore", invalid="ignore"):      # identical pairs: p is NaN
-        f7["p_vs_cv"] = [paired_t_test(_col(rows, h.column)[ok], ref)["p"]
+        f7["p_vs_cv"] = [paired_t_test(h.values(rows)[ok], ref)["p"]
                          if not h.learned and h.name != REFERENCE_BASELINE
                          and np.isfinite(ref).sum() >= 2 else np.nan for h in heads]
+    same = [r for r, keep in zip(rows, ok) if keep]     # Tables 1-3 on the same drivers as Fig. 7
 
     def table(model: str, paper: dict) -> pd.DataFrame:
         out = []
-        extra = ("extended",) if "extended" in variants else ()     # the driving feature set
-        for v in ("proposed", "no_interaction", "no_reactive") + extra:
+        for v in ("proposed", "no_interaction", "no_reactive") + extra_variants(variants):
             pub = paper.get(v, (np.nan, np.nan, np.nan))
-            hl_test = _col(df, col(model, "hl", variant=v))
+            hl_test = _learned(same, model, v, lambda s: s.hl_test_m)
             out.append({"method": v,
-                        "hl_train": nanmean(_col(df, col(model, "hl", "train", v))),
-                        "hl_train_no_human": nanmean(_col(df, col(model, "hl", "train", v,
-                                                                   "no_human"))),
-                        "ll_train": nanmean(_col(df, col(model, "ll", "train", v))),
+                        "hl_train": nanmean(_learned(same, model, v, lambda s: s.hl_train_m)),
+                        "hl_train_no_human": nanmean(_learned(same, model, v,
+                                                              lambda s: s.hl_train_no_human_m)),
+                        "ll_train": nanmean(_learned(same, model, v, lambda s: s.ll_train)),
                         "hl_test": nanmean(hl_test),
-                        "hl_test_valid_demos": nanmean(_col(df, col(model, "hl", "test", v,
-                                                                     "valid"))),
+                        "hl_test_valid_demos": nanmean(_learned(same, model, v,
+                                                                lambda s: s.hl_test_valid_m)),
                         "n_drivers": int(np.isfinite(hl_test).sum()),
                         "paper_hl_train": pub[0], "paper_ll_train": pub[1],
                         "paper_hl_test": pub[2]})
@@ -156,7 +177,7 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
 
     t3 = []
     for model in ("personalized", "general"):
-        c = _col(df, col(model, "hl", "test", "proposed", "forecast"))
+        c = per_driver(same, lambda r, m=model: r.forecast_hl_test_m.get(m, np.nan))
         pub = PAPER_TABLE3[f"proposed_{model}"]
         t3.append({"method": f"proposed ({model}), learned on log replay, tested with forecasting",
                    "hl_train": np.nan, "hl_train_no_human": np.nan, "ll_train": np.nan,
@@ -164,19 +185,19 @@ def make_tables(rows: pd.DataFrame, variants: Sequence[str]) -> dict[str, pd.Dat
                    "paper_hl_train": np.nan, "paper_ll_train": np.nan, "paper_hl_test": pub[2]})
     for model in ("personalized", "general"):
         pub = PAPER_TABLE3[f"forecast_{model}"]
-        hl_test = _col(df, col(model, "hl", variant="forecast"))
+        hl_test = _learned(same, model, "forecast", lambda s: s.hl_test_m)
         t3.append({"method": f"w/ forecasting model ({model}), learned and tested with forecasting",
-                   "hl_train": nanmean(_col(df, col(model, "hl", "train", "forecast"))),
-                   "hl_train_no_human": nanmean(_col(df, col(model, "hl", "train", "forecast",
-                                                              "no_human"))),
-                   "ll_train": nanmean(_col(df, col(model, "ll", "train", "forecast"))),
+                   "hl_train": nanmean(_learned(same, model, "forecast", lambda s: s.hl_train_m)),
+                   "hl_train_no_human": nanmean(_learned(same, model, "forecast",
+                                                         lambda s: s.hl_train_no_human_m)),
+                   "ll_train": nanmean(_learned(same, model, "forecast", lambda s: s.ll_train)),
                    "hl_test": nanmean(hl_test),
                    "n_drivers": int(np.isfinite(hl_test).sum()),
                    "paper_hl_train": pub[0], "paper_ll_train": pub[1], "paper_hl_test": pub[2]})
     return {"fig7": f7, "table1": table("personalized", PAPER_TABLE1),
             "table1_shrunk": table("shrunk", PAPER_TABLE1),
             "table2": table("general", PAPER_TABLE2), "table3": pd.DataFrame(t3),
-            "baselines": baseline_tables(df) if "n_test" in df else pd.DataFrame()}
+            "baselines": baseline_tables(same) if rows else pd.DataFrame()}
 
 
 def _f(v: Any, nd: int = 3) -> str:
@@ -241,15 +262,16 @@ def uniform_log_likelihood(result: Any) -> float:
 def warnings_for(result: Any) -> list[str]:
     """What a user must be told about this run (printed on the console and in the report)."""
     out = []
-    rows = result.rows
-    if not len(rows):
+    rows = result.drivers
+    if not rows:
         return ["no driver could be evaluated (too few scenes per driver)"]
     n_all, n_ok = len(rows), int(common_drivers(rows).sum())
     if n_ok < n_all:
         out.append(f"{n_all - n_ok} of {n_all} evaluated drivers lack a method's test HL (e.g. no "
                    "valid training demo for the plain personalized fit) and are left out of the "
                    "comparison, for every method")
-    med = float(np.median(rows["n_train_proposed"])) if "n_train_proposed" in rows else np.nan
+    kept = [r.demos["proposed"].kept for r in rows if "proposed" in r.demos]
+    med = float(np.median(kept)) if kept else np.nan
     for c in (compare(rows, model_label("personalized"), model_label("general")),
               compare(rows, model_label("shrunk"), model_label("general"))):
         if np.isfinite(c.p) and c.mean_diff_m > 0 and c.p < 0.05:
@@ -262,20 +284,20 @@ def format_tables(result: Any) -> str:
     """Markdown tables in the paper's form, with the paper's published numbers beside ours."""
     t = result.tables
     cfg = result.config
-    rows = result.rows
+    rows = result.drivers
     lines = [f"# drivirl protocol: mode `{cfg.mode}`", ""]
     n_eval = len(rows)
-    locs = rows["location"].map(source_group) if n_eval else pd.Series([], dtype=str)
+    locs = pd.Series([source_group(r.location) for r in rows], dtype=str)
     lines.append(f"Evaluated drivers: {n_eval} ({', '.join(f'{k}: {v}' for k, v in locs.value_counts().sort_index().items())}); "
                  f"general pool (training scenes after the validity filter): "
                  + ", ".join(f"{v} {n}" for v, n in result.pool.items()) + ".")
     if n_eval:
-        drop = {c[len('n_dropped_'):]: int(rows[c].sum()) for c in rows if c.startswith("n_dropped_")}
+        drop = {kind: sum(r.demos[kind].dropped for r in rows) for kind in rows[0].demos}
         lines.append(f"Training demos dropped by the validity filter (crash or FDE > "
                      f"{cfg.max_demo_fde_m} m, evaluated drivers): "
                      + ", ".join(f"{k} {v}" for k, v in drop.items())
                      + f"; test scenes sharing a frame with a training scene: "
-                     f"{int(rows['test_overlapping_train'].sum())} of {int(rows['n_test'].sum())}.")
+                     f"{sum(r.test_overlapping_train for r in rows)} of {sum(r.n_test for r in rows)}.")
     for src in result.sources:
         if "reference_point" in src:
             lines.append(f"Positions of {Path(src['source']).name}: Local_Y read as the "

@@ -27,7 +27,6 @@ from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
 from drivirl_nodes.pipeline.protocol import ProtocolResult
-from drivirl_nodes.pipeline.results import col
 from drivirl_nodes.pipeline.sources import load_source
 
 
@@ -146,7 +145,7 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
     from drivirl_nodes.core.reward import save_weights
     out = Path(out_dir)
     stems = weight_file_names(result)
-    rows = result.rows.set_index("driver") if len(result.rows) else None
+    rows = {r.driver: r for r in result.drivers}
     written = []
     for variant in result.variants:
         d = out if variant == "proposed" else out / variant
@@ -157,18 +156,17 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
                 continue
             extra = {"driver_key": key, "training_scenes": int(w.summary.get("scenes", 0)),
                      "training_log_likelihood": float(w.summary.get("log_likelihood", np.nan))}
-            if rows is not None and key in rows.index:
-                r = rows.loc[key]
-                extra.update(test_scenes=int(r["n_test"]),
-                             test_human_likeness=float(r[col("personalized", "hl",
-                                                                 variant=variant)]))
+            if key in rows:
+                r = rows[key]
+                extra.update(test_scenes=r.n_test, test_human_likeness=float(
+                    r.scores("personalized", variant).hl_test_m))
             items.append((stems[key], w, extra))
         g = result.general.get(variant)
         if g is not None:
             items.append(("general", g, {
                 "training_scenes": int(g.summary.get("scenes", 0)),
                 "training_log_likelihood": float(g.summary.get("log_likelihood", np.nan)),
-                "drivers_evaluated": int(len(result.rows))}))
+                "drivers_evaluated": len(result.drivers)}))
         for name, w, extra in items:
             summary = {**(w.summary or {}), **extra, "variant": variant, **(run_summary or {})}
             written.append(save_weights(replace(w, summary=summary), d / f"{name}.yaml"))
