@@ -45,7 +45,11 @@ class StepColumns:
     dt_s: float
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.values[:, :, feature(name).kernel_column]
+        f = feature(name)
+        if not f.compiled:
+            raise KeyError(f"feature {name!r} is not a column of the compiled rollout "
+                           f"(columns: {[g.name for g in _FEATURES.values() if g.compiled]})")
+        return self.values[:, :, f.kernel_column]
 
 
 StepValues = Callable[[StepColumns, Any], np.ndarray]

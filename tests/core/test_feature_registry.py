@@ -1,0 +1,71 @@
+"""The feature registry: the paper's eight keep their kernel columns and order, the variants'
+feature sets derive from the registrations, and a registered feature is known to weights files
+(the end-to-end run of a toy feature is in tests/pipeline/test_plugins.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivirl_nodes.core import feature_registry as fr
+from drivirl_nodes.core.errors import ConfigError
+from drivirl_nodes.core.reward import RewardWeights, validate_weights
+from drivirl_nodes.pipeline.protocol_buffers import variant_names
+from drivirl_nodes.pipeline.protocol_config import all_variants, rollout_kind
+
+EIGHT = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk", "collision",
+         "interaction")
+EXTENDED = ("desired_speed_deviation", "flow_speed_deviation", "headway_shortfall")
+
+
+def test_the_eight_are_the_kernel_columns_in_weight_order() -> None:
+    assert fr.FEATURE_NAMES == EIGHT
+    assert [fr.feature(n).kernel_column for n in EIGHT] == list(range(8))
+    assert fr.EXTENDED_FEATURE_NAMES == EXTENDED and fr.DRIVING_FEATURE_NAMES == EIGHT + EXTENDED
+    assert all(fr.feature(n).units for n in EIGHT + EXTENDED)
+
+
+def test_variants_derive_from_the_registrations() -> None:
+    assert all_variants()[:5] == ("proposed", "no_interaction", "no_reactive", "forecast",
+                                  "extended")
+    assert variant_names("proposed") == variant_names("no_reactive") == EIGHT
+    assert variant_names("no_interaction") == EIGHT[:7]
+    assert variant_names("extended") == EIGHT + EXTENDED
+    assert rollout_kind("no_interaction") == "proposed" and rollout_kind("extended") == "extended"
+    with pytest.raises(ValueError, match="unknown variant"):
+        variant_names("nope")
+
+
+def _toy(name: str = "toy_abs_y", **kw) -> fr.FeatureSpec:
+    return fr.FeatureSpec(name, "|y| (>= 0)", "m",
+                          step_values=lambda cols, ctx: np.abs(cols.y_m), **kw)
+
+
+def test_registering_refuses_clashes_and_the_kernel_columns() -> None:
+    with pytest.raises(ConfigError, match="registered already"):
+        fr.register_feature(_toy("speed"))
+    with pytest.raises(ConfigError, match="compiled rollout"):
+        fr.register_feature(_toy("speed"), replace=True)
+    with pytest.raises(ConfigError, match="kernel column"):
+        fr.register_feature(fr.FeatureSpec("other_speed", "x", "m/s", kernel_column=0))
+    with pytest.raises(ConfigError, match="exactly one"):
+        fr.FeatureSpec("both", "x", "m", kernel_column=3, step_values=lambda c, x: c.x_m)
+    with pytest.raises(ConfigError, match="compiled rollout"):
+        fr.unregister_feature("collision")
+    assert fr.feature_names()[:11] == EIGHT + EXTENDED
+
+
+def test_a_registered_feature_is_known_to_weights_and_variants() -> None:
+    names = (*EIGHT, "toy_abs_y")
+    w = RewardWeights("toy", names, np.zeros(9), np.ones(9))
+    with pytest.raises(ConfigError, match="unknown feature"):
+        validate_weights(w, "toy.yaml")
+    fr.register_feature(_toy(variants=frozenset({"toy_set"})))
+    try:
+        assert validate_weights(w, "toy.yaml") is w
+        assert "toy_set" in all_variants() and variant_names("toy_set") == names
+        assert list(fr.kernel_columns(names)) == [*range(8), -1]
+    finally:
+        fr.unregister_feature("toy_abs_y")
+    assert "toy_set" not in all_variants()
+    with pytest.raises(KeyError):
+        fr.kernel_columns(names)
