@@ -12,7 +12,7 @@ One planning cycle of the learned driver in closed loop (the PDM-Closed shape):
    seeded draw); nothing left: the emergency fallback (strongest braking in the lane).
 
 The reward reads the paper's eight features and, when its weights name them, the extended
-ones (``core.features.EXTENDED``) with the driver's context: desired speed = its speed when
+ones (``core.feature_registry``) with the driver's context: desired speed = its speed when
 the run began (its own past), or the flow of the road around it when it began nearly
 stopped; the flow of its lane now; the default preferred headway.
 
