@@ -1,6 +1,7 @@
 """The paper's protocol end to end on a small real subset (I-80 + CommonRoad US-101)."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import replace
 
 import numpy as np
@@ -84,8 +85,8 @@ def test_tables_have_the_papers_shape_and_are_finite(paper_run, drivers):
                                          "general", "IDM only", "IDM+MOBIL (paper parameters)",
                                          "IDM+MOBIL (calibrated)", "constant velocity"]
     assert _finite(t["fig7"][["mean", "std", "ci_low", "ci_high"]])
-    a = paper_run.rows["personalized_proposed_hl_test"].to_numpy()
-    b = paper_run.rows["general_proposed_hl_test"].to_numpy()
+    a, b = (np.array([r.scores(m, "proposed").hl_test_m for r in paper_run.drivers])
+            for m in ("personalized", "general"))
     ref = stats.ttest_rel(a, b)            # NaN when the two models tie on every driver
     np.testing.assert_equal(t["fig7"]["p_vs_general"].iloc[0], ref.pvalue)
     for name in ("table1", "table2"):
@@ -270,12 +271,26 @@ def test_fit_driver_matches_protocol_row(paper_run, sources, paper_cfg, drivers)
     tracks, road = sources[0]
     key = drivers[0]
     r = fit_driver(tracks, road, int(key.rsplit(":", 1)[1]), paper_cfg)
-    row = paper_run.rows.set_index("driver").loc[key]
-    assert r.driver_id == key and r.n_train == row["n_train_proposed"]
-    assert r.n_dropped == row["n_dropped_proposed"] and r.n_test == row["n_test"]
+    row = next(d for d in paper_run.drivers if d.driver == key)
+    assert r.driver_id == key and r.n_train == row.demos["proposed"].kept
+    assert r.n_dropped == row.demos["proposed"].dropped and r.n_test == row.n_test
     assert np.array_equal(r.weights.weights, paper_run.personalized[key]["proposed"].weights)
-    assert r.test_metrics["hl_mean"] == pytest.approx(row["personalized_proposed_hl_test"])
-    assert r.train_metrics["log_likelihood_mean"] == pytest.approx(row["personalized_proposed_ll_train"])
+    scores = row.scores("personalized", "proposed")
+    assert r.test_metrics["hl_mean"] == pytest.approx(scores.hl_test_m)
+    assert r.train_metrics["log_likelihood_mean"] == pytest.approx(scores.ll_train)
+
+
+def test_rows_are_frozen_and_the_dataframe_is_their_view(paper_run):
+    first = paper_run.drivers[0]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        first.n_test = 0
+    assert [d.driver for d in paper_run.drivers] == sorted(d.driver for d in paper_run.drivers)
+    view = paper_run.rows.set_index("driver").loc[first.driver]
+    s = first.scores("shrunk", "no_reactive")
+    assert view["shrunk_no_reactive_top1_ade_test"] == s.top1_ade_test_m
+    assert view["constant_velocity_hl_test"] == first.baselines["constant_velocity"].hl_test_m
+    assert view["human_lc_test"] == first.human.lane_changes
+    assert np.isnan(first.scores("personalized", "not_run").hl_test_m)
 
 
 def test_cli_prints_tables(ngsim_dir, capsys):
