@@ -69,8 +69,12 @@ class SlowDriver:
         return Reference(x, y)
 
 
+LATERAL_CALLS: list[int] = []       # candidates per call of the toy feature
+
+
 def lateral_travel(cols: feature_registry.StepColumns, context) -> np.ndarray:
     """The toy feature: how far the ego is from its start's lateral position [m]."""
+    LATERAL_CALLS.append(cols.y_m.shape[0])
     return np.abs(cols.y_m - cols.y_m[:, :1])
 
 
@@ -162,3 +166,20 @@ def test_protocol_fits_a_variant_with_the_toy_feature(plugins, toy_file, tmp_pat
     assert float(t1["toy_lateral"][4]) > 0.0 and t1["toy_lateral"][6] == "2"  # HL test, drivers
     g = load_weights(tmp_path / "weights" / "toy_lateral" / "general.yaml")
     assert g.feature_names[-1] == "lateral_travel" and np.isfinite(g.weights).all()
+
+
+def test_closedloop_drives_with_the_toy_feature_set(plugins, toy_file, tmp_path, capsys) -> None:
+    LATERAL_CALLS.clear()
+    rc = closed_loop_cli.cli(["--source", str(toy_file), "--max-egos", "1", "--drivers",
+                              "general", "--features", "toy_lateral", "--workers", "1",
+                              "--max-duration-s", "5", "--out", str(tmp_path)])
+    assert rc == 0, capsys.readouterr().err
+    m = json.loads((tmp_path / "closed_loop_metrics.json").read_text())
+    assert m["drivers"] == ["general"] and len(m["egos"]) == 1
+    assert np.isfinite(m["values"]["general"]["progress_ratio"]).all()
+    # fitted on the toy set (one call per scene of the ego), then the planner scored its
+    # candidates with it (the calls beyond the scenes)
+    src = sources.load_source(toy_file)
+    ego = int(str(m["egos"][0]).rpartition(":")[2])
+    n_scenes = len(driver_scenes(src.tracks, src.road, ego, ProtocolConfig.clean()))
+    assert m["args"]["features"] == "toy_lateral" and len(LATERAL_CALLS) > n_scenes

@@ -31,6 +31,7 @@ from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
 from drivirl_nodes.core.errors import DataError, DrivirlError
+from drivirl_nodes.core.feature_registry import named_variants
 from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
@@ -225,9 +226,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--period-s", type=float, default=1.0)
     ap.add_argument("--max-duration-s", type=float, default=70.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--features", choices=("extended", "paper"), default="extended",
+    ap.add_argument("--features", choices=("paper", *named_variants()), default="extended",
                     help="reward features of the learned drivers: the paper's eight plus the "
-                         "desired-speed / flow / headway ones (default), or the eight")
+                         "desired-speed / flow / headway ones (extended, default), the eight, "
+                         "or the feature set of a variant a registered feature names")
     ap.add_argument("--prediction", choices=[p.value for p in Prediction], default="idm_mobil",
                     help="how the learned planner predicts the neighbours (oracle: their "
                          "logged future, an upper bound only)")
@@ -271,7 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         t1 = time.perf_counter()
         fitted = fit_egos(sources, [s.spec for s in resolved], a.egos, a.max_egos,
                           StartAt(a.start), a.seed, map_fn, a.min_scenes,
-                          "extended" if a.features == "extended" else "proposed")
+                          "proposed" if a.features == "paper" else a.features)
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
         results = run_jobs(jobs_for(fitted, a.drivers, cfg, driving), map_fn)
