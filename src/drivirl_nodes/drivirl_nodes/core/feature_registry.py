@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .kernel_layout import N_FEATURES
+from .types import Scene
 
 COLLISION = "collision"
 INTERACTION = "interaction"
@@ -37,12 +38,15 @@ EXTENDED_VARIANT = "extended"       # the driving set: the eight and the traffic
 @dataclass(frozen=True)
 class StepColumns:
     """What a derived feature reads: the compiled rollout's per-step columns by feature name
-    (``cols["speed"]``, (M, S+1)), and the executed ego positions [m] (M, S+1)."""
+    (``cols["speed"]``, (M, S+1)), the executed ego positions [m] (M, S+1), and the scene the
+    candidates were rolled out in (its neighbours as observed or predicted; never a future the
+    planner could not know, since the scene is what the rollout saw)."""
 
     values: np.ndarray            # (M, S+1, N_FEATURES): the kernel's per-step features
     x_m: np.ndarray
     y_m: np.ndarray
     dt_s: float
+    scene: Scene
 
     def __getitem__(self, name: str) -> np.ndarray:
         f = feature(name)

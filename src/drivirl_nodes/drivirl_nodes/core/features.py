@@ -106,12 +106,12 @@ def scene_context(scene: Scene, road: Road) -> FeatureContext:
                           scene_past(scene).preferred_headway_s())
 
 
-def _derived_step_values(rollout: Rollout, values: np.ndarray, context: FeatureContext,
-                         names: tuple[str, ...]) -> np.ndarray:
+def _derived_step_values(rollout: Rollout, scene: Scene, values: np.ndarray,
+                         context: FeatureContext, names: tuple[str, ...]) -> np.ndarray:
     """(M, S+1, K) per-step values of the derived features ``names`` (each registration's
     ``step_values`` on the kernel's per-step columns), 0 outside the executed steps
     1..stop_step."""
-    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s))
+    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s), scene)
     live = rollout.executed.copy()
     live[:, 0] = False
     out = np.zeros(values.shape[:2] + (len(names),))
@@ -143,7 +143,7 @@ def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     ctx = scene_context(scene, road) if context is None else context
     base = _checked(rollout, dt_s, True)
     ext_names = tuple(n for j, n in enumerate(names) if idx[j] < 0)
-    ext = _derived_step_values(rollout, base, ctx, ext_names)
+    ext = _derived_step_values(rollout, scene, base, ctx, ext_names)
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
     for j in range(len(names)):
