@@ -152,8 +152,19 @@ def test_a_registered_feature_is_scored_like_the_builtin_ones(plugins, toy_file)
     expect = np.where(live, np.abs(ro.y - ro.y[:, :1]), 0.0).sum(1)
     assert np.allclose(f[:, -1], expect, rtol=1e-12, atol=0) and expect.max() > 1.0  # lane changes
     assert np.array_equal(f[:, :-1], compute_features(ro, sc, src.road))   # the eight unchanged
-    per_step = step_features(ro, sc, src.road, names=names, context=scene_context(sc, src.road))
+    ctx = scene_context(sc, src.road)
+    per_step = step_features(ro, sc, src.road, names=names, context=ctx)
     assert np.array_equal(per_step.sum(1)[:, -1], f[:, -1])
+    # with a derived feature that has no compiled twin, the extended ones come from their
+    # step_values (NumPy): the same per-step values as the compiled pass, sums to rounding
+    drive = feature_registry.DRIVING_FEATURE_NAMES
+    both = step_features(ro, sc, src.road, names=(*drive, "lateral_travel"), context=ctx)
+    assert np.array_equal(both[:, :, :-1], step_features(ro, sc, src.road, names=drive,
+                                                         context=ctx))
+    assert np.allclose(compute_features(ro, sc, src.road, names=(*drive, "lateral_travel"),
+                                        context=ctx)[:, :-1],
+                       compute_features(ro, sc, src.road, names=drive, context=ctx),
+                       rtol=1e-12, atol=1e-12)
 
 
 def test_protocol_fits_a_variant_with_the_toy_feature(plugins, toy_file, tmp_path) -> None:

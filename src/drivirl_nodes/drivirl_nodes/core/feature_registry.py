@@ -60,11 +60,14 @@ StepValues = Callable[[StepColumns, Any], np.ndarray]
 """(columns, context) -> (M, S+1) per-step values (any value outside the executed steps)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)      # a registration is itself: hashed by identity
 class FeatureSpec:
     """One feature: its name (weights files, buffers, the planner), what it measures and the
     sign of its values, its SI units, where its values come from, and the variants scoring it
-    (``variants`` None: every variant except ``excluded_from``)."""
+    (``variants`` None: every variant except ``excluded_from``). ``compiled_code``: a derived
+    feature's code in the compiled pass ``feature_kernels.extended_features``, which computes
+    the same per-step values as ``step_values`` (its reference) for a whole name tuple at once;
+    ``features`` uses it when every derived feature asked for has one."""
 
     name: str
     description: str
@@ -73,11 +76,15 @@ class FeatureSpec:
     step_values: StepValues | None = None
     variants: frozenset[str] | None = None
     excluded_from: frozenset[str] = frozenset()
+    compiled_code: int | None = None
 
     def __post_init__(self) -> None:
         if (self.kernel_column is None) == (self.step_values is None):
             raise ConfigError(f"feature {self.name!r}: give exactly one of kernel_column and "
                               "step_values", field="features")
+        if self.compiled_code is not None and self.step_values is None:
+            raise ConfigError(f"feature {self.name!r}: a compiled_code needs its step_values "
+                              "(the reference it reproduces)", field="features")
         if self.variants is not None:
             object.__setattr__(self, "variants", frozenset(self.variants))
         object.__setattr__(self, "excluded_from", frozenset(self.excluded_from))
@@ -211,15 +218,16 @@ def headway_shortfall(cols: StepColumns, context: Any) -> np.ndarray:
 
 
 _EXTENDED = frozenset({EXTENDED_VARIANT})
+# compiled_code: feature_kernels.DESIRED_SPEED, FLOW_SPEED, HEADWAY (checked in features)
 register_features([
     FeatureSpec("desired_speed_deviation", "|speed - the driver's desired speed| (>= 0)", "m/s",
-                step_values=desired_speed_deviation, variants=_EXTENDED),
+                step_values=desired_speed_deviation, variants=_EXTENDED, compiled_code=0),
     FeatureSpec("flow_speed_deviation", "|speed - the flow speed of the ego's lane| (>= 0; 0 "
                 "where no vehicle is observed ahead in the lane)", "m/s",
-                step_values=flow_speed_deviation, variants=_EXTENDED),
+                step_values=flow_speed_deviation, variants=_EXTENDED, compiled_code=1),
     FeatureSpec("headway_shortfall", "max(preferred time headway - THW, 0) to the vehicle ahead "
                 "in the ego's band (THW centre to centre, as front_risk)", "s",
-                step_values=headway_shortfall, variants=_EXTENDED),
+                step_values=headway_shortfall, variants=_EXTENDED, compiled_code=2),
 ])
 EXTENDED_FEATURE_NAMES = tuple(n for n in feature_names() if n not in FEATURE_NAMES)
 DRIVING_FEATURE_NAMES = variant_features(EXTENDED_VARIANT)     # the built-in driving set

@@ -15,13 +15,14 @@ collision, interaction.
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernel_layout, kernels, numba_cache
+from . import feature_kernels, kernel_layout, kernels, numba_cache
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
 from .feature_registry import (  # noqa: F401  (re-exported: the names the package reads)
     COLLISION,
@@ -48,6 +49,8 @@ RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (m
 # the compiled rollout's eight by name (their column order is the weight layout)
 FEATURES: dict[str, FeatureSpec] = {f.name: f for f in feature_specs() if f.compiled}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
+assert tuple(feature(n).compiled_code for n in EXTENDED_FEATURE_NAMES) == (
+    feature_kernels.DESIRED_SPEED, feature_kernels.FLOW_SPEED, feature_kernels.HEADWAY)
 
 PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
 FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
@@ -138,9 +141,13 @@ def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
                   names: tuple[str, ...], context: FeatureContext | None, per_step: bool
                   ) -> np.ndarray:
     """The features ``names`` of which some are derived: the kernel's columns and the
-    registered ``step_values`` (``context``, default ``scene_context``)."""
-    idx = kernel_columns(names)
+    registered ones (``context``, default ``scene_context``): in one compiled pass when every
+    derived one has a ``compiled_code`` (``_compiled``), else by their ``step_values``."""
     ctx = scene_context(scene, road) if context is None else context
+    layout = _compiled_layout(tuple(feature(n) for n in names))
+    if layout is not None:
+        return _compiled(rollout, dt_s, layout, ctx, per_step)
+    idx = kernel_columns(names)
     base = _checked(rollout, dt_s, True)
     ext_names = tuple(n for j, n in enumerate(names) if idx[j] < 0)
     ext = _derived_step_values(rollout, scene, base, ctx, ext_names)
@@ -160,6 +167,46 @@ def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
         if idx[j] >= 0:
             res[:, j] = summed[:, idx[j]]     # the kernel's sums: the same bits as before
     return res
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_layout(specs: tuple[FeatureSpec, ...]) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """(kernel column or -1, compiled code or -1) per feature, and whether THW is needed, when
+    the compiled pass computes every one of ``specs`` (registrations, keyed by identity);
+    else None."""
+    columns = np.array([-1 if f.kernel_column is None else f.kernel_column for f in specs],
+                       dtype=np.int64)
+    codes = np.array([-1 if f.compiled_code is None else f.compiled_code for f in specs],
+                     dtype=np.int64)
+    if ((columns < 0) & (codes < 0)).any():
+        return None
+    return columns, codes, bool((codes == feature_kernels.HEADWAY).any())
+
+
+def _compiled(rollout: Rollout, dt_s: float, layout: tuple[np.ndarray, np.ndarray, bool],
+              ctx: FeatureContext, per_step: bool) -> np.ndarray:
+    """The kernel columns and the compiled derived features in one pass
+    (``feature_kernels.extended_features``; THW = -log(front risk), in NumPy)."""
+    columns, codes, need_thw = layout
+    base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
+    M, S1 = base.shape[:2]
+    if need_thw:
+        front = base[:, :, 4]
+        with np.errstate(divide="ignore"):
+            thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
+    else:
+        thw = _NO_THW
+    out = np.empty((M, len(columns)))
+    steps = np.empty((M, S1, len(columns)) if per_step else (0, 0, 0))
+    feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
+                                                                         np.int64),
+                                      thw, columns, codes, float(ctx.desired_speed_mps),
+                                      float(ctx.flow_speed_mps), float(ctx.headway_s), out,
+                                      per_step, steps)
+    return steps if per_step else out
+
+
+_NO_THW = np.empty((0, 0))
 
 
 def step_features(rollout: Rollout, scene: Scene, road: Road,
