@@ -14,7 +14,7 @@ from drivirl_nodes.pipeline.protocol_config import all_variants, rollout_kind
 
 EIGHT = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk", "collision",
          "interaction")
-EXTENDED = ("desired_speed_deviation", "flow_speed_deviation", "headway_shortfall")
+EXTENDED = ("speed_shortfall", "speed_shortfall_end", "flow_speed_deviation", "headway_shortfall")
 
 
 def test_the_eight_are_the_kernel_columns_in_weight_order() -> None:
@@ -51,7 +51,7 @@ def test_registering_refuses_clashes_and_the_kernel_columns() -> None:
         fr.FeatureSpec("both", "x", "m", kernel_column=3, step_values=lambda c, x: c.x_m)
     with pytest.raises(ConfigError, match="compiled rollout"):
         fr.unregister_feature("collision")
-    assert fr.feature_names()[:11] == EIGHT + EXTENDED
+    assert fr.feature_names()[:len(EIGHT + EXTENDED)] == EIGHT + EXTENDED
 
 
 def test_a_registered_feature_is_known_to_weights_and_variants() -> None:

@@ -22,10 +22,12 @@ from drivirl_nodes.core.tracks import load_tracks
 from tests.reference import planner_ref
 
 # general-like signs and scales of the order of the fitted ones (the choice, not the weights,
-# is under test; a strong desired-speed term makes the extended features decide)
+# is under test; a strong speed-shortfall term makes the extended features decide; the
+# positive jerk weight, as fitted on all the data, is clipped by the driving planner)
 EXT = RewardWeights("hand", DRIVING_FEATURE_NAMES,
-                    np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -2.2, -2.4, -8.1]),
-                    np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+                    np.array([5.6, -0.8, -8.0, 4.7, -2.6, 1.3, -10.0, -3.7, -4.4, -1.6, -2.4,
+                              -8.1]),
+                    np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 11, 254, 21], float))
 PAPER = RewardWeights("hand8", FEATURE_NAMES, EXT.weights[:8].copy(),
                       EXT.feature_scales[:8].copy())
 VARIANTS = {
@@ -98,7 +100,8 @@ class Checked:
                 cfg.environment, self.driving)
         seed = int(rng.integers(2 ** 31))
         kw = {"v_start_mps": view.v_start_mps, "temperature": cfg.temperature,
-              "sampled": cfg.selection == "sampled"}
+              "sampled": cfg.selection == "sampled",
+              "desired_speed_mps": view.desired_speed_mps, "headway_s": view.headway_s}
         p = _both(args, kw, seed, f"{view.scene.scene_id} t={len(self.tiers)}")
         self.tiers.append(p.tier)
         return Reference(p.x_m, p.y_m, p.chosen, p.probability)

@@ -40,18 +40,20 @@ def ego_features(m, k, E, dt_pow, F):
             F[m, k, 3] = abs((d2x - d2x_prev) / dt_pow[3])
 
 
-# the extended features by their compiled_code (core.feature_registry): |speed - desired|,
-# |speed - flow|, max(preferred headway - THW, 0)
-DESIRED_SPEED, FLOW_SPEED, HEADWAY = 0, 1, 2
+# the extended features by their compiled_code (core.feature_registry): max(min(desired,
+# gap-limited speed) - speed, 0) summed / at the last executed step only, |speed - flow|,
+# max(preferred headway - THW, 0)
+SHORTFALL, SHORTFALL_END, FLOW_SPEED, HEADWAY = 0, 1, 2, 3
 
 
 @njit(cache=True, nogil=True)
-def extended_features(F, FS, stop, thw, columns, codes, v_desired, v_flow, headway, out,
+def extended_features(F, FS, stop, thw, v_gap, columns, codes, v_desired, v_flow, headway, out,
                       per_step, out_steps):
     """The features of one name tuple in one pass: column j is the rollout kernel's column
     ``columns[j]`` (its sums FS (M, 8), per-step values F (M, S+1, 8)) or, where that is < 0,
-    the extended feature ``codes[j]`` from the per-step speed (F column 0) and THW to the
-    vehicle ahead (thw (M, S+1), inf: none), 0 outside the executed steps 1..stop, summed in
+    the extended feature ``codes[j]`` from the per-step speed (F column 0), THW to the
+    vehicle ahead (thw (M, S+1), inf: none) and the gap-limited speed (v_gap (M, S+1), inf:
+    nobody ahead), 0 outside the executed steps 1..stop, summed in
     step order. Into out (M, J) and, when ``per_step``, out_steps (M, S+1, J)."""
     M, S1 = F.shape[0], F.shape[1]
     flow_known = math.isfinite(v_flow)
@@ -69,8 +71,10 @@ def extended_features(F, FS, stop, thw, columns, codes, v_desired, v_flow, headw
             for k in range(S1):
                 v = 0.0
                 if 1 <= k <= stop[m]:
-                    if code == DESIRED_SPEED:
-                        v = abs(F[m, k, 0] - v_desired)
+                    if code == SHORTFALL or (code == SHORTFALL_END and k == stop[m]):
+                        v = max(min(v_desired, v_gap[m, k]) - F[m, k, 0], 0.0)
+                    elif code == SHORTFALL_END:
+                        v = 0.0
                     elif code == FLOW_SPEED:
                         v = abs(F[m, k, 0] - v_flow) if flow_known else 0.0
                     else:

@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .kernel_layout import N_FEATURES
+from .traits import gap_limited_speed
 from .types import Scene
 
 COLLISION = "collision"
@@ -47,6 +48,7 @@ class StepColumns:
     y_m: np.ndarray
     dt_s: float
     scene: Scene
+    stop_step: np.ndarray         # (M,) the last executed step
 
     def __getitem__(self, name: str) -> np.ndarray:
         f = feature(name)
@@ -198,9 +200,16 @@ FEATURE_NAMES = feature_names()
 assert len(FEATURE_NAMES) == N_FEATURES and FEATURE_NAMES[6] == COLLISION
 
 
-# ---- the driving set's traffic-relative features (per-driver parameters: FeatureContext) ------
-def desired_speed_deviation(cols: StepColumns, context: Any) -> np.ndarray:
-    return np.abs(cols["speed"] - context.desired_speed_mps)
+# ---- the driving set's traffic-relative features (per-driver parameters: FeatureContext, from
+# the driver's own past, core.traits); each has a compiled twin (compiled_code)
+def speed_shortfall(cols: StepColumns, context: Any) -> np.ndarray:
+    v_gap = gap_limited_speed(cols.x_m, cols.y_m, cols.scene, context.headway_s)
+    return np.maximum(np.minimum(context.desired_speed_mps, v_gap) - cols["speed"], 0.0)
+
+
+def speed_shortfall_end(cols: StepColumns, context: Any) -> np.ndarray:
+    last = np.arange(cols.x_m.shape[1])[None, :] == cols.stop_step[:, None]
+    return np.where(last, speed_shortfall(cols, context), 0.0)
 
 
 def flow_speed_deviation(cols: StepColumns, context: Any) -> np.ndarray:
@@ -218,16 +227,22 @@ def headway_shortfall(cols: StepColumns, context: Any) -> np.ndarray:
 
 
 _EXTENDED = frozenset({EXTENDED_VARIANT})
-# compiled_code: feature_kernels.DESIRED_SPEED, FLOW_SPEED, HEADWAY (checked in features)
+# compiled_code: feature_kernels.SHORTFALL, SHORTFALL_END, FLOW_SPEED, HEADWAY (checked there)
 register_features([
-    FeatureSpec("desired_speed_deviation", "|speed - the driver's desired speed| (>= 0)", "m/s",
-                step_values=desired_speed_deviation, variants=_EXTENDED, compiled_code=0),
+    FeatureSpec("speed_shortfall", "max(min(the driver's desired speed, the speed its preferred "
+                "headway allows behind the vehicle ahead in its lane) - speed, 0) (>= 0; "
+                "one-sided, so in congestion (gap-limited) its sign stays identifiable)", "m/s",
+                step_values=speed_shortfall, variants=_EXTENDED, compiled_code=0),
+    FeatureSpec("speed_shortfall_end", "speed_shortfall at the last executed step only (>= 0): "
+                "where the candidate leaves the driver, a stand-in for the value beyond the "
+                "horizon (from standstill, 5 s of shortfall alone do not pay for accelerating)",
+                "m/s", step_values=speed_shortfall_end, variants=_EXTENDED, compiled_code=1),
     FeatureSpec("flow_speed_deviation", "|speed - the flow speed of the ego's lane| (>= 0; 0 "
                 "where no vehicle is observed ahead in the lane)", "m/s",
-                step_values=flow_speed_deviation, variants=_EXTENDED, compiled_code=1),
+                step_values=flow_speed_deviation, variants=_EXTENDED, compiled_code=2),
     FeatureSpec("headway_shortfall", "max(preferred time headway - THW, 0) to the vehicle ahead "
                 "in the ego's band (THW centre to centre, as front_risk)", "s",
-                step_values=headway_shortfall, variants=_EXTENDED, compiled_code=2),
+                step_values=headway_shortfall, variants=_EXTENDED, compiled_code=3),
 ])
 EXTENDED_FEATURE_NAMES = tuple(n for n in feature_names() if n not in FEATURE_NAMES)
 DRIVING_FEATURE_NAMES = variant_features(EXTENDED_VARIANT)     # the built-in driving set

@@ -40,7 +40,13 @@ from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
-from .traits import POPULATION_HEADWAY_S, scene_past
+from .traits import (
+    FLOW_AHEAD_M,
+    POPULATION_HEADWAY_S,
+    desired_speed_estimate,
+    gap_limited_speed,
+    scene_past,
+)
 from .types import Scene
 
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
@@ -50,10 +56,10 @@ RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (m
 FEATURES: dict[str, FeatureSpec] = {f.name: f for f in feature_specs() if f.compiled}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
 assert tuple(feature(n).compiled_code for n in EXTENDED_FEATURE_NAMES) == (
-    feature_kernels.DESIRED_SPEED, feature_kernels.FLOW_SPEED, feature_kernels.HEADWAY)
+    feature_kernels.SHORTFALL, feature_kernels.SHORTFALL_END, feature_kernels.FLOW_SPEED,
+    feature_kernels.HEADWAY)
 
 PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
-FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
 
 
 @dataclass(frozen=True)
@@ -84,29 +90,15 @@ def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float |
     return float(np.median(nv[ok])) if ok.any() else math.nan
 
 
-MIN_DESIRED_SPEED_MPS = 3.0    # a past below this says nothing of the desired speed
-
-
-def desired_speed_estimate(past_speed_mps: float, v_now_mps: float, road_flow_mps: float
-                           ) -> float:
-    """A driver's desired speed [m/s] from what is known at t0: its own past (a high
-    percentile of its speeds before t0); without one, its speed now; when that is below
-    MIN_DESIRED_SPEED_MPS too, the flow of the road around it (at least that minimum)."""
-    for v in (past_speed_mps, v_now_mps):
-        if math.isfinite(v) and v >= MIN_DESIRED_SPEED_MPS:
-            return float(v)
-    flow = road_flow_mps if math.isfinite(road_flow_mps) else MIN_DESIRED_SPEED_MPS
-    return max(float(flow), MIN_DESIRED_SPEED_MPS)
-
-
 def scene_context(scene: Scene, road: Road) -> FeatureContext:
     """The open-loop context of a scene: the desired speed from the ego's own past
     (``desired_speed_estimate``), the lane's flow at t0, the preferred headway from the ego's
     own past following (``traits.PastTraits.preferred_headway_s``: shrunk to the population)."""
+    past = scene_past(scene)
     v_des = desired_speed_estimate(float(scene.ego_past_speed_mps), float(scene.ego_vx[0]),
-                                   lane_flow_speed(scene, road, road_flow=True))
-    return FeatureContext(v_des, lane_flow_speed(scene, road),
-                          scene_past(scene).preferred_headway_s())
+                                   lane_flow_speed(scene, road, road_flow=True),
+                                   past.free_speed_mps)
+    return FeatureContext(v_des, lane_flow_speed(scene, road), past.preferred_headway_s())
 
 
 def _derived_step_values(rollout: Rollout, scene: Scene, values: np.ndarray,
@@ -114,7 +106,8 @@ def _derived_step_values(rollout: Rollout, scene: Scene, values: np.ndarray,
     """(M, S+1, K) per-step values of the derived features ``names`` (each registration's
     ``step_values`` on the kernel's per-step columns), 0 outside the executed steps
     1..stop_step."""
-    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s), scene)
+    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s), scene,
+                       rollout.stop_step)
     live = rollout.executed.copy()
     live[:, 0] = False
     out = np.zeros(values.shape[:2] + (len(names),))
@@ -146,7 +139,7 @@ def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     ctx = scene_context(scene, road) if context is None else context
     layout = _compiled_layout(tuple(feature(n) for n in names))
     if layout is not None:
-        return _compiled(rollout, dt_s, layout, ctx, per_step)
+        return _compiled(rollout, scene, dt_s, layout, ctx, per_step)
     idx = kernel_columns(names)
     base = _checked(rollout, dt_s, True)
     ext_names = tuple(n for j, n in enumerate(names) if idx[j] < 0)
@@ -170,24 +163,28 @@ def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
 
 
 @functools.lru_cache(maxsize=64)
-def _compiled_layout(specs: tuple[FeatureSpec, ...]) -> tuple[np.ndarray, np.ndarray, bool] | None:
-    """(kernel column or -1, compiled code or -1) per feature, and whether THW is needed, when
-    the compiled pass computes every one of ``specs`` (registrations, keyed by identity);
-    else None."""
+def _compiled_layout(specs: tuple[FeatureSpec, ...]
+                     ) -> tuple[np.ndarray, np.ndarray, bool, bool] | None:
+    """(kernel column or -1, compiled code or -1) per feature, and whether THW / the
+    gap-limited speed are needed, when the compiled pass computes every one of ``specs``
+    (registrations, keyed by identity); else None."""
     columns = np.array([-1 if f.kernel_column is None else f.kernel_column for f in specs],
                        dtype=np.int64)
     codes = np.array([-1 if f.compiled_code is None else f.compiled_code for f in specs],
                      dtype=np.int64)
     if ((columns < 0) & (codes < 0)).any():
         return None
-    return columns, codes, bool((codes == feature_kernels.HEADWAY).any())
+    return (columns, codes, bool((codes == feature_kernels.HEADWAY).any()),
+            bool(np.isin(codes, (feature_kernels.SHORTFALL, feature_kernels.SHORTFALL_END)).any()))
 
 
-def _compiled(rollout: Rollout, dt_s: float, layout: tuple[np.ndarray, np.ndarray, bool],
-              ctx: FeatureContext, per_step: bool) -> np.ndarray:
+def _compiled(rollout: Rollout, scene: Scene, dt_s: float,
+              layout: tuple[np.ndarray, np.ndarray, bool, bool], ctx: FeatureContext,
+              per_step: bool) -> np.ndarray:
     """The kernel columns and the compiled derived features in one pass
-    (``feature_kernels.extended_features``; THW = -log(front risk), in NumPy)."""
-    columns, codes, need_thw = layout
+    (``feature_kernels.extended_features``; THW = -log(front risk) and the gap-limited speed
+    ``traits.gap_limited_speed``, in NumPy)."""
+    columns, codes, need_thw, need_gap = layout
     base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
     M, S1 = base.shape[:2]
     if need_thw:
@@ -196,11 +193,12 @@ def _compiled(rollout: Rollout, dt_s: float, layout: tuple[np.ndarray, np.ndarra
             thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
     else:
         thw = _NO_THW
+    v_gap = gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s) if need_gap else _NO_THW
     out = np.empty((M, len(columns)))
     steps = np.empty((M, S1, len(columns)) if per_step else (0, 0, 0))
     feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
                                                                          np.int64),
-                                      thw, columns, codes, float(ctx.desired_speed_mps),
+                                      thw, v_gap, columns, codes, float(ctx.desired_speed_mps),
                                       float(ctx.flow_speed_mps), float(ctx.headway_s), out,
                                       per_step, steps)
     return steps if per_step else out
