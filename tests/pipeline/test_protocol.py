@@ -244,6 +244,12 @@ def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
     assert len(list(tmp_path.glob("*.npz"))) == 2
     other = replace(paper_cfg, seed=1)                      # different noise -> different key
     assert PB.buffer_key(scenes, other, "proposed") != PB.buffer_key(scenes, paper_cfg, "proposed")
+    # a renamed feature of the kind is another buffer (a stale cached one was loaded before)
+    key = PB.buffer_key(scenes, paper_cfg, "extended")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(PB, "DRIVING_FEATURE_NAMES", PB.DRIVING_FEATURE_NAMES[:-1] + ("renamed",))
+        assert PB.buffer_key(scenes, paper_cfg, "extended") != key
+    assert PB.buffer_key(scenes, paper_cfg, "extended") == key
     fresh = PB.build_buffer(scenes, road, paper_cfg, "proposed")
     assert np.array_equal(a.features, fresh.features)
     nh = PB.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)

@@ -166,11 +166,15 @@ def _scene_digest(h: hashlib._Hash, scene: Scene) -> None:
 
 
 def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) -> str:
-    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind)."""
+    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind, its feature
+    names)."""
     h = hashlib.sha1(CACHE_VERSION.encode())
     relevant = {"sampling": config.sampling, "environment": variant_environment(config, variant),
                 "seed": config.seed, "fde_at": config.fde_at, "kind": ROLLOUT_KIND[variant],
-                "forecast_model": config.forecast_model, "max_fde": config.max_demo_fde_m}
+                "forecast_model": config.forecast_model, "max_fde": config.max_demo_fde_m,
+                # the kind's feature set: a renamed or added feature is another buffer (a
+                # cached one of the old names was loaded and failed in select_features)
+                "features": variant_names(variant)}
     h.update(json.dumps(plain_data(relevant), sort_keys=True, default=str).encode())
     for s in scenes:
         _scene_digest(h, s)
