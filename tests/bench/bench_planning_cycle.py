@@ -47,9 +47,9 @@ from drivirl_nodes.core.features import (
     final_displacement_error,
     lane_flow_speed,
 )
-from drivirl_nodes.core.planner import DrivingConfig, desired_speed, plan
+from drivirl_nodes.core.planner import DrivingConfig, boltzmann, desired_speed, plan
 from drivirl_nodes.core.prediction import predicted_scene
-from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards
+from drivirl_nodes.core.reward import RewardWeights, rewards
 from drivirl_nodes.core.road import road_from_dict
 from drivirl_nodes.core.safety import SafetyConfig, assess
 from drivirl_nodes.core.sampler import (
@@ -57,6 +57,7 @@ from drivirl_nodes.core.sampler import (
     human_candidate,
     sample_candidates,
 )
+from tests.reference import planner_ref
 from tests.reference.environment_ref import rollout_loop
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -283,7 +284,8 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
         print(f"  -> compiled / NumPy total median: {out['total_median_ms']:.3f} / "
               f"{out['numpy_median_ms']:.3f} ms = 1/{ratio:.1f}; max |feature difference| "
               f"{dev:.2e}")
-    out.update(bench_driving(scene, road, cycles, out.get("numpy_median_ms")))
+    out.update(bench_driving(scene, road, cycles, out.get("numpy_median_ms"),
+                             out["cpu_median_ms"]))
     if loop_runs:
         tl = []
         for _ in range(loop_runs):
@@ -298,10 +300,13 @@ def bench_scene(scene, road, what: str, cycles: int, loop_runs: int, numpy_impl,
 DRIVING_STAGES = ("predict", "propose", "rollout", "safety", "score", "total", "total CPU")
 
 
-def bench_driving(scene, road, cycles: int, numpy_ms: float | None) -> dict:
+def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
+                  paper_cpu_ms: float | None = None) -> dict:
     """The driving planner's cycle (core.planner.plan: honest IDM+MOBIL prediction, the
-    paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout with its neighbours
-    recorded, the safety layer, the 11-feature reward), per stage and as plan() runs it."""
+    paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout, the safety layer, the
+    11-feature reward), per stage and as plan() runs it, beside its straightforward form
+    (tests/reference/planner_ref.plan, the cycle before its cost was cut) in the same run:
+    wall and CPU (process) time, and whether both chose the same candidate."""
     names = DRIVING_FEATURE_NAMES
     w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
                                                 -2.2, -2.4, -8.1]),
@@ -310,7 +315,7 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None) -> dict:
     v0 = float(scene.ego_vx[0])
 
     def staged():
-        c0 = time.thread_time()
+        c0 = time.process_time()
         t0 = time.perf_counter()
         pred, start = predicted_scene(scene, None, road)
         t1 = time.perf_counter()
@@ -319,40 +324,59 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None) -> dict:
         c = concat_candidates(c, driving_candidates(scene, pred, road, c.t, v_des,
                                                     DrivingCandidatesConfig()))
         t2 = time.perf_counter()
-        r = rollout(pred, c, road, ecfg, start)
+        r = rollout(pred, c, road, ecfg, start, neighbours=False)
         t3 = time.perf_counter()
-        sa = assess(r, road, SafetyConfig())
+        sa = assess(r, road, SafetyConfig(), pred)
         t4 = time.perf_counter()
         f = compute_features(r, pred, road, ecfg, names,
                              FeatureContext(v_des, lane_flow_speed(pred, road)))
         z = rewards(f, w)
-        p = probabilities(z[sa.allowed], 1.0) if sa.allowed.any() else z
+        p = boltzmann(z[sa.allowed], 1.0) if sa.allowed.any() else z
         t5 = time.perf_counter()
         return (len(c), sa, p), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0,
-                                 time.thread_time() - c0)
+                                 time.process_time() - c0)
+
+    def timed(fn, n):
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            fn(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
+        wall, cpu = [], []
+        for _ in range(n):
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        return np.array(wall) * 1e3, np.array(cpu) * 1e3
 
     (m, sa, _), _ = staged()
     for _ in range(10):
         staged()
     T = np.array([staged()[1] for _ in range(cycles)]) * 1e3
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        plan(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
-    tp = []
-    for _ in range(cycles):
-        t0 = time.perf_counter()
-        plan(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
-        tp.append((time.perf_counter() - t0) * 1e3)
+    a = plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
+    b = planner_ref.plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
+    tp, cp = timed(plan, cycles)
+    tr, cr = timed(planner_ref.plan, max(cycles // 2, 50))
     print(f"  driving cycle (M={m} candidates, safety tier {sa.tier}, {int(sa.allowed.sum())} "
           f"allowed) over {cycles} cycles [ms] (load average {load_average()}):")
     for i, name in enumerate(DRIVING_STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
-    med = float(np.median(tp))
-    print(f"    plan()    {stats(np.array(tp))}")
+    med, cpu = float(np.median(tp)), float(np.median(cp))
+    print(f"    plan()    {stats(tp)}; CPU {stats(cp)}")
+    print(f"    reference {stats(tr)}; CPU {stats(cr)} (tests/reference/planner_ref.plan, "
+          f"{len(tr)} cycles)")
+    print(f"  -> plan() chose candidate {a.chosen} (tier {a.tier}), the reference {b.chosen} "
+          f"(tier {b.tier}); same trajectory: {np.array_equal(a.x_m, b.x_m) and "
+          f"np.array_equal(a.y_m, b.y_m)}")
+    print(f"  -> plan() / reference median CPU: {cpu:.3f} / {np.median(cr):.3f} ms = "
+          f"1/{np.median(cr) / cpu:.2f}")
+    if paper_cpu_ms is not None:
+        print(f"  -> plan() / the compiled paper cycle median CPU: {cpu:.3f} / {paper_cpu_ms:.3f} "
+              f"ms = {cpu / paper_cpu_ms:.2f}x")
     if numpy_ms is not None:
-        print(f"  -> driving plan() / the former NumPy paper cycle median: {med:.3f} / "
+        print(f"  -> plan() / the former NumPy paper cycle median: {med:.3f} / "
               f"{numpy_ms:.3f} ms = 1/{numpy_ms / med:.1f}")
-    return {"driving_median_ms": med, "driving_cpu_median_ms": float(np.median(T[:, 6]))}
+    return {"driving_median_ms": med, "driving_cpu_median_ms": cpu,
+            "driving_ref_cpu_median_ms": float(np.median(cr))}
 
 
 def bench_buffer(trs, road, by_driver: dict[int, list], n_scenes: int = 35) -> None:
