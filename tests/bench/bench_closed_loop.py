@@ -23,7 +23,7 @@ import numpy as np
 from drivirl_nodes.core import closed_loop as CL
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.drivers import make_driver
-from drivirl_nodes.core.features import FEATURE_NAMES
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
 from drivirl_nodes.pipeline.sources import data_sources
@@ -31,10 +31,11 @@ from drivirl_nodes.pipeline.training import parallel_map
 
 ROOT = Path(__file__).resolve().parents[2]
 
-HAND = RewardWeights("hand", FEATURE_NAMES, np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0,
-                                                      -1.0]), np.array([300.0, 50.0, 10.0,
-                                                                        200.0, 20.0, 20.0, 1.0,
-                                                                        20.0]))
+# the learned drivers' default feature set (closedloop --features extended): the paper's eight
+# and the desired-speed / flow / headway ones
+HAND = RewardWeights("hand", DRIVING_FEATURE_NAMES,
+                     np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -2.2, -2.4, -8.1]),
+                     np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
 
 
 def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dict[str, float]:
@@ -58,19 +59,22 @@ def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dic
 
 def one_ego(tracks, road, ego: int, repeats: int) -> None:
     cfg = CL.ClosedLoopConfig()
-    print(f"one ego: {tracks.location}:{ego}")
-    print(f"{'driver':<12} {'sim s':>7} {'wall s':>8} {'x real time':>12}")
+    print(f"one ego: {tracks.location}:{ego} (load average "
+          f"{', '.join(f'{v:.2f}' for v in os.getloadavg())})")
+    print(f"{'driver':<18} {'sim s':>7} {'wall s':>8} {'x real time':>12} {'CPU s':>7} "
+          f"{'x real time (CPU)':>18}")
     for name in ("general", "idm_mobil", "constant_velocity"):
         drv = make_driver(name, HAND)
         CL.simulate(tracks, road, ego, drv, cfg)                 # warm-up (compile / cache)
-        walls = []
+        walls, cpus = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             run = CL.simulate(tracks, road, ego, drv, cfg)
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
         sim = run.steps * run.dt_s
-        w = float(np.median(walls))
-        print(f"{name:<12} {sim:>7.1f} {w:>8.3f} {sim / w:>12.0f}")
+        w, c = float(np.median(walls)), float(np.median(cpus))
+        print(f"{name:<18} {sim:>7.1f} {w:>8.3f} {sim / w:>12.0f} {c:>7.3f} {sim / c:>18.0f}")
     p = _timed_period_parts(tracks, road, ego, cfg)
     n = max(p.pop("periods"), 1)
     print("reward driver per period [ms]: " + ", ".join(f"{k} {v / n * 1e3:.2f}"

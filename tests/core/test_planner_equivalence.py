@@ -122,3 +122,41 @@ def test_closed_loop_replans(i80, variant):
                 sim.advance(drv.reference(sim.view(), rng))
             total += len(drv.tiers)
     assert total >= 60
+
+
+def test_hand_made_scenes_cover_every_tier_and_branch():
+    """The branches real passes rarely take: the fallback (a stopped vehicle 3 m ahead), the
+    best-deficit tier (a leader 5.5 m ahead at the same speed), a leader observed braking (the braking bound), a neighbour drifting sideways, no neighbour
+    at all, and overridden vehicles carried over from a running world."""
+    from drivirl_nodes.core.environment import EnvironmentConfig, WorldStart, \
+        constant_velocity_scene
+    from drivirl_nodes.core.sampler import SamplingConfig
+    from tests.core.test_closed_loop import lanes
+
+    road = lanes(3)
+    w = 3.6576
+    stuck = constant_velocity_scene((100.0, 0.0, 20.0), [(107.5, 0.0, 0.0)], steps=50)
+    braking = constant_velocity_scene((100.0, 0.0, 15.0), [(125.0, 0.0, 15.0),
+                                                           (90.0, -w, 18.0)], steps=50)
+    braking = replace(braking, neighbour_ax0=np.array([-4.0, 0.0]))
+    drifting = constant_velocity_scene((100.0, 0.0, 15.0), [(115.0, -w, 15.0),
+                                                            (80.0, 0.0, 17.0)], steps=50)
+    vy = drifting.neighbour_vy.copy()
+    vy[0] = 0.6
+    drifting = replace(drifting, neighbour_vy=vy)
+    empty = constant_velocity_scene((100.0, 0.0, 15.0), [], steps=50)
+    close = constant_velocity_scene((100.0, 0.0, 15.0), [(110.0, 0.0, 15.0)], steps=50)
+    n = 2
+    start = WorldStart(100.0, 0.0, 0.0, 15.0, np.array([True, False]), np.array([88.0, 0.0]),
+                       np.array([0.0, 0.0]), np.array([16.0, 0.0]), np.array([0.01, 0.0]),
+                       np.array([-0.5, 0.0]), np.array([16.0, 0.0]), np.zeros(n),
+                       np.full(n, 2.8), np.zeros(n), np.full(n, 2.8))
+    tiers = set()
+    for sc, st in ((stuck, None), (close, None), (braking, None), (drifting, None),
+                   (empty, None), (braking, start)):
+        for name, (wt, dcfg) in VARIANTS.items():
+            for v_start in (float(sc.ego_vx[0]), 2.0):
+                p = _both((sc, st, road, wt, SamplingConfig.clean(), EnvironmentConfig.driving(),
+                           dcfg), {"v_start_mps": v_start}, 0, f"{sc.scene_id} {name}")
+                tiers.add(p.tier)
+    assert tiers == {0, 1, 2}
