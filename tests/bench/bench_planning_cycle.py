@@ -364,9 +364,9 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
     print(f"    plan()    {stats(tp)}; CPU {stats(cp)}")
     print(f"    reference {stats(tr)}; CPU {stats(cr)} (tests/reference/planner_ref.plan, "
           f"{len(tr)} cycles)")
+    same = np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m)
     print(f"  -> plan() chose candidate {a.chosen} (tier {a.tier}), the reference {b.chosen} "
-          f"(tier {b.tier}); same trajectory: {np.array_equal(a.x_m, b.x_m) and "
-          f"np.array_equal(a.y_m, b.y_m)}")
+          f"(tier {b.tier}); same trajectory: {same}")
     print(f"  -> plan() / reference median CPU: {cpu:.3f} / {np.median(cr):.3f} ms = "
           f"1/{np.median(cr) / cpu:.2f}")
     if paper_cpu_ms is not None:
