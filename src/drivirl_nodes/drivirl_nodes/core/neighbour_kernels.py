@@ -128,6 +128,14 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         else:
             s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+    # the front-most special vehicle (the ego, the overridden ones): a neighbour at or ahead of
+    # it has none ahead, so may_be_overridden is False for it (skipped; NaN x never counts)
+    x_front = -math.inf
+    if ex > x_front:
+        x_front = ex
+    for a in range(n_overridden):
+        if s[X, overridden[a]] > x_front:
+            x_front = s[X, overridden[a]]
     hit, n_need = -1, 0
     d_front, thw_rear, interaction = math.inf, math.inf, 0.0
     for i in range(s.shape[1]):
@@ -150,8 +158,8 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
                 d_front = min(d_front, dx)
             elif dx < 0.0 and s[V, i] >= RISK_MIN_SPEED_MPS:
                 thw_rear = min(thw_rear, -dx / max(s[V, i], RISK_EPS))
-        if p.reactive and (f[OVERRIDDEN, i] or may_be_overridden(
-                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p)):
+        if p.reactive and (f[OVERRIDDEN, i] or (s[X, i] < x_front and may_be_overridden(
+                i, ex, ey, evx, ego_length, nb_size, s, overridden, n_overridden, p))):
             need[n_need] = i
             n_need += 1
     F[m, k, 4], F[m, k, 5] = risk_features(d_front, thw_rear, ev)
