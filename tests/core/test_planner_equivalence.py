@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim, Reference
+from drivirl_nodes.core.environment import EnvironmentConfig, WorldStart, constant_velocity_scene
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.safety import SafetyConfig
+from drivirl_nodes.core.sampler import SamplingConfig
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
+from tests.core.test_closed_loop import lanes
 from tests.reference import planner_ref
 
 # general-like signs and scales of the order of the fitted ones (the choice, not the weights,
@@ -126,13 +129,9 @@ def test_closed_loop_replans(i80, variant):
 
 def test_hand_made_scenes_cover_every_tier_and_branch():
     """The branches real passes rarely take: the fallback (a stopped vehicle 3 m ahead), the
-    best-deficit tier (a leader 5.5 m ahead at the same speed), a leader observed braking (the braking bound), a neighbour drifting sideways, no neighbour
-    at all, and overridden vehicles carried over from a running world."""
-    from drivirl_nodes.core.environment import EnvironmentConfig, WorldStart, \
-        constant_velocity_scene
-    from drivirl_nodes.core.sampler import SamplingConfig
-    from tests.core.test_closed_loop import lanes
-
+    best-deficit tier (a leader 5.5 m ahead at the same speed), a leader observed braking (the
+    braking bound), a neighbour drifting sideways, no neighbour at all, and overridden
+    vehicles carried over from a running world."""
     road = lanes(3)
     w = 3.6576
     stuck = constant_velocity_scene((100.0, 0.0, 20.0), [(107.5, 0.0, 0.0)], steps=50)
