@@ -304,13 +304,13 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
                   paper_cpu_ms: float | None = None) -> dict:
     """The driving planner's cycle (core.planner.plan: honest IDM+MOBIL prediction, the
     paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout, the safety layer, the
-    11-feature reward), per stage and as plan() runs it, beside its straightforward form
+    12-feature reward), per stage and as plan() runs it, beside its straightforward form
     (tests/reference/planner_ref.plan, the cycle before its cost was cut) in the same run:
     wall and CPU (process) time, and whether both chose the same candidate."""
     names = DRIVING_FEATURE_NAMES
     w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
-                                                -2.2, -2.4, -8.1]),
-                      np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+                                                -4.4, -1.6, -2.4, -8.1]),
+                      np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 11, 254, 21], float))
     scfg, ecfg, dcfg = SamplingConfig(), EnvironmentConfig.driving(), DrivingConfig()
     v0 = float(scene.ego_vx[0])
 

@@ -57,9 +57,11 @@ from drivirl_nodes.core.sampler import (
     quintic_lateral,
     sample_candidates,
 )
+from drivirl_nodes.core.traits import POPULATION_HEADWAY_S, gap_limited_speed
 from drivirl_nodes.core.types import Scene
 
-EXTENDED_NAMES = ("desired_speed_deviation", "flow_speed_deviation", "headway_shortfall")
+EXTENDED_NAMES = ("speed_shortfall", "speed_shortfall_end", "flow_speed_deviation",
+                  "headway_shortfall")
 
 
 # ---- predict -----------------------------------------------------------------------------------
@@ -288,14 +290,16 @@ def concat_candidates(a, b):
 
 
 # ---- score -------------------------------------------------------------------------------------
-def _extended_step_values(values, executed, context, names):
+def _extended_step_values(values, executed, context, names, v_gap):
     speed, front = values[:, :, 0], values[:, :, 4]
     live = executed.copy()
     live[:, 0] = False
     out = np.zeros(speed.shape + (len(names),))
     for j, n in enumerate(names):
-        if n == "desired_speed_deviation":
-            v = np.abs(speed - context.desired_speed_mps)
+        if n in ("speed_shortfall", "speed_shortfall_end"):
+            v = np.maximum(np.minimum(context.desired_speed_mps, v_gap) - speed, 0.0)
+            if n == "speed_shortfall_end":          # only at the last executed step
+                v = np.where(live & ~np.pad(live[:, 1:], ((0, 0), (0, 1))), v, 0.0)
         elif n == "flow_speed_deviation":
             v = np.abs(speed - context.flow_speed_mps) if math.isfinite(
                 context.flow_speed_mps) else np.zeros_like(speed)
@@ -307,11 +311,13 @@ def _extended_step_values(values, executed, context, names):
     return out
 
 
-def compute_features(ro: Rollout, names: tuple[str, ...], ctx: FeatureContext) -> np.ndarray:
+def compute_features(ro: Rollout, names: tuple[str, ...], ctx: FeatureContext,
+                     scene: Scene) -> np.ndarray:
     """(M, K) trajectory features: the kernel's sums, the extended ones summed in NumPy."""
     base, summed = ro.step_features, ro.features
     ext_names = tuple(n for n in names if n not in FEATURES)
-    ext = _extended_step_values(base, ro.executed, ctx, ext_names)
+    ext = _extended_step_values(base, ro.executed, ctx, ext_names,
+                                gap_limited_speed(ro.x, ro.y, scene, ctx.headway_s))
     out = np.empty(base.shape[:2] + (len(names),))
     e = 0
     for j, n in enumerate(names):
@@ -358,23 +364,30 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
          sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
          rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
-         sampled: bool = False) -> Plan:
+         sampled: bool = False, desired_speed_mps: float = math.nan,
+         headway_s: float = POPULATION_HEADWAY_S) -> Plan:
     """The planning cycle as first written (see the module docstring)."""
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
     cand = sample_candidates(scene, road, sampling, rng)
-    v_des = desired_speed_estimate(math.nan, v_start_mps,
-                                   lane_flow_speed(scene, road, road_flow=True))
+    v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else desired_speed_estimate(
+        math.nan, v_start_mps, lane_flow_speed(scene, road, road_flow=True))
     if config.candidates is not None:
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
-    ctx = FeatureContext(v_des, lane_flow_speed(pred, road))
+    ctx = FeatureContext(v_des, lane_flow_speed(pred, road), headway_s)
     names = tuple(weights.feature_names)
     if all(n in FEATURES for n in names):
         f = ro.features[:, [FEATURES[n].index for n in names]]
     else:
-        f = compute_features(ro, names, ctx)
+        f = compute_features(ro, names, ctx, pred)
+    if config.comfort_never_rewarded:      # comfort weights that pay for discomfort read as 0
+        w = np.array(weights.weights, float)
+        for i, n in enumerate(names):
+            if n in ("abs_ax", "abs_ay", "abs_jerk_x"):
+                w[i] = min(w[i], 0.0)
+        weights = replace(weights, weights=w)
     r = rewards(f, weights)
     if config.safety.mode != SafetyMode.OFF:
         sa = assess(ro, road, config.safety, pred)

@@ -33,7 +33,13 @@ from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
 from .road import Lane, Road
 from .sampler import sample_candidates
-from .traits import POPULATION_HEADWAY_S, scene_past
+from .traits import (
+    FLOW_AHEAD_M,
+    POPULATION_HEADWAY_S,
+    desired_speed_estimate,
+    gap_limited_speed,
+    scene_past,
+)
 from .types import Scene
 
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
@@ -63,10 +69,15 @@ FEATURES: dict[str, Feature] = {f.name: f for f in (
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
 
 # The driving set's traffic-relative features: per-step values derived from the kernel's
-# speed and front-risk columns and the driver's parameters (``FeatureContext``), summed over
-# the executed steps like the eight.
+# speed and front-risk columns, the rolled-out positions among the scene's vehicles and the
+# driver's parameters (``FeatureContext``, ``core.traits``), summed over the executed steps.
 EXTENDED: dict[str, Feature] = {f.name: f for f in (
-    Feature("desired_speed_deviation", -1, "|speed - the driver's desired speed| [m/s]"),
+    Feature("speed_shortfall", -1, "max(min(the driver's desired speed, the speed its "
+            "preferred headway allows behind the vehicle ahead in its lane) - speed, 0) [m/s]: "
+            "one-sided, so in congestion (gap-limited) its sign stays identifiable"),
+    Feature("speed_shortfall_end", -1, "speed_shortfall at the last executed step only [m/s]: "
+            "where the candidate leaves the driver, a stand-in for the value beyond the "
+            "horizon (from standstill, 5 s of shortfall alone do not pay for accelerating)"),
     Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
             "(0 where no vehicle is observed ahead in the lane)"),
     Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
@@ -74,7 +85,6 @@ EXTENDED: dict[str, Feature] = {f.name: f for f in (
 )}
 assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
 PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
-FLOW_AHEAD_M = 100.0           # vehicles ahead in the ego's lane this close define its flow
 
 
 @dataclass(frozen=True)
@@ -105,29 +115,15 @@ def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float |
     return float(np.median(nv[ok])) if ok.any() else math.nan
 
 
-MIN_DESIRED_SPEED_MPS = 3.0    # a past below this says nothing of the desired speed
-
-
-def desired_speed_estimate(past_speed_mps: float, v_now_mps: float, road_flow_mps: float
-                           ) -> float:
-    """A driver's desired speed [m/s] from what is known at t0: its own past (a high
-    percentile of its speeds before t0); without one, its speed now; when that is below
-    MIN_DESIRED_SPEED_MPS too, the flow of the road around it (at least that minimum)."""
-    for v in (past_speed_mps, v_now_mps):
-        if math.isfinite(v) and v >= MIN_DESIRED_SPEED_MPS:
-            return float(v)
-    flow = road_flow_mps if math.isfinite(road_flow_mps) else MIN_DESIRED_SPEED_MPS
-    return max(float(flow), MIN_DESIRED_SPEED_MPS)
-
-
 def scene_context(scene: Scene, road: Road) -> FeatureContext:
     """The open-loop context of a scene: the desired speed from the ego's own past
     (``desired_speed_estimate``), the lane's flow at t0, the preferred headway from the ego's
     own past following (``traits.PastTraits.preferred_headway_s``: shrunk to the population)."""
+    past = scene_past(scene)
     v_des = desired_speed_estimate(float(scene.ego_past_speed_mps), float(scene.ego_vx[0]),
-                                   lane_flow_speed(scene, road, road_flow=True))
-    return FeatureContext(v_des, lane_flow_speed(scene, road),
-                          scene_past(scene).preferred_headway_s())
+                                   lane_flow_speed(scene, road, road_flow=True),
+                                   past.free_speed_mps)
+    return FeatureContext(v_des, lane_flow_speed(scene, road), past.preferred_headway_s())
 
 
 def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
@@ -156,13 +152,17 @@ def _indices(names: tuple[str, ...]) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _extended_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, bool]:
-    """(kernel column or -1, extended code) per name, and whether THW is needed."""
+def _extended_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """(kernel column or -1, extended code) per name, and whether THW / the gap-limited
+    speed are needed."""
     codes = np.array([_EXTENDED_CODES.get(n, -1) for n in names], dtype=np.int64)
-    return _indices(names).astype(np.int64), codes, bool((codes == feature_kernels.HEADWAY).any())
+    return (_indices(names).astype(np.int64), codes,
+            bool((codes == feature_kernels.HEADWAY).any()),
+            bool(np.isin(codes, (feature_kernels.SHORTFALL, feature_kernels.SHORTFALL_END)).any()))
 
 
-_EXTENDED_CODES = {"desired_speed_deviation": feature_kernels.DESIRED_SPEED,
+_EXTENDED_CODES = {"speed_shortfall": feature_kernels.SHORTFALL,
+                   "speed_shortfall_end": feature_kernels.SHORTFALL_END,
                    "flow_speed_deviation": feature_kernels.FLOW_SPEED,
                    "headway_shortfall": feature_kernels.HEADWAY}
 assert tuple(_EXTENDED_CODES) == EXTENDED_FEATURE_NAMES
@@ -173,8 +173,9 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
                    ) -> np.ndarray:
     """The features ``names`` of which some are extended: the kernel's columns and the
     derived ones (``context``, default ``scene_context``), in one compiled pass
-    (``feature_kernels.extended_features``; THW = -log(front risk), in NumPy)."""
-    columns, codes, need_thw = _extended_layout(names)
+    (``feature_kernels.extended_features``; THW = -log(front risk) and the gap-limited speed
+    ``traits.gap_limited_speed``, in NumPy)."""
+    columns, codes, need_thw, need_gap = _extended_layout(names)
     ctx = scene_context(scene, road) if context is None else context
     base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
     M, S1 = base.shape[:2]
@@ -184,11 +185,12 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
             thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
     else:
         thw = _NO_THW
+    v_gap = gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s) if need_gap else _NO_THW
     out = np.empty((M, len(names)))
     steps = np.empty((M, S1, len(names)) if per_step else (0, 0, 0))
     feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
                                                                          np.int64),
-                                      thw, columns, codes, float(ctx.desired_speed_mps),
+                                      thw, v_gap, columns, codes, float(ctx.desired_speed_mps),
                                       float(ctx.flow_speed_mps), float(ctx.headway_s), out,
                                       per_step, steps)
     return steps if per_step else out

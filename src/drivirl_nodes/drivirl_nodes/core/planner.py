@@ -12,9 +12,10 @@ One planning cycle of the learned driver in closed loop (the PDM-Closed shape):
    seeded draw); nothing left: the emergency fallback (strongest braking in the lane).
 
 The reward reads the paper's eight features and, when its weights name them, the extended
-ones (``core.features.EXTENDED``) with the driver's context: desired speed = its speed when
-the run began (its own past), or the flow of the road around it when it began nearly
-stopped; the flow of its lane now; the default preferred headway.
+ones (``core.features.EXTENDED``) with the driver's context: the desired speed and preferred
+headway fixed when the run began from what was known then (``core.traits.run_traits``: the
+human's log before the run when there is one, else its speed then or the road's flow around
+it, and the population headway); the flow of its lane now.
 
 ``DrivingConfig.paper()`` is the paper's planner (oracle log window, its candidates only, no
 safety layer): the behaviour of the closed loop before this module.
@@ -22,7 +23,7 @@ safety layer): the behaviour of the closed loop before this module.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from .driving_candidates import (
 )
 from .environment import EnvironmentConfig, WorldStart, rollout
 from .features import (
+    PREFERRED_HEADWAY_S,
     FeatureContext,
     compute_features,
     desired_speed_estimate,
@@ -55,6 +57,10 @@ class DrivingConfig:
     prediction_range_m: float | None = None    # None: prediction.interaction_range
     candidates: DrivingCandidatesConfig | None = field(default_factory=DrivingCandidatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # a learned weight that pays for discomfort (|a|, |jerk| > 0) is read as 0 when driving:
+    # the demonstrations' polynomial fits are jerkier than the sampled candidates, so a fit can
+    # come out paying for jerk, which the stop profiles (never in training) then exploit
+    comfort_never_rewarded: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -67,7 +73,21 @@ class DrivingConfig:
     def paper(cls) -> DrivingConfig:
         """The paper's planner: the log window (oracle), its candidates, no safety layer."""
         return cls(prediction=Prediction.ORACLE, candidates=None,
-                   safety=SafetyConfig(mode=SafetyMode.OFF))
+                   safety=SafetyConfig(mode=SafetyMode.OFF), comfort_never_rewarded=False)
+
+
+COMFORT_FEATURES = ("abs_ax", "abs_ay", "abs_jerk_x")
+
+
+def driving_weights(weights: RewardWeights) -> RewardWeights:
+    """``weights`` with the comfort features' weights clipped at 0 from above (see
+    ``DrivingConfig.comfort_never_rewarded``); the same object when none is positive."""
+    idx = [i for i, n in enumerate(weights.feature_names) if n in COMFORT_FEATURES]
+    if not idx or (np.asarray(weights.weights)[idx] <= 0).all():
+        return weights
+    w = np.array(weights.weights, float)
+    w[idx] = np.minimum(w[idx], 0.0)
+    return replace(weights, weights=w)
 
 
 @dataclass(frozen=True)
@@ -114,21 +134,25 @@ def boltzmann(r: np.ndarray, temperature: float) -> np.ndarray:
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
          sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
          rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
-         sampled: bool = False) -> Plan:
+         sampled: bool = False, desired_speed_mps: float = math.nan,
+         headway_s: float = PREFERRED_HEADWAY_S) -> Plan:
     """One planning cycle (see the module docstring). ``sampled``: a seeded draw from the
-    allowed candidates' probabilities instead of the most probable."""
+    allowed candidates' probabilities instead of the most probable. ``desired_speed_mps``
+    (NaN: ``desired_speed`` from ``v_start_mps`` and the road now), ``headway_s``: the
+    driver's parameters."""
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
     cand = sample_candidates(scene, road, sampling, rng)
-    v_des = desired_speed(v_start_mps, scene, road)
+    v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \
+        desired_speed(v_start_mps, scene, road)
     if config.candidates is not None:
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     safety_on = config.safety.mode != SafetyMode.OFF
     ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
-    ctx = FeatureContext(v_des, lane_flow_speed(pred, road))
+    ctx = FeatureContext(v_des, lane_flow_speed(pred, road), headway_s)
     f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
-    r = rewards(f, weights)
+    r = rewards(f, driving_weights(weights) if config.comfort_never_rewarded else weights)
     if safety_on:
         sa = assess(ro, road, config.safety, pred)
     else:
