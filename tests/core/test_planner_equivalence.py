@@ -11,16 +11,22 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopSim, Reference
-from drivirl_nodes.core.environment import EnvironmentConfig, WorldStart, constant_velocity_scene
+from drivirl_nodes.core.environment import (
+    EnvironmentConfig,
+    WorldStart,
+    constant_velocity_scene,
+    rollout,
+)
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig, plan
-from drivirl_nodes.core.prediction import Prediction
+from drivirl_nodes.core.prediction import Prediction, predicted_scene
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import load_road
 from drivirl_nodes.core.safety import SafetyConfig
-from drivirl_nodes.core.sampler import SamplingConfig
+from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
+from drivirl_nodes.core.traits import gap_limited_speed
 from tests.core.test_closed_loop import lanes
 from tests.reference import planner_ref
 
@@ -162,3 +168,22 @@ def test_hand_made_scenes_cover_every_tier_and_branch():
                            dcfg), {"v_start_mps": v_start}, 0, f"{sc.scene_id} {name}")
                 tiers.add(p.tier)
     assert tiers == {0, 1, 2}
+
+
+def test_gap_limited_speed_equals_its_numpy_form(i80):
+    """traits.gap_limited_speed (compiled) == the (M, N, S+1) NumPy form, bit for bit, on the
+    rollouts of real scenes (raw log windows with absent vehicles, and predicted scenes)."""
+    tracks, road = i80
+    drivers = drivers_with_scenes(tracks, 1, mode="paper")[:8]
+    n = 0
+    for v in drivers:
+        for s in extract_scenes(tracks, v, mode="paper")[:2]:
+            for sc in (s, predicted_scene(s, None, road)[0]):
+                ro = rollout(sc, sample_candidates(s, road, SamplingConfig()), road,
+                             EnvironmentConfig.driving(), neighbours=False)
+                for h in (0.8, 1.5):
+                    a = gap_limited_speed(ro.x, ro.y, sc, h)
+                    b = planner_ref.gap_limited_speed(ro.x, ro.y, sc, h)
+                    np.testing.assert_array_equal(a, b)
+                    n += int(np.isfinite(a).sum())
+    assert n > 1000

@@ -57,8 +57,8 @@ from drivirl_nodes.core.sampler import (
     quintic_lateral,
     sample_candidates,
 )
-from drivirl_nodes.core.traits import POPULATION_HEADWAY_S, gap_limited_speed
-from drivirl_nodes.core.types import Scene
+from drivirl_nodes.core.traits import JAM_SPACING_M, POPULATION_HEADWAY_S
+from drivirl_nodes.core.types import LANE_WIDTH_M, Scene
 
 EXTENDED_NAMES = ("speed_shortfall", "speed_shortfall_end", "flow_speed_deviation",
                   "headway_shortfall")
@@ -290,6 +290,24 @@ def concat_candidates(a, b):
 
 
 # ---- score -------------------------------------------------------------------------------------
+def gap_limited_speed(x_m, y_m, scene, headway_s, half_lane_m=LANE_WIDTH_M / 2):
+    """``traits.gap_limited_speed`` in NumPy, (M, N, S+1) at once."""
+    nx, ny = scene.neighbour_x, scene.neighbour_y
+    out = np.full(x_m.shape, np.inf)
+    if nx.shape[0] == 0:
+        return out
+    S1 = x_m.shape[1]
+    present = np.asarray(scene.neighbour_present[:, :S1], bool)
+    nx, ny = nx[:, :S1], ny[:, :S1]
+    length = np.where(np.isfinite(scene.neighbour_length), scene.neighbour_length, 4.5)
+    stand = (float(scene.ego_length) + length) / 2 + JAM_SPACING_M
+    with np.errstate(invalid="ignore"):
+        dx = nx[None] - x_m[:, None]
+        ahead = present[None] & (dx > 0) & (np.abs(ny[None] - y_m[:, None]) <= half_lane_m)
+        room = np.where(ahead, dx - stand[None, :, None], np.inf).min(axis=1)
+    return np.where(np.isfinite(room), np.maximum(room, 0.0) / headway_s, np.inf)
+
+
 def _extended_step_values(values, executed, context, names, v_gap):
     speed, front = values[:, :, 0], values[:, :, 4]
     live = executed.copy()

@@ -82,3 +82,27 @@ def extended_features(F, FS, stop, thw, v_gap, columns, codes, v_desired, v_flow
                 if per_step:
                     out_steps[m, k, j] = v
             out[m, j] = total
+
+
+@njit(cache=True, nogil=True)
+def gap_limited_kernel(x, y, nx, ny, present, stand, half_lane, headway, out):
+    """``traits.gap_limited_speed`` in one pass: per ego state (x, y (M, S+1)) the smallest
+    centre distance minus standing spacing ``stand`` (N,) to the present vehicles (nx, ny
+    (N, S+1)) ahead within ``half_lane`` of its y, floored at 0, over ``headway``; inf with
+    nobody ahead (or a NaN distance, as NumPy's minimum then gives)."""
+    M, S1 = x.shape
+    for m in range(M):
+        for k in range(S1):
+            room, nan = math.inf, False
+            for i in range(nx.shape[0]):
+                if not present[i, k]:
+                    continue
+                dx = nx[i, k] - x[m, k]
+                if dx > 0.0 and abs(ny[i, k] - y[m, k]) <= half_lane:
+                    r = dx - stand[i]
+                    if math.isnan(r):
+                        nan = True
+                    elif r < room:
+                        room = r
+            out[m, k] = math.inf if (nan or not math.isfinite(room)) else \
+                max(room, 0.0) / headway

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import feature_kernels
 from .types import LANE_WIDTH_M, TrackSet
 
 POPULATION_HEADWAY_S = 1.5     # a driver's preferred THW before any of its past is seen [s]
@@ -203,8 +204,7 @@ def gap_limited_speed(x_m: np.ndarray, y_m: np.ndarray, scene, headway_s: float,
     nx, ny = nx[:, :S1], ny[:, :S1]
     length = np.where(np.isfinite(scene.neighbour_length), scene.neighbour_length, 4.5)
     stand = (float(scene.ego_length) + length) / 2 + JAM_SPACING_M       # (N,)
-    with np.errstate(invalid="ignore"):
-        dx = nx[None] - x_m[:, None]                                     # (M, N, S+1)
-        ahead = present[None] & (dx > 0) & (np.abs(ny[None] - y_m[:, None]) <= half_lane_m)
-        room = np.where(ahead, dx - stand[None, :, None], np.inf).min(axis=1)   # (M, S+1)
-    return np.where(np.isfinite(room), np.maximum(room, 0.0) / headway_s, np.inf)
+    feature_kernels.gap_limited_kernel(np.asarray(x_m, float), np.asarray(y_m, float), nx, ny,
+                                       present, np.asarray(stand, float), float(half_lane_m),
+                                       float(headway_s), out)     # the NumPy form, compiled
+    return out
