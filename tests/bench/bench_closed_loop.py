@@ -32,10 +32,11 @@ from drivirl_nodes.pipeline.training import parallel_map
 ROOT = Path(__file__).resolve().parents[2]
 
 # the learned drivers' default feature set (closedloop --features extended): the paper's eight
-# and the desired-speed / flow / headway ones
+# and the traffic-relative ones (the bench_planning_cycle hand weights)
 HAND = RewardWeights("hand", DRIVING_FEATURE_NAMES,
-                     np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -2.2, -2.4, -8.1]),
-                     np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 254, 21], float))
+                     np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -4.4, -1.6, -2.4,
+                               -8.1]),
+                     np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 11, 254, 21], float))
 
 
 def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dict[str, float]:
