@@ -21,6 +21,7 @@ from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_cli
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.personalization import shrink_drivers
 from drivirl_nodes.pipeline.tables import format_tables
 from tests.pipeline.reference_protocol import fit_driver
 
@@ -245,6 +246,12 @@ def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
     assert len(list(tmp_path.glob("*.npz"))) == 2
     other = replace(paper_cfg, seed=1)                      # different noise -> different key
     assert PB.buffer_key(scenes, other, "proposed") != PB.buffer_key(scenes, paper_cfg, "proposed")
+    # a renamed feature of the kind is another buffer (a stale cached one was loaded before)
+    key = PB.buffer_key(scenes, paper_cfg, "extended")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(PB, "DRIVING_FEATURE_NAMES", PB.DRIVING_FEATURE_NAMES[:-1] + ("renamed",))
+        assert PB.buffer_key(scenes, paper_cfg, "extended") != key
+    assert PB.buffer_key(scenes, paper_cfg, "extended") == key
     fresh = PB.build_buffer(scenes, road, paper_cfg, "proposed")
     assert np.array_equal(a.features, fresh.features)
     nh = PB.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)
@@ -335,7 +342,6 @@ def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, pa
     """The per-driver shrinkage work (CV curves, shrunk fits) goes through ``map_fn`` (onto the
     workers), one item per evaluated driver, and gives exactly what
     ``personalization.shrink_drivers`` gives in one process."""
-    from drivirl_nodes.pipeline.personalization import shrink_drivers
     seen = []
 
     def recording_map(fn, *iterables):
