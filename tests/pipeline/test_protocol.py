@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from drivirl_nodes.core import feature_registry
 from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.drivers import baseline_fde
 from drivirl_nodes.core.features import FEATURE_NAMES
@@ -246,11 +247,15 @@ def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
     assert len(list(tmp_path.glob("*.npz"))) == 2
     other = replace(paper_cfg, seed=1)                      # different noise -> different key
     assert PB.buffer_key(scenes, other, "proposed") != PB.buffer_key(scenes, paper_cfg, "proposed")
-    # a renamed feature of the kind is another buffer (a stale cached one was loaded before)
+    # another feature set of the kind is another buffer (a stale cached one was loaded before)
     key = PB.buffer_key(scenes, paper_cfg, "extended")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(PB, "DRIVING_FEATURE_NAMES", PB.DRIVING_FEATURE_NAMES[:-1] + ("renamed",))
+    feature_registry.register_feature(feature_registry.FeatureSpec(
+        "renamed", "a feature joining the extended set", "m",
+        step_values=lambda cols, ctx: cols.x_m, variants=frozenset({"extended"})))
+    try:
         assert PB.buffer_key(scenes, paper_cfg, "extended") != key
+    finally:
+        feature_registry.unregister_feature("renamed")
     assert PB.buffer_key(scenes, paper_cfg, "extended") == key
     fresh = PB.build_buffer(scenes, road, paper_cfg, "proposed")
     assert np.array_equal(a.features, fresh.features)
