@@ -1,15 +1,17 @@
-"""Trajectory features of the reward (paper Sec. III-D; docs/method.md §10), a named registry.
+"""Trajectory features of the reward (paper Sec. III-D; docs/method.md §10): the values of the
+features registered in ``core.feature_registry``, from a Rollout.
 
-Each feature gives a per-step value (M, S+1) from a Rollout; the trajectory feature is the sum of
-the per-step values over the executed steps 1..stop_step (no dt factor, as the reference). Steps
-where a finite difference needs samples before step 0 contribute 0 (second differences from
-step 2, the third difference from step 3), as the reference does for its first steps.
-All eight are computed inside the compiled rollout, step by step while its state is at hand
-(``feature_kernels.ego_features``, ``feature_kernels.risk_features``); the former NumPy form
-is the reference in ``tests/reference/features_ref.py``.
+Each feature gives a per-step value (M, S+1); the trajectory feature is the sum of the per-step
+values over the executed steps 1..stop_step (no dt factor, as the reference). Steps where a
+finite difference needs samples before step 0 contribute 0 (second differences from step 2, the
+third difference from step 3), as the reference does for its first steps.
+The paper's eight are computed inside the compiled rollout, step by step while its state is at
+hand (``feature_kernels.ego_features``, ``feature_kernels.risk_features``; the former NumPy form
+is the reference in ``tests/reference/features_ref.py``); every other registered feature is its
+registration's ``step_values`` on those per-step columns and the driver's ``FeatureContext``.
 
-Order (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk, collision,
-interaction.
+Order of the eight (the weight index): speed, abs_ax, abs_ay, abs_jerk_x, front_risk, rear_risk,
+collision, interaction.
 """
 from __future__ import annotations
 
@@ -22,12 +24,17 @@ import numpy as np
 
 from . import feature_kernels, kernel_layout, kernels, numba_cache
 from .environment import EnvironmentConfig, Rollout, constant_velocity_scene, rollout
-from .feature_names import (  # noqa: F401
+from .feature_registry import (  # noqa: F401  (re-exported: the names the package reads)
     COLLISION,
     DRIVING_FEATURE_NAMES,
     EXTENDED_FEATURE_NAMES,
     FEATURE_NAMES,
     INTERACTION,
+    FeatureSpec,
+    StepColumns,
+    feature,
+    feature_specs,
+    kernel_columns,
 )
 from .lane_kernels import lane_neighbours_all
 from .polynomial_kernels import candidate_polynomials
@@ -45,45 +52,13 @@ from .types import Scene
 RISK_MIN_SPEED_MPS = kernel_layout.RISK_MIN_SPEED_MPS  # risks are 0 below it (method §10.2)
 
 
-@dataclass(frozen=True)
-class Feature:
-    """A named per-step feature: column ``index`` of the kernel's per-step values."""
-
-    name: str
-    index: int
-    description: str = ""
-
-
-FEATURES: dict[str, Feature] = {f.name: f for f in (
-    Feature("speed", 0, "ego longitudinal speed |dx/dt| [m/s]"),
-    Feature("abs_ax", 1, "|longitudinal acceleration|, 2nd difference of x [m/s^2]"),
-    Feature("abs_ay", 2, "|lateral acceleration|, 2nd difference of y [m/s^2]"),
-    Feature("abs_jerk_x", 3, "|longitudinal jerk|, 3rd difference of x [m/s^3]"),
-    Feature("front_risk", 4, "exp(-THW) to the nearest vehicle ahead in the ego's band"),
-    Feature("rear_risk", 5, "exp(-THW) of the nearest vehicle behind in the ego's band"),
-    Feature("collision", 6, "1 if the ego collided or left the road"),
-    Feature("interaction", 7, "decelerations of overridden neighbours (their IDM braking; a "
-            "candidate stops at its first collision, so there is no crash braking, method §10.3) "
-            "[m/s^2]"),
-)}
+# the compiled rollout's eight by name (their column order is the weight layout)
+FEATURES: dict[str, FeatureSpec] = {f.name: f for f in feature_specs() if f.compiled}
 assert tuple(FEATURES) == FEATURE_NAMES and len(FEATURES) == kernel_layout.N_FEATURES
+assert tuple(feature(n).compiled_code for n in EXTENDED_FEATURE_NAMES) == (
+    feature_kernels.SHORTFALL, feature_kernels.SHORTFALL_END, feature_kernels.FLOW_SPEED,
+    feature_kernels.HEADWAY)
 
-# The driving set's traffic-relative features: per-step values derived from the kernel's
-# speed and front-risk columns, the rolled-out positions among the scene's vehicles and the
-# driver's parameters (``FeatureContext``, ``core.traits``), summed over the executed steps.
-EXTENDED: dict[str, Feature] = {f.name: f for f in (
-    Feature("speed_shortfall", -1, "max(min(the driver's desired speed, the speed its "
-            "preferred headway allows behind the vehicle ahead in its lane) - speed, 0) [m/s]: "
-            "one-sided, so in congestion (gap-limited) its sign stays identifiable"),
-    Feature("speed_shortfall_end", -1, "speed_shortfall at the last executed step only [m/s]: "
-            "where the candidate leaves the driver, a stand-in for the value beyond the "
-            "horizon (from standstill, 5 s of shortfall alone do not pay for accelerating)"),
-    Feature("flow_speed_deviation", -1, "|speed - the flow speed of the ego's lane| [m/s] "
-            "(0 where no vehicle is observed ahead in the lane)"),
-    Feature("headway_shortfall", -1, "max(preferred time headway - THW, 0) to the vehicle "
-            "ahead in the ego's band (THW centre to centre, as front_risk) [s]"),
-)}
-assert tuple(EXTENDED) == EXTENDED_FEATURE_NAMES
 PREFERRED_HEADWAY_S = POPULATION_HEADWAY_S   # a driver's THW when its past shows no following
 
 
@@ -126,6 +101,21 @@ def scene_context(scene: Scene, road: Road) -> FeatureContext:
     return FeatureContext(v_des, lane_flow_speed(scene, road), past.preferred_headway_s())
 
 
+def _derived_step_values(rollout: Rollout, scene: Scene, values: np.ndarray,
+                         context: FeatureContext, names: tuple[str, ...]) -> np.ndarray:
+    """(M, S+1, K) per-step values of the derived features ``names`` (each registration's
+    ``step_values`` on the kernel's per-step columns), 0 outside the executed steps
+    1..stop_step."""
+    cols = StepColumns(values, rollout.x, rollout.y, float(rollout.dt_s), scene,
+                       rollout.stop_step)
+    live = rollout.executed.copy()
+    live[:, 0] = False
+    out = np.zeros(values.shape[:2] + (len(names),))
+    for j, n in enumerate(names):
+        out[:, :, j] = np.where(live, feature(n).step_values(cols, context), 0.0)
+    return out
+
+
 def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     """(M, S+1, 8) per-step values of every feature, or (M, 8) their sums: the compiled
     rollout computes both as it runs (``neighbour_kernels.advance_neighbours``,
@@ -140,43 +130,61 @@ def _checked(rollout: Rollout, dt_s: float, per_step: bool) -> np.ndarray:
     return values
 
 
-@functools.lru_cache(maxsize=64)
-def _indices(names: tuple[str, ...]) -> np.ndarray:
-    """The feature columns of names (read-only; once per tuple of names)."""
-    unknown = [n for n in names if n not in FEATURES and n not in EXTENDED]
-    if unknown:
-        raise KeyError(f"unknown feature(s) {unknown}; known: {list(FEATURES)}")
-    idx = np.array([FEATURES[n].index if n in FEATURES else -1 for n in names], dtype=np.intp)
-    idx.flags.writeable = False
-    return idx
+def _with_derived(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
+                  names: tuple[str, ...], context: FeatureContext | None, per_step: bool
+                  ) -> np.ndarray:
+    """The features ``names`` of which some are derived: the kernel's columns and the
+    registered ones (``context``, default ``scene_context``): in one compiled pass when every
+    derived one has a ``compiled_code`` (``_compiled``), else by their ``step_values``."""
+    ctx = scene_context(scene, road) if context is None else context
+    layout = _compiled_layout(tuple(feature(n) for n in names))
+    if layout is not None:
+        return _compiled(rollout, scene, dt_s, layout, ctx, per_step)
+    idx = kernel_columns(names)
+    base = _checked(rollout, dt_s, True)
+    ext_names = tuple(n for j, n in enumerate(names) if idx[j] < 0)
+    ext = _derived_step_values(rollout, scene, base, ctx, ext_names)
+    out = np.empty(base.shape[:2] + (len(names),))
+    e = 0
+    for j in range(len(names)):
+        if idx[j] >= 0:
+            out[:, :, j] = base[:, :, idx[j]]
+        else:
+            out[:, :, j] = ext[:, :, e]
+            e += 1
+    if per_step:
+        return out
+    summed = _checked(rollout, dt_s, False)
+    res = out.sum(1)
+    for j in range(len(names)):
+        if idx[j] >= 0:
+            res[:, j] = summed[:, idx[j]]     # the kernel's sums: the same bits as before
+    return res
 
 
 @functools.lru_cache(maxsize=64)
-def _extended_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, bool, bool]:
-    """(kernel column or -1, extended code) per name, and whether THW / the gap-limited
-    speed are needed."""
-    codes = np.array([_EXTENDED_CODES.get(n, -1) for n in names], dtype=np.int64)
-    return (_indices(names).astype(np.int64), codes,
-            bool((codes == feature_kernels.HEADWAY).any()),
+def _compiled_layout(specs: tuple[FeatureSpec, ...]
+                     ) -> tuple[np.ndarray, np.ndarray, bool, bool] | None:
+    """(kernel column or -1, compiled code or -1) per feature, and whether THW / the
+    gap-limited speed are needed, when the compiled pass computes every one of ``specs``
+    (registrations, keyed by identity); else None."""
+    columns = np.array([-1 if f.kernel_column is None else f.kernel_column for f in specs],
+                       dtype=np.int64)
+    codes = np.array([-1 if f.compiled_code is None else f.compiled_code for f in specs],
+                     dtype=np.int64)
+    if ((columns < 0) & (codes < 0)).any():
+        return None
+    return (columns, codes, bool((codes == feature_kernels.HEADWAY).any()),
             bool(np.isin(codes, (feature_kernels.SHORTFALL, feature_kernels.SHORTFALL_END)).any()))
 
 
-_EXTENDED_CODES = {"speed_shortfall": feature_kernels.SHORTFALL,
-                   "speed_shortfall_end": feature_kernels.SHORTFALL_END,
-                   "flow_speed_deviation": feature_kernels.FLOW_SPEED,
-                   "headway_shortfall": feature_kernels.HEADWAY}
-assert tuple(_EXTENDED_CODES) == EXTENDED_FEATURE_NAMES
-
-
-def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
-                   names: tuple[str, ...], context: FeatureContext | None, per_step: bool
-                   ) -> np.ndarray:
-    """The features ``names`` of which some are extended: the kernel's columns and the
-    derived ones (``context``, default ``scene_context``), in one compiled pass
+def _compiled(rollout: Rollout, scene: Scene, dt_s: float,
+              layout: tuple[np.ndarray, np.ndarray, bool, bool], ctx: FeatureContext,
+              per_step: bool) -> np.ndarray:
+    """The kernel columns and the compiled derived features in one pass
     (``feature_kernels.extended_features``; THW = -log(front risk) and the gap-limited speed
     ``traits.gap_limited_speed``, in NumPy)."""
-    columns, codes, need_thw, need_gap = _extended_layout(names)
-    ctx = scene_context(scene, road) if context is None else context
+    columns, codes, need_thw, need_gap = layout
     base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
     M, S1 = base.shape[:2]
     if need_thw:
@@ -186,8 +194,8 @@ def _with_extended(rollout: Rollout, scene: Scene, road: Road, dt_s: float,
     else:
         thw = _NO_THW
     v_gap = gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s) if need_gap else _NO_THW
-    out = np.empty((M, len(names)))
-    steps = np.empty((M, S1, len(names)) if per_step else (0, 0, 0))
+    out = np.empty((M, len(columns)))
+    steps = np.empty((M, S1, len(columns)) if per_step else (0, 0, 0))
     feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
                                                                          np.int64),
                                       thw, v_gap, columns, codes, float(ctx.desired_speed_mps),
@@ -204,10 +212,10 @@ def step_features(rollout: Rollout, scene: Scene, road: Road,
                   names: tuple[str, ...] = FEATURE_NAMES,
                   context: FeatureContext | None = None) -> np.ndarray:
     """Per-step feature values (M, S+1, K), 0 outside the executed steps 1..stop_step."""
-    idx = _indices(tuple(names))
+    idx = kernel_columns(tuple(names))
     dt = (config or EnvironmentConfig()).dt_s
     if (idx < 0).any():
-        return _with_extended(rollout, scene, road, dt, tuple(names), context, True)
+        return _with_derived(rollout, scene, road, dt, tuple(names), context, True)
     return _checked(rollout, dt, True)[:, :, idx]
 
 
@@ -215,12 +223,12 @@ def compute_features(rollout: Rollout, scene: Scene, road: Road,
                      config: EnvironmentConfig | None = None,
                      names: tuple[str, ...] = FEATURE_NAMES,
                      context: FeatureContext | None = None) -> np.ndarray:
-    """Trajectory features (M, K): per-step values summed over the executed steps. Extended
-    features (``EXTENDED``) use ``context`` (default: ``scene_context`` of the scene)."""
-    idx = _indices(tuple(names))
+    """Trajectory features (M, K): per-step values summed over the executed steps. Derived
+    features (registered with ``step_values``) use ``context`` (default: ``scene_context``)."""
+    idx = kernel_columns(tuple(names))
     dt = (config or EnvironmentConfig()).dt_s
     if (idx < 0).any():
-        return _with_extended(rollout, scene, road, dt, tuple(names), context, False)
+        return _with_derived(rollout, scene, road, dt, tuple(names), context, False)
     return _checked(rollout, dt, False)[:, idx]
 
 

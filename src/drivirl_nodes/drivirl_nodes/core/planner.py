@@ -12,7 +12,7 @@ One planning cycle of the learned driver in closed loop (the PDM-Closed shape):
    seeded draw); nothing left: the emergency fallback (strongest braking in the lane).
 
 The reward reads the paper's eight features and, when its weights name them, the extended
-ones (``core.features.EXTENDED``) with the driver's context: the desired speed and preferred
+ones (``core.feature_registry``) with the driver's context: the desired speed and preferred
 headway fixed when the run began from what was known then (``core.traits.run_traits``: the
 human's log before the run when there is one, else its speed then or the road's flow around
 it, and the population headway); the flow of its lane now.

@@ -31,7 +31,7 @@ from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
 from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
-from drivirl_nodes.pipeline.results import DriverJobResult, col
+from drivirl_nodes.pipeline.results import DriverJobResult
 from drivirl_nodes.pipeline.sources import load_source
 
 
@@ -143,7 +143,7 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
     seed, ...) is merged into every file's summary. Returns the paths written."""
     out = Path(out_dir)
     stems = weight_file_names(result)
-    rows = result.rows.set_index("driver") if len(result.rows) else None
+    rows = {r.driver: r for r in result.drivers}
     written = []
     for variant in result.variants:
         d = out if variant == "proposed" else out / variant
@@ -154,18 +154,17 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
                 continue
             extra = {"driver_key": key, "training_scenes": int(w.summary.get("scenes", 0)),
                      "training_log_likelihood": float(w.summary.get("log_likelihood", np.nan))}
-            if rows is not None and key in rows.index:
-                r = rows.loc[key]
-                extra.update(test_scenes=int(r["n_test"]),
-                             test_human_likeness=float(r[col("personalized", "hl",
-                                                                 variant=variant)]))
+            if key in rows:
+                r = rows[key]
+                extra.update(test_scenes=r.n_test, test_human_likeness=float(
+                    r.scores("personalized", variant).hl_test_m))
             items.append((stems[key], w, extra))
         g = result.general.get(variant)
         if g is not None:
             items.append(("general", g, {
                 "training_scenes": int(g.summary.get("scenes", 0)),
                 "training_log_likelihood": float(g.summary.get("log_likelihood", np.nan)),
-                "drivers_evaluated": int(len(result.rows))}))
+                "drivers_evaluated": len(result.drivers)}))
         for name, w, extra in items:
             summary = {**(w.summary or {}), **extra, "variant": variant, **(run_summary or {})}
             written.append(save_weights(replace(w, summary=summary), d / f"{name}.yaml"))
