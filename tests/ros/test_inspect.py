@@ -27,11 +27,14 @@ def inspect(*args, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory, i80_path):
-    """A replay at real time (30 s of I-80: 30 s wall, long enough for several inspection
-    processes to discover the graph) recorded into a bag."""
+    """A replay at half real time (30 s of I-80 in 60 s wall: the five inspection processes
+    of the live test each import, discover the graph and wait for a sample, ~5-8 s apiece on
+    a loaded 2-core machine; at 1x the replay had ended before the last of them, once in a
+    full run beside the heavy CPU tests) recorded into a bag."""
     tmp = tmp_path_factory.mktemp("inspect")
     proc = subprocess.Popen([sys.executable, str(WS / "start_replay.py"), "--source",
-                             str(i80_path), "--rate", "1", "--duration", "30", "--bags-dir",
+                             str(i80_path), "--rate", str(LIVE_RATE), "--duration", "30",
+                             "--bags-dir",
                              str(tmp), "--bag", "live"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
     assert wait_for(lambda: inspect("echo", "/clock", "--once", "--timeout", "20").returncode
@@ -42,6 +45,7 @@ def live(tmp_path_factory, i80_path):
 
 # the two tests of the one live replay (looked at while it runs, then its bag): one worker
 LIVE = pytest.mark.xdist_group("inspect_live")
+LIVE_RATE = 0.5          # x real time of the live replay (its /clock at 10 Hz x this)
 
 
 @LIVE
@@ -65,14 +69,15 @@ def test_topics_echo_hz_on_a_live_replay(live):
     res = inspect("hz", "/clock", "--duration", "4")
     assert res.returncode == 0, res.stderr
     rates = [float(r) for r in re.findall(r"average rate: ([0-9.]+)", res.stdout)]
-    assert rates and 5.0 < np.median(rates) < 15.0, res.stdout    # 10 Hz frames at 1x
+    # 10 Hz frames at LIVE_RATE x real time
+    assert rates and 5.0 * LIVE_RATE < np.median(rates) < 15.0 * LIVE_RATE, res.stdout
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
 @LIVE
 def test_bag_info_and_play_into_a_recorder(live, tmp_path):
     proc, bag = live
-    proc.communicate(timeout=180)
+    proc.communicate(timeout=240)
     assert proc.returncode == 0
     res = inspect("bag", "info", str(bag))
     assert res.returncode == 0, res.stderr
