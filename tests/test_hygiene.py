@@ -65,7 +65,24 @@ def undeclared_local_imports(source: str) -> list[int]:
     return bad
 
 
+ABOVE_CORE = ("drivirl_nodes.pipeline", "drivirl_nodes.ros", "drivirl_nodes.io", "rclpy")
+
+
+def imports_above_core(source: str) -> list[int]:
+    """Line numbers of imports of a layer above the method core (or of rclpy)."""
+    bad = []
+    for node in ast.walk(ast.parse(source)):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+        if any(n == m or n.startswith(m + ".") for n in names for m in ABOVE_CORE):
+            bad.append(node.lineno)
+    return bad
+
+
 def test_the_checks_can_fail():
+    assert imports_above_core("from drivirl_nodes.pipeline.protocol import x\n") == [1]
+    assert imports_above_core("import numpy\ndef f():\n    import rclpy\n") == [3]
+    assert imports_above_core("from drivirl_nodes.core import features\n") == []
     assert undeclared_local_imports("import os\ndef f():\n    import sys\n") == [3]
     assert undeclared_local_imports("def f():\n    # deferred: heavy\n    import sys\n") == []
     assert undeclared_local_imports("def f():\n    import sys  # deferred: heavy\n") == []
@@ -91,6 +108,14 @@ def test_shipped_code_imports_at_module_top_or_says_why():
     bad = [f"{p.relative_to(ROOT)}:{n}" for p in python_files()
            if not p.is_relative_to(ROOT / "tests") for n in undeclared_local_imports(p.read_text())]
     assert not bad, f"move to module top, or say why deferred: {bad}"
+
+
+def test_core_tests_import_only_the_core():
+    """tests/core/ tests the method alone, as the core is built: a test that needs the pipeline
+    (protocol variants, buffers) lives in tests/pipeline/."""
+    bad = [f"{p.relative_to(ROOT)}:{n}" for p in sorted((ROOT / "tests" / "core").glob("*.py"))
+           for n in imports_above_core(p.read_text())]
+    assert not bad, f"move to tests/pipeline/ (or import only core): {bad}"
 
 
 def test_no_module_over_600_lines():

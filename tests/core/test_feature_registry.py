@@ -1,6 +1,7 @@
 """The feature registry: the paper's eight keep their kernel columns and order, the variants'
 feature sets derive from the registrations, and a registered feature is known to weights files
-(the end-to-end run of a toy feature is in tests/pipeline/test_plugins.py)."""
+(the core only; the protocol's variants in tests/pipeline/test_feature_variants.py, the
+end-to-end run of a toy feature in tests/pipeline/test_plugins.py)."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +10,6 @@ import pytest
 from drivirl_nodes.core import feature_registry as fr
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.reward import RewardWeights, validate_weights
-from drivirl_nodes.pipeline.protocol_buffers import variant_names
-from drivirl_nodes.pipeline.protocol_config import all_variants, rollout_kind
 
 EIGHT = ("speed", "abs_ax", "abs_ay", "abs_jerk_x", "front_risk", "rear_risk", "collision",
          "interaction")
@@ -24,15 +23,10 @@ def test_the_eight_are_the_kernel_columns_in_weight_order() -> None:
     assert all(fr.feature(n).units for n in EIGHT + EXTENDED)
 
 
-def test_variants_derive_from_the_registrations() -> None:
-    assert all_variants()[:5] == ("proposed", "no_interaction", "no_reactive", "forecast",
-                                  "extended")
-    assert variant_names("proposed") == variant_names("no_reactive") == EIGHT
-    assert variant_names("no_interaction") == EIGHT[:7]
-    assert variant_names("extended") == EIGHT + EXTENDED
-    assert rollout_kind("no_interaction") == "proposed" and rollout_kind("extended") == "extended"
-    with pytest.raises(ValueError, match="unknown variant"):
-        variant_names("nope")
+def test_variant_feature_sets_derive_from_the_registrations() -> None:
+    assert fr.named_variants()[:1] == ("extended",)
+    assert fr.variant_features("extended") == EIGHT + EXTENDED
+    assert fr.variant_features("no_interaction") == EIGHT[:7]
 
 
 def _toy(name: str = "toy_abs_y", **kw) -> fr.FeatureSpec:
@@ -62,10 +56,10 @@ def test_a_registered_feature_is_known_to_weights_and_variants() -> None:
     fr.register_feature(_toy(variants=frozenset({"toy_set"})))
     try:
         assert validate_weights(w, "toy.yaml") is w
-        assert "toy_set" in all_variants() and variant_names("toy_set") == names
+        assert "toy_set" in fr.named_variants() and fr.variant_features("toy_set") == names
         assert list(fr.kernel_columns(names)) == [*range(8), -1]
     finally:
         fr.unregister_feature("toy_abs_y")
-    assert "toy_set" not in all_variants()
+    assert "toy_set" not in fr.named_variants()
     with pytest.raises(KeyError):
         fr.kernel_columns(names)
