@@ -7,17 +7,17 @@ desired speed. Hand weights can be made to do both; these check that what the da
 A feature set change makes the fixture's names differ: load_weights refuses it, regenerate it."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PlanningView, simulate
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, simulate
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES
 from drivirl_nodes.core.reward import load_weights
 from tests.core.test_closed_loop import DT, lanes, tracks_of
+from tests.core.test_driving import WithDesired
 
 FIXTURE = Path(__file__).with_name("fitted_general_extended.yaml")
 
@@ -25,18 +25,6 @@ FIXTURE = Path(__file__).with_name("fitted_general_extended.yaml")
 @pytest.fixture(scope="module")
 def fitted():
     return load_weights(FIXTURE, DRIVING_FEATURE_NAMES)
-
-
-@dataclass(frozen=True)
-class WithDesired:
-    """A reward driver whose run began with the desired speed ``v_mps``."""
-
-    inner: RewardDriver
-    v_mps: float
-    name: str = "with_desired"
-
-    def reference(self, view: PlanningView, rng):
-        return self.inner.reference(replace(view, desired_speed_mps=self.v_mps), rng)
 
 
 def test_the_fit_learns_to_mind_the_speed_shortfall(fitted):
