@@ -65,6 +65,33 @@ def _spread(pop: Population, bufs: Sequence[FeatureBuffer], refit: bool = False)
     return spread([pop.windows(b) for b in bufs if b.n_scenes], mean, pop.free, pop.l2)
 
 
+def _scores(settings: Sequence[tuple], priors: Callable[[tuple], list[LowRankPrior]],
+            wins: list, grid: Sequence[float]) -> tuple[dict, dict]:
+    """The prequential score of every (setting..., forgetting) over ``wins`` (mean log P per
+    window) and its per-driver scores; ``priors(setting)``: one prior per driver."""
+    scores, per = {}, {}
+    for setting in settings:
+        ch = choose_forgetting(priors(setting), wins, grid)
+        for i, (lam, sc) in enumerate(zip(ch.grid, ch.score)):
+            scores[(*setting, float(lam))] = float(sc)
+            per[(*setting, float(lam))] = ch.driver_scores[:, i]
+    return scores, per
+
+
+def _posteriors(prior: LowRankPrior, forgetting: float, train: Mapping[str, FeatureBuffer],
+                test: Mapping[str, FeatureBuffer], pop: Population, meta: dict
+                ) -> dict[str, RewardWeights]:
+    """Each training driver's posterior weights under ``prior``, its windows weighted by
+    ``forgetting`` ** their distance to its test block (the prior mean without windows)."""
+    weights = {}
+    for k, b in train.items():
+        age = recency_to(b, test[k]) if k in test else np.zeros(b.n_scenes)
+        theta = prior.posterior_weights(pop.windows(b), forgetting ** age) if b.n_scenes \
+            else prior.mean
+        weights[k] = prior.reward(k, theta, meta)
+    return weights
+
+
 def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 5,
            ranks: Sequence[int] = RANKS, scales: Sequence[float] = SCALES,
            grid: Sequence[float] = FORGETTING_GRID) -> LowRankChoice:
@@ -80,13 +107,8 @@ def choose(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: int = 
     drivers = [k for k in keys if every[k].n_scenes >= 2]
     wins = [pop.windows(every[k]) for k in drivers]
     general = choose_forgetting([_prior(pop, spreads[k], 1, 0.0) for k in drivers], wins, (1.0,))
-    scores, per = {}, {}
-    for r in ranks:
-        for c in scales:
-            ch = choose_forgetting([_prior(pop, spreads[k], r, c) for k in drivers], wins, grid)
-            for i, (lam, sc) in enumerate(zip(ch.grid, ch.score)):
-                scores[(int(r), float(c), float(lam))] = float(sc)
-                per[(int(r), float(c), float(lam))] = ch.driver_scores[:, i]
+    scores, per = _scores([(int(r), float(c)) for r in ranks for c in scales],
+                          lambda rc: [_prior(pop, spreads[k], *rc) for k in drivers], wins, grid)
     n = general.n_windows
     best = max(scores, key=lambda key: (scores[key], -key[1], key[2]))
     gain, se = beats(per[best], general.driver_scores[:, 0], n)
@@ -109,13 +131,8 @@ def personalize_low_rank(train: Mapping[str, FeatureBuffer], test: Mapping[str, 
         f"scale {ch.scale}, forgetting {ch.forgetting}")
     sp = _spread(pop, list(every.values()))
     prior = _prior(pop, sp, max(ch.rank, 1), ch.scale)
-    weights = {}
-    for k, b in train.items():
-        age = recency_to(b, test[k]) if k in test else np.zeros(b.n_scenes)
-        theta = prior.posterior_weights(pop.windows(b), ch.forgetting ** age) if b.n_scenes \
-            else prior.mean
-        weights[k] = prior.reward(k, theta, {"rank": ch.rank, "scale": ch.scale,
-                                             "forgetting": ch.forgetting})
+    weights = _posteriors(prior, ch.forgetting, train, test, pop,
+                          {"rank": ch.rank, "scale": ch.scale, "forgetting": ch.forgetting})
     return LowRankPersonalized(ch, prior, sp, weights)
 
 
@@ -193,13 +210,8 @@ def choose_axis(every: Mapping[str, FeatureBuffer], pop: Population, n_groups: i
     wins = [pop.windows(every[k]) for k in drivers]
     axes_grid = [tuple(a) for a in axes_grid if has_axes(pop, a)]
     general = choose_forgetting([_axis(pop, means[k], (), 0.0) for k in drivers], wins, (1.0,))
-    scores, per = {}, {}
-    for axes in axes_grid:
-        for sd in sds:
-            ch = choose_forgetting([_axis(pop, means[k], axes, sd) for k in drivers], wins, grid)
-            for i, (lam, sc) in enumerate(zip(ch.grid, ch.score)):
-                scores[(axes, float(sd), float(lam))] = float(sc)
-                per[(axes, float(sd), float(lam))] = ch.driver_scores[:, i]
+    scores, per = _scores([(axes, float(sd)) for axes in axes_grid for sd in sds],
+                          lambda a_sd: [_axis(pop, means[k], *a_sd) for k in drivers], wins, grid)
     n = general.n_windows
     if not scores:
         return AxisChoice((), 0.0, 1.0, scores, general.score[0], n)
@@ -222,13 +234,8 @@ def personalize_axis(train: Mapping[str, FeatureBuffer], test: Mapping[str, Feat
         f"gain {ch.gain:+.4f} +- {ch.gain_se:.4f} -> axes {ch.axes or 'none'}, sd {ch.sd}, "
         f"forgetting {ch.forgetting}")
     prior = _axis(pop, np.asarray(pop.general.weights, float), ch.axes, ch.sd)
-    weights = {}
-    for k, b in train.items():
-        age = recency_to(b, test[k]) if k in test else np.zeros(b.n_scenes)
-        theta = prior.posterior_weights(pop.windows(b), ch.forgetting ** age) if b.n_scenes \
-            else prior.mean
-        weights[k] = prior.reward(k, theta, {"axes": list(ch.axes), "sd": ch.sd,
-                                             "forgetting": ch.forgetting})
+    weights = _posteriors(prior, ch.forgetting, train, test, pop,
+                          {"axes": list(ch.axes), "sd": ch.sd, "forgetting": ch.forgetting})
     return AxisPersonalized(ch, prior, weights)
 
 
