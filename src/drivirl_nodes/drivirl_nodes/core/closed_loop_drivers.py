@@ -59,9 +59,9 @@ class IdmMobilDriver:
     prediction: Prediction = Prediction.IDM_MOBIL
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
-        scene, _ = predicted_scene(view.scene, view.start, view.road, self.prediction)
-        if self.prediction == Prediction.ORACLE:
-            scene = _overridden_at_cv(view.scene, view.start)
+        scene = _overridden_at_cv(view.scene, view.start) if self.prediction == \
+            Prediction.ORACLE else predicted_scene(view.scene, view.start, view.road,
+                                                   self.prediction)[0]
         x, y = idm_mobil_prediction(scene, view.road, v0=max(view.v_start_mps, 0.1))
         return Reference(np.asarray(x, float), np.asarray(y, float))
 

@@ -172,13 +172,7 @@ class ClosedLoopStrategy:
     @property
     def digest(self) -> str:
         """The settings' fingerprint a replay must share (``core.closed_loop.planner_digest``)."""
-        return planner_digest(self.config, self.reads_neighbour_future)
-
-    @property
-    def reads_neighbour_future(self) -> bool:
-        """True when the driver plans on the neighbours' logged window (the oracle): only then
-        does the replay send it (``closed_loop_log_window``)."""
-        return reads_neighbour_future(self.driver)
+        return planner_digest(self.config, reads_neighbour_future(self.driver))
 
     def driver_name(self, personalized: bool) -> str:
         if self.driver != AUTO_DRIVER:
