@@ -25,9 +25,9 @@ from drivirl_nodes.core.driving_candidates import (
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, WorldStart, rollout
 from drivirl_nodes.core.features import (
     FEATURES,
+    FLOW_AHEAD_M,
     FeatureContext,
     desired_speed_estimate,
-    lane_flow_speed,
 )
 from drivirl_nodes.core.forecasting import (
     FixedTraffic,
@@ -62,6 +62,19 @@ from drivirl_nodes.core.types import LANE_WIDTH_M, Scene
 
 EXTENDED_NAMES = ("speed_shortfall", "speed_shortfall_end", "flow_speed_deviation",
                   "headway_shortfall")
+
+
+def lane_flow_speed(scene, road, *, road_flow=False):
+    """``features.lane_flow_speed`` as first written (NumPy masks and np.median)."""
+    x, y = float(scene.ego_x[0]), float(scene.ego_y[0])
+    idx = int(road.lane_index(x, y)) if road.lanes else -1
+    c, hw = (float(road.centres[idx]), float(road.widths[idx]) / 2) if idx >= 0 else (y, 1.8)
+    nx, ny, nv = scene.neighbour_x[:, 0], scene.neighbour_y[:, 0], scene.neighbour_vx[:, 0]
+    with np.errstate(invalid="ignore"):
+        ok = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(nv)
+        ok &= (np.abs(nx - x) <= FLOW_AHEAD_M) if road_flow else \
+            (np.abs(ny - c) <= hw) & (nx > x) & (nx - x <= FLOW_AHEAD_M)
+    return float(np.median(nv[ok])) if ok.any() else math.nan
 
 
 # ---- predict -----------------------------------------------------------------------------------

@@ -287,6 +287,8 @@ def _start_arrays(start: WorldStart | None, n: int) -> tuple[np.ndarray, np.ndar
     o = np.ascontiguousarray(start.overridden, np.bool_)
     if o.shape != (n,):
         raise ValueError(f"WorldStart has {o.shape} overridden flags for {n} neighbours")
+    if not o.any():            # the kernel reads the state of overridden vehicles only
+        return o, np.zeros((len(START_ROWS), n))
     return o, np.ascontiguousarray(np.stack([
         start.x_m, start.y_m, start.v_mps, start.heading_rad, start.accel_mps2, start.v0_mps,
         start.hold_centre_m, start.hold_half_width_m, start.band_centre_m,

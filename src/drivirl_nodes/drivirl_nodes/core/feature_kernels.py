@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
-from .kernel_layout import RISK_EPS, RISK_MIN_SPEED_MPS
+from .kernel_layout import RISK_EPS, RISK_MIN_SPEED_MPS, C, W
+from .lane_kernels import nearest_lane
 
 
 @njit(cache=True, inline="always")
@@ -107,3 +109,33 @@ def gap_limited_kernel(x, y, nx, ny, present, stand, half_lane, headway, out):
                         room = r
             out[m, k] = math.inf if (nan or not math.isfinite(room)) else \
                 max(room, 0.0) / headway
+
+
+@njit(cache=True, nogil=True)
+def flow_speed_kernel(nx, ny, nv, present, x, y, lanes, road_flow, ahead_m, off_lane_hw_m):
+    """``features.lane_flow_speed`` in one call: the median of the speeds nv[:, 0] of the
+    vehicles present at step 0 with a finite speed that lie ahead of (x, y) within ahead_m in
+    its lane's band (the nearest lane holding x; off every lane: centred on y, half-width
+    off_lane_hw_m) or, ``road_flow``, within ahead_m of x in any lane; NaN when none. The
+    median as NumPy's: the middle value, or the mean of the two middle ones."""
+    q = nearest_lane(x, y, lanes, None)
+    c, hw = (lanes[C, q], lanes[W, q] / 2) if q >= 0 else (y, off_lane_hw_m)
+    buf = np.empty(nx.shape[0])
+    n = 0
+    for i in range(nx.shape[0]):
+        v = nv[i, 0]
+        if not (present[i, 0] and math.isfinite(v)):
+            continue
+        d = nx[i, 0] - x
+        if road_flow:
+            ok = abs(d) <= ahead_m
+        else:
+            ok = abs(ny[i, 0] - c) <= hw and nx[i, 0] > x and d <= ahead_m
+        if ok:
+            buf[n] = v
+            n += 1
+    if n == 0:
+        return math.nan
+    b = np.sort(buf[:n])
+    h = n // 2
+    return b[h] if n % 2 == 1 else (b[h - 1] + b[h]) / 2.0

@@ -80,14 +80,9 @@ def lane_flow_speed(scene: Scene, road: Road, x: float | None = None, y: float |
     FLOW_AHEAD_M of it in any lane. NaN when none."""
     x = float(scene.ego_x[0]) if x is None else float(x)
     y = float(scene.ego_y[0]) if y is None else float(y)
-    idx = int(road.lane_index(x, y)) if road.lanes else -1
-    c, hw = (float(road.centres[idx]), float(road.widths[idx]) / 2) if idx >= 0 else (y, 1.8)
-    nx, ny, nv = scene.neighbour_x[:, 0], scene.neighbour_y[:, 0], scene.neighbour_vx[:, 0]
-    with np.errstate(invalid="ignore"):
-        ok = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(nv)
-        ok &= (np.abs(nx - x) <= FLOW_AHEAD_M) if road_flow else \
-            (np.abs(ny - c) <= hw) & (nx > x) & (nx - x <= FLOW_AHEAD_M)
-    return float(np.median(nv[ok])) if ok.any() else math.nan
+    return float(feature_kernels.flow_speed_kernel(
+        scene.neighbour_x, scene.neighbour_y, scene.neighbour_vx, scene.neighbour_present, x, y,
+        road.lane_table, bool(road_flow), FLOW_AHEAD_M, 1.8))
 
 
 def scene_context(scene: Scene, road: Road) -> FeatureContext:

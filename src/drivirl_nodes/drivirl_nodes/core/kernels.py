@@ -91,13 +91,15 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             record_neighbour(m, 0, i, s, f, NF, NB)
     F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
+    cos_h = math.cos(eh)
     for k in range(1, n_steps + 1):
-        ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, ev, x_ref[m, k - 1], x_ref[m, k],
-                                            y_ref[m, k], wheelbase, p)
+        ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, cos_h, ev, x_ref[m, k - 1],
+                                            x_ref[m, k], y_ref[m, k], wheelbase, p)
         E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
             ex, ey, ev, eh, a, steer
         ego_features(m, k, E, dt_pow, F)
-        evx = ev * math.cos(eh)
+        cos_h = math.cos(eh)
+        evx = ev * cos_h
         hit, n_need = advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx,
                                          ego_length, ego_width, nb_size, overridden,
                                          n_overridden, need, NF, NB, F)

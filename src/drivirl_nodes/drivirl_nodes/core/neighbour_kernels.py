@@ -213,6 +213,34 @@ def may_be_overridden(i, ex, ey, evx, ego_length, nb_size, s, overridden, n_over
     return False
 
 
+# up to this many followers, each leader is found by one pass over the vehicles (no sort)
+SCAN_LEADERS = 4
+
+
+@njit(cache=True, inline="always")
+def scan_leader(i, ex, ey, evx, ego_length, nb_size, s, f, lead, special):
+    """find_leaders' leader of neighbour i by one pass over the columns: the smallest
+    (x, column) among the present vehicles ahead (x larger) whose centre lies in i's band, the
+    very vehicle the walk along the sorted order stops at (column 0, the ego, wins ties)."""
+    xi, c, hw = s[X, i], s[BAND_C, i], s[BAND_HW, i]
+    best, x_best = -1, math.inf
+    if ex - xi > 0.0 and abs(ey - c) <= hw:
+        best, x_best = 0, ex
+    for j in range(s.shape[1]):
+        xj = s[X, j]
+        if f[PRESENT, j] and xj < x_best and xj - xi > 0.0 and abs(s[Y, j] - c) <= hw:
+            best, x_best = j + 1, xj
+    if best == 0:
+        lead[GAP, i] = (ex - xi) - (ego_length + nb_size[LENGTH, i]) / 2
+        lead[V_LEAD, i], special[i] = evx, True
+    elif best > 0:
+        j = best - 1
+        lead[GAP, i] = (s[X, j] - xi) - (nb_size[LENGTH, j] + nb_size[LENGTH, i]) / 2
+        lead[V_LEAD, i], special[i] = s[V, j], f[OVERRIDDEN, j]
+    else:
+        lead[GAP, i], lead[V_LEAD, i], special[i] = math.inf, 0.0, False
+
+
 @njit(cache=True, inline="always")
 def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special, need,
                  n_need):
@@ -224,6 +252,10 @@ def find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, s
     the ego or was overridden before this step."""
     n = s.shape[1]
     if n_need == 0:
+        return
+    if n_need <= SCAN_LEADERS:
+        for b in range(n_need):
+            scan_leader(need[b], ex, ey, evx, ego_length, nb_size, s, f, lead, special)
         return
     xy[0, 0], xy[1, 0] = ex, ey
     for i in range(n):

@@ -255,10 +255,12 @@ def _lateral_drift(y: np.ndarray, vy: np.ndarray, vy0: np.ndarray, dt: float
     drift = (np.abs(vy0) > DRIFT_MPS) & (np.abs(y[:, -1] - y[:, 0]) < 0.1)
     if not drift.any():
         return y, vy
-    t = np.arange(y.shape[1]) * dt
+    t = _grid(y.shape[1] - 1, dt)
+    t_drift, drifting = np.minimum(t, DRIFT_S), t < DRIFT_S
     y, vy = y.copy(), vy.copy()
-    y[drift] = y[drift, :1] + vy0[drift, None] * np.minimum(t, DRIFT_S)[None, :]
-    vy[drift] = np.where(t[None, :] < DRIFT_S, vy0[drift, None], 0.0)
+    for i in np.flatnonzero(drift).tolist():     # a few vehicles: row by row
+        y[i] = y[i, 0] + vy0[i] * t_drift
+        vy[i] = np.where(drifting, vy0[i], 0.0)
     return y, vy
 
 
