@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from . import numba_cache  # first: where the compiled kernels are cached
+from .borrowed import borrowed, keep_alive
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
@@ -371,9 +372,13 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
     n, n_fix = x0.size, fx.shape[0]
     steps = out_x.shape[1] - 1
     n_pop = n + n_fix
-    px, py, pv, pv0 = np.empty(n_pop), np.empty(n_pop), np.empty(n_pop), np.empty(n_pop)
-    plen, also = np.empty(n_pop), np.empty(n_pop)
-    pres = np.empty(n_pop, np.bool_)
+    owned = (np.empty(n_pop), np.empty(n_pop), np.empty(n_pop), np.empty(n_pop),
+             np.empty(n_pop), np.empty(n_pop), np.empty(n_pop, np.bool_))
+    # the helpers get borrowed views (no reference counts per call; core.borrowed), kept
+    # alive to the end
+    b = borrowed
+    px, py, pv, pv0, plen, also, pres = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]),
+                                         b(owned[4]), b(owned[5]), b(owned[6]))
     plen[:n] = length
     plen[n:] = flen
     xc, yc, v = x0.copy(), y0.copy(), v_init.copy()
@@ -454,6 +459,7 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
         out_vy[i, steps] = (out_y[i, steps] - out_y[i, steps - 1]) / dt
         for k in range(1, steps):
             out_vy[i, k] = (out_y[i, k + 1] - out_y[i, k - 1]) / (2.0 * dt)
+    keep_alive(owned)
 
 
 def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.ndarray,

@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from .borrowed import borrowed, keep_alive
 from .control_kernels import ego_step
 from .feature_kernels import ego_features
 from .kernel_layout import BAD_EGO, CARRY_ROWS, EGO_ROWS, LENGTH, OK, OVERRIDDEN, REACH, WIDTH
@@ -152,8 +153,9 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
                 return BAD_EGO
     default_width, x_lo, x_hi = road_shape
     lp, log = np.empty((S + 1, n), np.bool_), np.empty((6, S + 1, n))
-    status = log_arrays(S, present, nx, ny, nvx, nvy, lanes, default_width, p.lane_margin,
-                        lp, log)
+    b = borrowed
+    status = log_arrays(S, b(present), b(nx), b(ny), b(nvx), b(nvy), b(lanes), default_width,
+                        p.lane_margin, b(lp), b(log))
     if status != OK:
         return status
     s0, f0 = np.empty((11, n)), np.empty((2, n), np.bool_)
@@ -164,10 +166,19 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     for i in range(n):             # sum of the circumscribed radii (+ slack)
         nb_radius = math.hypot(nb_size[LENGTH, i], nb_size[WIDTH, i])
         nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1.0 + 1e-9) + 1e-9
-    scratch = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
-               np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
-               np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
+    owned = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
+             np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
+             np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
+    # the candidates' loop passes borrowed views (no reference counts per helper call); the
+    # arrays allocated here are kept alive to its end, the arguments by the caller
+    scratch = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]), b(owned[4]), b(owned[5]),
+               b(owned[6]), b(owned[7]), b(owned[8]))
+    x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b = b(x_ref), b(y_ref), b(lp), b(log), b(s0), b(f0)
+    nb_b, lanes_b, dt_b, E_b, NF_b, NB_b = b(nb_size), b(lanes), b(dt_pow), b(E), b(NF), b(NB)
+    F_b, FS_b, ev_b, carry_b = b(F), b(FS), b(events), b(carry)
     for m in range(x_ref.shape[0]):
-        rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo,
-                          x_hi, dt_pow, scratch, record, E, NF, NB, F, FS, events, carry)
+        rollout_candidate(m, p, ego0, x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b, nb_b, lanes_b,
+                          x_lo, x_hi, dt_b, scratch, record, E_b, NF_b, NB_b, F_b, FS_b, ev_b,
+                          carry_b)
+    keep_alive((owned, lp, log, s0, f0))
     return OK
