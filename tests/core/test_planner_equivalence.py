@@ -17,7 +17,7 @@ from drivirl_nodes.core.environment import (
     constant_velocity_scene,
     rollout,
 )
-from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
+from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES, lane_flow_speed
 from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction, predicted_scene
 from drivirl_nodes.core.reward import RewardWeights
@@ -187,3 +187,23 @@ def test_gap_limited_speed_equals_its_numpy_form(i80):
                     np.testing.assert_array_equal(a, b)
                     n += int(np.isfinite(a).sum())
     assert n > 1000
+
+
+def test_lane_flow_speed_equals_its_numpy_form(i80):
+    """features.lane_flow_speed (one compiled call) == the NumPy masks and np.median of
+    tests/reference, bit for bit, in the ego's lane and on the whole road, on raw log windows
+    (absent vehicles, NaN) and predicted scenes; the sweep meets scenes with and without
+    vehicles to take the median of."""
+    tracks, road = i80
+    counts = set()
+    n = 0
+    for v in drivers_with_scenes(tracks, 1, mode="paper")[:10]:
+        for s in extract_scenes(tracks, v, mode="paper")[:3]:
+            for sc in (s, predicted_scene(s, None, road)[0]):
+                for road_flow in (False, True):
+                    a = lane_flow_speed(sc, road, road_flow=road_flow)
+                    b = planner_ref.lane_flow_speed(sc, road, road_flow=road_flow)
+                    assert a == b or (np.isnan(a) and np.isnan(b)), (sc.scene_id, road_flow)
+                    counts.add("nan" if np.isnan(a) else "value")
+                    n += 1
+    assert n >= 80 and counts == {"nan", "value"}

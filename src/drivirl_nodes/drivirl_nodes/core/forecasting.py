@@ -379,6 +379,8 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
     b = borrowed
     px, py, pv, pv0, plen, also, pres = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]),
                                          b(owned[4]), b(owned[5]), b(owned[6]))
+    lanes = ForecastLanes(b(lanes.centre), b(lanes.width), b(lanes.x_start), b(lanes.x_end),
+                          b(lanes.kind), lanes.default_width)
     plen[:n] = length
     plen[n:] = flen
     xc, yc, v = x0.copy(), y0.copy(), v_init.copy()
