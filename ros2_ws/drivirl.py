@@ -336,9 +336,10 @@ def run_child(cmd: list[str], env: dict[str, str], lock_fd: int | None, own_grou
 # a rate), so they run on TEST_WORKERS pytest-xdist workers, each in its own DDS domain
 # (tests/conftest.py claims one per worker); the tests marked ``serial`` load both cores or time
 # themselves, so they run afterwards, alone. The workers take the work units (a module, or one
-# test of tests/conftest.py SPREAD_MODULES) in the order tests/conftest.py puts them, the long
-# ones first (``--no-loadscope-reorder``: xdist would sort them by their number of tests, which
-# put the long single tests last, each then running alone at the end of the phase).
+# test of tests/conftest.py SPREAD_MODULES: its ModuleScheduling for ``--dist loadscope``) in
+# the order tests/conftest.py puts them, the long ones first (``--no-loadscope-reorder``: xdist
+# would sort them by their number of tests, which put the long single tests last, each then
+# running alone at the end of the phase).
 # Given -n/--numprocesses, -m, --dist or -p no:xdist: one run with exactly the arguments given
 # (``-n 0``: everything in one process, as before).
 TEST_WORKERS = 3
@@ -358,7 +359,7 @@ def test_phases(args: list[str]) -> list[list[str]]:
                                                                  ("-m", "--dist"))):
         return [args]
     workers = os.environ.get("DRIVIRL_TEST_WORKERS", str(TEST_WORKERS))
-    return [[*args, "-n", workers, "--dist", "loadgroup", "--no-loadscope-reorder",
+    return [[*args, "-n", workers, "--dist", "loadscope", "--no-loadscope-reorder",
              "-m", f"not {SERIAL_MARK}"],
             [*args, "-p", "no:xdist", "-m", SERIAL_MARK]]
 

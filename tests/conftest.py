@@ -3,7 +3,7 @@
 The default run (``drivirl.py test``) runs most tests on pytest-xdist workers, then the
 ``serial`` ones alone (ros2_ws/drivirl.py ``test_phases``). Each worker joins its own DDS domain,
 claimed like a run's (flock'd, no live participants), so the node processes of two tests on two
-workers never see each other's topics.
+workers never see each other's topics. ``ModuleScheduling`` decides which worker runs what.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from xdist.scheduler import LoadScopeScheduling
 
 from drivirl_nodes.pipeline import datasets
 
@@ -29,16 +30,16 @@ SERIAL_TESTS = {
         "its two busy loops take both cores: every test beside it would starve",
 }
 
-# Modules whose tests the xdist workers take one by one; every other module runs on one worker
-# (an xdist_group of its own), so its module fixtures (the 27 CommonRoad files read, a protocol
-# run, a training on the recorded bag) are built once, not once per worker. These ones are
-# long tests of separate node processes with cheap fixtures.
+# Modules whose tests the xdist workers take one by one; every other module is one work unit
+# of one worker (``ModuleScheduling``), so its module fixtures (the 27 CommonRoad files read, a
+# protocol run, a training on the recorded bag, a live replay looked at by two tests) are built
+# once, not once per worker. These ones are long tests of separate node processes with cheap
+# fixtures.
 SPREAD_MODULES = (
     "tests/ros/test_replay_record.py",
     "tests/ros/test_online.py",
     "tests/ros/test_foxglove.py",
     "tests/ros/test_isolation.py",
-    "tests/ros/test_inspect.py",
     "tests/ros/test_replay_errors.py",
     "tests/ros/test_malformed.py",
     "tests/ros/test_main_command.py",
@@ -117,12 +118,10 @@ def pytest_collection_modifyitems(config, items) -> None:
     (collected) module is an error, not a test that silently runs beside others."""
     modules = {}
     for item in items:
-        base = item.nodeid.split("@", 1)[0].split("[", 1)[0]   # no @xdist_group, [params]
+        base = item.nodeid.split("[", 1)[0]                     # no [params]
         path = base.split("::", 1)[0]
         if base in SERIAL_TESTS:
             item.add_marker(pytest.mark.serial)
-        if path not in SPREAD_MODULES and item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(path))
         if getattr(item, "module", None) is not None:
             modules[path] = item.module
     _interleave(items)
@@ -133,6 +132,40 @@ def pytest_collection_modifyitems(config, items) -> None:
             obj = getattr(obj, name, None)
         if path in modules and obj is None:
             raise pytest.UsageError(f"tests/conftest.py SERIAL_TESTS: no test {nodeid}")
+
+
+class ModuleScheduling(LoadScopeScheduling):
+    """``--dist loadscope`` as the default run uses it: a module is one work unit (its module
+    fixtures built once), a SPREAD_MODULES test is a unit of its own; units go out in collection
+    order (``_interleave``; ``--no-loadscope-reorder``) and a worker takes its next unit only
+    when its last test is running, so no long unit waits behind another on a busy worker while
+    one idles. (pytest-xdist's ``xdist_group`` cannot do this here: its nodeid suffix has no
+    effect with pytest 9.2, so every test was a unit of its own and a module's fixtures were
+    built on every worker that ran one of its tests.)"""
+
+    def _split_scope(self, nodeid: str) -> str:
+        path = nodeid.split("::", 1)[0]
+        return nodeid if path in SPREAD_MODULES else path
+
+    def _reschedule(self, node) -> None:
+        # xdist's own threshold is 2 pending tests: each worker then holds up to three units.
+        # A worker runs a test only once it knows the next one, so 1 is the least that never
+        # leaves it waiting for the controller.
+        if node.shutting_down:
+            return
+        if not self.workqueue:
+            node.shutdown()
+            return
+        if self._pending_of(self.assigned_work[node]) <= 1:
+            self._assign_work_unit(node)
+
+
+@pytest.hookimpl(optionalhook=True)     # a hook of xdist: absent under -p no:xdist
+def pytest_xdist_make_scheduler(config, log):
+    """``ModuleScheduling`` for ``--dist loadscope`` (the default run); xdist's own otherwise."""
+    if config.getvalue("dist") == "loadscope":
+        return ModuleScheduling(config, log)
+    return None
 
 
 def _interleave(items) -> None:

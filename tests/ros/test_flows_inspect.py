@@ -79,10 +79,6 @@ def live(tmp_path_factory, i80_path):
                 proc.kill()
 
 
-FLOW = pytest.mark.xdist_group("readme_second_terminal")
-
-
-@FLOW
 def test_second_terminal_topics_echo_hz_on_the_printed_domain(live):
     tmp, proc, domain = live
     res = drivirl(tmp, "topics", domain=domain)
@@ -103,7 +99,6 @@ def test_second_terminal_topics_echo_hz_on_the_printed_domain(live):
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
-@FLOW
 def test_inspector_finds_the_run_without_the_variable(live):
     tmp, proc, domain = live
     res = drivirl(tmp, "runs")
@@ -115,7 +110,6 @@ def test_inspector_finds_the_run_without_the_variable(live):
     assert f"looking at the live run in ROS_DOMAIN_ID={domain}" in res.stderr
 
 
-@FLOW
 def test_replay_answers_parameter_services_while_streaming_and_takes_ros_args(live):
     _tmp, proc, domain = live
     ctx = rclpy.Context()

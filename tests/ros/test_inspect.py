@@ -43,12 +43,11 @@ def live(tmp_path_factory, i80_path):
     launch.stop([proc])
 
 
-# the two tests of the one live replay (looked at while it runs, then its bag): one worker
-LIVE = pytest.mark.xdist_group("inspect_live")
+# the two tests of the one live replay (looked at while it runs, then its bag) run on one
+# worker: the module is one work unit (tests/conftest.py ModuleScheduling)
 LIVE_RATE = 0.5          # x real time of the live replay (its /clock at 10 Hz x this)
 
 
-@LIVE
 def test_topics_echo_hz_on_a_live_replay(live):
     proc, _ = live
     res = inspect("topics")
@@ -74,7 +73,6 @@ def test_topics_echo_hz_on_a_live_replay(live):
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
-@LIVE
 def test_bag_info_and_play_into_a_recorder(live, tmp_path):
     proc, bag = live
     proc.communicate(timeout=240)
