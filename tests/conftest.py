@@ -8,8 +8,10 @@ workers never see each other's topics. ``ModuleScheduling`` decides which worker
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import importlib.util
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -18,6 +20,7 @@ from pathlib import Path
 import pytest
 from xdist.scheduler import LoadScopeScheduling
 
+from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.pipeline import datasets
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +32,7 @@ SERIAL_TESTS = {
     "tests/ros/test_noloss_stress.py::test_rate0_loses_nothing_with_both_cores_busy":
         "its two busy loops take both cores: every test beside it would starve",
 }
+SERIAL_MODULES = frozenset(nodeid.split("::", 1)[0] for nodeid in SERIAL_TESTS)
 
 # Modules whose tests the xdist workers take one by one; every other module is one work unit
 # of one worker (``ModuleScheduling``), so its module fixtures (the 27 CommonRoad files read, a
@@ -54,15 +58,20 @@ SPREAD_MODULES = (
 LONG_FIRST = (
     "tests/ros/test_cluster.py",
     "tests/ros/test_closed_loop_ros.py",
+    "tests/ros/test_inspect.py",
+    "tests/ros/test_flows_inspect.py",
     "tests/ros/test_online.py",
     "tests/core/test_kernel_equivalence.py",
     "tests/ros/test_foxglove.py",
-    "tests/core/test_commonroad.py",
     "tests/ros/test_flows_data.py",
+    "tests/ros/test_trainer.py",
+    "tests/core/test_commonroad.py",
+    "tests/core/test_forecast_equivalence.py",
+    "tests/ros/test_bag_integrity.py",
     "tests/ros/test_online_adapt.py",
-    "tests/ros/test_flows_inspect.py",
-    "tests/ros/test_inspect.py",
+    "tests/ros/test_flows_commands.py",
     "tests/ros/test_isolation.py",
+    "tests/core/test_synthetic.py",
 )
 
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
@@ -112,6 +121,16 @@ def _warm_numba_cache() -> None:
                                 f"(exit {child.returncode}, its traceback above)")
 
 
+def pytest_ignore_collect(collection_path: Path, config) -> bool | None:
+    """The serial phase of the default run (``-m serial``, ros2_ws/drivirl.py ``test_phases``)
+    imports only the modules of SERIAL_TESTS, the only serial tests (a ``serial`` mark set in a
+    module is refused below), not every test module (~5 s of one core while nothing else runs)."""
+    if config.getoption("markexpr") != "serial" or not collection_path.name.startswith("test_") \
+            or collection_path.suffix != ".py" or not collection_path.is_relative_to(ROOT):
+        return None
+    return collection_path.relative_to(ROOT).as_posix() not in SERIAL_MODULES or None
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items) -> None:
     """Mark SERIAL_TESTS ``serial`` (before -m selects); an entry naming no test of its
@@ -122,6 +141,10 @@ def pytest_collection_modifyitems(config, items) -> None:
         path = base.split("::", 1)[0]
         if base in SERIAL_TESTS:
             item.add_marker(pytest.mark.serial)
+        elif item.get_closest_marker("serial") is not None:
+            raise pytest.UsageError(f"{item.nodeid} is marked serial in its module: list it in "
+                                    "tests/conftest.py SERIAL_TESTS (the serial phase collects "
+                                    "only their modules)")
         if getattr(item, "module", None) is not None:
             modules[path] = item.module
     _interleave(items)
@@ -212,6 +235,40 @@ def commonroad_paths(ngsim_dir: Path) -> list[Path]:
     return datasets.commonroad_files(ngsim_dir)
 
 
+def run_dir(tmp_path_factory) -> Path:
+    """The test run's own directory: under xdist the one above the workers' own (shared by
+    them, gone with the run's basetemp)."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+@pytest.fixture(scope="session")
+def commonroad_read(tmp_path_factory):
+    """``read_commonroad(path)`` (its defaults) done once per test run for every test that
+    takes a scenario as input (the reader costs ~0.5 s of CPU per file; the 27 files were
+    read ~50 times a run): the first caller in the run reads it, under an flock per file,
+    and pickles the result into the run's directory; every call returns a fresh unpickled
+    copy (exactly the reader's arrays; free to change). Never kept across runs, so never
+    stale."""
+    root = run_dir(tmp_path_factory) / "commonroad_read"
+    root.mkdir(exist_ok=True)
+
+    def read(path):
+        path = Path(path).resolve()
+        key = hashlib.sha256(str(path).encode()).hexdigest()[:12]
+        out = root / f"{path.stem}-{key}.pickle"
+        if not out.exists():
+            with open(root / f"{out.stem}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not out.exists():
+                    part = out.with_suffix(".part")
+                    part.write_bytes(pickle.dumps(read_commonroad(path),
+                                                  protocol=pickle.HIGHEST_PROTOCOL))
+                    part.replace(out)
+        return pickle.loads(out.read_bytes())
+    return read
+
+
 @pytest.fixture(scope="session")
 def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
     """The I-80 minute replayed at rate 0 and recorded (real replay and recorder processes over
@@ -219,9 +276,7 @@ def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
     it to change it). tests/ros/test_replay_record.py checks that it equals the reader's tracks.
     Under xdist the workers share it: the first records it under an flock, the others wait."""
     from tests.ros.helpers import replay_and_record  # deferred on purpose: it imports rclpy
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent              # the run's directory, above the workers' own
+    root = run_dir(tmp_path_factory)
     out, done = root / "i80_bag", root / "i80_bag.ok"
     with open(root / "i80_bag.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

@@ -12,9 +12,10 @@ from drivirl_nodes.core.errors import DataError
 
 
 @pytest.fixture(scope="module")
-def scenarios(commonroad_paths):
-    """(path, tracks, road) of every scenario, smoothed."""
-    return [(p, *read_commonroad(p)) for p in commonroad_paths]
+def scenarios(commonroad_paths, commonroad_read):
+    """(path, tracks, road) of every scenario, smoothed (read_commonroad's defaults, read once
+    per run: tests/conftest.py commonroad_read)."""
+    return [(p, *commonroad_read(p)) for p in commonroad_paths]
 
 
 def _raw_states(path: Path) -> dict[tuple[int, int], tuple[float, float, float]]:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.forecasting import (
     forecast_idm_mobil,
     mobil_targets,
@@ -33,11 +32,13 @@ from tests.reference.forecasting_ref import (
 CALIBRATED = load_mobil("calibrated")
 
 
-def test_compiled_forecast_equals_reference_on_real_sweep(i80_path, commonroad_paths):
+def test_compiled_forecast_equals_reference_on_real_sweep(i80_path, commonroad_paths,
+                                                         commonroad_read):
     seen = dict.fromkeys(SETTINGS, 0)
     kinds_seen = {"hov": 0, "auxiliary": 0, "on_ramp": 0, "alone": 0, "absent fixed": 0}
     n_runs = 0
-    for n, (sc, road) in enumerate(sweep_scenes(i80_path, commonroad_paths)):
+    sweep = sweep_scenes(i80_path, commonroad_paths, commonroad_read)
+    for n, (sc, road) in enumerate(sweep):
         setting = n % len(SETTINGS)
         for alone in (False, True) if n % 10 == 0 else (False,):
             args, kw = forecast_inputs(sc, setting, alone)
@@ -72,11 +73,12 @@ def test_compiled_forecast_equals_reference_on_real_sweep(i80_path, commonroad_p
     assert all(v > 0 for v in kinds_seen.values()), kinds_seen
 
 
-def test_compiled_lane_targets_equal_reference_on_real_roads(i80_path, commonroad_paths):
+def test_compiled_lane_targets_equal_reference_on_real_roads(i80_path, commonroad_paths,
+                                                           commonroad_read):
     """MOBIL's targets (lane adjacency and the per-kind rules) exactly as the NumPy version, on
     a grid over each real road, with and without HOV permission."""
     roads = [load_road(load_tracks(i80_path).location)]
-    roads += [read_commonroad(p)[1] for p in list(commonroad_paths)[::6]]
+    roads += [commonroad_read(p)[1] for p in list(commonroad_paths)[::6]]
     kinds = set()
     for road in roads:
         kinds |= set(road.kinds)

@@ -14,7 +14,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.environment import EnvironmentConfig, rollout
 from drivirl_nodes.core.features import compute_features
 from drivirl_nodes.core.road import load_road
@@ -87,10 +86,11 @@ def without_neighbours(sc):
                        "neighbour_width")})
 
 
-def sweep_scenes(i80_path, commonroad_paths):
+def sweep_scenes(i80_path, commonroad_paths, commonroad_read):
+    """(scene, road) of the sweep; ``commonroad_read``: the run's read_commonroad (conftest)."""
     for path in [i80_path] + list(commonroad_paths)[::3]:
         if str(path).endswith(".xml"):          # the core readers, as the sources use them
-            tracks, road = read_commonroad(path)
+            tracks, road = commonroad_read(path)
         else:
             tracks = load_tracks(path)
             road = load_road(tracks.location)
@@ -100,11 +100,13 @@ def sweep_scenes(i80_path, commonroad_paths):
 
 
 def test_compiled_rollout_and_features_equal_reference_on_real_sweep(i80_path,
-                                                                     commonroad_paths):
+                                                                     commonroad_paths,
+                                                                     commonroad_read):
     rng = np.random.default_rng(0)
     seen = {"chain": 0, "collision": 0, "offroad": 0, "override": 0, "plain": 0, "alone": 0}
     n_scenes = 0
-    for n, (scene, road) in enumerate(sweep_scenes(i80_path, commonroad_paths)):
+    sweep = sweep_scenes(i80_path, commonroad_paths, commonroad_read)
+    for n, (scene, road) in enumerate(sweep):
         cfg, scfg = CONFIGS[n % len(CONFIGS)]
         for sc in (scene, without_neighbours(scene)) if n % 10 == 0 else (scene,):
             c = sample_candidates(sc, road, scfg, np.random.default_rng(n), human=True)

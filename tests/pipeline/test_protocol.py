@@ -10,7 +10,6 @@ import pytest
 from scipy import stats
 
 from drivirl_nodes.core import feature_registry
-from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.core.drivers import baseline_fde
 from drivirl_nodes.core.features import FEATURE_NAMES
 from drivirl_nodes.core.irl import IRLConfig, fit_maxent
@@ -38,10 +37,10 @@ def small(cfg: PC.ProtocolConfig) -> PC.ProtocolConfig:
 
 
 @pytest.fixture(scope="module")
-def sources(i80_path, commonroad_paths):
+def sources(i80_path, commonroad_paths, commonroad_read):
     tracks = load_tracks(i80_path)
     for path in commonroad_paths:            # the first scenario long enough for >= 3 scenes
-        cr = read_commonroad(path)
+        cr = commonroad_read(path)
         if cr[0].n_frames >= 110:
             break
     return [(tracks, load_road(tracks.location)), cr]
