@@ -207,3 +207,29 @@ def test_safety_layer_faults_the_ego_for_a_vehicle_ahead_not_for_one_from_behind
         assert not sa.offroad.any()
         assert (sa.deficit_m[~hit] >= 0).all()
     assert sa.deficit_m.max() == 0.0          # behind: nothing ahead, no headway shortfall
+
+
+def test_a_queued_ego_drives_off_after_its_leader_despite_its_followers():
+    """Stopped behind a standing leader with a vehicle queued (reacting) behind it: when the
+    leader leaves, the ego follows. The planner's rollout starts every predicted neighbour on
+    its forecast (reacting only once a candidate forces it, as the demonstrations were scored);
+    started as reacting, the follower's IDM overshoot behind a departing ego made standing
+    the cheaper candidate for a reward that weighs the others' braking strongly."""
+    frames = 301
+    t = np.arange(frames) * DT
+    v_lead = np.clip(1.5 * (t - 8.0), 0.0, 12.0)           # stands 8 s, then drives off
+    leader = 120.0 + np.concatenate([[0.0], np.cumsum(v_lead[:-1] * DT)])
+    ego = np.full(frames, 113.0)                            # the human stood still
+    follower = _speed_profile(6.0, frames, x0=85.0)         # its log runs into the ego
+    tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0), 3: (follower, 0.0)}, frames)
+    road = lanes(1)
+    w = weights(interaction=-10.0, speed_shortfall=-5.0, speed_shortfall_end=-1.0)
+    cfg = ClosedLoopConfig(max_duration_s=25.0)
+    runs = {f: simulate(tracks, road, 1, WithDesired(RewardDriver(
+        "learned", w, DrivingConfig(forecast_until_forced=f)), 12.0), cfg)
+        for f in (True, False)}
+    run = runs[True]
+    assert run.collision_step == -1 and 3 in run.overridden_ids   # the follower queued
+    assert run.x_m[70] - run.x_m[0] < 2.0                 # waited behind the leader
+    assert run.x_m[-1] - run.x_m[0] > 80.0 and run.speed_mps[-1] > 6.0
+    assert runs[False].x_m[-1] - runs[False].x_m[0] < 0.5 * (run.x_m[-1] - run.x_m[0])

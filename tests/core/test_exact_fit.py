@@ -101,6 +101,27 @@ def test_config_is_frozen_and_validated_once() -> None:
         IRLConfig(tol=0.0)
 
 
+def test_sign_constraints_keep_a_cost_from_being_rewarded(small_buffer) -> None:
+    """The true reward pays for speed (+2.5): constrained to <= 0 the speed weight sits at
+    the bound 0 (the fit's KKT point: at the bound only an outward gradient is left), the
+    constrained fit is no better than the free one, unconstrained features stay free, and
+    the other optimizer refuses the constraint."""
+    i = NAMES.index("speed")
+    w_free, _ = fit_maxent(small_buffer, EXACT)
+    assert w_free.weights[i] > 0.5
+    cfg = IRLConfig(optimizer=Optimizer.LBFGS, nonpositive=("speed", "abs_ax"))
+    w, hist = fit_maxent(small_buffer, cfg)
+    assert w.weights[i] == 0.0 and w.weights[NAMES.index("abs_ax")] <= 0.0
+    assert w.summary["converged"] and w.summary["nonpositive"] == ["abs_ax", "speed"]
+    assert hist["final"]["objective"] <= w_free.summary["objective"] + 1e-9
+    assert w.weights[COL] == -10.0
+    _, g = _problem(small_buffer, cfg, w.feature_scales, None).objective(w.weights)
+    assert g[i] > 0                               # it would rise: held by the bound only
+    assert "nonpositive" not in w_free.summary    # the unconstrained (paper) summary as it was
+    with pytest.raises(ValueError):
+        IRLConfig(nonpositive=("speed",))        # Adam: no sign constraints
+
+
 # ---- known reward on 400 real-context scenes ------------------------------------------------
 @pytest.fixture(scope="module")
 def i80_400(i80_path):

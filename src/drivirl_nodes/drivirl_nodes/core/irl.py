@@ -51,6 +51,9 @@ class IRLConfig:
 
     fixed: (feature name, weight) pairs held exactly (collision = -10, method §11.3); a dict is
     accepted and stored as sorted pairs. tol / max_iter apply to the L-BFGS fit only.
+    nonpositive: features whose weight the fit keeps <= 0 (costs by their definition: a fit
+    that paid for jerk or for running below the desired speed drives by it; L-BFGS-B bounds,
+    the L-BFGS fit only; empty: unconstrained, the paper's fit).
     """
 
     lr: float = 0.05
@@ -69,10 +72,12 @@ class IRLConfig:
     tol: float = 1e-8                         # L-BFGS: projected-gradient tolerance
     max_iter: int = 5000
     record_history: bool = True               # per-epoch / per-iterate metrics (off in the CV)
+    nonpositive: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         fixed = self.fixed.items() if isinstance(self.fixed, Mapping) else (self.fixed or ())
         object.__setattr__(self, "fixed", tuple(sorted((str(k), float(v)) for k, v in fixed)))
+        object.__setattr__(self, "nonpositive", tuple(sorted(map(str, self.nonpositive))))
         for name, enum in (("gradient", GradientScale), ("optimizer", Optimizer)):
             try:
                 object.__setattr__(self, name, enum(getattr(self, name)))
@@ -81,6 +86,8 @@ class IRLConfig:
                                  f"not {getattr(self, name)!r}") from None
         if self.l2 < 0 or self.epochs < 0 or self.tol <= 0 or self.max_iter < 1:
             raise ValueError("l2 >= 0, epochs >= 0, tol > 0 and max_iter >= 1 are required")
+        if self.nonpositive and self.optimizer is not Optimizer.LBFGS:
+            raise ValueError("sign constraints (nonpositive) need optimizer='lbfgs'")
 
     @property
     def fixed_weights(self) -> dict[str, float]:
@@ -340,6 +347,7 @@ class _Problem:
     div: float
     l2: float
     prior: Prior | None
+    upper: np.ndarray | None = None     # (K,) upper bounds of the weights (None: none)
 
     @functools.cached_property
     def _prior_args(self) -> tuple[np.ndarray, np.ndarray]:
@@ -384,11 +392,15 @@ def _problem(buffer: FeatureBuffer, config: IRLConfig, scales: np.ndarray,
             theta[names.index(name)] = float(val)
             free[names.index(name)] = False
     div = 1.0 if config.gradient is GradientScale.SUM else float(buffer.n_scenes)
+    upper = None
+    if any(n in names for n in config.nonpositive):
+        upper = np.where(np.isin(np.asarray(names), config.nonpositive) & free, 0.0, np.inf)
+        theta = np.minimum(theta, upper)            # a feasible start
     c = np.ascontiguousarray
     return _Problem(c(Fn, dtype=np.float64), c(pm, dtype=np.bool_),
                     c(buffer.human_index, dtype=np.int64),
                     c(np.where(pm, buffer.fde, np.nan), dtype=np.float64), free, theta,
-                    div, float(config.l2), prior)
+                    div, float(config.l2), prior, upper)
 
 
 def _record(prob: _Problem, theta: np.ndarray, k: int) -> dict:
@@ -441,12 +453,16 @@ def _lbfgs(prob: _Problem, config: IRLConfig) -> tuple[np.ndarray, dict, dict]:
         records.append(prob.evaluate(full(x), k)[0])
         thetas.append(full(x))
 
-    res = minimize(neg, base[free], jac=True, method="L-BFGS-B",
+    bounds = None if prob.upper is None else [(None, u if math.isfinite(u) else None)
+                                              for u in prob.upper[free]]
+    res = minimize(neg, base[free], jac=True, method="L-BFGS-B", bounds=bounds,
                    callback=step if config.record_history else None,
                    options={"maxiter": config.max_iter, "gtol": config.tol, "ftol": 1e-15,
                             "maxcor": 20})
     theta = full(res.x)
     J, grad = prob.objective(theta)
+    if prob.upper is not None:       # at an active bound only the outward gradient is left
+        grad = np.where((theta >= prob.upper) & (grad > 0), 0.0, grad)
     gnorm = float(np.abs(grad).max())
     # a line search that cannot improve f any more (ABNORMAL) at a gradient that is zero to the
     # objective's rounding (sqrt(eps) relative) is at the optimum; any larger gradient is not
@@ -487,6 +503,8 @@ def fit_maxent(buffer: FeatureBuffer, config: IRLConfig = IRLConfig(),
                "gradient": config.gradient.value, "l2": config.l2, "lr": config.lr,
                "seed": config.seed, "fixed": config.fixed_weights,
                "prior_strength": 0.0 if prior is None else prior.mean_strength}
+    if config.nonpositive:
+        summary["nonpositive"] = list(config.nonpositive)
     return RewardWeights(str(driver_id), names, theta, scales, summary), hist
 
 

@@ -61,6 +61,11 @@ class DrivingConfig:
     # the demonstrations' polynomial fits are jerkier than the sampled candidates, so a fit can
     # come out paying for jerk, which the stop profiles (never in training) then exploit
     comfort_never_rewarded: bool = True
+    # the candidates' rollout starts every predicted neighbour on its forecast, reacting (the
+    # IDM override chain) only once a candidate forces it, as the demonstrations were scored
+    # in training (neighbours replay until forced); carried over as reacting, a queue behind a
+    # standing ego made every drive-off pay for its followers' IDM overshoot (interaction)
+    forecast_until_forced: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -73,10 +78,16 @@ class DrivingConfig:
     def paper(cls) -> DrivingConfig:
         """The paper's planner: the log window (oracle), its candidates, no safety layer."""
         return cls(prediction=Prediction.ORACLE, candidates=None,
-                   safety=SafetyConfig(mode=SafetyMode.OFF), comfort_never_rewarded=False)
+                   safety=SafetyConfig(mode=SafetyMode.OFF), comfort_never_rewarded=False,
+                   forecast_until_forced=False)
 
 
 COMFORT_FEATURES = ("abs_ax", "abs_ay", "abs_jerk_x")
+# costs by their definition (comfort, running below the desired or the gap's speed, off the
+# lane's flow, closer than the preferred headway): a driving fit keeps their weights <= 0
+# (``irl.IRLConfig.nonpositive``) instead of clipping a fitted reward for them afterwards
+DRIVING_COSTS = COMFORT_FEATURES + ("speed_shortfall", "speed_shortfall_end",
+                                    "flow_speed_deviation", "headway_shortfall")
 
 
 def driving_weights(weights: RewardWeights) -> RewardWeights:
@@ -142,6 +153,9 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     driver's parameters."""
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
+    if config.forecast_until_forced and pred_start is not None and \
+            config.prediction != Prediction.ORACLE:
+        pred_start = replace(pred_start, overridden=np.zeros_like(pred_start.overridden))
     cand = sample_candidates(scene, road, sampling, rng)
     v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \
         desired_speed(v_start_mps, scene, road)

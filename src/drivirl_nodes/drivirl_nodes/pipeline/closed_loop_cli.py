@@ -32,7 +32,7 @@ from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
 from drivirl_nodes.core.errors import DataError, DrivirlError
 from drivirl_nodes.core.feature_registry import named_variants
-from drivirl_nodes.core.planner import DrivingConfig
+from drivirl_nodes.core.planner import DRIVING_COSTS, DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
@@ -129,7 +129,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     (every source; default the protocol's per-source minimum)."""
     kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
     config = PC.ProtocolConfig.clean(seed=seed, **kw)
-    config = replace(config, irl=replace(config.irl, seed=seed))
+    config = replace(config, irl=replace(config.irl, seed=seed, nonpositive=DRIVING_COSTS))
     if egos:
         chosen = P.resolve_drivers(sources, egos)
     else:
