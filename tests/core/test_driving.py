@@ -13,7 +13,11 @@ from drivirl_nodes.core.closed_loop import (
     reference_candidates,
     simulate,
 )
-from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver, RewardDriver
+from drivirl_nodes.core.closed_loop_drivers import (
+    PREFERRED_HEADWAY_KEY,
+    IdmMobilDriver,
+    RewardDriver,
+)
 from drivirl_nodes.core.environment import (
     EnvironmentConfig,
     WorldStart,
@@ -233,3 +237,46 @@ def test_a_queued_ego_drives_off_after_its_leader_despite_its_followers():
     assert run.x_m[70] - run.x_m[0] < 2.0                 # waited behind the leader
     assert run.x_m[-1] - run.x_m[0] > 80.0 and run.speed_mps[-1] > 6.0
     assert runs[False].x_m[-1] - runs[False].x_m[0] < 0.5 * (run.x_m[-1] - run.x_m[0])
+
+
+def test_a_run_that_began_in_a_queue_keeps_up_when_its_lane_speeds_up():
+    """The run began at 3 m/s behind a leader at 3 m/s (its desired speed: 3 m/s, all it had
+    shown); the leader then speeds up to 12 m/s. The desired speed is at least the lane's
+    flow observed ahead, so the ego keeps up; held at the start's 3 m/s it falls behind."""
+    frames = 401
+    t = np.arange(frames) * DT
+    v_lead = np.clip(3.0 + 1.0 * (t - 5.0), 3.0, 12.0)
+    leader = 130.0 + np.concatenate([[0.0], np.cumsum(v_lead[:-1] * DT)])
+    ego = _speed_profile(3.0, frames, x0=110.0)
+    tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0)}, frames)
+    cfg = ClosedLoopConfig(max_duration_s=35.0)
+    runs = {f: simulate(tracks, lanes(1), 1, WithDesired(RewardDriver(
+        "learned", weights(), DrivingConfig(desired_at_least_flow=f)), 3.0), cfg)
+        for f in (True, False)}
+    up, held = runs[True], runs[False]
+    assert up.collision_step == -1
+    assert up.speed_mps[-50:].min() > 10.0, up.speed_mps[-50:].min()
+    gap = leader[up.steps] - up.x_m[-1]
+    assert gap < 60.0, gap
+    assert held.speed_mps[-50:].max() < 5.0
+
+
+def test_a_personal_headway_carried_by_the_weights_is_the_one_kept():
+    """The same reward with a preferred headway of 2.5 s or 1.0 s in its weights' summary
+    (a personal model's trait from its training windows) behind a leader at 10 m/s: the
+    first follows farther back."""
+    frames = 401
+    ego = _speed_profile(10.0, frames, x0=100.0)
+    leader = _speed_profile(10.0, frames, x0=125.0)
+    tracks = tracks_of({1: (ego, 0.0), 2: (leader, 0.0)}, frames)
+    gaps = {}
+    for h in (2.5, 1.0):
+        w = weights(headway_shortfall=-20.0)
+        w = replace(w, summary={PREFERRED_HEADWAY_KEY: h})
+        assert RewardDriver("p", w).headway_s == h
+        run = simulate(tracks, lanes(1), 1, WithDesired(RewardDriver("p", w), 14.0),
+                       ClosedLoopConfig(max_duration_s=35.0))
+        assert run.collision_step == -1
+        gaps[h] = float(np.median(leader[run.steps - 50:run.steps + 1] - run.x_m[-51:]))
+    assert gaps[2.5] > gaps[1.0] + 5.0, gaps
+    assert RewardDriver("g", weights()).headway_s is None      # general: the run's

@@ -14,22 +14,35 @@ from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights
 from .types import Scene, TrackSet
 
+# a personal model's own preferred time headway [s] (from its training windows), carried in
+# its weights' summary beside the weights it was fitted with
+PREFERRED_HEADWAY_KEY = "preferred_headway_s"
+
 
 @dataclass(frozen=True)
 class RewardDriver:
     """The learned planner (``core.planner``): propose -> predict -> safety layer -> the
     reward's most probable allowed candidate (or a seeded draw). ``driving``: its stages;
-    ``DrivingConfig.paper()`` is the paper's planner on the log window (an oracle)."""
+    ``DrivingConfig.paper()`` is the paper's planner on the log window (an oracle). Its
+    preferred headway: the weights' own (``PREFERRED_HEADWAY_KEY``, a personal model's)
+    when they carry one, else the run's (the log before it, else the population)."""
 
     name: str
     weights: RewardWeights
     driving: DrivingConfig = field(default_factory=DrivingConfig)
 
+    @property
+    def headway_s(self) -> float | None:
+        h = (self.weights.summary or {}).get(PREFERRED_HEADWAY_KEY)
+        return None if h is None else float(h)
+
     def plan(self, view: PlanningView, rng: np.random.Generator) -> Plan:
         cfg = view.config
+        own = self.headway_s
         return plan(view.scene, view.start, view.road, self.weights, cfg.sampling,
                     cfg.environment, self.driving, rng, view.v_start_mps, cfg.temperature,
-                    cfg.selection == Selection.SAMPLED, view.desired_speed_mps, view.headway_s)
+                    cfg.selection == Selection.SAMPLED, view.desired_speed_mps,
+                    view.headway_s if own is None else own)
 
     def reference(self, view: PlanningView, rng: np.random.Generator) -> Reference:
         p = self.plan(view, rng)

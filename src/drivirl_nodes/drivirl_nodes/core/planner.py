@@ -15,7 +15,9 @@ The reward reads the paper's eight features and, when its weights name them, the
 ones (``core.feature_registry``) with the driver's context: the desired speed and preferred
 headway fixed when the run began from what was known then (``core.traits.run_traits``: the
 human's log before the run when there is one, else its speed then or the road's flow around
-it, and the population headway); the flow of its lane now.
+it, and the population headway; a personal model's own headway from its training windows,
+``closed_loop_drivers.RewardDriver``); the flow of its lane now, which is also a floor of the
+desired speed (``DrivingConfig.desired_at_least_flow``).
 
 ``DrivingConfig.paper()`` is the paper's planner (oracle log window, its candidates only, no
 safety layer): the behaviour of the closed loop before this module.
@@ -66,6 +68,12 @@ class DrivingConfig:
     # in training (neighbours replay until forced); carried over as reacting, a queue behind a
     # standing ego made every drive-off pay for its followers' IDM overshoot (interaction)
     forecast_until_forced: bool = True
+    # the desired speed is at least the flow of the ego's lane observed ahead now (a stand-in
+    # for the training scenes' recent-speed estimate, which follows a human keeping up with
+    # its lane): a desired speed fixed at a queue's speed when the run began capped the speed
+    # shortfall's target there after the queue had dissolved (re-estimating it from the
+    # ego's own driven speeds instead lowered it whenever the ego fell behind)
+    desired_at_least_flow: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -79,7 +87,7 @@ class DrivingConfig:
         """The paper's planner: the log window (oracle), its candidates, no safety layer."""
         return cls(prediction=Prediction.ORACLE, candidates=None,
                    safety=SafetyConfig(mode=SafetyMode.OFF), comfort_never_rewarded=False,
-                   forecast_until_forced=False)
+                   forecast_until_forced=False, desired_at_least_flow=False)
 
 
 COMFORT_FEATURES = ("abs_ax", "abs_ay", "abs_jerk_x")
@@ -159,12 +167,15 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     cand = sample_candidates(scene, road, sampling, rng)
     v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \
         desired_speed(v_start_mps, scene, road)
+    flow = lane_flow_speed(pred, road)
+    if config.desired_at_least_flow and math.isfinite(flow):
+        v_des = max(v_des, flow)
     if config.candidates is not None:
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     safety_on = config.safety.mode != SafetyMode.OFF
     ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
-    ctx = FeatureContext(v_des, lane_flow_speed(pred, road), headway_s)
+    ctx = FeatureContext(v_des, flow, headway_s)
     f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
     r = rewards(f, driving_weights(weights) if config.comfort_never_rewarded else weights)
     if safety_on:

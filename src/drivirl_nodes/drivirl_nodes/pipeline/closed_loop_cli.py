@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,11 +24,12 @@ from pathlib import Path
 from drivirl_nodes.core.closed_loop import (
     ClosedLoopConfig,
     ClosedLoopRun,
+    PassWorld,
     Selection,
     simulate,
     trace_of,
 )
-from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY, RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
 from drivirl_nodes.core.errors import DataError, DrivirlError
@@ -37,6 +39,7 @@ from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
+from drivirl_nodes.core.traits import run_traits
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
 from drivirl_nodes.pipeline import protocol as P
@@ -145,14 +148,31 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
         if key not in res.personalized:
             continue                        # no train or no test scenes: not evaluated
         frame0 = int(tracks.frame[tracks.rows_of(vid)][0])
+        _train, test = P.driver_split(tracks, road, vid, config)
         if start == StartAt.TEST:
-            _train, test = P.driver_split(tracks, road, vid, config)
             frame0 = int(test[0].frame0)
-        w = {"personalized": res.personalized[key].get(variant),
-             "shrunk": res.shrunk.get(key, {}).get(variant),
+        own = personal_headway(tracks, road, vid, int(test[0].frame0))
+        w = {"personalized": with_headway(res.personalized[key].get(variant), own),
+             "shrunk": with_headway(res.shrunk.get(key, {}).get(variant), own),
              "general": res.general.get(variant)}
         out.append(FittedEgo(key, specs[si], int(vid), frame0, w))
     return out
+
+
+def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int) -> float:
+    """The driver's preferred time headway [s] from its log before its first test scene (its
+    training windows: clean mode splits in time), shrunk to the population
+    (``core.traits``): a personal model's trait beside its weights."""
+    world = PassWorld(tracks, road, ego_id)
+    return run_traits(tracks, ego_id, test_frame0, math.nan, world.frame_rows).headway_s
+
+
+def with_headway(weights: RewardWeights | None, headway_s: float) -> RewardWeights | None:
+    """``weights`` carrying the driver's own preferred headway in their summary
+    (``PREFERRED_HEADWAY_KEY``, read by ``RewardDriver``; weights files keep it)."""
+    if weights is None or not math.isfinite(headway_s):
+        return weights
+    return replace(weights, summary={**weights.summary, PREFERRED_HEADWAY_KEY: float(headway_s)})
 
 
 def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:
