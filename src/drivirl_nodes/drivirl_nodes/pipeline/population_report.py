@@ -7,7 +7,7 @@ The online curves choose every hyper-parameter again without the scored driver's
 (``online_traces``), so the windows a curve scores never entered a choice for that driver."""
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from drivirl_nodes.pipeline import protocol as P
@@ -39,23 +39,26 @@ from drivirl_nodes.pipeline.population_eval import (
     types_model,
     types_note,
 )
+from drivirl_nodes.pipeline.results import DriverRow
 
 
 # ---- on a protocol result ---------------------------------------------------------------------
-def demos_kept(rows, kind: str = "proposed") -> dict[str, tuple[int, int]]:
+def demos_kept(rows: Sequence[DriverRow], kind: str = "proposed") -> dict[str, tuple[int, int]]:
     """source -> (kept, total) training demonstrations of the evaluated drivers (rollout
     ``kind``)."""
+    counted = [r for r in rows if kind in r.demos]
     out: dict[str, tuple[int, int]] = {}
-    if not len(rows) or f"n_train_{kind}" not in rows:
-        return out
-    for src in sorted({source_of(k) for k in rows["driver"]}):
-        r = rows[[source_of(k) == src for k in rows["driver"]]]
-        kept = int(r[f"n_train_{kind}"].sum())
-        out[src] = (kept, kept + int(r[f"n_dropped_{kind}"].sum()))
+    for src in sorted({source_of(r.driver) for r in counted}):
+        d = [r.demos[kind] for r in counted if source_of(r.driver) == src]
+        kept = sum(c.kept for c in d)
+        out[src] = (kept, kept + sum(c.dropped for c in d))
     return out
 
 
-POPULATION_VARIANTS = ("proposed", "extended")     # the feature sets the model is run on
+def population_variants() -> tuple[str, ...]:
+    """The feature sets the population models are run on: the paper's eight ('proposed'),
+    then every feature set the feature registry names (the extended set, any registered)."""
+    return ("proposed", *(v for v in PC.all_variants() if v not in PC.VARIANTS))
 
 
 def population_report(result, sources, online: bool = False, cache_dir=None,
@@ -65,7 +68,7 @@ def population_report(result, sources, online: bool = False, cache_dir=None,
     with ``out_dir`` each population is written to ``population_<variant>.yaml`` there (the
     trainer's online mode reads it)."""
     return "\n".join(variant_report(result, sources, v, online, cache_dir, log, out_dir)
-                     for v in POPULATION_VARIANTS if v in result.general)
+                     for v in population_variants() if v in result.general)
 
 
 def variant_report(result, sources, variant: str, online: bool = False, cache_dir=None,
@@ -94,15 +97,15 @@ def variant_report(result, sources, variant: str, online: bool = False, cache_di
         head = personalize_axis(train, test, pop, pool, log=log)
         fitted["headway"] = head.weights
         notes.append(format_axis_choice(head.choice))
+    rows = {r.driver: r for r in result.drivers}
     hl = {}
     for k in sorted(train):
-        row = result.rows[result.rows["driver"] == k].iloc[0]
-        hl[k] = {"general": row[f"general_{variant}_hl_test"],
-                 "plain": row[f"personalized_{variant}_hl_test"],
-                 "shrunk": row[f"shrunk_{variant}_hl_test"],
+        hl[k] = {"general": rows[k].scores("general", variant).hl_test_m,
+                 "plain": rows[k].scores("personalized", variant).hl_test_m,
+                 "shrunk": rows[k].scores("shrunk", variant).hl_test_m,
                  **{m: P.evaluate(w[k], test[k], cfg.hl_k)["hl_mean"]
                     for m, w in fitted.items()}}
-    kept = demos_kept(result.rows, PC.ROLLOUT_KIND.get(variant, variant))
+    kept = demos_kept(result.drivers, PC.rollout_kind(variant))
     text = [f"# Population models, variant `{variant}` (features: "
             f"{', '.join(general.feature_names)})", "",
             "## Demonstrations kept by the validity filter (evaluated drivers' training windows)",

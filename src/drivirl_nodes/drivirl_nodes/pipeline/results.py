@@ -47,14 +47,16 @@ class DriverJobResult:
 class RowKey:
     """One column of the protocol's per-driver rows, built in one place: ``<model>[_<variant>]
     _<metric>[_<split>][_<qualifier>]`` (``personalized_proposed_hl_test``,
-    ``constant_velocity_hl_test``, ``human_lc_train``). Writers and readers of the rows
-    (protocol, tables, report, training) name columns with it, never with format strings."""
+    ``constant_velocity_hl_test``, ``human_lc_train``; a rollout kind's training demonstrations
+    kept and dropped: ``n_train_proposed``, ``n_dropped_proposed``, see :func:`demos_col`).
+    Every column of ``DriverRow.record`` is named with it, never with format strings; readers
+    read the typed ``DriverRow`` fields, and the DataFrame view is for rows.csv and analysis."""
 
     model: str                     # a driver model's name, or 'human'
     metric: str                    # 'hl', 'll', 'lc', 'hov_entries', 'top1_fde', 'strength', ...
     split: str = "test"            # 'train' | 'test' | '' (a per-driver setting)
     variant: str = ""              # the protocol variant of a learned model ('' for baselines)
-    qualifier: str = ""            # 'no_human' | 'valid' | 'forecast' | ''
+    qualifier: str = ""            # 'no_human' | 'valid' | 'forecast' | a rollout kind | ''
 
     def __str__(self) -> str:
         return "_".join(p for p in (self.model, self.variant, self.metric, self.split,
@@ -65,6 +67,12 @@ def col(model: str, metric: str, split: str = "test", variant: str = "",
         qualifier: str = "") -> str:
     """The column name of a :class:`RowKey`."""
     return str(RowKey(model, metric, split, variant, qualifier))
+
+
+def demos_col(kind: str, dropped: bool = False) -> str:
+    """The column of a rollout kind's training demonstrations kept (``n_train_<kind>``) or
+    dropped by the validity filter (``n_dropped_<kind>``)."""
+    return col("n", "dropped" if dropped else "train", "", qualifier=kind)
 
 
 # ---- the protocol's rows ----------------------------------------------------------------------
@@ -142,8 +150,8 @@ class DriverRow:
                                "n_train_scenes": self.n_train_scenes, "n_test": self.n_test,
                                "test_overlapping_train": self.test_overlapping_train}
         for kind, d in self.demos.items():
-            out[f"n_train_{kind}"] = d.kept
-            out[f"n_dropped_{kind}"] = d.dropped
+            out[demos_col(kind)] = d.kept
+            out[demos_col(kind, dropped=True)] = d.dropped
         for (model, v), s in self.learned.items():
             out.update({col(model, "hl", "train", v): s.hl_train_m,
                         col(model, "hl", "train", v, "no_human"): s.hl_train_no_human_m,

@@ -26,10 +26,11 @@ PAPER_TABLE1 = {"proposed": (1.572, -2.062, 2.066), "no_interaction": (1.708, -2
                 "no_reactive": (1.533, -2.016, 2.145)}
 PAPER_TABLE2 = {"proposed": (2.231, -2.411, 2.681), "no_interaction": (2.473, -2.474, 3.410),
                 "no_reactive": (2.161, -2.381, 3.174)}
-PAPER_TABLE3 = {"proposed_personalized": (None, None, 2.316),
-                "proposed_general": (None, None, 2.722),
-                "forecast_personalized": (1.938, -2.181, 2.354),
-                "forecast_general": (2.266, -2.429, 3.158)}
+# Table 3: (variant learned on, model) -> the paper's (HL train, LL train, HL test)
+PAPER_TABLE3 = {("proposed", "personalized"): (None, None, 2.316),
+                ("proposed", "general"): (None, None, 2.722),
+                ("forecast", "personalized"): (1.938, -2.181, 2.354),
+                ("forecast", "general"): (2.266, -2.429, 3.158)}
 
 
 
@@ -178,13 +179,13 @@ def make_tables(rows: Sequence[DriverRow], variants: Sequence[str]) -> dict[str,
     t3 = []
     for model in ("personalized", "general"):
         c = per_driver(same, lambda r, m=model: r.forecast_hl_test_m.get(m, np.nan))
-        pub = PAPER_TABLE3[f"proposed_{model}"]
+        pub = PAPER_TABLE3["proposed", model]
         t3.append({"method": f"proposed ({model}), learned on log replay, tested with forecasting",
                    "hl_train": np.nan, "hl_train_no_human": np.nan, "ll_train": np.nan,
                    "hl_test": nanmean(c), "n_drivers": int(np.isfinite(c).sum()),
                    "paper_hl_train": np.nan, "paper_ll_train": np.nan, "paper_hl_test": pub[2]})
     for model in ("personalized", "general"):
-        pub = PAPER_TABLE3[f"forecast_{model}"]
+        pub = PAPER_TABLE3["forecast", model]
         hl_test = _learned(same, model, "forecast", lambda s: s.hl_test_m)
         t3.append({"method": f"w/ forecasting model ({model}), learned and tested with forecasting",
                    "hl_train": nanmean(_learned(same, model, "forecast", lambda s: s.hl_train_m)),
