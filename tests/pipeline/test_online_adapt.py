@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from drivirl_nodes.core import feature_registry as fr
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.population import DriverTypes
@@ -52,6 +53,24 @@ def test_population_file_round_trip_and_refusal(tmp_path):
     odd = DriverTypes(TYPES[:, :3], np.log([0.3, 0.7]), FEATURE_NAMES[:3], SCALES[:3])
     with pytest.raises(ConfigError, match="no protocol variant"):
         online_adapt.population_variant(odd)
+
+
+def test_population_variant_sees_a_registered_variant():
+    """The variant a population's features name comes from the feature registry: a toy
+    variant registered from a test module is found, and is gone once unregistered."""
+    names = (*FEATURE_NAMES, "toy_abs_y")
+    toy = DriverTypes(np.zeros((1, len(names))), np.zeros(1), names, np.ones(len(names)))
+    fr.register_feature(fr.FeatureSpec("toy_abs_y", "|y| (>= 0)", "m",
+                                       step_values=lambda cols, ctx: np.abs(cols.y_m),
+                                       variants=frozenset({"toy_set"})))
+    try:
+        assert online_adapt.population_variant(toy) == "toy_set"
+        eight = DriverTypes(TYPES, np.log([0.3, 0.7]), FEATURE_NAMES, SCALES)
+        assert online_adapt.population_variant(eight) == "proposed"
+    finally:
+        fr.unregister_feature("toy_abs_y")
+    with pytest.raises(ConfigError, match="no protocol variant"):
+        online_adapt.population_variant(toy)
 
 
 def test_streamed_versions_equal_offline(i80_path):

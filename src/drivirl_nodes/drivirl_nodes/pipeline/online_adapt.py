@@ -91,12 +91,15 @@ def load_population(path: str | Path) -> tuple[DriverTypes, float]:
 
 def population_variant(model: DriverTypes, path: str | Path = "") -> str:
     """The protocol variant whose features a population has (its windows are built with
-    them): the paper's eight ('proposed') or the extended set; ConfigError otherwise."""
-    for v in ("proposed", PC.EXTENDED_VARIANT, "no_interaction"):
-        if tuple(model.feature_names) == PB.variant_names(v):
+    them): the first of the feature registry's variants (``all_variants``: the paper's
+    eight as 'proposed', the extended set, any registered one) scoring exactly its
+    features; ConfigError otherwise."""
+    names = tuple(model.feature_names)
+    for v in PC.all_variants():
+        if names == PB.variant_names(v):
             return v
-    raise ConfigError(f"population features {list(model.feature_names)} are no protocol "
-                      "variant's", path=str(path))
+    raise ConfigError(f"population features {list(names)} are no protocol variant's",
+                      path=str(path))
 
 
 # ---- the posterior after k windows --------------------------------------------------------------
