@@ -13,13 +13,13 @@ ros2_ws/drivirl.py, which provides the environment.
 from __future__ import annotations
 
 import argparse
-import signal
 import socket
 import sys
 import time
 
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.pipeline import cluster
+from drivirl_nodes.pipeline.cli_guard import CliGuard
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -48,33 +48,26 @@ def _check_port(port: int) -> None:
 
 def main(argv: list[str]) -> int:
     a = parse(argv)
-    try:
+    with CliGuard("cluster stopped (scheduler and workers)", sigterm=True) as cmd:
         if a.workers < 1:
             raise DrivirlError(f"--workers {a.workers}: need at least 1")
         _check_port(a.port)
-        signal.signal(signal.SIGTERM, signal.default_int_handler)   # stop like Ctrl-C
         lp = cluster.LocalProcesses.start(a.workers, a.port, quiet=not a.verbose)
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    try:
-        print(f"[drivirl] Dask scheduler {lp.address} with {a.workers} worker(s); Ctrl-C stops "
-              f"them.\n[drivirl] try: python3 ros2_ws/drivirl.py train --bag BAG "
-              f"--scheduler {lp.address}", flush=True)
-        while lp.scheduler.poll() is None:
-            time.sleep(0.5)
+        try:
+            print(f"[drivirl] Dask scheduler {lp.address} with {a.workers} worker(s); Ctrl-C "
+                  f"stops them.\n[drivirl] try: python3 ros2_ws/drivirl.py train --bag BAG "
+                  f"--scheduler {lp.address}", flush=True)
+            while lp.scheduler.poll() is None:
+                time.sleep(0.5)
+        finally:
+            lp.stop()
         if lp.scheduler.returncode == 0:        # it got the terminal's Ctrl-C first
+            print("[drivirl] cluster stopped", flush=True)
             return 0
-        print(f"error: the dask scheduler exited with code {lp.scheduler.returncode}",
-              file=sys.stderr, flush=True)
+        print(f"error: the dask scheduler exited with code {lp.scheduler.returncode}; "
+              "cluster stopped", file=sys.stderr, flush=True)
         return 1
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        lp.stop()
-        print("[drivirl] cluster stopped", flush=True)
+    return cmd.exit_code
 
 
 if __name__ == "__main__":

@@ -13,13 +13,12 @@ Run through ros2_ws/drivirl.py, which provides the environment.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from datetime import datetime
 from pathlib import Path
 
-from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.pipeline.cli_guard import CliGuard
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.ros import launch
 
@@ -54,24 +53,23 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 def main(argv: list[str]) -> int:
     a = parse(argv)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")
     out = Path(a.out or launch.ROOT / "reports" / name)
-    stage = "loading the sources"
-    try:
+    with CliGuard("stopped; no report or weights written", sigterm=True) as cmd:
+        cmd.stage = "loading the sources"
         wdirs = {mode: launch.weights_out_dir(f"{a.weights_out}/{mode}", name, a.force)
                  for mode in a.modes} if a.weights_out else {}
         sources, labels = training.load_sources(a.bag, a.data, a.location or None,
                                                 allow_gaps=a.allow_gaps)
         runs = {}
         for mode in a.modes:
-            stage = f"training ({mode} mode)"
+            cmd.stage = f"training ({mode} mode)"
             runs[mode], cfg = training.train_cli(sources, labels, mode, a)
             if mode in wdirs:
                 with atomic_dir(wdirs[mode], keep_existing=True) as tmp:
                     training.write_weights(runs[mode].result, tmp,
                                            training.run_summary(runs[mode], cfg))
-        stage = "writing the report"
+        cmd.stage = "writing the report"
         with atomic_dir(out) as tmp:             # the report appears whole or not at all
             path = report.write_report(runs, tmp, name, "drivirl.py report " + " ".join(argv),
                                        a.candidate_drivers)
@@ -85,13 +83,7 @@ def main(argv: list[str]) -> int:
         print(f"[drivirl] report of {len(sources)} source(s) ({'; '.join(labels)}), "
               f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}", flush=True)
         return 0
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\n[drivirl] interrupted (SIGINT) while {stage}: stopped; no report or weights "
-              "written", file=sys.stderr, flush=True)
-        return 130
+    return cmd.exit_code
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ Run through ros2_ws/drivirl.py, which provides the environment.
 from __future__ import annotations
 
 import argparse
-import signal
 import subprocess
 import sys
 from datetime import datetime
@@ -28,6 +27,7 @@ from pathlib import Path
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.io import bagio
 from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.pipeline.cli_guard import CliGuard
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.ros import launch
 
@@ -108,16 +108,16 @@ def headline(run, out: str) -> None:
 def main(argv: list[str]) -> int:
     argv = launch.split_ros_args(argv)
     a = parse(argv)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
     name = a.name or datetime.now().strftime("train_%Y%m%d_%H%M%S")
-    stage = "starting"
-    try:
+    with CliGuard("stopped; nothing half-written left (no new bag, weights or report)",
+                  sigterm=True) as cmd:
+        cmd.stage = "starting"
         targets = [launch.bag_target("", name if i == 0 else f"{name}_{i}", a.force,
                                      always_temp=True) for i in range(len(a.data))]
         out = str(launch.weights_out_dir(a.out, name, a.force))
         bags = list(a.bag)
         for src, (final, tmp) in zip(a.data, targets):
-            stage = f"recording {src}"
+            cmd.stage = f"recording {src}"
             bags.append(record(src, final, tmp))
         if not bags:
             print("error: give --bag (recorded bags) or --data (record first)", file=sys.stderr)
@@ -130,19 +130,18 @@ def main(argv: list[str]) -> int:
                 "n_train": a.n_train, "epochs": a.epochs, "out_dir": out,
                 "scheduler": a.scheduler, "n_workers": a.workers, "cache_dir": a.cache_dir,
                 "linger_s": -1.0, "progress": not a.no_progress})
-            try:
-                return proc.wait()
-            except KeyboardInterrupt:
-                launch.stop([proc])
-                print("[drivirl] interrupted (SIGINT): trainer stopped", file=sys.stderr,
-                      flush=True)
-                return 130
-        stage = "loading the bags"
+            with CliGuard("trainer stopped", newline=False) as node:
+                try:
+                    return proc.wait()
+                finally:
+                    launch.stop([proc])
+            return node.exit_code
+        cmd.stage = "loading the bags"
         sources, labels = training.load_sources(bags, (), a.location or None,
                                                 allow_gaps=a.allow_gaps)
-        stage = f"training ({a.mode} mode)"
+        cmd.stage = f"training ({a.mode} mode)"
         run, config = training.train_cli(sources, labels, a.mode, a)
-        stage = f"writing the weights to {out}"
+        cmd.stage = f"writing the weights to {out}"
         with atomic_dir(out, keep_existing=True) as tmp:     # appears whole or not at all
             paths = training.write_weights(run.result, tmp, training.run_summary(run, config))
         summary = (f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
@@ -153,9 +152,9 @@ def main(argv: list[str]) -> int:
         if a.data and a.report_modes:
             runs = {}
             for mode in a.report_modes:
-                stage = f"training for the report ({mode} mode)"
+                cmd.stage = f"training for the report ({mode} mode)"
                 runs[mode] = run if mode == a.mode else training.train_cli(sources, labels, mode, a)[0]
-            stage = "writing the report"
+            cmd.stage = "writing the report"
             final = launch.ROOT / "reports" / name
             with atomic_dir(final) as tmp:
                 path = report.write_report(runs, tmp, name, "drivirl.py train " + " ".join(argv))
@@ -163,13 +162,7 @@ def main(argv: list[str]) -> int:
             summary += f"; report {path}"
         print(summary, flush=True)
         return 0
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\n[drivirl] interrupted (SIGINT) while {stage}: stopped; nothing half-written "
-              "left (no new bag, weights or report)", file=sys.stderr, flush=True)
-        return 130
+    return cmd.exit_code
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from drivirl_nodes.core.closed_loop import (
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
-from drivirl_nodes.core.errors import DataError, DrivirlError
+from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.feature_registry import named_variants
 from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
@@ -41,6 +41,7 @@ from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
@@ -295,17 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+@guarded_cli("closed loop stopped, no report written")   # the report appears only whole
 def cli(argv: Sequence[str] | None = None) -> int:
     """``main`` with bad input (wrong --data, unknown --egos, unreadable data) as one line."""
-    try:
-        return main(argv)
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:     # Ctrl-C: one line; the report directory appears only whole
-        print("\n[drivirl] interrupted (SIGINT): closed loop stopped, no report written",
-              file=sys.stderr, flush=True)
-        return 130
+    return main(argv)
 
 
 if __name__ == "__main__":

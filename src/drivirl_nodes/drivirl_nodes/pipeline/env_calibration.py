@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.environment import EnvironmentConfig
-from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_buffers as PB
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.sources import data_names, data_sources
 
 
@@ -167,9 +167,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+@guarded_cli("environment calibration stopped, nothing written")
+def cli(argv: Sequence[str] | None = None) -> int:
+    """``main`` with bad input as one line, Ctrl-C as one line (``cli_guard``)."""
+    return main(argv)
+
+
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(cli())

@@ -15,13 +15,13 @@ from pathlib import Path
 from typing import Any
 
 from drivirl_nodes.core.baselines import calibrated_mobil
-from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.core.reward import save_weights
 from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.pipeline import learning_curve as lc
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.baseline_eval import calibrate, calibration_grid
+from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.cluster import parallel_map
 from drivirl_nodes.pipeline.population_report import population_report
 from drivirl_nodes.pipeline.protocol import eligible_drivers, round_robin, run_protocol
@@ -133,17 +133,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+@guarded_cli("protocol stopped, nothing written")     # --out is written only at the end
 def cli(argv: list[str] | None = None) -> int:
     """``main`` with bad input (wrong --data, unknown --drivers, unreadable data) as one line."""
-    try:
-        return main(argv)
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:          # Ctrl-C: one line; --out is written only at the end
-        print("\n[drivirl] interrupted (SIGINT): protocol stopped, nothing written",
-              file=sys.stderr, flush=True)
-        return 130
+    return main(argv)
 
 
 def calibrate_mobil_main(argv: Sequence[str] | None = None) -> int:

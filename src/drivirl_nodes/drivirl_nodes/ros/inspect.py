@@ -27,7 +27,7 @@ import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from drivirl_nodes.core.errors import DrivirlError
+from drivirl_nodes.pipeline.cli_guard import CliGuard
 from drivirl_nodes.ros.nodes.recorder import message_class
 
 
@@ -259,7 +259,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     a = parse(sys.argv[1:] if argv is None else argv)
     run = {"topics": cmd_topics, "echo": cmd_echo, "hz": cmd_hz}.get(a.command)
-    try:
+    with CliGuard(f"{a.command} stopped") as cmd:
         if run is not None:
             return run(a)
         # deferred on purpose: the bag tools load io.conversions (numba, scipy: ~1.2 s of CPU);
@@ -270,13 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             return bagtools.print_info(Path(a.bag))
         return bagtools.play(Path(a.bag), rate=a.rate, start_s=a.start, topics=a.topics,
                              wait_for_subscribers=a.wait_for_subscribers)
-    except DrivirlError as exc:
-        fail(str(exc))
-    except KeyboardInterrupt:
-        print(f"\n[drivirl] interrupted (SIGINT): {a.command} stopped", file=sys.stderr,
-              flush=True)
-        return 130
-    return 0
+    return cmd.exit_code
 
 
 if __name__ == "__main__":
