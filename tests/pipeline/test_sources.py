@@ -51,3 +51,13 @@ def test_unknown_format_is_one_line(tmp_path) -> None:
 def test_a_second_kind_of_a_name_is_refused() -> None:
     with pytest.raises(ConfigError, match="registered already"):
         sources.register_source_kind(sources.NGSIM)
+
+
+def test_empty_data_directory_names_what_it_looked_for(tmp_path) -> None:
+    """'all' finds nothing: the line names every data name looked for (it read "no all data")."""
+    with pytest.raises(DataError) as every:
+        sources.data_sources(tmp_path)
+    assert str(every.value) == f"{tmp_path}: no i80 or commonroad data in the directory"
+    with pytest.raises(DataError) as one:
+        sources.data_sources(tmp_path, "commonroad")
+    assert str(one.value) == f"{tmp_path}: no commonroad data in the directory"

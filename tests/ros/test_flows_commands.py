@@ -45,7 +45,7 @@ def test_empty_data_dir_is_one_line_never_a_cache(tmp_path, cli, commonroad_path
               sandbox(tmp_path), 120)
     assert res.code == 2, res.err[-3000:]
     line = _one_error(res)
-    assert str(empty) in line and "no all data in the directory" in line, line
+    assert str(empty) in line and "no i80 or commonroad data in the directory" in line, line
     assert "FileNotFoundError" not in res.err
 
 

@@ -88,8 +88,8 @@ def test_bag_info_and_play_into_a_recorder(live, tmp_path):
                      re.M)
     assert re.search(r"^Bag size: +[0-9.]+ (KiB|MiB)$", res.stdout, re.M)
     assert re.search(r"^Storage id: +mcap$", res.stdout, re.M)
-    # integer ns as ros2 bag info prints them (the stamps carry float64 seconds: +-0.3 us)
-    assert re.search(r"^Duration: +29\.9000\d{5}s$", res.stdout, re.M), res.stdout
+    # integer ns as ros2 bag info prints them; stamps are whole microseconds (no float64 noise)
+    assert re.search(r"^Duration: +29\.900000000s$", res.stdout, re.M), res.stdout
     assert "drivirl.synthetic: false" in res.stdout
     assert "drivirl.source: NGSIM-derived" in res.stdout
 

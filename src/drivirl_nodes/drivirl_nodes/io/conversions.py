@@ -92,9 +92,21 @@ def from_array(values, dtype: type = np.float64) -> np.ndarray:
     return np.asarray(values, dtype=dtype)
 
 
+STAMP_RESOLUTION_NS = 1_000      # what a float64 of epoch seconds holds (its step: ~0.24 us)
+
+
 def stamp_from_seconds(t_s: float) -> Time:
-    """Seconds since the epoch -> builtin_interfaces/Time (nanosecond rounding)."""
-    ns = int(round(t_s * 1e9))
+    """Seconds since the epoch -> builtin_interfaces/Time, rounded to the microsecond: the
+    nanosecond digits of a float64 epoch time are rounding noise (1113433136.1 s would be
+    stamped ...100000143 ns, and 300 frames would last 29.900000129 s in ``bag info``); so
+    stamps, log times and durations are whole microseconds, and seconds -> stamp -> seconds
+    -> stamp gives the same stamp."""
+    return stamp_from_ns(round(t_s * (1e9 / STAMP_RESOLUTION_NS)) * STAMP_RESOLUTION_NS)
+
+
+def stamp_from_ns(t_ns: int) -> Time:
+    """Integer nanoseconds since the epoch (a bag's log time) -> builtin_interfaces/Time."""
+    ns = int(t_ns)
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 

@@ -249,12 +249,15 @@ def data_sources(data: str | Path, which: str = ALL, smoothing: Smoothing | str 
         raise ConfigError(f"unknown data selection {which!r} (known: {', '.join(data_names())})",
                           field="source")
     out = []
+    looked = []                       # the data names looked for ('all': every kind's)
     for k in _KINDS.values():
         if k.data_files is not None and which in (ALL, k.data_name):
+            looked.append(k.data_name)
             out += [load_source(f, None, smoothing=smoothing) for f in k.data_files(root)
                     if f.exists()]
     if not out:
-        raise DataError(f"no {which} data in the directory", path=str(root))
+        raise DataError(f"no {' or '.join(looked) or which} data in the directory",
+                        path=str(root))
     return out
 
 

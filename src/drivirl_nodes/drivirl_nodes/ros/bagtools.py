@@ -2,8 +2,8 @@
 (so a planner can run on a bag) with /clock, at a chosen rate, from a chosen offset."""
 from __future__ import annotations
 
-import signal
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -18,7 +18,8 @@ from rosgraph_msgs.msg import Clock
 from tqdm import tqdm
 
 from drivirl_nodes.io import bagio
-from drivirl_nodes.io.conversions import stamp_from_seconds
+from drivirl_nodes.io.conversions import stamp_from_ns
+from drivirl_nodes.pipeline.cli_guard import CliGuard
 from drivirl_nodes.ros.nodes.recorder import message_class
 
 CLOCK = "/clock"
@@ -44,6 +45,7 @@ class BagInfo:
     storage_id: str = "mcap"
     ros_distro: str = ""
     files: tuple[str, ...] = ()
+    complete: bool = True     # False: no metadata.yaml (being recorded, or its writer died)
 
     @property
     def duration_s(self) -> float:
@@ -64,26 +66,41 @@ def _qos(conn) -> str:
 
 
 def bag_info(path: Path) -> BagInfo:
-    """What a bag holds (a crashed bag is recovered first, as every reader does)."""
-    readable = bagio.readable_bag(path)
+    """What a bag holds. It only reads: a bag without metadata.yaml (still being recorded, or
+    its writer died) is described from its complete chunks, recovered into a temporary
+    directory that is removed again, so no ``<bag>.recovered`` appears beside it (one made
+    now would be stale once the recording goes on)."""
+    path = Path(path)
+    if not path.exists():
+        raise bagio.DataError("bag not found", path=str(path))
+    if not path.is_dir() or (path / "metadata.yaml").exists():
+        return _describe(path, path)
+    with tempfile.TemporaryDirectory(prefix="drivirl_bag_info_") as tmp:
+        return _describe(path, bagio.recover_bag(path, Path(tmp) / path.name))
+
+
+def _describe(path: Path, readable: Path) -> BagInfo:
+    """``bag_info`` of ``path``, read from ``readable`` (itself, or its recovery)."""
     reader = bagio.open_reader(readable)
     try:
         topics = tuple(TopicInfo(c.topic, c.msgtype, c.msgcount, _qos(c))
                        for c in sorted(reader.connections, key=lambda c: c.topic))
-        start, end = reader.start_time, reader.end_time
+        # rosbags' end_time is 1 ns *after* the latest message; ros2 bag info prints the latest
+        start, end = reader.start_time, reader.end_time - 1
     finally:
         reader.close()
     meta = yaml.safe_load((readable / "metadata.yaml").read_text()) if readable.is_dir() else {}
     info = (meta or {}).get("rosbag2_bagfile_information", {}) or {}
     custom = info.get("custom_data") or {}
-    files = tuple(str(f) for f in info.get("relative_file_paths") or ()) or (readable.name,)
-    size = sum(f.stat().st_size for f in (readable.rglob("*") if readable.is_dir()
-                                           else [readable]) if f.is_file())
+    files = (tuple(str(f) for f in info.get("relative_file_paths") or ()) if readable == path
+             else tuple(f.name for f in sorted(path.glob("*.mcap")))) or (path.name,)
+    size = sum(f.stat().st_size for f in (path.rglob("*") if path.is_dir() else [path])
+               if f.is_file())
     empty = not any(t.count for t in topics)
-    return BagInfo(readable, 0 if empty else int(start), 0 if empty else int(end), topics,
+    return BagInfo(path, 0 if empty else int(start), 0 if empty else int(end), topics,
                    {k: v for k, v in sorted(custom.items()) if k.startswith("drivirl.")},
                    size, str(info.get("storage_identifier") or "mcap"),
-                   str(info.get("ros_distro") or ""), files)
+                   str(info.get("ros_distro") or ""), files, complete=readable == path)
 
 
 def _size_text(n: int) -> str:
@@ -111,6 +128,9 @@ def print_info(path: Path) -> int:
     print(pad.format("Bag path:") + str(info.path))
     print(pad.format("Bag size:") + _size_text(info.size_bytes))
     print(pad.format("Storage id:") + info.storage_id)
+    if not info.complete:
+        print(pad.format("Incomplete:") + "no metadata.yaml (still being recorded, or its "
+              "writer died): its complete chunks so far")
     if info.ros_distro:
         print(pad.format("ROS Distro:") + info.ros_distro)
     span = max(0, info.end_ns - info.start_ns) if info.messages else 0    # integer ns
@@ -163,28 +183,37 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
         raise bagio.DataError(f"--rate must be >= 0, got {rate:g}", path=str(path))
 
     reader = bagio.open_reader(path)
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)    # stop like Ctrl-C
-    node = rclpy.create_node("drivirl_bag_play")
-    n = 0
-    bar = None
+    played = [0]               # messages published so far (the interrupted line says how many)
+    with CliGuard(lambda: f"bag play stopped after {played[0]} messages", sigterm=True) as cmd:
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node("drivirl_bag_play")
+        try:
+            _publish(reader, node, path, rate, start_s, topics, wait_for_subscribers, played)
+        finally:
+            reader.close()
+            node.destroy_node()
+            rclpy.try_shutdown()
+    return cmd.exit_code
+
+
+def _publish(reader, node, path: Path, rate: float, start_s: float, topics,
+             wait_for_subscribers: int, played: list[int]) -> None:
+    """``play``'s loop; ``played[0]`` counts the messages published."""
     t_wall = time.monotonic()
-    code = 0
-    try:
-        conns = [c for c in reader.connections if not topics or c.topic in topics]
-        if not conns:
-            raise bagio.DataError(f"no topic to play (bag has {len(reader.connections)})",
-                                  path=str(path))
-        pubs = _publishers(node, conns)
-        own_clock = CLOCK in pubs
-        clock = pubs[CLOCK] if own_clock else node.create_publisher(Clock, CLOCK, 10)
-        first = pubs.get("/traffic") or next(iter(pubs.values()))
-        if wait_for_subscribers:
-            _wait_for(node, first, wait_for_subscribers)
-        t0 = reader.start_time + int(start_s * 1e9)
-        total = sum(c.msgcount for c in conns) if not start_s else None
-        bar = tqdm(total=total, desc=f"bag play {Path(path).name}", unit="msg",
-                   file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    conns = [c for c in reader.connections if not topics or c.topic in topics]
+    if not conns:
+        raise bagio.DataError(f"no topic to play (bag has {len(reader.connections)})",
+                              path=str(path))
+    pubs = _publishers(node, conns)
+    own_clock = CLOCK in pubs
+    clock = pubs[CLOCK] if own_clock else node.create_publisher(Clock, CLOCK, 10)
+    first = pubs.get("/traffic") or next(iter(pubs.values()))
+    if wait_for_subscribers:
+        _wait_for(node, first, wait_for_subscribers)
+    t0 = reader.start_time + int(start_s * 1e9)
+    total = sum(c.msgcount for c in conns) if not start_s else None
+    with tqdm(total=total, desc=f"bag play {Path(path).name}", unit="msg", file=sys.stderr,
+              dynamic_ncols=True, mininterval=0.5) as bar:
         wall0 = time.monotonic()
         for conn, t_ns, raw in reader.messages(connections=conns, start=t0):
             if rate > 0:
@@ -192,28 +221,16 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
                 if delay > 0:
                     time.sleep(delay)
             if not own_clock:
-                clock.publish(Clock(clock=stamp_from_seconds(t_ns * 1e-9)))
+                clock.publish(Clock(clock=stamp_from_ns(t_ns)))
             pubs[conn.topic].publish(bytes(raw))
-            n += 1
+            played[0] += 1
             bar.update(1)
-            if rate == 0 and n % ACK_WINDOW == 0:
+            if rate == 0 and played[0] % ACK_WINDOW == 0:
                 first.wait_for_all_acked(Duration(seconds=10.0))
         for p in pubs.values():
             p.wait_for_all_acked(Duration(seconds=10.0))
-        bar.close()
-        span = (reader.end_time - t0) * 1e-9
-        print(f"[bag play] {n} messages of {len(pubs)} topics from {path} "
-              f"({span:.1f} s of recording in {time.monotonic() - t_wall:.1f} s wall, rate "
-              f"{rate:g}, /clock {'from the bag' if own_clock else 'one per message'})",
-              flush=True)
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        print(f"\n[drivirl] interrupted (SIGINT): bag play stopped after {n} messages",
-              file=sys.stderr, flush=True)
-        code = 130
-    finally:
-        reader.close()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    span = (reader.end_time - 1 - t0) * 1e-9        # end_time: 1 ns after the last message
+    print(f"[bag play] {played[0]} messages of {len(pubs)} topics from {path} "
+          f"({span:.1f} s of recording in {time.monotonic() - t_wall:.1f} s wall, rate "
+          f"{rate:g}, /clock {'from the bag' if own_clock else 'one per message'})",
+          flush=True)
