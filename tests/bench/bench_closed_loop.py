@@ -7,7 +7,8 @@
 2. Every ego of the I-80 minute (every vehicle with >= 2 s logged) driven by a reward driver on
    a Dask LocalCluster of ``--workers`` processes: throughput, and whether the Dask results are
    bit-identical to the serial ones (``--no-serial`` skips the serial pass).
-Hand weights (general-like signs) drive the reward model: the cost does not depend on them.
+Hand weights (general-like signs, by feature name: ``hand_weights``) drive the reward model:
+the cost does not depend on them.
 Needs the real data ($DRIVIRL_DATA; default: the directory .ci/run uses).
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from drivirl_nodes.core import closed_loop as CL
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.drivers import make_driver
-from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES
+from drivirl_nodes.core.feature_registry import EXTENDED_VARIANT, variant_features
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
 from drivirl_nodes.pipeline.sources import data_sources
@@ -31,18 +32,28 @@ from drivirl_nodes.pipeline.training import parallel_map
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# the learned drivers' default feature set (closedloop --features extended): the paper's eight
-# and the traffic-relative ones (the bench_planning_cycle hand weights)
-HAND = RewardWeights("hand", DRIVING_FEATURE_NAMES,
-                     np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7, -4.4, -1.6, -2.4,
-                               -8.1]),
-                     np.array([680, 57, 72, 127, 17, 8, 1, 231, 379, 11, 254, 21], float))
+# hand weights and scales by feature name (general-like signs; the bench_planning_cycle ones)
+HAND_BY_NAME = {"speed": (5.6, 680.0), "abs_ax": (-0.8, 57.0), "abs_ay": (-8.0, 72.0),
+                "abs_jerk_x": (-4.7, 127.0), "front_risk": (-2.6, 17.0),
+                "rear_risk": (1.3, 8.0), "collision": (-10.0, 1.0), "interaction": (-3.7, 231.0),
+                "speed_shortfall": (-4.4, 379.0), "speed_shortfall_end": (-1.6, 11.0),
+                "flow_speed_deviation": (-2.4, 254.0), "headway_shortfall": (-8.1, 21.0)}
+NO_HAND_WEIGHT = (0.0, 1.0)      # a feature registered later: computed (it costs), not steering
+
+
+def hand_weights(variant: str = EXTENDED_VARIANT) -> RewardWeights:
+    """Hand weights of the learned drivers' default feature set (closedloop --features
+    extended), read from the feature registry when called: the paper's eight, the
+    traffic-relative ones, and any feature registered for the variant (weight 0)."""
+    names = variant_features(variant)
+    w, scale = zip(*(HAND_BY_NAME.get(n, NO_HAND_WEIGHT) for n in names))
+    return RewardWeights("hand", names, np.array(w, float), np.array(scale, float))
 
 
 def _timed_period_parts(tracks, road, ego: int, cfg: CL.ClosedLoopConfig) -> dict[str, float]:
     """Wall seconds per part of a reward driver's periods over one pass (the stepper, timed)."""
     sim = CL.ClosedLoopSim(tracks, road, ego, cfg, driver="general")
-    drv, rng = RewardDriver("general", HAND), np.random.default_rng(0)
+    drv, rng = RewardDriver("general", hand_weights()), np.random.default_rng(0)
     parts = {"scene": 0.0, "plan": 0.0, "execute": 0.0}
     while not sim.done:
         t0 = time.perf_counter()
@@ -65,7 +76,7 @@ def one_ego(tracks, road, ego: int, repeats: int) -> None:
     print(f"{'driver':<18} {'sim s':>7} {'wall s':>8} {'x real time':>12} {'CPU s':>7} "
           f"{'x real time (CPU)':>18}")
     for name in ("general", "idm_mobil", "constant_velocity"):
-        drv = make_driver(name, HAND)
+        drv = make_driver(name, hand_weights())
         CL.simulate(tracks, road, ego, drv, cfg)                 # warm-up (compile / cache)
         walls, cpus = [], []
         for _ in range(repeats):
@@ -88,7 +99,7 @@ def all_egos(spec, tracks, workers: int, serial: bool) -> None:
     egos = [int(v) for v in vids[counts >= 21]]
     cfg = CL.ClosedLoopConfig()
     jobs = [CLI.EgoJob(f"{tracks.location}:{v}", spec, v, int(tracks.frame[tracks.rows_of(v)][0]),
-                       (("general", HAND),), cfg) for v in egos]
+                       (("general", hand_weights()),), cfg) for v in egos]
     with parallel_map("local", workers, progress=False) as map_fn:
         map_fn(CLI.run_ego, jobs[:workers])                     # workers load + compile
         t0 = time.perf_counter()
