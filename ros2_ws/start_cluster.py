@@ -48,7 +48,7 @@ def _check_port(port: int) -> None:
 
 def main(argv: list[str]) -> int:
     a = parse(argv)
-    with CliGuard("cluster stopped (scheduler and workers)", sigterm=True) as cmd:
+    with CliGuard("cluster stopped (scheduler and workers)") as cmd:
         if a.workers < 1:
             raise DrivirlError(f"--workers {a.workers}: need at least 1")
         _check_port(a.port)

@@ -55,7 +55,7 @@ def main(argv: list[str]) -> int:
     a = parse(argv)
     name = a.name or datetime.now().strftime("report_%Y%m%d_%H%M%S")
     out = Path(a.out or launch.ROOT / "reports" / name)
-    with CliGuard("stopped; no report or weights written", sigterm=True) as cmd:
+    with CliGuard("stopped; no report or weights written") as cmd:
         cmd.stage = "loading the sources"
         wdirs = {mode: launch.weights_out_dir(f"{a.weights_out}/{mode}", name, a.force)
                  for mode in a.modes} if a.weights_out else {}

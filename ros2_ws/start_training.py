@@ -109,8 +109,7 @@ def main(argv: list[str]) -> int:
     argv = launch.split_ros_args(argv)
     a = parse(argv)
     name = a.name or datetime.now().strftime("train_%Y%m%d_%H%M%S")
-    with CliGuard("stopped; nothing half-written left (no new bag, weights or report)",
-                  sigterm=True) as cmd:
+    with CliGuard("stopped; nothing half-written left (no new bag, weights or report)") as cmd:
         cmd.stage = "starting"
         targets = [launch.bag_target("", name if i == 0 else f"{name}_{i}", a.force,
                                      always_temp=True) for i in range(len(a.data))]

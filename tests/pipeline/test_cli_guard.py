@@ -1,6 +1,6 @@
 """One place for how a command ends: bad input is one ``error:`` line and exit 2, Ctrl-C (and
-SIGTERM when asked) one ``[drivirl] interrupted`` line naming the stage and exit 130; a normal
-return passes through and any other exception is not swallowed."""
+SIGTERM) one ``[drivirl] interrupted`` line naming the signal and the stage and exit 130; a
+normal return passes through and any other exception is not swallowed."""
 from __future__ import annotations
 
 import os
@@ -50,13 +50,11 @@ def test_the_interrupted_line_names_the_stage_and_a_late_count(capsys) -> None:
     assert cmd.exit_code == 2 and capsys.readouterr().err.startswith("error: ")
 
 
-def test_sigterm_stops_like_ctrl_c_when_asked(capsys) -> None:
+def test_sigterm_stops_like_ctrl_c_and_says_so(capsys) -> None:
     before = signal.getsignal(signal.SIGTERM)
-    try:
-        with CliGuard("stopped", sigterm=True) as cmd:
-            os.kill(os.getpid(), signal.SIGTERM)
-            raise AssertionError("SIGTERM did not stop the command")
-    finally:
-        signal.signal(signal.SIGTERM, before)
+    with CliGuard("stopped") as cmd:
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the command")
     assert cmd.exit_code == 130
-    assert "[drivirl] interrupted (SIGINT): stopped" in capsys.readouterr().err
+    assert "[drivirl] interrupted (SIGTERM): stopped" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is before            # restored after the guard

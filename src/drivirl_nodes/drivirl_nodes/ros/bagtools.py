@@ -184,7 +184,7 @@ def play(path: Path, *, rate: float = 1.0, start_s: float = 0.0, topics=(),
 
     reader = bagio.open_reader(path)
     played = [0]               # messages published so far (the interrupted line says how many)
-    with CliGuard(lambda: f"bag play stopped after {played[0]} messages", sigterm=True) as cmd:
+    with CliGuard(lambda: f"bag play stopped after {played[0]} messages") as cmd:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node("drivirl_bag_play")
         try:
