@@ -3,20 +3,24 @@
 The default run (``drivirl.py test``) runs most tests on pytest-xdist workers, then the
 ``serial`` ones alone (ros2_ws/drivirl.py ``test_phases``). Each worker joins its own DDS domain,
 claimed like a run's (flock'd, no live participants), so the node processes of two tests on two
-workers never see each other's topics.
+workers never see each other's topics. ``ModuleScheduling`` decides which worker runs what.
 """
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import importlib.util
 import os
+import pickle
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from xdist.scheduler import LoadScopeScheduling
 
+from drivirl_nodes.core.commonroad import read_commonroad
 from drivirl_nodes.pipeline import datasets
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,17 +32,18 @@ SERIAL_TESTS = {
     "tests/ros/test_noloss_stress.py::test_rate0_loses_nothing_with_both_cores_busy":
         "its two busy loops take both cores: every test beside it would starve",
 }
+SERIAL_MODULES = frozenset(nodeid.split("::", 1)[0] for nodeid in SERIAL_TESTS)
 
-# Modules whose tests the xdist workers take one by one; every other module runs on one worker
-# (an xdist_group of its own), so its module fixtures (the 27 CommonRoad files read, a protocol
-# run, a training on the recorded bag) are built once, not once per worker. These ones are
-# long tests of separate node processes with cheap fixtures.
+# Modules whose tests the xdist workers take one by one; every other module is one work unit
+# of one worker (``ModuleScheduling``), so its module fixtures (the 27 CommonRoad files read, a
+# protocol run, a training on the recorded bag, a live replay looked at by two tests) are built
+# once, not once per worker. These ones are long tests of separate node processes with cheap
+# fixtures.
 SPREAD_MODULES = (
     "tests/ros/test_replay_record.py",
     "tests/ros/test_online.py",
     "tests/ros/test_foxglove.py",
     "tests/ros/test_isolation.py",
-    "tests/ros/test_inspect.py",
     "tests/ros/test_replay_errors.py",
     "tests/ros/test_malformed.py",
     "tests/ros/test_main_command.py",
@@ -53,15 +58,20 @@ SPREAD_MODULES = (
 LONG_FIRST = (
     "tests/ros/test_cluster.py",
     "tests/ros/test_closed_loop_ros.py",
+    "tests/ros/test_inspect.py",
+    "tests/ros/test_flows_inspect.py",
     "tests/ros/test_online.py",
     "tests/core/test_kernel_equivalence.py",
     "tests/ros/test_foxglove.py",
-    "tests/core/test_commonroad.py",
     "tests/ros/test_flows_data.py",
+    "tests/ros/test_trainer.py",
+    "tests/core/test_commonroad.py",
+    "tests/core/test_forecast_equivalence.py",
+    "tests/ros/test_bag_integrity.py",
     "tests/ros/test_online_adapt.py",
-    "tests/ros/test_flows_inspect.py",
-    "tests/ros/test_inspect.py",
+    "tests/ros/test_flows_commands.py",
     "tests/ros/test_isolation.py",
+    "tests/core/test_synthetic.py",
 )
 
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
@@ -111,18 +121,30 @@ def _warm_numba_cache() -> None:
                                 f"(exit {child.returncode}, its traceback above)")
 
 
+def pytest_ignore_collect(collection_path: Path, config) -> bool | None:
+    """The serial phase of the default run (``-m serial``, ros2_ws/drivirl.py ``test_phases``)
+    imports only the modules of SERIAL_TESTS, the only serial tests (a ``serial`` mark set in a
+    module is refused below), not every test module (~5 s of one core while nothing else runs)."""
+    if config.getoption("markexpr") != "serial" or not collection_path.name.startswith("test_") \
+            or collection_path.suffix != ".py" or not collection_path.is_relative_to(ROOT):
+        return None
+    return collection_path.relative_to(ROOT).as_posix() not in SERIAL_MODULES or None
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items) -> None:
     """Mark SERIAL_TESTS ``serial`` (before -m selects); an entry naming no test of its
     (collected) module is an error, not a test that silently runs beside others."""
     modules = {}
     for item in items:
-        base = item.nodeid.split("@", 1)[0].split("[", 1)[0]   # no @xdist_group, [params]
+        base = item.nodeid.split("[", 1)[0]                     # no [params]
         path = base.split("::", 1)[0]
         if base in SERIAL_TESTS:
             item.add_marker(pytest.mark.serial)
-        if path not in SPREAD_MODULES and item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(path))
+        elif item.get_closest_marker("serial") is not None:
+            raise pytest.UsageError(f"{item.nodeid} is marked serial in its module: list it in "
+                                    "tests/conftest.py SERIAL_TESTS (the serial phase collects "
+                                    "only their modules)")
         if getattr(item, "module", None) is not None:
             modules[path] = item.module
     _interleave(items)
@@ -133,6 +155,40 @@ def pytest_collection_modifyitems(config, items) -> None:
             obj = getattr(obj, name, None)
         if path in modules and obj is None:
             raise pytest.UsageError(f"tests/conftest.py SERIAL_TESTS: no test {nodeid}")
+
+
+class ModuleScheduling(LoadScopeScheduling):
+    """``--dist loadscope`` as the default run uses it: a module is one work unit (its module
+    fixtures built once), a SPREAD_MODULES test is a unit of its own; units go out in collection
+    order (``_interleave``; ``--no-loadscope-reorder``) and a worker takes its next unit only
+    when its last test is running, so no long unit waits behind another on a busy worker while
+    one idles. (pytest-xdist's ``xdist_group`` cannot do this here: its nodeid suffix has no
+    effect with pytest 9.2, so every test was a unit of its own and a module's fixtures were
+    built on every worker that ran one of its tests.)"""
+
+    def _split_scope(self, nodeid: str) -> str:
+        path = nodeid.split("::", 1)[0]
+        return nodeid if path in SPREAD_MODULES else path
+
+    def _reschedule(self, node) -> None:
+        # xdist's own threshold is 2 pending tests: each worker then holds up to three units.
+        # A worker runs a test only once it knows the next one, so 1 is the least that never
+        # leaves it waiting for the controller.
+        if node.shutting_down:
+            return
+        if not self.workqueue:
+            node.shutdown()
+            return
+        if self._pending_of(self.assigned_work[node]) <= 1:
+            self._assign_work_unit(node)
+
+
+@pytest.hookimpl(optionalhook=True)     # a hook of xdist: absent under -p no:xdist
+def pytest_xdist_make_scheduler(config, log):
+    """``ModuleScheduling`` for ``--dist loadscope`` (the default run); xdist's own otherwise."""
+    if config.getvalue("dist") == "loadscope":
+        return ModuleScheduling(config, log)
+    return None
 
 
 def _interleave(items) -> None:
@@ -179,6 +235,40 @@ def commonroad_paths(ngsim_dir: Path) -> list[Path]:
     return datasets.commonroad_files(ngsim_dir)
 
 
+def run_dir(tmp_path_factory) -> Path:
+    """The test run's own directory: under xdist the one above the workers' own (shared by
+    them, gone with the run's basetemp)."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+@pytest.fixture(scope="session")
+def commonroad_read(tmp_path_factory):
+    """``read_commonroad(path)`` (its defaults) done once per test run for every test that
+    takes a scenario as input (the reader costs ~0.5 s of CPU per file; the 27 files were
+    read ~50 times a run): the first caller in the run reads it, under an flock per file,
+    and pickles the result into the run's directory; every call returns a fresh unpickled
+    copy (exactly the reader's arrays; free to change). Never kept across runs, so never
+    stale."""
+    root = run_dir(tmp_path_factory) / "commonroad_read"
+    root.mkdir(exist_ok=True)
+
+    def read(path):
+        path = Path(path).resolve()
+        key = hashlib.sha256(str(path).encode()).hexdigest()[:12]
+        out = root / f"{path.stem}-{key}.pickle"
+        if not out.exists():
+            with open(root / f"{out.stem}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                if not out.exists():
+                    part = out.with_suffix(".part")
+                    part.write_bytes(pickle.dumps(read_commonroad(path),
+                                                  protocol=pickle.HIGHEST_PROTOCOL))
+                    part.replace(out)
+        return pickle.loads(out.read_bytes())
+    return read
+
+
 @pytest.fixture(scope="session")
 def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
     """The I-80 minute replayed at rate 0 and recorded (real replay and recorder processes over
@@ -186,9 +276,7 @@ def i80_bag(tmp_path_factory, i80_path: Path) -> Path:
     it to change it). tests/ros/test_replay_record.py checks that it equals the reader's tracks.
     Under xdist the workers share it: the first records it under an flock, the others wait."""
     from tests.ros.helpers import replay_and_record  # deferred on purpose: it imports rclpy
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent              # the run's directory, above the workers' own
+    root = run_dir(tmp_path_factory)
     out, done = root / "i80_bag", root / "i80_bag.ok"
     with open(root / "i80_bag.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

@@ -43,12 +43,11 @@ def live(tmp_path_factory, i80_path):
     launch.stop([proc])
 
 
-# the two tests of the one live replay (looked at while it runs, then its bag): one worker
-LIVE = pytest.mark.xdist_group("inspect_live")
+# the two tests of the one live replay (looked at while it runs, then its bag) run on one
+# worker: the module is one work unit (tests/conftest.py ModuleScheduling)
 LIVE_RATE = 0.5          # x real time of the live replay (its /clock at 10 Hz x this)
 
 
-@LIVE
 def test_topics_echo_hz_on_a_live_replay(live):
     proc, _ = live
     res = inspect("topics")
@@ -74,7 +73,6 @@ def test_topics_echo_hz_on_a_live_replay(live):
     assert proc.poll() is None, "the replay must still be running while we look"
 
 
-@LIVE
 def test_bag_info_and_play_into_a_recorder(live, tmp_path):
     proc, bag = live
     proc.communicate(timeout=240)
@@ -88,8 +86,8 @@ def test_bag_info_and_play_into_a_recorder(live, tmp_path):
                      re.M)
     assert re.search(r"^Bag size: +[0-9.]+ (KiB|MiB)$", res.stdout, re.M)
     assert re.search(r"^Storage id: +mcap$", res.stdout, re.M)
-    # integer ns as ros2 bag info prints them (the stamps carry float64 seconds: +-0.3 us)
-    assert re.search(r"^Duration: +29\.9000\d{5}s$", res.stdout, re.M), res.stdout
+    # integer ns as ros2 bag info prints them; stamps are whole microseconds (no float64 noise)
+    assert re.search(r"^Duration: +29\.900000000s$", res.stdout, re.M), res.stdout
     assert "drivirl.synthetic: false" in res.stdout
     assert "drivirl.source: NGSIM-derived" in res.stdout
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,24 +24,27 @@ from pathlib import Path
 from drivirl_nodes.core.closed_loop import (
     ClosedLoopConfig,
     ClosedLoopRun,
+    PassWorld,
     Selection,
     simulate,
     trace_of,
 )
-from drivirl_nodes.core.closed_loop_drivers import RewardDriver
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY, RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
-from drivirl_nodes.core.errors import DataError, DrivirlError
+from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.feature_registry import named_variants
-from drivirl_nodes.core.planner import DrivingConfig
+from drivirl_nodes.core.planner import DRIVING_COSTS, DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
+from drivirl_nodes.core.traits import run_traits
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
@@ -129,7 +133,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     (every source; default the protocol's per-source minimum)."""
     kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
     config = PC.ProtocolConfig.clean(seed=seed, **kw)
-    config = replace(config, irl=replace(config.irl, seed=seed))
+    config = replace(config, irl=replace(config.irl, seed=seed, nonpositive=DRIVING_COSTS))
     if egos:
         chosen = P.resolve_drivers(sources, egos)
     else:
@@ -145,14 +149,31 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
         if key not in res.personalized:
             continue                        # no train or no test scenes: not evaluated
         frame0 = int(tracks.frame[tracks.rows_of(vid)][0])
+        _train, test = P.driver_split(tracks, road, vid, config)
         if start == StartAt.TEST:
-            _train, test = P.driver_split(tracks, road, vid, config)
             frame0 = int(test[0].frame0)
-        w = {"personalized": res.personalized[key].get(variant),
-             "shrunk": res.shrunk.get(key, {}).get(variant),
+        own = personal_headway(tracks, road, vid, int(test[0].frame0))
+        w = {"personalized": with_headway(res.personalized[key].get(variant), own),
+             "shrunk": with_headway(res.shrunk.get(key, {}).get(variant), own),
              "general": res.general.get(variant)}
         out.append(FittedEgo(key, specs[si], int(vid), frame0, w))
     return out
+
+
+def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int) -> float:
+    """The driver's preferred time headway [s] from its log before its first test scene (its
+    training windows: clean mode splits in time), shrunk to the population
+    (``core.traits``): a personal model's trait beside its weights."""
+    world = PassWorld(tracks, road, ego_id)
+    return run_traits(tracks, ego_id, test_frame0, math.nan, world.frame_rows).headway_s
+
+
+def with_headway(weights: RewardWeights | None, headway_s: float) -> RewardWeights | None:
+    """``weights`` carrying the driver's own preferred headway in their summary
+    (``PREFERRED_HEADWAY_KEY``, read by ``RewardDriver``; weights files keep it)."""
+    if weights is None or not math.isfinite(headway_s):
+        return weights
+    return replace(weights, summary={**weights.summary, PREFERRED_HEADWAY_KEY: float(headway_s)})
 
 
 def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:
@@ -295,17 +316,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+@guarded_cli("closed loop stopped, no report written")   # the report appears only whole
 def cli(argv: Sequence[str] | None = None) -> int:
     """``main`` with bad input (wrong --data, unknown --egos, unreadable data) as one line."""
-    try:
-        return main(argv)
-    except DrivirlError as exc:
-        print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
-    except KeyboardInterrupt:     # Ctrl-C: one line; the report directory appears only whole
-        print("\n[drivirl] interrupted (SIGINT): closed loop stopped, no report written",
-              file=sys.stderr, flush=True)
-        return 130
+    return main(argv)
 
 
 if __name__ == "__main__":
