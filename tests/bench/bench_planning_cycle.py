@@ -118,6 +118,14 @@ def summary(results: list[dict]) -> None:
                else "")
         print(f"  {r['label']:16s} compiled {r['total_median_ms']:.3f} (CPU "
               f"{r['cpu_median_ms']:.3f}, fastest {r['total_min_ms']:.3f}){old}")
+        if "driving_cpu_median_ms" in r:
+            cpu = r["driving_cpu_median_ms"]
+            numpy_cpu = (f"; NumPy paper cycle CPU {r['numpy_cpu_median_ms']:.3f} = "
+                         f"{r['numpy_cpu_median_ms'] / cpu:.1f}x" if "numpy_cpu_median_ms" in r
+                         else "")
+            print(f"  {'':16s} driving plan() CPU {cpu:.3f} (wall {r['driving_median_ms']:.3f}; "
+                  f"reference CPU {r['driving_ref_cpu_median_ms']:.3f} = "
+                  f"{r['driving_ref_cpu_median_ms'] / cpu:.2f}x{numpy_cpu})")
 
 
 def machine() -> str:
