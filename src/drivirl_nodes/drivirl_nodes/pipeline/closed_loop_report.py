@@ -30,6 +30,7 @@ from drivirl_nodes.pipeline.sources import group_label, source_group
 STYLE = {"human_log": "--", "oracle": ":"}
 LEARNED = ("personalized", "shrunk", "general")
 BASELINES = ("constant_velocity", "idm_mobil")
+PROGRESS_BAND = (0.9, 1.1)     # a human-like median progress ratio (the must-show band)
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
          "making_progress", "ttc_within_bound", "comfortable", "kinematic_infeasible")
 BOX_METRICS = ("ade_m", "progress_ratio", "driving_score", "min_time_to_collision_s",
@@ -170,6 +171,21 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
                          f"{label(d)} {k}/{n_egos}"
                          for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
+    learned = [d for d in LEARNED if d in drivers]
+    if learned:
+        med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in learned}
+        out = [d for d in learned if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
+        lines.append("- Median progress ratio of the learned drivers: " + ", ".join(
+            f"{label(d)} {fmt(med[d], 2)}" for d in learned) + (
+            f" (all within [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}])." if not out else
+            f"; outside [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}]: "
+            f"{', '.join(label(d) for d in out)}."))
+    for a in (d for d in LEARNED if d in drivers):
+        for b in (b for b in BASELINES if b in drivers):
+            lines.append(_paired_sentence(values, a, b))
+    for a in ("personalized", "shrunk"):
+        if a in drivers and "general" in drivers:
+            lines.append(_paired_sentence(values, a, "general", own=True))
     if "oracle" in drivers and "general" in drivers and all(
             np.array_equal(values["oracle"][m], values["general"][m], equal_nan=True)
             for m in ("ade_m", "at_fault_collision", "progress_ratio")):
@@ -184,6 +200,33 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"{fmt(binomial_rate(f['at_fault_collision']).mean)}): what controller, "
                      "bicycle and log-replayed neighbours cost a driver that knew every move.")
     return lines
+
+
+def _planner_line(args: Mapping) -> str:
+    """How the learned drivers' planner ran (the CLI's --paper-planner / --prediction)."""
+    if args.get("paper_planner"):
+        return ("The learned drivers plan as the paper's planner (the neighbours' logged "
+                "window, its candidates, no safety layer): an upper bound.")
+    pred = args.get("prediction", "idm_mobil")
+    if pred == "oracle":
+        return "The learned drivers' planner reads the neighbours' logged future (an upper bound)."
+    return (f"The learned drivers' planner predicts the neighbours ({pred}) from what it "
+            "observes now, never their logged future; its desired speed is at least its "
+            "lane's flow observed ahead.")
+
+
+def _paired_sentence(values, a: str, b: str, own: bool = False) -> str:
+    """Whether ``a`` drove closer to each ego's human than ``b`` (ADE over the pass), in
+    words: by how much (mean, median), on how many egos, and the paired Wilcoxon p."""
+    t = paired_wilcoxon(values[a]["ade_m"], values[b]["ade_m"])
+    p = "-" if not np.isfinite(t.p) else f"{t.p:.3g}"
+    closer = t.mean_diff < 0 and np.isfinite(t.p) and t.p < 0.05
+    verdict = "closer, significantly" if closer else (
+        "closer on the mean, not significantly" if t.mean_diff < 0 else "not closer")
+    who = " to its own human" if own else " to the human"
+    return (f"- {label(a)} vs {label(b)}{who}: {verdict} (ADE a - b mean {fmt(t.mean_diff, 2)} m, "
+            f"median {fmt(t.median_diff, 2)} m; a closer on {t.a_lower}/{t.n} egos; Wilcoxon "
+            f"p {p}).")
 
 
 def source_groups(results: Sequence) -> dict[str, list]:
@@ -361,7 +404,10 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         _skipped_line(timing.get("skipped_without_weights", [])),
         f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame; the reward "
         "weights were fitted on the driver's clean-mode training scenes, so a pass start "
-        "includes the windows the fit saw, driven from simulated states). Re-planning every "
+        "includes the windows the fit saw, driven from simulated states; the personal models "
+        "also carry the preferred headway their training windows show, the general one the "
+        "population's unless the log before the run shows one). Fits keep the weights of the "
+        f"costs by definition <= 0. {_planner_line(args)} Re-planning every "
         f"{config.period_s} s, selection {config.selection.value}, seed {config.seed}; "
         "neighbours replay their log and react through the IDM override chain. Every contact "
         "is attributed (at fault: the ego ran into a vehicle ahead in its lane, or changed "
