@@ -220,9 +220,11 @@ def _paired_sentence(values, a: str, b: str, own: bool = False) -> str:
     words: by how much (mean, median), on how many egos, and the paired Wilcoxon p."""
     t = paired_wilcoxon(values[a]["ade_m"], values[b]["ade_m"])
     p = "-" if not np.isfinite(t.p) else f"{t.p:.3g}"
-    closer = t.mean_diff < 0 and np.isfinite(t.p) and t.p < 0.05
-    verdict = "closer, significantly" if closer else (
-        "closer on the mean, not significantly" if t.mean_diff < 0 else "not closer")
+    sig = np.isfinite(t.p) and t.p < 0.05
+    side = "closer" if t.mean_diff < 0 else "farther"
+    verdict = f"{side}, significantly" if sig else f"{side} on the mean, not significantly"
+    if t.mean_diff >= 0:
+        verdict = "not closer: " + verdict
     who = " to its own human" if own else " to the human"
     return (f"- {label(a)} vs {label(b)}{who}: {verdict} (ADE a - b mean {fmt(t.mean_diff, 2)} m, "
             f"median {fmt(t.median_diff, 2)} m; a closer on {t.a_lower}/{t.n} egos; Wilcoxon "
