@@ -387,9 +387,14 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     """The planning cycle as first written (see the module docstring)."""
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
+    if config.forecast_until_forced and pred_start is not None and \
+            config.prediction != Prediction.ORACLE:      # nobody starts reacting
+        pred_start = replace(pred_start, overridden=np.zeros(len(pred_start.overridden), bool))
     cand = sample_candidates(scene, road, sampling, rng)
     v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else desired_speed_estimate(
         math.nan, v_start_mps, lane_flow_speed(scene, road, road_flow=True))
+    if config.desired_at_least_flow and math.isfinite(lane_flow_speed(pred, road)):
+        v_des = max(v_des, lane_flow_speed(pred, road))
     if config.candidates is not None:
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
