@@ -8,7 +8,6 @@ from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 
-
 TWO_PI = 2 * math.pi
 
 

@@ -16,7 +16,6 @@ collision, interaction.
 from __future__ import annotations
 
 import functools
-import math
 import time
 from dataclasses import dataclass
 
