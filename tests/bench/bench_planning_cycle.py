@@ -22,6 +22,7 @@ kernels (``warm_up()``) in a subprocess with an empty NUMBA_CACHE_DIR.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import platform
 import subprocess
@@ -356,6 +357,11 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
             cpu.append(time.process_time() - c0)
         return np.array(wall) * 1e3, np.array(cpu) * 1e3
 
+    # the planner node freezes its start-up heap before it plans (ros.nodes.common
+    # .freeze_start_up_heap); so does the bench, or the collector's passes over the loaded
+    # I-80 scenes land in the timed cycles and no node pays them
+    gc.collect()
+    gc.freeze()
     (m, sa, _), _ = staged()
     for _ in range(10):
         staged()
