@@ -341,8 +341,10 @@ def run_child(cmd: list[str], env: dict[str, str], lock_fd: int | None, own_grou
 # would sort them by their number of tests, which put the long single tests last, each then
 # running alone at the end of the phase).
 # Given -n/--numprocesses, -m, --dist or -p no:xdist: one run with exactly the arguments given
-# (``-n 0``: everything in one process, as before).
-TEST_WORKERS = 3
+# (``-n 0``: everything in one process, as before). Four workers on two cores: the run is CPU
+# bound (about 1.8 of the 2 cores busy on average with three), and the cores idled whenever two
+# of three workers were in tests that wait for a replay at a rate; a fourth fills those gaps.
+TEST_WORKERS = 4
 SERIAL_MARK = "serial"
 
 
