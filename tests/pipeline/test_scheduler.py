@@ -12,6 +12,7 @@ from drivirl_nodes.core import scenes
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import sources
 from drivirl_nodes.pipeline.scheduler import (
+    Cycle,
     EnvironmentSource,
     EventKind,
     PlanningScheduler,
@@ -97,9 +98,9 @@ def test_forecast_cycle_waits_for_its_forecast_then_drops(src, snaps, ego):
     sched = make(FC, [ego], src.road)
     feed(sched, snaps, 1)
     assert sched.step(0.0).ready == []
-    sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)) + 1, {"id": []})   # another stamp
+    sched.add_forecast(ego, cv.ns_from_seconds(snaps[0].t_s) + 1, {"id": []})   # another stamp
     assert sched.step(0.0).ready == []
-    sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)), {"id": [7]})
+    sched.add_forecast(ego, cv.ns_from_seconds(snaps[0].t_s), {"id": [7]})
     (c,) = sched.step(0.0).ready
     assert c.forecast == {"id": [7]} and c.snapshot is snaps[0] and c.trigger_t_s == c.t0_s
     # the next cycle gets no forecast: dropped (a deadline miss) once its grace has passed
@@ -177,7 +178,7 @@ def test_no_road_waits(snaps, ego):
 def test_arrived_futures_carry_the_logged_ego(src, snaps, ego):
     sched = make(FC, [ego], src.road)
     feed(sched, snaps, 1)
-    sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)), {})
+    sched.add_forecast(ego, cv.ns_from_seconds(snaps[0].t_s), {})
     (c,) = sched.step(0.0).ready
     scene = scenes.scene_at(src.tracks, ego, c.frame0, STEPS, 50.0)
     sched.await_future(c, "plan", scene)
@@ -228,7 +229,7 @@ def test_has_ready_and_the_publish_time_of_the_trigger(src, snaps, ego):
     sched = make(FC, [ego], src.road)
     assert sched.add_snapshot(snaps[0], 5.0, 1.7e9) is None
     assert not sched.has_ready()
-    sched.add_forecast(ego, int(round(snaps[0].t_s * 1e9)), {"id": [7]})
+    sched.add_forecast(ego, cv.ns_from_seconds(snaps[0].t_s), {"id": [7]})
     assert sched.has_ready()
     (c,) = sched.step(6.0).ready
     assert not sched.has_ready()
@@ -242,3 +243,12 @@ def test_has_ready_and_the_publish_time_of_the_trigger(src, snaps, ego):
     assert log.has_ready()
     (c,) = log.step(100.0).ready
     assert (c.trigger_wall_s, c.trigger_sent_unix_s) == (99.0, 2.0e9) and not log.has_ready()
+
+
+def test_a_cycle_waits_for_the_stamp_the_forecaster_publishes():
+    """The forecaster stamps its forecast with conversions.stamp_from_seconds(t0); the cycle's
+    key must be that stamp's nanoseconds for every epoch time (a key rounded its own way made
+    every forecast-mode cycle miss its forecast once stamps became whole microseconds)."""
+    for t0 in 1113433136.6 + 0.1 * np.arange(600):
+        c = Cycle(ego=1, frame0=0, t0_s=float(t0), rx_wall_s=0.0)
+        assert c.t0_ns == cv.stamp_ns(cv.stamp_from_seconds(float(t0)))

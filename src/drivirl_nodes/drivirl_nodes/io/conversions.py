@@ -101,7 +101,13 @@ def stamp_from_seconds(t_s: float) -> Time:
     stamped ...100000143 ns, and 300 frames would last 29.900000129 s in ``bag info``); so
     stamps, log times and durations are whole microseconds, and seconds -> stamp -> seconds
     -> stamp gives the same stamp."""
-    return stamp_from_ns(round(t_s * (1e9 / STAMP_RESOLUTION_NS)) * STAMP_RESOLUTION_NS)
+    return stamp_from_ns(ns_from_seconds(t_s))
+
+
+def ns_from_seconds(t_s: float) -> int:
+    """Seconds since the epoch -> the integer nanoseconds of its stamp (whole microseconds,
+    as ``stamp_from_seconds`` rounds it): the one rounding every stamp key is built with."""
+    return round(t_s * (1e9 / STAMP_RESOLUTION_NS)) * STAMP_RESOLUTION_NS
 
 
 def stamp_from_ns(t_ns: int) -> Time:

@@ -24,7 +24,7 @@ import numpy as np
 
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import Scene, TrackSet
-from drivirl_nodes.io.conversions import Forecast, Snapshot
+from drivirl_nodes.io.conversions import Forecast, Snapshot, ns_from_seconds
 from drivirl_nodes.pipeline import online
 
 FORECAST_KEEP_S = 30.0        # forecasts older than this (sim time) are forgotten
@@ -94,7 +94,7 @@ class Cycle:
     @property
     def t0_ns(self) -> int:
         """The stamp of the cycle (and of the forecast it waits for), as conversions rounds it."""
-        return int(round(self.t0_s * 1e9))
+        return ns_from_seconds(self.t0_s)
 
 
 class EventKind(Enum):
@@ -318,7 +318,7 @@ class PlanningScheduler:
             ready.append(c)
         self._pending = keep
         if latest is not None:   # forget forecasts nobody will use
-            oldest_ns = int(round((self._buffer.latest_t_s - FORECAST_KEEP_S) * 1e9))
+            oldest_ns = ns_from_seconds(self._buffer.latest_t_s - FORECAST_KEEP_S)
             for k in [k for k in self._forecasts if k[1] < oldest_ns]:
                 del self._forecasts[k]
         return ready
