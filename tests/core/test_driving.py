@@ -30,6 +30,7 @@ from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.safety import SafetyConfig, assess
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
+from tests.core.straight_roads import W
 from tests.core.test_closed_loop import DT, lanes, tracks_of
 
 # Scales of the order of the fitted ones on I-80 (sum over 50 steps); the signs the fits learn
@@ -280,3 +281,35 @@ def test_a_personal_headway_carried_by_the_weights_is_the_one_kept():
         gaps[h] = float(np.median(leader[run.steps - 50:run.steps + 1] - run.x_m[-51:]))
     assert gaps[2.5] > gaps[1.0] + 5.0, gaps
     assert RewardDriver("g", weights()).headway_s is None      # general: the run's
+
+
+def test_a_wide_ego_standing_on_its_lane_line_centres_beside_a_passing_truck():
+    """A 9.4 m x 2.6 m truck stands 0.6 m off its lane centre (its footprint at the lane line,
+    as i-80:51 of the I-80 test start, seed 1, stood in closed loop) while a 2.6 m wide truck
+    passes in the next lane and drifts to its own lane's edge. A lateral contact is the ego's
+    fault when its footprint is in two lanes, so the driving planner's keep target lies inside
+    the lane on the footprint (and the IDM+MOBIL candidate is centred when it keeps its lane):
+    the ego drives off without an at-fault contact and ends with its footprint inside its lane
+    (slowly: the tracking controller follows a 0.2 m lateral step over many periods). With the paper's keep target (the current y) it stays on the line."""
+    frames, y_ego = 301, -W + 0.59
+    ego = np.full(frames, 100.0)                                  # the human stood still
+    truck = _speed_profile(3.0, frames, x0=80.0)                  # passes at 3 m/s
+    t = replace(tracks_of({1: (ego, y_ego), 2: (truck, 0.0)}, frames))
+    two = t.vehicle_id == 2
+    drift = np.clip(np.arange(frames) * DT / 5.0, 0.0, 1.0) * -0.5   # 0.5 m to its lane edge
+    y = np.where(two, np.tile(drift, 2)[:t.y.size], t.y)
+    vy = np.where(two, np.gradient(np.tile(drift, 2)[:t.y.size], DT), 0.0)
+    t = replace(t, y=y, vy=vy, length=np.where(two, 8.0, 9.4), width=np.full(t.y.size, 2.59))
+    road = lanes(2)
+    half_room = (W - 2.59) / 2
+    runs = {}
+    for name, sampling in (("driving", SamplingConfig.driving()),
+                           ("paper_keep", SamplingConfig.clean())):
+        runs[name] = simulate(t, road, 1, RewardDriver("learned", weights()),
+                              ClosedLoopConfig(max_duration_s=20.0, sampling=sampling))
+    run = runs["driving"]
+    assert not any(c.at_fault for c in run.contacts) and run.collision_step == -1
+    assert run.x_m[-1] - run.x_m[0] > 20.0                        # it drove off
+    off_centre = abs(run.y_m[-1] + W)
+    assert off_centre < half_room - 0.05 and off_centre < abs(run.y_m[0] + W) - 0.1   # inside
+    assert abs(runs["paper_keep"].y_m[-1] + W) > half_room - 0.05  # on the line without it

@@ -86,7 +86,7 @@ class ClosedLoopConfig:
     retire_behind_m: float = 150.0      # overridden vehicles this far behind stop
     record_neighbours: bool = False     # keep every step's neighbours (figures, tests)
     fault: FaultConfig = field(default_factory=FaultConfig)   # the at-fault rule's numbers
-    sampling: SamplingConfig = field(default_factory=SamplingConfig.clean)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig.driving)
     # the clean environment with the low-speed lateral fix (the executing controller drives)
     environment: EnvironmentConfig = field(default_factory=EnvironmentConfig.driving)
 

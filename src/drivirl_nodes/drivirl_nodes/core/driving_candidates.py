@@ -206,8 +206,15 @@ def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray
     if config.idm_mobil_reference:
         xm, ym = _idm_mobil_reference(predicted, road, max(v_desired, 0.1))
         dt = float(t[1] - t[0])
-        P[0, r], P[3, r] = xm, ym
-        for q in (0, 3):
+        P[0, r] = xm
+        # kept in its lane, it is centred there like the others (the forecaster holds the
+        # current y: a wide ego standing on its lane's line stayed on it); a lane change as
+        # forecast
+        same = int(road.lane_index(float(xm[-1]), float(ym[-1]))) == \
+            int(road.lane_index(float(xm[0]), float(ym[0])))
+        if not same:
+            P[3, r] = ym
+        for q in (0, 3) if not same else (0,):
             gradient_kernel(P[q, r], dt, P[q + 1, r])
             gradient_kernel(P[q + 1, r], dt, P[q + 2, r])
     return Candidates(target_vx=P[1, :, -1].copy(), target_y=P[3, :, -1].copy(),

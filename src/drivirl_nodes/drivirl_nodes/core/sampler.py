@@ -71,8 +71,15 @@ class SamplingConfig:
     vye_mps: float = 0.0
     aye_mps2: float = 0.0
     human_end: HumanEnd = HumanEnd.POSITION
+    # driving only (None: the paper's keep target, the current y): the keep target is the
+    # nearest y at which the ego's full footprint lies inside its lane band with this much
+    # clearance to each edge [m] (a wide vehicle standing at its lane's edge straddles the
+    # line, and in a lateral contact an ego in two lanes is the one at fault)
+    keep_in_lane_margin_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.keep_in_lane_margin_m is not None and not self.keep_in_lane_margin_m >= 0:
+            raise ValueError("keep_in_lane_margin_m must be >= 0 or None")
         try:
             self.human_end = HumanEnd(self.human_end)
         except ValueError:
@@ -87,6 +94,12 @@ class SamplingConfig:
     def clean(cls, **kw) -> SamplingConfig:
         """Our planner default: 11 speeds, only available lanes, no noise (up to 33 candidates)."""
         return cls(**kw)
+
+    @classmethod
+    def driving(cls, **kw) -> SamplingConfig:
+        """The clean sampling of a driving planner (closed loop): the keep target inside the
+        lane on the ego's footprint, 0.2 m from each edge (the safety layer's lateral margin)."""
+        return cls(**{"keep_in_lane_margin_m": 0.2, **kw})
 
     @classmethod
     def paper_code(cls, **kw) -> SamplingConfig:
@@ -214,6 +227,19 @@ def target_speeds(v0: float, config: SamplingConfig) -> list[float]:
     return sorted(set(v)) if config.dedupe_speeds else sorted(v)
 
 
+def keep_in_lane(scene: Scene, road: Road, margin_m: float) -> float:
+    """The y [m] nearest the ego's current one at which its footprint (width ``ego_width``)
+    lies inside its lane band with ``margin_m`` to each edge; the lane centre when it cannot
+    fit; the current y off every lane."""
+    x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
+    idx = int(road.lane_index(x0, y0))
+    if idx < 0:
+        return y0
+    c, w = float(road.centres[idx]), float(road.widths[idx])
+    room = max(0.0, (w - float(scene.ego_width)) / 2 - margin_m)
+    return min(max(y0, c - room), c + room)
+
+
 def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
                     ) -> tuple[list[float], list[int]]:
     """(targets y [m], decisions -1/0/+1) in the order left, keep, right; unavailable lanes
@@ -226,8 +252,10 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
         w = float(road.widths[idx]) if idx >= 0 else float(np.median(road.widths))
         left = c + w if math.isnan(left) else left
         right = c - w if math.isnan(right) else right
+    keep = y0 if config.keep_in_lane_margin_m is None else \
+        keep_in_lane(scene, road, config.keep_in_lane_margin_m)
     ys, decs = [], []
-    for dec, yy in zip(LATERAL_ORDER, (left, y0, right)):
+    for dec, yy in zip(LATERAL_ORDER, (left, keep, right)):
         if not math.isnan(yy):
             ys.append(yy)
             decs.append(dec)

@@ -61,14 +61,15 @@ class PlannerSettings:
             raise ConfigError(f"horizon_s must be > 0, got {self.horizon_s!r}",
                               path="planner parameters", field="horizon_s")
 
-    def sampling_config(self) -> SamplingConfig:
+    def sampling_config(self, driving: bool = False) -> SamplingConfig:
+        """The sampling; ``driving`` (the closed loop): clean's keep target inside the lane."""
         kw: dict = {"horizon_s": self.horizon_s}
         if len(self.speed_offsets_mps) > 1:
             kw["speed_offsets_mps"] = np.asarray(self.speed_offsets_mps)
         if self.lateral_noise_std_m >= 0:
             kw["lateral_noise_std_m"] = self.lateral_noise_std_m
         if self.sampling is SamplingPreset.CLEAN:
-            return SamplingConfig.clean(**kw)
+            return SamplingConfig.driving(**kw) if driving else SamplingConfig.clean(**kw)
         return SamplingConfig.paper_code(**kw)
 
     def environment_config(self) -> EnvironmentConfig:
@@ -82,7 +83,7 @@ class PlannerSettings:
         env = EnvironmentConfig.driving() if self.environment is EnvironmentPreset.CLEAN \
             else self.environment_config()
         try:
-            return ClosedLoopConfig(sampling=self.sampling_config(), environment=env,
+            return ClosedLoopConfig(sampling=self.sampling_config(driving=True), environment=env,
                                     temperature=self.temperature,
                                     neighbour_range_m=self.neighbour_range_m, **kw)
         except ValueError as exc:
