@@ -290,7 +290,8 @@ def test_a_wide_ego_standing_on_its_lane_line_centres_beside_a_passing_truck():
     fault when its footprint is in two lanes, so the driving planner's keep target lies inside
     the lane on the footprint (and the IDM+MOBIL candidate is centred when it keeps its lane):
     the ego drives off without an at-fault contact and ends with its footprint inside its lane
-    (slowly: the tracking controller follows a 0.2 m lateral step over many periods). With the paper's keep target (the current y) it stays on the line."""
+    (slowly: the tracking controller follows a 0.2 m lateral step over many periods).
+    With the paper's keep target (the current y) it stays on the line."""
     frames, y_ego = 301, -W + 0.59
     ego = np.full(frames, 100.0)                                  # the human stood still
     truck = _speed_profile(3.0, frames, x0=80.0)                  # passes at 3 m/s
@@ -311,5 +312,6 @@ def test_a_wide_ego_standing_on_its_lane_line_centres_beside_a_passing_truck():
     assert not any(c.at_fault for c in run.contacts) and run.collision_step == -1
     assert run.x_m[-1] - run.x_m[0] > 20.0                        # it drove off
     off_centre = abs(run.y_m[-1] + W)
-    assert off_centre < half_room - 0.05 and off_centre < abs(run.y_m[0] + W) - 0.1   # inside
+    assert off_centre < half_room - 0.05                          # inside its lane
+    assert off_centre < abs(run.y_m[0] + W) - 0.1                 # and moving inwards
     assert abs(runs["paper_keep"].y_m[-1] + W) > half_room - 0.05  # on the line without it
