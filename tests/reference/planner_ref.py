@@ -270,8 +270,12 @@ def driving_candidates(scene, predicted, road, t, v_desired, config):
     if config.idm_mobil_reference:
         xm, ym = idm_mobil_prediction(predicted, road, v0=max(v_desired, 0.1))
         dt = float(t[1] - t[0])
-        vxm, vym = np.gradient(xm, dt), np.gradient(ym, dt)
-        add(xm, vxm, np.gradient(vxm, dt), ym, vym, np.gradient(vym, dt))
+        vxm = np.gradient(xm, dt)
+        if road.lane_index(xm[-1], ym[-1]) == road.lane_index(xm[0], ym[0]):   # kept: centred
+            add(xm, vxm, np.gradient(vxm, dt))
+        else:
+            vym = np.gradient(ym, dt)
+            add(xm, vxm, np.gradient(vxm, dt), ym, vym, np.gradient(vym, dt))
     return _as_candidates(X, VX, AX, Y, VY, AY, t)
 
 
