@@ -159,6 +159,10 @@ _STATE = OVERRIDDEN_FIELDS[:10]
 _START = ("x_m", "y_m", "v_mps", "heading_rad", "accel_mps2", "v0_mps", "hold_centre_m",
           "hold_half_width_m", "band_centre_m", "band_half_width_m")
 EgoState = tuple[float, float, float, float, float, float]   # x, y, heading, speed, ax, ay
+# below this logged speed a heading from the velocity is noise (a standing NGSIM vehicle's
+# velocity of ~1e-3 m/s pointed 90 deg across the road, its box turned across the lane ahead):
+# such a vehicle is taken as standing along the road (+x), its speed kept
+STANDING_HEADING_MPS = 0.5
 
 
 @dataclass(frozen=True)
@@ -273,6 +277,10 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
             length[i], width[i] = o.length, o.width
             for name, attr in zip(_START, _STATE):
                 cols[name][i] = getattr(o, attr)
+    nvx, nvy = grid(t.vx, np.nan), grid(t.vy, np.nan)
+    speed = np.hypot(nvx, nvy)
+    standing = present & (speed < STANDING_HEADING_MPS)
+    nvx[standing], nvy[standing] = speed[standing], 0.0
     ego_arr = lambda v0: np.concatenate([[v0], np.full(S, np.nan)])
     scene = Scene(
         scene_id=f"{start.location}:{start.ego_id}:{frame}:closed-loop", location=start.location,
@@ -281,8 +289,8 @@ def planning_scene(log: TrackSet, rows: np.ndarray, start: PeriodStart, config: 
         ego_y=ego_arr(ey), ego_vx=ego_arr(ev * math.cos(eh)), ego_vy=ego_arr(ev * math.sin(eh)),
         ego_ax=ego_arr(eax), ego_ay=ego_arr(eay), ego_lane=np.zeros(S + 1, int),
         neighbour_ids=ids.astype(np.int64), neighbour_x=grid(t.x, np.nan),
-        neighbour_y=grid(t.y, np.nan), neighbour_vx=grid(t.vx, np.nan),
-        neighbour_vy=grid(t.vy, np.nan), neighbour_present=present,
+        neighbour_y=grid(t.y, np.nan), neighbour_vx=nvx, neighbour_vy=nvy,
+        neighbour_present=present,
         neighbour_lane=grid(t.lane, 0, int), neighbour_length=length, neighbour_width=width,
         dt_s=dt, neighbour_ax0=observed_accel(t.ax[rows], k, slot, ids.size, flag,
                                               cols["accel_mps2"]))
