@@ -22,6 +22,7 @@ kernels (``warm_up()``) in a subprocess with an empty NUMBA_CACHE_DIR.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import platform
 import subprocess
@@ -118,6 +119,14 @@ def summary(results: list[dict]) -> None:
                else "")
         print(f"  {r['label']:16s} compiled {r['total_median_ms']:.3f} (CPU "
               f"{r['cpu_median_ms']:.3f}, fastest {r['total_min_ms']:.3f}){old}")
+        if "driving_cpu_median_ms" in r:
+            cpu = r["driving_cpu_median_ms"]
+            numpy_cpu = (f"; NumPy paper cycle CPU {r['numpy_cpu_median_ms']:.3f} = "
+                         f"{r['numpy_cpu_median_ms'] / cpu:.1f}x" if "numpy_cpu_median_ms" in r
+                         else "")
+            print(f"  {'':16s} driving plan() CPU {cpu:.3f} (wall {r['driving_median_ms']:.3f}; "
+                  f"reference CPU {r['driving_ref_cpu_median_ms']:.3f} = "
+                  f"{r['driving_ref_cpu_median_ms'] / cpu:.2f}x{numpy_cpu})")
 
 
 def machine() -> str:
@@ -348,6 +357,11 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
             cpu.append(time.process_time() - c0)
         return np.array(wall) * 1e3, np.array(cpu) * 1e3
 
+    # the planner node freezes its start-up heap before it plans (ros.nodes.common
+    # .freeze_start_up_heap); so does the bench, or the collector's passes over the loaded
+    # I-80 scenes land in the timed cycles and no node pays them
+    gc.collect()
+    gc.freeze()
     (m, sa, _), _ = staged()
     for _ in range(10):
         staged()
