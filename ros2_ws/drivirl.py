@@ -341,10 +341,11 @@ def run_child(cmd: list[str], env: dict[str, str], lock_fd: int | None, own_grou
 # would sort them by their number of tests, which put the long single tests last, each then
 # running alone at the end of the phase).
 # Given -n/--numprocesses, -m, --dist or -p no:xdist: one run with exactly the arguments given
-# (``-n 0``: everything in one process, as before). Four workers on two cores: the run is CPU
-# bound (about 1.8 of the 2 cores busy on average with three), and the cores idled whenever two
-# of three workers were in tests that wait for a replay at a rate; a fourth fills those gaps.
-TEST_WORKERS = 4
+# (``-n 0``: everything in one process, as before). Three workers on two cores: measured on
+# clean clones of the same commit on a quiet 2-core machine, 3 workers ran the parallel phase
+# in 504 s and 4 workers in 542 s (a fourth adds contention to the CPU-bound sweeps more than
+# it fills the cores while other workers wait for a replay at a rate).
+TEST_WORKERS = 3
 SERIAL_MARK = "serial"
 
 
