@@ -48,6 +48,7 @@ from drivirl_nodes.core.safety import (
     SafetyConfig,
     SafetyMode,
     assess_kernel,
+    kernel_thresholds,
     select,
 )
 from drivirl_nodes.core.sampler import (
@@ -379,7 +380,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
     nv, nh = view(np.hypot(vx, vy)), view(np.arctan2(vy, vx))
     pres = view(np.asarray(scene.neighbour_present, np.bool_))
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit = np.empty(M)
+    deficit, merge = np.empty(M), np.empty(M, np.bool_)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     _w, x_lo, x_hi = road.kernel_shape
     dt = float(ro.dt_s) if ro.dt_s else 0.1
@@ -389,10 +390,8 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  float(config.d0_m), float(config.time_gap_s), float(config.ttc_min_s),
-                  int(round(config.lane_keep_s / dt)), float(config.standstill_mps),
-                  float(config.lateral_margin_m), at_fault, offroad, deficit)
-    return select(at_fault, offroad, deficit, config)
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
+    return select(at_fault, offroad, deficit, config, merge)
 
 
 # ---- the cycle ---------------------------------------------------------------------------------

@@ -3,18 +3,28 @@
 On the planner's own rollout among the *predicted* neighbours (``core.prediction``), every
 candidate is checked over its executed steps (compiled, one pass):
 
-* at-fault collision: the rollout's first box overlap, unless the partner is behind the ego
-  (centre behind along the ego's heading) while the ego kept its lane over the last
-  ``lane_keep_s`` or stood still (being hit from behind, or while stopped, is not the ego's
-  fault);
+* at-fault collision: the rollout's first box overlap, unless both rules excuse it: the
+  partner is behind the ego (centre behind along the ego's heading) while the ego kept its
+  lane over the last ``lane_keep_s`` or stood still, *and* the closed loop's own at-fault rule
+  (``closed_loop_fault``, its numbers ``fault``) does not blame the ego: a contact from behind
+  across a lane line is a lateral one, the ego's fault when it moved more towards the partner
+  over the reaction time (a side-swipe by a vehicle passing in the next lane while the ego
+  drifts towards it is not excused as "hit from behind"). The partner's first-seen rule does
+  not apply: every predicted vehicle is observed now;
+* unsafe merge (MOBIL's safety criterion on the predicted new follower): at a step where the
+  ego's centre is in another lane than at step 0, a present vehicle behind it that overlaps
+  it laterally (``lateral_margin_m``) would, as predicted (not reacting), have to brake harder
+  than ``b_safe_mps2`` to stay ``d0_m`` behind it. The rollout's reacting neighbours brake up
+  to the environment's IDM limit for a cut-in, so without it a lane change in front of a fast
+  follower passed as collision-free;
 * drivable area on the footprint: a corner of the ego's full box outside every lane band
   (x clamped to the road's x range, as the centre test of the environment model);
 * headway: the bumper gap to the nearest vehicle ahead overlapping the ego laterally must be
   at least ``d0_m + time_gap_s * v`` and at least ``ttc_min_s`` times the closing speed
   (TTC); the worst shortfall over the steps is the candidate's ``deficit_m``.
 
-Selection (``select``): the candidates without an at-fault collision, off-road corner or
-deficit are allowed; if none, those without an at-fault collision or off-road corner whose
+Selection (``select``): the candidates without an at-fault collision, unsafe merge, off-road
+corner or deficit are allowed; if none, those without the first three whose
 deficit is within ``deficit_tolerance_m`` of the smallest; if none, the fallback (the
 strongest braking in the lane, ``core.driving_candidates``). The learned reward ranks the
 allowed ones. ``mode='off'``: everything allowed (the paper's planner).
@@ -23,13 +33,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from .closed_loop_fault import FaultConfig
 
 if TYPE_CHECKING:      # types only: the kernel cache's digest follows compiled modules' imports
     from .environment import Rollout
@@ -56,6 +67,10 @@ class SafetyConfig:
     lane_keep_s: float = 2.0
     standstill_mps: float = 0.2
     lateral_margin_m: float = 0.2      # a vehicle ahead counts when boxes overlap laterally + this
+    b_safe_mps2: float = 2.0           # braking a lane change may impose on the new follower
+    # the closed loop's at-fault rule (its reaction time, standstill speed, tie): a predicted
+    # contact that rule blames on the ego is at fault here too
+    fault: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
         try:
@@ -65,19 +80,23 @@ class SafetyConfig:
                              f"not {self.mode!r}") from None
         if min(self.d0_m, self.time_gap_s, self.ttc_min_s, self.deficit_tolerance_m) < 0:
             raise ValueError("safety thresholds must be >= 0")
+        if not self.b_safe_mps2 > 0:
+            raise ValueError("b_safe_mps2 must be > 0")
 
 
 @dataclass(frozen=True)
 class SafetyAssessment:
     """Per candidate (M,): at-fault collision, footprint off the drivable area, headway
     deficit [m] (0: none), and the allowed mask chosen by ``select``; ``tier`` 0 all checks
-    passed, 1 best deficit only, 2 nothing allowed (the fallback drives)."""
+    passed, 1 best deficit only, 2 nothing allowed (the fallback drives); ``unsafe_merge``:
+    a lane change the new follower would have to brake harder than ``b_safe_mps2`` for."""
 
     at_fault: np.ndarray
     offroad: np.ndarray
     deficit_m: np.ndarray
     allowed: np.ndarray
     tier: int
+    unsafe_merge: np.ndarray | None = None
 
 
 @njit(cache=True, inline="always")
@@ -100,13 +119,51 @@ def _inside(x, y, lanes, x_lo, x_hi):
     return False
 
 
+@njit(cache=True, inline="always")
+def _leaves_lane(x, y, h, L, W, lanes):
+    """The footprint's y is not inside the band of the lane its centre is in
+    (``closed_loop_fault._leaves_lane``)."""
+    q = _lane_of(x, y, lanes)
+    if q < 0:
+        return True
+    c, s = math.cos(h), math.sin(h)
+    for a in (-0.5, 0.5):
+        for b in (-0.5, 0.5):
+            if abs(y + a * L * s + b * W * c - lanes[0, q]) > lanes[1, q] / 2:
+                return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, lanes,
+                     react_steps, v_stopped, tie):
+    """``closed_loop_fault.attribute`` of the contact at step k with partner j (without its
+    first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier."""
+    if ev[m_e, k] < v_stopped:
+        return False
+    kb = max(0, k - react_steps)
+    px, py = nx[m, j, k], ny[m, j, k]
+    px0, py0 = (nx[m, j, kb], ny[m, j, kb]) if present[m, j, kb] else (px, py)
+    q = _lane_of(ex[m_e, k], ey[m_e, k], lanes)
+    if q >= 0 and q == _lane_of(ex[m_e, kb], ey[m_e, kb], lanes) and \
+            q == _lane_of(px, py, lanes) and q == _lane_of(px0, py0, lanes):
+        return (px - ex[m_e, k]) * math.cos(eh[m_e, k]) + \
+            (py - ey[m_e, k]) * math.sin(eh[m_e, k]) > 0.0          # front, else rear
+    gap0 = py0 - ey[m_e, kb]
+    side = math.copysign(1.0, gap0 if gap0 != 0.0 else py - ey[m_e, k])
+    diff = side * (ey[m_e, k] - ey[m_e, kb]) + side * (py - py0)
+    return diff > tie or (diff >= -tie and _leaves_lane(ex[m_e, k], ey[m_e, k], eh[m_e, k],
+                                                         L_e, W_e, lanes))
+
+
 @njit(cache=True, nogil=True)
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
-                  lat_margin, at_fault, offroad, deficit):
-    """The three checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
+                  lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
+                  unsafe_merge):
+    """The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
     where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
-    for every candidate) into at_fault, offroad, deficit (M,)."""
+    for every candidate) into at_fault, offroad, deficit, unsafe_merge (M,)."""
     M, S1 = ex.shape
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
@@ -122,7 +179,11 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
             kb = max(0, k - keep_steps)
             kept = (not has_lanes) or _lane_of(ex[m_e, k], ey[m_e, k], lanes) == \
                 _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
-            at_fault[m_e] = not ((along < 0.0 and kept) or ev[m_e, k] <= v_still)
+            at_fault[m_e] = not ((along < 0.0 and kept) or ev[m_e, k] <= v_still) or \
+                _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e,
+                                 lanes, react_steps, v_stopped, tie)
+        q0 = _lane_of(ex[m_e, 0], ey[m_e, 0], lanes) if has_lanes else -1
+        merge_bad = False
         off = False
         worst = 0.0
         for k in range(1, k_end + 1):
@@ -135,15 +196,20 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                         cy = y + a * L_e * s + b * W_e * c
                         if not _inside(cx, cy, lanes, x_lo, x_hi):
                             off = True
+            merging = has_lanes and q0 >= 0 and _lane_of(x, y, lanes) != q0
             for i in range(N):
                 if not present[m, i, k]:
                     continue
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
-                if along <= 0.0:
-                    continue
                 lat = abs(-dx * s + dy * c)
                 if lat > (W_e + nwid[i]) / 2 + lat_margin:
+                    continue
+                if along <= 0.0:
+                    if merging and not merge_bad:      # the new follower, as predicted
+                        gap_r = -along - (L_e + nlen[i]) / 2
+                        closing_r = max(nv[m, i, k] * math.cos(nh[m, i, k] - h) - v, 0.0)
+                        merge_bad = gap_r < d0 + closing_r * closing_r / (2.0 * b_safe)
                     continue
                 gap = along - (L_e + nlen[i]) / 2
                 closing = v - nv[m, i, k] * math.cos(nh[m, i, k] - h)
@@ -151,6 +217,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 worst = max(worst, need - gap)
         offroad[m_e] = off
         deficit[m_e] = worst
+        unsafe_merge[m_e] = merge_bad
 
 
 def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = None
@@ -173,7 +240,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
     else:
         raise ValueError("the safety layer needs the rollout's neighbours or its scene")
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit = np.empty(M)
+    deficit, merge = np.empty(M), np.empty(M, np.bool_)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     _w, x_lo, x_hi = road.kernel_shape
     dt = float(ro.dt_s) if ro.dt_s else 0.1
@@ -183,23 +250,36 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  float(config.d0_m), float(config.time_gap_s), float(config.ttc_min_s),
-                  int(round(config.lane_keep_s / dt)), float(config.standstill_mps),
-                  float(config.lateral_margin_m), at_fault, offroad, deficit)
-    return select(at_fault, offroad, deficit, config)
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
+    return select(at_fault, offroad, deficit, config, merge)
+
+
+def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
+    """``assess_kernel``'s arguments from d0 to the tie, in its order (steps on a grid of
+    ``dt_s``)."""
+    f = config.fault
+    return (float(config.d0_m), float(config.time_gap_s), float(config.ttc_min_s),
+            int(round(config.lane_keep_s / dt_s)), float(config.standstill_mps),
+            float(config.lateral_margin_m), float(config.b_safe_mps2),
+            int(round(f.reaction_s / dt_s)), float(f.stopped_speed_mps), float(f.tie_m))
 
 
 def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
-           config: SafetyConfig) -> SafetyAssessment:
+           config: SafetyConfig, unsafe_merge: np.ndarray | None = None) -> SafetyAssessment:
     """The allowed candidates by tier (see the module docstring)."""
     if config.mode == SafetyMode.OFF:
-        return SafetyAssessment(at_fault, offroad, deficit, np.ones(at_fault.size, bool), 0)
+        return SafetyAssessment(at_fault, offroad, deficit, np.ones(at_fault.size, bool), 0,
+                                unsafe_merge)
     hard = ~at_fault & ~offroad
+    if unsafe_merge is not None:
+        hard &= ~unsafe_merge
     safe = hard & (deficit <= 0.0)
     if safe.any():
-        return SafetyAssessment(at_fault, offroad, deficit, safe, 0)
+        return SafetyAssessment(at_fault, offroad, deficit, safe, 0, unsafe_merge)
     if hard.any():
         best = float(deficit[hard].min())
         return SafetyAssessment(at_fault, offroad, deficit,
-                                hard & (deficit <= best + config.deficit_tolerance_m), 1)
-    return SafetyAssessment(at_fault, offroad, deficit, np.zeros(at_fault.size, bool), 2)
+                                hard & (deficit <= best + config.deficit_tolerance_m), 1,
+                                unsafe_merge)
+    return SafetyAssessment(at_fault, offroad, deficit, np.zeros(at_fault.size, bool), 2,
+                            unsafe_merge)
