@@ -70,6 +70,19 @@ def test_the_rule_by_hand():
         FaultConfig(reaction_s=0.0)
 
 
+def test_a_reversing_ego_is_not_standing_and_runs_into_what_is_behind_it():
+    """Seen in the closed loop (i-80:32, --start pass --seed 3, plain: the ego reversed at up to
+    3.6 m/s and touched vehicle 43, judged ``stopped_ego`` because its signed speed was below
+    0.05 m/s). nuPlan's standstill is on the speed's magnitude, and a reversing ego runs into
+    what is behind it: its fault; what it backs away from hits it from behind."""
+    road = lanes(2)
+    kind = lambda **kw: attribute(state(**kw), road)     # noqa: E731
+    assert kind(ego_speed_mps=-3.0, partner_x_m=96.0) == ContactKind.FRONT
+    assert kind(ego_speed_mps=-3.0, partner_x_m=96.0).at_fault
+    assert kind(ego_speed_mps=-3.0) == ContactKind.REAR
+    assert kind(ego_speed_mps=-0.01) == ContactKind.STOPPED_EGO
+
+
 # ---- whole runs --------------------------------------------------------------------------------
 def track_set(vehicles: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]) -> TrackSet:
     """vehicles: id -> (frames, x, y) (each its own frame range); vx from x."""

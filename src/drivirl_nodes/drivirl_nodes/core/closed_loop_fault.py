@@ -6,11 +6,13 @@ caused it is decided from the two vehicles at the contact and one reaction time 
 
 1. ``entered``: the partner's first logged frame is less than a reaction time before the contact
    (it entered the section inside the gap: nobody could have reacted) - not the ego's fault;
-2. ``stopped_ego``: the ego stands (speed below ``stopped_speed_mps``) - not the ego's fault;
+2. ``stopped_ego``: the ego stands (|speed| below ``stopped_speed_mps``; nuPlan's speed is a
+   magnitude: a reversing ego does not stand) - not the ego's fault;
 3. both stayed in one lane over the window (ego and partner centres in the same lane at its
    start and at the contact): ``front`` if the partner's centre is ahead of the ego's along the
-   ego's heading - the ego ran into a vehicle ahead in its lane, **at fault**; else ``rear``, the
-   partner hit the ego from behind - not the ego's fault;
+   ego's direction of motion (its heading, reversed while it reverses) - the ego ran into a
+   vehicle in its lane, **at fault**; else ``rear``, the partner hit the ego from behind - not
+   the ego's fault;
 4. otherwise a lateral conflict (one of them changed lanes, or they touch across a lane line):
    whoever moved more towards the other over the window caused it: ``ego_lane_change`` (the ego
    changed lanes or swerved into the partner, **at fault**) or ``cut_in`` (the partner cut in or
@@ -119,15 +121,16 @@ def attribute(s: ContactState, road: Road, config: FaultConfig | None = None) ->
     cfg = config or FaultConfig()
     if s.partner_age_s < cfg.reaction_s:
         return ContactKind.ENTERED
-    if s.ego_speed_mps < cfg.stopped_speed_mps:
+    if abs(s.ego_speed_mps) < cfg.stopped_speed_mps:
         return ContactKind.STOPPED_EGO
     px0 = s.partner_x_m if not math.isfinite(s.partner_x_before_m) else s.partner_x_before_m
     py0 = s.partner_y_m if not math.isfinite(s.partner_y_before_m) else s.partner_y_before_m
     lanes = {_lane(road, s.ego_x_m, s.ego_y_m), _lane(road, s.ego_x_before_m, s.ego_y_before_m),
              _lane(road, s.partner_x_m, s.partner_y_m), _lane(road, px0, py0)}
     if len(lanes) == 1 and -1 not in lanes:
-        ahead = ((s.partner_x_m - s.ego_x_m) * math.cos(s.ego_heading_rad)
-                 + (s.partner_y_m - s.ego_y_m) * math.sin(s.ego_heading_rad))
+        ahead = math.copysign(1.0, s.ego_speed_mps) * (
+            (s.partner_x_m - s.ego_x_m) * math.cos(s.ego_heading_rad)
+            + (s.partner_y_m - s.ego_y_m) * math.sin(s.ego_heading_rad))
         return ContactKind.FRONT if ahead > 0 else ContactKind.REAR
     gap0 = py0 - s.ego_y_before_m              # the partner's side of the ego, before
     side = math.copysign(1.0, gap0 if gap0 != 0 else s.partner_y_m - s.ego_y_m)

@@ -139,7 +139,7 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
                      react_steps, v_stopped, tie):
     """``closed_loop_fault.attribute`` of the contact at step k with partner j (without its
     first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier."""
-    if ev[m_e, k] < v_stopped:
+    if abs(ev[m_e, k]) < v_stopped:
         return False
     kb = max(0, k - react_steps)
     px, py = nx[m, j, k], ny[m, j, k]
@@ -147,8 +147,9 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
     q = _lane_of(ex[m_e, k], ey[m_e, k], lanes)
     if q >= 0 and q == _lane_of(ex[m_e, kb], ey[m_e, kb], lanes) and \
             q == _lane_of(px, py, lanes) and q == _lane_of(px0, py0, lanes):
-        return (px - ex[m_e, k]) * math.cos(eh[m_e, k]) + \
-            (py - ey[m_e, k]) * math.sin(eh[m_e, k]) > 0.0          # front, else rear
+        return math.copysign(1.0, ev[m_e, k]) * (                  # front, else rear
+            (px - ex[m_e, k]) * math.cos(eh[m_e, k]) + (py - ey[m_e, k]) * math.sin(eh[m_e, k])
+        ) > 0.0
     gap0 = py0 - ey[m_e, kb]
     side = math.copysign(1.0, gap0 if gap0 != 0.0 else py - ey[m_e, k])
     diff = side * (ey[m_e, k] - ey[m_e, kb]) + side * (py - py0)
@@ -179,7 +180,9 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
             kb = max(0, k - keep_steps)
             kept = (not has_lanes) or _lane_of(ex[m_e, k], ey[m_e, k], lanes) == \
                 _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
-            at_fault[m_e] = not ((along < 0.0 and kept) or ev[m_e, k] <= v_still) or \
+            if ev[m_e, k] < 0.0:                  # reversing: "behind" is where it goes
+                along = -along
+            at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or \
                 _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e,
                                  lanes, react_steps, v_stopped, tie)
         q0 = _lane_of(ex[m_e, 0], ey[m_e, 0], lanes) if has_lanes else -1

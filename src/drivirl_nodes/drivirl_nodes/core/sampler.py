@@ -76,6 +76,11 @@ class SamplingConfig:
     # clearance to each edge [m] (a wide vehicle standing at its lane's edge straddles the
     # line, and in a lateral contact an ego in two lanes is the one at fault)
     keep_in_lane_margin_m: float | None = None
+    # driving only: the reference never runs backward (x held at its running maximum, speed
+    # and acceleration 0 while held). A quartic to a low target speed from a hard-braking
+    # start (a0 = -8 m/s^2 after the fallback) dips below zero speed, and the tracking
+    # controller, whose speed reference is the reference's dx/dt, then reversed the ego
+    forward_only: bool = False
 
     def __post_init__(self) -> None:
         if self.keep_in_lane_margin_m is not None and not self.keep_in_lane_margin_m >= 0:
@@ -98,8 +103,9 @@ class SamplingConfig:
     @classmethod
     def driving(cls, **kw) -> SamplingConfig:
         """The clean sampling of a driving planner (closed loop): the keep target inside the
-        lane on the ego's footprint, 0.2 m from each edge (the safety layer's lateral margin)."""
-        return cls(**{"keep_in_lane_margin_m": 0.2, **kw})
+        lane on the ego's footprint, 0.2 m from each edge (the safety layer's lateral margin),
+        and references that never run backward."""
+        return cls(**{"keep_in_lane_margin_m": 0.2, "forward_only": True, **kw})
 
     @classmethod
     def paper_code(cls, **kw) -> SamplingConfig:
@@ -313,7 +319,22 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
         targets[1, :n] += rng.normal(0.0, config.lateral_noise_std_m, size=n)
     is_human = np.zeros(len(tv), dtype=bool)
     is_human[n:] = True
-    return _build(scene, targets[0], targets[1], np.array(lat, dtype=np.int8), is_human, config)
+    c = _build(scene, targets[0], targets[1], np.array(lat, dtype=np.int8), is_human, config)
+    if config.forward_only:
+        hold_backward(c)
+    return c
+
+
+def hold_backward(c: Candidates) -> None:
+    """In place: each reference's x held at its running maximum where it would run backward
+    (speed and acceleration 0 there and where its speed is negative); a reference that never
+    does is unchanged."""
+    run_max = np.maximum.accumulate(c.x, axis=1)
+    held = (c.x < run_max) | (c.vx < 0.0)
+    if held.any():
+        c.x[...] = run_max
+        c.vx[held] = 0.0
+        c.ax[held] = 0.0
 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:

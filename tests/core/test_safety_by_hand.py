@@ -1,8 +1,11 @@
-"""The safety layer's lateral cases by hand: a side contact from behind while the ego moves
+"""The safety layer by hand: a side contact from behind while the ego moves
 towards the vehicle passing it, and a lane change in front of a fast new follower (both
 seen in closed loop on i-80:79, ``--source all --start test --seed 1``: a lane change begun
-12.8 m in front of a car closing at 5 m/s that straddled the lane line, then given up)."""
+12.8 m in front of a car closing at 5 m/s that straddled the lane line, then given up); and
+the driving references that never run backward (the ego reversed after a hard stop)."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -74,3 +77,25 @@ def test_a_lane_change_in_front_of_a_fast_new_follower_is_refused():
         assert np.array_equal(sa.unsafe_merge[left], want), (dx, sa.unsafe_merge[left])
         assert sa.allowed[keep].all() and not sa.unsafe_merge[keep].any()
         assert np.allclose(c.target_vx[left][want], 2.0 + np.arange(want.sum()))
+
+
+def test_driving_references_never_run_backward_after_a_hard_stop():
+    """After the fallback's 8 m/s^2 braking the ego is at 2 m/s with a0 = -8 m/s^2 (i-80:44,
+    I-80 file, --start pass --seed 0, general: the next plan's quartic to standstill dipped to
+    -4.5 m/s and the ego reversed at 2.8 m/s). The quartics from that state run backward; the
+    driving sampler holds each reference at its running maximum, and the tracking controller
+    then never reverses."""
+    road = lanes(2)
+    sc = constant_velocity_scene((100.0, -W, 2.0), [], steps=50)
+    sc = replace(sc, ego_ax=np.where(np.arange(51) == 0, -8.0, 0.0))
+    paper = sample_candidates(sc, road, SamplingConfig.clean())
+    assert np.diff(paper.x, axis=1).min() < -0.1              # the quartics run backward
+    c = sample_candidates(sc, road, SamplingConfig.driving())
+    assert np.diff(c.x, axis=1).min() >= 0.0 and c.vx.min() >= 0.0
+    calm = replace(sc, ego_ax=np.zeros(51))                 # none runs backward: unchanged
+    assert np.array_equal(sample_candidates(calm, road, SamplingConfig.driving()).x,
+                          sample_candidates(calm, road, SamplingConfig.clean()).x)
+    ro = rollout(sc, c, road, EnvironmentConfig.driving(), neighbours=False)
+    assert ro.vx.min() > -1e-9, ro.vx.min()
+    ro_paper = rollout(sc, paper, road, EnvironmentConfig.driving(), neighbours=False)
+    assert ro_paper.vx.min() < -0.5
