@@ -18,6 +18,7 @@
     cache_dir: ""            # feature buffer cache; "" = none
     linger_s: -1.0           # keep the latched weights up this long after training; < 0 = until Ctrl-C
     progress: true           # tqdm bar over drivers
+    driving: true            # also the driving weights in out_dir/driving/ (closed-loop planner)
     allow_gaps: false        # true: train on a bag that lost /traffic frames (counted, logged)
     online_ego: 0            # > 0: online mode, learn this ego from /traffic as its windows complete
     population: ""           # online mode: population file (protocol --types --out DIR writes one)

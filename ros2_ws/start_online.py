@@ -13,9 +13,12 @@ status (sim time, plans, median latency, latest human likeness) from the planner
 and readable). A node that dies is reported (name, exit code) and stops the run with a
 non-zero exit; SIGTERM/SIGINT to this script or its process group stop every node and close
 the bag; a second Ctrl-C while stopping is acknowledged, not a traceback.
-Weights: config/weights/<ego>.yaml, else general.yaml; with neither, it says how
-to get them, or with --fit-weights fits quick personalized weights in-process (core.irl on the
-ego's training scenes from the source), written to ros2_ws/.cache/online_weights/.
+Weights (--weights DIR, default config/weights): DIR/<ego>.yaml, else general.yaml; with
+neither, it says how to get them, or with --fit-weights fits quick personalized weights
+in-process (core.irl on the ego's training scenes from the source), written to
+ros2_ws/.cache/online_weights/. --closed-loop drives with DIR/driving/ when it exists (the
+driving weights `train` writes: driving/<ego>.yaml, else driving/general.yaml) and says which
+file drives; paper weights (no driving/) drive with a one-line warning.
 
 --closed-loop: the planner drives the (one) ego: the replay runs ``core.closed_loop`` in lockstep
 with the planner (world start -> reference -> executed period), publishes the simulated ego and
@@ -46,8 +49,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import String
 
 from drivirl_nodes.core.errors import ConfigError, DrivirlError
-from drivirl_nodes.core.reward import resolve_weights_path, save_weights
-from drivirl_nodes.pipeline import online, online_adapt, sources
+from drivirl_nodes.core.reward import load_weights, resolve_weights_path, save_weights
+from drivirl_nodes.pipeline import online, online_adapt, planning, sources
 from drivirl_nodes.pipeline.planning import reads_neighbour_future
 from drivirl_nodes.pipeline.training import CLOSED_LOOP_BAG_KEY
 from drivirl_nodes.ros import launch
@@ -143,8 +146,11 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     missing = []
     for ego in a.ego:
         try:
-            path = resolve_weights_path(a.weights_dir, ego)
-            print(f"[drivirl] ego {ego}: weights {path}", flush=True)
+            if a.closed_loop:
+                closed_loop_line(a, ego)
+            else:
+                print(f"[drivirl] ego {ego}: weights "
+                      f"{resolve_weights_path(a.weights_dir, ego)}", flush=True)
         except ConfigError:
             missing.append(ego)
     if not missing:
@@ -166,6 +172,19 @@ def resolve_or_fit(a, source: str, src=None) -> str:
         print(f"[drivirl] ego {ego}: quick weights {p} (train log-likelihood "
               f"{w.summary.get('log_likelihood', float('nan')):.3f})", flush=True)
     return str(out)
+
+
+def closed_loop_line(a, ego: int) -> None:
+    """The start line of --closed-loop: which weights file drives (``<weights>/driving/`` when
+    ``train`` wrote it, as the planner node picks it), or a one-line warning when they are the
+    paper's weights, not fitted for driving. ConfigError when there are none."""
+    path = planning.closed_loop_weights_path(a.weights_dir, ego, a.driver)
+    try:
+        weights = load_weights(path)
+    except ConfigError as exc:
+        fail(f"error: {exc}")
+    warn, line = planning.closed_loop_weights_note(weights, path, a.driver)
+    print(f"[drivirl] {'WARNING: ' if warn else ''}ego {ego} {line}", flush=True)
 
 
 def adapt_prior(a) -> str:

@@ -11,9 +11,13 @@ personalized weights per driver, the general weights and the ablations are fitte
 in parallel on Dask (--scheduler local = a LocalCluster on all cores; serial; or a scheduler
 address tcp://host:8786). Weights go to --out (default runs/<name>/weights; a directory that
 holds weights already, e.g. config/weights, only with --force): <driver>.yaml, general.yaml,
-and <variant>/ for the ablations; the headline numbers are printed at the end. With --data the source is first replayed and
-recorded into bags/<name> (real DDS, the recorder node), then trained from that bag, and the
-evaluation report is written to reports/<name>/ (--report-modes, default both).
+and <variant>/ for the ablations (the paper's protocol), and driving/ (unless --no-driving):
+the weights the closed-loop planner drives with (clean mode, extended features, costs bounded
+at 0, each driver's preferred headway; the fit `closedloop` evaluates), which
+`online --closed-loop --weights <out>` picks. The headline numbers are printed at the end.
+With --data the source is first replayed and recorded into bags/<name> (real DDS, the
+recorder node), then trained from that bag, and the evaluation report is written to
+reports/<name>/ (--report-modes, default both).
 Run through ros2_ws/drivirl.py, which provides the environment.
 """
 from __future__ import annotations
@@ -61,6 +65,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
                     help="modes of the report written after --data (none: no report)")
     ap.add_argument("--allow-gaps", action="store_true",
                     help="train on --bag bags that lost or duplicated /traffic frames")
+    ap.add_argument("--driving", action=argparse.BooleanOptionalAction, default=True,
+                    help="also fit the driving weights into <out>/driving/ (default; "
+                         "--no-driving: the paper's weights only)")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -103,6 +110,10 @@ def headline(run, out: str) -> None:
               + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
     print(f"[drivirl] plan with them: python3 ros2_ws/drivirl.py online --weights {out} "
           f"--ego ID", flush=True)
+    if run.driving is not None:
+        print(f"[drivirl] drive with them: python3 ros2_ws/drivirl.py online --closed-loop "
+              f"--weights {out} --ego ID ({len(run.driving.drivers)} drivers' driving weights "
+              f"in {out}/driving, {run.driving_seconds:.1f} s)", flush=True)
 
 
 def main(argv: list[str]) -> int:
@@ -128,7 +139,7 @@ def main(argv: list[str]) -> int:
                 "mode": a.mode, "variants": a.variants or [""], "seed": a.seed,
                 "n_train": a.n_train, "epochs": a.epochs, "out_dir": out,
                 "scheduler": a.scheduler, "n_workers": a.workers, "cache_dir": a.cache_dir,
-                "linger_s": -1.0, "progress": not a.no_progress})
+                "linger_s": -1.0, "progress": not a.no_progress, "driving": a.driving})
             with CliGuard("trainer stopped", newline=False) as node:
                 try:
                     return proc.wait()
@@ -139,13 +150,14 @@ def main(argv: list[str]) -> int:
         sources, labels = training.load_sources(bags, (), a.location or None,
                                                 allow_gaps=a.allow_gaps)
         cmd.stage = f"training ({a.mode} mode)"
-        run, config = training.train_cli(sources, labels, a.mode, a)
+        run, config = training.train_cli(sources, labels, a.mode, a, driving=a.driving)
         cmd.stage = f"writing the weights to {out}"
         with atomic_dir(out, keep_existing=True) as tmp:     # appears whole or not at all
-            paths = training.write_weights(run.result, tmp, training.run_summary(run, config))
+            paths = training.write_run(run, tmp, training.run_summary(run, config))
+        kinds = "personalized, general, ablations" + (", driving" if run.driving else "")
         summary = (f"[drivirl] {len(run.result.personalized)} drivers, {a.mode} mode, "
                    f"{run.seconds:.1f} s on {run.n_workers} worker(s); {len(paths)} weights "
-                   f"files (personalized, general, ablations) in {out}, trained from "
+                   f"files ({kinds}) in {out}, trained from "
                    f"{', '.join(str(b) for b in bags)}")
         headline(run, out)
         if a.data and a.report_modes:

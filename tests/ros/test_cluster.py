@@ -68,7 +68,8 @@ def _assert_same_weights(out: Path, serial: Path) -> None:
 def _train_cmd(bag: Path, address: str, out: Path, progress: bool = False) -> list[str]:
     return [sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag", str(bag),
             "--scheduler", address, "--drivers", *map(str, DRIVERS), "--seed", str(SEED),
-            "--out", str(out), *([] if progress else ["--no-progress"])]
+            "--out", str(out), "--no-driving",        # the paper's files: serial_dir's
+            *([] if progress else ["--no-progress"])]
 
 
 def test_train_on_external_scheduler_equals_serial(i80_bag, serial_dir, tmp_path):

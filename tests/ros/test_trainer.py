@@ -25,18 +25,24 @@ from drivirl_msgs.msg import RewardWeights  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
+from drivirl_nodes.core.feature_registry import DRIVING_FEATURE_NAMES  # noqa: E402
+from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
+from drivirl_nodes.core.planner import DRIVING_COSTS  # noqa: E402
 from drivirl_nodes.core.reward import load_weights  # noqa: E402
 from drivirl_nodes.core.road import load_road  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.io.conversions import weights_from_msg  # noqa: E402
 from drivirl_nodes.pipeline import (  # noqa: E402
+    closed_loop_cli,
     protocol,
     protocol_buffers,
     report,
     training,
 )
-from drivirl_nodes.pipeline.sources import load_source  # noqa: E402
+from drivirl_nodes.pipeline.planning import fitted_for_driving  # noqa: E402
+from drivirl_nodes.pipeline.sources import SourceSpec, load_source  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from tests.md_tables import parse_md_table
 from tests.ros.helpers import write_messages  # noqa: E402
@@ -142,6 +148,43 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     assert "2.066" in text and "paired t-test" in text.lower()
 
 
+def test_train_writes_the_driving_weights_closedloop_fits(i80_bag, tmp_path):
+    """`train` writes, beside the paper's files, the driving weights (``<out>/driving/``):
+    the fit `closedloop` drives with, the same numbers for the same drivers and data
+    (extended features, costs <= 0, each personal model's preferred headway)."""
+    out = tmp_path / "w"
+    res = subprocess.run([sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag",
+                          str(i80_bag), "--drivers", "1", "2", "--variants", "proposed",
+                          "--scheduler", "serial", "--no-progress", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"online --closed-loop --weights {out} --ego ID (2 drivers' driving" in res.stdout
+    sources, _labels = training.load_sources([i80_bag])
+    fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [1, 2], None,
+                                      closed_loop_cli.StartAt.PASS, seed=0)
+    assert [f.ego_id for f in fitted] == [1, 2]
+    d = out / "driving"
+    for f in fitted:
+        for kind, path in (("personalized", d / f"{f.ego_id}.yaml"),
+                           ("shrunk", d / "shrunk" / f"{f.ego_id}.yaml"),
+                           ("general", d / "general.yaml")):
+            w, want = load_weights(path), f.weights[kind]
+            assert w.feature_names == want.feature_names == DRIVING_FEATURE_NAMES, path
+            assert np.array_equal(w.weights, want.weights), path
+            assert np.array_equal(w.feature_scales, want.feature_scales), path
+            assert fitted_for_driving(w) and w.summary["variant"] == "extended"
+            costs = [x for n, x in zip(w.feature_names, w.weights) if n in DRIVING_COSTS]
+            assert max(costs) <= 0.0 and min(costs) < 0.0, path
+            if kind != "general":
+                h = w.summary[PREFERRED_HEADWAY_KEY]
+                assert h == want.summary[PREFERRED_HEADWAY_KEY] and 0.5 < h < 4.0, path
+            else:
+                assert PREFERRED_HEADWAY_KEY not in w.summary     # the run's, when it drives
+    paper = load_weights(out / "1.yaml")     # the paper's file is what it was: 8, unbounded
+    assert paper.feature_names == FEATURE_NAMES and not fitted_for_driving(paper)
+    assert PREFERRED_HEADWAY_KEY not in paper.summary
+
+
 def test_trainer_node_publishes_latched_weights(i80_bag, tmp_path):
     out = tmp_path / "w"
     proc = launch.start("trainer", {"bags": [str(i80_bag)], "drivers": ["1", "2"], "mode": "clean",
@@ -172,6 +215,9 @@ def test_trainer_node_publishes_latched_weights(i80_bag, tmp_path):
         w = load_weights(out / f"{name}.yaml")
         assert np.array_equal(w.weights, got[key].weights)
         assert np.array_equal(w.feature_scales, got[key].feature_scales)
+    # and, as `train` does, the driving weights beside them (parameter driving, default true)
+    assert all(fitted_for_driving(load_weights(out / "driving" / f"{n}.yaml"))
+               for n in ("1", "2", "general"))
 
 
 # ---- bad bags ----------------------------------------------------------------------------------

@@ -1,9 +1,10 @@
 """``drivirl.py closedloop``: fit the drivers, let each drive its ego's pass, report the metrics.
 
 Per ego (a driver of the protocol with enough scenes): personalized (plain), personalized
-(shrunk to the general prior) and general weights are fitted by ``pipeline.protocol`` on the
-driver's *training* scenes (clean mode, proposed variant; the general fit pools the selected
-egos' training scenes); IDM+MOBIL and constant velocity need no fit. Each of the five drivers
+(shrunk to the general prior) and general driving weights are fitted on the driver's
+*training* scenes by ``pipeline.driving_weights.fit_driving`` (clean mode, extended features,
+costs bounded at 0, each personal model's preferred headway; the general fit pools the selected
+egos' training scenes; ``train`` writes the same fit to ``<out>/driving/``); IDM+MOBIL and constant velocity need no fit. Each of the five drivers
 then drives the ego in closed loop (``core.closed_loop.simulate``) from the start of the ego's
 logged pass (``--start pass``, default) or from its first test scene (``--start test``) to the
 end of the pass. Runs of all egos go to Dask through ``pipeline.training.parallel_map`` (one
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import enum
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -24,33 +24,30 @@ from pathlib import Path
 from drivirl_nodes.core.closed_loop import (
     ClosedLoopConfig,
     ClosedLoopRun,
-    PassWorld,
     Selection,
     simulate,
     trace_of,
 )
-from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY, RewardDriver
+from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
 from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.feature_registry import named_variants
-from drivirl_nodes.core.planner import DRIVING_COSTS, DrivingConfig
+from drivirl_nodes.core.planner import DrivingConfig
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
-from drivirl_nodes.core.traits import run_traits
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
-from drivirl_nodes.pipeline import protocol as P
-from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
+from drivirl_nodes.pipeline.driving_weights import fit_driving
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.protocol import gather
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
-from drivirl_nodes.pipeline.training import parallel_map
+from drivirl_nodes.pipeline.training import make_driving_config, parallel_map
 
 
 class StartAt(str, enum.Enum):
@@ -128,52 +125,20 @@ class FittedEgo:
 def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos: list | None,
              max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map,
              min_scenes: int | None = None, variant: str = "extended") -> list[FittedEgo]:
-    """Personalized, shrunk and general weights of the selected egos (the protocol's fits on
-    their training scenes), and each ego's start frame. ``min_scenes``: scenes an ego needs
-    (every source; default the protocol's per-source minimum)."""
-    kw = {} if min_scenes is None else {"min_scenes": min_scenes, "min_scenes_short": min_scenes}
-    config = PC.ProtocolConfig.clean(seed=seed, **kw)
-    config = replace(config, irl=replace(config.irl, seed=seed, nonpositive=DRIVING_COSTS))
-    if egos:
-        chosen = P.resolve_drivers(sources, egos)
-    else:
-        ev, _ = P.eligible_drivers(sources, config)
-        chosen = P.round_robin(ev, max_egos) if max_egos else ev
-    if not chosen:
-        raise DataError("no ego with enough scenes for a fit in the selected data")
-    keys = [PC.driver_key(sources[si][0], vid) for si, vid in chosen]
-    res = P.run_protocol(sources, config, keys, (variant,), map_fn=map_fn)
+    """Personalized, shrunk and general driving weights of the selected egos
+    (``driving_weights.fit_driving``: the fit ``train`` writes to ``<out>/driving/``), and
+    each ego's start frame. ``min_scenes``: scenes an ego needs (every source; default the
+    protocol's per-source minimum)."""
+    fit = fit_driving(sources, make_driving_config(seed, min_scenes), egos, max_egos, variant,
+                      map_fn)
     out = []
-    for (si, vid), key in zip(chosen, keys):
-        tracks, road = sources[si]
-        if key not in res.personalized:
-            continue                        # no train or no test scenes: not evaluated
-        frame0 = int(tracks.frame[tracks.rows_of(vid)][0])
-        _train, test = P.driver_split(tracks, road, vid, config)
-        if start == StartAt.TEST:
-            frame0 = int(test[0].frame0)
-        own = personal_headway(tracks, road, vid, int(test[0].frame0))
-        w = {"personalized": with_headway(res.personalized[key].get(variant), own),
-             "shrunk": with_headway(res.shrunk.get(key, {}).get(variant), own),
-             "general": res.general.get(variant)}
-        out.append(FittedEgo(key, specs[si], int(vid), frame0, w))
+    for r in fit.drivers:
+        tracks = sources[r.source][0]
+        frame0 = r.test_frame0 if start == StartAt.TEST else \
+            int(tracks.frame[tracks.rows_of(r.ego_id)][0])
+        w = {"personalized": r.personalized, "shrunk": r.shrunk, "general": fit.general}
+        out.append(FittedEgo(r.key, specs[r.source], r.ego_id, frame0, w))
     return out
-
-
-def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int) -> float:
-    """The driver's preferred time headway [s] from its log before its first test scene (its
-    training windows: clean mode splits in time), shrunk to the population
-    (``core.traits``): a personal model's trait beside its weights."""
-    world = PassWorld(tracks, road, ego_id)
-    return run_traits(tracks, ego_id, test_frame0, math.nan, world.frame_rows).headway_s
-
-
-def with_headway(weights: RewardWeights | None, headway_s: float) -> RewardWeights | None:
-    """``weights`` carrying the driver's own preferred headway in their summary
-    (``PREFERRED_HEADWAY_KEY``, read by ``RewardDriver``; weights files keep it)."""
-    if weights is None or not math.isfinite(headway_s):
-        return weights
-    return replace(weights, summary={**weights.summary, PREFERRED_HEADWAY_KEY: float(headway_s)})
 
 
 def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:

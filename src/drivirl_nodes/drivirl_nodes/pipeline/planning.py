@@ -25,6 +25,7 @@ from drivirl_nodes.core.closed_loop import (
     planning_view,
     run_rng,
 )
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
 from drivirl_nodes.core.drivers import driver_model
 from drivirl_nodes.core.environment import EnvironmentConfig
 from drivirl_nodes.core.errors import ConfigError
@@ -48,6 +49,11 @@ HOW_TO_GET_WEIGHTS = ("train them with `python3 ros2_ws/drivirl.py train` (write
 AUTO_DRIVER = ""
 """The closed-loop driver parameter's default: the reward driver of the loaded weights
 (``personalized`` for an ego's own weights, ``general`` otherwise)."""
+DRIVING_SUBDIR = "driving"
+"""``<weights_dir>/driving/``: the driving weights ``train`` writes beside the paper's
+(``pipeline.driving_weights``); the closed-loop planner drives with them when present."""
+FITTED_FOR_KEY, FITTED_FOR_DRIVING = "fitted_for", "driving"   # their summary says so
+SHRUNK_SUBDIR = "shrunk"       # <weights_dir>/driving/shrunk/<ego>.yaml: the shrunk fits
 
 
 def warm_up() -> str:
@@ -227,18 +233,70 @@ class EgoState:
     last_hl: float = float("nan")
     hls: list = field(default_factory=list)
 
-    def load_file_weights(self, weights_dir: Path) -> None:
+    def load_file_weights(self, weights_dir: Path, closed_loop_driver: str | None = None
+                          ) -> None:
         """``<weights_dir>/<ego>.yaml``, else ``general.yaml``; ConfigError saying how to get
-        some otherwise."""
+        some otherwise. Closed loop (``closed_loop_driver`` not None): the driving weights
+        first (``closed_loop_weights_path``), of any registered feature set."""
         try:
-            path = resolve_weights_path(weights_dir, self.ego)
+            path = resolve_weights_path(weights_dir, self.ego) if closed_loop_driver is None \
+                else closed_loop_weights_path(weights_dir, self.ego, closed_loop_driver)
         except ConfigError:
             raise ConfigError(f"no weights for ego {self.ego}: neither {self.ego}.yaml nor "
                               f"general.yaml; {HOW_TO_GET_WEIGHTS}", path=str(weights_dir)
                               ) from None
-        self.weights = load_weights(path, expected_names=FEATURE_NAMES)
+        self.weights = load_weights(path, expected_names=scored_names(closed_loop_driver))
         self.personalized = path.stem != "general"
         self.weights_source = str(path)
+
+
+def scored_names(closed_loop_driver: str | None) -> tuple[str, ...] | None:
+    """The feature names a planner's weights must have: open loop the paper's eight (its
+    scoring has no driver traits); closed loop any registered set (None: the driving planner
+    scores every feature by name, with the run's desired speed and headway)."""
+    return FEATURE_NAMES if closed_loop_driver is None else None
+
+
+def closed_loop_weights_path(weights_dir: str | Path, ego: int,
+                             driver: str = AUTO_DRIVER) -> Path:
+    """The weights file the closed-loop planner drives ``ego`` with: from
+    ``<weights_dir>/driving/`` when it exists (``driving/<ego>.yaml``, else
+    ``driving/general.yaml``; driver ``shrunk``: ``driving/shrunk/<ego>.yaml`` first;
+    ``general``: ``driving/general.yaml``), else ``<weights_dir>``'s own (``<ego>.yaml``, else
+    ``general.yaml``: the paper's weights, not fitted for driving). ConfigError with none."""
+    d = Path(weights_dir)
+    sub = d / DRIVING_SUBDIR
+    if sub.is_dir():
+        names = {"general": ["general.yaml"],
+                 "shrunk": [f"{SHRUNK_SUBDIR}/{ego}.yaml", "general.yaml"]
+                 }.get(driver, [f"{ego}.yaml", "general.yaml"])
+        for name in names:
+            if (sub / name).is_file():
+                return sub / name
+    return resolve_weights_path(d, ego)
+
+
+def fitted_for_driving(weights: RewardWeights) -> bool:
+    """True for driving weights (``pipeline.driving_weights`` marks their summary)."""
+    return (weights.summary or {}).get(FITTED_FOR_KEY) == FITTED_FOR_DRIVING
+
+
+def closed_loop_weights_note(weights: RewardWeights, source: str | Path, driver: str
+                             ) -> tuple[bool, str]:
+    """(is a warning, one line) on the weights closed-loop ``driver`` drives with: the driving
+    weights' file and preferred headway, or a warning that they were not fitted for driving
+    (a driver that needs no weights: which file is loaded only)."""
+    model = None if driver == AUTO_DRIVER else driver_model(driver)
+    if model is not None and model.weights_key is None:
+        return False, f"{driver} drives (no reward weights; {source} loaded)"
+    if fitted_for_driving(weights):
+        h = (weights.summary or {}).get(PREFERRED_HEADWAY_KEY)
+        own = f", preferred headway {float(h):.2f} s" if h is not None else ""
+        return False, (f"drives with driving weights {source} ({len(weights.feature_names)} "
+                       f"features, costs <= 0{own})")
+    return True, (f"drives with {source}: paper weights, NOT fitted for driving (no "
+                  f"{DRIVING_SUBDIR}/ beside them; `drivirl.py train` writes "
+                  f"<out>/{DRIVING_SUBDIR}/)")
 
 
 def weights_targets(egos: dict[int, EgoState], weights: RewardWeights) -> list[EgoState]:
@@ -256,6 +314,8 @@ def swap_weights(targets: list[EgoState], weights: RewardWeights, source: str) -
         st.personalized = weights.driver_id != "general"
 
 
-def checked_weights(weights: RewardWeights, source: str) -> RewardWeights:
-    """Received weights validated against the planner's features (ConfigError / ValueError)."""
-    return validate_weights(weights, source, FEATURE_NAMES)
+def checked_weights(weights: RewardWeights, source: str,
+                    names: tuple[str, ...] | None = FEATURE_NAMES) -> RewardWeights:
+    """Received weights validated against the planner's features (``scored_names``;
+    ConfigError / ValueError)."""
+    return validate_weights(weights, source, names)

@@ -10,6 +10,10 @@ weights files. Used by the trainer node, ``ros2_ws/start_training.py`` and the r
   equals the serial one.
 - ``write_weights(result, out_dir)``: ``<out>/<driver>.yaml`` + ``<out>/general.yaml`` (proposed
   variant) and ``<out>/<variant>/...`` for the ablations (``core.reward.save_weights``).
+- ``train(..., driving=True)`` also fits the driving weights (``pipeline.driving_weights``:
+  the fit ``closedloop`` evaluates; clean mode, extended features, costs bounded at 0,
+  preferred headways), on the same mapper after the protocol, and ``write_run`` writes them
+  to ``<out>/driving/`` beside the paper's files, which stay as they were.
 """
 from __future__ import annotations
 
@@ -29,6 +33,12 @@ from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline import protocol, protocol_config
 from drivirl_nodes.pipeline.bag_source import CLOSED_LOOP_BAG_KEY, BagData, load_bag  # noqa: F401 (API)
 from drivirl_nodes.pipeline.cluster import available_cores, parallel_map  # noqa: F401 (API)
+from drivirl_nodes.pipeline.driving_weights import (
+    DrivingFit,
+    driving_config,
+    fit_driving,
+    write_driving_weights,
+)
 from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
 from drivirl_nodes.pipeline.results import DriverJobResult
@@ -91,15 +101,20 @@ class TrainingRun:
     scheduler: str
     n_workers: int
     seconds: float
+    driving: DrivingFit | None = None               # the driving weights (train(driving=...))
+    driving_seconds: float = 0.0
 
 
 def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=None,
           scheduler: str | None = "local", n_workers: int | None = None, progress: bool = True,
-          cache_dir: str | Path | None = None, labels: list[str] | None = None) -> TrainingRun:
+          cache_dir: str | Path | None = None, labels: list[str] | None = None,
+          driving: ProtocolConfig | None = None) -> TrainingRun:
     """``core.protocol.run_protocol`` with the per-driver jobs on Dask (see ``parallel_map``).
 
     drivers: None = every driver with at least ``config.min_scenes`` scenes (plus pool-only
     drivers for the general fit); else vehicle ids or keys '<location>:<id>'.
+    driving: a ``driving_weights.driving_config``: also fit the driving weights of the same
+    drivers (every one with enough scenes under it when ``drivers`` is None) with it.
     """
     variants = tuple(dict.fromkeys(["proposed", *(variants or protocol_config.VARIANTS)]))
     jobs_out: list = []                   # results.DriverJobResult (the first of its maps)
@@ -111,6 +126,10 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
             return res
         result = protocol.run_protocol(sources, config, drivers=drivers, variants=variants,
                                        map_fn=capturing, cache_dir=cache_dir)
+        t1 = time.perf_counter()
+        fit = None if driving is None else fit_driving(sources, driving, drivers,
+                                                       map_fn=fn_map, cache_dir=cache_dir)
+        t_driving = time.perf_counter() - t1
     histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
     for r in jobs_out:                       # results.DriverJobResult: typed fields
         for v, h in r.history.items():
@@ -121,7 +140,7 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
     serial = scheduler in (None, "", "serial")
     return TrainingRun(result, histories, list(sources), list(labels or []),
                        "serial" if serial else str(scheduler), fn_map.n_workers,
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, fit, t_driving)
 
 
 def _driver_sort(key: str) -> tuple:
@@ -131,7 +150,12 @@ def _driver_sort(key: str) -> tuple:
 
 def weight_file_names(result) -> dict[str, str]:
     """Driver key -> file stem: the vehicle id when unique over the run, else '<location>_<id>'."""
-    keys = list(result.personalized)
+    return file_stems(list(result.personalized))
+
+
+def file_stems(keys: Sequence[str]) -> dict[str, str]:
+    """``weight_file_names`` of driver keys."""
+    keys = list(keys)
     ids = [k.rpartition(":")[2] for k in keys]
     unique = len(set(ids)) == len(ids)
     return {k: (i if unique else k.replace(":", "_").replace("/", "_")) for k, i in zip(keys, ids)}
@@ -169,6 +193,19 @@ def write_weights(result, out_dir: str | Path, run_summary: dict | None = None) 
             summary = {**(w.summary or {}), **extra, "variant": variant, **(run_summary or {})}
             written.append(save_weights(replace(w, summary=summary), d / f"{name}.yaml"))
     return written
+
+
+def write_run(run: TrainingRun, out_dir: str | Path, run_summary: dict | None = None
+              ) -> list[Path]:
+    """``write_weights`` of the run's protocol result, then its driving weights (if fitted) in
+    ``<out_dir>/driving/`` under the same file stems (``<driver>.yaml``, ``general.yaml``,
+    ``shrunk/``). Returns the paths written."""
+    paths = write_weights(run.result, out_dir, run_summary)
+    if run.driving is not None:
+        stems = file_stems(dict.fromkeys([*run.result.personalized,
+                                          *(r.key for r in run.driving.drivers)]))
+        paths += write_driving_weights(run.driving, out_dir, stems, run_summary)
+    return paths
 
 
 def save_run(run: TrainingRun, path: str | Path) -> Path:
@@ -211,13 +248,24 @@ def make_config(mode: str = "clean", seed: int = 0, min_scenes: int | None = Non
     return replace(cfg, irl=irl)
 
 
-def train_cli(sources, labels, mode: str, a) -> tuple[TrainingRun, object]:
+def make_driving_config(seed: int = 0, min_scenes: int | None = None,
+                        n_train: int | None = None, epochs: int | None = None) -> ProtocolConfig:
+    """The driving weights' config (``driving_weights.driving_config``): ``make_config``'s
+    clean preset with the same options, the cost features bounded at 0."""
+    return driving_config(make_config("clean", seed, min_scenes, n_train, epochs))
+
+
+def train_cli(sources, labels, mode: str, a, driving: bool = False
+              ) -> tuple[TrainingRun, object]:
     """One training run of the startup scripts from their shared command-line options ``a``
     (seed, min_scenes, n_train, epochs, drivers, variants, scheduler, workers, no_progress,
-    cache_dir). Returns the run and its ProtocolConfig."""
+    cache_dir); ``driving``: with the driving weights (clean mode, the same options). Returns
+    the run and its ProtocolConfig."""
     cfg = make_config(mode, a.seed, a.min_scenes or None, a.n_train or None, a.epochs or None)
+    dcfg = make_driving_config(a.seed, a.min_scenes or None, a.n_train or None,
+                               a.epochs or None) if driving else None
     run = train(sources, cfg, parse_drivers(a.drivers), a.variants or None, a.scheduler,
-                a.workers or None, not a.no_progress, a.cache_dir or None, labels)
+                a.workers or None, not a.no_progress, a.cache_dir or None, labels, dcfg)
     return run, cfg
 
 

@@ -71,7 +71,9 @@ from drivirl_nodes.pipeline.planning import (
     PlanOutput,
     WorldStartRequest,
     checked_weights,
+    closed_loop_weights_note,
     road_named,
+    scored_names,
     swap_weights,
     warm_up,
     weights_targets,
@@ -132,7 +134,11 @@ class PlannerNode(Node):
             raise ConfigError("no ego vehicle ids", path="planner parameters", field="ego_ids")
         self.egos = {e: EgoState(e) for e in self.ego_ids}
         for st in self.egos.values():
-            st.load_file_weights(self.weights_dir)
+            st.load_file_weights(self.weights_dir, cl_driver if self.closed_loop else None)
+            if self.closed_loop:
+                warn, line = closed_loop_weights_note(st.weights, st.weights_source, cl_driver)
+                (self.get_logger().warning if warn else self.get_logger().info)(
+                    f"ego {st.ego}: {line}")
 
         road = road_named(location) if location else None
         self.sched = PlanningScheduler(
@@ -262,7 +268,8 @@ class PlannerNode(Node):
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
         try:
-            w = checked_weights(cv.weights_from_msg(msg), src)
+            w = checked_weights(cv.weights_from_msg(msg), src,
+                                scored_names(self.cl.driver if self.closed_loop else None))
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
             return

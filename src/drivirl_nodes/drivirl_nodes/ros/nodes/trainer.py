@@ -3,8 +3,9 @@
 Reads the bags (``/traffic`` + latched ``/road``; truncated bags recovered), runs the protocol
 (personalized weights per driver, general weights pooled over drivers, and the ablations) with
 the drivers on Dask (``training.train``), writes ``<out_dir>/<driver>.yaml`` + ``general.yaml``
-(ablations in ``<out_dir>/<variant>/``), then publishes every proposed weight set on
-``/reward_weights`` (reliable, transient-local: a late planner still gets them; general last,
+(ablations in ``<out_dir>/<variant>/``; the driving weights in ``<out_dir>/driving/`` unless
+``driving: false``, as ``drivirl.py train`` writes them), then publishes every proposed weight
+set on ``/reward_weights`` (reliable, transient-local: a late planner still gets them; general last,
 so a depth-1 subscriber gets the general weights) and keeps them latched until Ctrl-C (or for
 ``linger_s`` seconds).
 
@@ -71,6 +72,7 @@ class TrainerNode(Node):
         self.linger_s = float(p("linger_s", -1.0).value)
         self.progress = bool(p("progress", True).value)
         self.allow_gaps = bool(p("allow_gaps", False).value)
+        self.driving = bool(p("driving", True).value)
         self.online_ego = int(p("online_ego", 0).value)
         self.population = p("population", "").value
         self.pub = None
@@ -86,10 +88,13 @@ class TrainerNode(Node):
             log.info(f"source: {lab}")
         config = training.make_config(self.mode, self.seed, self.min_scenes or None,
                                       self.n_train or None, self.epochs or None)
+        driving = training.make_driving_config(self.seed, self.min_scenes or None,
+                                               self.n_train or None, self.epochs or None
+                                               ) if self.driving else None
         run = training.train(sources, config, self.drivers, self.variants, self.scheduler,
-                             self.n_workers, self.progress, self.cache_dir, labels)
+                             self.n_workers, self.progress, self.cache_dir, labels, driving)
         res = run.result
-        paths = training.write_weights(res, self.out_dir, training.run_summary(run, config))
+        paths = training.write_run(run, self.out_dir, training.run_summary(run, config))
         log.info(f"trained {len(res.personalized)} drivers ({config.mode} mode) in "
                  f"{run.seconds:.1f} s on {run.n_workers} worker(s); wrote {len(paths)} weights "
                  f"files to {self.out_dir}")

@@ -1,0 +1,146 @@
+"""Driving weights: the reward weights the planner drives with, offline and live.
+
+The paper's weights (``train``'s ``<out>/<driver>.yaml``, the ``proposed`` variant) are fitted
+for open-loop human likeness: eight features, unconstrained. A car driven by them has no
+desired speed, and an unconstrained fit can pay for a cost (a learned driver that stood still
+for 45 s). Driving weights are fitted by the clean protocol on the ``extended`` feature set
+with the cost features bounded at 0 (``core.planner.DRIVING_COSTS``, L-BFGS-B), and each
+personal model carries its driver's preferred time headway in its summary
+(``PREFERRED_HEADWAY_KEY``, from its training windows only).
+
+``fit_driving`` is the one fit: ``closedloop`` evaluates its weights and ``train`` writes them
+to ``<out>/driving/`` (``write_driving_weights``), where ``online --closed-loop`` (the planner
+node in closed-loop mode) finds them. The same sources, drivers and seed give the same weights
+in both: the drivers are the selected ones, or every driver with enough scenes (no pool-only
+drivers: the general weights pool the evaluated drivers' training scenes).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from drivirl_nodes.core.closed_loop import PassWorld
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
+from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.feature_registry import EXTENDED_VARIANT
+from drivirl_nodes.core.planner import DRIVING_COSTS
+from drivirl_nodes.core.reward import RewardWeights, save_weights
+from drivirl_nodes.core.road import Road
+from drivirl_nodes.core.traits import run_traits
+from drivirl_nodes.core.types import TrackSet
+from drivirl_nodes.pipeline import protocol as P
+from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.planning import (
+    DRIVING_SUBDIR,
+    FITTED_FOR_DRIVING,
+    FITTED_FOR_KEY,
+    SHRUNK_SUBDIR,
+)
+from drivirl_nodes.pipeline.protocol_config import ProtocolConfig, ProtocolMode
+
+
+def driving_config(base: ProtocolConfig) -> ProtocolConfig:
+    """``base`` (a clean-mode config: ``training.make_config('clean', ...)``) with the cost
+    features bounded at 0; the bounds need the clean mode's L-BFGS fit (ValueError else)."""
+    if base.mode is not ProtocolMode.CLEAN:
+        raise ValueError(f"driving weights are fitted in clean mode, not {base.mode.value}")
+    return replace(base, irl=replace(base.irl, nonpositive=DRIVING_COSTS))
+
+
+@dataclass(frozen=True)
+class DriverDriving:
+    """One evaluated driver's driving weights: plain and shrunk personalized fits (None: no
+    valid training demonstration), each with its preferred headway [s] in the summary, and
+    where its first test scene starts (frame)."""
+
+    key: str
+    source: int                        # index into the fit's sources
+    ego_id: int
+    test_frame0: int
+    headway_s: float
+    personalized: RewardWeights | None
+    shrunk: RewardWeights | None
+
+
+@dataclass(frozen=True)
+class DrivingFit:
+    """``fit_driving``'s result: the drivers (selection order) and the general weights."""
+
+    variant: str
+    config: ProtocolConfig
+    drivers: tuple[DriverDriving, ...]
+    general: RewardWeights | None
+
+
+def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig,
+                drivers: Sequence[int | str] | None = None, max_drivers: int | None = None,
+                variant: str = EXTENDED_VARIANT, map_fn: Callable = map,
+                cache_dir: str | Path | None = None) -> DrivingFit:
+    """Driving weights of the selected drivers (vehicle ids or '<location>:<id>'; None: every
+    driver with enough scenes, at most ``max_drivers`` round-robin over the sources).
+    ``config``: ``driving_config``'s (its cost bounds are what makes the weights driving ones).
+    DataError when no driver has enough scenes."""
+    if drivers:
+        chosen = P.resolve_drivers(sources, drivers)
+    else:
+        ev, _pool = P.eligible_drivers(sources, config)
+        chosen = P.round_robin(ev, max_drivers) if max_drivers else ev
+    if not chosen:
+        raise DataError("no driver with enough scenes for a driving fit in the selected data")
+    keys = [PC.driver_key(sources[si][0], vid) for si, vid in chosen]
+    res = P.run_protocol(sources, config, keys, (variant,), map_fn=map_fn, cache_dir=cache_dir)
+    out = []
+    for (si, vid), key in zip(chosen, keys):
+        if key not in res.personalized:
+            continue                        # no train or no test scenes: not evaluated
+        tracks, road = sources[si]
+        _train, test = P.driver_split(tracks, road, vid, config)
+        frame0 = int(test[0].frame0)
+        own = personal_headway(tracks, road, vid, frame0)
+        out.append(DriverDriving(key, si, int(vid), frame0, own,
+                                 with_headway(res.personalized[key].get(variant), own),
+                                 with_headway(res.shrunk.get(key, {}).get(variant), own)))
+    return DrivingFit(variant, config, tuple(out), res.general.get(variant))
+
+
+def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int) -> float:
+    """The driver's preferred time headway [s] from its log before its first test scene (its
+    training windows: clean mode splits in time), shrunk to the population
+    (``core.traits``): a personal model's trait beside its weights."""
+    world = PassWorld(tracks, road, ego_id)
+    return run_traits(tracks, ego_id, test_frame0, math.nan, world.frame_rows).headway_s
+
+
+def with_headway(weights: RewardWeights | None, headway_s: float) -> RewardWeights | None:
+    """``weights`` carrying the driver's own preferred headway in their summary
+    (``PREFERRED_HEADWAY_KEY``, read by ``RewardDriver``; weights files keep it)."""
+    if weights is None or not math.isfinite(headway_s):
+        return weights
+    return replace(weights, summary={**weights.summary, PREFERRED_HEADWAY_KEY: float(headway_s)})
+
+
+def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str, str],
+                          run_summary: dict | None = None) -> list[Path]:
+    """``<out_dir>/driving/<stem>.yaml`` (personalized), ``driving/general.yaml`` and
+    ``driving/shrunk/<stem>.yaml``; each summary says what the weights were fitted for, the
+    variant and (personal models) the preferred headway; the fit's own summary lists the
+    bounded costs (``nonpositive``). ``stems``:
+    driver key -> file stem (``training.weight_file_names``). Returns the paths written."""
+    d = Path(out_dir) / DRIVING_SUBDIR
+    extra = {FITTED_FOR_KEY: FITTED_FOR_DRIVING, "variant": fit.variant, "mode": "clean"}
+    items = []
+    for r in sorted(fit.drivers, key=lambda r: (r.key.rpartition(":")[0], r.ego_id)):
+        for sub, w in (("", r.personalized), (SHRUNK_SUBDIR, r.shrunk)):
+            if w is not None:
+                items.append((d / sub / f"{stems[r.key]}.yaml", w, {
+                    "driver_key": r.key, "training_scenes": int(w.summary.get("scenes", 0)),
+                    "test_frame0": r.test_frame0}))
+    if fit.general is not None:
+        items.append((d / "general.yaml", fit.general, {
+            "training_scenes": int(fit.general.summary.get("scenes", 0)),
+            "drivers_evaluated": len(fit.drivers)}))
+    return [save_weights(replace(w, summary={**(w.summary or {}), **e, **(run_summary or {}),
+                                             **extra}), p)
+            for p, w, e in items]
