@@ -29,15 +29,25 @@ from drivirl_nodes.core.closed_loop import (  # noqa: E402
     planning_view,
     simulate,
 )
-from drivirl_nodes.core.closed_loop_drivers import IdmMobilDriver, RewardDriver  # noqa: E402
+from drivirl_nodes.core.closed_loop_drivers import (  # noqa: E402
+    PREFERRED_HEADWAY_KEY,
+    IdmMobilDriver,
+    RewardDriver,
+)
 from drivirl_nodes.core.drivers import make_driver  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
+from drivirl_nodes.core.feature_registry import DRIVING_FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.reward import RewardWeights, load_weights, save_weights  # noqa: E402
 from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.pipeline import training  # noqa: E402
-from drivirl_nodes.pipeline.planning import ClosedLoopStrategy, reads_neighbour_future  # noqa: E402
+from drivirl_nodes.pipeline.planning import (  # noqa: E402
+    FITTED_FOR_DRIVING,
+    FITTED_FOR_KEY,
+    ClosedLoopStrategy,
+    reads_neighbour_future,
+)
 from drivirl_nodes.pipeline.sources import load_source, select  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from drivirl_nodes.ros.nodes import common  # noqa: E402
@@ -49,13 +59,22 @@ MAX_DURATION_S = 6.0     # six re-plans: bounded, and long enough for the world 
 HAND = RewardWeights("hand", FEATURE_NAMES,
                      np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0, -1.0]),
                      np.array([300.0, 50.0, 10.0, 200.0, 20.0, 20.0, 1.0, 20.0]))
+# hand-set driving weights (the extended set, costs <= 0, a preferred headway, marked as
+# `train` marks its driving weights): what `online --closed-loop` drives with when the weights
+# directory has a driving/ beside the paper's files
+DRIVE = RewardWeights("hand-driving", DRIVING_FEATURE_NAMES,
+                      np.array([0.2, -1.0, -2.0, -0.5, -3.0, -1.0, -10.0, -1.0,
+                                -1.0, -1.0, -0.5, -1.0]),
+                      np.array([300.0, 50.0, 10.0, 200.0, 20.0, 20.0, 1.0, 20.0,
+                                200.0, 6.0, 160.0, 20.0]),
+                      {FITTED_FOR_KEY: FITTED_FOR_DRIVING, PREFERRED_HEADWAY_KEY: 1.7})
 
 
 @pytest.fixture(scope="module")
 def case(i80_path):
     """(source, tracks, ego): the first vehicle (id order) with an 8 s pass whose offline 6 s
-    run makes a neighbour react before the last re-plan, without an event (so the world's
-    carry-over between periods is exercised, live and offline)."""
+    run with the driving weights makes a neighbour react before the last re-plan, without an
+    event (so the world's carry-over between periods is exercised, live and offline)."""
     src = load_source(i80_path)
     tracks = select(src.tracks)
     cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S, record_neighbours=True)
@@ -64,7 +83,7 @@ def case(i80_path):
         f = tracks.frame[tracks.rows_of(int(vid))]
         if f.size < 80 or np.any(np.diff(f[:80]) != 1):
             continue
-        run = simulate(tracks, src.road, int(vid), RewardDriver("personalized", HAND), cfg)
+        run = simulate(tracks, src.road, int(vid), RewardDriver("personalized", DRIVE), cfg)
         if (run.collision_step < 0 and run.offroad_step < 0
                 and run.neighbours.overridden[last_replan].any()):
             return src, tracks, int(vid)
@@ -100,8 +119,10 @@ def test_train_and_report_refuse_closed_loop_bags(tmp_path, i80_path):
 
 def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_path, case):
     src, tracks, ego = case
+    # a training run's layout: the paper's weights, and driving/ beside them (which drives)
     save_weights(HAND, tmp_path / f"{ego}.yaml")
-    weights = load_weights(tmp_path / f"{ego}.yaml", expected_names=FEATURE_NAMES)
+    save_weights(DRIVE, tmp_path / "driving" / f"{ego}.yaml")
+    weights = load_weights(tmp_path / "driving" / f"{ego}.yaml")
     t0 = time.monotonic()
     res = subprocess.run(
         [sys.executable, str(ROOT / "ros2_ws" / "start_online.py"), "--source", str(i80_path),
@@ -112,6 +133,10 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-4000:]
     assert "CLOSED LOOP: ego" in out and "closed loop ended" in out and "Traceback" not in out
+    # the start line says which weights file drives: the driving one, not the paper's
+    assert f"[drivirl] ego {ego} drives with driving weights {tmp_path / 'driving'}/{ego}.yaml " \
+        f"(12 features, costs <= 0, preferred headway 1.70 s)" in res.stdout, res.stdout[-3000:]
+    assert "NOT fitted for driving" not in out
 
     # the simulated ego of the bag == the core simulator, same ego, weights and start
     off = simulate(tracks, src.road, ego, RewardDriver("personalized", weights),
@@ -156,7 +181,8 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
         got = {}
         for conn, _t, raw in reader.messages(connections=[
                 c for c in reader.connections if c.topic in (common.TOPIC_WORLD_START,
-                                                             common.TOPIC_REFERENCE)]):
+                                                             common.TOPIC_REFERENCE,
+                                                             common.TOPIC_DIAGNOSTICS)]):
             got.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
     finally:
         reader.close()
@@ -168,6 +194,11 @@ def test_online_closed_loop_equals_offline_and_its_bag_is_refused(tmp_path, i80_
     # each reference says which candidate the reward driver chose: the offline run's choices
     refs = sorted(got[common.TOPIC_REFERENCE], key=lambda m: cv.stamp_ns(m.header.stamp))
     assert [int(m.chosen) for m in refs] == off.chosen.tolist() and min(off.chosen) >= 0
+    # every period was planned with the driving weights (the planner's own status says so)
+    used = [{k.key: k.value for k in st.values}.get("weights_driver_id")
+            for m in got[common.TOPIC_DIAGNOSTICS] for st in m.status
+            if st.name == f"drivirl_planner: status ego {ego}"]
+    assert len(used) >= len(off.chosen) and set(used) == {DRIVE.driver_id}, used
     assert "chosen candidate" in out
     assert bagio.custom_data(tmp_path / "run")[training.CLOSED_LOOP_BAG_KEY] == str(ego)
 
@@ -211,6 +242,8 @@ def test_mismatched_planner_stops_both_never_continues_on_the_log(tmp_path, i80_
         launch.stop([planner])
     p_out = planner.stdout.read().decode()
     assert p_rc == 2 and "closed-loop settings differ" in p_out, p_out[-3000:]
+    assert f"ego {ego} drives with {tmp_path / f'{ego}.yaml'}: paper weights, NOT fitted " \
+        "for driving" in p_out         # no driving/: the planner says what drives, one line
     last = rep.stderr.strip().splitlines()[-1]
     assert rep.returncode == 3 and "no /planner/reference for period 0" in last, rep.stderr
     assert "after 0 frames" in last

@@ -138,7 +138,7 @@ class PlannerNode(Node):
             if self.closed_loop:
                 warn, line = closed_loop_weights_note(st.weights, st.weights_source, cl_driver)
                 (self.get_logger().warning if warn else self.get_logger().info)(
-                    f"ego {st.ego}: {line}")
+                    f"ego {st.ego} {line}")
 
         road = road_named(location) if location else None
         self.sched = PlanningScheduler(
