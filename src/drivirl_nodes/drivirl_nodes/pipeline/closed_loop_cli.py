@@ -3,13 +3,14 @@
 Per ego (a driver of the protocol with enough scenes): personalized (plain), personalized
 (shrunk to the general prior) and general driving weights are fitted on the driver's
 *training* scenes by ``pipeline.driving_weights.fit_driving`` (clean mode, extended features,
-costs bounded at 0, each personal model's preferred headway; the general fit pools the selected
-egos' training scenes; ``train`` writes the same fit to ``<out>/driving/``); IDM+MOBIL and constant velocity need no fit. Each of the five drivers
-then drives the ego in closed loop (``core.closed_loop.simulate``) from the start of the ego's
-logged pass (``--start pass``, default) or from its first test scene (``--start test``) to the
-end of the pass. Runs of all egos go to Dask through ``pipeline.training.parallel_map`` (one
-task per ego, all five drivers; each worker loads a source file once). Results do not depend on
-the mapper: every run's randomness comes from its seed and stable ids.
+costs bounded at 0, each personal model's preferred headway; the general fit pools the
+selected egos' training scenes; ``train`` writes the same fit to ``<out>/driving/``);
+IDM+MOBIL and constant velocity need no fit. Each of the five drivers then drives the ego in
+closed loop (``core.closed_loop.simulate``) from the start of the ego's logged pass
+(``--start pass``, default) or from its first test scene (``--start test``) to the end of the
+pass. Runs of all egos go to Dask through ``pipeline.training.parallel_map`` (one task per
+ego, all five drivers; each worker loads a source file once). Results do not depend on the
+mapper: every run's randomness comes from its seed and stable ids.
 """
 from __future__ import annotations
 
