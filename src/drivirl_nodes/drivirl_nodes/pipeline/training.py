@@ -10,10 +10,11 @@ weights files. Used by the trainer node, ``ros2_ws/start_training.py`` and the r
   equals the serial one.
 - ``write_weights(result, out_dir)``: ``<out>/<driver>.yaml`` + ``<out>/general.yaml`` (proposed
   variant) and ``<out>/<variant>/...`` for the ablations (``core.reward.save_weights``).
-- ``train(..., driving=True)`` also fits the driving weights (``pipeline.driving_weights``:
-  the fit ``closedloop`` evaluates; clean mode, extended features, costs bounded at 0,
-  preferred headways), on the same mapper after the protocol, and ``write_run`` writes them
-  to ``<out>/driving/`` beside the paper's files, which stay as they were.
+- ``train(..., driving=make_driving_config(seed, ...))`` also fits the driving weights
+  (``pipeline.driving_weights``: the fit ``closedloop`` evaluates; clean mode, extended
+  features, costs bounded at 0, preferred headways) on the same mapper after the protocol;
+  ``write_run`` writes them to ``<out>/driving/`` beside the paper's files, which stay as
+  ``write_weights`` writes them.
 """
 from __future__ import annotations
 
