@@ -5,7 +5,7 @@
     ego_ids: [0]                 # ego vehicle id(s) to plan for (pass-unique ids of /traffic)
     period_s: 1.0                # planning period [s of sim time]; cycles at frames that are multiples
     environment_mode: forecast   # forecast (neighbours from /forecast) | log_replay (logged futures, offline scene)
-    weights_dir: ""              # "" = config/weights: <ego>.yaml, else general.yaml, else an error
+    weights_dir: ""              # "" = config/weights: <ego>.yaml, else general.yaml, else an error; closed loop: from its driving/ (train's driving weights) when present
     temperature: 1.0             # Boltzmann temperature of the candidate probabilities
     sampling: clean              # clean (11 speeds, available lanes, no noise) | paper_code (10 speeds, 3 laterals, noise)
     speed_offsets_mps: [0.0]     # target speed offsets [m/s]; one value = default (-5..5 step 1)

@@ -13,7 +13,9 @@ the planning latency and deadline misses.
 
 Weights: ``<weights_dir>/<ego>.yaml``, else ``general.yaml``, else a clear error; replaced at
 run time by /reward_weights messages (latched) whose driver_id is the ego (or ``general`` for
-egos without personalized weights).
+egos without personalized weights). Closed loop: from ``<weights_dir>/driving/`` (the driving
+weights ``train`` writes; ``pipeline.planning.closed_loop_weights_path``) when it exists, any
+registered feature set; the log says which file drives, a warning when it is not driving weights.
 
 Receiving runs in an executor thread (callbacks only buffer); planning runs in the main thread,
 so the node always knows the newest sim time and can tell a late plan (deadline miss). When to
