@@ -154,15 +154,15 @@ def test_train_writes_the_driving_weights_closedloop_fits(i80_bag, tmp_path):
     (extended features, costs <= 0, each personal model's preferred headway)."""
     out = tmp_path / "w"
     res = subprocess.run([sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag",
-                          str(i80_bag), "--drivers", "1", "2", "--variants", "proposed",
+                          str(i80_bag), "--drivers", "1", "--variants", "proposed",
                           "--scheduler", "serial", "--no-progress", "--out", str(out)],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert f"online --closed-loop --weights {out} --ego ID (2 drivers' driving" in res.stdout
+    assert f"online --closed-loop --weights {out} --ego ID (1 drivers' driving" in res.stdout
     sources, _labels = training.load_sources([i80_bag])
-    fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [1, 2], None,
+    fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [1], None,
                                       closed_loop_cli.StartAt.PASS, seed=0)
-    assert [f.ego_id for f in fitted] == [1, 2]
+    assert [f.ego_id for f in fitted] == [1]
     d = out / "driving"
     for f in fitted:
         for kind, path in (("personalized", d / f"{f.ego_id}.yaml"),

@@ -281,7 +281,12 @@ class PlannerNode(Node):
             return
         swap_weights(targets, w, src)
         for st in targets:
-            self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
+            if self.closed_loop:      # says what drives now, as at the start
+                warn, line = closed_loop_weights_note(w, src, self.cl.driver)
+                (self.get_logger().warning if warn else self.get_logger().info)(
+                    f"ego {st.ego}: weights swapped; ego {st.ego} {line}")
+            else:
+                self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def _malformed(self, topic: str, exc: Exception) -> None:
