@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drivirl_nodes.core import forecasting
 from drivirl_nodes.core.forecasting import (
     forecast_idm_mobil,
     mobil_targets,
@@ -20,6 +21,7 @@ from drivirl_nodes.core.forecasting import (
 )
 from drivirl_nodes.core.idm import PAPER_MOBIL, load_mobil
 from drivirl_nodes.core.road import load_road
+from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
 from tests.core.test_kernel_equivalence import sweep_scenes
 from tests.reference.forecasting_ref import (
@@ -95,3 +97,28 @@ def test_compiled_lane_targets_equal_reference_on_real_roads(i80_path, commonroa
                     assert g.shape == w.shape
                     np.testing.assert_array_equal(g, w, err_msg=road.name)
     assert {"hov", "auxiliary", "on_ramp"} <= kinds, kinds
+
+
+def test_walk_along_sorted_population_equals_scan(i80_path, monkeypatch):
+    """The leader/follower walk along the population sorted by x (``core.forecast_leaders``)
+    finds the very vehicles the all-pairs scan finds: the same forecast to the bit, on
+    paper-mode I-80 scenes (tens of simulated vehicles, lane changes) in the neighbours'
+    settings, the walk forced for everyone and the scan forced for everyone."""
+    tracks = load_tracks(i80_path)
+    road = load_road(tracks.location)
+    n_runs = changes = 0
+    for v in drivers_with_scenes(tracks, 1, mode="paper"):
+        for sc in extract_scenes(tracks, v, mode="paper")[:2]:
+            setting = n_runs % 3             # the neighbours forecast (setting 3: one vehicle)
+            args, kw = forecast_inputs(sc, setting)
+            out = []
+            for scan_up_to in (0, 10 ** 9):
+                monkeypatch.setattr(forecasting, "SCAN_UP_TO", scan_up_to)
+                out.append(forecast_idm_mobil(*args, road, **kw))
+            a, b = out
+            for name in ("x", "y", "vx", "vy", "lane_changes", "lane_index"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name),
+                                              err_msg=f"{sc.scene_id}: {name}")
+            n_runs += len(args[0]) > 4
+            changes += int(a.lane_changes.sum())
+    assert n_runs >= 100 and changes > 0, (n_runs, changes)

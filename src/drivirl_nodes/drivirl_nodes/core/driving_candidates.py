@@ -25,10 +25,15 @@ import numpy as np
 from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
-from .idm import IDMParams
+from .forecast_leaders import SCAN_UP_TO
+from .forecasting import forecast_kernel, forecast_lanes, idm_args, mobil_args
+from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams
 from .idm import acceleration as idm_acceleration
+from .kernel_layout import C, W
+from .lane_kernels import nearest_lane
 from .polynomial_kernels import quintic
-from .prediction import idm_mobil_forecast
+from .prediction import DECISION_PERIOD_S, LANE_CHANGE_S
+from .prediction_kernels import FINITE, FORECAST_INPUTS
 from .road import Road
 from .sampler import Candidates, poly_basis
 from .types import Scene
@@ -185,7 +190,8 @@ def _as_candidates(xs: list[np.ndarray], vxs: list[np.ndarray], axs: list[np.nda
 def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray,
                        v_desired: float, config: DrivingCandidatesConfig) -> Candidates:
     """The stop profiles, IDM following and (optionally) the IDM+MOBIL reference of the
-    ego's state at step 0 of ``scene``, among the ``predicted`` neighbours, in that order.
+    ego's state at step 0 of ``scene``, among the ``predicted`` neighbours, in that order
+    (``driving_rows_kernel``: one compiled call besides the lane-centre path).
 
     The reference is ``baselines.idm_mobil_prediction`` (the paper's IDM and MOBIL, desired
     speed the driver's) among the predicted neighbours as non-reacting traffic: a simulation
@@ -197,41 +203,92 @@ def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray
     M = n_stop + bool(config.idm_following) + bool(config.idm_mobil_reference)
     P = np.empty((6, M, t.size))                 # x, vx, ax, y, vy, ay
     P[3], P[4], P[5] = y, vy, ay
-    stop_profiles_kernel(x0, v0, np.asarray(config.stop_decels_mps2, np.float64), t, P[0],
-                         P[1], P[2])
-    r = n_stop
-    if config.idm_following:
-        idm_following(predicted, road, t, v_desired, out=(P[0, r], P[1, r], P[2, r]))
-        r += 1
-    if config.idm_mobil_reference:
-        xm, ym = _idm_mobil_reference(predicted, road, max(v_desired, 0.1))
-        dt = float(t[1] - t[0])
-        P[0, r] = xm
-        # kept in its lane, it is centred there like the others (the forecaster holds the
-        # current y: a wide ego standing on its lane's line stayed on it); a lane change as
-        # forecast
-        same = int(road.lane_index(float(xm[-1]), float(ym[-1]))) == \
-            int(road.lane_index(float(xm[0]), float(ym[0])))
-        if not same:
-            P[3, r] = ym
-        for q in (0, 3) if not same else (0,):
-            gradient_kernel(P[q, r], dt, P[q + 1, r])
-            gradient_kernel(P[q + 1, r], dt, P[q + 2, r])
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
+    nx, ny, nv = f64(predicted.neighbour_x), f64(predicted.neighbour_y), \
+        f64(predicted.neighbour_vx)
+    if config.idm_mobil_reference and nx.shape[0] and nx.shape[1] < predicted.steps + 1:
+        raise ValueError(f"fixed traffic has {nx.shape[1]} samples, need "
+                         f"{predicted.steps + 1}")
+    # the reference's speed now as the forecaster's entry takes it (max twice, in NumPy)
+    v_ref = np.maximum(np.array([max(float(predicted.ego_vx[0]), 0.0)]), 0.0)
+    p, dt_s = DRIVING_IDM, float(predicted.dt_s)
+    bad = driving_rows_kernel(
+        x0, v0, float(predicted.ego_x[0]), float(predicted.ego_vx[0]),
+        float(predicted.ego_y[0]), np.asarray(config.stop_decels_mps2, np.float64), t,
+        float(t[1] - t[0]) if t.size > 1 else 0.1, nx, ny, nv,
+        np.ascontiguousarray(predicted.neighbour_present, np.bool_),
+        f64(predicted.neighbour_length), float(predicted.ego_length), road.lane_table,
+        float(v_desired), p.a_max, p.b, p.tau, p.s0, p.delta, p.a_clip,
+        bool(p.floor_dynamic_term), bool(config.idm_following),
+        bool(config.idm_mobil_reference), v_ref, np.array([max(float(v_desired), 0.1)]),
+        forecast_lanes(road), _REF_IDM, _REF_MOBIL, dt_s,
+        max(1, int(round(LANE_CHANGE_S / dt_s))), max(1, int(round(DECISION_PERIOD_S / dt_s))),
+        SCAN_UP_TO, P)
+    if bad != FINITE:
+        raise ValueError(f"forecast_idm_mobil: {FORECAST_INPUTS[bad]} must be 1 finite values")
     return Candidates(target_vx=P[1, :, -1].copy(), target_y=P[3, :, -1].copy(),
                       lateral=np.zeros(M, np.int8), t=t, x=P[0], y=P[3], vx=P[1], vy=P[4],
                       ax=P[2], ay=P[5], coeff_x=np.full((M, 5), np.nan),
                       coeff_y=np.full((M, 6), np.nan))
 
 
-def _idm_mobil_reference(scene: Scene, road: Road, v0: float) -> tuple[np.ndarray, np.ndarray]:
-    """``baselines.idm_mobil_prediction(scene, road, v0=v0)``: the ego's (x, y) (S+1,)."""
-    X, Y, _, _ = idm_mobil_forecast(
-        np.array([float(scene.ego_x[0])]), np.array([float(scene.ego_y[0])]),
-        np.array([max(float(scene.ego_vx[0]), 0.0)]), np.array([float(v0)]),
-        np.array([float(scene.ego_length)]), scene.neighbour_x, scene.neighbour_y,
-        scene.neighbour_vx, scene.neighbour_present, scene.neighbour_length, road,
-        scene.steps, scene.dt_s)
-    return X[0], Y[0]
+_REF_IDM, _REF_MOBIL = idm_args(BASELINE_IDM), mobil_args(PAPER_MOBIL)   # the kernel's form
+
+
+@njit(cache=True, nogil=True)
+def driving_rows_kernel(x0, v0, f_x0, f_v0, f_y0, decels, t, dt, nx, ny, nv, present, nlen,
+                        ego_length, lanes, v_desired, a_max, b, tau, s0, delta, a_clip,
+                        floor_dyn, following, reference, v_ref, v0_ref, flanes, ip, mp, dt_s,
+                        n_lc, period, scan_up_to, P) -> int:
+    """The longitudinal rows (and the reference's lateral ones) of ``driving_candidates``
+    into P (6, M, S+1) (x, vx, ax, y, vy, ay; y, vy, ay hold the lane-centre path): the stop
+    profiles of the ego at (x0, v0); IDM following (``idm_following``) from the predicted
+    scene's ego (f_x0, f_v0, f_y0) in its lane's band; the IDM+MOBIL reference
+    (``_idm_mobil_reference``: ``prediction.idm_mobil_forecast`` among the predicted
+    neighbours as fixed traffic) from v_ref at desired speed v0_ref, its lateral rows its own
+    only when it ends in another lane, differentiated as np.gradient. Returns FINITE, or the
+    index in FORECAST_INPUTS of the reference's first non-finite input (nothing written for
+    it then)."""
+    n_stop = decels.shape[0]
+    stop_profiles_kernel(x0, v0, decels, t, P[0], P[1], P[2])
+    r = n_stop
+    if following:
+        q = nearest_lane(f_x0, f_y0, lanes, None)
+        c, hw = (lanes[C, q], lanes[W, q] / 2) if q >= 0 else (f_y0, 1.8)
+        idm_following_kernel(f_x0, f_v0, f_y0, c, hw, nx, ny, nv, present, nlen, ego_length, dt,
+                             v_desired, a_max, b, tau, s0, delta, a_clip, floor_dyn, P[0, r],
+                             P[1, r], P[2, r])
+        r += 1
+    if not reference:
+        return FINITE
+    ex, ey = np.array([f_x0]), np.array([f_y0])
+    length = np.array([ego_length])
+    for what, a in enumerate((ex, ey, v_ref, length, v0_ref)):
+        if not math.isfinite(a[0]):
+            return what
+    N, S1 = nx.shape[0], P.shape[2]
+    fp = np.empty((N, S1), np.bool_)           # present where the log is finite
+    for i in range(N):
+        for k in range(S1):
+            fp[i, k] = math.isfinite(nx[i, k]) and math.isfinite(ny[i, k]) and present[i, k]
+    X, Y, V, VY = np.empty((1, S1)), np.empty((1, S1)), np.empty((1, S1)), np.empty((1, S1))
+    lane, n_changes = np.empty((1, S1), np.int64), np.zeros(1, np.int64)
+    forecast_kernel(ex, ey, v_ref, v0_ref, length, np.zeros(1, np.bool_), True, nx, ny, nv, fp,
+                    nlen, flanes, ip, mp, dt_s, n_lc, period, True, scan_up_to, X, Y, V, VY,
+                    lane, n_changes)
+    for k in range(S1):
+        P[0, r, k] = X[0, k]
+    same = nearest_lane(X[0, S1 - 1], Y[0, S1 - 1], lanes, None) == \
+        nearest_lane(X[0, 0], Y[0, 0], lanes, None)
+    if not same:
+        for k in range(S1):
+            P[3, r, k] = Y[0, k]
+    gradient_kernel(P[0, r], dt, P[1, r])
+    gradient_kernel(P[1, r], dt, P[2, r])
+    if not same:
+        gradient_kernel(P[3, r], dt, P[4, r])
+        gradient_kernel(P[4, r], dt, P[5, r])
+    return FINITE
 
 
 def fallback_candidate(scene: Scene, road: Road, t: np.ndarray,

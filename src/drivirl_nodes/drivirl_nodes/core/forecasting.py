@@ -29,6 +29,7 @@ from numba import njit
 
 from . import numba_cache  # first: where the compiled kernels are cached
 from .borrowed import borrowed, keep_alive
+from .forecast_leaders import SCAN_UP_TO, neighbours_of, sort_population
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
@@ -250,34 +251,6 @@ def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
 
 # ---- neighbours, IDM, MOBIL of one vehicle --------------------------------------------------
 @njit(cache=True, nogil=True)
-def leader_follower(i, c, half_w, px, py, plen, pres, also):
-    """(leader, follower, lead gap, follow gap) of vehicle i in the lane band centred on c.
-
-    Vehicle j is in the band when |y_j - c| <= half_w or its second lane ``also[j]`` (NaN: none)
-    is within half_w of c; absent vehicles and i itself never count. The leader is the closest
-    one with x_j > x_i (equal x: the higher index leads), the follower the closest behind
-    (``core.idm.neighbours_in_lanes``). Gaps are bumper to bumper [m], inf where none; -1: none.
-    """
-    lead = fol = -1
-    d_lead = d_fol = math.inf
-    if math.isfinite(c):
-        for j in range(px.size):
-            if j == i or not pres[j]:
-                continue
-            if not (abs(py[j] - c) <= half_w or abs(also[j] - c) <= half_w):
-                continue
-            dx = px[j] - px[i]
-            if dx > 0.0 or (dx == 0.0 and j > i):
-                if dx < d_lead:
-                    d_lead, lead = dx, j
-            elif -dx < d_fol:
-                d_fol, fol = -dx, j
-    lead_gap = d_lead - 0.5 * plen[i] - 0.5 * plen[lead] if lead >= 0 else math.inf
-    fol_gap = d_fol - 0.5 * plen[i] - 0.5 * plen[fol] if fol >= 0 else math.inf
-    return lead, fol, lead_gap, fol_gap
-
-
-@njit(cache=True, nogil=True)
 def gap_between(rear, front, px, plen):
     """Bumper-to-bumper gap [m] from vehicle ``rear`` to vehicle ``front``; inf if either is -1."""
     if rear < 0 or front < 0:
@@ -303,14 +276,15 @@ def idm_of(j, gap, v_lead, pv, pv0, ip):
 
 @njit(cache=True, nogil=True)
 def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, pv, pv0, plen,
-                    pres, also, ip, mp):
+                    pres, also, order, pos, n_present, ip, mp):
     """MOBIL decision of vehicle i: +1 left, -1 right, 0 keep (``core.idm.mobil_decide``).
 
     The incentive (own gain at max(v0, desired_speed_min) + politeness times the followers'
     gains) plus the side's bias must reach the side's threshold; the new follower brakes at most
     b_safe and both new gaps are positive. Of two admissible sides the larger margin wins
     (ties: left)."""
-    lead, fol, lead_gap, fol_gap = leader_follower(i, own_y, half_w, px, py, plen, pres, also)
+    lead, fol, lead_gap, fol_gap = neighbours_of(i, own_y, half_w, px, py, plen, pres, also,
+                                                 order, pos, n_present, True)
     v_self = pv[i]
     v0_self = max(pv0[i], mp.desired_speed_min)
     a_self_old = idm_acceleration(v_self, v0_self, lead_gap, speed_of(lead, pv), ip.a_max, ip.b,
@@ -322,8 +296,9 @@ def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, p
         side_y = left_y if side == 0 else right_y
         if not math.isfinite(side_y):
             continue
-        new_l, new_f, new_l_gap, new_f_gap = leader_follower(i, side_y, half_w, px, py, plen,
-                                                             pres, also)
+        new_l, new_f, new_l_gap, new_f_gap = neighbours_of(i, side_y, half_w, px, py, plen,
+                                                           pres, also, order, pos, n_present,
+                                                           True)
         a_self_new = idm_acceleration(v_self, v0_self, new_l_gap, speed_of(new_l, pv), ip.a_max,
                                       ip.b, ip.tau, ip.s0, ip.delta, ip.a_clip,
                                       ip.floor_dynamic_term)
@@ -362,23 +337,29 @@ def _finite_or_max(v):
 # ---- the forecast ---------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
 def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx, fy, fv, fp,
-                    flen, lanes, ip, mp, dt, n_lc, period, lane_changes, out_x, out_y, out_v,
-                    out_vy, out_lane, n_changes):
+                    flen, lanes, ip, mp, dt, n_lc, period, lane_changes, scan_up_to, out_x,
+                    out_y, out_v, out_vy, out_lane, n_changes):
     """The joint IDM + MOBIL simulation of :func:`forecast_idm_mobil`: fills out_x/out_y/out_v
     (N, steps+1), out_vy (np.gradient of y), out_lane (the lane index of each state, -1: none)
     and n_changes (N,). Population = the N simulated
     vehicles, then the F fixed ones (their states at each step given). ``hov_default``: the
-    vehicles in an HOV lane at step 0 may use one (``hov_allowed`` is filled)."""
+    vehicles in an HOV lane at step 0 may use one (``hov_allowed`` is filled). Leaders and
+    followers: the scan up to ``scan_up_to`` simulated vehicles, else the walk along the
+    population sorted once per step (``core.forecast_leaders``; the same vehicles)."""
     n, n_fix = x0.size, fx.shape[0]
     steps = out_x.shape[1] - 1
     n_pop = n + n_fix
     owned = (np.empty(n_pop), np.empty(n_pop), np.empty(n_pop), np.empty(n_pop),
-             np.empty(n_pop), np.empty(n_pop), np.empty(n_pop, np.bool_))
+             np.empty(n_pop), np.empty(n_pop), np.empty(n_pop, np.bool_),
+             np.arange(n_pop), np.empty(n_pop, np.int64))
     # the helpers get borrowed views (no reference counts per call; core.borrowed), kept
     # alive to the end
     b = borrowed
     px, py, pv, pv0, plen, also, pres = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]),
                                          b(owned[4]), b(owned[5]), b(owned[6]))
+    order, pos = b(owned[7]), b(owned[8])
+    walk = n > scan_up_to
+    n_present = -1                              # -1: not sorted, the helpers scan
     lanes = ForecastLanes(b(lanes.centre), b(lanes.width), b(lanes.x_start), b(lanes.x_end),
                           b(lanes.kind), lanes.default_width)
     plen[:n] = length
@@ -413,11 +394,14 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
             out_lane[i, k] = q
             own_y[i] = lanes.centre[q] if q >= 0 else yc[i]
             half_w[i] = (lanes.width[q] if q >= 0 else lanes.default_width) / 2.0
+        if walk:
+            n_present = sort_population(order, pos, px, pres)
 
         # -- longitudinal: IDM to the one leader in the own lane (the target lane when changing)
         for i in range(n):
             band = y_to[i] if changing[i] else own_y[i]
-            lead, _, gap, _ = leader_follower(i, band, half_w[i], px, py, plen, pres, also)
+            lead, _, gap, _ = neighbours_of(i, band, half_w[i], px, py, plen, pres, also, order,
+                                            pos, n_present, False)
             acc[i] = idm_of(i, gap, speed_of(lead, pv), pv, pv0, ip)
 
         # -- lateral: MOBIL decisions every period for vehicles not changing lane
@@ -428,7 +412,7 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
                 left, right, bias_l, bias_r = side_targets(xc[i], yc[i], hov_allowed[i], lanes,
                                                            mp)
                 d = mobil_direction(i, own_y[i], half_w[i], left, right, bias_l, bias_r, px, py,
-                                    pv, pv0, plen, pres, also, ip, mp)
+                                    pv, pv0, plen, pres, also, order, pos, n_present, ip, mp)
                 if d != 0:
                     changing[i] = True
                     y_from[i], y_to[i] = yc[i], (left if d > 0 else right)
@@ -516,7 +500,7 @@ def forecast_idm_mobil(ids: np.ndarray, x: np.ndarray, y: np.ndarray, vx: np.nda
                     _params(mobil_args, mobil), float(dt_s),
                     max(1, int(round(lane_change_s / dt_s))),
                     max(1, int(round(decision_period_s / dt_s))), bool(lane_changes),
-                    X, Y, V, VY, lane, n_changes)
+                    SCAN_UP_TO, X, Y, V, VY, lane, n_changes)
     return Forecast(ids, X, Y, V, VY, dt_s, "idm_mobil", n_changes, lane)
 
 

@@ -41,6 +41,7 @@ from .feature_kernels import ego_features
 from .kernel_layout import BAD_EGO, CARRY_ROWS, EGO_ROWS, LENGTH, OK, OVERRIDDEN, REACH, WIDTH
 from .lane_kernels import off_road
 from .neighbour_kernels import (
+    STASH_ROWS,
     advance_neighbours,
     find_leaders,
     initial_state,
@@ -74,7 +75,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     state a next rollout starts from (closed loop). The neighbours' states go to NF, NB only
     when ``record``."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    s, f, order, pos, overridden, xy, lead, special, need = scratch
+    s, f, order, pos, overridden, xy, lead, special, need, stash = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
     s[:] = s0
     f[:] = f0
@@ -103,7 +104,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         evx = ev * cos_h
         hit, n_need = advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx,
                                          ego_length, ego_width, nb_size, overridden,
-                                         n_overridden, need, NF, NB, F)
+                                         n_overridden, need, stash, NF, NB, F)
         if p.reactive:
             find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special,
                          need, n_need)
@@ -168,11 +169,12 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
         nb_size[REACH, i] = p.box_scale * (ego_radius + nb_radius) / 2 * (1.0 + 1e-9) + 1e-9
     owned = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
              np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
-             np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
+             np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64),
+             np.empty((len(STASH_ROWS), n)))
     # the candidates' loop passes borrowed views (no reference counts per helper call); the
     # arrays allocated here are kept alive to its end, the arguments by the caller
     scratch = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]), b(owned[4]), b(owned[5]),
-               b(owned[6]), b(owned[7]), b(owned[8]))
+               b(owned[6]), b(owned[7]), b(owned[8]), b(owned[9]))
     x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b = b(x_ref), b(y_ref), b(lp), b(log), b(s0), b(f0)
     nb_b, lanes_b, dt_b, E_b, NF_b, NB_b = b(nb_size), b(lanes), b(dt_pow), b(E), b(NF), b(NB)
     F_b, FS_b, ev_b, carry_b = b(F), b(FS), b(events), b(carry)

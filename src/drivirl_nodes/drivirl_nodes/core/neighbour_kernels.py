@@ -106,9 +106,44 @@ def record_neighbour(m, k, i, s, f, NF, NB):
     NB[PRESENT, m, k, i], NB[OVERRIDDEN, m, k, i] = f[PRESENT, i], f[OVERRIDDEN, i]
 
 
+# the state rows a step sets: those of the log row (replaying vehicles), and REC_ACC
+STASH_ROWS = (X, Y, V, H, BAND_C, BAND_HW, REC_ACC)
+
+
+@njit(cache=True, inline="always")
+def replay_rows(k, log, s, overridden, n_overridden, stash):
+    """Every neighbour takes log row k (x, y, vx, heading, band; recorded acceleration 0), row
+    by row over the neighbours (contiguous, time-major log), then the overridden ones get back
+    the state they just moved to (kept in ``stash``): what the per-vehicle replay of the
+    vehicles not overridden leaves, in a few straight copies."""
+    for a in range(n_overridden):
+        i = overridden[a]
+        for r in range(len(STASH_ROWS)):
+            stash[r, a] = s[STASH_ROWS[r], i]
+    n = s.shape[1]
+    for i in range(n):
+        s[X, i] = log[LX, k, i]
+    for i in range(n):
+        s[Y, i] = log[LY, k, i]
+    for i in range(n):
+        s[V, i] = log[LV, k, i]
+    for i in range(n):
+        s[H, i] = log[LH, k, i]
+    for i in range(n):
+        s[BAND_C, i] = log[LC, k, i]
+    for i in range(n):
+        s[BAND_HW, i] = log[LHW, k, i]
+    for i in range(n):
+        s[REC_ACC, i] = 0.0
+    for a in range(n_overridden):
+        i = overridden[a]
+        for r in range(len(STASH_ROWS)):
+            s[STASH_ROWS[r], i] = stash[r, a]
+
+
 @njit(cache=True, inline="always")
 def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_length,
-                       ego_width, nb_size, overridden, n_overridden, need, NF, NB, F):
+                       ego_width, nb_size, overridden, n_overridden, need, stash, NF, NB, F):
     """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
     lateral: held with their band, or the log's); then one pass over the neighbours: the others
     take log row k; each is recorded when ``record`` (the override check after it only latches
@@ -128,6 +163,7 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         else:
             s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
+    replay_rows(k, log, s, overridden, n_overridden, stash)
     # the front-most special vehicle (the ego, the overridden ones): a neighbour at or ahead of
     # it has none ahead, so may_be_overridden is False for it (skipped; NaN x never counts)
     x_front = -math.inf
@@ -139,11 +175,6 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
     hit, n_need = -1, 0
     d_front, thw_rear, interaction = math.inf, math.inf, 0.0
     for i in range(s.shape[1]):
-        if not f[OVERRIDDEN, i]:
-            s[REC_ACC, i] = 0.0
-            s[X, i], s[Y, i], s[V, i], s[H, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i], \
-                log[LH, k, i]
-            s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
         if record:
             record_neighbour(m, k, i, s, f, NF, NB)

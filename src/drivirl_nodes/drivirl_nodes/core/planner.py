@@ -162,7 +162,7 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     pred, pred_start = predicted_scene(scene, start, road, config.prediction,
                                        config.prediction_range_m)
     if config.forecast_until_forced and pred_start is not None and \
-            config.prediction != Prediction.ORACLE:
+            config.prediction != Prediction.ORACLE and pred_start.overridden.any():
         pred_start = replace(pred_start, overridden=np.zeros_like(pred_start.overridden))
     cand = sample_candidates(scene, road, sampling, rng)
     v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \

@@ -25,27 +25,26 @@ through the IDM override chain, as any forecast scene does).
 from __future__ import annotations
 
 import enum
-import functools
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from .environment import WorldStart
 from .features import FLOW_AHEAD_M
-from .forecasting import (
-    forecast_constant_velocity,
-    forecast_kernel,
-    forecast_lanes,
-    idm_args,
-    mobil_args,
+from .forecast_leaders import SCAN_UP_TO
+from .forecasting import forecast_lanes, idm_args, mobil_args
+from .idm import BASELINE_IDM, PAPER_MOBIL
+from .prediction_kernels import (  # noqa: F401 - the thresholds are re-exported
+    BRAKING_MPS2,
+    DRIFT_MPS,
+    DRIFT_S,
+    FINITE,
+    FORECAST_INPUTS,
+    forecast_bounded,
+    observed_kernel,
 )
-from .idm import BASELINE_IDM, PAPER_MOBIL, IDMParams, MOBILParams
 from .road import Road
 from .types import Scene
-
-BRAKING_MPS2 = 0.5     # an observed deceleration beyond this is extrapolated
-DRIFT_MPS, DRIFT_S = 0.3, 2.0   # an observed lateral speed beyond this goes on this long
 
 
 class Prediction(enum.StrEnum):
@@ -76,33 +75,39 @@ def observed_now(scene: Scene, start: WorldStart | None, range_m: float,
     """(N,) bool: neighbours observable at step 0 (logged present there, or overridden in the
     running world) whose centre is at most ``range_m`` [m] ahead of the ego along x and at most
     ``behind_m`` (default ``range_m``) behind it."""
-    present = np.asarray(scene.neighbour_present[:, 0], bool) & np.isfinite(scene.neighbour_x[:, 0])
-    x0 = np.where(present, scene.neighbour_x[:, 0], np.nan)
-    if start is not None:
-        o = np.asarray(start.overridden, bool)
-        present = present | o
-        x0 = np.where(o, start.x_m, x0)
-    ex = float(scene.ego_x[0]) if start is None else float(start.ego_x_m)
-    behind = range_m if behind_m is None else behind_m
-    with np.errstate(invalid="ignore"):
-        return present & (x0 - ex <= range_m) & (ex - x0 <= behind)
+    return _observed(scene, start, range_m, range_m if behind_m is None else behind_m)[0]
 
 
-def _state_now(scene: Scene, start: WorldStart | None, keep: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(x, y, vx, vy) [m, m, m/s, m/s] of the kept neighbours at step 0 (non-finite values as
-    np.nan_to_num makes them): the log's state, or the running world's simulated state of an
+def _observed(scene: Scene, start: WorldStart | None, ahead_m: float, behind_m: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """(keep (N,) as ``observed_now``, (5, K) the kept neighbours' x, y, vx, vy [m, m/s] and
+    acceleration [m/s^2] now): the log's step 0 (non-finite values as np.nan_to_num makes
+    them; acceleration 0 where unknown), or the running world's simulated state of an
     overridden vehicle (holding its lane: vy 0)."""
-    now = np.array((scene.neighbour_x[:, 0], scene.neighbour_y[:, 0], scene.neighbour_vx[:, 0],
-                    scene.neighbour_vy[:, 0]), dtype=float)[:, keep]
-    x, y, vx, vy = np.nan_to_num(now, copy=False)
-    if start is not None:
-        o = np.asarray(start.overridden, bool)[keep]
+    n = scene.n_neighbours
+    keep, now = np.empty(n, np.bool_), np.empty((5, n))
+    ax0 = scene.neighbour_ax0
+    if start is None:
+        o, start_x = np.zeros(n, np.bool_), np.zeros(n)
+    else:
+        o = np.ascontiguousarray(start.overridden, np.bool_)
+        start_x = np.ascontiguousarray(start.x_m, np.float64)
+    k = observed_kernel(scene.neighbour_present, scene.neighbour_x, scene.neighbour_y,
+                        scene.neighbour_vx, scene.neighbour_vy,
+                        start_x if ax0 is None else np.ascontiguousarray(ax0, np.float64),
+                        ax0 is not None, o, start_x,
+                        float(scene.ego_x[0]) if start is None else float(start.ego_x_m),
+                        float(ahead_m), float(behind_m), keep, now)
+    now = now[:, :k]
+    if start is not None and o.any():
+        x, y, vx, vy, a = now
+        o = o[keep]
         x[o] = np.asarray(start.x_m)[keep][o]
         y[o] = np.asarray(start.y_m)[keep][o]
         vx[o] = (np.asarray(start.v_mps) * np.cos(start.heading_rad))[keep][o]
         vy[o] = 0.0
-    return x, y, vx, vy
+        a[o] = np.asarray(start.accel_mps2)[keep][o]
+    return keep, now
 
 
 def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, ...]
@@ -149,10 +154,8 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
         float(start.ego_speed_mps)
     ahead, behind = interaction_range(v_ego, scene.steps * scene.dt_s) if range_m is None \
         else (range_m, range_m)
-    keep = observed_now(scene, start, ahead, behind)
+    keep, (x0, y0, vx0, vy0, ax0) = _observed(scene, start, ahead, behind)
     ids = scene.neighbour_ids[keep]
-    x0, y0, vx0, vy0 = _state_now(scene, start, keep)
-    ax0 = _ax_now(scene, start, keep)
     L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
     steps, dt = scene.steps, scene.dt_s
     if start is None:
@@ -162,123 +165,40 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
     else:
         ego = (start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps)
     ego_vx = ego[3] * math.cos(ego[2])
-    if prediction == Prediction.CONSTANT_VELOCITY or ids.size == 0:
-        fc = forecast_constant_velocity(ids, x0, y0, vx0, L, W, road, steps=steps, dt_s=dt)
-        fcx, fcy, fcvx, fcvy = fc.x, fc.y, fc.vx, fc.vy
-    else:
-        t = _grid(steps, dt)
-        fixed = np.empty((3, 1, steps + 1))             # the ego at constant velocity
-        fixed[0, 0] = ego[0] + ego_vx * t
-        fixed[1, 0], fixed[2, 0] = ego[1], ego_vx
-        v = np.maximum(vx0, 0.0)
-        v0 = v + np.clip(ax0, 0.0, None) * steps * dt
-        fcx, fcy, fcvx, fcvy = idm_mobil_forecast(
-            x0, y0, v, v0, L, fixed[0], fixed[1], fixed[2], None,
-            np.array([float(scene.ego_length)]), road, steps, dt)
-    fx, fvx = _braking_bound(fcx, fcvx, x0, vx0, ax0, dt)
-    fy, vy = _lateral_drift(fcy, fcvy, vy0, dt)
-    out = replace(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
-                  neighbour_ids=ids, neighbour_x=fx, neighbour_y=fy, neighbour_vx=fvx,
-                  neighbour_vy=vy, neighbour_present=np.ones(fx.shape, bool),
-                  neighbour_lane=np.zeros(fx.shape, scene.neighbour_lane.dtype),
-                  neighbour_length=L.copy(), neighbour_width=W.copy(),
-                  neighbour_ax0=ax0.copy())
+    idm = prediction != Prediction.CONSTANT_VELOCITY and ids.size > 0
+    v = np.maximum(vx0, 0.0)
+    v_des = v + np.clip(ax0, 0.0, None) * steps * dt if idm else v
+    fx, fy, fvx, vy = (np.empty((ids.size, steps + 1)) for _ in range(4))
+    lengths = np.ascontiguousarray(L, np.float64)
+    bad = forecast_bounded(x0, y0, vx0, vy0, ax0, v, np.maximum(v, 0.0) if idm else v, v_des,
+                           lengths, float(ego[0]), float(ego[1]), float(ego_vx),
+                           float(scene.ego_length), idm, forecast_lanes(road),
+                           _IDM_ARGS, _MOBIL_ARGS, float(dt),
+                           max(1, int(round(LANE_CHANGE_S / dt))),
+                           max(1, int(round(DECISION_PERIOD_S / dt))), SCAN_UP_TO, fx, fy, fvx,
+                           vy)
+    if bad != FINITE:
+        raise ValueError(f"forecast_idm_mobil: {FORECAST_INPUTS[bad]} must be {ids.size} "
+                         f"finite values")
+    out = _replaced(scene, scene_id=f"{scene.scene_id}+predicted-{prediction.value}",
+                    neighbour_ids=ids, neighbour_x=fx, neighbour_y=fy, neighbour_vx=fvx,
+                    neighbour_vy=vy, neighbour_present=np.ones(fx.shape, bool),
+                    neighbour_lane=np.zeros(fx.shape, scene.neighbour_lane.dtype),
+                    neighbour_length=L, neighbour_width=W, neighbour_ax0=ax0.copy())
     return out, _subset_start(start, keep, ego)
 
 
-@functools.lru_cache(maxsize=8)
-def _grid(steps: int, dt: float) -> np.ndarray:
-    """The sample times (S+1,) [s] (read-only, once per grid)."""
-    t = np.arange(steps + 1) * dt
-    t.flags.writeable = False
-    return t
+_IDM_ARGS, _MOBIL_ARGS = idm_args(BASELINE_IDM), mobil_args(PAPER_MOBIL)   # the kernel's form
 
 
-def idm_mobil_forecast(x0: np.ndarray, y0: np.ndarray, v: np.ndarray, v_desired: np.ndarray,
-                       length: np.ndarray, fixed_x: np.ndarray, fixed_y: np.ndarray,
-                       fixed_vx: np.ndarray, fixed_present: np.ndarray | None,
-                       fixed_length: np.ndarray, road: Road, steps: int, dt_s: float,
-                       idm: IDMParams = BASELINE_IDM, mobil: MOBILParams = PAPER_MOBIL
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(x, y, vx, vy) (n, S+1) of ``forecasting.forecast_idm_mobil`` (lane changes over 3 s,
-    MOBIL every 1 s, the HOV rule of step 0) for inputs already in its form: (n,) float
-    states, (F, >= S+1) fixed traffic; the planning cycle's two forecasts without the general
-    entry's conversions. Non-finite vehicle states: ValueError, as there."""
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
-    x0, y0, length, v_desired = f64(x0), f64(y0), f64(length), f64(v_desired)
-    v = np.maximum(f64(v), 0.0)
-    n = x0.shape[0]
-    states = (("x", x0), ("y", y0), ("vx", v), ("length", length), ("v0", v_desired))
-    if any(a.shape != (n,) for _, a in states) or \
-            not np.isfinite(np.concatenate([a for _, a in states])).all():
-        bad = next(k for k, a in states if a.shape != (n,) or not np.all(np.isfinite(a)))
-        raise ValueError(f"forecast_idm_mobil: {bad} must be {n} finite values")
-    if fixed_x.shape[0]:
-        fx, fy, fv = f64(fixed_x), f64(fixed_y), f64(fixed_vx)
-        fp = np.isfinite(fx) & np.isfinite(fy)
-        if fixed_present is not None:
-            fp &= np.asarray(fixed_present, bool)
-        if fx.shape[1] < steps + 1:
-            raise ValueError(f"fixed traffic has {fx.shape[1]} samples, need {steps + 1}")
-        flen = f64(fixed_length).reshape(-1)
-    else:
-        fx = fy = fv = np.empty((0, steps + 1))
-        fp, flen = np.empty((0, steps + 1), bool), np.empty(0)
-    X, Y, V, VY = (np.empty((n, steps + 1)) for _ in range(4))
-    lane, n_changes = np.empty((n, steps + 1), np.int64), np.zeros(n, np.int64)
-    forecast_kernel(x0, y0, v, v_desired, length, np.zeros(n, bool), True, fx, fy, fv,
-                    np.ascontiguousarray(fp), flen, forecast_lanes(road), idm_args(idm),
-                    mobil_args(mobil), float(dt_s), max(1, int(round(LANE_CHANGE_S / dt_s))),
-                    max(1, int(round(DECISION_PERIOD_S / dt_s))), True, X, Y, V, VY, lane,
-                    n_changes)
-    return X, Y, V, VY
+def _replaced(obj, **changes):
+    """``dataclasses.replace(obj, **changes)`` of a frozen dataclass without ``__post_init__``
+    (the same object: every field copied, then the changed ones), without re-running its
+    generated ``__init__`` field by field (a Scene has thirty)."""
+    new = object.__new__(type(obj))
+    new.__dict__.update(obj.__dict__)
+    new.__dict__.update(changes)
+    return new
 
 
 LANE_CHANGE_S, DECISION_PERIOD_S = 3.0, 1.0    # the forecaster's defaults
-
-
-def _ax_now(scene: Scene, start: WorldStart | None, keep: np.ndarray) -> np.ndarray:
-    """(K,) acceleration now [m/s^2] of the kept neighbours (0 where unknown)."""
-    a = np.zeros(int(keep.sum())) if scene.neighbour_ax0 is None else \
-        np.nan_to_num(np.asarray(scene.neighbour_ax0, float)[keep])
-    if start is not None:
-        o = np.asarray(start.overridden, bool)[keep]
-        a[o] = np.asarray(start.accel_mps2)[keep][o]
-    return a
-
-
-def _lateral_drift(y: np.ndarray, vy: np.ndarray, vy0: np.ndarray, dt: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """(y, vy) (K, S+1): a vehicle observed drifting sideways (|vy now| > DRIFT_MPS) whose
-    forecast keeps its lateral position goes on drifting for DRIFT_S (a vehicle edging into
-    the ego's lane is foreseen); a forecast lane change is kept as it is."""
-    drift = (np.abs(vy0) > DRIFT_MPS) & (np.abs(y[:, -1] - y[:, 0]) < 0.1)
-    if not drift.any():
-        return y, vy
-    t = _grid(y.shape[1] - 1, dt)
-    t_drift, drifting = np.minimum(t, DRIFT_S), t < DRIFT_S
-    y, vy = y.copy(), vy.copy()
-    for i in np.flatnonzero(drift).tolist():     # a few vehicles: row by row
-        y[i] = y[i, 0] + vy0[i] * t_drift
-        vy[i] = np.where(drifting, vy0[i], 0.0)
-    return y, vy
-
-
-def _braking_bound(x: np.ndarray, vx: np.ndarray, x0: np.ndarray, v0: np.ndarray,
-                   a0: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(x, vx) (K, S+1): the forecast, capped by braking on at the observed rate to a stop
-    for the vehicles observed braking harder than BRAKING_MPS2."""
-    brake = a0 < -BRAKING_MPS2
-    if not brake.any():
-        return x, vx
-    t = np.arange(x.shape[1]) * dt
-    b = -a0[brake, None]
-    v = np.maximum(v0[brake, None], 0.0)
-    tt = np.minimum(t[None, :], v / b)
-    xb = x0[brake, None] + v * tt - 0.5 * b * tt * tt
-    vb = np.maximum(v - b * t[None, :], 0.0)
-    x, vx = x.copy(), vx.copy()
-    cap = xb < x[brake]
-    x[brake] = np.where(cap, xb, x[brake])
-    vx[brake] = np.where(cap, vb, vx[brake])
-    return x, vx
