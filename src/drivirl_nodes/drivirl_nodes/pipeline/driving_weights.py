@@ -126,8 +126,8 @@ def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str,
     """``<out_dir>/driving/<stem>.yaml`` (personalized), ``driving/general.yaml`` and
     ``driving/shrunk/<stem>.yaml``; each summary says what the weights were fitted for, the
     variant and (personal models) the preferred headway; the fit's own summary lists the
-    bounded costs (``nonpositive``). ``stems``:
-    driver key -> file stem (``training.weight_file_names``). Returns the paths written."""
+    bounded costs (``nonpositive``). ``stems``: driver key -> file stem
+    (``training.file_stems``). Returns the paths written."""
     d = Path(out_dir) / DRIVING_SUBDIR
     extra = {FITTED_FOR_KEY: FITTED_FOR_DRIVING, "variant": fit.variant, "mode": "clean"}
     items = []
