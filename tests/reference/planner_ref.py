@@ -391,7 +391,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
                   *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
-    return select(at_fault, offroad, deficit, config, merge)
+    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_))
 
 
 # ---- the cycle ---------------------------------------------------------------------------------

@@ -17,6 +17,11 @@ candidate is checked over its executed steps (compiled, one pass):
   than ``b_safe_mps2`` to stay ``d0_m`` behind it. The rollout's reacting neighbours brake up
   to the environment's IDM limit for a cut-in, so without it a lane change in front of a fast
   follower passed as collision-free;
+* a cut-in not trusted to yield: a box overlap, at any step, with a neighbour as predicted
+  (not reacting) while the ego moves is at fault unless that neighbour followed the ego in its
+  lane at step 0. The rollout's reacting neighbours brake (and stop drifting) for an ego ahead
+  of them, so a car drifting in alongside "yields" there; a log-replayed one does not. A
+  follower is still trusted to brake for its leader;
 * drivable area on the footprint: a corner of the ego's full box outside every lane band
   (x clamped to the road's x range, as the centre test of the environment model);
 * headway: the bumper gap to the nearest vehicle ahead overlapping the ego laterally must be
@@ -24,7 +29,8 @@ candidate is checked over its executed steps (compiled, one pass):
   (TTC); the worst shortfall over the steps is the candidate's ``deficit_m``.
 
 Selection (``select``): the candidates without an at-fault collision, unsafe merge, off-road
-corner or deficit are allowed; if none, those without the first three whose
+corner or deficit are allowed, those among them whose rollout touches nothing (no excused
+contact either) first; if none, those without the first three whose
 deficit is within ``deficit_tolerance_m`` of the smallest; if none, the fallback (the
 strongest braking in the lane, ``core.driving_candidates``). The learned reward ranks the
 allowed ones. ``mode='off'``: everything allowed (the paper's planner).
@@ -186,6 +192,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         merge_bad = False
         off = False
         worst = 0.0
+        c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
         for k in range(1, k_end + 1):
             x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
             c, s = math.cos(h), math.sin(h)
@@ -203,6 +210,15 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
+                if not at_fault[m_e] and abs(along) < (L_e + nlen[i]) / 2 and \
+                        lat < (W_e + nwid[i]) / 2 and v > v_still:
+                    # a box overlap with a neighbour as predicted (not reacting): only a
+                    # vehicle that followed the ego in its lane is trusted to brake for it
+                    follower = has_lanes and q0 >= 0 and \
+                        (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
+                        and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
+                    if not follower:
+                        at_fault[m_e] = True
                 if lat > (W_e + nwid[i]) / 2 + lat_margin:
                     continue
                 if along <= 0.0:
@@ -251,7 +267,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
                   *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
-    return select(at_fault, offroad, deficit, config, merge)
+    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_))
 
 
 def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
@@ -265,7 +281,8 @@ def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
 
 
 def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
-           config: SafetyConfig, unsafe_merge: np.ndarray | None = None) -> SafetyAssessment:
+           config: SafetyConfig, unsafe_merge: np.ndarray | None = None,
+           contact: np.ndarray | None = None) -> SafetyAssessment:
     """The allowed candidates by tier (see the module docstring)."""
     if config.mode == SafetyMode.OFF:
         return SafetyAssessment(at_fault, offroad, deficit, np.ones(at_fault.size, bool), 0,
@@ -274,6 +291,8 @@ def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
     if unsafe_merge is not None:
         hard &= ~unsafe_merge
     safe = hard & (deficit <= 0.0)
+    if contact is not None and (safe & ~contact).any():
+        return SafetyAssessment(at_fault, offroad, deficit, safe & ~contact, 0, unsafe_merge)
     if safe.any():
         return SafetyAssessment(at_fault, offroad, deficit, safe, 0, unsafe_merge)
     if hard.any():
