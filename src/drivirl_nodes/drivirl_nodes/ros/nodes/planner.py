@@ -13,7 +13,9 @@ the planning latency and deadline misses.
 
 Weights: ``<weights_dir>/<ego>.yaml``, else ``general.yaml``, else a clear error; replaced at
 run time by /reward_weights messages (latched) whose driver_id is the ego (or ``general`` for
-egos without personalized weights).
+egos without personalized weights). Closed loop: from ``<weights_dir>/driving/`` (the driving
+weights ``train`` writes; ``pipeline.planning.closed_loop_weights_path``) when it exists, any
+registered feature set; the log says which file drives, a warning when it is not driving weights.
 
 Receiving runs in an executor thread (callbacks only buffer); planning runs in the main thread,
 so the node always knows the newest sim time and can tell a late plan (deadline miss). When to
@@ -71,7 +73,9 @@ from drivirl_nodes.pipeline.planning import (
     PlanOutput,
     WorldStartRequest,
     checked_weights,
+    closed_loop_weights_note,
     road_named,
+    scored_names,
     swap_weights,
     warm_up,
     weights_targets,
@@ -132,7 +136,11 @@ class PlannerNode(Node):
             raise ConfigError("no ego vehicle ids", path="planner parameters", field="ego_ids")
         self.egos = {e: EgoState(e) for e in self.ego_ids}
         for st in self.egos.values():
-            st.load_file_weights(self.weights_dir)
+            st.load_file_weights(self.weights_dir, cl_driver if self.closed_loop else None)
+            if self.closed_loop:
+                warn, line = closed_loop_weights_note(st.weights, st.weights_source, cl_driver)
+                (self.get_logger().warning if warn else self.get_logger().info)(
+                    f"ego {st.ego} {line}")
 
         road = road_named(location) if location else None
         self.sched = PlanningScheduler(
@@ -262,7 +270,8 @@ class PlannerNode(Node):
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
         try:
-            w = checked_weights(cv.weights_from_msg(msg), src)
+            w = checked_weights(cv.weights_from_msg(msg), src,
+                                scored_names(self.cl.driver if self.closed_loop else None))
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
             return
@@ -272,7 +281,12 @@ class PlannerNode(Node):
             return
         swap_weights(targets, w, src)
         for st in targets:
-            self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
+            if self.closed_loop:      # says what drives now, as at the start
+                warn, line = closed_loop_weights_note(w, src, self.cl.driver)
+                (self.get_logger().warning if warn else self.get_logger().info)(
+                    f"ego {st.ego}: weights swapped; ego {st.ego} {line}")
+            else:
+                self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def _malformed(self, topic: str, exc: Exception) -> None:
