@@ -214,7 +214,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
                 if not at_fault[m_e] and abs(along) < (L_e + nlen[i]) / 2 and \
-                        lat < (W_e + nwid[i]) / 2 and v > v_still:
+                        lat < (W_e + nwid[i]) / 2 and abs(v) > v_still:
                     # a box overlap with a neighbour as predicted (not reacting): only a
                     # vehicle that followed the ego in its lane is trusted to brake for it
                     follower = has_lanes and q0 >= 0 and \
