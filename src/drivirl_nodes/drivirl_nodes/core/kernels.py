@@ -39,7 +39,7 @@ from .borrowed import borrowed, keep_alive
 from .control_kernels import ego_step
 from .feature_kernels import ego_features
 from .kernel_layout import BAD_EGO, CARRY_ROWS, EGO_ROWS, LENGTH, OK, OVERRIDDEN, REACH, WIDTH
-from .lane_kernels import off_road
+from .lane_kernels import off_road_from
 from .neighbour_kernels import (
     STASH_ROWS,
     advance_neighbours,
@@ -93,6 +93,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             record_neighbour(m, 0, i, s, f, NF, NB)
     F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
+    road_lane = -1                           # the lane last found holding the ego's centre
     cos_h = math.cos(eh)
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, cos_h, ev, x_ref[m, k - 1],
@@ -110,7 +111,8 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
                          need, n_need)
             n_overridden = override_and_idm(m, k, p, record, lp, log, s, f, lead, special,
                                             need, n_need, overridden, n_overridden, NB)
-        offroad = hit < 0 and off_road(ex, ey, lanes, x_lo, x_hi)
+        if hit < 0:
+            offroad, road_lane = off_road_from(ex, ey, lanes, x_lo, x_hi, road_lane)
         if hit >= 0 or offroad:
             stop = k
             break

@@ -93,3 +93,37 @@ def off_road(x, y, lanes, x_lo, x_hi) -> bool:
     if lanes.shape[1] == 0:
         return False
     return not on_road(min(max(x, x_lo), x_hi), y, lanes)
+
+
+@njit(cache=True, inline="always")
+def off_road_from(x, y, lanes, x_lo, x_hi, hint):
+    """(``off_road``, the lane found holding the point or ``hint``): the lane ``hint`` (the
+    last one found, -1: none) is tried first; whether some lane holds the point does not
+    depend on the order they are tried in."""
+    if lanes.shape[1] == 0:
+        return False, hint
+    xc = min(max(x, x_lo), x_hi)
+    if hint >= 0 and lanes[X_START, hint] <= xc <= lanes[X_END, hint] and \
+            abs(y - lanes[C, hint]) <= lanes[W, hint] / 2:
+        return False, hint
+    for q in range(lanes.shape[1]):
+        if lanes[X_START, q] <= xc <= lanes[X_END, q] and abs(y - lanes[C, q]) <= lanes[W, q] / 2:
+            return False, q
+    return True, hint
+
+
+@njit(cache=True, inline="always")
+def x_cell(x, lanes):
+    """(lo, hi): the open interval around x that holds no lane end, so every lane's x-range
+    test answers at any x in it as at x; (NaN, NaN) when x is a lane end."""
+    lo, hi = -math.inf, math.inf
+    for q in range(lanes.shape[1]):
+        for e in (lanes[X_START, q], lanes[X_END, q]):
+            if e == x:
+                return math.nan, math.nan
+            if e < x:
+                if e > lo:
+                    lo = e
+            elif e < hi:
+                hi = e
+    return lo, hi

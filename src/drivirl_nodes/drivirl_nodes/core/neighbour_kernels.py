@@ -46,7 +46,7 @@ from .kernel_layout import (
     X,
     Y,
 )
-from .lane_kernels import boxes_overlap, lane_band
+from .lane_kernels import boxes_overlap, lane_band, x_cell
 
 
 # ---- the scene: neighbour log and the state at step 0 -----------------------------------------
@@ -54,9 +54,13 @@ from .lane_kernels import boxes_overlap, lane_band
 def log_arrays(S, present, x, y, vx, vy, lanes, default_width, margin, lp, log) -> int:
     """The neighbour log over steps 0..S, time-major (a step reads one row), 0 where absent,
     into lp (S+1, N) and log (6, S+1, N): x, y, vx, heading, lane band centre and half-width
-    (the band of the nearest lane, on the continuous road: method §3.3). Inputs (N, >= S+1) as the
-    Scene holds them. Returns OK, or which logged value is non-finite where present."""
+    (the band of the nearest lane, on the continuous road: method §3.3; a vehicle whose y is
+    the last step's and whose x stays between the same lane ends keeps its band, which is
+    what the search finds again). Inputs (N, >= S+1) as the Scene holds them. Returns OK, or
+    which logged value is non-finite where present."""
     for i in range(present.shape[0]):
+        y_band, lo, hi = math.nan, math.nan, math.nan     # where the band was found
+        c = hw = 0.0
         for k in range(S + 1):
             lp[k, i] = present[i, k]
             if present[i, k]:
@@ -67,8 +71,14 @@ def log_arrays(S, present, x, y, vx, vy, lanes, default_width, margin, lp, log) 
                 log[LH, k, i] = math.atan2(vy[i, k], vx[i, k])
             else:
                 log[LX, k, i] = log[LY, k, i] = log[LV, k, i] = log[LH, k, i] = 0.0
-            log[LC, k, i], log[LHW, k, i] = lane_band(log[LX, k, i], log[LY, k, i], lanes,
-                                                      default_width, margin)
+            xk, yk = log[LX, k, i], log[LY, k, i]
+            same_y = yk == y_band and math.copysign(1.0, yk) == math.copysign(1.0, y_band)
+            if not (same_y and lo < xk < hi):
+                c, hw = lane_band(xk, yk, lanes, default_width, margin)
+                # the lane ends around x only once y repeats (a logged y rarely does)
+                lo, hi = x_cell(xk, lanes) if same_y else (math.nan, math.nan)
+                y_band = yk
+            log[LC, k, i], log[LHW, k, i] = c, hw
     return OK
 
 
