@@ -30,6 +30,7 @@ from numba import njit
 from . import numba_cache  # first: where the compiled kernels are cached
 from .borrowed import borrowed, keep_alive
 from .forecast_leaders import SCAN_UP_TO, neighbours_of, sort_population
+from .forecast_mobil import idm_of, mobil_direction, speed_of
 from .idm import (
     BASELINE_IDM,
     PAPER_MOBIL,
@@ -37,8 +38,6 @@ from .idm import (
     MOBILParams,
     side_thresholds,
 )
-from .idm import acceleration as idm_acceleration
-from .idm import incentive as mobil_gain
 from .road import LANE_KINDS, Lane, Road
 from .types import DT_S, HORIZON_STEPS, Scene
 
@@ -177,6 +176,23 @@ def own_lane(x, y, lanes) -> int:
     return q_best
 
 
+@njit(cache=True, inline="always")
+def own_lane_cell(x, lanes):
+    """(lo, hi): the open interval around x holding no lane's x start or end, where
+    ``own_lane`` at a given y answers as at x; (NaN, NaN) when x is one of them."""
+    lo, hi = -math.inf, math.inf
+    for q in range(lanes.centre.size):
+        for e in (lanes.x_start[q], lanes.x_end[q]):
+            if e == x:
+                return math.nan, math.nan
+            if e < x:
+                if e > lo:
+                    lo = e
+            elif e < hi:
+                hi = e
+    return lo, hi
+
+
 @njit(cache=True, nogil=True)
 def side_lane(x, q_own, sign, lanes) -> int:
     """The lane next to ``q_own`` on side ``sign`` (+1 left, -1 right) at x: one own-lane width
@@ -197,7 +213,12 @@ def side_lane(x, q_own, sign, lanes) -> int:
 def side_targets(x, y, hov_allowed, lanes, mp):
     """(left y, right y, left bias, right bias) of MOBIL's targets at (x, y) [m, m/s^2]; a
     forbidden or missing side has y NaN. The lane rules by kind: see :func:`mobil_targets`."""
-    q_own = own_lane(x, y, lanes)
+    return side_targets_of(own_lane(x, y, lanes), x, hov_allowed, lanes, mp)
+
+
+@njit(cache=True, inline="always")
+def side_targets_of(q_own, x, hov_allowed, lanes, mp):
+    """``side_targets`` of a vehicle at x in lane ``q_own`` (``own_lane`` of its position)."""
     k_own = lanes.kind[q_own] if q_own >= 0 else NO_LANE
     target_l = target_r = math.nan
     bias_l = bias_r = 0.0
@@ -247,74 +268,6 @@ def mobil_targets(road: Road, x: np.ndarray, y: np.ndarray, mobil: MOBILParams,
                       np.ascontiguousarray(allowed).ravel(), forecast_lanes(road),
                       _params(mobil_args, mobil), left, right, bias)
     return left.reshape(xb.shape), right.reshape(xb.shape), bias.reshape(xb.shape + (2,))
-
-
-# ---- neighbours, IDM, MOBIL of one vehicle --------------------------------------------------
-@njit(cache=True, nogil=True)
-def gap_between(rear, front, px, plen):
-    """Bumper-to-bumper gap [m] from vehicle ``rear`` to vehicle ``front``; inf if either is -1."""
-    if rear < 0 or front < 0:
-        return math.inf
-    return px[front] - px[rear] - 0.5 * (plen[front] + plen[rear])
-
-
-@njit(cache=True, nogil=True)
-def speed_of(j, pv):
-    """Speed [m/s] of vehicle j, 0 for none (-1)."""
-    return pv[j] if j >= 0 else 0.0
-
-
-@njit(cache=True, nogil=True)
-def idm_of(j, gap, v_lead, pv, pv0, ip):
-    """IDM acceleration [m/s^2] of population vehicle j behind a leader at ``gap`` [m] driving
-    ``v_lead`` [m/s]; 0 for none (-1)."""
-    if j < 0:
-        return 0.0
-    return idm_acceleration(pv[j], pv0[j], gap, v_lead, ip.a_max, ip.b, ip.tau, ip.s0,
-                            ip.delta, ip.a_clip, ip.floor_dynamic_term)
-
-
-@njit(cache=True, nogil=True)
-def mobil_direction(i, own_y, half_w, left_y, right_y, bias_l, bias_r, px, py, pv, pv0, plen,
-                    pres, also, order, pos, n_present, ip, mp):
-    """MOBIL decision of vehicle i: +1 left, -1 right, 0 keep (``core.idm.mobil_decide``).
-
-    The incentive (own gain at max(v0, desired_speed_min) + politeness times the followers'
-    gains) plus the side's bias must reach the side's threshold; the new follower brakes at most
-    b_safe and both new gaps are positive. Of two admissible sides the larger margin wins
-    (ties: left)."""
-    lead, fol, lead_gap, fol_gap = neighbours_of(i, own_y, half_w, px, py, plen, pres, also,
-                                                 order, pos, n_present, True)
-    v_self = pv[i]
-    v0_self = max(pv0[i], mp.desired_speed_min)
-    a_self_old = idm_acceleration(v_self, v0_self, lead_gap, speed_of(lead, pv), ip.a_max, ip.b,
-                                  ip.tau, ip.s0, ip.delta, ip.a_clip, ip.floor_dynamic_term)
-    a_old_f = idm_of(fol, fol_gap, v_self, pv, pv0, ip)
-    a_old_f_pred = idm_of(fol, gap_between(fol, lead, px, plen), speed_of(lead, pv), pv, pv0, ip)
-    direction, best = 0, -math.inf
-    for side in range(2):
-        side_y = left_y if side == 0 else right_y
-        if not math.isfinite(side_y):
-            continue
-        new_l, new_f, new_l_gap, new_f_gap = neighbours_of(i, side_y, half_w, px, py, plen,
-                                                           pres, also, order, pos, n_present,
-                                                           True)
-        a_self_new = idm_acceleration(v_self, v0_self, new_l_gap, speed_of(new_l, pv), ip.a_max,
-                                      ip.b, ip.tau, ip.s0, ip.delta, ip.a_clip,
-                                      ip.floor_dynamic_term)
-        a_new_f = idm_of(new_f, gap_between(new_f, new_l, px, plen), speed_of(new_l, pv), pv,
-                         pv0, ip)
-        a_new_f_pred = idm_of(new_f, new_f_gap, v_self, pv, pv0, ip)
-        gain = mobil_gain(a_self_old, a_self_new, a_new_f, a_new_f_pred, a_old_f, a_old_f_pred,
-                          mp.politeness)
-        if side == 0:
-            margin = (gain + bias_l) - mp.threshold_left
-        else:
-            margin = (gain + bias_r) - mp.threshold_right
-        safe = a_new_f_pred >= -mp.b_safe and new_l_gap > 0.0 and new_f_gap > 0.0
-        if safe and margin >= 0.0 and margin > best:
-            direction, best = (1 if side == 0 else -1), margin
-    return direction
 
 
 @njit(cache=True, nogil=True)
@@ -369,6 +322,9 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
     y_from, y_to = y0.copy(), np.full(n, math.nan)
     k_start = np.zeros(n, np.int64)
     own_y, half_w, acc = np.empty(n), np.empty(n), np.empty(n)
+    # own lane found at y_lane, valid while y repeats and x stays in (x_lo, x_hi)
+    y_lane, x_lo, x_hi = np.full(n, math.nan), np.full(n, math.nan), np.full(n, math.nan)
+    q_lane = np.empty(n, np.int64)
     out_x[:, 0], out_y[:, 0], out_v[:, 0] = xc, yc, v
     n_changes[:] = 0
     if hov_default:
@@ -390,7 +346,13 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
             pres[j] = fp[f, k]
             also[j] = math.nan
         for i in range(n):
-            q = own_lane(xc[i], yc[i], lanes)
+            if yc[i] == y_lane[i] and x_lo[i] < xc[i] < x_hi[i]:
+                q = q_lane[i]
+            else:
+                q = own_lane(xc[i], yc[i], lanes)
+                x_lo[i], x_hi[i] = own_lane_cell(xc[i], lanes) if yc[i] == y_lane[i] else \
+                    (math.nan, math.nan)
+                y_lane[i], q_lane[i] = yc[i], q
             out_lane[i, k] = q
             own_y[i] = lanes.centre[q] if q >= 0 else yc[i]
             half_w[i] = (lanes.width[q] if q >= 0 else lanes.default_width) / 2.0
@@ -409,10 +371,11 @@ def forecast_kernel(x0, y0, v_init, v_des, length, hov_allowed, hov_default, fx,
             for i in range(n):
                 if changing[i]:
                     continue
-                left, right, bias_l, bias_r = side_targets(xc[i], yc[i], hov_allowed[i], lanes,
-                                                           mp)
+                left, right, bias_l, bias_r = side_targets_of(out_lane[i, k], xc[i],
+                                                              hov_allowed[i], lanes, mp)
                 d = mobil_direction(i, own_y[i], half_w[i], left, right, bias_l, bias_r, px, py,
-                                    pv, pv0, plen, pres, also, order, pos, n_present, ip, mp)
+                                    pv, pv0, plen, pres, also, order, pos, n_present, acc[i],
+                                    ip, mp)
                 if d != 0:
                     changing[i] = True
                     y_from[i], y_to[i] = yc[i], (left if d > 0 else right)
