@@ -314,8 +314,9 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
     """The driving planner's cycle (core.planner.plan: honest IDM+MOBIL prediction, the
     paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout, the safety layer, the
     12-feature reward), per stage and as plan() runs it, beside its straightforward form
-    (tests/reference/planner_ref.plan, the cycle before its cost was cut) in the same run:
-    wall and CPU (process) time, and whether both chose the same candidate."""
+    (tests/reference/planner_ref.plan, the cycle before its cost was cut) and the compiled
+    paper cycle, the three called in turn in the same rounds (their ratios hold on a loaded
+    machine): wall and CPU (process) time, and whether both chose the same candidate."""
     names = DRIVING_FEATURE_NAMES
     w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
                                                 -4.4, -1.6, -2.4, -8.1]),
@@ -345,17 +346,24 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
         return (len(c), sa, p), (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0,
                                  time.process_time() - c0)
 
-    def timed(fn, n):
-        rng = np.random.default_rng(0)
+    def timed(fns, n):
+        """CPU and wall time [ms] of each of ``fns`` over n rounds, called in turn within each
+        round (the reference every other round): on a shared machine each sees the same
+        disturbance, so their ratios hold where sequential blocks of cycles do not."""
+        rng = [np.random.default_rng(0) for _ in fns]
         for _ in range(10):
-            fn(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
-        wall, cpu = [], []
-        for _ in range(n):
-            c0, t0 = time.process_time(), time.perf_counter()
-            fn(scene, None, road, w, scfg, ecfg, dcfg, rng, v0)
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-        return np.array(wall) * 1e3, np.array(cpu) * 1e3
+            for f, r in zip(fns, rng):
+                f(r)
+        wall, cpu = [[] for _ in fns], [[] for _ in fns]
+        for i in range(n):
+            for j, (f, r) in enumerate(zip(fns, rng)):
+                if j == 1 and i % 2:
+                    continue
+                c0, t0 = time.process_time(), time.perf_counter()
+                f(r)
+                wall[j].append(time.perf_counter() - t0)
+                cpu[j].append(time.process_time() - c0)
+        return [(np.array(w) * 1e3, np.array(c) * 1e3) for w, c in zip(wall, cpu)]
 
     # the planner node freezes its start-up heap before it plans (ros.nodes.common
     # .freeze_start_up_heap); so does the bench, or the collector's passes over the loaded
@@ -368,24 +376,32 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
     T = np.array([staged()[1] for _ in range(cycles)]) * 1e3
     a = plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
     b = planner_ref.plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
-    tp, cp = timed(plan, cycles)
-    tr, cr = timed(planner_ref.plan, max(cycles // 2, 50))
+    paper = make_cycle(scene, road, (planner_rollout, compute_features, EnvironmentConfig))
+    (tp, cp), (tr, cr), (_, cc) = timed(
+        (lambda r: plan(scene, None, road, w, scfg, ecfg, dcfg, r, v0),
+         lambda r: planner_ref.plan(scene, None, road, w, scfg, ecfg, dcfg, r, v0),
+         lambda r: paper()), cycles)
     print(f"  driving cycle (M={m} candidates, safety tier {sa.tier}, {int(sa.allowed.sum())} "
           f"allowed) over {cycles} cycles [ms] (load average {load_average()}):")
     for i, name in enumerate(DRIVING_STAGES):
         print(f"    {name:9s} {stats(T[:, i])}")
     med, cpu = float(np.median(tp)), float(np.median(cp))
-    print(f"    plan()    {stats(tp)}; CPU {stats(cp)}")
-    print(f"    reference {stats(tr)}; CPU {stats(cr)} (tests/reference/planner_ref.plan, "
-          f"{len(tr)} cycles)")
+    print(f"    plan()    {stats(tp)}; CPU {stats(cp)}; fastest CPU {cp.min():.3f}")
+    print(f"    reference {stats(tr)}; CPU {stats(cr)}; fastest CPU {cr.min():.3f} "
+          f"(tests/reference/planner_ref.plan, {len(tr)} cycles)")
+    print(f"    paper cycle CPU {stats(cc)}; fastest CPU {cc.min():.3f} (the compiled paper "
+          f"cycle above; plan(), the reference and this called in turn, {cycles} rounds)")
     same = np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m)
     print(f"  -> plan() chose candidate {a.chosen} (tier {a.tier}), the reference {b.chosen} "
           f"(tier {b.tier}); same trajectory: {same}")
     print(f"  -> plan() / reference median CPU: {cpu:.3f} / {np.median(cr):.3f} ms = "
           f"1/{np.median(cr) / cpu:.2f}")
+    print(f"  -> plan() / the compiled paper cycle median CPU, called in turn: {cpu:.3f} / "
+          f"{np.median(cc):.3f} ms = {cpu / np.median(cc):.2f}x (fastest "
+          f"{cp.min() / cc.min():.2f}x)")
     if paper_cpu_ms is not None:
-        print(f"  -> plan() / the compiled paper cycle median CPU: {cpu:.3f} / {paper_cpu_ms:.3f} "
-              f"ms = {cpu / paper_cpu_ms:.2f}x")
+        print(f"  -> plan() / the compiled paper cycle median CPU of its own block above: "
+              f"{cpu:.3f} / {paper_cpu_ms:.3f} ms = {cpu / paper_cpu_ms:.2f}x")
     if numpy_ms is not None:
         print(f"  -> plan() / the former NumPy paper cycle median: {med:.3f} / "
               f"{numpy_ms:.3f} ms = 1/{numpy_ms / med:.1f}")

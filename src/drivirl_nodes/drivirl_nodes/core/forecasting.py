@@ -119,10 +119,25 @@ class MOBILArgs(NamedTuple):
     ramp_exit_bonus: float
 
 
-@lru_cache(maxsize=32)
 def forecast_lanes(road: Road) -> ForecastLanes:
     """The kernel's view of ``road`` (default width: the median lane width); cached per road
-    (frozen), the online forecaster asks for the same road every cycle."""
+    (frozen), the online forecaster asks for the same road every cycle: by the road object
+    first (hashing a road's lanes costs more than the lookup), then by its value."""
+    hit = _LANES_OF.get(id(road))
+    if hit is not None and hit[0] is road:
+        return hit[1]
+    lanes = _forecast_lanes(road)
+    if len(_LANES_OF) >= 32:
+        _LANES_OF.clear()
+    _LANES_OF[id(road)] = (road, lanes)       # the road held: its id stays its own
+    return lanes
+
+
+_LANES_OF: dict[int, tuple[Road, ForecastLanes]] = {}
+
+
+@lru_cache(maxsize=32)
+def _forecast_lanes(road: Road) -> ForecastLanes:
     def f(a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(a, dtype=np.float64)
     widths = f(road.widths)

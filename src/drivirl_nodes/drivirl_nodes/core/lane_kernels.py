@@ -127,3 +127,9 @@ def x_cell(x, lanes):
             elif e < hi:
                 hi = e
     return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def lane_of_point(x, y, lanes) -> int:
+    """``nearest_lane`` of one point among all lanes (``Road.lane_index`` of a scalar)."""
+    return nearest_lane(x, y, lanes, None)

@@ -100,13 +100,26 @@ DRIVING_COSTS = COMFORT_FEATURES + ("speed_shortfall", "speed_shortfall_end",
 
 def driving_weights(weights: RewardWeights) -> RewardWeights:
     """``weights`` with the comfort features' weights clipped at 0 from above (see
-    ``DrivingConfig.comfort_never_rewarded``); the same object when none is positive."""
+    ``DrivingConfig.comfort_never_rewarded``); the same object when none is positive. The
+    last answer is kept for the same weights object with the same weight values (a planner
+    asks every cycle)."""
+    values = np.asarray(weights.weights)
+    key = (values.tobytes(), tuple(weights.feature_names))
+    last = _LAST_DRIVING_WEIGHTS
+    if last and last[0] is weights and last[1] == key:
+        return last[2]
     idx = [i for i, n in enumerate(weights.feature_names) if n in COMFORT_FEATURES]
-    if not idx or (np.asarray(weights.weights)[idx] <= 0).all():
-        return weights
-    w = np.array(weights.weights, float)
-    w[idx] = np.minimum(w[idx], 0.0)
-    return replace(weights, weights=w)
+    if not idx or (values[idx] <= 0).all():
+        out = weights
+    else:
+        w = np.array(weights.weights, float)
+        w[idx] = np.minimum(w[idx], 0.0)
+        out = replace(weights, weights=w)
+    _LAST_DRIVING_WEIGHTS[:] = [weights, key, out]
+    return out
+
+
+_LAST_DRIVING_WEIGHTS: list = []        # [weights, (their values, names), driving_weights]
 
 
 @dataclass(frozen=True)

@@ -115,8 +115,7 @@ def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, 
     """The world start restricted to the kept neighbours (no overridden ones in open loop)."""
     n = int(keep.sum())
     if start is None:
-        z = np.zeros(n)
-        return WorldStart(*ego, np.zeros(n, bool), *(z.copy() for _ in range(10)))
+        return WorldStart(*ego, np.zeros(n, bool), *np.zeros((10, n)))
     pick = lambda a: np.asarray(a)[keep].copy()  # noqa: E731
     return WorldStart(
         start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps,
@@ -167,7 +166,7 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
     ego_vx = ego[3] * math.cos(ego[2])
     idm = prediction != Prediction.CONSTANT_VELOCITY and ids.size > 0
     v = np.maximum(vx0, 0.0)
-    v_des = v + np.clip(ax0, 0.0, None) * steps * dt if idm else v
+    v_des = v + np.maximum(ax0, 0.0) * steps * dt if idm else v    # = np.clip(ax0, 0, None)
     fx, fy, fvx, vy = (np.empty((ids.size, steps + 1)) for _ in range(4))
     lengths = np.ascontiguousarray(L, np.float64)
     bad = forecast_bounded(x0, y0, vx0, vy0, ax0, v, np.maximum(v, 0.0) if idm else v, v_des,

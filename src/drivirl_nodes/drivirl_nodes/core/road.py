@@ -29,7 +29,7 @@ import yaml
 from drivirl_nodes.paths import ROADS_DIR
 
 from .errors import ConfigError
-from .lane_kernels import lane_neighbours_all
+from .lane_kernels import lane_neighbours_all, lane_of_point
 from .types import LANE_WIDTH_M
 
 DRIVABLE_KINDS = ("main", "hov", "auxiliary")
@@ -138,7 +138,10 @@ class Road:
         return in_x & (np.abs(y - self.centres) <= self.widths / 2 + margin_m)
 
     def lane_index(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Index into ``lanes`` of the nearest lane whose x range holds x, or -1 (no lane at x)."""
+        """Index into ``lanes`` of the nearest lane whose x range holds x, or -1 (no lane at x);
+        of one point (Python or NumPy scalars) by one compiled call, as an np.int64."""
+        if type(x) in _SCALARS and type(y) in _SCALARS:
+            return np.int64(lane_of_point(float(x), float(y), self.lane_table))
         return self.lane_neighbours(x, y)[0]
 
     def on_road(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -176,6 +179,9 @@ class Road:
         lane_neighbours_all(np.ravel(xb), np.ravel(yb), self.lane_table, among, out)
         own, left, right = out.reshape((3,) + xb.shape)
         return own, left, right
+
+
+_SCALARS = (float, int, np.float64)     # what lane_index answers by the one-point call
 
 
 def road_from_dict(data: dict, source: str = "<dict>") -> Road:
