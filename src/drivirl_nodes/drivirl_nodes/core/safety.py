@@ -117,12 +117,18 @@ def _lane_of(x, y, lanes):
 
 
 @njit(cache=True, inline="always")
-def _inside(x, y, lanes, x_lo, x_hi):
+def _inside_from(x, y, lanes, x_lo, x_hi, hint):
+    """(the point lies inside some lane band, x clamped to the road's x range; the lane found
+    holding it, else ``hint``): lane ``hint`` (the last found, -1: none) is tried first;
+    whether some lane holds the point does not depend on the order they are tried in."""
     xc = min(max(x, x_lo), x_hi)
+    if hint >= 0 and lanes[2, hint] <= xc <= lanes[3, hint] and \
+            abs(y - lanes[0, hint]) <= lanes[1, hint] / 2:
+        return True, hint
     for q in range(lanes.shape[1]):
         if lanes[2, q] <= xc <= lanes[3, q] and abs(y - lanes[0, q]) <= lanes[1, q] / 2:
-            return True
-    return False
+            return True, q
+    return False, hint
 
 
 @njit(cache=True, inline="always")
@@ -174,6 +180,9 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
     shared = nx.shape[0] == 1
+    half_l, half_w = np.empty(N), np.empty(N)      # the pair's half sizes, as the tests write them
+    for i in range(N):
+        half_l[i], half_w[i] = (L_e + nlen[i]) / 2, (W_e + nwid[i]) / 2
     for m_e in range(M):
         m = 0 if shared else m_e
         k_end = stop[m_e]
@@ -193,6 +202,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         off = False
         worst = 0.0
         c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
+        corner_lane = -1                              # the lane last found holding a corner
         for k in range(1, k_end + 1):
             x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
             c, s = math.cos(h), math.sin(h)
@@ -201,7 +211,9 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                     for b in (-0.5, 0.5):
                         cx = x + a * L_e * c - b * W_e * s
                         cy = y + a * L_e * s + b * W_e * c
-                        if not _inside(cx, cy, lanes, x_lo, x_hi):
+                        inside, corner_lane = _inside_from(cx, cy, lanes, x_lo, x_hi,
+                                                           corner_lane)
+                        if not inside:
                             off = True
             merging = has_lanes and q0 >= 0 and _lane_of(x, y, lanes) != q0
             for i in range(N):
@@ -210,8 +222,8 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
-                if not at_fault[m_e] and abs(along) < (L_e + nlen[i]) / 2 and \
-                        lat < (W_e + nwid[i]) / 2 and v > v_still:
+                if not at_fault[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
+                        v > v_still:
                     # a box overlap with a neighbour as predicted (not reacting): only a
                     # vehicle that followed the ego in its lane is trusted to brake for it
                     follower = has_lanes and q0 >= 0 and \
@@ -219,15 +231,15 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
                     if not follower:
                         at_fault[m_e] = True
-                if lat > (W_e + nwid[i]) / 2 + lat_margin:
+                if lat > half_w[i] + lat_margin:
                     continue
                 if along <= 0.0:
                     if merging and not merge_bad:      # the new follower, as predicted
-                        gap_r = -along - (L_e + nlen[i]) / 2
+                        gap_r = -along - half_l[i]
                         closing_r = max(nv[m, i, k] * math.cos(nh[m, i, k] - h) - v, 0.0)
                         merge_bad = gap_r < d0 + closing_r * closing_r / (2.0 * b_safe)
                     continue
-                gap = along - (L_e + nlen[i]) / 2
+                gap = along - half_l[i]
                 closing = v - nv[m, i, k] * math.cos(nh[m, i, k] - h)
                 need = max(d0 + tgap * v, ttc_min * closing)
                 worst = max(worst, need - gap)
