@@ -26,7 +26,7 @@ from pathlib import Path
 
 from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.io import bagio
-from drivirl_nodes.pipeline import report, training
+from drivirl_nodes.pipeline import report, sources, training
 from drivirl_nodes.pipeline.cli_guard import CliGuard
 from drivirl_nodes.pipeline.outputs import atomic_dir
 from drivirl_nodes.ros import launch
@@ -63,6 +63,14 @@ def parse(argv: list[str]) -> argparse.Namespace:
                     help="train on --bag bags that lost or duplicated /traffic frames")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
+
+
+def check_source(source: str) -> None:
+    """Read ``source`` as the replay node will (its default parameters), so a missing,
+    unreadable or malformed one is the reader's one line (exit 2) before the recorder and
+    replay processes start (~3 s of CPU and wall for nothing); a good one is read again by
+    the replay node (the I-80 minute: ~0.1 s)."""
+    sources.load_source(source)
 
 
 def record(source: str, final: Path, tmp: Path) -> Path:
@@ -115,6 +123,9 @@ def main(argv: list[str]) -> int:
                                      always_temp=True) for i in range(len(a.data))]
         out = str(launch.weights_out_dir(a.out, name, a.force))
         bags = list(a.bag)
+        for src in a.data:
+            cmd.stage = f"reading {src}"
+            check_source(src)
         for src, (final, tmp) in zip(a.data, targets):
             cmd.stage = f"recording {src}"
             bags.append(record(src, final, tmp))

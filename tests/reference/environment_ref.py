@@ -55,6 +55,8 @@ def _wrap(a):
 
 def _boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> np.ndarray:
     """Separating-axis test of two oriented rectangles (full lengths/widths), broadcast."""
+    if np.ndim(x2) == 0 and _far_apart(x1, y1, l1, w1, x2, y2, l2, w2):
+        return np.False_
     dx, dy = x2 - x1, y2 - y1
     c1, s1, c2, s2 = np.cos(h1), np.sin(h1), np.cos(h2), np.sin(h2)
     a1, b1, a2, b2 = l1 / 2, w1 / 2, l2 / 2, w2 / 2
@@ -65,6 +67,16 @@ def _boxes_overlap(x1, y1, h1, l1, w1, x2, y2, h2, l2, w2) -> np.ndarray:
         r2 = a2 * np.abs(c2 * ux + s2 * uy) + b2 * np.abs(-s2 * ux + c2 * uy)
         sep |= proj_d > r1 + r2
     return ~sep
+
+
+def _far_apart(x1, y1, l1, w1, x2, y2, l2, w2) -> bool:
+    """Two scalar boxes whose centres are farther apart than the sum of their half-diagonals
+    (plus a relative margin of 1e-6, far above rounding): they cannot overlap, and the
+    separating-axis test would find a gap of at least margin / sqrt(2) on one of its axes, so
+    its answer is the same (False). Most vehicle pairs of a scene are tens of metres apart, and
+    the full test on scalars took most of the reference rollout's time. NaN falls through."""
+    reach = math.hypot(0.5 * l1, 0.5 * w1) + math.hypot(0.5 * l2, 0.5 * w2)
+    return math.hypot(x2 - x1, y2 - y1) > reach * (1.0 + 1e-6) + 1e-9
 
 
 def _events(hit, hit_k, off_k, S):

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from scipy.signal import savgol_coeffs
 
 
 class Smoothing(StrEnum):
@@ -120,6 +119,10 @@ def _order_for(samples: int, order: int) -> int:
 
 def _coeffs(samples: int, order: int, dt_s: float) -> np.ndarray:
     """(3, samples) dot-product weights: position, d/dt and d2/dt2 at the window's last sample."""
+    # deferred on purpose: scipy.signal loads scipy.stats (~0.5 s of CPU at import), and only
+    # the state filter study uses the one-sided SG filter
+    from scipy.signal import savgol_coeffs
+
     out = np.zeros((3, samples))
     if samples == 1:
         out[0, 0] = 1.0

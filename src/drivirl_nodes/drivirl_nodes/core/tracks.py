@@ -30,7 +30,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.interpolate import PchipInterpolator
-from scipy.signal import savgol_coeffs, savgol_filter
 
 from .errors import DataError
 from .ngsim import guess_location, normalize_location, read_ngsim
@@ -89,6 +88,10 @@ def savgol_runs(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, window
     Equal to ``savgol_filter`` applied to each run separately; runs shorter than ``window``
     use the largest odd window <= their length (all runs must have >= order + 2 samples).
     """
+    # deferred on purpose: scipy.signal loads scipy.stats (~0.5 s of CPU at import); every node,
+    # script and Dask worker imports this module, and those reading bags never smooth
+    from scipy.signal import savgol_coeffs, savgol_filter
+
     out = [np.empty_like(values) for _ in range(3)]
     lengths = ends - starts
     long_ = lengths >= window
