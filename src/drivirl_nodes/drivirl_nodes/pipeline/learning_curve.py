@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import t as student_t
 
 from drivirl_nodes.core.irl import fit_maxent
 from drivirl_nodes.pipeline import protocol
@@ -147,6 +146,10 @@ def fit_gap(points: Sequence[CurvePoint]) -> GapFit | None:
     A = np.stack([np.ones_like(n), 1.0 / n], axis=1) * w[:, None]
     (a, b), *_ = np.linalg.lstsq(A, gap * w, rcond=None)
     cross = float(-b / a) if a < 0 and b > 0 else float("inf")
+    # deferred on purpose: scipy.stats costs ~0.5 s of CPU at import, and every train/report
+    # command imports this module through the report, most never fitting a gap
+    from scipy.stats import t as student_t
+
     last = pts[-1]
     margin = float(student_t.ppf(0.975, last.n_drivers - 1) * last.sd_gap_m
                    / np.sqrt(last.n_drivers)) if last.n_drivers > 1 else float("nan")
