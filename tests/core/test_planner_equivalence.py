@@ -207,3 +207,42 @@ def test_lane_flow_speed_equals_its_numpy_form(i80):
                     counts.add("nan" if np.isnan(a) else "value")
                     n += 1
     assert n >= 80 and counts == {"nan", "value"}
+
+
+def test_predicted_scene_equals_its_numpy_form_bit_for_bit(i80):
+    """core.prediction.predicted_scene (its two compiled calls) == the NumPy form of
+    tests/reference, bit for bit, for IDM+MOBIL and constant velocity: on open-loop paper
+    scenes and on closed-loop planning views (running worlds with overridden vehicles, observed
+    accelerations); the sweep meets neighbours observed braking and drifting sideways."""
+    tracks, road = i80
+    views = [(s, None) for v in drivers_with_scenes(tracks, 1, mode="paper")[:10]
+             for s in extract_scenes(tracks, v, mode="paper")[:2]]
+    vids, first = np.unique(tracks.vehicle_id, return_index=True)
+    counts = np.diff(np.append(first, len(tracks)))
+    for ego in [int(v) for v in vids[np.argsort(-counts, kind="stable")][:2]]:
+        sim = ClosedLoopSim(tracks, road, ego, ClosedLoopConfig(max_duration_s=20.0),
+                            driver="cv")
+        while not sim.done:
+            view = sim.view()
+            views.append((view.scene, view.start))
+            s = view.scene
+            t = np.arange(s.steps + 1) * s.dt_s
+            # at half its speed: the followers it holds up are overridden in the world
+            sim.advance(Reference(s.ego_x[0] + 0.5 * s.ego_vx[0] * t,
+                                  np.full(t.size, s.ego_y[0])))
+    seen = {"braking": 0, "drifting": 0, "overridden": 0}
+    for scene, start in views:
+        for prediction in (Prediction.IDM_MOBIL, Prediction.CONSTANT_VELOCITY):
+            a, a_start = predicted_scene(scene, start, road, prediction)
+            b, b_start = planner_ref.predicted_scene(scene, start, road, prediction)
+            for name in ("neighbour_ids", "neighbour_x", "neighbour_y", "neighbour_vx",
+                         "neighbour_vy", "neighbour_present", "neighbour_length",
+                         "neighbour_width", "neighbour_ax0"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name),
+                                              err_msg=f"{scene.scene_id} {prediction} {name}")
+            for name in ("overridden", "x_m", "v_mps", "accel_mps2", "band_centre_m"):
+                np.testing.assert_array_equal(getattr(a_start, name), getattr(b_start, name))
+        seen["braking"] += int((a.neighbour_ax0 < -0.5).sum())
+        seen["drifting"] += int((np.abs(scene.neighbour_vy[:, 0]) > 0.3).sum())
+        seen["overridden"] += 0 if start is None else int(np.sum(start.overridden))
+    assert len(views) >= 40 and all(v > 0 for v in seen.values()), (len(views), seen)
