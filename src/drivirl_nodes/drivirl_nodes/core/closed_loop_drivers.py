@@ -2,16 +2,24 @@
 for the horizon, which the same tracking controller then executes (``core.closed_loop``)."""
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import numba_cache
 from .baselines import idm_mobil_prediction
-from .closed_loop import PlanningView, Reference, Selection
+from .closed_loop import ClosedLoopConfig, PlanningView, Reference, Selection, simulate
+from .driving_candidates import driving_rows_kernel
 from .environment import WorldStart
+from .feature_registry import DRIVING_FEATURE_NAMES
+from .features import warm_up as warm_planning
 from .planner import DrivingConfig, Plan, plan
 from .prediction import Prediction, predicted_scene
+from .prediction_kernels import forecast_bounded, observed_kernel
 from .reward import RewardWeights
+from .road import Lane, Road
+from .safety import assess_kernel
 from .types import Scene, TrackSet
 
 # a personal model's own preferred time headway [s] (from its training windows), carried in
@@ -118,3 +126,35 @@ class HumanLogDriver:
         x[after] = t.x[rows[-1]] + t.vx[rows[-1]] * dt_after
         y[after] = t.y[rows[-1]] + t.vy[rows[-1]] * dt_after
         return Reference(x, y)
+
+
+def warm_up() -> numba_cache.WarmUp:
+    """Compile (or load from the on-disk cache) the kernels of the driving path: a 3 s closed
+    loop of the reward driver (prediction, driving candidates, safety layer, extended
+    features) and of IDM+MOBIL on a two-lane toy road. A process that drives (the test run's
+    controller, a closed-loop planner node) calls it once so the first re-plan does not
+    compile; the kernels of ``features.warm_up`` come first."""
+    warm_planning()
+    t0 = time.perf_counter()
+    w = 3.6576
+    road = Road("warm-up", 400.0, (Lane(1, 0.0, w, 0.0, 400.0), Lane(2, -w, w, 0.0, 400.0)))
+    n = 60
+    t = np.arange(n) * 0.1
+    rows = [(1, 50.0 + 10.0 * t, 0.0, 10.0), (2, 70.0 + 9.0 * t, 0.0, 9.0),
+            (3, 40.0 + 12.0 * t, -w, 12.0)]
+    col = lambda f: np.concatenate([f(r) for r in rows])   # noqa: E731
+    tracks = TrackSet(location="warm-up", t0_s=0.0, frame=col(lambda r: np.arange(n)),
+                      vehicle_id=col(lambda r: np.full(n, r[0], np.int64)),
+                      original_id=col(lambda r: np.full(n, r[0], np.int64)),
+                      x=col(lambda r: r[1]), y=col(lambda r: np.full(n, r[2])),
+                      vx=col(lambda r: np.full(n, r[3])), vy=np.zeros(3 * n),
+                      ax=np.zeros(3 * n), ay=np.zeros(3 * n), lane=np.ones(3 * n, np.int16),
+                      length=np.full(3 * n, 4.5), width=np.full(3 * n, 1.8))
+    names = tuple(DRIVING_FEATURE_NAMES)
+    weights = RewardWeights("warm-up", names, -np.ones(len(names)), np.ones(len(names)))
+    cfg = ClosedLoopConfig(max_duration_s=3.0)
+    for driver in (RewardDriver("warm-up", weights), IdmMobilDriver()):
+        simulate(tracks, road, 1, driver, cfg)
+    return numba_cache.warm_up_result("driving", time.perf_counter() - t0,
+                                      (observed_kernel, forecast_bounded, driving_rows_kernel,
+                                       assess_kernel))

@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from drivirl_nodes.core import features
+from drivirl_nodes.core import closed_loop_drivers, features
 from drivirl_nodes.core.closed_loop import (
     ClosedLoopConfig,
     PeriodStart,
@@ -56,9 +56,11 @@ FITTED_FOR_KEY, FITTED_FOR_DRIVING = "fitted_for", "driving"   # their summary s
 SHRUNK_SUBDIR = "shrunk"       # <weights_dir>/driving/shrunk/<ego>.yaml: the shrunk fits
 
 
-def warm_up() -> str:
-    """Compile or load the planner's kernels now, not at the first plan (what was done)."""
-    return str(features.warm_up())
+def warm_up(driving: bool = False) -> str:
+    """Compile or load the planner's kernels now, not at the first plan (what was done);
+    ``driving``: also those of the closed-loop driving path (prediction, driving candidates,
+    safety layer)."""
+    return str(closed_loop_drivers.warm_up()) if driving else str(features.warm_up())
 
 
 def road_named(name: str) -> Road:

@@ -127,7 +127,8 @@ class PlannerNode(Node):
                               path="planner parameters", field="environment_mode")
         self.sampling = self.settings.sampling_config()
         self.env = self.settings.environment_config()
-        self.get_logger().info(warm_up())  # kernels compiled/loaded now, not at the 1st plan
+        # kernels compiled/loaded now, not at the 1st plan
+        self.get_logger().info(warm_up(driving=self.closed_loop))
         self.steps = self.sampling.steps
         self.period = online.period_frames(self.period_s)
         self.deadline_s = float(p("deadline_s", 0.0).value) or self.period_s
