@@ -255,6 +255,7 @@ def test_world_start_round_trip_plans_on_the_same_scene_and_refuses_nan(case):
     src, tracks, ego = case
     cfg = ClosedLoopConfig(max_duration_s=MAX_DURATION_S)
     sim = ClosedLoopSim(tracks, src.road, ego, cfg)
+    tracks = sim.tracks       # the rows the stepper drives (body headings): what the node sends
     driver = RewardDriver("personalized", HAND)
     rng = np.random.default_rng(0)
     carried = 0

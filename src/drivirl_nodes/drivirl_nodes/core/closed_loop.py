@@ -48,6 +48,7 @@ from typing import Protocol
 
 import numpy as np
 
+from .body_heading import with_body_heading
 from .closed_loop_fault import Contact, ContactState, FaultConfig, attribute
 from .closed_loop_results import (  # noqa: F401 - re-exported: the loop's results live there
     ClosedLoopRun,
@@ -383,6 +384,7 @@ class ClosedLoopSim:
                  config: ClosedLoopConfig | None = None, frame0: int | None = None,
                  driver: str = "") -> None:
         self.cfg = cfg = config or ClosedLoopConfig()
+        tracks = with_body_heading(tracks)       # boxes along their path, not their velocity
         self.tracks, self.road, self.driver = tracks, road, driver
         self.world = world = PassWorld(tracks, road, ego_id)
         self.f0 = f0 = int(world.ego_frames[0]) if frame0 is None else int(frame0)

@@ -389,7 +389,7 @@ class ReplayNode(Node):
         return ref
 
     def _run_closed_loop(self) -> None:
-        sim, t = self.sim, self.tracks
+        sim, t = self.sim, self.sim.tracks     # the rows the stepper drives (body headings)
         first = self.snapshots[0].frame
         self._wait_for_planner()
         self.get_logger().info("closed loop started")
