@@ -107,15 +107,17 @@ def _warm_numba_cache() -> None:
     """Compile the planning, forecaster and fitting kernels once: on a cold cache (a fresh
     clone) every worker, and every node, training or Dask worker process started before the
     cache is written, would compile them at the same time (of CPU each: ~23 s planning, ~10 s
-    forecasting, ~8 s fitting, on the 2 shared cores). Cold, the forecasting and fitting ones
+    forecasting, ~8 s fitting, on the 2 shared cores; then the closed-loop driving path's,
+    ~25 s, which a worker's first closed-loop test otherwise compiled in its own process:
+    33 s of setup of test_closed_loop_ros's module fixture in a clean clone's run). Cold, the forecasting and fitting ones
     compile in a child process beside the planning ones here (both cores: ~23 s instead of
     ~40 s before the workers start); warm, this only loads them."""
     child = subprocess.Popen([sys.executable, "-c", "from drivirl_nodes.core import "
                               "forecasting, irl; forecasting.warm_up(); irl.warm_up()"])
     # deferred on purpose: only the xdist controller warms the cache; a worker imports these
     # with its tests
-    from drivirl_nodes.core import features
-    features.warm_up()
+    from drivirl_nodes.core import closed_loop_drivers
+    closed_loop_drivers.warm_up()        # the planning kernels, then the driving path's
     if child.wait() != 0:
         raise pytest.UsageError("tests/conftest.py: the forecasting/fitting kernel warm-up failed "
                                 f"(exit {child.returncode}, its traceback above)")
