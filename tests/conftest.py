@@ -109,9 +109,10 @@ def _warm_numba_cache() -> None:
     cache is written, would compile them at the same time (of CPU each: ~23 s planning, ~10 s
     forecasting, ~8 s fitting, on the 2 shared cores; then the closed-loop driving path's,
     ~25 s, which a worker's first closed-loop test otherwise compiled in its own process:
-    33 s of setup of test_closed_loop_ros's module fixture in a clean clone's run). Cold, the forecasting and fitting ones
-    compile in a child process beside the planning ones here (both cores: ~23 s instead of
-    ~40 s before the workers start); warm, this only loads them."""
+    33 s of setup of test_closed_loop_ros's module fixture in a clean clone's run). Cold, the
+    forecasting and fitting ones compile in a child process beside the planning ones here
+    (both cores: ~23 s instead of ~40 s before the workers start); warm, this only loads
+    them."""
     child = subprocess.Popen([sys.executable, "-c", "from drivirl_nodes.core import "
                               "forecasting, irl; forecasting.warm_up(); irl.warm_up()"])
     # deferred on purpose: only the xdist controller warms the cache; a worker imports these
