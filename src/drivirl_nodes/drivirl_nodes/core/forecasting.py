@@ -38,6 +38,7 @@ from .idm import (
     MOBILParams,
     side_thresholds,
 )
+from .lane_kernels import ends_cell
 from .road import LANE_KINDS, Lane, Road
 from .types import DT_S, HORIZON_STEPS, Scene
 
@@ -194,18 +195,9 @@ def own_lane(x, y, lanes) -> int:
 @njit(cache=True, inline="always")
 def own_lane_cell(x, lanes):
     """(lo, hi): the open interval around x holding no lane's x start or end, where
-    ``own_lane`` at a given y answers as at x; (NaN, NaN) when x is one of them."""
-    lo, hi = -math.inf, math.inf
-    for q in range(lanes.centre.size):
-        for e in (lanes.x_start[q], lanes.x_end[q]):
-            if e == x:
-                return math.nan, math.nan
-            if e < x:
-                if e > lo:
-                    lo = e
-            elif e < hi:
-                hi = e
-    return lo, hi
+    ``own_lane`` at a given y answers as at x; (NaN, NaN) when x is one of them
+    (``lane_kernels.ends_cell`` of the forecaster's lanes)."""
+    return ends_cell(x, lanes.x_start, lanes.x_end)
 
 
 @njit(cache=True, nogil=True)

@@ -113,12 +113,14 @@ def off_road_from(x, y, lanes, x_lo, x_hi, hint):
 
 
 @njit(cache=True, inline="always")
-def x_cell(x, lanes):
-    """(lo, hi): the open interval around x that holds no lane end, so every lane's x-range
-    test answers at any x in it as at x; (NaN, NaN) when x is a lane end."""
+def ends_cell(x, x_start, x_end):
+    """(lo, hi): the open interval around x that holds no lane end (lane q from x_start[q]
+    to x_end[q]), so every lane's x-range test answers at any x in it as at x; (NaN, NaN)
+    when x is a lane end. One rule for both lane layouts (``x_cell``, the forecaster's
+    ``own_lane_cell``)."""
     lo, hi = -math.inf, math.inf
-    for q in range(lanes.shape[1]):
-        for e in (lanes[X_START, q], lanes[X_END, q]):
+    for q in range(x_start.size):
+        for e in (x_start[q], x_end[q]):
             if e == x:
                 return math.nan, math.nan
             if e < x:
@@ -127,6 +129,12 @@ def x_cell(x, lanes):
             elif e < hi:
                 hi = e
     return lo, hi
+
+
+@njit(cache=True, inline="always")
+def x_cell(x, lanes):
+    """``ends_cell`` of the kernels' lane table (4, L)."""
+    return ends_cell(x, lanes[X_START], lanes[X_END])
 
 
 @njit(cache=True, nogil=True)
