@@ -17,6 +17,7 @@ so a vehicle first seen in the middle of a lane change points where it goes.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import replace
 
 import numpy as np
@@ -52,9 +53,22 @@ def body_heading(tracks: TrackSet) -> np.ndarray:
                     reference_heading(tracks.vx, tracks.vy))
 
 
+# the last sources turned (weak reference to the source tracks, the turned ones): every
+# closed-loop run of a job (one per driver and ego) starts from the same source tracks
+_TURNED: list[tuple[weakref.ref, TrackSet]] = []
+_KEEP = 4
+
+
 def with_body_heading(tracks: TrackSet) -> TrackSet:
     """``tracks`` with each row's velocity turned onto its body heading (``body_heading``),
-    its speed kept: what the closed loop's boxes and the planner's state of a vehicle read."""
+    its speed kept: what the closed loop's boxes and the planner's state of a vehicle read.
+    Computed once per source tracks object (the same object in, the same tracks out)."""
+    for ref, turned in _TURNED:
+        if ref() is tracks:
+            return turned
     h = body_heading(tracks)
     speed = np.hypot(tracks.vx, tracks.vy)
-    return replace(tracks, vx=speed * np.cos(h), vy=speed * np.sin(h))
+    turned = replace(tracks, vx=speed * np.cos(h), vy=speed * np.sin(h))
+    _TURNED[:] = [(weakref.ref(tracks), turned), *[e for e in _TURNED if e[0]() is not None]]
+    del _TURNED[_KEEP:]
+    return turned
