@@ -13,6 +13,7 @@ import importlib.util
 import os
 import pickle
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -90,6 +91,7 @@ def pytest_configure(config) -> None:
     claims its own DDS domain before any test (rclpy reads ROS_DOMAIN_ID at init; node
     processes inherit it): the run's domain belongs to the controller."""
     global _worker_domain_lock
+    _terminal_sigint()
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         if getattr(config.option, "numprocesses", None):
             _warm_numba_cache()
@@ -101,6 +103,16 @@ def pytest_configure(config) -> None:
            if k not in ("ROS_DOMAIN_ID", boot.DOMAIN_CLAIM_ENV)}
     domain, _worker_domain_lock = boot.claim_domain(env)
     os.environ["ROS_DOMAIN_ID"] = os.environ[boot.DOMAIN_CLAIM_ENV] = str(domain)
+
+
+def _terminal_sigint() -> None:
+    """SIGINT as a terminal's foreground job has it. A run started in the background of a
+    non-interactive shell (``bash .ci/run &``) inherits SIGINT *ignored*, every process it
+    starts too, and Python then installs no KeyboardInterrupt: the Ctrl-C tests' commands
+    (``protocol``, ``closedloop``, ``bag play``) ignored the test's SIGINT and ended with exit
+    0 (a clean clone's run beside another job). The tests play a user at a terminal."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _warm_numba_cache() -> None:
