@@ -310,47 +310,80 @@ def rollout(scene: Scene, candidates: Candidates, road: Road,
     Refuses non-finite inputs (present neighbour values, candidates, the initial ego, a
     carried-over vehicle) with a ValueError naming them."""
     cfg = config or EnvironmentConfig()
-    S = _n_steps(scene, candidates, cfg)
-    M, N = len(candidates), scene.n_neighbours
-    L_e, W_e = float(scene.ego_length), float(scene.ego_width)
-    pose = _initial_ego(scene, cfg) if start is None else (
-        float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
-        float(start.ego_speed_mps))
-    ego0 = pose + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
-    nb_size = np.empty((3, N))                  # lengths, widths, reach (filled by the kernel)
-    nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
-    E = np.empty((kernel_layout.EGO_ROWS, M, S + 1))
-    kept = (M, S + 1) if neighbours else (0, 0)
-    NF = np.empty((5, *kept, N))                 # time-major; Rollout holds (M, N, S+1) views
-    NB = np.empty((2, *kept, N), dtype=np.bool_)
-    ev = np.empty((4, M), dtype=np.int64)
-    carry = np.empty((len(kernel_layout.CARRY_ROWS), M, N))
-    F = np.empty((M, S + 1, kernel_layout.N_FEATURES))
-    FS = np.empty((M, kernel_layout.N_FEATURES))
-    status = kernels.rollout_all(
-        cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
-        np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_), f64(scene.neighbour_x),
-        f64(scene.neighbour_y), f64(scene.neighbour_vx), f64(scene.neighbour_vy), nb_size,
-        road.lane_table, road.kernel_shape, *_start_arrays(start, N), _dt_powers(cfg.dt_s),
-        bool(neighbours), E, NF, NB, F, FS, ev, carry)
-    if status == kernel_layout.BAD_START:
-        raise ValueError("WorldStart: non-finite state of an overridden neighbour")
-    if status == kernel_layout.BAD_EGO:
-        raise ValueError(f"scene {scene.scene_id}: non-finite candidate or initial ego state")
-    if status != kernel_layout.OK:
-        raise ValueError(f"scene {scene.scene_id}: non-finite "
+    job = RolloutJob.of(scene, candidates, road, cfg, start, neighbours)
+    job.check(kernels.rollout_all(*job.inputs, job.record, *job.outputs))
+    return job.result()
+
+
+@dataclass(frozen=True)
+class RolloutJob:
+    """One compiled rollout's arguments (``kernels.rollout_all``'s inputs and outputs, in its
+    order), made once for ``rollout`` and for a kernel that runs it with more stages after it
+    (``core.planner_kernels``); ``result`` wraps the outputs in a Rollout."""
+
+    scene: Scene
+    dt_s: float
+    steps: int
+    ego_length: float
+    ego_width: float
+    record: bool
+    inputs: tuple
+    outputs: tuple
+
+    @classmethod
+    def of(cls, scene: Scene, candidates: Candidates, road: Road, cfg: EnvironmentConfig,
+           start: WorldStart | None, neighbours: bool) -> RolloutJob:
+        S = _n_steps(scene, candidates, cfg)
+        M, N = len(candidates), scene.n_neighbours
+        L_e, W_e = float(scene.ego_length), float(scene.ego_width)
+        pose = _initial_ego(scene, cfg) if start is None else (
+            float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
+            float(start.ego_speed_mps))
+        ego0 = pose + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
+        nb_size = np.empty((3, N))               # lengths, widths, reach (filled by the kernel)
+        nb_size[0], nb_size[1] = scene.neighbour_length, scene.neighbour_width
+        kept = (M, S + 1) if neighbours else (0, 0)
+        outputs = (np.empty((kernel_layout.EGO_ROWS, M, S + 1)),
+                   np.empty((5, *kept, N)),       # time-major; Rollout holds (M, N, S+1) views
+                   np.empty((2, *kept, N), dtype=np.bool_),
+                   np.empty((M, S + 1, kernel_layout.N_FEATURES)),
+                   np.empty((M, kernel_layout.N_FEATURES)), np.empty((4, M), dtype=np.int64),
+                   np.empty((len(kernel_layout.CARRY_ROWS), M, N)))
+        inputs = (cfg.kernel_params, ego0, f64(candidates.x), f64(candidates.y),
+                  np.ascontiguousarray(scene.neighbour_present, dtype=np.bool_),
+                  f64(scene.neighbour_x), f64(scene.neighbour_y), f64(scene.neighbour_vx),
+                  f64(scene.neighbour_vy), nb_size, road.lane_table, road.kernel_shape,
+                  *_start_arrays(start, N), _dt_powers(cfg.dt_s))
+        return cls(scene, float(cfg.dt_s), S, L_e, W_e, bool(neighbours), inputs, outputs)
+
+    def check(self, status: int) -> None:
+        """The kernel's status as the ValueError ``rollout`` documents (OK: nothing)."""
+        if status == kernel_layout.OK:
+            return
+        if status == kernel_layout.BAD_START:
+            raise ValueError("WorldStart: non-finite state of an overridden neighbour")
+        if status == kernel_layout.BAD_EGO:
+            raise ValueError(f"scene {self.scene.scene_id}: non-finite candidate or initial "
+                             f"ego state")
+        raise ValueError(f"scene {self.scene.scene_id}: non-finite "
                          f"neighbour_{_NEIGHBOUR_FIELDS[status - BAD_X]} where present")
-    NF, NB = (np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)) if neighbours else \
-        ((None,) * 5, (None,) * 2)
-    return Rollout(
-        t=np.arange(S + 1) * cfg.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3], ax_long=E[4],
-        steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],
-        neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
-        overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
-        stop_step=ev[0], collision_with=ev[3], ego_length=L_e, ego_width=W_e,
-        neighbour_length=nb_size[0].copy(), neighbour_width=nb_size[1].copy(), carry=carry,
-        step_features=F, features=FS, dt_s=float(cfg.dt_s))
+
+    def result(self) -> Rollout:
+        """The Rollout of the outputs (after the kernel ran with status OK)."""
+        E, NF, NB, F, FS, ev, carry = self.outputs
+        nb_size = self.inputs[9]
+        NF, NB = (np.swapaxes(NF, 2, 3), np.swapaxes(NB, 2, 3)) if self.record else \
+            ((None,) * 5, (None,) * 2)
+        return Rollout(
+            t=np.arange(self.steps + 1) * self.dt_s, x=E[0], y=E[1], vx=E[2], heading=E[3],
+            ax_long=E[4], steer=E[5], neighbour_x=NF[0], neighbour_y=NF[1], neighbour_v=NF[2],
+            neighbour_heading=NF[3], neighbour_accel=NF[4], neighbour_present=NB[0],
+            overridden=NB[1], collided=ev[1].astype(bool), offroad=ev[2].astype(bool),
+            stop_step=ev[0], collision_with=ev[3], ego_length=self.ego_length,
+            ego_width=self.ego_width, neighbour_length=nb_size[0].copy(),
+            neighbour_width=nb_size[1].copy(), carry=carry, step_features=F, features=FS,
+            dt_s=self.dt_s)
 
 
 # ---- synthetic scenes (tests, benchmark) -------------------------------------------------------

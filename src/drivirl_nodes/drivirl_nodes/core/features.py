@@ -178,23 +178,40 @@ def _compiled(rollout: Rollout, scene: Scene, dt_s: float,
     """The kernel columns and the compiled derived features in one pass
     (``feature_kernels.extended_features``; THW = -log(front risk) and the gap-limited speed
     ``traits.gap_limited_speed``, in NumPy)."""
-    columns, codes, need_thw, need_gap = layout
     base, summed = _checked(rollout, dt_s, True), _checked(rollout, dt_s, False)
+    v_gap = gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s) if layout[3] \
+        else _NO_THW
+    return compiled_features(base, summed, rollout.stop_step, v_gap, layout, ctx, per_step)
+
+
+def compiled_layout(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, bool, bool] | None:
+    """``names``' layout for ``compiled_features`` (see ``_compiled_layout``); None when some
+    derived one has no compiled code."""
+    return _compiled_layout(tuple(feature(n) for n in names))
+
+
+def compiled_features(base: np.ndarray, summed: np.ndarray, stop_step: np.ndarray,
+                      v_gap: np.ndarray, layout: tuple[np.ndarray, np.ndarray, bool, bool],
+                      ctx: FeatureContext, per_step: bool = False) -> np.ndarray:
+    """The features of ``layout`` from a compiled rollout's per-step values ``base`` (M, S+1,
+    8), their sums ``summed`` (M, 8), its stop steps and the gap-limited speed ``v_gap`` (M,
+    S+1; read only when the layout needs it): (M, K), or (M, S+1, K) when ``per_step``."""
+    columns, codes, need_thw, _ = layout
     M, S1 = base.shape[:2]
+    if (codes < 0).all():         # the kernel's columns only: as compute_features picks them
+        return base[:, :, columns] if per_step else summed[:, columns]
     if need_thw:
         front = base[:, :, 4]
         with np.errstate(divide="ignore"):
             thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
     else:
         thw = _NO_THW
-    v_gap = gap_limited_speed(rollout.x, rollout.y, scene, ctx.headway_s) if need_gap else _NO_THW
     out = np.empty((M, len(columns)))
     steps = np.empty((M, S1, len(columns)) if per_step else (0, 0, 0))
-    feature_kernels.extended_features(base, summed, np.ascontiguousarray(rollout.stop_step,
-                                                                         np.int64),
-                                      thw, v_gap, columns, codes, float(ctx.desired_speed_mps),
-                                      float(ctx.flow_speed_mps), float(ctx.headway_s), out,
-                                      per_step, steps)
+    feature_kernels.extended_features(base, summed, np.ascontiguousarray(stop_step, np.int64),
+                                      thw, v_gap if layout[3] else _NO_THW, columns, codes,
+                                      float(ctx.desired_speed_mps), float(ctx.flow_speed_mps),
+                                      float(ctx.headway_s), out, per_step, steps)
     return steps if per_step else out
 
 

@@ -35,20 +35,23 @@ from .driving_candidates import (
     driving_candidates,
     fallback_candidate,
 )
-from .environment import EnvironmentConfig, WorldStart, rollout
+from .environment import EnvironmentConfig, RolloutJob, WorldStart, rollout
 from .features import (
     PREFERRED_HEADWAY_S,
     FeatureContext,
+    compiled_features,
+    compiled_layout,
     compute_features,
     desired_speed_estimate,
     lane_flow_speed,
 )
+from .planner_kernels import packed_thresholds, rollout_scored
 from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights, rewards
 from .road import Road
-from .safety import SafetyConfig, SafetyMode, assess, select
+from .safety import SafetyAssessment, SafetyConfig, SafetyMode, assess, select
 from .sampler import Candidates, SamplingConfig, sample_candidates
-from .types import Scene
+from .types import LANE_WIDTH_M, Scene
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,35 @@ def boltzmann(r: np.ndarray, temperature: float) -> np.ndarray:
     return np.exp(z - lse)
 
 
+def _scored(pred: Scene, start: WorldStart | None, cand: Candidates, road: Road,
+            environment: EnvironmentConfig, safety: SafetyConfig, layout: tuple,
+            ctx: FeatureContext, weights: RewardWeights, safety_on: bool
+            ) -> tuple[np.ndarray, SafetyAssessment | None]:
+    """(rewards, safety assessment or None) of the candidates: the rollout, the safety layer's
+    checks and the gap-limited speed in one compiled call (``planner_kernels``), then the
+    features and the reward; the bits of ``rollout``, ``assess`` and ``compute_features``."""
+    job = RolloutJob.of(pred, cand, road, environment, start, False)
+    S1, M = job.steps + 1, len(cand)
+    heading = np.arctan2(pred.neighbour_vy[:, :S1], pred.neighbour_vx[:, :S1]) if safety_on \
+        else _NONE_2D
+    at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
+    deficit, merge = np.empty(M), np.empty(M, np.bool_)
+    v_gap = np.empty((M, S1)) if layout[3] else _NONE_2D
+    _w, x_lo, x_hi = road.kernel_shape
+    job.check(rollout_scored(*job.inputs, *job.outputs, safety_on, heading, float(x_lo),
+                             float(x_hi), packed_thresholds(safety, job.dt_s), at_fault,
+                             offroad, deficit, merge, layout[3], LANE_WIDTH_M / 2,
+                             float(ctx.headway_s), v_gap))
+    _E, _NF, _NB, F, FS, ev, _carry = job.outputs
+    r = rewards(compiled_features(F, FS, ev[0], v_gap, layout, ctx), weights)
+    sa = select(at_fault, offroad, deficit, safety, merge, ev[1].astype(bool)) if safety_on \
+        else None
+    return r, sa
+
+
+_NONE_2D = np.empty((0, 0))
+
+
 def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeights,
          sampling: SamplingConfig, environment: EnvironmentConfig, config: DrivingConfig,
          rng: np.random.Generator, v_start_mps: float, temperature: float = 1.0,
@@ -187,13 +219,18 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
         cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
                                                           config.candidates))
     safety_on = config.safety.mode != SafetyMode.OFF
-    ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
     ctx = FeatureContext(v_des, flow, headway_s)
-    f = compute_features(ro, pred, road, environment, tuple(weights.feature_names), ctx)
-    r = rewards(f, driving_weights(weights) if config.comfort_never_rewarded else weights)
-    if safety_on:
-        sa = assess(ro, road, config.safety, pred)
+    w = driving_weights(weights) if config.comfort_never_rewarded else weights
+    layout = compiled_layout(tuple(weights.feature_names))
+    if layout is None:             # a derived feature without compiled code: stage by stage
+        ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
+        r = rewards(compute_features(ro, pred, road, environment, tuple(weights.feature_names),
+                                     ctx), w)
+        sa = assess(ro, road, config.safety, pred) if safety_on else None
     else:
+        r, sa = _scored(pred, pred_start, cand, road, environment, config.safety, layout, ctx,
+                        w, safety_on)
+    if not safety_on:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)
     if sa.tier == 2:

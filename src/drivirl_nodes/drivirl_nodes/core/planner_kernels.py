@@ -1,0 +1,85 @@
+"""The driving planner's compiled scoring: rollout, safety checks and the gap-limited speed in
+one call (``core.planner``).
+
+Each stage is the kernel its own module defines (``kernels.rollout_all``,
+``safety.assess_kernel``, ``feature_kernels.gap_limited_kernel``), called here from compiled
+code: a planning cycle pays one dispatch and none of the array plumbing between them (views,
+conversions, the neighbours' speeds), the same bits. What needs a transcendental function
+NumPy computes with its own vector code (the neighbours' headings, THW's logarithm) stays in
+NumPy: its bits differ from the C library's.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
+from .feature_kernels import gap_limited_kernel
+from .kernel_layout import OK
+from .kernels import rollout_all
+from .safety import SafetyConfig, assess_kernel, kernel_thresholds
+from .traits import JAM_SPACING_M
+
+
+def packed_thresholds(config: SafetyConfig, dt_s: float) -> np.ndarray:
+    """``safety.kernel_thresholds`` as one read-only float array (its two step counts are
+    small integers, exact as floats; ``rollout_scored`` casts them back): one argument
+    instead of ten, made once for the last (config, dt) asked."""
+    last = _LAST_THRESHOLDS
+    if last and last[0] is config and last[1] == dt_s:
+        return last[2]
+    out = np.array(kernel_thresholds(config, dt_s), dtype=np.float64)
+    out.flags.writeable = False
+    _LAST_THRESHOLDS[:] = [config, dt_s, out]
+    return out
+
+
+_LAST_THRESHOLDS: list = []      # [config, dt_s, packed]
+
+
+@njit(cache=True, nogil=True)
+def rollout_scored(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
+                   road_shape, start_overridden, start, dt_pow, E, NF, NB, F, FS, events, carry,
+                   safety, heading, x_lo, x_hi, th, at_fault, offroad, deficit, merge, gap,
+                   half_lane, headway, v_gap) -> int:
+    """``rollout_all`` (not recording the neighbours) of the candidates among the predicted
+    neighbours (nx, ny, nvx, nvy, present (N, >= S+1)), then, when ``safety``, the safety
+    layer's checks (``safety.assess`` on the predicted scene: its neighbours shared by every
+    candidate; ``heading`` (N, S+1) = np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as
+    floats) into at_fault, offroad, deficit, merge (M,) and, when ``gap``, the gap-limited
+    speed (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1). Returns the
+    rollout's status (nothing after it ran unless OK)."""
+    status = rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
+                         road_shape, start_overridden, start, dt_pow, False, E, NF, NB, F, FS,
+                         events, carry)
+    if status != OK:
+        return status
+    S1, M, N = E.shape[2], E.shape[1], nb_size.shape[1]
+    ex, ey = E[0], E[1]
+    if safety:
+        speed = np.empty((1, N, S1))
+        for i in range(N):
+            for k in range(S1):
+                speed[0, i, k] = math.hypot(nvx[i, k], nvy[i, k])
+        collided = np.empty(M, np.bool_)
+        for m in range(M):
+            collided[m] = events[1, m] != 0
+        assess_kernel(ex, ey, E[2], E[3], events[0], collided, events[3],
+                      nx[np.newaxis, :, :S1], ny[np.newaxis, :, :S1], speed,
+                      heading[np.newaxis, :, :S1], present[np.newaxis, :, :S1], ego0[4],
+                      ego0[5], nb_size[0], nb_size[1], lanes, x_lo, x_hi, th[0], th[1], th[2],
+                      int(th[3]), th[4], th[5], th[6], int(th[7]), th[8], th[9], at_fault,
+                      offroad, deficit, merge)
+    if gap:
+        stand = np.empty(N)
+        for i in range(N):
+            length = nb_size[0, i] if math.isfinite(nb_size[0, i]) else 4.5
+            stand[i] = (ego0[4] + length) / 2 + JAM_SPACING_M
+        if N > 0:
+            gap_limited_kernel(ex, ey, nx[:, :S1], ny[:, :S1], present[:, :S1], stand,
+                               half_lane, headway, v_gap)
+        else:                                        # nobody ahead
+            v_gap[:] = math.inf
+    return OK
