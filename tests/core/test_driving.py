@@ -28,7 +28,7 @@ from drivirl_nodes.core.features import DRIVING_FEATURE_NAMES, FEATURE_NAMES
 from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
-from drivirl_nodes.core.safety import SafetyConfig, assess
+from drivirl_nodes.core.safety import FALLBACK_TIER, SafetyConfig, assess
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from tests.core.straight_roads import W
 from tests.core.test_closed_loop import DT, lanes, tracks_of
@@ -136,7 +136,7 @@ def test_fallback_when_every_candidate_is_unsafe():
     rng = np.random.default_rng(0)
     p = plan(sc, None, road, weights(), SamplingConfig.clean(), EnvironmentConfig(),
              DrivingConfig(), rng, v_start_mps=20.0)
-    assert p.tier == 2 and p.chosen == len(p.candidates) and not p.allowed.any()
+    assert p.tier == FALLBACK_TIER and p.chosen == len(p.candidates) and not p.allowed.any()
     v_ref = np.diff(p.x_m) / sc.dt_s
     assert np.isclose(v_ref[0], 20.0 - 8.0 * sc.dt_s / 2, atol=0.05)   # 8 m/s^2 braking
     assert v_ref[-1] == 0.0

@@ -22,12 +22,13 @@ from drivirl_nodes.core.planner import DrivingConfig, plan
 from drivirl_nodes.core.prediction import Prediction, predicted_scene
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import load_road
-from drivirl_nodes.core.safety import SafetyConfig
+from drivirl_nodes.core.safety import FALLBACK_TIER, SafetyConfig
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from drivirl_nodes.core.scenes import drivers_with_scenes, extract_scenes
 from drivirl_nodes.core.tracks import load_tracks
 from drivirl_nodes.core.traits import gap_limited_speed
 from tests.core.test_closed_loop import lanes
+from tests.core.test_safety_unavoidable import _drifting_in_from_behind
 from tests.reference import planner_ref
 
 # general-like signs and scales of the order of the fitted ones (the choice, not the weights,
@@ -138,9 +139,10 @@ def test_closed_loop_replans(i80, variant):
 
 def test_hand_made_scenes_cover_every_tier_and_branch():
     """The branches real passes rarely take: the fallback (a stopped vehicle 3 m ahead), the
-    best-deficit tier (a leader 5.5 m ahead at the same speed), a leader observed braking (the
-    braking bound), a neighbour drifting sideways, no neighbour at all, and overridden
-    vehicles carried over from a running world."""
+    best-deficit tier (a leader 5.5 m ahead at the same speed), the tier the closed loop's
+    rule decides (a vehicle drifting in from behind in the next lane), a leader observed
+    braking (the braking bound), a neighbour drifting sideways, no neighbour at all, and
+    overridden vehicles carried over from a running world."""
     road = lanes(3)
     w = 3.6576
     stuck = constant_velocity_scene((100.0, 0.0, 20.0), [(107.5, 0.0, 0.0)], steps=50)
@@ -161,13 +163,13 @@ def test_hand_made_scenes_cover_every_tier_and_branch():
                        np.full(n, 2.8), np.zeros(n), np.full(n, 2.8))
     tiers = set()
     for sc, st in ((stuck, None), (close, None), (braking, None), (drifting, None),
-                   (empty, None), (braking, start)):
+                   (empty, None), (braking, start), (_drifting_in_from_behind(), None)):
         for name, (wt, dcfg) in VARIANTS.items():
             for v_start in (float(sc.ego_vx[0]), 2.0):
                 p = _both((sc, st, road, wt, SamplingConfig.clean(), EnvironmentConfig.driving(),
                            dcfg), {"v_start_mps": v_start}, 0, f"{sc.scene_id} {name}")
                 tiers.add(p.tier)
-    assert tiers == {0, 1, 2}
+    assert tiers == {0, 1, 2, FALLBACK_TIER}
 
 
 def test_gap_limited_speed_equals_its_numpy_form(i80):

@@ -44,6 +44,7 @@ from drivirl_nodes.core.prediction import (
 from drivirl_nodes.core.reward import RewardWeights, probabilities, rewards
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import (
+    FALLBACK_TIER,
     SafetyAssessment,
     SafetyConfig,
     SafetyMode,
@@ -380,7 +381,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
     nv, nh = view(np.hypot(vx, vy)), view(np.arctan2(vy, vx))
     pres = view(np.asarray(scene.neighbour_present, np.bool_))
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit, merge = np.empty(M), np.empty(M, np.bool_)
+    deficit, merge, blamed = np.empty(M), np.empty(M, np.bool_), np.empty(M, np.bool_)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     _w, x_lo, x_hi = road.kernel_shape
     dt = float(ro.dt_s) if ro.dt_s else 0.1
@@ -390,8 +391,9 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
-    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_))
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed)
+    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_),
+                  blamed)
 
 
 # ---- the cycle ---------------------------------------------------------------------------------
@@ -433,10 +435,10 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     else:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)
-    if sa.tier == 2:
+    if sa.tier == FALLBACK_TIER:
         fb = fallback_candidate(scene, road, cand.t, config.candidates or
                                 DrivingCandidatesConfig())
-        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
+        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, FALLBACK_TIER, cand,
                     np.zeros(len(cand)), sa.allowed, v_des)
     p = np.zeros(len(cand))
     p[sa.allowed] = probabilities(r[sa.allowed], temperature)

@@ -129,6 +129,12 @@ class Reference:
     chosen: int = -1
     probability: float = float("nan")
 
+    @property
+    def fallback(self) -> bool:
+        """A reward driver's emergency fallback (``planner.Plan``: a candidate index with no
+        probability); also what a remote planner's answer says, without a field of its own."""
+        return self.chosen >= 0 and math.isnan(self.probability)
+
 
 class Driver(Protocol):
     name: str
@@ -405,6 +411,7 @@ class ClosedLoopSim:
         self.overridden: dict[int, Overridden] = {}
         self.ever: set[int] = set()
         self.chosen: list[int] = []
+        self.fallbacks = 0                    # re-plans the emergency fallback drove
         self.retired = self.k = 0
         self.ended = False
         self.event = (-1, -1, -1, math.nan)   # collision step, off-road step, partner, its dx
@@ -446,6 +453,7 @@ class ClosedLoopSim:
         view, k = self.view(), self.k
         scene = view.scene
         self.chosen.append(ref.chosen)
+        self.fallbacks += ref.fallback
         n = min(self.cfg.period_steps, self.T - k)
         ro = execute(view, ref, n)
         stop = int(ro.stop_step[0])
@@ -540,7 +548,7 @@ class ClosedLoopSim:
             chosen=np.asarray(self.chosen, int), overridden_ids=tuple(sorted(self.ever)),
             retired=self.retired, ego_length_m=w.ego_length, ego_width_m=w.ego_width,
             neighbours=nb, contacts=tuple(self.contacts), pass_human_x_m=h["x"],
-            pass_human_y_m=h["y"], pass_human_vx_mps=h["vx"])
+            pass_human_y_m=h["y"], pass_human_vx_mps=h["vx"], fallbacks=self.fallbacks)
 
 
 def simulate(tracks: TrackSet, road: Road, ego_id: int, driver: Driver,

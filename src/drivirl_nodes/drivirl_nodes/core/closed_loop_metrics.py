@@ -48,6 +48,7 @@ COMFORT_BOUNDS = {           # signal -> (low, high)
     "yaw_rate_radps": (-0.95, 0.95), "yaw_accel_radps2": (-1.93, 1.93),
     "lon_jerk_mps3": (-4.13, 4.13), "jerk_mps3": (-8.37, 8.37)}
 MAX_ACCEL_MPS2, MAX_CURVATURE_1PM = 10.4, 0.3
+OFF_CENTRE_M = 0.5          # lateral offset from the lane centre counted as off-centre
 SCORE_WEIGHTS = {"ego_progress": 5.0, "ttc_within_bound": 5.0, "comfortable": 2.0}
 
 
@@ -71,6 +72,8 @@ class ClosedLoopTrace:
         contacts: every attributed contact (``core.closed_loop_fault``); collision_step is then
             the one that ended the run (the ego's fault).
         ego_length_m, ego_width_m: the ego's box; road: for the drivable area (None: not judged).
+        fallbacks: re-plans in which the safety layer allowed nothing (the emergency fallback
+            drove).
     """
 
     sim_x: np.ndarray
@@ -97,6 +100,7 @@ class ClosedLoopTrace:
     ego_length_m: float = 4.5
     ego_width_m: float = 1.8
     road: Road | None = None
+    fallbacks: int = 0
 
     def __post_init__(self) -> None:
         n = self.sim_x.shape[0]
@@ -248,6 +252,28 @@ def _drivable_score(trace: ClosedLoopTrace) -> float:
         float(_drivable_violation(trace) <= DRIVABLE_TOLERANCE_M)
 
 
+def lane_offset_m(trace: ClosedLoopTrace) -> np.ndarray:
+    """Per simulated step, |y - the centre of the lane the ego's centre is in| [m] (NaN off
+    the lanes or without a road): how well it keeps to its lane's centre."""
+    road = trace.road
+    if road is None or not road.lanes:
+        return np.full(trace.sim_x.shape, np.nan)
+    idx = np.asarray(road.lane_index(trace.sim_x, trace.sim_y))
+    c = np.asarray(road.centres)[np.clip(idx, 0, None)]
+    return np.where(idx >= 0, np.abs(trace.sim_y - c), np.nan)
+
+
+def _mean_finite(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
+
+
+def _off_centre_fraction(trace: ClosedLoopTrace) -> float:
+    o = lane_offset_m(trace)
+    o = o[np.isfinite(o)]
+    return float((o > OFF_CENTRE_M).mean()) if o.size else float("nan")
+
+
 def _making_progress(trace: ClosedLoopTrace) -> float:
     return float(_ego_progress(trace) >= MIN_PROGRESS_RATIO)
 
@@ -377,6 +403,14 @@ REGISTRY: dict[str, ClosedLoopMetric] = {m.name: m for m in (
                      higher_is_better=True),
     ClosedLoopMetric("ttc_within_bound", lambda t: float(_min_ttc_s(t) >= TTC_BOUND_S),
                      f"1 if the min TTC stayed >= {TTC_BOUND_S} s", higher_is_better=True),
+    ClosedLoopMetric("lane_offset_mean_m", lambda t: _mean_finite(lane_offset_m(t)),
+                     "mean |offset| of the ego's centre from its lane's centre"),
+    ClosedLoopMetric("off_centre_fraction", _off_centre_fraction,
+                     f"share of the steps with the ego's centre > {OFF_CENTRE_M} m off its "
+                     "lane's centre"),
+    ClosedLoopMetric("fallbacks", lambda t: float(t.fallbacks),
+                     "re-plans in which the safety layer allowed no candidate (the emergency "
+                     "fallback drove)"),
     ClosedLoopMetric("lane_changes", lambda t: float(_lane_changes(t.sim_lane)),
                      "lane changes of the simulated ego"),
     ClosedLoopMetric("lane_change_error",

@@ -69,6 +69,7 @@ class ClosedLoopRun:
     pass_human_x_m: np.ndarray | None = None
     pass_human_y_m: np.ndarray | None = None
     pass_human_vx_mps: np.ndarray | None = None
+    fallbacks: int = 0                  # re-plans the emergency fallback drove
 
     @property
     def steps(self) -> int:
@@ -191,4 +192,4 @@ def trace_of(run: ClosedLoopRun, road: Road) -> ClosedLoopTrace:
         neighbour_brake_mps2=run.neighbour_brake_mps2, dt_s=run.dt_s,
         sim_heading=run.heading_rad, sim_speed=run.speed_mps, pass_human_x=run.pass_human_x_m,
         pass_human_y=run.pass_human_y_m, contacts=run.contacts, ego_length_m=run.ego_length_m,
-        ego_width_m=run.ego_width_m, road=road)
+        ego_width_m=run.ego_width_m, road=road, fallbacks=run.fallbacks)

@@ -46,7 +46,7 @@ from .features import (
 from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights, rewards
 from .road import Road
-from .safety import SafetyConfig, SafetyMode, assess, select
+from .safety import FALLBACK_TIER, SafetyConfig, SafetyMode, assess, select
 from .sampler import Candidates, SamplingConfig, sample_candidates
 from .types import Scene
 
@@ -125,8 +125,10 @@ _LAST_DRIVING_WEIGHTS: list = []        # [weights, (their values, names), drivi
 @dataclass(frozen=True)
 class Plan:
     """One cycle's outcome: the reference (S+1,), the executed candidate's index among
-    ``candidates`` (``n_candidates``: the fallback), its probability, the safety tier
-    (0 safe, 1 best headway only, 2 fallback), and what was scored."""
+    ``candidates`` (``n_candidates``: the fallback, whose probability is NaN), its
+    probability, the safety tier (0 safe, 1 best headway only, 2 only the closed loop's
+    at-fault rule excuses its contacts, ``safety.FALLBACK_TIER`` the fallback), and what was
+    scored."""
 
     x_m: np.ndarray
     y_m: np.ndarray
@@ -196,10 +198,10 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     else:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)
-    if sa.tier == 2:
+    if sa.tier == FALLBACK_TIER:
         fb = fallback_candidate(scene, road, cand.t, config.candidates or
                                 DrivingCandidatesConfig())
-        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
+        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, FALLBACK_TIER, cand,
                     np.zeros(len(cand)), sa.allowed, v_des)
     p = np.zeros(len(cand))
     p[sa.allowed] = boltzmann(r[sa.allowed], temperature)

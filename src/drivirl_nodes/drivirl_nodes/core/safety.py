@@ -30,8 +30,15 @@ candidate is checked over its executed steps (compiled, one pass):
 
 Selection (``select``): the candidates without an at-fault collision, unsafe merge, off-road
 corner or deficit are allowed, those among them whose rollout touches nothing (no excused
-contact either) first; if none, those without the first three whose
-deficit is within ``deficit_tolerance_m`` of the smallest; if none, the fallback (the
+contact either) first (tier 0); if none, those without the first three whose
+deficit is within ``deficit_tolerance_m`` of the smallest (tier 1); if none (tier 2,
+``unavoidable_by_judge``), those without an unsafe merge or off-road corner whose predicted
+contacts and overlaps the closed loop's own rule does not blame on the ego (``blamed``), again
+by the smallest deficit: the two rules stricter than that one (a cut-in is not trusted to
+yield, a contact with a partner ahead is never excused) are there so that the ego yields when
+it can, and when no candidate can (a vehicle from behind or alongside predicted to drift into
+the ego's side: braking does not get out of its way) the fallback's hard braking in the lane
+is no safer than keeping the lane; if none, the fallback (tier 3, ``FALLBACK_TIER``: the
 strongest braking in the lane, ``core.driving_candidates``). The learned reward ranks the
 allowed ones. ``mode='off'``: everything allowed (the paper's planner).
 """
@@ -74,6 +81,9 @@ class SafetyConfig:
     standstill_mps: float = 0.2
     lateral_margin_m: float = 0.2      # a vehicle ahead counts when boxes overlap laterally + this
     b_safe_mps2: float = 2.0           # braking a lane change may impose on the new follower
+    # when every candidate is excluded: allow those the closed loop's at-fault rule alone does
+    # not blame (tier 2) before the fallback (see the module docstring)
+    unavoidable_by_judge: bool = True
     # the closed loop's at-fault rule (its reaction time, standstill speed, tie): a predicted
     # contact that rule blames on the ego is at fault here too
     fault: FaultConfig = field(default_factory=FaultConfig)
@@ -94,8 +104,10 @@ class SafetyConfig:
 class SafetyAssessment:
     """Per candidate (M,): at-fault collision, footprint off the drivable area, headway
     deficit [m] (0: none), and the allowed mask chosen by ``select``; ``tier`` 0 all checks
-    passed, 1 best deficit only, 2 nothing allowed (the fallback drives); ``unsafe_merge``:
-    a lane change the new follower would have to brake harder than ``b_safe_mps2`` for."""
+    passed, 1 best deficit only, 2 only the closed loop's rule excuses the contacts,
+    ``FALLBACK_TIER`` nothing allowed (the fallback drives); ``unsafe_merge``: a lane change
+    the new follower would have to brake harder than ``b_safe_mps2`` for; ``blamed``: a
+    predicted contact or overlap the closed loop's at-fault rule blames on the ego."""
 
     at_fault: np.ndarray
     offroad: np.ndarray
@@ -103,6 +115,10 @@ class SafetyAssessment:
     allowed: np.ndarray
     tier: int
     unsafe_merge: np.ndarray | None = None
+    blamed: np.ndarray | None = None
+
+
+FALLBACK_TIER = 3           # the tier at which nothing is allowed and the fallback drives
 
 
 @njit(cache=True, inline="always")
@@ -173,10 +189,10 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
-                  unsafe_merge):
+                  unsafe_merge, blamed):
     """The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
     where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
-    for every candidate) into at_fault, offroad, deficit, unsafe_merge (M,)."""
+    for every candidate) into at_fault, offroad, deficit, unsafe_merge, blamed (M,)."""
     M, S1 = ex.shape
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
@@ -188,6 +204,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         m = 0 if shared else m_e
         k_end = stop[m_e]
         at_fault[m_e] = False
+        blamed[m_e] = False
         if collided[m_e]:
             j, k = partner[m_e], k_end
             c, s = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
@@ -197,9 +214,10 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
             if ev[m_e, k] < 0.0:                  # reversing: "behind" is where it goes
                 along = -along
+            blamed[m_e] = _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e,
+                                           W_e, lanes, react_steps, v_stopped, tie)
             at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or \
-                _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e,
-                                 lanes, react_steps, v_stopped, tie)
+                blamed[m_e]
         q0 = _lane_of(ex[m_e, 0], ey[m_e, 0], lanes) if has_lanes else -1
         merge_bad = False
         off = False
@@ -225,15 +243,19 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
-                if not at_fault[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
+                if not blamed[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
                         abs(v) > v_still:
                     # a box overlap with a neighbour as predicted (not reacting): only a
-                    # vehicle that followed the ego in its lane is trusted to brake for it
+                    # vehicle that followed the ego in its lane is trusted to brake for it;
+                    # whether the closed loop's rule would blame the ego for it is kept apart
                     follower = has_lanes and q0 >= 0 and \
                         (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
                     if not follower:
                         at_fault[m_e] = True
+                        blamed[m_e] = _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny,
+                                                       present, L_e, W_e, lanes, react_steps,
+                                                       v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
                 if along <= 0.0:
@@ -271,7 +293,7 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
     else:
         raise ValueError("the safety layer needs the rollout's neighbours or its scene")
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit, merge = np.empty(M), np.empty(M, np.bool_)
+    deficit, merge, blamed = np.empty(M), np.empty(M, np.bool_), np.empty(M, np.bool_)
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     _w, x_lo, x_hi = road.kernel_shape
     dt = float(ro.dt_s) if ro.dt_s else 0.1
@@ -281,8 +303,9 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge)
-    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_))
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed)
+    return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_),
+                  blamed)
 
 
 def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
@@ -297,23 +320,24 @@ def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
 
 def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
            config: SafetyConfig, unsafe_merge: np.ndarray | None = None,
-           contact: np.ndarray | None = None) -> SafetyAssessment:
+           contact: np.ndarray | None = None, blamed: np.ndarray | None = None
+           ) -> SafetyAssessment:
     """The allowed candidates by tier (see the module docstring)."""
+    def out(allowed: np.ndarray, tier: int) -> SafetyAssessment:
+        return SafetyAssessment(at_fault, offroad, deficit, allowed, tier, unsafe_merge, blamed)
+
     if config.mode == SafetyMode.OFF:
-        return SafetyAssessment(at_fault, offroad, deficit, np.ones(at_fault.size, bool), 0,
-                                unsafe_merge)
-    hard = ~at_fault & ~offroad
-    if unsafe_merge is not None:
-        hard &= ~unsafe_merge
+        return out(np.ones(at_fault.size, bool), 0)
+    kept = ~offroad if unsafe_merge is None else ~offroad & ~unsafe_merge
+    hard = kept & ~at_fault
     safe = hard & (deficit <= 0.0)
     if contact is not None and (safe & ~contact).any():
-        return SafetyAssessment(at_fault, offroad, deficit, safe & ~contact, 0, unsafe_merge)
+        return out(safe & ~contact, 0)
     if safe.any():
-        return SafetyAssessment(at_fault, offroad, deficit, safe, 0, unsafe_merge)
-    if hard.any():
-        best = float(deficit[hard].min())
-        return SafetyAssessment(at_fault, offroad, deficit,
-                                hard & (deficit <= best + config.deficit_tolerance_m), 1,
-                                unsafe_merge)
-    return SafetyAssessment(at_fault, offroad, deficit, np.zeros(at_fault.size, bool), 2,
-                            unsafe_merge)
+        return out(safe, 0)
+    for tier, ok in ((1, hard), (2, kept & ~blamed if config.unavoidable_by_judge and
+                                 blamed is not None else None)):
+        if ok is not None and ok.any():
+            best = float(deficit[ok].min())
+            return out(ok & (deficit <= best + config.deficit_tolerance_m), tier)
+    return out(np.zeros(at_fault.size, bool), FALLBACK_TIER)

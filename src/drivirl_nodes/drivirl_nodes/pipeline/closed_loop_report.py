@@ -163,7 +163,7 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"({fmt(af.mean)}, exact 95 % CI [{fmt(af.low)}, {fmt(af.high)}]); ADE over "
                      f"the pass {fmt(ade.mean, 1)} m [{fmt(ade.low, 1)}, {fmt(ade.high, 1)}]; "
                      f"median progress ratio {fmt(pr.median, 2)}; driving score "
-                     f"{fmt(sc.mean)}.")
+                     f"{fmt(sc.mean)}{_fallback_clause(values[d]['fallbacks'], d in LEARNED)}.")
     drivable = [d for d in drivers if d not in ("human_log", "oracle")]
     if drivable:
         closest = min(drivable, key=lambda d: bootstrap_mean(values[d]["ade_m"]).mean)
@@ -200,6 +200,16 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"{fmt(binomial_rate(f['at_fault_collision']).mean)}): what controller, "
                      "bicycle and log-replayed neighbours cost a driver that knew every move.")
     return lines
+
+
+def _fallback_clause(fallbacks: np.ndarray, planner: bool) -> str:
+    """How often the emergency fallback drove (a planner's re-plans with nothing allowed),
+    over every pass and in how many; nothing for another driver that never fell back."""
+    f = fallbacks[np.isfinite(fallbacks)]
+    if not f.size or not (planner or f.any()):
+        return ""
+    return f"; the emergency fallback drove {int(f.sum())} re-plans (in {int((f > 0).sum())} " \
+        f"passes)"
 
 
 def _planner_line(args: Mapping) -> str:
