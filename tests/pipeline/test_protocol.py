@@ -229,7 +229,7 @@ def test_clean_mode_runs_with_disjoint_windows_and_pool(sources):
         assert not tr_ids & set(te.scene_ids)
 
 
-def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
+def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers, monkeypatch):
     tracks, road = sources[0]
     ego = int(drivers[0].rsplit(":", 1)[1])
     train, _ = P.driver_split(tracks, road, ego, paper_cfg)
@@ -256,6 +256,10 @@ def test_build_buffer_cache_round_trip(tmp_path, sources, paper_cfg, drivers):
     finally:
         feature_registry.unregister_feature("renamed")
     assert PB.buffer_key(scenes, paper_cfg, "extended") == key
+    # another method (any core module's bytes) is another buffer: a cache dir kept across
+    # code versions served an older method's buffers
+    monkeypatch.setattr(PB, "method_digest", lambda: "another method")
+    assert PB.buffer_key(scenes, paper_cfg, "extended") != key
     fresh = PB.build_buffer(scenes, road, paper_cfg, "proposed")
     assert np.array_equal(a.features, fresh.features)
     nh = PB.build_buffer(scenes, road, paper_cfg, "proposed", include_human=False)
@@ -369,3 +373,14 @@ def test_shrinkage_work_runs_in_the_mapper_and_equals_shrink_drivers(sources, pa
                               equal_nan=True)
         for d, w in fits.items():
             assert np.array_equal(w.weights, res.shrunk[d][v].weights)
+
+
+def test_code_digest_follows_the_bytes_of_the_code(tmp_path):
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("X = 1\n")
+    b.write_text("Y = 2\n")
+    d = PB.code_digest([a, b])
+    assert PB.code_digest([b, a]) == d                      # order of the listing: same code
+    a.write_text("X = 2\n")
+    assert PB.code_digest([a, b]) != d
+    assert len(PB.method_digest()) == 40 and PB.method_digest() == PB.method_digest()

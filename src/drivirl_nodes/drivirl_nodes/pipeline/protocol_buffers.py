@@ -2,6 +2,7 @@
 variant's environment, featurized, cached on disk by a content hash, and the validity filter."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -164,9 +165,30 @@ def _scene_digest(h: hashlib._Hash, scene: Scene) -> None:
             h.update(repr(v).encode())
 
 
+def code_digest(paths: Sequence[Path]) -> str:
+    """Hash of the files' names and bytes (sorted by name): the code a buffer came from."""
+    h = hashlib.sha1()
+    for p in sorted(paths, key=lambda p: p.name):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def method_digest() -> str:
+    """``code_digest`` of the method layer (every ``core`` module: candidates, environment,
+    forecasting, features) and of this module: a ``--cache-dir`` kept across code versions
+    must not serve buffers an older method computed (it did: the key held only data and
+    config). Read once per process."""
+    core_dir = Path(sample_candidates.__code__.co_filename).parent
+    return code_digest([*core_dir.glob("*.py"), Path(__file__)])
+
+
 def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) -> str:
-    """Hash of (scene ids + arrays, the buffer-relevant config, rollout kind and its features)."""
+    """Hash of (the method's code, scene ids + arrays, the buffer-relevant config, rollout
+    kind and its features)."""
     h = hashlib.sha1(CACHE_VERSION.encode())
+    h.update(method_digest().encode())
     relevant = {"sampling": config.sampling, "environment": variant_environment(config, variant),
                 "seed": config.seed, "fde_at": config.fde_at, "kind": rollout_kind(variant),
                 "features": variant_names(rollout_kind(variant)),
