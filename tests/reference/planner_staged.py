@@ -34,7 +34,7 @@ from drivirl_nodes.core.planner import (
 from drivirl_nodes.core.prediction import Prediction, predicted_scene
 from drivirl_nodes.core.reward import RewardWeights, rewards
 from drivirl_nodes.core.road import Road
-from drivirl_nodes.core.safety import SafetyMode, assess, select
+from drivirl_nodes.core.safety import FALLBACK_TIER, SafetyMode, assess, select
 from drivirl_nodes.core.sampler import SamplingConfig, sample_candidates
 from drivirl_nodes.core.types import Scene
 
@@ -67,10 +67,10 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     else:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)
-    if sa.tier == 2:
+    if sa.tier == FALLBACK_TIER:
         fb = fallback_candidate(scene, road, cand.t, config.candidates or
                                 DrivingCandidatesConfig())
-        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
+        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, FALLBACK_TIER, cand,
                     np.zeros(len(cand)), sa.allowed, v_des)
     p = np.zeros(len(cand))
     p[sa.allowed] = boltzmann(r[sa.allowed], temperature)

@@ -49,7 +49,14 @@ from .planner_kernels import packed_thresholds, rollout_scored
 from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights, rewards
 from .road import Road
-from .safety import SafetyAssessment, SafetyConfig, SafetyMode, assess, select
+from .safety import (
+    FALLBACK_TIER,
+    SafetyAssessment,
+    SafetyConfig,
+    SafetyMode,
+    assess,
+    select,
+)
 from .sampler import Candidates, SamplingConfig, sample_candidates
 from .types import LANE_WIDTH_M, Scene
 
@@ -128,8 +135,10 @@ _LAST_DRIVING_WEIGHTS: list = []        # [weights, (their values, names), drivi
 @dataclass(frozen=True)
 class Plan:
     """One cycle's outcome: the reference (S+1,), the executed candidate's index among
-    ``candidates`` (``n_candidates``: the fallback), its probability, the safety tier
-    (0 safe, 1 best headway only, 2 fallback), and what was scored."""
+    ``candidates`` (``n_candidates``: the fallback, whose probability is NaN), its
+    probability, the safety tier (0 safe, 1 best headway only, 2 only the closed loop's
+    at-fault rule excuses its contacts, ``safety.FALLBACK_TIER`` the fallback), and what was
+    scored."""
 
     x_m: np.ndarray
     y_m: np.ndarray
@@ -178,17 +187,17 @@ def _scored(pred: Scene, start: WorldStart | None, cand: Candidates, road: Road,
     heading = np.arctan2(pred.neighbour_vy[:, :S1], pred.neighbour_vx[:, :S1]) if safety_on \
         else _NONE_2D
     at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit, merge = np.empty(M), np.empty(M, np.bool_)
+    deficit, merge, blamed = np.empty(M), np.empty(M, np.bool_), np.empty(M, np.bool_)
     v_gap = np.empty((M, S1)) if layout[3] else _NONE_2D
     _w, x_lo, x_hi = road.kernel_shape
     job.check(rollout_scored(*job.inputs, *job.outputs, safety_on, heading, float(x_lo),
                              float(x_hi), packed_thresholds(safety, job.dt_s), at_fault,
-                             offroad, deficit, merge, layout[3], LANE_WIDTH_M / 2,
+                             offroad, deficit, merge, blamed, layout[3], LANE_WIDTH_M / 2,
                              float(ctx.headway_s), v_gap))
     _E, _NF, _NB, F, FS, ev, _carry = job.outputs
     r = rewards(compiled_features(F, FS, ev[0], v_gap, layout, ctx), weights)
-    sa = select(at_fault, offroad, deficit, safety, merge, ev[1].astype(bool)) if safety_on \
-        else None
+    sa = select(at_fault, offroad, deficit, safety, merge, ev[1].astype(bool), blamed) \
+        if safety_on else None
     return r, sa
 
 
@@ -233,10 +242,10 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     if not safety_on:
         z = np.zeros(len(cand), bool)
         sa = select(z, z, np.zeros(len(cand)), config.safety)
-    if sa.tier == 2:
+    if sa.tier == FALLBACK_TIER:
         fb = fallback_candidate(scene, road, cand.t, config.candidates or
                                 DrivingCandidatesConfig())
-        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, 2, cand,
+        return Plan(fb.x[0], fb.y[0], len(cand), math.nan, FALLBACK_TIER, cand,
                     np.zeros(len(cand)), sa.allowed, v_des)
     p = np.zeros(len(cand))
     p[sa.allowed] = boltzmann(r[sa.allowed], temperature)

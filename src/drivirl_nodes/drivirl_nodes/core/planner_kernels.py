@@ -42,15 +42,15 @@ _LAST_THRESHOLDS: list = []      # [config, dt_s, packed]
 @njit(cache=True, nogil=True)
 def rollout_scored(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
                    road_shape, start_overridden, start, dt_pow, E, NF, NB, F, FS, events, carry,
-                   safety, heading, x_lo, x_hi, th, at_fault, offroad, deficit, merge, gap,
-                   half_lane, headway, v_gap) -> int:
+                   safety, heading, x_lo, x_hi, th, at_fault, offroad, deficit, merge, blamed,
+                   gap, half_lane, headway, v_gap) -> int:
     """``rollout_all`` (not recording the neighbours) of the candidates among the predicted
     neighbours (nx, ny, nvx, nvy, present (N, >= S+1)), then, when ``safety``, the safety
     layer's checks (``safety.assess`` on the predicted scene: its neighbours shared by every
     candidate; ``heading`` (N, S+1) = np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as
-    floats) into at_fault, offroad, deficit, merge (M,) and, when ``gap``, the gap-limited
-    speed (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1). Returns the
-    rollout's status (nothing after it ran unless OK)."""
+    floats) into at_fault, offroad, deficit, merge, blamed (M,) and, when ``gap``, the
+    gap-limited speed (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1).
+    Returns the rollout's status (nothing after it ran unless OK)."""
     status = rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
                          road_shape, start_overridden, start, dt_pow, False, E, NF, NB, F, FS,
                          events, carry)
@@ -71,7 +71,7 @@ def rollout_scored(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, la
                       heading[np.newaxis, :, :S1], present[np.newaxis, :, :S1], ego0[4],
                       ego0[5], nb_size[0], nb_size[1], lanes, x_lo, x_hi, th[0], th[1], th[2],
                       int(th[3]), th[4], th[5], th[6], int(th[7]), th[8], th[9], at_fault,
-                      offroad, deficit, merge)
+                      offroad, deficit, merge, blamed)
     if gap:
         stand = np.empty(N)
         for i in range(N):
