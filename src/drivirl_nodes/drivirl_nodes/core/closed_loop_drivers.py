@@ -15,7 +15,7 @@ from .environment import WorldStart
 from .feature_registry import DRIVING_FEATURE_NAMES
 from .features import warm_up as warm_planning
 from .planner import DrivingConfig, Plan, plan
-from .planner_kernels import rollout_scored
+from .planner_kernels import scored_checks
 from .prediction import Prediction, predicted_scene
 from .prediction_kernels import forecast_bounded, observed_kernel
 from .reward import RewardWeights
@@ -157,4 +157,4 @@ def warm_up() -> numba_cache.WarmUp:
         simulate(tracks, road, 1, driver, cfg)
     return numba_cache.warm_up_result("driving", time.perf_counter() - t0,
                                       (observed_kernel, forecast_bounded, driving_rows_kernel,
-                                       rollout_scored))
+                                       scored_checks))

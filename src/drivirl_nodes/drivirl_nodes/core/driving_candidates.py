@@ -197,12 +197,30 @@ def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray
     speed the driver's) among the predicted neighbours as non-reacting traffic: a simulation
     of its own, not a row of the prediction (there the neighbours react to a constant-velocity
     ego and are then bounded by their observed braking and drift)."""
+    return _driving_set(None, scene, predicted, road, t, v_desired, config)
+
+
+def with_driving_candidates(sampled: Candidates, scene: Scene, predicted: Scene, road: Road,
+                            v_desired: float, config: DrivingCandidatesConfig) -> Candidates:
+    """``concat_candidates(sampled, driving_candidates(scene, predicted, road, sampled.t,
+    v_desired, config))`` in one allocation: the driving rows are computed in place after
+    the sampled ones (the same bits)."""
+    return _driving_set(sampled, scene, predicted, road, sampled.t, v_desired, config)
+
+
+def _driving_set(sampled: Candidates | None, scene: Scene, predicted: Scene, road: Road,
+                 t: np.ndarray, v_desired: float, config: DrivingCandidatesConfig
+                 ) -> Candidates:
     x0, v0 = float(scene.ego_x[0]), float(scene.ego_vx[0])
     y, vy, ay = lane_centre_path(scene, road, t, config.lane_change_s)
     n_stop = len(config.stop_decels_mps2)
     M = n_stop + bool(config.idm_following) + bool(config.idm_mobil_reference)
-    P = np.empty((6, M, t.size))                 # x, vx, ax, y, vy, ay
-    P[3], P[4], P[5] = y, vy, ay
+    M0 = 0 if sampled is None else len(sampled)
+    P = np.empty((6, M0 + M, t.size))            # x, vx, ax, y, vy, ay
+    if sampled is not None:
+        for q, name in enumerate(("x", "vx", "ax", "y", "vy", "ay")):
+            P[q, :M0] = getattr(sampled, name)
+    P[3, M0:], P[4, M0:], P[5, M0:] = y, vy, ay
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
     nx, ny, nv = f64(predicted.neighbour_x), f64(predicted.neighbour_y), \
         f64(predicted.neighbour_vx)
@@ -214,7 +232,7 @@ def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray
     p, dt_s = DRIVING_IDM, float(predicted.dt_s)
     bad = driving_rows_kernel(
         x0, v0, float(predicted.ego_x[0]), float(predicted.ego_vx[0]),
-        float(predicted.ego_y[0]), np.asarray(config.stop_decels_mps2, np.float64), t,
+        float(predicted.ego_y[0]), _decels(config.stop_decels_mps2), t,
         float(t[1] - t[0]) if t.size > 1 else 0.1, nx, ny, nv,
         np.ascontiguousarray(predicted.neighbour_present, np.bool_),
         f64(predicted.neighbour_length), float(predicted.ego_length), road.lane_table,
@@ -223,13 +241,30 @@ def driving_candidates(scene: Scene, predicted: Scene, road: Road, t: np.ndarray
         bool(config.idm_mobil_reference), v_ref, np.array([max(float(v_desired), 0.1)]),
         forecast_lanes(road), _REF_IDM, _REF_MOBIL, dt_s,
         max(1, int(round(LANE_CHANGE_S / dt_s))), max(1, int(round(DECISION_PERIOD_S / dt_s))),
-        SCAN_UP_TO, P)
+        SCAN_UP_TO, P, M0)
     if bad != FINITE:
         raise ValueError(f"forecast_idm_mobil: {FORECAST_INPUTS[bad]} must be 1 finite values")
-    return Candidates(target_vx=P[1, :, -1].copy(), target_y=P[3, :, -1].copy(),
-                      lateral=np.zeros(M, np.int8), t=t, x=P[0], y=P[3], vx=P[1], vy=P[4],
-                      ax=P[2], ay=P[5], coeff_x=np.full((M, 5), np.nan),
-                      coeff_y=np.full((M, 6), np.nan))
+    target_vx, target_y = P[1, M0:, -1].copy(), P[3, M0:, -1].copy()
+    lateral, no_x, no_y = np.zeros(M, np.int8), np.full((M, 5), np.nan), np.full((M, 6), np.nan)
+    is_human = np.zeros(M, bool)
+    if sampled is not None:
+        cat = np.concatenate
+        target_vx, target_y = cat([sampled.target_vx, target_vx]), \
+            cat([sampled.target_y, target_y])
+        lateral, no_x, no_y = cat([sampled.lateral, lateral]), cat([sampled.coeff_x, no_x]), \
+            cat([sampled.coeff_y, no_y])
+        is_human = cat([sampled.is_human, is_human])
+    return Candidates(target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=P[0],
+                      y=P[3], vx=P[1], vy=P[4], ax=P[2], ay=P[5], coeff_x=no_x, coeff_y=no_y,
+                      is_human=is_human)
+
+
+@functools.lru_cache(maxsize=8)
+def _decels(decels: tuple[float, ...]) -> np.ndarray:
+    """The stop profiles' decelerations as the kernel reads them (read-only, once each)."""
+    out = np.asarray(decels, np.float64)
+    out.flags.writeable = False
+    return out
 
 
 _REF_IDM, _REF_MOBIL = idm_args(BASELINE_IDM), mobil_args(PAPER_MOBIL)   # the kernel's form
@@ -239,9 +274,10 @@ _REF_IDM, _REF_MOBIL = idm_args(BASELINE_IDM), mobil_args(PAPER_MOBIL)   # the k
 def driving_rows_kernel(x0, v0, f_x0, f_v0, f_y0, decels, t, dt, nx, ny, nv, present, nlen,
                         ego_length, lanes, v_desired, a_max, b, tau, s0, delta, a_clip,
                         floor_dyn, following, reference, v_ref, v0_ref, flanes, ip, mp, dt_s,
-                        n_lc, period, scan_up_to, P) -> int:
+                        n_lc, period, scan_up_to, P, r0) -> int:
     """The longitudinal rows (and the reference's lateral ones) of ``driving_candidates``
-    into P (6, M, S+1) (x, vx, ax, y, vy, ay; y, vy, ay hold the lane-centre path): the stop
+    into P (6, >= r0 + M, S+1) from row r0 on (x, vx, ax, y, vy, ay; y, vy, ay hold the
+    lane-centre path; the rows before r0 are not touched): the stop
     profiles of the ego at (x0, v0); IDM following (``idm_following``) from the predicted
     scene's ego (f_x0, f_v0, f_y0) in its lane's band; the IDM+MOBIL reference
     (``_idm_mobil_reference``: ``prediction.idm_mobil_forecast`` among the predicted
@@ -250,8 +286,8 @@ def driving_rows_kernel(x0, v0, f_x0, f_v0, f_y0, decels, t, dt, nx, ny, nv, pre
     index in FORECAST_INPUTS of the reference's first non-finite input (nothing written for
     it then)."""
     n_stop = decels.shape[0]
-    stop_profiles_kernel(x0, v0, decels, t, P[0], P[1], P[2])
-    r = n_stop
+    stop_profiles_kernel(x0, v0, decels, t, P[0, r0:], P[1, r0:], P[2, r0:])
+    r = r0 + n_stop
     if following:
         q = nearest_lane(f_x0, f_y0, lanes, None)
         c, hw = (lanes[C, q], lanes[W, q] / 2) if q >= 0 else (f_y0, 1.8)

@@ -92,12 +92,32 @@ def gap_limited_kernel(x, y, nx, ny, present, stand, half_lane, headway, out):
     """``traits.gap_limited_speed`` in one pass: per ego state (x, y (M, S+1)) the smallest
     centre distance minus standing spacing ``stand`` (N,) to the present vehicles (nx, ny
     (N, S+1)) ahead within ``half_lane`` of its y, floored at 0, over ``headway``; inf with
-    nobody ahead (or a NaN distance, as NumPy's minimum then gives)."""
+    nobody ahead (or a NaN distance, as NumPy's minimum then gives). A vehicle whose y range
+    over the steps lies farther than ``half_lane`` (+ a margin far above rounding) from a
+    candidate's y range is never within it: it is left out of that candidate's pass (the
+    others are visited in index order, the same minimum)."""
     M, S1 = x.shape
+    N = nx.shape[0]
+    n_lo, n_hi = np.full(N, math.inf), np.full(N, -math.inf)
+    for i in range(N):
+        for k in range(S1):
+            if present[i, k]:
+                n_lo[i], n_hi[i] = min(n_lo[i], ny[i, k]), max(n_hi[i], ny[i, k])
+    near = np.empty(N, np.int64)
+    reach = half_lane + 1e-6
     for m in range(M):
+        y_lo, y_hi = math.inf, -math.inf
+        for k in range(S1):
+            y_lo, y_hi = min(y_lo, y[m, k]), max(y_hi, y[m, k])
+        n_near = 0
+        for i in range(N):
+            if not (n_lo[i] - y_hi > reach or y_lo - n_hi[i] > reach):
+                near[n_near] = i
+                n_near += 1
         for k in range(S1):
             room, nan = math.inf, False
-            for i in range(nx.shape[0]):
+            for a in range(n_near):
+                i = near[a]
                 if not present[i, k]:
                     continue
                 dx = nx[i, k] - x[m, k]

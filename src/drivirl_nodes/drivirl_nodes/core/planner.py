@@ -31,9 +31,8 @@ import numpy as np
 
 from .driving_candidates import (
     DrivingCandidatesConfig,
-    concat_candidates,
-    driving_candidates,
     fallback_candidate,
+    with_driving_candidates,
 )
 from .environment import EnvironmentConfig, RolloutJob, WorldStart, rollout
 from .features import (
@@ -45,7 +44,8 @@ from .features import (
     desired_speed_estimate,
     lane_flow_speed,
 )
-from .planner_kernels import packed_thresholds, rollout_scored
+from .kernels import rollout_all
+from .planner_kernels import packed_thresholds, scored_checks
 from .prediction import Prediction, predicted_scene
 from .reward import RewardWeights, rewards
 from .road import Road
@@ -179,9 +179,10 @@ def _scored(pred: Scene, start: WorldStart | None, cand: Candidates, road: Road,
             environment: EnvironmentConfig, safety: SafetyConfig, layout: tuple,
             ctx: FeatureContext, weights: RewardWeights, safety_on: bool
             ) -> tuple[np.ndarray, SafetyAssessment | None]:
-    """(rewards, safety assessment or None) of the candidates: the rollout, the safety layer's
-    checks and the gap-limited speed in one compiled call (``planner_kernels``), then the
-    features and the reward; the bits of ``rollout``, ``assess`` and ``compute_features``."""
+    """(rewards, safety assessment or None) of the candidates: the compiled rollout, then the
+    safety layer's checks and the gap-limited speed in one compiled call
+    (``planner_kernels.scored_checks``), the features and the reward; the bits of
+    ``rollout``, ``assess`` and ``compute_features``."""
     job = RolloutJob.of(pred, cand, road, environment, start, False)
     S1, M = job.steps + 1, len(cand)
     heading = np.arctan2(pred.neighbour_vy[:, :S1], pred.neighbour_vx[:, :S1]) if safety_on \
@@ -190,10 +191,12 @@ def _scored(pred: Scene, start: WorldStart | None, cand: Candidates, road: Road,
     deficit, merge, blamed = np.empty(M), np.empty(M, np.bool_), np.empty(M, np.bool_)
     v_gap = np.empty((M, S1)) if layout[3] else _NONE_2D
     _w, x_lo, x_hi = road.kernel_shape
-    job.check(rollout_scored(*job.inputs, *job.outputs, safety_on, heading, float(x_lo),
-                             float(x_hi), packed_thresholds(safety, job.dt_s), at_fault,
-                             offroad, deficit, merge, blamed, layout[3], LANE_WIDTH_M / 2,
-                             float(ctx.headway_s), v_gap))
+    job.check(rollout_all(*job.inputs, False, *job.outputs))
+    i, o = job.inputs, job.outputs
+    scored_checks(i[1], i[4], i[5], i[6], i[7], i[8], i[9], i[10], o[0], o[5], safety_on,
+                  heading, float(x_lo), float(x_hi), packed_thresholds(safety, job.dt_s),
+                  at_fault, offroad, deficit, merge, blamed, layout[3], LANE_WIDTH_M / 2,
+                  float(ctx.headway_s), v_gap)
     _E, _NF, _NB, F, FS, ev, _carry = job.outputs
     r = rewards(compiled_features(F, FS, ev[0], v_gap, layout, ctx), weights)
     sa = select(at_fault, offroad, deficit, safety, merge, ev[1].astype(bool), blamed) \
@@ -225,8 +228,7 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     if config.desired_at_least_flow and math.isfinite(flow):
         v_des = max(v_des, flow)
     if config.candidates is not None:
-        cand = concat_candidates(cand, driving_candidates(scene, pred, road, cand.t, v_des,
-                                                          config.candidates))
+        cand = with_driving_candidates(cand, scene, pred, road, v_des, config.candidates)
     safety_on = config.safety.mode != SafetyMode.OFF
     ctx = FeatureContext(v_des, flow, headway_s)
     w = driving_weights(weights) if config.comfort_never_rewarded else weights

@@ -1,12 +1,15 @@
-"""The driving planner's compiled scoring: rollout, safety checks and the gap-limited speed in
-one call (``core.planner``).
+"""The driving planner's compiled scoring after the rollout: the safety checks and the
+gap-limited speed in one call (``core.planner``).
 
-Each stage is the kernel its own module defines (``kernels.rollout_all``,
-``safety.assess_kernel``, ``feature_kernels.gap_limited_kernel``), called here from compiled
-code: a planning cycle pays one dispatch and none of the array plumbing between them (views,
-conversions, the neighbours' speeds), the same bits. What needs a transcendental function
-NumPy computes with its own vector code (the neighbours' headings, THW's logarithm) stays in
-NumPy: its bits differ from the C library's.
+Each stage is the kernel its own module defines (``safety.assess_kernel``,
+``feature_kernels.gap_limited_kernel``), called here from compiled code on the rollout's own
+output arrays: a planning cycle pays one dispatch and none of the array plumbing between them
+(the Rollout, views, conversions, the neighbours' speeds), the same bits. The rollout itself
+stays its own call (``kernels.rollout_all``): its machine code is then the one the paper's
+cycle and the training buffers run too (compiled into this kernel it would be a second copy,
+compiled and cached twice). What needs a transcendental function NumPy computes with its own
+vector code (the neighbours' headings, THW's logarithm) stays in NumPy: its bits differ from
+the C library's.
 """
 from __future__ import annotations
 
@@ -17,20 +20,23 @@ from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .feature_kernels import gap_limited_kernel
-from .kernel_layout import OK
-from .kernels import rollout_all
 from .safety import SafetyConfig, assess_kernel, kernel_thresholds
 from .traits import JAM_SPACING_M
 
 
 def packed_thresholds(config: SafetyConfig, dt_s: float) -> np.ndarray:
     """``safety.kernel_thresholds`` as one read-only float array (its two step counts are
-    small integers, exact as floats; ``rollout_scored`` casts them back): one argument
-    instead of ten, made once for the last (config, dt) asked."""
+    small integers, exact as floats; ``scored_checks`` casts them back): one argument
+    instead of ten, made once for the last (config, dt) asked. A change of that tuple's
+    layout is refused here rather than read wrongly."""
     last = _LAST_THRESHOLDS
     if last and last[0] is config and last[1] == dt_s:
         return last[2]
-    out = np.array(kernel_thresholds(config, dt_s), dtype=np.float64)
+    values = kernel_thresholds(config, dt_s)
+    if len(values) != 10 or [i for i, v in enumerate(values) if isinstance(v, int)] != [3, 7]:
+        raise TypeError("safety.kernel_thresholds changed its layout: update "
+                        "planner_kernels.scored_checks")
+    out = np.array(values, dtype=np.float64)
     out.flags.writeable = False
     _LAST_THRESHOLDS[:] = [config, dt_s, out]
     return out
@@ -40,22 +46,16 @@ _LAST_THRESHOLDS: list = []      # [config, dt_s, packed]
 
 
 @njit(cache=True, nogil=True)
-def rollout_scored(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                   road_shape, start_overridden, start, dt_pow, E, NF, NB, F, FS, events, carry,
-                   safety, heading, x_lo, x_hi, th, at_fault, offroad, deficit, merge, blamed,
-                   gap, half_lane, headway, v_gap) -> int:
-    """``rollout_all`` (not recording the neighbours) of the candidates among the predicted
-    neighbours (nx, ny, nvx, nvy, present (N, >= S+1)), then, when ``safety``, the safety
-    layer's checks (``safety.assess`` on the predicted scene: its neighbours shared by every
-    candidate; ``heading`` (N, S+1) = np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as
-    floats) into at_fault, offroad, deficit, merge, blamed (M,) and, when ``gap``, the
-    gap-limited speed (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1).
-    Returns the rollout's status (nothing after it ran unless OK)."""
-    status = rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes,
-                         road_shape, start_overridden, start, dt_pow, False, E, NF, NB, F, FS,
-                         events, carry)
-    if status != OK:
-        return status
+def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, safety, heading,
+                  x_lo, x_hi, th, at_fault, offroad, deficit, merge, blamed, gap, half_lane,
+                  headway, v_gap) -> None:
+    """After ``kernels.rollout_all`` (its arguments ego0 .. lanes, outputs E and events; not
+    recording the neighbours) of the candidates among the predicted neighbours (nx, ny, nvx,
+    nvy, present (N, >= S+1)): when ``safety``, the safety layer's checks (``safety.assess``
+    on the predicted scene: its neighbours shared by every candidate; ``heading`` (N, S+1) =
+    np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as floats) into at_fault, offroad,
+    deficit, merge, blamed (M,) and, when ``gap``, the gap-limited speed
+    (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1)."""
     S1, M, N = E.shape[2], E.shape[1], nb_size.shape[1]
     ex, ey = E[0], E[1]
     if safety:
@@ -82,4 +82,3 @@ def rollout_scored(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, la
                                half_lane, headway, v_gap)
         else:                                        # nobody ahead
             v_gap[:] = math.inf
-    return OK
