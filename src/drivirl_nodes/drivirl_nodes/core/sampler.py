@@ -76,6 +76,12 @@ class SamplingConfig:
     # clearance to each edge [m] (a wide vehicle standing at its lane's edge straddles the
     # line, and in a lateral contact an ego in two lanes is the one at fault)
     keep_in_lane_margin_m: float | None = None
+    # driving only: the keep target is also at most this far from the centre of the ego's
+    # lane [m] (0: the centre, a lane-keeping driver): an ego that began a pass, or ended a
+    # given-up lane change, far off its lane's centre otherwise stayed there for the whole
+    # pass, nearer the vehicles passing on that side (the stop, car-following and fallback
+    # profiles aim at the centre)
+    keep_within_m: float | None = None
     # driving only: the reference never runs backward (x held at its running maximum, speed
     # and acceleration 0 while held). A quartic to a low target speed from a hard-braking
     # start (a0 = -8 m/s^2 after the fallback) dips below zero speed, and the tracking
@@ -83,8 +89,10 @@ class SamplingConfig:
     forward_only: bool = False
 
     def __post_init__(self) -> None:
-        if self.keep_in_lane_margin_m is not None and not self.keep_in_lane_margin_m >= 0:
-            raise ValueError("keep_in_lane_margin_m must be >= 0 or None")
+        for name in ("keep_in_lane_margin_m", "keep_within_m"):
+            v = getattr(self, name)
+            if v is not None and not v >= 0:
+                raise ValueError(f"{name} must be >= 0 or None")
         try:
             self.human_end = HumanEnd(self.human_end)
         except ValueError:
@@ -104,8 +112,10 @@ class SamplingConfig:
     def driving(cls, **kw) -> SamplingConfig:
         """The clean sampling of a driving planner (closed loop): the keep target inside the
         lane on the ego's footprint, 0.2 m from each edge (the safety layer's lateral margin),
-        and references that never run backward."""
-        return cls(**{"keep_in_lane_margin_m": 0.2, "forward_only": True, **kw})
+        and at most ``closed_loop_metrics.OFF_CENTRE_M`` (0.5 m) from the lane's centre;
+        references that never run backward."""
+        return cls(**{"keep_in_lane_margin_m": 0.2, "keep_within_m": 0.5, "forward_only": True,
+                      **kw})
 
     @classmethod
     def paper_code(cls, **kw) -> SamplingConfig:
@@ -233,16 +243,18 @@ def target_speeds(v0: float, config: SamplingConfig) -> list[float]:
     return sorted(set(v)) if config.dedupe_speeds else sorted(v)
 
 
-def keep_in_lane(scene: Scene, road: Road, margin_m: float) -> float:
+def keep_in_lane(scene: Scene, road: Road, margin_m: float, within_m: float = math.inf
+                 ) -> float:
     """The y [m] nearest the ego's current one at which its footprint (width ``ego_width``)
-    lies inside its lane band with ``margin_m`` to each edge; the lane centre when it cannot
-    fit; the current y off every lane."""
+    lies inside its lane band with ``margin_m`` to each edge and its centre at most
+    ``within_m`` from the lane's; the lane centre when it cannot fit; the current y off every
+    lane."""
     x0, y0 = float(scene.ego_x[0]), float(scene.ego_y[0])
     idx = int(road.lane_index(x0, y0))
     if idx < 0:
         return y0
     c, w = float(road.centres[idx]), float(road.widths[idx])
-    room = max(0.0, (w - float(scene.ego_width)) / 2 - margin_m)
+    room = min(max(0.0, (w - float(scene.ego_width)) / 2 - margin_m), within_m)
     return min(max(y0, c - room), c + room)
 
 
@@ -258,8 +270,9 @@ def lateral_targets(scene: Scene, road: Road, config: SamplingConfig
         w = float(road.widths[idx]) if idx >= 0 else float(np.median(road.widths))
         left = c + w if math.isnan(left) else left
         right = c - w if math.isnan(right) else right
-    keep = y0 if config.keep_in_lane_margin_m is None else \
-        keep_in_lane(scene, road, config.keep_in_lane_margin_m)
+    keep = y0 if config.keep_in_lane_margin_m is None and config.keep_within_m is None else \
+        keep_in_lane(scene, road, config.keep_in_lane_margin_m or 0.0,
+                     math.inf if config.keep_within_m is None else config.keep_within_m)
     ys, decs = [], []
     for dec, yy in zip(LATERAL_ORDER, (left, keep, right)):
         if not math.isnan(yy):
