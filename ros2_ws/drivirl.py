@@ -204,6 +204,9 @@ def _lock_domain(domain: int):
         return None
     os.ftruncate(fd, 0)
     what = " ".join(sys.argv[1:3] if sys.argv[1:2] == ["bag"] else sys.argv[1:2])
+    if what == "train" and "--publish" in sys.argv and not any(
+            a == "--data" or a.startswith("--data=") for a in sys.argv):
+        what = JOINABLE          # publishes latched weights only: an online run may join it
     os.write(fd, f"pid {os.getpid()}: drivirl.py {what}\n".encode())
     return fd
 
@@ -213,6 +216,39 @@ def _lock_owner(domain: int) -> str:
         return (DOMAIN_LOCKS / f"domain-{domain}.lock").read_text().strip() or "unknown"
     except OSError:
         return "unknown"
+
+
+JOINABLE = "train --publish"
+"""The run ``online --join N`` may join: ``train --bag B --publish`` records nothing and
+subscribes to nothing, it only latches /reward_weights."""
+
+
+def join_domain(rest: list[str]) -> tuple[int | None, int | None, list[str]]:
+    """``online --join N``: (N, join lock fd, rest without it) when domain N is held by a live
+    ``train --bag ... --publish`` run, so the online run's planner gets its latched weights; one
+    run joins a trainer at a time (``domain-N.join.lock``); the trainer keeps its domain lock.
+    (None, None, rest) without ``--join``; one line, exit 2 otherwise."""
+    value, rest = _pop_option(rest, "--join")
+    if value is None:
+        return None, None, rest
+    runs = live_runs()
+    owner = dict(runs).get(int(value)) if value.isdigit() else None
+    if owner is None or not owner.endswith(f"drivirl.py {JOINABLE}"):
+        print(f"error: --join {value}: no live `drivirl.py train --bag ... --publish` run in "
+              f"that domain (live runs: {_runs_text(runs)})", file=sys.stderr)
+        raise SystemExit(2)
+    domain = int(value)
+    fd = os.open(DOMAIN_LOCKS / f"domain-{domain}.join.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        print(f"error: --join {domain}: another run has joined that trainer already; two "
+              "runs in one domain would record each other's traffic", file=sys.stderr)
+        raise SystemExit(2) from None
+    log(f"ROS_DOMAIN_ID={domain}: joins the trainer run ({owner}) for its latched "
+        "/reward_weights")
+    return domain, fd, rest
 
 
 def claim_domain(environ=os.environ, start: int | None = None) -> tuple[int, int | None]:
@@ -388,7 +424,7 @@ INSPECTORS = ("topics", "echo", "hz")
 # Commands that start no DDS participant: no domain is claimed or printed for them.
 OFFLINE = ("protocol", "closedloop", "report", "cluster")
 # The runs an inspector finds by itself (``drivirl.py runs`` lists every one, tests included).
-LOOKABLE = ("replay", "online", "train", "bag play")
+LOOKABLE = ("replay", "online", "train", JOINABLE, "bag play")
 
 
 def live_runs() -> list[tuple[int, str]]:
@@ -515,9 +551,12 @@ def main(argv: list[str]) -> int:
         sys.exit(f"unknown command {name!r}; try: {', '.join(sorted(COMMANDS))}, runs, bench")
     ensure_venv()
     ensure_build()
+    joined, join_fd, rest = join_domain(rest) if name == "online" else (None, None, rest)
     if name in INSPECTORS and not wants_help(rest):
         domain, rest = inspect_domain(rest)
         lock_fd = None       # looking is read-only: the run keeps its domain's lock
+    elif joined is not None:
+        domain, lock_fd = joined, join_fd
     elif wants_help(rest) or is_offline(name, rest):
         domain, lock_fd = None, None
     else:

@@ -18,7 +18,12 @@ neither, it says how to get them, or with --fit-weights fits quick personalized 
 in-process (core.irl on the ego's training scenes from the source), written to
 ros2_ws/.cache/online_weights/. --closed-loop drives with DIR/driving/ when it exists (the
 driving weights `train` writes: driving/<ego>.yaml, else driving/general.yaml) and says which
-file drives; paper weights (no driving/) drive with a one-line warning.
+file drives; paper weights (no driving/) drive with a one-line warning. --weights-topic
+[WAIT_S] (closed loop): the planner also takes driving weights from /reward_weights (a
+`train --bag B --publish` run, joined with `--join N`, its ROS_DOMAIN_ID) and answers no world
+start before they came (at most WAIT_S s, default 30; then it drives with the directory's
+weights, saying so; with none it stops, exit 2); paper weights from the topic never replace
+driving ones.
 
 --closed-loop: the planner drives the (one) ego: the replay runs ``core.closed_loop`` in lockstep
 with the planner (world start -> reference -> executed period), publishes the simulated ego and
@@ -99,6 +104,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
                          "of the ego's weights)")
     cl.add_argument("--reference-timeout", type=float, default=60.0,
                     help="s the replay waits for the planner's reference before stopping (exit 3)")
+    cl.add_argument("--weights-topic", type=float, nargs="?", const=30.0, default=0.0,
+                    metavar="WAIT_S", help="take the driving weights from /reward_weights "
+                    "(`train --publish`): wait up to WAIT_S s (default 30) before the first plan")
     ad = ap.add_argument_group("online adaptation")
     ad.add_argument("--adapt", action="store_true",
                     help="the trainer learns the (one) ego's weights from /traffic as it drives")
@@ -114,6 +122,10 @@ def parse(argv: list[str]) -> argparse.Namespace:
         fail(f"error: --closed-loop drives one ego, got --ego {' '.join(map(str, a.ego))}")
     if a.closed_loop and not (a.max_duration > 0 and a.reference_timeout > 0):
         fail("error: --max-duration and --reference-timeout must be > 0")
+    if a.weights_topic and not (a.closed_loop and 0 < a.weights_topic < a.reference_timeout):
+        fail(f"error: --weights-topic {a.weights_topic:g}: closed loop only, > 0 and shorter "
+             f"than --reference-timeout ({a.reference_timeout:g} s: the replay waits that long "
+             "for the first reference)")
     return a
 
 
@@ -145,6 +157,10 @@ def resolve_or_fit(a, source: str, src=None) -> str:
     """The weights directory to use; fits quick weights for egos without any (--fit-weights)."""
     missing = []
     for ego in a.ego:
+        if a.weights_topic:
+            print(f"[drivirl] ego {ego}: takes driving weights from {common.TOPIC_WEIGHTS} "
+                  f"(waits up to {a.weights_topic:g} s for them before its first plan)",
+                  flush=True)
         try:
             if a.closed_loop:
                 closed_loop_line(a, ego)
@@ -152,6 +168,9 @@ def resolve_or_fit(a, source: str, src=None) -> str:
                 print(f"[drivirl] ego {ego}: weights "
                       f"{resolve_weights_path(a.weights_dir, ego)}", flush=True)
         except ConfigError:
+            if a.weights_topic:      # the topic's or none: the planner says which, or stops
+                print(f"[drivirl] ego {ego}: no weights in {a.weights_dir}", flush=True)
+                continue
             missing.append(ego)
     if not missing:
         return a.weights_dir
@@ -301,7 +320,8 @@ def _start_nodes(sup: launch.Supervisor, a, source: str, weights_dir: str, bag: 
                "temperature": a.temperature}
     if a.closed_loop:
         planner.update(closed_loop=True, closed_loop_selection=a.selection,
-                       closed_loop_seed=a.seed, closed_loop_driver=a.driver)
+                       closed_loop_seed=a.seed, closed_loop_driver=a.driver,
+                       closed_loop_weights_wait_s=float(a.weights_topic))
     else:
         planner["environment_mode"] = mode
     sup.start("planner", planner)

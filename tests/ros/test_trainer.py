@@ -3,7 +3,9 @@
 - weights fitted from the bag equal those fitted from the same scenes read from the source file;
 - Dask LocalCluster (2 workers) gives exactly the serial result;
 - the report's numbers are those recomputed from the saved weights files;
-- the trainer node publishes the weights latched on /reward_weights;
+- `train --publish` (the trainer node) writes the driving weights closedloop fits beside the
+  paper's and latches both on /reward_weights; a closed-loop planner fed from the topic drives
+  with the driving ones (equal to the offline run with the file);
 - bad bags (kill -9 recorder, no /traffic, unknown type, empty) give one-line DataErrors, and a
   truncated bag still trains on its complete chunks.
 """
@@ -25,13 +27,15 @@ from drivirl_msgs.msg import RewardWeights  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 
-from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY  # noqa: E402
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, simulate  # noqa: E402
+from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY, RewardDriver  # noqa: E402
 from drivirl_nodes.core.errors import DataError  # noqa: E402
 from drivirl_nodes.core.feature_registry import DRIVING_FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.features import FEATURE_NAMES  # noqa: E402
 from drivirl_nodes.core.planner import DRIVING_COSTS  # noqa: E402
-from drivirl_nodes.core.reward import load_weights  # noqa: E402
+from drivirl_nodes.core.reward import load_weights, save_weights  # noqa: E402
 from drivirl_nodes.core.road import load_road  # noqa: E402
+from drivirl_nodes.io import bagio  # noqa: E402
 from drivirl_nodes.io import conversions as cv  # noqa: E402
 from drivirl_nodes.io.conversions import weights_from_msg  # noqa: E402
 from drivirl_nodes.pipeline import (  # noqa: E402
@@ -41,8 +45,8 @@ from drivirl_nodes.pipeline import (  # noqa: E402
     report,
     training,
 )
-from drivirl_nodes.pipeline.planning import fitted_for_driving  # noqa: E402
-from drivirl_nodes.pipeline.sources import SourceSpec, load_source  # noqa: E402
+from drivirl_nodes.pipeline.planning import fitted_for_driving, is_shrunk  # noqa: E402
+from drivirl_nodes.pipeline.sources import SourceSpec, load_source, select  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
 from tests.md_tables import parse_md_table
 from tests.ros.helpers import write_messages  # noqa: E402
@@ -148,76 +152,128 @@ def test_weights_files_and_report_numbers(bag_run, i80_bag, tmp_path):
     assert "2.066" in text and "paired t-test" in text.lower()
 
 
-def test_train_writes_the_driving_weights_closedloop_fits(i80_bag, tmp_path):
-    """`train` writes, beside the paper's files, the driving weights (``<out>/driving/``):
-    the fit `closedloop` drives with, the same numbers for the same drivers and data
-    (extended features, costs <= 0, each personal model's preferred headway)."""
-    out = tmp_path / "w"
-    res = subprocess.run([sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag",
-                          str(i80_bag), "--drivers", "1", "--variants", "proposed",
-                          "--scheduler", "serial", "--no-progress", "--out", str(out)],
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert f"online --closed-loop --weights {out} --ego ID (1 drivers' driving" in res.stdout
-    sources, _labels = training.load_sources([i80_bag])
-    fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [1], None,
-                                      closed_loop_cli.StartAt.PASS, seed=0)
-    assert [f.ego_id for f in fitted] == [1]
-    d = out / "driving"
-    for f in fitted:
-        for kind, path in (("personalized", d / f"{f.ego_id}.yaml"),
-                           ("shrunk", d / "shrunk" / f"{f.ego_id}.yaml"),
-                           ("general", d / "general.yaml")):
-            w, want = load_weights(path), f.weights[kind]
-            assert w.feature_names == want.feature_names == DRIVING_FEATURE_NAMES, path
-            assert np.array_equal(w.weights, want.weights), path
-            assert np.array_equal(w.feature_scales, want.feature_scales), path
-            assert fitted_for_driving(w) and w.summary["variant"] == "extended"
-            costs = [x for n, x in zip(w.feature_names, w.weights) if n in DRIVING_COSTS]
-            assert max(costs) <= 0.0 and min(costs) < 0.0, path
-            if kind != "general":
-                h = w.summary[PREFERRED_HEADWAY_KEY]
-                assert h == want.summary[PREFERRED_HEADWAY_KEY] and 0.5 < h < 4.0, path
-            else:
-                assert PREFERRED_HEADWAY_KEY not in w.summary     # the run's, when it drives
-    paper = load_weights(out / "1.yaml")     # the paper's file is what it was: 8, unbounded
-    assert paper.feature_names == FEATURE_NAMES and not fitted_for_driving(paper)
-    assert PREFERRED_HEADWAY_KEY not in paper.summary
-
-
-def test_trainer_node_publishes_latched_weights(i80_bag, tmp_path):
-    out = tmp_path / "w"
-    proc = launch.start("trainer", {"bags": [str(i80_bag)], "drivers": ["1", "2"], "mode": "clean",
-                                    "variants": ["proposed"], "scheduler": "serial",
-                                    "out_dir": str(out), "linger_s": 60.0, "progress": False},
-                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+def _probe_weights(count: int, timeout_s: float, proc) -> list:
+    """The latched /reward_weights as a late subscriber gets them (a real rclpy node)."""
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("probe_weights", context=ctx)
-    got = {}
-    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    got = []
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
     node.create_subscription(RewardWeights, "/reward_weights",
-                             lambda m: got.__setitem__(m.driver_id, weights_from_msg(m)), qos)
+                             lambda m: got.append(weights_from_msg(m)), qos)
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    t_end = time.monotonic() + 60
+    t_end = time.monotonic() + timeout_s
     try:
-        while len(got) < 3 and time.monotonic() < t_end and proc.poll() is None:
+        while len(got) < count and time.monotonic() < t_end and proc.poll() is None:
             ex.spin_once(timeout_sec=0.1)
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-        launch.stop([proc])
-    log = proc.stdout.read()
-    assert set(got) == {"i-80:1", "i-80:2", "general"}, log
-    for name, key in (("1", "i-80:1"), ("2", "i-80:2"), ("general", "general")):
-        w = load_weights(out / f"{name}.yaml")
-        assert np.array_equal(w.weights, got[key].weights)
-        assert np.array_equal(w.feature_scales, got[key].feature_scales)
-    # and, as `train` does, the driving weights beside them (parameter driving, default true)
-    assert all(fitted_for_driving(load_weights(out / "driving" / f"{n}.yaml"))
-               for n in ("1", "2", "general"))
+    return got
+
+
+def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, i80_path,
+                                                                       tmp_path):
+    """`train --bag B --publish` (the trainer node) writes, beside the paper's files, the
+    driving weights (``<out>/driving/``: the fit `closedloop` drives with, the same numbers for
+    the same drivers and data: extended features, costs <= 0, each personal model's preferred
+    headway) and latches both kinds on /reward_weights, each message equal to its file; a
+    closed-loop planner fed from the topic (``online --closed-loop --weights-topic``, its
+    weights directory holding paper weights only) drives with the driving weights, exactly as
+    ``simulate`` drives with the file, and refuses the paper ones, one line."""
+    out, ego = tmp_path / "w", 1
+    trainer = subprocess.Popen(
+        [sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag", str(i80_bag),
+         "--drivers", str(ego), "--variants", "proposed", "--scheduler", "serial",
+         "--no-progress", "--out", str(out), "--publish"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        t_end = time.monotonic() + 300
+        lines = []
+        for line in trainer.stdout:                  # until it has written and latched
+            lines.append(line)
+            if line.startswith("[trainer] done") or time.monotonic() > t_end:
+                break
+        assert "[trainer] done: 5 weight sets (3 driving, 2 paper) latched on " \
+            "/reward_weights" in "".join(lines), "".join(lines)[-3000:]
+        got = _probe_weights(5, 60, trainer)
+        # ... the planner, its directory holding the paper's weights only (they would drive
+        # with a warning): it waits for the topic's driving weights before its first plan
+        paper_dir = tmp_path / "paper"
+        save_weights(load_weights(out / f"{ego}.yaml"), paper_dir / f"{ego}.yaml")
+        t0 = time.monotonic()
+        run = subprocess.run(
+            [sys.executable, str(ROOT / "ros2_ws" / "start_online.py"), "--source",
+             str(i80_path), "--ego", str(ego), "--closed-loop", "--max-duration", "4",
+             "--rate", "0", "--weights-dir", str(paper_dir), "--weights-topic", "60",
+             "--bags-dir", str(tmp_path), "--bag", "run", "--reference-timeout", "90"],
+            capture_output=True, text=True, timeout=300)
+        wall = time.monotonic() - t0
+    finally:
+        launch.stop([trainer])
+    log = run.stdout + run.stderr
+    assert run.returncode == 0, log[-4000:]
+
+    # the files: the driving weights are the fit closedloop drives with; the paper's unchanged
+    sources, _labels = training.load_sources([i80_bag])
+    fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [ego], None,
+                                      closed_loop_cli.StartAt.PASS, seed=0)
+    assert [f.ego_id for f in fitted] == [ego]
+    d = out / "driving"
+    for kind, path in (("personalized", d / f"{ego}.yaml"),
+                       ("shrunk", d / "shrunk" / f"{ego}.yaml"), ("general", d / "general.yaml")):
+        w, want = load_weights(path), fitted[0].weights[kind]
+        assert w.feature_names == want.feature_names == DRIVING_FEATURE_NAMES, path
+        assert np.array_equal(w.weights, want.weights), path
+        assert np.array_equal(w.feature_scales, want.feature_scales), path
+        assert fitted_for_driving(w) and w.summary["variant"] == "extended"
+        costs = [x for n, x in zip(w.feature_names, w.weights) if n in DRIVING_COSTS]
+        assert max(costs) <= 0.0 and min(costs) < 0.0, path
+        if kind != "general":
+            h = w.summary[PREFERRED_HEADWAY_KEY]
+            assert h == want.summary[PREFERRED_HEADWAY_KEY] and 0.5 < h < 4.0, path
+        else:
+            assert PREFERRED_HEADWAY_KEY not in w.summary     # the run's, when it drives
+    paper = load_weights(out / f"{ego}.yaml")     # the paper's file is what it was: 8, unbounded
+    assert paper.feature_names == FEATURE_NAMES and not fitted_for_driving(paper)
+    assert PREFERRED_HEADWAY_KEY not in paper.summary
+
+    # the topic: every published set equals its file; driving first, paper general last
+    files = [d / f"{ego}.yaml", d / "shrunk" / f"{ego}.yaml", d / "general.yaml",
+             out / f"{ego}.yaml", out / "general.yaml"]
+    assert len(got) == len(files)
+    for w, path in zip(got, files):
+        f = load_weights(path)
+        assert (w.driver_id, w.feature_names) == (f.driver_id, f.feature_names), path
+        assert np.array_equal(w.weights, f.weights), path
+        assert np.array_equal(w.feature_scales, f.feature_scales), path
+        assert fitted_for_driving(w) == fitted_for_driving(f), path
+    assert is_shrunk(got[1]) and not any(is_shrunk(w) for w in got[:1] + got[2:])
+
+    # the planner: it drove with the topic's driving weights, bit for bit the offline run
+    # with the driving file, and said so; the paper ones on the topic were refused
+    assert f"drives with {paper_dir / f'{ego}.yaml'}: paper weights, NOT fitted" in log
+    assert f"ego {ego}: weights swapped; ego {ego} drives with driving weights " \
+        f"/reward_weights (driver 'i-80:{ego}' driving) (12 features, costs <= 0, " \
+        "preferred headway" in log, log[-4000:]
+    assert f"ego {ego}: ignored /reward_weights (driver 'i-80:{ego}'): paper weights, NOT " \
+        "fitted for driving; keeps driving weights" in log, log[-4000:]
+    src = load_source(i80_path)
+    off = simulate(select(src.tracks), src.road, ego,
+                   RewardDriver("personalized", load_weights(d / f"{ego}.yaml")),
+                   ClosedLoopConfig(max_duration_s=4.0))
+    by_frame = {s.frame: s for s in bagio.read_snapshots(tmp_path / "run")}
+    frames = off.frame0 + np.arange(off.steps + 1)
+    xy = np.array([[by_frame[f].x[list(by_frame[f].id).index(ego)],
+                    by_frame[f].y[list(by_frame[f].id).index(ego)]] for f in frames])
+    dev = np.hypot(xy[:, 0] - off.x_m, xy[:, 1] - off.y_m)
+    print(f"closed loop fed by train --publish: ego {ego}, {off.steps} steps, max |d| = "
+          f"{dev.max():.3e} m, {wall:.0f} s wall")
+    assert off.steps > 20 and dev.max() <= 1e-6
+    human = np.hypot(xy[:, 0] - off.human_x_m, xy[:, 1] - off.human_y_m)
+    assert human[-1] > 1e-3           # the simulated ego, not the log
 
 
 # ---- bad bags ----------------------------------------------------------------------------------

@@ -54,6 +54,12 @@ DRIVING_SUBDIR = "driving"
 (``pipeline.driving_weights``); the closed-loop planner drives with them when present."""
 FITTED_FOR_KEY, FITTED_FOR_DRIVING = "fitted_for", "driving"   # their summary says so
 SHRUNK_SUBDIR = "shrunk"       # <weights_dir>/driving/shrunk/<ego>.yaml: the shrunk fits
+PERSONAL_MODEL_KEY, SHRUNK_MODEL = "personal_model", "shrunk"
+"""On /reward_weights a shrunk fit says so in its summary (a file says it by its directory)."""
+TOPIC_SOURCE = "/reward_weights"
+"""How the planner names weights it received (``topic_source``), not read from a file."""
+DRIVING_RANK = 2
+"""``weights_rank`` of driving weights: general ones 2, an ego's own 3 (paper weights 0 / 1)."""
 
 
 def warm_up(driving: bool = False) -> str:
@@ -227,6 +233,7 @@ class EgoState:
     weights: RewardWeights | None = None
     weights_source: str = ""
     personalized: bool = False
+    rank: int = -1             # closed loop: ``weights_rank`` of the weights (-1: none yet)
     plans: int = 0
     misses: int = 0
     refused: int = 0           # cycles not published: non-finite outputs
@@ -250,6 +257,9 @@ class EgoState:
         self.weights = load_weights(path, expected_names=scored_names(closed_loop_driver))
         self.personalized = path.stem != "general"
         self.weights_source = str(path)
+        if closed_loop_driver is not None:
+            self.rank = weights_rank(self.weights, self.ego, closed_loop_driver,
+                                     path.parent.name == SHRUNK_SUBDIR) or 0
 
 
 def scored_names(closed_loop_driver: str | None) -> tuple[str, ...] | None:
@@ -286,8 +296,8 @@ def fitted_for_driving(weights: RewardWeights) -> bool:
 def closed_loop_weights_note(weights: RewardWeights, source: str | Path, driver: str
                              ) -> tuple[bool, str]:
     """(is a warning, one line) on the weights closed-loop ``driver`` drives with: the driving
-    weights' file and preferred headway, or a warning that they were not fitted for driving
-    (a driver that needs no weights: which file is loaded only)."""
+    weights' source (a file, or ``/reward_weights ...``) and preferred headway, or a warning
+    that they were not fitted for driving (a driver that needs no weights: which source only)."""
     model = None if driver == AUTO_DRIVER else driver_model(driver)
     if model is not None and model.weights_key is None:
         return False, f"{driver} drives (no reward weights; {source} loaded)"
@@ -296,9 +306,122 @@ def closed_loop_weights_note(weights: RewardWeights, source: str | Path, driver:
         own = f", preferred headway {float(h):.2f} s" if h is not None else ""
         return False, (f"drives with driving weights {source} ({len(weights.feature_names)} "
                        f"features, costs <= 0{own})")
+    if str(source).startswith(TOPIC_SOURCE):
+        return True, (f"drives with {source}: paper weights, NOT fitted for driving "
+                      "(`drivirl.py train --publish` publishes driving weights beside them)")
     return True, (f"drives with {source}: paper weights, NOT fitted for driving (no "
                   f"{DRIVING_SUBDIR}/ beside them; `drivirl.py train` writes "
                   f"<out>/{DRIVING_SUBDIR}/)")
+
+
+def topic_source(weights: RewardWeights) -> str:
+    """The name of received weights in the planner's log lines and diagnostics."""
+    kind = (" driving" + (" shrunk" if is_shrunk(weights) else "")
+            if fitted_for_driving(weights) else "")
+    return f"{TOPIC_SOURCE} (driver {weights.driver_id!r}{kind})"
+
+
+def is_shrunk(weights: RewardWeights) -> bool:
+    """True for a shrunk fit received on /reward_weights (``PERSONAL_MODEL_KEY``)."""
+    return (weights.summary or {}).get(PERSONAL_MODEL_KEY) == SHRUNK_MODEL
+
+
+def weights_rank(weights: RewardWeights, ego: int, driver: str, shrunk: bool) -> int | None:
+    """How well ``weights`` suit closed-loop ``driver`` driving ``ego`` (higher is better, the
+    order ``closed_loop_weights_path`` picks files in): driving weights before paper ones, the
+    ego's own before general. None: not for this ego or driver (another vehicle's; a shrunk fit
+    for any driver but ``shrunk``, a plain one for ``shrunk``; an ego's own driving fit for
+    ``general``)."""
+    general = weights.driver_id == "general"
+    if not general and weights.driver_id.rpartition(":")[2] != str(ego):
+        return None
+    driving = fitted_for_driving(weights)
+    if not general and driving and (shrunk != (driver == "shrunk") or driver == "general"):
+        return None
+    return (DRIVING_RANK if driving else 0) + (0 if general else 1)
+
+
+@dataclass(frozen=True)
+class WeightsOffer:
+    """What the closed-loop planner does with weights received for one ego: take them or not,
+    and the one line it logs (a warning when ``warn``)."""
+
+    take: bool
+    warn: bool
+    line: str
+
+
+def closed_loop_offer(st: EgoState, weights: RewardWeights, source: str, driver: str
+                      ) -> WeightsOffer | None:
+    """Received ``weights`` for ego ``st`` in closed loop: taken when they suit ``driver`` at
+    least as well as what it drives with now (``weights_rank``; a newer version of the same
+    kind replaces the old); paper weights never replace driving ones (refused, one warning
+    line). None: not for this ego or driver (nothing to say)."""
+    rank = weights_rank(weights, st.ego, driver, is_shrunk(weights))
+    if rank is None:
+        return None
+    if st.weights is None or rank >= st.rank:
+        warn, line = closed_loop_weights_note(weights, source, driver)
+        return WeightsOffer(True, warn, line)
+    if rank < DRIVING_RANK <= st.rank:
+        return WeightsOffer(False, True, f"ignored {source}: paper weights, NOT fitted for "
+                            f"driving; keeps driving weights {st.weights_source}")
+    return WeightsOffer(False, False, f"ignored {source} (general); keeps its own "
+                        f"{st.weights_source}")
+
+
+def take_weights(st: EgoState, weights: RewardWeights, source: str, driver: str) -> None:
+    """``st`` drives with ``weights`` from now on (closed loop: their ``weights_rank``)."""
+    swap_weights([st], weights, source)
+    st.rank = weights_rank(weights, st.ego, driver, is_shrunk(weights)) or 0
+
+
+def offer_weights(egos: dict[int, EgoState], weights: RewardWeights, source: str,
+                  driver: str) -> list[tuple[bool, str]]:
+    """Closed loop: received ``weights`` offered to every ego (``closed_loop_offer``), taken
+    where they suit; (is a warning, log line) per ego they were for (none: for no ego here)."""
+    lines = []
+    for st in egos.values():
+        offer = closed_loop_offer(st, weights, source, driver)
+        if offer is None:
+            continue
+        if offer.take:
+            take_weights(st, weights, source, driver)
+            lines.append((offer.warn, f"ego {st.ego}: weights swapped; ego {st.ego} "
+                                      f"{offer.line}"))
+        else:
+            lines.append((offer.warn, f"ego {st.ego}: {offer.line}"))
+    return lines
+
+
+@dataclass
+class WeightsWait:
+    """The closed-loop planner's wait for driving weights on /reward_weights before its first
+    answer (``until``: a monotonic time; None: no wait, or over)."""
+
+    until: float | None
+    wait_s: float
+
+    def ready(self, egos: dict[int, EgoState], now: float, weights_dir: Path | str
+              ) -> list[str] | None:
+        """None while waiting; else the warning lines of the egos that drive without driving
+        weights (at the end of the wait). ConfigError when an ego has no weights at all."""
+        if self.until is None:
+            return []
+        if all(st.rank >= DRIVING_RANK for st in egos.values()):
+            self.until = None
+            return []
+        if now < self.until:
+            return None
+        self.until = None
+        none = [st.ego for st in egos.values() if st.weights is None]
+        if none:
+            raise ConfigError(f"no weights for ego {none[0]}: none in {weights_dir} and none "
+                              f"on {TOPIC_SOURCE} within {self.wait_s:g} s",
+                              path="planner parameters", field="closed_loop_weights_wait_s")
+        return [f"ego {st.ego}: no driving weights on {TOPIC_SOURCE} within {self.wait_s:g} s;"
+                f" drives with {st.weights_source}" for st in egos.values()
+                if st.rank < DRIVING_RANK]
 
 
 def weights_targets(egos: dict[int, EgoState], weights: RewardWeights) -> list[EgoState]:

@@ -15,6 +15,9 @@ weights files. Used by the trainer node, ``ros2_ws/start_training.py`` and the r
   features, costs bounded at 0, preferred headways) on the same mapper after the protocol;
   ``write_run`` writes them to ``<out>/driving/`` beside the paper's files, which stay as
   ``write_weights`` writes them.
+- ``published_weights(paths, out_dir)``: what the trainer node latches on /reward_weights, the
+  files of the run as written: the driving weights (own, shrunk marked ``personal_model:
+  shrunk``, general), then the paper's (own, general last).
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from drivirl_nodes.core.errors import DataError
-from drivirl_nodes.core.reward import save_weights
+from drivirl_nodes.core.reward import RewardWeights, load_weights, save_weights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline import protocol, protocol_config
@@ -39,6 +42,12 @@ from drivirl_nodes.pipeline.driving_weights import (
     driving_config,
     fit_driving,
     write_driving_weights,
+)
+from drivirl_nodes.pipeline.planning import (
+    DRIVING_SUBDIR,
+    PERSONAL_MODEL_KEY,
+    SHRUNK_MODEL,
+    SHRUNK_SUBDIR,
 )
 from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
@@ -207,6 +216,31 @@ def write_run(run: TrainingRun, out_dir: str | Path, run_summary: dict | None = 
                                           *(r.key for r in run.driving.drivers)]))
         paths += write_driving_weights(run.driving, out_dir, stems, run_summary)
     return paths
+
+
+def published_weights(paths: Sequence[Path], out_dir: str | Path) -> list[RewardWeights]:
+    """The weights the trainer publishes, read back from the files ``write_run`` wrote (so a
+    planner fed from the topic drives with exactly what a planner reading the directory does):
+    ``driving/<id>.yaml``, ``driving/shrunk/<id>.yaml`` (their summary marked
+    ``PERSONAL_MODEL_KEY: shrunk``: a message has no directory), ``driving/general.yaml``, then
+    the paper's ``<id>.yaml`` and ``general.yaml`` last (a depth-1 subscriber gets those). The
+    ablations are not published."""
+    out = Path(out_dir)
+    groups = []
+    for path in map(Path, paths):
+        rel = path.relative_to(out)
+        general = rel.name == "general.yaml"
+        group = {(DRIVING_SUBDIR,): 2 if general else 0, (DRIVING_SUBDIR, SHRUNK_SUBDIR): 1,
+                 (): 4 if general else 3}.get(rel.parts[:-1])
+        if group is not None:                             # None: an ablation
+            groups.append((group, path))
+    msgs = []
+    for _group, path in sorted(groups, key=lambda g: g[0]):    # stable: drivers in file order
+        w = load_weights(path)
+        if path.parent.name == SHRUNK_SUBDIR:
+            w = replace(w, summary={**w.summary, PERSONAL_MODEL_KEY: SHRUNK_MODEL})
+        msgs.append(w)
+    return msgs
 
 
 def save_run(run: TrainingRun, path: str | Path) -> Path:

@@ -16,6 +16,10 @@ run time by /reward_weights messages (latched) whose driver_id is the ego (or ``
 egos without personalized weights). Closed loop: from ``<weights_dir>/driving/`` (the driving
 weights ``train`` writes; ``pipeline.planning.closed_loop_weights_path``) when it exists, any
 registered feature set; the log says which file drives, a warning when it is not driving weights.
+Closed loop, /reward_weights (``train --publish``): driving weights are taken, the ego's own
+first; paper ones never replace them (``pipeline.planning.closed_loop_offer``, one line). With
+``closed_loop_weights_wait_s`` > 0 no world start is answered before driving weights came (at
+most that long; then what it has drives, or exit 2 with none). Open loop ignores driving weights.
 
 Receiving runs in an executor thread (callbacks only buffer); planning runs in the main thread,
 so the node always knows the newest sim time and can tell a late plan (deadline miss). When to
@@ -71,12 +75,16 @@ from drivirl_nodes.pipeline.planning import (
     EgoState,
     OpenLoopStrategy,
     PlanOutput,
+    WeightsWait,
     WorldStartRequest,
     checked_weights,
     closed_loop_weights_note,
+    fitted_for_driving,
+    offer_weights,
     road_named,
     scored_names,
     swap_weights,
+    topic_source,
     warm_up,
     weights_targets,
 )
@@ -121,6 +129,7 @@ class PlannerNode(Node):
         cl_selection = str(p("closed_loop_selection", "most_probable").value)
         cl_seed = int(p("closed_loop_seed", 0).value)
         cl_driver = str(p("closed_loop_driver", AUTO_DRIVER).value)
+        self.weights_wait_s = float(p("closed_loop_weights_wait_s", 0.0).value)
 
         if self.mode not in MODES:
             raise ConfigError(f"unknown environment_mode {self.mode!r} (forecast | log_replay)",
@@ -136,8 +145,17 @@ class PlannerNode(Node):
         if not self.ego_ids:
             raise ConfigError("no ego vehicle ids", path="planner parameters", field="ego_ids")
         self.egos = {e: EgoState(e) for e in self.ego_ids}
+        wait = self.closed_loop and self.weights_wait_s > 0
         for st in self.egos.values():
-            st.load_file_weights(self.weights_dir, cl_driver if self.closed_loop else None)
+            try:
+                st.load_file_weights(self.weights_dir, cl_driver if self.closed_loop else None)
+            except ConfigError:
+                if not wait:
+                    raise
+                self.get_logger().info(f"ego {st.ego}: no weights in {self.weights_dir}; "
+                                       f"waits up to {self.weights_wait_s:g} s for "
+                                       f"{common.TOPIC_WEIGHTS}")
+                continue
             if self.closed_loop:
                 warn, line = closed_loop_weights_note(st.weights, st.weights_source, cl_driver)
                 (self.get_logger().warning if warn else self.get_logger().info)(
@@ -165,9 +183,10 @@ class PlannerNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, common.TOPIC_MARKERS, common.stream_qos(10))
         self.pub_diag = self.create_publisher(diag.DiagnosticArray, common.TOPIC_DIAGNOSTICS, qos)
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
-        # depth > 1: the trainer latches one message per driver plus the general set
+        # depth > 1: the trainer latches per driver its paper, driving and shrunk driving
+        # weights plus the two general sets (123 for the I-80 minute's 40 drivers)
         self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights,
-                                 common.latched_qos(depth=100))
+                                 common.latched_qos(depth=1000))
         if self.closed_loop:
             self._init_closed_loop(cl_selection, cl_seed, cl_driver, road)
         elif self.mode == "forecast":
@@ -194,6 +213,9 @@ class PlannerNode(Node):
         self.cl_digest = self.cl.digest
         self.cl_pending: list = []
         self.cl_last_stamp: int | None = None       # the stamp answered last
+        # answer no world start before driving weights came (closed_loop_weights_wait_s)
+        self.cl_wait = WeightsWait(time.monotonic() + self.weights_wait_s, self.weights_wait_s
+                                   ) if self.weights_wait_s > 0 else WeightsWait(None, 0.0)
         # latched, depth 1: a replay matched late still gets the answer; a replay of a later
         # run never gets more than the last one (its stamps are the periods' frames)
         self.pub_reference = self.create_publisher(ClosedLoopReference, common.TOPIC_REFERENCE,
@@ -208,7 +230,7 @@ class PlannerNode(Node):
 
     def _closed_loop_step(self) -> None:
         """Each pending world start -> the reference of that period on /planner/reference."""
-        if self.sched.road is None:
+        if self.sched.road is None or not self._closed_loop_weights_ready():
             return
         self.cl.road = self.sched.road
         with self.lock:
@@ -262,6 +284,13 @@ class PlannerNode(Node):
             self._publish_diag(f"drivirl_planner: status ego {st.ego}", kv,
                                cv.stamp_from_seconds(t_s))
 
+    def _closed_loop_weights_ready(self) -> bool:
+        """False while waiting for driving weights (``closed_loop_weights_wait_s``)."""
+        lines = self.cl_wait.ready(self.egos, time.monotonic(), self.weights_dir)
+        for line in lines or ():
+            self.get_logger().warning(line)
+        return lines is not None
+
     # ---- weights -----------------------------------------------------------------------------
     def on_weights(self, msg: RewardWeights) -> None:
         with self.lock:
@@ -271,10 +300,20 @@ class PlannerNode(Node):
     def _apply_weights(self, msg: RewardWeights) -> None:
         src = f"/reward_weights (driver {msg.driver_id!r})"
         try:
-            w = checked_weights(cv.weights_from_msg(msg), src,
-                                scored_names(self.cl.driver if self.closed_loop else None))
+            w = cv.weights_from_msg(msg)
+            if not self.closed_loop and fitted_for_driving(w):
+                if weights_targets(self.egos, w):   # open loop scores the paper's eight
+                    self.get_logger().info(f"{topic_source(w)}: driving weights, not for "
+                                           "the open-loop planner; ignored")
+                return
+            w = checked_weights(w, src, scored_names(self.cl.driver if self.closed_loop
+                                                     else None))
         except (ConfigError, ValueError) as exc:
             self.get_logger().error(f"ignored weights message: {exc}")
+            return
+        src = topic_source(w)
+        if self.closed_loop:
+            self._offer_weights(w, src)
             return
         targets = weights_targets(self.egos, w)
         if not targets:
@@ -282,12 +321,18 @@ class PlannerNode(Node):
             return
         swap_weights(targets, w, src)
         for st in targets:
-            if self.closed_loop:      # says what drives now, as at the start
-                warn, line = closed_loop_weights_note(w, src, self.cl.driver)
-                (self.get_logger().warning if warn else self.get_logger().info)(
-                    f"ego {st.ego}: weights swapped; ego {st.ego} {line}")
+            self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
+
+    def _offer_weights(self, w, src: str) -> None:
+        """Closed loop: received weights taken or refused per ego, one line each."""
+        lines = offer_weights(self.egos, w, src, self.cl.driver)
+        for warn, line in lines:     # one call site per severity (rclpy's loggers insist)
+            if warn:
+                self.get_logger().warning(line)
             else:
-                self.get_logger().info(f"ego {st.ego}: weights swapped to {src}")
+                self.get_logger().info(line)
+        if not lines:
+            self.get_logger().info(f"{src}: not for an ego or driver here, ignored")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def _malformed(self, topic: str, exc: Exception) -> None:

@@ -4,10 +4,13 @@ Reads the bags (``/traffic`` + latched ``/road``; truncated bags recovered), run
 (personalized weights per driver, general weights pooled over drivers, and the ablations) with
 the drivers on Dask (``training.train``), writes ``<out_dir>/<driver>.yaml`` + ``general.yaml``
 (ablations in ``<out_dir>/<variant>/``; the driving weights in ``<out_dir>/driving/`` unless
-``driving: false``, as ``drivirl.py train`` writes them), then publishes every proposed weight
-set on ``/reward_weights`` (reliable, transient-local: a late planner still gets them; general last,
-so a depth-1 subscriber gets the general weights) and keeps them latched until Ctrl-C (or for
-``linger_s`` seconds).
+``driving: false``, as ``drivirl.py train`` writes them), then publishes the files it wrote
+(``training.published_weights``: the driving weights, own, shrunk and general, their summary
+saying ``fitted_for: driving``, then the paper's proposed weights, general last, so a depth-1
+subscriber gets the general weights; not the ablations) on ``/reward_weights`` (reliable,
+transient-local: a late planner still gets them) and keeps them latched until Ctrl-C (or for
+``linger_s`` seconds). A closed-loop planner drives with the driving ones, an open-loop planner
+plans with the paper's.
 
 Parameters (config/trainer.yaml): bags, data, location, drivers ([] = all with min_scenes),
 min_scenes (0 = the mode's default), mode ('clean' | 'paper'), variants, seed, n_train (0 =
@@ -44,7 +47,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.io import conversions as cv
-from drivirl_nodes.pipeline import online_adapt, training
+from drivirl_nodes.pipeline import online_adapt, planning, training
 from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
 
@@ -98,18 +101,20 @@ class TrainerNode(Node):
         log.info(f"trained {len(res.personalized)} drivers ({config.mode} mode) in "
                  f"{run.seconds:.1f} s on {run.n_workers} worker(s); wrote {len(paths)} weights "
                  f"files to {self.out_dir}")
-        msgs = [cv.weights_to_msg(w) for _k, ws in sorted(res.personalized.items())
-                for v, w in ws.items() if v == "proposed"]
-        if "proposed" in res.general:
-            msgs.append(cv.weights_to_msg(res.general["proposed"]))
+        weights = training.published_weights(paths, self.out_dir)
+        msgs = [cv.weights_to_msg(w) for w in weights]
+        n_driving = sum(planning.fitted_for_driving(w) for w in weights)
         base = common.latched_qos()
         qos = QoSProfile(history=base.history, depth=max(1, len(msgs)),
                          reliability=base.reliability, durability=base.durability)
         self.pub = self.create_publisher(RewardWeights, common.TOPIC_WEIGHTS, qos)
         for m in msgs:
             self.pub.publish(m)
-        log.info(f"published {len(msgs)} weight sets on {common.TOPIC_WEIGHTS} (latched)")
-        print(f"[trainer] done: {len(msgs)} weight sets, out {self.out_dir}", flush=True)
+        log.info(f"published {len(msgs)} weight sets on {common.TOPIC_WEIGHTS} (latched): "
+                 f"{n_driving} driving, {len(msgs) - n_driving} paper")
+        print(f"[trainer] done: {len(msgs)} weight sets ({n_driving} driving, "
+              f"{len(msgs) - n_driving} paper) latched on {common.TOPIC_WEIGHTS}, out "
+              f"{self.out_dir}", flush=True)
         t_end = time.monotonic() + self.linger_s if self.linger_s >= 0 else float("inf")
         while rclpy.ok() and time.monotonic() < t_end:
             rclpy.spin_once(self, timeout_sec=0.1)
