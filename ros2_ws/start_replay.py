@@ -82,12 +82,13 @@ def main(argv: list[str]) -> int:
     print(f"[drivirl] source: {label}", flush=True)
     sup = launch.Supervisor()   # SIGINT/SIGTERM: one clean stop; a dead recorder is reported
     rec = None
+    token = launch.recording_token()      # what this run's recorder made is marked with it
     try:
         if not a.no_record:
             rec = sup.start("recorder", {"bag_name": path.name, "bags_dir": str(path.parent),
                                          "metadata": [
                 f"drivirl.source={label}", f"drivirl.synthetic={str(synthetic).lower()}",
-                f"drivirl.smoothing={a.smoothing}"]})
+                f"drivirl.smoothing={a.smoothing}", f"{launch.RECORDING_KEY}={token}"]})
         bridge = sup.adopt("foxglove_bridge", launch.start_foxglove(a))
         sup.start("replay", {
             "source": str(source), "location": a.location, "rate": a.rate,
@@ -107,27 +108,32 @@ def main(argv: list[str]) -> int:
         sup.stop()
     if rec is None:
         return rc
-    return finish(path, final, rc, rec.returncode)
+    return finish(path, final, rc, rec.returncode, token)
 
 
-def finish(path: Path, final: Path, rc: int, rec_rc: int | None) -> int:
+def finish(path: Path, final: Path, rc: int, rec_rc: int | None, token: str) -> int:
     """The recording's fate: a bag that holds nothing is removed (bad input, a Ctrl-C before
     the first frame: no empty bag left to break the next run); a recording under a temporary
     name (--force) replaces the old bag only when the run succeeded, else is discarded; what
-    remains is reported."""
+    remains is reported. A bag under ``final`` that this run's recorder did not make (another
+    run of the same name made it after our check, ours refused: ``token``) is never touched."""
     if not path.is_dir():
         if rc == 0:
             print(f"[drivirl] no bag was written at {final}", file=sys.stderr)
             return 1
         return rc
+    if path == final and not launch.recorded_by(path, token):
+        print(f"[drivirl] {final} is another run's bag (same name): left as it was",
+              file=sys.stderr, flush=True)
+        return rc or 2
     if rec_rc == 2:       # the recorder refused (one error line of its own): nothing recorded
         shutil.rmtree(path, ignore_errors=True)
         return rc or 2
     if rc == 2 or _empty_bag(path):
         shutil.rmtree(path, ignore_errors=True)
         if rc != 2:
-            print(f"[drivirl] nothing was recorded; no bag left at {final}", file=sys.stderr,
-                  flush=True)
+            left = f"{final} was left as it was" if path != final else f"no bag left at {final}"
+            print(f"[drivirl] nothing was recorded; {left}", file=sys.stderr, flush=True)
         return rc or 1
     return launch.settle_bag(path, final, rc)
 

@@ -80,10 +80,11 @@ def check_source(source: str) -> None:
     sources.load_source(source)
 
 
-def record(source: str, final: Path, tmp: Path) -> Path:
+def record(source: str, final: Path, tmp: Path, force: bool) -> Path:
     """Replay ``source`` and record it (two node processes over DDS) under the temporary name
     ``tmp``; only a complete recording becomes ``final`` (an old bag of that name is replaced
-    only then). A failed or interrupted one is removed: no empty or partial bag stays behind."""
+    only then, and only with ``force``: a bag another run made under that name meanwhile is
+    never replaced). A failed or interrupted one is removed: no empty or partial bag stays."""
     try:
         rec = launch.start("recorder", {"bag_name": tmp.name, "bags_dir": str(tmp.parent),
                                         "metadata": [f"drivirl.source={source}"]},
@@ -104,10 +105,10 @@ def record(source: str, final: Path, tmp: Path) -> Path:
             what = info.summary() if info.lossy else "the recorder's counts are missing"
             raise DrivirlError(f"recording of {source} is not complete ({what}); not training "
                                f"on it{'' if not final.exists() else f', {final} left as it was'}")
+        return launch.finish_bag(tmp, final, force)
     except BaseException:
         launch.drop_bag(tmp, final)
         raise
-    return launch.finish_bag(tmp, final)
 
 
 def headline(run, out: str) -> None:
@@ -139,7 +140,7 @@ def main(argv: list[str]) -> int:
             check_source(src)
         for src, (final, tmp) in zip(a.data, targets):
             cmd.stage = f"recording {src}"
-            bags.append(record(src, final, tmp))
+            bags.append(record(src, final, tmp, a.force))
         if not bags:
             print("error: give --bag (recorded bags) or --data (record first)", file=sys.stderr)
             return 2

@@ -1,10 +1,13 @@
 """Nothing is ever lost or misattributed by a documented flow (issue 22): bag names behave like
 ``ros2 bag record -o`` (an existing one refused with one line, exit 2, unless --force, which
-replaces it only after the new recording succeeded), Ctrl-C leaves nothing half-written and
+replaces it only after the new recording succeeded; a bag another run made under the same name
+is never deleted or replaced; a forced re-record stopped by Ctrl-C keeps the old bag), Ctrl-C
+leaves nothing half-written and
 exits 130 with one line, and a recovered bag keeps its source and the replay's count. Real
 startup scripts, real node processes over DDS, real bags."""
 from __future__ import annotations
 
+import importlib.util
 import re
 import shutil
 import signal
@@ -16,9 +19,11 @@ import pytest
 
 pytest.importorskip("rclpy", reason="rclpy is provided by `ros2_ws/drivirl.py test`")
 
+from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.io import bagcheck, bagio
 from drivirl_nodes.ros import launch
 from tests.ros.flows_helpers import (
+    WS,
     hidden_leftovers,
     interrupt_when,
     run,
@@ -96,6 +101,54 @@ def test_force_replaces_the_bag_only_after_the_new_recording_succeeded(tmp_path,
     assert _custom(bag)["drivirl.synthetic"] == "false"         # replaced by the new one
     assert _custom(bag)[bagcheck.PUBLISHED_KEY] == "30"
     assert hidden_leftovers(tmp_path / "bags") == []
+
+
+def _start_replay():
+    """ros2_ws/start_replay.py as a module (its ``finish``: what happens to a recording)."""
+    spec = importlib.util.spec_from_file_location("start_replay", WS / "start_replay.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_another_runs_bag_of_the_same_name_is_never_deleted(box, i80_bag, tmp_path, capsys):
+    """Two runs given one new name at once both pass the name check; the second's recorder
+    then refuses the first's bag (exit 2), or the second is stopped before its recorder made
+    anything: neither removes the bag it did not make (it used to: ``rmtree`` of the name).
+    ``train --data`` records under a temporary name: the later run never replaces the bag
+    the other run finished meanwhile (no --force), its own recording dropped. A forced
+    re-record that does not complete (Ctrl-C) drops only its temporary bag."""
+    root, _env = box
+    old = root / "bags" / "old"
+    finish = _start_replay().finish
+    token = launch.recording_token()
+    for rc, rec_rc in ((2, 2), (130, 130), (2, 0)):
+        assert finish(old, old, rc, rec_rc, token) == rc
+        _old_intact(root, i80_bag)
+    mine = tmp_path / "mine"               # a stop before the first frame, by this run's own
+    with bagio.BagWriter(mine, {launch.RECORDING_KEY: token}):      # recorder: removed
+        pass
+    assert finish(mine, mine, 130, 130, token) == 130 and not mine.exists()
+    # a forced re-record (under a temporary name) stopped by Ctrl-C, before or after its first
+    # frame: the temporary bag goes, the old one stays, and the line says so
+    empty = tmp_path / ".old.partial-2"
+    with bagio.BagWriter(empty, {launch.RECORDING_KEY: token}):
+        pass
+    assert finish(empty, old, 130, 130, token) == 130 and not empty.exists()
+    assert f"nothing was recorded; {old} was left as it was" in capsys.readouterr().err
+    tmp = tmp_path / ".old.partial-1"
+    shutil.copytree(i80_bag, tmp)
+    assert launch.settle_bag(tmp, old, 130) == 130 and not tmp.exists()
+    assert f"the new recording did not complete (exit 130): {old} was left as it was" in \
+        capsys.readouterr().err
+    _old_intact(root, i80_bag)
+    shutil.copytree(i80_bag, tmp)
+    with pytest.raises(DrivirlError, match="appeared while this run recorded"):
+        launch.finish_bag(tmp, old, force=False)
+    _old_intact(root, i80_bag)
+    assert tmp.is_dir()                    # the caller drops it (train --data: drop_bag)
+    launch.finish_bag(tmp, tmp_path / "new", force=False)
+    assert (tmp_path / "new" / "metadata.yaml").exists() and not tmp.exists()
 
 
 def test_ctrl_c_during_train_recording_leaves_no_bag_and_exits_130(tmp_path, i80_path):

@@ -249,6 +249,12 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     return out
 
 
+def saved_custom_data(path: str | Path) -> dict[str, str]:
+    """The custom data of a bag directory, closed (``custom_data``) or still being written /
+    left by a dead writer (its side file); {} when there is none."""
+    return custom_data(path) or _sidecar(Path(path))
+
+
 def _sidecar(path: Path) -> dict[str, str]:
     """The custom data a dead writer saved (``CUSTOM_SIDECAR``), {} when none is readable."""
     try:

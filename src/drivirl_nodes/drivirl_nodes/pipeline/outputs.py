@@ -5,6 +5,8 @@ Ctrl-C, an error or a full disk never leaves a half-written directory under the 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
 import shutil
 from collections.abc import Iterator
@@ -32,6 +34,33 @@ def replace_dir(tmp: str | Path, final: str | Path) -> Path:
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+_AT_FDCWD, _RENAME_NOREPLACE = -100, 1
+
+
+def rename_new(tmp: str | Path, final: str | Path) -> Path:
+    """Move the finished ``tmp`` to ``final`` only if nothing is there: FileExistsError
+    otherwise, and ``final`` is left as it was (another run of the same name may have made it
+    after our check). Atomic on Linux (``renameat2(RENAME_NOREPLACE)``); elsewhere a check,
+    then ``os.rename``, which refuses a non-empty directory."""
+    tmp, final = Path(tmp), Path(final)
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        rc = libc.renameat2(_AT_FDCWD, os.fsencode(tmp), _AT_FDCWD, os.fsencode(final),
+                            _RENAME_NOREPLACE)
+        err = ctypes.get_errno() if rc != 0 else 0
+    except (AttributeError, OSError):           # no renameat2 in this libc
+        rc, err = -1, errno.ENOSYS
+    if rc == 0:
+        return final
+    if err in (errno.ENOSYS, errno.EINVAL):
+        if final.exists():
+            raise FileExistsError(errno.EEXIST, "exists", str(final))
+        os.rename(tmp, final)
+        return final
+    raise FileExistsError(err, os.strerror(err), str(final)) if err in (
+        errno.EEXIST, errno.ENOTEMPTY) else OSError(err, os.strerror(err), str(final))
 
 
 @contextlib.contextmanager

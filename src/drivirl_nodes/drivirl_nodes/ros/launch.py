@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ from drivirl_nodes.core.errors import ConfigError, DrivirlError
 from drivirl_nodes.io import bagio
 from drivirl_nodes.paths import CONFIG_DIR as CONFIG
 from drivirl_nodes.paths import PROJECT_ROOT as ROOT
-from drivirl_nodes.pipeline.outputs import partial_path, replace_dir
+from drivirl_nodes.pipeline.outputs import partial_path, rename_new, replace_dir
 
 
 def node_executable(node: str) -> list[str]:
@@ -196,10 +197,35 @@ def bag_target(bags_dir: str | Path, name: str, force: bool, always_temp: bool =
     return final, (partial_path(final) if (final.exists() or always_temp) else final)
 
 
-def finish_bag(recorded: Path, final: Path) -> Path:
-    """The finished recording under its name (replacing an old bag only now)."""
+RECORDING_KEY = "drivirl.recording"
+"""Custom data naming the run whose recorder made a bag (``recording_token``): a run removes
+only a bag its own recorder made, never one another run made under the same name."""
+
+
+def recording_token() -> str:
+    """This run's recording id (``RECORDING_KEY``: give it to the recorder's metadata)."""
+    return f"{os.getpid()}-{uuid.uuid4().hex[:12]}"
+
+
+def recorded_by(path: Path, token: str) -> bool:
+    """True when the bag directory ``path`` was made by the recorder given ``token``."""
+    return bagio.saved_custom_data(path).get(RECORDING_KEY) == token
+
+
+def finish_bag(recorded: Path, final: Path, force: bool = True) -> Path:
+    """The finished recording under its name: ``force`` replaces an old bag only now; without
+    it a bag that appeared there meanwhile (another run of the same name) is never replaced:
+    DrivirlError, the other bag left as it was."""
     if Path(recorded) != Path(final):
-        replace_dir(recorded, final)
+        if force:
+            replace_dir(recorded, final)
+        else:
+            try:
+                rename_new(recorded, final)
+            except FileExistsError:
+                raise DrivirlError(f"bag {final} appeared while this run recorded (another "
+                                   "run with the same name?): it was left as it was; choose "
+                                   "another name") from None
     return final
 
 

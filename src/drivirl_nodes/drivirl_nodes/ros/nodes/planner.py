@@ -184,7 +184,7 @@ class PlannerNode(Node):
         self.pub_diag = self.create_publisher(diag.DiagnosticArray, common.TOPIC_DIAGNOSTICS, qos)
         self.create_subscription(RoadDescription, common.TOPIC_ROAD, self.on_road, common.latched_qos())
         # depth > 1: the trainer latches per driver its paper, driving and shrunk driving
-        # weights plus the two general sets (123 for the I-80 minute's 40 drivers)
+        # weights plus the two general sets (125 for the I-80 minute's 41 drivers)
         self.create_subscription(RewardWeights, common.TOPIC_WEIGHTS, self.on_weights,
                                  common.latched_qos(depth=1000))
         if self.closed_loop:
@@ -200,7 +200,8 @@ class PlannerNode(Node):
             f"planning egos {self.ego_ids} every {self.period_s:g} s "
             f"({'closed loop, driver ' + (cl_driver or 'reward') if self.closed_loop else self.mode}"
             f", {s.sampling} sampling, {s.environment} environment, T={s.temperature:g}); "
-            "weights: " + ", ".join(f"{e}: {st.weights_source}" for e, st in self.egos.items()))
+            "weights: " + ", ".join(f"{e}: {st.weights_source or 'from ' + common.TOPIC_WEIGHTS}"
+                                    for e, st in self.egos.items()))
 
     # ---- closed loop -------------------------------------------------------------------------
     def _init_closed_loop(self, selection: str, seed: int, driver: str, road) -> None:
@@ -317,7 +318,7 @@ class PlannerNode(Node):
             return
         targets = weights_targets(self.egos, w)
         if not targets:
-            self.get_logger().info(f"weights for driver {w.driver_id!r}: not an ego here, ignored")
+            self.get_logger().debug(f"weights for driver {w.driver_id!r}: not an ego here, ignored")
             return
         swap_weights(targets, w, src)
         for st in targets:
@@ -332,7 +333,7 @@ class PlannerNode(Node):
             else:
                 self.get_logger().info(line)
         if not lines:
-            self.get_logger().info(f"{src}: not for an ego or driver here, ignored")
+            self.get_logger().debug(f"{src}: not for an ego or driver here, ignored")
 
     # ---- callbacks (executor thread: buffer only) ---------------------------------------------
     def _malformed(self, topic: str, exc: Exception) -> None:
