@@ -208,8 +208,9 @@ def _fallback_clause(fallbacks: np.ndarray, planner: bool) -> str:
     f = fallbacks[np.isfinite(fallbacks)]
     if not f.size or not (planner or f.any()):
         return ""
-    return f"; the emergency fallback drove {int(f.sum())} re-plans (in {int((f > 0).sum())} " \
-        f"passes)"
+    n, passes = int(f.sum()), int((f > 0).sum())
+    return f"; the emergency fallback drove {n} re-plan{'' if n == 1 else 's'} (in {passes} " \
+        f"pass{'' if passes == 1 else 'es'})"
 
 
 def _planner_line(args: Mapping) -> str:
