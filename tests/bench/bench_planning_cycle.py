@@ -58,7 +58,7 @@ from drivirl_nodes.core.sampler import (
     human_candidate,
     sample_candidates,
 )
-from tests.reference import planner_ref
+from tests.reference import planner_ref, planner_staged
 from tests.reference.environment_ref import rollout_loop
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -315,8 +315,10 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
     paper's candidates + stop / IDM / IDM+MOBIL ones, the rollout, the safety layer, the
     12-feature reward), per stage and as plan() runs it, beside its straightforward form
     (tests/reference/planner_ref.plan, the cycle before its cost was cut) and the compiled
-    paper cycle, the three called in turn in the same rounds (their ratios hold on a loaded
-    machine): wall and CPU (process) time, and whether both chose the same candidate."""
+    paper cycle, called in turn in the same rounds (their ratios hold on a loaded
+    machine), and the same cycle stage by stage (tests/reference/planner_staged.plan: plan()
+    before its stages were fused into compiled calls): wall and CPU (process) time, and
+    whether plan() and the reference chose the same candidate."""
     names = DRIVING_FEATURE_NAMES
     w = RewardWeights("bench", names, np.array([5.6, -0.8, -8.0, -4.7, -2.6, 1.3, -10.0, -3.7,
                                                 -4.4, -1.6, -2.4, -8.1]),
@@ -377,10 +379,11 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
     a = plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
     b = planner_ref.plan(scene, None, road, w, scfg, ecfg, dcfg, np.random.default_rng(0), v0)
     paper = make_cycle(scene, road, (planner_rollout, compute_features, EnvironmentConfig))
-    (tp, cp), (tr, cr), (_, cc) = timed(
+    (tp, cp), (tr, cr), (_, cc), (_, cs) = timed(
         (lambda r: plan(scene, None, road, w, scfg, ecfg, dcfg, r, v0),
          lambda r: planner_ref.plan(scene, None, road, w, scfg, ecfg, dcfg, r, v0),
-         lambda r: paper()), cycles)
+         lambda r: paper(),
+         lambda r: planner_staged.plan(scene, None, road, w, scfg, ecfg, dcfg, r, v0)), cycles)
     print(f"  driving cycle (M={m} candidates, safety tier {sa.tier}, {int(sa.allowed.sum())} "
           f"allowed) over {cycles} cycles [ms] (load average {load_average()}):")
     for i, name in enumerate(DRIVING_STAGES):
@@ -391,11 +394,16 @@ def bench_driving(scene, road, cycles: int, numpy_ms: float | None,
           f"(tests/reference/planner_ref.plan, {len(tr)} cycles)")
     print(f"    paper cycle CPU {stats(cc)}; fastest CPU {cc.min():.3f} (the compiled paper "
           f"cycle above; plan(), the reference and this called in turn, {cycles} rounds)")
+    print(f"    staged    CPU {stats(cs)}; fastest CPU {cs.min():.3f} (the same cycle stage by "
+          f"stage through the public stage functions, tests/reference/planner_staged.plan: "
+          f"plan() before its stages were fused)")
     same = np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m)
     print(f"  -> plan() chose candidate {a.chosen} (tier {a.tier}), the reference {b.chosen} "
           f"(tier {b.tier}); same trajectory: {same}")
     print(f"  -> plan() / reference median CPU: {cpu:.3f} / {np.median(cr):.3f} ms = "
           f"1/{np.median(cr) / cpu:.2f}")
+    print(f"  -> plan() / the staged cycle median CPU, called in turn: {cpu:.3f} / "
+          f"{np.median(cs):.3f} ms = {cpu / np.median(cs):.2f}x")
     print(f"  -> plan() / the compiled paper cycle median CPU, called in turn: {cpu:.3f} / "
           f"{np.median(cc):.3f} ms = {cpu / np.median(cc):.2f}x (fastest "
           f"{cp.min() / cc.min():.2f}x)")
