@@ -185,6 +185,72 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
                                                          L_e, W_e, lanes))
 
 
+PRUNE_STEPS = 8         # the steps of one window of the lateral prune (``assess_kernel``)
+PRUNE_MARGIN_M = 1e-6   # far above the rounding of the bound and of the tests it stands for
+
+
+@njit(cache=True, nogil=True)
+def _neighbour_windows(nx, ny, present, n_windows):
+    """Per (candidate or 1, neighbour, window of ``PRUNE_STEPS`` steps from step 1): the
+    neighbour's x and y range over its present steps there (rows x_lo, x_hi, y_lo, y_hi), and
+    whether it is present there at all and finite (row 4: 1 none present, 0 some, NaN some
+    non-finite value)."""
+    Mn, N, S1 = nx.shape
+    out = np.empty((Mn, N, n_windows, 5))
+    for m in range(Mn):
+        for i in range(N):
+            for w in range(n_windows):
+                x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
+                empty, finite = 1.0, True
+                for k in range(1 + w * PRUNE_STEPS, min(S1, 1 + (w + 1) * PRUNE_STEPS)):
+                    if not present[m, i, k]:
+                        continue
+                    x, y = nx[m, i, k], ny[m, i, k]
+                    empty = 0.0
+                    if not (math.isfinite(x) and math.isfinite(y)):
+                        finite = False
+                        continue
+                    x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+                    y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+                out[m, i, w, 0], out[m, i, w, 1] = x_lo, x_hi
+                out[m, i, w, 2], out[m, i, w, 3] = y_lo, y_hi
+                out[m, i, w, 4] = empty if finite else math.nan
+    return out
+
+
+@njit(cache=True, inline="always")
+def _near_in_window(nb, m, cs, ex, ey, m_e, k0, k1, reach, near):
+    """The neighbours (in index order, into ``near``; their count returned) that may come
+    within ``reach`` [m] (+ ``PRUNE_MARGIN_M``) of the ego's heading line laterally at some step
+    k0..k1 of candidate m_e: at each such step the lateral distance |dy c - dx s| is at least
+    |dy| min|c| - |dx| max|s| over the window, with |dy|, |dx| bounded by the two x and y
+    ranges. A neighbour not present there is left out; a non-finite value keeps it."""
+    x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
+    c_min, s_max = math.inf, 0.0
+    finite = True
+    for k in range(k0, k1 + 1):
+        x, y = ex[m_e, k], ey[m_e, k]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(cs[0, k]) and
+                math.isfinite(cs[1, k])):
+            finite = False
+        x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+        y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+        c_min, s_max = min(c_min, abs(cs[0, k])), max(s_max, abs(cs[1, k]))
+    w, n = (k0 - 1) // PRUNE_STEPS, 0
+    for i in range(nb.shape[1]):
+        flag = nb[m, i, w, 4]
+        if flag == 1.0:                          # not present in the window
+            continue
+        if finite and flag == 0.0:
+            dy = max(nb[m, i, w, 2] - y_hi, y_lo - nb[m, i, w, 3], 0.0)
+            dx = max(nb[m, i, w, 1] - x_lo, x_hi - nb[m, i, w, 0])
+            if dy * c_min - dx * s_max > reach[i] + PRUNE_MARGIN_M:
+                continue
+        near[n] = i
+        n += 1
+    return n
+
+
 @njit(cache=True, nogil=True)
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
@@ -192,14 +258,25 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                   unsafe_merge, blamed):
     """The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
     where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
-    for every candidate) into at_fault, offroad, deficit, unsafe_merge, blamed (M,)."""
+    for every candidate) into at_fault, offroad, deficit, unsafe_merge, blamed (M,). A
+    neighbour that cannot come laterally within the overlap or the margin of the ego's heading
+    line at any step of a window of ``PRUNE_STEPS`` steps is not visited there
+    (``_near_in_window``: it would pass neither test, the same results); the others are
+    visited in index order at every step, as without the prune."""
     M, S1 = ex.shape
     N = nx.shape[1]
     has_lanes = lanes.shape[1] > 0
     shared = nx.shape[0] == 1
     half_l, half_w = np.empty(N), np.empty(N)      # the pair's half sizes, as the tests write them
+    reach = np.empty(N)          # farther laterally than this, a neighbour is skipped (below)
     for i in range(N):
         half_l[i], half_w[i] = (L_e + nlen[i]) / 2, (W_e + nwid[i]) / 2
+        reach[i] = half_w[i] + lat_margin if lat_margin >= 0.0 else \
+            (half_w[i] if lat_margin < 0.0 else math.nan)           # NaN: never skipped
+    n_windows = max(1, (S1 - 1 + PRUNE_STEPS - 1) // PRUNE_STEPS)
+    nb = _neighbour_windows(nx, ny, present, n_windows)
+    cs = np.empty((2, S1))
+    near = np.empty(N, np.int64)
     for m_e in range(M):
         m = 0 if shared else m_e
         k_end = stop[m_e]
@@ -225,8 +302,15 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
         corner_lane = -1                              # the lane last found holding a corner
         for k in range(1, k_end + 1):
+            cs[0, k], cs[1, k] = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+        n_near = 0
+        for k in range(1, k_end + 1):
             x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
-            c, s = math.cos(h), math.sin(h)
+            c, s = cs[0, k], cs[1, k]
+            if (k - 1) % PRUNE_STEPS == 0:   # a neighbour laterally beyond reach at every step
+                # of this window is left out: it is neither overlapped nor within the margin
+                n_near = _near_in_window(nb, m, cs, ex, ey, m_e, k,
+                                         min(k_end, k + PRUNE_STEPS - 1), reach, near)
             if has_lanes and not off:
                 for a in (-0.5, 0.5):
                     for b in (-0.5, 0.5):
@@ -237,7 +321,8 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                         if not inside:
                             off = True
             merging = has_lanes and q0 >= 0 and _lane_of(x, y, lanes) != q0
-            for i in range(N):
+            for a_i in range(n_near):
+                i = near[a_i]
                 if not present[m, i, k]:
                     continue
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
@@ -258,14 +343,24 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                                                        v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
+                # the closing speeds below are at most |nv| -/+ v (|cos| <= 1, each rounding
+                # monotone): when that bound already decides the test, the cosine is not needed
+                nv_i, nh_i = nv[m, i, k], nh[m, i, k]
+                bounded = math.isfinite(nv_i) and math.isfinite(nh_i)
                 if along <= 0.0:
                     if merging and not merge_bad:      # the new follower, as predicted
                         gap_r = -along - half_l[i]
-                        closing_r = max(nv[m, i, k] * math.cos(nh[m, i, k] - h) - v, 0.0)
-                        merge_bad = gap_r < d0 + closing_r * closing_r / (2.0 * b_safe)
+                        top = max(abs(nv_i) - v, 0.0)
+                        if not (bounded and b_safe > 0.0 and
+                                gap_r >= d0 + top * top / (2.0 * b_safe)):
+                            closing_r = max(nv_i * math.cos(nh_i - h) - v, 0.0)
+                            merge_bad = gap_r < d0 + closing_r * closing_r / (2.0 * b_safe)
                     continue
                 gap = along - half_l[i]
-                closing = v - nv[m, i, k] * math.cos(nh[m, i, k] - h)
+                if bounded and ttc_min >= 0.0 and \
+                        max(d0 + tgap * v, ttc_min * (v + abs(nv_i))) - gap < worst:
+                    continue                          # worst stays
+                closing = v - nv_i * math.cos(nh_i - h)
                 need = max(d0 + tgap * v, ttc_min * closing)
                 worst = max(worst, need - gap)
         offroad[m_e] = off
