@@ -54,9 +54,11 @@ class DriverModel:
     closed_loop: DriverFactory | None = None  # closed-loop driver
     needs_weights: bool = False               # a learned model (reward weights)
     paper_hl_m: float | None = None           # the paper's Fig. 7 test HL [m] (docs/method.md §18)
-    weights_from: str | None = None           # drives with another model's fitted weights
+    weights_from: str | None = None           # drives with the fitted weights of this key
+    # (another model's, or a driving fit's own without an open-loop protocol row)
     needs_log: bool = False                   # reads the source's log (not a planner)
     reads_neighbour_future: bool = False      # plans on the neighbours' logged window (bound)
+    personal: bool = False                    # one driver's own model: tested against general
 
     @property
     def weights_key(self) -> str | None:
@@ -134,6 +136,11 @@ def learned_names() -> tuple[str, ...]:
     return tuple(m.name for m in _MODELS.values() if m.needs_weights)
 
 
+def personal_names() -> tuple[str, ...]:
+    """Models of one driver's own (the reports pair each with general on that driver)."""
+    return tuple(m.name for m in _MODELS.values() if m.personal)
+
+
 def closed_loop_names() -> tuple[str, ...]:
     """Models that drive closed loop."""
     return tuple(m.name for m in _MODELS.values() if m.closed_loop is not None)
@@ -204,7 +211,13 @@ for _name, _label, _short, _paper in (
         ("shrunk", "personalized (shrunk)", "shrunk", None),
         ("general", "general", "general", 2.681)):
     register_driver(DriverModel(_name, _label, _short, closed_loop=_reward_driver,
-                                needs_weights=True, paper_hl_m=_paper))
+                                needs_weights=True, paper_hl_m=_paper,
+                                personal=_name != "general"))
+# the driving fit's own personal model: a strength per driver, chosen by closed-loop validation
+# on its training windows (pipeline.personal_validation); no open-loop protocol row
+register_driver(DriverModel("validated", "personalized (closed-loop CV)", "CL-CV",
+                            closed_loop=_reward_driver, weights_from="validated",
+                            personal=True))
 register_driver(DriverModel("idm", "IDM only", "IDM", predict=_predict_idm))
 register_driver(DriverModel("idm_mobil", "IDM+MOBIL (paper parameters)", "IDM+MOBIL",
                             predict=idm_mobil_prediction, closed_loop=_idm_mobil_driver,

@@ -137,7 +137,8 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
         tracks = sources[r.source][0]
         frame0 = r.test_frame0 if start == StartAt.TEST else \
             int(tracks.frame[tracks.rows_of(r.ego_id)][0])
-        w = {"personalized": r.personalized, "shrunk": r.shrunk, "general": fit.general}
+        w = {"personalized": r.personalized, "shrunk": r.shrunk, "general": fit.general,
+             "validated": r.validated}
         out.append(FittedEgo(r.key, specs[r.source], r.ego_id, frame0, w))
     return out
 

@@ -16,7 +16,7 @@ import numpy as np
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopRun
 from drivirl_nodes.core.closed_loop_fault import ContactKind
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
-from drivirl_nodes.core.drivers import label, short_label
+from drivirl_nodes.core.drivers import label, personal_names, short_label
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.pipeline import figures
 from drivirl_nodes.pipeline.closed_loop_stats import (
@@ -28,7 +28,6 @@ from drivirl_nodes.pipeline.report import fmt, md_table
 from drivirl_nodes.pipeline.sources import group_label, source_group
 
 STYLE = {"human_log": "--", "oracle": ":"}
-LEARNED = ("personalized", "shrunk", "general")
 BASELINES = ("constant_velocity", "idm_mobil")
 PROGRESS_BAND = (0.9, 1.1)     # a human-like median progress ratio (the must-show band)
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
@@ -36,6 +35,16 @@ RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance
 BOX_METRICS = ("ade_m", "progress_ratio", "driving_score", "min_time_to_collision_s",
                "max_abs_lon_jerk_mps3", "max_abs_yaw_rate_radps", "drivable_area_violation_m",
                "neighbour_brake_mps2s")
+
+
+def learned(drivers: Sequence[str]) -> list[str]:
+    """The learned drivers among ``drivers``: every personal model of the registry, general."""
+    return [d for d in (*personal_names(), "general") if d in drivers]
+
+
+def personal(drivers: Sequence[str]) -> list[str]:
+    """The personal models among ``drivers`` when general ran too (each is paired with it)."""
+    return [d for d in personal_names() if d in drivers] if "general" in drivers else []
 
 
 def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -106,8 +115,8 @@ def summary_paragraph(results: Sequence, drivers: Sequence[str], seconds: float)
 def paired_rows(values, drivers: Sequence[str], metric: str = "ade_m") -> list[list]:
     """Learned drivers vs each baseline, personalized vs general, oracle vs general, on the
     per-ego ``metric`` (each ego against its own human)."""
-    pairs = [(a, b) for a in LEARNED for b in BASELINES if a in drivers and b in drivers]
-    pairs += [(a, "general") for a in ("personalized", "shrunk", "oracle")
+    pairs = [(a, b) for a in learned(drivers) for b in BASELINES if b in drivers]
+    pairs += [(a, "general") for a in (*personal(drivers), "oracle")
               if a in drivers and "general" in drivers]
     rows = []
     for a, b in pairs:
@@ -171,21 +180,20 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
                          f"{label(d)} {k}/{n_egos}"
                          for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
-    learned = [d for d in LEARNED if d in drivers]
-    if learned:
-        med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in learned}
-        out = [d for d in learned if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
+    ls = learned(drivers)
+    if ls:
+        med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in ls}
+        out = [d for d in ls if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
         lines.append("- Median progress ratio of the learned drivers: " + ", ".join(
-            f"{label(d)} {fmt(med[d], 2)}" for d in learned) + (
+            f"{label(d)} {fmt(med[d], 2)}" for d in ls) + (
             f" (all within [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}])." if not out else
             f"; outside [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}]: "
             f"{', '.join(label(d) for d in out)}."))
-    for a in (d for d in LEARNED if d in drivers):
+    for a in ls:
         for b in (b for b in BASELINES if b in drivers):
             lines.append(_paired_sentence(values, a, b))
-    for a in ("personalized", "shrunk"):
-        if a in drivers and "general" in drivers:
-            lines.append(_paired_sentence(values, a, "general", own=True))
+    for a in personal(drivers):
+        lines.append(_paired_sentence(values, a, "general", own=True))
     if "oracle" in drivers and "general" in drivers and all(
             np.array_equal(values["oracle"][m], values["general"][m], equal_nan=True)
             for m in ("ade_m", "at_fault_collision", "progress_ratio")):

@@ -21,8 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from drivirl_nodes.core.closed_loop import PassWorld
-from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
+from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PassWorld
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.feature_registry import EXTENDED_VARIANT
 from drivirl_nodes.core.planner import DRIVING_COSTS
@@ -32,12 +31,20 @@ from drivirl_nodes.core.traits import run_traits
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_config as PC
+from drivirl_nodes.pipeline.personal_validation import (
+    ValidatedChoice,
+    ValidationJob,
+    validate_drivers,
+    with_headway,
+)
 from drivirl_nodes.pipeline.planning import (
     DRIVING_SUBDIR,
     FITTED_FOR_DRIVING,
     FITTED_FOR_KEY,
     SHRUNK_SUBDIR,
+    VALIDATED_SUBDIR,
 )
+from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig, ProtocolMode
 
 
@@ -52,8 +59,9 @@ def driving_config(base: ProtocolConfig) -> ProtocolConfig:
 @dataclass(frozen=True)
 class DriverDriving:
     """One evaluated driver's driving weights: plain and shrunk personalized fits (None: no
-    valid training demonstration), each with its preferred headway [s] in the summary, and
-    where its first test scene starts (frame)."""
+    valid training demonstration), each with its preferred headway [s] in the summary, the
+    closed-loop validated one (``pipeline.personal_validation``: its own strength, general
+    when that won) and where its first test scene starts (frame)."""
 
     key: str
     source: int                        # index into the fit's sources
@@ -62,6 +70,8 @@ class DriverDriving:
     headway_s: float
     personalized: RewardWeights | None
     shrunk: RewardWeights | None
+    validated: RewardWeights | None = None
+    choice: ValidatedChoice | None = None
 
 
 @dataclass(frozen=True)
@@ -91,7 +101,9 @@ def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig
         raise DataError("no driver with enough scenes for a driving fit in the selected data")
     keys = [PC.driver_key(sources[si][0], vid) for si, vid in chosen]
     res = P.run_protocol(sources, config, keys, (variant,), map_fn=map_fn, cache_dir=cache_dir)
-    out = []
+    out, jobs, job_sources = [], [], []
+    general = res.general.get(variant)
+    window = window_config(config)
     for (si, vid), key in zip(chosen, keys):
         if key not in res.personalized:
             continue                        # no train or no test scenes: not evaluated
@@ -102,7 +114,21 @@ def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig
         out.append(DriverDriving(key, si, int(vid), frame0, own,
                                  with_headway(res.personalized[key].get(variant), own),
                                  with_headway(res.shrunk.get(key, {}).get(variant), own)))
-    return DrivingFit(variant, config, tuple(out), res.general.get(variant))
+        if general is not None:
+            jobs.append(ValidationJob(key, int(vid), res.buffers[key][variant]["train"],
+                                      general, P.irl_for(config), own, frame0, window))
+            job_sources.append(sources[si])
+    if jobs:
+        done = dict(zip((j.key for j in jobs), validate_drivers(jobs, job_sources, map_fn)))
+        out = [replace(r, validated=done[r.key][0], choice=done[r.key][1]) for r in out]
+    return DrivingFit(variant, config, tuple(out), general)
+
+
+def window_config(config: ProtocolConfig) -> ClosedLoopConfig:
+    """The closed loop of ``closedloop``'s defaults over one scene's horizon (the
+    validation windows of ``personal_validation``); the sources' 10 Hz grid."""
+    base = PlannerSettings().closed_loop_config()
+    return replace(base, max_duration_s=config.scene_steps * base.environment.dt_s)
 
 
 def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int) -> float:
@@ -113,18 +139,10 @@ def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int
     return run_traits(tracks, ego_id, test_frame0, math.nan, world.frame_rows).headway_s
 
 
-def with_headway(weights: RewardWeights | None, headway_s: float) -> RewardWeights | None:
-    """``weights`` carrying the driver's own preferred headway in their summary
-    (``PREFERRED_HEADWAY_KEY``, read by ``RewardDriver``; weights files keep it)."""
-    if weights is None or not math.isfinite(headway_s):
-        return weights
-    return replace(weights, summary={**weights.summary, PREFERRED_HEADWAY_KEY: float(headway_s)})
-
-
 def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str, str],
                           run_summary: dict | None = None) -> list[Path]:
-    """``<out_dir>/driving/<stem>.yaml`` (personalized), ``driving/general.yaml`` and
-    ``driving/shrunk/<stem>.yaml``; each summary says what the weights were fitted for, the
+    """``<out_dir>/driving/<stem>.yaml`` (personalized), ``driving/general.yaml``,
+    ``driving/shrunk/<stem>.yaml`` and ``driving/validated/<stem>.yaml``; each summary says what the weights were fitted for, the
     variant and (personal models) the preferred headway; the fit's own summary lists the
     bounded costs (``nonpositive``). ``stems``: driver key -> file stem
     (``training.file_stems``). Returns the paths written."""
@@ -132,7 +150,8 @@ def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str,
     extra = {FITTED_FOR_KEY: FITTED_FOR_DRIVING, "variant": fit.variant, "mode": "clean"}
     items = []
     for r in sorted(fit.drivers, key=lambda r: (r.key.rpartition(":")[0], r.ego_id)):
-        for sub, w in (("", r.personalized), (SHRUNK_SUBDIR, r.shrunk)):
+        for sub, w in (("", r.personalized), (SHRUNK_SUBDIR, r.shrunk),
+                       (VALIDATED_SUBDIR, r.validated)):
             if w is not None:
                 items.append((d / sub / f"{stems[r.key]}.yaml", w, {
                     "driver_key": r.key, "training_scenes": int(w.summary.get("scenes", 0)),

@@ -54,6 +54,7 @@ DRIVING_SUBDIR = "driving"
 (``pipeline.driving_weights``); the closed-loop planner drives with them when present."""
 FITTED_FOR_KEY, FITTED_FOR_DRIVING = "fitted_for", "driving"   # their summary says so
 SHRUNK_SUBDIR = "shrunk"       # <weights_dir>/driving/shrunk/<ego>.yaml: the shrunk fits
+VALIDATED_SUBDIR = "validated"  # driving/validated/<ego>.yaml: closed-loop validated fits
 
 
 def warm_up(driving: bool = False) -> str:
@@ -263,14 +264,15 @@ def closed_loop_weights_path(weights_dir: str | Path, ego: int,
                              driver: str = AUTO_DRIVER) -> Path:
     """The weights file the closed-loop planner drives ``ego`` with: from
     ``<weights_dir>/driving/`` when it exists (``driving/<ego>.yaml``, else
-    ``driving/general.yaml``; driver ``shrunk``: ``driving/shrunk/<ego>.yaml`` first;
-    ``general``: ``driving/general.yaml``), else ``<weights_dir>``'s own (``<ego>.yaml``, else
-    ``general.yaml``: the paper's weights, not fitted for driving). ConfigError with none."""
+    ``driving/general.yaml``; driver ``shrunk`` / ``validated``: ``driving/shrunk/<ego>.yaml``
+    / ``driving/validated/<ego>.yaml`` first; ``general``: ``driving/general.yaml``), else
+    ``<weights_dir>``'s own (``<ego>.yaml``, else ``general.yaml``: the paper's weights, not fitted for driving). ConfigError with none."""
     d = Path(weights_dir)
     sub = d / DRIVING_SUBDIR
     if sub.is_dir():
         names = {"general": ["general.yaml"],
-                 "shrunk": [f"{SHRUNK_SUBDIR}/{ego}.yaml", "general.yaml"]
+                 "shrunk": [f"{SHRUNK_SUBDIR}/{ego}.yaml", "general.yaml"],
+                 "validated": [f"{VALIDATED_SUBDIR}/{ego}.yaml", "general.yaml"]
                  }.get(driver, [f"{ego}.yaml", "general.yaml"])
         for name in names:
             if (sub / name).is_file():
