@@ -41,6 +41,7 @@ from drivirl_nodes.pipeline import (  # noqa: E402
     report,
     training,
 )
+from drivirl_nodes.pipeline.personal_validation import STRENGTH_KEY  # noqa: E402
 from drivirl_nodes.pipeline.planning import fitted_for_driving  # noqa: E402
 from drivirl_nodes.pipeline.sources import SourceSpec, load_source  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
@@ -167,6 +168,7 @@ def test_train_writes_the_driving_weights_closedloop_fits(i80_bag, tmp_path):
     for f in fitted:
         for kind, path in (("personalized", d / f"{f.ego_id}.yaml"),
                            ("shrunk", d / "shrunk" / f"{f.ego_id}.yaml"),
+                           ("validated", d / "validated" / f"{f.ego_id}.yaml"),
                            ("general", d / "general.yaml")):
             w, want = load_weights(path), f.weights[kind]
             assert w.feature_names == want.feature_names == DRIVING_FEATURE_NAMES, path
@@ -175,11 +177,14 @@ def test_train_writes_the_driving_weights_closedloop_fits(i80_bag, tmp_path):
             assert fitted_for_driving(w) and w.summary["variant"] == "extended"
             costs = [x for n, x in zip(w.feature_names, w.weights) if n in DRIVING_COSTS]
             assert max(costs) <= 0.0 and min(costs) < 0.0, path
-            if kind != "general":
+            if kind == "validated":         # its strength; general's weights at inf
+                assert w.summary[STRENGTH_KEY] == want.summary[STRENGTH_KEY], path
+            if kind != "general" and PREFERRED_HEADWAY_KEY in want.summary:
                 h = w.summary[PREFERRED_HEADWAY_KEY]
                 assert h == want.summary[PREFERRED_HEADWAY_KEY] and 0.5 < h < 4.0, path
             else:
                 assert PREFERRED_HEADWAY_KEY not in w.summary     # the run's, when it drives
+                assert kind != "validated" or want.summary[STRENGTH_KEY] == "inf", path
     paper = load_weights(out / "1.yaml")     # the paper's file is what it was: 8, unbounded
     assert paper.feature_names == FEATURE_NAMES and not fitted_for_driving(paper)
     assert PREFERRED_HEADWAY_KEY not in paper.summary

@@ -6,7 +6,9 @@ desired speed, and an unconstrained fit can pay for a cost (a learned driver tha
 for 45 s). Driving weights are fitted by the clean protocol on the ``extended`` feature set
 with the cost features bounded at 0 (``core.planner.DRIVING_COSTS``, L-BFGS-B), and each
 personal model carries its driver's preferred time headway in its summary
-(``PREFERRED_HEADWAY_KEY``, from its training windows only).
+(``PREFERRED_HEADWAY_KEY``, from its training windows only). Besides the plain and shrunk
+fits, each driver gets the closed-loop validated one (``pipeline.personal_validation``: its
+own prior strength, chosen by driving its training windows before its first test window).
 
 ``fit_driving`` is the one fit: ``closedloop`` evaluates its weights and ``train`` writes them
 to ``<out>/driving/`` (``write_driving_weights``), where ``online --closed-loop`` (the planner
@@ -37,6 +39,7 @@ from drivirl_nodes.pipeline.personal_validation import (
     validate_drivers,
     with_headway,
 )
+from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.planning import (
     DRIVING_SUBDIR,
     FITTED_FOR_DRIVING,
@@ -44,7 +47,6 @@ from drivirl_nodes.pipeline.planning import (
     SHRUNK_SUBDIR,
     VALIDATED_SUBDIR,
 )
-from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig, ProtocolMode
 
 
@@ -142,10 +144,11 @@ def personal_headway(tracks: TrackSet, road: Road, ego_id: int, test_frame0: int
 def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str, str],
                           run_summary: dict | None = None) -> list[Path]:
     """``<out_dir>/driving/<stem>.yaml`` (personalized), ``driving/general.yaml``,
-    ``driving/shrunk/<stem>.yaml`` and ``driving/validated/<stem>.yaml``; each summary says what the weights were fitted for, the
-    variant and (personal models) the preferred headway; the fit's own summary lists the
-    bounded costs (``nonpositive``). ``stems``: driver key -> file stem
-    (``training.file_stems``). Returns the paths written."""
+    ``driving/shrunk/<stem>.yaml`` and ``driving/validated/<stem>.yaml``; each summary says
+    what the weights were fitted for, the variant and (personal models) the preferred headway
+    (validated: its chosen strength); the fit's own summary lists the bounded costs
+    (``nonpositive``). ``stems``: driver key -> file stem (``training.file_stems``). Returns
+    the paths written."""
     d = Path(out_dir) / DRIVING_SUBDIR
     extra = {FITTED_FOR_KEY: FITTED_FOR_DRIVING, "variant": fit.variant, "mode": "clean"}
     items = []

@@ -9,19 +9,21 @@ than general on some egos and stall on others. Here each driver gets its own str
 by what the closed loop measures, on data it may use:
 
 for each of the driver's (validity-filtered) training windows w that precede its first test
-window, the weights are fitted on its other training windows at every strength of the grid (``shrunk_fit`` towards the general
-weights; ``inf``: the general weights themselves), and the learned planner drives the ego in
-closed loop from w's start for w's horizon (the same planner, prediction and safety layer as
-``closedloop``'s defaults; the run's desired speed from what is known at w's start, a personal
-model's own headway); the strength with the smallest mean ADE over the held-out windows wins
-(ties: the stronger prior, so general unless the driver's own data drive closer). The final
-weights are fitted at that strength on all training windows. No test window is read: the
-windows are the clean split's training scenes (disjoint from the test windows), and only those
-before the first test window are driven, since a run's start reads the log before it (its
-desired speed and headway) and a window after the test block would read the test windows
-there; a driver with fewer than two such windows gets the general weights. The general weights
-pool every evaluated driver's training scenes, the held-out one included (a bias towards
-general, i.e. against personalization).
+window, the weights are fitted at every strength of the grid (``shrunk_fit`` towards the
+general weights; ``inf``: the general weights themselves) on training windows that the fold
+does not drive, and the learned planner drives the ego in closed loop from w's start
+(``Scheme``: to the first test window by default, or for w's horizon; the same planner,
+prediction and safety layer as ``closedloop``'s defaults; the run's desired speed from what
+is known at w's start, a personal model's own headway); the strength with the smallest mean
+ADE over the folds wins (ties: the stronger prior, so general unless the driver's own data
+drive closer). The final weights are fitted at that strength on all training windows.
+
+No test window is read: the windows are the clean split's training scenes (disjoint from the
+test windows), and only those before the first test window are driven, since a run's start
+reads the log before it (its desired speed and headway) and a window after the test block
+would read the test windows there; a driver with fewer than two such windows gets the general
+weights. The general weights pool every evaluated driver's training scenes, the held-out ones
+included (a bias towards general, i.e. against personalization).
 """
 from __future__ import annotations
 
@@ -135,9 +137,10 @@ def choose_strength(tracks: TrackSet, road: Road, ego_id: int, buffer: FeatureBu
         f0 = int(starts[i])
         if config.scheme is Scheme.WINDOW:
             rest, run_cfg = np.setdiff1d(np.arange(n), [i]), window_config
-        else:       # to the first test window, fitted without every window the drive crosses
+        else:       # to the frame before the first test window, fitted without the windows
+            # the drive crosses
             rest = np.flatnonzero((starts + horizon < f0) | (starts >= before_frame))
-            run_cfg = replace(window_config, max_duration_s=(before_frame - f0) * dt)
+            run_cfg = replace(window_config, max_duration_s=(before_frame - 1 - f0) * dt)
         fit_on = buffer.select(rest)
         for j, s in enumerate(grid):
             w = general if math.isinf(s) else with_traits(weights_at(fit_on, general, s, irl,

@@ -266,7 +266,8 @@ def closed_loop_weights_path(weights_dir: str | Path, ego: int,
     ``<weights_dir>/driving/`` when it exists (``driving/<ego>.yaml``, else
     ``driving/general.yaml``; driver ``shrunk`` / ``validated``: ``driving/shrunk/<ego>.yaml``
     / ``driving/validated/<ego>.yaml`` first; ``general``: ``driving/general.yaml``), else
-    ``<weights_dir>``'s own (``<ego>.yaml``, else ``general.yaml``: the paper's weights, not fitted for driving). ConfigError with none."""
+    ``<weights_dir>``'s own (``<ego>.yaml``, else ``general.yaml``: the paper's weights, not
+    fitted for driving). ConfigError with none."""
     d = Path(weights_dir)
     sub = d / DRIVING_SUBDIR
     if sub.is_dir():
