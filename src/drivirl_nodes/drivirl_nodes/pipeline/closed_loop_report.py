@@ -163,7 +163,7 @@ def closest_per_ego(results: Sequence, drivers: Sequence[str], metric: str = "ad
 
 def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> list[str]:
     """The report's answers in words, with their numbers."""
-    lines = []
+    lines, ls = [], learned(drivers)
     for d in drivers:
         af = binomial_rate(values[d]["at_fault_collision"])
         ade, pr = bootstrap_mean(values[d]["ade_m"]), bootstrap_mean(values[d]["progress_ratio"])
@@ -172,7 +172,7 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"({fmt(af.mean)}, exact 95 % CI [{fmt(af.low)}, {fmt(af.high)}]); ADE over "
                      f"the pass {fmt(ade.mean, 1)} m [{fmt(ade.low, 1)}, {fmt(ade.high, 1)}]; "
                      f"median progress ratio {fmt(pr.median, 2)}; driving score "
-                     f"{fmt(sc.mean)}{_fallback_clause(values[d]['fallbacks'], d in LEARNED)}.")
+                     f"{fmt(sc.mean)}{_fallback_clause(values[d]['fallbacks'], d in ls)}.")
     drivable = [d for d in drivers if d not in ("human_log", "oracle")]
     if drivable:
         closest = min(drivable, key=lambda d: bootstrap_mean(values[d]["ade_m"]).mean)
@@ -180,7 +180,6 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
                          f"{label(d)} {k}/{n_egos}"
                          for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
-    ls = learned(drivers)
     if ls:
         med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in ls}
         out = [d for d in ls if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
