@@ -57,7 +57,9 @@ class Scheme(StrEnum):
     it), fitted on the training windows the drive does not cross; a long drive shows what a
     5 s window does not: drift and stalls that begin after a while (measured on the shared
     data, pass start: the window scheme chose personal weights for 20 of 54 drivers, three
-    of which then stood nearly still for the pass)."""
+    of which then stood nearly still for the pass; the forward scheme, chosen after seeing
+    that, still keeps two whose stalls begin after the training stretch:
+    docs/closed_loop_diagnosis.md, "Personalized vs general")."""
 
     WINDOW = "window"
     FORWARD = "forward"
