@@ -13,7 +13,7 @@ import pytest
 from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
 from drivirl_nodes.core.drivers import personal_names
 from drivirl_nodes.pipeline import protocol as P
-from drivirl_nodes.pipeline.closed_loop_report import paired_rows
+from drivirl_nodes.pipeline.closed_loop_report import _paired_sentence, paired_rows
 from drivirl_nodes.pipeline.driving_weights import (
     fit_driving,
     window_config,
@@ -113,3 +113,14 @@ def test_the_report_pairs_every_personal_driver_with_general():
     assert v[1] == "3" and v[4] == "2/3" and float(v[3]) == pytest.approx(-0.5)
     assert "personalized (shrunk) vs general" in rows
     assert "personalized (closed-loop CV) vs constant velocity" in rows
+
+
+def test_a_personal_driver_equal_to_general_is_said_so():
+    ade = {"shrunk": np.array([2.0, 3.0]), "general": np.array([2.0, 3.0]),
+           "personalized": np.array([1.0, 3.5])}
+    same = _paired_sentence({d: {"ade_m": v} for d, v in ade.items()}, "shrunk", "general",
+                            own=True)
+    assert "the same ADE on every one of the 2 egos" in same and "farther" not in same
+    diff = _paired_sentence({d: {"ade_m": v} for d, v in ade.items()}, "personalized",
+                            "general", own=True)
+    assert "closer on the mean" in diff and "1/2 egos" in diff

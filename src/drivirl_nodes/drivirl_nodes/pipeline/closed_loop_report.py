@@ -236,13 +236,17 @@ def _paired_sentence(values, a: str, b: str, own: bool = False) -> str:
     """Whether ``a`` drove closer to each ego's human than ``b`` (ADE over the pass), in
     words: by how much (mean, median), on how many egos, and the paired Wilcoxon p."""
     t = paired_wilcoxon(values[a]["ade_m"], values[b]["ade_m"])
+    who = " to its own human" if own else " to the human"
+    if t.n and np.array_equal(np.asarray(values[a]["ade_m"]), np.asarray(values[b]["ade_m"]),
+                              equal_nan=True):
+        return (f"- {label(a)} vs {label(b)}{who}: not closer: the same ADE on every one of "
+                f"the {t.n} egos (mean difference 0; no test).")
     p = "-" if not np.isfinite(t.p) else f"{t.p:.3g}"
     sig = np.isfinite(t.p) and t.p < 0.05
     side = "closer" if t.mean_diff < 0 else "farther"
     verdict = f"{side}, significantly" if sig else f"{side} on the mean, not significantly"
     if t.mean_diff >= 0:
         verdict = "not closer: " + verdict
-    who = " to its own human" if own else " to the human"
     return (f"- {label(a)} vs {label(b)}{who}: {verdict} (ADE a - b mean {fmt(t.mean_diff, 2)} m, "
             f"median {fmt(t.median_diff, 2)} m; a closer on {t.a_lower}/{t.n} egos; Wilcoxon "
             f"p {p}).")

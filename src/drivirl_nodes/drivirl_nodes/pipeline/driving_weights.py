@@ -35,6 +35,7 @@ from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline import protocol_config as PC
 from drivirl_nodes.pipeline.personal_validation import (
     ValidatedChoice,
+    ValidationConfig,
     ValidationJob,
     validate_drivers,
     with_headway,
@@ -89,10 +90,12 @@ class DrivingFit:
 def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig,
                 drivers: Sequence[int | str] | None = None, max_drivers: int | None = None,
                 variant: str = EXTENDED_VARIANT, map_fn: Callable = map,
-                cache_dir: str | Path | None = None) -> DrivingFit:
+                cache_dir: str | Path | None = None,
+                validation: ValidationConfig | None = None) -> DrivingFit:
     """Driving weights of the selected drivers (vehicle ids or '<location>:<id>'; None: every
     driver with enough scenes, at most ``max_drivers`` round-robin over the sources).
-    ``config``: ``driving_config``'s (its cost bounds are what makes the weights driving ones).
+    ``config``: ``driving_config``'s (its cost bounds are what makes the weights driving ones);
+    ``validation``: the validated model's (``personal_validation``; None: its defaults).
     DataError when no driver has enough scenes."""
     if drivers:
         chosen = P.resolve_drivers(sources, drivers)
@@ -118,7 +121,8 @@ def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig
                                  with_headway(res.shrunk.get(key, {}).get(variant), own)))
         if general is not None:
             jobs.append(ValidationJob(key, int(vid), res.buffers[key][variant]["train"],
-                                      general, P.irl_for(config), own, frame0, window))
+                                      general, P.irl_for(config), own, frame0, window,
+                                      validation or ValidationConfig()))
             job_sources.append(sources[si])
     if jobs:
         done = dict(zip((j.key for j in jobs), validate_drivers(jobs, job_sources, map_fn)))

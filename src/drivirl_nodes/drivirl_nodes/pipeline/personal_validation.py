@@ -74,6 +74,9 @@ class ValidationConfig:
     strengths: tuple[float, ...] = CLOSED_LOOP_STRENGTHS
     min_train_scenes: int = 2
     scheme: Scheme = Scheme.FORWARD
+    # per-feature prior precisions the strengths multiply (the hierarchical prior's empirical-
+    # Bayes 1 / (2 tau_k^2), ``personalization.hierarchical_precision``); None: isotropic
+    precision: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         s = tuple(sorted(float(v) for v in self.strengths))
@@ -81,6 +84,8 @@ class ValidationConfig:
             raise ValueError("strengths must be >= 0 (non-empty), min_train_scenes >= 2")
         object.__setattr__(self, "strengths", s)
         object.__setattr__(self, "scheme", Scheme(self.scheme))
+        if self.precision is not None:
+            object.__setattr__(self, "precision", tuple(float(v) for v in self.precision))
 
 
 @dataclass(frozen=True)
@@ -99,12 +104,15 @@ def window_frame0(scene_id: str) -> int:
 
 
 def weights_at(buffer: FeatureBuffer, general: RewardWeights, strength: float,
-               irl: IRLConfig, key: str) -> RewardWeights:
-    """The driver's weights at ``strength``: general itself at inf, else the MAP fit
-    towards it (``personalization.shrunk_fit``; a buffer without scenes: general)."""
+               irl: IRLConfig, key: str, precision: Sequence[float] | None = None
+               ) -> RewardWeights:
+    """The driver's weights at ``strength`` (times ``precision`` per feature when given):
+    general itself at inf, else the MAP fit towards it (``personalization.shrunk_fit``; a
+    buffer without scenes: general)."""
     if math.isinf(strength):
         return general
-    return shrunk_fit(buffer, general, strength, replace(irl, record_history=False), key)[0]
+    lam = strength if precision is None else strength * np.asarray(precision, float)
+    return shrunk_fit(buffer, general, lam, replace(irl, record_history=False), key)[0]
 
 
 def window_ade(tracks: TrackSet, road: Road, ego_id: int, weights: RewardWeights,
@@ -145,8 +153,8 @@ def choose_strength(tracks: TrackSet, road: Road, ego_id: int, buffer: FeatureBu
             run_cfg = replace(window_config, max_duration_s=(before_frame - 1 - f0) * dt)
         fit_on = buffer.select(rest)
         for j, s in enumerate(grid):
-            w = general if math.isinf(s) else with_traits(weights_at(fit_on, general, s, irl,
-                                                                     key))
+            w = general if math.isinf(s) else with_traits(
+                weights_at(fit_on, general, s, irl, key, config.precision))
             ade[row, j] = window_ade(tracks, road, ego_id, w, f0, run_cfg)
     mean = np.nanmean(ade, axis=0)
     return ValidatedChoice(best_strength(mean, grid), tuple(map(float, mean)), len(held))
@@ -164,10 +172,11 @@ def best_strength(mean_ade_m: Sequence[float], grid: Sequence[float]) -> float:
 
 def validated_weights(buffer: FeatureBuffer, general: RewardWeights, choice: ValidatedChoice,
                       irl: IRLConfig, key: str,
-                      with_traits: Callable[[RewardWeights], RewardWeights]) -> RewardWeights:
+                      with_traits: Callable[[RewardWeights], RewardWeights],
+                      precision: Sequence[float] | None = None) -> RewardWeights:
     """The driver's weights at its chosen strength on all its training windows (general's
     weights at inf, without personal set-points), the choice in the summary."""
-    w = weights_at(buffer, general, choice.strength, irl, key)
+    w = weights_at(buffer, general, choice.strength, irl, key, precision)
     if not math.isinf(choice.strength):
         w = with_traits(w)
     strength = "inf" if math.isinf(choice.strength) else float(choice.strength)
@@ -208,7 +217,8 @@ def run_validation(job: ValidationJob, source: tuple[TrackSet, Road]
     choice = choose_strength(tracks, road, job.ego_id, job.buffer, job.general, job.irl,
                              job.window_config, traits, job.test_frame0, job.config,
                              job.key)
-    return validated_weights(job.buffer, job.general, choice, job.irl, job.key, traits), choice
+    return validated_weights(job.buffer, job.general, choice, job.irl, job.key, traits,
+                             job.config.precision), choice
 
 
 def validate_drivers(jobs: Sequence[ValidationJob], job_sources: Sequence, map_fn=map) -> list:
