@@ -29,6 +29,10 @@ from drivirl_nodes.pipeline.sources import group_label, source_group
 
 STYLE = {"human_log": "--", "oracle": ":"}
 BASELINES = ("constant_velocity", "idm_mobil")
+VALIDATED_NOTE = (" Personalized (closed-loop CV): each driver's prior strength towards general "
+                  "chosen by driving, in closed loop, its own training windows before its "
+                  "first test window (general where general drove closest there, or with "
+                  "fewer than two such windows).")
 PROGRESS_BAND = (0.9, 1.1)     # a human-like median progress ratio (the must-show band)
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
          "making_progress", "ttc_within_bound", "comfortable", "kinematic_infeasible")
@@ -448,7 +452,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         *_section("All sources", results, drivers),
         "Personalized vs general compares each ego's own fitted weights with the pooled ones "
         "on that ego's own human (a negative difference: the personal weights drive closer "
-        "to it).", ""]
+        "to it)." + (VALIDATED_NOTE if "validated" in drivers else ""), ""]
     if len(groups) > 1:
         for title, rs in groups.items():
             lines += _section(title, rs, drivers)
