@@ -12,6 +12,7 @@ import pytest
 
 from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
 from drivirl_nodes.core.drivers import personal_names
+from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.closed_loop_report import _paired_sentence, paired_rows
 from drivirl_nodes.pipeline.driving_weights import (
@@ -27,7 +28,12 @@ from drivirl_nodes.pipeline.personal_validation import (
     window_frame0,
     with_headway,
 )
-from drivirl_nodes.pipeline.planning import closed_loop_weights_path
+from drivirl_nodes.pipeline.planning import (
+    FITTED_FOR_DRIVING,
+    FITTED_FOR_KEY,
+    closed_loop_weights_path,
+    weights_rank,
+)
 from drivirl_nodes.pipeline.sources import SourceSpec, load_spec
 from drivirl_nodes.pipeline.training import make_driving_config
 
@@ -124,3 +130,18 @@ def test_a_personal_driver_equal_to_general_is_said_so():
     diff = _paired_sentence({d: {"ade_m": v} for d, v in ade.items()}, "personalized",
                             "general", own=True)
     assert "closer on the mean" in diff and "1/2 egos" in diff
+
+
+def test_a_planner_takes_the_validated_fit_only_for_the_validated_driver():
+    names = ("speed",)
+    driving = {FITTED_FOR_KEY: FITTED_FOR_DRIVING}
+    plain = RewardWeights("i-80:7", names, np.array([-1.0]), np.ones(1), dict(driving))
+    val = RewardWeights("i-80:7", names, np.array([-1.0]), np.ones(1),
+                        {**driving, STRENGTH_KEY: 0.1})
+    general = RewardWeights("general", names, np.array([-1.0]), np.ones(1), dict(driving))
+    assert weights_rank(val, 7, "validated", False) == 3
+    assert weights_rank(plain, 7, "validated", False) is None     # a plain fit is not it
+    assert weights_rank(val, 7, "personalized", False) is None
+    assert weights_rank(val, 7, "shrunk", True) is None
+    assert weights_rank(plain, 7, "personalized", False) == 3
+    assert weights_rank(general, 7, "validated", False) == 2      # general: the fallback

@@ -42,11 +42,12 @@ from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.pipeline.personalization import shrunk_fit
+from drivirl_nodes.pipeline.planning import VALIDATED_STRENGTH_KEY
 from drivirl_nodes.pipeline.protocol import gather
 
 # the open-loop grid's range where it differs from general on the driving fits, then general
 CLOSED_LOOP_STRENGTHS = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, math.inf)
-STRENGTH_KEY = "closed_loop_cv_strength"      # the chosen strength in the weights' summary
+STRENGTH_KEY = VALIDATED_STRENGTH_KEY          # the chosen strength in the weights' summary
 HELD_OUT_KEY = "closed_loop_cv_ade_m"         # mean held-out window ADE per strength [m]
 
 
