@@ -68,6 +68,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--driving", action=argparse.BooleanOptionalAction, default=True,
                     help="also fit the driving weights into <out>/driving/ (default; "
                          "--no-driving: the paper's weights only)")
+    ap.add_argument("--validated", action="store_true",
+                    help="also the closed-loop validated personal model, driving/validated/ "
+                         "(about as long again as the driving fit)")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -151,7 +154,8 @@ def main(argv: list[str]) -> int:
                 "mode": a.mode, "variants": a.variants or [""], "seed": a.seed,
                 "n_train": a.n_train, "epochs": a.epochs, "out_dir": out,
                 "scheduler": a.scheduler, "n_workers": a.workers, "cache_dir": a.cache_dir,
-                "linger_s": -1.0, "progress": not a.no_progress, "driving": a.driving})
+                "linger_s": -1.0, "progress": not a.no_progress, "driving": a.driving,
+                "validated": a.validated})
             with CliGuard("trainer stopped", newline=False) as node:
                 try:
                     return proc.wait()
@@ -162,7 +166,8 @@ def main(argv: list[str]) -> int:
         sources, labels = training.load_sources(bags, (), a.location or None,
                                                 allow_gaps=a.allow_gaps)
         cmd.stage = f"training ({a.mode} mode)"
-        run, config = training.train_cli(sources, labels, a.mode, a, driving=a.driving)
+        run, config = training.train_cli(sources, labels, a.mode, a, driving=a.driving,
+                                             validated=a.validated)
         cmd.stage = f"writing the weights to {out}"
         with atomic_dir(out, keep_existing=True) as tmp:     # appears whole or not at all
             paths = training.write_run(run, tmp, training.run_summary(run, config))

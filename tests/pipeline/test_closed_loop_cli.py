@@ -5,7 +5,7 @@ import pytest
 
 from drivirl_nodes.core import closed_loop_metrics as clm
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig
-from drivirl_nodes.core.drivers import closed_loop_names
+from drivirl_nodes.core.drivers import default_closed_loop_names
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
 from drivirl_nodes.pipeline.sources import SourceSpec, load_spec
 from drivirl_nodes.pipeline.training import parallel_map
@@ -52,7 +52,7 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
                   "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
     assert rc == 0
     md = (tmp_path / "closed_loop.md").read_text()
-    n_drivers = len(closed_loop_names())
+    n_drivers = len(default_closed_loop_names())         # validated: on request only
     rows = parse_md_table(md, "Every metric per driver model")
     assert len(rows) == len(clm.METRIC_NAMES) and all(len(r) == n_drivers + 1 for r in rows)
     assert all("[" in c and "(n=2)" in c for c in rows[0][1:])      # ADE: mean [CI] (n=2)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.closed_loop_drivers import PREFERRED_HEADWAY_KEY
-from drivirl_nodes.core.drivers import personal_names
+from drivirl_nodes.core.drivers import default_closed_loop_names, personal_names
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.closed_loop_report import _paired_sentence, paired_rows
@@ -23,6 +23,7 @@ from drivirl_nodes.pipeline.driving_weights import (
 from drivirl_nodes.pipeline.personal_validation import (
     CLOSED_LOOP_STRENGTHS,
     STRENGTH_KEY,
+    ValidationConfig,
     best_strength,
     choose_strength,
     window_frame0,
@@ -44,7 +45,8 @@ EGOS = ("i-80:27", "i-80:66")       # drivers with several training windows befo
 def fitted(i80_path):
     tracks, road = load_spec(SourceSpec(str(i80_path))).pair
     config = make_driving_config(0)
-    return tracks, road, config, fit_driving([(tracks, road)], config, list(EGOS))
+    return tracks, road, config, fit_driving([(tracks, road)], config, list(EGOS),
+                                             validation=ValidationConfig())
 
 
 def _before_test(tracks, road, config, r) -> int:
@@ -109,6 +111,9 @@ def test_validated_weights_are_written_and_found_by_the_live_planner(fitted, tmp
 
 def test_the_report_pairs_every_personal_driver_with_general():
     assert {"personalized", "shrunk", "validated"} <= set(personal_names())
+    # on request only: its folds cost about as much as the fit and it has not driven closer
+    assert "validated" not in default_closed_loop_names()
+    assert {"personalized", "shrunk", "general"} <= set(default_closed_loop_names())
     drivers = ("personalized", "shrunk", "general", "validated", "constant_velocity")
     ade = {"personalized": [3.0, 5.0, 1.0], "shrunk": [2.0, 2.0, 2.0],
            "general": [2.0, 2.0, 2.0], "validated": [1.0, 1.5, 2.0],

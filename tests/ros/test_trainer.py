@@ -188,7 +188,7 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
     trainer = subprocess.Popen(
         [sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag", str(i80_bag),
          "--drivers", str(ego), "--variants", "proposed", "--scheduler", "serial",
-         "--no-progress", "--out", str(out), "--publish"],
+         "--no-progress", "--out", str(out), "--publish", "--validated"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         t_end = time.monotonic() + 300
@@ -220,7 +220,7 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
     # the files: the driving weights are the fit closedloop drives with; the paper's unchanged
     sources, _labels = training.load_sources([i80_bag])
     fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [ego], None,
-                                      closed_loop_cli.StartAt.PASS, seed=0)
+                                      closed_loop_cli.StartAt.PASS, seed=0, validated=True)
     assert [f.ego_id for f in fitted] == [ego]
     d = out / "driving"
     for kind, path in (("personalized", d / f"{ego}.yaml"),

@@ -59,6 +59,8 @@ class DriverModel:
     needs_log: bool = False                   # reads the source's log (not a planner)
     reads_neighbour_future: bool = False      # plans on the neighbours' logged window (bound)
     personal: bool = False                    # one driver's own model: tested against general
+    by_default: bool = True                   # in a run that names no drivers (False: on
+    # request only, a model that costs more than it has shown to give)
 
     @property
     def weights_key(self) -> str | None:
@@ -146,6 +148,11 @@ def closed_loop_names() -> tuple[str, ...]:
     return tuple(m.name for m in _MODELS.values() if m.closed_loop is not None)
 
 
+def default_closed_loop_names() -> tuple[str, ...]:
+    """The closed-loop models of a run that names none (``DriverModel.by_default``)."""
+    return tuple(n for n in closed_loop_names() if _MODELS[n].by_default)
+
+
 def predict(name: str, scene: Scene, road: Road, **settings) -> tuple[np.ndarray, np.ndarray]:
     """The open-loop prediction of a baseline model (ConfigError for a model without one)."""
     m = driver_model(name)
@@ -217,7 +224,7 @@ for _name, _label, _short, _paper in (
 # on its training windows (pipeline.personal_validation); no open-loop protocol row
 register_driver(DriverModel("validated", "personalized (closed-loop CV)", "CL-CV",
                             closed_loop=_reward_driver, weights_from="validated",
-                            personal=True))
+                            personal=True, by_default=False))
 register_driver(DriverModel("idm", "IDM only", "IDM", predict=_predict_idm))
 register_driver(DriverModel("idm_mobil", "IDM+MOBIL (paper parameters)", "IDM+MOBIL",
                             predict=idm_mobil_prediction, closed_loop=_idm_mobil_driver,

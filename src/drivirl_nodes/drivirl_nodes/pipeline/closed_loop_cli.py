@@ -31,7 +31,12 @@ from drivirl_nodes.core.closed_loop import (
 )
 from drivirl_nodes.core.closed_loop_drivers import RewardDriver
 from drivirl_nodes.core.closed_loop_metrics import compute
-from drivirl_nodes.core.drivers import closed_loop_names, driver_model, make_driver
+from drivirl_nodes.core.drivers import (
+    closed_loop_names,
+    default_closed_loop_names,
+    driver_model,
+    make_driver,
+)
 from drivirl_nodes.core.errors import DataError
 from drivirl_nodes.core.feature_registry import named_variants
 from drivirl_nodes.core.planner import DrivingConfig
@@ -45,6 +50,7 @@ from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
 from drivirl_nodes.pipeline.driving_weights import fit_driving
 from drivirl_nodes.pipeline.outputs import atomic_dir
+from drivirl_nodes.pipeline.personal_validation import ValidationConfig
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.protocol import gather
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
@@ -125,13 +131,14 @@ class FittedEgo:
 
 def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos: list | None,
              max_egos: int | None, start: StartAt, seed: int, map_fn: Callable = map,
-             min_scenes: int | None = None, variant: str = "extended") -> list[FittedEgo]:
+             min_scenes: int | None = None, variant: str = "extended",
+             validated: bool = False) -> list[FittedEgo]:
     """Personalized, shrunk and general driving weights of the selected egos
     (``driving_weights.fit_driving``: the fit ``train`` writes to ``<out>/driving/``), and
     each ego's start frame. ``min_scenes``: scenes an ego needs (every source; default the
-    protocol's per-source minimum)."""
+    protocol's per-source minimum); ``validated``: also the closed-loop validated model's."""
     fit = fit_driving(sources, make_driving_config(seed, min_scenes), egos, max_egos, variant,
-                      map_fn)
+                      map_fn, validation=ValidationConfig() if validated else None)
     out = []
     for r in fit.drivers:
         tracks = sources[r.source][0]
@@ -208,8 +215,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="scenes an ego needs for the fits, every source (default: the "
                          "protocol's clean minimum, 5 for NGSIM and 3 for CommonRoad)")
     names = closed_loop_names()
-    ap.add_argument("--drivers", nargs="+", default=list(names), choices=names,
-                    help="closed-loop driver models (core.drivers registry)")
+    ap.add_argument("--drivers", nargs="+", default=list(default_closed_loop_names()),
+                    choices=names, help="closed-loop driver models (core.drivers registry; "
+                    "default: all but those on request only, e.g. validated)")
     ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
     ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
     ap.add_argument("--start", choices=[s.value for s in StartAt], default="pass")
@@ -262,7 +270,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         t1 = time.perf_counter()
         fitted = fit_egos(sources, [s.spec for s in resolved], a.egos, a.max_egos,
                           StartAt(a.start), a.seed, map_fn, a.min_scenes,
-                          "proposed" if a.features == "paper" else a.features)
+                          "proposed" if a.features == "paper" else a.features,
+                          validated="validated" in a.drivers)
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
         results = run_jobs(jobs_for(fitted, a.drivers, cfg, driving), map_fn)

@@ -7,8 +7,9 @@ for 45 s). Driving weights are fitted by the clean protocol on the ``extended`` 
 with the cost features bounded at 0 (``core.planner.DRIVING_COSTS``, L-BFGS-B), and each
 personal model carries its driver's preferred time headway in its summary
 (``PREFERRED_HEADWAY_KEY``, from its training windows only). Besides the plain and shrunk
-fits, each driver gets the closed-loop validated one (``pipeline.personal_validation``: its
-own prior strength, chosen by driving its training windows before its first test window).
+fits, each driver can get the closed-loop validated one on request
+(``pipeline.personal_validation``: its own prior strength, chosen by driving its training
+windows before its first test window).
 
 ``fit_driving`` is the one fit: ``closedloop`` evaluates its weights and ``train`` writes them
 to ``<out>/driving/`` (``write_driving_weights``), where ``online --closed-loop`` (the planner
@@ -95,8 +96,10 @@ def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig
     """Driving weights of the selected drivers (vehicle ids or '<location>:<id>'; None: every
     driver with enough scenes, at most ``max_drivers`` round-robin over the sources).
     ``config``: ``driving_config``'s (its cost bounds are what makes the weights driving ones);
-    ``validation``: the validated model's (``personal_validation``; None: its defaults).
-    DataError when no driver has enough scenes."""
+    ``validation``: the validated model's (``personal_validation``; None: no validated model,
+    its closed-loop folds cost about as much as the fit itself and it has not driven closer
+    than general on the shared data, docs/closed_loop_diagnosis.md). DataError when no driver
+    has enough scenes."""
     if drivers:
         chosen = P.resolve_drivers(sources, drivers)
     else:
@@ -119,10 +122,10 @@ def fit_driving(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolConfig
         out.append(DriverDriving(key, si, int(vid), frame0, own,
                                  with_headway(res.personalized[key].get(variant), own),
                                  with_headway(res.shrunk.get(key, {}).get(variant), own)))
-        if general is not None:
+        if general is not None and validation is not None:
             jobs.append(ValidationJob(key, int(vid), res.buffers[key][variant]["train"],
                                       general, P.irl_for(config), own, frame0, window,
-                                      validation or ValidationConfig()))
+                                      validation))
             job_sources.append(sources[si])
     if jobs:
         done = dict(zip((j.key for j in jobs), validate_drivers(jobs, job_sources, map_fn)))

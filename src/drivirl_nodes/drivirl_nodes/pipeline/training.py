@@ -43,6 +43,7 @@ from drivirl_nodes.pipeline.driving_weights import (
     fit_driving,
     write_driving_weights,
 )
+from drivirl_nodes.pipeline.personal_validation import ValidationConfig
 from drivirl_nodes.pipeline.planning import (
     DRIVING_SUBDIR,
     PERSONAL_MODEL_KEY,
@@ -118,7 +119,8 @@ class TrainingRun:
 def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=None,
           scheduler: str | None = "local", n_workers: int | None = None, progress: bool = True,
           cache_dir: str | Path | None = None, labels: list[str] | None = None,
-          driving: ProtocolConfig | None = None) -> TrainingRun:
+          driving: ProtocolConfig | None = None,
+          validation: ValidationConfig | None = None) -> TrainingRun:
     """``core.protocol.run_protocol`` with the per-driver jobs on Dask (see ``parallel_map``).
 
     drivers: None = every driver with at least ``config.min_scenes`` scenes (plus pool-only
@@ -138,7 +140,8 @@ def train(sources: list[tuple[TrackSet, Road]], config, drivers=None, variants=N
                                        map_fn=capturing, cache_dir=cache_dir)
         t1 = time.perf_counter()
         fit = None if driving is None else fit_driving(sources, driving, drivers,
-                                                       map_fn=fn_map, cache_dir=cache_dir)
+                                                       map_fn=fn_map, cache_dir=cache_dir,
+                                                       validation=validation)
         t_driving = time.perf_counter() - t1
     histories: dict[str, dict[str, dict]] = {v: {} for v in variants}
     for r in jobs_out:                       # results.DriverJobResult: typed fields
@@ -290,17 +293,19 @@ def make_driving_config(seed: int = 0, min_scenes: int | None = None,
     return driving_config(make_config("clean", seed, min_scenes, n_train, epochs))
 
 
-def train_cli(sources, labels, mode: str, a, driving: bool = False
+def train_cli(sources, labels, mode: str, a, driving: bool = False, validated: bool = False
               ) -> tuple[TrainingRun, object]:
     """One training run of the startup scripts from their shared command-line options ``a``
     (seed, min_scenes, n_train, epochs, drivers, variants, scheduler, workers, no_progress,
-    cache_dir); ``driving``: with the driving weights (clean mode, the same options). Returns
+    cache_dir); ``driving``: with the driving weights (clean mode, the same options);
+    ``validated``: with the closed-loop validated personal model among them. Returns
     the run and its ProtocolConfig."""
     cfg = make_config(mode, a.seed, a.min_scenes or None, a.n_train or None, a.epochs or None)
     dcfg = make_driving_config(a.seed, a.min_scenes or None, a.n_train or None,
                                a.epochs or None) if driving else None
     run = train(sources, cfg, parse_drivers(a.drivers), a.variants or None, a.scheduler,
-                a.workers or None, not a.no_progress, a.cache_dir or None, labels, dcfg)
+                a.workers or None, not a.no_progress, a.cache_dir or None, labels, dcfg,
+                ValidationConfig() if driving and validated else None)
     return run, cfg
 
 

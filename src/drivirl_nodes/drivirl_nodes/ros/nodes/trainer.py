@@ -48,6 +48,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from drivirl_nodes.core.errors import ConfigError
 from drivirl_nodes.io import conversions as cv
 from drivirl_nodes.pipeline import online_adapt, planning, training
+from drivirl_nodes.pipeline.personal_validation import ValidationConfig
 from drivirl_nodes.ros import launch
 from drivirl_nodes.ros.nodes import common
 
@@ -76,6 +77,7 @@ class TrainerNode(Node):
         self.progress = bool(p("progress", True).value)
         self.allow_gaps = bool(p("allow_gaps", False).value)
         self.driving = bool(p("driving", True).value)
+        self.validated = bool(p("validated", False).value)   # + the closed-loop CV model
         self.online_ego = int(p("online_ego", 0).value)
         self.population = p("population", "").value
         self.pub = None
@@ -95,7 +97,8 @@ class TrainerNode(Node):
                                                self.n_train or None, self.epochs or None
                                                ) if self.driving else None
         run = training.train(sources, config, self.drivers, self.variants, self.scheduler,
-                             self.n_workers, self.progress, self.cache_dir, labels, driving)
+                             self.n_workers, self.progress, self.cache_dir, labels, driving,
+                             ValidationConfig() if driving and self.validated else None)
         res = run.result
         paths = training.write_run(run, self.out_dir, training.run_summary(run, config))
         log.info(f"trained {len(res.personalized)} drivers ({config.mode} mode) in "
