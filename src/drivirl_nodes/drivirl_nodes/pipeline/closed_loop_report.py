@@ -16,7 +16,7 @@ import numpy as np
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, ClosedLoopRun
 from drivirl_nodes.core.closed_loop_fault import ContactKind
 from drivirl_nodes.core.closed_loop_metrics import METRIC_NAMES, REGISTRY
-from drivirl_nodes.core.drivers import label, short_label
+from drivirl_nodes.core.drivers import label, personal_names, short_label
 from drivirl_nodes.core.reward import plain_data
 from drivirl_nodes.pipeline import figures
 from drivirl_nodes.pipeline.closed_loop_stats import (
@@ -28,14 +28,27 @@ from drivirl_nodes.pipeline.report import fmt, md_table
 from drivirl_nodes.pipeline.sources import group_label, source_group
 
 STYLE = {"human_log": "--", "oracle": ":"}
-LEARNED = ("personalized", "shrunk", "general")
 BASELINES = ("constant_velocity", "idm_mobil")
+VALIDATED_NOTE = (" Personalized (closed-loop CV): each driver's prior strength towards general "
+                  "chosen by driving, in closed loop, its own training windows before its "
+                  "first test window (general where general drove closest there, or with "
+                  "fewer than two such windows).")
 PROGRESS_BAND = (0.9, 1.1)     # a human-like median progress ratio (the must-show band)
 RATES = ("collision", "at_fault_collision", "offroad", "drivable_area_compliance",
          "making_progress", "ttc_within_bound", "comfortable", "kinematic_infeasible")
 BOX_METRICS = ("ade_m", "progress_ratio", "driving_score", "min_time_to_collision_s",
                "max_abs_lon_jerk_mps3", "max_abs_yaw_rate_radps", "drivable_area_violation_m",
                "neighbour_brake_mps2s")
+
+
+def learned(drivers: Sequence[str]) -> list[str]:
+    """The learned drivers among ``drivers``: every personal model of the registry, general."""
+    return [d for d in (*personal_names(), "general") if d in drivers]
+
+
+def personal(drivers: Sequence[str]) -> list[str]:
+    """The personal models among ``drivers`` when general ran too (each is paired with it)."""
+    return [d for d in personal_names() if d in drivers] if "general" in drivers else []
 
 
 def metric_values(results: Sequence, drivers: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -106,8 +119,8 @@ def summary_paragraph(results: Sequence, drivers: Sequence[str], seconds: float)
 def paired_rows(values, drivers: Sequence[str], metric: str = "ade_m") -> list[list]:
     """Learned drivers vs each baseline, personalized vs general, oracle vs general, on the
     per-ego ``metric`` (each ego against its own human)."""
-    pairs = [(a, b) for a in LEARNED for b in BASELINES if a in drivers and b in drivers]
-    pairs += [(a, "general") for a in ("personalized", "shrunk", "oracle")
+    pairs = [(a, b) for a in learned(drivers) for b in BASELINES if b in drivers]
+    pairs += [(a, "general") for a in (*personal(drivers), "oracle")
               if a in drivers and "general" in drivers]
     rows = []
     for a, b in pairs:
@@ -154,7 +167,7 @@ def closest_per_ego(results: Sequence, drivers: Sequence[str], metric: str = "ad
 
 def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> list[str]:
     """The report's answers in words, with their numbers."""
-    lines = []
+    lines, ls = [], learned(drivers)
     for d in drivers:
         af = binomial_rate(values[d]["at_fault_collision"])
         ade, pr = bootstrap_mean(values[d]["ade_m"]), bootstrap_mean(values[d]["progress_ratio"])
@@ -163,7 +176,7 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"({fmt(af.mean)}, exact 95 % CI [{fmt(af.low)}, {fmt(af.high)}]); ADE over "
                      f"the pass {fmt(ade.mean, 1)} m [{fmt(ade.low, 1)}, {fmt(ade.high, 1)}]; "
                      f"median progress ratio {fmt(pr.median, 2)}; driving score "
-                     f"{fmt(sc.mean)}{_fallback_clause(values[d]['fallbacks'], d in LEARNED)}.")
+                     f"{fmt(sc.mean)}{_fallback_clause(values[d]['fallbacks'], d in ls)}.")
     drivable = [d for d in drivers if d not in ("human_log", "oracle")]
     if drivable:
         closest = min(drivable, key=lambda d: bootstrap_mean(values[d]["ade_m"]).mean)
@@ -171,21 +184,19 @@ def _findings(values, drivers: Sequence[str], wins: Mapping, n_egos: int) -> lis
                      f"aside): **{label(closest)}**; per ego closest: " + ", ".join(
                          f"{label(d)} {k}/{n_egos}"
                          for d, k in sorted(wins.items(), key=lambda kv: -kv[1])) + ".")
-    learned = [d for d in LEARNED if d in drivers]
-    if learned:
-        med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in learned}
-        out = [d for d in learned if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
+    if ls:
+        med = {d: float(np.nanmedian(values[d]["progress_ratio"])) for d in ls}
+        out = [d for d in ls if not PROGRESS_BAND[0] <= med[d] <= PROGRESS_BAND[1]]
         lines.append("- Median progress ratio of the learned drivers: " + ", ".join(
-            f"{label(d)} {fmt(med[d], 2)}" for d in learned) + (
+            f"{label(d)} {fmt(med[d], 2)}" for d in ls) + (
             f" (all within [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}])." if not out else
             f"; outside [{PROGRESS_BAND[0]}, {PROGRESS_BAND[1]}]: "
             f"{', '.join(label(d) for d in out)}."))
-    for a in (d for d in LEARNED if d in drivers):
+    for a in ls:
         for b in (b for b in BASELINES if b in drivers):
             lines.append(_paired_sentence(values, a, b))
-    for a in ("personalized", "shrunk"):
-        if a in drivers and "general" in drivers:
-            lines.append(_paired_sentence(values, a, "general", own=True))
+    for a in personal(drivers):
+        lines.append(_paired_sentence(values, a, "general", own=True))
     if "oracle" in drivers and "general" in drivers and all(
             np.array_equal(values["oracle"][m], values["general"][m], equal_nan=True)
             for m in ("ade_m", "at_fault_collision", "progress_ratio")):
@@ -230,13 +241,17 @@ def _paired_sentence(values, a: str, b: str, own: bool = False) -> str:
     """Whether ``a`` drove closer to each ego's human than ``b`` (ADE over the pass), in
     words: by how much (mean, median), on how many egos, and the paired Wilcoxon p."""
     t = paired_wilcoxon(values[a]["ade_m"], values[b]["ade_m"])
+    who = " to its own human" if own else " to the human"
+    if t.n and np.array_equal(np.asarray(values[a]["ade_m"]), np.asarray(values[b]["ade_m"]),
+                              equal_nan=True):
+        return (f"- {label(a)} vs {label(b)}{who}: not closer: the same ADE on every one of "
+                f"the {t.n} egos (mean difference 0; no test).")
     p = "-" if not np.isfinite(t.p) else f"{t.p:.3g}"
     sig = np.isfinite(t.p) and t.p < 0.05
     side = "closer" if t.mean_diff < 0 else "farther"
     verdict = f"{side}, significantly" if sig else f"{side} on the mean, not significantly"
     if t.mean_diff >= 0:
         verdict = "not closer: " + verdict
-    who = " to its own human" if own else " to the human"
     return (f"- {label(a)} vs {label(b)}{who}: {verdict} (ADE a - b mean {fmt(t.mean_diff, 2)} m, "
             f"median {fmt(t.median_diff, 2)} m; a closer on {t.a_lower}/{t.n} egos; Wilcoxon "
             f"p {p}).")
@@ -438,7 +453,7 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         *_section("All sources", results, drivers),
         "Personalized vs general compares each ego's own fitted weights with the pooled ones "
         "on that ego's own human (a negative difference: the personal weights drive closer "
-        "to it).", ""]
+        "to it)." + (VALIDATED_NOTE if "validated" in drivers else ""), ""]
     if len(groups) > 1:
         for title, rs in groups.items():
             lines += _section(title, rs, drivers)

@@ -54,6 +54,10 @@ DRIVING_SUBDIR = "driving"
 (``pipeline.driving_weights``); the closed-loop planner drives with them when present."""
 FITTED_FOR_KEY, FITTED_FOR_DRIVING = "fitted_for", "driving"   # their summary says so
 SHRUNK_SUBDIR = "shrunk"       # <weights_dir>/driving/shrunk/<ego>.yaml: the shrunk fits
+VALIDATED_SUBDIR = "validated"  # driving/validated/<ego>.yaml: closed-loop validated fits
+VALIDATED_STRENGTH_KEY = "closed_loop_cv_strength"
+"""A closed-loop validated fit's chosen strength (``personal_validation``): in its summary, on
+file and on /reward_weights, so it says what it is."""
 PERSONAL_MODEL_KEY, SHRUNK_MODEL = "personal_model", "shrunk"
 """On /reward_weights a shrunk fit says so in its summary (a file says it by its directory)."""
 TOPIC_SOURCE = "/reward_weights"
@@ -273,14 +277,16 @@ def closed_loop_weights_path(weights_dir: str | Path, ego: int,
                              driver: str = AUTO_DRIVER) -> Path:
     """The weights file the closed-loop planner drives ``ego`` with: from
     ``<weights_dir>/driving/`` when it exists (``driving/<ego>.yaml``, else
-    ``driving/general.yaml``; driver ``shrunk``: ``driving/shrunk/<ego>.yaml`` first;
-    ``general``: ``driving/general.yaml``), else ``<weights_dir>``'s own (``<ego>.yaml``, else
-    ``general.yaml``: the paper's weights, not fitted for driving). ConfigError with none."""
+    ``driving/general.yaml``; driver ``shrunk`` / ``validated``: ``driving/shrunk/<ego>.yaml``
+    / ``driving/validated/<ego>.yaml`` first; ``general``: ``driving/general.yaml``), else
+    ``<weights_dir>``'s own (``<ego>.yaml``, else ``general.yaml``: the paper's weights, not
+    fitted for driving). ConfigError with none."""
     d = Path(weights_dir)
     sub = d / DRIVING_SUBDIR
     if sub.is_dir():
         names = {"general": ["general.yaml"],
-                 "shrunk": [f"{SHRUNK_SUBDIR}/{ego}.yaml", "general.yaml"]
+                 "shrunk": [f"{SHRUNK_SUBDIR}/{ego}.yaml", "general.yaml"],
+                 "validated": [f"{VALIDATED_SUBDIR}/{ego}.yaml", "general.yaml"]
                  }.get(driver, [f"{ego}.yaml", "general.yaml"])
         for name in names:
             if (sub / name).is_file():
@@ -330,13 +336,15 @@ def weights_rank(weights: RewardWeights, ego: int, driver: str, shrunk: bool) ->
     """How well ``weights`` suit closed-loop ``driver`` driving ``ego`` (higher is better, the
     order ``closed_loop_weights_path`` picks files in): driving weights before paper ones, the
     ego's own before general. None: not for this ego or driver (another vehicle's; a shrunk fit
-    for any driver but ``shrunk``, a plain one for ``shrunk``; an ego's own driving fit for
-    ``general``)."""
+    for any driver but ``shrunk``, a plain one for ``shrunk``, likewise a validated one for
+    ``validated``; an ego's own driving fit for ``general``)."""
     general = weights.driver_id == "general"
     if not general and weights.driver_id.rpartition(":")[2] != str(ego):
         return None
     driving = fitted_for_driving(weights)
-    if not general and driving and (shrunk != (driver == "shrunk") or driver == "general"):
+    validated = VALIDATED_STRENGTH_KEY in (weights.summary or {})
+    if not general and driving and (shrunk != (driver == "shrunk") or driver == "general"
+                                    or validated != (driver == "validated")):
         return None
     return (DRIVING_RANK if driving else 0) + (0 if general else 1)
 
