@@ -33,12 +33,16 @@ corner or deficit are allowed, those among them whose rollout touches nothing (n
 contact either) first (tier 0); if none, those without the first three whose
 deficit is within ``deficit_tolerance_m`` of the smallest (tier 1); if none (tier 2,
 ``unavoidable_by_judge``), those without an unsafe merge or off-road corner whose predicted
-contacts and overlaps the closed loop's own rule does not blame on the ego (``blamed``), again
-by the smallest deficit: the two rules stricter than that one (a cut-in is not trusted to
-yield, a contact with a partner ahead is never excused) are there so that the ego yields when
-it can, and when no candidate can (a vehicle from behind or alongside predicted to drift into
-the ego's side: braking does not get out of its way) the fallback's hard braking in the lane
-is no safer than keeping the lane; if none, the fallback (tier 3, ``FALLBACK_TIER``: the
+contacts and overlaps the closed loop's own rule does not blame on the ego and whose partners
+are behind the ego's centre (not ``blamed``), again by the smallest deficit: the two rules
+stricter than that one (a cut-in is not trusted to yield, a contact with a partner ahead is
+never excused) are there so that the ego yields when it can, and when no candidate can (a
+vehicle from behind or alongside predicted to drift into the ego's side: braking does not get
+out of its way) the fallback's hard braking in the lane is no safer than keeping the lane. A
+partner ahead is not left to the rule: braking does get out of its way, and the rule's verdict
+on it turns with the contact's timing (a car cutting in ahead is the ego's `front` once it has
+been in the ego's lane for the reaction time, so one drifting slower than predicted turns an
+excused contact into an at-fault one); if none, the fallback (tier 3, ``FALLBACK_TIER``: the
 strongest braking in the lane, ``core.driving_candidates``). The learned reward ranks the
 allowed ones. ``mode='off'``: everything allowed (the paper's planner).
 """
@@ -106,8 +110,9 @@ class SafetyAssessment:
     deficit [m] (0: none), and the allowed mask chosen by ``select``; ``tier`` 0 all checks
     passed, 1 best deficit only, 2 only the closed loop's rule excuses the contacts,
     ``FALLBACK_TIER`` nothing allowed (the fallback drives); ``unsafe_merge``: a lane change
-    the new follower would have to brake harder than ``b_safe_mps2`` for; ``blamed``: a
-    predicted contact or overlap the closed loop's at-fault rule blames on the ego."""
+    the new follower would have to brake harder than ``b_safe_mps2`` for; ``blamed``: an
+    at-fault predicted contact or overlap that the closed loop's at-fault rule blames on the
+    ego, or whose partner is not behind the ego's centre (tier 2 excuses neither)."""
 
     at_fault: np.ndarray
     offroad: np.ndarray
@@ -291,10 +296,11 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
             if ev[m_e, k] < 0.0:                  # reversing: "behind" is where it goes
                 along = -along
-            blamed[m_e] = _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e,
-                                           W_e, lanes, react_steps, v_stopped, tie)
-            at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or \
-                blamed[m_e]
+            judged = _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e,
+                                      W_e, lanes, react_steps, v_stopped, tie)
+            at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or judged
+            # tier 2 excuses an at-fault contact only with a partner behind (see ``blamed``)
+            blamed[m_e] = judged or (at_fault[m_e] and not along < 0.0)
         q0 = _lane_of(ex[m_e, 0], ey[m_e, 0], lanes) if has_lanes else -1
         merge_bad = False
         off = False
@@ -338,9 +344,9 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
                     if not follower:
                         at_fault[m_e] = True
-                        blamed[m_e] = _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny,
-                                                       present, L_e, W_e, lanes, react_steps,
-                                                       v_stopped, tie)
+                        blamed[m_e] = not math.copysign(1.0, v) * along < 0.0 or \
+                            _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny, present,
+                                             L_e, W_e, lanes, react_steps, v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
                 # the closing speeds below are at most |nv| -/+ v (|cos| <= 1, each rounding
