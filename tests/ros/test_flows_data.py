@@ -100,6 +100,9 @@ def test_force_replaces_the_bag_only_after_the_new_recording_succeeded(tmp_path,
     assert res.code == 0, res.err
     assert _custom(bag)["drivirl.synthetic"] == "false"         # replaced by the new one
     assert _custom(bag)[bagcheck.PUBLISHED_KEY] == "30"
+    # recorded under a temporary name, its files are named after the bag (`bag info`: Files)
+    assert [p.name for p in bag.iterdir() if p.suffix == ".mcap"] == ["b.mcap"]
+    assert len(bagio.read_snapshots(bag)) == 30
     assert hidden_leftovers(tmp_path / "bags") == []
 
 

@@ -249,6 +249,31 @@ def recover_bag(path: str | Path, out: str | Path | None = None) -> Path:
     return out
 
 
+def name_files_after(bag: str | Path, name: str) -> None:
+    """A closed bag's files named after ``name`` (``<dir name>.mcap`` -> ``<name>.mcap``, and
+    ``metadata.yaml``'s paths): a recording made under a temporary directory name would keep
+    ``.<name>.partial-<pid>.mcap`` inside its final directory. Called before the directory is
+    moved into place; an unclosed bag (no metadata.yaml) is left as it is."""
+    bag = Path(bag)
+    meta = bag / "metadata.yaml"
+    if not meta.exists():
+        return
+    doc = yaml.safe_load(meta.read_text())
+    info = doc["rosbag2_bagfile_information"]
+    renames = {rel: name + rel[len(bag.name):] for rel in info.get("relative_file_paths", [])
+               if rel.startswith(bag.name) and rel != name + rel[len(bag.name):]}
+    if not renames:
+        return
+    for old, new in renames.items():
+        os.replace(bag / old, bag / new)
+    info["relative_file_paths"] = [renames.get(r, r) for r in info["relative_file_paths"]]
+    for f in info.get("files") or []:
+        f["path"] = renames.get(f.get("path"), f.get("path"))
+    tmp = bag / ".metadata.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
+    os.replace(tmp, meta)
+
+
 def saved_custom_data(path: str | Path) -> dict[str, str]:
     """The custom data of a bag directory, closed (``custom_data``) or still being written /
     left by a dead writer (its side file); {} when there is none."""

@@ -217,6 +217,7 @@ def finish_bag(recorded: Path, final: Path, force: bool = True) -> Path:
     it a bag that appeared there meanwhile (another run of the same name) is never replaced:
     DrivirlError, the other bag left as it was."""
     if Path(recorded) != Path(final):
+        bagio.name_files_after(recorded, Path(final).name)   # not .<name>.partial-<pid>.mcap
         if force:
             replace_dir(recorded, final)
         else:
