@@ -185,6 +185,22 @@ def test_mismatched_worker_refused_with_one_line(i80_bag, tmp_path, version, edi
     assert time.monotonic() - t0 < TRAIN_TIMEOUT_S
 
 
+def test_worker_with_only_drivirl_nodes_on_its_path_is_refused_at_connect(tmp_path):
+    """A worker started with drivirl_nodes alone on its PYTHONPATH (the README's former
+    recipe) imports the package but not drivirl_msgs, which the jobs need (bags): the connect
+    check (``worker_identity``, run on each worker) fails there, so the client says it in one
+    line instead of the first job's traceback (the message of that line: checked above)."""
+    env = {"PATH": os.environ.get("PATH", ""), "HOME": str(tmp_path),
+           "PYTHONPATH": str(PKG.parent)}
+    code = "from drivirl_nodes.pipeline import cluster; print(cluster.worker_identity())"
+    res = subprocess.run([sys.executable, "-c", code], env=env, cwd=str(tmp_path),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and "No module named 'drivirl_msgs'" in res.stderr, res.stderr
+    ok = subprocess.run([sys.executable, "-c", code], cwd=str(tmp_path), capture_output=True,
+                        text=True, timeout=120)      # the sourced install's environment: fine
+    assert ok.returncode == 0 and str(cluster.package_identity()) in ok.stdout, ok.stderr
+
+
 def test_readme_multi_machine_recipe_scheduler_without_drivirl(i80_bag, serial_dir, tmp_path):
     """README "Several machines", on loopback: the scheduler started the README's way
     (``ros2_ws/.venv/bin/dask scheduler ... --no-dashboard``) from an environment where

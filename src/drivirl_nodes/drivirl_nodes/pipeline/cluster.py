@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import importlib
 import json
 import logging
 import operator
@@ -85,7 +86,10 @@ def package_identity() -> PackageIdentity:
 
 
 def worker_identity() -> PackageIdentity:
-    """Run on each worker by ``client.run``: unpickling it already needs the worker's package."""
+    """Run on each worker by ``client.run``: unpickling it already needs the worker's package;
+    importing the protocol also needs what its jobs import (``drivirl_msgs`` for bags: a worker
+    given only ``drivirl_nodes`` on its PYTHONPATH failed in its first job, a traceback)."""
+    importlib.import_module("drivirl_nodes.pipeline.protocol")
     return package_identity()
 
 
