@@ -164,3 +164,35 @@ def test_default_selection_skips_claimed_and_populated_domains():
     forced, fd = boot.claim_domain({"ROS_DOMAIN_ID": str(d + 1)})
     assert forced == d + 1      # explicit is respected (no drivirl run holds it)
     os.close(fd)
+
+
+def test_online_joins_only_a_live_train_publish_run_and_only_once():
+    """``online --join N``: domain N must be held by a live ``train --bag B --publish`` run (it
+    records and subscribes to nothing); one run joins it at a time; any other run's domain, or
+    no run, is one line, exit 2. The trainer keeps its domain lock."""
+    boot = _bootstrap_module()
+
+    def unclaimed(k: int) -> bool:
+        fd = boot._lock_domain(k)
+        if fd is not None:
+            os.close(fd)
+        return fd is not None
+    d = next(d for d in range(97, 1, -1) if unclaimed(d) and unclaimed(d - 1))
+    trainer, other = boot._lock_domain(d), boot._lock_domain(d - 1)
+    for fd, what in ((trainer, boot.JOINABLE), (other, "replay")):
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()}: drivirl.py {what}\n".encode(), 0)
+    joined = None
+    try:
+        got, joined, rest = boot.join_domain(["--ego", "44", "--join", str(d), "--closed-loop"])
+        assert (got, rest) == (d, ["--ego", "44", "--closed-loop"]) and joined is not None
+        assert boot._lock_domain(d) is None             # still the trainer's
+        for bad in (str(d), str(d - 1), "x"):           # joined already; not a trainer; no run
+            with pytest.raises(SystemExit) as ei:
+                boot.join_domain(["--join", bad])
+            assert ei.value.code == 2
+        assert boot.join_domain(["--ego", "44"]) == (None, None, ["--ego", "44"])
+    finally:
+        for fd in (trainer, other, joined):
+            if fd is not None:
+                os.close(fd)
