@@ -22,10 +22,15 @@ def partial_path(final: str | Path) -> Path:
 
 
 def replace_dir(tmp: str | Path, final: str | Path) -> Path:
-    """Move the finished ``tmp`` to ``final``; an existing ``final`` is moved aside first and
-    deleted only once ``tmp`` is in place (a crash in between leaves both, never neither)."""
+    """Move the finished ``tmp`` to ``final``; an existing ``final`` is swapped with it in one
+    step where the kernel can (``renameat2(RENAME_EXCHANGE)``: a reader never finds ``final``
+    missing) and deleted only then, else moved aside first and deleted only once ``tmp`` is in
+    place (a crash in between leaves both, never neither)."""
     tmp, final = Path(tmp), Path(final)
     old = None
+    if final.exists() and _renameat2(tmp, final, _RENAME_EXCHANGE) == 0:
+        shutil.rmtree(tmp, ignore_errors=True)          # the old one, now under tmp's name
+        return final
     if final.exists():
         old = final.with_name(f".{final.name}.old-{os.getpid()}")
         shutil.rmtree(old, ignore_errors=True)
@@ -36,7 +41,17 @@ def replace_dir(tmp: str | Path, final: str | Path) -> Path:
     return final
 
 
-_AT_FDCWD, _RENAME_NOREPLACE = -100, 1
+_AT_FDCWD, _RENAME_NOREPLACE, _RENAME_EXCHANGE = -100, 1, 2
+
+
+def _renameat2(src: Path, dst: Path, flags: int) -> int:
+    """Linux ``renameat2``: 0, or the errno (ENOSYS where this libc or kernel lacks it)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        rc = libc.renameat2(_AT_FDCWD, os.fsencode(src), _AT_FDCWD, os.fsencode(dst), flags)
+    except (AttributeError, OSError):
+        return errno.ENOSYS
+    return 0 if rc == 0 else ctypes.get_errno()
 
 
 def rename_new(tmp: str | Path, final: str | Path) -> Path:
@@ -45,14 +60,8 @@ def rename_new(tmp: str | Path, final: str | Path) -> Path:
     after our check). Atomic on Linux (``renameat2(RENAME_NOREPLACE)``); elsewhere a check,
     then ``os.rename``, which refuses a non-empty directory."""
     tmp, final = Path(tmp), Path(final)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        rc = libc.renameat2(_AT_FDCWD, os.fsencode(tmp), _AT_FDCWD, os.fsencode(final),
-                            _RENAME_NOREPLACE)
-        err = ctypes.get_errno() if rc != 0 else 0
-    except (AttributeError, OSError):           # no renameat2 in this libc
-        rc, err = -1, errno.ENOSYS
-    if rc == 0:
+    err = _renameat2(tmp, final, _RENAME_NOREPLACE)
+    if err == 0:
         return final
     if err in (errno.ENOSYS, errno.EINVAL):
         if final.exists():
