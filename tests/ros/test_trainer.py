@@ -45,6 +45,7 @@ from drivirl_nodes.pipeline import (  # noqa: E402
     report,
     training,
 )
+from drivirl_nodes.pipeline.personal_validation import STRENGTH_KEY  # noqa: E402
 from drivirl_nodes.pipeline.planning import fitted_for_driving, is_shrunk  # noqa: E402
 from drivirl_nodes.pipeline.sources import SourceSpec, load_source, select  # noqa: E402
 from drivirl_nodes.ros import launch  # noqa: E402
@@ -187,7 +188,7 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
     trainer = subprocess.Popen(
         [sys.executable, str(ROOT / "ros2_ws" / "start_training.py"), "--bag", str(i80_bag),
          "--drivers", str(ego), "--variants", "proposed", "--scheduler", "serial",
-         "--no-progress", "--out", str(out), "--publish"],
+         "--no-progress", "--out", str(out), "--publish", "--validated"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
         t_end = time.monotonic() + 300
@@ -219,11 +220,12 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
     # the files: the driving weights are the fit closedloop drives with; the paper's unchanged
     sources, _labels = training.load_sources([i80_bag])
     fitted = closed_loop_cli.fit_egos(sources, [SourceSpec(str(i80_bag))], [ego], None,
-                                      closed_loop_cli.StartAt.PASS, seed=0)
+                                      closed_loop_cli.StartAt.PASS, seed=0, validated=True)
     assert [f.ego_id for f in fitted] == [ego]
     d = out / "driving"
     for kind, path in (("personalized", d / f"{ego}.yaml"),
-                       ("shrunk", d / "shrunk" / f"{ego}.yaml"), ("general", d / "general.yaml")):
+                       ("shrunk", d / "shrunk" / f"{ego}.yaml"), ("general", d / "general.yaml"),
+                       ("validated", d / "validated" / f"{ego}.yaml")):
         w, want = load_weights(path), fitted[0].weights[kind]
         assert w.feature_names == want.feature_names == DRIVING_FEATURE_NAMES, path
         assert np.array_equal(w.weights, want.weights), path
@@ -231,11 +233,14 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
         assert fitted_for_driving(w) and w.summary["variant"] == "extended"
         costs = [x for n, x in zip(w.feature_names, w.weights) if n in DRIVING_COSTS]
         assert max(costs) <= 0.0 and min(costs) < 0.0, path
-        if kind != "general":
+        if kind == "validated":         # its strength; general's weights (no headway) at inf
+            assert w.summary[STRENGTH_KEY] == want.summary[STRENGTH_KEY], path
+        if kind != "general" and PREFERRED_HEADWAY_KEY in want.summary:
             h = w.summary[PREFERRED_HEADWAY_KEY]
             assert h == want.summary[PREFERRED_HEADWAY_KEY] and 0.5 < h < 4.0, path
         else:
             assert PREFERRED_HEADWAY_KEY not in w.summary     # the run's, when it drives
+            assert kind != "validated" or want.summary[STRENGTH_KEY] == "inf", path
     paper = load_weights(out / f"{ego}.yaml")     # the paper's file is what it was: 8, unbounded
     assert paper.feature_names == FEATURE_NAMES and not fitted_for_driving(paper)
     assert PREFERRED_HEADWAY_KEY not in paper.summary
