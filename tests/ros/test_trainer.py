@@ -197,9 +197,9 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
             lines.append(line)
             if line.startswith("[trainer] done") or time.monotonic() > t_end:
                 break
-        assert "[trainer] done: 5 weight sets (3 driving, 2 paper) latched on " \
+        assert "[trainer] done: 6 weight sets (4 driving, 2 paper) latched on " \
             "/reward_weights" in "".join(lines), "".join(lines)[-3000:]
-        got = _probe_weights(5, 60, trainer)
+        got = _probe_weights(6, 60, trainer)
         # ... the planner, its directory holding the paper's weights only (they would drive
         # with a warning): it waits for the topic's driving weights before its first plan
         paper_dir = tmp_path / "paper"
@@ -246,8 +246,8 @@ def test_train_publish_feeds_a_closed_loop_planner_its_driving_weights(i80_bag, 
     assert PREFERRED_HEADWAY_KEY not in paper.summary
 
     # the topic: every published set equals its file; driving first, paper general last
-    files = [d / f"{ego}.yaml", d / "shrunk" / f"{ego}.yaml", d / "general.yaml",
-             out / f"{ego}.yaml", out / "general.yaml"]
+    files = [d / f"{ego}.yaml", d / "shrunk" / f"{ego}.yaml", d / "validated" / f"{ego}.yaml",
+             d / "general.yaml", out / f"{ego}.yaml", out / "general.yaml"]
     assert len(got) == len(files)
     for w, path in zip(got, files):
         f = load_weights(path)

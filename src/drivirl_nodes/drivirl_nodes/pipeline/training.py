@@ -49,6 +49,7 @@ from drivirl_nodes.pipeline.planning import (
     PERSONAL_MODEL_KEY,
     SHRUNK_MODEL,
     SHRUNK_SUBDIR,
+    VALIDATED_SUBDIR,
 )
 from drivirl_nodes.pipeline.protocol import ProtocolResult
 from drivirl_nodes.pipeline.protocol_config import ProtocolConfig
@@ -225,7 +226,8 @@ def published_weights(paths: Sequence[Path], out_dir: str | Path) -> list[Reward
     """The weights the trainer publishes, read back from the files ``write_run`` wrote (so a
     planner fed from the topic drives with exactly what a planner reading the directory does):
     ``driving/<id>.yaml``, ``driving/shrunk/<id>.yaml`` (their summary marked
-    ``PERSONAL_MODEL_KEY: shrunk``: a message has no directory), ``driving/general.yaml``, then
+    ``PERSONAL_MODEL_KEY: shrunk``: a message has no directory), ``driving/validated/<id>.yaml``
+    (with ``--validated``; its summary's strength says what it is), ``driving/general.yaml``, then
     the paper's ``<id>.yaml`` and ``general.yaml`` last (a depth-1 subscriber gets those). The
     ablations are not published."""
     out = Path(out_dir)
@@ -233,8 +235,9 @@ def published_weights(paths: Sequence[Path], out_dir: str | Path) -> list[Reward
     for path in map(Path, paths):
         rel = path.relative_to(out)
         general = rel.name == "general.yaml"
-        group = {(DRIVING_SUBDIR,): 2 if general else 0, (DRIVING_SUBDIR, SHRUNK_SUBDIR): 1,
-                 (): 4 if general else 3}.get(rel.parts[:-1])
+        group = {(DRIVING_SUBDIR,): 3 if general else 0, (DRIVING_SUBDIR, SHRUNK_SUBDIR): 1,
+                 (DRIVING_SUBDIR, VALIDATED_SUBDIR): 2, (): 5 if general else 4
+                 }.get(rel.parts[:-1])
         if group is not None:                             # None: an ablation
             groups.append((group, path))
     msgs = []
