@@ -39,10 +39,10 @@ def assess_unpruned(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, pre
                 _lane_of(ex[m_e, kb], ey[m_e, kb], lanes)
             if ev[m_e, k] < 0.0:                  # reversing: "behind" is where it goes
                 along = -along
-            blamed[m_e] = _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e,
-                                           W_e, lanes, react_steps, v_stopped, tie)
-            at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or \
-                blamed[m_e]
+            judged = _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e,
+                                      W_e, lanes, react_steps, v_stopped, tie)
+            at_fault[m_e] = not ((along < 0.0 and kept) or abs(ev[m_e, k]) <= v_still) or judged
+            blamed[m_e] = judged or (at_fault[m_e] and not along < 0.0)   # a partner not behind
         q0 = _lane_of(ex[m_e, 0], ey[m_e, 0], lanes) if has_lanes else -1
         merge_bad = False
         off = False
@@ -78,9 +78,9 @@ def assess_unpruned(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, pre
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
                     if not follower:
                         at_fault[m_e] = True
-                        blamed[m_e] = _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny,
-                                                       present, L_e, W_e, lanes, react_steps,
-                                                       v_stopped, tie)
+                        blamed[m_e] = not math.copysign(1.0, v) * along < 0.0 or \
+                            _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny, present,
+                                             L_e, W_e, lanes, react_steps, v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
                 if along <= 0.0:
