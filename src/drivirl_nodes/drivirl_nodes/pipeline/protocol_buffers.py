@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivirl_nodes import core
 from drivirl_nodes.core.environment import EnvironmentConfig, Rollout, rollout
 from drivirl_nodes.core.feature_registry import variant_features
 from drivirl_nodes.core.features import COLLISION, FEATURE_NAMES, compute_features
@@ -180,8 +181,7 @@ def method_digest() -> str:
     forecasting, features) and of this module: a ``--cache-dir`` kept across code versions
     must not serve buffers an older method computed (it did: the key held only data and
     config). Read once per process."""
-    core_dir = Path(sample_candidates.__code__.co_filename).parent
-    return code_digest([*core_dir.glob("*.py"), Path(__file__)])
+    return code_digest([*Path(core.__file__).parent.glob("*.py"), Path(__file__)])
 
 
 def buffer_key(scenes: Sequence[Scene], config: ProtocolConfig, variant: str) -> str:
