@@ -19,7 +19,7 @@ from pathlib import Path
 
 from drivirl_nodes.pipeline import report, training
 from drivirl_nodes.pipeline.cli_guard import CliGuard
-from drivirl_nodes.pipeline.outputs import atomic_dir
+from drivirl_nodes.pipeline.outputs import atomic_dir, replaces
 from drivirl_nodes.ros import launch
 
 
@@ -70,6 +70,7 @@ def main(argv: list[str]) -> int:
                     training.write_weights(runs[mode].result, tmp,
                                            training.run_summary(runs[mode], cfg))
         cmd.stage = "writing the report"
+        replaced = replaces(out)
         with atomic_dir(out) as tmp:             # the report appears whole or not at all
             path = report.write_report(runs, tmp, name, "drivirl.py report " + " ".join(argv),
                                        a.candidate_drivers)
@@ -81,7 +82,7 @@ def main(argv: list[str]) -> int:
                       + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
         n = {m: len(r.result.personalized) for m, r in runs.items()}
         print(f"[drivirl] report of {len(sources)} source(s) ({'; '.join(labels)}), "
-              f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}", flush=True)
+              f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}{replaced}", flush=True)
         return 0
     return cmd.exit_code
 

@@ -32,7 +32,7 @@ from drivirl_nodes.core.errors import DrivirlError
 from drivirl_nodes.io import bagio
 from drivirl_nodes.pipeline import report, sources, training
 from drivirl_nodes.pipeline.cli_guard import CliGuard
-from drivirl_nodes.pipeline.outputs import atomic_dir
+from drivirl_nodes.pipeline.outputs import atomic_dir, replaces
 from drivirl_nodes.ros import launch
 
 
@@ -184,10 +184,11 @@ def main(argv: list[str]) -> int:
                 runs[mode] = run if mode == a.mode else training.train_cli(sources, labels, mode, a)[0]
             cmd.stage = "writing the report"
             final = launch.ROOT / "reports" / name
+            replaced = replaces(final)
             with atomic_dir(final) as tmp:
                 path = report.write_report(runs, tmp, name, "drivirl.py train " + " ".join(argv))
             path = final / Path(path).name
-            summary += f"; report {path}"
+            summary += f"; report {path}{replaced}"
         print(summary, flush=True)
         return 0
     return cmd.exit_code

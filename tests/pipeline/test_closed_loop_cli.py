@@ -48,6 +48,7 @@ def test_bad_input_is_one_line_and_exit_2(args, words, ngsim_dir, capsys):
 
 
 def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
+    (tmp_path / "closed_loop.md").write_text("an earlier report")    # replaced, and it says so
     rc = CLI.cli(["--data", str(ngsim_dir), "--source", "i80", "--max-egos", "2",
                   "--workers", "1", "--max-duration-s", "15", "--out", str(tmp_path)])
     assert rc == 0
@@ -69,4 +70,5 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
     summary = [ln for ln in out.splitlines() if ln.startswith("[drivirl] closed loop: ")]
     assert len(summary) == 1, out                  # the run ends with one paragraph
     assert f"2 egos x {n_drivers} drivers" in summary[0]
+    assert f"closed-loop report: {tmp_path / 'closed_loop.md'} (replaced the one written " in out
     assert all(f"{lbl}: at fault " in summary[0] for lbl in ("general", "human log (floor)"))

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from drivirl_nodes.pipeline.outputs import atomic_dir, partial_path, rename_new, replace_dir
+from drivirl_nodes.pipeline.outputs import (atomic_dir, partial_path, rename_new, replace_dir,
+                                            replaces)
 
 
 def _tree(d):
@@ -39,3 +40,12 @@ def test_rename_new_never_replaces(tmp_path, there):
     assert (tmp / "metadata.yaml").read_text() == "ours"
     assert _tree(final) == ([] if there == "empty directory" else ["metadata.yaml"])
     assert rename_new(tmp, tmp_path / "other") == tmp_path / "other" and not tmp.exists()
+
+
+def test_replaces_names_only_a_directory_with_something_in_it(tmp_path):
+    final = tmp_path / "report"
+    assert replaces(final) == ""                        # nothing there
+    final.mkdir()
+    assert replaces(final) == ""                        # an empty directory loses nothing
+    (final / "report.md").write_text("old")
+    assert replaces(final).startswith(" (replaced the one written 20")

@@ -49,7 +49,7 @@ from drivirl_nodes.paths import REPORTS_DIR
 from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
 from drivirl_nodes.pipeline.driving_weights import fit_driving
-from drivirl_nodes.pipeline.outputs import atomic_dir
+from drivirl_nodes.pipeline.outputs import atomic_dir, replaces
 from drivirl_nodes.pipeline.personal_validation import ValidationConfig
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
 from drivirl_nodes.pipeline.protocol import gather
@@ -282,13 +282,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not results:
         raise DataError("no ego has the weights of every requested reward driver")
     source_of = {f.key: f.source for f in fitted}
+    replaced = replaces(out)
     with atomic_dir(out) as tmp:          # the report appears whole or not at all
         path = write_report(results, tmp, cfg, tuple(a.drivers), vars(a), timing,
                             timelapse_run(results, fitted, cfg, driving),
                             road_of=lambda r: load_spec(source_of[r.key]).pair[1])
     path = out / Path(path).name
     print(summary_paragraph(results, tuple(a.drivers), time.perf_counter() - t0))
-    print(f"closed-loop report: {path}")
+    print(f"closed-loop report: {path}{replaced}")
     return 0
 
 

@@ -10,6 +10,7 @@ import errno
 import os
 import shutil
 from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
 
 PARTIAL = ".partial-"      # <parent>/.<name>.partial-<pid>: a directory being written
@@ -19,6 +20,17 @@ def partial_path(final: str | Path) -> Path:
     """The temporary sibling of ``final`` this process writes into."""
     final = Path(final)
     return final.with_name(f".{final.name}{PARTIAL}{os.getpid()}")
+
+
+def replaces(final: str | Path) -> str:
+    """What a command that rebuilds a derived directory (a report) says of the one it replaces:
+    a report is remade from its sources, so the same name replaces it, but never silently.
+    "" when nothing (or an empty directory) is there."""
+    final = Path(final)
+    if not final.exists() or (final.is_dir() and not any(final.iterdir())):
+        return ""
+    written = datetime.fromtimestamp(final.stat().st_mtime).strftime("%Y-%m-%d %H:%M:%S")
+    return f" (replaced the one written {written})"
 
 
 def replace_dir(tmp: str | Path, final: str | Path) -> Path:
