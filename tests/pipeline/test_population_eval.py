@@ -11,6 +11,8 @@ from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.learning_curve import CurvePoint, fit_gap, format_gap
 from drivirl_nodes.pipeline.low_rank_eval import choose_axis, personalize_axis
 from drivirl_nodes.pipeline.population_eval import (
+    compare_by_source,
+    format_comparison,
     online_driver,
     online_points,
     population_of,
@@ -126,3 +128,16 @@ def test_learning_curve_fit_says_from_which_n_the_gap_is_significant():
     never = fit_gap([CurvePoint(n, D, 3.0 + 0.1 + b / n, 3.0, 3.0, sd) for n in (1, 2, 4)])
     assert never.n_cross == np.inf and never.n_significant == np.inf
     assert "no number of windows" in format_gap(never)
+
+
+def test_the_comparison_says_why_there_is_no_test_instead_of_p_nan():
+    hl = {f"i-80:{k}": {"general": 2.0 + k, "plain": 2.5 + k, "shrunk": 2.0 + k,
+                        "types": 2.0 + k, "posterior": 1.9 + k * 1.1} for k in range(4)}
+    hl["us-101:7"] = {"general": 3.0, "plain": 3.0, "shrunk": 3.0, "types": 2.5, "posterior": 3.0}
+    rows = compare_by_source(hl, ("types", "posterior"))
+    text = format_comparison(rows, "t", [])
+    assert "nan" not in text
+    i80 = next(ln for ln in text.splitlines() if ln.startswith("| i-80 "))
+    assert "equal to general on every driver" in i80 and ", p " in i80      # types, posterior
+    one = next(ln for ln in text.splitlines() if ln.startswith("| us-101 "))
+    assert one.count("one driver, no test") == 2

@@ -222,6 +222,14 @@ def types_note(per: Personalized) -> str:
             f"{', '.join(f'{np.exp(v):.2f}' for v in per.model.log_pi)}.")
 
 
+def _vs_general(v: VsGeneral, n_drivers: int) -> str:
+    """One cell: HL (difference, p); where no test is possible it says why, not ``p nan``."""
+    if np.isfinite(v.p):
+        return f"{v.hl_m:.3f} ({v.diff_m:+.3f}, p {v.p:.3g})"
+    why = "one driver, no test" if n_drivers < 2 else "equal to general on every driver"
+    return f"{v.hl_m:.3f} ({v.diff_m:+.3f}, {why})"
+
+
 def format_comparison(rows: Sequence[SourceComparison], title: str, notes: Sequence[str]
                       ) -> str:
     """The per-source table: plain, shrunk, general and each new model (HL, difference to
@@ -232,7 +240,7 @@ def format_comparison(rows: Sequence[SourceComparison], title: str, notes: Seque
          *[f"{m} (new - general, p)" for m in models]],
         [[r.source, str(r.n_drivers), f"{r.hl_plain_m:.3f}", f"{r.hl_shrunk_m:.3f}",
           f"{r.hl_general_m:.3f}",
-          *[f"{v.hl_m:.3f} ({v.diff_m:+.3f}, p {v.p:.3g})" for v in r.models]] for r in rows])
+          *[_vs_general(v, r.n_drivers) for v in r.models]] for r in rows])
     return f"## {title}: test human likeness [m]\n\n" + "\n\n".join(notes) + f"\n\n{table}\n"
 
 
