@@ -82,7 +82,8 @@ def main(argv: list[str]) -> int:
                       + f7.to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
         n = {m: len(r.result.personalized) for m, r in runs.items()}
         print(f"[drivirl] report of {len(sources)} source(s) ({'; '.join(labels)}), "
-              f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}{replaced}", flush=True)
+              f"{', '.join(f'{m} mode {k} drivers' for m, k in n.items())}: {path}{replaced}",
+              flush=True)
         return 0
     return cmd.exit_code
 

@@ -5,8 +5,13 @@ from __future__ import annotations
 
 import pytest
 
-from drivirl_nodes.pipeline.outputs import (atomic_dir, partial_path, rename_new, replace_dir,
-                                            replaces)
+from drivirl_nodes.pipeline.outputs import (
+    atomic_dir,
+    partial_path,
+    rename_new,
+    replace_dir,
+    replaces,
+)
 
 
 def _tree(d):
