@@ -7,8 +7,13 @@ from drivirl_nodes.core import closed_loop_metrics as clm
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig
 from drivirl_nodes.core.drivers import default_closed_loop_names
 from drivirl_nodes.pipeline import closed_loop_cli as CLI
+from drivirl_nodes.pipeline.driving_weights import (
+    fit_driving,
+    read_driving_weights,
+    write_driving_weights,
+)
 from drivirl_nodes.pipeline.sources import SourceSpec, load_spec
-from drivirl_nodes.pipeline.training import parallel_map
+from drivirl_nodes.pipeline.training import file_stems, make_driving_config, parallel_map
 from tests.core.test_closed_loop import _same, weights
 from tests.md_tables import parse_md_table
 
@@ -36,6 +41,7 @@ def test_dask_and_serial_runs_are_identical(i80_path):
     (["--data", "{data}", "--drivers", "nobody"], "invalid choice"),
     (["--data", "{data}", "--egos", "i-80:999999999"], "in none of the sources"),
     (["--data", "{data}", "--max-egos", "0"], "--max-egos"),
+    (["--data", "{data}", "--source", "i80", "--weights", "/nonexistent"], "no driving/ here"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, words, ngsim_dir, capsys):
     args = [a.format(data=ngsim_dir) for a in args]
@@ -72,3 +78,38 @@ def test_report_on_two_real_egos(ngsim_dir, tmp_path, capsys):
     assert f"2 egos x {n_drivers} drivers" in summary[0]
     assert f"closed-loop report: {tmp_path / 'closed_loop.md'} (replaced the one written " in out
     assert all(f"{lbl}: at fault " in summary[0] for lbl in ("general", "human log (floor)"))
+
+
+def test_a_training_runs_weights_drive_exactly_as_the_fit_they_came_from(i80_path, tmp_path,
+                                                                         capsys):
+    """closedloop --weights DIR (no fit) on the files train writes = closedloop's own fit."""
+    spec = SourceSpec(str(i80_path))
+    sources = [load_spec(spec).pair]
+    fit = fit_driving(sources, make_driving_config(0), max_drivers=2)
+    keys = [r.key for r in fit.drivers]
+    write_driving_weights(fit, tmp_path / "w", file_stems(keys))
+    start = CLI.StartAt.TEST
+    fitted = CLI.fit_egos(sources, [spec], keys, None, start, 0)
+    read, outside = CLI.egos_from_weights(read_driving_weights(tmp_path / "w"), sources, [spec],
+                                          None, None, start)
+    assert sorted(f.key for f in read) == sorted(keys) and outside == []
+    by_key = {f.key: f for f in read}
+    for f in fitted:
+        assert by_key[f.key].frame0 == f.frame0 and by_key[f.key].ego_id == f.ego_id
+        for name in ("personalized", "shrunk", "general"):
+            a, b = f.weights[name], by_key[f.key].weights[name]
+            assert a.feature_names == b.feature_names and list(a.weights) == list(b.weights)
+    cfg = ClosedLoopConfig(max_duration_s=10.0)
+    drivers = ("personalized", "shrunk", "general")
+    ran = [CLI.run_jobs(CLI.jobs_for(sorted(x, key=lambda f: f.key), drivers, cfg))
+           for x in (fitted, read)]
+    for a, b in zip(*ran):
+        for ra, rb in zip(a.runs, b.runs):
+            _same(ra, rb)
+        assert a.metrics == b.metrics
+    rc = CLI.cli(["--source", str(i80_path), "--weights", str(tmp_path / "w"), "--max-egos", "1",
+                  "--drivers", "general", "--workers", "1", "--max-duration-s", "5",
+                  "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "1 egos drive with the driving weights of " in out
+    assert (tmp_path / "r" / "closed_loop.md").is_file()

@@ -46,13 +46,16 @@ from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
+from drivirl_nodes.pipeline import protocol as P
 from drivirl_nodes.pipeline.cli_guard import guarded_cli
 from drivirl_nodes.pipeline.closed_loop_report import summary_paragraph, write_report
-from drivirl_nodes.pipeline.driving_weights import fit_driving
+from drivirl_nodes.pipeline.driving_weights import DrivingDir, fit_driving, read_driving_weights
 from drivirl_nodes.pipeline.outputs import atomic_dir, replaces
 from drivirl_nodes.pipeline.personal_validation import ValidationConfig
 from drivirl_nodes.pipeline.planner_settings import PlannerSettings
+from drivirl_nodes.pipeline.planning import SHRUNK_SUBDIR, VALIDATED_SUBDIR
 from drivirl_nodes.pipeline.protocol import gather
+from drivirl_nodes.pipeline.protocol_config import driver_key
 from drivirl_nodes.pipeline.sources import ALL, SourceSpec, data_names, load_spec, resolve_sources
 from drivirl_nodes.pipeline.training import make_driving_config, parallel_map
 
@@ -150,6 +153,48 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     return out
 
 
+def egos_from_weights(dirw: DrivingDir, sources: list[tuple[TrackSet, Road]],
+                      specs: list[SourceSpec], egos: list | None, max_egos: int | None,
+                      start: StartAt) -> tuple[list[FittedEgo], list[str]]:
+    """The egos a weights directory drives (``--weights``, no fit): ``egos``, else every driver
+    with a personal driving file whose key is in the sources (round-robin to ``max_egos``),
+    each with the weights read back and its start frame (``--start test``: the first test
+    scene of the split its weights were fitted on, from the file). Also the file keys that are
+    in none of the sources (not run; said in one line)."""
+    files = sorted({k for by_key in dirw.personal.values() for k in by_key})
+    wanted = list(egos) if egos else files
+    outside = [] if egos else [k for k in files if not _in_sources(k, sources)]
+    chosen = P.resolve_drivers(sources, [k for k in wanted if k not in outside])
+    if max_egos:
+        chosen = P.round_robin(chosen, max_egos)
+    if not chosen:
+        some = ", ".join(files[:5]) + (" ..." if len(files) > 5 else "")
+        raise DataError(f"no driver of {dirw.path} is in the selected data"
+                        + (f" (its drivers: {some})" if files else
+                           " (it has no personal driving weights; give --egos)"))
+    out = []
+    for si, vid in chosen:
+        tracks = sources[si][0]
+        key = driver_key(tracks, vid)
+        frame0 = dirw.test_frame0(key) if start == StartAt.TEST else \
+            int(tracks.frame[tracks.rows_of(vid)][0])
+        if frame0 is None:
+            raise DataError(f"--start test: no file of {dirw.path} says where {key}'s test "
+                            "scenes start (test_frame0); use --start pass")
+        w = {"personalized": dirw.personal.get("", {}).get(key),
+             "shrunk": dirw.personal.get(SHRUNK_SUBDIR, {}).get(key),
+             "validated": dirw.personal.get(VALIDATED_SUBDIR, {}).get(key),
+             "general": dirw.general}
+        out.append(FittedEgo(key, specs[si], int(vid), int(frame0), w))
+    return out, outside
+
+
+def _in_sources(key: str, sources: list[tuple[TrackSet, Road]]) -> bool:
+    loc, _, vid = key.rpartition(":")
+    return any(tracks.location == loc and vid.isdigit() and len(tracks.rows_of(int(vid)))
+               for tracks, _road in sources)
+
+
 def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:
     """Egos lacking the weights of a requested reward driver (e.g. no valid training
     demonstration for the personalized fit): they are not run, and the report says so."""
@@ -218,6 +263,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--drivers", nargs="+", default=list(default_closed_loop_names()),
                     choices=names, help="closed-loop driver models (core.drivers registry; "
                     "default: all but those on request only, e.g. validated)")
+    ap.add_argument("--weights", default=None, metavar="DIR",
+                    help="drive with the driving weights of a training run (DIR/driving/, as "
+                         "`drivirl.py train` writes them) instead of fitting them; egos: --egos, "
+                         "else the drivers with a personal file there")
     ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
     ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
     ap.add_argument("--start", choices=[s.value for s in StartAt], default="pass")
@@ -268,10 +317,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     sched = a.scheduler or ("local" if a.workers > 1 else "serial")
     with parallel_map(sched, a.workers, progress=True) as map_fn:
         t1 = time.perf_counter()
-        fitted = fit_egos(sources, [s.spec for s in resolved], a.egos, a.max_egos,
-                          StartAt(a.start), a.seed, map_fn, a.min_scenes,
-                          "proposed" if a.features == "paper" else a.features,
-                          validated="validated" in a.drivers)
+        if a.weights:
+            fitted, outside = egos_from_weights(read_driving_weights(a.weights), sources,
+                                                [s.spec for s in resolved], a.egos,
+                                                a.max_egos, StartAt(a.start))
+            print(f"[drivirl] {len(fitted)} egos drive with the driving weights of "
+                  f"{a.weights} (no fit)" + (f"; {len(outside)} of its drivers are in none "
+                                             "of the sources, not run" if outside else ""),
+                  flush=True)
+        else:
+            fitted = fit_egos(sources, [s.spec for s in resolved], a.egos, a.max_egos,
+                              StartAt(a.start), a.seed, map_fn, a.min_scenes,
+                              "proposed" if a.features == "paper" else a.features,
+                              validated="validated" in a.drivers)
         t_fit = time.perf_counter() - t1
         t2 = time.perf_counter()
         results = run_jobs(jobs_for(fitted, a.drivers, cfg, driving), map_fn)

@@ -25,10 +25,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from drivirl_nodes.core.closed_loop import ClosedLoopConfig, PassWorld
-from drivirl_nodes.core.errors import DataError
+from drivirl_nodes.core.errors import ConfigError, DataError
 from drivirl_nodes.core.feature_registry import EXTENDED_VARIANT
 from drivirl_nodes.core.planner import DRIVING_COSTS
-from drivirl_nodes.core.reward import RewardWeights, save_weights
+from drivirl_nodes.core.reward import RewardWeights, load_weights, save_weights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.traits import run_traits
 from drivirl_nodes.core.types import TrackSet
@@ -173,3 +173,47 @@ def write_driving_weights(fit: DrivingFit, out_dir: str | Path, stems: dict[str,
     return [save_weights(replace(w, summary={**(w.summary or {}), **e, **(run_summary or {}),
                                              **extra}), p)
             for p, w, e in items]
+
+
+@dataclass(frozen=True)
+class DrivingDir:
+    """The driving weights a ``train`` run wrote (``write_driving_weights``), read back:
+    per personal model (``""`` plain, ``shrunk``, ``validated``) driver key -> weights, and the
+    general weights (None: no ``driving/general.yaml``)."""
+
+    path: Path
+    personal: dict[str, dict[str, RewardWeights]]
+    general: RewardWeights | None
+
+    def test_frame0(self, key: str) -> int | None:
+        """Where the driver's first test scene starts (the split its weights were fitted on)."""
+        for sub in ("", SHRUNK_SUBDIR, VALIDATED_SUBDIR):
+            w = self.personal.get(sub, {}).get(key)
+            if w is not None and "test_frame0" in (w.summary or {}):
+                return int(w.summary["test_frame0"])
+        return None
+
+
+def read_driving_weights(weights_dir: str | Path) -> DrivingDir:
+    """``<weights_dir>/driving/``: every file by the driver key it names (``driver_id``), not
+    by its file name (a run's stems depend on its set of drivers). ConfigError (naming the
+    file and field) for a malformed file, or when there is no ``driving/``: paper weights are
+    not fitted for driving (``drivirl.py train`` writes ``<out>/driving/``)."""
+    d = Path(weights_dir) / DRIVING_SUBDIR
+    if not d.is_dir():
+        raise ConfigError(f"no {DRIVING_SUBDIR}/ here: closedloop drives with driving weights "
+                          f"(`drivirl.py train` writes <out>/{DRIVING_SUBDIR}/)",
+                          path=str(weights_dir))
+    personal: dict[str, dict[str, RewardWeights]] = {}
+    for sub in ("", SHRUNK_SUBDIR, VALIDATED_SUBDIR):
+        files = sorted(p for p in (d / sub).glob("*.yaml") if sub or p.name != "general.yaml")
+        by_key = personal.setdefault(sub, {})
+        for p in files:
+            w = load_weights(p)
+            if w.driver_id in by_key:
+                raise ConfigError(f"a second file for driver {w.driver_id!r}", path=str(p),
+                                  field="driver_id")
+            by_key[w.driver_id] = w
+    g = d / "general.yaml"
+    return DrivingDir(d, personal, load_weights(g) if g.is_file() else None)
+
