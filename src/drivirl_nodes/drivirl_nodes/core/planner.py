@@ -103,8 +103,10 @@ class DrivingConfig:
 COMFORT_FEATURES = ("abs_ax", "abs_ay", "abs_jerk_x")
 # costs by their definition (comfort, running below the desired or the gap's speed, off the
 # lane's flow, closer than the preferred headway): a driving fit keeps their weights <= 0
-# (``irl.IRLConfig.nonpositive``) instead of clipping a fitted reward for them afterwards
-DRIVING_COSTS = COMFORT_FEATURES + ("speed_shortfall", "speed_shortfall_end",
+# (``irl.IRLConfig.nonpositive``) instead of clipping a fitted reward for them afterwards. The
+# speed itself too: with the desired speed in the shortfalls, a positive weight on speed is a
+# reward for going faster than any desired speed, unbounded on a free road (docs/method.md §16.4)
+DRIVING_COSTS = COMFORT_FEATURES + ("speed", "speed_shortfall", "speed_shortfall_end",
                                     "flow_speed_deviation", "headway_shortfall")
 
 
