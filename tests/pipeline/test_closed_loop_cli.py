@@ -1,6 +1,7 @@
 """The closedloop command: Dask equals serial, bad input in one line, a small real report."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from drivirl_nodes.core import closed_loop_metrics as clm
@@ -113,3 +114,16 @@ def test_a_training_runs_weights_drive_exactly_as_the_fit_they_came_from(i80_pat
     out = capsys.readouterr().out
     assert rc == 0 and "1 egos drive with the driving weights of " in out
     assert (tmp_path / "r" / "closed_loop.md").is_file()
+
+
+def test_a_causal_world_starts_a_pass_after_the_filters_window(i80_path):
+    """--smoothing causal: the ego's own causal speed estimate needs the filter's window."""
+    centred = load_spec(SourceSpec(str(i80_path))).pair[0]
+    causal = load_spec(SourceSpec(str(i80_path), smoothing="causal")).pair[0]
+    need = int(causal.meta["smoothing_window_samples"])
+    ego = int(centred.vehicle_ids()[0])
+    frames = centred.frame[centred.rows_of(ego)]
+    assert CLI.pass_start(centred, ego) == int(frames[0])
+    assert CLI.pass_start(causal, ego) == int(frames[need - 1]) and need == 21
+    i = int(np.flatnonzero(causal.frame[causal.rows_of(ego)] == CLI.pass_start(causal, ego))[0])
+    assert np.all(np.isfinite(causal.vx[causal.rows_of(ego)][i:]))

@@ -44,6 +44,7 @@ from drivirl_nodes.core.prediction import Prediction
 from drivirl_nodes.core.reward import RewardWeights
 from drivirl_nodes.core.road import Road
 from drivirl_nodes.core.safety import SafetyConfig, SafetyMode
+from drivirl_nodes.core.smoothing import Smoothing
 from drivirl_nodes.core.types import TrackSet
 from drivirl_nodes.paths import REPORTS_DIR
 from drivirl_nodes.pipeline import protocol as P
@@ -120,6 +121,17 @@ def run_jobs(jobs: Sequence[EgoJob], map_fn: Callable = map) -> list[EgoResult]:
     return list(gather(map_fn(run_ego, list(jobs))))
 
 
+def pass_start(tracks: TrackSet, ego_id: int) -> int:
+    """The frame a ``--start pass`` run starts at: the ego's first logged frame, or with
+    causally smoothed tracks the first one with the filter's full window behind it (before
+    that the causal estimate of the ego's own speed is still a guess; the clean protocol's
+    scenes need the same history)."""
+    frames = tracks.frame[tracks.rows_of(int(ego_id))]
+    need = int(tracks.meta.get("smoothing_window_samples", 1)) \
+        if tracks.meta.get("smoothing") == Smoothing.CAUSAL else 1
+    return int(frames[min(max(need, 1), len(frames)) - 1])
+
+
 # ---- fitting the reward drivers --------------------------------------------------------------
 @dataclass(frozen=True)
 class FittedEgo:
@@ -145,8 +157,7 @@ def fit_egos(sources: list[tuple[TrackSet, Road]], specs: list[SourceSpec], egos
     out = []
     for r in fit.drivers:
         tracks = sources[r.source][0]
-        frame0 = r.test_frame0 if start == StartAt.TEST else \
-            int(tracks.frame[tracks.rows_of(r.ego_id)][0])
+        frame0 = r.test_frame0 if start == StartAt.TEST else pass_start(tracks, r.ego_id)
         w = {"personalized": r.personalized, "shrunk": r.shrunk, "general": fit.general,
              "validated": r.validated}
         out.append(FittedEgo(r.key, specs[r.source], r.ego_id, frame0, w))
@@ -176,8 +187,7 @@ def egos_from_weights(dirw: DrivingDir, sources: list[tuple[TrackSet, Road]],
     for si, vid in chosen:
         tracks = sources[si][0]
         key = driver_key(tracks, vid)
-        frame0 = dirw.test_frame0(key) if start == StartAt.TEST else \
-            int(tracks.frame[tracks.rows_of(vid)][0])
+        frame0 = dirw.test_frame0(key) if start == StartAt.TEST else pass_start(tracks, vid)
         if frame0 is None:
             raise DataError(f"--start test: no file of {dirw.path} says where {key}'s test "
                             "scenes start (test_frame0); use --start pass")
@@ -270,6 +280,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--name", default="closed_loop", help="reports/<name>/closed_loop.md")
     ap.add_argument("--out", default=None, help="report directory (default reports/<name>)")
     ap.add_argument("--start", choices=[s.value for s in StartAt], default="pass")
+    ap.add_argument("--smoothing", choices=[m.value for m in Smoothing],
+                    default=Smoothing.CENTRED.value,
+                    help="the world's tracks: centred (default; the planner observes the "
+                         "world's present state, nothing of its future) or causal (every "
+                         "state from the log up to then; a pass starts after the filter's "
+                         "window); docs/method.md 2.4")
     ap.add_argument("--selection", choices=[s.value for s in Selection],
                     default="most_probable")
     ap.add_argument("--period-s", type=float, default=1.0)
@@ -305,7 +321,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     a = parse_args(argv)
     t0 = time.perf_counter()
-    resolved = resolve_sources(a.source, a.data, a.location)
+    resolved = resolve_sources(a.source, a.data, a.location, a.smoothing)
     sources = [s.pair for s in resolved]
     t_load = time.perf_counter() - t0
     # the planner node's and the closed-loop replay's defaults, through the same helper

@@ -232,9 +232,14 @@ def _planner_line(args: Mapping) -> str:
     pred = args.get("prediction", "idm_mobil")
     if pred == "oracle":
         return "The learned drivers' planner reads the neighbours' logged future (an upper bound)."
+    world = ("causally smoothed (every state from the log up to then)"
+             if args.get("smoothing") == "causal" else
+             "smoothed with the centred 2 s filter (the planner observes the world's present "
+             "state, as log-replay simulators give their planners the logged objects' current "
+             "states; `--smoothing causal`: every state from the log up to then)")
     return (f"The learned drivers' planner predicts the neighbours ({pred}) from what it "
             "observes now, never their logged future; its desired speed is at least its "
-            "lane's flow observed ahead.")
+            f"lane's flow observed ahead. The world's tracks are {world}.")
 
 
 def _paired_sentence(values, a: str, b: str, own: bool = False) -> str:
@@ -430,7 +435,9 @@ def write_report(results: Sequence, out: Path, config: ClosedLoopConfig,
         f"{len(results)} egos from {len(locs)} locations ({', '.join(locs[:4])}"
         f"{', ...' if len(locs) > 4 else ''}); drivers: {', '.join(label(d) for d in drivers)}.",
         _skipped_line(timing.get("skipped_without_weights", [])),
-        f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame; the reward "
+        f"Start: {args.get('start', 'pass')} (pass = the ego's first logged frame"
+        + ("" if args.get("smoothing", "centred") == "centred" else
+           ", here the first with the causal filter's window behind it") + "; the reward "
         "weights were fitted on the driver's clean-mode training scenes, so a pass start "
         "includes the windows the fit saw, driven from simulated states; the personal models "
         "also carry the preferred headway their training windows show, the general one the "
