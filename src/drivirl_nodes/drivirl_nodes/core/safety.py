@@ -169,14 +169,18 @@ def _leaves_lane(x, y, h, L, W, lanes):
 
 @njit(cache=True, inline="always")
 def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, lanes,
-                     react_steps, v_stopped, tie):
+                     react_steps, v_stopped, tie, held_y=math.nan):
     """``closed_loop_fault.attribute`` of the contact at step k with partner j (without its
-    first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier."""
+    first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier.
+    ``held_y`` (finite): the partner judged at that y at both times (its lateral position
+    held, x as predicted)."""
     if abs(ev[m_e, k]) < v_stopped:
         return False
     kb = max(0, k - react_steps)
     px, py = nx[m, j, k], ny[m, j, k]
     px0, py0 = (nx[m, j, kb], ny[m, j, kb]) if present[m, j, kb] else (px, py)
+    if math.isfinite(held_y):
+        py, py0 = held_y, held_y
     q = _lane_of(ex[m_e, k], ey[m_e, k], lanes)
     if q >= 0 and q == _lane_of(ex[m_e, kb], ey[m_e, kb], lanes) and \
             q == _lane_of(px, py, lanes) and q == _lane_of(px0, py0, lanes):
@@ -206,6 +210,8 @@ def _neighbour_windows(nx, ny, present, n_windows):
         for i in range(N):
             for w in range(n_windows):
                 x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
+                if present[m, i, 0] and math.isfinite(ny[m, i, 0]):   # the held y (step 0)
+                    y_lo, y_hi = ny[m, i, 0], ny[m, i, 0]
                 empty, finite = 1.0, True
                 for k in range(1 + w * PRUNE_STEPS, min(S1, 1 + (w + 1) * PRUNE_STEPS)):
                     if not present[m, i, k]:
@@ -333,20 +339,33 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                     continue
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
-                lat = abs(-dx * s + dy * c)
-                if not blamed[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
-                        abs(v) > v_still:
-                    # a box overlap with a neighbour as predicted (not reacting): only a
+                lat_s = -dx * s + dy * c
+                lat = abs(lat_s)
+                if not blamed[m_e] and abs(v) > v_still:
+                    # a box overlap with a neighbour as predicted (not reacting), or held at
+                    # its lateral position now (a predicted move away from the ego, a MOBIL
+                    # lane change nobody has begun, is not trusted to make room): only a
                     # vehicle that followed the ego in its lane is trusted to brake for it;
                     # whether the closed loop's rule would blame the ego for it is kept apart
-                    follower = has_lanes and q0 >= 0 and \
+                    held_y = math.nan
+                    hit = abs(along) < half_l[i] and lat < half_w[i]
+                    if not hit and present[m, i, 0] and ny[m, i, 0] != ny[m, i, k]:
+                        dy0 = ny[m, i, 0] - y
+                        lat0 = -dx * s + dy0 * c      # held; between the two: the nearer
+                        lat_h = 0.0 if (lat0 < 0.0) != (lat_s < 0.0) else min(abs(lat0), lat)
+                        if min(abs(along), abs(dx * c + dy0 * s)) < half_l[i] and \
+                                lat_h < half_w[i]:
+                            hit, held_y = True, ny[m, i, 0]
+                    follower = hit and has_lanes and q0 >= 0 and \
                         (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
-                    if not follower:
+                    if hit and not follower:
+                        along_h = along if math.isnan(held_y) else dx * c + (held_y - y) * s
                         at_fault[m_e] = True
-                        blamed[m_e] = not math.copysign(1.0, v) * along < 0.0 or \
+                        blamed[m_e] = not math.copysign(1.0, v) * along_h < 0.0 or \
                             _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny, present,
-                                             L_e, W_e, lanes, react_steps, v_stopped, tie)
+                                             L_e, W_e, lanes, react_steps, v_stopped, tie,
+                                             held_y)
                 if lat > half_w[i] + lat_margin:
                     continue
                 # the closing speeds below are at most |nv| -/+ v (|cos| <= 1, each rounding
