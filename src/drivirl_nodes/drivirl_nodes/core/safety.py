@@ -194,6 +194,29 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
                                                          L_e, W_e, lanes))
 
 
+@njit(cache=True, inline="always")
+def _box_overlap(nx, ny, present, m, i, k, x, y, c, s, half_l, half_w):
+    """(the ego's box at (x, y), heading (cos, sin) = (c, s), overlaps neighbour i's at step
+    k; the y [m] it was found at when not the predicted one, else NaN). The neighbour is where
+    it is predicted, or anywhere laterally between that and its y at step 0, x as predicted: a
+    predicted move away from the ego (a MOBIL lane change nobody has begun) is not trusted to
+    make room for it; a move towards it already overlaps where predicted."""
+    dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
+    lat = -dx * s + dy * c
+    along = dx * c + dy * s
+    if abs(along) < half_l and abs(lat) < half_w:
+        return True, math.nan
+    y0 = ny[m, i, 0]
+    if not (present[m, i, 0] and math.isfinite(y0)) or y0 == ny[m, i, k]:
+        return False, math.nan
+    lat0 = -dx * s + (y0 - y) * c
+    along0 = dx * c + (y0 - y) * s
+    nearest = 0.0 if (lat0 < 0.0) != (lat < 0.0) else min(abs(lat0), abs(lat))
+    if min(abs(along), abs(along0)) < half_l and nearest < half_w:
+        return True, y0
+    return False, math.nan
+
+
 PRUNE_STEPS = 8         # the steps of one window of the lateral prune (``assess_kernel``)
 PRUNE_MARGIN_M = 1e-6   # far above the rounding of the bound and of the tests it stands for
 
@@ -339,23 +362,14 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                     continue
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
-                lat_s = -dx * s + dy * c
-                lat = abs(lat_s)
+                lat = abs(-dx * s + dy * c)
                 if not blamed[m_e] and abs(v) > v_still:
                     # a box overlap with a neighbour as predicted (not reacting), or held at
-                    # its lateral position now (a predicted move away from the ego, a MOBIL
-                    # lane change nobody has begun, is not trusted to make room): only a
-                    # vehicle that followed the ego in its lane is trusted to brake for it;
-                    # whether the closed loop's rule would blame the ego for it is kept apart
-                    held_y = math.nan
-                    hit = abs(along) < half_l[i] and lat < half_w[i]
-                    if not hit and present[m, i, 0] and ny[m, i, 0] != ny[m, i, k]:
-                        dy0 = ny[m, i, 0] - y
-                        lat0 = -dx * s + dy0 * c      # held; between the two: the nearer
-                        lat_h = 0.0 if (lat0 < 0.0) != (lat_s < 0.0) else min(abs(lat0), lat)
-                        if min(abs(along), abs(dx * c + dy0 * s)) < half_l[i] and \
-                                lat_h < half_w[i]:
-                            hit, held_y = True, ny[m, i, 0]
+                    # its lateral position now (``_box_overlap``): only a vehicle that
+                    # followed the ego in its lane is trusted to brake for it; whether the
+                    # closed loop's rule would blame the ego for it is kept apart
+                    hit, held_y = _box_overlap(nx, ny, present, m, i, k, x, y, c, s,
+                                               half_l[i], half_w[i])
                     follower = hit and has_lanes and q0 >= 0 and \
                         (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
