@@ -21,7 +21,11 @@ candidate is checked over its executed steps (compiled, one pass):
   (not reacting) while the ego moves is at fault unless that neighbour followed the ego in its
   lane at step 0. The rollout's reacting neighbours brake (and stop drifting) for an ego ahead
   of them, so a car drifting in alongside "yields" there; a log-replayed one does not. A
-  follower is still trusted to brake for its leader;
+  follower is still trusted to brake for its leader. Nor is a predicted move *away* from the
+  ego trusted to make room (``_box_overlap``): the neighbour overlaps also anywhere laterally
+  between its predicted y and its y at step 0 (x as predicted). The prediction's MOBIL has a
+  neighbour begin a lane change it has not begun; a lane change into the lane it was
+  predicted to leave looked collision-free while it stayed there, beside the ego;
 * drivable area on the footprint: a corner of the ego's full box outside every lane band
   (x clamped to the road's x range, as the centre test of the environment model);
 * headway: the bumper gap to the nearest vehicle ahead overlapping the ego laterally must be
