@@ -35,7 +35,14 @@ from .polynomial_kernels import quintic
 from .prediction import DECISION_PERIOD_S, LANE_CHANGE_S
 from .prediction_kernels import FINITE, FORECAST_INPUTS
 from .road import Road
-from .sampler import Candidates, poly_basis
+from .sampler import (
+    Candidates,
+    SamplingConfig,
+    poly_basis,
+    sampled_targets,
+    samples_into,
+    time_grid,
+)
 from .types import Scene
 
 # Treiber's highway parameters; braking up to the stop profiles' strongest
@@ -208,18 +215,67 @@ def with_driving_candidates(sampled: Candidates, scene: Scene, predicted: Scene,
     return _driving_set(sampled, scene, predicted, road, sampled.t, v_desired, config)
 
 
+def propose(scene: Scene, predicted: Scene, road: Road, sampling: SamplingConfig,
+            rng: np.random.Generator | None, v_desired: float,
+            config: DrivingCandidatesConfig) -> Candidates:
+    """``with_driving_candidates(sample_candidates(scene, road, sampling, rng), scene,
+    predicted, road, v_desired, config)`` in one allocation: the sampled rows are written
+    where the driving rows follow them (``sampler.samples_into``; the same bits)."""
+    targets, lateral, is_human = sampled_targets(scene, road, sampling, rng)
+    M0, t = targets.shape[1], time_grid(sampling)
+    M = _n_driving(config)
+    P = np.empty((6, M0 + M, t.size))            # x, vx, ax, y, vy, ay
+    cx, cy = np.empty((M0 + M, 5)), np.empty((M0 + M, 6))
+    cx[M0:], cy[M0:] = math.nan, math.nan
+    samples_into(scene, targets[0], targets[1], sampling, P, cx, cy)
+    _driving_rows(scene, predicted, road, t, v_desired, config, P, M0)
+    target_vx, target_y = np.empty(M0 + M), np.empty(M0 + M)
+    target_vx[:M0], target_y[:M0] = targets[0], targets[1]
+    target_vx[M0:], target_y[M0:] = P[1, M0:, -1], P[3, M0:, -1]
+    lat, human = np.zeros(M0 + M, np.int8), np.zeros(M0 + M, bool)
+    lat[:M0], human[:M0] = lateral, is_human
+    return Candidates(target_vx=target_vx, target_y=target_y, lateral=lat, t=t, x=P[0],
+                      y=P[3], vx=P[1], vy=P[4], ax=P[2], ay=P[5], coeff_x=cx, coeff_y=cy,
+                      is_human=human)
+
+
+def _n_driving(config: DrivingCandidatesConfig) -> int:
+    return len(config.stop_decels_mps2) + bool(config.idm_following) + \
+        bool(config.idm_mobil_reference)
+
+
 def _driving_set(sampled: Candidates | None, scene: Scene, predicted: Scene, road: Road,
                  t: np.ndarray, v_desired: float, config: DrivingCandidatesConfig
                  ) -> Candidates:
-    x0, v0 = float(scene.ego_x[0]), float(scene.ego_vx[0])
-    y, vy, ay = lane_centre_path(scene, road, t, config.lane_change_s)
-    n_stop = len(config.stop_decels_mps2)
-    M = n_stop + bool(config.idm_following) + bool(config.idm_mobil_reference)
+    M = _n_driving(config)
     M0 = 0 if sampled is None else len(sampled)
     P = np.empty((6, M0 + M, t.size))            # x, vx, ax, y, vy, ay
     if sampled is not None:
         for q, name in enumerate(("x", "vx", "ax", "y", "vy", "ay")):
             P[q, :M0] = getattr(sampled, name)
+    _driving_rows(scene, predicted, road, t, v_desired, config, P, M0)
+    target_vx, target_y = P[1, M0:, -1].copy(), P[3, M0:, -1].copy()
+    lateral, no_x, no_y = np.zeros(M, np.int8), np.full((M, 5), np.nan), np.full((M, 6), np.nan)
+    is_human = np.zeros(M, bool)
+    if sampled is not None:
+        cat = np.concatenate
+        target_vx, target_y = cat([sampled.target_vx, target_vx]), \
+            cat([sampled.target_y, target_y])
+        lateral, no_x, no_y = cat([sampled.lateral, lateral]), cat([sampled.coeff_x, no_x]), \
+            cat([sampled.coeff_y, no_y])
+        is_human = cat([sampled.is_human, is_human])
+    return Candidates(target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=P[0],
+                      y=P[3], vx=P[1], vy=P[4], ax=P[2], ay=P[5], coeff_x=no_x, coeff_y=no_y,
+                      is_human=is_human)
+
+
+def _driving_rows(scene: Scene, predicted: Scene, road: Road, t: np.ndarray,
+                  v_desired: float, config: DrivingCandidatesConfig, P: np.ndarray, M0: int
+                  ) -> None:
+    """The driving candidates' rows M0.. of P (6, M0 + M, S+1): the lane-centre path and
+    ``driving_rows_kernel``."""
+    x0, v0 = float(scene.ego_x[0]), float(scene.ego_vx[0])
+    y, vy, ay = lane_centre_path(scene, road, t, config.lane_change_s)
     P[3, M0:], P[4, M0:], P[5, M0:] = y, vy, ay
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
     nx, ny, nv = f64(predicted.neighbour_x), f64(predicted.neighbour_y), \
@@ -244,19 +300,6 @@ def _driving_set(sampled: Candidates | None, scene: Scene, predicted: Scene, roa
         SCAN_UP_TO, P, M0)
     if bad != FINITE:
         raise ValueError(f"forecast_idm_mobil: {FORECAST_INPUTS[bad]} must be 1 finite values")
-    target_vx, target_y = P[1, M0:, -1].copy(), P[3, M0:, -1].copy()
-    lateral, no_x, no_y = np.zeros(M, np.int8), np.full((M, 5), np.nan), np.full((M, 6), np.nan)
-    is_human = np.zeros(M, bool)
-    if sampled is not None:
-        cat = np.concatenate
-        target_vx, target_y = cat([sampled.target_vx, target_vx]), \
-            cat([sampled.target_y, target_y])
-        lateral, no_x, no_y = cat([sampled.lateral, lateral]), cat([sampled.coeff_x, no_x]), \
-            cat([sampled.coeff_y, no_y])
-        is_human = cat([sampled.is_human, is_human])
-    return Candidates(target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=P[0],
-                      y=P[3], vx=P[1], vy=P[4], ax=P[2], ay=P[5], coeff_x=no_x, coeff_y=no_y,
-                      is_human=is_human)
 
 
 @functools.lru_cache(maxsize=8)

@@ -332,13 +332,20 @@ class RolloutJob:
 
     @classmethod
     def of(cls, scene: Scene, candidates: Candidates, road: Road, cfg: EnvironmentConfig,
-           start: WorldStart | None, neighbours: bool) -> RolloutJob:
+           start: WorldStart | None, neighbours: bool,
+           pose: tuple[float, float, float, float] | None = None) -> RolloutJob:
+        """``pose``: with ``start`` None, the ego's (x, y, heading, speed) at step 0 instead of
+        the log's (a world start that overrides nobody, without its arrays)."""
         S = _n_steps(scene, candidates, cfg)
         M, N = len(candidates), scene.n_neighbours
         L_e, W_e = float(scene.ego_length), float(scene.ego_width)
-        pose = _initial_ego(scene, cfg) if start is None else (
-            float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
-            float(start.ego_speed_mps))
+        if start is not None:
+            pose = (float(start.ego_x_m), float(start.ego_y_m), float(start.ego_heading_rad),
+                    float(start.ego_speed_mps))
+        elif pose is None:
+            pose = _initial_ego(scene, cfg)
+        else:
+            pose = tuple(float(v) for v in pose)
         ego0 = pose + (L_e, W_e, float(cfg.wheelbase_factor) * L_e)
         f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731 - no copy if so
         nb_size = np.empty((3, N))               # lengths, widths, reach (filled by the kernel)

@@ -200,10 +200,10 @@ def compiled_features(base: np.ndarray, summed: np.ndarray, stop_step: np.ndarra
     M, S1 = base.shape[:2]
     if (codes < 0).all():         # the kernel's columns only: as compute_features picks them
         return base[:, :, columns] if per_step else summed[:, columns]
-    if need_thw:
+    if need_thw:            # the logarithm of values > 0 only: no warning to silence
         front = base[:, :, 4]
-        with np.errstate(divide="ignore"):
-            thw = np.where(front > 0.0, -np.log(np.where(front > 0.0, front, 1.0)), np.inf)
+        ahead = front > 0.0
+        thw = np.where(ahead, -np.log(np.where(ahead, front, 1.0)), np.inf)
     else:
         thw = _NO_THW
     out = np.empty((M, len(columns)))

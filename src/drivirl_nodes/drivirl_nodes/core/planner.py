@@ -29,11 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .driving_candidates import (
-    DrivingCandidatesConfig,
-    fallback_candidate,
-    with_driving_candidates,
-)
+from .driving_candidates import DrivingCandidatesConfig, fallback_candidate, propose
 from .environment import EnvironmentConfig, RolloutJob, WorldStart, rollout
 from .features import (
     PREFERRED_HEADWAY_S,
@@ -46,18 +42,12 @@ from .features import (
 )
 from .kernels import rollout_all
 from .planner_kernels import packed_thresholds, scored_checks
-from .prediction import Prediction, predicted_scene
+from .prediction import Prediction, predicted_parts, subset_start
 from .reward import RewardWeights, rewards
 from .road import Road
-from .safety import (
-    FALLBACK_TIER,
-    SafetyAssessment,
-    SafetyConfig,
-    SafetyMode,
-    assess,
-    select,
-)
+from .safety import FALLBACK_TIER, SafetyConfig, SafetyMode, assess, select
 from .sampler import Candidates, SamplingConfig, sample_candidates
+from .traits import MIN_DESIRED_SPEED_MPS
 from .types import LANE_WIDTH_M, Scene
 
 
@@ -153,55 +143,65 @@ class Plan:
 
 def desired_speed(v_start_mps: float, scene: Scene, road: Road) -> float:
     """The driver's desired speed [m/s] (``features.desired_speed_estimate``): its speed when
-    the run began is its own past; the road's flow now when that was nearly standstill."""
-    return desired_speed_estimate(math.nan, v_start_mps,
+    the run began is its own past; the road's flow now when that was nearly standstill (only
+    then is the flow looked up)."""
+    own = math.isfinite(v_start_mps) and v_start_mps >= MIN_DESIRED_SPEED_MPS
+    return desired_speed_estimate(math.nan, v_start_mps, math.nan if own else
                                   lane_flow_speed(scene, road, road_flow=True))
 
 
 def boltzmann(r: np.ndarray, temperature: float) -> np.ndarray:
     """``reward.probabilities`` of one (M,) vector (M >= 1), the same bits without its
     general-purpose overhead: scipy's log-sum-exp (the maxima separated out of the sum,
-    log1p of the rest) in the NumPy calls it makes."""
+    log1p of the rest) in the NumPy calls it makes. With a finite maximum no step can warn
+    (exp of values <= 0, log of values >= 1): NumPy's warning state is left alone then."""
     z = np.asarray(r, float) / float(temperature)
     z_max = z.max(keepdims=True)
+    if math.isfinite(z_max[0]):
+        return _boltzmann(z, z_max)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _boltzmann(z, z_max)
+
+
+def _boltzmann(z: np.ndarray, z_max: np.ndarray) -> np.ndarray:
     top = z == z_max
     m = top.sum(keepdims=True, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        s = np.exp(np.where(top, -np.inf, z) - z_max).sum(keepdims=True)
-        s = np.where(s == 0, s, s / m)
-        lse = np.log1p(s) + np.log(m) + z_max
-        if not np.isfinite(lse[0]):
-            lse = np.log(np.exp(z).sum(keepdims=True))
+    s = np.exp(np.where(top, -np.inf, z) - z_max).sum(keepdims=True)
+    s = np.where(s == 0, s, s / m)
+    lse = np.log1p(s) + np.log(m) + z_max
+    if not np.isfinite(lse[0]):
+        lse = np.log(np.exp(z).sum(keepdims=True))
     return np.exp(z - lse)
 
 
-def _scored(pred: Scene, start: WorldStart | None, cand: Candidates, road: Road,
-            environment: EnvironmentConfig, safety: SafetyConfig, layout: tuple,
+def _scored(pred: Scene, start: WorldStart | None, pose: tuple | None, cand: Candidates,
+            road: Road, environment: EnvironmentConfig, safety: SafetyConfig, layout: tuple,
             ctx: FeatureContext, weights: RewardWeights, safety_on: bool
-            ) -> tuple[np.ndarray, SafetyAssessment | None]:
-    """(rewards, safety assessment or None) of the candidates: the compiled rollout, then the
-    safety layer's checks and the gap-limited speed in one compiled call
+            ) -> tuple[np.ndarray, np.ndarray, int]:
+    """(rewards, allowed mask, safety tier) of the candidates: the compiled rollout (from
+    ``start``, else ``pose`` with nobody overridden), then the safety layer's checks, its
+    selection and the gap-limited speed in one compiled call
     (``planner_kernels.scored_checks``), the features and the reward; the bits of
     ``rollout``, ``assess`` and ``compute_features``."""
-    job = RolloutJob.of(pred, cand, road, environment, start, False)
+    job = RolloutJob.of(pred, cand, road, environment, start, False, pose)
     S1, M = job.steps + 1, len(cand)
     heading = np.arctan2(pred.neighbour_vy[:, :S1], pred.neighbour_vx[:, :S1]) if safety_on \
         else _NONE_2D
-    at_fault, offroad = np.empty(M, np.bool_), np.empty(M, np.bool_)
-    deficit, merge, blamed = np.empty(M), np.empty(M, np.bool_), np.empty(M, np.bool_)
+    flags = np.empty((5, M), np.bool_)     # at fault, off road, unsafe merge, blamed, allowed
+    deficit = np.empty(M)
     v_gap = np.empty((M, S1)) if layout[3] else _NONE_2D
     _w, x_lo, x_hi = road.kernel_shape
-    job.check(rollout_all(*job.inputs, False, *job.outputs))
     i, o = job.inputs, job.outputs
-    scored_checks(i[1], i[4], i[5], i[6], i[7], i[8], i[9], i[10], o[0], o[5], safety_on,
-                  heading, float(x_lo), float(x_hi), packed_thresholds(safety, job.dt_s),
-                  at_fault, offroad, deficit, merge, blamed, layout[3], LANE_WIDTH_M / 2,
-                  float(ctx.headway_s), v_gap)
-    _E, _NF, _NB, F, FS, ev, _carry = job.outputs
+    job.check(rollout_all(*i, False, *o))
+    tier = scored_checks(i[1], i[4], i[5], i[6], i[7], i[8], i[9], i[10], o[0], o[5],
+                         safety_on, heading, float(x_lo), float(x_hi),
+                         packed_thresholds(safety, job.dt_s), flags[0], flags[1], deficit,
+                         flags[2], flags[3], layout[3], LANE_WIDTH_M / 2, float(ctx.headway_s),
+                         v_gap, float(safety.deficit_tolerance_m),
+                         bool(safety.unavoidable_by_judge), flags[4])
+    _E, _NF, _NB, F, FS, ev, _carry = o
     r = rewards(compiled_features(F, FS, ev[0], v_gap, layout, ctx), weights)
-    sa = select(at_fault, offroad, deficit, safety, merge, ev[1].astype(bool), blamed) \
-        if safety_on else None
-    return r, sa
+    return r, flags[4].copy(), tier
 
 
 _NONE_2D = np.empty((0, 0))
@@ -216,40 +216,48 @@ def plan(scene: Scene, start: WorldStart | None, road: Road, weights: RewardWeig
     allowed candidates' probabilities instead of the most probable. ``desired_speed_mps``
     (NaN: ``desired_speed`` from ``v_start_mps`` and the road now), ``headway_s``: the
     driver's parameters."""
-    pred, pred_start = predicted_scene(scene, start, road, config.prediction,
-                                       config.prediction_range_m)
-    if config.forecast_until_forced and pred_start is not None and \
-            config.prediction != Prediction.ORACLE and pred_start.overridden.any():
-        pred_start = replace(pred_start, overridden=np.zeros_like(pred_start.overridden))
-    cand = sample_candidates(scene, road, sampling, rng)
+    if config.prediction == Prediction.ORACLE:        # the log as it is
+        pred, pred_start, pose, keep = scene, start, None, None
+    else:
+        pred, keep, pose = predicted_parts(scene, start, road, config.prediction,
+                                           config.prediction_range_m)
+        # a world start that overrides nobody is the pose alone (its arrays are never read)
+        pred_start = None if start is None or config.forecast_until_forced or \
+            not np.asarray(start.overridden)[keep].any() else subset_start(start, keep, pose)
     v_des = desired_speed_mps if math.isfinite(desired_speed_mps) else \
         desired_speed(v_start_mps, scene, road)
     flow = lane_flow_speed(pred, road)
     if config.desired_at_least_flow and math.isfinite(flow):
         v_des = max(v_des, flow)
     if config.candidates is not None:
-        cand = with_driving_candidates(cand, scene, pred, road, v_des, config.candidates)
+        cand = propose(scene, pred, road, sampling, rng, v_des, config.candidates)
+    else:
+        cand = sample_candidates(scene, road, sampling, rng)
     safety_on = config.safety.mode != SafetyMode.OFF
     ctx = FeatureContext(v_des, flow, headway_s)
     w = driving_weights(weights) if config.comfort_never_rewarded else weights
     layout = compiled_layout(tuple(weights.feature_names))
     if layout is None:             # a derived feature without compiled code: stage by stage
+        if pred_start is None and keep is not None:
+            pred_start = subset_start(None, keep, pose)
         ro = rollout(pred, cand, road, environment, pred_start, neighbours=False)
         r = rewards(compute_features(ro, pred, road, environment, tuple(weights.feature_names),
                                      ctx), w)
-        sa = assess(ro, road, config.safety, pred) if safety_on else None
+        if safety_on:
+            sa = assess(ro, road, config.safety, pred)
+        else:
+            z = np.zeros(len(cand), bool)
+            sa = select(z, z, np.zeros(len(cand)), config.safety)
+        allowed, tier = sa.allowed, sa.tier
     else:
-        r, sa = _scored(pred, pred_start, cand, road, environment, config.safety, layout, ctx,
-                        w, safety_on)
-    if not safety_on:
-        z = np.zeros(len(cand), bool)
-        sa = select(z, z, np.zeros(len(cand)), config.safety)
-    if sa.tier == FALLBACK_TIER:
+        r, allowed, tier = _scored(pred, pred_start, pose, cand, road, environment,
+                                   config.safety, layout, ctx, w, safety_on)
+    if tier == FALLBACK_TIER:
         fb = fallback_candidate(scene, road, cand.t, config.candidates or
                                 DrivingCandidatesConfig())
         return Plan(fb.x[0], fb.y[0], len(cand), math.nan, FALLBACK_TIER, cand,
-                    np.zeros(len(cand)), sa.allowed, v_des)
+                    np.zeros(len(cand)), allowed, v_des)
     p = np.zeros(len(cand))
-    p[sa.allowed] = boltzmann(r[sa.allowed], temperature)
+    p[allowed] = boltzmann(r[allowed], temperature)
     j = int(rng.choice(p.size, p=p)) if sampled else int(np.argmax(p))
-    return Plan(cand.x[j], cand.y[j], j, float(p[j]), sa.tier, cand, p, sa.allowed, v_des)
+    return Plan(cand.x[j], cand.y[j], j, float(p[j]), tier, cand, p, allowed, v_des)

@@ -20,7 +20,7 @@ from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .feature_kernels import gap_limited_kernel
-from .safety import SafetyConfig, assess_kernel, kernel_thresholds
+from .safety import SafetyConfig, assess_kernel, kernel_thresholds, select_kernel
 from .traits import JAM_SPACING_M
 
 
@@ -48,21 +48,25 @@ _LAST_THRESHOLDS: list = []      # [config, dt_s, packed]
 @njit(cache=True, nogil=True)
 def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, safety, heading,
                   x_lo, x_hi, th, at_fault, offroad, deficit, merge, blamed, gap, half_lane,
-                  headway, v_gap) -> None:
+                  headway, v_gap, tolerance, by_judge, allowed) -> int:
     """After ``kernels.rollout_all`` (its arguments ego0 .. lanes, outputs E and events; not
     recording the neighbours) of the candidates among the predicted neighbours (nx, ny, nvx,
     nvy, present (N, >= S+1)): when ``safety``, the safety layer's checks (``safety.assess``
     on the predicted scene: its neighbours shared by every candidate; ``heading`` (N, S+1) =
     np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as floats) into at_fault, offroad,
-    deficit, merge, blamed (M,) and, when ``gap``, the gap-limited speed
-    (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1)."""
+    deficit, merge, blamed (M,) and the allowed set into ``allowed`` (M,)
+    (``safety.select_kernel``: deficit ``tolerance`` [m], ``by_judge`` the tier 2 of the
+    closed loop's rule; without ``safety`` everything allowed), and, when ``gap``, the
+    gap-limited speed (``traits.gap_limited_speed`` at ``headway`` [s]) into v_gap (M, S+1).
+    Returns the safety tier."""
     S1, M, N = E.shape[2], E.shape[1], nb_size.shape[1]
     ex, ey = E[0], E[1]
     if safety:
         speed = np.empty((1, N, S1))
         for i in range(N):
-            for k in range(S1):
-                speed[0, i, k] = math.hypot(nvx[i, k], nvy[i, k])
+            for k in range(S1):       # hypot(x, +-0) is |x| exactly (C99 F.10.4.3)
+                speed[0, i, k] = abs(nvx[i, k]) if nvy[i, k] == 0.0 else \
+                    math.hypot(nvx[i, k], nvy[i, k])
         collided = np.empty(M, np.bool_)
         for m in range(M):
             collided[m] = events[1, m] != 0
@@ -72,6 +76,12 @@ def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, sa
                       ego0[5], nb_size[0], nb_size[1], lanes, x_lo, x_hi, th[0], th[1], th[2],
                       int(th[3]), th[4], th[5], th[6], int(th[7]), th[8], th[9], at_fault,
                       offroad, deficit, merge, blamed)
+        tier = select_kernel(at_fault, offroad, deficit, merge, collided, blamed, tolerance,
+                             by_judge, allowed)
+    else:
+        tier = 0
+        for m in range(M):
+            allowed[m] = True
     if gap:
         stand = np.empty(N)
         for i in range(N):
@@ -82,3 +92,4 @@ def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, sa
                                half_lane, headway, v_gap)
         else:                                        # nobody ahead
             v_gap[:] = math.inf
+    return tier

@@ -110,7 +110,7 @@ def _observed(scene: Scene, start: WorldStart | None, ahead_m: float, behind_m: 
     return keep, now
 
 
-def _subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, ...]
+def subset_start(start: WorldStart | None, keep: np.ndarray, ego: tuple[float, ...]
                   ) -> WorldStart:
     """The world start restricted to the kept neighbours (no overridden ones in open loop)."""
     n = int(keep.sum())
@@ -149,25 +149,34 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
     prediction = Prediction(prediction)
     if prediction == Prediction.ORACLE:
         return scene, start
-    v_ego = float(np.hypot(scene.ego_vx[0], scene.ego_vy[0])) if start is None else \
-        float(start.ego_speed_mps)
+    pred, keep, ego = predicted_parts(scene, start, road, prediction, range_m)
+    return pred, subset_start(start, keep, ego)
+
+
+def predicted_parts(scene: Scene, start: WorldStart | None, road: Road,
+                    prediction: Prediction, range_m: float | None
+                    ) -> tuple[Scene, np.ndarray, tuple[float, float, float, float]]:
+    """``predicted_scene``'s scene (not ``oracle``), which neighbours it kept (N,) and the
+    ego's (x, y, heading, speed) [m, rad, m/s] its world starts from: the parts a planner
+    needs without the world start's arrays (``subset_start`` makes those)."""
+    if start is None:
+        evx, evy = scene.ego_vx[0], scene.ego_vy[0]
+        v_ego = float(np.hypot(evx, evy))        # NumPy's (the C library's), not math.hypot's
+        ego = (float(scene.ego_x[0]), float(scene.ego_y[0]), math.atan2(evy, evx), v_ego)
+    else:
+        v_ego = float(start.ego_speed_mps)
+        ego = (start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps)
     ahead, behind = interaction_range(v_ego, scene.steps * scene.dt_s) if range_m is None \
         else (range_m, range_m)
     keep, (x0, y0, vx0, vy0, ax0) = _observed(scene, start, ahead, behind)
     ids = scene.neighbour_ids[keep]
     L, W = scene.neighbour_length[keep], scene.neighbour_width[keep]
     steps, dt = scene.steps, scene.dt_s
-    if start is None:
-        ego = (float(scene.ego_x[0]), float(scene.ego_y[0]),
-               math.atan2(scene.ego_vy[0], scene.ego_vx[0]), float(np.hypot(scene.ego_vx[0],
-                                                                          scene.ego_vy[0])))
-    else:
-        ego = (start.ego_x_m, start.ego_y_m, start.ego_heading_rad, start.ego_speed_mps)
     ego_vx = ego[3] * math.cos(ego[2])
     idm = prediction != Prediction.CONSTANT_VELOCITY and ids.size > 0
     v = np.maximum(vx0, 0.0)
     v_des = v + np.maximum(ax0, 0.0) * steps * dt if idm else v    # = np.clip(ax0, 0, None)
-    fx, fy, fvx, vy = (np.empty((ids.size, steps + 1)) for _ in range(4))
+    fx, fy, fvx, vy = np.empty((4, ids.size, steps + 1))
     lengths = np.ascontiguousarray(L, np.float64)
     bad = forecast_bounded(x0, y0, vx0, vy0, ax0, v, np.maximum(v, 0.0) if idm else v, v_des,
                            lengths, float(ego[0]), float(ego[1]), float(ego_vx),
@@ -184,7 +193,7 @@ def predicted_scene(scene: Scene, start: WorldStart | None, road: Road,
                     neighbour_vy=vy, neighbour_present=np.ones(fx.shape, bool),
                     neighbour_lane=np.zeros(fx.shape, scene.neighbour_lane.dtype),
                     neighbour_length=L, neighbour_width=W, neighbour_ax0=ax0.copy())
-    return out, _subset_start(start, keep, ego)
+    return out, keep, ego
 
 
 _IDM_ARGS, _MOBIL_ARGS = idm_args(BASELINE_IDM), mobil_args(PAPER_MOBIL)   # the kernel's form

@@ -419,6 +419,46 @@ def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
             int(round(f.reaction_s / dt_s)), float(f.stopped_speed_mps), float(f.tie_m))
 
 
+@njit(cache=True, nogil=True)
+def select_kernel(at_fault, offroad, deficit, unsafe_merge, contact, blamed, tolerance,
+                  by_judge, allowed) -> int:
+    """``select`` in one compiled pass (mode exclude, with the unsafe merges, contacts and
+    blamed flags (M,)): the allowed mask into ``allowed`` (M,), the tier returned. The
+    smallest deficit of a tier is NumPy's minimum (NaN when one is NaN: nothing allowed)."""
+    M = at_fault.shape[0]
+    n_clear = n_safe = 0
+    for m in range(M):
+        if not offroad[m] and not unsafe_merge[m] and not at_fault[m] and deficit[m] <= 0.0:
+            n_safe += 1
+            n_clear += not contact[m]
+    if n_safe:
+        for m in range(M):
+            allowed[m] = not offroad[m] and not unsafe_merge[m] and not at_fault[m] and \
+                deficit[m] <= 0.0 and (n_clear == 0 or not contact[m])
+        return 0
+    for tier in (1, 2):
+        if tier == 2 and not by_judge:
+            break
+        best, found = math.inf, False
+        for m in range(M):
+            if not offroad[m] and not unsafe_merge[m] and \
+                    not (at_fault[m] if tier == 1 else blamed[m]):
+                found = True
+                if math.isnan(deficit[m]) or math.isnan(best):
+                    best = math.nan
+                elif deficit[m] < best:
+                    best = deficit[m]
+        if found:
+            limit = best + tolerance
+            for m in range(M):
+                allowed[m] = not offroad[m] and not unsafe_merge[m] and \
+                    not (at_fault[m] if tier == 1 else blamed[m]) and deficit[m] <= limit
+            return tier
+    for m in range(M):
+        allowed[m] = False
+    return FALLBACK_TIER
+
+
 def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
            config: SafetyConfig, unsafe_merge: np.ndarray | None = None,
            contact: np.ndarray | None = None, blamed: np.ndarray | None = None

@@ -215,16 +215,23 @@ def _time_grid(steps: int, dt_s: float) -> np.ndarray:
     return t
 
 
+def _start_ends(scene: Scene, config: SamplingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The ego's start state (6,) x, vx, ax, y, vy, ay at index 0 and the end derivatives (3,)
+    a_xe, v_ye, a_ye, as ``polynomial_kernels.candidate_polynomials`` reads them."""
+    start = np.array((scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], scene.ego_y[0],
+                      scene.ego_vy[0], scene.ego_ay[0]), dtype=np.float64)
+    ends = np.array((config.axe_mps2, config.vye_mps, config.aye_mps2), dtype=np.float64)
+    return start, ends
+
+
 def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral: np.ndarray,
            is_human: np.ndarray, config: SamplingConfig) -> Candidates:
     """The candidates from the ego's initial state (index 0) to the targets (M,): coefficients
     and samples in one compiled call (each sampled quantity a contiguous (M, S+1) block). The
     target arrays become the Candidates' fields as they are (no copies)."""
-    t = _time_grid(config.steps, float(config.dt_s))
+    t = time_grid(config)
     M = target_vx.shape[0]
-    start = np.array((scene.ego_x[0], scene.ego_vx[0], scene.ego_ax[0], scene.ego_y[0],
-                      scene.ego_vy[0], scene.ego_ay[0]), dtype=np.float64)
-    ends = np.array((config.axe_mps2, config.vye_mps, config.aye_mps2), dtype=np.float64)
+    start, ends = _start_ends(scene, config)
     cx, cy = np.empty((M, 5)), np.empty((M, 6))
     px, py = np.empty((3, M, t.shape[0])), np.empty((3, M, t.shape[0]))
     polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx,
@@ -232,6 +239,26 @@ def _build(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray, lateral: n
     return Candidates(
         target_vx=target_vx, target_y=target_y, lateral=lateral, t=t, x=px[0], y=py[0],
         vx=px[1], vy=py[1], ax=px[2], ay=py[2], coeff_x=cx, coeff_y=cy, is_human=is_human)
+
+
+def time_grid(config: SamplingConfig) -> np.ndarray:
+    """The candidates' sample times (S+1,) s (read-only, shared)."""
+    return _time_grid(config.steps, float(config.dt_s))
+
+
+def samples_into(scene: Scene, target_vx: np.ndarray, target_y: np.ndarray,
+                 config: SamplingConfig, P: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> None:
+    """``sample_candidates``' samples of the targets (M,) written into the first M rows of a
+    larger candidate set: x, vx, ax, y, vy, ay into P[0..5, :M] (P (6, >= M, S+1)), the
+    coefficients into cx[:M], cy[:M] (the same compiled call and bits as ``_build``; a
+    proposer that appends rows of its own allocates once, ``core.driving_candidates``)."""
+    start, ends = _start_ends(scene, config)
+    polynomial_kernels.candidate_polynomials(start, ends, float(config.horizon_s), target_vx,
+                                             target_y, time_grid(config), cx, cy, P[0:3],
+                                             P[3:6])
+    if config.forward_only:
+        M = target_vx.shape[0]
+        _hold_backward(P[0, :M], P[1, :M], P[2, :M])
 
 
 def target_speeds(v0: float, config: SamplingConfig) -> list[float]:
@@ -307,13 +334,11 @@ def _human_target(scene: Scene, config: SamplingConfig) -> tuple[float, float, i
     return vxe, ye, 0 if abs(ye - y0) < 1.0 else (1 if ye > y0 else -1)
 
 
-def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = None,
-                      rng: np.random.Generator | None = None, human: bool = False
-                      ) -> Candidates:
-    """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0);
-    ``human``: the human polynomial (``human_candidate``) appended last, in the same compiled
-    call (the training buffers' and the benchmark's candidate set)."""
-    config = config or SamplingConfig()
+def sampled_targets(scene: Scene, road: Road, config: SamplingConfig,
+                    rng: np.random.Generator | None = None, human: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``sample_candidates``' targets: ((2, M) rows target_vx, target_y (noise drawn from
+    ``rng`` included), lateral decisions (M,) int8, is_human (M,) bool)."""
     if rng is None and config.lateral_noise_std_m > 0:
         rng = np.random.default_rng(config.seed)
     speeds = target_speeds(float(scene.ego_vx[0]), config)
@@ -332,7 +357,18 @@ def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = 
         targets[1, :n] += rng.normal(0.0, config.lateral_noise_std_m, size=n)
     is_human = np.zeros(len(tv), dtype=bool)
     is_human[n:] = True
-    c = _build(scene, targets[0], targets[1], np.array(lat, dtype=np.int8), is_human, config)
+    return targets, np.array(lat, dtype=np.int8), is_human
+
+
+def sample_candidates(scene: Scene, road: Road, config: SamplingConfig | None = None,
+                      rng: np.random.Generator | None = None, human: bool = False
+                      ) -> Candidates:
+    """All candidates of a scene from the ego's initial state (x, vx, ax, y, vy, ay at index 0);
+    ``human``: the human polynomial (``human_candidate``) appended last, in the same compiled
+    call (the training buffers' and the benchmark's candidate set)."""
+    config = config or SamplingConfig()
+    targets, lateral, is_human = sampled_targets(scene, road, config, rng, human)
+    c = _build(scene, targets[0], targets[1], lateral, is_human, config)
     if config.forward_only:
         hold_backward(c)
     return c
@@ -342,12 +378,16 @@ def hold_backward(c: Candidates) -> None:
     """In place: each reference's x held at its running maximum where it would run backward
     (speed and acceleration 0 there and where its speed is negative); a reference that never
     does is unchanged."""
-    run_max = np.maximum.accumulate(c.x, axis=1)
-    held = (c.x < run_max) | (c.vx < 0.0)
+    _hold_backward(c.x, c.vx, c.ax)
+
+
+def _hold_backward(x: np.ndarray, vx: np.ndarray, ax: np.ndarray) -> None:
+    run_max = np.maximum.accumulate(x, axis=1)
+    held = (x < run_max) | (vx < 0.0)
     if held.any():
-        c.x[...] = run_max
-        c.vx[held] = 0.0
-        c.ax[held] = 0.0
+        x[...] = run_max
+        vx[held] = 0.0
+        ax[held] = 0.0
 
 
 def human_candidate(scene: Scene, config: SamplingConfig | None = None) -> Candidates:
