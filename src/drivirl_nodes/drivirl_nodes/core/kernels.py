@@ -38,7 +38,21 @@ from . import numba_cache  # noqa: F401  (first: where the compiled kernels are 
 from .borrowed import borrowed, keep_alive
 from .control_kernels import ego_step
 from .feature_kernels import ego_features
-from .kernel_layout import BAD_EGO, CARRY_ROWS, EGO_ROWS, LENGTH, OK, OVERRIDDEN, REACH, WIDTH
+from .kernel_layout import (
+    BAD_EGO,
+    BAND_C,
+    BAND_HW,
+    CARRY_ROWS,
+    EGO_ROWS,
+    LC,
+    LENGTH,
+    LHW,
+    OK,
+    OVERRIDDEN,
+    PRESENT,
+    REACH,
+    WIDTH,
+)
 from .lane_kernels import off_road_from
 from .neighbour_kernels import (
     STASH_ROWS,
@@ -46,8 +60,10 @@ from .neighbour_kernels import (
     find_leaders,
     initial_state,
     log_arrays,
+    neighbour_ranges,
     override_and_idm,
     record_neighbour,
+    relevant_neighbours,
 )
 
 
@@ -68,14 +84,17 @@ def freeze(m, stop, record, E, NF, NB):
 
 @njit(cache=True, inline="always")
 def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes, x_lo, x_hi,
-                      dt_pow, scratch, record, E, NF, NB, F, FS, events, carry):
+                      dt_pow, scratch, prune, rel, record, E, NF, NB, F, FS, events, carry):
     """Candidate m through the environment model from the state (s0, f0), step by step until
     its first event, with the features of each executed step (F[m], 0 elsewhere) and their sums
     over the steps (FS[m], in step order: the bits of NumPy's sum over that axis); carry: the
     state a next rollout starts from (closed loop). The neighbours' states go to NF, NB only
-    when ``record``."""
+    when ``record``. ``prune``: only the neighbours that can matter to it are checked
+    against the ego (``neighbour_kernels.relevant_neighbours`` of the ranges ``rel``; the
+    others only replay), with the same results."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    s, f, order, pos, overridden, xy, lead, special, need, stash = scratch
+    s, f, order, pos, overridden, xy, lead, special, need, stash, active, chain, cos_e, keep, \
+        live = scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
     s[:] = s0
     f[:] = f0
@@ -94,18 +113,34 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     F[m] = 0.0
     stop, hit, offroad = n_steps, -1, False
     road_lane = -1                           # the lane last found holding the ego's centre
+    # the ego tracks its reference whatever the neighbours do: every step first (those after
+    # its first event are frozen below), then the neighbours step by step among its states
     cos_h = math.cos(eh)
     for k in range(1, n_steps + 1):
         ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, cos_h, ev, x_ref[m, k - 1],
                                             x_ref[m, k], y_ref[m, k], wheelbase, p)
         E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
             ex, ey, ev, eh, a, steer
-        ego_features(m, k, E, dt_pow, F)
         cos_h = math.cos(eh)
-        evx = ev * cos_h
+        cos_e[k] = cos_h
+    n_live = -1                              # every neighbour moves
+    if prune:
+        n_live = relevant_neighbours(m, E, rel, nb_size, ego_length, ego_width, p.box_scale,
+                                     active, chain, keep, live)
+        if record:                           # every neighbour recorded: every one moves
+            n_live = -1
+        elif n_live >= 0:                    # the others stand still, absent to the leaders
+            for i in range(n):
+                if not keep[i] and not active[i]:
+                    f[PRESENT, i] = False
+    for k in range(1, n_steps + 1):
+        ex, ey, ev, eh = E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k]
+        ego_features(m, k, E, dt_pow, F)
+        evx = ev * cos_e[k]
         hit, n_need = advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx,
                                          ego_length, ego_width, nb_size, overridden,
-                                         n_overridden, need, stash, NF, NB, F)
+                                         n_overridden, need, stash, NF, NB, F, active, live,
+                                         n_live)
         if p.reactive:
             find_leaders(ex, ey, evx, ego_length, nb_size, s, f, order, pos, xy, lead, special,
                          need, n_need)
@@ -124,6 +159,10 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             total += F[m, k, j]
         FS[m, j] = total
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
+    if n_live >= 0:              # who stood still carries the band its log has at the stop
+        for i in range(n):
+            if not keep[i] and not active[i]:
+                s[BAND_C, i], s[BAND_HW, i] = log[LC, stop, i], log[LHW, stop, i]
     for r in range(len(CARRY_ROWS)):
         for i in range(n):
             carry[r, m, i] = s[CARRY_ROWS[r], i]
@@ -172,17 +211,28 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     owned = (np.empty((11, n)), np.empty((2, n), np.bool_), np.empty(n + 1, np.int64),
              np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
              np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64),
-             np.empty((len(STASH_ROWS), n)))
+             np.empty((len(STASH_ROWS), n)), np.ones(n, np.bool_), np.empty(n, np.int64),
+             np.empty(S + 1), np.empty((5, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
+    # the prune of neighbours that cannot matter (``rollout_candidate``) starts from the log:
+    # not with vehicles carried over overridden (their state is not the log's)
+    prune = True
+    for i in range(n):
+        if start_overridden[i]:
+            prune = False
+    if prune:
+        neighbour_ranges(lp, log, owned[13])
     # the candidates' loop passes borrowed views (no reference counts per helper call); the
     # arrays allocated here are kept alive to its end, the arguments by the caller
     scratch = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]), b(owned[4]), b(owned[5]),
-               b(owned[6]), b(owned[7]), b(owned[8]), b(owned[9]))
+               b(owned[6]), b(owned[7]), b(owned[8]), b(owned[9]), b(owned[10]), b(owned[11]),
+               b(owned[12]), b(owned[14]), b(owned[15]))
+    rel_b = b(owned[13])
     x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b = b(x_ref), b(y_ref), b(lp), b(log), b(s0), b(f0)
     nb_b, lanes_b, dt_b, E_b, NF_b, NB_b = b(nb_size), b(lanes), b(dt_pow), b(E), b(NF), b(NB)
     F_b, FS_b, ev_b, carry_b = b(F), b(FS), b(events), b(carry)
     for m in range(x_ref.shape[0]):
         rollout_candidate(m, p, ego0, x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b, nb_b, lanes_b,
-                          x_lo, x_hi, dt_b, scratch, record, E_b, NF_b, NB_b, F_b, FS_b, ev_b,
-                          carry_b)
+                          x_lo, x_hi, dt_b, scratch, prune, rel_b, record, E_b, NF_b, NB_b,
+                          F_b, FS_b, ev_b, carry_b)
     keep_alive((owned, lp, log, s0, f0))
     return OK

@@ -121,30 +121,38 @@ STASH_ROWS = (X, Y, V, H, BAND_C, BAND_HW, REC_ACC)
 
 
 @njit(cache=True, inline="always")
-def replay_rows(k, log, s, overridden, n_overridden, stash):
+def replay_rows(k, log, s, overridden, n_overridden, stash, live, n_live):
     """Every neighbour takes log row k (x, y, vx, heading, band; recorded acceleration 0), row
     by row over the neighbours (contiguous, time-major log), then the overridden ones get back
     the state they just moved to (kept in ``stash``): what the per-vehicle replay of the
-    vehicles not overridden leaves, in a few straight copies."""
+    vehicles not overridden leaves, in a few straight copies. Only the ``live`` vehicles
+    (live[:n_live], every one when n_live < 0) move."""
     for a in range(n_overridden):
         i = overridden[a]
         for r in range(len(STASH_ROWS)):
             stash[r, a] = s[STASH_ROWS[r], i]
-    n = s.shape[1]
-    for i in range(n):
-        s[X, i] = log[LX, k, i]
-    for i in range(n):
-        s[Y, i] = log[LY, k, i]
-    for i in range(n):
-        s[V, i] = log[LV, k, i]
-    for i in range(n):
-        s[H, i] = log[LH, k, i]
-    for i in range(n):
-        s[BAND_C, i] = log[LC, k, i]
-    for i in range(n):
-        s[BAND_HW, i] = log[LHW, k, i]
-    for i in range(n):
-        s[REC_ACC, i] = 0.0
+    if n_live < 0:
+        n = s.shape[1]
+        for i in range(n):
+            s[X, i] = log[LX, k, i]
+        for i in range(n):
+            s[Y, i] = log[LY, k, i]
+        for i in range(n):
+            s[V, i] = log[LV, k, i]
+        for i in range(n):
+            s[H, i] = log[LH, k, i]
+        for i in range(n):
+            s[BAND_C, i] = log[LC, k, i]
+        for i in range(n):
+            s[BAND_HW, i] = log[LHW, k, i]
+        for i in range(n):
+            s[REC_ACC, i] = 0.0
+    else:
+        for a in range(n_live):
+            i = live[a]
+            s[X, i], s[Y, i], s[V, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i]
+            s[H, i], s[BAND_C, i], s[BAND_HW, i] = log[LH, k, i], log[LC, k, i], log[LHW, k, i]
+            s[REC_ACC, i] = 0.0
     for a in range(n_overridden):
         i = overridden[a]
         for r in range(len(STASH_ROWS)):
@@ -153,15 +161,20 @@ def replay_rows(k, log, s, overridden, n_overridden, stash):
 
 @njit(cache=True, inline="always")
 def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_length,
-                       ego_width, nb_size, overridden, n_overridden, need, stash, NF, NB, F):
+                       ego_width, nb_size, overridden, n_overridden, need, stash, NF, NB, F,
+                       active, live, n_live):
     """Step k-1 -> k: the overridden vehicles move by IDM (acceleration from state k-1;
     lateral: held with their band, or the log's); then one pass over the neighbours: the others
     take log row k; each is recorded when ``record`` (the override check after it only latches
     new overrides, which it records itself), box-tested against the ego's state k, enters the step's
     neighbour features F[m, k, 4:8] (risk_features; the override check changes none of their
     inputs) and, when present and overridden or possibly overridden now (may_be_overridden,
-    reactive mode), is listed in need for the leader search. Returns (the first present
-    neighbour whose box overlaps the ego's or -1, the number listed in need)."""
+    reactive mode), is listed in need for the leader search. A neighbour not ``active``
+    (``relevant_neighbours``: it can neither touch the ego, enter its risks nor be overridden)
+    only replays and keeps its present flag, for the others' leader search; only the ``live``
+    ones (live[:n_live]; n_live < 0: all) are visited at all. Returns (the
+    first present neighbour whose box overlaps the ego's or -1, the number listed in
+    need)."""
     for a in range(n_overridden):
         i = overridden[a]
         v_new = max(s[V, i] + s[ACC, i] * p.dt, 0.0)
@@ -173,7 +186,7 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
             s[BAND_C, i], s[BAND_HW, i] = log[LC, k, i], log[LHW, k, i]
         else:
             s[H, i], s[BAND_C, i], s[BAND_HW, i] = 0.0, s[HOLD_C, i], s[HOLD_HW, i]
-    replay_rows(k, log, s, overridden, n_overridden, stash)
+    replay_rows(k, log, s, overridden, n_overridden, stash, live, n_live)
     # the front-most special vehicle (the ego, the overridden ones): a neighbour at or ahead of
     # it has none ahead, so may_be_overridden is False for it (skipped; NaN x never counts)
     x_front = -math.inf
@@ -184,11 +197,12 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
             x_front = s[X, overridden[a]]
     hit, n_need = -1, 0
     d_front, thw_rear, interaction = math.inf, math.inf, 0.0
-    for i in range(s.shape[1]):
+    for a in range(s.shape[1] if n_live < 0 else n_live):
+        i = a if n_live < 0 else live[a]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
         if record:
             record_neighbour(m, k, i, s, f, NF, NB)
-        if not f[PRESENT, i]:
+        if not (f[PRESENT, i] and active[i]):
             continue
         if hit < 0 and hits_ego(i, ex, ey, eh, ego_length, ego_width, nb_size, s, p.box_scale):
             hit = i
@@ -206,6 +220,91 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
     F[m, k, 4], F[m, k, 5] = risk_features(d_front, thw_rear, ev)
     F[m, k, 7] = interaction
     return hit, n_need
+
+
+# a bound of the prune below stands for a test within this [m] (far above their rounding)
+PRUNE_MARGIN_M = 1e-6
+
+
+@njit(cache=True, inline="always")
+def neighbour_ranges(lp, log, rel):
+    """Per neighbour over its logged-present steps (rel (5, N)): its y range (rows 0, 1), its
+    lane band's range (2, 3: centre -/+ half-width) and the largest |heading| (4); never
+    present: +inf, -inf, +inf, -inf, 0."""
+    for i in range(lp.shape[1]):
+        y_lo, y_hi, b_lo, b_hi, h_max = math.inf, -math.inf, math.inf, -math.inf, 0.0
+        for k in range(lp.shape[0]):
+            if lp[k, i]:
+                y, c, hw = log[LY, k, i], log[LC, k, i], log[LHW, k, i]
+                y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+                b_lo, b_hi = min(b_lo, c - hw), max(b_hi, c + hw)
+                h_max = max(h_max, abs(log[LH, k, i]))
+        rel[0, i], rel[1, i], rel[2, i], rel[3, i], rel[4, i] = y_lo, y_hi, b_lo, b_hi, h_max
+
+
+@njit(cache=True, inline="always")
+def relevant_neighbours(m, E, rel, nb_size, ego_length, ego_width, box_scale, active, chain,
+                        keep, live) -> int:
+    """Which neighbours can matter to candidate m (its ego states E[:, m] over every step, the
+    ego moving as it would without neighbours; ``neighbour_ranges`` rel) into ``active``:
+
+    * those the IDM override chain can reach: a vehicle is overridden only behind a special
+      leader (the ego or an overridden vehicle) whose centre lies in its band, so a vehicle
+      whose band range meets no y of the ego and of no reachable vehicle is never overridden
+      (then it replays: its recorded acceleration is 0 and its interaction term nothing);
+    * those that can come within the risk band (|dy| < ego width) or touch the ego's box
+      (the boxes' y extents are at most L/2 |sin h| + W/2, |sin h| <= min(|h|, 1)).
+
+    The others are neither overlapped, in the risks nor in the leader search's list. Of those,
+    a vehicle whose y range meets no band of a reachable one never leads a vehicle that
+    searches a leader either: it need not move at all. The ones that must (the active ones and
+    the possible leaders) into live[:n], in index order; n returned. A non-finite ego state
+    keeps every one (n = -1: all live)."""
+    n = rel.shape[1]
+    e_lo, e_hi, h_max = math.inf, -math.inf, 0.0
+    for k in range(E.shape[2]):
+        y, h = E[1, m, k], E[3, m, k]
+        if not (math.isfinite(y) and math.isfinite(h)):
+            for i in range(n):
+                active[i] = True
+            return -1
+        e_lo, e_hi, h_max = min(e_lo, y), max(e_hi, y), max(h_max, abs(h))
+    tol = PRUNE_MARGIN_M
+    n_chain = 0
+    for i in range(n):                   # bands that hold some y of the ego
+        active[i] = not (rel[2, i] - e_hi > tol or e_lo - rel[3, i] > tol)   # NaN: kept
+        if active[i]:
+            chain[n_chain] = i
+            n_chain += 1
+    a = 0
+    while a < n_chain:                   # bands that hold some y of a reachable vehicle
+        j = chain[a]
+        a += 1
+        for i in range(n):
+            if not active[i] and not (rel[2, i] - rel[1, j] > tol or
+                                      rel[0, j] - rel[3, i] > tol):
+                active[i] = True
+                chain[n_chain] = i
+                n_chain += 1
+    for i in range(n):                   # y ranges in the band of some reachable vehicle
+        keep[i] = active[i]
+        a = 0
+        while not keep[i] and a < n_chain:
+            j = chain[a]
+            keep[i] = not (rel[2, j] - rel[1, i] > tol or rel[0, i] - rel[3, j] > tol)
+            a += 1
+    ext_e = box_scale * (ego_length / 2 * min(h_max, 1.0) + ego_width / 2)
+    n_live = 0
+    for i in range(n):
+        if not active[i]:
+            ext_i = box_scale * (nb_size[LENGTH, i] / 2 * min(rel[4, i], 1.0) +
+                                 nb_size[WIDTH, i] / 2)
+            reach = max(ego_width, ext_e + ext_i) + tol
+            active[i] = not (rel[0, i] - e_hi > reach or e_lo - rel[1, i] > reach)
+        if active[i] or keep[i]:
+            live[n_live] = i
+            n_live += 1
+    return n_live
 
 
 @njit(cache=True, inline="always")
