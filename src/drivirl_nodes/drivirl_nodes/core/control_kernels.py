@@ -27,8 +27,8 @@ def ego_step(x, y, h, cos_h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
     steering (clipped) (``p.lookahead_min`` > 0, the driving controller: the heading reference
     looks at the lateral error from at least that distance ahead, so it stays small at low
     speed); a = K_v (v_ref - v), v_ref the reference's speed. ``cos_h``: cos(h), which the
-    caller has at hand (the ego's speed along x). Returns the new (x, y, heading, speed) and
-    the (acceleration, steering) applied."""
+    caller has at hand (the ego's speed along x). Returns the new (x, y, heading, speed), the
+    (acceleration, steering) applied and sin(h) (for the caller's safety checks)."""
     vs = max(v, p.v_min)
     if p.lookahead_min > 0.0:        # pursuit of a point max(v / K_lat, minimum) ahead
         h_ref = math.atan((y_ref - y) / max(vs / p.k_lateral, p.lookahead_min))
@@ -42,5 +42,6 @@ def ego_step(x, y, h, cos_h, v, x_ref_prev, x_ref, y_ref, wheelbase, p):
     a = p.k_speed * ((x_ref - x_ref_prev) / p.dt - v)
     if v > p.v_max:
         a = min(a, p.v_max - v)
-    return (x + v * cos_h * p.dt, y + v * math.sin(h) * p.dt,
-            h + v * math.tan(steer) / wheelbase * p.dt, v + a * p.dt, a, steer)
+    sin_h = math.sin(h)
+    return (x + v * cos_h * p.dt, y + v * sin_h * p.dt,
+            h + v * math.tan(steer) / wheelbase * p.dt, v + a * p.dt, a, steer, sin_h)

@@ -47,7 +47,7 @@ X, Y, V, H, ACC, REC_ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW = range(11)  # st
 PRESENT, OVERRIDDEN = 0, 1                              # flags (2, N) and NB (2, M, S+1, N)
 GAP, V_LEAD = 0, 1                                      # leaders (2, N)
 LENGTH, WIDTH, REACH = 0, 1, 2                          # neighbour sizes (3, N)
-EGO_ROWS = 6                                            # E (6, M, S+1): x, y, v, h, a, steer
+EGO_ROWS = 8     # E (8, M, S+1): x, y, v, h, a, steer, cos h, sin h (the controller's calls)
 # WorldStart rows (10, N), the state rows they start: x, y, v, heading, accel, v0, hold, band
 START_ROWS = (X, Y, V, H, ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW)
 CARRY_ROWS = (ACC, V0, HOLD_C, HOLD_HW, BAND_C, BAND_HW)   # carry (6, M, N)

@@ -72,8 +72,8 @@ from .neighbour_kernels import (
 def freeze(m, stop, record, E, NF, NB):
     """After the stop step every state keeps its stop-step value; accelerations are 0."""
     for k in range(stop + 1, E.shape[2]):
-        for r in range(EGO_ROWS):
-            E[r, m, k] = E[r, m, stop] if r < 4 else 0.0
+        for r in range(EGO_ROWS):          # the heading's cosine and sine: frozen with it
+            E[r, m, k] = E[r, m, stop] if r < 4 or r >= 6 else 0.0
         if not record:
             continue
         for i in range(NF.shape[3]):
@@ -93,8 +93,8 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     against the ego (``neighbour_kernels.relevant_neighbours`` of the ranges ``rel``; the
     others only replay), with the same results."""
     ex, ey, eh, ev, ego_length, ego_width, wheelbase = ego0
-    s, f, order, pos, overridden, xy, lead, special, need, stash, active, chain, cos_e, keep, \
-        live = scratch
+    s, f, order, pos, overridden, xy, lead, special, need, stash, active, chain, keep, live = \
+        scratch
     n, n_steps = s.shape[1], E.shape[2] - 1
     s[:] = s0
     f[:] = f0
@@ -116,13 +116,16 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     # the ego tracks its reference whatever the neighbours do: every step first (those after
     # its first event are frozen below), then the neighbours step by step among its states
     cos_h = math.cos(eh)
+    E[6, m, 0] = cos_h
     for k in range(1, n_steps + 1):
-        ex, ey, eh, ev, a, steer = ego_step(ex, ey, eh, cos_h, ev, x_ref[m, k - 1],
-                                            x_ref[m, k], y_ref[m, k], wheelbase, p)
+        ex, ey, eh, ev, a, steer, E[7, m, k - 1] = ego_step(ex, ey, eh, cos_h, ev,
+                                                            x_ref[m, k - 1], x_ref[m, k],
+                                                            y_ref[m, k], wheelbase, p)
         E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k], E[4, m, k], E[5, m, k] = \
             ex, ey, ev, eh, a, steer
         cos_h = math.cos(eh)
-        cos_e[k] = cos_h
+        E[6, m, k] = cos_h
+    E[7, m, n_steps] = math.sin(eh)
     n_live = -1                              # every neighbour moves
     if prune:
         n_live = relevant_neighbours(m, E, rel, nb_size, ego_length, ego_width, p.box_scale,
@@ -136,7 +139,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
     for k in range(1, n_steps + 1):
         ex, ey, ev, eh = E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k]
         ego_features(m, k, E, dt_pow, F)
-        evx = ev * cos_e[k]
+        evx = ev * E[6, m, k]
         hit, n_need = advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx,
                                          ego_length, ego_width, nb_size, overridden,
                                          n_overridden, need, stash, NF, NB, F, active, live,
@@ -177,7 +180,7 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
     road_shape (default lane width, x start, x end). Step 0: the log's, or the carried-over
     vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
-    Out: ego E (6, M, S+1); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
+    Out: ego E (8, M, S+1) (kernel_layout.EGO_ROWS); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
     flags NB (2, M, S+1, N) (present, overridden), time-major, written only when ``record``
     (else they may be empty: the planner and the training buffers read none of them, and
     writing them was most of a rollout's memory traffic); events (4, M): stop step,
@@ -212,7 +215,7 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
              np.empty(n + 1, np.int64), np.empty(n, np.int64), np.empty((2, n + 1)),
              np.empty((2, n)), np.empty(n, np.bool_), np.empty(n, np.int64),
              np.empty((len(STASH_ROWS), n)), np.ones(n, np.bool_), np.empty(n, np.int64),
-             np.empty(S + 1), np.empty((5, n)), np.empty(n, np.bool_), np.empty(n, np.int64))
+             np.empty(n, np.bool_), np.empty(n, np.int64), np.empty((5, n)))
     # the prune of neighbours that cannot matter (``rollout_candidate``) starts from the log:
     # not with vehicles carried over overridden (their state is not the log's)
     prune = True
@@ -220,13 +223,13 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
         if start_overridden[i]:
             prune = False
     if prune:
-        neighbour_ranges(lp, log, owned[13])
+        neighbour_ranges(lp, log, owned[14])
     # the candidates' loop passes borrowed views (no reference counts per helper call); the
     # arrays allocated here are kept alive to its end, the arguments by the caller
     scratch = (b(owned[0]), b(owned[1]), b(owned[2]), b(owned[3]), b(owned[4]), b(owned[5]),
                b(owned[6]), b(owned[7]), b(owned[8]), b(owned[9]), b(owned[10]), b(owned[11]),
-               b(owned[12]), b(owned[14]), b(owned[15]))
-    rel_b = b(owned[13])
+               b(owned[12]), b(owned[13]))
+    rel_b = b(owned[14])
     x_ref_b, y_ref_b, lp_b, log_b, s0_b, f0_b = b(x_ref), b(y_ref), b(lp), b(log), b(s0), b(f0)
     nb_b, lanes_b, dt_b, E_b, NF_b, NB_b = b(nb_size), b(lanes), b(dt_pow), b(E), b(NF), b(NB)
     F_b, FS_b, ev_b, carry_b = b(F), b(FS), b(events), b(carry)

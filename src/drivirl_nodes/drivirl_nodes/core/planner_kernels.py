@@ -20,7 +20,7 @@ from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .feature_kernels import gap_limited_kernel
-from .safety import SafetyConfig, assess_kernel, kernel_thresholds, select_kernel
+from .safety import SafetyConfig, assess_with, kernel_thresholds, select_kernel
 from .traits import JAM_SPACING_M
 
 
@@ -70,12 +70,12 @@ def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, sa
         collided = np.empty(M, np.bool_)
         for m in range(M):
             collided[m] = events[1, m] != 0
-        assess_kernel(ex, ey, E[2], E[3], events[0], collided, events[3],
+        assess_with(ex, ey, E[2], E[3], events[0], collided, events[3],
                       nx[np.newaxis, :, :S1], ny[np.newaxis, :, :S1], speed,
                       heading[np.newaxis, :, :S1], present[np.newaxis, :, :S1], ego0[4],
                       ego0[5], nb_size[0], nb_size[1], lanes, x_lo, x_hi, th[0], th[1], th[2],
                       int(th[3]), th[4], th[5], th[6], int(th[7]), th[8], th[9], at_fault,
-                      offroad, deficit, merge, blamed)
+                      offroad, deficit, merge, blamed, E[6:8])
         tier = select_kernel(at_fault, offroad, deficit, merge, collided, blamed, tolerance,
                              by_judge, allowed)
     else:

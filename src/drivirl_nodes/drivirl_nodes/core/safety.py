@@ -261,7 +261,21 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
                   unsafe_merge, blamed):
-    """The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
+    """``assess_with`` computing the cosines and sines of the ego's headings itself."""
+    assess_with(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
+                nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
+                lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
+                unsafe_merge, blamed, np.empty((0, 0, 0)))
+
+
+@njit(cache=True, nogil=True)
+def assess_with(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
+                nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
+                lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
+                unsafe_merge, blamed, ecs):
+    """``ecs`` (2, M, S+1): cos and sin of the headings eh, as the rollout computed them
+    (``kernels.rollout_candidate``: the same C library calls on the same values), or (0, 0, 0):
+    computed here. The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
     where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
     for every candidate) into at_fault, offroad, deficit, unsafe_merge, blamed (M,). A
     neighbour that cannot come laterally within the overlap or the margin of the ego's heading
@@ -281,6 +295,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
     n_windows = max(1, (S1 - 1 + PRUNE_STEPS - 1) // PRUNE_STEPS)
     nb = _neighbour_windows(nx, ny, present, n_windows)
     cs = np.empty((2, S1))
+    has_cs = ecs.shape[0] == 2
     near = np.empty(N, np.int64)
     for m_e in range(M):
         m = 0 if shared else m_e
@@ -289,7 +304,8 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         blamed[m_e] = False
         if collided[m_e]:
             j, k = partner[m_e], k_end
-            c, s = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+            c, s = (ecs[0, m_e, k], ecs[1, m_e, k]) if has_cs else \
+                (math.cos(eh[m_e, k]), math.sin(eh[m_e, k]))
             along = (nx[m, j, k] - ex[m_e, k]) * c + (ny[m, j, k] - ey[m_e, k]) * s
             kb = max(0, k - keep_steps)
             kept = (not has_lanes) or _lane_of(ex[m_e, k], ey[m_e, k], lanes) == \
@@ -305,10 +321,15 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         merge_bad = False
         off = False
         worst = 0.0
-        c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
         corner_lane = -1                              # the lane last found holding a corner
-        for k in range(1, k_end + 1):
-            cs[0, k], cs[1, k] = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+        if has_cs:
+            c0, s0 = ecs[0, m_e, 0], ecs[1, m_e, 0]
+            for k in range(1, k_end + 1):
+                cs[0, k], cs[1, k] = ecs[0, m_e, k], ecs[1, m_e, k]
+        else:
+            c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
+            for k in range(1, k_end + 1):
+                cs[0, k], cs[1, k] = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
         n_near = 0
         for k in range(1, k_end + 1):
             x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
