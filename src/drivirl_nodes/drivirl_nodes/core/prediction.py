@@ -174,13 +174,10 @@ def predicted_parts(scene: Scene, start: WorldStart | None, road: Road,
     steps, dt = scene.steps, scene.dt_s
     ego_vx = ego[3] * math.cos(ego[2])
     idm = prediction != Prediction.CONSTANT_VELOCITY and ids.size > 0
-    v = np.maximum(vx0, 0.0)
-    v_des = v + np.maximum(ax0, 0.0) * steps * dt if idm else v    # = np.clip(ax0, 0, None)
     fx, fy, fvx, vy = np.empty((4, ids.size, steps + 1))
     lengths = np.ascontiguousarray(L, np.float64)
-    bad = forecast_bounded(x0, y0, vx0, vy0, ax0, v, np.maximum(v, 0.0) if idm else v, v_des,
-                           lengths, float(ego[0]), float(ego[1]), float(ego_vx),
-                           float(scene.ego_length), idm, forecast_lanes(road),
+    bad = forecast_bounded(x0, y0, vx0, vy0, ax0, lengths, float(ego[0]), float(ego[1]),
+                           float(ego_vx), float(scene.ego_length), idm, forecast_lanes(road),
                            _IDM_ARGS, _MOBIL_ARGS, float(dt),
                            max(1, int(round(LANE_CHANGE_S / dt))),
                            max(1, int(round(DECISION_PERIOD_S / dt))), SCAN_UP_TO, fx, fy, fvx,

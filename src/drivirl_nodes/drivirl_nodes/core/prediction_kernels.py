@@ -47,21 +47,34 @@ def observed_kernel(present, nx, ny, nvx, nvy, ax0, has_ax0, overridden, start_x
     return K
 
 
+@njit(cache=True, inline="always")
+def _maximum(a, b):
+    """np.maximum of two values: NaN propagates; of equal values the second."""
+    return a if (a > b or a != a) else b
+
+
 @njit(cache=True, nogil=True)
-def forecast_bounded(x0, y0, vx0, vy0, ax0, v, v_init, v_des, length, ego_x, ego_y, ego_vx,
-                     ego_length, idm, lanes, ip, mp, dt, n_lc, period, scan_up_to, X, Y, V,
-                     VY) -> int:
+def forecast_bounded(x0, y0, vx0, vy0, ax0, length, ego_x, ego_y, ego_vx, ego_length, idm,
+                     lanes, ip, mp, dt, n_lc, period, scan_up_to, X, Y, V, VY) -> int:
     """The kept neighbours' forecast (X, Y, V, VY (K, S+1)) from their state now (x0, y0,
-    vx0, vy0, ax0; v = max(vx0, 0)): IDM+MOBIL when ``idm`` (from speed ``v_init``, desired
-    speed ``v_des``; the ego a fixed vehicle at constant velocity ``ego_vx`` from (ego_x,
-    ego_y)) or constant velocity; then capped by braking on from v at an observed
+    vx0, vy0, ax0; v = max(vx0, 0)): IDM+MOBIL when ``idm`` (from speed max(v, 0), desired
+    speed v + max(ax0, 0) S dt: the observed acceleration carried over the horizon; the ego a
+    fixed vehicle at constant velocity ``ego_vx`` from (ego_x, ego_y)) or constant velocity
+    (the maxima as np.maximum takes them); then capped by braking on from v at an observed
     deceleration beyond BRAKING_MPS2 to a stop, and drifting on for DRIFT_S at an observed
     lateral speed beyond DRIFT_MPS where the forecast keeps the lateral position. Returns
     FINITE, or the index in FORECAST_INPUTS of the first non-finite forecast input (nothing
     forecast then)."""
     n, S1 = x0.shape[0], X.shape[1]
     steps = S1 - 1
+    v = np.empty(n)
+    for i in range(n):
+        v[i] = _maximum(vx0[i], 0.0)
     if idm:
+        v_init, v_des = np.empty(n), np.empty(n)
+        for i in range(n):
+            v_init[i] = _maximum(v[i], 0.0)
+            v_des[i] = v[i] + _maximum(ax0[i], 0.0) * steps * dt
         for what, a in enumerate((x0, y0, v_init, length, v_des)):
             for i in range(n):
                 if not math.isfinite(a[i]):
