@@ -180,7 +180,8 @@ def rollout_all(p, ego0, x_ref, y_ref, present, nx, ny, nvx, nvy, nb_size, lanes
     lengths, widths and (filled here) the reach of the box test; road: lanes (4, L),
     road_shape (default lane width, x start, x end). Step 0: the log's, or the carried-over
     vehicles of a closed loop (start_overridden (N,), start (10, N), START_ROWS order).
-    Out: ego E (8, M, S+1) (kernel_layout.EGO_ROWS); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
+    Out: ego E (8, M, S+1) (kernel_layout.EGO_ROWS: x, y, v, heading, accel, steering, cos and
+    sin of the heading); neighbour floats NF (5, M, S+1, N) (x, y, v, heading, accel) and
     flags NB (2, M, S+1, N) (present, overridden), time-major, written only when ``record``
     (else they may be empty: the planner and the training buffers read none of them, and
     writing them was most of a rollout's memory traffic); events (4, M): stop step,
