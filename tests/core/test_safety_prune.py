@@ -11,7 +11,7 @@ import pytest
 from numba import njit
 
 from drivirl_nodes.core.road import Lane, Road
-from drivirl_nodes.core.safety import SafetyConfig, assess_kernel, kernel_thresholds
+from drivirl_nodes.core.safety import NO_COSINES, SafetyConfig, assess_kernel, kernel_thresholds
 from tests.reference.safety_unpruned import assess_unpruned
 
 W = 3.6576
@@ -56,14 +56,21 @@ def scene(rng: np.random.Generator, M: int = 9, N: int = 14, S: int = 40,
             nwid)
 
 
-def outputs(kernel, args: tuple, config: SafetyConfig) -> tuple:
+def outputs(kernel, args: tuple, config: SafetyConfig, *extra) -> tuple:
     M = args[0].shape[0]
     out = (np.empty(M, np.bool_), np.empty(M, np.bool_), np.empty(M), np.empty(M, np.bool_),
            np.empty(M, np.bool_))
     _w, x_lo, x_hi = ROAD.kernel_shape
     c = [np.ascontiguousarray(a) if isinstance(a, np.ndarray) else a for a in args]
-    kernel(*c, ROAD.lane_table, float(x_lo), float(x_hi), *kernel_thresholds(config, 0.1), *out)
+    kernel(*c, ROAD.lane_table, float(x_lo), float(x_hi), *kernel_thresholds(config, 0.1), *out,
+           *extra)
     return out
+
+
+def cosines(eh: np.ndarray) -> np.ndarray:
+    """(2, M, S+1) cos and sin of the headings by the C library (math's), as the rollout
+    hands them to the planner's checks."""
+    return np.array([[[f(h) for h in row] for row in eh] for f in (math.cos, math.sin)])
 
 
 @pytest.mark.parametrize("per_candidate", [False, True])
@@ -73,7 +80,9 @@ def test_assess_kernel_matches_the_unpruned_checks_bit_for_bit(per_candidate, ma
     seen = np.zeros(4, int)               # at fault, blamed, deficit > 0, unsafe merge
     for seed in range(40):
         args = scene(np.random.default_rng(seed), per_candidate=per_candidate)
-        got, want = outputs(assess_kernel, args, config), outputs(UNPRUNED, args, config)
+        want = outputs(UNPRUNED, args, config)
+        # the headings' cosines and sines computed by the kernel, or handed to it
+        got = outputs(assess_kernel, args, config, NO_COSINES if seed % 2 else cosines(args[3]))
         for name, g, w in zip(("at_fault", "offroad", "deficit", "unsafe_merge", "blamed"),
                               got, want):
             assert g.tobytes() == w.tobytes(), (seed, name, g, w)

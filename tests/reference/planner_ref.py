@@ -391,7 +391,8 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene) -> Safet
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed)
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed,
+                  np.empty((0, 0, 0)))
     return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_),
                   blamed)
 

@@ -126,16 +126,19 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
         cos_h = math.cos(eh)
         E[6, m, k] = cos_h
     E[7, m, n_steps] = math.sin(eh)
-    n_live = -1                              # every neighbour moves
+    still, n_live = False, n                 # some neighbours stand still; how many move
     if prune:
         n_live = relevant_neighbours(m, E, rel, nb_size, ego_length, ego_width, p.box_scale,
                                      active, chain, keep, live)
-        if record:                           # every neighbour recorded: every one moves
-            n_live = -1
-        elif n_live >= 0:                    # the others stand still, absent to the leaders
-            for i in range(n):
-                if not keep[i] and not active[i]:
-                    f[PRESENT, i] = False
+        still = n_live >= 0 and not record   # recorded: every neighbour moves
+    if still:                                # the others stand still, absent to the leaders
+        for i in range(n):
+            if not keep[i] and not active[i]:
+                f[PRESENT, i] = False
+    else:
+        for i in range(n):
+            live[i] = i
+        n_live = n
     for k in range(1, n_steps + 1):
         ex, ey, ev, eh = E[0, m, k], E[1, m, k], E[2, m, k], E[3, m, k]
         ego_features(m, k, E, dt_pow, F)
@@ -162,7 +165,7 @@ def rollout_candidate(m, p, ego0, x_ref, y_ref, lp, log, s0, f0, nb_size, lanes,
             total += F[m, k, j]
         FS[m, j] = total
     events[0, m], events[1, m], events[2, m], events[3, m] = stop, hit >= 0, offroad, hit
-    if n_live >= 0:              # who stood still carries the band its log has at the stop
+    if still:                    # who stood still carries the band its log has at the stop
         for i in range(n):
             if not keep[i] and not active[i]:
                 s[BAND_C, i], s[BAND_HW, i] = log[LC, stop, i], log[LHW, stop, i]

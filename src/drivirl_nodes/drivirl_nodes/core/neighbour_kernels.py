@@ -122,37 +122,18 @@ STASH_ROWS = (X, Y, V, H, BAND_C, BAND_HW, REC_ACC)
 
 @njit(cache=True, inline="always")
 def replay_rows(k, log, s, overridden, n_overridden, stash, live, n_live):
-    """Every neighbour takes log row k (x, y, vx, heading, band; recorded acceleration 0), row
-    by row over the neighbours (contiguous, time-major log), then the overridden ones get back
-    the state they just moved to (kept in ``stash``): what the per-vehicle replay of the
-    vehicles not overridden leaves, in a few straight copies. Only the ``live`` vehicles
-    (live[:n_live], every one when n_live < 0) move."""
+    """Every live neighbour (live[:n_live]) takes log row k (x, y, vx, heading, band;
+    recorded acceleration 0), then the overridden ones get back the state they just moved to
+    (kept in ``stash``): what the per-vehicle replay of the vehicles not overridden leaves."""
     for a in range(n_overridden):
         i = overridden[a]
         for r in range(len(STASH_ROWS)):
             stash[r, a] = s[STASH_ROWS[r], i]
-    if n_live < 0:
-        n = s.shape[1]
-        for i in range(n):
-            s[X, i] = log[LX, k, i]
-        for i in range(n):
-            s[Y, i] = log[LY, k, i]
-        for i in range(n):
-            s[V, i] = log[LV, k, i]
-        for i in range(n):
-            s[H, i] = log[LH, k, i]
-        for i in range(n):
-            s[BAND_C, i] = log[LC, k, i]
-        for i in range(n):
-            s[BAND_HW, i] = log[LHW, k, i]
-        for i in range(n):
-            s[REC_ACC, i] = 0.0
-    else:
-        for a in range(n_live):
-            i = live[a]
-            s[X, i], s[Y, i], s[V, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i]
-            s[H, i], s[BAND_C, i], s[BAND_HW, i] = log[LH, k, i], log[LC, k, i], log[LHW, k, i]
-            s[REC_ACC, i] = 0.0
+    for a in range(n_live):
+        i = live[a]
+        s[X, i], s[Y, i], s[V, i] = log[LX, k, i], log[LY, k, i], log[LV, k, i]
+        s[H, i], s[BAND_C, i], s[BAND_HW, i] = log[LH, k, i], log[LC, k, i], log[LHW, k, i]
+        s[REC_ACC, i] = 0.0
     for a in range(n_overridden):
         i = overridden[a]
         for r in range(len(STASH_ROWS)):
@@ -172,7 +153,7 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
     reactive mode), is listed in need for the leader search. A neighbour not ``active``
     (``relevant_neighbours``: it can neither touch the ego, enter its risks nor be overridden)
     only replays and keeps its present flag, for the others' leader search; only the ``live``
-    ones (live[:n_live]; n_live < 0: all) are visited at all. Returns (the
+    ones (live[:n_live]) are visited at all. Returns (the
     first present neighbour whose box overlaps the ego's or -1, the number listed in
     need)."""
     for a in range(n_overridden):
@@ -197,8 +178,8 @@ def advance_neighbours(m, k, p, record, lp, log, s, f, ex, ey, eh, ev, evx, ego_
             x_front = s[X, overridden[a]]
     hit, n_need = -1, 0
     d_front, thw_rear, interaction = math.inf, math.inf, 0.0
-    for a in range(s.shape[1] if n_live < 0 else n_live):
-        i = a if n_live < 0 else live[a]
+    for a in range(n_live):
+        i = live[a]
         f[PRESENT, i] = f[OVERRIDDEN, i] or lp[k, i]
         if record:
             record_neighbour(m, k, i, s, f, NF, NB)

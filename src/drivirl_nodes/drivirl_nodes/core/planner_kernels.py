@@ -20,7 +20,7 @@ from numba import njit
 
 from . import numba_cache  # noqa: F401  (first: where the compiled kernels are cached)
 from .feature_kernels import gap_limited_kernel
-from .safety import SafetyConfig, assess_with, kernel_thresholds, select_kernel
+from .safety import SafetyConfig, assess_kernel, kernel_thresholds, select_kernel
 from .traits import JAM_SPACING_M
 
 
@@ -52,7 +52,8 @@ def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, sa
     """After ``kernels.rollout_all`` (its arguments ego0 .. lanes, outputs E and events; not
     recording the neighbours) of the candidates among the predicted neighbours (nx, ny, nvx,
     nvy, present (N, >= S+1)): when ``safety``, the safety layer's checks (``safety.assess``
-    on the predicted scene: its neighbours shared by every candidate; ``heading`` (N, S+1) =
+    on the predicted scene: its neighbours shared by every candidate, the ego's heading
+    cosines and sines E[6:8] the rollout's; ``heading`` (N, S+1) =
     np.arctan2(vy, vx) of it, th: ``kernel_thresholds`` as floats) into at_fault, offroad,
     deficit, merge, blamed (M,) and the allowed set into ``allowed`` (M,)
     (``safety.select_kernel``: deficit ``tolerance`` [m], ``by_judge`` the tier 2 of the
@@ -70,7 +71,7 @@ def scored_checks(ego0, present, nx, ny, nvx, nvy, nb_size, lanes, E, events, sa
         collided = np.empty(M, np.bool_)
         for m in range(M):
             collided[m] = events[1, m] != 0
-        assess_with(ex, ey, E[2], E[3], events[0], collided, events[3],
+        assess_kernel(ex, ey, E[2], E[3], events[0], collided, events[3],
                       nx[np.newaxis, :, :S1], ny[np.newaxis, :, :S1], speed,
                       heading[np.newaxis, :, :S1], present[np.newaxis, :, :S1], ego0[4],
                       ego0[5], nb_size[0], nb_size[1], lanes, x_lo, x_hi, th[0], th[1], th[2],

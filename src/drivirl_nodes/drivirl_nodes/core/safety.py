@@ -260,19 +260,7 @@ def _near_in_window(nb, m, cs, ex, ey, m_e, k0, k1, reach, near):
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
-                  unsafe_merge, blamed):
-    """``assess_with`` computing the cosines and sines of the ego's headings itself."""
-    assess_with(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
-                nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
-                lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
-                unsafe_merge, blamed, np.empty((0, 0, 0)))
-
-
-@njit(cache=True, nogil=True)
-def assess_with(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
-                nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
-                lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
-                unsafe_merge, blamed, ecs):
+                  unsafe_merge, blamed, ecs):
     """``ecs`` (2, M, S+1): cos and sin of the headings eh, as the rollout computed them
     (``kernels.rollout_candidate``: the same C library calls on the same values), or (0, 0, 0):
     computed here. The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
@@ -425,9 +413,13 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed)
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed,
+                  NO_COSINES)
     return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_),
                   blamed)
+
+
+NO_COSINES = np.empty((0, 0, 0))     # assess_kernel's ecs: compute the cosines and sines
 
 
 def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
