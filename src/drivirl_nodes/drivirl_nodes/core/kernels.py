@@ -25,7 +25,11 @@ overridden vehicle is ahead in its band closer than the IDM desired gap (else it
 overridden now and replays its log); the override check visits only those. The search keeps
 the ego and the neighbours sorted along x (an insertion sort of the last order, linear when
 the order barely changes) and walks forward from the follower to the first present vehicle in
-its band.
+its band. Per candidate the ego's states come first (it tracks its reference whatever the
+neighbours do); then only the neighbours that can touch it, enter its risks or be reached by
+the override chain are checked, and (without neighbour records) only those and their possible
+leaders move: the others stand still, absent to the leader search, with the same results
+(``neighbour_kernels.relevant_neighbours``; tests/core/test_rollout_prune.py).
 """
 from __future__ import annotations
 
