@@ -13,7 +13,8 @@ from drivirl_nodes.core.safety import FALLBACK_TIER, SafetyConfig, select, selec
 def _case(rng: np.random.Generator, M: int) -> tuple[np.ndarray, ...]:
     p = rng.uniform(0.0, 0.9, 5)                   # how often each flag is set
     flags = [rng.random(M) < q for q in p]
-    deficit = rng.choice([0.0, -0.0, 0.5, 0.5, 1.25, 3.0, np.inf], M) * (rng.random(M) < 0.7)
+    deficit = np.where(rng.random(M) < 0.7, rng.choice([0.0, -0.0, 0.5, 0.5, 1.25, 3.0, np.inf], M),
+                       0.0)
     deficit = deficit + rng.choice([0.0, 0.25], M)
     deficit[rng.random(M) < 0.05] = np.nan
     return (*flags, deficit)
