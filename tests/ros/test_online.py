@@ -106,6 +106,8 @@ class Listener(Node):
         self.create_subscription(TrafficForecast, common.TOPIC_FORECAST, self._on(self.forecasts, cv.forecast_from_msg), q)
         self.pub_w = self.create_publisher(RewardWeights, common.TOPIC_WEIGHTS, common.latched_qos())
         self.pub_t = self.create_publisher(TrafficSnapshot, common.TOPIC_TRAFFIC, common.stream_qos(10))
+        # the last output of a cycle (the planner's status diagnostics come every second of wall
+        # time whatever it does: not an output, or the quiet wait after the replay never ends)
         self.last_rx = time.monotonic()
 
     @staticmethod
@@ -119,9 +121,11 @@ class Listener(Node):
 
     def _on(self, store, conv):
         def cb(msg):
+            item = conv(msg)
             with self.lock:
-                store.append(conv(msg))
-                self.last_rx = time.monotonic()
+                store.append(item)
+                if store is not self.diags or any(": status ego " not in name for name, _ in item):
+                    self.last_rx = time.monotonic()
         return cb
 
     def hl_entries(self, ego):
@@ -136,8 +140,9 @@ def listener():
         yield node
 
 
-def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=150.0):
-    """Start the node processes, then the replay; call during(t) while it runs; stop all."""
+def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=150.0, duration_s=0.0):
+    """Start the node processes, then the replay (its first ``duration_s``, 0: all); call
+    during(t) while it runs; stop all."""
     procs, logs = {}, {}
     try:
         for name, params in nodes.items():
@@ -149,14 +154,16 @@ def _run(tmp_path, listener, src_path, nodes, during=None, timeout_s=150.0):
                         40.0), "nodes did not come up: " + "".join(p.read_text() for p in logs.values())
         time.sleep(0.5)
         rep = launch.start("replay", {"source": src_path, "rate": RATE, "wait_for_subscribers": len(nodes),
-                                      "markers_hz": 1.0}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                      "markers_hz": 1.0, "duration_s": duration_s},
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         t_end = time.monotonic() + timeout_s
         while rep.poll() is None and time.monotonic() < t_end:
             if during:
                 during()
             time.sleep(0.05)
         assert rep.poll() == 0, rep.stderr.read().decode()[-2000:]
-        wait_for(lambda: time.monotonic() - listener.last_rx > 2.0, 20.0)
+        assert wait_for(lambda: time.monotonic() - listener.last_rx > 2.0, 20.0), \
+            "the nodes kept publishing cycle outputs 20 s after the replay ended"
         alive = {n: p.poll() is None for n, p in procs.items()}
     finally:
         launch.stop(list(procs.values()))
@@ -253,8 +260,13 @@ def test_online_log_replay_equals_offline(tmp_path, listener, src, i80_path):
           f"mean HL {np.mean([float(e['human_likeness_m']) for e in hl.values()]):.3f} m")
 
 
+# forecast mode replays the first half minute (30 cycles of ego 1, 25 with their human
+# likeness): every cycle is checked as in log-replay mode, whose test needs the whole minute
+FORECAST_WINDOW_S = 30.0
+
+
 def test_online_forecast_mode(tmp_path, listener, src, i80_path):
-    tracks = src.tracks
+    tracks = sources.select(src.tracks, duration_s=FORECAST_WINDOW_S)   # what the replay plays
     ego = 1
     w = _write_weights(tmp_path, src, ego)
     snaps = cv.snapshots_from_tracks(tracks)
@@ -268,7 +280,8 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
 
     logs, alive = _run(tmp_path, listener, str(i80_path), {
         "planner": {"ego_ids": [ego], "environment_mode": "forecast", "weights_dir": str(tmp_path)},
-        "forecaster": {"ego_ids": [ego], "model": "idm_mobil"}}, during)
+        "forecaster": {"ego_ids": [ego], "model": "idm_mobil"}}, during,
+        duration_s=FORECAST_WINDOW_S)
     assert all(alive.values()), logs
     for name in ("planner", "forecaster"):
         assert "stale/out-of-order /traffic snapshot frame 3" in logs[name] or \
@@ -287,7 +300,7 @@ def test_online_forecast_mode(tmp_path, listener, src, i80_path):
         snap = snaps[f0]
         i = int(np.flatnonzero(snap.id == ego)[0])
         assert np.allclose(cs["x"][:, 0], snap.x[i], atol=1e-9) and np.allclose(cs["y"][:, 0], snap.y[i], atol=1e-9)
-    for f0 in expect[::10]:   # the forecast is the core's; the plan and its HL are the core's on it
+    for f0 in expect[::5]:    # the forecast is the core's; the plan and its HL are the core's on it
         sc = online.forecast_neighbours(snaps[f0], ego, src.road, "idm_mobil", 50.0, STEPS)
         fc = fcs[f0]
         assert np.array_equal(fc.id, sc.neighbour_ids)
@@ -394,8 +407,10 @@ def _online(tmp_path, i80_path, weights_dir) -> tuple[subprocess.Popen, Path]:
                              "--ego", "1", "--rate", "2", "--duration", "40", "--weights-dir",
                              str(weights_dir), "--bags-dir", str(tmp_path), "--bag", "run"],
                             env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
-    # streaming for a while: the replay logs its progress every 5 s
-    ok = wait_for(lambda: re.search(r"frame \d+/\d+ sim t=", log.read_text())
+    # streaming, and planning: the planner logs a cycle's human likeness once the cycle's
+    # 5 s (frame 0: 51 frames streamed, 2.5 s at rate 2; the replay's first progress line,
+    # waited for before, comes 5 s after the start)
+    ok = wait_for(lambda: re.search(r"\(frame \d+\): human likeness", log.read_text())
                   or proc.poll() is not None, 120)
     assert ok and proc.poll() is None, log.read_text()[-3000:]
     return proc, log
