@@ -110,12 +110,16 @@ def take_binary(rx: Received, topics: list[str], data: bytes) -> None:
 
 
 async def collect(ws, rx: Received, topics: list[str], done, idle_s: float = 3.0) -> None:
-    """Binary messages until ``done()`` and ``idle_s`` without data."""
+    """Binary messages until ``done()`` and ``idle_s`` without data, or until ``done()`` and
+    the server has closed the connection (every message it sent has been read: the client
+    raises ConnectionClosed only after them)."""
     t_idle = None
     while True:
         try:
             msg = await asyncio.wait_for(ws.recv(), 0.5)
-        except (TimeoutError, websockets.ConnectionClosed):
+        except (TimeoutError, websockets.ConnectionClosed) as exc:
+            if done() and isinstance(exc, websockets.ConnectionClosed):
+                return
             if done():
                 t_idle = t_idle or time.monotonic()
                 if time.monotonic() - t_idle > idle_s:
@@ -251,6 +255,9 @@ def test_a_stalled_client_costs_the_recorder_nothing(tmp_path):
                         "--bags-dir", str(tmp_path), "--bag", "stall", data=False)
     rx, n_slow, out = watch(proc, port, ["/traffic"], stalled=["/traffic"])
     print("\n".join(_summary(out)))
+    # the bridge stopped by itself on the script's SIGTERM, its stalled client still
+    # connected (it used to hang in the SDK's graceful stop until its SIGKILL, 15 s later)
+    assert "[foxglove_bridge] stopped; forwarded" in out, out[-3000:]
     published = int(out.split(" snapshots published")[0].rsplit(" ", 1)[1])
     recorded = bagio.read_snapshots(tmp_path / "stall")
     assert published == 1800 and [s.frame for s in recorded] == list(range(1800)), \

@@ -38,6 +38,7 @@ from drivirl_nodes.ros.nodes import common
 from drivirl_nodes.ros.nodes.recorder import DEFAULT_TOPICS, message_class, stamp_offset
 
 RELATCH_DELAY_S = 0.5   # a new subscriber's latched message goes out this long after it subscribed
+STOP_TIMEOUT_S = 2.0    # how long close() waits for the clients' graceful close
 
 
 def cdr_stamp_ns(raw: bytes) -> int:
@@ -213,7 +214,15 @@ class FoxgloveBridgeNode(Node):
         self.forwarded[topic] += 1
 
     def close(self) -> None:
-        self.server.stop()
+        # foxglove-sdk's stop() waits for every client's connection to close gracefully: a
+        # client that stopped reading never lets its close go out, and the node hung there
+        # until its SIGKILL. Bounded: the process ends with the server's remaining tasks.
+        stopping = threading.Thread(target=self.server.stop, daemon=True)
+        stopping.start()
+        stopping.join(STOP_TIMEOUT_S)
+        if stopping.is_alive():
+            print(f"[foxglove_bridge] a client did not close within {STOP_TIMEOUT_S:g} s "
+                  "(not reading); closing without it", flush=True)
         counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.forwarded.items()))
         again = ", ".join(f"{t}: {n}" for t, n in sorted(self.rematches.items()))
         print(f"[foxglove_bridge] stopped; forwarded {counts or 'nothing'}"
