@@ -260,8 +260,10 @@ def _near_in_window(nb, m, cs, ex, ey, m_e, k0, k1, reach, near):
 def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e, W_e,
                   nlen, nwid, lanes, x_lo, x_hi, d0, tgap, ttc_min, keep_steps, v_still,
                   lat_margin, b_safe, react_steps, v_stopped, tie, at_fault, offroad, deficit,
-                  unsafe_merge, blamed):
-    """The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
+                  unsafe_merge, blamed, ecs):
+    """``ecs`` (2, M, S+1): cos and sin of the headings eh, as the rollout computed them
+    (``kernels.rollout_candidate``: the same C library calls on the same values), or (0, 0, 0):
+    computed here. The checks of every candidate (ego (M, S+1), neighbours (M, N, S+1), read only
     where present: the rollout's own views, no copies; or (1, N, S+1): the same neighbours
     for every candidate) into at_fault, offroad, deficit, unsafe_merge, blamed (M,). A
     neighbour that cannot come laterally within the overlap or the margin of the ego's heading
@@ -281,6 +283,7 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
     n_windows = max(1, (S1 - 1 + PRUNE_STEPS - 1) // PRUNE_STEPS)
     nb = _neighbour_windows(nx, ny, present, n_windows)
     cs = np.empty((2, S1))
+    has_cs = ecs.shape[0] == 2
     near = np.empty(N, np.int64)
     for m_e in range(M):
         m = 0 if shared else m_e
@@ -289,7 +292,8 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         blamed[m_e] = False
         if collided[m_e]:
             j, k = partner[m_e], k_end
-            c, s = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+            c, s = (ecs[0, m_e, k], ecs[1, m_e, k]) if has_cs else \
+                (math.cos(eh[m_e, k]), math.sin(eh[m_e, k]))
             along = (nx[m, j, k] - ex[m_e, k]) * c + (ny[m, j, k] - ey[m_e, k]) * s
             kb = max(0, k - keep_steps)
             kept = (not has_lanes) or _lane_of(ex[m_e, k], ey[m_e, k], lanes) == \
@@ -305,10 +309,15 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
         merge_bad = False
         off = False
         worst = 0.0
-        c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
         corner_lane = -1                              # the lane last found holding a corner
-        for k in range(1, k_end + 1):
-            cs[0, k], cs[1, k] = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
+        if has_cs:
+            c0, s0 = ecs[0, m_e, 0], ecs[1, m_e, 0]
+            for k in range(1, k_end + 1):
+                cs[0, k], cs[1, k] = ecs[0, m_e, k], ecs[1, m_e, k]
+        else:
+            c0, s0 = math.cos(eh[m_e, 0]), math.sin(eh[m_e, 0])
+            for k in range(1, k_end + 1):
+                cs[0, k], cs[1, k] = math.cos(eh[m_e, k]), math.sin(eh[m_e, k])
         n_near = 0
         for k in range(1, k_end + 1):
             x, y, h, v = ex[m_e, k], ey[m_e, k], eh[m_e, k], ev[m_e, k]
@@ -404,9 +413,13 @@ def assess(ro: Rollout, road: Road, config: SafetyConfig, scene: Scene | None = 
                   np.ascontiguousarray(ro.collision_with, np.int64), nx, ny, nv, nh, pres,
                   float(ro.ego_length), float(ro.ego_width), f64(ro.neighbour_length),
                   f64(ro.neighbour_width), road.lane_table, float(x_lo), float(x_hi),
-                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed)
+                  *kernel_thresholds(config, dt), at_fault, offroad, deficit, merge, blamed,
+                  NO_COSINES)
     return select(at_fault, offroad, deficit, config, merge, np.asarray(ro.collided, np.bool_),
                   blamed)
+
+
+NO_COSINES = np.empty((0, 0, 0))     # assess_kernel's ecs: compute the cosines and sines
 
 
 def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
@@ -417,6 +430,46 @@ def kernel_thresholds(config: SafetyConfig, dt_s: float) -> tuple:
             int(round(config.lane_keep_s / dt_s)), float(config.standstill_mps),
             float(config.lateral_margin_m), float(config.b_safe_mps2),
             int(round(f.reaction_s / dt_s)), float(f.stopped_speed_mps), float(f.tie_m))
+
+
+@njit(cache=True, nogil=True)
+def select_kernel(at_fault, offroad, deficit, unsafe_merge, contact, blamed, tolerance,
+                  by_judge, allowed) -> int:
+    """``select`` in one compiled pass (mode exclude, with the unsafe merges, contacts and
+    blamed flags (M,)): the allowed mask into ``allowed`` (M,), the tier returned. The
+    smallest deficit of a tier is NumPy's minimum (NaN when one is NaN: nothing allowed)."""
+    M = at_fault.shape[0]
+    n_clear = n_safe = 0
+    for m in range(M):
+        if not offroad[m] and not unsafe_merge[m] and not at_fault[m] and deficit[m] <= 0.0:
+            n_safe += 1
+            n_clear += not contact[m]
+    if n_safe:
+        for m in range(M):
+            allowed[m] = not offroad[m] and not unsafe_merge[m] and not at_fault[m] and \
+                deficit[m] <= 0.0 and (n_clear == 0 or not contact[m])
+        return 0
+    for tier in (1, 2):
+        if tier == 2 and not by_judge:
+            break
+        best, found = math.inf, False
+        for m in range(M):
+            if not offroad[m] and not unsafe_merge[m] and \
+                    not (at_fault[m] if tier == 1 else blamed[m]):
+                found = True
+                if math.isnan(deficit[m]) or math.isnan(best):
+                    best = math.nan
+                elif deficit[m] < best:
+                    best = deficit[m]
+        if found:
+            limit = best + tolerance
+            for m in range(M):
+                allowed[m] = not offroad[m] and not unsafe_merge[m] and \
+                    not (at_fault[m] if tier == 1 else blamed[m]) and deficit[m] <= limit
+            return tier
+    for m in range(M):
+        allowed[m] = False
+    return FALLBACK_TIER
 
 
 def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
