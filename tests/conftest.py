@@ -58,24 +58,37 @@ SPREAD_MODULES = (
 # balance, never a test. ros2_ws/drivirl.py passes --no-loadscope-reorder so xdist keeps this order.
 LONG_FIRST = (
     "tests/ros/test_cluster.py",
-    "tests/ros/test_closed_loop_ros.py",
-    "tests/ros/test_inspect.py",
-    "tests/ros/test_flows_inspect.py",
-    "tests/ros/test_online.py",
-    "tests/core/test_kernel_equivalence.py",
-    "tests/ros/test_foxglove.py",
     "tests/ros/test_flows_data.py",
     "tests/ros/test_trainer.py",
-    "tests/core/test_commonroad.py",
-    "tests/core/test_forecast_equivalence.py",
+    "tests/ros/test_closed_loop_ros.py",
+    "tests/core/test_kernel_equivalence.py",
+    "tests/ros/test_flows_inspect.py",
+    "tests/ros/test_online.py",
+    "tests/ros/test_inspect.py",
+    "tests/pipeline/test_personal_validation.py",
+    "tests/ros/test_foxglove.py",
     "tests/ros/test_bag_integrity.py",
-    "tests/ros/test_online_adapt.py",
+    "tests/core/test_population.py",
+    "tests/pipeline/test_closed_loop_cli.py",
     "tests/ros/test_flows_commands.py",
-    "tests/ros/test_isolation.py",
+    "tests/core/test_commonroad.py",
     "tests/core/test_synthetic.py",
+    "tests/ros/test_recorder.py",
+    "tests/core/test_forecast_equivalence.py",
+    "tests/ros/test_online_adapt.py",
+    "tests/ros/test_isolation.py",
 )
 
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
+
+# Every DDS participant of the run (the test processes' own and every node, command and tool
+# they start: all inherit the environment) heartbeats its reliable writers every 0.1 s
+# (tests/fastdds_profile.xml): a publisher's wait_for_all_acked, at the end of every replay,
+# on every replay's SIGTERM and every 500 messages of a rate-0 bag play, otherwise waited for
+# Fast DDS's 3 s periodic heartbeat (a CommonRoad replay -> recorder run: 2.8 s of its 8 s).
+# Set before any participant exists (rclpy reads it when the first one is created).
+FASTDDS_PROFILE = ROOT / "tests" / "fastdds_profile.xml"
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
 
 
 def bootstrap_module():
