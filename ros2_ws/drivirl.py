@@ -339,6 +339,10 @@ def runtime_env(domain: int | None = None) -> dict[str, str]:
     if domain is not None:
         env["ROS_DOMAIN_ID"] = env[DOMAIN_CLAIM_ENV] = str(domain)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    # reliable writers heartbeat every 0.1 s, not Fast DDS's 3 s: a publisher's
+    # wait_for_all_acked (the end and stop of every replay, bag play at rate 0) otherwise waits
+    # for the next periodic heartbeat (a replay -> recorder run: 2.8 s of its 8 s); same QoS
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(WS / "fastdds_profile.xml"))
     env.setdefault("PYTHONUNBUFFERED", "1")
     # one BLAS thread: our arrays are tiny and the 2 cores are shared, so OpenBLAS's second
     # thread only spins (an L-BFGS-B fit of 7 weights took 165 ms instead of 4 ms under load);

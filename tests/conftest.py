@@ -81,14 +81,8 @@ LONG_FIRST = (
 
 _worker_domain_lock: int | None = None    # held for the worker's lifetime (its DDS domain)
 
-# Every DDS participant of the run (the test processes' own and every node, command and tool
-# they start: all inherit the environment) heartbeats its reliable writers every 0.1 s
-# (tests/fastdds_profile.xml): a publisher's wait_for_all_acked, at the end of every replay,
-# on every replay's SIGTERM and every 500 messages of a rate-0 bag play, otherwise waited for
-# Fast DDS's 3 s periodic heartbeat (a CommonRoad replay -> recorder run: 2.8 s of its 8 s).
-# Set before any participant exists (rclpy reads it when the first one is created).
-FASTDDS_PROFILE = ROOT / "tests" / "fastdds_profile.xml"
-os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
+# The DDS profile (reliable writers heartbeat every 0.1 s) is every drivirl process's:
+# ros2_ws/drivirl.py runtime_env sets it, so the test run and what it starts use what users run.
 
 
 def bootstrap_module():

@@ -3,6 +3,7 @@ worker, so its module fixtures are built once; SPREAD_MODULES' tests are units o
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -33,3 +34,14 @@ def _run_dir(tmp_path_factory):
     """The run's directory, above the workers' own (as tests/conftest.py i80_bag)."""
     root = tmp_path_factory.getbasetemp()
     return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+def test_the_test_run_has_the_dds_profile_every_command_has():
+    """ros2_ws/drivirl.py gives every process its Fast DDS profile (0.1 s heartbeats), the
+    test run included: the tests run what users run."""
+    env = conftest.bootstrap_module().runtime_env()
+    profile = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert profile.is_file() and profile.parent.name == "ros2_ws"
+    assert "<heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>" in \
+        profile.read_text()
+    assert os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") == str(profile)
