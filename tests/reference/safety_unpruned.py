@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from drivirl_nodes.core.safety import _box_overlap, _inside_from, _judged_at_fault, _lane_of
+from drivirl_nodes.core.safety import _inside_from, _judged_at_fault, _lane_of
 
 
 def assess_unpruned(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, present, L_e,
@@ -68,23 +68,19 @@ def assess_unpruned(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, pre
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
-                if not blamed[m_e] and abs(v) > v_still:
-                    # a box overlap with a neighbour as predicted (not reacting), or held at
-                    # its lateral position now: only a vehicle that followed the ego in its
-                    # lane is trusted to brake for it; whether the closed loop's rule would
-                    # blame the ego for it is kept apart
-                    hit, held_y = _box_overlap(nx, ny, present, m, i, k, x, y, c, s,
-                                               half_l[i], half_w[i])
-                    follower = hit and has_lanes and q0 >= 0 and \
+                if not blamed[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
+                        abs(v) > v_still:
+                    # a box overlap with a neighbour as predicted (not reacting): only a
+                    # vehicle that followed the ego in its lane is trusted to brake for it;
+                    # whether the closed loop's rule would blame the ego for it is kept apart
+                    follower = has_lanes and q0 >= 0 and \
                         (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
-                    if hit and not follower:
-                        along_h = along if math.isnan(held_y) else dx * c + (held_y - y) * s
+                    if not follower:
                         at_fault[m_e] = True
-                        blamed[m_e] = not math.copysign(1.0, v) * along_h < 0.0 or \
+                        blamed[m_e] = not math.copysign(1.0, v) * along < 0.0 or \
                             _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny, present,
-                                             L_e, W_e, lanes, react_steps, v_stopped, tie,
-                                             held_y)
+                                             L_e, W_e, lanes, react_steps, v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
                 if along <= 0.0:

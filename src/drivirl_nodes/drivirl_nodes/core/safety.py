@@ -21,11 +21,7 @@ candidate is checked over its executed steps (compiled, one pass):
   (not reacting) while the ego moves is at fault unless that neighbour followed the ego in its
   lane at step 0. The rollout's reacting neighbours brake (and stop drifting) for an ego ahead
   of them, so a car drifting in alongside "yields" there; a log-replayed one does not. A
-  follower is still trusted to brake for its leader. Nor is a predicted move *away* from the
-  ego trusted to make room (``_box_overlap``): the neighbour overlaps also anywhere laterally
-  between its predicted y and its y at step 0 (x as predicted). The prediction's MOBIL has a
-  neighbour begin a lane change it has not begun; a lane change into the lane it was
-  predicted to leave looked collision-free while it stayed there, beside the ego;
+  follower is still trusted to brake for its leader;
 * drivable area on the footprint: a corner of the ego's full box outside every lane band
   (x clamped to the road's x range, as the centre test of the environment model);
 * headway: the bumper gap to the nearest vehicle ahead overlapping the ego laterally must be
@@ -173,18 +169,14 @@ def _leaves_lane(x, y, h, L, W, lanes):
 
 @njit(cache=True, inline="always")
 def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, lanes,
-                     react_steps, v_stopped, tie, held_y=math.nan):
+                     react_steps, v_stopped, tie):
     """``closed_loop_fault.attribute`` of the contact at step k with partner j (without its
-    first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier.
-    ``held_y`` (finite): the partner judged at that y at both times (its lateral position
-    held, x as predicted)."""
+    first-seen rule: a predicted vehicle is observed now); before = ``react_steps`` earlier."""
     if abs(ev[m_e, k]) < v_stopped:
         return False
     kb = max(0, k - react_steps)
     px, py = nx[m, j, k], ny[m, j, k]
     px0, py0 = (nx[m, j, kb], ny[m, j, kb]) if present[m, j, kb] else (px, py)
-    if math.isfinite(held_y):
-        py, py0 = held_y, held_y
     q = _lane_of(ex[m_e, k], ey[m_e, k], lanes)
     if q >= 0 and q == _lane_of(ex[m_e, kb], ey[m_e, kb], lanes) and \
             q == _lane_of(px, py, lanes) and q == _lane_of(px0, py0, lanes):
@@ -196,29 +188,6 @@ def _judged_at_fault(m_e, m, j, k, ex, ey, ev, eh, nx, ny, present, L_e, W_e, la
     diff = side * (ey[m_e, k] - ey[m_e, kb]) + side * (py - py0)
     return diff > tie or (diff >= -tie and _leaves_lane(ex[m_e, k], ey[m_e, k], eh[m_e, k],
                                                          L_e, W_e, lanes))
-
-
-@njit(cache=True, inline="always")
-def _box_overlap(nx, ny, present, m, i, k, x, y, c, s, half_l, half_w):
-    """(the ego's box at (x, y), heading (cos, sin) = (c, s), overlaps neighbour i's at step
-    k; the y [m] it was found at when not the predicted one, else NaN). The neighbour is where
-    it is predicted, or anywhere laterally between that and its y at step 0, x as predicted: a
-    predicted move away from the ego (a MOBIL lane change nobody has begun) is not trusted to
-    make room for it; a move towards it already overlaps where predicted."""
-    dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
-    lat = -dx * s + dy * c
-    along = dx * c + dy * s
-    if abs(along) < half_l and abs(lat) < half_w:
-        return True, math.nan
-    y0 = ny[m, i, 0]
-    if not (present[m, i, 0] and math.isfinite(y0)) or y0 == ny[m, i, k]:
-        return False, math.nan
-    lat0 = -dx * s + (y0 - y) * c
-    along0 = dx * c + (y0 - y) * s
-    nearest = 0.0 if (lat0 < 0.0) != (lat < 0.0) else min(abs(lat0), abs(lat))
-    if min(abs(along), abs(along0)) < half_l and nearest < half_w:
-        return True, y0
-    return False, math.nan
 
 
 PRUNE_STEPS = 8         # the steps of one window of the lateral prune (``assess_kernel``)
@@ -237,8 +206,6 @@ def _neighbour_windows(nx, ny, present, n_windows):
         for i in range(N):
             for w in range(n_windows):
                 x_lo, x_hi, y_lo, y_hi = math.inf, -math.inf, math.inf, -math.inf
-                if present[m, i, 0] and math.isfinite(ny[m, i, 0]):   # the held y (step 0)
-                    y_lo, y_hi = ny[m, i, 0], ny[m, i, 0]
                 empty, finite = 1.0, True
                 for k in range(1 + w * PRUNE_STEPS, min(S1, 1 + (w + 1) * PRUNE_STEPS)):
                     if not present[m, i, k]:
@@ -376,23 +343,19 @@ def assess_kernel(ex, ey, ev, eh, stop, collided, partner, nx, ny, nv, nh, prese
                 dx, dy = nx[m, i, k] - x, ny[m, i, k] - y
                 along = dx * c + dy * s
                 lat = abs(-dx * s + dy * c)
-                if not blamed[m_e] and abs(v) > v_still:
-                    # a box overlap with a neighbour as predicted (not reacting), or held at
-                    # its lateral position now (``_box_overlap``): only a vehicle that
-                    # followed the ego in its lane is trusted to brake for it; whether the
-                    # closed loop's rule would blame the ego for it is kept apart
-                    hit, held_y = _box_overlap(nx, ny, present, m, i, k, x, y, c, s,
-                                               half_l[i], half_w[i])
-                    follower = hit and has_lanes and q0 >= 0 and \
+                if not blamed[m_e] and abs(along) < half_l[i] and lat < half_w[i] and \
+                        abs(v) > v_still:
+                    # a box overlap with a neighbour as predicted (not reacting): only a
+                    # vehicle that followed the ego in its lane is trusted to brake for it;
+                    # whether the closed loop's rule would blame the ego for it is kept apart
+                    follower = has_lanes and q0 >= 0 and \
                         (nx[m, i, 0] - ex[m_e, 0]) * c0 + (ny[m, i, 0] - ey[m_e, 0]) * s0 < 0.0 \
                         and _lane_of(nx[m, i, 0], ny[m, i, 0], lanes) == q0
-                    if hit and not follower:
-                        along_h = along if math.isnan(held_y) else dx * c + (held_y - y) * s
+                    if not follower:
                         at_fault[m_e] = True
-                        blamed[m_e] = not math.copysign(1.0, v) * along_h < 0.0 or \
+                        blamed[m_e] = not math.copysign(1.0, v) * along < 0.0 or \
                             _judged_at_fault(m_e, m, i, k, ex, ey, ev, eh, nx, ny, present,
-                                             L_e, W_e, lanes, react_steps, v_stopped, tie,
-                                             held_y)
+                                             L_e, W_e, lanes, react_steps, v_stopped, tie)
                 if lat > half_w[i] + lat_margin:
                     continue
                 # the closing speeds below are at most |nv| -/+ v (|cos| <= 1, each rounding
