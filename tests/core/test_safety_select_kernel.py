@@ -1,5 +1,6 @@
-"""``safety.select_kernel`` (the selection compiled into the planner's scoring call) allows the
-same candidates at the same tier as ``safety.select`` (the rule's NumPy form), on random
+"""``safety.select_kernel`` (the selection compiled into the planner's scoring call; also what
+``safety.select`` runs) allows the same candidates at the same tier as the rule's NumPy form
+(``tests/reference/safety_select.py``), on random
 flag sets with ties, zero and negative deficits, infinities and NaN deficits, with and without
 the closed loop's tier 2 and a deficit tolerance."""
 from __future__ import annotations
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from drivirl_nodes.core.safety import FALLBACK_TIER, SafetyConfig, select, select_kernel
+from tests.reference.safety_select import select_ref
 
 
 def _case(rng: np.random.Generator, M: int) -> tuple[np.ndarray, ...]:
@@ -29,12 +31,14 @@ def test_select_kernel_matches_select(judge: bool, tolerance: float) -> None:
     for trial in range(3000):
         M = int(rng.integers(1, 12))
         at_fault, offroad, merge, contact, blamed, deficit = _case(rng, M)
-        want = select(at_fault, offroad, deficit, config, merge, contact, blamed)
+        want, want_tier = select_ref(at_fault, offroad, deficit, config, merge, contact, blamed)
         allowed = np.empty(M, np.bool_)
         tier = select_kernel(at_fault, offroad, deficit, merge, contact, blamed,
                              float(tolerance), judge, allowed)
-        assert tier == want.tier, trial
-        assert np.array_equal(allowed, want.allowed), trial
+        assert tier == want_tier, trial
+        assert np.array_equal(allowed, want), trial
+        sa = select(at_fault, offroad, deficit, config, merge, contact, blamed)
+        assert sa.tier == want_tier and np.array_equal(sa.allowed, want), trial
         tiers.add(tier)
     # every tier the configuration allows was reached
     assert tiers == ({0, 1, 2, FALLBACK_TIER} if judge else {0, 1, FALLBACK_TIER})

@@ -476,22 +476,18 @@ def select(at_fault: np.ndarray, offroad: np.ndarray, deficit: np.ndarray,
            config: SafetyConfig, unsafe_merge: np.ndarray | None = None,
            contact: np.ndarray | None = None, blamed: np.ndarray | None = None
            ) -> SafetyAssessment:
-    """The allowed candidates by tier (see the module docstring)."""
-    def out(allowed: np.ndarray, tier: int) -> SafetyAssessment:
-        return SafetyAssessment(at_fault, offroad, deficit, allowed, tier, unsafe_merge, blamed)
-
+    """The allowed candidates by tier (see the module docstring): ``select_kernel``, the one
+    form of the rule (flags not given are all False; tier 2 needs ``blamed``)."""
+    M = np.asarray(at_fault).size
     if config.mode == SafetyMode.OFF:
-        return out(np.ones(at_fault.size, bool), 0)
-    kept = ~offroad if unsafe_merge is None else ~offroad & ~unsafe_merge
-    hard = kept & ~at_fault
-    safe = hard & (deficit <= 0.0)
-    if contact is not None and (safe & ~contact).any():
-        return out(safe & ~contact, 0)
-    if safe.any():
-        return out(safe, 0)
-    for tier, ok in ((1, hard), (2, kept & ~blamed if config.unavoidable_by_judge and
-                                 blamed is not None else None)):
-        if ok is not None and ok.any():
-            best = float(deficit[ok].min())
-            return out(ok & (deficit <= best + config.deficit_tolerance_m), tier)
-    return out(np.zeros(at_fault.size, bool), FALLBACK_TIER)
+        return SafetyAssessment(at_fault, offroad, deficit, np.ones(M, bool), 0, unsafe_merge,
+                                blamed)
+    def flag(a):
+        return np.zeros(M, np.bool_) if a is None else np.ascontiguousarray(a, np.bool_)
+
+    allowed = np.empty(M, np.bool_)
+    tier = select_kernel(flag(at_fault), flag(offroad),
+                         np.ascontiguousarray(deficit, np.float64), flag(unsafe_merge),
+                         flag(contact), flag(blamed), float(config.deficit_tolerance_m),
+                         bool(config.unavoidable_by_judge and blamed is not None), allowed)
+    return SafetyAssessment(at_fault, offroad, deficit, allowed, tier, unsafe_merge, blamed)
