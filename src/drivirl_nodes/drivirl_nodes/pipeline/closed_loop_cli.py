@@ -122,14 +122,11 @@ def run_jobs(jobs: Sequence[EgoJob], map_fn: Callable = map) -> list[EgoResult]:
 
 
 def pass_start(tracks: TrackSet, ego_id: int) -> int:
-    """The frame a ``--start pass`` run starts at: the ego's first logged frame, or with
-    causally smoothed tracks the first one with the filter's full window behind it (before
-    that the causal estimate of the ego's own speed is still a guess; the clean protocol's
-    scenes need the same history)."""
+    """The frame a ``--start pass`` run starts at: the first with the history its ego state
+    estimate needs (``protocol.history_needed``, as the clean protocol's scenes): the ego's
+    first logged frame, with causal smoothing the one with the filter's window behind it."""
     frames = tracks.frame[tracks.rows_of(int(ego_id))]
-    need = int(tracks.meta.get("smoothing_window_samples", 1)) \
-        if tracks.meta.get("smoothing") == Smoothing.CAUSAL else 1
-    return int(frames[min(max(need, 1), len(frames)) - 1])
+    return int(frames[min(P.history_needed(tracks), len(frames)) - 1])
 
 
 # ---- fitting the reward drivers --------------------------------------------------------------
@@ -173,9 +170,8 @@ def egos_from_weights(dirw: DrivingDir, sources: list[tuple[TrackSet, Road]],
     scene of the split its weights were fitted on, from the file). Also the file keys that are
     in none of the sources (not run; said in one line)."""
     files = sorted({k for by_key in dirw.personal.values() for k in by_key})
-    wanted = list(egos) if egos else files
-    outside = [] if egos else [k for k in files if not _in_sources(k, sources)]
-    chosen = P.resolve_drivers(sources, [k for k in wanted if k not in outside])
+    chosen, outside = (P.resolve_drivers(sources, egos), []) if egos else \
+        P.locate_drivers(sources, files)
     if max_egos:
         chosen = P.round_robin(chosen, max_egos)
     if not chosen:
@@ -197,12 +193,6 @@ def egos_from_weights(dirw: DrivingDir, sources: list[tuple[TrackSet, Road]],
              "general": dirw.general}
         out.append(FittedEgo(key, specs[si], int(vid), int(frame0), w))
     return out, outside
-
-
-def _in_sources(key: str, sources: list[tuple[TrackSet, Road]]) -> bool:
-    loc, _, vid = key.rpartition(":")
-    return any(tracks.location == loc and vid.isdigit() and len(tracks.rows_of(int(vid)))
-               for tracks, _road in sources)
 
 
 def without_weights(fitted: Sequence[FittedEgo], drivers: Sequence[str]) -> list[str]:

@@ -124,6 +124,14 @@ def ego_history_samples(tracks: TrackSet, ego_id: int, frame0: int) -> int:
     return i + 1 - (int(gaps[-1]) + 1 if gaps.size else 0)
 
 
+def history_needed(tracks: TrackSet) -> int:
+    """Samples of ego history before t0 a state estimate at t0 needs: the causal filter's full
+    window (before it the initial state is a guess), 1 for centred smoothing."""
+    if tracks.meta.get("smoothing") == Smoothing.CAUSAL:
+        return int(tracks.meta.get("smoothing_window_samples", 21))
+    return 1
+
+
 def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolConfig) -> list[Scene]:
     """All scenes of one driver in the config's mode. With causal smoothing a scene needs the
     filter's full window of ego history before t0 (else its initial state is a guess)."""
@@ -131,8 +139,8 @@ def driver_scenes(tracks: TrackSet, road: Road, ego_id: int, config: ProtocolCon
                             steps=config.scene_steps,
                             n_paper=n_paper_starts(tracks, ego_id, config),
                             neighbour_range_m=config.neighbour_range_m)
-    if tracks.meta.get("smoothing") == Smoothing.CAUSAL:
-        need = int(tracks.meta.get("smoothing_window_samples", 21))
+    need = history_needed(tracks)
+    if need > 1:
         scenes = [s for s in scenes if ego_history_samples(tracks, ego_id, s.frame0) >= need]
     return scenes
 
@@ -318,22 +326,32 @@ def eligible_drivers(sources: Sequence[tuple[TrackSet, Road]], config: ProtocolC
     return ev, pool
 
 
-def resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
-    out = []
+def locate_drivers(sources, drivers) -> tuple[list[tuple[int, int]], list]:
+    """([(source index, ego id)] of the drivers (vehicle ids or '<location>:<id>'), the
+    drivers in none of the sources)."""
+    out, missing = [], []
     ids = [set(tracks.vehicle_ids().tolist()) for tracks, _road in sources]   # once per source
     for d in drivers:
         hit = False
+        loc, _, vid = d.rpartition(":") if isinstance(d, str) and ":" in d else (None, "", d)
+        try:
+            vid = int(vid)
+        except (TypeError, ValueError):        # not a vehicle id: in no source
+            vid = None
         for si, (tracks, _road) in enumerate(sources):
-            if isinstance(d, str) and ":" in d:
-                loc, _, vid = d.rpartition(":")
-                if loc == tracks.location and int(vid) in ids[si]:
-                    out.append((si, int(vid)))
-                    hit = True
-            elif int(d) in ids[si]:
-                out.append((si, int(d)))
+            if vid is not None and (loc is None or loc == tracks.location) and vid in ids[si]:
+                out.append((si, vid))
                 hit = True
         if not hit:
-            raise ConfigError(f"driver {d!r} is in none of the sources", field="drivers")
+            missing.append(d)
+    return out, missing
+
+
+def resolve_drivers(sources, drivers) -> list[tuple[int, int]]:
+    """``locate_drivers``; ConfigError for the first driver in none of the sources."""
+    out, missing = locate_drivers(sources, drivers)
+    if missing:
+        raise ConfigError(f"driver {missing[0]!r} is in none of the sources", field="drivers")
     return out
 
 
