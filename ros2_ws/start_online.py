@@ -248,6 +248,7 @@ class Status:
         self.node.create_subscription(DiagnosticArray, common.TOPIC_DIAGNOSTICS, self.on_diag,
                                       common.stream_qos())
         self.closed_loop = ""        # how the closed-loop drive went (the replay's status)
+        self.closed_loop_seen = threading.Event()
         self.node.create_subscription(String, common.TOPIC_REPLAY_STATUS, self.on_status,
                                       common.latched_qos())
         self.ex = rclpy.executors.SingleThreadedExecutor()
@@ -277,6 +278,7 @@ class Status:
                 f"{kv['driven_s']} s driven in {kv.get('periods', '?')} planning periods "
                 f"({event}); ADE to the human {kv.get('ade_m', '?')} m, FDE "
                 f"{kv.get('fde_m', '?')} m; {kv.get('reacted', '?')} neighbours reacted")
+            self.closed_loop_seen.set()
 
     def line(self) -> str:
         if not self.values:
@@ -392,6 +394,8 @@ def main(argv: list[str]) -> int:
         status.show(force=True)
         print("", flush=True)
         sup.stop()
+        if a.closed_loop:   # the replay's last status (acknowledged by DDS before it exited)
+            status.closed_loop_seen.wait(2.0)   # may not have reached our callback yet
         status.close()
     if a.closed_loop and status.closed_loop:
         print(f"[drivirl] closed loop, ego {a.ego[0]}: {status.closed_loop}", flush=True)
